@@ -1,0 +1,54 @@
+cmake_minimum_required(VERSION 3.22)
+project(undriven VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
+# AVX2 + FMA rather than -march=native: the binaries and benchmark numbers stay the
+# same on every x86-64 machine of the last decade, and GCC 12's AVX-512 headers
+# trip -Werror=uninitialized inside Eigen.
+option(UNDRIVEN_AVX2 "Compile engine code with -mavx2 -mfma" ON)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(absl REQUIRED CONFIG)
+find_package(GTest REQUIRED CONFIG)
+find_package(benchmark REQUIRED CONFIG)
+find_package(Threads REQUIRED)
+
+# Warnings for project code only; third-party headers come in as SYSTEM.
+# GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 kernels.
+set(UNDRIVEN_WARNINGS -Wall -Wextra -Werror -Wno-maybe-uninitialized)
+
+# undriven_library(<name> SRCS ... DEPS ...): one library per engine concept,
+# exported as undriven::<name>.
+function(undriven_library name)
+  cmake_parse_arguments(ARG "" "" "SRCS;DEPS;PRIVATE_DEPS" ${ARGN})
+  add_library(undriven_${name} STATIC ${ARG_SRCS})
+  add_library(undriven::${name} ALIAS undriven_${name})
+  target_include_directories(undriven_${name} PUBLIC ${PROJECT_SOURCE_DIR})
+  target_compile_options(undriven_${name} PRIVATE ${UNDRIVEN_WARNINGS})
+  if(UNDRIVEN_AVX2)
+    target_compile_options(undriven_${name} PUBLIC -mavx2 -mfma)
+  endif()
+  target_link_libraries(undriven_${name} PUBLIC ${ARG_DEPS} PRIVATE ${ARG_PRIVATE_DEPS})
+endfunction()
+
+function(undriven_binary name)
+  cmake_parse_arguments(ARG "" "" "SRCS;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SRCS})
+  target_compile_options(${name} PRIVATE ${UNDRIVEN_WARNINGS})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS})
+endfunction()
+
+add_subdirectory(engine)
+
+include(CTest)
+if(BUILD_TESTING)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+add_subdirectory(benchmarks)

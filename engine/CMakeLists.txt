@@ -1,0 +1,33 @@
+undriven_library(util
+  SRCS util/bytes.cc util/crc32.cc util/file.cc
+  DEPS absl::status absl::statusor absl::strings)
+
+undriven_library(data
+  SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
+       data/face_features.cc data/dataset.cc
+  DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
+
+undriven_library(nn
+  SRCS nn/mlp.cc nn/adam.cc
+  DEPS Eigen3::Eigen absl::status absl::statusor)
+
+undriven_library(checkpoint
+  SRCS checkpoint/checkpoint.cc checkpoint/model_dir.cc
+  DEPS undriven::util undriven::data undriven::nn absl::status absl::statusor)
+
+undriven_library(vqvae
+  SRCS vqvae/vqvae.cc vqvae/trainer.cc
+  DEPS undriven::nn undriven::data undriven::checkpoint absl::status absl::statusor)
+
+undriven_library(metrics
+  SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/baselines.cc
+  DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
+
+undriven_binary(undriven-train
+  SRCS tools/train_main.cc tools/flags.cc tools/load_data.cc
+  DEPS undriven::vqvae undriven::checkpoint undriven::data absl::strings absl::str_format)
+
+undriven_binary(undriven-eval
+  SRCS tools/eval_main.cc tools/flags.cc tools/load_data.cc
+  DEPS undriven::metrics undriven::vqvae undriven::checkpoint undriven::data absl::strings
+       absl::str_format)

@@ -1,0 +1,177 @@
+#include "engine/data/dataset.h"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <system_error>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "engine/data/body_features.h"
+#include "engine/data/bvh.h"
+#include "engine/data/face_features.h"
+#include "engine/data/livelink.h"
+#include "engine/util/file.h"
+
+namespace undriven {
+namespace {
+
+namespace fs = std::filesystem;
+
+absl::StatusOr<std::vector<std::string>> ListFiles(const std::vector<std::string>& paths,
+                                                   absl::string_view ext) {
+  std::vector<std::string> files;
+  for (const std::string& p : paths) {
+    std::error_code ec;
+    if (fs::is_directory(p, ec)) {
+      for (fs::recursive_directory_iterator it(p, ec), end; !ec && it != end; it.increment(ec)) {
+        if (it->is_regular_file() && absl::EndsWithIgnoreCase(it->path().string(), ext)) {
+          files.push_back(it->path().string());
+        }
+      }
+      if (ec) return absl::NotFoundError(absl::StrCat("cannot list ", p, ": ", ec.message()));
+    } else if (fs::is_regular_file(p, ec)) {
+      files.push_back(p);
+    } else {
+      return absl::NotFoundError(absl::StrCat("no such file or folder: ", p));
+    }
+  }
+  std::sort(files.begin(), files.end());
+  files.erase(std::unique(files.begin(), files.end()), files.end());
+  if (files.empty()) {
+    return absl::NotFoundError(absl::StrCat("no ", ext, " files under the given paths"));
+  }
+  return files;
+}
+
+}  // namespace
+
+int64_t Dataset::TotalFrames() const {
+  int64_t n = 0;
+  for (const MotionClip& c : clips) n += c.num_frames();
+  return n;
+}
+
+absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options) {
+  const bool body = options.kind == MotionKind::kBody;
+  absl::StatusOr<std::vector<std::string>> files = ListFiles(options.paths, body ? ".bvh" : ".csv");
+  if (!files.ok()) return files.status();
+  Dataset ds;
+  ds.spec.kind = options.kind;
+  ds.spec.fps = options.fps;
+  BodyRig rig;
+  for (size_t i = 0; i < files->size(); ++i) {
+    const std::string& path = (*files)[i];
+    absl::StatusOr<std::string> text = ReadFile(path);
+    if (!text.ok()) return text.status();
+    absl::StatusOr<MotionClip> clip;
+    if (body) {
+      absl::StatusOr<BvhClip> bvh = ParseBvh(*text, path);
+      if (!bvh.ok()) return bvh.status();
+      if (i == 0) {
+        absl::StatusOr<BodyRig> r = MakeBodyRig(*bvh, options.motion_root);
+        if (!r.ok()) return r.status();
+        rig = *std::move(r);
+        ds.spec = BodySpecFromRig(rig, options.fps);
+      }
+      clip = BodyClipFromBvh(*bvh, rig, path, options.fps);
+    } else {
+      absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(*text, path);
+      if (!take.ok()) return take.status();
+      ds.lost_rows += take->lost_rows;
+      clip = FaceClipFromTake(*take, path, &ds.spec);
+    }
+    if (!clip.ok()) return clip.status();
+    if (clip->num_frames() < options.min_frames) {
+      ++ds.skipped_clips;
+      continue;
+    }
+    ds.clips.push_back(*std::move(clip));
+  }
+  if (ds.clips.empty()) return absl::InvalidArgumentError("every clip is shorter than min_frames");
+  return ds;
+}
+
+NormStats NormStats::Fit(const std::vector<MotionClip>& clips) {
+  NormStats s;
+  const int d = clips.empty() ? 0 : static_cast<int>(clips[0].frames.rows());
+  Eigen::VectorXd sum = Eigen::VectorXd::Zero(d), sq = Eigen::VectorXd::Zero(d);
+  double n = 0;
+  for (const MotionClip& c : clips) {
+    Eigen::MatrixXd f = c.frames.cast<double>();
+    sum += f.rowwise().sum();
+    n += static_cast<double>(f.cols());
+  }
+  Eigen::VectorXd mean = sum / std::max(1.0, n);
+  for (const MotionClip& c : clips) {
+    Eigen::MatrixXd f = c.frames.cast<double>().colwise() - mean;
+    sq += f.array().square().matrix().rowwise().sum();
+  }
+  s.mean = mean.cast<float>();
+  s.std.resize(d);
+  s.constant.assign(d, false);
+  for (int i = 0; i < d; ++i) {
+    double sd = std::sqrt(sq[i] / std::max(1.0, n));
+    if (sd < kMinStd) {
+      s.std[i] = 1.0f;
+      s.constant[i] = true;
+    } else {
+      s.std[i] = static_cast<float>(sd);
+    }
+  }
+  return s;
+}
+
+void NormStats::Normalize(Eigen::MatrixXf* frames) const {
+  frames->colwise() -= mean;
+  frames->array().colwise() /= std.array();
+}
+
+void NormStats::Denormalize(Eigen::MatrixXf* frames) const {
+  frames->array().colwise() *= std.array();
+  frames->colwise() += mean;
+}
+
+Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed) {
+  std::vector<int> order(clips.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return clips[a].source < clips[b].source; });
+  Rng rng(seed);
+  for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.Below(i)]);
+  const int n = static_cast<int>(clips.size());
+  int n_test = static_cast<int>(std::ceil(test_fraction * n));
+  if (n >= 2) n_test = std::min(std::max(n_test, 1), n - 1);
+  Split split;
+  for (int i = 0; i < n; ++i) {
+    (i < n_test ? split.test : split.train).push_back(clips[order[i]]);
+  }
+  return split;
+}
+
+WindowSampler::WindowSampler(const std::vector<MotionClip>* clips, int length)
+    : clips_(clips), length_(length) {
+  for (size_t c = 0; c < clips->size(); ++c) {
+    const int n = (*clips)[c].num_frames();
+    for (int s = 0; s + length <= n; ++s) starts_.emplace_back(static_cast<int>(c), s);
+  }
+}
+
+void WindowSampler::Copy(std::pair<int, int> w, Eigen::Ref<Eigen::MatrixXf> out) const {
+  out = (*clips_)[w.first].frames.middleCols(w.second, length_);
+}
+
+Eigen::MatrixXf ConcatFrames(const std::vector<MotionClip>& clips) {
+  int64_t n = 0;
+  for (const MotionClip& c : clips) n += c.num_frames();
+  const int d = clips.empty() ? 0 : static_cast<int>(clips[0].frames.rows());
+  Eigen::MatrixXf out(d, n);
+  int64_t k = 0;
+  for (const MotionClip& c : clips) {
+    out.middleCols(k, c.num_frames()) = c.frames;
+    k += c.num_frames();
+  }
+  return out;
+}
+
+}  // namespace undriven

@@ -1,0 +1,97 @@
+// Datasets of feature clips: loading folders of recordings, normalisation,
+// the train/test split and window sampling.
+//
+//   absl::StatusOr<Dataset> ds = LoadDataset({.kind = MotionKind::kFace,
+//                                             .paths = {"../shared/data/face"}});
+//   Split split = SplitByFile(ds->clips, /*test_fraction=*/0.2, /*seed=*/1);
+//   NormStats stats = NormStats::Fit(split.train);
+#ifndef UNDRIVEN_ENGINE_DATA_DATASET_H_
+#define UNDRIVEN_ENGINE_DATA_DATASET_H_
+
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/statusor.h"
+#include "engine/data/motion.h"
+#include "engine/util/random.h"
+
+namespace undriven {
+
+struct LoadOptions {
+  MotionKind kind = MotionKind::kFace;
+  // Files or folders; folders are searched recursively for *.bvh (body) or
+  // *.csv (face). Files are taken in sorted path order.
+  std::vector<std::string> paths;
+  double fps = 30;  // every clip is resampled to this rate
+  std::string motion_root;  // body only; empty = detect from the first file
+  int min_frames = 2;  // shorter clips are skipped (and counted)
+};
+
+struct Dataset {
+  FeatureSpec spec;
+  std::vector<MotionClip> clips;
+  int lost_rows = 0;      // face rows skipped because tracking was lost
+  int skipped_clips = 0;  // clips shorter than min_frames
+
+  int64_t TotalFrames() const;
+};
+
+// Loads every file. Any malformed file fails the whole load with its error
+// (which names the file and line): a dataset is never silently partial.
+absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options);
+
+// Per-channel mean and standard deviation. Channels whose deviation is below
+// kMinStd (constant channels) get std = 1, so they normalise to 0 instead of
+// dividing by zero; `constant` marks them.
+struct NormStats {
+  static constexpr float kMinStd = 1e-5f;
+
+  Eigen::VectorXf mean;
+  Eigen::VectorXf std;
+  std::vector<bool> constant;
+
+  static NormStats Fit(const std::vector<MotionClip>& clips);
+  void Normalize(Eigen::MatrixXf* frames) const;
+  void Denormalize(Eigen::MatrixXf* frames) const;
+  int dim() const { return static_cast<int>(mean.size()); }
+};
+
+struct Split {
+  std::vector<MotionClip> train;
+  std::vector<MotionClip> test;
+};
+
+// Deterministic split by file: clips are ordered by source name, shuffled with
+// `seed`, and the first ceil(test_fraction * n) go to test (at least one of
+// each when n >= 2). Every clip of a file lands on one side.
+Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed);
+
+// All windows of `length` consecutive frames that lie inside one clip.
+class WindowSampler {
+ public:
+  // `clips` must outlive the sampler.
+  WindowSampler(const std::vector<MotionClip>* clips, int length);
+
+  int64_t num_windows() const { return static_cast<int64_t>(starts_.size()); }
+  int length() const { return length_; }
+  // The i-th window as (clip index, first frame).
+  std::pair<int, int> Window(int64_t i) const { return starts_[i]; }
+  std::pair<int, int> Sample(Rng* rng) const { return starts_[rng->Below(starts_.size())]; }
+  // Copies a window's frames (d x length) into `out`.
+  void Copy(std::pair<int, int> w, Eigen::Ref<Eigen::MatrixXf> out) const;
+
+ private:
+  const std::vector<MotionClip>* clips_;
+  int length_;
+  std::vector<std::pair<int, int>> starts_;
+};
+
+// Concatenates clips' frames into one d x N matrix (frame order kept).
+Eigen::MatrixXf ConcatFrames(const std::vector<MotionClip>& clips);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_DATA_DATASET_H_

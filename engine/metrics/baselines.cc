@@ -1,0 +1,39 @@
+#include "engine/metrics/baselines.h"
+
+#include <algorithm>
+
+namespace undriven {
+
+Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, int length,
+                                   bool smooth_seams, Rng* rng) {
+  WindowSampler sampler(&clips, T);
+  const int d = static_cast<int>(clips[0].frames.rows());
+  Eigen::MatrixXd out(d, length);
+  Eigen::MatrixXf w(d, T);
+  const int m = T / 2;
+  for (int start = 0; start < length; start += T) {
+    sampler.Copy(sampler.Sample(rng), w);
+    const int n = std::min(T, length - start);
+    out.middleCols(start, n) = w.leftCols(n).cast<double>();
+    if (smooth_seams && start > 0 && m > 0 && m < n) {
+      Eigen::VectorXd a = out.col(start - 1);
+      Eigen::VectorXd b = out.col(start + m);
+      for (int i = 0; i < m; ++i) {
+        double t = static_cast<double>(i + 1) / (m + 1);
+        out.col(start + i) = (1 - t) * a + t * b;
+      }
+    }
+  }
+  return out;
+}
+
+void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,
+                   std::vector<MotionClip>* b) {
+  std::vector<const MotionClip*> sorted;
+  for (const MotionClip& c : clips) sorted.push_back(&c);
+  std::sort(sorted.begin(), sorted.end(),
+            [](const MotionClip* x, const MotionClip* y) { return x->source < y->source; });
+  for (size_t i = 0; i < sorted.size(); ++i) (i % 2 == 0 ? a : b)->push_back(*sorted[i]);
+}
+
+}  // namespace undriven

@@ -1,0 +1,30 @@
+// The clip baselines of the paper's Table 1: sequences made of real clips.
+//
+// Random-T: random real T-frame clips, concatenated.
+// SRandom-T: the same, with each seam smoothed: the first floor(T/2) frames of
+//   every clip after the first are replaced by a linear interpolation from the
+//   previous clip's last frame to the clip's frame floor(T/2).
+// GT split: the reference (test) clips split in two halves by file.
+#ifndef UNDRIVEN_ENGINE_METRICS_BASELINES_H_
+#define UNDRIVEN_ENGINE_METRICS_BASELINES_H_
+
+#include <vector>
+
+#include "Eigen/Core"
+#include "engine/data/dataset.h"
+#include "engine/util/random.h"
+
+namespace undriven {
+
+// A sequence of `length` frames from random T-frame windows of `clips`.
+// REQUIRES: some clip has at least T frames.
+Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, int length,
+                                   bool smooth_seams, Rng* rng);
+
+// Splits clips into two halves by file (alternating in source order).
+void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,
+                   std::vector<MotionClip>* b);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_METRICS_BASELINES_H_

@@ -1,0 +1,33 @@
+// Shared by the tools: where the data lives and how it is split.
+#ifndef UNDRIVEN_ENGINE_TOOLS_LOAD_DATA_H_
+#define UNDRIVEN_ENGINE_TOOLS_LOAD_DATA_H_
+
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "engine/data/dataset.h"
+
+namespace undriven {
+
+// The data root: `flag` if set, else $UNDRIVEN_DATA, else ../shared/data.
+std::string DataRoot(const std::string& flag);
+
+struct DataSplitOptions {
+  MotionKind kind = MotionKind::kFace;
+  std::string data_root;
+  double fps = 30;
+  double test_fraction = 0.2;
+  uint64_t split_seed = 1;
+};
+
+struct LoadedSplit {
+  Dataset dataset;  // spec and counts; clips moved into the split
+  Split split;
+};
+
+// Loads <root>/body (BVH) or <root>/face (Live Link CSV) and splits it by file.
+absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_TOOLS_LOAD_DATA_H_

@@ -1,0 +1,153 @@
+#include "engine/vqvae/trainer.h"
+
+#include <chrono>
+#include <cmath>
+#include <numeric>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+
+namespace undriven {
+
+VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames) {
+  VqVaeEpochStats s;
+  const int K = model.codebook_size();
+  std::vector<int64_t> counts(K, 0);
+  double sq = 0, commit = 0;
+  const int64_t n = frames.cols();
+  constexpr int kChunk = 4096;
+  for (int64_t start = 0; start < n; start += kChunk) {
+    const int len = static_cast<int>(std::min<int64_t>(kChunk, n - start));
+    auto x = frames.middleCols(start, len);
+    Eigen::MatrixXf z = model.Encode(x);
+    std::vector<int> tokens;
+    std::vector<float> dist;
+    model.Quantize(z, &tokens, &dist);
+    for (int b = 0; b < len; ++b) {
+      ++counts[tokens[b]];
+      commit += dist[b];
+      sq += (model.code_frames().col(tokens[b]) - x.col(b)).squaredNorm();
+    }
+  }
+  double h = 0;
+  for (int64_t c : counts) {
+    if (c == 0) continue;
+    ++s.codes_used;
+    double p = static_cast<double>(c) / std::max<int64_t>(1, n);
+    h -= p * std::log(p);
+  }
+  s.usage = static_cast<double>(s.codes_used) / K;
+  s.perplexity = std::exp(h);
+  s.recon_mse = sq / std::max<double>(1, static_cast<double>(n) * frames.rows());
+  s.commit_mse = commit / std::max<double>(1, static_cast<double>(n) * model.config().latent);
+  return s;
+}
+
+VqVaeTrainer::VqVaeTrainer(VqVae* model, const VqVaeTrainOptions& options)
+    : model_(model), options_(options) {
+  AdamOptions ao;
+  ao.lr = options.lr;
+  adam_ = std::make_unique<Adam>(model->Params(), ao);
+  window_counts_ = Eigen::VectorXi::Zero(model->codebook_size());
+}
+
+float VqVaeTrainer::Step(const Eigen::MatrixXf& x, Rng* rng) {
+  VqVae& m = *model_;
+  const int B = static_cast<int>(x.cols());
+  const int kappa = m.config().latent, d = m.config().dim, K = m.codebook_size();
+  const float beta = m.config().beta;
+  for (Param* p : m.Params()) p->grad.setZero();
+  const Eigen::MatrixXf& z = m.encoder().Forward(x, &enc_cache_);
+  if (!codebook_initialised_) {
+    for (int k = 0; k < K; ++k) m.codebook().value.col(k) = z.col(rng->Below(B));
+    codebook_initialised_ = true;
+  }
+  std::vector<int> tokens;
+  m.Quantize(z, &tokens);
+  Eigen::MatrixXf zq(kappa, B);
+  for (int b = 0; b < B; ++b) {
+    zq.col(b) = m.codebook().value.col(tokens[b]);
+    ++window_counts_[tokens[b]];
+  }
+  const Eigen::MatrixXf& xhat = m.decoder().Forward(zq, &dec_cache_);
+  const float inv_rec = 1.0f / (static_cast<float>(d) * B);
+  const float inv_lat = 1.0f / (static_cast<float>(kappa) * B);
+  Eigen::MatrixXf diff = xhat - x;
+  const float recon = diff.squaredNorm() * inv_rec;
+  Eigen::MatrixXf zdiff = z - zq;  // kappa x B
+  const float vq = zdiff.squaredNorm() * inv_lat;
+  Eigen::MatrixXf dzq = m.decoder().Backward(dec_cache_, 2.0f * inv_rec * diff);
+  // Straight-through: the decoder's gradient at z_q flows to z; plus the commitment term.
+  Eigen::MatrixXf dz = dzq + (2.0f * beta * inv_lat) * zdiff;
+  m.encoder().Backward(enc_cache_, dz, /*need_dx=*/false);
+  // Codebook term ||sg[z] - z_q||^2 pulls each used code towards its encodings.
+  for (int b = 0; b < B; ++b) m.codebook().grad.col(tokens[b]) -= (2.0f * inv_lat) * zdiff.col(b);
+  adam_->Step();
+  if (++window_steps_ >= options_.reseed_window) ReseedUnused(rng);
+  return recon + vq * (1.0f + beta);
+}
+
+void VqVaeTrainer::ReseedUnused(Rng* rng) {
+  VqVae& m = *model_;
+  // Encoder outputs of the last batch: where the data is now.
+  const Eigen::MatrixXf& z = enc_cache_.outputs.back();
+  for (int k = 0; k < m.codebook_size(); ++k) {
+    if (window_counts_[k] != 0) continue;
+    m.codebook().value.col(k) = z.col(rng->Below(z.cols()));
+    for (int i = 0; i < m.config().latent; ++i) {
+      m.codebook().value(i, k) += 0.01f * static_cast<float>(rng->Normal());
+    }
+    ++reseeded_;
+  }
+  window_counts_.setZero();
+  window_steps_ = 0;
+}
+
+VqVaeEpochStats VqVaeTrainer::RunEpoch(const Eigen::MatrixXf& frames) {
+  auto t0 = std::chrono::steady_clock::now();
+  const int64_t n = frames.cols();
+  Rng rng(options_.seed * 0x9E3779B97F4A7C15ull + static_cast<uint64_t>(epoch_) + 1);
+  std::vector<int64_t> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  for (int64_t i = n; i > 1; --i) std::swap(order[i - 1], order[rng.Below(i)]);
+  reseeded_ = 0;
+  // The re-seeding window restarts with each epoch so an epoch depends only on
+  // the model, the optimiser state and (seed, epoch): resuming is exact.
+  window_counts_.setZero();
+  window_steps_ = 0;
+  double loss_sum = 0;
+  int steps = 0;
+  Eigen::MatrixXf x(frames.rows(), options_.batch);
+  for (int64_t start = 0; start + options_.batch <= n; start += options_.batch) {
+    for (int b = 0; b < options_.batch; ++b) x.col(b) = frames.col(order[start + b]);
+    loss_sum += Step(x, &rng);
+    ++steps;
+  }
+  // The epoch's last, partial window still counts (short epochs would never re-seed).
+  if (window_steps_ >= options_.reseed_window / 4 && steps > 0) ReseedUnused(&rng);
+  model_->RefreshCodeFrames();
+  ++epoch_;
+  VqVaeEpochStats s = EvaluateVqVae(*model_, frames);
+  s.epoch = epoch_;
+  s.train_loss = loss_sum / std::max(1, steps);
+  s.reseeded = reseeded_;
+  s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  s.frames_per_second = static_cast<double>(steps) * options_.batch / std::max(1e-9, s.seconds);
+  return s;
+}
+
+void VqVaeTrainer::SaveState(Checkpoint* ckpt) const {
+  adam_->SaveTo("train.vqvae.adam", &ckpt->tensors);
+  ckpt->config["train.vqvae.epochs_done"] = absl::StrCat(epoch_);
+}
+
+absl::Status VqVaeTrainer::LoadState(const Checkpoint& ckpt) {
+  absl::StatusOr<int64_t> e = ckpt.GetInt("train.vqvae.epochs_done");
+  if (!e.ok()) return e.status();
+  if (absl::Status s = adam_->LoadFrom("train.vqvae.adam", ckpt.tensors); !s.ok()) return s;
+  epoch_ = static_cast<int>(*e);
+  codebook_initialised_ = true;
+  return absl::OkStatus();
+}
+
+}  // namespace undriven

@@ -1,0 +1,26 @@
+include(GoogleTest)
+
+function(undriven_test name)
+  cmake_parse_arguments(ARG "" "" "SRCS;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SRCS})
+  target_compile_options(${name} PRIVATE ${UNDRIVEN_WARNINGS})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
+  target_compile_definitions(${name} PRIVATE
+    UNDRIVEN_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
+    UNDRIVEN_TOOLS_DIR="$<TARGET_FILE_DIR:undriven-train>")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endfunction()
+
+undriven_test(util_test SRCS util_test.cc DEPS undriven::util)
+undriven_test(bvh_test SRCS bvh_test.cc DEPS undriven::data)
+undriven_test(livelink_test SRCS livelink_test.cc DEPS undriven::data)
+undriven_test(features_test SRCS features_test.cc DEPS undriven::data)
+undriven_test(dataset_test SRCS dataset_test.cc DEPS undriven::data)
+undriven_test(nn_test SRCS nn_test.cc DEPS undriven::nn)
+undriven_test(nn_alloc_test SRCS nn_alloc_test.cc DEPS undriven::nn)
+undriven_test(checkpoint_test SRCS checkpoint_test.cc DEPS undriven::checkpoint undriven::vqvae)
+undriven_test(vqvae_test SRCS vqvae_test.cc DEPS undriven::vqvae)
+undriven_test(metrics_test SRCS metrics_test.cc DEPS undriven::metrics)
+undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::data)
+add_dependencies(tools_test undriven-train undriven-eval)
+undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
