@@ -19,6 +19,12 @@ find_package(GTest REQUIRED CONFIG)
 find_package(benchmark REQUIRED CONFIG)
 find_package(Threads REQUIRED)
 
+# Eigen's matrix products take their packing buffers from the stack up to this
+# size and from the heap above it; serving-size products (weights up to ~600 x
+# 512 floats) must not allocate per frame, so the limit covers them. Set for
+# every target so all translation units agree.
+add_compile_definitions(EIGEN_STACK_ALLOCATION_LIMIT=2097152)
+
 # Warnings for project code only; third-party headers come in as SYSTEM.
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 kernels.
 set(UNDRIVEN_WARNINGS -Wall -Wextra -Werror -Wno-maybe-uninitialized)

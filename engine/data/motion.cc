@@ -22,7 +22,9 @@ Eigen::MatrixXd ResampleFrames(const Eigen::MatrixXd& frames, const std::vector<
   const int n = static_cast<int>(times.size());
   if (n == 1) return frames;
   const double span = times.back() - times.front();
-  const int out_n = static_cast<int>(std::floor(span * target_fps + 1e-6)) + 1;
+  // A frame time written with a few decimals must not lose the last frame: allow
+  // a thousandth of a frame of slack.
+  const int out_n = static_cast<int>(std::floor(span * target_fps + 1e-3)) + 1;
   Eigen::MatrixXd out(frames.rows(), out_n);
   int j = 0;
   for (int k = 0; k < out_n; ++k) {

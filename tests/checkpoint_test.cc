@@ -1,0 +1,153 @@
+#include "engine/checkpoint/checkpoint.h"
+
+#include <filesystem>
+
+#include "engine/checkpoint/model_dir.h"
+#include "engine/util/file.h"
+#include "engine/vqvae/vqvae.h"
+#include "gtest/gtest.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+Checkpoint MakeCheckpoint() {
+  Checkpoint c;
+  c.model_type = "vqvae";
+  c.spec.kind = MotionKind::kFace;
+  c.spec.fps = 30;
+  c.spec.names = {"JawOpen", "EyeBlinkLeft", "HeadYaw"};
+  c.norm.mean.resize(3);
+  c.norm.mean << 0.1f, 0.2f, 0.0f;
+  c.norm.std.resize(3);
+  c.norm.std << 0.5f, 0.25f, 1.0f;
+  c.norm.constant = {false, false, true};
+  Rng rng(1);
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 4;
+  vc.codebook_size = 8;
+  vc.hidden = 16;
+  VqVae(vc, &rng).SaveTo(&c);
+  c.config["note"] = "hello";
+  return c;
+}
+
+TEST(Checkpoint, RoundTripsEverything) {
+  Checkpoint c = MakeCheckpoint();
+  absl::StatusOr<Checkpoint> d = DecodeCheckpoint(EncodeCheckpoint(c), "mem");
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(d->model_type, "vqvae");
+  EXPECT_EQ(d->config, c.config);
+  EXPECT_EQ(d->spec.names, c.spec.names);
+  EXPECT_EQ(d->spec.fps, 30);
+  EXPECT_EQ(d->norm.mean, c.norm.mean);
+  EXPECT_EQ(d->norm.std, c.norm.std);
+  EXPECT_EQ(d->norm.constant, c.norm.constant);
+  ASSERT_EQ(d->tensors.size(), c.tensors.size());
+  for (const auto& [name, t] : c.tensors) EXPECT_EQ(d->tensors.at(name), t) << name;
+  absl::StatusOr<VqVae> m = VqVae::FromCheckpoint(*d);
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(m->codebook_size(), 8);
+}
+
+TEST(Checkpoint, EveryTruncationIsDataLoss) {
+  const std::string bytes = EncodeCheckpoint(MakeCheckpoint());
+  for (size_t n = 0; n < bytes.size(); n += std::max<size_t>(1, bytes.size() / 97)) {
+    absl::StatusOr<Checkpoint> d = DecodeCheckpoint(bytes.substr(0, n), "cut.ckpt");
+    ASSERT_FALSE(d.ok()) << n;
+    if (n >= 8) {
+      EXPECT_EQ(d.status().code(), absl::StatusCode::kDataLoss) << n << ": " << d.status();
+      EXPECT_NE(d.status().message().find("truncated"), std::string::npos) << d.status();
+    }
+  }
+}
+
+TEST(Checkpoint, AnyFlippedPayloadByteIsDataLoss) {
+  const std::string bytes = EncodeCheckpoint(MakeCheckpoint());
+  for (size_t i = kCheckpointHeaderSize; i < bytes.size(); i += 13) {
+    std::string bad = bytes;
+    bad[i] ^= 0x20;
+    absl::StatusOr<Checkpoint> d = DecodeCheckpoint(bad, "flip.ckpt");
+    ASSERT_FALSE(d.ok()) << i;
+    EXPECT_EQ(d.status().code(), absl::StatusCode::kDataLoss);
+    EXPECT_NE(d.status().message().find("checksum mismatch"), std::string::npos);
+    EXPECT_NE(d.status().message().find("flip.ckpt"), std::string::npos);
+  }
+}
+
+TEST(Checkpoint, WrongMagicVersionOrTrailingBytes) {
+  std::string bytes = EncodeCheckpoint(MakeCheckpoint());
+  std::string magic = bytes;
+  magic[0] = 'X';
+  EXPECT_EQ(DecodeCheckpoint(magic, "m").status().code(), absl::StatusCode::kInvalidArgument);
+  std::string version = bytes;
+  version[8] = 9;
+  absl::Status vs = DecodeCheckpoint(version, "v").status();
+  EXPECT_EQ(vs.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(vs.message().find("format version 9"), std::string::npos) << vs;
+  EXPECT_EQ(DecodeCheckpoint(bytes + "x", "t").status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(Checkpoint, InconsistentContentsAreInvalidArgument) {
+  Checkpoint c = MakeCheckpoint();
+  c.norm.mean = Eigen::VectorXf::Zero(2);
+  absl::Status s = DecodeCheckpoint(EncodeCheckpoint(c), "n").status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("normalisation"), std::string::npos) << s;
+  // A model whose tensors do not fit its config.
+  Checkpoint m = MakeCheckpoint();
+  m.config["vqvae.hidden"] = "17";
+  absl::StatusOr<Checkpoint> d = DecodeCheckpoint(EncodeCheckpoint(m), "h");
+  ASSERT_TRUE(d.ok());
+  absl::Status ms = VqVae::FromCheckpoint(*d).status();
+  EXPECT_EQ(ms.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(ms.message().find("vqvae.enc.0.w"), std::string::npos) << ms;
+  Checkpoint k = MakeCheckpoint();
+  k.config.erase("vqvae.latent");
+  EXPECT_NE(VqVae::FromCheckpoint(k).status().message().find("vqvae.latent"), std::string::npos);
+}
+
+TEST(ModelDir, PublishesNumberedVersionsAtomically) {
+  testing_util::TempDir dir;
+  Checkpoint c = MakeCheckpoint();
+  EXPECT_TRUE(ListVersions(dir.path(), "face").empty());
+  EXPECT_EQ(ReadLatestVersion(dir.path(), "face").status().code(), absl::StatusCode::kNotFound);
+  absl::StatusOr<int64_t> v1 = PublishVersion(dir.path(), "face", 0, c);
+  ASSERT_TRUE(v1.ok()) << v1.status();
+  EXPECT_EQ(*v1, 1);
+  c.config["note"] = "second";
+  absl::StatusOr<int64_t> v2 = PublishVersion(dir.path(), "face", 0, c);
+  ASSERT_TRUE(v2.ok());
+  EXPECT_EQ(*v2, 2);
+  EXPECT_EQ(PublishVersion(dir.path(), "face", 2, c).status().code(), absl::StatusCode::kAlreadyExists);
+  // Leftovers a crashed writer or a person might leave are not versions.
+  std::filesystem::create_directories(dir.File("face/.tmp-3-1"));
+  testing_util::WriteText(dir.File("face/.tmp-3-1/model.ckpt"), "partial");
+  std::filesystem::create_directories(dir.File("face/latest"));
+  std::filesystem::create_directories(dir.File("face/7"));  // no checkpoint inside
+  EXPECT_EQ(ListVersions(dir.path(), "face"), (std::vector<int64_t>{1, 2}));
+  absl::StatusOr<LoadedCheckpoint> latest = ReadLatestVersion(dir.path(), "face");
+  ASSERT_TRUE(latest.ok()) << latest.status();
+  EXPECT_EQ(latest->version, 2);
+  EXPECT_EQ(latest->checkpoint.config.at("note"), "second");
+  for (const auto& e : std::filesystem::directory_iterator(dir.File("face"))) {
+    EXPECT_EQ(e.path().filename().string().find(".tmp-2"), std::string::npos) << "temp folder left behind";
+  }
+}
+
+TEST(ModelDir, CorruptNewestVersionIsReportedNotHalfLoaded) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "m", 0, MakeCheckpoint()).ok());
+  ASSERT_TRUE(PublishVersion(dir.path(), "m", 0, MakeCheckpoint()).ok());
+  const std::string p = VersionPath(dir.path(), "m", 2) + "/model.ckpt";
+  absl::StatusOr<std::string> bytes = ReadFile(p);
+  ASSERT_TRUE(bytes.ok());
+  ASSERT_TRUE(WriteFileAtomic(p, bytes->substr(0, bytes->size() / 2)).ok());
+  absl::StatusOr<LoadedCheckpoint> latest = ReadLatestVersion(dir.path(), "m");
+  EXPECT_EQ(latest.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_NE(latest.status().message().find(p), std::string::npos) << latest.status();
+}
+
+}  // namespace
+}  // namespace undriven

@@ -1,0 +1,134 @@
+#include "engine/data/dataset.h"
+
+#include <set>
+
+#include "gtest/gtest.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+std::vector<MotionClip> MakeClips(int n, int frames, int dim = 3) {
+  std::vector<MotionClip> clips;
+  for (int i = 0; i < n; ++i) {
+    MotionClip c;
+    c.source = "clip" + std::to_string(i);
+    c.frames = Eigen::MatrixXf::Constant(dim, frames, static_cast<float>(i));
+    clips.push_back(c);
+  }
+  return clips;
+}
+
+TEST(Resample, LinearBetweenSamples) {
+  Eigen::MatrixXd f(1, 3);
+  f << 0, 10, 20;
+  Eigen::MatrixXd r = ResampleFrames(f, {0.0, 1.0, 2.0}, 2.0);
+  ASSERT_EQ(r.cols(), 5);
+  EXPECT_NEAR(r(0, 1), 5.0, 1e-12);
+  EXPECT_NEAR(r(0, 4), 20.0, 1e-12);
+  // Irregular times (a dropped frame).
+  Eigen::MatrixXd g = ResampleFrames(f, {0.0, 2.0, 3.0}, 1.0);
+  ASSERT_EQ(g.cols(), 4);
+  EXPECT_NEAR(g(0, 1), 5.0, 1e-12);
+  EXPECT_NEAR(g(0, 3), 20.0, 1e-12);
+}
+
+TEST(NormStats, SurvivesConstantChannels) {
+  std::vector<MotionClip> clips = MakeClips(1, 4, 2);
+  clips[0].frames.row(0) << 1, 2, 3, 4;  // row 1 stays constant
+  NormStats s = NormStats::Fit(clips);
+  EXPECT_FALSE(s.constant[0]);
+  EXPECT_TRUE(s.constant[1]);
+  EXPECT_EQ(s.std[1], 1.0f);
+  Eigen::MatrixXf x = clips[0].frames;
+  s.Normalize(&x);
+  EXPECT_TRUE(x.allFinite());
+  EXPECT_NEAR(x.row(0).mean(), 0.0f, 1e-6);
+  EXPECT_NEAR(x(1, 2), 0.0f, 1e-6);
+  s.Denormalize(&x);
+  EXPECT_TRUE(x.isApprox(clips[0].frames, 1e-6f));
+}
+
+TEST(SplitByFile, DeterministicDisjointAndComplete) {
+  std::vector<MotionClip> clips = MakeClips(20, 5);
+  Split a = SplitByFile(clips, 0.25, 7), b = SplitByFile(clips, 0.25, 7), c = SplitByFile(clips, 0.25, 8);
+  ASSERT_EQ(a.test.size(), 5u);
+  ASSERT_EQ(a.train.size(), 15u);
+  std::set<std::string> test, train;
+  for (auto& x : a.test) test.insert(x.source);
+  for (auto& x : a.train) train.insert(x.source);
+  for (auto& s : test) EXPECT_EQ(train.count(s), 0u);
+  EXPECT_EQ(test.size() + train.size(), 20u);
+  for (size_t i = 0; i < a.test.size(); ++i) EXPECT_EQ(a.test[i].source, b.test[i].source);
+  bool differs = false;
+  for (size_t i = 0; i < a.test.size(); ++i) differs |= a.test[i].source != c.test[i].source;
+  EXPECT_TRUE(differs) << "another seed should give another split";
+  // Input order does not matter.
+  std::vector<MotionClip> reversed(clips.rbegin(), clips.rend());
+  Split d = SplitByFile(reversed, 0.25, 7);
+  for (size_t i = 0; i < a.test.size(); ++i) EXPECT_EQ(a.test[i].source, d.test[i].source);
+}
+
+TEST(SplitByFile, KeepsOneOnEachSide) {
+  std::vector<MotionClip> clips = MakeClips(2, 5);
+  Split s = SplitByFile(clips, 0.01, 1);
+  EXPECT_EQ(s.test.size(), 1u);
+  EXPECT_EQ(s.train.size(), 1u);
+}
+
+TEST(WindowSampler, NeverCrossesAFileBoundary) {
+  std::vector<MotionClip> clips = MakeClips(3, 7);
+  clips[1].frames = Eigen::MatrixXf::Constant(3, 4, 1.0f);  // shorter than a window: no windows
+  WindowSampler w(&clips, 5);
+  EXPECT_EQ(w.num_windows(), 3 + 3);
+  Rng rng(3);
+  Eigen::MatrixXf out(3, 5);
+  for (int i = 0; i < 200; ++i) {
+    auto win = w.Sample(&rng);
+    EXPECT_NE(win.first, 1);
+    EXPECT_LE(win.second + 5, clips[win.first].num_frames());
+    w.Copy(win, out);
+    // Each fixture clip is constant at its index, so a crossing window would mix values.
+    EXPECT_EQ(out.minCoeff(), out.maxCoeff());
+  }
+}
+
+TEST(LoadDataset, LoadsFoldersOfBothKinds) {
+  testing_util::TempDir dir;
+  testing_util::WriteText(dir.File("body/a.bvh"), testing_util::SixChannelBvh(60, 60));
+  testing_util::WriteText(dir.File("body/sub/b.bvh"), testing_util::SixChannelBvh(30, 30, 1));
+  testing_util::WriteText(dir.File("face/a.csv"), testing_util::LiveLinkCsv(60, 60, 60, false, 6));
+  testing_util::WriteText(dir.File("face/b.csv"), testing_util::LiveLinkCsv(30, 30, 60, true));
+  LoadOptions body;
+  body.kind = MotionKind::kBody;
+  body.paths = {dir.File("body")};
+  absl::StatusOr<Dataset> b = LoadDataset(body);
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_EQ(b->clips.size(), 2u);
+  EXPECT_EQ(b->spec.motion_root, "Hips");
+  EXPECT_EQ(b->clips[0].num_frames(), 30);  // 60 frames at 60 fps -> 30 at 30 fps
+  LoadOptions face;
+  face.kind = MotionKind::kFace;
+  face.paths = {dir.File("face")};
+  absl::StatusOr<Dataset> f = LoadDataset(face);
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_EQ(f->clips.size(), 2u);
+  EXPECT_EQ(f->lost_rows, 10);
+  EXPECT_EQ(f->spec.dim(), 4);
+}
+
+TEST(LoadDataset, OneMalformedFileFailsTheLoadAndIsNamed) {
+  testing_util::TempDir dir;
+  testing_util::WriteText(dir.File("a.csv"), testing_util::LiveLinkCsv(30, 30, 30));
+  testing_util::WriteText(dir.File("b.csv"), "Timecode,BlendshapeCount,A\n10:00:00:01.000,1,zz\n");
+  LoadOptions face;
+  face.paths = {dir.path()};
+  absl::StatusOr<Dataset> f = LoadDataset(face);
+  ASSERT_FALSE(f.ok());
+  EXPECT_NE(f.status().message().find("b.csv:2"), std::string::npos) << f.status();
+  face.paths = {dir.File("missing")};
+  EXPECT_EQ(LoadDataset(face).status().code(), absl::StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace undriven

@@ -1,0 +1,96 @@
+// The trainer and evaluator binaries, end to end on fixture data the test writes.
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <string>
+
+#include "engine/checkpoint/model_dir.h"
+#include "gtest/gtest.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+struct Result {
+  int code;
+  std::string output;
+};
+
+Result RunCommand(const std::string& cmd) {
+  std::string out;
+  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
+  std::array<char, 4096> buf;
+  while (size_t n = std::fread(buf.data(), 1, buf.size(), p)) out.append(buf.data(), n);
+  int status = ::pclose(p);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+class ToolsTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    for (int i = 0; i < 6; ++i) {
+      testing_util::WriteText(dir_.File("data/face/take" + std::to_string(i) + ".csv"),
+                              testing_util::LiveLinkCsv(400 + 37 * i, 60, 60));
+    }
+    tools_ = UNDRIVEN_TOOLS_DIR;
+  }
+  std::string Train(const std::string& extra) {
+    return tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") + " --out=" +
+           dir_.File("models") + " --model=face --latent=4 --codebook=8 --hidden=16 --layers=1 --batch=64 " + extra;
+  }
+  testing_util::TempDir dir_;
+  std::string tools_;
+};
+
+TEST_F(ToolsTest, TrainPublishesAVersionAndEvalPrintsTheTable) {
+  Result r = RunCommand(Train("--epochs=3"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("epoch 3/3"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("frames/s"), std::string::npos);
+  EXPECT_NE(r.output.find("eta"), std::string::npos);
+  EXPECT_EQ(ListVersions(dir_.File("models"), "face"), (std::vector<int64_t>{1}));
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
+  ASSERT_TRUE(ck.ok()) << ck.status();
+  EXPECT_EQ(ck->checkpoint.config.at("train.flag.epochs"), "3");
+  Result e = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") + " --model_root=" +
+                 dir_.File("models") + " --model=face --seqs=2 --length=200 --pca=2 --clusters=4 --max_clips=2000");
+  ASSERT_EQ(e.code, 0) << e.output;
+  for (const char* row : {"| GT", "| Random-5", "| SRandom-5", "| VQ-VAE-F"}) {
+    EXPECT_NE(e.output.find(row), std::string::npos) << row << "\n" << e.output;
+  }
+}
+
+TEST_F(ToolsTest, SameSeedSameModelAndResumeContinues) {
+  ASSERT_EQ(RunCommand(Train("--epochs=2 --seed=5")).code, 0);
+  ASSERT_EQ(RunCommand(Train("--epochs=2 --seed=5")).code, 0);
+  absl::StatusOr<Checkpoint> a = ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 1) + "/model.ckpt");
+  absl::StatusOr<Checkpoint> b = ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 2) + "/model.ckpt");
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(a->tensors.at("vqvae.codebook"), b->tensors.at("vqvae.codebook"));
+  Result r = RunCommand(Train("--epochs=3 --seed=5 --resume"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("resumed from"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("epoch 1/3"), std::string::npos) << "resume must not redo epochs";
+  EXPECT_NE(r.output.find("epoch 3/3"), std::string::npos);
+}
+
+TEST_F(ToolsTest, BadInputsGiveClearErrors) {
+  Result r = RunCommand(tools_ + "/undriven-train vqvae --kind=face --bogus=1");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("unknown flag --bogus"), std::string::npos) << r.output;
+  r = RunCommand(tools_ + "/undriven-train vqvae --kind=hand --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("unknown motion kind 'hand'"), std::string::npos) << r.output;
+  testing_util::WriteText(dir_.File("data/face/broken.csv"), "Timecode,BlendshapeCount,A\nnot a timecode,1,0\n");
+  r = RunCommand(Train("--epochs=1"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("broken.csv:2: bad timecode"), std::string::npos) << r.output;
+  r = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") + " --model_root=" + dir_.File("none") +
+          " --model=face");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("no version of model 'face'"), std::string::npos) << r.output;
+}
+
+}  // namespace
+}  // namespace undriven
