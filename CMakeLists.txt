@@ -18,6 +18,9 @@ find_package(absl REQUIRED CONFIG)
 find_package(GTest REQUIRED CONFIG)
 find_package(benchmark REQUIRED CONFIG)
 find_package(Threads REQUIRED)
+find_package(Protobuf REQUIRED)  # module mode, as Debian ships it
+find_package(gRPC REQUIRED CONFIG)
+find_package(prometheus-cpp REQUIRED CONFIG)
 
 # Eigen's matrix products take their packing buffers from the stack up to this
 # size and from the heap above it; serving-size products (weights up to ~600 x
@@ -51,6 +54,9 @@ function(undriven_binary name)
 endfunction()
 
 add_subdirectory(engine)
+add_subdirectory(proto)
+add_subdirectory(server)
+add_subdirectory(client)
 
 include(CTest)
 if(BUILD_TESTING)

@@ -23,11 +23,21 @@ undriven_library(metrics
   SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/baselines.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
+undriven_library(tokens
+  SRCS tokens/token_source.cc
+  DEPS undriven::nn undriven::checkpoint absl::status absl::statusor)
+
+undriven_library(policy
+  SRCS policy/policy.cc policy/generate.cc policy/rollout_trainer.cc
+  DEPS undriven::vqvae undriven::tokens undriven::nn undriven::data undriven::checkpoint
+  PRIVATE_DEPS undriven::metrics)
+
 undriven_binary(undriven-train
   SRCS tools/train_main.cc tools/flags.cc tools/load_data.cc
-  DEPS undriven::vqvae undriven::checkpoint undriven::data absl::strings absl::str_format)
+  DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+       absl::strings absl::str_format)
 
 undriven_binary(undriven-eval
   SRCS tools/eval_main.cc tools/flags.cc tools/load_data.cc
-  DEPS undriven::metrics undriven::vqvae undriven::checkpoint undriven::data absl::strings
-       absl::str_format)
+  DEPS undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
+       undriven::data absl::strings absl::str_format)

@@ -18,6 +18,8 @@
 #include "absl/strings/str_format.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/policy/rollout_trainer.h"
+#include "engine/tokens/token_source.h"
 #include "engine/tools/flags.h"
 #include "engine/tools/load_data.h"
 #include "engine/vqvae/trainer.h"
@@ -27,14 +29,22 @@ namespace undriven {
 namespace {
 
 constexpr char kUsage[] =
-    "usage: undriven-train vqvae --kind=body|face --out=DIR --model=NAME [flags]\n"
+    "usage: undriven-train vqvae|policy|prior --kind=body|face --out=DIR --model=NAME [flags]\n"
+    "stage vqvae (the token space):\n"
     "  --data=DIR          data root (default $UNDRIVEN_DATA or ../shared/data)\n"
     "  --config=FILE       'name = value' lines supplying any flag below\n"
     "  --fps=30 --test_fraction=0.2 --split_seed=1\n"
     "  --epochs=40 --batch=256 --lr=0.001 --seed=1\n"
     "  --latent=16 --codebook=64 --hidden=256 --layers=2 --beta=0.25\n"
     "  --resume            continue from <out>/<model>/.train-vqvae.ckpt\n"
-    "  --max_frames=N      use only the first N training frames (smoke tests)\n";
+    "  --max_frames=N      use only the first N training frames (smoke tests)\n"
+    "stage policy (low-level policy, differentiable-rollout trainer), on the newest version:\n"
+    "  --preset=ours|norl|amp|ase  reward configuration (paper Table 2); norl = unroll 1\n"
+    "  --steps=1500 --batch=128 --unroll=48 --lr=0.0002 --disc_lr=0.0002 --gp=5\n"
+    "  --w_real --w_corr --w_div (override the preset) --window=8 --noise_dim=16 --noise_hold=10\n"
+    "  --hidden=256 --layers=2 --clip=20 --data_token_prob=0.5 --eval_every=100 --publish=NAME\n"
+    "stage prior (autoregressive token prior), on the newest version:\n"
+    "  --context=4 --prior_hidden=256 --prior_epochs=30 --min_duration=4\n";
 
 int Fail(const absl::Status& s) {
   std::fprintf(stderr, "undriven-train: %s\n", std::string(s.message()).c_str());
@@ -132,6 +142,15 @@ int RunVqVae(Flags& flags) {
     trainer.SaveState(&state);
     if (absl::Status s = WriteCheckpointFile(state_path, state); !s.ok()) return Fail(s);
   }
+  {
+    Eigen::MatrixXf test = ConcatFrames(data->split.test);
+    ckpt.norm.Normalize(&test);
+    VqVaeEpochStats t = EvaluateVqVae(model, test);
+    std::printf("test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n",
+                t.recon_mse, t.commit_mse, t.codes_used, vc.codebook_size, 100 * t.usage, t.perplexity,
+                static_cast<long long>(test.cols()));
+    ckpt.config["train.vqvae.test_recon_mse"] = absl::StrCat(t.recon_mse);
+  }
   model.SaveTo(&ckpt);
   ckpt.config["train.vqvae.epochs_done"] = absl::StrCat(trainer.epochs_done());
   ckpt.config["train.vqvae.final_usage"] = absl::StrCat(last.usage);
@@ -142,6 +161,167 @@ int RunVqVae(Flags& flags) {
   return 0;
 }
 
+
+// The newest version of <out>/<model> and its training split, normalised with
+// the checkpoint's statistics.
+struct Base {
+  LoadedCheckpoint loaded;
+  LoadedSplit data;
+};
+
+absl::StatusOr<Base> LoadBase(Flags& flags, const std::string& out, const std::string& model_name) {
+  Base b;
+  absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(out, model_name);
+  if (!l.ok()) return l.status();
+  b.loaded = *std::move(l);
+  const Checkpoint& c = b.loaded.checkpoint;
+  DataSplitOptions dopt;
+  dopt.kind = c.spec.kind;
+  dopt.data_root = DataRoot(flags.Str("data", ""));
+  absl::StatusOr<double> fps = c.GetDouble("data.fps"), tf = c.GetDouble("data.test_fraction");
+  absl::StatusOr<int64_t> ss = c.GetInt("data.split_seed");
+  if (!fps.ok() || !tf.ok() || !ss.ok()) return absl::InvalidArgumentError("base checkpoint lacks its data.* split settings");
+  dopt.fps = *fps;
+  dopt.test_fraction = *tf;
+  dopt.split_seed = static_cast<uint64_t>(*ss);
+  absl::StatusOr<LoadedSplit> d = LoadAndSplit(dopt);
+  if (!d.ok()) return d.status();
+  b.data = *std::move(d);
+  if (b.data.dataset.spec.names != c.spec.names) {
+    return absl::InvalidArgumentError("the data's features differ from the checkpoint's");
+  }
+  for (auto* clips : {&b.data.split.train, &b.data.split.test}) {
+    for (MotionClip& m : *clips) c.norm.Normalize(&m.frames);
+  }
+  return b;
+}
+
+int Publish(const std::string& out, const std::string& name, const Checkpoint& ckpt) {
+  absl::StatusOr<int64_t> v = PublishVersion(out, name, 0, ckpt);
+  if (!v.ok()) return Fail(v.status());
+  std::printf("published %s\n", VersionPath(out, name, *v).c_str());
+  return 0;
+}
+
+int RunPolicy(Flags& flags) {
+  const std::string out = flags.Str("out", ""), model_name = flags.Str("model", "");
+  if (out.empty() || model_name.empty()) return Fail(absl::InvalidArgumentError("--out and --model are required"));
+  const std::string preset = flags.Str("preset", "ours");
+  RolloutTrainOptions o;
+  PolicyConfig pc;
+  if (preset == "ours") {
+    o.weights = {1.0f, 1.0f, 0.5f};
+  } else if (preset == "norl") {
+    o.weights = {1.0f, 1.0f, 0.5f};
+    o.unroll = 1;
+  } else if (preset == "amp") {
+    o.weights = {1.0f, 0.0f, 0.0f};
+    pc.noise_dim = 0;
+  } else if (preset == "ase") {
+    o.weights = {1.0f, 0.0f, 0.5f};
+  } else {
+    return Fail(absl::InvalidArgumentError("--preset must be ours, norl, amp or ase"));
+  }
+  o.weights.real = static_cast<float>(flags.Double("w_real", o.weights.real));
+  o.weights.corr = static_cast<float>(flags.Double("w_corr", o.weights.corr));
+  o.weights.div = static_cast<float>(flags.Double("w_div", o.weights.div));
+  o.steps = static_cast<int>(flags.Int("steps", o.steps));
+  o.batch = static_cast<int>(flags.Int("batch", o.batch));
+  o.unroll = static_cast<int>(flags.Int("unroll", o.unroll));
+  o.lr = static_cast<float>(flags.Double("lr", o.lr));
+  o.disc_lr = static_cast<float>(flags.Double("disc_lr", o.disc_lr));
+  o.gradient_penalty = static_cast<float>(flags.Double("gp", o.gradient_penalty));
+  o.clip = static_cast<int>(flags.Int("clip", o.clip));
+  o.data_token_prob = static_cast<float>(flags.Double("data_token_prob", o.data_token_prob));
+  o.seed = static_cast<uint64_t>(flags.Int("seed", 1));
+  o.eval_every = static_cast<int>(flags.Int("eval_every", o.eval_every));
+  pc.window = static_cast<int>(flags.Int("window", pc.window));
+  pc.noise_dim = static_cast<int>(flags.Int("noise_dim", pc.noise_dim));
+  pc.noise_hold = static_cast<int>(flags.Int("noise_hold", pc.noise_hold));
+  pc.hidden = static_cast<int>(flags.Int("hidden", pc.hidden));
+  pc.layers = static_cast<int>(flags.Int("layers", pc.layers));
+  const std::string publish = flags.Str("publish", model_name);
+  if (!flags.status().ok()) return Fail(flags.status());
+  if (o.steps < 1 || o.batch < 1 || o.unroll < 1 || o.eval_every < 1) {
+    return Fail(absl::InvalidArgumentError("--steps, --batch, --unroll and --eval_every must be positive"));
+  }
+  absl::StatusOr<Base> base = LoadBase(flags, out, model_name);
+  if (!base.ok()) return Fail(base.status());
+  Checkpoint ckpt = base->loaded.checkpoint;
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
+  if (!vq.ok()) return Fail(vq.status());
+  pc.dim = ckpt.spec.dim();
+  pc.latent = vq->config().latent;
+  if (absl::Status s = pc.Validate(); !s.ok()) return Fail(s);
+  o.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
+  auto vqp = std::make_shared<const VqVae>(*std::move(vq));
+  std::printf("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d steps\n",
+              publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
+              base->data.split.train.size(), pc.input_dim(), preset.c_str(), o.unroll, o.batch, o.steps);
+  RolloutTrainer trainer(pc, vqp, &base->data.split.train, o);
+  auto t0 = std::chrono::steady_clock::now();
+  int collapse_streak = 0;
+  for (int s = 1; s <= o.steps; ++s) {
+    RolloutStepStats st = trainer.Step();
+    double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (s % 10 == 0 || s == 1) {
+      std::printf("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc %.3f | hit %.3f "
+                  "|a| %.3f | %.2f steps/s eta %.0fs\n",
+                  s, o.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real, st.disc_acc_fake,
+                  st.enc_loss, st.hit, st.action_mag, st.steps_per_s, elapsed / s * (o.steps - s));
+      std::fflush(stdout);
+    }
+    const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
+    collapse_streak = (d_wins || st.action_mag < 1e-3) ? collapse_streak + 1 : 0;
+    if (collapse_streak == 50) {
+      std::printf("COLLAPSE at step %d: %s for 50 steps; keeping the best evaluated policy\n", s,
+                  d_wins ? "discriminator accuracy > 0.98 on real and generated" : "actions ~ 0");
+    }
+    if (s % o.eval_every == 0 || s == o.steps) {
+      RolloutEvalStats ev = trainer.Evaluate();
+      std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f out-of-range %.4f%s\n",
+                  s, o.eval_seqs, o.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range, ev.best ? " (best)" : "");
+      std::fflush(stdout);
+    }
+  }
+  std::shared_ptr<const LowLevelPolicy> best = trainer.Best();
+  best->SaveTo(&ckpt);
+  trainer.discriminator().SaveTo(&ckpt.tensors);
+  ckpt.model_type = "policy";
+  for (const auto& [k, v] : flags.values()) ckpt.config["train.policy.flag." + k] = v;
+  ckpt.config["train.policy.seconds"] =
+      absl::StrCat(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return Publish(out, publish, ckpt);
+}
+
+int RunPrior(Flags& flags) {
+  const std::string out = flags.Str("out", ""), model_name = flags.Str("model", "");
+  if (out.empty() || model_name.empty()) return Fail(absl::InvalidArgumentError("--out and --model are required"));
+  TokenPriorTrainOptions o;
+  o.epochs = static_cast<int>(flags.Int("prior_epochs", o.epochs));
+  o.seed = static_cast<uint64_t>(flags.Int("seed", 1));
+  o.min_duration = static_cast<int>(flags.Int("min_duration", o.min_duration));
+  const int context = static_cast<int>(flags.Int("context", 4));
+  const int hidden = static_cast<int>(flags.Int("prior_hidden", 256));
+  if (!flags.status().ok()) return Fail(flags.status());
+  if (context < 1 || context > 64 || hidden < 1 || o.epochs < 1) return Fail(absl::InvalidArgumentError("bad prior settings"));
+  absl::StatusOr<Base> base = LoadBase(flags, out, model_name);
+  if (!base.ok()) return Fail(base.status());
+  Checkpoint ckpt = base->loaded.checkpoint;
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
+  if (!vq.ok()) return Fail(vq.status());
+  std::vector<std::vector<int>> seqs;
+  for (const MotionClip& c : base->data.split.train) seqs.push_back(vq->Tokenize(c.frames));
+  Rng rng(o.seed);
+  TokenPrior prior(vq->codebook_size(), context, hidden, &rng);
+  double ce = TrainTokenPrior(seqs, o, &prior);
+  std::printf("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n", prior.durations().size(), ce,
+              std::log(static_cast<double>(vq->codebook_size())));
+  prior.SaveTo(&ckpt);
+  for (const auto& [k, v] : flags.values()) ckpt.config["train.prior.flag." + k] = v;
+  return Publish(out, model_name, ckpt);
+}
+
 }  // namespace
 }  // namespace undriven
 
@@ -150,13 +330,18 @@ int main(int argc, char** argv) {
   absl::Status s = flags.Parse(argc, argv,
                                {"kind", "out", "model", "data", "config", "fps", "test_fraction",
                                 "split_seed", "epochs", "batch", "lr", "seed", "latent", "codebook",
-                                "hidden", "layers", "beta", "resume", "max_frames", "help"});
+                                "hidden", "layers", "beta", "resume", "max_frames", "help", "preset", "steps",
+                                "unroll", "disc_lr", "gp", "w_real", "w_corr", "w_div", "window", "noise_dim",
+                                "noise_hold", "clip", "data_token_prob", "eval_every", "publish", "context",
+                                "prior_hidden", "prior_epochs", "min_duration"});
   if (!s.ok() || flags.Has("help") || flags.positional().size() != 1) {
     if (!s.ok()) std::fprintf(stderr, "undriven-train: %s\n", std::string(s.message()).c_str());
     std::fputs(undriven::kUsage, stderr);
     return 2;
   }
   if (flags.positional()[0] == "vqvae") return undriven::RunVqVae(flags);
+  if (flags.positional()[0] == "policy") return undriven::RunPolicy(flags);
+  if (flags.positional()[0] == "prior") return undriven::RunPrior(flags);
   std::fprintf(stderr, "undriven-train: unknown stage '%s'\n%s", flags.positional()[0].c_str(),
                undriven::kUsage);
   return 2;

@@ -1,0 +1,7 @@
+undriven_library(client
+  SRCS client.cc
+  DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::time Eigen3::Eigen)
+
+undriven_binary(undriven
+  SRCS cli_main.cc
+  DEPS undriven::client undriven::data undriven::util absl::strings absl::str_format)

@@ -1,0 +1,159 @@
+#include "client/client.h"
+
+#include <chrono>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+
+namespace undriven {
+
+absl::Status FromGrpc(const grpc::Status& s) {
+  if (s.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(s.error_code()), s.error_message());
+}
+
+MotionClient::MotionClient(std::shared_ptr<grpc::Channel> channel, absl::Duration deadline)
+    : motion_(v1::MotionService::NewStub(channel)), admin_(v1::AdminService::NewStub(channel)), deadline_(deadline) {}
+
+void MotionClient::SetDeadline(grpc::ClientContext* ctx) const {
+  ctx->set_deadline(std::chrono::system_clock::now() +
+                    std::chrono::microseconds(absl::ToInt64Microseconds(deadline_)));
+}
+
+absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(const v1::CreateSessionRequest& req) {
+  grpc::ClientContext ctx;
+  SetDeadline(&ctx);
+  v1::CreateSessionResponse resp;
+  grpc::Status s = motion_->CreateSession(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp;
+}
+
+absl::StatusOr<int64_t> MotionClient::PushTokens(const std::string& session,
+                                                 const std::vector<std::pair<int, int>>& segments, bool replace) {
+  grpc::ClientContext ctx;
+  SetDeadline(&ctx);
+  v1::PushTokensRequest req;
+  req.set_session_id(session);
+  req.set_replace(replace);
+  for (const auto& [t, f] : segments) {
+    auto* seg = req.add_segments();
+    seg->set_token(t);
+    seg->set_frames(f);
+  }
+  v1::PushTokensResponse resp;
+  grpc::Status s = motion_->PushTokens(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp.queued_frames();
+}
+
+absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) {
+  grpc::ClientContext ctx;
+  SetDeadline(&ctx);
+  v1::CloseSessionRequest req;
+  req.set_session_id(session);
+  v1::CloseSessionResponse resp;
+  grpc::Status s = motion_->CloseSession(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp.frames_generated();
+}
+
+absl::StatusOr<v1::ModelInfo> MotionClient::GetModelInfo(const std::string& model) {
+  grpc::ClientContext ctx;
+  SetDeadline(&ctx);
+  v1::GetModelInfoRequest req;
+  req.set_model(model);
+  v1::ModelInfo resp;
+  grpc::Status s = motion_->GetModelInfo(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp;
+}
+
+absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model) {
+  grpc::ClientContext ctx;
+  SetDeadline(&ctx);
+  v1::ReloadRequest req;
+  req.set_model(model);
+  v1::ReloadResponse resp;
+  grpc::Status s = admin_->Reload(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp;
+}
+
+absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header, const ChunkFn& on_chunk) {
+  grpc::ClientContext ctx;  // no deadline: streams are long-lived
+  v1::SubscribeRequest req;
+  req.set_session_id(session);
+  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader = motion_->Subscribe(&ctx, req);
+  v1::FrameStreamMessage msg;
+  absl::Status final = absl::UnknownError("stream ended without a status message");
+  bool stopped = false;
+  while (reader->Read(&msg)) {
+    if (msg.has_header()) {
+      if (on_header) on_header(msg.header());
+    } else if (msg.has_chunk()) {
+      if (!on_chunk(msg.chunk())) {
+        stopped = true;
+        ctx.TryCancel();
+        break;
+      }
+    } else if (msg.has_status()) {
+      final = absl::Status(static_cast<absl::StatusCode>(msg.status().code()), msg.status().message());
+    }
+  }
+  grpc::Status s = reader->Finish();
+  if (stopped) return absl::CancelledError("stopped by the client");
+  if (!s.ok()) return FromGrpc(s);
+  return final;
+}
+
+std::unique_ptr<MotionClient::Drive> MotionClient::StartDrive(const v1::CreateSessionRequest& create) {
+  auto d = std::unique_ptr<Drive>(new Drive());
+  d->stream_ = motion_->Drive(&d->ctx_);
+  v1::DriveRequest first;
+  *first.mutable_create() = create;
+  d->stream_->Write(first);
+  return d;
+}
+
+bool MotionClient::Drive::Push(const std::vector<std::pair<int, int>>& segments, bool replace) {
+  v1::DriveRequest r;
+  r.mutable_push()->set_replace(replace);
+  for (const auto& [t, f] : segments) {
+    auto* seg = r.mutable_push()->add_segments();
+    seg->set_token(t);
+    seg->set_frames(f);
+  }
+  return stream_->Write(r);
+}
+
+bool MotionClient::Drive::Read(v1::FrameStreamMessage* msg) { return stream_->Read(msg); }
+
+absl::Status MotionClient::Drive::Finish() {
+  if (!writes_done_) {
+    stream_->WritesDone();
+    writes_done_ = true;
+  }
+  v1::FrameStreamMessage m;
+  while (stream_->Read(&m)) {
+  }
+  return FromGrpc(stream_->Finish());
+}
+
+absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string& text) {
+  std::vector<std::pair<int, int>> out;
+  for (absl::string_view part : absl::StrSplit(text, absl::ByAnyChar(", \n\t"), absl::SkipEmpty())) {
+    std::vector<absl::string_view> tf = absl::StrSplit(part, ':');
+    int t, f;
+    if (tf.size() != 2 || !absl::SimpleAtoi(tf[0], &t) || !absl::SimpleAtoi(tf[1], &f)) {
+      return absl::InvalidArgumentError(absl::StrCat("bad segment '", part, "' (want token:frames)"));
+    }
+    out.emplace_back(t, f);
+  }
+  if (out.empty()) return absl::InvalidArgumentError("no token segments given");
+  return out;
+}
+
+}  // namespace undriven

@@ -1,0 +1,78 @@
+// A C++ client for the Undriven motion service.
+//
+//   MotionClient c(grpc::CreateChannel("localhost:50051", grpc::InsecureChannelCredentials()));
+//   auto s = c.CreateSession(req);
+//   c.Subscribe(s->session_id(), on_header, [&](const FrameChunk& ch) { ...; return keep_going; });
+//
+// Unary calls carry a deadline. Thread-compatible: one MotionClient may be
+// used from several threads (gRPC stubs are thread-safe).
+#ifndef UNDRIVEN_CLIENT_CLIENT_H_
+#define UNDRIVEN_CLIENT_CLIENT_H_
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "grpcpp/grpcpp.h"
+#include "proto/undriven/v1/motion.grpc.pb.h"
+
+namespace undriven {
+
+absl::Status FromGrpc(const grpc::Status& s);
+
+class MotionClient {
+ public:
+  explicit MotionClient(std::shared_ptr<grpc::Channel> channel, absl::Duration deadline = absl::Seconds(10));
+
+  absl::StatusOr<v1::CreateSessionResponse> CreateSession(const v1::CreateSessionRequest& req);
+  absl::StatusOr<int64_t> PushTokens(const std::string& session, const std::vector<std::pair<int, int>>& segments,
+                                     bool replace);
+  absl::StatusOr<uint64_t> CloseSession(const std::string& session);
+  absl::StatusOr<v1::ModelInfo> GetModelInfo(const std::string& model);
+  absl::StatusOr<v1::ReloadResponse> Reload(const std::string& model);
+
+  using HeaderFn = std::function<void(const v1::StreamHeader&)>;
+  // Return false to stop reading (the stream is cancelled).
+  using ChunkFn = std::function<bool(const v1::FrameChunk&)>;
+  // Reads a session's stream to its end. Returns the session's final status
+  // (from StreamStatus), CANCELLED if `on_chunk` stopped it, or the RPC error.
+  absl::Status Subscribe(const std::string& session, const HeaderFn& on_header, const ChunkFn& on_chunk);
+
+  // A Drive stream: create, then push tokens while reading frames.
+  class Drive {
+   public:
+    // Sends more tokens (append or replace). False if the stream is broken.
+    bool Push(const std::vector<std::pair<int, int>>& segments, bool replace);
+    // Next message; false at the end of the stream.
+    bool Read(v1::FrameStreamMessage* msg);
+    // Half-closes our side and returns the RPC status.
+    absl::Status Finish();
+    void Cancel() { ctx_.TryCancel(); }
+
+   private:
+    friend class MotionClient;
+    grpc::ClientContext ctx_;
+    std::unique_ptr<grpc::ClientReaderWriter<v1::DriveRequest, v1::FrameStreamMessage>> stream_;
+    bool writes_done_ = false;
+  };
+  std::unique_ptr<Drive> StartDrive(const v1::CreateSessionRequest& create);
+
+ private:
+  void SetDeadline(grpc::ClientContext* ctx) const;
+
+  std::unique_ptr<v1::MotionService::Stub> motion_;
+  std::unique_ptr<v1::AdminService::Stub> admin_;
+  absl::Duration deadline_;
+};
+
+// Parses "token:frames,token:frames" (whitespace or commas between pairs).
+absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string& text);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_CLIENT_CLIENT_H_

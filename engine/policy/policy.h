@@ -1,0 +1,112 @@
+// The low-level policy (paper sec. 4.2): next frame from the current token,
+// the past frames and a noise sample,
+//
+//   input_t = [ z_q(q_t)            kappa    the token's code
+//             , D(c_q_t) - x_{t-1}  d        where the token's frame is, from here
+//             , x_{t-W..t-1}        d x W    the past window, oldest first
+//             , eps_t ]             n        noise, resampled every `noise_hold` frames
+//   delta_t = bound (.) tanh(P(input_t))     bounded per-channel step
+//   x_t     = x_{t-1} + delta_t
+//
+// all in normalised feature units. The offset term is ours, not the paper's:
+// it hands the network the direction to its token's frame directly.
+//
+// A LowLevelPolicy is immutable after construction and shared by every session
+// (`std::shared_ptr<const LowLevelPolicy>`); each session owns a small
+// PolicyState. Step() advances many sessions with one batched network pass.
+// Thread safety: const methods are safe concurrently with distinct
+// Workspaces and states.
+#ifndef UNDRIVEN_ENGINE_POLICY_POLICY_H_
+#define UNDRIVEN_ENGINE_POLICY_POLICY_H_
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/nn/mlp.h"
+#include "engine/vqvae/vqvae.h"
+
+namespace undriven {
+
+struct PolicyConfig {
+  int dim = 0;            // d
+  int latent = 0;         // kappa (from the VQ-VAE)
+  int window = 8;         // W = Delta T past frames
+  int noise_dim = 16;     // n; 0 disables the noise input (AMP)
+  int noise_hold = 10;    // frames a noise sample is held
+  int hidden = 256;
+  int layers = 2;
+  // Range guard at inference: frames are clamped to the training data's range
+  // widened by `clamp_margin` (normalised units) per channel; < 0 disables.
+  float clamp_margin = 0.5f;
+
+  int input_dim() const { return latent + dim + dim * window + noise_dim; }
+  absl::Status Validate() const;
+  void SaveTo(std::map<std::string, std::string>* config) const;
+  static absl::StatusOr<PolicyConfig> FromCheckpoint(const Checkpoint& ckpt);
+};
+
+// Per-session state: a few KB. Rebuildable from frames and a seed.
+struct PolicyState {
+  Eigen::MatrixXf window;  // d x W normalised frames, oldest first; col W-1 is x_{t-1}
+  Eigen::VectorXf noise;   // n, the current noise sample
+  Rng rng;
+  int token = 0;           // q_t for the next step
+  int64_t frames = 0;      // frames generated so far
+};
+
+class LowLevelPolicy {
+ public:
+  struct Workspace {
+    Eigen::MatrixXf input;  // input_dim x capacity
+    Mlp::Workspace mlp;
+  };
+
+  // Takes ownership of the networks. `bound` (d) is the per-channel step
+  // bound; `lo`/`hi` (d) the training data's range, normalised.
+  LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
+                 Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi);
+
+  // Reads "policy.*" (and the VQ-VAE) from a checkpoint.
+  static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(const Checkpoint& ckpt);
+  void SaveTo(Checkpoint* ckpt) const;
+
+  const PolicyConfig& config() const { return config_; }
+  const VqVae& vqvae() const { return *vqvae_; }
+  const std::shared_ptr<const VqVae>& vqvae_ptr() const { return vqvae_; }
+  const Mlp& net() const { return net_; }
+  const Eigen::VectorXf& bound() const { return bound_; }
+  const Eigen::VectorXf& lo() const { return lo_; }
+  const Eigen::VectorXf& hi() const { return hi_; }
+
+  // A state whose window is `frames` (d x k normalised, k >= 1; the first
+  // column is repeated to fill a short window) or, if empty, the token's
+  // frame D(c_token) held still.
+  PolicyState NewState(uint64_t seed, int token, const Eigen::MatrixXf& frames) const;
+
+  // Advances every state by one frame and writes the new frame (normalised)
+  // into out->col(i). REQUIRES: each state's token in [0, K).
+  // Allocates nothing once `ws` has seen the batch size.
+  void Step(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out) const;
+
+  // Builds the network input for column b from its parts (shared with training).
+  void AssembleInput(int token, const Eigen::Ref<const Eigen::MatrixXf>& window,
+                     const Eigen::Ref<const Eigen::VectorXf>& noise, Eigen::Ref<Eigen::VectorXf> col) const;
+
+ private:
+  PolicyConfig config_;
+  std::shared_ptr<const VqVae> vqvae_;
+  Mlp net_;
+  Eigen::VectorXf bound_, lo_, hi_;
+};
+
+// Shapes the net of a policy: input_dim -> hidden x layers -> dim, tanh output.
+Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_POLICY_POLICY_H_

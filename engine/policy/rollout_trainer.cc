@@ -1,0 +1,263 @@
+#include "engine/policy/rollout_trainer.h"
+
+#include <chrono>
+#include <cmath>
+
+#include "engine/metrics/frechet.h"
+#include "engine/metrics/pca.h"
+#include "engine/policy/discriminator.h"
+#include "engine/policy/generate.h"
+
+namespace undriven {
+namespace {
+
+float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
+float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
+
+}  // namespace
+
+RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                               const std::vector<MotionClip>* train, const RolloutTrainOptions& options)
+    : config_(config), vqvae_(std::move(vqvae)), train_(train), options_(options), rng_(options.seed),
+      rollout_windows_(train, config.window + options.unroll), real_windows_(train, config.window + 1) {
+  const int d = config.dim;
+  // Step bound: 4 x the standard deviation of frame-to-frame differences, per channel.
+  Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);
+  double n = 0;
+  lo_ = Eigen::VectorXf::Constant(d, 1e30f);
+  hi_ = Eigen::VectorXf::Constant(d, -1e30f);
+  for (const MotionClip& c : *train) {
+    if (c.num_frames() >= 2) {
+      Eigen::MatrixXf diff = c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1);
+      sq += diff.cast<double>().array().square().matrix().rowwise().sum();
+      n += static_cast<double>(diff.cols());
+    }
+    lo_ = lo_.cwiseMin(c.frames.rowwise().minCoeff());
+    hi_ = hi_.cwiseMax(c.frames.rowwise().maxCoeff());
+    train_tokens_.push_back(vqvae_->Tokenize(c.frames));
+  }
+  bound_ = (4.0 * (sq / std::max(1.0, n)).cwiseSqrt()).cast<float>().cwiseMax(1e-4f);
+  Rng init(options.seed + 1);
+  net_ = MakePolicyNet(config, &init);
+  disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden, options.disc_layers, &init);
+  adam_ = std::make_unique<Adam>(net_.Params(), AdamOptions{.lr = options.lr, .beta1 = 0.5f, .beta2 = 0.9f});
+  disc_adam_ = std::make_unique<Adam>(disc_.Params(), AdamOptions{.lr = options.disc_lr, .beta1 = 0.5f, .beta2 = 0.9f});
+}
+
+std::shared_ptr<const LowLevelPolicy> RolloutTrainer::Current() const {
+  return std::make_shared<const LowLevelPolicy>(config_, vqvae_, net_, bound_, lo_, hi_);
+}
+
+std::shared_ptr<const LowLevelPolicy> RolloutTrainer::Best() const {
+  if (!have_best_) return Current();
+  Mlp net = net_;
+  (void)net.LoadFrom(best_net_);
+  return std::make_shared<const LowLevelPolicy>(config_, vqvae_, std::move(net), bound_, lo_, hi_);
+}
+
+RolloutStepStats RolloutTrainer::Step() {
+  auto t0 = std::chrono::steady_clock::now();
+  const int B = options_.batch, U = options_.unroll, W = config_.window, d = config_.dim;
+  const int n = config_.noise_dim, k = config_.latent;
+  const RewardWeights& w = options_.weights;
+  LowLevelPolicy view(config_, vqvae_, Mlp(), bound_, lo_, hi_);  // for AssembleInput only
+  // Start windows, tokens and noise.
+  std::vector<Eigen::MatrixXf> X(W + U, Eigen::MatrixXf(d, B));
+  std::vector<std::vector<int>> tok(U, std::vector<int>(B));
+  std::vector<Eigen::MatrixXf> eps(U, Eigen::MatrixXf(n, B));
+  for (int b = 0; b < B; ++b) {
+    auto win = rollout_windows_.Sample(&rng_);
+    const MotionClip& clip = (*train_)[win.first];
+    for (int f = 0; f < W; ++f) X[f].col(b) = clip.frames.col(win.second + f);
+    const bool data_tokens = rng_.Uniform() < options_.data_token_prob;
+    const int phase = static_cast<int>(rng_.Below(options_.clip));
+    int random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
+    Eigen::VectorXf noise(n);
+    for (int t = 0; t < U; ++t) {
+      if (data_tokens) {
+        tok[t][b] = train_tokens_[win.first][win.second + W + t];
+      } else {
+        if (t > 0 && (t + phase) % options_.clip == 0) random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
+        tok[t][b] = random_token;
+      }
+      if (t % config_.noise_hold == 0) {
+        for (int i = 0; i < n; ++i) noise[i] = static_cast<float>(rng_.Normal());
+      }
+      eps[t].col(b) = noise;
+    }
+  }
+  // Forward, with the losses' input gradients collected per frame.
+  std::vector<Mlp::Cache> pcache(U);
+  std::vector<Eigen::MatrixXf> dX(W + U, Eigen::MatrixXf::Zero(d, B));
+  Eigen::MatrixXf input(config_.input_dim(), B), dwin(d * (W + 1), B), dout(1 + n, B);
+  RolloutStepStats st;
+  double hits = 0, mag = 0;
+  const float inv = 1.0f / (static_cast<float>(B) * U);
+  for (int t = 0; t < U; ++t) {
+    for (int b = 0; b < B; ++b) {
+      Eigen::MatrixXf win(d, W);
+      for (int i = 0; i < W; ++i) win.col(i) = X[t + i].col(b);
+      view.AssembleInput(tok[t][b], win, eps[t].col(b), input.col(b));
+    }
+    const Eigen::MatrixXf& a = net_.Forward(input, &pcache[t]);
+    mag += a.cwiseAbs().mean();
+    X[W + t] = X[W + t - 1] + (a.array().colwise() * bound_.array()).matrix();
+    // Discriminator / encoder on (x_{t-W..t-1}, x_t) = X[t .. t+W].
+    for (int i = 0; i <= W; ++i) dwin.middleRows(i * d, d) = X[t + i];
+    Mlp::Cache dc;
+    const Eigen::MatrixXf& o = disc_.Forward(dwin, &dc);
+    dout.setZero();
+    Eigen::MatrixXf target(d, B);
+    for (int b = 0; b < B; ++b) target.col(b) = vqvae_->code_frames().col(tok[t][b]);
+    Eigen::MatrixXf err = X[W + t] - target;
+    std::vector<int> got = vqvae_->Tokenize(X[W + t]);
+    for (int b = 0; b < B; ++b) {
+      hits += got[b] == tok[t][b];
+      float logit = o(0, b);
+      st.loss_real += Softplus(-logit);
+      dout(0, b) = w.real * (Sigmoid(logit) - 1.0f) * inv;
+      if (n > 0) {
+        Eigen::VectorXf e = o.col(b).tail(n) - eps[t].col(b);
+        st.loss_div += e.squaredNorm() / n;
+        dout.col(b).tail(n) = w.div * 2.0f / n * inv * e;
+      }
+    }
+    st.loss_corr += err.cwiseAbs().sum() / d;
+    if (w.real != 0 || w.div != 0) {
+      Eigen::MatrixXf g = disc_.Backward(dc, dout);
+      for (int i = 0; i <= W; ++i) dX[t + i] += g.middleRows(i * d, d);
+    }
+    if (w.corr != 0) dX[W + t] += (w.corr / d * inv) * err.unaryExpr([](float v) { return v > 0 ? 1.0f : v < 0 ? -1.0f : 0.0f; });
+  }
+  // Backpropagation through time.
+  net_.ZeroGrad();
+  for (int t = U - 1; t >= 0; --t) {
+    const Eigen::MatrixXf& g = dX[W + t];
+    dX[W + t - 1] += g;
+    Eigen::MatrixXf da = (g.array().colwise() * bound_.array()).matrix();
+    Eigen::MatrixXf din = net_.Backward(pcache[t], da);
+    dX[W + t - 1] -= din.middleRows(k, d);  // offset term D(c_q) - x_{t-1}
+    for (int i = 0; i < W; ++i) dX[t + i] += din.middleRows(k + d + i * d, d);
+  }
+  adam_->Step();
+  st.loss_real /= B * U;
+  st.loss_div /= B * U;
+  st.loss_corr /= static_cast<double>(B) * U;
+  st.hit = hits / (static_cast<double>(B) * U);
+  st.action_mag = mag / U;
+  // Discriminator and noise encoder on this rollout's windows.
+  std::vector<Eigen::MatrixXf> fake(1, Eigen::MatrixXf(d * (W + 1), B));
+  std::vector<Eigen::MatrixXf> fake_eps(1, Eigen::MatrixXf(n, B));
+  for (int b = 0; b < B; ++b) {
+    int t = static_cast<int>(rng_.Below(U));
+    for (int i = 0; i <= W; ++i) fake[0].block(i * d, b, d, 1) = X[t + i].col(b);
+    fake_eps[0].col(b) = eps[t].col(b);
+  }
+  // Real windows.
+  Eigen::MatrixXf real(d * (W + 1), B);
+  for (int b = 0; b < B; ++b) {
+    auto win = real_windows_.Sample(&rng_);
+    const MotionClip& clip = (*train_)[win.first];
+    for (int i = 0; i <= W; ++i) real.block(i * d, b, d, 1) = clip.frames.col(win.second + i);
+  }
+  if (w.real != 0 || w.div != 0) {
+    Mlp::Cache c;
+    // R1 penalty (gamma/2) E|d logit/dx|^2 on real windows: its parameter gradient is
+    // (gamma/B) sum_b H_b g_b, a directional derivative of the logit's gradient along g_b,
+    // taken as a central difference.
+    disc_.ZeroGrad();
+    Eigen::MatrixXf ones = Eigen::MatrixXf::Zero(1 + n, B);
+    ones.row(0).setOnes();
+    disc_.Forward(real, &c);
+    Eigen::MatrixXf g = disc_.Backward(c, ones);
+    disc_.ZeroGrad();
+    if (options_.gradient_penalty > 0 && w.real != 0) {
+      const float gmax = std::max(1e-6f, g.colwise().norm().maxCoeff());
+      const float h = 1e-2f / gmax;
+      Eigen::MatrixXf up = Eigen::MatrixXf::Zero(1 + n, B), down = up;
+      up.row(0).setConstant(options_.gradient_penalty / (2 * h * B));
+      down.row(0).setConstant(-options_.gradient_penalty / (2 * h * B));
+      Eigen::MatrixXf xp = real + h * g, xm = real - h * g;
+      disc_.Forward(xp, &c);
+      disc_.Backward(c, up, false);
+      disc_.Forward(xm, &c);
+      disc_.Backward(c, down, false);
+    }
+    const Eigen::MatrixXf& lr = disc_.Forward(real, &c);
+    Eigen::MatrixXf dr = Eigen::MatrixXf::Zero(1 + n, B);
+    for (int b = 0; b < B; ++b) {
+      st.disc_loss += Softplus(-lr(0, b));
+      st.disc_acc_real += lr(0, b) > 0;
+      dr(0, b) = (w.real != 0 ? (Sigmoid(lr(0, b)) - 1.0f) : 0.0f) / B;
+    }
+    disc_.Backward(c, dr, false);
+    const Eigen::MatrixXf& lf = disc_.Forward(fake[0], &c);
+    Eigen::MatrixXf df = Eigen::MatrixXf::Zero(1 + n, B);
+    for (int b = 0; b < B; ++b) {
+      st.disc_loss += Softplus(lf(0, b));
+      st.disc_acc_fake += lf(0, b) < 0;
+      df(0, b) = (w.real != 0 ? Sigmoid(lf(0, b)) : 0.0f) / B;
+      if (n > 0) {
+        Eigen::VectorXf e = lf.col(b).tail(n) - fake_eps[0].col(b);
+        st.enc_loss += e.squaredNorm() / n;
+        df.col(b).tail(n) = 2.0f / (n * B) * e;
+      }
+    }
+    disc_.Backward(c, df, false);
+    disc_adam_->Step();
+    st.disc_loss /= B;
+    st.disc_acc_real /= B;
+    st.disc_acc_fake /= B;
+    st.enc_loss /= B;
+  }
+  ++step_;
+  st.step = step_;
+  st.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return st;
+}
+
+RolloutEvalStats RolloutTrainer::Evaluate() {
+  RolloutEvalStats ev;
+  ev.step = step_;
+  PolicyConfig unclamped = config_;
+  unclamped.clamp_margin = -1;
+  LowLevelPolicy policy(unclamped, vqvae_, net_, bound_, lo_, hi_);
+  const int K = vqvae_->codebook_size();
+  const int clip = options_.clip;
+  Rollouts r = GeneratePolicyRollouts(
+      policy, *train_, options_.eval_seqs, options_.eval_length,
+      [&](int i) { return std::make_unique<RandomTokens>(K, clip, options_.seed * 7919 + i); }, options_.seed + 99);
+  std::vector<Eigen::MatrixXd> gen, ref;
+  double out = 0, total = 0;
+  for (const auto& f : r.frames) {
+    gen.push_back(f.cast<double>());
+    out += ((f.colwise() - hi_).array() > 0.5f).count() + ((f.colwise() - lo_).array() < -0.5f).count();
+    total += static_cast<double>(f.size());
+  }
+  for (const MotionClip& c : *train_) ref.push_back(c.frames.cast<double>());
+  Eigen::MatrixXd all = ConcatFrames(*train_).cast<double>();
+  if (!gen.empty() && !gen[0].allFinite()) {
+    ev.fd5 = ev.vel_fd5 = ev.score = 1e30;
+    return ev;
+  }
+  Pca pca = Pca::Fit(all, 20, options_.standardize_pca);
+  std::vector<Eigen::MatrixXd> gp, rp;
+  for (const auto& g : gen) gp.push_back(pca.Project(g));
+  for (const auto& x : ref) rp.push_back(pca.Project(x));
+  Rng rng(options_.seed + 5);
+  ev.fd5 = FdT(gp, rp, 5, 20000, &rng);
+  ev.vel_fd5 = FdT(Differences(gp), Differences(rp), 5, 20000, &rng);
+  ev.hit = HitRate(*vqvae_, r);
+  ev.out_of_range = out / total;
+  ev.score = ev.fd5 + ev.vel_fd5;
+  if (std::isfinite(ev.score) && ev.score < best_score_) {
+    best_score_ = ev.score;
+    best_net_.clear();
+    net_.SaveTo(&best_net_);
+    have_best_ = true;
+    ev.best = true;
+  }
+  return ev;
+}
+
+}  // namespace undriven

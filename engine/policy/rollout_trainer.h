@@ -1,0 +1,122 @@
+// The differentiable-rollout trainer ("Ours-R (No RL)" and its unrolled
+// variant): the three rewards of eq. 8 used as losses through a free-running
+// rollout of U frames, backpropagated through time through the policy and
+// the frames it feeds back to itself.
+//
+// Each step:
+//   1. B rollouts start from real windows of W frames. Their tokens follow
+//      the data's own tokens (with probability `data_token_prob`) or random
+//      tokens switching every `clip` frames, so the policy learns both
+//      following real motion and making transitions.
+//   2. For t < U: x_t = x_{t-1} + bound (.) tanh(P(s_t)); the losses at t are
+//        realism   w_real * softplus(-logit D(x_{t-W..t-1}, x_t))  (non-saturating GAN)
+//        corresp.  w_corr * |x_t - D_vq(c_{q_t})|_1 / d          (pull to the token's frame)
+//        diversity w_div  * |eps_t - E(x_{t-W..t-1}, x_t)|^2 / n  (eq. 6-7)
+//   3. Gradients flow back through D and E into the frames, and through
+//      every policy step into earlier frames; one Adam step on the policy.
+//   4. D is trained with eq. 4 on real windows vs. detached generated ones,
+//      with an R1 gradient penalty on real windows (computed by a central
+//      difference of parameter gradients along the input gradient, which
+//      needs no second-order backprop); E is trained with eq. 6 on the
+//      generated windows.
+// U = 1 is the paper's single-step supervised variant.
+//
+// Every `eval_every` steps it generates free-running rollouts with random
+// tokens and keeps the parameters with the best FD-5 + velocity FD-5 against
+// the training data (model selection by long rollouts, not by the loss).
+#ifndef UNDRIVEN_ENGINE_POLICY_ROLLOUT_TRAINER_H_
+#define UNDRIVEN_ENGINE_POLICY_ROLLOUT_TRAINER_H_
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "engine/data/dataset.h"
+#include "engine/nn/adam.h"
+#include "engine/policy/policy.h"
+
+namespace undriven {
+
+struct RewardWeights {
+  float real = 1.0f;
+  float corr = 1.0f;
+  float div = 0.5f;
+};
+
+struct RolloutTrainOptions {
+  int batch = 128;
+  int unroll = 48;
+  int steps = 1500;
+  float lr = 2e-4f;
+  float disc_lr = 2e-4f;
+  RewardWeights weights;
+  float gradient_penalty = 5.0f;
+  int disc_hidden = 256;
+  int disc_layers = 2;
+  int clip = 20;
+  float data_token_prob = 0.5f;
+  uint64_t seed = 1;
+  int eval_every = 100;
+  int eval_seqs = 8;
+  int eval_length = 2000;
+  bool standardize_pca = false;  // PCA for model selection (true for bodies)
+};
+
+struct RolloutStepStats {
+  int step = 0;
+  double loss_real = 0, loss_corr = 0, loss_div = 0;
+  double disc_loss = 0, disc_acc_real = 0, disc_acc_fake = 0, enc_loss = 0;
+  double hit = 0;          // share of rollout frames that encode to their token
+  double action_mag = 0;   // mean |tanh output|: near 0 means collapse to stillness
+  double steps_per_s = 0;  // training steps per second
+};
+
+struct RolloutEvalStats {
+  int step = 0;
+  double fd5 = 0, vel_fd5 = 0, hit = 0;
+  double out_of_range = 0;  // share of values outside the training range by > 0.5 (unclamped)
+  double score = 0;
+  bool best = false;
+};
+
+class RolloutTrainer {
+ public:
+  // `train` are normalised training clips; `tokens` their per-frame tokens.
+  // `policy` is the network being trained (config, VQ-VAE, bound, range).
+  RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
+                 const RolloutTrainOptions& options);
+
+  RolloutStepStats Step();
+  RolloutEvalStats Evaluate();
+
+  // The current and best policies (best by Evaluate()).
+  std::shared_ptr<const LowLevelPolicy> Current() const;
+  std::shared_ptr<const LowLevelPolicy> Best() const;
+  const Mlp& discriminator() const { return disc_; }
+  int steps_done() const { return step_; }
+
+ private:
+  void TrainDiscriminator(const std::vector<Eigen::MatrixXf>& frames, const std::vector<Eigen::MatrixXf>& noise);
+
+  PolicyConfig config_;
+  std::shared_ptr<const VqVae> vqvae_;
+  const std::vector<MotionClip>* train_;
+  RolloutTrainOptions options_;
+  std::vector<std::vector<int>> train_tokens_;
+  Eigen::VectorXf bound_, lo_, hi_;
+  Mlp net_;
+  Mlp disc_;
+  std::unique_ptr<Adam> adam_, disc_adam_;
+  Rng rng_;
+  WindowSampler rollout_windows_;
+  WindowSampler real_windows_;
+  int step_ = 0;
+  double best_score_ = 1e300;
+  TensorMap best_net_;
+  bool have_best_ = false;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_POLICY_ROLLOUT_TRAINER_H_

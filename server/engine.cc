@@ -1,0 +1,250 @@
+#include "server/engine.h"
+
+#include <algorithm>
+#include <chrono>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "server/log.h"
+
+namespace undriven {
+
+MotionEngine::MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics, EngineOptions options)
+    : models_(models), clock_(clock), metrics_(metrics), options_(options), id_rng_(std::random_device{}()) {}
+
+MotionEngine::~MotionEngine() { Stop(); }
+
+absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOptions o) {
+  auto reject = [&](const char* reason, absl::Status s) {
+    if (metrics_) metrics_->Rejected(reason).Increment();
+    return s;
+  };
+  std::shared_ptr<const ServableModel> model = models_->Get(o.model);
+  if (!model) {
+    return reject("no_model", o.model.empty() ? absl::UnavailableError("no model is loaded yet")
+                                              : absl::NotFoundError(absl::StrCat("model '", o.model, "' is not served")));
+  }
+  if (o.fps != 0 && (o.fps < options_.min_fps || o.fps > options_.max_fps)) {
+    return reject("bad_fps", absl::InvalidArgumentError(absl::StrFormat("fps %g is outside [%g, %g]", o.fps,
+                                                                        options_.min_fps, options_.max_fps)));
+  }
+  if (o.clip_frames < 1 || o.clip_frames > 100000) {
+    return reject("bad_clip", absl::InvalidArgumentError("clip_frames must be in [1, 100000]"));
+  }
+  if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
+  if (o.mode == SessionMode::kAutoregressive && !model->prior) {
+    return reject("no_prior", absl::FailedPreconditionError(absl::StrCat(
+                                  "model ", model->name, " version ", model->version,
+                                  " has no token prior; use auto-random or train one with 'undriven-train prior'")));
+  }
+  if (o.initial_frames.size() > 0) {
+    if (o.initial_frames.rows() != model->spec.dim()) {
+      return reject("bad_initial_frames",
+                    absl::InvalidArgumentError(absl::StrCat("initial frames must have ", model->spec.dim(),
+                                                            " values each (the model's dim)")));
+    }
+    if (!o.initial_frames.allFinite()) {
+      return reject("bad_initial_frames", absl::InvalidArgumentError("initial frames hold non-finite values"));
+    }
+  }
+  o.model = model->name;
+  std::shared_ptr<Session> s;
+  {
+    absl::MutexLock l(&mu_);
+    if (static_cast<int>(sessions_.size()) >= options_.max_sessions) {
+      if (metrics_) metrics_->Rejected("max_sessions").Increment();
+      return absl::ResourceExhaustedError(absl::StrCat("the server holds its maximum of ", options_.max_sessions,
+                                                       " sessions"));
+    }
+    // Unique in this process (counter) and unlikely to collide across replicas (random part).
+    std::string id = absl::StrFormat("s%06d-%016x", next_id_++, id_rng_.Next());
+    s = std::make_shared<Session>(id, std::move(o), model, options_.outbox_frames, clock_->Now());
+    sessions_[s->id()] = s;
+    wake_ = true;
+  }
+  UpdateModeGauges();
+  return s;
+}
+
+std::shared_ptr<Session> MotionEngine::Find(const std::string& id) const {
+  absl::MutexLock l(&mu_);
+  auto it = sessions_.find(id);
+  return it == sessions_.end() ? nullptr : it->second;
+}
+
+absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id, const absl::Status& status) {
+  std::shared_ptr<Session> s;
+  {
+    absl::MutexLock l(&mu_);
+    auto it = sessions_.find(id);
+    if (it == sessions_.end()) return absl::NotFoundError(absl::StrCat("no session '", id, "'"));
+    s = it->second;
+    sessions_.erase(it);
+  }
+  s->Close(status);
+  UpdateModeGauges();
+  return s->frames_generated();
+}
+
+int MotionEngine::num_sessions() const {
+  absl::MutexLock l(&mu_);
+  return static_cast<int>(sessions_.size());
+}
+
+void MotionEngine::UpdateModeGauges() {
+  if (!metrics_) return;
+  int counts[3] = {0, 0, 0};
+  {
+    absl::MutexLock l(&mu_);
+    for (const auto& [id, s] : sessions_) ++counts[static_cast<int>(s->options().mode)];
+  }
+  for (SessionMode m : {SessionMode::kRandom, SessionMode::kAutoregressive, SessionMode::kTokens}) {
+    metrics_->SessionsActive(SessionModeName(m)).Set(counts[static_cast<int>(m)]);
+  }
+}
+
+int MotionEngine::Tick() {
+  const absl::Time now = clock_->Now();
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    absl::MutexLock l(&mu_);
+    all.reserve(sessions_.size());
+    for (const auto& [id, s] : sessions_) all.push_back(s);
+  }
+  // Collect due sessions, grouped by the policy that will step them.
+  due_.clear();
+  for (const std::shared_ptr<Session>& sp : all) {
+    Session* s = sp.get();
+    {
+      absl::MutexLock l(&s->mu_);
+      if (s->closed_) continue;
+      if (s->count_ >= static_cast<int>(s->ring_values_.cols())) {
+        // Outbox full: the client reads slower than we generate.
+        if (!s->options_.unpaced && s->stalled_since_ == absl::InfiniteFuture()) s->stalled_since_ = now;
+        continue;
+      }
+    }
+    if (!s->options_.unpaced && s->DueTime() > now) continue;
+    due_.push_back(s);
+  }
+  if (due_.empty()) return 0;
+  // Tokens first (may move a session to a newer model at a token boundary).
+  for (Session* s : due_) {
+    s->state_.token = s->ChooseToken(models_->Get(s->options_.model));
+  }
+  std::stable_sort(due_.begin(), due_.end(),
+                   [](const Session* a, const Session* b) { return a->model_.get() < b->model_.get(); });
+  int generated = 0;
+  for (size_t start = 0; start < due_.size();) {
+    size_t end = start;
+    const ServableModel* model = due_[start]->model_.get();
+    while (end < due_.size() && due_[end]->model_.get() == model) ++end;
+    states_.clear();
+    for (size_t i = start; i < end; ++i) states_.push_back(&due_[i]->state_);
+    const int B = static_cast<int>(end - start);
+    if (out_.rows() != model->spec.dim() || out_.cols() < B) out_.resize(model->spec.dim(), std::max<Eigen::Index>(B, out_.cols()));
+    auto t0 = std::chrono::steady_clock::now();
+    model->policy->Step(states_, &ws_, &out_);
+    const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // Back to raw units.
+    auto block = out_.leftCols(B);
+    block.array().colwise() *= model->norm.std.array();
+    block.colwise() += model->norm.mean;
+    for (size_t i = start; i < end; ++i) {
+      Session* s = due_[i];
+      if (!s->options_.unpaced && metrics_) {
+        const double late = absl::ToDoubleSeconds(now - s->DueTime());
+        metrics_->lateness().Observe(late);
+        if (late > 1.0 / s->fps_) metrics_->frames_late().Increment();
+      }
+      s->Deliver(out_.col(static_cast<Eigen::Index>(i - start)), s->state_.token);
+    }
+    if (metrics_) {
+      metrics_->step_latency().Observe(step_s);
+      metrics_->batch_size().Observe(B);
+      metrics_->frames_generated().Increment(B);
+    }
+    generated += B;
+    start = end;
+  }
+  return generated;
+}
+
+void MotionEngine::Reap() {
+  const absl::Time now = clock_->Now();
+  std::vector<std::pair<std::string, absl::Status>> to_close;
+  {
+    absl::MutexLock l(&mu_);
+    for (const auto& [id, s] : sessions_) {
+      absl::MutexLock sl(&s->mu_);
+      if (s->closed_) {
+        to_close.emplace_back(id, s->close_status_);
+      } else if (s->sink_ == nullptr && now - s->idle_since_ > options_.idle_timeout) {
+        to_close.emplace_back(id, absl::DeadlineExceededError(absl::StrCat(
+                                      "session idle without a subscriber for ",
+                                      absl::FormatDuration(options_.idle_timeout))));
+      } else if (s->stalled_since_ != absl::InfiniteFuture() && now - s->stalled_since_ > options_.slow_client_timeout) {
+        to_close.emplace_back(id, absl::ResourceExhaustedError(absl::StrCat(
+                                      "client read slower than ", s->fps_, " fps for ",
+                                      absl::FormatDuration(options_.slow_client_timeout))));
+      }
+    }
+  }
+  for (const auto& [id, status] : to_close) {
+    if (!status.ok()) LogInfo(absl::StrCat("closing session ", id, ": ", status.message()));
+    (void)CloseSession(id, status);
+  }
+}
+
+void MotionEngine::Start() {
+  thread_ = std::thread([this] {
+    absl::Time last_reap = clock_->Now();
+    for (;;) {
+      int n = Tick();
+      absl::Time now = clock_->Now();
+      if (now - last_reap > absl::Milliseconds(250)) {
+        Reap();
+        last_reap = now;
+      }
+      if (n > 0) continue;  // more may be due already (catching up, unpaced)
+      // Sleep until the earliest paced frame is due, or a wake-up.
+      absl::Time next = now + absl::Milliseconds(50);
+      {
+        absl::MutexLock l(&mu_);
+        for (const auto& [id, s] : sessions_) {
+          if (s->options_.unpaced) continue;
+          next = std::min(next, s->DueTime());
+        }
+        auto woken = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return wake_ || stop_; };
+        if (next > now) mu_.AwaitWithDeadline(absl::Condition(&woken), next);
+        if (stop_) return;
+        wake_ = false;
+      }
+    }
+  });
+}
+
+void MotionEngine::Wake() {
+  absl::MutexLock l(&mu_);
+  wake_ = true;
+}
+
+void MotionEngine::Stop() {
+  {
+    absl::MutexLock l(&mu_);
+    stop_ = true;
+  }
+  if (thread_.joinable()) thread_.join();
+}
+
+void MotionEngine::CloseAll(const absl::Status& status) {
+  std::vector<std::string> ids;
+  {
+    absl::MutexLock l(&mu_);
+    for (const auto& [id, s] : sessions_) ids.push_back(id);
+  }
+  for (const std::string& id : ids) (void)CloseSession(id, status);
+}
+
+}  // namespace undriven

@@ -1,0 +1,91 @@
+// MotionEngine: owns the sessions and generates their frames on a thread of
+// its own. Each Tick() steps every session that is due with one batched
+// policy pass per model version, so per-frame cost is shared across sessions.
+//
+// Pacing: a paced session's frame n is due at start + n / fps on the engine's
+// clock; it is generated at the first tick at or after that time (the delay
+// is recorded as lateness, never hidden by skipping frames). Unpaced sessions
+// run as fast as their outbox drains (flow control).
+//
+// Tests pass a FakeClock and call Tick() themselves (no thread, no sleeps).
+// Thread-safe.
+#ifndef UNDRIVEN_SERVER_ENGINE_H_
+#define UNDRIVEN_SERVER_ENGINE_H_
+
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "server/clock.h"
+#include "server/metrics.h"
+#include "server/model_manager.h"
+#include "server/session.h"
+
+namespace undriven {
+
+struct EngineOptions {
+  int max_sessions = 4096;
+  double min_fps = 1, max_fps = 120;
+  int outbox_frames = 64;                 // frames buffered per session before flow control
+  int64_t max_queued_token_frames = 30 * 60 * 10;  // ten minutes at 30 fps
+  absl::Duration idle_timeout = absl::Seconds(30);  // unsubscribed sessions are closed after this
+  absl::Duration slow_client_timeout = absl::Seconds(7);  // a paced outbox full this long ends the session
+};
+
+class MotionEngine {
+ public:
+  // `models`, `clock` and `metrics` (nullable) must outlive the engine.
+  MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics, EngineOptions options);
+  ~MotionEngine();
+
+  absl::StatusOr<std::shared_ptr<Session>> CreateSession(SessionOptions options);
+  std::shared_ptr<Session> Find(const std::string& id) const;
+  // Closes and forgets a session; NotFound if unknown.
+  absl::StatusOr<uint64_t> CloseSession(const std::string& id, const absl::Status& status = absl::OkStatus());
+  int num_sessions() const;
+  int64_t max_queued_token_frames() const { return options_.max_queued_token_frames; }
+
+  // One generation pass at the clock's now: every due session gets one frame.
+  // Returns the number of frames generated.
+  int Tick();
+  // Closes idle and stalled sessions and forgets closed ones.
+  void Reap();
+
+  // Runs Tick()/Reap() on an engine thread until Stop().
+  void Start();
+  void Stop();
+  // Wakes the engine thread (an outbox drained, tokens arrived).
+  void Wake();
+  // Closes every session with `status` (shutdown).
+  void CloseAll(const absl::Status& status);
+
+ private:
+  void UpdateModeGauges();
+
+  ModelManager* models_;
+  const Clock* clock_;
+  ServerMetrics* metrics_;
+  const EngineOptions options_;
+  mutable absl::Mutex mu_;
+  std::map<std::string, std::shared_ptr<Session>> sessions_ ABSL_GUARDED_BY(mu_);
+  uint64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
+  Rng id_rng_ ABSL_GUARDED_BY(mu_);
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  bool wake_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread thread_;
+  // Engine-thread scratch, reused every tick.
+  LowLevelPolicy::Workspace ws_;
+  Eigen::MatrixXf out_;
+  std::vector<Session*> due_;
+  std::vector<PolicyState*> states_;
+  std::vector<int> tokens_;
+  std::vector<double> lateness_;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_SERVER_ENGINE_H_

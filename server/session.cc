@@ -1,0 +1,213 @@
+#include "server/session.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+
+namespace undriven {
+
+const char* SessionModeName(SessionMode m) {
+  switch (m) {
+    case SessionMode::kRandom: return "auto_random";
+    case SessionMode::kAutoregressive: return "auto_autoregressive";
+    case SessionMode::kTokens: return "tokens";
+  }
+  return "?";
+}
+
+static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const ServableModel* model_, double fps_,
+                                             const SessionOptions& options_) {
+  undriven::v1::StreamHeader h;
+  h.set_session_id(id_);
+  h.set_model_name(model_->name);
+  h.set_model_version(model_->version);
+  for (const std::string& n : model_->spec.names) h.add_feature_names(n);
+  h.set_dim(model_->spec.dim());
+  h.set_fps(fps_);
+  h.set_codebook_size(model_->codebook_size());
+  h.set_kind(MotionKindName(model_->spec.kind));
+  switch (options_.mode) {
+    case SessionMode::kRandom: h.set_mode(undriven::v1::MODE_AUTO_RANDOM); break;
+    case SessionMode::kAutoregressive: h.set_mode(undriven::v1::MODE_AUTO_AUTOREGRESSIVE); break;
+    case SessionMode::kTokens: h.set_mode(undriven::v1::MODE_TOKENS); break;
+  }
+  return h;
+}
+
+Session::Session(std::string id, SessionOptions options, std::shared_ptr<const ServableModel> model,
+                 int outbox_capacity, absl::Time now)
+    : id_(std::move(id)), options_(std::move(options)), model_(std::move(model)), start_(now) {
+  fps_ = options_.fps > 0 ? options_.fps : model_->spec.fps;
+  codebook_size_ = model_->codebook_size();
+  Rng seeder(options_.seed);
+  const int K = model_->codebook_size();
+  const int first_token = static_cast<int>(seeder.Below(K));
+  Eigen::MatrixXf window = options_.initial_frames;
+  if (window.cols() > 0) model_->norm.Normalize(&window);
+  state_ = model_->policy->NewState(seeder.Next(), first_token, window);
+  last_token_ = first_token;
+  // Token mode falls back to an auto source; auto modes use theirs directly.
+  SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
+  if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
+  MakeAutoSource(auto_mode, first_token);
+  const int d = model_->spec.dim();
+  ring_values_.resize(d, outbox_capacity);
+  ring_seq_.resize(outbox_capacity);
+  ring_token_.resize(outbox_capacity);
+  ring_version_.resize(outbox_capacity);
+  idle_since_ = now;
+  model_version_ = model_->version;
+  header_ = MakeHeader(id_, model_.get(), fps_, options_);
+}
+
+void Session::MakeAutoSource(SessionMode mode, int first_token) {
+  const uint64_t seed = options_.seed * 0x9E3779B97F4A7C15ull + 7;
+  if (mode == SessionMode::kAutoregressive && model_->prior) {
+    auto_source_ = std::make_unique<AutoregressiveTokens>(model_->prior, options_.top_k, first_token, seed);
+  } else {
+    auto_source_ = std::make_unique<RandomTokens>(model_->codebook_size(), options_.clip_frames, seed);
+  }
+}
+
+bool Session::Attach(FrameSink* sink, absl::Time) {
+  absl::MutexLock l(&mu_);
+  if (sink_ != nullptr || closed_) return false;
+  sink_ = sink;
+  sink_->OnSessionReady(this);
+  return true;
+}
+
+void Session::Detach(FrameSink* sink, absl::Time now) {
+  absl::MutexLock l(&mu_);
+  if (sink_ == sink) {
+    sink_ = nullptr;
+    idle_since_ = now;
+  }
+}
+
+absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segments, bool replace,
+                                 int64_t max_queued_frames, int64_t* queued) {
+  const int K = codebook_size_;
+  int64_t added = 0;
+  for (size_t i = 0; i < segments.size(); ++i) {
+    const auto& [token, frames] = segments[i];
+    if (token < 0 || token >= K) {
+      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": token ", token, " is outside [0, ", K, ")"));
+    }
+    if (frames <= 0) {
+      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": frames must be > 0, got ", frames));
+    }
+    added += frames;
+  }
+  absl::MutexLock l(&mu_);
+  if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
+  const int64_t after = (replace ? 0 : scripted_.queued_frames()) + added;
+  if (after > max_queued_frames) {
+    return absl::ResourceExhaustedError(absl::StrCat("token queue would hold ", after, " frames; the limit is ",
+                                                     max_queued_frames));
+  }
+  scripted_.Push(segments, replace);
+  *queued = scripted_.queued_frames();
+  return absl::OkStatus();
+}
+
+void Session::Close(const absl::Status& status) {
+  absl::MutexLock l(&mu_);
+  if (closed_) return;
+  closed_ = true;
+  close_status_ = status;
+  if (sink_) sink_->OnSessionReady(this);
+}
+
+bool Session::closed() const {
+  absl::MutexLock l(&mu_);
+  return closed_;
+}
+
+uint64_t Session::frames_generated() const {
+  absl::MutexLock l(&mu_);
+  return frames_generated_;
+}
+
+int Session::TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) {
+  const int n = std::min(max, count_);
+  if (n == 0) return 0;
+  const int d = static_cast<int>(ring_values_.rows());
+  const int cap = static_cast<int>(ring_values_.cols());
+  chunk->set_first_sequence(ring_seq_[head_]);
+  chunk->set_model_version(ring_version_[head_]);
+  chunk->mutable_values()->Reserve(n * d);
+  int taken = 0;
+  for (; taken < n; ++taken) {
+    const int i = (head_ + taken) % cap;
+    // One chunk carries one model version: stop at a change.
+    if (ring_version_[i] != chunk->model_version()) break;
+    chunk->add_time_codes(static_cast<double>(ring_seq_[i]) / fps_);
+    chunk->add_tokens(ring_token_[i]);
+    const float* v = ring_values_.col(i).data();
+    for (int k = 0; k < d; ++k) chunk->add_values(v[k]);
+  }
+  head_ = (head_ + taken) % cap;
+  count_ -= taken;
+  frames_sent_ += taken;
+  stalled_since_ = absl::InfiniteFuture();
+  return taken;
+}
+
+bool Session::DrainedLocked(absl::Status* status) const {
+  if (!closed_ || count_ > 0) return false;
+  *status = close_status_;
+  return true;
+}
+
+int Session::ChooseToken(const std::shared_ptr<const ServableModel>& latest) {
+  absl::MutexLock l(&mu_);
+  const bool scripted = options_.mode == SessionMode::kTokens && !scripted_.empty();
+  const bool boundary = scripted ? scripted_.AtBoundary() : auto_source_->AtBoundary();
+  if (boundary && latest && latest.get() != model_.get() && !options_.pin_version &&
+      latest->version > model_->version && latest->CompatibleWith(*model_)) {
+    SwitchModel(latest);
+    model_version_ = model_->version;
+  }
+  int token;
+  if (options_.mode != SessionMode::kTokens) {
+    token = auto_source_->Next();
+  } else if (!scripted_.empty()) {
+    token = scripted_.Next();
+  } else if (options_.fallback == SessionMode::kTokens) {
+    token = last_token_;  // hold
+  } else {
+    token = auto_source_->Next();
+  }
+  last_token_ = token;
+  return token;
+}
+
+void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
+  // The window moves through raw units, so new normalisation statistics are fine.
+  Eigen::MatrixXf raw = state_.window;
+  model_->norm.Denormalize(&raw);
+  to->norm.Normalize(&raw);
+  state_.window = raw;
+  const bool ar_prior_changed = model_->prior != to->prior;
+  model_ = to;
+  if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
+    MakeAutoSource(SessionMode::kAutoregressive, last_token_);
+  }
+}
+
+void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) {
+  absl::MutexLock l(&mu_);
+  const int cap = static_cast<int>(ring_values_.cols());
+  const int i = (head_ + count_) % cap;
+  ring_values_.col(i) = raw;
+  ring_seq_[i] = options_.first_sequence + static_cast<uint64_t>(frame_index_);
+  ring_token_[i] = token;
+  ring_version_[i] = model_version_;
+  ++count_;
+  ++frame_index_;
+  ++frames_generated_;
+  if (sink_) sink_->OnSessionReady(this);
+}
+
+}  // namespace undriven

@@ -1,0 +1,136 @@
+// One animated character: its policy state, its token sources, and the
+// frames waiting to be sent.
+//
+// Threads: the engine thread owns the generation state (policy state, model,
+// auto token source, frame counter) and touches it only from Tick(). Every
+// other field is guarded by mu_, shared by the engine, RPC handlers and the
+// stream reactor that sends the frames (its FrameSink).
+#ifndef UNDRIVEN_SERVER_SESSION_H_
+#define UNDRIVEN_SERVER_SESSION_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/status.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+#include "engine/policy/policy.h"
+#include "engine/tokens/token_source.h"
+#include "proto/undriven/v1/motion.pb.h"
+#include "server/model_manager.h"
+
+namespace undriven {
+
+enum class SessionMode { kRandom, kAutoregressive, kTokens };
+const char* SessionModeName(SessionMode m);
+
+struct SessionOptions {
+  std::string model;
+  SessionMode mode = SessionMode::kRandom;
+  double fps = 0;  // 0 = the model's
+  uint64_t seed = 0;
+  int clip_frames = 20;
+  int top_k = 5;
+  SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
+  Eigen::MatrixXf initial_frames;  // d x k raw values, oldest first (resume)
+  uint64_t first_sequence = 0;
+  bool unpaced = false;
+  bool pin_version = false;
+};
+
+class Session;
+
+// The receiving end of a session's frames (a stream reactor).
+class FrameSink {
+ public:
+  virtual ~FrameSink() = default;
+  // Frames or the final status became available. Called with the session's
+  // lock held: must not block or call the session's public methods; use the
+  // *Locked accessors.
+  virtual void OnSessionReady(Session* session) = 0;
+};
+
+class Session {
+ public:
+  Session(std::string id, SessionOptions options, std::shared_ptr<const ServableModel> model, int outbox_capacity,
+          absl::Time now);
+
+  const std::string& id() const { return id_; }
+  const SessionOptions& options() const { return options_; }
+
+  // --- any thread ---
+  // Attaches the one sink; false if another is attached or the session is closed.
+  bool Attach(FrameSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
+  void Detach(FrameSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
+  // Queues client tokens. InvalidArgument for a token outside [0, K) or
+  // frames <= 0; ResourceExhausted past `max_queued_frames`. All-or-nothing.
+  absl::Status PushTokens(const std::vector<std::pair<int, int>>& segments, bool replace, int64_t max_queued_frames,
+                          int64_t* queued) ABSL_LOCKS_EXCLUDED(mu_);
+  // Ends the session: frames still queued are sent, then `status`.
+  void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
+  bool closed() const ABSL_LOCKS_EXCLUDED(mu_);
+  uint64_t frames_generated() const ABSL_LOCKS_EXCLUDED(mu_);
+  // Header of this session's stream (model as of creation).
+  const undriven::v1::StreamHeader& header() const { return header_; }
+  int codebook_size() const { return codebook_size_; }
+
+  // --- with mu_ held (FrameSink callbacks) ---
+  absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
+  // Moves up to `max` queued frames into `chunk`; returns how many.
+  int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return count_ > 0; }
+  // Set once the session is closed and every frame was taken.
+  bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }
+
+ private:
+  friend class MotionEngine;
+
+  // --- engine thread ---
+  // The token for the next frame; may move to `latest` at a token boundary.
+  int ChooseToken(const std::shared_ptr<const ServableModel>& latest) ABSL_LOCKS_EXCLUDED(mu_);
+  void SwitchModel(const std::shared_ptr<const ServableModel>& to);
+  void MakeAutoSource(SessionMode mode, int first_token);
+  absl::Time DueTime() const { return start_ + absl::Seconds(static_cast<double>(frame_index_) / fps_); }
+  // Appends the generated frame; returns false if the outbox is full.
+  void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) ABSL_LOCKS_EXCLUDED(mu_);
+
+  const std::string id_;
+  const SessionOptions options_;
+  double fps_;
+  int codebook_size_;  // the same for every version a session may move to
+  undriven::v1::StreamHeader header_;
+
+  // Engine thread only.
+  std::shared_ptr<const ServableModel> model_;
+  PolicyState state_;
+  std::unique_ptr<TokenSource> auto_source_;
+  int64_t frame_index_ = 0;
+  absl::Time start_;
+  int last_token_ = 0;
+
+  mutable absl::Mutex mu_;
+  ScriptedTokens scripted_ ABSL_GUARDED_BY(mu_);
+  FrameSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
+  absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
+  absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();
+  bool closed_ ABSL_GUARDED_BY(mu_) = false;
+  absl::Status close_status_ ABSL_GUARDED_BY(mu_);
+  uint64_t frames_sent_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t frames_generated_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t model_version_ ABSL_GUARDED_BY(mu_) = 0;
+  // Outbox: a ring of preallocated frames (no allocation per frame).
+  Eigen::MatrixXf ring_values_ ABSL_GUARDED_BY(mu_);  // d x capacity
+  std::vector<uint64_t> ring_seq_ ABSL_GUARDED_BY(mu_);
+  std::vector<int> ring_token_ ABSL_GUARDED_BY(mu_);
+  std::vector<int64_t> ring_version_ ABSL_GUARDED_BY(mu_);
+  int head_ ABSL_GUARDED_BY(mu_) = 0;
+  int count_ ABSL_GUARDED_BY(mu_) = 0;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_SERVER_SESSION_H_
