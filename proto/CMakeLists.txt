@@ -29,3 +29,18 @@ add_custom_command(
   DEPENDS ${UNDRIVEN_PROTO}
   COMMENT "protoc (python) undriven/v1/motion.proto")
 add_custom_target(undriven_proto_python ALL DEPENDS ${PY_GEN}/undriven/v1/motion_pb2.py)
+
+# Client side of grpc.health.v1, for probes and tests.
+set(HEALTH_PROTO ${CMAKE_CURRENT_SOURCE_DIR}/grpc/health/v1/health.proto)
+set(HEALTH_SRCS ${GEN}/grpc/health/v1/health.pb.cc ${GEN}/grpc/health/v1/health.grpc.pb.cc)
+add_custom_command(
+  OUTPUT ${HEALTH_SRCS} ${GEN}/grpc/health/v1/health.pb.h ${GEN}/grpc/health/v1/health.grpc.pb.h
+  COMMAND ${Protobuf_PROTOC_EXECUTABLE}
+  ARGS --proto_path=${CMAKE_CURRENT_SOURCE_DIR} --cpp_out=${GEN} --grpc_out=${GEN}
+       --plugin=protoc-gen-grpc=${GRPC_CPP_PLUGIN} ${HEALTH_PROTO}
+  DEPENDS ${HEALTH_PROTO}
+  COMMENT "protoc grpc/health/v1/health.proto")
+add_library(undriven_health_proto STATIC ${HEALTH_SRCS})
+add_library(undriven::health_proto ALIAS undriven_health_proto)
+target_include_directories(undriven_health_proto PUBLIC ${CMAKE_BINARY_DIR} ${GEN})
+target_link_libraries(undriven_health_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

@@ -1,8 +1,8 @@
 undriven_library(server_core
-  SRCS metrics.cc model_manager.cc session.cc engine.cc service.cc
+  SRCS metrics.cc model_manager.cc session.cc engine.cc service.cc server.cc
   DEPS undriven::proto undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
-       prometheus-cpp::core absl::synchronization absl::time)
+       gRPC::grpc++_reflection prometheus-cpp::core absl::synchronization absl::time)
 
 undriven_binary(undriven-server
   SRCS main.cc
-  DEPS undriven::server_core gRPC::grpc++_reflection prometheus-cpp::pull)
+  DEPS undriven::server_core prometheus-cpp::pull)

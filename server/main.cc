@@ -15,16 +15,9 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
-#include "grpcpp/ext/proto_server_reflection_plugin.h"
-#include "grpcpp/grpcpp.h"
-#include "grpcpp/health_check_service_interface.h"
 #include "prometheus/exposer.h"
-#include "prometheus/registry.h"
-#include "server/clock.h"
-#include "server/engine.h"
 #include "server/log.h"
-#include "server/model_manager.h"
-#include "server/service.h"
+#include "server/server.h"
 
 namespace undriven {
 namespace {
@@ -87,81 +80,37 @@ int Main(int argc, char** argv) {
   sigaddset(&sigs, SIGINT);
   pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
 
-  auto registry = std::make_shared<prometheus::Registry>();
-  ServerMetrics metrics(registry.get());
+  ServerOptions so;
+  so.model_root = flags.model_root;
+  so.models = flags.models;
+  so.address = absl::StrCat(flags.host, ":", flags.port);
+  so.poll_period = absl::Seconds(flags.poll_seconds);
+  so.engine.max_sessions = flags.max_sessions;
+  so.engine.idle_timeout = absl::Seconds(flags.idle_timeout_seconds);
+  UndrivenServer server(so);
   std::unique_ptr<prometheus::Exposer> exposer;
   if (flags.metrics_port > 0) {
     try {
       exposer = std::make_unique<prometheus::Exposer>(absl::StrCat(flags.host, ":", flags.metrics_port));
-      exposer->RegisterCollectable(registry);
+      exposer->RegisterCollectable(server.registry());
     } catch (const std::exception& e) {
       LogWarning(absl::StrCat("cannot serve metrics on port ", flags.metrics_port, ": ", e.what()));
       return 1;
     }
   }
-  RealClock clock;
-  ModelManager models(flags.model_root, flags.models, &metrics);
-  for (const auto& r : models.Poll()) {
-    LogInfo(absl::StrCat("model ", r.model, ": version ", r.version, " (", r.outcome, ")"));
-  }
-  EngineOptions eo;
-  eo.max_sessions = flags.max_sessions;
-  eo.idle_timeout = absl::Seconds(flags.idle_timeout_seconds);
-  MotionEngine engine(&models, &clock, &metrics, eo);
-  MotionServiceImpl motion(&engine, &models, &metrics, &clock);
-  AdminServiceImpl admin(&models);
-
-  grpc::EnableDefaultHealthCheckService(true);
-  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  int bound_port = 0;
-  builder.AddListeningPort(absl::StrCat(flags.host, ":", flags.port), grpc::InsecureServerCredentials(), &bound_port);
-  builder.RegisterService(&motion);
-  builder.RegisterService(&admin);
-  builder.SetMaxReceiveMessageSize(4 << 20);
-  // Keep hour-long streams alive through idle proxies; allow client pings.
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, 20000);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10000);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (!server || bound_port == 0) {
-    LogWarning(absl::StrCat("cannot listen on ", flags.host, ":", flags.port));
+  absl::StatusOr<int> port = server.Start();
+  if (!port.ok()) {
+    LogWarning(std::string(port.status().message()));
     return 1;
   }
-  auto set_health = [&](bool serving) {
-    auto* h = server->GetHealthCheckService();
-    h->SetServingStatus(serving);
-    h->SetServingStatus("undriven.v1.MotionService", serving);
-  };
-  set_health(models.AnyLoaded());
-  engine.Start();
-  models.StartPolling(absl::Seconds(flags.poll_seconds));
-  // Health follows model availability (a model may appear later).
-  std::atomic<bool> stopping{false};
-  std::thread health([&] {
-    while (!stopping.load()) {
-      set_health(models.AnyLoaded());
-      std::this_thread::sleep_for(std::chrono::milliseconds(500));
-    }
-  });
-  LogInfo(absl::StrCat("serving on ", flags.host, ":", bound_port, ", metrics on ", flags.metrics_port,
+  LogInfo(absl::StrCat("serving on ", flags.host, ":", *port, ", metrics on port ", flags.metrics_port,
                        ", models under ", flags.model_root));
-  std::printf("listening on port %d\n", bound_port);
+  std::printf("listening on port %d\n", *port);
   std::fflush(stdout);
-
   int sig = 0;
   sigwait(&sigs, &sig);
   LogInfo(absl::StrCat("signal ", sig, ": draining for up to ", flags.drain_seconds, " s"));
-  stopping = true;
-  health.join();
-  set_health(false);
-  engine.CloseAll(absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));
-  server->Shutdown(std::chrono::system_clock::now() +
-                   std::chrono::milliseconds(static_cast<int64_t>(flags.drain_seconds * 1000)));
-  engine.Stop();
-  models.Stop();
+  server.Shutdown(absl::Seconds(flags.drain_seconds));
   LogInfo("stopped");
   return 0;
 }

@@ -36,7 +36,9 @@ RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const
     hi_ = hi_.cwiseMax(c.frames.rowwise().maxCoeff());
     train_tokens_.push_back(vqvae_->Tokenize(c.frames));
   }
-  bound_ = (4.0 * (sq / std::max(1.0, n)).cwiseSqrt()).cast<float>().cwiseMax(1e-4f);
+  Eigen::VectorXf diff_std = (sq / std::max(1.0, n)).cwiseSqrt().cast<float>().cwiseMax(1e-4f);
+  bound_ = 4.0f * diff_std;
+  inv_diff_std_ = diff_std.cwiseInverse();
   Rng init(options.seed + 1);
   net_ = MakePolicyNet(config, &init);
   disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden, options.disc_layers, &init);
@@ -89,7 +91,8 @@ RolloutStepStats RolloutTrainer::Step() {
   // Forward, with the losses' input gradients collected per frame.
   std::vector<Mlp::Cache> pcache(U);
   std::vector<Eigen::MatrixXf> dX(W + U, Eigen::MatrixXf::Zero(d, B));
-  Eigen::MatrixXf input(config_.input_dim(), B), dwin(d * (W + 1), B), dout(1 + n, B);
+  const int din_dim = DiscriminatorInputDim(d, W), off = d * (W + 1);
+  Eigen::MatrixXf input(config_.input_dim(), B), dwin(din_dim, B), dout(1 + n, B);
   RolloutStepStats st;
   double hits = 0, mag = 0;
   const float inv = 1.0f / (static_cast<float>(B) * U);
@@ -103,7 +106,9 @@ RolloutStepStats RolloutTrainer::Step() {
     mag += a.cwiseAbs().mean();
     X[W + t] = X[W + t - 1] + (a.array().colwise() * bound_.array()).matrix();
     // Discriminator / encoder on (x_{t-W..t-1}, x_t) = X[t .. t+W].
-    for (int i = 0; i <= W; ++i) dwin.middleRows(i * d, d) = X[t + i];
+    for (int b = 0; b < B; ++b) {
+      BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, dwin.col(b));
+    }
     Mlp::Cache dc;
     const Eigen::MatrixXf& o = disc_.Forward(dwin, &dc);
     dout.setZero();
@@ -126,6 +131,11 @@ RolloutStepStats RolloutTrainer::Step() {
     if (w.real != 0 || w.div != 0) {
       Eigen::MatrixXf g = disc_.Backward(dc, dout);
       for (int i = 0; i <= W; ++i) dX[t + i] += g.middleRows(i * d, d);
+      for (int i = 1; i <= W; ++i) {
+        Eigen::MatrixXf gd = (g.middleRows(off + (i - 1) * d, d).array().colwise() * inv_diff_std_.array()).matrix();
+        dX[t + i] += gd;
+        dX[t + i - 1] -= gd;
+      }
     }
     if (w.corr != 0) dX[W + t] += (w.corr / d * inv) * err.unaryExpr([](float v) { return v > 0 ? 1.0f : v < 0 ? -1.0f : 0.0f; });
   }
@@ -146,19 +156,19 @@ RolloutStepStats RolloutTrainer::Step() {
   st.hit = hits / (static_cast<double>(B) * U);
   st.action_mag = mag / U;
   // Discriminator and noise encoder on this rollout's windows.
-  std::vector<Eigen::MatrixXf> fake(1, Eigen::MatrixXf(d * (W + 1), B));
+  std::vector<Eigen::MatrixXf> fake(1, Eigen::MatrixXf(din_dim, B));
   std::vector<Eigen::MatrixXf> fake_eps(1, Eigen::MatrixXf(n, B));
   for (int b = 0; b < B; ++b) {
     int t = static_cast<int>(rng_.Below(U));
-    for (int i = 0; i <= W; ++i) fake[0].block(i * d, b, d, 1) = X[t + i].col(b);
+    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, fake[0].col(b));
     fake_eps[0].col(b) = eps[t].col(b);
   }
   // Real windows.
-  Eigen::MatrixXf real(d * (W + 1), B);
+  Eigen::MatrixXf real(din_dim, B);
   for (int b = 0; b < B; ++b) {
     auto win = real_windows_.Sample(&rng_);
     const MotionClip& clip = (*train_)[win.first];
-    for (int i = 0; i <= W; ++i) real.block(i * d, b, d, 1) = clip.frames.col(win.second + i);
+    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return clip.frames.col(win.second + i); }, real.col(b));
   }
   if (w.real != 0 || w.div != 0) {
     Mlp::Cache c;

@@ -97,7 +97,6 @@ class RolloutTrainer {
   int steps_done() const { return step_; }
 
  private:
-  void TrainDiscriminator(const std::vector<Eigen::MatrixXf>& frames, const std::vector<Eigen::MatrixXf>& noise);
 
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
@@ -105,6 +104,7 @@ class RolloutTrainer {
   RolloutTrainOptions options_;
   std::vector<std::vector<int>> train_tokens_;
   Eigen::VectorXf bound_, lo_, hi_;
+  Eigen::VectorXf inv_diff_std_;  // 1 / std of frame differences, per channel
   Mlp net_;
   Mlp disc_;
   std::unique_ptr<Adam> adam_, disc_adam_;

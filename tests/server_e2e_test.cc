@@ -1,0 +1,268 @@
+// The service over loopback: a real server on port 0, the C++ client library.
+#include <chrono>
+#include <thread>
+
+#include "client/client.h"
+#include "engine/checkpoint/model_dir.h"
+#include "grpcpp/health_check_service_interface.h"
+#include "gtest/gtest.h"
+#include "server/server.h"
+#include "proto/grpc/health/v1/health.grpc.pb.h"
+#include "test_model.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+class E2eTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    ServerOptions o;
+    o.model_root = dir_.path();
+    o.models = {"face"};
+    o.address = "127.0.0.1:0";
+    o.poll_period = absl::ZeroDuration();  // reloads by admin call only
+    o.engine.max_sessions = 8;
+    o.engine.outbox_frames = 32;
+    server_ = std::make_unique<UndrivenServer>(o);
+    absl::StatusOr<int> port = server_->Start();
+    ASSERT_TRUE(port.ok()) << port.status();
+    channel_ = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+    client_ = std::make_unique<MotionClient>(channel_);
+  }
+  void TearDown() override { server_->Shutdown(absl::Seconds(2)); }
+
+  v1::CreateSessionRequest Unpaced(v1::Mode mode = v1::MODE_AUTO_RANDOM) {
+    v1::CreateSessionRequest r;
+    r.set_mode(mode);
+    r.set_unpaced(true);
+    r.set_seed(3);
+    return r;
+  }
+
+  struct Received {
+    v1::StreamHeader header;
+    std::vector<uint64_t> seq;
+    std::vector<double> time;
+    std::vector<int> token;
+    std::vector<int64_t> version;
+    absl::Status status;
+  };
+  // Reads `frames` frames (then cancels) or to the end of the stream.
+  Received Read(const std::string& session, size_t frames, const std::function<void(size_t)>& each = nullptr) {
+    Received r;
+    r.status = client_->Subscribe(
+        session, [&](const v1::StreamHeader& h) { r.header = h; },
+        [&](const v1::FrameChunk& ch) {
+          for (int i = 0; i < ch.time_codes_size(); ++i) {
+            r.seq.push_back(ch.first_sequence() + i);
+            r.time.push_back(ch.time_codes(i));
+            r.token.push_back(ch.tokens(i));
+            r.version.push_back(ch.model_version());
+          }
+          if (each) each(r.seq.size());
+          return r.seq.size() < frames;
+        });
+    return r;
+  }
+
+  // Bounded wait for a condition that crosses threads (gRPC cancellation).
+  template <typename F>
+  bool Eventually(F cond) {
+    for (int i = 0; i < 200; ++i) {
+      if (cond()) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    return cond();
+  }
+
+  testing_util::TempDir dir_;
+  std::unique_ptr<UndrivenServer> server_;
+  std::shared_ptr<grpc::Channel> channel_;
+  std::unique_ptr<MotionClient> client_;
+};
+
+TEST_F(E2eTest, HealthReflectsTheLoadedModel) {
+  auto stub = grpc::health::v1::Health::NewStub(channel_);
+  grpc::ClientContext ctx;
+  grpc::health::v1::HealthCheckRequest req;
+  req.set_service("undriven.v1.MotionService");
+  grpc::health::v1::HealthCheckResponse resp;
+  ASSERT_TRUE(stub->Check(&ctx, req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+}
+
+TEST_F(E2eTest, ModelInfoDescribesTheModel) {
+  absl::StatusOr<v1::ModelInfo> info = client_->GetModelInfo("");
+  ASSERT_TRUE(info.ok()) << info.status();
+  EXPECT_EQ(info->name(), "face");
+  EXPECT_EQ(info->version(), 1);
+  EXPECT_EQ(info->dim(), 4);
+  EXPECT_EQ(info->codebook_size(), 8);
+  EXPECT_TRUE(info->has_token_prior());
+  EXPECT_EQ(client_->GetModelInfo("nope").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(E2eTest, SubscribeStreamsHeaderThenGaplessFramesThenStatus) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced());
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_EQ(s->header().feature_names_size(), 4);
+  Received r = Read(s->session_id(), 200);
+  EXPECT_EQ(r.header.session_id(), s->session_id());
+  ASSERT_GE(r.seq.size(), 200u);
+  for (size_t i = 1; i < r.seq.size(); ++i) {
+    ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1);
+    ASSERT_NEAR(r.time[i] - r.time[i - 1], 1.0 / 30, 1e-9);
+  }
+  // Close ends a fresh subscription with an OK status after the queued frames.
+  absl::StatusOr<v1::CreateSessionResponse> s2 = client_->CreateSession(Unpaced());
+  ASSERT_TRUE(s2.ok());
+  std::thread closer([&] { (void)client_->CloseSession(s2->session_id()); });
+  Received r2 = Read(s2->session_id(), 1u << 30);
+  closer.join();
+  EXPECT_TRUE(r2.status.ok()) << r2.status;
+  EXPECT_EQ(client_->CloseSession(s2->session_id()).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(E2eTest, PacedStreamCarriesItsRate) {
+  v1::CreateSessionRequest req;
+  req.set_fps(60);
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(req);
+  ASSERT_TRUE(s.ok());
+  EXPECT_EQ(s->header().fps(), 60);
+  Received r = Read(s->session_id(), 12);
+  ASSERT_GE(r.time.size(), 12u);
+  EXPECT_NEAR(r.time[11] - r.time[0], 11.0 / 60, 1e-9);
+}
+
+TEST_F(E2eTest, PushedTokensAreHonoured) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced(v1::MODE_TOKENS));
+  ASSERT_TRUE(s.ok());
+  absl::StatusOr<int64_t> q = client_->PushTokens(s->session_id(), {{2, 40}, {5, 40}}, false);
+  ASSERT_TRUE(q.ok()) << q.status();
+  Received r = Read(s->session_id(), 120);
+  ASSERT_GE(r.token.size(), 80u);
+  // Pushed before the first frame was generated, or just after: find the run.
+  size_t first = 0;
+  while (first < r.token.size() && r.token[first] != 2) ++first;
+  ASSERT_LT(first + 80, r.token.size() + 1);
+  for (size_t i = first; i < first + 40; ++i) EXPECT_EQ(r.token[i], 2);
+  for (size_t i = first + 40; i < first + 80 && i < r.token.size(); ++i) EXPECT_EQ(r.token[i], 5);
+  // Bad pushes get clear codes.
+  EXPECT_EQ(client_->PushTokens(s->session_id(), {{99, 5}}, false).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->PushTokens("nope", {{1, 5}}, false).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->PushTokens(s->session_id(), {{1, 1 << 30}}, false).status().code(),
+            absl::StatusCode::kResourceExhausted);
+}
+
+TEST_F(E2eTest, BadCreateRequestsAreRefused) {
+  v1::CreateSessionRequest r;
+  r.set_fps(1000);
+  EXPECT_EQ(client_->CreateSession(r).status().code(), absl::StatusCode::kInvalidArgument);
+  r.set_fps(30);
+  r.add_initial_frames(1.0f);  // not a whole 4-value frame
+  EXPECT_EQ(client_->CreateSession(r).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::CreateSessionRequest m;
+  m.set_model("body");
+  EXPECT_EQ(client_->CreateSession(m).status().code(), absl::StatusCode::kNotFound);
+  v1::CreateSessionRequest bad_mode;
+  bad_mode.set_mode(static_cast<v1::Mode>(42));
+  EXPECT_EQ(client_->CreateSession(bad_mode).status().code(), absl::StatusCode::kInvalidArgument);
+  Received r2 = Read("no-such-session", 1);
+  EXPECT_EQ(r2.status.code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(E2eTest, DriveStreamsTokensInAndFramesOutAndEndsWithTheStream) {
+  v1::CreateSessionRequest create = Unpaced(v1::MODE_TOKENS);
+  create.set_fallback_mode(v1::MODE_TOKENS);  // hold
+  std::unique_ptr<MotionClient::Drive> d = client_->StartDrive(create);
+  ASSERT_TRUE(d->Push({{4, 30}}, false));
+  v1::FrameStreamMessage m;
+  ASSERT_TRUE(d->Read(&m));
+  ASSERT_TRUE(m.has_header());
+  int fours = 0;
+  while (fours < 40 && d->Read(&m)) {
+    if (m.has_chunk()) {
+      for (int t : m.chunk().tokens()) fours += t == 4;
+    }
+  }
+  EXPECT_GE(fours, 40);
+  EXPECT_EQ(server_->engine().num_sessions(), 1);
+  // A bad push ends the drive with a status naming the problem.
+  ASSERT_TRUE(d->Push({{77, 3}}, false));
+  absl::Status final = absl::UnknownError("no status");
+  while (d->Read(&m)) {
+    if (m.has_status()) final = absl::Status(static_cast<absl::StatusCode>(m.status().code()), m.status().message());
+  }
+  EXPECT_EQ(final.code(), absl::StatusCode::kInvalidArgument) << final;
+  EXPECT_NE(final.message().find("token 77"), std::string::npos);
+  d->Finish().IgnoreError();
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
+}
+
+TEST_F(E2eTest, AClientThatVanishesFreesItsDriveSession) {
+  std::unique_ptr<MotionClient::Drive> d = client_->StartDrive(Unpaced());
+  v1::FrameStreamMessage m;
+  ASSERT_TRUE(d->Read(&m));
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 1; }));
+  d->Cancel();
+  d.reset();
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
+}
+
+TEST_F(E2eTest, OneSubscriberPerSession) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced());
+  ASSERT_TRUE(s.ok());
+  std::atomic<bool> reading{false};
+  std::thread first([&] { Read(s->session_id(), 100000, [&](size_t) { reading = true; }); });
+  ASSERT_TRUE(Eventually([&] { return reading.load(); }));
+  Received second = Read(s->session_id(), 1);
+  EXPECT_EQ(second.status.code(), absl::StatusCode::kFailedPrecondition) << second.status;
+  (void)client_->CloseSession(s->session_id());
+  first.join();
+}
+
+TEST_F(E2eTest, AdminReloadMidStreamKeepsSequenceNumbersGapless) {
+  v1::CreateSessionRequest req = Unpaced();
+  req.set_clip_frames(10);
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(req);
+  ASSERT_TRUE(s.ok());
+  bool reloaded = false;
+  Received r = Read(s->session_id(), 600, [&](size_t n) {
+    if (!reloaded && n >= 100) {
+      reloaded = true;
+      ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(5, true)).ok());
+      absl::StatusOr<v1::ReloadResponse> rr = client_->Reload("face");
+      ASSERT_TRUE(rr.ok()) << rr.status();
+      EXPECT_EQ(rr->results(0).outcome(), "loaded");
+      EXPECT_EQ(rr->results(0).version(), 2);
+    }
+  });
+  ASSERT_TRUE(reloaded);
+  for (size_t i = 1; i < r.seq.size(); ++i) ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1) << "gap at frame " << i;
+  EXPECT_EQ(r.version.front(), 1);
+  EXPECT_EQ(r.version.back(), 2);
+  // The switch happened at a token boundary (a multiple of clip_frames).
+  for (size_t i = 1; i < r.version.size(); ++i) {
+    if (r.version[i] != r.version[i - 1]) {
+      EXPECT_EQ(r.seq[i] % 10, 0u);
+    }
+  }
+  EXPECT_EQ(client_->Reload("nope").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(E2eTest, ShutdownEndsStreamsWithUnavailable) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced());
+  ASSERT_TRUE(s.ok());
+  std::atomic<bool> reading{false};
+  Received r;
+  std::thread reader([&] { r = Read(s->session_id(), 1u << 30, [&](size_t) { reading = true; }); });
+  ASSERT_TRUE(Eventually([&] { return reading.load(); }));
+  server_->Shutdown(absl::Seconds(2));
+  reader.join();
+  EXPECT_EQ(r.status.code(), absl::StatusCode::kUnavailable) << r.status;
+}
+
+}  // namespace
+}  // namespace undriven

@@ -1,0 +1,321 @@
+// The engine and model manager with a fake clock and manual ticks: pacing,
+// tokens, fallback, resume, hot reload, limits. No gRPC, no sleeps.
+#include <cmath>
+#include <filesystem>
+
+#include "engine/checkpoint/model_dir.h"
+#include "engine/util/file.h"
+#include "gtest/gtest.h"
+#include "prometheus/registry.h"
+#include "server/engine.h"
+#include "test_model.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+struct Taken {
+  std::vector<uint64_t> seq;
+  std::vector<double> time;
+  std::vector<int> token;
+  std::vector<int64_t> version;
+  std::vector<Eigen::VectorXf> values;
+};
+
+// Drains a session's outbox like a stream reactor would.
+Taken Take(Session& s) {
+  Taken t;
+  absl::MutexLock l(&s.mu());
+  undriven::v1::FrameChunk ch;
+  while (s.HasFramesLocked()) {
+    ch.Clear();
+    int n = s.TakeFramesLocked(1000, &ch);
+    const int d = static_cast<int>(ch.values_size() / std::max(1, n));
+    for (int i = 0; i < n; ++i) {
+      t.seq.push_back(ch.first_sequence() + i);
+      t.time.push_back(ch.time_codes(i));
+      t.token.push_back(ch.tokens(i));
+      t.version.push_back(ch.model_version());
+      t.values.push_back(Eigen::Map<const Eigen::VectorXf>(ch.values().data() + i * d, d));
+    }
+  }
+  return t;
+}
+
+class EngineTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    metrics_ = std::make_unique<ServerMetrics>(&registry_);
+    models_ = std::make_unique<ModelManager>(dir_.path(), std::vector<std::string>{"face"}, metrics_.get());
+    models_->Poll();
+    EngineOptions o;
+    o.max_sessions = 3;
+    o.outbox_frames = 16;
+    o.max_queued_token_frames = 100;
+    engine_ = std::make_unique<MotionEngine>(models_.get(), &clock_, metrics_.get(), o);
+  }
+  std::shared_ptr<Session> Create(SessionOptions o) {
+    absl::StatusOr<std::shared_ptr<Session>> s = engine_->CreateSession(o);
+    EXPECT_TRUE(s.ok()) << s.status();
+    return s.ok() ? *s : nullptr;
+  }
+  // Ticks `frames` frame periods of `fps`, draining `s` after each.
+  Taken Run(Session& s, int frames, double fps = 30) {
+    Taken all;
+    for (int i = 0; i < frames; ++i) {
+      engine_->Tick();
+      Taken t = Take(s);
+      for (size_t k = 0; k < t.seq.size(); ++k) {
+        all.seq.push_back(t.seq[k]);
+        all.time.push_back(t.time[k]);
+        all.token.push_back(t.token[k]);
+        all.version.push_back(t.version[k]);
+        all.values.push_back(t.values[k]);
+      }
+      // Whole nanoseconds, rounded up, so frame n is due after n advances.
+      clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / fps)));
+    }
+    return all;
+  }
+
+  testing_util::TempDir dir_;
+  FakeClock clock_;
+  prometheus::Registry registry_;
+  std::unique_ptr<ServerMetrics> metrics_;
+  std::unique_ptr<ModelManager> models_;
+  std::unique_ptr<MotionEngine> engine_;
+};
+
+TEST_F(EngineTest, PacedSessionMakesOneFrameEachPeriod) {
+  auto s = Create({});
+  EXPECT_EQ(engine_->Tick(), 1);  // frame 0 is due at once
+  EXPECT_EQ(engine_->Tick(), 0);  // frame 1 is not due yet
+  clock_.Advance(absl::Milliseconds(20));
+  EXPECT_EQ(engine_->Tick(), 0);
+  clock_.Advance(absl::Milliseconds(14));  // 34 ms > 1/30 s
+  EXPECT_EQ(engine_->Tick(), 1);
+  Take(*s);
+  // A late engine catches up frame by frame; lateness is recorded, nothing skipped.
+  clock_.Advance(absl::Milliseconds(100));
+  int n = 0;
+  while (engine_->Tick() > 0) ++n;
+  EXPECT_EQ(n, 3);
+  Taken t = Take(*s);
+  EXPECT_EQ(t.seq, (std::vector<uint64_t>{2, 3, 4}));
+  EXPECT_NEAR(t.time[0], 2.0 / 30, 1e-12);
+  EXPECT_GE(metrics_->frames_late().Value(), 1.0);
+}
+
+TEST_F(EngineTest, UnpacedSessionIsBoundedByItsOutbox) {
+  SessionOptions o;
+  o.unpaced = true;
+  auto s = Create(o);
+  int total = 0;
+  for (int i = 0; i < 40; ++i) total += engine_->Tick();
+  EXPECT_EQ(total, 16);  // the outbox size
+  Taken t = Take(*s);
+  EXPECT_EQ(t.seq.size(), 16u);
+  for (int i = 0; i < 40; ++i) total += engine_->Tick();
+  EXPECT_EQ(total, 32);
+}
+
+TEST_F(EngineTest, TokenModeHonoursPushedTokensThenFallsBack) {
+  SessionOptions o;
+  o.mode = SessionMode::kTokens;
+  o.clip_frames = 7;
+  auto s = Create(o);
+  int64_t queued = 0;
+  ASSERT_TRUE(s->PushTokens({{3, 5}, {6, 4}}, false, 100, &queued).ok());
+  EXPECT_EQ(queued, 9);
+  Taken t = Run(*s, 30);
+  ASSERT_EQ(t.token.size(), 30u);
+  for (int i = 0; i < 5; ++i) EXPECT_EQ(t.token[i], 3);
+  for (int i = 5; i < 9; ++i) EXPECT_EQ(t.token[i], 6);
+  // Then the random fallback: tokens keep coming, changing every 7 frames.
+  for (int i = 9; i + 1 < 16; ++i) EXPECT_EQ(t.token[i], t.token[i + 1]);
+  for (size_t i = 1; i < t.seq.size(); ++i) EXPECT_EQ(t.seq[i], t.seq[i - 1] + 1) << "sequence gap";
+  // Replace drops what is queued.
+  ASSERT_TRUE(s->PushTokens({{1, 50}}, false, 100, &queued).ok());
+  ASSERT_TRUE(s->PushTokens({{2, 3}}, true, 100, &queued).ok());
+  EXPECT_EQ(queued, 3);
+}
+
+TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
+  SessionOptions o;
+  o.mode = SessionMode::kTokens;
+  o.fallback = SessionMode::kTokens;
+  auto s = Create(o);
+  int64_t q;
+  ASSERT_TRUE(s->PushTokens({{5, 2}}, false, 100, &q).ok());
+  Taken t = Run(*s, 12);
+  for (int tok : t.token) EXPECT_EQ(tok, 5);
+}
+
+TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
+  auto good = Create({});
+  int64_t q;
+  EXPECT_EQ(good->PushTokens({{8, 5}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);  // K = 8
+  EXPECT_EQ(good->PushTokens({{-1, 5}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(good->PushTokens({{1, 0}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(good->PushTokens({{1, 60}, {2, 60}}, false, 100, &q).code(), absl::StatusCode::kResourceExhausted);
+  SessionOptions bad_fps;
+  bad_fps.fps = 500;
+  EXPECT_EQ(engine_->CreateSession(bad_fps).status().code(), absl::StatusCode::kInvalidArgument);
+  SessionOptions bad_frames;
+  bad_frames.initial_frames = Eigen::MatrixXf::Zero(3, 2);
+  EXPECT_EQ(engine_->CreateSession(bad_frames).status().code(), absl::StatusCode::kInvalidArgument);
+  SessionOptions bad_model;
+  bad_model.model = "nope";
+  EXPECT_EQ(engine_->CreateSession(bad_model).status().code(), absl::StatusCode::kNotFound);
+  Create({});
+  Create({});
+  EXPECT_EQ(engine_->CreateSession({}).status().code(), absl::StatusCode::kResourceExhausted);  // max 3
+  EXPECT_EQ(engine_->CloseSession("nope").status().code(), absl::StatusCode::kNotFound);
+  Taken t = Run(*good, 5);
+  EXPECT_EQ(t.seq.size(), 5u) << "a rejected request must not disturb a running session";
+  EXPECT_GE(metrics_->Rejected("max_sessions").Value(), 1.0);
+}
+
+TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
+  ASSERT_TRUE(PublishVersion(dir_.path(), "noprior", 1, testing_util::MakeTestModel(2, false)).ok());
+  ModelManager m(dir_.path(), {"noprior"}, nullptr);
+  m.Poll();
+  MotionEngine e(&m, &clock_, nullptr, {});
+  SessionOptions o;
+  o.mode = SessionMode::kAutoregressive;
+  EXPECT_EQ(e.CreateSession(o).status().code(), absl::StatusCode::kFailedPrecondition);
+  auto s = Create(o);  // the default model has one
+  Taken t = Run(*s, 40);
+  EXPECT_EQ(t.seq.size(), 40u);
+}
+
+TEST_F(EngineTest, SameSeedFramesAndTokensGiveTheSameFrames) {
+  SessionOptions o;
+  o.seed = 42;
+  auto a = Create(o);
+  auto b = Create(o);
+  Taken ta = Run(*a, 1), tb;
+  // a and b are stepped in the same ticks; take b's frame too.
+  tb = Take(*b);
+  for (int i = 0; i < 30; ++i) {
+    engine_->Tick();
+    clock_.Advance(absl::Nanoseconds(33333334));
+  }
+  Taken ra = Take(*a), rb = Take(*b);
+  ASSERT_EQ(ra.values.size(), rb.values.size());
+  for (size_t i = 0; i < ra.values.size(); ++i) EXPECT_EQ(ra.values[i], rb.values[i]);
+  EXPECT_EQ(ra.token, rb.token);
+}
+
+TEST_F(EngineTest, ResumeFromInitialFramesContinuesWithoutAJump) {
+  SessionOptions o;
+  o.seed = 7;
+  auto a = Create(o);
+  Taken ta = Run(*a, 60);
+  // The client moves: a new session from the last frames it received.
+  SessionOptions r = o;
+  const int W = 4;
+  r.initial_frames.resize(4, W);
+  for (int i = 0; i < W; ++i) r.initial_frames.col(i) = ta.values[ta.values.size() - W + i];
+  r.first_sequence = ta.seq.back() + 1;
+  auto b = Create(r);
+  Taken tb = Take(*b);
+  engine_->CloseSession(a->id()).IgnoreError();
+  tb = Run(*b, 3);
+  ASSERT_FALSE(tb.seq.empty());
+  EXPECT_EQ(tb.seq.front(), ta.seq.back() + 1);
+  EXPECT_NEAR(tb.time.front(), ta.time.back() + 1.0 / 30, 1e-9);
+  // The first resumed frame is one bounded step (0.2 normalised x std 0.1 = 0.02 raw per channel) away.
+  const float jump = (tb.values.front() - ta.values.back()).cwiseAbs().maxCoeff();
+  EXPECT_LE(jump, 0.02f + 1e-5f);
+}
+
+TEST_F(EngineTest, HotReloadMovesSessionsAtATokenBoundaryWithoutGaps) {
+  SessionOptions o;
+  o.clip_frames = 10;
+  auto s = Create(o);
+  SessionOptions pinned = o;
+  pinned.pin_version = true;
+  auto p = Create(pinned);
+  Taken before = Run(*s, 15);
+  Take(*p);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(9, true)).ok());
+  auto results = models_->Poll();
+  ASSERT_EQ(results[0].outcome, "loaded");
+  EXPECT_EQ(models_->Get("face")->version, 2);
+  Taken after = Run(*s, 20);
+  std::vector<uint64_t> seq = before.seq;
+  seq.insert(seq.end(), after.seq.begin(), after.seq.end());
+  for (size_t i = 1; i < seq.size(); ++i) ASSERT_EQ(seq[i], seq[i - 1] + 1) << "gap at " << i;
+  // Frames 15..19 finish the current token on v1; frame 20 starts a token on v2.
+  std::vector<int64_t> v = after.version;
+  EXPECT_EQ(v[0], 1);
+  EXPECT_EQ(v[4], 1);
+  EXPECT_EQ(v[5], 2);
+  EXPECT_EQ(v.back(), 2);
+  Taken pt = Take(*p);
+  for (int64_t ver : pt.version) EXPECT_EQ(ver, 1) << "a pinned session stays on its version";
+}
+
+TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
+  auto s = Create({});
+  Run(*s, 3);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(3)).ok());
+  const std::string p2 = VersionPath(dir_.path(), "face", 2) + "/model.ckpt";
+  absl::StatusOr<std::string> bytes = ReadFile(p2);
+  ASSERT_TRUE(WriteFileSynced(p2, bytes->substr(0, bytes->size() - 10)).ok());
+  auto r = models_->Poll();
+  EXPECT_NE(r[0].outcome.find("truncated"), std::string::npos) << r[0].outcome;
+  EXPECT_EQ(models_->Get("face")->version, 1);
+  EXPECT_EQ(metrics_->Reloads("face", "failed").Value(), 1.0);
+  EXPECT_EQ(models_->Poll()[0].outcome, "unchanged") << "a failed version is not retried";
+  Taken t = Run(*s, 3);
+  EXPECT_EQ(t.seq.size(), 3u);
+  // A checkpoint without a policy (a VQ-VAE stage) is refused too.
+  Checkpoint vq_only = testing_util::MakeTestModel(4);
+  for (auto it = vq_only.config.begin(); it != vq_only.config.end();) {
+    it = it->first.rfind("policy.", 0) == 0 ? vq_only.config.erase(it) : std::next(it);
+  }
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 3, vq_only).ok());
+  EXPECT_NE(models_->Poll()[0].outcome.find("no low-level policy"), std::string::npos);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 4, testing_util::MakeTestModel(5)).ok());
+  EXPECT_EQ(models_->Poll()[0].outcome, "loaded");
+  EXPECT_EQ(models_->Get("face")->version, 4);
+}
+
+TEST_F(EngineTest, IdleAndSlowSessionsAreClosed) {
+  auto idle = Create({});
+  clock_.Advance(absl::Seconds(31));
+  engine_->Reap();
+  EXPECT_EQ(engine_->Find(idle->id()), nullptr);
+  EXPECT_TRUE(idle->closed());
+  // A subscribed session whose reader never drains: the outbox fills and
+  // after 7 s it is closed as a slow client.
+  struct NullSink : FrameSink {
+    void OnSessionReady(Session*) override {}
+  } sink;
+  auto slow = Create({});
+  ASSERT_TRUE(slow->Attach(&sink, clock_.Now()));
+  for (int i = 0; i < 30 * 9; ++i) {
+    engine_->Tick();
+    engine_->Reap();
+    clock_.Advance(absl::Nanoseconds(33333334));
+  }
+  EXPECT_EQ(engine_->Find(slow->id()), nullptr);
+  absl::Status st;
+  {
+    absl::MutexLock l(&slow->mu());
+    while (slow->HasFramesLocked()) {
+      undriven::v1::FrameChunk ch;
+      slow->TakeFramesLocked(100, &ch);
+    }
+    ASSERT_TRUE(slow->DrainedLocked(&st));
+  }
+  EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted) << st;
+  slow->Detach(&sink, clock_.Now());
+  EXPECT_EQ(engine_->num_sessions(), 0);
+}
+
+}  // namespace
+}  // namespace undriven

@@ -1,0 +1,55 @@
+// A small servable model (random weights) for server tests: a 4-channel face
+// spec, an 8-code VQ-VAE, a window-4 policy and optionally a token prior.
+#ifndef UNDRIVEN_TESTS_TEST_MODEL_H_
+#define UNDRIVEN_TESTS_TEST_MODEL_H_
+
+#include <memory>
+
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/policy/policy.h"
+#include "engine/tokens/token_source.h"
+#include "engine/vqvae/vqvae.h"
+
+namespace undriven {
+namespace testing_util {
+
+inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int codebook = 8) {
+  Checkpoint c;
+  c.model_type = "policy";
+  c.spec.kind = MotionKind::kFace;
+  c.spec.fps = 30;
+  c.spec.names = {"EyeBlinkLeft", "JawOpen", "MouthSmileLeft", "BrowInnerUp"};
+  c.norm.mean = Eigen::VectorXf::Constant(4, 0.3f);
+  c.norm.std = Eigen::VectorXf::Constant(4, 0.1f);
+  c.norm.constant.assign(4, false);
+  c.config["data.fps"] = "30";
+  Rng rng(seed);
+  VqVaeConfig vc;
+  vc.dim = 4;
+  vc.latent = 3;
+  vc.codebook_size = codebook;
+  vc.hidden = 16;
+  vc.layers = 1;
+  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  PolicyConfig pc;
+  pc.dim = 4;
+  pc.latent = 3;
+  pc.window = 4;
+  pc.noise_dim = 2;
+  pc.hidden = 16;
+  pc.layers = 1;
+  LowLevelPolicy policy(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(4, 0.2f),
+                        Eigen::VectorXf::Constant(4, -3.0f), Eigen::VectorXf::Constant(4, 3.0f));
+  policy.SaveTo(&c);
+  if (with_prior) {
+    TokenPrior prior(codebook, 2, 8, &rng);
+    prior.durations() = {10, 20, 30};
+    prior.SaveTo(&c);
+  }
+  return c;
+}
+
+}  // namespace testing_util
+}  // namespace undriven
+
+#endif  // UNDRIVEN_TESTS_TEST_MODEL_H_
