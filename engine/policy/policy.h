@@ -42,7 +42,7 @@ struct PolicyConfig {
   int layers = 2;
   // Range guard at inference: frames are clamped to the training data's range
   // widened by `clamp_margin` (normalised units) per channel; < 0 disables.
-  float clamp_margin = 0.5f;
+  float clamp_margin = 0.1f;
 
   int input_dim() const { return latent + dim + dim * window + noise_dim; }
   absl::Status Validate() const;

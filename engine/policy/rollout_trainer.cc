@@ -229,9 +229,9 @@ RolloutStepStats RolloutTrainer::Step() {
 RolloutEvalStats RolloutTrainer::Evaluate() {
   RolloutEvalStats ev;
   ev.step = step_;
-  PolicyConfig unclamped = config_;
-  unclamped.clamp_margin = -1;
-  LowLevelPolicy policy(unclamped, vqvae_, net_, bound_, lo_, hi_);
+  // Selection runs the policy as it is served (with its range guard), and
+  // reports how often the guard had to act.
+  LowLevelPolicy policy(config_, vqvae_, net_, bound_, lo_, hi_);
   const int K = vqvae_->codebook_size();
   const int clip = options_.clip;
   Rollouts r = GeneratePolicyRollouts(
@@ -241,7 +241,8 @@ RolloutEvalStats RolloutTrainer::Evaluate() {
   double out = 0, total = 0;
   for (const auto& f : r.frames) {
     gen.push_back(f.cast<double>());
-    out += ((f.colwise() - hi_).array() > 0.5f).count() + ((f.colwise() - lo_).array() < -0.5f).count();
+    const float m = std::max(0.0f, config_.clamp_margin) - 1e-6f;
+    out += ((f.colwise() - hi_).array() >= m).count() + ((f.colwise() - lo_).array() <= -m).count();
     total += static_cast<double>(f.size());
   }
   for (const MotionClip& c : *train_) ref.push_back(c.frames.cast<double>());

@@ -75,7 +75,7 @@ struct RolloutStepStats {
 struct RolloutEvalStats {
   int step = 0;
   double fd5 = 0, vel_fd5 = 0, hit = 0;
-  double out_of_range = 0;  // share of values outside the training range by > 0.5 (unclamped)
+  double out_of_range = 0;  // share of values held at the range guard (training range + clamp margin)
   double score = 0;
   bool best = false;
 };

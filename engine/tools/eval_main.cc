@@ -10,16 +10,27 @@
 // space), raw-space FD-5 / FD-10 for bodies, Div (entropy in bits of k-means
 // cluster ids, k-means++ with --clusters on the test frames) and Hit (share of
 // frames whose token is the one asked for).
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <limits>
+#include <map>
 #include <string>
 #include <vector>
 
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/metrics/baselines.h"
 #include "engine/metrics/frechet.h"
 #include "engine/metrics/kmeans.h"
 #include "engine/metrics/pca.h"
+#include "engine/policy/ar_baseline.h"
+#include "engine/policy/generate.h"
+#include "engine/policy/policy.h"
+#include "engine/tokens/token_source.h"
+#include "engine/util/file.h"
 #include "engine/tools/flags.h"
 #include "engine/tools/load_data.h"
 #include "engine/vqvae/vqvae.h"
@@ -62,6 +73,13 @@ class Evaluator {
             const std::vector<Eigen::MatrixXd>* reference_raw = nullptr) {
     Row r;
     r.name = name;
+    for (const Eigen::MatrixXd& s : generated) {
+      if (!s.allFinite() || s.cwiseAbs().maxCoeff() > 1e9) {
+        r.fd5 = r.fd10 = r.vel5 = r.raw5 = r.raw10 = std::numeric_limits<double>::infinity();
+        r.div = -1;
+        return r;  // a run that left every scale behind has no meaningful distance
+      }
+    }
     std::vector<Eigen::MatrixXd> gen_pca, ref_pca;
     for (const Eigen::MatrixXd& s : generated) gen_pca.push_back(pca_.Project(s));
     if (reference_raw) {
@@ -81,6 +99,50 @@ class Evaluator {
   }
 
   double pca_explained() const { return pca_.explained(); }
+
+  // FD-5 (PCA) between the first and the last `span` frames of long runs.
+  double Drift(const std::vector<Eigen::MatrixXd>& long_runs, int span) {
+    for (const auto& s : long_runs) {
+      if (!s.allFinite() || s.cwiseAbs().maxCoeff() > 1e9) return std::numeric_limits<double>::infinity();
+    }
+    std::vector<Eigen::MatrixXd> head, tail;
+    for (const auto& s : long_runs) {
+      head.push_back(pca_.Project(s.leftCols(span)));
+      tail.push_back(pca_.Project(s.rightCols(span)));
+    }
+    return FdT(head, tail, 5, max_clips_, &rng_);
+  }
+
+  // Mean over sequences of the largest autocorrelation peak of PC 1 at lags
+  // 21 .. min(500, L/2): near 1 = the motion repeats itself.
+  double Periodicity(const std::vector<Eigen::MatrixXd>& seqs) {
+    double sum = 0;
+    int n = 0;
+    for (const auto& s : seqs) {
+      const int L = static_cast<int>(s.cols());
+      const int max_lag = std::min(500, L / 2);
+      if (max_lag <= 21) continue;
+      Eigen::VectorXd x = pca_.Project(s).row(0).transpose();
+      x.array() -= x.mean();
+      const double var = x.squaredNorm();
+      if (var <= 1e-12) {
+        sum += 1.0;  // perfectly still: a fixed point repeats forever
+        ++n;
+        continue;
+      }
+      std::vector<double> r(max_lag + 2, 0.0);
+      for (int k = 20; k <= max_lag + 1; ++k) r[k] = x.head(L - k).dot(x.tail(L - k)) / var;
+      double peak = 0;
+      for (int k = 21; k <= max_lag; ++k) {
+        if (r[k] >= r[k - 1] && r[k] >= r[k + 1]) peak = std::max(peak, r[k]);
+      }
+      sum += peak;
+      ++n;
+    }
+    return n ? sum / n : -1;
+  }
+
+  Eigen::MatrixXd Project(const Eigen::MatrixXd& s) const { return pca_.Project(s); }
 
  private:
   static Eigen::MatrixXd Concat(const std::vector<Eigen::MatrixXd>& seqs) {
@@ -103,7 +165,97 @@ class Evaluator {
   std::vector<Eigen::MatrixXd> ref_raw_, ref_pca_;
 };
 
-std::string Cell(double v) { return v < 0 ? "—" : absl::StrFormat("%.3f", v); }
+// Writes <dir>/<kind>_evolution.png (the chosen feature over time, paper
+// Fig. 4b / 5b) and <dir>/<kind>_distribution.png (its histogram, Fig. 5a)
+// with gnuplot, from data files kept next to them.
+absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const std::string& feature,
+                          const std::map<std::string, Eigen::MatrixXd>& seqs) {
+  int f = 0;
+  if (!feature.empty()) {
+    auto it = std::find(spec.names.begin(), spec.names.end(), feature);
+    if (it == spec.names.end()) return absl::InvalidArgumentError("--figure_feature is not a feature name");
+    f = static_cast<int>(it - spec.names.begin());
+  }
+  std::filesystem::create_directories(dir);
+  const std::string kind = MotionKindName(spec.kind);
+  const char* order[] = {"GT", "Autoregressive", "VQ-VAE-F", "Ours"};
+  std::string evo = "# frame";
+  for (const char* m : order) {
+    if (seqs.count(m)) absl::StrAppend(&evo, " ", m);
+  }
+  evo += "\n";
+  const int T = 600;
+  for (int t = 0; t < T; ++t) {
+    absl::StrAppend(&evo, t);
+    for (const char* m : order) {
+      auto it = seqs.find(m);
+      if (it == seqs.end()) continue;
+      const Eigen::MatrixXd& s = it->second;
+      absl::StrAppendFormat(&evo, t < s.cols() ? " %.6f" : " NaN", t < s.cols() ? s(f, t) : 0.0);
+    }
+    evo += "\n";
+  }
+  // Histograms over 40 bins of the pooled range.
+  double lo = 1e300, hi = -1e300;
+  for (const auto& [m, s] : seqs) {
+    lo = std::min(lo, s.row(f).minCoeff());
+    hi = std::max(hi, s.row(f).maxCoeff());
+  }
+  if (!(hi > lo)) hi = lo + 1;
+  const int bins = 40;
+  std::string hist = "# bin_centre";
+  for (const char* m : order) {
+    if (seqs.count(m)) absl::StrAppend(&hist, " ", m);
+  }
+  hist += "\n";
+  std::map<std::string, std::vector<double>> h;
+  for (const auto& [m, s] : seqs) {
+    std::vector<double> c(bins, 0);
+    for (int t = 0; t < s.cols(); ++t) {
+      int b = static_cast<int>((s(f, t) - lo) / (hi - lo) * bins);
+      c[std::min(bins - 1, std::max(0, b))] += 1.0 / s.cols();
+    }
+    h[m] = c;
+  }
+  for (int b = 0; b < bins; ++b) {
+    absl::StrAppendFormat(&hist, "%.6f", lo + (b + 0.5) * (hi - lo) / bins);
+    for (const char* m : order) {
+      if (h.count(m)) absl::StrAppendFormat(&hist, " %.6f", h[m][b]);
+    }
+    hist += "\n";
+  }
+  const std::string evo_dat = dir + "/" + kind + "_evolution.dat", hist_dat = dir + "/" + kind + "_distribution.dat";
+  if (absl::Status s = WriteFileAtomic(evo_dat, evo); !s.ok()) return s;
+  if (absl::Status s = WriteFileAtomic(hist_dat, hist); !s.ok()) return s;
+  int cols = 0;
+  for (const char* m : order) cols += seqs.count(m) ? 1 : 0;
+  std::string gp = absl::StrCat("set terminal pngcairo size 1000,400\nset key outside right\nset grid\n",
+                                "set output '", dir, "/", kind, "_evolution.png'\n",
+                                "set title '", spec.names[f], " over time (", kind, ")'\nset xlabel 'frame'\n",
+                                "plot for [i=2:", cols + 1, "] '", evo_dat, "' using 1:i with lines title columnhead(i)\n",
+                                "set output '", dir, "/", kind, "_distribution.png'\n",
+                                "set title 'Distribution of ", spec.names[f], " (", kind, ")'\nset xlabel '",
+                                spec.names[f], "'\nset ylabel 'share of frames'\n",
+                                "plot for [i=2:", cols + 1, "] '", hist_dat, "' using 1:i with linespoints title columnhead(i)\n");
+  // columnhead needs a header line without '#'.
+  const std::string gp_path = dir + "/" + kind + "_figures.gp";
+  if (absl::Status s = WriteFileAtomic(gp_path, gp); !s.ok()) return s;
+  for (const std::string& p : {evo_dat, hist_dat}) {
+    absl::StatusOr<std::string> t = ReadFile(p);
+    if (!t.ok()) return t.status();
+    if (absl::Status s = WriteFileAtomic(p, t->substr(2)); !s.ok()) return s;  // drop "# "
+  }
+  const std::string cmd = "gnuplot '" + gp_path + "'";
+  if (std::system(cmd.c_str()) != 0) return absl::InternalError("gnuplot failed: " + cmd);
+  std::printf("\nfigures: %s/%s_evolution.png, %s/%s_distribution.png\n", dir.c_str(), kind.c_str(), dir.c_str(),
+              kind.c_str());
+  return absl::OkStatus();
+}
+
+std::string Cell(double v) {
+  if (!std::isfinite(v) || v > 1e12) return "diverged";
+  return v < 0 ? "—" : absl::StrFormat("%.3f", v);
+}
 
 int Run(Flags& flags) {
   absl::StatusOr<MotionKind> kind = ParseMotionKind(flags.Str("kind", ""));
@@ -117,6 +269,13 @@ int Run(Flags& flags) {
   const int max_clips = static_cast<int>(flags.Int("max_clips", 20000));
   const int clip = static_cast<int>(flags.Int("clip", 20));
   const uint64_t seed = static_cast<uint64_t>(flags.Int("seed", 1));
+  const int long_frames = static_cast<int>(flags.Int("long", 20000));
+  const int long_seqs = static_cast<int>(flags.Int("long_seqs", 4));
+  const std::string ar_model = flags.Str("ar_model", "");
+  const std::string figures = flags.Str("figures", "");
+  const std::string figure_feature = flags.Str("figure_feature", "");
+  std::vector<std::string> policies;
+  for (absl::string_view p : absl::StrSplit(flags.Str("policies", ""), ',', absl::SkipEmpty())) policies.emplace_back(p);
   DataSplitOptions dopt;
   dopt.kind = *kind;
   dopt.data_root = DataRoot(flags.Str("data", ""));
@@ -159,27 +318,141 @@ int Run(Flags& flags) {
     for (int s = 0; s < seqs; ++s) gen.push_back(RandomClipSequence(split.train, 5, length, smooth, &rng));
     rows.push_back(ev.Score(smooth ? "SRandom-5" : "Random-5", gen));
   }
+  // Rows from here on generate sequences; each method also gets a long run
+  // (drift, periodicity) and, for the figures, its first sequence.
+  struct Unlimited {
+    std::string name;
+    double drift = -1, periodicity = -1;
+  };
+  std::vector<Unlimited> unlimited;
+  std::map<std::string, Eigen::MatrixXd> figure_seqs;
+  {
+    std::vector<Eigen::MatrixXd> real_long;
+    for (const auto& c : reference) real_long.push_back(c);
+    unlimited.push_back({"GT (test clips)", -1, ev.Periodicity(real_long)});
+    for (const auto& c : reference) {
+      if (c.cols() >= 600) {
+        figure_seqs["GT"] = c;
+        break;
+      }
+    }
+    if (!figure_seqs.count("GT") && !reference.empty()) figure_seqs["GT"] = reference.front();
+  }
+  auto add_long = [&](const std::string& name, const std::function<std::vector<Eigen::MatrixXd>(int, int)>& gen) {
+    if (long_frames <= 0) return;
+    std::vector<Eigen::MatrixXd> runs = gen(long_seqs, long_frames);
+    std::vector<Eigen::MatrixXd> first2k;
+    for (const auto& r : runs) first2k.push_back(r.leftCols(std::min<Eigen::Index>(2000, r.cols())));
+    unlimited.push_back({name, ev.Drift(runs, std::min(2000, long_frames / 10)), ev.Periodicity(first2k)});
+  };
+  auto denorm = [](const NormStats& norm, std::vector<Eigen::MatrixXf> seqs) {
+    std::vector<Eigen::MatrixXd> out;
+    for (auto& s : seqs) {
+      norm.Denormalize(&s);
+      out.push_back(s.cast<double>());
+    }
+    return out;
+  };
   if (loaded.ok()) {
     absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(loaded->checkpoint);
     if (!vq.ok()) return Fail(vq.status());
-    Rng rng(seed + 3);
-    std::vector<Eigen::MatrixXd> gen;
-    double hits = 0, total = 0;
-    for (int s = 0; s < seqs; ++s) {
-      std::vector<int> tokens(length);
-      for (int t = 0; t < length; ++t) {
-        tokens[t] = t % clip == 0 ? static_cast<int>(rng.Below(vq->codebook_size())) : tokens[t - 1];
-      }
-      Eigen::MatrixXf x = vq->DecodeTokens(tokens);
-      std::vector<int> back = vq->Tokenize(x);
-      for (int t = 0; t < length; ++t) hits += back[t] == tokens[t];
-      total += length;
-      loaded->checkpoint.norm.Denormalize(&x);
-      gen.push_back(x.cast<double>());
+    const NormStats& norm = loaded->checkpoint.norm;
+    std::shared_ptr<const TokenPrior> prior;
+    if (loaded->checkpoint.config.count("prior.codebook_size")) {
+      absl::StatusOr<std::shared_ptr<const TokenPrior>> p = TokenPrior::FromCheckpoint(loaded->checkpoint);
+      if (!p.ok()) return Fail(p.status());
+      prior = *p;
     }
-    Row r = ev.Score("VQ-VAE-F (random tokens)", gen);
-    r.hit = hits / total;
-    rows.push_back(r);
+    const int K = vq->codebook_size();
+    auto vq_rows = [&](const std::string& label, bool ar, int n, int len) {
+      std::vector<Eigen::MatrixXf> xs;
+      double hits = 0, total = 0;
+      for (int s = 0; s < n; ++s) {
+        std::unique_ptr<TokenSource> src;
+        if (ar) {
+          src = std::make_unique<AutoregressiveTokens>(prior, 5, static_cast<int>(s % K), seed * 31 + s);
+        } else {
+          src = std::make_unique<RandomTokens>(K, clip, seed * 17 + s);
+        }
+        std::vector<int> tokens(len);
+        for (int t = 0; t < len; ++t) tokens[t] = src->Next();
+        Eigen::MatrixXf x = vq->DecodeTokens(tokens);
+        std::vector<int> back = vq->Tokenize(x);
+        for (int t = 0; t < len; ++t) hits += back[t] == tokens[t];
+        total += len;
+        xs.push_back(x);
+      }
+      (void)label;
+      return std::make_pair(denorm(norm, xs), hits / total);
+    };
+    for (bool ar : {false, true}) {
+      if (ar && !prior) continue;
+      const std::string name = ar ? "VQ-VAE-F (AR tokens)" : "VQ-VAE-F (random tokens)";
+      auto [gen, hit] = vq_rows(name, ar, seqs, length);
+      Row r = ev.Score(name, gen);
+      r.hit = hit;
+      rows.push_back(r);
+      if (!ar) figure_seqs["VQ-VAE-F"] = gen.front();
+      add_long(name, [&](int n, int len) { return vq_rows(name, ar, n, len).first; });
+    }
+  }
+  if (!ar_model.empty()) {
+    absl::StatusOr<LoadedCheckpoint> a = ReadLatestVersion(model_root, ar_model);
+    if (!a.ok()) return Fail(a.status());
+    absl::StatusOr<ArBaseline> ar = ArBaseline::FromCheckpoint(a->checkpoint);
+    if (!ar.ok()) return Fail(ar.status());
+    std::vector<MotionClip> starts = split.test;
+    for (auto& c : starts) a->checkpoint.norm.Normalize(&c.frames);
+    for (bool sample : {false, true}) {
+      const std::string name = sample ? "Autoregressive (sampled)" : "Autoregressive (mean)";
+      auto gen = [&](int n, int len) {
+        return denorm(a->checkpoint.norm, ar->Generate(starts, n, len, sample, seed + (sample ? 5 : 4)));
+      };
+      std::vector<Eigen::MatrixXd> g = gen(seqs, length);
+      rows.push_back(ev.Score(name, g));
+      if (!sample) figure_seqs["Autoregressive"] = g.front();
+      add_long(name, gen);
+    }
+  }
+  for (const std::string& spec : policies) {
+    const size_t colon = spec.find(':');
+    const std::string name = spec.substr(0, colon);
+    const std::string label = colon == std::string::npos ? name : spec.substr(colon + 1);
+    absl::StatusOr<LoadedCheckpoint> p = ReadLatestVersion(model_root, name);
+    if (!p.ok()) return Fail(p.status());
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> policy = LowLevelPolicy::FromCheckpoint(p->checkpoint);
+    if (!policy.ok()) return Fail(policy.status());
+    std::shared_ptr<const TokenPrior> prior;
+    if (p->checkpoint.config.count("prior.codebook_size")) {
+      absl::StatusOr<std::shared_ptr<const TokenPrior>> pr = TokenPrior::FromCheckpoint(p->checkpoint);
+      if (!pr.ok()) return Fail(pr.status());
+      prior = *pr;
+    }
+    std::vector<MotionClip> starts = split.test;
+    for (auto& c : starts) p->checkpoint.norm.Normalize(&c.frames);
+    const int K = (*policy)->vqvae().codebook_size();
+    for (bool ar : {false, true}) {
+      if (ar && !prior) continue;
+      const std::string row_name = ar ? label + " (AR tokens)" : label;
+      double hit = 0;
+      auto gen = [&](int n, int len) {
+        Rollouts r = GeneratePolicyRollouts(
+            **policy, starts, n, len,
+            [&](int i) -> std::unique_ptr<TokenSource> {
+              if (ar) return std::make_unique<AutoregressiveTokens>(prior, 5, i % K, seed * 31 + i);
+              return std::make_unique<RandomTokens>(K, clip, seed * 17 + i);
+            },
+            seed + 11);
+        hit = HitRate((*policy)->vqvae(), r);
+        return denorm(p->checkpoint.norm, r.frames);
+      };
+      std::vector<Eigen::MatrixXd> g = gen(seqs, length);
+      Row row = ev.Score(row_name, g);
+      row.hit = hit;
+      rows.push_back(row);
+      if (!ar && !figure_seqs.count("Ours")) figure_seqs["Ours"] = g.front();
+      add_long(row_name, gen);
+    }
   }
 
   std::printf("### %s data: %zu test clips, %zu train clips, %d features at %.0f fps; PCA %d "
@@ -202,6 +475,16 @@ int Run(Flags& flags) {
                   Cell(r.fd10).c_str(), Cell(r.vel5).c_str(), Cell(r.div).c_str(), Cell(r.hit).c_str());
     }
   }
+  if (!unlimited.empty() && long_frames > 0) {
+    std::printf("\n| Method | Drift FD-5 (frames 0-%d vs %d-%d) | Periodicity (PC1 autocorr. peak, lag > 20) |\n|---|---|---|\n",
+                std::min(2000, long_frames / 10), long_frames - std::min(2000, long_frames / 10), long_frames);
+    for (const Unlimited& u : unlimited) {
+      std::printf("| %s | %s | %s |\n", u.name.c_str(), Cell(u.drift).c_str(), Cell(u.periodicity).c_str());
+    }
+  }
+  if (!figures.empty()) {
+    if (absl::Status s = WriteFigures(figures, data->dataset.spec, figure_feature, figure_seqs); !s.ok()) return Fail(s);
+  }
   return 0;
 }
 
@@ -213,10 +496,13 @@ int main(int argc, char** argv) {
   absl::Status s = flags.Parse(argc, argv,
                                {"kind", "data", "model_root", "model", "seqs", "length", "pca",
                                 "clusters", "max_clips", "clip", "seed", "fps", "test_fraction",
-                                "split_seed", "config", "help"});
+                                "split_seed", "config", "help", "policies", "ar_model", "long", "long_seqs",
+                                "figures", "figure_feature"});
   if (!s.ok() || flags.Has("help") || !flags.positional().empty()) {
     if (!s.ok()) std::fprintf(stderr, "undriven-eval: %s\n", std::string(s.message()).c_str());
     std::fputs("usage: undriven-eval --kind=body|face [--model_root=DIR --model=NAME] [--data=DIR]\n"
+               "  [--policies=model[:label],...] [--ar_model=NAME] [--long=20000 --long_seqs=4]\n"
+               "  [--figures=DIR --figure_feature=NAME]\n"
                "  [--seqs=8 --length=2000 --pca=20 --clusters=100 --clip=20 --seed=1 --max_clips=20000]\n",
                stderr);
     return 2;

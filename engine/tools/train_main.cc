@@ -18,6 +18,7 @@
 #include "absl/strings/str_format.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/policy/ar_baseline.h"
 #include "engine/policy/rollout_trainer.h"
 #include "engine/tokens/token_source.h"
 #include "engine/tools/flags.h"
@@ -43,6 +44,8 @@ constexpr char kUsage[] =
     "  --steps=1500 --batch=128 --unroll=48 --lr=0.0002 --disc_lr=0.0002 --gp=5\n"
     "  --w_real --w_corr --w_div (override the preset) --window=8 --noise_dim=16 --noise_hold=10\n"
     "  --hidden=256 --layers=2 --clip=20 --data_token_prob=0.5 --eval_every=100 --publish=NAME\n"
+    "stage ar (continuous autoregressive baseline), on the newest version, published as --publish:\n"
+    "  --window=8 --hidden=256 --layers=2 --steps=3000 --batch=256 --lr=0.001\n"
     "stage prior (autoregressive token prior), on the newest version:\n"
     "  --context=4 --prior_hidden=256 --prior_epochs=30 --min_duration=4\n";
 
@@ -279,7 +282,7 @@ int RunPolicy(Flags& flags) {
     }
     if (s % o.eval_every == 0 || s == o.steps) {
       RolloutEvalStats ev = trainer.Evaluate();
-      std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f out-of-range %.4f%s\n",
+      std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range guard %.4f%s\n",
                   s, o.eval_seqs, o.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range, ev.best ? " (best)" : "");
       std::fflush(stdout);
     }
@@ -291,6 +294,37 @@ int RunPolicy(Flags& flags) {
   for (const auto& [k, v] : flags.values()) ckpt.config["train.policy.flag." + k] = v;
   ckpt.config["train.policy.seconds"] =
       absl::StrCat(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return Publish(out, publish, ckpt);
+}
+
+int RunAr(Flags& flags) {
+  const std::string out = flags.Str("out", ""), model_name = flags.Str("model", "");
+  if (out.empty() || model_name.empty()) return Fail(absl::InvalidArgumentError("--out and --model are required"));
+  const int window = static_cast<int>(flags.Int("window", 8)), hidden = static_cast<int>(flags.Int("hidden", 256)),
+            layers = static_cast<int>(flags.Int("layers", 2)), steps = static_cast<int>(flags.Int("steps", 3000)),
+            batch = static_cast<int>(flags.Int("batch", 256));
+  const float lr = static_cast<float>(flags.Double("lr", 1e-3));
+  const uint64_t seed = static_cast<uint64_t>(flags.Int("seed", 1));
+  const std::string publish = flags.Str("publish", model_name + "-ar");
+  if (!flags.status().ok()) return Fail(flags.status());
+  if (window < 1 || hidden < 1 || layers < 0 || steps < 1 || batch < 1) return Fail(absl::InvalidArgumentError("bad ar settings"));
+  absl::StatusOr<Base> base = LoadBase(flags, out, model_name);
+  if (!base.ok()) return Fail(base.status());
+  Checkpoint ckpt;
+  ckpt.model_type = "ar";
+  ckpt.spec = base->loaded.checkpoint.spec;
+  ckpt.norm = base->loaded.checkpoint.norm;
+  for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind"}) {
+    ckpt.config[k] = base->loaded.checkpoint.config[k];
+  }
+  Rng rng(seed);
+  ArBaseline ar(ckpt.spec.dim(), window, hidden, layers, &rng);
+  auto t0 = std::chrono::steady_clock::now();
+  double mse = ar.Train(base->data.split.train, steps, batch, lr, seed);
+  std::printf("ar: final teacher-forced MSE %.5f (normalised), %.1fs\n", mse,
+              std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  ar.SaveTo(&ckpt);
+  for (const auto& [k, v] : flags.values()) ckpt.config["train.ar.flag." + k] = v;
   return Publish(out, publish, ckpt);
 }
 
@@ -342,6 +376,7 @@ int main(int argc, char** argv) {
   if (flags.positional()[0] == "vqvae") return undriven::RunVqVae(flags);
   if (flags.positional()[0] == "policy") return undriven::RunPolicy(flags);
   if (flags.positional()[0] == "prior") return undriven::RunPrior(flags);
+  if (flags.positional()[0] == "ar") return undriven::RunAr(flags);
   std::fprintf(stderr, "undriven-train: unknown stage '%s'\n%s", flags.positional()[0].c_str(),
                undriven::kUsage);
   return 2;
