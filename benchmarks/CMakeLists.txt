@@ -1,3 +1,8 @@
 add_executable(nn_benchmark nn_benchmark.cc)
 target_compile_options(nn_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
 target_link_libraries(nn_benchmark PRIVATE undriven::nn undriven::vqvae benchmark::benchmark)
+
+add_executable(policy_benchmark policy_benchmark.cc)
+target_compile_options(policy_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
+target_compile_definitions(policy_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
+target_link_libraries(policy_benchmark PRIVATE undriven::policy undriven::checkpoint benchmark::benchmark)

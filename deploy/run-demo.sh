@@ -1,17 +1,23 @@
 #!/usr/bin/env bash
-# The main job: install, build, then run Undriven on the shared data.
-# Until the motion server lands this trains a small VQ-VAE token space on the
-# Live Link Face takes and prints the quality table (paper Table 1 shape) for
-# it next to the GT / Random-5 / SRandom-5 references, then exports decoded
-# tokens as a Live Link Face CSV a person can open.
+# The main job: install, build, start the server on the shipped default
+# models, stream frames to the terminal, and write files a person can open.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash deploy/install-deps.sh
 bash deploy/build.sh
-DATA="${UNDRIVEN_DATA:-../shared/data}"
 OUT="${UNDRIVEN_DEMO_OUT:-out/demo}"
-rm -rf "$OUT" && mkdir -p "$OUT"
-./build/engine/undriven-train vqvae --kind=face --data="$DATA" --out="$OUT/models" --model=face \
-  --config=models/configs/face-vqvae.conf --epochs=20
-./build/engine/undriven-eval --kind=face --data="$DATA" --model_root="$OUT/models" --model=face
-echo "demo: models under $OUT/models"
+PORT="${UNDRIVEN_DEMO_PORT:-50051}"
+mkdir -p "$OUT"
+./build/server/undriven-server --model_root=models --models=face,body --host=127.0.0.1 --port="$PORT" \
+  --metrics_port=0 > "$OUT/server.out" 2> "$OUT/server.log" &
+SERVER=$!
+trap 'kill -TERM $SERVER 2>/dev/null; wait $SERVER 2>/dev/null || true' EXIT
+for _ in $(seq 100); do grep -q "listening on port" "$OUT/server.out" 2>/dev/null && break; sleep 0.1; done
+C="./build/client/undriven --server=127.0.0.1:$PORT"
+$C info --model=face
+$C info --model=body
+echo "--- 5 s of the face model, auto-random mode, on the terminal ---"
+$C stream --model=face --seconds=5
+$C stream --model=face --mode=ar --seconds=10 --format=livelink --out="$OUT/face.csv"
+$C stream --model=body --seconds=10 --format=bvh --out="$OUT/body.bvh"
+echo "demo: open $OUT/face.csv in Unreal (Live Link Face) and $OUT/body.bvh in Blender"

@@ -26,3 +26,11 @@ add_dependencies(tools_test undriven-train undriven-eval)
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
 undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core undriven::client undriven::health_proto)
+
+# A client not written in C++: Python gRPC against the server binary.
+add_executable(make_test_model make_test_model.cc)
+target_link_libraries(make_test_model PRIVATE undriven::policy undriven::tokens undriven::checkpoint)
+add_test(NAME PythonClient.EndToEnd
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/e2e_client_test.py
+          $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
+set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)

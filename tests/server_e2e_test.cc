@@ -229,17 +229,31 @@ TEST_F(E2eTest, AdminReloadMidStreamKeepsSequenceNumbersGapless) {
   absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(req);
   ASSERT_TRUE(s.ok());
   bool reloaded = false;
-  Received r = Read(s->session_id(), 600, [&](size_t n) {
-    if (!reloaded && n >= 100) {
-      reloaded = true;
-      ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(5, true)).ok());
-      absl::StatusOr<v1::ReloadResponse> rr = client_->Reload("face");
-      ASSERT_TRUE(rr.ok()) << rr.status();
-      EXPECT_EQ(rr->results(0).outcome(), "loaded");
-      EXPECT_EQ(rr->results(0).version(), 2);
-    }
-  });
+  // Unpaced frames run ahead of the reader by what the transport buffers, so
+  // read until 50 frames of the new version arrived (bounded).
+  Received r;
+  size_t first_v2 = 0;
+  r.status = client_->Subscribe(
+      s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+        for (int i = 0; i < ch.time_codes_size(); ++i) {
+          r.seq.push_back(ch.first_sequence() + i);
+          r.version.push_back(ch.model_version());
+          if (ch.model_version() == 2 && first_v2 == 0) first_v2 = r.seq.size();
+        }
+        if (!reloaded && r.seq.size() >= 100) {
+          reloaded = true;
+          EXPECT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(5, true)).ok());
+          absl::StatusOr<v1::ReloadResponse> rr = client_->Reload("face");
+          EXPECT_TRUE(rr.ok()) << rr.status();
+          if (rr.ok()) {
+            EXPECT_EQ(rr->results(0).outcome(), "loaded");
+            EXPECT_EQ(rr->results(0).version(), 2);
+          }
+        }
+        return r.seq.size() < 200000 && (first_v2 == 0 || r.seq.size() < first_v2 + 50);
+      });
   ASSERT_TRUE(reloaded);
+  ASSERT_GT(first_v2, 0u) << "no frame of the new version within 200000 frames";
   for (size_t i = 1; i < r.seq.size(); ++i) ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1) << "gap at frame " << i;
   EXPECT_EQ(r.version.front(), 1);
   EXPECT_EQ(r.version.back(), 2);
