@@ -6,3 +6,6 @@ add_executable(policy_benchmark policy_benchmark.cc)
 target_compile_options(policy_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
 target_compile_definitions(policy_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
 target_link_libraries(policy_benchmark PRIVATE undriven::policy undriven::checkpoint benchmark::benchmark)
+
+undriven_binary(undriven-load SRCS load_main.cc DEPS undriven::proto undriven::checkpoint gRPC::grpc++ absl::strings)
+undriven_binary(undriven-bare-server SRCS bare_server.cc DEPS undriven::proto gRPC::grpc++ absl::strings)

@@ -128,6 +128,8 @@ int MotionEngine::Tick() {
     if (!s->options_.unpaced && s->DueTime() > now) continue;
     due_.push_back(s);
   }
+  last_tick_unpaced_ = false;
+  for (Session* s : due_) last_tick_unpaced_ |= s->options_.unpaced;
   if (due_.empty()) return 0;
   // Tokens first (may move a session to a newer model at a token boundary).
   for (Session* s : due_) {
@@ -201,21 +203,27 @@ void MotionEngine::Start() {
   thread_ = std::thread([this] {
     absl::Time last_reap = clock_->Now();
     for (;;) {
-      int n = Tick();
+      const absl::Time tick_start = clock_->Now();
+      Tick();
       absl::Time now = clock_->Now();
       if (now - last_reap > absl::Milliseconds(250)) {
         Reap();
         last_reap = now;
       }
-      if (n > 0) continue;  // more may be due already (catching up, unpaced)
-      // Sleep until the earliest paced frame is due, or a wake-up.
+      if (last_tick_unpaced_) continue;  // unpaced sessions run as fast as their readers
+      // Sleep until the earliest paced frame is due (but at least one tick
+      // interval after this tick began), or a wake-up.
       absl::Time next = now + absl::Milliseconds(50);
       {
         absl::MutexLock l(&mu_);
         for (const auto& [id, s] : sessions_) {
-          if (s->options_.unpaced) continue;
+          if (s->options_.unpaced) {
+            next = now;  // woken by OnWriteDone when its outbox drains
+            continue;
+          }
           next = std::min(next, s->DueTime());
         }
+        next = std::max(next, tick_start + options_.tick_interval);
         auto woken = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return wake_ || stop_; };
         if (next > now) mu_.AwaitWithDeadline(absl::Condition(&woken), next);
         if (stop_) return;

@@ -34,6 +34,10 @@ struct EngineOptions {
   int64_t max_queued_token_frames = 30 * 60 * 10;  // ten minutes at 30 fps
   absl::Duration idle_timeout = absl::Seconds(30);  // unsubscribed sessions are closed after this
   absl::Duration slow_client_timeout = absl::Seconds(7);  // a paced outbox full this long ends the session
+  // Paced ticks are at least this far apart, so frames of many sessions are
+  // generated in one batch and a tick's scan of the sessions is amortised.
+  // It bounds the added lateness.
+  absl::Duration tick_interval = absl::Milliseconds(4);
 };
 
 class MotionEngine {
@@ -52,6 +56,8 @@ class MotionEngine {
   // One generation pass at the clock's now: every due session gets one frame.
   // Returns the number of frames generated.
   int Tick();
+  // True if the last Tick() stepped an unpaced session (more may be ready at once).
+  bool last_tick_unpaced() const { return last_tick_unpaced_; }
   // Closes idle and stalled sessions and forgets closed ones.
   void Reap();
 
@@ -84,6 +90,7 @@ class MotionEngine {
   std::vector<PolicyState*> states_;
   std::vector<int> tokens_;
   std::vector<double> lateness_;
+  bool last_tick_unpaced_ = false;
 };
 
 }  // namespace undriven
