@@ -9,3 +9,4 @@ target_link_libraries(policy_benchmark PRIVATE undriven::policy undriven::checkp
 
 undriven_binary(undriven-load SRCS load_main.cc DEPS undriven::proto undriven::checkpoint gRPC::grpc++ absl::strings)
 undriven_binary(undriven-bare-server SRCS bare_server.cc DEPS undriven::proto gRPC::grpc++ absl::strings)
+undriven_binary(undriven-mlp-io SRCS mlp_io.cc DEPS undriven::policy undriven::checkpoint)

@@ -215,6 +215,7 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.first_sequence = req.first_sequence();
   o.unpaced = req.unpaced();
   o.pin_version = req.pin_version();
+  o.data_frequency_tokens = req.data_frequency_tokens();
   if (req.initial_frames_size() > 0) {
     if (dim <= 0 || req.initial_frames_size() % dim != 0) {
       return absl::InvalidArgumentError(absl::StrCat("initial_frames holds ", req.initial_frames_size(),

@@ -65,7 +65,9 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   if (mode == SessionMode::kAutoregressive && model_->prior) {
     auto_source_ = std::make_unique<AutoregressiveTokens>(model_->prior, options_.top_k, first_token, seed);
   } else {
-    auto_source_ = std::make_unique<RandomTokens>(model_->codebook_size(), options_.clip_frames, seed);
+    std::vector<double> weights;
+    if (options_.data_frequency_tokens && model_->prior) weights = model_->prior->unigram();
+    auto_source_ = std::make_unique<RandomTokens>(model_->codebook_size(), options_.clip_frames, seed, weights);
   }
 }
 

@@ -39,6 +39,7 @@ struct SessionOptions {
   uint64_t first_sequence = 0;
   bool unpaced = false;
   bool pin_version = false;
+  bool data_frequency_tokens = false;
 };
 
 class Session;

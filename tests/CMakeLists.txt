@@ -34,3 +34,4 @@ add_test(NAME PythonClient.EndToEnd
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/e2e_client_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
 set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
+undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::tokens undriven::vqvae)

@@ -9,12 +9,24 @@
 
 namespace undriven {
 
-RandomTokens::RandomTokens(int codebook_size, int clip_frames, uint64_t seed)
-    : k_(codebook_size), clip_(std::max(1, clip_frames)), rng_(seed) {}
+RandomTokens::RandomTokens(int codebook_size, int clip_frames, uint64_t seed, std::vector<double> weights)
+    : k_(codebook_size), clip_(std::max(1, clip_frames)), rng_(seed) {
+  if (static_cast<int>(weights.size()) == k_) {
+    double acc = 0;
+    for (double w : weights) cumulative_.push_back(acc += std::max(0.0, w));
+    if (acc <= 0) cumulative_.clear();
+  }
+}
 
 int RandomTokens::Next() {
   if (left_ == 0) {
-    token_ = static_cast<int>(rng_.Below(k_));
+    if (cumulative_.empty()) {
+      token_ = static_cast<int>(rng_.Below(k_));
+    } else {
+      const double r = rng_.Uniform() * cumulative_.back();
+      token_ = static_cast<int>(std::upper_bound(cumulative_.begin(), cumulative_.end(), r) - cumulative_.begin());
+      token_ = std::min(token_, k_ - 1);
+    }
     left_ = clip_;
   }
   --left_;
@@ -85,6 +97,12 @@ absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(con
     p->durations_.push_back(static_cast<int>(v));
   }
   if (p->durations_.empty()) return absl::InvalidArgumentError("prior.durations is empty");
+  if (auto u = ckpt.tensors.find("prior.unigram"); u != ckpt.tensors.end()) {
+    if (u->second.size() != p->k_ || !u->second.allFinite() || u->second.minCoeff() < 0) {
+      return absl::InvalidArgumentError("prior.unigram must hold K non-negative values");
+    }
+    for (int i = 0; i < p->k_; ++i) p->unigram_.push_back(u->second.data()[i]);
+  }
   return std::shared_ptr<const TokenPrior>(std::move(p));
 }
 
@@ -96,6 +114,11 @@ void TokenPrior::SaveTo(Checkpoint* ckpt) const {
   Eigen::MatrixXf d(1, durations_.size());
   for (size_t i = 0; i < durations_.size(); ++i) d(0, i) = static_cast<float>(durations_[i]);
   ckpt->tensors["prior.durations"] = d;
+  if (static_cast<int>(unigram_.size()) == k_) {
+    Eigen::MatrixXf u(1, k_);
+    for (int i = 0; i < k_; ++i) u(0, i) = static_cast<float>(unigram_[i]);
+    ckpt->tensors["prior.unigram"] = u;
+  }
 }
 
 void TokenPrior::Encode(const std::deque<int>& history, Eigen::Ref<Eigen::VectorXf> out) const {
@@ -171,6 +194,13 @@ double TrainTokenPrior(const std::vector<std::vector<int>>& sequences, const Tok
     }
     seg_tokens.push_back(toks);
   }
+  prior->unigram().assign(K, 0.0);
+  double n_frames = 0;
+  for (const auto& seq : sequences) {
+    for (int t : seq) prior->unigram()[t] += 1;
+    n_frames += static_cast<double>(seq.size());
+  }
+  for (double& u : prior->unigram()) u /= std::max(1.0, n_frames);
   // Training pairs: (history of up to L segments, next segment token).
   std::vector<std::pair<std::deque<int>, int>> pairs;
   for (const auto& toks : seg_tokens) {

@@ -35,13 +35,17 @@ class TokenSource {
 
 class RandomTokens : public TokenSource {
  public:
-  RandomTokens(int codebook_size, int clip_frames, uint64_t seed);
+  // Uniform over [0, K) (the paper's random high-level policy), or, given
+  // `weights` (K non-negative values, e.g. how often the data uses each
+  // token), proportional to them.
+  RandomTokens(int codebook_size, int clip_frames, uint64_t seed, std::vector<double> weights = {});
   int Next() override;
   bool AtBoundary() const override { return left_ == 0; }
 
  private:
   int k_, clip_;
   Rng rng_;
+  std::vector<double> cumulative_;  // empty = uniform
   int token_ = 0, left_ = 0;
 };
 
@@ -80,11 +84,15 @@ class TokenPrior {
   // Samples the next token from the top-k logits.
   int Sample(const std::deque<int>& history, int top_k, Rng* rng) const;
   int SampleDuration(Rng* rng) const;
+  // How often each token occurs in the training frames (K values summing to 1).
+  std::vector<double>& unigram() { return unigram_; }
+  const std::vector<double>& unigram() const { return unigram_; }
 
  private:
   int k_, context_;
   Mlp net_;
   std::vector<int> durations_;  // observed segment lengths (frames)
+  std::vector<double> unigram_;  // token frequencies in the training frames
 };
 
 class AutoregressiveTokens : public TokenSource {

@@ -364,13 +364,16 @@ int Run(Flags& flags) {
       prior = *p;
     }
     const int K = vq->codebook_size();
-    auto vq_rows = [&](const std::string& label, bool ar, int n, int len) {
+    auto vq_rows = [&](const std::string& label, int src_kind, int n, int len) {
+      const bool ar = src_kind == 2;
       std::vector<Eigen::MatrixXf> xs;
       double hits = 0, total = 0;
       for (int s = 0; s < n; ++s) {
         std::unique_ptr<TokenSource> src;
         if (ar) {
           src = std::make_unique<AutoregressiveTokens>(prior, 5, static_cast<int>(s % K), seed * 31 + s);
+        } else if (src_kind == 1) {
+          src = std::make_unique<RandomTokens>(K, clip, seed * 17 + s, prior->unigram());
         } else {
           src = std::make_unique<RandomTokens>(K, clip, seed * 17 + s);
         }
@@ -385,15 +388,18 @@ int Run(Flags& flags) {
       (void)label;
       return std::make_pair(denorm(norm, xs), hits / total);
     };
-    for (bool ar : {false, true}) {
-      if (ar && !prior) continue;
-      const std::string name = ar ? "VQ-VAE-F (AR tokens)" : "VQ-VAE-F (random tokens)";
-      auto [gen, hit] = vq_rows(name, ar, seqs, length);
+    for (int src_kind : {0, 1, 2}) {
+      if (src_kind > 0 && !prior) continue;
+      if (src_kind == 1 && prior->unigram().empty()) continue;
+      const std::string name = src_kind == 2   ? "VQ-VAE-F (AR tokens)"
+                               : src_kind == 1 ? "VQ-VAE-F (data-frequency random tokens)"
+                                               : "VQ-VAE-F (random tokens)";
+      auto [gen, hit] = vq_rows(name, src_kind, seqs, length);
       Row r = ev.Score(name, gen);
       r.hit = hit;
       rows.push_back(r);
-      if (!ar) figure_seqs["VQ-VAE-F"] = gen.front();
-      add_long(name, [&](int n, int len) { return vq_rows(name, ar, n, len).first; });
+      if (src_kind == 0) figure_seqs["VQ-VAE-F"] = gen.front();
+      add_long(name, [&](int n, int len) { return vq_rows(name, src_kind, n, len).first; });
     }
   }
   if (!ar_model.empty()) {
@@ -431,15 +437,20 @@ int Run(Flags& flags) {
     std::vector<MotionClip> starts = split.test;
     for (auto& c : starts) p->checkpoint.norm.Normalize(&c.frames);
     const int K = (*policy)->vqvae().codebook_size();
-    for (bool ar : {false, true}) {
-      if (ar && !prior) continue;
-      const std::string row_name = ar ? label + " (AR tokens)" : label;
+    // 0: uniform random tokens (the paper's), 1: random by data frequency, 2: the token prior.
+    for (int src_kind : {0, 1, 2}) {
+      if (src_kind > 0 && !prior) continue;
+      if (src_kind == 1 && prior->unigram().empty()) continue;
+      const bool ar = src_kind == 2;
+      const std::string row_name =
+          src_kind == 0 ? label : src_kind == 1 ? label + " (data-frequency random tokens)" : label + " (AR tokens)";
       double hit = 0;
       auto gen = [&](int n, int len) {
         Rollouts r = GeneratePolicyRollouts(
             **policy, starts, n, len,
             [&](int i) -> std::unique_ptr<TokenSource> {
               if (ar) return std::make_unique<AutoregressiveTokens>(prior, 5, i % K, seed * 31 + i);
+              if (src_kind == 1) return std::make_unique<RandomTokens>(K, clip, seed * 17 + i, prior->unigram());
               return std::make_unique<RandomTokens>(K, clip, seed * 17 + i);
             },
             seed + 11);
@@ -450,7 +461,7 @@ int Run(Flags& flags) {
       Row row = ev.Score(row_name, g);
       row.hit = hit;
       rows.push_back(row);
-      if (!ar && !figure_seqs.count("Ours")) figure_seqs["Ours"] = g.front();
+      if (src_kind == 0 && !figure_seqs.count("Ours")) figure_seqs["Ours"] = g.front();
       add_long(row_name, gen);
     }
   }

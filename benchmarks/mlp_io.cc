@@ -1,0 +1,76 @@
+// undriven-mlp-io: runs a checkpoint's policy network, for the PyTorch
+// comparison (benchmarks/torch_compare.py).
+//
+//   undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH   in: input_dim x BATCH floats (column-major)
+//   undriven-mlp-io CKPT time BATCH...                 prints "batch us_per_frame" lines
+//
+// `time` runs Mlp::Infer (the same network PyTorch runs) for ~1 s per batch
+// size on one thread and reports the best of 5 repeats.
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/policy/policy.h"
+
+int main(int argc, char** argv) {
+  using namespace undriven;
+  if (argc < 4) {
+    std::fprintf(stderr, "usage: undriven-mlp-io CKPT apply IN OUT BATCH | CKPT time BATCH...\n");
+    return 2;
+  }
+  absl::StatusOr<Checkpoint> c = ReadCheckpointFile(argv[1]);
+  if (!c.ok()) {
+    std::fprintf(stderr, "%s\n", std::string(c.status().message()).c_str());
+    return 1;
+  }
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p = LowLevelPolicy::FromCheckpoint(*c);
+  if (!p.ok()) {
+    std::fprintf(stderr, "%s\n", std::string(p.status().message()).c_str());
+    return 1;
+  }
+  const Mlp& net = (*p)->net();
+  const std::string mode = argv[2];
+  if (mode == "apply" && argc == 6) {
+    const int batch = std::stoi(argv[5]);
+    Eigen::MatrixXf x(net.in_dim(), batch);
+    std::ifstream in(argv[3], std::ios::binary);
+    in.read(reinterpret_cast<char*>(x.data()), x.size() * sizeof(float));
+    if (!in) {
+      std::fprintf(stderr, "short input file\n");
+      return 1;
+    }
+    Mlp::Workspace ws;
+    Eigen::MatrixXf y = net.Infer(x, &ws);
+    std::ofstream(argv[4], std::ios::binary).write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
+    return 0;
+  }
+  if (mode == "time") {
+    for (int i = 3; i < argc; ++i) {
+      const int batch = std::stoi(argv[i]);
+      Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
+      Mlp::Workspace ws;
+      net.Reserve(batch, &ws);
+      double best = 1e30;
+      for (int rep = 0; rep < 5; ++rep) {
+        int iters = 0;
+        auto t0 = std::chrono::steady_clock::now();
+        double el = 0;
+        float sink = 0;
+        do {
+          sink += net.Infer(x, &ws)(0, 0);
+          ++iters;
+          el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        } while (el < 0.2);
+        if (sink == 12345.678f) std::printf(" ");
+        best = std::min(best, el / iters / batch * 1e6);
+      }
+      std::printf("%d %.4f\n", batch, best);
+    }
+    return 0;
+  }
+  std::fprintf(stderr, "bad arguments\n");
+  return 2;
+}

@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""The same policy network in PyTorch (Debian's python3-torch with OpenBLAS)
+and in Undriven's Eigen MLP, same weights, timed in one run.
+
+Reads the checkpoint format directly (engine/checkpoint/checkpoint.h), builds
+the MLP in torch, checks outputs against undriven-mlp-io on the same inputs,
+then times torch eager at batch 1, 64 and 256 at its best thread count (1 or
+2) and Undriven's Infer on one thread, and prints a markdown table.
+
+usage: torch_compare.py CKPT MLP_IO_BIN
+"""
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+
+def read_checkpoint(path):
+    b = open(path, "rb").read()
+    assert b[:8] == b"UNDRVCKP", "not an Undriven checkpoint"
+    version, size, _crc = struct.unpack_from("<IQI", b, 8)
+    assert version == 1 and len(b) == 24 + size
+    p = 24
+
+    def u8():
+        nonlocal p
+        p += 1
+        return b[p - 1]
+
+    def u32():
+        nonlocal p
+        p += 4
+        return struct.unpack_from("<I", b, p - 4)[0]
+
+    def u64():
+        nonlocal p
+        p += 8
+        return struct.unpack_from("<Q", b, p - 8)[0]
+
+    def f64():
+        nonlocal p
+        p += 8
+        return struct.unpack_from("<d", b, p - 8)[0]
+
+    def s():
+        nonlocal p
+        n = u32()
+        p += n
+        return b[p - n:p].decode()
+
+    def f32a():
+        nonlocal p
+        n = u64()
+        a = np.frombuffer(b, dtype="<f4", count=n, offset=p)
+        p += 4 * n
+        return a
+
+    s()  # model type
+    config = {s(): s() for _ in range(u32())}
+    u8(), f64()
+    [s() for _ in range(u32())]
+    s(), s()
+    f32a(), f32a()
+    [u8() for _ in range(u32())]
+    tensors = {}
+    for _ in range(u32()):
+        name = s()
+        rows, cols = u32(), u32()
+        tensors[name] = f32a().reshape(cols, rows).T.copy()  # column-major
+    return config, tensors
+
+
+def build_torch(config, tensors):
+    layers = int(config["policy.layers"]) + 1
+    mods = []
+    for l in range(layers):
+        w, bias = tensors[f"policy.net.{l}.w"], tensors[f"policy.net.{l}.b"]
+        lin = torch.nn.Linear(w.shape[1], w.shape[0])
+        with torch.no_grad():
+            lin.weight.copy_(torch.from_numpy(w))
+            lin.bias.copy_(torch.from_numpy(bias[:, 0]))
+        mods.append(lin)
+        mods.append(torch.nn.Tanh() if l == layers - 1 else torch.nn.ReLU())
+    return torch.nn.Sequential(*mods).eval()
+
+
+def time_torch(net, batch, in_dim, threads):
+    torch.set_num_threads(threads)
+    x = torch.randn(batch, in_dim)
+    best = 1e30
+    with torch.inference_mode():
+        for _ in range(5):
+            n, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < 0.2:
+                net(x)
+                n += 1
+            best = min(best, (time.perf_counter() - t0) / n / batch * 1e6)
+    return best
+
+
+def main():
+    ckpt, tool = sys.argv[1], sys.argv[2]
+    config, tensors = read_checkpoint(ckpt)
+    net = build_torch(config, tensors)
+    in_dim = tensors["policy.net.0.w"].shape[1]
+    # Same outputs?
+    rng = np.random.default_rng(1)
+    batch = 64
+    x = rng.standard_normal((batch, in_dim)).astype(np.float32)
+    with tempfile.TemporaryDirectory() as d:
+        xi, yo = os.path.join(d, "in.f32"), os.path.join(d, "out.f32")
+        x.tofile(xi)  # row-major batch x in = column-major in x batch
+        subprocess.run([tool, ckpt, "apply", xi, yo, str(batch)], check=True)
+        ours = np.fromfile(yo, dtype=np.float32).reshape(batch, -1)
+    with torch.inference_mode():
+        ref = net(torch.from_numpy(x)).numpy()
+    err = float(np.abs(ours - ref).max())
+    print(f"max |ours - torch| over {batch} x {ref.shape[1]} outputs: {err:.2e}")
+    assert err < 1e-4, "outputs differ beyond float tolerance"
+    batches = [1, 64, 256]
+    out = subprocess.run([tool, ckpt, "time"] + [str(b) for b in batches], check=True, capture_output=True, text=True)
+    ours_us = {int(l.split()[0]): float(l.split()[1]) for l in out.stdout.split("\n") if l.strip()}
+    print(f"torch {torch.__version__}, BLAS: {torch.__config__.show().count('OpenBLAS') and 'OpenBLAS' or 'other'}")
+    print("| batch | Undriven Eigen (1 thread) us/frame | PyTorch eager best us/frame (threads) | ratio |")
+    print("|---|---|---|---|")
+    for b in batches:
+        t1, t2 = time_torch(net, b, in_dim, 1), time_torch(net, b, in_dim, 2)
+        best, th = (t1, 1) if t1 <= t2 else (t2, 2)
+        print(f"| {b} | {ours_us[b]:.2f} | {best:.2f} ({th}) | {best / ours_us[b]:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()

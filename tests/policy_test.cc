@@ -1,0 +1,210 @@
+#include <cmath>
+#include <map>
+#include <set>
+
+#include "engine/policy/ar_baseline.h"
+#include "engine/policy/generate.h"
+#include "engine/policy/policy.h"
+#include "engine/policy/rollout_trainer.h"
+#include "engine/tokens/token_source.h"
+#include "engine/vqvae/trainer.h"
+#include "gtest/gtest.h"
+
+namespace undriven {
+namespace {
+
+TEST(RandomTokens, NewTokenEveryClipAndCoversTheCodebook) {
+  RandomTokens r(8, 5, 1);
+  std::set<int> seen;
+  int prev = -1, changes = 0;
+  for (int t = 0; t < 4000; ++t) {
+    EXPECT_EQ(r.AtBoundary(), t % 5 == 0);
+    int tok = r.Next();
+    if (t % 5 != 0) {
+      EXPECT_EQ(tok, prev);
+    }
+    changes += t > 0 && tok != prev;
+    seen.insert(tok);
+    prev = tok;
+  }
+  EXPECT_EQ(seen.size(), 8u);
+  EXPECT_GT(changes, 600);  // 800 draws, 7/8 of them differ from the last
+}
+
+TEST(RandomTokens, WeightsSetTheFrequencies) {
+  RandomTokens r(4, 1, 3, {0.0, 3.0, 1.0, 0.0});
+  std::map<int, int> n;
+  for (int t = 0; t < 8000; ++t) ++n[r.Next()];
+  EXPECT_EQ(n.count(0) + n.count(3), 0u);
+  EXPECT_NEAR(n[1] / 8000.0, 0.75, 0.03);
+}
+
+TEST(ScriptedTokens, PlaysSegmentsInOrderAndReportsBoundaries) {
+  ScriptedTokens s;
+  s.Push({{3, 2}, {5, 1}}, false);
+  EXPECT_EQ(s.queued_frames(), 3);
+  EXPECT_TRUE(s.AtBoundary());
+  EXPECT_EQ(s.Next(), 3);
+  EXPECT_FALSE(s.AtBoundary());
+  EXPECT_EQ(s.Next(), 3);
+  EXPECT_TRUE(s.AtBoundary());
+  EXPECT_EQ(s.Next(), 5);
+  EXPECT_TRUE(s.empty());
+  EXPECT_EQ(s.Next(), -1);
+  s.Push({{1, 4}}, false);
+  s.Push({{2, 1}}, true);
+  EXPECT_EQ(s.queued_frames(), 1);
+  EXPECT_EQ(s.Next(), 2);
+}
+
+TEST(TokenPrior, LearnsACycleAndItsDurations) {
+  std::vector<int> seq;
+  for (int rep = 0; rep < 60; ++rep) {
+    for (int tok : {2, 5, 1}) seq.insert(seq.end(), 12, tok);
+  }
+  Rng rng(1);
+  TokenPrior prior(6, 2, 32, &rng);
+  double ce = TrainTokenPrior({seq}, {.epochs = 200, .batch = 32, .lr = 3e-3f}, &prior);
+  EXPECT_LT(ce, 0.2);
+  for (int d : prior.durations()) EXPECT_EQ(d, 12);
+  EXPECT_NEAR(prior.unigram()[5], 1.0 / 3, 1e-9);
+  auto p = std::make_shared<const TokenPrior>(prior);
+  AutoregressiveTokens ar(p, /*top_k=*/1, /*first=*/2, 9);
+  std::vector<int> got;
+  for (int t = 0; t < 72; ++t) got.push_back(ar.Next());
+  std::vector<int> want;
+  for (int rep = 0; rep < 2; ++rep) {
+    for (int tok : {2, 5, 1}) want.insert(want.end(), 12, tok);
+  }
+  EXPECT_EQ(got, want);
+}
+
+// Small synthetic motion: 3 channels of slow sines with random phases.
+std::vector<MotionClip> SineClips(int n, int frames, uint64_t seed) {
+  Rng rng(seed);
+  std::vector<MotionClip> clips;
+  for (int c = 0; c < n; ++c) {
+    MotionClip m;
+    m.source = "sine" + std::to_string(c);
+    m.frames.resize(3, frames);
+    double ph[3] = {rng.Uniform() * 6, rng.Uniform() * 6, rng.Uniform() * 6};
+    for (int t = 0; t < frames; ++t) {
+      for (int k = 0; k < 3; ++k) m.frames(k, t) = static_cast<float>(std::sin(0.05 * (k + 1) * t + ph[k]));
+    }
+    clips.push_back(m);
+  }
+  return clips;
+}
+
+std::shared_ptr<const VqVae> TrainSmallVqVae(const std::vector<MotionClip>& clips) {
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 2;
+  vc.codebook_size = 8;
+  vc.hidden = 32;
+  vc.layers = 1;
+  Rng rng(2);
+  VqVae m(vc, &rng);
+  VqVaeTrainer t(&m, {.batch = 64, .lr = 3e-3f, .seed = 3, .reseed_window = 10});
+  Eigen::MatrixXf all = ConcatFrames(clips);
+  for (int e = 0; e < 30; ++e) t.RunEpoch(all);
+  return std::make_shared<const VqVae>(m);
+}
+
+PolicyConfig SmallPolicy() {
+  PolicyConfig pc;
+  pc.dim = 3;
+  pc.latent = 2;
+  pc.window = 4;
+  pc.noise_dim = 2;
+  pc.hidden = 32;
+  pc.layers = 2;
+  return pc;
+}
+
+TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
+  Rng rng(4);
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 2;
+  vc.codebook_size = 8;
+  vc.hidden = 8;
+  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  PolicyConfig pc = SmallPolicy();
+  LowLevelPolicy p(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(3, 0.3f),
+                   Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
+  std::vector<PolicyState> batch, single;
+  for (int i = 0; i < 3; ++i) {
+    batch.push_back(p.NewState(10 + i, i, {}));
+    single.push_back(p.NewState(10 + i, i, {}));
+  }
+  std::vector<PolicyState*> ptrs = {&batch[0], &batch[1], &batch[2]};
+  LowLevelPolicy::Workspace ws, ws1;
+  Eigen::MatrixXf out(3, 3), one(3, 1);
+  for (int t = 0; t < 25; ++t) {
+    p.Step(ptrs, &ws, &out);
+    for (int i = 0; i < 3; ++i) {
+      PolicyState* s = &single[i];
+      p.Step(absl::MakeSpan(&s, 1), &ws1, &one);
+      EXPECT_TRUE(one.col(0).isApprox(out.col(i), 1e-5f)) << "t=" << t << " i=" << i;
+    }
+  }
+  // The range guard holds frames inside [lo - margin, hi + margin].
+  EXPECT_LE(out.maxCoeff(), 2.0f + pc.clamp_margin + 1e-6f);
+  // A state from frames keeps them as its window (the first column repeats to fill).
+  Eigen::MatrixXf f(3, 2);
+  f << 1, 2, 3, 4, 5, 6;
+  PolicyState st = p.NewState(1, 0, f);
+  EXPECT_EQ(st.window.col(0), f.col(0));
+  EXPECT_EQ(st.window.col(3), f.col(1));
+}
+
+TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o;
+  o.batch = 32;
+  o.unroll = 12;
+  o.steps = 400;
+  o.lr = 1e-3f;
+  o.disc_lr = 1e-3f;
+  o.disc_hidden = 32;
+  o.clip = 10;
+  o.eval_seqs = 2;
+  o.eval_length = 200;
+  RolloutTrainer a(SmallPolicy(), vq, &clips, o), b(SmallPolicy(), vq, &clips, o);
+  // Free-running hit rate of the untrained policy (random tokens every 10 frames).
+  RolloutEvalStats before = a.Evaluate();
+  RolloutStepStats first = a.Step(), firstb = b.Step();
+  EXPECT_EQ(first.loss_corr, firstb.loss_corr) << "same seed, same first step";
+  EXPECT_EQ(first.disc_loss, firstb.disc_loss);
+  for (int s = 1; s < o.steps; ++s) {
+    RolloutStepStats st = a.Step();
+    ASSERT_TRUE(std::isfinite(st.loss_real) && std::isfinite(st.disc_loss) && std::isfinite(st.loss_corr));
+  }
+  RolloutEvalStats after = a.Evaluate();
+  EXPECT_GT(after.hit, before.hit + 0.1) << "before " << before.hit << ", after " << after.hit;
+  EXPECT_TRUE(std::isfinite(after.fd5));
+  // The best policy round-trips through a checkpoint.
+  Checkpoint ck;
+  ck.spec.names = {"a", "b", "c"};
+  a.Best()->SaveTo(&ck);
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> back = LowLevelPolicy::FromCheckpoint(ck);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ((*back)->config().window, 4);
+}
+
+TEST(ArBaseline, LearnsTheNextFrame) {
+  std::vector<MotionClip> clips = SineClips(4, 400, 7);
+  Rng rng(1);
+  ArBaseline ar(3, 4, 32, 2, &rng);
+  double mse = ar.Train(clips, 400, 64, 3e-3f, 1);
+  // Frame differences of these sines have variance ~1e-3; a useful model is well below.
+  EXPECT_LT(mse, 2e-4);
+  std::vector<Eigen::MatrixXf> g = ar.Generate(clips, 2, 50, false, 3);
+  ASSERT_EQ(g.size(), 2u);
+  EXPECT_TRUE(g[0].allFinite());
+}
+
+}  // namespace
+}  // namespace undriven
