@@ -125,7 +125,8 @@ def main():
     batches = [1, 64, 256]
     out = subprocess.run([tool, ckpt, "time"] + [str(b) for b in batches], check=True, capture_output=True, text=True)
     ours_us = {int(l.split()[0]): float(l.split()[1]) for l in out.stdout.split("\n") if l.strip()}
-    print(f"torch {torch.__version__}, BLAS: {torch.__config__.show().count('OpenBLAS') and 'OpenBLAS' or 'other'}")
+    blas = sorted({l.split()[-1] for l in open("/proc/self/maps") if "blas" in l.lower() and ".so" in l})
+    print(f"torch {torch.__version__}; BLAS libraries mapped: {', '.join(blas) or 'none'}")
     print("| batch | Undriven Eigen (1 thread) us/frame | PyTorch eager best us/frame (threads) | ratio |")
     print("|---|---|---|---|")
     for b in batches:

@@ -28,7 +28,7 @@ undriven_library(tokens
   DEPS undriven::nn undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(policy
-  SRCS policy/policy.cc policy/generate.cc policy/rollout_trainer.cc policy/ar_baseline.cc
+  SRCS policy/policy.cc policy/generate.cc policy/rollout_trainer.cc policy/ppo_trainer.cc policy/ar_baseline.cc
   DEPS undriven::vqvae undriven::tokens undriven::nn undriven::data undriven::checkpoint
   PRIVATE_DEPS undriven::metrics)
 

@@ -5,6 +5,7 @@
 #include "engine/policy/ar_baseline.h"
 #include "engine/policy/generate.h"
 #include "engine/policy/policy.h"
+#include "engine/policy/ppo_trainer.h"
 #include "engine/policy/rollout_trainer.h"
 #include "engine/tokens/token_source.h"
 #include "engine/vqvae/trainer.h"
@@ -204,6 +205,75 @@ TEST(ArBaseline, LearnsTheNextFrame) {
   std::vector<Eigen::MatrixXf> g = ar.Generate(clips, 2, 50, false, 3);
   ASSERT_EQ(g.size(), 2u);
   EXPECT_TRUE(g[0].allFinite());
+}
+
+}  // namespace
+}  // namespace undriven
+
+namespace undriven {
+namespace {
+
+// GAE against a hand-computed example: gamma = 0.5, lambda = 0.5.
+//   r = [1, 0, 2], V = [0.5, 1, 1], bootstrap V(s_3) = 2, no termination
+//   delta_2 = 2 + 0.5*2 - 1 = 2          A_2 = 2
+//   delta_1 = 0 + 0.5*1 - 1 = -0.5       A_1 = -0.5 + 0.25*2 = 0
+//   delta_0 = 1 + 0.5*1 - 0.5 = 1        A_0 = 1 + 0.25*0 = 1
+TEST(Gae, MatchesAHandComputedExample) {
+  std::vector<float> a, t;
+  ComputeGae({1, 0, 2}, {0.5f, 1, 1}, {false, false, false}, 2.0f, 0.5f, 0.5f, &a, &t);
+  EXPECT_NEAR(a[2], 2.0f, 1e-6);
+  EXPECT_NEAR(a[1], 0.0f, 1e-6);
+  EXPECT_NEAR(a[0], 1.0f, 1e-6);
+  EXPECT_NEAR(t[0], 1.5f, 1e-6);  // value target = A + V
+  // A termination at t = 1 cuts the bootstrap: delta_1 = 0 - 1, A_1 = -1, and A_0 sees it.
+  ComputeGae({1, 0}, {0.5f, 1}, {false, true}, 99.0f, 0.5f, 0.5f, &a, &t);
+  EXPECT_NEAR(a[1], -1.0f, 1e-6);
+  EXPECT_NEAR(a[0], 1.0f + 0.5f * 1.0f - 0.5f + 0.25f * -1.0f, 1e-6);
+}
+
+TEST(PpoSurrogate, ClipsTheRatioOnTheProfitableSide) {
+  float g;
+  // Ratio 1: loss = -A, gradient -A.
+  EXPECT_NEAR(PpoSurrogate(0.0f, 0.0f, 2.0f, 0.2f, &g), -2.0f, 1e-6);
+  EXPECT_NEAR(g, -2.0f, 1e-6);
+  // Ratio e^0.5 > 1.2 with A > 0: clipped, no gradient.
+  EXPECT_NEAR(PpoSurrogate(0.5f, 0.0f, 1.0f, 0.2f, &g), -1.2f, 1e-6);
+  EXPECT_EQ(g, 0.0f);
+  // Same ratio with A < 0: the unclipped term is the minimum, it keeps its gradient.
+  const float r = std::exp(0.5f);
+  EXPECT_NEAR(PpoSurrogate(0.5f, 0.0f, -1.0f, 0.2f, &g), r, 1e-5);
+  EXPECT_NEAR(g, r, 1e-5);
+}
+
+}  // namespace
+}  // namespace undriven
+
+namespace undriven {
+namespace {
+
+TEST(PpoTrainer, TinyRunRaisesTheReward) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o;
+  o.batch = 64;
+  o.lr = 3e-4f;
+  o.disc_hidden = 32;
+  o.clip = 10;
+  o.eval_seqs = 2;
+  o.eval_length = 100;
+  PpoOptions p;
+  p.horizon = 16;
+  p.minibatch = 256;
+  PpoTrainer t(SmallPolicy(), vq, &clips, o, p);
+  double first = 0, last = 0;
+  const int iters = 60;
+  for (int i = 0; i < iters; ++i) {
+    PpoStepStats s = t.Step();
+    ASSERT_TRUE(std::isfinite(s.reward) && std::isfinite(s.value_loss));
+    if (i < 5) first += s.reward / 5;
+    if (i >= iters - 5) last += s.reward / 5;
+  }
+  EXPECT_GT(last, first) << "first " << first << " last " << last;
 }
 
 }  // namespace

@@ -16,10 +16,12 @@ float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
 
 }  // namespace
 
-RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                               const std::vector<MotionClip>* train, const RolloutTrainOptions& options)
+PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                                     const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
+                                     int horizon)
     : config_(config), vqvae_(std::move(vqvae)), train_(train), options_(options), rng_(options.seed),
-      rollout_windows_(train, config.window + options.unroll), real_windows_(train, config.window + 1) {
+      episode_windows_(train, config.window + horizon), real_windows_(train, config.window + 1),
+      view_(config, vqvae_, Mlp(), Eigen::VectorXf(), Eigen::VectorXf(), Eigen::VectorXf()) {
   const int d = config.dim;
   // Step bound: 4 x the standard deviation of frame-to-frame differences, per channel.
   Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);
@@ -36,9 +38,9 @@ RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const
     hi_ = hi_.cwiseMax(c.frames.rowwise().maxCoeff());
     train_tokens_.push_back(vqvae_->Tokenize(c.frames));
   }
-  Eigen::VectorXf diff_std = (sq / std::max(1.0, n)).cwiseSqrt().cast<float>().cwiseMax(1e-4f);
-  bound_ = 4.0f * diff_std;
-  inv_diff_std_ = diff_std.cwiseInverse();
+  diff_std_ = (sq / std::max(1.0, n)).cwiseSqrt().cast<float>().cwiseMax(1e-4f);
+  bound_ = 4.0f * diff_std_;
+  inv_diff_std_ = diff_std_.cwiseInverse();
   Rng init(options.seed + 1);
   net_ = MakePolicyNet(config, &init);
   disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden, options.disc_layers, &init);
@@ -46,53 +48,86 @@ RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const
   disc_adam_ = std::make_unique<Adam>(disc_.Params(), AdamOptions{.lr = options.disc_lr, .beta1 = 0.5f, .beta2 = 0.9f});
 }
 
-std::shared_ptr<const LowLevelPolicy> RolloutTrainer::Current() const {
+absl::Status PolicyTrainerBase::InitPolicy(const LowLevelPolicy& from) {
+  TensorMap t;
+  from.net().SaveTo(&t);
+  return net_.LoadFrom(t);
+}
+
+std::shared_ptr<const LowLevelPolicy> PolicyTrainerBase::Current() const {
   return std::make_shared<const LowLevelPolicy>(config_, vqvae_, net_, bound_, lo_, hi_);
 }
 
-std::shared_ptr<const LowLevelPolicy> RolloutTrainer::Best() const {
+std::shared_ptr<const LowLevelPolicy> PolicyTrainerBase::Best() const {
   if (!have_best_) return Current();
   Mlp net = net_;
   (void)net.LoadFrom(best_net_);
   return std::make_shared<const LowLevelPolicy>(config_, vqvae_, std::move(net), bound_, lo_, hi_);
 }
 
-RolloutStepStats RolloutTrainer::Step() {
-  auto t0 = std::chrono::steady_clock::now();
-  const int B = options_.batch, U = options_.unroll, W = config_.window, d = config_.dim;
-  const int n = config_.noise_dim, k = config_.latent;
-  const RewardWeights& w = options_.weights;
-  LowLevelPolicy view(config_, vqvae_, Mlp(), bound_, lo_, hi_);  // for AssembleInput only
-  // Start windows, tokens and noise.
-  std::vector<Eigen::MatrixXf> X(W + U, Eigen::MatrixXf(d, B));
-  std::vector<std::vector<int>> tok(U, std::vector<int>(B));
-  std::vector<Eigen::MatrixXf> eps(U, Eigen::MatrixXf(n, B));
+void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X,
+                                       std::vector<std::vector<int>>* tok, std::vector<Eigen::MatrixXf>* eps) {
+  const int W = config_.window, d = config_.dim, n = config_.noise_dim;
+  X->assign(W + U, Eigen::MatrixXf(d, B));
+  tok->assign(U, std::vector<int>(B));
+  eps->assign(U, Eigen::MatrixXf(n, B));
   for (int b = 0; b < B; ++b) {
-    auto win = rollout_windows_.Sample(&rng_);
+    auto win = episode_windows_.Sample(&rng_);
     const MotionClip& clip = (*train_)[win.first];
-    for (int f = 0; f < W; ++f) X[f].col(b) = clip.frames.col(win.second + f);
+    for (int f = 0; f < W; ++f) (*X)[f].col(b) = clip.frames.col(win.second + f);
     const bool data_tokens = rng_.Uniform() < options_.data_token_prob;
     const int phase = static_cast<int>(rng_.Below(options_.clip));
     int random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
     Eigen::VectorXf noise(n);
     for (int t = 0; t < U; ++t) {
       if (data_tokens) {
-        tok[t][b] = train_tokens_[win.first][win.second + W + t];
+        (*tok)[t][b] = train_tokens_[win.first][win.second + W + t];
       } else {
         if (t > 0 && (t + phase) % options_.clip == 0) random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
-        tok[t][b] = random_token;
+        (*tok)[t][b] = random_token;
       }
       if (t % config_.noise_hold == 0) {
         for (int i = 0; i < n; ++i) noise[i] = static_cast<float>(rng_.Normal());
       }
-      eps[t].col(b) = noise;
+      (*eps)[t].col(b) = noise;
     }
   }
+}
+
+void PolicyTrainerBase::DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const {
+  const int d = config_.dim, W = config_.window, B = static_cast<int>(X[0].cols());
+  in->resize(DiscriminatorInputDim(d, W), B);
+  for (int b = 0; b < B; ++b) {
+    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, in->col(b));
+  }
+}
+
+void PolicyTrainerBase::ScatterDiscGrad(const Eigen::MatrixXf& g, int t, std::vector<Eigen::MatrixXf>* dX) const {
+  const int d = config_.dim, W = config_.window, off = d * (W + 1);
+  for (int i = 0; i <= W; ++i) (*dX)[t + i] += g.middleRows(i * d, d);
+  for (int i = 1; i <= W; ++i) {
+    Eigen::MatrixXf gd = (g.middleRows(off + (i - 1) * d, d).array().colwise() * inv_diff_std_.array()).matrix();
+    (*dX)[t + i] += gd;
+    (*dX)[t + i - 1] -= gd;
+  }
+}
+
+RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                               const std::vector<MotionClip>* train, const RolloutTrainOptions& options)
+    : PolicyTrainerBase(config, std::move(vqvae), train, options, options.unroll) {}
+
+RolloutStepStats RolloutTrainer::Step() {
+  auto t0 = std::chrono::steady_clock::now();
+  const int B = options_.batch, U = options_.unroll, W = config_.window, d = config_.dim;
+  const int n = config_.noise_dim, k = config_.latent;
+  const RewardWeights& w = options_.weights;
+  std::vector<Eigen::MatrixXf> X, eps;
+  std::vector<std::vector<int>> tok;
+  SampleEpisodes(B, U, &X, &tok, &eps);
   // Forward, with the losses' input gradients collected per frame.
   std::vector<Mlp::Cache> pcache(U);
   std::vector<Eigen::MatrixXf> dX(W + U, Eigen::MatrixXf::Zero(d, B));
-  const int din_dim = DiscriminatorInputDim(d, W), off = d * (W + 1);
-  Eigen::MatrixXf input(config_.input_dim(), B), dwin(din_dim, B), dout(1 + n, B);
+  Eigen::MatrixXf input(config_.input_dim(), B), dwin, dout(1 + n, B);
   RolloutStepStats st;
   double hits = 0, mag = 0;
   const float inv = 1.0f / (static_cast<float>(B) * U);
@@ -100,15 +135,13 @@ RolloutStepStats RolloutTrainer::Step() {
     for (int b = 0; b < B; ++b) {
       Eigen::MatrixXf win(d, W);
       for (int i = 0; i < W; ++i) win.col(i) = X[t + i].col(b);
-      view.AssembleInput(tok[t][b], win, eps[t].col(b), input.col(b));
+      view_.AssembleInput(tok[t][b], win, eps[t].col(b), input.col(b));
     }
     const Eigen::MatrixXf& a = net_.Forward(input, &pcache[t]);
     mag += a.cwiseAbs().mean();
     X[W + t] = X[W + t - 1] + (a.array().colwise() * bound_.array()).matrix();
     // Discriminator / encoder on (x_{t-W..t-1}, x_t) = X[t .. t+W].
-    for (int b = 0; b < B; ++b) {
-      BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, dwin.col(b));
-    }
+    DiscInput(X, t, &dwin);
     Mlp::Cache dc;
     const Eigen::MatrixXf& o = disc_.Forward(dwin, &dc);
     dout.setZero();
@@ -129,13 +162,7 @@ RolloutStepStats RolloutTrainer::Step() {
     }
     st.loss_corr += err.cwiseAbs().sum() / d;
     if (w.real != 0 || w.div != 0) {
-      Eigen::MatrixXf g = disc_.Backward(dc, dout);
-      for (int i = 0; i <= W; ++i) dX[t + i] += g.middleRows(i * d, d);
-      for (int i = 1; i <= W; ++i) {
-        Eigen::MatrixXf gd = (g.middleRows(off + (i - 1) * d, d).array().colwise() * inv_diff_std_.array()).matrix();
-        dX[t + i] += gd;
-        dX[t + i - 1] -= gd;
-      }
+      ScatterDiscGrad(disc_.Backward(dc, dout), t, &dX);
     }
     if (w.corr != 0) dX[W + t] += (w.corr / d * inv) * err.unaryExpr([](float v) { return v > 0 ? 1.0f : v < 0 ? -1.0f : 0.0f; });
   }
@@ -155,7 +182,19 @@ RolloutStepStats RolloutTrainer::Step() {
   st.loss_corr /= static_cast<double>(B) * U;
   st.hit = hits / (static_cast<double>(B) * U);
   st.action_mag = mag / U;
-  // Discriminator and noise encoder on this rollout's windows.
+  TrainCritic(X, eps, U, &st);
+  ++step_;
+  st.step = step_;
+  st.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return st;
+}
+
+void PolicyTrainerBase::TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps,
+                                    int U, RolloutStepStats* stp) {
+  RolloutStepStats& st = *stp;
+  const int B = static_cast<int>(X[0].cols()), W = config_.window, d = config_.dim, n = config_.noise_dim;
+  const int din_dim = DiscriminatorInputDim(d, W);
+  const RewardWeights& w = options_.weights;
   std::vector<Eigen::MatrixXf> fake(1, Eigen::MatrixXf(din_dim, B));
   std::vector<Eigen::MatrixXf> fake_eps(1, Eigen::MatrixXf(n, B));
   for (int b = 0; b < B; ++b) {
@@ -220,13 +259,9 @@ RolloutStepStats RolloutTrainer::Step() {
     st.disc_acc_fake /= B;
     st.enc_loss /= B;
   }
-  ++step_;
-  st.step = step_;
-  st.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return st;
 }
 
-RolloutEvalStats RolloutTrainer::Evaluate() {
+RolloutEvalStats PolicyTrainerBase::Evaluate() {
   RolloutEvalStats ev;
   ev.step = step_;
   // Selection runs the policy as it is served (with its range guard), and

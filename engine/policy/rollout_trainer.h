@@ -34,6 +34,7 @@
 
 #include "engine/data/dataset.h"
 #include "engine/nn/adam.h"
+#include "absl/status/status.h"
 #include "engine/policy/policy.h"
 
 namespace undriven {
@@ -80,23 +81,37 @@ struct RolloutEvalStats {
   bool best = false;
 };
 
-class RolloutTrainer {
+// What both policy trainers share: data statistics (step bound, range,
+// frame-difference scale, the data's tokens), the discriminator / noise
+// encoder and its training (eq. 4 with an R1 penalty, eq. 6), episode
+// sampling, and model selection by free-running rollouts.
+class PolicyTrainerBase {
  public:
-  // `train` are normalised training clips; `tokens` their per-frame tokens.
-  // `policy` is the network being trained (config, VQ-VAE, bound, range).
-  RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
-                 const RolloutTrainOptions& options);
-
-  RolloutStepStats Step();
   RolloutEvalStats Evaluate();
-
   // The current and best policies (best by Evaluate()).
   std::shared_ptr<const LowLevelPolicy> Current() const;
   std::shared_ptr<const LowLevelPolicy> Best() const;
   const Mlp& discriminator() const { return disc_; }
+  // Starts from another policy's network (same config); e.g. PPO from the
+  // differentiable-rollout result.
+  absl::Status InitPolicy(const LowLevelPolicy& from);
   int steps_done() const { return step_; }
 
- private:
+ protected:
+  PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                    const std::vector<MotionClip>* train, const RolloutTrainOptions& options, int horizon);
+
+  // B episodes of U frames: X[0..W-1] real start windows (d x B each),
+  // tok[t][b] the token of frame t, eps[t] the noise (n x B).
+  void SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X, std::vector<std::vector<int>>* tok,
+                      std::vector<Eigen::MatrixXf>* eps);
+  // Discriminator input of frames X[t..t+W] for every column.
+  void DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const;
+  // Adds d loss / d X[t..t+W] given d loss / d (discriminator input).
+  void ScatterDiscGrad(const Eigen::MatrixXf& g, int t, std::vector<Eigen::MatrixXf>* dX) const;
+  // One update of D (real vs the generated windows in X) and of E (eps).
+  void TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps, int U,
+                   RolloutStepStats* st);
 
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
@@ -104,17 +119,27 @@ class RolloutTrainer {
   RolloutTrainOptions options_;
   std::vector<std::vector<int>> train_tokens_;
   Eigen::VectorXf bound_, lo_, hi_;
-  Eigen::VectorXf inv_diff_std_;  // 1 / std of frame differences, per channel
+  Eigen::VectorXf diff_std_, inv_diff_std_;  // std of frame differences per channel, and 1 / it
   Mlp net_;
   Mlp disc_;
   std::unique_ptr<Adam> adam_, disc_adam_;
   Rng rng_;
-  WindowSampler rollout_windows_;
+  WindowSampler episode_windows_;
   WindowSampler real_windows_;
+  LowLevelPolicy view_;  // config and VQ-VAE, for AssembleInput
   int step_ = 0;
   double best_score_ = 1e300;
   TensorMap best_net_;
   bool have_best_ = false;
+};
+
+class RolloutTrainer : public PolicyTrainerBase {
+ public:
+  // `train` are normalised training clips (they must outlive the trainer).
+  RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
+                 const RolloutTrainOptions& options);
+
+  RolloutStepStats Step();
 };
 
 }  // namespace undriven

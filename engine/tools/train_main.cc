@@ -19,6 +19,7 @@
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/policy/ar_baseline.h"
+#include "engine/policy/ppo_trainer.h"
 #include "engine/policy/rollout_trainer.h"
 #include "engine/tokens/token_source.h"
 #include "engine/tools/flags.h"
@@ -44,6 +45,8 @@ constexpr char kUsage[] =
     "  --steps=1500 --batch=128 --unroll=48 --lr=0.0002 --disc_lr=0.0002 --gp=5\n"
     "  --w_real --w_corr --w_div (override the preset) --window=8 --noise_dim=16 --noise_hold=10\n"
     "  --hidden=256 --layers=2 --clip=20 --data_token_prob=0.5 --eval_every=100 --publish=NAME\n"
+    "  --trainer=rollout|ppo  (ppo: --horizon=32 --mini_epochs=4 --minibatch=1024 --clip_ratio=0.2\n"
+    "                          --sigma_scale=0.3 --value_lr=0.001 --init: start from the newest version's policy)\n"
     "stage ar (continuous autoregressive baseline), on the newest version, published as --publish:\n"
     "  --window=8 --hidden=256 --layers=2 --steps=3000 --batch=256 --lr=0.001\n"
     "stage prior (autoregressive token prior), on the newest version:\n"
@@ -261,17 +264,52 @@ int RunPolicy(Flags& flags) {
   std::printf("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d steps\n",
               publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
               base->data.split.train.size(), pc.input_dim(), preset.c_str(), o.unroll, o.batch, o.steps);
-  RolloutTrainer trainer(pc, vqp, &base->data.split.train, o);
+  const std::string which = flags.Str("trainer", "rollout");
+  PpoOptions ppo;
+  ppo.horizon = static_cast<int>(flags.Int("horizon", ppo.horizon));
+  ppo.mini_epochs = static_cast<int>(flags.Int("mini_epochs", ppo.mini_epochs));
+  ppo.minibatch = static_cast<int>(flags.Int("minibatch", ppo.minibatch));
+  ppo.clip = static_cast<float>(flags.Double("clip_ratio", ppo.clip));
+  ppo.sigma_scale = static_cast<float>(flags.Double("sigma_scale", ppo.sigma_scale));
+  ppo.value_lr = static_cast<float>(flags.Double("value_lr", ppo.value_lr));
+  const bool init = flags.Bool("init", false);
+  if (!flags.status().ok()) return Fail(flags.status());
+  if (which != "rollout" && which != "ppo") return Fail(absl::InvalidArgumentError("--trainer must be rollout or ppo"));
+  std::unique_ptr<RolloutTrainer> rollout;
+  std::unique_ptr<PpoTrainer> ppo_trainer;
+  PolicyTrainerBase* trainer;
+  if (which == "ppo") {
+    ppo_trainer = std::make_unique<PpoTrainer>(pc, vqp, &base->data.split.train, o, ppo);
+    trainer = ppo_trainer.get();
+  } else {
+    rollout = std::make_unique<RolloutTrainer>(pc, vqp, &base->data.split.train, o);
+    trainer = rollout.get();
+  }
+  if (init) {
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from = LowLevelPolicy::FromCheckpoint(ckpt);
+    if (!from.ok()) return Fail(from.status());
+    if (absl::Status st = trainer->InitPolicy(**from); !st.ok()) return Fail(st);
+    std::printf("initialised the policy from %s\n", base->loaded.path.c_str());
+  }
   auto t0 = std::chrono::steady_clock::now();
   int collapse_streak = 0;
   for (int s = 1; s <= o.steps; ++s) {
-    RolloutStepStats st = trainer.Step();
+    RolloutStepStats st;
+    std::string extra;
+    if (ppo_trainer) {
+      PpoStepStats ps = ppo_trainer->Step();
+      st = ps.base;
+      extra = absl::StrFormat(" | reward %.3f value loss %.4f clipped %.2f terminated %.2f", ps.reward, ps.value_loss,
+                              ps.clip_fraction, ps.terminated);
+    } else {
+      st = rollout->Step();
+    }
     double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (s % 10 == 0 || s == 1) {
       std::printf("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc %.3f | hit %.3f "
-                  "|a| %.3f | %.2f steps/s eta %.0fs\n",
+                  "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
                   s, o.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real, st.disc_acc_fake,
-                  st.enc_loss, st.hit, st.action_mag, st.steps_per_s, elapsed / s * (o.steps - s));
+                  st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s, elapsed / s * (o.steps - s));
       std::fflush(stdout);
     }
     const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
@@ -281,15 +319,15 @@ int RunPolicy(Flags& flags) {
                   d_wins ? "discriminator accuracy > 0.98 on real and generated" : "actions ~ 0");
     }
     if (s % o.eval_every == 0 || s == o.steps) {
-      RolloutEvalStats ev = trainer.Evaluate();
+      RolloutEvalStats ev = trainer->Evaluate();
       std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range guard %.4f%s\n",
                   s, o.eval_seqs, o.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range, ev.best ? " (best)" : "");
       std::fflush(stdout);
     }
   }
-  std::shared_ptr<const LowLevelPolicy> best = trainer.Best();
+  std::shared_ptr<const LowLevelPolicy> best = trainer->Best();
   best->SaveTo(&ckpt);
-  trainer.discriminator().SaveTo(&ckpt.tensors);
+  trainer->discriminator().SaveTo(&ckpt.tensors);
   ckpt.model_type = "policy";
   for (const auto& [k, v] : flags.values()) ckpt.config["train.policy.flag." + k] = v;
   ckpt.config["train.policy.seconds"] =
@@ -367,7 +405,8 @@ int main(int argc, char** argv) {
                                 "hidden", "layers", "beta", "resume", "max_frames", "help", "preset", "steps",
                                 "unroll", "disc_lr", "gp", "w_real", "w_corr", "w_div", "window", "noise_dim",
                                 "noise_hold", "clip", "data_token_prob", "eval_every", "publish", "context",
-                                "prior_hidden", "prior_epochs", "min_duration"});
+                                "prior_hidden", "prior_epochs", "min_duration", "trainer", "horizon",
+                                "mini_epochs", "minibatch", "clip_ratio", "sigma_scale", "value_lr", "init"});
   if (!s.ok() || flags.Has("help") || flags.positional().size() != 1) {
     if (!s.ok()) std::fprintf(stderr, "undriven-train: %s\n", std::string(s.message()).c_str());
     std::fputs(undriven::kUsage, stderr);

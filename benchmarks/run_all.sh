@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Re-runs every benchmark on this machine and writes raw results and plots to
+# benchmarks/results/ (see RESULTS.md for what they mean).
+#   benchmarks/run_all.sh [seconds_per_load_point]
+# Needs the shipped models (models/face, models/body) and, for the PyTorch
+# comparison, python3-torch + libopenblas0-pthread (deploy/install-bench-deps.sh).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SECS="${1:-10}"
+OUT=benchmarks/results
+mkdir -p "$OUT"
+B=./build/benchmarks
+echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(date -u +%F)" | tee "$OUT/machine.txt"
+
+# 1. Engine speed: policy step vs matrix-product floor, per batch size.
+$B/policy_benchmark --benchmark_counters_tabular=true --benchmark_min_time=0.3 \
+  --benchmark_out="$OUT/policy_benchmark.json" --benchmark_out_format=json | tee "$OUT/policy_benchmark.txt"
+
+# 2. The same network in PyTorch (same weights, same run).
+for kind in face body; do
+  /usr/bin/python3 benchmarks/torch_compare.py models/$kind/1/model.ckpt $B/undriven-mlp-io | tee "$OUT/torch_$kind.md" || true
+done
+
+# 3. Service load: sessions sweep at 30 fps against undriven-server and the bare gRPC floor.
+run_point() {  # server_cmd... ; prints the load line
+  local port=$1 kind=$2 n=$3 mode=$4 extra=$5
+  if [ "$kind" = bare ]; then
+    $B/undriven-bare-server --port=$port --dim=61 > /tmp/undriven-bench-srv.out 2>/dev/null &
+  else
+    ./build/server/undriven-server --model_root="$ROOT" --models=face --host=127.0.0.1 --port=$port \
+      --metrics_port=0 --max_sessions=10000 > /tmp/undriven-bench-srv.out 2>/dev/null &
+  fi
+  local pid=$!
+  for _ in $(seq 100); do grep -q listening /tmp/undriven-bench-srv.out 2>/dev/null && break; sleep 0.1; done
+  $B/undriven-load --server=127.0.0.1:$port --sessions=$n --fps=30 --seconds=$SECS --ramp=3 --mode=$mode \
+    --server_pid=$pid $extra
+  kill -TERM $pid; wait $pid 2>/dev/null || true
+}
+ROOT=$(mktemp -d)
+trap 'rm -rf "$ROOT"' EXIT
+cp -r models/face "$ROOT/face"
+: > "$OUT/load_sweep.txt"
+for n in 250 500 1000 1500 2000 2500 3000; do
+  for kind in undriven bare; do
+    line=$(run_point 50151 $kind $n random "")
+    echo "server=$kind $line" | tee -a "$OUT/load_sweep.txt"
+  done
+done
+line=$(run_point 50151 undriven 1000 tokens "")
+echo "server=undriven $line" | tee -a "$OUT/load_sweep.txt"
+
+# 4. Hot reload under load: 1000 sessions, with and without a reload every 5 s.
+: > "$OUT/reload.txt"
+for rep in 1 2; do
+  echo "reloads=no $(run_point 50151 undriven 1000 random "")" | tee -a "$OUT/reload.txt"
+  echo "reloads=every5s $(run_point 50151 undriven 1000 random "--reload_root=$ROOT --reload_model=face --reload_every=5")" | tee -a "$OUT/reload.txt"
+done
+
+# 5. Plots.
+/usr/bin/python3 benchmarks/plot_results.py "$OUT"

@@ -1,0 +1,74 @@
+// PPO for the low-level policy (paper sec. 4.2, Algorithm 1): the rewards of
+// eq. 3, 5, 7 combined by eq. 8, GAE(lambda) advantages and TD(lambda) value
+// targets with gamma = 0.98 (eq. 9), a clipped surrogate, advantage
+// normalisation and several mini-epochs per iteration.
+//
+// Actions are Gaussian around the bounded policy mean,
+//   a_t ~ N(mu_t, sigma^2),  mu_t = bound (.) tanh(P(s_t)),  sigma = sigma_scale x std(dx)
+// per channel (a fixed sigma well below the bound, as the reference attempt
+// found stable), and x_t = x_{t-1} + a_t. Rewards per step:
+//   r_real = D(x_{t-W..t-1}, x_t)                          (sigmoid, eq. 3)
+//   r_corr = 1 if Q(E(x_t)) = q_t, else clip(l1(x_{t-1}, c) - l1(x_t, c), -1, 0.8)
+//            with l1 the mean absolute distance to the token's frame in units of the step bound (eq. 5)
+//   r_div  = -|eps - E(x_{t-W..t-1}, x_t)|^2 / n           (eq. 7)
+// An episode ends (no bootstrap) when a frame leaves the training range by
+// more than `terminate_margin` (normalised units); at the horizon it is
+// bootstrapped with V. D and E are trained on each iteration's windows as in
+// the differentiable-rollout trainer; model selection is the same.
+#ifndef UNDRIVEN_ENGINE_POLICY_PPO_TRAINER_H_
+#define UNDRIVEN_ENGINE_POLICY_PPO_TRAINER_H_
+
+#include <vector>
+
+#include "engine/policy/rollout_trainer.h"
+
+namespace undriven {
+
+struct PpoOptions {
+  int horizon = 32;        // steps per episode per iteration
+  int mini_epochs = 4;
+  int minibatch = 1024;
+  float clip = 0.2f;
+  float gamma = 0.98f;
+  float lambda = 0.95f;
+  float sigma_scale = 0.3f;
+  float value_lr = 1e-3f;
+  float terminate_margin = 1.0f;
+};
+
+// GAE(lambda) over one episode segment. rewards[t], values[t] (t < T),
+// bootstrap = V(s_T) (0 if the episode terminated at T-1), done[t] = the
+// episode ended at t (no value beyond it). Fills advantages and targets (A + V).
+void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values, const std::vector<bool>& done,
+                float bootstrap, float gamma, float lambda, std::vector<float>* advantages, std::vector<float>* targets);
+
+// The clipped surrogate of one sample: loss = -min(r A, clip(r, 1-e, 1+e) A)
+// with r = exp(logp_new - logp_old); returns the loss and d loss / d logp_new.
+float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip, float* dloss_dlogp);
+
+struct PpoStepStats {
+  RolloutStepStats base;   // reward terms (as means over steps), D stats, hit, |a|
+  double reward = 0;       // mean total reward per step
+  double value_loss = 0;
+  double clip_fraction = 0;
+  double terminated = 0;   // share of episodes that left the data range
+};
+
+class PpoTrainer : public PolicyTrainerBase {
+ public:
+  PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
+             const RolloutTrainOptions& options, const PpoOptions& ppo);
+
+  // One PPO iteration: `options.batch` episodes of `horizon` steps, then updates.
+  PpoStepStats Step();
+
+ private:
+  PpoOptions ppo_;
+  Mlp value_;
+  std::unique_ptr<Adam> value_adam_;
+  Eigen::VectorXf sigma_;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_POLICY_PPO_TRAINER_H_
