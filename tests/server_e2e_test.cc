@@ -173,6 +173,18 @@ TEST_F(E2eTest, BadCreateRequestsAreRefused) {
   EXPECT_EQ(r2.status.code(), absl::StatusCode::kNotFound);
 }
 
+TEST_F(E2eTest, OversizedRequestsAreRefusedWithoutHarm) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced(v1::MODE_TOKENS));
+  ASSERT_TRUE(s.ok());
+  // 600k segments is ~6 MB on the wire: over the 4 MiB receive limit.
+  std::vector<std::pair<int, int>> huge(600000, {1, 1});
+  EXPECT_EQ(client_->PushTokens(s->session_id(), huge, false).status().code(), absl::StatusCode::kResourceExhausted);
+  // The session and the server carry on.
+  EXPECT_TRUE(client_->PushTokens(s->session_id(), {{1, 5}}, false).ok());
+  Received r = Read(s->session_id(), 10);
+  EXPECT_GE(r.seq.size(), 10u);
+}
+
 TEST_F(E2eTest, DriveStreamsTokensInAndFramesOutAndEndsWithTheStream) {
   v1::CreateSessionRequest create = Unpaced(v1::MODE_TOKENS);
   create.set_fallback_mode(v1::MODE_TOKENS);  // hold
