@@ -3,9 +3,13 @@
 //   undriven-eval --kind=face [--model_root=models --model=face] [--seqs=8 --length=2000]
 //
 // Rows: GT (one half of the test split against the other), Random-5 and
-// SRandom-5 (real training clips concatenated), and, when a model is given,
-// VQ-VAE-F (the VQ-VAE decoder applied to random tokens, a new one every
-// --clip frames). Columns: FD-5 / FD-10 in PCA space (PCA and normalisation
+// SRandom-5 (real training clips concatenated); with --model, VQ-VAE-F (the
+// VQ-VAE decoder applied to random, data-frequency random and token-prior
+// tokens, a new random one every --clip frames); with --ar_model, the
+// continuous autoregressive baseline (mean and sampled); with --policies,
+// each low-level policy under the same token sources. A second table gives
+// drift (FD-5 between the first and last tenth of --long-frame runs) and
+// periodicity (largest autocorrelation peak of PC 1 beyond lag 20). Columns: FD-5 / FD-10 in PCA space (PCA and normalisation
 // fitted on the test split only), velocity FD-5 (frame differences, PCA
 // space), raw-space FD-5 / FD-10 for bodies, Div (entropy in bits of k-means
 // cluster ids, k-means++ with --clusters on the test frames) and Hit (share of
@@ -195,13 +199,20 @@ absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const
     }
     evo += "\n";
   }
-  // Histograms over 40 bins of the pooled range.
+  // Histograms over 40 bins of the real data's range widened by half of it
+  // either side (a diverging method would otherwise flatten every curve);
+  // values beyond fall into the end bins.
   double lo = 1e300, hi = -1e300;
   for (const auto& [m, s] : seqs) {
+    if (m != "GT" && seqs.count("GT")) continue;
+    if (!s.row(f).allFinite()) continue;
     lo = std::min(lo, s.row(f).minCoeff());
     hi = std::max(hi, s.row(f).maxCoeff());
   }
   if (!(hi > lo)) hi = lo + 1;
+  const double pad = 0.5 * (hi - lo);
+  lo -= pad;
+  hi += pad;
   const int bins = 40;
   std::string hist = "# bin_centre";
   for (const char* m : order) {
@@ -212,7 +223,8 @@ absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const
   for (const auto& [m, s] : seqs) {
     std::vector<double> c(bins, 0);
     for (int t = 0; t < s.cols(); ++t) {
-      int b = static_cast<int>((s(f, t) - lo) / (hi - lo) * bins);
+      const double v = std::isfinite(s(f, t)) ? s(f, t) : hi;
+      int b = static_cast<int>((v - lo) / (hi - lo) * bins);
       c[std::min(bins - 1, std::max(0, b))] += 1.0 / s.cols();
     }
     h[m] = c;
@@ -232,8 +244,9 @@ absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const
   std::string gp = absl::StrCat("set terminal pngcairo size 1000,400\nset key outside right\nset grid\n",
                                 "set output '", dir, "/", kind, "_evolution.png'\n",
                                 "set title '", spec.names[f], " over time (", kind, ")'\nset xlabel 'frame'\n",
+                                absl::StrFormat("set yrange [%g:%g]\n", lo, hi),
                                 "plot for [i=2:", cols + 1, "] '", evo_dat, "' using 1:i with lines title columnhead(i)\n",
-                                "set output '", dir, "/", kind, "_distribution.png'\n",
+                                "set output '", dir, "/", kind, "_distribution.png'\nset autoscale y\n",
                                 "set title 'Distribution of ", spec.names[f], " (", kind, ")'\nset xlabel '",
                                 spec.names[f], "'\nset ylabel 'share of frames'\n",
                                 "plot for [i=2:", cols + 1, "] '", hist_dat, "' using 1:i with linespoints title columnhead(i)\n");
