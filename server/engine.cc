@@ -114,8 +114,14 @@ int MotionEngine::Tick() {
   }
   // Collect due sessions, grouped by the policy that will step them.
   due_.clear();
+  absl::Time next_due = absl::InfiniteFuture();
   for (const std::shared_ptr<Session>& sp : all) {
     Session* s = sp.get();
+    if (!s->options_.unpaced) {
+      // After this tick a due session's next frame is one period later.
+      const absl::Time due = s->DueTime();
+      next_due = std::min(next_due, due > now ? due : due + absl::Seconds(1.0 / s->fps_));
+    }
     {
       absl::MutexLock l(&s->mu_);
       if (s->closed_) continue;
@@ -128,12 +134,20 @@ int MotionEngine::Tick() {
     if (!s->options_.unpaced && s->DueTime() > now) continue;
     due_.push_back(s);
   }
+  next_due_ = next_due;
   last_tick_unpaced_ = false;
   for (Session* s : due_) last_tick_unpaced_ |= s->options_.unpaced;
   if (due_.empty()) return 0;
   // Tokens first (may move a session to a newer model at a token boundary).
+  // One model lookup per model name per tick, not per frame.
+  std::shared_ptr<const ServableModel> latest;
+  const std::string* latest_name = nullptr;
   for (Session* s : due_) {
-    s->state_.token = s->ChooseToken(models_->Get(s->options_.model));
+    if (latest_name == nullptr || *latest_name != s->options_.model) {
+      latest = models_->Get(s->options_.model);
+      latest_name = &s->options_.model;
+    }
+    s->state_.token = s->ChooseToken(latest);
   }
   std::stable_sort(due_.begin(), due_.end(),
                    [](const Session* a, const Session* b) { return a->model_.get() < b->model_.get(); });
@@ -213,16 +227,9 @@ void MotionEngine::Start() {
       if (last_tick_unpaced_) continue;  // unpaced sessions run as fast as their readers
       // Sleep until the earliest paced frame is due (but at least one tick
       // interval after this tick began), or a wake-up.
-      absl::Time next = now + absl::Milliseconds(50);
+      absl::Time next = std::min(now + absl::Milliseconds(50), next_due_);
       {
         absl::MutexLock l(&mu_);
-        for (const auto& [id, s] : sessions_) {
-          if (s->options_.unpaced) {
-            next = now;  // woken by OnWriteDone when its outbox drains
-            continue;
-          }
-          next = std::min(next, s->DueTime());
-        }
         next = std::max(next, tick_start + options_.tick_interval);
         auto woken = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return wake_ || stop_; };
         if (next > now) mu_.AwaitWithDeadline(absl::Condition(&woken), next);

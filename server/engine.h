@@ -91,6 +91,7 @@ class MotionEngine {
   std::vector<int> tokens_;
   std::vector<double> lateness_;
   bool last_tick_unpaced_ = false;
+  absl::Time next_due_ = absl::InfinitePast();  // earliest paced due time seen by the last Tick()
 };
 
 }  // namespace undriven

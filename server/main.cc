@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "absl/strings/numbers.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "prometheus/exposer.h"
@@ -73,6 +74,10 @@ int Main(int argc, char** argv) {
                stderr);
     return 2;
   }
+  // absl::Mutex's deadlock detector builds a lock graph on every acquisition
+  // (about 4 % of server CPU under load in a profile); the lock order is
+  // fixed by design (engine, then session), so it is off in the binary.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   // Signals are taken by a thread of ours (sigwait), not a handler.
   sigset_t sigs;
   sigemptyset(&sigs);
