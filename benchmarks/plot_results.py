@@ -52,11 +52,11 @@ set grid
 set key left top
 set output '{out}/load_p99.png'
 set title 'p99 frame lateness vs concurrent 30 fps sessions (2 cores, client and server together)'
-set xlabel 'sessions'; set ylabel 'p99 lateness (ms)'
+set xlabel 'sessions'; set ylabel 'p99 lateness (ms)'; set logscale y
 plot '{out}/load.dat' using 1:2 with linespoints title 'undriven-server', '' using 1:3 with linespoints title 'bare gRPC floor', 20 with lines dt 2 title '20 ms target'
 set output '{out}/load_cpu.png'
 set title 'Server CPU per delivered frame'
-set ylabel 'CPU us / frame'
+unset logscale y; set ylabel 'CPU us / frame'
 plot '{out}/load.dat' using 1:4 with linespoints title 'undriven-server', '' using 1:5 with linespoints title 'bare gRPC floor'
 set output '{out}/batch_cost.png'
 set title 'Policy step cost per frame vs batch (one core)'
