@@ -161,7 +161,8 @@ int MotionEngine::Tick() {
     const int B = static_cast<int>(end - start);
     if (out_.rows() != model->spec.dim() || out_.cols() < B) out_.resize(model->spec.dim(), std::max<Eigen::Index>(B, out_.cols()));
     auto t0 = std::chrono::steady_clock::now();
-    model->policy->Step(states_, &ws_, &out_);
+    if (workspaces_.size() > 16 && !workspaces_.count(model->policy.get())) workspaces_.clear();  // old versions
+    model->policy->Step(states_, &workspaces_[model->policy.get()], &out_);
     const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // Back to raw units.
     auto block = out_.leftCols(B);

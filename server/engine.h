@@ -83,8 +83,9 @@ class MotionEngine {
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   bool wake_ ABSL_GUARDED_BY(mu_) = false;
   std::thread thread_;
-  // Engine-thread scratch, reused every tick.
-  LowLevelPolicy::Workspace ws_;
+  // Engine-thread scratch, reused every tick: one workspace per policy, so
+  // stepping several models in a tick reallocates nothing.
+  std::map<const LowLevelPolicy*, LowLevelPolicy::Workspace> workspaces_;
   Eigen::MatrixXf out_;
   std::vector<Session*> due_;
   std::vector<PolicyState*> states_;

@@ -103,6 +103,24 @@ TEST(Mlp, InferMatchesForwardAtEveryBatchSize) {
   }
 }
 
+TEST(Mlp, OneWorkspaceServesNetworksOfDifferentShapes) {
+  // The engine steps several models with one workspace; each call must see
+  // buffers of its own layer widths.
+  Rng rng(6);
+  Mlp a({5, 16, 16, 4}, Activation::kRelu, Activation::kIdentity, &rng);
+  Mlp b({7, 16, 16, 9}, Activation::kRelu, Activation::kIdentity, &rng);
+  Mlp::Workspace ws;
+  for (int round = 0; round < 3; ++round) {
+    Eigen::MatrixXf xa = Eigen::MatrixXf::Random(5, 8), xb = Eigen::MatrixXf::Random(7, 3);
+    Mlp::Cache ca, cb;
+    Eigen::MatrixXf ya = a.Infer(xa, &ws);
+    EXPECT_TRUE(ya.isApprox(a.Forward(xa, &ca), 1e-6f));
+    Eigen::MatrixXf yb = b.Infer(xb, &ws);
+    ASSERT_EQ(yb.rows(), 9);
+    EXPECT_TRUE(yb.isApprox(b.Forward(xb, &cb), 1e-6f));
+  }
+}
+
 TEST(Mlp, SaveLoadRoundTripAndShapeErrors) {
   Rng rng(3);
   Mlp a({4, 8, 2}, Activation::kTanh, Activation::kIdentity, &rng, 1.0f, "net");

@@ -1,5 +1,6 @@
 #include "engine/nn/mlp.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
@@ -121,8 +122,24 @@ Eigen::MatrixXf Mlp::Backward(const Cache& cache, const Eigen::Ref<const Eigen::
   return delta;
 }
 
+namespace {
+
+// True if `ws` holds one buffer per layer of `sizes`, each of the layer's
+// width and at least `capacity` columns (a workspace may be shared by networks
+// of other shapes, e.g. two models stepped by one engine thread).
+bool Fits(const Mlp::Workspace& ws, const std::vector<int>& sizes, int capacity) {
+  if (ws.capacity < capacity || ws.buffers.size() + 1 != sizes.size()) return false;
+  for (size_t l = 0; l < ws.buffers.size(); ++l) {
+    if (ws.buffers[l].rows() != sizes[l + 1]) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
 void Mlp::Reserve(int capacity, Workspace* ws) const {
-  if (ws->capacity >= capacity && static_cast<int>(ws->buffers.size()) == num_layers()) return;
+  if (Fits(*ws, sizes_, capacity)) return;
+  capacity = std::max(capacity, ws->capacity);
   ws->buffers.resize(num_layers());
   for (int l = 0; l < num_layers(); ++l) ws->buffers[l].resize(sizes_[l + 1], capacity);
   ws->capacity = capacity;
@@ -131,7 +148,7 @@ void Mlp::Reserve(int capacity, Workspace* ws) const {
 ColBlock Mlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x,
                                          Workspace* ws) const {
   const int b = static_cast<int>(x.cols());
-  if (b > ws->capacity || static_cast<int>(ws->buffers.size()) != num_layers()) Reserve(b, ws);
+  if (!Fits(*ws, sizes_, b)) Reserve(b, ws);
   const int n = num_layers();
   for (int l = 0; l < n; ++l) {
     auto y = ws->buffers[l].leftCols(b);
