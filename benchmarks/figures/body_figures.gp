@@ -1,4 +1,4 @@
-set terminal pngcairo size 1000,400
+set terminal pngcairo size 1000,400 noenhanced
 set key outside right
 set grid
 set output 'benchmarks/figures/body_evolution.png'

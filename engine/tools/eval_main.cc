@@ -241,7 +241,7 @@ absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const
   if (absl::Status s = WriteFileAtomic(hist_dat, hist); !s.ok()) return s;
   int cols = 0;
   for (const char* m : order) cols += seqs.count(m) ? 1 : 0;
-  std::string gp = absl::StrCat("set terminal pngcairo size 1000,400\nset key outside right\nset grid\n",
+  std::string gp = absl::StrCat("set terminal pngcairo size 1000,400 noenhanced\nset key outside right\nset grid\n",
                                 "set output '", dir, "/", kind, "_evolution.png'\n",
                                 "set title '", spec.names[f], " over time (", kind, ")'\nset xlabel 'frame'\n",
                                 absl::StrFormat("set yrange [%g:%g]\n", lo, hi),
