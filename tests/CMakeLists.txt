@@ -7,6 +7,7 @@ function(undriven_test name)
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE
     UNDRIVEN_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
+    UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models"
     UNDRIVEN_TOOLS_DIR="$<TARGET_FILE_DIR:undriven-train>")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
@@ -25,7 +26,7 @@ undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::
 add_dependencies(tools_test undriven-train undriven-eval)
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
-undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core undriven::client undriven::health_proto)
+undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core undriven::client undriven::health_proto undriven::vqvae)
 
 # A client not written in C++: Python gRPC against the server binary.
 add_executable(make_test_model make_test_model.cc)

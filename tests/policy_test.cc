@@ -231,6 +231,21 @@ TEST(Gae, MatchesAHandComputedExample) {
   EXPECT_NEAR(a[0], 1.0f + 0.5f * 1.0f - 0.5f + 0.25f * -1.0f, 1e-6);
 }
 
+TEST(Rewards, TermsFollowThePaper) {
+  EXPECT_NEAR(RealismReward(0.0f), 0.5f, 1e-6);
+  EXPECT_GT(RealismReward(4.0f), 0.98f);
+  Eigen::Vector2f target(1, 1), prev(0, 0), closer(0.5f, 0.5f), away(-1, -1);
+  EXPECT_EQ(CorrespondenceReward(true, prev, away, target, 1.0f), 1.0f);  // a hit is 1 wherever it came from
+  EXPECT_NEAR(CorrespondenceReward(false, prev, closer, target, 1.0f), 0.5f, 1e-6);  // moved 0.5 closer
+  EXPECT_NEAR(CorrespondenceReward(false, prev, away, target, 1.0f), -1.0f, 1e-6);   // clipped at -1
+  EXPECT_NEAR(CorrespondenceReward(false, prev, target, target, 0.5f), 0.8f, 1e-6);   // 2.0, clipped at 0.8
+  Eigen::Vector2f eps(1, -1), hat(0, -1);
+  EXPECT_NEAR(DiversityReward(eps, hat), -0.5f, 1e-6);  // -|eps - E|^2 / n
+  EXPECT_NEAR(DiversityReward(eps, eps), 0.0f, 1e-6);
+  RewardWeights w{2.0f, 1.0f, 0.5f};
+  EXPECT_NEAR(CombinedReward(w, 0.5f, 0.2f, -1.0f), 2 * 0.5f + 0.2f - 0.5f, 1e-6);
+}
+
 TEST(PpoSurrogate, ClipsTheRatioOnTheProfitableSide) {
   float g;
   // Ratio 1: loss = -A, gradient -A.

@@ -1,9 +1,11 @@
 // The service over loopback: a real server on port 0, the C++ client library.
 #include <chrono>
+#include <set>
 #include <thread>
 
 #include "client/client.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/vqvae/vqvae.h"
 #include "grpcpp/health_check_service_interface.h"
 #include "gtest/gtest.h"
 #include "server/server.h"
@@ -288,6 +290,71 @@ TEST_F(E2eTest, ShutdownEndsStreamsWithUnavailable) {
   server_->Shutdown(absl::Seconds(2));
   reader.join();
   EXPECT_EQ(r.status.code(), absl::StatusCode::kUnavailable) << r.status;
+}
+
+TEST_F(E2eTest, AutoregressiveModeStreamsPriorTokens) {
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced(v1::MODE_AUTO_AUTOREGRESSIVE));
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_EQ(s->header().mode(), v1::MODE_AUTO_AUTOREGRESSIVE);
+  Received r = Read(s->session_id(), 200);
+  ASSERT_GE(r.token.size(), 200u);
+  // The prior's segments last 10, 20 or 30 frames (test model durations).
+  std::set<int> runs;
+  int run = 1;
+  for (size_t i = 1; i < r.token.size(); ++i) {
+    if (r.token[i] == r.token[i - 1]) {
+      ++run;
+    } else {
+      runs.insert(run);
+      run = 1;
+    }
+  }
+  for (int len : runs) EXPECT_TRUE(len % 10 == 0) << len;
+}
+
+// The shipped face model, served: frames made from pushed tokens encode back
+// to those tokens far above chance (the quality report's hit rate, end to end).
+TEST(ShippedModel, PushedTokensAreHitAboveChance) {
+  const std::string root = UNDRIVEN_MODELS_DIR;
+  if (ListVersions(root, "face").empty()) GTEST_SKIP() << "no shipped face model under " << root;
+  ServerOptions o;
+  o.model_root = root;
+  o.models = {"face"};
+  o.address = "127.0.0.1:0";
+  o.poll_period = absl::ZeroDuration();
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  MotionClient client(grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  v1::CreateSessionRequest req;
+  req.set_mode(v1::MODE_TOKENS);
+  req.set_unpaced(true);
+  req.set_seed(11);
+  absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
+  ASSERT_TRUE(s.ok()) << s.status();
+  std::vector<std::pair<int, int>> segs;
+  for (int i = 0; i < 30; ++i) segs.emplace_back((i * 17) % 64, 20);
+  ASSERT_TRUE(client.PushTokens(s->session_id(), segs, false).ok());
+  const int dim = s->header().dim();
+  std::vector<float> values;
+  std::vector<int> tokens;
+  (void)client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+    values.insert(values.end(), ch.values().begin(), ch.values().end());
+    tokens.insert(tokens.end(), ch.tokens().begin(), ch.tokens().end());
+    return tokens.size() < 600;
+  });
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(root, "face");
+  ASSERT_TRUE(ck.ok());
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ck->checkpoint);
+  ASSERT_TRUE(vq.ok());
+  Eigen::MatrixXf frames = Eigen::Map<Eigen::MatrixXf>(values.data(), dim, tokens.size());
+  ck->checkpoint.norm.Normalize(&frames);
+  std::vector<int> back = vq->Tokenize(frames);
+  double hits = 0;
+  for (size_t i = 0; i < back.size(); ++i) hits += back[i] == tokens[i];
+  const double hit = hits / back.size();
+  EXPECT_GT(hit, 10.0 / 64) << "hit rate " << hit << " vs chance 1/64";
+  server.Shutdown(absl::Seconds(1));
 }
 
 }  // namespace

@@ -13,6 +13,22 @@ float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
 
 }  // namespace
 
+float RealismReward(float logit) { return Sigmoid(logit); }
+
+float CorrespondenceReward(bool hit, const Eigen::Ref<const Eigen::VectorXf>& x_prev,
+                           const Eigen::Ref<const Eigen::VectorXf>& x, const Eigen::Ref<const Eigen::VectorXf>& target,
+                           float scale) {
+  if (hit) return 1.0f;
+  const float before = (x_prev - target).cwiseAbs().mean() / scale;
+  const float after = (x - target).cwiseAbs().mean() / scale;
+  return std::min(0.8f, std::max(-1.0f, before - after));
+}
+
+float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps, const Eigen::Ref<const Eigen::VectorXf>& eps_hat) {
+  if (eps.size() == 0) return 0.0f;
+  return -(eps - eps_hat).squaredNorm() / static_cast<float>(eps.size());
+}
+
 void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values, const std::vector<bool>& done,
                 float bootstrap, float gamma, float lambda, std::vector<float>* advantages, std::vector<float>* targets) {
   const int T = static_cast<int>(rewards.size());
@@ -104,19 +120,13 @@ PpoStepStats PpoTrainer::Step() {
         rew[t][b] = 0;
         continue;
       }
-      const Eigen::VectorXf target = vqvae_->code_frames().col(tok[t][b]);
-      const float r_real = Sigmoid(o(0, b));
-      float r_corr;
-      if (got[b] == tok[t][b]) {
-        r_corr = 1.0f;
-        hits += 1;
-      } else {
-        const float before = (X[W + t - 1].col(b) - target).cwiseAbs().mean() / mean_bound;
-        const float after = (X[W + t].col(b) - target).cwiseAbs().mean() / mean_bound;
-        r_corr = std::min(0.8f, std::max(-1.0f, before - after));
-      }
-      const float r_div = n > 0 ? -(o.col(b).tail(n) - eps[t].col(b)).squaredNorm() / n : 0.0f;
-      rew[t][b] = w.real * r_real + w.corr * r_corr + w.div * r_div;
+      const bool hit = got[b] == tok[t][b];
+      hits += hit;
+      const float r_real = RealismReward(o(0, b));
+      const float r_corr = CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
+                                                vqvae_->code_frames().col(tok[t][b]), mean_bound);
+      const float r_div = n > 0 ? DiversityReward(eps[t].col(b), o.col(b).tail(n)) : 0.0f;
+      rew[t][b] = CombinedReward(w, r_real, r_corr, r_div);
       st.base.loss_real += r_real;
       st.base.loss_corr += r_corr;
       st.base.loss_div += r_div;
@@ -220,6 +230,7 @@ PpoStepStats PpoTrainer::Step() {
   st.reward = total / std::max(1.0, steps_alive);
   st.value_loss = updates ? vloss / updates : 0;
   st.clip_fraction = updates ? clipped / (static_cast<double>(updates) * M) : 0;
+  st.entropy = sigma_.array().log().sum() + 0.5 * d * (1.0 + std::log(2.0 * M_PI));
   st.base.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }

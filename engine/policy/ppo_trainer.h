@@ -42,6 +42,18 @@ struct PpoOptions {
 void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values, const std::vector<bool>& done,
                 float bootstrap, float gamma, float lambda, std::vector<float>* advantages, std::vector<float>* targets);
 
+// The per-step reward terms (eq. 3, 5, 7) and their combination (eq. 8).
+float RealismReward(float logit);  // D = sigmoid(logit)
+// 1 on a hit; otherwise how much closer x moved to the token's frame (mean |.|
+// over channels, in units of `scale`), clipped to [-1, 0.8].
+float CorrespondenceReward(bool hit, const Eigen::Ref<const Eigen::VectorXf>& x_prev,
+                           const Eigen::Ref<const Eigen::VectorXf>& x, const Eigen::Ref<const Eigen::VectorXf>& target,
+                           float scale);
+float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps, const Eigen::Ref<const Eigen::VectorXf>& eps_hat);
+inline float CombinedReward(const RewardWeights& w, float real, float corr, float div) {
+  return w.real * real + w.corr * corr + w.div * div;
+}
+
 // The clipped surrogate of one sample: loss = -min(r A, clip(r, 1-e, 1+e) A)
 // with r = exp(logp_new - logp_old); returns the loss and d loss / d logp_new.
 float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip, float* dloss_dlogp);
@@ -52,6 +64,7 @@ struct PpoStepStats {
   double value_loss = 0;
   double clip_fraction = 0;
   double terminated = 0;   // share of episodes that left the data range
+  double entropy = 0;      // policy entropy per step (nats); fixed sigma keeps it constant
 };
 
 class PpoTrainer : public PolicyTrainerBase {

@@ -299,8 +299,8 @@ int RunPolicy(Flags& flags) {
     if (ppo_trainer) {
       PpoStepStats ps = ppo_trainer->Step();
       st = ps.base;
-      extra = absl::StrFormat(" | reward %.3f value loss %.4f clipped %.2f terminated %.2f", ps.reward, ps.value_loss,
-                              ps.clip_fraction, ps.terminated);
+      extra = absl::StrFormat(" | reward %.3f value loss %.4f entropy %.1f clipped %.2f terminated %.2f", ps.reward,
+                              ps.value_loss, ps.entropy, ps.clip_fraction, ps.terminated);
     } else {
       st = rollout->Step();
     }
