@@ -147,7 +147,7 @@ int Session::TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) {
     chunk->add_time_codes(static_cast<double>(ring_seq_[i]) / fps_);
     chunk->add_tokens(ring_token_[i]);
     const float* v = ring_values_.col(i).data();
-    for (int k = 0; k < d; ++k) chunk->add_values(v[k]);
+    chunk->mutable_values()->Add(v, v + d);
   }
   head_ = (head_ + taken) % cap;
   count_ -= taken;
