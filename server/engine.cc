@@ -106,10 +106,10 @@ void MotionEngine::UpdateModeGauges() {
 
 int MotionEngine::Tick() {
   const absl::Time now = clock_->Now();
-  std::vector<std::shared_ptr<Session>> all;
+  std::vector<std::shared_ptr<Session>>& all = snapshot_;  // reused: no allocation per tick
+  all.clear();
   {
     absl::MutexLock l(&mu_);
-    all.reserve(sessions_.size());
     for (const auto& [id, s] : sessions_) all.push_back(s);
   }
   // Collect due sessions, grouped by the policy that will step them.
@@ -159,13 +159,16 @@ int MotionEngine::Tick() {
     states_.clear();
     for (size_t i = start; i < end; ++i) states_.push_back(&due_[i]->state_);
     const int B = static_cast<int>(end - start);
-    if (out_.rows() != model->spec.dim() || out_.cols() < B) out_.resize(model->spec.dim(), std::max<Eigen::Index>(B, out_.cols()));
+    if (scratch_.size() > 16 && !scratch_.count(model->policy.get())) scratch_.clear();  // old versions
+    Scratch& sc = scratch_[model->policy.get()];
+    if (sc.out.rows() != model->spec.dim() || sc.out.cols() < B) {
+      sc.out.resize(model->spec.dim(), std::max<Eigen::Index>(B, sc.out.cols()));
+    }
     auto t0 = std::chrono::steady_clock::now();
-    if (workspaces_.size() > 16 && !workspaces_.count(model->policy.get())) workspaces_.clear();  // old versions
-    model->policy->Step(states_, &workspaces_[model->policy.get()], &out_);
+    model->policy->Step(states_, &sc.ws, &sc.out);
     const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // Back to raw units.
-    auto block = out_.leftCols(B);
+    auto block = sc.out.leftCols(B);
     block.array().colwise() *= model->norm.std.array();
     block.colwise() += model->norm.mean;
     for (size_t i = start; i < end; ++i) {
@@ -175,7 +178,7 @@ int MotionEngine::Tick() {
         metrics_->lateness().Observe(late);
         if (late > 1.0 / s->fps_) metrics_->frames_late().Increment();
       }
-      s->Deliver(out_.col(static_cast<Eigen::Index>(i - start)), s->state_.token);
+      s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start)), s->state_.token);
     }
     if (metrics_) {
       metrics_->step_latency().Observe(step_s);

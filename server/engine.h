@@ -85,8 +85,12 @@ class MotionEngine {
   std::thread thread_;
   // Engine-thread scratch, reused every tick: one workspace per policy, so
   // stepping several models in a tick reallocates nothing.
-  std::map<const LowLevelPolicy*, LowLevelPolicy::Workspace> workspaces_;
-  Eigen::MatrixXf out_;
+  struct Scratch {
+    LowLevelPolicy::Workspace ws;
+    Eigen::MatrixXf out;  // dim x batch
+  };
+  std::map<const LowLevelPolicy*, Scratch> scratch_;
+  std::vector<std::shared_ptr<Session>> snapshot_;
   std::vector<Session*> due_;
   std::vector<PolicyState*> states_;
   std::vector<int> tokens_;
