@@ -284,6 +284,30 @@ TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
   EXPECT_EQ(models_->Get("face")->version, 4);
 }
 
+TEST_F(EngineTest, SessionsOfModelsWithDifferentShapesShareATick) {
+  // Regression: one inference workspace shared by a 4- and a 9-channel model
+  // corrupted memory (the server crashed streaming body after face).
+  ASSERT_TRUE(PublishVersion(dir_.path(), "wide", 1, testing_util::MakeTestModel(3, false, 8, 9)).ok());
+  ModelManager m(dir_.path(), {"face", "wide"}, nullptr);
+  m.Poll();
+  MotionEngine e(&m, &clock_, nullptr, {});
+  SessionOptions a, b;
+  a.model = "face";
+  b.model = "wide";
+  auto sa = *e.CreateSession(a);
+  auto sb = *e.CreateSession(b);
+  for (int i = 0; i < 20; ++i) {
+    EXPECT_EQ(e.Tick(), 2);
+    Taken ta = Take(*sa), tb = Take(*sb);
+    ASSERT_EQ(ta.values.size(), 1u);
+    ASSERT_EQ(tb.values.size(), 1u);
+    EXPECT_EQ(ta.values[0].size(), 4);
+    EXPECT_EQ(tb.values[0].size(), 9);
+    EXPECT_TRUE(ta.values[0].allFinite() && tb.values[0].allFinite());
+    clock_.Advance(absl::Nanoseconds(33333334));
+  }
+}
+
 TEST_F(EngineTest, IdleAndSlowSessionsAreClosed) {
   auto idle = Create({});
   clock_.Advance(absl::Seconds(31));

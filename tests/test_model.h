@@ -13,33 +13,35 @@
 namespace undriven {
 namespace testing_util {
 
-inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int codebook = 8) {
+inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int codebook = 8, int dim = 4) {
   Checkpoint c;
   c.model_type = "policy";
   c.spec.kind = MotionKind::kFace;
   c.spec.fps = 30;
   c.spec.names = {"EyeBlinkLeft", "JawOpen", "MouthSmileLeft", "BrowInnerUp"};
-  c.norm.mean = Eigen::VectorXf::Constant(4, 0.3f);
-  c.norm.std = Eigen::VectorXf::Constant(4, 0.1f);
-  c.norm.constant.assign(4, false);
+  for (int i = 4; i < dim; ++i) c.spec.names.push_back("Channel" + std::to_string(i));
+  c.spec.names.resize(dim);
+  c.norm.mean = Eigen::VectorXf::Constant(dim, 0.3f);
+  c.norm.std = Eigen::VectorXf::Constant(dim, 0.1f);
+  c.norm.constant.assign(dim, false);
   c.config["data.fps"] = "30";
   Rng rng(seed);
   VqVaeConfig vc;
-  vc.dim = 4;
+  vc.dim = dim;
   vc.latent = 3;
   vc.codebook_size = codebook;
   vc.hidden = 16;
   vc.layers = 1;
   auto vq = std::make_shared<const VqVae>(vc, &rng);
   PolicyConfig pc;
-  pc.dim = 4;
+  pc.dim = dim;
   pc.latent = 3;
   pc.window = 4;
   pc.noise_dim = 2;
   pc.hidden = 16;
   pc.layers = 1;
-  LowLevelPolicy policy(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(4, 0.2f),
-                        Eigen::VectorXf::Constant(4, -3.0f), Eigen::VectorXf::Constant(4, 3.0f));
+  LowLevelPolicy policy(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(dim, 0.2f),
+                        Eigen::VectorXf::Constant(dim, -3.0f), Eigen::VectorXf::Constant(dim, 3.0f));
   policy.SaveTo(&c);
   if (with_prior) {
     TokenPrior prior(codebook, 2, 8, &rng);
