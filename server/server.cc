@@ -44,10 +44,13 @@ absl::StatusOr<int> UndrivenServer::Start() {
   UpdateHealth();
   engine_->Start();
   if (options_.poll_period > absl::ZeroDuration()) models_->StartPolling(options_.poll_period);
+  // Health follows model availability (a model may appear later); the wait
+  // ends at once on Shutdown.
   health_ = std::thread([this] {
-    while (!stop_health_.load()) {
+    absl::MutexLock l(&health_mu_);
+    auto stopping = [this]() ABSL_SHARED_LOCKS_REQUIRED(health_mu_) { return stop_health_; };
+    while (!health_mu_.AwaitWithTimeout(absl::Condition(&stopping), absl::Milliseconds(200))) {
       UpdateHealth();
-      std::this_thread::sleep_for(std::chrono::milliseconds(200));
     }
   });
   return port;
@@ -65,7 +68,10 @@ void UndrivenServer::Shutdown(absl::Duration drain) {
   if (shut_down_) return;
   shut_down_ = true;
   draining_ = true;
-  stop_health_ = true;
+  {
+    absl::MutexLock l(&health_mu_);
+    stop_health_ = true;
+  }
   if (health_.joinable()) health_.join();
   UpdateHealth();
   engine_->CloseAll(absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));

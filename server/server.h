@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
 #include "grpcpp/grpcpp.h"
 #include "prometheus/registry.h"
 #include "server/clock.h"
@@ -61,7 +62,8 @@ class UndrivenServer {
   std::unique_ptr<AdminServiceImpl> admin_;
   std::unique_ptr<grpc::Server> server_;
   std::atomic<bool> draining_{false};
-  std::atomic<bool> stop_health_{false};
+  absl::Mutex health_mu_;
+  bool stop_health_ ABSL_GUARDED_BY(health_mu_) = false;
   std::thread health_;
   bool shut_down_ = false;
 };
