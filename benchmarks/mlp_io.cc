@@ -1,11 +1,14 @@
 // undriven-mlp-io: runs a checkpoint's policy network, for the PyTorch
 // comparison (benchmarks/torch_compare.py).
 //
-//   undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH   in: input_dim x BATCH floats (column-major)
-//   undriven-mlp-io CKPT time BATCH...                 prints "batch us_per_frame" lines
+//   undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512]
+//       in: input_dim x BATCH floats (column-major); default kernel: the serving one
+//   undriven-mlp-io CKPT time BATCH...
+//       prints "batch kernel us_per_frame" lines, for each kernel this CPU runs
 //
-// `time` runs Mlp::Infer (the same network PyTorch runs) for ~1 s per batch
-// size on one thread and reports the best of 5 repeats.
+// `time` runs the policy network's inference (PackedMlp::Infer, the kernel
+// LowLevelPolicy::Step uses; the same network PyTorch runs) for ~1 s per batch
+// size and kernel on one thread and reports the best of 5 repeats.
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -33,8 +36,23 @@ int main(int argc, char** argv) {
   }
   const Mlp& net = (*p)->net();
   const std::string mode = argv[2];
-  if (mode == "apply" && argc == 6) {
+  if (mode == "apply" && (argc == 6 || argc == 7)) {
     const int batch = std::stoi(argv[5]);
+    const std::string kname = argc == 7 ? argv[6] : "auto";
+    PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
+    if (kname == "eigen")
+      kernel = PackedMlp::Kernel::kEigen;
+    else if (kname == "avx512")
+      kernel = PackedMlp::Kernel::kAvx512;
+    else if (kname != "auto") {
+      std::fprintf(stderr, "unknown kernel %s (eigen, avx512, auto)\n", kname.c_str());
+      return 2;
+    }
+    PackedMlp packed(net, kernel);
+    if (kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) {
+      std::fprintf(stderr, "this CPU cannot run the %s kernel\n", kname.c_str());
+      return 1;
+    }
     Eigen::MatrixXf x(net.in_dim(), batch);
     std::ifstream in(argv[3], std::ios::binary);
     in.read(reinterpret_cast<char*>(x.data()), x.size() * sizeof(float));
@@ -43,31 +61,36 @@ int main(int argc, char** argv) {
       return 1;
     }
     Mlp::Workspace ws;
-    Eigen::MatrixXf y = net.Infer(x, &ws);
-    std::ofstream(argv[4], std::ios::binary).write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
+    Eigen::MatrixXf y = packed.Infer(x, &ws);
+    std::ofstream(argv[4], std::ios::binary)
+        .write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
     return 0;
   }
   if (mode == "time") {
+    std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
+    if (PackedMlp::CpuHasAvx512()) kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
     for (int i = 3; i < argc; ++i) {
-      const int batch = std::stoi(argv[i]);
-      Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
-      Mlp::Workspace ws;
-      net.Reserve(batch, &ws);
-      double best = 1e30;
-      for (int rep = 0; rep < 5; ++rep) {
-        int iters = 0;
-        auto t0 = std::chrono::steady_clock::now();
-        double el = 0;
-        float sink = 0;
-        do {
-          sink += net.Infer(x, &ws)(0, 0);
-          ++iters;
-          el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        } while (el < 0.2);
-        if (sink == 12345.678f) std::printf(" ");
-        best = std::min(best, el / iters / batch * 1e6);
+      for (const PackedMlp& packed : kernels) {
+        const int batch = std::stoi(argv[i]);
+        Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
+        Mlp::Workspace ws;
+        net.Reserve(batch, &ws);
+        double best = 1e30;
+        for (int rep = 0; rep < 5; ++rep) {
+          int iters = 0;
+          auto t0 = std::chrono::steady_clock::now();
+          double el = 0;
+          float sink = 0;
+          do {
+            sink += packed.Infer(x, &ws)(0, 0);
+            ++iters;
+            el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+          } while (el < 0.2);
+          if (sink == 12345.678f) std::printf(" ");
+          best = std::min(best, el / iters / batch * 1e6);
+        }
+        std::printf("%d %s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()), best);
       }
-      std::printf("%d %.4f\n", batch, best);
     }
     return 0;
   }

@@ -1,13 +1,21 @@
 // Per-frame cost of the low-level policy step with the shipped default models
 // (models/face, models/body), at serving batch sizes, next to its floor.
 //
-// BM_PolicyStep/<kind>/<batch>: LowLevelPolicy::Step for `batch` sessions —
-//   input assembly (token code, offset, window, noise), the batched MLP, the
-//   range guard and the window update: all a session needs per frame.
+// BM_PolicyStep/<kind>_<kernel>/<batch>: LowLevelPolicy::Step for `batch`
+//   sessions — input assembly (token code, offset, window, noise), the batched
+//   MLP, the range guard and the window update: all a session needs per frame —
+//   with the Eigen kernel (the portable path) and the AVX-512 packed kernel
+//   (what serving uses on a CPU that has it).
 // BM_Floor/<kind>/<batch>: the bare Eigen matrix products of the same shapes.
+// BM_FmaPeak/<isa>: the core's FMA rate, 12 independent chains in registers:
+//   the compute floor of a batched step.
+// BM_WeightRead/<kind>: one pass reading the network's weights (fp32), the
+//   memory floor of a batch-1 step (all weights, once per frame).
 // Counters: us/frame and GFLOP/s (2 x multiply-adds of the network).
 //
 //   build/benchmarks/policy_benchmark --benchmark_counters_tabular=true
+#include <immintrin.h>
+
 #include <map>
 #include <memory>
 #include <string>
@@ -20,37 +28,46 @@
 namespace undriven {
 namespace {
 
-std::shared_ptr<const LowLevelPolicy> Load(const std::string& kind) {
-  static std::map<std::string, std::shared_ptr<const LowLevelPolicy>>* cache =
-      new std::map<std::string, std::shared_ptr<const LowLevelPolicy>>();  // benchmark process only
-  auto it = cache->find(kind);
+std::shared_ptr<const LowLevelPolicy> Load(const std::string& kind,
+                                           PackedMlp::Kernel kernel = PackedMlp::Kernel::kEigen) {
+  static std::map<std::pair<std::string, PackedMlp::Kernel>, std::shared_ptr<const LowLevelPolicy>>*
+      cache = new std::map<std::pair<std::string, PackedMlp::Kernel>,
+                           std::shared_ptr<const LowLevelPolicy>>();  // process only
+  auto it = cache->find({kind, kernel});
   if (it != cache->end()) return it->second;
   absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(UNDRIVEN_MODELS_DIR, kind);
   std::shared_ptr<const LowLevelPolicy> p;
   if (c.ok()) {
-    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> l = LowLevelPolicy::FromCheckpoint(c->checkpoint);
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> l =
+        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel);
     if (l.ok()) p = *l;
   }
-  (*cache)[kind] = p;
+  (*cache)[{kind, kernel}] = p;
   return p;
 }
 
 void Counters(benchmark::State& state, double macs, int batch) {
-  state.counters["us/frame"] = benchmark::Counter(static_cast<double>(batch) * 1e-6,
-                                                  benchmark::Counter::kIsIterationInvariantRate |
-                                                      benchmark::Counter::kInvert);
-  state.counters["GFLOP/s"] = benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["us/frame"] = benchmark::Counter(
+      static_cast<double>(batch) * 1e-6,
+      benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
 }
 
-void BM_PolicyStep(benchmark::State& state, const std::string& kind) {
-  std::shared_ptr<const LowLevelPolicy> p = Load(kind);
+void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::Kernel kernel) {
+  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel);
   if (!p) {
     state.SkipWithError(("no default model at " UNDRIVEN_MODELS_DIR "/" + kind).c_str());
     return;
   }
+  if (p->kernel() != kernel) {
+    state.SkipWithError("this CPU has no AVX-512F");
+    return;
+  }
   const int batch = static_cast<int>(state.range(0));
   std::vector<PolicyState> states;
-  for (int i = 0; i < batch; ++i) states.push_back(p->NewState(i, i % p->vqvae().codebook_size(), {}));
+  for (int i = 0; i < batch; ++i)
+    states.push_back(p->NewState(i, i % p->vqvae().codebook_size(), {}));
   std::vector<PolicyState*> ptrs;
   for (auto& s : states) ptrs.push_back(&s);
   LowLevelPolicy::Workspace ws;
@@ -87,10 +104,116 @@ void BM_Floor(benchmark::State& state, const std::string& kind) {
   Counters(state, static_cast<double>(p->net().MacsPerSample()), batch);
 }
 
-BENCHMARK_CAPTURE(BM_PolicyStep, face, std::string("face"))->Arg(1)->Arg(8)->Arg(64)->Arg(256)->Arg(1024);
-BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Arg(1)->Arg(8)->Arg(64)->Arg(256)->Arg(1024);
-BENCHMARK_CAPTURE(BM_PolicyStep, body, std::string("body"))->Arg(1)->Arg(8)->Arg(64)->Arg(256)->Arg(1024);
-BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Arg(1)->Arg(8)->Arg(64)->Arg(256)->Arg(1024);
+// (_mm512_reduce_add_ps trips GCC 12's -Wuninitialized inside its header.)
+__attribute__((target("avx512f"))) float Sum16(__m512 v) {
+  alignas(64) float o[16];
+  _mm512_store_ps(o, v);
+  float t = 0;
+  for (float f : o) t += f;
+  return t;
+}
+
+__attribute__((target("avx512f"))) float FmaChains512(int64_t n) {
+  __m512 a[12];
+  for (int i = 0; i < 12; ++i) a[i] = _mm512_set1_ps(1e-3f * i);
+  const __m512 m = _mm512_set1_ps(0.9999f), c = _mm512_set1_ps(1e-4f);
+  for (int64_t k = 0; k < n; ++k) {
+#pragma GCC unroll 12
+    for (int i = 0; i < 12; ++i) a[i] = _mm512_fmadd_ps(a[i], m, c);
+  }
+  __m512 s = a[0];
+  for (int i = 1; i < 12; ++i) s = _mm512_add_ps(s, a[i]);
+  return Sum16(s);
+}
+
+float FmaChains256(int64_t n) {  // the build's own ISA (AVX2 + FMA)
+  __m256 a[12];
+  for (int i = 0; i < 12; ++i) a[i] = _mm256_set1_ps(1e-3f * i);
+  const __m256 m = _mm256_set1_ps(0.9999f), c = _mm256_set1_ps(1e-4f);
+  for (int64_t k = 0; k < n; ++k) {
+#pragma GCC unroll 12
+    for (int i = 0; i < 12; ++i) a[i] = _mm256_fmadd_ps(a[i], m, c);
+  }
+  __m256 s = a[0];
+  for (int i = 1; i < 12; ++i) s = _mm256_add_ps(s, a[i]);
+  float o[8];
+  _mm256_storeu_ps(o, s);
+  return o[0] + o[7];
+}
+
+void BM_FmaPeak(benchmark::State& state, int bits) {
+  if (bits == 512 && !PackedMlp::CpuHasAvx512()) {
+    state.SkipWithError("this CPU has no AVX-512F");
+    return;
+  }
+  constexpr int64_t kRounds = 1 << 16;
+  float sink = 0;
+  for (auto _ : state) {
+    sink += bits == 512 ? FmaChains512(kRounds) : FmaChains256(kRounds);
+    benchmark::DoNotOptimize(sink);
+  }
+  state.counters["GFLOP/s"] = benchmark::Counter(kRounds * 12.0 * (bits / 32) * 2 * 1e-9,
+                                                 benchmark::Counter::kIsIterationInvariantRate);
+}
+
+__attribute__((target("avx512f"))) float SumFloats512(const float* p, int64_t n) {
+  __m512 s0 = _mm512_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
+  int64_t i = 0;
+  for (; i + 64 <= n; i += 64) {
+    s0 = _mm512_add_ps(s0, _mm512_loadu_ps(p + i));
+    s1 = _mm512_add_ps(s1, _mm512_loadu_ps(p + i + 16));
+    s2 = _mm512_add_ps(s2, _mm512_loadu_ps(p + i + 32));
+    s3 = _mm512_add_ps(s3, _mm512_loadu_ps(p + i + 48));
+  }
+  float t = Sum16(_mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3)));
+  for (; i < n; ++i) t += p[i];
+  return t;
+}
+
+void BM_WeightRead(benchmark::State& state, const std::string& kind) {
+  std::shared_ptr<const LowLevelPolicy> p = Load(kind);
+  if (!p || !PackedMlp::CpuHasAvx512()) {
+    state.SkipWithError(!p ? "no default model" : "this CPU has no AVX-512F");
+    return;
+  }
+  // All layers' weights in one buffer, as the packed kernel streams them.
+  std::vector<float> w;
+  for (int l = 0; l < p->net().num_layers(); ++l) {
+    const Eigen::MatrixXf& m = p->net().weight(l);
+    w.insert(w.end(), m.data(), m.data() + m.size());
+  }
+  float sink = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(w.data());
+    benchmark::ClobberMemory();  // the weights may have changed: read them again
+    sink += SumFloats512(w.data(), static_cast<int64_t>(w.size()));
+    benchmark::DoNotOptimize(sink);
+  }
+  state.counters["us/frame"] = benchmark::Counter(
+      1e-6, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+  state.counters["GB/s"] =
+      benchmark::Counter(w.size() * 4.0 * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["MB"] = w.size() * 4.0 / 1e6;
+}
+
+void Batches(benchmark::internal::Benchmark* b) {
+  for (int n : {1, 8, 64, 256, 1024}) b->Arg(n);
+}
+
+BENCHMARK_CAPTURE(BM_FmaPeak, avx2, 256);
+BENCHMARK_CAPTURE(BM_FmaPeak, avx512, 512);
+BENCHMARK_CAPTURE(BM_WeightRead, face, std::string("face"));
+BENCHMARK_CAPTURE(BM_WeightRead, body, std::string("body"));
+BENCHMARK_CAPTURE(BM_PolicyStep, face_eigen, std::string("face"), PackedMlp::Kernel::kEigen)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512, std::string("face"), PackedMlp::Kernel::kAvx512)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512, std::string("body"), PackedMlp::Kernel::kAvx512)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 
 }  // namespace
 }  // namespace undriven

@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
 """The same policy network in PyTorch (Debian's python3-torch with OpenBLAS)
-and in Undriven's Eigen MLP, same weights, timed in one run.
+and in Undriven's inference (PackedMlp, both kernels), same weights, timed in
+one run.
 
 Reads the checkpoint format directly (engine/checkpoint/checkpoint.h), builds
-the MLP in torch, checks outputs against undriven-mlp-io on the same inputs,
-then times torch eager at batch 1, 64 and 256 at its best thread count (1 or
-2) and Undriven's Infer on one thread, and prints a markdown table.
+the MLP in torch, checks every Undriven kernel's outputs against torch on the
+same inputs, then times torch eager at batch 1, 64 and 256 at its best thread
+count (1 or 2) and Undriven on one thread, and prints a markdown table. The
+ratio is against the serving kernel (AVX-512 where the CPU has it).
 
 usage: torch_compare.py CKPT MLP_IO_BIN
 """
@@ -112,27 +114,35 @@ def main():
     rng = np.random.default_rng(1)
     batch = 64
     x = rng.standard_normal((batch, in_dim)).astype(np.float32)
-    with tempfile.TemporaryDirectory() as d:
-        xi, yo = os.path.join(d, "in.f32"), os.path.join(d, "out.f32")
-        x.tofile(xi)  # row-major batch x in = column-major in x batch
-        subprocess.run([tool, ckpt, "apply", xi, yo, str(batch)], check=True)
-        ours = np.fromfile(yo, dtype=np.float32).reshape(batch, -1)
-    with torch.inference_mode():
-        ref = net(torch.from_numpy(x)).numpy()
-    err = float(np.abs(ours - ref).max())
-    print(f"max |ours - torch| over {batch} x {ref.shape[1]} outputs: {err:.2e}")
-    assert err < 1e-4, "outputs differ beyond float tolerance"
     batches = [1, 64, 256]
     out = subprocess.run([tool, ckpt, "time"] + [str(b) for b in batches], check=True, capture_output=True, text=True)
-    ours_us = {int(l.split()[0]): float(l.split()[1]) for l in out.stdout.split("\n") if l.strip()}
+    ours_us = {}
+    for line in out.stdout.split("\n"):
+        if line.strip():
+            b, kernel, us = line.split()
+            ours_us.setdefault(kernel, {})[int(b)] = float(us)
+    with torch.inference_mode():
+        ref = net(torch.from_numpy(x)).numpy()
+    for kernel in ours_us:
+        with tempfile.TemporaryDirectory() as d:
+            xi, yo = os.path.join(d, "in.f32"), os.path.join(d, "out.f32")
+            x.tofile(xi)  # row-major batch x in = column-major in x batch
+            subprocess.run([tool, ckpt, "apply", xi, yo, str(batch), kernel], check=True)
+            ours = np.fromfile(yo, dtype=np.float32).reshape(batch, -1)
+        err = float(np.abs(ours - ref).max())
+        print(f"{kernel}: max |ours - torch| over {batch} x {ref.shape[1]} outputs: {err:.2e}")
+        assert err < 1e-4, f"{kernel} outputs differ beyond float tolerance"
+    serving = "avx512" if "avx512" in ours_us else "eigen"
     blas = sorted({l.split()[-1] for l in open("/proc/self/maps") if "blas" in l.lower() and ".so" in l})
     print(f"torch {torch.__version__}; BLAS libraries mapped: {', '.join(blas) or 'none'}")
-    print("| batch | Undriven Eigen (1 thread) us/frame | PyTorch eager best us/frame (threads) | ratio |")
-    print("|---|---|---|---|")
+    print(f"| batch | Undriven {serving} (1 thread) us/frame | Undriven eigen us/frame "
+          "| PyTorch eager best us/frame (threads) | PyTorch / Undriven |")
+    print("|---|---|---|---|---|")
     for b in batches:
         t1, t2 = time_torch(net, b, in_dim, 1), time_torch(net, b, in_dim, 2)
         best, th = (t1, 1) if t1 <= t2 else (t2, 2)
-        print(f"| {b} | {ours_us[b]:.2f} | {best:.2f} ({th}) | {best / ours_us[b]:.1f}x |")
+        ours = ours_us[serving][b]
+        print(f"| {b} | {ours:.2f} | {ours_us['eigen'][b]:.2f} | {best:.2f} ({th}) | {best / ours:.1f}x |")
 
 
 if __name__ == "__main__":

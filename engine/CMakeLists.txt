@@ -8,7 +8,7 @@ undriven_library(data
   DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(nn
-  SRCS nn/mlp.cc nn/adam.cc
+  SRCS nn/mlp.cc nn/adam.cc nn/packed_mlp.cc
   DEPS Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(checkpoint

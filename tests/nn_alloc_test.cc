@@ -6,6 +6,7 @@
 #include <cstdlib>
 
 #include "engine/nn/mlp.h"
+#include "engine/nn/packed_mlp.h"
 #include "gtest/gtest.h"
 
 namespace {
@@ -39,6 +40,26 @@ TEST(MlpInfer, AllocatesNothingAfterWarmUp) {
       for (int i = 0; i < 20; ++i) sink += mlp->Infer(x, &ws)(0, 0);
       g_counting = false;
       EXPECT_EQ(g_mallocs.load(), 0) << "mallocs in 20 inference calls";
+      EXPECT_TRUE(std::isfinite(sink));
+    }
+  }
+}
+
+TEST(PackedMlpInfer, AllocatesNothingAfterWarmUp) {
+  Rng rng(2);
+  Mlp net({581, 256, 256, 61}, Activation::kRelu, Activation::kTanh, &rng);
+  for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
+    PackedMlp packed(net, k);
+    SCOPED_TRACE(PackedMlp::KernelName(packed.kernel()));
+    for (int batch : {1, 8, 64, 256}) {
+      Mlp::Workspace ws;
+      Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
+      float sink = packed.Infer(x, &ws)(0, 0);  // warm-up sizes the workspace
+      g_mallocs = 0;
+      g_counting = true;
+      for (int i = 0; i < 20; ++i) sink += packed.Infer(x, &ws)(0, 0);
+      g_counting = false;
+      EXPECT_EQ(g_mallocs.load(), 0) << "mallocs in 20 inference calls at batch " << batch;
       EXPECT_TRUE(std::isfinite(sink));
     }
   }

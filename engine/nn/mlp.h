@@ -73,6 +73,8 @@ class Mlp {
   const std::vector<int>& sizes() const { return sizes_; }
   Activation hidden_activation() const { return hidden_; }
   Activation output_activation() const { return output_; }
+  const Eigen::MatrixXf& weight(int layer) const { return weights_[layer].value; }  // out x in
+  const Eigen::MatrixXf& bias(int layer) const { return biases_[layer].value; }     // out x 1
   // Multiply-adds per sample.
   int64_t MacsPerSample() const;
 

@@ -57,11 +57,13 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
 }
 
 LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
-                               Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi)
-    : config_(config), vqvae_(std::move(vqvae)), net_(std::move(net)), bound_(std::move(bound)),
+                               Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
+                               PackedMlp::Kernel kernel)
+    : config_(config), vqvae_(std::move(vqvae)), net_(net, kernel), bound_(std::move(bound)),
       lo_(std::move(lo)), hi_(std::move(hi)) {}
 
-absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(const Checkpoint& ckpt) {
+absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(const Checkpoint& ckpt,
+                                                                                     PackedMlp::Kernel kernel) {
   absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
   if (!vq.ok()) return vq.status();
   absl::StatusOr<PolicyConfig> config = PolicyConfig::FromCheckpoint(ckpt);
@@ -83,13 +85,13 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
     parts[i] = Eigen::Map<const Eigen::VectorXf>((*t)->data(), config->dim);
   }
   return std::make_shared<const LowLevelPolicy>(*config, std::make_shared<const VqVae>(*std::move(vq)),
-                                                std::move(net), parts[0], parts[1], parts[2]);
+                                                std::move(net), parts[0], parts[1], parts[2], kernel);
 }
 
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
   vqvae_->SaveTo(ckpt);
   config_.SaveTo(&ckpt->config);
-  net_.SaveTo(&ckpt->tensors);
+  net_.net().SaveTo(&ckpt->tensors);
   ckpt->tensors["policy.bound"] = bound_;
   ckpt->tensors["policy.lo"] = lo_;
   ckpt->tensors["policy.hi"] = hi_;

@@ -28,6 +28,7 @@
 #include "absl/types/span.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/nn/mlp.h"
+#include "engine/nn/packed_mlp.h"
 #include "engine/vqvae/vqvae.h"
 
 namespace undriven {
@@ -67,18 +68,23 @@ class LowLevelPolicy {
   };
 
   // Takes ownership of the networks. `bound` (d) is the per-channel step
-  // bound; `lo`/`hi` (d) the training data's range, normalised.
+  // bound; `lo`/`hi` (d) the training data's range, normalised. `kernel`
+  // picks the inference kernel of Step (kAuto: AVX-512 where the CPU has it).
   LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
-                 Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi);
+                 Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
+                 PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto);
 
   // Reads "policy.*" (and the VQ-VAE) from a checkpoint.
-  static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(const Checkpoint& ckpt);
+  static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(
+      const Checkpoint& ckpt, PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto);
   void SaveTo(Checkpoint* ckpt) const;
 
   const PolicyConfig& config() const { return config_; }
   const VqVae& vqvae() const { return *vqvae_; }
   const std::shared_ptr<const VqVae>& vqvae_ptr() const { return vqvae_; }
-  const Mlp& net() const { return net_; }
+  const Mlp& net() const { return net_.net(); }
+  // The kernel Step runs: kEigen or kAvx512.
+  PackedMlp::Kernel kernel() const { return net_.kernel(); }
   const Eigen::VectorXf& bound() const { return bound_; }
   const Eigen::VectorXf& lo() const { return lo_; }
   const Eigen::VectorXf& hi() const { return hi_; }
@@ -100,7 +106,7 @@ class LowLevelPolicy {
  private:
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
-  Mlp net_;
+  PackedMlp net_;
   Eigen::VectorXf bound_, lo_, hi_;
 };
 

@@ -1,0 +1,198 @@
+#include "engine/nn/packed_mlp.h"
+
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstdlib>
+#include <cstring>
+
+namespace undriven {
+namespace {
+
+constexpr int kRows = PackedMlp::kPanelRows;
+constexpr int kCols = PackedMlp::kTileCols;
+
+std::shared_ptr<float> AlignedFloats(size_t n) {
+  const size_t bytes = (n * sizeof(float) + 63) / 64 * 64;
+  float* p = static_cast<float*>(std::aligned_alloc(64, std::max<size_t>(bytes, 64)));
+  if (p == nullptr) throw std::bad_alloc();
+  std::memset(p, 0, std::max<size_t>(bytes, 64));
+  return std::shared_ptr<float>(p, [](float* q) { std::free(q); });
+}
+
+// Everything below runs only after CpuHasAvx512(). The functions are compiled
+// for AVX-512 by attribute and touch nothing but raw pointers and intrinsics,
+// so no inline function of another header is emitted with AVX-512 code.
+#define UNDRIVEN_AVX512 __attribute__((target("avx512f")))
+
+// y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
+// U independent partial sums per output vector hide the FMA latency when C
+// is small (batch 1 has only two dependency chains otherwise).
+template <int C, int U>
+UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bias, int in,
+                          const float* __restrict x, int ldx, float* __restrict y, int ldy,
+                          __mmask16 m0, __mmask16 m1, bool relu) {
+  __m512 acc[U][C][2];
+#pragma GCC unroll 16
+  for (int c = 0; c < C; ++c) {
+    acc[0][c][0] = _mm512_load_ps(bias);
+    acc[0][c][1] = _mm512_load_ps(bias + 16);
+#pragma GCC unroll 4
+    for (int u = 1; u < U; ++u) acc[u][c][0] = acc[u][c][1] = _mm512_setzero_ps();
+  }
+  int i = 0;
+  for (; i + U <= in; i += U) {
+#pragma GCC unroll 4
+    for (int u = 0; u < U; ++u) {
+      const float* wp = w + static_cast<size_t>(i + u) * kRows;
+      const __m512 w0 = _mm512_load_ps(wp), w1 = _mm512_load_ps(wp + 16);
+#pragma GCC unroll 16
+      for (int c = 0; c < C; ++c) {
+        const __m512 xb = _mm512_set1_ps(x[c * ldx + i + u]);
+        acc[u][c][0] = _mm512_fmadd_ps(w0, xb, acc[u][c][0]);
+        acc[u][c][1] = _mm512_fmadd_ps(w1, xb, acc[u][c][1]);
+      }
+    }
+  }
+  for (; i < in; ++i) {
+    const float* wp = w + static_cast<size_t>(i) * kRows;
+    const __m512 w0 = _mm512_load_ps(wp), w1 = _mm512_load_ps(wp + 16);
+#pragma GCC unroll 16
+    for (int c = 0; c < C; ++c) {
+      const __m512 xb = _mm512_set1_ps(x[c * ldx + i]);
+      acc[0][c][0] = _mm512_fmadd_ps(w0, xb, acc[0][c][0]);
+      acc[0][c][1] = _mm512_fmadd_ps(w1, xb, acc[0][c][1]);
+    }
+  }
+  const __m512 zero = _mm512_setzero_ps();
+#pragma GCC unroll 16
+  for (int c = 0; c < C; ++c) {
+    __m512 a0 = acc[0][c][0], a1 = acc[0][c][1];
+#pragma GCC unroll 4
+    for (int u = 1; u < U; ++u) {
+      a0 = _mm512_add_ps(a0, acc[u][c][0]);
+      a1 = _mm512_add_ps(a1, acc[u][c][1]);
+    }
+    if (relu) {
+      a0 = _mm512_max_ps(a0, zero);
+      a1 = _mm512_max_ps(a1, zero);
+    }
+    _mm512_mask_storeu_ps(y + c * ldy, m0, a0);
+    _mm512_mask_storeu_ps(y + c * ldy + 16, m1, a1);
+  }
+}
+
+// One layer for a batch of B columns: y (out x B, leading dimension ldy).
+UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int in, int out, int panels,
+                                  const float* x, int ldx, int B, float* y, int ldy, bool relu) {
+  for (int p = 0; p < panels; ++p) {
+    const int rows = std::min(kRows, out - p * kRows);
+    const __mmask16 m0 = static_cast<__mmask16>(rows >= 16 ? 0xFFFF : (1u << rows) - 1);
+    const __mmask16 m1 = static_cast<__mmask16>(rows >= 32   ? 0xFFFF
+                                                : rows <= 16 ? 0
+                                                             : (1u << (rows - 16)) - 1);
+    const float* wp = w + static_cast<size_t>(p) * in * kRows;
+    const float* bp = bias + p * kRows;
+    float* yp = y + p * kRows;
+    int b = 0;
+    for (; b + kCols <= B; b += kCols) {
+      Tile<kCols, 1>(wp, bp, in, x + static_cast<size_t>(b) * ldx, ldx,
+                     yp + static_cast<size_t>(b) * ldy, ldy, m0, m1, relu);
+    }
+    const float* xb = x + static_cast<size_t>(b) * ldx;
+    float* yb = yp + static_cast<size_t>(b) * ldy;
+    switch (B - b) {
+      case 0:
+        break;
+      case 1:
+        Tile<1, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      case 2:
+        Tile<2, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      case 3:
+        Tile<3, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      case 4:
+        Tile<4, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      case 5:
+        Tile<5, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      case 6:
+        Tile<6, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+      default:
+        Tile<7, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        break;
+    }
+  }
+}
+
+#undef UNDRIVEN_AVX512
+
+}  // namespace
+
+bool PackedMlp::CpuHasAvx512() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx512f");
+}
+
+const char* PackedMlp::KernelName(Kernel k) {
+  switch (k) {
+    case Kernel::kAuto:
+      return "auto";
+    case Kernel::kEigen:
+      return "eigen";
+    case Kernel::kAvx512:
+      return "avx512";
+  }
+  return "?";
+}
+
+PackedMlp::PackedMlp(const Mlp& net, Kernel kernel) : net_(net) {
+  kernel_ = (kernel != Kernel::kEigen && CpuHasAvx512()) ? Kernel::kAvx512 : Kernel::kEigen;
+  if (kernel_ != Kernel::kAvx512) return;
+  for (int l = 0; l < net.num_layers(); ++l) {
+    const Eigen::MatrixXf& W = net.weight(l);
+    const Eigen::MatrixXf& b = net.bias(l);
+    Layer L;
+    L.in = static_cast<int>(W.cols());
+    L.out = static_cast<int>(W.rows());
+    L.panels = (L.out + kRows - 1) / kRows;
+    L.w = AlignedFloats(static_cast<size_t>(L.panels) * L.in * kRows);
+    L.b = AlignedFloats(static_cast<size_t>(L.panels) * kRows);
+    float* w = L.w.get();
+    for (int p = 0; p < L.panels; ++p) {
+      for (int i = 0; i < L.in; ++i) {
+        for (int r = 0; r < kRows && p * kRows + r < L.out; ++r) {
+          w[(static_cast<size_t>(p) * L.in + i) * kRows + r] = W(p * kRows + r, i);
+        }
+      }
+    }
+    for (int o = 0; o < L.out; ++o) L.b.get()[o] = b(o, 0);
+    layers_.push_back(std::move(L));
+  }
+}
+
+ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws) const {
+  if (kernel_ != Kernel::kAvx512) return net_.Infer(x, ws);
+  const int B = static_cast<int>(x.cols());
+  net_.Reserve(B, ws);  // no-op once the workspace fits
+  const int n = static_cast<int>(layers_.size());
+  for (int l = 0; l < n; ++l) {
+    const Layer& L = layers_[l];
+    const Activation act = l + 1 == n ? net_.output_activation() : net_.hidden_activation();
+    const bool relu = act == Activation::kRelu;
+    const float* in = l == 0 ? x.data() : ws->buffers[l - 1].data();
+    const int ldx =
+        l == 0 ? static_cast<int>(x.outerStride()) : static_cast<int>(ws->buffers[l - 1].rows());
+    Eigen::MatrixXf& y = ws->buffers[l];
+    LinearAvx512(L.w.get(), L.b.get(), L.in, L.out, L.panels, in, ldx, B, y.data(),
+                 static_cast<int>(y.rows()), relu);
+    if (!relu && act != Activation::kIdentity) Activate(act, y.leftCols(B));
+  }
+  return ws->buffers[n - 1].leftCols(B);
+}
+
+}  // namespace undriven

@@ -1,0 +1,74 @@
+// An inference-only copy of an Mlp with its weights repacked for a
+// hand-written AVX-512 kernel, chosen at run time by what the CPU supports.
+//
+// Why: the engine is built for AVX2 (a binary must run on CI machines without
+// AVX-512, and Eigen cannot be compiled twice for two ISAs in one program
+// without breaking the one-definition rule). On a CPU with AVX-512 the serving
+// step is worth twice the FMA width, so the one hot loop — y = act(W x + b)
+// for a batch of sessions — has its own kernel in functions compiled for
+// AVX-512 by target attribute, used only after a CPUID check.
+//
+// Layout: each layer's W (out x in) is cut into panels of kPanelRows output
+// rows; a panel stores, for every input i, its kPanelRows weights of column i
+// contiguously (zero-padded past `out`), so the kernel reads one sequential
+// stream per layer. A tile of up to kTileCols batch columns is accumulated in
+// registers over the whole input, bias first, ReLU fused into the store.
+//
+// Results equal Mlp::Infer up to float summation order (tested).
+// Thread safety: immutable after construction; Infer is safe concurrently with
+// distinct workspaces.
+#ifndef UNDRIVEN_ENGINE_NN_PACKED_MLP_H_
+#define UNDRIVEN_ENGINE_NN_PACKED_MLP_H_
+
+#include <cstddef>
+#include <memory>
+#include <vector>
+
+#include "Eigen/Core"
+#include "engine/nn/mlp.h"
+
+namespace undriven {
+
+class PackedMlp {
+ public:
+  enum class Kernel {
+    kAuto,    // AVX-512 where the CPU has it, else Eigen
+    kEigen,   // Mlp::Infer's Eigen products (the portable path)
+    kAvx512,  // the packed kernel; falls back to kEigen where unsupported
+  };
+  static constexpr int kPanelRows = 32;  // two 16-float vectors
+  static constexpr int kTileCols = 8;
+
+  // True if this CPU (and OS) can run the AVX-512 kernel.
+  static bool CpuHasAvx512();
+  static const char* KernelName(Kernel k);
+
+  PackedMlp() = default;
+  explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto);
+
+  // The kernel actually used: kEigen or kAvx512, never kAuto.
+  Kernel kernel() const { return kernel_; }
+  int in_dim() const { return net_.in_dim(); }
+  int out_dim() const { return net_.out_dim(); }
+  const Mlp& net() const { return net_; }
+
+  // Same contract as Mlp::Infer: x is in_dim x batch (column-major, contiguous
+  // columns); the result lives in `ws` until its next use; allocates nothing
+  // once the workspace has seen the batch size.
+  ColBlock Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws) const;
+
+ private:
+  struct Layer {
+    int in = 0, out = 0, panels = 0;
+    std::shared_ptr<float> w;  // panels x in x kPanelRows, 64-byte aligned
+    std::shared_ptr<float> b;  // panels x kPanelRows
+  };
+
+  Mlp net_;  // the weights in Eigen form: the fallback path and the shapes
+  Kernel kernel_ = Kernel::kEigen;
+  std::vector<Layer> layers_;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_NN_PACKED_MLP_H_
