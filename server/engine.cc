@@ -1,5 +1,7 @@
 #include "server/engine.h"
 
+#include <pthread.h>
+
 #include <algorithm>
 #include <chrono>
 #include <random>
@@ -219,6 +221,7 @@ void MotionEngine::Reap() {
 
 void MotionEngine::Start() {
   thread_ = std::thread([this] {
+    pthread_setname_np(pthread_self(), "engine");  // visible in top -H, perf, /proc
     absl::Time last_reap = clock_->Now();
     for (;;) {
       const absl::Time tick_start = clock_->Now();

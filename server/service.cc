@@ -61,8 +61,14 @@ class FrameStream : public Reactor, public FrameSink {
 
   void OnWriteDone(bool ok) override {
     if (!session_) return;
+    bool wake;
     {
       absl::MutexLock l(&session_->mu());
+      // The engine waits for room only in a full outbox (paced) or for any
+      // room (unpaced); waking it after every write would make it rescan all
+      // sessions once per frame sent.
+      wake = session_->options().unpaced || room_made_;
+      room_made_ = false;
       in_flight_ = false;
       if (!ok) {
         FinishLocked(grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
@@ -72,7 +78,7 @@ class FrameStream : public Reactor, public FrameSink {
         WriteNextLocked();
       }
     }
-    service_->engine()->Wake();  // room in the outbox
+    if (wake) service_->engine()->Wake();  // room in the outbox
   }
 
   void OnCancel() override {
@@ -86,6 +92,7 @@ class FrameStream : public Reactor, public FrameSink {
     if (finished_ || in_flight_ || status_sent_) return;
     msg_.Clear();
     if (session_->HasFramesLocked()) {
+      room_made_ |= session_->OutboxFullLocked();
       session_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, msg_.mutable_chunk());
     } else {
       absl::Status st;
@@ -116,6 +123,7 @@ class FrameStream : public Reactor, public FrameSink {
   std::shared_ptr<Session> session_;
   FrameStreamMessage msg_;
   bool in_flight_ = false, status_sent_ = false, finished_ = false;
+  bool room_made_ = false;  // frames were taken from a full outbox
   grpc::Status final_status_;
 };
 

@@ -83,6 +83,9 @@ class Session {
   // Moves up to `max` queued frames into `chunk`; returns how many.
   int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return count_ > 0; }
+  bool OutboxFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return count_ >= static_cast<int>(ring_values_.cols());
+  }
   // Set once the session is closed and every frame was taken.
   bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }
