@@ -4,7 +4,8 @@
 // the same messages, the same callback API, pacing thread and one-write-in-
 // flight discipline as undriven-server, but has no engine: each frame is a
 // fixed vector of `--dim` floats. What undriven-server costs above this is the
-// engine's cost.
+// engine's cost. Honours CreateSessionRequest.frames_per_message as the
+// server does (frames made n - 1 ahead, written n at a time).
 //
 //   undriven-bare-server --port=50052 --dim=61 --fps=30
 #include <atomic>
@@ -37,6 +38,7 @@ struct BareSession {
   Clock::time_point start;
   uint64_t next = 0;       // next frame to make
   uint64_t queued = 0;     // frames made but not yet written
+  uint64_t group = 1;      // frames_per_message: made group - 1 ahead, written group at a time
   BareStream* stream = nullptr;
 };
 
@@ -73,6 +75,7 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
     auto s = std::make_shared<BareSession>();
     s->fps = req->fps() > 0 ? req->fps() : fps_;
     s->start = Clock::now();
+    s->group = std::max<uint64_t>(1, std::min<uint64_t>(req->frames_per_message(), 8));
     {
       std::lock_guard<std::mutex> l(mu);
       s->id = absl::StrCat("bare", next_id_++);
@@ -127,7 +130,8 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
         std::lock_guard<std::mutex> l(mu);
         for (auto& [id, s] : sessions_) {
           const double elapsed = std::chrono::duration<double>(now - s->start).count();
-          while (static_cast<double>(s->next) / s->fps <= elapsed && s->queued < 64) {
+          const double lead = static_cast<double>(s->group - 1) / s->fps;
+          while (static_cast<double>(s->next) / s->fps <= elapsed + lead && s->queued < 64) {
             ++s->next;
             ++s->queued;
           }
@@ -165,7 +169,7 @@ void BareStream::Ready() {
 }
 
 void BareStream::WriteNextLocked() {
-  if (finished_ || in_flight_ || s_->queued == 0) return;
+  if (finished_ || in_flight_ || s_->queued < s_->group) return;
   msg_.Clear();
   auto* ch = msg_.mutable_chunk();
   const uint64_t n = std::min<uint64_t>(s_->queued, 32);

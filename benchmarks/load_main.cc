@@ -52,6 +52,7 @@ struct Options {
   std::string reload_root, reload_model;
   double reload_every = 5;
   int channels = 4;
+  int frames_per_message = 1;
 };
 
 double CpuSeconds(int pid) {
@@ -162,6 +163,7 @@ int Run(const Options& o) {
     v1::CreateSessionRequest req;
     req.set_fps(o.fps);
     req.set_seed(i + 1);
+    req.set_frames_per_message(o.frames_per_message);
     req.set_mode(o.mode == "tokens" ? v1::MODE_TOKENS : v1::MODE_AUTO_RANDOM);
     grpc::ClientContext ctx;
     ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
@@ -246,10 +248,10 @@ int Run(const Options& o) {
   const double mx = lateness.empty() ? 0 : *std::max_element(lateness.begin(), lateness.end()) * 1e3;
   const double cpu = cpu0 >= 0 && cpu1 >= 0 ? cpu1 - cpu0 : -1;
   std::printf(
-      "sessions=%zu fps=%.0f seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld broken=%d "
+      "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld broken=%d "
       "create_failures=%d lateness_ms p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f server_cpu_us_per_frame=%.2f "
       "reloads=%d reload_failures=%d\n",
-      readers.size(), o.fps, o.seconds, o.mode.c_str(), static_cast<long long>(frames), expected,
+      readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(), static_cast<long long>(frames), expected,
       100.0 * frames / std::max(1.0, expected), static_cast<long long>(gaps), broken, create_failures, p50, p99, mx,
       cpu, cpu >= 0 && frames > 0 ? cpu / frames * 1e6 : -1.0, reloads, reload_failures);
   if (!first_error.empty()) std::fprintf(stderr, "first CreateSession error: %s\n", first_error.c_str());
@@ -277,12 +279,15 @@ int main(int argc, char** argv) {
     else if (k == "--reload_model") o.reload_model = v;
     else if (k == "--reload_every") ok = absl::SimpleAtod(v, &o.reload_every);
     else if (k == "--channels") ok = absl::SimpleAtoi(v, &o.channels);
+    else if (k == "--frames_per_message") ok = absl::SimpleAtoi(v, &o.frames_per_message);
     else ok = false;
     if (!ok || o.sessions < 1 || o.fps <= 0 || o.seconds <= 0 || o.seconds > 600 || o.channels < 1 ||
+        o.frames_per_message < 1 || o.frames_per_message > 8 ||
         (o.mode != "random" && o.mode != "tokens")) {
       std::fprintf(stderr,
                    "usage: undriven-load [--server=127.0.0.1:50051] [--sessions=100] [--fps=30] [--seconds=10 (<= 600)]\n"
                    "  [--ramp=2] [--mode=random|tokens] [--server_pid=PID] [--channels=4]\n"
+                   "  [--frames_per_message=1 (1..8: frames the server sends per message, ahead of time)]\n"
                    "  [--reload_root=DIR --reload_model=NAME --reload_every=5]\n");
       return 2;
     }

@@ -92,6 +92,7 @@ class FrameStream : public Reactor, public FrameSink {
     if (finished_ || in_flight_ || status_sent_) return;
     msg_.Clear();
     if (session_->HasFramesLocked()) {
+      if (!session_->ReadyToSendLocked()) return;  // a group of frames is still filling
       room_made_ |= session_->OutboxFullLocked();
       session_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, msg_.mutable_chunk());
     } else {
@@ -224,6 +225,12 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.unpaced = req.unpaced();
   o.pin_version = req.pin_version();
   o.data_frequency_tokens = req.data_frequency_tokens();
+  if (req.frames_per_message() > MotionServiceImpl::kMaxFramesPerMessage) {
+    return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
+                                                   MotionServiceImpl::kMaxFramesPerMessage, ", got ",
+                                                   req.frames_per_message()));
+  }
+  o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
   if (req.initial_frames_size() > 0) {
     if (dim <= 0 || req.initial_frames_size() % dim != 0) {
       return absl::InvalidArgumentError(absl::StrCat("initial_frames holds ", req.initial_frames_size(),

@@ -46,6 +46,7 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   const Clock* clock() { return clock_; }
 
   static constexpr int64_t kMaxChunkFrames = 32;
+  static constexpr uint32_t kMaxFramesPerMessage = 8;
 
  private:
   MotionEngine* engine_;

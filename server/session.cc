@@ -36,7 +36,12 @@ static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const Serva
 
 Session::Session(std::string id, SessionOptions options, std::shared_ptr<const ServableModel> model,
                  int outbox_capacity, absl::Time now)
-    : id_(std::move(id)), options_(std::move(options)), model_(std::move(model)), start_(now) {
+    : id_(std::move(id)),
+      options_(std::move(options)),
+      model_(std::move(model)),
+      start_(now),
+      lead_(options_.unpaced ? 0 : std::max(options_.frames_per_message, 1) - 1),
+      send_group_(options_.unpaced ? 1 : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)) {
   fps_ = options_.fps > 0 ? options_.fps : model_->spec.fps;
   codebook_size_ = model_->codebook_size();
   Rng seeder(options_.seed);

@@ -40,6 +40,7 @@ struct SessionOptions {
   bool unpaced = false;
   bool pin_version = false;
   bool data_frequency_tokens = false;
+  int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
 };
 
 class Session;
@@ -83,6 +84,11 @@ class Session {
   // Moves up to `max` queued frames into `chunk`; returns how many.
   int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return count_ > 0; }
+  // True if a message should go out now: a whole group of frames_per_message
+  // (paced), any frame (unpaced), or what is left of a closed session.
+  bool ReadyToSendLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return count_ > 0 && (count_ >= send_group_ || closed_);
+  }
   bool OutboxFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     return count_ >= static_cast<int>(ring_values_.cols());
   }
@@ -98,7 +104,11 @@ class Session {
   int ChooseToken(const std::shared_ptr<const ServableModel>& latest) ABSL_LOCKS_EXCLUDED(mu_);
   void SwitchModel(const std::shared_ptr<const ServableModel>& to);
   void MakeAutoSource(SessionMode mode, int first_token);
-  absl::Time DueTime() const { return start_ + absl::Seconds(static_cast<double>(frame_index_) / fps_); }
+  // When the next frame is generated: its own time, or `lead_` frames earlier
+  // when frames go out in groups (see SessionOptions::frames_per_message).
+  absl::Time DueTime() const {
+    return start_ + absl::Seconds(static_cast<double>(frame_index_ - lead_) / fps_);
+  }
   // Appends the generated frame; returns false if the outbox is full.
   void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) ABSL_LOCKS_EXCLUDED(mu_);
 
@@ -114,6 +124,8 @@ class Session {
   std::unique_ptr<TokenSource> auto_source_;
   int64_t frame_index_ = 0;
   absl::Time start_;
+  const int lead_;        // frames generated ahead of their time (paced)
+  const int send_group_;  // frames per message once caught up
   int last_token_ = 0;
 
   mutable absl::Mutex mu_;

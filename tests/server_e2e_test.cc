@@ -49,6 +49,7 @@ class E2eTest : public ::testing::Test {
     std::vector<double> time;
     std::vector<int> token;
     std::vector<int64_t> version;
+    std::vector<int> chunk_frames;  // frames per message, in order
     absl::Status status;
   };
   // Reads `frames` frames (then cancels) or to the end of the stream.
@@ -57,6 +58,7 @@ class E2eTest : public ::testing::Test {
     r.status = client_->Subscribe(
         session, [&](const v1::StreamHeader& h) { r.header = h; },
         [&](const v1::FrameChunk& ch) {
+          r.chunk_frames.push_back(ch.time_codes_size());
           for (int i = 0; i < ch.time_codes_size(); ++i) {
             r.seq.push_back(ch.first_sequence() + i);
             r.time.push_back(ch.time_codes(i));
@@ -136,6 +138,22 @@ TEST_F(E2eTest, PacedStreamCarriesItsRate) {
   Received r = Read(s->session_id(), 12);
   ASSERT_GE(r.time.size(), 12u);
   EXPECT_NEAR(r.time[11] - r.time[0], 11.0 / 60, 1e-9);
+}
+
+TEST_F(E2eTest, FramesPerMessageSendsGroupsAheadOfTime) {
+  v1::CreateSessionRequest req;
+  req.set_fps(60);
+  req.set_frames_per_message(3);
+  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(req);
+  ASSERT_TRUE(s.ok()) << s.status();
+  Received r = Read(s->session_id(), 24);
+  ASSERT_GE(r.seq.size(), 24u);
+  for (size_t i = 1; i < r.seq.size(); ++i) ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1);
+  for (int n : r.chunk_frames) EXPECT_EQ(n, 3);  // ahead-of-time generation: engine test
+  req.set_frames_per_message(9);
+  absl::StatusOr<v1::CreateSessionResponse> bad = client_->CreateSession(req);
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.status().message().find("frames_per_message"), std::string::npos) << bad.status();
 }
 
 TEST_F(E2eTest, PushedTokensAreHonoured) {

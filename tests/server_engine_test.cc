@@ -107,6 +107,40 @@ TEST_F(EngineTest, PacedSessionMakesOneFrameEachPeriod) {
   EXPECT_GE(metrics_->frames_late().Value(), 1.0);
 }
 
+TEST_F(EngineTest, FramesPerMessageGeneratesAheadAndSendsWholeGroups) {
+  SessionOptions o;
+  o.frames_per_message = 3;
+  auto s = Create(o);
+  // Frames 0..2 are due at once (two ahead of their time), one per tick.
+  int made = 0;
+  for (int i = 0; i < 5; ++i) made += engine_->Tick();
+  EXPECT_EQ(made, 3);
+  {
+    absl::MutexLock l(&s->mu());
+    EXPECT_TRUE(s->ReadyToSendLocked());
+  }
+  Taken first = Take(*s);
+  EXPECT_EQ(first.seq, (std::vector<uint64_t>{0, 1, 2}));
+  EXPECT_NEAR(first.time[2], 2.0 / 30, 1e-12);  // time codes stay each frame's own
+  // Then one frame per period, but a message only once a group of 3 is ready:
+  // frame n is made at (n - 2) / fps, so each frame is ready before its time.
+  for (int period = 1; period <= 3; ++period) {
+    clock_.Advance(absl::Nanoseconds(33333334));
+    EXPECT_EQ(engine_->Tick(), 1);
+    absl::MutexLock l(&s->mu());
+    EXPECT_EQ(s->ReadyToSendLocked(), period == 3) << "period " << period;
+  }
+  Taken group = Take(*s);
+  EXPECT_EQ(group.seq, (std::vector<uint64_t>{3, 4, 5}));
+  // Frame 3 was made at 1/30 s, two periods before its time code (3/30 s).
+  // A closed session sends what is left, whole group or not.
+  clock_.Advance(absl::Nanoseconds(33333334));
+  EXPECT_EQ(engine_->Tick(), 1);
+  s->Close(absl::OkStatus());
+  absl::MutexLock l(&s->mu());
+  EXPECT_TRUE(s->ReadyToSendLocked());
+}
+
 TEST_F(EngineTest, UnpacedSessionIsBoundedByItsOutbox) {
   SessionOptions o;
   o.unpaced = true;
