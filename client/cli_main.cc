@@ -2,7 +2,7 @@
 //
 //   undriven info    [--server=localhost:50051] [--model=NAME]
 //   undriven stream  [--mode=random|ar|tokens] [--seconds=5] [--fps=0] [--seed=1] [--unpaced] [--uniform]
-//                    [--tokens="3:20,7:40"] [--format=terminal|csv|bvh|livelink] [--out=FILE]
+//                    [--frames_per_message=1] [--tokens="3:20,7:40"] [--format=terminal|csv|bvh|livelink] [--out=FILE]
 //   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
 //   undriven drive   [--seconds=10]   (reads "token frames" lines from stdin)
 //   undriven reload  [--model=NAME]
@@ -110,6 +110,7 @@ int Stream(MotionClient& client, const Args& a) {
   req.set_fps(a.Num("fps", 0));
   req.set_seed(static_cast<uint64_t>(a.Num("seed", 1)));
   req.set_unpaced(a.kv.count("unpaced") > 0);
+  req.set_frames_per_message(static_cast<uint32_t>(a.Num("frames_per_message", 1)));
   req.set_data_frequency_tokens(a.kv.count("uniform") == 0);  // the better default for idle motion
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
   if (!s.ok()) return Fail(s.status());

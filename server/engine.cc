@@ -63,6 +63,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     std::string id = absl::StrFormat("s%06d-%016x", next_id_++, id_rng_.Next());
     s = std::make_shared<Session>(id, std::move(o), model, options_.outbox_frames, clock_->Now());
     sessions_[s->id()] = s;
+    new_sessions_.push_back(s);
     wake_ = true;
   }
   UpdateModeGauges();
@@ -108,38 +109,59 @@ void MotionEngine::UpdateModeGauges() {
 
 int MotionEngine::Tick() {
   const absl::Time now = clock_->Now();
-  std::vector<std::shared_ptr<Session>>& all = snapshot_;  // reused: no allocation per tick
-  all.clear();
   {
     absl::MutexLock l(&mu_);
-    for (const auto& [id, s] : sessions_) all.push_back(s);
-  }
-  // Collect due sessions, grouped by the policy that will step them.
-  due_.clear();
-  absl::Time next_due = absl::InfiniteFuture();
-  for (const std::shared_ptr<Session>& sp : all) {
-    Session* s = sp.get();
-    if (!s->options_.unpaced) {
-      // After this tick a due session's next frame is one period later.
-      const absl::Time due = s->DueTime();
-      next_due = std::min(next_due, due > now ? due : due + absl::Seconds(1.0 / s->fps_));
-    }
-    {
-      absl::MutexLock l(&s->mu_);
-      if (s->closed_) continue;
-      if (s->count_ >= static_cast<int>(s->ring_values_.cols())) {
-        // Outbox full: the client reads slower than we generate.
-        if (!s->options_.unpaced && s->stalled_since_ == absl::InfiniteFuture()) s->stalled_since_ = now;
-        continue;
+    for (std::shared_ptr<Session>& s : new_sessions_) {
+      if (s->options_.unpaced) {
+        unpaced_.push_back(std::move(s));
+      } else {
+        const absl::Time due = s->DueTime();
+        paced_.push(Due{due, std::move(s)});
       }
     }
-    if (!s->options_.unpaced && s->DueTime() > now) continue;
-    due_.push_back(s);
+    new_sessions_.clear();
   }
-  next_due_ = next_due;
+  // Collect due sessions: paced ones from the time-ordered queue (only those
+  // due, not a scan of every session), then every unpaced one with room.
+  due_.clear();
+  held_.clear();
+  // Ready to step: open and with room in its outbox. A full outbox marks a
+  // paced session stalled (the reaper ends it after slow_client_timeout).
+  enum class Avail { kClosed, kFull, kReady };
+  auto avail = [&](Session* s) {
+    absl::MutexLock l(&s->mu_);
+    if (s->closed_) return Avail::kClosed;
+    if (s->count_ >= static_cast<int>(s->ring_values_.cols())) {
+      if (!s->options_.unpaced && s->stalled_since_ == absl::InfiniteFuture()) s->stalled_since_ = now;
+      return Avail::kFull;
+    }
+    return Avail::kReady;
+  };
+  while (!paced_.empty() && paced_.top().time <= now) {
+    // Moving the pointer out leaves the key intact for pop()'s comparisons.
+    std::shared_ptr<Session> s = std::move(const_cast<Due&>(paced_.top()).session);
+    paced_.pop();
+    const Avail a = avail(s.get());
+    if (a == Avail::kClosed) continue;  // dropped from the queue for good
+    if (a == Avail::kReady) due_.push_back(s.get());
+    held_.push_back(std::move(s));
+  }
+  for (size_t i = 0; i < unpaced_.size();) {
+    const Avail a = avail(unpaced_[i].get());
+    if (a == Avail::kClosed) {
+      unpaced_[i] = std::move(unpaced_.back());
+      unpaced_.pop_back();
+      continue;
+    }
+    if (a == Avail::kReady) due_.push_back(unpaced_[i].get());
+    ++i;
+  }
   last_tick_unpaced_ = false;
   for (Session* s : due_) last_tick_unpaced_ |= s->options_.unpaced;
-  if (due_.empty()) return 0;
+  if (due_.empty()) {
+    RequeuePaced(now);
+    return 0;
+  }
   // Tokens first (may move a session to a newer model at a token boundary).
   // One model lookup per model name per tick, not per frame.
   std::shared_ptr<const ServableModel> latest;
@@ -190,7 +212,27 @@ int MotionEngine::Tick() {
     generated += B;
     start = end;
   }
+  RequeuePaced(now);
   return generated;
+}
+
+void MotionEngine::RequeuePaced(absl::Time now) {
+  // Sessions taken off the queue this tick go back at their next due time
+  // (a full outbox: one tick interval from now).
+  for (std::shared_ptr<Session>& s : held_) {
+    absl::Time due = s->DueTime();
+    if (due <= now) {
+      bool full;
+      {
+        absl::MutexLock l(&s->mu_);
+        full = s->count_ >= static_cast<int>(s->ring_values_.cols());
+      }
+      if (full) due = now + options_.tick_interval;
+    }
+    paced_.push(Due{due, std::move(s)});
+  }
+  held_.clear();
+  next_due_ = paced_.empty() ? absl::InfiniteFuture() : paced_.top().time;
 }
 
 void MotionEngine::Reap() {

@@ -14,6 +14,7 @@
 
 #include <map>
 #include <memory>
+#include <queue>
 #include <string>
 #include <thread>
 #include <vector>
@@ -71,6 +72,9 @@ class MotionEngine {
 
  private:
   void UpdateModeGauges();
+  // Puts the paced sessions taken off the queue this tick back at their next
+  // due time and sets next_due_.
+  void RequeuePaced(absl::Time now);
 
   ModelManager* models_;
   const Clock* clock_;
@@ -90,7 +94,19 @@ class MotionEngine {
     Eigen::MatrixXf out;  // dim x batch
   };
   std::map<const LowLevelPolicy*, Scratch> scratch_;
-  std::vector<std::shared_ptr<Session>> snapshot_;
+  // Sessions created since the last tick, for the engine thread to queue.
+  std::vector<std::shared_ptr<Session>> new_sessions_ ABSL_GUARDED_BY(mu_);
+  // Engine thread only: paced sessions by their next due time (earliest on
+  // top), so a tick touches the sessions that are due, not all of them;
+  // unpaced sessions, each checked every tick; the paced ones taken this tick.
+  struct Due {
+    absl::Time time;
+    std::shared_ptr<Session> session;
+    bool operator>(const Due& o) const { return time > o.time; }
+  };
+  std::priority_queue<Due, std::vector<Due>, std::greater<Due>> paced_;
+  std::vector<std::shared_ptr<Session>> unpaced_;
+  std::vector<std::shared_ptr<Session>> held_;
   std::vector<Session*> due_;
   std::vector<PolicyState*> states_;
   std::vector<int> tokens_;

@@ -5,6 +5,7 @@
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/model_dir.h"
 #include "server/log.h"
+#include "server/thread_priority.h"
 
 namespace undriven {
 
@@ -126,6 +127,7 @@ bool ModelManager::AnyLoaded() const {
 
 void ModelManager::StartPolling(absl::Duration period) {
   poller_ = std::thread([this, period] {
+    LowerThisThreadPriority();  // loading a checkpoint must not delay frames
     for (;;) {
       {
         absl::MutexLock l(&stop_mu_);

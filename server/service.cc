@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/log.h"
+#include "server/thread_priority.h"
 
 namespace undriven {
 
@@ -340,6 +341,7 @@ grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* 
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   std::string model = req->model();
   std::thread([this, reactor, resp, model] {
+    LowerThisThreadPriority();  // loading a checkpoint must not delay frames
     std::vector<ModelManager::ReloadResult> results = model.empty() ? models_->Poll() : models_->Poll(model);
     for (const auto& r : results) {
       auto* out = resp->add_results();
