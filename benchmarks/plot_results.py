@@ -22,17 +22,19 @@ def parse_load(path):
 
 
 rows = parse_load(os.path.join(out, "load_sweep.txt"))
+SERIES = [("undriven", "1"), ("bare", "1"), ("undriven", "2"), ("bare", "2")]
 with open(os.path.join(out, "load.dat"), "w") as f:
-    f.write("sessions undriven_p99 bare_p99 undriven_cpu bare_cpu\n")
+    f.write("sessions " + " ".join(f"{s}_fpm{m}_p99" for s, m in SERIES) + " "
+            + " ".join(f"{s}_fpm{m}_cpu" for s, m in SERIES) + "\n")
     by_n = {}
     for r in rows:
         if r.get("mode") != "random":
             continue
-        by_n.setdefault(int(r["sessions"]), {})[r["server"]] = r
+        by_n.setdefault(int(r["sessions"]), {})[(r["server"], r.get("frames_per_message", "1"))] = r
     for n in sorted(by_n):
-        u, b = by_n[n].get("undriven", {}), by_n[n].get("bare", {})
-        f.write(f"{n} {u.get('p99', 'NaN')} {b.get('p99', 'NaN')} {u.get('server_cpu_us_per_frame', 'NaN')} "
-                f"{b.get('server_cpu_us_per_frame', 'NaN')}\n")
+        cells = [by_n[n].get(k, {}).get("p99", "NaN") for k in SERIES]
+        cells += [by_n[n].get(k, {}).get("server_cpu_us_per_frame", "NaN") for k in SERIES]
+        f.write(f"{n} " + " ".join(cells) + "\n")
 
 bench = json.load(open(os.path.join(out, "policy_benchmark.json")))
 series = {}
@@ -53,11 +55,18 @@ set key left top
 set output '{out}/load_p99.png'
 set title 'p99 frame lateness vs concurrent 30 fps sessions (2 cores, client and server together)'
 set xlabel 'sessions'; set ylabel 'p99 lateness (ms)'; set logscale y
-plot '{out}/load.dat' using 1:2 with linespoints title 'undriven-server', '' using 1:3 with linespoints title 'bare gRPC floor', 20 with lines dt 2 title '20 ms target'
+plot '{out}/load.dat' using 1:2 with linespoints title 'undriven-server, 1 frame/msg', \
+     '' using 1:3 with linespoints title 'bare gRPC floor, 1 frame/msg', \
+     '' using 1:4 with linespoints title 'undriven-server, 2 frames/msg', \
+     '' using 1:5 with linespoints title 'bare gRPC floor, 2 frames/msg', \
+     20 with lines dt 2 title '20 ms target'
 set output '{out}/load_cpu.png'
 set title 'Server CPU per delivered frame'
 unset logscale y; set ylabel 'CPU us / frame'
-plot '{out}/load.dat' using 1:4 with linespoints title 'undriven-server', '' using 1:5 with linespoints title 'bare gRPC floor'
+plot '{out}/load.dat' using 1:6 with linespoints title 'undriven-server, 1 frame/msg', \
+     '' using 1:7 with linespoints title 'bare gRPC floor, 1 frame/msg', \
+     '' using 1:8 with linespoints title 'undriven-server, 2 frames/msg', \
+     '' using 1:9 with linespoints title 'bare gRPC floor, 2 frames/msg'
 set output '{out}/batch_cost.png'
 set title 'Policy step cost per frame vs batch (one core)'
 set xlabel 'batch'; set ylabel 'us / frame'; set logscale xy

@@ -40,20 +40,28 @@ ROOT=$(mktemp -d)
 trap 'rm -rf "$ROOT"' EXIT
 cp -r models/face "$ROOT/face"
 : > "$OUT/load_sweep.txt"
-for n in 250 500 1000 1500 2000 2500 3000; do
-  for kind in undriven bare; do
-    line=$(run_point 50151 $kind $n random "")
-    echo "server=$kind $line" | tee -a "$OUT/load_sweep.txt"
+# One frame per message (each frame sent at its time), then two (the server
+# makes each frame one period ahead and sends pairs: half the messages).
+for fpm in 1 2; do
+  for n in 250 500 1000 1500 2000 2500 3000; do
+    for kind in undriven bare; do
+      line=$(run_point 50151 $kind $n random "--frames_per_message=$fpm")
+      echo "server=$kind $line" | tee -a "$OUT/load_sweep.txt"
+    done
   done
 done
 line=$(run_point 50151 undriven 1000 tokens "")
 echo "server=undriven $line" | tee -a "$OUT/load_sweep.txt"
 
-# 4. Hot reload under load: 1000 sessions, with and without a reload every 5 s.
+# 4. Hot reload under load, with and without a reload every 5 s: 500 sessions
+# at one frame per message, 2000 at two.
 : > "$OUT/reload.txt"
-for rep in 1 2; do
-  echo "reloads=no $(run_point 50151 undriven 1000 random "")" | tee -a "$OUT/reload.txt"
-  echo "reloads=every5s $(run_point 50151 undriven 1000 random "--reload_root=$ROOT --reload_model=face --reload_every=5")" | tee -a "$OUT/reload.txt"
+for point in "500 1" "2000 2"; do
+  set -- $point
+  for rep in 1 2; do
+    echo "reloads=no $(run_point 50151 undriven $1 random "--frames_per_message=$2")" | tee -a "$OUT/reload.txt"
+    echo "reloads=every5s $(run_point 50151 undriven $1 random "--frames_per_message=$2 --reload_root=$ROOT --reload_model=face --reload_every=5")" | tee -a "$OUT/reload.txt"
+  done
 done
 
 # 5. Plots.
