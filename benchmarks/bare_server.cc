@@ -63,7 +63,7 @@ class BareStream : public grpc::ServerWriteReactor<FrameStreamMessage> {
 
 class BareService final : public undriven::v1::MotionService::CallbackService {
  public:
-  BareService(int dim, double fps) : dim_(dim), fps_(fps) {
+  BareService(int dim, double fps, int pace_us) : dim_(dim), fps_(fps), pace_us_(pace_us) {
     pacer_ = std::thread([this] { Pace(); });
   }
   ~BareService() override {
@@ -138,12 +138,13 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
           if (s->stream) s->stream->Ready();
         }
       }
-      std::this_thread::sleep_for(std::chrono::microseconds(500));
+      std::this_thread::sleep_for(std::chrono::microseconds(pace_us_));
     }
   }
 
   int dim_;
   double fps_;
+  int pace_us_;
   std::map<std::string, std::shared_ptr<BareSession>> sessions_;
   uint64_t next_id_ = 1;
   std::vector<float> values_;
@@ -216,15 +217,16 @@ void BareStream::OnDone() {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  int port = 50052, dim = 61;
+  int port = 50052, dim = 61, pace_us = 500;
   double fps = 30;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     if (a.rfind("--port=", 0) == 0) (void)absl::SimpleAtoi(a.substr(7), &port);
     else if (a.rfind("--dim=", 0) == 0) (void)absl::SimpleAtoi(a.substr(6), &dim);
     else if (a.rfind("--fps=", 0) == 0) (void)absl::SimpleAtod(a.substr(6), &fps);
+    else if (a.rfind("--pace_us=", 0) == 0) (void)absl::SimpleAtoi(a.substr(10), &pace_us);
     else {
-      std::fprintf(stderr, "usage: undriven-bare-server [--port=50052] [--dim=61] [--fps=30]\n");
+      std::fprintf(stderr, "usage: undriven-bare-server [--port=50052] [--dim=61] [--fps=30] [--pace_us=500]\n");
       return 2;
     }
   }
@@ -233,7 +235,7 @@ int main(int argc, char** argv) {
   sigaddset(&sigs, SIGTERM);
   sigaddset(&sigs, SIGINT);
   pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
-  undriven::BareService svc(dim, fps);
+  undriven::BareService svc(dim, fps, pace_us);
   grpc::ServerBuilder b;
   int bound = 0;
   b.AddListeningPort(absl::StrCat("127.0.0.1:", port), grpc::InsecureServerCredentials(), &bound);

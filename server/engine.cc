@@ -115,8 +115,8 @@ int MotionEngine::Tick() {
       if (s->options_.unpaced) {
         unpaced_.push_back(std::move(s));
       } else {
-        const absl::Time due = s->DueTime();
-        paced_.push(Due{due, std::move(s)});
+        const absl::Time key = QueueKey(*s);
+        paced_.push(Due{key, std::move(s)});
       }
     }
     new_sessions_.clear();
@@ -198,7 +198,7 @@ int MotionEngine::Tick() {
     for (size_t i = start; i < end; ++i) {
       Session* s = due_[i];
       if (!s->options_.unpaced && metrics_) {
-        const double late = absl::ToDoubleSeconds(now - s->DueTime());
+        const double late = std::max(0.0, absl::ToDoubleSeconds(now - s->DueTime()));
         metrics_->lateness().Observe(late);
         if (late > 1.0 / s->fps_) metrics_->frames_late().Increment();
       }
@@ -216,11 +216,17 @@ int MotionEngine::Tick() {
   return generated;
 }
 
+absl::Time MotionEngine::QueueKey(const Session& s) const {
+  // Made up to one tick before its time: the tick quantum makes frames a
+  // little early (harmless: they carry time codes), never late.
+  return s.DueTime() - options_.tick_interval;
+}
+
 void MotionEngine::RequeuePaced(absl::Time now) {
   // Sessions taken off the queue this tick go back at their next due time
   // (a full outbox: one tick interval from now).
   for (std::shared_ptr<Session>& s : held_) {
-    absl::Time due = s->DueTime();
+    absl::Time due = QueueKey(*s);
     if (due <= now) {
       bool full;
       {

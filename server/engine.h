@@ -3,8 +3,9 @@
 // policy pass per model version, so per-frame cost is shared across sessions.
 //
 // Pacing: a paced session's frame n is due at start + n / fps on the engine's
-// clock; it is generated at the first tick at or after that time (the delay
-// is recorded as lateness, never hidden by skipping frames). Unpaced sessions
+// clock; it is generated at the first tick at or after one tick interval
+// before that time (a delay past its time is recorded as lateness, never
+// hidden by skipping frames). Unpaced sessions
 // run as fast as their outbox drains (flow control).
 //
 // Tests pass a FakeClock and call Tick() themselves (no thread, no sleeps).
@@ -36,8 +37,8 @@ struct EngineOptions {
   absl::Duration idle_timeout = absl::Seconds(30);  // unsubscribed sessions are closed after this
   absl::Duration slow_client_timeout = absl::Seconds(7);  // a paced outbox full this long ends the session
   // Paced ticks are at least this far apart, so frames of many sessions are
-  // generated in one batch and a tick's scan of the sessions is amortised.
-  // It bounds the added lateness.
+  // generated in one batch. Frames are made up to this long before their
+  // time, so the tick quantum makes them early, not late.
   absl::Duration tick_interval = absl::Milliseconds(4);
 };
 
@@ -75,6 +76,9 @@ class MotionEngine {
   // Puts the paced sessions taken off the queue this tick back at their next
   // due time and sets next_due_.
   void RequeuePaced(absl::Time now);
+  // When a paced session is taken off the queue: its next frame's time less
+  // one tick interval.
+  absl::Time QueueKey(const Session& s) const;
 
   ModelManager* models_;
   const Clock* clock_;

@@ -3,7 +3,9 @@
 //   undriven-server --model_root=models --models=face,body [--port=50051] [--metrics_port=9464]
 //
 // The first model is the default. New versions under the model root are
-// picked up every --poll_seconds (or on AdminService.Reload). SIGTERM / SIGINT:
+// picked up every --poll_seconds (or on AdminService.Reload). --tick_ms (4):
+// the engine batches the frames due within one tick into one step per model.
+// SIGTERM / SIGINT:
 // health goes NOT_SERVING, every session ends with an UNAVAILABLE status,
 // and the server drains for up to --drain_seconds.
 #include <csignal>
@@ -33,6 +35,7 @@ struct ServerFlags {
   double drain_seconds = 10;
   int max_sessions = 4096;
   double idle_timeout_seconds = 30;
+  double tick_ms = 4;
 };
 
 bool ParseFlags(int argc, char** argv, ServerFlags* f) {
@@ -50,6 +53,7 @@ bool ParseFlags(int argc, char** argv, ServerFlags* f) {
     else if (k == "--drain_seconds") ok = absl::SimpleAtod(v, &f->drain_seconds);
     else if (k == "--max_sessions") ok = absl::SimpleAtoi(v, &f->max_sessions);
     else if (k == "--idle_timeout_seconds") ok = absl::SimpleAtod(v, &f->idle_timeout_seconds);
+    else if (k == "--tick_ms") ok = absl::SimpleAtod(v, &f->tick_ms) && f->tick_ms >= 0.1 && f->tick_ms <= 50;
     else {
       std::fprintf(stderr, "undriven-server: unknown flag %s\n", k.c_str());
       return false;
@@ -92,6 +96,7 @@ int Main(int argc, char** argv) {
   so.poll_period = absl::Seconds(flags.poll_seconds);
   so.engine.max_sessions = flags.max_sessions;
   so.engine.idle_timeout = absl::Seconds(flags.idle_timeout_seconds);
+  so.engine.tick_interval = absl::Microseconds(static_cast<int64_t>(flags.tick_ms * 1000));
   UndrivenServer server(so);
   std::unique_ptr<prometheus::Exposer> exposer;
   if (flags.metrics_port > 0) {
