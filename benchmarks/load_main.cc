@@ -23,6 +23,7 @@
 #include <condition_variable>
 #include <cstdio>
 #include <fstream>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <sstream>
@@ -72,7 +73,10 @@ double CpuSeconds(int pid) {
 
 class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
  public:
-  Reader(v1::MotionService::Stub* stub, const std::string& session, Clock::time_point measure_from, double fps)
+  // Frames are counted from `*measure_from` (steady-clock ticks), set once
+  // every session exists.
+  Reader(v1::MotionService::Stub* stub, const std::string& session, const std::atomic<Clock::rep>* measure_from,
+         double fps)
       : measure_from_(measure_from), fps_(fps) {
     req_.set_session_id(session);
     stub->async()->Subscribe(&ctx_, &req_, this);
@@ -93,7 +97,7 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
           first_seq_ = seq;
           t0_ = now;
         }
-        if (now >= measure_from_) {
+        if (now.time_since_epoch().count() >= measure_from_->load(std::memory_order_relaxed)) {
           const double due = std::chrono::duration<double>(t0_ - Clock::time_point()).count() +
                              static_cast<double>(seq - first_seq_) / fps_;
           const double arrived = std::chrono::duration<double>(now - Clock::time_point()).count();
@@ -124,7 +128,8 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
   grpc::ClientContext ctx_;
   v1::SubscribeRequest req_;
   v1::FrameStreamMessage msg_;
-  Clock::time_point measure_from_, t0_;
+  const std::atomic<Clock::rep>* measure_from_;
+  Clock::time_point t0_;
   double fps_;
   bool have_seq_ = false;
   uint64_t first_seq_ = 0, last_seq_ = 0;
@@ -151,8 +156,11 @@ int Run(const Options& o) {
   }
   auto admin = v1::AdminService::NewStub(channels[0]);
   const auto start = Clock::now();
-  const auto measure_from = start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500);
-  const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
+  // The window opens 0.5 s after the ramp — or after the last session was
+  // created, if creating them took longer (an overloaded server): frames
+  // counted before every session exists would not be comparable.
+  auto measure_from = start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500);
+  std::atomic<Clock::rep> measure_from_ticks{std::numeric_limits<Clock::rep>::max()};
   std::vector<std::string> ids;
   std::vector<std::unique_ptr<Reader>> readers;
   int create_failures = 0;
@@ -190,8 +198,14 @@ int Run(const Options& o) {
       (void)stubs[i % o.channels]->PushTokens(&pctx, push, &presp);
     }
     ids.push_back(resp.session_id());
-    readers.push_back(std::make_unique<Reader>(stubs[i % o.channels].get(), resp.session_id(), measure_from, o.fps));
+    readers.push_back(
+        std::make_unique<Reader>(stubs[i % o.channels].get(), resp.session_id(), &measure_from_ticks, o.fps));
   }
+  const double ramp_overrun_s =
+      std::max(0.0, std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from).count());
+  measure_from = std::max(measure_from, Clock::now() + std::chrono::milliseconds(500));
+  const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
+  measure_from_ticks.store(measure_from.time_since_epoch().count());
   std::this_thread::sleep_until(measure_from);
   const double cpu0 = CpuSeconds(o.server_pid);
   int reloads = 0, reload_failures = 0;
@@ -250,10 +264,10 @@ int Run(const Options& o) {
   std::printf(
       "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld broken=%d "
       "create_failures=%d lateness_ms p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f server_cpu_us_per_frame=%.2f "
-      "reloads=%d reload_failures=%d\n",
+      "reloads=%d reload_failures=%d ramp_overrun_s=%.2f\n",
       readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(), static_cast<long long>(frames), expected,
       100.0 * frames / std::max(1.0, expected), static_cast<long long>(gaps), broken, create_failures, p50, p99, mx,
-      cpu, cpu >= 0 && frames > 0 ? cpu / frames * 1e6 : -1.0, reloads, reload_failures);
+      cpu, cpu >= 0 && frames > 0 ? cpu / frames * 1e6 : -1.0, reloads, reload_failures, ramp_overrun_s);
   if (!first_error.empty()) std::fprintf(stderr, "first CreateSession error: %s\n", first_error.c_str());
   return 0;
 }
