@@ -49,7 +49,7 @@ with open(os.path.join(out, "batch.dat"), "w") as f:
         f.write(f"{batch} " + " ".join(str(series[n].get(batch, "NaN")) for n in names) + "\n")
 
 gp = f"""
-set terminal pngcairo size 900,450
+set terminal pngcairo size 900,450 noenhanced
 set grid
 set key left top
 set output '{out}/load_p99.png'
