@@ -107,7 +107,8 @@ ModelManager::ReloadResult ModelManager::PollOne(const std::string& model) {
     metrics_->Reloads(model, "loaded").Increment();
     metrics_->ModelVersion(model).Set(static_cast<double>(candidate));
   }
-  LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path));
+  LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path, " (inference kernel ",
+                       PackedMlp::KernelName((*loaded)->policy->kernel()), ")"));
   r.version = candidate;
   r.outcome = "loaded";
   return r;

@@ -160,6 +160,43 @@ TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
   EXPECT_EQ(st.window.col(3), f.col(1));
 }
 
+TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
+  // The serving step picks the AVX-512 kernel where the CPU has it; from the
+  // same states it must make the same frames as the portable Eigen path.
+  Rng rng(7);
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 2;
+  vc.codebook_size = 8;
+  vc.hidden = 8;
+  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  PolicyConfig pc = SmallPolicy();
+  Mlp net = MakePolicyNet(pc, &rng);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  LowLevelPolicy fast(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
+  LowLevelPolicy ref(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2),
+                     PackedMlp::Kernel::kEigen);
+  EXPECT_EQ(ref.kernel(), PackedMlp::Kernel::kEigen);
+  EXPECT_EQ(fast.kernel(), PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512 : PackedMlp::Kernel::kEigen);
+  std::vector<PolicyState> a, b;
+  for (int i = 0; i < 11; ++i) {  // a full 8-column tile and a tail
+    a.push_back(fast.NewState(20 + i, i % 8, {}));
+    b.push_back(fast.NewState(20 + i, i % 8, {}));
+  }
+  std::vector<PolicyState*> pa, pb;
+  for (int i = 0; i < 11; ++i) {
+    pa.push_back(&a[i]);
+    pb.push_back(&b[i]);
+  }
+  LowLevelPolicy::Workspace wa, wb;
+  Eigen::MatrixXf oa(3, 11), ob(3, 11);
+  for (int t = 0; t < 10; ++t) {
+    fast.Step(pa, &wa, &oa);
+    ref.Step(pb, &wb, &ob);
+    ASSERT_LE((oa - ob).cwiseAbs().maxCoeff(), 1e-4f) << "t=" << t;
+  }
+}
+
 TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);
