@@ -14,6 +14,8 @@
 // AdminService.Reload (hot reload under load).
 //
 //   undriven-load --server=127.0.0.1:50051 --sessions=500 --fps=30 --seconds=10 [--mode=tokens]
+#include <sys/resource.h>
+#include <sys/syscall.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -213,6 +215,10 @@ int Run(const Options& o) {
   std::atomic<bool> stop{false};
   if (!o.reload_root.empty()) {
     reloader = std::thread([&] {
+      // Publishing stands in for a trainer, which would not run at the
+      // clients' priority: the readers' lateness should show the server's
+      // reload cost, not this thread's copy and fsync.
+      (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
       auto next = Clock::now() + std::chrono::milliseconds(static_cast<int64_t>(o.reload_every * 1000));
       while (!stop) {
         std::this_thread::sleep_for(std::chrono::milliseconds(20));

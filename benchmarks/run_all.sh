@@ -2,6 +2,7 @@
 # Re-runs every benchmark on this machine and writes raw results and plots to
 # benchmarks/results/ (see RESULTS.md for what they mean).
 #   benchmarks/run_all.sh [seconds_per_load_point]
+#   SECTIONS="reload plots" benchmarks/run_all.sh    # only some of: engine torch load reload plots
 # Needs the shipped models (models/face, models/body) and, for the PyTorch
 # comparison, python3-torch + libopenblas0-pthread (deploy/install-bench-deps.sh).
 set -euo pipefail
@@ -10,14 +11,16 @@ SECS="${1:-10}"
 OUT=benchmarks/results
 mkdir -p "$OUT"
 B=./build/benchmarks
+SECTIONS="${SECTIONS:-engine torch load reload plots}"
+want() { [[ " $SECTIONS " == *" $1 "* ]]; }
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(date -u +%F)" | tee "$OUT/machine.txt"
 
 # 1. Engine speed: policy step vs matrix-product floor, per batch size.
-$B/policy_benchmark --benchmark_counters_tabular=true --benchmark_min_time=0.3 \
+want engine && $B/policy_benchmark --benchmark_counters_tabular=true --benchmark_min_time=0.3 \
   --benchmark_out="$OUT/policy_benchmark.json" --benchmark_out_format=json | tee "$OUT/policy_benchmark.txt"
 
 # 2. The same network in PyTorch (same weights, same run).
-for kind in face body; do
+want torch && for kind in face body; do
   /usr/bin/python3 benchmarks/torch_compare.py models/$kind/1/model.ckpt $B/undriven-mlp-io | tee "$OUT/torch_$kind.md" || true
 done
 
@@ -39,6 +42,7 @@ run_point() {  # server_cmd... ; prints the load line
 ROOT=$(mktemp -d)
 trap 'rm -rf "$ROOT"' EXIT
 cp -r models/face "$ROOT/face"
+if want load; then
 : > "$OUT/load_sweep.txt"
 # One frame per message (each frame sent at its time), then two (the server
 # makes each frame one period ahead and sends pairs: half the messages).
@@ -52,9 +56,11 @@ for fpm in 1 2; do
 done
 line=$(run_point 50151 undriven 1000 tokens "")
 echo "server=undriven $line" | tee -a "$OUT/load_sweep.txt"
+fi
 
 # 4. Hot reload under load, with and without a reload every 5 s: 500 sessions
 # at one frame per message, 2000 at two.
+if want reload; then
 : > "$OUT/reload.txt"
 for point in "500 1" "2000 2"; do
   set -- $point
@@ -63,6 +69,7 @@ for point in "500 1" "2000 2"; do
     echo "reloads=every5s $(run_point 50151 undriven $1 random "--frames_per_message=$2 --reload_root=$ROOT --reload_model=face --reload_every=5")" | tee -a "$OUT/reload.txt"
   done
 done
+fi
 
 # 5. Plots.
-/usr/bin/python3 benchmarks/plot_results.py "$OUT"
+if want plots; then /usr/bin/python3 benchmarks/plot_results.py "$OUT"; fi
