@@ -143,7 +143,10 @@ int MotionEngine::Tick() {
     paced_.pop();
     const Avail a = avail(s.get());
     if (a == Avail::kClosed) continue;  // dropped from the queue for good
-    if (a == Avail::kReady) due_.push_back(s.get());
+    if (a == Avail::kReady) {
+      due_.push_back(s.get());
+      notify_.push_back(s);
+    }
     held_.push_back(std::move(s));
   }
   for (size_t i = 0; i < unpaced_.size();) {
@@ -153,13 +156,17 @@ int MotionEngine::Tick() {
       unpaced_.pop_back();
       continue;
     }
-    if (a == Avail::kReady) due_.push_back(unpaced_[i].get());
+    if (a == Avail::kReady) {
+      due_.push_back(unpaced_[i].get());
+      notify_.push_back(unpaced_[i]);
+    }
     ++i;
   }
   last_tick_unpaced_ = false;
   for (Session* s : due_) last_tick_unpaced_ |= s->options_.unpaced;
   if (due_.empty()) {
     RequeuePaced(now);
+    notify_.clear();
     return 0;
   }
   // Tokens first (may move a session to a newer model at a token boundary).
@@ -213,7 +220,22 @@ int MotionEngine::Tick() {
     start = end;
   }
   RequeuePaced(now);
+  Notify();
   return generated;
+}
+
+void MotionEngine::Notify() {
+  // With a writer thread, the sinks' writes (gRPC StartWrite, a socket write
+  // each) run there, overlapping the next tick's generation; without one
+  // (tests ticking by hand), here.
+  if (!writer_.joinable()) {
+    for (const std::shared_ptr<Session>& s : notify_) s->NotifySink();
+    notify_.clear();
+    return;
+  }
+  absl::MutexLock l(&writer_mu_);
+  for (std::shared_ptr<Session>& s : notify_) to_write_.push_back(std::move(s));
+  notify_.clear();
 }
 
 absl::Time MotionEngine::QueueKey(const Session& s) const {
@@ -268,6 +290,21 @@ void MotionEngine::Reap() {
 }
 
 void MotionEngine::Start() {
+  writer_ = std::thread([this] {
+    pthread_setname_np(pthread_self(), "writer");
+    std::vector<std::shared_ptr<Session>> batch;
+    for (;;) {
+      {
+        absl::MutexLock l(&writer_mu_);
+        auto ready = [this]() ABSL_SHARED_LOCKS_REQUIRED(writer_mu_) { return !to_write_.empty() || writer_stop_; };
+        writer_mu_.Await(absl::Condition(&ready));
+        if (writer_stop_ && to_write_.empty()) return;
+        batch.swap(to_write_);
+      }
+      for (const std::shared_ptr<Session>& s : batch) s->NotifySink();
+      batch.clear();
+    }
+  });
   thread_ = std::thread([this] {
     pthread_setname_np(pthread_self(), "engine");  // visible in top -H, perf, /proc
     absl::Time last_reap = clock_->Now();
@@ -306,6 +343,11 @@ void MotionEngine::Stop() {
     stop_ = true;
   }
   if (thread_.joinable()) thread_.join();
+  {
+    absl::MutexLock l(&writer_mu_);
+    writer_stop_ = true;
+  }
+  if (writer_.joinable()) writer_.join();
 }
 
 void MotionEngine::CloseAll(const absl::Status& status) {

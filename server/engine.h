@@ -63,7 +63,10 @@ class MotionEngine {
   // Closes idle and stalled sessions and forgets closed ones.
   void Reap();
 
-  // Runs Tick()/Reap() on an engine thread until Stop().
+  // Runs Tick()/Reap() on an engine thread until Stop(), and a writer thread
+  // that hands each tick's frames to their sinks (the gRPC writes), so
+  // generation and transport overlap. Without Start(), Tick() notifies the
+  // sinks itself before it returns.
   void Start();
   void Stop();
   // Wakes the engine thread (an outbox drained, tokens arrived).
@@ -76,6 +79,8 @@ class MotionEngine {
   // Puts the paced sessions taken off the queue this tick back at their next
   // due time and sets next_due_.
   void RequeuePaced(absl::Time now);
+  // Hands this tick's delivered sessions to their sinks (see Tick()).
+  void Notify();
   // When a paced session is taken off the queue: its next frame's time less
   // one tick interval.
   absl::Time QueueKey(const Session& s) const;
@@ -112,6 +117,12 @@ class MotionEngine {
   std::vector<std::shared_ptr<Session>> unpaced_;
   std::vector<std::shared_ptr<Session>> held_;
   std::vector<Session*> due_;
+  std::vector<std::shared_ptr<Session>> notify_;  // delivered this tick
+  // The writer thread: starts the sinks' writes of each tick's frames.
+  std::thread writer_;
+  absl::Mutex writer_mu_;
+  std::vector<std::shared_ptr<Session>> to_write_ ABSL_GUARDED_BY(writer_mu_);
+  bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
   std::vector<PolicyState*> states_;
   std::vector<int> tokens_;
   std::vector<double> lateness_;

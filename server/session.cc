@@ -214,6 +214,11 @@ void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) {
   ++count_;
   ++frame_index_;
   ++frames_generated_;
+  // The sink hears of it from MotionEngine::Notify, after the tick.
+}
+
+void Session::NotifySink() {
+  absl::MutexLock l(&mu_);
   if (sink_) sink_->OnSessionReady(this);
 }
 

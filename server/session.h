@@ -109,8 +109,10 @@ class Session {
   absl::Time DueTime() const {
     return start_ + absl::Seconds(static_cast<double>(frame_index_ - lead_) / fps_);
   }
-  // Appends the generated frame; returns false if the outbox is full.
+  // Appends the generated frame (the outbox has room: checked by the engine).
   void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) ABSL_LOCKS_EXCLUDED(mu_);
+  // Tells the attached sink that frames are ready (it starts a write).
+  void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
 
   const std::string id_;
   const SessionOptions options_;
