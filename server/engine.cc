@@ -143,11 +143,8 @@ int MotionEngine::Tick() {
     paced_.pop();
     const Avail a = avail(s.get());
     if (a == Avail::kClosed) continue;  // dropped from the queue for good
-    if (a == Avail::kReady) {
-      due_.push_back(s.get());
-      notify_.push_back(s);
-    }
-    held_.push_back(std::move(s));
+    if (a == Avail::kReady) due_.push_back(s);
+    held_.push_back({std::move(s), a == Avail::kFull});
   }
   for (size_t i = 0; i < unpaced_.size();) {
     const Avail a = avail(unpaced_[i].get());
@@ -156,24 +153,20 @@ int MotionEngine::Tick() {
       unpaced_.pop_back();
       continue;
     }
-    if (a == Avail::kReady) {
-      due_.push_back(unpaced_[i].get());
-      notify_.push_back(unpaced_[i]);
-    }
+    if (a == Avail::kReady) due_.push_back(unpaced_[i]);
     ++i;
   }
   last_tick_unpaced_ = false;
-  for (Session* s : due_) last_tick_unpaced_ |= s->options_.unpaced;
+  for (const std::shared_ptr<Session>& s : due_) last_tick_unpaced_ |= s->options_.unpaced;
   if (due_.empty()) {
     RequeuePaced(now);
-    notify_.clear();
     return 0;
   }
   // Tokens first (may move a session to a newer model at a token boundary).
   // One model lookup per model name per tick, not per frame.
   std::shared_ptr<const ServableModel> latest;
   const std::string* latest_name = nullptr;
-  for (Session* s : due_) {
+  for (const std::shared_ptr<Session>& s : due_) {
     if (latest_name == nullptr || *latest_name != s->options_.model) {
       latest = models_->Get(s->options_.model);
       latest_name = &s->options_.model;
@@ -181,7 +174,9 @@ int MotionEngine::Tick() {
     s->state_.token = s->ChooseToken(latest);
   }
   std::stable_sort(due_.begin(), due_.end(),
-                   [](const Session* a, const Session* b) { return a->model_.get() < b->model_.get(); });
+                   [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
+                     return a->model_.get() < b->model_.get();
+                   });
   int generated = 0;
   for (size_t start = 0; start < due_.size();) {
     size_t end = start;
@@ -203,7 +198,7 @@ int MotionEngine::Tick() {
     block.array().colwise() *= model->norm.std.array();
     block.colwise() += model->norm.mean;
     for (size_t i = start; i < end; ++i) {
-      Session* s = due_[i];
+      Session* s = due_[i].get();
       if (!s->options_.unpaced && metrics_) {
         const double late = std::max(0.0, absl::ToDoubleSeconds(now - s->DueTime()));
         metrics_->lateness().Observe(late);
@@ -229,13 +224,11 @@ void MotionEngine::Notify() {
   // each) run there, overlapping the next tick's generation; without one
   // (tests ticking by hand), here.
   if (!writer_.joinable()) {
-    for (const std::shared_ptr<Session>& s : notify_) s->NotifySink();
-    notify_.clear();
+    for (const std::shared_ptr<Session>& s : due_) s->NotifySink();
     return;
   }
   absl::MutexLock l(&writer_mu_);
-  for (std::shared_ptr<Session>& s : notify_) to_write_.push_back(std::move(s));
-  notify_.clear();
+  for (std::shared_ptr<Session>& s : due_) to_write_.push_back(std::move(s));
 }
 
 absl::Time MotionEngine::QueueKey(const Session& s) const {
@@ -246,18 +239,10 @@ absl::Time MotionEngine::QueueKey(const Session& s) const {
 
 void MotionEngine::RequeuePaced(absl::Time now) {
   // Sessions taken off the queue this tick go back at their next due time
-  // (a full outbox: one tick interval from now).
-  for (std::shared_ptr<Session>& s : held_) {
-    absl::Time due = QueueKey(*s);
-    if (due <= now) {
-      bool full;
-      {
-        absl::MutexLock l(&s->mu_);
-        full = s->count_ >= static_cast<int>(s->ring_values_.cols());
-      }
-      if (full) due = now + options_.tick_interval;
-    }
-    paced_.push(Due{due, std::move(s)});
+  // (a full outbox: one tick interval from now, to look for room again).
+  for (Held& h : held_) {
+    const absl::Time due = h.full ? now + options_.tick_interval : QueueKey(*h.session);
+    paced_.push(Due{due, std::move(h.session)});
   }
   held_.clear();
   next_due_ = paced_.empty() ? absl::InfiniteFuture() : paced_.top().time;

@@ -115,17 +115,18 @@ class MotionEngine {
   };
   std::priority_queue<Due, std::vector<Due>, std::greater<Due>> paced_;
   std::vector<std::shared_ptr<Session>> unpaced_;
-  std::vector<std::shared_ptr<Session>> held_;
-  std::vector<Session*> due_;
-  std::vector<std::shared_ptr<Session>> notify_;  // delivered this tick
+  struct Held {
+    std::shared_ptr<Session> session;
+    bool full;  // its outbox was full: not stepped this tick
+  };
+  std::vector<Held> held_;
+  std::vector<std::shared_ptr<Session>> due_;  // stepped this tick; their sinks are notified after it
   // The writer thread: starts the sinks' writes of each tick's frames.
   std::thread writer_;
   absl::Mutex writer_mu_;
   std::vector<std::shared_ptr<Session>> to_write_ ABSL_GUARDED_BY(writer_mu_);
   bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
   std::vector<PolicyState*> states_;
-  std::vector<int> tokens_;
-  std::vector<double> lateness_;
   bool last_tick_unpaced_ = false;
   absl::Time next_due_ = absl::InfinitePast();  // earliest paced due time seen by the last Tick()
 };

@@ -123,14 +123,19 @@ PolicyConfig SmallPolicy() {
   return pc;
 }
 
-TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
-  Rng rng(4);
+// An untrained VQ-VAE of SmallPolicy's shape (dim 3, latent 2, K = 8).
+std::shared_ptr<const VqVae> UntrainedVqVae(Rng* rng) {
   VqVaeConfig vc;
   vc.dim = 3;
   vc.latent = 2;
   vc.codebook_size = 8;
   vc.hidden = 8;
-  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  return std::make_shared<const VqVae>(vc, rng);
+}
+
+TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
+  Rng rng(4);
+  auto vq = UntrainedVqVae(&rng);
   PolicyConfig pc = SmallPolicy();
   LowLevelPolicy p(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(3, 0.3f),
                    Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
@@ -164,12 +169,7 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   // The serving step picks the AVX-512 kernel where the CPU has it; from the
   // same states it must make the same frames as the portable Eigen path.
   Rng rng(7);
-  VqVaeConfig vc;
-  vc.dim = 3;
-  vc.latent = 2;
-  vc.codebook_size = 8;
-  vc.hidden = 8;
-  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  auto vq = UntrainedVqVae(&rng);
   PolicyConfig pc = SmallPolicy();
   Mlp net = MakePolicyNet(pc, &rng);
   const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
