@@ -18,6 +18,7 @@ find_package(absl REQUIRED CONFIG)
 find_package(GTest REQUIRED CONFIG)
 find_package(benchmark REQUIRED CONFIG)
 find_package(Threads REQUIRED)
+find_package(ZLIB REQUIRED)  # crc32: the checkpoint checksum
 find_package(Protobuf REQUIRED)  # module mode, as Debian ships it
 find_package(gRPC REQUIRED CONFIG)
 find_package(prometheus-cpp REQUIRED CONFIG)

@@ -10,3 +10,8 @@ target_link_libraries(policy_benchmark PRIVATE undriven::policy undriven::checkp
 undriven_binary(undriven-load SRCS load_main.cc DEPS undriven::proto undriven::checkpoint gRPC::grpc++ absl::strings)
 undriven_binary(undriven-bare-server SRCS bare_server.cc DEPS undriven::proto gRPC::grpc++ absl::strings)
 undriven_binary(undriven-mlp-io SRCS mlp_io.cc DEPS undriven::policy undriven::checkpoint)
+
+add_executable(load_benchmark load_benchmark.cc)
+target_compile_options(load_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
+target_compile_definitions(load_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
+target_link_libraries(load_benchmark PRIVATE undriven::server_core undriven::checkpoint benchmark::benchmark)

@@ -1,6 +1,6 @@
 undriven_library(util
   SRCS util/bytes.cc util/crc32.cc util/file.cc
-  DEPS absl::status absl::statusor absl::strings)
+  DEPS absl::status absl::statusor absl::strings ZLIB::ZLIB)
 
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc

@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "engine/checkpoint/model_dir.h"
+#include "engine/util/crc32.h"
 #include "engine/util/file.h"
 #include "engine/vqvae/vqvae.h"
 #include "gtest/gtest.h"
@@ -49,6 +50,57 @@ TEST(Checkpoint, RoundTripsEverything) {
   absl::StatusOr<VqVae> m = VqVae::FromCheckpoint(*d);
   ASSERT_TRUE(m.ok()) << m.status();
   EXPECT_EQ(m->codebook_size(), 8);
+  // The loaded model is the saved one, its decoded token frames included.
+  Rng rng(1);
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 4;
+  vc.codebook_size = 8;
+  vc.hidden = 16;
+  VqVae original(vc, &rng);
+  EXPECT_EQ(m->codebook_values(), original.codebook_values());
+  EXPECT_EQ(m->code_frames(), original.code_frames());
+  const Eigen::MatrixXf x = Eigen::MatrixXf::Random(3, 5);
+  EXPECT_EQ(m->Encode(x), original.Encode(x));
+}
+
+// Rewrites the header's CRC so a hand-edited payload reaches the parser.
+void Reseal(std::string* bytes) {
+  uint32_t crc = Crc32(absl::string_view(*bytes).substr(kCheckpointHeaderSize));
+  for (int i = 0; i < 4; ++i) (*bytes)[20 + i] = static_cast<char>((crc >> (8 * i)) & 0xff);
+}
+
+TEST(Checkpoint, ATensorNamedTwiceIsInvalidArgument) {
+  Checkpoint c = MakeCheckpoint();
+  c.tensors["extra.one"] = Eigen::MatrixXf::Ones(2, 2);
+  c.tensors["extra.two"] = Eigen::MatrixXf::Zero(2, 2);
+  std::string bytes = EncodeCheckpoint(c);
+  size_t at = bytes.find("extra.two");
+  ASSERT_NE(at, std::string::npos);
+  bytes.replace(at, 9, "extra.one");
+  Reseal(&bytes);
+  absl::Status s = DecodeCheckpoint(bytes, "dup").status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+  EXPECT_NE(s.message().find("tensor extra.one appears twice"), std::string::npos) << s;
+}
+
+TEST(Checkpoint, TensorCountBeyondThePayloadIsMalformed) {
+  Checkpoint c;
+  c.model_type = "t";
+  c.tensors["only"] = Eigen::MatrixXf::Ones(4, 4);  // the last thing in the payload
+  std::string bytes = EncodeCheckpoint(c);
+  // rows x cols = count = 16 x 16 while 16 floats follow: the count lies.
+  const size_t count_at = bytes.size() - 16 * 4 - 8;
+  const size_t dims_at = count_at - 8;
+  for (int i = 0; i < 4; ++i) {
+    bytes[dims_at + i] = static_cast<char>(i == 0 ? 16 : 0);
+    bytes[dims_at + 4 + i] = static_cast<char>(i == 0 ? 16 : 0);
+    bytes[count_at + i] = static_cast<char>(i == 0 ? 0 : i == 1 ? 1 : 0);  // 256
+  }
+  Reseal(&bytes);
+  absl::Status s = DecodeCheckpoint(bytes, "count").status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kDataLoss) << s;
+  EXPECT_NE(s.message().find("tensor"), std::string::npos) << s;
 }
 
 TEST(Checkpoint, EveryTruncationIsDataLoss) {

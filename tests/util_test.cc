@@ -16,6 +16,28 @@ TEST(Crc32, MatchesTheStandardCheckValue) {
   EXPECT_EQ(Crc32("6789", Crc32("12345")), Crc32("123456789"));
 }
 
+// The textbook bit-at-a-time CRC-32, to check the library's fast one against.
+uint32_t BitwiseCrc32(absl::string_view data) {
+  uint32_t c = 0xFFFFFFFFu;
+  for (unsigned char ch : data) {
+    c ^= ch;
+    for (int k = 0; k < 8; ++k) c = (c & 1) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+  }
+  return ~c;
+}
+
+TEST(Crc32, LongInputsAndAnySplitMatchTheBitwiseDefinition) {
+  Rng rng(5);
+  std::string data(1 << 20 | 13, '\0');
+  for (char& ch : data) ch = static_cast<char>(rng.Below(256));
+  const uint32_t want = BitwiseCrc32(data);
+  EXPECT_EQ(Crc32(data), want);
+  for (size_t split : {size_t{1}, size_t{7}, size_t{4096}, data.size() - 3}) {
+    absl::string_view v(data);
+    EXPECT_EQ(Crc32(v.substr(split), Crc32(v.substr(0, split))), want) << split;
+  }
+}
+
 TEST(Bytes, RoundTripsEveryType) {
   ByteWriter w;
   w.U8(7);
@@ -58,6 +80,16 @@ TEST(Bytes, ReaderRefusesToReadPastTheEnd) {
   std::vector<float> v;
   EXPECT_FALSE(r2.F32Array(&v));
   EXPECT_TRUE(v.empty());
+  ByteWriter w3;
+  const float three[] = {1, 2, 3};
+  w3.F32Array(three, 3);
+  ByteReader r3(w3.bytes());
+  uint64_t n;
+  float out[4] = {9, 9, 9, 9};
+  ASSERT_TRUE(r3.U64(&n));
+  EXPECT_FALSE(r3.F32Values(4, out));  // one more than there is
+  EXPECT_FALSE(r3.ok());
+  EXPECT_EQ(out[0], 9);  // nothing written
 }
 
 TEST(File, AtomicWriteReplacesWholeFile) {
@@ -69,6 +101,29 @@ TEST(File, AtomicWriteReplacesWholeFile) {
   ASSERT_TRUE(got.ok());
   EXPECT_EQ(*got, "second version");
   EXPECT_FALSE(std::filesystem::exists(p + ".tmp." + std::to_string(::getpid())));
+}
+
+TEST(File, ReadsLargeFilesWhole) {
+  testing_util::TempDir dir;
+  const std::string p = dir.File("big.bin");
+  Rng rng(3);
+  std::string data(3 * 1000 * 1000 + 7, '\0');
+  for (char& ch : data) ch = static_cast<char>(rng.Below(256));
+  ASSERT_TRUE(WriteFileAtomic(p, data).ok());
+  absl::StatusOr<std::string> got = ReadFile(p);
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_TRUE(*got == data);
+  ASSERT_TRUE(WriteFileAtomic(p, "").ok());
+  got = ReadFile(p);
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_EQ(*got, "");
+}
+
+TEST(File, ReadsFilesWhoseSizeIsNotKnownAhead) {
+  // procfs reports size 0 and makes the contents on read.
+  absl::StatusOr<std::string> got = ReadFile("/proc/self/status");
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_NE(got->find("Name:"), std::string::npos);
 }
 
 TEST(File, MissingFileIsNotFoundAndNamesThePath) {

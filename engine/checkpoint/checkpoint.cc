@@ -174,15 +174,16 @@ absl::StatusOr<Checkpoint> DecodeCheckpoint(absl::string_view bytes, absl::strin
   for (uint32_t i = 0; i < n; ++i) {
     std::string name;
     uint32_t rows, cols;
-    std::vector<float> vals;
-    if (!r.Str(&name) || !r.U32(&rows) || !r.U32(&cols) || !r.F32Array(&vals)) {
-      return malformed("tensor");
+    uint64_t count;
+    if (!r.Str(&name) || !r.U32(&rows) || !r.U32(&cols) || !r.U64(&count)) return malformed("tensor");
+    if (static_cast<uint64_t>(rows) * cols != count) {
+      return invalid(absl::StrCat("tensor ", name, " declares ", rows, "x", cols, " but holds ", count, " values"));
     }
-    if (static_cast<uint64_t>(rows) * cols != vals.size()) {
-      return invalid(absl::StrCat("tensor ", name, " declares ", rows, "x", cols, " but holds ",
-                                  vals.size(), " values"));
-    }
-    c.tensors[name] = Eigen::Map<Eigen::MatrixXf>(vals.data(), rows, cols);
+    if (count > r.remaining() / sizeof(float)) return malformed("tensor");
+    if (c.tensors.count(name) != 0) return invalid(absl::StrCat("tensor ", name, " appears twice"));
+    Eigen::MatrixXf& t = c.tensors[name];
+    t.resize(rows, cols);
+    if (!r.F32Values(count, t.data())) return malformed("tensor");
   }
   if (r.remaining() != 0) return malformed("trailing bytes");
   return c;

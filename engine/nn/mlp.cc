@@ -75,8 +75,12 @@ Mlp::Mlp(const std::vector<int>& sizes, Activation hidden, Activation output, Rn
     if (l + 1 == n) limit *= output_gain;
     Param w{absl::StrCat(name, ".", l, ".w"), Eigen::MatrixXf(out, in),
             Eigen::MatrixXf::Zero(out, in)};
-    for (int i = 0; i < w.value.size(); ++i) {
-      w.value.data()[i] = static_cast<float>((2.0 * rng->Uniform() - 1.0) * limit);
+    if (rng == nullptr) {
+      w.value.setZero();
+    } else {
+      for (int i = 0; i < w.value.size(); ++i) {
+        w.value.data()[i] = static_cast<float>((2.0 * rng->Uniform() - 1.0) * limit);
+      }
     }
     Param b{absl::StrCat(name, ".", l, ".b"), Eigen::MatrixXf::Zero(out, 1),
             Eigen::MatrixXf::Zero(out, 1)};

@@ -63,7 +63,8 @@ class Mlp {
   Mlp() = default;
   // sizes = {in, hidden..., out}. Hidden layers use `hidden`, the last `output`.
   // Weights: He-uniform for ReLU-like hidden layers, Glorot-uniform otherwise;
-  // the last layer is scaled by `output_gain`; biases start at 0.
+  // the last layer is scaled by `output_gain`; biases start at 0. With `rng`
+  // null the weights are zeros, for a network about to be loaded (LoadFrom).
   Mlp(const std::vector<int>& sizes, Activation hidden, Activation output, Rng* rng,
       float output_gain = 1.0f, const std::string& name = "mlp");
 

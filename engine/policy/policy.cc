@@ -71,8 +71,7 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
   if (config->latent != vq->config().latent) {
     return absl::InvalidArgumentError("policy latent size differs from the VQ-VAE's");
   }
-  Rng rng(0);
-  Mlp net = MakePolicyNet(*config, &rng);
+  Mlp net = MakePolicyNet(*config, nullptr);  // zeros, loaded next
   if (absl::Status s = net.LoadFrom(ckpt.tensors); !s.ok()) return s;
   Eigen::VectorXf parts[3];
   const char* names[3] = {"policy.bound", "policy.lo", "policy.hi"};

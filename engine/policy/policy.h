@@ -111,6 +111,7 @@ class LowLevelPolicy {
 };
 
 // Shapes the net of a policy: input_dim -> hidden x layers -> dim, tanh output.
+// rng null: zero weights, for a network about to be loaded.
 Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng);
 
 }  // namespace undriven

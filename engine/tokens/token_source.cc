@@ -86,8 +86,8 @@ absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(con
   if (*k < 2 || *k > 65536 || *l < 1 || *l > 64 || *h < 1 || *h > 16384) {
     return absl::InvalidArgumentError("prior config out of range");
   }
-  Rng rng(0);
-  auto p = std::make_shared<TokenPrior>(static_cast<int>(*k), static_cast<int>(*l), static_cast<int>(*h), &rng);
+  auto p = std::make_shared<TokenPrior>(static_cast<int>(*k), static_cast<int>(*l), static_cast<int>(*h),
+                                        nullptr);  // zeros, loaded next
   if (absl::Status s = p->net_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> d = ckpt.GetTensor("prior.durations");
   if (!d.ok()) return d.status();

@@ -67,6 +67,7 @@ class ScriptedTokens : public TokenSource {
 // one-hot codes, plus the distribution of segment durations in the data.
 class TokenPrior {
  public:
+  // rng null: zero weights, for a prior about to be loaded.
   TokenPrior(int codebook_size, int context, int hidden, Rng* rng);
 
   static absl::StatusOr<std::shared_ptr<const TokenPrior>> FromCheckpoint(const Checkpoint& ckpt);

@@ -5,6 +5,8 @@
 namespace undriven {
 namespace {
 
+constexpr bool kHostIsLittleEndian = __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__;
+
 template <typename T>
 void PutLE(std::string* out, T v) {
   static_assert(sizeof(T) <= 8, "fixed-width only");
@@ -36,7 +38,11 @@ void ByteWriter::Str(absl::string_view s) {
 }
 void ByteWriter::F32Array(const float* data, uint64_t n) {
   U64(n);
-  for (uint64_t i = 0; i < n; ++i) F32(data[i]);
+  if (kHostIsLittleEndian) {
+    out_.append(reinterpret_cast<const char*>(data), n * sizeof(float));
+  } else {
+    for (uint64_t i = 0; i < n; ++i) F32(data[i]);
+  }
 }
 
 bool ByteReader::Take(size_t n, const char** p) {
@@ -98,10 +104,20 @@ bool ByteReader::F32Array(std::vector<float>* v) {
     ok_ = false;
     return false;
   }
-  const char* p;
-  if (!Take(n * 4, &p)) return false;
   v->resize(n);
-  for (uint64_t i = 0; i < n; ++i) (*v)[i] = GetLE<float>(p + 4 * i);
+  return F32Values(n, v->data());
+}
+bool ByteReader::F32Values(uint64_t n, float* out) {
+  const char* p;
+  if (n > remaining() / 4 || !Take(n * 4, &p)) {
+    ok_ = false;
+    return false;
+  }
+  if (kHostIsLittleEndian) {
+    std::memcpy(out, p, n * sizeof(float));  // the format's byte order: a plain copy
+  } else {
+    for (uint64_t i = 0; i < n; ++i) out[i] = GetLE<float>(p + 4 * i);
+  }
   return true;
 }
 bool ByteReader::Raw(size_t n, absl::string_view* out) {

@@ -51,6 +51,8 @@ class ByteReader {
   bool Str(std::string* s, uint32_t max_len = 1u << 24);
   // Fails when the declared count does not fit in the bytes left.
   bool F32Array(std::vector<float>* v);
+  // Reads `n` raw little-endian floats (no count) into `out`.
+  bool F32Values(uint64_t n, float* out);
   bool Raw(size_t n, absl::string_view* out);
 
   size_t remaining() const { return data_.size() - pos_; }

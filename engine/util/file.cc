@@ -1,6 +1,7 @@
 #include "engine/util/file.h"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -26,10 +27,16 @@ absl::Status ErrnoStatus(absl::string_view what, const std::string& path) {
 absl::StatusOr<std::string> ReadFile(const std::string& path) {
   int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) return ErrnoStatus("cannot open", path);
+  // One buffer of the file's size, read into directly: growing a string chunk by
+  // chunk re-allocates and re-faults a multi-megabyte checkpoint several times.
+  struct stat st;
+  size_t expect = ::fstat(fd, &st) == 0 && st.st_size > 0 ? static_cast<size_t>(st.st_size) : 0;
   std::string out;
-  char buf[1 << 16];
+  out.resize(expect + 1);  // one spare byte sees a file that grew since fstat
+  size_t got = 0;
   for (;;) {
-    ssize_t n = ::read(fd, buf, sizeof(buf));
+    if (got == out.size()) out.resize(out.size() * 2);
+    ssize_t n = ::read(fd, &out[got], out.size() - got);
     if (n < 0) {
       if (errno == EINTR) continue;
       absl::Status s = ErrnoStatus("cannot read", path);
@@ -37,9 +44,10 @@ absl::StatusOr<std::string> ReadFile(const std::string& path) {
       return s;
     }
     if (n == 0) break;
-    out.append(buf, static_cast<size_t>(n));
+    got += static_cast<size_t>(n);
   }
   ::close(fd);
+  out.resize(got);
   return out;
 }
 

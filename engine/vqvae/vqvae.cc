@@ -77,11 +77,20 @@ VqVae::VqVae(const VqVaeConfig& config, Rng* rng)
   RefreshCodeFrames();
 }
 
+VqVae::VqVae(const VqVaeConfig& config, ToBeLoaded)
+    : config_(config),
+      encoder_(MlpSizes(config.dim, config.hidden, config.layers, config.latent), Activation::kRelu,
+               Activation::kIdentity, nullptr, 1.0f, "vqvae.enc"),
+      decoder_(MlpSizes(config.latent, config.hidden, config.layers, config.dim), Activation::kRelu,
+               Activation::kIdentity, nullptr, 1.0f, "vqvae.dec") {
+  codebook_.name = "vqvae.codebook";
+  codebook_.grad = Eigen::MatrixXf::Zero(config.latent, config.codebook_size);
+}
+
 absl::StatusOr<VqVae> VqVae::FromCheckpoint(const Checkpoint& ckpt) {
   absl::StatusOr<VqVaeConfig> config = VqVaeConfig::FromCheckpoint(ckpt);
   if (!config.ok()) return config.status();
-  Rng rng(0);
-  VqVae m(*config, &rng);
+  VqVae m(*config, ToBeLoaded{});
   if (absl::Status s = m.encoder_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   if (absl::Status s = m.decoder_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> cb = ckpt.GetTensor("vqvae.codebook");

@@ -67,6 +67,10 @@ class VqVae {
   void RefreshCodeFrames();
 
  private:
+  struct ToBeLoaded {};
+  // Zero weights and codebook, codes not decoded: FromCheckpoint fills it in.
+  VqVae(const VqVaeConfig& config, ToBeLoaded);
+
   VqVaeConfig config_;
   Mlp encoder_;
   Mlp decoder_;
