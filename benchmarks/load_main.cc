@@ -75,11 +75,12 @@ double CpuSeconds(int pid) {
 
 class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
  public:
-  // Frames are counted from `*measure_from` (steady-clock ticks), set once
-  // every session exists.
+  // Frames are counted while the steady clock is in [*measure_from,
+  // *measure_until) (ticks), set once every session exists: frames that
+  // arrive while the run is being torn down are not counted.
   Reader(v1::MotionService::Stub* stub, const std::string& session, const std::atomic<Clock::rep>* measure_from,
-         double fps)
-      : measure_from_(measure_from), fps_(fps) {
+         const std::atomic<Clock::rep>* measure_until, double fps)
+      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps) {
     req_.set_session_id(session);
     stub->async()->Subscribe(&ctx_, &req_, this);
     StartRead(&msg_);
@@ -99,7 +100,9 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
           first_seq_ = seq;
           t0_ = now;
         }
-        if (now.time_since_epoch().count() >= measure_from_->load(std::memory_order_relaxed)) {
+        const Clock::rep ticks = now.time_since_epoch().count();
+        if (ticks >= measure_from_->load(std::memory_order_relaxed) &&
+            ticks < measure_until_->load(std::memory_order_relaxed)) {
           const double due = std::chrono::duration<double>(t0_ - Clock::time_point()).count() +
                              static_cast<double>(seq - first_seq_) / fps_;
           const double arrived = std::chrono::duration<double>(now - Clock::time_point()).count();
@@ -131,6 +134,7 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
   v1::SubscribeRequest req_;
   v1::FrameStreamMessage msg_;
   const std::atomic<Clock::rep>* measure_from_;
+  const std::atomic<Clock::rep>* measure_until_;
   Clock::time_point t0_;
   double fps_;
   bool have_seq_ = false;
@@ -163,6 +167,7 @@ int Run(const Options& o) {
   // counted before every session exists would not be comparable.
   auto measure_from = start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500);
   std::atomic<Clock::rep> measure_from_ticks{std::numeric_limits<Clock::rep>::max()};
+  std::atomic<Clock::rep> measure_until_ticks{std::numeric_limits<Clock::rep>::max()};
   std::vector<std::string> ids;
   std::vector<std::unique_ptr<Reader>> readers;
   int create_failures = 0;
@@ -201,12 +206,14 @@ int Run(const Options& o) {
     }
     ids.push_back(resp.session_id());
     readers.push_back(
-        std::make_unique<Reader>(stubs[i % o.channels].get(), resp.session_id(), &measure_from_ticks, o.fps));
+        std::make_unique<Reader>(stubs[i % o.channels].get(), resp.session_id(), &measure_from_ticks,
+                                 &measure_until_ticks, o.fps));
   }
   const double ramp_overrun_s =
       std::max(0.0, std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from).count());
   measure_from = std::max(measure_from, Clock::now() + std::chrono::milliseconds(500));
   const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
+  measure_until_ticks.store(end.time_since_epoch().count());
   measure_from_ticks.store(measure_from.time_since_epoch().count());
   std::this_thread::sleep_until(measure_from);
   const double cpu0 = CpuSeconds(o.server_pid);

@@ -8,7 +8,10 @@
 //
 // `time` runs the policy network's inference (PackedMlp::Infer, the kernel
 // LowLevelPolicy::Step uses; the same network PyTorch runs) for ~1 s per batch
-// size and kernel on one thread and reports the best of 5 repeats.
+// size and kernel on one thread and reports the best of 5 repeats; then the
+// whole serving step (kernel "step": LowLevelPolicy::Step — input assembly,
+// the first layer's token part from its per-token table, the network, bound,
+// range guard and window update) the same way.
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -91,6 +94,27 @@ int main(int argc, char** argv) {
         }
         std::printf("%d %s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()), best);
       }
+      const int batch = std::stoi(argv[i]);
+      std::vector<PolicyState> states;
+      std::vector<PolicyState*> ptrs;
+      for (int b = 0; b < batch; ++b) states.push_back((*p)->NewState(b + 1, b % (*p)->vqvae().codebook_size(), {}));
+      for (PolicyState& s : states) ptrs.push_back(&s);
+      LowLevelPolicy::Workspace ws;
+      Eigen::MatrixXf out((*p)->config().dim, batch);
+      (*p)->Step(ptrs, &ws, &out);
+      double best = 1e30;
+      for (int rep = 0; rep < 5; ++rep) {
+        int iters = 0;
+        auto t0 = std::chrono::steady_clock::now();
+        double el = 0;
+        do {
+          (*p)->Step(ptrs, &ws, &out);
+          ++iters;
+          el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        } while (el < 0.2);
+        best = std::min(best, el / iters / batch * 1e6);
+      }
+      std::printf("%d step %.4f\n", batch, best);
     }
     return 0;
   }

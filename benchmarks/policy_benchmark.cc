@@ -5,7 +5,9 @@
 //   sessions — input assembly (token code, offset, window, noise), the batched
 //   MLP, the range guard and the window update: all a session needs per frame —
 //   with the Eigen kernel (the portable path) and the AVX-512 packed kernel
-//   (what serving uses on a CPU that has it).
+//   (what serving uses on a CPU that has it). The step's network is the
+//   serving form (LowLevelPolicy::serving_net(): the first layer's token part
+//   is a per-token table), so FLOPs and floors below are of that network.
 // BM_Floor/<kind>/<batch>: the bare Eigen matrix products of the same shapes.
 // BM_FmaPeak/<isa>: the core's FMA rate, 12 independent chains in registers:
 //   the compute floor of a batched step.
@@ -78,7 +80,7 @@ void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::
     benchmark::DoNotOptimize(out.data());
     benchmark::ClobberMemory();
   }
-  Counters(state, static_cast<double>(p->net().MacsPerSample()), batch);
+  Counters(state, static_cast<double>(p->serving_net().MacsPerSample()), batch);
 }
 
 void BM_Floor(benchmark::State& state, const std::string& kind) {
@@ -88,7 +90,7 @@ void BM_Floor(benchmark::State& state, const std::string& kind) {
     return;
   }
   const int batch = static_cast<int>(state.range(0));
-  const std::vector<int>& sizes = p->net().sizes();
+  const std::vector<int>& sizes = p->serving_net().sizes();
   std::vector<Eigen::MatrixXf> w, y;
   for (size_t l = 0; l + 1 < sizes.size(); ++l) {
     w.push_back(Eigen::MatrixXf::Random(sizes[l + 1], sizes[l]));
@@ -101,7 +103,7 @@ void BM_Floor(benchmark::State& state, const std::string& kind) {
     benchmark::DoNotOptimize(y.back().data());
     benchmark::ClobberMemory();
   }
-  Counters(state, static_cast<double>(p->net().MacsPerSample()), batch);
+  Counters(state, static_cast<double>(p->serving_net().MacsPerSample()), batch);
 }
 
 // (_mm512_reduce_add_ps trips GCC 12's -Wuninitialized inside its header.)
@@ -178,8 +180,8 @@ void BM_WeightRead(benchmark::State& state, const std::string& kind) {
   }
   // All layers' weights in one buffer, as the packed kernel streams them.
   std::vector<float> w;
-  for (int l = 0; l < p->net().num_layers(); ++l) {
-    const Eigen::MatrixXf& m = p->net().weight(l);
+  for (int l = 0; l < p->serving_net().num_layers(); ++l) {
+    const Eigen::MatrixXf& m = p->serving_net().weight(l);
     w.insert(w.end(), m.data(), m.data() + m.size());
   }
   float sink = 0;

@@ -3,14 +3,17 @@
 # benchmarks/results/ (see RESULTS.md for what they mean).
 #   benchmarks/run_all.sh [seconds_per_load_point]
 #   SECTIONS="reload plots" benchmarks/run_all.sh    # only some of: engine torch load reload plots
+#   SERVER_BIN=/path/to/other/undriven-server ...      # the server under test (A/B against another build)
+#   OUT=/tmp/x RELOAD_POINTS="500,1" ...               # elsewhere; reload points "sessions,frames_per_msg ..."
 # Needs the shipped models (models/face, models/body) and, for the PyTorch
 # comparison, python3-torch + libopenblas0-pthread (deploy/install-bench-deps.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECS="${1:-10}"
-OUT=benchmarks/results
+OUT="${OUT:-benchmarks/results}"
 mkdir -p "$OUT"
 B=./build/benchmarks
+SERVER_BIN="${SERVER_BIN:-./build/server/undriven-server}"
 SECTIONS="${SECTIONS:-engine torch load reload plots}"
 want() { [[ " $SECTIONS " == *" $1 "* ]]; }
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(date -u +%F)" | tee "$OUT/machine.txt"
@@ -30,7 +33,7 @@ run_point() {  # server_cmd... ; prints the load line
   if [ "$kind" = bare ]; then
     $B/undriven-bare-server --port=$port --dim=61 > /tmp/undriven-bench-srv.out 2>/dev/null &
   else
-    ./build/server/undriven-server --model_root="$ROOT" --models=face --host=127.0.0.1 --port=$port \
+    "$SERVER_BIN" --model_root="$ROOT" --models=face --host=127.0.0.1 --port=$port \
       --metrics_port=0 --max_sessions=10000 > /tmp/undriven-bench-srv.out 2>/dev/null &
   fi
   local pid=$!
@@ -62,8 +65,9 @@ fi
 # at one frame per message, 2000 at two.
 if want reload; then
 : > "$OUT/reload.txt"
-for point in "500 1" "2000 2"; do
-  set -- $point
+for point in ${RELOAD_POINTS:-500,1 2000,2}; do
+  IFS=, read -r -a pt <<< "$point"
+  set -- "${pt[@]}"
   for rep in 1 2; do
     echo "reloads=no $(run_point 50151 undriven $1 random "--frames_per_message=$2")" | tee -a "$OUT/reload.txt"
     echo "reloads=every5s $(run_point 50151 undriven $1 random "--frames_per_message=$2 --reload_root=$ROOT --reload_model=face --reload_every=5")" | tee -a "$OUT/reload.txt"

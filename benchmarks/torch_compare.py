@@ -123,7 +123,7 @@ def main():
             ours_us.setdefault(kernel, {})[int(b)] = float(us)
     with torch.inference_mode():
         ref = net(torch.from_numpy(x)).numpy()
-    for kernel in ours_us:
+    for kernel in [k for k in ours_us if k != "step"]:
         with tempfile.TemporaryDirectory() as d:
             xi, yo = os.path.join(d, "in.f32"), os.path.join(d, "out.f32")
             x.tofile(xi)  # row-major batch x in = column-major in x batch
@@ -135,14 +135,20 @@ def main():
     serving = "avx512" if "avx512" in ours_us else "eigen"
     blas = sorted({l.split()[-1] for l in open("/proc/self/maps") if "blas" in l.lower() and ".so" in l})
     print(f"torch {torch.__version__}; BLAS libraries mapped: {', '.join(blas) or 'none'}")
-    print(f"| batch | Undriven {serving} (1 thread) us/frame | Undriven eigen us/frame "
-          "| PyTorch eager best us/frame (threads) | PyTorch / Undriven |")
-    print("|---|---|---|---|---|")
+    # The network (same computation as torch's), and the whole serving step
+    # (LowLevelPolicy::Step, whose first layer takes its token part from a
+    # per-token table: equal outputs, tests/policy_test.cc).
+    print(f"| batch | Undriven {serving} network (1 thread) us/frame | Undriven eigen network us/frame "
+          "| Undriven step us/frame | PyTorch eager best us/frame (threads) | PyTorch / Undriven network "
+          "| PyTorch / Undriven step |")
+    print("|---|---|---|---|---|---|---|")
     for b in batches:
         t1, t2 = time_torch(net, b, in_dim, 1), time_torch(net, b, in_dim, 2)
         best, th = (t1, 1) if t1 <= t2 else (t2, 2)
         ours = ours_us[serving][b]
-        print(f"| {b} | {ours:.2f} | {ours_us['eigen'][b]:.2f} | {best:.2f} ({th}) | {best / ours:.1f}x |")
+        step = ours_us["step"][b]
+        print(f"| {b} | {ours:.2f} | {ours_us['eigen'][b]:.2f} | {step:.2f} | {best:.2f} ({th}) "
+              f"| {best / ours:.1f}x | {best / step:.1f}x |")
 
 
 if __name__ == "__main__":

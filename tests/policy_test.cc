@@ -197,6 +197,50 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   }
 }
 
+TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
+  // Step feeds [window, noise] through a first layer whose token part is a
+  // per-token bias; each frame must be what the trained network makes from the
+  // full input [code, offset, window, noise] (paper form), for both kernels.
+  Rng rng(11);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  Mlp net({pc.input_dim(), pc.hidden, pc.hidden, pc.dim}, Activation::kRelu, Activation::kTanh, &rng, 1.0f,
+          "policy.net");
+  for (Param* q : net.Params()) {
+    if (q->value.cols() == 1) q->value = 0.3f * Eigen::MatrixXf::Random(q->value.rows(), 1);  // biases too
+  }
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  for (PackedMlp::Kernel kernel : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
+    LowLevelPolicy p(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -5), Eigen::VectorXf::Constant(3, 5), kernel);
+    EXPECT_EQ(p.serving_net().in_dim(), pc.dim * pc.window + pc.noise_dim);
+    EXPECT_EQ(p.net().in_dim(), pc.input_dim());  // what training and checkpoints see
+    std::vector<PolicyState> states;
+    for (int i = 0; i < 9; ++i) states.push_back(p.NewState(40 + i, (3 * i) % 8, {}));
+    std::vector<PolicyState*> ptrs;
+    for (PolicyState& s : states) ptrs.push_back(&s);
+    LowLevelPolicy::Workspace ws;
+    Eigen::MatrixXf out(3, 9), full(pc.input_dim(), 1);
+    double moved = 0;
+    for (int t = 0; t < 12; ++t) {
+      std::vector<PolicyState> before = states;
+      for (PolicyState& s : states) s.token = (s.token + t) % 8;  // tokens change as they do in serving
+      p.Step(ptrs, &ws, &out);
+      for (int i = 0; i < 9; ++i) {
+        const PolicyState& was = before[i];
+        // The noise Step used: resampled at the hold boundary, as it does.
+        p.AssembleInput(states[i].token, was.window, states[i].noise, full.col(0));
+        Mlp::Cache cache;
+        const Eigen::VectorXf delta = p.net().Forward(full, &cache).col(0);
+        const Eigen::VectorXf want = was.window.col(pc.window - 1) + bound.cwiseProduct(delta);
+        ASSERT_LE((out.col(i) - want).cwiseAbs().maxCoeff(), 1e-5f)
+            << PackedMlp::KernelName(p.kernel()) << " t=" << t << " i=" << i;
+        moved += (want - was.window.col(pc.window - 1)).cwiseAbs().sum();
+      }
+    }
+    EXPECT_GT(moved, 1.0) << "frames must move for the comparison to mean anything";
+  }
+}
+
 TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);

@@ -1,6 +1,7 @@
 #include "engine/nn/mlp.h"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
@@ -149,8 +150,8 @@ void Mlp::Reserve(int capacity, Workspace* ws) const {
   ws->capacity = capacity;
 }
 
-ColBlock Mlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x,
-                                         Workspace* ws) const {
+ColBlock Mlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
+                    const Eigen::MatrixXf* first_bias) const {
   const int b = static_cast<int>(x.cols());
   if (!Fits(*ws, sizes_, b)) Reserve(b, ws);
   const int n = num_layers();
@@ -161,10 +162,24 @@ ColBlock Mlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x,
     } else {
       y.noalias() = weights_[l].value * ws->buffers[l - 1].leftCols(b);
     }
-    y.colwise() += biases_[l].value.col(0);
+    if (l == 0 && first_bias != nullptr) {
+      y += first_bias->leftCols(b);
+    } else {
+      y.colwise() += biases_[l].value.col(0);
+    }
     Activate(LayerActivation(l, n, hidden_, output_), y);
   }
   return ws->buffers[n - 1].leftCols(b);
+}
+
+Mlp Mlp::WithFirstLayer(Eigen::MatrixXf w, Eigen::VectorXf b) const {
+  assert(w.rows() == weights_[0].value.rows() && b.size() == w.rows());
+  Mlp m = *this;
+  m.sizes_[0] = static_cast<int>(w.cols());
+  m.weights_[0].grad = Eigen::MatrixXf::Zero(w.rows(), w.cols());
+  m.weights_[0].value = std::move(w);
+  m.biases_[0].value = std::move(b);
+  return m;
 }
 
 std::vector<Param*> Mlp::Params() {

@@ -76,6 +76,9 @@ class Mlp {
   Activation output_activation() const { return output_; }
   const Eigen::MatrixXf& weight(int layer) const { return weights_[layer].value; }  // out x in
   const Eigen::MatrixXf& bias(int layer) const { return biases_[layer].value; }     // out x 1
+  // A copy whose first layer is `w` (out0 x any inputs) and `b` (out0): an
+  // equivalent network over a rearranged input.
+  Mlp WithFirstLayer(Eigen::MatrixXf w, Eigen::VectorXf b) const;
   // Multiply-adds per sample.
   int64_t MacsPerSample() const;
 
@@ -88,8 +91,11 @@ class Mlp {
 
   // Inference without per-call allocation (after the first call at a batch size).
   // The result lives in the workspace until its next use.
-  ColBlock Infer(const Eigen::Ref<const Eigen::MatrixXf>& x,
-                                      Workspace* ws) const;
+  // `first_bias` (optional, out0 x >= batch): a bias per column for the first
+  // layer, used instead of its own — an input-dependent bias precomputed by
+  // the caller (LowLevelPolicy's per-token table).
+  ColBlock Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
+                 const Eigen::MatrixXf* first_bias = nullptr) const;
   // Sizes the workspace for batches up to `capacity`.
   void Reserve(int capacity, Workspace* ws) const;
 

@@ -28,15 +28,17 @@ std::shared_ptr<float> AlignedFloats(size_t n) {
 // y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
 // U independent partial sums per output vector hide the FMA latency when C
 // is small (batch 1 has only two dependency chains otherwise).
+// Column c starts from the bias at bias + c * ldb (ldb 0: one bias for all).
 template <int C, int U>
-UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bias, int in,
+UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bias, int ldb, int in,
                           const float* __restrict x, int ldx, float* __restrict y, int ldy,
                           __mmask16 m0, __mmask16 m1, bool relu) {
   __m512 acc[U][C][2];
 #pragma GCC unroll 16
   for (int c = 0; c < C; ++c) {
-    acc[0][c][0] = _mm512_load_ps(bias);
-    acc[0][c][1] = _mm512_load_ps(bias + 16);
+    // Masked: a per-column bias has no padding past the layer's last row.
+    acc[0][c][0] = _mm512_maskz_loadu_ps(m0, bias + c * ldb);
+    acc[0][c][1] = _mm512_maskz_loadu_ps(m1, bias + c * ldb + 16);
 #pragma GCC unroll 4
     for (int u = 1; u < U; ++u) acc[u][c][0] = acc[u][c][1] = _mm512_setzero_ps();
   }
@@ -83,7 +85,8 @@ UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bia
 }
 
 // One layer for a batch of B columns: y (out x B, leading dimension ldy).
-UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int in, int out, int panels,
+// bias: out values, or with ldb > 0 one column of them per batch column.
+UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int ldb, int in, int out, int panels,
                                   const float* x, int ldx, int B, float* y, int ldy, bool relu) {
   for (int p = 0; p < panels; ++p) {
     const int rows = std::min(kRows, out - p * kRows);
@@ -96,34 +99,35 @@ UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int in, int
     float* yp = y + p * kRows;
     int b = 0;
     for (; b + kCols <= B; b += kCols) {
-      Tile<kCols, 1>(wp, bp, in, x + static_cast<size_t>(b) * ldx, ldx,
+      Tile<kCols, 1>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in, x + static_cast<size_t>(b) * ldx, ldx,
                      yp + static_cast<size_t>(b) * ldy, ldy, m0, m1, relu);
     }
     const float* xb = x + static_cast<size_t>(b) * ldx;
+    const float* bb = bp + static_cast<size_t>(b) * ldb;
     float* yb = yp + static_cast<size_t>(b) * ldy;
     switch (B - b) {
       case 0:
         break;
       case 1:
-        Tile<1, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<1, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 2:
-        Tile<2, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<2, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 3:
-        Tile<3, 2>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<3, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 4:
-        Tile<4, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<4, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 5:
-        Tile<5, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<5, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 6:
-        Tile<6, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<6, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       default:
-        Tile<7, 1>(wp, bp, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<7, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
     }
   }
@@ -175,8 +179,9 @@ PackedMlp::PackedMlp(const Mlp& net, Kernel kernel) : net_(net) {
   }
 }
 
-ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws) const {
-  if (kernel_ != Kernel::kAvx512) return net_.Infer(x, ws);
+ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws,
+                          const Eigen::MatrixXf* first_bias) const {
+  if (kernel_ != Kernel::kAvx512) return net_.Infer(x, ws, first_bias);
   const int B = static_cast<int>(x.cols());
   net_.Reserve(B, ws);  // no-op once the workspace fits
   const int n = static_cast<int>(layers_.size());
@@ -188,7 +193,9 @@ ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Works
     const int ldx =
         l == 0 ? static_cast<int>(x.outerStride()) : static_cast<int>(ws->buffers[l - 1].rows());
     Eigen::MatrixXf& y = ws->buffers[l];
-    LinearAvx512(L.w.get(), L.b.get(), L.in, L.out, L.panels, in, ldx, B, y.data(),
+    const bool per_column = l == 0 && first_bias != nullptr;
+    LinearAvx512(L.w.get(), per_column ? first_bias->data() : L.b.get(),
+                 per_column ? static_cast<int>(first_bias->rows()) : 0, L.in, L.out, L.panels, in, ldx, B, y.data(),
                  static_cast<int>(y.rows()), relu);
     if (!relu && act != Activation::kIdentity) Activate(act, y.leftCols(B));
   }

@@ -55,7 +55,9 @@ class PackedMlp {
   // Same contract as Mlp::Infer: x is in_dim x batch (column-major, contiguous
   // columns); the result lives in `ws` until its next use; allocates nothing
   // once the workspace has seen the batch size.
-  ColBlock Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws) const;
+  // `first_bias` as in Mlp::Infer.
+  ColBlock Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws,
+                 const Eigen::MatrixXf* first_bias = nullptr) const;
 
  private:
   struct Layer {

@@ -59,8 +59,23 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
 LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
                                Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
                                PackedMlp::Kernel kernel)
-    : config_(config), vqvae_(std::move(vqvae)), net_(net, kernel), bound_(std::move(bound)),
-      lo_(std::move(lo)), hi_(std::move(hi)) {}
+    : config_(config), vqvae_(std::move(vqvae)), net_(std::move(net)), bound_(std::move(bound)),
+      lo_(std::move(lo)), hi_(std::move(hi)) {
+  // A policy without a network (a trainer's view, for AssembleInput) has no serving form.
+  if (net_.num_layers() == 0 || net_.in_dim() != config_.input_dim()) return;
+  // First-layer columns of the trained input: [code k | offset d | window d*W | noise n].
+  const int k = config_.latent, d = config_.dim, W = config_.window, n = config_.noise_dim;
+  const Eigen::MatrixXf& W0 = net_.weight(0);
+  const auto w_code = W0.leftCols(k);
+  const auto w_offset = W0.middleCols(k, d);
+  Eigen::MatrixXf w(W0.rows(), d * W + n);
+  w.leftCols(d * W) = W0.middleCols(k + d, d * W);
+  w.middleCols(d * (W - 1), d) -= w_offset;  // offset = D(c_q) - x_{t-1}, x_{t-1} = window's last frame
+  w.rightCols(n) = W0.rightCols(n);
+  token_bias_ = w_code * vqvae_->codebook_values() + w_offset * vqvae_->code_frames();
+  token_bias_.colwise() += net_.bias(0).col(0);
+  serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel);
+}
 
 absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(const Checkpoint& ckpt,
                                                                                      PackedMlp::Kernel kernel) {
@@ -90,7 +105,7 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
   vqvae_->SaveTo(ckpt);
   config_.SaveTo(&ckpt->config);
-  net_.net().SaveTo(&ckpt->tensors);
+  net_.SaveTo(&ckpt->tensors);
   ckpt->tensors["policy.bound"] = bound_;
   ckpt->tensors["policy.lo"] = lo_;
   ckpt->tensors["policy.hi"] = hi_;
@@ -126,18 +141,25 @@ void LowLevelPolicy::AssembleInput(int token, const Eigen::Ref<const Eigen::Matr
 
 void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out) const {
   const int B = static_cast<int>(states.size());
-  const int d = config_.dim, W = config_.window;
-  if (ws->input.rows() != config_.input_dim() || ws->input.cols() < B) {
-    ws->input.resize(config_.input_dim(), std::max<Eigen::Index>(B, ws->input.cols()));
+  const int d = config_.dim, W = config_.window, n = config_.noise_dim;
+  const int rows = d * W + n;
+  if (ws->input.rows() != rows || ws->input.cols() < B) {
+    ws->input.resize(rows, std::max<Eigen::Index>(B, ws->input.cols()));
+  }
+  if (ws->first_bias.rows() != token_bias_.rows() || ws->first_bias.cols() < B) {
+    ws->first_bias.resize(token_bias_.rows(), std::max<Eigen::Index>(B, ws->first_bias.cols()));
   }
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
     if (s.frames > 0 && s.frames % config_.noise_hold == 0) {
-      for (int i = 0; i < config_.noise_dim; ++i) s.noise[i] = static_cast<float>(s.rng.Normal());
+      for (int i = 0; i < n; ++i) s.noise[i] = static_cast<float>(s.rng.Normal());
     }
-    AssembleInput(s.token, s.window, s.noise, ws->input.col(b));
+    float* col = ws->input.col(b).data();
+    std::copy(s.window.data(), s.window.data() + d * W, col);  // contiguous, oldest frame first
+    std::copy(s.noise.data(), s.noise.data() + n, col + d * W);
+    ws->first_bias.col(b) = token_bias_.col(s.token);
   }
-  auto delta = net_.Infer(ws->input.leftCols(B), &ws->mlp);
+  auto delta = serving_.Infer(ws->input.leftCols(B), &ws->mlp, &ws->first_bias);
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
     auto x = out->col(b);

@@ -11,6 +11,15 @@
 // all in normalised feature units. The offset term is ours, not the paper's:
 // it hands the network the direction to its token's frame directly.
 //
+// Serving form. The code and the token's frame depend on the token alone, so
+// Step does not feed them through the first layer for every frame: their
+// part of it, W_code z_q + W_offset D(c_q) + b, is a per-token table
+// (hidden x K, made at construction), and -W_offset x_{t-1} folds into the
+// weights of the window's last frame. The first layer then reads
+// [window, noise] (8.6 % fewer multiply-adds for face, 9.2 % for body, and
+// as many fewer weights to stream at batch 1); the result equals the trained
+// network's up to float summation order (tested).
+//
 // A LowLevelPolicy is immutable after construction and shared by every session
 // (`std::shared_ptr<const LowLevelPolicy>`); each session owns a small
 // PolicyState. Step() advances many sessions with one batched network pass.
@@ -63,7 +72,8 @@ struct PolicyState {
 class LowLevelPolicy {
  public:
   struct Workspace {
-    Eigen::MatrixXf input;  // input_dim x capacity
+    Eigen::MatrixXf input;       // serving input (window, noise) x capacity
+    Eigen::MatrixXf first_bias;  // hidden x capacity: each column's token row
     Mlp::Workspace mlp;
   };
 
@@ -82,9 +92,13 @@ class LowLevelPolicy {
   const PolicyConfig& config() const { return config_; }
   const VqVae& vqvae() const { return *vqvae_; }
   const std::shared_ptr<const VqVae>& vqvae_ptr() const { return vqvae_; }
-  const Mlp& net() const { return net_.net(); }
+  // The network as trained (input_dim inputs; training and checkpoints).
+  const Mlp& net() const { return net_; }
+  // The network Step runs: net() with the first layer over [window, noise]
+  // (its token part in a per-token table); empty without a net.
+  const Mlp& serving_net() const { return serving_.net(); }
   // The kernel Step runs: kEigen or kAvx512.
-  PackedMlp::Kernel kernel() const { return net_.kernel(); }
+  PackedMlp::Kernel kernel() const { return serving_.kernel(); }
   const Eigen::VectorXf& bound() const { return bound_; }
   const Eigen::VectorXf& lo() const { return lo_; }
   const Eigen::VectorXf& hi() const { return hi_; }
@@ -106,7 +120,11 @@ class LowLevelPolicy {
  private:
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
-  PackedMlp net_;
+  Mlp net_;
+  // The serving form (see the top of this file): the first layer reads the
+  // window and noise; its token part and bias are token_bias_'s columns.
+  PackedMlp serving_;
+  Eigen::MatrixXf token_bias_;  // hidden x K
   Eigen::VectorXf bound_, lo_, hi_;
 };
 
