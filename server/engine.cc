@@ -286,7 +286,10 @@ void MotionEngine::Start() {
         if (writer_stop_ && to_write_.empty()) return;
         batch.swap(to_write_);
       }
-      for (const std::shared_ptr<Session>& s : batch) s->NotifySink();
+      {
+        absl::MutexLock b(&write_batch_mu_);
+        for (const std::shared_ptr<Session>& s : batch) s->NotifySink();
+      }
       batch.clear();
     }
   });
@@ -316,6 +319,8 @@ void MotionEngine::Start() {
     }
   });
 }
+
+void MotionEngine::AwaitWriteBatch() { absl::MutexLock b(&write_batch_mu_); }
 
 void MotionEngine::Wake() {
   absl::MutexLock l(&mu_);

@@ -71,6 +71,14 @@ class MotionEngine {
   void Stop();
   // Wakes the engine thread (an outbox drained, tokens arrived).
   void Wake();
+  // Returns once the writer thread is not inside a batch of writes. A sink's
+  // write-completion handler calls it first: gRPC completes a loopback write
+  // inside StartWrite and would otherwise wake a completion thread for every
+  // write of the batch, which then contends for the session lock the writer
+  // holds (measured: ~1 futex wake and context switch per frame). Waiting here
+  // parks the completion threads until the batch is written, and they then
+  // drain its completions back to back.
+  void AwaitWriteBatch() ABSL_LOCKS_EXCLUDED(write_batch_mu_);
   // Closes every session with `status` (shutdown).
   void CloseAll(const absl::Status& status);
 
@@ -126,6 +134,7 @@ class MotionEngine {
   absl::Mutex writer_mu_;
   std::vector<std::shared_ptr<Session>> to_write_ ABSL_GUARDED_BY(writer_mu_);
   bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
+  absl::Mutex write_batch_mu_;  // held by the writer thread while it writes a batch
   std::vector<PolicyState*> states_;
   bool last_tick_unpaced_ = false;
   absl::Time next_due_ = absl::InfinitePast();  // earliest paced due time seen by the last Tick()

@@ -62,6 +62,7 @@ class FrameStream : public Reactor, public FrameSink {
 
   void OnWriteDone(bool ok) override {
     if (!session_) return;
+    service_->engine()->AwaitWriteBatch();  // see there: one wake-up per batch, not per write
     bool wake;
     {
       absl::MutexLock l(&session_->mu());
