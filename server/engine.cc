@@ -277,6 +277,7 @@ void MotionEngine::Reap() {
 void MotionEngine::Start() {
   writer_ = std::thread([this] {
     pthread_setname_np(pthread_self(), "writer");
+    writer_id_.store(std::this_thread::get_id());
     std::vector<std::shared_ptr<Session>> batch;
     for (;;) {
       {
@@ -320,7 +321,11 @@ void MotionEngine::Start() {
   });
 }
 
-void MotionEngine::AwaitWriteBatch() { absl::MutexLock b(&write_batch_mu_); }
+void MotionEngine::AwaitWriteBatch() {
+  // A completion run inline by the writer's own StartWrite must not wait for itself.
+  if (std::this_thread::get_id() == writer_id_.load()) return;
+  absl::MutexLock b(&write_batch_mu_);
+}
 
 void MotionEngine::Wake() {
   absl::MutexLock l(&mu_);

@@ -17,6 +17,7 @@
 #include <memory>
 #include <queue>
 #include <string>
+#include <atomic>
 #include <thread>
 #include <vector>
 
@@ -135,6 +136,7 @@ class MotionEngine {
   std::vector<std::shared_ptr<Session>> to_write_ ABSL_GUARDED_BY(writer_mu_);
   bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
   absl::Mutex write_batch_mu_;  // held by the writer thread while it writes a batch
+  std::atomic<std::thread::id> writer_id_{};  // set by the writer thread itself
   std::vector<PolicyState*> states_;
   bool last_tick_unpaced_ = false;
   absl::Time next_due_ = absl::InfinitePast();  // earliest paced due time seen by the last Tick()

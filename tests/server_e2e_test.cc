@@ -122,8 +122,13 @@ TEST_F(E2eTest, SubscribeStreamsHeaderThenGaplessFramesThenStatus) {
   // Close ends a fresh subscription with an OK status after the queued frames.
   absl::StatusOr<v1::CreateSessionResponse> s2 = client_->CreateSession(Unpaced());
   ASSERT_TRUE(s2.ok());
-  std::thread closer([&] { (void)client_->CloseSession(s2->session_id()); });
-  Received r2 = Read(s2->session_id(), 1u << 30);
+  // Closed once the subscription is streaming (closing before it subscribes
+  // would make Subscribe NOT_FOUND: a different case, tested elsewhere).
+  std::thread closer;
+  Received r2 = Read(s2->session_id(), 1u << 30, [&](size_t n) {
+    if (n > 0 && !closer.joinable()) closer = std::thread([&] { (void)client_->CloseSession(s2->session_id()); });
+  });
+  ASSERT_TRUE(closer.joinable());
   closer.join();
   EXPECT_TRUE(r2.status.ok()) << r2.status;
   EXPECT_EQ(client_->CloseSession(s2->session_id()).status().code(), absl::StatusCode::kNotFound);
