@@ -63,6 +63,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     std::string id = absl::StrFormat("s%06d-%016x", next_id_++, id_rng_.Next());
     s = std::make_shared<Session>(id, std::move(o), model, options_.outbox_frames, clock_->Now());
     sessions_[s->id()] = s;
+    ++mode_counts_[static_cast<int>(s->options().mode)];
     new_sessions_.push_back(s);
     wake_ = true;
   }
@@ -84,6 +85,7 @@ absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id, const
     if (it == sessions_.end()) return absl::NotFoundError(absl::StrCat("no session '", id, "'"));
     s = it->second;
     sessions_.erase(it);
+    --mode_counts_[static_cast<int>(s->options().mode)];
   }
   s->Close(status);
   UpdateModeGauges();
@@ -97,10 +99,10 @@ int MotionEngine::num_sessions() const {
 
 void MotionEngine::UpdateModeGauges() {
   if (!metrics_) return;
-  int counts[3] = {0, 0, 0};
+  int counts[3];
   {
     absl::MutexLock l(&mu_);
-    for (const auto& [id, s] : sessions_) ++counts[static_cast<int>(s->options().mode)];
+    std::copy(mode_counts_, mode_counts_ + 3, counts);
   }
   for (SessionMode m : {SessionMode::kRandom, SessionMode::kAutoregressive, SessionMode::kTokens}) {
     metrics_->SessionsActive(SessionModeName(m)).Set(counts[static_cast<int>(m)]);

@@ -100,6 +100,7 @@ class MotionEngine {
   const EngineOptions options_;
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<Session>> sessions_ ABSL_GUARDED_BY(mu_);
+  int mode_counts_[3] ABSL_GUARDED_BY(mu_) = {0, 0, 0};  // sessions_ by SessionMode (the gauges)
   uint64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   Rng id_rng_ ABSL_GUARDED_BY(mu_);
   bool stop_ ABSL_GUARDED_BY(mu_) = false;

@@ -211,6 +211,22 @@ TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
   EXPECT_GE(metrics_->Rejected("max_sessions").Value(), 1.0);
 }
 
+TEST_F(EngineTest, SessionGaugesCountSessionsByMode) {
+  auto gauge = [&](SessionMode m) { return metrics_->SessionsActive(SessionModeName(m)).Value(); };
+  std::shared_ptr<Session> a = Create({});
+  SessionOptions tokens;
+  tokens.mode = SessionMode::kTokens;
+  std::shared_ptr<Session> b = Create(tokens);
+  ASSERT_TRUE(a && b);
+  EXPECT_EQ(gauge(SessionMode::kRandom), 1);
+  EXPECT_EQ(gauge(SessionMode::kTokens), 1);
+  ASSERT_TRUE(engine_->CloseSession(a->id()).ok());
+  EXPECT_EQ(gauge(SessionMode::kRandom), 0);
+  EXPECT_EQ(engine_->CloseSession(a->id()).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(gauge(SessionMode::kRandom), 0) << "a second close must not count twice";
+  EXPECT_EQ(gauge(SessionMode::kTokens), 1);
+}
+
 TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
   ASSERT_TRUE(PublishVersion(dir_.path(), "noprior", 1, testing_util::MakeTestModel(2, false)).ok());
   ModelManager m(dir_.path(), {"noprior"}, nullptr);
