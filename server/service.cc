@@ -92,14 +92,19 @@ class FrameStream : public Reactor, public FrameSink {
   // REQUIRES: session lock held.
   void WriteNextLocked() ABSL_NO_THREAD_SAFETY_ANALYSIS {
     if (finished_ || in_flight_ || status_sent_) return;
-    msg_.Clear();
     if (session_->HasFramesLocked()) {
       if (!session_->ReadyToSendLocked()) return;  // a group of frames is still filling
       room_made_ |= session_->OutboxFullLocked();
-      session_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, msg_.mutable_chunk());
+      // The chunk is reused from write to write, its repeated fields keeping
+      // their capacity: no allocation per frame (msg_.Clear() would free it).
+      if (!msg_.has_chunk()) msg_.Clear();
+      undriven::v1::FrameChunk* chunk = msg_.mutable_chunk();
+      chunk->Clear();
+      session_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, chunk);
     } else {
       absl::Status st;
       if (!session_->DrainedLocked(&st)) return;  // nothing to send yet
+      msg_.Clear();
       auto* s = msg_.mutable_status();
       s->set_code(static_cast<int>(st.code()));
       s->set_message(std::string(st.message()));
