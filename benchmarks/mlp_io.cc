@@ -1,7 +1,7 @@
 // undriven-mlp-io: runs a checkpoint's policy network, for the PyTorch
 // comparison (benchmarks/torch_compare.py).
 //
-//   undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512]
+//   undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512|avx512bf16]
 //       in: input_dim x BATCH floats (column-major); default kernel: the serving one
 //   undriven-mlp-io CKPT time BATCH...
 //       prints "batch kernel us_per_frame" lines, for each kernel this CPU runs
@@ -11,7 +11,8 @@
 // size and kernel on one thread and reports the best of 5 repeats; then the
 // whole serving step (kernel "step": LowLevelPolicy::Step — input assembly,
 // the first layer's token part from its per-token table, the network, bound,
-// range guard and window update) the same way.
+// range guard and window update) the same way, with fp32 weights ("step")
+// and, on AVX-512 CPUs, bfloat16 weights ("step-bf16", --weights=bf16).
 #include <chrono>
 #include <cstdio>
 #include <fstream>
@@ -43,15 +44,19 @@ int main(int argc, char** argv) {
     const int batch = std::stoi(argv[5]);
     const std::string kname = argc == 7 ? argv[6] : "auto";
     PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-    if (kname == "eigen")
+    PackedMlp::Precision precision = PackedMlp::Precision::kFp32;
+    if (kname == "eigen") {
       kernel = PackedMlp::Kernel::kEigen;
-    else if (kname == "avx512")
+    } else if (kname == "avx512") {
       kernel = PackedMlp::Kernel::kAvx512;
-    else if (kname != "auto") {
-      std::fprintf(stderr, "unknown kernel %s (eigen, avx512, auto)\n", kname.c_str());
+    } else if (kname == "avx512bf16") {
+      kernel = PackedMlp::Kernel::kAvx512;
+      precision = PackedMlp::Precision::kBf16;
+    } else if (kname != "auto") {
+      std::fprintf(stderr, "unknown kernel %s (eigen, avx512, avx512bf16, auto)\n", kname.c_str());
       return 2;
     }
-    PackedMlp packed(net, kernel);
+    PackedMlp packed(net, kernel, precision);
     if (kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) {
       std::fprintf(stderr, "this CPU cannot run the %s kernel\n", kname.c_str());
       return 1;
@@ -71,7 +76,16 @@ int main(int argc, char** argv) {
   }
   if (mode == "time") {
     std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
-    if (PackedMlp::CpuHasAvx512()) kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
+    if (PackedMlp::CpuHasAvx512()) {
+      kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
+      kernels.emplace_back(net, PackedMlp::Kernel::kAvx512, PackedMlp::Precision::kBf16);
+    }
+    std::vector<std::pair<std::string, std::shared_ptr<const LowLevelPolicy>>> steps = {{"step", *p}};
+    if (PackedMlp::CpuHasAvx512()) {
+      absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> b =
+          LowLevelPolicy::FromCheckpoint(*c, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kBf16);
+      if (b.ok()) steps.emplace_back("step-bf16", *b);
+    }
     for (int i = 3; i < argc; ++i) {
       for (const PackedMlp& packed : kernels) {
         const int batch = std::stoi(argv[i]);
@@ -92,29 +106,32 @@ int main(int argc, char** argv) {
           if (sink == 12345.678f) std::printf(" ");
           best = std::min(best, el / iters / batch * 1e6);
         }
-        std::printf("%d %s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()), best);
+        std::printf("%d %s%s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()),
+                    packed.precision() == PackedMlp::Precision::kBf16 ? "bf16" : "", best);
       }
-      const int batch = std::stoi(argv[i]);
-      std::vector<PolicyState> states;
-      std::vector<PolicyState*> ptrs;
-      for (int b = 0; b < batch; ++b) states.push_back((*p)->NewState(b + 1, b % (*p)->vqvae().codebook_size(), {}));
-      for (PolicyState& s : states) ptrs.push_back(&s);
-      LowLevelPolicy::Workspace ws;
-      Eigen::MatrixXf out((*p)->config().dim, batch);
-      (*p)->Step(ptrs, &ws, &out);
-      double best = 1e30;
-      for (int rep = 0; rep < 5; ++rep) {
-        int iters = 0;
-        auto t0 = std::chrono::steady_clock::now();
-        double el = 0;
-        do {
-          (*p)->Step(ptrs, &ws, &out);
-          ++iters;
-          el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        } while (el < 0.2);
-        best = std::min(best, el / iters / batch * 1e6);
+      for (const auto& [name, policy] : steps) {
+        const int batch = std::stoi(argv[i]);
+        std::vector<PolicyState> states;
+        std::vector<PolicyState*> ptrs;
+        for (int b = 0; b < batch; ++b) states.push_back(policy->NewState(b + 1, b % policy->vqvae().codebook_size(), {}));
+        for (PolicyState& s : states) ptrs.push_back(&s);
+        LowLevelPolicy::Workspace ws;
+        Eigen::MatrixXf out(policy->config().dim, batch);
+        policy->Step(ptrs, &ws, &out);
+        double best = 1e30;
+        for (int rep = 0; rep < 5; ++rep) {
+          int iters = 0;
+          auto t0 = std::chrono::steady_clock::now();
+          double el = 0;
+          do {
+            policy->Step(ptrs, &ws, &out);
+            ++iters;
+            el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+          } while (el < 0.2);
+          best = std::min(best, el / iters / batch * 1e6);
+        }
+        std::printf("%d %s %.4f\n", batch, name.c_str(), best);
       }
-      std::printf("%d step %.4f\n", batch, best);
     }
     return 0;
   }

@@ -11,14 +11,19 @@
 // BM_Floor/<kind>/<batch>: the bare Eigen matrix products of the same shapes.
 // BM_FmaPeak/<isa>: the core's FMA rate, 12 independent chains in registers:
 //   the compute floor of a batched step.
-// BM_WeightRead/<kind>: one pass reading the network's weights (fp32), the
-//   memory floor of a batch-1 step (all weights, once per frame).
+// BM_WeightRead/<kind>[_bf16]: one pass reading the network's weights (fp32,
+//   or bfloat16 widened as the bf16 kernel does), the memory floor of a
+//   batch-1 step (all weights, once per frame).
+// BM_PolicyStep/<kind>_avx512bf16: the step with bfloat16 weights (opt-in
+//   serving precision, --weights=bf16).
 // Counters: us/frame and GFLOP/s (2 x multiply-adds of the network).
 //
 //   build/benchmarks/policy_benchmark --benchmark_counters_tabular=true
 #include <immintrin.h>
 
+#include <cstring>
 #include <map>
+#include <tuple>
 #include <memory>
 #include <string>
 #include <vector>
@@ -30,21 +35,24 @@
 namespace undriven {
 namespace {
 
+using Precision = PackedMlp::Precision;
+
 std::shared_ptr<const LowLevelPolicy> Load(const std::string& kind,
-                                           PackedMlp::Kernel kernel = PackedMlp::Kernel::kEigen) {
-  static std::map<std::pair<std::string, PackedMlp::Kernel>, std::shared_ptr<const LowLevelPolicy>>*
-      cache = new std::map<std::pair<std::string, PackedMlp::Kernel>,
-                           std::shared_ptr<const LowLevelPolicy>>();  // process only
-  auto it = cache->find({kind, kernel});
+                                           PackedMlp::Kernel kernel = PackedMlp::Kernel::kEigen,
+                                           Precision precision = Precision::kFp32) {
+  using Key = std::tuple<std::string, PackedMlp::Kernel, Precision>;
+  static std::map<Key, std::shared_ptr<const LowLevelPolicy>>* cache =
+      new std::map<Key, std::shared_ptr<const LowLevelPolicy>>();  // process only
+  auto it = cache->find({kind, kernel, precision});
   if (it != cache->end()) return it->second;
   absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(UNDRIVEN_MODELS_DIR, kind);
   std::shared_ptr<const LowLevelPolicy> p;
   if (c.ok()) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> l =
-        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel);
+        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel, precision);
     if (l.ok()) p = *l;
   }
-  (*cache)[{kind, kernel}] = p;
+  (*cache)[{kind, kernel, precision}] = p;
   return p;
 }
 
@@ -56,8 +64,9 @@ void Counters(benchmark::State& state, double macs, int batch) {
       benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
 }
 
-void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::Kernel kernel) {
-  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel);
+void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::Kernel kernel,
+                   Precision precision = Precision::kFp32) {
+  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision);
   if (!p) {
     state.SkipWithError(("no default model at " UNDRIVEN_MODELS_DIR "/" + kind).c_str());
     return;
@@ -172,7 +181,18 @@ __attribute__((target("avx512f"))) float SumFloats512(const float* p, int64_t n)
   return t;
 }
 
-void BM_WeightRead(benchmark::State& state, const std::string& kind) {
+__attribute__((target("avx512f"))) float SumBf16_512(const uint16_t* p, int64_t n) {
+  __m512 s0 = _mm512_setzero_ps(), s1 = s0;
+  int64_t i = 0;
+  for (; i + 32 <= n; i += 32) {  // widened as the bf16 kernel does
+    const __m512i raw = _mm512_loadu_si512(p + i);
+    s0 = _mm512_add_ps(s0, _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_castsi512_si256(raw)), 16)));
+    s1 = _mm512_add_ps(s1, _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_extracti64x4_epi64(raw, 1)), 16)));
+  }
+  return Sum16(_mm512_add_ps(s0, s1)) + static_cast<float>(n - i);
+}
+
+void BM_WeightRead(benchmark::State& state, const std::string& kind, Precision precision = Precision::kFp32) {
   std::shared_ptr<const LowLevelPolicy> p = Load(kind);
   if (!p || !PackedMlp::CpuHasAvx512()) {
     state.SkipWithError(!p ? "no default model" : "this CPU has no AVX-512F");
@@ -184,18 +204,28 @@ void BM_WeightRead(benchmark::State& state, const std::string& kind) {
     const Eigen::MatrixXf& m = p->serving_net().weight(l);
     w.insert(w.end(), m.data(), m.data() + m.size());
   }
+  std::vector<uint16_t> w16(w.size());
+  for (size_t i = 0; i < w.size(); ++i) {
+    const float r = PackedMlp::RoundToBf16(w[i]);
+    uint32_t u;
+    std::memcpy(&u, &r, sizeof(u));
+    w16[i] = static_cast<uint16_t>(u >> 16);
+  }
+  const bool bf16 = precision == Precision::kBf16;
   float sink = 0;
   for (auto _ : state) {
     benchmark::DoNotOptimize(w.data());
+    benchmark::DoNotOptimize(w16.data());
     benchmark::ClobberMemory();  // the weights may have changed: read them again
-    sink += SumFloats512(w.data(), static_cast<int64_t>(w.size()));
+    sink += bf16 ? SumBf16_512(w16.data(), static_cast<int64_t>(w16.size()))
+                 : SumFloats512(w.data(), static_cast<int64_t>(w.size()));
     benchmark::DoNotOptimize(sink);
   }
+  const double bytes = static_cast<double>(w.size()) * (bf16 ? 2 : 4);
   state.counters["us/frame"] = benchmark::Counter(
       1e-6, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
-  state.counters["GB/s"] =
-      benchmark::Counter(w.size() * 4.0 * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-  state.counters["MB"] = w.size() * 4.0 / 1e6;
+  state.counters["GB/s"] = benchmark::Counter(bytes * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["MB"] = bytes / 1e6;
 }
 
 void Batches(benchmark::internal::Benchmark* b) {
@@ -206,14 +236,20 @@ BENCHMARK_CAPTURE(BM_FmaPeak, avx2, 256);
 BENCHMARK_CAPTURE(BM_FmaPeak, avx512, 512);
 BENCHMARK_CAPTURE(BM_WeightRead, face, std::string("face"));
 BENCHMARK_CAPTURE(BM_WeightRead, body, std::string("body"));
+BENCHMARK_CAPTURE(BM_WeightRead, face_bf16, std::string("face"), Precision::kBf16);
+BENCHMARK_CAPTURE(BM_WeightRead, body_bf16, std::string("body"), Precision::kBf16);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_eigen, std::string("face"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512, std::string("face"), PackedMlp::Kernel::kAvx512)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512bf16, std::string("face"), PackedMlp::Kernel::kAvx512, Precision::kBf16)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512, std::string("body"), PackedMlp::Kernel::kAvx512)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512bf16, std::string("body"), PackedMlp::Kernel::kAvx512, Precision::kBf16)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

@@ -28,21 +28,22 @@ def policy_tables():
             print(f"- weight read, {name.split('/')[1]}: {b['MB']:.2f} MB in {b['us/frame']:.2f} us "
                   f"({b['GB/s'] / 1e9 if b['GB/s'] > 1e6 else b['GB/s']:.0f} GB/s)")
         else:
-            m = re.match(r"BM_(PolicyStep|Floor)/(\w+?)(?:_(eigen|avx512))?/(\d+)$", name)
+            m = re.match(r"BM_(PolicyStep|Floor)/(\w+?)(?:_(eigen|avx512bf16|avx512))?/(\d+)$", name)
             if m:
                 rows.setdefault(m.group(2), {}).setdefault(int(m.group(4)), {})[m.group(3) or "floor"] = b
     for kind, by_batch in rows.items():
         print(f"\n{kind}:\n")
         print("| batch | step, AVX-512 kernel us/frame | GFLOP/s | step, Eigen us/frame | Eigen GEMM floor us/frame "
-              "| AVX-512 / Eigen step |")
-        print("|---|---|---|---|---|---|")
+              "| AVX-512 / Eigen step | step, AVX-512 bf16 weights us/frame (opt-in) |")
+        print("|---|---|---|---|---|---|---|")
         for batch in sorted(by_batch):
             r = by_batch[batch]
-            a, e, f = r.get("avx512"), r.get("eigen"), r.get("floor")
+            a, e, f, h = r.get("avx512"), r.get("eigen"), r.get("floor"), r.get("avx512bf16")
             g = lambda x, k: (x[k] / 1e9 if x and x[k] > 1e6 else x[k]) if x else float("nan")
             print(f"| {batch} | {a['us/frame'] if a else float('nan'):.2f} | {g(a, 'GFLOP/s'):.0f} | "
                   f"{e['us/frame']:.2f} | {f['us/frame']:.2f} | "
-                  f"{(e['us/frame'] / a['us/frame']) if a else float('nan'):.2f}x |")
+                  f"{(e['us/frame'] / a['us/frame']) if a else float('nan'):.2f}x | "
+                  f"{h['us/frame'] if h else float('nan'):.2f} |")
 
 
 def load_table():

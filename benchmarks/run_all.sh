@@ -5,6 +5,7 @@
 #   SECTIONS="reload plots" benchmarks/run_all.sh    # only some of: engine torch load reload plots
 #   SERVER_BIN=/path/to/other/undriven-server ...      # the server under test (A/B against another build)
 #   OUT=/tmp/x RELOAD_POINTS="500,1" ...               # elsewhere; reload points "sessions,frames_per_msg ..."
+#   LOAD_POINTS="1,1500 1,2000" REPEATS=3 SECTIONS=load ...   # chosen "frames_per_msg,sessions" points, repeated
 # Needs the shipped models (models/face, models/body) and, for the PyTorch
 # comparison, python3-torch + libopenblas0-pthread (deploy/install-bench-deps.sh).
 set -euo pipefail
@@ -21,6 +22,10 @@ echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -
 # 1. Engine speed: policy step vs matrix-product floor, per batch size.
 want engine && $B/policy_benchmark --benchmark_counters_tabular=true --benchmark_min_time=0.3 \
   --benchmark_out="$OUT/policy_benchmark.json" --benchmark_out_format=json | tee "$OUT/policy_benchmark.txt"
+
+# 1b. What a hot reload costs, stage by stage (read, checksum, parse, build).
+want engine && $B/load_benchmark --benchmark_repetitions=3 --benchmark_report_aggregates_only=true \
+  | tee "$OUT/load_benchmark.txt"
 
 # 2. The same network in PyTorch (same weights, same run).
 want torch && for kind in face body; do
@@ -49,16 +54,22 @@ if want load; then
 : > "$OUT/load_sweep.txt"
 # One frame per message (each frame sent at its time), then two (the server
 # makes each frame one period ahead and sends pairs: half the messages).
-for fpm in 1 2; do
-  for n in 250 500 1000 1500 2000 2500 3000; do
+# LOAD_POINTS="fpm,sessions ..." and REPEATS re-run chosen points (each rep
+# runs both servers back to back); the default is the whole sweep, once.
+DEFAULT_POINTS=$(for fpm in 1 2; do for n in 250 500 1000 1500 2000 2500 3000; do echo -n "$fpm,$n "; done; done)
+for rep in $(seq "${REPEATS:-1}"); do
+  for point in ${LOAD_POINTS:-$DEFAULT_POINTS}; do
+    IFS=, read -r fpm n <<< "$point"
     for kind in undriven bare; do
       line=$(run_point 50151 $kind $n random "--frames_per_message=$fpm")
       echo "server=$kind $line" | tee -a "$OUT/load_sweep.txt"
     done
   done
 done
-line=$(run_point 50151 undriven 1000 tokens "")
-echo "server=undriven $line" | tee -a "$OUT/load_sweep.txt"
+if [ -z "${LOAD_POINTS:-}" ]; then
+  line=$(run_point 50151 undriven 1000 tokens "")
+  echo "server=undriven $line" | tee -a "$OUT/load_sweep.txt"
+fi
 fi
 
 # 4. Hot reload under load, with and without a reload every 5 s: 500 sessions

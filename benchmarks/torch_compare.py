@@ -123,7 +123,7 @@ def main():
             ours_us.setdefault(kernel, {})[int(b)] = float(us)
     with torch.inference_mode():
         ref = net(torch.from_numpy(x)).numpy()
-    for kernel in [k for k in ours_us if k != "step"]:
+    for kernel in [k for k in ours_us if not k.startswith("step")]:
         with tempfile.TemporaryDirectory() as d:
             xi, yo = os.path.join(d, "in.f32"), os.path.join(d, "out.f32")
             x.tofile(xi)  # row-major batch x in = column-major in x batch
@@ -131,7 +131,9 @@ def main():
             ours = np.fromfile(yo, dtype=np.float32).reshape(batch, -1)
         err = float(np.abs(ours - ref).max())
         print(f"{kernel}: max |ours - torch| over {batch} x {ref.shape[1]} outputs: {err:.2e}")
-        assert err < 1e-4, f"{kernel} outputs differ beyond float tolerance"
+        # bf16 weights (opt-in) are not fp32's: bounded, not equal.
+        limit = 5e-2 if kernel.endswith("bf16") else 1e-4
+        assert err < limit, f"{kernel} outputs differ beyond tolerance {limit}"
     serving = "avx512" if "avx512" in ours_us else "eigen"
     blas = sorted({l.split()[-1] for l in open("/proc/self/maps") if "blas" in l.lower() and ".so" in l})
     print(f"torch {torch.__version__}; BLAS libraries mapped: {', '.join(blas) or 'none'}")
@@ -142,13 +144,24 @@ def main():
           "| Undriven step us/frame | PyTorch eager best us/frame (threads) | PyTorch / Undriven network "
           "| PyTorch / Undriven step |")
     print("|---|---|---|---|---|---|---|")
+    rows = []
     for b in batches:
         t1, t2 = time_torch(net, b, in_dim, 1), time_torch(net, b, in_dim, 2)
         best, th = (t1, 1) if t1 <= t2 else (t2, 2)
+        rows.append((b, best, th))
         ours = ours_us[serving][b]
         step = ours_us["step"][b]
         print(f"| {b} | {ours:.2f} | {ours_us['eigen'][b]:.2f} | {step:.2f} | {best:.2f} ({th}) "
               f"| {best / ours:.1f}x | {best / step:.1f}x |")
+    if "step-bf16" in ours_us:
+        print()
+        print("Opt-in bfloat16 weights (--weights=bf16; fp32 arithmetic), against the same fp32 PyTorch times:")
+        print("| batch | Undriven avx512bf16 network us/frame | Undriven step-bf16 us/frame "
+              "| PyTorch / network | PyTorch / step |")
+        print("|---|---|---|---|---|")
+        for b, best, th in rows:
+            nb, sb = ours_us["avx512bf16"][b], ours_us["step-bf16"][b]
+            print(f"| {b} | {nb:.2f} | {sb:.2f} | {best / nb:.1f}x | {best / sb:.1f}x |")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,9 @@
 // The first model is the default. New versions under the model root are
 // picked up every --poll_seconds (or on AdminService.Reload). --tick_ms (4):
 // the engine batches the frames due within one tick into one step per model.
+// --weights=fp32|bf16 (fp32): the policies' weights in the step; bf16 halves
+// what a small batch streams from memory, at a relative weight error <= 2^-8
+// (AVX-512 CPUs only; fp32 elsewhere, as the log says).
 // SIGTERM / SIGINT:
 // health goes NOT_SERVING, every session ends with an UNAVAILABLE status,
 // and the server drains for up to --drain_seconds.
@@ -36,6 +39,7 @@ struct ServerFlags {
   int max_sessions = 4096;
   double idle_timeout_seconds = 30;
   double tick_ms = 4;
+  std::string weights = "fp32";
 };
 
 bool ParseFlags(int argc, char** argv, ServerFlags* f) {
@@ -54,6 +58,7 @@ bool ParseFlags(int argc, char** argv, ServerFlags* f) {
     else if (k == "--max_sessions") ok = absl::SimpleAtoi(v, &f->max_sessions);
     else if (k == "--idle_timeout_seconds") ok = absl::SimpleAtod(v, &f->idle_timeout_seconds);
     else if (k == "--tick_ms") ok = absl::SimpleAtod(v, &f->tick_ms) && f->tick_ms >= 0.1 && f->tick_ms <= 50;
+    else if (k == "--weights") ok = (f->weights = v) == "fp32" || v == "bf16";
     else {
       std::fprintf(stderr, "undriven-server: unknown flag %s\n", k.c_str());
       return false;
@@ -97,6 +102,7 @@ int Main(int argc, char** argv) {
   so.engine.max_sessions = flags.max_sessions;
   so.engine.idle_timeout = absl::Seconds(flags.idle_timeout_seconds);
   so.engine.tick_interval = absl::Microseconds(static_cast<int64_t>(flags.tick_ms * 1000));
+  so.weights = flags.weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
   UndrivenServer server(so);
   std::unique_ptr<prometheus::Exposer> exposer;
   if (flags.metrics_port > 0) {

@@ -15,7 +15,8 @@ bool ServableModel::CompatibleWith(const ServableModel& other) const {
 }
 
 absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(const std::string& name, int64_t version,
-                                                                   const Checkpoint& ckpt) {
+                                                                   const Checkpoint& ckpt,
+                                                                   PackedMlp::Precision weights) {
   if (ckpt.config.count("policy.dim") == 0) {
     return absl::FailedPreconditionError(
         absl::StrCat("model ", name, " version ", version, " has no low-level policy (model type '",
@@ -26,7 +27,8 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(const std::str
   m->version = version;
   m->spec = ckpt.spec;
   m->norm = ckpt.norm;
-  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p = LowLevelPolicy::FromCheckpoint(ckpt);
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p =
+      LowLevelPolicy::FromCheckpoint(ckpt, PackedMlp::Kernel::kAuto, weights);
   if (!p.ok()) return p.status();
   m->policy = *std::move(p);
   if (ckpt.config.count("prior.codebook_size") != 0) {
@@ -40,8 +42,9 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(const std::str
   return std::shared_ptr<const ServableModel>(std::move(m));
 }
 
-ModelManager::ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics)
-    : root_(std::move(root)), models_(std::move(models)), metrics_(metrics) {}
+ModelManager::ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics,
+                           PackedMlp::Precision weights)
+    : root_(std::move(root)), models_(std::move(models)), metrics_(metrics), weights_(weights) {}
 
 ModelManager::~ModelManager() { Stop(); }
 
@@ -83,7 +86,7 @@ ModelManager::ReloadResult ModelManager::PollOne(const std::string& model) {
   const std::string path = VersionPath(root_, model, candidate) + "/" + kCheckpointFileName;
   absl::StatusOr<std::shared_ptr<const ServableModel>> loaded = absl::UnknownError("");
   absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
-  loaded = ckpt.ok() ? MakeServable(model, candidate, *ckpt) : ckpt.status();
+  loaded = ckpt.ok() ? MakeServable(model, candidate, *ckpt, weights_) : ckpt.status();
   if (loaded.ok() && current && !(*loaded)->CompatibleWith(*current)) {
     // Still served to new sessions; running sessions stay on their version.
     LogInfo(absl::StrCat("model ", model, " version ", candidate,
@@ -108,7 +111,8 @@ ModelManager::ReloadResult ModelManager::PollOne(const std::string& model) {
     metrics_->ModelVersion(model).Set(static_cast<double>(candidate));
   }
   LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path, " (inference kernel ",
-                       PackedMlp::KernelName((*loaded)->policy->kernel()), ")"));
+                       PackedMlp::KernelName((*loaded)->policy->kernel()), ", ",
+                       PackedMlp::PrecisionName((*loaded)->policy->precision()), " weights)"));
   r.version = candidate;
   r.outcome = "loaded";
   return r;

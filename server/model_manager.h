@@ -46,9 +46,11 @@ struct ServableModel {
   bool CompatibleWith(const ServableModel& other) const;
 };
 
-// Builds a servable from a checkpoint; fails if it has no policy.
-absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(const std::string& name, int64_t version,
-                                                                   const Checkpoint& ckpt);
+// Builds a servable from a checkpoint; fails if it has no policy. `weights`:
+// the precision the policy's step runs its weights at.
+absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(
+    const std::string& name, int64_t version, const Checkpoint& ckpt,
+    PackedMlp::Precision weights = PackedMlp::Precision::kFp32);
 
 class ModelManager {
  public:
@@ -58,8 +60,10 @@ class ModelManager {
     std::string outcome;   // "loaded", "unchanged", or the failure
   };
 
-  // `metrics` may be null and must outlive the manager.
-  ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics);
+  // `metrics` may be null and must outlive the manager. Every version is
+  // served with its policy's weights at `weights` precision.
+  ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics,
+               PackedMlp::Precision weights = PackedMlp::Precision::kFp32);
   ~ModelManager();
 
   std::vector<ReloadResult> Poll();
@@ -80,6 +84,7 @@ class ModelManager {
   const std::string root_;
   const std::vector<std::string> models_;
   ServerMetrics* metrics_;
+  const PackedMlp::Precision weights_;
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<const ServableModel>> serving_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, std::set<int64_t>> failed_ ABSL_GUARDED_BY(mu_);

@@ -13,7 +13,7 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
     : options_(std::move(options)), clock_(clock ? clock : &real_clock_) {
   registry_ = std::make_shared<prometheus::Registry>();
   metrics_ = std::make_unique<ServerMetrics>(registry_.get());
-  models_ = std::make_unique<ModelManager>(options_.model_root, options_.models, metrics_.get());
+  models_ = std::make_unique<ModelManager>(options_.model_root, options_.models, metrics_.get(), options_.weights);
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
   motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(), clock_);
   admin_ = std::make_unique<AdminServiceImpl>(models_.get());

@@ -28,6 +28,8 @@ struct ServerOptions {
   std::string address = "0.0.0.0:50051";  // port 0 picks a free one
   absl::Duration poll_period = absl::Seconds(5);  // <= 0: no polling thread (tests poll by hand)
   EngineOptions engine;
+  // Precision of the policies' weights in the step (bf16: opt-in, AVX-512 CPUs).
+  PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   int max_receive_message_bytes = 4 << 20;
 };
 

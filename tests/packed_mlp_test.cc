@@ -4,6 +4,7 @@
 // batches of every column-tile remainder, every activation.
 #include "engine/nn/packed_mlp.h"
 
+#include <cmath>
 #include <vector>
 
 #include "gtest/gtest.h"
@@ -80,6 +81,87 @@ TEST_F(PackedMlpTest, SharesAWorkspaceWithOtherShapes) {
     ExpectMatchesForward(b, pb, 3, &ws);
     ExpectMatchesForward(a, pa, 1, &ws);
   }
+}
+
+// A copy of `mlp` with every weight rounded to bfloat16 (biases untouched).
+Mlp RoundedToBf16(const Mlp& mlp) {
+  Mlp r = mlp;
+  TensorMap t;
+  r.SaveTo(&t);
+  for (auto& [name, m] : t) {
+    if (name.back() == 'w') m = m.unaryExpr([](float v) { return PackedMlp::RoundToBf16(v); });
+  }
+  EXPECT_TRUE(r.LoadFrom(t).ok());
+  return r;
+}
+
+TEST_F(PackedMlpTest, Bf16WeightsComputeTheRoundedNetworkInFp32) {
+  Rng rng(12);
+  for (const std::vector<int>& sizes : std::vector<std::vector<int>>{{37, 33, 31, 17}, {488 + 16, 256, 256, 61}}) {
+    Mlp mlp(sizes, Activation::kRelu, Activation::kTanh, &rng);
+    TensorMap t;
+    mlp.SaveTo(&t);
+    for (auto& [name, m] : t) {
+      if (name.back() == 'b') m.setRandom();
+    }
+    ASSERT_TRUE(mlp.LoadFrom(t).ok());
+    PackedMlp bf16(mlp, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kBf16);
+    ASSERT_EQ(bf16.precision(), PackedMlp::Precision::kBf16);
+    const Mlp rounded = RoundedToBf16(mlp);
+    Mlp::Workspace ws;
+    for (int b : {1, 2, 3, 7, 8, 9, 64}) {
+      SCOPED_TRACE(testing::Message() << "shape " << sizes.front() << " batch " << b);
+      // Exactly the rounded network, up to summation order...
+      ExpectMatchesForward(rounded, bf16, b, &ws);
+      // ...which is near the fp32 one: |dW| <= 2^-8 |W| per weight.
+      Eigen::MatrixXf x = Eigen::MatrixXf::Random(mlp.in_dim(), b);
+      Mlp::Cache c;
+      const Eigen::MatrixXf want = mlp.Forward(x, &c);
+      const float err = (Eigen::MatrixXf(bf16.Infer(x, &ws)) - want).cwiseAbs().maxCoeff();
+      EXPECT_GT(err, 0.0f) << "bf16 weights must differ from fp32 somewhere";
+      EXPECT_LT(err, 2e-2f);
+    }
+  }
+}
+
+TEST_F(PackedMlpTest, PerColumnFirstLayerBias) {
+  Rng rng(13);
+  Mlp mlp({21, 40, 33, 5}, Activation::kRelu, Activation::kIdentity, &rng);
+  PackedMlp packed(mlp);
+  for (int b : {1, 3, 8, 11}) {
+    Eigen::MatrixXf x = Eigen::MatrixXf::Random(21, b);
+    Eigen::MatrixXf bias = Eigen::MatrixXf::Random(40, b + 2);  // wider than the batch, as a workspace is
+    Mlp::Workspace ws1, ws2;
+    const Eigen::MatrixXf want = mlp.Infer(x, &ws1, &bias);
+    // The Eigen path is the definition: layer 0 = W x + bias column.
+    Eigen::MatrixXf h = (mlp.weight(0) * x + bias.leftCols(b)).cwiseMax(0.0f);
+    h = (mlp.weight(1) * h).colwise() + mlp.bias(1).col(0);
+    h = ((mlp.weight(2) * h.cwiseMax(0.0f)).colwise() + mlp.bias(2).col(0)).eval();
+    ASSERT_LE((want - h).cwiseAbs().maxCoeff(), 1e-5f) << b;
+    EXPECT_LE((Eigen::MatrixXf(packed.Infer(x, &ws2, &bias)) - want).cwiseAbs().maxCoeff(), 1e-5f) << b;
+  }
+}
+
+TEST(PackedMlp, Bf16Rounding) {
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f), 1.0f);
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-7f), 1.0f + 0x1p-7f);          // representable
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-8f), 1.0f);                   // tie: to even
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 3 * 0x1p-8f), 1.0f + 0x1p-6f);     // tie: to even
+  EXPECT_EQ(PackedMlp::RoundToBf16(-2.0f - 0x1p-7f), -2.0f);                 // below half: down
+  EXPECT_TRUE(std::isinf(PackedMlp::RoundToBf16(INFINITY)));
+  EXPECT_TRUE(std::isnan(PackedMlp::RoundToBf16(NAN)));
+  Rng rng(2);
+  for (int i = 0; i < 10000; ++i) {
+    const float v = static_cast<float>(rng.Normal() * 10);
+    EXPECT_LE(std::abs(PackedMlp::RoundToBf16(v) - v), std::abs(v) * 0x1p-8f) << v;
+  }
+}
+
+TEST(PackedMlp, Bf16NeedsTheAvx512Kernel) {
+  Rng rng(6);
+  Mlp mlp({12, 32, 7}, Activation::kRelu, Activation::kTanh, &rng);
+  PackedMlp eigen(mlp, PackedMlp::Kernel::kEigen, PackedMlp::Precision::kBf16);
+  EXPECT_EQ(eigen.precision(), PackedMlp::Precision::kFp32) << "the Eigen path has fp32 weights only";
 }
 
 TEST(PackedMlp, EigenKernelIsTheReferencePath) {

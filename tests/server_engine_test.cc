@@ -240,6 +240,37 @@ TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
   EXPECT_EQ(t.seq.size(), 40u);
 }
 
+TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
+  // --weights=bf16: the manager loads every version with bfloat16 step weights
+  // (AVX-512 CPUs); sessions with the same seed make nearly the same first frames.
+  ModelManager fp32(dir_.path(), {"face"}, nullptr);
+  ModelManager bf16(dir_.path(), {"face"}, nullptr, PackedMlp::Precision::kBf16);
+  fp32.Poll();
+  bf16.Poll();
+  ASSERT_TRUE(fp32.Get("face") && bf16.Get("face"));
+  EXPECT_EQ(fp32.Get("face")->policy->precision(), PackedMlp::Precision::kFp32);
+  EXPECT_EQ(bf16.Get("face")->policy->precision(),
+            PackedMlp::CpuHasAvx512() ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32);
+  MotionEngine a(&fp32, &clock_, nullptr, {}), b(&bf16, &clock_, nullptr, {});
+  SessionOptions o;
+  o.seed = 7;
+  o.unpaced = true;
+  absl::StatusOr<std::shared_ptr<Session>> sa = a.CreateSession(o), sb = b.CreateSession(o);
+  ASSERT_TRUE(sa.ok() && sb.ok());
+  a.Tick();
+  b.Tick();
+  v1::FrameChunk ca, cb;
+  {
+    absl::MutexLock la(&(*sa)->mu()), lb(&(*sb)->mu());
+    ASSERT_EQ((*sa)->TakeFramesLocked(8, &ca), 1);
+    ASSERT_EQ((*sb)->TakeFramesLocked(8, &cb), 1);
+  }
+  ASSERT_EQ(ca.values_size(), cb.values_size());
+  double diff = 0;
+  for (int i = 0; i < ca.values_size(); ++i) diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
+  EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
+}
+
 TEST_F(EngineTest, SameSeedFramesAndTokensGiveTheSameFrames) {
   SessionOptions o;
   o.seed = 42;

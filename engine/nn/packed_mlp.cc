@@ -12,12 +12,21 @@ namespace {
 constexpr int kRows = PackedMlp::kPanelRows;
 constexpr int kCols = PackedMlp::kTileCols;
 
-std::shared_ptr<float> AlignedFloats(size_t n) {
-  const size_t bytes = (n * sizeof(float) + 63) / 64 * 64;
-  float* p = static_cast<float*>(std::aligned_alloc(64, std::max<size_t>(bytes, 64)));
+template <typename T>
+std::shared_ptr<T> AlignedArray(size_t n) {
+  const size_t bytes = (n * sizeof(T) + 63) / 64 * 64;
+  T* p = static_cast<T*>(std::aligned_alloc(64, std::max<size_t>(bytes, 64)));
   if (p == nullptr) throw std::bad_alloc();
   std::memset(p, 0, std::max<size_t>(bytes, 64));
-  return std::shared_ptr<float>(p, [](float* q) { std::free(q); });
+  return std::shared_ptr<T>(p, [](T* q) { std::free(q); });
+}
+
+uint16_t ToBf16Bits(float f) {
+  uint32_t u;
+  std::memcpy(&u, &f, sizeof(u));
+  if ((u & 0x7F800000u) == 0x7F800000u && (u & 0x007FFFFFu) != 0) return static_cast<uint16_t>((u >> 16) | 0x40);  // NaN stays NaN
+  u += 0x7FFFu + ((u >> 16) & 1u);  // round to nearest, ties to even
+  return static_cast<uint16_t>(u >> 16);
 }
 
 // Everything below runs only after CpuHasAvx512(). The functions are compiled
@@ -25,12 +34,24 @@ std::shared_ptr<float> AlignedFloats(size_t n) {
 // so no inline function of another header is emitted with AVX-512 code.
 #define UNDRIVEN_AVX512 __attribute__((target("avx512f")))
 
+// One weight row of a panel (kRows = 32 values) as two fp32 vectors.
+UNDRIVEN_AVX512 inline void LoadRow(const float* wp, __m512* w0, __m512* w1) {
+  *w0 = _mm512_load_ps(wp);
+  *w1 = _mm512_load_ps(wp + 16);
+}
+// bfloat16 is the top half of an fp32: widen each to 32 bits and shift up.
+UNDRIVEN_AVX512 inline void LoadRow(const uint16_t* wp, __m512* w0, __m512* w1) {
+  const __m512i raw = _mm512_load_si512(wp);
+  *w0 = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_castsi512_si256(raw)), 16));
+  *w1 = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_extracti64x4_epi64(raw, 1)), 16));
+}
+
 // y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
 // U independent partial sums per output vector hide the FMA latency when C
 // is small (batch 1 has only two dependency chains otherwise).
 // Column c starts from the bias at bias + c * ldb (ldb 0: one bias for all).
-template <int C, int U>
-UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bias, int ldb, int in,
+template <int C, int U, typename WT>
+UNDRIVEN_AVX512 void Tile(const WT* __restrict w, const float* __restrict bias, int ldb, int in,
                           const float* __restrict x, int ldx, float* __restrict y, int ldy,
                           __mmask16 m0, __mmask16 m1, bool relu) {
   __m512 acc[U][C][2];
@@ -46,8 +67,8 @@ UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bia
   for (; i + U <= in; i += U) {
 #pragma GCC unroll 4
     for (int u = 0; u < U; ++u) {
-      const float* wp = w + static_cast<size_t>(i + u) * kRows;
-      const __m512 w0 = _mm512_load_ps(wp), w1 = _mm512_load_ps(wp + 16);
+      __m512 w0, w1;
+      LoadRow(w + static_cast<size_t>(i + u) * kRows, &w0, &w1);
 #pragma GCC unroll 16
       for (int c = 0; c < C; ++c) {
         const __m512 xb = _mm512_set1_ps(x[c * ldx + i + u]);
@@ -57,8 +78,8 @@ UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bia
     }
   }
   for (; i < in; ++i) {
-    const float* wp = w + static_cast<size_t>(i) * kRows;
-    const __m512 w0 = _mm512_load_ps(wp), w1 = _mm512_load_ps(wp + 16);
+    __m512 w0, w1;
+    LoadRow(w + static_cast<size_t>(i) * kRows, &w0, &w1);
 #pragma GCC unroll 16
     for (int c = 0; c < C; ++c) {
       const __m512 xb = _mm512_set1_ps(x[c * ldx + i]);
@@ -86,7 +107,8 @@ UNDRIVEN_AVX512 void Tile(const float* __restrict w, const float* __restrict bia
 
 // One layer for a batch of B columns: y (out x B, leading dimension ldy).
 // bias: out values, or with ldb > 0 one column of them per batch column.
-UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int ldb, int in, int out, int panels,
+template <typename WT>
+UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int in, int out, int panels,
                                   const float* x, int ldx, int B, float* y, int ldy, bool relu) {
   for (int p = 0; p < panels; ++p) {
     const int rows = std::min(kRows, out - p * kRows);
@@ -94,12 +116,12 @@ UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int ldb, in
     const __mmask16 m1 = static_cast<__mmask16>(rows >= 32   ? 0xFFFF
                                                 : rows <= 16 ? 0
                                                              : (1u << (rows - 16)) - 1);
-    const float* wp = w + static_cast<size_t>(p) * in * kRows;
+    const WT* wp = w + static_cast<size_t>(p) * in * kRows;
     const float* bp = bias + p * kRows;
     float* yp = y + p * kRows;
     int b = 0;
     for (; b + kCols <= B; b += kCols) {
-      Tile<kCols, 1>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in, x + static_cast<size_t>(b) * ldx, ldx,
+      Tile<kCols, 1, WT>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in, x + static_cast<size_t>(b) * ldx, ldx,
                      yp + static_cast<size_t>(b) * ldy, ldy, m0, m1, relu);
     }
     const float* xb = x + static_cast<size_t>(b) * ldx;
@@ -109,25 +131,25 @@ UNDRIVEN_AVX512 void LinearAvx512(const float* w, const float* bias, int ldb, in
       case 0:
         break;
       case 1:
-        Tile<1, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<1, 2, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 2:
-        Tile<2, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<2, 2, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 3:
-        Tile<3, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<3, 2, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 4:
-        Tile<4, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<4, 1, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 5:
-        Tile<5, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<5, 1, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 6:
-        Tile<6, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<6, 1, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       default:
-        Tile<7, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<7, 1, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
     }
   }
@@ -142,6 +164,15 @@ bool PackedMlp::CpuHasAvx512() {
   return __builtin_cpu_supports("avx512f");
 }
 
+const char* PackedMlp::PrecisionName(Precision p) { return p == Precision::kBf16 ? "bf16" : "fp32"; }
+
+float PackedMlp::RoundToBf16(float f) {
+  const uint32_t u = static_cast<uint32_t>(ToBf16Bits(f)) << 16;
+  float r;
+  std::memcpy(&r, &u, sizeof(r));
+  return r;
+}
+
 const char* PackedMlp::KernelName(Kernel k) {
   switch (k) {
     case Kernel::kAuto:
@@ -154,9 +185,10 @@ const char* PackedMlp::KernelName(Kernel k) {
   return "?";
 }
 
-PackedMlp::PackedMlp(const Mlp& net, Kernel kernel) : net_(net) {
+PackedMlp::PackedMlp(const Mlp& net, Kernel kernel, Precision precision) : net_(net) {
   kernel_ = (kernel != Kernel::kEigen && CpuHasAvx512()) ? Kernel::kAvx512 : Kernel::kEigen;
   if (kernel_ != Kernel::kAvx512) return;
+  precision_ = precision;
   for (int l = 0; l < net.num_layers(); ++l) {
     const Eigen::MatrixXf& W = net.weight(l);
     const Eigen::MatrixXf& b = net.bias(l);
@@ -164,13 +196,23 @@ PackedMlp::PackedMlp(const Mlp& net, Kernel kernel) : net_(net) {
     L.in = static_cast<int>(W.cols());
     L.out = static_cast<int>(W.rows());
     L.panels = (L.out + kRows - 1) / kRows;
-    L.w = AlignedFloats(static_cast<size_t>(L.panels) * L.in * kRows);
-    L.b = AlignedFloats(static_cast<size_t>(L.panels) * kRows);
-    float* w = L.w.get();
+    const size_t n = static_cast<size_t>(L.panels) * L.in * kRows;
+    L.b = AlignedArray<float>(static_cast<size_t>(L.panels) * kRows);
+    if (precision_ == Precision::kBf16) {
+      L.w16 = AlignedArray<uint16_t>(n);
+    } else {
+      L.w = AlignedArray<float>(n);
+    }
     for (int p = 0; p < L.panels; ++p) {
       for (int i = 0; i < L.in; ++i) {
         for (int r = 0; r < kRows && p * kRows + r < L.out; ++r) {
-          w[(static_cast<size_t>(p) * L.in + i) * kRows + r] = W(p * kRows + r, i);
+          const size_t at = (static_cast<size_t>(p) * L.in + i) * kRows + r;
+          const float v = W(p * kRows + r, i);
+          if (L.w16) {
+            L.w16.get()[at] = ToBf16Bits(v);
+          } else {
+            L.w.get()[at] = v;
+          }
         }
       }
     }
@@ -194,9 +236,15 @@ ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Works
         l == 0 ? static_cast<int>(x.outerStride()) : static_cast<int>(ws->buffers[l - 1].rows());
     Eigen::MatrixXf& y = ws->buffers[l];
     const bool per_column = l == 0 && first_bias != nullptr;
-    LinearAvx512(L.w.get(), per_column ? first_bias->data() : L.b.get(),
-                 per_column ? static_cast<int>(first_bias->rows()) : 0, L.in, L.out, L.panels, in, ldx, B, y.data(),
-                 static_cast<int>(y.rows()), relu);
+    const float* bias = per_column ? first_bias->data() : L.b.get();
+    const int ldb = per_column ? static_cast<int>(first_bias->rows()) : 0;
+    if (L.w16) {
+      LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(), static_cast<int>(y.rows()),
+                   relu);
+    } else {
+      LinearAvx512(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(), static_cast<int>(y.rows()),
+                   relu);
+    }
     if (!relu && act != Activation::kIdentity) Activate(act, y.leftCols(B));
   }
   return ws->buffers[n - 1].leftCols(B);

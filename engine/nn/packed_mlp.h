@@ -15,12 +15,20 @@
 // registers over the whole input, bias first, ReLU fused into the store.
 //
 // Results equal Mlp::Infer up to float summation order (tested).
+//
+// Precision::kBf16 (opt-in, AVX-512 kernel only) stores the weights as
+// bfloat16 — fp32's sign, exponent and top 7 mantissa bits, rounded to
+// nearest even — and widens them to fp32 in registers; inputs, biases and
+// sums stay fp32. It halves the bytes a batch-1 step streams (the weights),
+// at a relative weight error <= 2^-8. Results equal Mlp::Infer on the
+// bf16-rounded weights up to summation order (tested).
 // Thread safety: immutable after construction; Infer is safe concurrently with
 // distinct workspaces.
 #ifndef UNDRIVEN_ENGINE_NN_PACKED_MLP_H_
 #define UNDRIVEN_ENGINE_NN_PACKED_MLP_H_
 
 #include <cstddef>
+#include <cstdint>
 #include <memory>
 #include <vector>
 
@@ -36,18 +44,27 @@ class PackedMlp {
     kEigen,   // Mlp::Infer's Eigen products (the portable path)
     kAvx512,  // the packed kernel; falls back to kEigen where unsupported
   };
+  enum class Precision {
+    kFp32,  // the weights as trained
+    kBf16,  // bfloat16 weights, fp32 arithmetic (AVX-512 kernel; fp32 elsewhere)
+  };
   static constexpr int kPanelRows = 32;  // two 16-float vectors
   static constexpr int kTileCols = 8;
 
   // True if this CPU (and OS) can run the AVX-512 kernel.
   static bool CpuHasAvx512();
   static const char* KernelName(Kernel k);
+  static const char* PrecisionName(Precision p);
+  // `f` rounded to the nearest bfloat16 (ties to even), as a float.
+  static float RoundToBf16(float f);
 
   PackedMlp() = default;
-  explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto);
+  explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto, Precision precision = Precision::kFp32);
 
   // The kernel actually used: kEigen or kAvx512, never kAuto.
   Kernel kernel() const { return kernel_; }
+  // The weights' precision actually used (kFp32 with the Eigen kernel).
+  Precision precision() const { return precision_; }
   int in_dim() const { return net_.in_dim(); }
   int out_dim() const { return net_.out_dim(); }
   const Mlp& net() const { return net_; }
@@ -62,12 +79,14 @@ class PackedMlp {
  private:
   struct Layer {
     int in = 0, out = 0, panels = 0;
-    std::shared_ptr<float> w;  // panels x in x kPanelRows, 64-byte aligned
+    std::shared_ptr<float> w;      // panels x in x kPanelRows, 64-byte aligned (kFp32)
+    std::shared_ptr<uint16_t> w16;  // the same layout in bfloat16 (kBf16)
     std::shared_ptr<float> b;  // panels x kPanelRows
   };
 
   Mlp net_;  // the weights in Eigen form: the fallback path and the shapes
   Kernel kernel_ = Kernel::kEigen;
+  Precision precision_ = Precision::kFp32;
   std::vector<Layer> layers_;
 };
 

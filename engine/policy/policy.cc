@@ -58,7 +58,7 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
 
 LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
                                Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
-                               PackedMlp::Kernel kernel)
+                               PackedMlp::Kernel kernel, PackedMlp::Precision precision)
     : config_(config), vqvae_(std::move(vqvae)), net_(std::move(net)), bound_(std::move(bound)),
       lo_(std::move(lo)), hi_(std::move(hi)) {
   // A policy without a network (a trainer's view, for AssembleInput) has no serving form.
@@ -74,11 +74,11 @@ LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const
   w.rightCols(n) = W0.rightCols(n);
   token_bias_ = w_code * vqvae_->codebook_values() + w_offset * vqvae_->code_frames();
   token_bias_.colwise() += net_.bias(0).col(0);
-  serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel);
+  serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel, precision);
 }
 
-absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(const Checkpoint& ckpt,
-                                                                                     PackedMlp::Kernel kernel) {
+absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(
+    const Checkpoint& ckpt, PackedMlp::Kernel kernel, PackedMlp::Precision precision) {
   absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
   if (!vq.ok()) return vq.status();
   absl::StatusOr<PolicyConfig> config = PolicyConfig::FromCheckpoint(ckpt);
@@ -99,7 +99,7 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
     parts[i] = Eigen::Map<const Eigen::VectorXf>((*t)->data(), config->dim);
   }
   return std::make_shared<const LowLevelPolicy>(*config, std::make_shared<const VqVae>(*std::move(vq)),
-                                                std::move(net), parts[0], parts[1], parts[2], kernel);
+                                                std::move(net), parts[0], parts[1], parts[2], kernel, precision);
 }
 
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {

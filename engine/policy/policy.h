@@ -79,14 +79,17 @@ class LowLevelPolicy {
 
   // Takes ownership of the networks. `bound` (d) is the per-channel step
   // bound; `lo`/`hi` (d) the training data's range, normalised. `kernel`
-  // picks the inference kernel of Step (kAuto: AVX-512 where the CPU has it).
+  // picks the inference kernel of Step (kAuto: AVX-512 where the CPU has it),
+  // `precision` the precision of its weights (kBf16: opt-in, AVX-512 only).
   LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
                  Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
-                 PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto);
+                 PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
+                 PackedMlp::Precision precision = PackedMlp::Precision::kFp32);
 
   // Reads "policy.*" (and the VQ-VAE) from a checkpoint.
   static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(
-      const Checkpoint& ckpt, PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto);
+      const Checkpoint& ckpt, PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
+      PackedMlp::Precision precision = PackedMlp::Precision::kFp32);
   void SaveTo(Checkpoint* ckpt) const;
 
   const PolicyConfig& config() const { return config_; }
@@ -99,6 +102,8 @@ class LowLevelPolicy {
   const Mlp& serving_net() const { return serving_.net(); }
   // The kernel Step runs: kEigen or kAvx512.
   PackedMlp::Kernel kernel() const { return serving_.kernel(); }
+  // The precision of Step's weights: kFp32, or kBf16 where asked for and run.
+  PackedMlp::Precision precision() const { return serving_.precision(); }
   const Eigen::VectorXf& bound() const { return bound_; }
   const Eigen::VectorXf& lo() const { return lo_; }
   const Eigen::VectorXf& hi() const { return hi_; }
