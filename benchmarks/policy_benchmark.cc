@@ -184,10 +184,11 @@ __attribute__((target("avx512f"))) float SumFloats512(const float* p, int64_t n)
 __attribute__((target("avx512f"))) float SumBf16_512(const uint16_t* p, int64_t n) {
   __m512 s0 = _mm512_setzero_ps(), s1 = s0;
   int64_t i = 0;
-  for (; i + 32 <= n; i += 32) {  // widened as the bf16 kernel does
+  const __m512i high = _mm512_set1_epi32(static_cast<int>(0xFFFF0000u));
+  for (; i + 32 <= n; i += 32) {  // widened as the bf16 kernel does (shift and mask)
     const __m512i raw = _mm512_loadu_si512(p + i);
-    s0 = _mm512_add_ps(s0, _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_castsi512_si256(raw)), 16)));
-    s1 = _mm512_add_ps(s1, _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_extracti64x4_epi64(raw, 1)), 16)));
+    s0 = _mm512_add_ps(s0, _mm512_castsi512_ps(_mm512_slli_epi32(raw, 16)));
+    s1 = _mm512_add_ps(s1, _mm512_castsi512_ps(_mm512_and_si512(raw, high)));
   }
   return Sum16(_mm512_add_ps(s0, s1)) + static_cast<float>(n - i);
 }

@@ -21,6 +21,9 @@ std::shared_ptr<T> AlignedArray(size_t n) {
   return std::shared_ptr<T>(p, [](T* q) { std::free(q); });
 }
 
+// Where row r (0..31) of a panel row sits in its interleaved bf16 form.
+constexpr int Bf16Slot(int r) { return r < 16 ? 2 * r : 2 * (r - 16) + 1; }
+
 uint16_t ToBf16Bits(float f) {
   uint32_t u;
   std::memcpy(&u, &f, sizeof(u));
@@ -39,11 +42,14 @@ UNDRIVEN_AVX512 inline void LoadRow(const float* wp, __m512* w0, __m512* w1) {
   *w0 = _mm512_load_ps(wp);
   *w1 = _mm512_load_ps(wp + 16);
 }
-// bfloat16 is the top half of an fp32: widen each to 32 bits and shift up.
+// bfloat16 is the top half of an fp32. A bf16 row is packed interleaved —
+// 32-bit lane j holds row j in its low half and row 16 + j in its high half
+// (Bf16Slot) — so both vectors come out of one load with a shift and a mask,
+// no lane-crossing widening.
 UNDRIVEN_AVX512 inline void LoadRow(const uint16_t* wp, __m512* w0, __m512* w1) {
   const __m512i raw = _mm512_load_si512(wp);
-  *w0 = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_castsi512_si256(raw)), 16));
-  *w1 = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(_mm512_extracti64x4_epi64(raw, 1)), 16));
+  *w0 = _mm512_castsi512_ps(_mm512_slli_epi32(raw, 16));
+  *w1 = _mm512_castsi512_ps(_mm512_and_si512(raw, _mm512_set1_epi32(static_cast<int>(0xFFFF0000u))));
 }
 
 // y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
@@ -206,12 +212,12 @@ PackedMlp::PackedMlp(const Mlp& net, Kernel kernel, Precision precision) : net_(
     for (int p = 0; p < L.panels; ++p) {
       for (int i = 0; i < L.in; ++i) {
         for (int r = 0; r < kRows && p * kRows + r < L.out; ++r) {
-          const size_t at = (static_cast<size_t>(p) * L.in + i) * kRows + r;
+          const size_t row = (static_cast<size_t>(p) * L.in + i) * kRows;
           const float v = W(p * kRows + r, i);
           if (L.w16) {
-            L.w16.get()[at] = ToBf16Bits(v);
+            L.w16.get()[row + Bf16Slot(r)] = ToBf16Bits(v);
           } else {
-            L.w.get()[at] = v;
+            L.w.get()[row + r] = v;
           }
         }
       }

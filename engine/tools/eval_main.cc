@@ -277,6 +277,12 @@ int Run(Flags& flags) {
   const std::string model_name = flags.Str("model", "");
   const int seqs = static_cast<int>(flags.Int("seqs", 8));
   const int length = static_cast<int>(flags.Int("length", 2000));
+  const std::string weights = flags.Str("weights", "fp32");
+  if (weights != "fp32" && weights != "bf16") {
+    return Fail(absl::InvalidArgumentError("--weights must be fp32 or bf16"));
+  }
+  const PackedMlp::Precision precision =
+      weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
   const int pca_k = static_cast<int>(flags.Int("pca", 20));
   const int clusters = static_cast<int>(flags.Int("clusters", 100));
   const int max_clips = static_cast<int>(flags.Int("max_clips", 20000));
@@ -439,7 +445,8 @@ int Run(Flags& flags) {
     const std::string label = colon == std::string::npos ? name : spec.substr(colon + 1);
     absl::StatusOr<LoadedCheckpoint> p = ReadLatestVersion(model_root, name);
     if (!p.ok()) return Fail(p.status());
-    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> policy = LowLevelPolicy::FromCheckpoint(p->checkpoint);
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> policy =
+        LowLevelPolicy::FromCheckpoint(p->checkpoint, PackedMlp::Kernel::kAuto, precision);
     if (!policy.ok()) return Fail(policy.status());
     std::shared_ptr<const TokenPrior> prior;
     if (p->checkpoint.config.count("prior.codebook_size")) {
@@ -521,12 +528,12 @@ int main(int argc, char** argv) {
                                {"kind", "data", "model_root", "model", "seqs", "length", "pca",
                                 "clusters", "max_clips", "clip", "seed", "fps", "test_fraction",
                                 "split_seed", "config", "help", "policies", "ar_model", "long", "long_seqs",
-                                "figures", "figure_feature"});
+                                "figures", "figure_feature", "weights"});
   if (!s.ok() || flags.Has("help") || !flags.positional().empty()) {
     if (!s.ok()) std::fprintf(stderr, "undriven-eval: %s\n", std::string(s.message()).c_str());
     std::fputs("usage: undriven-eval --kind=body|face [--model_root=DIR --model=NAME] [--data=DIR]\n"
                "  [--policies=model[:label],...] [--ar_model=NAME] [--long=20000 --long_seqs=4]\n"
-               "  [--figures=DIR --figure_feature=NAME]\n"
+               "  [--figures=DIR --figure_feature=NAME] [--weights=fp32|bf16 (the policies' step weights)]\n"
                "  [--seqs=8 --length=2000 --pca=20 --clusters=100 --clip=20 --seed=1 --max_clips=20000]\n",
                stderr);
     return 2;
