@@ -182,15 +182,17 @@ __attribute__((target("avx512f"))) float SumFloats512(const float* p, int64_t n)
 }
 
 __attribute__((target("avx512f"))) float SumBf16_512(const uint16_t* p, int64_t n) {
-  __m512 s0 = _mm512_setzero_ps(), s1 = s0;
+  __m512 s0 = _mm512_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
   int64_t i = 0;
   const __m512i high = _mm512_set1_epi32(static_cast<int>(0xFFFF0000u));
-  for (; i + 32 <= n; i += 32) {  // widened as the bf16 kernel does (shift and mask)
-    const __m512i raw = _mm512_loadu_si512(p + i);
-    s0 = _mm512_add_ps(s0, _mm512_castsi512_ps(_mm512_slli_epi32(raw, 16)));
-    s1 = _mm512_add_ps(s1, _mm512_castsi512_ps(_mm512_and_si512(raw, high)));
+  for (; i + 64 <= n; i += 64) {  // widened as the bf16 kernel does (shift and mask)
+    const __m512i a = _mm512_loadu_si512(p + i), b = _mm512_loadu_si512(p + i + 32);
+    s0 = _mm512_add_ps(s0, _mm512_castsi512_ps(_mm512_slli_epi32(a, 16)));
+    s1 = _mm512_add_ps(s1, _mm512_castsi512_ps(_mm512_and_si512(a, high)));
+    s2 = _mm512_add_ps(s2, _mm512_castsi512_ps(_mm512_slli_epi32(b, 16)));
+    s3 = _mm512_add_ps(s3, _mm512_castsi512_ps(_mm512_and_si512(b, high)));
   }
-  return Sum16(_mm512_add_ps(s0, s1)) + static_cast<float>(n - i);
+  return Sum16(_mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3))) + static_cast<float>(n - i);
 }
 
 void BM_WeightRead(benchmark::State& state, const std::string& kind, Precision precision = Precision::kFp32) {

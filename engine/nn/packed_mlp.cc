@@ -54,7 +54,9 @@ UNDRIVEN_AVX512 inline void LoadRow(const uint16_t* wp, __m512* w0, __m512* w1) 
 
 // y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
 // U independent partial sums per output vector hide the FMA latency when C
-// is small (batch 1 has only two dependency chains otherwise).
+// is small (batch 1 has only two dependency chains otherwise; it takes U = 4,
+// 8 chains: 16-19 % faster than U = 2 with bf16 weights, whose rows are half
+// the bytes, 0-10 % with fp32).
 // Column c starts from the bias at bias + c * ldb (ldb 0: one bias for all).
 template <int C, int U, typename WT>
 UNDRIVEN_AVX512 void Tile(const WT* __restrict w, const float* __restrict bias, int ldb, int in,
@@ -137,7 +139,7 @@ UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int i
       case 0:
         break;
       case 1:
-        Tile<1, 2, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+        Tile<1, 4, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
       case 2:
         Tile<2, 2, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
