@@ -38,6 +38,7 @@ void ByteWriter::Str(absl::string_view s) {
 }
 void ByteWriter::F32Array(const float* data, uint64_t n) {
   U64(n);
+  if (n == 0) return;  // `data` may be null
   if (kHostIsLittleEndian) {
     out_.append(reinterpret_cast<const char*>(data), n * sizeof(float));
   } else {
@@ -113,6 +114,7 @@ bool ByteReader::F32Values(uint64_t n, float* out) {
     ok_ = false;
     return false;
   }
+  if (n == 0) return true;  // `out` may be null (an empty vector's data())
   if (kHostIsLittleEndian) {
     std::memcpy(out, p, n * sizeof(float));  // the format's byte order: a plain copy
   } else {
