@@ -1,12 +1,16 @@
 // The inference path allocates nothing per frame: malloc is interposed and
-// counted while Mlp::Infer runs at serving batch sizes.
+// counted while Mlp::Infer, PackedMlp::Infer and LowLevelPolicy::Step run at
+// serving batch sizes.
 #include <dlfcn.h>
 
 #include <atomic>
 #include <cstdlib>
+#include <memory>
+#include <vector>
 
 #include "engine/nn/mlp.h"
 #include "engine/nn/packed_mlp.h"
+#include "engine/policy/policy.h"
 #include "gtest/gtest.h"
 
 namespace {
@@ -14,16 +18,27 @@ std::atomic<long> g_mallocs{0};
 std::atomic<bool> g_counting{false};
 }  // namespace
 
+// AddressSanitizer owns malloc: under it the interposer is left out and the
+// tests skip (the sanitizer build checks memory, this one counts it).
+#if defined(__SANITIZE_ADDRESS__)
+#define UNDRIVEN_COUNTS_MALLOC 0
+#else
+#define UNDRIVEN_COUNTS_MALLOC 1
 extern "C" void* __libc_malloc(size_t);
 extern "C" void* malloc(size_t n) {
   if (g_counting.load(std::memory_order_relaxed)) g_mallocs.fetch_add(1, std::memory_order_relaxed);
   return __libc_malloc(n);
 }
+#endif
+
+#define UNDRIVEN_NEED_MALLOC_COUNT() \
+  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under AddressSanitizer"
 
 namespace undriven {
 namespace {
 
 TEST(MlpInfer, AllocatesNothingAfterWarmUp) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
   Rng rng(1);
   // The shapes of a VQ-VAE decoder and of a policy network.
   Mlp small({16, 256, 256, 61}, Activation::kRelu, Activation::kIdentity, &rng);
@@ -46,6 +61,7 @@ TEST(MlpInfer, AllocatesNothingAfterWarmUp) {
 }
 
 TEST(PackedMlpInfer, AllocatesNothingAfterWarmUp) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
   Rng rng(2);
   Mlp net({581, 256, 256, 61}, Activation::kRelu, Activation::kTanh, &rng);
   for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
@@ -65,7 +81,51 @@ TEST(PackedMlpInfer, AllocatesNothingAfterWarmUp) {
   }
 }
 
+TEST(PolicyStep, AllocatesNothingAfterWarmUp) {
+  // The whole serving step (input assembly, per-token first-layer bias, the
+  // network, window update), with each kernel and weight precision.
+  UNDRIVEN_NEED_MALLOC_COUNT();
+  Rng rng(3);
+  VqVaeConfig vc;
+  vc.dim = 61;
+  vc.latent = 16;
+  vc.codebook_size = 64;
+  vc.hidden = 64;
+  auto vq = std::make_shared<const VqVae>(vc, &rng);
+  PolicyConfig pc;
+  pc.dim = 61;
+  pc.latent = 16;
+  const Mlp net = MakePolicyNet(pc, &rng);
+  for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
+    for (PackedMlp::Precision prec : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
+      LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(61, 0.1f), Eigen::VectorXf::Constant(61, -3),
+                       Eigen::VectorXf::Constant(61, 3), k, prec);
+      SCOPED_TRACE(testing::Message() << PackedMlp::KernelName(p.kernel()) << " "
+                                      << PackedMlp::PrecisionName(p.precision()));
+      for (int batch : {1, 8, 64}) {
+        std::vector<PolicyState> states;
+        for (int i = 0; i < batch; ++i) states.push_back(p.NewState(i + 1, i % 64, {}));
+        std::vector<PolicyState*> ptrs;
+        for (PolicyState& s : states) ptrs.push_back(&s);
+        LowLevelPolicy::Workspace ws;
+        Eigen::MatrixXf out(61, batch);
+        p.Step(ptrs, &ws, &out);  // warm-up sizes the workspace
+        g_mallocs = 0;
+        g_counting = true;
+        for (int i = 0; i < 25; ++i) {  // crosses a noise resample (every 10 frames)
+          for (PolicyState& s : states) s.token = (s.token + 1) % 64;
+          p.Step(ptrs, &ws, &out);
+        }
+        g_counting = false;
+        EXPECT_EQ(g_mallocs.load(), 0) << "mallocs in 25 steps at batch " << batch;
+        EXPECT_TRUE(out.allFinite());
+      }
+    }
+  }
+}
+
 TEST(MlpInfer, CounterSeesAllocations) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
   // Guards the test above against an interposer that counts nothing.
   g_mallocs = 0;
   g_counting = true;
