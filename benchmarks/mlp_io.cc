@@ -22,6 +22,25 @@
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/policy/policy.h"
 
+// Best of 5 repeats of ~0.2 s each: microseconds per frame of `run` (one call
+// = `batch` frames).
+template <typename F>
+double BestUsPerFrame(int batch, F run) {
+  double best = 1e30;
+  for (int rep = 0; rep < 5; ++rep) {
+    int iters = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    double el = 0;
+    do {
+      run();
+      ++iters;
+      el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    } while (el < 0.2);
+    best = std::min(best, el / iters / batch * 1e6);
+  }
+  return best;
+}
+
 int main(int argc, char** argv) {
   using namespace undriven;
   if (argc < 4) {
@@ -92,20 +111,9 @@ int main(int argc, char** argv) {
         Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
         Mlp::Workspace ws;
         net.Reserve(batch, &ws);
-        double best = 1e30;
-        for (int rep = 0; rep < 5; ++rep) {
-          int iters = 0;
-          auto t0 = std::chrono::steady_clock::now();
-          double el = 0;
-          float sink = 0;
-          do {
-            sink += packed.Infer(x, &ws)(0, 0);
-            ++iters;
-            el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-          } while (el < 0.2);
-          if (sink == 12345.678f) std::printf(" ");
-          best = std::min(best, el / iters / batch * 1e6);
-        }
+        float sink = 0;
+        const double best = BestUsPerFrame(batch, [&] { sink += packed.Infer(x, &ws)(0, 0); });
+        if (sink == 12345.678f) std::printf(" ");
         std::printf("%d %s%s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()),
                     packed.precision() == PackedMlp::Precision::kBf16 ? "bf16" : "", best);
       }
@@ -118,18 +126,7 @@ int main(int argc, char** argv) {
         LowLevelPolicy::Workspace ws;
         Eigen::MatrixXf out(policy->config().dim, batch);
         policy->Step(ptrs, &ws, &out);
-        double best = 1e30;
-        for (int rep = 0; rep < 5; ++rep) {
-          int iters = 0;
-          auto t0 = std::chrono::steady_clock::now();
-          double el = 0;
-          do {
-            policy->Step(ptrs, &ws, &out);
-            ++iters;
-            el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-          } while (el < 0.2);
-          best = std::min(best, el / iters / batch * 1e6);
-        }
+        const double best = BestUsPerFrame(batch, [&] { policy->Step(ptrs, &ws, &out); });
         std::printf("%d %s %.4f\n", batch, name.c_str(), best);
       }
     }

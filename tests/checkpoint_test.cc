@@ -12,6 +12,16 @@
 namespace undriven {
 namespace {
 
+VqVaeConfig TinyVqVae() {
+  VqVaeConfig vc;
+  vc.dim = 3;
+  vc.latent = 4;
+  vc.codebook_size = 8;
+  vc.hidden = 16;
+  return vc;
+}
+
+// A face checkpoint holding TinyVqVae() made from Rng(1).
 Checkpoint MakeCheckpoint() {
   Checkpoint c;
   c.model_type = "vqvae";
@@ -24,12 +34,7 @@ Checkpoint MakeCheckpoint() {
   c.norm.std << 0.5f, 0.25f, 1.0f;
   c.norm.constant = {false, false, true};
   Rng rng(1);
-  VqVaeConfig vc;
-  vc.dim = 3;
-  vc.latent = 4;
-  vc.codebook_size = 8;
-  vc.hidden = 16;
-  VqVae(vc, &rng).SaveTo(&c);
+  VqVae(TinyVqVae(), &rng).SaveTo(&c);
   c.config["note"] = "hello";
   return c;
 }
@@ -52,12 +57,7 @@ TEST(Checkpoint, RoundTripsEverything) {
   EXPECT_EQ(m->codebook_size(), 8);
   // The loaded model is the saved one, its decoded token frames included.
   Rng rng(1);
-  VqVaeConfig vc;
-  vc.dim = 3;
-  vc.latent = 4;
-  vc.codebook_size = 8;
-  vc.hidden = 16;
-  VqVae original(vc, &rng);
+  VqVae original(TinyVqVae(), &rng);
   EXPECT_EQ(m->codebook_values(), original.codebook_values());
   EXPECT_EQ(m->code_frames(), original.code_frames());
   const Eigen::MatrixXf x = Eigen::MatrixXf::Random(3, 5);

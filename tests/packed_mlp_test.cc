@@ -23,6 +23,12 @@ void ExpectMatchesForward(const Mlp& mlp, const PackedMlp& packed, int batch, Ml
   EXPECT_LE(err, 1e-5f * std::max(1.0f, want.cwiseAbs().maxCoeff())) << "batch " << batch;
 }
 
+void RandomizeBiases(Mlp* mlp) {
+  for (Param* p : mlp->Params()) {
+    if (p->name.back() == 'b') p->value.setRandom();
+  }
+}
+
 class PackedMlpTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -40,13 +46,7 @@ TEST_F(PackedMlpTest, MatchesEigenOverShapesAndBatches) {
                                                 {64, 48, 136},    {1256, 256, 256, 136}};
   for (const auto& sizes : shapes) {
     Mlp mlp(sizes, Activation::kRelu, Activation::kTanh, &rng);
-    // Non-zero biases, so the bias path is checked too.
-    TensorMap t;
-    mlp.SaveTo(&t);
-    for (auto& [name, m] : t) {
-      if (name.back() == 'b') m.setRandom();
-    }
-    ASSERT_TRUE(mlp.LoadFrom(t).ok());
+    RandomizeBiases(&mlp);  // so the bias path is checked too
     PackedMlp packed(mlp);
     ASSERT_EQ(packed.kernel(), PackedMlp::Kernel::kAvx512);
     Mlp::Workspace ws;
@@ -99,12 +99,7 @@ TEST_F(PackedMlpTest, Bf16WeightsComputeTheRoundedNetworkInFp32) {
   Rng rng(12);
   for (const std::vector<int>& sizes : std::vector<std::vector<int>>{{37, 33, 31, 17}, {488 + 16, 256, 256, 61}}) {
     Mlp mlp(sizes, Activation::kRelu, Activation::kTanh, &rng);
-    TensorMap t;
-    mlp.SaveTo(&t);
-    for (auto& [name, m] : t) {
-      if (name.back() == 'b') m.setRandom();
-    }
-    ASSERT_TRUE(mlp.LoadFrom(t).ok());
+    RandomizeBiases(&mlp);
     PackedMlp bf16(mlp, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kBf16);
     ASSERT_EQ(bf16.precision(), PackedMlp::Precision::kBf16);
     const Mlp rounded = RoundedToBf16(mlp);

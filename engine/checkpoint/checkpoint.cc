@@ -179,7 +179,7 @@ absl::StatusOr<Checkpoint> DecodeCheckpoint(absl::string_view bytes, absl::strin
     if (static_cast<uint64_t>(rows) * cols != count) {
       return invalid(absl::StrCat("tensor ", name, " declares ", rows, "x", cols, " but holds ", count, " values"));
     }
-    if (count > r.remaining() / sizeof(float)) return malformed("tensor");
+    if (count > r.remaining() / sizeof(float)) return malformed("tensor");  // before sizing a matrix by it
     if (c.tensors.count(name) != 0) return invalid(absl::StrCat("tensor ", name, " appears twice"));
     Eigen::MatrixXf& t = c.tensors[name];
     t.resize(rows, cols);

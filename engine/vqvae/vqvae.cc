@@ -62,35 +62,28 @@ absl::StatusOr<VqVaeConfig> VqVaeConfig::FromCheckpoint(const Checkpoint& ckpt) 
   return c;
 }
 
-VqVae::VqVae(const VqVaeConfig& config, Rng* rng)
+VqVae::VqVae(const VqVaeConfig& config, Rng* rng) : VqVae(config, rng, ToBeLoaded{}) {
+  for (int i = 0; i < codebook_.value.size(); ++i) {
+    codebook_.value.data()[i] = static_cast<float>(rng->Normal());
+  }
+  RefreshCodeFrames();
+}
+
+VqVae::VqVae(const VqVaeConfig& config, Rng* rng, ToBeLoaded)
     : config_(config),
       encoder_(MlpSizes(config.dim, config.hidden, config.layers, config.latent), Activation::kRelu,
                Activation::kIdentity, rng, 1.0f, "vqvae.enc"),
       decoder_(MlpSizes(config.latent, config.hidden, config.layers, config.dim), Activation::kRelu,
                Activation::kIdentity, rng, 1.0f, "vqvae.dec") {
   codebook_.name = "vqvae.codebook";
-  codebook_.value.resize(config.latent, config.codebook_size);
-  for (int i = 0; i < codebook_.value.size(); ++i) {
-    codebook_.value.data()[i] = static_cast<float>(rng->Normal());
-  }
-  codebook_.grad = Eigen::MatrixXf::Zero(config.latent, config.codebook_size);
-  RefreshCodeFrames();
-}
-
-VqVae::VqVae(const VqVaeConfig& config, ToBeLoaded)
-    : config_(config),
-      encoder_(MlpSizes(config.dim, config.hidden, config.layers, config.latent), Activation::kRelu,
-               Activation::kIdentity, nullptr, 1.0f, "vqvae.enc"),
-      decoder_(MlpSizes(config.latent, config.hidden, config.layers, config.dim), Activation::kRelu,
-               Activation::kIdentity, nullptr, 1.0f, "vqvae.dec") {
-  codebook_.name = "vqvae.codebook";
+  codebook_.value = Eigen::MatrixXf::Zero(config.latent, config.codebook_size);
   codebook_.grad = Eigen::MatrixXf::Zero(config.latent, config.codebook_size);
 }
 
 absl::StatusOr<VqVae> VqVae::FromCheckpoint(const Checkpoint& ckpt) {
   absl::StatusOr<VqVaeConfig> config = VqVaeConfig::FromCheckpoint(ckpt);
   if (!config.ok()) return config.status();
-  VqVae m(*config, ToBeLoaded{});
+  VqVae m(*config, nullptr, ToBeLoaded{});
   if (absl::Status s = m.encoder_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   if (absl::Status s = m.decoder_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> cb = ckpt.GetTensor("vqvae.codebook");

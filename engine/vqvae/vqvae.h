@@ -68,8 +68,9 @@ class VqVae {
 
  private:
   struct ToBeLoaded {};
-  // Zero weights and codebook, codes not decoded: FromCheckpoint fills it in.
-  VqVae(const VqVaeConfig& config, ToBeLoaded);
+  // The networks (random from `rng`, or zeros with it null), a zero codebook
+  // and no decoded codes: the public constructor and FromCheckpoint finish it.
+  VqVae(const VqVaeConfig& config, Rng* rng, ToBeLoaded);
 
   VqVaeConfig config_;
   Mlp encoder_;
