@@ -14,4 +14,4 @@ undriven_binary(undriven-mlp-io SRCS mlp_io.cc DEPS undriven::policy undriven::c
 add_executable(load_benchmark load_benchmark.cc)
 target_compile_options(load_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
 target_compile_definitions(load_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
-target_link_libraries(load_benchmark PRIVATE undriven::server_core undriven::checkpoint benchmark::benchmark)
+target_link_libraries(load_benchmark PRIVATE undriven::model undriven::checkpoint benchmark::benchmark)

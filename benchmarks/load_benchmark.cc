@@ -8,7 +8,7 @@
 // BM_PolicyFromCheckpoint:   the VQ-VAE and low-level policy from a decoded
 //                            checkpoint, the inference kernel's weights packed.
 // BM_LoadServable/<kind>:    all of it, as ModelManager does on a new version:
-//                            ReadCheckpointFile + MakeServable.
+//                            LoadMotionModel(path).
 // Counter MB/s: the checkpoint file's bytes over the stage's time.
 //
 //   build/benchmarks/load_benchmark
@@ -21,7 +21,7 @@
 #include "engine/policy/policy.h"
 #include "engine/util/crc32.h"
 #include "engine/util/file.h"
-#include "server/model_manager.h"
+#include "engine/model/motion_model.h"
 
 namespace undriven {
 namespace {
@@ -80,9 +80,7 @@ void BM_LoadServable(benchmark::State& state, const std::string& kind) {
   const std::string path = PathOf(kind);
   size_t n = 0;
   for (auto _ : state) {
-    absl::StatusOr<Checkpoint> c = ReadCheckpointFile(path);
-    if (!c.ok()) return state.SkipWithError(std::string(c.status().message()).c_str());
-    absl::StatusOr<std::shared_ptr<const ServableModel>> m = MakeServable(kind, 1, *c);
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(path, {.require_policy = true});
     if (!m.ok()) return state.SkipWithError(std::string(m.status().message()).c_str());
     benchmark::DoNotOptimize(m->get());
     n = static_cast<size_t>(state.iterations());

@@ -4,4 +4,4 @@ undriven_library(client
 
 undriven_binary(undriven
   SRCS cli_main.cc
-  DEPS undriven::client undriven::data undriven::util absl::strings absl::str_format)
+  DEPS undriven::client undriven::data undriven::util absl::flags absl::strings absl::str_format)

@@ -4,45 +4,130 @@
 //   undriven stream  [--mode=random|ar|tokens] [--seconds=5] [--fps=0] [--seed=1] [--unpaced] [--uniform]
 //                    [--frames_per_message=1] [--tokens="3:20,7:40"] [--format=terminal|csv|bvh|livelink] [--out=FILE]
 //   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
-//   undriven drive   [--seconds=10]   (reads "token frames" lines from stdin)
+//   undriven drive   (reads "token frames" lines from stdin)
 //   undriven reload  [--model=NAME]
 //
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or
-// Unreal opens (through the engine's exporters).
+// Unreal opens (through the engine's exporters). --help lists every flag.
 #include <cstdio>
 #include <iostream>
 #include <map>
 #include <string>
 #include <thread>
 
-#include "absl/strings/numbers.h"
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/client.h"
 #include "engine/data/body_features.h"
 #include "engine/data/face_features.h"
+#include "engine/util/command_line.h"
 #include "engine/util/file.h"
+
+ABSL_FLAG(std::string, server, "localhost:50051", "the server's host:port");
+ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model)");
+ABSL_FLAG(std::string, mode, "random", "stream: random, ar (the token prior) or tokens (--tokens, then random)");
+ABSL_FLAG(double, seconds, 5, "stream: seconds of motion to receive");
+ABSL_FLAG(double, fps, 0, "stream: frame rate (0: the model's)");
+ABSL_FLAG(uint64_t, seed, 1, "stream, drive: the session's seed (same seed, same motion)");
+ABSL_FLAG(bool, unpaced, false, "stream: as fast as the client reads, not in real time");
+ABSL_FLAG(bool, uniform, false, "stream: uniformly random tokens (default: drawn by how often the data uses them)");
+ABSL_FLAG(int, frames_per_message, 1, "stream: frames per message, made up to n-1 periods ahead (1..8)");
+ABSL_FLAG(std::string, tokens, "", "stream, push: token segments 'token:frames,...', e.g. 3:20,7:40");
+ABSL_FLAG(std::string, format, "terminal", "stream: terminal, csv, bvh (body) or livelink (face)");
+ABSL_FLAG(std::string, out, "", "stream: output file (needed for every --format but terminal)");
+ABSL_FLAG(std::string, session, "", "push: the session id");
+ABSL_FLAG(std::string, file, "", "push: read the token segments from this file instead of --tokens");
+ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
 
 namespace undriven {
 namespace {
 
-struct Args {
-  std::string cmd;
-  std::map<std::string, std::string> kv;
-  std::string Get(const std::string& k, const std::string& def) const {
-    auto it = kv.find(k);
-    return it == kv.end() ? def : it->second;
-  }
-  double Num(const std::string& k, double def) const {
-    double v;
-    return absl::SimpleAtod(Get(k, ""), &v) ? v : def;
-  }
+constexpr char kUsage[] =
+    "undriven: command-line client for the motion service.\n"
+    "usage: undriven info|stream|push|drive|reload [--server=host:port] [flags]\n"
+    "  info    the model's features, tokens and window\n"
+    "  stream  a session's frames to the terminal or a file (--format, --out)\n"
+    "  push    token segments into a session (--session, --tokens or --file)\n"
+    "  drive   a token session fed 'token frames' lines from stdin\n"
+    "  reload  ask the server to look for new model versions";
+
+// Errors from the server read "CODE: message".
+absl::Status FromServer(const absl::Status& s) {
+  if (s.ok()) return s;
+  return absl::Status(s.code() == absl::StatusCode::kInvalidArgument ? absl::StatusCode::kUnknown : s.code(),
+                      absl::StrCat(absl::StatusCodeToString(s.code()), ": ", s.message()));
+}
+
+struct StreamOptions {
+  std::string model;
+  v1::Mode mode = v1::MODE_AUTO_RANDOM;
+  std::string mode_name;
+  double seconds = 5, fps = 0;
+  uint64_t seed = 1;
+  bool unpaced = false, uniform = false;
+  int frames_per_message = 1;
+  std::vector<std::pair<int, int>> tokens;
+  std::string format, out;
 };
 
-int Fail(const absl::Status& s) {
-  std::fprintf(stderr, "undriven: %s: %s\n", absl::StatusCodeToString(s.code()).c_str(), std::string(s.message()).c_str());
-  return 1;
+absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
+  StreamOptions o;
+  o.model = absl::GetFlag(FLAGS_model);
+  o.mode_name = absl::GetFlag(FLAGS_mode);
+  if (absl::Status s = CheckChoice("mode", o.mode_name, {"random", "ar", "tokens"}); !s.ok()) return s;
+  o.mode = o.mode_name == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
+           : o.mode_name == "tokens" ? v1::MODE_TOKENS
+                                     : v1::MODE_AUTO_RANDOM;
+  o.seconds = absl::GetFlag(FLAGS_seconds);
+  if (!(o.seconds > 0)) return absl::InvalidArgumentError("--seconds must be > 0");
+  o.fps = absl::GetFlag(FLAGS_fps);
+  if (!(o.fps >= 0)) return absl::InvalidArgumentError("--fps must be >= 0");
+  o.seed = absl::GetFlag(FLAGS_seed);
+  o.unpaced = absl::GetFlag(FLAGS_unpaced);
+  o.uniform = absl::GetFlag(FLAGS_uniform);
+  o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
+  if (o.frames_per_message < 1 || o.frames_per_message > 8) {
+    return absl::InvalidArgumentError("--frames_per_message must be 1..8");
+  }
+  if (const std::string t = absl::GetFlag(FLAGS_tokens); !t.empty()) {
+    absl::StatusOr<std::vector<std::pair<int, int>>> segs = ParseSegments(t);
+    if (!segs.ok()) return absl::InvalidArgumentError(absl::StrCat("--tokens: ", segs.status().message()));
+    o.tokens = *std::move(segs);
+  }
+  o.format = absl::GetFlag(FLAGS_format);
+  if (absl::Status s = CheckChoice("format", o.format, {"terminal", "csv", "bvh", "livelink"}); !s.ok()) return s;
+  o.out = absl::GetFlag(FLAGS_out);
+  if (o.format != "terminal" && o.out.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat("--format=", o.format, " writes a file: --out is required"));
+  }
+  return o;
+}
+
+struct PushOptions {
+  std::string session;
+  std::vector<std::pair<int, int>> segments;
+  bool replace = false;
+};
+
+absl::StatusOr<PushOptions> PushOptionsFromFlags() {
+  PushOptions o;
+  o.session = absl::GetFlag(FLAGS_session);
+  if (o.session.empty()) return absl::InvalidArgumentError("push needs --session");
+  std::string text = absl::GetFlag(FLAGS_tokens);
+  if (const std::string f = absl::GetFlag(FLAGS_file); !f.empty()) {
+    if (!text.empty()) return absl::InvalidArgumentError("give --tokens or --file, not both");
+    absl::StatusOr<std::string> t = ReadFile(f);
+    if (!t.ok()) return absl::InvalidArgumentError(t.status().message());
+    text = *t;
+  }
+  if (text.empty()) return absl::InvalidArgumentError("push needs --tokens or --file");
+  absl::StatusOr<std::vector<std::pair<int, int>>> segs = ParseSegments(text);
+  if (!segs.ok()) return absl::InvalidArgumentError(segs.status().message());
+  o.segments = *std::move(segs);
+  o.replace = absl::GetFlag(FLAGS_replace);
+  return o;
 }
 
 FeatureSpec SpecFromInfo(const v1::ModelInfo& info, double fps) {
@@ -102,60 +187,53 @@ void PrintChunk(const v1::FrameChunk& ch, const std::vector<std::string>& names,
   std::fflush(stdout);
 }
 
-int Stream(MotionClient& client, const Args& a) {
+absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   v1::CreateSessionRequest req;
-  req.set_model(a.Get("model", ""));
-  const std::string mode = a.Get("mode", "random");
-  req.set_mode(mode == "ar" ? v1::MODE_AUTO_AUTOREGRESSIVE : mode == "tokens" ? v1::MODE_TOKENS : v1::MODE_AUTO_RANDOM);
-  req.set_fps(a.Num("fps", 0));
-  req.set_seed(static_cast<uint64_t>(a.Num("seed", 1)));
-  req.set_unpaced(a.kv.count("unpaced") > 0);
-  req.set_frames_per_message(static_cast<uint32_t>(a.Num("frames_per_message", 1)));
-  req.set_data_frequency_tokens(a.kv.count("uniform") == 0);  // the better default for idle motion
+  req.set_model(o.model);
+  req.set_mode(o.mode);
+  req.set_fps(o.fps);
+  req.set_seed(o.seed);
+  req.set_unpaced(o.unpaced);
+  req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
+  req.set_data_frequency_tokens(!o.uniform);  // the better default for idle motion
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
-  if (!s.ok()) return Fail(s.status());
+  if (!s.ok()) return FromServer(s.status());
   const v1::StreamHeader& h = s->header();
-  if (a.kv.count("tokens")) {
-    absl::StatusOr<std::vector<std::pair<int, int>>> segs = ParseSegments(a.Get("tokens", ""));
-    if (!segs.ok()) return Fail(segs.status());
-    absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), *segs, false);
-    if (!q.ok()) return Fail(q.status());
+  if (!o.tokens.empty()) {
+    absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), o.tokens, false);
+    if (!q.ok()) return FromServer(q.status());
   }
-  const int64_t want = static_cast<int64_t>(a.Num("seconds", 5) * h.fps());
-  const std::string format = a.Get("format", "terminal");
+  const int64_t want = static_cast<int64_t>(o.seconds * h.fps());
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
   std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s; %lld frames\n",
                s->session_id().c_str(), h.model_name().c_str(), static_cast<long long>(h.model_version()), h.dim(),
-               h.fps(), mode.c_str(), static_cast<long long>(want));
+               h.fps(), o.mode_name.c_str(), static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   int64_t got = 0;
   absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
-    if (format == "terminal") PrintChunk(ch, names, h.dim());
+    if (o.format == "terminal") PrintChunk(ch, names, h.dim());
     for (int i = 0; i < ch.time_codes_size() && got < want; ++i, ++got) {
       frames.col(got) = Eigen::Map<const Eigen::VectorXf>(ch.values().data() + static_cast<size_t>(i) * h.dim(), h.dim());
     }
     return got < want;
   });
   (void)client.CloseSession(s->session_id());
-  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return Fail(st);
-  if (format != "terminal") {
-    absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());
-    if (!info.ok()) return Fail(info.status());
-    const std::string out = a.Get("out", "");
-    if (out.empty()) return Fail(absl::InvalidArgumentError("--out is required with --format"));
-    if (absl::Status w = WriteOutput(format, out, SpecFromInfo(*info, h.fps()), frames.leftCols(got)); !w.ok()) {
-      return Fail(w);
-    }
-    std::fprintf(stderr, "wrote %lld frames to %s\n", static_cast<long long>(got), out.c_str());
+  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
+  if (o.format == "terminal") return absl::OkStatus();
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());
+  if (!info.ok()) return FromServer(info.status());
+  if (absl::Status w = WriteOutput(o.format, o.out, SpecFromInfo(*info, h.fps()), frames.leftCols(got)); !w.ok()) {
+    return w;
   }
-  return 0;
+  std::fprintf(stderr, "wrote %lld frames to %s\n", static_cast<long long>(got), o.out.c_str());
+  return absl::OkStatus();
 }
 
-int Drive(MotionClient& client, const Args& a) {
+absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed) {
   v1::CreateSessionRequest req;
-  req.set_model(a.Get("model", ""));
+  req.set_model(model);
   req.set_mode(v1::MODE_TOKENS);
-  req.set_seed(static_cast<uint64_t>(a.Num("seed", 1)));
+  req.set_seed(seed);
   std::unique_ptr<MotionClient::Drive> d = client.StartDrive(req);
   std::thread reader([&] {
     v1::FrameStreamMessage m;
@@ -165,7 +243,8 @@ int Drive(MotionClient& client, const Args& a) {
       if (m.has_header()) {
         names.assign(m.header().feature_names().begin(), m.header().feature_names().end());
         dim = m.header().dim();
-        std::fprintf(stderr, "driving session %s; type 'token frames' lines, EOF to stop\n", m.header().session_id().c_str());
+        std::fprintf(stderr, "driving session %s; type 'token frames' lines, EOF to stop\n",
+                     m.header().session_id().c_str());
       } else if (m.has_chunk() && dim > 0) {
         PrintChunk(m.chunk(), names, dim);
       } else if (m.has_status()) {
@@ -184,60 +263,67 @@ int Drive(MotionClient& client, const Args& a) {
   }
   absl::Status s = d->Finish();
   reader.join();
-  return s.ok() || s.code() == absl::StatusCode::kCancelled ? 0 : Fail(s);
+  return s.ok() || s.code() == absl::StatusCode::kCancelled ? absl::OkStatus() : FromServer(s);
 }
 
-int Main(int argc, char** argv) {
-  Args a;
-  for (int i = 1; i < argc; ++i) {
-    std::string s = argv[i];
-    if (s.rfind("--", 0) == 0) {
-      size_t eq = s.find('=');
-      a.kv[s.substr(2, eq == std::string::npos ? std::string::npos : eq - 2)] =
-          eq == std::string::npos ? "" : s.substr(eq + 1);
-    } else if (a.cmd.empty()) {
-      a.cmd = s;
-    }
+absl::Status Info(MotionClient& client, const std::string& model) {
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
+  if (!info.ok()) return FromServer(info.status());
+  std::printf("model %s version %lld: %s, %d features at %.0f fps, %d tokens, window %d, token prior: %s\n",
+              info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(), info->dim(),
+              info->fps(), info->codebook_size(), info->window(), info->has_token_prior() ? "yes" : "no");
+  return absl::OkStatus();
+}
+
+absl::Status Push(MotionClient& client, const PushOptions& o) {
+  absl::StatusOr<int64_t> q = client.PushTokens(o.session, o.segments, o.replace);
+  if (!q.ok()) return FromServer(q.status());
+  std::printf("queued frames: %lld\n", static_cast<long long>(*q));
+  return absl::OkStatus();
+}
+
+absl::Status Reload(MotionClient& client, const std::string& model) {
+  absl::StatusOr<v1::ReloadResponse> r = client.Reload(model);
+  if (!r.ok()) return FromServer(r.status());
+  for (const auto& x : r->results()) {
+    std::printf("%s: version %lld (%s)\n", x.model().c_str(), static_cast<long long>(x.version()),
+                x.outcome().c_str());
   }
-  auto channel = grpc::CreateChannel(a.Get("server", "localhost:50051"), grpc::InsecureChannelCredentials());
-  MotionClient client(channel);
-  if (a.cmd == "info") {
-    absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(a.Get("model", ""));
-    if (!info.ok()) return Fail(info.status());
-    std::printf("model %s version %lld: %s, %d features at %.0f fps, %d tokens, window %d, token prior: %s\n",
-                info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(), info->dim(),
-                info->fps(), info->codebook_size(), info->window(), info->has_token_prior() ? "yes" : "no");
-    return 0;
+  return absl::OkStatus();
+}
+
+// Parses the command's own flags, then runs it against the server.
+absl::Status Run(const std::string& command) {
+  const std::string model = absl::GetFlag(FLAGS_model);
+  auto connect = [] {
+    return std::make_unique<MotionClient>(
+        grpc::CreateChannel(absl::GetFlag(FLAGS_server), grpc::InsecureChannelCredentials()));
+  };
+  if (command == "stream") {
+    absl::StatusOr<StreamOptions> o = StreamOptionsFromFlags();
+    if (!o.ok()) return o.status();
+    return Stream(*connect(), *o);
   }
-  if (a.cmd == "stream") return Stream(client, a);
-  if (a.cmd == "drive") return Drive(client, a);
-  if (a.cmd == "push") {
-    std::string text = a.Get("tokens", "");
-    if (a.kv.count("file")) {
-      absl::StatusOr<std::string> f = ReadFile(a.Get("file", ""));
-      if (!f.ok()) return Fail(f.status());
-      text = *f;
-    }
-    absl::StatusOr<std::vector<std::pair<int, int>>> segs = ParseSegments(text);
-    if (!segs.ok()) return Fail(segs.status());
-    absl::StatusOr<int64_t> q = client.PushTokens(a.Get("session", ""), *segs, a.kv.count("replace") > 0);
-    if (!q.ok()) return Fail(q.status());
-    std::printf("queued frames: %lld\n", static_cast<long long>(*q));
-    return 0;
+  if (command == "push") {
+    absl::StatusOr<PushOptions> o = PushOptionsFromFlags();
+    if (!o.ok()) return o.status();
+    return Push(*connect(), *o);
   }
-  if (a.cmd == "reload") {
-    absl::StatusOr<v1::ReloadResponse> r = client.Reload(a.Get("model", ""));
-    if (!r.ok()) return Fail(r.status());
-    for (const auto& x : r->results()) {
-      std::printf("%s: version %lld (%s)\n", x.model().c_str(), static_cast<long long>(x.version()), x.outcome().c_str());
-    }
-    return 0;
-  }
-  std::fputs("usage: undriven info|stream|push|drive|reload [--server=host:port] [flags]; see client/cli_main.cc\n", stderr);
-  return 2;
+  if (command == "info") return Info(*connect(), model);
+  if (command == "drive") return Drive(*connect(), model, absl::GetFlag(FLAGS_seed));
+  if (command == "reload") return Reload(*connect(), model);
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown command '", command, "': must be ", JoinChoices({"info", "stream", "push", "drive", "reload"})));
 }
 
 }  // namespace
 }  // namespace undriven
 
-int main(int argc, char** argv) { return undriven::Main(argc, argv); }
+int main(int argc, char** argv) {
+  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  if (cl.positional.size() != 1) {
+    return undriven::ExitCode("undriven", absl::InvalidArgumentError(
+                                              "expected one command: info, stream, push, drive or reload (--help)"));
+  }
+  return undriven::ExitCode("undriven", undriven::Run(cl.positional[0]));
+}

@@ -1,6 +1,6 @@
 undriven_library(util
-  SRCS util/bytes.cc util/crc32.cc util/file.cc
-  DEPS absl::status absl::statusor absl::strings ZLIB::ZLIB)
+  SRCS util/bytes.cc util/crc32.cc util/file.cc util/numbers.cc util/command_line.cc
+  DEPS absl::status absl::statusor absl::strings absl::flags absl::flags_reflection ZLIB::ZLIB)
 
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
@@ -20,11 +20,11 @@ undriven_library(vqvae
   DEPS undriven::nn undriven::data undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(metrics
-  SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/baselines.cc
+  SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/baselines.cc metrics/quality.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(tokens
-  SRCS tokens/token_source.cc
+  SRCS tokens/token_source.cc tokens/token_prior.cc tokens/token_prior_trainer.cc
   DEPS undriven::nn undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(policy
@@ -32,12 +32,17 @@ undriven_library(policy
   DEPS undriven::vqvae undriven::tokens undriven::nn undriven::data undriven::checkpoint
   PRIVATE_DEPS undriven::metrics)
 
-undriven_binary(undriven-train
-  SRCS tools/train_main.cc tools/flags.cc tools/load_data.cc
+undriven_library(model
+  SRCS model/motion_model.cc
   DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
-       absl::strings absl::str_format)
+       absl::status absl::statusor absl::strings)
+
+undriven_binary(undriven-train
+  SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc
+  DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data undriven::util
+       absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval
-  SRCS tools/eval_main.cc tools/flags.cc tools/load_data.cc
-  DEPS undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
-       undriven::data absl::strings absl::str_format)
+  SRCS tools/eval_main.cc tools/eval_figures.cc tools/load_data.cc
+  DEPS undriven::model undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
+       undriven::data undriven::util absl::flags absl::strings absl::str_format)

@@ -1,8 +1,8 @@
 undriven_library(server_core
-  SRCS metrics.cc model_manager.cc session.cc engine.cc service.cc server.cc
-  DEPS undriven::proto undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
+  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc motion_engine.cc service.cc server.cc
+  DEPS undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
        gRPC::grpc++_reflection prometheus-cpp::core absl::synchronization absl::time)
 
 undriven_binary(undriven-server
   SRCS main.cc
-  DEPS undriven::server_core prometheus-cpp::pull)
+  DEPS undriven::server_core undriven::util prometheus-cpp::pull absl::flags)

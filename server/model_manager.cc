@@ -1,6 +1,6 @@
 #include "server/model_manager.h"
 
-#include <cstdio>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/model_dir.h"
@@ -9,62 +9,48 @@
 
 namespace undriven {
 
-bool ServableModel::CompatibleWith(const ServableModel& other) const {
-  return spec.names == other.spec.names && spec.fps == other.spec.fps && codebook_size() == other.codebook_size() &&
-         policy->config().window == other.policy->config().window;
+const char* ReloadOutcomeName(ReloadOutcome outcome) {
+  switch (outcome) {
+    case ReloadOutcome::kLoaded: return "loaded";
+    case ReloadOutcome::kUnchanged: return "unchanged";
+    case ReloadOutcome::kNoVersions: return "no versions";
+    case ReloadOutcome::kFailed: return "failed";
+  }
+  return "?";
 }
 
-absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(const std::string& name, int64_t version,
-                                                                   const Checkpoint& ckpt,
-                                                                   PackedMlp::Precision weights) {
-  if (ckpt.config.count("policy.dim") == 0) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("model ", name, " version ", version, " has no low-level policy (model type '",
-                     ckpt.model_type, "'); train one with 'undriven-train policy'"));
-  }
-  auto m = std::make_shared<ServableModel>();
-  m->name = name;
-  m->version = version;
-  m->spec = ckpt.spec;
-  m->norm = ckpt.norm;
-  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p =
-      LowLevelPolicy::FromCheckpoint(ckpt, PackedMlp::Kernel::kAuto, weights);
-  if (!p.ok()) return p.status();
-  m->policy = *std::move(p);
-  if (ckpt.config.count("prior.codebook_size") != 0) {
-    absl::StatusOr<std::shared_ptr<const TokenPrior>> prior = TokenPrior::FromCheckpoint(ckpt);
-    if (!prior.ok()) return prior.status();
-    if ((*prior)->codebook_size() != m->codebook_size()) {
-      return absl::InvalidArgumentError("token prior and VQ-VAE disagree on the codebook size");
-    }
-    m->prior = *std::move(prior);
-  }
-  return std::shared_ptr<const ServableModel>(std::move(m));
+std::string ReloadResult::Describe() const {
+  if (outcome != ReloadOutcome::kFailed) return ReloadOutcomeName(outcome);
+  return absl::StrCat("failed: ", status.message());
 }
 
-ModelManager::ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics,
-                           PackedMlp::Precision weights)
-    : root_(std::move(root)), models_(std::move(models)), metrics_(metrics), weights_(weights) {}
+ModelManager::ModelManager(ModelManagerOptions options, ServerMetrics* metrics)
+    : options_(std::move(options)), metrics_(metrics) {}
 
 ModelManager::~ModelManager() { Stop(); }
 
-std::vector<ModelManager::ReloadResult> ModelManager::Poll() {
+void ModelManager::AddSwapListener(SwapListener listener) { listeners_.push_back(std::move(listener)); }
+
+std::vector<ReloadResult> ModelManager::LoadNow() {
+  return Pass(std::set<std::string>(options_.models.begin(), options_.models.end()));
+}
+
+std::vector<ReloadResult> ModelManager::Pass(const std::set<std::string>& models) {
+  absl::MutexLock pass_lock(&pass_mu_);
   std::vector<ReloadResult> out;
-  for (const std::string& m : models_) out.push_back(PollOne(m));
+  // In the order the models were configured.
+  for (const std::string& m : options_.models) {
+    if (models.count(m)) out.push_back(LoadOne(m));
+  }
   return out;
 }
 
-std::vector<ModelManager::ReloadResult> ModelManager::Poll(const std::string& model) {
-  return {PollOne(model)};
-}
-
-ModelManager::ReloadResult ModelManager::PollOne(const std::string& model) {
-  absl::MutexLock poll_lock(&poll_mu_);
+ReloadResult ModelManager::LoadOne(const std::string& model) {
   ReloadResult r;
   r.model = model;
   std::shared_ptr<const ServableModel> current = Get(model);
   r.version = current ? current->version : 0;
-  std::vector<int64_t> versions = ListVersions(root_, model);
+  const std::vector<int64_t> versions = ListVersions(options_.root, model);
   std::set<int64_t> failed;
   {
     absl::MutexLock l(&mu_);
@@ -72,84 +58,162 @@ ModelManager::ReloadResult ModelManager::PollOne(const std::string& model) {
   }
   // The newest version that has not failed before and is newer than the one serving.
   int64_t candidate = 0;
-  for (auto it = versions.rbegin(); it != versions.rend(); ++it) {
-    if (*it <= r.version) break;
+  for (auto it = versions.rbegin(); it != versions.rend() && *it > r.version; ++it) {
     if (failed.count(*it) == 0) {
       candidate = *it;
       break;
     }
   }
   if (candidate == 0) {
-    r.outcome = versions.empty() ? "no versions" : "unchanged";
+    r.outcome = versions.empty() ? ReloadOutcome::kNoVersions : ReloadOutcome::kUnchanged;
     return r;
   }
-  const std::string path = VersionPath(root_, model, candidate) + "/" + kCheckpointFileName;
-  absl::StatusOr<std::shared_ptr<const ServableModel>> loaded = absl::UnknownError("");
-  absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
-  loaded = ckpt.ok() ? MakeServable(model, candidate, *ckpt, weights_) : ckpt.status();
-  if (loaded.ok() && current && !(*loaded)->CompatibleWith(*current)) {
-    // Still served to new sessions; running sessions stay on their version.
-    LogInfo(absl::StrCat("model ", model, " version ", candidate,
-                         " has other features, codebook or window than version ", current->version,
-                         ": running sessions keep their version"));
-  }
+  const std::string path = VersionPath(options_.root, model, candidate) + "/" + kCheckpointFileName;
+  MotionModelOptions mo;
+  mo.weights = options_.weights;
+  mo.require_policy = true;
+  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(path, mo);
   if (!loaded.ok()) {
     LogWarning(absl::StrCat("model ", model, " version ", candidate, " rejected: ", loaded.status().message(),
                             current ? absl::StrCat("; still serving version ", current->version) : ""));
     if (metrics_) metrics_->Reloads(model, "failed").Increment();
     absl::MutexLock l(&mu_);
     failed_[model].insert(candidate);
-    r.outcome = std::string(loaded.status().message());
+    r.outcome = ReloadOutcome::kFailed;
+    r.status = loaded.status();
     return r;
+  }
+  auto servable = std::make_shared<const ServableModel>(ServableModel{model, candidate, *std::move(loaded)});
+  if (current && !servable->CompatibleWith(*current)) {
+    // Still served to new sessions; running sessions stay on their version.
+    LogInfo(absl::StrCat("model ", model, " version ", candidate,
+                         " has other features, codebook or window than version ", current->version,
+                         ": running sessions keep their version"));
   }
   {
     absl::MutexLock l(&mu_);
-    serving_[model] = *loaded;
+    serving_[model] = servable;
   }
   if (metrics_) {
     metrics_->Reloads(model, "loaded").Increment();
     metrics_->ModelVersion(model).Set(static_cast<double>(candidate));
   }
+  const LowLevelPolicy& policy = *servable->model->policy();
   LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path, " (inference kernel ",
-                       PackedMlp::KernelName((*loaded)->policy->kernel()), ", ",
-                       PackedMlp::PrecisionName((*loaded)->policy->precision()), " weights)"));
+                       PackedMlp::KernelName(policy.kernel()), ", ", PackedMlp::PrecisionName(policy.precision()),
+                       " weights)"));
+  for (const SwapListener& listener : listeners_) listener(*servable);
   r.version = candidate;
-  r.outcome = "loaded";
+  r.outcome = ReloadOutcome::kLoaded;
   return r;
+}
+
+void ModelManager::Start(absl::Duration period) {
+  {
+    absl::MutexLock l(&mu_);
+    if (started_) return;
+    started_ = true;
+  }
+  loader_ = std::thread([this, period] { LoaderLoop(period); });
+}
+
+void ModelManager::LoaderLoop(absl::Duration period) {
+  LowerThisThreadPriority();  // loading a checkpoint must not delay frames
+  const absl::Duration wait = period > absl::ZeroDuration() ? period : absl::InfiniteDuration();
+  for (;;) {
+    std::vector<Request> batch;
+    {
+      absl::MutexLock l(&mu_);
+      auto woken = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return stop_ || !pending_.empty(); };
+      mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
+      if (stop_) return;
+      batch.swap(pending_);
+    }
+    // One pass for every request that arrived meanwhile (a periodic pass
+    // when none did): the union of the models they name.
+    std::set<std::string> models;
+    for (const Request& r : batch) {
+      if (r.model.empty()) {
+        models.insert(options_.models.begin(), options_.models.end());
+      } else {
+        models.insert(r.model);
+      }
+    }
+    if (batch.empty()) models.insert(options_.models.begin(), options_.models.end());
+    const std::vector<ReloadResult> results = Pass(models);
+    for (Request& r : batch) {
+      std::vector<ReloadResult> mine;
+      for (const ReloadResult& x : results) {
+        if (r.model.empty() || r.model == x.model) mine.push_back(x);
+      }
+      r.done(std::move(mine));
+    }
+  }
+}
+
+void ModelManager::RequestReload(const std::string& model, ReloadDone done) {
+  {
+    absl::MutexLock l(&mu_);
+    if (started_ && !stop_) {
+      pending_.push_back(Request{model, std::move(done)});
+      return;
+    }
+  }
+  // No loader thread: the caller's thread does the pass.
+  done(model.empty() ? LoadNow() : Pass({model}));
+}
+
+std::vector<ReloadResult> ModelManager::Reload(const std::string& model) {
+  absl::Mutex done_mu;
+  bool finished = false;
+  std::vector<ReloadResult> out;
+  RequestReload(model, [&](std::vector<ReloadResult> r) {
+    absl::MutexLock l(&done_mu);
+    out = std::move(r);
+    finished = true;
+  });
+  absl::MutexLock l(&done_mu);
+  done_mu.Await(absl::Condition(&finished));
+  return out;
+}
+
+void ModelManager::Stop() {
+  std::vector<Request> orphans;
+  {
+    absl::MutexLock l(&mu_);
+    stop_ = true;
+  }
+  if (loader_.joinable()) loader_.join();
+  {
+    absl::MutexLock l(&mu_);
+    orphans.swap(pending_);
+  }
+  for (Request& r : orphans) {
+    ReloadResult x;
+    x.model = r.model;
+    x.outcome = ReloadOutcome::kFailed;
+    x.status = absl::CancelledError("the server is shutting down");
+    r.done({x});
+  }
 }
 
 std::shared_ptr<const ServableModel> ModelManager::Get(const std::string& model) const {
   absl::MutexLock l(&mu_);
-  const std::string& name = model.empty() && !models_.empty() ? models_.front() : model;
+  const std::string& name = model.empty() && !options_.models.empty() ? options_.models.front() : model;
   auto it = serving_.find(name);
   return it == serving_.end() ? nullptr : it->second;
+}
+
+bool ModelManager::Serves(const std::string& model) const {
+  for (const std::string& m : options_.models) {
+    if (m == model) return true;
+  }
+  return false;
 }
 
 bool ModelManager::AnyLoaded() const {
   absl::MutexLock l(&mu_);
   return !serving_.empty();
-}
-
-void ModelManager::StartPolling(absl::Duration period) {
-  poller_ = std::thread([this, period] {
-    LowerThisThreadPriority();  // loading a checkpoint must not delay frames
-    for (;;) {
-      {
-        absl::MutexLock l(&stop_mu_);
-        auto stopping = [this]() ABSL_SHARED_LOCKS_REQUIRED(stop_mu_) { return stop_; };
-        if (stop_mu_.AwaitWithTimeout(absl::Condition(&stopping), period)) return;
-      }
-      Poll();
-    }
-  });
-}
-
-void ModelManager::Stop() {
-  {
-    absl::MutexLock l(&stop_mu_);
-    stop_ = true;
-  }
-  if (poller_.joinable()) poller_.join();
 }
 
 }  // namespace undriven

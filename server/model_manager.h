@@ -4,17 +4,23 @@
 //
 //   <root>/<model>/<version>/model.ckpt
 //
-// Poll() looks for versions newer than the one serving, loads the newest in
-// the calling thread and swaps it in only if it loaded; a corrupt, truncated
-// or incompatible version is logged, counted, remembered (not retried) and the
-// old one keeps serving. Readers hold a shared_ptr to an immutable
-// ServableModel, so a swap never disturbs a session mid-frame.
+// All loading happens on one loader thread (Start): it looks for versions
+// newer than the one serving every poll period and whenever a reload is
+// requested, loads the newest in turn and swaps it in only if it loaded; a
+// corrupt, truncated or incompatible version is logged, counted, remembered
+// (not retried) and the old one keeps serving. Requests that arrive while the
+// loader is busy are merged into its next pass, and each requester is told
+// the outcome of that pass. Readers hold a shared_ptr to an immutable
+// ServableModel, so a swap never disturbs a session mid-frame; listeners hear
+// of every swap.
 //
-// Thread-safe.
+// Without Start() (tests, start-up) LoadNow() does a pass in the calling
+// thread. Thread-safe.
 #ifndef UNDRIVEN_SERVER_MODEL_MANAGER_H_
 #define UNDRIVEN_SERVER_MODEL_MANAGER_H_
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <set>
@@ -22,76 +28,104 @@
 #include <thread>
 #include <vector>
 
-#include "absl/status/statusor.h"
+#include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
-#include "engine/checkpoint/checkpoint.h"
-#include "engine/policy/policy.h"
-#include "engine/tokens/token_source.h"
+#include "engine/model/motion_model.h"
 #include "server/metrics.h"
 
 namespace undriven {
 
-// Everything a session needs from a model version. Immutable.
+// One version of one model, as served. Immutable.
 struct ServableModel {
   std::string name;
   int64_t version = 0;
-  FeatureSpec spec;
-  NormStats norm;
-  std::shared_ptr<const LowLevelPolicy> policy;
-  std::shared_ptr<const TokenPrior> prior;  // null when the checkpoint has none
+  std::shared_ptr<const MotionModel> model;
 
-  int codebook_size() const { return policy->vqvae().codebook_size(); }
-  // Running sessions may move between two versions only if these match.
-  bool CompatibleWith(const ServableModel& other) const;
+  // Running sessions may move between two versions only if their models are
+  // compatible (MotionModel::CompatibleWith).
+  bool CompatibleWith(const ServableModel& other) const { return model->CompatibleWith(*other.model); }
 };
 
-// Builds a servable from a checkpoint; fails if it has no policy. `weights`:
-// the precision the policy's step runs its weights at.
-absl::StatusOr<std::shared_ptr<const ServableModel>> MakeServable(
-    const std::string& name, int64_t version, const Checkpoint& ckpt,
-    PackedMlp::Precision weights = PackedMlp::Precision::kFp32);
+enum class ReloadOutcome {
+  kLoaded,      // a newer version was loaded and now serves
+  kUnchanged,   // nothing newer (or only versions that failed before)
+  kNoVersions,  // the model's folder holds no version
+  kFailed,      // the newest version did not load; `status` says why
+};
+const char* ReloadOutcomeName(ReloadOutcome outcome);
+
+struct ReloadResult {
+  std::string model;
+  int64_t version = 0;  // serving after the pass (0 = none)
+  ReloadOutcome outcome = ReloadOutcome::kUnchanged;
+  absl::Status status;  // why it failed (kFailed)
+  // "loaded", "unchanged", "no versions" or "failed: <why>".
+  std::string Describe() const;
+};
+
+struct ModelManagerOptions {
+  std::string root;
+  std::vector<std::string> models;  // the first is the default
+  // The precision every version's policy runs its weights at.
+  PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
+};
 
 class ModelManager {
  public:
-  struct ReloadResult {
-    std::string model;
-    int64_t version = 0;   // serving after the poll (0 = none)
-    std::string outcome;   // "loaded", "unchanged", or the failure
-  };
+  using SwapListener = std::function<void(const ServableModel& now_serving)>;
+  using ReloadDone = std::function<void(std::vector<ReloadResult>)>;
 
-  // `metrics` may be null and must outlive the manager. Every version is
-  // served with its policy's weights at `weights` precision.
-  ModelManager(std::string root, std::vector<std::string> models, ServerMetrics* metrics,
-               PackedMlp::Precision weights = PackedMlp::Precision::kFp32);
+  // `metrics` may be null and must outlive the manager.
+  ModelManager(ModelManagerOptions options, ServerMetrics* metrics);
   ~ModelManager();
 
-  std::vector<ReloadResult> Poll();
-  std::vector<ReloadResult> Poll(const std::string& model);
+  // One pass over every model in the calling thread. REQUIRES: not started.
+  std::vector<ReloadResult> LoadNow();
+
+  // Starts the loader thread: a pass every `period` (<= 0: only on request).
+  void Start(absl::Duration period);
+  // Joins the loader; requests still pending are answered with Cancelled.
+  void Stop();
+
+  // Asks for a pass over `model` (empty = all) and calls `done` with its
+  // results, from the loader thread (or at once, without one). Never blocks.
+  void RequestReload(const std::string& model, ReloadDone done);
+  // RequestReload, waiting for the results.
+  std::vector<ReloadResult> Reload(const std::string& model);
+
+  // Called on the loader thread after every swap. Add before Start().
+  void AddSwapListener(SwapListener listener);
 
   // The serving version of `model` (empty = the first model), or null.
   std::shared_ptr<const ServableModel> Get(const std::string& model) const;
-  const std::vector<std::string>& models() const { return models_; }
+  const std::vector<std::string>& models() const { return options_.models; }
+  const std::string& root() const { return options_.root; }
+  bool Serves(const std::string& model) const;
   bool AnyLoaded() const;
 
-  // Polls every `period` on a thread of its own until Stop().
-  void StartPolling(absl::Duration period);
-  void Stop();
-
  private:
-  ReloadResult PollOne(const std::string& model);
+  struct Request {
+    std::string model;  // empty = all
+    ReloadDone done;
+  };
 
-  const std::string root_;
-  const std::vector<std::string> models_;
+  ReloadResult LoadOne(const std::string& model);
+  std::vector<ReloadResult> Pass(const std::set<std::string>& models);
+  void LoaderLoop(absl::Duration period);
+
+  const ModelManagerOptions options_;
   ServerMetrics* metrics_;
-  const PackedMlp::Precision weights_;
+  std::vector<SwapListener> listeners_;  // set before Start, read by the loader
+
+  absl::Mutex pass_mu_;  // one pass at a time (held around Pass, before mu_)
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<const ServableModel>> serving_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, std::set<int64_t>> failed_ ABSL_GUARDED_BY(mu_);
-  absl::Mutex poll_mu_;  // one poll at a time
-  absl::Mutex stop_mu_;
-  bool stop_ ABSL_GUARDED_BY(stop_mu_) = false;
-  std::thread poller_;
+  std::vector<Request> pending_ ABSL_GUARDED_BY(mu_);
+  bool started_ ABSL_GUARDED_BY(mu_) = false;
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread loader_;
 };
 
 }  // namespace undriven

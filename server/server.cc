@@ -13,7 +13,10 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
     : options_(std::move(options)), clock_(clock ? clock : &real_clock_) {
   registry_ = std::make_shared<prometheus::Registry>();
   metrics_ = std::make_unique<ServerMetrics>(registry_.get());
-  models_ = std::make_unique<ModelManager>(options_.model_root, options_.models, metrics_.get(), options_.weights);
+  models_ = std::make_unique<ModelManager>(ModelManagerOptions{options_.model_root, options_.models, options_.weights},
+                                           metrics_.get());
+  // Health follows model availability (a model may appear later).
+  models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
   motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(), clock_);
   admin_ = std::make_unique<AdminServiceImpl>(models_.get());
@@ -22,8 +25,18 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
 UndrivenServer::~UndrivenServer() { Shutdown(absl::Seconds(1)); }
 
 absl::StatusOr<int> UndrivenServer::Start() {
-  for (const auto& r : models_->Poll()) {
-    LogInfo(absl::StrCat("model ", r.model, ": version ", r.version, " (", r.outcome, ")"));
+  for (const ReloadResult& r : models_->LoadNow()) {
+    if (r.version > 0) continue;  // loaded (and logged)
+    const std::string folder = absl::StrCat(options_.model_root, "/", r.model);
+    const std::string why = r.outcome == ReloadOutcome::kFailed
+                                ? absl::StrCat("its newest version failed to load: ", r.status.message())
+                                : absl::StrCat("no version folder (", folder, "/<N>/model.ckpt) exists");
+    if (!options_.wait_for_models) {
+      return absl::FailedPreconditionError(absl::StrCat("model '", r.model, "' has no loadable version under ",
+                                                        folder, ": ", why, " (--wait_for_models to wait for one)"));
+    }
+    LogWarning(absl::StrCat("waiting for model '", r.model, "': nothing loadable under ", folder, " yet (", why,
+                            "); it is loaded when a version appears"));
   }
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -41,23 +54,15 @@ absl::StatusOr<int> UndrivenServer::Start() {
   builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
   server_ = builder.BuildAndStart();
   if (!server_ || port == 0) return absl::UnavailableError(absl::StrCat("cannot listen on ", options_.address));
+  started_ = true;
   UpdateHealth();
   engine_->Start();
-  if (options_.poll_period > absl::ZeroDuration()) models_->StartPolling(options_.poll_period);
-  // Health follows model availability (a model may appear later); the wait
-  // ends at once on Shutdown.
-  health_ = std::thread([this] {
-    absl::MutexLock l(&health_mu_);
-    auto stopping = [this]() ABSL_SHARED_LOCKS_REQUIRED(health_mu_) { return stop_health_; };
-    while (!health_mu_.AwaitWithTimeout(absl::Condition(&stopping), absl::Milliseconds(200))) {
-      UpdateHealth();
-    }
-  });
+  models_->Start(options_.poll_period);
   return port;
 }
 
 void UndrivenServer::UpdateHealth() {
-  if (!server_) return;
+  if (!started_.load()) return;
   const bool serving = !draining_.load() && models_->AnyLoaded();
   auto* h = server_->GetHealthCheckService();
   h->SetServingStatus(serving);
@@ -68,19 +73,14 @@ void UndrivenServer::Shutdown(absl::Duration drain) {
   if (shut_down_) return;
   shut_down_ = true;
   draining_ = true;
-  {
-    absl::MutexLock l(&health_mu_);
-    stop_health_ = true;
-  }
-  if (health_.joinable()) health_.join();
   UpdateHealth();
   engine_->CloseAll(absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));
   if (server_) {
     server_->Shutdown(std::chrono::system_clock::now() +
                       std::chrono::microseconds(absl::ToInt64Microseconds(drain)));
   }
-  engine_->Stop();
   models_->Stop();
+  engine_->Stop();
 }
 
 }  // namespace undriven

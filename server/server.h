@@ -7,7 +7,6 @@
 #include <atomic>
 #include <memory>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -15,7 +14,7 @@
 #include "grpcpp/grpcpp.h"
 #include "prometheus/registry.h"
 #include "server/clock.h"
-#include "server/engine.h"
+#include "server/motion_engine.h"
 #include "server/metrics.h"
 #include "server/model_manager.h"
 #include "server/service.h"
@@ -26,7 +25,11 @@ struct ServerOptions {
   std::string model_root = "models";
   std::vector<std::string> models = {"face"};
   std::string address = "0.0.0.0:50051";  // port 0 picks a free one
-  absl::Duration poll_period = absl::Seconds(5);  // <= 0: no polling thread (tests poll by hand)
+  absl::Duration poll_period = absl::Seconds(5);  // <= 0: the loader thread loads only on Reload
+  // A model with no loadable version at Start(): false = Start() fails
+  // naming the folder; true = serve the others and wait for it (a warning
+  // per model; it is loaded once a version appears).
+  bool wait_for_models = false;
   EngineOptions engine;
   // Precision of the policies' weights in the step (bf16: opt-in, AVX-512 CPUs).
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
@@ -40,11 +43,14 @@ class UndrivenServer {
   ~UndrivenServer();
 
   // Loads the models, starts the engine and listens. Returns the bound port.
+  // FailedPrecondition naming the folder when a model has no loadable
+  // version (unless wait_for_models).
   absl::StatusOr<int> Start();
   // Health NOT_SERVING, every session ends with UNAVAILABLE, in-flight calls
   // get up to `drain` to finish.
   void Shutdown(absl::Duration drain);
-  // SERVING iff a model is loaded and the server is not draining.
+  // SERVING iff a model is loaded and the server is not draining. Called on
+  // every model swap and on Shutdown.
   void UpdateHealth();
 
   MotionEngine& engine() { return *engine_; }
@@ -64,9 +70,7 @@ class UndrivenServer {
   std::unique_ptr<AdminServiceImpl> admin_;
   std::unique_ptr<grpc::Server> server_;
   std::atomic<bool> draining_{false};
-  absl::Mutex health_mu_;
-  bool stop_health_ ABSL_GUARDED_BY(health_mu_) = false;
-  std::thread health_;
+  std::atomic<bool> started_{false};
   bool shut_down_ = false;
 };
 

@@ -1,10 +1,7 @@
 #include "server/service.h"
 
-#include <thread>
-
 #include "absl/strings/str_cat.h"
 #include "server/log.h"
-#include "server/thread_priority.h"
 
 namespace undriven {
 
@@ -250,7 +247,7 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
 
 absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(const undriven::v1::CreateSessionRequest& req) {
   std::shared_ptr<const ServableModel> model = models_->Get(req.model());
-  absl::StatusOr<SessionOptions> o = ToSessionOptions(req, model ? model->spec.dim() : 0);
+  absl::StatusOr<SessionOptions> o = ToSessionOptions(req, model ? model->model->dim() : 0);
   if (!o.ok()) {
     if (metrics_) metrics_->Rejected("bad_request").Increment();
     return o.status();
@@ -324,39 +321,38 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(grpc::CallbackServerCo
                                      req->model().empty() ? "no model is loaded yet"
                                                           : absl::StrCat("model '", req->model(), "' is not served")));
   }
+  const MotionModel& model = *m->model;
   resp->set_name(m->name);
   resp->set_version(m->version);
-  resp->set_kind(MotionKindName(m->spec.kind));
-  for (const std::string& n : m->spec.names) resp->add_feature_names(n);
-  resp->set_dim(m->spec.dim());
-  resp->set_fps(m->spec.fps);
-  resp->set_codebook_size(m->codebook_size());
-  resp->set_window(m->policy->config().window);
-  resp->set_has_token_prior(m->prior != nullptr);
-  resp->set_bvh_hierarchy(m->spec.bvh_hierarchy);
-  resp->set_motion_root(m->spec.motion_root);
+  resp->set_kind(MotionKindName(model.spec().kind));
+  for (const std::string& n : model.spec().names) resp->add_feature_names(n);
+  resp->set_dim(model.dim());
+  resp->set_fps(model.spec().fps);
+  resp->set_codebook_size(model.codebook_size());
+  resp->set_window(model.window());
+  resp->set_has_token_prior(model.has_prior());
+  resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);
+  resp->set_motion_root(model.spec().motion_root);
   return Respond(ctx, grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* ctx, const undriven::v1::ReloadRequest* req,
                                                    undriven::v1::ReloadResponse* resp) {
-  bool known = req->model().empty();
-  for (const std::string& m : models_->models()) known |= m == req->model();
-  if (!known) return Respond(ctx, grpc::Status(grpc::StatusCode::NOT_FOUND, absl::StrCat("model '", req->model(), "' is not served")));
-  // Loading reads and checks a whole checkpoint: do it off the callback thread.
+  if (!req->model().empty() && !models_->Serves(req->model())) {
+    return Respond(ctx, grpc::Status(grpc::StatusCode::NOT_FOUND, absl::StrCat("model '", req->model(), "' is not served")));
+  }
+  // The model manager's loader thread does the pass and answers from there;
+  // this callback thread is not held.
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  std::string model = req->model();
-  std::thread([this, reactor, resp, model] {
-    LowerThisThreadPriority();  // loading a checkpoint must not delay frames
-    std::vector<ModelManager::ReloadResult> results = model.empty() ? models_->Poll() : models_->Poll(model);
-    for (const auto& r : results) {
+  models_->RequestReload(req->model(), [reactor, resp](std::vector<ReloadResult> results) {
+    for (const ReloadResult& r : results) {
       auto* out = resp->add_results();
       out->set_model(r.model);
       out->set_version(r.version);
-      out->set_outcome(r.outcome);
+      out->set_outcome(r.Describe());
     }
     reactor->Finish(grpc::Status::OK);
-  }).detach();
+  });
   return reactor;
 }
 

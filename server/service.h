@@ -9,7 +9,7 @@
 
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
-#include "server/engine.h"
+#include "server/motion_engine.h"
 #include "server/model_manager.h"
 
 namespace undriven {

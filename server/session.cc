@@ -19,13 +19,14 @@ static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const Serva
                                              const SessionOptions& options_) {
   undriven::v1::StreamHeader h;
   h.set_session_id(id_);
+  const MotionModel& m = *model_->model;
   h.set_model_name(model_->name);
   h.set_model_version(model_->version);
-  for (const std::string& n : model_->spec.names) h.add_feature_names(n);
-  h.set_dim(model_->spec.dim());
+  for (const std::string& n : m.spec().names) h.add_feature_names(n);
+  h.set_dim(m.dim());
   h.set_fps(fps_);
-  h.set_codebook_size(model_->codebook_size());
-  h.set_kind(MotionKindName(model_->spec.kind));
+  h.set_codebook_size(m.codebook_size());
+  h.set_kind(MotionKindName(m.spec().kind));
   switch (options_.mode) {
     case SessionMode::kRandom: h.set_mode(undriven::v1::MODE_AUTO_RANDOM); break;
     case SessionMode::kAutoregressive: h.set_mode(undriven::v1::MODE_AUTO_AUTOREGRESSIVE); break;
@@ -38,42 +39,47 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
                  int outbox_capacity, absl::Time now)
     : id_(std::move(id)),
       options_(std::move(options)),
+      fps_(options_.fps > 0 ? options_.fps : model->model->spec().fps),
+      codebook_size_(model->model->codebook_size()),
       model_(std::move(model)),
       start_(now),
       lead_(options_.unpaced ? 0 : std::max(options_.frames_per_message, 1) - 1),
-      send_group_(options_.unpaced ? 1 : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)) {
-  fps_ = options_.fps > 0 ? options_.fps : model_->spec.fps;
-  codebook_size_ = model_->codebook_size();
+      send_group_(options_.unpaced ? 1 : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)),
+      outbox_(model_->model->dim(), outbox_capacity, fps_) {
+  const MotionModel& m = *model_->model;
   Rng seeder(options_.seed);
-  const int K = model_->codebook_size();
-  const int first_token = static_cast<int>(seeder.Below(K));
+  const int first_token = static_cast<int>(seeder.Below(m.codebook_size()));
   Eigen::MatrixXf window = options_.initial_frames;
-  if (window.cols() > 0) model_->norm.Normalize(&window);
-  state_ = model_->policy->NewState(seeder.Next(), first_token, window);
+  if (window.cols() > 0) m.norm().Normalize(&window);
+  state_ = m.policy()->NewState(seeder.Next(), first_token, window);
   last_token_ = first_token;
   // Token mode falls back to an auto source; auto modes use theirs directly.
   SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
   if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
   MakeAutoSource(auto_mode, first_token);
-  const int d = model_->spec.dim();
-  ring_values_.resize(d, outbox_capacity);
-  ring_seq_.resize(outbox_capacity);
-  ring_token_.resize(outbox_capacity);
-  ring_version_.resize(outbox_capacity);
   idle_since_ = now;
   model_version_ = model_->version;
   header_ = MakeHeader(id_, model_.get(), fps_, options_);
 }
 
 void Session::MakeAutoSource(SessionMode mode, int first_token) {
-  const uint64_t seed = options_.seed * 0x9E3779B97F4A7C15ull + 7;
-  if (mode == SessionMode::kAutoregressive && model_->prior) {
-    auto_source_ = std::make_unique<AutoregressiveTokens>(model_->prior, options_.top_k, first_token, seed);
-  } else {
-    std::vector<double> weights;
-    if (options_.data_frequency_tokens && model_->prior) weights = model_->prior->unigram();
-    auto_source_ = std::make_unique<RandomTokens>(model_->codebook_size(), options_.clip_frames, seed, weights);
-  }
+  const MotionModel& m = *model_->model;
+  TokenSourceOptions o;
+  o.seed = options_.seed * 0x9E3779B97F4A7C15ull + 7;
+  o.clip_frames = options_.clip_frames;
+  o.top_k = options_.top_k;
+  o.first_token = first_token;
+  // Autoregressive where the model has a prior (checked at creation; a later
+  // version without one falls back to random), data-frequency random where
+  // asked for and known, else uniform.
+  o.kind = mode == SessionMode::kAutoregressive && m.Supports(TokenSourceKind::kAutoregressive)
+               ? TokenSourceKind::kAutoregressive
+           : options_.data_frequency_tokens && m.Supports(TokenSourceKind::kDataFrequency)
+               ? TokenSourceKind::kDataFrequency
+               : TokenSourceKind::kUniform;
+  absl::StatusOr<std::unique_ptr<TokenSource>> src = m.MakeTokenSource(o);
+  // Every option was validated when the session was created.
+  auto_source_ = src.ok() ? *std::move(src) : std::make_unique<RandomTokens>(m.codebook_size(), 20, o.seed);
 }
 
 bool Session::Attach(FrameSink* sink, absl::Time) {
@@ -137,38 +143,55 @@ uint64_t Session::frames_generated() const {
 }
 
 int Session::TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) {
-  const int n = std::min(max, count_);
-  if (n == 0) return 0;
-  const int d = static_cast<int>(ring_values_.rows());
-  const int cap = static_cast<int>(ring_values_.cols());
-  chunk->set_first_sequence(ring_seq_[head_]);
-  chunk->set_model_version(ring_version_[head_]);
-  chunk->mutable_values()->Reserve(n * d);
-  int taken = 0;
-  for (; taken < n; ++taken) {
-    const int i = (head_ + taken) % cap;
-    // One chunk carries one model version: stop at a change.
-    if (ring_version_[i] != chunk->model_version()) break;
-    chunk->add_time_codes(static_cast<double>(ring_seq_[i]) / fps_);
-    chunk->add_tokens(ring_token_[i]);
-    const float* v = ring_values_.col(i).data();
-    chunk->mutable_values()->Add(v, v + d);
-  }
-  head_ = (head_ + taken) % cap;
-  count_ -= taken;
+  const int taken = outbox_.TakeInto(max, chunk);
   frames_sent_ += taken;
-  stalled_since_ = absl::InfiniteFuture();
+  if (taken > 0) stalled_since_ = absl::InfiniteFuture();
   return taken;
 }
 
 bool Session::DrainedLocked(absl::Status* status) const {
-  if (!closed_ || count_ > 0) return false;
+  if (!closed_ || !outbox_.empty()) return false;
   *status = close_status_;
   return true;
 }
 
-int Session::ChooseToken(const std::shared_ptr<const ServableModel>& latest) {
+Session::Readiness Session::CheckReady(absl::Time now) {
   absl::MutexLock l(&mu_);
+  if (closed_) return Readiness::kClosed;
+  if (outbox_.full()) {
+    if (!options_.unpaced && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    return Readiness::kFull;
+  }
+  return Readiness::kReady;
+}
+
+bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Duration stall_timeout,
+                          absl::Status* status) const {
+  absl::MutexLock l(&mu_);
+  if (closed_) {
+    *status = close_status_;
+    return true;
+  }
+  if (sink_ == nullptr && now - idle_since_ > idle_timeout) {
+    *status = absl::DeadlineExceededError(
+        absl::StrCat("session idle without a subscriber for ", absl::FormatDuration(idle_timeout)));
+    return true;
+  }
+  if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
+    *status = absl::ResourceExhaustedError(
+        absl::StrCat("client read slower than ", fps_, " fps for ", absl::FormatDuration(stall_timeout)));
+    return true;
+  }
+  return false;
+}
+
+const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableModel>& latest) {
+  absl::MutexLock l(&mu_);
+  state_.token = ChooseTokenLocked(latest);
+  return *model_;
+}
+
+int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest) {
   const bool scripted = options_.mode == SessionMode::kTokens && !scripted_.empty();
   const bool boundary = scripted ? scripted_.AtBoundary() : auto_source_->AtBoundary();
   if (boundary && latest && latest.get() != model_.get() && !options_.pin_version &&
@@ -193,28 +216,22 @@ int Session::ChooseToken(const std::shared_ptr<const ServableModel>& latest) {
 void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   // The window moves through raw units, so new normalisation statistics are fine.
   Eigen::MatrixXf raw = state_.window;
-  model_->norm.Denormalize(&raw);
-  to->norm.Normalize(&raw);
+  model_->model->norm().Denormalize(&raw);
+  to->model->norm().Normalize(&raw);
   state_.window = raw;
-  const bool ar_prior_changed = model_->prior != to->prior;
+  const bool ar_prior_changed = model_->model->prior() != to->model->prior();
   model_ = to;
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }
 }
 
-void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) {
+void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw) {
   absl::MutexLock l(&mu_);
-  const int cap = static_cast<int>(ring_values_.cols());
-  const int i = (head_ + count_) % cap;
-  ring_values_.col(i) = raw;
-  ring_seq_[i] = options_.first_sequence + static_cast<uint64_t>(frame_index_);
-  ring_token_[i] = token;
-  ring_version_[i] = model_version_;
-  ++count_;
+  outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token, model_version_);
   ++frame_index_;
   ++frames_generated_;
-  // The sink hears of it from MotionEngine::Notify, after the tick.
+  // The sink hears of it from MotionEngine, after the tick.
 }
 
 void Session::NotifySink() {

@@ -2,9 +2,9 @@
 // frames waiting to be sent.
 //
 // Threads: the engine thread owns the generation state (policy state, model,
-// auto token source, frame counter) and touches it only from Tick(). Every
-// other field is guarded by mu_, shared by the engine, RPC handlers and the
-// stream reactor that sends the frames (its FrameSink).
+// auto token source, frame counter) and touches it only through the "engine
+// thread" methods. Every other field is guarded by mu_, shared by the engine,
+// RPC handlers and the stream reactor that sends the frames (its FrameSink).
 #ifndef UNDRIVEN_SERVER_SESSION_H_
 #define UNDRIVEN_SERVER_SESSION_H_
 
@@ -20,6 +20,7 @@
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_source.h"
 #include "proto/undriven/v1/motion.pb.h"
+#include "server/frame_outbox.h"
 #include "server/model_manager.h"
 
 namespace undriven {
@@ -62,6 +63,8 @@ class Session {
 
   const std::string& id() const { return id_; }
   const SessionOptions& options() const { return options_; }
+  bool unpaced() const { return options_.unpaced; }
+  double fps() const { return fps_; }
 
   // --- any thread ---
   // Attaches the one sink; false if another is attached or the session is closed.
@@ -79,40 +82,52 @@ class Session {
   const undriven::v1::StreamHeader& header() const { return header_; }
   int codebook_size() const { return codebook_size_; }
 
-  // --- with mu_ held (FrameSink callbacks) ---
-  absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
-  // Moves up to `max` queued frames into `chunk`; returns how many.
-  int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return count_ > 0; }
-  // True if a message should go out now: a whole group of frames_per_message
-  // (paced), any frame (unpaced), or what is left of a closed session.
-  bool ReadyToSendLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    return count_ > 0 && (count_ >= send_group_ || closed_);
-  }
-  bool OutboxFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    return count_ >= static_cast<int>(ring_values_.cols());
-  }
-  // Set once the session is closed and every frame was taken.
-  bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }
+  // Whether the engine can step this session now: closed, outbox full (a
+  // paced session is then marked stalled from `now`), or ready.
+  enum class Readiness { kClosed, kFull, kReady };
+  Readiness CheckReady(absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
+  // Whether the reaper should end the session at `now`, and with what:
+  // closed (its own status), idle without a subscriber past `idle_timeout`,
+  // or a paced outbox full past `stall_timeout`.
+  bool ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Duration stall_timeout,
+                   absl::Status* status) const ABSL_LOCKS_EXCLUDED(mu_);
 
- private:
-  friend class MotionEngine;
-
-  // --- engine thread ---
-  // The token for the next frame; may move to `latest` at a token boundary.
-  int ChooseToken(const std::shared_ptr<const ServableModel>& latest) ABSL_LOCKS_EXCLUDED(mu_);
-  void SwitchModel(const std::shared_ptr<const ServableModel>& to);
-  void MakeAutoSource(SessionMode mode, int first_token);
+  // --- engine thread: the generation state ---
+  // Chooses the next frame's token into the policy state (moving to `latest`
+  // at a token boundary when it may) and returns the version to step with.
+  const ServableModel& PrepareStep(const std::shared_ptr<const ServableModel>& latest) ABSL_LOCKS_EXCLUDED(mu_);
+  const ServableModel& stepping_model() const { return *model_; }
+  PolicyState* policy_state() { return &state_; }
   // When the next frame is generated: its own time, or `lead_` frames earlier
   // when frames go out in groups (see SessionOptions::frames_per_message).
   absl::Time DueTime() const {
     return start_ + absl::Seconds(static_cast<double>(frame_index_ - lead_) / fps_);
   }
-  // Appends the generated frame (the outbox has room: checked by the engine).
-  void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw, int token) ABSL_LOCKS_EXCLUDED(mu_);
+  // Appends the frame just stepped (raw units) to the outbox, with the token
+  // PrepareStep chose. REQUIRES: CheckReady() said kReady this tick.
+  void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw) ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).
   void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
+
+  // --- with mu_ held (FrameSink callbacks) ---
+  absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
+  // Moves up to `max` queued frames into `chunk`; returns how many.
+  int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return !outbox_.empty(); }
+  // True if a message should go out now: a whole group of frames_per_message
+  // (paced), any frame (unpaced), or what is left of a closed session.
+  bool ReadyToSendLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return !outbox_.empty() && (outbox_.size() >= send_group_ || closed_);
+  }
+  bool OutboxFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return outbox_.full(); }
+  // Set once the session is closed and every frame was taken.
+  bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }
+
+ private:
+  int ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void SwitchModel(const std::shared_ptr<const ServableModel>& to);
+  void MakeAutoSource(SessionMode mode, int first_token);
 
   const std::string id_;
   const SessionOptions options_;
@@ -140,13 +155,7 @@ class Session {
   uint64_t frames_sent_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t frames_generated_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t model_version_ ABSL_GUARDED_BY(mu_) = 0;
-  // Outbox: a ring of preallocated frames (no allocation per frame).
-  Eigen::MatrixXf ring_values_ ABSL_GUARDED_BY(mu_);  // d x capacity
-  std::vector<uint64_t> ring_seq_ ABSL_GUARDED_BY(mu_);
-  std::vector<int> ring_token_ ABSL_GUARDED_BY(mu_);
-  std::vector<int64_t> ring_version_ ABSL_GUARDED_BY(mu_);
-  int head_ ABSL_GUARDED_BY(mu_) = 0;
-  int count_ ABSL_GUARDED_BY(mu_) = 0;
+  FrameOutbox outbox_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace undriven

@@ -7,6 +7,7 @@
 #include "engine/policy/policy.h"
 #include "engine/policy/ppo_trainer.h"
 #include "engine/policy/rollout_trainer.h"
+#include "engine/tokens/token_prior_trainer.h"
 #include "engine/tokens/token_source.h"
 #include "engine/vqvae/trainer.h"
 #include "gtest/gtest.h"

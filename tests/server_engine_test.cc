@@ -7,7 +7,7 @@
 #include "engine/util/file.h"
 #include "gtest/gtest.h"
 #include "prometheus/registry.h"
-#include "server/engine.h"
+#include "server/motion_engine.h"
 #include "test_model.h"
 #include "test_util.h"
 
@@ -47,8 +47,8 @@ class EngineTest : public ::testing::Test {
   void SetUp() override {
     ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
     metrics_ = std::make_unique<ServerMetrics>(&registry_);
-    models_ = std::make_unique<ModelManager>(dir_.path(), std::vector<std::string>{"face"}, metrics_.get());
-    models_->Poll();
+    models_ = std::make_unique<ModelManager>(ModelManagerOptions{dir_.path(), {"face"}}, metrics_.get());
+    models_->LoadNow();
     EngineOptions o;
     o.max_sessions = 3;
     o.outbox_frames = 16;
@@ -229,8 +229,8 @@ TEST_F(EngineTest, SessionGaugesCountSessionsByMode) {
 
 TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
   ASSERT_TRUE(PublishVersion(dir_.path(), "noprior", 1, testing_util::MakeTestModel(2, false)).ok());
-  ModelManager m(dir_.path(), {"noprior"}, nullptr);
-  m.Poll();
+  ModelManager m(ModelManagerOptions{dir_.path(), {"noprior"}}, nullptr);
+  m.LoadNow();
   MotionEngine e(&m, &clock_, nullptr, {});
   SessionOptions o;
   o.mode = SessionMode::kAutoregressive;
@@ -243,13 +243,13 @@ TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
 TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   // --weights=bf16: the manager loads every version with bfloat16 step weights
   // (AVX-512 CPUs); sessions with the same seed make nearly the same first frames.
-  ModelManager fp32(dir_.path(), {"face"}, nullptr);
-  ModelManager bf16(dir_.path(), {"face"}, nullptr, PackedMlp::Precision::kBf16);
-  fp32.Poll();
-  bf16.Poll();
+  ModelManager fp32(ModelManagerOptions{dir_.path(), {"face"}}, nullptr);
+  ModelManager bf16(ModelManagerOptions{dir_.path(), {"face"}, PackedMlp::Precision::kBf16}, nullptr);
+  fp32.LoadNow();
+  bf16.LoadNow();
   ASSERT_TRUE(fp32.Get("face") && bf16.Get("face"));
-  EXPECT_EQ(fp32.Get("face")->policy->precision(), PackedMlp::Precision::kFp32);
-  EXPECT_EQ(bf16.Get("face")->policy->precision(),
+  EXPECT_EQ(fp32.Get("face")->model->policy()->precision(), PackedMlp::Precision::kFp32);
+  EXPECT_EQ(bf16.Get("face")->model->policy()->precision(),
             PackedMlp::CpuHasAvx512() ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32);
   MotionEngine a(&fp32, &clock_, nullptr, {}), b(&bf16, &clock_, nullptr, {});
   SessionOptions o;
@@ -322,8 +322,8 @@ TEST_F(EngineTest, HotReloadMovesSessionsAtATokenBoundaryWithoutGaps) {
   Taken before = Run(*s, 15);
   Take(*p);
   ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(9, true)).ok());
-  auto results = models_->Poll();
-  ASSERT_EQ(results[0].outcome, "loaded");
+  auto results = models_->LoadNow();
+  ASSERT_EQ(results[0].outcome, ReloadOutcome::kLoaded);
   EXPECT_EQ(models_->Get("face")->version, 2);
   Taken after = Run(*s, 20);
   std::vector<uint64_t> seq = before.seq;
@@ -346,11 +346,12 @@ TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
   const std::string p2 = VersionPath(dir_.path(), "face", 2) + "/model.ckpt";
   absl::StatusOr<std::string> bytes = ReadFile(p2);
   ASSERT_TRUE(WriteFileSynced(p2, bytes->substr(0, bytes->size() - 10)).ok());
-  auto r = models_->Poll();
-  EXPECT_NE(r[0].outcome.find("truncated"), std::string::npos) << r[0].outcome;
+  auto r = models_->LoadNow();
+  EXPECT_EQ(r[0].outcome, ReloadOutcome::kFailed);
+  EXPECT_NE(r[0].status.message().find("truncated"), std::string::npos) << r[0].status;
   EXPECT_EQ(models_->Get("face")->version, 1);
   EXPECT_EQ(metrics_->Reloads("face", "failed").Value(), 1.0);
-  EXPECT_EQ(models_->Poll()[0].outcome, "unchanged") << "a failed version is not retried";
+  EXPECT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kUnchanged) << "a failed version is not retried";
   Taken t = Run(*s, 3);
   EXPECT_EQ(t.seq.size(), 3u);
   // A checkpoint without a policy (a VQ-VAE stage) is refused too.
@@ -359,9 +360,9 @@ TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
     it = it->first.rfind("policy.", 0) == 0 ? vq_only.config.erase(it) : std::next(it);
   }
   ASSERT_TRUE(PublishVersion(dir_.path(), "face", 3, vq_only).ok());
-  EXPECT_NE(models_->Poll()[0].outcome.find("no low-level policy"), std::string::npos);
+  EXPECT_NE(models_->LoadNow()[0].Describe().find("no low-level policy"), std::string::npos);
   ASSERT_TRUE(PublishVersion(dir_.path(), "face", 4, testing_util::MakeTestModel(5)).ok());
-  EXPECT_EQ(models_->Poll()[0].outcome, "loaded");
+  EXPECT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kLoaded);
   EXPECT_EQ(models_->Get("face")->version, 4);
 }
 
@@ -369,8 +370,8 @@ TEST_F(EngineTest, SessionsOfModelsWithDifferentShapesShareATick) {
   // Regression: one inference workspace shared by a 4- and a 9-channel model
   // corrupted memory (the server crashed streaming body after face).
   ASSERT_TRUE(PublishVersion(dir_.path(), "wide", 1, testing_util::MakeTestModel(3, false, 8, 9)).ok());
-  ModelManager m(dir_.path(), {"face", "wide"}, nullptr);
-  m.Poll();
+  ModelManager m(ModelManagerOptions{dir_.path(), {"face", "wide"}}, nullptr);
+  m.LoadNow();
   MotionEngine e(&m, &clock_, nullptr, {});
   SessionOptions a, b;
   a.model = "face";

@@ -7,6 +7,7 @@
 #include "Eigen/Geometry"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "engine/util/numbers.h"
 
 namespace undriven {
 namespace {
@@ -68,18 +69,6 @@ class Tokens {
   int line_ = 1;
 };
 
-bool ParseDouble(absl::string_view t, double* out) {
-  if (t.empty() || t.size() > 64) return false;
-  char buf[65];
-  t.copy(buf, t.size());
-  buf[t.size()] = '\0';
-  char* end = nullptr;
-  double v = std::strtod(buf, &end);
-  if (end != buf + t.size() || !std::isfinite(v)) return false;
-  *out = v;
-  return true;
-}
-
 bool ParseChannel(absl::string_view t, BvhChannel* c) {
   static constexpr struct {
     const char* name;
@@ -130,7 +119,7 @@ absl::Status ParseOffset(Tokens& tok, Eigen::Vector3d* offset) {
   if (absl::Status s = ExpectToken(tok, "OFFSET"); !s.ok()) return s;
   for (int i = 0; i < 3; ++i) {
     absl::string_view t = tok.Next();
-    if (!ParseDouble(t, &(*offset)[i])) {
+    if (!ParseFiniteDouble(t, &(*offset)[i])) {
       return tok.Error(absl::StrCat("bad OFFSET value '", t, "'"));
     }
   }
@@ -145,7 +134,7 @@ absl::Status ParseJointBody(Tokens& tok, int index, int depth, BvhSkeleton* sk) 
   if (absl::Status s = ExpectToken(tok, "CHANNELS"); !s.ok()) return s;
   absl::string_view count_tok = tok.Next();
   double count_d;
-  if (!ParseDouble(count_tok, &count_d) || count_d < 0 || count_d > 6 ||
+  if (!ParseFiniteDouble(count_tok, &count_d) || count_d < 0 || count_d > 6 ||
       count_d != std::floor(count_d)) {
     return tok.Error(absl::StrCat("bad CHANNELS count '", count_tok, "' (0 to 6)"));
   }
@@ -247,14 +236,14 @@ absl::StatusOr<BvhClip> ParseBvh(absl::string_view text, absl::string_view sourc
   if (absl::Status s = ExpectToken(tok, "Frames:"); !s.ok()) return s;
   absl::string_view frames_tok = tok.Next();
   double frames_d;
-  if (!ParseDouble(frames_tok, &frames_d) || frames_d < 0 || frames_d != std::floor(frames_d) ||
+  if (!ParseFiniteDouble(frames_tok, &frames_d) || frames_d < 0 || frames_d != std::floor(frames_d) ||
       frames_d > 1e8) {
     return tok.Error(absl::StrCat("bad frame count '", frames_tok, "'"));
   }
   if (absl::Status s = ExpectToken(tok, "Frame"); !s.ok()) return s;
   if (absl::Status s = ExpectToken(tok, "Time:"); !s.ok()) return s;
   absl::string_view ft_tok = tok.Next();
-  if (!ParseDouble(ft_tok, &clip.frame_time) || clip.frame_time <= 0 || clip.frame_time > 10) {
+  if (!ParseFiniteDouble(ft_tok, &clip.frame_time) || clip.frame_time <= 0 || clip.frame_time > 10) {
     return tok.Error(absl::StrCat("bad frame time '", ft_tok, "' (seconds, > 0)"));
   }
   const int num_frames = static_cast<int>(frames_d);
@@ -272,7 +261,7 @@ absl::StatusOr<BvhClip> ParseBvh(absl::string_view text, absl::string_view sourc
         return tok.Error(absl::StrCat("file ends in frame ", f + 1, " of ", num_frames, " (channel ",
                                       c + 1, " of ", nc, ")"));
       }
-      if (!ParseDouble(t, &clip.values(c, f))) {
+      if (!ParseFiniteDouble(t, &clip.values(c, f))) {
         return tok.Error(absl::StrCat("bad number '", t, "' in frame ", f + 1, ", channel ", c + 1));
       }
     }

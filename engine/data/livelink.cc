@@ -8,22 +8,10 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
+#include "engine/util/numbers.h"
 
 namespace undriven {
 namespace {
-
-bool ParseNumber(absl::string_view t, double* out) {
-  t = absl::StripAsciiWhitespace(t);
-  if (t.empty() || t.size() > 64) return false;
-  char buf[65];
-  t.copy(buf, t.size());
-  buf[t.size()] = '\0';
-  char* end = nullptr;
-  double v = std::strtod(buf, &end);
-  if (end != buf + t.size() || !std::isfinite(v)) return false;
-  *out = v;
-  return true;
-}
 
 struct Timecode {
   double seconds_part;  // h*3600 + m*60 + s
@@ -34,8 +22,8 @@ bool ParseTimecode(absl::string_view t, Timecode* tc) {
   std::vector<absl::string_view> parts = absl::StrSplit(absl::StripAsciiWhitespace(t), ':');
   if (parts.size() != 4) return false;
   double h, m, s, f;
-  if (!ParseNumber(parts[0], &h) || !ParseNumber(parts[1], &m) || !ParseNumber(parts[2], &s) ||
-      !ParseNumber(parts[3], &f)) {
+  if (!ParseFiniteDouble(parts[0], &h) || !ParseFiniteDouble(parts[1], &m) || !ParseFiniteDouble(parts[2], &s) ||
+      !ParseFiniteDouble(parts[3], &f)) {
     return false;
   }
   if (h < 0 || m < 0 || m >= 60 || s < 0 || s >= 60 || f < 0 || f >= 1000) return false;
@@ -84,7 +72,7 @@ absl::StatusOr<LiveLinkTake> ParseLiveLinkCsv(absl::string_view text, absl::stri
       return error(line_no, absl::StrCat("bad timecode '", cells[0], "' (want HH:MM:SS:FF.sss)"));
     }
     double count;
-    if (cells.size() < 2 || !ParseNumber(cells[1], &count)) {
+    if (cells.size() < 2 || !ParseFiniteDouble(cells[1], &count)) {
       return error(line_no, "missing or bad blendshape count");
     }
     if (cells.size() == 2 && count == 0) {
@@ -97,7 +85,7 @@ absl::StatusOr<LiveLinkTake> ParseLiveLinkCsv(absl::string_view text, absl::stri
     }
     for (size_t c = 0; c < nch; ++c) {
       double v;
-      if (!ParseNumber(cells[c + 2], &v)) {
+      if (!ParseFiniteDouble(cells[c + 2], &v)) {
         return error(line_no, absl::StrCat("bad value '", cells[c + 2], "' for ", take.names[c]));
       }
       flat.push_back(v);

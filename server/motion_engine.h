@@ -10,8 +10,8 @@
 //
 // Tests pass a FakeClock and call Tick() themselves (no thread, no sleeps).
 // Thread-safe.
-#ifndef UNDRIVEN_SERVER_ENGINE_H_
-#define UNDRIVEN_SERVER_ENGINE_H_
+#ifndef UNDRIVEN_SERVER_MOTION_ENGINE_H_
+#define UNDRIVEN_SERVER_MOTION_ENGINE_H_
 
 #include <map>
 #include <memory>
@@ -56,8 +56,9 @@ class MotionEngine {
   int num_sessions() const;
   int64_t max_queued_token_frames() const { return options_.max_queued_token_frames; }
 
-  // One generation pass at the clock's now: every due session gets one frame.
-  // Returns the number of frames generated.
+  // One generation pass at the clock's now: every due session gets one frame
+  // (collect the due sessions, choose their tokens, step each model's batch,
+  // hand the frames to the writer). Returns the number of frames generated.
   int Tick();
   // True if the last Tick() stepped an unpaced session (more may be ready at once).
   bool last_tick_unpaced() const { return last_tick_unpaced_; }
@@ -85,6 +86,15 @@ class MotionEngine {
 
  private:
   void UpdateModeGauges();
+  // Tick's stages. Queues the sessions created since the last tick.
+  void AdmitNewSessions();
+  // Fills due_ with the sessions to step now (paced ones taken off the queue
+  // into held_, unpaced ones with room).
+  void CollectDue(absl::Time now);
+  // The next token of every due session; sorts due_ by the version it steps with.
+  void ChooseTokens();
+  // One batched step for due_[start, end) (one model version); delivers the frames.
+  void StepBatch(size_t start, size_t end, absl::Time now);
   // Puts the paced sessions taken off the queue this tick back at their next
   // due time and sets next_due_.
   void RequeuePaced(absl::Time now);
@@ -145,4 +155,4 @@ class MotionEngine {
 
 }  // namespace undriven
 
-#endif  // UNDRIVEN_SERVER_ENGINE_H_
+#endif  // UNDRIVEN_SERVER_MOTION_ENGINE_H_

@@ -1,4 +1,4 @@
-#include "server/engine.h"
+#include "server/motion_engine.h"
 
 #include <pthread.h>
 
@@ -35,15 +35,16 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     return reject("bad_clip", absl::InvalidArgumentError("clip_frames must be in [1, 100000]"));
   }
   if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
-  if (o.mode == SessionMode::kAutoregressive && !model->prior) {
+  const MotionModel& m = *model->model;
+  if (o.mode == SessionMode::kAutoregressive && !m.Supports(TokenSourceKind::kAutoregressive)) {
     return reject("no_prior", absl::FailedPreconditionError(absl::StrCat(
                                   "model ", model->name, " version ", model->version,
                                   " has no token prior; use auto-random or train one with 'undriven-train prior'")));
   }
   if (o.initial_frames.size() > 0) {
-    if (o.initial_frames.rows() != model->spec.dim()) {
+    if (o.initial_frames.rows() != m.dim()) {
       return reject("bad_initial_frames",
-                    absl::InvalidArgumentError(absl::StrCat("initial frames must have ", model->spec.dim(),
+                    absl::InvalidArgumentError(absl::StrCat("initial frames must have ", m.dim(),
                                                             " values each (the model's dim)")));
     }
     if (!o.initial_frames.allFinite()) {
@@ -111,114 +112,118 @@ void MotionEngine::UpdateModeGauges() {
 
 int MotionEngine::Tick() {
   const absl::Time now = clock_->Now();
-  {
-    absl::MutexLock l(&mu_);
-    for (std::shared_ptr<Session>& s : new_sessions_) {
-      if (s->options_.unpaced) {
-        unpaced_.push_back(std::move(s));
-      } else {
-        const absl::Time key = QueueKey(*s);
-        paced_.push(Due{key, std::move(s)});
-      }
-    }
-    new_sessions_.clear();
-  }
-  // Collect due sessions: paced ones from the time-ordered queue (only those
-  // due, not a scan of every session), then every unpaced one with room.
-  due_.clear();
-  held_.clear();
-  // Ready to step: open and with room in its outbox. A full outbox marks a
-  // paced session stalled (the reaper ends it after slow_client_timeout).
-  enum class Avail { kClosed, kFull, kReady };
-  auto avail = [&](Session* s) {
-    absl::MutexLock l(&s->mu_);
-    if (s->closed_) return Avail::kClosed;
-    if (s->count_ >= static_cast<int>(s->ring_values_.cols())) {
-      if (!s->options_.unpaced && s->stalled_since_ == absl::InfiniteFuture()) s->stalled_since_ = now;
-      return Avail::kFull;
-    }
-    return Avail::kReady;
-  };
-  while (!paced_.empty() && paced_.top().time <= now) {
-    // Moving the pointer out leaves the key intact for pop()'s comparisons.
-    std::shared_ptr<Session> s = std::move(const_cast<Due&>(paced_.top()).session);
-    paced_.pop();
-    const Avail a = avail(s.get());
-    if (a == Avail::kClosed) continue;  // dropped from the queue for good
-    if (a == Avail::kReady) due_.push_back(s);
-    held_.push_back({std::move(s), a == Avail::kFull});
-  }
-  for (size_t i = 0; i < unpaced_.size();) {
-    const Avail a = avail(unpaced_[i].get());
-    if (a == Avail::kClosed) {
-      unpaced_[i] = std::move(unpaced_.back());
-      unpaced_.pop_back();
-      continue;
-    }
-    if (a == Avail::kReady) due_.push_back(unpaced_[i]);
-    ++i;
-  }
-  last_tick_unpaced_ = false;
-  for (const std::shared_ptr<Session>& s : due_) last_tick_unpaced_ |= s->options_.unpaced;
+  AdmitNewSessions();
+  CollectDue(now);
   if (due_.empty()) {
     RequeuePaced(now);
     return 0;
   }
-  // Tokens first (may move a session to a newer model at a token boundary).
-  // One model lookup per model name per tick, not per frame.
-  std::shared_ptr<const ServableModel> latest;
-  const std::string* latest_name = nullptr;
-  for (const std::shared_ptr<Session>& s : due_) {
-    if (latest_name == nullptr || *latest_name != s->options_.model) {
-      latest = models_->Get(s->options_.model);
-      latest_name = &s->options_.model;
-    }
-    s->state_.token = s->ChooseToken(latest);
-  }
-  std::stable_sort(due_.begin(), due_.end(),
-                   [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
-                     return a->model_.get() < b->model_.get();
-                   });
-  int generated = 0;
+  ChooseTokens();
+  const int generated = static_cast<int>(due_.size());
   for (size_t start = 0; start < due_.size();) {
     size_t end = start;
-    const ServableModel* model = due_[start]->model_.get();
-    while (end < due_.size() && due_[end]->model_.get() == model) ++end;
-    states_.clear();
-    for (size_t i = start; i < end; ++i) states_.push_back(&due_[i]->state_);
-    const int B = static_cast<int>(end - start);
-    if (scratch_.size() > 16 && !scratch_.count(model->policy.get())) scratch_.clear();  // old versions
-    Scratch& sc = scratch_[model->policy.get()];
-    if (sc.out.rows() != model->spec.dim() || sc.out.cols() < B) {
-      sc.out.resize(model->spec.dim(), std::max<Eigen::Index>(B, sc.out.cols()));
-    }
-    auto t0 = std::chrono::steady_clock::now();
-    model->policy->Step(states_, &sc.ws, &sc.out);
-    const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    // Back to raw units.
-    auto block = sc.out.leftCols(B);
-    block.array().colwise() *= model->norm.std.array();
-    block.colwise() += model->norm.mean;
-    for (size_t i = start; i < end; ++i) {
-      Session* s = due_[i].get();
-      if (!s->options_.unpaced && metrics_) {
-        const double late = std::max(0.0, absl::ToDoubleSeconds(now - s->DueTime()));
-        metrics_->lateness().Observe(late);
-        if (late > 1.0 / s->fps_) metrics_->frames_late().Increment();
-      }
-      s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start)), s->state_.token);
-    }
-    if (metrics_) {
-      metrics_->step_latency().Observe(step_s);
-      metrics_->batch_size().Observe(B);
-      metrics_->frames_generated().Increment(B);
-    }
-    generated += B;
+    const ServableModel* model = &due_[start]->stepping_model();
+    while (end < due_.size() && &due_[end]->stepping_model() == model) ++end;
+    StepBatch(start, end, now);
     start = end;
   }
   RequeuePaced(now);
   Notify();
   return generated;
+}
+
+void MotionEngine::AdmitNewSessions() {
+  absl::MutexLock l(&mu_);
+  for (std::shared_ptr<Session>& s : new_sessions_) {
+    if (s->unpaced()) {
+      unpaced_.push_back(std::move(s));
+    } else {
+      const absl::Time key = QueueKey(*s);
+      paced_.push(Due{key, std::move(s)});
+    }
+  }
+  new_sessions_.clear();
+}
+
+void MotionEngine::CollectDue(absl::Time now) {
+  // Paced sessions from the time-ordered queue (only those due, not a scan of
+  // every session), then every unpaced one with room. A full outbox marks a
+  // paced session stalled (the reaper ends it after slow_client_timeout).
+  using Readiness = Session::Readiness;
+  due_.clear();
+  held_.clear();
+  while (!paced_.empty() && paced_.top().time <= now) {
+    // Moving the pointer out leaves the key intact for pop()'s comparisons.
+    std::shared_ptr<Session> s = std::move(const_cast<Due&>(paced_.top()).session);
+    paced_.pop();
+    const Readiness r = s->CheckReady(now);
+    if (r == Readiness::kClosed) continue;  // dropped from the queue for good
+    if (r == Readiness::kReady) due_.push_back(s);
+    held_.push_back({std::move(s), r == Readiness::kFull});
+  }
+  for (size_t i = 0; i < unpaced_.size();) {
+    const Readiness r = unpaced_[i]->CheckReady(now);
+    if (r == Readiness::kClosed) {
+      unpaced_[i] = std::move(unpaced_.back());
+      unpaced_.pop_back();
+      continue;
+    }
+    if (r == Readiness::kReady) due_.push_back(unpaced_[i]);
+    ++i;
+  }
+  last_tick_unpaced_ = false;
+  for (const std::shared_ptr<Session>& s : due_) last_tick_unpaced_ |= s->unpaced();
+}
+
+void MotionEngine::ChooseTokens() {
+  // May move a session to a newer version at a token boundary. One model
+  // lookup per model name per tick, not per frame.
+  std::shared_ptr<const ServableModel> latest;
+  const std::string* latest_name = nullptr;
+  for (const std::shared_ptr<Session>& s : due_) {
+    if (latest_name == nullptr || *latest_name != s->options().model) {
+      latest = models_->Get(s->options().model);
+      latest_name = &s->options().model;
+    }
+    s->PrepareStep(latest);
+  }
+  std::stable_sort(due_.begin(), due_.end(), [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
+    return &a->stepping_model() < &b->stepping_model();
+  });
+}
+
+void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
+  const MotionModel& model = *due_[start]->stepping_model().model;
+  const LowLevelPolicy* policy = model.policy().get();
+  states_.clear();
+  for (size_t i = start; i < end; ++i) states_.push_back(due_[i]->policy_state());
+  const int B = static_cast<int>(end - start);
+  if (scratch_.size() > 16 && !scratch_.count(policy)) scratch_.clear();  // old versions
+  Scratch& sc = scratch_[policy];
+  if (sc.out.rows() != model.dim() || sc.out.cols() < B) {
+    sc.out.resize(model.dim(), std::max<Eigen::Index>(B, sc.out.cols()));
+  }
+  auto t0 = std::chrono::steady_clock::now();
+  policy->Step(states_, &sc.ws, &sc.out);
+  const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  // Back to raw units.
+  auto block = sc.out.leftCols(B);
+  block.array().colwise() *= model.norm().std.array();
+  block.colwise() += model.norm().mean;
+  for (size_t i = start; i < end; ++i) {
+    Session* s = due_[i].get();
+    if (!s->unpaced() && metrics_) {
+      const double late = std::max(0.0, absl::ToDoubleSeconds(now - s->DueTime()));
+      metrics_->lateness().Observe(late);
+      if (late > 1.0 / s->fps()) metrics_->frames_late().Increment();
+    }
+    s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start)));
+  }
+  if (metrics_) {
+    metrics_->step_latency().Observe(step_s);
+    metrics_->batch_size().Observe(B);
+    metrics_->frames_generated().Increment(B);
+  }
 }
 
 void MotionEngine::Notify() {
@@ -256,17 +261,9 @@ void MotionEngine::Reap() {
   {
     absl::MutexLock l(&mu_);
     for (const auto& [id, s] : sessions_) {
-      absl::MutexLock sl(&s->mu_);
-      if (s->closed_) {
-        to_close.emplace_back(id, s->close_status_);
-      } else if (s->sink_ == nullptr && now - s->idle_since_ > options_.idle_timeout) {
-        to_close.emplace_back(id, absl::DeadlineExceededError(absl::StrCat(
-                                      "session idle without a subscriber for ",
-                                      absl::FormatDuration(options_.idle_timeout))));
-      } else if (s->stalled_since_ != absl::InfiniteFuture() && now - s->stalled_since_ > options_.slow_client_timeout) {
-        to_close.emplace_back(id, absl::ResourceExhaustedError(absl::StrCat(
-                                      "client read slower than ", s->fps_, " fps for ",
-                                      absl::FormatDuration(options_.slow_client_timeout))));
+      absl::Status why;
+      if (s->ShouldClose(now, options_.idle_timeout, options_.slow_client_timeout, &why)) {
+        to_close.emplace_back(id, why);
       }
     }
   }

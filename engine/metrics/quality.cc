@@ -1,0 +1,113 @@
+#include "engine/metrics/quality.h"
+
+#include <algorithm>
+#include <limits>
+
+#include "engine/metrics/frechet.h"
+
+namespace undriven {
+namespace {
+
+Eigen::MatrixXd Concat(const std::vector<Eigen::MatrixXd>& seqs) {
+  Eigen::Index n = 0;
+  for (const auto& s : seqs) n += s.cols();
+  Eigen::MatrixXd out(seqs.empty() ? 0 : seqs[0].rows(), n);
+  Eigen::Index k = 0;
+  for (const auto& s : seqs) {
+    out.middleCols(k, s.cols()) = s;
+    k += s.cols();
+  }
+  return out;
+}
+
+// A run that left every scale behind has no meaningful distance.
+bool Diverged(const Eigen::MatrixXd& s) { return !s.allFinite() || s.cwiseAbs().maxCoeff() > 1e9; }
+
+// The largest autocorrelation peak of x at lags 21 .. max_lag.
+double AutocorrelationPeak(Eigen::VectorXd x, int max_lag) {
+  const int L = static_cast<int>(x.size());
+  x.array() -= x.mean();
+  const double var = x.squaredNorm();
+  if (var <= 1e-12) return 1.0;  // perfectly still: a fixed point repeats forever
+  std::vector<double> r(max_lag + 2, 0.0);
+  for (int k = 20; k <= max_lag + 1; ++k) r[k] = x.head(L - k).dot(x.tail(L - k)) / var;
+  double peak = 0;
+  for (int k = 21; k <= max_lag; ++k) {
+    if (r[k] >= r[k - 1] && r[k] >= r[k + 1]) peak = std::max(peak, r[k]);
+  }
+  return peak;
+}
+
+}  // namespace
+
+std::vector<Eigen::MatrixXd> ToDouble(const std::vector<MotionClip>& clips) {
+  std::vector<Eigen::MatrixXd> out;
+  for (const MotionClip& c : clips) out.push_back(c.frames.cast<double>());
+  return out;
+}
+
+QualityEvaluator::QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference, int pca_k, int clusters,
+                                   int max_clips, bool raw, uint64_t seed)
+    : raw_(raw), max_clips_(max_clips), rng_(seed) {
+  Eigen::MatrixXd all = Concat(reference);
+  pca_ = Pca::Fit(all, pca_k, /*standardize=*/raw);
+  ref_raw_ = reference;
+  for (const Eigen::MatrixXd& s : reference) ref_pca_.push_back(pca_.Project(s));
+  Rng km_rng(seed + 17);
+  kmeans_ = FitKMeans(pca_.Project(all), clusters, &km_rng);
+}
+
+QualityRow QualityEvaluator::Score(const std::string& name, const std::vector<Eigen::MatrixXd>& generated,
+                                   const std::vector<Eigen::MatrixXd>* reference_raw) {
+  QualityRow r;
+  r.name = name;
+  for (const Eigen::MatrixXd& s : generated) {
+    if (Diverged(s)) {
+      r.fd5 = r.fd10 = r.vel5 = r.raw5 = r.raw10 = std::numeric_limits<double>::infinity();
+      r.div = -1;
+      return r;
+    }
+  }
+  std::vector<Eigen::MatrixXd> gen_pca, ref_pca;
+  for (const Eigen::MatrixXd& s : generated) gen_pca.push_back(pca_.Project(s));
+  if (reference_raw) {
+    for (const Eigen::MatrixXd& s : *reference_raw) ref_pca.push_back(pca_.Project(s));
+  }
+  const std::vector<Eigen::MatrixXd>& rp = reference_raw ? ref_pca : ref_pca_;
+  const std::vector<Eigen::MatrixXd>& rr = reference_raw ? *reference_raw : ref_raw_;
+  r.fd5 = FdT(gen_pca, rp, 5, max_clips_, &rng_);
+  r.fd10 = FdT(gen_pca, rp, 10, max_clips_, &rng_);
+  r.vel5 = FdT(Differences(gen_pca), Differences(rp), 5, max_clips_, &rng_);
+  if (raw_) {
+    r.raw5 = FdT(generated, rr, 5, max_clips_, &rng_);
+    r.raw10 = FdT(generated, rr, 10, max_clips_, &rng_);
+  }
+  r.div = ClusterEntropyBits(kmeans_, Concat(gen_pca));
+  return r;
+}
+
+double QualityEvaluator::Drift(const std::vector<Eigen::MatrixXd>& long_runs, int span) {
+  for (const auto& s : long_runs) {
+    if (Diverged(s)) return std::numeric_limits<double>::infinity();
+  }
+  std::vector<Eigen::MatrixXd> head, tail;
+  for (const auto& s : long_runs) {
+    head.push_back(pca_.Project(s.leftCols(span)));
+    tail.push_back(pca_.Project(s.rightCols(span)));
+  }
+  return FdT(head, tail, 5, max_clips_, &rng_);
+}
+
+double QualityEvaluator::Periodicity(const std::vector<Eigen::MatrixXd>& seqs) const {
+  double sum = 0;
+  int n = 0;
+  for (const auto& s : seqs) {
+    const int max_lag = std::min(500, static_cast<int>(s.cols()) / 2);
+    if (max_lag <= 21) continue;
+    sum += AutocorrelationPeak(pca_.Project(s).row(0).transpose(), max_lag);
+    ++n;
+  }
+  return n ? sum / n : -1;
+}
+
+}  // namespace undriven

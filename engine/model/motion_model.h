@@ -1,0 +1,113 @@
+// A motion model: everything one checkpoint holds for making motion, loaded
+// once and shared read-only by every user (llama.cpp's model / context split:
+// this is the model; PolicyState and a TokenSource are a session's context).
+//
+//   feature spec + normalisation   what a frame is, and its raw units
+//   VQ-VAE                         the token space (always present)
+//   low-level policy               frames from tokens (optional: a VQ-VAE-only
+//                                  checkpoint has none)
+//   token prior                    the autoregressive high-level policy and the
+//                                  data's token frequencies (optional)
+//
+// LoadMotionModel is the one loader: the server, undriven-eval and the
+// benchmarks go through it, and MakeTokenSource is the one place that decides
+// which high-level policy a user gets. Immutable and thread-safe once loaded.
+#ifndef UNDRIVEN_ENGINE_MODEL_MOTION_MODEL_H_
+#define UNDRIVEN_ENGINE_MODEL_MOTION_MODEL_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/data/dataset.h"
+#include "engine/nn/packed_mlp.h"
+#include "engine/policy/policy.h"
+#include "engine/tokens/token_prior.h"
+#include "engine/tokens/token_source.h"
+#include "engine/vqvae/vqvae.h"
+
+namespace undriven {
+
+// The high-level policies (paper sec. 4.3) a model can feed a session with.
+enum class TokenSourceKind {
+  kUniform,         // a uniformly random token every clip_frames (the paper's random policy)
+  kDataFrequency,   // random, drawn by how often the training data uses each token
+  kAutoregressive,  // the token prior, top-k sampled, durations from the data
+};
+const char* TokenSourceKindName(TokenSourceKind kind);
+
+struct TokenSourceOptions {
+  TokenSourceKind kind = TokenSourceKind::kUniform;
+  int clip_frames = 20;  // random kinds: frames per token
+  int top_k = 5;         // autoregressive: sample among the k likeliest
+  int first_token = 0;   // autoregressive: the history it starts from
+  uint64_t seed = 0;
+};
+
+struct MotionModelOptions {
+  // The policy's step: inference kernel and weight precision.
+  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
+  PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
+  // FailedPrecondition when the checkpoint has no low-level policy (serving).
+  bool require_policy = false;
+};
+
+class MotionModel {
+ public:
+  const FeatureSpec& spec() const { return spec_; }
+  const NormStats& norm() const { return norm_; }
+  int dim() const { return spec_.dim(); }
+  const VqVae& vqvae() const { return *vqvae_; }
+  int codebook_size() const { return vqvae_->codebook_size(); }
+  // Null when the checkpoint holds no low-level policy.
+  const std::shared_ptr<const LowLevelPolicy>& policy() const { return policy_; }
+  bool has_policy() const { return policy_ != nullptr; }
+  // Null when the checkpoint holds no token prior.
+  const std::shared_ptr<const TokenPrior>& prior() const { return prior_; }
+  bool has_prior() const { return prior_ != nullptr; }
+  // Past frames the policy looks at (0 without a policy).
+  int window() const { return policy_ ? policy_->config().window : 0; }
+
+  // Whether this model can make `kind` (the prior's kinds need a prior that
+  // carries what they use).
+  bool Supports(TokenSourceKind kind) const;
+  // The kinds Supports() accepts, best first.
+  std::vector<TokenSourceKind> SupportedTokenSources() const;
+  // A new high-level policy; FailedPrecondition (naming the model's missing
+  // part) when unsupported, InvalidArgument for bad options.
+  absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(const TokenSourceOptions& options) const;
+
+  // Running sessions may move from `other` to this model only if these match:
+  // features, frame rate, codebook size and window.
+  bool CompatibleWith(const MotionModel& other) const;
+
+ private:
+  friend absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpoint&,
+                                                                            const MotionModelOptions&);
+  MotionModel() = default;
+
+  FeatureSpec spec_;
+  NormStats norm_;
+  std::shared_ptr<const VqVae> vqvae_;
+  std::shared_ptr<const LowLevelPolicy> policy_;
+  std::shared_ptr<const TokenPrior> prior_;
+};
+
+// What a checkpoint holds, without loading it.
+bool CheckpointHasPolicy(const Checkpoint& ckpt);
+bool CheckpointHasTokenPrior(const Checkpoint& ckpt);
+
+// Builds the model from a checkpoint. InvalidArgument for inconsistent parts
+// (a prior over another codebook, a policy over other features).
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpoint& ckpt,
+                                                                   const MotionModelOptions& options = {});
+// Reads `path` (a model.ckpt) and builds the model; errors name the file.
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const std::string& path,
+                                                                   const MotionModelOptions& options = {});
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_MODEL_MOTION_MODEL_H_

@@ -1,0 +1,95 @@
+#include "engine/tokens/token_prior.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "absl/strings/str_cat.h"
+
+namespace undriven {
+
+TokenPrior::TokenPrior(int codebook_size, int context, int hidden, Rng* rng)
+    : k_(codebook_size), context_(context),
+      net_({codebook_size * context, hidden, codebook_size}, Activation::kRelu, Activation::kIdentity, rng, 1.0f,
+           "prior.net") {}
+
+absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(const Checkpoint& ckpt) {
+  absl::StatusOr<int64_t> k = ckpt.GetInt("prior.codebook_size"), l = ckpt.GetInt("prior.context"),
+                          h = ckpt.GetInt("prior.hidden");
+  for (const absl::Status& s : {k.status(), l.status(), h.status()}) {
+    if (!s.ok()) return s;
+  }
+  if (*k < 2 || *k > 65536 || *l < 1 || *l > 64 || *h < 1 || *h > 16384) {
+    return absl::InvalidArgumentError("prior config out of range");
+  }
+  auto p = std::make_shared<TokenPrior>(static_cast<int>(*k), static_cast<int>(*l), static_cast<int>(*h),
+                                        nullptr);  // zeros, loaded next
+  if (absl::Status s = p->net_.LoadFrom(ckpt.tensors); !s.ok()) return s;
+  absl::StatusOr<const Eigen::MatrixXf*> d = ckpt.GetTensor("prior.durations");
+  if (!d.ok()) return d.status();
+  for (int i = 0; i < (*d)->size(); ++i) {
+    float v = (*d)->data()[i];
+    if (!(v >= 1 && v < 1e6)) return absl::InvalidArgumentError("prior.durations holds a bad duration");
+    p->durations_.push_back(static_cast<int>(v));
+  }
+  if (p->durations_.empty()) return absl::InvalidArgumentError("prior.durations is empty");
+  if (auto u = ckpt.tensors.find("prior.unigram"); u != ckpt.tensors.end()) {
+    if (u->second.size() != p->k_ || !u->second.allFinite() || u->second.minCoeff() < 0) {
+      return absl::InvalidArgumentError("prior.unigram must hold K non-negative values");
+    }
+    for (int i = 0; i < p->k_; ++i) p->unigram_.push_back(u->second.data()[i]);
+  }
+  return std::shared_ptr<const TokenPrior>(std::move(p));
+}
+
+void TokenPrior::SaveTo(Checkpoint* ckpt) const {
+  ckpt->config["prior.codebook_size"] = absl::StrCat(k_);
+  ckpt->config["prior.context"] = absl::StrCat(context_);
+  ckpt->config["prior.hidden"] = absl::StrCat(net_.sizes()[1]);
+  net_.SaveTo(&ckpt->tensors);
+  Eigen::MatrixXf d(1, durations_.size());
+  for (size_t i = 0; i < durations_.size(); ++i) d(0, i) = static_cast<float>(durations_[i]);
+  ckpt->tensors["prior.durations"] = d;
+  if (static_cast<int>(unigram_.size()) == k_) {
+    Eigen::MatrixXf u(1, k_);
+    for (int i = 0; i < k_; ++i) u(0, i) = static_cast<float>(unigram_[i]);
+    ckpt->tensors["prior.unigram"] = u;
+  }
+}
+
+void TokenPrior::Encode(const std::deque<int>& history, Eigen::Ref<Eigen::VectorXf> out) const {
+  out.setZero();
+  const int n = static_cast<int>(history.size());
+  for (int i = 0; i < context_; ++i) {
+    // Slot i holds the token (context - 1 - i) steps back; pad with the oldest.
+    int back = context_ - 1 - i;
+    int idx = n == 0 ? -1 : std::max(0, n - 1 - back);
+    if (idx >= 0) out[i * k_ + history[idx]] = 1.0f;
+  }
+}
+
+int TokenPrior::Sample(const std::deque<int>& history, int top_k, Rng* rng) const {
+  Eigen::VectorXf x(k_ * context_);
+  Encode(history, x);
+  Mlp::Cache cache;
+  Eigen::VectorXf logits = net_.Forward(x, &cache);
+  std::vector<int> idx(k_);
+  std::iota(idx.begin(), idx.end(), 0);
+  top_k = std::max(1, std::min(top_k, k_));
+  std::partial_sort(idx.begin(), idx.begin() + top_k, idx.end(), [&](int a, int b) { return logits[a] > logits[b]; });
+  double mx = logits[idx[0]], total = 0;
+  std::vector<double> p(top_k);
+  for (int i = 0; i < top_k; ++i) total += p[i] = std::exp(logits[idx[i]] - mx);
+  double r = rng->Uniform() * total;
+  for (int i = 0; i < top_k; ++i) {
+    r -= p[i];
+    if (r <= 0) return idx[i];
+  }
+  return idx[top_k - 1];
+}
+
+int TokenPrior::SampleDuration(Rng* rng) const {
+  return durations_.empty() ? 20 : durations_[rng->Below(durations_.size())];
+}
+
+}  // namespace undriven

@@ -1,0 +1,294 @@
+#include "engine/tools/train_stages.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/checkpoint/model_dir.h"
+#include "engine/policy/ar_baseline.h"
+#include "engine/tokens/token_prior.h"
+
+namespace undriven {
+namespace {
+
+double SecondsSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+void RecordFlags(const StageCommon& c, const std::string& prefix, Checkpoint* ckpt) {
+  for (const auto& [k, v] : c.flags) ckpt->config[prefix + k] = v;
+}
+
+absl::Status Publish(const std::string& out, const std::string& name, const Checkpoint& ckpt) {
+  absl::StatusOr<int64_t> v = PublishVersion(out, name, 0, ckpt);
+  if (!v.ok()) return v.status();
+  std::printf("published %s\n", VersionPath(out, name, *v).c_str());
+  return absl::OkStatus();
+}
+
+// ---------------------------------------------------------------- vqvae
+
+// Continues the model and trainer from <out>/<model>/.train-vqvae.ckpt.
+absl::Status Resume(const std::string& state_path, const Checkpoint& base, const VqVaeTrainOptions& topt,
+                    VqVae* model, VqVaeTrainer* trainer) {
+  absl::StatusOr<Checkpoint> state = ReadCheckpointFile(state_path);
+  if (!state.ok()) return state.status();
+  if (state->spec.names != base.spec.names) {
+    return absl::InvalidArgumentError(absl::StrCat(state_path, ": trained on other features"));
+  }
+  absl::StatusOr<VqVae> m = VqVae::FromCheckpoint(*state);
+  if (!m.ok()) return m.status();
+  *model = *std::move(m);
+  *trainer = VqVaeTrainer(model, topt);
+  if (absl::Status s = trainer->LoadState(*state); !s.ok()) return s;
+  std::printf("resumed from %s after epoch %d\n", state_path.c_str(), trainer->epochs_done());
+  return absl::OkStatus();
+}
+
+// Epochs up to `epochs`, the full training state saved after each.
+absl::Status TrainEpochs(const VqVaeStageOptions& o, const Eigen::MatrixXf& train, const Checkpoint& base,
+                         const std::string& state_path, VqVae* model, VqVaeTrainer* trainer, VqVaeEpochStats* last) {
+  auto t0 = std::chrono::steady_clock::now();
+  const int first = trainer->epochs_done();
+  for (int e = first; e < o.epochs; ++e) {
+    *last = trainer->RunEpoch(train);
+    const double eta = SecondsSince(t0) / (e + 1 - first) * (o.epochs - e - 1);
+    std::printf("epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
+                "reseeded %d | %.0f frames/s, %.1fs, eta %.0fs\n",
+                last->epoch, o.epochs, last->train_loss, last->recon_mse, last->commit_mse, last->codes_used,
+                o.config.codebook_size, 100 * last->usage, last->perplexity, last->reseeded,
+                last->frames_per_second, last->seconds, eta);
+    std::fflush(stdout);
+    Checkpoint state = base;
+    model->SaveTo(&state);
+    trainer->SaveState(&state);
+    if (absl::Status s = WriteCheckpointFile(state_path, state); !s.ok()) return s;
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
+  auto t_load = std::chrono::steady_clock::now();
+  absl::StatusOr<LoadedSplit> data = LoadAndSplit(o.data);
+  if (!data.ok()) return data.status();
+  Checkpoint ckpt;
+  ckpt.model_type = "vqvae";
+  ckpt.spec = data->dataset.spec;
+  ckpt.norm = NormStats::Fit(data->split.train);
+  Eigen::MatrixXf train = ConcatFrames(data->split.train);
+  ckpt.norm.Normalize(&train);
+  if (o.max_frames > 0 && train.cols() > o.max_frames) train.conservativeResize(Eigen::NoChange, o.max_frames);
+  std::printf("data: %s, %zu train clips (%lld frames), %zu test clips, d=%d, %d lost rows, %.1fs\n",
+              o.data.data_root.c_str(), data->split.train.size(), static_cast<long long>(train.cols()),
+              data->split.test.size(), ckpt.spec.dim(), data->dataset.lost_rows, SecondsSince(t_load));
+  if (train.cols() < o.train.batch) return absl::InvalidArgumentError("fewer training frames than one batch");
+  VqVaeConfig vc = o.config;
+  vc.dim = ckpt.spec.dim();
+  if (absl::Status s = vc.Validate(); !s.ok()) return s;
+
+  Rng init_rng(o.train.seed);
+  VqVae model(vc, &init_rng);
+  VqVaeTrainer trainer(&model, o.train);
+  const std::string state_path = absl::StrCat(o.common.out, "/", o.common.model, "/.train-vqvae.ckpt");
+  if (o.resume) {
+    if (absl::Status s = Resume(state_path, ckpt, o.train, &model, &trainer); !s.ok()) return s;
+  }
+  // Record how this model was made, so the version folder says it all.
+  RecordFlags(o.common, "train.flag.", &ckpt);
+  ckpt.config["data.fps"] = absl::StrCat(o.data.fps);
+  ckpt.config["data.test_fraction"] = absl::StrCat(o.data.test_fraction);
+  ckpt.config["data.split_seed"] = absl::StrCat(o.data.split_seed);
+  ckpt.config["data.kind"] = MotionKindName(o.data.kind);
+  std::filesystem::create_directories(absl::StrCat(o.common.out, "/", o.common.model));
+  VqVaeEpochStats last;
+  if (absl::Status s = TrainEpochs(o, train, ckpt, state_path, &model, &trainer, &last); !s.ok()) return s;
+  Eigen::MatrixXf test = ConcatFrames(data->split.test);
+  ckpt.norm.Normalize(&test);
+  const VqVaeEpochStats t = EvaluateVqVae(model, test);
+  std::printf("test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n", t.recon_mse,
+              t.commit_mse, t.codes_used, vc.codebook_size, 100 * t.usage, t.perplexity,
+              static_cast<long long>(test.cols()));
+  ckpt.config["train.vqvae.test_recon_mse"] = absl::StrCat(t.recon_mse);
+  model.SaveTo(&ckpt);
+  ckpt.config["train.vqvae.epochs_done"] = absl::StrCat(trainer.epochs_done());
+  ckpt.config["train.vqvae.final_usage"] = absl::StrCat(last.usage);
+  ckpt.config["train.vqvae.final_recon_mse"] = absl::StrCat(last.recon_mse);
+  return Publish(o.common.out, o.common.model, ckpt);
+}
+
+namespace {
+
+// The newest version of <out>/<model> and its training split, normalised
+// with the checkpoint's statistics.
+struct Base {
+  LoadedCheckpoint loaded;
+  LoadedSplit data;
+};
+
+absl::StatusOr<Base> LoadBase(const StageCommon& c) {
+  Base b;
+  absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(c.out, c.model);
+  if (!l.ok()) return l.status();
+  b.loaded = *std::move(l);
+  const Checkpoint& ck = b.loaded.checkpoint;
+  DataSplitOptions dopt;
+  dopt.kind = ck.spec.kind;
+  dopt.data_root = c.data_root;
+  absl::StatusOr<double> fps = ck.GetDouble("data.fps"), tf = ck.GetDouble("data.test_fraction");
+  absl::StatusOr<int64_t> ss = ck.GetInt("data.split_seed");
+  if (!fps.ok() || !tf.ok() || !ss.ok()) {
+    return absl::InvalidArgumentError("base checkpoint lacks its data.* split settings");
+  }
+  dopt.fps = *fps;
+  dopt.test_fraction = *tf;
+  dopt.split_seed = static_cast<uint64_t>(*ss);
+  absl::StatusOr<LoadedSplit> d = LoadAndSplit(dopt);
+  if (!d.ok()) return d.status();
+  b.data = *std::move(d);
+  if (b.data.dataset.spec.names != ck.spec.names) {
+    return absl::InvalidArgumentError("the data's features differ from the checkpoint's");
+  }
+  for (auto* clips : {&b.data.split.train, &b.data.split.test}) {
+    for (MotionClip& m : *clips) ck.norm.Normalize(&m.frames);
+  }
+  return b;
+}
+
+// One training step of either trainer, with its progress line every 10 steps.
+struct PolicyTrainers {
+  std::unique_ptr<RolloutTrainer> rollout;
+  std::unique_ptr<PpoTrainer> ppo;
+  PolicyTrainerBase* base = nullptr;
+
+  RolloutStepStats Step(std::string* extra) {
+    if (!ppo) return rollout->Step();
+    const PpoStepStats ps = ppo->Step();
+    *extra = absl::StrFormat(" | reward %.3f value loss %.4f entropy %.1f clipped %.2f terminated %.2f", ps.reward,
+                             ps.value_loss, ps.entropy, ps.clip_fraction, ps.terminated);
+    return ps.base;
+  }
+};
+
+// The training loop: progress, collapse detection, periodic evaluation (which
+// keeps the best policy).
+void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
+  const RolloutTrainOptions& r = o.rollout;
+  auto t0 = std::chrono::steady_clock::now();
+  int collapse_streak = 0;
+  for (int s = 1; s <= r.steps; ++s) {
+    std::string extra;
+    const RolloutStepStats st = t->Step(&extra);
+    if (s % 10 == 0 || s == 1) {
+      std::printf("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc %.3f | hit %.3f "
+                  "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
+                  s, r.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real,
+                  st.disc_acc_fake, st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s,
+                  SecondsSince(t0) / s * (r.steps - s));
+      std::fflush(stdout);
+    }
+    const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
+    collapse_streak = (d_wins || st.action_mag < 1e-3) ? collapse_streak + 1 : 0;
+    if (collapse_streak == 50) {
+      std::printf("COLLAPSE at step %d: %s for 50 steps; keeping the best evaluated policy\n", s,
+                  d_wins ? "discriminator accuracy > 0.98 on real and generated" : "actions ~ 0");
+    }
+    if (s % r.eval_every == 0 || s == r.steps) {
+      const RolloutEvalStats ev = t->base->Evaluate();
+      std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range guard %.4f%s\n",
+                  s, r.eval_seqs, r.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range,
+                  ev.best ? " (best)" : "");
+      std::fflush(stdout);
+    }
+  }
+}
+
+}  // namespace
+
+absl::Status RunPolicyStage(const PolicyStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
+  if (!vq.ok()) return vq.status();
+  PolicyConfig pc = o.config;
+  pc.dim = ckpt.spec.dim();
+  pc.latent = vq->config().latent;
+  if (absl::Status s = pc.Validate(); !s.ok()) return s;
+  RolloutTrainOptions ro = o.rollout;
+  ro.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
+  auto vqp = std::make_shared<const VqVae>(*std::move(vq));
+  std::printf("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d steps\n",
+              o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
+              base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch, ro.steps);
+  PolicyTrainers t;
+  if (o.trainer == "ppo") {
+    t.ppo = std::make_unique<PpoTrainer>(pc, vqp, &base->data.split.train, ro, o.ppo);
+    t.base = t.ppo.get();
+  } else {
+    t.rollout = std::make_unique<RolloutTrainer>(pc, vqp, &base->data.split.train, ro);
+    t.base = t.rollout.get();
+  }
+  if (o.init) {
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from = LowLevelPolicy::FromCheckpoint(ckpt);
+    if (!from.ok()) return from.status();
+    if (absl::Status st = t.base->InitPolicy(**from); !st.ok()) return st;
+    std::printf("initialised the policy from %s\n", base->loaded.path.c_str());
+  }
+  auto t0 = std::chrono::steady_clock::now();
+  PolicyStageOptions run = o;
+  run.rollout = ro;
+  TrainPolicy(run, &t);
+  t.base->Best()->SaveTo(&ckpt);
+  t.base->discriminator().SaveTo(&ckpt.tensors);
+  ckpt.model_type = "policy";
+  RecordFlags(o.common, "train.policy.flag.", &ckpt);
+  ckpt.config["train.policy.seconds"] = absl::StrCat(SecondsSince(t0));
+  return Publish(o.common.out, o.publish, ckpt);
+}
+
+absl::Status RunArStage(const ArStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt;
+  ckpt.model_type = "ar";
+  ckpt.spec = base->loaded.checkpoint.spec;
+  ckpt.norm = base->loaded.checkpoint.norm;
+  for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind"}) {
+    ckpt.config[k] = base->loaded.checkpoint.config[k];
+  }
+  Rng rng(o.seed);
+  ArBaseline ar(ckpt.spec.dim(), o.window, o.hidden, o.layers, &rng);
+  auto t0 = std::chrono::steady_clock::now();
+  const double mse = ar.Train(base->data.split.train, o.steps, o.batch, o.lr, o.seed);
+  std::printf("ar: final teacher-forced MSE %.5f (normalised), %.1fs\n", mse, SecondsSince(t0));
+  ar.SaveTo(&ckpt);
+  RecordFlags(o.common, "train.ar.flag.", &ckpt);
+  return Publish(o.common.out, o.publish, ckpt);
+}
+
+absl::Status RunPriorStage(const PriorStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
+  if (!vq.ok()) return vq.status();
+  std::vector<std::vector<int>> seqs;
+  for (const MotionClip& c : base->data.split.train) seqs.push_back(vq->Tokenize(c.frames));
+  Rng rng(o.train.seed);
+  TokenPrior prior(vq->codebook_size(), o.context, o.hidden, &rng);
+  const double ce = TrainTokenPrior(seqs, o.train, &prior);
+  std::printf("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n", prior.durations().size(), ce,
+              std::log(static_cast<double>(vq->codebook_size())));
+  prior.SaveTo(&ckpt);
+  RecordFlags(o.common, "train.prior.flag.", &ckpt);
+  return Publish(o.common.out, o.common.model, ckpt);
+}
+
+}  // namespace undriven

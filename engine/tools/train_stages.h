@@ -1,0 +1,74 @@
+// The stages of undriven-train, each an options struct and a Run function
+// (train_main.cc builds the options from flags). Every stage but `vqvae`
+// starts from the newest version of <out>/<model> and its data split, and
+// publishes a new version; progress lines go to stdout.
+#ifndef UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
+#define UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
+
+#include <cstdint>
+#include <map>
+#include <string>
+
+#include "absl/status/status.h"
+#include "engine/policy/policy.h"
+#include "engine/policy/ppo_trainer.h"
+#include "engine/policy/rollout_trainer.h"
+#include "engine/tokens/token_prior_trainer.h"
+#include "engine/tools/load_data.h"
+#include "engine/vqvae/trainer.h"
+#include "engine/vqvae/vqvae.h"
+
+namespace undriven {
+
+// What every stage has: where it reads and writes, and the flags it was run
+// with (recorded in the checkpoint as train.<stage>.flag.<name>).
+struct StageCommon {
+  std::string out;
+  std::string model;
+  std::string data_root;
+  std::map<std::string, std::string> flags;
+};
+
+struct VqVaeStageOptions {
+  StageCommon common;
+  DataSplitOptions data;
+  int epochs = 40;
+  VqVaeTrainOptions train;
+  VqVaeConfig config;
+  bool resume = false;
+  int64_t max_frames = 0;  // > 0: only the first N training frames (smoke tests)
+};
+
+struct PolicyStageOptions {
+  StageCommon common;
+  std::string preset = "ours";
+  std::string trainer = "rollout";  // or "ppo"
+  RolloutTrainOptions rollout;
+  PpoOptions ppo;
+  PolicyConfig config;  // dim and latent come from the base checkpoint
+  bool init = false;    // start from the base version's policy
+  std::string publish;  // model name to publish under
+};
+
+struct ArStageOptions {
+  StageCommon common;
+  int window = 8, hidden = 256, layers = 2, steps = 3000, batch = 256;
+  float lr = 1e-3f;
+  uint64_t seed = 1;
+  std::string publish;
+};
+
+struct PriorStageOptions {
+  StageCommon common;
+  TokenPriorTrainOptions train;
+  int context = 4, hidden = 256;
+};
+
+absl::Status RunVqVaeStage(const VqVaeStageOptions& options);
+absl::Status RunPolicyStage(const PolicyStageOptions& options);
+absl::Status RunArStage(const ArStageOptions& options);
+absl::Status RunPriorStage(const PriorStageOptions& options);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
