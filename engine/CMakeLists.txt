@@ -20,7 +20,7 @@ undriven_library(vqvae
   DEPS undriven::nn undriven::data undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(metrics
-  SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/baselines.cc metrics/quality.cc
+  SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/quality.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(tokens
@@ -28,9 +28,15 @@ undriven_library(tokens
   DEPS undriven::nn undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(policy
-  SRCS policy/policy.cc policy/generate.cc policy/rollout_trainer.cc policy/ppo_trainer.cc policy/ar_baseline.cc
+  SRCS policy/policy.cc policy/generate.cc policy/trainer_base.cc policy/rollout_trainer.cc policy/ppo_trainer.cc
   DEPS undriven::vqvae undriven::tokens undriven::nn undriven::data undriven::checkpoint
   PRIVATE_DEPS undriven::metrics)
+
+# The comparison methods of the quality report: real clips concatenated
+# (Random-T / SRandom-T) and the continuous autoregressive model.
+undriven_library(baselines
+  SRCS baselines/clip_baselines.cc baselines/ar_baseline.cc
+  DEPS undriven::data undriven::nn undriven::checkpoint Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(model
   SRCS model/motion_model.cc
@@ -39,10 +45,10 @@ undriven_library(model
 
 undriven_binary(undriven-train
   SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc
-  DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data undriven::util
-       absl::flags absl::strings absl::str_format)
+  DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+       undriven::util absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval
   SRCS tools/eval_main.cc tools/eval_figures.cc tools/load_data.cc
-  DEPS undriven::model undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
+  DEPS undriven::model undriven::baselines undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
        undriven::data undriven::util absl::flags absl::strings absl::str_format)

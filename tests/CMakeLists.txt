@@ -22,7 +22,7 @@ undriven_test(nn_alloc_test SRCS nn_alloc_test.cc DEPS undriven::nn undriven::po
 undriven_test(packed_mlp_test SRCS packed_mlp_test.cc DEPS undriven::nn)
 undriven_test(checkpoint_test SRCS checkpoint_test.cc DEPS undriven::checkpoint undriven::vqvae)
 undriven_test(vqvae_test SRCS vqvae_test.cc DEPS undriven::vqvae)
-undriven_test(metrics_test SRCS metrics_test.cc DEPS undriven::metrics)
+undriven_test(metrics_test SRCS metrics_test.cc DEPS undriven::metrics undriven::baselines)
 undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::data)
 add_dependencies(tools_test undriven-train undriven-eval)
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
@@ -36,4 +36,4 @@ add_test(NAME PythonClient.EndToEnd
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/e2e_client_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
 set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
-undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::tokens undriven::vqvae)
+undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)

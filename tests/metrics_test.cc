@@ -1,7 +1,7 @@
 #include <cmath>
 
 #include "Eigen/LU"
-#include "engine/metrics/baselines.h"
+#include "engine/baselines/clip_baselines.h"
 #include "engine/metrics/frechet.h"
 #include "engine/metrics/kmeans.h"
 #include "engine/metrics/pca.h"

@@ -2,7 +2,7 @@
 #include <map>
 #include <set>
 
-#include "engine/policy/ar_baseline.h"
+#include "engine/baselines/ar_baseline.h"
 #include "engine/policy/generate.h"
 #include "engine/policy/policy.h"
 #include "engine/policy/ppo_trainer.h"

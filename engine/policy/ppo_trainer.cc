@@ -67,170 +67,184 @@ PpoTrainer::PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> 
   sizes.push_back(1);
   value_ = Mlp(sizes, Activation::kRelu, Activation::kIdentity, &init, 0.1f, "value");
   value_adam_ = std::make_unique<Adam>(value_.Params(), AdamOptions{.lr = ppo.value_lr});
-  sigma_ = ppo.sigma_scale * diff_std_;
+  sigma_ = ppo.sigma_scale * diff_std();
   // PPO uses plain Adam moments for the policy (the GAN-style betas suit the adversarial losses).
-  adam_ = std::make_unique<Adam>(net_.Params(), AdamOptions{.lr = options.lr, .max_grad_norm = 1.0f});
+  ReplaceOptimizer(AdamOptions{.lr = options.lr, .max_grad_norm = 1.0f});
+}
+
+void PpoTrainer::Collect(Batch* bt, PpoStepStats* st) {
+  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim, n = config().noise_dim;
+  const RewardWeights& w = options().weights;
+  SampleEpisodes(B, T, &bt->X, &bt->tok, &bt->eps);
+  std::vector<Eigen::MatrixXf>& X = bt->X;
+  bt->inputs.assign(T, Eigen::MatrixXf(config().input_dim(), B));
+  bt->actions.assign(T, Eigen::MatrixXf(d, B));
+  bt->logp.assign(T, std::vector<float>(B));
+  bt->val.assign(T, std::vector<float>(B));
+  bt->rew.assign(T, std::vector<float>(B));
+  bt->done.assign(T, std::vector<bool>(B, false));
+  bt->length.assign(B, T);
+  std::vector<bool> alive(B, true);
+  Mlp::Workspace pw, vw, dw;
+  Eigen::MatrixXf win(d, W), din;
+  const float mean_bound = bound().mean();
+  for (int t = 0; t < T; ++t) {
+    for (int b = 0; b < B; ++b) {
+      for (int i = 0; i < W; ++i) win.col(i) = X[t + i].col(b);
+      view().AssembleInput(bt->tok[t][b], win, bt->eps[t].col(b), bt->inputs[t].col(b));
+    }
+    Eigen::MatrixXf mu = net().Infer(bt->inputs[t], &pw);
+    bt->mag += mu.cwiseAbs().mean();
+    mu = (mu.array().colwise() * bound().array()).matrix();
+    Eigen::MatrixXf v = value_.Infer(bt->inputs[t], &vw);
+    for (int b = 0; b < B; ++b) {
+      double lp = 0;
+      for (int k = 0; k < d; ++k) {
+        const float z = static_cast<float>(rng().Normal());
+        bt->actions[t](k, b) = mu(k, b) + sigma_[k] * z;
+        lp -= 0.5 * z * z;
+      }
+      bt->logp[t][b] = static_cast<float>(lp);
+      bt->val[t][b] = v(0, b);
+    }
+    X[W + t] = X[W + t - 1] + bt->actions[t];
+    DiscInput(X, t, &din);
+    Eigen::MatrixXf o = disc().Infer(din, &dw);
+    std::vector<int> got = vqvae().Tokenize(X[W + t]);
+    for (int b = 0; b < B; ++b) {
+      if (!alive[b]) {
+        bt->rew[t][b] = 0;
+        continue;
+      }
+      const bool hit = got[b] == bt->tok[t][b];
+      bt->hits += hit;
+      const float r_real = RealismReward(o(0, b));
+      const float r_corr = CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
+                                                vqvae().code_frames().col(bt->tok[t][b]), mean_bound);
+      const float r_div = n > 0 ? DiversityReward(bt->eps[t].col(b), o.col(b).tail(n)) : 0.0f;
+      bt->rew[t][b] = CombinedReward(w, r_real, r_corr, r_div);
+      st->base.loss_real += r_real;
+      st->base.loss_corr += r_corr;
+      st->base.loss_div += r_div;
+      bt->steps_alive += 1;
+      const bool out = ((X[W + t].col(b) - hi()).array() > ppo_.terminate_margin).any() ||
+                       ((X[W + t].col(b) - lo()).array() < -ppo_.terminate_margin).any();
+      if (out) {
+        bt->done[t][b] = true;
+        alive[b] = false;
+        bt->length[b] = t + 1;
+        st->terminated += 1.0 / B;
+      }
+    }
+  }
+}
+
+void PpoTrainer::Advantages(Batch* bt) {
+  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim;
+  // GAE per episode, bootstrapped at the horizon.
+  Eigen::MatrixXf last_input(config().input_dim(), B), win(d, W);
+  for (int b = 0; b < B; ++b) {
+    for (int i = 0; i < W; ++i) win.col(i) = bt->X[T + i].col(b);
+    view().AssembleInput(bt->tok[T - 1][b], win, bt->eps[T - 1].col(b), last_input.col(b));
+  }
+  Mlp::Workspace vw;
+  Eigen::MatrixXf v_last = value_.Infer(last_input, &vw);
+  for (int b = 0; b < B; ++b) {
+    const int L = bt->length[b];
+    std::vector<float> r(L), v(L), a, tg;
+    std::vector<bool> dn(L);
+    for (int t = 0; t < L; ++t) {
+      r[t] = bt->rew[t][b];
+      v[t] = bt->val[t][b];
+      dn[t] = bt->done[t][b];
+    }
+    ComputeGae(r, v, dn, dn[L - 1] ? 0.0f : v_last(0, b), ppo_.gamma, ppo_.lambda, &a, &tg);
+    for (int t = 0; t < L; ++t) {
+      bt->adv.push_back(a[t]);
+      bt->target.push_back(tg[t]);
+      bt->index.emplace_back(t, b);
+    }
+  }
+  // Advantage normalisation.
+  const int N = static_cast<int>(bt->adv.size());
+  double mean = std::accumulate(bt->adv.begin(), bt->adv.end(), 0.0) / N, var = 0;
+  for (float a : bt->adv) var += (a - mean) * (a - mean);
+  const float inv_std = 1.0f / static_cast<float>(std::sqrt(var / N) + 1e-8);
+  for (float& a : bt->adv) a = static_cast<float>((a - mean) * inv_std);
+}
+
+void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order, int start, int M, double* clipped,
+                                 double* vloss) {
+  const int d = config().dim;
+  Eigen::MatrixXf mb_in(config().input_dim(), M), dmu(d, M), dv(1, M);
+  for (int j = 0; j < M; ++j) {
+    const auto [t, b] = bt.index[order[start + j]];
+    mb_in.col(j) = bt.inputs[t].col(b);
+  }
+  net().ZeroGrad();
+  Mlp::Cache pc;
+  const Eigen::MatrixXf& th = net().Forward(mb_in, &pc);  // tanh outputs
+  for (int j = 0; j < M; ++j) {
+    const int k = order[start + j];
+    const auto [t, b] = bt.index[k];
+    // log N(a; mu, sigma) up to a constant, and d logp / d mu = (a - mu) / sigma^2.
+    Eigen::VectorXf z = (bt.actions[t].col(b) - bound().cwiseProduct(th.col(j))).cwiseQuotient(sigma_);
+    const float lp = -0.5f * z.squaredNorm();
+    float dl;
+    PpoSurrogate(lp, bt.logp[t][b], bt.adv[k], ppo_.clip, &dl);
+    *clipped += dl == 0.0f;
+    // d loss / d tanh = dl * (a - mu) / sigma^2 * bound.
+    dmu.col(j) = (dl / M) * z.cwiseQuotient(sigma_).cwiseProduct(bound());
+  }
+  net().Backward(pc, dmu, false);
+  optimizer().Step();
+  value_.ZeroGrad();
+  Mlp::Cache vc;
+  const Eigen::MatrixXf& vp = value_.Forward(mb_in, &vc);
+  for (int j = 0; j < M; ++j) {
+    const float err = vp(0, j) - bt.target[order[start + j]];
+    *vloss += 0.5 * err * err / M;
+    dv(0, j) = err / M;
+  }
+  value_.Backward(vc, dv, false);
+  value_adam_->Step();
 }
 
 PpoStepStats PpoTrainer::Step() {
   auto t0 = std::chrono::steady_clock::now();
-  const int B = options_.batch, T = ppo_.horizon, W = config_.window, d = config_.dim, n = config_.noise_dim;
-  const RewardWeights& w = options_.weights;
-  std::vector<Eigen::MatrixXf> X, eps;
-  std::vector<std::vector<int>> tok;
-  SampleEpisodes(B, T, &X, &tok, &eps);
-  // Rollout with the current policy. Per step: inputs, actions, log-probs, values, rewards.
-  std::vector<Eigen::MatrixXf> inputs(T, Eigen::MatrixXf(config_.input_dim(), B));
-  std::vector<Eigen::MatrixXf> actions(T, Eigen::MatrixXf(d, B));
-  std::vector<std::vector<float>> logp(T, std::vector<float>(B)), val(T, std::vector<float>(B)),
-      rew(T, std::vector<float>(B));
-  std::vector<std::vector<bool>> done(T, std::vector<bool>(B, false));
-  std::vector<bool> alive(B, true);
-  std::vector<int> length(B, T);
   PpoStepStats st;
-  double hits = 0, mag = 0, steps_alive = 0;
-  Mlp::Workspace pw, vw, dw;
-  Eigen::MatrixXf win(d, W), din;
-  const float mean_bound = bound_.mean();
-  for (int t = 0; t < T; ++t) {
-    for (int b = 0; b < B; ++b) {
-      for (int i = 0; i < W; ++i) win.col(i) = X[t + i].col(b);
-      view_.AssembleInput(tok[t][b], win, eps[t].col(b), inputs[t].col(b));
-    }
-    Eigen::MatrixXf mu = net_.Infer(inputs[t], &pw);
-    mag += mu.cwiseAbs().mean();
-    mu = (mu.array().colwise() * bound_.array()).matrix();
-    Eigen::MatrixXf v = value_.Infer(inputs[t], &vw);
-    for (int b = 0; b < B; ++b) {
-      double lp = 0;
-      for (int k = 0; k < d; ++k) {
-        const float z = static_cast<float>(rng_.Normal());
-        actions[t](k, b) = mu(k, b) + sigma_[k] * z;
-        lp -= 0.5 * z * z;
-      }
-      logp[t][b] = static_cast<float>(lp);
-      val[t][b] = v(0, b);
-    }
-    X[W + t] = X[W + t - 1] + actions[t];
-    DiscInput(X, t, &din);
-    Eigen::MatrixXf o = disc_.Infer(din, &dw);
-    std::vector<int> got = vqvae_->Tokenize(X[W + t]);
-    for (int b = 0; b < B; ++b) {
-      if (!alive[b]) {
-        rew[t][b] = 0;
-        continue;
-      }
-      const bool hit = got[b] == tok[t][b];
-      hits += hit;
-      const float r_real = RealismReward(o(0, b));
-      const float r_corr = CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
-                                                vqvae_->code_frames().col(tok[t][b]), mean_bound);
-      const float r_div = n > 0 ? DiversityReward(eps[t].col(b), o.col(b).tail(n)) : 0.0f;
-      rew[t][b] = CombinedReward(w, r_real, r_corr, r_div);
-      st.base.loss_real += r_real;
-      st.base.loss_corr += r_corr;
-      st.base.loss_div += r_div;
-      steps_alive += 1;
-      const bool out = ((X[W + t].col(b) - hi_).array() > ppo_.terminate_margin).any() ||
-                       ((X[W + t].col(b) - lo_).array() < -ppo_.terminate_margin).any();
-      if (out) {
-        done[t][b] = true;
-        alive[b] = false;
-        length[b] = t + 1;
-        st.terminated += 1.0 / B;
-      }
-    }
-  }
-  // Advantages per episode (GAE), bootstrapped at the horizon.
-  Eigen::MatrixXf last_input(config_.input_dim(), B);
-  for (int b = 0; b < B; ++b) {
-    for (int i = 0; i < W; ++i) win.col(i) = X[T + i].col(b);
-    view_.AssembleInput(tok[T - 1][b], win, eps[T - 1].col(b), last_input.col(b));
-  }
-  Eigen::MatrixXf v_last = value_.Infer(last_input, &vw);
-  std::vector<float> adv_all, tgt_all;
-  std::vector<std::pair<int, int>> idx;  // (t, b) of each sample
-  for (int b = 0; b < B; ++b) {
-    const int L = length[b];
-    std::vector<float> r(L), v(L), a, tg;
-    std::vector<bool> dn(L);
-    for (int t = 0; t < L; ++t) {
-      r[t] = rew[t][b];
-      v[t] = val[t][b];
-      dn[t] = done[t][b];
-    }
-    ComputeGae(r, v, dn, dn[L - 1] ? 0.0f : v_last(0, b), ppo_.gamma, ppo_.lambda, &a, &tg);
-    for (int t = 0; t < L; ++t) {
-      adv_all.push_back(a[t]);
-      tgt_all.push_back(tg[t]);
-      idx.emplace_back(t, b);
-    }
-  }
-  // Advantage normalisation.
-  const int N = static_cast<int>(adv_all.size());
-  double mean = std::accumulate(adv_all.begin(), adv_all.end(), 0.0) / N, var = 0;
-  for (float a : adv_all) var += (a - mean) * (a - mean);
-  const float inv_std = 1.0f / static_cast<float>(std::sqrt(var / N) + 1e-8);
-  for (float& a : adv_all) a = static_cast<float>((a - mean) * inv_std);
+  Batch bt;
+  Collect(&bt, &st);
+  Advantages(&bt);
   // Mini-epochs of clipped-surrogate and value updates.
+  const int N = static_cast<int>(bt.adv.size());
   std::vector<int> order(N);
   std::iota(order.begin(), order.end(), 0);
   const int M = std::min(ppo_.minibatch, N);
-  Eigen::MatrixXf mb_in(config_.input_dim(), M), dmu(d, M), dv(1, M);
   double clipped = 0, vloss = 0;
   int updates = 0;
   for (int e = 0; e < ppo_.mini_epochs; ++e) {
-    for (int i = N; i > 1; --i) std::swap(order[i - 1], order[rng_.Below(i)]);
+    for (int i = N; i > 1; --i) std::swap(order[i - 1], order[rng().Below(i)]);
     for (int start = 0; start + M <= N; start += M) {
-      for (int j = 0; j < M; ++j) {
-        const auto [t, b] = idx[order[start + j]];
-        mb_in.col(j) = inputs[t].col(b);
-      }
-      net_.ZeroGrad();
-      Mlp::Cache pc;
-      const Eigen::MatrixXf& th = net_.Forward(mb_in, &pc);  // tanh outputs
-      for (int j = 0; j < M; ++j) {
-        const int k = order[start + j];
-        const auto [t, b] = idx[k];
-        // log N(a; mu, sigma) up to a constant, and d logp / d mu = (a - mu) / sigma^2.
-        Eigen::VectorXf z = (actions[t].col(b) - bound_.cwiseProduct(th.col(j))).cwiseQuotient(sigma_);
-        const float lp = -0.5f * z.squaredNorm();
-        float dl;
-        PpoSurrogate(lp, logp[t][b], adv_all[k], ppo_.clip, &dl);
-        clipped += dl == 0.0f;
-        // d loss / d tanh = dl * (a - mu) / sigma^2 * bound.
-        dmu.col(j) = (dl / M) * z.cwiseQuotient(sigma_).cwiseProduct(bound_);
-      }
-      net_.Backward(pc, dmu, false);
-      adam_->Step();
-      value_.ZeroGrad();
-      Mlp::Cache vc;
-      const Eigen::MatrixXf& vp = value_.Forward(mb_in, &vc);
-      for (int j = 0; j < M; ++j) {
-        const float err = vp(0, j) - tgt_all[order[start + j]];
-        vloss += 0.5 * err * err / M;
-        dv(0, j) = err / M;
-      }
-      value_.Backward(vc, dv, false);
-      value_adam_->Step();
+      UpdateMinibatch(bt, order, start, M, &clipped, &vloss);
       ++updates;
     }
   }
   // Discriminator and noise encoder on this iteration's (surviving) windows.
-  TrainCritic(X, eps, T, &st.base);
-  ++step_;
-  st.base.step = step_;
-  st.base.loss_real /= std::max(1.0, steps_alive);
-  st.base.loss_corr /= std::max(1.0, steps_alive);
-  st.base.loss_div /= std::max(1.0, steps_alive);
-  st.base.hit = hits / std::max(1.0, steps_alive);
-  st.base.action_mag = mag / T;
+  TrainCritic(bt.X, bt.eps, ppo_.horizon, &st.base);
+  const double alive = std::max(1.0, bt.steps_alive);
+  st.base.step = FinishStep();
+  st.base.loss_real /= alive;
+  st.base.loss_corr /= alive;
+  st.base.loss_div /= alive;
+  st.base.hit = bt.hits / alive;
+  st.base.action_mag = bt.mag / ppo_.horizon;
   double total = 0;
-  for (const auto& rt : rew) total += std::accumulate(rt.begin(), rt.end(), 0.0);
-  st.reward = total / std::max(1.0, steps_alive);
+  for (const auto& rt : bt.rew) total += std::accumulate(rt.begin(), rt.end(), 0.0);
+  st.reward = total / alive;
   st.value_loss = updates ? vloss / updates : 0;
   st.clip_fraction = updates ? clipped / (static_cast<double>(updates) * M) : 0;
-  st.entropy = sigma_.array().log().sum() + 0.5 * d * (1.0 + std::log(2.0 * M_PI));
+  st.entropy = sigma_.array().log().sum() + 0.5 * config().dim * (1.0 + std::log(2.0 * M_PI));
   st.base.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }

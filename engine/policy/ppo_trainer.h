@@ -76,6 +76,28 @@ class PpoTrainer : public PolicyTrainerBase {
   PpoStepStats Step();
 
  private:
+  // One iteration's episodes: frames X (W start frames, then one per step),
+  // tokens, noise, and per step (t, episode b) the policy input, action,
+  // log-probability, value and reward; then advantages and value targets
+  // per sample (t, b) in `index`.
+  struct Batch {
+    std::vector<Eigen::MatrixXf> X, eps, inputs, actions;
+    std::vector<std::vector<int>> tok;
+    std::vector<std::vector<float>> logp, val, rew;
+    std::vector<std::vector<bool>> done;
+    std::vector<int> length;  // steps until the episode ended (T if it did not)
+    double hits = 0, mag = 0, steps_alive = 0;
+    std::vector<float> adv, target;
+    std::vector<std::pair<int, int>> index;
+  };
+  // Rolls the current policy out (rewards, termination outside the range).
+  void Collect(Batch* batch, PpoStepStats* stats);
+  // GAE advantages, normalised, and TD(lambda) targets.
+  void Advantages(Batch* batch);
+  // One clipped-surrogate step of the policy and one value step on samples order[start, start + M).
+  void UpdateMinibatch(const Batch& batch, const std::vector<int>& order, int start, int M, double* clipped,
+                       double* value_loss);
+
   PpoOptions ppo_;
   Mlp value_;
   std::unique_ptr<Adam> value_adam_;

@@ -27,111 +27,12 @@
 #ifndef UNDRIVEN_ENGINE_POLICY_ROLLOUT_TRAINER_H_
 #define UNDRIVEN_ENGINE_POLICY_ROLLOUT_TRAINER_H_
 
-#include <functional>
 #include <memory>
-#include <string>
 #include <vector>
 
-#include "engine/data/dataset.h"
-#include "engine/nn/adam.h"
-#include "absl/status/status.h"
-#include "engine/policy/policy.h"
+#include "engine/policy/trainer_base.h"
 
 namespace undriven {
-
-struct RewardWeights {
-  float real = 1.0f;
-  float corr = 1.0f;
-  float div = 0.5f;
-};
-
-struct RolloutTrainOptions {
-  int batch = 128;
-  int unroll = 48;
-  int steps = 1500;
-  float lr = 2e-4f;
-  float disc_lr = 2e-4f;
-  RewardWeights weights;
-  float gradient_penalty = 5.0f;
-  int disc_hidden = 256;
-  int disc_layers = 2;
-  int clip = 20;
-  float data_token_prob = 0.5f;
-  uint64_t seed = 1;
-  int eval_every = 100;
-  int eval_seqs = 8;
-  int eval_length = 2000;
-  bool standardize_pca = false;  // PCA for model selection (true for bodies)
-};
-
-struct RolloutStepStats {
-  int step = 0;
-  double loss_real = 0, loss_corr = 0, loss_div = 0;
-  double disc_loss = 0, disc_acc_real = 0, disc_acc_fake = 0, enc_loss = 0;
-  double hit = 0;          // share of rollout frames that encode to their token
-  double action_mag = 0;   // mean |tanh output|: near 0 means collapse to stillness
-  double steps_per_s = 0;  // training steps per second
-};
-
-struct RolloutEvalStats {
-  int step = 0;
-  double fd5 = 0, vel_fd5 = 0, hit = 0;
-  double out_of_range = 0;  // share of values held at the range guard (training range + clamp margin)
-  double score = 0;
-  bool best = false;
-};
-
-// What both policy trainers share: data statistics (step bound, range,
-// frame-difference scale, the data's tokens), the discriminator / noise
-// encoder and its training (eq. 4 with an R1 penalty, eq. 6), episode
-// sampling, and model selection by free-running rollouts.
-class PolicyTrainerBase {
- public:
-  RolloutEvalStats Evaluate();
-  // The current and best policies (best by Evaluate()).
-  std::shared_ptr<const LowLevelPolicy> Current() const;
-  std::shared_ptr<const LowLevelPolicy> Best() const;
-  const Mlp& discriminator() const { return disc_; }
-  // Starts from another policy's network (same config); e.g. PPO from the
-  // differentiable-rollout result.
-  absl::Status InitPolicy(const LowLevelPolicy& from);
-  int steps_done() const { return step_; }
-
- protected:
-  PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                    const std::vector<MotionClip>* train, const RolloutTrainOptions& options, int horizon);
-
-  // B episodes of U frames: X[0..W-1] real start windows (d x B each),
-  // tok[t][b] the token of frame t, eps[t] the noise (n x B).
-  void SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X, std::vector<std::vector<int>>* tok,
-                      std::vector<Eigen::MatrixXf>* eps);
-  // Discriminator input of frames X[t..t+W] for every column.
-  void DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const;
-  // Adds d loss / d X[t..t+W] given d loss / d (discriminator input).
-  void ScatterDiscGrad(const Eigen::MatrixXf& g, int t, std::vector<Eigen::MatrixXf>* dX) const;
-  // One update of D (real vs the generated windows in X) and of E (eps).
-  void TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps, int U,
-                   RolloutStepStats* st);
-
-  PolicyConfig config_;
-  std::shared_ptr<const VqVae> vqvae_;
-  const std::vector<MotionClip>* train_;
-  RolloutTrainOptions options_;
-  std::vector<std::vector<int>> train_tokens_;
-  Eigen::VectorXf bound_, lo_, hi_;
-  Eigen::VectorXf diff_std_, inv_diff_std_;  // std of frame differences per channel, and 1 / it
-  Mlp net_;
-  Mlp disc_;
-  std::unique_ptr<Adam> adam_, disc_adam_;
-  Rng rng_;
-  WindowSampler episode_windows_;
-  WindowSampler real_windows_;
-  LowLevelPolicy view_;  // config and VQ-VAE, for AssembleInput
-  int step_ = 0;
-  double best_score_ = 1e300;
-  TensorMap best_net_;
-  bool have_best_ = false;
-};
 
 class RolloutTrainer : public PolicyTrainerBase {
  public:

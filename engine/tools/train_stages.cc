@@ -10,7 +10,7 @@
 #include "absl/strings/str_format.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
-#include "engine/policy/ar_baseline.h"
+#include "engine/baselines/ar_baseline.h"
 #include "engine/tokens/token_prior.h"
 
 namespace undriven {

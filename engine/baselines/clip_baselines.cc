@@ -1,4 +1,4 @@
-#include "engine/metrics/baselines.h"
+#include "engine/baselines/clip_baselines.h"
 
 #include <algorithm>
 

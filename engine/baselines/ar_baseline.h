@@ -2,8 +2,8 @@
 // the next frame's change from the past window, trained with L2 by teacher
 // forcing, then run on its own output — deterministically (the mean), or with
 // Gaussian sampling noise of the training residual's per-channel deviation.
-#ifndef UNDRIVEN_ENGINE_POLICY_AR_BASELINE_H_
-#define UNDRIVEN_ENGINE_POLICY_AR_BASELINE_H_
+#ifndef UNDRIVEN_ENGINE_BASELINES_AR_BASELINE_H_
+#define UNDRIVEN_ENGINE_BASELINES_AR_BASELINE_H_
 
 #include <memory>
 #include <vector>
@@ -39,4 +39,4 @@ class ArBaseline {
 
 }  // namespace undriven
 
-#endif  // UNDRIVEN_ENGINE_POLICY_AR_BASELINE_H_
+#endif  // UNDRIVEN_ENGINE_BASELINES_AR_BASELINE_H_

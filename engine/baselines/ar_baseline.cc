@@ -1,4 +1,4 @@
-#include "engine/policy/ar_baseline.h"
+#include "engine/baselines/ar_baseline.h"
 
 #include "absl/strings/str_cat.h"
 #include "engine/nn/adam.h"

@@ -5,8 +5,8 @@
 //   every clip after the first are replaced by a linear interpolation from the
 //   previous clip's last frame to the clip's frame floor(T/2).
 // GT split: the reference (test) clips split in two halves by file.
-#ifndef UNDRIVEN_ENGINE_METRICS_BASELINES_H_
-#define UNDRIVEN_ENGINE_METRICS_BASELINES_H_
+#ifndef UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
+#define UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
 
 #include <vector>
 
@@ -27,4 +27,4 @@ void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>
 
 }  // namespace undriven
 
-#endif  // UNDRIVEN_ENGINE_METRICS_BASELINES_H_
+#endif  // UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
