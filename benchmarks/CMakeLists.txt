@@ -7,9 +7,11 @@ target_compile_options(policy_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
 target_compile_definitions(policy_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
 target_link_libraries(policy_benchmark PRIVATE undriven::policy undriven::checkpoint benchmark::benchmark)
 
-undriven_binary(undriven-load SRCS load_main.cc DEPS undriven::proto undriven::checkpoint gRPC::grpc++ absl::strings)
-undriven_binary(undriven-bare-server SRCS bare_server.cc DEPS undriven::proto gRPC::grpc++ absl::strings)
-undriven_binary(undriven-mlp-io SRCS mlp_io.cc DEPS undriven::policy undriven::checkpoint)
+undriven_binary(undriven-load SRCS load_main.cc
+  DEPS undriven::proto undriven::checkpoint undriven::util gRPC::grpc++ absl::flags absl::strings)
+undriven_binary(undriven-bare-server SRCS bare_server.cc
+  DEPS undriven::proto undriven::util gRPC::grpc++ absl::flags absl::strings)
+undriven_binary(undriven-mlp-io SRCS mlp_io.cc DEPS undriven::model undriven::policy undriven::checkpoint undriven::util)
 
 add_executable(load_benchmark load_benchmark.cc)
 target_compile_options(load_benchmark PRIVATE ${UNDRIVEN_WARNINGS})

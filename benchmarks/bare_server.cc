@@ -19,10 +19,16 @@
 #include <thread>
 #include <vector>
 
-#include "absl/strings/numbers.h"
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
+#include "engine/util/command_line.h"
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
+
+ABSL_FLAG(int, port, 50052, "port on 127.0.0.1 (0 picks a free one)");
+ABSL_FLAG(int, dim, 61, "floats per frame");
+ABSL_FLAG(double, fps, 30, "default frame rate (a request's fps wins)");
+ABSL_FLAG(int, pace_us, 500, "period of the pacing thread, microseconds");
 
 namespace undriven {
 namespace {
@@ -217,18 +223,14 @@ void BareStream::OnDone() {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  int port = 50052, dim = 61, pace_us = 500;
-  double fps = 30;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    if (a.rfind("--port=", 0) == 0) (void)absl::SimpleAtoi(a.substr(7), &port);
-    else if (a.rfind("--dim=", 0) == 0) (void)absl::SimpleAtoi(a.substr(6), &dim);
-    else if (a.rfind("--fps=", 0) == 0) (void)absl::SimpleAtod(a.substr(6), &fps);
-    else if (a.rfind("--pace_us=", 0) == 0) (void)absl::SimpleAtoi(a.substr(10), &pace_us);
-    else {
-      std::fprintf(stderr, "usage: undriven-bare-server [--port=50052] [--dim=61] [--fps=30] [--pace_us=500]\n");
-      return 2;
-    }
+  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(
+      argc, argv, "undriven-bare-server: the transport floor (MotionService without an engine) on 127.0.0.1.");
+  const int port = absl::GetFlag(FLAGS_port), dim = absl::GetFlag(FLAGS_dim), pace_us = absl::GetFlag(FLAGS_pace_us);
+  const double fps = absl::GetFlag(FLAGS_fps);
+  if (!cl.positional.empty() || port < 0 || port > 65535 || dim < 1 || pace_us < 1 || !(fps > 0)) {
+    return undriven::ExitCode("undriven-bare-server",
+                              absl::InvalidArgumentError("need --port 0..65535, --dim >= 1, --fps > 0, --pace_us >= 1 "
+                                                         "and no arguments"));
   }
   sigset_t sigs;
   sigemptyset(&sigs);

@@ -33,11 +33,25 @@
 #include <thread>
 #include <vector>
 
-#include "absl/strings/numbers.h"
+#include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/util/command_line.h"
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
+
+ABSL_FLAG(std::string, server, "127.0.0.1:50051", "the server (loopback addresses only)");
+ABSL_FLAG(int, sessions, 100, "concurrent sessions");
+ABSL_FLAG(double, fps, 30, "frames per second per session");
+ABSL_FLAG(double, seconds, 10, "length of the measurement window (<= 600)");
+ABSL_FLAG(double, ramp, 2, "sessions start evenly over this many seconds");
+ABSL_FLAG(std::string, mode, "random", "random (auto) or tokens (pushed token sessions)");
+ABSL_FLAG(int, server_pid, 0, "the server's pid, for its CPU seconds per frame (/proc/<pid>/stat)");
+ABSL_FLAG(std::string, reload_root, "", "republish the newest version of --reload_model under this root ...");
+ABSL_FLAG(std::string, reload_model, "", "... and ask the server to reload it, every --reload_every seconds");
+ABSL_FLAG(double, reload_every, 5, "seconds between reloads");
+ABSL_FLAG(int, channels, 4, "gRPC connections the sessions are spread over");
+ABSL_FLAG(int, frames_per_message, 1, "frames the server sends per message, made ahead of time (1..8)");
 
 namespace undriven {
 namespace {
@@ -151,30 +165,49 @@ double Percentile(std::vector<double>& v, double p) {
   return v[k];
 }
 
-int Run(const Options& o) {
+// The sessions of a run: their ids, readers and stubs.
+struct Fleet {
   std::vector<std::shared_ptr<grpc::Channel>> channels;
   std::vector<std::unique_ptr<v1::MotionService::Stub>> stubs;
-  for (int i = 0; i < o.channels; ++i) {
-    grpc::ChannelArguments args;
-    args.SetInt("grpc.channel_id", i);  // distinct connections
-    channels.push_back(grpc::CreateCustomChannel(o.server, grpc::InsecureChannelCredentials(), args));
-    stubs.push_back(v1::MotionService::NewStub(channels.back()));
-  }
-  auto admin = v1::AdminService::NewStub(channels[0]);
-  const auto start = Clock::now();
-  // The window opens 0.5 s after the ramp — or after the last session was
-  // created, if creating them took longer (an overloaded server): frames
-  // counted before every session exists would not be comparable.
-  auto measure_from = start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500);
-  std::atomic<Clock::rep> measure_from_ticks{std::numeric_limits<Clock::rep>::max()};
-  std::atomic<Clock::rep> measure_until_ticks{std::numeric_limits<Clock::rep>::max()};
   std::vector<std::string> ids;
   std::vector<std::unique_ptr<Reader>> readers;
   int create_failures = 0;
   std::string first_error;
+  v1::MotionService::Stub* stub(size_t i) const { return stubs[i % stubs.size()].get(); }
+};
+
+void Connect(const Options& o, Fleet* f) {
+  for (int i = 0; i < o.channels; ++i) {
+    grpc::ChannelArguments args;
+    args.SetInt("grpc.channel_id", i);  // distinct connections
+    f->channels.push_back(grpc::CreateCustomChannel(o.server, grpc::InsecureChannelCredentials(), args));
+    f->stubs.push_back(v1::MotionService::NewStub(f->channels.back()));
+  }
+}
+
+// Token sessions get enough tokens for the whole run (a new one every 20 frames).
+void PushRunTokens(const Options& o, int i, const v1::CreateSessionResponse& resp, v1::MotionService::Stub* stub) {
+  grpc::ClientContext pctx;
+  pctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  v1::PushTokensRequest push;
+  push.set_session_id(resp.session_id());
+  const int K = std::max(1, resp.header().codebook_size());
+  const int total = static_cast<int>(o.fps * (o.seconds + o.ramp + 2));
+  for (int f = 0; f < total; f += 20) {
+    auto* seg = push.add_segments();
+    seg->set_token((i * 7 + f / 20) % K);
+    seg->set_frames(20);
+  }
+  v1::PushTokensResponse presp;
+  (void)stub->PushTokens(&pctx, push, &presp);
+}
+
+// Creates the sessions over the ramp and subscribes a reader to each.
+void CreateSessions(const Options& o, Clock::time_point start, const std::atomic<Clock::rep>* from,
+                    const std::atomic<Clock::rep>* until, Fleet* f) {
   for (int i = 0; i < o.sessions; ++i) {
-    auto when = start + std::chrono::microseconds(static_cast<int64_t>(o.ramp * 1e6 * i / std::max(1, o.sessions)));
-    std::this_thread::sleep_until(when);
+    std::this_thread::sleep_until(
+        start + std::chrono::microseconds(static_cast<int64_t>(o.ramp * 1e6 * i / std::max(1, o.sessions))));
     v1::CreateSessionRequest req;
     req.set_fps(o.fps);
     req.set_seed(i + 1);
@@ -183,145 +216,176 @@ int Run(const Options& o) {
     grpc::ClientContext ctx;
     ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
     v1::CreateSessionResponse resp;
-    grpc::Status s = stubs[i % o.channels]->CreateSession(&ctx, req, &resp);
+    grpc::Status s = f->stub(i)->CreateSession(&ctx, req, &resp);
     if (!s.ok()) {
-      if (first_error.empty()) first_error = s.error_message();
-      ++create_failures;
+      if (f->first_error.empty()) f->first_error = s.error_message();
+      ++f->create_failures;
       continue;
     }
-    if (o.mode == "tokens") {
-      grpc::ClientContext pctx;
-      pctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-      v1::PushTokensRequest push;
-      push.set_session_id(resp.session_id());
-      const int K = std::max(1, resp.header().codebook_size());
-      const int total = static_cast<int>(o.fps * (o.seconds + o.ramp + 2));
-      for (int f = 0; f < total; f += 20) {
-        auto* seg = push.add_segments();
-        seg->set_token((i * 7 + f / 20) % K);
-        seg->set_frames(20);
+    if (o.mode == "tokens") PushRunTokens(o, i, resp, f->stub(i));
+    f->ids.push_back(resp.session_id());
+    f->readers.push_back(std::make_unique<Reader>(f->stub(i), resp.session_id(), from, until, o.fps));
+  }
+}
+
+// Every `reload_every` seconds until Stop(): republish the newest checkpoint
+// of the model as a new version and ask the server to reload.
+class Reloader {
+ public:
+  Reloader(const Options& o, const std::shared_ptr<grpc::Channel>& channel)
+      : o_(o), admin_(v1::AdminService::NewStub(channel)) {
+    if (!o.reload_root.empty()) thread_ = std::thread([this] { Loop(); });
+  }
+  void Stop() {
+    stop_ = true;
+    if (thread_.joinable()) thread_.join();
+  }
+  int reloads = 0, failures = 0;
+
+ private:
+  void Loop() {
+    // Publishing stands in for a trainer, which would not run at the
+    // clients' priority: the readers' lateness should show the server's
+    // reload cost, not this thread's copy and fsync.
+    (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
+    const auto every = std::chrono::milliseconds(static_cast<int64_t>(o_.reload_every * 1000));
+    auto next = Clock::now() + every;
+    while (!stop_) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+      if (Clock::now() < next) continue;
+      next += every;
+      absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(o_.reload_root, o_.reload_model);
+      if (!c.ok() || !PublishVersion(o_.reload_root, o_.reload_model, 0, c->checkpoint).ok()) {
+        ++failures;
+        continue;
       }
-      v1::PushTokensResponse presp;
-      (void)stubs[i % o.channels]->PushTokens(&pctx, push, &presp);
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+      v1::ReloadRequest req;
+      req.set_model(o_.reload_model);
+      v1::ReloadResponse resp;
+      grpc::Status s = admin_->Reload(&ctx, req, &resp);
+      if (s.ok() && resp.results_size() > 0 && resp.results(0).outcome() == "loaded") {
+        ++reloads;
+      } else {
+        ++failures;
+      }
     }
-    ids.push_back(resp.session_id());
-    readers.push_back(
-        std::make_unique<Reader>(stubs[i % o.channels].get(), resp.session_id(), &measure_from_ticks,
-                                 &measure_until_ticks, o.fps));
   }
-  const double ramp_overrun_s =
-      std::max(0.0, std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from).count());
-  measure_from = std::max(measure_from, Clock::now() + std::chrono::milliseconds(500));
-  const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
-  measure_until_ticks.store(end.time_since_epoch().count());
-  measure_from_ticks.store(measure_from.time_since_epoch().count());
-  std::this_thread::sleep_until(measure_from);
-  const double cpu0 = CpuSeconds(o.server_pid);
-  int reloads = 0, reload_failures = 0;
-  std::thread reloader;
-  std::atomic<bool> stop{false};
-  if (!o.reload_root.empty()) {
-    reloader = std::thread([&] {
-      // Publishing stands in for a trainer, which would not run at the
-      // clients' priority: the readers' lateness should show the server's
-      // reload cost, not this thread's copy and fsync.
-      (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10);
-      auto next = Clock::now() + std::chrono::milliseconds(static_cast<int64_t>(o.reload_every * 1000));
-      while (!stop) {
-        std::this_thread::sleep_for(std::chrono::milliseconds(20));
-        if (Clock::now() < next) continue;
-        next += std::chrono::milliseconds(static_cast<int64_t>(o.reload_every * 1000));
-        absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(o.reload_root, o.reload_model);
-        if (!c.ok() || !PublishVersion(o.reload_root, o.reload_model, 0, c->checkpoint).ok()) {
-          ++reload_failures;
-          continue;
-        }
-        grpc::ClientContext ctx;
-        ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-        v1::ReloadRequest req;
-        req.set_model(o.reload_model);
-        v1::ReloadResponse resp;
-        grpc::Status s = admin->Reload(&ctx, req, &resp);
-        if (s.ok() && resp.results_size() > 0 && resp.results(0).outcome() == "loaded") ++reloads;
-        else ++reload_failures;
-      }
-    });
-  }
-  std::this_thread::sleep_until(end);
-  const double cpu1 = CpuSeconds(o.server_pid);
-  stop = true;
-  if (reloader.joinable()) reloader.join();
-  for (auto& r : readers) r->Cancel();
+  const Options& o_;
+  std::unique_ptr<v1::AdminService::Stub> admin_;
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
+struct Tally {
   std::vector<double> lateness;
   int64_t frames = 0, gaps = 0;
   int broken = 0;
-  for (auto& r : readers) {
+};
+
+// Cancels every stream, waits for it, and closes the sessions.
+Tally Finish(Fleet* f) {
+  for (auto& r : f->readers) r->Cancel();
+  Tally t;
+  for (auto& r : f->readers) {
     r->Wait();
-    frames += r->frames_;
-    gaps += r->gaps_;
-    lateness.insert(lateness.end(), r->lateness_.begin(), r->lateness_.end());
-    if (!r->status_.ok() && r->status_.error_code() != grpc::StatusCode::CANCELLED) ++broken;
+    t.frames += r->frames_;
+    t.gaps += r->gaps_;
+    t.lateness.insert(t.lateness.end(), r->lateness_.begin(), r->lateness_.end());
+    if (!r->status_.ok() && r->status_.error_code() != grpc::StatusCode::CANCELLED) ++t.broken;
   }
-  for (size_t i = 0; i < ids.size(); ++i) {
+  for (size_t i = 0; i < f->ids.size(); ++i) {
     grpc::ClientContext ctx;
     ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
     v1::CloseSessionRequest req;
-    req.set_session_id(ids[i]);
+    req.set_session_id(f->ids[i]);
     v1::CloseSessionResponse resp;
-    (void)stubs[i % o.channels]->CloseSession(&ctx, req, &resp);
+    (void)f->stub(i)->CloseSession(&ctx, req, &resp);
   }
-  const double expected = static_cast<double>(readers.size()) * o.fps * o.seconds;
-  const double p50 = Percentile(lateness, 0.5) * 1e3, p99 = Percentile(lateness, 0.99) * 1e3;
-  const double mx = lateness.empty() ? 0 : *std::max_element(lateness.begin(), lateness.end()) * 1e3;
+  return t;
+}
+
+int Run(const Options& o) {
+  Fleet fleet;
+  Connect(o, &fleet);
+  const auto start = Clock::now();
+  // The window opens 0.5 s after the ramp — or after the last session was
+  // created, if creating them took longer (an overloaded server): frames
+  // counted before every session exists would not be comparable.
+  auto measure_from = start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500);
+  std::atomic<Clock::rep> from_ticks{std::numeric_limits<Clock::rep>::max()};
+  std::atomic<Clock::rep> until_ticks{std::numeric_limits<Clock::rep>::max()};
+  CreateSessions(o, start, &from_ticks, &until_ticks, &fleet);
+  const double ramp_overrun_s = std::max(
+      0.0, std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from).count());
+  measure_from = std::max(measure_from, Clock::now() + std::chrono::milliseconds(500));
+  const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
+  until_ticks.store(end.time_since_epoch().count());
+  from_ticks.store(measure_from.time_since_epoch().count());
+  std::this_thread::sleep_until(measure_from);
+  const double cpu0 = CpuSeconds(o.server_pid);
+  Reloader reloader(o, fleet.channels[0]);
+  std::this_thread::sleep_until(end);
+  const double cpu1 = CpuSeconds(o.server_pid);
+  reloader.Stop();
+  Tally t = Finish(&fleet);
+  const double expected = static_cast<double>(fleet.readers.size()) * o.fps * o.seconds;
+  const double p50 = Percentile(t.lateness, 0.5) * 1e3, p99 = Percentile(t.lateness, 0.99) * 1e3;
+  const double mx = t.lateness.empty() ? 0 : *std::max_element(t.lateness.begin(), t.lateness.end()) * 1e3;
   const double cpu = cpu0 >= 0 && cpu1 >= 0 ? cpu1 - cpu0 : -1;
   std::printf(
-      "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld broken=%d "
-      "create_failures=%d lateness_ms p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f server_cpu_us_per_frame=%.2f "
-      "reloads=%d reload_failures=%d ramp_overrun_s=%.2f\n",
-      readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(), static_cast<long long>(frames), expected,
-      100.0 * frames / std::max(1.0, expected), static_cast<long long>(gaps), broken, create_failures, p50, p99, mx,
-      cpu, cpu >= 0 && frames > 0 ? cpu / frames * 1e6 : -1.0, reloads, reload_failures, ramp_overrun_s);
-  if (!first_error.empty()) std::fprintf(stderr, "first CreateSession error: %s\n", first_error.c_str());
+      "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld "
+      "broken=%d create_failures=%d lateness_ms p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f "
+      "server_cpu_us_per_frame=%.2f reloads=%d reload_failures=%d ramp_overrun_s=%.2f\n",
+      fleet.readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(), static_cast<long long>(t.frames),
+      expected, 100.0 * t.frames / std::max(1.0, expected), static_cast<long long>(t.gaps), t.broken,
+      fleet.create_failures, p50, p99, mx, cpu, cpu >= 0 && t.frames > 0 ? cpu / t.frames * 1e6 : -1.0,
+      reloader.reloads, reloader.failures, ramp_overrun_s);
+  if (!fleet.first_error.empty()) std::fprintf(stderr, "first CreateSession error: %s\n", fleet.first_error.c_str());
   return 0;
+}
+
+absl::StatusOr<Options> OptionsFromFlags() {
+  Options o;
+  o.server = absl::GetFlag(FLAGS_server);
+  o.sessions = absl::GetFlag(FLAGS_sessions);
+  o.fps = absl::GetFlag(FLAGS_fps);
+  o.seconds = absl::GetFlag(FLAGS_seconds);
+  o.ramp = absl::GetFlag(FLAGS_ramp);
+  o.mode = absl::GetFlag(FLAGS_mode);
+  o.server_pid = absl::GetFlag(FLAGS_server_pid);
+  o.reload_root = absl::GetFlag(FLAGS_reload_root);
+  o.reload_model = absl::GetFlag(FLAGS_reload_model);
+  o.reload_every = absl::GetFlag(FLAGS_reload_every);
+  o.channels = absl::GetFlag(FLAGS_channels);
+  o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
+  if (absl::Status s = CheckChoice("mode", o.mode, {"random", "tokens"}); !s.ok()) return s;
+  if (o.sessions < 1 || !(o.fps > 0) || !(o.seconds > 0) || o.seconds > 600 || o.channels < 1 || !(o.ramp >= 0) ||
+      o.frames_per_message < 1 || o.frames_per_message > 8 || !(o.reload_every > 0)) {
+    return absl::InvalidArgumentError(
+        "need --sessions >= 1, --fps > 0, 0 < --seconds <= 600, --channels >= 1, --ramp >= 0, "
+        "--frames_per_message 1..8, --reload_every > 0");
+  }
+  if (!o.reload_root.empty() && o.reload_model.empty()) {
+    return absl::InvalidArgumentError("--reload_root needs --reload_model");
+  }
+  if (o.server.rfind("127.", 0) != 0 && o.server.rfind("localhost", 0) != 0 && o.server.rfind("[::1]", 0) != 0) {
+    return absl::InvalidArgumentError("loopback targets only (127.0.0.0/8, localhost, [::1])");
+  }
+  return o;
 }
 
 }  // namespace
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  undriven::Options o;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    size_t eq = a.find('=');
-    std::string k = a.substr(0, eq), v = eq == std::string::npos ? "" : a.substr(eq + 1);
-    bool ok = true;
-    if (k == "--server") o.server = v;
-    else if (k == "--sessions") ok = absl::SimpleAtoi(v, &o.sessions);
-    else if (k == "--fps") ok = absl::SimpleAtod(v, &o.fps);
-    else if (k == "--seconds") ok = absl::SimpleAtod(v, &o.seconds);
-    else if (k == "--ramp") ok = absl::SimpleAtod(v, &o.ramp);
-    else if (k == "--mode") o.mode = v;
-    else if (k == "--server_pid") ok = absl::SimpleAtoi(v, &o.server_pid);
-    else if (k == "--reload_root") o.reload_root = v;
-    else if (k == "--reload_model") o.reload_model = v;
-    else if (k == "--reload_every") ok = absl::SimpleAtod(v, &o.reload_every);
-    else if (k == "--channels") ok = absl::SimpleAtoi(v, &o.channels);
-    else if (k == "--frames_per_message") ok = absl::SimpleAtoi(v, &o.frames_per_message);
-    else ok = false;
-    if (!ok || o.sessions < 1 || o.fps <= 0 || o.seconds <= 0 || o.seconds > 600 || o.channels < 1 ||
-        o.frames_per_message < 1 || o.frames_per_message > 8 ||
-        (o.mode != "random" && o.mode != "tokens")) {
-      std::fprintf(stderr,
-                   "usage: undriven-load [--server=127.0.0.1:50051] [--sessions=100] [--fps=30] [--seconds=10 (<= 600)]\n"
-                   "  [--ramp=2] [--mode=random|tokens] [--server_pid=PID] [--channels=4]\n"
-                   "  [--frames_per_message=1 (1..8: frames the server sends per message, ahead of time)]\n"
-                   "  [--reload_root=DIR --reload_model=NAME --reload_every=5]\n");
-      return 2;
-    }
+  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(
+      argc, argv, "undriven-load: a load generator for the motion service (loopback only).");
+  absl::StatusOr<undriven::Options> o = undriven::OptionsFromFlags();
+  if (!o.ok()) return undriven::ExitCode("undriven-load", o.status());
+  if (!cl.positional.empty()) {
+    return undriven::ExitCode("undriven-load", absl::InvalidArgumentError("unexpected argument " + cl.positional[0]));
   }
-  if (o.server.rfind("127.", 0) != 0 && o.server.rfind("localhost", 0) != 0 && o.server.rfind("[::1]", 0) != 0) {
-    std::fprintf(stderr, "undriven-load: loopback targets only (127.0.0.0/8, localhost, [::1])\n");
-    return 2;
-  }
-  return undriven::Run(o);
+  return undriven::Run(*o);
 }

@@ -19,8 +19,11 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/numbers.h"
 #include "engine/checkpoint/checkpoint.h"
+#include "engine/model/motion_model.h"
 #include "engine/policy/policy.h"
+#include "engine/util/command_line.h"
 
 // Best of 5 repeats of ~0.2 s each: microseconds per frame of `run` (one call
 // = `batch` frames).
@@ -41,97 +44,111 @@ double BestUsPerFrame(int batch, F run) {
   return best;
 }
 
+namespace undriven {
+namespace {
+
+constexpr char kUsage[] =
+    "undriven-mlp-io: runs a checkpoint's policy network (for benchmarks/torch_compare.py).\n"
+    "usage: undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512|avx512bf16|auto]\n"
+    "       undriven-mlp-io CKPT time BATCH...";
+
+absl::StatusOr<int> ParseBatch(const std::string& text) {
+  int b = 0;
+  if (!absl::SimpleAtoi(text, &b) || b < 1 || b > 1 << 20) {
+    return absl::InvalidArgumentError("batch '" + text + "' is not a number in 1 .. 2^20");
+  }
+  return b;
+}
+
+// `apply`: the network on input_dim x BATCH floats from IN, written to OUT.
+absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
+  absl::StatusOr<int> batch = ParseBatch(args[4]);
+  if (!batch.ok()) return batch.status();
+  const std::string kname = args.size() == 6 ? args[5] : "auto";
+  if (absl::Status s = CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "auto"}); !s.ok()) return s;
+  const PackedMlp::Kernel kernel = kname == "eigen" ? PackedMlp::Kernel::kEigen
+                                   : kname == "auto" ? PackedMlp::Kernel::kAuto
+                                                     : PackedMlp::Kernel::kAvx512;
+  const PackedMlp::Precision precision =
+      kname == "avx512bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  PackedMlp packed(net, kernel, precision);
+  if (kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) {
+    return absl::FailedPreconditionError("this CPU cannot run the " + kname + " kernel");
+  }
+  Eigen::MatrixXf x(net.in_dim(), *batch);
+  std::ifstream in(args[2], std::ios::binary);
+  in.read(reinterpret_cast<char*>(x.data()), x.size() * sizeof(float));
+  if (!in) return absl::InvalidArgumentError(args[2] + ": shorter than input_dim x batch floats");
+  Mlp::Workspace ws;
+  Eigen::MatrixXf y = packed.Infer(x, &ws);
+  std::ofstream(args[3], std::ios::binary).write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
+  return absl::OkStatus();
+}
+
+// `time`: each kernel's network inference, then the whole serving step.
+absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy, const std::vector<int>& batches) {
+  const Mlp& net = policy.net();
+  std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
+  std::vector<std::pair<std::string, std::shared_ptr<const MotionModel>>> steps;
+  for (PackedMlp::Precision p : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
+    if (p == PackedMlp::Precision::kBf16 && !PackedMlp::CpuHasAvx512()) continue;
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {.weights = p, .require_policy = true});
+    if (!m.ok()) return m.status();
+    steps.emplace_back(p == PackedMlp::Precision::kBf16 ? "step-bf16" : "step", *m);
+  }
+  if (PackedMlp::CpuHasAvx512()) {
+    kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
+    kernels.emplace_back(net, PackedMlp::Kernel::kAvx512, PackedMlp::Precision::kBf16);
+  }
+  for (const int batch : batches) {
+    for (const PackedMlp& packed : kernels) {
+      Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
+      Mlp::Workspace ws;
+      net.Reserve(batch, &ws);
+      float sink = 0;
+      const double best = BestUsPerFrame(batch, [&] { sink += packed.Infer(x, &ws)(0, 0); });
+      if (sink == 12345.678f) std::printf(" ");
+      std::printf("%d %s%s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()),
+                  packed.precision() == PackedMlp::Precision::kBf16 ? "bf16" : "", best);
+    }
+    for (const auto& [name, model] : steps) {
+      const LowLevelPolicy& p = *model->policy();
+      std::vector<PolicyState> states;
+      std::vector<PolicyState*> ptrs;
+      for (int b = 0; b < batch; ++b) states.push_back(p.NewState(b + 1, b % model->codebook_size(), {}));
+      for (PolicyState& s : states) ptrs.push_back(&s);
+      LowLevelPolicy::Workspace ws;
+      Eigen::MatrixXf out(p.config().dim, batch);
+      p.Step(ptrs, &ws, &out);
+      const double best = BestUsPerFrame(batch, [&] { p.Step(ptrs, &ws, &out); });
+      std::printf("%d %s %.4f\n", batch, name.c_str(), best);
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Run(const std::vector<std::string>& args) {
+  const bool apply = args.size() >= 2 && args[1] == "apply" && (args.size() == 5 || args.size() == 6);
+  const bool time = args.size() >= 3 && args[1] == "time";
+  if (!apply && !time) return absl::InvalidArgumentError("expected CKPT apply IN OUT BATCH [kernel] or CKPT time BATCH...");
+  absl::StatusOr<Checkpoint> c = ReadCheckpointFile(args[0]);
+  if (!c.ok()) return c.status();
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(*c, {.require_policy = true});
+  if (!m.ok()) return m.status();
+  if (apply) return Apply((*m)->policy()->net(), args);
+  std::vector<int> batches;
+  for (size_t i = 2; i < args.size(); ++i) {
+    absl::StatusOr<int> b = ParseBatch(args[i]);
+    if (!b.ok()) return b.status();
+    batches.push_back(*b);
+  }
+  return Time(*c, *(*m)->policy(), batches);
+}
+
+}  // namespace
+}  // namespace undriven
+
 int main(int argc, char** argv) {
-  using namespace undriven;
-  if (argc < 4) {
-    std::fprintf(stderr, "usage: undriven-mlp-io CKPT apply IN OUT BATCH | CKPT time BATCH...\n");
-    return 2;
-  }
-  absl::StatusOr<Checkpoint> c = ReadCheckpointFile(argv[1]);
-  if (!c.ok()) {
-    std::fprintf(stderr, "%s\n", std::string(c.status().message()).c_str());
-    return 1;
-  }
-  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p = LowLevelPolicy::FromCheckpoint(*c);
-  if (!p.ok()) {
-    std::fprintf(stderr, "%s\n", std::string(p.status().message()).c_str());
-    return 1;
-  }
-  const Mlp& net = (*p)->net();
-  const std::string mode = argv[2];
-  if (mode == "apply" && (argc == 6 || argc == 7)) {
-    const int batch = std::stoi(argv[5]);
-    const std::string kname = argc == 7 ? argv[6] : "auto";
-    PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-    PackedMlp::Precision precision = PackedMlp::Precision::kFp32;
-    if (kname == "eigen") {
-      kernel = PackedMlp::Kernel::kEigen;
-    } else if (kname == "avx512") {
-      kernel = PackedMlp::Kernel::kAvx512;
-    } else if (kname == "avx512bf16") {
-      kernel = PackedMlp::Kernel::kAvx512;
-      precision = PackedMlp::Precision::kBf16;
-    } else if (kname != "auto") {
-      std::fprintf(stderr, "unknown kernel %s (eigen, avx512, avx512bf16, auto)\n", kname.c_str());
-      return 2;
-    }
-    PackedMlp packed(net, kernel, precision);
-    if (kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) {
-      std::fprintf(stderr, "this CPU cannot run the %s kernel\n", kname.c_str());
-      return 1;
-    }
-    Eigen::MatrixXf x(net.in_dim(), batch);
-    std::ifstream in(argv[3], std::ios::binary);
-    in.read(reinterpret_cast<char*>(x.data()), x.size() * sizeof(float));
-    if (!in) {
-      std::fprintf(stderr, "short input file\n");
-      return 1;
-    }
-    Mlp::Workspace ws;
-    Eigen::MatrixXf y = packed.Infer(x, &ws);
-    std::ofstream(argv[4], std::ios::binary)
-        .write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
-    return 0;
-  }
-  if (mode == "time") {
-    std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
-    if (PackedMlp::CpuHasAvx512()) {
-      kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
-      kernels.emplace_back(net, PackedMlp::Kernel::kAvx512, PackedMlp::Precision::kBf16);
-    }
-    std::vector<std::pair<std::string, std::shared_ptr<const LowLevelPolicy>>> steps = {{"step", *p}};
-    if (PackedMlp::CpuHasAvx512()) {
-      absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> b =
-          LowLevelPolicy::FromCheckpoint(*c, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kBf16);
-      if (b.ok()) steps.emplace_back("step-bf16", *b);
-    }
-    for (int i = 3; i < argc; ++i) {
-      for (const PackedMlp& packed : kernels) {
-        const int batch = std::stoi(argv[i]);
-        Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
-        Mlp::Workspace ws;
-        net.Reserve(batch, &ws);
-        float sink = 0;
-        const double best = BestUsPerFrame(batch, [&] { sink += packed.Infer(x, &ws)(0, 0); });
-        if (sink == 12345.678f) std::printf(" ");
-        std::printf("%d %s%s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()),
-                    packed.precision() == PackedMlp::Precision::kBf16 ? "bf16" : "", best);
-      }
-      for (const auto& [name, policy] : steps) {
-        const int batch = std::stoi(argv[i]);
-        std::vector<PolicyState> states;
-        std::vector<PolicyState*> ptrs;
-        for (int b = 0; b < batch; ++b) states.push_back(policy->NewState(b + 1, b % policy->vqvae().codebook_size(), {}));
-        for (PolicyState& s : states) ptrs.push_back(&s);
-        LowLevelPolicy::Workspace ws;
-        Eigen::MatrixXf out(policy->config().dim, batch);
-        policy->Step(ptrs, &ws, &out);
-        const double best = BestUsPerFrame(batch, [&] { policy->Step(ptrs, &ws, &out); });
-        std::printf("%d %s %.4f\n", batch, name.c_str(), best);
-      }
-    }
-    return 0;
-  }
-  std::fprintf(stderr, "bad arguments\n");
-  return 2;
+  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  return undriven::ExitCode("undriven-mlp-io", undriven::Run(cl.positional));
 }

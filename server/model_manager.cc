@@ -177,13 +177,15 @@ std::vector<ReloadResult> ModelManager::Reload(const std::string& model) {
   return out;
 }
 
+void ModelManager::RequestStop() {
+  absl::MutexLock l(&mu_);
+  stop_ = true;
+}
+
 void ModelManager::Stop() {
-  std::vector<Request> orphans;
-  {
-    absl::MutexLock l(&mu_);
-    stop_ = true;
-  }
+  RequestStop();
   if (loader_.joinable()) loader_.join();
+  std::vector<Request> orphans;
   {
     absl::MutexLock l(&mu_);
     orphans.swap(pending_);

@@ -85,7 +85,10 @@ class ModelManager {
 
   // Starts the loader thread: a pass every `period` (<= 0: only on request).
   void Start(absl::Duration period);
-  // Joins the loader; requests still pending are answered with Cancelled.
+  // Tells the loader to stop after its current pass (does not wait).
+  void RequestStop();
+  // RequestStop, joins the loader; requests still pending are answered with
+  // Cancelled.
   void Stop();
 
   // Asks for a pass over `model` (empty = all) and calls `done` with its

@@ -24,7 +24,12 @@ undriven_test(checkpoint_test SRCS checkpoint_test.cc DEPS undriven::checkpoint 
 undriven_test(vqvae_test SRCS vqvae_test.cc DEPS undriven::vqvae)
 undriven_test(metrics_test SRCS metrics_test.cc DEPS undriven::metrics undriven::baselines)
 undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::data)
-add_dependencies(tools_test undriven-train undriven-eval)
+add_dependencies(tools_test undriven-train undriven-eval undriven-server undriven undriven-load undriven-bare-server
+  undriven-mlp-io)
+target_compile_definitions(tools_test PRIVATE
+  UNDRIVEN_SERVER_BIN="$<TARGET_FILE:undriven-server>" UNDRIVEN_CLI_BIN="$<TARGET_FILE:undriven>"
+  UNDRIVEN_LOAD_BIN="$<TARGET_FILE:undriven-load>" UNDRIVEN_BARE_SERVER_BIN="$<TARGET_FILE:undriven-bare-server>"
+  UNDRIVEN_MLP_IO_BIN="$<TARGET_FILE:undriven-mlp-io>")
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
 undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core undriven::client undriven::health_proto undriven::vqvae)
@@ -37,3 +42,5 @@ add_test(NAME PythonClient.EndToEnd
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
 set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
+undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
+undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)

@@ -380,5 +380,62 @@ TEST(ShippedModel, PushedTokensAreHitAboveChance) {
   server.Shutdown(absl::Seconds(1));
 }
 
+// A model with nothing to serve is an error at start-up naming the folder,
+// unless the server is told to wait for it; then health turns SERVING as soon
+// as a version is loaded (the model manager's swap listener, no polling).
+TEST(ServerStartup, AModelWithoutVersionsFailsStartNamingTheFolder) {
+  testing_util::TempDir dir;
+  ServerOptions o;
+  o.model_root = dir.path();
+  o.models = {"face"};
+  o.address = "127.0.0.1:0";
+  o.poll_period = absl::ZeroDuration();
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  EXPECT_EQ(port.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(port.status().message().find(dir.path() + "/face"), std::string::npos) << port.status();
+  EXPECT_NE(port.status().message().find("--wait_for_models"), std::string::npos) << port.status();
+  // A corrupt only version is named as such.
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  testing_util::WriteText(VersionPath(dir.path(), "face", 1) + "/model.ckpt", "garbage");
+  UndrivenServer again(o);
+  port = again.Start();
+  EXPECT_EQ(port.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(port.status().message().find("failed to load"), std::string::npos) << port.status();
+}
+
+TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
+  testing_util::TempDir dir;
+  ServerOptions o;
+  o.model_root = dir.path();
+  o.models = {"face"};
+  o.address = "127.0.0.1:0";
+  o.poll_period = absl::ZeroDuration();
+  o.wait_for_models = true;
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  auto channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+  auto health = grpc::health::v1::Health::NewStub(channel);
+  auto status = [&] {
+    grpc::ClientContext ctx;
+    grpc::health::v1::HealthCheckRequest req;
+    grpc::health::v1::HealthCheckResponse resp;
+    EXPECT_TRUE(health->Check(&ctx, req, &resp).ok());
+    return resp.status();
+  };
+  EXPECT_EQ(status(), grpc::health::v1::HealthCheckResponse::NOT_SERVING);
+  MotionClient client(channel);
+  EXPECT_EQ(client.CreateSession({}).status().code(), absl::StatusCode::kUnavailable);
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  absl::StatusOr<v1::ReloadResponse> r = client.Reload("face");
+  ASSERT_TRUE(r.ok()) << r.status();
+  ASSERT_EQ(r->results_size(), 1);
+  EXPECT_EQ(r->results(0).outcome(), "loaded");
+  EXPECT_EQ(status(), grpc::health::v1::HealthCheckResponse::SERVING) << "health follows the swap at once";
+  EXPECT_TRUE(client.CreateSession({}).ok());
+  server.Shutdown(absl::Seconds(1));
+}
+
 }  // namespace
 }  // namespace undriven

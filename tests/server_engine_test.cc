@@ -7,6 +7,7 @@
 #include "engine/util/file.h"
 #include "gtest/gtest.h"
 #include "prometheus/registry.h"
+#include "server/frame_outbox.h"
 #include "server/motion_engine.h"
 #include "test_model.h"
 #include "test_util.h"
@@ -421,6 +422,149 @@ TEST_F(EngineTest, IdleAndSlowSessionsAreClosed) {
   EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted) << st;
   slow->Detach(&sink, clock_.Now());
   EXPECT_EQ(engine_->num_sessions(), 0);
+}
+
+TEST(FrameOutbox, RingKeepsOrderAcrossWrapsAndSplitsChunksByVersion) {
+  FrameOutbox box(/*dim=*/2, /*capacity=*/4, /*fps=*/10);
+  EXPECT_TRUE(box.empty());
+  v1::FrameChunk ch;
+  uint64_t next = 100;
+  // Three rounds of 3 frames through a 4-frame ring: indices wrap.
+  for (int round = 0; round < 3; ++round) {
+    for (int i = 0; i < 3; ++i, ++next) {
+      box.Push(Eigen::Vector2f(static_cast<float>(next), -1.0f), next, static_cast<int>(next % 7), 1);
+    }
+    EXPECT_EQ(box.size(), 3);
+    ch.Clear();
+    ASSERT_EQ(box.TakeInto(10, &ch), 3);
+    EXPECT_EQ(ch.first_sequence(), next - 3);
+    ASSERT_EQ(ch.values_size(), 6);
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_EQ(ch.values(2 * i), static_cast<float>(next - 3 + i));
+      EXPECT_DOUBLE_EQ(ch.time_codes(i), static_cast<double>(next - 3 + i) / 10);
+      EXPECT_EQ(ch.tokens(i), static_cast<int>((next - 3 + i) % 7));
+    }
+  }
+  // A version change ends a chunk; `max` bounds it.
+  for (int i = 0; i < 4; ++i) box.Push(Eigen::Vector2f::Zero(), next + i, 0, i < 1 ? 1 : 2);
+  EXPECT_TRUE(box.full());
+  ch.Clear();
+  EXPECT_EQ(box.TakeInto(10, &ch), 1);
+  EXPECT_EQ(ch.model_version(), 1);
+  ch.Clear();
+  EXPECT_EQ(box.TakeInto(2, &ch), 2);
+  EXPECT_EQ(ch.model_version(), 2);
+  EXPECT_EQ(ch.first_sequence(), next + 1);
+  ch.Clear();
+  EXPECT_EQ(box.TakeInto(10, &ch), 1);
+  EXPECT_TRUE(box.empty());
+  EXPECT_EQ(box.TakeInto(10, &ch), 0);
+}
+
+// A model root and a manager whose loader thread runs, with a swap listener
+// that can hold the loader inside its pass (to queue requests meanwhile).
+class ModelManagerTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    models_ = std::make_unique<ModelManager>(ModelManagerOptions{dir_.path(), {"face"}}, nullptr);
+    models_->AddSwapListener([this](const ServableModel& m) {
+      absl::MutexLock l(&mu_);
+      swaps_.push_back(m.version);
+      mu_.Await(absl::Condition(+[](bool* hold) { return !*hold; }, &hold_));
+    });
+    ASSERT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  }
+  void Hold(bool h) {
+    absl::MutexLock l(&mu_);
+    hold_ = h;
+  }
+  void AwaitSwaps(size_t n) {
+    absl::MutexLock l(&mu_);
+    auto enough = [&]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return swaps_.size() >= n; };
+    mu_.Await(absl::Condition(&enough));
+  }
+  // Requests a reload; the results arrive in `out` (count in `done`).
+  void Request(std::vector<ReloadResult>* out) {
+    models_->RequestReload("face", [this, out](std::vector<ReloadResult> r) {
+      absl::MutexLock l(&mu_);
+      *out = std::move(r);
+      ++done_;
+    });
+  }
+  void AwaitDone(int n) {
+    absl::MutexLock l(&mu_);
+    auto enough = [&]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return done_ >= n; };
+    mu_.Await(absl::Condition(&enough));
+  }
+
+  testing_util::TempDir dir_;
+  std::unique_ptr<ModelManager> models_;
+  absl::Mutex mu_;
+  std::vector<int64_t> swaps_ ABSL_GUARDED_BY(mu_);
+  bool hold_ ABSL_GUARDED_BY(mu_) = false;
+  int done_ ABSL_GUARDED_BY(mu_) = 0;
+};
+
+TEST_F(ModelManagerTest, ReloadRunsOnTheLoaderAndTellsListeners) {
+  models_->Start(absl::ZeroDuration());  // loads only when asked
+  EXPECT_EQ(models_->Reload("face")[0].outcome, ReloadOutcome::kUnchanged);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(2, true)).ok());
+  std::vector<ReloadResult> r = models_->Reload("");
+  ASSERT_EQ(r.size(), 1u);
+  EXPECT_EQ(r[0].model, "face");
+  EXPECT_EQ(r[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(r[0].version, 2);
+  EXPECT_EQ(r[0].Describe(), "loaded");
+  EXPECT_EQ(models_->Get("face")->version, 2);
+  absl::MutexLock l(&mu_);
+  EXPECT_EQ(swaps_, (std::vector<int64_t>{1, 2}));
+}
+
+TEST_F(ModelManagerTest, RequestsThatArriveDuringAPassShareTheNextOne) {
+  models_->Start(absl::ZeroDuration());
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(2, true)).ok());
+  Hold(true);
+  std::vector<ReloadResult> first, second, third;
+  Request(&first);
+  AwaitSwaps(2);  // the loader is inside its pass, loading version 2
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 3, testing_util::MakeTestModel(3, true)).ok());
+  Request(&second);
+  Request(&third);
+  Hold(false);
+  AwaitDone(3);
+  EXPECT_EQ(first[0].version, 2);
+  EXPECT_EQ(second[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(second[0].version, 3);
+  EXPECT_EQ(third[0].version, 3) << "both waiting requests got the one pass that loaded version 3";
+  absl::MutexLock l(&mu_);
+  EXPECT_EQ(swaps_, (std::vector<int64_t>{1, 2, 3})) << "version 3 was loaded once";
+}
+
+TEST_F(ModelManagerTest, StopAnswersWaitingRequests) {
+  models_->Start(absl::ZeroDuration());
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(2, true)).ok());
+  Hold(true);
+  std::vector<ReloadResult> first, waiting;
+  Request(&first);
+  AwaitSwaps(2);
+  Request(&waiting);
+  models_->RequestStop();  // while the loader is still inside its pass
+  Hold(false);
+  models_->Stop();
+  AwaitDone(2);
+  ASSERT_EQ(waiting.size(), 1u);
+  EXPECT_EQ(waiting[0].outcome, ReloadOutcome::kFailed);
+  EXPECT_EQ(waiting[0].status.code(), absl::StatusCode::kCancelled);
+  // After Stop a request runs in the caller's thread.
+  EXPECT_EQ(models_->Reload("face")[0].outcome, ReloadOutcome::kUnchanged);
+}
+
+TEST_F(ModelManagerTest, PeriodicPassesPickUpNewVersions) {
+  models_->Start(absl::Milliseconds(10));
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(2, true)).ok());
+  AwaitSwaps(2);
+  EXPECT_EQ(models_->Get("face")->version, 2);
 }
 
 }  // namespace

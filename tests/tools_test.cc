@@ -92,5 +92,73 @@ TEST_F(ToolsTest, BadInputsGiveClearErrors) {
   EXPECT_NE(r.output.find("no version of model 'face'"), std::string::npos) << r.output;
 }
 
+// Every binary answers --help with its flags (exit 0) and refuses a misspelt
+// flag by name (exit 2); values outside their choices name the choices.
+TEST(Binaries, HelpListsFlagsAndMisspeltFlagsExitTwo) {
+  struct Bin {
+    std::string path;
+    std::string a_flag;  // one flag its help must list
+  };
+  const std::vector<Bin> bins = {
+      {std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train", "--codebook"},
+      {std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-eval", "--policies"},
+      {UNDRIVEN_SERVER_BIN, "--wait_for_models"},
+      {UNDRIVEN_CLI_BIN, "--frames_per_message"},
+      {UNDRIVEN_LOAD_BIN, "--sessions"},
+      {UNDRIVEN_BARE_SERVER_BIN, "--pace_us"},
+      {UNDRIVEN_MLP_IO_BIN, "--flagfile"},  // positional arguments only
+  };
+  for (const Bin& b : bins) {
+    Result h = RunCommand(b.path + " --help");
+    EXPECT_EQ(h.code, 0) << b.path << "\n" << h.output;
+    EXPECT_NE(h.output.find(b.a_flag), std::string::npos) << b.path << "\n" << h.output;
+    if (b.a_flag != "--flagfile") EXPECT_NE(h.output.find("(default: "), std::string::npos) << b.path;
+    Result bad = RunCommand(b.path + " --secnds=1");
+    EXPECT_EQ(bad.code, 2) << b.path << "\n" << bad.output;
+    EXPECT_NE(bad.output.find("unknown flag --secnds"), std::string::npos) << b.path << "\n" << bad.output;
+  }
+}
+
+TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
+  Result r = RunCommand(std::string(UNDRIVEN_CLI_BIN) + " stream --format=fbx");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--format=fbx: must be terminal, csv, bvh or livelink"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_CLI_BIN) + " stream --seconds=abc");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--seconds=abc"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_CLI_BIN) + " dance");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("unknown command 'dance'"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --weights=fp16");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--weights=fp16: must be fp32 or bf16"), std::string::npos) << r.output;
+  testing_util::TempDir dir;
+  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --model_root=" + dir.File("nowhere") +
+                 " --models=face --port=0 --metrics_port=0");
+  EXPECT_EQ(r.code, 2) << r.output;
+  EXPECT_NE(r.output.find("no loadable version under " + dir.File("nowhere") + "/face"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("listening on port"), std::string::npos) << "it must not start";
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train policy --epochs=3 --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--epochs does not apply to stage 'policy'"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train policy --preset=best --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("must be ours, norl, amp or ase"), std::string::npos) << r.output;
+}
+
+TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {
+  testing_util::WriteText(dir_.File("run.flags"), "# a tiny token space\n--epochs=2\n--codebook=8\n--latent=4\n");
+  Result r = RunCommand(tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") + " --out=" +
+                        dir_.File("models") + " --model=face --hidden=16 --layers=1 --batch=64 --flagfile=" +
+                        dir_.File("run.flags"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("epoch 2/2"), std::string::npos) << r.output;
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
+  ASSERT_TRUE(ck.ok()) << ck.status();
+  EXPECT_EQ(ck->checkpoint.config.at("train.flag.codebook"), "8") << "flags from the file are recorded too";
+  EXPECT_EQ(ck->checkpoint.config.at("vqvae.codebook_size"), "8");
+}
+
 }  // namespace
 }  // namespace undriven

@@ -129,7 +129,16 @@ std::string FlagsHelp(absl::string_view usage) {
   std::map<std::string, std::vector<const absl::CommandLineFlag*>> by_file;
   for (const auto& [name, flag] : absl::GetAllFlags()) {
     if (flag->IsRetired() || absl::StrContains(flag->Filename(), "absl/")) continue;
-    by_file[flag->Filename()].push_back(flag);
+    // The path from the project root ("server/main.cc"), not the build's.
+    std::string file = flag->Filename();
+    for (const char* top : {"engine/", "server/", "client/", "benchmarks/", "tests/"}) {
+      const size_t at = file.rfind(std::string("/") + top);
+      if (at != std::string::npos) {
+        file = file.substr(at + 1);
+        break;
+      }
+    }
+    by_file[file].push_back(flag);
   }
   std::string out = absl::StrCat(usage, "\n");
   for (auto& [file, flags] : by_file) {
@@ -138,7 +147,7 @@ std::string FlagsHelp(absl::string_view usage) {
     absl::StrAppend(&out, "\nFlags from ", file, ":\n");
     for (const absl::CommandLineFlag* f : flags) {
       const std::string def = f->DefaultValue();
-      absl::StrAppend(&out, "  --", f->Name(), " (default: ", def.empty() ? "\"\"" : def, ")\n      ", f->Help(),
+      absl::StrAppend(&out, "  --", f->Name(), " (default: ", def.empty() ? "none" : def, ")\n      ", f->Help(),
                       "\n");
     }
   }
