@@ -112,7 +112,9 @@ TEST(Binaries, HelpListsFlagsAndMisspeltFlagsExitTwo) {
     Result h = RunCommand(b.path + " --help");
     EXPECT_EQ(h.code, 0) << b.path << "\n" << h.output;
     EXPECT_NE(h.output.find(b.a_flag), std::string::npos) << b.path << "\n" << h.output;
-    if (b.a_flag != "--flagfile") EXPECT_NE(h.output.find("(default: "), std::string::npos) << b.path;
+    if (b.a_flag != "--flagfile") {
+      EXPECT_NE(h.output.find("(default: "), std::string::npos) << b.path;
+    }
     Result bad = RunCommand(b.path + " --secnds=1");
     EXPECT_EQ(bad.code, 2) << b.path << "\n" << bad.output;
     EXPECT_NE(bad.output.find("unknown flag --secnds"), std::string::npos) << b.path << "\n" << bad.output;
