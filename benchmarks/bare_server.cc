@@ -42,9 +42,9 @@ struct BareSession {
   std::string id;
   double fps;
   Clock::time_point start;
-  uint64_t next = 0;       // next frame to make
-  uint64_t queued = 0;     // frames made but not yet written
-  uint64_t group = 1;      // frames_per_message: made group - 1 ahead, written group at a time
+  uint64_t next = 0;    // next frame to make
+  uint64_t queued = 0;  // frames made but not yet written
+  uint64_t group = 1;   // frames_per_message: made group - 1 ahead, written group at a time
   BareStream* stream = nullptr;
 };
 
@@ -76,7 +76,8 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
     stop_ = true;
     pacer_.join();
   }
-  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx, const v1::CreateSessionRequest* req,
+  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
+                                          const v1::CreateSessionRequest* req,
                                           v1::CreateSessionResponse* resp) override {
     auto s = std::make_shared<BareSession>();
     s->fps = req->fps() > 0 ? req->fps() : fps_;
@@ -97,8 +98,8 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
     r->Finish(grpc::Status::OK);
     return r;
   }
-  grpc::ServerWriteReactor<FrameStreamMessage>* Subscribe(grpc::CallbackServerContext*,
-                                                          const v1::SubscribeRequest* req) override {
+  grpc::ServerWriteReactor<FrameStreamMessage>* Subscribe(
+      grpc::CallbackServerContext*, const v1::SubscribeRequest* req) override {
     std::shared_ptr<BareSession> s;
     {
       std::lock_guard<std::mutex> l(mu);
@@ -107,7 +108,8 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
     }
     return new BareStream(this, s, dim_);
   }
-  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx, const v1::CloseSessionRequest* req,
+  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx,
+                                         const v1::CloseSessionRequest* req,
                                          v1::CloseSessionResponse*) override {
     {
       std::lock_guard<std::mutex> l(mu);
@@ -158,7 +160,8 @@ class BareService final : public undriven::v1::MotionService::CallbackService {
   std::thread pacer_;
 };
 
-BareStream::BareStream(BareService* svc, std::shared_ptr<BareSession> s, int dim) : svc_(svc), s_(std::move(s)), dim_(dim) {
+BareStream::BareStream(BareService* svc, std::shared_ptr<BareSession> s, int dim)
+    : svc_(svc), s_(std::move(s)), dim_(dim) {
   if (!s_) {
     Finish(grpc::Status(grpc::StatusCode::NOT_FOUND, "no session"));
     finished_ = true;
@@ -224,13 +227,16 @@ void BareStream::OnDone() {
 
 int main(int argc, char** argv) {
   const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(
-      argc, argv, "undriven-bare-server: the transport floor (MotionService without an engine) on 127.0.0.1.");
-  const int port = absl::GetFlag(FLAGS_port), dim = absl::GetFlag(FLAGS_dim), pace_us = absl::GetFlag(FLAGS_pace_us);
+      argc, argv,
+      "undriven-bare-server: the transport floor (MotionService without an engine) on 127.0.0.1.");
+  const int port = absl::GetFlag(FLAGS_port), dim = absl::GetFlag(FLAGS_dim),
+            pace_us = absl::GetFlag(FLAGS_pace_us);
   const double fps = absl::GetFlag(FLAGS_fps);
   if (!cl.positional.empty() || port < 0 || port > 65535 || dim < 1 || pace_us < 1 || !(fps > 0)) {
-    return undriven::ExitCode("undriven-bare-server",
-                              absl::InvalidArgumentError("need --port 0..65535, --dim >= 1, --fps > 0, --pace_us >= 1 "
-                                                         "and no arguments"));
+    return undriven::ExitCode(
+        "undriven-bare-server",
+        absl::InvalidArgumentError("need --port 0..65535, --dim >= 1, --fps > 0, --pace_us >= 1 "
+                                   "and no arguments"));
   }
   sigset_t sigs;
   sigemptyset(&sigs);

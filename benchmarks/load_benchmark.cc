@@ -18,10 +18,10 @@
 #include "benchmark/benchmark.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/model/motion_model.h"
 #include "engine/policy/policy.h"
 #include "engine/util/crc32.h"
 #include "engine/util/file.h"
-#include "engine/model/motion_model.h"
 
 namespace undriven {
 namespace {
@@ -33,7 +33,8 @@ std::string PathOf(const std::string& kind) {
 }
 
 void Bytes(benchmark::State& state, size_t n) {
-  state.counters["MB/s"] = benchmark::Counter(static_cast<double>(n) * 1e-6, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["MB/s"] = benchmark::Counter(static_cast<double>(n) * 1e-6,
+                                              benchmark::Counter::kIsIterationInvariantRate);
 }
 
 void BM_ReadFile(benchmark::State& state, const std::string& kind) {
@@ -51,7 +52,8 @@ void BM_ReadFile(benchmark::State& state, const std::string& kind) {
 void BM_Crc32(benchmark::State& state, const std::string& kind) {
   absl::StatusOr<std::string> b = ReadFile(PathOf(kind));
   if (!b.ok()) return state.SkipWithError(std::string(b.status().message()).c_str());
-  for (auto _ : state) benchmark::DoNotOptimize(Crc32(absl::string_view(*b).substr(kCheckpointHeaderSize)));
+  for (auto _ : state)
+    benchmark::DoNotOptimize(Crc32(absl::string_view(*b).substr(kCheckpointHeaderSize)));
   Bytes(state, b->size());
 }
 
@@ -80,7 +82,8 @@ void BM_LoadServable(benchmark::State& state, const std::string& kind) {
   const std::string path = PathOf(kind);
   size_t n = 0;
   for (auto _ : state) {
-    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(path, {.require_policy = true});
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+        LoadMotionModel(path, {.require_policy = true});
     if (!m.ok()) return state.SkipWithError(std::string(m.status().message()).c_str());
     benchmark::DoNotOptimize(m->get());
     n = static_cast<size_t>(state.iterations());
@@ -90,7 +93,7 @@ void BM_LoadServable(benchmark::State& state, const std::string& kind) {
   (void)n;
 }
 
-#define UNDRIVEN_LOAD_BENCH(fn)                                          \
+#define UNDRIVEN_LOAD_BENCH(fn)                                                    \
   BENCHMARK_CAPTURE(fn, face, std::string("face"))->Unit(benchmark::kMillisecond); \
   BENCHMARK_CAPTURE(fn, body, std::string("body"))->Unit(benchmark::kMillisecond)
 

@@ -47,11 +47,14 @@ ABSL_FLAG(double, seconds, 10, "length of the measurement window (<= 600)");
 ABSL_FLAG(double, ramp, 2, "sessions start evenly over this many seconds");
 ABSL_FLAG(std::string, mode, "random", "random (auto) or tokens (pushed token sessions)");
 ABSL_FLAG(int, server_pid, 0, "the server's pid, for its CPU seconds per frame (/proc/<pid>/stat)");
-ABSL_FLAG(std::string, reload_root, "", "republish the newest version of --reload_model under this root ...");
-ABSL_FLAG(std::string, reload_model, "", "... and ask the server to reload it, every --reload_every seconds");
+ABSL_FLAG(std::string, reload_root, "",
+          "republish the newest version of --reload_model under this root ...");
+ABSL_FLAG(std::string, reload_model, "",
+          "... and ask the server to reload it, every --reload_every seconds");
 ABSL_FLAG(double, reload_every, 5, "seconds between reloads");
 ABSL_FLAG(int, channels, 4, "gRPC connections the sessions are spread over");
-ABSL_FLAG(int, frames_per_message, 1, "frames the server sends per message, made ahead of time (1..8)");
+ABSL_FLAG(int, frames_per_message, 1,
+          "frames the server sends per message, made ahead of time (1..8)");
 
 namespace undriven {
 namespace {
@@ -92,8 +95,9 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
   // Frames are counted while the steady clock is in [*measure_from,
   // *measure_until) (ticks), set once every session exists: frames that
   // arrive while the run is being torn down are not counted.
-  Reader(v1::MotionService::Stub* stub, const std::string& session, const std::atomic<Clock::rep>* measure_from,
-         const std::atomic<Clock::rep>* measure_until, double fps)
+  Reader(v1::MotionService::Stub* stub, const std::string& session,
+         const std::atomic<Clock::rep>* measure_from, const std::atomic<Clock::rep>* measure_until,
+         double fps)
       : measure_from_(measure_from), measure_until_(measure_until), fps_(fps) {
     req_.set_session_id(session);
     stub->async()->Subscribe(&ctx_, &req_, this);
@@ -180,13 +184,15 @@ void Connect(const Options& o, Fleet* f) {
   for (int i = 0; i < o.channels; ++i) {
     grpc::ChannelArguments args;
     args.SetInt("grpc.channel_id", i);  // distinct connections
-    f->channels.push_back(grpc::CreateCustomChannel(o.server, grpc::InsecureChannelCredentials(), args));
+    f->channels.push_back(
+        grpc::CreateCustomChannel(o.server, grpc::InsecureChannelCredentials(), args));
     f->stubs.push_back(v1::MotionService::NewStub(f->channels.back()));
   }
 }
 
 // Token sessions get enough tokens for the whole run (a new one every 20 frames).
-void PushRunTokens(const Options& o, int i, const v1::CreateSessionResponse& resp, v1::MotionService::Stub* stub) {
+void PushRunTokens(const Options& o, int i, const v1::CreateSessionResponse& resp,
+                   v1::MotionService::Stub* stub) {
   grpc::ClientContext pctx;
   pctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   v1::PushTokensRequest push;
@@ -206,8 +212,8 @@ void PushRunTokens(const Options& o, int i, const v1::CreateSessionResponse& res
 void CreateSessions(const Options& o, Clock::time_point start, const std::atomic<Clock::rep>* from,
                     const std::atomic<Clock::rep>* until, Fleet* f) {
   for (int i = 0; i < o.sessions; ++i) {
-    std::this_thread::sleep_until(
-        start + std::chrono::microseconds(static_cast<int64_t>(o.ramp * 1e6 * i / std::max(1, o.sessions))));
+    std::this_thread::sleep_until(start + std::chrono::microseconds(static_cast<int64_t>(
+                                              o.ramp * 1e6 * i / std::max(1, o.sessions))));
     v1::CreateSessionRequest req;
     req.set_fps(o.fps);
     req.set_seed(i + 1);
@@ -224,7 +230,8 @@ void CreateSessions(const Options& o, Clock::time_point start, const std::atomic
     }
     if (o.mode == "tokens") PushRunTokens(o, i, resp, f->stub(i));
     f->ids.push_back(resp.session_id());
-    f->readers.push_back(std::make_unique<Reader>(f->stub(i), resp.session_id(), from, until, o.fps));
+    f->readers.push_back(
+        std::make_unique<Reader>(f->stub(i), resp.session_id(), from, until, o.fps));
   }
 }
 
@@ -318,7 +325,9 @@ int Run(const Options& o) {
   std::atomic<Clock::rep> until_ticks{std::numeric_limits<Clock::rep>::max()};
   CreateSessions(o, start, &from_ticks, &until_ticks, &fleet);
   const double ramp_overrun_s = std::max(
-      0.0, std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from).count());
+      0.0,
+      std::chrono::duration<double>(Clock::now() + std::chrono::milliseconds(500) - measure_from)
+          .count());
   measure_from = std::max(measure_from, Clock::now() + std::chrono::milliseconds(500));
   const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
   until_ticks.store(end.time_since_epoch().count());
@@ -332,17 +341,21 @@ int Run(const Options& o) {
   Tally t = Finish(&fleet);
   const double expected = static_cast<double>(fleet.readers.size()) * o.fps * o.seconds;
   const double p50 = Percentile(t.lateness, 0.5) * 1e3, p99 = Percentile(t.lateness, 0.99) * 1e3;
-  const double mx = t.lateness.empty() ? 0 : *std::max_element(t.lateness.begin(), t.lateness.end()) * 1e3;
+  const double mx =
+      t.lateness.empty() ? 0 : *std::max_element(t.lateness.begin(), t.lateness.end()) * 1e3;
   const double cpu = cpu0 >= 0 && cpu1 >= 0 ? cpu1 - cpu0 : -1;
   std::printf(
-      "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f (%.1f%%) gaps=%lld "
+      "sessions=%zu fps=%.0f frames_per_message=%d seconds=%.1f mode=%s frames=%lld expected=%.0f "
+      "(%.1f%%) gaps=%lld "
       "broken=%d create_failures=%d lateness_ms p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f "
       "server_cpu_us_per_frame=%.2f reloads=%d reload_failures=%d ramp_overrun_s=%.2f\n",
-      fleet.readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(), static_cast<long long>(t.frames),
-      expected, 100.0 * t.frames / std::max(1.0, expected), static_cast<long long>(t.gaps), t.broken,
-      fleet.create_failures, p50, p99, mx, cpu, cpu >= 0 && t.frames > 0 ? cpu / t.frames * 1e6 : -1.0,
-      reloader.reloads, reloader.failures, ramp_overrun_s);
-  if (!fleet.first_error.empty()) std::fprintf(stderr, "first CreateSession error: %s\n", fleet.first_error.c_str());
+      fleet.readers.size(), o.fps, o.frames_per_message, o.seconds, o.mode.c_str(),
+      static_cast<long long>(t.frames), expected, 100.0 * t.frames / std::max(1.0, expected),
+      static_cast<long long>(t.gaps), t.broken, fleet.create_failures, p50, p99, mx, cpu,
+      cpu >= 0 && t.frames > 0 ? cpu / t.frames * 1e6 : -1.0, reloader.reloads, reloader.failures,
+      ramp_overrun_s);
+  if (!fleet.first_error.empty())
+    std::fprintf(stderr, "first CreateSession error: %s\n", fleet.first_error.c_str());
   return 0;
 }
 
@@ -361,8 +374,9 @@ absl::StatusOr<Options> OptionsFromFlags() {
   o.channels = absl::GetFlag(FLAGS_channels);
   o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
   if (absl::Status s = CheckChoice("mode", o.mode, {"random", "tokens"}); !s.ok()) return s;
-  if (o.sessions < 1 || !(o.fps > 0) || !(o.seconds > 0) || o.seconds > 600 || o.channels < 1 || !(o.ramp >= 0) ||
-      o.frames_per_message < 1 || o.frames_per_message > 8 || !(o.reload_every > 0)) {
+  if (o.sessions < 1 || !(o.fps > 0) || !(o.seconds > 0) || o.seconds > 600 || o.channels < 1 ||
+      !(o.ramp >= 0) || o.frames_per_message < 1 || o.frames_per_message > 8 ||
+      !(o.reload_every > 0)) {
     return absl::InvalidArgumentError(
         "need --sessions >= 1, --fps > 0, 0 < --seconds <= 600, --channels >= 1, --ramp >= 0, "
         "--frames_per_message 1..8, --reload_every > 0");
@@ -370,7 +384,8 @@ absl::StatusOr<Options> OptionsFromFlags() {
   if (!o.reload_root.empty() && o.reload_model.empty()) {
     return absl::InvalidArgumentError("--reload_root needs --reload_model");
   }
-  if (o.server.rfind("127.", 0) != 0 && o.server.rfind("localhost", 0) != 0 && o.server.rfind("[::1]", 0) != 0) {
+  if (o.server.rfind("127.", 0) != 0 && o.server.rfind("localhost", 0) != 0 &&
+      o.server.rfind("[::1]", 0) != 0) {
     return absl::InvalidArgumentError("loopback targets only (127.0.0.0/8, localhost, [::1])");
   }
   return o;
@@ -385,7 +400,8 @@ int main(int argc, char** argv) {
   absl::StatusOr<undriven::Options> o = undriven::OptionsFromFlags();
   if (!o.ok()) return undriven::ExitCode("undriven-load", o.status());
   if (!cl.positional.empty()) {
-    return undriven::ExitCode("undriven-load", absl::InvalidArgumentError("unexpected argument " + cl.positional[0]));
+    return undriven::ExitCode(
+        "undriven-load", absl::InvalidArgumentError("unexpected argument " + cl.positional[0]));
   }
   return undriven::Run(*o);
 }

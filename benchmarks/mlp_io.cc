@@ -65,8 +65,10 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
   absl::StatusOr<int> batch = ParseBatch(args[4]);
   if (!batch.ok()) return batch.status();
   const std::string kname = args.size() == 6 ? args[5] : "auto";
-  if (absl::Status s = CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "auto"}); !s.ok()) return s;
-  const PackedMlp::Kernel kernel = kname == "eigen" ? PackedMlp::Kernel::kEigen
+  if (absl::Status s = CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "auto"});
+      !s.ok())
+    return s;
+  const PackedMlp::Kernel kernel = kname == "eigen"  ? PackedMlp::Kernel::kEigen
                                    : kname == "auto" ? PackedMlp::Kernel::kAuto
                                                      : PackedMlp::Kernel::kAvx512;
   const PackedMlp::Precision precision =
@@ -81,18 +83,21 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
   if (!in) return absl::InvalidArgumentError(args[2] + ": shorter than input_dim x batch floats");
   Mlp::Workspace ws;
   Eigen::MatrixXf y = packed.Infer(x, &ws);
-  std::ofstream(args[3], std::ios::binary).write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
+  std::ofstream(args[3], std::ios::binary)
+      .write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
   return absl::OkStatus();
 }
 
 // `time`: each kernel's network inference, then the whole serving step.
-absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy, const std::vector<int>& batches) {
+absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
+                  const std::vector<int>& batches) {
   const Mlp& net = policy.net();
   std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
   std::vector<std::pair<std::string, std::shared_ptr<const MotionModel>>> steps;
   for (PackedMlp::Precision p : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
     if (p == PackedMlp::Precision::kBf16 && !PackedMlp::CpuHasAvx512()) continue;
-    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {.weights = p, .require_policy = true});
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+        LoadMotionModel(c, {.weights = p, .require_policy = true});
     if (!m.ok()) return m.status();
     steps.emplace_back(p == PackedMlp::Precision::kBf16 ? "step-bf16" : "step", *m);
   }
@@ -115,7 +120,8 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy, const std::
       const LowLevelPolicy& p = *model->policy();
       std::vector<PolicyState> states;
       std::vector<PolicyState*> ptrs;
-      for (int b = 0; b < batch; ++b) states.push_back(p.NewState(b + 1, b % model->codebook_size(), {}));
+      for (int b = 0; b < batch; ++b)
+        states.push_back(p.NewState(b + 1, b % model->codebook_size(), {}));
       for (PolicyState& s : states) ptrs.push_back(&s);
       LowLevelPolicy::Workspace ws;
       Eigen::MatrixXf out(p.config().dim, batch);
@@ -128,12 +134,16 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy, const std::
 }
 
 absl::Status Run(const std::vector<std::string>& args) {
-  const bool apply = args.size() >= 2 && args[1] == "apply" && (args.size() == 5 || args.size() == 6);
+  const bool apply =
+      args.size() >= 2 && args[1] == "apply" && (args.size() == 5 || args.size() == 6);
   const bool time = args.size() >= 3 && args[1] == "time";
-  if (!apply && !time) return absl::InvalidArgumentError("expected CKPT apply IN OUT BATCH [kernel] or CKPT time BATCH...");
+  if (!apply && !time)
+    return absl::InvalidArgumentError(
+        "expected CKPT apply IN OUT BATCH [kernel] or CKPT time BATCH...");
   absl::StatusOr<Checkpoint> c = ReadCheckpointFile(args[0]);
   if (!c.ok()) return c.status();
-  absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(*c, {.require_policy = true});
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(*c, {.require_policy = true});
   if (!m.ok()) return m.status();
   if (apply) return Apply((*m)->policy()->net(), args);
   std::vector<int> batches;
@@ -149,6 +159,7 @@ absl::Status Run(const std::vector<std::string>& args) {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   return undriven::ExitCode("undriven-mlp-io", undriven::Run(cl.positional));
 }

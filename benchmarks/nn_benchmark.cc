@@ -29,9 +29,11 @@ void BM_MlpInfer(benchmark::State& state) {
     benchmark::ClobberMemory();
   }
   const double flops = 2.0 * mlp.MacsPerSample() * batch;
-  state.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["us/frame"] = benchmark::Counter(
-      static_cast<double>(batch) * 1e-6, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+      static_cast<double>(batch) * 1e-6,
+      benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
 }
 
 void BM_GemmFloor(benchmark::State& state) {
@@ -43,16 +45,19 @@ void BM_GemmFloor(benchmark::State& state) {
   }
   Eigen::MatrixXf x = Eigen::MatrixXf::Random(kShape.front(), batch);
   double macs = 0;
-  for (size_t l = 0; l + 1 < kShape.size(); ++l) macs += static_cast<double>(kShape[l]) * kShape[l + 1];
+  for (size_t l = 0; l + 1 < kShape.size(); ++l)
+    macs += static_cast<double>(kShape[l]) * kShape[l + 1];
   for (auto _ : state) {
     y[0].noalias() = w[0] * x;
     for (size_t l = 1; l < w.size(); ++l) y[l].noalias() = w[l] * y[l - 1];
     benchmark::DoNotOptimize(y.back().data());
     benchmark::ClobberMemory();
   }
-  state.counters["GFLOP/s"] = benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["GFLOP/s"] =
+      benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["us/frame"] = benchmark::Counter(
-      static_cast<double>(batch) * 1e-6, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+      static_cast<double>(batch) * 1e-6,
+      benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
 }
 
 BENCHMARK(BM_MlpInfer)->Arg(1)->Arg(8)->Arg(64)->Arg(256)->Arg(1024);

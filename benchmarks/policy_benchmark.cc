@@ -23,9 +23,9 @@
 
 #include <cstring>
 #include <map>
-#include <tuple>
 #include <memory>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "benchmark/benchmark.h"
@@ -192,10 +192,12 @@ __attribute__((target("avx512f"))) float SumBf16_512(const uint16_t* p, int64_t 
     s2 = _mm512_add_ps(s2, _mm512_castsi512_ps(_mm512_slli_epi32(b, 16)));
     s3 = _mm512_add_ps(s3, _mm512_castsi512_ps(_mm512_and_si512(b, high)));
   }
-  return Sum16(_mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3))) + static_cast<float>(n - i);
+  return Sum16(_mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3))) +
+         static_cast<float>(n - i);
 }
 
-void BM_WeightRead(benchmark::State& state, const std::string& kind, Precision precision = Precision::kFp32) {
+void BM_WeightRead(benchmark::State& state, const std::string& kind,
+                   Precision precision = Precision::kFp32) {
   std::shared_ptr<const LowLevelPolicy> p = Load(kind);
   if (!p || !PackedMlp::CpuHasAvx512()) {
     state.SkipWithError(!p ? "no default model" : "this CPU has no AVX-512F");
@@ -227,7 +229,8 @@ void BM_WeightRead(benchmark::State& state, const std::string& kind, Precision p
   const double bytes = static_cast<double>(w.size()) * (bf16 ? 2 : 4);
   state.counters["us/frame"] = benchmark::Counter(
       1e-6, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
-  state.counters["GB/s"] = benchmark::Counter(bytes * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["GB/s"] =
+      benchmark::Counter(bytes * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["MB"] = bytes / 1e6;
 }
 
@@ -245,14 +248,16 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_eigen, std::string("face"), PackedMlp::Ker
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512, std::string("face"), PackedMlp::Kernel::kAvx512)
     ->Apply(Batches);
-BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512bf16, std::string("face"), PackedMlp::Kernel::kAvx512, Precision::kBf16)
+BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512bf16, std::string("face"), PackedMlp::Kernel::kAvx512,
+                  Precision::kBf16)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512, std::string("body"), PackedMlp::Kernel::kAvx512)
     ->Apply(Batches);
-BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512bf16, std::string("body"), PackedMlp::Kernel::kAvx512, Precision::kBf16)
+BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512bf16, std::string("body"), PackedMlp::Kernel::kAvx512,
+                  Precision::kBf16)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

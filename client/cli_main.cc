@@ -1,8 +1,10 @@
 // undriven: command-line client for the motion service.
 //
 //   undriven info    [--server=localhost:50051] [--model=NAME]
-//   undriven stream  [--mode=random|ar|tokens] [--seconds=5] [--fps=0] [--seed=1] [--unpaced] [--uniform]
-//                    [--frames_per_message=1] [--tokens="3:20,7:40"] [--format=terminal|csv|bvh|livelink] [--out=FILE]
+//   undriven stream  [--mode=random|ar|tokens] [--seconds=5] [--fps=0] [--seed=1] [--unpaced]
+//   [--uniform]
+//                    [--frames_per_message=1] [--tokens="3:20,7:40"]
+//                    [--format=terminal|csv|bvh|livelink] [--out=FILE]
 //   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
 //   undriven drive   (reads "token frames" lines from stdin)
 //   undriven reload  [--model=NAME]
@@ -27,18 +29,23 @@
 
 ABSL_FLAG(std::string, server, "localhost:50051", "the server's host:port");
 ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model)");
-ABSL_FLAG(std::string, mode, "random", "stream: random, ar (the token prior) or tokens (--tokens, then random)");
+ABSL_FLAG(std::string, mode, "random",
+          "stream: random, ar (the token prior) or tokens (--tokens, then random)");
 ABSL_FLAG(double, seconds, 5, "stream: seconds of motion to receive");
 ABSL_FLAG(double, fps, 0, "stream: frame rate (0: the model's)");
 ABSL_FLAG(uint64_t, seed, 1, "stream, drive: the session's seed (same seed, same motion)");
 ABSL_FLAG(bool, unpaced, false, "stream: as fast as the client reads, not in real time");
-ABSL_FLAG(bool, uniform, false, "stream: uniformly random tokens (default: drawn by how often the data uses them)");
-ABSL_FLAG(int, frames_per_message, 1, "stream: frames per message, made up to n-1 periods ahead (1..8)");
-ABSL_FLAG(std::string, tokens, "", "stream, push: token segments 'token:frames,...', e.g. 3:20,7:40");
+ABSL_FLAG(bool, uniform, false,
+          "stream: uniformly random tokens (default: drawn by how often the data uses them)");
+ABSL_FLAG(int, frames_per_message, 1,
+          "stream: frames per message, made up to n-1 periods ahead (1..8)");
+ABSL_FLAG(std::string, tokens, "",
+          "stream, push: token segments 'token:frames,...', e.g. 3:20,7:40");
 ABSL_FLAG(std::string, format, "terminal", "stream: terminal, csv, bvh (body) or livelink (face)");
 ABSL_FLAG(std::string, out, "", "stream: output file (needed for every --format but terminal)");
 ABSL_FLAG(std::string, session, "", "push: the session id");
-ABSL_FLAG(std::string, file, "", "push: read the token segments from this file instead of --tokens");
+ABSL_FLAG(std::string, file, "",
+          "push: read the token segments from this file instead of --tokens");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
 
 namespace undriven {
@@ -56,8 +63,9 @@ constexpr char kUsage[] =
 // Errors from the server read "CODE: message".
 absl::Status FromServer(const absl::Status& s) {
   if (s.ok()) return s;
-  return absl::Status(s.code() == absl::StatusCode::kInvalidArgument ? absl::StatusCode::kUnknown : s.code(),
-                      absl::StrCat(absl::StatusCodeToString(s.code()), ": ", s.message()));
+  return absl::Status(
+      s.code() == absl::StatusCode::kInvalidArgument ? absl::StatusCode::kUnknown : s.code(),
+      absl::StrCat(absl::StatusCodeToString(s.code()), ": ", s.message()));
 }
 
 struct StreamOptions {
@@ -76,7 +84,8 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
   StreamOptions o;
   o.model = absl::GetFlag(FLAGS_model);
   o.mode_name = absl::GetFlag(FLAGS_mode);
-  if (absl::Status s = CheckChoice("mode", o.mode_name, {"random", "ar", "tokens"}); !s.ok()) return s;
+  if (absl::Status s = CheckChoice("mode", o.mode_name, {"random", "ar", "tokens"}); !s.ok())
+    return s;
   o.mode = o.mode_name == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
            : o.mode_name == "tokens" ? v1::MODE_TOKENS
                                      : v1::MODE_AUTO_RANDOM;
@@ -93,14 +102,18 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
   }
   if (const std::string t = absl::GetFlag(FLAGS_tokens); !t.empty()) {
     absl::StatusOr<std::vector<std::pair<int, int>>> segs = ParseSegments(t);
-    if (!segs.ok()) return absl::InvalidArgumentError(absl::StrCat("--tokens: ", segs.status().message()));
+    if (!segs.ok())
+      return absl::InvalidArgumentError(absl::StrCat("--tokens: ", segs.status().message()));
     o.tokens = *std::move(segs);
   }
   o.format = absl::GetFlag(FLAGS_format);
-  if (absl::Status s = CheckChoice("format", o.format, {"terminal", "csv", "bvh", "livelink"}); !s.ok()) return s;
+  if (absl::Status s = CheckChoice("format", o.format, {"terminal", "csv", "bvh", "livelink"});
+      !s.ok())
+    return s;
   o.out = absl::GetFlag(FLAGS_out);
   if (o.format != "terminal" && o.out.empty()) {
-    return absl::InvalidArgumentError(absl::StrCat("--format=", o.format, " writes a file: --out is required"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("--format=", o.format, " writes a file: --out is required"));
   }
   return o;
 }
@@ -140,21 +153,25 @@ FeatureSpec SpecFromInfo(const v1::ModelInfo& info, double fps) {
   return spec;
 }
 
-absl::Status WriteOutput(const std::string& format, const std::string& path, const FeatureSpec& spec,
-                         const Eigen::MatrixXf& frames) {
+absl::Status WriteOutput(const std::string& format, const std::string& path,
+                         const FeatureSpec& spec, const Eigen::MatrixXf& frames) {
   std::string text;
   if (format == "csv") {
-    for (size_t i = 0; i < spec.names.size(); ++i) absl::StrAppend(&text, i ? "," : "", spec.names[i]);
+    for (size_t i = 0; i < spec.names.size(); ++i)
+      absl::StrAppend(&text, i ? "," : "", spec.names[i]);
     text += "\n";
     for (int t = 0; t < frames.cols(); ++t) {
-      for (int c = 0; c < frames.rows(); ++c) absl::StrAppendFormat(&text, c ? ",%.6g" : "%.6g", frames(c, t));
+      for (int c = 0; c < frames.rows(); ++c)
+        absl::StrAppendFormat(&text, c ? ",%.6g" : "%.6g", frames(c, t));
       text += "\n";
     }
   } else if (format == "livelink") {
-    if (spec.kind != MotionKind::kFace) return absl::InvalidArgumentError("--format=livelink needs a face model");
+    if (spec.kind != MotionKind::kFace)
+      return absl::InvalidArgumentError("--format=livelink needs a face model");
     text = FaceFramesToCsv(spec, frames);
   } else if (format == "bvh") {
-    if (spec.kind != MotionKind::kBody) return absl::InvalidArgumentError("--format=bvh needs a body model");
+    if (spec.kind != MotionKind::kBody)
+      return absl::InvalidArgumentError("--format=bvh needs a body model");
     absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
     if (!rig.ok()) return rig.status();
     text = WriteBvh(BodyFramesToBvh(*rig, frames.cast<double>(), spec.fps));
@@ -179,9 +196,11 @@ void PrintChunk(const v1::FrameChunk& ch, const std::vector<std::string>& names,
         }
       }
     }
-    std::printf("#%-6llu t=%7.3fs token %3d v%lld |", static_cast<unsigned long long>(ch.first_sequence() + i),
-                ch.time_codes(i), ch.tokens(i), static_cast<long long>(ch.model_version()));
-    for (int k = 0; k < 3 && k < dim; ++k) std::printf(" %s=%.3f", names[top[k]].c_str(), v[top[k]]);
+    std::printf("#%-6llu t=%7.3fs token %3d v%lld |",
+                static_cast<unsigned long long>(ch.first_sequence() + i), ch.time_codes(i),
+                ch.tokens(i), static_cast<long long>(ch.model_version()));
+    for (int k = 0; k < 3 && k < dim; ++k)
+      std::printf(" %s=%.3f", names[top[k]].c_str(), v[top[k]]);
     std::printf("\n");
   }
   std::fflush(stdout);
@@ -206,14 +225,16 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   const int64_t want = static_cast<int64_t>(o.seconds * h.fps());
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
   std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s; %lld frames\n",
-               s->session_id().c_str(), h.model_name().c_str(), static_cast<long long>(h.model_version()), h.dim(),
-               h.fps(), o.mode_name.c_str(), static_cast<long long>(want));
+               s->session_id().c_str(), h.model_name().c_str(),
+               static_cast<long long>(h.model_version()), h.dim(), h.fps(), o.mode_name.c_str(),
+               static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   int64_t got = 0;
   absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
     if (o.format == "terminal") PrintChunk(ch, names, h.dim());
     for (int i = 0; i < ch.time_codes_size() && got < want; ++i, ++got) {
-      frames.col(got) = Eigen::Map<const Eigen::VectorXf>(ch.values().data() + static_cast<size_t>(i) * h.dim(), h.dim());
+      frames.col(got) = Eigen::Map<const Eigen::VectorXf>(
+          ch.values().data() + static_cast<size_t>(i) * h.dim(), h.dim());
     }
     return got < want;
   });
@@ -222,7 +243,9 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   if (o.format == "terminal") return absl::OkStatus();
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());
   if (!info.ok()) return FromServer(info.status());
-  if (absl::Status w = WriteOutput(o.format, o.out, SpecFromInfo(*info, h.fps()), frames.leftCols(got)); !w.ok()) {
+  if (absl::Status w =
+          WriteOutput(o.format, o.out, SpecFromInfo(*info, h.fps()), frames.leftCols(got));
+      !w.ok()) {
     return w;
   }
   std::fprintf(stderr, "wrote %lld frames to %s\n", static_cast<long long>(got), o.out.c_str());
@@ -269,9 +292,11 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
 absl::Status Info(MotionClient& client, const std::string& model) {
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
   if (!info.ok()) return FromServer(info.status());
-  std::printf("model %s version %lld: %s, %d features at %.0f fps, %d tokens, window %d, token prior: %s\n",
-              info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(), info->dim(),
-              info->fps(), info->codebook_size(), info->window(), info->has_token_prior() ? "yes" : "no");
+  std::printf(
+      "model %s version %lld: %s, %d features at %.0f fps, %d tokens, window %d, token prior: %s\n",
+      info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(),
+      info->dim(), info->fps(), info->codebook_size(), info->window(),
+      info->has_token_prior() ? "yes" : "no");
   return absl::OkStatus();
 }
 
@@ -313,17 +338,20 @@ absl::Status Run(const std::string& command) {
   if (command == "drive") return Drive(*connect(), model, absl::GetFlag(FLAGS_seed));
   if (command == "reload") return Reload(*connect(), model);
   return absl::InvalidArgumentError(
-      absl::StrCat("unknown command '", command, "': must be ", JoinChoices({"info", "stream", "push", "drive", "reload"})));
+      absl::StrCat("unknown command '", command, "': must be ",
+                   JoinChoices({"info", "stream", "push", "drive", "reload"})));
 }
 
 }  // namespace
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (cl.positional.size() != 1) {
-    return undriven::ExitCode("undriven", absl::InvalidArgumentError(
-                                              "expected one command: info, stream, push, drive or reload (--help)"));
+    return undriven::ExitCode(
+        "undriven", absl::InvalidArgumentError(
+                        "expected one command: info, stream, push, drive or reload (--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0]));
 }

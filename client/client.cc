@@ -15,14 +15,17 @@ absl::Status FromGrpc(const grpc::Status& s) {
 }
 
 MotionClient::MotionClient(std::shared_ptr<grpc::Channel> channel, absl::Duration deadline)
-    : motion_(v1::MotionService::NewStub(channel)), admin_(v1::AdminService::NewStub(channel)), deadline_(deadline) {}
+    : motion_(v1::MotionService::NewStub(channel)),
+      admin_(v1::AdminService::NewStub(channel)),
+      deadline_(deadline) {}
 
 void MotionClient::SetDeadline(grpc::ClientContext* ctx) const {
   ctx->set_deadline(std::chrono::system_clock::now() +
                     std::chrono::microseconds(absl::ToInt64Microseconds(deadline_)));
 }
 
-absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(const v1::CreateSessionRequest& req) {
+absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(
+    const v1::CreateSessionRequest& req) {
   grpc::ClientContext ctx;
   SetDeadline(&ctx);
   v1::CreateSessionResponse resp;
@@ -32,7 +35,8 @@ absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(const v1::
 }
 
 absl::StatusOr<int64_t> MotionClient::PushTokens(const std::string& session,
-                                                 const std::vector<std::pair<int, int>>& segments, bool replace) {
+                                                 const std::vector<std::pair<int, int>>& segments,
+                                                 bool replace) {
   grpc::ClientContext ctx;
   SetDeadline(&ctx);
   v1::PushTokensRequest req;
@@ -82,11 +86,13 @@ absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model
   return resp;
 }
 
-absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header, const ChunkFn& on_chunk) {
+absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header,
+                                     const ChunkFn& on_chunk) {
   grpc::ClientContext ctx;  // no deadline: streams are long-lived
   v1::SubscribeRequest req;
   req.set_session_id(session);
-  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader = motion_->Subscribe(&ctx, req);
+  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader =
+      motion_->Subscribe(&ctx, req);
   v1::FrameStreamMessage msg;
   absl::Status final = absl::UnknownError("stream ended without a status message");
   bool stopped = false;
@@ -100,7 +106,8 @@ absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn&
         break;
       }
     } else if (msg.has_status()) {
-      final = absl::Status(static_cast<absl::StatusCode>(msg.status().code()), msg.status().message());
+      final =
+          absl::Status(static_cast<absl::StatusCode>(msg.status().code()), msg.status().message());
     }
   }
   grpc::Status s = reader->Finish();
@@ -109,7 +116,8 @@ absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn&
   return final;
 }
 
-std::unique_ptr<MotionClient::Drive> MotionClient::StartDrive(const v1::CreateSessionRequest& create) {
+std::unique_ptr<MotionClient::Drive> MotionClient::StartDrive(
+    const v1::CreateSessionRequest& create) {
   auto d = std::unique_ptr<Drive>(new Drive());
   d->stream_ = motion_->Drive(&d->ctx_);
   v1::DriveRequest first;
@@ -144,11 +152,13 @@ absl::Status MotionClient::Drive::Finish() {
 
 absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string& text) {
   std::vector<std::pair<int, int>> out;
-  for (absl::string_view part : absl::StrSplit(text, absl::ByAnyChar(", \n\t"), absl::SkipEmpty())) {
+  for (absl::string_view part :
+       absl::StrSplit(text, absl::ByAnyChar(", \n\t"), absl::SkipEmpty())) {
     std::vector<absl::string_view> tf = absl::StrSplit(part, ':');
     int t, f;
     if (tf.size() != 2 || !absl::SimpleAtoi(tf[0], &t) || !absl::SimpleAtoi(tf[1], &f)) {
-      return absl::InvalidArgumentError(absl::StrCat("bad segment '", part, "' (want token:frames)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("bad segment '", part, "' (want token:frames)"));
     }
     out.emplace_back(t, f);
   }

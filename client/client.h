@@ -27,10 +27,12 @@ absl::Status FromGrpc(const grpc::Status& s);
 
 class MotionClient {
  public:
-  explicit MotionClient(std::shared_ptr<grpc::Channel> channel, absl::Duration deadline = absl::Seconds(10));
+  explicit MotionClient(std::shared_ptr<grpc::Channel> channel,
+                        absl::Duration deadline = absl::Seconds(10));
 
   absl::StatusOr<v1::CreateSessionResponse> CreateSession(const v1::CreateSessionRequest& req);
-  absl::StatusOr<int64_t> PushTokens(const std::string& session, const std::vector<std::pair<int, int>>& segments,
+  absl::StatusOr<int64_t> PushTokens(const std::string& session,
+                                     const std::vector<std::pair<int, int>>& segments,
                                      bool replace);
   absl::StatusOr<uint64_t> CloseSession(const std::string& session);
   absl::StatusOr<v1::ModelInfo> GetModelInfo(const std::string& model);
@@ -41,7 +43,8 @@ class MotionClient {
   using ChunkFn = std::function<bool(const v1::FrameChunk&)>;
   // Reads a session's stream to its end. Returns the session's final status
   // (from StreamStatus), CANCELLED if `on_chunk` stopped it, or the RPC error.
-  absl::Status Subscribe(const std::string& session, const HeaderFn& on_header, const ChunkFn& on_chunk);
+  absl::Status Subscribe(const std::string& session, const HeaderFn& on_header,
+                         const ChunkFn& on_chunk);
 
   // A Drive stream: create, then push tokens while reading frames.
   class Drive {

@@ -5,10 +5,14 @@
 namespace undriven {
 
 FrameOutbox::FrameOutbox(int dim, int capacity, double fps)
-    : fps_(fps), values_(dim, capacity), sequence_(capacity), token_(capacity), version_(capacity) {}
+    : fps_(fps),
+      values_(dim, capacity),
+      sequence_(capacity),
+      token_(capacity),
+      version_(capacity) {}
 
-void FrameOutbox::Push(const Eigen::Ref<const Eigen::VectorXf>& values, uint64_t sequence, int token,
-                       int64_t version) {
+void FrameOutbox::Push(const Eigen::Ref<const Eigen::VectorXf>& values, uint64_t sequence,
+                       int token, int64_t version) {
   const int i = (head_ + count_) % capacity();
   values_.col(i) = values;
   sequence_[i] = sequence;

@@ -23,7 +23,8 @@ class FrameOutbox {
   bool full() const { return count_ >= capacity(); }
 
   // Appends a frame. REQUIRES: !full().
-  void Push(const Eigen::Ref<const Eigen::VectorXf>& values, uint64_t sequence, int token, int64_t version);
+  void Push(const Eigen::Ref<const Eigen::VectorXf>& values, uint64_t sequence, int token,
+            int64_t version);
   // Moves up to `max` of the oldest frames into `chunk` (time codes, tokens,
   // values), stopping where the model version changes: one chunk carries one
   // version. Returns how many.

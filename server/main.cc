@@ -22,21 +22,25 @@
 #include "server/server.h"
 
 ABSL_FLAG(std::string, model_root, "models", "folder of <model>/<version>/model.ckpt");
-ABSL_FLAG(std::vector<std::string>, models, {"face"}, "models to serve, comma-separated; the first is the default");
-ABSL_FLAG(bool, wait_for_models, false,
-          "start even when a model has no loadable version yet (warn, and load it once one appears); "
-          "without it that is an error");
+ABSL_FLAG(std::vector<std::string>, models, {"face"},
+          "models to serve, comma-separated; the first is the default");
+ABSL_FLAG(
+    bool, wait_for_models, false,
+    "start even when a model has no loadable version yet (warn, and load it once one appears); "
+    "without it that is an error");
 ABSL_FLAG(std::string, host, "0.0.0.0", "address the gRPC and metrics ports bind to");
 ABSL_FLAG(int, port, 50051, "gRPC port (0 picks a free one; the chosen port is printed)");
 ABSL_FLAG(int, metrics_port, 9464, "Prometheus metrics port (0: no metrics endpoint)");
 ABSL_FLAG(double, poll_seconds, 5, "how often to look for new model versions (0: only on Reload)");
 ABSL_FLAG(double, drain_seconds, 10, "on SIGTERM / SIGINT, how long in-flight calls get to finish");
 ABSL_FLAG(int, max_sessions, 4096, "sessions the server holds at most");
-ABSL_FLAG(double, idle_timeout_seconds, 30, "a session without a subscriber is closed after this long");
+ABSL_FLAG(double, idle_timeout_seconds, 30,
+          "a session without a subscriber is closed after this long");
 ABSL_FLAG(double, tick_ms, 4,
           "the engine batches the frames due within one tick into one step per model (0.1 .. 50)");
 ABSL_FLAG(std::string, weights, "fp32",
-          "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, relative "
+          "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, "
+          "relative "
           "weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says)");
 
 namespace undriven {
@@ -66,9 +70,11 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   c.host = absl::GetFlag(FLAGS_host);
   const int port = absl::GetFlag(FLAGS_port);
   c.metrics_port = absl::GetFlag(FLAGS_metrics_port);
-  if (port < 0 || port > 65535) return absl::InvalidArgumentError(absl::StrCat("--port=", port, ": must be 0..65535"));
+  if (port < 0 || port > 65535)
+    return absl::InvalidArgumentError(absl::StrCat("--port=", port, ": must be 0..65535"));
   if (c.metrics_port < 0 || c.metrics_port > 65535) {
-    return absl::InvalidArgumentError(absl::StrCat("--metrics_port=", c.metrics_port, ": must be 0..65535"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("--metrics_port=", c.metrics_port, ": must be 0..65535"));
   }
   so.address = absl::StrCat(c.host, ":", port);
   const double poll = absl::GetFlag(FLAGS_poll_seconds), tick = absl::GetFlag(FLAGS_tick_ms);
@@ -77,7 +83,8 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   if (!(poll >= 0)) return absl::InvalidArgumentError("--poll_seconds must be >= 0");
   if (!(c.drain_seconds >= 0)) return absl::InvalidArgumentError("--drain_seconds must be >= 0");
   if (!(idle > 0)) return absl::InvalidArgumentError("--idle_timeout_seconds must be > 0");
-  if (!(tick >= 0.1 && tick <= 50)) return absl::InvalidArgumentError(absl::StrCat("--tick_ms=", tick, ": must be 0.1 .. 50"));
+  if (!(tick >= 0.1 && tick <= 50))
+    return absl::InvalidArgumentError(absl::StrCat("--tick_ms=", tick, ": must be 0.1 .. 50"));
   so.poll_period = absl::Seconds(poll);
   so.engine.max_sessions = absl::GetFlag(FLAGS_max_sessions);
   if (so.engine.max_sessions < 1) return absl::InvalidArgumentError("--max_sessions must be >= 1");
@@ -108,13 +115,14 @@ absl::Status Run(const ServerCommand& c) {
       exposer = std::make_unique<prometheus::Exposer>(absl::StrCat(c.host, ":", c.metrics_port));
       exposer->RegisterCollectable(server.registry());
     } catch (const std::exception& e) {
-      return absl::UnavailableError(absl::StrCat("cannot serve metrics on port ", c.metrics_port, ": ", e.what()));
+      return absl::UnavailableError(
+          absl::StrCat("cannot serve metrics on port ", c.metrics_port, ": ", e.what()));
     }
   }
   absl::StatusOr<int> port = server.Start();
   if (!port.ok()) return port.status();
-  LogInfo(absl::StrCat("serving on ", c.host, ":", *port, ", metrics on port ", c.metrics_port, ", models under ",
-                       c.server.model_root));
+  LogInfo(absl::StrCat("serving on ", c.host, ":", *port, ", metrics on port ", c.metrics_port,
+                       ", models under ", c.server.model_root));
   std::printf("listening on port %d\n", *port);
   std::fflush(stdout);
   int sig = 0;
@@ -129,15 +137,18 @@ absl::Status Run(const ServerCommand& c) {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (!cl.positional.empty()) {
-    return undriven::ExitCode("undriven-server",
-                              absl::InvalidArgumentError("unexpected argument '" + cl.positional[0] + "'"));
+    return undriven::ExitCode(
+        "undriven-server",
+        absl::InvalidArgumentError("unexpected argument '" + cl.positional[0] + "'"));
   }
   absl::StatusOr<undriven::ServerCommand> c = undriven::ServerCommandFromFlags();
   if (!c.ok()) return undriven::ExitCode("undriven-server", c.status());
   absl::Status s = undriven::Run(*c);
   // A model with nothing to serve is a setup error, like a bad flag.
-  if (s.code() == absl::StatusCode::kFailedPrecondition) s = absl::InvalidArgumentError(s.message());
+  if (s.code() == absl::StatusCode::kFailedPrecondition)
+    s = absl::InvalidArgumentError(s.message());
   return undriven::ExitCode("undriven-server", s);
 }

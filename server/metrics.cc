@@ -3,7 +3,10 @@
 namespace undriven {
 
 ServerMetrics::ServerMetrics(prometheus::Registry* r) {
-  sessions_ = &prometheus::BuildGauge().Name("undriven_sessions_active").Help("Sessions by mode").Register(*r);
+  sessions_ = &prometheus::BuildGauge()
+                   .Name("undriven_sessions_active")
+                   .Help("Sessions by mode")
+                   .Register(*r);
   rejected_ = &prometheus::BuildCounter()
                    .Name("undriven_rejected_requests_total")
                    .Help("Requests refused, by reason")
@@ -12,7 +15,10 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                   .Name("undriven_model_reloads_total")
                   .Help("Model load attempts by result (loaded, failed)")
                   .Register(*r);
-  version_ = &prometheus::BuildGauge().Name("undriven_model_version").Help("Version being served").Register(*r);
+  version_ = &prometheus::BuildGauge()
+                  .Name("undriven_model_version")
+                  .Help("Version being served")
+                  .Register(*r);
   frames_generated_ = &prometheus::BuildCounter()
                            .Name("undriven_frames_generated_total")
                            .Help("Frames generated for all sessions")
@@ -32,20 +38,21 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                    .Name("undriven_frame_lateness_seconds")
                    .Help("Generation time minus due time of paced frames")
                    .Register(*r)
-                   .Add({}, prometheus::Histogram::BucketBoundaries{0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05,
-                                                                    0.1, 0.25, 1.0});
-  step_latency_ = &prometheus::BuildHistogram()
-                       .Name("undriven_batch_step_seconds")
-                       .Help("Wall time of one batched policy step")
-                       .Register(*r)
-                       .Add({}, prometheus::Histogram::BucketBoundaries{0.00005, 0.0001, 0.0002, 0.0005, 0.001,
-                                                                        0.002, 0.005, 0.01, 0.02, 0.05});
+                   .Add({}, prometheus::Histogram::BucketBoundaries{
+                                0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 1.0});
+  step_latency_ =
+      &prometheus::BuildHistogram()
+           .Name("undriven_batch_step_seconds")
+           .Help("Wall time of one batched policy step")
+           .Register(*r)
+           .Add({}, prometheus::Histogram::BucketBoundaries{0.00005, 0.0001, 0.0002, 0.0005, 0.001,
+                                                            0.002, 0.005, 0.01, 0.02, 0.05});
   batch_size_ = &prometheus::BuildHistogram()
                      .Name("undriven_batch_size")
                      .Help("Sessions per batched policy step")
                      .Register(*r)
-                     .Add({}, prometheus::Histogram::BucketBoundaries{1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024,
-                                                                      2048, 4096});
+                     .Add({}, prometheus::Histogram::BucketBoundaries{1, 2, 4, 8, 16, 32, 64, 128,
+                                                                      256, 512, 1024, 2048, 4096});
 }
 
 }  // namespace undriven

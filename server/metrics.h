@@ -18,12 +18,18 @@ class ServerMetrics {
  public:
   explicit ServerMetrics(prometheus::Registry* registry);
 
-  prometheus::Gauge& SessionsActive(const std::string& mode) { return sessions_->Add({{"mode", mode}}); }
-  prometheus::Counter& Rejected(const std::string& reason) { return rejected_->Add({{"reason", reason}}); }
+  prometheus::Gauge& SessionsActive(const std::string& mode) {
+    return sessions_->Add({{"mode", mode}});
+  }
+  prometheus::Counter& Rejected(const std::string& reason) {
+    return rejected_->Add({{"reason", reason}});
+  }
   prometheus::Counter& Reloads(const std::string& model, const std::string& result) {
     return reloads_->Add({{"model", model}, {"result", result}});
   }
-  prometheus::Gauge& ModelVersion(const std::string& model) { return version_->Add({{"model", model}}); }
+  prometheus::Gauge& ModelVersion(const std::string& model) {
+    return version_->Add({{"model", model}});
+  }
 
   prometheus::Counter& frames_generated() { return *frames_generated_; }
   prometheus::Counter& frames_late() { return *frames_late_; }

@@ -11,10 +11,14 @@ namespace undriven {
 
 const char* ReloadOutcomeName(ReloadOutcome outcome) {
   switch (outcome) {
-    case ReloadOutcome::kLoaded: return "loaded";
-    case ReloadOutcome::kUnchanged: return "unchanged";
-    case ReloadOutcome::kNoVersions: return "no versions";
-    case ReloadOutcome::kFailed: return "failed";
+    case ReloadOutcome::kLoaded:
+      return "loaded";
+    case ReloadOutcome::kUnchanged:
+      return "unchanged";
+    case ReloadOutcome::kNoVersions:
+      return "no versions";
+    case ReloadOutcome::kFailed:
+      return "failed";
   }
   return "?";
 }
@@ -29,7 +33,9 @@ ModelManager::ModelManager(ModelManagerOptions options, ServerMetrics* metrics)
 
 ModelManager::~ModelManager() { Stop(); }
 
-void ModelManager::AddSwapListener(SwapListener listener) { listeners_.push_back(std::move(listener)); }
+void ModelManager::AddSwapListener(SwapListener listener) {
+  listeners_.push_back(std::move(listener));
+}
 
 std::vector<ReloadResult> ModelManager::LoadNow() {
   return Pass(std::set<std::string>(options_.models.begin(), options_.models.end()));
@@ -74,8 +80,9 @@ ReloadResult ModelManager::LoadOne(const std::string& model) {
   mo.require_policy = true;
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(path, mo);
   if (!loaded.ok()) {
-    LogWarning(absl::StrCat("model ", model, " version ", candidate, " rejected: ", loaded.status().message(),
-                            current ? absl::StrCat("; still serving version ", current->version) : ""));
+    LogWarning(absl::StrCat(
+        "model ", model, " version ", candidate, " rejected: ", loaded.status().message(),
+        current ? absl::StrCat("; still serving version ", current->version) : ""));
     if (metrics_) metrics_->Reloads(model, "failed").Increment();
     absl::MutexLock l(&mu_);
     failed_[model].insert(candidate);
@@ -83,7 +90,8 @@ ReloadResult ModelManager::LoadOne(const std::string& model) {
     r.status = loaded.status();
     return r;
   }
-  auto servable = std::make_shared<const ServableModel>(ServableModel{model, candidate, *std::move(loaded)});
+  auto servable =
+      std::make_shared<const ServableModel>(ServableModel{model, candidate, *std::move(loaded)});
   if (current && !servable->CompatibleWith(*current)) {
     // Still served to new sessions; running sessions stay on their version.
     LogInfo(absl::StrCat("model ", model, " version ", candidate,
@@ -99,9 +107,9 @@ ReloadResult ModelManager::LoadOne(const std::string& model) {
     metrics_->ModelVersion(model).Set(static_cast<double>(candidate));
   }
   const LowLevelPolicy& policy = *servable->model->policy();
-  LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path, " (inference kernel ",
-                       PackedMlp::KernelName(policy.kernel()), ", ", PackedMlp::PrecisionName(policy.precision()),
-                       " weights)"));
+  LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path,
+                       " (inference kernel ", PackedMlp::KernelName(policy.kernel()), ", ",
+                       PackedMlp::PrecisionName(policy.precision()), " weights)"));
   for (const SwapListener& listener : listeners_) listener(*servable);
   r.version = candidate;
   r.outcome = ReloadOutcome::kLoaded;
@@ -201,7 +209,8 @@ void ModelManager::Stop() {
 
 std::shared_ptr<const ServableModel> ModelManager::Get(const std::string& model) const {
   absl::MutexLock l(&mu_);
-  const std::string& name = model.empty() && !options_.models.empty() ? options_.models.front() : model;
+  const std::string& name =
+      model.empty() && !options_.models.empty() ? options_.models.front() : model;
   auto it = serving_.find(name);
   return it == serving_.end() ? nullptr : it->second;
 }

@@ -44,7 +44,9 @@ struct ServableModel {
 
   // Running sessions may move between two versions only if their models are
   // compatible (MotionModel::CompatibleWith).
-  bool CompatibleWith(const ServableModel& other) const { return model->CompatibleWith(*other.model); }
+  bool CompatibleWith(const ServableModel& other) const {
+    return model->CompatibleWith(*other.model);
+  }
 };
 
 enum class ReloadOutcome {

@@ -12,8 +12,13 @@
 
 namespace undriven {
 
-MotionEngine::MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics, EngineOptions options)
-    : models_(models), clock_(clock), metrics_(metrics), options_(options), id_rng_(std::random_device{}()) {}
+MotionEngine::MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics,
+                           EngineOptions options)
+    : models_(models),
+      clock_(clock),
+      metrics_(metrics),
+      options_(options),
+      id_rng_(std::random_device{}()) {}
 
 MotionEngine::~MotionEngine() { Stop(); }
 
@@ -25,11 +30,13 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   std::shared_ptr<const ServableModel> model = models_->Get(o.model);
   if (!model) {
     return reject("no_model", o.model.empty() ? absl::UnavailableError("no model is loaded yet")
-                                              : absl::NotFoundError(absl::StrCat("model '", o.model, "' is not served")));
+                                              : absl::NotFoundError(absl::StrCat(
+                                                    "model '", o.model, "' is not served")));
   }
   if (o.fps != 0 && (o.fps < options_.min_fps || o.fps > options_.max_fps)) {
-    return reject("bad_fps", absl::InvalidArgumentError(absl::StrFormat("fps %g is outside [%g, %g]", o.fps,
-                                                                        options_.min_fps, options_.max_fps)));
+    return reject("bad_fps",
+                  absl::InvalidArgumentError(absl::StrFormat("fps %g is outside [%g, %g]", o.fps,
+                                                             options_.min_fps, options_.max_fps)));
   }
   if (o.clip_frames < 1 || o.clip_frames > 100000) {
     return reject("bad_clip", absl::InvalidArgumentError("clip_frames must be in [1, 100000]"));
@@ -37,9 +44,11 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
   const MotionModel& m = *model->model;
   if (o.mode == SessionMode::kAutoregressive && !m.Supports(TokenSourceKind::kAutoregressive)) {
-    return reject("no_prior", absl::FailedPreconditionError(absl::StrCat(
-                                  "model ", model->name, " version ", model->version,
-                                  " has no token prior; use auto-random or train one with 'undriven-train prior'")));
+    return reject(
+        "no_prior",
+        absl::FailedPreconditionError(absl::StrCat(
+            "model ", model->name, " version ", model->version,
+            " has no token prior; use auto-random or train one with 'undriven-train prior'")));
   }
   if (o.initial_frames.size() > 0) {
     if (o.initial_frames.rows() != m.dim()) {
@@ -48,7 +57,8 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
                                                             " values each (the model's dim)")));
     }
     if (!o.initial_frames.allFinite()) {
-      return reject("bad_initial_frames", absl::InvalidArgumentError("initial frames hold non-finite values"));
+      return reject("bad_initial_frames",
+                    absl::InvalidArgumentError("initial frames hold non-finite values"));
     }
   }
   o.model = model->name;
@@ -57,8 +67,8 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     absl::MutexLock l(&mu_);
     if (static_cast<int>(sessions_.size()) >= options_.max_sessions) {
       if (metrics_) metrics_->Rejected("max_sessions").Increment();
-      return absl::ResourceExhaustedError(absl::StrCat("the server holds its maximum of ", options_.max_sessions,
-                                                       " sessions"));
+      return absl::ResourceExhaustedError(
+          absl::StrCat("the server holds its maximum of ", options_.max_sessions, " sessions"));
     }
     // Unique in this process (counter) and unlikely to collide across replicas (random part).
     std::string id = absl::StrFormat("s%06d-%016x", next_id_++, id_rng_.Next());
@@ -78,7 +88,8 @@ std::shared_ptr<Session> MotionEngine::Find(const std::string& id) const {
   return it == sessions_.end() ? nullptr : it->second;
 }
 
-absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id, const absl::Status& status) {
+absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id,
+                                                    const absl::Status& status) {
   std::shared_ptr<Session> s;
   {
     absl::MutexLock l(&mu_);
@@ -187,9 +198,10 @@ void MotionEngine::ChooseTokens() {
     }
     s->PrepareStep(latest);
   }
-  std::stable_sort(due_.begin(), due_.end(), [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
-    return &a->stepping_model() < &b->stepping_model();
-  });
+  std::stable_sort(due_.begin(), due_.end(),
+                   [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
+                     return &a->stepping_model() < &b->stepping_model();
+                   });
 }
 
 void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
@@ -205,7 +217,8 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
   }
   auto t0 = std::chrono::steady_clock::now();
   policy->Step(states_, &sc.ws, &sc.out);
-  const double step_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double step_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   // Back to raw units.
   auto block = sc.out.leftCols(B);
   block.array().colwise() *= model.norm().std.array();
@@ -281,7 +294,9 @@ void MotionEngine::Start() {
     for (;;) {
       {
         absl::MutexLock l(&writer_mu_);
-        auto ready = [this]() ABSL_SHARED_LOCKS_REQUIRED(writer_mu_) { return !to_write_.empty() || writer_stop_; };
+        auto ready = [this]() ABSL_SHARED_LOCKS_REQUIRED(writer_mu_) {
+          return !to_write_.empty() || writer_stop_;
+        };
         writer_mu_.Await(absl::Condition(&ready));
         if (writer_stop_ && to_write_.empty()) return;
         batch.swap(to_write_);

@@ -13,11 +13,11 @@
 #ifndef UNDRIVEN_SERVER_MOTION_ENGINE_H_
 #define UNDRIVEN_SERVER_MOTION_ENGINE_H_
 
+#include <atomic>
 #include <map>
 #include <memory>
 #include <queue>
 #include <string>
-#include <atomic>
 #include <thread>
 #include <vector>
 
@@ -33,10 +33,11 @@ namespace undriven {
 struct EngineOptions {
   int max_sessions = 4096;
   double min_fps = 1, max_fps = 120;
-  int outbox_frames = 64;                 // frames buffered per session before flow control
-  int64_t max_queued_token_frames = 30 * 60 * 10;  // ten minutes at 30 fps
+  int outbox_frames = 64;  // frames buffered per session before flow control
+  int64_t max_queued_token_frames = 30 * 60 * 10;   // ten minutes at 30 fps
   absl::Duration idle_timeout = absl::Seconds(30);  // unsubscribed sessions are closed after this
-  absl::Duration slow_client_timeout = absl::Seconds(7);  // a paced outbox full this long ends the session
+  absl::Duration slow_client_timeout =
+      absl::Seconds(7);  // a paced outbox full this long ends the session
   // Paced ticks are at least this far apart, so frames of many sessions are
   // generated in one batch. Frames are made up to this long before their
   // time, so the tick quantum makes them early, not late.
@@ -46,13 +47,15 @@ struct EngineOptions {
 class MotionEngine {
  public:
   // `models`, `clock` and `metrics` (nullable) must outlive the engine.
-  MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics, EngineOptions options);
+  MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics,
+               EngineOptions options);
   ~MotionEngine();
 
   absl::StatusOr<std::shared_ptr<Session>> CreateSession(SessionOptions options);
   std::shared_ptr<Session> Find(const std::string& id) const;
   // Closes and forgets a session; NotFound if unknown.
-  absl::StatusOr<uint64_t> CloseSession(const std::string& id, const absl::Status& status = absl::OkStatus());
+  absl::StatusOr<uint64_t> CloseSession(const std::string& id,
+                                        const absl::Status& status = absl::OkStatus());
   int num_sessions() const;
   int64_t max_queued_token_frames() const { return options_.max_queued_token_frames; }
 
@@ -140,13 +143,14 @@ class MotionEngine {
     bool full;  // its outbox was full: not stepped this tick
   };
   std::vector<Held> held_;
-  std::vector<std::shared_ptr<Session>> due_;  // stepped this tick; their sinks are notified after it
+  std::vector<std::shared_ptr<Session>>
+      due_;  // stepped this tick; their sinks are notified after it
   // The writer thread: starts the sinks' writes of each tick's frames.
   std::thread writer_;
   absl::Mutex writer_mu_;
   std::vector<std::shared_ptr<Session>> to_write_ ABSL_GUARDED_BY(writer_mu_);
   bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
-  absl::Mutex write_batch_mu_;  // held by the writer thread while it writes a batch
+  absl::Mutex write_batch_mu_;                // held by the writer thread while it writes a batch
   std::atomic<std::thread::id> writer_id_{};  // set by the writer thread itself
   std::vector<PolicyState*> states_;
   bool last_tick_unpaced_ = false;

@@ -13,12 +13,13 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
     : options_(std::move(options)), clock_(clock ? clock : &real_clock_) {
   registry_ = std::make_shared<prometheus::Registry>();
   metrics_ = std::make_unique<ServerMetrics>(registry_.get());
-  models_ = std::make_unique<ModelManager>(ModelManagerOptions{options_.model_root, options_.models, options_.weights},
-                                           metrics_.get());
+  models_ = std::make_unique<ModelManager>(
+      ModelManagerOptions{options_.model_root, options_.models, options_.weights}, metrics_.get());
   // Health follows model availability (a model may appear later).
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
-  motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(), clock_);
+  motion_ =
+      std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(), clock_);
   admin_ = std::make_unique<AdminServiceImpl>(models_.get());
 }
 
@@ -28,15 +29,17 @@ absl::StatusOr<int> UndrivenServer::Start() {
   for (const ReloadResult& r : models_->LoadNow()) {
     if (r.version > 0) continue;  // loaded (and logged)
     const std::string folder = absl::StrCat(options_.model_root, "/", r.model);
-    const std::string why = r.outcome == ReloadOutcome::kFailed
-                                ? absl::StrCat("its newest version failed to load: ", r.status.message())
-                                : absl::StrCat("no version folder (", folder, "/<N>/model.ckpt) exists");
+    const std::string why =
+        r.outcome == ReloadOutcome::kFailed
+            ? absl::StrCat("its newest version failed to load: ", r.status.message())
+            : absl::StrCat("no version folder (", folder, "/<N>/model.ckpt) exists");
     if (!options_.wait_for_models) {
-      return absl::FailedPreconditionError(absl::StrCat("model '", r.model, "' has no loadable version under ",
-                                                        folder, ": ", why, " (--wait_for_models to wait for one)"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("model '", r.model, "' has no loadable version under ", folder, ": ", why,
+                       " (--wait_for_models to wait for one)"));
     }
-    LogWarning(absl::StrCat("waiting for model '", r.model, "': nothing loadable under ", folder, " yet (", why,
-                            "); it is loaded when a version appears"));
+    LogWarning(absl::StrCat("waiting for model '", r.model, "': nothing loadable under ", folder,
+                            " yet (", why, "); it is loaded when a version appears"));
   }
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -53,7 +56,8 @@ absl::StatusOr<int> UndrivenServer::Start() {
   builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
   builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
   server_ = builder.BuildAndStart();
-  if (!server_ || port == 0) return absl::UnavailableError(absl::StrCat("cannot listen on ", options_.address));
+  if (!server_ || port == 0)
+    return absl::UnavailableError(absl::StrCat("cannot listen on ", options_.address));
   started_ = true;
   UpdateHealth();
   engine_->Start();
@@ -74,7 +78,8 @@ void UndrivenServer::Shutdown(absl::Duration drain) {
   shut_down_ = true;
   draining_ = true;
   UpdateHealth();
-  engine_->CloseAll(absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));
+  engine_->CloseAll(
+      absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));
   if (server_) {
     server_->Shutdown(std::chrono::system_clock::now() +
                       std::chrono::microseconds(absl::ToInt64Microseconds(drain)));

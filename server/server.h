@@ -14,9 +14,9 @@
 #include "grpcpp/grpcpp.h"
 #include "prometheus/registry.h"
 #include "server/clock.h"
-#include "server/motion_engine.h"
 #include "server/metrics.h"
 #include "server/model_manager.h"
+#include "server/motion_engine.h"
 #include "server/service.h"
 
 namespace undriven {
@@ -24,7 +24,7 @@ namespace undriven {
 struct ServerOptions {
   std::string model_root = "models";
   std::vector<std::string> models = {"face"};
-  std::string address = "0.0.0.0:50051";  // port 0 picks a free one
+  std::string address = "0.0.0.0:50051";          // port 0 picks a free one
   absl::Duration poll_period = absl::Seconds(5);  // <= 0: the loader thread loads only on Reload
   // A model with no loadable version at Start(): false = Start() fails
   // naming the folder; true = serve the others and wait for it (a warning

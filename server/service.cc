@@ -14,13 +14,20 @@ grpc::Status ToGrpc(const absl::Status& s) {
 
 namespace {
 
-absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field, SessionMode unspecified) {
+absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
+                                   SessionMode unspecified) {
   switch (m) {
-    case undriven::v1::MODE_UNSPECIFIED: return unspecified;
-    case undriven::v1::MODE_AUTO_RANDOM: return SessionMode::kRandom;
-    case undriven::v1::MODE_AUTO_AUTOREGRESSIVE: return SessionMode::kAutoregressive;
-    case undriven::v1::MODE_TOKENS: return SessionMode::kTokens;
-    default: return absl::InvalidArgumentError(absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
+    case undriven::v1::MODE_UNSPECIFIED:
+      return unspecified;
+    case undriven::v1::MODE_AUTO_RANDOM:
+      return SessionMode::kRandom;
+    case undriven::v1::MODE_AUTO_AUTOREGRESSIVE:
+      return SessionMode::kAutoregressive;
+    case undriven::v1::MODE_TOKENS:
+      return SessionMode::kTokens;
+    default:
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
   }
 }
 
@@ -48,8 +55,9 @@ class FrameStream : public Reactor, public FrameSink {
     }
     if (!session_->Attach(this, service_->clock()->Now())) {
       absl::MutexLock l(&session_->mu());
-      FinishLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
-                                absl::StrCat("session ", session_->id(), " already has a subscriber or is closed")));
+      FinishLocked(grpc::Status(
+          grpc::StatusCode::FAILED_PRECONDITION,
+          absl::StrCat("session ", session_->id(), " already has a subscriber or is closed")));
     }
   }
 
@@ -70,7 +78,8 @@ class FrameStream : public Reactor, public FrameSink {
       room_made_ = false;
       in_flight_ = false;
       if (!ok) {
-        FinishLocked(grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
+        FinishLocked(
+            grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
       } else if (status_sent_) {
         FinishLocked(final_status_);
       } else {
@@ -121,7 +130,8 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   void Count() {
-    if (service_->metrics()) service_->metrics()->bytes_sent().Increment(static_cast<double>(msg_.ByteSizeLong()));
+    if (service_->metrics())
+      service_->metrics()->bytes_sent().Increment(static_cast<double>(msg_.ByteSizeLong()));
   }
 
   MotionServiceImpl* service_;
@@ -134,11 +144,13 @@ class FrameStream : public Reactor, public FrameSink {
 
 class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStreamMessage>> {
  public:
-  SubscribeReactor(MotionServiceImpl* service, const undriven::v1::SubscribeRequest& req) : FrameStream(service) {
+  SubscribeReactor(MotionServiceImpl* service, const undriven::v1::SubscribeRequest& req)
+      : FrameStream(service) {
     std::shared_ptr<Session> s = service->engine()->Find(req.session_id());
     if (!s) {
       if (service->metrics()) service->metrics()->Rejected("unknown_session").Increment();
-      Finish(grpc::Status(grpc::StatusCode::NOT_FOUND, absl::StrCat("no session '", req.session_id(), "'")));
+      Finish(grpc::Status(grpc::StatusCode::NOT_FOUND,
+                          absl::StrCat("no session '", req.session_id(), "'")));
       finished_ = true;
       return;
     }
@@ -150,20 +162,25 @@ class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStream
   }
 };
 
-class DriveReactor : public FrameStream<grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>> {
+class DriveReactor
+    : public FrameStream<grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>> {
  public:
   explicit DriveReactor(MotionServiceImpl* service) : FrameStream(service) { StartRead(&req_); }
 
   void OnReadDone(bool ok) override {
     if (!ok) {
       // Client closed its side: end the session, flush, send the status.
-      if (session_) (void)service_->engine()->CloseSession(session_->id());
-      else FinishNoSession(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "drive stream ended before 'create'"));
+      if (session_)
+        (void)service_->engine()->CloseSession(session_->id());
+      else
+        FinishNoSession(
+            grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "drive stream ended before 'create'"));
       return;
     }
     if (!session_) {
       if (!req_.has_create()) {
-        FinishNoSession(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "the first drive message must carry 'create'"));
+        FinishNoSession(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                                     "the first drive message must carry 'create'"));
         return;
       }
       absl::StatusOr<std::shared_ptr<Session>> s = service_->Create(req_.create());
@@ -190,7 +207,8 @@ class DriveReactor : public FrameStream<grpc::ServerBidiReactor<undriven::v1::Dr
   void OnDone() override {
     if (session_) {
       session_->Detach(this, service_->clock()->Now());
-      (void)service_->engine()->CloseSession(session_->id(), absl::CancelledError("drive stream ended"));
+      (void)service_->engine()->CloseSession(session_->id(),
+                                             absl::CancelledError("drive stream ended"));
     }
     delete this;
   }
@@ -212,13 +230,15 @@ grpc::ServerUnaryReactor* Respond(grpc::CallbackServerContext* ctx, const grpc::
 
 }  // namespace
 
-absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req, int dim) {
+absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
+                                                int dim) {
   SessionOptions o;
   o.model = req.model();
   absl::StatusOr<SessionMode> mode = ToMode(req.mode(), "mode", SessionMode::kRandom);
   if (!mode.ok()) return mode.status();
   o.mode = *mode;
-  absl::StatusOr<SessionMode> fb = ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
+  absl::StatusOr<SessionMode> fb =
+      ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
   if (!fb.ok()) return fb.status();
   o.fallback = *fb;
   o.fps = req.fps();
@@ -231,21 +251,24 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.data_frequency_tokens = req.data_frequency_tokens();
   if (req.frames_per_message() > MotionServiceImpl::kMaxFramesPerMessage) {
     return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
-                                                   MotionServiceImpl::kMaxFramesPerMessage, ", got ",
-                                                   req.frames_per_message()));
+                                                   MotionServiceImpl::kMaxFramesPerMessage,
+                                                   ", got ", req.frames_per_message()));
   }
   o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
   if (req.initial_frames_size() > 0) {
     if (dim <= 0 || req.initial_frames_size() % dim != 0) {
-      return absl::InvalidArgumentError(absl::StrCat("initial_frames holds ", req.initial_frames_size(),
-                                                     " values, not a whole number of ", dim, "-value frames"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("initial_frames holds ", req.initial_frames_size(),
+                       " values, not a whole number of ", dim, "-value frames"));
     }
-    o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), dim, req.initial_frames_size() / dim);
+    o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), dim,
+                                                         req.initial_frames_size() / dim);
   }
   return o;
 }
 
-absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(const undriven::v1::CreateSessionRequest& req) {
+absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(
+    const undriven::v1::CreateSessionRequest& req) {
   std::shared_ptr<const ServableModel> model = models_->Get(req.model());
   absl::StatusOr<SessionOptions> o = ToSessionOptions(req, model ? model->model->dim() : 0);
   if (!o.ok()) {
@@ -264,13 +287,17 @@ absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req,
   std::vector<std::pair<int, int>> segs;
   for (const auto& seg : req.segments()) segs.emplace_back(seg.token(), seg.frames());
   absl::Status st = s->PushTokens(segs, req.replace(), engine_->max_queued_token_frames(), queued);
-  if (!st.ok() && metrics_) metrics_->Rejected(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full" : "bad_tokens").Increment();
+  if (!st.ok() && metrics_)
+    metrics_
+        ->Rejected(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full"
+                                                                     : "bad_tokens")
+        .Increment();
   return st;
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(grpc::CallbackServerContext* ctx,
-                                                           const undriven::v1::CreateSessionRequest* req,
-                                                           undriven::v1::CreateSessionResponse* resp) {
+grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(
+    grpc::CallbackServerContext* ctx, const undriven::v1::CreateSessionRequest* req,
+    undriven::v1::CreateSessionResponse* resp) {
   absl::StatusOr<std::shared_ptr<Session>> s = Create(*req);
   if (!s.ok()) return Respond(ctx, ToGrpc(s.status()));
   resp->set_session_id((*s)->id());
@@ -278,8 +305,8 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(grpc::CallbackServerC
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerWriteReactor<FrameStreamMessage>* MotionServiceImpl::Subscribe(grpc::CallbackServerContext*,
-                                                                           const undriven::v1::SubscribeRequest* req) {
+grpc::ServerWriteReactor<FrameStreamMessage>* MotionServiceImpl::Subscribe(
+    grpc::CallbackServerContext*, const undriven::v1::SubscribeRequest* req) {
   return new SubscribeReactor(this, *req);
 }
 
@@ -300,9 +327,9 @@ grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>* MotionS
   return new DriveReactor(this);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(grpc::CallbackServerContext* ctx,
-                                                          const undriven::v1::CloseSessionRequest* req,
-                                                          undriven::v1::CloseSessionResponse* resp) {
+grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
+    grpc::CallbackServerContext* ctx, const undriven::v1::CloseSessionRequest* req,
+    undriven::v1::CloseSessionResponse* resp) {
   absl::StatusOr<uint64_t> n = engine_->CloseSession(req->session_id());
   if (!n.ok()) {
     if (metrics_) metrics_->Rejected("unknown_session").Increment();
@@ -312,14 +339,16 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(grpc::CallbackServerCo
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(grpc::CallbackServerContext* ctx,
-                                                          const undriven::v1::GetModelInfoRequest* req,
-                                                          undriven::v1::ModelInfo* resp) {
+grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
+    grpc::CallbackServerContext* ctx, const undriven::v1::GetModelInfoRequest* req,
+    undriven::v1::ModelInfo* resp) {
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
   if (!m) {
-    return Respond(ctx, grpc::Status(req->model().empty() ? grpc::StatusCode::UNAVAILABLE : grpc::StatusCode::NOT_FOUND,
-                                     req->model().empty() ? "no model is loaded yet"
-                                                          : absl::StrCat("model '", req->model(), "' is not served")));
+    return Respond(
+        ctx, grpc::Status(
+                 req->model().empty() ? grpc::StatusCode::UNAVAILABLE : grpc::StatusCode::NOT_FOUND,
+                 req->model().empty() ? "no model is loaded yet"
+                                      : absl::StrCat("model '", req->model(), "' is not served")));
   }
   const MotionModel& model = *m->model;
   resp->set_name(m->name);
@@ -336,10 +365,12 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(grpc::CallbackServerCo
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* ctx, const undriven::v1::ReloadRequest* req,
+grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* ctx,
+                                                   const undriven::v1::ReloadRequest* req,
                                                    undriven::v1::ReloadResponse* resp) {
   if (!req->model().empty() && !models_->Serves(req->model())) {
-    return Respond(ctx, grpc::Status(grpc::StatusCode::NOT_FOUND, absl::StrCat("model '", req->model(), "' is not served")));
+    return Respond(ctx, grpc::Status(grpc::StatusCode::NOT_FOUND,
+                                     absl::StrCat("model '", req->model(), "' is not served")));
   }
   // The model manager's loader thread does the pass and answers from there;
   // this callback thread is not held.

@@ -9,33 +9,39 @@
 
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
-#include "server/motion_engine.h"
 #include "server/model_manager.h"
+#include "server/motion_engine.h"
 
 namespace undriven {
 
 grpc::Status ToGrpc(const absl::Status& s);
 
 // Converts a request into engine options; InvalidArgument names the field.
-absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req, int dim_hint);
+absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
+                                                int dim_hint);
 
 class MotionServiceImpl final : public undriven::v1::MotionService::CallbackService {
  public:
   // Both must outlive the service.
-  MotionServiceImpl(MotionEngine* engine, ModelManager* models, ServerMetrics* metrics, const Clock* clock)
+  MotionServiceImpl(MotionEngine* engine, ModelManager* models, ServerMetrics* metrics,
+                    const Clock* clock)
       : engine_(engine), models_(models), metrics_(metrics), clock_(clock) {}
 
-  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx, const undriven::v1::CreateSessionRequest* req,
+  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
+                                          const undriven::v1::CreateSessionRequest* req,
                                           undriven::v1::CreateSessionResponse* resp) override;
   grpc::ServerWriteReactor<undriven::v1::FrameStreamMessage>* Subscribe(
       grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeRequest* req) override;
-  grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx, const undriven::v1::PushTokensRequest* req,
+  grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx,
+                                       const undriven::v1::PushTokensRequest* req,
                                        undriven::v1::PushTokensResponse* resp) override;
   grpc::ServerBidiReactor<undriven::v1::DriveRequest, undriven::v1::FrameStreamMessage>* Drive(
       grpc::CallbackServerContext* ctx) override;
-  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx, const undriven::v1::CloseSessionRequest* req,
+  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx,
+                                         const undriven::v1::CloseSessionRequest* req,
                                          undriven::v1::CloseSessionResponse* resp) override;
-  grpc::ServerUnaryReactor* GetModelInfo(grpc::CallbackServerContext* ctx, const undriven::v1::GetModelInfoRequest* req,
+  grpc::ServerUnaryReactor* GetModelInfo(grpc::CallbackServerContext* ctx,
+                                         const undriven::v1::GetModelInfoRequest* req,
                                          undriven::v1::ModelInfo* resp) override;
 
   // For the Drive reactor.
@@ -58,7 +64,8 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {
  public:
   explicit AdminServiceImpl(ModelManager* models) : models_(models) {}
-  grpc::ServerUnaryReactor* Reload(grpc::CallbackServerContext* ctx, const undriven::v1::ReloadRequest* req,
+  grpc::ServerUnaryReactor* Reload(grpc::CallbackServerContext* ctx,
+                                   const undriven::v1::ReloadRequest* req,
                                    undriven::v1::ReloadResponse* resp) override;
 
  private:

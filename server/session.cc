@@ -8,15 +8,18 @@ namespace undriven {
 
 const char* SessionModeName(SessionMode m) {
   switch (m) {
-    case SessionMode::kRandom: return "auto_random";
-    case SessionMode::kAutoregressive: return "auto_autoregressive";
-    case SessionMode::kTokens: return "tokens";
+    case SessionMode::kRandom:
+      return "auto_random";
+    case SessionMode::kAutoregressive:
+      return "auto_autoregressive";
+    case SessionMode::kTokens:
+      return "tokens";
   }
   return "?";
 }
 
-static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const ServableModel* model_, double fps_,
-                                             const SessionOptions& options_) {
+static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const ServableModel* model_,
+                                             double fps_, const SessionOptions& options_) {
   undriven::v1::StreamHeader h;
   h.set_session_id(id_);
   const MotionModel& m = *model_->model;
@@ -28,9 +31,15 @@ static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const Serva
   h.set_codebook_size(m.codebook_size());
   h.set_kind(MotionKindName(m.spec().kind));
   switch (options_.mode) {
-    case SessionMode::kRandom: h.set_mode(undriven::v1::MODE_AUTO_RANDOM); break;
-    case SessionMode::kAutoregressive: h.set_mode(undriven::v1::MODE_AUTO_AUTOREGRESSIVE); break;
-    case SessionMode::kTokens: h.set_mode(undriven::v1::MODE_TOKENS); break;
+    case SessionMode::kRandom:
+      h.set_mode(undriven::v1::MODE_AUTO_RANDOM);
+      break;
+    case SessionMode::kAutoregressive:
+      h.set_mode(undriven::v1::MODE_AUTO_AUTOREGRESSIVE);
+      break;
+    case SessionMode::kTokens:
+      h.set_mode(undriven::v1::MODE_TOKENS);
+      break;
   }
   return h;
 }
@@ -44,7 +53,9 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
       model_(std::move(model)),
       start_(now),
       lead_(options_.unpaced ? 0 : std::max(options_.frames_per_message, 1) - 1),
-      send_group_(options_.unpaced ? 1 : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)),
+      send_group_(options_.unpaced
+                      ? 1
+                      : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)),
       outbox_(model_->model->dim(), outbox_capacity, fps_) {
   const MotionModel& m = *model_->model;
   Rng seeder(options_.seed);
@@ -79,7 +90,8 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
                : TokenSourceKind::kUniform;
   absl::StatusOr<std::unique_ptr<TokenSource>> src = m.MakeTokenSource(o);
   // Every option was validated when the session was created.
-  auto_source_ = src.ok() ? *std::move(src) : std::make_unique<RandomTokens>(m.codebook_size(), 20, o.seed);
+  auto_source_ =
+      src.ok() ? *std::move(src) : std::make_unique<RandomTokens>(m.codebook_size(), 20, o.seed);
 }
 
 bool Session::Attach(FrameSink* sink, absl::Time) {
@@ -105,10 +117,12 @@ absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segment
   for (size_t i = 0; i < segments.size(); ++i) {
     const auto& [token, frames] = segments[i];
     if (token < 0 || token >= K) {
-      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": token ", token, " is outside [0, ", K, ")"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("segment ", i, ": token ", token, " is outside [0, ", K, ")"));
     }
     if (frames <= 0) {
-      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": frames must be > 0, got ", frames));
+      return absl::InvalidArgumentError(
+          absl::StrCat("segment ", i, ": frames must be > 0, got ", frames));
     }
     added += frames;
   }
@@ -116,8 +130,8 @@ absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segment
   if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
   const int64_t after = (replace ? 0 : scripted_.queued_frames()) + added;
   if (after > max_queued_frames) {
-    return absl::ResourceExhaustedError(absl::StrCat("token queue would hold ", after, " frames; the limit is ",
-                                                     max_queued_frames));
+    return absl::ResourceExhaustedError(absl::StrCat("token queue would hold ", after,
+                                                     " frames; the limit is ", max_queued_frames));
   }
   scripted_.Push(segments, replace);
   *queued = scripted_.queued_frames();
@@ -178,8 +192,8 @@ bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Dur
     return true;
   }
   if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
-    *status = absl::ResourceExhaustedError(
-        absl::StrCat("client read slower than ", fps_, " fps for ", absl::FormatDuration(stall_timeout)));
+    *status = absl::ResourceExhaustedError(absl::StrCat(
+        "client read slower than ", fps_, " fps for ", absl::FormatDuration(stall_timeout)));
     return true;
   }
   return false;
@@ -228,7 +242,8 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
 
 void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw) {
   absl::MutexLock l(&mu_);
-  outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token, model_version_);
+  outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token,
+               model_version_);
   ++frame_index_;
   ++frames_generated_;
   // The sink hears of it from MotionEngine, after the tick.

@@ -36,7 +36,7 @@ struct SessionOptions {
   int clip_frames = 20;
   int top_k = 5;
   SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
-  Eigen::MatrixXf initial_frames;  // d x k raw values, oldest first (resume)
+  Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
   uint64_t first_sequence = 0;
   bool unpaced = false;
   bool pin_version = false;
@@ -58,8 +58,8 @@ class FrameSink {
 
 class Session {
  public:
-  Session(std::string id, SessionOptions options, std::shared_ptr<const ServableModel> model, int outbox_capacity,
-          absl::Time now);
+  Session(std::string id, SessionOptions options, std::shared_ptr<const ServableModel> model,
+          int outbox_capacity, absl::Time now);
 
   const std::string& id() const { return id_; }
   const SessionOptions& options() const { return options_; }
@@ -72,8 +72,8 @@ class Session {
   void Detach(FrameSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
   // Queues client tokens. InvalidArgument for a token outside [0, K) or
   // frames <= 0; ResourceExhausted past `max_queued_frames`. All-or-nothing.
-  absl::Status PushTokens(const std::vector<std::pair<int, int>>& segments, bool replace, int64_t max_queued_frames,
-                          int64_t* queued) ABSL_LOCKS_EXCLUDED(mu_);
+  absl::Status PushTokens(const std::vector<std::pair<int, int>>& segments, bool replace,
+                          int64_t max_queued_frames, int64_t* queued) ABSL_LOCKS_EXCLUDED(mu_);
   // Ends the session: frames still queued are sent, then `status`.
   void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
   bool closed() const ABSL_LOCKS_EXCLUDED(mu_);
@@ -95,7 +95,8 @@ class Session {
   // --- engine thread: the generation state ---
   // Chooses the next frame's token into the policy state (moving to `latest`
   // at a token boundary when it may) and returns the version to step with.
-  const ServableModel& PrepareStep(const std::shared_ptr<const ServableModel>& latest) ABSL_LOCKS_EXCLUDED(mu_);
+  const ServableModel& PrepareStep(const std::shared_ptr<const ServableModel>& latest)
+      ABSL_LOCKS_EXCLUDED(mu_);
   const ServableModel& stepping_model() const { return *model_; }
   PolicyState* policy_state() { return &state_; }
   // When the next frame is generated: its own time, or `lead_` frames earlier
@@ -125,7 +126,8 @@ class Session {
   uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }
 
  private:
-  int ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  int ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void SwitchModel(const std::shared_ptr<const ServableModel>& to);
   void MakeAutoSource(SessionMode mode, int first_token);
 

@@ -58,7 +58,8 @@ TEST(Bvh, RotationChannelsComposeInListedOrder) {
 }
 
 TEST(Bvh, SetRotationInvertsGetForEveryOrder) {
-  const BvhChannel X = BvhChannel::kXrotation, Y = BvhChannel::kYrotation, Z = BvhChannel::kZrotation;
+  const BvhChannel X = BvhChannel::kXrotation, Y = BvhChannel::kYrotation,
+                   Z = BvhChannel::kZrotation;
   const std::vector<std::vector<BvhChannel>> orders = {{X, Y, Z}, {X, Z, Y}, {Y, X, Z},
                                                        {Y, Z, X}, {Z, X, Y}, {Z, Y, X}};
   Eigen::Matrix3d target = R(0, 20) * R(1, -70) * R(2, 135);
@@ -88,8 +89,10 @@ TEST(Bvh, WriteThenParseGivesTheSameClip) {
 
 TEST(Bvh, AcceptsJointNamesWithSpacesAndCrLf) {
   std::string text =
-      "HIERARCHY\r\nROOT my root\r\n{\r\n OFFSET 0 0 0\r\n CHANNELS 3 Xposition Yposition Zposition\r\n"
-      " End Site\r\n {\r\n OFFSET 0 1 0\r\n }\r\n}\r\nMOTION\r\nFrames: 2\r\nFrame Time: 0.5\r\n1 2 3\r\n4 5 6\r\n";
+      "HIERARCHY\r\nROOT my root\r\n{\r\n OFFSET 0 0 0\r\n CHANNELS 3 Xposition Yposition "
+      "Zposition\r\n"
+      " End Site\r\n {\r\n OFFSET 0 1 0\r\n }\r\n}\r\nMOTION\r\nFrames: 2\r\nFrame Time: 0.5\r\n1 "
+      "2 3\r\n4 5 6\r\n";
   absl::StatusOr<BvhClip> clip = ParseBvh(text, "crlf.bvh");
   ASSERT_TRUE(clip.ok()) << clip.status();
   EXPECT_EQ(clip->skeleton.joints[0].name, "my root");
@@ -113,9 +116,12 @@ TEST(Bvh, MalformedFilesGiveInvalidArgumentWithFileAndLine) {
       {"empty", "", "expected 'HIERARCHY'"},
       {"no root", "HIERARCHY\nMOTION\n", "no ROOT joint"},
       {"missing brace", replace("JOINT Spine\n    {", "JOINT Spine\n    "), "expected '{'"},
-      {"bad channel", replace("CHANNELS 6 Xposition", "CHANNELS 6 Wposition"), "unknown channel 'Wposition'"},
+      {"bad channel", replace("CHANNELS 6 Xposition", "CHANNELS 6 Wposition"),
+       "unknown channel 'Wposition'"},
       {"bad count", replace("CHANNELS 6", "CHANNELS 9"), "bad CHANNELS count"},
-      {"two rotations", "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 2 Xrotation Yrotation\n}\nMOTION\nFrames: 0\nFrame Time: 0.1\n",
+      {"two rotations",
+       "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 2 Xrotation Yrotation\n}\nMOTION\nFrames: "
+       "0\nFrame Time: 0.1\n",
        "need 0 or 3"},
       {"bad offset", replace("OFFSET 0 10 0", "OFFSET 0 ten 0"), "bad OFFSET value 'ten'"},
       {"bad frame time", replace("Frame Time: 0.033333333", "Frame Time: -1"), "bad frame time"},
@@ -136,7 +142,8 @@ TEST(Bvh, MalformedFilesGiveInvalidArgumentWithFileAndLine) {
 }
 
 TEST(Bvh, ErrorNamesTheLineOfTheProblem) {
-  std::string text = "HIERARCHY\nROOT a\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Qrotation\n}\n";
+  std::string text =
+      "HIERARCHY\nROOT a\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Qrotation\n}\n";
   absl::StatusOr<BvhClip> clip = ParseBvh(text, "f.bvh");
   ASSERT_FALSE(clip.ok());
   EXPECT_NE(clip.status().message().find("f.bvh:5:"), std::string::npos) << clip.status();

@@ -172,7 +172,8 @@ TEST(ModelDir, PublishesNumberedVersionsAtomically) {
   absl::StatusOr<int64_t> v2 = PublishVersion(dir.path(), "face", 0, c);
   ASSERT_TRUE(v2.ok());
   EXPECT_EQ(*v2, 2);
-  EXPECT_EQ(PublishVersion(dir.path(), "face", 2, c).status().code(), absl::StatusCode::kAlreadyExists);
+  EXPECT_EQ(PublishVersion(dir.path(), "face", 2, c).status().code(),
+            absl::StatusCode::kAlreadyExists);
   // Leftovers a crashed writer or a person might leave are not versions.
   std::filesystem::create_directories(dir.File("face/.tmp-3-1"));
   testing_util::WriteText(dir.File("face/.tmp-3-1/model.ckpt"), "partial");
@@ -184,7 +185,8 @@ TEST(ModelDir, PublishesNumberedVersionsAtomically) {
   EXPECT_EQ(latest->version, 2);
   EXPECT_EQ(latest->checkpoint.config.at("note"), "second");
   for (const auto& e : std::filesystem::directory_iterator(dir.File("face"))) {
-    EXPECT_EQ(e.path().filename().string().find(".tmp-2"), std::string::npos) << "temp folder left behind";
+    EXPECT_EQ(e.path().filename().string().find(".tmp-2"), std::string::npos)
+        << "temp folder left behind";
   }
 }
 

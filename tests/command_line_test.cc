@@ -34,8 +34,8 @@ class CommandLineTest : public ::testing::Test {
 
 TEST_F(CommandLineTest, AcceptsEveryForm) {
   absl::StatusOr<ParsedCommandLine> p =
-      Parse({"stage", "--test_count=7", "-test_rate", "2.25", "--test_verbose", "--test_name", "bob", "--test_list=a,b",
-             "--", "--not_a_flag"});
+      Parse({"stage", "--test_count=7", "-test_rate", "2.25", "--test_verbose", "--test_name",
+             "bob", "--test_list=a,b", "--", "--not_a_flag"});
   ASSERT_TRUE(p.ok()) << p.status();
   EXPECT_EQ(absl::GetFlag(FLAGS_test_count), 7);
   EXPECT_EQ(absl::GetFlag(FLAGS_test_rate), 2.25);
@@ -61,16 +61,19 @@ TEST_F(CommandLineTest, NegatedBooleanAndHelp) {
 TEST_F(CommandLineTest, ErrorsNameTheFlag) {
   absl::StatusOr<ParsedCommandLine> p = Parse({"--test_cuont=3"});
   EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_NE(p.status().message().find("unknown flag --test_cuont"), std::string::npos) << p.status();
+  EXPECT_NE(p.status().message().find("unknown flag --test_cuont"), std::string::npos)
+      << p.status();
   p = Parse({"--test_count=three"});
   EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(p.status().message().find("--test_count=three"), std::string::npos) << p.status();
   p = Parse({"--test_count"});  // a value is needed and none follows
-  EXPECT_NE(p.status().message().find("--test_count needs a value"), std::string::npos) << p.status();
+  EXPECT_NE(p.status().message().find("--test_count needs a value"), std::string::npos)
+      << p.status();
   p = Parse({"--notest_verbose=1"});
   EXPECT_NE(p.status().message().find("takes no value"), std::string::npos) << p.status();
   p = Parse({"--notest_count"});  // not a boolean: no negated form
-  EXPECT_NE(p.status().message().find("unknown flag --notest_count"), std::string::npos) << p.status();
+  EXPECT_NE(p.status().message().find("unknown flag --notest_count"), std::string::npos)
+      << p.status();
   EXPECT_EQ(absl::GetFlag(FLAGS_test_count), 5) << "a failed parse of a value leaves the default";
 }
 
@@ -90,12 +93,15 @@ TEST_F(CommandLineTest, BadFlagFilesNameFileAndLine) {
   testing_util::WriteText(f, "--test_count=1\ntest_rate=2\n");
   absl::StatusOr<ParsedCommandLine> p = Parse({"--flagfile=" + f});
   EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_NE(p.status().message().find(f + ":2: expected '--name=value'"), std::string::npos) << p.status();
+  EXPECT_NE(p.status().message().find(f + ":2: expected '--name=value'"), std::string::npos)
+      << p.status();
   testing_util::WriteText(f, "--test_bogus=1\n");
   p = Parse({"--flagfile=" + f});
-  EXPECT_NE(p.status().message().find(f + ":1: unknown flag --test_bogus"), std::string::npos) << p.status();
+  EXPECT_NE(p.status().message().find(f + ":1: unknown flag --test_bogus"), std::string::npos)
+      << p.status();
   testing_util::WriteText(f, "--flagfile=other\n");
-  EXPECT_NE(Parse({"--flagfile=" + f}).status().message().find("nested --flagfile"), std::string::npos);
+  EXPECT_NE(Parse({"--flagfile=" + f}).status().message().find("nested --flagfile"),
+            std::string::npos);
   p = Parse({"--flagfile=" + dir_.File("missing.flags")});
   EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(p.status().message().find("missing.flags"), std::string::npos) << p.status();
@@ -105,7 +111,8 @@ TEST_F(CommandLineTest, HelpListsEveryFlagWithDefaultAndMeaning) {
   const std::string help = FlagsHelp("prog: does things");
   EXPECT_EQ(help.rfind("prog: does things", 0), 0u);
   EXPECT_NE(help.find("Flags from tests/command_line_test.cc"), std::string::npos) << help;
-  EXPECT_NE(help.find("--test_count (default: 5)\n      how many things"), std::string::npos) << help;
+  EXPECT_NE(help.find("--test_count (default: 5)\n      how many things"), std::string::npos)
+      << help;
   EXPECT_NE(help.find("--test_name (default: anon)"), std::string::npos);
   EXPECT_NE(help.find("--test_list (default: none)"), std::string::npos);
   EXPECT_NE(help.find("--flagfile"), std::string::npos);

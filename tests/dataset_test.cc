@@ -51,7 +51,8 @@ TEST(NormStats, SurvivesConstantChannels) {
 
 TEST(SplitByFile, DeterministicDisjointAndComplete) {
   std::vector<MotionClip> clips = MakeClips(20, 5);
-  Split a = SplitByFile(clips, 0.25, 7), b = SplitByFile(clips, 0.25, 7), c = SplitByFile(clips, 0.25, 8);
+  Split a = SplitByFile(clips, 0.25, 7), b = SplitByFile(clips, 0.25, 7),
+        c = SplitByFile(clips, 0.25, 8);
   ASSERT_EQ(a.test.size(), 5u);
   ASSERT_EQ(a.train.size(), 15u);
   std::set<std::string> test, train;

@@ -18,7 +18,8 @@ BvhClip MustParse(const std::string& text) {
 }
 
 TEST(Rotation6d, RoundTripsRotations) {
-  Eigen::Matrix3d r = (Eigen::AngleAxisd(1.1, Eigen::Vector3d(1, 2, 3).normalized())).toRotationMatrix();
+  Eigen::Matrix3d r =
+      (Eigen::AngleAxisd(1.1, Eigen::Vector3d(1, 2, 3).normalized())).toRotationMatrix();
   double six[6];
   RotationTo6d(r, six);
   EXPECT_TRUE(RotationFrom6d(six).isApprox(r, 1e-12));
@@ -57,7 +58,8 @@ TEST(BodyFeatures, LayoutAndNames) {
 TEST(BodyFeatures, ExportReimportsToTheSameFeatures) {
   for (bool six : {true, false}) {
     SCOPED_TRACE(six);
-    BvhClip clip = MustParse(six ? testing_util::SixChannelBvh(90, 30) : testing_util::ThreeChannelBvh(90, 30));
+    BvhClip clip = MustParse(six ? testing_util::SixChannelBvh(90, 30)
+                                 : testing_util::ThreeChannelBvh(90, 30));
     absl::StatusOr<BodyRig> rig = MakeBodyRig(clip, "");
     ASSERT_TRUE(rig.ok());
     absl::StatusOr<Eigen::MatrixXd> f = BodyFeatures(clip, *rig, "x");
@@ -129,7 +131,8 @@ TEST(BodyFeatures, ResamplesToTheTargetRate) {
 }
 
 TEST(FaceFeatures, ExportReimportsToTheSameFeatures) {
-  absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(testing_util::LiveLinkCsv(120, 60, 60), "f.csv");
+  absl::StatusOr<LiveLinkTake> take =
+      ParseLiveLinkCsv(testing_util::LiveLinkCsv(120, 60, 60), "f.csv");
   ASSERT_TRUE(take.ok());
   FeatureSpec spec;
   spec.kind = MotionKind::kFace;
@@ -138,7 +141,8 @@ TEST(FaceFeatures, ExportReimportsToTheSameFeatures) {
   ASSERT_TRUE(clip.ok());
   EXPECT_EQ(clip->num_frames(), 60);
   EXPECT_EQ(spec.dim(), 4);
-  absl::StatusOr<LiveLinkTake> back = ParseLiveLinkCsv(FaceFramesToCsv(spec, clip->frames), "g.csv");
+  absl::StatusOr<LiveLinkTake> back =
+      ParseLiveLinkCsv(FaceFramesToCsv(spec, clip->frames), "g.csv");
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_NEAR(back->capture_fps, 30, 1e-6);
   FeatureSpec spec2 = spec;
@@ -148,12 +152,14 @@ TEST(FaceFeatures, ExportReimportsToTheSameFeatures) {
 }
 
 TEST(FaceFeatures, RejectsATakeWithOtherChannels) {
-  absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(testing_util::LiveLinkCsv(10, 60, 60), "f.csv");
+  absl::StatusOr<LiveLinkTake> take =
+      ParseLiveLinkCsv(testing_util::LiveLinkCsv(10, 60, 60), "f.csv");
   ASSERT_TRUE(take.ok());
   FeatureSpec spec;
   spec.kind = MotionKind::kFace;
   spec.names = {"JawOpen"};
-  EXPECT_EQ(FaceClipFromTake(*take, "f.csv", &spec).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(FaceClipFromTake(*take, "f.csv", &spec).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 }  // namespace

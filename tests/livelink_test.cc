@@ -13,7 +13,8 @@ TEST(LiveLink, ParsesBothHeaderSpellings) {
     SCOPED_TRACE(alt);
     absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(LiveLinkCsv(90, 60, 60, alt), "t.csv");
     ASSERT_TRUE(take.ok()) << take.status();
-    EXPECT_EQ(take->names, (std::vector<std::string>{"EyeBlinkLeft", "JawOpen", "MouthSmileLeft", "HeadYaw"}));
+    EXPECT_EQ(take->names,
+              (std::vector<std::string>{"EyeBlinkLeft", "JawOpen", "MouthSmileLeft", "HeadYaw"}));
     EXPECT_EQ(take->num_frames(), 90);
     EXPECT_EQ(take->timecode_rate, 60);
     EXPECT_NEAR(take->capture_fps, 60, 0.5);
@@ -31,7 +32,8 @@ TEST(LiveLink, ThirtyFpsTakeWhoseTimecodeCountsSixty) {
 }
 
 TEST(LiveLink, SkipsAndCountsRowsWhereTrackingWasLost) {
-  absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(LiveLinkCsv(100, 60, 60, false, 10), "t.csv");
+  absl::StatusOr<LiveLinkTake> take =
+      ParseLiveLinkCsv(LiveLinkCsv(100, 60, 60, false, 10), "t.csv");
   ASSERT_TRUE(take.ok()) << take.status();
   EXPECT_EQ(take->lost_rows, 10);
   EXPECT_EQ(take->num_frames(), 90);
@@ -68,7 +70,8 @@ TEST(LiveLink, MalformedFilesNameFileLineAndProblem) {
       {"short row", header + "10:00:00:01.000,4,0,0,0\n", "row has 5 columns, header has 6"},
       {"bad value", header + "10:00:00:01.000,4,0,abc,0,0\n", "bad value 'abc' for JawOpen"},
       {"no frames", header + "10:00:00:01.000,0\n", "no frames with tracking"},
-      {"backwards", header + "10:00:00:05.000,4,0,0,0,0\n10:00:00:01.000,4,0,0,0,0\n", "not increasing"},
+      {"backwards", header + "10:00:00:05.000,4,0,0,0,0\n10:00:00:01.000,4,0,0,0,0\n",
+       "not increasing"},
   };
   for (const Case& c : cases) {
     SCOPED_TRACE(c.what);
@@ -78,7 +81,8 @@ TEST(LiveLink, MalformedFilesNameFileLineAndProblem) {
     EXPECT_NE(take.status().message().find("bad.csv"), std::string::npos) << take.status();
     EXPECT_NE(take.status().message().find(c.expect), std::string::npos) << take.status();
   }
-  absl::StatusOr<LiveLinkTake> t = ParseLiveLinkCsv(header + "10:00:00:01.000,4,0,0,0\n", "bad.csv");
+  absl::StatusOr<LiveLinkTake> t =
+      ParseLiveLinkCsv(header + "10:00:00:01.000,4,0,0,0\n", "bad.csv");
   EXPECT_NE(t.status().message().find("bad.csv:2:"), std::string::npos) << t.status();
 }
 

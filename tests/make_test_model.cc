@@ -11,7 +11,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: make_test_model <root> <name>\n");
     return 2;
   }
-  absl::StatusOr<int64_t> v = undriven::PublishVersion(argv[1], argv[2], 1, undriven::testing_util::MakeTestModel(1, true));
+  absl::StatusOr<int64_t> v =
+      undriven::PublishVersion(argv[1], argv[2], 1, undriven::testing_util::MakeTestModel(1, true));
   if (!v.ok()) {
     std::fprintf(stderr, "make_test_model: %s\n", std::string(v.status().message()).c_str());
     return 1;

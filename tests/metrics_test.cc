@@ -40,7 +40,8 @@ TEST(Frechet, MatchesClosedFormForRotatedCovariances) {
   Eigen::Matrix2d m = c1 * c2;
   double tr_sqrt = std::sqrt(m.trace() + 2 * std::sqrt(m.determinant()));
   double want = c1.trace() + c2.trace() - 2 * tr_sqrt;
-  EXPECT_NEAR(FrechetDistance({Eigen::Vector2d::Zero(), c1}, {Eigen::Vector2d::Zero(), c2}), want, 1e-9);
+  EXPECT_NEAR(FrechetDistance({Eigen::Vector2d::Zero(), c1}, {Eigen::Vector2d::Zero(), c2}), want,
+              1e-9);
 }
 
 TEST(Frechet, ZeroForIdenticalAndSymmetric) {
@@ -80,7 +81,8 @@ TEST(Pca, FindsTheDominantDirection) {
   Pca p = Pca::Fit(x, 1, /*standardize=*/false);
   EXPECT_GT(p.explained(), 0.99);
   Eigen::MatrixXd y = p.Project(x);
-  EXPECT_NEAR(y.row(0).squaredNorm() / x.cols(), 50.0, 5.0);  // variance of t along (1,1,0)/sqrt2 is 2 x 25
+  EXPECT_NEAR(y.row(0).squaredNorm() / x.cols(), 50.0,
+              5.0);  // variance of t along (1,1,0)/sqrt2 is 2 x 25
 }
 
 TEST(Pca, ConstantAndNearlyConstantChannelsDoNotExplode) {

@@ -18,7 +18,8 @@ std::vector<int> Draw(TokenSource& s, int n) {
 
 TEST(MotionModel, LoadsEveryPartOfAServableCheckpoint) {
   const Checkpoint c = testing_util::MakeTestModel(1, /*with_prior=*/true);
-  absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {.require_policy = true});
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(c, {.require_policy = true});
   ASSERT_TRUE(m.ok()) << m.status();
   const MotionModel& model = **m;
   EXPECT_EQ(model.dim(), 4);
@@ -40,9 +41,11 @@ TEST(MotionModel, TokenSourcesFollowWhatTheModelHas) {
   EXPECT_TRUE(m->Supports(TokenSourceKind::kUniform));
   EXPECT_FALSE(m->Supports(TokenSourceKind::kDataFrequency));
   EXPECT_TRUE(m->Supports(TokenSourceKind::kAutoregressive));
-  EXPECT_EQ(m->SupportedTokenSources(),
-            (std::vector<TokenSourceKind>{TokenSourceKind::kUniform, TokenSourceKind::kAutoregressive}));
-  absl::StatusOr<std::unique_ptr<TokenSource>> df = m->MakeTokenSource({.kind = TokenSourceKind::kDataFrequency});
+  EXPECT_EQ(
+      m->SupportedTokenSources(),
+      (std::vector<TokenSourceKind>{TokenSourceKind::kUniform, TokenSourceKind::kAutoregressive}));
+  absl::StatusOr<std::unique_ptr<TokenSource>> df =
+      m->MakeTokenSource({.kind = TokenSourceKind::kDataFrequency});
   EXPECT_EQ(df.status().code(), absl::StatusCode::kFailedPrecondition);
   EXPECT_NE(df.status().message().find("undriven-train prior"), std::string::npos) << df.status();
 
@@ -63,15 +66,19 @@ TEST(MotionModel, TokenSourcesFollowWhatTheModelHas) {
   prior.SaveTo(&c);
   m = *LoadMotionModel(c);
   ASSERT_TRUE(m->Supports(TokenSourceKind::kDataFrequency));
-  std::unique_ptr<TokenSource> freq = *m->MakeTokenSource({.kind = TokenSourceKind::kDataFrequency, .seed = 2});
+  std::unique_ptr<TokenSource> freq =
+      *m->MakeTokenSource({.kind = TokenSourceKind::kDataFrequency, .seed = 2});
   for (int t : Draw(*freq, 60)) EXPECT_EQ(t, 3);
 
   std::unique_ptr<TokenSource> ar =
       *m->MakeTokenSource({.kind = TokenSourceKind::kAutoregressive, .first_token = 6, .seed = 4});
   EXPECT_EQ(ar->Next(), 6) << "the autoregressive source starts from its first token";
-  EXPECT_EQ(m->MakeTokenSource({.kind = TokenSourceKind::kAutoregressive, .first_token = 8}).status().code(),
+  EXPECT_EQ(m->MakeTokenSource({.kind = TokenSourceKind::kAutoregressive, .first_token = 8})
+                .status()
+                .code(),
             absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(m->MakeTokenSource({.clip_frames = 0}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(m->MakeTokenSource({.clip_frames = 0}).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 TEST(MotionModel, WithoutAPriorOnlyUniformTokens) {
@@ -93,9 +100,11 @@ TEST(MotionModel, AVqVaeOnlyCheckpointLoadsUnlessAPolicyIsRequired) {
   EXPECT_FALSE((*m)->has_policy());
   EXPECT_EQ((*m)->window(), 0);
   EXPECT_EQ((*m)->codebook_size(), 8);
-  absl::StatusOr<std::shared_ptr<const MotionModel>> serving = LoadMotionModel(c, {.require_policy = true});
+  absl::StatusOr<std::shared_ptr<const MotionModel>> serving =
+      LoadMotionModel(c, {.require_policy = true});
   EXPECT_EQ(serving.status().code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_NE(serving.status().message().find("no low-level policy"), std::string::npos) << serving.status();
+  EXPECT_NE(serving.status().message().find("no low-level policy"), std::string::npos)
+      << serving.status();
 }
 
 TEST(MotionModel, APriorOverAnotherCodebookIsRejected) {
@@ -112,8 +121,10 @@ TEST(MotionModel, APriorOverAnotherCodebookIsRejected) {
 TEST(MotionModel, CompatibilityIsFeaturesRateCodebookAndWindow) {
   std::shared_ptr<const MotionModel> a = *LoadMotionModel(testing_util::MakeTestModel(1));
   std::shared_ptr<const MotionModel> b = *LoadMotionModel(testing_util::MakeTestModel(2, true));
-  std::shared_ptr<const MotionModel> wide = *LoadMotionModel(testing_util::MakeTestModel(3, false, 8, 9));
-  std::shared_ptr<const MotionModel> more_tokens = *LoadMotionModel(testing_util::MakeTestModel(3, false, 16));
+  std::shared_ptr<const MotionModel> wide =
+      *LoadMotionModel(testing_util::MakeTestModel(3, false, 8, 9));
+  std::shared_ptr<const MotionModel> more_tokens =
+      *LoadMotionModel(testing_util::MakeTestModel(3, false, 16));
   EXPECT_TRUE(a->CompatibleWith(*b)) << "other weights and a prior do not matter";
   EXPECT_FALSE(a->CompatibleWith(*wide));
   EXPECT_FALSE(a->CompatibleWith(*more_tokens));

@@ -98,8 +98,9 @@ TEST(PolicyStep, AllocatesNothingAfterWarmUp) {
   const Mlp net = MakePolicyNet(pc, &rng);
   for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
     for (PackedMlp::Precision prec : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
-      LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(61, 0.1f), Eigen::VectorXf::Constant(61, -3),
-                       Eigen::VectorXf::Constant(61, 3), k, prec);
+      LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(61, 0.1f),
+                       Eigen::VectorXf::Constant(61, -3), Eigen::VectorXf::Constant(61, 3), k,
+                       prec);
       SCOPED_TRACE(testing::Message() << PackedMlp::KernelName(p.kernel()) << " "
                                       << PackedMlp::PrecisionName(p.precision()));
       for (int batch : {1, 8, 64}) {

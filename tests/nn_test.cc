@@ -42,17 +42,28 @@ void CheckGradients(Activation hidden, Activation out) {
     xp.data()[i] += h;
     xm.data()[i] -= h;
     double numeric = (Loss(mlp, xp, w) - Loss(mlp, xm, w)) / (2 * h);
-    EXPECT_NEAR(dx.data()[i], numeric, 2e-2 * std::max(1.0, std::abs(numeric))) << "dx[" << i << "]";
+    EXPECT_NEAR(dx.data()[i], numeric, 2e-2 * std::max(1.0, std::abs(numeric)))
+        << "dx[" << i << "]";
   }
 }
 
 // ReLU-family kinks make finite differences unreliable exactly at 0, which
 // random inputs avoid with probability 1 at this step size in practice.
-TEST(Mlp, GradientsMatchFiniteDifferencesTanh) { CheckGradients(Activation::kTanh, Activation::kIdentity); }
-TEST(Mlp, GradientsMatchFiniteDifferencesSigmoid) { CheckGradients(Activation::kSigmoid, Activation::kSigmoid); }
-TEST(Mlp, GradientsMatchFiniteDifferencesElu) { CheckGradients(Activation::kElu, Activation::kTanh); }
-TEST(Mlp, GradientsMatchFiniteDifferencesRelu) { CheckGradients(Activation::kRelu, Activation::kIdentity); }
-TEST(Mlp, GradientsMatchFiniteDifferencesLeakyRelu) { CheckGradients(Activation::kLeakyRelu, Activation::kIdentity); }
+TEST(Mlp, GradientsMatchFiniteDifferencesTanh) {
+  CheckGradients(Activation::kTanh, Activation::kIdentity);
+}
+TEST(Mlp, GradientsMatchFiniteDifferencesSigmoid) {
+  CheckGradients(Activation::kSigmoid, Activation::kSigmoid);
+}
+TEST(Mlp, GradientsMatchFiniteDifferencesElu) {
+  CheckGradients(Activation::kElu, Activation::kTanh);
+}
+TEST(Mlp, GradientsMatchFiniteDifferencesRelu) {
+  CheckGradients(Activation::kRelu, Activation::kIdentity);
+}
+TEST(Mlp, GradientsMatchFiniteDifferencesLeakyRelu) {
+  CheckGradients(Activation::kLeakyRelu, Activation::kIdentity);
+}
 
 // Backpropagation through time: x_{t+1} = x_t + f(x_t), loss on the last state.
 TEST(Mlp, BackpropagatesThroughAnUnrolledRollout) {

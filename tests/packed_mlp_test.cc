@@ -97,7 +97,8 @@ Mlp RoundedToBf16(const Mlp& mlp) {
 
 TEST_F(PackedMlpTest, Bf16WeightsComputeTheRoundedNetworkInFp32) {
   Rng rng(12);
-  for (const std::vector<int>& sizes : std::vector<std::vector<int>>{{37, 33, 31, 17}, {488 + 16, 256, 256, 61}}) {
+  for (const std::vector<int>& sizes :
+       std::vector<std::vector<int>>{{37, 33, 31, 17}, {488 + 16, 256, 256, 61}}) {
     Mlp mlp(sizes, Activation::kRelu, Activation::kTanh, &rng);
     RandomizeBiases(&mlp);
     PackedMlp bf16(mlp, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kBf16);
@@ -125,7 +126,8 @@ TEST_F(PackedMlpTest, PerColumnFirstLayerBias) {
   PackedMlp packed(mlp);
   for (int b : {1, 3, 8, 11}) {
     Eigen::MatrixXf x = Eigen::MatrixXf::Random(21, b);
-    Eigen::MatrixXf bias = Eigen::MatrixXf::Random(40, b + 2);  // wider than the batch, as a workspace is
+    Eigen::MatrixXf bias =
+        Eigen::MatrixXf::Random(40, b + 2);  // wider than the batch, as a workspace is
     Mlp::Workspace ws1, ws2;
     const Eigen::MatrixXf want = mlp.Infer(x, &ws1, &bias);
     // The Eigen path is the definition: layer 0 = W x + bias column.
@@ -133,16 +135,17 @@ TEST_F(PackedMlpTest, PerColumnFirstLayerBias) {
     h = (mlp.weight(1) * h).colwise() + mlp.bias(1).col(0);
     h = ((mlp.weight(2) * h.cwiseMax(0.0f)).colwise() + mlp.bias(2).col(0)).eval();
     ASSERT_LE((want - h).cwiseAbs().maxCoeff(), 1e-5f) << b;
-    EXPECT_LE((Eigen::MatrixXf(packed.Infer(x, &ws2, &bias)) - want).cwiseAbs().maxCoeff(), 1e-5f) << b;
+    EXPECT_LE((Eigen::MatrixXf(packed.Infer(x, &ws2, &bias)) - want).cwiseAbs().maxCoeff(), 1e-5f)
+        << b;
   }
 }
 
 TEST(PackedMlp, Bf16Rounding) {
   EXPECT_EQ(PackedMlp::RoundToBf16(1.0f), 1.0f);
-  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-7f), 1.0f + 0x1p-7f);          // representable
-  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-8f), 1.0f);                   // tie: to even
-  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 3 * 0x1p-8f), 1.0f + 0x1p-6f);     // tie: to even
-  EXPECT_EQ(PackedMlp::RoundToBf16(-2.0f - 0x1p-7f), -2.0f);                 // below half: down
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-7f), 1.0f + 0x1p-7f);      // representable
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 0x1p-8f), 1.0f);                // tie: to even
+  EXPECT_EQ(PackedMlp::RoundToBf16(1.0f + 3 * 0x1p-8f), 1.0f + 0x1p-6f);  // tie: to even
+  EXPECT_EQ(PackedMlp::RoundToBf16(-2.0f - 0x1p-7f), -2.0f);              // below half: down
   EXPECT_TRUE(std::isinf(PackedMlp::RoundToBf16(INFINITY)));
   EXPECT_TRUE(std::isnan(PackedMlp::RoundToBf16(NAN)));
   Rng rng(2);
@@ -156,7 +159,8 @@ TEST(PackedMlp, Bf16NeedsTheAvx512Kernel) {
   Rng rng(6);
   Mlp mlp({12, 32, 7}, Activation::kRelu, Activation::kTanh, &rng);
   PackedMlp eigen(mlp, PackedMlp::Kernel::kEigen, PackedMlp::Precision::kBf16);
-  EXPECT_EQ(eigen.precision(), PackedMlp::Precision::kFp32) << "the Eigen path has fp32 weights only";
+  EXPECT_EQ(eigen.precision(), PackedMlp::Precision::kFp32)
+      << "the Eigen path has fp32 weights only";
 }
 
 TEST(PackedMlp, EigenKernelIsTheReferencePath) {

@@ -1,10 +1,11 @@
+#include "engine/policy/policy.h"
+
 #include <cmath>
 #include <map>
 #include <set>
 
 #include "engine/baselines/ar_baseline.h"
 #include "engine/policy/generate.h"
-#include "engine/policy/policy.h"
 #include "engine/policy/ppo_trainer.h"
 #include "engine/policy/rollout_trainer.h"
 #include "engine/tokens/token_prior_trainer.h"
@@ -91,7 +92,8 @@ std::vector<MotionClip> SineClips(int n, int frames, uint64_t seed) {
     m.frames.resize(3, frames);
     double ph[3] = {rng.Uniform() * 6, rng.Uniform() * 6, rng.Uniform() * 6};
     for (int t = 0; t < frames; ++t) {
-      for (int k = 0; k < 3; ++k) m.frames(k, t) = static_cast<float>(std::sin(0.05 * (k + 1) * t + ph[k]));
+      for (int k = 0; k < 3; ++k)
+        m.frames(k, t) = static_cast<float>(std::sin(0.05 * (k + 1) * t + ph[k]));
     }
     clips.push_back(m);
   }
@@ -174,11 +176,13 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   PolicyConfig pc = SmallPolicy();
   Mlp net = MakePolicyNet(pc, &rng);
   const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
-  LowLevelPolicy fast(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
-  LowLevelPolicy ref(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2),
-                     PackedMlp::Kernel::kEigen);
+  LowLevelPolicy fast(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2),
+                      Eigen::VectorXf::Constant(3, 2));
+  LowLevelPolicy ref(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2),
+                     Eigen::VectorXf::Constant(3, 2), PackedMlp::Kernel::kEigen);
   EXPECT_EQ(ref.kernel(), PackedMlp::Kernel::kEigen);
-  EXPECT_EQ(fast.kernel(), PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512 : PackedMlp::Kernel::kEigen);
+  EXPECT_EQ(fast.kernel(),
+            PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512 : PackedMlp::Kernel::kEigen);
   std::vector<PolicyState> a, b;
   for (int i = 0; i < 11; ++i) {  // a full 8-column tile and a tail
     a.push_back(fast.NewState(20 + i, i % 8, {}));
@@ -205,14 +209,16 @@ TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
   Rng rng(11);
   auto vq = UntrainedVqVae(&rng);
   PolicyConfig pc = SmallPolicy();
-  Mlp net({pc.input_dim(), pc.hidden, pc.hidden, pc.dim}, Activation::kRelu, Activation::kTanh, &rng, 1.0f,
-          "policy.net");
+  Mlp net({pc.input_dim(), pc.hidden, pc.hidden, pc.dim}, Activation::kRelu, Activation::kTanh,
+          &rng, 1.0f, "policy.net");
   for (Param* q : net.Params()) {
-    if (q->value.cols() == 1) q->value = 0.3f * Eigen::MatrixXf::Random(q->value.rows(), 1);  // biases too
+    if (q->value.cols() == 1)
+      q->value = 0.3f * Eigen::MatrixXf::Random(q->value.rows(), 1);  // biases too
   }
   const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
   for (PackedMlp::Kernel kernel : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
-    LowLevelPolicy p(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -5), Eigen::VectorXf::Constant(3, 5), kernel);
+    LowLevelPolicy p(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -5),
+                     Eigen::VectorXf::Constant(3, 5), kernel);
     EXPECT_EQ(p.serving_net().in_dim(), pc.dim * pc.window + pc.noise_dim);
     EXPECT_EQ(p.net().in_dim(), pc.input_dim());  // what training and checkpoints see
     std::vector<PolicyState> states;
@@ -224,7 +230,8 @@ TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
     double moved = 0;
     for (int t = 0; t < 12; ++t) {
       std::vector<PolicyState> before = states;
-      for (PolicyState& s : states) s.token = (s.token + t) % 8;  // tokens change as they do in serving
+      for (PolicyState& s : states)
+        s.token = (s.token + t) % 8;  // tokens change as they do in serving
       p.Step(ptrs, &ws, &out);
       for (int i = 0; i < 9; ++i) {
         const PolicyState& was = before[i];
@@ -263,7 +270,8 @@ TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
   EXPECT_EQ(first.disc_loss, firstb.disc_loss);
   for (int s = 1; s < o.steps; ++s) {
     RolloutStepStats st = a.Step();
-    ASSERT_TRUE(std::isfinite(st.loss_real) && std::isfinite(st.disc_loss) && std::isfinite(st.loss_corr));
+    ASSERT_TRUE(std::isfinite(st.loss_real) && std::isfinite(st.disc_loss) &&
+                std::isfinite(st.loss_corr));
   }
   RolloutEvalStats after = a.Evaluate();
   EXPECT_GT(after.hit, before.hit + 0.1) << "before " << before.hit << ", after " << after.hit;
@@ -317,10 +325,13 @@ TEST(Rewards, TermsFollowThePaper) {
   EXPECT_NEAR(RealismReward(0.0f), 0.5f, 1e-6);
   EXPECT_GT(RealismReward(4.0f), 0.98f);
   Eigen::Vector2f target(1, 1), prev(0, 0), closer(0.5f, 0.5f), away(-1, -1);
-  EXPECT_EQ(CorrespondenceReward(true, prev, away, target, 1.0f), 1.0f);  // a hit is 1 wherever it came from
-  EXPECT_NEAR(CorrespondenceReward(false, prev, closer, target, 1.0f), 0.5f, 1e-6);  // moved 0.5 closer
-  EXPECT_NEAR(CorrespondenceReward(false, prev, away, target, 1.0f), -1.0f, 1e-6);   // clipped at -1
-  EXPECT_NEAR(CorrespondenceReward(false, prev, target, target, 0.5f), 0.8f, 1e-6);   // 2.0, clipped at 0.8
+  EXPECT_EQ(CorrespondenceReward(true, prev, away, target, 1.0f),
+            1.0f);  // a hit is 1 wherever it came from
+  EXPECT_NEAR(CorrespondenceReward(false, prev, closer, target, 1.0f), 0.5f,
+              1e-6);  // moved 0.5 closer
+  EXPECT_NEAR(CorrespondenceReward(false, prev, away, target, 1.0f), -1.0f, 1e-6);  // clipped at -1
+  EXPECT_NEAR(CorrespondenceReward(false, prev, target, target, 0.5f), 0.8f,
+              1e-6);  // 2.0, clipped at 0.8
   Eigen::Vector2f eps(1, -1), hat(0, -1);
   EXPECT_NEAR(DiversityReward(eps, hat), -0.5f, 1e-6);  // -|eps - E|^2 / n
   EXPECT_NEAR(DiversityReward(eps, eps), 0.0f, 1e-6);

@@ -8,8 +8,8 @@
 #include "engine/vqvae/vqvae.h"
 #include "grpcpp/health_check_service_interface.h"
 #include "gtest/gtest.h"
-#include "server/server.h"
 #include "proto/grpc/health/v1/health.grpc.pb.h"
+#include "server/server.h"
 #include "test_model.h"
 #include "test_util.h"
 
@@ -30,7 +30,8 @@ class E2eTest : public ::testing::Test {
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
     ASSERT_TRUE(port.ok()) << port.status();
-    channel_ = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+    channel_ =
+        grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
     client_ = std::make_unique<MotionClient>(channel_);
   }
   void TearDown() override { server_->Shutdown(absl::Seconds(2)); }
@@ -53,7 +54,8 @@ class E2eTest : public ::testing::Test {
     absl::Status status;
   };
   // Reads `frames` frames (then cancels) or to the end of the stream.
-  Received Read(const std::string& session, size_t frames, const std::function<void(size_t)>& each = nullptr) {
+  Received Read(const std::string& session, size_t frames,
+                const std::function<void(size_t)>& each = nullptr) {
     Received r;
     r.status = client_->Subscribe(
         session, [&](const v1::StreamHeader& h) { r.header = h; },
@@ -126,7 +128,8 @@ TEST_F(E2eTest, SubscribeStreamsHeaderThenGaplessFramesThenStatus) {
   // would make Subscribe NOT_FOUND: a different case, tested elsewhere).
   std::thread closer;
   Received r2 = Read(s2->session_id(), 1u << 30, [&](size_t n) {
-    if (n > 0 && !closer.joinable()) closer = std::thread([&] { (void)client_->CloseSession(s2->session_id()); });
+    if (n > 0 && !closer.joinable())
+      closer = std::thread([&] { (void)client_->CloseSession(s2->session_id()); });
   });
   ASSERT_TRUE(closer.joinable());
   closer.join();
@@ -175,8 +178,10 @@ TEST_F(E2eTest, PushedTokensAreHonoured) {
   for (size_t i = first; i < first + 40; ++i) EXPECT_EQ(r.token[i], 2);
   for (size_t i = first + 40; i < first + 80 && i < r.token.size(); ++i) EXPECT_EQ(r.token[i], 5);
   // Bad pushes get clear codes.
-  EXPECT_EQ(client_->PushTokens(s->session_id(), {{99, 5}}, false).status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(client_->PushTokens("nope", {{1, 5}}, false).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->PushTokens(s->session_id(), {{99, 5}}, false).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->PushTokens("nope", {{1, 5}}, false).status().code(),
+            absl::StatusCode::kNotFound);
   EXPECT_EQ(client_->PushTokens(s->session_id(), {{1, 1 << 30}}, false).status().code(),
             absl::StatusCode::kResourceExhausted);
 }
@@ -203,7 +208,8 @@ TEST_F(E2eTest, OversizedRequestsAreRefusedWithoutHarm) {
   ASSERT_TRUE(s.ok());
   // 600k segments is ~6 MB on the wire: over the 4 MiB receive limit.
   std::vector<std::pair<int, int>> huge(600000, {1, 1});
-  EXPECT_EQ(client_->PushTokens(s->session_id(), huge, false).status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(client_->PushTokens(s->session_id(), huge, false).status().code(),
+            absl::StatusCode::kResourceExhausted);
   // The session and the server carry on.
   EXPECT_TRUE(client_->PushTokens(s->session_id(), {{1, 5}}, false).ok());
   Received r = Read(s->session_id(), 10);
@@ -230,7 +236,8 @@ TEST_F(E2eTest, DriveStreamsTokensInAndFramesOutAndEndsWithTheStream) {
   ASSERT_TRUE(d->Push({{77, 3}}, false));
   absl::Status final = absl::UnknownError("no status");
   while (d->Read(&m)) {
-    if (m.has_status()) final = absl::Status(static_cast<absl::StatusCode>(m.status().code()), m.status().message());
+    if (m.has_status())
+      final = absl::Status(static_cast<absl::StatusCode>(m.status().code()), m.status().message());
   }
   EXPECT_EQ(final.code(), absl::StatusCode::kInvalidArgument) << final;
   EXPECT_NE(final.message().find("token 77"), std::string::npos);
@@ -270,28 +277,29 @@ TEST_F(E2eTest, AdminReloadMidStreamKeepsSequenceNumbersGapless) {
   // read until 50 frames of the new version arrived (bounded).
   Received r;
   size_t first_v2 = 0;
-  r.status = client_->Subscribe(
-      s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
-        for (int i = 0; i < ch.time_codes_size(); ++i) {
-          r.seq.push_back(ch.first_sequence() + i);
-          r.version.push_back(ch.model_version());
-          if (ch.model_version() == 2 && first_v2 == 0) first_v2 = r.seq.size();
-        }
-        if (!reloaded && r.seq.size() >= 100) {
-          reloaded = true;
-          EXPECT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(5, true)).ok());
-          absl::StatusOr<v1::ReloadResponse> rr = client_->Reload("face");
-          EXPECT_TRUE(rr.ok()) << rr.status();
-          if (rr.ok()) {
-            EXPECT_EQ(rr->results(0).outcome(), "loaded");
-            EXPECT_EQ(rr->results(0).version(), 2);
-          }
-        }
-        return r.seq.size() < 200000 && (first_v2 == 0 || r.seq.size() < first_v2 + 50);
-      });
+  r.status = client_->Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+    for (int i = 0; i < ch.time_codes_size(); ++i) {
+      r.seq.push_back(ch.first_sequence() + i);
+      r.version.push_back(ch.model_version());
+      if (ch.model_version() == 2 && first_v2 == 0) first_v2 = r.seq.size();
+    }
+    if (!reloaded && r.seq.size() >= 100) {
+      reloaded = true;
+      EXPECT_TRUE(
+          PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(5, true)).ok());
+      absl::StatusOr<v1::ReloadResponse> rr = client_->Reload("face");
+      EXPECT_TRUE(rr.ok()) << rr.status();
+      if (rr.ok()) {
+        EXPECT_EQ(rr->results(0).outcome(), "loaded");
+        EXPECT_EQ(rr->results(0).version(), 2);
+      }
+    }
+    return r.seq.size() < 200000 && (first_v2 == 0 || r.seq.size() < first_v2 + 50);
+  });
   ASSERT_TRUE(reloaded);
   ASSERT_GT(first_v2, 0u) << "no frame of the new version within 200000 frames";
-  for (size_t i = 1; i < r.seq.size(); ++i) ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1) << "gap at frame " << i;
+  for (size_t i = 1; i < r.seq.size(); ++i)
+    ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1) << "gap at frame " << i;
   EXPECT_EQ(r.version.front(), 1);
   EXPECT_EQ(r.version.back(), 2);
   // The switch happened at a token boundary (a multiple of clip_frames).
@@ -316,7 +324,8 @@ TEST_F(E2eTest, ShutdownEndsStreamsWithUnavailable) {
 }
 
 TEST_F(E2eTest, AutoregressiveModeStreamsPriorTokens) {
-  absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced(v1::MODE_AUTO_AUTOREGRESSIVE));
+  absl::StatusOr<v1::CreateSessionResponse> s =
+      client_->CreateSession(Unpaced(v1::MODE_AUTO_AUTOREGRESSIVE));
   ASSERT_TRUE(s.ok()) << s.status();
   EXPECT_EQ(s->header().mode(), v1::MODE_AUTO_AUTOREGRESSIVE);
   Received r = Read(s->session_id(), 200);
@@ -348,7 +357,8 @@ TEST(ShippedModel, PushedTokensAreHitAboveChance) {
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok()) << port.status();
-  MotionClient client(grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
   v1::CreateSessionRequest req;
   req.set_mode(v1::MODE_TOKENS);
   req.set_unpaced(true);
@@ -415,7 +425,8 @@ TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok()) << port.status();
-  auto channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+  auto channel =
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
   auto health = grpc::health::v1::Health::NewStub(channel);
   auto status = [&] {
     grpc::ClientContext ctx;
@@ -432,7 +443,8 @@ TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
   ASSERT_TRUE(r.ok()) << r.status();
   ASSERT_EQ(r->results_size(), 1);
   EXPECT_EQ(r->results(0).outcome(), "loaded");
-  EXPECT_EQ(status(), grpc::health::v1::HealthCheckResponse::SERVING) << "health follows the swap at once";
+  EXPECT_EQ(status(), grpc::health::v1::HealthCheckResponse::SERVING)
+      << "health follows the swap at once";
   EXPECT_TRUE(client.CreateSession({}).ok());
   server.Shutdown(absl::Seconds(1));
 }

@@ -48,7 +48,8 @@ class EngineTest : public ::testing::Test {
   void SetUp() override {
     ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
     metrics_ = std::make_unique<ServerMetrics>(&registry_);
-    models_ = std::make_unique<ModelManager>(ModelManagerOptions{dir_.path(), {"face"}}, metrics_.get());
+    models_ =
+        std::make_unique<ModelManager>(ModelManagerOptions{dir_.path(), {"face"}}, metrics_.get());
     models_->LoadNow();
     EngineOptions o;
     o.max_sessions = 3;
@@ -190,10 +191,12 @@ TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
 TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
   auto good = Create({});
   int64_t q;
-  EXPECT_EQ(good->PushTokens({{8, 5}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);  // K = 8
+  EXPECT_EQ(good->PushTokens({{8, 5}}, false, 100, &q).code(),
+            absl::StatusCode::kInvalidArgument);  // K = 8
   EXPECT_EQ(good->PushTokens({{-1, 5}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(good->PushTokens({{1, 0}}, false, 100, &q).code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(good->PushTokens({{1, 60}, {2, 60}}, false, 100, &q).code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(good->PushTokens({{1, 60}, {2, 60}}, false, 100, &q).code(),
+            absl::StatusCode::kResourceExhausted);
   SessionOptions bad_fps;
   bad_fps.fps = 500;
   EXPECT_EQ(engine_->CreateSession(bad_fps).status().code(), absl::StatusCode::kInvalidArgument);
@@ -205,7 +208,8 @@ TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
   EXPECT_EQ(engine_->CreateSession(bad_model).status().code(), absl::StatusCode::kNotFound);
   Create({});
   Create({});
-  EXPECT_EQ(engine_->CreateSession({}).status().code(), absl::StatusCode::kResourceExhausted);  // max 3
+  EXPECT_EQ(engine_->CreateSession({}).status().code(),
+            absl::StatusCode::kResourceExhausted);  // max 3
   EXPECT_EQ(engine_->CloseSession("nope").status().code(), absl::StatusCode::kNotFound);
   Taken t = Run(*good, 5);
   EXPECT_EQ(t.seq.size(), 5u) << "a rejected request must not disturb a running session";
@@ -229,7 +233,8 @@ TEST_F(EngineTest, SessionGaugesCountSessionsByMode) {
 }
 
 TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
-  ASSERT_TRUE(PublishVersion(dir_.path(), "noprior", 1, testing_util::MakeTestModel(2, false)).ok());
+  ASSERT_TRUE(
+      PublishVersion(dir_.path(), "noprior", 1, testing_util::MakeTestModel(2, false)).ok());
   ModelManager m(ModelManagerOptions{dir_.path(), {"noprior"}}, nullptr);
   m.LoadNow();
   MotionEngine e(&m, &clock_, nullptr, {});
@@ -245,7 +250,8 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   // --weights=bf16: the manager loads every version with bfloat16 step weights
   // (AVX-512 CPUs); sessions with the same seed make nearly the same first frames.
   ModelManager fp32(ModelManagerOptions{dir_.path(), {"face"}}, nullptr);
-  ModelManager bf16(ModelManagerOptions{dir_.path(), {"face"}, PackedMlp::Precision::kBf16}, nullptr);
+  ModelManager bf16(ModelManagerOptions{dir_.path(), {"face"}, PackedMlp::Precision::kBf16},
+                    nullptr);
   fp32.LoadNow();
   bf16.LoadNow();
   ASSERT_TRUE(fp32.Get("face") && bf16.Get("face"));
@@ -268,7 +274,8 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   }
   ASSERT_EQ(ca.values_size(), cb.values_size());
   double diff = 0;
-  for (int i = 0; i < ca.values_size(); ++i) diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
+  for (int i = 0; i < ca.values_size(); ++i)
+    diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
   EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
 }
 
@@ -308,7 +315,8 @@ TEST_F(EngineTest, ResumeFromInitialFramesContinuesWithoutAJump) {
   ASSERT_FALSE(tb.seq.empty());
   EXPECT_EQ(tb.seq.front(), ta.seq.back() + 1);
   EXPECT_NEAR(tb.time.front(), ta.time.back() + 1.0 / 30, 1e-9);
-  // The first resumed frame is one bounded step (0.2 normalised x std 0.1 = 0.02 raw per channel) away.
+  // The first resumed frame is one bounded step (0.2 normalised x std 0.1 = 0.02 raw per channel)
+  // away.
   const float jump = (tb.values.front() - ta.values.back()).cwiseAbs().maxCoeff();
   EXPECT_LE(jump, 0.02f + 1e-5f);
 }
@@ -352,7 +360,8 @@ TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
   EXPECT_NE(r[0].status.message().find("truncated"), std::string::npos) << r[0].status;
   EXPECT_EQ(models_->Get("face")->version, 1);
   EXPECT_EQ(metrics_->Reloads("face", "failed").Value(), 1.0);
-  EXPECT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kUnchanged) << "a failed version is not retried";
+  EXPECT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kUnchanged)
+      << "a failed version is not retried";
   Taken t = Run(*s, 3);
   EXPECT_EQ(t.seq.size(), 3u);
   // A checkpoint without a policy (a VQ-VAE stage) is refused too.
@@ -370,7 +379,8 @@ TEST_F(EngineTest, CorruptVersionIsRejectedAndTheNextGoodOneLoads) {
 TEST_F(EngineTest, SessionsOfModelsWithDifferentShapesShareATick) {
   // Regression: one inference workspace shared by a 4- and a 9-channel model
   // corrupted memory (the server crashed streaming body after face).
-  ASSERT_TRUE(PublishVersion(dir_.path(), "wide", 1, testing_util::MakeTestModel(3, false, 8, 9)).ok());
+  ASSERT_TRUE(
+      PublishVersion(dir_.path(), "wide", 1, testing_util::MakeTestModel(3, false, 8, 9)).ok());
   ModelManager m(ModelManagerOptions{dir_.path(), {"face", "wide"}}, nullptr);
   m.LoadNow();
   MotionEngine e(&m, &clock_, nullptr, {});
@@ -432,7 +442,8 @@ TEST(FrameOutbox, RingKeepsOrderAcrossWrapsAndSplitsChunksByVersion) {
   // Three rounds of 3 frames through a 4-frame ring: indices wrap.
   for (int round = 0; round < 3; ++round) {
     for (int i = 0; i < 3; ++i, ++next) {
-      box.Push(Eigen::Vector2f(static_cast<float>(next), -1.0f), next, static_cast<int>(next % 7), 1);
+      box.Push(Eigen::Vector2f(static_cast<float>(next), -1.0f), next, static_cast<int>(next % 7),
+               1);
     }
     EXPECT_EQ(box.size(), 3);
     ch.Clear();
@@ -471,7 +482,8 @@ class ModelManagerTest : public ::testing::Test {
     models_->AddSwapListener([this](const ServableModel& m) {
       absl::MutexLock l(&mu_);
       swaps_.push_back(m.version);
-      mu_.Await(absl::Condition(+[](bool* hold) { return !*hold; }, &hold_));
+      mu_.Await(absl::Condition(
+          +[](bool* hold) { return !*hold; }, &hold_));
     });
     ASSERT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kLoaded);
   }

@@ -14,7 +14,8 @@ std::string DataDir() {
 
 TEST(SharedData, FaceTakesLoadAtThirtyFps) {
   const std::string dir = DataDir() + "/face";
-  if (!std::filesystem::exists(dir)) GTEST_SKIP() << "no shared face data at " << dir << " (set UNDRIVEN_DATA)";
+  if (!std::filesystem::exists(dir))
+    GTEST_SKIP() << "no shared face data at " << dir << " (set UNDRIVEN_DATA)";
   LoadOptions o;
   o.kind = MotionKind::kFace;
   o.paths = {dir};
@@ -30,7 +31,8 @@ TEST(SharedData, FaceTakesLoadAtThirtyFps) {
 
 TEST(SharedData, BandaiBodyClipsLoad) {
   const std::string dir = DataDir() + "/body";
-  if (!std::filesystem::exists(dir)) GTEST_SKIP() << "no shared body data at " << dir << " (set UNDRIVEN_DATA)";
+  if (!std::filesystem::exists(dir))
+    GTEST_SKIP() << "no shared body data at " << dir << " (set UNDRIVEN_DATA)";
   LoadOptions o;
   o.kind = MotionKind::kBody;
   o.paths = {dir};

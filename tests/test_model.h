@@ -13,7 +13,8 @@
 namespace undriven {
 namespace testing_util {
 
-inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int codebook = 8, int dim = 4) {
+inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int codebook = 8,
+                                int dim = 4) {
   Checkpoint c;
   c.model_type = "policy";
   c.spec.kind = MotionKind::kFace;
@@ -41,7 +42,8 @@ inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int code
   pc.hidden = 16;
   pc.layers = 1;
   LowLevelPolicy policy(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(dim, 0.2f),
-                        Eigen::VectorXf::Constant(dim, -3.0f), Eigen::VectorXf::Constant(dim, 3.0f));
+                        Eigen::VectorXf::Constant(dim, -3.0f),
+                        Eigen::VectorXf::Constant(dim, 3.0f));
   policy.SaveTo(&c);
   if (with_prior) {
     TokenPrior prior(codebook, 2, 8, &rng);

@@ -61,10 +61,13 @@ inline std::string SixChannelBvh(int frames, double fps, int seed = 0) {
     double t = f / fps + 0.1 * seed;
     double yaw = 40 * std::sin(0.7 * t) + 30 * t;  // degrees, keeps turning
     absl::StrAppendFormat(&m, "0 0 0 0 0 0 ");
-    absl::StrAppendFormat(&m, "%.6f %.6f %.6f %.6f %.6f %.6f ", 50 * std::sin(0.5 * t), 90 + 3 * std::sin(4 * t),
-                          80 * t, 5 * std::sin(2 * t), 8 * std::cos(1.5 * t), yaw);
-    absl::StrAppendFormat(&m, "0 10 0 %.6f %.6f %.6f ", 10 * std::sin(3 * t), 15 * std::cos(t), 5 * t);
-    absl::StrAppendFormat(&m, "10 0 0 %.6f %.6f %.6f\n", 30 * std::sin(5 * t), -20 * std::cos(2 * t), 3);
+    absl::StrAppendFormat(&m, "%.6f %.6f %.6f %.6f %.6f %.6f ", 50 * std::sin(0.5 * t),
+                          90 + 3 * std::sin(4 * t), 80 * t, 5 * std::sin(2 * t),
+                          8 * std::cos(1.5 * t), yaw);
+    absl::StrAppendFormat(&m, "0 10 0 %.6f %.6f %.6f ", 10 * std::sin(3 * t), 15 * std::cos(t),
+                          5 * t);
+    absl::StrAppendFormat(&m, "10 0 0 %.6f %.6f %.6f\n", 30 * std::sin(5 * t),
+                          -20 * std::cos(2 * t), 3);
   }
   return h + m;
 }
@@ -83,9 +86,11 @@ inline std::string ThreeChannelBvh(int frames, double fps) {
   std::string m = absl::StrFormat("MOTION\nFrames: %d\nFrame Time: %.9f\n", frames, 1.0 / fps);
   for (int f = 0; f < frames; ++f) {
     double t = f / fps;
-    absl::StrAppendFormat(&m, "%.6f %.6f %.6f %.6f %.6f %.6f ", 20 * t, 95 + 2 * std::sin(3 * t), -10 * t,
-                          4 * std::sin(t), -60 * t + 10 * std::sin(2 * t), 6 * std::cos(2 * t));
-    absl::StrAppendFormat(&m, "%.6f %.6f %.6f ", 7 * std::sin(2 * t), 12 * std::sin(t), 3 * std::cos(3 * t));
+    absl::StrAppendFormat(&m, "%.6f %.6f %.6f %.6f %.6f %.6f ", 20 * t, 95 + 2 * std::sin(3 * t),
+                          -10 * t, 4 * std::sin(t), -60 * t + 10 * std::sin(2 * t),
+                          6 * std::cos(2 * t));
+    absl::StrAppendFormat(&m, "%.6f %.6f %.6f ", 7 * std::sin(2 * t), 12 * std::sin(t),
+                          3 * std::cos(3 * t));
     absl::StrAppendFormat(&m, "%.6f %.6f %.6f ", -5 * std::sin(t), 25 * std::sin(0.5 * t), 2.0);
     absl::StrAppendFormat(&m, "%.6f %.6f %.6f\n", 3.0, 4 * std::cos(t), 35 * std::sin(4 * t));
   }
@@ -106,15 +111,16 @@ inline std::string LiveLinkCsv(int frames, double fps, int timecode_rate, bool a
     const long long milli = std::llround(f * 1000.0 * timecode_rate / fps);
     const long long tc_frames = milli / 1000;
     const long long s = tc_frames / timecode_rate;
-    std::string tc = absl::StrFormat("10:%02d:%02d:%02d.%03d", static_cast<int>((s / 60) % 60),
-                                     static_cast<int>(s % 60), static_cast<int>(tc_frames % timecode_rate),
-                                     static_cast<int>(milli % 1000));
+    std::string tc = absl::StrFormat(
+        "10:%02d:%02d:%02d.%03d", static_cast<int>((s / 60) % 60), static_cast<int>(s % 60),
+        static_cast<int>(tc_frames % timecode_rate), static_cast<int>(milli % 1000));
     if (lost_rows_every > 0 && f % lost_rows_every == lost_rows_every - 1) {
       absl::StrAppend(&out, tc, ",0\n");
       continue;
     }
-    absl::StrAppendFormat(&out, "%s,%d,%.10f,%.10f,%.10f,%.10f\n", tc, static_cast<int>(names.size()),
-                          0.5 + 0.4 * std::sin(2 * t), 0.25, 0.3 + 0.2 * std::cos(t), 0.0);
+    absl::StrAppendFormat(&out, "%s,%d,%.10f,%.10f,%.10f,%.10f\n", tc,
+                          static_cast<int>(names.size()), 0.5 + 0.4 * std::sin(2 * t), 0.25,
+                          0.3 + 0.2 * std::cos(t), 0.0);
   }
   return out;
 }

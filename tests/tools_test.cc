@@ -36,8 +36,9 @@ class ToolsTest : public ::testing::Test {
     tools_ = UNDRIVEN_TOOLS_DIR;
   }
   std::string Train(const std::string& extra) {
-    return tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") + " --out=" +
-           dir_.File("models") + " --model=face --latent=4 --codebook=8 --hidden=16 --layers=1 --batch=64 " + extra;
+    return tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") +
+           " --out=" + dir_.File("models") +
+           " --model=face --latent=4 --codebook=8 --hidden=16 --layers=1 --batch=64 " + extra;
   }
   testing_util::TempDir dir_;
   std::string tools_;
@@ -53,8 +54,10 @@ TEST_F(ToolsTest, TrainPublishesAVersionAndEvalPrintsTheTable) {
   absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
   ASSERT_TRUE(ck.ok()) << ck.status();
   EXPECT_EQ(ck->checkpoint.config.at("train.flag.epochs"), "3");
-  Result e = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") + " --model_root=" +
-                 dir_.File("models") + " --model=face --seqs=2 --length=200 --pca=2 --clusters=4 --max_clips=2000");
+  Result e =
+      RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") +
+                 " --model_root=" + dir_.File("models") +
+                 " --model=face --seqs=2 --length=200 --pca=2 --clusters=4 --max_clips=2000");
   ASSERT_EQ(e.code, 0) << e.output;
   for (const char* row : {"| GT", "| Random-5", "| SRandom-5", "| VQ-VAE-F"}) {
     EXPECT_NE(e.output.find(row), std::string::npos) << row << "\n" << e.output;
@@ -64,8 +67,10 @@ TEST_F(ToolsTest, TrainPublishesAVersionAndEvalPrintsTheTable) {
 TEST_F(ToolsTest, SameSeedSameModelAndResumeContinues) {
   ASSERT_EQ(RunCommand(Train("--epochs=2 --seed=5")).code, 0);
   ASSERT_EQ(RunCommand(Train("--epochs=2 --seed=5")).code, 0);
-  absl::StatusOr<Checkpoint> a = ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 1) + "/model.ckpt");
-  absl::StatusOr<Checkpoint> b = ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 2) + "/model.ckpt");
+  absl::StatusOr<Checkpoint> a =
+      ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 1) + "/model.ckpt");
+  absl::StatusOr<Checkpoint> b =
+      ReadCheckpointFile(VersionPath(dir_.File("models"), "face", 2) + "/model.ckpt");
   ASSERT_TRUE(a.ok() && b.ok());
   EXPECT_EQ(a->tensors.at("vqvae.codebook"), b->tensors.at("vqvae.codebook"));
   Result r = RunCommand(Train("--epochs=3 --seed=5 --resume"));
@@ -82,12 +87,13 @@ TEST_F(ToolsTest, BadInputsGiveClearErrors) {
   r = RunCommand(tools_ + "/undriven-train vqvae --kind=hand --out=x --model=y");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("unknown motion kind 'hand'"), std::string::npos) << r.output;
-  testing_util::WriteText(dir_.File("data/face/broken.csv"), "Timecode,BlendshapeCount,A\nnot a timecode,1,0\n");
+  testing_util::WriteText(dir_.File("data/face/broken.csv"),
+                          "Timecode,BlendshapeCount,A\nnot a timecode,1,0\n");
   r = RunCommand(Train("--epochs=1"));
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("broken.csv:2: bad timecode"), std::string::npos) << r.output;
-  r = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") + " --model_root=" + dir_.File("none") +
-          " --model=face");
+  r = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") +
+                 " --model_root=" + dir_.File("none") + " --model=face");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("no version of model 'face'"), std::string::npos) << r.output;
 }
@@ -117,14 +123,17 @@ TEST(Binaries, HelpListsFlagsAndMisspeltFlagsExitTwo) {
     }
     Result bad = RunCommand(b.path + " --secnds=1");
     EXPECT_EQ(bad.code, 2) << b.path << "\n" << bad.output;
-    EXPECT_NE(bad.output.find("unknown flag --secnds"), std::string::npos) << b.path << "\n" << bad.output;
+    EXPECT_NE(bad.output.find("unknown flag --secnds"), std::string::npos) << b.path << "\n"
+                                                                           << bad.output;
   }
 }
 
 TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   Result r = RunCommand(std::string(UNDRIVEN_CLI_BIN) + " stream --format=fbx");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--format=fbx: must be terminal, csv, bvh or livelink"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--format=fbx: must be terminal, csv, bvh or livelink"),
+            std::string::npos)
+      << r.output;
   r = RunCommand(std::string(UNDRIVEN_CLI_BIN) + " stream --seconds=abc");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--seconds=abc"), std::string::npos) << r.output;
@@ -138,27 +147,34 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --model_root=" + dir.File("nowhere") +
                  " --models=face --port=0 --metrics_port=0");
   EXPECT_EQ(r.code, 2) << r.output;
-  EXPECT_NE(r.output.find("no loadable version under " + dir.File("nowhere") + "/face"), std::string::npos)
+  EXPECT_NE(r.output.find("no loadable version under " + dir.File("nowhere") + "/face"),
+            std::string::npos)
       << r.output;
   EXPECT_EQ(r.output.find("listening on port"), std::string::npos) << "it must not start";
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train policy --epochs=3 --out=x --model=y");
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train policy --epochs=3 --out=x --model=y");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--epochs does not apply to stage 'policy'"), std::string::npos) << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train policy --preset=best --out=x --model=y");
+  EXPECT_NE(r.output.find("--epochs does not apply to stage 'policy'"), std::string::npos)
+      << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train policy --preset=best --out=x --model=y");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("must be ours, norl, amp or ase"), std::string::npos) << r.output;
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {
-  testing_util::WriteText(dir_.File("run.flags"), "# a tiny token space\n--epochs=2\n--codebook=8\n--latent=4\n");
-  Result r = RunCommand(tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") + " --out=" +
-                        dir_.File("models") + " --model=face --hidden=16 --layers=1 --batch=64 --flagfile=" +
-                        dir_.File("run.flags"));
+  testing_util::WriteText(dir_.File("run.flags"),
+                          "# a tiny token space\n--epochs=2\n--codebook=8\n--latent=4\n");
+  Result r = RunCommand(
+      tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") +
+      " --out=" + dir_.File("models") +
+      " --model=face --hidden=16 --layers=1 --batch=64 --flagfile=" + dir_.File("run.flags"));
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("epoch 2/2"), std::string::npos) << r.output;
   absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
   ASSERT_TRUE(ck.ok()) << ck.status();
-  EXPECT_EQ(ck->checkpoint.config.at("train.flag.codebook"), "8") << "flags from the file are recorded too";
+  EXPECT_EQ(ck->checkpoint.config.at("train.flag.codebook"), "8")
+      << "flags from the file are recorded too";
   EXPECT_EQ(ck->checkpoint.config.at("vqvae.codebook_size"), "8");
 }
 

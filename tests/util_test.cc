@@ -56,7 +56,8 @@ TEST(Bytes, RoundTripsEveryType) {
   double e;
   std::string s;
   std::vector<float> v;
-  ASSERT_TRUE(r.U8(&a) && r.U32(&b) && r.U64(&c) && r.F32(&d) && r.F64(&e) && r.Str(&s) && r.F32Array(&v));
+  ASSERT_TRUE(r.U8(&a) && r.U32(&b) && r.U64(&c) && r.F32(&d) && r.F64(&e) && r.Str(&s) &&
+              r.F32Array(&v));
   EXPECT_EQ(a, 7);
   EXPECT_EQ(b, 0xDEADBEEFu);
   EXPECT_EQ(c, 1ull << 40);

@@ -16,21 +16,26 @@ std::vector<int> Sizes(int dim, int window, int hidden, int layers) {
 }  // namespace
 
 ArBaseline::ArBaseline(int dim, int window, int hidden, int layers, Rng* rng)
-    : dim_(dim), window_(window), net_(Sizes(dim, window, hidden, layers), Activation::kRelu, Activation::kIdentity,
-                                        rng, 0.1f, "ar.net"),
+    : dim_(dim),
+      window_(window),
+      net_(Sizes(dim, window, hidden, layers), Activation::kRelu, Activation::kIdentity, rng, 0.1f,
+           "ar.net"),
       residual_std_(Eigen::VectorXf::Zero(dim)) {}
 
 absl::StatusOr<ArBaseline> ArBaseline::FromCheckpoint(const Checkpoint& ckpt) {
-  absl::StatusOr<int64_t> w = ckpt.GetInt("ar.window"), h = ckpt.GetInt("ar.hidden"), l = ckpt.GetInt("ar.layers");
+  absl::StatusOr<int64_t> w = ckpt.GetInt("ar.window"), h = ckpt.GetInt("ar.hidden"),
+                          l = ckpt.GetInt("ar.layers");
   for (const absl::Status& s : {w.status(), h.status(), l.status()}) {
     if (!s.ok()) return s;
   }
   Rng rng(0);
-  ArBaseline m(ckpt.spec.dim(), static_cast<int>(*w), static_cast<int>(*h), static_cast<int>(*l), &rng);
+  ArBaseline m(ckpt.spec.dim(), static_cast<int>(*w), static_cast<int>(*h), static_cast<int>(*l),
+               &rng);
   if (absl::Status s = m.net_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> r = ckpt.GetTensor("ar.residual_std");
   if (!r.ok()) return r.status();
-  if ((*r)->size() != m.dim_) return absl::InvalidArgumentError("ar.residual_std has the wrong size");
+  if ((*r)->size() != m.dim_)
+    return absl::InvalidArgumentError("ar.residual_std has the wrong size");
   m.residual_std_ = Eigen::Map<const Eigen::VectorXf>((*r)->data(), m.dim_);
   return m;
 }
@@ -43,7 +48,8 @@ void ArBaseline::SaveTo(Checkpoint* ckpt) const {
   ckpt->tensors["ar.residual_std"] = residual_std_;
 }
 
-double ArBaseline::Train(const std::vector<MotionClip>& clips, int steps, int batch, float lr, uint64_t seed) {
+double ArBaseline::Train(const std::vector<MotionClip>& clips, int steps, int batch, float lr,
+                         uint64_t seed) {
   WindowSampler sampler(&clips, window_ + 1);
   Rng rng(seed);
   Adam adam(net_.Params(), {.lr = lr});
@@ -68,8 +74,9 @@ double ArBaseline::Train(const std::vector<MotionClip>& clips, int steps, int ba
   return mse;
 }
 
-std::vector<Eigen::MatrixXf> ArBaseline::Generate(const std::vector<MotionClip>& start_clips, int seqs, int length,
-                                                  bool sample, uint64_t seed) const {
+std::vector<Eigen::MatrixXf> ArBaseline::Generate(const std::vector<MotionClip>& start_clips,
+                                                  int seqs, int length, bool sample,
+                                                  uint64_t seed) const {
   WindowSampler sampler(&start_clips, window_);
   Rng rng(seed);
   Eigen::MatrixXf windows(dim_ * window_, seqs);

@@ -26,8 +26,8 @@ class ArBaseline {
   double Train(const std::vector<MotionClip>& clips, int steps, int batch, float lr, uint64_t seed);
 
   // `seqs` runs of `length` frames from random real windows (normalised).
-  std::vector<Eigen::MatrixXf> Generate(const std::vector<MotionClip>& start_clips, int seqs, int length,
-                                        bool sample, uint64_t seed) const;
+  std::vector<Eigen::MatrixXf> Generate(const std::vector<MotionClip>& start_clips, int seqs,
+                                        int length, bool sample, uint64_t seed) const;
 
   int window() const { return window_; }
 

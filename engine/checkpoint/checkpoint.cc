@@ -18,7 +18,8 @@ constexpr uint32_t kMaxDim = 1u << 24;
 
 absl::StatusOr<std::string> Checkpoint::GetString(const std::string& key) const {
   auto it = config.find(key);
-  if (it == config.end()) return absl::InvalidArgumentError(absl::StrCat("checkpoint config has no '", key, "'"));
+  if (it == config.end())
+    return absl::InvalidArgumentError(absl::StrCat("checkpoint config has no '", key, "'"));
   return it->second;
 }
 
@@ -27,7 +28,8 @@ absl::StatusOr<int64_t> Checkpoint::GetInt(const std::string& key) const {
   if (!s.ok()) return s.status();
   int64_t v;
   if (!absl::SimpleAtoi(*s, &v)) {
-    return absl::InvalidArgumentError(absl::StrCat("checkpoint config '", key, "' = '", *s, "' is not an integer"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("checkpoint config '", key, "' = '", *s, "' is not an integer"));
   }
   return v;
 }
@@ -37,14 +39,16 @@ absl::StatusOr<double> Checkpoint::GetDouble(const std::string& key) const {
   if (!s.ok()) return s.status();
   double v;
   if (!absl::SimpleAtod(*s, &v)) {
-    return absl::InvalidArgumentError(absl::StrCat("checkpoint config '", key, "' = '", *s, "' is not a number"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("checkpoint config '", key, "' = '", *s, "' is not a number"));
   }
   return v;
 }
 
 absl::StatusOr<const Eigen::MatrixXf*> Checkpoint::GetTensor(const std::string& name) const {
   auto it = tensors.find(name);
-  if (it == tensors.end()) return absl::InvalidArgumentError(absl::StrCat("checkpoint has no tensor '", name, "'"));
+  if (it == tensors.end())
+    return absl::InvalidArgumentError(absl::StrCat("checkpoint has no tensor '", name, "'"));
   return &it->second;
 }
 
@@ -109,8 +113,8 @@ absl::StatusOr<Checkpoint> DecodeCheckpoint(absl::string_view bytes, absl::strin
   }
   const uint64_t have = bytes.size() - kCheckpointHeaderSize;
   if (have < size) {
-    return data_loss(absl::StrCat("truncated: header declares a ", size, "-byte payload, file has ",
-                                  have));
+    return data_loss(
+        absl::StrCat("truncated: header declares a ", size, "-byte payload, file has ", have));
   }
   if (have > size) {
     return data_loss(absl::StrCat(have - size, " unexpected bytes after the payload"));
@@ -142,7 +146,8 @@ absl::StatusOr<Checkpoint> DecodeCheckpoint(absl::string_view bytes, absl::strin
     return invalid(absl::StrCat("unknown motion kind ", static_cast<int>(kind)));
   }
   c.spec.kind = static_cast<MotionKind>(kind);
-  if (!(c.spec.fps > 0 && c.spec.fps <= 1000)) return invalid(absl::StrCat("bad frame rate ", c.spec.fps));
+  if (!(c.spec.fps > 0 && c.spec.fps <= 1000))
+    return invalid(absl::StrCat("bad frame rate ", c.spec.fps));
   if (!r.U32(&n) || n > kMaxDim) return malformed("feature name count");
   c.spec.names.resize(n);
   for (uint32_t i = 0; i < n; ++i) {
@@ -175,11 +180,14 @@ absl::StatusOr<Checkpoint> DecodeCheckpoint(absl::string_view bytes, absl::strin
     std::string name;
     uint32_t rows, cols;
     uint64_t count;
-    if (!r.Str(&name) || !r.U32(&rows) || !r.U32(&cols) || !r.U64(&count)) return malformed("tensor");
+    if (!r.Str(&name) || !r.U32(&rows) || !r.U32(&cols) || !r.U64(&count))
+      return malformed("tensor");
     if (static_cast<uint64_t>(rows) * cols != count) {
-      return invalid(absl::StrCat("tensor ", name, " declares ", rows, "x", cols, " but holds ", count, " values"));
+      return invalid(absl::StrCat("tensor ", name, " declares ", rows, "x", cols, " but holds ",
+                                  count, " values"));
     }
-    if (count > r.remaining() / sizeof(float)) return malformed("tensor");  // before sizing a matrix by it
+    if (count > r.remaining() / sizeof(float))
+      return malformed("tensor");  // before sizing a matrix by it
     if (c.tensors.count(name) != 0) return invalid(absl::StrCat("tensor ", name, " appears twice"));
     Eigen::MatrixXf& t = c.tensors[name];
     t.resize(rows, cols);

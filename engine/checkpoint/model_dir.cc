@@ -26,8 +26,9 @@ std::vector<int64_t> ListVersions(const std::string& root, const std::string& mo
   for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
     int64_t v;
     std::string name = it->path().filename().string();
-    if (!it->is_directory(ec) || name.empty() || !std::all_of(name.begin(), name.end(), ::isdigit) ||
-        !absl::SimpleAtoi(name, &v) || v <= 0) {
+    if (!it->is_directory(ec) || name.empty() ||
+        !std::all_of(name.begin(), name.end(), ::isdigit) || !absl::SimpleAtoi(name, &v) ||
+        v <= 0) {
       continue;
     }
     if (fs::is_regular_file(it->path() / kCheckpointFileName, ec)) versions.push_back(v);
@@ -41,19 +42,23 @@ absl::StatusOr<int64_t> PublishVersion(const std::string& root, const std::strin
   std::error_code ec;
   fs::path model_dir = fs::path(root) / model;
   fs::create_directories(model_dir, ec);
-  if (ec) return absl::InternalError(absl::StrCat("cannot create ", model_dir.string(), ": ", ec.message()));
+  if (ec)
+    return absl::InternalError(
+        absl::StrCat("cannot create ", model_dir.string(), ": ", ec.message()));
   if (version <= 0) {
     std::vector<int64_t> have = ListVersions(root, model);
     version = have.empty() ? 1 : have.back() + 1;
   }
   fs::path final_dir = model_dir / std::to_string(version);
   if (fs::exists(final_dir, ec)) {
-    return absl::AlreadyExistsError(absl::StrCat("version ", version, " of ", model, " already exists at ", final_dir.string()));
+    return absl::AlreadyExistsError(absl::StrCat("version ", version, " of ", model,
+                                                 " already exists at ", final_dir.string()));
   }
   fs::path tmp = model_dir / absl::StrCat(".tmp-", version, "-", ::getpid());
   fs::remove_all(tmp, ec);
   fs::create_directory(tmp, ec);
-  if (ec) return absl::InternalError(absl::StrCat("cannot create ", tmp.string(), ": ", ec.message()));
+  if (ec)
+    return absl::InternalError(absl::StrCat("cannot create ", tmp.string(), ": ", ec.message()));
   const std::string file = (tmp / kCheckpointFileName).string();
   if (absl::Status s = WriteFileSynced(file, EncodeCheckpoint(ckpt)); !s.ok()) {
     fs::remove_all(tmp, ec);
@@ -63,13 +68,15 @@ absl::StatusOr<int64_t> PublishVersion(const std::string& root, const std::strin
   fs::rename(tmp, final_dir, ec);
   if (ec) {
     fs::remove_all(tmp, ec);
-    return absl::InternalError(absl::StrCat("cannot publish ", final_dir.string(), ": ", ec.message()));
+    return absl::InternalError(
+        absl::StrCat("cannot publish ", final_dir.string(), ": ", ec.message()));
   }
   if (absl::Status s = SyncDir(model_dir.string()); !s.ok()) return s;
   return version;
 }
 
-absl::StatusOr<LoadedCheckpoint> ReadLatestVersion(const std::string& root, const std::string& model) {
+absl::StatusOr<LoadedCheckpoint> ReadLatestVersion(const std::string& root,
+                                                   const std::string& model) {
   std::vector<int64_t> versions = ListVersions(root, model);
   if (versions.empty()) {
     return absl::NotFoundError(absl::StrCat("no version of model '", model, "' under ", root));

@@ -12,8 +12,7 @@ constexpr double kFrameTimeForRigText = 1.0 / 30;
 
 bool HasPosition(const BvhJoint& j) {
   for (BvhChannel c : j.channels) {
-    if (c == BvhChannel::kXposition || c == BvhChannel::kYposition ||
-        c == BvhChannel::kZposition) {
+    if (c == BvhChannel::kXposition || c == BvhChannel::kYposition || c == BvhChannel::kZposition) {
       return true;
     }
   }
@@ -22,8 +21,7 @@ bool HasPosition(const BvhJoint& j) {
 
 bool HasRotation(const BvhJoint& j) {
   for (BvhChannel c : j.channels) {
-    if (c == BvhChannel::kXrotation || c == BvhChannel::kYrotation ||
-        c == BvhChannel::kZrotation) {
+    if (c == BvhChannel::kXrotation || c == BvhChannel::kYrotation || c == BvhChannel::kZrotation) {
       return true;
     }
   }
@@ -36,10 +34,17 @@ Eigen::Vector3d LocalTranslation(const BvhJoint& j, const double* row) {
   for (size_t i = 0; i < j.channels.size(); ++i) {
     double v = row[j.first_channel + i];
     switch (j.channels[i]) {
-      case BvhChannel::kXposition: t.x() = v; break;
-      case BvhChannel::kYposition: t.y() = v; break;
-      case BvhChannel::kZposition: t.z() = v; break;
-      default: break;
+      case BvhChannel::kXposition:
+        t.x() = v;
+        break;
+      case BvhChannel::kYposition:
+        t.y() = v;
+        break;
+      case BvhChannel::kZposition:
+        t.z() = v;
+        break;
+      default:
+        break;
     }
   }
   return t;
@@ -49,10 +54,17 @@ void SetLocalTranslation(const BvhJoint& j, const Eigen::Vector3d& t, double* ro
   for (size_t i = 0; i < j.channels.size(); ++i) {
     double* v = &row[j.first_channel + i];
     switch (j.channels[i]) {
-      case BvhChannel::kXposition: *v = t.x(); break;
-      case BvhChannel::kYposition: *v = t.y(); break;
-      case BvhChannel::kZposition: *v = t.z(); break;
-      default: break;
+      case BvhChannel::kXposition:
+        *v = t.x();
+        break;
+      case BvhChannel::kYposition:
+        *v = t.y();
+        break;
+      case BvhChannel::kZposition:
+        *v = t.z();
+        break;
+      default:
+        break;
     }
   }
 }
@@ -80,7 +92,9 @@ double Heading(const Eigen::Matrix3d& r) {
 
 double WrapAngle(double a) { return std::remainder(a, 2.0 * M_PI); }
 
-Eigen::Matrix3d Yaw(double a) { return Eigen::AngleAxisd(a, Eigen::Vector3d::UnitY()).toRotationMatrix(); }
+Eigen::Matrix3d Yaw(double a) {
+  return Eigen::AngleAxisd(a, Eigen::Vector3d::UnitY()).toRotationMatrix();
+}
 
 bool SameHierarchy(const BvhSkeleton& a, const BvhSkeleton& b) {
   if (a.joints.size() != b.joints.size() || a.num_channels != b.num_channels) return false;
@@ -150,8 +164,8 @@ absl::StatusOr<BodyRig> MakeBodyRig(const BvhClip& sample, const std::string& mo
   } else {
     rig.motion_root = rig.skeleton.FindJoint(motion_root);
     if (rig.motion_root < 0) {
-      return absl::InvalidArgumentError(absl::StrCat("motion root joint '", motion_root,
-                                                     "' is not in the rig"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("motion root joint '", motion_root, "' is not in the rig"));
     }
   }
   for (size_t j = 0; j < rig.skeleton.joints.size(); ++j) {
@@ -171,9 +185,10 @@ FeatureSpec BodySpecFromRig(const BodyRig& rig, double fps) {
 }
 
 absl::StatusOr<BodyRig> BodyRigFromSpec(const FeatureSpec& spec) {
-  if (spec.kind != MotionKind::kBody) return absl::InvalidArgumentError("feature spec is not for bodies");
-  std::string text = absl::StrCat(spec.bvh_hierarchy, "MOTION\nFrames: 0\nFrame Time: ",
-                                  kFrameTimeForRigText, "\n");
+  if (spec.kind != MotionKind::kBody)
+    return absl::InvalidArgumentError("feature spec is not for bodies");
+  std::string text = absl::StrCat(spec.bvh_hierarchy,
+                                  "MOTION\nFrames: 0\nFrame Time: ", kFrameTimeForRigText, "\n");
   absl::StatusOr<BvhClip> clip = ParseBvh(text, "<rig in feature spec>");
   if (!clip.ok()) return clip.status();
   absl::StatusOr<BodyRig> rig = MakeBodyRig(*clip, spec.motion_root);
@@ -187,8 +202,8 @@ absl::StatusOr<BodyRig> BodyRigFromSpec(const FeatureSpec& spec) {
 absl::StatusOr<Eigen::MatrixXd> BodyFeatures(const BvhClip& clip, const BodyRig& rig,
                                              const std::string& source) {
   if (!SameHierarchy(clip.skeleton, rig.skeleton)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(source, ": joint hierarchy differs from the rig (names, parents or channels)"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        source, ": joint hierarchy differs from the rig (names, parents or channels)"));
   }
   const int T = clip.num_frames();
   const double fps = 1.0 / clip.frame_time;

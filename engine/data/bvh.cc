@@ -87,19 +87,24 @@ bool ParseChannel(absl::string_view t, BvhChannel* c) {
 
 const char* ChannelName(BvhChannel c) {
   switch (c) {
-    case BvhChannel::kXposition: return "Xposition";
-    case BvhChannel::kYposition: return "Yposition";
-    case BvhChannel::kZposition: return "Zposition";
-    case BvhChannel::kXrotation: return "Xrotation";
-    case BvhChannel::kYrotation: return "Yrotation";
-    case BvhChannel::kZrotation: return "Zrotation";
+    case BvhChannel::kXposition:
+      return "Xposition";
+    case BvhChannel::kYposition:
+      return "Yposition";
+    case BvhChannel::kZposition:
+      return "Zposition";
+    case BvhChannel::kXrotation:
+      return "Xrotation";
+    case BvhChannel::kYrotation:
+      return "Yrotation";
+    case BvhChannel::kZrotation:
+      return "Zrotation";
   }
   return "?";
 }
 
 bool IsRotation(BvhChannel c) {
-  return c == BvhChannel::kXrotation || c == BvhChannel::kYrotation ||
-         c == BvhChannel::kZrotation;
+  return c == BvhChannel::kXrotation || c == BvhChannel::kYrotation || c == BvhChannel::kZrotation;
 }
 
 int RotationAxis(BvhChannel c) {
@@ -153,8 +158,8 @@ absl::Status ParseJointBody(Tokens& tok, int index, int depth, BvhSkeleton* sk) 
     j.channels.push_back(c);
   }
   if (rot_seen != 0 && rot_seen != 3) {
-    return tok.Error(absl::StrCat("joint '", j.name, "' has ", rot_seen,
-                                  " rotation channels; need 0 or 3"));
+    return tok.Error(
+        absl::StrCat("joint '", j.name, "' has ", rot_seen, " rotation channels; need 0 or 3"));
   }
   sk->num_channels += count;
   for (;;) {
@@ -236,14 +241,15 @@ absl::StatusOr<BvhClip> ParseBvh(absl::string_view text, absl::string_view sourc
   if (absl::Status s = ExpectToken(tok, "Frames:"); !s.ok()) return s;
   absl::string_view frames_tok = tok.Next();
   double frames_d;
-  if (!ParseFiniteDouble(frames_tok, &frames_d) || frames_d < 0 || frames_d != std::floor(frames_d) ||
-      frames_d > 1e8) {
+  if (!ParseFiniteDouble(frames_tok, &frames_d) || frames_d < 0 ||
+      frames_d != std::floor(frames_d) || frames_d > 1e8) {
     return tok.Error(absl::StrCat("bad frame count '", frames_tok, "'"));
   }
   if (absl::Status s = ExpectToken(tok, "Frame"); !s.ok()) return s;
   if (absl::Status s = ExpectToken(tok, "Time:"); !s.ok()) return s;
   absl::string_view ft_tok = tok.Next();
-  if (!ParseFiniteDouble(ft_tok, &clip.frame_time) || clip.frame_time <= 0 || clip.frame_time > 10) {
+  if (!ParseFiniteDouble(ft_tok, &clip.frame_time) || clip.frame_time <= 0 ||
+      clip.frame_time > 10) {
     return tok.Error(absl::StrCat("bad frame time '", ft_tok, "' (seconds, > 0)"));
   }
   const int num_frames = static_cast<int>(frames_d);
@@ -258,11 +264,12 @@ absl::StatusOr<BvhClip> ParseBvh(absl::string_view text, absl::string_view sourc
     for (int c = 0; c < nc; ++c) {
       absl::string_view t = tok.Next();
       if (t.empty()) {
-        return tok.Error(absl::StrCat("file ends in frame ", f + 1, " of ", num_frames, " (channel ",
-                                      c + 1, " of ", nc, ")"));
+        return tok.Error(absl::StrCat("file ends in frame ", f + 1, " of ", num_frames,
+                                      " (channel ", c + 1, " of ", nc, ")"));
       }
       if (!ParseFiniteDouble(t, &clip.values(c, f))) {
-        return tok.Error(absl::StrCat("bad number '", t, "' in frame ", f + 1, ", channel ", c + 1));
+        return tok.Error(
+            absl::StrCat("bad number '", t, "' in frame ", f + 1, ", channel ", c + 1));
       }
     }
   }

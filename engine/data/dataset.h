@@ -25,9 +25,9 @@ struct LoadOptions {
   // Files or folders; folders are searched recursively for *.bvh (body) or
   // *.csv (face). Files are taken in sorted path order.
   std::vector<std::string> paths;
-  double fps = 30;  // every clip is resampled to this rate
+  double fps = 30;          // every clip is resampled to this rate
   std::string motion_root;  // body only; empty = detect from the first file
-  int min_frames = 2;  // shorter clips are skipped (and counted)
+  int min_frames = 2;       // shorter clips are skipped (and counted)
 };
 
 struct Dataset {

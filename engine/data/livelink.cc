@@ -22,8 +22,8 @@ bool ParseTimecode(absl::string_view t, Timecode* tc) {
   std::vector<absl::string_view> parts = absl::StrSplit(absl::StripAsciiWhitespace(t), ':');
   if (parts.size() != 4) return false;
   double h, m, s, f;
-  if (!ParseFiniteDouble(parts[0], &h) || !ParseFiniteDouble(parts[1], &m) || !ParseFiniteDouble(parts[2], &s) ||
-      !ParseFiniteDouble(parts[3], &f)) {
+  if (!ParseFiniteDouble(parts[0], &h) || !ParseFiniteDouble(parts[1], &m) ||
+      !ParseFiniteDouble(parts[2], &s) || !ParseFiniteDouble(parts[3], &f)) {
     return false;
   }
   if (h < 0 || m < 0 || m >= 60 || s < 0 || s >= 60 || f < 0 || f >= 1000) return false;
@@ -80,8 +80,8 @@ absl::StatusOr<LiveLinkTake> ParseLiveLinkCsv(absl::string_view text, absl::stri
       continue;
     }
     if (cells.size() != nch + 2) {
-      return error(line_no, absl::StrCat("row has ", cells.size(), " columns, header has ",
-                                         nch + 2));
+      return error(line_no,
+                   absl::StrCat("row has ", cells.size(), " columns, header has ", nch + 2));
     }
     for (size_t c = 0; c < nch; ++c) {
       double v;

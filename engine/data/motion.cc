@@ -6,15 +6,13 @@
 
 namespace undriven {
 
-const char* MotionKindName(MotionKind kind) {
-  return kind == MotionKind::kBody ? "body" : "face";
-}
+const char* MotionKindName(MotionKind kind) { return kind == MotionKind::kBody ? "body" : "face"; }
 
 absl::StatusOr<MotionKind> ParseMotionKind(const std::string& name) {
   if (name == "body") return MotionKind::kBody;
   if (name == "face") return MotionKind::kFace;
-  return absl::InvalidArgumentError(absl::StrCat("unknown motion kind '", name,
-                                                 "' (want body or face)"));
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown motion kind '", name, "' (want body or face)"));
 }
 
 Eigen::MatrixXd ResampleFrames(const Eigen::MatrixXd& frames, const std::vector<double>& times,

@@ -35,7 +35,7 @@ struct FeatureSpec {
 };
 
 struct MotionClip {
-  std::string source;  // file it came from
+  std::string source;      // file it came from
   Eigen::MatrixXf frames;  // d x T
 
   int num_frames() const { return static_cast<int>(frames.cols()); }

@@ -32,10 +32,12 @@ Eigen::MatrixXd SliceClips(const std::vector<Eigen::MatrixXd>& sequences, int T,
                            int max_clips, Rng* rng) {
   std::vector<std::pair<int, int>> starts;
   for (size_t s = 0; s < sequences.size(); ++s) {
-    for (int t = 0; t + T <= sequences[s].cols(); t += stride) starts.emplace_back(static_cast<int>(s), t);
+    for (int t = 0; t + T <= sequences[s].cols(); t += stride)
+      starts.emplace_back(static_cast<int>(s), t);
   }
   if (max_clips > 0 && static_cast<int>(starts.size()) > max_clips) {
-    for (int i = 0; i < max_clips; ++i) std::swap(starts[i], starts[i + rng->Below(starts.size() - i)]);
+    for (int i = 0; i < max_clips; ++i)
+      std::swap(starts[i], starts[i + rng->Below(starts.size() - i)]);
     starts.resize(max_clips);
   }
   const int p = sequences.empty() ? 0 : static_cast<int>(sequences[0].rows());
@@ -57,8 +59,8 @@ std::vector<Eigen::MatrixXd> Differences(const std::vector<Eigen::MatrixXd>& seq
   return out;
 }
 
-double FdT(const std::vector<Eigen::MatrixXd>& generated, const std::vector<Eigen::MatrixXd>& reference,
-           int T, int max_clips, Rng* rng) {
+double FdT(const std::vector<Eigen::MatrixXd>& generated,
+           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng) {
   Gaussian g = FitGaussian(SliceClips(generated, T, 1, max_clips, rng));
   Gaussian r = FitGaussian(SliceClips(reference, T, 1, max_clips, rng));
   return FrechetDistance(g, r);

@@ -40,8 +40,8 @@ Eigen::MatrixXd SliceClips(const std::vector<Eigen::MatrixXd>& sequences, int T,
 std::vector<Eigen::MatrixXd> Differences(const std::vector<Eigen::MatrixXd>& sequences);
 
 // FD-T between two sets of sequences already in the space to compare in.
-double FdT(const std::vector<Eigen::MatrixXd>& generated, const std::vector<Eigen::MatrixXd>& reference,
-           int T, int max_clips, Rng* rng);
+double FdT(const std::vector<Eigen::MatrixXd>& generated,
+           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng);
 
 }  // namespace undriven
 

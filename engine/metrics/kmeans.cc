@@ -47,7 +47,8 @@ KMeans FitKMeans(const Eigen::MatrixXd& x, int k, Rng* rng, int max_iter, double
       }
     }
     km.centres.col(c) = x.col(pick);
-    nearest = nearest.cwiseMin((x.colwise() - km.centres.col(c)).colwise().squaredNorm().transpose());
+    nearest =
+        nearest.cwiseMin((x.colwise() - km.centres.col(c)).colwise().squaredNorm().transpose());
   }
   double prev = std::numeric_limits<double>::infinity();
   for (int it = 0; it < max_iter; ++it) {

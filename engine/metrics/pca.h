@@ -1,10 +1,9 @@
 // Principal component analysis of feature frames, fitted on reference data.
 //
 // Frames are centred and, when `standardize` is set (features in mixed
-// units, e.g. body: cm, cm/s and rotation terms), standardised with the reference's own mean and deviation
-// (constant channels stay 0; deviations are floored at kStdFloor times the
-// mean deviation so a nearly constant reference channel does not dominate),
-// then projected on the top-k
+// units, e.g. body: cm, cm/s and rotation terms), standardised with the reference's own mean and
+// deviation (constant channels stay 0; deviations are floored at kStdFloor times the mean deviation
+// so a nearly constant reference channel does not dominate), then projected on the top-k
 // eigenvectors of the standardised covariance. Double precision throughout.
 #ifndef UNDRIVEN_ENGINE_METRICS_PCA_H_
 #define UNDRIVEN_ENGINE_METRICS_PCA_H_

@@ -46,8 +46,8 @@ std::vector<Eigen::MatrixXd> ToDouble(const std::vector<MotionClip>& clips) {
   return out;
 }
 
-QualityEvaluator::QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference, int pca_k, int clusters,
-                                   int max_clips, bool raw, uint64_t seed)
+QualityEvaluator::QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference, int pca_k,
+                                   int clusters, int max_clips, bool raw, uint64_t seed)
     : raw_(raw), max_clips_(max_clips), rng_(seed) {
   Eigen::MatrixXd all = Concat(reference);
   pca_ = Pca::Fit(all, pca_k, /*standardize=*/raw);
@@ -57,7 +57,8 @@ QualityEvaluator::QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference
   kmeans_ = FitKMeans(pca_.Project(all), clusters, &km_rng);
 }
 
-QualityRow QualityEvaluator::Score(const std::string& name, const std::vector<Eigen::MatrixXd>& generated,
+QualityRow QualityEvaluator::Score(const std::string& name,
+                                   const std::vector<Eigen::MatrixXd>& generated,
                                    const std::vector<Eigen::MatrixXd>* reference_raw) {
   QualityRow r;
   r.name = name;

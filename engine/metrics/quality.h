@@ -34,8 +34,8 @@ class QualityEvaluator {
  public:
   // `raw`: also score raw-space FD, and standardise before PCA (bodies mix
   // units; face channels share one scale and are only centred).
-  QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference, int pca_k, int clusters, int max_clips, bool raw,
-                   uint64_t seed);
+  QualityEvaluator(const std::vector<Eigen::MatrixXd>& reference, int pca_k, int clusters,
+                   int max_clips, bool raw, uint64_t seed);
 
   // Scores `generated` against the reference (or `reference_raw` if given).
   QualityRow Score(const std::string& name, const std::vector<Eigen::MatrixXd>& generated,

@@ -6,53 +6,66 @@ namespace undriven {
 
 const char* TokenSourceKindName(TokenSourceKind kind) {
   switch (kind) {
-    case TokenSourceKind::kUniform: return "uniform";
-    case TokenSourceKind::kDataFrequency: return "data_frequency";
-    case TokenSourceKind::kAutoregressive: return "autoregressive";
+    case TokenSourceKind::kUniform:
+      return "uniform";
+    case TokenSourceKind::kDataFrequency:
+      return "data_frequency";
+    case TokenSourceKind::kAutoregressive:
+      return "autoregressive";
   }
   return "?";
 }
 
 bool CheckpointHasPolicy(const Checkpoint& ckpt) { return ckpt.config.count("policy.dim") != 0; }
-bool CheckpointHasTokenPrior(const Checkpoint& ckpt) { return ckpt.config.count("prior.codebook_size") != 0; }
+bool CheckpointHasTokenPrior(const Checkpoint& ckpt) {
+  return ckpt.config.count("prior.codebook_size") != 0;
+}
 
 bool MotionModel::Supports(TokenSourceKind kind) const {
   switch (kind) {
-    case TokenSourceKind::kUniform: return true;
-    case TokenSourceKind::kDataFrequency: return prior_ && !prior_->unigram().empty();
-    case TokenSourceKind::kAutoregressive: return prior_ != nullptr;
+    case TokenSourceKind::kUniform:
+      return true;
+    case TokenSourceKind::kDataFrequency:
+      return prior_ && !prior_->unigram().empty();
+    case TokenSourceKind::kAutoregressive:
+      return prior_ != nullptr;
   }
   return false;
 }
 
 std::vector<TokenSourceKind> MotionModel::SupportedTokenSources() const {
   std::vector<TokenSourceKind> out;
-  for (TokenSourceKind k :
-       {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency, TokenSourceKind::kAutoregressive}) {
+  for (TokenSourceKind k : {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency,
+                            TokenSourceKind::kAutoregressive}) {
     if (Supports(k)) out.push_back(k);
   }
   return out;
 }
 
-absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(const TokenSourceOptions& o) const {
+absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
+    const TokenSourceOptions& o) const {
   if (!Supports(o.kind)) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        TokenSourceKindName(o.kind), " tokens need a token prior",
-        o.kind == TokenSourceKind::kDataFrequency ? " with token frequencies" : "",
-        ", and this model has none; train one with 'undriven-train prior'"));
+    return absl::FailedPreconditionError(
+        absl::StrCat(TokenSourceKindName(o.kind), " tokens need a token prior",
+                     o.kind == TokenSourceKind::kDataFrequency ? " with token frequencies" : "",
+                     ", and this model has none; train one with 'undriven-train prior'"));
   }
   if (o.clip_frames < 1) return absl::InvalidArgumentError("clip_frames must be >= 1");
   if (o.top_k < 1) return absl::InvalidArgumentError("top_k must be >= 1");
   const int K = codebook_size();
   switch (o.kind) {
-    case TokenSourceKind::kUniform: return std::unique_ptr<TokenSource>(new RandomTokens(K, o.clip_frames, o.seed));
+    case TokenSourceKind::kUniform:
+      return std::unique_ptr<TokenSource>(new RandomTokens(K, o.clip_frames, o.seed));
     case TokenSourceKind::kDataFrequency:
-      return std::unique_ptr<TokenSource>(new RandomTokens(K, o.clip_frames, o.seed, prior_->unigram()));
+      return std::unique_ptr<TokenSource>(
+          new RandomTokens(K, o.clip_frames, o.seed, prior_->unigram()));
     case TokenSourceKind::kAutoregressive:
       if (o.first_token < 0 || o.first_token >= K) {
-        return absl::InvalidArgumentError(absl::StrCat("first token ", o.first_token, " is outside [0, ", K, ")"));
+        return absl::InvalidArgumentError(
+            absl::StrCat("first token ", o.first_token, " is outside [0, ", K, ")"));
       }
-      return std::unique_ptr<TokenSource>(new AutoregressiveTokens(prior_, o.top_k, o.first_token, o.seed));
+      return std::unique_ptr<TokenSource>(
+          new AutoregressiveTokens(prior_, o.top_k, o.first_token, o.seed));
   }
   return absl::InternalError("unknown token source kind");
 }
@@ -62,13 +75,13 @@ bool MotionModel::CompatibleWith(const MotionModel& other) const {
          codebook_size() == other.codebook_size() && window() == other.window();
 }
 
-absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpoint& ckpt,
-                                                                   const MotionModelOptions& options) {
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
+    const Checkpoint& ckpt, const MotionModelOptions& options) {
   const bool has_policy = CheckpointHasPolicy(ckpt);
   if (options.require_policy && !has_policy) {
-    return absl::FailedPreconditionError(absl::StrCat("the checkpoint has no low-level policy (model type '",
-                                                      ckpt.model_type,
-                                                      "'); train one with 'undriven-train policy'"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("the checkpoint has no low-level policy (model type '", ckpt.model_type,
+                     "'); train one with 'undriven-train policy'"));
   }
   std::shared_ptr<MotionModel> m(new MotionModel());
   m->spec_ = ckpt.spec;
@@ -88,20 +101,22 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpo
     absl::StatusOr<std::shared_ptr<const TokenPrior>> prior = TokenPrior::FromCheckpoint(ckpt);
     if (!prior.ok()) return prior.status();
     if ((*prior)->codebook_size() != m->codebook_size()) {
-      return absl::InvalidArgumentError(absl::StrCat("the token prior has ", (*prior)->codebook_size(),
-                                                     " tokens and the VQ-VAE ", m->codebook_size()));
+      return absl::InvalidArgumentError(
+          absl::StrCat("the token prior has ", (*prior)->codebook_size(), " tokens and the VQ-VAE ",
+                       m->codebook_size()));
     }
     m->prior_ = *std::move(prior);
   }
   return std::shared_ptr<const MotionModel>(std::move(m));
 }
 
-absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const std::string& path,
-                                                                   const MotionModelOptions& options) {
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
+    const std::string& path, const MotionModelOptions& options) {
   absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
   if (!ckpt.ok()) return ckpt.status();
   absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(*ckpt, options);
-  if (!m.ok()) return absl::Status(m.status().code(), absl::StrCat(path, ": ", m.status().message()));
+  if (!m.ok())
+    return absl::Status(m.status().code(), absl::StrCat(path, ": ", m.status().message()));
   return m;
 }
 

@@ -78,15 +78,16 @@ class MotionModel {
   std::vector<TokenSourceKind> SupportedTokenSources() const;
   // A new high-level policy; FailedPrecondition (naming the model's missing
   // part) when unsupported, InvalidArgument for bad options.
-  absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(const TokenSourceOptions& options) const;
+  absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
+      const TokenSourceOptions& options) const;
 
   // Running sessions may move from `other` to this model only if these match:
   // features, frame rate, codebook size and window.
   bool CompatibleWith(const MotionModel& other) const;
 
  private:
-  friend absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpoint&,
-                                                                            const MotionModelOptions&);
+  friend absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
+      const Checkpoint&, const MotionModelOptions&);
   MotionModel() = default;
 
   FeatureSpec spec_;
@@ -102,11 +103,11 @@ bool CheckpointHasTokenPrior(const Checkpoint& ckpt);
 
 // Builds the model from a checkpoint. InvalidArgument for inconsistent parts
 // (a prior over another codebook, a policy over other features).
-absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const Checkpoint& ckpt,
-                                                                   const MotionModelOptions& options = {});
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
+    const Checkpoint& ckpt, const MotionModelOptions& options = {});
 // Reads `path` (a model.ckpt) and builds the model; errors name the file.
-absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(const std::string& path,
-                                                                   const MotionModelOptions& options = {});
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
+    const std::string& path, const MotionModelOptions& options = {});
 
 }  // namespace undriven
 

@@ -53,7 +53,8 @@ absl::Status Adam::LoadFrom(const std::string& prefix, const TensorMap& tensors)
   for (size_t i = 0; i < params_.size(); ++i) {
     auto mi = tensors.find(absl::StrCat(prefix, ".m.", params_[i]->name));
     auto vi = tensors.find(absl::StrCat(prefix, ".v.", params_[i]->name));
-    if (mi == tensors.end() || vi == tensors.end() || mi->second.size() != params_[i]->value.size() ||
+    if (mi == tensors.end() || vi == tensors.end() ||
+        mi->second.size() != params_[i]->value.size() ||
         vi->second.size() != params_[i]->value.size()) {
       return absl::InvalidArgumentError(
           absl::StrCat("optimiser state for ", params_[i]->name, " missing or misshapen"));

@@ -19,12 +19,18 @@ Activation LayerActivation(int layer, int num_layers, Activation hidden, Activat
 
 const char* ActivationName(Activation a) {
   switch (a) {
-    case Activation::kIdentity: return "identity";
-    case Activation::kRelu: return "relu";
-    case Activation::kLeakyRelu: return "leaky_relu";
-    case Activation::kTanh: return "tanh";
-    case Activation::kSigmoid: return "sigmoid";
-    case Activation::kElu: return "elu";
+    case Activation::kIdentity:
+      return "identity";
+    case Activation::kRelu:
+      return "relu";
+    case Activation::kLeakyRelu:
+      return "leaky_relu";
+    case Activation::kTanh:
+      return "tanh";
+    case Activation::kSigmoid:
+      return "sigmoid";
+    case Activation::kElu:
+      return "elu";
   }
   return "?";
 }
@@ -42,24 +48,46 @@ bool ParseActivation(const std::string& name, Activation* a) {
 
 void Activate(Activation a, Eigen::Ref<Eigen::MatrixXf> x) {
   switch (a) {
-    case Activation::kIdentity: break;
-    case Activation::kRelu: x = x.cwiseMax(0.0f); break;
-    case Activation::kLeakyRelu: x = x.unaryExpr([](float v) { return v > 0 ? v : kLeakySlope * v; }); break;
-    case Activation::kTanh: x = x.array().tanh(); break;
-    case Activation::kSigmoid: x = (1.0f + (-x.array()).exp()).inverse(); break;
-    case Activation::kElu: x = x.unaryExpr([](float v) { return v > 0 ? v : std::expm1(v); }); break;
+    case Activation::kIdentity:
+      break;
+    case Activation::kRelu:
+      x = x.cwiseMax(0.0f);
+      break;
+    case Activation::kLeakyRelu:
+      x = x.unaryExpr([](float v) { return v > 0 ? v : kLeakySlope * v; });
+      break;
+    case Activation::kTanh:
+      x = x.array().tanh();
+      break;
+    case Activation::kSigmoid:
+      x = (1.0f + (-x.array()).exp()).inverse();
+      break;
+    case Activation::kElu:
+      x = x.unaryExpr([](float v) { return v > 0 ? v : std::expm1(v); });
+      break;
   }
 }
 
 void ActivationBackward(Activation a, const Eigen::Ref<const Eigen::MatrixXf>& y,
                         Eigen::Ref<Eigen::MatrixXf> dy) {
   switch (a) {
-    case Activation::kIdentity: break;
-    case Activation::kRelu: dy = (y.array() > 0).select(dy, 0.0f); break;
-    case Activation::kLeakyRelu: dy = (y.array() > 0).select(dy, kLeakySlope * dy); break;
-    case Activation::kTanh: dy.array() *= 1.0f - y.array().square(); break;
-    case Activation::kSigmoid: dy.array() *= y.array() * (1.0f - y.array()); break;
-    case Activation::kElu: dy = (y.array() > 0).select(dy, dy.array() * (y.array() + 1.0f)); break;
+    case Activation::kIdentity:
+      break;
+    case Activation::kRelu:
+      dy = (y.array() > 0).select(dy, 0.0f);
+      break;
+    case Activation::kLeakyRelu:
+      dy = (y.array() > 0).select(dy, kLeakySlope * dy);
+      break;
+    case Activation::kTanh:
+      dy.array() *= 1.0f - y.array().square();
+      break;
+    case Activation::kSigmoid:
+      dy.array() *= y.array() * (1.0f - y.array());
+      break;
+    case Activation::kElu:
+      dy = (y.array() > 0).select(dy, dy.array() * (y.array() + 1.0f));
+      break;
   }
 }
 
@@ -70,8 +98,8 @@ Mlp::Mlp(const std::vector<int>& sizes, Activation hidden, Activation output, Rn
   for (int l = 0; l < n; ++l) {
     const int in = sizes[l], out = sizes[l + 1];
     Activation act = LayerActivation(l, n, hidden, output);
-    bool relu_like = act == Activation::kRelu || act == Activation::kLeakyRelu ||
-                     act == Activation::kElu;
+    bool relu_like =
+        act == Activation::kRelu || act == Activation::kLeakyRelu || act == Activation::kElu;
     float limit = relu_like ? std::sqrt(6.0f / in) : std::sqrt(6.0f / (in + out));
     if (l + 1 == n) limit *= output_gain;
     Param w{absl::StrCat(name, ".", l, ".w"), Eigen::MatrixXf(out, in),
@@ -92,7 +120,8 @@ Mlp::Mlp(const std::vector<int>& sizes, Activation hidden, Activation output, Rn
 
 int64_t Mlp::MacsPerSample() const {
   int64_t m = 0;
-  for (size_t l = 0; l + 1 < sizes_.size(); ++l) m += static_cast<int64_t>(sizes_[l]) * sizes_[l + 1];
+  for (size_t l = 0; l + 1 < sizes_.size(); ++l)
+    m += static_cast<int64_t>(sizes_[l]) * sizes_[l + 1];
   return m;
 }
 
@@ -206,7 +235,8 @@ absl::Status Mlp::LoadFrom(const TensorMap& tensors) {
   // Check every tensor before changing any, so a failed load changes nothing.
   for (const Param* p : const_cast<Mlp*>(this)->Params()) {
     auto it = tensors.find(p->name);
-    if (it == tensors.end()) return absl::InvalidArgumentError(absl::StrCat("missing tensor ", p->name));
+    if (it == tensors.end())
+      return absl::InvalidArgumentError(absl::StrCat("missing tensor ", p->name));
     if (it->second.rows() != p->value.rows() || it->second.cols() != p->value.cols()) {
       return absl::InvalidArgumentError(absl::StrCat("tensor ", p->name, " is ", it->second.rows(),
                                                      "x", it->second.cols(), ", expected ",

@@ -27,8 +27,9 @@ constexpr int Bf16Slot(int r) { return r < 16 ? 2 * r : 2 * (r - 16) + 1; }
 uint16_t ToBf16Bits(float f) {
   uint32_t u;
   std::memcpy(&u, &f, sizeof(u));
-  if ((u & 0x7F800000u) == 0x7F800000u && (u & 0x007FFFFFu) != 0) return static_cast<uint16_t>((u >> 16) | 0x40);  // NaN stays NaN
-  u += 0x7FFFu + ((u >> 16) & 1u);  // round to nearest, ties to even
+  if ((u & 0x7F800000u) == 0x7F800000u && (u & 0x007FFFFFu) != 0)
+    return static_cast<uint16_t>((u >> 16) | 0x40);  // NaN stays NaN
+  u += 0x7FFFu + ((u >> 16) & 1u);                   // round to nearest, ties to even
   return static_cast<uint16_t>(u >> 16);
 }
 
@@ -49,7 +50,8 @@ UNDRIVEN_AVX512 inline void LoadRow(const float* wp, __m512* w0, __m512* w1) {
 UNDRIVEN_AVX512 inline void LoadRow(const uint16_t* wp, __m512* w0, __m512* w1) {
   const __m512i raw = _mm512_load_si512(wp);
   *w0 = _mm512_castsi512_ps(_mm512_slli_epi32(raw, 16));
-  *w1 = _mm512_castsi512_ps(_mm512_and_si512(raw, _mm512_set1_epi32(static_cast<int>(0xFFFF0000u))));
+  *w1 =
+      _mm512_castsi512_ps(_mm512_and_si512(raw, _mm512_set1_epi32(static_cast<int>(0xFFFF0000u))));
 }
 
 // y[0:rows, 0:C] = act(W_panel x[:, 0:C] + b) for one panel and C columns.
@@ -116,8 +118,9 @@ UNDRIVEN_AVX512 void Tile(const WT* __restrict w, const float* __restrict bias, 
 // One layer for a batch of B columns: y (out x B, leading dimension ldy).
 // bias: out values, or with ldb > 0 one column of them per batch column.
 template <typename WT>
-UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int in, int out, int panels,
-                                  const float* x, int ldx, int B, float* y, int ldy, bool relu) {
+UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int in, int out,
+                                  int panels, const float* x, int ldx, int B, float* y, int ldy,
+                                  bool relu) {
   for (int p = 0; p < panels; ++p) {
     const int rows = std::min(kRows, out - p * kRows);
     const __mmask16 m0 = static_cast<__mmask16>(rows >= 16 ? 0xFFFF : (1u << rows) - 1);
@@ -129,8 +132,9 @@ UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int i
     float* yp = y + p * kRows;
     int b = 0;
     for (; b + kCols <= B; b += kCols) {
-      Tile<kCols, 1, WT>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in, x + static_cast<size_t>(b) * ldx, ldx,
-                     yp + static_cast<size_t>(b) * ldy, ldy, m0, m1, relu);
+      Tile<kCols, 1, WT>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in,
+                         x + static_cast<size_t>(b) * ldx, ldx, yp + static_cast<size_t>(b) * ldy,
+                         ldy, m0, m1, relu);
     }
     const float* xb = x + static_cast<size_t>(b) * ldx;
     const float* bb = bp + static_cast<size_t>(b) * ldb;
@@ -172,7 +176,9 @@ bool PackedMlp::CpuHasAvx512() {
   return __builtin_cpu_supports("avx512f");
 }
 
-const char* PackedMlp::PrecisionName(Precision p) { return p == Precision::kBf16 ? "bf16" : "fp32"; }
+const char* PackedMlp::PrecisionName(Precision p) {
+  return p == Precision::kBf16 ? "bf16" : "fp32";
+}
 
 float PackedMlp::RoundToBf16(float f) {
   const uint32_t u = static_cast<uint32_t>(ToBf16Bits(f)) << 16;
@@ -247,11 +253,11 @@ ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Works
     const float* bias = per_column ? first_bias->data() : L.b.get();
     const int ldb = per_column ? static_cast<int>(first_bias->rows()) : 0;
     if (L.w16) {
-      LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(), static_cast<int>(y.rows()),
-                   relu);
+      LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
+                   static_cast<int>(y.rows()), relu);
     } else {
-      LinearAvx512(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(), static_cast<int>(y.rows()),
-                   relu);
+      LinearAvx512(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
+                   static_cast<int>(y.rows()), relu);
     }
     if (!relu && act != Activation::kIdentity) Activate(act, y.leftCols(B));
   }

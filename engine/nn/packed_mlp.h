@@ -59,7 +59,8 @@ class PackedMlp {
   static float RoundToBf16(float f);
 
   PackedMlp() = default;
-  explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto, Precision precision = Precision::kFp32);
+  explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto,
+                     Precision precision = Precision::kFp32);
 
   // The kernel actually used: kEigen or kAvx512, never kAuto.
   Kernel kernel() const { return kernel_; }
@@ -79,9 +80,9 @@ class PackedMlp {
  private:
   struct Layer {
     int in = 0, out = 0, panels = 0;
-    std::shared_ptr<float> w;      // panels x in x kPanelRows, 64-byte aligned (kFp32)
+    std::shared_ptr<float> w;       // panels x in x kPanelRows, 64-byte aligned (kFp32)
     std::shared_ptr<uint16_t> w16;  // the same layout in bfloat16 (kBf16)
-    std::shared_ptr<float> b;  // panels x kPanelRows
+    std::shared_ptr<float> b;       // panels x kPanelRows
   };
 
   Mlp net_;  // the weights in Eigen form: the fallback path and the shapes

@@ -21,8 +21,8 @@ inline int DiscriminatorInputDim(int dim, int window) { return dim * (2 * window
 
 // Fills column `b` of `in` from the W + 1 frames frame(0..W) (each d).
 template <typename FrameFn>
-void BuildDiscriminatorInput(int dim, int window, const Eigen::VectorXf& inv_diff_std, FrameFn frame,
-                             Eigen::Ref<Eigen::VectorXf> in) {
+void BuildDiscriminatorInput(int dim, int window, const Eigen::VectorXf& inv_diff_std,
+                             FrameFn frame, Eigen::Ref<Eigen::VectorXf> in) {
   for (int i = 0; i <= window; ++i) in.segment(i * dim, dim) = frame(i);
   const int off = dim * (window + 1);
   for (int i = 1; i <= window; ++i) {

@@ -2,8 +2,9 @@
 
 namespace undriven {
 
-Rollouts GeneratePolicyRollouts(const LowLevelPolicy& policy, const std::vector<MotionClip>& start_clips, int seqs,
-                                int length, const TokenSourceFactory& tokens, uint64_t seed) {
+Rollouts GeneratePolicyRollouts(const LowLevelPolicy& policy,
+                                const std::vector<MotionClip>& start_clips, int seqs, int length,
+                                const TokenSourceFactory& tokens, uint64_t seed) {
   const int W = policy.config().window, d = policy.config().dim;
   WindowSampler sampler(&start_clips, W);
   Rng rng(seed);

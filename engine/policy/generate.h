@@ -15,7 +15,7 @@
 namespace undriven {
 
 struct Rollouts {
-  std::vector<Eigen::MatrixXf> frames;  // per sequence, d x length, normalised
+  std::vector<Eigen::MatrixXf> frames;   // per sequence, d x length, normalised
   std::vector<std::vector<int>> tokens;  // the token asked for at each frame
 };
 
@@ -24,8 +24,9 @@ using TokenSourceFactory = std::function<std::unique_ptr<TokenSource>(int i)>;
 
 // `seqs` sequences of `length` frames, each starting from a random real
 // window of `start_clips` (normalised), batched through Step().
-Rollouts GeneratePolicyRollouts(const LowLevelPolicy& policy, const std::vector<MotionClip>& start_clips, int seqs,
-                                int length, const TokenSourceFactory& tokens, uint64_t seed);
+Rollouts GeneratePolicyRollouts(const LowLevelPolicy& policy,
+                                const std::vector<MotionClip>& start_clips, int seqs, int length,
+                                const TokenSourceFactory& tokens, uint64_t seed);
 
 // Share of frames whose token Q(E(x_t)) is the one asked for.
 double HitRate(const VqVae& vqvae, const Rollouts& r);

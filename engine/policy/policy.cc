@@ -5,11 +5,16 @@
 namespace undriven {
 
 absl::Status PolicyConfig::Validate() const {
-  if (dim <= 0 || latent <= 0) return absl::InvalidArgumentError("policy dim and latent must be positive");
-  if (window < 1 || window > 256) return absl::InvalidArgumentError(absl::StrCat("policy window ", window, " out of range (1..256)"));
-  if (noise_dim < 0 || noise_dim > 1024) return absl::InvalidArgumentError("policy noise_dim out of range");
+  if (dim <= 0 || latent <= 0)
+    return absl::InvalidArgumentError("policy dim and latent must be positive");
+  if (window < 1 || window > 256)
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy window ", window, " out of range (1..256)"));
+  if (noise_dim < 0 || noise_dim > 1024)
+    return absl::InvalidArgumentError("policy noise_dim out of range");
   if (noise_hold < 1) return absl::InvalidArgumentError("policy noise_hold must be >= 1");
-  if (hidden < 1 || layers < 0 || layers > 16) return absl::InvalidArgumentError("policy hidden/layers out of range");
+  if (hidden < 1 || layers < 0 || layers > 16)
+    return absl::InvalidArgumentError("policy hidden/layers out of range");
   return absl::OkStatus();
 }
 
@@ -30,10 +35,11 @@ absl::StatusOr<PolicyConfig> PolicyConfig::FromCheckpoint(const Checkpoint& ckpt
     const char* key;
     int* out;
   };
-  for (IntField f : {IntField{"policy.dim", &c.dim}, IntField{"policy.latent", &c.latent},
-                     IntField{"policy.window", &c.window}, IntField{"policy.noise_dim", &c.noise_dim},
-                     IntField{"policy.noise_hold", &c.noise_hold}, IntField{"policy.hidden", &c.hidden},
-                     IntField{"policy.layers", &c.layers}}) {
+  for (IntField f :
+       {IntField{"policy.dim", &c.dim}, IntField{"policy.latent", &c.latent},
+        IntField{"policy.window", &c.window}, IntField{"policy.noise_dim", &c.noise_dim},
+        IntField{"policy.noise_hold", &c.noise_hold}, IntField{"policy.hidden", &c.hidden},
+        IntField{"policy.layers", &c.layers}}) {
     absl::StatusOr<int64_t> v = ckpt.GetInt(f.key);
     if (!v.ok()) return v.status();
     *f.out = static_cast<int>(*v);
@@ -43,7 +49,8 @@ absl::StatusOr<PolicyConfig> PolicyConfig::FromCheckpoint(const Checkpoint& ckpt
   c.clamp_margin = static_cast<float>(*m);
   if (absl::Status s = c.Validate(); !s.ok()) return s;
   if (c.dim != ckpt.spec.dim()) {
-    return absl::InvalidArgumentError(absl::StrCat("policy dim ", c.dim, " does not match the ", ckpt.spec.dim(), " features"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy dim ", c.dim, " does not match the ", ckpt.spec.dim(), " features"));
   }
   return c;
 }
@@ -56,11 +63,16 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
   return Mlp(sizes, Activation::kRelu, Activation::kTanh, rng, 0.1f, "policy.net");
 }
 
-LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
-                               Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
-                               PackedMlp::Kernel kernel, PackedMlp::Precision precision)
-    : config_(config), vqvae_(std::move(vqvae)), net_(std::move(net)), bound_(std::move(bound)),
-      lo_(std::move(lo)), hi_(std::move(hi)) {
+LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                               Mlp net, Eigen::VectorXf bound, Eigen::VectorXf lo,
+                               Eigen::VectorXf hi, PackedMlp::Kernel kernel,
+                               PackedMlp::Precision precision)
+    : config_(config),
+      vqvae_(std::move(vqvae)),
+      net_(std::move(net)),
+      bound_(std::move(bound)),
+      lo_(std::move(lo)),
+      hi_(std::move(hi)) {
   // A policy without a network (a trainer's view, for AssembleInput) has no serving form.
   if (net_.num_layers() == 0 || net_.in_dim() != config_.input_dim()) return;
   // First-layer columns of the trained input: [code k | offset d | window d*W | noise n].
@@ -70,11 +82,13 @@ LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const
   const auto w_offset = W0.middleCols(k, d);
   Eigen::MatrixXf w(W0.rows(), d * W + n);
   w.leftCols(d * W) = W0.middleCols(k + d, d * W);
-  w.middleCols(d * (W - 1), d) -= w_offset;  // offset = D(c_q) - x_{t-1}, x_{t-1} = window's last frame
+  w.middleCols(d * (W - 1), d) -=
+      w_offset;  // offset = D(c_q) - x_{t-1}, x_{t-1} = window's last frame
   w.rightCols(n) = W0.rightCols(n);
   token_bias_ = w_code * vqvae_->codebook_values() + w_offset * vqvae_->code_frames();
   token_bias_.colwise() += net_.bias(0).col(0);
-  serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel, precision);
+  serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel,
+                       precision);
 }
 
 absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(
@@ -94,12 +108,14 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
     absl::StatusOr<const Eigen::MatrixXf*> t = ckpt.GetTensor(names[i]);
     if (!t.ok()) return t.status();
     if ((*t)->size() != config->dim || !(*t)->allFinite()) {
-      return absl::InvalidArgumentError(absl::StrCat("tensor ", names[i], " has the wrong size or non-finite values"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("tensor ", names[i], " has the wrong size or non-finite values"));
     }
     parts[i] = Eigen::Map<const Eigen::VectorXf>((*t)->data(), config->dim);
   }
-  return std::make_shared<const LowLevelPolicy>(*config, std::make_shared<const VqVae>(*std::move(vq)),
-                                                std::move(net), parts[0], parts[1], parts[2], kernel, precision);
+  return std::make_shared<const LowLevelPolicy>(
+      *config, std::make_shared<const VqVae>(*std::move(vq)), std::move(net), parts[0], parts[1],
+      parts[2], kernel, precision);
 }
 
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
@@ -111,7 +127,8 @@ void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
   ckpt->tensors["policy.hi"] = hi_;
 }
 
-PolicyState LowLevelPolicy::NewState(uint64_t seed, int token, const Eigen::MatrixXf& frames) const {
+PolicyState LowLevelPolicy::NewState(uint64_t seed, int token,
+                                     const Eigen::MatrixXf& frames) const {
   PolicyState s;
   s.rng.Seed(seed);
   s.token = token;
@@ -139,7 +156,8 @@ void LowLevelPolicy::AssembleInput(int token, const Eigen::Ref<const Eigen::Matr
   col.tail(config_.noise_dim) = noise;
 }
 
-void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out) const {
+void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
+                          Eigen::MatrixXf* out) const {
   const int B = static_cast<int>(states.size());
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
   const int rows = d * W + n;

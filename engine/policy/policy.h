@@ -43,11 +43,11 @@
 namespace undriven {
 
 struct PolicyConfig {
-  int dim = 0;            // d
-  int latent = 0;         // kappa (from the VQ-VAE)
-  int window = 8;         // W = Delta T past frames
-  int noise_dim = 16;     // n; 0 disables the noise input (AMP)
-  int noise_hold = 10;    // frames a noise sample is held
+  int dim = 0;          // d
+  int latent = 0;       // kappa (from the VQ-VAE)
+  int window = 8;       // W = Delta T past frames
+  int noise_dim = 16;   // n; 0 disables the noise input (AMP)
+  int noise_hold = 10;  // frames a noise sample is held
   int hidden = 256;
   int layers = 2;
   // Range guard at inference: frames are clamped to the training data's range
@@ -65,8 +65,8 @@ struct PolicyState {
   Eigen::MatrixXf window;  // d x W normalised frames, oldest first; col W-1 is x_{t-1}
   Eigen::VectorXf noise;   // n, the current noise sample
   Rng rng;
-  int token = 0;           // q_t for the next step
-  int64_t frames = 0;      // frames generated so far
+  int token = 0;       // q_t for the next step
+  int64_t frames = 0;  // frames generated so far
 };
 
 class LowLevelPolicy {
@@ -120,7 +120,8 @@ class LowLevelPolicy {
 
   // Builds the network input for column b from its parts (shared with training).
   void AssembleInput(int token, const Eigen::Ref<const Eigen::MatrixXf>& window,
-                     const Eigen::Ref<const Eigen::VectorXf>& noise, Eigen::Ref<Eigen::VectorXf> col) const;
+                     const Eigen::Ref<const Eigen::VectorXf>& noise,
+                     Eigen::Ref<Eigen::VectorXf> col) const;
 
  private:
   PolicyConfig config_;

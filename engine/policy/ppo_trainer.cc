@@ -16,21 +16,23 @@ float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
 float RealismReward(float logit) { return Sigmoid(logit); }
 
 float CorrespondenceReward(bool hit, const Eigen::Ref<const Eigen::VectorXf>& x_prev,
-                           const Eigen::Ref<const Eigen::VectorXf>& x, const Eigen::Ref<const Eigen::VectorXf>& target,
-                           float scale) {
+                           const Eigen::Ref<const Eigen::VectorXf>& x,
+                           const Eigen::Ref<const Eigen::VectorXf>& target, float scale) {
   if (hit) return 1.0f;
   const float before = (x_prev - target).cwiseAbs().mean() / scale;
   const float after = (x - target).cwiseAbs().mean() / scale;
   return std::min(0.8f, std::max(-1.0f, before - after));
 }
 
-float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps, const Eigen::Ref<const Eigen::VectorXf>& eps_hat) {
+float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps,
+                      const Eigen::Ref<const Eigen::VectorXf>& eps_hat) {
   if (eps.size() == 0) return 0.0f;
   return -(eps - eps_hat).squaredNorm() / static_cast<float>(eps.size());
 }
 
-void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values, const std::vector<bool>& done,
-                float bootstrap, float gamma, float lambda, std::vector<float>* advantages, std::vector<float>* targets) {
+void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values,
+                const std::vector<bool>& done, float bootstrap, float gamma, float lambda,
+                std::vector<float>* advantages, std::vector<float>* targets) {
   const int T = static_cast<int>(rewards.size());
   advantages->assign(T, 0.0f);
   targets->assign(T, 0.0f);
@@ -46,7 +48,8 @@ void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& val
   }
 }
 
-float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip, float* dloss_dlogp) {
+float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip,
+                   float* dloss_dlogp) {
   const float ratio = std::exp(logp_new - logp_old);
   const float unclipped = ratio * advantage;
   const float clipped = std::min(std::max(ratio, 1.0f - clip), 1.0f + clip) * advantage;
@@ -59,7 +62,8 @@ float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip, 
 }
 
 PpoTrainer::PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                       const std::vector<MotionClip>* train, const RolloutTrainOptions& options, const PpoOptions& ppo)
+                       const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
+                       const PpoOptions& ppo)
     : PolicyTrainerBase(config, std::move(vqvae), train, options, ppo.horizon), ppo_(ppo) {
   Rng init(options.seed + 2);
   std::vector<int> sizes = {config.input_dim()};
@@ -73,7 +77,8 @@ PpoTrainer::PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> 
 }
 
 void PpoTrainer::Collect(Batch* bt, PpoStepStats* st) {
-  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim, n = config().noise_dim;
+  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim,
+            n = config().noise_dim;
   const RewardWeights& w = options().weights;
   SampleEpisodes(B, T, &bt->X, &bt->tok, &bt->eps);
   std::vector<Eigen::MatrixXf>& X = bt->X;
@@ -119,8 +124,9 @@ void PpoTrainer::Collect(Batch* bt, PpoStepStats* st) {
       const bool hit = got[b] == bt->tok[t][b];
       bt->hits += hit;
       const float r_real = RealismReward(o(0, b));
-      const float r_corr = CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
-                                                vqvae().code_frames().col(bt->tok[t][b]), mean_bound);
+      const float r_corr =
+          CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
+                               vqvae().code_frames().col(bt->tok[t][b]), mean_bound);
       const float r_div = n > 0 ? DiversityReward(bt->eps[t].col(b), o.col(b).tail(n)) : 0.0f;
       bt->rew[t][b] = CombinedReward(w, r_real, r_corr, r_div);
       st->base.loss_real += r_real;
@@ -173,8 +179,8 @@ void PpoTrainer::Advantages(Batch* bt) {
   for (float& a : bt->adv) a = static_cast<float>((a - mean) * inv_std);
 }
 
-void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order, int start, int M, double* clipped,
-                                 double* vloss) {
+void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order, int start, int M,
+                                 double* clipped, double* vloss) {
   const int d = config().dim;
   Eigen::MatrixXf mb_in(config().input_dim(), M), dmu(d, M), dv(1, M);
   for (int j = 0; j < M; ++j) {
@@ -188,7 +194,8 @@ void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order,
     const int k = order[start + j];
     const auto [t, b] = bt.index[k];
     // log N(a; mu, sigma) up to a constant, and d logp / d mu = (a - mu) / sigma^2.
-    Eigen::VectorXf z = (bt.actions[t].col(b) - bound().cwiseProduct(th.col(j))).cwiseQuotient(sigma_);
+    Eigen::VectorXf z =
+        (bt.actions[t].col(b) - bound().cwiseProduct(th.col(j))).cwiseQuotient(sigma_);
     const float lp = -0.5f * z.squaredNorm();
     float dl;
     PpoSurrogate(lp, bt.logp[t][b], bt.adv[k], ppo_.clip, &dl);
@@ -245,7 +252,8 @@ PpoStepStats PpoTrainer::Step() {
   st.value_loss = updates ? vloss / updates : 0;
   st.clip_fraction = updates ? clipped / (static_cast<double>(updates) * M) : 0;
   st.entropy = sigma_.array().log().sum() + 0.5 * config().dim * (1.0 + std::log(2.0 * M_PI));
-  st.base.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  st.base.steps_per_s =
+      1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }
 

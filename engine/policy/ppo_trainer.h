@@ -9,7 +9,8 @@
 // found stable), and x_t = x_{t-1} + a_t. Rewards per step:
 //   r_real = D(x_{t-W..t-1}, x_t)                          (sigmoid, eq. 3)
 //   r_corr = 1 if Q(E(x_t)) = q_t, else clip(l1(x_{t-1}, c) - l1(x_t, c), -1, 0.8)
-//            with l1 the mean absolute distance to the token's frame in units of the step bound (eq. 5)
+//            with l1 the mean absolute distance to the token's frame in units of the step bound
+//            (eq. 5)
 //   r_div  = -|eps - E(x_{t-W..t-1}, x_t)|^2 / n           (eq. 7)
 // An episode ends (no bootstrap) when a frame leaves the training range by
 // more than `terminate_margin` (normalised units); at the horizon it is
@@ -25,7 +26,7 @@
 namespace undriven {
 
 struct PpoOptions {
-  int horizon = 32;        // steps per episode per iteration
+  int horizon = 32;  // steps per episode per iteration
   int mini_epochs = 4;
   int minibatch = 1024;
   float clip = 0.2f;
@@ -39,17 +40,19 @@ struct PpoOptions {
 // GAE(lambda) over one episode segment. rewards[t], values[t] (t < T),
 // bootstrap = V(s_T) (0 if the episode terminated at T-1), done[t] = the
 // episode ended at t (no value beyond it). Fills advantages and targets (A + V).
-void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values, const std::vector<bool>& done,
-                float bootstrap, float gamma, float lambda, std::vector<float>* advantages, std::vector<float>* targets);
+void ComputeGae(const std::vector<float>& rewards, const std::vector<float>& values,
+                const std::vector<bool>& done, float bootstrap, float gamma, float lambda,
+                std::vector<float>* advantages, std::vector<float>* targets);
 
 // The per-step reward terms (eq. 3, 5, 7) and their combination (eq. 8).
 float RealismReward(float logit);  // D = sigmoid(logit)
 // 1 on a hit; otherwise how much closer x moved to the token's frame (mean |.|
 // over channels, in units of `scale`), clipped to [-1, 0.8].
 float CorrespondenceReward(bool hit, const Eigen::Ref<const Eigen::VectorXf>& x_prev,
-                           const Eigen::Ref<const Eigen::VectorXf>& x, const Eigen::Ref<const Eigen::VectorXf>& target,
-                           float scale);
-float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps, const Eigen::Ref<const Eigen::VectorXf>& eps_hat);
+                           const Eigen::Ref<const Eigen::VectorXf>& x,
+                           const Eigen::Ref<const Eigen::VectorXf>& target, float scale);
+float DiversityReward(const Eigen::Ref<const Eigen::VectorXf>& eps,
+                      const Eigen::Ref<const Eigen::VectorXf>& eps_hat);
 inline float CombinedReward(const RewardWeights& w, float real, float corr, float div) {
   return w.real * real + w.corr * corr + w.div * div;
 }
@@ -59,18 +62,19 @@ inline float CombinedReward(const RewardWeights& w, float real, float corr, floa
 float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip, float* dloss_dlogp);
 
 struct PpoStepStats {
-  RolloutStepStats base;   // reward terms (as means over steps), D stats, hit, |a|
-  double reward = 0;       // mean total reward per step
+  RolloutStepStats base;  // reward terms (as means over steps), D stats, hit, |a|
+  double reward = 0;      // mean total reward per step
   double value_loss = 0;
   double clip_fraction = 0;
-  double terminated = 0;   // share of episodes that left the data range
-  double entropy = 0;      // policy entropy per step (nats); fixed sigma keeps it constant
+  double terminated = 0;  // share of episodes that left the data range
+  double entropy = 0;     // policy entropy per step (nats); fixed sigma keeps it constant
 };
 
 class PpoTrainer : public PolicyTrainerBase {
  public:
-  PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
-             const RolloutTrainOptions& options, const PpoOptions& ppo);
+  PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+             const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
+             const PpoOptions& ppo);
 
   // One PPO iteration: `options.batch` episodes of `horizon` steps, then updates.
   PpoStepStats Step();
@@ -95,8 +99,8 @@ class PpoTrainer : public PolicyTrainerBase {
   // GAE advantages, normalised, and TD(lambda) targets.
   void Advantages(Batch* batch);
   // One clipped-surrogate step of the policy and one value step on samples order[start, start + M).
-  void UpdateMinibatch(const Batch& batch, const std::vector<int>& order, int start, int M, double* clipped,
-                       double* value_loss);
+  void UpdateMinibatch(const Batch& batch, const std::vector<int>& order, int start, int M,
+                       double* clipped, double* value_loss);
 
   PpoOptions ppo_;
   Mlp value_;

@@ -12,7 +12,8 @@ float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
 }  // namespace
 
 RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                               const std::vector<MotionClip>* train, const RolloutTrainOptions& options)
+                               const std::vector<MotionClip>* train,
+                               const RolloutTrainOptions& options)
     : PolicyTrainerBase(config, std::move(vqvae), train, options, options.unroll) {}
 
 RolloutStepStats RolloutTrainer::Step() {
@@ -63,7 +64,10 @@ RolloutStepStats RolloutTrainer::Step() {
     if (w.real != 0 || w.div != 0) {
       ScatterDiscGrad(disc().Backward(dc, dout), t, &dX);
     }
-    if (w.corr != 0) dX[W + t] += (w.corr / d * inv) * err.unaryExpr([](float v) { return v > 0 ? 1.0f : v < 0 ? -1.0f : 0.0f; });
+    if (w.corr != 0)
+      dX[W + t] += (w.corr / d * inv) * err.unaryExpr([](float v) {
+        return v > 0 ? 1.0f : v < 0 ? -1.0f : 0.0f;
+      });
   }
   // Backpropagation through time.
   net().ZeroGrad();
@@ -83,7 +87,8 @@ RolloutStepStats RolloutTrainer::Step() {
   st.action_mag = mag / U;
   TrainCritic(X, eps, U, &st);
   st.step = FinishStep();
-  st.steps_per_s = 1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  st.steps_per_s =
+      1.0 / std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return st;
 }
 

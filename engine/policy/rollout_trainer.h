@@ -37,8 +37,8 @@ namespace undriven {
 class RolloutTrainer : public PolicyTrainerBase {
  public:
   // `train` are normalised training clips (they must outlive the trainer).
-  RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, const std::vector<MotionClip>* train,
-                 const RolloutTrainOptions& options);
+  RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
+                 const std::vector<MotionClip>* train, const RolloutTrainOptions& options);
 
   RolloutStepStats Step();
 };

@@ -17,10 +17,15 @@ float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
 }  // namespace
 
 PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                                     const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
-                                     int horizon)
-    : config_(config), vqvae_(std::move(vqvae)), train_(train), options_(options), rng_(options.seed),
-      episode_windows_(train, config.window + horizon), real_windows_(train, config.window + 1),
+                                     const std::vector<MotionClip>* train,
+                                     const RolloutTrainOptions& options, int horizon)
+    : config_(config),
+      vqvae_(std::move(vqvae)),
+      train_(train),
+      options_(options),
+      rng_(options.seed),
+      episode_windows_(train, config.window + horizon),
+      real_windows_(train, config.window + 1),
       view_(config, vqvae_, Mlp(), Eigen::VectorXf(), Eigen::VectorXf(), Eigen::VectorXf()) {
   const int d = config.dim;
   // Step bound: 4 x the standard deviation of frame-to-frame differences, per channel.
@@ -30,7 +35,8 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
   hi_ = Eigen::VectorXf::Constant(d, -1e30f);
   for (const MotionClip& c : *train) {
     if (c.num_frames() >= 2) {
-      Eigen::MatrixXf diff = c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1);
+      Eigen::MatrixXf diff =
+          c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1);
       sq += diff.cast<double>().array().square().matrix().rowwise().sum();
       n += static_cast<double>(diff.cols());
     }
@@ -43,9 +49,12 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
   inv_diff_std_ = diff_std_.cwiseInverse();
   Rng init(options.seed + 1);
   net_ = MakePolicyNet(config, &init);
-  disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden, options.disc_layers, &init);
-  adam_ = std::make_unique<Adam>(net_.Params(), AdamOptions{.lr = options.lr, .beta1 = 0.5f, .beta2 = 0.9f});
-  disc_adam_ = std::make_unique<Adam>(disc_.Params(), AdamOptions{.lr = options.disc_lr, .beta1 = 0.5f, .beta2 = 0.9f});
+  disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden,
+                            options.disc_layers, &init);
+  adam_ = std::make_unique<Adam>(net_.Params(),
+                                 AdamOptions{.lr = options.lr, .beta1 = 0.5f, .beta2 = 0.9f});
+  disc_adam_ = std::make_unique<Adam>(
+      disc_.Params(), AdamOptions{.lr = options.disc_lr, .beta1 = 0.5f, .beta2 = 0.9f});
 }
 
 absl::Status PolicyTrainerBase::InitPolicy(const LowLevelPolicy& from) {
@@ -70,7 +79,8 @@ std::shared_ptr<const LowLevelPolicy> PolicyTrainerBase::Best() const {
 }
 
 void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X,
-                                       std::vector<std::vector<int>>* tok, std::vector<Eigen::MatrixXf>* eps) {
+                                       std::vector<std::vector<int>>* tok,
+                                       std::vector<Eigen::MatrixXf>* eps) {
   const int W = config_.window, d = config_.dim, n = config_.noise_dim;
   X->assign(W + U, Eigen::MatrixXf(d, B));
   tok->assign(U, std::vector<int>(B));
@@ -87,7 +97,8 @@ void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf
       if (data_tokens) {
         (*tok)[t][b] = train_tokens_[win.first][win.second + W + t];
       } else {
-        if (t > 0 && (t + phase) % options_.clip == 0) random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
+        if (t > 0 && (t + phase) % options_.clip == 0)
+          random_token = static_cast<int>(rng_.Below(vqvae_->codebook_size()));
         (*tok)[t][b] = random_token;
       }
       if (t % config_.noise_hold == 0) {
@@ -98,35 +109,42 @@ void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf
   }
 }
 
-void PolicyTrainerBase::DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const {
+void PolicyTrainerBase::DiscInput(const std::vector<Eigen::MatrixXf>& X, int t,
+                                  Eigen::MatrixXf* in) const {
   const int d = config_.dim, W = config_.window, B = static_cast<int>(X[0].cols());
   in->resize(DiscriminatorInputDim(d, W), B);
   for (int b = 0; b < B; ++b) {
-    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, in->col(b));
+    BuildDiscriminatorInput(
+        d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, in->col(b));
   }
 }
 
-void PolicyTrainerBase::ScatterDiscGrad(const Eigen::MatrixXf& g, int t, std::vector<Eigen::MatrixXf>* dX) const {
+void PolicyTrainerBase::ScatterDiscGrad(const Eigen::MatrixXf& g, int t,
+                                        std::vector<Eigen::MatrixXf>* dX) const {
   const int d = config_.dim, W = config_.window, off = d * (W + 1);
   for (int i = 0; i <= W; ++i) (*dX)[t + i] += g.middleRows(i * d, d);
   for (int i = 1; i <= W; ++i) {
-    Eigen::MatrixXf gd = (g.middleRows(off + (i - 1) * d, d).array().colwise() * inv_diff_std_.array()).matrix();
+    Eigen::MatrixXf gd =
+        (g.middleRows(off + (i - 1) * d, d).array().colwise() * inv_diff_std_.array()).matrix();
     (*dX)[t + i] += gd;
     (*dX)[t + i - 1] -= gd;
   }
 }
 
-void PolicyTrainerBase::TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps,
-                                    int U, RolloutStepStats* stp) {
+void PolicyTrainerBase::TrainCritic(const std::vector<Eigen::MatrixXf>& X,
+                                    const std::vector<Eigen::MatrixXf>& eps, int U,
+                                    RolloutStepStats* stp) {
   RolloutStepStats& st = *stp;
-  const int B = static_cast<int>(X[0].cols()), W = config_.window, d = config_.dim, n = config_.noise_dim;
+  const int B = static_cast<int>(X[0].cols()), W = config_.window, d = config_.dim,
+            n = config_.noise_dim;
   const int din_dim = DiscriminatorInputDim(d, W);
   const RewardWeights& w = options_.weights;
   std::vector<Eigen::MatrixXf> fake(1, Eigen::MatrixXf(din_dim, B));
   std::vector<Eigen::MatrixXf> fake_eps(1, Eigen::MatrixXf(n, B));
   for (int b = 0; b < B; ++b) {
     int t = static_cast<int>(rng_.Below(U));
-    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, fake[0].col(b));
+    BuildDiscriminatorInput(
+        d, W, inv_diff_std_, [&](int i) { return X[t + i].col(b); }, fake[0].col(b));
     fake_eps[0].col(b) = eps[t].col(b);
   }
   // Real windows.
@@ -134,7 +152,8 @@ void PolicyTrainerBase::TrainCritic(const std::vector<Eigen::MatrixXf>& X, const
   for (int b = 0; b < B; ++b) {
     auto win = real_windows_.Sample(&rng_);
     const MotionClip& clip = (*train_)[win.first];
-    BuildDiscriminatorInput(d, W, inv_diff_std_, [&](int i) { return clip.frames.col(win.second + i); }, real.col(b));
+    BuildDiscriminatorInput(
+        d, W, inv_diff_std_, [&](int i) { return clip.frames.col(win.second + i); }, real.col(b));
   }
   if (w.real != 0 || w.div != 0) {
     Mlp::Cache c;
@@ -198,7 +217,8 @@ RolloutEvalStats PolicyTrainerBase::Evaluate() {
   const int clip = options_.clip;
   Rollouts r = GeneratePolicyRollouts(
       policy, *train_, options_.eval_seqs, options_.eval_length,
-      [&](int i) { return std::make_unique<RandomTokens>(K, clip, options_.seed * 7919 + i); }, options_.seed + 99);
+      [&](int i) { return std::make_unique<RandomTokens>(K, clip, options_.seed * 7919 + i); },
+      options_.seed + 99);
   std::vector<Eigen::MatrixXd> gen, ref;
   double out = 0, total = 0;
   for (const auto& f : r.frames) {

@@ -53,7 +53,8 @@ struct RolloutStepStats {
 struct RolloutEvalStats {
   int step = 0;
   double fd5 = 0, vel_fd5 = 0, hit = 0;
-  double out_of_range = 0;  // share of values held at the range guard (training range + clamp margin)
+  double out_of_range =
+      0;  // share of values held at the range guard (training range + clamp margin)
   double score = 0;
   bool best = false;
 };
@@ -72,19 +73,20 @@ class PolicyTrainerBase {
 
  protected:
   PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
-                    const std::vector<MotionClip>* train, const RolloutTrainOptions& options, int horizon);
+                    const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
+                    int horizon);
 
   // B episodes of U frames: X[0..W-1] real start windows (d x B each),
   // tok[t][b] the token of frame t, eps[t] the noise (n x B).
-  void SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X, std::vector<std::vector<int>>* tok,
-                      std::vector<Eigen::MatrixXf>* eps);
+  void SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X,
+                      std::vector<std::vector<int>>* tok, std::vector<Eigen::MatrixXf>* eps);
   // Discriminator input of frames X[t..t+W] for every column.
   void DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const;
   // Adds d loss / d X[t..t+W] given d loss / d (discriminator input).
   void ScatterDiscGrad(const Eigen::MatrixXf& g, int t, std::vector<Eigen::MatrixXf>* dX) const;
   // One update of D (real vs the generated windows in X) and of E (eps).
-  void TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps, int U,
-                   RolloutStepStats* st);
+  void TrainCritic(const std::vector<Eigen::MatrixXf>& X, const std::vector<Eigen::MatrixXf>& eps,
+                   int U, RolloutStepStats* st);
 
   // For the derived trainers' steps.
   const PolicyConfig& config() const { return config_; }

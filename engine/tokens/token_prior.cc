@@ -9,11 +9,13 @@
 namespace undriven {
 
 TokenPrior::TokenPrior(int codebook_size, int context, int hidden, Rng* rng)
-    : k_(codebook_size), context_(context),
-      net_({codebook_size * context, hidden, codebook_size}, Activation::kRelu, Activation::kIdentity, rng, 1.0f,
-           "prior.net") {}
+    : k_(codebook_size),
+      context_(context),
+      net_({codebook_size * context, hidden, codebook_size}, Activation::kRelu,
+           Activation::kIdentity, rng, 1.0f, "prior.net") {}
 
-absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(const Checkpoint& ckpt) {
+absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(
+    const Checkpoint& ckpt) {
   absl::StatusOr<int64_t> k = ckpt.GetInt("prior.codebook_size"), l = ckpt.GetInt("prior.context"),
                           h = ckpt.GetInt("prior.hidden");
   for (const absl::Status& s : {k.status(), l.status(), h.status()}) {
@@ -22,14 +24,16 @@ absl::StatusOr<std::shared_ptr<const TokenPrior>> TokenPrior::FromCheckpoint(con
   if (*k < 2 || *k > 65536 || *l < 1 || *l > 64 || *h < 1 || *h > 16384) {
     return absl::InvalidArgumentError("prior config out of range");
   }
-  auto p = std::make_shared<TokenPrior>(static_cast<int>(*k), static_cast<int>(*l), static_cast<int>(*h),
-                                        nullptr);  // zeros, loaded next
+  auto p =
+      std::make_shared<TokenPrior>(static_cast<int>(*k), static_cast<int>(*l), static_cast<int>(*h),
+                                   nullptr);  // zeros, loaded next
   if (absl::Status s = p->net_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> d = ckpt.GetTensor("prior.durations");
   if (!d.ok()) return d.status();
   for (int i = 0; i < (*d)->size(); ++i) {
     float v = (*d)->data()[i];
-    if (!(v >= 1 && v < 1e6)) return absl::InvalidArgumentError("prior.durations holds a bad duration");
+    if (!(v >= 1 && v < 1e6))
+      return absl::InvalidArgumentError("prior.durations holds a bad duration");
     p->durations_.push_back(static_cast<int>(v));
   }
   if (p->durations_.empty()) return absl::InvalidArgumentError("prior.durations is empty");
@@ -76,7 +80,8 @@ int TokenPrior::Sample(const std::deque<int>& history, int top_k, Rng* rng) cons
   std::vector<int> idx(k_);
   std::iota(idx.begin(), idx.end(), 0);
   top_k = std::max(1, std::min(top_k, k_));
-  std::partial_sort(idx.begin(), idx.begin() + top_k, idx.end(), [&](int a, int b) { return logits[a] > logits[b]; });
+  std::partial_sort(idx.begin(), idx.begin() + top_k, idx.end(),
+                    [&](int a, int b) { return logits[a] > logits[b]; });
   double mx = logits[idx[0]], total = 0;
   std::vector<double> p(top_k);
   for (int i = 0; i < top_k; ++i) total += p[i] = std::exp(logits[idx[i]] - mx);

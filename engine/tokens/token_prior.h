@@ -43,7 +43,7 @@ class TokenPrior {
  private:
   int k_, context_;
   Mlp net_;
-  std::vector<int> durations_;  // observed segment lengths (frames)
+  std::vector<int> durations_;   // observed segment lengths (frames)
   std::vector<double> unigram_;  // token frequencies in the training frames
 };
 

@@ -9,8 +9,8 @@
 
 namespace undriven {
 
-double TrainTokenPrior(const std::vector<std::vector<int>>& sequences, const TokenPriorTrainOptions& options,
-                       TokenPrior* prior) {
+double TrainTokenPrior(const std::vector<std::vector<int>>& sequences,
+                       const TokenPriorTrainOptions& options, TokenPrior* prior) {
   const int K = prior->codebook_size(), L = prior->context();
   // Segment sequences, merging flicker (runs shorter than min_duration) into the previous segment.
   std::vector<std::vector<int>> seg_tokens;

@@ -19,8 +19,8 @@ struct TokenPriorTrainOptions {
 
 // Trains a prior on token sequences (one per clip). Returns the final
 // training cross-entropy (nats) and fills `prior`.
-double TrainTokenPrior(const std::vector<std::vector<int>>& sequences, const TokenPriorTrainOptions& options,
-                       TokenPrior* prior);
+double TrainTokenPrior(const std::vector<std::vector<int>>& sequences,
+                       const TokenPriorTrainOptions& options, TokenPrior* prior);
 
 }  // namespace undriven
 

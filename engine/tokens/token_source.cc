@@ -7,7 +7,8 @@
 
 namespace undriven {
 
-RandomTokens::RandomTokens(int codebook_size, int clip_frames, uint64_t seed, std::vector<double> weights)
+RandomTokens::RandomTokens(int codebook_size, int clip_frames, uint64_t seed,
+                           std::vector<double> weights)
     : k_(codebook_size), clip_(std::max(1, clip_frames)), rng_(seed) {
   if (static_cast<int>(weights.size()) == k_) {
     double acc = 0;
@@ -22,7 +23,8 @@ int RandomTokens::Next() {
       token_ = static_cast<int>(rng_.Below(k_));
     } else {
       const double r = rng_.Uniform() * cumulative_.back();
-      token_ = static_cast<int>(std::upper_bound(cumulative_.begin(), cumulative_.end(), r) - cumulative_.begin());
+      token_ = static_cast<int>(std::upper_bound(cumulative_.begin(), cumulative_.end(), r) -
+                                cumulative_.begin());
       token_ = std::min(token_, k_ - 1);
     }
     left_ = clip_;
@@ -70,8 +72,8 @@ std::vector<std::pair<int, int>> Segments(const std::vector<int>& tokens) {
   return out;
 }
 
-AutoregressiveTokens::AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, int first_token,
-                                           uint64_t seed)
+AutoregressiveTokens::AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k,
+                                           int first_token, uint64_t seed)
     : prior_(std::move(prior)), top_k_(top_k), rng_(seed), token_(first_token) {}
 
 int AutoregressiveTokens::Next() {

@@ -7,8 +7,8 @@
 //   ScriptedTokens       (token, frames) pairs pushed by a client
 //
 // The token prior itself is in token_prior.h, its trainer in
-// token_prior_trainer.h. Sources own their RNG (seeded), so a session is reproducible from its seed.
-// Not thread-safe: one per session.
+// token_prior_trainer.h. Sources own their RNG (seeded), so a session is reproducible from its
+// seed. Not thread-safe: one per session.
 #ifndef UNDRIVEN_ENGINE_TOKENS_TOKEN_SOURCE_H_
 #define UNDRIVEN_ENGINE_TOKENS_TOKEN_SOURCE_H_
 
@@ -65,7 +65,8 @@ class ScriptedTokens : public TokenSource {
 
 class AutoregressiveTokens : public TokenSource {
  public:
-  AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, int first_token, uint64_t seed);
+  AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, int first_token,
+                       uint64_t seed);
   int Next() override;
   bool AtBoundary() const override { return left_ == 0; }
 

@@ -41,7 +41,8 @@ std::string EvolutionTable(int f, const std::map<std::string, Eigen::MatrixXd>& 
 // Histogram range: the real data's range widened by half of it either side
 // (a diverging method would otherwise flatten every curve); values beyond
 // fall into the end bins.
-void HistogramRange(int f, const std::map<std::string, Eigen::MatrixXd>& seqs, double* lo, double* hi) {
+void HistogramRange(int f, const std::map<std::string, Eigen::MatrixXd>& seqs, double* lo,
+                    double* hi) {
   *lo = 1e300;
   *hi = -1e300;
   for (const auto& [m, s] : seqs) {
@@ -56,7 +57,8 @@ void HistogramRange(int f, const std::map<std::string, Eigen::MatrixXd>& seqs, d
   *hi += pad;
 }
 
-std::string HistogramTable(int f, const std::map<std::string, Eigen::MatrixXd>& seqs, double lo, double hi) {
+std::string HistogramTable(int f, const std::map<std::string, Eigen::MatrixXd>& seqs, double lo,
+                           double hi) {
   std::map<std::string, std::vector<double>> h;
   for (const auto& [m, s] : seqs) {
     std::vector<double> c(kBins, 0);
@@ -84,38 +86,43 @@ std::string HistogramTable(int f, const std::map<std::string, Eigen::MatrixXd>& 
 
 }  // namespace
 
-absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const std::string& feature,
+absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec,
+                          const std::string& feature,
                           const std::map<std::string, Eigen::MatrixXd>& seqs) {
   int f = 0;
   if (!feature.empty()) {
     auto it = std::find(spec.names.begin(), spec.names.end(), feature);
-    if (it == spec.names.end()) return absl::InvalidArgumentError("--figure_feature is not a feature name");
+    if (it == spec.names.end())
+      return absl::InvalidArgumentError("--figure_feature is not a feature name");
     f = static_cast<int>(it - spec.names.begin());
   }
   std::filesystem::create_directories(dir);
   const std::string kind = MotionKindName(spec.kind);
   double lo, hi;
   HistogramRange(f, seqs, &lo, &hi);
-  const std::string evo_dat = dir + "/" + kind + "_evolution.dat", hist_dat = dir + "/" + kind + "_distribution.dat";
+  const std::string evo_dat = dir + "/" + kind + "_evolution.dat",
+                    hist_dat = dir + "/" + kind + "_distribution.dat";
   if (absl::Status s = WriteFileAtomic(evo_dat, EvolutionTable(f, seqs)); !s.ok()) return s;
-  if (absl::Status s = WriteFileAtomic(hist_dat, HistogramTable(f, seqs, lo, hi)); !s.ok()) return s;
+  if (absl::Status s = WriteFileAtomic(hist_dat, HistogramTable(f, seqs, lo, hi)); !s.ok())
+    return s;
   int cols = 0;
   for (const char* m : kOrder) cols += seqs.count(m) ? 1 : 0;
   const std::string& name = spec.names[f];
   const std::string gp = absl::StrCat(
-      "set terminal pngcairo size 1000,400 noenhanced\nset key outside right\nset grid\n", "set output '", dir, "/",
-      kind, "_evolution.png'\n", "set title '", name, " over time (", kind, ")'\nset xlabel 'frame'\n",
-      absl::StrFormat("set yrange [%g:%g]\n", lo, hi), "plot for [i=2:", cols + 1, "] '", evo_dat,
-      "' using 1:i with lines title columnhead(i)\n", "set output '", dir, "/", kind,
-      "_distribution.png'\nset autoscale y\n", "set title 'Distribution of ", name, " (", kind, ")'\nset xlabel '",
-      name, "'\nset ylabel 'share of frames'\n", "plot for [i=2:", cols + 1, "] '", hist_dat,
+      "set terminal pngcairo size 1000,400 noenhanced\nset key outside right\nset grid\n",
+      "set output '", dir, "/", kind, "_evolution.png'\n", "set title '", name, " over time (",
+      kind, ")'\nset xlabel 'frame'\n", absl::StrFormat("set yrange [%g:%g]\n", lo, hi),
+      "plot for [i=2:", cols + 1, "] '", evo_dat, "' using 1:i with lines title columnhead(i)\n",
+      "set output '", dir, "/", kind, "_distribution.png'\nset autoscale y\n",
+      "set title 'Distribution of ", name, " (", kind, ")'\nset xlabel '", name,
+      "'\nset ylabel 'share of frames'\n", "plot for [i=2:", cols + 1, "] '", hist_dat,
       "' using 1:i with linespoints title columnhead(i)\n");
   const std::string gp_path = dir + "/" + kind + "_figures.gp";
   if (absl::Status s = WriteFileAtomic(gp_path, gp); !s.ok()) return s;
   const std::string cmd = "gnuplot '" + gp_path + "'";
   if (std::system(cmd.c_str()) != 0) return absl::InternalError("gnuplot failed: " + cmd);
-  std::printf("\nfigures: %s/%s_evolution.png, %s/%s_distribution.png\n", dir.c_str(), kind.c_str(), dir.c_str(),
-              kind.c_str());
+  std::printf("\nfigures: %s/%s_evolution.png, %s/%s_distribution.png\n", dir.c_str(), kind.c_str(),
+              dir.c_str(), kind.c_str());
   return absl::OkStatus();
 }
 

@@ -17,7 +17,8 @@ namespace undriven {
 // <dir>/<kind>_distribution.png (its histogram) for the methods in `seqs`
 // named GT, Autoregressive, VQ-VAE-F and Ours. InvalidArgument for an
 // unknown feature; Internal if gnuplot fails.
-absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec, const std::string& feature,
+absl::Status WriteFigures(const std::string& dir, const FeatureSpec& spec,
+                          const std::string& feature,
                           const std::map<std::string, Eigen::MatrixXd>& seqs);
 
 }  // namespace undriven

@@ -19,11 +19,11 @@
 #include "absl/flags/flag.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
-#include "engine/checkpoint/model_dir.h"
+#include "engine/baselines/ar_baseline.h"
 #include "engine/baselines/clip_baselines.h"
+#include "engine/checkpoint/model_dir.h"
 #include "engine/metrics/quality.h"
 #include "engine/model/motion_model.h"
-#include "engine/baselines/ar_baseline.h"
 #include "engine/policy/generate.h"
 #include "engine/tools/eval_figures.h"
 #include "engine/tools/load_data.h"
@@ -32,9 +32,11 @@
 ABSL_FLAG(std::string, kind, "", "body or face (required)");
 ABSL_FLAG(std::string, data, "", "data root (default: $UNDRIVEN_DATA, else ../shared/data)");
 ABSL_FLAG(std::string, model_root, "", "model root for --model, --ar_model and --policies");
-ABSL_FLAG(std::string, model, "", "a model whose VQ-VAE gives the VQ-VAE-F rows (and whose split is used)");
+ABSL_FLAG(std::string, model, "",
+          "a model whose VQ-VAE gives the VQ-VAE-F rows (and whose split is used)");
 ABSL_FLAG(std::string, ar_model, "", "the continuous autoregressive baseline's model name");
-ABSL_FLAG(std::vector<std::string>, policies, {}, "policy models as model[:label], comma-separated");
+ABSL_FLAG(std::vector<std::string>, policies, {},
+          "policy models as model[:label], comma-separated");
 ABSL_FLAG(int, seqs, 8, "sequences per method");
 ABSL_FLAG(int, length, 2000, "frames per sequence (>= 20)");
 ABSL_FLAG(int, pca, 20, "PCA components of the FD space");
@@ -43,7 +45,8 @@ ABSL_FLAG(int, max_clips, 20000, "FD clips sampled per set at most");
 ABSL_FLAG(int, clip, 20, "frames per random token");
 ABSL_FLAG(uint64_t, seed, 1, "random seed");
 ABSL_FLAG(double, fps, 30, "frame rate of the data (a --model's own split settings win)");
-ABSL_FLAG(double, test_fraction, 0.2, "share of files held out (a --model's own split settings win)");
+ABSL_FLAG(double, test_fraction, 0.2,
+          "share of files held out (a --model's own split settings win)");
 ABSL_FLAG(uint64_t, split_seed, 1, "seed of the split (a --model's own split settings win)");
 ABSL_FLAG(int, long, 20000, "frames of each long run for drift and periodicity (0: none)");
 ABSL_FLAG(int, long_seqs, 4, "long runs per method");
@@ -55,8 +58,10 @@ namespace undriven {
 namespace {
 
 constexpr char kUsage[] =
-    "undriven-eval: the quality report (FD, velocity FD, Div, Hit, drift, periodicity) as markdown.\n"
-    "usage: undriven-eval --kind=body|face [--model_root=DIR --model=NAME] [--policies=a,b:label] [flags]";
+    "undriven-eval: the quality report (FD, velocity FD, Div, Hit, drift, periodicity) as "
+    "markdown.\n"
+    "usage: undriven-eval --kind=body|face [--model_root=DIR --model=NAME] [--policies=a,b:label] "
+    "[flags]";
 
 struct PolicyRef {
   std::string model, label;
@@ -89,7 +94,8 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   for (const std::string& p : absl::GetFlag(FLAGS_policies)) {
     if (p.empty()) continue;
     const size_t colon = p.find(':');
-    o.policies.push_back({p.substr(0, colon), colon == std::string::npos ? p.substr(0, colon) : p.substr(colon + 1)});
+    o.policies.push_back({p.substr(0, colon),
+                          colon == std::string::npos ? p.substr(0, colon) : p.substr(colon + 1)});
   }
   if ((!o.ar_model.empty() || !o.policies.empty() || !o.model.empty()) && o.model_root.empty()) {
     return absl::InvalidArgumentError("--model, --ar_model and --policies need --model_root");
@@ -109,7 +115,8 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
   o.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
   if (o.seqs < 1 || o.length < 20 || o.pca < 1 || o.clusters < 2 || o.clip < 1) {
-    return absl::InvalidArgumentError("--seqs, --length (>= 20), --pca, --clusters and --clip must be positive");
+    return absl::InvalidArgumentError(
+        "--seqs, --length (>= 20), --pca, --clusters and --clip must be positive");
   }
   return o;
 }
@@ -135,7 +142,9 @@ std::vector<Eigen::MatrixXd> Denormalize(const NormStats& norm, std::vector<Eige
 class Report {
  public:
   Report(const EvalOptions& o, const Split& split)
-      : o_(o), split_(split), reference_(ToDouble(split.test)),
+      : o_(o),
+        split_(split),
+        reference_(ToDouble(split.test)),
         ev_(reference_, o.pca, o.clusters, o.max_clips, o.kind == MotionKind::kBody, o.seed) {}
 
   void AddReferenceRows();
@@ -168,7 +177,8 @@ void Report::AddReferenceRows() {
   for (bool smooth : {false, true}) {
     Rng rng(o_.seed + (smooth ? 2 : 1));
     std::vector<Eigen::MatrixXd> gen;
-    for (int s = 0; s < o_.seqs; ++s) gen.push_back(RandomClipSequence(split_.train, 5, o_.length, smooth, &rng));
+    for (int s = 0; s < o_.seqs; ++s)
+      gen.push_back(RandomClipSequence(split_.train, 5, o_.length, smooth, &rng));
     rows_.push_back(ev_.Score(smooth ? "SRandom-5" : "Random-5", gen));
   }
   unlimited_.push_back({"GT (test clips)", -1, ev_.Periodicity(reference_)});
@@ -181,44 +191,53 @@ void Report::AddReferenceRows() {
   if (!figure_seqs_.count("GT") && !reference_.empty()) figure_seqs_["GT"] = reference_.front();
 }
 
-void Report::AddMethod(const std::string& name, const Generator& gen, const std::function<double()>& hit,
-                       const std::string& figure_name) {
+void Report::AddMethod(const std::string& name, const Generator& gen,
+                       const std::function<double()>& hit, const std::string& figure_name) {
   const std::vector<Eigen::MatrixXd> g = gen(o_.seqs, o_.length);
   QualityRow row = ev_.Score(name, g);
   if (hit) row.hit = hit();
   rows_.push_back(row);
-  if (!figure_name.empty() && !figure_seqs_.count(figure_name)) figure_seqs_[figure_name] = g.front();
+  if (!figure_name.empty() && !figure_seqs_.count(figure_name))
+    figure_seqs_[figure_name] = g.front();
   if (o_.long_frames <= 0) return;
   const std::vector<Eigen::MatrixXd> runs = gen(o_.long_seqs, o_.long_frames);
   std::vector<Eigen::MatrixXd> first2k;
   for (const auto& r : runs) first2k.push_back(r.leftCols(std::min<Eigen::Index>(2000, r.cols())));
-  unlimited_.push_back({name, ev_.Drift(runs, std::min(2000, o_.long_frames / 10)), ev_.Periodicity(first2k)});
+  unlimited_.push_back(
+      {name, ev_.Drift(runs, std::min(2000, o_.long_frames / 10)), ev_.Periodicity(first2k)});
 }
 
 void Report::Print(const LoadedSplit& data) const {
   const bool body = o_.kind == MotionKind::kBody;
-  std::printf("### %s data: %zu test clips, %zu train clips, %d features at %.0f fps; PCA %d "
-              "components (%.1f%% of variance); %d sequences x %d frames per method\n\n",
-              body ? "Body" : "Face", split_.test.size(), split_.train.size(), data.dataset.spec.dim(), o_.data.fps,
-              o_.pca, 100 * ev_.pca_explained(), o_.seqs, o_.length);
+  std::printf(
+      "### %s data: %zu test clips, %zu train clips, %d features at %.0f fps; PCA %d "
+      "components (%.1f%% of variance); %d sequences x %d frames per method\n\n",
+      body ? "Body" : "Face", split_.test.size(), split_.train.size(), data.dataset.spec.dim(),
+      o_.data.fps, o_.pca, 100 * ev_.pca_explained(), o_.seqs, o_.length);
   if (body) {
-    std::printf("| Method | Raw FD-5 | Raw FD-10 | PCA FD-5 | PCA FD-10 | Vel FD-5 | Div | Hit |\n");
+    std::printf(
+        "| Method | Raw FD-5 | Raw FD-10 | PCA FD-5 | PCA FD-10 | Vel FD-5 | Div | Hit |\n");
     std::printf("|---|---|---|---|---|---|---|---|\n");
   } else {
-    std::printf("| Method | PCA FD-5 | PCA FD-10 | Vel FD-5 | Div | Hit |\n|---|---|---|---|---|---|\n");
+    std::printf(
+        "| Method | PCA FD-5 | PCA FD-10 | Vel FD-5 | Div | Hit |\n|---|---|---|---|---|---|\n");
   }
   for (const QualityRow& r : rows_) {
     const std::string raw = body ? absl::StrCat(" ", Cell(r.raw5), " | ", Cell(r.raw10), " |") : "";
-    std::printf("| %s |%s %s | %s | %s | %s | %s |\n", r.name.c_str(), raw.c_str(), Cell(r.fd5).c_str(),
-                Cell(r.fd10).c_str(), Cell(r.vel5).c_str(), Cell(r.div).c_str(), Cell(r.hit).c_str());
+    std::printf("| %s |%s %s | %s | %s | %s | %s |\n", r.name.c_str(), raw.c_str(),
+                Cell(r.fd5).c_str(), Cell(r.fd10).c_str(), Cell(r.vel5).c_str(),
+                Cell(r.div).c_str(), Cell(r.hit).c_str());
   }
   if (unlimited_.empty() || o_.long_frames <= 0) return;
   const int span = std::min(2000, o_.long_frames / 10);
-  std::printf("\n| Method | Drift FD-5 (frames 0-%d vs %d-%d) | Periodicity (PC1 autocorr. peak, lag > 20) |\n"
-              "|---|---|---|\n",
-              span, o_.long_frames - span, o_.long_frames);
+  std::printf(
+      "\n| Method | Drift FD-5 (frames 0-%d vs %d-%d) | Periodicity (PC1 autocorr. peak, lag > 20) "
+      "|\n"
+      "|---|---|---|\n",
+      span, o_.long_frames - span, o_.long_frames);
   for (const Unlimited& u : unlimited_) {
-    std::printf("| %s | %s | %s |\n", u.name.c_str(), Cell(u.drift).c_str(), Cell(u.periodicity).c_str());
+    std::printf("| %s | %s | %s |\n", u.name.c_str(), Cell(u.drift).c_str(),
+                Cell(u.periodicity).c_str());
   }
 }
 
@@ -235,9 +254,12 @@ TokenSourceOptions SourceOptions(const EvalOptions& o, TokenSourceKind kind, int
 
 std::string SourceSuffix(TokenSourceKind kind) {
   switch (kind) {
-    case TokenSourceKind::kUniform: return "";
-    case TokenSourceKind::kDataFrequency: return " (data-frequency random tokens)";
-    case TokenSourceKind::kAutoregressive: return " (AR tokens)";
+    case TokenSourceKind::kUniform:
+      return "";
+    case TokenSourceKind::kDataFrequency:
+      return " (data-frequency random tokens)";
+    case TokenSourceKind::kAutoregressive:
+      return " (AR tokens)";
   }
   return "";
 }
@@ -261,16 +283,17 @@ void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, Report* report) {
       }
       return Denormalize(m.norm(), std::move(xs));
     };
-    const std::string name =
-        kind == TokenSourceKind::kUniform ? "VQ-VAE-F (random tokens)" : "VQ-VAE-F" + SourceSuffix(kind);
+    const std::string name = kind == TokenSourceKind::kUniform ? "VQ-VAE-F (random tokens)"
+                                                               : "VQ-VAE-F" + SourceSuffix(kind);
     // Read right after the scored batch, before the long runs add to it.
-    report->AddMethod(name, gen, [&] { return hits / total; },
-                      kind == TokenSourceKind::kUniform ? "VQ-VAE-F" : "");
+    report->AddMethod(
+        name, gen, [&] { return hits / total; },
+        kind == TokenSourceKind::kUniform ? "VQ-VAE-F" : "");
   }
 }
 
-void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel& m, const Split& split,
-                   Report* report) {
+void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel& m,
+                   const Split& split, Report* report) {
   std::vector<MotionClip> starts = split.test;
   for (auto& c : starts) m.norm().Normalize(&c.frames);
   const int K = m.codebook_size();
@@ -279,13 +302,16 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
     Generator gen = [&](int n, int len) {
       Rollouts r = GeneratePolicyRollouts(
           *m.policy(), starts, n, len,
-          [&](int i) -> std::unique_ptr<TokenSource> { return *m.MakeTokenSource(SourceOptions(o, kind, i, K)); },
+          [&](int i) -> std::unique_ptr<TokenSource> {
+            return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
+          },
           o.seed + 11);
       hit = HitRate(m.vqvae(), r);
       return Denormalize(m.norm(), r.frames);
     };
-    report->AddMethod(ref.label + SourceSuffix(kind), gen, [&] { return hit; },
-                      kind == TokenSourceKind::kUniform ? "Ours" : "");
+    report->AddMethod(
+        ref.label + SourceSuffix(kind), gen, [&] { return hit; },
+        kind == TokenSourceKind::kUniform ? "Ours" : "");
   }
 }
 
@@ -298,7 +324,8 @@ absl::Status AddArRows(const EvalOptions& o, const Split& split, Report* report)
   for (auto& c : starts) a->checkpoint.norm.Normalize(&c.frames);
   for (bool sample : {false, true}) {
     Generator gen = [&](int n, int len) {
-      return Denormalize(a->checkpoint.norm, ar->Generate(starts, n, len, sample, o.seed + (sample ? 5 : 4)));
+      return Denormalize(a->checkpoint.norm,
+                         ar->Generate(starts, n, len, sample, o.seed + (sample ? 5 : 4)));
     };
     report->AddMethod(sample ? "Autoregressive (sampled)" : "Autoregressive (mean)", gen, nullptr,
                       sample ? "" : "Autoregressive");
@@ -306,7 +333,8 @@ absl::Status AddArRows(const EvalOptions& o, const Split& split, Report* report)
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions& o, const std::string& name,
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions& o,
+                                                              const std::string& name,
                                                               bool require_policy) {
   absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(o.model_root, name);
   if (!l.ok()) return l.status();
@@ -314,7 +342,8 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions&
   mo.weights = o.weights;
   mo.require_policy = require_policy;
   absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(l->checkpoint, mo);
-  if (!m.ok()) return absl::Status(m.status().code(), absl::StrCat(l->path, ": ", m.status().message()));
+  if (!m.ok())
+    return absl::Status(m.status().code(), absl::StrCat(l->path, ": ", m.status().message()));
   return m;
 }
 
@@ -342,7 +371,8 @@ absl::Status Run(EvalOptions o) {
     if (absl::Status s = AddArRows(o, data->split, &report); !s.ok()) return s;
   }
   for (const PolicyRef& ref : o.policies) {
-    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadLatest(o, ref.model, /*require_policy=*/true);
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+        LoadLatest(o, ref.model, /*require_policy=*/true);
     if (!m.ok()) return m.status();
     AddPolicyRows(o, ref, **m, data->split, &report);
   }
@@ -355,10 +385,11 @@ absl::Status Run(EvalOptions o) {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (!cl.positional.empty()) {
-    return undriven::ExitCode("undriven-eval",
-                              absl::InvalidArgumentError("unexpected argument '" + cl.positional[0] + "'"));
+    return undriven::ExitCode("undriven-eval", absl::InvalidArgumentError("unexpected argument '" +
+                                                                          cl.positional[0] + "'"));
   }
   absl::StatusOr<undriven::EvalOptions> o = undriven::EvalOptionsFromFlags();
   if (!o.ok()) return undriven::ExitCode("undriven-eval", o.status());

@@ -20,17 +20,20 @@
 #include "engine/util/command_line.h"
 
 // Shared by the stages.
-ABSL_FLAG(std::string, out, "", "model root to read the base version from and publish into (required)");
+ABSL_FLAG(std::string, out, "",
+          "model root to read the base version from and publish into (required)");
 ABSL_FLAG(std::string, model, "", "model name under --out (required)");
 ABSL_FLAG(std::string, data, "", "data root (default: $UNDRIVEN_DATA, else ../shared/data)");
 ABSL_FLAG(uint64_t, seed, 1, "random seed (every stage)");
 ABSL_FLAG(std::optional<int>, batch, std::nullopt, "batch size (vqvae 256, policy 128, ar 256)");
-ABSL_FLAG(std::optional<double>, lr, std::nullopt, "learning rate (vqvae 0.001, policy 0.0002, ar 0.001)");
+ABSL_FLAG(std::optional<double>, lr, std::nullopt,
+          "learning rate (vqvae 0.001, policy 0.0002, ar 0.001)");
 ABSL_FLAG(std::optional<int>, steps, std::nullopt, "training steps (policy 1500, ar 3000)");
 ABSL_FLAG(int, hidden, 256, "hidden units per layer (vqvae, policy, ar)");
 ABSL_FLAG(int, layers, 2, "hidden layers (vqvae, policy, ar)");
 ABSL_FLAG(int, window, 8, "past frames the network sees (policy, ar)");
-ABSL_FLAG(std::string, publish, "", "publish under this model name (policy: --model, ar: <model>-ar)");
+ABSL_FLAG(std::string, publish, "",
+          "publish under this model name (policy: --model, ar: <model>-ar)");
 // vqvae
 ABSL_FLAG(std::string, kind, "", "vqvae: body (BVH) or face (Live Link Face CSV)");
 ABSL_FLAG(double, fps, 30, "vqvae: resample the data to this frame rate");
@@ -43,20 +46,26 @@ ABSL_FLAG(double, beta, 0.25, "vqvae: commitment weight");
 ABSL_FLAG(bool, resume, false, "vqvae: continue from <out>/<model>/.train-vqvae.ckpt");
 ABSL_FLAG(int64_t, max_frames, 0, "vqvae: use only the first N training frames (smoke tests)");
 // policy
-ABSL_FLAG(std::string, preset, "ours", "policy: reward configuration (paper Table 2): ours, norl (unroll 1), amp or ase");
+ABSL_FLAG(std::string, preset, "ours",
+          "policy: reward configuration (paper Table 2): ours, norl (unroll 1), amp or ase");
 ABSL_FLAG(std::string, trainer, "rollout", "policy: rollout (differentiable rollouts) or ppo");
-ABSL_FLAG(std::optional<double>, w_real, std::nullopt, "policy: realism weight (overrides the preset)");
-ABSL_FLAG(std::optional<double>, w_corr, std::nullopt, "policy: correspondence weight (overrides the preset)");
-ABSL_FLAG(std::optional<double>, w_div, std::nullopt, "policy: diversity weight (overrides the preset)");
+ABSL_FLAG(std::optional<double>, w_real, std::nullopt,
+          "policy: realism weight (overrides the preset)");
+ABSL_FLAG(std::optional<double>, w_corr, std::nullopt,
+          "policy: correspondence weight (overrides the preset)");
+ABSL_FLAG(std::optional<double>, w_div, std::nullopt,
+          "policy: diversity weight (overrides the preset)");
 ABSL_FLAG(std::optional<int>, unroll, std::nullopt, "policy: rollout length U (48; norl: 1)");
 ABSL_FLAG(double, disc_lr, 2e-4, "policy: discriminator learning rate");
 ABSL_FLAG(double, gp, 5, "policy: R1 gradient penalty weight");
 ABSL_FLAG(int, clip, 20, "policy: frames per random token in training rollouts");
-ABSL_FLAG(double, data_token_prob, 0.5, "policy: share of rollouts that follow the data's own tokens");
+ABSL_FLAG(double, data_token_prob, 0.5,
+          "policy: share of rollouts that follow the data's own tokens");
 ABSL_FLAG(int, eval_every, 100, "policy: steps between free-running evaluations (model selection)");
 ABSL_FLAG(std::optional<int>, noise_dim, std::nullopt, "policy: noise dimension (16; amp: 0)");
 ABSL_FLAG(int, noise_hold, 10, "policy: frames a noise sample is held");
-ABSL_FLAG(bool, init, false, "policy: start from the newest version's policy (e.g. PPO after rollout)");
+ABSL_FLAG(bool, init, false,
+          "policy: start from the newest version's policy (e.g. PPO after rollout)");
 ABSL_FLAG(int, horizon, 32, "policy --trainer=ppo: steps per episode per iteration");
 ABSL_FLAG(int, mini_epochs, 4, "policy --trainer=ppo: mini-epochs per iteration");
 ABSL_FLAG(int, minibatch, 1024, "policy --trainer=ppo: minibatch size");
@@ -84,28 +93,32 @@ constexpr char kUsage[] =
 const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
       {"vqvae",
-       {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook", "hidden",
-        "layers", "beta", "resume", "max_frames"}},
+       {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
+        "hidden", "layers", "beta", "resume", "max_frames"}},
       {"policy",
-       {"preset", "trainer", "w_real", "w_corr", "w_div", "steps", "batch", "unroll", "lr", "disc_lr", "gp", "clip",
-        "data_token_prob", "eval_every", "window", "noise_dim", "noise_hold", "hidden", "layers", "publish", "init",
-        "horizon", "mini_epochs", "minibatch", "clip_ratio", "sigma_scale", "value_lr"}},
+       {"preset",          "trainer",     "w_real",  "w_corr",    "w_div",       "steps",
+        "batch",           "unroll",      "lr",      "disc_lr",   "gp",          "clip",
+        "data_token_prob", "eval_every",  "window",  "noise_dim", "noise_hold",  "hidden",
+        "layers",          "publish",     "init",    "horizon",   "mini_epochs", "minibatch",
+        "clip_ratio",      "sigma_scale", "value_lr"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
   };
   return *m;
 }
 
-absl::Status CheckStageFlags(const std::string& stage, const std::map<std::string, std::string>& specified) {
+absl::Status CheckStageFlags(const std::string& stage,
+                             const std::map<std::string, std::string>& specified) {
   auto it = StageFlags().find(stage);
   if (it == StageFlags().end()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("unknown stage '", stage, "': must be ", JoinChoices({"vqvae", "prior", "policy", "ar"})));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "unknown stage '", stage, "': must be ", JoinChoices({"vqvae", "prior", "policy", "ar"})));
   }
   for (const auto& [name, value] : specified) {
     if (name == "out" || name == "model" || name == "data" || name == "seed") continue;
     if (it->second.count(name) == 0) {
-      return absl::InvalidArgumentError(absl::StrCat("--", name, " does not apply to stage '", stage, "'"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", name, " does not apply to stage '", stage, "'"));
     }
   }
   return absl::OkStatus();
@@ -115,7 +128,8 @@ absl::StatusOr<StageCommon> CommonFromFlags(const std::map<std::string, std::str
   StageCommon c;
   c.out = absl::GetFlag(FLAGS_out);
   c.model = absl::GetFlag(FLAGS_model);
-  if (c.out.empty() || c.model.empty()) return absl::InvalidArgumentError("--out and --model are required");
+  if (c.out.empty() || c.model.empty())
+    return absl::InvalidArgumentError("--out and --model are required");
   c.data_root = DataRoot(absl::GetFlag(FLAGS_data));
   c.flags = specified;
   return c;
@@ -150,14 +164,17 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
 
 // The preset's reward weights, rollout length and noise, then the flags that override them.
 absl::Status ApplyPreset(const std::string& preset, PolicyStageOptions* o) {
-  if (absl::Status s = CheckChoice("preset", preset, {"ours", "norl", "amp", "ase"}); !s.ok()) return s;
+  if (absl::Status s = CheckChoice("preset", preset, {"ours", "norl", "amp", "ase"}); !s.ok())
+    return s;
   o->preset = preset;
   RewardWeights& w = o->rollout.weights;
-  w = preset == "amp" ? RewardWeights{1.0f, 0.0f, 0.0f}
+  w = preset == "amp"   ? RewardWeights{1.0f, 0.0f, 0.0f}
       : preset == "ase" ? RewardWeights{1.0f, 0.0f, 0.5f}
                         : RewardWeights{1.0f, 1.0f, 0.5f};
-  o->rollout.unroll = absl::GetFlag(FLAGS_unroll).value_or(preset == "norl" ? 1 : o->rollout.unroll);
-  o->config.noise_dim = absl::GetFlag(FLAGS_noise_dim).value_or(preset == "amp" ? 0 : o->config.noise_dim);
+  o->rollout.unroll =
+      absl::GetFlag(FLAGS_unroll).value_or(preset == "norl" ? 1 : o->rollout.unroll);
+  o->config.noise_dim =
+      absl::GetFlag(FLAGS_noise_dim).value_or(preset == "amp" ? 0 : o->config.noise_dim);
   w.real = static_cast<float>(absl::GetFlag(FLAGS_w_real).value_or(w.real));
   w.corr = static_cast<float>(absl::GetFlag(FLAGS_w_corr).value_or(w.corr));
   w.div = static_cast<float>(absl::GetFlag(FLAGS_w_div).value_or(w.div));
@@ -193,7 +210,8 @@ absl::StatusOr<PolicyStageOptions> PolicyFromFlags(StageCommon common) {
   o.init = absl::GetFlag(FLAGS_init);
   o.publish = absl::GetFlag(FLAGS_publish).empty() ? o.common.model : absl::GetFlag(FLAGS_publish);
   if (r.steps < 1 || r.batch < 1 || r.unroll < 1 || r.eval_every < 1) {
-    return absl::InvalidArgumentError("--steps, --batch, --unroll and --eval_every must be positive");
+    return absl::InvalidArgumentError(
+        "--steps, --batch, --unroll and --eval_every must be positive");
   }
   return o;
 }
@@ -208,7 +226,8 @@ absl::StatusOr<ArStageOptions> ArFromFlags(StageCommon common) {
   o.batch = absl::GetFlag(FLAGS_batch).value_or(256);
   o.lr = static_cast<float>(absl::GetFlag(FLAGS_lr).value_or(1e-3));
   o.seed = absl::GetFlag(FLAGS_seed);
-  o.publish = absl::GetFlag(FLAGS_publish).empty() ? o.common.model + "-ar" : absl::GetFlag(FLAGS_publish);
+  o.publish =
+      absl::GetFlag(FLAGS_publish).empty() ? o.common.model + "-ar" : absl::GetFlag(FLAGS_publish);
   if (o.window < 1 || o.hidden < 1 || o.layers < 0 || o.steps < 1 || o.batch < 1) {
     return absl::InvalidArgumentError("--window, --hidden, --steps and --batch must be positive");
   }
@@ -224,7 +243,8 @@ absl::StatusOr<PriorStageOptions> PriorFromFlags(StageCommon common) {
   o.context = absl::GetFlag(FLAGS_context);
   o.hidden = absl::GetFlag(FLAGS_prior_hidden);
   if (o.context < 1 || o.context > 64 || o.hidden < 1 || o.train.epochs < 1) {
-    return absl::InvalidArgumentError("--context must be 1..64, --prior_hidden and --prior_epochs positive");
+    return absl::InvalidArgumentError(
+        "--context must be 1..64, --prior_hidden and --prior_epochs positive");
   }
   return o;
 }
@@ -249,10 +269,12 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (cl.positional.size() != 1) {
-    return undriven::ExitCode("undriven-train",
-                              absl::InvalidArgumentError("expected one stage: vqvae, prior, policy or ar (--help)"));
+    return undriven::ExitCode(
+        "undriven-train",
+        absl::InvalidArgumentError("expected one stage: vqvae, prior, policy or ar (--help)"));
   }
   return undriven::ExitCode("undriven-train", undriven::Run(cl.positional[0], cl.specified));
 }

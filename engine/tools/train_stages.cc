@@ -8,9 +8,9 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "engine/baselines/ar_baseline.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
-#include "engine/baselines/ar_baseline.h"
 #include "engine/tokens/token_prior.h"
 
 namespace undriven {
@@ -34,8 +34,8 @@ absl::Status Publish(const std::string& out, const std::string& name, const Chec
 // ---------------------------------------------------------------- vqvae
 
 // Continues the model and trainer from <out>/<model>/.train-vqvae.ckpt.
-absl::Status Resume(const std::string& state_path, const Checkpoint& base, const VqVaeTrainOptions& topt,
-                    VqVae* model, VqVaeTrainer* trainer) {
+absl::Status Resume(const std::string& state_path, const Checkpoint& base,
+                    const VqVaeTrainOptions& topt, VqVae* model, VqVaeTrainer* trainer) {
   absl::StatusOr<Checkpoint> state = ReadCheckpointFile(state_path);
   if (!state.ok()) return state.status();
   if (state->spec.names != base.spec.names) {
@@ -51,18 +51,20 @@ absl::Status Resume(const std::string& state_path, const Checkpoint& base, const
 }
 
 // Epochs up to `epochs`, the full training state saved after each.
-absl::Status TrainEpochs(const VqVaeStageOptions& o, const Eigen::MatrixXf& train, const Checkpoint& base,
-                         const std::string& state_path, VqVae* model, VqVaeTrainer* trainer, VqVaeEpochStats* last) {
+absl::Status TrainEpochs(const VqVaeStageOptions& o, const Eigen::MatrixXf& train,
+                         const Checkpoint& base, const std::string& state_path, VqVae* model,
+                         VqVaeTrainer* trainer, VqVaeEpochStats* last) {
   auto t0 = std::chrono::steady_clock::now();
   const int first = trainer->epochs_done();
   for (int e = first; e < o.epochs; ++e) {
     *last = trainer->RunEpoch(train);
     const double eta = SecondsSince(t0) / (e + 1 - first) * (o.epochs - e - 1);
-    std::printf("epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
-                "reseeded %d | %.0f frames/s, %.1fs, eta %.0fs\n",
-                last->epoch, o.epochs, last->train_loss, last->recon_mse, last->commit_mse, last->codes_used,
-                o.config.codebook_size, 100 * last->usage, last->perplexity, last->reseeded,
-                last->frames_per_second, last->seconds, eta);
+    std::printf(
+        "epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
+        "reseeded %d | %.0f frames/s, %.1fs, eta %.0fs\n",
+        last->epoch, o.epochs, last->train_loss, last->recon_mse, last->commit_mse,
+        last->codes_used, o.config.codebook_size, 100 * last->usage, last->perplexity,
+        last->reseeded, last->frames_per_second, last->seconds, eta);
     std::fflush(stdout);
     Checkpoint state = base;
     model->SaveTo(&state);
@@ -84,11 +86,14 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.norm = NormStats::Fit(data->split.train);
   Eigen::MatrixXf train = ConcatFrames(data->split.train);
   ckpt.norm.Normalize(&train);
-  if (o.max_frames > 0 && train.cols() > o.max_frames) train.conservativeResize(Eigen::NoChange, o.max_frames);
-  std::printf("data: %s, %zu train clips (%lld frames), %zu test clips, d=%d, %d lost rows, %.1fs\n",
-              o.data.data_root.c_str(), data->split.train.size(), static_cast<long long>(train.cols()),
-              data->split.test.size(), ckpt.spec.dim(), data->dataset.lost_rows, SecondsSince(t_load));
-  if (train.cols() < o.train.batch) return absl::InvalidArgumentError("fewer training frames than one batch");
+  if (o.max_frames > 0 && train.cols() > o.max_frames)
+    train.conservativeResize(Eigen::NoChange, o.max_frames);
+  std::printf(
+      "data: %s, %zu train clips (%lld frames), %zu test clips, d=%d, %d lost rows, %.1fs\n",
+      o.data.data_root.c_str(), data->split.train.size(), static_cast<long long>(train.cols()),
+      data->split.test.size(), ckpt.spec.dim(), data->dataset.lost_rows, SecondsSince(t_load));
+  if (train.cols() < o.train.batch)
+    return absl::InvalidArgumentError("fewer training frames than one batch");
   VqVaeConfig vc = o.config;
   vc.dim = ckpt.spec.dim();
   if (absl::Status s = vc.Validate(); !s.ok()) return s;
@@ -96,7 +101,8 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   Rng init_rng(o.train.seed);
   VqVae model(vc, &init_rng);
   VqVaeTrainer trainer(&model, o.train);
-  const std::string state_path = absl::StrCat(o.common.out, "/", o.common.model, "/.train-vqvae.ckpt");
+  const std::string state_path =
+      absl::StrCat(o.common.out, "/", o.common.model, "/.train-vqvae.ckpt");
   if (o.resume) {
     if (absl::Status s = Resume(state_path, ckpt, o.train, &model, &trainer); !s.ok()) return s;
   }
@@ -108,13 +114,15 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.config["data.kind"] = MotionKindName(o.data.kind);
   std::filesystem::create_directories(absl::StrCat(o.common.out, "/", o.common.model));
   VqVaeEpochStats last;
-  if (absl::Status s = TrainEpochs(o, train, ckpt, state_path, &model, &trainer, &last); !s.ok()) return s;
+  if (absl::Status s = TrainEpochs(o, train, ckpt, state_path, &model, &trainer, &last); !s.ok())
+    return s;
   Eigen::MatrixXf test = ConcatFrames(data->split.test);
   ckpt.norm.Normalize(&test);
   const VqVaeEpochStats t = EvaluateVqVae(model, test);
-  std::printf("test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n", t.recon_mse,
-              t.commit_mse, t.codes_used, vc.codebook_size, 100 * t.usage, t.perplexity,
-              static_cast<long long>(test.cols()));
+  std::printf(
+      "test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n",
+      t.recon_mse, t.commit_mse, t.codes_used, vc.codebook_size, 100 * t.usage, t.perplexity,
+      static_cast<long long>(test.cols()));
   ckpt.config["train.vqvae.test_recon_mse"] = absl::StrCat(t.recon_mse);
   model.SaveTo(&ckpt);
   ckpt.config["train.vqvae.epochs_done"] = absl::StrCat(trainer.epochs_done());
@@ -170,8 +178,9 @@ struct PolicyTrainers {
   RolloutStepStats Step(std::string* extra) {
     if (!ppo) return rollout->Step();
     const PpoStepStats ps = ppo->Step();
-    *extra = absl::StrFormat(" | reward %.3f value loss %.4f entropy %.1f clipped %.2f terminated %.2f", ps.reward,
-                             ps.value_loss, ps.entropy, ps.clip_fraction, ps.terminated);
+    *extra =
+        absl::StrFormat(" | reward %.3f value loss %.4f entropy %.1f clipped %.2f terminated %.2f",
+                        ps.reward, ps.value_loss, ps.entropy, ps.clip_fraction, ps.terminated);
     return ps.base;
   }
 };
@@ -186,11 +195,13 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
     std::string extra;
     const RolloutStepStats st = t->Step(&extra);
     if (s % 10 == 0 || s == 1) {
-      std::printf("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc %.3f | hit %.3f "
-                  "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
-                  s, r.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real,
-                  st.disc_acc_fake, st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s,
-                  SecondsSince(t0) / s * (r.steps - s));
+      std::printf(
+          "step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc "
+          "%.3f | hit %.3f "
+          "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
+          s, r.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real,
+          st.disc_acc_fake, st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s,
+          SecondsSince(t0) / s * (r.steps - s));
       std::fflush(stdout);
     }
     const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
@@ -201,9 +212,11 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
     }
     if (s % r.eval_every == 0 || s == r.steps) {
       const RolloutEvalStats ev = t->base->Evaluate();
-      std::printf("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range guard %.4f%s\n",
-                  s, r.eval_seqs, r.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range,
-                  ev.best ? " (best)" : "");
+      std::printf(
+          "eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range "
+          "guard %.4f%s\n",
+          s, r.eval_seqs, r.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range,
+          ev.best ? " (best)" : "");
       std::fflush(stdout);
     }
   }
@@ -224,9 +237,12 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   RolloutTrainOptions ro = o.rollout;
   ro.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
   auto vqp = std::make_shared<const VqVae>(*std::move(vq));
-  std::printf("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d steps\n",
-              o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
-              base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch, ro.steps);
+  std::printf(
+      "policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d "
+      "steps\n",
+      o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
+      base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch,
+      ro.steps);
   PolicyTrainers t;
   if (o.trainer == "ppo") {
     t.ppo = std::make_unique<PpoTrainer>(pc, vqp, &base->data.split.train, ro, o.ppo);
@@ -236,7 +252,8 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
     t.base = t.rollout.get();
   }
   if (o.init) {
-    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from = LowLevelPolicy::FromCheckpoint(ckpt);
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from =
+        LowLevelPolicy::FromCheckpoint(ckpt);
     if (!from.ok()) return from.status();
     if (absl::Status st = t.base->InitPolicy(**from); !st.ok()) return st;
     std::printf("initialised the policy from %s\n", base->loaded.path.c_str());
@@ -284,8 +301,8 @@ absl::Status RunPriorStage(const PriorStageOptions& o) {
   Rng rng(o.train.seed);
   TokenPrior prior(vq->codebook_size(), o.context, o.hidden, &rng);
   const double ce = TrainTokenPrior(seqs, o.train, &prior);
-  std::printf("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n", prior.durations().size(), ce,
-              std::log(static_cast<double>(vq->codebook_size())));
+  std::printf("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n",
+              prior.durations().size(), ce, std::log(static_cast<double>(vq->codebook_size())));
   prior.SaveTo(&ckpt);
   RecordFlags(o.common, "train.prior.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);

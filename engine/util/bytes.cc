@@ -12,7 +12,8 @@ void PutLE(std::string* out, T v) {
   static_assert(sizeof(T) <= 8, "fixed-width only");
   uint64_t bits = 0;
   std::memcpy(&bits, &v, sizeof(T));
-  for (size_t i = 0; i < sizeof(T); ++i) out->push_back(static_cast<char>((bits >> (8 * i)) & 0xff));
+  for (size_t i = 0; i < sizeof(T); ++i)
+    out->push_back(static_cast<char>((bits >> (8 * i)) & 0xff));
 }
 
 template <typename T>

@@ -15,7 +15,9 @@
 namespace undriven {
 namespace {
 
-bool IsHelp(absl::string_view name) { return name == "help" || name == "h" || name == "helpfull" || name == "?"; }
+bool IsHelp(absl::string_view name) {
+  return name == "help" || name == "h" || name == "helpfull" || name == "?";
+}
 
 // A flag this binary defines (Abseil's own, e.g. from a linked library, do not count).
 absl::CommandLineFlag* Find(absl::string_view name) {
@@ -31,7 +33,8 @@ absl::Status SetFlag(absl::string_view name, const std::string* value, ParsedCom
     // --noname for a boolean --name.
     absl::CommandLineFlag* neg = Find(name.substr(2));
     if (neg != nullptr && neg->IsOfType<bool>()) {
-      if (value != nullptr) return absl::InvalidArgumentError(absl::StrCat("--", name, " takes no value"));
+      if (value != nullptr)
+        return absl::InvalidArgumentError(absl::StrCat("--", name, " takes no value"));
       flag = neg;
       name = name.substr(2);
       v = "false";
@@ -40,7 +43,8 @@ absl::Status SetFlag(absl::string_view name, const std::string* value, ParsedCom
   }
   if (flag == nullptr) return absl::InvalidArgumentError(absl::StrCat("unknown flag --", name));
   if (value == nullptr) {
-    if (!flag->IsOfType<bool>()) return absl::InvalidArgumentError(absl::StrCat("--", name, " needs a value"));
+    if (!flag->IsOfType<bool>())
+      return absl::InvalidArgumentError(absl::StrCat("--", name, " needs a value"));
     v = "true";
     value = &v;
   }
@@ -56,7 +60,8 @@ absl::Status SetFlag(absl::string_view name, const std::string* value, ParsedCom
 // command line keep their value.
 absl::Status LoadFlagFile(const std::string& path, ParsedCommandLine* out) {
   absl::StatusOr<std::string> text = ReadFile(path);
-  if (!text.ok()) return absl::InvalidArgumentError(absl::StrCat("--flagfile: ", text.status().message()));
+  if (!text.ok())
+    return absl::InvalidArgumentError(absl::StrCat("--flagfile: ", text.status().message()));
   const std::map<std::string, std::string> from_command_line = out->specified;
   int line_no = 0;
   for (absl::string_view line : absl::StrSplit(*text, '\n')) {
@@ -65,12 +70,15 @@ absl::Status LoadFlagFile(const std::string& path, ParsedCommandLine* out) {
     if (line.empty() || line[0] == '#') continue;
     const std::string where = absl::StrCat(path, ":", line_no, ": ");
     if (!absl::ConsumePrefix(&line, "--")) {
-      return absl::InvalidArgumentError(absl::StrCat(where, "expected '--name=value', got '", line, "'"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, "expected '--name=value', got '", line, "'"));
     }
     const size_t eq = line.find('=');
     const std::string name(line.substr(0, eq));
-    if (name == "flagfile") return absl::InvalidArgumentError(absl::StrCat(where, "nested --flagfile"));
-    if (from_command_line.count(name) || (absl::StartsWith(name, "no") && from_command_line.count(name.substr(2)))) {
+    if (name == "flagfile")
+      return absl::InvalidArgumentError(absl::StrCat(where, "nested --flagfile"));
+    if (from_command_line.count(name) ||
+        (absl::StartsWith(name, "no") && from_command_line.count(name.substr(2)))) {
       continue;
     }
     const std::string value(eq == absl::string_view::npos ? "" : line.substr(eq + 1));
@@ -108,12 +116,14 @@ absl::StatusOr<ParsedCommandLine> ParseCommandLine(int argc, char** argv) {
     }
     // "--name value" for flags that need one.
     absl::CommandLineFlag* flag = Find(name);
-    if (!has_value && (name == "flagfile" || (flag != nullptr && !flag->IsOfType<bool>())) && i + 1 < argc) {
+    if (!has_value && (name == "flagfile" || (flag != nullptr && !flag->IsOfType<bool>())) &&
+        i + 1 < argc) {
       value = argv[++i];
       has_value = true;
     }
     if (name == "flagfile") {
-      if (!has_value || value.empty()) return absl::InvalidArgumentError("--flagfile needs a file name");
+      if (!has_value || value.empty())
+        return absl::InvalidArgumentError("--flagfile needs a file name");
       flagfiles.push_back(value);
       continue;
     }
@@ -143,23 +153,27 @@ std::string FlagsHelp(absl::string_view usage) {
   std::string out = absl::StrCat(usage, "\n");
   for (auto& [file, flags] : by_file) {
     std::sort(flags.begin(), flags.end(),
-              [](const absl::CommandLineFlag* a, const absl::CommandLineFlag* b) { return a->Name() < b->Name(); });
+              [](const absl::CommandLineFlag* a, const absl::CommandLineFlag* b) {
+                return a->Name() < b->Name();
+              });
     absl::StrAppend(&out, "\nFlags from ", file, ":\n");
     for (const absl::CommandLineFlag* f : flags) {
       const std::string def = f->DefaultValue();
-      absl::StrAppend(&out, "  --", f->Name(), " (default: ", def.empty() ? "none" : def, ")\n      ", f->Help(),
-                      "\n");
+      absl::StrAppend(&out, "  --", f->Name(), " (default: ", def.empty() ? "none" : def,
+                      ")\n      ", f->Help(), "\n");
     }
   }
-  absl::StrAppend(&out,
-                  "\n  --flagfile=FILE\n      more flags, one --name=value a line; the command line wins\n"
-                  "  --help\n      this text\n");
+  absl::StrAppend(
+      &out,
+      "\n  --flagfile=FILE\n      more flags, one --name=value a line; the command line wins\n"
+      "  --help\n      this text\n");
   return out;
 }
 
 ParsedCommandLine ParseCommandLineOrExit(int argc, char** argv, absl::string_view usage) {
   absl::string_view base = argc > 0 ? argv[0] : "";
-  if (size_t slash = base.rfind('/'); slash != absl::string_view::npos) base = base.substr(slash + 1);
+  if (size_t slash = base.rfind('/'); slash != absl::string_view::npos)
+    base = base.substr(slash + 1);
   absl::StatusOr<ParsedCommandLine> p = ParseCommandLine(argc, argv);
   if (!p.ok()) {
     std::fprintf(stderr, "%s: %s\n(%s --help lists every flag)\n", std::string(base).c_str(),
@@ -183,14 +197,17 @@ std::string JoinChoices(const std::vector<std::string>& choices) {
   return out;
 }
 
-absl::Status CheckChoice(absl::string_view flag, const std::string& value, const std::vector<std::string>& choices) {
+absl::Status CheckChoice(absl::string_view flag, const std::string& value,
+                         const std::vector<std::string>& choices) {
   if (std::find(choices.begin(), choices.end(), value) != choices.end()) return absl::OkStatus();
-  return absl::InvalidArgumentError(absl::StrCat("--", flag, "=", value, ": must be ", JoinChoices(choices)));
+  return absl::InvalidArgumentError(
+      absl::StrCat("--", flag, "=", value, ": must be ", JoinChoices(choices)));
 }
 
 int ExitCode(absl::string_view program, const absl::Status& status) {
   if (status.ok()) return 0;
-  std::fprintf(stderr, "%s: %s\n", std::string(program).c_str(), std::string(status.message()).c_str());
+  std::fprintf(stderr, "%s: %s\n", std::string(program).c_str(),
+               std::string(status.message()).c_str());
   return status.code() == absl::StatusCode::kInvalidArgument ? 2 : 1;
 }
 

@@ -47,7 +47,8 @@ std::string JoinChoices(const std::vector<std::string>& choices);
 
 // `value` if it is one of `choices`, else InvalidArgument "--flag=value: must
 // be a, b or c".
-absl::Status CheckChoice(absl::string_view flag, const std::string& value, const std::vector<std::string>& choices);
+absl::Status CheckChoice(absl::string_view flag, const std::string& value,
+                         const std::vector<std::string>& choices);
 
 // The exit code of a tool for a Status: 0 OK, 2 InvalidArgument (a bad
 // command line or input), 1 otherwise. Prints "<program>: <message>".

@@ -32,13 +32,13 @@ struct VqVaeTrainOptions {
 
 struct VqVaeEpochStats {
   int epoch = 0;
-  double train_loss = 0;    // mean total loss over the epoch's steps
-  double recon_mse = 0;     // after the epoch, over all frames (normalised units)
-  double commit_mse = 0;    // ||z - z_q||^2 per latent element, after the epoch
-  int codes_used = 0;       // distinct tokens over all frames, after the epoch
-  double usage = 0;         // codes_used / K
-  double perplexity = 0;    // exp(entropy of the token histogram)
-  int reseeded = 0;         // codes re-seeded during the epoch
+  double train_loss = 0;  // mean total loss over the epoch's steps
+  double recon_mse = 0;   // after the epoch, over all frames (normalised units)
+  double commit_mse = 0;  // ||z - z_q||^2 per latent element, after the epoch
+  int codes_used = 0;     // distinct tokens over all frames, after the epoch
+  double usage = 0;       // codes_used / K
+  double perplexity = 0;  // exp(entropy of the token histogram)
+  int reseeded = 0;       // codes re-seeded during the epoch
   double seconds = 0;
   double frames_per_second = 0;
 };

@@ -17,10 +17,13 @@ std::vector<int> MlpSizes(int in, int hidden, int layers, int out) {
 }  // namespace
 
 absl::Status VqVaeConfig::Validate() const {
-  if (dim <= 0 || dim > 100000) return absl::InvalidArgumentError(absl::StrCat("vqvae dim ", dim, " out of range"));
-  if (latent <= 0 || latent > 4096) return absl::InvalidArgumentError(absl::StrCat("vqvae latent ", latent, " out of range"));
+  if (dim <= 0 || dim > 100000)
+    return absl::InvalidArgumentError(absl::StrCat("vqvae dim ", dim, " out of range"));
+  if (latent <= 0 || latent > 4096)
+    return absl::InvalidArgumentError(absl::StrCat("vqvae latent ", latent, " out of range"));
   if (codebook_size < 2 || codebook_size > 65536) {
-    return absl::InvalidArgumentError(absl::StrCat("vqvae codebook size ", codebook_size, " out of range (2..65536)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("vqvae codebook size ", codebook_size, " out of range (2..65536)"));
   }
   if (hidden <= 0 || hidden > 16384 || layers < 0 || layers > 16) {
     return absl::InvalidArgumentError("vqvae hidden width or layer count out of range");
@@ -41,7 +44,8 @@ void VqVaeConfig::SaveTo(std::map<std::string, std::string>* c) const {
 absl::StatusOr<VqVaeConfig> VqVaeConfig::FromCheckpoint(const Checkpoint& ckpt) {
   VqVaeConfig c;
   absl::StatusOr<int64_t> dim = ckpt.GetInt("vqvae.dim"), latent = ckpt.GetInt("vqvae.latent"),
-                          k = ckpt.GetInt("vqvae.codebook_size"), hidden = ckpt.GetInt("vqvae.hidden"),
+                          k = ckpt.GetInt("vqvae.codebook_size"),
+                          hidden = ckpt.GetInt("vqvae.hidden"),
                           layers = ckpt.GetInt("vqvae.layers");
   absl::StatusOr<double> beta = ckpt.GetDouble("vqvae.beta");
   for (const absl::Status& s : {dim.status(), latent.status(), k.status(), hidden.status(),
@@ -88,8 +92,10 @@ absl::StatusOr<VqVae> VqVae::FromCheckpoint(const Checkpoint& ckpt) {
   if (absl::Status s = m.decoder_.LoadFrom(ckpt.tensors); !s.ok()) return s;
   absl::StatusOr<const Eigen::MatrixXf*> cb = ckpt.GetTensor("vqvae.codebook");
   if (!cb.ok()) return cb.status();
-  if ((*cb)->rows() != config->latent || (*cb)->cols() != config->codebook_size || !(*cb)->allFinite()) {
-    return absl::InvalidArgumentError("tensor vqvae.codebook has the wrong shape or non-finite values");
+  if ((*cb)->rows() != config->latent || (*cb)->cols() != config->codebook_size ||
+      !(*cb)->allFinite()) {
+    return absl::InvalidArgumentError(
+        "tensor vqvae.codebook has the wrong shape or non-finite values");
   }
   m.codebook_.value = **cb;
   m.RefreshCodeFrames();
