@@ -52,6 +52,8 @@ ABSL_FLAG(std::string, reload_root, "",
 ABSL_FLAG(std::string, reload_model, "",
           "... and ask the server to reload it, every --reload_every seconds");
 ABSL_FLAG(double, reload_every, 5, "seconds between reloads");
+ABSL_FLAG(std::string, admin_server, "127.0.0.1:50053",
+          "the server's admin port (for the reloads)");
 ABSL_FLAG(int, channels, 4, "gRPC connections the sessions are spread over");
 ABSL_FLAG(int, frames_per_message, 1,
           "frames the server sends per message, made ahead of time (1..8)");
@@ -69,7 +71,7 @@ struct Options {
   double ramp = 2;
   std::string mode = "random";
   int server_pid = 0;
-  std::string reload_root, reload_model;
+  std::string reload_root, reload_model, admin_server;
   double reload_every = 5;
   int channels = 4;
   int frames_per_message = 1;
@@ -334,7 +336,7 @@ int Run(const Options& o) {
   from_ticks.store(measure_from.time_since_epoch().count());
   std::this_thread::sleep_until(measure_from);
   const double cpu0 = CpuSeconds(o.server_pid);
-  Reloader reloader(o, fleet.channels[0]);
+  Reloader reloader(o, grpc::CreateChannel(o.admin_server, grpc::InsecureChannelCredentials()));
   std::this_thread::sleep_until(end);
   const double cpu1 = CpuSeconds(o.server_pid);
   reloader.Stop();
@@ -371,6 +373,7 @@ absl::StatusOr<Options> OptionsFromFlags() {
   o.reload_root = absl::GetFlag(FLAGS_reload_root);
   o.reload_model = absl::GetFlag(FLAGS_reload_model);
   o.reload_every = absl::GetFlag(FLAGS_reload_every);
+  o.admin_server = absl::GetFlag(FLAGS_admin_server);
   o.channels = absl::GetFlag(FLAGS_channels);
   o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
   if (absl::Status s = CheckChoice("mode", o.mode, {"random", "tokens"}); !s.ok()) return s;

@@ -12,7 +12,9 @@
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or
 // Unreal opens (through the engine's exporters). --help lists every flag.
+#include <algorithm>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
 #include <map>
 #include <string>
@@ -28,6 +30,14 @@
 #include "engine/util/file.h"
 
 ABSL_FLAG(std::string, server, "localhost:50051", "the server's host:port");
+ABSL_FLAG(std::string, admin_server, "localhost:50053",
+          "reload: the server's admin port (or its main port, with an admin --api_key)");
+ABSL_FLAG(std::string, api_key, "",
+          "API key secret, sent as 'authorization: Bearer <key>' (default: $UNDRIVEN_API_KEY)");
+ABSL_FLAG(std::string, tls_ca, "",
+          "TLS: PEM CA of the server's certificate (TLS on when any --tls_ flag is set)");
+ABSL_FLAG(std::string, tls_cert, "", "mTLS: PEM client certificate");
+ABSL_FLAG(std::string, tls_key, "", "mTLS: PEM key of --tls_cert");
 ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model)");
 ABSL_FLAG(std::string, mode, "random",
           "stream: random, ar (the token prior) or tokens (--tokens, then random)");
@@ -317,29 +327,41 @@ absl::Status Reload(MotionClient& client, const std::string& model) {
   return absl::OkStatus();
 }
 
+// The connection: TLS files, API key, admin channel.
+absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> creds = ChannelCredentials(
+      {absl::GetFlag(FLAGS_tls_ca), absl::GetFlag(FLAGS_tls_cert), absl::GetFlag(FLAGS_tls_key)});
+  if (!creds.ok()) return absl::InvalidArgumentError(creds.status().message());
+  ClientOptions o;
+  o.api_key = absl::GetFlag(FLAGS_api_key);
+  if (const char* env = std::getenv("UNDRIVEN_API_KEY"); o.api_key.empty() && env != nullptr) {
+    o.api_key = env;
+  }
+  o.admin_channel = grpc::CreateChannel(absl::GetFlag(FLAGS_admin_server), *creds);
+  return std::make_unique<MotionClient>(grpc::CreateChannel(absl::GetFlag(FLAGS_server), *creds),
+                                        std::move(o));
+}
+
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  auto connect = [] {
-    return std::make_unique<MotionClient>(
-        grpc::CreateChannel(absl::GetFlag(FLAGS_server), grpc::InsecureChannelCredentials()));
-  };
-  if (command == "stream") {
-    absl::StatusOr<StreamOptions> o = StreamOptionsFromFlags();
-    if (!o.ok()) return o.status();
-    return Stream(*connect(), *o);
+  const std::vector<std::string> commands = {"info", "stream", "push", "drive", "reload"};
+  if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
   }
-  if (command == "push") {
-    absl::StatusOr<PushOptions> o = PushOptionsFromFlags();
-    if (!o.ok()) return o.status();
-    return Push(*connect(), *o);
-  }
-  if (command == "info") return Info(*connect(), model);
-  if (command == "drive") return Drive(*connect(), model, absl::GetFlag(FLAGS_seed));
-  if (command == "reload") return Reload(*connect(), model);
-  return absl::InvalidArgumentError(
-      absl::StrCat("unknown command '", command, "': must be ",
-                   JoinChoices({"info", "stream", "push", "drive", "reload"})));
+  absl::StatusOr<StreamOptions> stream;
+  absl::StatusOr<PushOptions> push;
+  if (command == "stream" && !(stream = StreamOptionsFromFlags()).ok()) return stream.status();
+  if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
+  absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
+  if (!client.ok()) return client.status();
+  MotionClient& c = **client;
+  if (command == "stream") return Stream(c, *stream);
+  if (command == "push") return Push(c, *push);
+  if (command == "info") return Info(c, model);
+  if (command == "drive") return Drive(c, model, absl::GetFlag(FLAGS_seed));
+  return Reload(c, model);
 }
 
 }  // namespace

@@ -1,6 +1,8 @@
 #include "client/client.h"
 
 #include <chrono>
+#include <fstream>
+#include <sstream>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -14,20 +16,44 @@ absl::Status FromGrpc(const grpc::Status& s) {
   return absl::Status(static_cast<absl::StatusCode>(s.error_code()), s.error_message());
 }
 
-MotionClient::MotionClient(std::shared_ptr<grpc::Channel> channel, absl::Duration deadline)
-    : motion_(v1::MotionService::NewStub(channel)),
-      admin_(v1::AdminService::NewStub(channel)),
-      deadline_(deadline) {}
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ChannelCredentials(const TlsFiles& tls) {
+  if (tls.ca_file.empty() && tls.cert_file.empty() && tls.key_file.empty()) {
+    return grpc::InsecureChannelCredentials();
+  }
+  if (tls.cert_file.empty() != tls.key_file.empty()) {
+    return absl::InvalidArgumentError("a client certificate needs both --tls_cert and --tls_key");
+  }
+  grpc::SslCredentialsOptions ssl;
+  for (auto [path, field] : {std::pair{&tls.ca_file, &ssl.pem_root_certs},
+                             std::pair{&tls.cert_file, &ssl.pem_cert_chain},
+                             std::pair{&tls.key_file, &ssl.pem_private_key}}) {
+    if (path->empty()) continue;
+    std::ifstream in(*path, std::ios::binary);
+    std::ostringstream text;
+    text << in.rdbuf();
+    if (!in) return absl::NotFoundError(absl::StrCat("cannot read ", *path));
+    *field = text.str();
+  }
+  return grpc::SslCredentials(ssl);
+}
 
-void MotionClient::SetDeadline(grpc::ClientContext* ctx) const {
-  ctx->set_deadline(std::chrono::system_clock::now() +
-                    std::chrono::microseconds(absl::ToInt64Microseconds(deadline_)));
+MotionClient::MotionClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options)
+    : motion_(v1::MotionService::NewStub(channel)),
+      admin_(v1::AdminService::NewStub(options.admin_channel ? options.admin_channel : channel)),
+      options_(std::move(options)) {}
+
+void MotionClient::Prepare(grpc::ClientContext* ctx, bool unary) const {
+  if (unary) {
+    ctx->set_deadline(std::chrono::system_clock::now() +
+                      std::chrono::microseconds(absl::ToInt64Microseconds(options_.deadline)));
+  }
+  if (!options_.api_key.empty()) ctx->AddMetadata("authorization", "Bearer " + options_.api_key);
 }
 
 absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(
     const v1::CreateSessionRequest& req) {
   grpc::ClientContext ctx;
-  SetDeadline(&ctx);
+  Prepare(&ctx);
   v1::CreateSessionResponse resp;
   grpc::Status s = motion_->CreateSession(&ctx, req, &resp);
   if (!s.ok()) return FromGrpc(s);
@@ -38,7 +64,7 @@ absl::StatusOr<int64_t> MotionClient::PushTokens(const std::string& session,
                                                  const std::vector<std::pair<int, int>>& segments,
                                                  bool replace) {
   grpc::ClientContext ctx;
-  SetDeadline(&ctx);
+  Prepare(&ctx);
   v1::PushTokensRequest req;
   req.set_session_id(session);
   req.set_replace(replace);
@@ -55,7 +81,7 @@ absl::StatusOr<int64_t> MotionClient::PushTokens(const std::string& session,
 
 absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) {
   grpc::ClientContext ctx;
-  SetDeadline(&ctx);
+  Prepare(&ctx);
   v1::CloseSessionRequest req;
   req.set_session_id(session);
   v1::CloseSessionResponse resp;
@@ -66,7 +92,7 @@ absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) 
 
 absl::StatusOr<v1::ModelInfo> MotionClient::GetModelInfo(const std::string& model) {
   grpc::ClientContext ctx;
-  SetDeadline(&ctx);
+  Prepare(&ctx);
   v1::GetModelInfoRequest req;
   req.set_model(model);
   v1::ModelInfo resp;
@@ -77,7 +103,7 @@ absl::StatusOr<v1::ModelInfo> MotionClient::GetModelInfo(const std::string& mode
 
 absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model) {
   grpc::ClientContext ctx;
-  SetDeadline(&ctx);
+  Prepare(&ctx);
   v1::ReloadRequest req;
   req.set_model(model);
   v1::ReloadResponse resp;
@@ -88,7 +114,8 @@ absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model
 
 absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header,
                                      const ChunkFn& on_chunk) {
-  grpc::ClientContext ctx;  // no deadline: streams are long-lived
+  grpc::ClientContext ctx;
+  Prepare(&ctx, /*unary=*/false);  // no deadline: streams are long-lived
   v1::SubscribeRequest req;
   req.set_session_id(session);
   std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader =
@@ -119,6 +146,7 @@ absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn&
 std::unique_ptr<MotionClient::Drive> MotionClient::StartDrive(
     const v1::CreateSessionRequest& create) {
   auto d = std::unique_ptr<Drive>(new Drive());
+  Prepare(&d->ctx_, /*unary=*/false);
   d->stream_ = motion_->Drive(&d->ctx_);
   v1::DriveRequest first;
   *first.mutable_create() = create;

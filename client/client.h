@@ -1,6 +1,8 @@
 // A C++ client for the Undriven motion service.
 //
-//   MotionClient c(grpc::CreateChannel("localhost:50051", grpc::InsecureChannelCredentials()));
+//   MotionClient c(grpc::CreateChannel("localhost:50051", grpc::InsecureChannelCredentials()),
+//                  {.api_key = "..."});
+//   (TLS: grpc::CreateChannel(address, *ChannelCredentials({.ca_file = "ca.pem"})))
 //   auto s = c.CreateSession(req);
 //   c.Subscribe(s->session_id(), on_header, [&](const FrameChunk& ch) { ...; return keep_going; });
 //
@@ -25,10 +27,26 @@ namespace undriven {
 
 absl::Status FromGrpc(const grpc::Status& s);
 
+// PEM files for a TLS channel: the CA that signed the server's certificate
+// (empty: the system's roots), and for mTLS the client's certificate and key.
+struct TlsFiles {
+  std::string ca_file, cert_file, key_file;
+};
+// Insecure credentials when every file is empty; TLS otherwise. Errors name
+// the file.
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ChannelCredentials(const TlsFiles& tls);
+
+struct ClientOptions {
+  absl::Duration deadline = absl::Seconds(10);  // of unary calls
+  // Sent on every call as "authorization: Bearer <api_key>" (empty: none).
+  std::string api_key{};
+  // Reload goes here (the server's admin port); null = the main channel.
+  std::shared_ptr<grpc::Channel> admin_channel{};
+};
+
 class MotionClient {
  public:
-  explicit MotionClient(std::shared_ptr<grpc::Channel> channel,
-                        absl::Duration deadline = absl::Seconds(10));
+  explicit MotionClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options = {});
 
   absl::StatusOr<v1::CreateSessionResponse> CreateSession(const v1::CreateSessionRequest& req);
   absl::StatusOr<int64_t> PushTokens(const std::string& session,
@@ -66,11 +84,12 @@ class MotionClient {
   std::unique_ptr<Drive> StartDrive(const v1::CreateSessionRequest& create);
 
  private:
-  void SetDeadline(grpc::ClientContext* ctx) const;
+  // The deadline (unary calls) and the API key.
+  void Prepare(grpc::ClientContext* ctx, bool unary = true) const;
 
   std::unique_ptr<v1::MotionService::Stub> motion_;
   std::unique_ptr<v1::AdminService::Stub> admin_;
-  absl::Duration deadline_;
+  ClientOptions options_;
 };
 
 // Parses "token:frames,token:frames" (whitespace or commas between pairs).

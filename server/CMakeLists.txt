@@ -1,6 +1,11 @@
+# The checks on client requests, alone (the fuzz target links only this).
+undriven_library(request_validation
+  SRCS request_validation.cc
+  DEPS undriven::proto Eigen3::Eigen absl::status absl::statusor absl::strings)
+
 undriven_library(server_core
-  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc motion_engine.cc service.cc server.cc
-  DEPS undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
+  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc motion_engine.cc auth.cc service.cc server.cc
+  DEPS undriven::request_validation undriven::util undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
        gRPC::grpc++_reflection prometheus-cpp::core absl::synchronization absl::time)
 
 undriven_binary(undriven-server

@@ -6,11 +6,15 @@
 // picked up every --poll_seconds (or on AdminService.Reload). SIGTERM /
 // SIGINT: health goes NOT_SERVING, every session ends with an UNAVAILABLE
 // status, and the server drains for up to --drain_seconds. --help lists
-// every flag.
+// every flag; README "Security" says how to run it on a network.
+#include <signal.h>
+#include <unistd.h>
+
 #include <csignal>
 #include <cstdio>
 #include <memory>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -28,9 +32,35 @@ ABSL_FLAG(
     bool, wait_for_models, false,
     "start even when a model has no loadable version yet (warn, and load it once one appears); "
     "without it that is an error");
-ABSL_FLAG(std::string, host, "0.0.0.0", "address the gRPC and metrics ports bind to");
+ABSL_FLAG(std::string, host, "127.0.0.1",
+          "address the gRPC port binds to (0.0.0.0: every interface; then use TLS and API keys)");
 ABSL_FLAG(int, port, 50051, "gRPC port (0 picks a free one; the chosen port is printed)");
 ABSL_FLAG(int, metrics_port, 9464, "Prometheus metrics port (0: no metrics endpoint)");
+ABSL_FLAG(std::string, metrics_host, "127.0.0.1", "address the metrics port binds to");
+ABSL_FLAG(int, admin_port, 50053,
+          "port of the admin listener (AdminService.Reload without a key; -1: none, 0: any free)");
+ABSL_FLAG(std::string, admin_host, "127.0.0.1", "address the admin port binds to");
+ABSL_FLAG(bool, reflection, false, "serve gRPC server reflection on the main port");
+ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain: the gRPC ports speak TLS only");
+ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert");
+ABSL_FLAG(std::string, tls_client_ca, "",
+          "PEM CA: clients must present a certificate it signed (mTLS; needs --tls_cert)");
+ABSL_FLAG(std::string, api_keys_file, "",
+          "API keys, one 'key-id:secret[:admin]' a line; clients send 'authorization: Bearer "
+          "<secret>'; re-read on SIGHUP. Sessions belong to the key that made them");
+ABSL_FLAG(int, max_sessions_per_key, 256, "with API keys: sessions one key may hold at once");
+ABSL_FLAG(double, create_rate_per_key, 50,
+          "with API keys: CreateSession calls per second one key may make (bursts of twice that)");
+ABSL_FLAG(double, stall_timeout_seconds, 7,
+          "a session whose reader takes no frames for this long (paced or unpaced) is ended");
+ABSL_FLAG(int, max_concurrent_streams, 1024, "concurrent calls per client connection");
+ABSL_FLAG(double, max_connection_idle_seconds, 300,
+          "connections without calls are closed after this");
+ABSL_FLAG(double, max_connection_age_seconds, 0,
+          "connections are closed after this long, their streams getting "
+          "--max_connection_age_grace_seconds (0: no limit)");
+ABSL_FLAG(double, max_connection_age_grace_seconds, 30, "see --max_connection_age_seconds");
+ABSL_FLAG(int, memory_quota_mb, 2048, "memory gRPC may use for all calls together");
 ABSL_FLAG(double, poll_seconds, 5, "how often to look for new model versions (0: only on Reload)");
 ABSL_FLAG(double, drain_seconds, 10, "on SIGTERM / SIGINT, how long in-flight calls get to finish");
 ABSL_FLAG(int, max_sessions, 4096, "sessions the server holds at most");
@@ -52,10 +82,53 @@ constexpr char kUsage[] =
 
 struct ServerCommand {
   ServerOptions server;
-  std::string host;
+  std::string host, metrics_host;
   int metrics_port = 0;
   double drain_seconds = 0;
 };
+
+// The security and transport flags.
+absl::Status SecurityFromFlags(ServerCommand* c) {
+  ServerOptions& so = c->server;
+  so.tls_cert_file = absl::GetFlag(FLAGS_tls_cert);
+  so.tls_key_file = absl::GetFlag(FLAGS_tls_key);
+  so.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);
+  so.api_keys_file = absl::GetFlag(FLAGS_api_keys_file);
+  so.reflection = absl::GetFlag(FLAGS_reflection);
+  const int admin_port = absl::GetFlag(FLAGS_admin_port);
+  if (admin_port < -1 || admin_port > 65535) {
+    return absl::InvalidArgumentError("--admin_port must be -1 (none) or 0..65535");
+  }
+  so.admin_address =
+      admin_port < 0 ? "" : absl::StrCat(absl::GetFlag(FLAGS_admin_host), ":", admin_port);
+  so.service.max_sessions_per_key = absl::GetFlag(FLAGS_max_sessions_per_key);
+  so.service.create_rate_per_key = absl::GetFlag(FLAGS_create_rate_per_key);
+  const double stall = absl::GetFlag(FLAGS_stall_timeout_seconds);
+  const double idle = absl::GetFlag(FLAGS_max_connection_idle_seconds);
+  const double age = absl::GetFlag(FLAGS_max_connection_age_seconds);
+  const double grace = absl::GetFlag(FLAGS_max_connection_age_grace_seconds);
+  if (!(stall > 0) || !(idle > 0) || !(age >= 0) || !(grace >= 0)) {
+    return absl::InvalidArgumentError(
+        "--stall_timeout_seconds and --max_connection_idle_seconds must be > 0, the age flags >= "
+        "0");
+  }
+  if (so.service.max_sessions_per_key < 0 || !(so.service.create_rate_per_key >= 0)) {
+    return absl::InvalidArgumentError(
+        "--max_sessions_per_key and --create_rate_per_key must be >= 0");
+  }
+  so.engine.slow_client_timeout = absl::Seconds(stall);
+  so.max_connection_idle = absl::Seconds(idle);
+  so.max_connection_age = absl::Seconds(age);
+  so.max_connection_age_grace = absl::Seconds(grace);
+  so.max_concurrent_streams = absl::GetFlag(FLAGS_max_concurrent_streams);
+  const int quota = absl::GetFlag(FLAGS_memory_quota_mb);
+  if (so.max_concurrent_streams < 1 || quota < 16) {
+    return absl::InvalidArgumentError("--max_concurrent_streams >= 1 and --memory_quota_mb >= 16");
+  }
+  so.memory_quota_bytes = int64_t{quota} << 20;
+  c->metrics_host = absl::GetFlag(FLAGS_metrics_host);
+  return absl::OkStatus();
+}
 
 absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   ServerCommand c;
@@ -93,7 +166,36 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   const std::string weights = absl::GetFlag(FLAGS_weights);
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
   so.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;
   return c;
+}
+
+// Signals, taken by this thread (sigwait), not a handler: SIGHUP re-reads
+// the API keys; the first SIGTERM / SIGINT drains (a thread of its own), a
+// second one exits at once; SIGUSR1 says the drain is done.
+void WaitForSignals(UndrivenServer* server, const sigset_t& sigs, double drain_seconds) {
+  std::thread drainer;
+  for (;;) {
+    int sig = 0;
+    sigwait(&sigs, &sig);
+    if (sig == SIGHUP) {
+      (void)server->ReloadApiKeys();
+    } else if (sig == SIGUSR1 && drainer.joinable()) {
+      break;
+    } else if (sig == SIGTERM || sig == SIGINT) {
+      if (drainer.joinable()) {
+        LogWarning(absl::StrCat("signal ", sig, " while draining: exiting now"));
+        std::fflush(stderr);
+        std::_Exit(1);
+      }
+      LogInfo(absl::StrCat("signal ", sig, ": NOT_SERVING, draining for ", drain_seconds, " s"));
+      drainer = std::thread([server, drain_seconds] {
+        server->Shutdown(absl::Seconds(drain_seconds));
+        kill(getpid(), SIGUSR1);
+      });
+    }
+  }
+  drainer.join();
 }
 
 absl::Status Run(const ServerCommand& c) {
@@ -101,18 +203,17 @@ absl::Status Run(const ServerCommand& c) {
   // (about 4 % of server CPU under load in a profile); the lock order is
   // fixed by design (engine, then session), so it is off in the binary.
   absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
-  // Signals are taken by a thread of ours (sigwait), not a handler.
   sigset_t sigs;
   sigemptyset(&sigs);
-  sigaddset(&sigs, SIGTERM);
-  sigaddset(&sigs, SIGINT);
+  for (int sig : {SIGTERM, SIGINT, SIGHUP, SIGUSR1}) sigaddset(&sigs, sig);
   pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
 
   UndrivenServer server(c.server);
   std::unique_ptr<prometheus::Exposer> exposer;
   if (c.metrics_port > 0) {
     try {
-      exposer = std::make_unique<prometheus::Exposer>(absl::StrCat(c.host, ":", c.metrics_port));
+      exposer =
+          std::make_unique<prometheus::Exposer>(absl::StrCat(c.metrics_host, ":", c.metrics_port));
       exposer->RegisterCollectable(server.registry());
     } catch (const std::exception& e) {
       return absl::UnavailableError(
@@ -121,14 +222,14 @@ absl::Status Run(const ServerCommand& c) {
   }
   absl::StatusOr<int> port = server.Start();
   if (!port.ok()) return port.status();
-  LogInfo(absl::StrCat("serving on ", c.host, ":", *port, ", metrics on port ", c.metrics_port,
+  LogInfo(absl::StrCat("serving on ", c.host, ":", *port,
+                       c.server.tls_cert_file.empty() ? "" : " (TLS)", ", admin on ",
+                       c.server.admin_address.empty() ? "none" : c.server.admin_address, " (port ",
+                       server.admin_port(), "), metrics on ", c.metrics_host, ":", c.metrics_port,
                        ", models under ", c.server.model_root));
   std::printf("listening on port %d\n", *port);
   std::fflush(stdout);
-  int sig = 0;
-  sigwait(&sigs, &sig);
-  LogInfo(absl::StrCat("signal ", sig, ": draining for up to ", c.drain_seconds, " s"));
-  server.Shutdown(absl::Seconds(c.drain_seconds));
+  WaitForSignals(&server, sigs, c.drain_seconds);
   LogInfo("stopped");
   return absl::OkStatus();
 }

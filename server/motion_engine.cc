@@ -1,10 +1,10 @@
 #include "server/motion_engine.h"
 
 #include <pthread.h>
+#include <sys/random.h>
 
 #include <algorithm>
 #include <chrono>
-#include <random>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -14,15 +14,31 @@ namespace undriven {
 
 MotionEngine::MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics,
                            EngineOptions options)
-    : models_(models),
-      clock_(clock),
-      metrics_(metrics),
-      options_(options),
-      id_rng_(std::random_device{}()) {}
+    : models_(models), clock_(clock), metrics_(metrics), options_(options) {}
 
 MotionEngine::~MotionEngine() { Stop(); }
 
-absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOptions o) {
+std::string NewSessionId() {
+  // 128 bits from the OS, nothing derived from earlier ids: an id says
+  // nothing about any other. getrandom blocks only before the kernel's pool
+  // is first initialised (early boot).
+  unsigned char bytes[16];
+  size_t got = 0;
+  while (got < sizeof(bytes)) {
+    const ssize_t n = getrandom(bytes + got, sizeof(bytes) - got, 0);
+    if (n > 0) got += static_cast<size_t>(n);
+  }
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string id(32, '0');
+  for (size_t i = 0; i < sizeof(bytes); ++i) {
+    id[2 * i] = kHex[bytes[i] >> 4];
+    id[2 * i + 1] = kHex[bytes[i] & 15];
+  }
+  return id;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOptions o,
+                                                                     int max_per_owner) {
   auto reject = [&](const char* reason, absl::Status s) {
     if (metrics_) metrics_->Rejected(reason).Increment();
     return s;
@@ -33,7 +49,11 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
                                               : absl::NotFoundError(absl::StrCat(
                                                     "model '", o.model, "' is not served")));
   }
-  if (o.fps != 0 && (o.fps < options_.min_fps || o.fps > options_.max_fps)) {
+  if (draining_.load()) {
+    return reject("draining",
+                  absl::UnavailableError("the server is draining; use another replica"));
+  }
+  if (o.fps != 0 && !(o.fps >= options_.min_fps && o.fps <= options_.max_fps)) {  // NaN fails
     return reject("bad_fps",
                   absl::InvalidArgumentError(absl::StrFormat("fps %g is outside [%g, %g]", o.fps,
                                                              options_.min_fps, options_.max_fps)));
@@ -70,10 +90,17 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
       return absl::ResourceExhaustedError(
           absl::StrCat("the server holds its maximum of ", options_.max_sessions, " sessions"));
     }
-    // Unique in this process (counter) and unlikely to collide across replicas (random part).
-    std::string id = absl::StrFormat("s%06d-%016x", next_id_++, id_rng_.Next());
+    int& owned = owner_counts_[o.owner];
+    if (max_per_owner > 0 && owned >= max_per_owner) {
+      if (metrics_) metrics_->Rejected("max_sessions_per_key").Increment();
+      return absl::ResourceExhaustedError(
+          absl::StrCat("key '", o.owner, "' holds its maximum of ", max_per_owner, " sessions"));
+    }
+    std::string id = NewSessionId();
+    while (sessions_.count(id)) id = NewSessionId();
     s = std::make_shared<Session>(id, std::move(o), model, options_.outbox_frames, clock_->Now());
     sessions_[s->id()] = s;
+    ++owned;
     ++mode_counts_[static_cast<int>(s->options().mode)];
     new_sessions_.push_back(s);
     wake_ = true;
@@ -98,6 +125,7 @@ absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id,
     s = it->second;
     sessions_.erase(it);
     --mode_counts_[static_cast<int>(s->options().mode)];
+    if (--owner_counts_[s->options().owner] == 0) owner_counts_.erase(s->options().owner);
   }
   s->Close(status);
   UpdateModeGauges();

@@ -51,7 +51,13 @@ class MotionEngine {
                EngineOptions options);
   ~MotionEngine();
 
-  absl::StatusOr<std::shared_ptr<Session>> CreateSession(SessionOptions options);
+  // A new session with a fresh 128-bit random id. `max_per_owner` > 0: at
+  // most that many sessions of the same owner (API key).
+  absl::StatusOr<std::shared_ptr<Session>> CreateSession(SessionOptions options,
+                                                         int max_per_owner = 0);
+  // While draining, CreateSession answers UNAVAILABLE (a load balancer moves
+  // new sessions elsewhere); running sessions go on.
+  void SetDraining(bool draining) { draining_ = draining; }
   std::shared_ptr<Session> Find(const std::string& id) const;
   // Closes and forgets a session; NotFound if unknown.
   absl::StatusOr<uint64_t> CloseSession(const std::string& id,
@@ -114,8 +120,8 @@ class MotionEngine {
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<Session>> sessions_ ABSL_GUARDED_BY(mu_);
   int mode_counts_[3] ABSL_GUARDED_BY(mu_) = {0, 0, 0};  // sessions_ by SessionMode (the gauges)
-  uint64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
-  Rng id_rng_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, int> owner_counts_ ABSL_GUARDED_BY(mu_);  // sessions_ by owner
+  std::atomic<bool> draining_{false};
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   bool wake_ ABSL_GUARDED_BY(mu_) = false;
   std::thread thread_;

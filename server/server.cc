@@ -2,9 +2,12 @@
 
 #include <chrono>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "engine/util/file.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/health_check_service_interface.h"
+#include "grpcpp/resource_quota.h"
 #include "server/log.h"
 
 namespace undriven {
@@ -18,12 +21,82 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
   // Health follows model availability (a model may appear later).
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
-  motion_ =
-      std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(), clock_);
-  admin_ = std::make_unique<AdminServiceImpl>(models_.get());
+  auth_ = std::make_unique<Authenticator>(options_.api_keys_file);
+  motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(),
+                                                clock_, auth_.get(), options_.service);
+  admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/false);
+  trusted_admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/true);
 }
 
-UndrivenServer::~UndrivenServer() { Shutdown(absl::Seconds(1)); }
+UndrivenServer::~UndrivenServer() { Shutdown(absl::ZeroDuration()); }
+
+absl::Status UndrivenServer::ReloadApiKeys() {
+  absl::Status s = auth_->Reload();
+  if (s.ok()) {
+    LogInfo(absl::StrCat("API keys: ", auth_->num_keys(), " from ", options_.api_keys_file));
+  } else {
+    LogWarning(absl::StrCat("API keys not reloaded (the old ones stay): ", s.message()));
+  }
+  return s;
+}
+
+namespace {
+
+absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ServerCredentials(const ServerOptions& o) {
+  if (o.tls_cert_file.empty() && o.tls_key_file.empty()) {
+    if (!o.tls_client_ca_file.empty()) {
+      return absl::InvalidArgumentError("a TLS client CA needs --tls_cert and --tls_key");
+    }
+    return grpc::InsecureServerCredentials();
+  }
+  if (o.tls_cert_file.empty() || o.tls_key_file.empty()) {
+    return absl::InvalidArgumentError("TLS needs both --tls_cert and --tls_key");
+  }
+  grpc::SslServerCredentialsOptions ssl;
+  absl::StatusOr<std::string> cert = ReadFile(o.tls_cert_file), key = ReadFile(o.tls_key_file);
+  if (!cert.ok()) return cert.status();
+  if (!key.ok()) return key.status();
+  ssl.pem_key_cert_pairs.push_back({*key, *cert});
+  if (!o.tls_client_ca_file.empty()) {
+    absl::StatusOr<std::string> ca = ReadFile(o.tls_client_ca_file);
+    if (!ca.ok()) return ca.status();
+    ssl.pem_root_certs = *ca;
+    ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+  }
+  return grpc::SslServerCredentials(ssl);
+}
+
+bool IsLoopback(const std::string& address) {
+  return absl::StartsWith(address, "127.") || absl::StartsWith(address, "localhost:") ||
+         absl::StartsWith(address, "[::1]:");
+}
+
+void SetTransportLimits(const ServerOptions& o, grpc::ServerBuilder* b) {
+  b->SetMaxReceiveMessageSize(o.max_receive_message_bytes);
+  grpc::ResourceQuota quota("undriven");
+  quota.Resize(static_cast<size_t>(o.memory_quota_bytes));
+  b->SetResourceQuota(quota);
+  b->AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, o.max_concurrent_streams);
+  b->AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+                        static_cast<int>(absl::ToInt64Milliseconds(o.max_connection_idle)));
+  if (o.max_connection_age > absl::ZeroDuration()) {
+    b->AddChannelArgument(GRPC_ARG_MAX_CONNECTION_AGE_MS,
+                          static_cast<int>(absl::ToInt64Milliseconds(o.max_connection_age)));
+    b->AddChannelArgument(GRPC_ARG_MAX_CONNECTION_AGE_GRACE_MS,
+                          static_cast<int>(absl::ToInt64Milliseconds(o.max_connection_age_grace)));
+  }
+  // Keep hour-long streams alive through idle proxies; accept client pings
+  // at most every 5 s (more often is a ping flood: the connection is closed
+  // after two strikes).
+  b->AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, 20000);
+  b->AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10000);
+  b->AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  b->AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
+  b->AddChannelArgument(GRPC_ARG_HTTP2_MAX_PING_STRIKES, 2);
+  b->AddChannelArgument(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+}
+
+}  // namespace
 
 absl::StatusOr<int> UndrivenServer::Start() {
   for (const ReloadResult& r : models_->LoadNow()) {
@@ -41,23 +114,39 @@ absl::StatusOr<int> UndrivenServer::Start() {
     LogWarning(absl::StrCat("waiting for model '", r.model, "': nothing loadable under ", folder,
                             " yet (", why, "); it is loaded when a version appears"));
   }
+  if (auth_->enabled()) {
+    if (absl::Status st = ReloadApiKeys(); !st.ok()) return st;
+  }
+  absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> creds = ServerCredentials(options_);
+  if (!creds.ok()) return creds.status();
+  const bool tls = !options_.tls_cert_file.empty();
+  if (!IsLoopback(options_.address) && !tls && !auth_->enabled()) {
+    LogWarning(absl::StrCat("INSECURE: listening on ", options_.address,
+                            " without TLS and without API keys: anyone who can reach it can "
+                            "create, read and close sessions (see README, Security)"));
+  }
   grpc::EnableDefaultHealthCheckService(true);
-  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  if (options_.reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
-  builder.AddListeningPort(options_.address, grpc::InsecureServerCredentials(), &port);
+  builder.AddListeningPort(options_.address, *creds, &port);
   builder.RegisterService(motion_.get());
   builder.RegisterService(admin_.get());
-  builder.SetMaxReceiveMessageSize(options_.max_receive_message_bytes);
-  // Keep hour-long streams alive through idle proxies; accept client pings.
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, 20000);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10000);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+  SetTransportLimits(options_, &builder);
   server_ = builder.BuildAndStart();
-  if (!server_ || port == 0)
+  if (!server_ || port == 0) {
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options_.address));
+  }
+  if (!options_.admin_address.empty()) {
+    grpc::ServerBuilder admin;
+    admin.AddListeningPort(options_.admin_address, *creds, &admin_port_);
+    admin.RegisterService(trusted_admin_.get());
+    admin_server_ = admin.BuildAndStart();
+    if (!admin_server_ || admin_port_ == 0) {
+      return absl::UnavailableError(
+          absl::StrCat("cannot listen on the admin address ", options_.admin_address));
+    }
+  }
   started_ = true;
   UpdateHealth();
   engine_->Start();
@@ -73,17 +162,19 @@ void UndrivenServer::UpdateHealth() {
   h->SetServingStatus("undriven.v1.MotionService", serving);
 }
 
-void UndrivenServer::Shutdown(absl::Duration drain) {
+void UndrivenServer::Shutdown(absl::Duration drain, absl::Duration grace) {
   if (shut_down_) return;
   shut_down_ = true;
   draining_ = true;
+  engine_->SetDraining(true);
   UpdateHealth();
+  if (drain > absl::ZeroDuration() && server_) absl::SleepFor(drain);
   engine_->CloseAll(
       absl::UnavailableError("server is shutting down; reconnect with initial_frames to resume"));
-  if (server_) {
-    server_->Shutdown(std::chrono::system_clock::now() +
-                      std::chrono::microseconds(absl::ToInt64Microseconds(drain)));
-  }
+  const auto deadline = std::chrono::system_clock::now() +
+                        std::chrono::microseconds(absl::ToInt64Microseconds(grace));
+  if (server_) server_->Shutdown(deadline);
+  if (admin_server_) admin_server_->Shutdown(deadline);
   models_->Stop();
   engine_->Stop();
 }

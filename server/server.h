@@ -34,6 +34,29 @@ struct ServerOptions {
   // Precision of the policies' weights in the step (bf16: opt-in, AVX-512 CPUs).
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   int max_receive_message_bytes = 4 << 20;
+  ServiceOptions service;
+
+  // Security (README "Security"). PEM files: with cert and key the port
+  // speaks TLS only; with a client CA as well, clients must present a
+  // certificate it signed (mTLS).
+  std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  // API keys (server/auth.h); empty: no authentication.
+  std::string api_keys_file;
+  // AdminService (Reload) without a key: only on this address, loopback by
+  // default; empty = no admin listener (Reload then needs an admin key on
+  // the main port).
+  std::string admin_address = "127.0.0.1:50053";
+  bool reflection = false;  // gRPC server reflection on the main port
+
+  // Transport limits: per-connection concurrent streams, connections idle
+  // this long are closed, connections older than max_connection_age (0 = no
+  // limit) are closed after a grace for their streams, and the memory gRPC
+  // may use for all calls together.
+  int max_concurrent_streams = 1024;
+  absl::Duration max_connection_idle = absl::Minutes(5);
+  absl::Duration max_connection_age = absl::ZeroDuration();
+  absl::Duration max_connection_age_grace = absl::Seconds(30);
+  int64_t memory_quota_bytes = int64_t{2} << 30;
 };
 
 class UndrivenServer {
@@ -42,13 +65,19 @@ class UndrivenServer {
   explicit UndrivenServer(ServerOptions options, const Clock* clock = nullptr);
   ~UndrivenServer();
 
-  // Loads the models, starts the engine and listens. Returns the bound port.
+  // Loads the models and API keys, starts the engine and listens. Returns
+  // the bound port (admin_port() then says the admin listener's).
   // FailedPrecondition naming the folder when a model has no loadable
   // version (unless wait_for_models).
   absl::StatusOr<int> Start();
-  // Health NOT_SERVING, every session ends with UNAVAILABLE, in-flight calls
-  // get up to `drain` to finish.
-  void Shutdown(absl::Duration drain);
+  // Drains: health NOT_SERVING and new sessions refused with UNAVAILABLE at
+  // once, while the listener stays up and running sessions stream for
+  // `drain` (a load balancer moves traffic meanwhile); then every session
+  // ends with UNAVAILABLE and in-flight calls get `grace` to finish.
+  void Shutdown(absl::Duration drain, absl::Duration grace = absl::Seconds(1));
+  // Re-reads the API keys file (SIGHUP); a bad file keeps the keys in force.
+  absl::Status ReloadApiKeys();
+  int admin_port() const { return admin_port_; }
   // SERVING iff a model is loaded and the server is not draining. Called on
   // every model swap and on Shutdown.
   void UpdateHealth();
@@ -67,8 +96,10 @@ class UndrivenServer {
   std::unique_ptr<ModelManager> models_;
   std::unique_ptr<MotionEngine> engine_;
   std::unique_ptr<MotionServiceImpl> motion_;
-  std::unique_ptr<AdminServiceImpl> admin_;
-  std::unique_ptr<grpc::Server> server_;
+  std::unique_ptr<AdminServiceImpl> admin_, trusted_admin_;
+  std::unique_ptr<Authenticator> auth_;
+  std::unique_ptr<grpc::Server> server_, admin_server_;
+  int admin_port_ = 0;
   std::atomic<bool> draining_{false};
   std::atomic<bool> started_{false};
   bool shut_down_ = false;

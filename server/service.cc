@@ -14,23 +14,6 @@ grpc::Status ToGrpc(const absl::Status& s) {
 
 namespace {
 
-absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
-                                   SessionMode unspecified) {
-  switch (m) {
-    case undriven::v1::MODE_UNSPECIFIED:
-      return unspecified;
-    case undriven::v1::MODE_AUTO_RANDOM:
-      return SessionMode::kRandom;
-    case undriven::v1::MODE_AUTO_AUTOREGRESSIVE:
-      return SessionMode::kAutoregressive;
-    case undriven::v1::MODE_TOKENS:
-      return SessionMode::kTokens;
-    default:
-      return absl::InvalidArgumentError(
-          absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
-  }
-}
-
 // Sends a session's frames: the header, chunks as the engine delivers them,
 // then a StreamStatus, then Finish. Works for the server-streaming and the
 // bidirectional reactor (both have StartWrite / Finish).
@@ -42,23 +25,38 @@ class FrameStream : public Reactor, public FrameSink {
  protected:
   explicit FrameStream(MotionServiceImpl* service) : service_(service) {}
 
-  // Starts streaming `session`: writes the header first.
+  // Starts streaming `session`: attaches, then writes the header. A session
+  // that cannot be attached (another subscriber, closed) ends the call with
+  // no header sent.
   void Begin(std::shared_ptr<Session> session) {
-    session_ = std::move(session);
-    msg_.Clear();
-    *msg_.mutable_header() = session_->header();
+    {
+      absl::MutexLock l(&stream_mu_);
+      session_ = std::move(session);
+    }
     {
       absl::MutexLock l(&session_->mu());
-      in_flight_ = true;
-      Count();
-      this->StartWrite(&msg_);
+      in_flight_ = true;  // the header goes first: no frame write before it
     }
     if (!session_->Attach(this, service_->clock()->Now())) {
       absl::MutexLock l(&session_->mu());
       FinishLocked(grpc::Status(
           grpc::StatusCode::FAILED_PRECONDITION,
           absl::StrCat("session ", session_->id(), " already has a subscriber or is closed")));
+      return;
     }
+    absl::MutexLock l(&session_->mu());
+    if (finished_) return;  // cancelled meanwhile
+    msg_.Clear();
+    *msg_.mutable_header() = session_->header();
+    Count();
+    this->StartWrite(&msg_);
+  }
+
+  // The session, from callbacks that may run on any thread (OnCancel can
+  // race the reactor's own OnReadDone, which sets it).
+  std::shared_ptr<Session> session() {
+    absl::MutexLock l(&stream_mu_);
+    return session_;
   }
 
   void OnSessionReady(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
@@ -66,7 +64,7 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   void OnWriteDone(bool ok) override {
-    if (!session_) return;
+    if (!session()) return;
     service_->engine()->AwaitWriteBatch();  // see there: one wake-up per batch, not per write
     bool wake;
     {
@@ -90,8 +88,9 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   void OnCancel() override {
-    if (!session_) return;
-    absl::MutexLock l(&session_->mu());
+    std::shared_ptr<Session> s = session();
+    if (!s) return;
+    absl::MutexLock l(&s->mu());
     FinishLocked(grpc::Status::CANCELLED);
   }
 
@@ -135,6 +134,7 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   MotionServiceImpl* service_;
+  absl::Mutex stream_mu_;  // guards the pointer session_ (set once, by Begin)
   std::shared_ptr<Session> session_;
   FrameStreamMessage msg_;
   bool in_flight_ = false, status_sent_ = false, finished_ = false;
@@ -144,20 +144,21 @@ class FrameStream : public Reactor, public FrameSink {
 
 class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStreamMessage>> {
  public:
-  SubscribeReactor(MotionServiceImpl* service, const undriven::v1::SubscribeRequest& req)
+  SubscribeReactor(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
+                   const undriven::v1::SubscribeRequest& req)
       : FrameStream(service) {
-    std::shared_ptr<Session> s = service->engine()->Find(req.session_id());
-    if (!s) {
-      if (service->metrics()) service->metrics()->Rejected("unknown_session").Increment();
-      Finish(grpc::Status(grpc::StatusCode::NOT_FOUND,
-                          absl::StrCat("no session '", req.session_id(), "'")));
+    absl::StatusOr<Principal> who = service->Authenticate(ctx);
+    absl::StatusOr<std::shared_ptr<Session>> s =
+        who.ok() ? service->FindOwned(req.session_id(), *who) : who.status();
+    if (!s.ok()) {
+      Finish(ToGrpc(s.status()));
       finished_ = true;
       return;
     }
-    Begin(std::move(s));
+    Begin(*std::move(s));
   }
   void OnDone() override {
-    if (session_) session_->Detach(this, service_->clock()->Now());
+    if (std::shared_ptr<Session> s = session()) s->Detach(this, service_->clock()->Now());
     delete this;
   }
 };
@@ -165,39 +166,49 @@ class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStream
 class DriveReactor
     : public FrameStream<grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>> {
  public:
-  explicit DriveReactor(MotionServiceImpl* service) : FrameStream(service) { StartRead(&req_); }
-
-  void OnReadDone(bool ok) override {
-    if (!ok) {
-      // Client closed its side: end the session, flush, send the status.
-      if (session_)
-        (void)service_->engine()->CloseSession(session_->id());
-      else
-        FinishNoSession(
-            grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "drive stream ended before 'create'"));
+  DriveReactor(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
+      : FrameStream(service), who_(service->Authenticate(ctx)) {
+    if (!who_.ok()) {
+      FinishNoSession(ToGrpc(who_.status()));
       return;
     }
-    if (!session_) {
+    StartRead(&req_);
+  }
+
+  void OnReadDone(bool ok) override {
+    std::shared_ptr<Session> s = session();
+    if (!ok) {
+      // Client closed its side: end the session, flush, send the status.
+      if (s) {
+        (void)service_->engine()->CloseSession(s->id());
+      } else {
+        FinishNoSession(
+            grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "drive stream ended before 'create'"));
+      }
+      return;
+    }
+    if (!s) {
       if (!req_.has_create()) {
         FinishNoSession(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
                                      "the first drive message must carry 'create'"));
         return;
       }
-      absl::StatusOr<std::shared_ptr<Session>> s = service_->Create(req_.create());
-      if (!s.ok()) {
-        FinishNoSession(ToGrpc(s.status()));
+      absl::StatusOr<std::shared_ptr<Session>> created = service_->Create(req_.create(), *who_);
+      if (!created.ok()) {
+        FinishNoSession(ToGrpc(created.status()));
         return;
       }
-      Begin(*s);
+      s = *created;
+      Begin(*std::move(created));
     }
     if (req_.has_push()) {
       undriven::v1::PushTokensRequest push = req_.push();
-      push.set_session_id(session_->id());
+      push.set_session_id(s->id());
       int64_t queued;
-      absl::Status st = service_->Push(push, &queued);
+      absl::Status st = service_->Push(push, *who_, &queued);
       if (!st.ok()) {
         // A bad push ends the drive: the status names the problem.
-        (void)service_->engine()->CloseSession(session_->id(), st);
+        (void)service_->engine()->CloseSession(s->id(), st);
         return;
       }
     }
@@ -205,10 +216,9 @@ class DriveReactor
   }
 
   void OnDone() override {
-    if (session_) {
-      session_->Detach(this, service_->clock()->Now());
-      (void)service_->engine()->CloseSession(session_->id(),
-                                             absl::CancelledError("drive stream ended"));
+    if (std::shared_ptr<Session> s = session()) {
+      s->Detach(this, service_->clock()->Now());
+      (void)service_->engine()->CloseSession(s->id(), absl::CancelledError("drive stream ended"));
     }
     delete this;
   }
@@ -219,8 +229,12 @@ class DriveReactor
     finished_ = true;
     Finish(s);
   }
+  const absl::StatusOr<Principal> who_;
   undriven::v1::DriveRequest req_;
 };
+
+absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
+                                           const grpc::CallbackServerContext* ctx);
 
 grpc::ServerUnaryReactor* Respond(grpc::CallbackServerContext* ctx, const grpc::Status& s) {
   grpc::ServerUnaryReactor* r = ctx->DefaultReactor();
@@ -230,75 +244,108 @@ grpc::ServerUnaryReactor* Respond(grpc::CallbackServerContext* ctx, const grpc::
 
 }  // namespace
 
-absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
-                                                int dim) {
-  SessionOptions o;
-  o.model = req.model();
-  absl::StatusOr<SessionMode> mode = ToMode(req.mode(), "mode", SessionMode::kRandom);
-  if (!mode.ok()) return mode.status();
-  o.mode = *mode;
-  absl::StatusOr<SessionMode> fb =
-      ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
-  if (!fb.ok()) return fb.status();
-  o.fallback = *fb;
-  o.fps = req.fps();
-  o.seed = req.seed();
-  o.clip_frames = req.clip_frames() == 0 ? 20 : req.clip_frames();
-  o.top_k = req.top_k() == 0 ? 5 : req.top_k();
-  o.first_sequence = req.first_sequence();
-  o.unpaced = req.unpaced();
-  o.pin_version = req.pin_version();
-  o.data_frequency_tokens = req.data_frequency_tokens();
-  if (req.frames_per_message() > MotionServiceImpl::kMaxFramesPerMessage) {
-    return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
-                                                   MotionServiceImpl::kMaxFramesPerMessage,
-                                                   ", got ", req.frames_per_message()));
+bool CreateRateLimiter::Allow(const std::string& key, absl::Time now) {
+  if (rate_ <= 0) return true;
+  absl::MutexLock l(&mu_);
+  auto [it, fresh] = buckets_.try_emplace(key, Bucket{burst_, now});
+  Bucket& b = it->second;
+  if (!fresh) b.tokens = std::min(burst_, b.tokens + rate_ * absl::ToDoubleSeconds(now - b.last));
+  b.last = now;
+  if (b.tokens < 1) return false;
+  b.tokens -= 1;
+  return true;
+}
+
+MotionServiceImpl::MotionServiceImpl(MotionEngine* engine, ModelManager* models,
+                                     ServerMetrics* metrics, const Clock* clock,
+                                     const Authenticator* auth, ServiceOptions options)
+    : engine_(engine),
+      models_(models),
+      metrics_(metrics),
+      clock_(clock),
+      auth_(auth),
+      options_(options),
+      rate_(options.create_rate_per_key,
+            std::max(1.0, options.create_burst_per_key > 0 ? options.create_burst_per_key
+                                                           : 2 * options.create_rate_per_key)) {}
+
+void MotionServiceImpl::Reject(const char* reason) const {
+  if (metrics_) metrics_->Rejected(reason).Increment();
+}
+
+namespace {
+
+absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
+                                           const grpc::CallbackServerContext* ctx) {
+  if (auth == nullptr || !auth->enabled()) return Principal{};
+  const auto& md = ctx->client_metadata();
+  auto it = md.find("authorization");
+  if (it == md.end()) return auth->Authenticate("");
+  return auth->Authenticate(absl::string_view(it->second.data(), it->second.size()));
+}
+
+}  // namespace
+
+absl::StatusOr<Principal> MotionServiceImpl::Authenticate(
+    const grpc::CallbackServerContext* ctx) const {
+  absl::StatusOr<Principal> who = AuthenticateCall(auth_, ctx);
+  if (!who.ok()) Reject("unauthenticated");
+  return who;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::FindOwned(const std::string& id,
+                                                                      const Principal& who) {
+  absl::Status st = CheckSessionId(id, options_.limits);
+  std::shared_ptr<Session> s = st.ok() ? engine_->Find(id) : nullptr;
+  // Another key's session is reported exactly as an unknown one.
+  if (!s || s->options().owner != who.key_id) {
+    Reject("unknown_session");
+    return absl::NotFoundError(absl::StrCat("no session ", Quoted(id)));
   }
-  o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
-  if (req.initial_frames_size() > 0) {
-    if (dim <= 0 || req.initial_frames_size() % dim != 0) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("initial_frames holds ", req.initial_frames_size(),
-                       " values, not a whole number of ", dim, "-value frames"));
-    }
-    o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), dim,
-                                                         req.initial_frames_size() / dim);
-  }
-  return o;
+  return s;
 }
 
 absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(
-    const undriven::v1::CreateSessionRequest& req) {
+    const undriven::v1::CreateSessionRequest& req, const Principal& who) {
   std::shared_ptr<const ServableModel> model = models_->Get(req.model());
-  absl::StatusOr<SessionOptions> o = ToSessionOptions(req, model ? model->model->dim() : 0);
+  ModelShape shape;
+  if (model) shape = ModelShape{model->model->dim(), model->model->window()};
+  absl::StatusOr<SessionOptions> o = ToSessionOptions(req, shape, options_.limits);
   if (!o.ok()) {
-    if (metrics_) metrics_->Rejected("bad_request").Increment();
+    Reject("bad_request");
     return o.status();
   }
-  return engine_->CreateSession(*std::move(o));
+  if (auth_ != nullptr && auth_->enabled() && !rate_.Allow(who.key_id, clock_->Now())) {
+    Reject("rate_limited");
+    return absl::ResourceExhaustedError(absl::StrCat("key '", who.key_id,
+                                                     "' creates sessions faster than ",
+                                                     options_.create_rate_per_key, " a second"));
+  }
+  o->owner = who.key_id;
+  const int per_key = auth_ != nullptr && auth_->enabled() ? options_.max_sessions_per_key : 0;
+  return engine_->CreateSession(*std::move(o), per_key);
 }
 
-absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req, int64_t* queued) {
-  std::shared_ptr<Session> s = engine_->Find(req.session_id());
-  if (!s) {
-    if (metrics_) metrics_->Rejected("unknown_session").Increment();
-    return absl::NotFoundError(absl::StrCat("no session '", req.session_id(), "'"));
+absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req,
+                                     const Principal& who, int64_t* queued) {
+  absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req.session_id(), who);
+  if (!s.ok()) return s.status();
+  absl::StatusOr<std::vector<std::pair<int, int>>> segs = ToSegments(req, options_.limits);
+  absl::Status st =
+      segs.ok() ? (*s)->PushTokens(*segs, req.replace(), engine_->max_queued_token_frames(), queued)
+                : segs.status();
+  if (!st.ok()) {
+    Reject(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full" : "bad_tokens");
   }
-  std::vector<std::pair<int, int>> segs;
-  for (const auto& seg : req.segments()) segs.emplace_back(seg.token(), seg.frames());
-  absl::Status st = s->PushTokens(segs, req.replace(), engine_->max_queued_token_frames(), queued);
-  if (!st.ok() && metrics_)
-    metrics_
-        ->Rejected(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full"
-                                                                     : "bad_tokens")
-        .Increment();
   return st;
 }
 
 grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(
     grpc::CallbackServerContext* ctx, const undriven::v1::CreateSessionRequest* req,
     undriven::v1::CreateSessionResponse* resp) {
-  absl::StatusOr<std::shared_ptr<Session>> s = Create(*req);
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  absl::StatusOr<std::shared_ptr<Session>> s = Create(*req, *who);
   if (!s.ok()) return Respond(ctx, ToGrpc(s.status()));
   resp->set_session_id((*s)->id());
   *resp->mutable_header() = (*s)->header();
@@ -306,15 +353,17 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(
 }
 
 grpc::ServerWriteReactor<FrameStreamMessage>* MotionServiceImpl::Subscribe(
-    grpc::CallbackServerContext*, const undriven::v1::SubscribeRequest* req) {
-  return new SubscribeReactor(this, *req);
+    grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeRequest* req) {
+  return new SubscribeReactor(this, ctx, *req);
 }
 
 grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerContext* ctx,
                                                         const undriven::v1::PushTokensRequest* req,
                                                         undriven::v1::PushTokensResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   int64_t queued = 0;
-  absl::Status st = Push(*req, &queued);
+  absl::Status st = Push(*req, *who, &queued);
   if (st.ok()) {
     resp->set_queued_frames(queued);
     engine_->Wake();
@@ -323,18 +372,18 @@ grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerCont
 }
 
 grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>* MotionServiceImpl::Drive(
-    grpc::CallbackServerContext*) {
-  return new DriveReactor(this);
+    grpc::CallbackServerContext* ctx) {
+  return new DriveReactor(this, ctx);
 }
 
 grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
     grpc::CallbackServerContext* ctx, const undriven::v1::CloseSessionRequest* req,
     undriven::v1::CloseSessionResponse* resp) {
-  absl::StatusOr<uint64_t> n = engine_->CloseSession(req->session_id());
-  if (!n.ok()) {
-    if (metrics_) metrics_->Rejected("unknown_session").Increment();
-    return Respond(ctx, ToGrpc(n.status()));
-  }
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req->session_id(), *who);
+  absl::StatusOr<uint64_t> n = s.ok() ? engine_->CloseSession((*s)->id()) : s.status();
+  if (!n.ok()) return Respond(ctx, ToGrpc(n.status()));
   resp->set_frames_generated(*n);
   return Respond(ctx, grpc::Status::OK);
 }
@@ -342,13 +391,15 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
 grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
     grpc::CallbackServerContext* ctx, const undriven::v1::GetModelInfoRequest* req,
     undriven::v1::ModelInfo* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
   if (!m) {
     return Respond(
-        ctx, grpc::Status(
-                 req->model().empty() ? grpc::StatusCode::UNAVAILABLE : grpc::StatusCode::NOT_FOUND,
-                 req->model().empty() ? "no model is loaded yet"
-                                      : absl::StrCat("model '", req->model(), "' is not served")));
+        ctx, req->model().empty()
+                 ? grpc::Status(grpc::StatusCode::UNAVAILABLE, "no model is loaded yet")
+                 : grpc::Status(grpc::StatusCode::NOT_FOUND,
+                                absl::StrCat("model ", Quoted(req->model()), " is not served")));
   }
   const MotionModel& model = *m->model;
   resp->set_name(m->name);
@@ -368,9 +419,19 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
 grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* ctx,
                                                    const undriven::v1::ReloadRequest* req,
                                                    undriven::v1::ReloadResponse* resp) {
+  absl::StatusOr<Principal> who = AuthenticateCall(auth_, ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  const bool keys_on = auth_ != nullptr && auth_->enabled();
+  if (keys_on ? !who->admin : !trusted_) {
+    return Respond(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                                     keys_on ? "Reload needs an admin API key"
+                                             : "Reload is served on the admin port (--admin_port, "
+                                               "loopback) or with an admin API key"));
+  }
   if (!req->model().empty() && !models_->Serves(req->model())) {
-    return Respond(ctx, grpc::Status(grpc::StatusCode::NOT_FOUND,
-                                     absl::StrCat("model '", req->model(), "' is not served")));
+    return Respond(ctx,
+                   grpc::Status(grpc::StatusCode::NOT_FOUND,
+                                absl::StrCat("model ", Quoted(req->model()), " is not served")));
   }
   // The model manager's loader thread does the pass and answers from there;
   // this callback thread is not held.

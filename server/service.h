@@ -1,31 +1,63 @@
 // The gRPC front end: MotionService and AdminService on the callback API.
 //
-// Handlers validate, then call the engine; they never block. Frame streams
-// are reactors (one write in flight, the next started from OnWriteDone or
-// when the engine delivers frames). absl::Status becomes grpc::Status in one
-// place (ToGrpc).
+// Handlers authenticate (API keys, server/auth.h), validate (server/
+// request_validation.h), then call the engine; they never block. Frame
+// streams are reactors (one write in flight, the next started from
+// OnWriteDone or when the engine delivers frames). absl::Status becomes
+// grpc::Status in one place (ToGrpc).
+//
+// With API keys every session belongs to the key that created it; any other
+// key is told NOT_FOUND, exactly as for an id that does not exist.
 #ifndef UNDRIVEN_SERVER_SERVICE_H_
 #define UNDRIVEN_SERVER_SERVICE_H_
 
+#include <map>
+#include <string>
+
+#include "absl/synchronization/mutex.h"
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
+#include "server/auth.h"
 #include "server/model_manager.h"
 #include "server/motion_engine.h"
+#include "server/request_validation.h"
 
 namespace undriven {
 
 grpc::Status ToGrpc(const absl::Status& s);
 
-// Converts a request into engine options; InvalidArgument names the field.
-absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
-                                                int dim_hint);
+// Per API key: at most `rate` CreateSession calls a second on average, in
+// bursts of up to `burst` (a token bucket). Thread-safe.
+class CreateRateLimiter {
+ public:
+  CreateRateLimiter(double rate, double burst) : rate_(rate), burst_(burst) {}
+  // False when `key` is over its rate at `now`; rate <= 0: never limited.
+  bool Allow(const std::string& key, absl::Time now);
+
+ private:
+  struct Bucket {
+    double tokens;
+    absl::Time last;
+  };
+  const double rate_, burst_;
+  absl::Mutex mu_;
+  std::map<std::string, Bucket> buckets_ ABSL_GUARDED_BY(mu_);
+};
+
+struct ServiceOptions {
+  RequestLimits limits;
+  // With API keys: sessions one key may hold at once (0 = no limit beyond
+  // the server's), and its CreateSession rate.
+  int max_sessions_per_key = 0;
+  double create_rate_per_key = 0;  // per second; 0 = unlimited
+  double create_burst_per_key = 0;
+};
 
 class MotionServiceImpl final : public undriven::v1::MotionService::CallbackService {
  public:
-  // Both must outlive the service.
+  // Everything must outlive the service; `auth` and `metrics` may be null.
   MotionServiceImpl(MotionEngine* engine, ModelManager* models, ServerMetrics* metrics,
-                    const Clock* clock)
-      : engine_(engine), models_(models), metrics_(metrics), clock_(clock) {}
+                    const Clock* clock, const Authenticator* auth, ServiceOptions options);
 
   grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
                                           const undriven::v1::CreateSessionRequest* req,
@@ -44,32 +76,47 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
                                          const undriven::v1::GetModelInfoRequest* req,
                                          undriven::v1::ModelInfo* resp) override;
 
-  // For the Drive reactor.
-  absl::StatusOr<std::shared_ptr<Session>> Create(const undriven::v1::CreateSessionRequest& req);
-  absl::Status Push(const undriven::v1::PushTokensRequest& req, int64_t* queued);
+  // Who is calling (Unauthenticated without a valid key, when keys are on).
+  absl::StatusOr<Principal> Authenticate(const grpc::CallbackServerContext* ctx) const;
+  // For the reactors: the calls above, after authentication.
+  absl::StatusOr<std::shared_ptr<Session>> Create(const undriven::v1::CreateSessionRequest& req,
+                                                  const Principal& who);
+  // The session `id` if `who` owns it; NotFound otherwise (as if unknown).
+  absl::StatusOr<std::shared_ptr<Session>> FindOwned(const std::string& id, const Principal& who);
+  absl::Status Push(const undriven::v1::PushTokensRequest& req, const Principal& who,
+                    int64_t* queued);
   MotionEngine* engine() { return engine_; }
   ServerMetrics* metrics() { return metrics_; }
   const Clock* clock() { return clock_; }
 
   static constexpr int64_t kMaxChunkFrames = 32;
-  static constexpr uint32_t kMaxFramesPerMessage = 8;
 
  private:
+  void Reject(const char* reason) const;
+
   MotionEngine* engine_;
   ModelManager* models_;
   ServerMetrics* metrics_;
   const Clock* clock_;
+  const Authenticator* auth_;
+  const ServiceOptions options_;
+  CreateRateLimiter rate_;
 };
 
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {
  public:
-  explicit AdminServiceImpl(ModelManager* models) : models_(models) {}
+  // `trusted`: callers need no admin key while API keys are off (the admin
+  // port, bound to loopback). With keys on, every caller needs an admin key.
+  AdminServiceImpl(ModelManager* models, const Authenticator* auth, bool trusted)
+      : models_(models), auth_(auth), trusted_(trusted) {}
   grpc::ServerUnaryReactor* Reload(grpc::CallbackServerContext* ctx,
                                    const undriven::v1::ReloadRequest* req,
                                    undriven::v1::ReloadResponse* resp) override;
 
  private:
   ModelManager* models_;
+  const Authenticator* auth_;
+  const bool trusted_;
 };
 
 }  // namespace undriven

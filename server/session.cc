@@ -126,6 +126,11 @@ absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segment
     }
     added += frames;
   }
+  if (options_.mode != SessionMode::kTokens) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("session ", id_, " is in an auto mode (", SessionModeName(options_.mode),
+                     "); only MODE_TOKENS sessions take pushed tokens"));
+  }
   absl::MutexLock l(&mu_);
   if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
   const int64_t after = (replace ? 0 : scripted_.queued_frames()) + added;
@@ -173,7 +178,9 @@ Session::Readiness Session::CheckReady(absl::Time now) {
   absl::MutexLock l(&mu_);
   if (closed_) return Readiness::kClosed;
   if (outbox_.full()) {
-    if (!options_.unpaced && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    // Paced or not: a reader that stopped reading holds its slot only for
+    // the stall timeout.
+    if (stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
     return Readiness::kFull;
   }
   return Readiness::kReady;

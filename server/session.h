@@ -22,27 +22,9 @@
 #include "proto/undriven/v1/motion.pb.h"
 #include "server/frame_outbox.h"
 #include "server/model_manager.h"
+#include "server/session_options.h"
 
 namespace undriven {
-
-enum class SessionMode { kRandom, kAutoregressive, kTokens };
-const char* SessionModeName(SessionMode m);
-
-struct SessionOptions {
-  std::string model;
-  SessionMode mode = SessionMode::kRandom;
-  double fps = 0;  // 0 = the model's
-  uint64_t seed = 0;
-  int clip_frames = 20;
-  int top_k = 5;
-  SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
-  Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
-  uint64_t first_sequence = 0;
-  bool unpaced = false;
-  bool pin_version = false;
-  bool data_frequency_tokens = false;
-  int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
-};
 
 class Session;
 

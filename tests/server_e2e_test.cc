@@ -27,14 +27,18 @@ class E2eTest : public ::testing::Test {
     o.poll_period = absl::ZeroDuration();  // reloads by admin call only
     o.engine.max_sessions = 8;
     o.engine.outbox_frames = 32;
+    o.admin_address = "127.0.0.1:0";
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
     ASSERT_TRUE(port.ok()) << port.status();
     channel_ =
         grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
-    client_ = std::make_unique<MotionClient>(channel_);
+    ClientOptions co;
+    co.admin_channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", server_->admin_port()),
+                                           grpc::InsecureChannelCredentials());
+    client_ = std::make_unique<MotionClient>(channel_, co);
   }
-  void TearDown() override { server_->Shutdown(absl::Seconds(2)); }
+  void TearDown() override { server_->Shutdown(absl::ZeroDuration()); }
 
   v1::CreateSessionRequest Unpaced(v1::Mode mode = v1::MODE_AUTO_RANDOM) {
     v1::CreateSessionRequest r;
@@ -318,7 +322,19 @@ TEST_F(E2eTest, ShutdownEndsStreamsWithUnavailable) {
   Received r;
   std::thread reader([&] { r = Read(s->session_id(), 1u << 30, [&](size_t) { reading = true; }); });
   ASSERT_TRUE(Eventually([&] { return reading.load(); }));
-  server_->Shutdown(absl::Seconds(2));
+  // Draining: health NOT_SERVING and new sessions refused at once, while the
+  // running stream goes on; then it ends with UNAVAILABLE.
+  std::thread drain([&] { server_->Shutdown(absl::Milliseconds(600)); });
+  auto health = grpc::health::v1::Health::NewStub(channel_);
+  ASSERT_TRUE(Eventually([&] {
+    grpc::ClientContext ctx;
+    grpc::health::v1::HealthCheckRequest req;
+    grpc::health::v1::HealthCheckResponse resp;
+    return health->Check(&ctx, req, &resp).ok() &&
+           resp.status() == grpc::health::v1::HealthCheckResponse::NOT_SERVING;
+  }));
+  EXPECT_EQ(client_->CreateSession(Unpaced()).status().code(), absl::StatusCode::kUnavailable);
+  drain.join();
   reader.join();
   EXPECT_EQ(r.status.code(), absl::StatusCode::kUnavailable) << r.status;
 }
@@ -422,11 +438,14 @@ TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
   o.address = "127.0.0.1:0";
   o.poll_period = absl::ZeroDuration();
   o.wait_for_models = true;
+  o.admin_address = "127.0.0.1:0";
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok()) << port.status();
   auto channel =
       grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+  auto admin = grpc::CreateChannel(absl::StrCat("127.0.0.1:", server.admin_port()),
+                                   grpc::InsecureChannelCredentials());
   auto health = grpc::health::v1::Health::NewStub(channel);
   auto status = [&] {
     grpc::ClientContext ctx;
@@ -436,7 +455,7 @@ TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
     return resp.status();
   };
   EXPECT_EQ(status(), grpc::health::v1::HealthCheckResponse::NOT_SERVING);
-  MotionClient client(channel);
+  MotionClient client(channel, {.admin_channel = admin});
   EXPECT_EQ(client.CreateSession({}).status().code(), absl::StatusCode::kUnavailable);
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
   absl::StatusOr<v1::ReloadResponse> r = client.Reload("face");

@@ -189,7 +189,9 @@ TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
 }
 
 TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
-  auto good = Create({});
+  SessionOptions tokens;
+  tokens.mode = SessionMode::kTokens;
+  auto good = Create(tokens);
   int64_t q;
   EXPECT_EQ(good->PushTokens({{8, 5}}, false, 100, &q).code(),
             absl::StatusCode::kInvalidArgument);  // K = 8

@@ -1,0 +1,60 @@
+// The server's checks on what clients send, before anything is copied or
+// allocated for it: requests become SessionOptions or token segments, or an
+// InvalidArgument / ResourceExhausted status that names the field. Strings a
+// client sent are never echoed back whole (Quoted). No gRPC, no engine: the
+// fuzz target tests/fuzz/request_fuzzer.cc runs these on arbitrary bytes.
+#ifndef UNDRIVEN_SERVER_REQUEST_VALIDATION_H_
+#define UNDRIVEN_SERVER_REQUEST_VALIDATION_H_
+
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "proto/undriven/v1/motion.pb.h"
+#include "server/session_options.h"
+
+namespace undriven {
+
+struct RequestLimits {
+  double min_fps = 1, max_fps = 120;
+  int max_clip_frames = 100000;
+  int max_top_k = 65536;
+  uint32_t max_frames_per_message = 8;
+  // Sequence numbers stay below 2^50, so time codes (sequence / fps, doubles)
+  // stay exact to far below a frame and strictly increasing.
+  uint64_t max_first_sequence = uint64_t{1} << 50;
+  int max_push_segments = 4096;        // segments in one PushTokens
+  int64_t max_token_frames = 18000;    // frames one push may add (the queue's size)
+  size_t max_name_bytes = 128;         // model names
+  size_t max_session_id_bytes = 64;    // session ids
+};
+
+// What the request is checked against: the model it names (0 = not served).
+struct ModelShape {
+  int dim = 0;
+  int window = 0;  // past frames the policy uses: at most this many initial frames
+};
+
+// `s` for an error message: at most 48 bytes, non-printable bytes as '?',
+// "..." when cut.
+std::string Quoted(absl::string_view s);
+
+// A well-formed session id: 1..max_session_id_bytes of [A-Za-z0-9_-].
+// NotFound (the same as for an unknown id: ids reveal nothing) otherwise.
+absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits);
+
+absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
+                                                const ModelShape& model, const RequestLimits& limits);
+
+// The segments of a push as (token, frames); tokens are checked against the
+// codebook by the session. InvalidArgument for a bad segment, ResourceExhausted
+// for more segments or frames than a queue takes.
+absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(const undriven::v1::PushTokensRequest& req,
+                                                            const RequestLimits& limits);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_SERVER_REQUEST_VALIDATION_H_

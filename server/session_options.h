@@ -1,0 +1,35 @@
+// What a client asks of a session, validated (server/request_validation.h
+// turns requests into these).
+#ifndef UNDRIVEN_SERVER_SESSION_OPTIONS_H_
+#define UNDRIVEN_SERVER_SESSION_OPTIONS_H_
+
+#include <cstdint>
+#include <string>
+
+#include "Eigen/Core"
+
+namespace undriven {
+
+enum class SessionMode { kRandom, kAutoregressive, kTokens };
+const char* SessionModeName(SessionMode m);
+
+struct SessionOptions {
+  std::string model;
+  SessionMode mode = SessionMode::kRandom;
+  double fps = 0;  // 0 = the model's
+  uint64_t seed = 0;
+  int clip_frames = 20;
+  int top_k = 5;
+  SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
+  Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
+  uint64_t first_sequence = 0;
+  bool unpaced = false;
+  bool pin_version = false;
+  bool data_frequency_tokens = false;
+  int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
+  std::string owner;           // the API key id that created it (empty without keys)
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_SERVER_SESSION_OPTIONS_H_
