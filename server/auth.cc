@@ -32,16 +32,20 @@ absl::StatusOr<std::vector<ApiKey>> ParseApiKeys(absl::string_view text, absl::s
     const std::string where = absl::StrCat(source, ":", line_no, ": ");
     std::vector<std::string> parts = absl::StrSplit(line, ':');
     if (parts.size() < 2 || parts.size() > 3 || (parts.size() == 3 && parts[2] != "admin")) {
-      return absl::InvalidArgumentError(absl::StrCat(where, "expected 'key-id:secret' or 'key-id:secret:admin'"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, "expected 'key-id:secret' or 'key-id:secret:admin'"));
     }
     ApiKey k{parts[0], parts[1], parts.size() == 3};
     if (k.id.empty()) return absl::InvalidArgumentError(absl::StrCat(where, "empty key id"));
     if (k.secret.size() < 16) {
-      return absl::InvalidArgumentError(absl::StrCat(where, "the secret of key '", k.id, "' is shorter than 16"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, "the secret of key '", k.id, "' is shorter than 16"));
     }
-    if (!ids.insert(k.id).second) return absl::InvalidArgumentError(absl::StrCat(where, "key id '", k.id, "' twice"));
+    if (!ids.insert(k.id).second)
+      return absl::InvalidArgumentError(absl::StrCat(where, "key id '", k.id, "' twice"));
     if (!secrets.insert(k.secret).second) {
-      return absl::InvalidArgumentError(absl::StrCat(where, "the secret of key '", k.id, "' is another key's"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, "the secret of key '", k.id, "' is another key's"));
     }
     keys.push_back(std::move(k));
   }
@@ -77,7 +81,8 @@ absl::StatusOr<Principal> Authenticator::Authenticate(absl::string_view authoriz
   }
   absl::string_view secret = authorization;
   if (!absl::ConsumePrefix(&secret, "Bearer ") || !keys) {
-    return absl::UnauthenticatedError("an API key is required: send 'authorization: Bearer <secret>'");
+    return absl::UnauthenticatedError(
+        "an API key is required: send 'authorization: Bearer <secret>'");
   }
   // Every key is compared, whichever matches: no early exit.
   const ApiKey* found = nullptr;

@@ -8,56 +8,71 @@
 namespace undriven {
 namespace {
 
-absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field, SessionMode unspecified) {
+absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
+                                   SessionMode unspecified) {
   switch (m) {
-    case undriven::v1::MODE_UNSPECIFIED: return unspecified;
-    case undriven::v1::MODE_AUTO_RANDOM: return SessionMode::kRandom;
-    case undriven::v1::MODE_AUTO_AUTOREGRESSIVE: return SessionMode::kAutoregressive;
-    case undriven::v1::MODE_TOKENS: return SessionMode::kTokens;
-    default: return absl::InvalidArgumentError(absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
+    case undriven::v1::MODE_UNSPECIFIED:
+      return unspecified;
+    case undriven::v1::MODE_AUTO_RANDOM:
+      return SessionMode::kRandom;
+    case undriven::v1::MODE_AUTO_AUTOREGRESSIVE:
+      return SessionMode::kAutoregressive;
+    case undriven::v1::MODE_TOKENS:
+      return SessionMode::kTokens;
+    default:
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
   }
 }
 
-absl::Status CheckNumbers(const undriven::v1::CreateSessionRequest& req, const RequestLimits& limits) {
+absl::Status CheckNumbers(const undriven::v1::CreateSessionRequest& req,
+                          const RequestLimits& limits) {
   // Written so that NaN fails every comparison.
   if (req.fps() != 0 && !(req.fps() >= limits.min_fps && req.fps() <= limits.max_fps)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("fps ", req.fps(), " is outside [", limits.min_fps, ", ", limits.max_fps, "] (0 = the model's)"));
+    return absl::InvalidArgumentError(absl::StrCat("fps ", req.fps(), " is outside [",
+                                                   limits.min_fps, ", ", limits.max_fps,
+                                                   "] (0 = the model's)"));
   }
   if (req.clip_frames() < 0 || req.clip_frames() > limits.max_clip_frames) {
-    return absl::InvalidArgumentError(absl::StrCat("clip_frames must be in [1, ", limits.max_clip_frames, "]"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("clip_frames must be in [1, ", limits.max_clip_frames, "]"));
   }
   if (req.top_k() < 0 || req.top_k() > limits.max_top_k) {
     return absl::InvalidArgumentError(absl::StrCat("top_k must be in [1, ", limits.max_top_k, "]"));
   }
   if (req.frames_per_message() > limits.max_frames_per_message) {
-    return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..", limits.max_frames_per_message,
-                                                   ", got ", req.frames_per_message()));
+    return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
+                                                   limits.max_frames_per_message, ", got ",
+                                                   req.frames_per_message()));
   }
   if (req.first_sequence() > limits.max_first_sequence) {
     return absl::InvalidArgumentError(
         absl::StrCat("first_sequence must be at most 2^50 (", limits.max_first_sequence, ")"));
   }
   if (req.model().size() > limits.max_name_bytes) {
-    return absl::InvalidArgumentError(absl::StrCat("model name longer than ", limits.max_name_bytes, " bytes"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("model name longer than ", limits.max_name_bytes, " bytes"));
   }
   return absl::OkStatus();
 }
 
-absl::Status CheckInitialFrames(const undriven::v1::CreateSessionRequest& req, const ModelShape& model) {
+absl::Status CheckInitialFrames(const undriven::v1::CreateSessionRequest& req,
+                                const ModelShape& model) {
   const int n = req.initial_frames_size();
   if (n == 0) return absl::OkStatus();
   if (model.dim <= 0) return absl::OkStatus();  // the model is not served: the engine says so
   if (n % model.dim != 0) {
-    return absl::InvalidArgumentError(absl::StrCat("initial_frames holds ", n, " values, not a whole number of ",
-                                                   model.dim, "-value frames"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "initial_frames holds ", n, " values, not a whole number of ", model.dim, "-value frames"));
   }
   if (n / model.dim > model.window) {
     return absl::InvalidArgumentError(absl::StrCat("initial_frames holds ", n / model.dim,
-                                                   " frames; the model uses at most its window of ", model.window));
+                                                   " frames; the model uses at most its window of ",
+                                                   model.window));
   }
   for (float v : req.initial_frames()) {
-    if (!std::isfinite(v)) return absl::InvalidArgumentError("initial_frames holds non-finite values");
+    if (!std::isfinite(v))
+      return absl::InvalidArgumentError("initial_frames holds non-finite values");
   }
   return absl::OkStatus();
 }
@@ -77,13 +92,15 @@ std::string Quoted(absl::string_view s) {
 
 absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits) {
   bool ok = !id.empty() && id.size() <= limits.max_session_id_bytes;
-  for (char c : id) ok = ok && (absl::ascii_isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
+  for (char c : id)
+    ok = ok && (absl::ascii_isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
   if (!ok) return absl::NotFoundError(absl::StrCat("no session ", Quoted(id)));
   return absl::OkStatus();
 }
 
 absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
-                                                const ModelShape& model, const RequestLimits& limits) {
+                                                const ModelShape& model,
+                                                const RequestLimits& limits) {
   if (absl::Status s = CheckNumbers(req, limits); !s.ok()) return s;
   if (absl::Status s = CheckInitialFrames(req, model); !s.ok()) return s;
   SessionOptions o;
@@ -91,7 +108,8 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   absl::StatusOr<SessionMode> mode = ToMode(req.mode(), "mode", SessionMode::kRandom);
   if (!mode.ok()) return mode.status();
   o.mode = *mode;
-  absl::StatusOr<SessionMode> fb = ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
+  absl::StatusOr<SessionMode> fb =
+      ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
   if (!fb.ok()) return fb.status();
   o.fallback = *fb;
   o.fps = req.fps();
@@ -110,25 +128,28 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   return o;
 }
 
-absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(const undriven::v1::PushTokensRequest& req,
-                                                            const RequestLimits& limits) {
+absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
+    const undriven::v1::PushTokensRequest& req, const RequestLimits& limits) {
   if (req.segments_size() > limits.max_push_segments) {
-    return absl::ResourceExhaustedError(absl::StrCat("a push holds at most ", limits.max_push_segments,
-                                                     " segments, got ", req.segments_size()));
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "a push holds at most ", limits.max_push_segments, " segments, got ", req.segments_size()));
   }
   int64_t frames = 0;
   for (int i = 0; i < req.segments_size(); ++i) {
     const auto& seg = req.segments(i);
     if (seg.frames() <= 0) {
-      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": frames must be > 0, got ", seg.frames()));
+      return absl::InvalidArgumentError(
+          absl::StrCat("segment ", i, ": frames must be > 0, got ", seg.frames()));
     }
     if (seg.token() < 0) {
-      return absl::InvalidArgumentError(absl::StrCat("segment ", i, ": token ", seg.token(), " is negative"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("segment ", i, ": token ", seg.token(), " is negative"));
     }
     frames += seg.frames();
     if (frames > limits.max_token_frames) {
-      return absl::ResourceExhaustedError(absl::StrCat("the push adds more than ", limits.max_token_frames,
-                                                       " frames of tokens; the limit is ", limits.max_token_frames));
+      return absl::ResourceExhaustedError(
+          absl::StrCat("the push adds more than ", limits.max_token_frames,
+                       " frames of tokens; the limit is ", limits.max_token_frames));
     }
   }
   std::vector<std::pair<int, int>> out;

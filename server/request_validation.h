@@ -26,10 +26,10 @@ struct RequestLimits {
   // Sequence numbers stay below 2^50, so time codes (sequence / fps, doubles)
   // stay exact to far below a frame and strictly increasing.
   uint64_t max_first_sequence = uint64_t{1} << 50;
-  int max_push_segments = 4096;        // segments in one PushTokens
-  int64_t max_token_frames = 18000;    // frames one push may add (the queue's size)
-  size_t max_name_bytes = 128;         // model names
-  size_t max_session_id_bytes = 64;    // session ids
+  int max_push_segments = 4096;      // segments in one PushTokens
+  int64_t max_token_frames = 18000;  // frames one push may add (the queue's size)
+  size_t max_name_bytes = 128;       // model names
+  size_t max_session_id_bytes = 64;  // session ids
 };
 
 // What the request is checked against: the model it names (0 = not served).
@@ -47,13 +47,14 @@ std::string Quoted(absl::string_view s);
 absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits);
 
 absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
-                                                const ModelShape& model, const RequestLimits& limits);
+                                                const ModelShape& model,
+                                                const RequestLimits& limits);
 
 // The segments of a push as (token, frames); tokens are checked against the
 // codebook by the session. InvalidArgument for a bad segment, ResourceExhausted
 // for more segments or frames than a queue takes.
-absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(const undriven::v1::PushTokensRequest& req,
-                                                            const RequestLimits& limits);
+absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
+    const undriven::v1::PushTokensRequest& req, const RequestLimits& limits);
 
 }  // namespace undriven
 

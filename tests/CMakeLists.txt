@@ -44,3 +44,4 @@ set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOU
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
+undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)

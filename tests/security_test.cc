@@ -1,0 +1,375 @@
+// Each attack that worked on the open service, re-run against the fixes:
+// hijacking another key's session, predicting ids, calling admin methods
+// without an admin key, holding a slot with a reader that never reads,
+// flooding from one key, NaN and out-of-range numbers, huge pushes, and
+// plaintext or certificate-less clients against TLS / mTLS.
+#include <sys/wait.h>
+
+#include <bitset>
+#include <cmath>
+#include <limits>
+#include <set>
+#include <thread>
+
+#include "client/client.h"
+#include "engine/checkpoint/model_dir.h"
+#include "gtest/gtest.h"
+#include "server/auth.h"
+#include "server/server.h"
+#include "test_model.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+constexpr char kAliceSecret[] = "alice-secret-0123456789";
+constexpr char kBobSecret[] = "bob-secret-abcdefghijkl";
+constexpr char kAdminSecret[] = "admin-secret-zyxwvutsrq";
+
+class SecureServer : public ::testing::Test {
+ protected:
+  void Start(ServerOptions o) {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    testing_util::WriteText(dir_.File("keys"), std::string("# keys\nalice:") + kAliceSecret +
+                                                   "\nbob:" + kBobSecret + "\nops:" + kAdminSecret +
+                                                   ":admin\n");
+    o.model_root = dir_.path();
+    o.models = {"face"};
+    o.address = "127.0.0.1:0";
+    o.admin_address = "127.0.0.1:0";
+    o.poll_period = absl::ZeroDuration();
+    if (o.api_keys_file.empty()) o.api_keys_file = dir_.File("keys");
+    server_ = std::make_unique<UndrivenServer>(o);
+    absl::StatusOr<int> port = server_->Start();
+    ASSERT_TRUE(port.ok()) << port.status();
+    port_ = *port;
+  }
+  void TearDown() override {
+    if (server_) server_->Shutdown(absl::ZeroDuration());
+  }
+  std::unique_ptr<MotionClient> Client(const std::string& key) {
+    auto ch = grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials());
+    ClientOptions o;
+    o.api_key = key;
+    return std::make_unique<MotionClient>(ch, o);
+  }
+  static v1::CreateSessionRequest Tokens() {
+    v1::CreateSessionRequest r;
+    r.set_mode(v1::MODE_TOKENS);
+    r.set_unpaced(true);
+    return r;
+  }
+
+  testing_util::TempDir dir_;
+  std::unique_ptr<UndrivenServer> server_;
+  int port_ = 0;
+};
+
+TEST_F(SecureServer, AnotherKeysSessionIsNotFoundLikeAnUnknownOne) {
+  Start({});
+  auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
+  absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(Tokens());
+  ASSERT_TRUE(s.ok()) << s.status();
+  const std::string id = s->session_id();
+  const std::string unknown(id.size(), 'f');
+  for (const std::string& target : {id, unknown}) {
+    absl::Status sub = bob->Subscribe(target, nullptr, [](const v1::FrameChunk&) { return true; });
+    EXPECT_EQ(sub.code(), absl::StatusCode::kNotFound) << sub;
+    EXPECT_EQ(bob->PushTokens(target, {{1, 5}}, false).status().code(), absl::StatusCode::kNotFound);
+    EXPECT_EQ(bob->CloseSession(target).status().code(), absl::StatusCode::kNotFound);
+  }
+  // The two answers cannot be told apart but by the id they quote.
+  absl::Status a = bob->CloseSession(id).status(), b = bob->CloseSession(unknown).status();
+  EXPECT_EQ(std::string(a.message()).substr(0, 11), std::string(b.message()).substr(0, 11));
+  // The owner's session was untouched.
+  EXPECT_TRUE(alice->PushTokens(id, {{1, 5}}, false).ok());
+  int frames = 0;
+  EXPECT_EQ(alice->Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
+    frames += ch.time_codes_size();
+    return frames < 10;
+  }).code(), absl::StatusCode::kCancelled);
+  EXPECT_GE(frames, 10);
+  EXPECT_TRUE(alice->CloseSession(id).ok());
+}
+
+TEST_F(SecureServer, CallsWithoutAValidKeyAreUnauthenticated) {
+  Start({});
+  for (const std::string& key : {std::string(), std::string("not-a-key-at-all-xx")}) {
+    auto c = Client(key);
+    EXPECT_EQ(c->CreateSession(Tokens()).status().code(), absl::StatusCode::kUnauthenticated);
+    EXPECT_EQ(c->GetModelInfo("").status().code(), absl::StatusCode::kUnauthenticated);
+    EXPECT_EQ(c->PushTokens("x", {{1, 1}}, false).status().code(), absl::StatusCode::kUnauthenticated);
+    EXPECT_EQ(c->CloseSession("x").status().code(), absl::StatusCode::kUnauthenticated);
+    EXPECT_EQ(c->Subscribe("x", nullptr, [](const v1::FrameChunk&) { return true; }).code(),
+              absl::StatusCode::kUnauthenticated);
+    std::unique_ptr<MotionClient::Drive> d = c->StartDrive(Tokens());
+    EXPECT_EQ(d->Finish().code(), absl::StatusCode::kUnauthenticated);
+  }
+  EXPECT_TRUE(Client(kBobSecret)->GetModelInfo("").ok());
+}
+
+TEST_F(SecureServer, ReloadNeedsAnAdminKey) {
+  Start({});
+  EXPECT_EQ(Client(kAliceSecret)->Reload("").status().code(), absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(Client("")->Reload("").status().code(), absl::StatusCode::kUnauthenticated);
+  absl::StatusOr<v1::ReloadResponse> r = Client(kAdminSecret)->Reload("");
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->results(0).outcome(), "unchanged");
+  // With keys on, the admin port wants an admin key too.
+  auto admin = grpc::CreateChannel(absl::StrCat("127.0.0.1:", server_->admin_port()),
+                                   grpc::InsecureChannelCredentials());
+  ClientOptions o;
+  o.admin_channel = admin;
+  o.api_key = kBobSecret;
+  EXPECT_EQ(MotionClient(admin, o).Reload("").status().code(), absl::StatusCode::kPermissionDenied);
+}
+
+TEST(OpenServer, ReloadOnlyOnTheAdminPortWithoutKeys) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  ServerOptions o;
+  o.model_root = dir.path();
+  o.models = {"face"};
+  o.address = "127.0.0.1:0";
+  o.admin_address = "127.0.0.1:0";
+  o.poll_period = absl::ZeroDuration();
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok());
+  auto main = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+  auto admin = grpc::CreateChannel(absl::StrCat("127.0.0.1:", server.admin_port()),
+                                   grpc::InsecureChannelCredentials());
+  EXPECT_EQ(MotionClient(main).Reload("").status().code(), absl::StatusCode::kPermissionDenied);
+  ClientOptions co;
+  co.admin_channel = admin;
+  EXPECT_TRUE(MotionClient(main, co).Reload("").ok());
+  server.Shutdown(absl::ZeroDuration());
+}
+
+TEST(SessionIds, Are128RandomBitsWithNothingSharedBetweenThem) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  ModelManager models(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  models.LoadNow();
+  RealClock clock;
+  EngineOptions eo;
+  eo.max_sessions = 5000;
+  MotionEngine engine(&models, &clock, nullptr, eo);
+  std::set<std::string> ids;
+  std::vector<int> ones(128, 0);
+  std::string prev;
+  double shared_prefix = 0;
+  const int n = 2000;
+  for (int i = 0; i < n; ++i) {
+    absl::StatusOr<std::shared_ptr<Session>> s = engine.CreateSession({});
+    ASSERT_TRUE(s.ok()) << s.status();
+    const std::string id = (*s)->id();
+    ASSERT_EQ(id.size(), 32u) << id;
+    ASSERT_EQ(id.find_first_not_of("0123456789abcdef"), std::string::npos) << id;
+    ASSERT_TRUE(ids.insert(id).second) << "repeated id " << id;
+    for (int b = 0; b < 128; ++b) {
+      const int nibble = std::stoi(id.substr(b / 4, 1), nullptr, 16);
+      ones[b] += (nibble >> (3 - b % 4)) & 1;
+    }
+    size_t k = 0;
+    while (!prev.empty() && k < id.size() && id[k] == prev[k]) ++k;
+    shared_prefix += static_cast<double>(k);
+    prev = id;
+  }
+  // Every bit is a fair coin (n = 2000: sd 22; 6 sd either side), and
+  // consecutive ids share a prefix of 1/15 hex digits on average: no counter.
+  for (int b = 0; b < 128; ++b) EXPECT_NEAR(ones[b], n / 2, 6 * std::sqrt(n / 4.0)) << "bit " << b;
+  EXPECT_LT(shared_prefix / (n - 1), 0.2);
+}
+
+TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
+  ServerOptions o;
+  o.engine.slow_client_timeout = absl::Milliseconds(300);
+  o.engine.outbox_frames = 8;
+  Start(o);
+  auto alice = Client(kAliceSecret);
+  v1::CreateSessionRequest req;
+  req.set_unpaced(true);
+  absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(req);
+  ASSERT_TRUE(s.ok());
+  // Subscribe by hand and never call Read: transport and outbox fill up.
+  auto stub = v1::MotionService::NewStub(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()));
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("authorization", std::string("Bearer ") + kAliceSecret);
+  v1::SubscribeRequest sub;
+  sub.set_session_id(s->session_id());
+  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader = stub->Subscribe(&ctx, sub);
+  bool gone = false;
+  for (int i = 0; i < 200 && !gone; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    gone = server_->engine().num_sessions() == 0;
+  }
+  EXPECT_TRUE(gone) << "the stalled unpaced session still holds its slot";
+  ctx.TryCancel();
+}
+
+TEST_F(SecureServer, OneKeyCannotTakeEverySlot) {
+  ServerOptions o;
+  o.service.max_sessions_per_key = 3;
+  Start(o);
+  auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
+  for (int i = 0; i < 3; ++i) ASSERT_TRUE(alice->CreateSession(Tokens()).ok());
+  absl::StatusOr<v1::CreateSessionResponse> extra = alice->CreateSession(Tokens());
+  EXPECT_EQ(extra.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(extra.status().message().find("alice"), std::string::npos) << extra.status();
+  EXPECT_TRUE(bob->CreateSession(Tokens()).ok()) << "another key is not locked out";
+}
+
+TEST_F(SecureServer, CreateSessionIsRateLimitedPerKey) {
+  ServerOptions o;
+  o.service.create_rate_per_key = 2;  // bursts of 4
+  Start(o);
+  auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
+  int ok = 0, limited = 0;
+  for (int i = 0; i < 12; ++i) {
+    absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(Tokens());
+    if (s.ok()) {
+      ++ok;
+      (void)alice->CloseSession(s->session_id());
+    } else if (s.status().code() == absl::StatusCode::kResourceExhausted) {
+      ++limited;
+    }
+  }
+  EXPECT_LE(ok, 6) << "a burst of 4 plus what 2/s refills during the loop";
+  EXPECT_GE(limited, 6);
+  EXPECT_TRUE(bob->CreateSession(Tokens()).ok());
+}
+
+TEST_F(SecureServer, BadNumbersAndHugeRequestsAreRefusedBeforeUse) {
+  Start({});
+  auto alice = Client(kAliceSecret);
+  v1::CreateSessionRequest nan = Tokens();
+  nan.set_fps(std::numeric_limits<double>::quiet_NaN());
+  EXPECT_EQ(alice->CreateSession(nan).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::CreateSessionRequest seq = Tokens();
+  seq.set_first_sequence(uint64_t{1} << 60);
+  EXPECT_EQ(alice->CreateSession(seq).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::CreateSessionRequest frames = Tokens();
+  for (int i = 0; i < 4 * 5; ++i) frames.add_initial_frames(0.3f);  // 5 frames, window 4
+  absl::StatusOr<v1::CreateSessionResponse> f = alice->CreateSession(frames);
+  EXPECT_EQ(f.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(f.status().message().find("window"), std::string::npos) << f.status();
+
+  absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(Tokens());
+  ASSERT_TRUE(s.ok());
+  std::vector<std::pair<int, int>> many(100000, {1, 1});
+  EXPECT_EQ(alice->PushTokens(s->session_id(), many, false).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(alice->PushTokens(s->session_id(), {{1, 2000000000}}, false).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_TRUE(alice->PushTokens(s->session_id(), {{1, 5}}, false).ok()) << "the session still works";
+  // A 10 kB id is not echoed back.
+  absl::Status st = alice->CloseSession(std::string(10000, 'x')).status();
+  EXPECT_EQ(st.code(), absl::StatusCode::kNotFound);
+  EXPECT_LT(st.message().size(), 100u) << st.message();
+  // Auto sessions say they take no tokens.
+  absl::StatusOr<v1::CreateSessionResponse> a = alice->CreateSession({});
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(alice->PushTokens(a->session_id(), {{1, 5}}, false).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {
+  Start({});
+  const std::string carol = "carol-secret-0123456789";
+  EXPECT_EQ(Client(carol)->GetModelInfo("").status().code(), absl::StatusCode::kUnauthenticated);
+  testing_util::WriteText(dir_.File("keys"), "carol:" + carol + "\n");
+  ASSERT_TRUE(server_->ReloadApiKeys().ok());
+  EXPECT_TRUE(Client(carol)->GetModelInfo("").ok());
+  EXPECT_EQ(Client(kAliceSecret)->GetModelInfo("").status().code(), absl::StatusCode::kUnauthenticated);
+  testing_util::WriteText(dir_.File("keys"), "broken line\n");
+  EXPECT_FALSE(server_->ReloadApiKeys().ok());
+  EXPECT_TRUE(Client(carol)->GetModelInfo("").ok()) << "a bad file keeps the keys in force";
+}
+
+TEST(ApiKeys, ParsingAndComparison) {
+  absl::StatusOr<std::vector<ApiKey>> k = ParseApiKeys("a:0123456789abcdef\n# c\n\nb:fedcba9876543210:admin\n", "f");
+  ASSERT_TRUE(k.ok()) << k.status();
+  ASSERT_EQ(k->size(), 2u);
+  EXPECT_FALSE((*k)[0].admin);
+  EXPECT_TRUE((*k)[1].admin);
+  for (const char* bad : {"a:short", "a:0123456789abcdef:root", ":0123456789abcdef",
+                          "a:0123456789abcdef\na:fedcba9876543210", "a:0123456789abcdef\nb:0123456789abcdef",
+                          "# nothing\n"}) {
+    absl::StatusOr<std::vector<ApiKey>> r = ParseApiKeys(bad, "keys.txt");
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_NE(r.status().message().find("keys.txt"), std::string::npos) << r.status();
+  }
+  EXPECT_TRUE(ConstantTimeEquals("abc", "abc"));
+  EXPECT_FALSE(ConstantTimeEquals("abc", "abd"));
+  EXPECT_FALSE(ConstantTimeEquals("abc", "abcd"));
+  EXPECT_FALSE(ConstantTimeEquals("", "a"));
+  EXPECT_TRUE(ConstantTimeEquals("", ""));
+}
+
+// ---- TLS and mTLS, with certificates made here by openssl.
+
+int Sh(const std::string& cmd) {
+  const int rc = std::system(("(" + cmd + ") >/dev/null 2>&1").c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+class TlsServer : public SecureServer {
+ protected:
+  void SetUp() override {
+    if (Sh("command -v openssl") != 0) GTEST_SKIP() << "openssl is not installed (deploy/install-deps.sh)";
+    const std::string d = dir_.path();
+    const std::string ext = dir_.File("san.ext");
+    testing_util::WriteText(ext, "subjectAltName=IP:127.0.0.1,DNS:localhost\n");
+    ASSERT_EQ(Sh("cd " + d + " && openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=test-ca "
+                 "-keyout ca.key -out ca.pem"), 0);
+    for (const std::string who : {"server", "client"}) {
+      ASSERT_EQ(Sh("cd " + d + " && openssl req -newkey rsa:2048 -nodes -subj /CN=" + who + " -keyout " + who +
+                   ".key -out " + who + ".csr && openssl x509 -req -in " + who +
+                   ".csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext -out " + who + ".pem"),
+                0);
+    }
+  }
+  std::shared_ptr<grpc::Channel> Channel(const TlsFiles& tls) {
+    absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> c = ChannelCredentials(tls);
+    EXPECT_TRUE(c.ok()) << c.status();
+    return grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), *c);
+  }
+  ServerOptions Tls(bool mutual) {
+    ServerOptions o;
+    o.tls_cert_file = dir_.File("server.pem");
+    o.tls_key_file = dir_.File("server.key");
+    if (mutual) o.tls_client_ca_file = dir_.File("ca.pem");
+    return o;
+  }
+};
+
+TEST_F(TlsServer, PlaintextClientsCannotTalkToATlsPort) {
+  Start(Tls(false));
+  ClientOptions o;
+  o.api_key = kAliceSecret;
+  o.deadline = absl::Seconds(3);
+  MotionClient plain(grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()), o);
+  EXPECT_EQ(plain.GetModelInfo("").status().code(), absl::StatusCode::kUnavailable);
+  MotionClient tls(Channel({dir_.File("ca.pem"), "", ""}), o);
+  absl::StatusOr<v1::ModelInfo> info = tls.GetModelInfo("");
+  EXPECT_TRUE(info.ok()) << info.status();
+}
+
+TEST_F(TlsServer, MutualTlsNeedsAClientCertificate) {
+  Start(Tls(true));
+  ClientOptions o;
+  o.api_key = kAliceSecret;
+  o.deadline = absl::Seconds(3);
+  MotionClient anonymous(Channel({dir_.File("ca.pem"), "", ""}), o);
+  EXPECT_FALSE(anonymous.GetModelInfo("").ok());
+  MotionClient with_cert(Channel({dir_.File("ca.pem"), dir_.File("client.pem"), dir_.File("client.key")}), o);
+  absl::StatusOr<v1::ModelInfo> info = with_cert.GetModelInfo("");
+  EXPECT_TRUE(info.ok()) << info.status();
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> half = ChannelCredentials({"", dir_.File("client.pem"), ""});
+  EXPECT_EQ(half.status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace undriven
