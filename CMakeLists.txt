@@ -33,6 +33,15 @@ add_compile_definitions(EIGEN_STACK_ALLOCATION_LIMIT=2097152)
 # GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 kernels.
 set(UNDRIVEN_WARNINGS -Wall -Wextra -Werror -Wno-maybe-uninitialized)
 
+# The fuzzing build (tests/fuzz/run.sh; clang only): every target compiled
+# with libFuzzer's coverage instrumentation, ASan and UBSan.
+option(UNDRIVEN_FUZZ "Build the libFuzzer targets of tests/fuzz" OFF)
+if(UNDRIVEN_FUZZ)
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=address,undefined)
+  set(UNDRIVEN_WARNINGS -Wall)
+endif()
+
 # undriven_library(<name> SRCS ... DEPS ...): one library per engine concept,
 # exported as undriven::<name>.
 function(undriven_library name)
@@ -59,8 +68,12 @@ add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(client)
 
+if(UNDRIVEN_FUZZ)
+  add_subdirectory(tests/fuzz)
+endif()
+
 include(CTest)
-if(BUILD_TESTING)
+if(BUILD_TESTING AND NOT UNDRIVEN_FUZZ)
   enable_testing()
   add_subdirectory(tests)
 endif()

@@ -57,6 +57,8 @@ ABSL_FLAG(std::string, session, "", "push: the session id");
 ABSL_FLAG(std::string, file, "",
           "push: read the token segments from this file instead of --tokens");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
+ABSL_FLAG(bool, force, false,
+          "reload: serve the newest version even if it scores worse than the serving one");
 
 namespace undriven {
 namespace {
@@ -172,7 +174,7 @@ absl::Status WriteOutput(const std::string& format, const std::string& path,
     text += "\n";
     for (int t = 0; t < frames.cols(); ++t) {
       for (int c = 0; c < frames.rows(); ++c)
-        absl::StrAppendFormat(&text, c ? ",%.6g" : "%.6g", frames(c, t));
+        absl::StrAppendFormat(&text, "%s%.6g", c ? "," : "", frames(c, t));
       text += "\n";
     }
   } else if (format == "livelink") {
@@ -318,7 +320,7 @@ absl::Status Push(MotionClient& client, const PushOptions& o) {
 }
 
 absl::Status Reload(MotionClient& client, const std::string& model) {
-  absl::StatusOr<v1::ReloadResponse> r = client.Reload(model);
+  absl::StatusOr<v1::ReloadResponse> r = client.Reload(model, absl::GetFlag(FLAGS_force));
   if (!r.ok()) return FromServer(r.status());
   for (const auto& x : r->results()) {
     std::printf("%s: version %lld (%s)\n", x.model().c_str(), static_cast<long long>(x.version()),

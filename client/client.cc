@@ -101,11 +101,12 @@ absl::StatusOr<v1::ModelInfo> MotionClient::GetModelInfo(const std::string& mode
   return resp;
 }
 
-absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model) {
+absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model, bool force) {
   grpc::ClientContext ctx;
   Prepare(&ctx);
   v1::ReloadRequest req;
   req.set_model(model);
+  req.set_force(force);
   v1::ReloadResponse resp;
   grpc::Status s = admin_->Reload(&ctx, req, &resp);
   if (!s.ok()) return FromGrpc(s);

@@ -54,7 +54,8 @@ class MotionClient {
                                      bool replace);
   absl::StatusOr<uint64_t> CloseSession(const std::string& session);
   absl::StatusOr<v1::ModelInfo> GetModelInfo(const std::string& model);
-  absl::StatusOr<v1::ReloadResponse> Reload(const std::string& model);
+  // `force`: serve the newest version even if the quality gate rejects it.
+  absl::StatusOr<v1::ReloadResponse> Reload(const std::string& model, bool force = false);
 
   using HeaderFn = std::function<void(const v1::StreamHeader&)>;
   // Return false to stop reading (the stream is cancelled).

@@ -9,7 +9,7 @@ PACKAGES=(
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   prometheus-cpp-dev zlib1g-dev
   python3 python3-grpcio python3-protobuf
-  gnuplot-nox clang-format openssl
+  gnuplot-nox clang-format openssl clang libclang-rt-14-dev
 )
 
 missing=()

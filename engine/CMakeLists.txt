@@ -13,7 +13,7 @@ undriven_library(nn
 
 undriven_library(checkpoint
   SRCS checkpoint/checkpoint.cc checkpoint/model_dir.cc
-  DEPS undriven::util undriven::data undriven::nn absl::status absl::statusor)
+  DEPS undriven::util undriven::data undriven::nn absl::status absl::statusor absl::time)
 
 undriven_library(vqvae
   SRCS vqvae/vqvae.cc vqvae/trainer.cc
@@ -29,6 +29,7 @@ undriven_library(tokens
 
 undriven_library(policy
   SRCS policy/policy.cc policy/generate.cc policy/trainer_base.cc policy/rollout_trainer.cc policy/ppo_trainer.cc
+       policy/heldout_score.cc
   DEPS undriven::vqvae undriven::tokens undriven::nn undriven::data undriven::checkpoint
   PRIVATE_DEPS undriven::metrics)
 
@@ -45,7 +46,7 @@ undriven_library(model
 
 undriven_binary(undriven-train
   SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc
-  DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+  DEPS undriven::model undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::util absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval

@@ -10,6 +10,7 @@
 #include <signal.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <memory>
@@ -61,6 +62,9 @@ ABSL_FLAG(double, max_connection_age_seconds, 0,
           "--max_connection_age_grace_seconds (0: no limit)");
 ABSL_FLAG(double, max_connection_age_grace_seconds, 30, "see --max_connection_age_seconds");
 ABSL_FLAG(int, memory_quota_mb, 2048, "memory gRPC may use for all calls together");
+ABSL_FLAG(double, quality_margin, 0.25,
+          "a new version whose held-out score is worse than the serving one's by more than this "
+          "(relative) is not served (AdminService.Reload with force serves it); < 0: no check");
 ABSL_FLAG(double, poll_seconds, 5, "how often to look for new model versions (0: only on Reload)");
 ABSL_FLAG(double, drain_seconds, 10, "on SIGTERM / SIGINT, how long in-flight calls get to finish");
 ABSL_FLAG(int, max_sessions, 4096, "sessions the server holds at most");
@@ -166,6 +170,8 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   const std::string weights = absl::GetFlag(FLAGS_weights);
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
   so.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  so.quality_margin = absl::GetFlag(FLAGS_quality_margin);
+  if (std::isnan(so.quality_margin)) return absl::InvalidArgumentError("--quality_margin is NaN");
   if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;
   return c;
 }

@@ -1,9 +1,12 @@
 #include "server/model_manager.h"
 
+#include <sys/stat.h>
+
 #include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/policy/heldout_score.h"
 #include "server/log.h"
 #include "server/thread_priority.h"
 
@@ -19,13 +22,17 @@ const char* ReloadOutcomeName(ReloadOutcome outcome) {
       return "no versions";
     case ReloadOutcome::kFailed:
       return "failed";
+    case ReloadOutcome::kRejected:
+      return "rejected";
   }
   return "?";
 }
 
 std::string ReloadResult::Describe() const {
-  if (outcome != ReloadOutcome::kFailed) return ReloadOutcomeName(outcome);
-  return absl::StrCat("failed: ", status.message());
+  if (outcome != ReloadOutcome::kFailed && outcome != ReloadOutcome::kRejected) {
+    return ReloadOutcomeName(outcome);
+  }
+  return absl::StrCat(ReloadOutcomeName(outcome), ": ", status.message());
 }
 
 ModelManager::ModelManager(ModelManagerOptions options, ServerMetrics* metrics)
@@ -41,79 +48,128 @@ std::vector<ReloadResult> ModelManager::LoadNow() {
   return Pass(std::set<std::string>(options_.models.begin(), options_.models.end()));
 }
 
-std::vector<ReloadResult> ModelManager::Pass(const std::set<std::string>& models) {
+std::vector<ReloadResult> ModelManager::Pass(const std::set<std::string>& models, bool force) {
   absl::MutexLock pass_lock(&pass_mu_);
   std::vector<ReloadResult> out;
   // In the order the models were configured.
   for (const std::string& m : options_.models) {
-    if (models.count(m)) out.push_back(LoadOne(m));
+    if (models.count(m)) out.push_back(LoadOne(m, force));
   }
   return out;
 }
 
-ReloadResult ModelManager::LoadOne(const std::string& model) {
+ModelManager::FileStamp ModelManager::StampOf(const std::string& path) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) != 0) return {};
+  return FileStamp{static_cast<int64_t>(st.st_size),
+                   static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
+}
+
+int64_t ModelManager::Candidate(const std::string& model, int64_t serving, bool force) {
+  const std::vector<int64_t> versions = ListVersions(options_.root, model);
+  absl::MutexLock l(&mu_);
+  std::map<int64_t, FileStamp>& failed = failed_[model];
+  for (auto it = versions.rbegin(); it != versions.rend() && *it > serving; ++it) {
+    auto f = failed.find(*it);
+    if (f == failed.end() || force) return *it;
+    // A version that failed is tried again once its file changed.
+    const std::string path = VersionPath(options_.root, model, *it) + "/" + kCheckpointFileName;
+    if (!(StampOf(path) == f->second)) {
+      failed.erase(f);
+      return *it;
+    }
+  }
+  return 0;
+}
+
+absl::Status ModelManager::QualityGate(const ServableModel& current, const Checkpoint& next) const {
+  if (options_.quality_margin < 0) return absl::OkStatus();
+  absl::StatusOr<double> mine = RecordedHeldOutScore(next);
+  std::optional<double> theirs = current.heldout_score;
+  if (!theirs) {
+    // The new version's trainer scored the one it started from.
+    absl::StatusOr<int64_t> base = next.GetInt("eval.base.version");
+    absl::StatusOr<double> s = next.GetDouble("eval.base.heldout_score");
+    if (base.ok() && s.ok() && *base == current.version) theirs = *s;
+  }
+  if (!mine.ok() || !theirs) return absl::OkStatus();  // nothing to compare
+  if (*mine <= *theirs * (1 + options_.quality_margin)) return absl::OkStatus();
+  return absl::FailedPreconditionError(absl::StrCat(
+      "held-out score ", *mine, " is worse than version ", current.version, "'s ", *theirs,
+      " by more than ", 100 * options_.quality_margin, " % (a forced reload serves it anyway)"));
+}
+
+ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   ReloadResult r;
   r.model = model;
   std::shared_ptr<const ServableModel> current = Get(model);
   r.version = current ? current->version : 0;
-  const std::vector<int64_t> versions = ListVersions(options_.root, model);
-  std::set<int64_t> failed;
-  {
-    absl::MutexLock l(&mu_);
-    failed = failed_[model];
+  if (const int n = RemoveStaleTemporaries(options_.root, model, absl::Hours(1)); n > 0) {
+    LogInfo(
+        absl::StrCat("model ", model, ": removed ", n, " publish folder(s) older than an hour"));
   }
-  // The newest version that has not failed before and is newer than the one serving.
-  int64_t candidate = 0;
-  for (auto it = versions.rbegin(); it != versions.rend() && *it > r.version; ++it) {
-    if (failed.count(*it) == 0) {
-      candidate = *it;
-      break;
-    }
-  }
+  const int64_t candidate = Candidate(model, r.version, force);
   if (candidate == 0) {
-    r.outcome = versions.empty() ? ReloadOutcome::kNoVersions : ReloadOutcome::kUnchanged;
+    r.outcome = ListVersions(options_.root, model).empty() ? ReloadOutcome::kNoVersions
+                                                           : ReloadOutcome::kUnchanged;
     return r;
   }
   const std::string path = VersionPath(options_.root, model, candidate) + "/" + kCheckpointFileName;
+  const FileStamp stamp = StampOf(path);
   MotionModelOptions mo;
   mo.weights = options_.weights;
   mo.require_policy = true;
-  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(path, mo);
-  if (!loaded.ok()) {
+  absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
+  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded =
+      ckpt.ok() ? LoadMotionModel(*ckpt, mo) : ckpt.status();
+  absl::Status gate =
+      loaded.ok() && current && !force ? QualityGate(*current, *ckpt) : absl::OkStatus();
+  if (!loaded.ok() || !gate.ok()) {
+    const bool rejected = loaded.ok();
+    const absl::Status why = rejected ? gate : loaded.status();
     LogWarning(absl::StrCat(
-        "model ", model, " version ", candidate, " rejected: ", loaded.status().message(),
-        current ? absl::StrCat("; still serving version ", current->version) : ""));
-    if (metrics_) metrics_->Reloads(model, "failed").Increment();
+        "model ", model, " version ", candidate, rejected ? " not served: " : " rejected: ",
+        why.message(), current ? absl::StrCat("; still serving version ", current->version) : ""));
+    if (metrics_) metrics_->Reloads(model, rejected ? "rejected_quality" : "failed").Increment();
     absl::MutexLock l(&mu_);
-    failed_[model].insert(candidate);
-    r.outcome = ReloadOutcome::kFailed;
-    r.status = loaded.status();
+    failed_[model][candidate] = stamp;
+    r.outcome = rejected ? ReloadOutcome::kRejected : ReloadOutcome::kFailed;
+    r.status = why;
     return r;
   }
-  auto servable =
-      std::make_shared<const ServableModel>(ServableModel{model, candidate, *std::move(loaded)});
+  auto servable = std::make_shared<ServableModel>();
+  servable->name = model;
+  servable->version = candidate;
+  servable->model = *std::move(loaded);
+  if (absl::StatusOr<double> s = RecordedHeldOutScore(*ckpt); s.ok()) servable->heldout_score = *s;
   if (current && !servable->CompatibleWith(*current)) {
     // Still served to new sessions; running sessions stay on their version.
     LogInfo(absl::StrCat("model ", model, " version ", candidate,
                          " has other features, codebook or window than version ", current->version,
                          ": running sessions keep their version"));
   }
-  {
-    absl::MutexLock l(&mu_);
-    serving_[model] = servable;
-  }
-  if (metrics_) {
-    metrics_->Reloads(model, "loaded").Increment();
-    metrics_->ModelVersion(model).Set(static_cast<double>(candidate));
-  }
-  const LowLevelPolicy& policy = *servable->model->policy();
-  LogInfo(absl::StrCat("model ", model, " version ", candidate, " loaded from ", path,
-                       " (inference kernel ", PackedMlp::KernelName(policy.kernel()), ", ",
-                       PackedMlp::PrecisionName(policy.precision()), " weights)"));
-  for (const SwapListener& listener : listeners_) listener(*servable);
+  Swap(std::move(servable), path, force);
   r.version = candidate;
   r.outcome = ReloadOutcome::kLoaded;
   return r;
+}
+
+void ModelManager::Swap(std::shared_ptr<const ServableModel> servable, const std::string& path,
+                        bool forced) {
+  {
+    absl::MutexLock l(&mu_);
+    serving_[servable->name] = servable;
+  }
+  if (metrics_) {
+    metrics_->Reloads(servable->name, "loaded").Increment();
+    metrics_->ModelVersion(servable->name).Set(static_cast<double>(servable->version));
+  }
+  const LowLevelPolicy& policy = *servable->model->policy();
+  LogInfo(absl::StrCat("model ", servable->name, " version ", servable->version, " loaded from ",
+                       path, forced ? " (forced)" : "", " (inference kernel ",
+                       PackedMlp::KernelName(policy.kernel()), ", ",
+                       PackedMlp::PrecisionName(policy.precision()), " weights)"));
+  for (const SwapListener& listener : listeners_) listener(*servable);
 }
 
 void ModelManager::Start(absl::Duration period) {
@@ -140,7 +196,9 @@ void ModelManager::LoaderLoop(absl::Duration period) {
     // One pass for every request that arrived meanwhile (a periodic pass
     // when none did): the union of the models they name.
     std::set<std::string> models;
+    bool force = false;
     for (const Request& r : batch) {
+      force |= r.force;
       if (r.model.empty()) {
         models.insert(options_.models.begin(), options_.models.end());
       } else {
@@ -148,7 +206,7 @@ void ModelManager::LoaderLoop(absl::Duration period) {
       }
     }
     if (batch.empty()) models.insert(options_.models.begin(), options_.models.end());
-    const std::vector<ReloadResult> results = Pass(models);
+    const std::vector<ReloadResult> results = Pass(models, force);
     for (Request& r : batch) {
       std::vector<ReloadResult> mine;
       for (const ReloadResult& x : results) {
@@ -159,23 +217,28 @@ void ModelManager::LoaderLoop(absl::Duration period) {
   }
 }
 
-void ModelManager::RequestReload(const std::string& model, ReloadDone done) {
+void ModelManager::RequestReload(const std::string& model, bool force, ReloadDone done) {
   {
     absl::MutexLock l(&mu_);
     if (started_ && !stop_) {
-      pending_.push_back(Request{model, std::move(done)});
+      pending_.push_back(Request{model, force, std::move(done)});
       return;
     }
   }
   // No loader thread: the caller's thread does the pass.
-  done(model.empty() ? LoadNow() : Pass({model}));
+  std::set<std::string> models;
+  if (model.empty())
+    models.insert(options_.models.begin(), options_.models.end());
+  else
+    models.insert(model);
+  done(Pass(models, force));
 }
 
-std::vector<ReloadResult> ModelManager::Reload(const std::string& model) {
+std::vector<ReloadResult> ModelManager::Reload(const std::string& model, bool force) {
   absl::Mutex done_mu;
   bool finished = false;
   std::vector<ReloadResult> out;
-  RequestReload(model, [&](std::vector<ReloadResult> r) {
+  RequestReload(model, force, [&](std::vector<ReloadResult> r) {
     absl::MutexLock l(&done_mu);
     out = std::move(r);
     finished = true;

@@ -6,9 +6,14 @@
 //
 // All loading happens on one loader thread (Start): it looks for versions
 // newer than the one serving every poll period and whenever a reload is
-// requested, loads the newest in turn and swaps it in only if it loaded; a
-// corrupt, truncated or incompatible version is logged, counted, remembered
-// (not retried) and the old one keeps serving. Requests that arrive while the
+// requested, loads the newest in turn and swaps it in only if it loaded and
+// is good enough; a corrupt, truncated or incompatible version is logged,
+// counted, and remembered — retried only once its file changes (size or
+// mtime) — and the old one keeps serving. Only good models go live: a version
+// whose recorded held-out score (engine/policy/heldout_score.h) is worse than
+// the serving version's by more than `quality_margin` is rejected the same
+// way, unless a reload is forced. Publish folders a trainer left behind
+// (.tmp-*, older than an hour) are removed. Requests that arrive while the
 // loader is busy are merged into its next pass, and each requester is told
 // the outcome of that pass. Readers hold a shared_ptr to an immutable
 // ServableModel, so a swap never disturbs a session mid-frame; listeners hear
@@ -23,6 +28,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <thread>
@@ -41,6 +47,9 @@ struct ServableModel {
   std::string name;
   int64_t version = 0;
   std::shared_ptr<const MotionModel> model;
+  // Its held-out score, recorded by the trainer (or, for a version without
+  // one, by the trainer of the next version). Lower is better.
+  std::optional<double> heldout_score;
 
   // Running sessions may move between two versions only if their models are
   // compatible (MotionModel::CompatibleWith).
@@ -54,6 +63,7 @@ enum class ReloadOutcome {
   kUnchanged,   // nothing newer (or only versions that failed before)
   kNoVersions,  // the model's folder holds no version
   kFailed,      // the newest version did not load; `status` says why
+  kRejected,    // it loaded but scores worse than the serving one; `status` says by how much
 };
 const char* ReloadOutcomeName(ReloadOutcome outcome);
 
@@ -62,7 +72,7 @@ struct ReloadResult {
   int64_t version = 0;  // serving after the pass (0 = none)
   ReloadOutcome outcome = ReloadOutcome::kUnchanged;
   absl::Status status;  // why it failed (kFailed)
-  // "loaded", "unchanged", "no versions" or "failed: <why>".
+  // "loaded", "unchanged", "no versions", "failed: <why>" or "rejected: <why>".
   std::string Describe() const;
 };
 
@@ -71,6 +81,9 @@ struct ModelManagerOptions {
   std::vector<std::string> models;  // the first is the default
   // The precision every version's policy runs its weights at.
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
+  // A version may score at most this much worse (relative) than the serving
+  // one and still go live; < 0: no quality gate.
+  double quality_margin = 0.25;
 };
 
 class ModelManager {
@@ -95,9 +108,14 @@ class ModelManager {
 
   // Asks for a pass over `model` (empty = all) and calls `done` with its
   // results, from the loader thread (or at once, without one). Never blocks.
-  void RequestReload(const std::string& model, ReloadDone done);
+  // `force`: serve the newest loadable version even if it scores worse (an
+  // admin's override of the quality gate).
+  void RequestReload(const std::string& model, bool force, ReloadDone done);
+  void RequestReload(const std::string& model, ReloadDone done) {
+    RequestReload(model, false, std::move(done));
+  }
   // RequestReload, waiting for the results.
-  std::vector<ReloadResult> Reload(const std::string& model);
+  std::vector<ReloadResult> Reload(const std::string& model, bool force = false);
 
   // Called on the loader thread after every swap. Add before Start().
   void AddSwapListener(SwapListener listener);
@@ -112,11 +130,24 @@ class ModelManager {
  private:
   struct Request {
     std::string model;  // empty = all
+    bool force = false;
     ReloadDone done;
   };
+  // What a version's file was when it last failed (retried once it changes).
+  struct FileStamp {
+    int64_t size = -1;
+    int64_t mtime_ns = 0;
+    bool operator==(const FileStamp& o) const { return size == o.size && mtime_ns == o.mtime_ns; }
+  };
+  static FileStamp StampOf(const std::string& path);
 
-  ReloadResult LoadOne(const std::string& model);
-  std::vector<ReloadResult> Pass(const std::set<std::string>& models);
+  ReloadResult LoadOne(const std::string& model, bool force);
+  // The newest version above `serving` whose file is not one that already failed.
+  int64_t Candidate(const std::string& model, int64_t serving, bool force);
+  // Why `next` must not replace `current` (its score is too much worse), or OK.
+  absl::Status QualityGate(const ServableModel& current, const Checkpoint& next_ckpt) const;
+  void Swap(std::shared_ptr<const ServableModel> servable, const std::string& path, bool forced);
+  std::vector<ReloadResult> Pass(const std::set<std::string>& models, bool force = false);
   void LoaderLoop(absl::Duration period);
 
   const ModelManagerOptions options_;
@@ -126,7 +157,8 @@ class ModelManager {
   absl::Mutex pass_mu_;  // one pass at a time (held around Pass, before mu_)
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<const ServableModel>> serving_ ABSL_GUARDED_BY(mu_);
-  std::map<std::string, std::set<int64_t>> failed_ ABSL_GUARDED_BY(mu_);
+  // Per model, versions that failed or were rejected, with their file then.
+  std::map<std::string, std::map<int64_t, FileStamp>> failed_ ABSL_GUARDED_BY(mu_);
   std::vector<Request> pending_ ABSL_GUARDED_BY(mu_);
   bool started_ ABSL_GUARDED_BY(mu_) = false;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;

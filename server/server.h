@@ -33,6 +33,7 @@ struct ServerOptions {
   EngineOptions engine;
   // Precision of the policies' weights in the step (bf16: opt-in, AVX-512 CPUs).
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
+  double quality_margin = 0.25;  // ModelManagerOptions::quality_margin
   int max_receive_message_bytes = 4 << 20;
   ServiceOptions service;
 

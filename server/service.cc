@@ -436,15 +436,16 @@ grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* 
   // The model manager's loader thread does the pass and answers from there;
   // this callback thread is not held.
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  models_->RequestReload(req->model(), [reactor, resp](std::vector<ReloadResult> results) {
-    for (const ReloadResult& r : results) {
-      auto* out = resp->add_results();
-      out->set_model(r.model);
-      out->set_version(r.version);
-      out->set_outcome(r.Describe());
-    }
-    reactor->Finish(grpc::Status::OK);
-  });
+  models_->RequestReload(req->model(), req->force(),
+                         [reactor, resp](std::vector<ReloadResult> results) {
+                           for (const ReloadResult& r : results) {
+                             auto* out = resp->add_results();
+                             out->set_model(r.model);
+                             out->set_version(r.version);
+                             out->set_outcome(r.Describe());
+                           }
+                           reactor->Finish(grpc::Status::OK);
+                         });
   return reactor;
 }
 

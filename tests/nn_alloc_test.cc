@@ -18,9 +18,10 @@ std::atomic<long> g_mallocs{0};
 std::atomic<bool> g_counting{false};
 }  // namespace
 
-// AddressSanitizer owns malloc: under it the interposer is left out and the
-// tests skip (the sanitizer build checks memory, this one counts it).
-#if defined(__SANITIZE_ADDRESS__)
+// AddressSanitizer and ThreadSanitizer own malloc: under them the
+// interposer is left out and the tests skip (the sanitizer builds check
+// memory and races, this one counts allocations).
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
 #define UNDRIVEN_COUNTS_MALLOC 0
 #else
 #define UNDRIVEN_COUNTS_MALLOC 1
@@ -32,7 +33,7 @@ extern "C" void* malloc(size_t n) {
 #endif
 
 #define UNDRIVEN_NEED_MALLOC_COUNT() \
-  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under AddressSanitizer"
+  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under a sanitizer"
 
 namespace undriven {
 namespace {

@@ -48,7 +48,8 @@ class SecureServer : public ::testing::Test {
     if (server_) server_->Shutdown(absl::ZeroDuration());
   }
   std::unique_ptr<MotionClient> Client(const std::string& key) {
-    auto ch = grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials());
+    auto ch =
+        grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials());
     ClientOptions o;
     o.api_key = key;
     return std::make_unique<MotionClient>(ch, o);
@@ -75,7 +76,8 @@ TEST_F(SecureServer, AnotherKeysSessionIsNotFoundLikeAnUnknownOne) {
   for (const std::string& target : {id, unknown}) {
     absl::Status sub = bob->Subscribe(target, nullptr, [](const v1::FrameChunk&) { return true; });
     EXPECT_EQ(sub.code(), absl::StatusCode::kNotFound) << sub;
-    EXPECT_EQ(bob->PushTokens(target, {{1, 5}}, false).status().code(), absl::StatusCode::kNotFound);
+    EXPECT_EQ(bob->PushTokens(target, {{1, 5}}, false).status().code(),
+              absl::StatusCode::kNotFound);
     EXPECT_EQ(bob->CloseSession(target).status().code(), absl::StatusCode::kNotFound);
   }
   // The two answers cannot be told apart but by the id they quote.
@@ -84,10 +86,14 @@ TEST_F(SecureServer, AnotherKeysSessionIsNotFoundLikeAnUnknownOne) {
   // The owner's session was untouched.
   EXPECT_TRUE(alice->PushTokens(id, {{1, 5}}, false).ok());
   int frames = 0;
-  EXPECT_EQ(alice->Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
-    frames += ch.time_codes_size();
-    return frames < 10;
-  }).code(), absl::StatusCode::kCancelled);
+  EXPECT_EQ(alice
+                ->Subscribe(id, nullptr,
+                            [&](const v1::FrameChunk& ch) {
+                              frames += ch.time_codes_size();
+                              return frames < 10;
+                            })
+                .code(),
+            absl::StatusCode::kCancelled);
   EXPECT_GE(frames, 10);
   EXPECT_TRUE(alice->CloseSession(id).ok());
 }
@@ -98,7 +104,8 @@ TEST_F(SecureServer, CallsWithoutAValidKeyAreUnauthenticated) {
     auto c = Client(key);
     EXPECT_EQ(c->CreateSession(Tokens()).status().code(), absl::StatusCode::kUnauthenticated);
     EXPECT_EQ(c->GetModelInfo("").status().code(), absl::StatusCode::kUnauthenticated);
-    EXPECT_EQ(c->PushTokens("x", {{1, 1}}, false).status().code(), absl::StatusCode::kUnauthenticated);
+    EXPECT_EQ(c->PushTokens("x", {{1, 1}}, false).status().code(),
+              absl::StatusCode::kUnauthenticated);
     EXPECT_EQ(c->CloseSession("x").status().code(), absl::StatusCode::kUnauthenticated);
     EXPECT_EQ(c->Subscribe("x", nullptr, [](const v1::FrameChunk&) { return true; }).code(),
               absl::StatusCode::kUnauthenticated);
@@ -136,7 +143,8 @@ TEST(OpenServer, ReloadOnlyOnTheAdminPortWithoutKeys) {
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok());
-  auto main = grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
+  auto main =
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
   auto admin = grpc::CreateChannel(absl::StrCat("127.0.0.1:", server.admin_port()),
                                    grpc::InsecureChannelCredentials());
   EXPECT_EQ(MotionClient(main).Reload("").status().code(), absl::StatusCode::kPermissionDenied);
@@ -263,7 +271,8 @@ TEST_F(SecureServer, BadNumbersAndHugeRequestsAreRefusedBeforeUse) {
             absl::StatusCode::kResourceExhausted);
   EXPECT_EQ(alice->PushTokens(s->session_id(), {{1, 2000000000}}, false).status().code(),
             absl::StatusCode::kResourceExhausted);
-  EXPECT_TRUE(alice->PushTokens(s->session_id(), {{1, 5}}, false).ok()) << "the session still works";
+  EXPECT_TRUE(alice->PushTokens(s->session_id(), {{1, 5}}, false).ok())
+      << "the session still works";
   // A 10 kB id is not echoed back.
   absl::Status st = alice->CloseSession(std::string(10000, 'x')).status();
   EXPECT_EQ(st.code(), absl::StatusCode::kNotFound);
@@ -282,21 +291,23 @@ TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {
   testing_util::WriteText(dir_.File("keys"), "carol:" + carol + "\n");
   ASSERT_TRUE(server_->ReloadApiKeys().ok());
   EXPECT_TRUE(Client(carol)->GetModelInfo("").ok());
-  EXPECT_EQ(Client(kAliceSecret)->GetModelInfo("").status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(Client(kAliceSecret)->GetModelInfo("").status().code(),
+            absl::StatusCode::kUnauthenticated);
   testing_util::WriteText(dir_.File("keys"), "broken line\n");
   EXPECT_FALSE(server_->ReloadApiKeys().ok());
   EXPECT_TRUE(Client(carol)->GetModelInfo("").ok()) << "a bad file keeps the keys in force";
 }
 
 TEST(ApiKeys, ParsingAndComparison) {
-  absl::StatusOr<std::vector<ApiKey>> k = ParseApiKeys("a:0123456789abcdef\n# c\n\nb:fedcba9876543210:admin\n", "f");
+  absl::StatusOr<std::vector<ApiKey>> k =
+      ParseApiKeys("a:0123456789abcdef\n# c\n\nb:fedcba9876543210:admin\n", "f");
   ASSERT_TRUE(k.ok()) << k.status();
   ASSERT_EQ(k->size(), 2u);
   EXPECT_FALSE((*k)[0].admin);
   EXPECT_TRUE((*k)[1].admin);
   for (const char* bad : {"a:short", "a:0123456789abcdef:root", ":0123456789abcdef",
-                          "a:0123456789abcdef\na:fedcba9876543210", "a:0123456789abcdef\nb:0123456789abcdef",
-                          "# nothing\n"}) {
+                          "a:0123456789abcdef\na:fedcba9876543210",
+                          "a:0123456789abcdef\nb:0123456789abcdef", "# nothing\n"}) {
     absl::StatusOr<std::vector<ApiKey>> r = ParseApiKeys(bad, "keys.txt");
     EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument) << bad;
     EXPECT_NE(r.status().message().find("keys.txt"), std::string::npos) << r.status();
@@ -318,16 +329,20 @@ int Sh(const std::string& cmd) {
 class TlsServer : public SecureServer {
  protected:
   void SetUp() override {
-    if (Sh("command -v openssl") != 0) GTEST_SKIP() << "openssl is not installed (deploy/install-deps.sh)";
+    if (Sh("command -v openssl") != 0)
+      GTEST_SKIP() << "openssl is not installed (deploy/install-deps.sh)";
     const std::string d = dir_.path();
     const std::string ext = dir_.File("san.ext");
     testing_util::WriteText(ext, "subjectAltName=IP:127.0.0.1,DNS:localhost\n");
-    ASSERT_EQ(Sh("cd " + d + " && openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=test-ca "
-                 "-keyout ca.key -out ca.pem"), 0);
+    ASSERT_EQ(Sh("cd " + d +
+                 " && openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=test-ca "
+                 "-keyout ca.key -out ca.pem"),
+              0);
     for (const std::string who : {"server", "client"}) {
-      ASSERT_EQ(Sh("cd " + d + " && openssl req -newkey rsa:2048 -nodes -subj /CN=" + who + " -keyout " + who +
-                   ".key -out " + who + ".csr && openssl x509 -req -in " + who +
-                   ".csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext -out " + who + ".pem"),
+      ASSERT_EQ(Sh("cd " + d + " && openssl req -newkey rsa:2048 -nodes -subj /CN=" + who +
+                   " -keyout " + who + ".key -out " + who + ".csr && openssl x509 -req -in " + who +
+                   ".csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext -out " +
+                   who + ".pem"),
                 0);
     }
   }
@@ -350,7 +365,9 @@ TEST_F(TlsServer, PlaintextClientsCannotTalkToATlsPort) {
   ClientOptions o;
   o.api_key = kAliceSecret;
   o.deadline = absl::Seconds(3);
-  MotionClient plain(grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()), o);
+  MotionClient plain(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()),
+      o);
   EXPECT_EQ(plain.GetModelInfo("").status().code(), absl::StatusCode::kUnavailable);
   MotionClient tls(Channel({dir_.File("ca.pem"), "", ""}), o);
   absl::StatusOr<v1::ModelInfo> info = tls.GetModelInfo("");
@@ -364,10 +381,12 @@ TEST_F(TlsServer, MutualTlsNeedsAClientCertificate) {
   o.deadline = absl::Seconds(3);
   MotionClient anonymous(Channel({dir_.File("ca.pem"), "", ""}), o);
   EXPECT_FALSE(anonymous.GetModelInfo("").ok());
-  MotionClient with_cert(Channel({dir_.File("ca.pem"), dir_.File("client.pem"), dir_.File("client.key")}), o);
+  MotionClient with_cert(
+      Channel({dir_.File("ca.pem"), dir_.File("client.pem"), dir_.File("client.key")}), o);
   absl::StatusOr<v1::ModelInfo> info = with_cert.GetModelInfo("");
   EXPECT_TRUE(info.ok()) << info.status();
-  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> half = ChannelCredentials({"", dir_.File("client.pem"), ""});
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> half =
+      ChannelCredentials({"", dir_.File("client.pem"), ""});
   EXPECT_EQ(half.status().code(), absl::StatusCode::kInvalidArgument);
 }
 

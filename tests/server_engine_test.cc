@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "engine/checkpoint/model_dir.h"
+#include "engine/policy/heldout_score.h"
 #include "engine/util/file.h"
 #include "gtest/gtest.h"
 #include "prometheus/registry.h"
@@ -579,6 +580,99 @@ TEST_F(ModelManagerTest, PeriodicPassesPickUpNewVersions) {
   ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(2, true)).ok());
   AwaitSwaps(2);
   EXPECT_EQ(models_->Get("face")->version, 2);
+}
+
+Checkpoint Scored(uint64_t seed, double score) {
+  Checkpoint c = testing_util::MakeTestModel(seed, true);
+  HeldOutScore h;
+  h.fd5 = score;
+  RecordHeldOutScore(h, &c);
+  return c;
+}
+
+TEST(ModelManagerQuality, OnlyVersionsThatScoreNoWorseGoLive) {
+  testing_util::TempDir dir;
+  prometheus::Registry registry;
+  ServerMetrics metrics(&registry);
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, Scored(1, 3.0)).ok());
+  ModelManager m(ModelManagerOptions{dir.path(), {"face"}, PackedMlp::Precision::kFp32, 0.25},
+                 &metrics);
+  ASSERT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(*m.Get("face")->heldout_score, 3.0);
+  // A broken training run: far worse on held-out data. Not served, counted, not retried.
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 2, Scored(2, 2300)).ok());
+  ReloadResult r = m.LoadNow()[0];
+  EXPECT_EQ(r.outcome, ReloadOutcome::kRejected);
+  EXPECT_NE(r.Describe().find("rejected: held-out score 2300 is worse than version 1's 3"),
+            std::string::npos)
+      << r.Describe();
+  EXPECT_EQ(m.Get("face")->version, 1);
+  EXPECT_EQ(metrics.Reloads("face", "rejected_quality").Value(), 1.0);
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kUnchanged);
+  // Slightly worse (within the margin) is served.
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 3, Scored(3, 3.6)).ok());
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(m.Get("face")->version, 3);
+  // An admin can force the rejected kind through.
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 4, Scored(4, 99)).ok());
+  EXPECT_EQ(m.Reload("face")[0].outcome, ReloadOutcome::kRejected);
+  EXPECT_EQ(m.Reload("face", /*force=*/true)[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(m.Get("face")->version, 4);
+}
+
+TEST(ModelManagerQuality, AServingVersionWithoutAScoreIsComparedByTheNextOnesTrainer) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  ModelManager m(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  ASSERT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_FALSE(m.Get("face")->heldout_score.has_value());
+  Checkpoint worse = Scored(2, 50);
+  worse.config["eval.base.version"] = "1";
+  worse.config["eval.base.heldout_score"] = "3";
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 2, worse).ok());
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kRejected);
+  // A scored version with nothing to compare against is served.
+  Checkpoint other_base = Scored(3, 50);
+  other_base.config["eval.base.version"] = "7";
+  other_base.config["eval.base.heldout_score"] = "3";
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 3, other_base).ok());
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+}
+
+TEST(ModelManagerFiles, AFailedVersionIsRetriedOnceItsFileChanges) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  ModelManager m(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  m.LoadNow();
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 2, testing_util::MakeTestModel(2)).ok());
+  const std::string p2 = VersionPath(dir.path(), "face", 2) + "/model.ckpt";
+  absl::StatusOr<std::string> good = ReadFile(p2);
+  ASSERT_TRUE(good.ok());
+  ASSERT_TRUE(
+      WriteFileSynced(p2, good->substr(0, good->size() / 2)).ok());  // a copy still in progress
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kFailed);
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kUnchanged)
+      << "the same bad file is not read again";
+  ASSERT_TRUE(WriteFileSynced(p2, *good).ok());  // the copy finished
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(m.Get("face")->version, 2);
+}
+
+TEST(ModelManagerFiles, StalePublishFoldersAreRemoved) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  namespace fs = std::filesystem;
+  const fs::path old_tmp = fs::path(dir.path()) / "face" / ".tmp-2-4242";
+  const fs::path new_tmp = fs::path(dir.path()) / "face" / ".tmp-3-4243";
+  fs::create_directories(old_tmp);
+  fs::create_directories(new_tmp);
+  testing_util::WriteText((old_tmp / "model.ckpt").string(), "partial");
+  fs::last_write_time(old_tmp, fs::file_time_type::clock::now() - std::chrono::hours(2));
+  ModelManager m(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  m.LoadNow();
+  EXPECT_FALSE(fs::exists(old_tmp)) << "a trainer's leftover from two hours ago";
+  EXPECT_TRUE(fs::exists(new_tmp)) << "a publish that may still be running";
+  EXPECT_EQ(m.Get("face")->version, 1);
 }
 
 }  // namespace

@@ -178,5 +178,30 @@ TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {
   EXPECT_EQ(ck->checkpoint.config.at("vqvae.codebook_size"), "8");
 }
 
+// The policy stage scores its result on held-out takes, records it for the
+// server's quality gate, and says how it compares with the version it
+// started from.
+TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
+  ASSERT_EQ(RunCommand(Train("--epochs=2")).code, 0);
+  const std::string policy =
+      tools_ + "/undriven-train policy --data=" + dir_.File("data") +
+      " --out=" + dir_.File("models") +
+      " --model=face --steps=2 --batch=8 --unroll=4 --hidden=16 --layers=1 --eval_every=2";
+  Result first = RunCommand(policy);
+  ASSERT_EQ(first.code, 0) << first.output;
+  EXPECT_NE(first.output.find("held-out: FD-5"), std::string::npos) << first.output;
+  Result second = RunCommand(policy + " --seed=2");
+  ASSERT_EQ(second.code, 0) << second.output;
+  EXPECT_NE(second.output.find("vs "), std::string::npos) << second.output;
+  EXPECT_NE(second.output.find("of version 2"), std::string::npos) << second.output;
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
+  ASSERT_TRUE(ck.ok());
+  EXPECT_EQ(ck->version, 3);
+  for (const char* k : {"eval.heldout.fd5", "eval.heldout.vel_fd5", "eval.heldout.score"}) {
+    EXPECT_TRUE(ck->checkpoint.config.count(k)) << k;
+  }
+  EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
+}
+
 }  // namespace
 }  // namespace undriven

@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <filesystem>
 #include <system_error>
 
@@ -64,15 +65,42 @@ absl::StatusOr<int64_t> PublishVersion(const std::string& root, const std::strin
     fs::remove_all(tmp, ec);
     return s;
   }
-  if (absl::Status s = SyncDir(tmp.string()); !s.ok()) return s;
+  if (absl::Status s = SyncDir(tmp.string()); !s.ok()) {
+    fs::remove_all(tmp, ec);
+    return s;
+  }
   fs::rename(tmp, final_dir, ec);
   if (ec) {
     fs::remove_all(tmp, ec);
     return absl::InternalError(
         absl::StrCat("cannot publish ", final_dir.string(), ": ", ec.message()));
   }
-  if (absl::Status s = SyncDir(model_dir.string()); !s.ok()) return s;
+  if (absl::Status s = SyncDir(model_dir.string()); !s.ok()) {
+    // Readers see the version already; only its durability across a crash is unsure.
+    return absl::DataLossError(absl::StrCat("version ", version, " of ", model, " is live at ",
+                                            final_dir.string(), " but syncing ", model_dir.string(),
+                                            " failed (it may not survive a crash): ", s.message()));
+  }
   return version;
+}
+
+int RemoveStaleTemporaries(const std::string& root, const std::string& model,
+                           absl::Duration max_age) {
+  std::error_code ec;
+  const fs::path dir = fs::path(root) / model;
+  const auto now = fs::file_time_type::clock::now();
+  std::vector<fs::path> stale;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (name.rfind(".tmp-", 0) != 0) continue;
+    const auto mtime = fs::last_write_time(it->path(), ec);
+    if (ec) continue;
+    if (now - mtime > std::chrono::microseconds(absl::ToInt64Microseconds(max_age)))
+      stale.push_back(it->path());
+  }
+  int removed = 0;
+  for (const fs::path& p : stale) removed += fs::remove_all(p, ec) > 0 && !ec;
+  return removed;
 }
 
 absl::StatusOr<LoadedCheckpoint> ReadLatestVersion(const std::string& root,

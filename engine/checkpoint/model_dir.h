@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/time/time.h"
 #include "engine/checkpoint/checkpoint.h"
 
 namespace undriven {
@@ -30,6 +31,11 @@ std::vector<int64_t> ListVersions(const std::string& root, const std::string& mo
 // AlreadyExists if that version is there. Returns the version written.
 absl::StatusOr<int64_t> PublishVersion(const std::string& root, const std::string& model,
                                        int64_t version, const Checkpoint& ckpt);
+
+// Removes publish folders (<root>/<model>/.tmp-*) last written more than
+// `max_age` ago: a trainer that died mid-publish left them. Returns how many.
+int RemoveStaleTemporaries(const std::string& root, const std::string& model,
+                           absl::Duration max_age);
 
 // Reads the newest version. NotFound if there is none.
 struct LoadedCheckpoint {

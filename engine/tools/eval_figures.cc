@@ -31,7 +31,11 @@ std::string EvolutionTable(int f, const std::map<std::string, Eigen::MatrixXd>& 
       auto it = seqs.find(m);
       if (it == seqs.end()) continue;
       const Eigen::MatrixXd& s = it->second;
-      absl::StrAppendFormat(&out, t < s.cols() ? " %.6f" : " NaN", t < s.cols() ? s(f, t) : 0.0);
+      if (t < s.cols()) {
+        absl::StrAppendFormat(&out, " %.6f", s(f, t));
+      } else {
+        out += " NaN";
+      }
     }
     out += "\n";
   }

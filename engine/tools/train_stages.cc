@@ -11,6 +11,8 @@
 #include "engine/baselines/ar_baseline.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/model/motion_model.h"
+#include "engine/policy/heldout_score.h"
 #include "engine/tokens/token_prior.h"
 
 namespace undriven {
@@ -222,6 +224,44 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
   }
 }
 
+// Records the new policy's held-out score (the server compares versions by
+// it before one goes live) and says how it compares with the base version's
+// policy; a base without a recorded score is scored here and the result kept
+// as eval.base.* for the server. `same_model`: published over the base.
+absl::Status ScoreAgainstBase(const LowLevelPolicy& policy, const Base& base, bool same_model,
+                              Checkpoint* ckpt) {
+  HeldOutOptions ho;
+  ho.standardize = ckpt->spec.kind == MotionKind::kBody;
+  absl::StatusOr<HeldOutScore> mine = ScoreOnHeldOut(policy, base.data.split.test, ho);
+  if (!mine.ok()) return mine.status();
+  for (const char* k : {"eval.heldout.fd5", "eval.heldout.vel_fd5", "eval.heldout.score",
+                        "eval.base.version", "eval.base.heldout_score"}) {
+    ckpt->config.erase(k);  // inherited from the base checkpoint
+  }
+  RecordHeldOutScore(*mine, ckpt);
+  std::printf("held-out: FD-5 %.4f vel FD-5 %.4f score %.4f (%zu test clips)\n", mine->fd5,
+              mine->vel_fd5, mine->score(), base.data.split.test.size());
+  const Checkpoint& b = base.loaded.checkpoint;
+  if (!same_model || !CheckpointHasPolicy(b)) return absl::OkStatus();
+  absl::StatusOr<double> theirs = RecordedHeldOutScore(b);
+  if (!theirs.ok()) {
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p = LowLevelPolicy::FromCheckpoint(b);
+    if (!p.ok()) return p.status();
+    absl::StatusOr<HeldOutScore> s = ScoreOnHeldOut(**p, base.data.split.test, ho);
+    if (!s.ok()) return s.status();
+    theirs = s->score();
+  }
+  ckpt->config["eval.base.version"] = absl::StrCat(base.loaded.version);
+  ckpt->config["eval.base.heldout_score"] = absl::StrCat(*theirs);
+  const double ratio = mine->score() / std::max(1e-12, *theirs);
+  std::printf(
+      "held-out score %.4f vs %.4f of version %lld: %s (x%.2f); a server with the default "
+      "--quality_margin=0.25 %s it\n",
+      mine->score(), *theirs, static_cast<long long>(base.loaded.version),
+      ratio <= 1 ? "better" : "worse", ratio, ratio <= 1.25 ? "will serve" : "will NOT serve");
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::Status RunPolicyStage(const PolicyStageOptions& o) {
@@ -262,7 +302,12 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   PolicyStageOptions run = o;
   run.rollout = ro;
   TrainPolicy(run, &t);
-  t.base->Best()->SaveTo(&ckpt);
+  std::shared_ptr<const LowLevelPolicy> best = t.base->Best();
+  if (absl::Status st = ScoreAgainstBase(*best, *base, o.publish == o.common.model, &ckpt);
+      !st.ok()) {
+    return st;
+  }
+  best->SaveTo(&ckpt);
   t.base->discriminator().SaveTo(&ckpt.tensors);
   ckpt.model_type = "policy";
   RecordFlags(o.common, "train.policy.flag.", &ckpt);

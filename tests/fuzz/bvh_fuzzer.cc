@@ -1,0 +1,19 @@
+// libFuzzer target: the BVH parser on arbitrary text. A clip that parses
+// must write back to text that parses to the same shape.
+#include <cstddef>
+#include <cstdint>
+#include <cstdlib>
+
+#include "engine/data/bvh.h"
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  const absl::string_view text(reinterpret_cast<const char*>(data), size);
+  absl::StatusOr<undriven::BvhClip> clip = undriven::ParseBvh(text, "fuzz.bvh");
+  if (!clip.ok()) return 0;
+  absl::StatusOr<undriven::BvhClip> again = undriven::ParseBvh(undriven::WriteBvh(*clip), "rewritten.bvh");
+  if (!again.ok() || again->skeleton.joints.size() != clip->skeleton.joints.size() ||
+      again->values.cols() != clip->values.cols() || again->values.rows() != clip->values.rows()) {
+    std::abort();  // what we write, we must read
+  }
+  return 0;
+}
