@@ -33,7 +33,7 @@ class PythonClientTest(unittest.TestCase):
         subprocess.run([MAKE_MODEL, cls.tmp.name, "face"], check=True)
         cls.proc = subprocess.Popen(
             [SERVER, f"--model_root={cls.tmp.name}", "--models=face", "--host=127.0.0.1", "--port=0",
-             "--metrics_port=0", "--poll_seconds=60", "--drain_seconds=2"],
+             "--metrics_port=0", "--admin_port=0", "--poll_seconds=60", "--drain_seconds=0"],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         line = cls.proc.stdout.readline()
         if not line.startswith("listening on port "):
@@ -94,6 +94,85 @@ class PythonClientTest(unittest.TestCase):
         with self.assertRaises(grpc.RpcError) as err:
             self.stub.CloseSession(motion_pb2.CloseSessionRequest(session_id="nope"), timeout=5)
         self.assertEqual(err.exception.code(), grpc.StatusCode.NOT_FOUND)
+
+
+def make_certs(d):
+    """A CA and a server certificate for 127.0.0.1 signed by it (openssl)."""
+    with open(os.path.join(d, "san.ext"), "w") as f:
+        f.write("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    run = lambda *a: subprocess.run(a, cwd=d, check=True, capture_output=True)
+    run("openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=test-ca",
+        "-keyout", "ca.key", "-out", "ca.pem")
+    run("openssl", "req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=server", "-keyout", "server.key",
+        "-out", "server.csr")
+    run("openssl", "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+        "-days", "2", "-extfile", "san.ext", "-out", "server.pem")
+
+
+@unittest.skipIf(subprocess.run(["sh", "-c", "command -v openssl"], capture_output=True).returncode != 0,
+                 "openssl is not installed")
+class PythonTlsAndKeysTest(unittest.TestCase):
+    """The Python client as one talks to a server on a network: TLS and an API key."""
+    SECRET = "python-client-secret-123"
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        d = cls.tmp.name
+        subprocess.run([MAKE_MODEL, d, "face"], check=True)
+        make_certs(d)
+        with open(os.path.join(d, "keys"), "w") as f:
+            f.write(f"py:{cls.SECRET}\n")
+        cls.proc = subprocess.Popen(
+            [SERVER, f"--model_root={d}", "--models=face", "--port=0", "--metrics_port=0", "--admin_port=0",
+             f"--tls_cert={d}/server.pem", f"--tls_key={d}/server.key", f"--api_keys_file={d}/keys",
+             "--drain_seconds=0"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        line = cls.proc.stdout.readline()
+        if not line.startswith("listening on port "):
+            raise RuntimeError(f"server did not start: {line!r}")
+        cls.port = int(line.split()[-1])
+        with open(os.path.join(d, "ca.pem"), "rb") as f:
+            creds = grpc.ssl_channel_credentials(root_certificates=f.read())
+        cls.channel = grpc.secure_channel(f"127.0.0.1:{cls.port}", creds)
+        cls.stub = motion_pb2_grpc.MotionServiceStub(cls.channel)
+        cls.key = [("authorization", f"Bearer {cls.SECRET}")]
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.channel.close()
+        cls.proc.send_signal(signal.SIGTERM)
+        code = cls.proc.wait(timeout=20)
+        cls.tmp.cleanup()
+        assert code == 0, f"server exited with {code} after SIGTERM"
+
+    def test_key_over_tls(self):
+        info = self.stub.GetModelInfo(motion_pb2.GetModelInfoRequest(), timeout=5, metadata=self.key)
+        self.assertEqual(info.name, "face")
+        created = self.stub.CreateSession(motion_pb2.CreateSessionRequest(unpaced=True), timeout=5,
+                                          metadata=self.key)
+        self.assertEqual(len(created.session_id), 32)
+        stream = self.stub.Subscribe(motion_pb2.SubscribeRequest(session_id=created.session_id), metadata=self.key)
+        kinds = []
+        for msg in stream:
+            kinds.append(msg.WhichOneof("kind"))
+            if len(kinds) >= 3:
+                stream.cancel()
+                break
+        self.assertEqual(kinds[0], "header")
+
+    def test_no_key_is_unauthenticated(self):
+        with self.assertRaises(grpc.RpcError) as err:
+            self.stub.GetModelInfo(motion_pb2.GetModelInfoRequest(), timeout=5)
+        self.assertEqual(err.exception.code(), grpc.StatusCode.UNAUTHENTICATED)
+
+    def test_plaintext_is_refused(self):
+        plain = grpc.insecure_channel(f"127.0.0.1:{self.port}")
+        with self.assertRaises(grpc.RpcError) as err:
+            motion_pb2_grpc.MotionServiceStub(plain).GetModelInfo(
+                motion_pb2.GetModelInfoRequest(), timeout=3, metadata=self.key)
+        self.assertEqual(err.exception.code(), grpc.StatusCode.UNAVAILABLE)
+        plain.close()
 
 
 if __name__ == "__main__":
