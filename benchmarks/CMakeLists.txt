@@ -17,3 +17,5 @@ add_executable(load_benchmark load_benchmark.cc)
 target_compile_options(load_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
 target_compile_definitions(load_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
 target_link_libraries(load_benchmark PRIVATE undriven::model undriven::checkpoint benchmark::benchmark)
+undriven_binary(undriven-soak SRCS soak_main.cc
+  DEPS undriven::proto undriven::checkpoint undriven::util gRPC::grpc++ absl::flags absl::strings)

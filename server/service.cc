@@ -63,6 +63,11 @@ class FrameStream : public Reactor, public FrameSink {
     if (!in_flight_) WriteNextLocked();
   }
 
+  void OnReplaced(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    FinishLocked(
+        grpc::Status(grpc::StatusCode::ABORTED, "another subscriber took this session over"));
+  }
+
   void OnWriteDone(bool ok) override {
     if (!session()) return;
     service_->engine()->AwaitWriteBatch();  // see there: one wake-up per batch, not per write

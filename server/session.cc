@@ -96,7 +96,8 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
 
 bool Session::Attach(FrameSink* sink, absl::Time) {
   absl::MutexLock l(&mu_);
-  if (sink_ != nullptr || closed_) return false;
+  if (closed_) return false;
+  if (sink_ != nullptr && sink_ != sink) sink_->OnReplaced(this);
   sink_ = sink;
   sink_->OnSessionReady(this);
   return true;

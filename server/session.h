@@ -36,6 +36,9 @@ class FrameSink {
   // lock held: must not block or call the session's public methods; use the
   // *Locked accessors.
   virtual void OnSessionReady(Session* session) = 0;
+  // A new subscriber took the session over (a client reconnecting while its
+  // old stream is not yet gone): the sink ends its stream. Same rules.
+  virtual void OnReplaced(Session* session) = 0;
 };
 
 class Session {
@@ -49,7 +52,9 @@ class Session {
   double fps() const { return fps_; }
 
   // --- any thread ---
-  // Attaches the one sink; false if another is attached or the session is closed.
+  // Attaches the one sink, replacing (and ending) the one attached before,
+  // if any: the newest subscriber wins, as a reconnecting client needs.
+  // False if the session is closed.
   bool Attach(FrameSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
   void Detach(FrameSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
   // Queues client tokens. InvalidArgument for a token outside [0, K) or

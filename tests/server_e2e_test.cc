@@ -259,16 +259,23 @@ TEST_F(E2eTest, AClientThatVanishesFreesItsDriveSession) {
   EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
 }
 
-TEST_F(E2eTest, OneSubscriberPerSession) {
+TEST_F(E2eTest, ANewSubscriberTakesTheSessionOver) {
+  // A client reconnecting before its old stream is gone: the newest
+  // subscriber gets the frames, the old stream ends with ABORTED.
   absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(Unpaced());
   ASSERT_TRUE(s.ok());
   std::atomic<bool> reading{false};
-  std::thread first([&] { Read(s->session_id(), 100000, [&](size_t) { reading = true; }); });
+  Received first;
+  std::thread t([&] { first = Read(s->session_id(), 1u << 30, [&](size_t) { reading = true; }); });
   ASSERT_TRUE(Eventually([&] { return reading.load(); }));
-  Received second = Read(s->session_id(), 1);
-  EXPECT_EQ(second.status.code(), absl::StatusCode::kFailedPrecondition) << second.status;
+  Received second = Read(s->session_id(), 50);
+  t.join();
+  EXPECT_EQ(first.status.code(), absl::StatusCode::kAborted) << first.status;
+  ASSERT_GE(second.seq.size(), 50u);
+  EXPECT_EQ(second.header.session_id(), s->session_id());
+  for (size_t i = 1; i < second.seq.size(); ++i) ASSERT_EQ(second.seq[i], second.seq[i - 1] + 1);
+  EXPECT_GT(second.seq.front(), first.seq.back()) << "the new stream goes on where the old one was";
   (void)client_->CloseSession(s->session_id());
-  first.join();
 }
 
 TEST_F(E2eTest, AdminReloadMidStreamKeepsSequenceNumbersGapless) {

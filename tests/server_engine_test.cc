@@ -414,6 +414,7 @@ TEST_F(EngineTest, IdleAndSlowSessionsAreClosed) {
   // after 7 s it is closed as a slow client.
   struct NullSink : FrameSink {
     void OnSessionReady(Session*) override {}
+    void OnReplaced(Session*) override {}
   } sink;
   auto slow = Create({});
   ASSERT_TRUE(slow->Attach(&sink, clock_.Now()));

@@ -9,17 +9,20 @@
 
 namespace undriven {
 
-absl::StatusOr<HeldOutScore> ScoreOnHeldOut(const LowLevelPolicy& policy, const std::vector<MotionClip>& test,
+absl::StatusOr<HeldOutScore> ScoreOnHeldOut(const LowLevelPolicy& policy,
+                                            const std::vector<MotionClip>& test,
                                             const HeldOutOptions& o) {
   std::vector<MotionClip> starts;
   for (const MotionClip& c : test) {
     if (c.num_frames() > policy.config().window) starts.push_back(c);
   }
-  if (starts.empty()) return absl::FailedPreconditionError("no held-out clip is longer than the policy's window");
+  if (starts.empty())
+    return absl::FailedPreconditionError("no held-out clip is longer than the policy's window");
   const int K = policy.vqvae().codebook_size();
   Rollouts r = GeneratePolicyRollouts(
       policy, starts, o.seqs, o.length,
-      [&](int i) { return std::make_unique<RandomTokens>(K, o.clip, o.seed * 104729 + i); }, o.seed + 3);
+      [&](int i) { return std::make_unique<RandomTokens>(K, o.clip, o.seed * 104729 + i); },
+      o.seed + 3);
   std::vector<Eigen::MatrixXd> ref;
   for (const MotionClip& c : test) ref.push_back(c.frames.cast<double>());
   const Pca pca = Pca::Fit(ConcatFrames(test).cast<double>(), 20, o.standardize);
@@ -38,7 +41,8 @@ absl::StatusOr<HeldOutScore> ScoreOnHeldOut(const LowLevelPolicy& policy, const 
 
 absl::StatusOr<double> RecordedHeldOutScore(const Checkpoint& ckpt) {
   absl::StatusOr<double> v = ckpt.GetDouble("eval.heldout.score");
-  if (v.ok() && !std::isfinite(*v)) return absl::InvalidArgumentError("eval.heldout.score is not finite");
+  if (v.ok() && !std::isfinite(*v))
+    return absl::InvalidArgumentError("eval.heldout.score is not finite");
   return v;
 }
 

@@ -30,7 +30,8 @@ struct HeldOutOptions {
 };
 
 // `test`: normalised clips; FailedPrecondition if none is longer than the window.
-absl::StatusOr<HeldOutScore> ScoreOnHeldOut(const LowLevelPolicy& policy, const std::vector<MotionClip>& test,
+absl::StatusOr<HeldOutScore> ScoreOnHeldOut(const LowLevelPolicy& policy,
+                                            const std::vector<MotionClip>& test,
                                             const HeldOutOptions& options = {});
 
 // The checkpoint's recorded score ("eval.heldout.score"), if any.

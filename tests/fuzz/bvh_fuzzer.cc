@@ -10,7 +10,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const absl::string_view text(reinterpret_cast<const char*>(data), size);
   absl::StatusOr<undriven::BvhClip> clip = undriven::ParseBvh(text, "fuzz.bvh");
   if (!clip.ok()) return 0;
-  absl::StatusOr<undriven::BvhClip> again = undriven::ParseBvh(undriven::WriteBvh(*clip), "rewritten.bvh");
+  absl::StatusOr<undriven::BvhClip> again =
+      undriven::ParseBvh(undriven::WriteBvh(*clip), "rewritten.bvh");
   if (!again.ok() || again->skeleton.joints.size() != clip->skeleton.joints.size() ||
       again->values.cols() != clip->values.cols() || again->values.rows() != clip->values.rows()) {
     std::abort();  // what we write, we must read

@@ -30,7 +30,8 @@ int main(int argc, char** argv) {
   Write(root + "/livelink", "seed-60", tu::LiveLinkCsv(5, 60, 60));
   Write(root + "/livelink", "seed-alt", tu::LiveLinkCsv(4, 30, 60, /*alt_header=*/true));
   Write(root + "/checkpoint", "seed-prior", undriven::EncodeCheckpoint(tu::MakeTestModel(1, true)));
-  Write(root + "/checkpoint", "seed-plain", undriven::EncodeCheckpoint(tu::MakeTestModel(2, false, 8, 5)));
+  Write(root + "/checkpoint", "seed-plain",
+        undriven::EncodeCheckpoint(tu::MakeTestModel(2, false, 8, 5)));
   undriven::v1::CreateSessionRequest create;
   create.set_mode(undriven::v1::MODE_TOKENS);
   create.set_fps(30);
