@@ -137,8 +137,8 @@ class Soak {
       : rng_(seed),
         stub_(v1::MotionService::NewStub(
             grpc::CreateChannel(absl::GetFlag(FLAGS_server), grpc::InsecureChannelCredentials()))),
-        admin_(v1::AdminService::NewStub(
-            grpc::CreateChannel(absl::GetFlag(FLAGS_admin_server), grpc::InsecureChannelCredentials()))) {}
+        admin_(v1::AdminService::NewStub(grpc::CreateChannel(
+            absl::GetFlag(FLAGS_admin_server), grpc::InsecureChannelCredentials()))) {}
 
   // `pid` > 0: the server's RSS once every avatar is up (after a tenth of the
   // run, at most 60 s) and at the end, before the avatars are closed.
@@ -174,7 +174,8 @@ void Soak::Spawn(Avatar* a, Clock::time_point now) {
   req.set_fps(absl::GetFlag(FLAGS_fps));
   req.set_seed(rng_());
   v1::CreateSessionResponse resp;
-  grpc::Status s = Call([&](grpc::ClientContext* c) { return stub_->CreateSession(c, req, &resp); });
+  grpc::Status s =
+      Call([&](grpc::ClientContext* c) { return stub_->CreateSession(c, req, &resp); });
   if (!s.ok()) {
     ++t_.create_failures;
     a->id.clear();
@@ -210,7 +211,8 @@ void Soak::End(Avatar* a, Clock::time_point now) {
     v1::CloseSessionResponse resp;
     (void)Call([&](grpc::ClientContext* c) { return stub_->CloseSession(c, req, &resp); });
   } else {
-    a->stream->Cancel();  // vanish (the server's idle reaper ends the session) or drop and come back
+    a->stream
+        ->Cancel();  // vanish (the server's idle reaper ends the session) or drop and come back
   }
   a->finished.push_back(std::move(a->stream));
   if (a->ending == Ending::kResubscribe) {
@@ -233,8 +235,9 @@ void Soak::Record(Stream* s) {
   // subscriber took over (ABORTED), one whose session
   // was closed (OK + StreamStatus OK), ended idle / slow / by shutdown
   // (StreamStatus DEADLINE_EXCEEDED / RESOURCE_EXHAUSTED / UNAVAILABLE).
-  const bool ok = rpc == grpc::StatusCode::CANCELLED || rpc == grpc::StatusCode::ABORTED ||
-                  (rpc == grpc::StatusCode::OK && (stream == 0 || stream == 4 || stream == 8 || stream == 14));
+  const bool ok =
+      rpc == grpc::StatusCode::CANCELLED || rpc == grpc::StatusCode::ABORTED ||
+      (rpc == grpc::StatusCode::OK && (stream == 0 || stream == 4 || stream == 8 || stream == 14));
   if (!ok) ++t_.undocumented;
 }
 
@@ -256,9 +259,11 @@ void Soak::Collect(Avatar* a, bool final) {
 }
 
 void Soak::MaybeReload(Clock::time_point now) {
-  const std::string root = absl::GetFlag(FLAGS_reload_root), model = absl::GetFlag(FLAGS_reload_model);
+  const std::string root = absl::GetFlag(FLAGS_reload_root),
+                    model = absl::GetFlag(FLAGS_reload_model);
   if (root.empty() || now < next_reload_) return;
-  next_reload_ = now + std::chrono::milliseconds(static_cast<int64_t>(absl::GetFlag(FLAGS_reload_every) * 1000));
+  next_reload_ = now + std::chrono::milliseconds(
+                           static_cast<int64_t>(absl::GetFlag(FLAGS_reload_every) * 1000));
   absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(root, model);
   if (!c.ok() || !PublishVersion(root, model, 0, c->checkpoint).ok()) {
     ++t_.reload_failures;
@@ -279,8 +284,10 @@ void Soak::Run(double seconds, int n, int pid) {
   std::vector<Avatar> avatars(n);
   const auto start = Clock::now();
   const auto stop = start + std::chrono::milliseconds(static_cast<int64_t>(seconds * 1000));
-  next_reload_ = start + std::chrono::milliseconds(static_cast<int64_t>(absl::GetFlag(FLAGS_reload_every) * 1000));
-  const auto warm = start + std::chrono::milliseconds(static_cast<int64_t>(std::min(60.0, seconds / 10) * 1000));
+  next_reload_ = start + std::chrono::milliseconds(
+                             static_cast<int64_t>(absl::GetFlag(FLAGS_reload_every) * 1000));
+  const auto warm =
+      start + std::chrono::milliseconds(static_cast<int64_t>(std::min(60.0, seconds / 10) * 1000));
   for (auto now = Clock::now(); now < stop; now = Clock::now()) {
     if (pid > 0 && rss_start_mb < 0 && now >= warm) rss_start_mb = RssMb(pid);
     for (Avatar& a : avatars) {
@@ -318,15 +325,18 @@ void Soak::Run(double seconds, int n, int pid) {
 }  // namespace undriven
 
 int main(int argc, char** argv) {
-  const undriven::ParsedCommandLine cl = undriven::ParseCommandLineOrExit(
-      argc, argv, "undriven-soak: avatars coming and going against one server for a long time (loopback only).");
+  const undriven::ParsedCommandLine cl =
+      undriven::ParseCommandLineOrExit(argc, argv,
+                                       "undriven-soak: avatars coming and going against one server "
+                                       "for a long time (loopback only).");
   const std::string server = absl::GetFlag(FLAGS_server);
   const double seconds = absl::GetFlag(FLAGS_seconds);
   const int n = absl::GetFlag(FLAGS_sessions);
   if (!cl.positional.empty() || !(seconds > 0 && seconds <= 7200) || n < 1 ||
       (server.rfind("127.", 0) != 0 && server.rfind("localhost", 0) != 0)) {
-    return undriven::ExitCode("undriven-soak", absl::InvalidArgumentError(
-                                                   "need a loopback --server, 0 < --seconds <= 7200, --sessions >= 1"));
+    return undriven::ExitCode(
+        "undriven-soak", absl::InvalidArgumentError(
+                             "need a loopback --server, 0 < --seconds <= 7200, --sessions >= 1"));
   }
   const int pid = absl::GetFlag(FLAGS_server_pid);
   undriven::Soak soak(absl::GetFlag(FLAGS_seed));
@@ -334,14 +344,17 @@ int main(int argc, char** argv) {
   const double rss0 = soak.rss_start_mb, rss1 = soak.rss_end_mb;
   const undriven::Totals& t = soak.totals();
   std::string endings;
-  for (const auto& [k, v] : t.endings) absl::StrAppend(&endings, endings.empty() ? "" : ",", k, "=", v);
+  for (const auto& [k, v] : t.endings)
+    absl::StrAppend(&endings, endings.empty() ? "" : ",", k, "=", v);
   std::printf(
-      "seconds=%.0f sessions=%d created=%lld create_failures=%lld frames=%lld gaps=%lld resubscribes=%lld "
+      "seconds=%.0f sessions=%d created=%lld create_failures=%lld frames=%lld gaps=%lld "
+      "resubscribes=%lld "
       "pushes=%lld push_failures=%lld reloads=%lld reload_failures=%lld undocumented_endings=%lld "
       "rss_start_mb=%.1f rss_end_mb=%.1f endings=%s\n",
       seconds, n, static_cast<long long>(t.created), static_cast<long long>(t.create_failures),
-      static_cast<long long>(t.frames), static_cast<long long>(t.gaps), static_cast<long long>(t.resubscribes),
-      static_cast<long long>(t.pushes), static_cast<long long>(t.push_failures), static_cast<long long>(t.reloads),
+      static_cast<long long>(t.frames), static_cast<long long>(t.gaps),
+      static_cast<long long>(t.resubscribes), static_cast<long long>(t.pushes),
+      static_cast<long long>(t.push_failures), static_cast<long long>(t.reloads),
       static_cast<long long>(t.reload_failures), static_cast<long long>(t.undocumented), rss0, rss1,
       endings.c_str());
   return t.gaps == 0 && t.undocumented == 0 && t.create_failures == 0 ? 0 : 1;

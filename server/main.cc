@@ -54,6 +54,9 @@ ABSL_FLAG(double, create_rate_per_key, 50,
           "with API keys: CreateSession calls per second one key may make (bursts of twice that)");
 ABSL_FLAG(double, stall_timeout_seconds, 7,
           "a session whose reader takes no frames for this long (paced or unpaced) is ended");
+ABSL_FLAG(double, final_write_timeout_seconds, 5,
+          "a closed session's stream that cannot deliver its last frames and status within this is "
+          "cancelled");
 ABSL_FLAG(int, max_concurrent_streams, 1024, "concurrent calls per client connection");
 ABSL_FLAG(double, max_connection_idle_seconds, 300,
           "connections without calls are closed after this");
@@ -121,6 +124,10 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
         "--max_sessions_per_key and --create_rate_per_key must be >= 0");
   }
   so.engine.slow_client_timeout = absl::Seconds(stall);
+  const double final_write = absl::GetFlag(FLAGS_final_write_timeout_seconds);
+  if (!(final_write > 0))
+    return absl::InvalidArgumentError("--final_write_timeout_seconds must be > 0");
+  so.service.final_write_timeout = absl::Seconds(final_write);
   so.max_connection_idle = absl::Seconds(idle);
   so.max_connection_age = absl::Seconds(age);
   so.max_connection_age_grace = absl::Seconds(grace);

@@ -23,7 +23,9 @@ namespace {
 template <typename Reactor>
 class FrameStream : public Reactor, public FrameSink {
  protected:
-  explicit FrameStream(MotionServiceImpl* service) : service_(service) {}
+  FrameStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
+      : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {}
+  ~FrameStream() override { watch_->Done(); }
 
   // Starts streaming `session`: attaches, then writes the header. A session
   // that cannot be attached (another subscriber, closed) ends the call with
@@ -60,6 +62,13 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   void OnSessionReady(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    // Once the session is closed, what is left (frames, the StreamStatus)
+    // must reach the client within the final-write timeout, or the call is
+    // cancelled: a client that stopped reading must not hold it open forever.
+    if (!watching_ && session_->ClosedLocked()) {
+      watching_ = true;
+      service_->WatchFinalWrite(watch_);
+    }
     if (!in_flight_) WriteNextLocked();
   }
 
@@ -139,11 +148,13 @@ class FrameStream : public Reactor, public FrameSink {
   }
 
   MotionServiceImpl* service_;
+  std::shared_ptr<FinalWriteWatch> watch_;
   absl::Mutex stream_mu_;  // guards the pointer session_ (set once, by Begin)
   std::shared_ptr<Session> session_;
   FrameStreamMessage msg_;
   bool in_flight_ = false, status_sent_ = false, finished_ = false;
   bool room_made_ = false;  // frames were taken from a full outbox
+  bool watching_ = false;   // the final-write watch is set
   grpc::Status final_status_;
 };
 
@@ -151,7 +162,7 @@ class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStream
  public:
   SubscribeReactor(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
                    const undriven::v1::SubscribeRequest& req)
-      : FrameStream(service) {
+      : FrameStream(service, ctx) {
     absl::StatusOr<Principal> who = service->Authenticate(ctx);
     absl::StatusOr<std::shared_ptr<Session>> s =
         who.ok() ? service->FindOwned(req.session_id(), *who) : who.status();
@@ -172,7 +183,7 @@ class DriveReactor
     : public FrameStream<grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>> {
  public:
   DriveReactor(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
-      : FrameStream(service), who_(service->Authenticate(ctx)) {
+      : FrameStream(service, ctx), who_(service->Authenticate(ctx)) {
     if (!who_.ok()) {
       FinishNoSession(ToGrpc(who_.status()));
       return;
@@ -249,6 +260,53 @@ grpc::ServerUnaryReactor* Respond(grpc::CallbackServerContext* ctx, const grpc::
 
 }  // namespace
 
+void FinalWriteWatch::Done() {
+  absl::MutexLock l(&mu_);
+  ctx_ = nullptr;
+}
+
+bool FinalWriteWatch::CancelIfOverdue(absl::Time now) {
+  absl::MutexLock l(&mu_);
+  if (ctx_ == nullptr) return true;
+  if (now < deadline_) return false;
+  ctx_->TryCancel();
+  ctx_ = nullptr;
+  cancelled_ = true;
+  return true;
+}
+
+void MotionServiceImpl::WatchFinalWrite(std::shared_ptr<FinalWriteWatch> watch) {
+  watch->SetDeadline(absl::Now() + options_.final_write_timeout);
+  absl::MutexLock l(&watch_mu_);
+  watched_.push_back(std::move(watch));
+}
+
+void MotionServiceImpl::WatchLoop() {
+  absl::MutexLock l(&watch_mu_);
+  auto stopping = [this]() ABSL_SHARED_LOCKS_REQUIRED(watch_mu_) { return watch_stop_; };
+  while (!watch_mu_.AwaitWithTimeout(absl::Condition(&stopping), absl::Milliseconds(250))) {
+    const absl::Time now = absl::Now();
+    for (size_t i = 0; i < watched_.size();) {
+      if (watched_[i]->CancelIfOverdue(now)) {
+        if (metrics_ && watched_[i]->cancelled())
+          metrics_->Rejected("final_write_timeout").Increment();
+        watched_[i] = std::move(watched_.back());
+        watched_.pop_back();
+      } else {
+        ++i;
+      }
+    }
+  }
+}
+
+MotionServiceImpl::~MotionServiceImpl() {
+  {
+    absl::MutexLock l(&watch_mu_);
+    watch_stop_ = true;
+  }
+  watcher_.join();
+}
+
 bool CreateRateLimiter::Allow(const std::string& key, absl::Time now) {
   if (rate_ <= 0) return true;
   absl::MutexLock l(&mu_);
@@ -272,7 +330,8 @@ MotionServiceImpl::MotionServiceImpl(MotionEngine* engine, ModelManager* models,
       options_(options),
       rate_(options.create_rate_per_key,
             std::max(1.0, options.create_burst_per_key > 0 ? options.create_burst_per_key
-                                                           : 2 * options.create_rate_per_key)) {}
+                                                           : 2 * options.create_rate_per_key)),
+      watcher_([this] { WatchLoop(); }) {}
 
 void MotionServiceImpl::Reject(const char* reason) const {
   if (metrics_) metrics_->Rejected(reason).Increment();

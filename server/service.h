@@ -12,7 +12,10 @@
 #define UNDRIVEN_SERVER_SERVICE_H_
 
 #include <map>
+#include <memory>
 #include <string>
+#include <thread>
+#include <vector>
 
 #include "absl/synchronization/mutex.h"
 #include "grpcpp/grpcpp.h"
@@ -44,6 +47,29 @@ class CreateRateLimiter {
   std::map<std::string, Bucket> buckets_ ABSL_GUARDED_BY(mu_);
 };
 
+// The end of a closed session's stream, watched: if the client does not
+// take the rest (frames, then the StreamStatus) within the deadline, the call
+// is cancelled. Shared by the stream (which
+// calls Done before it goes) and the service's watcher. Thread-safe.
+class FinalWriteWatch {
+ public:
+  explicit FinalWriteWatch(grpc::CallbackServerContext* ctx) : ctx_(ctx) {}
+  void SetDeadline(absl::Time deadline) {
+    absl::MutexLock l(&mu_);
+    deadline_ = deadline;
+  }
+  void Done();
+  // Cancels the call if it is past the deadline; true once nothing is left to watch.
+  bool CancelIfOverdue(absl::Time now);
+  bool cancelled() const { return cancelled_; }
+
+ private:
+  absl::Mutex mu_;
+  grpc::CallbackServerContext* ctx_ ABSL_GUARDED_BY(mu_);
+  absl::Time deadline_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();
+  bool cancelled_ = false;
+};
+
 struct ServiceOptions {
   RequestLimits limits;
   // With API keys: sessions one key may hold at once (0 = no limit beyond
@@ -51,6 +77,9 @@ struct ServiceOptions {
   int max_sessions_per_key = 0;
   double create_rate_per_key = 0;  // per second; 0 = unlimited
   double create_burst_per_key = 0;
+  // How long a closed session's stream may take to deliver what is left
+  // (frames, its StreamStatus) before the call is cancelled.
+  absl::Duration final_write_timeout = absl::Seconds(5);
 };
 
 class MotionServiceImpl final : public undriven::v1::MotionService::CallbackService {
@@ -58,6 +87,7 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   // Everything must outlive the service; `auth` and `metrics` may be null.
   MotionServiceImpl(MotionEngine* engine, ModelManager* models, ServerMetrics* metrics,
                     const Clock* clock, const Authenticator* auth, ServiceOptions options);
+  ~MotionServiceImpl() override;
 
   grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
                                           const undriven::v1::CreateSessionRequest* req,
@@ -85,6 +115,8 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   absl::StatusOr<std::shared_ptr<Session>> FindOwned(const std::string& id, const Principal& who);
   absl::Status Push(const undriven::v1::PushTokensRequest& req, const Principal& who,
                     int64_t* queued);
+  // Cancels the stream if its final write is not done within the timeout.
+  void WatchFinalWrite(std::shared_ptr<FinalWriteWatch> watch);
   MotionEngine* engine() { return engine_; }
   ServerMetrics* metrics() { return metrics_; }
   const Clock* clock() { return clock_; }
@@ -93,6 +125,7 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
 
  private:
   void Reject(const char* reason) const;
+  void WatchLoop();
 
   MotionEngine* engine_;
   ModelManager* models_;
@@ -101,6 +134,10 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   const Authenticator* auth_;
   const ServiceOptions options_;
   CreateRateLimiter rate_;
+  absl::Mutex watch_mu_;
+  std::vector<std::shared_ptr<FinalWriteWatch>> watched_ ABSL_GUARDED_BY(watch_mu_);
+  bool watch_stop_ ABSL_GUARDED_BY(watch_mu_) = false;
+  std::thread watcher_;  // last: it runs WatchLoop on the members above
 };
 
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {

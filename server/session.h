@@ -108,6 +108,7 @@ class Session {
     return !outbox_.empty() && (outbox_.size() >= send_group_ || closed_);
   }
   bool OutboxFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return outbox_.full(); }
+  bool ClosedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return closed_; }
   // Set once the session is closed and every frame was taken.
   bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   uint64_t frames_sent_locked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return frames_sent_; }

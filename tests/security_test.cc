@@ -194,6 +194,7 @@ TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
   ServerOptions o;
   o.engine.slow_client_timeout = absl::Milliseconds(300);
   o.engine.outbox_frames = 8;
+  o.service.final_write_timeout = absl::Milliseconds(300);
   Start(o);
   auto alice = Client(kAliceSecret);
   v1::CreateSessionRequest req;
@@ -214,6 +215,14 @@ TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
     gone = server_->engine().num_sessions() == 0;
   }
   EXPECT_TRUE(gone) << "the stalled unpaced session still holds its slot";
+  // Nor does its call stay open: the rest of the stream cannot be delivered,
+  // so after the final-write timeout the server cancels it.
+  bool cancelled = false;
+  for (int i = 0; i < 200 && !cancelled; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    cancelled = server_->metrics().Rejected("final_write_timeout").Value() == 1.0;
+  }
+  EXPECT_TRUE(cancelled) << "the closed session's call is still open";
   ctx.TryCancel();
 }
 
