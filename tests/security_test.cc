@@ -17,6 +17,7 @@
 #include "server/auth.h"
 #include "server/server.h"
 #include "test_model.h"
+#include "test_server.h"
 #include "test_util.h"
 
 namespace undriven {
@@ -33,11 +34,12 @@ class SecureServer : public ::testing::Test {
     testing_util::WriteText(dir_.File("keys"), std::string("# keys\nalice:") + kAliceSecret +
                                                    "\nbob:" + kBobSecret + "\nops:" + kAdminSecret +
                                                    ":admin\n");
-    o.model_root = dir_.path();
-    o.models = {"face"};
-    o.address = "127.0.0.1:0";
-    o.admin_address = "127.0.0.1:0";
-    o.poll_period = absl::ZeroDuration();
+    const ServerOptions base = testing_util::LoopbackServerOptions(dir_.path());
+    o.model_root = base.model_root;
+    o.models = base.models;
+    o.address = base.address;
+    o.admin_address = base.admin_address;
+    o.poll_period = base.poll_period;
     if (o.api_keys_file.empty()) o.api_keys_file = dir_.File("keys");
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
@@ -134,13 +136,7 @@ TEST_F(SecureServer, ReloadNeedsAnAdminKey) {
 TEST(OpenServer, ReloadOnlyOnTheAdminPortWithoutKeys) {
   testing_util::TempDir dir;
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
-  ServerOptions o;
-  o.model_root = dir.path();
-  o.models = {"face"};
-  o.address = "127.0.0.1:0";
-  o.admin_address = "127.0.0.1:0";
-  o.poll_period = absl::ZeroDuration();
-  UndrivenServer server(o);
+  UndrivenServer server(testing_util::LoopbackServerOptions(dir.path()));
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok());
   auto main =

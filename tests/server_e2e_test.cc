@@ -11,6 +11,7 @@
 #include "proto/grpc/health/v1/health.grpc.pb.h"
 #include "server/server.h"
 #include "test_model.h"
+#include "test_server.h"
 #include "test_util.h"
 
 namespace undriven {
@@ -20,14 +21,10 @@ class E2eTest : public ::testing::Test {
  protected:
   void SetUp() override {
     ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
-    ServerOptions o;
-    o.model_root = dir_.path();
-    o.models = {"face"};
-    o.address = "127.0.0.1:0";
-    o.poll_period = absl::ZeroDuration();  // reloads by admin call only
+    ServerOptions o =
+        testing_util::LoopbackServerOptions(dir_.path());  // reloads by admin call only
     o.engine.max_sessions = 8;
     o.engine.outbox_frames = 32;
-    o.admin_address = "127.0.0.1:0";
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
     ASSERT_TRUE(port.ok()) << port.status();
@@ -372,12 +369,7 @@ TEST_F(E2eTest, AutoregressiveModeStreamsPriorTokens) {
 TEST(ShippedModel, PushedTokensAreHitAboveChance) {
   const std::string root = UNDRIVEN_MODELS_DIR;
   if (ListVersions(root, "face").empty()) GTEST_SKIP() << "no shipped face model under " << root;
-  ServerOptions o;
-  o.model_root = root;
-  o.models = {"face"};
-  o.address = "127.0.0.1:0";
-  o.poll_period = absl::ZeroDuration();
-  UndrivenServer server(o);
+  UndrivenServer server(testing_util::LoopbackServerOptions(root));
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok()) << port.status();
   MotionClient client(
@@ -418,11 +410,7 @@ TEST(ShippedModel, PushedTokensAreHitAboveChance) {
 // as a version is loaded (the model manager's swap listener, no polling).
 TEST(ServerStartup, AModelWithoutVersionsFailsStartNamingTheFolder) {
   testing_util::TempDir dir;
-  ServerOptions o;
-  o.model_root = dir.path();
-  o.models = {"face"};
-  o.address = "127.0.0.1:0";
-  o.poll_period = absl::ZeroDuration();
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   EXPECT_EQ(port.status().code(), absl::StatusCode::kFailedPrecondition);
@@ -439,13 +427,8 @@ TEST(ServerStartup, AModelWithoutVersionsFailsStartNamingTheFolder) {
 
 TEST(ServerStartup, WaitingForAModelServesOnceAVersionAppears) {
   testing_util::TempDir dir;
-  ServerOptions o;
-  o.model_root = dir.path();
-  o.models = {"face"};
-  o.address = "127.0.0.1:0";
-  o.poll_period = absl::ZeroDuration();
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
   o.wait_for_models = true;
-  o.admin_address = "127.0.0.1:0";
   UndrivenServer server(o);
   absl::StatusOr<int> port = server.Start();
   ASSERT_TRUE(port.ok()) << port.status();

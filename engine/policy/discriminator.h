@@ -12,10 +12,17 @@
 #ifndef UNDRIVEN_ENGINE_POLICY_DISCRIMINATOR_H_
 #define UNDRIVEN_ENGINE_POLICY_DISCRIMINATOR_H_
 
+#include <cmath>
+
 #include "Eigen/Core"
 #include "engine/nn/mlp.h"
 
 namespace undriven {
+
+// The discriminator's logit as a probability, and softplus(x) = log(1 + e^x)
+// (the GAN losses), overflow-safe for large x.
+inline float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
+inline float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
 
 inline int DiscriminatorInputDim(int dim, int window) { return dim * (2 * window + 1); }
 

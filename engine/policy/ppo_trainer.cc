@@ -7,12 +7,6 @@
 #include "engine/policy/discriminator.h"
 
 namespace undriven {
-namespace {
-
-float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
-
-}  // namespace
-
 float RealismReward(float logit) { return Sigmoid(logit); }
 
 float CorrespondenceReward(bool hit, const Eigen::Ref<const Eigen::VectorXf>& x_prev,

@@ -3,14 +3,9 @@
 #include <chrono>
 #include <cmath>
 
+#include "engine/policy/discriminator.h"
+
 namespace undriven {
-namespace {
-
-float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
-float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
-
-}  // namespace
-
 RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                                const std::vector<MotionClip>* train,
                                const RolloutTrainOptions& options)

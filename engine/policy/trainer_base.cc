@@ -9,13 +9,6 @@
 #include "engine/policy/generate.h"
 
 namespace undriven {
-namespace {
-
-float Sigmoid(float x) { return 1.0f / (1.0f + std::exp(-x)); }
-float Softplus(float x) { return x > 20 ? x : std::log1p(std::exp(x)); }
-
-}  // namespace
-
 PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                                      const std::vector<MotionClip>* train,
                                      const RolloutTrainOptions& options, int horizon)

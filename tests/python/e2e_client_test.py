@@ -26,19 +26,29 @@ except ImportError as e:  # pragma: no cover
     sys.exit(77)
 
 
+def start_server(*flags):
+    """undriven-server on a free port with `flags`; returns (process, port)."""
+    proc = subprocess.Popen([SERVER, "--port=0", "--metrics_port=0", "--admin_port=0", "--drain_seconds=0", *flags],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = proc.stdout.readline()
+    if not line.startswith("listening on port "):
+        raise RuntimeError(f"server did not start: {line!r}")
+    return proc, int(line.split()[-1])
+
+
+def stop_server(proc):
+    proc.send_signal(signal.SIGTERM)
+    code = proc.wait(timeout=20)
+    assert code == 0, f"server exited with {code} after SIGTERM"
+
+
 class PythonClientTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.tmp = tempfile.TemporaryDirectory()
         subprocess.run([MAKE_MODEL, cls.tmp.name, "face"], check=True)
-        cls.proc = subprocess.Popen(
-            [SERVER, f"--model_root={cls.tmp.name}", "--models=face", "--host=127.0.0.1", "--port=0",
-             "--metrics_port=0", "--admin_port=0", "--poll_seconds=60", "--drain_seconds=0"],
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        line = cls.proc.stdout.readline()
-        if not line.startswith("listening on port "):
-            raise RuntimeError(f"server did not start: {line!r}")
-        cls.port = int(line.split()[-1])
+        cls.proc, cls.port = start_server(f"--model_root={cls.tmp.name}", "--models=face", "--host=127.0.0.1",
+                                          "--poll_seconds=60")
         cls.channel = grpc.insecure_channel(f"127.0.0.1:{cls.port}")
         grpc.channel_ready_future(cls.channel).result(timeout=10)
         cls.stub = motion_pb2_grpc.MotionServiceStub(cls.channel)
@@ -46,10 +56,8 @@ class PythonClientTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         cls.channel.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        code = cls.proc.wait(timeout=20)
+        stop_server(cls.proc)
         cls.tmp.cleanup()
-        assert code == 0, f"server exited with {code} after SIGTERM"
 
     def test_model_info(self):
         info = self.stub.GetModelInfo(motion_pb2.GetModelInfoRequest(), timeout=5)
@@ -123,15 +131,8 @@ class PythonTlsAndKeysTest(unittest.TestCase):
         make_certs(d)
         with open(os.path.join(d, "keys"), "w") as f:
             f.write(f"py:{cls.SECRET}\n")
-        cls.proc = subprocess.Popen(
-            [SERVER, f"--model_root={d}", "--models=face", "--port=0", "--metrics_port=0", "--admin_port=0",
-             f"--tls_cert={d}/server.pem", f"--tls_key={d}/server.key", f"--api_keys_file={d}/keys",
-             "--drain_seconds=0"],
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        line = cls.proc.stdout.readline()
-        if not line.startswith("listening on port "):
-            raise RuntimeError(f"server did not start: {line!r}")
-        cls.port = int(line.split()[-1])
+        cls.proc, cls.port = start_server(f"--model_root={d}", "--models=face", f"--tls_cert={d}/server.pem",
+                                          f"--tls_key={d}/server.key", f"--api_keys_file={d}/keys")
         with open(os.path.join(d, "ca.pem"), "rb") as f:
             creds = grpc.ssl_channel_credentials(root_certificates=f.read())
         cls.channel = grpc.secure_channel(f"127.0.0.1:{cls.port}", creds)
@@ -141,10 +142,8 @@ class PythonTlsAndKeysTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         cls.channel.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        code = cls.proc.wait(timeout=20)
+        stop_server(cls.proc)
         cls.tmp.cleanup()
-        assert code == 0, f"server exited with {code} after SIGTERM"
 
     def test_key_over_tls(self):
         info = self.stub.GetModelInfo(motion_pb2.GetModelInfoRequest(), timeout=5, metadata=self.key)
