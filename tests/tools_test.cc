@@ -203,5 +203,24 @@ TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
   EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
 }
 
+// SIGTERM drains (health NOT_SERVING, new sessions refused, the listener
+// up for --drain_seconds); a second SIGTERM during the drain exits at once.
+TEST(Binaries, ASecondSigtermEndsTheDrainAtOnce) {
+  const std::string script =
+      std::string("out=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
+      " --model_root=" + UNDRIVEN_MODELS_DIR +
+      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=60 > $out 2>&1 & "
+      "pid=$!; for i in $(seq 100); do grep -q listening $out && break; sleep 0.1; done; "
+      "kill -TERM $pid; sleep 0.5; kill -0 $pid && echo still-draining; kill -TERM $pid; "
+      "for i in $(seq 50); do kill -0 $pid 2>/dev/null || break; sleep 0.1; done; "
+      "kill -0 $pid 2>/dev/null && { echo hung; kill -9 $pid; }; wait $pid; echo rc=$?; cat $out";
+  Result r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("still-draining"), std::string::npos) << "the first SIGTERM must drain\n"
+                                                                << r.output;
+  EXPECT_EQ(r.output.find("hung"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("rc=1"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("while draining: exiting now"), std::string::npos) << r.output;
+}
+
 }  // namespace
 }  // namespace undriven
