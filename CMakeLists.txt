@@ -63,6 +63,15 @@ function(undriven_binary name)
   target_link_libraries(${name} PRIVATE ${ARG_DEPS})
 endfunction()
 
+# The ThreadSanitizer build (deploy/sanitize.sh tsan): every executable gets
+# the annotations that make Debian's uninstrumented absl::Mutex visible to TSan.
+option(UNDRIVEN_TSAN "Link the absl::Mutex TSan annotations into every executable" OFF)
+if(UNDRIVEN_TSAN)
+  add_library(undriven_tsan_annotations OBJECT tests/tsan/absl_mutex_annotations.cc)
+  target_link_libraries(undriven_tsan_annotations PUBLIC absl::synchronization)
+  link_libraries(undriven_tsan_annotations ${CMAKE_DL_LIBS})
+endif()
+
 add_subdirectory(engine)
 add_subdirectory(proto)
 add_subdirectory(server)
