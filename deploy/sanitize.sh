@@ -13,7 +13,7 @@ case "$KIND" in
   asan) FLAGS="-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer"
         export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:abort_on_error=1"
         export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1" ;;
-  tsan) FLAGS="-fsanitize=thread -fno-omit-frame-pointer"
+  tsan) FLAGS="-fsanitize=thread -fno-omit-frame-pointer -Wno-tsan"
         EXTRA=-DUNDRIVEN_TSAN=ON
         export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$PWD/deploy/tsan.supp" ;;
   *) echo "usage: deploy/sanitize.sh asan|tsan" >&2; exit 2 ;;

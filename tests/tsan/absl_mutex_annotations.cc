@@ -63,7 +63,8 @@ void Mutex::ReaderUnlock() {
 }
 
 void Mutex::Await(const Condition& cond) {
-  static const auto real = Real<void (*)(Mutex*, const Condition&)>(UNDRIVEN_ABSL_SYM("5AwaitERKNS0_9ConditionE"));
+  static const auto real =
+      Real<void (*)(Mutex*, const Condition&)>(UNDRIVEN_ABSL_SYM("5AwaitERKNS0_9ConditionE"));
   __tsan_release(this);
   real(this, cond);
   __tsan_acquire(this);
