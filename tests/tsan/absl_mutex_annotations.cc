@@ -33,6 +33,19 @@ F Real(const char* mangled) {
 
 #define UNDRIVEN_ABSL_SYM(name) "_ZN4absl7debian35Mutex" name
 
+// The waiter's condition is evaluated inside the library's Await, with the
+// lock held again: it acquires first, like the code after the wait.
+struct AnnotatedCondition {
+  const absl::Condition* cond;
+  absl::Mutex* mu;
+  static bool Eval(AnnotatedCondition* c) {
+    __tsan_acquire(c->mu);
+    const bool r = c->cond->Eval();
+    __tsan_release(c->mu);  // the lock is still held: later holders come after these reads
+    return r;
+  }
+};
+
 }  // namespace
 
 namespace absl {
@@ -65,16 +78,18 @@ void Mutex::ReaderUnlock() {
 void Mutex::Await(const Condition& cond) {
   static const auto real =
       Real<void (*)(Mutex*, const Condition&)>(UNDRIVEN_ABSL_SYM("5AwaitERKNS0_9ConditionE"));
+  AnnotatedCondition ac{&cond, this};
   __tsan_release(this);
-  real(this, cond);
+  real(this, Condition(&AnnotatedCondition::Eval, &ac));
   __tsan_acquire(this);
 }
 
 bool Mutex::AwaitWithTimeout(const Condition& cond, absl::Duration timeout) {
   static const auto real = Real<bool (*)(Mutex*, const Condition&, absl::Duration)>(
       UNDRIVEN_ABSL_SYM("16AwaitWithTimeoutERKNS0_9ConditionENS0_8DurationE"));
+  AnnotatedCondition ac{&cond, this};
   __tsan_release(this);
-  const bool r = real(this, cond, timeout);
+  const bool r = real(this, Condition(&AnnotatedCondition::Eval, &ac), timeout);
   __tsan_acquire(this);
   return r;
 }
@@ -82,11 +97,23 @@ bool Mutex::AwaitWithTimeout(const Condition& cond, absl::Duration timeout) {
 bool Mutex::AwaitWithDeadline(const Condition& cond, absl::Time deadline) {
   static const auto real = Real<bool (*)(Mutex*, const Condition&, absl::Time)>(
       UNDRIVEN_ABSL_SYM("17AwaitWithDeadlineERKNS0_9ConditionENS0_4TimeE"));
+  AnnotatedCondition ac{&cond, this};
   __tsan_release(this);
-  const bool r = real(this, cond, deadline);
+  const bool r = real(this, Condition(&AnnotatedCondition::Eval, &ac), deadline);
   __tsan_acquire(this);
   return r;
 }
 
 ABSL_NAMESPACE_END
 }  // namespace absl
+
+namespace {
+
+// absl's deadlock detector keeps its lock graph under the library's own
+// (invisible) spin lock; TSan checks lock order in its own way.
+const bool kDetectorOff = [] {
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
+  return true;
+}();
+
+}  // namespace
