@@ -163,6 +163,12 @@ uint64_t Session::frames_generated() const {
 }
 
 int Session::TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) {
+  // Paced groups stay whole when a message catches up on several of them
+  // (a slow reader): whole multiples of frames_per_message, until the end.
+  if (send_group_ > 1 && !closed_) {
+    const int whole = std::min(max, outbox_.size()) / send_group_ * send_group_;
+    if (whole > 0) max = whole;
+  }
   const int taken = outbox_.TakeInto(max, chunk);
   frames_sent_ += taken;
   if (taken > 0) stalled_since_ = absl::InfiniteFuture();

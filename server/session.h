@@ -99,7 +99,8 @@ class Session {
 
   // --- with mu_ held (FrameSink callbacks) ---
   absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
-  // Moves up to `max` queued frames into `chunk`; returns how many.
+  // Moves up to `max` queued frames into `chunk` (paced, open: whole groups
+  // of frames_per_message); returns how many.
   int TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return !outbox_.empty(); }
   // True if a message should go out now: a whole group of frames_per_message

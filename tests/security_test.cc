@@ -198,8 +198,13 @@ TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
   absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(req);
   ASSERT_TRUE(s.ok());
   // Subscribe by hand and never call Read: transport and outbox fill up.
-  auto stub = v1::MotionService::NewStub(
-      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()));
+  // A small, fixed receive window: the server's writes block as soon as it
+  // is full, however fast or slow this build runs.
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
+  args.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 4096);
+  auto stub = v1::MotionService::NewStub(grpc::CreateCustomChannel(
+      absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials(), args));
   grpc::ClientContext ctx;
   ctx.AddMetadata("authorization", std::string("Bearer ") + kAliceSecret);
   v1::SubscribeRequest sub;

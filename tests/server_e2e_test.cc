@@ -158,7 +158,9 @@ TEST_F(E2eTest, FramesPerMessageSendsGroupsAheadOfTime) {
   Received r = Read(s->session_id(), 24);
   ASSERT_GE(r.seq.size(), 24u);
   for (size_t i = 1; i < r.seq.size(); ++i) ASSERT_EQ(r.seq[i], r.seq[i - 1] + 1);
-  for (int n : r.chunk_frames) EXPECT_EQ(n, 3);  // ahead-of-time generation: engine test
+  // Groups of 3 (several at once when a message catches up on a slow
+  // reader); ahead-of-time generation: engine test.
+  for (int n : r.chunk_frames) EXPECT_EQ(n % 3, 0) << n;
   req.set_frames_per_message(9);
   absl::StatusOr<v1::CreateSessionResponse> bad = client_->CreateSession(req);
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
