@@ -159,6 +159,12 @@ int MotionEngine::Tick() {
   }
   ChooseTokens();
   const int generated = static_cast<int>(due_.size());
+  // Workspaces of versions no session steps any more (hot reloads) are freed.
+  if (++ticks_ % 1024 == 0) {
+    for (auto it = scratch_.begin(); it != scratch_.end();) {
+      it = ticks_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
+    }
+  }
   for (size_t start = 0; start < due_.size();) {
     size_t end = start;
     const ServableModel* model = &due_[start]->stepping_model();
@@ -238,8 +244,8 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
   states_.clear();
   for (size_t i = start; i < end; ++i) states_.push_back(due_[i]->policy_state());
   const int B = static_cast<int>(end - start);
-  if (scratch_.size() > 16 && !scratch_.count(policy)) scratch_.clear();  // old versions
   Scratch& sc = scratch_[policy];
+  sc.last_tick = ticks_;
   if (sc.out.rows() != model.dim() || sc.out.cols() < B) {
     sc.out.resize(model.dim(), std::max<Eigen::Index>(B, sc.out.cols()));
   }

@@ -129,9 +129,11 @@ class MotionEngine {
   // stepping several models in a tick reallocates nothing.
   struct Scratch {
     LowLevelPolicy::Workspace ws;
-    Eigen::MatrixXf out;  // dim x batch
+    Eigen::MatrixXf out;     // dim x batch
+    uint64_t last_tick = 0;  // the last tick that stepped this policy
   };
   std::map<const LowLevelPolicy*, Scratch> scratch_;
+  uint64_t ticks_ = 0;  // ticks that stepped something; scratch unused for 1,024 of them is freed
   // Sessions created since the last tick, for the engine thread to queue.
   std::vector<std::shared_ptr<Session>> new_sessions_ ABSL_GUARDED_BY(mu_);
   // Engine thread only: paced sessions by their next due time (earliest on
