@@ -65,8 +65,8 @@ ModelManager::FileStamp ModelManager::StampOf(const std::string& path) {
                    static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec};
 }
 
-int64_t ModelManager::Candidate(const std::string& model, int64_t serving, bool force) {
-  const std::vector<int64_t> versions = ListVersions(options_.root, model);
+int64_t ModelManager::Candidate(const std::string& model, const std::vector<int64_t>& versions,
+                                int64_t serving, bool force) {
   absl::MutexLock l(&mu_);
   std::map<int64_t, FileStamp>& failed = failed_[model];
   for (auto it = versions.rbegin(); it != versions.rend() && *it > serving; ++it) {
@@ -108,10 +108,10 @@ ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
     LogInfo(
         absl::StrCat("model ", model, ": removed ", n, " publish folder(s) older than an hour"));
   }
-  const int64_t candidate = Candidate(model, r.version, force);
+  const std::vector<int64_t> versions = ListVersions(options_.root, model);
+  const int64_t candidate = Candidate(model, versions, r.version, force);
   if (candidate == 0) {
-    r.outcome = ListVersions(options_.root, model).empty() ? ReloadOutcome::kNoVersions
-                                                           : ReloadOutcome::kUnchanged;
+    r.outcome = versions.empty() ? ReloadOutcome::kNoVersions : ReloadOutcome::kUnchanged;
     return r;
   }
   const std::string path = VersionPath(options_.root, model, candidate) + "/" + kCheckpointFileName;

@@ -142,8 +142,10 @@ class ModelManager {
   static FileStamp StampOf(const std::string& path);
 
   ReloadResult LoadOne(const std::string& model, bool force);
-  // The newest version above `serving` whose file is not one that already failed.
-  int64_t Candidate(const std::string& model, int64_t serving, bool force);
+  // Of `versions` (ascending), the newest above `serving` whose file is not
+  // one that already failed; 0 if none.
+  int64_t Candidate(const std::string& model, const std::vector<int64_t>& versions, int64_t serving,
+                    bool force);
   // Why `next` must not replace `current` (its score is too much worse), or OK.
   absl::Status QualityGate(const ServableModel& current, const Checkpoint& next_ckpt) const;
   void Swap(std::shared_ptr<const ServableModel> servable, const std::string& path, bool forced);
