@@ -280,6 +280,12 @@ void Soak::MaybeReload(Clock::time_point now) {
   }
 }
 
+int Live(const std::vector<Avatar>& avatars) {
+  int live = 0;
+  for (const Avatar& a : avatars) live += !a.id.empty();
+  return live;
+}
+
 void Soak::Run(double seconds, int n, int pid) {
   std::vector<Avatar> avatars(n);
   const auto start = Clock::now();
@@ -288,8 +294,15 @@ void Soak::Run(double seconds, int n, int pid) {
                              static_cast<int64_t>(absl::GetFlag(FLAGS_reload_every) * 1000));
   const auto warm =
       start + std::chrono::milliseconds(static_cast<int64_t>(std::min(60.0, seconds / 10) * 1000));
+  auto next_sample = start;
   for (auto now = Clock::now(); now < stop; now = Clock::now()) {
     if (pid > 0 && rss_start_mb < 0 && now >= warm) rss_start_mb = RssMb(pid);
+    if (pid > 0 && now >= next_sample) {
+      // The trend, not two points: a leak keeps climbing, warm-up levels off.
+      std::fprintf(stderr, "soak t=%.0fs rss_mb=%.1f live_sessions=%d\n",
+                   std::chrono::duration<double>(now - start).count(), RssMb(pid), Live(avatars));
+      next_sample = now + std::chrono::seconds(60);
+    }
     for (Avatar& a : avatars) {
       Collect(&a, false);
       if (a.id.empty()) {

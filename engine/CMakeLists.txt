@@ -4,7 +4,7 @@ undriven_library(util
 
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
-       data/face_features.cc data/dataset.cc
+       data/face_features.cc data/dataset.cc data/body_kinematics.cc
   DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(nn
@@ -21,6 +21,7 @@ undriven_library(vqvae
 
 undriven_library(metrics
   SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/quality.cc
+       metrics/foot_contact.cc metrics/blinks.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(tokens
@@ -40,8 +41,9 @@ undriven_library(baselines
   DEPS undriven::data undriven::nn undriven::checkpoint Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(model
-  SRCS model/motion_model.cc
+  SRCS model/motion_model.cc model/output_stage.cc
   DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+       undriven::metrics
        absl::status absl::statusor absl::strings)
 
 undriven_binary(undriven-train

@@ -34,6 +34,18 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                      .Help("Serialized bytes of frame stream messages written")
                      .Register(*r)
                      .Add({});
+  streams_open_ = &prometheus::BuildGauge()
+                       .Name("undriven_frame_streams_open")
+                       .Help("Subscribe and Drive calls whose frame stream is open")
+                       .Register(*r)
+                       .Add({});
+  frames_reset_ = &prometheus::BuildCounter()
+                       .Name("undriven_frames_reset_total")
+                       .Help(
+                           "Generated frames that were not finite: the session repeated its "
+                           "last good frame instead")
+                       .Register(*r)
+                       .Add({});
   lateness_ = &prometheus::BuildHistogram()
                    .Name("undriven_frame_lateness_seconds")
                    .Help("Generation time minus due time of paced frames")

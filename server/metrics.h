@@ -34,6 +34,8 @@ class ServerMetrics {
   prometheus::Counter& frames_generated() { return *frames_generated_; }
   prometheus::Counter& frames_late() { return *frames_late_; }
   prometheus::Counter& bytes_sent() { return *bytes_sent_; }
+  prometheus::Gauge& streams_open() { return *streams_open_; }
+  prometheus::Counter& frames_reset() { return *frames_reset_; }
   prometheus::Histogram& lateness() { return *lateness_; }
   prometheus::Histogram& step_latency() { return *step_latency_; }
   prometheus::Histogram& batch_size() { return *batch_size_; }
@@ -46,6 +48,8 @@ class ServerMetrics {
   prometheus::Counter* frames_generated_;
   prometheus::Counter* frames_late_;
   prometheus::Counter* bytes_sent_;
+  prometheus::Gauge* streams_open_;
+  prometheus::Counter* frames_reset_;
   prometheus::Histogram* lateness_;
   prometheus::Histogram* step_latency_;
   prometheus::Histogram* batch_size_;

@@ -264,7 +264,8 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
       metrics_->lateness().Observe(late);
       if (late > 1.0 / s->fps()) metrics_->frames_late().Increment();
     }
-    s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start)));
+    if (!s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start))) && metrics_)
+      metrics_->frames_reset().Increment();
   }
   if (metrics_) {
     metrics_->step_latency().Observe(step_s);

@@ -24,8 +24,13 @@ template <typename Reactor>
 class FrameStream : public Reactor, public FrameSink {
  protected:
   FrameStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
-      : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {}
-  ~FrameStream() override { watch_->Done(); }
+      : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {
+    if (service_->metrics()) service_->metrics()->streams_open().Increment();
+  }
+  ~FrameStream() override {
+    watch_->Done();
+    if (service_->metrics()) service_->metrics()->streams_open().Decrement();
+  }
 
   // Starts streaming `session`: attaches, then writes the header. A session
   // that cannot be attached (another subscriber, closed) ends the call with

@@ -64,6 +64,11 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   if (window.cols() > 0) m.norm().Normalize(&window);
   state_ = m.policy()->NewState(seeder.Next(), first_token, window);
   last_token_ = first_token;
+  output_seed_ = seeder.Next();
+  output_.emplace(m.MakeOutputStage(output_seed_));
+  last_good_ = state_.window.col(state_.window.cols() - 1);
+  last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
+  (void)output_->Apply(last_good_.data());
   // Token mode falls back to an auto source; auto modes use theirs directly.
   SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
   if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
@@ -249,18 +254,31 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   state_.window = raw;
   const bool ar_prior_changed = model_->model->prior() != to->model->prior();
   model_ = to;
+  output_.emplace(to->model->MakeOutputStage(output_seed_ + static_cast<uint64_t>(to->version)));
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }
 }
 
-void Session::Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw) {
+bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw) {
+  const bool good = output_->Apply(raw.data());
+  if (good) {
+    last_good_ = raw;
+  } else {
+    // Reset from the window: the frame that was not finite is replaced,
+    // there and in the stream, by the last good one.
+    raw = last_good_;
+    const Eigen::Index W = state_.window.cols();
+    state_.window.col(W - 1) = W >= 2 ? Eigen::VectorXf(state_.window.col(W - 2))
+                                      : Eigen::VectorXf(Eigen::VectorXf::Zero(raw.size()));
+  }
   absl::MutexLock l(&mu_);
   outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token,
                model_version_);
   ++frame_index_;
   ++frames_generated_;
   // The sink hears of it from MotionEngine, after the tick.
+  return good;
 }
 
 void Session::NotifySink() {

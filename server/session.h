@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -91,9 +92,12 @@ class Session {
   absl::Time DueTime() const {
     return start_ + absl::Seconds(static_cast<double>(frame_index_ - lead_) / fps_);
   }
-  // Appends the frame just stepped (raw units) to the outbox, with the token
-  // PrepareStep chose. REQUIRES: CheckReady() said kReady this tick.
-  void Deliver(const Eigen::Ref<const Eigen::VectorXf>& raw) ABSL_LOCKS_EXCLUDED(mu_);
+  // Makes the frame just stepped (raw units) valid (the model's output
+  // stage: range, feet, blinks) and appends it to the outbox, with the token
+  // PrepareStep chose. A frame that is not finite is replaced by the last
+  // good one, which also goes back into the policy's window; returns false
+  // then. REQUIRES: CheckReady() said kReady this tick.
+  bool Deliver(Eigen::Ref<Eigen::VectorXf> raw) ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).
   void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
 
@@ -130,6 +134,9 @@ class Session {
   std::shared_ptr<const ServableModel> model_;
   PolicyState state_;
   std::unique_ptr<TokenSource> auto_source_;
+  std::optional<OutputStage> output_;
+  Eigen::VectorXf last_good_;  // the last frame delivered, raw
+  uint64_t output_seed_ = 0;
   int64_t frame_index_ = 0;
   absl::Time start_;
   const int lead_;        // frames generated ahead of their time (paced)

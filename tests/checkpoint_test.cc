@@ -203,5 +203,53 @@ TEST(ModelDir, CorruptNewestVersionIsReportedNotHalfLoaded) {
   EXPECT_NE(latest.status().message().find(p), std::string::npos) << latest.status();
 }
 
+// A disk that fails fsync: nothing half-written is left to be served.
+absl::Status FailFileSync(const std::string& path) {
+  return path.find("model.ckpt") != std::string::npos ? absl::DataLossError("injected")
+                                                      : absl::OkStatus();
+}
+// Only the last step fails: the model folder's fsync after the rename.
+absl::Status FailModelDirSync(const std::string& path) {
+  return path.size() >= 2 && path.compare(path.size() - 2, 2, "/m") == 0
+             ? absl::DataLossError("injected")
+             : absl::OkStatus();
+}
+
+bool HasTemporaries(const std::string& dir) {
+  for (const auto& e : std::filesystem::directory_iterator(dir))
+    if (e.path().filename().string().rfind(".tmp-", 0) == 0) return true;
+  return false;
+}
+
+TEST(ModelDir, AFailedCheckpointFsyncPublishesNothingAndCleansUp) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "m", 0, MakeCheckpoint()).ok());
+  SetSyncFaultHookForTesting(&FailFileSync);
+  absl::StatusOr<int64_t> v = PublishVersion(dir.path(), "m", 0, MakeCheckpoint());
+  SetSyncFaultHookForTesting(nullptr);
+  ASSERT_FALSE(v.ok());
+  EXPECT_NE(v.status().message().find("cannot fsync"), std::string::npos) << v.status();
+  EXPECT_NE(v.status().message().find("model.ckpt"), std::string::npos) << v.status();
+  EXPECT_EQ(ListVersions(dir.path(), "m"), (std::vector<int64_t>{1})) << "version 1 still serves";
+  EXPECT_FALSE(HasTemporaries(dir.File("m"))) << "the failed publish left its folder";
+  // The disk recovers: the next publish takes the same number.
+  absl::StatusOr<int64_t> again = PublishVersion(dir.path(), "m", 0, MakeCheckpoint());
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(*again, 2);
+}
+
+TEST(ModelDir, AFailedFinalFsyncSaysTheVersionIsLive) {
+  testing_util::TempDir dir;
+  SetSyncFaultHookForTesting(&FailModelDirSync);
+  absl::StatusOr<int64_t> v = PublishVersion(dir.path(), "m", 0, MakeCheckpoint());
+  SetSyncFaultHookForTesting(nullptr);
+  ASSERT_EQ(v.status().code(), absl::StatusCode::kDataLoss) << v.status();
+  EXPECT_NE(v.status().message().find("is live"), std::string::npos) << v.status();
+  // It is: readers see and load it.
+  EXPECT_EQ(ListVersions(dir.path(), "m"), (std::vector<int64_t>{1}));
+  EXPECT_TRUE(ReadLatestVersion(dir.path(), "m").ok());
+  EXPECT_FALSE(HasTemporaries(dir.File("m")));
+}
+
 }  // namespace
 }  // namespace undriven

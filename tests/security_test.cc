@@ -216,14 +216,17 @@ TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
     gone = server_->engine().num_sessions() == 0;
   }
   EXPECT_TRUE(gone) << "the stalled unpaced session still holds its slot";
-  // Nor does its call stay open: the rest of the stream cannot be delivered,
-  // so after the final-write timeout the server cancels it.
-  bool cancelled = false;
-  for (int i = 0; i < 200 && !cancelled; ++i) {
+  // Nor does its call stay open: the rest of the stream cannot be delivered
+  // (the client reads nothing and its window is full), so after the
+  // final-write timeout the server cancels it and the call ends.
+  bool closed = false;
+  for (int i = 0; i < 200 && !closed; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    cancelled = server_->metrics().Rejected("final_write_timeout").Value() == 1.0;
+    closed = server_->metrics().streams_open().Value() == 0.0;
   }
-  EXPECT_TRUE(cancelled) << "the closed session's call is still open";
+  EXPECT_TRUE(closed) << "the closed session's call is still open";
+  EXPECT_EQ(server_->metrics().Rejected("final_write_timeout").Value(), 1.0)
+      << "the call ended without the final-write timeout: the client window was not full";
   ctx.TryCancel();
 }
 

@@ -70,6 +70,30 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
   return absl::InternalError("unknown token source kind");
 }
 
+OutputStage MotionModel::MakeOutputStage(uint64_t seed) const {
+  return OutputStage(output_stats_, kinematics_, spec_.fps, seed);
+}
+
+namespace {
+
+// Without fitted stats: the range the policy clamps to (its training data's,
+// normalised) and the constant channels exactly.
+OutputStats RangeOnlyStats(const NormStats& norm, const LowLevelPolicy* policy) {
+  OutputStats s;
+  const int d = norm.dim();
+  s.lo = Eigen::VectorXf::Constant(d, -std::numeric_limits<float>::max());
+  s.hi = Eigen::VectorXf::Constant(d, std::numeric_limits<float>::max());
+  if (policy != nullptr) {
+    s.lo = policy->lo().cwiseProduct(norm.std) + norm.mean;
+    s.hi = policy->hi().cwiseProduct(norm.std) + norm.mean;
+  }
+  for (int i = 0; i < d; ++i)
+    if (norm.constant[i]) s.lo[i] = s.hi[i] = norm.mean[i];
+  return s;
+}
+
+}  // namespace
+
 bool MotionModel::CompatibleWith(const MotionModel& other) const {
   return spec_.names == other.spec_.names && spec_.fps == other.spec_.fps &&
          codebook_size() == other.codebook_size() && window() == other.window();
@@ -106,6 +130,17 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
                        m->codebook_size()));
     }
     m->prior_ = *std::move(prior);
+  }
+  absl::StatusOr<std::optional<OutputStats>> out = LoadOutputStats(ckpt);
+  if (!out.ok()) return out.status();
+  m->fitted_output_ = out->has_value();
+  m->output_stats_ = std::make_shared<const OutputStats>(
+      out->has_value() ? **std::move(out) : RangeOnlyStats(m->norm_, m->policy_.get()));
+  if (m->spec_.kind == MotionKind::kBody) {
+    absl::StatusOr<BodyRig> rig = BodyRigFromSpec(m->spec_);
+    if (!rig.ok()) return rig.status();
+    auto kin = std::make_shared<const BodyKinematics>(*std::move(rig));
+    if (kin->FootNames() == m->output_stats_->feet) m->kinematics_ = std::move(kin);
   }
   return std::shared_ptr<const MotionModel>(std::move(m));
 }

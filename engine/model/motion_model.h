@@ -22,7 +22,9 @@
 
 #include "absl/status/statusor.h"
 #include "engine/checkpoint/checkpoint.h"
+#include "engine/data/body_kinematics.h"
 #include "engine/data/dataset.h"
+#include "engine/model/output_stage.h"
 #include "engine/nn/packed_mlp.h"
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_prior.h"
@@ -71,6 +73,17 @@ class MotionModel {
   // Past frames the policy looks at (0 without a policy).
   int window() const { return policy_ ? policy_->config().window : 0; }
 
+  // What makes streamed frames valid (output_stage.h): the checkpoint's
+  // output stats, or, without them, the policy's range (the VQ-VAE's
+  // normalisation's constant channels without a policy).
+  const std::shared_ptr<const OutputStats>& output_stats() const { return output_stats_; }
+  // Whether the checkpoint carried fitted output stats (feet, blinks).
+  bool has_fitted_output() const { return fitted_output_; }
+  // Bodies: forward kinematics of the rig (null for faces).
+  const std::shared_ptr<const BodyKinematics>& kinematics() const { return kinematics_; }
+  // A stream's output stage.
+  OutputStage MakeOutputStage(uint64_t seed) const;
+
   // Whether this model can make `kind` (the prior's kinds need a prior that
   // carries what they use).
   bool Supports(TokenSourceKind kind) const;
@@ -95,6 +108,9 @@ class MotionModel {
   std::shared_ptr<const VqVae> vqvae_;
   std::shared_ptr<const LowLevelPolicy> policy_;
   std::shared_ptr<const TokenPrior> prior_;
+  std::shared_ptr<const OutputStats> output_stats_;
+  std::shared_ptr<const BodyKinematics> kinematics_;
+  bool fitted_output_ = false;
 };
 
 // What a checkpoint holds, without loading it.

@@ -4,6 +4,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -51,6 +52,25 @@ absl::StatusOr<std::string> ReadFile(const std::string& path) {
   return out;
 }
 
+namespace {
+std::atomic<SyncFaultHook> sync_fault_hook{nullptr};
+
+// fsync(fd), or the injected failure for `path`.
+int Fsync(int fd, const std::string& path) {
+  if (SyncFaultHook hook = sync_fault_hook.load(std::memory_order_acquire)) {
+    if (!hook(path).ok()) {
+      errno = EIO;
+      return -1;
+    }
+  }
+  return ::fsync(fd);
+}
+}  // namespace
+
+void SetSyncFaultHookForTesting(SyncFaultHook hook) {
+  sync_fault_hook.store(hook, std::memory_order_release);
+}
+
 absl::Status WriteFileSynced(const std::string& path, absl::string_view contents) {
   int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd < 0) return ErrnoStatus("cannot create", path);
@@ -67,7 +87,7 @@ absl::Status WriteFileSynced(const std::string& path, absl::string_view contents
     p += n;
     left -= static_cast<size_t>(n);
   }
-  if (::fsync(fd) != 0) {
+  if (Fsync(fd, path) != 0) {
     absl::Status s = ErrnoStatus("cannot fsync", path);
     ::close(fd);
     return s;
@@ -79,7 +99,7 @@ absl::Status WriteFileSynced(const std::string& path, absl::string_view contents
 absl::Status SyncDir(const std::string& dir) {
   int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (fd < 0) return ErrnoStatus("cannot open folder", dir);
-  int rc = ::fsync(fd);
+  int rc = Fsync(fd, dir);
   ::close(fd);
   if (rc != 0) return ErrnoStatus("cannot fsync folder", dir);
   return absl::OkStatus();

@@ -23,6 +23,14 @@ absl::Status WriteFileSynced(const std::string& path, absl::string_view contents
 // fsync on a folder, so a rename inside it is durable.
 absl::Status SyncDir(const std::string& dir);
 
+// Fault injection for tests of the durability paths: while set, every fsync
+// (of a file or a folder) first calls `hook(path)` and fails with its status
+// if that is not OK, as a full or failing disk would. Not thread-safe against
+// concurrent syncs; set it before and clear it (nullptr) after the code under
+// test runs.
+using SyncFaultHook = absl::Status (*)(const std::string& path);
+void SetSyncFaultHookForTesting(SyncFaultHook hook);
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_ENGINE_UTIL_FILE_H_

@@ -1,0 +1,104 @@
+// The last step before a frame leaves the engine: what makes a generated
+// frame one an avatar can show. Applied to the raw (denormalised) copy that
+// is streamed; the policy's own state is left as the policy made it.
+//
+//   valid values   every channel is clamped to the training data's range
+//                  (blendshapes stay in [0, 1]); channels constant in the
+//                  training data are emitted as exactly that constant;
+//                  a frame that is not finite is refused (Apply returns
+//                  false) so the caller can repeat its last good frame.
+//   planted feet   (bodies) when a foot is within 3 cm of the floor the
+//                  root's planar velocity is taken from that foot instead
+//                  of the policy: the root moves so the foot stays where it
+//                  is (root motion from contacts). Of two feet down, the one
+//                  needing the smaller correction anchors; between 3 and 6
+//                  cm the correction fades out, so the root does not jerk.
+//   blinks         (faces) the policy's eyelids are capped at the open-eye
+//                  level of the training data (its 95th percentile outside
+//                  blinks), and blinks are laid over them: real blink
+//                  trajectories cut from the training takes, at intervals
+//                  drawn from the intervals between the takes' blinks. A
+//                  frame-level token held for 20 frames closes the eyes for
+//                  20 frames; a person's blink lasts about 3.
+//
+// OutputStats are fitted from the training clips by FitOutputStats and
+// stored in the checkpoint ("output.*"); a checkpoint without them gets the
+// policy's range and the normalisation's constant channels only.
+#ifndef UNDRIVEN_ENGINE_MODEL_OUTPUT_STAGE_H_
+#define UNDRIVEN_ENGINE_MODEL_OUTPUT_STAGE_H_
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "Eigen/Core"
+#include "absl/status/statusor.h"
+#include "engine/checkpoint/checkpoint.h"
+#include "engine/data/body_kinematics.h"
+#include "engine/data/dataset.h"
+#include "engine/util/random.h"
+
+namespace undriven {
+
+struct OutputStats {
+  Eigen::VectorXf lo, hi;  // raw range of every channel; lo == hi for a constant one
+
+  // Bodies: feet (joint names) and the height of the floor under each.
+  std::vector<std::string> feet;
+  std::vector<float> foot_floor;
+  float contact_height = 3.0f;  // rig units above the floor: planted
+  float release_height = 6.0f;  // no correction from here up
+
+  // Faces: the eyelid channels (-1: none) and what a blink looks like.
+  int blink_left = -1, blink_right = -1;
+  float eyelid_cap_left = 1.0f, eyelid_cap_right = 1.0f;
+  std::vector<float> blink_intervals;          // frames from one blink's start to the next
+  std::vector<Eigen::Matrix2Xf> blink_shapes;  // (left, right) over each blink's frames
+
+  bool has_blinks() const { return blink_left >= 0 && !blink_shapes.empty(); }
+};
+
+// Fits the stats from the training clips (raw frames). `spec` tells the kind:
+// bodies get feet (if the rig has any), faces get blinks (if they have an
+// EyeBlinkLeft channel with blinks in it).
+absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
+                                           const std::vector<MotionClip>& train);
+
+void SaveOutputStats(const OutputStats& stats, Checkpoint* ckpt);
+// std::nullopt when the checkpoint has none; InvalidArgument when they do not
+// fit its features.
+absl::StatusOr<std::optional<OutputStats>> LoadOutputStats(const Checkpoint& ckpt);
+
+// Per-stream state: blink timer, the feet's previous positions.
+class OutputStage {
+ public:
+  // `kin`: the body's kinematics (null for faces, or to skip foot planting).
+  OutputStage(std::shared_ptr<const OutputStats> stats,
+              std::shared_ptr<const BodyKinematics> kin, double fps, uint64_t seed);
+
+  // Makes `frame` (raw, dim values) valid in place. False, frame untouched,
+  // when it holds a NaN or infinity.
+  bool Apply(float* frame);
+
+  const OutputStats& stats() const { return *stats_; }
+
+ private:
+  void PlantFeet(float* frame);
+  void Blink(float* frame);
+  int NextInterval();
+
+  std::shared_ptr<const OutputStats> stats_;
+  std::shared_ptr<const BodyKinematics> kin_;
+  double fps_;
+  Rng rng_;
+  std::vector<Eigen::Vector3d> feet_now_, feet_prev_;
+  bool have_prev_ = false;
+  int until_blink_ = 0;   // frames to the next blink's start
+  int blink_ = -1;        // the shape playing, or -1
+  int blink_frame_ = 0;   // its frame
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_MODEL_OUTPUT_STAGE_H_
