@@ -5,6 +5,7 @@ undriven_library(util
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
        data/face_features.cc data/dataset.cc data/body_kinematics.cc
+       data/head_pose.cc
   DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(nn
@@ -21,7 +22,7 @@ undriven_library(vqvae
 
 undriven_library(metrics
   SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/quality.cc
-       metrics/foot_contact.cc metrics/blinks.cc
+       metrics/foot_contact.cc metrics/blinks.cc metrics/viewer_measures.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(tokens

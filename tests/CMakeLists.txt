@@ -44,4 +44,5 @@ set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOU
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
+undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)
 undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)

@@ -92,7 +92,8 @@ std::vector<Eigen::Matrix3Xd> WorldFootTracks(const BodyKinematics& kin, const E
       heading += f[3] / fps;
     }
     kin.Positions(f, feet, local.data());
-    const Eigen::Matrix3d yaw = Eigen::AngleAxisd(heading, Eigen::Vector3d::UnitY()).toRotationMatrix();
+    const Eigen::Matrix3d yaw =
+        Eigen::AngleAxisd(heading, Eigen::Vector3d::UnitY()).toRotationMatrix();
     for (size_t i = 0; i < feet.size(); ++i) out[i].col(t) = planar + yaw * local[i];
   }
   return out;

@@ -32,7 +32,7 @@ class BodyKinematics {
 
  private:
   BodyRig rig_;
-  std::vector<int> feature_of_;  // joint -> offset of its 6-D rotation in a frame, -1 if none
+  std::vector<int> feature_of_;   // joint -> offset of its 6-D rotation in a frame, -1 if none
   std::vector<bool> below_root_;  // joint is the motion root or one of its descendants
   std::vector<int> feet_;
 };

@@ -26,7 +26,8 @@ FootContactMeasures MeasureFootContact(const BodyKinematics& kin,
     std::vector<Eigen::Matrix3Xd> tracks = WorldFootTracks(kin, x, fps);
     std::vector<bool> any(T, false);
     for (const Eigen::Matrix3Xd& w : tracks) {
-      std::vector<double> h(w.row(1).data(), w.row(1).data() + T);
+      std::vector<double> h(T);
+      for (int t = 0; t < T; ++t) h[t] = w(1, t);  // row 1 is strided: copy it
       const double floor = Quantile(h, 0.05);
       for (int t = 1; t < T; ++t) {
         if (w(1, t) >= floor + contact_height) continue;

@@ -15,8 +15,8 @@ namespace undriven {
 namespace {
 
 constexpr int kMaxBlinkShapes = 512;
-constexpr int kBlinkLead = 2;   // frames kept before a blink crosses the threshold
-constexpr int kBlinkTail = 3;   // and after it falls back
+constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the threshold
+constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.95;
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
@@ -222,6 +222,21 @@ bool OutputStage::Apply(float* frame) {
 
 void OutputStage::PlantFeet(float* x) {
   kin_->Positions(x, kin_->feet(), feet_now_.data());
+  // Ground the lowest foot: a body stands on the floor (a foot is down in
+  // ~96 % of real frames), so a lowest foot a little above it, or below it,
+  // moves the root down or up onto it; from release_height up, no change.
+  double low = std::numeric_limits<double>::infinity();
+  for (size_t f = 0; f < feet_now_.size(); ++f)
+    low = std::min(low, feet_now_[f].y() - stats_->foot_floor[f]);
+  if (low < stats_->release_height) {
+    const double w =
+        low <= stats_->contact_height
+            ? 1.0
+            : (stats_->release_height - low) / (stats_->release_height - stats_->contact_height);
+    const double shift = w * low;
+    x[0] = static_cast<float>(x[0] - shift);
+    for (Eigen::Vector3d& p : feet_now_) p.y() -= shift;
+  }
   if (have_prev_) {
     // Root velocity that keeps foot f where it was: with the root's heading
     // turning by a = yaw_rate / fps this frame, v / fps = p_prev - R(a) p_now
@@ -234,12 +249,12 @@ void OutputStage::PlantFeet(float* x) {
     for (size_t f = 0; f < feet_now_.size(); ++f) {
       const double above = feet_now_[f].y() - stats_->foot_floor[f];
       if (above >= stats_->release_height) continue;
-      const double w = std::clamp((stats_->release_height - above) /
-                                      (stats_->release_height - stats_->contact_height),
-                                  0.0, 1.0);
+      const double w = std::clamp(
+          (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
+          1.0);
       const Eigen::Vector3d step = feet_prev_[f] - turn * feet_now_[f];
       const Eigen::Vector2d v(step.x() * fps_, step.z() * fps_);
-      const double err = (v - model).squaredNorm();
+      const double err = above;  // the lowest foot anchors
       if (err < best_err) {
         best_err = err;
         best = v;

@@ -7,12 +7,14 @@
 //                  training data are emitted as exactly that constant;
 //                  a frame that is not finite is refused (Apply returns
 //                  false) so the caller can repeat its last good frame.
-//   planted feet   (bodies) when a foot is within 3 cm of the floor the
-//                  root's planar velocity is taken from that foot instead
-//                  of the policy: the root moves so the foot stays where it
-//                  is (root motion from contacts). Of two feet down, the one
-//                  needing the smaller correction anchors; between 3 and 6
-//                  cm the correction fades out, so the root does not jerk.
+//   planted feet   (bodies) the lowest foot is grounded: within 3 cm of
+//                  the training data's floor (or below it) the root height
+//                  moves so that it touches it (fading out up to 6 cm). The
+//                  lowest foot then anchors: the root's planar velocity is
+//                  the one that keeps it where it was (root motion from
+//                  contacts), fading out between 3 and 6 cm so the root does
+//                  not jerk. A second foot that slides while both are down
+//                  is not corrected (that needs leg IK).
 //   blinks         (faces) the policy's eyelids are capped at the open-eye
 //                  level of the training data (its 95th percentile outside
 //                  blinks), and blinks are laid over them: real blink
@@ -74,8 +76,8 @@ absl::StatusOr<std::optional<OutputStats>> LoadOutputStats(const Checkpoint& ckp
 class OutputStage {
  public:
   // `kin`: the body's kinematics (null for faces, or to skip foot planting).
-  OutputStage(std::shared_ptr<const OutputStats> stats,
-              std::shared_ptr<const BodyKinematics> kin, double fps, uint64_t seed);
+  OutputStage(std::shared_ptr<const OutputStats> stats, std::shared_ptr<const BodyKinematics> kin,
+              double fps, uint64_t seed);
 
   // Makes `frame` (raw, dim values) valid in place. False, frame untouched,
   // when it holds a NaN or infinity.
@@ -94,9 +96,9 @@ class OutputStage {
   Rng rng_;
   std::vector<Eigen::Vector3d> feet_now_, feet_prev_;
   bool have_prev_ = false;
-  int until_blink_ = 0;   // frames to the next blink's start
-  int blink_ = -1;        // the shape playing, or -1
-  int blink_frame_ = 0;   // its frame
+  int until_blink_ = 0;  // frames to the next blink's start
+  int blink_ = -1;       // the shape playing, or -1
+  int blink_frame_ = 0;  // its frame
 };
 
 }  // namespace undriven

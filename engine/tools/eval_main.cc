@@ -23,6 +23,7 @@
 #include "engine/baselines/clip_baselines.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/metrics/quality.h"
+#include "engine/metrics/viewer_measures.h"
 #include "engine/model/motion_model.h"
 #include "engine/policy/generate.h"
 #include "engine/tools/eval_figures.h"
@@ -141,11 +142,12 @@ std::vector<Eigen::MatrixXd> Denormalize(const NormStats& norm, std::vector<Eige
 // The rows as they are measured, and the tables at the end.
 class Report {
  public:
-  Report(const EvalOptions& o, const Split& split)
+  Report(const EvalOptions& o, const FeatureSpec& spec, const Split& split)
       : o_(o),
         split_(split),
         reference_(ToDouble(split.test)),
-        ev_(reference_, o.pca, o.clusters, o.max_clips, o.kind == MotionKind::kBody, o.seed) {}
+        ev_(reference_, o.pca, o.clusters, o.max_clips, o.kind == MotionKind::kBody, o.seed),
+        viewer_(spec, reference_, o.seed) {}
 
   void AddReferenceRows();
   // A generated method: its row (with `hit` if measured), and a long run.
@@ -166,6 +168,8 @@ class Report {
   QualityEvaluator ev_;
   std::vector<QualityRow> rows_;
   std::vector<Unlimited> unlimited_;
+  ViewerMeasurer viewer_;
+  std::vector<ViewerRow> viewer_rows_;
   std::map<std::string, Eigen::MatrixXd> figure_seqs_;
 };
 
@@ -174,12 +178,15 @@ void Report::AddReferenceRows() {
   SplitInHalves(split_.test, &a, &b);
   const std::vector<Eigen::MatrixXd> ra = ToDouble(a), rb = ToDouble(b);
   rows_.push_back(ev_.Score("GT (test half A vs half B)", ra, &rb));
+  viewer_rows_.push_back(viewer_.Measure("GT (test clips)", reference_));
+  viewer_rows_.push_back(viewer_.Measure("Training data", ToDouble(split_.train)));
   for (bool smooth : {false, true}) {
     Rng rng(o_.seed + (smooth ? 2 : 1));
     std::vector<Eigen::MatrixXd> gen;
     for (int s = 0; s < o_.seqs; ++s)
       gen.push_back(RandomClipSequence(split_.train, 5, o_.length, smooth, &rng));
     rows_.push_back(ev_.Score(smooth ? "SRandom-5" : "Random-5", gen));
+    viewer_rows_.push_back(viewer_.Measure(smooth ? "SRandom-5" : "Random-5", gen));
   }
   unlimited_.push_back({"GT (test clips)", -1, ev_.Periodicity(reference_)});
   for (const auto& c : reference_) {
@@ -197,6 +204,7 @@ void Report::AddMethod(const std::string& name, const Generator& gen,
   QualityRow row = ev_.Score(name, g);
   if (hit) row.hit = hit();
   rows_.push_back(row);
+  viewer_rows_.push_back(viewer_.Measure(name, g));
   if (!figure_name.empty() && !figure_seqs_.count(figure_name))
     figure_seqs_[figure_name] = g.front();
   if (o_.long_frames <= 0) return;
@@ -228,6 +236,7 @@ void Report::Print(const LoadedSplit& data) const {
                 Cell(r.fd5).c_str(), Cell(r.fd10).c_str(), Cell(r.vel5).c_str(),
                 Cell(r.div).c_str(), Cell(r.hit).c_str());
   }
+  std::printf("\n%s", viewer_.Table(viewer_rows_).c_str());
   if (unlimited_.empty() || o_.long_frames <= 0) return;
   const int span = std::min(2000, o_.long_frames / 10);
   std::printf(
@@ -262,6 +271,22 @@ std::string SourceSuffix(TokenSourceKind kind) {
       return " (AR tokens)";
   }
   return "";
+}
+
+// Sequences as the server streams them: each through its own output stage
+// (model/output_stage.h), seeded per sequence.
+std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::MatrixXd> seqs,
+                                      uint64_t seed, bool output_stage) {
+  if (!output_stage) return seqs;
+  for (size_t i = 0; i < seqs.size(); ++i) {
+    OutputStage stage = m.MakeOutputStage(seed * 13 + i);
+    Eigen::VectorXf f(seqs[i].rows());
+    for (Eigen::Index t = 0; t < seqs[i].cols(); ++t) {
+      f = seqs[i].col(t).cast<float>();
+      if (stage.Apply(f.data())) seqs[i].col(t) = f.cast<double>();
+    }
+  }
+  return seqs;
 }
 
 // VQ-VAE-F: the decoder applied to each token source's tokens.
@@ -307,11 +332,25 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
           },
           o.seed + 11);
       hit = HitRate(m.vqvae(), r);
-      return Denormalize(m.norm(), r.frames);
+      return Streamed(m, Denormalize(m.norm(), r.frames), o.seed, /*output_stage=*/true);
     };
     report->AddMethod(
         ref.label + SourceSuffix(kind), gen, [&] { return hit; },
         kind == TokenSourceKind::kUniform ? "Ours" : "");
+    if (kind != TokenSourceKind::kUniform || !m.has_fitted_output()) continue;
+    // The same policy without the output stage: what it adds (and costs).
+    Generator bare = [&](int n, int len) {
+      Rollouts r = GeneratePolicyRollouts(
+          *m.policy(), starts, n, len,
+          [&](int i) -> std::unique_ptr<TokenSource> {
+            return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
+          },
+          o.seed + 11);
+      hit = HitRate(m.vqvae(), r);
+      return Denormalize(m.norm(), r.frames);
+    };
+    report->AddMethod(
+        ref.label + " (policy output, no output stage)", bare, [&] { return hit; }, "");
   }
 }
 
@@ -357,6 +396,7 @@ absl::Status Run(EvalOptions o) {
     if (auto v = c.GetDouble("data.fps"); v.ok()) o.data.fps = *v;
     if (auto v = c.GetDouble("data.test_fraction"); v.ok()) o.data.test_fraction = *v;
     if (auto v = c.GetInt("data.split_seed"); v.ok()) o.data.split_seed = static_cast<uint64_t>(*v);
+    if (auto v = c.GetInt("data.head_from_body"); v.ok()) o.data.head_from_body = *v == 1;
     if (c.spec.kind != o.kind) return absl::InvalidArgumentError("model kind differs from --kind");
     absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {});
     if (!m.ok()) return m.status();
@@ -364,7 +404,7 @@ absl::Status Run(EvalOptions o) {
   }
   absl::StatusOr<LoadedSplit> data = LoadAndSplit(o.data);
   if (!data.ok()) return data.status();
-  Report report(o, data->split);
+  Report report(o, data->dataset.spec, data->split);
   report.AddReferenceRows();
   if (base) AddVqVaeRows(o, *base, &report);
   if (!o.ar_model.empty()) {

@@ -2,6 +2,8 @@
 
 #include <cstdlib>
 
+#include "engine/data/head_pose.h"
+
 namespace undriven {
 
 std::string DataRoot(const std::string& flag) {
@@ -9,6 +11,45 @@ std::string DataRoot(const std::string& flag) {
   if (const char* env = std::getenv("UNDRIVEN_DATA"); env != nullptr && *env) return env;
   return "../shared/data";
 }
+
+namespace {
+
+// Replaces the face split's clips by face windows carrying body head motion.
+absl::Status AddHeadMotion(const DataSplitOptions& options, LoadedSplit* face) {
+  LoadOptions lo;
+  lo.kind = MotionKind::kBody;
+  lo.fps = options.fps;
+  lo.paths = {options.data_root + "/body"};
+  lo.min_frames = 20;
+  absl::StatusOr<Dataset> body = LoadDataset(lo);
+  if (!body.ok()) return body.status();
+  Split bsplit = SplitByFile(body->clips, options.test_fraction, options.split_seed);
+  std::vector<MotionClip> heads[2];
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  double n = 0;
+  for (int side = 0; side < 2; ++side) {
+    for (const MotionClip& c : side == 0 ? bsplit.train : bsplit.test) {
+      absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(body->spec, c);
+      if (!a.ok()) return a.status();
+      if (side == 0) {
+        sum += a->cast<double>().rowwise().sum();
+        n += static_cast<double>(a->cols());
+      }
+      heads[side].push_back(MotionClip{c.source, *std::move(a)});
+    }
+  }
+  const Eigen::Vector3f mean = (sum / std::max(1.0, n)).cast<float>();
+  for (int side = 0; side < 2; ++side) {
+    std::vector<MotionClip>& clips = side == 0 ? face->split.train : face->split.test;
+    absl::StatusOr<std::vector<MotionClip>> paired =
+        PairHeadWithFace(face->dataset.spec, clips, heads[side], mean, options.split_seed + side);
+    if (!paired.ok()) return paired.status();
+    clips = *std::move(paired);
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
 
 absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
   LoadOptions lo;
@@ -22,6 +63,9 @@ absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
   out.split = SplitByFile(ds->clips, options.test_fraction, options.split_seed);
   out.dataset = *std::move(ds);
   out.dataset.clips.clear();
+  if (options.head_from_body && options.kind == MotionKind::kFace) {
+    if (absl::Status st = AddHeadMotion(options, &out); !st.ok()) return st;
+  }
   return out;
 }
 

@@ -18,6 +18,9 @@ struct DataSplitOptions {
   double fps = 30;
   double test_fraction = 0.2;
   uint64_t split_seed = 1;
+  // Faces: head channels from the body mocap (head_pose.h), each split's
+  // faces paired with the same split of the body takes (split the same way).
+  bool head_from_body = false;
 };
 
 struct LoadedSplit {

@@ -39,6 +39,9 @@ ABSL_FLAG(std::string, kind, "", "vqvae: body (BVH) or face (Live Link Face CSV)
 ABSL_FLAG(double, fps, 30, "vqvae: resample the data to this frame rate");
 ABSL_FLAG(double, test_fraction, 0.2, "vqvae: share of files held out for testing (split by file)");
 ABSL_FLAG(uint64_t, split_seed, 1, "vqvae: seed of the train/test split");
+ABSL_FLAG(bool, head_from_body, false,
+          "vqvae, faces: head yaw/pitch/roll from the body mocap's Neck and Head (the face takes "
+          "have none); later stages keep the setting");
 ABSL_FLAG(int, epochs, 40, "vqvae: training epochs");
 ABSL_FLAG(int, latent, 16, "vqvae: latent dimension");
 ABSL_FLAG(int, codebook, 64, "vqvae: codebook size K (the number of tokens)");
@@ -83,18 +86,21 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven-train: trains a model, one stage at a time; each stage publishes a new version.\n"
-    "usage: undriven-train vqvae|prior|policy|ar --out=DIR --model=NAME [flags]\n"
+    "usage: undriven-train vqvae|prior|policy|ar|output --out=DIR --model=NAME [flags]\n"
     "  vqvae   the token space (needs --kind); the first stage\n"
     "  prior   the autoregressive token prior, on the newest version\n"
     "  policy  the low-level policy, on the newest version\n"
-    "  ar      the continuous autoregressive baseline, published as --publish (default <model>-ar)";
+    "  ar      the continuous autoregressive baseline, published as --publish (default "
+    "<model>-ar)\n"
+    "  output  what makes streamed frames valid (ranges, planted feet, blinks), fitted from the\n"
+    "          newest version's training data; the last stage";
 
 // The flags each stage reads (besides out, model, data, seed).
 const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
       {"vqvae",
        {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
-        "hidden", "layers", "beta", "resume", "max_frames"}},
+        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body"}},
       {"policy",
        {"preset",          "trainer",     "w_real",  "w_corr",    "w_div",       "steps",
         "batch",           "unroll",      "lr",      "disc_lr",   "gp",          "clip",
@@ -103,6 +109,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "clip_ratio",      "sigma_scale", "value_lr"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
+      {"output", {}},
   };
   return *m;
 }
@@ -111,8 +118,9 @@ absl::Status CheckStageFlags(const std::string& stage,
                              const std::map<std::string, std::string>& specified) {
   auto it = StageFlags().find(stage);
   if (it == StageFlags().end()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "unknown stage '", stage, "': must be ", JoinChoices({"vqvae", "prior", "policy", "ar"})));
+    return absl::InvalidArgumentError(
+        absl::StrCat("unknown stage '", stage, "': must be ",
+                     JoinChoices({"vqvae", "prior", "policy", "ar", "output"})));
   }
   for (const auto& [name, value] : specified) {
     if (name == "out" || name == "model" || name == "data" || name == "seed") continue;
@@ -145,6 +153,7 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.data.fps = absl::GetFlag(FLAGS_fps);
   o.data.test_fraction = absl::GetFlag(FLAGS_test_fraction);
   o.data.split_seed = absl::GetFlag(FLAGS_split_seed);
+  o.data.head_from_body = absl::GetFlag(FLAGS_head_from_body);
   o.epochs = absl::GetFlag(FLAGS_epochs);
   o.train.batch = absl::GetFlag(FLAGS_batch).value_or(256);
   o.train.lr = static_cast<float>(absl::GetFlag(FLAGS_lr).value_or(1e-3));
@@ -262,6 +271,7 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "vqvae") return BuildAndRun(VqVaeFromFlags(*common), &RunVqVaeStage);
   if (stage == "policy") return BuildAndRun(PolicyFromFlags(*common), &RunPolicyStage);
   if (stage == "ar") return BuildAndRun(ArFromFlags(*common), &RunArStage);
+  if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
   return BuildAndRun(PriorFromFlags(*common), &RunPriorStage);
 }
 
@@ -273,8 +283,8 @@ int main(int argc, char** argv) {
       undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
-        "undriven-train",
-        absl::InvalidArgumentError("expected one stage: vqvae, prior, policy or ar (--help)"));
+        "undriven-train", absl::InvalidArgumentError(
+                              "expected one stage: vqvae, prior, policy, ar or output (--help)"));
   }
   return undriven::ExitCode("undriven-train", undriven::Run(cl.positional[0], cl.specified));
 }

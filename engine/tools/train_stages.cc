@@ -8,10 +8,12 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "engine/baselines/ar_baseline.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/model/motion_model.h"
+#include "engine/model/output_stage.h"
 #include "engine/policy/heldout_score.h"
 #include "engine/tokens/token_prior.h"
 
@@ -114,6 +116,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.config["data.test_fraction"] = absl::StrCat(o.data.test_fraction);
   ckpt.config["data.split_seed"] = absl::StrCat(o.data.split_seed);
   ckpt.config["data.kind"] = MotionKindName(o.data.kind);
+  ckpt.config["data.head_from_body"] = o.data.head_from_body ? "1" : "0";
   std::filesystem::create_directories(absl::StrCat(o.common.out, "/", o.common.model));
   VqVaeEpochStats last;
   if (absl::Status s = TrainEpochs(o, train, ckpt, state_path, &model, &trainer, &last); !s.ok())
@@ -159,6 +162,8 @@ absl::StatusOr<Base> LoadBase(const StageCommon& c) {
   dopt.fps = *fps;
   dopt.test_fraction = *tf;
   dopt.split_seed = static_cast<uint64_t>(*ss);
+  dopt.head_from_body =
+      ck.config.count("data.head_from_body") && ck.config.at("data.head_from_body") == "1";
   absl::StatusOr<LoadedSplit> d = LoadAndSplit(dopt);
   if (!d.ok()) return d.status();
   b.data = *std::move(d);
@@ -322,8 +327,9 @@ absl::Status RunArStage(const ArStageOptions& o) {
   ckpt.model_type = "ar";
   ckpt.spec = base->loaded.checkpoint.spec;
   ckpt.norm = base->loaded.checkpoint.norm;
-  for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind"}) {
-    ckpt.config[k] = base->loaded.checkpoint.config[k];
+  for (const char* k :
+       {"data.fps", "data.test_fraction", "data.split_seed", "data.kind", "data.head_from_body"}) {
+    if (base->loaded.checkpoint.config.count(k)) ckpt.config[k] = base->loaded.checkpoint.config[k];
   }
   Rng rng(o.seed);
   ArBaseline ar(ckpt.spec.dim(), o.window, o.hidden, o.layers, &rng);
@@ -350,6 +356,29 @@ absl::Status RunPriorStage(const PriorStageOptions& o) {
               prior.durations().size(), ce, std::log(static_cast<double>(vq->codebook_size())));
   prior.SaveTo(&ckpt);
   RecordFlags(o.common, "train.prior.flag.", &ckpt);
+  return Publish(o.common.out, o.common.model, ckpt);
+}
+
+absl::Status RunOutputStage(const OutputStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  std::vector<MotionClip> raw = base->data.split.train;
+  for (MotionClip& c : raw) ckpt.norm.Denormalize(&c.frames);
+  absl::StatusOr<OutputStats> stats = FitOutputStats(ckpt.spec, raw);
+  if (!stats.ok()) return stats.status();
+  if (!stats->feet.empty()) {
+    std::printf("output: feet %s, floor", absl::StrJoin(stats->feet, ",").c_str());
+    for (float f : stats->foot_floor) std::printf(" %.2f", f);
+    std::printf("\n");
+  }
+  if (stats->has_blinks()) {
+    std::printf("output: %zu blinks, %zu intervals, eyelid caps %.3f / %.3f\n",
+                stats->blink_shapes.size(), stats->blink_intervals.size(), stats->eyelid_cap_left,
+                stats->eyelid_cap_right);
+  }
+  SaveOutputStats(*stats, &ckpt);
+  RecordFlags(o.common, "train.output.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);
 }
 

@@ -69,6 +69,13 @@ absl::Status RunPolicyStage(const PolicyStageOptions& options);
 absl::Status RunArStage(const ArStageOptions& options);
 absl::Status RunPriorStage(const PriorStageOptions& options);
 
+// Fits the output stage's statistics (model/output_stage.h: ranges, feet,
+// blinks) from the newest version's training split and publishes them.
+struct OutputStageOptions {
+  StageCommon common;
+};
+absl::Status RunOutputStage(const OutputStageOptions& options);
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_

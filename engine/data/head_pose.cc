@@ -1,0 +1,74 @@
+#include "engine/data/head_pose.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "engine/data/body_features.h"
+#include "engine/util/random.h"
+
+namespace undriven {
+namespace {
+
+int FindName(const std::vector<std::string>& names, const std::string& name) {
+  auto it = std::find(names.begin(), names.end(), name);
+  return it == names.end() ? -1 : static_cast<int>(it - names.begin());
+}
+
+Eigen::Matrix3d From6d(const float* x) {
+  double r6[6];
+  for (int i = 0; i < 6; ++i) r6[i] = x[i];
+  return RotationFrom6d(r6);
+}
+
+}  // namespace
+
+absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& spec,
+                                                   const MotionClip& body) {
+  const int neck = FindName(spec.names, "Neck_r6_0"), head = FindName(spec.names, "Head_r6_0");
+  if (neck < 0 || head < 0)
+    return absl::NotFoundError("the body rig has no Neck and Head rotations for head motion");
+  const int T = body.num_frames();
+  Eigen::MatrixXf out(3, T);
+  for (int t = 0; t < T; ++t) {
+    const float* x = body.frames.col(t).data();
+    const Eigen::Matrix3d r = From6d(x + neck) * From6d(x + head);
+    out(0, t) = static_cast<float>(std::atan2(r(0, 2), r(2, 2)));
+    out(1, t) = static_cast<float>(std::asin(std::clamp(-r(1, 2), -1.0, 1.0)));
+    out(2, t) = static_cast<float>(std::atan2(r(1, 0), r(1, 1)));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face_spec,
+                                                         const std::vector<MotionClip>& face,
+                                                         const std::vector<MotionClip>& heads,
+                                                         const Eigen::Vector3f& mean,
+                                                         uint64_t seed) {
+  int ch[3];
+  for (int i = 0; i < 3; ++i) {
+    ch[i] = FindName(face_spec.names, kHeadChannels[i]);
+    if (ch[i] < 0)
+      return absl::NotFoundError(absl::StrCat("the face data has no ", kHeadChannels[i], " channel"));
+  }
+  if (face.empty()) return absl::InvalidArgumentError("no face clips to give head motion to");
+  Rng rng(seed);
+  std::vector<MotionClip> out;
+  out.reserve(heads.size());
+  for (const MotionClip& h : heads) {
+    if (h.frames.rows() != 3) return absl::InvalidArgumentError("a head track is not 3 x T");
+    const MotionClip& f = face[rng.Below(face.size())];
+    const int T = std::min(h.num_frames(), f.num_frames());
+    if (T < 2) continue;
+    const int start = static_cast<int>(rng.Below(static_cast<uint64_t>(f.num_frames() - T + 1)));
+    MotionClip c;
+    c.source = absl::StrCat(f.source, "+head:", h.source);
+    c.frames = f.frames.middleCols(start, T);
+    for (int i = 0; i < 3; ++i)
+      c.frames.row(ch[i]) = h.frames.row(i).head(T).array() - mean[i];
+    out.push_back(std::move(c));
+  }
+  return out;
+}
+
+}  // namespace undriven

@@ -1,0 +1,109 @@
+#include "engine/metrics/viewer_measures.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "engine/data/body_features.h"
+#include "engine/data/head_pose.h"
+#include "engine/metrics/frechet.h"
+#include "engine/util/random.h"
+
+namespace undriven {
+namespace {
+
+constexpr int kMaxClips = 20000;
+
+int FindName(const std::vector<std::string>& names, const std::string& name) {
+  auto it = std::find(names.begin(), names.end(), name);
+  return it == names.end() ? -1 : static_cast<int>(it - names.begin());
+}
+
+std::string Num(double v, const char* fmt = "%.2f") {
+  return v < 0 ? "—" : absl::StrFormat(fmt, v);
+}
+
+}  // namespace
+
+ViewerMeasurer::ViewerMeasurer(const FeatureSpec& spec,
+                               const std::vector<Eigen::MatrixXd>& reference, uint64_t seed)
+    : spec_(spec), seed_(seed) {
+  if (spec.kind == MotionKind::kBody) {
+    absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
+    if (rig.ok()) kin_ = std::make_shared<const BodyKinematics>(*std::move(rig));
+    return;
+  }
+  blink_channel_ = FindName(spec.names, "EyeBlinkLeft");
+  bool found = true;
+  for (int i = 0; i < 3; ++i) found &= (head_[i] = FindName(spec.names, kHeadChannels[i])) >= 0;
+  if (!found) return;
+  double var = 0;
+  for (const Eigen::MatrixXd& r : reference) {
+    Eigen::MatrixXd h(3, r.cols());
+    for (int i = 0; i < 3; ++i) h.row(i) = r.row(head_[i]);
+    var += (h.colwise() - h.rowwise().mean()).squaredNorm();
+    reference_head_.push_back(std::move(h));
+  }
+  if (var == 0) reference_head_.clear();  // head rotation off in every take: nothing to compare
+}
+
+ViewerRow ViewerMeasurer::Measure(const std::string& name,
+                                  const std::vector<Eigen::MatrixXd>& seqs) const {
+  ViewerRow row;
+  row.name = name;
+  std::vector<Eigen::MatrixXf> f;
+  for (const Eigen::MatrixXd& s : seqs) f.push_back(s.cast<float>());
+  if (kin_) row.feet = MeasureFootContact(*kin_, f, spec_.fps);
+  if (blink_channel_ >= 0) row.blinks = MeasureBlinks(f, blink_channel_, spec_.fps);
+  if (!reference_head_.empty()) {
+    std::vector<Eigen::MatrixXd> head;
+    double sd = 0;
+    for (const Eigen::MatrixXd& s : seqs) {
+      Eigen::MatrixXd h(3, s.cols());
+      for (int i = 0; i < 3; ++i) h.row(i) = s.row(head_[i]);
+      const Eigen::MatrixXd c = h.colwise() - h.rowwise().mean();
+      sd += std::sqrt(c.squaredNorm() / std::max<double>(1, 3.0 * h.cols()));
+      head.push_back(std::move(h));
+    }
+    Rng rng(seed_);
+    row.head_fd5 = FdT(head, reference_head_, 5, kMaxClips, &rng);
+    row.head_vel_fd5 = FdT(Differences(head), Differences(reference_head_), 5, kMaxClips, &rng);
+    row.head_std = seqs.empty() ? 0 : sd / static_cast<double>(seqs.size());
+  }
+  return row;
+}
+
+std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
+  std::string out;
+  if (kin_) {
+    absl::StrAppend(&out,
+                    "| Method | planted-toe speed, mean (cm/s) | median (cm/s) | frames with a "
+                    "planted foot |\n|---|---|---|---|\n");
+    for (const ViewerRow& r : rows) {
+      absl::StrAppend(&out, "| ", r.name, " | ", Num(r.feet.planted_speed_mean, "%.1f"), " | ",
+                      Num(r.feet.planted_speed_median, "%.1f"), " | ",
+                      Num(100 * r.feet.planted_share, "%.1f%%"), " |\n");
+    }
+    return out;
+  }
+  const bool head = !reference_head_.empty();
+  absl::StrAppend(&out,
+                  "| Method | blinks / min | blink length, median (frames) | mean | p90 | "
+                  "mean EyeBlinkLeft |",
+                  head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "", "\n|---|---|---|---|---|---|",
+                  head ? "---|---|---|" : "", "\n");
+  for (const ViewerRow& r : rows) {
+    absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, "%.1f"), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_median : -1, "%.0f"), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_mean : -1, "%.1f"), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_p90 : -1, "%.0f"), " | ",
+                    Num(r.blinks.eyelid_mean, "%.3f"), " |");
+    if (head)
+      absl::StrAppend(&out, " ", Num(r.head_fd5, "%.4f"), " | ", Num(r.head_vel_fd5, "%.5f"),
+                      " | ", Num(r.head_std, "%.3f"), " |");
+    absl::StrAppend(&out, "\n");
+  }
+  return out;
+}
+
+}  // namespace undriven

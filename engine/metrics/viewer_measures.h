@@ -1,0 +1,51 @@
+// What a person watching the stream notices and FD does not: feet that
+// slide (bodies), blinks that are too rare or too slow, a head that never
+// moves (faces). One row per method, next to the FD table.
+#ifndef UNDRIVEN_ENGINE_METRICS_VIEWER_MEASURES_H_
+#define UNDRIVEN_ENGINE_METRICS_VIEWER_MEASURES_H_
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "Eigen/Core"
+#include "engine/data/body_kinematics.h"
+#include "engine/data/motion.h"
+#include "engine/metrics/blinks.h"
+#include "engine/metrics/foot_contact.h"
+
+namespace undriven {
+
+struct ViewerRow {
+  std::string name;
+  FootContactMeasures feet;  // bodies
+  BlinkMeasures blinks;      // faces
+  // Faces with head motion in the reference: FD-5 of the head channels
+  // (yaw, pitch, roll; no PCA) and of their frame-to-frame velocity, against
+  // the reference's head channels; the head channels' mean std (radians).
+  double head_fd5 = -1, head_vel_fd5 = -1, head_std = -1;
+};
+
+class ViewerMeasurer {
+ public:
+  // `reference`: raw test sequences (for the head FD). Bodies need a rig in
+  // `spec` (BodyRigFromSpec).
+  ViewerMeasurer(const FeatureSpec& spec, const std::vector<Eigen::MatrixXd>& reference,
+                 uint64_t seed);
+
+  ViewerRow Measure(const std::string& name, const std::vector<Eigen::MatrixXd>& seqs) const;
+  // Markdown table of `rows` (a header and one line each).
+  std::string Table(const std::vector<ViewerRow>& rows) const;
+
+ private:
+  FeatureSpec spec_;
+  std::shared_ptr<const BodyKinematics> kin_;
+  int blink_channel_ = -1;
+  int head_[3] = {-1, -1, -1};
+  std::vector<Eigen::MatrixXd> reference_head_;
+  uint64_t seed_;
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_METRICS_VIEWER_MEASURES_H_

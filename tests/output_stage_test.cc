@@ -1,0 +1,182 @@
+// The output stage (engine/model/output_stage.h): valid values always, feet
+// that plant, blinks like a person; and the shipped models streamed for
+// 20,000 frames per token source with no value outside the training range.
+#include "engine/model/output_stage.h"
+
+#include <cmath>
+#include <limits>
+
+#include "engine/data/body_kinematics.h"
+#include "engine/metrics/blinks.h"
+#include "engine/metrics/foot_contact.h"
+#include "engine/model/motion_model.h"
+#include "gtest/gtest.h"
+
+namespace undriven {
+namespace {
+
+// A face spec with an eyelid pair, one blendshape and a constant channel.
+FeatureSpec FaceSpec() {
+  FeatureSpec s;
+  s.kind = MotionKind::kFace;
+  s.fps = 30;
+  s.names = {"EyeBlinkLeft", "EyeBlinkRight", "JawOpen", "HeadYaw"};
+  return s;
+}
+
+// Eyes open at 0.1 with a 3-frame blink (0.3, 0.9, 0.9, 0.9, 0.3) every
+// `every` frames; the jaw wanders in [0, 0.6]; HeadYaw is 0 throughout.
+MotionClip BlinkingClip(int frames, int every) {
+  MotionClip c;
+  c.source = "synthetic";
+  c.frames.setZero(4, frames);
+  for (int t = 0; t < frames; ++t) {
+    const int k = t % every;
+    const float lid = k == 10 || k == 14 ? 0.3f : (k >= 11 && k <= 13 ? 0.9f : 0.1f);
+    c.frames(0, t) = c.frames(1, t) = lid;
+    c.frames(2, t) = 0.3f + 0.3f * std::sin(0.05f * static_cast<float>(t));
+  }
+  return c;
+}
+
+TEST(OutputStats, FitFindsRangesBlinksAndTheirRhythm) {
+  absl::StatusOr<OutputStats> s = FitOutputStats(FaceSpec(), {BlinkingClip(3000, 120)});
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_FLOAT_EQ(s->lo[0], 0.1f);
+  EXPECT_FLOAT_EQ(s->hi[0], 0.9f);
+  EXPECT_EQ(s->lo[3], 0.0f);
+  EXPECT_EQ(s->hi[3], 0.0f);
+  ASSERT_TRUE(s->has_blinks());
+  EXPECT_EQ(s->blink_shapes.size(), 25u);
+  for (float iv : s->blink_intervals) EXPECT_EQ(iv, 120.0f);
+  EXPECT_FLOAT_EQ(s->eyelid_cap_left, 0.1f) << "open-eye level, blinks excluded";
+}
+
+TEST(OutputStats, RoundTripAndCorruptTensorsAreNamed) {
+  absl::StatusOr<OutputStats> s = FitOutputStats(FaceSpec(), {BlinkingClip(1000, 100)});
+  ASSERT_TRUE(s.ok());
+  Checkpoint c;
+  c.spec = FaceSpec();
+  SaveOutputStats(*s, &c);
+  absl::StatusOr<std::optional<OutputStats>> back = LoadOutputStats(c);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->has_value());
+  EXPECT_EQ((*back)->blink_shapes.size(), s->blink_shapes.size());
+  EXPECT_EQ((*back)->lo, s->lo);
+  Checkpoint bad = c;
+  bad.tensors["output.blink_lengths"](0) = 1e6f;
+  EXPECT_NE(LoadOutputStats(bad).status().message().find("blink lengths"), std::string::npos);
+  bad = c;
+  bad.tensors["output.range"](0, 0) = 2.0f;  // lo above hi
+  EXPECT_EQ(LoadOutputStats(bad).status().code(), absl::StatusCode::kInvalidArgument);
+  Checkpoint none;
+  none.spec = FaceSpec();
+  ASSERT_TRUE(LoadOutputStats(none).ok());
+  EXPECT_FALSE(LoadOutputStats(none)->has_value());
+}
+
+TEST(OutputStage, ClampsKeepsConstantsExactAndRefusesNonFinite) {
+  auto s = std::make_shared<OutputStats>(*FitOutputStats(FaceSpec(), {BlinkingClip(600, 100)}));
+  s->blink_shapes.clear();  // values only
+  OutputStage stage(s, nullptr, 30, 1);
+  float f[4] = {-0.02f, 1.5f, 0.25f, 0.07f};
+  ASSERT_TRUE(stage.Apply(f));
+  EXPECT_EQ(f[0], s->lo[0]);
+  EXPECT_EQ(f[1], s->hi[1]);
+  EXPECT_FLOAT_EQ(f[2], 0.25f);
+  EXPECT_EQ(f[3], 0.0f) << "a channel constant in training is emitted as exactly that";
+  float nan[4] = {0.2f, std::numeric_limits<float>::quiet_NaN(), 0.1f, 0};
+  EXPECT_FALSE(stage.Apply(nan));
+  EXPECT_EQ(nan[0], 0.2f) << "a refused frame is left as it was";
+  float inf[4] = {0.2f, 0.2f, std::numeric_limits<float>::infinity(), 0};
+  EXPECT_FALSE(stage.Apply(inf));
+}
+
+TEST(OutputStage, BlinksAtTheDataRateWhateverThePolicyDoes) {
+  auto s = std::make_shared<const OutputStats>(
+      *FitOutputStats(FaceSpec(), {BlinkingClip(6000, 120)}));  // 15 blinks a minute
+  OutputStage stage(s, nullptr, 30, 7);
+  // A policy whose eyes stay shut (a held "closed" token): capped, then blinked.
+  Eigen::MatrixXf out(4, 18000);
+  for (int t = 0; t < out.cols(); ++t) {
+    float f[4] = {0.8f, 0.8f, 0.3f, 0};
+    ASSERT_TRUE(stage.Apply(f));
+    for (int i = 0; i < 4; ++i) out(i, t) = f[i];
+  }
+  const BlinkMeasures m = MeasureBlinks({out}, 0, 30);
+  EXPECT_NEAR(m.per_minute, 15.0, 1.0);
+  EXPECT_EQ(m.length_median, 3) << "the data's blinks, not the policy's closed eyes";
+  EXPECT_NEAR(m.eyelid_mean, 0.1 + 3.0 * 0.8 / 120 + 2 * 0.2 / 120, 0.02);
+}
+
+// The shipped models as the server streams them: the policy stepped, then
+// denormalised and put through the model's output stage (Session::Deliver).
+void StreamAndCheck(const std::string& kind) {
+  const std::string path = std::string(UNDRIVEN_MODELS_DIR) + "/" + kind + "/1/model.ckpt";
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(path);
+  ASSERT_TRUE(m.ok()) << m.status();
+  const MotionModel& model = **m;
+  ASSERT_TRUE(model.has_fitted_output()) << kind << ": shipped without fitted output stats";
+  const OutputStats& st = *model.output_stats();
+  for (TokenSourceKind source : model.SupportedTokenSources()) {
+    TokenSourceOptions to;
+    to.kind = source;
+    to.seed = 3;
+    std::unique_ptr<TokenSource> tokens = *model.MakeTokenSource(to);
+    PolicyState state = model.policy()->NewState(5, 0, Eigen::MatrixXf());
+    OutputStage stage = model.MakeOutputStage(9);
+    LowLevelPolicy::Workspace ws;
+    Eigen::MatrixXf out(model.dim(), 1);
+    PolicyState* states[1] = {&state};
+    int64_t outside = 0, refused = 0;
+    for (int t = 0; t < 20000; ++t) {
+      state.token = tokens->Next();
+      model.policy()->Step(states, &ws, &out);
+      Eigen::VectorXf raw = out.col(0).cwiseProduct(model.norm().std) + model.norm().mean;
+      if (!stage.Apply(raw.data())) {
+        ++refused;
+        continue;
+      }
+      for (int i = 0; i < model.dim(); ++i) outside += raw[i] < st.lo[i] || raw[i] > st.hi[i];
+      if (kind == "face") {
+        for (int i = 0; i < 52; ++i) outside += raw[i] < 0.0f || raw[i] > 1.0f;  // ARKit weights
+      }
+    }
+    EXPECT_EQ(outside, 0) << kind << " " << TokenSourceKindName(source);
+    EXPECT_EQ(refused, 0) << kind << " " << TokenSourceKindName(source);
+  }
+}
+
+TEST(ShippedModels, TwentyThousandFramesPerSourceStayInRange) {
+  StreamAndCheck("face");
+  StreamAndCheck("body");
+}
+
+TEST(ShippedModels, TheBodyStreamPlantsItsFeet) {
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(std::string(UNDRIVEN_MODELS_DIR) + "/body/1/model.ckpt");
+  ASSERT_TRUE(m.ok()) << m.status();
+  const MotionModel& model = **m;
+  ASSERT_NE(model.kinematics(), nullptr) << "the shipped body has no feet to plant";
+  std::unique_ptr<TokenSource> tokens = *model.MakeTokenSource({});
+  PolicyState state = model.policy()->NewState(5, 0, Eigen::MatrixXf());
+  OutputStage stage = model.MakeOutputStage(9);
+  LowLevelPolicy::Workspace ws;
+  Eigen::MatrixXf out(model.dim(), 1), bare(model.dim(), 3000), streamed(model.dim(), 3000);
+  PolicyState* states[1] = {&state};
+  for (int t = 0; t < 3000; ++t) {
+    state.token = tokens->Next();
+    model.policy()->Step(states, &ws, &out);
+    bare.col(t) = out.col(0).cwiseProduct(model.norm().std) + model.norm().mean;
+    streamed.col(t) = bare.col(t);
+    ASSERT_TRUE(stage.Apply(streamed.col(t).data()));
+  }
+  const FootContactMeasures b = MeasureFootContact(*model.kinematics(), {bare}, 30);
+  const FootContactMeasures s = MeasureFootContact(*model.kinematics(), {streamed}, 30);
+  EXPECT_LT(s.planted_speed_median, 0.25 * b.planted_speed_median)
+      << "bare " << b.planted_speed_median << " cm/s, streamed " << s.planted_speed_median;
+  EXPECT_GT(s.planted_share, 0.85) << "a foot is down in most real frames";
+}
+
+}  // namespace
+}  // namespace undriven
