@@ -138,8 +138,14 @@ void StreamAndCheck(const std::string& kind) {
         continue;
       }
       for (int i = 0; i < model.dim(); ++i) outside += raw[i] < st.lo[i] || raw[i] > st.hi[i];
-      if (kind == "face") {
-        for (int i = 0; i < 52; ++i) outside += raw[i] < 0.0f || raw[i] > 1.0f;  // ARKit weights
+      if (kind == "face") {  // ARKit weights live in [0, 1]
+        for (int i = 0; i < 52; ++i) {
+          const bool out_of_unit = raw[i] < 0.0f || raw[i] > 1.0f;
+          outside += out_of_unit;
+          if (out_of_unit && outside < 3)
+            ADD_FAILURE() << model.spec().names[i] << " = " << raw[i] << " (training range "
+                          << st.lo[i] << " .. " << st.hi[i] << ")";
+        }
       }
     }
     EXPECT_EQ(outside, 0) << kind << " " << TokenSourceKindName(source);

@@ -49,7 +49,8 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
   for (int i = 0; i < 3; ++i) {
     ch[i] = FindName(face_spec.names, kHeadChannels[i]);
     if (ch[i] < 0)
-      return absl::NotFoundError(absl::StrCat("the face data has no ", kHeadChannels[i], " channel"));
+      return absl::NotFoundError(
+          absl::StrCat("the face data has no ", kHeadChannels[i], " channel"));
   }
   if (face.empty()) return absl::InvalidArgumentError("no face clips to give head motion to");
   Rng rng(seed);
@@ -64,8 +65,7 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
     MotionClip c;
     c.source = absl::StrCat(f.source, "+head:", h.source);
     c.frames = f.frames.middleCols(start, T);
-    for (int i = 0; i < 3; ++i)
-      c.frames.row(ch[i]) = h.frames.row(i).head(T).array() - mean[i];
+    for (int i = 0; i < 3; ++i) c.frames.row(ch[i]) = h.frames.row(i).head(T).array() - mean[i];
     out.push_back(std::move(c));
   }
   return out;

@@ -90,8 +90,8 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
   absl::StrAppend(&out,
                   "| Method | blinks / min | blink length, median (frames) | mean | p90 | "
                   "mean EyeBlinkLeft |",
-                  head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "", "\n|---|---|---|---|---|---|",
-                  head ? "---|---|---|" : "", "\n");
+                  head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "",
+                  "\n|---|---|---|---|---|---|", head ? "---|---|---|" : "", "\n");
   for (const ViewerRow& r : rows) {
     absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, "%.1f"), " | ",
                     Num(r.blinks.blinks ? r.blinks.length_median : -1, "%.0f"), " | ",
@@ -99,8 +99,8 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
                     Num(r.blinks.blinks ? r.blinks.length_p90 : -1, "%.0f"), " | ",
                     Num(r.blinks.eyelid_mean, "%.3f"), " |");
     if (head)
-      absl::StrAppend(&out, " ", Num(r.head_fd5, "%.4f"), " | ", Num(r.head_vel_fd5, "%.5f"),
-                      " | ", Num(r.head_std, "%.3f"), " |");
+      absl::StrAppend(&out, " ", Num(r.head_fd5, "%.4f"), " | ", Num(r.head_vel_fd5, "%.5f"), " | ",
+                      Num(r.head_std, "%.3f"), " |");
     absl::StrAppend(&out, "\n");
   }
   return out;

@@ -17,7 +17,7 @@ namespace {
 constexpr int kMaxBlinkShapes = 512;
 constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the threshold
 constexpr int kBlinkTail = 3;  // and after it falls back
-constexpr double kOpenEyeQuantile = 0.95;
+constexpr double kOpenEyeQuantile = 0.75;
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
   auto it = std::find(names.begin(), names.end(), name);
@@ -34,8 +34,10 @@ double Quantile(std::vector<float> v, double q) {
 void FitBlinks(const std::vector<MotionClip>& train, OutputStats* s) {
   std::vector<float> open_left, open_right;
   std::vector<Eigen::Matrix2Xf> shapes;
+  int64_t total_frames = 0;
   for (const MotionClip& c : train) {
     const int T = c.num_frames();
+    total_frames += T;
     const int d = static_cast<int>(c.frames.rows());
     std::vector<BlinkEvent> ev = FindBlinks(c.frames.data() + s->blink_left, T, d);
     std::vector<bool> in_blink(T, false);
@@ -59,6 +61,15 @@ void FitBlinks(const std::vector<MotionClip>& train, OutputStats* s) {
   const size_t n = shapes.size();
   const size_t keep = std::min<size_t>(n, kMaxBlinkShapes);
   for (size_t i = 0; i < keep; ++i) s->blink_shapes.push_back(shapes[i * n / keep]);
+  // Intervals inside takes miss the gaps before a take's first blink and
+  // after its last: rescaled so their mean is the data's frames per blink.
+  if (!s->blink_intervals.empty() && !shapes.empty()) {
+    double sum = 0;
+    for (float v : s->blink_intervals) sum += v;
+    const double mean = sum / static_cast<double>(s->blink_intervals.size());
+    const double per_blink = static_cast<double>(total_frames) / static_cast<double>(shapes.size());
+    for (float& v : s->blink_intervals) v = static_cast<float>(v * per_blink / mean);
+  }
   s->eyelid_cap_left = static_cast<float>(Quantile(open_left, kOpenEyeQuantile));
   s->eyelid_cap_right = static_cast<float>(Quantile(open_right, kOpenEyeQuantile));
   if (s->blink_intervals.empty() || s->blink_shapes.empty()) {
@@ -92,6 +103,16 @@ absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
     for (const MotionClip& c : train) frames.push_back(c.frames);
     for (double f : FootFloorHeights(kin, frames)) s.foot_floor.push_back(static_cast<float>(f));
   } else {
+    // Blendshape weights live in [0, 1] whatever resampling did to the data
+    // (linear interpolation leaves values like -7e-9); the head and eye
+    // angles are the only other face channels.
+    for (int i = 0; i < d; ++i) {
+      const std::string& n = spec.names[i];
+      if (n.rfind("Head", 0) == 0 || n.rfind("LeftEye", 0) == 0 || n.rfind("RightEye", 0) == 0)
+        continue;
+      s.lo[i] = std::clamp(s.lo[i], 0.0f, 1.0f);
+      s.hi[i] = std::clamp(s.hi[i], 0.0f, 1.0f);
+    }
     s.blink_left = FindName(spec.names, "EyeBlinkLeft");
     s.blink_right = FindName(spec.names, "EyeBlinkRight");
     if (s.blink_left >= 0 && s.blink_right >= 0) {

@@ -16,7 +16,7 @@
 //                  not jerk. A second foot that slides while both are down
 //                  is not corrected (that needs leg IK).
 //   blinks         (faces) the policy's eyelids are capped at the open-eye
-//                  level of the training data (its 95th percentile outside
+//                  level of the training data (its 75th percentile outside
 //                  blinks), and blinks are laid over them: real blink
 //                  trajectories cut from the training takes, at intervals
 //                  drawn from the intervals between the takes' blinks. A
