@@ -19,9 +19,8 @@ int FindName(const std::vector<std::string>& names, const std::string& name) {
   return it == names.end() ? -1 : static_cast<int>(it - names.begin());
 }
 
-std::string Num(double v, const char* fmt = "%.2f") {
-  return v < 0 ? "—" : absl::StrFormat(fmt, v);
-}
+// `digits` after the point; "—" for a measure that does not apply (< 0).
+std::string Num(double v, int digits) { return v < 0 ? "—" : absl::StrFormat("%.*f", digits, v); }
 
 }  // namespace
 
@@ -80,9 +79,9 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
                     "| Method | planted-toe speed, mean (cm/s) | median (cm/s) | frames with a "
                     "planted foot |\n|---|---|---|---|\n");
     for (const ViewerRow& r : rows) {
-      absl::StrAppend(&out, "| ", r.name, " | ", Num(r.feet.planted_speed_mean, "%.1f"), " | ",
-                      Num(r.feet.planted_speed_median, "%.1f"), " | ",
-                      Num(100 * r.feet.planted_share, "%.1f%%"), " |\n");
+      absl::StrAppend(&out, "| ", r.name, " | ", Num(r.feet.planted_speed_mean, 1), " | ",
+                      Num(r.feet.planted_speed_median, 1), " | ",
+                      Num(100 * r.feet.planted_share, 1) + "%", " |\n");
     }
     return out;
   }
@@ -93,14 +92,14 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
                   head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "",
                   "\n|---|---|---|---|---|---|", head ? "---|---|---|" : "", "\n");
   for (const ViewerRow& r : rows) {
-    absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, "%.1f"), " | ",
-                    Num(r.blinks.blinks ? r.blinks.length_median : -1, "%.0f"), " | ",
-                    Num(r.blinks.blinks ? r.blinks.length_mean : -1, "%.1f"), " | ",
-                    Num(r.blinks.blinks ? r.blinks.length_p90 : -1, "%.0f"), " | ",
-                    Num(r.blinks.eyelid_mean, "%.3f"), " |");
+    absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, 1), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_median : -1, 0), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_mean : -1, 1), " | ",
+                    Num(r.blinks.blinks ? r.blinks.length_p90 : -1, 0), " | ",
+                    Num(r.blinks.eyelid_mean, 3), " |");
     if (head)
-      absl::StrAppend(&out, " ", Num(r.head_fd5, "%.4f"), " | ", Num(r.head_vel_fd5, "%.5f"), " | ",
-                      Num(r.head_std, "%.3f"), " |");
+      absl::StrAppend(&out, " ", Num(r.head_fd5, 4), " | ", Num(r.head_vel_fd5, 5), " | ",
+                      Num(r.head_std, 3), " |");
     absl::StrAppend(&out, "\n");
   }
   return out;
