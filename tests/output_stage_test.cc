@@ -184,5 +184,30 @@ TEST(ShippedModels, TheBodyStreamPlantsItsFeet) {
   EXPECT_GT(s.planted_share, 0.85) << "a foot is down in most real frames";
 }
 
+TEST(BodyKinematics, TwoBoneIkPutsTheAnkleOnTheTargetAndKeepsTheFootsRotation) {
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(std::string(UNDRIVEN_MODELS_DIR) + "/body/1/model.ckpt");
+  ASSERT_TRUE(m.ok()) << m.status();
+  const BodyKinematics& kin = *(*m)->kinematics();
+  ASSERT_EQ(kin.legs().size(), 2u);
+  // A real pose: the policy's starting window's last frame.
+  PolicyState state = (*m)->policy()->NewState(1, 0, Eigen::MatrixXf());
+  Eigen::VectorXf x = state.window.col(state.window.cols() - 1);
+  x = x.cwiseProduct((*m)->norm().std) + (*m)->norm().mean;
+  for (const BodyKinematics::Leg& leg : kin.legs()) {
+    ASSERT_GE(leg.hip, 0);
+    std::vector<Eigen::Matrix3d> r, r2;
+    std::vector<Eigen::Vector3d> p, p2;
+    kin.Pose(x.data(), &r, &p);
+    const Eigen::Vector3d target = p[leg.ankle] + Eigen::Vector3d(3, 1, -2);
+    Eigen::VectorXf y = x;
+    SolveLeg(kin, leg, target, r, p, y.data());
+    kin.Pose(y.data(), &r2, &p2);
+    EXPECT_LT((p2[leg.ankle] - target).norm(), 0.05) << "ankle misses the target";
+    EXPECT_LT((r2[leg.ankle] - r[leg.ankle]).norm(), 1e-4) << "the foot turned";
+    EXPECT_LT((p2[leg.hip] - p[leg.hip]).norm(), 1e-9) << "the hip moved";
+  }
+}
+
 }  // namespace
 }  // namespace undriven

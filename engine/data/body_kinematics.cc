@@ -43,6 +43,93 @@ BodyKinematics::BodyKinematics(BodyRig rig) : rig_(std::move(rig)) {
         feet_.push_back(j);
     if (!feet_.empty()) break;
   }
+  for (int f : feet_) {
+    Leg leg;
+    leg.foot = f;
+    leg.ankle = sk.joints[f].parent;
+    leg.knee = leg.ankle >= 0 ? sk.joints[leg.ankle].parent : -1;
+    leg.hip = leg.knee >= 0 ? sk.joints[leg.knee].parent : -1;
+    const bool ok = leg.hip >= 0 && below_root_[leg.hip] && leg.hip != rig_.motion_root &&
+                    feature_of_[leg.hip] >= 0 && feature_of_[leg.knee] >= 0 &&
+                    feature_of_[leg.ankle] >= 0;
+    if (!ok) leg.hip = -1;
+    legs_.push_back(leg);
+  }
+}
+
+void BodyKinematics::Pose(const float* x, std::vector<Eigen::Matrix3d>* r,
+                          std::vector<Eigen::Vector3d>* p) const {
+  const BvhSkeleton& sk = rig_.skeleton;
+  const int J = static_cast<int>(sk.joints.size());
+  r->assign(J, Eigen::Matrix3d::Identity());
+  p->assign(J, Eigen::Vector3d::Zero());
+  for (int j = rig_.motion_root; j < J; ++j) {
+    if (!below_root_[j]) continue;
+    const int f = feature_of_[j];
+    const Eigen::Matrix3d local = f >= 0 ? Rotation6d(x + f) : Eigen::Matrix3d::Identity();
+    if (j == rig_.motion_root) {
+      (*r)[j] = local;
+      (*p)[j] = Eigen::Vector3d(0, x[0], 0);
+    } else {
+      const int par = sk.joints[j].parent;
+      (*p)[j] = (*p)[par] + (*r)[par] * sk.joints[j].offset;
+      (*r)[j] = (*r)[par] * local;
+    }
+  }
+}
+
+namespace {
+
+double AngleBetween(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
+  const double n = a.norm() * b.norm();
+  if (n < 1e-12) return 0;
+  return std::acos(std::clamp(a.dot(b) / n, -1.0, 1.0));
+}
+
+Eigen::Matrix3d AxisAngle(double angle, const Eigen::Vector3d& axis) {
+  const double n = axis.norm();
+  if (n < 1e-12 || angle == 0) return Eigen::Matrix3d::Identity();
+  return Eigen::AngleAxisd(angle, axis / n).toRotationMatrix();
+}
+
+void Write6d(const Eigen::Matrix3d& r, float* out) {
+  double r6[6];
+  RotationTo6d(r, r6);
+  for (int i = 0; i < 6; ++i) out[i] = static_cast<float>(r6[i]);
+}
+
+}  // namespace
+
+void SolveLeg(const BodyKinematics& kin, const BodyKinematics::Leg& leg,
+              const Eigen::Vector3d& target, const std::vector<Eigen::Matrix3d>& r,
+              const std::vector<Eigen::Vector3d>& p, float* x) {
+  if (leg.hip < 0) return;
+  const BvhSkeleton& sk = kin.rig().skeleton;
+  const Eigen::Vector3d a = p[leg.hip], b = p[leg.knee], c = p[leg.ankle];
+  const double lab = (b - a).norm(), lcb = (b - c).norm();
+  if (lab < 1e-9 || lcb < 1e-9) return;
+  const double eps = 1e-4 * (lab + lcb);
+  const double lat = std::clamp((target - a).norm(), std::abs(lab - lcb) + eps, lab + lcb - eps);
+  // Holden's two-joint IK: open or close the knee to the target distance,
+  // then swing the hip toward the target.
+  const double ac_ab_0 = AngleBetween(c - a, b - a);
+  const double ba_bc_0 = AngleBetween(a - b, c - b);
+  const double ac_at_0 = AngleBetween(c - a, target - a);
+  const double ac_ab_1 =
+      std::acos(std::clamp((lcb * lcb - lab * lab - lat * lat) / (-2 * lab * lat), -1.0, 1.0));
+  const double ba_bc_1 =
+      std::acos(std::clamp((lat * lat - lab * lab - lcb * lcb) / (-2 * lab * lcb), -1.0, 1.0));
+  Eigen::Vector3d axis0 = (c - a).cross(b - a);
+  if (axis0.norm() < 1e-9) axis0 = r[leg.hip] * Eigen::Vector3d::UnitX();  // a straight leg
+  const Eigen::Vector3d axis1 = (c - a).cross(target - a);
+  const Eigen::Matrix3d hip_turn = AxisAngle(ac_at_0, axis1) * AxisAngle(ac_ab_1 - ac_ab_0, axis0);
+  const Eigen::Matrix3d hip = hip_turn * r[leg.hip];
+  const Eigen::Matrix3d knee = hip_turn * AxisAngle(ba_bc_1 - ba_bc_0, axis0) * r[leg.knee];
+  const Eigen::Matrix3d& ankle = r[leg.ankle];  // the foot keeps its world rotation
+  const int parent = sk.joints[leg.hip].parent;
+  Write6d(r[parent].transpose() * hip, x + kin.FeatureOf(leg.hip));
+  Write6d(hip.transpose() * knee, x + kin.FeatureOf(leg.knee));
+  Write6d(knee.transpose() * ankle, x + kin.FeatureOf(leg.ankle));
 }
 
 std::vector<std::string> BodyKinematics::FootNames() const {

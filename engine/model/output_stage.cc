@@ -18,6 +18,7 @@ constexpr int kMaxBlinkShapes = 512;
 constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the threshold
 constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.75;
+constexpr double kMaxPin = 10.0;  // rig units (cm): the most a pinned foot is held back by
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
   auto it = std::find(names.begin(), names.end(), name);
@@ -221,6 +222,8 @@ OutputStage::OutputStage(std::shared_ptr<const OutputStats> stats,
   if (kin_) {
     feet_now_.resize(kin_->feet().size());
     feet_prev_.resize(kin_->feet().size());
+    locked_.assign(kin_->feet().size(), false);
+    lock_.resize(kin_->feet().size());
   }
   // The first blink comes somewhere within a first interval, not at once.
   if (stats_->has_blinks()) until_blink_ = static_cast<int>(rng_.Below(NextInterval())) + 1;
@@ -285,9 +288,57 @@ void OutputStage::PlantFeet(float* x) {
     const Eigen::Vector2d out = model + best_w * (best - model);
     x[1] = static_cast<float>(out.x());
     x[2] = static_cast<float>(out.y());
+    // Where the root is now, as a viewer integrates it (BodyFramesToBvh).
+    root_ += Eigen::AngleAxisd(heading_, Eigen::Vector3d::UnitY()) *
+             Eigen::Vector3d(x[1], 0, x[2]) / fps_;
+    heading_ += x[3] / fps_;
   }
+  PinFeet(x);
   feet_prev_.swap(feet_now_);
   have_prev_ = true;
+}
+
+void OutputStage::PinFeet(float* x) {
+  // A foot that touched down stays where it touched down until it lifts
+  // (above release_height): the lowest foot is held by the root's motion
+  // above, any other planted foot by turning its hip and knee (two-bone IK).
+  const Eigen::Matrix3d yaw =
+      Eigen::AngleAxisd(heading_, Eigen::Vector3d::UnitY()).toRotationMatrix();
+  bool solved = false;
+  for (size_t f = 0; f < feet_now_.size(); ++f) {
+    const BodyKinematics::Leg& leg = kin_->legs()[f];
+    const double above = feet_now_[f].y() - stats_->foot_floor[f];
+    const Eigen::Vector3d world = root_ + yaw * feet_now_[f];
+    if (above >= stats_->release_height || leg.hip < 0) {
+      locked_[f] = false;
+      continue;
+    }
+    if (!locked_[f]) {
+      if (above < stats_->contact_height) {
+        locked_[f] = true;
+        lock_[f] = world;
+      }
+      continue;
+    }
+    Eigen::Vector3d to = yaw.transpose() * (lock_[f] - root_);
+    to.y() = feet_now_[f].y();  // pinned on the floor plane, its height left to the pose
+    Eigen::Vector3d delta = to - feet_now_[f];
+    if (delta.norm() > kMaxPin) {
+      // The pose has walked away from the pin farther than the leg should
+      // stretch: the pin follows, so the foot slides at the pose's pace
+      // instead of jumping back in one frame.
+      delta *= kMaxPin / delta.norm();
+      lock_[f] = root_ + yaw * (feet_now_[f] + delta);
+    }
+    const double w = std::clamp(
+        (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
+        1.0);
+    if (w * delta.norm() < 1e-3) continue;
+    kin_->Pose(x, &pose_r_, &pose_p_);
+    SolveLeg(*kin_, leg, pose_p_[leg.ankle] + w * delta, pose_r_, pose_p_, x);
+    solved = true;
+  }
+  if (solved) kin_->Positions(x, kin_->feet(), feet_now_.data());
 }
 
 void OutputStage::Blink(float* x) {

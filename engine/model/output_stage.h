@@ -13,8 +13,10 @@
 //                  lowest foot then anchors: the root's planar velocity is
 //                  the one that keeps it where it was (root motion from
 //                  contacts), fading out between 3 and 6 cm so the root does
-//                  not jerk. A second foot that slides while both are down
-//                  is not corrected (that needs leg IK).
+//                  not jerk. Any other foot that touched down is pinned
+//                  where it did, by two-bone IK on its hip and knee, until
+//                  it lifts above 6 cm; a pose that walks more than 10 cm
+//                  away from the pin drags it along (a slide, not a jump).
 //   blinks         (faces) the policy's eyelids are capped at the open-eye
 //                  level of the training data (its 75th percentile outside
 //                  blinks), and blinks are laid over them: real blink
@@ -87,6 +89,7 @@ class OutputStage {
 
  private:
   void PlantFeet(float* frame);
+  void PinFeet(float* frame);
   void Blink(float* frame);
   int NextInterval();
 
@@ -96,6 +99,12 @@ class OutputStage {
   Rng rng_;
   std::vector<Eigen::Vector3d> feet_now_, feet_prev_;
   bool have_prev_ = false;
+  Eigen::Vector3d root_ = Eigen::Vector3d::Zero();  // planar position, as a viewer integrates it
+  double heading_ = 0;
+  std::vector<bool> locked_;
+  std::vector<Eigen::Vector3d> lock_;  // where each locked foot touched down (world)
+  std::vector<Eigen::Matrix3d> pose_r_;
+  std::vector<Eigen::Vector3d> pose_p_;
   int until_blink_ = 0;  // frames to the next blink's start
   int blink_ = -1;       // the shape playing, or -1
   int blink_frame_ = 0;  // its frame
