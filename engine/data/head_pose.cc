@@ -54,11 +54,18 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
   }
   if (face.empty()) return absl::InvalidArgumentError("no face clips to give head motion to");
   Rng rng(seed);
+  // Face clips are drawn by length (a uniformly random frame's clip), so the
+  // paired data keeps the face takes' own mix of expressions.
+  std::vector<uint64_t> ends;
+  uint64_t total = 0;
+  for (const MotionClip& f : face) ends.push_back(total += static_cast<uint64_t>(f.num_frames()));
+  if (total == 0) return absl::InvalidArgumentError("the face clips have no frames");
   std::vector<MotionClip> out;
   out.reserve(heads.size());
   for (const MotionClip& h : heads) {
     if (h.frames.rows() != 3) return absl::InvalidArgumentError("a head track is not 3 x T");
-    const MotionClip& f = face[rng.Below(face.size())];
+    const uint64_t at = rng.Below(total);
+    const MotionClip& f = face[std::upper_bound(ends.begin(), ends.end(), at) - ends.begin()];
     const int T = std::min(h.num_frames(), f.num_frames());
     if (T < 2) continue;
     const int start = static_cast<int>(rng.Below(static_cast<uint64_t>(f.num_frames() - T + 1)));

@@ -33,7 +33,8 @@ absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& body_spec,
 
 // Gives face clips head motion: for every head track, a window of the same
 // length (or the face clip's length, if shorter) from a face clip drawn at
-// random, with the head channels replaced by the track minus `mean` (3).
+// random by length, with the head channels replaced by the track minus
+// `mean` (3).
 // The face clips' other channels are kept as they are.
 absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face_spec,
                                                          const std::vector<MotionClip>& face,

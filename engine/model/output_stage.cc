@@ -18,6 +18,7 @@ constexpr int kMaxBlinkShapes = 512;
 constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the threshold
 constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.75;
+constexpr double kRootSmoothing = 0.35;
 constexpr double kMaxPin = 10.0;  // rig units (cm): the most a pinned foot is held back by
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
@@ -285,7 +286,14 @@ void OutputStage::PlantFeet(float* x) {
         best_w = w;
       }
     }
-    const Eigen::Vector2d out = model + best_w * (best - model);
+    // Smoothed (exponentially, kRootSmoothing per frame): the pose's
+    // frame-to-frame jitter would otherwise shake the root; what the
+    // smoothing lets slide, PinFeet holds.
+    const Eigen::Vector2d anchored = model + best_w * (best - model);
+    if (!have_vel_) vel_ = anchored;
+    have_vel_ = true;
+    vel_ += kRootSmoothing * (anchored - vel_);
+    const Eigen::Vector2d out = vel_;
     x[1] = static_cast<float>(out.x());
     x[2] = static_cast<float>(out.y());
     // Where the root is now, as a viewer integrates it (BodyFramesToBvh).

@@ -12,11 +12,11 @@
 //                  moves so that it touches it (fading out up to 6 cm). The
 //                  lowest foot then anchors: the root's planar velocity is
 //                  the one that keeps it where it was (root motion from
-//                  contacts), fading out between 3 and 6 cm so the root does
-//                  not jerk. Any other foot that touched down is pinned
-//                  where it did, by two-bone IK on its hip and knee, until
-//                  it lifts above 6 cm; a pose that walks more than 10 cm
-//                  away from the pin drags it along (a slide, not a jump).
+//                  contacts), fading out between 3 and 6 cm and smoothed
+//                  over a few frames so the root does not jerk. Any other foot that touched down is
+//                  pinned where it did, by two-bone IK on its hip and knee, until it lifts above 6
+//                  cm; a pose that walks more than 10 cm away from the pin drags it along (a slide,
+//                  not a jump).
 //   blinks         (faces) the policy's eyelids are capped at the open-eye
 //                  level of the training data (its 75th percentile outside
 //                  blinks), and blinks are laid over them: real blink
@@ -101,6 +101,8 @@ class OutputStage {
   bool have_prev_ = false;
   Eigen::Vector3d root_ = Eigen::Vector3d::Zero();  // planar position, as a viewer integrates it
   double heading_ = 0;
+  Eigen::Vector2d vel_ = Eigen::Vector2d::Zero();
+  bool have_vel_ = false;
   std::vector<bool> locked_;
   std::vector<Eigen::Vector3d> lock_;  // where each locked foot touched down (world)
   std::vector<Eigen::Matrix3d> pose_r_;
