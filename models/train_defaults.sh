@@ -26,6 +26,8 @@ for preset in norl amp ase; do
   time_it $T policy --data="$DATA" --out="$WORK" --model=$KIND --preset=$preset --steps=$ABLATION_STEPS \
     --publish=$KIND-$preset
 done
+# Last: the output stage's statistics (ranges, feet, blinks) on the shipped policy.
+time_it $T output --data="$DATA" --out="$WORK" --model=$KIND
 mkdir -p models/$KIND/1
 latest=$(ls "$WORK/$KIND" | grep -E '^[0-9]+$' | sort -n | tail -1)
 cp "$WORK/$KIND/$latest/model.ckpt" models/$KIND/1/model.ckpt.tmp
