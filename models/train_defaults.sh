@@ -16,7 +16,11 @@ rm -rf "$WORK" && mkdir -p "$WORK"
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 time_it() { local s=$(date +%s); "$@"; log "took $(( $(date +%s) - s )) s: $*"; }
 
-time_it $T vqvae --flagfile=models/configs/$KIND-vqvae.flags --data="$DATA" --out="$WORK" --model=$KIND
+# Faces take their head motion from the body mocap (the face takes have none;
+# this makes the face model CC BY-NC like the body data). HEAD=0: without.
+HEAD_FLAG=""
+[ "$KIND" = face ] && [ "${HEAD:-1}" = 1 ] && HEAD_FLAG="--head_from_body"
+time_it $T vqvae --flagfile=models/configs/$KIND-vqvae.flags --data="$DATA" --out="$WORK" --model=$KIND $HEAD_FLAG
 time_it $T prior --data="$DATA" --out="$WORK" --model=$KIND --context=4 --prior_hidden=256 --prior_epochs=30
 # The shipped policy: all three rewards, 48-frame differentiable rollouts.
 time_it $T policy --data="$DATA" --out="$WORK" --model=$KIND --preset=ours --steps=$STEPS --unroll=48 --batch=128

@@ -138,7 +138,7 @@ void StreamAndCheck(const std::string& kind) {
         continue;
       }
       for (int i = 0; i < model.dim(); ++i) outside += raw[i] < st.lo[i] || raw[i] > st.hi[i];
-      if (kind == "face") {  // ARKit weights live in [0, 1]
+      if (kind != "body") {  // ARKit weights live in [0, 1]
         for (int i = 0; i < 52; ++i) {
           const bool out_of_unit = raw[i] < 0.0f || raw[i] > 1.0f;
           outside += out_of_unit;
@@ -155,6 +155,7 @@ void StreamAndCheck(const std::string& kind) {
 
 TEST(ShippedModels, TwentyThousandFramesPerSourceStayInRange) {
   StreamAndCheck("face");
+  StreamAndCheck("face-mit");
   StreamAndCheck("body");
 }
 

@@ -1,0 +1,93 @@
+// Head motion for faces from body mocap (engine/data/head_pose.h).
+#include "engine/data/head_pose.h"
+
+#include <cmath>
+
+#include "Eigen/Geometry"
+#include "engine/data/body_features.h"
+#include "gtest/gtest.h"
+
+namespace undriven {
+namespace {
+
+// A body spec with only the two rotations head motion reads.
+FeatureSpec HeadSpec() {
+  FeatureSpec s;
+  s.kind = MotionKind::kBody;
+  for (const char* j : {"Neck", "Head"})
+    for (int i = 0; i < 6; ++i) s.names.push_back(std::string(j) + "_r6_" + std::to_string(i));
+  return s;
+}
+
+void Put(const Eigen::Matrix3d& r, float* out) {
+  double r6[6];
+  RotationTo6d(r, r6);
+  for (int i = 0; i < 6; ++i) out[i] = static_cast<float>(r6[i]);
+}
+
+Eigen::Matrix3d Yxz(double yaw, double pitch, double roll) {
+  return (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()) *
+          Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitX()) *
+          Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()))
+      .toRotationMatrix();
+}
+
+TEST(HeadPose, AnglesAreTheNeckTimesHeadEulerAngles) {
+  MotionClip c;
+  c.frames.setZero(12, 2);
+  // Frame 0: the neck turns 0.2 and pitches 0.1, the head rolls 0.05 on top.
+  Put(Yxz(0.2, 0.1, 0), c.frames.col(0).data());
+  Put(Yxz(0, 0, 0.05), c.frames.col(0).data() + 6);
+  // Frame 1: all in the head.
+  Put(Eigen::Matrix3d::Identity(), c.frames.col(1).data());
+  Put(Yxz(-0.3, 0.25, -0.1), c.frames.col(1).data() + 6);
+  absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(HeadSpec(), c);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_NEAR((*a)(0, 0), 0.2, 1e-5);
+  EXPECT_NEAR((*a)(1, 0), 0.1, 1e-5);
+  EXPECT_NEAR((*a)(2, 0), 0.05, 1e-5);
+  EXPECT_NEAR((*a)(0, 1), -0.3, 1e-5);
+  EXPECT_NEAR((*a)(1, 1), 0.25, 1e-5);
+  EXPECT_NEAR((*a)(2, 1), -0.1, 1e-5);
+  FeatureSpec no_head = HeadSpec();
+  no_head.names[6] = "Spine_r6_0";
+  EXPECT_EQ(HeadAnglesFromBody(no_head, c).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(HeadPose, PairingReplacesOnlyTheHeadAndDrawsFacesByLength) {
+  FeatureSpec face;
+  face.kind = MotionKind::kFace;
+  face.names = {"JawOpen", "HeadYaw", "HeadPitch", "HeadRoll"};
+  MotionClip shortc, longc;
+  shortc.source = "short";
+  shortc.frames = Eigen::MatrixXf::Constant(4, 50, 0.1f);
+  longc.source = "long";
+  longc.frames = Eigen::MatrixXf::Constant(4, 950, 0.7f);
+  std::vector<MotionClip> heads;
+  for (int i = 0; i < 400; ++i) {
+    MotionClip h;
+    h.source = "body" + std::to_string(i);
+    h.frames = Eigen::MatrixXf::Constant(3, 40, 0.5f);
+    heads.push_back(h);
+  }
+  absl::StatusOr<std::vector<MotionClip>> p =
+      PairHeadWithFace(face, {shortc, longc}, heads, Eigen::Vector3f(0.1f, 0.2f, 0.3f), 1);
+  ASSERT_TRUE(p.ok()) << p.status();
+  ASSERT_EQ(p->size(), 400u);
+  int from_long = 0;
+  for (const MotionClip& c : *p) {
+    ASSERT_EQ(c.num_frames(), 40);
+    EXPECT_FLOAT_EQ(c.frames(1, 0), 0.4f);
+    EXPECT_FLOAT_EQ(c.frames(2, 0), 0.3f);
+    EXPECT_FLOAT_EQ(c.frames(3, 0), 0.2f);
+    from_long += c.frames(0, 0) == 0.7f;
+  }
+  // 95 % of the frames are in the long take; uniform over clips would give 50 %.
+  EXPECT_GT(from_long, 340);
+  face.names[2] = "Other";
+  EXPECT_EQ(PairHeadWithFace(face, {longc}, heads, Eigen::Vector3f::Zero(), 1).status().code(),
+            absl::StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace undriven
