@@ -324,33 +324,26 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
   const int K = m.codebook_size();
   for (TokenSourceKind kind : m.SupportedTokenSources()) {
     double hit = 0;
-    Generator gen = [&](int n, int len) {
-      Rollouts r = GeneratePolicyRollouts(
-          *m.policy(), starts, n, len,
-          [&](int i) -> std::unique_ptr<TokenSource> {
-            return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
-          },
-          o.seed + 11);
-      hit = HitRate(m.vqvae(), r);
-      return Streamed(m, Denormalize(m.norm(), r.frames), o.seed, /*output_stage=*/true);
+    // `stage`: through the output stage, as streamed; else the bare policy.
+    auto generator = [&](bool stage) -> Generator {
+      return [&, stage](int n, int len) {
+        Rollouts r = GeneratePolicyRollouts(
+            *m.policy(), starts, n, len,
+            [&](int i) -> std::unique_ptr<TokenSource> {
+              return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
+            },
+            o.seed + 11);
+        hit = HitRate(m.vqvae(), r);
+        return Streamed(m, Denormalize(m.norm(), r.frames), o.seed, stage);
+      };
     };
     report->AddMethod(
-        ref.label + SourceSuffix(kind), gen, [&] { return hit; },
+        ref.label + SourceSuffix(kind), generator(true), [&] { return hit; },
         kind == TokenSourceKind::kUniform ? "Ours" : "");
     if (kind != TokenSourceKind::kUniform || !m.has_fitted_output()) continue;
     // The same policy without the output stage: what it adds (and costs).
-    Generator bare = [&](int n, int len) {
-      Rollouts r = GeneratePolicyRollouts(
-          *m.policy(), starts, n, len,
-          [&](int i) -> std::unique_ptr<TokenSource> {
-            return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
-          },
-          o.seed + 11);
-      hit = HitRate(m.vqvae(), r);
-      return Denormalize(m.norm(), r.frames);
-    };
     report->AddMethod(
-        ref.label + " (policy output, no output stage)", bare, [&] { return hit; }, "");
+        ref.label + " (policy output, no output stage)", generator(false), [&] { return hit; }, "");
   }
 }
 
