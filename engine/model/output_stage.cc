@@ -245,8 +245,14 @@ bool OutputStage::Apply(float* frame) {
   return true;
 }
 
+void OutputStage::FeetFromPose(const float* x) {
+  // Into reused buffers: no allocation per frame (this runs on every step).
+  kin_->Pose(x, &pose_r_, &pose_p_);
+  for (size_t f = 0; f < feet_now_.size(); ++f) feet_now_[f] = pose_p_[kin_->feet()[f]];
+}
+
 void OutputStage::PlantFeet(float* x) {
-  kin_->Positions(x, kin_->feet(), feet_now_.data());
+  FeetFromPose(x);
   // Ground the lowest foot: a body stands on the floor (a foot is down in
   // ~96 % of real frames), so a lowest foot a little above it, or below it,
   // moves the root down or up onto it; from release_height up, no change.
@@ -346,7 +352,7 @@ void OutputStage::PinFeet(float* x) {
     SolveLeg(*kin_, leg, pose_p_[leg.ankle] + w * delta, pose_r_, pose_p_, x);
     solved = true;
   }
-  if (solved) kin_->Positions(x, kin_->feet(), feet_now_.data());
+  if (solved) FeetFromPose(x);
 }
 
 void OutputStage::Blink(float* x) {

@@ -90,6 +90,7 @@ class OutputStage {
  private:
   void PlantFeet(float* frame);
   void PinFeet(float* frame);
+  void FeetFromPose(const float* frame);
   void Blink(float* frame);
   int NextInterval();
 
