@@ -293,7 +293,7 @@ std::string WriteBvh(const BvhClip& clip) {
   absl::StrAppendFormat(&out, "Frame Time: %.9f\n", clip.frame_time);
   for (int f = 0; f < clip.num_frames(); ++f) {
     for (int c = 0; c < clip.values.rows(); ++c) {
-      absl::StrAppendFormat(&out, "%s%.6f", c == 0 ? "" : " ", clip.values(c, f));
+      absl::StrAppendFormat(&out, "%s%.9g", c == 0 ? "" : " ", clip.values(c, f));
     }
     out.push_back('\n');
   }
