@@ -1,8 +1,8 @@
 // undriven: command-line client for the motion service.
 //
 //   undriven info    [--server=localhost:50051] [--model=NAME]
-//   undriven stream  [--mode=random|ar|tokens] [--seconds=5] [--fps=0] [--seed=1] [--unpaced]
-//   [--uniform]
+//   undriven stream  [--mode=default|random|ar|tokens] [--draw=default|uniform|data_frequency]
+//   [--seconds=5] [--fps=0] [--seed=1] [--unpaced]
 //                    [--frames_per_message=1] [--tokens="3:20,7:40"]
 //                    [--format=terminal|csv|bvh|livelink] [--out=FILE]
 //   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
@@ -23,6 +23,8 @@
 #include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/synchronization/mutex.h"
 #include "client/client.h"
 #include "engine/data/body_features.h"
 #include "engine/data/face_features.h"
@@ -39,14 +41,17 @@ ABSL_FLAG(std::string, tls_ca, "",
 ABSL_FLAG(std::string, tls_cert, "", "mTLS: PEM client certificate");
 ABSL_FLAG(std::string, tls_key, "", "mTLS: PEM key of --tls_cert");
 ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model)");
-ABSL_FLAG(std::string, mode, "random",
-          "stream: random, ar (the token prior) or tokens (--tokens, then random)");
+ABSL_FLAG(std::string, mode, "default",
+          "stream: default (the model's best source, measured by the trainer; `undriven info` "
+          "shows it), random, ar (the token prior) or tokens (--tokens, then the default)");
 ABSL_FLAG(double, seconds, 5, "stream: seconds of motion to receive");
 ABSL_FLAG(double, fps, 0, "stream: frame rate (0: the model's)");
 ABSL_FLAG(uint64_t, seed, 1, "stream, drive: the session's seed (same seed, same motion)");
 ABSL_FLAG(bool, unpaced, false, "stream: as fast as the client reads, not in real time");
-ABSL_FLAG(bool, uniform, false,
-          "stream: uniformly random tokens (default: drawn by how often the data uses them)");
+ABSL_FLAG(std::string, draw, "default",
+          "stream, random tokens: default (the model's), uniform or data_frequency (by how often "
+          "the training data uses each token)");
+ABSL_FLAG(bool, uniform, false, "stream: the same as --draw=uniform");
 ABSL_FLAG(int, frames_per_message, 1,
           "stream: frames per message, made up to n-1 periods ahead (1..8)");
 ABSL_FLAG(std::string, tokens, "",
@@ -82,11 +87,12 @@ absl::Status FromServer(const absl::Status& s) {
 
 struct StreamOptions {
   std::string model;
-  v1::Mode mode = v1::MODE_AUTO_RANDOM;
+  v1::Mode mode = v1::MODE_UNSPECIFIED;
   std::string mode_name;
+  v1::TokenDraw draw = v1::TOKEN_DRAW_UNSPECIFIED;
   double seconds = 5, fps = 0;
   uint64_t seed = 1;
-  bool unpaced = false, uniform = false;
+  bool unpaced = false;
   int frames_per_message = 1;
   std::vector<std::pair<int, int>> tokens;
   std::string format, out;
@@ -96,18 +102,30 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
   StreamOptions o;
   o.model = absl::GetFlag(FLAGS_model);
   o.mode_name = absl::GetFlag(FLAGS_mode);
-  if (absl::Status s = CheckChoice("mode", o.mode_name, {"random", "ar", "tokens"}); !s.ok())
+  if (absl::Status s = CheckChoice("mode", o.mode_name, {"default", "random", "ar", "tokens"});
+      !s.ok())
     return s;
   o.mode = o.mode_name == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
            : o.mode_name == "tokens" ? v1::MODE_TOKENS
-                                     : v1::MODE_AUTO_RANDOM;
+           : o.mode_name == "random" ? v1::MODE_AUTO_RANDOM
+                                     : v1::MODE_UNSPECIFIED;
+  std::string draw = absl::GetFlag(FLAGS_draw);
+  if (absl::Status s = CheckChoice("draw", draw, {"default", "uniform", "data_frequency"}); !s.ok())
+    return s;
+  if (absl::GetFlag(FLAGS_uniform)) {
+    if (draw == "data_frequency")
+      return absl::InvalidArgumentError("--uniform contradicts --draw=data_frequency");
+    draw = "uniform";
+  }
+  o.draw = draw == "uniform"          ? v1::TOKEN_DRAW_UNIFORM
+           : draw == "data_frequency" ? v1::TOKEN_DRAW_DATA_FREQUENCY
+                                      : v1::TOKEN_DRAW_UNSPECIFIED;
   o.seconds = absl::GetFlag(FLAGS_seconds);
   if (!(o.seconds > 0)) return absl::InvalidArgumentError("--seconds must be > 0");
   o.fps = absl::GetFlag(FLAGS_fps);
   if (!(o.fps >= 0)) return absl::InvalidArgumentError("--fps must be >= 0");
   o.seed = absl::GetFlag(FLAGS_seed);
   o.unpaced = absl::GetFlag(FLAGS_unpaced);
-  o.uniform = absl::GetFlag(FLAGS_uniform);
   o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
   if (o.frames_per_message < 1 || o.frames_per_message > 8) {
     return absl::InvalidArgumentError("--frames_per_message must be 1..8");
@@ -226,7 +244,7 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   req.set_seed(o.seed);
   req.set_unpaced(o.unpaced);
   req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
-  req.set_data_frequency_tokens(!o.uniform);  // the better default for idle motion
+  req.set_token_draw(o.draw);  // unspecified: the model's measured default
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
   if (!s.ok()) return FromServer(s.status());
   const v1::StreamHeader& h = s->header();
@@ -236,9 +254,14 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   }
   const int64_t want = static_cast<int64_t>(o.seconds * h.fps());
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
+  const char* mode_name = h.mode() == v1::MODE_AUTO_AUTOREGRESSIVE ? "autoregressive tokens"
+                          : h.mode() == v1::MODE_TOKENS            ? "pushed tokens"
+                          : h.token_draw() == v1::TOKEN_DRAW_DATA_FREQUENCY
+                              ? "data-frequency random tokens"
+                              : "uniform random tokens";
   std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s; %lld frames\n",
                s->session_id().c_str(), h.model_name().c_str(),
-               static_cast<long long>(h.model_version()), h.dim(), h.fps(), o.mode_name.c_str(),
+               static_cast<long long>(h.model_version()), h.dim(), h.fps(), mode_name,
                static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   int64_t got = 0;
@@ -270,6 +293,12 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
   req.set_mode(v1::MODE_TOKENS);
   req.set_seed(seed);
   std::unique_ptr<MotionClient::Drive> d = client.StartDrive(req);
+  // The reader counts frames so that the end of input can wait for the
+  // pushed ones to play (`printf '3 30\n' | undriven drive` shows 30 frames).
+  absl::Mutex mu;
+  int64_t received = 0;
+  double fps = 0;
+  bool ended = false;
   std::thread reader([&] {
     v1::FrameStreamMessage m;
     std::vector<std::string> names;
@@ -278,26 +307,43 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
       if (m.has_header()) {
         names.assign(m.header().feature_names().begin(), m.header().feature_names().end());
         dim = m.header().dim();
+        absl::MutexLock l(&mu);
+        fps = m.header().fps();
         std::fprintf(stderr, "driving session %s; type 'token frames' lines, EOF to stop\n",
                      m.header().session_id().c_str());
       } else if (m.has_chunk() && dim > 0) {
         PrintChunk(m.chunk(), names, dim);
+        absl::MutexLock l(&mu);
+        received += m.chunk().time_codes_size();
       } else if (m.has_status()) {
         std::fprintf(stderr, "session ended: %s\n", m.status().message().c_str());
       }
     }
+    absl::MutexLock l(&mu);
+    ended = true;
   });
   std::string line;
+  int64_t pushed = 0;
   while (std::getline(std::cin, line)) {
     int t, f;
     if (std::sscanf(line.c_str(), "%d %d", &t, &f) == 2) {
-      d->Push({{t, f}}, false);
+      if (!d->Push({{t, f}}, false)) break;  // the stream ended; Finish says why
+      pushed += f;
     } else if (!line.empty()) {
       std::fprintf(stderr, "want 'token frames'\n");
     }
   }
+  {
+    // End of input: let the pushed frames play (at most their duration plus
+    // 2 s), then close our side; the server ends the session and the stream.
+    absl::MutexLock l(&mu);
+    auto played = [&] { return ended || (fps > 0 && received >= pushed); };
+    const double wait_s = fps > 0 ? pushed / fps + 2 : 5;
+    mu.AwaitWithTimeout(absl::Condition(&played), absl::Seconds(wait_s));
+  }
+  d->CloseWrites();
+  reader.join();  // Read returned false: no other thread is in Read now
   absl::Status s = d->Finish();
-  reader.join();
   return s.ok() || s.code() == absl::StatusCode::kCancelled ? absl::OkStatus() : FromServer(s);
 }
 
@@ -309,6 +355,11 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(),
       info->dim(), info->fps(), info->codebook_size(), info->window(),
       info->has_token_prior() ? "yes" : "no");
+  std::printf("default tokens: %s (%s); sources: %s\n", info->default_token_source().c_str(),
+              info->default_token_source_measured() ? "the best on held-out takes, measured by "
+                                                      "undriven-train mode"
+                                                    : "built in: this version records no choice",
+              absl::StrJoin(info->token_sources(), ", ").c_str());
   return absl::OkStatus();
 }
 

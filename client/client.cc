@@ -168,11 +168,14 @@ bool MotionClient::Drive::Push(const std::vector<std::pair<int, int>>& segments,
 
 bool MotionClient::Drive::Read(v1::FrameStreamMessage* msg) { return stream_->Read(msg); }
 
+void MotionClient::Drive::CloseWrites() {
+  if (writes_done_) return;
+  stream_->WritesDone();
+  writes_done_ = true;
+}
+
 absl::Status MotionClient::Drive::Finish() {
-  if (!writes_done_) {
-    stream_->WritesDone();
-    writes_done_ = true;
-  }
+  CloseWrites();
   v1::FrameStreamMessage m;
   while (stream_->Read(&m)) {
   }

@@ -66,13 +66,25 @@ class MotionClient {
                          const ChunkFn& on_chunk);
 
   // A Drive stream: create, then push tokens while reading frames.
+  //
+  // Threads: one thread may Read while another Pushes and then CloseWrites
+  // (gRPC allows one read and one write in flight); Push and CloseWrites
+  // must not run concurrently with each other, and Read only on one thread
+  // at a time. Finish must not run while another thread is in Read: end a
+  // two-thread drive with CloseWrites, let the reader see Read return false
+  // (the server ends the session and the stream when our side closes), join
+  // it, then Finish. Cancel may be called from any thread at any time.
   class Drive {
    public:
     // Sends more tokens (append or replace). False if the stream is broken.
     bool Push(const std::vector<std::pair<int, int>>& segments, bool replace);
     // Next message; false at the end of the stream.
     bool Read(v1::FrameStreamMessage* msg);
-    // Half-closes our side and returns the RPC status.
+    // Half-closes our side: the server closes the session, sends what is
+    // left and the StreamStatus, and ends the stream. Idempotent.
+    void CloseWrites();
+    // CloseWrites, reads whatever is left (discarding it), and returns the
+    // RPC status. Not concurrently with Read (see above).
     absl::Status Finish();
     void Cancel() { ctx_.TryCancel(); }
 

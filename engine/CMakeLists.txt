@@ -49,7 +49,7 @@ undriven_library(model
 
 undriven_binary(undriven-train
   SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc
-  DEPS undriven::model undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+  DEPS undriven::model undriven::metrics undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::util absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval

@@ -63,6 +63,23 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   }
   if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
   const MotionModel& m = *model->model;
+  // What the request left to the model: its default source (undriven-train mode).
+  const bool default_ar = m.default_source() == TokenSourceKind::kAutoregressive;
+  if (o.mode_from_model) o.mode = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;
+  if (o.fallback_from_model)
+    o.fallback = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;
+  o.mode_from_model = o.fallback_from_model = false;
+  if (o.draw == TokenDraw::kModelDefault) {
+    o.draw = m.default_source() == TokenSourceKind::kDataFrequency ? TokenDraw::kDataFrequency
+                                                                   : TokenDraw::kUniform;
+  }
+  if (o.draw == TokenDraw::kDataFrequency && !m.Supports(TokenSourceKind::kDataFrequency)) {
+    return reject("no_prior",
+                  absl::FailedPreconditionError(absl::StrCat(
+                      "model ", model->name, " version ", model->version,
+                      " has no token frequencies for data-frequency tokens; use uniform tokens or "
+                      "train a prior with 'undriven-train prior'")));
+  }
   if (o.mode == SessionMode::kAutoregressive && !m.Supports(TokenSourceKind::kAutoregressive)) {
     return reject(
         "no_prior",

@@ -108,6 +108,8 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   absl::StatusOr<SessionMode> mode = ToMode(req.mode(), "mode", SessionMode::kRandom);
   if (!mode.ok()) return mode.status();
   o.mode = *mode;
+  o.mode_from_model = req.mode() == undriven::v1::MODE_UNSPECIFIED;
+  o.fallback_from_model = req.fallback_mode() == undriven::v1::MODE_UNSPECIFIED;
   absl::StatusOr<SessionMode> fb =
       ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
   if (!fb.ok()) return fb.status();
@@ -119,7 +121,20 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.first_sequence = req.first_sequence();
   o.unpaced = req.unpaced();
   o.pin_version = req.pin_version();
-  o.data_frequency_tokens = req.data_frequency_tokens();
+  switch (req.token_draw()) {
+    case undriven::v1::TOKEN_DRAW_UNSPECIFIED:
+      o.draw = req.data_frequency_tokens() ? TokenDraw::kDataFrequency : TokenDraw::kModelDefault;
+      break;
+    case undriven::v1::TOKEN_DRAW_UNIFORM:
+      o.draw = TokenDraw::kUniform;
+      break;
+    case undriven::v1::TOKEN_DRAW_DATA_FREQUENCY:
+      o.draw = TokenDraw::kDataFrequency;
+      break;
+    default:
+      return absl::InvalidArgumentError(
+          absl::StrCat("token_draw: unknown value ", static_cast<int>(req.token_draw())));
+  }
   o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
   if (req.initial_frames_size() > 0 && model.dim > 0) {
     o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), model.dim,

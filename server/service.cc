@@ -480,6 +480,10 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   resp->set_codebook_size(model.codebook_size());
   resp->set_window(model.window());
   resp->set_has_token_prior(model.has_prior());
+  resp->set_default_token_source(TokenSourceKindName(model.default_source()));
+  resp->set_default_token_source_measured(model.default_source_recorded());
+  for (TokenSourceKind k : model.SupportedTokenSources())
+    resp->add_token_sources(TokenSourceKindName(k));
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);
   resp->set_motion_root(model.spec().motion_root);
   return Respond(ctx, grpc::Status::OK);

@@ -41,6 +41,9 @@ static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const Serva
       h.set_mode(undriven::v1::MODE_TOKENS);
       break;
   }
+  h.set_token_draw(options_.draw == TokenDraw::kDataFrequency
+                       ? undriven::v1::TOKEN_DRAW_DATA_FREQUENCY
+                       : undriven::v1::TOKEN_DRAW_UNIFORM);
   return h;
 }
 
@@ -88,11 +91,12 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   // Autoregressive where the model has a prior (checked at creation; a later
   // version without one falls back to random), data-frequency random where
   // asked for and known, else uniform.
-  o.kind = mode == SessionMode::kAutoregressive && m.Supports(TokenSourceKind::kAutoregressive)
-               ? TokenSourceKind::kAutoregressive
-           : options_.data_frequency_tokens && m.Supports(TokenSourceKind::kDataFrequency)
-               ? TokenSourceKind::kDataFrequency
-               : TokenSourceKind::kUniform;
+  o.kind =
+      mode == SessionMode::kAutoregressive && m.Supports(TokenSourceKind::kAutoregressive)
+          ? TokenSourceKind::kAutoregressive
+      : options_.draw == TokenDraw::kDataFrequency && m.Supports(TokenSourceKind::kDataFrequency)
+          ? TokenSourceKind::kDataFrequency
+          : TokenSourceKind::kUniform;
   absl::StatusOr<std::unique_ptr<TokenSource>> src = m.MakeTokenSource(o);
   // Every option was validated when the session was created.
   auto_source_ =

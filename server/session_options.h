@@ -13,9 +13,17 @@ namespace undriven {
 enum class SessionMode { kRandom, kAutoregressive, kTokens };
 const char* SessionModeName(SessionMode m);
 
+// How random mode and the random fallback draw tokens. kModelDefault is
+// resolved by MotionEngine::CreateSession from the model's default source.
+enum class TokenDraw { kModelDefault, kUniform, kDataFrequency };
+
 struct SessionOptions {
   std::string model;
   SessionMode mode = SessionMode::kRandom;
+  // The request left mode / fallback_mode unspecified: MotionEngine uses the
+  // model's default source (autoregressive if that is what it recorded).
+  bool mode_from_model = false;
+  bool fallback_from_model = false;
   double fps = 0;  // 0 = the model's
   uint64_t seed = 0;
   int clip_frames = 20;
@@ -25,7 +33,7 @@ struct SessionOptions {
   uint64_t first_sequence = 0;
   bool unpaced = false;
   bool pin_version = false;
-  bool data_frequency_tokens = false;
+  TokenDraw draw = TokenDraw::kModelDefault;
   int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
   std::string owner;           // the API key id that created it (empty without keys)
 };

@@ -24,7 +24,7 @@ undriven_test(packed_mlp_test SRCS packed_mlp_test.cc DEPS undriven::nn)
 undriven_test(checkpoint_test SRCS checkpoint_test.cc DEPS undriven::checkpoint undriven::vqvae)
 undriven_test(vqvae_test SRCS vqvae_test.cc DEPS undriven::vqvae)
 undriven_test(metrics_test SRCS metrics_test.cc DEPS undriven::metrics undriven::baselines)
-undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::data)
+undriven_test(tools_test SRCS tools_test.cc DEPS undriven::checkpoint undriven::data undriven::model)
 add_dependencies(tools_test undriven-train undriven-eval undriven-server undriven undriven-load undriven-bare-server
   undriven-mlp-io)
 target_compile_definitions(tools_test PRIVATE

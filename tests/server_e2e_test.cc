@@ -366,6 +366,103 @@ TEST_F(E2eTest, AutoregressiveModeStreamsPriorTokens) {
   for (int len : runs) EXPECT_TRUE(len % 10 == 0) << len;
 }
 
+// A model's measured default token source (undriven-train mode) is what a
+// session gets when it leaves mode and draw unspecified; GetModelInfo says
+// it; asking for data-frequency tokens of a model without them is refused.
+// A test model whose prior also knows the data's token frequencies.
+Checkpoint WithFrequencies(Checkpoint c) {
+  Rng rng(4);
+  TokenPrior prior(8, 2, 8, &rng);
+  prior.durations() = {10, 20, 30};
+  prior.unigram() = {0.3, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1};
+  prior.SaveTo(&c);
+  return c;
+}
+
+TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
+  testing_util::TempDir dir;
+  Checkpoint ar = WithFrequencies(testing_util::MakeTestModel(1, /*with_prior=*/true));
+  ar.config[kDefaultSourceKey] = "autoregressive";
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, ar).ok());
+  Checkpoint df = WithFrequencies(testing_util::MakeTestModel(2, true));
+  df.config[kDefaultSourceKey] = "data_frequency";
+  ASSERT_TRUE(PublishVersion(dir.path(), "df", 1, df).ok());
+  ASSERT_TRUE(PublishVersion(dir.path(), "bare", 1, testing_util::MakeTestModel(3, false)).ok());
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
+  o.models = {"face", "df", "bare"};
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  struct Case {
+    std::string model;
+    v1::Mode mode;
+    v1::TokenDraw draw;
+    v1::Mode want_mode;
+    v1::TokenDraw want_draw;
+  };
+  const Case cases[] = {
+      {"face", v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, v1::MODE_AUTO_AUTOREGRESSIVE,
+       v1::TOKEN_DRAW_UNIFORM},
+      {"face", v1::MODE_AUTO_RANDOM, v1::TOKEN_DRAW_UNSPECIFIED, v1::MODE_AUTO_RANDOM,
+       v1::TOKEN_DRAW_UNIFORM},
+      {"df", v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, v1::MODE_AUTO_RANDOM,
+       v1::TOKEN_DRAW_DATA_FREQUENCY},
+      {"df", v1::MODE_AUTO_RANDOM, v1::TOKEN_DRAW_UNIFORM, v1::MODE_AUTO_RANDOM,
+       v1::TOKEN_DRAW_UNIFORM},
+      {"bare", v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, v1::MODE_AUTO_RANDOM,
+       v1::TOKEN_DRAW_UNIFORM},
+  };
+  for (const Case& c : cases) {
+    v1::CreateSessionRequest req;
+    req.set_model(c.model);
+    req.set_mode(c.mode);
+    req.set_token_draw(c.draw);
+    absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
+    ASSERT_TRUE(s.ok()) << c.model << ": " << s.status();
+    EXPECT_EQ(s->header().mode(), c.want_mode) << c.model << " mode " << c.mode;
+    EXPECT_EQ(s->header().token_draw(), c.want_draw) << c.model << " draw " << c.draw;
+    (void)client.CloseSession(s->session_id());
+  }
+  v1::CreateSessionRequest req;
+  req.set_model("bare");
+  req.set_token_draw(v1::TOKEN_DRAW_DATA_FREQUENCY);
+  absl::StatusOr<v1::CreateSessionResponse> refused = client.CreateSession(req);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(refused.status().message().find("no token frequencies"), std::string::npos)
+      << refused.status();
+  req.set_token_draw(static_cast<v1::TokenDraw>(9));
+  EXPECT_EQ(client.CreateSession(req).status().code(), absl::StatusCode::kInvalidArgument);
+
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo("face");
+  ASSERT_TRUE(info.ok()) << info.status();
+  EXPECT_EQ(info->default_token_source(), "autoregressive");
+  EXPECT_TRUE(info->default_token_source_measured());
+  EXPECT_EQ(std::vector<std::string>(info->token_sources().begin(), info->token_sources().end()),
+            (std::vector<std::string>{"uniform", "data_frequency", "autoregressive"}));
+  info = client.GetModelInfo("bare");
+  ASSERT_TRUE(info.ok()) << info.status();
+  EXPECT_EQ(info->default_token_source(), "uniform");
+  EXPECT_FALSE(info->default_token_source_measured());
+  EXPECT_EQ(info->token_sources_size(), 1);
+  server.Shutdown(absl::ZeroDuration());
+}
+
+// A recorded default the model cannot serve is a load error naming the key.
+TEST(DefaultSource, ARecordWithoutAPriorIsALoadError) {
+  Checkpoint c = testing_util::MakeTestModel(1, /*with_prior=*/false);
+  c.config[kDefaultSourceKey] = "autoregressive";
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c);
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find(kDefaultSourceKey), std::string::npos) << m.status();
+  c.config[kDefaultSourceKey] = "best";
+  m = LoadMotionModel(c);
+  ASSERT_FALSE(m.ok());
+  EXPECT_NE(m.status().message().find("unknown token source 'best'"), std::string::npos)
+      << m.status();
+}
+
 // The shipped face model, served: frames made from pushed tokens encode back
 // to those tokens far above chance (the quality report's hit rate, end to end).
 // undriven-eval measures Hit 0.24 for face/1 under uniform random tokens

@@ -3,9 +3,11 @@
 
 #include <array>
 #include <cstdio>
+#include <filesystem>
 #include <string>
 
 #include "engine/checkpoint/model_dir.h"
+#include "engine/model/motion_model.h"
 #include "gtest/gtest.h"
 #include "test_util.h"
 
@@ -201,6 +203,60 @@ TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
     EXPECT_TRUE(ck->checkpoint.config.count(k)) << k;
   }
   EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
+}
+
+// `all` checks the data, runs every stage in a staging root and publishes one
+// servable version with its measured default token source; an existing
+// staging root needs --resume, which continues after the last finished stage.
+TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
+  const std::string small =
+      " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 "
+      "--unroll=4 --prior_epochs=2 --min_train_seconds=10";
+  const std::string all = tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                          " --out=" + dir_.File("models") + " --model=mine" + small;
+  Result r = RunCommand(all);
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* line :
+       {"[all] data: ", "[all] stage 1/5 vqvae", "[all] stage 5/5 mode done", "mode: uniform",
+        "mode: data_frequency", "mode: autoregressive", "[all] published "}) {
+    EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
+  }
+  EXPECT_EQ(ListVersions(dir_.File("models"), "mine"), (std::vector<int64_t>{1}));
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(VersionPath(dir_.File("models"), "mine", 1) + "/model.ckpt");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_TRUE((*m)->has_policy() && (*m)->has_prior() && (*m)->has_fitted_output());
+  EXPECT_TRUE((*m)->default_source_recorded());
+
+  Result again = RunCommand(all);
+  EXPECT_NE(again.code, 0);
+  EXPECT_NE(again.output.find("--resume continues it"), std::string::npos) << again.output;
+
+  // An interrupted run: the staging root holds vqvae and prior only.
+  const std::string staging = dir_.File("models/.train-other");
+  ASSERT_EQ(RunCommand(tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") +
+                       " --out=" + staging +
+                       " --model=other --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2")
+                .code,
+            0);
+  ASSERT_EQ(RunCommand(tools_ + "/undriven-train prior --data=" + dir_.File("data") +
+                       " --out=" + staging + " --model=other --prior_epochs=2")
+                .code,
+            0);
+  r = RunCommand(tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                 " --out=" + dir_.File("models") + " --model=other --resume" + small);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("resuming " + staging + " from stage policy"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("stage 1/5 vqvae"), std::string::npos) << r.output;
+  EXPECT_EQ(ListVersions(dir_.File("models"), "other"), (std::vector<int64_t>{1}));
+
+  // Too little data is refused before any training, naming the amounts.
+  r = RunCommand(tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                 " --out=" + dir_.File("models2") + " --model=x --min_train_seconds=100000");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("too little data"), std::string::npos) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(dir_.File("models2/x")));
 }
 
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener

@@ -16,6 +16,15 @@ const char* TokenSourceKindName(TokenSourceKind kind) {
   return "?";
 }
 
+absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name) {
+  for (TokenSourceKind k : {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency,
+                            TokenSourceKind::kAutoregressive}) {
+    if (name == TokenSourceKindName(k)) return k;
+  }
+  return absl::InvalidArgumentError(absl::StrCat(
+      "unknown token source '", name, "': must be uniform, data_frequency or autoregressive"));
+}
+
 bool CheckpointHasPolicy(const Checkpoint& ckpt) { return ckpt.config.count("policy.dim") != 0; }
 bool CheckpointHasTokenPrior(const Checkpoint& ckpt) {
   return ckpt.config.count("prior.codebook_size") != 0;
@@ -136,6 +145,20 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
   m->fitted_output_ = out->has_value();
   m->output_stats_ = std::make_shared<const OutputStats>(
       out->has_value() ? **std::move(out) : RangeOnlyStats(m->norm_, m->policy_.get()));
+  if (auto it = ckpt.config.find(kDefaultSourceKey); it != ckpt.config.end()) {
+    absl::StatusOr<TokenSourceKind> k = ParseTokenSourceKind(it->second);
+    if (!k.ok())
+      return absl::InvalidArgumentError(
+          absl::StrCat(kDefaultSourceKey, ": ", k.status().message()));
+    if (!m->Supports(*k)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(kDefaultSourceKey, " is ", it->second,
+                       " but the checkpoint's token prior cannot make those tokens (",
+                       m->prior_ ? "no token frequencies" : "no prior", ")"));
+    }
+    m->default_source_ = *k;
+    m->default_source_recorded_ = true;
+  }
   if (m->spec_.kind == MotionKind::kBody) {
     absl::StatusOr<BodyRig> rig = BodyRigFromSpec(m->spec_);
     if (!rig.ok()) return rig.status();

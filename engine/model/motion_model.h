@@ -40,6 +40,12 @@ enum class TokenSourceKind {
   kAutoregressive,  // the token prior, top-k sampled, durations from the data
 };
 const char* TokenSourceKindName(TokenSourceKind kind);
+// "uniform", "data_frequency" or "autoregressive"; InvalidArgument otherwise.
+absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name);
+
+// The checkpoint key where `undriven-train mode` records the token source that
+// scored best on held-out takes (what sessions get unless they ask otherwise).
+inline constexpr char kDefaultSourceKey[] = "serve.default_source";
 
 struct TokenSourceOptions {
   TokenSourceKind kind = TokenSourceKind::kUniform;
@@ -87,8 +93,13 @@ class MotionModel {
   // Whether this model can make `kind` (the prior's kinds need a prior that
   // carries what they use).
   bool Supports(TokenSourceKind kind) const;
-  // The kinds Supports() accepts, best first.
+  // The kinds Supports() accepts, in enum order.
   std::vector<TokenSourceKind> SupportedTokenSources() const;
+  // What sessions get by default: the checkpoint's recorded choice
+  // (kDefaultSourceKey) where the model supports it, else uniform (the
+  // paper's random policy). `default_source_recorded` says which.
+  TokenSourceKind default_source() const { return default_source_; }
+  bool default_source_recorded() const { return default_source_recorded_; }
   // A new high-level policy; FailedPrecondition (naming the model's missing
   // part) when unsupported, InvalidArgument for bad options.
   absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
@@ -111,6 +122,8 @@ class MotionModel {
   std::shared_ptr<const OutputStats> output_stats_;
   std::shared_ptr<const BodyKinematics> kinematics_;
   bool fitted_output_ = false;
+  TokenSourceKind default_source_ = TokenSourceKind::kUniform;
+  bool default_source_recorded_ = false;
 };
 
 // What a checkpoint holds, without loading it.

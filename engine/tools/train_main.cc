@@ -4,6 +4,8 @@
 //   undriven-train prior  --out=models --model=face
 //   undriven-train policy --out=models --model=face [--preset=ours] [--trainer=rollout|ppo]
 //   undriven-train ar     --out=models --model=face        (the continuous AR baseline)
+//   undriven-train mode   --out=models --model=face        (measures the best token source)
+//   undriven-train all    --kind=face --data=DIR --out=ROOT --model=NAME [--resume]
 //
 // Each run is deterministic for a seed and publishes the next version folder
 // <out>/<model>/<N>/model.ckpt; `vqvae` saves its full state after every
@@ -80,20 +82,29 @@ ABSL_FLAG(int, context, 4, "prior: segment tokens of history (1..64)");
 ABSL_FLAG(int, prior_hidden, 256, "prior: hidden units");
 ABSL_FLAG(int, prior_epochs, 30, "prior: training epochs");
 ABSL_FLAG(int, min_duration, 4, "prior: shorter token runs are merged into the previous segment");
+// all
+ABSL_FLAG(int, ppo_steps, 0, "all: PPO fine-tuning iterations after the rollout trainer (0: none)");
+ABSL_FLAG(double, min_train_seconds, 100,
+          "all: less training data than this (seconds of motion) is an error before training");
 
 namespace undriven {
 namespace {
 
 constexpr char kUsage[] =
     "undriven-train: trains a model, one stage at a time; each stage publishes a new version.\n"
-    "usage: undriven-train vqvae|prior|policy|ar|output --out=DIR --model=NAME [flags]\n"
+    "usage: undriven-train vqvae|prior|policy|ar|output|mode|all --out=DIR --model=NAME [flags]\n"
+    "  all     every stage for your own takes: data checks, vqvae, prior, policy, [PPO], output,\n"
+    "          mode, in <out>/.train-<model>/; publishes one servable version of <out>/<model>\n"
+    "          (--resume continues an interrupted run)\n"
     "  vqvae   the token space (needs --kind); the first stage\n"
     "  prior   the autoregressive token prior, on the newest version\n"
     "  policy  the low-level policy, on the newest version\n"
     "  ar      the continuous autoregressive baseline, published as --publish (default "
     "<model>-ar)\n"
     "  output  what makes streamed frames valid (ranges, planted feet, blinks), fitted from the\n"
-    "          newest version's training data; the last stage";
+    "          newest version's training data\n"
+    "  mode    scores each token source on the held-out takes as streamed and records the best\n"
+    "          as the model's default (what sessions and the CLI get); the last stage";
 
 // The flags each stage reads (besides out, model, data, seed).
 const std::map<std::string, std::set<std::string>>& StageFlags() {
@@ -110,6 +121,11 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
+      {"mode", {}},
+      {"all",
+       {"kind", "fps", "test_fraction", "split_seed", "head_from_body", "epochs", "codebook",
+        "latent", "hidden", "layers", "steps", "unroll", "window", "noise_dim", "ppo_steps",
+        "context", "prior_epochs", "resume", "min_train_seconds"}},
   };
   return *m;
 }
@@ -120,7 +136,7 @@ absl::Status CheckStageFlags(const std::string& stage,
   if (it == StageFlags().end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown stage '", stage, "': must be ",
-                     JoinChoices({"vqvae", "prior", "policy", "ar", "output"})));
+                     JoinChoices({"vqvae", "prior", "policy", "ar", "output", "mode", "all"})));
   }
   for (const auto& [name, value] : specified) {
     if (name == "out" || name == "model" || name == "data" || name == "seed") continue;
@@ -258,6 +274,36 @@ absl::StatusOr<PriorStageOptions> PriorFromFlags(StageCommon common) {
   return o;
 }
 
+// `all`: each stage's options from the same flags, with the shipped models'
+// recipe (models/train_defaults.sh) as the defaults.
+absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
+                                             const std::map<std::string, std::string>& specified) {
+  AllStageOptions o;
+  o.common = common;
+  absl::StatusOr<VqVaeStageOptions> v = VqVaeFromFlags(common);
+  if (!v.ok()) return v.status();
+  o.vqvae = *std::move(v);
+  o.vqvae.resume = false;  // `all` decides from the staging root
+  // The VQ-VAE trains 40 epochs on faces, 30 on bodies, unless told.
+  if (specified.count("epochs") == 0)
+    o.vqvae.epochs = o.vqvae.data.kind == MotionKind::kBody ? 30 : 40;
+  absl::StatusOr<PriorStageOptions> p = PriorFromFlags(common);
+  if (!p.ok()) return p.status();
+  o.prior = *std::move(p);
+  absl::StatusOr<PolicyStageOptions> pol = PolicyFromFlags(common);
+  if (!pol.ok()) return pol.status();
+  o.policy = *std::move(pol);
+  o.policy.rollout.unroll = absl::GetFlag(FLAGS_unroll).value_or(48);
+  o.ppo_steps = absl::GetFlag(FLAGS_ppo_steps);
+  if (o.ppo_steps < 0) return absl::InvalidArgumentError("--ppo_steps must be >= 0");
+  o.mode.common = common;
+  o.resume = absl::GetFlag(FLAGS_resume);
+  const double min_s = absl::GetFlag(FLAGS_min_train_seconds);
+  if (!(min_s >= 0)) return absl::InvalidArgumentError("--min_train_seconds must be >= 0");
+  o.min_train_frames = static_cast<int64_t>(min_s * o.vqvae.data.fps);
+  return o;
+}
+
 template <typename Options>
 absl::Status BuildAndRun(absl::StatusOr<Options> o, absl::Status (*run)(const Options&)) {
   if (!o.ok()) return o.status();
@@ -272,6 +318,8 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "policy") return BuildAndRun(PolicyFromFlags(*common), &RunPolicyStage);
   if (stage == "ar") return BuildAndRun(ArFromFlags(*common), &RunArStage);
   if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
+  if (stage == "mode") return RunModeStage(ModeStageOptions{*std::move(common)});
+  if (stage == "all") return BuildAndRun(AllFromFlags(*common, specified), &RunAllStages);
   return BuildAndRun(PriorFromFlags(*common), &RunPriorStage);
 }
 
@@ -284,7 +332,8 @@ int main(int argc, char** argv) {
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
         "undriven-train", absl::InvalidArgumentError(
-                              "expected one stage: vqvae, prior, policy, ar or output (--help)"));
+                              "expected one stage: vqvae, prior, policy, ar, output, mode or all "
+                              "(--help)"));
   }
   return undriven::ExitCode("undriven-train", undriven::Run(cl.positional[0], cl.specified));
 }

@@ -12,8 +12,11 @@
 #include "engine/baselines/ar_baseline.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/metrics/frechet.h"
+#include "engine/metrics/pca.h"
 #include "engine/model/motion_model.h"
 #include "engine/model/output_stage.h"
+#include "engine/policy/generate.h"
 #include "engine/policy/heldout_score.h"
 #include "engine/tokens/token_prior.h"
 
@@ -380,6 +383,283 @@ absl::Status RunOutputStage(const OutputStageOptions& o) {
   SaveOutputStats(*stats, &ckpt);
   RecordFlags(o.common, "train.output.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);
+}
+
+absl::Status RunModeStage(const ModeStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
+  MotionModelOptions mo;
+  mo.require_policy = true;
+  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
+  if (!loaded.ok()) return loaded.status();
+  const MotionModel& m = **loaded;
+  const std::vector<MotionClip>& test = base->data.split.test;
+  std::vector<MotionClip> starts;
+  for (const MotionClip& c : test)
+    if (c.num_frames() > m.window()) starts.push_back(c);
+  if (starts.empty())
+    return absl::FailedPreconditionError("no held-out clip is longer than the policy's window");
+  // Raw units, as undriven-eval scores (bodies standardised before the PCA).
+  std::vector<MotionClip> raw_test = test;
+  for (MotionClip& c : raw_test) m.norm().Denormalize(&c.frames);
+  const Pca pca = Pca::Fit(ConcatFrames(raw_test).cast<double>(), 20,
+                           /*standardize=*/m.spec().kind == MotionKind::kBody);
+  std::vector<Eigen::MatrixXd> ref;
+  for (const MotionClip& c : raw_test) ref.push_back(pca.Project(c.frames.cast<double>()));
+  const uint64_t seed = 1;
+  const int K = m.codebook_size();
+  double best_score = 0;
+  TokenSourceKind best = TokenSourceKind::kUniform;
+  bool first = true;
+  for (TokenSourceKind kind : m.SupportedTokenSources()) {
+    auto t0 = std::chrono::steady_clock::now();
+    Rollouts r = GeneratePolicyRollouts(
+        *m.policy(), starts, o.seqs, o.length,
+        [&](int i) -> std::unique_ptr<TokenSource> {
+          TokenSourceOptions t;
+          t.kind = kind;
+          t.first_token = i % K;
+          t.seed = seed * 7919 + i;
+          return *m.MakeTokenSource(t);  // a supported kind with valid options
+        },
+        seed + 11);
+    // As streamed: raw values through the output stage.
+    std::vector<Eigen::MatrixXd> gen;
+    for (size_t i = 0; i < r.frames.size(); ++i) {
+      Eigen::MatrixXf x = r.frames[i];
+      m.norm().Denormalize(&x);
+      OutputStage stage = m.MakeOutputStage(seed * 13 + i);
+      for (Eigen::Index t = 0; t < x.cols(); ++t) {
+        Eigen::VectorXf f = x.col(t);
+        if (stage.Apply(f.data())) x.col(t) = f;
+      }
+      if (!x.allFinite()) return absl::InternalError("the streamed frames are not finite");
+      gen.push_back(pca.Project(x.cast<double>()));
+    }
+    Rng rng(seed + 5);
+    const double fd5 = FdT(gen, ref, 5, 20000, &rng);
+    const double fd10 = FdT(gen, ref, 10, 20000, &rng);
+    const std::string name = TokenSourceKindName(kind);
+    ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat(fd5);
+    ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat(fd10);
+    std::printf("mode: %-15s FD-5 %.4f FD-10 %.4f (held-out, %d x %d streamed frames, %.1fs)\n",
+                name.c_str(), fd5, fd10, o.seqs, o.length, SecondsSince(t0));
+    std::fflush(stdout);
+    if (first || fd5 + fd10 < best_score) {
+      best_score = fd5 + fd10;
+      best = kind;
+      first = false;
+    }
+  }
+  ckpt.config[kDefaultSourceKey] = TokenSourceKindName(best);
+  std::printf("mode: default token source %s (lowest FD-5 + FD-10 on %zu held-out clips)\n",
+              TokenSourceKindName(best), test.size());
+  RecordFlags(o.common, "train.mode.flag.", &ckpt);
+  return Publish(o.common.out, o.common.model, ckpt);
+}
+
+// ---------------------------------------------------------------- all
+
+namespace {
+
+// The stages of `all`, in order; a checkpoint's contents say which are done.
+enum class Stage { kVqVae, kPrior, kPolicy, kPpo, kOutput, kMode, kDone };
+
+const char* StageName(Stage s) {
+  static const char* kNames[] = {"vqvae", "prior", "policy", "ppo", "output", "mode", "done"};
+  return kNames[static_cast<int>(s)];
+}
+
+// The first stage that `ckpt` (the staging root's newest version) still lacks.
+Stage NextStage(const Checkpoint& ckpt, int ppo_steps) {
+  if (!CheckpointHasTokenPrior(ckpt)) return Stage::kPrior;
+  if (!CheckpointHasPolicy(ckpt)) return Stage::kPolicy;
+  if (ppo_steps > 0 && ckpt.config.count("train.policy.flag.trainer") == 0) return Stage::kPpo;
+  if (ckpt.tensors.count("output.range") == 0) return Stage::kOutput;
+  if (ckpt.config.count(kDefaultSourceKey) == 0) return Stage::kMode;
+  return Stage::kDone;
+}
+
+// The data checks `all` makes before any training: the loader's own (rig
+// consistency, rates, malformed files, named), then enough data and a test
+// split to measure on.
+struct DataSize {
+  int64_t train_frames = 0;
+  int dim = 0;
+};
+
+// A stage's expected wall time on the reference machine (2 cores, one run),
+// from the measured costs in benchmarks/RESULTS.md §2: VQ-VAE 14 s for 40
+// epochs over 14,895 face frames; the rollout trainer 655 s for 1,500 steps
+// of 128 x 48 face frames (61 features), 1,296 s for bodies (136).
+double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
+  const RolloutTrainOptions& r = o.policy.rollout;
+  switch (s) {
+    case Stage::kVqVae:
+      return 2.4e-5 * o.vqvae.epochs * d.train_frames;
+    case Stage::kPrior:
+      return 2e-6 * o.prior.train.epochs * d.train_frames;
+    case Stage::kPolicy:
+      return 1.1e-6 * r.steps * r.batch * r.unroll * d.dim;
+    case Stage::kPpo:
+      return 0.8 * o.ppo_steps * d.dim / 61.0;
+    case Stage::kOutput:
+      return 2e-6 * d.train_frames + 1;
+    case Stage::kMode:
+      return 3 * 3e-6 * o.mode.seqs * o.mode.length * d.dim + 2;
+    case Stage::kDone:
+      break;
+  }
+  return 0;
+}
+
+absl::StatusOr<DataSize> CheckData(const AllStageOptions& o) {
+  absl::StatusOr<LoadedSplit> d = LoadAndSplit(o.vqvae.data);
+  if (!d.ok()) return d.status();
+  int64_t train = 0;
+  for (const MotionClip& c : d->split.train) train += c.num_frames();
+  const int64_t rows = train + d->dataset.lost_rows;
+  std::printf(
+      "[all] data: %zu training clips (%lld frames, %.1f min at %.0f fps), %zu held-out clips, "
+      "%d features, %d lost rows\n",
+      d->split.train.size(), static_cast<long long>(train), train / o.vqvae.data.fps / 60,
+      o.vqvae.data.fps, d->split.test.size(), d->dataset.spec.dim(), d->dataset.lost_rows);
+  if (train < o.min_train_frames) {
+    return absl::FailedPreconditionError(absl::StrFormat(
+        "too little data in %s: %lld training frames (%.1f s); `all` needs at least %lld (%.0f s)",
+        o.vqvae.data.data_root, static_cast<long long>(train), train / o.vqvae.data.fps,
+        static_cast<long long>(o.min_train_frames), o.min_train_frames / o.vqvae.data.fps));
+  }
+  if (d->split.test.empty()) {
+    return absl::FailedPreconditionError(
+        "no held-out clips: the default token source and the version's score are measured on "
+        "them; use more files or a larger --test_fraction");
+  }
+  if (rows > 0 && d->dataset.lost_rows > rows / 10) {
+    return absl::FailedPreconditionError(absl::StrFormat(
+        "%d of %lld rows of %s were malformed and dropped (more than 10%%); fix the files",
+        d->dataset.lost_rows, static_cast<long long>(rows), o.vqvae.data.data_root));
+  }
+  return DataSize{train, d->dataset.spec.dim()};
+}
+
+}  // namespace
+
+absl::Status RunAllStages(const AllStageOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  const std::string staging = absl::StrCat(o.common.out, "/.train-", o.common.model);
+  const bool exists = std::filesystem::exists(staging);
+  if (exists && !o.resume) {
+    return absl::AlreadyExistsError(absl::StrCat(
+        staging, " exists (an earlier run): --resume continues it; remove it to start over"));
+  }
+  absl::StatusOr<DataSize> size = CheckData(o);
+  if (!size.ok()) return size.status();
+  // Every stage reads and publishes into the staging root under the model name.
+  auto common = [&](const StageCommon& c) {
+    StageCommon r = c;
+    r.out = staging;
+    r.model = o.common.model;
+    return r;
+  };
+  Stage next = Stage::kVqVae;
+  if (exists && !ListVersions(staging, o.common.model).empty()) {
+    absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(staging, o.common.model);
+    if (!l.ok()) return l.status();
+    next = NextStage(l->checkpoint, o.ppo_steps);
+    std::printf("[all] resuming %s from stage %s\n", staging.c_str(), StageName(next));
+  }
+  std::vector<Stage> stages = {Stage::kVqVae, Stage::kPrior, Stage::kPolicy};
+  if (o.ppo_steps > 0) stages.push_back(Stage::kPpo);
+  stages.push_back(Stage::kOutput);
+  stages.push_back(Stage::kMode);
+  const int n = static_cast<int>(stages.size());
+  double left = 0;  // estimated seconds of the stages still to run
+  for (Stage s : stages)
+    if (s >= next) left += EstimateSeconds(s, o, *size);
+  std::printf("[all] %s: estimated %.0f min on a 2-core machine\n",
+              next == Stage::kVqVae ? "the run" : "what is left", left / 60);
+  for (int i = 0; i < n; ++i) {
+    const Stage s = stages[i];
+    if (s < next) continue;
+    auto ts = std::chrono::steady_clock::now();
+    const double est = EstimateSeconds(s, o, *size);
+    std::printf(
+        "[all] stage %d/%d %s (elapsed %.0fs; this stage est. %.0fs, eta of the run %.0fs)\n",
+        i + 1, n, StageName(s), SecondsSince(t0), est, left);
+    left -= est;
+    std::fflush(stdout);
+    absl::Status st;
+    switch (s) {
+      case Stage::kVqVae: {
+        VqVaeStageOptions v = o.vqvae;
+        v.common = common(v.common);
+        // An interrupted vqvae stage continues from its per-epoch state.
+        v.resume = std::filesystem::exists(
+            absl::StrCat(staging, "/", o.common.model, "/.train-vqvae.ckpt"));
+        st = RunVqVaeStage(v);
+        break;
+      }
+      case Stage::kPrior: {
+        PriorStageOptions p = o.prior;
+        p.common = common(p.common);
+        st = RunPriorStage(p);
+        break;
+      }
+      case Stage::kPolicy: {
+        PolicyStageOptions p = o.policy;
+        p.common = common(p.common);
+        p.trainer = "rollout";
+        p.init = false;
+        p.publish = o.common.model;
+        st = RunPolicyStage(p);
+        break;
+      }
+      case Stage::kPpo: {
+        PolicyStageOptions p = o.policy;
+        p.common = common(p.common);
+        p.common.flags["trainer"] = "ppo";
+        p.trainer = "ppo";
+        p.init = true;
+        p.rollout.steps = o.ppo_steps;
+        p.rollout.lr = 3e-5f;
+        p.publish = o.common.model;
+        st = RunPolicyStage(p);
+        break;
+      }
+      case Stage::kOutput:
+        st = RunOutputStage(OutputStageOptions{common(o.common)});
+        break;
+      case Stage::kMode: {
+        ModeStageOptions m = o.mode;
+        m.common = common(m.common);
+        st = RunModeStage(m);
+        break;
+      }
+      case Stage::kDone:
+        break;
+    }
+    if (!st.ok()) {
+      return absl::Status(st.code(), absl::StrCat("stage ", StageName(s), ": ", st.message(),
+                                                  " (rerun with --resume to continue)"));
+    }
+    const double took = SecondsSince(ts), total = SecondsSince(t0);
+    std::printf("[all] stage %d/%d %s done in %.0fs (elapsed %.0fs)\n", i + 1, n, StageName(s),
+                took, total);
+    std::fflush(stdout);
+  }
+  absl::StatusOr<LoadedCheckpoint> last = ReadLatestVersion(staging, o.common.model);
+  if (!last.ok()) return last.status();
+  Checkpoint ckpt = last->checkpoint;
+  ckpt.config["train.all.seconds"] = absl::StrCat(SecondsSince(t0));
+  absl::StatusOr<int64_t> v = PublishVersion(o.common.out, o.common.model, 0, ckpt);
+  if (!v.ok()) return v.status();
+  std::printf("[all] published %s (default tokens: %s) in %.0fs; staging kept in %s\n",
+              VersionPath(o.common.out, o.common.model, *v).c_str(),
+              ckpt.config[kDefaultSourceKey].c_str(), SecondsSince(t0), staging.c_str());
+  return absl::OkStatus();
 }
 
 }  // namespace undriven

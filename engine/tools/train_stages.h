@@ -76,6 +76,38 @@ struct OutputStageOptions {
 };
 absl::Status RunOutputStage(const OutputStageOptions& options);
 
+// Measures every token source the newest version supports on its held-out
+// takes — frames as a session streams them (policy, then output stage),
+// PCA FD-5 + FD-10 against the test clips in raw units as undriven-eval
+// scores them (bodies standardised) — and records the best as the
+// model's default (kDefaultSourceKey in engine/model/motion_model.h) with
+// every source's numbers (eval.source.<name>.fd5 / .fd10). Publishes a new
+// version.
+struct ModeStageOptions {
+  StageCommon common;
+  int seqs = 8;
+  int length = 1000;
+};
+absl::Status RunModeStage(const ModeStageOptions& options);
+
+// `undriven-train all`: checks the data, then runs vqvae, prior, policy
+// (rollout trainer), optional PPO fine-tuning, output and mode in a staging
+// root (<out>/.train-<model>/), and publishes the result as one new version
+// of <out>/<model> (a server watching <out> hot-loads it). `resume`: continue
+// a staging root from its last finished stage (each stage's checkpoint says
+// what it holds); without it an existing staging root is an error.
+struct AllStageOptions {
+  StageCommon common;
+  VqVaeStageOptions vqvae;
+  PriorStageOptions prior;
+  PolicyStageOptions policy;
+  int ppo_steps = 0;  // > 0: PPO fine-tuning from the rollout result
+  ModeStageOptions mode;
+  bool resume = false;
+  int64_t min_train_frames = 3000;  // less is an error (100 s at 30 fps)
+};
+absl::Status RunAllStages(const AllStageOptions& options);
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
