@@ -259,6 +259,38 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   EXPECT_FALSE(std::filesystem::exists(dir_.File("models2/x")));
 }
 
+// The CLI against the server on the shipped face model: `drive` fed from a
+// pipe plays what was pushed and exits 0 at the end of input (it aborted with
+// GRPC_CALL_ERROR_TOO_MANY_OPERATIONS before: two threads in Read); `info`
+// names the default token source; `stream` says which tokens it got.
+TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
+  const std::string script =
+      std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
+      " --model_root=" + UNDRIVEN_MODELS_DIR +
+      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 & "
+      "pid=$!; "
+      "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
+      "port=$(sed -n \"s/^listening on port //p\" $log); "
+      "printf \"3 30\\n\" | " +
+      UNDRIVEN_CLI_BIN + " drive --server=127.0.0.1:$port --model=face; echo drive_rc=$?; " +
+      UNDRIVEN_CLI_BIN + " info --server=127.0.0.1:$port; " + UNDRIVEN_CLI_BIN +
+      " stream --server=127.0.0.1:$port --seconds=1 --unpaced; echo stream_rc=$?; "
+      "kill -TERM $pid; wait $pid; cat $log";
+  Result r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("TOO_MANY_OPERATIONS"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("driving session"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("session ended"), std::string::npos) << r.output;
+  // The 30 pushed frames of token 3 were shown before the end.
+  size_t token3 = 0;
+  for (size_t at = 0; (at = r.output.find("token   3 v", at)) != std::string::npos; ++at) ++token3;
+  EXPECT_GE(token3, 25u) << r.output;
+  EXPECT_NE(r.output.find("default tokens: uniform (the best on held-out takes"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("uniform random tokens; 30 frames"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
+}
+
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener
 // up for --drain_seconds); a second SIGTERM during the drain exits at once.
 TEST(Binaries, ASecondSigtermEndsTheDrainAtOnce) {

@@ -23,7 +23,8 @@ Eigen::MatrixXd Concat(const std::vector<Eigen::MatrixXd>& seqs) {
 // A run that left every scale behind has no meaningful distance.
 bool Diverged(const Eigen::MatrixXd& s) { return !s.allFinite() || s.cwiseAbs().maxCoeff() > 1e9; }
 
-// The largest autocorrelation peak of x at lags 21 .. max_lag.
+}  // namespace
+
 double AutocorrelationPeak(Eigen::VectorXd x, int max_lag) {
   const int L = static_cast<int>(x.size());
   x.array() -= x.mean();
@@ -37,8 +38,6 @@ double AutocorrelationPeak(Eigen::VectorXd x, int max_lag) {
   }
   return peak;
 }
-
-}  // namespace
 
 std::vector<Eigen::MatrixXd> ToDouble(const std::vector<MotionClip>& clips) {
   std::vector<Eigen::MatrixXd> out;

@@ -27,6 +27,10 @@ struct QualityRow {
   double fd5 = 0, fd10 = 0, vel5 = 0, raw5 = -1, raw10 = -1, div = 0, hit = -1;
 };
 
+// The largest autocorrelation peak of x at lags 21 .. max_lag (1 for a
+// constant x: a fixed point repeats forever).
+double AutocorrelationPeak(Eigen::VectorXd x, int max_lag);
+
 // Clips as double matrices (d x T each).
 std::vector<Eigen::MatrixXd> ToDouble(const std::vector<MotionClip>& clips);
 

@@ -7,6 +7,7 @@
 #include "engine/data/body_features.h"
 #include "engine/data/head_pose.h"
 #include "engine/metrics/frechet.h"
+#include "engine/metrics/quality.h"
 #include "engine/util/random.h"
 
 namespace undriven {
@@ -70,6 +71,41 @@ ViewerRow ViewerMeasurer::Measure(const std::string& name,
     row.head_std = seqs.empty() ? 0 : sd / static_cast<double>(seqs.size());
   }
   return row;
+}
+
+Eigen::MatrixXd ViewerMeasurer::Head(const Eigen::MatrixXd& s) const {
+  Eigen::MatrixXd h(3, s.cols());
+  for (int i = 0; i < 3; ++i) h.row(i) = s.row(head_[i]);
+  return h;
+}
+
+double ViewerMeasurer::HeadDrift(const std::vector<Eigen::MatrixXd>& long_runs, int span) const {
+  if (!has_head()) return -1;
+  std::vector<Eigen::MatrixXd> first, last;
+  for (const Eigen::MatrixXd& s : long_runs) {
+    if (s.cols() < 2 * span) continue;
+    first.push_back(Head(s.leftCols(span)));
+    last.push_back(Head(s.rightCols(span)));
+  }
+  if (first.empty()) return -1;
+  Rng rng(seed_ + 1);
+  return FdT(first, last, 5, kMaxClips, &rng);
+}
+
+double ViewerMeasurer::HeadPeriodicity(const std::vector<Eigen::MatrixXd>& seqs) const {
+  if (!has_head()) return -1;
+  double sum = 0;
+  int n = 0;
+  for (const Eigen::MatrixXd& s : seqs) {
+    const int max_lag = std::min(500, static_cast<int>(s.cols()) / 2);
+    if (max_lag <= 21) continue;
+    const Eigen::MatrixXd h = Head(s);
+    for (int i = 0; i < 3; ++i) {
+      sum += AutocorrelationPeak(h.row(i).transpose(), max_lag);
+      ++n;
+    }
+  }
+  return n ? sum / n : -1;
 }
 
 std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {

@@ -34,6 +34,14 @@ class ViewerMeasurer {
                  uint64_t seed);
 
   ViewerRow Measure(const std::string& name, const std::vector<Eigen::MatrixXd>& seqs) const;
+  // Whether the reference has head motion (the head measures apply).
+  bool has_head() const { return !reference_head_.empty(); }
+  // FD-5 of the head channels between the first and the last `span` frames
+  // of long runs (as QualityEvaluator::Drift, no PCA); -1 without head motion.
+  double HeadDrift(const std::vector<Eigen::MatrixXd>& long_runs, int span) const;
+  // Mean over sequences and the three head channels of the largest
+  // autocorrelation peak at lags 21 .. min(500, L/2); -1 without head motion.
+  double HeadPeriodicity(const std::vector<Eigen::MatrixXd>& seqs) const;
   // Markdown table of `rows` (a header and one line each).
   std::string Table(const std::vector<ViewerRow>& rows) const;
 
@@ -43,6 +51,7 @@ class ViewerMeasurer {
   int blink_channel_ = -1;
   int head_[3] = {-1, -1, -1};
   std::vector<Eigen::MatrixXd> reference_head_;
+  Eigen::MatrixXd Head(const Eigen::MatrixXd& s) const;  // 3 x T
   uint64_t seed_;
 };
 

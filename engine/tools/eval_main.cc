@@ -160,6 +160,7 @@ class Report {
   struct Unlimited {
     std::string name;
     double drift = -1, periodicity = -1;
+    double head_drift = -1, head_periodicity = -1;  // faces with head motion
   };
 
   const EvalOptions& o_;
@@ -188,7 +189,8 @@ void Report::AddReferenceRows() {
     rows_.push_back(ev_.Score(smooth ? "SRandom-5" : "Random-5", gen));
     viewer_rows_.push_back(viewer_.Measure(smooth ? "SRandom-5" : "Random-5", gen));
   }
-  unlimited_.push_back({"GT (test clips)", -1, ev_.Periodicity(reference_)});
+  unlimited_.push_back({"GT (test clips)", -1, ev_.Periodicity(reference_), -1,
+                        viewer_.HeadPeriodicity(reference_)});
   for (const auto& c : reference_) {
     if (c.cols() >= 600) {
       figure_seqs_["GT"] = c;
@@ -211,8 +213,9 @@ void Report::AddMethod(const std::string& name, const Generator& gen,
   const std::vector<Eigen::MatrixXd> runs = gen(o_.long_seqs, o_.long_frames);
   std::vector<Eigen::MatrixXd> first2k;
   for (const auto& r : runs) first2k.push_back(r.leftCols(std::min<Eigen::Index>(2000, r.cols())));
-  unlimited_.push_back(
-      {name, ev_.Drift(runs, std::min(2000, o_.long_frames / 10)), ev_.Periodicity(first2k)});
+  const int span = std::min(2000, o_.long_frames / 10);
+  unlimited_.push_back({name, ev_.Drift(runs, span), ev_.Periodicity(first2k),
+                        viewer_.HeadDrift(runs, span), viewer_.HeadPeriodicity(first2k)});
 }
 
 void Report::Print(const LoadedSplit& data) const {
@@ -239,14 +242,21 @@ void Report::Print(const LoadedSplit& data) const {
   std::printf("\n%s", viewer_.Table(viewer_rows_).c_str());
   if (unlimited_.empty() || o_.long_frames <= 0) return;
   const int span = std::min(2000, o_.long_frames / 10);
+  const bool head = viewer_.has_head();
   std::printf(
       "\n| Method | Drift FD-5 (frames 0-%d vs %d-%d) | Periodicity (PC1 autocorr. peak, lag > 20) "
-      "|\n"
-      "|---|---|---|\n",
-      span, o_.long_frames - span, o_.long_frames);
+      "|%s\n"
+      "|---|---|---|%s\n",
+      span, o_.long_frames - span, o_.long_frames,
+      head ? " head drift FD-5 | head periodicity (yaw/pitch/roll) |" : "", head ? "---|---|" : "");
   for (const Unlimited& u : unlimited_) {
-    std::printf("| %s | %s | %s |\n", u.name.c_str(), Cell(u.drift).c_str(),
-                Cell(u.periodicity).c_str());
+    const std::string h =
+        head ? absl::StrCat(
+                   " ", u.head_drift < 0 ? std::string("—") : absl::StrFormat("%.5f", u.head_drift),
+                   " | ", Cell(u.head_periodicity), " |")
+             : "";
+    std::printf("| %s | %s | %s |%s\n", u.name.c_str(), Cell(u.drift).c_str(),
+                Cell(u.periodicity).c_str(), h.c_str());
   }
 }
 
