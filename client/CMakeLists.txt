@@ -1,5 +1,5 @@
 undriven_library(client
-  SRCS client.cc
+  SRCS client.cc livelink_udp.cc
   DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::time Eigen3::Eigen)
 
 undriven_binary(undriven

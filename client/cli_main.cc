@@ -26,6 +26,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/synchronization/mutex.h"
 #include "client/client.h"
+#include "client/livelink_udp.h"
 #include "engine/data/body_features.h"
 #include "engine/data/face_features.h"
 #include "engine/util/command_line.h"
@@ -62,6 +63,10 @@ ABSL_FLAG(std::string, session, "", "push: the session id");
 ABSL_FLAG(std::string, file, "",
           "push: read the token segments from this file instead of --tokens");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
+ABSL_FLAG(std::string, to, "127.0.0.1:11111",
+          "livelink: where Unreal listens (its Live Link Face source; host:port)");
+ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
+ABSL_FLAG(std::string, device_id, "undriven", "livelink: the device id in each packet");
 ABSL_FLAG(bool, force, false,
           "reload: serve the newest version even if it scores worse than the serving one");
 
@@ -70,11 +75,13 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven: command-line client for the motion service.\n"
-    "usage: undriven info|stream|push|drive|reload [--server=host:port] [flags]\n"
+    "usage: undriven info|stream|push|drive|livelink|reload [--server=host:port] [flags]\n"
     "  info    the model's features, tokens and window\n"
     "  stream  a session's frames to the terminal or a file (--format, --out)\n"
     "  push    token segments into a session (--session, --tokens or --file)\n"
     "  drive   a token session fed 'token frames' lines from stdin\n"
+    "  livelink  a face session to Unreal as the Live Link Face app sends it (UDP, --to,\n"
+    "          --subject), in real time, until interrupted (or for --seconds)\n"
     "  reload  ask the server to look for new model versions";
 
 // Errors from the server read "CODE: message".
@@ -347,6 +354,67 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
   return s.ok() || s.code() == absl::StatusCode::kCancelled ? absl::OkStatus() : FromServer(s);
 }
 
+// `undriven livelink`: one Live Link Face datagram per frame, as it arrives
+// (the server paces the session in real time). `seconds` <= 0: forever.
+absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double seconds) {
+  absl::StatusOr<UdpSender> udp = UdpSender::Open(absl::GetFlag(FLAGS_to));
+  if (!udp.ok()) return absl::InvalidArgumentError(absl::StrCat("--to: ", udp.status().message()));
+  LiveLinkFaceFrame f;
+  f.subject = absl::GetFlag(FLAGS_subject);
+  f.device_id = absl::GetFlag(FLAGS_device_id);
+  if (absl::StatusOr<std::string> probe = EncodeLiveLinkFacePacket(f); !probe.ok())
+    return probe.status();
+  v1::CreateSessionRequest req;
+  req.set_model(o.model);
+  req.set_mode(o.mode);
+  req.set_seed(o.seed);
+  req.set_token_draw(o.draw);
+  absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
+  if (!s.ok()) return FromServer(s.status());
+  const v1::StreamHeader& h = s->header();
+  absl::StatusOr<std::array<int, kLiveLinkFaceValues>> map = LiveLinkFaceMapping(
+      std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()));
+  if (!map.ok()) {
+    (void)client.CloseSession(s->session_id());
+    return absl::InvalidArgumentError(
+        absl::StrCat("model ", h.model_name(), ": ", map.status().message()));
+  }
+  if (!o.tokens.empty()) {
+    absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), o.tokens, false);
+    if (!q.ok()) return FromServer(q.status());
+  }
+  // Integer rates as n/1, others in thousandths.
+  const double fps = h.fps();
+  const bool whole = fps == static_cast<int32_t>(fps);
+  f.fps_numerator = whole ? static_cast<int32_t>(fps) : static_cast<int32_t>(fps * 1000 + 0.5);
+  f.fps_denominator = whole ? 1 : 1000;
+  const int64_t want = seconds > 0 ? static_cast<int64_t>(seconds * fps) : -1;
+  std::fprintf(stderr, "livelink: session %s (model %s v%lld, %.0f fps) -> %s as subject '%s'%s\n",
+               s->session_id().c_str(), h.model_name().c_str(),
+               static_cast<long long>(h.model_version()), fps, absl::GetFlag(FLAGS_to).c_str(),
+               f.subject.c_str(), want < 0 ? "; Ctrl-C to stop" : "");
+  int64_t sent = 0;
+  absl::Status send_error;
+  absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+    for (int i = 0; i < ch.time_codes_size() && (want < 0 || sent < want); ++i) {
+      const float* v = ch.values().data() + static_cast<size_t>(i) * h.dim();
+      for (int k = 0; k < kLiveLinkFaceValues; ++k) f.values[k] = (*map)[k] < 0 ? 0 : v[(*map)[k]];
+      f.frame = static_cast<int32_t>((ch.first_sequence() + i) & 0x7fffffff);
+      absl::StatusOr<std::string> packet = EncodeLiveLinkFacePacket(f);
+      if (packet.ok()) send_error = udp->Send(*packet);
+      if (!send_error.ok()) return false;
+      if (++sent % static_cast<int64_t>(std::max(1.0, fps * 10)) == 0)
+        std::fprintf(stderr, "livelink: %lld frames sent\n", static_cast<long long>(sent));
+    }
+    return want < 0 || sent < want;
+  });
+  (void)client.CloseSession(s->session_id());
+  if (!send_error.ok()) return send_error;
+  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
+  std::fprintf(stderr, "livelink: %lld frames sent\n", static_cast<long long>(sent));
+  return absl::OkStatus();
+}
+
 absl::Status Info(MotionClient& client, const std::string& model) {
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
   if (!info.ok()) return FromServer(info.status());
@@ -396,16 +464,18 @@ absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
 }
 
 // Parses the command's own flags, then runs it against the server.
-absl::Status Run(const std::string& command) {
+absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info", "stream", "push", "drive", "reload"};
+  const std::vector<std::string> commands = {"info",  "stream",   "push",
+                                             "drive", "livelink", "reload"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
   }
   absl::StatusOr<StreamOptions> stream;
   absl::StatusOr<PushOptions> push;
-  if (command == "stream" && !(stream = StreamOptionsFromFlags()).ok()) return stream.status();
+  if ((command == "stream" || command == "livelink") && !(stream = StreamOptionsFromFlags()).ok())
+    return stream.status();
   if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
   if (!client.ok()) return client.status();
@@ -414,6 +484,8 @@ absl::Status Run(const std::string& command) {
   if (command == "push") return Push(c, *push);
   if (command == "info") return Info(c, model);
   if (command == "drive") return Drive(c, model, absl::GetFlag(FLAGS_seed));
+  if (command == "livelink")
+    return LiveLink(c, *stream, specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0);
   return Reload(c, model);
 }
 
@@ -426,7 +498,8 @@ int main(int argc, char** argv) {
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
         "undriven", absl::InvalidArgumentError(
-                        "expected one command: info, stream, push, drive or reload (--help)"));
+                        "expected one command: info, stream, push, drive, livelink or reload "
+                        "(--help)"));
   }
-  return undriven::ExitCode("undriven", undriven::Run(cl.positional[0]));
+  return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

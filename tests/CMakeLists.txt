@@ -42,8 +42,14 @@ add_test(NAME PythonClient.EndToEnd
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/e2e_client_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
 set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
+# Unreal's Live Link Face protocol: the CLI's datagrams decoded in Python from the spec.
+add_test(NAME LiveLinkBridge.PythonDecoderReadsEveryFrame
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/livelink_receiver_test.py
+          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
+set_tests_properties(LiveLinkBridge.PythonDecoderReadsEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
 undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)
 undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)
+undriven_test(bridges_test SRCS bridges_test.cc DEPS undriven::client)

@@ -1,0 +1,165 @@
+#include "client/livelink_udp.h"
+
+#include <netdb.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+
+namespace undriven {
+namespace {
+
+void PutU32(uint32_t v, std::string* out) {
+  for (int shift = 24; shift >= 0; shift -= 8) out->push_back(static_cast<char>((v >> shift) & 0xff));
+}
+void PutI32(int32_t v, std::string* out) { PutU32(static_cast<uint32_t>(v), out); }
+void PutF32(float v, std::string* out) {
+  uint32_t bits;
+  std::memcpy(&bits, &v, sizeof bits);
+  PutU32(bits, out);
+}
+
+}  // namespace
+
+const std::array<const char*, kLiveLinkFaceValues>& LiveLinkFaceOrder() {
+  static const std::array<const char*, kLiveLinkFaceValues> kOrder = {
+      "EyeBlinkLeft",     "EyeLookDownLeft",  "EyeLookInLeft",       "EyeLookOutLeft",
+      "EyeLookUpLeft",    "EyeSquintLeft",    "EyeWideLeft",         "EyeBlinkRight",
+      "EyeLookDownRight", "EyeLookInRight",   "EyeLookOutRight",     "EyeLookUpRight",
+      "EyeSquintRight",   "EyeWideRight",     "JawForward",          "JawRight",
+      "JawLeft",          "JawOpen",          "MouthClose",          "MouthFunnel",
+      "MouthPucker",      "MouthRight",       "MouthLeft",           "MouthSmileLeft",
+      "MouthSmileRight",  "MouthFrownLeft",   "MouthFrownRight",     "MouthDimpleLeft",
+      "MouthDimpleRight", "MouthStretchLeft", "MouthStretchRight",   "MouthRollLower",
+      "MouthRollUpper",   "MouthShrugLower",  "MouthShrugUpper",     "MouthPressLeft",
+      "MouthPressRight",  "MouthLowerDownLeft", "MouthLowerDownRight", "MouthUpperUpLeft",
+      "MouthUpperUpRight", "BrowDownLeft",    "BrowDownRight",       "BrowInnerUp",
+      "BrowOuterUpLeft",  "BrowOuterUpRight", "CheekPuff",           "CheekSquintLeft",
+      "CheekSquintRight", "NoseSneerLeft",    "NoseSneerRight",      "TongueOut",
+      "HeadYaw",          "HeadPitch",        "HeadRoll",            "LeftEyeYaw",
+      "LeftEyePitch",     "LeftEyeRoll",      "RightEyeYaw",         "RightEyePitch",
+      "RightEyeRoll",
+  };
+  return kOrder;
+}
+
+absl::StatusOr<std::string> EncodeLiveLinkFacePacket(const LiveLinkFaceFrame& f) {
+  constexpr size_t kMaxName = 256;
+  for (const auto* s : {&f.device_id, &f.subject}) {
+    if (s->empty() || s->size() > kMaxName) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          s == &f.subject ? "subject" : "device id", " must be 1..", kMaxName, " bytes, got ",
+          s->size()));
+    }
+  }
+  std::string out;
+  out.reserve(1 + 8 + f.device_id.size() + f.subject.size() + 16 + 1 + 4 * kLiveLinkFaceValues);
+  out.push_back(static_cast<char>(kLiveLinkFacePacketVersion));
+  PutI32(static_cast<int32_t>(f.device_id.size()), &out);
+  out += f.device_id;
+  PutI32(static_cast<int32_t>(f.subject.size()), &out);
+  out += f.subject;
+  PutI32(f.frame, &out);
+  PutF32(f.subframe, &out);
+  PutI32(f.fps_numerator, &out);
+  PutI32(f.fps_denominator, &out);
+  out.push_back(static_cast<char>(kLiveLinkFaceValues));
+  for (float v : f.values) PutF32(v, &out);
+  return out;
+}
+
+absl::StatusOr<std::array<int, kLiveLinkFaceValues>> LiveLinkFaceMapping(
+    const std::vector<std::string>& names) {
+  std::array<int, kLiveLinkFaceValues> map;
+  int blendshapes = 0;
+  for (int i = 0; i < kLiveLinkFaceValues; ++i) {
+    map[i] = -1;
+    for (size_t j = 0; j < names.size(); ++j) {
+      if (names[j] == LiveLinkFaceOrder()[i]) {
+        map[i] = static_cast<int>(j);
+        blendshapes += i < 52;
+        break;
+      }
+    }
+  }
+  if (blendshapes == 0) {
+    return absl::InvalidArgumentError(
+        "the model's features have none of the ARKit blendshape names Live Link Face sends (is it "
+        "a face model?)");
+  }
+  return map;
+}
+
+absl::StatusOr<UdpSender> UdpSender::Open(const std::string& host_port) {
+  std::string host, port;
+  if (!host_port.empty() && host_port[0] == '[') {
+    const size_t close = host_port.find("]:");
+    if (close == std::string::npos) {
+      return absl::InvalidArgumentError(absl::StrCat("bad address '", host_port, "' (want [v6]:port)"));
+    }
+    host = host_port.substr(1, close - 1);
+    port = host_port.substr(close + 2);
+  } else {
+    const size_t colon = host_port.rfind(':');
+    if (colon == std::string::npos || colon == 0) {
+      return absl::InvalidArgumentError(absl::StrCat("bad address '", host_port, "' (want host:port)"));
+    }
+    host = host_port.substr(0, colon);
+    port = host_port.substr(colon + 1);
+  }
+  int p;
+  if (!absl::SimpleAtoi(port, &p) || p < 1 || p > 65535) {
+    return absl::InvalidArgumentError(absl::StrCat("bad port in '", host_port, "'"));
+  }
+  addrinfo hints{};
+  hints.ai_socktype = SOCK_DGRAM;
+  addrinfo* res = nullptr;
+  if (int rc = ::getaddrinfo(host.c_str(), port.c_str(), &hints, &res); rc != 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("cannot resolve '", host, "': ", ::gai_strerror(rc)));
+  }
+  UdpSender s;
+  s.fd_ = ::socket(res->ai_family, SOCK_DGRAM, 0);
+  if (s.fd_ < 0) {
+    const int e = errno;
+    ::freeaddrinfo(res);
+    return absl::UnavailableError(absl::StrCat("socket: ", std::strerror(e)));
+  }
+  const auto* a = reinterpret_cast<const unsigned char*>(res->ai_addr);
+  s.addr_.assign(a, a + res->ai_addrlen);
+  ::freeaddrinfo(res);
+  return s;
+}
+
+UdpSender::UdpSender(UdpSender&& o) noexcept : fd_(o.fd_), addr_(std::move(o.addr_)) { o.fd_ = -1; }
+
+UdpSender& UdpSender::operator=(UdpSender&& o) noexcept {
+  if (this != &o) {
+    if (fd_ >= 0) ::close(fd_);
+    fd_ = o.fd_;
+    addr_ = std::move(o.addr_);
+    o.fd_ = -1;
+  }
+  return *this;
+}
+
+UdpSender::~UdpSender() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+absl::Status UdpSender::Send(absl::Span<const char> bytes) {
+  const ssize_t n = ::sendto(fd_, bytes.data(), bytes.size(), 0,
+                             reinterpret_cast<const sockaddr*>(addr_.data()),
+                             static_cast<socklen_t>(addr_.size()));
+  if (n < 0) return absl::UnavailableError(absl::StrCat("sendto: ", std::strerror(errno)));
+  if (static_cast<size_t>(n) != bytes.size()) {
+    return absl::UnavailableError(absl::StrCat("sendto sent ", n, " of ", bytes.size(), " bytes"));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace undriven
