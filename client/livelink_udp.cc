@@ -14,7 +14,8 @@ namespace undriven {
 namespace {
 
 void PutU32(uint32_t v, std::string* out) {
-  for (int shift = 24; shift >= 0; shift -= 8) out->push_back(static_cast<char>((v >> shift) & 0xff));
+  for (int shift = 24; shift >= 0; shift -= 8)
+    out->push_back(static_cast<char>((v >> shift) & 0xff));
 }
 void PutI32(int32_t v, std::string* out) { PutU32(static_cast<uint32_t>(v), out); }
 void PutF32(float v, std::string* out) {
@@ -27,21 +28,66 @@ void PutF32(float v, std::string* out) {
 
 const std::array<const char*, kLiveLinkFaceValues>& LiveLinkFaceOrder() {
   static const std::array<const char*, kLiveLinkFaceValues> kOrder = {
-      "EyeBlinkLeft",     "EyeLookDownLeft",  "EyeLookInLeft",       "EyeLookOutLeft",
-      "EyeLookUpLeft",    "EyeSquintLeft",    "EyeWideLeft",         "EyeBlinkRight",
-      "EyeLookDownRight", "EyeLookInRight",   "EyeLookOutRight",     "EyeLookUpRight",
-      "EyeSquintRight",   "EyeWideRight",     "JawForward",          "JawRight",
-      "JawLeft",          "JawOpen",          "MouthClose",          "MouthFunnel",
-      "MouthPucker",      "MouthRight",       "MouthLeft",           "MouthSmileLeft",
-      "MouthSmileRight",  "MouthFrownLeft",   "MouthFrownRight",     "MouthDimpleLeft",
-      "MouthDimpleRight", "MouthStretchLeft", "MouthStretchRight",   "MouthRollLower",
-      "MouthRollUpper",   "MouthShrugLower",  "MouthShrugUpper",     "MouthPressLeft",
-      "MouthPressRight",  "MouthLowerDownLeft", "MouthLowerDownRight", "MouthUpperUpLeft",
-      "MouthUpperUpRight", "BrowDownLeft",    "BrowDownRight",       "BrowInnerUp",
-      "BrowOuterUpLeft",  "BrowOuterUpRight", "CheekPuff",           "CheekSquintLeft",
-      "CheekSquintRight", "NoseSneerLeft",    "NoseSneerRight",      "TongueOut",
-      "HeadYaw",          "HeadPitch",        "HeadRoll",            "LeftEyeYaw",
-      "LeftEyePitch",     "LeftEyeRoll",      "RightEyeYaw",         "RightEyePitch",
+      "EyeBlinkLeft",
+      "EyeLookDownLeft",
+      "EyeLookInLeft",
+      "EyeLookOutLeft",
+      "EyeLookUpLeft",
+      "EyeSquintLeft",
+      "EyeWideLeft",
+      "EyeBlinkRight",
+      "EyeLookDownRight",
+      "EyeLookInRight",
+      "EyeLookOutRight",
+      "EyeLookUpRight",
+      "EyeSquintRight",
+      "EyeWideRight",
+      "JawForward",
+      "JawRight",
+      "JawLeft",
+      "JawOpen",
+      "MouthClose",
+      "MouthFunnel",
+      "MouthPucker",
+      "MouthRight",
+      "MouthLeft",
+      "MouthSmileLeft",
+      "MouthSmileRight",
+      "MouthFrownLeft",
+      "MouthFrownRight",
+      "MouthDimpleLeft",
+      "MouthDimpleRight",
+      "MouthStretchLeft",
+      "MouthStretchRight",
+      "MouthRollLower",
+      "MouthRollUpper",
+      "MouthShrugLower",
+      "MouthShrugUpper",
+      "MouthPressLeft",
+      "MouthPressRight",
+      "MouthLowerDownLeft",
+      "MouthLowerDownRight",
+      "MouthUpperUpLeft",
+      "MouthUpperUpRight",
+      "BrowDownLeft",
+      "BrowDownRight",
+      "BrowInnerUp",
+      "BrowOuterUpLeft",
+      "BrowOuterUpRight",
+      "CheekPuff",
+      "CheekSquintLeft",
+      "CheekSquintRight",
+      "NoseSneerLeft",
+      "NoseSneerRight",
+      "TongueOut",
+      "HeadYaw",
+      "HeadPitch",
+      "HeadRoll",
+      "LeftEyeYaw",
+      "LeftEyePitch",
+      "LeftEyeRoll",
+      "RightEyeYaw",
+      "RightEyePitch",
       "RightEyeRoll",
   };
   return kOrder;
@@ -51,9 +97,9 @@ absl::StatusOr<std::string> EncodeLiveLinkFacePacket(const LiveLinkFaceFrame& f)
   constexpr size_t kMaxName = 256;
   for (const auto* s : {&f.device_id, &f.subject}) {
     if (s->empty() || s->size() > kMaxName) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          s == &f.subject ? "subject" : "device id", " must be 1..", kMaxName, " bytes, got ",
-          s->size()));
+      return absl::InvalidArgumentError(absl::StrCat(s == &f.subject ? "subject" : "device id",
+                                                     " must be 1..", kMaxName, " bytes, got ",
+                                                     s->size()));
     }
   }
   std::string out;
@@ -99,14 +145,16 @@ absl::StatusOr<UdpSender> UdpSender::Open(const std::string& host_port) {
   if (!host_port.empty() && host_port[0] == '[') {
     const size_t close = host_port.find("]:");
     if (close == std::string::npos) {
-      return absl::InvalidArgumentError(absl::StrCat("bad address '", host_port, "' (want [v6]:port)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("bad address '", host_port, "' (want [v6]:port)"));
     }
     host = host_port.substr(1, close - 1);
     port = host_port.substr(close + 2);
   } else {
     const size_t colon = host_port.rfind(':');
     if (colon == std::string::npos || colon == 0) {
-      return absl::InvalidArgumentError(absl::StrCat("bad address '", host_port, "' (want host:port)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("bad address '", host_port, "' (want host:port)"));
     }
     host = host_port.substr(0, colon);
     port = host_port.substr(colon + 1);
@@ -152,9 +200,9 @@ UdpSender::~UdpSender() {
 }
 
 absl::Status UdpSender::Send(absl::Span<const char> bytes) {
-  const ssize_t n = ::sendto(fd_, bytes.data(), bytes.size(), 0,
-                             reinterpret_cast<const sockaddr*>(addr_.data()),
-                             static_cast<socklen_t>(addr_.size()));
+  const ssize_t n =
+      ::sendto(fd_, bytes.data(), bytes.size(), 0, reinterpret_cast<const sockaddr*>(addr_.data()),
+               static_cast<socklen_t>(addr_.size()));
   if (n < 0) return absl::UnavailableError(absl::StrCat("sendto: ", std::strerror(errno)));
   if (static_cast<size_t>(n) != bytes.size()) {
     return absl::UnavailableError(absl::StrCat("sendto sent ", n, " of ", bytes.size(), " bytes"));

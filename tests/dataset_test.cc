@@ -1,5 +1,6 @@
 #include "engine/data/dataset.h"
 
+#include <map>
 #include <set>
 
 #include "gtest/gtest.h"
@@ -75,6 +76,31 @@ TEST(SplitByFile, KeepsOneOnEachSide) {
   Split s = SplitByFile(clips, 0.01, 1);
   EXPECT_EQ(s.test.size(), 1u);
   EXPECT_EQ(s.train.size(), 1u);
+}
+
+// K folds by file: each file is held out exactly once, the folds differ in
+// size by at most one, and train/test never share a file.
+TEST(SplitByFold, EveryFileIsTestedOnceAcrossTheFolds) {
+  std::vector<MotionClip> clips = MakeClips(12, 5);
+  std::map<std::string, int> tested;
+  for (int k = 0; k < 5; ++k) {
+    Split s = SplitByFold(clips, 5, k, 3);
+    EXPECT_EQ(s.test.size() + s.train.size(), 12u);
+    EXPECT_TRUE(s.test.size() == 2u || s.test.size() == 3u) << s.test.size();
+    std::set<std::string> train;
+    for (auto& x : s.train) train.insert(x.source);
+    for (auto& x : s.test) {
+      EXPECT_EQ(train.count(x.source), 0u) << x.source;
+      ++tested[x.source];
+    }
+  }
+  EXPECT_EQ(tested.size(), 12u);
+  for (const auto& [name, n] : tested) EXPECT_EQ(n, 1) << name;
+  // Deterministic, and independent of input order.
+  std::vector<MotionClip> reversed(clips.rbegin(), clips.rend());
+  Split a = SplitByFold(clips, 5, 2, 3), b = SplitByFold(reversed, 5, 2, 3);
+  ASSERT_EQ(a.test.size(), b.test.size());
+  for (size_t i = 0; i < a.test.size(); ++i) EXPECT_EQ(a.test[i].source, b.test[i].source);
 }
 
 TEST(WindowSampler, NeverCrossesAFileBoundary) {

@@ -5,14 +5,23 @@
 namespace undriven {
 
 Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, int length,
-                                   bool smooth_seams, Rng* rng) {
+                                   bool smooth_seams, Rng* rng, bool by_take) {
   WindowSampler sampler(&clips, T);
+  std::vector<int> takes;  // clips long enough for a window
+  for (size_t c = 0; c < clips.size(); ++c)
+    if (clips[c].num_frames() >= T) takes.push_back(static_cast<int>(c));
   const int d = static_cast<int>(clips[0].frames.rows());
   Eigen::MatrixXd out(d, length);
   Eigen::MatrixXf w(d, T);
   const int m = T / 2;
   for (int start = 0; start < length; start += T) {
-    sampler.Copy(sampler.Sample(rng), w);
+    if (by_take && !takes.empty()) {
+      const int c = takes[rng->Below(takes.size())];
+      const int s = static_cast<int>(rng->Below(clips[c].num_frames() - T + 1));
+      w = clips[c].frames.middleCols(s, T);
+    } else {
+      sampler.Copy(sampler.Sample(rng), w);
+    }
     const int n = std::min(T, length - start);
     out.middleCols(start, n) = w.leftCols(n).cast<double>();
     if (smooth_seams && start > 0 && m > 0 && m < n) {

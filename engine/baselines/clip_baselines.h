@@ -18,8 +18,11 @@ namespace undriven {
 
 // A sequence of `length` frames from random T-frame windows of `clips`.
 // REQUIRES: some clip has at least T frames.
+// `by_take`: each clip is drawn from a take (clip) chosen uniformly, then a
+// window uniform within it; otherwise a window uniform over all frames (long
+// takes weigh more).
 Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, int length,
-                                   bool smooth_seams, Rng* rng);
+                                   bool smooth_seams, Rng* rng, bool by_take = false);
 
 // Splits clips into two halves by file (alternating in source order).
 void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,

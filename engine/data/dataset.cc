@@ -132,13 +132,32 @@ void NormStats::Denormalize(Eigen::MatrixXf* frames) const {
   frames->colwise() += mean;
 }
 
-Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed) {
+namespace {
+
+// Clips ordered by source name, then shuffled with `seed`.
+std::vector<int> ShuffledBySource(const std::vector<MotionClip>& clips, uint64_t seed) {
   std::vector<int> order(clips.size());
   for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
   std::sort(order.begin(), order.end(),
             [&](int a, int b) { return clips[a].source < clips[b].source; });
   Rng rng(seed);
   for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.Below(i)]);
+  return order;
+}
+
+}  // namespace
+
+Split SplitByFold(const std::vector<MotionClip>& clips, int folds, int fold, uint64_t seed) {
+  const std::vector<int> order = ShuffledBySource(clips, seed);
+  Split split;
+  for (size_t i = 0; i < order.size(); ++i) {
+    (static_cast<int>(i % folds) == fold ? split.test : split.train).push_back(clips[order[i]]);
+  }
+  return split;
+}
+
+Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed) {
+  const std::vector<int> order = ShuffledBySource(clips, seed);
   const int n = static_cast<int>(clips.size());
   int n_test = static_cast<int>(std::ceil(test_fraction * n));
   if (n >= 2) n_test = std::min(std::max(n_test, 1), n - 1);

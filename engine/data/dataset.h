@@ -69,6 +69,11 @@ struct Split {
 // each when n >= 2). Every clip of a file lands on one side.
 Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed);
 
+// K-fold cross-validation by file: the same order and shuffle, file i in fold
+// i % folds; fold `fold` (0-based) is the test side. Every file is in exactly
+// one test fold across the K splits. Needs 2 <= folds <= files.
+Split SplitByFold(const std::vector<MotionClip>& clips, int folds, int fold, uint64_t seed);
+
 // All windows of `length` consecutive frames that lie inside one clip.
 class WindowSampler {
  public:

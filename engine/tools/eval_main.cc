@@ -49,6 +49,9 @@ ABSL_FLAG(double, fps, 30, "frame rate of the data (a --model's own split settin
 ABSL_FLAG(double, test_fraction, 0.2,
           "share of files held out (a --model's own split settings win)");
 ABSL_FLAG(uint64_t, split_seed, 1, "seed of the split (a --model's own split settings win)");
+ABSL_FLAG(int, folds, 0,
+          "K-fold cross-validation by take: K >= 2 tests on fold --fold (a --model's own win)");
+ABSL_FLAG(int, fold, 0, "the test fold, 0..K-1");
 ABSL_FLAG(int, long, 20000, "frames of each long run for drift and periodicity (0: none)");
 ABSL_FLAG(int, long_seqs, 4, "long runs per method");
 ABSL_FLAG(std::string, figures, "", "folder for the figures (empty: none)");
@@ -89,6 +92,8 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.data.fps = absl::GetFlag(FLAGS_fps);
   o.data.test_fraction = absl::GetFlag(FLAGS_test_fraction);
   o.data.split_seed = absl::GetFlag(FLAGS_split_seed);
+  o.data.folds = absl::GetFlag(FLAGS_folds);
+  o.data.fold = absl::GetFlag(FLAGS_fold);
   o.model_root = absl::GetFlag(FLAGS_model_root);
   o.model = absl::GetFlag(FLAGS_model);
   o.ar_model = absl::GetFlag(FLAGS_ar_model);
@@ -181,13 +186,19 @@ void Report::AddReferenceRows() {
   rows_.push_back(ev_.Score("GT (test half A vs half B)", ra, &rb));
   viewer_rows_.push_back(viewer_.Measure("GT (test clips)", reference_));
   viewer_rows_.push_back(viewer_.Measure("Training data", ToDouble(split_.train)));
-  for (bool smooth : {false, true}) {
-    Rng rng(o_.seed + (smooth ? 2 : 1));
-    std::vector<Eigen::MatrixXd> gen;
-    for (int s = 0; s < o_.seqs; ++s)
-      gen.push_back(RandomClipSequence(split_.train, 5, o_.length, smooth, &rng));
-    rows_.push_back(ev_.Score(smooth ? "SRandom-5" : "Random-5", gen));
-    viewer_rows_.push_back(viewer_.Measure(smooth ? "SRandom-5" : "Random-5", gen));
+  // The distance a perfect model of the training data would have.
+  rows_.push_back(ev_.Score("Training data itself (real clips)", ToDouble(split_.train)));
+  for (bool by_take : {false, true}) {
+    for (bool smooth : {false, true}) {
+      Rng rng(o_.seed + (smooth ? 2 : 1) + (by_take ? 10 : 0));
+      std::vector<Eigen::MatrixXd> gen;
+      for (int s = 0; s < o_.seqs; ++s)
+        gen.push_back(RandomClipSequence(split_.train, 5, o_.length, smooth, &rng, by_take));
+      const std::string name =
+          std::string(smooth ? "SRandom-5" : "Random-5") + (by_take ? " (clips by take)" : "");
+      rows_.push_back(ev_.Score(name, gen));
+      viewer_rows_.push_back(viewer_.Measure(name, gen));
+    }
   }
   unlimited_.push_back({"GT (test clips)", -1, ev_.Periodicity(reference_), -1,
                         viewer_.HeadPeriodicity(reference_)});
@@ -400,6 +411,8 @@ absl::Status Run(EvalOptions o) {
     if (auto v = c.GetDouble("data.test_fraction"); v.ok()) o.data.test_fraction = *v;
     if (auto v = c.GetInt("data.split_seed"); v.ok()) o.data.split_seed = static_cast<uint64_t>(*v);
     if (auto v = c.GetInt("data.head_from_body"); v.ok()) o.data.head_from_body = *v == 1;
+    if (auto v = c.GetInt("data.folds"); v.ok()) o.data.folds = static_cast<int>(*v);
+    if (auto v = c.GetInt("data.fold"); v.ok()) o.data.fold = static_cast<int>(*v);
     if (c.spec.kind != o.kind) return absl::InvalidArgumentError("model kind differs from --kind");
     absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {});
     if (!m.ok()) return m.status();

@@ -2,6 +2,7 @@
 
 #include <cstdlib>
 
+#include "absl/strings/str_cat.h"
 #include "engine/data/head_pose.h"
 
 namespace undriven {
@@ -23,7 +24,9 @@ absl::Status AddHeadMotion(const DataSplitOptions& options, LoadedSplit* face) {
   lo.min_frames = 20;
   absl::StatusOr<Dataset> body = LoadDataset(lo);
   if (!body.ok()) return body.status();
-  Split bsplit = SplitByFile(body->clips, options.test_fraction, options.split_seed);
+  Split bsplit = options.folds >= 2
+                     ? SplitByFold(body->clips, options.folds, options.fold, options.split_seed)
+                     : SplitByFile(body->clips, options.test_fraction, options.split_seed);
   std::vector<MotionClip> heads[2];
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   double n = 0;
@@ -51,7 +54,18 @@ absl::Status AddHeadMotion(const DataSplitOptions& options, LoadedSplit* face) {
 
 }  // namespace
 
+absl::Status CheckFolds(const DataSplitOptions& o) {
+  if (o.folds == 0 && o.fold == 0) return absl::OkStatus();
+  if (o.folds < 2) return absl::InvalidArgumentError("--folds must be >= 2 (or 0: no folds)");
+  if (o.fold < 0 || o.fold >= o.folds) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--fold must be 0..", o.folds - 1, " for --folds=", o.folds));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
+  if (absl::Status s = CheckFolds(options); !s.ok()) return s;
   LoadOptions lo;
   lo.kind = options.kind;
   lo.fps = options.fps;
@@ -60,7 +74,14 @@ absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
   absl::StatusOr<Dataset> ds = LoadDataset(lo);
   if (!ds.ok()) return ds.status();
   LoadedSplit out;
-  out.split = SplitByFile(ds->clips, options.test_fraction, options.split_seed);
+  if (options.folds >= 2 && static_cast<int>(ds->clips.size()) < options.folds) {
+    return absl::InvalidArgumentError(absl::StrCat("--folds=", options.folds, " needs at least ",
+                                                   options.folds, " files, found ",
+                                                   ds->clips.size()));
+  }
+  out.split = options.folds >= 2
+                  ? SplitByFold(ds->clips, options.folds, options.fold, options.split_seed)
+                  : SplitByFile(ds->clips, options.test_fraction, options.split_seed);
   out.dataset = *std::move(ds);
   out.dataset.clips.clear();
   if (options.head_from_body && options.kind == MotionKind::kFace) {

@@ -21,7 +21,15 @@ struct DataSplitOptions {
   // Faces: head channels from the body mocap (head_pose.h), each split's
   // faces paired with the same split of the body takes (split the same way).
   bool head_from_body = false;
+  // K-fold cross-validation by file (take): folds >= 2 makes fold `fold`
+  // (0-based) the test side instead of test_fraction (SplitByFold). With
+  // head_from_body the body clips are split into the same number of folds.
+  int folds = 0;
+  int fold = 0;
 };
+
+// InvalidArgument naming the problem when folds/fold are inconsistent.
+absl::Status CheckFolds(const DataSplitOptions& options);
 
 struct LoadedSplit {
   Dataset dataset;  // spec and counts; clips moved into the split

@@ -44,6 +44,10 @@ ABSL_FLAG(uint64_t, split_seed, 1, "vqvae: seed of the train/test split");
 ABSL_FLAG(bool, head_from_body, false,
           "vqvae, faces: head yaw/pitch/roll from the body mocap's Neck and Head (the face takes "
           "have none); later stages keep the setting");
+ABSL_FLAG(int, folds, 0,
+          "vqvae, all: K-fold cross-validation by file (take): K >= 2 holds out fold --fold "
+          "instead of --test_fraction (0: no folds); later stages keep the split");
+ABSL_FLAG(int, fold, 0, "vqvae, all: the held-out fold, 0..K-1");
 ABSL_FLAG(int, epochs, 40, "vqvae: training epochs");
 ABSL_FLAG(int, latent, 16, "vqvae: latent dimension");
 ABSL_FLAG(int, codebook, 64, "vqvae: codebook size K (the number of tokens)");
@@ -111,7 +115,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
       {"vqvae",
        {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
-        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body"}},
+        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "folds", "fold"}},
       {"policy",
        {"preset",          "trainer",     "w_real",  "w_corr",    "w_div",       "steps",
         "batch",           "unroll",      "lr",      "disc_lr",   "gp",          "clip",
@@ -123,9 +127,10 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"output", {}},
       {"mode", {}},
       {"all",
-       {"kind", "fps", "test_fraction", "split_seed", "head_from_body", "epochs", "codebook",
-        "latent", "hidden", "layers", "steps", "unroll", "window", "noise_dim", "ppo_steps",
-        "context", "prior_epochs", "resume", "min_train_seconds"}},
+       {"kind",         "fps",    "test_fraction",    "split_seed", "head_from_body", "folds",
+        "fold",         "epochs", "codebook",         "latent",     "hidden",         "layers",
+        "steps",        "unroll", "window",           "noise_dim",  "ppo_steps",      "context",
+        "prior_epochs", "resume", "min_train_seconds"}},
   };
   return *m;
 }
@@ -170,6 +175,9 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.data.test_fraction = absl::GetFlag(FLAGS_test_fraction);
   o.data.split_seed = absl::GetFlag(FLAGS_split_seed);
   o.data.head_from_body = absl::GetFlag(FLAGS_head_from_body);
+  o.data.folds = absl::GetFlag(FLAGS_folds);
+  o.data.fold = absl::GetFlag(FLAGS_fold);
+  if (absl::Status s = CheckFolds(o.data); !s.ok()) return s;
   o.epochs = absl::GetFlag(FLAGS_epochs);
   o.train.batch = absl::GetFlag(FLAGS_batch).value_or(256);
   o.train.lr = static_cast<float>(absl::GetFlag(FLAGS_lr).value_or(1e-3));

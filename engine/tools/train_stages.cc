@@ -120,6 +120,10 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.config["data.split_seed"] = absl::StrCat(o.data.split_seed);
   ckpt.config["data.kind"] = MotionKindName(o.data.kind);
   ckpt.config["data.head_from_body"] = o.data.head_from_body ? "1" : "0";
+  if (o.data.folds >= 2) {
+    ckpt.config["data.folds"] = absl::StrCat(o.data.folds);
+    ckpt.config["data.fold"] = absl::StrCat(o.data.fold);
+  }
   std::filesystem::create_directories(absl::StrCat(o.common.out, "/", o.common.model));
   VqVaeEpochStats last;
   if (absl::Status s = TrainEpochs(o, train, ckpt, state_path, &model, &trainer, &last); !s.ok())
@@ -167,6 +171,13 @@ absl::StatusOr<Base> LoadBase(const StageCommon& c) {
   dopt.split_seed = static_cast<uint64_t>(*ss);
   dopt.head_from_body =
       ck.config.count("data.head_from_body") && ck.config.at("data.head_from_body") == "1";
+  if (absl::StatusOr<int64_t> f = ck.GetInt("data.folds"); f.ok()) {
+    dopt.folds = static_cast<int>(*f);
+    absl::StatusOr<int64_t> k = ck.GetInt("data.fold");
+    if (!k.ok())
+      return absl::InvalidArgumentError("base checkpoint has data.folds but no data.fold");
+    dopt.fold = static_cast<int>(*k);
+  }
   absl::StatusOr<LoadedSplit> d = LoadAndSplit(dopt);
   if (!d.ok()) return d.status();
   b.data = *std::move(d);
@@ -330,8 +341,8 @@ absl::Status RunArStage(const ArStageOptions& o) {
   ckpt.model_type = "ar";
   ckpt.spec = base->loaded.checkpoint.spec;
   ckpt.norm = base->loaded.checkpoint.norm;
-  for (const char* k :
-       {"data.fps", "data.test_fraction", "data.split_seed", "data.kind", "data.head_from_body"}) {
+  for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind",
+                        "data.head_from_body", "data.folds", "data.fold"}) {
     if (base->loaded.checkpoint.config.count(k)) ckpt.config[k] = base->loaded.checkpoint.config[k];
   }
   Rng rng(o.seed);

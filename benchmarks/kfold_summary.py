@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Mean and spread over folds of benchmarks/results/kfold_<kind>_fold<k>.md.
+
+usage: kfold_summary.py face|body K [work root]
+Reads each fold's first table (undriven-eval's FD table) and the fold's
+default token source from its training log, and prints one Markdown table:
+per method, FD-5 / FD-10 / velocity FD-5 as mean ± std (min-max) over the
+folds, then how often Ours-R with its default tokens beats both SRandom-5
+variants on FD-5 and FD-10.
+"""
+import os
+import re
+import statistics
+import sys
+
+SUFFIX = {"uniform": "", "data_frequency": " (data-frequency random tokens)",
+          "autoregressive": " (AR tokens)"}
+
+
+def table(path):
+    rows, header = {}, None
+    for line in open(path):
+        if not line.startswith("|"):
+            if header:
+                break
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if header is None:
+            header = cells
+            continue
+        if set(cells[0]) <= set("-"):
+            continue
+        rows[cells[0]] = dict(zip(header[1:], cells[1:]))
+    return header, rows
+
+
+def number(s):
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+def main():
+    kind, k = sys.argv[1], int(sys.argv[2])
+    root = sys.argv[3] if len(sys.argv) > 3 else f"/tmp/undriven-kfold-{kind}"
+    cols = ["PCA FD-5", "PCA FD-10", "Vel FD-5"]
+    per_fold, defaults, order = [], [], []
+    for f in range(k):
+        header, rows = table(f"benchmarks/results/kfold_{kind}_fold{f}.md")
+        per_fold.append(rows)
+        for name in rows:
+            if name not in order:
+                order.append(name)
+        log = os.path.join(root, f"{kind}-fold{f}.train.log")
+        m = re.search(r"default tokens: (\w+)", open(log).read()) if os.path.exists(log) else None
+        defaults.append(m.group(1) if m else "uniform")
+    print(f"### {kind}: take-level {k}-fold cross-validation (mean ± std, min–max over folds)\n")
+    print("| Method | " + " | ".join(cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for name in order:
+        cells = []
+        for c in cols:
+            v = [number(r[name][c]) for r in per_fold if name in r and c in r[name]]
+            v = [x for x in v if x is not None]
+            if not v:
+                cells.append("—")
+                continue
+            sd = statistics.stdev(v) if len(v) > 1 else 0.0
+            cells.append(f"{statistics.mean(v):.3f} ± {sd:.3f} ({min(v):.3f}–{max(v):.3f})")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    wins = {c: 0 for c in cols[:2]}
+    lines = []
+    for f, rows in enumerate(per_fold):
+        ours = rows.get("Ours-R" + SUFFIX[defaults[f]])
+        refs = [rows.get("SRandom-5"), rows.get("SRandom-5 (clips by take)")]
+        if not ours or not all(refs):
+            continue
+        verdict = []
+        for c in cols[:2]:
+            o = number(ours[c])
+            beat = all(o < number(r[c]) for r in refs)
+            wins[c] += beat
+            verdict.append(f"{c} {o:.3f} vs {min(number(r[c]) for r in refs):.3f}"
+                           f"{' (wins)' if beat else ' (loses)'}")
+        lines.append(f"- fold {f}: default tokens {defaults[f]}; " + "; ".join(verdict))
+    print(f"\nOurs-R with each fold's default tokens below both SRandom-5 variants: "
+          f"FD-5 in {wins['PCA FD-5']}/{k} folds, FD-10 in {wins['PCA FD-10']}/{k}.")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
