@@ -1,5 +1,5 @@
 undriven_library(client
-  SRCS client.cc livelink_udp.cc
+  SRCS client.cc livelink_udp.cc osc.cc vmc.cc
   DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::time Eigen3::Eigen)
 
 undriven_binary(undriven

@@ -15,8 +15,10 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
+#include <functional>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <string>
 #include <thread>
 
@@ -27,6 +29,8 @@
 #include "absl/synchronization/mutex.h"
 #include "client/client.h"
 #include "client/livelink_udp.h"
+#include "client/osc.h"
+#include "client/vmc.h"
 #include "engine/data/body_features.h"
 #include "engine/data/face_features.h"
 #include "engine/util/command_line.h"
@@ -63,8 +67,15 @@ ABSL_FLAG(std::string, session, "", "push: the session id");
 ABSL_FLAG(std::string, file, "",
           "push: read the token segments from this file instead of --tokens");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
-ABSL_FLAG(std::string, to, "127.0.0.1:11111",
-          "livelink: where Unreal listens (its Live Link Face source; host:port)");
+ABSL_FLAG(std::string, to, "",
+          "livelink, vmc: where the app listens, host:port (default: livelink 127.0.0.1:11111, "
+          "Unreal's Live Link Face port; vmc 127.0.0.1:39539, the VMC receiver port)");
+ABSL_FLAG(std::string, blend_names, "arkit",
+          "vmc: blendshape names, arkit (perfect-sync PascalCase, as Live Link Face writes them) "
+          "or vrm0 (VRM 0.x presets Blink, A, I, U, E, O, Joy, ...; client/vmc.h has the table)");
+ABSL_FLAG(bool, no_bundle, false,
+          "vmc: send each frame as single OSC messages instead of one bundle (some receivers "
+          "reject bundles)");
 ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
 ABSL_FLAG(std::string, device_id, "undriven", "livelink: the device id in each packet");
 ABSL_FLAG(bool, force, false,
@@ -82,6 +93,8 @@ constexpr char kUsage[] =
     "  drive   a token session fed 'token frames' lines from stdin\n"
     "  livelink  a face session to Unreal as the Live Link Face app sends it (UDP, --to,\n"
     "          --subject), in real time, until interrupted (or for --seconds)\n"
+    "  vmc     a face session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, Warudo...;\n"
+    "          --to, --blend_names, --no_bundle), in real time, until interrupted\n"
     "  reload  ask the server to look for new model versions";
 
 // Errors from the server read "CODE: message".
@@ -354,16 +367,19 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
   return s.ok() || s.code() == absl::StatusCode::kCancelled ? absl::OkStatus() : FromServer(s);
 }
 
-// `undriven livelink`: one Live Link Face datagram per frame, as it arrives
-// (the server paces the session in real time). `seconds` <= 0: forever.
-absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double seconds) {
-  absl::StatusOr<UdpSender> udp = UdpSender::Open(absl::GetFlag(FLAGS_to));
+// Makes the datagrams of one frame (raw values in header order).
+using DatagramFn = std::function<absl::Status(const float* values, uint64_t sequence,
+                                              double seconds, std::vector<std::string>* out)>;
+
+// The bridges' loop: a real-time session whose frames become UDP datagrams
+// for an app, as they arrive. `seconds` <= 0: until interrupted. `check`
+// runs on the header before the first frame (e.g. "is this a face?").
+absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double seconds,
+                         const std::string& bridge, const std::string& to,
+                         const std::function<absl::Status(const v1::StreamHeader&)>& check,
+                         const DatagramFn& make) {
+  absl::StatusOr<UdpSender> udp = UdpSender::Open(to);
   if (!udp.ok()) return absl::InvalidArgumentError(absl::StrCat("--to: ", udp.status().message()));
-  LiveLinkFaceFrame f;
-  f.subject = absl::GetFlag(FLAGS_subject);
-  f.device_id = absl::GetFlag(FLAGS_device_id);
-  if (absl::StatusOr<std::string> probe = EncodeLiveLinkFacePacket(f); !probe.ok())
-    return probe.status();
   v1::CreateSessionRequest req;
   req.set_model(o.model);
   req.set_mode(o.mode);
@@ -372,47 +388,109 @@ absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double secon
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
   if (!s.ok()) return FromServer(s.status());
   const v1::StreamHeader& h = s->header();
-  absl::StatusOr<std::array<int, kLiveLinkFaceValues>> map = LiveLinkFaceMapping(
-      std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()));
-  if (!map.ok()) {
+  if (absl::Status c = check(h); !c.ok()) {
     (void)client.CloseSession(s->session_id());
-    return absl::InvalidArgumentError(
-        absl::StrCat("model ", h.model_name(), ": ", map.status().message()));
+    return absl::InvalidArgumentError(absl::StrCat("model ", h.model_name(), ": ", c.message()));
   }
   if (!o.tokens.empty()) {
     absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), o.tokens, false);
     if (!q.ok()) return FromServer(q.status());
   }
-  // Integer rates as n/1, others in thousandths.
   const double fps = h.fps();
-  const bool whole = fps == static_cast<int32_t>(fps);
-  f.fps_numerator = whole ? static_cast<int32_t>(fps) : static_cast<int32_t>(fps * 1000 + 0.5);
-  f.fps_denominator = whole ? 1 : 1000;
   const int64_t want = seconds > 0 ? static_cast<int64_t>(seconds * fps) : -1;
-  std::fprintf(stderr, "livelink: session %s (model %s v%lld, %.0f fps) -> %s as subject '%s'%s\n",
+  std::fprintf(stderr, "%s: session %s (model %s v%lld, %.0f fps) -> %s%s\n", bridge.c_str(),
                s->session_id().c_str(), h.model_name().c_str(),
-               static_cast<long long>(h.model_version()), fps, absl::GetFlag(FLAGS_to).c_str(),
-               f.subject.c_str(), want < 0 ? "; Ctrl-C to stop" : "");
+               static_cast<long long>(h.model_version()), fps, to.c_str(),
+               want < 0 ? "; Ctrl-C to stop" : "");
   int64_t sent = 0;
-  absl::Status send_error;
+  absl::Status error;
+  std::vector<std::string> datagrams;
   absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
     for (int i = 0; i < ch.time_codes_size() && (want < 0 || sent < want); ++i) {
-      const float* v = ch.values().data() + static_cast<size_t>(i) * h.dim();
-      for (int k = 0; k < kLiveLinkFaceValues; ++k) f.values[k] = (*map)[k] < 0 ? 0 : v[(*map)[k]];
-      f.frame = static_cast<int32_t>((ch.first_sequence() + i) & 0x7fffffff);
-      absl::StatusOr<std::string> packet = EncodeLiveLinkFacePacket(f);
-      if (packet.ok()) send_error = udp->Send(*packet);
-      if (!send_error.ok()) return false;
+      datagrams.clear();
+      error = make(ch.values().data() + static_cast<size_t>(i) * h.dim(), ch.first_sequence() + i,
+                   ch.time_codes(i), &datagrams);
+      for (const std::string& d : datagrams) {
+        if (!error.ok()) break;
+        error = udp->Send(d);
+      }
+      if (!error.ok()) return false;
       if (++sent % static_cast<int64_t>(std::max(1.0, fps * 10)) == 0)
-        std::fprintf(stderr, "livelink: %lld frames sent\n", static_cast<long long>(sent));
+        std::fprintf(stderr, "%s: %lld frames sent\n", bridge.c_str(),
+                     static_cast<long long>(sent));
     }
     return want < 0 || sent < want;
   });
   (void)client.CloseSession(s->session_id());
-  if (!send_error.ok()) return send_error;
+  if (!error.ok()) return error;
   if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
-  std::fprintf(stderr, "livelink: %lld frames sent\n", static_cast<long long>(sent));
+  std::fprintf(stderr, "%s: %lld frames sent\n", bridge.c_str(), static_cast<long long>(sent));
   return absl::OkStatus();
+}
+
+std::string ToOr(const char* fallback) {
+  const std::string to = absl::GetFlag(FLAGS_to);
+  return to.empty() ? fallback : to;
+}
+
+// `undriven livelink`: one Live Link Face datagram per frame.
+absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double seconds) {
+  LiveLinkFaceFrame f;
+  f.subject = absl::GetFlag(FLAGS_subject);
+  f.device_id = absl::GetFlag(FLAGS_device_id);
+  if (absl::StatusOr<std::string> probe = EncodeLiveLinkFacePacket(f); !probe.ok())
+    return probe.status();
+  std::array<int, kLiveLinkFaceValues> map{};
+  auto check = [&](const v1::StreamHeader& h) {
+    absl::StatusOr<std::array<int, kLiveLinkFaceValues>> m = LiveLinkFaceMapping(
+        std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()));
+    if (!m.ok()) return m.status();
+    map = *m;
+    // Integer rates as n/1, others in thousandths.
+    const double fps = h.fps();
+    const bool whole = fps == static_cast<int32_t>(fps);
+    f.fps_numerator = whole ? static_cast<int32_t>(fps) : static_cast<int32_t>(fps * 1000 + 0.5);
+    f.fps_denominator = whole ? 1 : 1000;
+    return absl::OkStatus();
+  };
+  auto make = [&](const float* v, uint64_t seq, double, std::vector<std::string>* out) {
+    for (int k = 0; k < kLiveLinkFaceValues; ++k) f.values[k] = map[k] < 0 ? 0 : v[map[k]];
+    f.frame = static_cast<int32_t>(seq & 0x7fffffff);
+    absl::StatusOr<std::string> packet = EncodeLiveLinkFacePacket(f);
+    if (!packet.ok()) return packet.status();
+    out->push_back(*std::move(packet));
+    return absl::OkStatus();
+  };
+  return StreamToUdp(client, o, seconds, absl::StrCat("livelink (subject '", f.subject, "')"),
+                     ToOr("127.0.0.1:11111"), check, make);
+}
+
+// `undriven vmc`: a VMC Performer; one OSC bundle per frame (or single
+// messages with --no_bundle).
+absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
+  const std::string names = absl::GetFlag(FLAGS_blend_names);
+  if (absl::Status s = CheckChoice("blend_names", names, {"arkit", "vrm0"}); !s.ok()) return s;
+  const bool bundle = !absl::GetFlag(FLAGS_no_bundle);
+  std::optional<VmcFaceMapper> mapper;
+  auto check = [&](const v1::StreamHeader& h) {
+    absl::StatusOr<VmcFaceMapper> m = VmcFaceMapper::Create(
+        std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()),
+        names == "vrm0" ? VmcBlendNames::kVrm0 : VmcBlendNames::kArkit);
+    if (!m.ok()) return m.status();
+    mapper = *std::move(m);
+    return absl::OkStatus();
+  };
+  auto make = [&](const float* v, uint64_t, double t, std::vector<std::string>* out) {
+    std::vector<std::string> messages;
+    for (const OscMessage& m : mapper->Frame(v, t)) messages.push_back(m.Encode());
+    if (bundle) {
+      out->push_back(EncodeOscBundle(messages, kOscImmediately));
+    } else {
+      *out = std::move(messages);
+    }
+    return absl::OkStatus();
+  };
+  return StreamToUdp(client, o, seconds, "vmc", ToOr("127.0.0.1:39539"), check, make);
 }
 
 absl::Status Info(MotionClient& client, const std::string& model) {
@@ -466,15 +544,16 @@ absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",  "stream",   "push",
-                                             "drive", "livelink", "reload"};
+  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",
+                                             "livelink", "vmc",    "reload"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
   }
   absl::StatusOr<StreamOptions> stream;
   absl::StatusOr<PushOptions> push;
-  if ((command == "stream" || command == "livelink") && !(stream = StreamOptionsFromFlags()).ok())
+  const bool bridge = command == "livelink" || command == "vmc";
+  if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags()).ok())
     return stream.status();
   if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
@@ -484,8 +563,10 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   if (command == "push") return Push(c, *push);
   if (command == "info") return Info(c, model);
   if (command == "drive") return Drive(c, model, absl::GetFlag(FLAGS_seed));
-  if (command == "livelink")
-    return LiveLink(c, *stream, specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0);
+  // Bridges run until interrupted unless --seconds is given.
+  const double bridge_seconds = specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0;
+  if (command == "livelink") return LiveLink(c, *stream, bridge_seconds);
+  if (command == "vmc") return Vmc(c, *stream, bridge_seconds);
   return Reload(c, model);
 }
 
@@ -498,7 +579,7 @@ int main(int argc, char** argv) {
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
         "undriven", absl::InvalidArgumentError(
-                        "expected one command: info, stream, push, drive, livelink or reload "
+                        "expected one command: info, stream, push, drive, livelink, vmc or reload "
                         "(--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));

@@ -47,6 +47,11 @@ add_test(NAME LiveLinkBridge.PythonDecoderReadsEveryFrame
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/livelink_receiver_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
 set_tests_properties(LiveLinkBridge.PythonDecoderReadsEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+# The VMC protocol (OSC over UDP): the CLI's bundles received by liblo.
+add_test(NAME VmcBridge.LibloReceivesEveryFrame
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_receiver_test.py
+          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
+set_tests_properties(VmcBridge.LibloReceivesEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)

@@ -1,7 +1,11 @@
 // Avatar bridges: the Live Link Face datagram, byte by byte.
+#include <cmath>
 #include <cstring>
+#include <map>
 
 #include "client/livelink_udp.h"
+#include "client/osc.h"
+#include "client/vmc.h"
 #include "gtest/gtest.h"
 
 namespace undriven {
@@ -75,6 +79,70 @@ TEST(UdpSender, BadAddressesAreNamed) {
     EXPECT_FALSE(s.status().message().empty()) << bad;
   }
   EXPECT_TRUE(UdpSender::Open("127.0.0.1:11111").ok());
+}
+
+// OSC 1.0: strings NUL-terminated and padded to 4 bytes, big-endian numbers,
+// bundles with "#bundle", a time tag and size-prefixed elements.
+TEST(Osc, MessagesAndBundlesFollowTheSpec) {
+  OscMessage m("/VMC/Ext/Blend/Val");  // 18 bytes -> 20 with 2 NULs
+  m.String("Joy").Float(1.0f).Int(-2);
+  const std::string e = m.Encode();
+  const std::string want = std::string("/VMC/Ext/Blend/Val\0\0", 20) +
+                           std::string(",sfi\0\0\0\0", 8) + std::string("Joy\0", 4) +
+                           std::string("\x3f\x80\x00\x00", 4) + std::string("\xff\xff\xff\xfe", 4);
+  EXPECT_EQ(e, want);
+  // An address whose length is a multiple of 4 still gets a terminator.
+  EXPECT_EQ(OscMessage("/abc").Encode(), std::string("/abc\0\0\0\0,\0\0\0", 12));
+  const std::string b = EncodeOscBundle({e, e}, kOscImmediately);
+  ASSERT_EQ(b.size(), 16 + 2 * (4 + e.size()));
+  EXPECT_EQ(b.substr(0, 8), std::string("#bundle\0", 8));
+  EXPECT_EQ(b.substr(8, 8), std::string("\0\0\0\0\0\0\0\x01", 8));
+  EXPECT_EQ(U32At(b, 16), e.size());
+  EXPECT_EQ(b.substr(20, e.size()), e);
+  // 1970-01-01 is 2,208,988,800 s after 1900 (NTP's epoch); half a second is 2^31.
+  EXPECT_EQ(OscTimeTag(0.5), (uint64_t{2208988800u} << 32) | 0x80000000u);
+}
+
+// Known poses in Unity's frame: Quaternion.Euler(0, 90, 0) is a quarter
+// turn about Y; Euler(30, 0, 0) about X; the composition applies Z, X, Y.
+TEST(Vmc, EulerAnglesBecomeUnityQuaternions) {
+  const float h = static_cast<float>(std::sqrt(0.5));
+  std::array<float, 4> q = UnityEulerToQuaternion(0, static_cast<float>(M_PI / 2), 0);
+  EXPECT_NEAR(q[0], 0, 1e-6);
+  EXPECT_NEAR(q[1], h, 1e-6);
+  EXPECT_NEAR(q[2], 0, 1e-6);
+  EXPECT_NEAR(q[3], h, 1e-6);
+  q = UnityEulerToQuaternion(static_cast<float>(M_PI / 6), 0, 0);
+  EXPECT_NEAR(q[0], std::sin(M_PI / 12), 1e-6);
+  EXPECT_NEAR(q[3], std::cos(M_PI / 12), 1e-6);
+  // Euler(90, 90, 0) = qY(90) * qX(90) = (0.5, 0.5, -0.5, 0.5).
+  q = UnityEulerToQuaternion(static_cast<float>(M_PI / 2), static_cast<float>(M_PI / 2), 0);
+  EXPECT_NEAR(q[0], 0.5, 1e-6);
+  EXPECT_NEAR(q[1], 0.5, 1e-6);
+  EXPECT_NEAR(q[2], -0.5, 1e-6);
+  EXPECT_NEAR(q[3], 0.5, 1e-6);
+}
+
+TEST(Vmc, Vrm0BlinksSplitIntoBothAndTheRestOfEachEye) {
+  absl::StatusOr<VmcFaceMapper> m =
+      VmcFaceMapper::Create({"EyeBlinkLeft", "EyeBlinkRight", "JawOpen"}, VmcBlendNames::kVrm0);
+  ASSERT_TRUE(m.ok()) << m.status();
+  const float v[3] = {0.9f, 0.6f, 1.4f};
+  std::map<std::string, float> got;
+  for (const OscMessage& msg : m->Frame(v, 0)) {
+    if (msg.address() != "/VMC/Ext/Blend/Val") continue;
+    const std::string e = msg.Encode();
+    const size_t name_at = 24;  // after the 20-byte address and ",sf\0"
+    const std::string name(e.c_str() + name_at);
+    got[name] = F32At(e, e.size() - 4);
+  }
+  EXPECT_FLOAT_EQ(got["Blink"], 0.6f);
+  EXPECT_NEAR(got["Blink_L"], 0.3f, 1e-6);
+  EXPECT_FLOAT_EQ(got["Blink_R"], 0.0f);
+  EXPECT_FLOAT_EQ(got["A"], 1.0f);    // clamped to [0, 1]
+  EXPECT_FLOAT_EQ(got["Joy"], 0.0f);  // no source channel: 0
+  EXPECT_EQ(VmcFaceMapper::Create({"HeadYaw"}, VmcBlendNames::kArkit).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 }  // namespace

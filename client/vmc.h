@@ -1,0 +1,66 @@
+// The VMC protocol (Virtual Motion Capture, OSC over UDP) as a Performer
+// sends it to VSeeFace, VNyan, VMagicMirror, Warudo, EVMC4U or VRM4U: what a
+// face frame becomes. Per frame, in this order:
+//   /VMC/Ext/Blend/Val (s name, f value)    every blendshape
+//   /VMC/Ext/Blend/Apply                     after the values
+//   /VMC/Ext/Bone/Pos (s "Head", f px py pz qx qy qz qw)
+//   /VMC/Ext/Bone/Pos (s "LeftEye" / "RightEye", ...)   when the model has eye angles
+//   /VMC/Ext/OK (i 1)                        tracking on
+//   /VMC/Ext/T (f seconds)                   the frame's time
+// Blendshape names: ARKit "perfect sync" PascalCase as Live Link Face writes
+// them (EyeBlinkLeft, JawOpen, ...), or VRM 0.x presets (VmcVrm0Mapping()).
+// Rotations: HeadPitch / HeadYaw / HeadRoll (radians) are rotations about
+// Unity's X (right), Y (up) and Z (forward) axes, composed as Unity's
+// Quaternion.Euler does (Z first, then X, then Y); eye yaw/pitch/roll
+// likewise. Positions are 0: receivers keep the avatar's own bone offsets.
+#ifndef UNDRIVEN_CLIENT_VMC_H_
+#define UNDRIVEN_CLIENT_VMC_H_
+
+#include <array>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "client/osc.h"
+
+namespace undriven {
+
+enum class VmcBlendNames { kArkit, kVrm0 };
+
+// One VRM 0.x preset: its value is the mean of `sources` (ARKit names),
+// clamped to [0, 1]. Blink / Blink_L / Blink_R are special: Blink =
+// min(EyeBlinkLeft, EyeBlinkRight) and Blink_L / Blink_R the rest of each
+// eye, so an avatar with all three clips closes each eye exactly as far as
+// the ARKit values say.
+struct VmcPreset {
+  const char* name;
+  std::vector<const char*> sources;
+};
+const std::vector<VmcPreset>& VmcVrm0Mapping();
+
+// Quaternion (x, y, z, w) of Unity's Quaternion.Euler(pitch, yaw, roll) for
+// angles in radians.
+std::array<float, 4> UnityEulerToQuaternion(float pitch, float yaw, float roll);
+
+class VmcFaceMapper {
+ public:
+  // InvalidArgument when the features hold no ARKit blendshape.
+  static absl::StatusOr<VmcFaceMapper> Create(const std::vector<std::string>& feature_names,
+                                              VmcBlendNames names);
+  // The messages of one frame (values in feature order) at `seconds`.
+  std::vector<OscMessage> Frame(const float* values, double seconds) const;
+  int blendshapes_sent() const;
+
+ private:
+  VmcFaceMapper() = default;
+  VmcBlendNames names_ = VmcBlendNames::kArkit;
+  std::vector<std::pair<std::string, int>> arkit_;  // ARKit name, feature index
+  std::vector<std::vector<int>> preset_sources_;    // vrm0: feature indices per preset
+  int blink_left_ = -1, blink_right_ = -1;
+  int head_[3] = {-1, -1, -1};       // yaw, pitch, roll
+  int eyes_[2][3] = {{-1, -1, -1}, {-1, -1, -1}};  // left, right: yaw, pitch, roll
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_CLIENT_VMC_H_

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""`undriven vmc` received by liblo (Debian's python3-liblo), not by our code.
+
+Runs the CLI against a server on the shipped face model, listens with a
+liblo OSC server on loopback and checks what a VMC receiver (VSeeFace,
+VNyan, EVMC4U...) gets: one bundle per frame (or single messages with
+--no_bundle), /VMC/Ext/Blend/Val (s, f) for every blendshape then
+/VMC/Ext/Blend/Apply, /VMC/Ext/Bone/Pos (s + 7 f, a unit quaternion) for the
+head and eyes, /VMC/Ext/OK (i 1) and /VMC/Ext/T (f), at the session's rate.
+
+usage: vmc_receiver_test.py SERVER_BIN CLI_BIN MODELS_DIR
+"""
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+try:
+    import liblo
+except ImportError:
+    print("SKIP: python3-liblo is not installed (deploy/install-deps.sh installs it)")
+    sys.exit(77)
+
+
+def receive(cli_args, seconds):
+    server = liblo.Server()  # a free UDP port
+    msgs, bundles = [], [0]
+    server.add_method(None, None, lambda path, args, types, src: msgs.append(
+        (path, types, args, time.monotonic())))
+    server.add_bundle_handlers(lambda ts, ud: bundles.__setitem__(0, bundles[0] + 1),
+                               lambda ud: None)
+    cli = subprocess.Popen(cli_args + [f"--to=127.0.0.1:{server.port}", f"--seconds={seconds}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + seconds + 10
+    while time.monotonic() < deadline:
+        server.recv(50)
+        if cli.poll() is not None:
+            while server.recv(100):
+                pass
+            break
+    out = cli.communicate(timeout=10)[0].decode()
+    assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{out}"
+    return msgs, bundles[0], out
+
+
+def frames_of(msgs):
+    """Splits the message list at each /VMC/Ext/T (the last message of a frame)."""
+    frames, cur = [], []
+    for m in msgs:
+        cur.append(m)
+        if m[0] == "/VMC/Ext/T":
+            frames.append(cur)
+            cur = []
+    return frames
+
+
+def check_frame(f, want_names):
+    paths = [m[0] for m in f]
+    vals = [m for m in f if m[0] == "/VMC/Ext/Blend/Val"]
+    assert [m[1] for m in vals] == ["sf"] * len(vals)
+    names = [m[2][0] for m in vals]
+    assert set(want_names) <= set(names), set(want_names) - set(names)
+    assert all(0.0 <= m[2][1] <= 1.0 for m in vals), [m[2] for m in vals if not 0 <= m[2][1] <= 1]
+    apply_at = paths.index("/VMC/Ext/Blend/Apply")
+    assert apply_at == len(vals), "Apply must follow every value"
+    bones = [m for m in f if m[0] == "/VMC/Ext/Bone/Pos"]
+    assert {m[2][0] for m in bones} >= {"Head"}, bones
+    for m in bones:
+        assert m[1] == "sfffffff", m[1]
+        q = m[2][4:8]
+        assert abs(math.sqrt(sum(x * x for x in q)) - 1) < 1e-4, q
+    ok = [m for m in f if m[0] == "/VMC/Ext/OK"]
+    assert len(ok) == 1 and ok[0][1] == "i" and ok[0][2][0] == 1, ok
+    assert f[-1][1] == "f"
+    return names, bones
+
+
+def main():
+    server_bin, cli_bin, models = sys.argv[1:4]
+    if not os.path.isdir(os.path.join(models, "face")):
+        print(f"SKIP: no shipped face model under {models}")
+        return 77
+    log = tempfile.NamedTemporaryFile("w+", delete=False)
+    server = subprocess.Popen(
+        [server_bin, f"--model_root={models}", "--models=face", "--port=0", "--admin_port=-1",
+         "--metrics_port=0", "--drain_seconds=0"], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        port = None
+        for _ in range(100):
+            m = re.search(r"^listening on port (\d+)", open(log.name).read(), re.M)
+            if m:
+                port = int(m.group(1))
+                break
+            time.sleep(0.1)
+        assert port, "server did not start:\n" + open(log.name).read()
+        base = [cli_bin, "vmc", f"--server=127.0.0.1:{port}"]
+
+        # ARKit names, one bundle per frame.
+        msgs, bundles, out = receive(base, 2.0)
+        frames = frames_of(msgs)
+        assert len(frames) == 60, f"{len(frames)} frames, want 60\n{out}"
+        assert bundles == 60, f"{bundles} bundles for 60 frames"
+        for f in frames:
+            names, bones = check_frame(f, ["EyeBlinkLeft", "JawOpen", "MouthSmileLeft", "TongueOut"])
+            assert len(names) == 52, len(names)
+        assert {m[2][0] for m in frames[0] if m[0] == "/VMC/Ext/Bone/Pos"} == \
+            {"Head", "LeftEye", "RightEye"}
+        times = [f[-1][2][0] for f in frames]
+        assert all(b > a for a, b in zip(times, times[1:])), "time must increase"
+        span = frames[-1][-1][3] - frames[0][-1][3]
+        assert span > 1.2, f"60 frames arrived within {span:.2f} s: not paced"
+        blinks = [next(m[2][1] for m in f if m[2] and m[2][0] == "EyeBlinkLeft") for f in frames]
+        head = [next(m[2][4:8] for m in f if m[0] == "/VMC/Ext/Bone/Pos") for f in frames]
+        assert max(blinks) > min(blinks), "the eyelids never move"
+        assert head[0] != head[-1], "the head never moves"
+
+        # VRM 0.x presets as single messages.
+        msgs, bundles, out = receive(base + ["--no_bundle", "--blend_names=vrm0"], 1.0)
+        frames = frames_of(msgs)
+        assert len(frames) == 30 and bundles == 0, (len(frames), bundles, out)
+        for f in frames:
+            names, _ = check_frame(f, ["Blink", "Blink_L", "Blink_R", "A", "I", "U", "E", "O",
+                                       "Joy", "Angry", "Sorrow", "Fun"])
+            assert "EyeBlinkLeft" not in names
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+    print("ok: 60 bundled frames (52 ARKit values, Apply, Head/eye bones, OK, T) over "
+          f"{span:.2f} s; 30 unbundled VRM 0.x frames")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
