@@ -52,6 +52,11 @@ add_test(NAME VmcBridge.LibloReceivesEveryFrame
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_receiver_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
 set_tests_properties(VmcBridge.LibloReceivesEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+# The installable Python package (client/python) against the shipped face.
+add_test(NAME PythonPackage.StreamPushDrive
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/package_test.py
+          $<TARGET_FILE:undriven-server> ${PROJECT_SOURCE_DIR}/models ${CMAKE_BINARY_DIR}/python)
+set_tests_properties(PythonPackage.StreamPushDrive PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 90)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)

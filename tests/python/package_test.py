@@ -1,0 +1,111 @@
+#!/usr/bin/env python3
+"""The Python package (client/python) against the server on the shipped face.
+
+usage: package_test.py SERVER_BIN MODELS_DIR BUILD_STUBS_DIR
+"""
+import filecmp
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import unittest
+
+SERVER, MODELS, BUILD_STUBS = sys.argv[1:4]
+del sys.argv[1:4]
+HERE = os.path.dirname(os.path.abspath(__file__))
+PACKAGE = os.path.join(HERE, "..", "..", "client", "python")
+sys.path.insert(0, PACKAGE)
+
+try:
+    import grpc
+    import undriven
+except ImportError as e:
+    print(f"SKIP: python gRPC not available ({e}); install python3-grpcio python3-protobuf")
+    sys.exit(77)
+if not os.path.isdir(os.path.join(MODELS, "face")):
+    print(f"SKIP: no shipped face model under {MODELS}")
+    sys.exit(77)
+
+
+class PackageTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.log = tempfile.NamedTemporaryFile("w+", delete=False)
+        cls.proc = subprocess.Popen(
+            [SERVER, f"--model_root={MODELS}", "--models=face", "--port=0", "--admin_port=-1",
+             "--metrics_port=0", "--drain_seconds=0"], stdout=cls.log, stderr=subprocess.STDOUT)
+        port = None
+        for _ in range(100):
+            m = re.search(r"^listening on port (\d+)", open(cls.log.name).read(), re.M)
+            if m:
+                port = int(m.group(1))
+                break
+            time.sleep(0.1)
+        assert port, open(cls.log.name).read()
+        cls.client = undriven.Client(f"127.0.0.1:{port}")
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.client.close()
+        cls.proc.send_signal(signal.SIGTERM)
+        cls.proc.wait(timeout=20)
+        cls.log.close()
+
+    def test_committed_stubs_match_the_build(self):
+        for name in ("motion_pb2.py", "motion_pb2_grpc.py"):
+            self.assertTrue(filecmp.cmp(os.path.join(PACKAGE, "undriven", "v1", name),
+                                        os.path.join(BUILD_STUBS, "undriven", "v1", name),
+                                        shallow=False),
+                            f"{name} is stale: run client/python/generate_stubs.sh")
+
+    def test_info_names_the_default_source(self):
+        info = self.client.info("face")
+        self.assertEqual(info.kind, "face")
+        self.assertEqual(info.dim, 61)
+        self.assertIn(info.default_token_source, list(info.token_sources))
+
+    def test_stream_yields_consecutive_frames_and_closes(self):
+        frames = list(self.client.stream(model="face", unpaced=True, frames=45, seed=2))
+        self.assertEqual(len(frames), 45)
+        self.assertEqual([f.sequence for f in frames], list(range(45)))
+        self.assertTrue(all(len(f.values) == 61 for f in frames))
+        self.assertTrue(all(b.time > a.time for a, b in zip(frames, frames[1:])))
+        paced = list(self.client.stream(model="face", seconds=0.5))
+        self.assertEqual(len(paced), 15)
+
+    def test_pushed_tokens_are_played(self):
+        s = self.client.create(model="face", mode="tokens", unpaced=True, seed=3)
+        self.assertGreaterEqual(self.client.push_tokens(s.session_id, [(3, 40), (17, 40)]), 80)
+        # An unpaced session makes a few frames ahead from its fallback before
+        # the push lands; then the two segments play in order.
+        tokens = [f.token for f in self.client.subscribe(s.session_id, frames=100)]
+        self.assertGreaterEqual(tokens.count(3), 20, tokens)
+        self.assertEqual(tokens.count(17), 40, tokens)
+        self.assertLess(tokens.index(3), tokens.index(17))
+        self.assertGreater(self.client.close_session(s.session_id), 0)
+
+    def test_drive_plays_the_script_then_ends(self):
+        start = time.monotonic()
+        frames = list(self.client.drive([(5, 20), (9, 20)], model="face", seed=4))
+        self.assertLess(time.monotonic() - start, 15, "drive must end after the script")
+        tokens = [f.token for f in frames]
+        self.assertGreaterEqual(tokens.count(5), 15, tokens)
+        self.assertGreaterEqual(tokens.count(9), 15, tokens)
+
+    def test_errors_are_the_servers(self):
+        with self.assertRaises(grpc.RpcError) as e:
+            self.client.push_tokens("nosuchsession", [(1, 10)])
+        self.assertEqual(e.exception.code(), grpc.StatusCode.NOT_FOUND)
+        s = self.client.create(model="face", mode="tokens", unpaced=True)
+        with self.assertRaises(grpc.RpcError) as e:
+            self.client.push_tokens(s.session_id, [(9999, 10)])
+        self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        with self.assertRaises(ValueError):
+            self.client.create(mode="dance")
+
+
+if __name__ == "__main__":
+    unittest.main(verbosity=2)
