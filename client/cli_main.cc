@@ -32,6 +32,7 @@
 #include "client/osc.h"
 #include "client/vmc.h"
 #include "engine/data/body_features.h"
+#include "engine/data/bvh.h"
 #include "engine/data/face_features.h"
 #include "engine/util/command_line.h"
 #include "engine/util/file.h"
@@ -65,7 +66,7 @@ ABSL_FLAG(std::string, format, "terminal", "stream: terminal, csv, bvh (body) or
 ABSL_FLAG(std::string, out, "", "stream: output file (needed for every --format but terminal)");
 ABSL_FLAG(std::string, session, "", "push: the session id");
 ABSL_FLAG(std::string, file, "",
-          "push: read the token segments from this file instead of --tokens");
+          "push: read the token segments from this file instead of --tokens; encode: the take");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
 ABSL_FLAG(std::string, to, "",
           "livelink, vmc: where the app listens, host:port (default: livelink 127.0.0.1:11111, "
@@ -95,6 +96,8 @@ constexpr char kUsage[] =
     "          --subject), in real time, until interrupted (or for --seconds)\n"
     "  vmc     a face session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, Warudo...;\n"
     "          --to, --blend_names, --no_bundle), in real time, until interrupted\n"
+    "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
+    "  encode  the tokens of a take (--file: Live Link CSV or BVH), as push segments\n"
     "  reload  ask the server to look for new model versions";
 
 // Errors from the server read "CODE: message".
@@ -493,6 +496,56 @@ absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
   return StreamToUdp(client, o, seconds, "vmc", ToOr("127.0.0.1:39539"), check, make);
 }
 
+// `undriven tokens`: the token catalogue, one line per token.
+absl::Status Tokens(MotionClient& client, const std::string& model) {
+  absl::StatusOr<v1::TokenCatalogue> c = client.GetTokenCatalogue(model);
+  if (!c.ok()) return FromServer(c.status());
+  std::printf("model %s version %lld: %d tokens\n", c->model().c_str(),
+              static_cast<long long>(c->version()), c->tokens_size());
+  for (const v1::TokenEntry& t : c->tokens())
+    std::printf("token %3d  %s\n", t.token(), t.summary().c_str());
+  return absl::OkStatus();
+}
+
+// `undriven encode --file=F`: the tokens of a Live Link Face CSV (faces) or
+// a BVH on the model's rig (bodies), as segments ready for `push`.
+absl::Status Encode(MotionClient& client, const std::string& model, const std::string& file) {
+  if (file.empty()) return absl::InvalidArgumentError("encode needs --file (a .csv or .bvh take)");
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
+  if (!info.ok()) return FromServer(info.status());
+  absl::StatusOr<std::string> text = ReadFile(file);
+  if (!text.ok()) return text.status();
+  FeatureSpec spec = SpecFromInfo(*info, info->fps());
+  absl::StatusOr<MotionClip> clip;
+  if (spec.kind == MotionKind::kFace) {
+    absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(*text, file);
+    if (!take.ok()) return take.status();
+    clip = FaceClipFromTake(*take, file, &spec);  // must have the model's channels in order
+  } else {
+    absl::StatusOr<BvhClip> bvh = ParseBvh(*text, file);
+    if (!bvh.ok()) return bvh.status();
+    absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
+    if (!rig.ok()) return rig.status();
+    clip = BodyClipFromBvh(*bvh, *rig, file, spec.fps);
+  }
+  if (!clip.ok()) return clip.status();
+  const Eigen::MatrixXf& x = clip->frames;
+  std::vector<float> values(x.data(), x.data() + x.size());
+  absl::StatusOr<std::vector<int>> tokens = client.EncodeFrames(model, values);
+  if (!tokens.ok()) return FromServer(tokens.status());
+  // Runs of equal tokens as token:frames segments.
+  std::string segs;
+  for (size_t i = 0; i < tokens->size();) {
+    size_t j = i;
+    while (j < tokens->size() && (*tokens)[j] == (*tokens)[i]) ++j;
+    absl::StrAppend(&segs, segs.empty() ? "" : ",", (*tokens)[i], ":", j - i);
+    i = j;
+  }
+  std::fprintf(stderr, "%s: %zu frames at %.0f fps\n", file.c_str(), tokens->size(), spec.fps);
+  std::printf("%s\n", segs.c_str());
+  return absl::OkStatus();
+}
+
 absl::Status Info(MotionClient& client, const std::string& model) {
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
   if (!info.ok()) return FromServer(info.status());
@@ -544,8 +597,8 @@ absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",
-                                             "livelink", "vmc",    "reload"};
+  const std::vector<std::string> commands = {"info", "stream", "push",   "drive", "livelink",
+                                             "vmc",  "tokens", "encode", "reload"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -567,6 +620,8 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   const double bridge_seconds = specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0;
   if (command == "livelink") return LiveLink(c, *stream, bridge_seconds);
   if (command == "vmc") return Vmc(c, *stream, bridge_seconds);
+  if (command == "tokens") return Tokens(c, model);
+  if (command == "encode") return Encode(c, model, absl::GetFlag(FLAGS_file));
   return Reload(c, model);
 }
 
@@ -578,9 +633,11 @@ int main(int argc, char** argv) {
       undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
-        "undriven", absl::InvalidArgumentError(
-                        "expected one command: info, stream, push, drive, livelink, vmc or reload "
-                        "(--help)"));
+        "undriven",
+        absl::InvalidArgumentError(
+            "expected one command: info, stream, push, drive, livelink, vmc, tokens, encode or "
+            "reload "
+            "(--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

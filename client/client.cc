@@ -90,6 +90,32 @@ absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) 
   return resp.frames_generated();
 }
 
+absl::StatusOr<v1::TokenCatalogue> MotionClient::GetTokenCatalogue(const std::string& model,
+                                                                   int top) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::GetTokenCatalogueRequest req;
+  req.set_model(model);
+  req.set_top(top);
+  v1::TokenCatalogue resp;
+  grpc::Status s = motion_->GetTokenCatalogue(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp;
+}
+
+absl::StatusOr<std::vector<int>> MotionClient::EncodeFrames(const std::string& model,
+                                                            const std::vector<float>& values) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::EncodeFramesRequest req;
+  req.set_model(model);
+  req.mutable_values()->Add(values.begin(), values.end());
+  v1::EncodeFramesResponse resp;
+  grpc::Status s = motion_->EncodeFrames(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return std::vector<int>(resp.tokens().begin(), resp.tokens().end());
+}
+
 absl::StatusOr<v1::ModelInfo> MotionClient::GetModelInfo(const std::string& model) {
   grpc::ClientContext ctx;
   Prepare(&ctx);

@@ -54,6 +54,11 @@ class MotionClient {
                                      bool replace);
   absl::StatusOr<uint64_t> CloseSession(const std::string& session);
   absl::StatusOr<v1::ModelInfo> GetModelInfo(const std::string& model);
+  // Every token's decoded frame, frequency and summary (`top`: blendshapes per token).
+  absl::StatusOr<v1::TokenCatalogue> GetTokenCatalogue(const std::string& model, int top = 3);
+  // The token of each frame (frames x dim raw values, frame-major).
+  absl::StatusOr<std::vector<int>> EncodeFrames(const std::string& model,
+                                                const std::vector<float>& values);
   // `force`: serve the newest version even if the quality gate rejects it.
   absl::StatusOr<v1::ReloadResponse> Reload(const std::string& model, bool force = false);
 

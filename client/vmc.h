@@ -57,7 +57,7 @@ class VmcFaceMapper {
   std::vector<std::pair<std::string, int>> arkit_;  // ARKit name, feature index
   std::vector<std::vector<int>> preset_sources_;    // vrm0: feature indices per preset
   int blink_left_ = -1, blink_right_ = -1;
-  int head_[3] = {-1, -1, -1};       // yaw, pitch, roll
+  int head_[3] = {-1, -1, -1};                     // yaw, pitch, roll
   int eyes_[2][3] = {{-1, -1, -1}, {-1, -1, -1}};  // left, right: yaw, pitch, roll
 };
 

@@ -27,6 +27,7 @@ struct RequestLimits {
   // stay exact to far below a frame and strictly increasing.
   uint64_t max_first_sequence = uint64_t{1} << 50;
   int max_push_segments = 4096;      // segments in one PushTokens
+  int max_encode_frames = 100000;    // frames in one EncodeFrames
   int64_t max_token_frames = 18000;  // frames one push may add (the queue's size)
   size_t max_name_bytes = 128;       // model names
   size_t max_session_id_bytes = 64;  // session ids

@@ -1,6 +1,7 @@
 #include "server/service.h"
 
 #include "absl/strings/str_cat.h"
+#include "engine/model/token_catalogue.h"
 #include "server/log.h"
 
 namespace undriven {
@@ -457,6 +458,16 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
   return Respond(ctx, grpc::Status::OK);
 }
 
+namespace {
+
+// The status for a model name that no served model has.
+absl::Status NoModel(const std::string& name) {
+  return name.empty() ? absl::UnavailableError("no model is loaded yet")
+                      : absl::NotFoundError(absl::StrCat("model ", Quoted(name), " is not served"));
+}
+
+}  // namespace
+
 grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
     grpc::CallbackServerContext* ctx, const undriven::v1::GetModelInfoRequest* req,
     undriven::v1::ModelInfo* resp) {
@@ -486,6 +497,48 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
     resp->add_token_sources(TokenSourceKindName(k));
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);
   resp->set_motion_root(model.spec().motion_root);
+  return Respond(ctx, grpc::Status::OK);
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::GetTokenCatalogue(
+    grpc::CallbackServerContext* ctx, const undriven::v1::GetTokenCatalogueRequest* req,
+    undriven::v1::TokenCatalogue* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  std::shared_ptr<const ServableModel> m = models_->Get(req->model());
+  if (!m) return Respond(ctx, ToGrpc(NoModel(req->model())));
+  if (req->top() < 0 || req->top() > 16) {
+    return Respond(ctx, grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "top must be 0..16"));
+  }
+  const MotionModel& model = *m->model;
+  resp->set_model(m->name);
+  resp->set_version(m->version);
+  for (const std::string& n : model.spec().names) resp->add_feature_names(n);
+  for (const TokenSummary& t : SummarizeTokens(model, req->top() == 0 ? 3 : req->top())) {
+    undriven::v1::TokenEntry* e = resp->add_tokens();
+    e->set_token(t.token);
+    for (float v : t.frame) e->add_frame(v);
+    e->set_frequency(t.frequency);
+    for (const auto& [name, value] : t.top) {
+      e->add_top_names(name);
+      e->add_top_values(value);
+    }
+    e->set_summary(t.summary);
+  }
+  return Respond(ctx, grpc::Status::OK);
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(
+    grpc::CallbackServerContext* ctx, const undriven::v1::EncodeFramesRequest* req,
+    undriven::v1::EncodeFramesResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  std::shared_ptr<const ServableModel> m = models_->Get(req->model());
+  if (!m) return Respond(ctx, ToGrpc(NoModel(req->model())));
+  absl::StatusOr<std::vector<int>> tokens = EncodeRawFrames(
+      *m->model, req->values().data(), req->values_size(), options_.limits.max_encode_frames);
+  if (!tokens.ok()) return Respond(ctx, ToGrpc(tokens.status()));
+  for (int t : *tokens) resp->add_tokens(t);
   return Respond(ctx, grpc::Status::OK);
 }
 

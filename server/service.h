@@ -105,6 +105,12 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   grpc::ServerUnaryReactor* GetModelInfo(grpc::CallbackServerContext* ctx,
                                          const undriven::v1::GetModelInfoRequest* req,
                                          undriven::v1::ModelInfo* resp) override;
+  grpc::ServerUnaryReactor* GetTokenCatalogue(grpc::CallbackServerContext* ctx,
+                                              const undriven::v1::GetTokenCatalogueRequest* req,
+                                              undriven::v1::TokenCatalogue* resp) override;
+  grpc::ServerUnaryReactor* EncodeFrames(grpc::CallbackServerContext* ctx,
+                                         const undriven::v1::EncodeFramesRequest* req,
+                                         undriven::v1::EncodeFramesResponse* resp) override;
 
   // Who is calling (Unauthenticated without a valid key, when keys are on).
   absl::StatusOr<Principal> Authenticate(const grpc::CallbackServerContext* ctx) const;

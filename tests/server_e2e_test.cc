@@ -1,5 +1,6 @@
 // The service over loopback: a real server on port 0, the C++ client library.
 #include <chrono>
+#include <cmath>
 #include <set>
 #include <thread>
 
@@ -461,6 +462,57 @@ TEST(DefaultSource, ARecordWithoutAPriorIsALoadError) {
   ASSERT_FALSE(m.ok());
   EXPECT_NE(m.status().message().find("unknown token source 'best'"), std::string::npos)
       << m.status();
+}
+
+// The token catalogue of the shipped face: one entry per token with its
+// decoded frame, frequency and strongest blendshapes; the decoded frames sent
+// back through EncodeFrames come back as their own tokens; bad frames are
+// refused with the reason.
+TEST(ShippedModel, TokenCatalogueAndEncodeFramesRoundTrip) {
+  const std::string root = UNDRIVEN_MODELS_DIR;
+  if (ListVersions(root, "face").empty()) GTEST_SKIP() << "no shipped face model under " << root;
+  UndrivenServer server(testing_util::LoopbackServerOptions(root));
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  absl::StatusOr<v1::TokenCatalogue> c = client.GetTokenCatalogue("face", 4);
+  ASSERT_TRUE(c.ok()) << c.status();
+  ASSERT_EQ(c->tokens_size(), 64);
+  const int dim = c->feature_names_size();
+  double total = 0;
+  std::vector<float> frames;
+  for (int k = 0; k < 64; ++k) {
+    const v1::TokenEntry& t = c->tokens(k);
+    EXPECT_EQ(t.token(), k);
+    ASSERT_EQ(t.frame_size(), dim);
+    EXPECT_EQ(t.top_names_size(), 4);
+    for (int j = 1; j < t.top_values_size(); ++j) EXPECT_GE(t.top_values(j - 1), t.top_values(j));
+    EXPECT_NE(t.summary().find(t.top_names(0)), std::string::npos) << t.summary();
+    total += t.frequency();
+    frames.insert(frames.end(), t.frame().begin(), t.frame().end());
+  }
+  EXPECT_NEAR(total, 1.0, 1e-3) << "frequencies are shares of the training frames";
+  absl::StatusOr<std::vector<int>> back = client.EncodeFrames("face", frames);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_EQ(back->size(), 64u);
+  int same = 0;
+  for (int k = 0; k < 64; ++k) same += (*back)[k] == k;
+  EXPECT_GE(same, 58) << "decoded token frames should encode back to their tokens";
+
+  std::vector<float> ragged(frames.begin(), frames.begin() + dim + 1);
+  absl::StatusOr<std::vector<int>> bad = client.EncodeFrames("face", ragged);
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.status().message().find("frames x 61"), std::string::npos) << bad.status();
+  std::vector<float> nan(frames.begin(), frames.begin() + dim);
+  nan[17] = std::nanf("");
+  bad = client.EncodeFrames("face", nan);
+  EXPECT_NE(bad.status().message().find("channel JawOpen: not a finite number"), std::string::npos)
+      << bad.status();
+  EXPECT_EQ(client.GetTokenCatalogue("nope").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client.GetTokenCatalogue("face", 99).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  server.Shutdown(absl::Seconds(1));
 }
 
 // The shipped face model, served: frames made from pushed tokens encode back

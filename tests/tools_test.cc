@@ -274,7 +274,11 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
       "printf \"3 30\\n\" | " +
       UNDRIVEN_CLI_BIN + " drive --server=127.0.0.1:$port --model=face; echo drive_rc=$?; " +
       UNDRIVEN_CLI_BIN + " info --server=127.0.0.1:$port; " + UNDRIVEN_CLI_BIN +
-      " stream --server=127.0.0.1:$port --seconds=1 --unpaced; echo stream_rc=$?; "
+      " stream --server=127.0.0.1:$port --seconds=1 --unpaced; echo stream_rc=$?; " +
+      UNDRIVEN_CLI_BIN + " tokens --server=127.0.0.1:$port --model=face; " + UNDRIVEN_CLI_BIN +
+      " stream --server=127.0.0.1:$port --seconds=1 --unpaced --format=livelink --out=$log.csv; " +
+      UNDRIVEN_CLI_BIN +
+      " encode --server=127.0.0.1:$port --model=face --file=$log.csv; echo encode_rc=$?; "
       "kill -TERM $pid; wait $pid; cat $log";
   Result r = RunCommand("bash -c '" + script + "'");
   EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
@@ -289,6 +293,12 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
       << r.output;
   EXPECT_NE(r.output.find("uniform random tokens; 30 frames"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
+  // The catalogue: a line per token, and a take encoded back to push segments.
+  EXPECT_NE(r.output.find("64 tokens"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("token  63  "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("% of training frames"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("encode_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(".csv: 30 frames at 30 fps"), std::string::npos) << r.output;
 }
 
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener

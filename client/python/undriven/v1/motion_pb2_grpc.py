@@ -44,6 +44,16 @@ class MotionServiceStub(object):
                 request_serializer=undriven_dot_v1_dot_motion__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=undriven_dot_v1_dot_motion__pb2.ModelInfo.FromString,
                 )
+        self.GetTokenCatalogue = channel.unary_unary(
+                '/undriven.v1.MotionService/GetTokenCatalogue',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.GetTokenCatalogueRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.TokenCatalogue.FromString,
+                )
+        self.EncodeFrames = channel.unary_unary(
+                '/undriven.v1.MotionService/EncodeFrames',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.FromString,
+                )
 
 
 class MotionServiceServicer(object):
@@ -90,6 +100,23 @@ class MotionServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetTokenCatalogue(self, request, context):
+        """What each token looks like: its decoded frame, how often the training
+        data uses it, and (faces) its strongest blendshapes or (bodies) a
+        summary of the root's motion.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def EncodeFrames(self, request, context):
+        """The tokens of frames the client sends ("make it look like this"), to
+        push back with PushTokens.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_MotionServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -122,6 +149,16 @@ def add_MotionServiceServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=undriven_dot_v1_dot_motion__pb2.GetModelInfoRequest.FromString,
                     response_serializer=undriven_dot_v1_dot_motion__pb2.ModelInfo.SerializeToString,
+            ),
+            'GetTokenCatalogue': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetTokenCatalogue,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.GetTokenCatalogueRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.TokenCatalogue.SerializeToString,
+            ),
+            'EncodeFrames': grpc.unary_unary_rpc_method_handler(
+                    servicer.EncodeFrames,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -232,6 +269,40 @@ class MotionService(object):
         return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/GetModelInfo',
             undriven_dot_v1_dot_motion__pb2.GetModelInfoRequest.SerializeToString,
             undriven_dot_v1_dot_motion__pb2.ModelInfo.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def GetTokenCatalogue(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/GetTokenCatalogue',
+            undriven_dot_v1_dot_motion__pb2.GetTokenCatalogueRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.TokenCatalogue.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def EncodeFrames(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/EncodeFrames',
+            undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
 
