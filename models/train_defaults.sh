@@ -2,8 +2,11 @@
 # The exact commands that made the default models in models/face and
 # models/body, and the comparison models of the quality report.
 #   models/train_defaults.sh face|body [work_dir]
-# Trains into work_dir (default /tmp/undriven-train-<kind>), then copies the
-# final checkpoint to models/<kind>/1/model.ckpt. Data: $UNDRIVEN_DATA or ../shared/data.
+# Trains into work_dir (default /tmp/undriven-train-<kind>) with
+# `undriven-train all` (data checks, vqvae, prior, policy, output, mode), then
+# copies the published version to models/<kind>/1/model.ckpt.
+# BASELINES=1 also trains the report's comparison models (ar, norl, amp, ase).
+# Data: $UNDRIVEN_DATA or ../shared/data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 KIND="$1"
@@ -20,18 +23,20 @@ time_it() { local s=$(date +%s); "$@"; log "took $(( $(date +%s) - s )) s: $*"; 
 # this makes the face model CC BY-NC like the body data). HEAD=0: without.
 HEAD_FLAG=""
 [ "$KIND" = face ] && [ "${HEAD:-1}" = 1 ] && HEAD_FLAG="--head_from_body"
-time_it $T vqvae --flagfile=models/configs/$KIND-vqvae.flags --data="$DATA" --out="$WORK" --model=$KIND $HEAD_FLAG
-time_it $T prior --data="$DATA" --out="$WORK" --model=$KIND --context=4 --prior_hidden=256 --prior_epochs=30
-# The shipped policy: all three rewards, 48-frame differentiable rollouts.
-time_it $T policy --data="$DATA" --out="$WORK" --model=$KIND --preset=ours --steps=$STEPS --unroll=48 --batch=128
-# Baselines and ablations for the report (published under other names).
-time_it $T ar --data="$DATA" --out="$WORK" --model=$KIND --publish=$KIND-ar --steps=3000
-for preset in norl amp ase; do
-  time_it $T policy --data="$DATA" --out="$WORK" --model=$KIND --preset=$preset --steps=$ABLATION_STEPS \
-    --publish=$KIND-$preset
-done
-# Last: the output stage's statistics (ranges, feet, blinks) on the shipped policy.
-time_it $T output --data="$DATA" --out="$WORK" --model=$KIND
+# The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
+# settings (K = 64, latent 16, 40 epochs faces / 30 bodies), all three
+# rewards, 48-frame differentiable rollouts, the default token source measured.
+time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG
+if [ "${BASELINES:-0}" = 1 ]; then
+  # Baselines and ablations for the report (published under other names),
+  # on the staging root's token space.
+  S="$WORK/.train-$KIND"
+  time_it $T ar --data="$DATA" --out="$S" --model=$KIND --publish=$KIND-ar --steps=3000
+  for preset in norl amp ase; do
+    time_it $T policy --data="$DATA" --out="$S" --model=$KIND --preset=$preset --steps=$ABLATION_STEPS \
+      --publish=$KIND-$preset
+  done
+fi
 mkdir -p models/$KIND/1
 latest=$(ls "$WORK/$KIND" | grep -E '^[0-9]+$' | sort -n | tail -1)
 cp "$WORK/$KIND/$latest/model.ckpt" models/$KIND/1/model.ckpt.tmp
