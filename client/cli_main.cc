@@ -554,11 +554,12 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(),
       info->dim(), info->fps(), info->codebook_size(), info->window(),
       info->has_token_prior() ? "yes" : "no");
-  std::printf("default tokens: %s (%s); sources: %s\n", info->default_token_source().c_str(),
+  std::printf("default tokens: %s (%s); autoregressive top-k %d; sources: %s\n",
+              info->default_token_source().c_str(),
               info->default_token_source_measured() ? "the best on held-out takes, measured by "
                                                       "undriven-train mode"
                                                     : "built in: this version records no choice",
-              absl::StrJoin(info->token_sources(), ", ").c_str());
+              info->default_top_k(), absl::StrJoin(info->token_sources(), ", ").c_str());
   return absl::OkStatus();
 }
 

@@ -61,8 +61,9 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   if (o.clip_frames < 1 || o.clip_frames > 100000) {
     return reject("bad_clip", absl::InvalidArgumentError("clip_frames must be in [1, 100000]"));
   }
-  if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
   const MotionModel& m = *model->model;
+  if (o.top_k == 0) o.top_k = m.default_top_k();
+  if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
   // What the request left to the model: its default source (undriven-train mode).
   const bool default_ar = m.default_source() == TokenSourceKind::kAutoregressive;
   if (o.mode_from_model) o.mode = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;

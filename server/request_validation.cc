@@ -117,7 +117,7 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.fps = req.fps();
   o.seed = req.seed();
   o.clip_frames = req.clip_frames() == 0 ? 20 : req.clip_frames();
-  o.top_k = req.top_k() == 0 ? 5 : req.top_k();
+  o.top_k = req.top_k();  // 0: the model's (MotionEngine::CreateSession)
   o.first_sequence = req.first_sequence();
   o.unpaced = req.unpaced();
   o.pin_version = req.pin_version();

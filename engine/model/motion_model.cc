@@ -159,6 +159,15 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     m->default_source_ = *k;
     m->default_source_recorded_ = true;
   }
+  if (ckpt.config.count(kDefaultTopKKey)) {
+    absl::StatusOr<int64_t> k = ckpt.GetInt(kDefaultTopKKey);
+    if (!k.ok() || *k < 1 || *k > m->codebook_size()) {
+      return absl::InvalidArgumentError(absl::StrCat(kDefaultTopKKey, " must be 1..",
+                                                     m->codebook_size(), ", got '",
+                                                     ckpt.config.at(kDefaultTopKKey), "'"));
+    }
+    m->default_top_k_ = static_cast<int>(*k);
+  }
   if (m->spec_.kind == MotionKind::kBody) {
     absl::StatusOr<BodyRig> rig = BodyRigFromSpec(m->spec_);
     if (!rig.ok()) return rig.status();

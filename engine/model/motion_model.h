@@ -46,6 +46,8 @@ absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name);
 // The checkpoint key where `undriven-train mode` records the token source that
 // scored best on held-out takes (what sessions get unless they ask otherwise).
 inline constexpr char kDefaultSourceKey[] = "serve.default_source";
+// Where it records the autoregressive source's best top-k.
+inline constexpr char kDefaultTopKKey[] = "serve.top_k";
 
 struct TokenSourceOptions {
   TokenSourceKind kind = TokenSourceKind::kUniform;
@@ -100,6 +102,9 @@ class MotionModel {
   // paper's random policy). `default_source_recorded` says which.
   TokenSourceKind default_source() const { return default_source_; }
   bool default_source_recorded() const { return default_source_recorded_; }
+  // Autoregressive sampling's top-k when a session does not say: the
+  // recorded one (kDefaultTopKKey), else 5.
+  int default_top_k() const { return default_top_k_; }
   // A new high-level policy; FailedPrecondition (naming the model's missing
   // part) when unsupported, InvalidArgument for bad options.
   absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
@@ -124,6 +129,7 @@ class MotionModel {
   bool fitted_output_ = false;
   TokenSourceKind default_source_ = TokenSourceKind::kUniform;
   bool default_source_recorded_ = false;
+  int default_top_k_ = 5;
 };
 
 // What a checkpoint holds, without loading it.

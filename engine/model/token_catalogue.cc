@@ -52,11 +52,12 @@ std::vector<TokenSummary> SummarizeTokens(const MotionModel& m, int top) {
       const float speed = std::hypot(t.frame[1], t.frame[2]);
       const float turn = t.frame[3];
       t.top = {{"root_height", height}, {"speed", speed}, {"root_yaw_rate", turn}};
-      const char* what = speed < 40 ? (std::abs(turn) > 0.5f ? "turning in place" : "standing")
+      const char* what = speed < 40    ? (std::abs(turn) > 0.5f ? "turning in place" : "standing")
                          : speed < 250 ? "walking"
                                        : "running";
-      t.summary = absl::StrFormat("%s: root height %.0f, speed %.0f units/s, turning %.2f rad/s%s%s",
-                                  what, height, speed, turn, share.empty() ? "" : "; ", share);
+      t.summary =
+          absl::StrFormat("%s: root height %.0f, speed %.0f units/s, turning %.2f rad/s%s%s", what,
+                          height, speed, turn, share.empty() ? "" : "; ", share);
     }
   }
   return result;
@@ -66,8 +67,8 @@ absl::StatusOr<std::vector<int>> EncodeRawFrames(const MotionModel& m, const flo
                                                  int n_values, int max_frames) {
   const int d = m.dim();
   if (n_values <= 0 || n_values % d != 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "values must be frames x ", d, " (the model's dim) numbers, got ", n_values));
+    return absl::InvalidArgumentError(
+        absl::StrCat("values must be frames x ", d, " (the model's dim) numbers, got ", n_values));
   }
   const int n = n_values / d;
   if (n > max_frames) {
@@ -78,8 +79,8 @@ absl::StatusOr<std::vector<int>> EncodeRawFrames(const MotionModel& m, const flo
   for (int f = 0; f < n; ++f) {
     for (int i = 0; i < d; ++i) {
       if (!std::isfinite(x(i, f))) {
-        return absl::InvalidArgumentError(absl::StrCat("frame ", f, ", channel ",
-                                                       m.spec().names[i], ": not a finite number"));
+        return absl::InvalidArgumentError(
+            absl::StrCat("frame ", f, ", channel ", m.spec().names[i], ": not a finite number"));
       }
     }
   }

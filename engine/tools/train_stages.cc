@@ -401,6 +401,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   if (!base.ok()) return base.status();
   Checkpoint ckpt = base->loaded.checkpoint;
   ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
+  ckpt.config.erase(kDefaultTopKKey);
   MotionModelOptions mo;
   mo.require_policy = true;
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
@@ -424,13 +425,15 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   double best_score = 0;
   TokenSourceKind best = TokenSourceKind::kUniform;
   bool first = true;
-  for (TokenSourceKind kind : m.SupportedTokenSources()) {
-    auto t0 = std::chrono::steady_clock::now();
+  // One scored run: FD-5 and FD-10 of `kind` (AR: sampled among the top_k
+  // likeliest tokens) as streamed.
+  auto score = [&](TokenSourceKind kind, int top_k, double* fd5, double* fd10) -> absl::Status {
     Rollouts r = GeneratePolicyRollouts(
         *m.policy(), starts, o.seqs, o.length,
         [&](int i) -> std::unique_ptr<TokenSource> {
           TokenSourceOptions t;
           t.kind = kind;
+          t.top_k = top_k;
           t.first_token = i % K;
           t.seed = seed * 7919 + i;
           return *m.MakeTokenSource(t);  // a supported kind with valid options
@@ -450,13 +453,44 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       gen.push_back(pca.Project(x.cast<double>()));
     }
     Rng rng(seed + 5);
-    const double fd5 = FdT(gen, ref, 5, 20000, &rng);
-    const double fd10 = FdT(gen, ref, 10, 20000, &rng);
+    *fd5 = FdT(gen, ref, 5, 20000, &rng);
+    *fd10 = FdT(gen, ref, 10, 20000, &rng);
+    return absl::OkStatus();
+  };
+  for (TokenSourceKind kind : m.SupportedTokenSources()) {
+    auto t0 = std::chrono::steady_clock::now();
     const std::string name = TokenSourceKindName(kind);
+    double fd5 = 0, fd10 = 0;
+    int top_k = 5;
+    if (kind == TokenSourceKind::kAutoregressive) {
+      // The sampling breadth is part of the source: the best of a few.
+      double best_k_score = 0;
+      for (int k : {3, 5, 10, 20, K}) {
+        if (k > K) continue;
+        double a = 0, b = 0;
+        if (absl::Status s = score(kind, k, &a, &b); !s.ok()) return s;
+        ckpt.config[absl::StrCat("eval.source.autoregressive.top_k.", k, ".fd5")] = absl::StrCat(a);
+        ckpt.config[absl::StrCat("eval.source.autoregressive.top_k.", k, ".fd10")] =
+            absl::StrCat(b);
+        std::printf("mode: autoregressive top-%-3d FD-5 %.4f FD-10 %.4f\n", k, a, b);
+        if (k == 3 || a + b < best_k_score) {
+          best_k_score = a + b;
+          fd5 = a;
+          fd10 = b;
+          top_k = k;
+        }
+      }
+      ckpt.config[kDefaultTopKKey] = absl::StrCat(top_k);
+    } else if (absl::Status s = score(kind, 5, &fd5, &fd10); !s.ok()) {
+      return s;
+    }
     ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat(fd5);
     ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat(fd10);
-    std::printf("mode: %-15s FD-5 %.4f FD-10 %.4f (held-out, %d x %d streamed frames, %.1fs)\n",
-                name.c_str(), fd5, fd10, o.seqs, o.length, SecondsSince(t0));
+    std::printf(
+        "mode: %-15s FD-5 %.4f FD-10 %.4f%s (held-out, %d x %d streamed frames, %.1fs)\n",
+        name.c_str(), fd5, fd10,
+        kind == TokenSourceKind::kAutoregressive ? absl::StrCat(" at top-", top_k).c_str() : "",
+        o.seqs, o.length, SecondsSince(t0));
     std::fflush(stdout);
     if (first || fd5 + fd10 < best_score) {
       best_score = fd5 + fd10;

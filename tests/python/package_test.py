@@ -79,12 +79,12 @@ class PackageTest(unittest.TestCase):
     def test_pushed_tokens_are_played(self):
         s = self.client.create(model="face", mode="tokens", unpaced=True, seed=3)
         self.assertGreaterEqual(self.client.push_tokens(s.session_id, [(3, 40), (17, 40)]), 80)
-        # An unpaced session makes a few frames ahead from its fallback before
-        # the push lands; then the two segments play in order.
-        tokens = [f.token for f in self.client.subscribe(s.session_id, frames=100)]
-        self.assertGreaterEqual(tokens.count(3), 20, tokens)
-        self.assertEqual(tokens.count(17), 40, tokens)
-        self.assertLess(tokens.index(3), tokens.index(17))
+        # An unpaced session makes frames ahead (up to its outbox) from its
+        # fallback before the push lands; then the two segments play in order.
+        tokens = [f.token for f in self.client.subscribe(s.session_id, frames=200)]
+        want = [3] * 40 + [17] * 40
+        starts = [i for i in range(len(tokens) - 79) if tokens[i:i + 80] == want]
+        self.assertTrue(starts and starts[0] <= 100, tokens)
         self.assertGreater(self.client.close_session(s.session_id), 0)
 
     def test_drive_plays_the_script_then_ends(self):

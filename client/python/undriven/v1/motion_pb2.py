@@ -13,7 +13,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18undriven/v1/motion.proto\x12\x0bundriven.v1\"\xec\x02\n\x14\x43reateSessionRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x1f\n\x04mode\x18\x02 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x13\n\x0b\x63lip_frames\x18\x05 \x01(\x05\x12\r\n\x05top_k\x18\x06 \x01(\x05\x12(\n\rfallback_mode\x18\x07 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x16\n\x0einitial_frames\x18\x08 \x03(\x02\x12\x16\n\x0e\x66irst_sequence\x18\t \x01(\x04\x12\x0f\n\x07unpaced\x18\n \x01(\x08\x12\x13\n\x0bpin_version\x18\x0b \x01(\x08\x12\x1d\n\x15\x64\x61ta_frequency_tokens\x18\x0c \x01(\x08\x12\x1a\n\x12\x66rames_per_message\x18\r \x01(\r\x12*\n\ntoken_draw\x18\x0e \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"V\n\x15\x43reateSessionResponse\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12)\n\x06header\x18\x02 \x01(\x0b\x32\x19.undriven.v1.StreamHeader\"&\n\x10SubscribeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"-\n\x0cTokenSegment\x12\r\n\x05token\x18\x01 \x01(\x05\x12\x0e\n\x06\x66rames\x18\x02 \x01(\x05\"e\n\x11PushTokensRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12+\n\x08segments\x18\x02 \x03(\x0b\x32\x19.undriven.v1.TokenSegment\x12\x0f\n\x07replace\x18\x03 \x01(\x08\"+\n\x12PushTokensResponse\x12\x15\n\rqueued_frames\x18\x01 \x01(\x03\"o\n\x0c\x44riveRequest\x12\x31\n\x06\x63reate\x18\x01 \x01(\x0b\x32!.undriven.v1.CreateSessionRequest\x12,\n\x04push\x18\x02 \x01(\x0b\x32\x1e.undriven.v1.PushTokensRequest\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"0\n\x14\x43loseSessionResponse\x12\x18\n\x10\x66rames_generated\x18\x01 \x01(\x04\"$\n\x13GetModelInfoRequest\x12\r\n\x05model\x18\x01 \x01(\t\"\xb1\x02\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x0e\n\x06window\x18\x08 \x01(\x05\x12\x17\n\x0fhas_token_prior\x18\t \x01(\x08\x12\x15\n\rbvh_hierarchy\x18\n \x01(\t\x12\x13\n\x0bmotion_root\x18\x0b \x01(\t\x12\x1c\n\x14\x64\x65\x66\x61ult_token_source\x18\x0c \x01(\t\x12\x15\n\rtoken_sources\x18\r \x03(\t\x12%\n\x1d\x64\x65\x66\x61ult_token_source_measured\x18\x0e \x01(\x08\"\xf0\x01\n\x0cStreamHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x12\n\nmodel_name\x18\x02 \x01(\t\x12\x15\n\rmodel_version\x18\x03 \x01(\x03\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x1f\n\x04mode\x18\x08 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0c\n\x04kind\x18\t \x01(\t\x12*\n\ntoken_draw\x18\n \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"o\n\nFrameChunk\x12\x16\n\x0e\x66irst_sequence\x18\x01 \x01(\x04\x12\x12\n\ntime_codes\x18\x02 \x03(\x01\x12\x0e\n\x06tokens\x18\x03 \x03(\x05\x12\x0e\n\x06values\x18\x04 \x03(\x02\x12\x15\n\rmodel_version\x18\x05 \x01(\x03\"B\n\x0cStreamStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\x13\n\x0b\x66rames_sent\x18\x03 \x01(\x04\"\xa0\x01\n\x12\x46rameStreamMessage\x12+\n\x06header\x18\x01 \x01(\x0b\x32\x19.undriven.v1.StreamHeaderH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.undriven.v1.FrameChunkH\x00\x12+\n\x06status\x18\x03 \x01(\x0b\x32\x19.undriven.v1.StreamStatusH\x00\x42\x06\n\x04kind\"6\n\x18GetTokenCatalogueRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0b\n\x03top\x18\x02 \x01(\x05\"u\n\nTokenEntry\x12\r\n\x05token\x18\x01 \x01(\x05\x12\r\n\x05\x66rame\x18\x02 \x03(\x02\x12\x11\n\tfrequency\x18\x03 \x01(\x01\x12\x11\n\ttop_names\x18\x04 \x03(\t\x12\x12\n\ntop_values\x18\x05 \x03(\x02\x12\x0f\n\x07summary\x18\x06 \x01(\t\"p\n\x0eTokenCatalogue\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x15\n\rfeature_names\x18\x03 \x03(\t\x12\'\n\x06tokens\x18\x04 \x03(\x0b\x32\x17.undriven.v1.TokenEntry\"4\n\x13\x45ncodeFramesRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0e\n\x06values\x18\x02 \x03(\x02\"&\n\x14\x45ncodeFramesResponse\x12\x0e\n\x06tokens\x18\x01 \x03(\x05\"-\n\rReloadRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\r\n\x05\x66orce\x18\x02 \x01(\x08\"\x80\x01\n\x0eReloadResponse\x12\x33\n\x07results\x18\x01 \x03(\x0b\x32\".undriven.v1.ReloadResponse.Result\x1a\x39\n\x06Result\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07outcome\x18\x03 \x01(\t*a\n\x04Mode\x12\x14\n\x10MODE_UNSPECIFIED\x10\x00\x12\x14\n\x10MODE_AUTO_RANDOM\x10\x01\x12\x1c\n\x18MODE_AUTO_AUTOREGRESSIVE\x10\x02\x12\x0f\n\x0bMODE_TOKENS\x10\x03*^\n\tTokenDraw\x12\x1a\n\x16TOKEN_DRAW_UNSPECIFIED\x10\x00\x12\x16\n\x12TOKEN_DRAW_UNIFORM\x10\x01\x12\x1d\n\x19TOKEN_DRAW_DATA_FREQUENCY\x10\x02\x32\x9b\x05\n\rMotionService\x12V\n\rCreateSession\x12!.undriven.v1.CreateSessionRequest\x1a\".undriven.v1.CreateSessionResponse\x12M\n\tSubscribe\x12\x1d.undriven.v1.SubscribeRequest\x1a\x1f.undriven.v1.FrameStreamMessage0\x01\x12M\n\nPushTokens\x12\x1e.undriven.v1.PushTokensRequest\x1a\x1f.undriven.v1.PushTokensResponse\x12G\n\x05\x44rive\x12\x19.undriven.v1.DriveRequest\x1a\x1f.undriven.v1.FrameStreamMessage(\x01\x30\x01\x12S\n\x0c\x43loseSession\x12 .undriven.v1.CloseSessionRequest\x1a!.undriven.v1.CloseSessionResponse\x12H\n\x0cGetModelInfo\x12 .undriven.v1.GetModelInfoRequest\x1a\x16.undriven.v1.ModelInfo\x12W\n\x11GetTokenCatalogue\x12%.undriven.v1.GetTokenCatalogueRequest\x1a\x1b.undriven.v1.TokenCatalogue\x12S\n\x0c\x45ncodeFrames\x12 .undriven.v1.EncodeFramesRequest\x1a!.undriven.v1.EncodeFramesResponse2Q\n\x0c\x41\x64minService\x12\x41\n\x06Reload\x12\x1a.undriven.v1.ReloadRequest\x1a\x1b.undriven.v1.ReloadResponseB\x03\xf8\x01\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18undriven/v1/motion.proto\x12\x0bundriven.v1\"\xec\x02\n\x14\x43reateSessionRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x1f\n\x04mode\x18\x02 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x13\n\x0b\x63lip_frames\x18\x05 \x01(\x05\x12\r\n\x05top_k\x18\x06 \x01(\x05\x12(\n\rfallback_mode\x18\x07 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x16\n\x0einitial_frames\x18\x08 \x03(\x02\x12\x16\n\x0e\x66irst_sequence\x18\t \x01(\x04\x12\x0f\n\x07unpaced\x18\n \x01(\x08\x12\x13\n\x0bpin_version\x18\x0b \x01(\x08\x12\x1d\n\x15\x64\x61ta_frequency_tokens\x18\x0c \x01(\x08\x12\x1a\n\x12\x66rames_per_message\x18\r \x01(\r\x12*\n\ntoken_draw\x18\x0e \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"V\n\x15\x43reateSessionResponse\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12)\n\x06header\x18\x02 \x01(\x0b\x32\x19.undriven.v1.StreamHeader\"&\n\x10SubscribeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"-\n\x0cTokenSegment\x12\r\n\x05token\x18\x01 \x01(\x05\x12\x0e\n\x06\x66rames\x18\x02 \x01(\x05\"e\n\x11PushTokensRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12+\n\x08segments\x18\x02 \x03(\x0b\x32\x19.undriven.v1.TokenSegment\x12\x0f\n\x07replace\x18\x03 \x01(\x08\"+\n\x12PushTokensResponse\x12\x15\n\rqueued_frames\x18\x01 \x01(\x03\"o\n\x0c\x44riveRequest\x12\x31\n\x06\x63reate\x18\x01 \x01(\x0b\x32!.undriven.v1.CreateSessionRequest\x12,\n\x04push\x18\x02 \x01(\x0b\x32\x1e.undriven.v1.PushTokensRequest\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"0\n\x14\x43loseSessionResponse\x12\x18\n\x10\x66rames_generated\x18\x01 \x01(\x04\"$\n\x13GetModelInfoRequest\x12\r\n\x05model\x18\x01 \x01(\t\"\xc8\x02\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x0e\n\x06window\x18\x08 \x01(\x05\x12\x17\n\x0fhas_token_prior\x18\t \x01(\x08\x12\x15\n\rbvh_hierarchy\x18\n \x01(\t\x12\x13\n\x0bmotion_root\x18\x0b \x01(\t\x12\x1c\n\x14\x64\x65\x66\x61ult_token_source\x18\x0c \x01(\t\x12\x15\n\rtoken_sources\x18\r \x03(\t\x12%\n\x1d\x64\x65\x66\x61ult_token_source_measured\x18\x0e \x01(\x08\x12\x15\n\rdefault_top_k\x18\x0f \x01(\x05\"\xf0\x01\n\x0cStreamHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x12\n\nmodel_name\x18\x02 \x01(\t\x12\x15\n\rmodel_version\x18\x03 \x01(\x03\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x1f\n\x04mode\x18\x08 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0c\n\x04kind\x18\t \x01(\t\x12*\n\ntoken_draw\x18\n \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"o\n\nFrameChunk\x12\x16\n\x0e\x66irst_sequence\x18\x01 \x01(\x04\x12\x12\n\ntime_codes\x18\x02 \x03(\x01\x12\x0e\n\x06tokens\x18\x03 \x03(\x05\x12\x0e\n\x06values\x18\x04 \x03(\x02\x12\x15\n\rmodel_version\x18\x05 \x01(\x03\"B\n\x0cStreamStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\x13\n\x0b\x66rames_sent\x18\x03 \x01(\x04\"\xa0\x01\n\x12\x46rameStreamMessage\x12+\n\x06header\x18\x01 \x01(\x0b\x32\x19.undriven.v1.StreamHeaderH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.undriven.v1.FrameChunkH\x00\x12+\n\x06status\x18\x03 \x01(\x0b\x32\x19.undriven.v1.StreamStatusH\x00\x42\x06\n\x04kind\"6\n\x18GetTokenCatalogueRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0b\n\x03top\x18\x02 \x01(\x05\"u\n\nTokenEntry\x12\r\n\x05token\x18\x01 \x01(\x05\x12\r\n\x05\x66rame\x18\x02 \x03(\x02\x12\x11\n\tfrequency\x18\x03 \x01(\x01\x12\x11\n\ttop_names\x18\x04 \x03(\t\x12\x12\n\ntop_values\x18\x05 \x03(\x02\x12\x0f\n\x07summary\x18\x06 \x01(\t\"p\n\x0eTokenCatalogue\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x15\n\rfeature_names\x18\x03 \x03(\t\x12\'\n\x06tokens\x18\x04 \x03(\x0b\x32\x17.undriven.v1.TokenEntry\"4\n\x13\x45ncodeFramesRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0e\n\x06values\x18\x02 \x03(\x02\"&\n\x14\x45ncodeFramesResponse\x12\x0e\n\x06tokens\x18\x01 \x03(\x05\"-\n\rReloadRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\r\n\x05\x66orce\x18\x02 \x01(\x08\"\x80\x01\n\x0eReloadResponse\x12\x33\n\x07results\x18\x01 \x03(\x0b\x32\".undriven.v1.ReloadResponse.Result\x1a\x39\n\x06Result\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07outcome\x18\x03 \x01(\t*a\n\x04Mode\x12\x14\n\x10MODE_UNSPECIFIED\x10\x00\x12\x14\n\x10MODE_AUTO_RANDOM\x10\x01\x12\x1c\n\x18MODE_AUTO_AUTOREGRESSIVE\x10\x02\x12\x0f\n\x0bMODE_TOKENS\x10\x03*^\n\tTokenDraw\x12\x1a\n\x16TOKEN_DRAW_UNSPECIFIED\x10\x00\x12\x16\n\x12TOKEN_DRAW_UNIFORM\x10\x01\x12\x1d\n\x19TOKEN_DRAW_DATA_FREQUENCY\x10\x02\x32\x9b\x05\n\rMotionService\x12V\n\rCreateSession\x12!.undriven.v1.CreateSessionRequest\x1a\".undriven.v1.CreateSessionResponse\x12M\n\tSubscribe\x12\x1d.undriven.v1.SubscribeRequest\x1a\x1f.undriven.v1.FrameStreamMessage0\x01\x12M\n\nPushTokens\x12\x1e.undriven.v1.PushTokensRequest\x1a\x1f.undriven.v1.PushTokensResponse\x12G\n\x05\x44rive\x12\x19.undriven.v1.DriveRequest\x1a\x1f.undriven.v1.FrameStreamMessage(\x01\x30\x01\x12S\n\x0c\x43loseSession\x12 .undriven.v1.CloseSessionRequest\x1a!.undriven.v1.CloseSessionResponse\x12H\n\x0cGetModelInfo\x12 .undriven.v1.GetModelInfoRequest\x1a\x16.undriven.v1.ModelInfo\x12W\n\x11GetTokenCatalogue\x12%.undriven.v1.GetTokenCatalogueRequest\x1a\x1b.undriven.v1.TokenCatalogue\x12S\n\x0c\x45ncodeFrames\x12 .undriven.v1.EncodeFramesRequest\x1a!.undriven.v1.EncodeFramesResponse2Q\n\x0c\x41\x64minService\x12\x41\n\x06Reload\x12\x1a.undriven.v1.ReloadRequest\x1a\x1b.undriven.v1.ReloadResponseB\x03\xf8\x01\x01\x62\x06proto3')
 
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, globals())
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'undriven.v1.motion_pb2', globals())
@@ -21,10 +21,10 @@ if _descriptor._USE_C_DESCRIPTORS == False:
 
   DESCRIPTOR._options = None
   DESCRIPTOR._serialized_options = b'\370\001\001'
-  _MODE._serialized_start=2431
-  _MODE._serialized_end=2528
-  _TOKENDRAW._serialized_start=2530
-  _TOKENDRAW._serialized_end=2624
+  _MODE._serialized_start=2454
+  _MODE._serialized_end=2551
+  _TOKENDRAW._serialized_start=2553
+  _TOKENDRAW._serialized_end=2647
   _CREATESESSIONREQUEST._serialized_start=42
   _CREATESESSIONREQUEST._serialized_end=406
   _CREATESESSIONRESPONSE._serialized_start=408
@@ -46,33 +46,33 @@ if _descriptor._USE_C_DESCRIPTORS == False:
   _GETMODELINFOREQUEST._serialized_start=937
   _GETMODELINFOREQUEST._serialized_end=973
   _MODELINFO._serialized_start=976
-  _MODELINFO._serialized_end=1281
-  _STREAMHEADER._serialized_start=1284
-  _STREAMHEADER._serialized_end=1524
-  _FRAMECHUNK._serialized_start=1526
-  _FRAMECHUNK._serialized_end=1637
-  _STREAMSTATUS._serialized_start=1639
-  _STREAMSTATUS._serialized_end=1705
-  _FRAMESTREAMMESSAGE._serialized_start=1708
-  _FRAMESTREAMMESSAGE._serialized_end=1868
-  _GETTOKENCATALOGUEREQUEST._serialized_start=1870
-  _GETTOKENCATALOGUEREQUEST._serialized_end=1924
-  _TOKENENTRY._serialized_start=1926
-  _TOKENENTRY._serialized_end=2043
-  _TOKENCATALOGUE._serialized_start=2045
-  _TOKENCATALOGUE._serialized_end=2157
-  _ENCODEFRAMESREQUEST._serialized_start=2159
-  _ENCODEFRAMESREQUEST._serialized_end=2211
-  _ENCODEFRAMESRESPONSE._serialized_start=2213
-  _ENCODEFRAMESRESPONSE._serialized_end=2251
-  _RELOADREQUEST._serialized_start=2253
-  _RELOADREQUEST._serialized_end=2298
-  _RELOADRESPONSE._serialized_start=2301
-  _RELOADRESPONSE._serialized_end=2429
-  _RELOADRESPONSE_RESULT._serialized_start=2372
-  _RELOADRESPONSE_RESULT._serialized_end=2429
-  _MOTIONSERVICE._serialized_start=2627
-  _MOTIONSERVICE._serialized_end=3294
-  _ADMINSERVICE._serialized_start=3296
-  _ADMINSERVICE._serialized_end=3377
+  _MODELINFO._serialized_end=1304
+  _STREAMHEADER._serialized_start=1307
+  _STREAMHEADER._serialized_end=1547
+  _FRAMECHUNK._serialized_start=1549
+  _FRAMECHUNK._serialized_end=1660
+  _STREAMSTATUS._serialized_start=1662
+  _STREAMSTATUS._serialized_end=1728
+  _FRAMESTREAMMESSAGE._serialized_start=1731
+  _FRAMESTREAMMESSAGE._serialized_end=1891
+  _GETTOKENCATALOGUEREQUEST._serialized_start=1893
+  _GETTOKENCATALOGUEREQUEST._serialized_end=1947
+  _TOKENENTRY._serialized_start=1949
+  _TOKENENTRY._serialized_end=2066
+  _TOKENCATALOGUE._serialized_start=2068
+  _TOKENCATALOGUE._serialized_end=2180
+  _ENCODEFRAMESREQUEST._serialized_start=2182
+  _ENCODEFRAMESREQUEST._serialized_end=2234
+  _ENCODEFRAMESRESPONSE._serialized_start=2236
+  _ENCODEFRAMESRESPONSE._serialized_end=2274
+  _RELOADREQUEST._serialized_start=2276
+  _RELOADREQUEST._serialized_end=2321
+  _RELOADRESPONSE._serialized_start=2324
+  _RELOADRESPONSE._serialized_end=2452
+  _RELOADRESPONSE_RESULT._serialized_start=2395
+  _RELOADRESPONSE_RESULT._serialized_end=2452
+  _MOTIONSERVICE._serialized_start=2650
+  _MOTIONSERVICE._serialized_end=3317
+  _ADMINSERVICE._serialized_start=3319
+  _ADMINSERVICE._serialized_end=3400
 # @@protoc_insertion_point(module_scope)
