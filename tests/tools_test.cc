@@ -205,6 +205,23 @@ TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
   EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
 }
 
+// --select_fraction holds training takes out for model selection.
+TEST_F(ToolsTest, PolicySelectsOnHeldOutTrainingTakes) {
+  ASSERT_EQ(RunCommand(Train("--epochs=2")).code, 0);
+  Result r = RunCommand(tools_ + "/undriven-train policy --data=" + dir_.File("data") +
+                        " --out=" + dir_.File("models") +
+                        " --model=face --steps=2 --batch=8 --unroll=4 --hidden=16 --layers=1 "
+                        "--eval_every=2 --select_fraction=0.3");
+  ASSERT_EQ(r.code, 0) << r.output;
+  // 6 takes: 4 training (test_fraction 0.2 holds 2 out), 2 of those for selection.
+  EXPECT_NE(r.output.find("model selection on 2 held-out training takes (2 left for training)"),
+            std::string::npos)
+      << r.output;
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
+  ASSERT_TRUE(ck.ok());
+  EXPECT_EQ(ck->checkpoint.config.at("train.policy.flag.select_fraction"), "0.3");
+}
+
 // `all` checks the data, runs every stage in a staging root and publishes one
 // servable version with its measured default token source; an existing
 // staging root needs --resume, which continues after the last finished stage.

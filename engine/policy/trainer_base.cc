@@ -208,8 +208,9 @@ RolloutEvalStats PolicyTrainerBase::Evaluate() {
   LowLevelPolicy policy(config_, vqvae_, net_, bound_, lo_, hi_);
   const int K = vqvae_->codebook_size();
   const int clip = options_.clip;
+  const std::vector<MotionClip>& against = selection_ != nullptr ? *selection_ : *train_;
   Rollouts r = GeneratePolicyRollouts(
-      policy, *train_, options_.eval_seqs, options_.eval_length,
+      policy, against, options_.eval_seqs, options_.eval_length,
       [&](int i) { return std::make_unique<RandomTokens>(K, clip, options_.seed * 7919 + i); },
       options_.seed + 99);
   std::vector<Eigen::MatrixXd> gen, ref;
@@ -220,8 +221,8 @@ RolloutEvalStats PolicyTrainerBase::Evaluate() {
     out += ((f.colwise() - hi_).array() >= m).count() + ((f.colwise() - lo_).array() <= -m).count();
     total += static_cast<double>(f.size());
   }
-  for (const MotionClip& c : *train_) ref.push_back(c.frames.cast<double>());
-  Eigen::MatrixXd all = ConcatFrames(*train_).cast<double>();
+  for (const MotionClip& c : against) ref.push_back(c.frames.cast<double>());
+  Eigen::MatrixXd all = ConcatFrames(against).cast<double>();
   if (!gen.empty() && !gen[0].allFinite()) {
     ev.fd5 = ev.vel_fd5 = ev.score = 1e30;
     return ev;

@@ -70,6 +70,11 @@ class PolicyTrainerBase {
   // differentiable-rollout result.
   absl::Status InitPolicy(const LowLevelPolicy& from);
   int steps_done() const { return step_; }
+  // Clips the periodic evaluation (model selection) starts from and scores
+  // against instead of the training clips: held-out takes, so the kept
+  // policy is the one that generalises best. Null: the training clips.
+  // `clips` must outlive the trainer.
+  void SetSelectionClips(const std::vector<MotionClip>* clips) { selection_ = clips; }
 
  protected:
   PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
@@ -115,6 +120,7 @@ class PolicyTrainerBase {
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
   const std::vector<MotionClip>* train_;
+  const std::vector<MotionClip>* selection_ = nullptr;
   RolloutTrainOptions options_;
   std::vector<std::vector<int>> train_tokens_;
   Eigen::VectorXf bound_, lo_, hi_;

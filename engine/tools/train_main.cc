@@ -71,6 +71,9 @@ ABSL_FLAG(int, clip, 20, "policy: frames per random token in training rollouts")
 ABSL_FLAG(double, data_token_prob, 0.5,
           "policy: share of rollouts that follow the data's own tokens");
 ABSL_FLAG(int, eval_every, 100, "policy: steps between free-running evaluations (model selection)");
+ABSL_FLAG(double, select_fraction, 0,
+          "policy, all: hold this share of the training takes out of training and select the "
+          "policy by its FD on them (0: select on the training clips)");
 ABSL_FLAG(std::optional<int>, noise_dim, std::nullopt, "policy: noise dimension (16; amp: 0)");
 ABSL_FLAG(int, noise_hold, 10, "policy: frames a noise sample is held");
 ABSL_FLAG(bool, init, false,
@@ -117,20 +120,38 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
        {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
         "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "folds", "fold"}},
       {"policy",
-       {"preset",          "trainer",     "w_real",  "w_corr",    "w_div",       "steps",
-        "batch",           "unroll",      "lr",      "disc_lr",   "gp",          "clip",
-        "data_token_prob", "eval_every",  "window",  "noise_dim", "noise_hold",  "hidden",
-        "layers",          "publish",     "init",    "horizon",   "mini_epochs", "minibatch",
-        "clip_ratio",      "sigma_scale", "value_lr"}},
+       {"preset",          "trainer",     "w_real",   "w_corr",         "w_div",       "steps",
+        "batch",           "unroll",      "lr",       "disc_lr",        "gp",          "clip",
+        "data_token_prob", "eval_every",  "window",   "noise_dim",      "noise_hold",  "hidden",
+        "layers",          "publish",     "init",     "horizon",        "mini_epochs", "minibatch",
+        "clip_ratio",      "sigma_scale", "value_lr", "select_fraction"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
       {"mode", {}},
       {"all",
-       {"kind",         "fps",    "test_fraction",    "split_seed", "head_from_body", "folds",
-        "fold",         "epochs", "codebook",         "latent",     "hidden",         "layers",
-        "steps",        "unroll", "window",           "noise_dim",  "ppo_steps",      "context",
-        "prior_epochs", "resume", "min_train_seconds"}},
+       {"kind",
+        "fps",
+        "test_fraction",
+        "split_seed",
+        "head_from_body",
+        "folds",
+        "fold",
+        "epochs",
+        "codebook",
+        "latent",
+        "hidden",
+        "layers",
+        "steps",
+        "unroll",
+        "window",
+        "noise_dim",
+        "ppo_steps",
+        "context",
+        "prior_epochs",
+        "resume",
+        "min_train_seconds",
+        "select_fraction"}},
   };
   return *m;
 }
@@ -242,6 +263,9 @@ absl::StatusOr<PolicyStageOptions> PolicyFromFlags(StageCommon common) {
   o.ppo.value_lr = static_cast<float>(absl::GetFlag(FLAGS_value_lr));
   o.init = absl::GetFlag(FLAGS_init);
   o.publish = absl::GetFlag(FLAGS_publish).empty() ? o.common.model : absl::GetFlag(FLAGS_publish);
+  o.select_fraction = absl::GetFlag(FLAGS_select_fraction);
+  if (!(o.select_fraction >= 0 && o.select_fraction < 1))
+    return absl::InvalidArgumentError("--select_fraction must be in [0, 1)");
   if (r.steps < 1 || r.batch < 1 || r.unroll < 1 || r.eval_every < 1) {
     return absl::InvalidArgumentError(
         "--steps, --batch, --unroll and --eval_every must be positive");

@@ -302,14 +302,27 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
       o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
       base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch,
       ro.steps);
+  // Selection on held-out training takes: they leave the training set.
+  std::vector<MotionClip>* train = &base->data.split.train;
+  Split inner;
+  if (o.select_fraction > 0) {
+    inner = SplitByFile(*train, o.select_fraction, 7919);
+    if (inner.test.empty() || inner.train.empty()) {
+      return absl::FailedPreconditionError("--select_fraction needs at least two training files");
+    }
+    std::printf("model selection on %zu held-out training takes (%zu left for training)\n",
+                inner.test.size(), inner.train.size());
+    train = &inner.train;
+  }
   PolicyTrainers t;
   if (o.trainer == "ppo") {
-    t.ppo = std::make_unique<PpoTrainer>(pc, vqp, &base->data.split.train, ro, o.ppo);
+    t.ppo = std::make_unique<PpoTrainer>(pc, vqp, train, ro, o.ppo);
     t.base = t.ppo.get();
   } else {
-    t.rollout = std::make_unique<RolloutTrainer>(pc, vqp, &base->data.split.train, ro);
+    t.rollout = std::make_unique<RolloutTrainer>(pc, vqp, train, ro);
     t.base = t.rollout.get();
   }
+  if (o.select_fraction > 0) t.base->SetSelectionClips(&inner.test);
   if (o.init) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from =
         LowLevelPolicy::FromCheckpoint(ckpt);

@@ -48,6 +48,10 @@ struct PolicyStageOptions {
   PolicyConfig config;  // dim and latent come from the base checkpoint
   bool init = false;    // start from the base version's policy
   std::string publish;  // model name to publish under
+  // > 0: this share of the training takes (by file) is held out of training
+  // and model selection scores against it (held-out-take FD), not the
+  // training clips.
+  double select_fraction = 0;
 };
 
 struct ArStageOptions {
