@@ -12,13 +12,13 @@ session's rate, one datagram each.
 usage: livelink_receiver_test.py SERVER_BIN CLI_BIN MODELS_DIR
 """
 import os
-import re
 import socket
 import struct
 import subprocess
 import sys
-import tempfile
 import time
+
+from shipped_server import ShippedServer
 
 SECONDS = 2.0
 
@@ -58,19 +58,8 @@ def main():
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.2)
     rx_port = rx.getsockname()[1]
-    log = tempfile.NamedTemporaryFile("w+", delete=False)
-    server = subprocess.Popen(
-        [server_bin, f"--model_root={models}", "--models=face", "--port=0", "--admin_port=-1",
-         "--metrics_port=0", "--drain_seconds=0"], stdout=log, stderr=subprocess.STDOUT)
-    try:
-        port = None
-        for _ in range(100):
-            m = re.search(r"^listening on port (\d+)", open(log.name).read(), re.M)
-            if m:
-                port = int(m.group(1))
-                break
-            time.sleep(0.1)
-        assert port, "server did not start:\n" + open(log.name).read()
+    with ShippedServer(server_bin, models) as server:
+        port = server.port
         cli = subprocess.Popen(
             [cli_bin, "livelink", f"--server=127.0.0.1:{port}", f"--to=127.0.0.1:{rx_port}",
              "--subject=TestSubject", "--device_id=rx-test", f"--seconds={SECONDS}"],
@@ -88,9 +77,6 @@ def main():
             arrivals.append(time.monotonic())
         out = cli.communicate(timeout=10)[0].decode()
         assert cli.returncode == 0, f"livelink exited {cli.returncode}:\n{out}"
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
 
     want = int(SECONDS * 30)
     assert len(packets) == want, f"{len(packets)} datagrams, want {want} (one per frame)\n{out}"

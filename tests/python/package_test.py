@@ -5,13 +5,11 @@ usage: package_test.py SERVER_BIN MODELS_DIR BUILD_STUBS_DIR
 """
 import filecmp
 import os
-import re
-import signal
-import subprocess
 import sys
-import tempfile
 import time
 import unittest
+
+from shipped_server import ShippedServer
 
 SERVER, MODELS, BUILD_STUBS = sys.argv[1:4]
 del sys.argv[1:4]
@@ -33,26 +31,13 @@ if not os.path.isdir(os.path.join(MODELS, "face")):
 class PackageTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.log = tempfile.NamedTemporaryFile("w+", delete=False)
-        cls.proc = subprocess.Popen(
-            [SERVER, f"--model_root={MODELS}", "--models=face", "--port=0", "--admin_port=-1",
-             "--metrics_port=0", "--drain_seconds=0"], stdout=cls.log, stderr=subprocess.STDOUT)
-        port = None
-        for _ in range(100):
-            m = re.search(r"^listening on port (\d+)", open(cls.log.name).read(), re.M)
-            if m:
-                port = int(m.group(1))
-                break
-            time.sleep(0.1)
-        assert port, open(cls.log.name).read()
-        cls.client = undriven.Client(f"127.0.0.1:{port}")
+        cls.server = ShippedServer(SERVER, MODELS)
+        cls.client = undriven.Client(f"127.0.0.1:{cls.server.port}")
 
     @classmethod
     def tearDownClass(cls):
         cls.client.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        cls.proc.wait(timeout=20)
-        cls.log.close()
+        cls.server.stop()
 
     def test_committed_stubs_match_the_build(self):
         for name in ("motion_pb2.py", "motion_pb2_grpc.py"):

@@ -12,11 +12,11 @@ usage: vmc_receiver_test.py SERVER_BIN CLI_BIN MODELS_DIR
 """
 import math
 import os
-import re
 import subprocess
 import sys
-import tempfile
 import time
+
+from shipped_server import ShippedServer
 
 try:
     import liblo
@@ -83,20 +83,8 @@ def main():
     if not os.path.isdir(os.path.join(models, "face")):
         print(f"SKIP: no shipped face model under {models}")
         return 77
-    log = tempfile.NamedTemporaryFile("w+", delete=False)
-    server = subprocess.Popen(
-        [server_bin, f"--model_root={models}", "--models=face", "--port=0", "--admin_port=-1",
-         "--metrics_port=0", "--drain_seconds=0"], stdout=log, stderr=subprocess.STDOUT)
-    try:
-        port = None
-        for _ in range(100):
-            m = re.search(r"^listening on port (\d+)", open(log.name).read(), re.M)
-            if m:
-                port = int(m.group(1))
-                break
-            time.sleep(0.1)
-        assert port, "server did not start:\n" + open(log.name).read()
-        base = [cli_bin, "vmc", f"--server=127.0.0.1:{port}"]
+    with ShippedServer(server_bin, models) as server:
+        base = [cli_bin, "vmc", f"--server=127.0.0.1:{server.port}"]
 
         # ARKit names, one bundle per frame.
         msgs, bundles, out = receive(base, 2.0)
@@ -125,9 +113,6 @@ def main():
             names, _ = check_frame(f, ["Blink", "Blink_L", "Blink_R", "A", "I", "U", "E", "O",
                                        "Joy", "Angry", "Sorrow", "Fun"])
             assert "EyeBlinkLeft" not in names
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
     print("ok: 60 bundled frames (52 ARKit values, Apply, Head/eye bones, OK, T) over "
           f"{span:.2f} s; 30 unbundled VRM 0.x frames")
     return 0
