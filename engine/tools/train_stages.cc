@@ -548,19 +548,20 @@ struct DataSize {
   int dim = 0;
 };
 
-// A stage's expected wall time on the reference machine (2 cores, one run),
-// from the measured costs in benchmarks/RESULTS.md §2: VQ-VAE 14 s for 40
-// epochs over 14,895 face frames; the rollout trainer 655 s for 1,500 steps
-// of 128 x 48 face frames (61 features), 1,296 s for bodies (136).
+// A stage's expected wall time with one core of the reference machine to
+// itself, from the CPU time `all` runs took there (RESULTS §7.3): the
+// rollout trainer ~1.09 core-s per step of 128 x 48 face frames (61
+// features) and ~1.76 for bodies (136), VQ-VAE ~4e-5 core-s per frame and
+// epoch. Runs sharing the cores take longer.
 double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
   const RolloutTrainOptions& r = o.policy.rollout;
   switch (s) {
     case Stage::kVqVae:
-      return 2.4e-5 * o.vqvae.epochs * d.train_frames;
+      return 4e-5 * o.vqvae.epochs * d.train_frames;
     case Stage::kPrior:
       return 2e-6 * o.prior.train.epochs * d.train_frames;
     case Stage::kPolicy:
-      return 1.1e-6 * r.steps * r.batch * r.unroll * d.dim;
+      return (0.55 + 0.009 * d.dim) * r.steps * (r.batch * r.unroll / 6144.0);
     case Stage::kPpo:
       return 0.8 * o.ppo_steps * d.dim / 61.0;
     case Stage::kOutput:
@@ -637,7 +638,7 @@ absl::Status RunAllStages(const AllStageOptions& o) {
   double left = 0;  // estimated seconds of the stages still to run
   for (Stage s : stages)
     if (s >= next) left += EstimateSeconds(s, o, *size);
-  std::printf("[all] %s: estimated %.0f min on a 2-core machine\n",
+  std::printf("[all] %s: estimated %.0f min with a core to itself\n",
               next == Stage::kVqVae ? "the run" : "what is left", left / 60);
   for (int i = 0; i < n; ++i) {
     const Stage s = stages[i];
