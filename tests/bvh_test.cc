@@ -87,6 +87,27 @@ TEST(Bvh, WriteThenParseGivesTheSameClip) {
   EXPECT_LT((b->values - a->values).cwiseAbs().maxCoeff(), 1e-6);
 }
 
+// Values the parser accepts must come back from the writer: offsets too large
+// for a 64-character %f, frame values at the ends of the double range, and
+// frame times that print as 0 at 9 decimals (bvh_fuzzer findings).
+TEST(Bvh, WriterRoundTripsExtremeValuesTheParserAccepts) {
+  absl::StatusOr<BvhClip> a = ParseBvh(ThreeChannelBvh(2, 60), "a.bvh");
+  ASSERT_TRUE(a.ok());
+  a->skeleton.joints[0].offset = Eigen::Vector3d(1.49e63, -1e-7, 0);
+  a->values(0, 0) = 1.7976931348623157e308;
+  a->values(1, 0) = -1.7976931348623157e308;
+  a->values(2, 1) = 4.9e-324;
+  a->frame_time = 1e-10;
+  absl::StatusOr<BvhClip> b = ParseBvh(WriteBvh(*a), "b.bvh");
+  ASSERT_TRUE(b.ok()) << b.status();
+  EXPECT_DOUBLE_EQ(b->skeleton.joints[0].offset.x(), 1.49e63);
+  EXPECT_NEAR(b->skeleton.joints[0].offset.y(), -1e-7, 1e-6);
+  EXPECT_NEAR(b->values(0, 0) / 1.7976931348623157e308, 1.0, 1e-8);
+  EXPECT_NEAR(b->values(1, 0) / 1.7976931348623157e308, -1.0, 1e-8);
+  EXPECT_GT(b->values(2, 1), 0);
+  EXPECT_DOUBLE_EQ(b->frame_time, 1e-10);
+}
+
 TEST(Bvh, AcceptsJointNamesWithSpacesAndCrLf) {
   std::string text =
       "HIERARCHY\r\nROOT my root\r\n{\r\n OFFSET 0 0 0\r\n CHANNELS 3 Xposition Yposition "

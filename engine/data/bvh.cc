@@ -1,5 +1,6 @@
 #include "engine/data/bvh.h"
 
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <cstdlib>
@@ -192,12 +193,36 @@ Eigen::Matrix3d AxisRotation(int axis, double degrees) {
   return Eigen::AngleAxisd(degrees * kDegToRad, Eigen::Vector3d::Unit(axis)).toRotationMatrix();
 }
 
+// Appends `v` as text that ParseBvh reads back as a finite number close to it:
+// `format` (a fixed or %g form users expect) when that text is short enough
+// and parses back finite, else the shortest form that round-trips exactly
+// (%.17g). A value the parser accepted (finite, at most 64 characters) can
+// print as 300 digits under %f (past the parser's 64) or vanish to 0 (a 1e-10
+// frame time under %.9f, which the parser then rejects).
+void AppendNumber(const absl::FormatSpec<double>& format, double v, std::string* out) {
+  std::string text = absl::StrFormat(format, v);
+  double back;
+  if (text.size() > 40 || !ParseFiniteDouble(text, &back) || (back == 0) != (v == 0)) {
+    text = absl::StrFormat("%.17g", v);
+  }
+  out->append(text);
+}
+
+void AppendOffset(const Eigen::Vector3d& offset, std::string* out) {
+  absl::StrAppend(out, "OFFSET");
+  for (int i = 0; i < 3; ++i) {
+    out->push_back(' ');
+    AppendNumber("%.6f", offset[i], out);
+  }
+  out->push_back('\n');
+}
+
 void AppendHierarchy(const BvhSkeleton& sk, int index, int depth, std::string* out) {
   const BvhJoint& j = sk.joints[index];
   std::string pad(2 * depth, ' ');
   absl::StrAppend(out, pad, j.parent < 0 ? "ROOT " : "JOINT ", j.name, "\n", pad, "{\n");
-  absl::StrAppendFormat(out, "%s  OFFSET %.6f %.6f %.6f\n", pad, j.offset.x(), j.offset.y(),
-                        j.offset.z());
+  absl::StrAppend(out, pad, "  ");
+  AppendOffset(j.offset, out);
   absl::StrAppend(out, pad, "  CHANNELS ", j.channels.size());
   for (BvhChannel c : j.channels) absl::StrAppend(out, " ", ChannelName(c));
   absl::StrAppend(out, "\n");
@@ -206,8 +231,8 @@ void AppendHierarchy(const BvhSkeleton& sk, int index, int depth, std::string* o
   }
   if (j.has_end_site) {
     absl::StrAppend(out, pad, "  End Site\n", pad, "  {\n");
-    absl::StrAppendFormat(out, "%s    OFFSET %.6f %.6f %.6f\n", pad, j.end_site.x(), j.end_site.y(),
-                          j.end_site.z());
+    absl::StrAppend(out, pad, "    ");
+    AppendOffset(j.end_site, out);
     absl::StrAppend(out, pad, "  }\n");
   }
   absl::StrAppend(out, pad, "}\n");
@@ -255,7 +280,9 @@ absl::StatusOr<BvhClip> ParseBvh(absl::string_view text, absl::string_view sourc
   const int num_frames = static_cast<int>(frames_d);
   const int nc = clip.skeleton.num_channels;
   // Guard the allocation against a lying header: every value needs at least 2 bytes.
-  if (static_cast<double>(num_frames) * nc * 2 > static_cast<double>(text.size())) {
+  // A frame of no channels still counts a byte, so "Frames: 100000000" over
+  // zero channels cannot make the writer emit 100 MB from a 100-byte file.
+  if (static_cast<double>(num_frames) * std::max(nc * 2, 1) > static_cast<double>(text.size())) {
     return tok.Error(absl::StrCat("header declares ", num_frames, " frames of ", nc,
                                   " channels but the file is too short for them"));
   }
@@ -290,10 +317,13 @@ std::string WriteBvhHierarchy(const BvhSkeleton& skeleton) {
 std::string WriteBvh(const BvhClip& clip) {
   std::string out = WriteBvhHierarchy(clip.skeleton);
   absl::StrAppend(&out, "MOTION\nFrames: ", clip.num_frames(), "\n");
-  absl::StrAppendFormat(&out, "Frame Time: %.9f\n", clip.frame_time);
+  absl::StrAppend(&out, "Frame Time: ");
+  AppendNumber("%.9f", clip.frame_time, &out);
+  out.push_back('\n');
   for (int f = 0; f < clip.num_frames(); ++f) {
     for (int c = 0; c < clip.values.rows(); ++c) {
-      absl::StrAppendFormat(&out, "%s%.9g", c == 0 ? "" : " ", clip.values(c, f));
+      if (c > 0) out.push_back(' ');
+      AppendNumber("%.9g", clip.values(c, f), &out);
     }
     out.push_back('\n');
   }

@@ -35,7 +35,14 @@ for t in "${TARGETS[@]}"; do
     echo "fuzz: $t: ${execs:-?} executions in ${SECS} s, ${cov:-cov: ?}, no crash"
   else
     echo "fuzz: $t FOUND A CRASH (input in $B/findings/):" >&2
-    grep -E 'ERROR|SUMMARY|==[0-9]+==' "$log" | head -20 >&2
+    grep -E 'ERROR|SUMMARY|==[0-9]+==|_fuzzer:' "$log" | head -20 >&2
+    # The CI machine's build-fuzz/ is gone after the run: print the input so
+    # the log alone reproduces it (base64 -d > input; build-fuzz/.../$t input).
+    for a in "$B/findings/$t-"*; do
+      [ -f "$a" ] || continue
+      echo "fuzz: $(basename "$a") ($(stat -c %s "$a") bytes), base64:" >&2
+      head -c 8192 "$a" | base64 -w 100 >&2
+    done
     status=1
   fi
 done
