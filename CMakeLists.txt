@@ -22,6 +22,7 @@ find_package(ZLIB REQUIRED)  # crc32: the checkpoint checksum
 find_package(Protobuf REQUIRED)  # module mode, as Debian ships it
 find_package(gRPC REQUIRED CONFIG)
 find_package(prometheus-cpp REQUIRED CONFIG)
+find_package(civetweb REQUIRED CONFIG)  # undriven web: the browser bridge
 
 # Eigen's matrix products take their packing buffers from the stack up to this
 # size and from the heap above it; serving-size products (weights up to ~600 x

@@ -2,6 +2,13 @@ undriven_library(client
   SRCS client.cc livelink_udp.cc osc.cc vmc.cc
   DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::time Eigen3::Eigen)
 
+undriven_library(web_bridge
+  SRCS web_bridge.cc
+  DEPS undriven::client undriven::data civetweb::civetweb absl::strings absl::str_format)
+
 undriven_binary(undriven
   SRCS cli_main.cc
-  DEPS undriven::client undriven::data undriven::util absl::flags absl::strings absl::str_format)
+  DEPS undriven::client undriven::web_bridge undriven::data undriven::util absl::flags
+       absl::strings absl::str_format)
+# The page `undriven web` serves by default: client/web/build.sh writes it here.
+target_compile_definitions(undriven PRIVATE UNDRIVEN_WEB_ROOT="${PROJECT_BINARY_DIR}/web")

@@ -12,6 +12,8 @@
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or
 // Unreal opens (through the engine's exporters). --help lists every flag.
+#include <signal.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
@@ -31,6 +33,7 @@
 #include "client/livelink_udp.h"
 #include "client/osc.h"
 #include "client/vmc.h"
+#include "client/web_bridge.h"
 #include "engine/data/body_features.h"
 #include "engine/data/bvh.h"
 #include "engine/data/face_features.h"
@@ -79,6 +82,10 @@ ABSL_FLAG(bool, no_bundle, false,
           "reject bundles)");
 ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
 ABSL_FLAG(std::string, device_id, "undriven", "livelink: the device id in each packet");
+ABSL_FLAG(int, port, 8080, "web: the HTTP / WebSocket port");
+ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.0.0.0: all)");
+ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
+          "web: the built page (client/web/build.sh writes it to build/web)");
 ABSL_FLAG(bool, force, false,
           "reload: serve the newest version even if it scores worse than the serving one");
 
@@ -87,7 +94,8 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven: command-line client for the motion service.\n"
-    "usage: undriven info|stream|push|drive|livelink|reload [--server=host:port] [flags]\n"
+    "usage: undriven info|stream|push|drive|livelink|vmc|web|tokens|encode|reload\n"
+    "       [--server=host:port] [flags]\n"
     "  info    the model's features, tokens and window\n"
     "  stream  a session's frames to the terminal or a file (--format, --out)\n"
     "  push    token segments into a session (--session, --tokens or --file)\n"
@@ -96,6 +104,8 @@ constexpr char kUsage[] =
     "          --subject), in real time, until interrupted (or for --seconds)\n"
     "  vmc     a face session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, Warudo...;\n"
     "          --to, --blend_names, --no_bundle), in real time, until interrupted\n"
+    "  web     a page for browsers (http://--web_host:--port/?model=face&mode=random) that\n"
+    "          shows live sessions, over a WebSocket bridge, until interrupted\n"
     "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
     "  encode  the tokens of a take (--file: Live Link CSV or BVH), as push segments\n"
     "  reload  ask the server to look for new model versions";
@@ -595,11 +605,47 @@ absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
                                         std::move(o));
 }
 
+// `undriven web`: serves the page and bridges its WebSockets to sessions
+// until SIGINT / SIGTERM (or --seconds, when given).
+absl::Status Web(MotionClient& client, double seconds) {
+  // Block the stop signals before civetweb starts its threads, so that only
+  // sigtimedwait below sees them.
+  sigset_t stop;
+  sigemptyset(&stop);
+  sigaddset(&stop, SIGINT);
+  sigaddset(&stop, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &stop, nullptr);
+  WebBridgeOptions o;
+  o.host = absl::GetFlag(FLAGS_web_host);
+  o.port = absl::GetFlag(FLAGS_port);
+  o.document_root = absl::GetFlag(FLAGS_web_root);
+  absl::StatusOr<std::unique_ptr<WebBridge>> bridge = WebBridge::Start(&client, o);
+  if (!bridge.ok()) return bridge.status();
+  std::fprintf(stderr, "web: http://%s:%d/?model=%s (server %s)%s\n", o.host.c_str(),
+               (*bridge)->port(),
+               absl::GetFlag(FLAGS_model).empty() ? "face" : absl::GetFlag(FLAGS_model).c_str(),
+               absl::GetFlag(FLAGS_server).c_str(), seconds > 0 ? "" : "; Ctrl-C to stop");
+  const absl::Time end = absl::Now() + absl::Seconds(seconds > 0 ? seconds : 1e9);
+  for (;;) {
+    const absl::Duration left = end - absl::Now();
+    if (left <= absl::ZeroDuration()) break;
+    const absl::Duration wait = std::min(left, absl::Seconds(10));
+    timespec ts = absl::ToTimespec(wait);
+    const int sig = sigtimedwait(&stop, nullptr, &ts);
+    if (sig == SIGINT || sig == SIGTERM) break;
+    std::fprintf(stderr, "web: %d pages open, %lld frames sent\n", (*bridge)->pages(),
+                 static_cast<long long>((*bridge)->frames_sent()));
+  }
+  std::fprintf(stderr, "web: stopping; %lld frames sent\n",
+               static_cast<long long>((*bridge)->frames_sent()));
+  return absl::OkStatus();
+}
+
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info", "stream", "push",   "drive", "livelink",
-                                             "vmc",  "tokens", "encode", "reload"};
+  const std::vector<std::string> commands = {"info", "stream", "push",   "drive",  "livelink",
+                                             "vmc",  "web",    "tokens", "encode", "reload"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -621,6 +667,7 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   const double bridge_seconds = specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0;
   if (command == "livelink") return LiveLink(c, *stream, bridge_seconds);
   if (command == "vmc") return Vmc(c, *stream, bridge_seconds);
+  if (command == "web") return Web(c, bridge_seconds);
   if (command == "tokens") return Tokens(c, model);
   if (command == "encode") return Encode(c, model, absl::GetFlag(FLAGS_file));
   return Reload(c, model);
@@ -636,9 +683,8 @@ int main(int argc, char** argv) {
     return undriven::ExitCode(
         "undriven",
         absl::InvalidArgumentError(
-            "expected one command: info, stream, push, drive, livelink, vmc, tokens, encode or "
-            "reload "
-            "(--help)"));
+            "expected one command: info, stream, push, drive, livelink, vmc, web, tokens, encode "
+            "or reload (--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

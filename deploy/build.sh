@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Configures and builds Undriven (Release) into ./build. Usage: deploy/build.sh [cmake args]
+# Configures and builds Undriven (Release) into ./build, and the web page into build/web. Usage: deploy/build.sh [cmake args]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cmake -S . -B build -DCMAKE_BUILD_TYPE=Release "$@" >/dev/null
 cmake --build build -j"$(nproc)"
+# The browser page `undriven web` serves (npm: three.js), into build/web.
+client/web/build.sh "$PWD/build/web"

@@ -10,7 +10,11 @@ PACKAGES=(
   prometheus-cpp-dev zlib1g-dev
   python3 python3-grpcio python3-protobuf python3-liblo
   gnuplot-nox clang-format openssl clang libclang-rt-14-dev
+  libcivetweb-dev chromium
 )
+# The browser page (client/web) is bundled with npm; the machine's Node.js
+# and npm where present, else Debian's.
+command -v npm >/dev/null || PACKAGES+=(nodejs npm)
 
 missing=()
 for p in "${PACKAGES[@]}"; do

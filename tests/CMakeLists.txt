@@ -52,6 +52,13 @@ add_test(NAME VmcBridge.LibloReceivesEveryFrame
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_receiver_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
 set_tests_properties(VmcBridge.LibloReceivesEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+# `undriven web` in headless Chromium on the shipped face and body.
+add_test(NAME WebBridge.ChromiumShowsFaceAndBody
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/web/web_test.py
+          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models
+          ${CMAKE_BINARY_DIR}/web ${CMAKE_BINARY_DIR}/web-test)
+set_tests_properties(WebBridge.ChromiumShowsFaceAndBody PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
 # The installable Python package (client/python) against the shipped face.
 add_test(NAME PythonPackage.StreamPushDrive
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/package_test.py

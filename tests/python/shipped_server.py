@@ -17,7 +17,8 @@ class ShippedServer:
             stdout=self._log, stderr=subprocess.STDOUT)
         self.port = None
         for _ in range(100):
-            m = re.search(r"^listening on port (\d+)", open(self._log.name).read(), re.M)
+            with open(self._log.name) as f:
+                m = re.search(r"^listening on port (\d+)", f.read(), re.M)
             if m:
                 self.port = int(m.group(1))
                 break
@@ -26,7 +27,8 @@ class ShippedServer:
             time.sleep(0.1)
         if self.port is None:
             self.stop()
-            raise RuntimeError("server did not start:\n" + open(self._log.name).read())
+            with open(self._log.name) as f:
+                raise RuntimeError("server did not start:\n" + f.read())
 
     def stop(self):
         if self._proc.poll() is None:

@@ -1,0 +1,88 @@
+// `undriven web`: a WebSocket bridge between browsers and the motion service,
+// and the static page (client/web/) that shows a live session.
+//
+//   WebBridgeOptions o;  o.port = 8080;  o.document_root = "build/web";
+//   auto bridge = WebBridge::Start(&client, o);   // serves until destroyed
+//
+// Every WebSocket on /ws is one session on the server, created from the
+// query string: /ws?model=face&mode=random|autoregressive|default&seed=N.
+// The session is MODE_TOKENS with that auto mode as its fallback, so the
+// character idles on its own and a pushed token takes over for its frames.
+//
+// Bridge -> page, text messages, one JSON object each:
+//   {"type":"header", "session", "model", "version", "kind", "fps",
+//    "codebook", "mode", "names": [feature names],
+//    body only: "joints": [names], "parents": [index or -1]}
+//   {"type":"frames", "seq": first sequence, "tokens": [per frame],
+//    face: "values": [[dim values] per frame],
+//    body: "positions": [[x, y, z per joint] per frame]}   (heading frame,
+//          root at (0, height, 0), Y up, rig units)
+//   {"type":"pushed", "queued": frames}       (answer to "push")
+//   {"type":"error", "message"}               (a command or the server refused)
+//   {"type":"status", "code", "message"}      (the session ended)
+// Page -> bridge, text commands:
+//   "push TOKEN FRAMES"   play TOKEN for FRAMES frames now (replaces queued ones)
+//   "mode random|autoregressive|default"   a new session in that mode
+// A page that goes away closes its session; a bad command is answered with
+// an error and changes nothing.
+#ifndef UNDRIVEN_CLIENT_WEB_BRIDGE_H_
+#define UNDRIVEN_CLIENT_WEB_BRIDGE_H_
+
+#include <atomic>
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "client/client.h"
+
+struct mg_context;
+struct mg_connection;
+
+namespace undriven {
+
+struct WebBridgeOptions {
+  std::string host = "127.0.0.1";
+  int port = 8080;
+  // The built page: index.html and its scripts (client/web/build.sh).
+  std::string document_root;
+  // Pages (WebSockets) at once; more are refused with an error message.
+  int max_pages = 32;
+};
+
+class WebBridge {
+ public:
+  // Listens on host:port; the client must outlive the bridge.
+  static absl::StatusOr<std::unique_ptr<WebBridge>> Start(MotionClient* client,
+                                                          const WebBridgeOptions& options);
+  ~WebBridge();  // Closes every page's session, then stops listening.
+
+  WebBridge(const WebBridge&) = delete;
+  WebBridge& operator=(const WebBridge&) = delete;
+
+  int port() const { return port_; }
+  int pages() const { return pages_.load(); }
+  int64_t frames_sent() const { return frames_sent_.load(); }
+
+ private:
+  struct Page;
+  WebBridge(MotionClient* client, WebBridgeOptions options)
+      : client_(client), options_(std::move(options)) {}
+
+  static int OnConnect(const struct mg_connection* conn, void* self);
+  static void OnReady(struct mg_connection* conn, void* self);
+  static int OnData(struct mg_connection* conn, int bits, char* data, size_t len, void* self);
+  static void OnClose(const struct mg_connection* conn, void* self);
+
+  void RunPage(Page* page);
+
+  MotionClient* client_;
+  WebBridgeOptions options_;
+  mg_context* ctx_ = nullptr;
+  int port_ = 0;
+  std::atomic<int> pages_{0};
+  std::atomic<int64_t> frames_sent_{0};
+};
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_CLIENT_WEB_BRIDGE_H_

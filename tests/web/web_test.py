@@ -1,0 +1,192 @@
+#!/usr/bin/env python3
+"""`undriven web` end to end: the shipped face and body in headless Chromium.
+
+Starts the server on the shipped models and the web bridge, drives the page
+with page_test.mjs (frames, push, bad commands, mode switch, screenshot),
+then checks the screenshots with its own PNG decoder and that closing the
+browser closed every session on the bridge.
+
+usage: web_test.py SERVER_BIN UNDRIVEN_BIN MODELS_DIR WEB_ROOT OUT_DIR
+"""
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+import unittest
+import zlib
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "python"))
+from shipped_server import ShippedServer  # noqa: E402
+
+SERVER, UNDRIVEN, MODELS, WEB_ROOT, OUT = sys.argv[1:6]
+del sys.argv[1:6]
+HERE = os.path.dirname(os.path.abspath(__file__))
+PLAYWRIGHT = os.path.join(HERE, "..", "..", "client", "web", "node_modules", "playwright-core")
+
+for need, why in [("/usr/bin/chromium", "Debian's chromium"), (shutil.which("node") or "/nonexistent", "node"),
+                  (PLAYWRIGHT, "playwright-core (client/web/build.sh installs it)"),
+                  (os.path.join(WEB_ROOT, "index.html"), "the built page (client/web/build.sh)"),
+                  (os.path.join(MODELS, "body"), "the shipped body model")]:
+    if not os.path.exists(need):
+        print(f"SKIP: {why} is missing ({need}); deploy/install-deps.sh and deploy/build.sh provide it")
+        sys.exit(77)
+
+
+def read_png(path):
+    """(width, height, rows of RGB tuples) of an 8-bit RGB/RGBA PNG."""
+    with open(path, "rb") as f:
+        data = f.read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+    pos, idat, w = 8, b"", None
+    while pos < len(data):
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + n]
+        if kind == b"IHDR":
+            w, h, depth, ctype, _, _, interlace = struct.unpack(">IIBBBBB", body)
+            assert depth == 8 and ctype in (2, 6) and interlace == 0, (depth, ctype, interlace)
+            bpp = 3 if ctype == 2 else 4
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    raw = zlib.decompress(idat)
+    stride = w * bpp
+    prev = bytearray(stride)
+    rows = []
+    for y in range(h):
+        f = raw[y * (stride + 1)]
+        line = bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
+        for i in range(stride):
+            a = line[i - bpp] if i >= bpp else 0
+            b = prev[i]
+            c = prev[i - bpp] if i >= bpp else 0
+            if f == 1:
+                line[i] = (line[i] + a) & 255
+            elif f == 2:
+                line[i] = (line[i] + b) & 255
+            elif f == 3:
+                line[i] = (line[i] + (a + b) // 2) & 255
+            elif f == 4:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
+        rows.append([tuple(line[x * bpp:x * bpp + 3]) for x in range(w)])
+        prev = line
+    return w, h, rows
+
+
+class WebBridgeTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.server = ShippedServer(SERVER, MODELS, models="face,body")
+        cls.log = tempfile.NamedTemporaryFile("w+")
+        cls.web = subprocess.Popen(
+            [UNDRIVEN, "web", f"--server=127.0.0.1:{cls.server.port}", "--port=0",
+             f"--web_root={WEB_ROOT}"], stdout=cls.log, stderr=subprocess.STDOUT)
+        cls.port = None
+        for _ in range(100):
+            m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", cls.read_log())
+            if m:
+                cls.port = int(m.group(1))
+                break
+            time.sleep(0.1)
+        if cls.port is None:
+            raise RuntimeError("undriven web did not start:\n" + cls.read_log())
+        os.makedirs(OUT, exist_ok=True)
+
+    @classmethod
+    def tearDownClass(cls):
+        if cls.web.poll() is None:
+            cls.web.kill()
+        cls.server.stop()
+
+    @classmethod
+    def read_log(cls):
+        with open(cls.log.name) as f:
+            return f.read()
+
+    def drive(self, kind):
+        shot = os.path.join(OUT, f"web_{kind}.png")
+        url = f"http://127.0.0.1:{self.port}/?model={kind}&mode=random&seed=3"
+        p = subprocess.run(["node", os.path.join(HERE, "page_test.mjs"), url, shot],
+                           capture_output=True, text=True, timeout=120)
+        self.assertEqual(p.returncode, 0, p.stderr + p.stdout + "\nbridge log:\n" + self.read_log())
+        seen = json.loads(p.stdout.strip().splitlines()[-1])
+        print(f"{kind}: {seen}")
+        self.assertEqual(seen["kind"], kind)
+        self.assertGreater(seen["distinct_tokens"], 1)
+        # The screenshot, decoded here: the page is not blank and the view
+        # (top-left 640 x 480 under the header) has more than its background.
+        w, h, rows = read_png(shot)
+        self.assertEqual((w, h), (1200, 680))
+        colours = {px for row in rows[::4] for px in row[::4]}
+        self.assertGreater(len(colours), 40, "screenshot has almost no colours")
+        view = [px for row in rows[60:540:2] for px in row[14:654:2]]
+        lit = sum(1 for (r, g, b) in view if abs(r - 13) + abs(g - 15) + abs(b - 18) > 30)
+        self.assertGreater(lit / len(view), 0.005, f"view nearly empty ({lit} of {len(view)})")
+        # The browser is gone: the bridge closed its sessions (first + after the mode switch).
+        deadline = time.time() + 10
+        while time.time() < deadline and self.read_log().count(seen["first_session"]) < 2:
+            time.sleep(0.1)
+        self.assertIn(f"session {seen['first_session']} closed (new mode)", self.read_log())
+        while time.time() < deadline and "(page gone)" not in self.read_log().split(seen["first_session"])[-1]:
+            time.sleep(0.1)
+        self.assertIn("(page gone)", self.read_log().split(seen["first_session"])[-1], self.read_log())
+
+    def test_1_face(self):
+        self.drive("face")
+
+    def test_2_body(self):
+        self.drive("body")
+
+    def ws_first_message(self, query):
+        """The bridge's first message on a raw WebSocket (our own handshake)."""
+        with socket.create_connection(("127.0.0.1", self.port), timeout=10) as s:
+            s.sendall((f"GET /ws?{query} HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n"
+                       "Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
+                       "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n").encode())
+            buf = b""
+            while b"\r\n\r\n" not in buf:
+                buf += s.recv(4096)
+            head, buf = buf.split(b"\r\n\r\n", 1)
+            self.assertIn(b" 101 ", head.split(b"\r\n")[0])
+            while len(buf) < 4:
+                buf += s.recv(4096)
+            self.assertEqual(buf[0], 0x81)  # FIN + text, unmasked from a server
+            n, at = buf[1] & 0x7F, 2
+            if n == 126:
+                n, at = struct.unpack(">H", buf[2:4])[0], 4
+            while len(buf) < at + n:
+                buf += s.recv(65536)
+            return json.loads(buf[at:at + n])
+
+    def test_3_bad_requests_then_sigterm(self):
+        # Bad page requests: an error naming the problem, no session.
+        for query, word in [("model=face&mode=dance", "unknown mode 'dance'"),
+                            ("model=face&seed=-4", "bad seed"),
+                            ("model=nosuch", "nosuch")]:
+            m = self.ws_first_message(query)
+            self.assertEqual(m["type"], "error", m)
+            self.assertIn(word, m["message"])
+        # A bridge that cannot serve says why: no page built, the port taken.
+        for flags, word in [(["--web_root=/nonexistent"], "has no index.html"),
+                            ([f"--port={self.port}"], "cannot listen on")]:
+            p = subprocess.run([UNDRIVEN, "web", f"--web_root={WEB_ROOT}", "--seconds=1"] + flags,
+                               capture_output=True, text=True, timeout=30)
+            self.assertNotEqual(p.returncode, 0)
+            self.assertIn(word, p.stderr)
+        # A good one still works after them.
+        self.assertEqual(self.ws_first_message("model=face")["type"], "header")
+        self.web.send_signal(signal.SIGTERM)
+        self.assertEqual(self.web.wait(timeout=20), 0, self.read_log())
+        self.assertIn("web: stopping", self.read_log())
+
+
+if __name__ == "__main__":
+    unittest.main(verbosity=2)
