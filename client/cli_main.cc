@@ -8,6 +8,7 @@
 //   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
 //   undriven drive   (reads "token frames" lines from stdin)
 //   undriven reload  [--model=NAME]
+//   undriven web     [--port=8080] [--web_host=127.0.0.1] [--web_root=build/web]
 //
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or

@@ -51,9 +51,9 @@ std::optional<v1::Mode> ModeFromName(absl::string_view name) {
 }
 
 const char* ModeName(v1::Mode m) {
-  return m == v1::MODE_AUTO_RANDOM            ? "random"
+  return m == v1::MODE_AUTO_RANDOM           ? "random"
          : m == v1::MODE_AUTO_AUTOREGRESSIVE ? "autoregressive"
-                                              : "default";
+                                             : "default";
 }
 
 std::string QueryVar(const char* query, const char* name) {
@@ -105,9 +105,15 @@ absl::StatusOr<std::unique_ptr<WebBridge>> WebBridge::Start(MotionClient* client
   std::unique_ptr<WebBridge> b(new WebBridge(client, options));
   const std::string ports = absl::StrCat(options.host, ":", options.port);
   const std::string threads = absl::StrCat(options.max_pages + 4);
-  const char* opts[] = {"listening_ports", ports.c_str(), "document_root",
-                        options.document_root.c_str(), "num_threads", threads.c_str(),
-                        "enable_directory_listing", "no", nullptr};
+  const char* opts[] = {"listening_ports",
+                        ports.c_str(),
+                        "document_root",
+                        options.document_root.c_str(),
+                        "num_threads",
+                        threads.c_str(),
+                        "enable_directory_listing",
+                        "no",
+                        nullptr};
   mg_callbacks callbacks{};
   b->ctx_ = mg_start(&callbacks, b.get(), opts);
   if (b->ctx_ == nullptr) {
@@ -198,8 +204,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
       page->switch_to = *mode;
     }
   } else {
-    page->SendError(absl::StrCat("unknown command '", text.substr(0, 80),
-                                 "': push TOKEN FRAMES or mode NAME"));
+    page->SendError(
+        absl::StrCat("unknown command '", text.substr(0, 80), "': push TOKEN FRAMES or mode NAME"));
   }
   return 1;
 }
@@ -234,11 +240,12 @@ void WebBridge::RunPage(Page* page) {
       return;
     }
     const v1::StreamHeader& h = s->header();
-    std::string json = absl::StrCat(
-        "{\"type\":\"header\",\"session\":", JsonString(s->session_id()),
-        ",\"model\":", JsonString(h.model_name()), ",\"version\":", h.model_version(),
-        ",\"kind\":", JsonString(h.kind()), ",\"fps\":", h.fps(), ",\"codebook\":",
-        h.codebook_size(), ",\"mode\":", JsonString(ModeName(mode)), ",\"names\":[");
+    std::string json =
+        absl::StrCat("{\"type\":\"header\",\"session\":", JsonString(s->session_id()),
+                     ",\"model\":", JsonString(h.model_name()), ",\"version\":", h.model_version(),
+                     ",\"kind\":", JsonString(h.kind()), ",\"fps\":", h.fps(),
+                     ",\"codebook\":", h.codebook_size(), ",\"mode\":", JsonString(ModeName(mode)),
+                     ",\"names\":[");
     for (int i = 0; i < h.feature_names_size(); ++i)
       absl::StrAppend(&json, i ? "," : "", JsonString(h.feature_names(i)));
     json += "]";
@@ -294,8 +301,8 @@ void WebBridge::RunPage(Page* page) {
     absl::Status st = client_->Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
       if (page->closing || page->switch_to.load() >= 0) return false;
       const int n = ch.time_codes_size();
-      std::string m = absl::StrCat("{\"type\":\"frames\",\"seq\":", ch.first_sequence(),
-                                   ",\"tokens\":[");
+      std::string m =
+          absl::StrCat("{\"type\":\"frames\",\"seq\":", ch.first_sequence(), ",\"tokens\":[");
       for (int i = 0; i < ch.tokens_size(); ++i) absl::StrAppend(&m, i ? "," : "", ch.tokens(i));
       m += kin.has_value() ? "],\"positions\":[" : "],\"values\":[";
       for (int i = 0; i < n; ++i) {
@@ -332,7 +339,9 @@ void WebBridge::RunPage(Page* page) {
     }
     std::fprintf(stderr, "web: page %s: session %s closed%s\n", page->peer.c_str(),
                  s->session_id().c_str(),
-                 page->closing ? " (page gone)" : page->switch_to.load() >= 0 ? " (new mode)" : "");
+                 page->closing                 ? " (page gone)"
+                 : page->switch_to.load() >= 0 ? " (new mode)"
+                                               : "");
     const int next = page->switch_to.exchange(-1);
     if (page->closing) return;
     if (next >= 0) {

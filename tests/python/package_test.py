@@ -80,6 +80,14 @@ class PackageTest(unittest.TestCase):
         self.assertGreaterEqual(tokens.count(5), 15, tokens)
         self.assertGreaterEqual(tokens.count(9), 15, tokens)
 
+    def test_drive_with_an_empty_script_ends(self):
+        # Nothing to push: our side half-closes at once and the stream ends
+        # (it used to wait forever for pushed frames that never came).
+        start = time.monotonic()
+        frames = list(self.client.drive([], model="face", seed=4))
+        self.assertLess(time.monotonic() - start, 10, "drive([]) must end")
+        self.assertLess(len(frames), 150)
+
     def test_errors_are_the_servers(self):
         with self.assertRaises(grpc.RpcError) as e:
             self.client.push_tokens("nosuchsession", [(1, 10)])

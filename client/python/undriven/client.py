@@ -151,6 +151,7 @@ class Client:
         kw.setdefault("mode", "tokens")
         create = self._request(**kw)
         played = threading.Event()
+        fed = threading.Event()  # every segment is queued (pushed[0] is final)
         pushed = [0]
         requests: "queue.Queue" = queue.Queue()
 
@@ -160,6 +161,7 @@ class Client:
                 requests.put(motion_pb2.DriveRequest(push=motion_pb2.PushTokensRequest(
                     segments=[motion_pb2.TokenSegment(token=t, frames=f)])))
                 pushed[0] += f
+            fed.set()
             requests.put(None)
 
         def gen():
@@ -179,8 +181,8 @@ class Client:
                 if frames is not None and n > frames:
                     break
                 yield f
-                if requests.empty() and n >= pushed[0] > 0:
-                    played.set()
+                if fed.is_set() and n >= pushed[0]:
+                    played.set()  # nothing pushed (an empty script) ends at once
         finally:
             played.set()
             call.cancel()
