@@ -16,6 +16,7 @@
 #include <signal.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
@@ -81,6 +82,11 @@ ABSL_FLAG(std::string, blend_names, "arkit",
 ABSL_FLAG(bool, no_bundle, false,
           "vmc: send each frame as single OSC messages instead of one bundle (some receivers "
           "reject bundles)");
+ABSL_FLAG(std::string, listen, "",
+          "vmc: also act as a VMC Assistant: PORT or HOST:PORT where a tracker sends VMC "
+          "blendshapes; the avatar follows it and idles in --mode when it stops");
+ABSL_FLAG(double, hold_seconds, 0.25,
+          "vmc --listen: how long each tracker frame's token plays before idling takes over");
 ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
 ABSL_FLAG(std::string, device_id, "undriven", "livelink: the device id in each packet");
 ABSL_FLAG(int, port, 8080, "web: the HTTP / WebSocket port");
@@ -104,7 +110,9 @@ constexpr char kUsage[] =
     "  livelink  a face session to Unreal as the Live Link Face app sends it (UDP, --to,\n"
     "          --subject), in real time, until interrupted (or for --seconds)\n"
     "  vmc     a face session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, Warudo...;\n"
-    "          --to, --blend_names, --no_bundle), in real time, until interrupted\n"
+    "          --to, --blend_names, --no_bundle), in real time, until interrupted; with\n"
+    "          --listen=PORT also a VMC Assistant: follows a tracker's blendshapes, idles when\n"
+    "          it stops\n"
     "  web     a page for browsers (http://--web_host:--port/?model=face&mode=random) that\n"
     "          shows live sessions, over a WebSocket bridge, until interrupted\n"
     "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
@@ -384,6 +392,8 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
 // Makes the datagrams of one frame (raw values in header order).
 using DatagramFn = std::function<absl::Status(const float* values, uint64_t sequence,
                                               double seconds, std::vector<std::string>* out)>;
+// Called once the session exists (its id and header), before frames flow.
+using SessionFn = std::function<void(const std::string& session, const v1::StreamHeader&)>;
 
 // The bridges' loop: a real-time session whose frames become UDP datagrams
 // for an app, as they arrive. `seconds` <= 0: until interrupted. `check`
@@ -391,12 +401,15 @@ using DatagramFn = std::function<absl::Status(const float* values, uint64_t sequ
 absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double seconds,
                          const std::string& bridge, const std::string& to,
                          const std::function<absl::Status(const v1::StreamHeader&)>& check,
-                         const DatagramFn& make) {
+                         const DatagramFn& make, const SessionFn& started = nullptr) {
   absl::StatusOr<UdpSender> udp = UdpSender::Open(to);
   if (!udp.ok()) return absl::InvalidArgumentError(absl::StrCat("--to: ", udp.status().message()));
   v1::CreateSessionRequest req;
   req.set_model(o.model);
-  req.set_mode(o.mode);
+  // Bridges that take tokens while they stream (vmc --listen) need a token
+  // session; the chosen mode is what it idles in.
+  req.set_mode(started ? v1::MODE_TOKENS : o.mode);
+  if (started && o.mode != v1::MODE_TOKENS) req.set_fallback_mode(o.mode);
   req.set_seed(o.seed);
   req.set_token_draw(o.draw);
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
@@ -416,6 +429,7 @@ absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double se
                s->session_id().c_str(), h.model_name().c_str(),
                static_cast<long long>(h.model_version()), fps, to.c_str(),
                want < 0 ? "; Ctrl-C to stop" : "");
+  if (started) started(s->session_id(), h);
   int64_t sent = 0;
   absl::Status error;
   std::vector<std::string> datagrams;
@@ -479,6 +493,64 @@ absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double secon
                      ToOr("127.0.0.1:11111"), check, make);
 }
 
+// The Assistant's receiving side: every frame a tracker completes
+// (/VMC/Ext/Blend/Apply) is encoded to its token, which replaces the
+// session's queue for `hold` seconds; a tracker that stops sending leaves
+// the session to its fallback mode once the last token has played.
+void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::string& session,
+                   UdpReceiver* rx, double hold, const std::atomic<bool>* stop) {
+  absl::StatusOr<VmcTrackerInput> in = VmcTrackerInput::Create(
+      std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()));
+  if (!in.ok()) {
+    std::fprintf(stderr, "vmc: cannot follow a tracker: %s\n", in.status().ToString().c_str());
+    return;
+  }
+  const int hold_frames = std::max(1, static_cast<int>(hold * h.fps() + 0.5));
+  std::string datagram;
+  int64_t bad = 0, followed = 0;
+  absl::Time last = absl::InfinitePast();
+  bool following = false;
+  while (!stop->load()) {
+    if (!rx->Receive(100, &datagram)) {
+      if (following && absl::Now() - last > absl::Seconds(hold)) {
+        following = false;
+        std::fprintf(stderr, "vmc: tracker quiet; idling (%lld frames followed)\n",
+                     static_cast<long long>(followed));
+      }
+      continue;
+    }
+    absl::StatusOr<std::vector<OscReceived>> msgs = DecodeOscPacket(datagram);
+    if (!msgs.ok()) {
+      if (bad++ < 5)
+        std::fprintf(stderr, "vmc: ignored a datagram: %s\n", msgs.status().ToString().c_str());
+      continue;
+    }
+    bool complete = false;
+    for (const OscReceived& m : *msgs) complete = in->Add(m) || complete;
+    if (!complete) continue;
+    absl::StatusOr<std::vector<int>> tokens = client.EncodeFrames(h.model_name(), in->frame());
+    if (!tokens.ok() || tokens->empty()) {
+      std::fprintf(stderr, "vmc: encoding the tracker's frame: %s\n",
+                   tokens.ok() ? "no token" : tokens.status().ToString().c_str());
+      continue;
+    }
+    absl::StatusOr<int64_t> q = client.PushTokens(session, {{tokens->front(), hold_frames}}, true);
+    if (!q.ok()) {
+      std::fprintf(stderr, "vmc: pushing the tracker's token: %s\n", q.status().ToString().c_str());
+      continue;
+    }
+    if (!following) {
+      std::fprintf(stderr, "vmc: following the tracker (token %d)\n", tokens->front());
+      following = true;
+    }
+    if (++followed % 100 == 0) {
+      std::fprintf(stderr, "vmc: %lld tracker frames followed (token %d)\n",
+                   static_cast<long long>(followed), tokens->front());
+    }
+    last = absl::Now();
+  }
+}
+
 // `undriven vmc`: a VMC Performer; one OSC bundle per frame (or single
 // messages with --no_bundle).
 absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
@@ -504,7 +576,30 @@ absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
     }
     return absl::OkStatus();
   };
-  return StreamToUdp(client, o, seconds, "vmc", ToOr("127.0.0.1:39539"), check, make);
+  const std::string listen = absl::GetFlag(FLAGS_listen);
+  if (listen.empty()) {
+    return StreamToUdp(client, o, seconds, "vmc", ToOr("127.0.0.1:39539"), check, make);
+  }
+  // Assistant: a tracker's VMC frames on --listen become the session's
+  // tokens; when it goes quiet the session idles in --mode on its own.
+  const std::string at = listen.find(':') == std::string::npos ? "127.0.0.1:" + listen : listen;
+  absl::StatusOr<UdpReceiver> rx = UdpReceiver::Open(at);
+  if (!rx.ok())
+    return absl::InvalidArgumentError(absl::StrCat("--listen: ", rx.status().message()));
+  std::atomic<bool> stop{false};
+  std::thread follower;
+  auto started = [&](const std::string& session, const v1::StreamHeader& h) {
+    follower = std::thread([&, session, h] {
+      FollowTracker(client, h, session, &*rx, absl::GetFlag(FLAGS_hold_seconds), &stop);
+    });
+  };
+  std::fprintf(stderr, "vmc: listening for a tracker's VMC on %s (port %d)\n", at.c_str(),
+               rx->port());
+  absl::Status st =
+      StreamToUdp(client, o, seconds, "vmc", ToOr("127.0.0.1:39539"), check, make, started);
+  stop = true;
+  if (follower.joinable()) follower.join();
+  return st;
 }
 
 // `undriven tokens`: the token catalogue, one line per token.

@@ -1,6 +1,8 @@
 #include "client/livelink_udp.h"
 
 #include <netdb.h>
+#include <netinet/in.h>
+#include <poll.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -140,7 +142,10 @@ absl::StatusOr<std::array<int, kLiveLinkFaceValues>> LiveLinkFaceMapping(
   return map;
 }
 
-absl::StatusOr<UdpSender> UdpSender::Open(const std::string& host_port) {
+namespace {
+
+// getaddrinfo of "host:port" / "[v6]:port" (passive: a bind address).
+absl::StatusOr<addrinfo*> Resolve(const std::string& host_port, bool passive) {
   std::string host, port;
   if (!host_port.empty() && host_port[0] == '[') {
     const size_t close = host_port.find("]:");
@@ -160,27 +165,78 @@ absl::StatusOr<UdpSender> UdpSender::Open(const std::string& host_port) {
     port = host_port.substr(colon + 1);
   }
   int p;
-  if (!absl::SimpleAtoi(port, &p) || p < 1 || p > 65535) {
+  if (!absl::SimpleAtoi(port, &p) || p < (passive ? 0 : 1) || p > 65535) {
     return absl::InvalidArgumentError(absl::StrCat("bad port in '", host_port, "'"));
   }
   addrinfo hints{};
   hints.ai_socktype = SOCK_DGRAM;
+  if (passive) hints.ai_flags = AI_PASSIVE;
   addrinfo* res = nullptr;
   if (int rc = ::getaddrinfo(host.c_str(), port.c_str(), &hints, &res); rc != 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("cannot resolve '", host, "': ", ::gai_strerror(rc)));
   }
+  return res;
+}
+
+}  // namespace
+
+absl::StatusOr<UdpSender> UdpSender::Open(const std::string& host_port) {
+  absl::StatusOr<addrinfo*> res = Resolve(host_port, false);
+  if (!res.ok()) return res.status();
   UdpSender s;
-  s.fd_ = ::socket(res->ai_family, SOCK_DGRAM, 0);
+  s.fd_ = ::socket((*res)->ai_family, SOCK_DGRAM, 0);
   if (s.fd_ < 0) {
     const int e = errno;
-    ::freeaddrinfo(res);
+    ::freeaddrinfo(*res);
     return absl::UnavailableError(absl::StrCat("socket: ", std::strerror(e)));
   }
-  const auto* a = reinterpret_cast<const unsigned char*>(res->ai_addr);
-  s.addr_.assign(a, a + res->ai_addrlen);
-  ::freeaddrinfo(res);
+  const auto* a = reinterpret_cast<const unsigned char*>((*res)->ai_addr);
+  s.addr_.assign(a, a + (*res)->ai_addrlen);
+  ::freeaddrinfo(*res);
   return s;
+}
+
+absl::StatusOr<UdpReceiver> UdpReceiver::Open(const std::string& host_port) {
+  absl::StatusOr<addrinfo*> res = Resolve(host_port, true);
+  if (!res.ok()) return res.status();
+  UdpReceiver r;
+  r.fd_ = ::socket((*res)->ai_family, SOCK_DGRAM, 0);
+  int e = errno;
+  if (r.fd_ >= 0 && ::bind(r.fd_, (*res)->ai_addr, (*res)->ai_addrlen) != 0) {
+    e = errno;
+    ::close(r.fd_);
+    r.fd_ = -1;
+  }
+  ::freeaddrinfo(*res);
+  if (r.fd_ < 0) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", host_port, ": ", std::strerror(e)));
+  }
+  sockaddr_storage bound{};
+  socklen_t len = sizeof bound;
+  if (::getsockname(r.fd_, reinterpret_cast<sockaddr*>(&bound), &len) == 0) {
+    r.port_ =
+        ntohs(bound.ss_family == AF_INET6 ? reinterpret_cast<const sockaddr_in6*>(&bound)->sin6_port
+                                          : reinterpret_cast<const sockaddr_in*>(&bound)->sin_port);
+  }
+  return r;
+}
+
+UdpReceiver::UdpReceiver(UdpReceiver&& o) noexcept : fd_(o.fd_), port_(o.port_) { o.fd_ = -1; }
+
+UdpReceiver::~UdpReceiver() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+bool UdpReceiver::Receive(int timeout_ms, std::string* datagram) {
+  pollfd p{fd_, POLLIN, 0};
+  if (::poll(&p, 1, timeout_ms) <= 0) return false;
+  datagram->resize(65536);
+  const ssize_t n = ::recv(fd_, datagram->data(), datagram->size(), 0);
+  if (n < 0) return false;
+  datagram->resize(static_cast<size_t>(n));
+  return true;
 }
 
 UdpSender::UdpSender(UdpSender&& o) noexcept : fd_(o.fd_), addr_(std::move(o.addr_)) { o.fd_ = -1; }

@@ -71,6 +71,28 @@ class UdpSender {
   std::vector<unsigned char> addr_;  // the sockaddr
 };
 
+// A UDP socket bound to "host:port" (port 0: any free one), for bridges that
+// receive (`undriven vmc --listen`).
+class UdpReceiver {
+ public:
+  // Unavailable naming the address and the OS's reason when it cannot bind.
+  static absl::StatusOr<UdpReceiver> Open(const std::string& host_port);
+  UdpReceiver(UdpReceiver&& o) noexcept;
+  UdpReceiver& operator=(UdpReceiver&&) = delete;
+  UdpReceiver(const UdpReceiver&) = delete;
+  UdpReceiver& operator=(const UdpReceiver&) = delete;
+  ~UdpReceiver();
+
+  int port() const { return port_; }
+  // The next datagram, waiting at most `timeout_ms`; false if none came.
+  bool Receive(int timeout_ms, std::string* datagram);
+
+ private:
+  UdpReceiver() = default;
+  int fd_ = -1;
+  int port_ = 0;
+};
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_CLIENT_LIVELINK_UDP_H_

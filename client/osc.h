@@ -13,6 +13,9 @@
 #include <string>
 #include <vector>
 
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+
 namespace undriven {
 
 class OscMessage {
@@ -39,6 +42,25 @@ uint64_t OscTimeTag(double unix_seconds);
 
 // A bundle of encoded messages.
 std::string EncodeOscBundle(const std::vector<std::string>& messages, uint64_t time_tag);
+
+// A received message: its address and arguments. Types other than i, f and
+// s that carry data (h, t, d, b, ...) are refused; T/F/N/I (no data) are
+// skipped.
+struct OscArgument {
+  char type = 0;  // 'i', 'f' or 's'
+  int32_t i = 0;
+  float f = 0;
+  std::string s;
+};
+struct OscReceived {
+  std::string address;
+  std::vector<OscArgument> args;
+};
+
+// Every message of one datagram (a message, or a bundle of messages and
+// bundles, nested at most 8 deep), in order. InvalidArgument naming the
+// offset and the problem for anything that does not follow OSC 1.0.
+absl::StatusOr<std::vector<OscReceived>> DecodeOscPacket(absl::string_view packet);
 
 }  // namespace undriven
 

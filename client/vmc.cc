@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "absl/strings/ascii.h"
 #include "client/livelink_udp.h"
 
 namespace undriven {
@@ -144,6 +145,81 @@ std::vector<OscMessage> VmcFaceMapper::Frame(const float* v, double seconds) con
   out.emplace_back("/VMC/Ext/T");
   out.back().Float(static_cast<float>(seconds));
   return out;
+}
+
+std::array<float, 3> UnityQuaternionToEuler(const std::array<float, 4>& q) {
+  const double x = q[0], y = q[1], z = q[2], w = q[3];
+  // Quaternion.Euler is R = Ry(yaw) Rx(pitch) Rz(roll): R12 = -sin(pitch),
+  // R02 / R22 = tan(yaw), R10 / R11 = tan(roll).
+  const double r12 = 2 * (y * z - x * w);
+  const double r02 = 2 * (x * z + y * w), r22 = 1 - 2 * (x * x + y * y);
+  const double r10 = 2 * (x * y + z * w), r11 = 1 - 2 * (x * x + z * z);
+  const double pitch = std::asin(std::clamp(-r12, -1.0, 1.0));
+  return {static_cast<float>(pitch), static_cast<float>(std::atan2(r02, r22)),
+          static_cast<float>(std::atan2(r10, r11))};
+}
+
+absl::StatusOr<VmcTrackerInput> VmcTrackerInput::Create(
+    const std::vector<std::string>& feature_names) {
+  VmcTrackerInput in;
+  for (int k = 0; k < 52; ++k) {  // the 52 ARKit shapes lead the Live Link order
+    const char* name = LiveLinkFaceOrder()[k];
+    const int f = Find(feature_names, name);
+    if (f >= 0) in.by_lower_name_.emplace_back(absl::AsciiStrToLower(name), f);
+  }
+  if (in.by_lower_name_.empty()) {
+    return absl::InvalidArgumentError("the model has no ARKit blendshape to follow a tracker with");
+  }
+  std::sort(in.by_lower_name_.begin(), in.by_lower_name_.end());
+  const char* head[3] = {"HeadYaw", "HeadPitch", "HeadRoll"};
+  for (int i = 0; i < 3; ++i) in.head_[i] = Find(feature_names, head[i]);
+  in.current_.assign(feature_names.size(), 0.0f);
+  in.frame_ = in.current_;
+  return in;
+}
+
+bool VmcTrackerInput::Add(const OscReceived& m) {
+  const auto& a = m.args;
+  if (m.address == "/VMC/Ext/Blend/Val") {
+    if (a.size() != 2 || a[0].type != 's' || a[1].type != 'f' || !std::isfinite(a[1].f)) {
+      ++ignored_;
+      return false;
+    }
+    const std::string key = absl::AsciiStrToLower(a[0].s);
+    auto it =
+        std::lower_bound(by_lower_name_.begin(), by_lower_name_.end(), std::make_pair(key, -1));
+    if (it == by_lower_name_.end() || it->first != key) {
+      ++ignored_;
+      return false;
+    }
+    current_[it->second] = Clamp01(a[1].f);
+    return false;
+  }
+  if (m.address == "/VMC/Ext/Blend/Apply") {
+    frame_ = current_;
+    ++frames_;
+    return true;
+  }
+  if (m.address == "/VMC/Ext/Bone/Pos" && !a.empty() && a[0].type == 's' && a[0].s == "Head") {
+    bool ok = a.size() == 8;
+    for (size_t i = 1; ok && i < a.size(); ++i) ok = a[i].type == 'f' && std::isfinite(a[i].f);
+    const double n =
+        ok ? std::sqrt(a[4].f * a[4].f + a[5].f * a[5].f + a[6].f * a[6].f + a[7].f * a[7].f) : 0;
+    if (!ok || n < 0.5 || n > 2) {
+      ++ignored_;
+      return false;
+    }
+    const std::array<float, 3> e =
+        UnityQuaternionToEuler({static_cast<float>(a[4].f / n), static_cast<float>(a[5].f / n),
+                                static_cast<float>(a[6].f / n), static_cast<float>(a[7].f / n)});
+    const float yaw_pitch_roll[3] = {e[1], e[0], e[2]};
+    for (int i = 0; i < 3; ++i) {
+      if (head_[i] >= 0) current_[head_[i]] = yaw_pitch_roll[i];
+    }
+    return false;
+  }
+  // Other VMC traffic (OK, T, Root, other bones) carries nothing a face uses.
+  return false;
 }
 
 }  // namespace undriven

@@ -61,6 +61,36 @@ class VmcFaceMapper {
   int eyes_[2][3] = {{-1, -1, -1}, {-1, -1, -1}};  // left, right: yaw, pitch, roll
 };
 
+// The inverse of UnityEulerToQuaternion: (pitch, yaw, roll) in radians of a
+// unit quaternion (x, y, z, w); pitch in [-pi/2, pi/2].
+std::array<float, 3> UnityQuaternionToEuler(const std::array<float, 4>& q);
+
+// The Assistant side (`undriven vmc --listen`): VMC messages from a tracker
+// (VSeeFace, iFacialMocap or Warudo as a VMC sender) become face frames in
+// the model's feature order.
+//   /VMC/Ext/Blend/Val (s name, f value)   ARKit names, any letter case
+//   /VMC/Ext/Blend/Apply                   completes a frame
+//   /VMC/Ext/Bone/Pos (s "Head", f px py pz qx qy qz qw)   HeadPitch/Yaw/Roll
+// Channels a tracker does not send keep their last value (0 at first).
+class VmcTrackerInput {
+ public:
+  // InvalidArgument when the features hold no ARKit blendshape.
+  static absl::StatusOr<VmcTrackerInput> Create(const std::vector<std::string>& feature_names);
+  // One received message; true when it completed a frame (frame() is new).
+  bool Add(const OscReceived& m);
+  const std::vector<float>& frame() const { return frame_; }
+  int64_t frames() const { return frames_; }
+  // Messages that were not understood: unknown names, wrong argument types.
+  int64_t ignored() const { return ignored_; }
+
+ private:
+  VmcTrackerInput() = default;
+  std::vector<std::pair<std::string, int>> by_lower_name_;  // sorted: lower-case name, feature
+  std::vector<float> current_, frame_;
+  int head_[3] = {-1, -1, -1};  // yaw, pitch, roll
+  int64_t frames_ = 0, ignored_ = 0;
+};
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_CLIENT_VMC_H_

@@ -52,6 +52,11 @@ add_test(NAME VmcBridge.LibloReceivesEveryFrame
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_receiver_test.py
           $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
 set_tests_properties(VmcBridge.LibloReceivesEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+# `undriven vmc --listen` (Assistant): liblo as the tracker and as the receiver.
+add_test(NAME VmcBridge.FollowsATrackerThenIdles
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_assistant_test.py
+          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
+set_tests_properties(VmcBridge.FollowsATrackerThenIdles PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 90)
 # `undriven web` in headless Chromium on the shipped face and body.
 add_test(NAME WebBridge.ChromiumShowsFaceAndBody
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/web/web_test.py

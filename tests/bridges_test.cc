@@ -1,4 +1,4 @@
-// Avatar bridges: the Live Link Face datagram, byte by byte.
+// Avatar bridges: the Live Link Face datagram, byte by byte; OSC both ways.
 #include <cmath>
 #include <cstring>
 #include <map>
@@ -143,6 +143,144 @@ TEST(Vmc, Vrm0BlinksSplitIntoBothAndTheRestOfEachEye) {
   EXPECT_FLOAT_EQ(got["Joy"], 0.0f);  // no source channel: 0
   EXPECT_EQ(VmcFaceMapper::Create({"HeadYaw"}, VmcBlendNames::kArkit).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+// What we encode, DecodeOscPacket reads back: messages, bundles in bundles.
+TEST(Osc, DecoderReadsMessagesAndNestedBundles) {
+  OscMessage a("/VMC/Ext/Blend/Val");
+  a.String("JawOpen").Float(0.75f);
+  OscMessage b("/VMC/Ext/OK");
+  b.Int(-7);
+  const std::string inner = EncodeOscBundle({b.Encode()}, kOscImmediately);
+  const std::string packet = EncodeOscBundle({a.Encode(), inner}, OscTimeTag(1e9));
+  absl::StatusOr<std::vector<OscReceived>> got = DecodeOscPacket(packet);
+  ASSERT_TRUE(got.ok()) << got.status();
+  ASSERT_EQ(got->size(), 2u);
+  EXPECT_EQ((*got)[0].address, "/VMC/Ext/Blend/Val");
+  ASSERT_EQ((*got)[0].args.size(), 2u);
+  EXPECT_EQ((*got)[0].args[0].s, "JawOpen");
+  EXPECT_EQ((*got)[0].args[1].type, 'f');
+  EXPECT_EQ((*got)[0].args[1].f, 0.75f);
+  EXPECT_EQ((*got)[1].address, "/VMC/Ext/OK");
+  EXPECT_EQ((*got)[1].args[0].i, -7);
+  // OSC 1.0 lets a message omit its type tags.
+  got = DecodeOscPacket(std::string("/abc\0\0\0\0", 8));
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_TRUE((*got)[0].args.empty());
+}
+
+TEST(Osc, MalformedPacketsNameTheByteAndTheProblem) {
+  OscMessage m("/VMC/Ext/Blend/Val");
+  m.String("JawOpen").Float(0.5f);
+  const std::string good = m.Encode();
+  struct Case {
+    std::string packet, want;
+  } cases[] = {
+      {"", "empty element"},
+      {"abcd", "must start with '/'"},
+      {"/abc", "without a NUL"},
+      {std::string("/a\0x", 4), "padding is not NUL"},
+      {good.substr(0, good.size() - 2), "truncated"},
+      {good + std::string(4, '\0'), "bytes after the arguments"},
+      {std::string("/a\0\0,d\0\0", 8) + std::string(8, '\0'), "argument type 'd'"},
+      {std::string("/a\0\0x\0\0\0", 8), "must start with ','"},
+      {std::string("#bundle\0", 8) + std::string(8, '\0') + std::string("\0\0\0\x09", 4),
+       "bundle element of 9 bytes"},
+      {std::string("#bundlf\0", 8) + std::string(8, '\0'), "is not #bundle"},
+  };
+  for (const Case& c : cases) {
+    absl::StatusOr<std::vector<OscReceived>> got = DecodeOscPacket(c.packet);
+    ASSERT_FALSE(got.ok()) << c.want;
+    EXPECT_EQ(got.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(got.status().message().find(c.want), absl::string_view::npos) << got.status();
+    EXPECT_NE(got.status().message().find("byte "), absl::string_view::npos) << got.status();
+  }
+  // Nine bundles deep is refused, not recursed into without bound.
+  std::string nested = good;
+  for (int d = 0; d < 9; ++d) nested = EncodeOscBundle({nested}, kOscImmediately);
+  EXPECT_FALSE(DecodeOscPacket(nested).ok());
+}
+
+TEST(Vmc, QuaternionToEulerInvertsUnityEuler) {
+  for (float pitch : {-1.2f, -0.3f, 0.0f, 0.4f, 1.1f}) {
+    for (float yaw : {-2.5f, -0.2f, 0.0f, 0.7f, 3.0f}) {
+      for (float roll : {-1.0f, 0.0f, 0.5f}) {
+        const std::array<float, 3> e =
+            UnityQuaternionToEuler(UnityEulerToQuaternion(pitch, yaw, roll));
+        EXPECT_NEAR(e[0], pitch, 1e-5);
+        EXPECT_NEAR(e[1], yaw, 1e-5);
+        EXPECT_NEAR(e[2], roll, 1e-5);
+      }
+    }
+  }
+}
+
+// A tracker's frame: values by ARKit name in any case, completed by Apply;
+// the head bone becomes HeadYaw / HeadPitch / HeadRoll; other traffic and
+// unknown names are counted, not applied.
+TEST(Vmc, TrackerMessagesBecomeFramesInFeatureOrder) {
+  const std::vector<std::string> names = {"EyeBlinkLeft", "JawOpen", "HeadYaw", "HeadPitch",
+                                          "HeadRoll"};
+  absl::StatusOr<VmcTrackerInput> in = VmcTrackerInput::Create(names);
+  ASSERT_TRUE(in.ok()) << in.status();
+  auto val = [](const char* n, float v) {
+    OscReceived m{"/VMC/Ext/Blend/Val", {}};
+    m.args.resize(2);
+    m.args[0].type = 's';
+    m.args[0].s = n;
+    m.args[1].type = 'f';
+    m.args[1].f = v;
+    return m;
+  };
+  EXPECT_FALSE(in->Add(val("jawOpen", 0.8f)));       // camelCase, as ARKit itself names it
+  EXPECT_FALSE(in->Add(val("EyeBlinkLeft", 1.7f)));  // clamped to [0, 1]
+  EXPECT_FALSE(in->Add(val("Joy", 1.0f)));           // not a feature: ignored
+  OscReceived head{"/VMC/Ext/Bone/Pos", {}};
+  head.args.resize(8);
+  head.args[0].type = 's';
+  head.args[0].s = "Head";
+  const std::array<float, 4> q = UnityEulerToQuaternion(0.2f, -0.4f, 0.1f);
+  for (int i = 1; i < 8; ++i) head.args[i].type = 'f';
+  for (int i = 0; i < 4; ++i) head.args[4 + i].f = q[i];
+  EXPECT_FALSE(in->Add(head));
+  EXPECT_EQ(in->frames(), 0);
+  EXPECT_TRUE(in->Add(OscReceived{"/VMC/Ext/Blend/Apply", {}}));
+  EXPECT_EQ(in->frames(), 1);
+  const std::vector<float>& f = in->frame();
+  EXPECT_FLOAT_EQ(f[0], 1.0f);
+  EXPECT_FLOAT_EQ(f[1], 0.8f);
+  EXPECT_NEAR(f[2], -0.4f, 1e-5);  // yaw
+  EXPECT_NEAR(f[3], 0.2f, 1e-5);   // pitch
+  EXPECT_NEAR(f[4], 0.1f, 1e-5);   // roll
+  EXPECT_EQ(in->ignored(), 1);
+  // A later frame keeps what the tracker did not resend.
+  EXPECT_FALSE(in->Add(val("JawOpen", 0.1f)));
+  EXPECT_TRUE(in->Add(OscReceived{"/VMC/Ext/Blend/Apply", {}}));
+  EXPECT_FLOAT_EQ(in->frame()[0], 1.0f);
+  EXPECT_FLOAT_EQ(in->frame()[1], 0.1f);
+  // Wrong argument types are ignored too.
+  OscReceived bad{"/VMC/Ext/Blend/Val", {}};
+  bad.args.resize(1);
+  EXPECT_FALSE(in->Add(bad));
+  EXPECT_EQ(in->ignored(), 2);
+  EXPECT_FALSE(VmcTrackerInput::Create({"root_height", "Hips_r6_0"}).ok());
+}
+
+TEST(UdpReceiver, BindsAFreePortAndReceivesWhatIsSent) {
+  absl::StatusOr<UdpReceiver> rx = UdpReceiver::Open("127.0.0.1:0");
+  ASSERT_TRUE(rx.ok()) << rx.status();
+  ASSERT_GT(rx->port(), 0);
+  std::string d;
+  EXPECT_FALSE(rx->Receive(10, &d));
+  absl::StatusOr<UdpSender> tx = UdpSender::Open("127.0.0.1:" + std::to_string(rx->port()));
+  ASSERT_TRUE(tx.ok());
+  ASSERT_TRUE(tx->Send(std::string("hello")).ok());
+  ASSERT_TRUE(rx->Receive(1000, &d));
+  EXPECT_EQ(d, "hello");
+  // The port is taken now: a second bind names the address.
+  absl::StatusOr<UdpReceiver> again = UdpReceiver::Open("127.0.0.1:" + std::to_string(rx->port()));
+  ASSERT_FALSE(again.ok());
+  EXPECT_NE(again.status().message().find("cannot listen on 127.0.0.1:"), absl::string_view::npos);
 }
 
 }  // namespace

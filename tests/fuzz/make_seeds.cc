@@ -1,9 +1,10 @@
 // Writes the fuzzers' seed corpora from the test fixtures:
-//   make_seeds DIR   ->  DIR/{bvh,livelink,checkpoint,request}/seed-*
+//   make_seeds DIR   ->  DIR/{bvh,livelink,checkpoint,request,osc}/seed-*
 #include <cstdio>
 #include <filesystem>
 #include <string>
 
+#include "client/osc.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "proto/undriven/v1/motion.pb.h"
 #include "test_model.h"
@@ -25,6 +26,17 @@ int main(int argc, char** argv) {
   }
   namespace tu = undriven::testing_util;
   const std::string root = argv[1];
+  {
+    undriven::OscMessage val("/VMC/Ext/Blend/Val");
+    val.String("JawOpen").Float(0.5f);
+    undriven::OscMessage head("/VMC/Ext/Bone/Pos");
+    head.String("Head").Float(0).Float(0).Float(0).Float(0).Float(0.1f).Float(0).Float(0.995f);
+    const std::string apply = undriven::OscMessage("/VMC/Ext/Blend/Apply").Encode();
+    Write(root + "/osc", "seed-message", val.Encode());
+    Write(
+        root + "/osc", "seed-bundle",
+        undriven::EncodeOscBundle({val.Encode(), head.Encode(), apply}, undriven::kOscImmediately));
+  }
   Write(root + "/bvh", "seed-6ch", tu::SixChannelBvh(4, 30));
   Write(root + "/bvh", "seed-3ch", tu::ThreeChannelBvh(3, 60));
   Write(root + "/livelink", "seed-60", tu::LiveLinkCsv(5, 60, 60));

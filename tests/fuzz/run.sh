@@ -16,7 +16,7 @@ fi
 mkdir -p "$B"
 cmake -S . -B "$B" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ \
   -DUNDRIVEN_FUZZ=ON -DBUILD_TESTING=OFF > "$B/configure.log" 2>&1 || { cat "$B/configure.log"; exit 1; }
-TARGETS=(bvh_fuzzer livelink_fuzzer checkpoint_fuzzer request_fuzzer)
+TARGETS=(bvh_fuzzer livelink_fuzzer checkpoint_fuzzer request_fuzzer osc_fuzzer)
 cmake --build "$B" -j"$(nproc)" --target "${TARGETS[@]}" make_seeds > "$B/build.log" 2>&1 ||
   { tail -50 "$B/build.log"; exit 1; }
 rm -rf "$B/corpus" "$B/findings"

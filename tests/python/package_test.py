@@ -88,6 +88,15 @@ class PackageTest(unittest.TestCase):
         self.assertLess(time.monotonic() - start, 10, "drive([]) must end")
         self.assertLess(len(frames), 150)
 
+    def test_catalogue_frames_encode_to_their_tokens(self):
+        cat = self.client.token_catalogue("face")
+        info = self.client.info("face")
+        self.assertEqual(len(cat.tokens), info.codebook_size)
+        frames = [list(t.frame) for t in cat.tokens[:8]]
+        self.assertTrue(all(len(f) == info.dim for f in frames))
+        # A token's own decoded frame is nearest to its own code.
+        self.assertEqual(self.client.encode(frames, model="face"), list(range(8)))
+
     def test_errors_are_the_servers(self):
         with self.assertRaises(grpc.RpcError) as e:
             self.client.push_tokens("nosuchsession", [(1, 10)])

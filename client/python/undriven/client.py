@@ -87,6 +87,21 @@ class Client:
         return self._stub.GetModelInfo(motion_pb2.GetModelInfoRequest(model=model),
                                        timeout=self._timeout, metadata=self._metadata)
 
+    def token_catalogue(self, model: str = "", top: int = 3) -> motion_pb2.TokenCatalogue:
+        """Every token's decoded frame (`.tokens[t].frame`, feature order), its share of
+        the training frames and its strongest blendshapes (faces) or root summary (bodies)."""
+        return self._stub.GetTokenCatalogue(
+            motion_pb2.GetTokenCatalogueRequest(model=model, top=top),
+            timeout=self._timeout, metadata=self._metadata)
+
+    def encode(self, frames: Sequence[Sequence[float]], model: str = "") -> List[int]:
+        """The token of each frame (raw values in the model's feature order): what to push
+        to make the character look like these frames."""
+        flat = [float(v) for f in frames for v in f]
+        r = self._stub.EncodeFrames(motion_pb2.EncodeFramesRequest(model=model, values=flat),
+                                    timeout=self._timeout, metadata=self._metadata)
+        return list(r.tokens)
+
     @staticmethod
     def _request(model="", mode="default", draw="default", seed=0, fps=0.0, unpaced=False,
                  clip_frames=0, top_k=0) -> motion_pb2.CreateSessionRequest:

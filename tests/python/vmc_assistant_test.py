@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""`undriven vmc --listen`: a tracker's VMC frames steer the avatar, which idles
+on its own when the tracker stops.
+
+The tracker is liblo (python3-liblo) sending what VSeeFace or iFacialMocap
+send: per frame a bundle of /VMC/Ext/Blend/Val (s, f) and /VMC/Ext/Blend/Apply.
+It sends the decoded frame of one token (the catalogue's widest-open jaw) for
+2.5 s, between an idle stretch before and after; the avatar's VMC output,
+received by a second liblo server, must be near that frame while the tracker
+sends and move away from it before and after. A garbage datagram on the
+listen port is logged and changes nothing.
+
+usage: vmc_assistant_test.py SERVER_BIN CLI_BIN MODELS_DIR
+"""
+import os
+import socket
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "..", "client", "python"))
+from shipped_server import ShippedServer  # noqa: E402
+
+try:
+    import liblo
+    import undriven
+except ImportError as e:
+    print(f"SKIP: {e} (deploy/install-deps.sh installs python3-liblo and python3-grpcio)")
+    sys.exit(77)
+
+SERVER, CLI, MODELS = sys.argv[1:4]
+IDLE1, TRACK, IDLE2 = 2.0, 2.5, 2.5
+
+
+def free_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def main():
+    with ShippedServer(SERVER, MODELS) as server:
+        client = undriven.Client(f"127.0.0.1:{server.port}")
+        cat = client.token_catalogue("face")
+        names = list(cat.feature_names)
+        jaw = names.index("JawOpen")
+        target = max(cat.tokens, key=lambda t: t.frame[jaw])
+        shapes = {n: v for n, v in zip(names, target.frame)
+                  if not n.startswith(("Head", "LeftEye", "RightEye"))}
+        print(f"target token {target.token}: JawOpen {target.frame[jaw]:.3f}")
+
+        out = liblo.Server()
+        blends, frame_times, cur = [], [], {}
+
+        def on_msg(path, args, types, src):
+            if path == "/VMC/Ext/Blend/Val":
+                cur[args[0]] = args[1]
+            elif path == "/VMC/Ext/Blend/Apply":
+                blends.append(dict(cur))
+                frame_times.append(time.monotonic())
+        out.add_method(None, None, on_msg)
+        listen = free_udp_port()
+        total = IDLE1 + TRACK + IDLE2
+        cli = subprocess.Popen(
+            [CLI, "vmc", f"--server=127.0.0.1:{server.port}", "--model=face", "--mode=random",
+             "--seed=5", f"--listen=127.0.0.1:{listen}", f"--to=127.0.0.1:{out.port}",
+             f"--seconds={total}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        tracker = liblo.Address("127.0.0.1", listen, liblo.UDP)
+        t0 = time.monotonic()
+        next_send = t0 + IDLE1
+        garbage_sent = False
+        while cli.poll() is None and time.monotonic() - t0 < total + 15:
+            out.recv(5)
+            now = time.monotonic()
+            if not garbage_sent and now - t0 > 1.0:
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"\x01garbage", ("127.0.0.1", listen))
+                garbage_sent = True
+            if t0 + IDLE1 <= now < t0 + IDLE1 + TRACK and now >= next_send:
+                msgs = [liblo.Message("/VMC/Ext/Blend/Val", ("s", n), ("f", v)) for n, v in shapes.items()]
+                msgs.append(liblo.Message("/VMC/Ext/Blend/Apply"))
+                liblo.send(tracker, liblo.Bundle(*msgs))
+                next_send += 1 / 30
+        while out.recv(50):
+            pass
+        log = cli.communicate(timeout=10)[0].decode()
+        assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{log}"
+
+        def dist(b):
+            return sum(abs(b.get(n, 0) - v) for n, v in shapes.items()) / len(shapes)
+
+        def window(a, b):
+            d = [dist(f) for f, t in zip(blends, frame_times) if t0 + a <= t < t0 + b]
+            assert len(d) > 10, (a, b, len(d), log)
+            return sum(d) / len(d), len(d)
+        before, nb = window(0.3, IDLE1)
+        during, nd = window(IDLE1 + 0.7, IDLE1 + TRACK)
+        after, na = window(IDLE1 + TRACK + 1.0, total)
+        print(f"mean |output - token {target.token}'s frame| per blendshape: idle before {before:.4f} "
+              f"({nb} frames), following {during:.4f} ({nd}), idle after {after:.4f} ({na})")
+        assert during < 0.6 * before, "the avatar did not follow the tracker"
+        assert after > 1.5 * during, "the avatar did not go back to idling when the tracker stopped"
+        assert f"following the tracker (token {target.token})" in log, log
+        assert "tracker quiet; idling" in log, log
+        assert "ignored a datagram" in log and "OSC packet" in log, log
+        client.close()
+    print("ok")
+
+
+if __name__ == "__main__":
+    main()
