@@ -3,13 +3,18 @@ undriven_library(client
   DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::strings absl::time
        Eigen3::Eigen)
 
+undriven_library(vmc_body
+  SRCS vmc_body.cc
+  DEPS undriven::client undriven::data absl::strings)
+
 undriven_library(web_bridge
   SRCS web_bridge.cc
   DEPS undriven::client undriven::data civetweb::civetweb absl::strings absl::str_format)
 
 undriven_binary(undriven
   SRCS cli_main.cc
-  DEPS undriven::client undriven::web_bridge undriven::data undriven::util absl::flags
+  DEPS undriven::client undriven::vmc_body undriven::web_bridge undriven::data undriven::util absl::flags
        absl::strings absl::str_format)
 # The page `undriven web` serves by default: client/web/build.sh writes it here.
-target_compile_definitions(undriven PRIVATE UNDRIVEN_WEB_ROOT="${PROJECT_BINARY_DIR}/web")
+target_compile_definitions(undriven PRIVATE UNDRIVEN_WEB_ROOT="${PROJECT_BINARY_DIR}/web"
+  UNDRIVEN_VMC_MAP="${PROJECT_SOURCE_DIR}/client/vmc/bandai_humanoid.txt")

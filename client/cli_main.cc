@@ -35,6 +35,7 @@
 #include "client/livelink_udp.h"
 #include "client/osc.h"
 #include "client/vmc.h"
+#include "client/vmc_body.h"
 #include "client/web_bridge.h"
 #include "engine/data/body_features.h"
 #include "engine/data/bvh.h"
@@ -82,6 +83,8 @@ ABSL_FLAG(std::string, blend_names, "arkit",
 ABSL_FLAG(bool, no_bundle, false,
           "vmc: send each frame as single OSC messages instead of one bundle (some receivers "
           "reject bundles)");
+ABSL_FLAG(std::string, vmc_map, UNDRIVEN_VMC_MAP,
+          "vmc, body models: the humanoid mapping of the rig (client/vmc_body.h)");
 ABSL_FLAG(std::string, listen, "",
           "vmc: also act as a VMC Assistant: PORT or HOST:PORT where a tracker sends VMC "
           "blendshapes; the avatar follows it and idles in --mode when it stops");
@@ -109,7 +112,8 @@ constexpr char kUsage[] =
     "  drive   a token session fed 'token frames' lines from stdin\n"
     "  livelink  a face session to Unreal as the Live Link Face app sends it (UDP, --to,\n"
     "          --subject), in real time, until interrupted (or for --seconds)\n"
-    "  vmc     a face session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, Warudo...;\n"
+    "  vmc     a face or body session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, "
+    "Warudo...;\n"
     "          --to, --blend_names, --no_bundle), in real time, until interrupted; with\n"
     "          --listen=PORT also a VMC Assistant: follows a tracker's blendshapes, idles when\n"
     "          it stops\n"
@@ -558,7 +562,25 @@ absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
   if (absl::Status s = CheckChoice("blend_names", names, {"arkit", "vrm0"}); !s.ok()) return s;
   const bool bundle = !absl::GetFlag(FLAGS_no_bundle);
   std::optional<VmcFaceMapper> mapper;
-  auto check = [&](const v1::StreamHeader& h) {
+  std::optional<VmcBodyMapper> body;
+  auto check = [&](const v1::StreamHeader& h) -> absl::Status {
+    if (h.kind() == "body") {
+      // Bodies: humanoid bones through the rig's mapping file.
+      const std::string path = absl::GetFlag(FLAGS_vmc_map);
+      absl::StatusOr<std::string> text = ReadFile(path);
+      if (!text.ok()) return text.status();
+      absl::StatusOr<VmcBodyMapping> map = VmcBodyMapping::Parse(*text, path);
+      if (!map.ok()) return map.status();
+      absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());
+      if (!info.ok()) return FromServer(info.status());
+      absl::StatusOr<BodyRig> rig = BodyRigFromSpec(SpecFromInfo(*info, h.fps()));
+      if (!rig.ok()) return rig.status();
+      absl::StatusOr<VmcBodyMapper> m = VmcBodyMapper::Create(*rig, *map, h.fps());
+      if (!m.ok())
+        return absl::InvalidArgumentError(absl::StrCat(path, ": ", m.status().message()));
+      body = *std::move(m);
+      return absl::OkStatus();
+    }
     absl::StatusOr<VmcFaceMapper> m = VmcFaceMapper::Create(
         std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()),
         names == "vrm0" ? VmcBlendNames::kVrm0 : VmcBlendNames::kArkit);
@@ -568,7 +590,8 @@ absl::Status Vmc(MotionClient& client, const StreamOptions& o, double seconds) {
   };
   auto make = [&](const float* v, uint64_t, double t, std::vector<std::string>* out) {
     std::vector<std::string> messages;
-    for (const OscMessage& m : mapper->Frame(v, t)) messages.push_back(m.Encode());
+    for (const OscMessage& m : body ? body->Frame(v, t) : mapper->Frame(v, t))
+      messages.push_back(m.Encode());
     if (bundle) {
       out->push_back(EncodeOscBundle(messages, kOscImmediately));
     } else {

@@ -8,6 +8,7 @@ function(undriven_test name)
   target_compile_definitions(${name} PRIVATE
     UNDRIVEN_SHARED_DATA="${PROJECT_SOURCE_DIR}/../shared/data"
     UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models"
+    UNDRIVEN_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     UNDRIVEN_TOOLS_DIR="$<TARGET_FILE_DIR:undriven-train>")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
@@ -75,3 +76,4 @@ undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
 undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)
 undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)
 undriven_test(bridges_test SRCS bridges_test.cc DEPS undriven::client)
+undriven_test(vmc_body_test SRCS vmc_body_test.cc DEPS undriven::vmc_body undriven::model)

@@ -16,7 +16,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   absl::StatusOr<std::vector<undriven::OscReceived>> msgs = undriven::DecodeOscPacket(bytes);
   if (!msgs.ok()) return 0;
   static undriven::VmcTrackerInput* input = [] {
-    auto in = undriven::VmcTrackerInput::Create({"EyeBlinkLeft", "JawOpen", "HeadYaw", "HeadPitch"});
+    auto in =
+        undriven::VmcTrackerInput::Create({"EyeBlinkLeft", "JawOpen", "HeadYaw", "HeadPitch"});
     return new undriven::VmcTrackerInput(*std::move(in));
   }();
   for (const undriven::OscReceived& m : *msgs) {

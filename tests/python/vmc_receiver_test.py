@@ -113,8 +113,37 @@ def main():
             names, _ = check_frame(f, ["Blink", "Blink_L", "Blink_R", "A", "I", "U", "E", "O",
                                        "Joy", "Angry", "Sorrow", "Fun"])
             assert "EyeBlinkLeft" not in names
+    if not os.path.isdir(os.path.join(models, "body")):
+        print(f"SKIP: no shipped body model under {models}")
+        return 77
+    with ShippedServer(server_bin, models, models="body") as server:
+        # Bodies: Root/Pos, every humanoid bone (Unity names), OK, T; one bundle per frame.
+        base = [cli_bin, "vmc", f"--server=127.0.0.1:{server.port}", "--model=body", "--mode=random"]
+        msgs, bundles, out = receive(base, 2.0)
+        frames = frames_of(msgs)
+        assert len(frames) == 60 and bundles == 60, (len(frames), bundles, out)
+        humanoid = ["Hips", "Spine", "Chest", "Neck", "Head", "LeftShoulder", "LeftUpperArm",
+                    "LeftLowerArm", "LeftHand", "RightShoulder", "RightUpperArm", "RightLowerArm",
+                    "RightHand", "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToes",
+                    "RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToes"]
+        for f in frames:
+            assert f[0][0] == "/VMC/Ext/Root/Pos" and f[0][1] == "sfffffff" and f[0][2][0] == "root"
+            bones = [m for m in f if m[0] == "/VMC/Ext/Bone/Pos"]
+            assert [m[2][0] for m in bones] == humanoid, [m[2][0] for m in bones]
+            for m in bones + [f[0]]:
+                assert m[1] == "sfffffff", m
+                q = m[2][4:8]
+                assert abs(math.sqrt(sum(x * x for x in q)) - 1) < 1e-4, (m[2][0], q)
+            hips = bones[0][2]
+            assert 0.5 < hips[2] < 1.2, f"hips {hips[2]} m above the root"
+            assert [m[0] for m in f[-2:]] == ["/VMC/Ext/OK", "/VMC/Ext/T"]
+        arm = [next(m[2][4:8] for m in f if m[2][0] == "LeftUpperArm") for f in frames]
+        assert arm[0] != arm[-1], "the arms never move"
+        body_span = frames[-1][-1][3] - frames[0][-1][3]
+        assert body_span > 1.2, f"60 frames arrived within {body_span:.2f} s: not paced"
     print("ok: 60 bundled frames (52 ARKit values, Apply, Head/eye bones, OK, T) over "
-          f"{span:.2f} s; 30 unbundled VRM 0.x frames")
+          f"{span:.2f} s; 30 unbundled VRM 0.x frames; 60 body frames (Root, 21 humanoid bones, "
+          f"OK, T) over {body_span:.2f} s")
     return 0
 
 

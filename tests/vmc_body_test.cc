@@ -1,0 +1,202 @@
+// Body frames over VMC: the mapping file, and known poses of the shipped
+// body in Unity's frame (client/vmc_body.h says how they are converted).
+#include "client/vmc_body.h"
+
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "Eigen/Geometry"
+#include "engine/model/motion_model.h"
+#include "gtest/gtest.h"
+
+namespace undriven {
+namespace {
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+Eigen::Quaternionf Q(const std::array<float, 4>& q) { return {q[3], q[0], q[1], q[2]}; }
+
+class ShippedBody : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+        LoadMotionModel(std::string(UNDRIVEN_MODELS_DIR) + "/body/1/model.ckpt");
+    ASSERT_TRUE(m.ok()) << m.status();
+    model_ = *m;
+    absl::StatusOr<VmcBodyMapping> map = VmcBodyMapping::Parse(
+        ReadFile(std::string(UNDRIVEN_SOURCE_DIR) + "/client/vmc/bandai_humanoid.txt"), "bandai");
+    ASSERT_TRUE(map.ok()) << map.status();
+    mapping_ = *map;
+    // The reference as a feature frame.
+    const BodyRig& rig = model_->kinematics()->rig();
+    BvhClip clip;
+    clip.skeleton = rig.skeleton;
+    clip.frame_time = 1.0 / 30;
+    clip.values.resize(rig.skeleton.num_channels, 2);
+    for (int c = 0; c < rig.skeleton.num_channels; ++c)
+      clip.values(c, 0) = clip.values(c, 1) = mapping_.reference[c];
+    absl::StatusOr<Eigen::MatrixXd> f = BodyFeatures(clip, rig, "reference");
+    ASSERT_TRUE(f.ok()) << f.status();
+    reference_ = f->col(0).cast<float>();
+  }
+  std::map<std::string, VmcBodyMapper::Bone> BonesOf(const VmcBodyMapper& mapper,
+                                                     const Eigen::VectorXf& x) {
+    std::map<std::string, VmcBodyMapper::Bone> out;
+    for (const VmcBodyMapper::Bone& b : mapper.Bones(x.data())) out[b.name] = b;
+    return out;
+  }
+  std::shared_ptr<const MotionModel> model_;
+  VmcBodyMapping mapping_;
+  Eigen::VectorXf reference_;
+};
+
+// Standing as in the reference: the spine, head and legs are the avatar's
+// rest (identity), the arms hang: Unity's T-pose arm directions (left arm
+// -X, right arm +X) turned by shoulder and upper arm point down.
+TEST_F(ShippedBody, TheReferencePoseIsStandingWithArmsDownInUnitysFrame) {
+  absl::StatusOr<VmcBodyMapper> mapper =
+      VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
+  ASSERT_TRUE(mapper.ok()) << mapper.status();
+  ASSERT_EQ(mapper->bones(), 21);
+  auto bones = BonesOf(*mapper, reference_);
+  for (const char* n : {"Hips", "Spine", "Chest", "Neck", "Head", "LeftUpperLeg", "LeftLowerLeg",
+                        "LeftFoot", "RightUpperLeg", "RightFoot"}) {
+    EXPECT_LT(Q(bones[n].rotation).angularDistance(Eigen::Quaternionf::Identity()), 1e-3) << n;
+  }
+  EXPECT_NEAR(bones["Hips"].position[1], reference_[0] * 0.01, 1e-4);  // root height, metres
+  EXPECT_GT(bones["Hips"].position[1], 0.7);
+  for (auto [side, tdir] : {std::pair{"Left", -1.0f}, std::pair{"Right", 1.0f}}) {
+    const Eigen::Quaternionf world = Q(bones[std::string(side) + "Shoulder"].rotation) *
+                                     Q(bones[std::string(side) + "UpperArm"].rotation);
+    const Eigen::Vector3f arm = world * Eigen::Vector3f(tdir, 0, 0);
+    EXPECT_LT(arm.y(), -0.8) << side << " upper arm points " << arm.transpose();
+    EXPECT_GT(arm.x() * tdir, 0) << side << " arm stays on its side: " << arm.transpose();
+    // The T-pose bone offsets: the upper arm hangs off the shoulder sideways.
+    EXPECT_GT(bones[std::string(side) + "UpperArm"].position[0] * tdir, 0.02);
+  }
+  // Legs below the hips, on their own side (Unity +X is the character's right).
+  EXPECT_LT(bones["LeftLowerLeg"].position[1], -0.3);
+  EXPECT_LT(bones["LeftUpperLeg"].position[0], 0);
+  EXPECT_GT(bones["RightUpperLeg"].position[0], 0);
+}
+
+// The head turned 30 degrees to the character's left about the up axis is
+// Unity's Quaternion.Euler(0, -30, 0) on the Head bone: left-handed, +Y up,
+// -X the character's left.
+TEST_F(ShippedBody, AHeadTurnedLeftIsANegativeUnityYaw) {
+  absl::StatusOr<VmcBodyMapper> mapper =
+      VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
+  ASSERT_TRUE(mapper.ok()) << mapper.status();
+  const BodyKinematics& kin = *model_->kinematics();
+  const int head = kin.rig().skeleton.FindJoint("Head");
+  const int neck = kin.rig().skeleton.FindJoint("Neck");
+  std::vector<Eigen::Matrix3d> g;
+  std::vector<Eigen::Vector3d> p;
+  kin.Pose(reference_.data(), &g, &p);
+  // The character's left in the rig: the left hip minus the right, level.
+  Eigen::Vector3d left = p[kin.rig().skeleton.FindJoint("UpperLeg_L")] -
+                         p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
+  left.y() = 0;
+  const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
+  // A turn about +Y by +30 degrees takes forward toward left in the rig's
+  // right-handed frame exactly when forward x up points left; check, then turn.
+  const Eigen::Matrix3d turn =
+      Eigen::AngleAxisd(30 * M_PI / 180, Eigen::Vector3d::UnitY()).toRotationMatrix();
+  ASSERT_GT((turn * forward).dot(left), 0.4);
+  Eigen::VectorXf x = reference_;
+  const int f = kin.FeatureOf(head);
+  double r6[6];
+  for (int i = 0; i < 6; ++i) r6[i] = x[f + i];
+  const Eigen::Matrix3d local = g[neck].transpose() * turn * g[neck] * RotationFrom6d(r6);
+  RotationTo6d(local, r6);
+  for (int i = 0; i < 6; ++i) x[f + i] = static_cast<float>(r6[i]);
+  auto bones = BonesOf(*mapper, x);
+  const Eigen::Quaternionf want(
+      Eigen::AngleAxisf(static_cast<float>(-30 * M_PI / 180), Eigen::Vector3f::UnitY()));
+  EXPECT_LT(Q(bones["Head"].rotation).angularDistance(want), 1e-3)
+      << Q(bones["Head"].rotation).coeffs().transpose();
+  EXPECT_LT(Q(bones["Neck"].rotation).angularDistance(Eigen::Quaternionf::Identity()), 1e-3);
+}
+
+// One frame: Root, every bone, OK, T; the root walks forward (+Z) at the
+// frame's forward speed.
+TEST_F(ShippedBody, FramesCarryRootBonesOkAndTimeAndTheRootWalks) {
+  absl::StatusOr<VmcBodyMapper> mapper =
+      VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
+  ASSERT_TRUE(mapper.ok()) << mapper.status();
+  const BodyKinematics& kin = *model_->kinematics();
+  std::vector<Eigen::Matrix3d> g;
+  std::vector<Eigen::Vector3d> p;
+  kin.Pose(reference_.data(), &g, &p);
+  Eigen::Vector3d left = p[kin.rig().skeleton.FindJoint("UpperLeg_L")] -
+                         p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
+  left.y() = 0;
+  const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
+  Eigen::VectorXf x = reference_;
+  x[1] = static_cast<float>(100 * forward.x());  // 100 cm/s forward, in the heading frame
+  x[2] = static_cast<float>(100 * forward.z());
+  x[3] = 0;
+  std::vector<OscMessage> msgs;
+  for (int t = 0; t < 31; ++t) msgs = mapper->Frame(x.data(), t / 30.0);
+  ASSERT_EQ(msgs.size(), 1u + 21u + 2u);
+  EXPECT_EQ(msgs.front().address(), "/VMC/Ext/Root/Pos");
+  EXPECT_EQ(msgs[1].address(), "/VMC/Ext/Bone/Pos");
+  EXPECT_EQ(msgs[msgs.size() - 2].address(), "/VMC/Ext/OK");
+  EXPECT_EQ(msgs.back().address(), "/VMC/Ext/T");
+  absl::StatusOr<std::vector<OscReceived>> root = DecodeOscPacket(msgs.front().Encode());
+  ASSERT_TRUE(root.ok());
+  const auto& a = (*root)[0].args;
+  ASSERT_EQ(a.size(), 8u);
+  EXPECT_EQ(a[0].s, "root");
+  EXPECT_NEAR(a[1].f, 0, 1e-4);
+  EXPECT_NEAR(a[3].f, 1.0, 1e-3);  // 30 steps of 1/30 s at 1 m/s
+}
+
+TEST(VmcBodyMapping, BadFilesNameTheLine) {
+  struct Case {
+    const char* text;
+    const char* want;
+  } cases[] = {
+      {"bone Hips\nreference 0", "m.txt:1: want 'bone HUMANOID_NAME RIG_JOINT'"},
+      {"scale -1\n", "m.txt:1: want 'scale"},
+      {"bone Hips Hips\n\nreference 1 x 2\n", "m.txt:3: reference value 2 'x'"},
+      {"bone Hips Hips\nwalk fast\n", "m.txt:2: unknown keyword 'walk'"},
+      {"bone Hips Hips  # only a comment follows\n", "no 'reference' line"},
+      {"# nothing\nreference 1\n", "no 'bone' lines"},
+  };
+  for (const Case& c : cases) {
+    absl::StatusOr<VmcBodyMapping> m = VmcBodyMapping::Parse(c.text, "m.txt");
+    ASSERT_FALSE(m.ok()) << c.text;
+    EXPECT_NE(m.status().message().find(c.want), absl::string_view::npos) << m.status();
+  }
+}
+
+TEST_F(ShippedBody, MappingsThatDoNotFitTheRigAreRefused) {
+  const BodyRig& rig = model_->kinematics()->rig();
+  VmcBodyMapping m = mapping_;
+  m.bones.emplace_back("LeftEar", "Head");
+  EXPECT_NE(VmcBodyMapper::Create(rig, m, 30).status().message().find("'LeftEar' is not"),
+            std::string::npos);
+  m = mapping_;
+  m.bones[3].second = "Tail";
+  EXPECT_NE(VmcBodyMapper::Create(rig, m, 30).status().message().find("no joint 'Tail'"),
+            std::string::npos);
+  m = mapping_;
+  m.reference.pop_back();
+  EXPECT_NE(VmcBodyMapper::Create(rig, m, 30).status().message().find("131 values"),
+            std::string::npos);
+  m = mapping_;
+  m.bones.push_back(m.bones[1]);
+  EXPECT_NE(VmcBodyMapper::Create(rig, m, 30).status().message().find("mapped twice"),
+            std::string::npos);
+}
+
+}  // namespace
+}  // namespace undriven
