@@ -1,6 +1,7 @@
 undriven_library(client
-  SRCS client.cc livelink_udp.cc osc.cc vmc.cc
-  DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::strings absl::time
+  SRCS client.cc livelink_udp.cc osc.cc resume.cc vmc.cc
+  DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::strings absl::synchronization
+       absl::time
        Eigen3::Eigen)
 
 undriven_library(vmc_body

@@ -34,6 +34,7 @@
 #include "client/client.h"
 #include "client/livelink_udp.h"
 #include "client/osc.h"
+#include "client/resume.h"
 #include "client/vmc.h"
 #include "client/vmc_body.h"
 #include "client/web_bridge.h"
@@ -83,6 +84,9 @@ ABSL_FLAG(std::string, blend_names, "arkit",
 ABSL_FLAG(bool, no_bundle, false,
           "vmc: send each frame as single OSC messages instead of one bundle (some receivers "
           "reject bundles)");
+ABSL_FLAG(bool, no_resume, false,
+          "stream: end with the error when the server goes away, instead of resuming the "
+          "session on another replica");
 ABSL_FLAG(std::string, vmc_map, UNDRIVEN_VMC_MAP,
           "vmc, body models: the humanoid mapping of the rig (client/vmc_body.h)");
 ABSL_FLAG(std::string, listen, "",
@@ -291,11 +295,25 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   req.set_unpaced(o.unpaced);
   req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
   req.set_token_draw(o.draw);  // unspecified: the model's measured default
-  absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
-  if (!s.ok()) return FromServer(s.status());
-  const v1::StreamHeader& h = s->header();
+  // The session resumes on another replica when its own goes away
+  // (client/resume.h), unless --no_resume.
+  ResumableSession::Options ro;
+  ro.resume = !absl::GetFlag(FLAGS_no_resume);
+  ro.on_resume = [](const ResumeEvent& e) {
+    std::fprintf(stderr,
+                 "stream: session %s broke (%s); resumed as %s at frame %llu after %.0f ms "
+                 "without frames (%d attempts)\n",
+                 e.old_session.c_str(), e.cause.ToString().c_str(), e.new_session.c_str(),
+                 static_cast<unsigned long long>(e.next_sequence),
+                 absl::ToDoubleMilliseconds(e.without_frames), e.attempts);
+  };
+  absl::StatusOr<std::unique_ptr<ResumableSession>> rs =
+      ResumableSession::Create(&client, req, std::move(ro));
+  if (!rs.ok()) return FromServer(rs.status());
+  ResumableSession& s = **rs;
+  const v1::StreamHeader& h = s.header();
   if (!o.tokens.empty()) {
-    absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), o.tokens, false);
+    absl::StatusOr<int64_t> q = s.PushTokens(o.tokens, false);
     if (!q.ok()) return FromServer(q.status());
   }
   const int64_t want = static_cast<int64_t>(o.seconds * h.fps());
@@ -306,12 +324,12 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
                               ? "data-frequency random tokens"
                               : "uniform random tokens";
   std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s; %lld frames\n",
-               s->session_id().c_str(), h.model_name().c_str(),
+               s.session_id().c_str(), h.model_name().c_str(),
                static_cast<long long>(h.model_version()), h.dim(), h.fps(), mode_name,
                static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   int64_t got = 0;
-  absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+  absl::Status st = s.Run([&](const v1::FrameChunk& ch) {
     if (o.format == "terminal") PrintChunk(ch, names, h.dim());
     for (int i = 0; i < ch.time_codes_size() && got < want; ++i, ++got) {
       frames.col(got) = Eigen::Map<const Eigen::VectorXf>(
@@ -319,7 +337,7 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
     }
     return got < want;
   });
-  (void)client.CloseSession(s->session_id());
+  (void)s.Close();
   if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
   if (o.format == "terminal") return absl::OkStatus();
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());

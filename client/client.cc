@@ -42,12 +42,26 @@ MotionClient::MotionClient(std::shared_ptr<grpc::Channel> channel, ClientOptions
       admin_(v1::AdminService::NewStub(options.admin_channel ? options.admin_channel : channel)),
       options_(std::move(options)) {}
 
+MotionClient MotionClient::WithRoutingKey(const std::string& routing_key) const {
+  MotionClient c = *this;
+  c.options_.routing_key = routing_key;
+  return c;
+}
+
+MotionClient MotionClient::WithDeadline(absl::Duration deadline) const {
+  MotionClient c = *this;
+  c.options_.deadline = deadline;
+  return c;
+}
+
 void MotionClient::Prepare(grpc::ClientContext* ctx, bool unary) const {
   if (unary) {
     ctx->set_deadline(std::chrono::system_clock::now() +
                       std::chrono::microseconds(absl::ToInt64Microseconds(options_.deadline)));
   }
   if (!options_.api_key.empty()) ctx->AddMetadata("authorization", "Bearer " + options_.api_key);
+  if (!options_.routing_key.empty())
+    ctx->AddMetadata("x-undriven-session-key", options_.routing_key);
 }
 
 absl::StatusOr<v1::CreateSessionResponse> MotionClient::CreateSession(

@@ -42,11 +42,18 @@ struct ClientOptions {
   std::string api_key{};
   // Reload goes here (the server's admin port); null = the main channel.
   std::shared_ptr<grpc::Channel> admin_channel{};
+  // Sent on every call as "x-undriven-session-key" (empty: none): what a
+  // proxy hashes on to keep a session's calls on one replica (client/resume.h).
+  std::string routing_key{};
 };
 
 class MotionClient {
  public:
   explicit MotionClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options = {});
+  // The same channels, with every call carrying `routing_key`.
+  MotionClient WithRoutingKey(const std::string& routing_key) const;
+  // The same, with unary calls under `deadline`.
+  MotionClient WithDeadline(absl::Duration deadline) const;
 
   absl::StatusOr<v1::CreateSessionResponse> CreateSession(const v1::CreateSessionRequest& req);
   absl::StatusOr<int64_t> PushTokens(const std::string& session,
@@ -105,8 +112,8 @@ class MotionClient {
   // The deadline (unary calls) and the API key.
   void Prepare(grpc::ClientContext* ctx, bool unary = true) const;
 
-  std::unique_ptr<v1::MotionService::Stub> motion_;
-  std::unique_ptr<v1::AdminService::Stub> admin_;
+  std::shared_ptr<v1::MotionService::Stub> motion_;
+  std::shared_ptr<v1::AdminService::Stub> admin_;
   ClientOptions options_;
 };
 

@@ -59,8 +59,8 @@ std::array<float, 3> UnityPosition(const Eigen::Matrix3d& m, const Eigen::Vector
   return {static_cast<float>(u.x()), static_cast<float>(u.y()), static_cast<float>(u.z())};
 }
 
-OscMessage PosMessage(const char* address, const std::string& name,
-                      const std::array<float, 3>& p, const std::array<float, 4>& q) {
+OscMessage PosMessage(const char* address, const std::string& name, const std::array<float, 3>& p,
+                      const std::array<float, 4>& q) {
   OscMessage m(address);
   m.String(name).Float(p[0]).Float(p[1]).Float(p[2]).Float(q[0]).Float(q[1]).Float(q[2]).Float(
       q[3]);
@@ -133,7 +133,8 @@ absl::StatusOr<VmcBodyMapper> VmcBodyMapper::Create(const BodyRig& rig,
   ref.skeleton = sk;
   ref.frame_time = 1.0 / fps;
   ref.values.resize(sk.num_channels, 2);
-  for (int c = 0; c < sk.num_channels; ++c) ref.values(c, 0) = ref.values(c, 1) = mapping.reference[c];
+  for (int c = 0; c < sk.num_channels; ++c)
+    ref.values(c, 0) = ref.values(c, 1) = mapping.reference[c];
   absl::StatusOr<Eigen::MatrixXd> f = BodyFeatures(ref, rig, "the mapping's reference");
   if (!f.ok()) return f.status();
   const Eigen::VectorXf x = f->col(0).cast<float>();
@@ -155,13 +156,14 @@ absl::StatusOr<VmcBodyMapper> VmcBodyMapper::Create(const BodyRig& rig,
         return absl::InvalidArgumentError(absl::StrCat("bone '", unity, "' mapped twice"));
     }
     const int j = sk.FindJoint(joint);
-    if (j < 0) return absl::InvalidArgumentError(absl::StrCat("the rig has no joint '", joint, "'"));
+    if (j < 0)
+      return absl::InvalidArgumentError(absl::StrCat("the rig has no joint '", joint, "'"));
     int up = j;
     while (up >= 0 && up != rig.motion_root) up = sk.joints[up].parent;
     if (up < 0) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "joint '", joint, "' is not below the motion root '", sk.joints[rig.motion_root].name,
-          "'"));
+      return absl::InvalidArgumentError(absl::StrCat("joint '", joint,
+                                                     "' is not below the motion root '",
+                                                     sk.joints[rig.motion_root].name, "'"));
     }
     joint_of[b] = j;
     tpose[b] = hb->tpose;
@@ -174,8 +176,8 @@ absl::StatusOr<VmcBodyMapper> VmcBodyMapper::Create(const BodyRig& rig,
   if (find("Hips") < 0) return absl::InvalidArgumentError("the mapping has no 'Hips' bone");
   // The character's left, from its legs (or arms) in the reference.
   Eigen::Vector3d left = Eigen::Vector3d::Zero();
-  for (auto [l, r] : {std::pair{"LeftUpperLeg", "RightUpperLeg"},
-                      std::pair{"LeftUpperArm", "RightUpperArm"}}) {
+  for (auto [l, r] :
+       {std::pair{"LeftUpperLeg", "RightUpperLeg"}, std::pair{"LeftUpperArm", "RightUpperArm"}}) {
     if (find(l) >= 0 && find(r) >= 0) {
       left = p[find(l)] - p[find(r)];
       left.y() = 0;
@@ -248,7 +250,8 @@ std::vector<VmcBodyMapper::Bone> VmcBodyMapper::Bones(const float* x) const {
   }
   for (size_t b = 0; b < bones_.size(); ++b) {
     const Mapped& mb = bones_[b];
-    const Eigen::Matrix3d local = mb.parent < 0 ? w[b] : Eigen::Matrix3d(w[mb.parent].transpose() * w[b]);
+    const Eigen::Matrix3d local =
+        mb.parent < 0 ? w[b] : Eigen::Matrix3d(w[mb.parent].transpose() * w[b]);
     Bone bone;
     bone.name = mb.unity;
     bone.rotation = UnityQuaternion(m_, local);
@@ -269,7 +272,8 @@ std::vector<OscMessage> VmcBodyMapper::Frame(const float* x, double seconds) {
   out.reserve(bones_.size() + 3);
   out.push_back(PosMessage("/VMC/Ext/Root/Pos", "root", UnityPosition(m_, planar_, scale_),
                            UnityQuaternion(m_, Yaw(heading_))));
-  for (const Bone& b : Bones(x)) out.push_back(PosMessage("/VMC/Ext/Bone/Pos", b.name, b.position, b.rotation));
+  for (const Bone& b : Bones(x))
+    out.push_back(PosMessage("/VMC/Ext/Bone/Pos", b.name, b.position, b.rotation));
   out.emplace_back("/VMC/Ext/OK");
   out.back().Int(1);
   out.emplace_back("/VMC/Ext/T");

@@ -87,7 +87,7 @@ class VmcBodyMapper {
   struct Mapped {
     std::string unity;
     int joint = -1;
-    int parent = -1;  // index into bones_, -1: the root
+    int parent = -1;                // index into bones_, -1: the root
     Eigen::Matrix3d ref_inv_swing;  // G_ref^-1 * S
     Eigen::Vector3d t_offset;       // T-pose local offset (rig units, rig axes)
   };

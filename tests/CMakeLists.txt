@@ -1,7 +1,7 @@
 include(GoogleTest)
 
 function(undriven_test name)
-  cmake_parse_arguments(ARG "" "" "SRCS;DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "" "" "SRCS;DEPS;LABELS" ${ARGN})
   add_executable(${name} ${ARG_SRCS})
   target_compile_options(${name} PRIVATE ${UNDRIVEN_WARNINGS})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
@@ -10,7 +10,11 @@ function(undriven_test name)
     UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models"
     UNDRIVEN_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     UNDRIVEN_TOOLS_DIR="$<TARGET_FILE_DIR:undriven-train>")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  if(ARG_LABELS)
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS ${ARG_LABELS})
+  else()
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  endif()
 endfunction()
 
 undriven_test(util_test SRCS util_test.cc DEPS undriven::util)
@@ -77,3 +81,5 @@ undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model u
 undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)
 undriven_test(bridges_test SRCS bridges_test.cc DEPS undriven::client)
 undriven_test(vmc_body_test SRCS vmc_body_test.cc DEPS undriven::vmc_body undriven::model)
+# Three replicas behind nginx: failover of live sessions (deploy/local-cluster.sh).
+undriven_test(cluster_test SRCS cluster_test.cc DEPS undriven::client LABELS cluster)

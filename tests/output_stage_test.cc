@@ -52,6 +52,33 @@ TEST(OutputStats, FitFindsRangesBlinksAndTheirRhythm) {
   EXPECT_FLOAT_EQ(s->eyelid_cap_left, 0.1f) << "open-eye level, blinks excluded";
 }
 
+// A stage whose first frame is mid-blink (a session resumed from a client's
+// last frames) goes on down a blink instead of snapping the lids open to the
+// cap in one frame.
+TEST(OutputStage, AFirstFrameMidBlinkFinishesTheBlink) {
+  absl::StatusOr<OutputStats> s = FitOutputStats(FaceSpec(), {BlinkingClip(3000, 120)});
+  ASSERT_TRUE(s.ok()) << s.status();
+  auto stats = std::make_shared<const OutputStats>(*s);
+  OutputStage stage(stats, nullptr, 30, 1);
+  float x[4] = {0.9f, 0.9f, 0.3f, 0.0f};  // lids closed, as in the shape's peak
+  ASSERT_TRUE(stage.Apply(x));
+  std::vector<float> lids = {x[0]};
+  for (int t = 0; t < 4; ++t) {
+    float y[4] = {0.9f, 0.9f, 0.3f, 0.0f};  // the policy, fed closed lids, keeps them so
+    ASSERT_TRUE(stage.Apply(y));
+    lids.push_back(y[0]);
+  }
+  EXPECT_FLOAT_EQ(lids[0], 0.9f);  // still closed: the peak goes on
+  EXPECT_FLOAT_EQ(lids[1], 0.9f);
+  EXPECT_FLOAT_EQ(lids[3], 0.3f);  // the shape's release (0.9, 0.9, 0.3)
+  EXPECT_FLOAT_EQ(lids[4], 0.1f);  // then the cap: open
+  // Without a blink in progress, the first frame is capped as any other.
+  OutputStage fresh(stats, nullptr, 30, 1);
+  float z[4] = {0.12f, 0.1f, 0.3f, 0.0f};
+  ASSERT_TRUE(fresh.Apply(z));
+  EXPECT_FLOAT_EQ(z[0], 0.1f);
+}
+
 TEST(OutputStats, RoundTripAndCorruptTensorsAreNamed) {
   absl::StatusOr<OutputStats> s = FitOutputStats(FaceSpec(), {BlinkingClip(1000, 100)});
   ASSERT_TRUE(s.ok());

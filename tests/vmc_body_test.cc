@@ -101,8 +101,8 @@ TEST_F(ShippedBody, AHeadTurnedLeftIsANegativeUnityYaw) {
   std::vector<Eigen::Vector3d> p;
   kin.Pose(reference_.data(), &g, &p);
   // The character's left in the rig: the left hip minus the right, level.
-  Eigen::Vector3d left = p[kin.rig().skeleton.FindJoint("UpperLeg_L")] -
-                         p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
+  Eigen::Vector3d left =
+      p[kin.rig().skeleton.FindJoint("UpperLeg_L")] - p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
   left.y() = 0;
   const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
   // A turn about +Y by +30 degrees takes forward toward left in the rig's
@@ -135,8 +135,8 @@ TEST_F(ShippedBody, FramesCarryRootBonesOkAndTimeAndTheRootWalks) {
   std::vector<Eigen::Matrix3d> g;
   std::vector<Eigen::Vector3d> p;
   kin.Pose(reference_.data(), &g, &p);
-  Eigen::Vector3d left = p[kin.rig().skeleton.FindJoint("UpperLeg_L")] -
-                         p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
+  Eigen::Vector3d left =
+      p[kin.rig().skeleton.FindJoint("UpperLeg_L")] - p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
   left.y() = 0;
   const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
   Eigen::VectorXf x = reference_;

@@ -359,6 +359,24 @@ void OutputStage::Blink(float* x) {
   const OutputStats& s = *stats_;
   float& left = x[s.blink_left];
   float& right = x[s.blink_right];
+  // The first frame may be caught mid-blink (a session resumed from a
+  // client's last frames): go on with the closest point of a blink past its
+  // peak instead of snapping the eyelids open at the cap.
+  if (!primed_) {
+    primed_ = true;
+    if (left > s.eyelid_cap_left + 0.05f || right > s.eyelid_cap_right + 0.05f) {
+      float best = std::numeric_limits<float>::infinity();
+      for (size_t b = 0; b < s.blink_shapes.size(); ++b) {
+        const Eigen::Matrix2Xf& shape = s.blink_shapes[b];
+        Eigen::Index peak;
+        shape.row(0).maxCoeff(&peak);
+        for (Eigen::Index f = peak; f < shape.cols(); ++f) {
+          const float d = std::abs(shape(0, f) - left) + std::abs(shape(1, f) - right);
+          if (d < best) best = d, blink_ = static_cast<int>(b), blink_frame_ = static_cast<int>(f);
+        }
+      }
+    }
+  }
   left = std::min(left, s.eyelid_cap_left);
   right = std::min(right, s.eyelid_cap_right);
   --until_blink_;  // counted from one blink's start to the next

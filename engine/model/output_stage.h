@@ -111,6 +111,7 @@ class OutputStage {
   int until_blink_ = 0;  // frames to the next blink's start
   int blink_ = -1;       // the shape playing, or -1
   int blink_frame_ = 0;  // its frame
+  bool primed_ = false;  // the first frame has been seen (it may be mid-blink)
 };
 
 }  // namespace undriven

@@ -1,0 +1,228 @@
+#include "client/resume.h"
+
+#include <algorithm>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+
+namespace undriven {
+namespace {
+
+std::string RandomKey() {
+  std::random_device rd;
+  std::string key;
+  for (int i = 0; i < 4; ++i) absl::StrAppendFormat(&key, "%08x", rd());
+  return key;
+}
+
+// Breaks worth resuming: the replica or the path to it went away. Anything
+// else (NOT_FOUND, INVALID_ARGUMENT, PERMISSION_DENIED...) is the answer.
+// CANCELLED counts: Run returns before asking when this client stopped the
+// stream itself, so a CANCELLED here came from a replica shutting down its
+// calls (relayed by the proxy as a cancelled stream).
+bool IsBreak(const absl::Status& s) {
+  return s.code() == absl::StatusCode::kUnavailable || s.code() == absl::StatusCode::kInternal ||
+         s.code() == absl::StatusCode::kCancelled ||
+         s.code() == absl::StatusCode::kDeadlineExceeded ||
+         (s.code() == absl::StatusCode::kUnknown &&
+          s.message() == "stream ended without a status message");
+}
+
+}  // namespace
+
+ResumableSession::ResumableSession(MotionClient* client, v1::CreateSessionRequest request,
+                                   Options options)
+    : client_(client),
+      request_(std::move(request)),
+      options_(std::move(options)),
+      key_(RandomKey()) {}
+
+MotionClient ResumableSession::Routed(int attempt) const {
+  return client_->WithRoutingKey(attempt == 0 ? key_ : absl::StrCat(key_, ".", attempt));
+}
+
+absl::StatusOr<std::unique_ptr<ResumableSession>> ResumableSession::Create(
+    MotionClient* client, const v1::CreateSessionRequest& request, Options options) {
+  std::unique_ptr<ResumableSession> s(new ResumableSession(client, request, std::move(options)));
+  MotionClient routed = s->Routed(0);
+  absl::StatusOr<v1::CreateSessionResponse> r = routed.CreateSession(request);
+  if (!r.ok()) return r.status();
+  s->header_ = r->header();
+  s->dim_ = r->header().dim();
+  s->fps_ = r->header().fps() > 0 ? r->header().fps() : 30;
+  s->next_sequence_ = request.first_sequence();
+  absl::StatusOr<v1::ModelInfo> info = routed.GetModelInfo(r->header().model_name());
+  s->window_ = info.ok() ? info->window() : 0;  // 0: resume without initial frames
+  absl::MutexLock l(&s->mu_);
+  s->session_ = r->session_id();
+  return s;
+}
+
+std::string ResumableSession::session_id() const {
+  absl::MutexLock l(&mu_);
+  return session_;
+}
+
+int ResumableSession::resumes() const {
+  absl::MutexLock l(&mu_);
+  return resumes_;
+}
+
+absl::StatusOr<int64_t> ResumableSession::PushTokens(
+    const std::vector<std::pair<int, int>>& segments, bool replace) {
+  std::string id;
+  int attempt;
+  {
+    absl::MutexLock l(&mu_);
+    id = session_;
+    attempt = attempt_;
+  }
+  absl::StatusOr<int64_t> q = Routed(attempt).PushTokens(id, segments, replace);
+  if (!q.ok()) return q;
+  absl::MutexLock l(&mu_);
+  if (replace) queued_.clear();
+  for (const auto& seg : segments) queued_.push_back(seg);
+  return q;
+}
+
+absl::StatusOr<uint64_t> ResumableSession::Close() {
+  std::string id;
+  int attempt;
+  {
+    absl::MutexLock l(&mu_);
+    id = session_;
+    attempt = attempt_;
+  }
+  return Routed(attempt).CloseSession(id);
+}
+
+absl::Status ResumableSession::Recreate(const absl::Status& cause, ResumeEvent* event) {
+  v1::CreateSessionRequest req = request_;
+  req.set_first_sequence(next_sequence_);
+  req.set_seed(request_.seed() ^ (next_sequence_ * 0x9E3779B97F4A7C15ull));
+  req.clear_initial_frames();
+  for (const std::vector<float>& f : last_frames_)
+    for (float v : f) req.add_initial_frames(v);
+  std::vector<std::pair<int, int>> queued;
+  int attempt;
+  {
+    absl::MutexLock l(&mu_);
+    event->old_session = session_;
+    queued.assign(queued_.begin(), queued_.end());
+    attempt = attempt_;
+  }
+  // Nothing pushed is pending: the session was on its own tokens. Finish the
+  // token it was on (a fresh session would start a random one mid-motion),
+  // then its own mode takes over again as the fallback.
+  if (queued.empty() && last_token_ >= 0) {
+    const int clip = request_.clip_frames() > 0 ? request_.clip_frames() : 20;
+    queued.emplace_back(last_token_, std::max(1, clip - run_length_));
+    if (request_.mode() != v1::MODE_TOKENS) {
+      req.set_fallback_mode(request_.mode());
+      req.set_mode(v1::MODE_TOKENS);
+    }
+  }
+  event->cause = cause;
+  const absl::Time deadline = absl::Now() + options_.give_up;
+  absl::Duration backoff = absl::Milliseconds(50);
+  absl::Status last = cause;
+  while (absl::Now() < deadline) {
+    ++attempt;
+    ++event->attempts;
+    // A replica on its way out may hold a call rather than refuse it: ask
+    // briefly, then ask another.
+    MotionClient routed = Routed(attempt).WithDeadline(absl::Seconds(1));
+    absl::StatusOr<v1::CreateSessionResponse> r = routed.CreateSession(req);
+    if (r.ok()) {
+      if (!queued.empty()) {
+        absl::StatusOr<int64_t> q = routed.PushTokens(r->session_id(), queued, true);
+        if (!q.ok()) return q.status();
+      }
+      absl::MutexLock l(&mu_);
+      session_ = r->session_id();
+      attempt_ = attempt;
+      ++resumes_;
+      event->new_session = r->session_id();
+      return absl::OkStatus();
+    }
+    last = r.status();
+    if (!IsBreak(last)) return last;
+    absl::SleepFor(backoff);
+    backoff = std::min(backoff * 2, absl::Seconds(1));
+  }
+  return absl::Status(last.code(), absl::StrCat("could not resume the session within ",
+                                                absl::FormatDuration(options_.give_up), ": ",
+                                                last.message()));
+}
+
+absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
+  ResumeEvent pending;
+  absl::Time last_frame_at = absl::Now();
+  for (;;) {
+    bool stopped = false;
+    std::string id;
+    int attempt;
+    {
+      absl::MutexLock l(&mu_);
+      id = session_;
+      attempt = attempt_;
+    }
+    v1::FrameChunk out;
+    absl::Status st =
+        Routed(attempt).Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
+          const int n = ch.time_codes_size();
+          if (n == 0) return true;
+          // Frames before next_sequence_ were already delivered: drop them.
+          const uint64_t first = ch.first_sequence();
+          const int skip = first < next_sequence_
+                               ? static_cast<int>(std::min<uint64_t>(next_sequence_ - first, n))
+                               : 0;
+          if (skip == n) return true;
+          if (first_after_resume_) {
+            first_after_resume_ = false;
+            pending.next_sequence = first + skip;
+            pending.without_frames = absl::Now() - last_frame_at;
+            if (options_.on_resume) options_.on_resume(pending);
+            time_offset_ = last_time_ < 0 ? 0 : last_time_ + 1.0 / fps_ - ch.time_codes(skip);
+          }
+          out.Clear();
+          out.set_first_sequence(first + skip);
+          out.set_model_version(ch.model_version());
+          for (int i = skip; i < n; ++i) {
+            out.add_time_codes(ch.time_codes(i) + time_offset_);
+            const int token = i < ch.tokens_size() ? ch.tokens(i) : -1;
+            out.add_tokens(token);
+            run_length_ = token == last_token_ ? run_length_ + 1 : 1;
+            last_token_ = token;
+            const float* v = ch.values().data() + static_cast<size_t>(i) * dim_;
+            out.mutable_values()->Add(v, v + dim_);
+            if (window_ > 0) {
+              last_frames_.emplace_back(v, v + dim_);
+              if (static_cast<int>(last_frames_.size()) > window_) last_frames_.pop_front();
+            }
+          }
+          {
+            absl::MutexLock l(&mu_);
+            for (int i = skip; i < n && !queued_.empty(); ++i) {
+              if (--queued_.front().second <= 0) queued_.pop_front();
+            }
+          }
+          next_sequence_ = first + n;
+          last_time_ = out.time_codes(out.time_codes_size() - 1);
+          last_frame_at = absl::Now();
+          if (!on_chunk(out)) {
+            stopped = true;
+            return false;
+          }
+          return true;
+        });
+    if (stopped) return absl::CancelledError("stopped by the client");
+    if (!options_.resume || !IsBreak(st)) return st;
+    pending = ResumeEvent{};
+    if (absl::Status r = Recreate(st, &pending); !r.ok()) return r;
+    first_after_resume_ = true;
+  }
+}
+
+}  // namespace undriven
