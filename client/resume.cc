@@ -151,9 +151,9 @@ absl::Status ResumableSession::Recreate(const absl::Status& cause, ResumeEvent* 
     absl::SleepFor(backoff);
     backoff = std::min(backoff * 2, absl::Seconds(1));
   }
-  return absl::Status(last.code(), absl::StrCat("could not resume the session within ",
-                                                absl::FormatDuration(options_.give_up), ": ",
-                                                last.message()));
+  return absl::Status(last.code(),
+                      absl::StrCat("could not resume the session within ",
+                                   absl::FormatDuration(options_.give_up), ": ", last.message()));
 }
 
 absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
@@ -169,54 +169,53 @@ absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
       attempt = attempt_;
     }
     v1::FrameChunk out;
-    absl::Status st =
-        Routed(attempt).Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
-          const int n = ch.time_codes_size();
-          if (n == 0) return true;
-          // Frames before next_sequence_ were already delivered: drop them.
-          const uint64_t first = ch.first_sequence();
-          const int skip = first < next_sequence_
-                               ? static_cast<int>(std::min<uint64_t>(next_sequence_ - first, n))
-                               : 0;
-          if (skip == n) return true;
-          if (first_after_resume_) {
-            first_after_resume_ = false;
-            pending.next_sequence = first + skip;
-            pending.without_frames = absl::Now() - last_frame_at;
-            if (options_.on_resume) options_.on_resume(pending);
-            time_offset_ = last_time_ < 0 ? 0 : last_time_ + 1.0 / fps_ - ch.time_codes(skip);
-          }
-          out.Clear();
-          out.set_first_sequence(first + skip);
-          out.set_model_version(ch.model_version());
-          for (int i = skip; i < n; ++i) {
-            out.add_time_codes(ch.time_codes(i) + time_offset_);
-            const int token = i < ch.tokens_size() ? ch.tokens(i) : -1;
-            out.add_tokens(token);
-            run_length_ = token == last_token_ ? run_length_ + 1 : 1;
-            last_token_ = token;
-            const float* v = ch.values().data() + static_cast<size_t>(i) * dim_;
-            out.mutable_values()->Add(v, v + dim_);
-            if (window_ > 0) {
-              last_frames_.emplace_back(v, v + dim_);
-              if (static_cast<int>(last_frames_.size()) > window_) last_frames_.pop_front();
-            }
-          }
-          {
-            absl::MutexLock l(&mu_);
-            for (int i = skip; i < n && !queued_.empty(); ++i) {
-              if (--queued_.front().second <= 0) queued_.pop_front();
-            }
-          }
-          next_sequence_ = first + n;
-          last_time_ = out.time_codes(out.time_codes_size() - 1);
-          last_frame_at = absl::Now();
-          if (!on_chunk(out)) {
-            stopped = true;
-            return false;
-          }
-          return true;
-        });
+    absl::Status st = Routed(attempt).Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
+      const int n = ch.time_codes_size();
+      if (n == 0) return true;
+      // Frames before next_sequence_ were already delivered: drop them.
+      const uint64_t first = ch.first_sequence();
+      const int skip = first < next_sequence_
+                           ? static_cast<int>(std::min<uint64_t>(next_sequence_ - first, n))
+                           : 0;
+      if (skip == n) return true;
+      if (first_after_resume_) {
+        first_after_resume_ = false;
+        pending.next_sequence = first + skip;
+        pending.without_frames = absl::Now() - last_frame_at;
+        if (options_.on_resume) options_.on_resume(pending);
+        time_offset_ = last_time_ < 0 ? 0 : last_time_ + 1.0 / fps_ - ch.time_codes(skip);
+      }
+      out.Clear();
+      out.set_first_sequence(first + skip);
+      out.set_model_version(ch.model_version());
+      for (int i = skip; i < n; ++i) {
+        out.add_time_codes(ch.time_codes(i) + time_offset_);
+        const int token = i < ch.tokens_size() ? ch.tokens(i) : -1;
+        out.add_tokens(token);
+        run_length_ = token == last_token_ ? run_length_ + 1 : 1;
+        last_token_ = token;
+        const float* v = ch.values().data() + static_cast<size_t>(i) * dim_;
+        out.mutable_values()->Add(v, v + dim_);
+        if (window_ > 0) {
+          last_frames_.emplace_back(v, v + dim_);
+          if (static_cast<int>(last_frames_.size()) > window_) last_frames_.pop_front();
+        }
+      }
+      {
+        absl::MutexLock l(&mu_);
+        for (int i = skip; i < n && !queued_.empty(); ++i) {
+          if (--queued_.front().second <= 0) queued_.pop_front();
+        }
+      }
+      next_sequence_ = first + n;
+      last_time_ = out.time_codes(out.time_codes_size() - 1);
+      last_frame_at = absl::Now();
+      if (!on_chunk(out)) {
+        stopped = true;
+        return false;
+      }
+      return true;
+    });
     if (stopped) return absl::CancelledError("stopped by the client");
     if (!options_.resume || !IsBreak(st)) return st;
     pending = ResumeEvent{};

@@ -19,10 +19,10 @@
 // (first_sequence: no gap, no repeat), the same request otherwise (the seed
 // moved on by the sequence, so random tokens do not replay), and the pushed
 // tokens still queued — or, when none are, the token it was playing for the
-// rest of its clip, with the session's own mode as the fallback after it. Each attempt uses a new routing key ("<key>.<n>"), so
-// a replica that refuses (draining) is not asked again; attempts back off
-// from 50 ms to 1 s for up to Options::give_up. Time codes continue from the
-// last received one at the session's fps.
+// rest of its clip, with the session's own mode as the fallback after it. Each attempt uses a new
+// routing key ("<key>.<n>"), so a replica that refuses (draining) is not asked again; attempts back
+// off from 50 ms to 1 s for up to Options::give_up. Time codes continue from the last received one
+// at the session's fps.
 #ifndef UNDRIVEN_CLIENT_RESUME_H_
 #define UNDRIVEN_CLIENT_RESUME_H_
 
@@ -42,10 +42,10 @@ namespace undriven {
 
 struct ResumeEvent {
   std::string old_session, new_session;
-  absl::Status cause;               // why the stream broke
-  uint64_t next_sequence = 0;       // the first frame the new session sent
-  absl::Duration without_frames;    // last frame before the break -> first frame after
-  int attempts = 0;                 // CreateSession calls it took
+  absl::Status cause;             // why the stream broke
+  uint64_t next_sequence = 0;     // the first frame the new session sent
+  absl::Duration without_frames;  // last frame before the break -> first frame after
+  int attempts = 0;               // CreateSession calls it took
 };
 
 class ResumableSession {

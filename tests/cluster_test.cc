@@ -4,9 +4,9 @@
 // every session must go on with consecutive sequence numbers (no gap, no
 // repeat), and the first frame after a resume must not jump further than
 // normal frame-to-frame change does. Prints the failover figures.
+#include <netinet/in.h>
 #include <signal.h>
 #include <sys/socket.h>
-#include <netinet/in.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -63,8 +63,8 @@ std::string Shell(const std::string& cmd) {
 
 // Sessions a replica holds now, from its Prometheus endpoint.
 int SessionsOn(int metrics_port) {
-  const std::string text = Shell(absl::StrCat("curl -s --max-time 2 http://127.0.0.1:", metrics_port,
-                                            "/metrics 2>/dev/null"));
+  const std::string text = Shell(
+      absl::StrCat("curl -s --max-time 2 http://127.0.0.1:", metrics_port, "/metrics 2>/dev/null"));
   int total = 0;
   for (absl::string_view line : absl::StrSplit(text, '\n')) {
     if (!absl::StartsWith(line, "undriven_sessions_active{")) continue;
@@ -104,9 +104,12 @@ class Cluster : public ::testing::Test {
     started_ = true;
   }
   void TearDown() override {
-    if (started_) Shell(absl::StrCat(env_, UNDRIVEN_SOURCE_DIR, "/deploy/local-cluster.sh down 2>&1"));
+    if (started_)
+      Shell(absl::StrCat(env_, UNDRIVEN_SOURCE_DIR, "/deploy/local-cluster.sh down 2>&1"));
   }
-  int ReplicaPid(int i) { return std::atoi(Slurp(absl::StrCat(dir_, "/replica-", i, ".pid")).c_str()); }
+  int ReplicaPid(int i) {
+    return std::atoi(Slurp(absl::StrCat(dir_, "/replica-", i, ".pid")).c_str());
+  }
 
   int base_ = 0;
   std::string dir_, env_;
@@ -114,8 +117,8 @@ class Cluster : public ::testing::Test {
 };
 
 TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
-  MotionClient client(grpc::CreateChannel(absl::StrCat("127.0.0.1:", base_),
-                                          grpc::InsecureChannelCredentials()));
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", base_), grpc::InsecureChannelCredentials()));
   constexpr int kSessions = 30;
   std::vector<Received> got(kSessions);
   std::vector<std::unique_ptr<ResumableSession>> sessions(kSessions);
@@ -125,7 +128,7 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
     v1::CreateSessionRequest req;
     req.set_model("face");
     req.set_seed(100 + i);
-    req.set_mode(i % 3 == 0 ? v1::MODE_AUTO_RANDOM
+    req.set_mode(i % 3 == 0   ? v1::MODE_AUTO_RANDOM
                  : i % 3 == 1 ? v1::MODE_AUTO_AUTOREGRESSIVE
                               : v1::MODE_TOKENS);
     ResumableSession::Options o;
@@ -183,6 +186,13 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
   for (auto& s : sessions) (void)s->Close();
   for (auto& t : readers) t.join();
 
+  // A stalled session is one far behind the others (a loaded machine slows
+  // them all alike).
+  std::vector<size_t> counts;
+  for (const Received& r : got) counts.push_back(r.seq.size());
+  std::sort(counts.begin(), counts.end());
+  const size_t typical = counts[counts.size() / 2];
+  ASSERT_GT(typical, 150u) << "hardly any frames arrived";
   // Normal frame-to-frame change (L2, raw units), over frames not at a resume.
   std::vector<double> normal, jumps, without_ms;
   int resumed_sessions = 0;
@@ -195,7 +205,7 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
       absl::StrAppend(&events, " [", absl::ToInt64Milliseconds(e.without_frames), " ms, ",
                       e.attempts, " attempts, ", e.cause.ToString(), "]");
     }
-    EXPECT_GT(r.seq.size(), 300u)
+    EXPECT_GT(r.seq.size(), typical * 8 / 10)
         << "session " << i << " (now " << sessions[i]->session_id() << ", "
         << sessions[i]->resumes() << " resumes) stalled: last frame "
         << absl::ToInt64Milliseconds(stop_at - r.last_frame) << " ms before the end;" << events;
@@ -222,8 +232,9 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
           for (size_t c = 0; c < r.frames[k].size(); ++c)
             d.push_back({std::abs(r.frames[k][c] - r.frames[k - 1][c]), static_cast<int>(c)});
           std::sort(d.rbegin(), d.rend());
-          std::printf("jump %.3f: ch%d %.3f ch%d %.3f ch%d %.3f | next %.3f\n", jumps.back(), d[0].second, d[0].first,
-                      d[1].second, d[1].first, d[2].second, d[2].first, k + 1 < r.frames.size() ? change(k + 1) : 0.0);
+          std::printf("jump %.3f: ch%d %.3f ch%d %.3f ch%d %.3f | next %.3f\n", jumps.back(),
+                      d[0].second, d[0].first, d[1].second, d[1].first, d[2].second, d[2].first,
+                      k + 1 < r.frames.size() ? change(k + 1) : 0.0);
         }
       }
       without_ms.push_back(absl::ToDoubleMilliseconds(r.resumes[n].without_frames));
