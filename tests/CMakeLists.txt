@@ -43,37 +43,32 @@ undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core
 # A client not written in C++: Python gRPC against the server binary.
 add_executable(make_test_model make_test_model.cc)
 target_link_libraries(make_test_model PRIVATE undriven::policy undriven::tokens undriven::checkpoint)
-add_test(NAME PythonClient.EndToEnd
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/e2e_client_test.py
-          $<TARGET_FILE:undriven-server> $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
-set_tests_properties(PythonClient.EndToEnd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
+# undriven_python_test(<name> <script> <timeout> ARGS...): a Python program
+# (Debian's python3) that exits 0, or 77 to skip with its message.
+function(undriven_python_test name script timeout)
+  add_test(NAME ${name} COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/${script} ${ARGN})
+  set_tests_properties(${name} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT ${timeout})
+endfunction()
+set(SERVER_BIN $<TARGET_FILE:undriven-server>)
+set(CLI_BIN $<TARGET_FILE:undriven>)
+set(MODELS ${PROJECT_SOURCE_DIR}/models)
+undriven_python_test(PythonClient.EndToEnd python/e2e_client_test.py 120
+  ${SERVER_BIN} $<TARGET_FILE:make_test_model> ${CMAKE_BINARY_DIR}/python)
 # Unreal's Live Link Face protocol: the CLI's datagrams decoded in Python from the spec.
-add_test(NAME LiveLinkBridge.PythonDecoderReadsEveryFrame
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/livelink_receiver_test.py
-          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
-set_tests_properties(LiveLinkBridge.PythonDecoderReadsEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+undriven_python_test(LiveLinkBridge.PythonDecoderReadsEveryFrame python/livelink_receiver_test.py 60
+  ${SERVER_BIN} ${CLI_BIN} ${MODELS})
 # The VMC protocol (OSC over UDP): the CLI's bundles received by liblo.
-add_test(NAME VmcBridge.LibloReceivesEveryFrame
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_receiver_test.py
-          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
-set_tests_properties(VmcBridge.LibloReceivesEveryFrame PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 60)
+undriven_python_test(VmcBridge.LibloReceivesEveryFrame python/vmc_receiver_test.py 60
+  ${SERVER_BIN} ${CLI_BIN} ${MODELS})
 # `undriven vmc --listen` (Assistant): liblo as the tracker and as the receiver.
-add_test(NAME VmcBridge.FollowsATrackerThenIdles
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/vmc_assistant_test.py
-          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models)
-set_tests_properties(VmcBridge.FollowsATrackerThenIdles PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 90)
+undriven_python_test(VmcBridge.FollowsATrackerThenIdles python/vmc_assistant_test.py 90
+  ${SERVER_BIN} ${CLI_BIN} ${MODELS})
 # `undriven web` in headless Chromium on the shipped face and body.
-add_test(NAME WebBridge.ChromiumShowsFaceAndBody
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/web/web_test.py
-          $<TARGET_FILE:undriven-server> $<TARGET_FILE:undriven> ${PROJECT_SOURCE_DIR}/models
-          ${CMAKE_BINARY_DIR}/web ${CMAKE_BINARY_DIR}/web-test)
-set_tests_properties(WebBridge.ChromiumShowsFaceAndBody PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
-
+undriven_python_test(WebBridge.ChromiumShowsFaceAndBody web/web_test.py 300
+  ${SERVER_BIN} ${CLI_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/web ${CMAKE_BINARY_DIR}/web-test)
 # The installable Python package (client/python) against the shipped face.
-add_test(NAME PythonPackage.StreamPushDrive
-  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/python/package_test.py
-          $<TARGET_FILE:undriven-server> ${PROJECT_SOURCE_DIR}/models ${CMAKE_BINARY_DIR}/python)
-set_tests_properties(PythonPackage.StreamPushDrive PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 90)
+undriven_python_test(PythonPackage.StreamPushDrive python/package_test.py 90
+  ${SERVER_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/python)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)

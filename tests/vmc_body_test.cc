@@ -45,6 +45,14 @@ class ShippedBody : public ::testing::Test {
     absl::StatusOr<Eigen::MatrixXd> f = BodyFeatures(clip, rig, "reference");
     ASSERT_TRUE(f.ok()) << f.status();
     reference_ = f->col(0).cast<float>();
+    // The reference's pose, and the character's left (left hip minus right,
+    // level) and forward in the rig's frame.
+    model_->kinematics()->Pose(reference_.data(), &ref_rot_, &ref_pos_);
+    left_ = ref_pos_[rig.skeleton.FindJoint("UpperLeg_L")] -
+            ref_pos_[rig.skeleton.FindJoint("UpperLeg_R")];
+    left_.y() = 0;
+    left_.normalize();
+    forward_ = left_.cross(Eigen::Vector3d::UnitY());
   }
   std::map<std::string, VmcBodyMapper::Bone> BonesOf(const VmcBodyMapper& mapper,
                                                      const Eigen::VectorXf& x) {
@@ -55,6 +63,9 @@ class ShippedBody : public ::testing::Test {
   std::shared_ptr<const MotionModel> model_;
   VmcBodyMapping mapping_;
   Eigen::VectorXf reference_;
+  std::vector<Eigen::Matrix3d> ref_rot_;
+  std::vector<Eigen::Vector3d> ref_pos_;
+  Eigen::Vector3d left_, forward_;
 };
 
 // Standing as in the reference: the spine, head and legs are the avatar's
@@ -97,19 +108,12 @@ TEST_F(ShippedBody, AHeadTurnedLeftIsANegativeUnityYaw) {
   const BodyKinematics& kin = *model_->kinematics();
   const int head = kin.rig().skeleton.FindJoint("Head");
   const int neck = kin.rig().skeleton.FindJoint("Neck");
-  std::vector<Eigen::Matrix3d> g;
-  std::vector<Eigen::Vector3d> p;
-  kin.Pose(reference_.data(), &g, &p);
-  // The character's left in the rig: the left hip minus the right, level.
-  Eigen::Vector3d left =
-      p[kin.rig().skeleton.FindJoint("UpperLeg_L")] - p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
-  left.y() = 0;
-  const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
+  const std::vector<Eigen::Matrix3d>& g = ref_rot_;
   // A turn about +Y by +30 degrees takes forward toward left in the rig's
   // right-handed frame exactly when forward x up points left; check, then turn.
   const Eigen::Matrix3d turn =
       Eigen::AngleAxisd(30 * M_PI / 180, Eigen::Vector3d::UnitY()).toRotationMatrix();
-  ASSERT_GT((turn * forward).dot(left), 0.4);
+  ASSERT_GT((turn * forward_).dot(left_), 0.4);
   Eigen::VectorXf x = reference_;
   const int f = kin.FeatureOf(head);
   double r6[6];
@@ -131,17 +135,9 @@ TEST_F(ShippedBody, FramesCarryRootBonesOkAndTimeAndTheRootWalks) {
   absl::StatusOr<VmcBodyMapper> mapper =
       VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
   ASSERT_TRUE(mapper.ok()) << mapper.status();
-  const BodyKinematics& kin = *model_->kinematics();
-  std::vector<Eigen::Matrix3d> g;
-  std::vector<Eigen::Vector3d> p;
-  kin.Pose(reference_.data(), &g, &p);
-  Eigen::Vector3d left =
-      p[kin.rig().skeleton.FindJoint("UpperLeg_L")] - p[kin.rig().skeleton.FindJoint("UpperLeg_R")];
-  left.y() = 0;
-  const Eigen::Vector3d forward = left.normalized().cross(Eigen::Vector3d::UnitY());
   Eigen::VectorXf x = reference_;
-  x[1] = static_cast<float>(100 * forward.x());  // 100 cm/s forward, in the heading frame
-  x[2] = static_cast<float>(100 * forward.z());
+  x[1] = static_cast<float>(100 * forward_.x());  // 100 cm/s forward, in the heading frame
+  x[2] = static_cast<float>(100 * forward_.z());
   x[3] = 0;
   std::vector<OscMessage> msgs;
   for (int t = 0; t < 31; ++t) msgs = mapper->Frame(x.data(), t / 30.0);
