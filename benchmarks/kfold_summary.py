@@ -46,7 +46,8 @@ def main():
     root = sys.argv[3] if len(sys.argv) > 3 else f"/tmp/undriven-kfold-{kind}"
     cols = ["PCA FD-5", "PCA FD-10", "Vel FD-5"]
     per_fold, defaults, order = [], [], []
-    for f in range(k):
+    present = [f for f in range(k) if os.path.exists(f"benchmarks/results/kfold_{kind}_fold{f}.md")]
+    for f in present:
         header, rows = table(f"benchmarks/results/kfold_{kind}_fold{f}.md")
         per_fold.append(rows)
         for name in rows:
@@ -55,7 +56,8 @@ def main():
         log = os.path.join(root, f"{kind}-fold{f}.train.log")
         m = re.search(r"default tokens: (\w+)", open(log).read()) if os.path.exists(log) else None
         defaults.append(m.group(1) if m else "uniform")
-    print(f"### {kind}: take-level {k}-fold cross-validation (mean ± std, min–max over folds)\n")
+    done = "" if len(present) == k else f", folds {', '.join(map(str, present))} of {k}"
+    print(f"### {kind}: take-level {k}-fold cross-validation{done} (mean ± std, min–max over folds)\n")
     print("| Method | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for name in order:
@@ -71,8 +73,8 @@ def main():
         print(f"| {name} | " + " | ".join(cells) + " |")
     wins = {c: 0 for c in cols[:2]}
     lines = []
-    for f, rows in enumerate(per_fold):
-        ours = rows.get("Ours-R" + SUFFIX[defaults[f]])
+    for f, rows in zip(present, per_fold):
+        ours = rows.get("Ours-R" + SUFFIX[defaults[present.index(f)]])
         refs = [rows.get("SRandom-5"), rows.get("SRandom-5 (clips by take)")]
         if not ours or not all(refs):
             continue
@@ -85,7 +87,7 @@ def main():
                            f"{' (wins)' if beat else ' (loses)'}")
         lines.append(f"- fold {f}: default tokens {defaults[f]}; " + "; ".join(verdict))
     print(f"\nOurs-R with each fold's default tokens below both SRandom-5 variants: "
-          f"FD-5 in {wins['PCA FD-5']}/{k} folds, FD-10 in {wins['PCA FD-10']}/{k}.")
+          f"FD-5 in {wins['PCA FD-5']}/{len(present)} folds, FD-10 in {wins['PCA FD-10']}/{len(present)}.")
     print("\n".join(lines))
 
 
