@@ -14,7 +14,7 @@ undriven_library(web_bridge
 
 undriven_binary(undriven
   SRCS cli_main.cc
-  DEPS undriven::client undriven::vmc_body undriven::web_bridge undriven::data undriven::util absl::flags
+  DEPS undriven::client undriven::vmc_body undriven::web_bridge undriven::health_proto undriven::data undriven::util absl::flags
        absl::strings absl::str_format)
 # The page `undriven web` serves by default: client/web/build.sh writes it here.
 target_compile_definitions(undriven PRIVATE UNDRIVEN_WEB_ROOT="${PROJECT_BINARY_DIR}/web"

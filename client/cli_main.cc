@@ -17,6 +17,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
@@ -43,6 +44,7 @@
 #include "engine/data/face_features.h"
 #include "engine/util/command_line.h"
 #include "engine/util/file.h"
+#include "proto/grpc/health/v1/health.grpc.pb.h"
 
 ABSL_FLAG(std::string, server, "localhost:50051", "the server's host:port");
 ABSL_FLAG(std::string, admin_server, "localhost:50053",
@@ -125,7 +127,8 @@ constexpr char kUsage[] =
     "          shows live sessions, over a WebSocket bridge, until interrupted\n"
     "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
     "  encode  the tokens of a take (--file: Live Link CSV or BVH), as push segments\n"
-    "  reload  ask the server to look for new model versions";
+    "  reload  ask the server to look for new model versions\n"
+    "  health  grpc.health.v1 Check (--model: one model): prints the status, exit 0 if SERVING";
 
 // Errors from the server read "CODE: message".
 absl::Status FromServer(const absl::Status& s) {
@@ -778,11 +781,33 @@ absl::Status Web(MotionClient& client, double seconds) {
   return absl::OkStatus();
 }
 
+// `undriven health`: grpc.health.v1 Check (service "" = the whole server),
+// for container health checks: OK only when SERVING.
+absl::Status Health() {
+  absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> creds = ChannelCredentials(
+      {absl::GetFlag(FLAGS_tls_ca), absl::GetFlag(FLAGS_tls_cert), absl::GetFlag(FLAGS_tls_key)});
+  if (!creds.ok()) return absl::InvalidArgumentError(creds.status().message());
+  auto stub =
+      grpc::health::v1::Health::NewStub(grpc::CreateChannel(absl::GetFlag(FLAGS_server), *creds));
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(3));
+  grpc::health::v1::HealthCheckRequest req;
+  req.set_service(absl::GetFlag(FLAGS_model));
+  grpc::health::v1::HealthCheckResponse resp;
+  if (grpc::Status s = stub->Check(&ctx, req, &resp); !s.ok()) return FromServer(FromGrpc(s));
+  const std::string name = grpc::health::v1::HealthCheckResponse::ServingStatus_Name(resp.status());
+  std::printf("%s\n", name.c_str());
+  if (resp.status() != grpc::health::v1::HealthCheckResponse::SERVING)
+    return absl::UnavailableError(absl::StrCat(absl::GetFlag(FLAGS_server), " is ", name));
+  return absl::OkStatus();
+}
+
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info", "stream", "push",   "drive",  "livelink",
-                                             "vmc",  "web",    "tokens", "encode", "reload"};
+  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",
+                                             "livelink", "vmc",    "web",   "tokens",
+                                             "encode",   "reload", "health"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -793,6 +818,7 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags()).ok())
     return stream.status();
   if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
+  if (command == "health") return Health();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
   if (!client.ok()) return client.status();
   MotionClient& c = **client;
@@ -820,8 +846,8 @@ int main(int argc, char** argv) {
     return undriven::ExitCode(
         "undriven",
         absl::InvalidArgumentError(
-            "expected one command: info, stream, push, drive, livelink, vmc, web, tokens, encode "
-            "or reload (--help)"));
+            "expected one command: info, stream, push, drive, livelink, vmc, web, tokens, encode, "
+            "reload or health (--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

@@ -10,7 +10,7 @@ PACKAGES=(
   prometheus-cpp-dev zlib1g-dev
   python3 python3-grpcio python3-protobuf python3-liblo
   gnuplot-nox clang-format openssl clang libclang-rt-14-dev
-  libcivetweb-dev chromium nginx-core curl
+  libcivetweb-dev chromium nginx-core curl python3-yaml
 )
 # The browser page (client/web) is bundled with npm; the machine's Node.js
 # and npm where present, else Debian's.

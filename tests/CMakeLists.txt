@@ -66,6 +66,9 @@ undriven_python_test(VmcBridge.FollowsATrackerThenIdles python/vmc_assistant_tes
 # `undriven web` in headless Chromium on the shipped face and body.
 undriven_python_test(WebBridge.ChromiumShowsFaceAndBody web/web_test.py 300
   ${SERVER_BIN} ${CLI_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/web ${CMAKE_BINARY_DIR}/web-test)
+# deploy/: Kubernetes manifests, Dockerfile, Grafana dashboard, Prometheus config.
+undriven_python_test(Deploy.ManifestsDockerfileDashboardCheckOut deploy/check_deploy.py 60
+  ${PROJECT_SOURCE_DIR})
 # The installable Python package (client/python) against the shipped face.
 undriven_python_test(PythonPackage.StreamPushDrive python/package_test.py 90
   ${SERVER_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/python)

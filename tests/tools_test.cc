@@ -295,7 +295,10 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
       UNDRIVEN_CLI_BIN + " tokens --server=127.0.0.1:$port --model=face; " + UNDRIVEN_CLI_BIN +
       " stream --server=127.0.0.1:$port --seconds=1 --unpaced --format=livelink --out=$log.csv; " +
       UNDRIVEN_CLI_BIN +
-      " encode --server=127.0.0.1:$port --model=face --file=$log.csv; echo encode_rc=$?; "
+      " encode --server=127.0.0.1:$port --model=face --file=$log.csv; echo encode_rc=$?; " +
+      UNDRIVEN_CLI_BIN + " health --server=127.0.0.1:$port; echo health_rc=$?; " +
+      UNDRIVEN_CLI_BIN +
+      " health --server=127.0.0.1:$port --model=nosuch; echo nosuch_rc=$?; "
       "kill -TERM $pid; wait $pid; cat $log";
   Result r = RunCommand("bash -c '" + script + "'");
   EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
@@ -316,6 +319,9 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   EXPECT_NE(r.output.find("% of training frames"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("encode_rc=0"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find(".csv: 30 frames at 30 fps"), std::string::npos) << r.output;
+  // The container health check.
+  EXPECT_NE(r.output.find("SERVING\nhealth_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("nosuch_rc=1"), std::string::npos) << r.output;
 }
 
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener
