@@ -66,6 +66,10 @@ undriven_python_test(VmcBridge.FollowsATrackerThenIdles python/vmc_assistant_tes
 # `undriven web` in headless Chromium on the shipped face and body.
 undriven_python_test(WebBridge.ChromiumShowsFaceAndBody web/web_test.py 300
   ${SERVER_BIN} ${CLI_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/web ${CMAKE_BINARY_DIR}/web-test)
+# The Python client's resume through nginx and a killed replica.
+undriven_python_test(PythonClient.ResumesThroughNginxAfterAKill python/failover_test.py 120
+  ${PROJECT_SOURCE_DIR} ${SERVER_BIN} ${MODELS})
+set_tests_properties(PythonClient.ResumesThroughNginxAfterAKill PROPERTIES LABELS cluster)
 # deploy/: Kubernetes manifests, Dockerfile, Grafana dashboard, Prometheus config.
 undriven_python_test(Deploy.ManifestsDockerfileDashboardCheckOut deploy/check_deploy.py 60
   ${PROJECT_SOURCE_DIR})

@@ -1,4 +1,4 @@
 """Python client for the Undriven motion service."""
-from undriven.client import Client, Frame
+from undriven.client import Client, Frame, ResumeEvent
 
-__all__ = ["Client", "Frame"]
+__all__ = ["Client", "Frame", "ResumeEvent"]

@@ -4,8 +4,11 @@ Frames come as iterators of `Frame`: one per generated frame, in order, with
 its sequence number, time code (seconds), token and raw feature values in
 the header's order (`Client.info(model).feature_names`).
 """
+import collections
 import queue
+import secrets
 import threading
+import time
 from typing import Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
 
 import grpc
@@ -23,6 +26,21 @@ _DRAWS = {
     "uniform": motion_pb2.TOKEN_DRAW_UNIFORM,
     "data_frequency": motion_pb2.TOKEN_DRAW_DATA_FREQUENCY,
 }
+
+
+# Stream ends worth resuming (the replica or the path to it went away); see
+# client/resume.h, which this follows.
+_BREAKS = {grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.INTERNAL, grpc.StatusCode.CANCELLED,
+           grpc.StatusCode.DEADLINE_EXCEEDED}
+
+
+class ResumeEvent(NamedTuple):
+    old_session: str
+    new_session: str
+    cause: str
+    next_sequence: int
+    without_frames: float  # seconds from the last frame before the break to the first after
+    attempts: int
 
 
 class Frame(NamedTuple):
@@ -143,9 +161,19 @@ class Client:
                                        metadata=self._metadata).frames_generated
 
     def stream(self, seconds: Optional[float] = None, frames: Optional[int] = None,
+               resume: bool = False, on_resume=None, give_up: float = 60.0,
                **kw) -> Iterator[Frame]:
         """Creates a session, yields its frames (`seconds` of motion, `frames`, or until the
-        caller stops iterating) and closes it."""
+        caller stops iterating) and closes it.
+
+        `resume=True`: the session outlives its replica behind a proxy (deploy/nginx): calls
+        carry an `x-undriven-session-key`, and when the stream breaks the session is created
+        again from the frames already received (initial_frames, first_sequence, the token it
+        was on), so sequence numbers and time codes go on without a gap; `on_resume` gets a
+        ResumeEvent each time."""
+        if resume:
+            yield from self._resumable(seconds, frames, on_resume, give_up, **kw)
+            return
         s = self.create(**kw)
         limit = frames
         if seconds is not None:
@@ -155,6 +183,106 @@ class Client:
         finally:
             try:
                 self.close_session(s.session_id)
+            except grpc.RpcError:
+                pass
+
+    def _resumable(self, seconds, frames, on_resume, give_up, **kw) -> Iterator[Frame]:
+        key = secrets.token_hex(16)
+        req = self._request(**kw)
+
+        def md(attempt):
+            return self._metadata + (("x-undriven-session-key",
+                                      key if attempt == 0 else f"{key}.{attempt}"),)
+        attempt = 0
+        s = self._stub.CreateSession(req, timeout=self._timeout, metadata=md(0))
+        session, h = s.session_id, s.header
+        fps = h.fps or 30.0
+        window = self.info(h.model_name).window
+        limit = frames if seconds is None else int(round(seconds * fps))
+        last = collections.deque(maxlen=window)
+        next_seq, last_time, offset, n = 0, None, 0.0, 0
+        last_token, run = -1, 0
+        pending = None  # (old session, cause, when the last frame came, attempts)
+        last_at = time.monotonic()
+        try:
+            while True:
+                call = self._stub.Subscribe(motion_pb2.SubscribeRequest(session_id=session),
+                                            metadata=md(attempt))
+                cause = None
+                try:
+                    for m in call:
+                        kind = m.WhichOneof("kind")
+                        if kind == "status":
+                            if m.status.code == grpc.StatusCode.UNAVAILABLE.value[0]:
+                                cause = f"UNAVAILABLE: {m.status.message}"
+                            break
+                        if kind != "chunk":
+                            continue
+                        c = m.chunk
+                        for i in range(len(c.time_codes)):
+                            seq = c.first_sequence + i
+                            if seq < next_seq:
+                                continue
+                            if pending is not None:
+                                if on_resume is not None:
+                                    on_resume(ResumeEvent(pending[0], session, pending[1], seq,
+                                                          time.monotonic() - pending[2],
+                                                          pending[3]))
+                                if last_time is not None:
+                                    offset = last_time + 1.0 / fps - c.time_codes[i]
+                                pending = None
+                            values = list(c.values[i * h.dim:(i + 1) * h.dim])
+                            f = Frame(seq, c.time_codes[i] + offset, c.tokens[i], values,
+                                      c.model_version)
+                            last.append(values)
+                            run = run + 1 if f.token == last_token else 1
+                            last_token, next_seq, last_time = f.token, seq + 1, f.time
+                            last_at = time.monotonic()
+                            yield f
+                            n += 1
+                            if limit is not None and n >= limit:
+                                return
+                except grpc.RpcError as e:
+                    if e.code() not in _BREAKS:
+                        raise
+                    cause = f"{e.code().name}: {e.details()}"
+                finally:
+                    call.cancel()
+                if cause is None:
+                    return  # the session ended (closed, or an error that is the answer)
+                # Create it again, through the proxy, from what we have.
+                r = motion_pb2.CreateSessionRequest()
+                r.CopyFrom(req)
+                r.first_sequence = next_seq
+                r.seed = (req.seed ^ (next_seq * 0x9E3779B97F4A7C15)) & (2 ** 64 - 1)
+                r.initial_frames.extend(v for f in last for v in f)
+                if last_token >= 0 and req.mode != motion_pb2.MODE_TOKENS:
+                    r.mode, r.fallback_mode = motion_pb2.MODE_TOKENS, req.mode
+                deadline, backoff, tries = time.monotonic() + give_up, 0.05, 0
+                while True:
+                    attempt += 1
+                    tries += 1
+                    try:
+                        s2 = self._stub.CreateSession(r, timeout=1.0, metadata=md(attempt))
+                        break
+                    except grpc.RpcError as e:
+                        if e.code() not in _BREAKS or time.monotonic() > deadline:
+                            raise
+                        time.sleep(backoff)
+                        backoff = min(1.0, backoff * 2)
+                if last_token >= 0:  # finish the token it was on, then its own mode
+                    clip = req.clip_frames or 20
+                    self._stub.PushTokens(motion_pb2.PushTokensRequest(
+                        session_id=s2.session_id, replace=True,
+                        segments=[motion_pb2.TokenSegment(token=last_token,
+                                                          frames=max(1, clip - run))]),
+                        timeout=self._timeout, metadata=md(attempt))
+                pending = (session, cause, last_at, tries)
+                session = s2.session_id
+        finally:
+            try:
+                self._stub.CloseSession(motion_pb2.CloseSessionRequest(session_id=session),
+                                        timeout=self._timeout, metadata=md(attempt))
             except grpc.RpcError:
                 pass
 
