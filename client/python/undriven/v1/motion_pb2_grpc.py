@@ -6,7 +6,14 @@ from undriven.v1 import motion_pb2 as undriven_dot_v1_dot_motion__pb2
 
 
 class MotionServiceStub(object):
-    """Missing associated documentation comment in .proto file."""
+    """Many replicas (deploy/nginx/undriven.conf): a session lives in one
+    replica's memory, so every call about it must reach that replica. Clients
+    send the metadata "x-undriven-session-key: <key>" on CreateSession and on
+    every later call about the session (a key of their own choosing, random,
+    128 bits); the proxy hashes on it. The server does not read it. When the
+    replica goes away the client creates the session again with a new key,
+    initial_frames and first_sequence (client/resume.h does all of this).
+    """
 
     def __init__(self, channel):
         """Constructor.
@@ -57,7 +64,14 @@ class MotionServiceStub(object):
 
 
 class MotionServiceServicer(object):
-    """Missing associated documentation comment in .proto file."""
+    """Many replicas (deploy/nginx/undriven.conf): a session lives in one
+    replica's memory, so every call about it must reach that replica. Clients
+    send the metadata "x-undriven-session-key: <key>" on CreateSession and on
+    every later call about the session (a key of their own choosing, random,
+    128 bits); the proxy hashes on it. The server does not read it. When the
+    replica goes away the client creates the session again with a new key,
+    initial_frames and first_sequence (client/resume.h does all of this).
+    """
 
     def CreateSession(self, request, context):
         """Missing associated documentation comment in .proto file."""
@@ -168,7 +182,14 @@ def add_MotionServiceServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class MotionService(object):
-    """Missing associated documentation comment in .proto file."""
+    """Many replicas (deploy/nginx/undriven.conf): a session lives in one
+    replica's memory, so every call about it must reach that replica. Clients
+    send the metadata "x-undriven-session-key: <key>" on CreateSession and on
+    every later call about the session (a key of their own choosing, random,
+    128 bits); the proxy hashes on it. The server does not read it. When the
+    replica goes away the client creates the session again with a new key,
+    initial_frames and first_sequence (client/resume.h does all of this).
+    """
 
     @staticmethod
     def CreateSession(request,
