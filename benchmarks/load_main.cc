@@ -57,6 +57,12 @@ ABSL_FLAG(std::string, admin_server, "127.0.0.1:50053",
 ABSL_FLAG(int, channels, 4, "gRPC connections the sessions are spread over");
 ABSL_FLAG(int, frames_per_message, 1,
           "frames the server sends per message, made ahead of time (1..8)");
+ABSL_FLAG(bool, crowd, false,
+          "crowds instead of sessions: --crowds crowds of --characters characters each, one "
+          "stream per crowd (CreateCrowd / SubscribeCrowd); lateness and gaps per character frame");
+ABSL_FLAG(int, crowds, 1, "--crowd: crowds");
+ABSL_FLAG(int, characters, 1000, "--crowd: characters per crowd");
+ABSL_FLAG(bool, quantize, false, "--crowd: 16-bit values (CROWD_ENCODING_UINT16)");
 
 namespace undriven {
 namespace {
@@ -75,6 +81,9 @@ struct Options {
   double reload_every = 5;
   int channels = 4;
   int frames_per_message = 1;
+  bool crowd = false;
+  int crowds = 1, characters = 1000;
+  bool quantize = false;
 };
 
 double CpuSeconds(int pid) {
@@ -163,6 +172,102 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
   std::condition_variable cv_;
   bool done_ = false;
 };
+
+// One crowd's stream: per message (one tick's frames of a range of
+// characters), every character frame in it arrived at the same time; its
+// due time is tick / fps after tick 0's first message arrived. Lateness is
+// kept per message with its number of character frames (a weighted sample).
+class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
+ public:
+  CrowdReader(v1::MotionService::Stub* stub, const std::string& crowd,
+              const std::atomic<Clock::rep>* measure_from,
+              const std::atomic<Clock::rep>* measure_until, double fps)
+      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps) {
+    req_.set_crowd_id(crowd);
+    stub->async()->SubscribeCrowd(&ctx_, &req_, this);
+    StartRead(&msg_);
+    StartCall();
+  }
+  void OnReadDone(bool ok) override {
+    if (!ok) return;
+    const auto now = Clock::now();
+    if (msg_.has_header()) {
+      count_ = msg_.header().count();
+    } else if (msg_.has_frames()) {
+      const auto& f = msg_.frames();
+      // Every character exactly once per tick, ticks consecutive.
+      if (f.tick() != tick_ || f.first_character() != next_char_) {
+        const uint64_t have = tick_ * count_ + next_char_;
+        const uint64_t got = f.tick() * count_ + f.first_character();
+        gaps_ += got > have ? static_cast<int64_t>(got - have) : 1;
+      }
+      if (!started_) {
+        started_ = true;
+        t0_ = now;
+        first_tick_ = f.tick();
+      }
+      tick_ = f.tick();
+      next_char_ = f.first_character() + f.characters();
+      if (next_char_ >= count_) {
+        next_char_ = 0;
+        ++tick_;
+      }
+      const Clock::rep ticks = now.time_since_epoch().count();
+      if (ticks >= measure_from_->load(std::memory_order_relaxed) &&
+          ticks < measure_until_->load(std::memory_order_relaxed)) {
+        const double late = std::chrono::duration<double>(now - t0_).count() -
+                            static_cast<double>(f.tick() - first_tick_) / fps_;
+        lateness_.emplace_back(std::max(0.0, late), f.characters());
+        frames_ += f.characters();
+      }
+    }
+    StartRead(&msg_);
+  }
+  void OnDone(const grpc::Status& s) override {
+    std::lock_guard<std::mutex> l(mu_);
+    status_ = s;
+    done_ = true;
+    cv_.notify_all();
+  }
+  void Cancel() { ctx_.TryCancel(); }
+  void Wait() {
+    std::unique_lock<std::mutex> l(mu_);
+    cv_.wait(l, [&] { return done_; });
+  }
+  int64_t frames_ = 0, gaps_ = 0;
+  std::vector<std::pair<double, uint32_t>> lateness_;  // (seconds, character frames)
+  grpc::Status status_;
+
+ private:
+  grpc::ClientContext ctx_;
+  v1::SubscribeCrowdRequest req_;
+  v1::CrowdStreamMessage msg_;
+  const std::atomic<Clock::rep>* measure_from_;
+  const std::atomic<Clock::rep>* measure_until_;
+  double fps_;
+  uint64_t count_ = 0, tick_ = 0, first_tick_ = 0;
+  uint32_t next_char_ = 0;
+  bool started_ = false;
+  Clock::time_point t0_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool done_ = false;
+};
+
+// The p-quantile of weighted samples.
+double WeightedPercentile(std::vector<std::pair<double, uint32_t>>& v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  uint64_t total = 0;
+  for (const auto& [x, w] : v) total += w;
+  const double want = p * static_cast<double>(total - 1);
+  uint64_t seen = 0;
+  for (const auto& [x, w] : v) {
+    seen += w;
+    if (static_cast<double>(seen) > want) return x;
+  }
+  return v.back().first;
+}
 
 double Percentile(std::vector<double>& v, double p) {
   if (v.empty()) return 0;
@@ -315,7 +420,88 @@ Tally Finish(Fleet* f) {
   return t;
 }
 
+// --crowd: C crowds of N characters, one stream each, for the same window.
+int RunCrowds(const Options& o) {
+  Fleet fleet;
+  Connect(o, &fleet);
+  const auto start = Clock::now();
+  std::atomic<Clock::rep> from_ticks{std::numeric_limits<Clock::rep>::max()};
+  std::atomic<Clock::rep> until_ticks{std::numeric_limits<Clock::rep>::max()};
+  std::vector<std::unique_ptr<CrowdReader>> readers;
+  std::vector<std::string> ids;
+  int failures = 0;
+  std::string first_error;
+  for (int i = 0; i < o.crowds; ++i) {
+    std::this_thread::sleep_until(start + std::chrono::microseconds(static_cast<int64_t>(
+                                              o.ramp * 1e6 * i / std::max(1, o.crowds))));
+    v1::CreateCrowdRequest req;
+    req.mutable_defaults()->set_fps(o.fps);
+    req.mutable_defaults()->set_seed(static_cast<uint64_t>(i) + 1);
+    req.mutable_defaults()->set_mode(o.mode == "tokens" ? v1::MODE_TOKENS : v1::MODE_AUTO_RANDOM);
+    req.set_count(static_cast<uint32_t>(o.characters));
+    req.set_encoding(o.quantize ? v1::CROWD_ENCODING_UINT16 : v1::CROWD_ENCODING_FLOAT);
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+    v1::CreateCrowdResponse resp;
+    grpc::Status s = fleet.stub(i)->CreateCrowd(&ctx, req, &resp);
+    if (!s.ok()) {
+      if (first_error.empty()) first_error = s.error_message();
+      ++failures;
+      continue;
+    }
+    ids.push_back(resp.crowd_id());
+    readers.push_back(std::make_unique<CrowdReader>(fleet.stub(i), resp.crowd_id(), &from_ticks,
+                                                    &until_ticks, o.fps));
+  }
+  const auto measure_from =
+      std::max(start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500),
+               Clock::now() + std::chrono::milliseconds(500));
+  const auto end = measure_from + std::chrono::milliseconds(static_cast<int64_t>(o.seconds * 1000));
+  until_ticks.store(end.time_since_epoch().count());
+  from_ticks.store(measure_from.time_since_epoch().count());
+  std::this_thread::sleep_until(measure_from);
+  const double cpu0 = CpuSeconds(o.server_pid);
+  std::this_thread::sleep_until(end);
+  const double cpu1 = CpuSeconds(o.server_pid);
+  for (auto& r : readers) r->Cancel();
+  int64_t frames = 0, gaps = 0;
+  int broken = 0;
+  std::vector<std::pair<double, uint32_t>> late;
+  for (auto& r : readers) {
+    r->Wait();
+    frames += r->frames_;
+    gaps += r->gaps_;
+    late.insert(late.end(), r->lateness_.begin(), r->lateness_.end());
+    if (!r->status_.ok() && r->status_.error_code() != grpc::StatusCode::CANCELLED) ++broken;
+  }
+  for (size_t i = 0; i < ids.size(); ++i) {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+    v1::CloseCrowdRequest req;
+    req.set_crowd_id(ids[i]);
+    v1::CloseCrowdResponse resp;
+    (void)fleet.stub(i)->CloseCrowd(&ctx, req, &resp);
+  }
+  const double expected = static_cast<double>(readers.size()) * o.characters * o.fps * o.seconds;
+  const double p50 = WeightedPercentile(late, 0.5) * 1e3;
+  const double p99 = WeightedPercentile(late, 0.99) * 1e3;
+  const double mx = late.empty() ? 0 : late.back().first * 1e3;  // sorted by WeightedPercentile
+  const double cpu = cpu0 >= 0 && cpu1 >= 0 ? cpu1 - cpu0 : -1;
+  std::printf(
+      "crowds=%zu characters=%d sessions=%zu fps=%.0f seconds=%.1f mode=%s quantize=%d "
+      "frames=%lld expected=%.0f (%.1f%%) gaps=%lld broken=%d create_failures=%d lateness_ms "
+      "p50=%.2f p99=%.2f max=%.2f server_cpu_s=%.2f server_cpu_us_per_frame=%.2f\n",
+      readers.size(), o.characters, readers.size() * static_cast<size_t>(o.characters), o.fps,
+      o.seconds, o.mode.c_str(), o.quantize ? 1 : 0, static_cast<long long>(frames), expected,
+      100.0 * frames / std::max(1.0, expected), static_cast<long long>(gaps), broken, failures, p50,
+      p99, mx, cpu, cpu >= 0 && frames > 0 ? cpu / frames * 1e6 : -1.0);
+  if (!first_error.empty())
+    std::fprintf(stderr, "first CreateCrowd error: %s\n", first_error.c_str());
+  return 0;
+}
+
 int Run(const Options& o) {
+  if (o.crowd) return RunCrowds(o);
   Fleet fleet;
   Connect(o, &fleet);
   const auto start = Clock::now();
@@ -376,6 +562,12 @@ absl::StatusOr<Options> OptionsFromFlags() {
   o.admin_server = absl::GetFlag(FLAGS_admin_server);
   o.channels = absl::GetFlag(FLAGS_channels);
   o.frames_per_message = absl::GetFlag(FLAGS_frames_per_message);
+  o.crowd = absl::GetFlag(FLAGS_crowd);
+  o.crowds = absl::GetFlag(FLAGS_crowds);
+  o.characters = absl::GetFlag(FLAGS_characters);
+  o.quantize = absl::GetFlag(FLAGS_quantize);
+  if (o.crowds < 1 || o.characters < 1)
+    return absl::InvalidArgumentError("need --crowds >= 1 and --characters >= 1");
   if (absl::Status s = CheckChoice("mode", o.mode, {"random", "tokens"}); !s.ok()) return s;
   if (o.sessions < 1 || !(o.fps > 0) || !(o.seconds > 0) || o.seconds > 600 || o.channels < 1 ||
       !(o.ramp >= 0) || o.frames_per_message < 1 || o.frames_per_message > 8 ||

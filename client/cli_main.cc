@@ -102,6 +102,10 @@ ABSL_FLAG(int, port, 8080, "web: the HTTP / WebSocket port");
 ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.0.0.0: all)");
 ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
           "web: the built page (client/web/build.sh writes it to build/web)");
+ABSL_FLAG(int, count, 100, "crowd: characters in the crowd");
+ABSL_FLAG(bool, quantize, false,
+          "crowd: 16-bit fixed-point values (half the bytes; error at most half a step of each "
+          "channel's range / 65535)");
 ABSL_FLAG(bool, force, false,
           "reload: serve the newest version even if it scores worse than the serving one");
 
@@ -110,7 +114,7 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven: command-line client for the motion service.\n"
-    "usage: undriven info|stream|push|drive|livelink|vmc|web|tokens|encode|reload\n"
+    "usage: undriven info|stream|push|drive|livelink|vmc|web|tokens|encode|crowd|reload\n"
     "       [--server=host:port] [flags]\n"
     "  info    the model's features, tokens and window\n"
     "  stream  a session's frames to the terminal or a file (--format, --out)\n"
@@ -127,6 +131,8 @@ constexpr char kUsage[] =
     "          shows live sessions, over a WebSocket bridge, until interrupted\n"
     "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
     "  encode  the tokens of a take (--file: Live Link CSV or BVH), as push segments\n"
+    "  crowd   a crowd of --count characters over one stream for --seconds (--format=summary\n"
+    "          prints a line a second; --format=csv --out=F writes every character's frames)\n"
     "  reload  ask the server to look for new model versions\n"
     "  health  grpc.health.v1 Check (--model: one model): prints the status, exit 0 if SERVING";
 
@@ -781,6 +787,120 @@ absl::Status Web(MotionClient& client, double seconds) {
   return absl::OkStatus();
 }
 
+// `undriven crowd`: a crowd over one stream. Checks what it receives as an
+// avatar client must rely on it: ticks without gaps, every character once
+// per tick, in order.
+absl::Status CrowdCommand(MotionClient& client,
+                          const std::map<std::string, std::string>& specified) {
+  const int count = absl::GetFlag(FLAGS_count);
+  if (count < 1) return absl::InvalidArgumentError("--count must be >= 1");
+  std::string format = absl::GetFlag(FLAGS_format);
+  if (!specified.count("format")) format = "summary";
+  if (absl::Status s = CheckChoice("format", format, {"summary", "csv"}); !s.ok()) return s;
+  const std::string out_path = absl::GetFlag(FLAGS_out);
+  if (format == "csv" && out_path.empty())
+    return absl::InvalidArgumentError("--format=csv writes a file: --out is required");
+  const std::string mode = absl::GetFlag(FLAGS_mode);
+  if (absl::Status s = CheckChoice("mode", mode, {"default", "random", "ar", "tokens"}); !s.ok())
+    return s;
+  const double seconds = absl::GetFlag(FLAGS_seconds);
+  if (!(seconds > 0)) return absl::InvalidArgumentError("--seconds must be > 0");
+  const double fps = absl::GetFlag(FLAGS_fps);
+  if (!(fps >= 0)) return absl::InvalidArgumentError("--fps must be >= 0");
+  v1::CreateCrowdRequest req;
+  v1::CreateSessionRequest* d = req.mutable_defaults();
+  d->set_model(absl::GetFlag(FLAGS_model));
+  d->set_mode(mode == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
+              : mode == "tokens" ? v1::MODE_TOKENS
+              : mode == "random" ? v1::MODE_AUTO_RANDOM
+                                 : v1::MODE_UNSPECIFIED);
+  d->set_fps(fps);
+  d->set_seed(absl::GetFlag(FLAGS_seed));
+  req.set_count(static_cast<uint32_t>(count));
+  req.set_encoding(absl::GetFlag(FLAGS_quantize) ? v1::CROWD_ENCODING_UINT16
+                                                 : v1::CROWD_ENCODING_FLOAT);
+  absl::StatusOr<v1::CreateCrowdResponse> crowd = client.CreateCrowd(req);
+  if (!crowd.ok()) return FromServer(crowd.status());
+  const v1::CrowdHeader& h = crowd->header();
+  const int dim = h.stream().dim();
+  const int64_t want_ticks = std::max<int64_t>(1, static_cast<int64_t>(seconds * h.stream().fps()));
+  std::FILE* out = nullptr;
+  if (format == "csv") {
+    out = std::fopen(out_path.c_str(), "w");
+    if (!out) return absl::NotFoundError(absl::StrCat("cannot write ", out_path));
+    std::fprintf(out, "tick,character,sequence,time_code,token,model_version");
+    for (const std::string& n : h.stream().feature_names()) std::fprintf(out, ",%s", n.c_str());
+    std::fprintf(out, "\n");
+  }
+  std::fprintf(stderr, "crowd %s: %d characters of %s v%lld (%s), %d values each, %.0f fps\n",
+               h.crowd_id().c_str(), count, h.stream().model_name().c_str(),
+               static_cast<long long>(h.stream().model_version()), h.stream().kind().c_str(), dim,
+               h.stream().fps());
+  int64_t ticks = 0, frames = 0, bytes = 0, messages = 0;
+  uint64_t next_tick = 0;
+  uint32_t next_char = 0;
+  absl::Status bad;
+  std::vector<float> values;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto last_print = t0;
+  absl::Status st = client.SubscribeCrowd(h.crowd_id(), nullptr, [&](const v1::CrowdFrames& f) {
+    if (absl::Status s = DecodeCrowdFrames(h, f, &values); !s.ok()) {
+      bad = s;
+      return false;
+    }
+    if (f.tick() != next_tick || f.first_character() != next_char) {
+      bad = absl::DataLossError(absl::StrCat("expected tick ", next_tick, " from character ",
+                                             next_char, ", got tick ", f.tick(), " from ",
+                                             f.first_character()));
+      return false;
+    }
+    ++messages;
+    bytes += static_cast<int64_t>(f.ByteSizeLong());
+    frames += f.characters();
+    if (out) {
+      for (uint32_t i = 0; i < f.characters(); ++i) {
+        const uint32_t c = f.first_character() + i;
+        const uint64_t seq = h.first_sequences(static_cast<int>(c)) + f.tick();
+        std::fprintf(out, "%llu,%u,%llu,%.6f,%d,%lld", static_cast<unsigned long long>(f.tick()), c,
+                     static_cast<unsigned long long>(seq), seq / h.stream().fps(),
+                     f.tokens(static_cast<int>(i)),
+                     static_cast<long long>(f.model_versions(static_cast<int>(i))));
+        for (int k = 0; k < dim; ++k)
+          std::fprintf(out, ",%.6g", values[static_cast<size_t>(i) * dim + k]);
+        std::fprintf(out, "\n");
+      }
+    }
+    next_char = f.first_character() + f.characters();
+    if (next_char < h.count()) return true;
+    next_char = 0;
+    ++next_tick;
+    ++ticks;
+    const auto now = std::chrono::steady_clock::now();
+    if (format == "summary" && now - last_print >= std::chrono::seconds(1)) {
+      last_print = now;
+      const double el = std::chrono::duration<double>(now - t0).count();
+      std::printf("t=%.1fs ticks=%lld character_frames=%lld messages=%lld MB/s=%.2f\n", el,
+                  static_cast<long long>(ticks), static_cast<long long>(frames),
+                  static_cast<long long>(messages), bytes / el / 1e6);
+      std::fflush(stdout);
+    }
+    return ticks < want_ticks;
+  });
+  if (out) std::fclose(out);
+  absl::StatusOr<uint64_t> closed = client.CloseCrowd(h.crowd_id());
+  if (!bad.ok()) return bad;
+  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
+  const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf(
+      "crowd=%s characters=%d ticks=%lld character_frames=%lld expected=%lld gaps=0 messages=%lld "
+      "bytes=%lld seconds=%.2f MB/s=%.2f\n",
+      h.crowd_id().c_str(), count, static_cast<long long>(ticks), static_cast<long long>(frames),
+      static_cast<long long>(want_ticks * count), static_cast<long long>(messages),
+      static_cast<long long>(bytes), el, bytes / el / 1e6);
+  if (!closed.ok()) return FromServer(closed.status());
+  return absl::OkStatus();
+}
+
 // `undriven health`: grpc.health.v1 Check (service "" = the whole server),
 // for container health checks: OK only when SERVING.
 absl::Status Health() {
@@ -805,9 +925,9 @@ absl::Status Health() {
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",
-                                             "livelink", "vmc",    "web",   "tokens",
-                                             "encode",   "reload", "health"};
+  const std::vector<std::string> commands = {"info",     "stream", "push",   "drive",
+                                             "livelink", "vmc",    "web",    "tokens",
+                                             "encode",   "crowd",  "reload", "health"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -833,6 +953,7 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   if (command == "web") return Web(c, bridge_seconds);
   if (command == "tokens") return Tokens(c, model);
   if (command == "encode") return Encode(c, model, absl::GetFlag(FLAGS_file));
+  if (command == "crowd") return CrowdCommand(c, specified);
   return Reload(c, model);
 }
 
@@ -847,7 +968,7 @@ int main(int argc, char** argv) {
         "undriven",
         absl::InvalidArgumentError(
             "expected one command: info, stream, push, drive, livelink, vmc, web, tokens, encode, "
-            "reload or health (--help)"));
+            "crowd, reload or health (--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

@@ -1,5 +1,6 @@
 #include "client/client.h"
 
+#include <algorithm>
 #include <chrono>
 #include <fstream>
 #include <sstream>
@@ -182,6 +183,111 @@ absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn&
   if (stopped) return absl::CancelledError("stopped by the client");
   if (!s.ok()) return FromGrpc(s);
   return final;
+}
+
+absl::StatusOr<v1::CreateCrowdResponse> MotionClient::CreateCrowd(
+    const v1::CreateCrowdRequest& req) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::CreateCrowdResponse resp;
+  grpc::Status s = motion_->CreateCrowd(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp;
+}
+
+absl::StatusOr<std::vector<int64_t>> MotionClient::PushCrowdTokens(
+    const v1::PushCrowdTokensRequest& req) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::PushCrowdTokensResponse resp;
+  grpc::Status s = motion_->PushCrowdTokens(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return std::vector<int64_t>(resp.queued_frames().begin(), resp.queued_frames().end());
+}
+
+absl::StatusOr<uint64_t> MotionClient::CloseCrowd(const std::string& crowd) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::CloseCrowdRequest req;
+  req.set_crowd_id(crowd);
+  v1::CloseCrowdResponse resp;
+  grpc::Status s = motion_->CloseCrowd(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp.frames_generated();
+}
+
+absl::Status MotionClient::SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
+                                          const CrowdFramesFn& on_frames) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx, /*unary=*/false);
+  v1::SubscribeCrowdRequest req;
+  req.set_crowd_id(crowd);
+  std::unique_ptr<grpc::ClientReader<v1::CrowdStreamMessage>> reader =
+      motion_->SubscribeCrowd(&ctx, req);
+  v1::CrowdStreamMessage msg;
+  absl::Status final = absl::UnknownError("stream ended without a status message");
+  bool stopped = false;
+  while (reader->Read(&msg)) {
+    if (msg.has_header()) {
+      if (on_header) on_header(msg.header());
+    } else if (msg.has_frames()) {
+      if (!on_frames(msg.frames())) {
+        stopped = true;
+        ctx.TryCancel();
+        break;
+      }
+    } else if (msg.has_status()) {
+      final =
+          absl::Status(static_cast<absl::StatusCode>(msg.status().code()), msg.status().message());
+    }
+  }
+  grpc::Status s = reader->Finish();
+  if (stopped) return absl::CancelledError("stopped by the client");
+  if (!s.ok()) return FromGrpc(s);
+  return final;
+}
+
+absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFrames& frames,
+                               std::vector<float>* values) {
+  const size_t dim = static_cast<size_t>(std::max(0, header.stream().dim()));
+  const size_t n = frames.characters();
+  if (static_cast<uint64_t>(frames.first_character()) + n > header.count()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("CrowdFrames: characters [", frames.first_character(), ", ",
+                     static_cast<uint64_t>(frames.first_character()) + n, ") pass the crowd of ",
+                     header.count()));
+  }
+  if (static_cast<size_t>(frames.tokens_size()) != n ||
+      static_cast<size_t>(frames.model_versions_size()) != n) {
+    return absl::InvalidArgumentError(absl::StrCat("CrowdFrames: ", frames.tokens_size(),
+                                                   " tokens and ", frames.model_versions_size(),
+                                                   " model_versions for ", n, " characters"));
+  }
+  values->resize(n * dim);
+  if (header.encoding() == v1::CROWD_ENCODING_UINT16) {
+    if (static_cast<size_t>(header.quant_offset_size()) != dim ||
+        static_cast<size_t>(header.quant_scale_size()) != dim) {
+      return absl::InvalidArgumentError("CrowdHeader: quant_offset / quant_scale need dim entries");
+    }
+    if (frames.quantized().size() != 2 * n * dim) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "CrowdFrames.quantized: ", frames.quantized().size(), " bytes, not ", 2 * n * dim));
+    }
+    const unsigned char* p = reinterpret_cast<const unsigned char*>(frames.quantized().data());
+    for (size_t i = 0; i < n * dim; ++i) {
+      const uint16_t q = static_cast<uint16_t>(p[2 * i] | (p[2 * i + 1] << 8));
+      const size_t c = i % dim;
+      (*values)[i] = header.quant_offset(static_cast<int>(c)) +
+                     header.quant_scale(static_cast<int>(c)) * static_cast<float>(q);
+    }
+    return absl::OkStatus();
+  }
+  if (static_cast<size_t>(frames.values_size()) != n * dim) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("CrowdFrames.values: ", frames.values_size(), " values, not ", n * dim));
+  }
+  std::copy(frames.values().begin(), frames.values().end(), values->begin());
+  return absl::OkStatus();
 }
 
 std::unique_ptr<MotionClient::Drive> MotionClient::StartDrive(

@@ -108,6 +108,17 @@ class MotionClient {
   };
   std::unique_ptr<Drive> StartDrive(const v1::CreateSessionRequest& create);
 
+  // Crowds (many characters, one stream; see the proto).
+  absl::StatusOr<v1::CreateCrowdResponse> CreateCrowd(const v1::CreateCrowdRequest& req);
+  // Per push, the character's queued frames after it.
+  absl::StatusOr<std::vector<int64_t>> PushCrowdTokens(const v1::PushCrowdTokensRequest& req);
+  absl::StatusOr<uint64_t> CloseCrowd(const std::string& crowd);
+  using CrowdHeaderFn = std::function<void(const v1::CrowdHeader&)>;
+  using CrowdFramesFn = std::function<bool(const v1::CrowdFrames&)>;  // false: stop
+  // Reads a crowd's stream to its end, as Subscribe.
+  absl::Status SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
+                              const CrowdFramesFn& on_frames);
+
  private:
   // The deadline (unary calls) and the API key.
   void Prepare(grpc::ClientContext* ctx, bool unary = true) const;
@@ -116,6 +127,13 @@ class MotionClient {
   std::shared_ptr<v1::AdminService::Stub> admin_;
   ClientOptions options_;
 };
+
+// The values of `frames` as floats (characters x dim, character-major),
+// decoded per the header's encoding (CROWD_ENCODING_UINT16: offset + scale
+// * q). InvalidArgument naming the field when the message does not fit the
+// header (wrong counts or sizes, characters past the crowd).
+absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFrames& frames,
+                               std::vector<float>* values);
 
 // Parses "token:frames,token:frames" (whitespace or commas between pairs).
 absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string& text);

@@ -4,7 +4,7 @@ undriven_library(request_validation
   DEPS undriven::proto Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(server_core
-  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc motion_engine.cc auth.cc service.cc server.cc
+  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc service.cc server.cc
   DEPS undriven::request_validation undriven::util undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
        gRPC::grpc++_reflection prometheus-cpp::core absl::synchronization absl::time)
 

@@ -71,6 +71,11 @@ ABSL_FLAG(double, quality_margin, 0.25,
 ABSL_FLAG(double, poll_seconds, 5, "how often to look for new model versions (0: only on Reload)");
 ABSL_FLAG(double, drain_seconds, 10, "on SIGTERM / SIGINT, how long in-flight calls get to finish");
 ABSL_FLAG(int, max_sessions, 4096, "sessions the server holds at most");
+ABSL_FLAG(int, max_crowd_characters, 65536,
+          "characters the server animates in crowds at most (all crowds together; one crowd "
+          "may hold them all)");
+ABSL_FLAG(int, step_threads, 0,
+          "threads that step a large batch (1 or 2; 0: 2 where the machine has 2+ cores)");
 ABSL_FLAG(double, idle_timeout_seconds, 30,
           "a session without a subscriber is closed after this long");
 ABSL_FLAG(double, tick_ms, 4,
@@ -173,6 +178,15 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   so.engine.max_sessions = absl::GetFlag(FLAGS_max_sessions);
   if (so.engine.max_sessions < 1) return absl::InvalidArgumentError("--max_sessions must be >= 1");
   so.engine.idle_timeout = absl::Seconds(idle);
+  so.engine.max_crowd_characters = absl::GetFlag(FLAGS_max_crowd_characters);
+  if (so.engine.max_crowd_characters < 1)
+    return absl::InvalidArgumentError("--max_crowd_characters must be >= 1");
+  so.service.limits.max_crowd_characters = so.engine.max_crowd_characters;
+  const int step_threads = absl::GetFlag(FLAGS_step_threads);
+  if (step_threads < 0 || step_threads > 2)
+    return absl::InvalidArgumentError("--step_threads must be 0, 1 or 2");
+  so.engine.step_threads =
+      step_threads > 0 ? step_threads : (std::thread::hardware_concurrency() >= 2 ? 2 : 1);
   so.engine.tick_interval = absl::Microseconds(static_cast<int64_t>(tick * 1000));
   const std::string weights = absl::GetFlag(FLAGS_weights);
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;

@@ -39,6 +39,11 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                        .Help("Subscribe and Drive calls whose frame stream is open")
                        .Register(*r)
                        .Add({});
+  crowd_characters_ = &prometheus::BuildGauge()
+                           .Name("undriven_crowd_characters")
+                           .Help("Characters animated in crowds (CreateCrowd), over all crowds")
+                           .Register(*r)
+                           .Add({});
   frames_reset_ = &prometheus::BuildCounter()
                        .Name("undriven_frames_reset_total")
                        .Help(

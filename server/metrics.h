@@ -35,6 +35,7 @@ class ServerMetrics {
   prometheus::Counter& frames_late() { return *frames_late_; }
   prometheus::Counter& bytes_sent() { return *bytes_sent_; }
   prometheus::Gauge& streams_open() { return *streams_open_; }
+  prometheus::Gauge& crowd_characters() { return *crowd_characters_; }
   prometheus::Counter& frames_reset() { return *frames_reset_; }
   prometheus::Histogram& lateness() { return *lateness_; }
   prometheus::Histogram& step_latency() { return *step_latency_; }
@@ -49,6 +50,7 @@ class ServerMetrics {
   prometheus::Counter* frames_late_;
   prometheus::Counter* bytes_sent_;
   prometheus::Gauge* streams_open_;
+  prometheus::Gauge* crowd_characters_;
   prometheus::Counter* frames_reset_;
   prometheus::Histogram* lateness_;
   prometheus::Histogram* step_latency_;

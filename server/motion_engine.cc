@@ -12,11 +12,85 @@
 
 namespace undriven {
 
+// A second stepping thread: Run hands it half of a batch, Wait returns when
+// it is done. One job at a time; nothing is allocated per job.
+class MotionEngine::StepHelper {
+ public:
+  StepHelper() : thread_([this] { Loop(); }) {}
+  ~StepHelper() {
+    {
+      absl::MutexLock l(&mu_);
+      stop_ = true;
+    }
+    thread_.join();
+  }
+  void Run(MotionEngine* engine, const LowLevelPolicy* policy, size_t start, size_t end) {
+    absl::MutexLock l(&mu_);
+    engine_ = engine;
+    policy_ = policy;
+    start_ = start;
+    end_ = end;
+    pending_ = true;
+  }
+  int Wait() {
+    absl::MutexLock l(&mu_);
+    auto done = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return !pending_; };
+    mu_.Await(absl::Condition(&done));
+    return resets_;
+  }
+
+ private:
+  void Loop() {
+    pthread_setname_np(pthread_self(), "stepper");
+    for (;;) {
+      MotionEngine* engine;
+      const LowLevelPolicy* policy;
+      size_t start, end;
+      {
+        absl::MutexLock l(&mu_);
+        auto work = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return pending_ || stop_; };
+        mu_.Await(absl::Condition(&work));
+        if (stop_) return;
+        engine = engine_;
+        policy = policy_;
+        start = start_;
+        end = end_;
+      }
+      Scratch& sc = scratch_[policy];
+      sc.last_tick = ++jobs_;
+      const int resets = engine->StepRange(policy, start, end, &sc);
+      if (jobs_ % 1024 == 0) {  // workspaces of versions no longer stepped are freed
+        for (auto it = scratch_.begin(); it != scratch_.end();)
+          it = jobs_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
+      }
+      absl::MutexLock l(&mu_);
+      resets_ = resets;
+      pending_ = false;
+    }
+  }
+
+  absl::Mutex mu_;
+  MotionEngine* engine_ ABSL_GUARDED_BY(mu_) = nullptr;
+  const LowLevelPolicy* policy_ ABSL_GUARDED_BY(mu_) = nullptr;
+  size_t start_ ABSL_GUARDED_BY(mu_) = 0, end_ ABSL_GUARDED_BY(mu_) = 0;
+  bool pending_ ABSL_GUARDED_BY(mu_) = false;
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  int resets_ ABSL_GUARDED_BY(mu_) = 0;
+  std::map<const LowLevelPolicy*, Scratch> scratch_;  // the helper thread's own
+  uint64_t jobs_ = 0;
+  std::thread thread_;  // last: it runs Loop on the members above
+};
+
 MotionEngine::MotionEngine(ModelManager* models, const Clock* clock, ServerMetrics* metrics,
                            EngineOptions options)
-    : models_(models), clock_(clock), metrics_(metrics), options_(options) {}
+    : models_(models), clock_(clock), metrics_(metrics), options_(options) {
+  if (options_.step_threads >= 2) helper_ = std::make_unique<StepHelper>();
+}
 
-MotionEngine::~MotionEngine() { Stop(); }
+MotionEngine::~MotionEngine() {
+  Stop();
+  helper_.reset();
+}
 
 std::string NewSessionId() {
   // 128 bits from the OS, nothing derived from earlier ids: an id says
@@ -37,8 +111,9 @@ std::string NewSessionId() {
   return id;
 }
 
-absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOptions o,
-                                                                     int max_per_owner) {
+absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
+    SessionOptions* options) const {
+  SessionOptions& o = *options;
   auto reject = [&](const char* reason, absl::Status s) {
     if (metrics_) metrics_->Rejected(reason).Increment();
     return s;
@@ -100,6 +175,13 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     }
   }
   o.model = model->name;
+  return model;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOptions o,
+                                                                     int max_per_owner) {
+  absl::StatusOr<std::shared_ptr<const ServableModel>> model = Resolve(&o);
+  if (!model.ok()) return model.status();
   std::shared_ptr<Session> s;
   {
     absl::MutexLock l(&mu_);
@@ -116,7 +198,8 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     }
     std::string id = NewSessionId();
     while (sessions_.count(id)) id = NewSessionId();
-    s = std::make_shared<Session>(id, std::move(o), model, options_.outbox_frames, clock_->Now());
+    s = std::make_shared<Session>(id, std::move(o), *std::move(model), options_.outbox_frames,
+                                  clock_->Now());
     sessions_[s->id()] = s;
     ++owned;
     ++mode_counts_[static_cast<int>(s->options().mode)];
@@ -125,6 +208,139 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   }
   UpdateModeGauges();
   return s;
+}
+
+uint64_t CharacterSeed(uint64_t crowd_seed, int index) {
+  // SplitMix64 of (seed, index): neighbouring characters share nothing.
+  uint64_t z = crowd_seed + 0x9E3779B97F4A7C15ull * (static_cast<uint64_t>(index) + 1);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
+                                                                 int max_per_owner) {
+  auto reject = [&](const char* reason, absl::Status s) {
+    if (metrics_) metrics_->Rejected(reason).Increment();
+    return s;
+  };
+  if (o.count < 1 || o.count > options_.max_crowd_characters) {
+    return reject("bad_crowd", absl::InvalidArgumentError(absl::StrCat(
+                                   "count ", o.count, " is outside [1, ",
+                                   options_.max_crowd_characters, "] (--max_crowd_characters)")));
+  }
+  SessionOptions base = o.defaults;
+  base.crowd_member = true;
+  base.unpaced = false;
+  base.frames_per_message = 1;
+  const uint64_t crowd_seed = base.seed;
+  absl::StatusOr<std::shared_ptr<const ServableModel>> model = Resolve(&base);
+  if (!model.ok()) return model.status();
+  const std::string owner = base.owner;
+  {
+    absl::MutexLock l(&mu_);
+    if (crowd_characters_ + o.count > options_.max_crowd_characters) {
+      return reject("max_crowd_characters",
+                    absl::ResourceExhaustedError(absl::StrCat(
+                        "the server animates ", crowd_characters_, " crowd characters; ", o.count,
+                        " more would pass its maximum of ", options_.max_crowd_characters)));
+    }
+    if (max_per_owner > 0 && owner_counts_[owner] >= max_per_owner) {
+      return reject("max_sessions_per_key", absl::ResourceExhaustedError(absl::StrCat(
+                                                "key '", owner, "' holds its maximum of ",
+                                                max_per_owner, " sessions and crowds")));
+    }
+  }
+  std::vector<const CrowdCharacterOptions*> own(static_cast<size_t>(o.count), nullptr);
+  for (const CrowdCharacterOptions& c : o.characters) {
+    if (c.index < 0 || c.index >= o.count || own[static_cast<size_t>(c.index)] != nullptr) {
+      return reject("bad_crowd",
+                    absl::InvalidArgumentError(absl::StrCat(
+                        "character ", c.index, " is outside the crowd or given twice")));
+    }
+    own[static_cast<size_t>(c.index)] = &c;
+  }
+  std::string id = NewSessionId();
+  const absl::Time now = clock_->Now();
+  std::vector<std::shared_ptr<Session>> members;
+  members.reserve(static_cast<size_t>(o.count));
+  for (int i = 0; i < o.count; ++i) {
+    SessionOptions so = base;
+    so.seed = CharacterSeed(crowd_seed, i);
+    std::shared_ptr<const ServableModel> m = *model;
+    if (const CrowdCharacterOptions* c = own[static_cast<size_t>(i)]) {
+      if (c->seed != 0) so.seed = c->seed;
+      so.initial_frames = c->initial_frames;
+      so.first_sequence = c->first_sequence;
+      if (c->has_mode) {
+        so.mode = c->mode;
+        so.mode_from_model = false;
+      }
+      // The character's own settings are checked as a session's would be.
+      SessionOptions check = so;
+      check.model = base.model;
+      absl::StatusOr<std::shared_ptr<const ServableModel>> cm = Resolve(&check);
+      if (!cm.ok()) {
+        return absl::Status(cm.status().code(),
+                            absl::StrCat("character ", i, ": ", cm.status().message()));
+      }
+      so = std::move(check);
+      m = *std::move(cm);
+    }
+    members.push_back(
+        std::make_shared<Session>(absl::StrCat(id, "/", i), std::move(so), m, 1, now));
+  }
+  o.defaults = base;
+  auto crowd =
+      std::make_shared<Crowd>(id, std::move(o), std::move(members), options_.crowd_ring_ticks, now);
+  for (int i = 0; i < crowd->count(); ++i) crowd->member(i)->SetCrowd(crowd.get(), i);
+  {
+    absl::MutexLock l(&mu_);
+    if (crowd_characters_ + crowd->count() > options_.max_crowd_characters) {
+      return reject("max_crowd_characters",
+                    absl::ResourceExhaustedError("the server reached its maximum of crowd "
+                                                 "characters while this crowd was made"));
+    }
+    if (crowds_.count(crowd->id()) || sessions_.count(crowd->id())) {
+      return absl::InternalError("crowd id collision");  // 128 random bits: never
+    }
+    crowds_[crowd->id()] = crowd;
+    crowd_characters_ += crowd->count();
+    ++owner_counts_[owner];
+    new_crowds_.push_back(crowd);
+    wake_ = true;
+  }
+  if (metrics_) metrics_->crowd_characters().Set(num_crowd_characters());
+  return crowd;
+}
+
+std::shared_ptr<Crowd> MotionEngine::FindCrowd(const std::string& id) const {
+  absl::MutexLock l(&mu_);
+  auto it = crowds_.find(id);
+  return it == crowds_.end() ? nullptr : it->second;
+}
+
+absl::StatusOr<uint64_t> MotionEngine::CloseCrowd(const std::string& id,
+                                                  const absl::Status& status) {
+  std::shared_ptr<Crowd> c;
+  {
+    absl::MutexLock l(&mu_);
+    auto it = crowds_.find(id);
+    if (it == crowds_.end()) return absl::NotFoundError(absl::StrCat("no crowd '", id, "'"));
+    c = it->second;
+    crowds_.erase(it);
+    crowd_characters_ -= c->count();
+    const std::string& owner = c->options().defaults.owner;
+    if (--owner_counts_[owner] == 0) owner_counts_.erase(owner);
+  }
+  c->Close(status);
+  if (metrics_) metrics_->crowd_characters().Set(num_crowd_characters());
+  return c->frames_generated();
+}
+
+int MotionEngine::num_crowd_characters() const {
+  absl::MutexLock l(&mu_);
+  return crowd_characters_;
 }
 
 std::shared_ptr<Session> MotionEngine::Find(const std::string& id) const {
@@ -190,6 +406,13 @@ int MotionEngine::Tick() {
     StepBatch(start, end, now);
     start = end;
   }
+  for (const DueCrowd& d : due_crowds_) {
+    d.crowd->CommitTick();
+    if (metrics_) {
+      metrics_->lateness().Observe(d.lateness);  // once per crowd tick
+      if (d.lateness > 1.0 / d.crowd->fps()) metrics_->frames_late().Increment(d.crowd->count());
+    }
+  }
   RequeuePaced(now);
   Notify();
   return generated;
@@ -206,6 +429,11 @@ void MotionEngine::AdmitNewSessions() {
     }
   }
   new_sessions_.clear();
+  for (std::shared_ptr<Crowd>& c : new_crowds_) {
+    const absl::Time key = c->DueTime() - options_.tick_interval;
+    paced_crowds_.push(DueCrowdEntry{key, std::move(c)});
+  }
+  new_crowds_.clear();
 }
 
 void MotionEngine::CollectDue(absl::Time now) {
@@ -215,6 +443,20 @@ void MotionEngine::CollectDue(absl::Time now) {
   using Readiness = Session::Readiness;
   due_.clear();
   held_.clear();
+  due_crowds_.clear();
+  held_crowds_.clear();
+  while (!paced_crowds_.empty() && paced_crowds_.top().time <= now) {
+    std::shared_ptr<Crowd> c = std::move(const_cast<DueCrowdEntry&>(paced_crowds_.top()).crowd);
+    paced_crowds_.pop();
+    const Readiness r = c->CheckReady(now);
+    if (r == Readiness::kClosed) continue;
+    if (r == Readiness::kReady) {
+      // Every character of the crowd is due now (one start time, one fps).
+      due_crowds_.push_back({c, std::max(0.0, absl::ToDoubleSeconds(now - c->DueTime()))});
+      for (const std::shared_ptr<Session>& s : c->members()) due_.push_back(s);
+    }
+    held_crowds_.push_back({std::move(c), r == Readiness::kFull});
+  }
   while (!paced_.empty() && paced_.top().time <= now) {
     // Moving the pointer out leaves the key intact for pop()'s comparisons.
     std::shared_ptr<Session> s = std::move(const_cast<Due&>(paced_.top()).session);
@@ -250,46 +492,75 @@ void MotionEngine::ChooseTokens() {
     }
     s->PrepareStep(latest);
   }
-  std::stable_sort(due_.begin(), due_.end(),
-                   [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
-                     return &a->stepping_model() < &b->stepping_model();
-                   });
+  auto by_model = [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
+    return &a->stepping_model() < &b->stepping_model();
+  };
+  // Usually one version per model: no sort of a large crowd's batch.
+  if (!std::is_sorted(due_.begin(), due_.end(), by_model))
+    std::stable_sort(due_.begin(), due_.end(), by_model);
 }
 
 void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
   const MotionModel& model = *due_[start]->stepping_model().model;
   const LowLevelPolicy* policy = model.policy().get();
-  states_.clear();
-  for (size_t i = start; i < end; ++i) states_.push_back(due_[i]->policy_state());
   const int B = static_cast<int>(end - start);
-  Scratch& sc = scratch_[policy];
-  sc.last_tick = ticks_;
-  if (sc.out.rows() != model.dim() || sc.out.cols() < B) {
-    sc.out.resize(model.dim(), std::max<Eigen::Index>(B, sc.out.cols()));
-  }
-  auto t0 = std::chrono::steady_clock::now();
-  policy->Step(states_, &sc.ws, &sc.out);
-  const double step_s =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  // Back to raw units.
-  auto block = sc.out.leftCols(B);
-  block.array().colwise() *= model.norm().std.array();
-  block.colwise() += model.norm().mean;
-  for (size_t i = start; i < end; ++i) {
-    Session* s = due_[i].get();
-    if (!s->unpaced() && metrics_) {
+  if (metrics_) {
+    for (size_t i = start; i < end; ++i) {
+      const Session* s = due_[i].get();
+      if (s->unpaced() || s->crowd() != nullptr) continue;  // crowds: once per tick, in Tick
       const double late = std::max(0.0, absl::ToDoubleSeconds(now - s->DueTime()));
       metrics_->lateness().Observe(late);
       if (late > 1.0 / s->fps()) metrics_->frames_late().Increment();
     }
-    if (!s->Deliver(sc.out.col(static_cast<Eigen::Index>(i - start))) && metrics_)
-      metrics_->frames_reset().Increment();
   }
+  auto t0 = std::chrono::steady_clock::now();
+  int resets = 0;
+  if (helper_ != nullptr && B >= options_.parallel_min_batch) {
+    // Both halves step at once: the helper thread takes the second.
+    const size_t mid = start + static_cast<size_t>(B / 2);
+    helper_->Run(this, policy, mid, end);
+    resets += StepRange(policy, start, mid, &scratch_[policy]);
+    resets += helper_->Wait();
+  } else {
+    resets += StepRange(policy, start, end, &scratch_[policy]);
+  }
+  const double step_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  scratch_[policy].last_tick = ticks_;
   if (metrics_) {
+    if (resets > 0) metrics_->frames_reset().Increment(resets);
     metrics_->step_latency().Observe(step_s);
     metrics_->batch_size().Observe(B);
     metrics_->frames_generated().Increment(B);
   }
+}
+
+int MotionEngine::StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc) {
+  // In chunks of at most kStepChunk sessions: the kernel streams its input
+  // once per panel of output rows, so a chunk's activations must stay in the
+  // core's cache (measured: a 5,000-session step at once runs at a third of
+  // the per-frame speed of 256-session chunks).
+  constexpr size_t kStepChunk = 256;
+  const MotionModel& model = *due_[start]->stepping_model().model;
+  int resets = 0;
+  for (size_t c0 = start; c0 < end; c0 += kStepChunk) {
+    const size_t c1 = std::min(end, c0 + kStepChunk);
+    const int B = static_cast<int>(c1 - c0);
+    sc->states.clear();
+    for (size_t i = c0; i < c1; ++i) sc->states.push_back(due_[i]->policy_state());
+    if (sc->out.rows() != model.dim() || sc->out.cols() < B) {
+      sc->out.resize(model.dim(), std::max<Eigen::Index>(B, sc->out.cols()));
+    }
+    policy->Step(sc->states, &sc->ws, &sc->out);
+    // Back to raw units.
+    auto block = sc->out.leftCols(B);
+    block.array().colwise() *= model.norm().std.array();
+    block.colwise() += model.norm().mean;
+    for (size_t i = c0; i < c1; ++i) {
+      if (!due_[i]->Deliver(sc->out.col(static_cast<Eigen::Index>(i - c0)))) ++resets;
+    }
+  }
+  return resets;
 }
 
 void MotionEngine::Notify() {
@@ -297,11 +568,15 @@ void MotionEngine::Notify() {
   // each) run there, overlapping the next tick's generation; without one
   // (tests ticking by hand), here.
   if (!writer_.joinable()) {
-    for (const std::shared_ptr<Session>& s : due_) s->NotifySink();
+    for (const std::shared_ptr<Session>& s : due_)
+      if (s->crowd() == nullptr) s->NotifySink();
+    for (const DueCrowd& d : due_crowds_) d.crowd->NotifySink();
     return;
   }
   absl::MutexLock l(&writer_mu_);
-  for (std::shared_ptr<Session>& s : due_) to_write_.push_back(std::move(s));
+  for (std::shared_ptr<Session>& s : due_)
+    if (s->crowd() == nullptr) to_write_.push_back(std::move(s));
+  for (DueCrowd& d : due_crowds_) to_write_crowds_.push_back(std::move(d.crowd));
 }
 
 absl::Time MotionEngine::QueueKey(const Session& s) const {
@@ -318,7 +593,14 @@ void MotionEngine::RequeuePaced(absl::Time now) {
     paced_.push(Due{due, std::move(h.session)});
   }
   held_.clear();
+  for (HeldCrowd& h : held_crowds_) {
+    const absl::Time due =
+        h.full ? now + options_.tick_interval : h.crowd->DueTime() - options_.tick_interval;
+    paced_crowds_.push(DueCrowdEntry{due, std::move(h.crowd)});
+  }
+  held_crowds_.clear();
   next_due_ = paced_.empty() ? absl::InfiniteFuture() : paced_.top().time;
+  if (!paced_crowds_.empty()) next_due_ = std::min(next_due_, paced_crowds_.top().time);
 }
 
 void MotionEngine::Reap() {
@@ -337,6 +619,20 @@ void MotionEngine::Reap() {
     if (!status.ok()) LogInfo(absl::StrCat("closing session ", id, ": ", status.message()));
     (void)CloseSession(id, status);
   }
+  to_close.clear();
+  {
+    absl::MutexLock l(&mu_);
+    for (const auto& [id, c] : crowds_) {
+      absl::Status why;
+      if (c->ShouldClose(now, options_.idle_timeout, options_.slow_client_timeout, &why)) {
+        to_close.emplace_back(id, why);
+      }
+    }
+  }
+  for (const auto& [id, status] : to_close) {
+    if (!status.ok()) LogInfo(absl::StrCat("closing crowd ", id, ": ", status.message()));
+    (void)CloseCrowd(id, status);
+  }
 }
 
 void MotionEngine::Start() {
@@ -344,21 +640,25 @@ void MotionEngine::Start() {
     pthread_setname_np(pthread_self(), "writer");
     writer_id_.store(std::this_thread::get_id());
     std::vector<std::shared_ptr<Session>> batch;
+    std::vector<std::shared_ptr<Crowd>> crowds;
     for (;;) {
       {
         absl::MutexLock l(&writer_mu_);
         auto ready = [this]() ABSL_SHARED_LOCKS_REQUIRED(writer_mu_) {
-          return !to_write_.empty() || writer_stop_;
+          return !to_write_.empty() || !to_write_crowds_.empty() || writer_stop_;
         };
         writer_mu_.Await(absl::Condition(&ready));
-        if (writer_stop_ && to_write_.empty()) return;
+        if (writer_stop_ && to_write_.empty() && to_write_crowds_.empty()) return;
         batch.swap(to_write_);
+        crowds.swap(to_write_crowds_);
       }
       {
         absl::MutexLock b(&write_batch_mu_);
         for (const std::shared_ptr<Session>& s : batch) s->NotifySink();
+        for (const std::shared_ptr<Crowd>& c : crowds) c->NotifySink();
       }
       batch.clear();
+      crowds.clear();
     }
   });
   thread_ = std::thread([this] {
@@ -413,12 +713,14 @@ void MotionEngine::Stop() {
 }
 
 void MotionEngine::CloseAll(const absl::Status& status) {
-  std::vector<std::string> ids;
+  std::vector<std::string> ids, crowd_ids;
   {
     absl::MutexLock l(&mu_);
     for (const auto& [id, s] : sessions_) ids.push_back(id);
+    for (const auto& [id, c] : crowds_) crowd_ids.push_back(id);
   }
   for (const std::string& id : ids) (void)CloseSession(id, status);
+  for (const std::string& id : crowd_ids) (void)CloseCrowd(id, status);
 }
 
 }  // namespace undriven

@@ -24,6 +24,7 @@
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "server/clock.h"
+#include "server/crowd.h"
 #include "server/metrics.h"
 #include "server/model_manager.h"
 #include "server/session.h"
@@ -42,6 +43,13 @@ struct EngineOptions {
   // generated in one batch. Frames are made up to this long before their
   // time, so the tick quantum makes them early, not late.
   absl::Duration tick_interval = absl::Milliseconds(4);
+  // Crowd characters the server animates at most, over all crowds.
+  int max_crowd_characters = 65536;
+  int crowd_ring_ticks = 8;  // ticks a crowd buffers before its reader stalls it
+  // Threads that step a batch: 2 splits batches of at least
+  // parallel_min_batch frames in halves, one on a helper thread.
+  int step_threads = 1;
+  int parallel_min_batch = 512;
 };
 
 class MotionEngine {
@@ -59,6 +67,16 @@ class MotionEngine {
   // new sessions elsewhere); running sessions go on.
   void SetDraining(bool draining) { draining_ = draining; }
   std::shared_ptr<Session> Find(const std::string& id) const;
+  // A crowd of `options.count` characters (server/crowd.h), each a session
+  // made from `options.defaults` and its own overrides, checked as
+  // CreateSession checks a session (the error names the character). A crowd
+  // counts as one session towards `max_per_owner`; its characters count
+  // towards EngineOptions::max_crowd_characters.
+  absl::StatusOr<std::shared_ptr<Crowd>> CreateCrowd(CrowdOptions options, int max_per_owner = 0);
+  std::shared_ptr<Crowd> FindCrowd(const std::string& id) const;
+  absl::StatusOr<uint64_t> CloseCrowd(const std::string& id,
+                                      const absl::Status& status = absl::OkStatus());
+  int num_crowd_characters() const;
   // Closes and forgets a session; NotFound if unknown.
   absl::StatusOr<uint64_t> CloseSession(const std::string& id,
                                         const absl::Status& status = absl::OkStatus());
@@ -94,6 +112,14 @@ class MotionEngine {
   void CloseAll(const absl::Status& status);
 
  private:
+  class StepHelper;
+  struct Scratch;
+  // Checks `o` against the model it names and the engine's limits and fills
+  // in what it left to the model; the model to start on.
+  absl::StatusOr<std::shared_ptr<const ServableModel>> Resolve(SessionOptions* o) const;
+  // Steps due_[start, end) with `sc` and delivers the frames; the number of
+  // frames reset (not finite). Any stepping thread.
+  int StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc);
   void UpdateModeGauges();
   // Tick's stages. Queues the sessions created since the last tick.
   void AdmitNewSessions();
@@ -129,9 +155,11 @@ class MotionEngine {
   // stepping several models in a tick reallocates nothing.
   struct Scratch {
     LowLevelPolicy::Workspace ws;
-    Eigen::MatrixXf out;     // dim x batch
+    Eigen::MatrixXf out;  // dim x batch
+    std::vector<PolicyState*> states;
     uint64_t last_tick = 0;  // the last tick that stepped this policy
   };
+  std::unique_ptr<StepHelper> helper_;  // step_threads >= 2
   std::map<const LowLevelPolicy*, Scratch> scratch_;
   uint64_t ticks_ = 0;  // ticks that stepped something; scratch unused for 1,024 of them is freed
   // Sessions created since the last tick, for the engine thread to queue.
@@ -160,7 +188,29 @@ class MotionEngine {
   bool writer_stop_ ABSL_GUARDED_BY(writer_mu_) = false;
   absl::Mutex write_batch_mu_;                // held by the writer thread while it writes a batch
   std::atomic<std::thread::id> writer_id_{};  // set by the writer thread itself
-  std::vector<PolicyState*> states_;
+  // Crowds: by id, those created since the last tick, the paced queue of
+  // crowds (one entry per crowd, not per character), those taken this tick.
+  std::map<std::string, std::shared_ptr<Crowd>> crowds_ ABSL_GUARDED_BY(mu_);
+  int crowd_characters_ ABSL_GUARDED_BY(mu_) = 0;
+  std::vector<std::shared_ptr<Crowd>> new_crowds_ ABSL_GUARDED_BY(mu_);
+  struct DueCrowdEntry {
+    absl::Time time;
+    std::shared_ptr<Crowd> crowd;
+    bool operator>(const DueCrowdEntry& o) const { return time > o.time; }
+  };
+  std::priority_queue<DueCrowdEntry, std::vector<DueCrowdEntry>, std::greater<DueCrowdEntry>>
+      paced_crowds_;
+  struct DueCrowd {
+    std::shared_ptr<Crowd> crowd;
+    double lateness;  // seconds
+  };
+  std::vector<DueCrowd> due_crowds_;
+  struct HeldCrowd {
+    std::shared_ptr<Crowd> crowd;
+    bool full;
+  };
+  std::vector<HeldCrowd> held_crowds_;
+  std::vector<std::shared_ptr<Crowd>> to_write_crowds_ ABSL_GUARDED_BY(writer_mu_);
   bool last_tick_unpaced_ = false;
   absl::Time next_due_ = absl::InfinitePast();  // earliest paced due time seen by the last Tick()
 };

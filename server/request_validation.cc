@@ -143,6 +143,76 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   return o;
 }
 
+absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdRequest& req,
+                                            const ModelShape& model, const RequestLimits& limits) {
+  const undriven::v1::CreateSessionRequest& d = req.defaults();
+  if (d.unpaced()) return absl::InvalidArgumentError("defaults.unpaced: crowds are paced");
+  if (d.frames_per_message() > 1) {
+    return absl::InvalidArgumentError(
+        "defaults.frames_per_message: a crowd sends one tick per message");
+  }
+  if (d.initial_frames_size() > 0 || d.first_sequence() != 0) {
+    return absl::InvalidArgumentError(
+        "defaults.initial_frames / first_sequence: resume characters one by one in 'characters'");
+  }
+  if (req.count() < 1 || req.count() > static_cast<uint32_t>(limits.max_crowd_characters)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("count ", req.count(), " is outside [1, ", limits.max_crowd_characters, "]"));
+  }
+  if (req.characters_size() > static_cast<int>(req.count())) {
+    return absl::InvalidArgumentError(absl::StrCat("characters holds ", req.characters_size(),
+                                                   " entries for a crowd of ", req.count()));
+  }
+  if (req.encoding() != undriven::v1::CROWD_ENCODING_FLOAT &&
+      req.encoding() != undriven::v1::CROWD_ENCODING_UINT16) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("encoding: unknown value ", static_cast<int>(req.encoding())));
+  }
+  absl::StatusOr<SessionOptions> base = ToSessionOptions(d, model, limits);
+  if (!base.ok()) {
+    return absl::Status(base.status().code(), absl::StrCat("defaults: ", base.status().message()));
+  }
+  CrowdOptions o;
+  o.defaults = *std::move(base);
+  o.count = static_cast<int>(req.count());
+  o.quantized = req.encoding() == undriven::v1::CROWD_ENCODING_UINT16;
+  o.max_characters_per_message =
+      static_cast<int>(std::min<uint32_t>(req.max_characters_per_message(), req.count()));
+  std::vector<bool> seen(req.count(), false);
+  for (int i = 0; i < req.characters_size(); ++i) {
+    const undriven::v1::CrowdCharacter& c = req.characters(i);
+    auto bad = [&](const absl::Status& s) {
+      return absl::Status(
+          s.code(), absl::StrCat("characters[", i, "] (character ", c.index(), "): ", s.message()));
+    };
+    if (c.index() >= req.count()) {
+      return bad(
+          absl::InvalidArgumentError(absl::StrCat("index is outside the crowd of ", req.count())));
+    }
+    if (seen[c.index()]) return bad(absl::InvalidArgumentError("index given twice"));
+    seen[c.index()] = true;
+    undriven::v1::CreateSessionRequest one;
+    one.set_first_sequence(c.first_sequence());
+    *one.mutable_initial_frames() = c.initial_frames();
+    if (absl::Status s = CheckNumbers(one, limits); !s.ok()) return bad(s);
+    if (absl::Status s = CheckInitialFrames(one, model); !s.ok()) return bad(s);
+    absl::StatusOr<SessionMode> mode = ToMode(c.mode(), "mode", o.defaults.mode);
+    if (!mode.ok()) return bad(mode.status());
+    CrowdCharacterOptions co;
+    co.index = static_cast<int>(c.index());
+    co.seed = c.seed();
+    co.has_mode = c.mode() != undriven::v1::MODE_UNSPECIFIED;
+    co.mode = *mode;
+    co.first_sequence = c.first_sequence();
+    if (c.initial_frames_size() > 0 && model.dim > 0) {
+      co.initial_frames = Eigen::Map<const Eigen::MatrixXf>(c.initial_frames().data(), model.dim,
+                                                            c.initial_frames_size() / model.dim);
+    }
+    o.characters.push_back(std::move(co));
+  }
+  return o;
+}
+
 absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
     const undriven::v1::PushTokensRequest& req, const RequestLimits& limits) {
   if (req.segments_size() > limits.max_push_segments) {

@@ -31,6 +31,7 @@ struct RequestLimits {
   int64_t max_token_frames = 18000;  // frames one push may add (the queue's size)
   size_t max_name_bytes = 128;       // model names
   size_t max_session_id_bytes = 64;  // session ids
+  int max_crowd_characters = 65536;  // characters in one crowd
 };
 
 // What the request is checked against: the model it names (0 = not served).
@@ -50,6 +51,14 @@ absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits);
 absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
                                                 const ModelShape& model,
                                                 const RequestLimits& limits);
+
+// A CreateCrowd request as CrowdOptions: the defaults as ToSessionOptions
+// checks them (paced, one frame per message, no resume fields), the count
+// within max_crowd_characters, each character's override (index inside the
+// crowd, at most once; initial frames as a session's). Errors name the
+// character.
+absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdRequest& req,
+                                            const ModelShape& model, const RequestLimits& limits);
 
 // The segments of a push as (token, frames); tokens are checked against the
 // codebook by the session. InvalidArgument for a bad segment, ResourceExhausted

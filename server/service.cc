@@ -255,6 +255,145 @@ class DriveReactor
   undriven::v1::DriveRequest req_;
 };
 
+// Sends a crowd's ticks: the header, CrowdFrames as the engine commits
+// ticks, then a StreamStatus. State guarded by the crowd's mutex (held by
+// the engine when it calls OnCrowdReady).
+class CrowdStream : public grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>,
+                    public CrowdSink {
+ public:
+  CrowdStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
+              const undriven::v1::SubscribeCrowdRequest& req)
+      : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {
+    if (service_->metrics()) service_->metrics()->streams_open().Increment();
+    absl::StatusOr<Principal> who = service->Authenticate(ctx);
+    absl::StatusOr<std::shared_ptr<Crowd>> c =
+        who.ok() ? service->FindOwnedCrowd(req.crowd_id(), *who) : who.status();
+    if (!c.ok()) {
+      finished_ = true;
+      Finish(ToGrpc(c.status()));
+      return;
+    }
+    {
+      absl::MutexLock l(&stream_mu_);
+      crowd_ = *std::move(c);
+    }
+    {
+      absl::MutexLock l(&crowd_->mu());
+      in_flight_ = true;  // the header first
+    }
+    if (!crowd_->Attach(this, service_->clock()->Now())) {
+      absl::MutexLock l(&crowd_->mu());
+      FinishLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                absl::StrCat("crowd ", crowd_->id(), " is closed")));
+      return;
+    }
+    absl::MutexLock l(&crowd_->mu());
+    if (finished_) return;
+    msg_.Clear();
+    *msg_.mutable_header() = crowd_->header();
+    Count();
+    StartWrite(&msg_);
+  }
+  ~CrowdStream() override {
+    watch_->Done();
+    if (service_->metrics()) service_->metrics()->streams_open().Decrement();
+  }
+
+  void OnCrowdReady(Crowd*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    if (!watching_ && crowd_->ClosedLocked()) {
+      watching_ = true;
+      service_->WatchFinalWrite(watch_);
+    }
+    if (!in_flight_) WriteNextLocked();
+  }
+  void OnReplaced(Crowd*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    FinishLocked(
+        grpc::Status(grpc::StatusCode::ABORTED, "another subscriber took this crowd over"));
+  }
+
+  void OnWriteDone(bool ok) override {
+    std::shared_ptr<Crowd> c = crowd();
+    if (!c) return;
+    service_->engine()->AwaitWriteBatch();
+    bool wake;
+    {
+      absl::MutexLock l(&c->mu());
+      wake = room_made_;
+      room_made_ = false;
+      in_flight_ = false;
+      if (!ok) {
+        FinishLocked(
+            grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
+      } else if (status_sent_) {
+        FinishLocked(grpc::Status::OK);
+      } else {
+        WriteNextLocked();
+      }
+    }
+    if (wake) service_->engine()->Wake();  // a block of the ring is free
+  }
+
+  void OnCancel() override {
+    std::shared_ptr<Crowd> c = crowd();
+    if (!c) return;
+    absl::MutexLock l(&c->mu());
+    FinishLocked(grpc::Status::CANCELLED);
+  }
+
+  void OnDone() override {
+    if (std::shared_ptr<Crowd> c = crowd()) c->Detach(this, service_->clock()->Now());
+    delete this;
+  }
+
+ private:
+  std::shared_ptr<Crowd> crowd() {
+    absl::MutexLock l(&stream_mu_);
+    return crowd_;
+  }
+
+  void WriteNextLocked() ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    if (finished_ || in_flight_ || status_sent_) return;
+    if (crowd_->HasFramesLocked()) {
+      // Reused from write to write: the repeated fields keep their capacity.
+      if (!msg_.has_frames()) msg_.Clear();
+      undriven::v1::CrowdFrames* f = msg_.mutable_frames();
+      f->Clear();
+      room_made_ |= crowd_->TakeLocked(f);
+    } else {
+      absl::Status st;
+      if (!crowd_->DrainedLocked(&st)) return;
+      msg_.Clear();
+      auto* s = msg_.mutable_status();
+      s->set_code(static_cast<int>(st.code()));
+      s->set_message(std::string(st.message()));
+      s->set_frames_sent(crowd_->frames_sent_locked());
+      status_sent_ = true;
+    }
+    in_flight_ = true;
+    Count();
+    StartWrite(&msg_);
+  }
+
+  void FinishLocked(const grpc::Status& s) {
+    if (finished_) return;
+    finished_ = true;
+    Finish(s);
+  }
+
+  void Count() {
+    if (service_->metrics())
+      service_->metrics()->bytes_sent().Increment(static_cast<double>(msg_.ByteSizeLong()));
+  }
+
+  MotionServiceImpl* service_;
+  std::shared_ptr<FinalWriteWatch> watch_;
+  absl::Mutex stream_mu_;
+  std::shared_ptr<Crowd> crowd_;
+  undriven::v1::CrowdStreamMessage msg_;
+  bool in_flight_ = false, status_sent_ = false, finished_ = false;
+  bool room_made_ = false, watching_ = false;
+};
+
 absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
                                            const grpc::CallbackServerContext* ctx);
 
@@ -540,6 +679,127 @@ grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(
       *m->model, req->values().data(), req->values_size(), options_.limits.max_encode_frames);
   if (!tokens.ok()) return Respond(ctx, ToGrpc(tokens.status()));
   for (int t : *tokens) resp->add_tokens(t);
+  return Respond(ctx, grpc::Status::OK);
+}
+
+absl::StatusOr<std::shared_ptr<Crowd>> MotionServiceImpl::FindOwnedCrowd(const std::string& id,
+                                                                         const Principal& who) {
+  absl::Status st = CheckSessionId(id, options_.limits);
+  std::shared_ptr<Crowd> c = st.ok() ? engine_->FindCrowd(id) : nullptr;
+  if (!c || c->options().defaults.owner != who.key_id) {
+    Reject("unknown_crowd");
+    return absl::NotFoundError(absl::StrCat("no crowd ", Quoted(id)));
+  }
+  return c;
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(
+    grpc::CallbackServerContext* ctx, const undriven::v1::CreateCrowdRequest* req,
+    undriven::v1::CreateCrowdResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  std::shared_ptr<const ServableModel> model = models_->Get(req->defaults().model());
+  ModelShape shape;
+  if (model) shape = ModelShape{model->model->dim(), model->model->window()};
+  absl::StatusOr<CrowdOptions> o = ToCrowdOptions(*req, shape, options_.limits);
+  if (!o.ok()) {
+    Reject("bad_request");
+    return Respond(ctx, ToGrpc(o.status()));
+  }
+  const bool keys_on = auth_ != nullptr && auth_->enabled();
+  if (keys_on && !rate_.Allow(who->key_id, clock_->Now())) {
+    Reject("rate_limited");
+    return Respond(ctx, grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                                     absl::StrCat("key '", who->key_id, "' creates faster than ",
+                                                  options_.create_rate_per_key, " a second")));
+  }
+  o->defaults.owner = who->key_id;
+  absl::StatusOr<std::shared_ptr<Crowd>> c =
+      engine_->CreateCrowd(*std::move(o), keys_on ? options_.max_sessions_per_key : 0);
+  if (!c.ok()) return Respond(ctx, ToGrpc(c.status()));
+  resp->set_crowd_id((*c)->id());
+  *resp->mutable_header() = (*c)->header();
+  return Respond(ctx, grpc::Status::OK);
+}
+
+grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* MotionServiceImpl::SubscribeCrowd(
+    grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeCrowdRequest* req) {
+  return new CrowdStream(this, ctx, *req);
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::PushCrowdTokens(
+    grpc::CallbackServerContext* ctx, const undriven::v1::PushCrowdTokensRequest* req,
+    undriven::v1::PushCrowdTokensResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  absl::StatusOr<std::shared_ptr<Crowd>> c = FindOwnedCrowd(req->crowd_id(), *who);
+  if (!c.ok()) return Respond(ctx, ToGrpc(c.status()));
+  Crowd& crowd = **c;
+  if (req->pushes_size() > options_.limits.max_push_segments) {
+    Reject("bad_tokens");
+    return Respond(
+        ctx, grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          absl::StrCat("a push holds at most ", options_.limits.max_push_segments,
+                                       " character pushes")));
+  }
+  // Checked whole first: index, segments, tokens, mode.
+  std::vector<std::vector<std::pair<int, int>>> segments;
+  segments.reserve(static_cast<size_t>(req->pushes_size()));
+  for (int i = 0; i < req->pushes_size(); ++i) {
+    const undriven::v1::CharacterTokens& p = req->pushes(i);
+    auto bad = [&](const absl::Status& s) {
+      Reject(s.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full" : "bad_tokens");
+      return Respond(
+          ctx, ToGrpc(absl::Status(s.code(), absl::StrCat("pushes[", i, "] (character ",
+                                                          p.character(), "): ", s.message()))));
+    };
+    if (p.character() >= static_cast<uint32_t>(crowd.count())) {
+      return bad(absl::InvalidArgumentError(
+          absl::StrCat("character is outside the crowd of ", crowd.count())));
+    }
+    undriven::v1::PushTokensRequest one;
+    *one.mutable_segments() = p.segments();
+    absl::StatusOr<std::vector<std::pair<int, int>>> segs = ToSegments(one, options_.limits);
+    if (!segs.ok()) return bad(segs.status());
+    for (const auto& [token, frames] : *segs) {
+      if (token >= crowd.member(0)->codebook_size()) {
+        return bad(absl::InvalidArgumentError(absl::StrCat("token ", token, " is outside [0, ",
+                                                           crowd.member(0)->codebook_size(), ")")));
+      }
+    }
+    if (crowd.member(static_cast<int>(p.character()))->options().mode != SessionMode::kTokens) {
+      return bad(absl::FailedPreconditionError(
+          "the character is in an auto mode; only MODE_TOKENS characters take pushed tokens"));
+    }
+    segments.push_back(*std::move(segs));
+  }
+  for (int i = 0; i < req->pushes_size(); ++i) {
+    const undriven::v1::CharacterTokens& p = req->pushes(i);
+    int64_t queued = 0;
+    absl::Status st = crowd.member(static_cast<int>(p.character()))
+                          ->PushTokens(segments[static_cast<size_t>(i)], p.replace(),
+                                       engine_->max_queued_token_frames(), &queued);
+    if (!st.ok()) {
+      Reject(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full" : "bad_tokens");
+      return Respond(
+          ctx, ToGrpc(absl::Status(st.code(), absl::StrCat("pushes[", i, "] (character ",
+                                                           p.character(), "): ", st.message()))));
+    }
+    resp->add_queued_frames(queued);
+  }
+  engine_->Wake();
+  return Respond(ctx, grpc::Status::OK);
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::CloseCrowd(grpc::CallbackServerContext* ctx,
+                                                        const undriven::v1::CloseCrowdRequest* req,
+                                                        undriven::v1::CloseCrowdResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  absl::StatusOr<std::shared_ptr<Crowd>> c = FindOwnedCrowd(req->crowd_id(), *who);
+  absl::StatusOr<uint64_t> n = c.ok() ? engine_->CloseCrowd((*c)->id()) : c.status();
+  if (!n.ok()) return Respond(ctx, ToGrpc(n.status()));
+  resp->set_frames_generated(*n);
   return Respond(ctx, grpc::Status::OK);
 }
 

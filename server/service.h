@@ -111,6 +111,20 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   grpc::ServerUnaryReactor* EncodeFrames(grpc::CallbackServerContext* ctx,
                                          const undriven::v1::EncodeFramesRequest* req,
                                          undriven::v1::EncodeFramesResponse* resp) override;
+  grpc::ServerUnaryReactor* CreateCrowd(grpc::CallbackServerContext* ctx,
+                                        const undriven::v1::CreateCrowdRequest* req,
+                                        undriven::v1::CreateCrowdResponse* resp) override;
+  grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* SubscribeCrowd(
+      grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeCrowdRequest* req) override;
+  grpc::ServerUnaryReactor* PushCrowdTokens(grpc::CallbackServerContext* ctx,
+                                            const undriven::v1::PushCrowdTokensRequest* req,
+                                            undriven::v1::PushCrowdTokensResponse* resp) override;
+  grpc::ServerUnaryReactor* CloseCrowd(grpc::CallbackServerContext* ctx,
+                                       const undriven::v1::CloseCrowdRequest* req,
+                                       undriven::v1::CloseCrowdResponse* resp) override;
+  // The crowd `id` if `who` owns it; NotFound otherwise (as if unknown).
+  absl::StatusOr<std::shared_ptr<Crowd>> FindOwnedCrowd(const std::string& id,
+                                                        const Principal& who);
 
   // Who is calling (Unauthenticated without a valid key, when keys are on).
   absl::StatusOr<Principal> Authenticate(const grpc::CallbackServerContext* ctx) const;

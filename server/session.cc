@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "absl/strings/str_cat.h"
+#include "server/crowd.h"
 
 namespace undriven {
 
@@ -18,8 +19,9 @@ const char* SessionModeName(SessionMode m) {
   return "?";
 }
 
-static undriven::v1::StreamHeader MakeHeader(const std::string& id_, const ServableModel* model_,
-                                             double fps_, const SessionOptions& options_) {
+undriven::v1::StreamHeader MakeStreamHeader(const std::string& id_, const ServableModel& model,
+                                            double fps_, const SessionOptions& options_) {
+  const ServableModel* model_ = &model;
   undriven::v1::StreamHeader h;
   h.set_session_id(id_);
   const MotionModel& m = *model_->model;
@@ -78,7 +80,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   MakeAutoSource(auto_mode, first_token);
   idle_since_ = now;
   model_version_ = model_->version;
-  header_ = MakeHeader(id_, model_.get(), fps_, options_);
+  if (!options_.crowd_member) header_ = MakeStreamHeader(id_, *model_, fps_, options_);
 }
 
 void Session::MakeAutoSource(SessionMode mode, int first_token) {
@@ -275,6 +277,12 @@ bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw) {
     const Eigen::Index W = state_.window.cols();
     state_.window.col(W - 1) = W >= 2 ? Eigen::VectorXf(state_.window.col(W - 2))
                                       : Eigen::VectorXf(Eigen::VectorXf::Zero(raw.size()));
+  }
+  if (crowd_ != nullptr) {
+    // Engine thread only: the crowd counts its frames; no lock per character.
+    crowd_->Put(crowd_index_, raw.data(), state_.token, model_->version);
+    ++frame_index_;
+    return good;
   }
   absl::MutexLock l(&mu_);
   outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token,

@@ -28,6 +28,11 @@
 namespace undriven {
 
 class Session;
+class Crowd;
+
+// The StreamHeader of a stream of `model`'s frames at `fps` (session_id `id`).
+undriven::v1::StreamHeader MakeStreamHeader(const std::string& id, const ServableModel& model,
+                                            double fps, const SessionOptions& options);
 
 // The receiving end of a session's frames (a stream reactor).
 class FrameSink {
@@ -100,6 +105,13 @@ class Session {
   bool Deliver(Eigen::Ref<Eigen::VectorXf> raw) ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).
   void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
+  // Crowd characters: Deliver puts the frame into `crowd`'s tick block at
+  // `index` instead of the outbox. Set once, before the first step.
+  void SetCrowd(Crowd* crowd, int index) {
+    crowd_ = crowd;
+    crowd_index_ = index;
+  }
+  Crowd* crowd() const { return crowd_; }
 
   // --- with mu_ held (FrameSink callbacks) ---
   absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
@@ -142,6 +154,8 @@ class Session {
   const int lead_;        // frames generated ahead of their time (paced)
   const int send_group_;  // frames per message once caught up
   int last_token_ = 0;
+  Crowd* crowd_ = nullptr;
+  int crowd_index_ = 0;
 
   mutable absl::Mutex mu_;
   ScriptedTokens scripted_ ABSL_GUARDED_BY(mu_);

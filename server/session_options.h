@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "Eigen/Core"
 
@@ -36,6 +37,27 @@ struct SessionOptions {
   TokenDraw draw = TokenDraw::kModelDefault;
   int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
   std::string owner;           // the API key id that created it (empty without keys)
+  // A crowd's character (server/crowd.h): frames go to the crowd's packed
+  // block, not an outbox; no StreamHeader of its own.
+  bool crowd_member = false;
+};
+
+// One character's own settings (validated); unset ones take the crowd's.
+struct CrowdCharacterOptions {
+  int index = 0;
+  uint64_t seed = 0;  // 0: derived from the crowd's seed and the index
+  bool has_mode = false;
+  SessionMode mode = SessionMode::kRandom;
+  Eigen::MatrixXf initial_frames;  // d x k raw, oldest first
+  uint64_t first_sequence = 0;
+};
+
+struct CrowdOptions {
+  SessionOptions defaults;  // paced, one frame per message, no initial frames
+  int count = 0;
+  std::vector<CrowdCharacterOptions> characters;  // overrides, by index
+  bool quantized = false;                         // CROWD_ENCODING_UINT16
+  int max_characters_per_message = 0;             // 0: as many as fit in 1 MiB
 };
 
 }  // namespace undriven

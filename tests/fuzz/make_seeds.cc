@@ -62,5 +62,14 @@ int main(int argc, char** argv) {
   *drive.mutable_create() = create;
   *drive.mutable_push() = push;
   Write(root + "/request", "seed-drive", std::string(1, '\x26') + drive.SerializeAsString());
+  undriven::v1::CreateCrowdRequest crowd;
+  crowd.mutable_defaults()->set_fps(30);
+  crowd.set_count(5);
+  crowd.set_encoding(undriven::v1::CROWD_ENCODING_UINT16);
+  auto* character = crowd.add_characters();
+  character->set_index(2);
+  character->set_first_sequence(90);
+  for (int i = 0; i < 4; ++i) character->add_initial_frames(0.2f * i);  // 2 frames of dim 2
+  Write(root + "/request", "seed-crowd", std::string(1, '\x27') + crowd.SerializeAsString());
   return 0;
 }

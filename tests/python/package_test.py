@@ -97,6 +97,38 @@ class PackageTest(unittest.TestCase):
         # A token's own decoded frame is nearest to its own code.
         self.assertEqual(self.client.encode(frames, model="face"), list(range(8)))
 
+    def test_crowd_ticks_carry_every_character_and_tokens_by_index(self):
+        crowd = self.client.create_crowd(40, model="face", mode="tokens", seed=3, fps=60)
+        self.assertEqual(crowd.header.count, 40)
+        queued = self.client.push_crowd_tokens(crowd.crowd_id, [(7, [(5, 300)], False)])
+        self.assertEqual(queued, [300])
+        ticks = list(self.client.subscribe_crowd(crowd.crowd_id, ticks=12))
+        self.assertEqual([t.tick for t in ticks], list(range(ticks[0].tick, ticks[0].tick + 12)))
+        dim = crowd.header.stream.dim
+        for t in ticks:
+            self.assertEqual(len(t.values), 40)
+            self.assertTrue(all(len(v) == dim for v in t.values))
+            self.assertEqual(t.sequences, [t.tick] * 40)
+        self.assertEqual(ticks[-1].tokens[7], 5)
+        self.assertGreater(self.client.close_crowd(crowd.crowd_id), 40 * 12 - 1)
+        with self.assertRaises(grpc.RpcError) as e:
+            self.client.push_crowd_tokens(crowd.crowd_id, [(0, [(1, 1)], False)])
+        self.assertEqual(e.exception.code(), grpc.StatusCode.NOT_FOUND)
+
+    def test_quantized_crowd_decodes_within_half_a_step(self):
+        exact = self.client.create_crowd(8, model="face", seed=9, fps=60)
+        packed = self.client.create_crowd(8, model="face", seed=9, fps=60, quantize=True)
+        a = list(self.client.subscribe_crowd(exact.crowd_id, ticks=4))
+        b = list(self.client.subscribe_crowd(packed.crowd_id, ticks=4))
+        scale = packed.header.quant_scale
+        for ta, tb in zip(a, b):
+            self.assertEqual(ta.tick, tb.tick)
+            for va, vb in zip(ta.values, tb.values):
+                for c, (x, y) in enumerate(zip(va, vb)):
+                    self.assertLessEqual(abs(x - y), scale[c] / 2 + 1e-6)
+        self.client.close_crowd(exact.crowd_id)
+        self.client.close_crowd(packed.crowd_id)
+
     def test_errors_are_the_servers(self):
         with self.assertRaises(grpc.RpcError) as e:
             self.client.push_tokens("nosuchsession", [(1, 10)])

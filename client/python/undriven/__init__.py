@@ -1,4 +1,4 @@
 """Python client for the Undriven motion service."""
-from undriven.client import Client, Frame, ResumeEvent
+from undriven.client import Client, CrowdTick, Frame, ResumeEvent, decode_crowd_frames
 
-__all__ = ["Client", "Frame", "ResumeEvent"]
+__all__ = ["Client", "CrowdTick", "Frame", "ResumeEvent", "decode_crowd_frames"]

@@ -4,9 +4,11 @@ Frames come as iterators of `Frame`: one per generated frame, in order, with
 its sequence number, time code (seconds), token and raw feature values in
 the header's order (`Client.info(model).feature_names`).
 """
+import array
 import collections
 import queue
 import secrets
+import sys
 import threading
 import time
 from typing import Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
@@ -69,6 +71,36 @@ def _frames(messages, limit: Optional[int]) -> Iterator[Frame]:
                     return
         elif kind == "status":
             return
+
+
+class CrowdTick(NamedTuple):
+    """One tick of a crowd: every character's frame, in character order."""
+    tick: int
+    sequences: List[int]       # per character: first_sequences[i] + tick
+    tokens: List[int]
+    model_versions: List[int]
+    values: List[List[float]]  # per character, raw values in feature order
+
+
+def decode_crowd_frames(header, frames) -> List[List[float]]:
+    """The values of one CrowdFrames message, per character (16-bit decoded)."""
+    dim = header.stream.dim
+    n = frames.characters
+    if frames.first_character + n > header.count:
+        raise ValueError(f"CrowdFrames: characters past the crowd of {header.count}")
+    if header.encoding == motion_pb2.CROWD_ENCODING_UINT16:
+        raw = frames.quantized
+        if len(raw) != 2 * n * dim:
+            raise ValueError(f"CrowdFrames.quantized: {len(raw)} bytes, not {2 * n * dim}")
+        off, scale = header.quant_offset, header.quant_scale
+        q = array.array("H", raw)  # uint16 little-endian on the wire
+        if sys.byteorder == "big":
+            q.byteswap()
+        return [[off[c] + scale[c] * q[i * dim + c] for c in range(dim)] for i in range(n)]
+    if len(frames.values) != n * dim:
+        raise ValueError(f"CrowdFrames.values: {len(frames.values)} values, not {n * dim}")
+    v = frames.values
+    return [list(v[i * dim:(i + 1) * dim]) for i in range(n)]
 
 
 class Client:
@@ -159,6 +191,66 @@ class Client:
         return self._stub.CloseSession(motion_pb2.CloseSessionRequest(session_id=session_id),
                                        timeout=self._timeout,
                                        metadata=self._metadata).frames_generated
+
+    def create_crowd(self, count: int, quantize: bool = False, characters=(),
+                     **kw) -> motion_pb2.CreateCrowdResponse:
+        """A crowd of `count` characters over one stream; `kw` as create() (every character's
+        settings); `characters`: CrowdCharacter overrides (index, seed, mode, resume)."""
+        req = motion_pb2.CreateCrowdRequest(
+            defaults=self._request(**kw), count=count, characters=list(characters),
+            encoding=(motion_pb2.CROWD_ENCODING_UINT16 if quantize
+                      else motion_pb2.CROWD_ENCODING_FLOAT))
+        return self._stub.CreateCrowd(req, timeout=self._timeout, metadata=self._metadata)
+
+    def subscribe_crowd(self, crowd_id: str, ticks: Optional[int] = None) -> Iterator[CrowdTick]:
+        """The crowd's ticks, whole (every character once, in order); stops after `ticks`."""
+        call = self._stub.SubscribeCrowd(motion_pb2.SubscribeCrowdRequest(crowd_id=crowd_id),
+                                         metadata=self._metadata)
+        header = None
+        n = 0
+        parts = None
+        try:
+            for m in call:
+                kind = m.WhichOneof("kind")
+                if kind == "header":
+                    header = m.header
+                elif kind == "frames":
+                    f = m.frames
+                    if f.first_character == 0:
+                        parts = CrowdTick(f.tick, [], [], [], [])
+                    if parts is None or f.tick != parts.tick:
+                        raise ValueError(f"crowd stream: tick {f.tick} from character "
+                                         f"{f.first_character} does not continue the last")
+                    parts.values.extend(decode_crowd_frames(header, f))
+                    parts.tokens.extend(f.tokens)
+                    parts.model_versions.extend(f.model_versions)
+                    if f.first_character + f.characters == header.count:
+                        parts.sequences.extend(s + f.tick for s in header.first_sequences)
+                        yield parts
+                        parts = None
+                        n += 1
+                        if ticks is not None and n >= ticks:
+                            return
+                elif kind == "status":
+                    return
+        finally:
+            call.cancel()
+
+    def push_crowd_tokens(self, crowd_id: str, pushes) -> List[int]:
+        """`pushes`: (character, [(token, frames), ...], replace) triples; returns each
+        character's queued frames after its push."""
+        req = motion_pb2.PushCrowdTokensRequest(crowd_id=crowd_id, pushes=[
+            motion_pb2.CharacterTokens(
+                character=c, replace=r,
+                segments=[motion_pb2.TokenSegment(token=t, frames=f) for t, f in segs])
+            for c, segs, r in pushes])
+        return list(self._stub.PushCrowdTokens(req, timeout=self._timeout,
+                                               metadata=self._metadata).queued_frames)
+
+    def close_crowd(self, crowd_id: str) -> int:
+        return self._stub.CloseCrowd(motion_pb2.CloseCrowdRequest(crowd_id=crowd_id),
+                                     timeout=self._timeout,
+                                     metadata=self._metadata).frames_generated
 
     def stream(self, seconds: Optional[float] = None, frames: Optional[int] = None,
                resume: bool = False, on_resume=None, give_up: float = 60.0,

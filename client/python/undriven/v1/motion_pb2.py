@@ -13,7 +13,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18undriven/v1/motion.proto\x12\x0bundriven.v1\"\xec\x02\n\x14\x43reateSessionRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x1f\n\x04mode\x18\x02 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x13\n\x0b\x63lip_frames\x18\x05 \x01(\x05\x12\r\n\x05top_k\x18\x06 \x01(\x05\x12(\n\rfallback_mode\x18\x07 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x16\n\x0einitial_frames\x18\x08 \x03(\x02\x12\x16\n\x0e\x66irst_sequence\x18\t \x01(\x04\x12\x0f\n\x07unpaced\x18\n \x01(\x08\x12\x13\n\x0bpin_version\x18\x0b \x01(\x08\x12\x1d\n\x15\x64\x61ta_frequency_tokens\x18\x0c \x01(\x08\x12\x1a\n\x12\x66rames_per_message\x18\r \x01(\r\x12*\n\ntoken_draw\x18\x0e \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"V\n\x15\x43reateSessionResponse\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12)\n\x06header\x18\x02 \x01(\x0b\x32\x19.undriven.v1.StreamHeader\"&\n\x10SubscribeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"-\n\x0cTokenSegment\x12\r\n\x05token\x18\x01 \x01(\x05\x12\x0e\n\x06\x66rames\x18\x02 \x01(\x05\"e\n\x11PushTokensRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12+\n\x08segments\x18\x02 \x03(\x0b\x32\x19.undriven.v1.TokenSegment\x12\x0f\n\x07replace\x18\x03 \x01(\x08\"+\n\x12PushTokensResponse\x12\x15\n\rqueued_frames\x18\x01 \x01(\x03\"o\n\x0c\x44riveRequest\x12\x31\n\x06\x63reate\x18\x01 \x01(\x0b\x32!.undriven.v1.CreateSessionRequest\x12,\n\x04push\x18\x02 \x01(\x0b\x32\x1e.undriven.v1.PushTokensRequest\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"0\n\x14\x43loseSessionResponse\x12\x18\n\x10\x66rames_generated\x18\x01 \x01(\x04\"$\n\x13GetModelInfoRequest\x12\r\n\x05model\x18\x01 \x01(\t\"\xc8\x02\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x0e\n\x06window\x18\x08 \x01(\x05\x12\x17\n\x0fhas_token_prior\x18\t \x01(\x08\x12\x15\n\rbvh_hierarchy\x18\n \x01(\t\x12\x13\n\x0bmotion_root\x18\x0b \x01(\t\x12\x1c\n\x14\x64\x65\x66\x61ult_token_source\x18\x0c \x01(\t\x12\x15\n\rtoken_sources\x18\r \x03(\t\x12%\n\x1d\x64\x65\x66\x61ult_token_source_measured\x18\x0e \x01(\x08\x12\x15\n\rdefault_top_k\x18\x0f \x01(\x05\"\xf0\x01\n\x0cStreamHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x12\n\nmodel_name\x18\x02 \x01(\t\x12\x15\n\rmodel_version\x18\x03 \x01(\x03\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x1f\n\x04mode\x18\x08 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0c\n\x04kind\x18\t \x01(\t\x12*\n\ntoken_draw\x18\n \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"o\n\nFrameChunk\x12\x16\n\x0e\x66irst_sequence\x18\x01 \x01(\x04\x12\x12\n\ntime_codes\x18\x02 \x03(\x01\x12\x0e\n\x06tokens\x18\x03 \x03(\x05\x12\x0e\n\x06values\x18\x04 \x03(\x02\x12\x15\n\rmodel_version\x18\x05 \x01(\x03\"B\n\x0cStreamStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\x13\n\x0b\x66rames_sent\x18\x03 \x01(\x04\"\xa0\x01\n\x12\x46rameStreamMessage\x12+\n\x06header\x18\x01 \x01(\x0b\x32\x19.undriven.v1.StreamHeaderH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.undriven.v1.FrameChunkH\x00\x12+\n\x06status\x18\x03 \x01(\x0b\x32\x19.undriven.v1.StreamStatusH\x00\x42\x06\n\x04kind\"6\n\x18GetTokenCatalogueRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0b\n\x03top\x18\x02 \x01(\x05\"u\n\nTokenEntry\x12\r\n\x05token\x18\x01 \x01(\x05\x12\r\n\x05\x66rame\x18\x02 \x03(\x02\x12\x11\n\tfrequency\x18\x03 \x01(\x01\x12\x11\n\ttop_names\x18\x04 \x03(\t\x12\x12\n\ntop_values\x18\x05 \x03(\x02\x12\x0f\n\x07summary\x18\x06 \x01(\t\"p\n\x0eTokenCatalogue\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x15\n\rfeature_names\x18\x03 \x03(\t\x12\'\n\x06tokens\x18\x04 \x03(\x0b\x32\x17.undriven.v1.TokenEntry\"4\n\x13\x45ncodeFramesRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0e\n\x06values\x18\x02 \x03(\x02\"&\n\x14\x45ncodeFramesResponse\x12\x0e\n\x06tokens\x18\x01 \x03(\x05\"-\n\rReloadRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\r\n\x05\x66orce\x18\x02 \x01(\x08\"\x80\x01\n\x0eReloadResponse\x12\x33\n\x07results\x18\x01 \x03(\x0b\x32\".undriven.v1.ReloadResponse.Result\x1a\x39\n\x06Result\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07outcome\x18\x03 \x01(\t*a\n\x04Mode\x12\x14\n\x10MODE_UNSPECIFIED\x10\x00\x12\x14\n\x10MODE_AUTO_RANDOM\x10\x01\x12\x1c\n\x18MODE_AUTO_AUTOREGRESSIVE\x10\x02\x12\x0f\n\x0bMODE_TOKENS\x10\x03*^\n\tTokenDraw\x12\x1a\n\x16TOKEN_DRAW_UNSPECIFIED\x10\x00\x12\x16\n\x12TOKEN_DRAW_UNIFORM\x10\x01\x12\x1d\n\x19TOKEN_DRAW_DATA_FREQUENCY\x10\x02\x32\x9b\x05\n\rMotionService\x12V\n\rCreateSession\x12!.undriven.v1.CreateSessionRequest\x1a\".undriven.v1.CreateSessionResponse\x12M\n\tSubscribe\x12\x1d.undriven.v1.SubscribeRequest\x1a\x1f.undriven.v1.FrameStreamMessage0\x01\x12M\n\nPushTokens\x12\x1e.undriven.v1.PushTokensRequest\x1a\x1f.undriven.v1.PushTokensResponse\x12G\n\x05\x44rive\x12\x19.undriven.v1.DriveRequest\x1a\x1f.undriven.v1.FrameStreamMessage(\x01\x30\x01\x12S\n\x0c\x43loseSession\x12 .undriven.v1.CloseSessionRequest\x1a!.undriven.v1.CloseSessionResponse\x12H\n\x0cGetModelInfo\x12 .undriven.v1.GetModelInfoRequest\x1a\x16.undriven.v1.ModelInfo\x12W\n\x11GetTokenCatalogue\x12%.undriven.v1.GetTokenCatalogueRequest\x1a\x1b.undriven.v1.TokenCatalogue\x12S\n\x0c\x45ncodeFrames\x12 .undriven.v1.EncodeFramesRequest\x1a!.undriven.v1.EncodeFramesResponse2Q\n\x0c\x41\x64minService\x12\x41\n\x06Reload\x12\x1a.undriven.v1.ReloadRequest\x1a\x1b.undriven.v1.ReloadResponseB\x03\xf8\x01\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18undriven/v1/motion.proto\x12\x0bundriven.v1\"\xec\x02\n\x14\x43reateSessionRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x1f\n\x04mode\x18\x02 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x13\n\x0b\x63lip_frames\x18\x05 \x01(\x05\x12\r\n\x05top_k\x18\x06 \x01(\x05\x12(\n\rfallback_mode\x18\x07 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x16\n\x0einitial_frames\x18\x08 \x03(\x02\x12\x16\n\x0e\x66irst_sequence\x18\t \x01(\x04\x12\x0f\n\x07unpaced\x18\n \x01(\x08\x12\x13\n\x0bpin_version\x18\x0b \x01(\x08\x12\x1d\n\x15\x64\x61ta_frequency_tokens\x18\x0c \x01(\x08\x12\x1a\n\x12\x66rames_per_message\x18\r \x01(\r\x12*\n\ntoken_draw\x18\x0e \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"V\n\x15\x43reateSessionResponse\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12)\n\x06header\x18\x02 \x01(\x0b\x32\x19.undriven.v1.StreamHeader\"&\n\x10SubscribeRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"-\n\x0cTokenSegment\x12\r\n\x05token\x18\x01 \x01(\x05\x12\x0e\n\x06\x66rames\x18\x02 \x01(\x05\"e\n\x11PushTokensRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12+\n\x08segments\x18\x02 \x03(\x0b\x32\x19.undriven.v1.TokenSegment\x12\x0f\n\x07replace\x18\x03 \x01(\x08\"+\n\x12PushTokensResponse\x12\x15\n\rqueued_frames\x18\x01 \x01(\x03\"o\n\x0c\x44riveRequest\x12\x31\n\x06\x63reate\x18\x01 \x01(\x0b\x32!.undriven.v1.CreateSessionRequest\x12,\n\x04push\x18\x02 \x01(\x0b\x32\x1e.undriven.v1.PushTokensRequest\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"0\n\x14\x43loseSessionResponse\x12\x18\n\x10\x66rames_generated\x18\x01 \x01(\x04\"$\n\x13GetModelInfoRequest\x12\r\n\x05model\x18\x01 \x01(\t\"\xc8\x02\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x0e\n\x06window\x18\x08 \x01(\x05\x12\x17\n\x0fhas_token_prior\x18\t \x01(\x08\x12\x15\n\rbvh_hierarchy\x18\n \x01(\t\x12\x13\n\x0bmotion_root\x18\x0b \x01(\t\x12\x1c\n\x14\x64\x65\x66\x61ult_token_source\x18\x0c \x01(\t\x12\x15\n\rtoken_sources\x18\r \x03(\t\x12%\n\x1d\x64\x65\x66\x61ult_token_source_measured\x18\x0e \x01(\x08\x12\x15\n\rdefault_top_k\x18\x0f \x01(\x05\"\xf0\x01\n\x0cStreamHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x12\n\nmodel_name\x18\x02 \x01(\t\x12\x15\n\rmodel_version\x18\x03 \x01(\x03\x12\x15\n\rfeature_names\x18\x04 \x03(\t\x12\x0b\n\x03\x64im\x18\x05 \x01(\x05\x12\x0b\n\x03\x66ps\x18\x06 \x01(\x01\x12\x15\n\rcodebook_size\x18\x07 \x01(\x05\x12\x1f\n\x04mode\x18\x08 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x0c\n\x04kind\x18\t \x01(\t\x12*\n\ntoken_draw\x18\n \x01(\x0e\x32\x16.undriven.v1.TokenDraw\"o\n\nFrameChunk\x12\x16\n\x0e\x66irst_sequence\x18\x01 \x01(\x04\x12\x12\n\ntime_codes\x18\x02 \x03(\x01\x12\x0e\n\x06tokens\x18\x03 \x03(\x05\x12\x0e\n\x06values\x18\x04 \x03(\x02\x12\x15\n\rmodel_version\x18\x05 \x01(\x03\"B\n\x0cStreamStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\x12\x13\n\x0b\x66rames_sent\x18\x03 \x01(\x04\"\xa0\x01\n\x12\x46rameStreamMessage\x12+\n\x06header\x18\x01 \x01(\x0b\x32\x19.undriven.v1.StreamHeaderH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.undriven.v1.FrameChunkH\x00\x12+\n\x06status\x18\x03 \x01(\x0b\x32\x19.undriven.v1.StreamStatusH\x00\x42\x06\n\x04kind\"~\n\x0e\x43rowdCharacter\x12\r\n\x05index\x18\x01 \x01(\r\x12\x0c\n\x04seed\x18\x02 \x01(\x04\x12\x1f\n\x04mode\x18\x03 \x01(\x0e\x32\x11.undriven.v1.Mode\x12\x16\n\x0einitial_frames\x18\x04 \x03(\x02\x12\x16\n\x0e\x66irst_sequence\x18\x05 \x01(\x04\"\xdb\x01\n\x12\x43reateCrowdRequest\x12\x33\n\x08\x64\x65\x66\x61ults\x18\x01 \x01(\x0b\x32!.undriven.v1.CreateSessionRequest\x12\r\n\x05\x63ount\x18\x02 \x01(\r\x12/\n\ncharacters\x18\x03 \x03(\x0b\x32\x1b.undriven.v1.CrowdCharacter\x12,\n\x08\x65ncoding\x18\x04 \x01(\x0e\x32\x1a.undriven.v1.CrowdEncoding\x12\"\n\x1amax_characters_per_message\x18\x05 \x01(\r\"\xed\x01\n\x0b\x43rowdHeader\x12\x10\n\x08\x63rowd_id\x18\x01 \x01(\t\x12)\n\x06stream\x18\x02 \x01(\x0b\x32\x19.undriven.v1.StreamHeader\x12\r\n\x05\x63ount\x18\x03 \x01(\r\x12\x17\n\x0f\x66irst_sequences\x18\x04 \x03(\x04\x12,\n\x08\x65ncoding\x18\x05 \x01(\x0e\x32\x1a.undriven.v1.CrowdEncoding\x12\x14\n\x0cquant_offset\x18\x06 \x03(\x02\x12\x13\n\x0bquant_scale\x18\x07 \x03(\x02\x12 \n\x05modes\x18\x08 \x03(\x0e\x32\x11.undriven.v1.Mode\"Q\n\x13\x43reateCrowdResponse\x12\x10\n\x08\x63rowd_id\x18\x01 \x01(\t\x12(\n\x06header\x18\x02 \x01(\x0b\x32\x18.undriven.v1.CrowdHeader\")\n\x15SubscribeCrowdRequest\x12\x10\n\x08\x63rowd_id\x18\x01 \x01(\t\"\x93\x01\n\x0b\x43rowdFrames\x12\x0c\n\x04tick\x18\x01 \x01(\x04\x12\x17\n\x0f\x66irst_character\x18\x02 \x01(\r\x12\x12\n\ncharacters\x18\x03 \x01(\r\x12\x0e\n\x06values\x18\x04 \x03(\x02\x12\x11\n\tquantized\x18\x05 \x01(\x0c\x12\x0e\n\x06tokens\x18\x06 \x03(\x05\x12\x16\n\x0emodel_versions\x18\x07 \x03(\x03\"\xa1\x01\n\x12\x43rowdStreamMessage\x12*\n\x06header\x18\x01 \x01(\x0b\x32\x18.undriven.v1.CrowdHeaderH\x00\x12*\n\x06\x66rames\x18\x02 \x01(\x0b\x32\x18.undriven.v1.CrowdFramesH\x00\x12+\n\x06status\x18\x03 \x01(\x0b\x32\x19.undriven.v1.StreamStatusH\x00\x42\x06\n\x04kind\"b\n\x0f\x43haracterTokens\x12\x11\n\tcharacter\x18\x01 \x01(\r\x12+\n\x08segments\x18\x02 \x03(\x0b\x32\x19.undriven.v1.TokenSegment\x12\x0f\n\x07replace\x18\x03 \x01(\x08\"X\n\x16PushCrowdTokensRequest\x12\x10\n\x08\x63rowd_id\x18\x01 \x01(\t\x12,\n\x06pushes\x18\x02 \x03(\x0b\x32\x1c.undriven.v1.CharacterTokens\"0\n\x17PushCrowdTokensResponse\x12\x15\n\rqueued_frames\x18\x01 \x03(\x03\"%\n\x11\x43loseCrowdRequest\x12\x10\n\x08\x63rowd_id\x18\x01 \x01(\t\".\n\x12\x43loseCrowdResponse\x12\x18\n\x10\x66rames_generated\x18\x01 \x01(\x04\"6\n\x18GetTokenCatalogueRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0b\n\x03top\x18\x02 \x01(\x05\"u\n\nTokenEntry\x12\r\n\x05token\x18\x01 \x01(\x05\x12\r\n\x05\x66rame\x18\x02 \x03(\x02\x12\x11\n\tfrequency\x18\x03 \x01(\x01\x12\x11\n\ttop_names\x18\x04 \x03(\t\x12\x12\n\ntop_values\x18\x05 \x03(\x02\x12\x0f\n\x07summary\x18\x06 \x01(\t\"p\n\x0eTokenCatalogue\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x15\n\rfeature_names\x18\x03 \x03(\t\x12\'\n\x06tokens\x18\x04 \x03(\x0b\x32\x17.undriven.v1.TokenEntry\"4\n\x13\x45ncodeFramesRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0e\n\x06values\x18\x02 \x03(\x02\"&\n\x14\x45ncodeFramesResponse\x12\x0e\n\x06tokens\x18\x01 \x03(\x05\"-\n\rReloadRequest\x12\r\n\x05model\x18\x01 \x01(\t\x12\r\n\x05\x66orce\x18\x02 \x01(\x08\"\x80\x01\n\x0eReloadResponse\x12\x33\n\x07results\x18\x01 \x03(\x0b\x32\".undriven.v1.ReloadResponse.Result\x1a\x39\n\x06Result\x12\r\n\x05model\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0f\n\x07outcome\x18\x03 \x01(\t*a\n\x04Mode\x12\x14\n\x10MODE_UNSPECIFIED\x10\x00\x12\x14\n\x10MODE_AUTO_RANDOM\x10\x01\x12\x1c\n\x18MODE_AUTO_AUTOREGRESSIVE\x10\x02\x12\x0f\n\x0bMODE_TOKENS\x10\x03*^\n\tTokenDraw\x12\x1a\n\x16TOKEN_DRAW_UNSPECIFIED\x10\x00\x12\x16\n\x12TOKEN_DRAW_UNIFORM\x10\x01\x12\x1d\n\x19TOKEN_DRAW_DATA_FREQUENCY\x10\x02*D\n\rCrowdEncoding\x12\x18\n\x14\x43ROWD_ENCODING_FLOAT\x10\x00\x12\x19\n\x15\x43ROWD_ENCODING_UINT16\x10\x01\x32\xf3\x07\n\rMotionService\x12V\n\rCreateSession\x12!.undriven.v1.CreateSessionRequest\x1a\".undriven.v1.CreateSessionResponse\x12M\n\tSubscribe\x12\x1d.undriven.v1.SubscribeRequest\x1a\x1f.undriven.v1.FrameStreamMessage0\x01\x12M\n\nPushTokens\x12\x1e.undriven.v1.PushTokensRequest\x1a\x1f.undriven.v1.PushTokensResponse\x12G\n\x05\x44rive\x12\x19.undriven.v1.DriveRequest\x1a\x1f.undriven.v1.FrameStreamMessage(\x01\x30\x01\x12S\n\x0c\x43loseSession\x12 .undriven.v1.CloseSessionRequest\x1a!.undriven.v1.CloseSessionResponse\x12H\n\x0cGetModelInfo\x12 .undriven.v1.GetModelInfoRequest\x1a\x16.undriven.v1.ModelInfo\x12W\n\x11GetTokenCatalogue\x12%.undriven.v1.GetTokenCatalogueRequest\x1a\x1b.undriven.v1.TokenCatalogue\x12S\n\x0c\x45ncodeFrames\x12 .undriven.v1.EncodeFramesRequest\x1a!.undriven.v1.EncodeFramesResponse\x12P\n\x0b\x43reateCrowd\x12\x1f.undriven.v1.CreateCrowdRequest\x1a .undriven.v1.CreateCrowdResponse\x12W\n\x0eSubscribeCrowd\x12\".undriven.v1.SubscribeCrowdRequest\x1a\x1f.undriven.v1.CrowdStreamMessage0\x01\x12\\\n\x0fPushCrowdTokens\x12#.undriven.v1.PushCrowdTokensRequest\x1a$.undriven.v1.PushCrowdTokensResponse\x12M\n\nCloseCrowd\x12\x1e.undriven.v1.CloseCrowdRequest\x1a\x1f.undriven.v1.CloseCrowdResponse2Q\n\x0c\x41\x64minService\x12\x41\n\x06Reload\x12\x1a.undriven.v1.ReloadRequest\x1a\x1b.undriven.v1.ReloadResponseB\x03\xf8\x01\x01\x62\x06proto3')
 
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, globals())
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'undriven.v1.motion_pb2', globals())
@@ -21,10 +21,12 @@ if _descriptor._USE_C_DESCRIPTORS == False:
 
   DESCRIPTOR._options = None
   DESCRIPTOR._serialized_options = b'\370\001\001'
-  _MODE._serialized_start=2454
-  _MODE._serialized_end=2551
-  _TOKENDRAW._serialized_start=2553
-  _TOKENDRAW._serialized_end=2647
+  _MODE._serialized_start=3811
+  _MODE._serialized_end=3908
+  _TOKENDRAW._serialized_start=3910
+  _TOKENDRAW._serialized_end=4004
+  _CROWDENCODING._serialized_start=4006
+  _CROWDENCODING._serialized_end=4074
   _CREATESESSIONREQUEST._serialized_start=42
   _CREATESESSIONREQUEST._serialized_end=406
   _CREATESESSIONRESPONSE._serialized_start=408
@@ -55,24 +57,48 @@ if _descriptor._USE_C_DESCRIPTORS == False:
   _STREAMSTATUS._serialized_end=1728
   _FRAMESTREAMMESSAGE._serialized_start=1731
   _FRAMESTREAMMESSAGE._serialized_end=1891
-  _GETTOKENCATALOGUEREQUEST._serialized_start=1893
-  _GETTOKENCATALOGUEREQUEST._serialized_end=1947
-  _TOKENENTRY._serialized_start=1949
-  _TOKENENTRY._serialized_end=2066
-  _TOKENCATALOGUE._serialized_start=2068
-  _TOKENCATALOGUE._serialized_end=2180
-  _ENCODEFRAMESREQUEST._serialized_start=2182
-  _ENCODEFRAMESREQUEST._serialized_end=2234
-  _ENCODEFRAMESRESPONSE._serialized_start=2236
-  _ENCODEFRAMESRESPONSE._serialized_end=2274
-  _RELOADREQUEST._serialized_start=2276
-  _RELOADREQUEST._serialized_end=2321
-  _RELOADRESPONSE._serialized_start=2324
-  _RELOADRESPONSE._serialized_end=2452
-  _RELOADRESPONSE_RESULT._serialized_start=2395
-  _RELOADRESPONSE_RESULT._serialized_end=2452
-  _MOTIONSERVICE._serialized_start=2650
-  _MOTIONSERVICE._serialized_end=3317
-  _ADMINSERVICE._serialized_start=3319
-  _ADMINSERVICE._serialized_end=3400
+  _CROWDCHARACTER._serialized_start=1893
+  _CROWDCHARACTER._serialized_end=2019
+  _CREATECROWDREQUEST._serialized_start=2022
+  _CREATECROWDREQUEST._serialized_end=2241
+  _CROWDHEADER._serialized_start=2244
+  _CROWDHEADER._serialized_end=2481
+  _CREATECROWDRESPONSE._serialized_start=2483
+  _CREATECROWDRESPONSE._serialized_end=2564
+  _SUBSCRIBECROWDREQUEST._serialized_start=2566
+  _SUBSCRIBECROWDREQUEST._serialized_end=2607
+  _CROWDFRAMES._serialized_start=2610
+  _CROWDFRAMES._serialized_end=2757
+  _CROWDSTREAMMESSAGE._serialized_start=2760
+  _CROWDSTREAMMESSAGE._serialized_end=2921
+  _CHARACTERTOKENS._serialized_start=2923
+  _CHARACTERTOKENS._serialized_end=3021
+  _PUSHCROWDTOKENSREQUEST._serialized_start=3023
+  _PUSHCROWDTOKENSREQUEST._serialized_end=3111
+  _PUSHCROWDTOKENSRESPONSE._serialized_start=3113
+  _PUSHCROWDTOKENSRESPONSE._serialized_end=3161
+  _CLOSECROWDREQUEST._serialized_start=3163
+  _CLOSECROWDREQUEST._serialized_end=3200
+  _CLOSECROWDRESPONSE._serialized_start=3202
+  _CLOSECROWDRESPONSE._serialized_end=3248
+  _GETTOKENCATALOGUEREQUEST._serialized_start=3250
+  _GETTOKENCATALOGUEREQUEST._serialized_end=3304
+  _TOKENENTRY._serialized_start=3306
+  _TOKENENTRY._serialized_end=3423
+  _TOKENCATALOGUE._serialized_start=3425
+  _TOKENCATALOGUE._serialized_end=3537
+  _ENCODEFRAMESREQUEST._serialized_start=3539
+  _ENCODEFRAMESREQUEST._serialized_end=3591
+  _ENCODEFRAMESRESPONSE._serialized_start=3593
+  _ENCODEFRAMESRESPONSE._serialized_end=3631
+  _RELOADREQUEST._serialized_start=3633
+  _RELOADREQUEST._serialized_end=3678
+  _RELOADRESPONSE._serialized_start=3681
+  _RELOADRESPONSE._serialized_end=3809
+  _RELOADRESPONSE_RESULT._serialized_start=3752
+  _RELOADRESPONSE_RESULT._serialized_end=3809
+  _MOTIONSERVICE._serialized_start=4077
+  _MOTIONSERVICE._serialized_end=5088
+  _ADMINSERVICE._serialized_start=5090
+  _ADMINSERVICE._serialized_end=5171
 # @@protoc_insertion_point(module_scope)

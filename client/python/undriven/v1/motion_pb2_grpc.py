@@ -61,6 +61,26 @@ class MotionServiceStub(object):
                 request_serializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.SerializeToString,
                 response_deserializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.FromString,
                 )
+        self.CreateCrowd = channel.unary_unary(
+                '/undriven.v1.MotionService/CreateCrowd',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.CreateCrowdRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.CreateCrowdResponse.FromString,
+                )
+        self.SubscribeCrowd = channel.unary_stream(
+                '/undriven.v1.MotionService/SubscribeCrowd',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.SubscribeCrowdRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.CrowdStreamMessage.FromString,
+                )
+        self.PushCrowdTokens = channel.unary_unary(
+                '/undriven.v1.MotionService/PushCrowdTokens',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.PushCrowdTokensRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.PushCrowdTokensResponse.FromString,
+                )
+        self.CloseCrowd = channel.unary_unary(
+                '/undriven.v1.MotionService/CloseCrowd',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.CloseCrowdRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.CloseCrowdResponse.FromString,
+                )
 
 
 class MotionServiceServicer(object):
@@ -131,6 +151,37 @@ class MotionServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def CreateCrowd(self, request, context):
+        """Crowds: many characters over one stream (a square full of NPCs). Each
+        character is a session inside the server (own policy state, seed, token
+        queue); what differs is the transport: one CrowdFrames message carries
+        one tick's frames for a range of characters, packed. Same rules as
+        single sessions otherwise: one subscriber at a time (a new one takes the
+        crowd over), idle and slow-reader limits, the same API-key ownership.
+        Crowds live on one replica: send the routing key as for sessions.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def SubscribeCrowd(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def PushCrowdTokens(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def CloseCrowd(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_MotionServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -173,6 +224,26 @@ def add_MotionServiceServicer_to_server(servicer, server):
                     servicer.EncodeFrames,
                     request_deserializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.FromString,
                     response_serializer=undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.SerializeToString,
+            ),
+            'CreateCrowd': grpc.unary_unary_rpc_method_handler(
+                    servicer.CreateCrowd,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.CreateCrowdRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.CreateCrowdResponse.SerializeToString,
+            ),
+            'SubscribeCrowd': grpc.unary_stream_rpc_method_handler(
+                    servicer.SubscribeCrowd,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.SubscribeCrowdRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.CrowdStreamMessage.SerializeToString,
+            ),
+            'PushCrowdTokens': grpc.unary_unary_rpc_method_handler(
+                    servicer.PushCrowdTokens,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.PushCrowdTokensRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.PushCrowdTokensResponse.SerializeToString,
+            ),
+            'CloseCrowd': grpc.unary_unary_rpc_method_handler(
+                    servicer.CloseCrowd,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.CloseCrowdRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.CloseCrowdResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -324,6 +395,74 @@ class MotionService(object):
         return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/EncodeFrames',
             undriven_dot_v1_dot_motion__pb2.EncodeFramesRequest.SerializeToString,
             undriven_dot_v1_dot_motion__pb2.EncodeFramesResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def CreateCrowd(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/CreateCrowd',
+            undriven_dot_v1_dot_motion__pb2.CreateCrowdRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.CreateCrowdResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def SubscribeCrowd(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(request, target, '/undriven.v1.MotionService/SubscribeCrowd',
+            undriven_dot_v1_dot_motion__pb2.SubscribeCrowdRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.CrowdStreamMessage.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def PushCrowdTokens(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/PushCrowdTokens',
+            undriven_dot_v1_dot_motion__pb2.PushCrowdTokensRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.PushCrowdTokensResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def CloseCrowd(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/CloseCrowd',
+            undriven_dot_v1_dot_motion__pb2.CloseCrowdRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.CloseCrowdResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
 

@@ -1,0 +1,201 @@
+#include "server/crowd.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "absl/strings/str_cat.h"
+
+namespace undriven {
+
+namespace {
+
+undriven::v1::Mode ToProtoMode(SessionMode m) {
+  switch (m) {
+    case SessionMode::kRandom:
+      return undriven::v1::MODE_AUTO_RANDOM;
+    case SessionMode::kAutoregressive:
+      return undriven::v1::MODE_AUTO_AUTOREGRESSIVE;
+    case SessionMode::kTokens:
+      return undriven::v1::MODE_TOKENS;
+  }
+  return undriven::v1::MODE_UNSPECIFIED;
+}
+
+constexpr size_t kMessageBytes = 1 << 20;
+
+}  // namespace
+
+Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<Session>> members,
+             int ring_ticks, absl::Time now)
+    : id_(std::move(id)),
+      options_(std::move(options)),
+      members_(std::move(members)),
+      dim_(members_[0]->stepping_model().model->dim()),
+      ring_(static_cast<size_t>(std::max(ring_ticks, 2))) {
+  idle_since_ = now;
+  const int n = count();
+  const size_t per_char = static_cast<size_t>(dim_) * (options_.quantized ? 2 : 4) + 12;
+  per_message_ = options_.max_characters_per_message > 0
+                     ? std::min(options_.max_characters_per_message, n)
+                     : static_cast<int>(std::clamp<size_t>(kMessageBytes / per_char, 1, n));
+  for (Block& b : ring_) {
+    b.values.resize(dim_, n);
+    b.tokens.resize(static_cast<size_t>(n));
+    b.versions.resize(static_cast<size_t>(n));
+  }
+  const MotionModel& m = *members_[0]->stepping_model().model;
+  header_.set_crowd_id(id_);
+  *header_.mutable_stream() =
+      MakeStreamHeader("", members_[0]->stepping_model(), fps(), options_.defaults);
+  header_.set_count(static_cast<uint32_t>(n));
+  for (const std::shared_ptr<Session>& s : members_) {
+    header_.add_first_sequences(s->options().first_sequence);
+    header_.add_modes(ToProtoMode(s->options().mode));
+  }
+  header_.set_encoding(options_.quantized ? undriven::v1::CROWD_ENCODING_UINT16
+                                          : undriven::v1::CROWD_ENCODING_FLOAT);
+  if (options_.quantized) {
+    const OutputStats& st = *m.output_stats();
+    quant_lo_ = st.lo;
+    quant_scale_ = (st.hi - st.lo).cwiseMax(0.0f) / 65535.0f;
+    for (int c = 0; c < dim_; ++c) {
+      header_.add_quant_offset(quant_lo_[c]);
+      header_.add_quant_scale(quant_scale_[c]);
+    }
+  }
+}
+
+bool Crowd::Attach(CrowdSink* sink, absl::Time) {
+  absl::MutexLock l(&mu_);
+  if (closed_) return false;
+  if (sink_ != nullptr && sink_ != sink) sink_->OnReplaced(this);
+  sink_ = sink;
+  // A new subscriber starts at a tick's first character: the tick the last
+  // one was in the middle of is sent again, whole.
+  cursor_ = 0;
+  sink_->OnCrowdReady(this);
+  return true;
+}
+
+void Crowd::Detach(CrowdSink* sink, absl::Time now) {
+  absl::MutexLock l(&mu_);
+  if (sink_ == sink) {
+    sink_ = nullptr;
+    idle_since_ = now;
+  }
+}
+
+void Crowd::Close(const absl::Status& status) {
+  absl::MutexLock l(&mu_);
+  if (closed_) return;
+  closed_ = true;
+  close_status_ = status;
+  for (const std::shared_ptr<Session>& s : members_) s->Close(status);
+  if (sink_) sink_->OnCrowdReady(this);
+}
+
+bool Crowd::closed() const {
+  absl::MutexLock l(&mu_);
+  return closed_;
+}
+
+uint64_t Crowd::frames_generated() const {
+  absl::MutexLock l(&mu_);
+  return ticks_committed_ * static_cast<uint64_t>(count());
+}
+
+Session::Readiness Crowd::CheckReady(absl::Time now) {
+  absl::MutexLock l(&mu_);
+  if (closed_) return Session::Readiness::kClosed;
+  if (ready_ >= static_cast<int>(ring_.size())) {
+    if (stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    return Session::Readiness::kFull;
+  }
+  return Session::Readiness::kReady;
+}
+
+bool Crowd::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Duration stall_timeout,
+                        absl::Status* status) const {
+  absl::MutexLock l(&mu_);
+  if (closed_) {
+    *status = close_status_;
+    return true;
+  }
+  if (sink_ == nullptr && now - idle_since_ > idle_timeout) {
+    *status = absl::DeadlineExceededError(
+        absl::StrCat("crowd idle without a subscriber for ", absl::FormatDuration(idle_timeout)));
+    return true;
+  }
+  if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
+    *status = absl::ResourceExhaustedError(absl::StrCat(
+        "client read the crowd slower than ", fps(), " fps for ",
+        absl::FormatDuration(stall_timeout)));
+    return true;
+  }
+  return false;
+}
+
+void Crowd::Put(int index, const float* raw, int token, int64_t version) {
+  // The block being filled is the one after the committed ones; CheckReady
+  // said there is room, and only the engine thread advances past it.
+  Block& b = ring_[next_tick_ % ring_.size()];
+  std::memcpy(b.values.col(index).data(), raw, sizeof(float) * static_cast<size_t>(dim_));
+  b.tokens[static_cast<size_t>(index)] = token;
+  b.versions[static_cast<size_t>(index)] = version;
+}
+
+void Crowd::CommitTick() {
+  Block& b = ring_[next_tick_ % ring_.size()];
+  b.tick = next_tick_++;
+  absl::MutexLock l(&mu_);
+  ++ready_;
+  ++ticks_committed_;
+}
+
+void Crowd::NotifySink() {
+  absl::MutexLock l(&mu_);
+  if (sink_) sink_->OnCrowdReady(this);
+}
+
+bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
+  const Block& b = ring_[static_cast<size_t>(head_)];
+  const int n = std::min(per_message_, count() - cursor_);
+  out->set_tick(b.tick);
+  out->set_first_character(static_cast<uint32_t>(cursor_));
+  out->set_characters(static_cast<uint32_t>(n));
+  const float* v = b.values.col(cursor_).data();
+  const size_t values = static_cast<size_t>(n) * static_cast<size_t>(dim_);
+  if (options_.quantized) {
+    std::string* q = out->mutable_quantized();
+    q->resize(values * 2);
+    unsigned char* p = reinterpret_cast<unsigned char*>(q->data());
+    for (size_t i = 0; i < values; ++i) {
+      const int c = static_cast<int>(i % static_cast<size_t>(dim_));
+      const uint16_t code = QuantizeValue(v[i], quant_lo_[c], quant_scale_[c]);
+      p[2 * i] = static_cast<unsigned char>(code & 0xff);
+      p[2 * i + 1] = static_cast<unsigned char>(code >> 8);
+    }
+  } else {
+    out->mutable_values()->Reserve(static_cast<int>(values));
+    out->mutable_values()->Add(v, v + values);
+  }
+  out->mutable_tokens()->Add(b.tokens.begin() + cursor_, b.tokens.begin() + cursor_ + n);
+  out->mutable_model_versions()->Add(b.versions.begin() + cursor_,
+                                     b.versions.begin() + cursor_ + n);
+  frames_sent_ += static_cast<uint64_t>(n);
+  stalled_since_ = absl::InfiniteFuture();
+  cursor_ += n;
+  if (cursor_ < count()) return false;
+  cursor_ = 0;
+  head_ = (head_ + 1) % static_cast<int>(ring_.size());
+  --ready_;
+  return true;
+}
+
+bool Crowd::DrainedLocked(absl::Status* status) const {
+  if (!closed_ || ready_ > 0) return false;
+  *status = close_status_;
+  return true;
+}
+
+}  // namespace undriven

@@ -1,0 +1,505 @@
+// Crowds: many characters over one stream. The engine with a fake clock
+// (per-character continuity, same frames as a lone session, tokens by index,
+// resume of one character, reload at each character's own token boundary,
+// limits, closing, stalls, two stepping threads), then the service over
+// loopback with the client library (packed and 16-bit streams, pushes by
+// index, bad requests, a subscriber that vanishes).
+#include <chrono>
+#include <cmath>
+#include <thread>
+
+#include "client/client.h"
+#include "engine/checkpoint/model_dir.h"
+#include "gtest/gtest.h"
+#include "prometheus/registry.h"
+#include "server/motion_engine.h"
+#include "server/server.h"
+#include "test_model.h"
+#include "test_server.h"
+#include "test_util.h"
+
+namespace undriven {
+namespace {
+
+// One tick as a stream reactor would send it, decoded.
+struct Tick {
+  uint64_t tick = 0;
+  std::vector<Eigen::VectorXf> values;  // per character
+  std::vector<int> tokens;
+  std::vector<int64_t> versions;
+};
+
+// Drains every committed tick of `c`, checking each message continues the
+// last (character order, whole ticks).
+std::vector<Tick> Drain(Crowd& c) {
+  std::vector<Tick> out;
+  absl::MutexLock l(&c.mu());
+  v1::CrowdFrames f;
+  while (c.HasFramesLocked()) {
+    Tick t;
+    bool done = false;
+    uint32_t next = 0;
+    while (!done) {
+      f.Clear();
+      done = c.TakeLocked(&f);
+      EXPECT_EQ(f.first_character(), next);
+      next += f.characters();
+      t.tick = f.tick();
+      const int d = c.dim();
+      for (uint32_t i = 0; i < f.characters(); ++i) {
+        t.values.push_back(Eigen::Map<const Eigen::VectorXf>(f.values().data() + i * d, d));
+        t.tokens.push_back(f.tokens(static_cast<int>(i)));
+        t.versions.push_back(f.model_versions(static_cast<int>(i)));
+      }
+    }
+    EXPECT_EQ(static_cast<int>(t.values.size()), c.count());
+    out.push_back(std::move(t));
+  }
+  return out;
+}
+
+class CrowdEngineTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    metrics_ = std::make_unique<ServerMetrics>(&registry_);
+    models_ =
+        std::make_unique<ModelManager>(ModelManagerOptions{dir_.path(), {"face"}}, metrics_.get());
+    models_->LoadNow();
+    engine_ = MakeEngine(1);
+  }
+  std::unique_ptr<MotionEngine> MakeEngine(int step_threads) {
+    EngineOptions o;
+    o.max_sessions = 4;
+    o.max_crowd_characters = 64;
+    o.crowd_ring_ticks = 4;
+    o.step_threads = step_threads;
+    o.parallel_min_batch = 2;
+    return std::make_unique<MotionEngine>(models_.get(), &clock_, metrics_.get(), o);
+  }
+  std::shared_ptr<Crowd> MakeCrowd(CrowdOptions o, MotionEngine* engine = nullptr) {
+    absl::StatusOr<std::shared_ptr<Crowd>> c = (engine ? engine : engine_.get())->CreateCrowd(o);
+    EXPECT_TRUE(c.ok()) << c.status();
+    return c.ok() ? *c : nullptr;
+  }
+  // `frames` frame periods at 30 fps; drains `c` after each.
+  std::vector<Tick> Run(Crowd& c, int frames, MotionEngine* engine = nullptr,
+                        Session* single = nullptr, std::vector<Eigen::VectorXf>* single_out = nullptr) {
+    std::vector<Tick> all;
+    for (int i = 0; i < frames; ++i) {
+      (engine ? engine : engine_.get())->Tick();
+      for (Tick& t : Drain(c)) all.push_back(std::move(t));
+      if (single) {
+        absl::MutexLock l(&single->mu());
+        v1::FrameChunk ch;
+        while (single->HasFramesLocked()) {
+          ch.Clear();
+          const int n = single->TakeFramesLocked(100, &ch);
+          const int d = ch.values_size() / n;
+          for (int k = 0; k < n; ++k)
+            single_out->push_back(Eigen::Map<const Eigen::VectorXf>(ch.values().data() + k * d, d));
+        }
+      }
+      clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+    }
+    return all;
+  }
+
+  testing_util::TempDir dir_;
+  FakeClock clock_;
+  prometheus::Registry registry_;
+  std::unique_ptr<ServerMetrics> metrics_;
+  std::unique_ptr<ModelManager> models_;
+  std::unique_ptr<MotionEngine> engine_;
+};
+
+TEST_F(CrowdEngineTest, EveryCharacterOncePerTickTicksWithoutGaps) {
+  CrowdOptions o;
+  o.count = 5;
+  o.defaults.seed = 11;
+  o.max_characters_per_message = 2;  // three messages a tick
+  CrowdCharacterOptions resumed;
+  resumed.index = 2;
+  resumed.first_sequence = 100;
+  o.characters.push_back(resumed);
+  auto c = MakeCrowd(o);
+  ASSERT_TRUE(c);
+  EXPECT_EQ(engine_->num_crowd_characters(), 5);
+  EXPECT_EQ(c->header().count(), 5u);
+  EXPECT_EQ(c->header().first_sequences(2), 100u);
+  EXPECT_EQ(c->header().first_sequences(1), 0u);
+  EXPECT_EQ(c->header().stream().dim(), c->dim());
+  std::vector<Tick> ticks = Run(*c, 12);
+  ASSERT_EQ(ticks.size(), 12u);
+  for (size_t t = 0; t < ticks.size(); ++t) EXPECT_EQ(ticks[t].tick, t);
+  // Characters are seeded apart: their motions differ.
+  EXPECT_GT((ticks[11].values[0] - ticks[11].values[1]).norm(), 1e-4);
+  EXPECT_EQ(c->frames_generated(), 60u);
+}
+
+TEST_F(CrowdEngineTest, ACharacterMakesTheFramesOfASessionWithItsSettings) {
+  // Each character is a session inside: same seed and options, same frames.
+  CrowdOptions o;
+  o.count = 3;
+  CrowdCharacterOptions own;
+  own.index = 1;
+  own.seed = 77;
+  o.characters.push_back(own);
+  SessionOptions so;
+  so.seed = 77;
+  auto single = engine_->CreateSession(so);
+  ASSERT_TRUE(single.ok());
+  auto c = MakeCrowd(o);
+  std::vector<Eigen::VectorXf> lone;
+  std::vector<Tick> ticks = Run(*c, 30, nullptr, single->get(), &lone);
+  ASSERT_EQ(lone.size(), ticks.size());
+  for (size_t t = 0; t < ticks.size(); ++t)
+    ASSERT_TRUE(ticks[t].values[1].isApprox(lone[t], 1e-6f)) << "tick " << t;
+}
+
+TEST_F(CrowdEngineTest, TokensAreAddressedByIndex) {
+  CrowdOptions o;
+  o.count = 3;
+  o.defaults.mode = SessionMode::kTokens;
+  auto c = MakeCrowd(o);
+  int64_t queued = 0;
+  ASSERT_TRUE(c->member(1)->PushTokens({{5, 8}, {2, 4}}, false, 100, &queued).ok());
+  EXPECT_EQ(queued, 12);
+  std::vector<Tick> ticks = Run(*c, 14);
+  for (int t = 0; t < 8; ++t) EXPECT_EQ(ticks[t].tokens[1], 5) << t;
+  for (int t = 8; t < 12; ++t) EXPECT_EQ(ticks[t].tokens[1], 2) << t;
+  // The others were pushed nothing: their random fallback, not character 1's tokens.
+  int same = 0;
+  for (int t = 0; t < 12; ++t) same += ticks[t].tokens[0] == ticks[t].tokens[1];
+  EXPECT_LT(same, 12);
+}
+
+TEST_F(CrowdEngineTest, OneCharacterResumesFromItsLastFrames) {
+  SessionOptions so;
+  so.seed = 5;
+  auto a = engine_->CreateSession(so);
+  ASSERT_TRUE(a.ok());
+  std::vector<Eigen::VectorXf> before;
+  CrowdOptions none;
+  none.count = 1;
+  auto warm = MakeCrowd(none);
+  Run(*warm, 40, nullptr, a->get(), &before);
+  ASSERT_EQ(before.size(), 40u);
+  ASSERT_TRUE(engine_->CloseCrowd(warm->id()).ok());
+  // Character 3 of a new crowd takes over where the session stopped.
+  CrowdOptions o;
+  o.count = 4;
+  CrowdCharacterOptions r;
+  r.index = 3;
+  r.seed = 5;
+  r.first_sequence = 40;
+  r.initial_frames.resize(before[0].size(), 4);
+  for (int i = 0; i < 4; ++i) r.initial_frames.col(i) = before[before.size() - 4 + i];
+  o.characters.push_back(r);
+  auto c = MakeCrowd(o);
+  EXPECT_EQ(c->header().first_sequences(3), 40u);
+  std::vector<Tick> ticks = Run(*c, 3);
+  ASSERT_FALSE(ticks.empty());
+  // One bounded step from the last frame it had (test model: 0.02 raw per channel).
+  EXPECT_LE((ticks[0].values[3] - before.back()).cwiseAbs().maxCoeff(), 0.02f + 1e-5f);
+}
+
+TEST_F(CrowdEngineTest, AReloadMovesEachCharacterAtItsOwnTokenBoundary) {
+  CrowdOptions o;
+  o.count = 2;
+  o.defaults.mode = SessionMode::kTokens;
+  auto c = MakeCrowd(o);
+  int64_t q;
+  ASSERT_TRUE(c->member(0)->PushTokens({{1, 10}, {2, 10}, {3, 10}}, false, 100, &q).ok());
+  ASSERT_TRUE(c->member(1)->PushTokens({{1, 7}, {2, 7}, {3, 7}, {4, 7}}, false, 100, &q).ok());
+  std::vector<Tick> ticks = Run(*c, 12);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, testing_util::MakeTestModel(9, true)).ok());
+  ASSERT_EQ(models_->LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  for (Tick& t : Run(*c, 18)) ticks.push_back(std::move(t));
+  ASSERT_EQ(ticks.size(), 30u);
+  for (size_t t = 0; t < ticks.size(); ++t) ASSERT_EQ(ticks[t].tick, t) << "gap";
+  // Character 0's tokens change at 10, 20; character 1's at 7, 14, 21.
+  EXPECT_EQ(ticks[19].versions[0], 1);
+  EXPECT_EQ(ticks[20].versions[0], 2);
+  EXPECT_EQ(ticks[13].versions[1], 1);
+  EXPECT_EQ(ticks[14].versions[1], 2);
+}
+
+TEST_F(CrowdEngineTest, LimitsAndBadOverridesAreRefusedNamingTheProblem) {
+  CrowdOptions big;
+  big.count = 65;
+  absl::StatusOr<std::shared_ptr<Crowd>> c = engine_->CreateCrowd(big);
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(c.status().message().find("--max_crowd_characters"), std::string::npos);
+  CrowdOptions half;
+  half.count = 40;
+  auto first = MakeCrowd(half);
+  c = engine_->CreateCrowd(half);
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kResourceExhausted) << c.status();
+  CrowdOptions twice;
+  twice.count = 3;
+  twice.characters.resize(2);
+  twice.characters[0].index = 1;
+  twice.characters[1].index = 1;
+  c = engine_->CreateCrowd(twice);
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  CrowdOptions ar;
+  ar.count = 2;
+  ar.characters.resize(1);
+  ar.characters[0].index = 1;
+  ar.characters[0].initial_frames = Eigen::MatrixXf::Constant(3, 1, 0.5f);  // dim is 4
+  c = engine_->CreateCrowd(ar);
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(c.status().message().find("character 1"), std::string::npos) << c.status();
+  // What was working still works; closing frees every character.
+  EXPECT_EQ(engine_->num_crowd_characters(), 40);
+  Run(*first, 2);
+  ASSERT_TRUE(engine_->CloseCrowd(first->id()).ok());
+  EXPECT_EQ(engine_->num_crowd_characters(), 0);
+  EXPECT_EQ(engine_->FindCrowd(first->id()), nullptr);
+  EXPECT_TRUE(first->closed());
+  EXPECT_TRUE(first->member(0)->closed());
+  EXPECT_EQ(engine_->CloseCrowd(first->id()).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
+  CrowdOptions o;
+  o.count = 2;
+  auto c = MakeCrowd(o);
+  // Nobody drains: the ring (4 ticks) fills, then the crowd is not stepped.
+  for (int i = 0; i < 10; ++i) {
+    engine_->Tick();
+    clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+  }
+  EXPECT_EQ(c->frames_generated(), 8u);
+  clock_.Advance(absl::Seconds(10));
+  engine_->Tick();
+  engine_->Reap();
+  EXPECT_TRUE(c->closed());
+  EXPECT_EQ(engine_->FindCrowd(c->id()), nullptr);
+  // What was buffered is still delivered, then the status names the stall.
+  EXPECT_EQ(Drain(*c).size(), 4u);
+  absl::Status st;
+  absl::MutexLock l(&c->mu());
+  ASSERT_TRUE(c->DrainedLocked(&st));
+  EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted);
+}
+
+TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {
+  std::unique_ptr<MotionEngine> two = MakeEngine(2);
+  CrowdOptions o;
+  o.count = 9;
+  o.defaults.seed = 3;
+  auto a = MakeCrowd(o);
+  auto b = MakeCrowd(o, two.get());
+  std::vector<Tick> ta = Run(*a, 20);
+  std::vector<Tick> tb = Run(*b, 20, two.get());
+  ASSERT_EQ(ta.size(), tb.size());
+  for (size_t t = 0; t < ta.size(); ++t)
+    for (int i = 0; i < 9; ++i) ASSERT_TRUE(ta[t].values[i].isApprox(tb[t].values[i])) << t;
+}
+
+TEST(CrowdQuantization, CodesStayWithinHalfAStep) {
+  const float lo = -0.25f, scale = 1.5f / 65535;
+  for (float v : {-0.25f, 0.0f, 0.1234567f, 1.2499f, 1.25f, -3.0f, 7.0f}) {
+    const float back = DequantizeValue(QuantizeValue(v, lo, scale), lo, scale);
+    const float clamped = std::min(std::max(v, lo), lo + 65535 * scale);
+    EXPECT_LE(std::abs(back - clamped), scale / 2 + 1e-7f) << v;
+  }
+  EXPECT_EQ(QuantizeValue(0.7f, 0.7f, 0.0f), 0);  // a constant channel
+  EXPECT_EQ(DequantizeValue(0, 0.7f, 0.0f), 0.7f);
+}
+
+class CrowdServiceTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_TRUE(PublishVersion(dir_.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+    ServerOptions o = testing_util::LoopbackServerOptions(dir_.path());
+    o.engine.max_crowd_characters = 2000;
+    o.service.limits.max_crowd_characters = 2000;
+    o.engine.step_threads = 2;
+    server_ = std::make_unique<UndrivenServer>(o);
+    absl::StatusOr<int> port = server_->Start();
+    ASSERT_TRUE(port.ok()) << port.status();
+    client_ = std::make_unique<MotionClient>(grpc::CreateChannel(
+        absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  }
+  void TearDown() override { server_->Shutdown(absl::ZeroDuration()); }
+
+  v1::CreateCrowdRequest Request(int count, v1::Mode mode = v1::MODE_AUTO_RANDOM) {
+    v1::CreateCrowdRequest r;
+    r.set_count(static_cast<uint32_t>(count));
+    r.mutable_defaults()->set_mode(mode);
+    r.mutable_defaults()->set_fps(60);
+    r.mutable_defaults()->set_seed(4);
+    return r;
+  }
+
+  struct Received {
+    v1::CrowdHeader header;
+    int ticks = 0;
+    std::vector<std::vector<float>> last;  // per tick: every character's values
+    std::vector<std::vector<int>> tokens;
+    absl::Status status, decode = absl::OkStatus();
+    bool in_order = true;
+  };
+  Received Read(const std::string& id, int ticks) {
+    Received r;
+    uint64_t tick = 0;
+    bool first = true;
+    uint32_t next = 0;
+    std::vector<float> values, all;
+    std::vector<int> toks;
+    r.status = client_->SubscribeCrowd(
+        id, [&](const v1::CrowdHeader& h) { r.header = h; },
+        [&](const v1::CrowdFrames& f) {
+          absl::Status s = DecodeCrowdFrames(r.header, f, &values);
+          if (!s.ok()) r.decode = s;
+          if (first) tick = f.tick();  // a later subscriber starts where the crowd is
+          first = false;
+          r.in_order &= f.tick() == tick && f.first_character() == next;
+          all.insert(all.end(), values.begin(), values.end());
+          toks.insert(toks.end(), f.tokens().begin(), f.tokens().end());
+          next = f.first_character() + f.characters();
+          if (next == r.header.count()) {
+            r.last.push_back(all);
+            r.tokens.push_back(toks);
+            all.clear();
+            toks.clear();
+            next = 0;
+            ++tick;
+            ++r.ticks;
+          }
+          return r.ticks < ticks;
+        });
+    return r;
+  }
+
+  testing_util::TempDir dir_;
+  std::unique_ptr<UndrivenServer> server_;
+  std::unique_ptr<MotionClient> client_;
+};
+
+TEST_F(CrowdServiceTest, APackedStreamCarriesEveryCharacterEveryTick) {
+  v1::CreateCrowdRequest req = Request(1000);
+  req.set_max_characters_per_message(300);
+  absl::StatusOr<v1::CreateCrowdResponse> c = client_->CreateCrowd(req);
+  ASSERT_TRUE(c.ok()) << c.status();
+  Received r = Read(c->crowd_id(), 20);
+  EXPECT_EQ(r.status.code(), absl::StatusCode::kCancelled);  // we stopped reading
+  ASSERT_TRUE(r.decode.ok()) << r.decode;
+  EXPECT_TRUE(r.in_order);
+  EXPECT_EQ(r.ticks, 20);
+  EXPECT_EQ(r.header.count(), 1000u);
+  EXPECT_EQ(r.last[0].size(), 1000u * r.header.stream().dim());
+  // A new subscriber picks the crowd up where it is (ticks go on, no restart).
+  Received again = Read(c->crowd_id(), 3);
+  EXPECT_TRUE(again.in_order);  // from a tick's first character, whole ticks
+  EXPECT_EQ(again.ticks, 3);
+  absl::StatusOr<uint64_t> n = client_->CloseCrowd(c->crowd_id());
+  ASSERT_TRUE(n.ok());
+  EXPECT_GE(*n, 23000u);
+  EXPECT_EQ(client_->CloseCrowd(c->crowd_id()).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(CrowdServiceTest, SixteenBitValuesDecodeWithinTheStatedBound) {
+  // Two crowds with the same seed: one float, one uint16; same motion.
+  v1::CreateCrowdRequest req = Request(50, v1::MODE_TOKENS);
+  req.mutable_defaults()->set_fallback_mode(v1::MODE_TOKENS);  // hold: deterministic
+  absl::StatusOr<v1::CreateCrowdResponse> exact = client_->CreateCrowd(req);
+  req.set_encoding(v1::CROWD_ENCODING_UINT16);
+  absl::StatusOr<v1::CreateCrowdResponse> packed = client_->CreateCrowd(req);
+  ASSERT_TRUE(exact.ok() && packed.ok());
+  const v1::CrowdHeader& h = packed->header();
+  ASSERT_EQ(h.quant_scale_size(), h.stream().dim());
+  Received a = Read(exact->crowd_id(), 5), b = Read(packed->crowd_id(), 5);
+  ASSERT_TRUE(b.decode.ok()) << b.decode;
+  ASSERT_EQ(a.last.size(), b.last.size());
+  const int d = h.stream().dim();
+  double worst = 0;
+  for (size_t t = 0; t < a.last.size(); ++t) {
+    for (size_t i = 0; i < a.last[t].size(); ++i) {
+      const double err = std::abs(a.last[t][i] - b.last[t][i]);
+      EXPECT_LE(err, h.quant_scale(static_cast<int>(i % d)) / 2 + 1e-6) << t << " " << i;
+      worst = std::max(worst, err);
+    }
+  }
+  EXPECT_GT(worst, 0);  // it is quantised
+}
+
+TEST_F(CrowdServiceTest, PushesByIndexAreCheckedWhole) {
+  v1::CreateCrowdRequest req = Request(4, v1::MODE_TOKENS);
+  v1::CrowdCharacter* own = req.add_characters();
+  own->set_index(3);
+  own->set_mode(v1::MODE_AUTO_RANDOM);
+  absl::StatusOr<v1::CreateCrowdResponse> c = client_->CreateCrowd(req);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->header().modes(3), v1::MODE_AUTO_RANDOM);
+  EXPECT_EQ(c->header().modes(0), v1::MODE_TOKENS);
+  auto push = [&](uint32_t character, int token, int frames) {
+    v1::PushCrowdTokensRequest p;
+    p.set_crowd_id(c->crowd_id());
+    v1::CharacterTokens* ok = p.add_pushes();
+    ok->set_character(0);
+    auto* s0 = ok->add_segments();
+    s0->set_token(6);
+    s0->set_frames(500);
+    v1::CharacterTokens* t = p.add_pushes();
+    t->set_character(character);
+    auto* s = t->add_segments();
+    s->set_token(token);
+    s->set_frames(frames);
+    return client_->PushCrowdTokens(p);
+  };
+  absl::StatusOr<std::vector<int64_t>> r = push(9, 1, 10);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(r.status().message().find("character 9"), std::string::npos) << r.status();
+  r = push(1, 99, 10);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  r = push(3, 1, 10);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kFailedPrecondition) << r.status();
+  // None of those queued anything for character 0; a good push does.
+  r = push(1, 2, 500);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(*r, (std::vector<int64_t>{500, 500}));
+  Received got = Read(c->crowd_id(), 10);
+  ASSERT_EQ(got.ticks, 10);
+  EXPECT_EQ(got.tokens[9][0], 6);
+  EXPECT_EQ(got.tokens[9][1], 2);
+  v1::PushCrowdTokensRequest unknown;
+  unknown.set_crowd_id("0123456789abcdef0123456789abcdef");
+  EXPECT_EQ(client_->PushCrowdTokens(unknown).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(CrowdServiceTest, BadCrowdRequestsNameTheField) {
+  v1::CreateCrowdRequest r = Request(0);
+  EXPECT_EQ(client_->CreateCrowd(r).status().code(), absl::StatusCode::kInvalidArgument);
+  r = Request(3000);
+  EXPECT_EQ(client_->CreateCrowd(r).status().code(), absl::StatusCode::kInvalidArgument);
+  r = Request(3);
+  r.mutable_defaults()->set_unpaced(true);
+  absl::Status s = client_->CreateCrowd(r).status();
+  EXPECT_NE(s.message().find("unpaced"), std::string::npos) << s;
+  r = Request(3);
+  r.mutable_defaults()->set_fps(1000);
+  s = client_->CreateCrowd(r).status();
+  EXPECT_NE(s.message().find("defaults: fps"), std::string::npos) << s;
+  r = Request(3);
+  r.add_characters()->set_index(3);
+  s = client_->CreateCrowd(r).status();
+  EXPECT_NE(s.message().find("outside the crowd"), std::string::npos) << s;
+  r = Request(3);
+  r.add_characters()->add_initial_frames(1.0f);  // not a whole frame
+  s = client_->CreateCrowd(r).status();
+  EXPECT_NE(s.message().find("characters[0]"), std::string::npos) << s;
+  r = Request(3);
+  r.set_encoding(static_cast<v1::CrowdEncoding>(7));
+  EXPECT_EQ(client_->CreateCrowd(r).status().code(), absl::StatusCode::kInvalidArgument);
+  Received nobody = Read("nosuchcrowd", 1);
+  EXPECT_EQ(nobody.status.code(), absl::StatusCode::kNotFound);
+  // The server still makes crowds.
+  EXPECT_TRUE(client_->CreateCrowd(Request(3)).ok());
+}
+
+}  // namespace
+}  // namespace undriven
