@@ -19,3 +19,8 @@ target_compile_definitions(load_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT
 target_link_libraries(load_benchmark PRIVATE undriven::model undriven::checkpoint benchmark::benchmark)
 undriven_binary(undriven-soak SRCS soak_main.cc
   DEPS undriven::proto undriven::checkpoint undriven::util gRPC::grpc++ absl::flags absl::strings)
+
+add_executable(crowd_benchmark crowd_benchmark.cc)
+target_compile_options(crowd_benchmark PRIVATE ${UNDRIVEN_WARNINGS})
+target_compile_definitions(crowd_benchmark PRIVATE UNDRIVEN_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
+target_link_libraries(crowd_benchmark PRIVATE undriven::server_core benchmark::benchmark)

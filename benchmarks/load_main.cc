@@ -175,14 +175,16 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
 
 // One crowd's stream: per message (one tick's frames of a range of
 // characters), every character frame in it arrived at the same time; its
-// due time is tick / fps after tick 0's first message arrived. Lateness is
-// kept per message with its number of character frames (a weighted sample).
+// due time is tick / fps after CreateCrowd returned (the server's tick 0 is
+// due at creation, a little before that), so a subscription that starts late
+// shows as lateness, not as a shifted schedule. Lateness is kept per message
+// with its number of character frames (a weighted sample).
 class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
  public:
   CrowdReader(v1::MotionService::Stub* stub, const std::string& crowd,
               const std::atomic<Clock::rep>* measure_from,
-              const std::atomic<Clock::rep>* measure_until, double fps)
-      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps) {
+              const std::atomic<Clock::rep>* measure_until, double fps, Clock::time_point created)
+      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps), t0_(created) {
     req_.set_crowd_id(crowd);
     stub->async()->SubscribeCrowd(&ctx_, &req_, this);
     StartRead(&msg_);
@@ -203,8 +205,7 @@ class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
       }
       if (!started_) {
         started_ = true;
-        t0_ = now;
-        first_tick_ = f.tick();
+        first_tick_ = f.tick();  // 0: the crowd is new
       }
       tick_ = f.tick();
       next_char_ = f.first_character() + f.characters();
@@ -247,8 +248,8 @@ class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
   double fps_;
   uint64_t count_ = 0, tick_ = 0, first_tick_ = 0;
   uint32_t next_char_ = 0;
-  bool started_ = false;
   Clock::time_point t0_;
+  bool started_ = false;
   std::mutex mu_;
   std::condition_variable cv_;
   bool done_ = false;
@@ -291,6 +292,7 @@ void Connect(const Options& o, Fleet* f) {
   for (int i = 0; i < o.channels; ++i) {
     grpc::ChannelArguments args;
     args.SetInt("grpc.channel_id", i);  // distinct connections
+    args.SetMaxReceiveMessageSize(-1);  // the bare floor's catch-up chunks of large frames
     f->channels.push_back(
         grpc::CreateCustomChannel(o.server, grpc::InsecureChannelCredentials(), args));
     f->stubs.push_back(v1::MotionService::NewStub(f->channels.back()));
@@ -451,7 +453,7 @@ int RunCrowds(const Options& o) {
     }
     ids.push_back(resp.crowd_id());
     readers.push_back(std::make_unique<CrowdReader>(fleet.stub(i), resp.crowd_id(), &from_ticks,
-                                                    &until_ticks, o.fps));
+                                                    &until_ticks, o.fps, Clock::now()));
   }
   const auto measure_from =
       std::max(start + std::chrono::milliseconds(static_cast<int64_t>(o.ramp * 1000) + 500),

@@ -13,10 +13,12 @@
 // the first layer's token part from its per-token table, the network, bound,
 // range guard and window update) the same way, with fp32 weights ("step")
 // and, on AVX-512 CPUs, bfloat16 weights ("step-bf16", --weights=bf16).
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/strings/numbers.h"
@@ -40,6 +42,37 @@ double BestUsPerFrame(int batch, F run) {
       el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     } while (el < 0.2);
     best = std::min(best, el / iters / batch * 1e6);
+  }
+  return best;
+}
+
+// Two threads, each running `run(t)` (half of a batch of `batch` frames)
+// back to back for ~0.2 s, best of 5: microseconds per frame of the pair's
+// combined throughput (how the engine splits a large batch,
+// EngineOptions::step_threads = 2).
+template <typename F>
+double BestUsPerFrameTwoThreads(int batch, F run) {
+  double best = 1e30;
+  for (int rep = 0; rep < 5; ++rep) {
+    std::atomic<bool> stop{false};
+    std::atomic<int64_t> frames{0};
+    const auto t0 = std::chrono::steady_clock::now();
+    auto loop = [&](int t) {
+      const int half = t == 0 ? batch / 2 : batch - batch / 2;
+      int64_t n = 0;
+      while (!stop.load(std::memory_order_relaxed)) {
+        run(t);
+        n += half;
+      }
+      frames += n;
+    };
+    std::thread a(loop, 0), b(loop, 1);
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    stop = true;
+    a.join();
+    b.join();
+    const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    best = std::min(best, el / static_cast<double>(frames.load()) * 1e6);
   }
   return best;
 }
@@ -129,6 +162,37 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
       const double best = BestUsPerFrame(batch, [&] { p.Step(ptrs, &ws, &out); });
       std::printf("%d %s %.4f\n", batch, name.c_str(), best);
     }
+    if (batch < 2) continue;
+    // Two threads: the serving kernel's network and the fp32 step, each half
+    // of the batch on its own thread with its own workspace.
+    const PackedMlp& serving = kernels.size() > 1 ? kernels[1] : kernels[0];
+    Eigen::MatrixXf xs[2] = {Eigen::MatrixXf::Random(net.in_dim(), batch / 2),
+                             Eigen::MatrixXf::Random(net.in_dim(), batch - batch / 2)};
+    Mlp::Workspace wss[2];
+    net.Reserve(batch, &wss[0]);
+    net.Reserve(batch, &wss[1]);
+    std::atomic<float> sink{0};
+    const double net2 = BestUsPerFrameTwoThreads(batch, [&](int t) {
+      sink.store(serving.Infer(xs[t], &wss[t])(0, 0), std::memory_order_relaxed);
+    });
+    std::printf("%d %s-2t %.4f\n", batch, PackedMlp::KernelName(serving.kernel()), net2);
+    const LowLevelPolicy& p = *steps[0].second->policy();
+    std::vector<PolicyState> states[2];
+    std::vector<PolicyState*> ptrs[2];
+    LowLevelPolicy::Workspace sws[2];
+    Eigen::MatrixXf outs[2];
+    for (int t = 0; t < 2; ++t) {
+      const int half = t == 0 ? batch / 2 : batch - batch / 2;
+      for (int b = 0; b < half; ++b)
+        states[t].push_back(
+            p.NewState(t * batch + b + 1, b % steps[0].second->codebook_size(), {}));
+      for (PolicyState& s : states[t]) ptrs[t].push_back(&s);
+      outs[t].resize(p.config().dim, half);
+      p.Step(ptrs[t], &sws[t], &outs[t]);
+    }
+    const double step2 =
+        BestUsPerFrameTwoThreads(batch, [&](int t) { p.Step(ptrs[t], &sws[t], &outs[t]); });
+    std::printf("%d step-2t %.4f\n", batch, step2);
   }
   return absl::OkStatus();
 }

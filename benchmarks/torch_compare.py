@@ -21,60 +21,8 @@ import time
 import numpy as np
 import torch
 
-
-def read_checkpoint(path):
-    b = open(path, "rb").read()
-    assert b[:8] == b"UNDRVCKP", "not an Undriven checkpoint"
-    version, size, _crc = struct.unpack_from("<IQI", b, 8)
-    assert version == 1 and len(b) == 24 + size
-    p = 24
-
-    def u8():
-        nonlocal p
-        p += 1
-        return b[p - 1]
-
-    def u32():
-        nonlocal p
-        p += 4
-        return struct.unpack_from("<I", b, p - 4)[0]
-
-    def u64():
-        nonlocal p
-        p += 8
-        return struct.unpack_from("<Q", b, p - 8)[0]
-
-    def f64():
-        nonlocal p
-        p += 8
-        return struct.unpack_from("<d", b, p - 8)[0]
-
-    def s():
-        nonlocal p
-        n = u32()
-        p += n
-        return b[p - n:p].decode()
-
-    def f32a():
-        nonlocal p
-        n = u64()
-        a = np.frombuffer(b, dtype="<f4", count=n, offset=p)
-        p += 4 * n
-        return a
-
-    s()  # model type
-    config = {s(): s() for _ in range(u32())}
-    u8(), f64()
-    [s() for _ in range(u32())]
-    s(), s()
-    f32a(), f32a()
-    [u8() for _ in range(u32())]
-    tensors = {}
-    for _ in range(u32()):
-        name = s()
-        rows, cols = u32(), u32()
-        tensors[name] = f32a().reshape(cols, rows).T.copy()  # column-major
-    return config, tensors
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from ckpt_reader import read_checkpoint  # noqa: E402
 
 
 def build_torch(config, tensors):

@@ -58,6 +58,7 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
     const OutputStats& st = *m.output_stats();
     quant_lo_ = st.lo;
     quant_scale_ = (st.hi - st.lo).cwiseMax(0.0f) / 65535.0f;
+    quant_inv_ = quant_scale_.unaryExpr([](float s) { return s > 0 ? 1.0f / s : 0.0f; });
     for (int c = 0; c < dim_; ++c) {
       header_.add_quant_offset(quant_lo_[c]);
       header_.add_quant_scale(quant_scale_[c]);
@@ -127,9 +128,9 @@ bool Crowd::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Durat
     return true;
   }
   if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
-    *status = absl::ResourceExhaustedError(absl::StrCat(
-        "client read the crowd slower than ", fps(), " fps for ",
-        absl::FormatDuration(stall_timeout)));
+    *status = absl::ResourceExhaustedError(absl::StrCat("client read the crowd slower than ", fps(),
+                                                        " fps for ",
+                                                        absl::FormatDuration(stall_timeout)));
     return true;
   }
   return false;
@@ -169,11 +170,16 @@ bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
     std::string* q = out->mutable_quantized();
     q->resize(values * 2);
     unsigned char* p = reinterpret_cast<unsigned char*>(q->data());
-    for (size_t i = 0; i < values; ++i) {
-      const int c = static_cast<int>(i % static_cast<size_t>(dim_));
-      const uint16_t code = QuantizeValue(v[i], quant_lo_[c], quant_scale_[c]);
-      p[2 * i] = static_cast<unsigned char>(code & 0xff);
-      p[2 * i + 1] = static_cast<unsigned char>(code >> 8);
+    const float* lo = quant_lo_.data();
+    const float* inv = quant_inv_.data();
+    for (int k = 0; k < n; ++k) {
+      for (int c = 0; c < dim_; ++c, ++v, p += 2) {
+        // QuantizeValue with the reciprocal (constant channels: inv 0, code 0).
+        const float x = (*v - lo[c]) * inv[c] + 0.5f;
+        const uint16_t code = x <= 0 ? 0 : x >= 65535.0f ? 65535 : static_cast<uint16_t>(x);
+        p[0] = static_cast<unsigned char>(code & 0xff);
+        p[1] = static_cast<unsigned char>(code >> 8);
+      }
     }
   } else {
     out->mutable_values()->Reserve(static_cast<int>(values));

@@ -75,6 +75,11 @@ class Crowd {
 
   // --- engine thread ---
   absl::Time DueTime() const { return members_[0]->DueTime(); }
+  // How long before DueTime() a tick starts: the last ticks' stepping time,
+  // so a large crowd's tick is done by its time, not started at it (frames
+  // carry time codes: early is harmless). Set by the engine after each tick.
+  absl::Duration lead() const { return lead_; }
+  void set_lead(absl::Duration d) { lead_ = d; }
   // Character `index`'s frame of the tick being filled (raw, after the
   // output stage). Lock-free: the block is not visible until CommitTick.
   // Safe from several stepping threads for different indices.
@@ -107,17 +112,18 @@ class Crowd {
   const std::vector<std::shared_ptr<Session>> members_;
   const int dim_;
   int per_message_;
-  Eigen::VectorXf quant_lo_, quant_scale_;
+  Eigen::VectorXf quant_lo_, quant_scale_, quant_inv_;
   undriven::v1::CrowdHeader header_;
   std::vector<Block> ring_;
 
   // Engine thread only.
   uint64_t next_tick_ = 0;
+  absl::Duration lead_ = absl::ZeroDuration();
 
   mutable absl::Mutex mu_;
-  int head_ ABSL_GUARDED_BY(mu_) = 0;   // oldest committed block
-  int ready_ ABSL_GUARDED_BY(mu_) = 0;  // committed blocks not yet sent
-  int cursor_ ABSL_GUARDED_BY(mu_) = 0; // characters of the head block already sent
+  int head_ ABSL_GUARDED_BY(mu_) = 0;    // oldest committed block
+  int ready_ ABSL_GUARDED_BY(mu_) = 0;   // committed blocks not yet sent
+  int cursor_ ABSL_GUARDED_BY(mu_) = 0;  // characters of the head block already sent
   CrowdSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
   absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
   absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();

@@ -291,9 +291,15 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
         std::make_shared<Session>(absl::StrCat(id, "/", i), std::move(so), m, 1, now));
   }
   o.defaults = base;
-  auto crowd =
-      std::make_shared<Crowd>(id, std::move(o), std::move(members), options_.crowd_ring_ticks, now);
-  for (int i = 0; i < crowd->count(); ++i) crowd->member(i)->SetCrowd(crowd.get(), i);
+  // Every character's frame 0 is due when the crowd is ready, not when
+  // making it began (10,000 characters take a while).
+  const absl::Time ready = clock_->Now();
+  auto crowd = std::make_shared<Crowd>(id, std::move(o), std::move(members),
+                                       options_.crowd_ring_ticks, ready);
+  for (int i = 0; i < crowd->count(); ++i) {
+    crowd->member(i)->SetCrowd(crowd.get(), i);
+    crowd->member(i)->RestartClock(ready);
+  }
   {
     absl::MutexLock l(&mu_);
     if (crowd_characters_ + crowd->count() > options_.max_crowd_characters) {
@@ -406,8 +412,13 @@ int MotionEngine::Tick() {
     StepBatch(start, end, now);
     start = end;
   }
+  // A crowd's next tick starts as early as this one took to make (decaying
+  // slowly, at most three frame periods ahead; its ring holds more).
+  const absl::Duration took = clock_->Now() - now;
   for (const DueCrowd& d : due_crowds_) {
     d.crowd->CommitTick();
+    const absl::Duration cap = absl::Seconds(3.0 / d.crowd->fps());
+    d.crowd->set_lead(std::min(cap, std::max(took, d.crowd->lead() * 0.9)));
     if (metrics_) {
       metrics_->lateness().Observe(d.lateness);  // once per crowd tick
       if (d.lateness > 1.0 / d.crowd->fps()) metrics_->frames_late().Increment(d.crowd->count());
@@ -540,7 +551,7 @@ int MotionEngine::StepRange(const LowLevelPolicy* policy, size_t start, size_t e
   // once per panel of output rows, so a chunk's activations must stay in the
   // core's cache (measured: a 5,000-session step at once runs at a third of
   // the per-frame speed of 256-session chunks).
-  constexpr size_t kStepChunk = 256;
+  constexpr size_t kStepChunk = 128;
   const MotionModel& model = *due_[start]->stepping_model().model;
   int resets = 0;
   for (size_t c0 = start; c0 < end; c0 += kStepChunk) {
@@ -594,8 +605,8 @@ void MotionEngine::RequeuePaced(absl::Time now) {
   }
   held_.clear();
   for (HeldCrowd& h : held_crowds_) {
-    const absl::Time due =
-        h.full ? now + options_.tick_interval : h.crowd->DueTime() - options_.tick_interval;
+    const absl::Time due = h.full ? now + options_.tick_interval
+                                  : h.crowd->DueTime() - options_.tick_interval - h.crowd->lead();
     paced_crowds_.push(DueCrowdEntry{due, std::move(h.crowd)});
   }
   held_crowds_.clear();

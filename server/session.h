@@ -112,6 +112,14 @@ class Session {
     crowd_index_ = index;
   }
   Crowd* crowd() const { return crowd_; }
+  // Frame 0 is due at `now` (a crowd's characters: once all are made, so
+  // making a large crowd does not put its first ticks behind). Before the
+  // session is stepped.
+  void RestartClock(absl::Time now) ABSL_LOCKS_EXCLUDED(mu_) {
+    start_ = now;
+    absl::MutexLock l(&mu_);
+    idle_since_ = now;
+  }
 
   // --- with mu_ held (FrameSink callbacks) ---
   absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }

@@ -84,7 +84,8 @@ class CrowdEngineTest : public ::testing::Test {
   }
   // `frames` frame periods at 30 fps; drains `c` after each.
   std::vector<Tick> Run(Crowd& c, int frames, MotionEngine* engine = nullptr,
-                        Session* single = nullptr, std::vector<Eigen::VectorXf>* single_out = nullptr) {
+                        Session* single = nullptr,
+                        std::vector<Eigen::VectorXf>* single_out = nullptr) {
     std::vector<Tick> all;
     for (int i = 0; i < frames; ++i) {
       (engine ? engine : engine_.get())->Tick();
@@ -321,8 +322,8 @@ class CrowdServiceTest : public ::testing::Test {
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
     ASSERT_TRUE(port.ok()) << port.status();
-    client_ = std::make_unique<MotionClient>(grpc::CreateChannel(
-        absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+    client_ = std::make_unique<MotionClient>(
+        grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
   }
   void TearDown() override { server_->Shutdown(absl::ZeroDuration()); }
 
