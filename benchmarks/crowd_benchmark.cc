@@ -34,8 +34,8 @@ struct Rig {
 std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_threads,
                              bool quantized, std::string* error) {
   auto r = std::make_unique<Rig>();
-  r->models = std::make_unique<ModelManager>(ModelManagerOptions{UNDRIVEN_MODELS_DIR, {kind}},
-                                             nullptr);
+  r->models =
+      std::make_unique<ModelManager>(ModelManagerOptions{UNDRIVEN_MODELS_DIR, {kind}}, nullptr);
   r->models->LoadNow();
   if (!r->models->Get(kind)) {
     *error = "no shipped model " + kind + " under " UNDRIVEN_MODELS_DIR;
@@ -87,11 +87,11 @@ void BM_CrowdTick(benchmark::State& state, const std::string& kind) {
     Drain(*r);
     r->clock.Advance(period);
   }
-  state.counters["frames/s"] = benchmark::Counter(static_cast<double>(n) * state.iterations(),
-                                                  benchmark::Counter::kIsRate);
-  state.counters["us/frame"] = benchmark::Counter(
-      static_cast<double>(n) * state.iterations() * 1e-6,
-      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+  state.counters["frames/s"] =
+      benchmark::Counter(static_cast<double>(n) * state.iterations(), benchmark::Counter::kIsRate);
+  state.counters["us/frame"] =
+      benchmark::Counter(static_cast<double>(n) * state.iterations() * 1e-6,
+                         benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
 }
 
 void BM_CrowdPack(benchmark::State& state) {
@@ -114,9 +114,9 @@ void BM_CrowdPack(benchmark::State& state) {
     r->crowd->CommitTick();  // a block of the ring back in (its values are packed again)
     state.ResumeTiming();
   }
-  state.counters["us/frame"] = benchmark::Counter(
-      static_cast<double>(n) * state.iterations() * 1e-6,
-      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+  state.counters["us/frame"] =
+      benchmark::Counter(static_cast<double>(n) * state.iterations() * 1e-6,
+                         benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
 }
 
 BENCHMARK_CAPTURE(BM_CrowdTick, face, std::string("face"))

@@ -46,10 +46,21 @@ for n in 1000 10000; do
   echo "server=bare tick_of_characters=$n $line" | tee -a "$LOG"
 done
 
-# 3. Crowds against undriven-server on the shipped face model.
+# 3. Crowds against undriven-server on the shipped face model, after the
+# same characters as single sessions (one stream each: the baseline).
 ROOT=$(mktemp -d)
 trap 'rm -rf "$ROOT"' EXIT
 cp -r models/face "$ROOT/face"
+for n in ${SESSION_POINTS:-2000}; do
+  "$SERVER_BIN" --model_root="$ROOT" --models=face --host=127.0.0.1 --port=50172 --admin_port=0 \
+    --metrics_port=0 --max_sessions=10000 > /tmp/undriven-crowd-srv.out 2>/dev/null &
+  pid=$!
+  wait_listening /tmp/undriven-crowd-srv.out
+  line=$($B/undriven-load --server=127.0.0.1:50172 --sessions="$n" --fps=30 --seconds="$SECS" \
+    --ramp=3 --server_pid=$pid)
+  kill -TERM $pid; wait $pid 2>/dev/null || true
+  echo "server=undriven single_sessions $line" | tee -a "$LOG"
+done
 for point in $POINTS; do
   IFS=, read -r c n <<< "$point"
   for q in 0 1; do

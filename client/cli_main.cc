@@ -9,6 +9,7 @@
 //   undriven drive   (reads "token frames" lines from stdin)
 //   undriven reload  [--model=NAME]
 //   undriven web     [--port=8080] [--web_host=127.0.0.1] [--web_root=build/web]
+//   undriven crowd   [--count=100] [--seconds=5] [--quantize] [--format=summary|csv --out=F]
 //
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or

@@ -324,6 +324,41 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   EXPECT_NE(r.output.find("nosuch_rc=1"), std::string::npos) << r.output;
 }
 
+// `undriven crowd` against the shipped face: the summary's counts, the CSV
+// (a row per character per tick), and a bad flag named.
+TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
+  const std::string script =
+      std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
+      " --model_root=" + UNDRIVEN_MODELS_DIR +
+      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 & "
+      "pid=$!; "
+      "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
+      "port=$(sed -n \"s/^listening on port //p\" $log); " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=300 --seconds=1; echo crowd_rc=$?; " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=7 --seconds=0.5 --fps=20 --quantize --format=csv "
+      "--out=$log.csv; echo csv_rc=$?; echo rows=$(wc -l < $log.csv); head -c 120 $log.csv; "
+      "echo; " +
+      UNDRIVEN_CLI_BIN + " crowd --server=127.0.0.1:$port --count=0; echo zero_rc=$?; " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --format=bvh; echo bvh_rc=$?; "
+      "kill -TERM $pid; wait $pid";
+  Result r = RunCommand("bash -c '" + script + "' 2>&1");
+  EXPECT_NE(r.output.find("characters=300 ticks=30 character_frames=9000 expected=9000 gaps=0"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("crowd_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("csv_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("rows=71"), std::string::npos) << r.output;  // header + 7 x 10 ticks
+  EXPECT_NE(r.output.find("tick,character,sequence,time_code,token,model_version,"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("--count must be >= 1"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("zero_rc=2"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("bvh_rc=2"), std::string::npos) << r.output;
+}
+
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener
 // up for --drain_seconds); a second SIGTERM during the drain exits at once.
 TEST(Binaries, ASecondSigtermEndsTheDrainAtOnce) {

@@ -115,12 +115,12 @@ UNDRIVEN_AVX512 void Tile(const WT* __restrict w, const float* __restrict bias, 
   }
 }
 
-// One layer for a batch of B columns: y (out x B, leading dimension ldy).
-// bias: out values, or with ldb > 0 one column of them per batch column.
+// One layer for a block of B columns: every panel of output rows over the
+// block's columns.
 template <typename WT>
-UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int in, int out,
-                                  int panels, const float* x, int ldx, int B, float* y, int ldy,
-                                  bool relu) {
+UNDRIVEN_AVX512 void LinearAvx512Block(const WT* w, const float* bias, int ldb, int in, int out,
+                                       int panels, const float* x, int ldx, int B, float* y,
+                                       int ldy, bool relu) {
   for (int p = 0; p < panels; ++p) {
     const int rows = std::min(kRows, out - p * kRows);
     const __mmask16 m0 = static_cast<__mmask16>(rows >= 16 ? 0xFFFF : (1u << rows) - 1);
@@ -164,6 +164,26 @@ UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int i
         Tile<7, 1, WT>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
         break;
     }
+  }
+}
+
+// One layer for a batch of B columns: y (out x B, leading dimension ldy).
+// bias: out values, or with ldb > 0 one column of them per batch column.
+// In blocks of kBlockCols columns: each panel streams its block's input, so
+// a block (in x 64 floats: 149 KB for the face's 581 inputs) stays in the
+// core's cache for all the layer's panels; a whole large batch per panel
+// would be re-read from L3 once per panel (measured: batch 256 and up ran at
+// 55-60 % of batch 64's speed per frame on a 1 MiB-L2 core).
+template <typename WT>
+UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int in, int out,
+                                  int panels, const float* x, int ldx, int B, float* y, int ldy,
+                                  bool relu) {
+  constexpr int kBlockCols = 64;  // a multiple of kCols
+  for (int b0 = 0; b0 < B; b0 += kBlockCols) {
+    const int n = std::min(kBlockCols, B - b0);
+    LinearAvx512Block(w, bias + static_cast<size_t>(b0) * ldb, ldb, in, out, panels,
+                      x + static_cast<size_t>(b0) * ldx, ldx, n, y + static_cast<size_t>(b0) * ldy,
+                      ldy, relu);
   }
 }
 
