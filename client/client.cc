@@ -154,24 +154,25 @@ absl::StatusOr<v1::ReloadResponse> MotionClient::Reload(const std::string& model
   return resp;
 }
 
-absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header,
-                                     const ChunkFn& on_chunk) {
-  grpc::ClientContext ctx;
-  Prepare(&ctx, /*unary=*/false);  // no deadline: streams are long-lived
-  v1::SubscribeRequest req;
-  req.set_session_id(session);
-  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader =
-      motion_->Subscribe(&ctx, req);
-  v1::FrameStreamMessage msg;
+namespace {
+
+// Reads a frame stream (sessions' or crowds') to its end: the header to
+// `on_header`, each body message to `on_body` (false: stop, the call is
+// cancelled), the StreamStatus as the result. `body` picks the message's
+// frames (null when it holds none).
+template <typename Msg, typename HeaderFn, typename BodyOf, typename BodyFn>
+absl::Status ReadFrameStream(grpc::ClientContext* ctx, grpc::ClientReader<Msg>* reader,
+                             const HeaderFn& on_header, const BodyOf& body, const BodyFn& on_body) {
+  Msg msg;
   absl::Status final = absl::UnknownError("stream ended without a status message");
   bool stopped = false;
   while (reader->Read(&msg)) {
     if (msg.has_header()) {
       if (on_header) on_header(msg.header());
-    } else if (msg.has_chunk()) {
-      if (!on_chunk(msg.chunk())) {
+    } else if (const auto* b = body(msg)) {
+      if (!on_body(*b)) {
         stopped = true;
-        ctx.TryCancel();
+        ctx->TryCancel();
         break;
       }
     } else if (msg.has_status()) {
@@ -183,6 +184,22 @@ absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn&
   if (stopped) return absl::CancelledError("stopped by the client");
   if (!s.ok()) return FromGrpc(s);
   return final;
+}
+
+}  // namespace
+
+absl::Status MotionClient::Subscribe(const std::string& session, const HeaderFn& on_header,
+                                     const ChunkFn& on_chunk) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx, /*unary=*/false);  // no deadline: streams are long-lived
+  v1::SubscribeRequest req;
+  req.set_session_id(session);
+  std::unique_ptr<grpc::ClientReader<v1::FrameStreamMessage>> reader =
+      motion_->Subscribe(&ctx, req);
+  return ReadFrameStream(
+      &ctx, reader.get(), on_header,
+      [](const v1::FrameStreamMessage& m) { return m.has_chunk() ? &m.chunk() : nullptr; },
+      on_chunk);
 }
 
 absl::StatusOr<v1::CreateCrowdResponse> MotionClient::CreateCrowd(
@@ -224,27 +241,10 @@ absl::Status MotionClient::SubscribeCrowd(const std::string& crowd, const CrowdH
   req.set_crowd_id(crowd);
   std::unique_ptr<grpc::ClientReader<v1::CrowdStreamMessage>> reader =
       motion_->SubscribeCrowd(&ctx, req);
-  v1::CrowdStreamMessage msg;
-  absl::Status final = absl::UnknownError("stream ended without a status message");
-  bool stopped = false;
-  while (reader->Read(&msg)) {
-    if (msg.has_header()) {
-      if (on_header) on_header(msg.header());
-    } else if (msg.has_frames()) {
-      if (!on_frames(msg.frames())) {
-        stopped = true;
-        ctx.TryCancel();
-        break;
-      }
-    } else if (msg.has_status()) {
-      final =
-          absl::Status(static_cast<absl::StatusCode>(msg.status().code()), msg.status().message());
-    }
-  }
-  grpc::Status s = reader->Finish();
-  if (stopped) return absl::CancelledError("stopped by the client");
-  if (!s.ok()) return FromGrpc(s);
-  return final;
+  return ReadFrameStream(
+      &ctx, reader.get(), on_header,
+      [](const v1::CrowdStreamMessage& m) { return m.has_frames() ? &m.frames() : nullptr; },
+      on_frames);
 }
 
 absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFrames& frames,
