@@ -541,13 +541,17 @@ void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::s
   std::string datagram;
   int64_t bad = 0, followed = 0;
   absl::Time last = absl::InfinitePast();
+  absl::Time pushed_at = absl::InfinitePast();
+  int pushed_token = -1;
+  int64_t pushes = 0;
   bool following = false;
   while (!stop->load()) {
     if (!rx->Receive(100, &datagram)) {
       if (following && absl::Now() - last > absl::Seconds(hold)) {
         following = false;
-        std::fprintf(stderr, "vmc: tracker quiet; idling (%lld frames followed)\n",
-                     static_cast<long long>(followed));
+        std::fprintf(stderr, "vmc: tracker quiet; idling (%lld frames followed, %lld pushes)\n",
+                     static_cast<long long>(followed), static_cast<long long>(pushes));
+        pushed_token = -1;  // the next tracker frame pushes at once
       }
       continue;
     }
@@ -566,10 +570,21 @@ void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::s
                    tokens.ok() ? "no token" : tokens.status().ToString().c_str());
       continue;
     }
-    absl::StatusOr<int64_t> q = client.PushTokens(session, {{tokens->front(), hold_frames}}, true);
-    if (!q.ok()) {
-      std::fprintf(stderr, "vmc: pushing the tracker's token: %s\n", q.status().ToString().c_str());
-      continue;
+    // A push only when the token changes, or when the held one is half
+    // played out (a tracker holding still keeps it going): one RPC per
+    // tracker frame (the encode), not two.
+    const absl::Time now = absl::Now();
+    if (tokens->front() != pushed_token || now - pushed_at > absl::Seconds(hold / 2)) {
+      absl::StatusOr<int64_t> q =
+          client.PushTokens(session, {{tokens->front(), hold_frames}}, true);
+      if (!q.ok()) {
+        std::fprintf(stderr, "vmc: pushing the tracker's token: %s\n",
+                     q.status().ToString().c_str());
+        continue;
+      }
+      pushed_token = tokens->front();
+      pushed_at = now;
+      ++pushes;
     }
     if (!following) {
       std::fprintf(stderr, "vmc: following the tracker (token %d)\n", tokens->front());

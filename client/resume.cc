@@ -169,9 +169,16 @@ absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
       attempt = attempt_;
     }
     v1::FrameChunk out;
+    absl::Status malformed;
     absl::Status st = Routed(attempt).Subscribe(id, nullptr, [&](const v1::FrameChunk& ch) {
       const int n = ch.time_codes_size();
       if (n == 0) return true;
+      if (ch.values_size() != static_cast<int64_t>(n) * dim_) {
+        malformed = absl::DataLossError(
+            absl::StrCat("session ", id, ": a chunk of ", n, " frames carries ", ch.values_size(),
+                         " values, not ", static_cast<int64_t>(n) * dim_, " (dim ", dim_, ")"));
+        return false;
+      }
       // Frames before next_sequence_ were already delivered: drop them.
       const uint64_t first = ch.first_sequence();
       const int skip = first < next_sequence_
@@ -185,22 +192,37 @@ absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
         if (options_.on_resume) options_.on_resume(pending);
         time_offset_ = last_time_ < 0 ? 0 : last_time_ + 1.0 / fps_ - ch.time_codes(skip);
       }
-      out.Clear();
-      out.set_first_sequence(first + skip);
-      out.set_model_version(ch.model_version());
+      // The common case (nothing to drop, time codes already continuous)
+      // hands the server's chunk on as it is; otherwise a copy, re-timed.
+      const bool as_is = skip == 0 && time_offset_ == 0.0 && ch.tokens_size() == n;
+      if (!as_is) {
+        out.Clear();
+        out.set_first_sequence(first + skip);
+        out.set_model_version(ch.model_version());
+      }
       for (int i = skip; i < n; ++i) {
-        out.add_time_codes(ch.time_codes(i) + time_offset_);
         const int token = i < ch.tokens_size() ? ch.tokens(i) : -1;
-        out.add_tokens(token);
         run_length_ = token == last_token_ ? run_length_ + 1 : 1;
         last_token_ = token;
         const float* v = ch.values().data() + static_cast<size_t>(i) * dim_;
-        out.mutable_values()->Add(v, v + dim_);
+        if (!as_is) {
+          out.add_time_codes(ch.time_codes(i) + time_offset_);
+          out.add_tokens(token);
+          out.mutable_values()->Add(v, v + dim_);
+        }
         if (window_ > 0) {
-          last_frames_.emplace_back(v, v + dim_);
-          if (static_cast<int>(last_frames_.size()) > window_) last_frames_.pop_front();
+          // The last window of frames; once full, each new frame reuses the
+          // oldest one's buffer.
+          std::vector<float> frame;
+          if (static_cast<int>(last_frames_.size()) >= window_) {
+            frame = std::move(last_frames_.front());
+            last_frames_.pop_front();
+          }
+          frame.assign(v, v + dim_);
+          last_frames_.push_back(std::move(frame));
         }
       }
+      const v1::FrameChunk& delivered = as_is ? ch : out;
       {
         absl::MutexLock l(&mu_);
         for (int i = skip; i < n && !queued_.empty(); ++i) {
@@ -208,14 +230,15 @@ absl::Status ResumableSession::Run(const MotionClient::ChunkFn& on_chunk) {
         }
       }
       next_sequence_ = first + n;
-      last_time_ = out.time_codes(out.time_codes_size() - 1);
+      last_time_ = delivered.time_codes(delivered.time_codes_size() - 1);
       last_frame_at = absl::Now();
-      if (!on_chunk(out)) {
+      if (!on_chunk(delivered)) {
         stopped = true;
         return false;
       }
       return true;
     });
+    if (!malformed.ok()) return malformed;
     if (stopped) return absl::CancelledError("stopped by the client");
     if (!options_.resume || !IsBreak(st)) return st;
     pending = ResumeEvent{};

@@ -13,6 +13,7 @@ listen port is logged and changes nothing.
 usage: vmc_assistant_test.py SERVER_BIN CLI_BIN MODELS_DIR
 """
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -104,6 +105,13 @@ def main():
         assert after > 1.5 * during, "the avatar did not go back to idling when the tracker stopped"
         assert f"following the tracker (token {target.token})" in log, log
         assert "tracker quiet; idling" in log, log
+        # One token held still: pushed when it changes or half played out,
+        # not once per tracker frame (EncodeFrames is the one RPC per frame).
+        m = re.search(r"idling \((\d+) frames followed, (\d+) pushes\)", log)
+        assert m, log
+        followed, pushes = int(m.group(1)), int(m.group(2))
+        assert followed > 20 and pushes < followed / 3, (followed, pushes, log)
+        print(f"tracker frames followed {followed}, token pushes {pushes}")
         assert "ignored a datagram" in log and "OSC packet" in log, log
         client.close()
     print("ok")

@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""benchmarks/results/crowd_sweep.txt (benchmarks/crowd_sweep.sh) as a
+gnuplot PNG, crowd_sweep.png: characters in one crowd at 30 fps against p99
+lateness and server CPU per character frame, with the single-session
+baseline point and the engine's own floor of the same run.
+
+usage: plot_crowds.py RESULTS_DIR
+"""
+import os
+import re
+import subprocess
+import sys
+
+out = sys.argv[1]
+crowd, single, floor = [], [], []
+for line in open(os.path.join(out, "crowd_sweep.txt")):
+    if line.startswith("# BM_CrowdTick/face/10000/2/real_time_mean"):
+        floor.append(float(re.search(r"us/frame=([\d.]+)", line).group(1)))
+        continue
+    kv = dict(re.findall(r"(\w+)=([^\s]+)", line))
+    if kv.get("server") != "undriven":
+        continue
+    row = (int(kv["sessions"]), float(kv["p99"]), float(kv["server_cpu_us_per_frame"]),
+           float(kv["frames"]) / float(kv["expected"]) * 100)
+    if "single_sessions" in line:
+        single.append(row)
+    elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
+        crowd.append(row)
+crowd.sort()
+dat = os.path.join(out, "crowd_sweep.dat")
+with open(dat, "w") as f:
+    f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
+    for r in crowd:
+        f.write(" ".join(str(x) for x in r) + "\n")
+    f.write("\n\n# single sessions\n")
+    for r in single:
+        f.write(" ".join(str(x) for x in r) + "\n")
+floor_line = f"{floor[0]}" if floor else "NaN"
+script = f"""
+set terminal pngcairo size 1000,420 font ',10'
+set output '{os.path.join(out, 'crowd_sweep.png')}'
+set multiplot layout 1,2 title 'Face characters at 30 fps, this 2-core machine (load generator beside the server)'
+set xlabel 'characters'
+set ylabel 'p99 lateness, ms (log)'
+set logscale y
+set yrange [0.1:10000]
+set key top left
+set grid
+plot '{dat}' index 0 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 7 title 'one crowd', \\
+     '{dat}' index 1 using 1:($2 < 0.1 ? 0.1 : $2) with points pt 5 ps 1.5 title 'single sessions', \\
+     20 with lines dt 2 title '20 ms target'
+unset logscale y
+set yrange [0:32]
+set ylabel 'server CPU per character frame, us'
+plot '{dat}' index 0 using 1:3 with linespoints pt 7 title 'one crowd', \\
+     '{dat}' index 1 using 1:3 with points pt 5 ps 1.5 title 'single sessions', \\
+     {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
+unset multiplot
+"""
+subprocess.run(["gnuplot"], input=script, text=True, check=True)
+print(os.path.join(out, "crowd_sweep.png"))
