@@ -1,0 +1,93 @@
+// A crowd's tick allocates nothing once warm: malloc is interposed and
+// counted while the engine steps a crowd (token choice, the batched step on
+// two stepping threads, the output stage, the tick block) and the ticks are
+// packed into CrowdFrames as the stream reactor packs them (float and
+// 16-bit), on a fake clock.
+#include <dlfcn.h>
+
+#include <atomic>
+#include <cmath>
+#include <cstdlib>
+#include <memory>
+#include <vector>
+
+#include "engine/checkpoint/model_dir.h"
+#include "gtest/gtest.h"
+#include "server/motion_engine.h"
+#include "test_model.h"
+#include "test_util.h"
+
+namespace {
+std::atomic<long> g_mallocs{0};
+std::atomic<bool> g_counting{false};
+}  // namespace
+
+// As tests/nn_alloc_test.cc: sanitizers own malloc, the test skips there.
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+#define UNDRIVEN_COUNTS_MALLOC 0
+#else
+#define UNDRIVEN_COUNTS_MALLOC 1
+extern "C" void* __libc_malloc(size_t);
+extern "C" void* malloc(size_t n) {
+  if (g_counting.load(std::memory_order_relaxed)) g_mallocs.fetch_add(1, std::memory_order_relaxed);
+  return __libc_malloc(n);
+}
+#endif
+
+namespace undriven {
+namespace {
+
+TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
+  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under a sanitizer";
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  ModelManager models(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  models.LoadNow();
+  FakeClock clock;
+  EngineOptions o;
+  o.step_threads = 2;
+  o.parallel_min_batch = 64;
+  MotionEngine engine(&models, &clock, nullptr, o);
+  std::shared_ptr<Crowd> crowds[2];
+  for (int q = 0; q < 2; ++q) {
+    CrowdOptions co;
+    co.count = 700;  // several step chunks, split over both threads
+    co.quantized = q == 1;
+    co.max_characters_per_message = 300;
+    co.defaults.mode = SessionMode::kRandom;
+    absl::StatusOr<std::shared_ptr<Crowd>> c = engine.CreateCrowd(co);
+    ASSERT_TRUE(c.ok()) << c.status();
+    crowds[q] = *c;
+  }
+  v1::CrowdFrames msg[2];
+  auto tick = [&] {
+    const int n = engine.Tick();
+    for (int q = 0; q < 2; ++q) {
+      absl::MutexLock l(&crowds[q]->mu());
+      while (crowds[q]->HasFramesLocked()) {
+        msg[q].Clear();  // keeps its capacity, as the reactor's message does
+        crowds[q]->TakeLocked(&msg[q]);
+      }
+    }
+    clock.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+    return n;
+  };
+  for (int i = 0; i < 60; ++i) ASSERT_EQ(tick(), 1400);  // warm up: buffers reach their size
+  // The counter sees what the engine would allocate (new goes through malloc).
+  g_mallocs = 0;
+  g_counting = true;
+  auto probe = std::make_unique<std::vector<float>>(100);
+  g_counting = false;
+  ASSERT_GE(g_mallocs.load(), 1) << "malloc is not interposed: the test would count nothing";
+  probe.reset();
+  g_mallocs = 0;
+  g_counting = true;
+  int frames = 0;
+  for (int i = 0; i < 100; ++i) frames += tick();
+  g_counting = false;
+  EXPECT_EQ(frames, 140000);
+  EXPECT_EQ(g_mallocs.load(), 0) << "allocations in 100 ticks of two 700-character crowds";
+}
+
+}  // namespace
+}  // namespace undriven
