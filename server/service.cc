@@ -15,128 +15,118 @@ grpc::Status ToGrpc(const absl::Status& s) {
 
 namespace {
 
-// Sends a session's frames: the header, chunks as the engine delivers them,
-// then a StreamStatus, then Finish. Works for the server-streaming and the
-// bidirectional reactor (both have StartWrite / Finish).
-//
-// Reactor state is guarded by the session's mutex, which the engine holds
-// when it calls OnSessionReady.
-template <typename Reactor>
-class FrameStream : public Reactor, public FrameSink {
+// What a session's and a crowd's streams share: the header first, then the
+// entity's messages as the engine makes them (one write in flight), then a
+// StreamStatus, then Finish; the final-write watch once the entity is
+// closed; cancellation. Reactor state is guarded by the entity's mutex
+// (Session or Crowd), which the engine holds when it tells the sink frames
+// are ready. Subclasses say how to attach, what the header is, what the
+// next message is, and when a finished write should wake the engine.
+template <typename Reactor, typename Entity, typename Msg>
+class EntityStream : public Reactor {
  protected:
-  FrameStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
+  EntityStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx)
       : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {
     if (service_->metrics()) service_->metrics()->streams_open().Increment();
   }
-  ~FrameStream() override {
+  ~EntityStream() override {
     watch_->Done();
     if (service_->metrics()) service_->metrics()->streams_open().Decrement();
   }
 
-  // Starts streaming `session`: attaches, then writes the header. A session
-  // that cannot be attached (another subscriber, closed) ends the call with
-  // no header sent.
-  void Begin(std::shared_ptr<Session> session) {
+  // Attaches this stream's sink to entity_ (false: it cannot be streamed).
+  virtual bool AttachToEntity() = 0;
+  virtual void SetHeader(Msg* msg) = 0;
+  virtual std::string CannotAttach() = 0;
+  // The next message into msg_ and StartWrite, if one is ready. REQUIRES:
+  // entity lock held.
+  virtual void WriteNextLocked() = 0;
+  // Whether the write just done made room the engine may be waiting for
+  // (and resets what says so). REQUIRES: entity lock held.
+  virtual bool TakeWakeLocked() = 0;
+
+  // Starts streaming `entity`: attaches, then writes the header. An entity
+  // that cannot be attached ends the call with no header sent.
+  void Begin(std::shared_ptr<Entity> entity) {
     {
       absl::MutexLock l(&stream_mu_);
-      session_ = std::move(session);
+      entity_ = std::move(entity);
     }
     {
-      absl::MutexLock l(&session_->mu());
-      in_flight_ = true;  // the header goes first: no frame write before it
+      absl::MutexLock l(&entity_->mu());
+      in_flight_ = true;  // the header goes first: no other write before it
     }
-    if (!session_->Attach(this, service_->clock()->Now())) {
-      absl::MutexLock l(&session_->mu());
-      FinishLocked(grpc::Status(
-          grpc::StatusCode::FAILED_PRECONDITION,
-          absl::StrCat("session ", session_->id(), " already has a subscriber or is closed")));
+    if (!AttachToEntity()) {
+      absl::MutexLock l(&entity_->mu());
+      FinishLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, CannotAttach()));
       return;
     }
-    absl::MutexLock l(&session_->mu());
+    absl::MutexLock l(&entity_->mu());
     if (finished_) return;  // cancelled meanwhile
     msg_.Clear();
-    *msg_.mutable_header() = session_->header();
+    SetHeader(&msg_);
     Count();
     this->StartWrite(&msg_);
   }
 
-  // The session, from callbacks that may run on any thread (OnCancel can
-  // race the reactor's own OnReadDone, which sets it).
-  std::shared_ptr<Session> session() {
+  // The entity, from callbacks that may run on any thread (OnCancel can
+  // race a reactor's own OnReadDone, which sets it).
+  std::shared_ptr<Entity> entity() {
     absl::MutexLock l(&stream_mu_);
-    return session_;
+    return entity_;
   }
 
-  void OnSessionReady(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
-    // Once the session is closed, what is left (frames, the StreamStatus)
-    // must reach the client within the final-write timeout, or the call is
-    // cancelled: a client that stopped reading must not hold it open forever.
-    if (!watching_ && session_->ClosedLocked()) {
+  // The sink's "frames ready" callback. Once the entity is closed, what is
+  // left (frames, the StreamStatus) must reach the client within the
+  // final-write timeout, or the call is cancelled: a client that stopped
+  // reading must not hold it open forever.
+  void ReadyLocked() ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    if (!watching_ && entity_->ClosedLocked()) {
       watching_ = true;
       service_->WatchFinalWrite(watch_);
     }
     if (!in_flight_) WriteNextLocked();
   }
 
-  void OnReplaced(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
-    FinishLocked(
-        grpc::Status(grpc::StatusCode::ABORTED, "another subscriber took this session over"));
-  }
-
   void OnWriteDone(bool ok) override {
-    if (!session()) return;
+    std::shared_ptr<Entity> e = entity();
+    if (!e) return;
     service_->engine()->AwaitWriteBatch();  // see there: one wake-up per batch, not per write
     bool wake;
     {
-      absl::MutexLock l(&session_->mu());
-      // The engine waits for room only in a full outbox (paced) or for any
-      // room (unpaced); waking it after every write would make it rescan all
-      // sessions once per frame sent.
-      wake = session_->options().unpaced || room_made_;
-      room_made_ = false;
+      absl::MutexLock l(&e->mu());
+      wake = TakeWakeLocked();
       in_flight_ = false;
       if (!ok) {
         FinishLocked(
             grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
       } else if (status_sent_) {
-        FinishLocked(final_status_);
+        FinishLocked(grpc::Status::OK);  // the StreamStatus carried the entity's outcome
       } else {
         WriteNextLocked();
       }
     }
-    if (wake) service_->engine()->Wake();  // room in the outbox
+    if (wake) service_->engine()->Wake();
   }
 
   void OnCancel() override {
-    std::shared_ptr<Session> s = session();
-    if (!s) return;
-    absl::MutexLock l(&s->mu());
+    std::shared_ptr<Entity> e = entity();
+    if (!e) return;
+    absl::MutexLock l(&e->mu());
     FinishLocked(grpc::Status::CANCELLED);
   }
 
-  // REQUIRES: session lock held.
-  void WriteNextLocked() ABSL_NO_THREAD_SAFETY_ANALYSIS {
-    if (finished_ || in_flight_ || status_sent_) return;
-    if (session_->HasFramesLocked()) {
-      if (!session_->ReadyToSendLocked()) return;  // a group of frames is still filling
-      room_made_ |= session_->OutboxFullLocked();
-      // The chunk is reused from write to write, its repeated fields keeping
-      // their capacity: no allocation per frame (msg_.Clear() would free it).
-      if (!msg_.has_chunk()) msg_.Clear();
-      undriven::v1::FrameChunk* chunk = msg_.mutable_chunk();
-      chunk->Clear();
-      session_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, chunk);
-    } else {
-      absl::Status st;
-      if (!session_->DrainedLocked(&st)) return;  // nothing to send yet
-      msg_.Clear();
-      auto* s = msg_.mutable_status();
-      s->set_code(static_cast<int>(st.code()));
-      s->set_message(std::string(st.message()));
-      s->set_frames_sent(session_->frames_sent_locked());
-      status_sent_ = true;
-      final_status_ = grpc::Status::OK;  // the StreamStatus carries the session's outcome
-    }
+  // The StreamStatus of a drained entity as the next message.
+  void SetStatusLocked(const absl::Status& st, uint64_t frames_sent) {
+    msg_.Clear();
+    auto* s = msg_.mutable_status();
+    s->set_code(static_cast<int>(st.code()));
+    s->set_message(std::string(st.message()));
+    s->set_frames_sent(frames_sent);
+    status_sent_ = true;
+  }
+
+  void StartWriteLocked() {
     in_flight_ = true;
     Count();
     this->StartWrite(&msg_);
@@ -155,13 +145,67 @@ class FrameStream : public Reactor, public FrameSink {
 
   MotionServiceImpl* service_;
   std::shared_ptr<FinalWriteWatch> watch_;
-  absl::Mutex stream_mu_;  // guards the pointer session_ (set once, by Begin)
-  std::shared_ptr<Session> session_;
-  FrameStreamMessage msg_;
+  absl::Mutex stream_mu_;  // guards the pointer entity_ (set once, by Begin)
+  std::shared_ptr<Entity> entity_;
+  Msg msg_;
   bool in_flight_ = false, status_sent_ = false, finished_ = false;
+  bool watching_ = false;  // the final-write watch is set
+};
+
+// Sends a session's frames (header, FrameChunks, StreamStatus). Works for
+// the server-streaming and the bidirectional reactor.
+template <typename Reactor>
+class FrameStream : public EntityStream<Reactor, Session, FrameStreamMessage>, public FrameSink {
+  using Base = EntityStream<Reactor, Session, FrameStreamMessage>;
+
+ protected:
+  using Base::Base;
+  using Base::entity_;
+  using Base::msg_;
+
+  std::shared_ptr<Session> session() { return this->entity(); }
+
+  bool AttachToEntity() override { return entity_->Attach(this, this->service_->clock()->Now()); }
+  void SetHeader(FrameStreamMessage* m) override { *m->mutable_header() = entity_->header(); }
+  std::string CannotAttach() override {
+    return absl::StrCat("session ", entity_->id(), " already has a subscriber or is closed");
+  }
+
+  void OnSessionReady(Session*) override { this->ReadyLocked(); }
+  void OnReplaced(Session*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    this->FinishLocked(
+        grpc::Status(grpc::StatusCode::ABORTED, "another subscriber took this session over"));
+  }
+
+  bool TakeWakeLocked() override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    // The engine waits for room only in a full outbox (paced) or for any
+    // room (unpaced); waking it after every write would make it rescan all
+    // sessions once per frame sent.
+    const bool wake = entity_->options().unpaced || room_made_;
+    room_made_ = false;
+    return wake;
+  }
+
+  void WriteNextLocked() override ABSL_NO_THREAD_SAFETY_ANALYSIS {
+    if (this->finished_ || this->in_flight_ || this->status_sent_) return;
+    if (entity_->HasFramesLocked()) {
+      if (!entity_->ReadyToSendLocked()) return;  // a group of frames is still filling
+      room_made_ |= entity_->OutboxFullLocked();
+      // The chunk is reused from write to write, its repeated fields keeping
+      // their capacity: no allocation per frame (msg_.Clear() would free it).
+      if (!msg_.has_chunk()) msg_.Clear();
+      undriven::v1::FrameChunk* chunk = msg_.mutable_chunk();
+      chunk->Clear();
+      entity_->TakeFramesLocked(MotionServiceImpl::kMaxChunkFrames, chunk);
+    } else {
+      absl::Status st;
+      if (!entity_->DrainedLocked(&st)) return;  // nothing to send yet
+      this->SetStatusLocked(st, entity_->frames_sent_locked());
+    }
+    this->StartWriteLocked();
+  }
+
   bool room_made_ = false;  // frames were taken from a full outbox
-  bool watching_ = false;   // the final-write watch is set
-  grpc::Status final_status_;
 };
 
 class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStreamMessage>> {
@@ -256,15 +300,14 @@ class DriveReactor
 };
 
 // Sends a crowd's ticks: the header, CrowdFrames as the engine commits
-// ticks, then a StreamStatus. State guarded by the crowd's mutex (held by
-// the engine when it calls OnCrowdReady).
-class CrowdStream : public grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>,
+// ticks, then a StreamStatus.
+class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>,
+                                        Crowd, undriven::v1::CrowdStreamMessage>,
                     public CrowdSink {
  public:
   CrowdStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
               const undriven::v1::SubscribeCrowdRequest& req)
-      : service_(service), watch_(std::make_shared<FinalWriteWatch>(ctx)) {
-    if (service_->metrics()) service_->metrics()->streams_open().Increment();
+      : EntityStream(service, ctx) {
     absl::StatusOr<Principal> who = service->Authenticate(ctx);
     absl::StatusOr<std::shared_ptr<Crowd>> c =
         who.ok() ? service->FindOwnedCrowd(req.crowd_id(), *who) : who.status();
@@ -273,125 +316,51 @@ class CrowdStream : public grpc::ServerWriteReactor<undriven::v1::CrowdStreamMes
       Finish(ToGrpc(c.status()));
       return;
     }
-    {
-      absl::MutexLock l(&stream_mu_);
-      crowd_ = *std::move(c);
-    }
-    {
-      absl::MutexLock l(&crowd_->mu());
-      in_flight_ = true;  // the header first
-    }
-    if (!crowd_->Attach(this, service_->clock()->Now())) {
-      absl::MutexLock l(&crowd_->mu());
-      FinishLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
-                                absl::StrCat("crowd ", crowd_->id(), " is closed")));
-      return;
-    }
-    absl::MutexLock l(&crowd_->mu());
-    if (finished_) return;
-    msg_.Clear();
-    *msg_.mutable_header() = crowd_->header();
-    Count();
-    StartWrite(&msg_);
-  }
-  ~CrowdStream() override {
-    watch_->Done();
-    if (service_->metrics()) service_->metrics()->streams_open().Decrement();
+    Begin(*std::move(c));
   }
 
-  void OnCrowdReady(Crowd*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
-    if (!watching_ && crowd_->ClosedLocked()) {
-      watching_ = true;
-      service_->WatchFinalWrite(watch_);
-    }
-    if (!in_flight_) WriteNextLocked();
-  }
+  void OnCrowdReady(Crowd*) override { ReadyLocked(); }
   void OnReplaced(Crowd*) override ABSL_NO_THREAD_SAFETY_ANALYSIS {
     FinishLocked(
         grpc::Status(grpc::StatusCode::ABORTED, "another subscriber took this crowd over"));
   }
 
-  void OnWriteDone(bool ok) override {
-    std::shared_ptr<Crowd> c = crowd();
-    if (!c) return;
-    service_->engine()->AwaitWriteBatch();
-    bool wake;
-    {
-      absl::MutexLock l(&c->mu());
-      wake = room_made_;
-      room_made_ = false;
-      in_flight_ = false;
-      if (!ok) {
-        FinishLocked(
-            grpc::Status(grpc::StatusCode::UNAVAILABLE, "stream write failed (client gone)"));
-      } else if (status_sent_) {
-        FinishLocked(grpc::Status::OK);
-      } else {
-        WriteNextLocked();
-      }
-    }
-    if (wake) service_->engine()->Wake();  // a block of the ring is free
-  }
-
-  void OnCancel() override {
-    std::shared_ptr<Crowd> c = crowd();
-    if (!c) return;
-    absl::MutexLock l(&c->mu());
-    FinishLocked(grpc::Status::CANCELLED);
-  }
-
   void OnDone() override {
-    if (std::shared_ptr<Crowd> c = crowd()) c->Detach(this, service_->clock()->Now());
+    if (std::shared_ptr<Crowd> c = entity()) c->Detach(this, service_->clock()->Now());
     delete this;
   }
 
  private:
-  std::shared_ptr<Crowd> crowd() {
-    absl::MutexLock l(&stream_mu_);
-    return crowd_;
+  bool AttachToEntity() override { return entity_->Attach(this, service_->clock()->Now()); }
+  void SetHeader(undriven::v1::CrowdStreamMessage* m) override {
+    *m->mutable_header() = entity_->header();
+  }
+  std::string CannotAttach() override {
+    return absl::StrCat("crowd ", entity_->id(), " is closed");
+  }
+  bool TakeWakeLocked() override {
+    const bool wake = room_made_;  // a block of the ring is free
+    room_made_ = false;
+    return wake;
   }
 
-  void WriteNextLocked() ABSL_NO_THREAD_SAFETY_ANALYSIS {
+  void WriteNextLocked() override ABSL_NO_THREAD_SAFETY_ANALYSIS {
     if (finished_ || in_flight_ || status_sent_) return;
-    if (crowd_->HasFramesLocked()) {
+    if (entity_->HasFramesLocked()) {
       // Reused from write to write: the repeated fields keep their capacity.
       if (!msg_.has_frames()) msg_.Clear();
       undriven::v1::CrowdFrames* f = msg_.mutable_frames();
       f->Clear();
-      room_made_ |= crowd_->TakeLocked(f);
+      room_made_ |= entity_->TakeLocked(f);
     } else {
       absl::Status st;
-      if (!crowd_->DrainedLocked(&st)) return;
-      msg_.Clear();
-      auto* s = msg_.mutable_status();
-      s->set_code(static_cast<int>(st.code()));
-      s->set_message(std::string(st.message()));
-      s->set_frames_sent(crowd_->frames_sent_locked());
-      status_sent_ = true;
+      if (!entity_->DrainedLocked(&st)) return;
+      SetStatusLocked(st, entity_->frames_sent_locked());
     }
-    in_flight_ = true;
-    Count();
-    StartWrite(&msg_);
+    StartWriteLocked();
   }
 
-  void FinishLocked(const grpc::Status& s) {
-    if (finished_) return;
-    finished_ = true;
-    Finish(s);
-  }
-
-  void Count() {
-    if (service_->metrics())
-      service_->metrics()->bytes_sent().Increment(static_cast<double>(msg_.ByteSizeLong()));
-  }
-
-  MotionServiceImpl* service_;
-  std::shared_ptr<FinalWriteWatch> watch_;
-  absl::Mutex stream_mu_;
-  std::shared_ptr<Crowd> crowd_;
-  undriven::v1::CrowdStreamMessage msg_;
-  bool in_flight_ = false, status_sent_ = false, finished_ = false;
-  bool room_made_ = false, watching_ = false;
+  bool room_made_ = false;
 };
 
 absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,

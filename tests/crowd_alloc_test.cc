@@ -3,8 +3,6 @@
 // two stepping threads, the output stage, the tick block) and the ticks are
 // packed into CrowdFrames as the stream reactor packs them (float and
 // 16-bit), on a fake clock.
-#include <dlfcn.h>
-
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -13,32 +11,16 @@
 
 #include "engine/checkpoint/model_dir.h"
 #include "gtest/gtest.h"
+#include "malloc_counter.h"
 #include "server/motion_engine.h"
 #include "test_model.h"
 #include "test_util.h"
-
-namespace {
-std::atomic<long> g_mallocs{0};
-std::atomic<bool> g_counting{false};
-}  // namespace
-
-// As tests/nn_alloc_test.cc: sanitizers own malloc, the test skips there.
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define UNDRIVEN_COUNTS_MALLOC 0
-#else
-#define UNDRIVEN_COUNTS_MALLOC 1
-extern "C" void* __libc_malloc(size_t);
-extern "C" void* malloc(size_t n) {
-  if (g_counting.load(std::memory_order_relaxed)) g_mallocs.fetch_add(1, std::memory_order_relaxed);
-  return __libc_malloc(n);
-}
-#endif
 
 namespace undriven {
 namespace {
 
 TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
-  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under a sanitizer";
+  UNDRIVEN_NEED_MALLOC_COUNT();
   testing_util::TempDir dir;
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
   ModelManager models(ModelManagerOptions{dir.path(), {"face"}}, nullptr);

@@ -1,8 +1,6 @@
 // The inference path allocates nothing per frame: malloc is interposed and
 // counted while Mlp::Infer, PackedMlp::Infer and LowLevelPolicy::Step run at
 // serving batch sizes.
-#include <dlfcn.h>
-
 #include <atomic>
 #include <cstdlib>
 #include <memory>
@@ -12,28 +10,7 @@
 #include "engine/nn/packed_mlp.h"
 #include "engine/policy/policy.h"
 #include "gtest/gtest.h"
-
-namespace {
-std::atomic<long> g_mallocs{0};
-std::atomic<bool> g_counting{false};
-}  // namespace
-
-// AddressSanitizer and ThreadSanitizer own malloc: under them the
-// interposer is left out and the tests skip (the sanitizer builds check
-// memory and races, this one counts allocations).
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define UNDRIVEN_COUNTS_MALLOC 0
-#else
-#define UNDRIVEN_COUNTS_MALLOC 1
-extern "C" void* __libc_malloc(size_t);
-extern "C" void* malloc(size_t n) {
-  if (g_counting.load(std::memory_order_relaxed)) g_mallocs.fetch_add(1, std::memory_order_relaxed);
-  return __libc_malloc(n);
-}
-#endif
-
-#define UNDRIVEN_NEED_MALLOC_COUNT() \
-  if (!UNDRIVEN_COUNTS_MALLOC) GTEST_SKIP() << "malloc is not counted under a sanitizer"
+#include "malloc_counter.h"
 
 namespace undriven {
 namespace {
