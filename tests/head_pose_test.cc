@@ -89,5 +89,47 @@ TEST(HeadPose, PairingReplacesOnlyTheHeadAndDrawsFacesByLength) {
             absl::StatusCode::kNotFound);
 }
 
+TEST(HeadPose, KeepHeadChannelsKeepsYawPitchRollInOrder) {
+  FeatureSpec face;
+  face.kind = MotionKind::kFace;
+  face.fps = 30;
+  face.names = {"HeadRoll", "JawOpen", "HeadYaw", "EyeBlinkLeft", "HeadPitch"};
+  MotionClip c;
+  c.source = "take";
+  c.frames.resize(5, 7);
+  for (int r = 0; r < 5; ++r)
+    for (int t = 0; t < 7; ++t) c.frames(r, t) = static_cast<float>(10 * r + t);
+  std::vector<MotionClip> clips = {c, c};
+  absl::StatusOr<FeatureSpec> head = KeepHeadChannels(face, &clips);
+  ASSERT_TRUE(head.ok()) << head.status();
+  EXPECT_EQ(head->names, (std::vector<std::string>{"HeadYaw", "HeadPitch", "HeadRoll"}));
+  EXPECT_EQ(head->kind, MotionKind::kFace);
+  EXPECT_EQ(head->fps, 30);
+  ASSERT_EQ(clips.size(), 2u);
+  for (const MotionClip& k : clips) {
+    ASSERT_EQ(k.frames.rows(), 3);
+    ASSERT_EQ(k.num_frames(), 7);
+    for (int t = 0; t < 7; ++t) {
+      EXPECT_EQ(k.frames(0, t), 20 + t);  // yaw was row 2
+      EXPECT_EQ(k.frames(1, t), 40 + t);  // pitch was row 4
+      EXPECT_EQ(k.frames(2, t), 0 + t);   // roll was row 0
+    }
+  }
+  // A clip that does not match the spec is refused, naming the clip, and no
+  // clip is changed.
+  std::vector<MotionClip> bad = {c, c};
+  bad[1].source = "short take";
+  bad[1].frames.conservativeResize(4, 7);
+  absl::Status s = KeepHeadChannels(face, &bad).status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("short take"), std::string::npos) << s;
+  EXPECT_EQ(bad[0].frames.rows(), 5);
+  // A spec without a head channel is NotFound, naming the channel.
+  face.names[4] = "Other";
+  s = KeepHeadChannels(face, &clips).status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kNotFound);
+  EXPECT_NE(s.message().find("HeadPitch"), std::string::npos) << s;
+}
+
 }  // namespace
 }  // namespace undriven

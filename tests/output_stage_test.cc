@@ -68,15 +68,61 @@ TEST(OutputStage, AFirstFrameMidBlinkFinishesTheBlink) {
     ASSERT_TRUE(stage.Apply(y));
     lids.push_back(y[0]);
   }
-  EXPECT_FLOAT_EQ(lids[0], 0.9f);  // still closed: the peak goes on
-  EXPECT_FLOAT_EQ(lids[1], 0.9f);
-  EXPECT_FLOAT_EQ(lids[3], 0.3f);  // the shape's release (0.9, 0.9, 0.3)
-  EXPECT_FLOAT_EQ(lids[4], 0.1f);  // then the cap: open
+  EXPECT_FLOAT_EQ(lids[0], 0.9f);  // still closed: the blink's last closed frame
+  EXPECT_FLOAT_EQ(lids[1], 0.3f);  // the shape's release (0.9, 0.3, 0.1)
+  EXPECT_FLOAT_EQ(lids[2], 0.1f);  // then open
+  EXPECT_FLOAT_EQ(lids[4], 0.1f);  // and the cap holds them so
   // Without a blink in progress, the first frame is capped as any other.
   OutputStage fresh(stats, nullptr, 30, 1);
   float z[4] = {0.12f, 0.1f, 0.3f, 0.0f};
   ASSERT_TRUE(fresh.Apply(z));
   EXPECT_FLOAT_EQ(z[0], 0.1f);
+}
+
+// The data's rare long closures match a closed lid as well as a blink does:
+// a session caught closed goes on as a blink ends, not as a 2 s closure.
+TEST(OutputStage, AFirstFrameMidBlinkEndsAsABlinkNotALongClosure) {
+  MotionClip c = BlinkingClip(3000, 120);
+  // A 2 s closure first (the first shape found), then blinks every 4 s.
+  c.frames.block(0, 0, 2, 120).setConstant(0.1f);
+  c.frames.block(0, 30, 2, 60).setConstant(0.9f);
+  absl::StatusOr<OutputStats> s = FitOutputStats(FaceSpec(), {c});
+  ASSERT_TRUE(s.ok()) << s.status();
+  int longest = 0;
+  for (const Eigen::Matrix2Xf& b : s->blink_shapes) longest = std::max<int>(longest, b.cols());
+  ASSERT_GE(longest, 60) << "the closure is one of the blink shapes";
+  OutputStage stage(std::make_shared<const OutputStats>(*s), nullptr, 30, 1);
+  int closed = 0;
+  for (int t = 0; t < 30; ++t) {
+    float y[4] = {0.9f, 0.9f, 0.3f, 0.0f};
+    ASSERT_TRUE(stage.Apply(y));
+    closed += y[0] > kBlinkThreshold;
+  }
+  EXPECT_LE(closed, 3);
+}
+
+TEST(BlinkMeasures, P90ComesWithTheSpreadOfItsSample) {
+  // 90 % of the blinks last 3 frames, 10 % are long closures of 10-100
+  // frames: the 90th percentile sits on the edge of the tail, and resampling
+  // the same blinks moves it far (what a p90 target must be read against).
+  Eigen::MatrixXf x = Eigen::MatrixXf::Zero(1, 200 * 150);
+  int t = 10;
+  for (int i = 0; i < 200; ++i, t += 150) {
+    const int len = i % 10 == 9 ? 10 + 10 * (i / 20) : 3;
+    x.block(0, t, 1, len).setConstant(0.9f);
+  }
+  const BlinkMeasures m = MeasureBlinks({x}, 0, 30);
+  ASSERT_EQ(m.blinks, 200);
+  EXPECT_EQ(m.length_p90, 3);
+  EXPECT_LE(m.length_p90_lo, m.length_p90);
+  EXPECT_GE(m.length_p90_hi, 10) << "the tail is in reach of a resample";
+  // All blinks alike: no spread.
+  Eigen::MatrixXf y = Eigen::MatrixXf::Zero(1, 100 * 50);
+  for (int i = 0; i < 100; ++i) y.block(0, 10 + 50 * i, 1, 4).setConstant(0.9f);
+  const BlinkMeasures n = MeasureBlinks({y}, 0, 30);
+  EXPECT_EQ(n.length_p90, 4);
+  EXPECT_EQ(n.length_p90_lo, 4);
+  EXPECT_EQ(n.length_p90_hi, 4);
 }
 
 TEST(OutputStats, RoundTripAndCorruptTensorsAreNamed) {

@@ -78,4 +78,28 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
   return out;
 }
 
+absl::StatusOr<FeatureSpec> KeepHeadChannels(const FeatureSpec& spec,
+                                             std::vector<MotionClip>* clips) {
+  int ch[3];
+  for (int i = 0; i < 3; ++i) {
+    ch[i] = FindName(spec.names, kHeadChannels[i]);
+    if (ch[i] < 0)
+      return absl::NotFoundError(absl::StrCat("the data has no ", kHeadChannels[i], " channel"));
+  }
+  for (const MotionClip& c : *clips) {  // all checked before any is changed
+    if (c.frames.rows() != spec.dim()) {
+      return absl::InvalidArgumentError(absl::StrCat("clip ", c.source, " has ", c.frames.rows(),
+                                                     " rows, the spec ", spec.dim()));
+    }
+  }
+  for (MotionClip& c : *clips) {
+    Eigen::MatrixXf h(3, c.frames.cols());
+    for (int i = 0; i < 3; ++i) h.row(i) = c.frames.row(ch[i]);
+    c.frames = std::move(h);
+  }
+  FeatureSpec head = spec;
+  head.names.assign(std::begin(kHeadChannels), std::end(kHeadChannels));
+  return head;
+}
+
 }  // namespace undriven

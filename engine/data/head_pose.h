@@ -42,6 +42,14 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
                                                          const Eigen::Vector3f& mean,
                                                          uint64_t seed);
 
+// A head-pose-only data set: keeps just the head channels (kHeadChannels, in
+// that order) of `spec` and of every clip, so a model of head motion alone can
+// be trained on the same paired clips as a face-with-head model (and scored on
+// the same held-out head tracks). Returns the head spec; NotFound when a head
+// channel is missing, InvalidArgument when a clip does not match `spec`.
+absl::StatusOr<FeatureSpec> KeepHeadChannels(const FeatureSpec& spec,
+                                             std::vector<MotionClip>* clips);
+
 }  // namespace undriven
 
 #endif  // UNDRIVEN_ENGINE_DATA_HEAD_POSE_H_

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "engine/util/random.h"
+
 namespace undriven {
 
 std::vector<BlinkEvent> FindBlinks(const float* channel, int frames, int stride) {
@@ -17,6 +19,15 @@ std::vector<BlinkEvent> FindBlinks(const float* channel, int frames, int stride)
   }
   return out;
 }
+
+namespace {
+
+// `sorted` ascending, non-empty.
+double P90(const std::vector<double>& sorted) {
+  return sorted[static_cast<size_t>(0.9 * static_cast<double>(sorted.size() - 1))];
+}
+
+}  // namespace
 
 BlinkMeasures MeasureBlinks(const std::vector<Eigen::MatrixXf>& frames, int channel, double fps) {
   BlinkMeasures m;
@@ -37,7 +48,18 @@ BlinkMeasures MeasureBlinks(const std::vector<Eigen::MatrixXf>& frames, int chan
     std::sort(lengths.begin(), lengths.end());
     const size_t n = lengths.size();
     m.length_median = lengths[(n - 1) / 2];
-    m.length_p90 = lengths[static_cast<size_t>(0.9 * static_cast<double>(n - 1))];
+    m.length_p90 = P90(lengths);
+    constexpr int kResamples = 2000;
+    Rng rng(0xb1a4c);
+    std::vector<double> p90s(kResamples), sample(n);
+    for (double& p : p90s) {
+      for (double& s : sample) s = lengths[rng.Below(n)];
+      std::sort(sample.begin(), sample.end());
+      p = P90(sample);
+    }
+    std::sort(p90s.begin(), p90s.end());
+    m.length_p90_lo = p90s[kResamples / 20];
+    m.length_p90_hi = p90s[kResamples - 1 - kResamples / 20];
     double sum = 0;
     for (double l : lengths) sum += l;
     m.length_mean = sum / static_cast<double>(n);

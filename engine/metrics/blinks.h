@@ -16,7 +16,12 @@ struct BlinkMeasures {
   double length_median = 0;  // frames
   double length_mean = 0;    // frames
   double length_p90 = 0;     // frames
-  double eyelid_mean = 0;    // mean value of the channel
+  // A 90 % bootstrap interval of length_p90 (2,000 resamples of the blinks,
+  // fixed seed): blink lengths have a heavy tail (a few closures of 1-4 s),
+  // so the 90th percentile of a few hundred blinks moves a lot between
+  // samples of the same distribution; compare p90s against this spread.
+  double length_p90_lo = 0, length_p90_hi = 0;
+  double eyelid_mean = 0;  // mean value of the channel
   int64_t blinks = 0;
   int64_t frames = 0;
 };

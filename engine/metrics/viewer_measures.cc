@@ -122,17 +122,21 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
     return out;
   }
   const bool head = !reference_head_.empty();
-  absl::StrAppend(&out,
-                  "| Method | blinks / min | blink length, median (frames) | mean | p90 | "
-                  "mean EyeBlinkLeft |",
-                  head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "",
-                  "\n|---|---|---|---|---|---|", head ? "---|---|---|" : "", "\n");
+  absl::StrAppend(
+      &out,
+      "| Method | blinks / min | blink length, median (frames) | mean | p90 (90 % bootstrap) | "
+      "mean EyeBlinkLeft |",
+      head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "", "\n|---|---|---|---|---|---|",
+      head ? "---|---|---|" : "", "\n");
   for (const ViewerRow& r : rows) {
     absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, 1), " | ",
                     Num(r.blinks.blinks ? r.blinks.length_median : -1, 0), " | ",
                     Num(r.blinks.blinks ? r.blinks.length_mean : -1, 1), " | ",
-                    Num(r.blinks.blinks ? r.blinks.length_p90 : -1, 0), " | ",
-                    Num(r.blinks.eyelid_mean, 3), " |");
+                    r.blinks.blinks
+                        ? absl::StrFormat("%.0f (%.0f–%.0f)", r.blinks.length_p90,
+                                          r.blinks.length_p90_lo, r.blinks.length_p90_hi)
+                        : std::string("—"),
+                    " | ", Num(r.blinks.eyelid_mean, 3), " |");
     if (head)
       absl::StrAppend(&out, " ", Num(r.head_fd5, 4), " | ", Num(r.head_vel_fd5, 5), " | ",
                       Num(r.head_std, 3), " |");

@@ -361,17 +361,22 @@ void OutputStage::Blink(float* x) {
   float& right = x[s.blink_right];
   // The first frame may be caught mid-blink (a session resumed from a
   // client's last frames): go on with the closest point of a blink past its
-  // peak instead of snapping the eyelids open at the cap.
+  // peak instead of snapping the eyelids open at the cap. Every frame still
+  // to play costs a little, so a closed lid goes on as the end of a blink
+  // (most are 2-5 frames) rather than as the plateau of one of the data's
+  // rare 1-4 s closures, which match a closed lid just as well.
   if (!primed_) {
     primed_ = true;
     if (left > s.eyelid_cap_left + 0.05f || right > s.eyelid_cap_right + 0.05f) {
+      constexpr float kPerFrameLeft = 0.005f;
       float best = std::numeric_limits<float>::infinity();
       for (size_t b = 0; b < s.blink_shapes.size(); ++b) {
         const Eigen::Matrix2Xf& shape = s.blink_shapes[b];
         Eigen::Index peak;
         shape.row(0).maxCoeff(&peak);
         for (Eigen::Index f = peak; f < shape.cols(); ++f) {
-          const float d = std::abs(shape(0, f) - left) + std::abs(shape(1, f) - right);
+          const float d = std::abs(shape(0, f) - left) + std::abs(shape(1, f) - right) +
+                          kPerFrameLeft * static_cast<float>(shape.cols() - f);
           if (d < best) best = d, blink_ = static_cast<int>(b), blink_frame_ = static_cast<int>(f);
         }
       }

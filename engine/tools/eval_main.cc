@@ -411,6 +411,7 @@ absl::Status Run(EvalOptions o) {
     if (auto v = c.GetDouble("data.test_fraction"); v.ok()) o.data.test_fraction = *v;
     if (auto v = c.GetInt("data.split_seed"); v.ok()) o.data.split_seed = static_cast<uint64_t>(*v);
     if (auto v = c.GetInt("data.head_from_body"); v.ok()) o.data.head_from_body = *v == 1;
+    if (auto v = c.GetInt("data.head_only"); v.ok()) o.data.head_only = *v == 1;
     if (auto v = c.GetInt("data.folds"); v.ok()) o.data.folds = static_cast<int>(*v);
     if (auto v = c.GetInt("data.fold"); v.ok()) o.data.fold = static_cast<int>(*v);
     if (c.spec.kind != o.kind) return absl::InvalidArgumentError("model kind differs from --kind");

@@ -84,8 +84,17 @@ absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
                   : SplitByFile(ds->clips, options.test_fraction, options.split_seed);
   out.dataset = *std::move(ds);
   out.dataset.clips.clear();
-  if (options.head_from_body && options.kind == MotionKind::kFace) {
+  if (options.head_only && options.kind != MotionKind::kFace) {
+    return absl::InvalidArgumentError("--head_only applies to faces (--kind=face)");
+  }
+  if ((options.head_from_body || options.head_only) && options.kind == MotionKind::kFace) {
     if (absl::Status st = AddHeadMotion(options, &out); !st.ok()) return st;
+  }
+  if (options.head_only) {
+    absl::StatusOr<FeatureSpec> head = KeepHeadChannels(out.dataset.spec, &out.split.train);
+    if (head.ok()) head = KeepHeadChannels(out.dataset.spec, &out.split.test);
+    if (!head.ok()) return head.status();
+    out.dataset.spec = *std::move(head);
   }
   return out;
 }

@@ -21,6 +21,9 @@ struct DataSplitOptions {
   // Faces: head channels from the body mocap (head_pose.h), each split's
   // faces paired with the same split of the body takes (split the same way).
   bool head_from_body = false;
+  // Faces: head motion alone (implies head_from_body): the same paired clips
+  // with only HeadYaw/HeadPitch/HeadRoll kept (KeepHeadChannels).
+  bool head_only = false;
   // K-fold cross-validation by file (take): folds >= 2 makes fold `fold`
   // (0-based) the test side instead of test_fraction (SplitByFold). With
   // head_from_body the body clips are split into the same number of folds.

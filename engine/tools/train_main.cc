@@ -44,6 +44,9 @@ ABSL_FLAG(uint64_t, split_seed, 1, "vqvae: seed of the train/test split");
 ABSL_FLAG(bool, head_from_body, false,
           "vqvae, faces: head yaw/pitch/roll from the body mocap's Neck and Head (the face takes "
           "have none); later stages keep the setting");
+ABSL_FLAG(bool, head_only, false,
+          "vqvae, faces: a model of head motion alone (HeadYaw/Pitch/Roll from the body mocap, "
+          "paired as --head_from_body pairs them); later stages keep the setting");
 ABSL_FLAG(int, folds, 0,
           "vqvae, all: K-fold cross-validation by file (take): K >= 2 holds out fold --fold "
           "instead of --test_fraction (0: no folds); later stages keep the split");
@@ -118,7 +121,8 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
       {"vqvae",
        {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
-        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "folds", "fold"}},
+        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "head_only", "folds",
+        "fold"}},
       {"policy",
        {"preset",          "trainer",     "w_real",   "w_corr",         "w_div",       "steps",
         "batch",           "unroll",      "lr",       "disc_lr",        "gp",          "clip",
@@ -129,29 +133,18 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
       {"mode", {}},
-      {"all",
-       {"kind",
-        "fps",
-        "test_fraction",
-        "split_seed",
-        "head_from_body",
-        "folds",
-        "fold",
-        "epochs",
-        "codebook",
-        "latent",
-        "hidden",
-        "layers",
-        "steps",
-        "unroll",
-        "window",
-        "noise_dim",
-        "ppo_steps",
-        "context",
-        "prior_epochs",
-        "resume",
-        "min_train_seconds",
-        "select_fraction"}},
+      {"all", {"kind",           "fps",
+               "test_fraction",  "split_seed",
+               "head_from_body", "head_only",
+               "folds",          "fold",
+               "epochs",         "codebook",
+               "latent",         "hidden",
+               "layers",         "steps",
+               "unroll",         "window",
+               "noise_dim",      "ppo_steps",
+               "context",        "prior_epochs",
+               "resume",         "min_train_seconds",
+               "select_fraction"}},
   };
   return *m;
 }
@@ -196,6 +189,7 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.data.test_fraction = absl::GetFlag(FLAGS_test_fraction);
   o.data.split_seed = absl::GetFlag(FLAGS_split_seed);
   o.data.head_from_body = absl::GetFlag(FLAGS_head_from_body);
+  o.data.head_only = absl::GetFlag(FLAGS_head_only);
   o.data.folds = absl::GetFlag(FLAGS_folds);
   o.data.fold = absl::GetFlag(FLAGS_fold);
   if (absl::Status s = CheckFolds(o.data); !s.ok()) return s;

@@ -120,6 +120,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.config["data.split_seed"] = absl::StrCat(o.data.split_seed);
   ckpt.config["data.kind"] = MotionKindName(o.data.kind);
   ckpt.config["data.head_from_body"] = o.data.head_from_body ? "1" : "0";
+  if (o.data.head_only) ckpt.config["data.head_only"] = "1";
   if (o.data.folds >= 2) {
     ckpt.config["data.folds"] = absl::StrCat(o.data.folds);
     ckpt.config["data.fold"] = absl::StrCat(o.data.fold);
@@ -171,6 +172,7 @@ absl::StatusOr<Base> LoadBase(const StageCommon& c) {
   dopt.split_seed = static_cast<uint64_t>(*ss);
   dopt.head_from_body =
       ck.config.count("data.head_from_body") && ck.config.at("data.head_from_body") == "1";
+  dopt.head_only = ck.config.count("data.head_only") && ck.config.at("data.head_only") == "1";
   if (absl::StatusOr<int64_t> f = ck.GetInt("data.folds"); f.ok()) {
     dopt.folds = static_cast<int>(*f);
     absl::StatusOr<int64_t> k = ck.GetInt("data.fold");
@@ -355,7 +357,7 @@ absl::Status RunArStage(const ArStageOptions& o) {
   ckpt.spec = base->loaded.checkpoint.spec;
   ckpt.norm = base->loaded.checkpoint.norm;
   for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind",
-                        "data.head_from_body", "data.folds", "data.fold"}) {
+                        "data.head_from_body", "data.head_only", "data.folds", "data.fold"}) {
     if (base->loaded.checkpoint.config.count(k)) ckpt.config[k] = base->loaded.checkpoint.config[k];
   }
   Rng rng(o.seed);
