@@ -104,6 +104,9 @@ ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.
 ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
           "web: the built page (client/web/build.sh writes it to build/web)");
 ABSL_FLAG(int, count, 100, "crowd: characters in the crowd");
+ABSL_FLAG(int, first_character, 0,
+          "crowd: stream characters from this index on (the others go on moving unseen)");
+ABSL_FLAG(int, characters, 0, "crowd: stream this many characters (0: to the last)");
 ABSL_FLAG(bool, quantize, false,
           "crowd: 16-bit fixed-point values (half the bytes; error at most half a step of each "
           "channel's range / 65535)");
@@ -810,6 +813,15 @@ absl::Status CrowdCommand(MotionClient& client,
                           const std::map<std::string, std::string>& specified) {
   const int count = absl::GetFlag(FLAGS_count);
   if (count < 1) return absl::InvalidArgumentError("--count must be >= 1");
+  const int first_char = absl::GetFlag(FLAGS_first_character);
+  const int watched = absl::GetFlag(FLAGS_characters);
+  if (first_char < 0 || first_char >= count)
+    return absl::InvalidArgumentError(
+        absl::StrCat("--first_character must be 0..", count - 1, " (--count=", count, ")"));
+  if (watched < 0 || first_char + watched > count)
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--first_character + --characters must be <= --count=", count, " (--characters=0: all)"));
+  const uint32_t end_char = static_cast<uint32_t>(watched == 0 ? count : first_char + watched);
   std::string format = absl::GetFlag(FLAGS_format);
   if (!specified.count("format")) format = "summary";
   if (absl::Status s = CheckChoice("format", format, {"summary", "csv"}); !s.ok()) return s;
@@ -854,65 +866,70 @@ absl::Status CrowdCommand(MotionClient& client,
                h.stream().fps());
   int64_t ticks = 0, frames = 0, bytes = 0, messages = 0;
   uint64_t next_tick = 0;
-  uint32_t next_char = 0;
+  uint32_t next_char = static_cast<uint32_t>(first_char);
   absl::Status bad;
   std::vector<float> values;
   const auto t0 = std::chrono::steady_clock::now();
   auto last_print = t0;
-  absl::Status st = client.SubscribeCrowd(h.crowd_id(), nullptr, [&](const v1::CrowdFrames& f) {
-    if (absl::Status s = DecodeCrowdFrames(h, f, &values); !s.ok()) {
-      bad = s;
-      return false;
-    }
-    if (f.tick() != next_tick || f.first_character() != next_char) {
-      bad = absl::DataLossError(absl::StrCat("expected tick ", next_tick, " from character ",
-                                             next_char, ", got tick ", f.tick(), " from ",
-                                             f.first_character()));
-      return false;
-    }
-    ++messages;
-    bytes += static_cast<int64_t>(f.ByteSizeLong());
-    frames += f.characters();
-    if (out) {
-      for (uint32_t i = 0; i < f.characters(); ++i) {
-        const uint32_t c = f.first_character() + i;
-        const uint64_t seq = h.first_sequences(static_cast<int>(c)) + f.tick();
-        std::fprintf(out, "%llu,%u,%llu,%.6f,%d,%lld", static_cast<unsigned long long>(f.tick()), c,
-                     static_cast<unsigned long long>(seq), seq / h.stream().fps(),
-                     f.tokens(static_cast<int>(i)),
-                     static_cast<long long>(f.model_versions(static_cast<int>(i))));
-        for (int k = 0; k < dim; ++k)
-          std::fprintf(out, ",%.6g", values[static_cast<size_t>(i) * dim + k]);
-        std::fprintf(out, "\n");
-      }
-    }
-    next_char = f.first_character() + f.characters();
-    if (next_char < h.count()) return true;
-    next_char = 0;
-    ++next_tick;
-    ++ticks;
-    const auto now = std::chrono::steady_clock::now();
-    if (format == "summary" && now - last_print >= std::chrono::seconds(1)) {
-      last_print = now;
-      const double el = std::chrono::duration<double>(now - t0).count();
-      std::printf("t=%.1fs ticks=%lld character_frames=%lld messages=%lld MB/s=%.2f\n", el,
-                  static_cast<long long>(ticks), static_cast<long long>(frames),
-                  static_cast<long long>(messages), bytes / el / 1e6);
-      std::fflush(stdout);
-    }
-    return ticks < want_ticks;
-  });
+  absl::Status st = client.SubscribeCrowd(
+      h.crowd_id(), nullptr,
+      [&](const v1::CrowdFrames& f) {
+        if (absl::Status s = DecodeCrowdFrames(h, f, &values); !s.ok()) {
+          bad = s;
+          return false;
+        }
+        if (f.tick() != next_tick || f.first_character() != next_char) {
+          bad = absl::DataLossError(absl::StrCat("expected tick ", next_tick, " from character ",
+                                                 next_char, ", got tick ", f.tick(), " from ",
+                                                 f.first_character()));
+          return false;
+        }
+        ++messages;
+        bytes += static_cast<int64_t>(f.ByteSizeLong());
+        frames += f.characters();
+        if (out) {
+          for (uint32_t i = 0; i < f.characters(); ++i) {
+            const uint32_t c = f.first_character() + i;
+            const uint64_t seq = h.first_sequences(static_cast<int>(c)) + f.tick();
+            std::fprintf(out, "%llu,%u,%llu,%.6f,%d,%lld",
+                         static_cast<unsigned long long>(f.tick()), c,
+                         static_cast<unsigned long long>(seq), seq / h.stream().fps(),
+                         f.tokens(static_cast<int>(i)),
+                         static_cast<long long>(f.model_versions(static_cast<int>(i))));
+            for (int k = 0; k < dim; ++k)
+              std::fprintf(out, ",%.6g", values[static_cast<size_t>(i) * dim + k]);
+            std::fprintf(out, "\n");
+          }
+        }
+        next_char = f.first_character() + f.characters();
+        if (next_char < end_char) return true;
+        next_char = static_cast<uint32_t>(first_char);
+        ++next_tick;
+        ++ticks;
+        const auto now = std::chrono::steady_clock::now();
+        if (format == "summary" && now - last_print >= std::chrono::seconds(1)) {
+          last_print = now;
+          const double el = std::chrono::duration<double>(now - t0).count();
+          std::printf("t=%.1fs ticks=%lld character_frames=%lld messages=%lld MB/s=%.2f\n", el,
+                      static_cast<long long>(ticks), static_cast<long long>(frames),
+                      static_cast<long long>(messages), bytes / el / 1e6);
+          std::fflush(stdout);
+        }
+        return ticks < want_ticks;
+      },
+      static_cast<uint32_t>(first_char), static_cast<uint32_t>(watched));
   if (out) std::fclose(out);
   absl::StatusOr<uint64_t> closed = client.CloseCrowd(h.crowd_id());
   if (!bad.ok()) return bad;
   if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
   const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   std::printf(
-      "crowd=%s characters=%d ticks=%lld character_frames=%lld expected=%lld gaps=0 messages=%lld "
-      "bytes=%lld seconds=%.2f MB/s=%.2f\n",
-      h.crowd_id().c_str(), count, static_cast<long long>(ticks), static_cast<long long>(frames),
-      static_cast<long long>(want_ticks * count), static_cast<long long>(messages),
-      static_cast<long long>(bytes), el, bytes / el / 1e6);
+      "crowd=%s characters=%d streamed=%u..%u ticks=%lld character_frames=%lld expected=%lld "
+      "gaps=0 messages=%lld bytes=%lld seconds=%.2f MB/s=%.2f\n",
+      h.crowd_id().c_str(), count, static_cast<unsigned>(first_char), end_char - 1,
+      static_cast<long long>(ticks), static_cast<long long>(frames),
+      static_cast<long long>(want_ticks * (end_char - first_char)),
+      static_cast<long long>(messages), static_cast<long long>(bytes), el, bytes / el / 1e6);
   if (!closed.ok()) return FromServer(closed.status());
   return absl::OkStatus();
 }

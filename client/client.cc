@@ -234,11 +234,14 @@ absl::StatusOr<uint64_t> MotionClient::CloseCrowd(const std::string& crowd) {
 }
 
 absl::Status MotionClient::SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
-                                          const CrowdFramesFn& on_frames) {
+                                          const CrowdFramesFn& on_frames, uint32_t first_character,
+                                          uint32_t characters) {
   grpc::ClientContext ctx;
   Prepare(&ctx, /*unary=*/false);
   v1::SubscribeCrowdRequest req;
   req.set_crowd_id(crowd);
+  req.set_first_character(first_character);
+  req.set_characters(characters);
   std::unique_ptr<grpc::ClientReader<v1::CrowdStreamMessage>> reader =
       motion_->SubscribeCrowd(&ctx, req);
   return ReadFrameStream(

@@ -115,9 +115,11 @@ class MotionClient {
   absl::StatusOr<uint64_t> CloseCrowd(const std::string& crowd);
   using CrowdHeaderFn = std::function<void(const v1::CrowdHeader&)>;
   using CrowdFramesFn = std::function<bool(const v1::CrowdFrames&)>;  // false: stop
-  // Reads a crowd's stream to its end, as Subscribe.
+  // Reads a crowd's stream to its end, as Subscribe: characters
+  // [first_character, first_character + characters) (characters 0: to the last).
   absl::Status SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
-                              const CrowdFramesFn& on_frames);
+                              const CrowdFramesFn& on_frames, uint32_t first_character = 0,
+                              uint32_t characters = 0);
 
  private:
   // The deadline (unary calls) and the API key.

@@ -34,6 +34,7 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
       ring_(static_cast<size_t>(std::max(ring_ticks, 2))) {
   idle_since_ = now;
   const int n = count();
+  sub_end_ = n;  // every character until a subscriber asks for fewer
   const size_t per_char = static_cast<size_t>(dim_) * (options_.quantized ? 2 : 4) + 12;
   per_message_ = options_.max_characters_per_message > 0
                      ? std::min(options_.max_characters_per_message, n)
@@ -66,14 +67,16 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
   }
 }
 
-bool Crowd::Attach(CrowdSink* sink, absl::Time) {
+bool Crowd::Attach(CrowdSink* sink, absl::Time, int first, int end) {
   absl::MutexLock l(&mu_);
   if (closed_) return false;
   if (sink_ != nullptr && sink_ != sink) sink_->OnReplaced(this);
   sink_ = sink;
-  // A new subscriber starts at a tick's first character: the tick the last
-  // one was in the middle of is sent again, whole.
-  cursor_ = 0;
+  // A new subscriber starts at a tick's first character (of its range): the
+  // tick the last one was in the middle of is sent again, whole.
+  sub_first_ = first;
+  sub_end_ = end;
+  cursor_ = first;
   sink_->OnCrowdReady(this);
   return true;
 }
@@ -160,7 +163,7 @@ void Crowd::NotifySink() {
 
 bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
   const Block& b = ring_[static_cast<size_t>(head_)];
-  const int n = std::min(per_message_, count() - cursor_);
+  const int n = std::min(per_message_, sub_end_ - cursor_);
   out->set_tick(b.tick);
   out->set_first_character(static_cast<uint32_t>(cursor_));
   out->set_characters(static_cast<uint32_t>(n));
@@ -191,8 +194,8 @@ bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
   frames_sent_ += static_cast<uint64_t>(n);
   stalled_since_ = absl::InfiniteFuture();
   cursor_ += n;
-  if (cursor_ < count()) return false;
-  cursor_ = 0;
+  if (cursor_ < sub_end_) return false;
+  cursor_ = sub_first_;
   head_ = (head_ + 1) % static_cast<int>(ring_.size());
   --ready_;
   return true;

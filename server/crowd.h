@@ -63,7 +63,9 @@ class Crowd {
   const undriven::v1::CrowdHeader& header() const { return header_; }
 
   // --- any thread ---
-  bool Attach(CrowdSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
+  // `sink` takes the stream over, for characters [first, end) (REQUIRES:
+  // 0 <= first < end <= count()).
+  bool Attach(CrowdSink* sink, absl::Time now, int first, int end) ABSL_LOCKS_EXCLUDED(mu_);
   void Detach(CrowdSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
   // Ends the crowd: ticks still buffered are sent, then `status`.
   void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
@@ -121,9 +123,11 @@ class Crowd {
   absl::Duration lead_ = absl::ZeroDuration();
 
   mutable absl::Mutex mu_;
-  int head_ ABSL_GUARDED_BY(mu_) = 0;    // oldest committed block
-  int ready_ ABSL_GUARDED_BY(mu_) = 0;   // committed blocks not yet sent
-  int cursor_ ABSL_GUARDED_BY(mu_) = 0;  // characters of the head block already sent
+  int head_ ABSL_GUARDED_BY(mu_) = 0;       // oldest committed block
+  int ready_ ABSL_GUARDED_BY(mu_) = 0;      // committed blocks not yet sent
+  int cursor_ ABSL_GUARDED_BY(mu_) = 0;     // the head block's next character to send
+  int sub_first_ ABSL_GUARDED_BY(mu_) = 0;  // the subscriber's characters: [first, end)
+  int sub_end_ ABSL_GUARDED_BY(mu_) = 0;
   CrowdSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
   absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
   absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();

@@ -311,6 +311,23 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
     absl::StatusOr<Principal> who = service->Authenticate(ctx);
     absl::StatusOr<std::shared_ptr<Crowd>> c =
         who.ok() ? service->FindOwnedCrowd(req.crowd_id(), *who) : who.status();
+    if (c.ok()) {
+      // The characters to stream, inside the crowd (checked before
+      // attaching: a bad range leaves the current subscriber as it is).
+      const uint64_t count = static_cast<uint64_t>((*c)->count());
+      const uint64_t first = req.first_character();
+      const uint64_t n = req.characters() == 0 && first < count ? count - first : req.characters();
+      if (first >= count) {
+        c = absl::InvalidArgumentError(absl::StrCat("first_character ", first,
+                                                    " is past the crowd's ", count,
+                                                    " characters (0..", count - 1, ")"));
+      } else if (first + n > count) {
+        c = absl::InvalidArgumentError(absl::StrCat("first_character + characters = ", first + n,
+                                                    " is past the crowd's ", count, " characters"));
+      }
+      first_ = static_cast<int>(first);
+      end_ = static_cast<int>(first + n);
+    }
     if (!c.ok()) {
       finished_ = true;
       Finish(ToGrpc(c.status()));
@@ -331,7 +348,9 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
   }
 
  private:
-  bool AttachToEntity() override { return entity_->Attach(this, service_->clock()->Now()); }
+  bool AttachToEntity() override {
+    return entity_->Attach(this, service_->clock()->Now(), first_, end_);
+  }
   void SetHeader(undriven::v1::CrowdStreamMessage* m) override {
     *m->mutable_header() = entity_->header();
   }
@@ -361,6 +380,7 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
   }
 
   bool room_made_ = false;
+  int first_ = 0, end_ = 0;  // the characters streamed
 };
 
 absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,

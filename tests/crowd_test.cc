@@ -344,11 +344,13 @@ class CrowdServiceTest : public ::testing::Test {
     absl::Status status, decode = absl::OkStatus();
     bool in_order = true;
   };
-  Received Read(const std::string& id, int ticks) {
+  // Reads `ticks` whole ticks of characters [from, from + characters)
+  // (characters 0: to the last).
+  Received Read(const std::string& id, int ticks, uint32_t from = 0, uint32_t characters = 0) {
     Received r;
     uint64_t tick = 0;
     bool first = true;
-    uint32_t next = 0;
+    uint32_t next = from;
     std::vector<float> values, all;
     std::vector<int> toks;
     r.status = client_->SubscribeCrowd(
@@ -362,17 +364,18 @@ class CrowdServiceTest : public ::testing::Test {
           all.insert(all.end(), values.begin(), values.end());
           toks.insert(toks.end(), f.tokens().begin(), f.tokens().end());
           next = f.first_character() + f.characters();
-          if (next == r.header.count()) {
+          if (next == (characters ? from + characters : r.header.count())) {
             r.last.push_back(all);
             r.tokens.push_back(toks);
             all.clear();
             toks.clear();
-            next = 0;
+            next = from;
             ++tick;
             ++r.ticks;
           }
           return r.ticks < ticks;
-        });
+        },
+        from, characters);
     return r;
   }
 
@@ -401,6 +404,58 @@ TEST_F(CrowdServiceTest, APackedStreamCarriesEveryCharacterEveryTick) {
   ASSERT_TRUE(n.ok());
   EXPECT_GE(*n, 23000u);
   EXPECT_EQ(client_->CloseCrowd(c->crowd_id()).status().code(), absl::StatusCode::kNotFound);
+}
+
+// A subscriber that needs some of the characters (those in view) gets just
+// those, every tick, in order; another range is a new subscription.
+TEST_F(CrowdServiceTest, ASubscriberGetsJustTheCharactersItAsksFor) {
+  v1::CreateCrowdRequest req = Request(100, v1::MODE_TOKENS);
+  req.set_max_characters_per_message(16);
+  absl::StatusOr<v1::CreateCrowdResponse> c = client_->CreateCrowd(req);
+  ASSERT_TRUE(c.ok()) << c.status();
+  v1::PushCrowdTokensRequest push;
+  push.set_crowd_id(c->crowd_id());
+  for (int i : {40, 75}) {
+    v1::CharacterTokens* p = push.add_pushes();
+    p->set_character(static_cast<uint32_t>(i));
+    v1::TokenSegment* s = p->add_segments();
+    s->set_token(i == 40 ? 3 : 5);
+    s->set_frames(10000);
+  }
+  ASSERT_TRUE(client_->PushCrowdTokens(push).ok());
+  const int d = c->header().stream().dim();
+  Received r = Read(c->crowd_id(), 6, 40, 36);  // characters 40..75, three messages a tick
+  ASSERT_TRUE(r.decode.ok()) << r.decode;
+  EXPECT_TRUE(r.in_order);
+  ASSERT_EQ(r.ticks, 6);
+  for (size_t t = 0; t < r.last.size(); ++t) {
+    EXPECT_EQ(r.last[t].size(), 36u * d);
+    ASSERT_EQ(r.tokens[t].size(), 36u);
+  }
+  // The pushed tokens play once the token in progress (<= 20 frames) ends.
+  Received later = Read(c->crowd_id(), 30, 40, 36);
+  ASSERT_EQ(later.ticks, 30);
+  EXPECT_EQ(later.tokens.back().front(), 3);  // character 40
+  EXPECT_EQ(later.tokens.back().back(), 5);   // character 75
+  // To the last character when no count is given; then all of them again.
+  Received tail = Read(c->crowd_id(), 3, 90);
+  EXPECT_TRUE(tail.in_order);
+  EXPECT_EQ(tail.ticks, 3);
+  EXPECT_EQ(tail.last[0].size(), 10u * d);
+  Received all = Read(c->crowd_id(), 2);
+  EXPECT_TRUE(all.in_order);
+  EXPECT_EQ(all.last[0].size(), 100u * d);
+  // A range outside the crowd is refused, naming it.
+  Received past = Read(c->crowd_id(), 1, 100);
+  EXPECT_EQ(past.status.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(past.status.message().find("first_character 100 is past the crowd's 100 characters"),
+            std::string::npos)
+      << past.status;
+  Received over = Read(c->crowd_id(), 1, 95, 10);
+  EXPECT_EQ(over.status.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(over.status.message().find("first_character + characters = 105"), std::string::npos)
+      << over.status;
+  EXPECT_TRUE(client_->CloseCrowd(c->crowd_id()).ok());
 }
 
 TEST_F(CrowdServiceTest, SixteenBitValuesDecodeWithinTheStatedBound) {

@@ -337,6 +337,12 @@ TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
       UNDRIVEN_CLI_BIN +
       " crowd --server=127.0.0.1:$port --count=300 --seconds=1; echo crowd_rc=$?; " +
       UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=300 --seconds=1 --first_character=100 "
+      "--characters=50; echo subset_rc=$?; " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=30 --first_character=20 --characters=11; "
+      "echo past_rc=$?; " +
+      UNDRIVEN_CLI_BIN +
       " crowd --server=127.0.0.1:$port --count=7 --seconds=0.5 --fps=20 --quantize --format=csv "
       "--out=$log.csv; echo csv_rc=$?; echo rows=$(wc -l < $log.csv); head -c 120 $log.csv; "
       "echo; " +
@@ -345,9 +351,20 @@ TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
       " crowd --server=127.0.0.1:$port --format=bvh; echo bvh_rc=$?; "
       "kill -TERM $pid; wait $pid";
   Result r = RunCommand("bash -c '" + script + "' 2>&1");
-  EXPECT_NE(r.output.find("characters=300 ticks=30 character_frames=9000 expected=9000 gaps=0"),
+  EXPECT_NE(r.output.find("characters=300 streamed=0..299 ticks=30 character_frames=9000 "
+                          "expected=9000 gaps=0"),
             std::string::npos)
       << r.output;
+  // Only the characters asked for, every tick (the CLI checks their order).
+  EXPECT_NE(r.output.find("characters=300 streamed=100..149 ticks=30 character_frames=1500 "
+                          "expected=1500 gaps=0"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("subset_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--first_character + --characters must be <= --count=30"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("past_rc=2"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("crowd_rc=0"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("csv_rc=0"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("rows=71"), std::string::npos) << r.output;  // header + 7 x 10 ticks

@@ -19,7 +19,12 @@ constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the thresho
 constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.75;
 constexpr double kRootSmoothing = 0.35;
-constexpr double kMaxPin = 10.0;  // rig units (cm): the most a pinned foot is held back by
+// The most a pinned foot is held back from where the pose puts it (rig units,
+// cm), by bending hip and knee; beyond it the pin is dragged along. 20 cm, a
+// short step: AR tokens shuffle the legs while both feet are down, and a
+// 10 cm pin let 1.8x the real data's planted-toe speed through (20 cm: 1.37x;
+// RESULTS §6.1).
+constexpr double kMaxPin = 20.0;
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
   auto it = std::find(names.begin(), names.end(), name);

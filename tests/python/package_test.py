@@ -110,6 +110,20 @@ class PackageTest(unittest.TestCase):
             self.assertTrue(all(len(v) == dim for v in t.values))
             self.assertEqual(t.sequences, [t.tick] * 40)
         self.assertEqual(ticks[-1].tokens[7], 5)
+        # Only characters 5..9: each tick holds those five, character 7 third.
+        part = list(self.client.subscribe_crowd(crowd.crowd_id, ticks=4, first_character=5,
+                                                characters=5))
+        self.assertEqual(len(part), 4)
+        self.assertGreater(part[0].tick, ticks[-1].tick)
+        for t in part:
+            self.assertEqual(len(t.values), 5)
+            self.assertEqual(t.sequences, [t.tick] * 5)
+            self.assertEqual(t.tokens[2], 5)
+        with self.assertRaises(grpc.RpcError) as e:
+            list(self.client.subscribe_crowd(crowd.crowd_id, ticks=1, first_character=38,
+                                             characters=5))
+        self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("past the crowd's 40 characters", e.exception.details())
         self.assertGreater(self.client.close_crowd(crowd.crowd_id), 40 * 12 - 1)
         with self.assertRaises(grpc.RpcError) as e:
             self.client.push_crowd_tokens(crowd.crowd_id, [(0, [(1, 1)], False)])

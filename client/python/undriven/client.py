@@ -202,11 +202,18 @@ class Client:
                       else motion_pb2.CROWD_ENCODING_FLOAT))
         return self._stub.CreateCrowd(req, timeout=self._timeout, metadata=self._metadata)
 
-    def subscribe_crowd(self, crowd_id: str, ticks: Optional[int] = None) -> Iterator[CrowdTick]:
-        """The crowd's ticks, whole (every character once, in order); stops after `ticks`."""
-        call = self._stub.SubscribeCrowd(motion_pb2.SubscribeCrowdRequest(crowd_id=crowd_id),
-                                         metadata=self._metadata)
+    def subscribe_crowd(self, crowd_id: str, ticks: Optional[int] = None,
+                        first_character: int = 0,
+                        characters: int = 0) -> Iterator[CrowdTick]:
+        """The crowd's ticks, whole (every streamed character once, in order); stops after
+        `ticks`. Streams characters [first_character, first_character + characters)
+        (characters 0: to the last); a CrowdTick then holds just those."""
+        call = self._stub.SubscribeCrowd(
+            motion_pb2.SubscribeCrowdRequest(crowd_id=crowd_id, first_character=first_character,
+                                             characters=characters),
+            metadata=self._metadata)
         header = None
+        end = None
         n = 0
         parts = None
         try:
@@ -214,9 +221,10 @@ class Client:
                 kind = m.WhichOneof("kind")
                 if kind == "header":
                     header = m.header
+                    end = first_character + characters if characters else header.count
                 elif kind == "frames":
                     f = m.frames
-                    if f.first_character == 0:
+                    if f.first_character == first_character:
                         parts = CrowdTick(f.tick, [], [], [], [])
                     if parts is None or f.tick != parts.tick:
                         raise ValueError(f"crowd stream: tick {f.tick} from character "
@@ -224,8 +232,9 @@ class Client:
                     parts.values.extend(decode_crowd_frames(header, f))
                     parts.tokens.extend(f.tokens)
                     parts.model_versions.extend(f.model_versions)
-                    if f.first_character + f.characters == header.count:
-                        parts.sequences.extend(s + f.tick for s in header.first_sequences)
+                    if f.first_character + f.characters == end:
+                        parts.sequences.extend(
+                            s + f.tick for s in header.first_sequences[first_character:end])
                         yield parts
                         parts = None
                         n += 1
