@@ -42,7 +42,7 @@ undriven_library(baselines
   DEPS undriven::data undriven::nn undriven::checkpoint Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(model
-  SRCS model/motion_model.cc model/output_stage.cc model/token_catalogue.cc
+  SRCS model/motion_model.cc model/output_stage.cc model/token_catalogue.cc model/head_motion.cc
   DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::metrics
        absl::status absl::statusor absl::strings)

@@ -165,10 +165,13 @@ void ModelManager::Swap(std::shared_ptr<const ServableModel> servable, const std
     metrics_->ModelVersion(servable->name).Set(static_cast<double>(servable->version));
   }
   const LowLevelPolicy& policy = *servable->model->policy();
-  LogInfo(absl::StrCat("model ", servable->name, " version ", servable->version, " loaded from ",
-                       path, forced ? " (forced)" : "", " (inference kernel ",
-                       PackedMlp::KernelName(policy.kernel()), ", ",
-                       PackedMlp::PrecisionName(policy.precision()), " weights)"));
+  LogInfo(absl::StrCat(
+      "model ", servable->name, " version ", servable->version, " loaded from ", path,
+      forced ? " (forced)" : "", " (inference kernel ", PackedMlp::KernelName(policy.kernel()),
+      ", ", PackedMlp::PrecisionName(policy.precision()), " weights)",
+      servable->model->head() ? absl::StrCat("; head channels from its head-pose model (K = ",
+                                             servable->model->head()->codebook_size(), ")")
+                              : ""));
   for (const SwapListener& listener : listeners_) listener(*servable);
 }
 

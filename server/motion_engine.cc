@@ -567,8 +567,20 @@ int MotionEngine::StepRange(const LowLevelPolicy* policy, size_t start, size_t e
     auto block = sc->out.leftCols(B);
     block.array().colwise() *= model.norm().std.array();
     block.colwise() += model.norm().mean;
+    // Heads from the head model, in one batch of their own. Every session
+    // stepping this version has one (Session keeps head() with its model).
+    const bool heads = model.head() != nullptr;
+    if (heads) {
+      sc->head_states.clear();
+      for (size_t i = c0; i < c1; ++i) sc->head_states.push_back(due_[i]->head()->state());
+      if (sc->head_out.rows() != 3 || sc->head_out.cols() < B)
+        sc->head_out.resize(3, std::max<Eigen::Index>(B, sc->head_out.cols()));
+      model.head()->policy()->Step(sc->head_states, &sc->head_ws, &sc->head_out);
+    }
     for (size_t i = c0; i < c1; ++i) {
-      if (!due_[i]->Deliver(sc->out.col(static_cast<Eigen::Index>(i - c0)))) ++resets;
+      const Eigen::Index col = static_cast<Eigen::Index>(i - c0);
+      if (!due_[i]->Deliver(sc->out.col(col), heads ? sc->head_out.col(col).data() : nullptr))
+        ++resets;
     }
   }
   return resets;

@@ -157,6 +157,10 @@ class MotionEngine {
     LowLevelPolicy::Workspace ws;
     Eigen::MatrixXf out;  // dim x batch
     std::vector<PolicyState*> states;
+    // The sessions' head motion (a model with a head model).
+    LowLevelPolicy::Workspace head_ws;
+    Eigen::MatrixXf head_out;  // 3 x batch
+    std::vector<PolicyState*> head_states;
     uint64_t last_tick = 0;  // the last tick that stepped this policy
   };
   std::unique_ptr<StepHelper> helper_;  // step_threads >= 2

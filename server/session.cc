@@ -74,6 +74,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   last_good_ = state_.window.col(state_.window.cols() - 1);
   last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
   (void)output_->Apply(last_good_.data());
+  if (m.head()) head_.emplace(m, output_seed_ ^ 0x4ead, options_.initial_frames);
   // Token mode falls back to an auto source; auto modes use theirs directly.
   SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
   if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
@@ -227,6 +228,7 @@ bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Dur
 const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableModel>& latest) {
   absl::MutexLock l(&mu_);
   state_.token = ChooseTokenLocked(latest);
+  if (head_) head_->ChooseToken();
   return *model_;
 }
 
@@ -259,6 +261,16 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   to->model->norm().Normalize(&raw);
   state_.window = raw;
   const bool ar_prior_changed = model_->model->prior() != to->model->prior();
+  const MotionModel& m = *to->model;
+  if (!m.head()) {
+    head_.reset();
+  } else if (head_) {
+    head_->SwitchTo(m);
+  } else {  // a head from here on, starting where the face's window is
+    Eigen::MatrixXf window = state_.window;
+    m.norm().Denormalize(&window);
+    head_.emplace(m, output_seed_ ^ static_cast<uint64_t>(to->version), window);
+  }
   model_ = to;
   output_.emplace(to->model->MakeOutputStage(output_seed_ + static_cast<uint64_t>(to->version)));
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
@@ -266,8 +278,9 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   }
 }
 
-bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw) {
+bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
   const bool good = output_->Apply(raw.data());
+  if (good && head_ && head_out) head_->Write(head_out, raw.data());
   if (good) {
     last_good_ = raw;
   } else {

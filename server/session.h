@@ -18,6 +18,7 @@
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
+#include "engine/model/head_motion.h"
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_source.h"
 #include "proto/undriven/v1/motion.pb.h"
@@ -92,6 +93,9 @@ class Session {
       ABSL_LOCKS_EXCLUDED(mu_);
   const ServableModel& stepping_model() const { return *model_; }
   PolicyState* policy_state() { return &state_; }
+  // The head motion's stepping state when the stepping model has a head
+  // model (MotionModel::head()), else null.
+  HeadMotion* head() { return head_ ? &*head_ : nullptr; }
   // When the next frame is generated: its own time, or `lead_` frames earlier
   // when frames go out in groups (see SessionOptions::frames_per_message).
   absl::Time DueTime() const {
@@ -101,8 +105,12 @@ class Session {
   // stage: range, feet, blinks) and appends it to the outbox, with the token
   // PrepareStep chose. A frame that is not finite is replaced by the last
   // good one, which also goes back into the policy's window; returns false
-  // then. REQUIRES: CheckReady() said kReady this tick.
-  bool Deliver(Eigen::Ref<Eigen::VectorXf> raw) ABSL_LOCKS_EXCLUDED(mu_);
+  // then. `head_out`: with a head model, this session's column of the head
+  // policy's step (normalised; head()->state() was in its batch), whose
+  // frame becomes the head channels. REQUIRES: CheckReady() said kReady
+  // this tick.
+  bool Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out = nullptr)
+      ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).
   void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
   // Crowd characters: Deliver puts the frame into `crowd`'s tick block at
@@ -155,7 +163,8 @@ class Session {
   PolicyState state_;
   std::unique_ptr<TokenSource> auto_source_;
   std::optional<OutputStage> output_;
-  Eigen::VectorXf last_good_;  // the last frame delivered, raw
+  std::optional<HeadMotion> head_;  // with the model's head model
+  Eigen::VectorXf last_good_;       // the last frame delivered, raw
   uint64_t output_seed_ = 0;
   int64_t frame_index_ = 0;
   absl::Time start_;

@@ -3,6 +3,7 @@
 #include "engine/model/motion_model.h"
 
 #include "engine/checkpoint/model_dir.h"
+#include "engine/model/head_motion.h"
 #include "gtest/gtest.h"
 #include "test_model.h"
 #include "test_util.h"
@@ -142,6 +143,89 @@ TEST(MotionModel, LoadingAFileNamesItInErrors) {
   EXPECT_NE(m.status().message().find(path), std::string::npos) << m.status();
   m = LoadMotionModel(dir.File("nowhere/model.ckpt"));
   EXPECT_NE(m.status().message().find("nowhere/model.ckpt"), std::string::npos) << m.status();
+}
+
+// A face trained without head motion carries a head-pose model of its own.
+TEST(MotionModel, AFaceCarriesItsHeadModel) {
+  const Checkpoint head = testing_util::MakeTestHeadModel(5);
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(testing_util::MakeTestFaceWithHead(1, &head), {.require_policy = true});
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_NE((*m)->head(), nullptr);
+  EXPECT_EQ((*m)->head()->dim(), 3);
+  EXPECT_TRUE((*m)->head()->has_policy());
+  EXPECT_EQ((*m)->head_channels(), (std::array<int, 3>{4, 5, 6}));
+  absl::StatusOr<std::shared_ptr<const MotionModel>> plain =
+      LoadMotionModel(testing_util::MakeTestFaceWithHead(1, nullptr));
+  ASSERT_TRUE(plain.ok());
+  EXPECT_EQ((*plain)->head(), nullptr);
+}
+
+TEST(MotionModel, ABadHeadModelIsRefusedNamingIt) {
+  auto error = [](const Checkpoint& c) {
+    absl::Status s = LoadMotionModel(c).status();
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+    EXPECT_NE(s.message().find(kHeadModelKey), std::string::npos) << s;
+    return std::string(s.message());
+  };
+  Checkpoint head = testing_util::MakeTestHeadModel(5);
+  Checkpoint face = testing_util::MakeTestFaceWithHead(1, &head);
+  face.config[kHeadModelKey] = "not a checkpoint";
+  EXPECT_NE(error(face).find("unreadable"), std::string::npos);
+  Checkpoint other = head;
+  other.spec.names = {"A", "B", "C"};
+  EXPECT_NE(error(testing_util::MakeTestFaceWithHead(1, &other)).find("HeadYaw, HeadPitch"),
+            std::string::npos);
+  other = head;
+  other.spec.fps = 60;
+  EXPECT_NE(error(testing_util::MakeTestFaceWithHead(1, &other)).find("60 fps"), std::string::npos);
+  Checkpoint no_policy = head;
+  no_policy.model_type = "vqvae";
+  for (auto it = no_policy.tensors.begin(); it != no_policy.tensors.end();)
+    it = it->first.rfind("policy.", 0) == 0 ? no_policy.tensors.erase(it) : std::next(it);
+  error(testing_util::MakeTestFaceWithHead(1, &no_policy));
+  // A face without head channels cannot take one.
+  Checkpoint plain = testing_util::MakeTestModel(1, true);
+  plain.config[kHeadModelKey] = EncodeCheckpoint(head);
+  EXPECT_NE(error(plain).find("needs a HeadYaw channel"), std::string::npos);
+}
+
+// The head channels of a stream come from the head model; the rest stays
+// the face policy's.
+TEST(HeadMotion, WritesTheHeadModelsFramesIntoTheHeadChannels) {
+  const Checkpoint head = testing_util::MakeTestHeadModel(5);
+  std::shared_ptr<const MotionModel> m =
+      *LoadMotionModel(testing_util::MakeTestFaceWithHead(1, &head));
+  const OutputStats& hs = *m->head()->output_stats();
+  HeadMotion a(*m, 3, Eigen::MatrixXf()), b(*m, 3, Eigen::MatrixXf());
+  Eigen::MatrixXf frames(7, 200);
+  double moved = 0;
+  for (int t = 0; t < 200; ++t) {
+    Eigen::VectorXf f = Eigen::VectorXf::Constant(7, 0.25f), g = f;
+    ASSERT_TRUE(a.StepOne(f.data()));
+    ASSERT_TRUE(b.StepOne(g.data()));
+    EXPECT_EQ(f, g) << "same seed, same head motion";
+    for (int i = 0; i < 4; ++i) EXPECT_EQ(f[i], 0.25f) << "face channels untouched";
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_GE(f[4 + i], hs.lo[i]);
+      EXPECT_LE(f[4 + i], hs.hi[i]);
+    }
+    if (t > 0) moved += (f.tail(3) - frames.col(t - 1).tail(3)).norm();
+    frames.col(t) = f;
+  }
+  EXPECT_GT(moved, 0) << "the head moves";
+  // Started from frames (a resumed stream): the head goes on from there.
+  Eigen::MatrixXf initial = Eigen::MatrixXf::Zero(7, 4);
+  initial.bottomRows(3).setConstant(0.1f);
+  HeadMotion resumed(*m, 9, initial);
+  Eigen::VectorXf f = Eigen::VectorXf::Zero(7);
+  ASSERT_TRUE(resumed.StepOne(f.data()));
+  EXPECT_LT((f.tail(3) - Eigen::Vector3f::Constant(0.1f)).norm(), 3 * 0.1f * 3.0f)
+      << "one bounded step (|delta| <= 3 std) from where it was";
+  // MakeStreamed (the tools' view of a stream) does the same per frame.
+  Eigen::MatrixXf x = Eigen::MatrixXf::Constant(7, 50, 0.25f);
+  MakeStreamed(*m, 3, &x);
+  EXPECT_GT((x.bottomRows(3).rowwise().maxCoeff() - x.bottomRows(3).rowwise().minCoeff()).sum(), 0);
 }
 
 }  // namespace

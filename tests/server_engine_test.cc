@@ -282,6 +282,85 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
 }
 
+// A face with a head model: the stream's head channels come from it, batched
+// with the other sessions' heads; the face channels are the face policy's,
+// frame for frame the same as without one. A reload onto a version with a
+// head model gives a running session head motion at its next token.
+TEST_F(EngineTest, AFaceWithAHeadModelStreamsTheHeadModelsMotion) {
+  const Checkpoint head = testing_util::MakeTestHeadModel(5);
+  ASSERT_TRUE(
+      PublishVersion(dir_.path(), "plain", 1, testing_util::MakeTestFaceWithHead(1, nullptr)).ok());
+  ASSERT_TRUE(
+      PublishVersion(dir_.path(), "headed", 1, testing_util::MakeTestFaceWithHead(1, &head)).ok());
+  ModelManager models(ModelManagerOptions{dir_.path(), {"plain", "headed"}}, nullptr);
+  models.LoadNow();
+  ASSERT_NE(models.Get("headed")->model->head(), nullptr);
+  MotionEngine e(&models, &clock_, nullptr, {});
+  SessionOptions o;
+  o.seed = 11;
+  o.unpaced = true;
+  o.model = "plain";
+  std::shared_ptr<Session> plain = *e.CreateSession(o);
+  o.model = "headed";
+  std::shared_ptr<Session> headed = *e.CreateSession(o), other = *e.CreateSession(o);
+  o.seed = 12;
+  std::shared_ptr<Session> third = *e.CreateSession(o);
+  Taken a, b;
+  for (int i = 0; i < 80; ++i) {
+    e.Tick();
+    Taken ta = Take(*plain), tb = Take(*headed);
+    a.values.insert(a.values.end(), ta.values.begin(), ta.values.end());
+    b.values.insert(b.values.end(), tb.values.begin(), tb.values.end());
+    Take(*other);
+    Take(*third);
+  }
+  ASSERT_GE(a.values.size(), 60u);
+  ASSERT_EQ(a.values.size(), b.values.size());
+  const OutputStats& hs = *models.Get("headed")->model->head()->output_stats();
+  double head_moved = 0, head_differs = 0;
+  for (size_t t = 0; t < a.values.size(); ++t) {
+    // (Batches of 1 and 3 may round differently in the last bits.)
+    EXPECT_LT((a.values[t].head(4) - b.values[t].head(4)).cwiseAbs().maxCoeff(), 1e-5)
+        << "face channels, frame " << t;
+    head_differs += (a.values[t].tail(3) - b.values[t].tail(3)).norm();
+    if (t > 0) head_moved += (b.values[t].tail(3) - b.values[t - 1].tail(3)).norm();
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_GE(b.values[t][4 + i], hs.lo[i]);
+      EXPECT_LE(b.values[t][4 + i], hs.hi[i]);
+    }
+  }
+  EXPECT_GT(head_differs, 0) << "the head channels are the head model's";
+  EXPECT_GT(head_moved, 0);
+  // Hot reload: "plain" v2 carries a head model; the running session moves
+  // to it at a token boundary and its head channels follow the head model.
+  ASSERT_TRUE(
+      PublishVersion(dir_.path(), "plain", 2, testing_util::MakeTestFaceWithHead(1, &head)).ok());
+  models.LoadNow();
+  ASSERT_NE(models.Get("plain")->model->head(), nullptr);
+  Taken after;
+  for (int i = 0; i < 60; ++i) {
+    e.Tick();
+    Taken t = Take(*plain);
+    for (size_t k = 0; k < t.values.size(); ++k) {
+      after.values.push_back(t.values[k]);
+      after.version.push_back(t.version[k]);
+      after.seq.push_back(t.seq[k]);
+    }
+    Take(*headed);
+    Take(*other);
+    Take(*third);
+  }
+  ASSERT_FALSE(after.version.empty());
+  EXPECT_EQ(after.version.back(), 2);
+  for (size_t i = 1; i < after.seq.size(); ++i) ASSERT_EQ(after.seq[i], after.seq[i - 1] + 1);
+  size_t first_v2 = 0;
+  while (after.version[first_v2] != 2) ++first_v2;
+  double moved_v2 = 0;
+  for (size_t t = first_v2 + 1; t < after.values.size(); ++t)
+    moved_v2 += (after.values[t].tail(3) - after.values[t - 1].tail(3)).norm();
+  EXPECT_GT(moved_v2, 0) << "head motion after the switch";
+}
+
 TEST_F(EngineTest, SameSeedFramesAndTokensGiveTheSameFrames) {
   SessionOptions o;
   o.seed = 42;

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "engine/checkpoint/checkpoint.h"
+#include "engine/model/motion_model.h"
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_source.h"
 #include "engine/vqvae/vqvae.h"
@@ -50,6 +51,25 @@ inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int code
     prior.durations() = {10, 20, 30};
     prior.SaveTo(&c);
   }
+  return c;
+}
+
+// A head-pose model (HeadYaw, HeadPitch, HeadRoll), as --head_only trains.
+inline Checkpoint MakeTestHeadModel(uint64_t seed) {
+  Checkpoint c = MakeTestModel(seed, false, 8, 3);
+  c.spec.names = {"HeadYaw", "HeadPitch", "HeadRoll"};
+  c.norm.mean.setZero();
+  return c;
+}
+
+// A 7-channel face whose channels 4..6 are the head's; with `head`, that
+// model embedded as its head model (kHeadModelKey).
+inline Checkpoint MakeTestFaceWithHead(uint64_t seed, const Checkpoint* head) {
+  Checkpoint c = MakeTestModel(seed, true, 8, 7);
+  c.spec.names[4] = "HeadYaw";
+  c.spec.names[5] = "HeadPitch";
+  c.spec.names[6] = "HeadRoll";
+  if (head) c.config[kHeadModelKey] = EncodeCheckpoint(*head);
   return c;
 }
 

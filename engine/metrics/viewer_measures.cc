@@ -37,14 +37,16 @@ ViewerMeasurer::ViewerMeasurer(const FeatureSpec& spec,
   bool found = true;
   for (int i = 0; i < 3; ++i) found &= (head_[i] = FindName(spec.names, kHeadChannels[i])) >= 0;
   if (!found) return;
-  double var = 0;
+  double var = 0, frames = 0;
   for (const Eigen::MatrixXd& r : reference) {
+    frames += static_cast<double>(r.cols());
     Eigen::MatrixXd h(3, r.cols());
     for (int i = 0; i < 3; ++i) h.row(i) = r.row(head_[i]);
     var += (h.colwise() - h.rowwise().mean()).squaredNorm();
     reference_head_.push_back(std::move(h));
   }
   if (var == 0) reference_head_.clear();  // head rotation off in every take: nothing to compare
+  reference_length_ = reference.empty() ? 0 : static_cast<int>(frames / reference.size() + 0.5);
 }
 
 ViewerRow ViewerMeasurer::Measure(const std::string& name,
@@ -57,18 +59,26 @@ ViewerRow ViewerMeasurer::Measure(const std::string& name,
   if (blink_channel_ >= 0) row.blinks = MeasureBlinks(f, blink_channel_, spec_.fps);
   if (!reference_head_.empty()) {
     std::vector<Eigen::MatrixXd> head;
-    double sd = 0;
+    double sd = 0, windows = 0;
     for (const Eigen::MatrixXd& s : seqs) {
       Eigen::MatrixXd h(3, s.cols());
       for (int i = 0; i < 3; ++i) h.row(i) = s.row(head_[i]);
-      const Eigen::MatrixXd c = h.colwise() - h.rowwise().mean();
-      sd += std::sqrt(c.squaredNorm() / std::max<double>(1, 3.0 * h.cols()));
+      // Over windows as long as a reference clip (the whole sequence if it
+      // is shorter than two): how far the head moves in that time.
+      const Eigen::Index L =
+          h.cols() >= 2 * reference_length_ && reference_length_ > 1 ? reference_length_ : h.cols();
+      for (Eigen::Index a = 0; L > 0 && a + L <= h.cols(); a += L) {
+        const Eigen::MatrixXd w = h.middleCols(a, L);
+        const Eigen::MatrixXd c = w.colwise() - w.rowwise().mean();
+        sd += std::sqrt(c.squaredNorm() / std::max<double>(1, 3.0 * static_cast<double>(L)));
+        ++windows;
+      }
       head.push_back(std::move(h));
     }
     Rng rng(seed_);
     row.head_fd5 = FdT(head, reference_head_, 5, kMaxClips, &rng);
     row.head_vel_fd5 = FdT(Differences(head), Differences(reference_head_), 5, kMaxClips, &rng);
-    row.head_std = seqs.empty() ? 0 : sd / static_cast<double>(seqs.size());
+    row.head_std = windows == 0 ? 0 : sd / windows;
   }
   return row;
 }
@@ -126,8 +136,10 @@ std::string ViewerMeasurer::Table(const std::vector<ViewerRow>& rows) const {
       &out,
       "| Method | blinks / min | blink length, median (frames) | mean | p90 (90 % bootstrap) | "
       "mean EyeBlinkLeft |",
-      head ? " head FD-5 | head vel FD-5 | head std (rad) |" : "", "\n|---|---|---|---|---|---|",
-      head ? "---|---|---|" : "", "\n");
+      head ? absl::StrCat(" head FD-5 | head vel FD-5 | head std over ", reference_length_,
+                          " frames (rad) |")
+           : std::string(),
+      "\n|---|---|---|---|---|---|", head ? "---|---|---|" : "", "\n");
   for (const ViewerRow& r : rows) {
     absl::StrAppend(&out, "| ", r.name, " | ", Num(r.blinks.per_minute, 1), " | ",
                     Num(r.blinks.blinks ? r.blinks.length_median : -1, 0), " | ",

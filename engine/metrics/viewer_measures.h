@@ -22,7 +22,8 @@ struct ViewerRow {
   BlinkMeasures blinks;      // faces
   // Faces with head motion in the reference: FD-5 of the head channels
   // (yaw, pitch, roll; no PCA) and of their frame-to-frame velocity, against
-  // the reference's head channels; the head channels' mean std (radians).
+  // the reference's head channels; the head channels' mean std (radians)
+  // over windows as long as the reference's clips.
   double head_fd5 = -1, head_vel_fd5 = -1, head_std = -1;
 };
 
@@ -51,6 +52,9 @@ class ViewerMeasurer {
   int blink_channel_ = -1;
   int head_[3] = {-1, -1, -1};
   std::vector<Eigen::MatrixXd> reference_head_;
+  // The reference clips' mean length: head std is measured over windows of
+  // it, so long generated runs compare with short real clips.
+  int reference_length_ = 0;
   Eigen::MatrixXd Head(const Eigen::MatrixXd& s) const;  // 3 x T
   uint64_t seed_;
 };

@@ -1,6 +1,10 @@
 #include "engine/model/motion_model.h"
 
+#include <algorithm>
+
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "engine/data/head_pose.h"
 
 namespace undriven {
 
@@ -103,6 +107,36 @@ OutputStats RangeOnlyStats(const NormStats& norm, const LowLevelPolicy* policy) 
 
 }  // namespace
 
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadHeadModel(
+    const MotionModel& face, absl::string_view bytes, const MotionModelOptions& options) {
+  auto bad = [](absl::string_view why) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("the embedded head model (", kHeadModelKey, ") ", why));
+  };
+  if (face.spec().kind != MotionKind::kFace) return bad("is only for face models");
+  for (const char* c : kHeadChannels) {
+    if (std::find(face.spec().names.begin(), face.spec().names.end(), c) == face.spec().names.end())
+      return bad(absl::StrCat("needs a ", c, " channel in the face model"));
+  }
+  absl::StatusOr<Checkpoint> ckpt = DecodeCheckpoint(bytes, "head model");
+  if (!ckpt.ok()) return bad(absl::StrCat("is unreadable: ", ckpt.status().message()));
+  if (ckpt->config.count(kHeadModelKey)) return bad("has a head model of its own");
+  if (ckpt->spec.names !=
+      std::vector<std::string>(std::begin(kHeadChannels), std::end(kHeadChannels))) {
+    return bad(absl::StrCat("must have the features HeadYaw, HeadPitch, HeadRoll; it has ",
+                            absl::StrJoin(ckpt->spec.names, ", ")));
+  }
+  if (ckpt->spec.fps != face.spec().fps) {
+    return bad(
+        absl::StrCat("runs at ", ckpt->spec.fps, " fps, the face model at ", face.spec().fps));
+  }
+  MotionModelOptions o = options;
+  o.require_policy = true;
+  absl::StatusOr<std::shared_ptr<const MotionModel>> head = LoadMotionModel(*ckpt, o);
+  if (!head.ok()) return bad(head.status().message());
+  return head;
+}
+
 bool MotionModel::CompatibleWith(const MotionModel& other) const {
   return spec_.names == other.spec_.names && spec_.fps == other.spec_.fps &&
          codebook_size() == other.codebook_size() && window() == other.window();
@@ -167,6 +201,17 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
                                                      ckpt.config.at(kDefaultTopKKey), "'"));
     }
     m->default_top_k_ = static_cast<int>(*k);
+  }
+  if (auto it = ckpt.config.find(kHeadModelKey); it != ckpt.config.end()) {
+    absl::StatusOr<std::shared_ptr<const MotionModel>> head =
+        LoadHeadModel(*m, it->second, options);
+    if (!head.ok()) return head.status();
+    m->head_ = *std::move(head);
+    for (int i = 0; i < 3; ++i) {
+      m->head_channels_[static_cast<size_t>(i)] = static_cast<int>(
+          std::find(m->spec_.names.begin(), m->spec_.names.end(), kHeadChannels[i]) -
+          m->spec_.names.begin());
+    }
   }
   if (m->spec_.kind == MotionKind::kBody) {
     absl::StatusOr<BodyRig> rig = BodyRigFromSpec(m->spec_);

@@ -15,12 +15,14 @@
 #ifndef UNDRIVEN_ENGINE_MODEL_MOTION_MODEL_H_
 #define UNDRIVEN_ENGINE_MODEL_MOTION_MODEL_H_
 
+#include <array>
 #include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/data/body_kinematics.h"
 #include "engine/data/dataset.h"
@@ -114,6 +116,15 @@ class MotionModel {
   // features, frame rate, codebook size and window.
   bool CompatibleWith(const MotionModel& other) const;
 
+  // Faces: the model that makes the head channels (HeadYaw/Pitch/Roll), or
+  // null. A face model trained on takes without head motion can carry a
+  // head-pose model of its own (kHeadModelKey; `undriven-train head`): its
+  // streams then take those channels from it (head_motion.h), the rest from
+  // this model's policy.
+  const std::shared_ptr<const MotionModel>& head() const { return head_; }
+  // Where head()'s channels (in its order) are in this model's frames.
+  const std::array<int, 3>& head_channels() const { return head_channels_; }
+
  private:
   friend absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
       const Checkpoint&, const MotionModelOptions&);
@@ -130,7 +141,13 @@ class MotionModel {
   TokenSourceKind default_source_ = TokenSourceKind::kUniform;
   bool default_source_recorded_ = false;
   int default_top_k_ = 5;
+  std::shared_ptr<const MotionModel> head_;
+  std::array<int, 3> head_channels_ = {-1, -1, -1};
 };
+
+// The config key holding an embedded head-pose model (a whole encoded
+// checkpoint; see MotionModel::head()).
+inline constexpr char kHeadModelKey[] = "head_model.checkpoint";
 
 // What a checkpoint holds, without loading it.
 bool CheckpointHasPolicy(const Checkpoint& ckpt);
@@ -140,6 +157,11 @@ bool CheckpointHasTokenPrior(const Checkpoint& ckpt);
 // (a prior over another codebook, a policy over other features).
 absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     const Checkpoint& ckpt, const MotionModelOptions& options = {});
+// The head-pose model embedded in a face checkpoint (`bytes`: an encoded
+// checkpoint, kHeadModelKey's value): a policy over HeadYaw/Pitch/Roll at the
+// face's frame rate. InvalidArgument naming kHeadModelKey otherwise.
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadHeadModel(
+    const MotionModel& face, absl::string_view bytes, const MotionModelOptions& options = {});
 // Reads `path` (a model.ckpt) and builds the model; errors name the file.
 absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     const std::string& path, const MotionModelOptions& options = {});

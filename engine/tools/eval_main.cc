@@ -24,6 +24,7 @@
 #include "engine/checkpoint/model_dir.h"
 #include "engine/metrics/quality.h"
 #include "engine/metrics/viewer_measures.h"
+#include "engine/model/head_motion.h"
 #include "engine/model/motion_model.h"
 #include "engine/policy/generate.h"
 #include "engine/tools/eval_figures.h"
@@ -300,12 +301,9 @@ std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::M
                                       uint64_t seed, bool output_stage) {
   if (!output_stage) return seqs;
   for (size_t i = 0; i < seqs.size(); ++i) {
-    OutputStage stage = m.MakeOutputStage(seed * 13 + i);
-    Eigen::VectorXf f(seqs[i].rows());
-    for (Eigen::Index t = 0; t < seqs[i].cols(); ++t) {
-      f = seqs[i].col(t).cast<float>();
-      if (stage.Apply(f.data())) seqs[i].col(t) = f.cast<double>();
-    }
+    Eigen::MatrixXf x = seqs[i].cast<float>();
+    MakeStreamed(m, seed * 13 + i, &x);
+    seqs[i] = x.cast<double>();
   }
   return seqs;
 }

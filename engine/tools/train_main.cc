@@ -92,6 +92,9 @@ ABSL_FLAG(int, context, 4, "prior: segment tokens of history (1..64)");
 ABSL_FLAG(int, prior_hidden, 256, "prior: hidden units");
 ABSL_FLAG(int, prior_epochs, 30, "prior: training epochs");
 ABSL_FLAG(int, min_duration, 4, "prior: shorter token runs are merged into the previous segment");
+// head
+ABSL_FLAG(std::string, head_model, "",
+          "head: the head-pose model to embed (a model.ckpt trained with --head_only)");
 // all
 ABSL_FLAG(int, ppo_steps, 0, "all: PPO fine-tuning iterations after the rollout trainer (0: none)");
 ABSL_FLAG(double, min_train_seconds, 100,
@@ -102,7 +105,8 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven-train: trains a model, one stage at a time; each stage publishes a new version.\n"
-    "usage: undriven-train vqvae|prior|policy|ar|output|mode|all --out=DIR --model=NAME [flags]\n"
+    "usage: undriven-train vqvae|prior|policy|ar|output|mode|head|all --out=DIR --model=NAME "
+    "[flags]\n"
     "  all     every stage for your own takes: data checks, vqvae, prior, policy, [PPO], output,\n"
     "          mode, in <out>/.train-<model>/; publishes one servable version of <out>/<model>\n"
     "          (--resume continues an interrupted run)\n"
@@ -113,6 +117,9 @@ constexpr char kUsage[] =
     "<model>-ar)\n"
     "  output  what makes streamed frames valid (ranges, planted feet, blinks), fitted from the\n"
     "          newest version's training data\n"
+    "  head    embeds a head-pose model (--head_model, trained with --head_only) in the newest\n"
+    "          face version: its streams take HeadYaw/Pitch/Roll from it (--publish: as another\n"
+    "          model)\n"
     "  mode    scores each token source on the held-out takes as streamed and records the best\n"
     "          as the model's default (what sessions and the CLI get); the last stage";
 
@@ -132,6 +139,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
+      {"head", {"head_model", "publish"}},
       {"mode", {}},
       {"all", {"kind",           "fps",
                "test_fraction",  "split_seed",
@@ -153,9 +161,9 @@ absl::Status CheckStageFlags(const std::string& stage,
                              const std::map<std::string, std::string>& specified) {
   auto it = StageFlags().find(stage);
   if (it == StageFlags().end()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("unknown stage '", stage, "': must be ",
-                     JoinChoices({"vqvae", "prior", "policy", "ar", "output", "mode", "all"})));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "unknown stage '", stage, "': must be ",
+        JoinChoices({"vqvae", "prior", "policy", "ar", "output", "mode", "head", "all"})));
   }
   for (const auto& [name, value] : specified) {
     if (name == "out" || name == "model" || name == "data" || name == "seed") continue;
@@ -345,6 +353,10 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "ar") return BuildAndRun(ArFromFlags(*common), &RunArStage);
   if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
   if (stage == "mode") return RunModeStage(ModeStageOptions{*std::move(common)});
+  if (stage == "head") {
+    return RunHeadStage(HeadStageOptions{*std::move(common), absl::GetFlag(FLAGS_head_model),
+                                         absl::GetFlag(FLAGS_publish)});
+  }
   if (stage == "all") return BuildAndRun(AllFromFlags(*common, specified), &RunAllStages);
   return BuildAndRun(PriorFromFlags(*common), &RunPriorStage);
 }

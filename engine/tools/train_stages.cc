@@ -14,6 +14,7 @@
 #include "engine/checkpoint/model_dir.h"
 #include "engine/metrics/frechet.h"
 #include "engine/metrics/pca.h"
+#include "engine/model/head_motion.h"
 #include "engine/model/motion_model.h"
 #include "engine/model/output_stage.h"
 #include "engine/policy/generate.h"
@@ -411,6 +412,35 @@ absl::Status RunOutputStage(const OutputStageOptions& o) {
   return Publish(o.common.out, o.common.model, ckpt);
 }
 
+absl::Status RunHeadStage(const HeadStageOptions& o) {
+  if (o.head_model.empty()) return absl::InvalidArgumentError("--head_model is required");
+  absl::StatusOr<LoadedCheckpoint> face = ReadLatestVersion(o.common.out, o.common.model);
+  if (!face.ok()) return face.status();
+  absl::StatusOr<Checkpoint> head = ReadCheckpointFile(o.head_model);
+  if (!head.ok()) return head.status();
+  Checkpoint ckpt = face->checkpoint;
+  ckpt.config.erase(kHeadModelKey);
+  // Checked as a server will load it: a face policy with head channels, a
+  // head-pose policy at its frame rate.
+  absl::StatusOr<std::shared_ptr<const MotionModel>> fm = LoadMotionModel(ckpt, {});
+  if (!fm.ok()) return fm.status();
+  const std::string bytes = EncodeCheckpoint(*head);
+  absl::StatusOr<std::shared_ptr<const MotionModel>> hm = LoadHeadModel(**fm, bytes);
+  if (!hm.ok())
+    return absl::Status(hm.status().code(),
+                        absl::StrCat(o.head_model, ": ", hm.status().message()));
+  ckpt.config[kHeadModelKey] = bytes;
+  // Scored with head motion: the face takes paired with held-out head tracks.
+  ckpt.config["data.head_from_body"] = "1";
+  ckpt.config["train.head.source"] = o.head_model;
+  RecordFlags(o.common, "train.head.flag.", &ckpt);
+  std::printf("head: %s (K = %d, default tokens %s) embedded in %s version %lld\n",
+              o.head_model.c_str(), (*hm)->codebook_size(),
+              TokenSourceKindName((*hm)->default_source()), o.common.model.c_str(),
+              static_cast<long long>(face->version));
+  return Publish(o.common.out, o.publish.empty() ? o.common.model : o.publish, ckpt);
+}
+
 absl::Status RunModeStage(const ModeStageOptions& o) {
   absl::StatusOr<Base> base = LoadBase(o.common);
   if (!base.ok()) return base.status();
@@ -459,11 +489,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     for (size_t i = 0; i < r.frames.size(); ++i) {
       Eigen::MatrixXf x = r.frames[i];
       m.norm().Denormalize(&x);
-      OutputStage stage = m.MakeOutputStage(seed * 13 + i);
-      for (Eigen::Index t = 0; t < x.cols(); ++t) {
-        Eigen::VectorXf f = x.col(t);
-        if (stage.Apply(f.data())) x.col(t) = f;
-      }
+      MakeStreamed(m, seed * 13 + i, &x);
       if (!x.allFinite()) return absl::InternalError("the streamed frames are not finite");
       gen.push_back(pca.Project(x.cast<double>()));
     }

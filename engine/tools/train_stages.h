@@ -87,6 +87,19 @@ absl::Status RunOutputStage(const OutputStageOptions& options);
 // model's default (kDefaultSourceKey in engine/model/motion_model.h) with
 // every source's numbers (eval.source.<name>.fd5 / .fd10). Publishes a new
 // version.
+// Embeds the head-pose model at `head_model` (a model.ckpt of a face model
+// trained with --head_only) in the newest version of a face model: its
+// streams' HeadYaw/Pitch/Roll come from it (MotionModel::head()). The result
+// is scored on the face takes paired with held-out head motion
+// (data.head_from_body, the same split). Publishes under `publish` if set,
+// else as the next version of --model.
+struct HeadStageOptions {
+  StageCommon common;
+  std::string head_model;
+  std::string publish;
+};
+absl::Status RunHeadStage(const HeadStageOptions& options);
+
 struct ModeStageOptions {
   StageCommon common;
   int seqs = 8;
