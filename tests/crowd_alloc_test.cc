@@ -2,7 +2,7 @@
 // counted while the engine steps a crowd (token choice, the batched step on
 // two stepping threads, the output stage, the tick block) and the ticks are
 // packed into CrowdFrames as the stream reactor packs them (float and
-// 16-bit), on a fake clock.
+// 16-bit; the second crowd's face has a head-pose model), on a fake clock.
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -23,7 +23,11 @@ TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
   UNDRIVEN_NEED_MALLOC_COUNT();
   testing_util::TempDir dir;
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
-  ModelManager models(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
+  // The second crowd's face has a head-pose model: its heads step too.
+  const Checkpoint head = testing_util::MakeTestHeadModel(5);
+  ASSERT_TRUE(
+      PublishVersion(dir.path(), "headed", 1, testing_util::MakeTestFaceWithHead(1, &head)).ok());
+  ModelManager models(ModelManagerOptions{dir.path(), {"face", "headed"}}, nullptr);
   models.LoadNow();
   FakeClock clock;
   EngineOptions o;
@@ -37,6 +41,7 @@ TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
     co.quantized = q == 1;
     co.max_characters_per_message = 300;
     co.defaults.mode = SessionMode::kRandom;
+    co.defaults.model = q == 1 ? "headed" : "face";
     absl::StatusOr<std::shared_ptr<Crowd>> c = engine.CreateCrowd(co);
     ASSERT_TRUE(c.ok()) << c.status();
     crowds[q] = *c;
