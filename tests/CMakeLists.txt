@@ -40,6 +40,7 @@ undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
 undriven_test(crowd_test SRCS crowd_test.cc DEPS undriven::server_core undriven::client)
 undriven_test(crowd_alloc_test SRCS crowd_alloc_test.cc DEPS undriven::server_core)
+undriven_test(resume_test SRCS resume_test.cc DEPS undriven::client)
 undriven_test(server_e2e_test SRCS server_e2e_test.cc DEPS undriven::server_core undriven::client undriven::health_proto undriven::vqvae)
 
 # A client not written in C++: Python gRPC against the server binary.

@@ -35,8 +35,8 @@ HeadMotion::HeadMotion(const MotionModel& face, uint64_t seed, const Eigen::Matr
   state_ = h.policy()->NewState(seeder.Next(), first, window);
   tokens_ = HeadTokens(h, seeder.Next(), first);
   output_.emplace(h.MakeOutputStage(seeder.Next()));
-  last_good_ = state_.window.col(state_.window.cols() - 1).cwiseProduct(h.norm().std) +
-               h.norm().mean;
+  last_good_ =
+      state_.window.col(state_.window.cols() - 1).cwiseProduct(h.norm().std) + h.norm().mean;
   (void)output_->Apply(last_good_.data());
   one_.resize(3, 1);
 }
