@@ -280,7 +280,8 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
 
 bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
   const bool good = output_->Apply(raw.data());
-  if (good && head_ && head_out) head_->Write(head_out, raw.data());
+  // A head frame that is not finite is replaced by its last good one.
+  const bool head_good = !good || !head_ || !head_out || head_->Write(head_out, raw.data());
   if (good) {
     last_good_ = raw;
   } else {
@@ -295,7 +296,7 @@ bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
     // Engine thread only: the crowd counts its frames; no lock per character.
     crowd_->Put(crowd_index_, raw.data(), state_.token, model_->version);
     ++frame_index_;
-    return good;
+    return good && head_good;
   }
   absl::MutexLock l(&mu_);
   outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token,
@@ -303,7 +304,7 @@ bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
   ++frame_index_;
   ++frames_generated_;
   // The sink hears of it from MotionEngine, after the tick.
-  return good;
+  return good && head_good;
 }
 
 void Session::NotifySink() {

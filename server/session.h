@@ -107,8 +107,9 @@ class Session {
   // good one, which also goes back into the policy's window; returns false
   // then. `head_out`: with a head model, this session's column of the head
   // policy's step (normalised; head()->state() was in its batch), whose
-  // frame becomes the head channels. REQUIRES: CheckReady() said kReady
-  // this tick.
+  // frame becomes the head channels (one that is not finite is replaced by
+  // the head's last good one, and Deliver returns false). REQUIRES:
+  // CheckReady() said kReady this tick.
   bool Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out = nullptr)
       ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).

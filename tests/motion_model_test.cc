@@ -2,6 +2,8 @@
 // make, compatibility, and the errors for incomplete or inconsistent ones.
 #include "engine/model/motion_model.h"
 
+#include <cmath>
+
 #include "engine/checkpoint/model_dir.h"
 #include "engine/model/head_motion.h"
 #include "gtest/gtest.h"
@@ -214,6 +216,12 @@ TEST(HeadMotion, WritesTheHeadModelsFramesIntoTheHeadChannels) {
     frames.col(t) = f;
   }
   EXPECT_GT(moved, 0) << "the head moves";
+  // A head frame that is not finite never leaves: the last good one does.
+  const float nan3[3] = {std::nanf(""), 0.0f, 0.0f};
+  Eigen::VectorXf f0 = frames.col(199);
+  EXPECT_FALSE(a.Write(nan3, f0.data()));
+  EXPECT_TRUE(f0.allFinite());
+  EXPECT_EQ(f0.tail(3), frames.col(199).tail(3));
   // Started from frames (a resumed stream): the head goes on from there.
   Eigen::MatrixXf initial = Eigen::MatrixXf::Zero(7, 4);
   initial.bottomRows(3).setConstant(0.1f);

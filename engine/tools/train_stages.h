@@ -80,13 +80,6 @@ struct OutputStageOptions {
 };
 absl::Status RunOutputStage(const OutputStageOptions& options);
 
-// Measures every token source the newest version supports on its held-out
-// takes — frames as a session streams them (policy, then output stage),
-// PCA FD-5 + FD-10 against the test clips in raw units as undriven-eval
-// scores them (bodies standardised) — and records the best as the
-// model's default (kDefaultSourceKey in engine/model/motion_model.h) with
-// every source's numbers (eval.source.<name>.fd5 / .fd10). Publishes a new
-// version.
 // Embeds the head-pose model at `head_model` (a model.ckpt of a face model
 // trained with --head_only) in the newest version of a face model: its
 // streams' HeadYaw/Pitch/Roll come from it (MotionModel::head()). The result
@@ -100,6 +93,13 @@ struct HeadStageOptions {
 };
 absl::Status RunHeadStage(const HeadStageOptions& options);
 
+// Measures every token source the newest version supports on its held-out
+// takes — frames as a session streams them (policy, output stage, head model),
+// PCA FD-5 + FD-10 against the test clips in raw units as undriven-eval
+// scores them (bodies standardised) — and records the best as the
+// model's default (kDefaultSourceKey in engine/model/motion_model.h) with
+// every source's numbers (eval.source.<name>.fd5 / .fd10). Publishes a new
+// version.
 struct ModeStageOptions {
   StageCommon common;
   int seqs = 8;
