@@ -157,6 +157,21 @@ TEST(MotionModel, AFaceCarriesItsHeadModel) {
   EXPECT_EQ((*m)->head()->dim(), 3);
   EXPECT_TRUE((*m)->head()->has_policy());
   EXPECT_EQ((*m)->head_channels(), (std::array<int, 3>{4, 5, 6}));
+  EXPECT_EQ((*m)->head_source(), (*m)->head()->default_source());
+  EXPECT_EQ((*m)->head_top_k(), (*m)->head()->default_top_k());
+  // The face can choose its head's tokens: autoregressive from a head model
+  // with a prior, top-3.
+  const Checkpoint with_prior = testing_util::MakeTestHeadModel(5, true);
+  Checkpoint chosen = testing_util::MakeTestFaceWithHead(1, &with_prior);
+  chosen.config[kHeadSourceKey] = "autoregressive";
+  chosen.config[kHeadTopKKey] = "3";
+  absl::StatusOr<std::shared_ptr<const MotionModel>> ar = LoadMotionModel(chosen);
+  ASSERT_TRUE(ar.ok()) << ar.status();
+  EXPECT_EQ((*ar)->head_source(), TokenSourceKind::kAutoregressive);
+  EXPECT_EQ((*ar)->head_top_k(), 3);
+  HeadMotion h(**ar, 1, Eigen::MatrixXf());
+  Eigen::VectorXf f = Eigen::VectorXf::Zero(7);
+  for (int t = 0; t < 50; ++t) ASSERT_TRUE(h.StepOne(f.data()));
   absl::StatusOr<std::shared_ptr<const MotionModel>> plain =
       LoadMotionModel(testing_util::MakeTestFaceWithHead(1, nullptr));
   ASSERT_TRUE(plain.ok());
@@ -186,6 +201,20 @@ TEST(MotionModel, ABadHeadModelIsRefusedNamingIt) {
   for (auto it = no_policy.tensors.begin(); it != no_policy.tensors.end();)
     it = it->first.rfind("policy.", 0) == 0 ? no_policy.tensors.erase(it) : std::next(it);
   error(testing_util::MakeTestFaceWithHead(1, &no_policy));
+  // Head tokens the head model cannot make, or a top-k past its codebook.
+  Checkpoint ar_without_prior = testing_util::MakeTestFaceWithHead(1, &head);
+  ar_without_prior.config[kHeadSourceKey] = "autoregressive";
+  absl::Status s = LoadMotionModel(ar_without_prior).status();
+  EXPECT_NE(s.message().find(kHeadSourceKey), std::string::npos) << s;
+  Checkpoint bad_k = testing_util::MakeTestFaceWithHead(1, &head);
+  bad_k.config[kHeadTopKKey] = "9";
+  s = LoadMotionModel(bad_k).status();
+  EXPECT_NE(s.message().find("head_model.top_k must be 1..8"), std::string::npos) << s;
+  bad_k.config[kHeadTopKKey] = "1";
+  bad_k.config[kHeadSourceKey] = "sideways";
+  s = LoadMotionModel(bad_k).status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+  EXPECT_NE(s.message().find(kHeadSourceKey), std::string::npos) << s;
   // A face without head channels cannot take one.
   Checkpoint plain = testing_util::MakeTestModel(1, true);
   plain.config[kHeadModelKey] = EncodeCheckpoint(head);

@@ -55,8 +55,8 @@ inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int code
 }
 
 // A head-pose model (HeadYaw, HeadPitch, HeadRoll), as --head_only trains.
-inline Checkpoint MakeTestHeadModel(uint64_t seed) {
-  Checkpoint c = MakeTestModel(seed, false, 8, 3);
+inline Checkpoint MakeTestHeadModel(uint64_t seed, bool with_prior = false) {
+  Checkpoint c = MakeTestModel(seed, with_prior, 8, 3);
   c.spec.names = {"HeadYaw", "HeadPitch", "HeadRoll"};
   c.norm.mean.setZero();
   return c;

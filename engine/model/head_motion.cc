@@ -7,14 +7,16 @@
 namespace undriven {
 namespace {
 
-std::unique_ptr<TokenSource> HeadTokens(const MotionModel& head, uint64_t seed, int first_token) {
+// The face model's choice of head tokens (MotionModel::head_source()).
+std::unique_ptr<TokenSource> HeadTokens(const MotionModel& face, uint64_t seed, int first_token) {
+  const MotionModel& head = *face.head();
   TokenSourceOptions o;
-  o.kind = head.default_source();
-  o.top_k = head.default_top_k();
+  o.kind = face.head_source();
+  o.top_k = face.head_top_k();
   o.first_token = first_token;
   o.seed = seed;
   absl::StatusOr<std::unique_ptr<TokenSource>> src = head.MakeTokenSource(o);
-  // The default source is one the model supports (checked when it loaded).
+  // The source is one the head model supports (checked when it loaded).
   return src.ok() ? *std::move(src)
                   : std::make_unique<RandomTokens>(head.codebook_size(), o.clip_frames, seed);
 }
@@ -33,7 +35,7 @@ HeadMotion::HeadMotion(const MotionModel& face, uint64_t seed, const Eigen::Matr
   }
   const int first = static_cast<int>(seeder.Below(static_cast<uint64_t>(h.codebook_size())));
   state_ = h.policy()->NewState(seeder.Next(), first, window);
-  tokens_ = HeadTokens(h, seeder.Next(), first);
+  tokens_ = HeadTokens(face, seeder.Next(), first);
   output_.emplace(h.MakeOutputStage(seeder.Next()));
   last_good_ =
       state_.window.col(state_.window.cols() - 1).cwiseProduct(h.norm().std) + h.norm().mean;
@@ -72,7 +74,7 @@ void HeadMotion::SwitchTo(const MotionModel& face) {
   head_ = std::move(to);
   channels_ = face.head_channels();
   state_.token %= head_->codebook_size();
-  tokens_ = HeadTokens(*head_, seed_ + 2, state_.token);
+  tokens_ = HeadTokens(face, seed_ + 2, state_.token);
   output_.emplace(head_->MakeOutputStage(seed_ + 3));
 }
 

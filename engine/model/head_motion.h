@@ -1,6 +1,7 @@
 // A stream's head motion from the face model's head-pose model
-// (MotionModel::head()): its own tokens (the head model's default source, a
-// new token every clip), policy state and output stage. The face policy's
+// (MotionModel::head()): its own tokens (MotionModel::head_source(): the
+// head model's default unless the face model records another), policy state
+// and output stage. The face policy's
 // frame is made as usual; the head channels of the streamed frame are then
 // this companion's.
 //

@@ -207,6 +207,28 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
         LoadHeadModel(*m, it->second, options);
     if (!head.ok()) return head.status();
     m->head_ = *std::move(head);
+    m->head_source_ = m->head_->default_source();
+    m->head_top_k_ = m->head_->default_top_k();
+    if (auto s = ckpt.config.find(kHeadSourceKey); s != ckpt.config.end()) {
+      absl::StatusOr<TokenSourceKind> k = ParseTokenSourceKind(s->second);
+      if (!k.ok())
+        return absl::InvalidArgumentError(absl::StrCat(kHeadSourceKey, ": ", k.status().message()));
+      if (!m->head_->Supports(*k)) {
+        return absl::InvalidArgumentError(absl::StrCat(kHeadSourceKey, " is ", s->second,
+                                                       " but the head model cannot make those "
+                                                       "tokens (no token prior or frequencies)"));
+      }
+      m->head_source_ = *k;
+    }
+    if (ckpt.config.count(kHeadTopKKey)) {
+      absl::StatusOr<int64_t> k = ckpt.GetInt(kHeadTopKKey);
+      if (!k.ok() || *k < 1 || *k > m->head_->codebook_size()) {
+        return absl::InvalidArgumentError(absl::StrCat(kHeadTopKKey, " must be 1..",
+                                                       m->head_->codebook_size(), ", got '",
+                                                       ckpt.config.at(kHeadTopKKey), "'"));
+      }
+      m->head_top_k_ = static_cast<int>(*k);
+    }
     for (int i = 0; i < 3; ++i) {
       m->head_channels_[static_cast<size_t>(i)] = static_cast<int>(
           std::find(m->spec_.names.begin(), m->spec_.names.end(), kHeadChannels[i]) -

@@ -124,6 +124,10 @@ class MotionModel {
   const std::shared_ptr<const MotionModel>& head() const { return head_; }
   // Where head()'s channels (in its order) are in this model's frames.
   const std::array<int, 3>& head_channels() const { return head_channels_; }
+  // The head's tokens: kHeadSourceKey / kHeadTopKKey where recorded, else
+  // the head model's own default source and top-k.
+  TokenSourceKind head_source() const { return head_source_; }
+  int head_top_k() const { return head_top_k_; }
 
  private:
   friend absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
@@ -143,11 +147,17 @@ class MotionModel {
   int default_top_k_ = 5;
   std::shared_ptr<const MotionModel> head_;
   std::array<int, 3> head_channels_ = {-1, -1, -1};
+  TokenSourceKind head_source_ = TokenSourceKind::kUniform;
+  int head_top_k_ = 5;
 };
 
 // The config key holding an embedded head-pose model (a whole encoded
 // checkpoint; see MotionModel::head()).
 inline constexpr char kHeadModelKey[] = "head_model.checkpoint";
+// The head model's token source and autoregressive top-k for the streams'
+// heads (optional; `undriven-train head --head_tokens --head_top_k`).
+inline constexpr char kHeadSourceKey[] = "head_model.source";
+inline constexpr char kHeadTopKKey[] = "head_model.top_k";
 
 // What a checkpoint holds, without loading it.
 bool CheckpointHasPolicy(const Checkpoint& ckpt);

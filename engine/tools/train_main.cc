@@ -95,6 +95,10 @@ ABSL_FLAG(int, min_duration, 4, "prior: shorter token runs are merged into the p
 // head
 ABSL_FLAG(std::string, head_model, "",
           "head: the head-pose model to embed (a model.ckpt trained with --head_only)");
+ABSL_FLAG(std::string, head_tokens, "",
+          "head: the streams' head tokens: uniform, data_frequency or autoregressive (empty: the "
+          "head model's default)");
+ABSL_FLAG(int, head_top_k, 0, "head: autoregressive head tokens' top-k (0: the head model's)");
 // all
 ABSL_FLAG(int, ppo_steps, 0, "all: PPO fine-tuning iterations after the rollout trainer (0: none)");
 ABSL_FLAG(double, min_train_seconds, 100,
@@ -139,7 +143,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
-      {"head", {"head_model", "publish"}},
+      {"head", {"head_model", "head_tokens", "head_top_k", "publish"}},
       {"mode", {}},
       {"all", {"kind",           "fps",
                "test_fraction",  "split_seed",
@@ -354,8 +358,9 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
   if (stage == "mode") return RunModeStage(ModeStageOptions{*std::move(common)});
   if (stage == "head") {
-    return RunHeadStage(HeadStageOptions{*std::move(common), absl::GetFlag(FLAGS_head_model),
-                                         absl::GetFlag(FLAGS_publish)});
+    return RunHeadStage(HeadStageOptions{
+        *std::move(common), absl::GetFlag(FLAGS_head_model), absl::GetFlag(FLAGS_publish),
+        absl::GetFlag(FLAGS_head_tokens), absl::GetFlag(FLAGS_head_top_k)});
   }
   if (stage == "all") return BuildAndRun(AllFromFlags(*common, specified), &RunAllStages);
   return BuildAndRun(PriorFromFlags(*common), &RunPriorStage);

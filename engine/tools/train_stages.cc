@@ -430,14 +430,20 @@ absl::Status RunHeadStage(const HeadStageOptions& o) {
     return absl::Status(hm.status().code(),
                         absl::StrCat(o.head_model, ": ", hm.status().message()));
   ckpt.config[kHeadModelKey] = bytes;
+  ckpt.config.erase(kHeadSourceKey);
+  ckpt.config.erase(kHeadTopKKey);
+  if (!o.head_tokens.empty()) ckpt.config[kHeadSourceKey] = o.head_tokens;
+  if (o.head_top_k != 0) ckpt.config[kHeadTopKKey] = absl::StrCat(o.head_top_k);
+  absl::StatusOr<std::shared_ptr<const MotionModel>> composed = LoadMotionModel(ckpt, {});
+  if (!composed.ok()) return composed.status();
   // Scored with head motion: the face takes paired with held-out head tracks.
   ckpt.config["data.head_from_body"] = "1";
   ckpt.config["train.head.source"] = o.head_model;
   RecordFlags(o.common, "train.head.flag.", &ckpt);
-  std::printf("head: %s (K = %d, default tokens %s) embedded in %s version %lld\n",
+  std::printf("head: %s (K = %d, head tokens %s, top-%d) embedded in %s version %lld\n",
               o.head_model.c_str(), (*hm)->codebook_size(),
-              TokenSourceKindName((*hm)->default_source()), o.common.model.c_str(),
-              static_cast<long long>(face->version));
+              TokenSourceKindName((*composed)->head_source()), (*composed)->head_top_k(),
+              o.common.model.c_str(), static_cast<long long>(face->version));
   return Publish(o.common.out, o.publish.empty() ? o.common.model : o.publish, ckpt);
 }
 

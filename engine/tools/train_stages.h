@@ -85,11 +85,15 @@ absl::Status RunOutputStage(const OutputStageOptions& options);
 // streams' HeadYaw/Pitch/Roll come from it (MotionModel::head()). The result
 // is scored on the face takes paired with held-out head motion
 // (data.head_from_body, the same split). Publishes under `publish` if set,
-// else as the next version of --model.
+// else as the next version of --model. `head_tokens` / `head_top_k`: the
+// streams' head tokens (kHeadSourceKey / kHeadTopKKey; empty / 0: the head
+// model's default).
 struct HeadStageOptions {
   StageCommon common;
   std::string head_model;
   std::string publish;
+  std::string head_tokens;
+  int head_top_k = 0;
 };
 absl::Status RunHeadStage(const HeadStageOptions& options);
 
