@@ -276,21 +276,27 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   EXPECT_FALSE(std::filesystem::exists(dir_.File("models2/x")));
 }
 
+// A shell prefix that starts the server on the shipped face model (any free
+// port; its log in $log, its pid in $pid), waits up to 10 s for it to say
+// it listens, and sets $port. Scripts end with "kill -TERM $pid; wait $pid".
+std::string StartShippedFaceServer() {
+  return std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
+         " --model_root=" + UNDRIVEN_MODELS_DIR +
+         " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 "
+         "& pid=$!; "
+         "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
+         "port=$(sed -n \"s/^listening on port //p\" $log); ";
+}
+
 // The CLI against the server on the shipped face model: `drive` fed from a
 // pipe plays what was pushed and exits 0 at the end of input (it aborted with
 // GRPC_CALL_ERROR_TOO_MANY_OPERATIONS before: two threads in Read); `info`
 // names the default token source; `stream` says which tokens it got.
 TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   const std::string script =
-      std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
-      " --model_root=" + UNDRIVEN_MODELS_DIR +
-      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 & "
-      "pid=$!; "
-      "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
-      "port=$(sed -n \"s/^listening on port //p\" $log); "
-      "printf \"3 30\\n\" | " +
-      UNDRIVEN_CLI_BIN + " drive --server=127.0.0.1:$port --model=face; echo drive_rc=$?; " +
-      UNDRIVEN_CLI_BIN + " info --server=127.0.0.1:$port; " + UNDRIVEN_CLI_BIN +
+      StartShippedFaceServer() + "printf \"3 30\\n\" | " + UNDRIVEN_CLI_BIN +
+      " drive --server=127.0.0.1:$port --model=face; echo drive_rc=$?; " + UNDRIVEN_CLI_BIN +
+      " info --server=127.0.0.1:$port; " + UNDRIVEN_CLI_BIN +
       " stream --server=127.0.0.1:$port --seconds=1 --unpaced; echo stream_rc=$?; " +
       UNDRIVEN_CLI_BIN + " tokens --server=127.0.0.1:$port --model=face; " + UNDRIVEN_CLI_BIN +
       " stream --server=127.0.0.1:$port --seconds=1 --unpaced --format=livelink --out=$log.csv; " +
@@ -328,13 +334,7 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
 // (a row per character per tick), and a bad flag named.
 TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
   const std::string script =
-      std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
-      " --model_root=" + UNDRIVEN_MODELS_DIR +
-      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 & "
-      "pid=$!; "
-      "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
-      "port=$(sed -n \"s/^listening on port //p\" $log); " +
-      UNDRIVEN_CLI_BIN +
+      StartShippedFaceServer() + UNDRIVEN_CLI_BIN +
       " crowd --server=127.0.0.1:$port --count=300 --seconds=1; echo crowd_rc=$?; " +
       UNDRIVEN_CLI_BIN +
       " crowd --server=127.0.0.1:$port --count=300 --seconds=1 --first_character=100 "
