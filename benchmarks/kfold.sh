@@ -5,6 +5,8 @@
 # per-fold tables go to benchmarks/results/kfold_<kind>_fold<k>.md and the
 # mean and spread over folds to benchmarks/results/kfold_<kind>.md.
 #   benchmarks/kfold.sh face|body [K=5] [parallel jobs=2] [work root]
+# FOLDS="1 2" runs only those folds (the summary still reads every fold's
+# table that benchmarks/results holds).
 # Data: $UNDRIVEN_DATA or ../shared/data. Faces get --head_from_body (as face/1).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,6 +30,6 @@ run_fold() {
 }
 export -f run_fold
 export KIND K ROOT DATA EXTRA TRAIN EVAL
-seq 0 $((K - 1)) | xargs -P "$JOBS" -I{} bash -c 'run_fold {}'
+echo "${FOLDS:-$(seq 0 $((K - 1)))}" | tr ' ' '\n' | xargs -P "$JOBS" -I{} bash -c 'run_fold {}'
 python3 benchmarks/kfold_summary.py "$KIND" "$K" > "benchmarks/results/kfold_$KIND.md"
 cat "benchmarks/results/kfold_$KIND.md"

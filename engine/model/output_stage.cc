@@ -20,11 +20,19 @@ constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.75;
 constexpr double kRootSmoothing = 0.35;
 // The most a pinned foot is held back from where the pose puts it (rig units,
-// cm), by bending hip and knee; beyond it the pin is dragged along. 20 cm, a
-// short step: AR tokens shuffle the legs while both feet are down, and a
-// 10 cm pin let 1.8x the real data's planted-toe speed through (20 cm: 1.37x;
-// RESULTS §6.1).
+// cm), by bending hip and knee. 20 cm, a short step: AR tokens shuffle the
+// legs while both feet are down, and a 10 cm pin let 1.8x the real data's
+// planted-toe speed through (20 cm: 1.37x; RESULTS §6.1).
 constexpr double kMaxPin = 20.0;
+// Beyond kMaxPin the foot steps to where the pose puts it: lifted on an arc
+// (kStepHeight at its peak) over kStepSeconds, eased in and out, then pinned
+// again where it lands. A shuffle the pose slides along the floor becomes
+// short steps, as a person moves their feet; dragging the pin instead slid
+// the foot at the pose's pace (AR tokens on a held-out fold: 1.87x the
+// planted-toe speed of the test takes, RESULTS §6.1). One foot steps at a
+// time; the other, planted, carries the root.
+constexpr double kStepHeight = 8.0;
+constexpr double kStepSeconds = 0.25;
 
 int FindName(const std::vector<std::string>& names, const std::string& name) {
   auto it = std::find(names.begin(), names.end(), name);
@@ -230,6 +238,8 @@ OutputStage::OutputStage(std::shared_ptr<const OutputStats> stats,
     feet_prev_.resize(kin_->feet().size());
     locked_.assign(kin_->feet().size(), false);
     lock_.resize(kin_->feet().size());
+    step_.assign(kin_->feet().size(), -1);
+    step_from_.resize(kin_->feet().size());
   }
   // The first blink comes somewhere within a first interval, not at once.
   if (stats_->has_blinks()) until_blink_ = static_cast<int>(rng_.Below(NextInterval())) + 1;
@@ -288,6 +298,7 @@ void OutputStage::PlantFeet(float* x) {
       const double w = std::clamp(
           (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
           1.0);
+      if (step_[f] >= 0) continue;  // lifted by PinFeet: it carries nothing
       const Eigen::Vector3d step = feet_prev_[f] - turn * feet_now_[f];
       const Eigen::Vector2d v(step.x() * fps_, step.z() * fps_);
       const double err = above;  // the lowest foot anchors
@@ -319,10 +330,13 @@ void OutputStage::PlantFeet(float* x) {
 
 void OutputStage::PinFeet(float* x) {
   // A foot that touched down stays where it touched down until it lifts
-  // (above release_height): the lowest foot is held by the root's motion
-  // above, any other planted foot by turning its hip and knee (two-bone IK).
+  // (above release_height) or the pose walks kMaxPin away from it (then it
+  // steps): the lowest foot is held by the root's motion above, any other
+  // planted foot, and a stepping one, by turning its hip and knee (two-bone
+  // IK).
   const Eigen::Matrix3d yaw =
       Eigen::AngleAxisd(heading_, Eigen::Vector3d::UnitY()).toRotationMatrix();
+  const int step_frames = std::max(2, static_cast<int>(std::lround(kStepSeconds * fps_)));
   bool solved = false;
   for (size_t f = 0; f < feet_now_.size(); ++f) {
     const BodyKinematics::Leg& leg = kin_->legs()[f];
@@ -330,28 +344,63 @@ void OutputStage::PinFeet(float* x) {
     const Eigen::Vector3d world = root_ + yaw * feet_now_[f];
     if (above >= stats_->release_height || leg.hip < 0) {
       locked_[f] = false;
+      step_[f] = -1;  // the pose lifted it: its own step
       continue;
     }
-    if (!locked_[f]) {
-      if (above < stats_->contact_height) {
+    Eigen::Vector3d delta;
+    double w;
+    if (step_[f] >= 0) {
+      // Stepping: from where it was pinned towards where the pose puts it
+      // now, eased (smoothstep), on an arc above the pose's height.
+      const double s = static_cast<double>(++step_[f]) / step_frames;
+      const double ease = s * s * (3 - 2 * s);
+      Eigen::Vector3d to =
+          yaw.transpose() * (step_from_[f] + ease * (world - step_from_[f]) - root_);
+      to.y() = feet_now_[f].y() + kStepHeight * std::sin(M_PI * s);
+      delta = to - feet_now_[f];
+      w = 1;
+      if (step_[f] >= step_frames) {
+        step_[f] = -1;  // landed where the pose is: pinned there
         locked_[f] = true;
         lock_[f] = world;
       }
-      continue;
+    } else {
+      if (!locked_[f]) {
+        if (above < stats_->contact_height) {
+          locked_[f] = true;
+          lock_[f] = world;
+        }
+        continue;
+      }
+      Eigen::Vector3d to = yaw.transpose() * (lock_[f] - root_);
+      to.y() = feet_now_[f].y();  // pinned on the floor plane, its height left to the pose
+      delta = to - feet_now_[f];
+      if (delta.norm() > kMaxPin) {
+        bool other_stepping = false;
+        for (size_t g = 0; g < feet_now_.size(); ++g) other_stepping |= g != f && step_[g] >= 0;
+        if (!other_stepping) {
+          // The pose has walked away from the pin farther than the leg
+          // should stretch: step after it. Its first frame is this one.
+          locked_[f] = false;
+          step_from_[f] = lock_[f];
+          step_[f] = 1;
+          const double s = 1.0 / step_frames;
+          const double ease = s * s * (3 - 2 * s);
+          to = yaw.transpose() * (step_from_[f] + ease * (world - step_from_[f]) - root_);
+          to.y() = feet_now_[f].y() + kStepHeight * std::sin(M_PI * s);
+        } else {
+          // Both feet cannot leave the floor: this one is dragged along
+          // (slides at the pose's pace) until the other has landed.
+          delta *= kMaxPin / delta.norm();
+          lock_[f] = root_ + yaw * (feet_now_[f] + delta);
+          to = feet_now_[f] + delta;
+        }
+        delta = to - feet_now_[f];
+      }
+      w = std::clamp(
+          (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
+          1.0);
     }
-    Eigen::Vector3d to = yaw.transpose() * (lock_[f] - root_);
-    to.y() = feet_now_[f].y();  // pinned on the floor plane, its height left to the pose
-    Eigen::Vector3d delta = to - feet_now_[f];
-    if (delta.norm() > kMaxPin) {
-      // The pose has walked away from the pin farther than the leg should
-      // stretch: the pin follows, so the foot slides at the pose's pace
-      // instead of jumping back in one frame.
-      delta *= kMaxPin / delta.norm();
-      lock_[f] = root_ + yaw * (feet_now_[f] + delta);
-    }
-    const double w = std::clamp(
-        (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
-        1.0);
     if (w * delta.norm() < 1e-3) continue;
     kin_->Pose(x, &pose_r_, &pose_p_);
     SolveLeg(*kin_, leg, pose_p_[leg.ankle] + w * delta, pose_r_, pose_p_, x);

@@ -15,8 +15,9 @@
 //                  contacts), fading out between 3 and 6 cm and smoothed
 //                  over a few frames so the root does not jerk. Any other foot that touched down is
 //                  pinned where it did, by two-bone IK on its hip and knee, until it lifts above 6
-//                  cm; a pose that walks more than 10 cm away from the pin drags it along (a slide,
-//                  not a jump).
+//                  cm; when the pose walks more than 20 cm away from the pin the foot steps after
+//                  it (lifted 8 cm on an arc over 0.25 s, one foot at a time) and is pinned where
+//                  it lands.
 //   blinks         (faces) the policy's eyelids are capped at the open-eye
 //                  level of the training data (its 75th percentile outside
 //                  blinks), and blinks are laid over them: real blink
@@ -105,7 +106,9 @@ class OutputStage {
   Eigen::Vector2d vel_ = Eigen::Vector2d::Zero();
   bool have_vel_ = false;
   std::vector<bool> locked_;
-  std::vector<Eigen::Vector3d> lock_;  // where each locked foot touched down (world)
+  std::vector<Eigen::Vector3d> lock_;       // where each locked foot touched down (world)
+  std::vector<int> step_;                   // frames into a step, -1: not stepping
+  std::vector<Eigen::Vector3d> step_from_;  // where a step left the floor (world)
   std::vector<Eigen::Matrix3d> pose_r_;
   std::vector<Eigen::Vector3d> pose_p_;
   int until_blink_ = 0;  // frames to the next blink's start
