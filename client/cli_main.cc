@@ -68,6 +68,11 @@ ABSL_FLAG(std::string, draw, "default",
           "stream, random tokens: default (the model's), uniform or data_frequency (by how often "
           "the training data uses each token)");
 ABSL_FLAG(bool, uniform, false, "stream: the same as --draw=uniform");
+ABSL_FLAG(int, top_k, 0,
+          "stream, crowd, bridges, AR tokens: sample among the k likeliest (0: the model's)");
+ABSL_FLAG(double, temperature, 0,
+          "stream, crowd, bridges, AR tokens: the prior's temperature, up to 100 (0: the "
+          "model's; above 1 samples more evenly)");
 ABSL_FLAG(int, frames_per_message, 1,
           "stream: frames per message, made up to n-1 periods ahead (1..8)");
 ABSL_FLAG(std::string, tokens, "",
@@ -307,7 +312,9 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   req.set_seed(o.seed);
   req.set_unpaced(o.unpaced);
   req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
-  req.set_token_draw(o.draw);  // unspecified: the model's measured default
+  req.set_token_draw(o.draw);                 // unspecified: the model's measured default
+  req.set_top_k(absl::GetFlag(FLAGS_top_k));  // 0: the model's
+  req.set_temperature(absl::GetFlag(FLAGS_temperature));  // 0: the model's
   // The session resumes on another replica when its own goes away
   // (client/resume.h), unless --no_resume.
   ResumableSession::Options ro;
@@ -447,6 +454,8 @@ absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double se
   if (started && o.mode != v1::MODE_TOKENS) req.set_fallback_mode(o.mode);
   req.set_seed(o.seed);
   req.set_token_draw(o.draw);
+  req.set_top_k(absl::GetFlag(FLAGS_top_k));
+  req.set_temperature(absl::GetFlag(FLAGS_temperature));
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
   if (!s.ok()) return FromServer(s.status());
   const v1::StreamHeader& h = s->header();
@@ -729,12 +738,13 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(),
       info->dim(), info->fps(), info->codebook_size(), info->window(),
       info->has_token_prior() ? "yes" : "no");
-  std::printf("default tokens: %s (%s); autoregressive top-k %d; sources: %s\n",
+  std::printf("default tokens: %s (%s); autoregressive top-k %d, temperature %g; sources: %s\n",
               info->default_token_source().c_str(),
               info->default_token_source_measured() ? "the best on held-out takes, measured by "
                                                       "undriven-train mode"
                                                     : "built in: this version records no choice",
-              info->default_top_k(), absl::StrJoin(info->token_sources(), ", ").c_str());
+              info->default_top_k(), info->default_temperature(),
+              absl::StrJoin(info->token_sources(), ", ").c_str());
   return absl::OkStatus();
 }
 
@@ -844,6 +854,8 @@ absl::Status CrowdCommand(MotionClient& client,
                                  : v1::MODE_UNSPECIFIED);
   d->set_fps(fps);
   d->set_seed(absl::GetFlag(FLAGS_seed));
+  d->set_top_k(absl::GetFlag(FLAGS_top_k));
+  d->set_temperature(absl::GetFlag(FLAGS_temperature));
   req.set_count(static_cast<uint32_t>(count));
   req.set_encoding(absl::GetFlag(FLAGS_quantize) ? v1::CROWD_ENCODING_UINT16
                                                  : v1::CROWD_ENCODING_FLOAT);

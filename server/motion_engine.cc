@@ -139,6 +139,11 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
   const MotionModel& m = *model->model;
   if (o.top_k == 0) o.top_k = m.default_top_k();
   if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
+  if (o.temperature == 0) o.temperature = m.default_temperature();
+  if (!(o.temperature > 0 && o.temperature <= kMaxTemperature)) {
+    return reject("bad_temperature", absl::InvalidArgumentError(absl::StrCat(
+                                         "temperature must be in (0, ", kMaxTemperature, "]")));
+  }
   // What the request left to the model: its default source (undriven-train mode).
   const bool default_ar = m.default_source() == TokenSourceKind::kAutoregressive;
   if (o.mode_from_model) o.mode = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;

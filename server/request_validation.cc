@@ -40,6 +40,11 @@ absl::Status CheckNumbers(const undriven::v1::CreateSessionRequest& req,
   if (req.top_k() < 0 || req.top_k() > limits.max_top_k) {
     return absl::InvalidArgumentError(absl::StrCat("top_k must be in [1, ", limits.max_top_k, "]"));
   }
+  if (!(req.temperature() >= 0 && req.temperature() <= limits.max_temperature)) {
+    return absl::InvalidArgumentError(absl::StrCat("temperature must be in (0, ",
+                                                   limits.max_temperature,
+                                                   "] (0: the model's), got ", req.temperature()));
+  }
   if (req.frames_per_message() > limits.max_frames_per_message) {
     return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
                                                    limits.max_frames_per_message, ", got ",
@@ -117,7 +122,8 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.fps = req.fps();
   o.seed = req.seed();
   o.clip_frames = req.clip_frames() == 0 ? 20 : req.clip_frames();
-  o.top_k = req.top_k();  // 0: the model's (MotionEngine::CreateSession)
+  o.top_k = req.top_k();              // 0: the model's (MotionEngine::CreateSession)
+  o.temperature = req.temperature();  // 0: the model's, likewise
   o.first_sequence = req.first_sequence();
   o.unpaced = req.unpaced();
   o.pin_version = req.pin_version();

@@ -22,6 +22,7 @@ struct RequestLimits {
   double min_fps = 1, max_fps = 120;
   int max_clip_frames = 100000;
   int max_top_k = 65536;
+  double max_temperature = 100;  // as the engine's kMaxTemperature
   uint32_t max_frames_per_message = 8;
   // Sequence numbers stay below 2^50, so time codes (sequence / fps, doubles)
   // stay exact to far below a frame and strictly increasing.

@@ -622,6 +622,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   resp->set_default_token_source(TokenSourceKindName(model.default_source()));
   resp->set_default_token_source_measured(model.default_source_recorded());
   resp->set_default_top_k(model.default_top_k());
+  resp->set_default_temperature(model.default_temperature());
   for (TokenSourceKind k : model.SupportedTokenSources())
     resp->add_token_sources(TokenSourceKindName(k));
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);

@@ -90,6 +90,7 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   o.seed = options_.seed * 0x9E3779B97F4A7C15ull + 7;
   o.clip_frames = options_.clip_frames;
   o.top_k = options_.top_k;
+  o.temperature = options_.temperature;
   o.first_token = first_token;
   // Autoregressive where the model has a prior (checked at creation; a later
   // version without one falls back to random), data-frequency random where

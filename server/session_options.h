@@ -28,7 +28,8 @@ struct SessionOptions {
   double fps = 0;  // 0 = the model's
   uint64_t seed = 0;
   int clip_frames = 20;
-  int top_k = 5;  // 0: the model's measured default (MotionModel::default_top_k)
+  int top_k = 5;           // 0: the model's measured default (MotionModel::default_top_k)
+  double temperature = 1;  // 0: the model's (MotionModel::default_temperature)
   SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
   Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
   uint64_t first_sequence = 0;

@@ -84,6 +84,24 @@ TEST(MotionModel, TokenSourcesFollowWhatTheModelHas) {
             absl::StatusCode::kInvalidArgument);
 }
 
+TEST(MotionModel, TheRecordedTemperatureIsTheDefaultAndABadOneIsRefused) {
+  Checkpoint c = testing_util::MakeTestModel(1, /*with_prior=*/true);
+  EXPECT_EQ((*LoadMotionModel(c))->default_temperature(), 1) << "the prior's own without a record";
+  c.config[kDefaultTemperatureKey] = "2.5";
+  std::shared_ptr<const MotionModel> m = *LoadMotionModel(c);
+  EXPECT_EQ(m->default_temperature(), 2.5);
+  for (const char* bad : {"0", "-1", "1000", "warm", "nan"}) {
+    c.config[kDefaultTemperatureKey] = bad;
+    absl::StatusOr<std::shared_ptr<const MotionModel>> r = LoadMotionModel(c);
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_NE(r.status().message().find("serve.temperature"), std::string::npos) << r.status();
+  }
+  for (double t : {0.0, -2.0, 101.0}) {
+    TokenSourceOptions o{.kind = TokenSourceKind::kAutoregressive, .temperature = t};
+    EXPECT_EQ(m->MakeTokenSource(o).status().code(), absl::StatusCode::kInvalidArgument) << t;
+  }
+}
+
 TEST(MotionModel, WithoutAPriorOnlyUniformTokens) {
   std::shared_ptr<const MotionModel> m = *LoadMotionModel(testing_util::MakeTestModel(2, false));
   EXPECT_FALSE(m->has_prior());

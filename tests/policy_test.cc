@@ -72,7 +72,7 @@ TEST(TokenPrior, LearnsACycleAndItsDurations) {
   for (int d : prior.durations()) EXPECT_EQ(d, 12);
   EXPECT_NEAR(prior.unigram()[5], 1.0 / 3, 1e-9);
   auto p = std::make_shared<const TokenPrior>(prior);
-  AutoregressiveTokens ar(p, /*top_k=*/1, /*first=*/2, 9);
+  AutoregressiveTokens ar(p, /*top_k=*/1, /*temperature=*/1, /*first=*/2, 9);
   std::vector<int> got;
   for (int t = 0; t < 72; ++t) got.push_back(ar.Next());
   std::vector<int> want;
@@ -80,6 +80,31 @@ TEST(TokenPrior, LearnsACycleAndItsDurations) {
     for (int tok : {2, 5, 1}) want.insert(want.end(), 12, tok);
   }
   EXPECT_EQ(got, want);
+}
+
+// Temperature: 1 samples the prior as trained (a learnt cycle: nearly always
+// the next token of the cycle); high temperatures spread the draw over all
+// the top-k tokens.
+TEST(TokenPrior, TemperatureFlattensTheDraw) {
+  std::vector<int> seq;
+  for (int rep = 0; rep < 60; ++rep) {
+    for (int tok : {2, 5, 1}) seq.insert(seq.end(), 12, tok);
+  }
+  Rng rng(1);
+  TokenPrior prior(6, 2, 32, &rng);
+  TrainTokenPrior({seq}, {.epochs = 200, .batch = 32, .lr = 3e-3f}, &prior);
+  const std::deque<int> history = {1, 2};
+  auto share_of_five = [&](double temperature, std::vector<int>* counts) {
+    Rng r(7);
+    counts->assign(6, 0);
+    for (int i = 0; i < 3000; ++i) ++(*counts)[prior.Sample(history, 6, temperature, &r)];
+    return (*counts)[5] / 3000.0;
+  };
+  std::vector<int> counts;
+  EXPECT_GT(share_of_five(1, &counts), 0.9) << "the cycle's next token";
+  const double hot = share_of_five(100, &counts);
+  EXPECT_LT(hot, 0.4) << "temperature 100 should be close to uniform over 6";
+  for (int tok = 0; tok < 6; ++tok) EXPECT_GT(counts[tok], 200) << "token " << tok;
 }
 
 // Small synthetic motion: 3 channels of slow sines with random phases.

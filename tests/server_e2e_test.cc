@@ -384,6 +384,8 @@ TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
   testing_util::TempDir dir;
   Checkpoint ar = WithFrequencies(testing_util::MakeTestModel(1, /*with_prior=*/true));
   ar.config[kDefaultSourceKey] = "autoregressive";
+  ar.config[kDefaultTopKKey] = "6";
+  ar.config[kDefaultTemperatureKey] = "2.5";
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, ar).ok());
   Checkpoint df = WithFrequencies(testing_util::MakeTestModel(2, true));
   df.config[kDefaultSourceKey] = "data_frequency";
@@ -435,11 +437,30 @@ TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
       << refused.status();
   req.set_token_draw(static_cast<v1::TokenDraw>(9));
   EXPECT_EQ(client.CreateSession(req).status().code(), absl::StatusCode::kInvalidArgument);
+  // A temperature is 0 (the model's) or in (0, 100]; anything else is named.
+  for (double t : {-1.0, 101.0, std::nan("")}) {
+    v1::CreateSessionRequest hot;
+    hot.set_model("face");
+    hot.set_mode(v1::MODE_AUTO_AUTOREGRESSIVE);
+    hot.set_temperature(t);
+    absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(hot);
+    EXPECT_EQ(s.status().code(), absl::StatusCode::kInvalidArgument) << t;
+    EXPECT_NE(s.status().message().find("temperature"), std::string::npos) << s.status();
+  }
+  v1::CreateSessionRequest warm;
+  warm.set_model("face");
+  warm.set_mode(v1::MODE_AUTO_AUTOREGRESSIVE);
+  warm.set_temperature(3);
+  absl::StatusOr<v1::CreateSessionResponse> ok = client.CreateSession(warm);
+  EXPECT_TRUE(ok.ok()) << ok.status();
+  if (ok.ok()) (void)client.CloseSession(ok->session_id());
 
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo("face");
   ASSERT_TRUE(info.ok()) << info.status();
   EXPECT_EQ(info->default_token_source(), "autoregressive");
   EXPECT_TRUE(info->default_token_source_measured());
+  EXPECT_EQ(info->default_top_k(), 6);
+  EXPECT_EQ(info->default_temperature(), 2.5);
   EXPECT_EQ(std::vector<std::string>(info->token_sources().begin(), info->token_sources().end()),
             (std::vector<std::string>{"uniform", "data_frequency", "autoregressive"}));
   info = client.GetModelInfo("bare");

@@ -13,6 +13,7 @@ std::unique_ptr<TokenSource> HeadTokens(const MotionModel& face, uint64_t seed, 
   TokenSourceOptions o;
   o.kind = face.head_source();
   o.top_k = face.head_top_k();
+  o.temperature = head.default_temperature();
   o.first_token = first_token;
   o.seed = seed;
   absl::StatusOr<std::unique_ptr<TokenSource>> src = head.MakeTokenSource(o);

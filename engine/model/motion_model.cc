@@ -65,6 +65,9 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
   }
   if (o.clip_frames < 1) return absl::InvalidArgumentError("clip_frames must be >= 1");
   if (o.top_k < 1) return absl::InvalidArgumentError("top_k must be >= 1");
+  if (!(o.temperature > 0 && o.temperature <= kMaxTemperature))
+    return absl::InvalidArgumentError(
+        absl::StrCat("temperature must be in (0, ", kMaxTemperature, "], got ", o.temperature));
   const int K = codebook_size();
   switch (o.kind) {
     case TokenSourceKind::kUniform:
@@ -78,7 +81,7 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
             absl::StrCat("first token ", o.first_token, " is outside [0, ", K, ")"));
       }
       return std::unique_ptr<TokenSource>(
-          new AutoregressiveTokens(prior_, o.top_k, o.first_token, o.seed));
+          new AutoregressiveTokens(prior_, o.top_k, o.temperature, o.first_token, o.seed));
   }
   return absl::InternalError("unknown token source kind");
 }
@@ -201,6 +204,15 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
                                                      ckpt.config.at(kDefaultTopKKey), "'"));
     }
     m->default_top_k_ = static_cast<int>(*k);
+  }
+  if (ckpt.config.count(kDefaultTemperatureKey)) {
+    absl::StatusOr<double> t = ckpt.GetDouble(kDefaultTemperatureKey);
+    if (!t.ok() || !(*t > 0 && *t <= kMaxTemperature)) {
+      return absl::InvalidArgumentError(absl::StrCat(kDefaultTemperatureKey, " must be in (0, ",
+                                                     kMaxTemperature, "], got '",
+                                                     ckpt.config.at(kDefaultTemperatureKey), "'"));
+    }
+    m->default_temperature_ = *t;
   }
   if (auto it = ckpt.config.find(kHeadModelKey); it != ckpt.config.end()) {
     absl::StatusOr<std::shared_ptr<const MotionModel>> head =

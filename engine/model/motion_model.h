@@ -50,12 +50,17 @@ absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name);
 inline constexpr char kDefaultSourceKey[] = "serve.default_source";
 // Where it records the autoregressive source's best top-k.
 inline constexpr char kDefaultTopKKey[] = "serve.top_k";
+// And its best sampling temperature (logits divided by it; 1 = the prior's own).
+inline constexpr char kDefaultTemperatureKey[] = "serve.temperature";
+// The most a temperature may be: far above it the prior is uniform sampling.
+inline constexpr double kMaxTemperature = 100;
 
 struct TokenSourceOptions {
   TokenSourceKind kind = TokenSourceKind::kUniform;
-  int clip_frames = 20;  // random kinds: frames per token
-  int top_k = 5;         // autoregressive: sample among the k likeliest
-  int first_token = 0;   // autoregressive: the history it starts from
+  int clip_frames = 20;    // random kinds: frames per token
+  int top_k = 5;           // autoregressive: sample among the k likeliest
+  double temperature = 1;  // autoregressive: their logits divided by this (> 0)
+  int first_token = 0;     // autoregressive: the history it starts from
   uint64_t seed = 0;
 };
 
@@ -107,6 +112,8 @@ class MotionModel {
   // Autoregressive sampling's top-k when a session does not say: the
   // recorded one (kDefaultTopKKey), else 5.
   int default_top_k() const { return default_top_k_; }
+  // Its temperature likewise (kDefaultTemperatureKey, else 1).
+  double default_temperature() const { return default_temperature_; }
   // A new high-level policy; FailedPrecondition (naming the model's missing
   // part) when unsupported, InvalidArgument for bad options.
   absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
@@ -145,6 +152,7 @@ class MotionModel {
   TokenSourceKind default_source_ = TokenSourceKind::kUniform;
   bool default_source_recorded_ = false;
   int default_top_k_ = 5;
+  double default_temperature_ = 1;
   std::shared_ptr<const MotionModel> head_;
   std::array<int, 3> head_channels_ = {-1, -1, -1};
   TokenSourceKind head_source_ = TokenSourceKind::kUniform;

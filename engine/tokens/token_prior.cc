@@ -72,7 +72,8 @@ void TokenPrior::Encode(const std::deque<int>& history, Eigen::Ref<Eigen::Vector
   }
 }
 
-int TokenPrior::Sample(const std::deque<int>& history, int top_k, Rng* rng) const {
+int TokenPrior::Sample(const std::deque<int>& history, int top_k, double temperature,
+                       Rng* rng) const {
   Eigen::VectorXf x(k_ * context_);
   Encode(history, x);
   Mlp::Cache cache;
@@ -84,7 +85,8 @@ int TokenPrior::Sample(const std::deque<int>& history, int top_k, Rng* rng) cons
                     [&](int a, int b) { return logits[a] > logits[b]; });
   double mx = logits[idx[0]], total = 0;
   std::vector<double> p(top_k);
-  for (int i = 0; i < top_k; ++i) total += p[i] = std::exp(logits[idx[i]] - mx);
+  const double inv_t = 1.0 / temperature;
+  for (int i = 0; i < top_k; ++i) total += p[i] = std::exp((logits[idx[i]] - mx) * inv_t);
   double r = rng->Uniform() * total;
   for (int i = 0; i < top_k; ++i) {
     r -= p[i];

@@ -33,8 +33,9 @@ class TokenPrior {
 
   // One-hot input (K*L x 1) of a history (most recent last; shorter is padded by repeating).
   void Encode(const std::deque<int>& history, Eigen::Ref<Eigen::VectorXf> out) const;
-  // Samples the next token from the top-k logits.
-  int Sample(const std::deque<int>& history, int top_k, Rng* rng) const;
+  // Samples the next token from the top-k logits, divided by `temperature`
+  // (> 0; above 1 flattens the prior towards uniform among the k).
+  int Sample(const std::deque<int>& history, int top_k, double temperature, Rng* rng) const;
   int SampleDuration(Rng* rng) const;
   // How often each token occurs in the training frames (K values summing to 1).
   std::vector<double>& unigram() { return unigram_; }

@@ -73,12 +73,16 @@ std::vector<std::pair<int, int>> Segments(const std::vector<int>& tokens) {
 }
 
 AutoregressiveTokens::AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k,
-                                           int first_token, uint64_t seed)
-    : prior_(std::move(prior)), top_k_(top_k), rng_(seed), token_(first_token) {}
+                                           double temperature, int first_token, uint64_t seed)
+    : prior_(std::move(prior)),
+      top_k_(top_k),
+      temperature_(temperature),
+      rng_(seed),
+      token_(first_token) {}
 
 int AutoregressiveTokens::Next() {
   if (left_ == 0) {
-    if (!first_) token_ = prior_->Sample(history_, top_k_, &rng_);
+    if (!first_) token_ = prior_->Sample(history_, top_k_, temperature_, &rng_);
     first_ = false;
     history_.push_back(token_);
     while (static_cast<int>(history_.size()) > prior_->context()) history_.pop_front();

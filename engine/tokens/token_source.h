@@ -65,14 +65,15 @@ class ScriptedTokens : public TokenSource {
 
 class AutoregressiveTokens : public TokenSource {
  public:
-  AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, int first_token,
-                       uint64_t seed);
+  AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, double temperature,
+                       int first_token, uint64_t seed);
   int Next() override;
   bool AtBoundary() const override { return left_ == 0; }
 
  private:
   std::shared_ptr<const TokenPrior> prior_;
   int top_k_;
+  double temperature_;
   Rng rng_;
   std::deque<int> history_;
   int token_, left_ = 0;

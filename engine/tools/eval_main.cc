@@ -272,12 +272,16 @@ void Report::Print(const LoadedSplit& data) const {
   }
 }
 
-// The token source of sequence i under `kind` (the seeds of every report so far).
-TokenSourceOptions SourceOptions(const EvalOptions& o, TokenSourceKind kind, int i, int K) {
+// The token source of sequence i under `kind` (the seeds of every report so
+// far); autoregressive tokens as a session gets them by default (the model's
+// recorded top-k and temperature).
+TokenSourceOptions SourceOptions(const EvalOptions& o, const MotionModel& m, TokenSourceKind kind,
+                                 int i, int K) {
   TokenSourceOptions t;
   t.kind = kind;
   t.clip_frames = o.clip;
-  t.top_k = 5;
+  t.top_k = m.default_top_k();
+  t.temperature = m.default_temperature();
   t.first_token = i % K;
   t.seed = kind == TokenSourceKind::kAutoregressive ? o.seed * 31 + i : o.seed * 17 + i;
   return t;
@@ -316,7 +320,7 @@ void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, Report* report) {
     Generator gen = [&](int n, int len) {
       std::vector<Eigen::MatrixXf> xs;
       for (int s = 0; s < n; ++s) {
-        std::unique_ptr<TokenSource> src = *m.MakeTokenSource(SourceOptions(o, kind, s, K));
+        std::unique_ptr<TokenSource> src = *m.MakeTokenSource(SourceOptions(o, m, kind, s, K));
         std::vector<int> tokens(len);
         for (int t = 0; t < len; ++t) tokens[t] = src->Next();
         Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
@@ -349,7 +353,7 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
         Rollouts r = GeneratePolicyRollouts(
             *m.policy(), starts, n, len,
             [&](int i) -> std::unique_ptr<TokenSource> {
-              return *m.MakeTokenSource(SourceOptions(o, kind, i, K));
+              return *m.MakeTokenSource(SourceOptions(o, m, kind, i, K));
             },
             o.seed + 11);
         hit = HitRate(m.vqvae(), r);

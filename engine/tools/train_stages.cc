@@ -453,6 +453,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   Checkpoint ckpt = base->loaded.checkpoint;
   ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
   ckpt.config.erase(kDefaultTopKKey);
+  ckpt.config.erase(kDefaultTemperatureKey);
   MotionModelOptions mo;
   mo.require_policy = true;
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
@@ -477,14 +478,16 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   TokenSourceKind best = TokenSourceKind::kUniform;
   bool first = true;
   // One scored run: FD-5 and FD-10 of `kind` (AR: sampled among the top_k
-  // likeliest tokens) as streamed.
-  auto score = [&](TokenSourceKind kind, int top_k, double* fd5, double* fd10) -> absl::Status {
+  // likeliest tokens at `temperature`) as streamed.
+  auto score = [&](TokenSourceKind kind, int top_k, double temperature, double* fd5,
+                   double* fd10) -> absl::Status {
     Rollouts r = GeneratePolicyRollouts(
         *m.policy(), starts, o.seqs, o.length,
         [&](int i) -> std::unique_ptr<TokenSource> {
           TokenSourceOptions t;
           t.kind = kind;
           t.top_k = top_k;
+          t.temperature = temperature;
           t.first_token = i % K;
           t.seed = seed * 7919 + i;
           return *m.MakeTokenSource(t);  // a supported kind with valid options
@@ -509,35 +512,48 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     const std::string name = TokenSourceKindName(kind);
     double fd5 = 0, fd10 = 0;
     int top_k = 5;
+    double temperature = 1;
     if (kind == TokenSourceKind::kAutoregressive) {
-      // The sampling breadth is part of the source: the best of a few.
+      // The sampling breadth and temperature are part of the source: the
+      // best of a grid. Bodies need both wide: a body prior sampled among
+      // its 10 likeliest at temperature 1 replays the training takes'
+      // sequences (FD-5 3x uniform tokens' on a held-out fold; RESULTS §7.1).
       double best_k_score = 0;
-      for (int k : {3, 5, 10, 20, K}) {
-        if (k > K) continue;
-        double a = 0, b = 0;
-        if (absl::Status s = score(kind, k, &a, &b); !s.ok()) return s;
-        ckpt.config[absl::StrCat("eval.source.autoregressive.top_k.", k, ".fd5")] = absl::StrCat(a);
-        ckpt.config[absl::StrCat("eval.source.autoregressive.top_k.", k, ".fd10")] =
-            absl::StrCat(b);
-        std::printf("mode: autoregressive top-%-3d FD-5 %.4f FD-10 %.4f\n", k, a, b);
-        if (k == 3 || a + b < best_k_score) {
-          best_k_score = a + b;
-          fd5 = a;
-          fd10 = b;
-          top_k = k;
+      bool first_k = true;
+      for (double temp : {1.0, 2.0, 3.0, 5.0}) {
+        for (int k : {3, 5, 10, 20, K}) {
+          if (k > K) continue;
+          double a = 0, b = 0;
+          if (absl::Status s = score(kind, k, temp, &a, &b); !s.ok()) return s;
+          const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", k)
+                                              : absl::StrCat("eval.source.autoregressive.top_k.", k,
+                                                             ".temperature.", temp);
+          ckpt.config[key + ".fd5"] = absl::StrCat(a);
+          ckpt.config[key + ".fd10"] = absl::StrCat(b);
+          std::printf("mode: autoregressive top-%-3d T %.0f FD-5 %.4f FD-10 %.4f\n", k, temp, a, b);
+          if (first_k || a + b < best_k_score) {
+            best_k_score = a + b;
+            fd5 = a;
+            fd10 = b;
+            top_k = k;
+            temperature = temp;
+            first_k = false;
+          }
         }
       }
       ckpt.config[kDefaultTopKKey] = absl::StrCat(top_k);
-    } else if (absl::Status s = score(kind, 5, &fd5, &fd10); !s.ok()) {
+      ckpt.config[kDefaultTemperatureKey] = absl::StrCat(temperature);
+    } else if (absl::Status s = score(kind, 5, 1, &fd5, &fd10); !s.ok()) {
       return s;
     }
     ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat(fd5);
     ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat(fd10);
-    std::printf(
-        "mode: %-15s FD-5 %.4f FD-10 %.4f%s (held-out, %d x %d streamed frames, %.1fs)\n",
-        name.c_str(), fd5, fd10,
-        kind == TokenSourceKind::kAutoregressive ? absl::StrCat(" at top-", top_k).c_str() : "",
-        o.seqs, o.length, SecondsSince(t0));
+    std::printf("mode: %-15s FD-5 %.4f FD-10 %.4f%s (held-out, %d x %d streamed frames, %.1fs)\n",
+                name.c_str(), fd5, fd10,
+                kind == TokenSourceKind::kAutoregressive
+                    ? absl::StrCat(" at top-", top_k, ", temperature ", temperature).c_str()
+                    : "",
+                o.seqs, o.length, SecondsSince(t0));
     std::fflush(stdout);
     if (first || fd5 + fd10 < best_score) {
       best_score = fd5 + fd10;

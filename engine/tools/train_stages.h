@@ -106,7 +106,9 @@ absl::Status RunHeadStage(const HeadStageOptions& options);
 // version.
 struct ModeStageOptions {
   StageCommon common;
-  int seqs = 8;
+  // 32 x 1,000 frames per candidate: with 8 the autoregressive candidates'
+  // FD-5 moved by up to 30 % between neighbouring settings (RESULTS §7.1).
+  int seqs = 32;
   int length = 1000;
 };
 absl::Status RunModeStage(const ModeStageOptions& options);

@@ -154,7 +154,7 @@ class Client:
 
     @staticmethod
     def _request(model="", mode="default", draw="default", seed=0, fps=0.0, unpaced=False,
-                 clip_frames=0, top_k=0) -> motion_pb2.CreateSessionRequest:
+                 clip_frames=0, top_k=0, temperature=0.0) -> motion_pb2.CreateSessionRequest:
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {sorted(_MODES)}, got {mode!r}")
         if draw not in _DRAWS:
@@ -162,10 +162,11 @@ class Client:
         return motion_pb2.CreateSessionRequest(model=model, mode=_MODES[mode],
                                                token_draw=_DRAWS[draw], seed=seed, fps=fps,
                                                unpaced=unpaced, clip_frames=clip_frames,
-                                               top_k=top_k)
+                                               top_k=top_k, temperature=temperature)
 
     def create(self, **kw) -> motion_pb2.CreateSessionResponse:
-        """A new session (model, mode, draw, seed, fps, unpaced, clip_frames, top_k)."""
+        """A new session (model, mode, draw, seed, fps, unpaced, clip_frames, top_k,
+        temperature)."""
         return self._stub.CreateSession(self._request(**kw), timeout=self._timeout,
                                         metadata=self._metadata)
 
