@@ -315,9 +315,12 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   size_t token3 = 0;
   for (size_t at = 0; (at = r.output.find("token   3 v", at)) != std::string::npos; ++at) ++token3;
   EXPECT_GE(token3, 25u) << r.output;
-  EXPECT_NE(r.output.find("default tokens: uniform (the best on held-out takes"), std::string::npos)
+  EXPECT_NE(r.output.find("default tokens: autoregressive (the best on held-out takes"),
+            std::string::npos)
       << r.output;
-  EXPECT_NE(r.output.find("uniform random tokens; 30 frames"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("autoregressive top-k 64, temperature 2;"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("autoregressive tokens; 30 frames"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
   // The catalogue: a line per token, and a take encoded back to push segments.
   EXPECT_NE(r.output.find("64 tokens"), std::string::npos) << r.output;

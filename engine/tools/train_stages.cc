@@ -514,15 +514,17 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     int top_k = 5;
     double temperature = 1;
     if (kind == TokenSourceKind::kAutoregressive) {
-      // The sampling breadth and temperature are part of the source: the
-      // best of a grid. Bodies need both wide: a body prior sampled among
-      // its 10 likeliest at temperature 1 replays the training takes'
-      // sequences (FD-5 3x uniform tokens' on a held-out fold; RESULTS §7.1).
+      // The temperature is part of the source: the best of a few, sampling
+      // among all K tokens. A body prior sampled among its 10 likeliest at
+      // temperature 1 replays the training takes' sequences (FD-5 3x uniform
+      // tokens' on a held-out fold); narrower top-k won this measurement on
+      // two face folds by noise and lost by 1.3x in undriven-eval's own
+      // seeds, while all K tokens stayed within a few percent of uniform
+      // tokens on every fold (RESULTS §7.1).
       double best_k_score = 0;
       bool first_k = true;
       for (double temp : {1.0, 2.0, 3.0, 5.0}) {
-        for (int k : {3, 5, 10, 20, K}) {
-          if (k > K) continue;
+        for (int k : {K}) {
           double a = 0, b = 0;
           if (absl::Status s = score(kind, k, temp, &a, &b); !s.ok()) return s;
           const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", k)
