@@ -3,7 +3,8 @@
 
 usage: kfold_summary.py face|body K [work root]
 Reads each fold's first table (undriven-eval's FD table) and the fold's
-default token source from its training log, and prints one Markdown table:
+default token source from its mode log (<kind>-fold<k>.mode.log, a later
+`undriven-train mode` run) or else its training log, and prints one Markdown table:
 per method, FD-5 / FD-10 / velocity FD-5 as mean ± std (min-max) over the
 folds, then how often Ours-R with its default tokens beats both SRandom-5
 variants on FD-5 and FD-10.
@@ -53,8 +54,14 @@ def main():
         for name in rows:
             if name not in order:
                 order.append(name)
-        log = os.path.join(root, f"{kind}-fold{f}.train.log")
-        m = re.search(r"default tokens: (\w+)", open(log).read()) if os.path.exists(log) else None
+        # A later `undriven-train mode` re-run (<kind>-fold<k>.mode.log) wins
+        # over the choice the training's own mode stage made.
+        m = None
+        for log, pattern in ((f"{kind}-fold{f}.mode.log", r"default token source (\w+)"),
+                             (f"{kind}-fold{f}.train.log", r"default tokens: (\w+)")):
+            log = os.path.join(root, log)
+            if m is None and os.path.exists(log):
+                m = re.search(pattern, open(log).read())
         defaults.append(m.group(1) if m else "uniform")
     done = "" if len(present) == k else f", folds {', '.join(map(str, present))} of {k}"
     print(f"### {kind}: take-level {k}-fold cross-validation{done} (mean ± std, min–max over folds)\n")

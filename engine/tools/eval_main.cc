@@ -159,6 +159,10 @@ class Report {
   // A generated method: its row (with `hit` if measured), and a long run.
   void AddMethod(const std::string& name, const Generator& gen, const std::function<double()>& hit,
                  const std::string& figure_name);
+  // A fixed set of sequences (raw units), scored like the reference rows.
+  void AddFixedRow(const std::string& name, const std::vector<Eigen::MatrixXd>& seqs) {
+    rows_.push_back(ev_.Score(name, seqs));
+  }
   void Print(const LoadedSplit& data) const;
   const std::map<std::string, Eigen::MatrixXd>& figure_seqs() const { return figure_seqs_; }
 
@@ -313,8 +317,21 @@ std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::M
 }
 
 // VQ-VAE-F: the decoder applied to each token source's tokens.
-void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, Report* report) {
+void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, const Split& split,
+                  Report* report) {
   const int K = m.codebook_size();
+  // The token space's ceiling: the training clips themselves, each frame
+  // replaced by its token's decoding (what a policy that hit every token
+  // exactly, in the data's own order, could at best reproduce).
+  std::vector<Eigen::MatrixXd> recon;
+  for (const MotionClip& c : split.train) {
+    Eigen::MatrixXf x = c.frames;
+    m.norm().Normalize(&x);
+    Eigen::MatrixXf y = m.vqvae().DecodeTokens(m.vqvae().Tokenize(x));
+    m.norm().Denormalize(&y);
+    recon.push_back(y.cast<double>());
+  }
+  report->AddFixedRow("VQ-VAE reconstruction of the training clips", recon);
   for (TokenSourceKind kind : m.SupportedTokenSources()) {
     double hits = 0, total = 0;
     Generator gen = [&](int n, int len) {
@@ -425,7 +442,7 @@ absl::Status Run(EvalOptions o) {
   if (!data.ok()) return data.status();
   Report report(o, data->dataset.spec, data->split);
   report.AddReferenceRows();
-  if (base) AddVqVaeRows(o, *base, &report);
+  if (base) AddVqVaeRows(o, *base, data->split, &report);
   if (!o.ar_model.empty()) {
     if (absl::Status s = AddArRows(o, data->split, &report); !s.ok()) return s;
   }
