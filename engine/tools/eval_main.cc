@@ -317,8 +317,7 @@ std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::M
 }
 
 // VQ-VAE-F: the decoder applied to each token source's tokens.
-void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, const Split& split,
-                  Report* report) {
+void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, const Split& split, Report* report) {
   const int K = m.codebook_size();
   // The token space's ceiling: the training clips themselves, each frame
   // replaced by its token's decoding (what a policy that hit every token
