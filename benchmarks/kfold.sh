@@ -31,5 +31,5 @@ run_fold() {
 export -f run_fold
 export KIND K ROOT DATA EXTRA TRAIN EVAL
 echo "${FOLDS:-$(seq 0 $((K - 1)))}" | tr ' ' '\n' | xargs -P "$JOBS" -I{} bash -c 'run_fold {}'
-python3 benchmarks/kfold_summary.py "$KIND" "$K" > "benchmarks/results/kfold_$KIND.md"
+python3 benchmarks/kfold_summary.py "$KIND" "$K" "$ROOT" > "benchmarks/results/kfold_$KIND.md"
 cat "benchmarks/results/kfold_$KIND.md"
