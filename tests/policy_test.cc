@@ -60,14 +60,22 @@ TEST(ScriptedTokens, PlaysSegmentsInOrderAndReportsBoundaries) {
   EXPECT_EQ(s.Next(), 2);
 }
 
-TEST(TokenPrior, LearnsACycleAndItsDurations) {
+// A prior over 6 tokens trained on the cycle 2, 5, 1, each held 12 frames;
+// `ce`: its final cross-entropy.
+TokenPrior CyclePrior(double* ce) {
   std::vector<int> seq;
   for (int rep = 0; rep < 60; ++rep) {
     for (int tok : {2, 5, 1}) seq.insert(seq.end(), 12, tok);
   }
   Rng rng(1);
   TokenPrior prior(6, 2, 32, &rng);
-  double ce = TrainTokenPrior({seq}, {.epochs = 200, .batch = 32, .lr = 3e-3f}, &prior);
+  *ce = TrainTokenPrior({seq}, {.epochs = 200, .batch = 32, .lr = 3e-3f}, &prior);
+  return prior;
+}
+
+TEST(TokenPrior, LearnsACycleAndItsDurations) {
+  double ce = 0;
+  TokenPrior prior = CyclePrior(&ce);
   EXPECT_LT(ce, 0.2);
   for (int d : prior.durations()) EXPECT_EQ(d, 12);
   EXPECT_NEAR(prior.unigram()[5], 1.0 / 3, 1e-9);
@@ -86,13 +94,8 @@ TEST(TokenPrior, LearnsACycleAndItsDurations) {
 // the next token of the cycle); high temperatures spread the draw over all
 // the top-k tokens.
 TEST(TokenPrior, TemperatureFlattensTheDraw) {
-  std::vector<int> seq;
-  for (int rep = 0; rep < 60; ++rep) {
-    for (int tok : {2, 5, 1}) seq.insert(seq.end(), 12, tok);
-  }
-  Rng rng(1);
-  TokenPrior prior(6, 2, 32, &rng);
-  TrainTokenPrior({seq}, {.epochs = 200, .batch = 32, .lr = 3e-3f}, &prior);
+  double ce = 0;
+  const TokenPrior prior = CyclePrior(&ce);
   const std::deque<int> history = {1, 2};
   auto share_of_five = [&](double temperature, std::vector<int>* counts) {
     Rng r(7);

@@ -347,24 +347,8 @@ void OutputStage::PinFeet(float* x) {
       step_[f] = -1;  // the pose lifted it: its own step
       continue;
     }
-    Eigen::Vector3d delta;
-    double w;
-    if (step_[f] >= 0) {
-      // Stepping: from where it was pinned towards where the pose puts it
-      // now, eased (smoothstep), on an arc above the pose's height.
-      const double s = static_cast<double>(++step_[f]) / step_frames;
-      const double ease = s * s * (3 - 2 * s);
-      Eigen::Vector3d to =
-          yaw.transpose() * (step_from_[f] + ease * (world - step_from_[f]) - root_);
-      to.y() = feet_now_[f].y() + kStepHeight * std::sin(M_PI * s);
-      delta = to - feet_now_[f];
-      w = 1;
-      if (step_[f] >= step_frames) {
-        step_[f] = -1;  // landed where the pose is: pinned there
-        locked_[f] = true;
-        lock_[f] = world;
-      }
-    } else {
+    Eigen::Vector3d delta = Eigen::Vector3d::Zero();
+    if (step_[f] < 0) {
       if (!locked_[f]) {
         if (above < stats_->contact_height) {
           locked_[f] = true;
@@ -380,23 +364,34 @@ void OutputStage::PinFeet(float* x) {
         for (size_t g = 0; g < feet_now_.size(); ++g) other_stepping |= g != f && step_[g] >= 0;
         if (!other_stepping) {
           // The pose has walked away from the pin farther than the leg
-          // should stretch: step after it. Its first frame is this one.
+          // should stretch: step after it, from this frame on.
           locked_[f] = false;
           step_from_[f] = lock_[f];
-          step_[f] = 1;
-          const double s = 1.0 / step_frames;
-          const double ease = s * s * (3 - 2 * s);
-          to = yaw.transpose() * (step_from_[f] + ease * (world - step_from_[f]) - root_);
-          to.y() = feet_now_[f].y() + kStepHeight * std::sin(M_PI * s);
+          step_[f] = 0;
         } else {
           // Both feet cannot leave the floor: this one is dragged along
           // (slides at the pose's pace) until the other has landed.
           delta *= kMaxPin / delta.norm();
           lock_[f] = root_ + yaw * (feet_now_[f] + delta);
-          to = feet_now_[f] + delta;
         }
-        delta = to - feet_now_[f];
       }
+    }
+    double w = 1;
+    if (step_[f] >= 0) {
+      // Stepping: from where it was pinned towards where the pose puts it
+      // now, eased (smoothstep), on an arc above the pose's height.
+      const double s = static_cast<double>(++step_[f]) / step_frames;
+      const double ease = s * s * (3 - 2 * s);
+      Eigen::Vector3d to =
+          yaw.transpose() * (step_from_[f] + ease * (world - step_from_[f]) - root_);
+      to.y() = feet_now_[f].y() + kStepHeight * std::sin(M_PI * s);
+      delta = to - feet_now_[f];
+      if (step_[f] >= step_frames) {
+        step_[f] = -1;  // landed where the pose is: pinned there
+        locked_[f] = true;
+        lock_[f] = world;
+      }
+    } else {
       w = std::clamp(
           (stats_->release_height - above) / (stats_->release_height - stats_->contact_height), 0.0,
           1.0);
