@@ -61,7 +61,8 @@ TEST_F(ToolsTest, TrainPublishesAVersionAndEvalPrintsTheTable) {
                  " --model_root=" + dir_.File("models") +
                  " --model=face --seqs=2 --length=200 --pca=2 --clusters=4 --max_clips=2000");
   ASSERT_EQ(e.code, 0) << e.output;
-  for (const char* row : {"| GT", "| Random-5", "| SRandom-5", "| VQ-VAE-F"}) {
+  for (const char* row : {"| GT", "| Training data itself", "| Random-5", "| SRandom-5",
+                          "| VQ-VAE reconstruction of the training clips", "| VQ-VAE-F"}) {
     EXPECT_NE(e.output.find(row), std::string::npos) << row << "\n" << e.output;
   }
 }
