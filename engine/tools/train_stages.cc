@@ -521,26 +521,22 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       // two face folds by noise and lost by 1.3x in undriven-eval's own
       // seeds, while all K tokens stayed within a few percent of uniform
       // tokens on every fold (RESULTS §7.1).
-      double best_k_score = 0;
-      bool first_k = true;
+      top_k = K;
+      bool first_t = true;
       for (double temp : {1.0, 2.0, 3.0, 5.0}) {
-        for (int k : {K}) {
-          double a = 0, b = 0;
-          if (absl::Status s = score(kind, k, temp, &a, &b); !s.ok()) return s;
-          const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", k)
-                                              : absl::StrCat("eval.source.autoregressive.top_k.", k,
-                                                             ".temperature.", temp);
-          ckpt.config[key + ".fd5"] = absl::StrCat(a);
-          ckpt.config[key + ".fd10"] = absl::StrCat(b);
-          std::printf("mode: autoregressive top-%-3d T %.0f FD-5 %.4f FD-10 %.4f\n", k, temp, a, b);
-          if (first_k || a + b < best_k_score) {
-            best_k_score = a + b;
-            fd5 = a;
-            fd10 = b;
-            top_k = k;
-            temperature = temp;
-            first_k = false;
-          }
+        double a = 0, b = 0;
+        if (absl::Status s = score(kind, K, temp, &a, &b); !s.ok()) return s;
+        const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", K)
+                                            : absl::StrCat("eval.source.autoregressive.top_k.", K,
+                                                           ".temperature.", temp);
+        ckpt.config[key + ".fd5"] = absl::StrCat(a);
+        ckpt.config[key + ".fd10"] = absl::StrCat(b);
+        std::printf("mode: autoregressive top-%-3d T %.0f FD-5 %.4f FD-10 %.4f\n", K, temp, a, b);
+        if (first_t || a + b < fd5 + fd10) {
+          fd5 = a;
+          fd10 = b;
+          temperature = temp;
+          first_t = false;
         }
       }
       ckpt.config[kDefaultTopKKey] = absl::StrCat(top_k);
