@@ -27,11 +27,15 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/flags/flag.h"
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
 #include "absl/synchronization/mutex.h"
 #include "client/client.h"
 #include "client/livelink_udp.h"
@@ -112,6 +116,9 @@ ABSL_FLAG(int, count, 100, "crowd: characters in the crowd");
 ABSL_FLAG(int, first_character, 0,
           "crowd: stream characters from this index on (the others go on moving unseen)");
 ABSL_FLAG(int, characters, 0, "crowd: stream this many characters (0: to the last)");
+ABSL_FLAG(std::string, watch, "",
+          "crowd: stream only these characters, wherever they are (e.g. 3,17,200-299; the "
+          "others go on moving unseen); instead of --first_character / --characters");
 ABSL_FLAG(bool, quantize, false,
           "crowd: 16-bit fixed-point values (half the bytes; error at most half a step of each "
           "channel's range / 65535)");
@@ -141,7 +148,8 @@ constexpr char kUsage[] =
     "  tokens  what each token looks like (decoded frame summary, training frequency)\n"
     "  encode  the tokens of a take (--file: Live Link CSV or BVH), as push segments\n"
     "  crowd   a crowd of --count characters over one stream for --seconds (--format=summary\n"
-    "          prints a line a second; --format=csv --out=F writes every character's frames)\n"
+    "          prints a line a second; --format=csv --out=F writes every character's frames;\n"
+    "          --first_character/--characters or --watch=3,17,200-299: only those characters)\n"
     "  reload  ask the server to look for new model versions\n"
     "  health  grpc.health.v1 Check (--model: one model): prints the status, exit 0 if SERVING";
 
@@ -816,6 +824,29 @@ absl::Status Web(MotionClient& client, double seconds) {
   return absl::OkStatus();
 }
 
+// "3,17,200-299" into ascending character indices inside a crowd of `count`.
+absl::StatusOr<std::vector<uint32_t>> ParseCharacterSet(const std::string& text, int count) {
+  std::vector<uint32_t> set;
+  for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipWhitespace())) {
+    part = absl::StripAsciiWhitespace(part);
+    const std::vector<absl::string_view> ends = absl::StrSplit(part, absl::MaxSplits('-', 1));
+    uint32_t lo = 0, hi = 0;
+    if (!absl::SimpleAtoi(ends[0], &lo) || !absl::SimpleAtoi(ends.back(), &hi) || hi < lo) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--watch: '", part, "' is not an index or a range lo-hi"));
+    }
+    if (hi >= static_cast<uint32_t>(count)) {
+      return absl::InvalidArgumentError(absl::StrCat("--watch: ", hi, " is past the crowd's ",
+                                                     count, " characters (0..", count - 1, ")"));
+    }
+    for (uint32_t c = lo; c <= hi; ++c) set.push_back(c);
+  }
+  if (set.empty()) return absl::InvalidArgumentError("--watch names no character");
+  std::sort(set.begin(), set.end());
+  set.erase(std::unique(set.begin(), set.end()), set.end());
+  return set;
+}
+
 // `undriven crowd`: a crowd over one stream. Checks what it receives as an
 // avatar client must rely on it: ticks without gaps, every character once
 // per tick, in order.
@@ -832,6 +863,19 @@ absl::Status CrowdCommand(MotionClient& client,
     return absl::InvalidArgumentError(absl::StrCat(
         "--first_character + --characters must be <= --count=", count, " (--characters=0: all)"));
   const uint32_t end_char = static_cast<uint32_t>(watched == 0 ? count : first_char + watched);
+  // The characters each tick must carry, in order.
+  std::vector<uint32_t> expect;
+  const std::string watch = absl::GetFlag(FLAGS_watch);
+  if (!watch.empty()) {
+    if (specified.count("first_character") || specified.count("characters"))
+      return absl::InvalidArgumentError(
+          "--watch and --first_character / --characters are exclusive");
+    absl::StatusOr<std::vector<uint32_t>> set = ParseCharacterSet(watch, count);
+    if (!set.ok()) return set.status();
+    expect = *std::move(set);
+  } else {
+    for (uint32_t c = static_cast<uint32_t>(first_char); c < end_char; ++c) expect.push_back(c);
+  }
   std::string format = absl::GetFlag(FLAGS_format);
   if (!specified.count("format")) format = "summary";
   if (absl::Status s = CheckChoice("format", format, {"summary", "csv"}); !s.ok()) return s;
@@ -878,7 +922,7 @@ absl::Status CrowdCommand(MotionClient& client,
                h.stream().fps());
   int64_t ticks = 0, frames = 0, bytes = 0, messages = 0;
   uint64_t next_tick = 0;
-  uint32_t next_char = static_cast<uint32_t>(first_char);
+  size_t pos = 0;  // of the tick's next character in `expect`
   absl::Status bad;
   std::vector<float> values;
   const auto t0 = std::chrono::steady_clock::now();
@@ -890,18 +934,26 @@ absl::Status CrowdCommand(MotionClient& client,
           bad = s;
           return false;
         }
-        if (f.tick() != next_tick || f.first_character() != next_char) {
-          bad = absl::DataLossError(absl::StrCat("expected tick ", next_tick, " from character ",
-                                                 next_char, ", got tick ", f.tick(), " from ",
-                                                 f.first_character()));
-          return false;
+        const bool named = f.character_indices_size() > 0;
+        auto character = [&](uint32_t i) {
+          return named ? f.character_indices(static_cast<int>(i)) : f.first_character() + i;
+        };
+        for (uint32_t i = 0; i < f.characters(); ++i) {
+          if (f.tick() != next_tick || pos + i >= expect.size() ||
+              character(i) != expect[pos + i]) {
+            bad = absl::DataLossError(absl::StrCat(
+                "expected tick ", next_tick, " with character ",
+                pos + i < expect.size() ? absl::StrCat(expect[pos + i]) : "none (tick complete)",
+                ", got tick ", f.tick(), " with character ", character(i)));
+            return false;
+          }
         }
         ++messages;
         bytes += static_cast<int64_t>(f.ByteSizeLong());
         frames += f.characters();
         if (out) {
           for (uint32_t i = 0; i < f.characters(); ++i) {
-            const uint32_t c = f.first_character() + i;
+            const uint32_t c = character(i);
             const uint64_t seq = h.first_sequences(static_cast<int>(c)) + f.tick();
             std::fprintf(out, "%llu,%u,%llu,%.6f,%d,%lld",
                          static_cast<unsigned long long>(f.tick()), c,
@@ -913,9 +965,9 @@ absl::Status CrowdCommand(MotionClient& client,
             std::fprintf(out, "\n");
           }
         }
-        next_char = f.first_character() + f.characters();
-        if (next_char < end_char) return true;
-        next_char = static_cast<uint32_t>(first_char);
+        pos += f.characters();
+        if (pos < expect.size()) return true;
+        pos = 0;
         ++next_tick;
         ++ticks;
         const auto now = std::chrono::steady_clock::now();
@@ -929,18 +981,23 @@ absl::Status CrowdCommand(MotionClient& client,
         }
         return ticks < want_ticks;
       },
-      static_cast<uint32_t>(first_char), static_cast<uint32_t>(watched));
+      watch.empty() ? static_cast<uint32_t>(first_char) : 0,
+      watch.empty() ? static_cast<uint32_t>(watched) : 0,
+      watch.empty() ? std::vector<uint32_t>{} : expect);
   if (out) std::fclose(out);
   absl::StatusOr<uint64_t> closed = client.CloseCrowd(h.crowd_id());
   if (!bad.ok()) return bad;
   if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
   const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   std::printf(
-      "crowd=%s characters=%d streamed=%u..%u ticks=%lld character_frames=%lld expected=%lld "
+      "crowd=%s characters=%d streamed=%s ticks=%lld character_frames=%lld expected=%lld "
       "gaps=0 messages=%lld bytes=%lld seconds=%.2f MB/s=%.2f\n",
-      h.crowd_id().c_str(), count, static_cast<unsigned>(first_char), end_char - 1,
+      h.crowd_id().c_str(), count,
+      (watch.empty() ? absl::StrCat(first_char, "..", end_char - 1)
+                     : absl::StrCat(expect.size(), " watched"))
+          .c_str(),
       static_cast<long long>(ticks), static_cast<long long>(frames),
-      static_cast<long long>(want_ticks * (end_char - first_char)),
+      static_cast<long long>(want_ticks * static_cast<int64_t>(expect.size())),
       static_cast<long long>(messages), static_cast<long long>(bytes), el, bytes / el / 1e6);
   if (!closed.ok()) return FromServer(closed.status());
   return absl::OkStatus();

@@ -235,13 +235,15 @@ absl::StatusOr<uint64_t> MotionClient::CloseCrowd(const std::string& crowd) {
 
 absl::Status MotionClient::SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
                                           const CrowdFramesFn& on_frames, uint32_t first_character,
-                                          uint32_t characters) {
+                                          uint32_t characters,
+                                          const std::vector<uint32_t>& character_indices) {
   grpc::ClientContext ctx;
   Prepare(&ctx, /*unary=*/false);
   v1::SubscribeCrowdRequest req;
   req.set_crowd_id(crowd);
   req.set_first_character(first_character);
   req.set_characters(characters);
+  req.mutable_character_indices()->Add(character_indices.begin(), character_indices.end());
   std::unique_ptr<grpc::ClientReader<v1::CrowdStreamMessage>> reader =
       motion_->SubscribeCrowd(&ctx, req);
   return ReadFrameStream(
@@ -259,6 +261,21 @@ absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFra
         absl::StrCat("CrowdFrames: characters [", frames.first_character(), ", ",
                      static_cast<uint64_t>(frames.first_character()) + n, ") pass the crowd of ",
                      header.count()));
+  }
+  if (frames.character_indices_size() > 0) {
+    if (static_cast<size_t>(frames.character_indices_size()) != n) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("CrowdFrames: ", frames.character_indices_size(), " character_indices for ",
+                       n, " characters"));
+    }
+    for (int k = 0; k < frames.character_indices_size(); ++k) {
+      const uint32_t i = frames.character_indices(k);
+      if (i >= header.count() || (k > 0 && i <= frames.character_indices(k - 1))) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("CrowdFrames.character_indices[", k, "] = ", i,
+                         ": not ascending inside the crowd of ", header.count()));
+      }
+    }
   }
   if (static_cast<size_t>(frames.tokens_size()) != n ||
       static_cast<size_t>(frames.model_versions_size()) != n) {

@@ -116,10 +116,13 @@ class MotionClient {
   using CrowdHeaderFn = std::function<void(const v1::CrowdHeader&)>;
   using CrowdFramesFn = std::function<bool(const v1::CrowdFrames&)>;  // false: stop
   // Reads a crowd's stream to its end, as Subscribe: characters
-  // [first_character, first_character + characters) (characters 0: to the last).
+  // [first_character, first_character + characters) (characters 0: to the last),
+  // or, when `character_indices` is not empty (the range then 0, 0), exactly
+  // those (strictly ascending).
   absl::Status SubscribeCrowd(const std::string& crowd, const CrowdHeaderFn& on_header,
                               const CrowdFramesFn& on_frames, uint32_t first_character = 0,
-                              uint32_t characters = 0);
+                              uint32_t characters = 0,
+                              const std::vector<uint32_t>& character_indices = {});
 
  private:
   // The deadline (unary calls) and the API key.
@@ -133,7 +136,9 @@ class MotionClient {
 // The values of `frames` as floats (characters x dim, character-major),
 // decoded per the header's encoding (CROWD_ENCODING_UINT16: offset + scale
 // * q). InvalidArgument naming the field when the message does not fit the
-// header (wrong counts or sizes, characters past the crowd).
+// header (wrong counts or sizes, characters past the crowd, named characters
+// out of order). Frame i is character first_character + i, or
+// character_indices[i] when the message names them.
 absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFrames& frames,
                                std::vector<float>* values);
 

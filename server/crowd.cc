@@ -67,16 +67,17 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
   }
 }
 
-bool Crowd::Attach(CrowdSink* sink, absl::Time, int first, int end) {
+bool Crowd::Attach(CrowdSink* sink, absl::Time, int first, int end, std::vector<int> indices) {
   absl::MutexLock l(&mu_);
   if (closed_) return false;
   if (sink_ != nullptr && sink_ != sink) sink_->OnReplaced(this);
   sink_ = sink;
-  // A new subscriber starts at a tick's first character (of its range): the
-  // tick the last one was in the middle of is sent again, whole.
+  // A new subscriber starts at a tick's first character (of its range or
+  // set): the tick the last one was in the middle of is sent again, whole.
   sub_first_ = first;
   sub_end_ = end;
-  cursor_ = first;
+  sub_set_ = std::move(indices);
+  cursor_ = sub_set_.empty() ? first : 0;
   sink_->OnCrowdReady(this);
   return true;
 }
@@ -161,41 +162,68 @@ void Crowd::NotifySink() {
   if (sink_) sink_->OnCrowdReady(this);
 }
 
+void Crowd::PackValues(const float* v, int n, undriven::v1::CrowdFrames* out) const {
+  const size_t values = static_cast<size_t>(n) * static_cast<size_t>(dim_);
+  if (!options_.quantized) {
+    out->mutable_values()->Add(v, v + values);
+    return;
+  }
+  std::string* q = out->mutable_quantized();
+  const size_t at = q->size();
+  q->resize(at + values * 2);
+  unsigned char* p = reinterpret_cast<unsigned char*>(q->data()) + at;
+  const float* lo = quant_lo_.data();
+  const float* inv = quant_inv_.data();
+  for (int k = 0; k < n; ++k) {
+    for (int c = 0; c < dim_; ++c, ++v, p += 2) {
+      // QuantizeValue with the reciprocal (constant channels: inv 0, code 0).
+      const float x = (*v - lo[c]) * inv[c] + 0.5f;
+      const uint16_t code = x <= 0 ? 0 : x >= 65535.0f ? 65535 : static_cast<uint16_t>(x);
+      p[0] = static_cast<unsigned char>(code & 0xff);
+      p[1] = static_cast<unsigned char>(code >> 8);
+    }
+  }
+}
+
 bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
   const Block& b = ring_[static_cast<size_t>(head_)];
-  const int n = std::min(per_message_, sub_end_ - cursor_);
-  out->set_tick(b.tick);
-  out->set_first_character(static_cast<uint32_t>(cursor_));
-  out->set_characters(static_cast<uint32_t>(n));
-  const float* v = b.values.col(cursor_).data();
+  const bool named = !sub_set_.empty();
+  const int end = named ? static_cast<int>(sub_set_.size()) : sub_end_;
+  const int n = std::min(per_message_, end - cursor_);
   const size_t values = static_cast<size_t>(n) * static_cast<size_t>(dim_);
+  out->set_tick(b.tick);
+  out->set_characters(static_cast<uint32_t>(n));
   if (options_.quantized) {
-    std::string* q = out->mutable_quantized();
-    q->resize(values * 2);
-    unsigned char* p = reinterpret_cast<unsigned char*>(q->data());
-    const float* lo = quant_lo_.data();
-    const float* inv = quant_inv_.data();
-    for (int k = 0; k < n; ++k) {
-      for (int c = 0; c < dim_; ++c, ++v, p += 2) {
-        // QuantizeValue with the reciprocal (constant channels: inv 0, code 0).
-        const float x = (*v - lo[c]) * inv[c] + 0.5f;
-        const uint16_t code = x <= 0 ? 0 : x >= 65535.0f ? 65535 : static_cast<uint16_t>(x);
-        p[0] = static_cast<unsigned char>(code & 0xff);
-        p[1] = static_cast<unsigned char>(code >> 8);
-      }
-    }
+    out->mutable_quantized()->reserve(values * 2);
   } else {
     out->mutable_values()->Reserve(static_cast<int>(values));
-    out->mutable_values()->Add(v, v + values);
   }
-  out->mutable_tokens()->Add(b.tokens.begin() + cursor_, b.tokens.begin() + cursor_ + n);
-  out->mutable_model_versions()->Add(b.versions.begin() + cursor_,
-                                     b.versions.begin() + cursor_ + n);
+  if (named) {
+    // A set: each character's column on its own (they are not adjacent).
+    const int* idx = sub_set_.data() + cursor_;
+    out->set_first_character(static_cast<uint32_t>(idx[0]));
+    out->mutable_character_indices()->Reserve(n);
+    out->mutable_tokens()->Reserve(n);
+    out->mutable_model_versions()->Reserve(n);
+    for (int k = 0; k < n; ++k) {
+      const size_t c = static_cast<size_t>(idx[k]);
+      out->add_character_indices(static_cast<uint32_t>(c));
+      PackValues(b.values.col(idx[k]).data(), 1, out);
+      out->add_tokens(b.tokens[c]);
+      out->add_model_versions(b.versions[c]);
+    }
+  } else {
+    out->set_first_character(static_cast<uint32_t>(cursor_));
+    PackValues(b.values.col(cursor_).data(), n, out);
+    out->mutable_tokens()->Add(b.tokens.begin() + cursor_, b.tokens.begin() + cursor_ + n);
+    out->mutable_model_versions()->Add(b.versions.begin() + cursor_,
+                                       b.versions.begin() + cursor_ + n);
+  }
   frames_sent_ += static_cast<uint64_t>(n);
   stalled_since_ = absl::InfiniteFuture();
   cursor_ += n;
-  if (cursor_ < sub_end_) return false;
-  cursor_ = sub_first_;
+  if (cursor_ < end) return false;
+  cursor_ = named ? 0 : sub_first_;
   head_ = (head_ + 1) % static_cast<int>(ring_.size());
   --ready_;
   return true;

@@ -64,8 +64,10 @@ class Crowd {
 
   // --- any thread ---
   // `sink` takes the stream over, for characters [first, end) (REQUIRES:
-  // 0 <= first < end <= count()).
-  bool Attach(CrowdSink* sink, absl::Time now, int first, int end) ABSL_LOCKS_EXCLUDED(mu_);
+  // 0 <= first < end <= count()) or, when `indices` is not empty, for those
+  // characters (REQUIRES: strictly ascending, each in [0, count())).
+  bool Attach(CrowdSink* sink, absl::Time now, int first, int end, std::vector<int> indices = {})
+      ABSL_LOCKS_EXCLUDED(mu_);
   void Detach(CrowdSink* sink, absl::Time now) ABSL_LOCKS_EXCLUDED(mu_);
   // Ends the crowd: ticks still buffered are sent, then `status`.
   void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
@@ -93,9 +95,9 @@ class Crowd {
   // --- with mu_ held (CrowdSink callbacks) ---
   absl::Mutex& mu() ABSL_LOCK_RETURNED(mu_) { return mu_; }
   bool HasFramesLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return ready_ > 0; }
-  // Fills `out` with the next characters of the oldest buffered tick (at
-  // most max_characters_per_message); true when that finished the tick (its
-  // block is free again: the engine may be waiting for it).
+  // Fills `out` with the next subscribed characters of the oldest buffered
+  // tick (at most max_characters_per_message); true when that finished the
+  // tick (its block is free again: the engine may be waiting for it).
   bool TakeLocked(undriven::v1::CrowdFrames* out) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool ClosedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return closed_; }
   bool DrainedLocked(absl::Status* status) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -115,6 +117,9 @@ class Crowd {
   const int dim_;
   int per_message_;
   Eigen::VectorXf quant_lo_, quant_scale_, quant_inv_;
+  // Appends the values of `n` characters (dim floats each, contiguous from
+  // `v`) to `out` in the crowd's encoding.
+  void PackValues(const float* v, int n, undriven::v1::CrowdFrames* out) const;
   undriven::v1::CrowdHeader header_;
   std::vector<Block> ring_;
 
@@ -123,11 +128,15 @@ class Crowd {
   absl::Duration lead_ = absl::ZeroDuration();
 
   mutable absl::Mutex mu_;
-  int head_ ABSL_GUARDED_BY(mu_) = 0;       // oldest committed block
-  int ready_ ABSL_GUARDED_BY(mu_) = 0;      // committed blocks not yet sent
-  int cursor_ ABSL_GUARDED_BY(mu_) = 0;     // the head block's next character to send
-  int sub_first_ ABSL_GUARDED_BY(mu_) = 0;  // the subscriber's characters: [first, end)
+  int head_ ABSL_GUARDED_BY(mu_) = 0;   // oldest committed block
+  int ready_ ABSL_GUARDED_BY(mu_) = 0;  // committed blocks not yet sent
+  // The subscriber's characters: [sub_first_, sub_end_), or sub_set_ when it
+  // is not empty. cursor_: the head block's next character to send (for a
+  // set, its position in sub_set_).
+  int cursor_ ABSL_GUARDED_BY(mu_) = 0;
+  int sub_first_ ABSL_GUARDED_BY(mu_) = 0;
   int sub_end_ ABSL_GUARDED_BY(mu_) = 0;
+  std::vector<int> sub_set_ ABSL_GUARDED_BY(mu_);
   CrowdSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
   absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
   absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();

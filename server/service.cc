@@ -299,6 +299,33 @@ class DriveReactor
   undriven::v1::DriveRequest req_;
 };
 
+// A subscriber's named characters (SubscribeCrowdRequest.character_indices)
+// into `set`: strictly ascending, inside a crowd of `count`, not mixed with
+// a range.
+absl::Status CheckCharacterSet(const undriven::v1::SubscribeCrowdRequest& req, int count,
+                               std::vector<int>* set) {
+  if (req.first_character() != 0 || req.characters() != 0) {
+    return absl::InvalidArgumentError(
+        "character_indices and a range (first_character, characters) are exclusive");
+  }
+  set->reserve(static_cast<size_t>(req.character_indices_size()));
+  for (int k = 0; k < req.character_indices_size(); ++k) {
+    const uint32_t i = req.character_indices(k);
+    if (i >= static_cast<uint32_t>(count)) {
+      return absl::InvalidArgumentError(absl::StrCat("character_indices[", k, "] = ", i,
+                                                     " is past the crowd's ", count,
+                                                     " characters (0..", count - 1, ")"));
+    }
+    if (!set->empty() && static_cast<int>(i) <= set->back()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("character_indices[", k, "] = ", i, " after ", set->back(),
+                       ": the indices must be strictly ascending (each character once)"));
+    }
+    set->push_back(static_cast<int>(i));
+  }
+  return absl::OkStatus();
+}
+
 // Sends a crowd's ticks: the header, CrowdFrames as the engine commits
 // ticks, then a StreamStatus.
 class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>,
@@ -317,7 +344,11 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
       const uint64_t count = static_cast<uint64_t>((*c)->count());
       const uint64_t first = req.first_character();
       const uint64_t n = req.characters() == 0 && first < count ? count - first : req.characters();
-      if (first >= count) {
+      if (req.character_indices_size() > 0) {
+        if (absl::Status st = CheckCharacterSet(req, static_cast<int>(count), &set_); !st.ok()) {
+          c = st;
+        }
+      } else if (first >= count) {
         c = absl::InvalidArgumentError(absl::StrCat("first_character ", first,
                                                     " is past the crowd's ", count,
                                                     " characters (0..", count - 1, ")"));
@@ -349,7 +380,7 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
 
  private:
   bool AttachToEntity() override {
-    return entity_->Attach(this, service_->clock()->Now(), first_, end_);
+    return entity_->Attach(this, service_->clock()->Now(), first_, end_, std::move(set_));
   }
   void SetHeader(undriven::v1::CrowdStreamMessage* m) override {
     *m->mutable_header() = entity_->header();
@@ -381,6 +412,7 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
 
   bool room_made_ = false;
   int first_ = 0, end_ = 0;  // the characters streamed
+  std::vector<int> set_;     // or these (SubscribeCrowdRequest.character_indices)
 };
 
 absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,

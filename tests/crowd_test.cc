@@ -339,43 +339,58 @@ class CrowdServiceTest : public ::testing::Test {
   struct Received {
     v1::CrowdHeader header;
     int ticks = 0;
+    uint64_t first_tick = 0;
     std::vector<std::vector<float>> last;  // per tick: every character's values
     std::vector<std::vector<int>> tokens;
     absl::Status status, decode = absl::OkStatus();
     bool in_order = true;
   };
   // Reads `ticks` whole ticks of characters [from, from + characters)
-  // (characters 0: to the last).
-  Received Read(const std::string& id, int ticks, uint32_t from = 0, uint32_t characters = 0) {
+  // (characters 0: to the last), or of `set` when it is not empty.
+  Received Read(const std::string& id, int ticks, uint32_t from = 0, uint32_t characters = 0,
+                const std::vector<uint32_t>& set = {}) {
     Received r;
     uint64_t tick = 0;
     bool first = true;
-    uint32_t next = from;
+    std::vector<uint32_t> expect = set;  // a tick's characters, in order
+    size_t pos = 0;
     std::vector<float> values, all;
     std::vector<int> toks;
     r.status = client_->SubscribeCrowd(
-        id, [&](const v1::CrowdHeader& h) { r.header = h; },
+        id,
+        [&](const v1::CrowdHeader& h) {
+          r.header = h;
+          const uint32_t end = characters ? from + characters : h.count();
+          for (uint32_t c = from; set.empty() && c < end; ++c) expect.push_back(c);
+        },
         [&](const v1::CrowdFrames& f) {
           absl::Status s = DecodeCrowdFrames(r.header, f, &values);
           if (!s.ok()) r.decode = s;
-          if (first) tick = f.tick();  // a later subscriber starts where the crowd is
+          if (first) r.first_tick = tick = f.tick();  // a later subscriber starts where it is
           first = false;
-          r.in_order &= f.tick() == tick && f.first_character() == next;
+          // A range's messages name no characters; a set's name each one.
+          const int named = set.empty() ? 0 : static_cast<int>(f.characters());
+          r.in_order &= f.tick() == tick && f.character_indices_size() == named;
+          for (uint32_t i = 0; i < f.characters(); ++i) {
+            const uint32_t c =
+                named ? f.character_indices(static_cast<int>(i)) : f.first_character() + i;
+            r.in_order &= pos + i < expect.size() && c == expect[pos + i];
+          }
           all.insert(all.end(), values.begin(), values.end());
           toks.insert(toks.end(), f.tokens().begin(), f.tokens().end());
-          next = f.first_character() + f.characters();
-          if (next == (characters ? from + characters : r.header.count())) {
+          pos += f.characters();
+          if (pos >= expect.size()) {
             r.last.push_back(all);
             r.tokens.push_back(toks);
             all.clear();
             toks.clear();
-            next = from;
+            pos = 0;
             ++tick;
             ++r.ticks;
           }
           return r.ticks < ticks;
         },
-        from, characters);
+        from, characters, set);
     return r;
   }
 
@@ -456,6 +471,60 @@ TEST_F(CrowdServiceTest, ASubscriberGetsJustTheCharactersItAsksFor) {
   EXPECT_NE(over.status.message().find("first_character + characters = 105"), std::string::npos)
       << over.status;
   EXPECT_TRUE(client_->CloseCrowd(c->crowd_id()).ok());
+}
+
+// Characters wherever their indices fall (the ones in view): each tick
+// carries exactly those, named, with the values a whole-crowd subscriber
+// gets for them; a bad set is refused naming the problem and leaves the
+// crowd streaming.
+TEST_F(CrowdServiceTest, ASubscriberNamesTheCharactersItShows) {
+  for (v1::CrowdEncoding enc : {v1::CROWD_ENCODING_FLOAT, v1::CROWD_ENCODING_UINT16}) {
+    SCOPED_TRACE(enc);
+    // Two crowds alike (same seed; tokens held: deterministic).
+    v1::CreateCrowdRequest req = Request(100, v1::MODE_TOKENS);
+    req.mutable_defaults()->set_fallback_mode(v1::MODE_TOKENS);
+    req.set_encoding(enc);
+    req.set_max_characters_per_message(2);  // a set spans messages
+    absl::StatusOr<v1::CreateCrowdResponse> whole = client_->CreateCrowd(req);
+    absl::StatusOr<v1::CreateCrowdResponse> some = client_->CreateCrowd(req);
+    ASSERT_TRUE(whole.ok() && some.ok());
+    const std::vector<uint32_t> set = {3, 40, 41, 57, 99};
+    Received a = Read(whole->crowd_id(), 4);
+    Received b = Read(some->crowd_id(), 4, 0, 0, set);
+    ASSERT_TRUE(b.decode.ok()) << b.decode;
+    EXPECT_TRUE(b.in_order);
+    ASSERT_EQ(b.ticks, 4);
+    ASSERT_EQ(a.first_tick, b.first_tick);  // both from their buffered start
+    const size_t d = static_cast<size_t>(a.header.stream().dim());
+    for (size_t t = 0; t < b.last.size(); ++t) {
+      ASSERT_EQ(b.last[t].size(), set.size() * d);
+      for (size_t k = 0; k < set.size(); ++k) {
+        for (size_t j = 0; j < d; ++j) {
+          ASSERT_EQ(b.last[t][k * d + j], a.last[t][set[k] * d + j]) << t << " " << k;
+        }
+      }
+    }
+    // Out of order, repeated, past the crowd, mixed with a range: refused.
+    struct Bad {
+      std::vector<uint32_t> set;
+      uint32_t from;
+      const char* says;
+    };
+    for (const Bad& bad : {Bad{{40, 3}, 0, "character_indices[1] = 3 after 40"},
+                           Bad{{3, 3}, 0, "strictly ascending"},
+                           Bad{{3, 100}, 0, "character_indices[1] = 100 is past the crowd's 100"},
+                           Bad{{3}, 5, "exclusive"}}) {
+      Received r = Read(some->crowd_id(), 1, bad.from, 0, bad.set);
+      EXPECT_EQ(r.status.code(), absl::StatusCode::kInvalidArgument) << bad.says;
+      EXPECT_NE(r.status.message().find(bad.says), std::string::npos) << r.status;
+    }
+    // The crowd streams on for the next subscriber.
+    Received again = Read(some->crowd_id(), 2, 0, 0, {0, 99});
+    EXPECT_TRUE(again.in_order);
+    EXPECT_EQ(again.ticks, 2);
+    EXPECT_TRUE(client_->CloseCrowd(whole->crowd_id()).ok());
+    EXPECT_TRUE(client_->CloseCrowd(some->crowd_id()).ok());
+  }
 }
 
 TEST_F(CrowdServiceTest, SixteenBitValuesDecodeWithinTheStatedBound) {

@@ -350,6 +350,12 @@ TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
       " crowd --server=127.0.0.1:$port --count=7 --seconds=0.5 --fps=20 --quantize --format=csv "
       "--out=$log.csv; echo csv_rc=$?; echo rows=$(wc -l < $log.csv); head -c 120 $log.csv; "
       "echo; " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=300 --seconds=1 --watch=299,5,120-121 "
+      "--format=csv --out=$log.w.csv; echo watch_rc=$?; "
+      "echo watched=$(tail -n +2 $log.w.csv | cut -d, -f2 | sort -nu | tr \"\\n\" \" \"); " +
+      UNDRIVEN_CLI_BIN +
+      " crowd --server=127.0.0.1:$port --count=300 --watch=3,300; echo badwatch_rc=$?; " +
       UNDRIVEN_CLI_BIN + " crowd --server=127.0.0.1:$port --count=0; echo zero_rc=$?; " +
       UNDRIVEN_CLI_BIN +
       " crowd --server=127.0.0.1:$port --format=bvh; echo bvh_rc=$?; "
@@ -375,6 +381,17 @@ TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
   EXPECT_NE(r.output.find("tick,character,sequence,time_code,token,model_version,"),
             std::string::npos)
       << r.output;
+  // Characters named wherever they are: just those, in index order, every tick.
+  EXPECT_NE(r.output.find("characters=300 streamed=4 watched ticks=30 character_frames=120 "
+                          "expected=120 gaps=0"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("watch_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("watched=5 120 121 299\n"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--watch: 300 is past the crowd's 300 characters (0..299)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("badwatch_rc=2"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("--count must be >= 1"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("zero_rc=2"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("bvh_rc=2"), std::string::npos) << r.output;

@@ -108,6 +108,20 @@ OutputStats RangeOnlyStats(const NormStats& norm, const LowLevelPolicy* policy) 
   return s;
 }
 
+// A recorded count, `key`, into *out when the checkpoint has it: an integer
+// in [1, hi], or InvalidArgument naming the key and what it holds.
+absl::Status ReadRecordedCount(const Checkpoint& ckpt, const char* key, int hi, int* out) {
+  const auto it = ckpt.config.find(key);
+  if (it == ckpt.config.end()) return absl::OkStatus();
+  absl::StatusOr<int64_t> v = ckpt.GetInt(key);
+  if (!v.ok() || *v < 1 || *v > hi) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(key, " must be 1..", hi, ", got '", it->second, "'"));
+  }
+  *out = static_cast<int>(*v);
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::StatusOr<std::shared_ptr<const MotionModel>> LoadHeadModel(
@@ -196,14 +210,10 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     m->default_source_ = *k;
     m->default_source_recorded_ = true;
   }
-  if (ckpt.config.count(kDefaultTopKKey)) {
-    absl::StatusOr<int64_t> k = ckpt.GetInt(kDefaultTopKKey);
-    if (!k.ok() || *k < 1 || *k > m->codebook_size()) {
-      return absl::InvalidArgumentError(absl::StrCat(kDefaultTopKKey, " must be 1..",
-                                                     m->codebook_size(), ", got '",
-                                                     ckpt.config.at(kDefaultTopKKey), "'"));
-    }
-    m->default_top_k_ = static_cast<int>(*k);
+  if (absl::Status s =
+          ReadRecordedCount(ckpt, kDefaultTopKKey, m->codebook_size(), &m->default_top_k_);
+      !s.ok()) {
+    return s;
   }
   if (ckpt.config.count(kDefaultTemperatureKey)) {
     absl::StatusOr<double> t = ckpt.GetDouble(kDefaultTemperatureKey);
@@ -232,14 +242,10 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
       }
       m->head_source_ = *k;
     }
-    if (ckpt.config.count(kHeadTopKKey)) {
-      absl::StatusOr<int64_t> k = ckpt.GetInt(kHeadTopKKey);
-      if (!k.ok() || *k < 1 || *k > m->head_->codebook_size()) {
-        return absl::InvalidArgumentError(absl::StrCat(kHeadTopKKey, " must be 1..",
-                                                       m->head_->codebook_size(), ", got '",
-                                                       ckpt.config.at(kHeadTopKKey), "'"));
-      }
-      m->head_top_k_ = static_cast<int>(*k);
+    if (absl::Status s =
+            ReadRecordedCount(ckpt, kHeadTopKKey, m->head_->codebook_size(), &m->head_top_k_);
+        !s.ok()) {
+      return s;
     }
     for (int i = 0; i < 3; ++i) {
       m->head_channels_[static_cast<size_t>(i)] = static_cast<int>(

@@ -124,6 +124,21 @@ class PackageTest(unittest.TestCase):
                                              characters=5))
         self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
         self.assertIn("past the crowd's 40 characters", e.exception.details())
+        # Characters wherever they are (the ones in view): 2, 7 and 39 only.
+        seen = list(self.client.subscribe_crowd(crowd.crowd_id, ticks=3,
+                                                character_indices=[2, 7, 39]))
+        self.assertEqual(len(seen), 3)
+        self.assertGreater(seen[0].tick, part[-1].tick)
+        for t in seen:
+            self.assertEqual(t.characters, [2, 7, 39])
+            self.assertEqual(t.sequences, [t.tick] * 3)
+            self.assertEqual(len(t.values), 3)
+            self.assertEqual(t.tokens[1], 5)
+        with self.assertRaises(grpc.RpcError) as e:
+            list(self.client.subscribe_crowd(crowd.crowd_id, ticks=1,
+                                             character_indices=[7, 2]))
+        self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("strictly ascending", e.exception.details())
         self.assertGreater(self.client.close_crowd(crowd.crowd_id), 40 * 12 - 1)
         with self.assertRaises(grpc.RpcError) as e:
             self.client.push_crowd_tokens(crowd.crowd_id, [(0, [(1, 1)], False)])

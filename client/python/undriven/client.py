@@ -74,12 +74,13 @@ def _frames(messages, limit: Optional[int]) -> Iterator[Frame]:
 
 
 class CrowdTick(NamedTuple):
-    """One tick of a crowd: every character's frame, in character order."""
+    """One tick of a crowd: every streamed character's frame, in character order."""
     tick: int
     sequences: List[int]       # per character: first_sequences[i] + tick
     tokens: List[int]
     model_versions: List[int]
     values: List[List[float]]  # per character, raw values in feature order
+    characters: List[int]      # which character each entry is
 
 
 def decode_crowd_frames(header, frames) -> List[List[float]]:
@@ -88,6 +89,11 @@ def decode_crowd_frames(header, frames) -> List[List[float]]:
     n = frames.characters
     if frames.first_character + n > header.count:
         raise ValueError(f"CrowdFrames: characters past the crowd of {header.count}")
+    idx = frames.character_indices
+    if idx and (len(idx) != n or any(b <= a for a, b in zip(idx, idx[1:]))
+                or idx[-1] >= header.count):
+        raise ValueError(f"CrowdFrames.character_indices: {list(idx)[:8]}... is not {n} "
+                         f"ascending characters of the crowd of {header.count}")
     if header.encoding == motion_pb2.CROWD_ENCODING_UINT16:
         raw = frames.quantized
         if len(raw) != 2 * n * dim:
@@ -204,17 +210,20 @@ class Client:
         return self._stub.CreateCrowd(req, timeout=self._timeout, metadata=self._metadata)
 
     def subscribe_crowd(self, crowd_id: str, ticks: Optional[int] = None,
-                        first_character: int = 0,
-                        characters: int = 0) -> Iterator[CrowdTick]:
+                        first_character: int = 0, characters: int = 0,
+                        character_indices: Optional[Sequence[int]] = None
+                        ) -> Iterator[CrowdTick]:
         """The crowd's ticks, whole (every streamed character once, in order); stops after
         `ticks`. Streams characters [first_character, first_character + characters)
-        (characters 0: to the last); a CrowdTick then holds just those."""
+        (characters 0: to the last), or exactly `character_indices` (strictly ascending;
+        the range then left at 0, 0); a CrowdTick then holds just those."""
+        named = list(character_indices or [])
         call = self._stub.SubscribeCrowd(
             motion_pb2.SubscribeCrowdRequest(crowd_id=crowd_id, first_character=first_character,
-                                             characters=characters),
+                                             characters=characters, character_indices=named),
             metadata=self._metadata)
         header = None
-        end = None
+        expect = None  # the characters of a whole tick, in order
         n = 0
         parts = None
         try:
@@ -223,19 +232,24 @@ class Client:
                 if kind == "header":
                     header = m.header
                     end = first_character + characters if characters else header.count
+                    expect = named or list(range(first_character, end))
                 elif kind == "frames":
                     f = m.frames
-                    if f.first_character == first_character:
-                        parts = CrowdTick(f.tick, [], [], [], [])
-                    if parts is None or f.tick != parts.tick:
+                    got = (list(f.character_indices) if f.character_indices
+                           else list(range(f.first_character, f.first_character + f.characters)))
+                    if parts is None:
+                        parts = CrowdTick(f.tick, [], [], [], [], [])
+                    at = len(parts.characters)
+                    if f.tick != parts.tick or got != expect[at:at + len(got)]:
                         raise ValueError(f"crowd stream: tick {f.tick} from character "
                                          f"{f.first_character} does not continue the last")
                     parts.values.extend(decode_crowd_frames(header, f))
                     parts.tokens.extend(f.tokens)
                     parts.model_versions.extend(f.model_versions)
-                    if f.first_character + f.characters == end:
-                        parts.sequences.extend(
-                            s + f.tick for s in header.first_sequences[first_character:end])
+                    parts.characters.extend(got)
+                    if len(parts.characters) == len(expect):
+                        parts.sequences.extend(header.first_sequences[c] + f.tick
+                                               for c in expect)
                         yield parts
                         parts = None
                         n += 1
