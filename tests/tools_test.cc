@@ -246,6 +246,24 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   EXPECT_TRUE((*m)->has_policy() && (*m)->has_prior() && (*m)->has_fitted_output());
   EXPECT_TRUE((*m)->default_source_recorded());
 
+  // `mode` again: its records are that run's; one an earlier run left
+  // (another top-k) is gone.
+  {
+    absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "mine");
+    ASSERT_TRUE(ck.ok()) << ck.status();
+    ck->checkpoint.config["eval.source.autoregressive.top_k.3.fd5"] = "1";
+    ASSERT_TRUE(PublishVersion(dir_.File("models"), "mine", 0, ck->checkpoint).ok());
+    Result mode = RunCommand(tools_ + "/undriven-train mode --data=" + dir_.File("data") +
+                             " --out=" + dir_.File("models") + " --model=mine");
+    ASSERT_EQ(mode.code, 0) << mode.output;
+    absl::StatusOr<LoadedCheckpoint> after = ReadLatestVersion(dir_.File("models"), "mine");
+    ASSERT_TRUE(after.ok());
+    EXPECT_EQ(after->version, 3);
+    EXPECT_FALSE(after->checkpoint.config.count("eval.source.autoregressive.top_k.3.fd5"));
+    EXPECT_TRUE(after->checkpoint.config.count("eval.source.autoregressive.top_k.8.fd5"));
+    EXPECT_TRUE(after->checkpoint.config.count("eval.source.uniform.fd5"));
+  }
+
   Result again = RunCommand(all);
   EXPECT_NE(again.code, 0);
   EXPECT_NE(again.output.find("--resume continues it"), std::string::npos) << again.output;

@@ -4,8 +4,10 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <iterator>
 #include <memory>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -474,6 +476,11 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   for (const MotionClip& c : raw_test) ref.push_back(pca.Project(c.frames.cast<double>()));
   const uint64_t seed = 1;
   const int K = m.codebook_size();
+  // The records are this run's: an earlier run's (other top-k, other
+  // temperatures) would read as current.
+  for (auto it = ckpt.config.begin(); it != ckpt.config.end();) {
+    it = absl::StartsWith(it->first, "eval.source.") ? ckpt.config.erase(it) : std::next(it);
+  }
   double best_score = 0;
   TokenSourceKind best = TokenSourceKind::kUniform;
   bool first = true;
