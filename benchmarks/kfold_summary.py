@@ -69,6 +69,11 @@ def main():
     print("|---|" + "---|" * len(cols))
     for name in order:
         cells = []
+        # A row some folds' tables lack (added to undriven-eval later) says
+        # which folds its numbers are over.
+        have = [f for f, r in zip(present, per_fold) if name in r]
+        label = name if len(have) == len(present) else \
+            f"{name} (folds {', '.join(map(str, have))} only)"
         for c in cols:
             v = [number(r[name][c]) for r in per_fold if name in r and c in r[name]]
             v = [x for x in v if x is not None]
@@ -77,7 +82,7 @@ def main():
                 continue
             sd = statistics.stdev(v) if len(v) > 1 else 0.0
             cells.append(f"{statistics.mean(v):.3f} ± {sd:.3f} ({min(v):.3f}–{max(v):.3f})")
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        print(f"| {label} | " + " | ".join(cells) + " |")
     wins = {c: 0 for c in cols[:2]}
     lines = []
     for f, rows in zip(present, per_fold):
