@@ -101,15 +101,58 @@ double CpuSeconds(int pid) {
   return (std::stod(fields[11]) + std::stod(fields[12])) / ticks;
 }
 
-class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
+// What both readers share: the call, its end (status, Wait), Cancel, the
+// counts, and the measurement window: frames are counted while the steady
+// clock is in [*measure_from, *measure_until) (ticks), set once every
+// session exists, so frames that arrive while the run is being torn down are
+// not counted.
+template <typename Msg>
+class MeasuredReader : public grpc::ClientReadReactor<Msg> {
  public:
-  // Frames are counted while the steady clock is in [*measure_from,
-  // *measure_until) (ticks), set once every session exists: frames that
-  // arrive while the run is being torn down are not counted.
+  void OnDone(const grpc::Status& s) override {
+    std::lock_guard<std::mutex> l(mu_);
+    status_ = s;
+    done_ = true;
+    cv_.notify_all();
+  }
+  void Cancel() { ctx_.TryCancel(); }
+  void Wait() {
+    std::unique_lock<std::mutex> l(mu_);
+    cv_.wait(l, [&] { return done_; });
+  }
+  // Read after Wait().
+  int64_t frames_ = 0, gaps_ = 0;
+  grpc::Status status_;
+
+ protected:
+  MeasuredReader(const std::atomic<Clock::rep>* measure_from,
+                 const std::atomic<Clock::rep>* measure_until)
+      : measure_from_(measure_from), measure_until_(measure_until) {}
+  bool Measuring(Clock::time_point now) const {
+    const Clock::rep ticks = now.time_since_epoch().count();
+    return ticks >= measure_from_->load(std::memory_order_relaxed) &&
+           ticks < measure_until_->load(std::memory_order_relaxed);
+  }
+
+  grpc::ClientContext ctx_;
+  Msg msg_;
+
+ private:
+  const std::atomic<Clock::rep>* measure_from_;
+  const std::atomic<Clock::rep>* measure_until_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool done_ = false;
+};
+
+// One session's stream: each frame is due (its sequence - the first's) / fps
+// after the first arrived.
+class Reader : public MeasuredReader<v1::FrameStreamMessage> {
+ public:
   Reader(v1::MotionService::Stub* stub, const std::string& session,
          const std::atomic<Clock::rep>* measure_from, const std::atomic<Clock::rep>* measure_until,
          double fps)
-      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps) {
+      : MeasuredReader(measure_from, measure_until), fps_(fps) {
     req_.set_session_id(session);
     stub->async()->Subscribe(&ctx_, &req_, this);
     StartRead(&msg_);
@@ -129,9 +172,7 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
           first_seq_ = seq;
           t0_ = now;
         }
-        const Clock::rep ticks = now.time_since_epoch().count();
-        if (ticks >= measure_from_->load(std::memory_order_relaxed) &&
-            ticks < measure_until_->load(std::memory_order_relaxed)) {
+        if (Measuring(now)) {
           const double due = std::chrono::duration<double>(t0_ - Clock::time_point()).count() +
                              static_cast<double>(seq - first_seq_) / fps_;
           const double arrived = std::chrono::duration<double>(now - Clock::time_point()).count();
@@ -142,35 +183,14 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
     }
     StartRead(&msg_);
   }
-  void OnDone(const grpc::Status& s) override {
-    std::lock_guard<std::mutex> l(mu_);
-    status_ = s;
-    done_ = true;
-    cv_.notify_all();
-  }
-  void Cancel() { ctx_.TryCancel(); }
-  void Wait() {
-    std::unique_lock<std::mutex> l(mu_);
-    cv_.wait(l, [&] { return done_; });
-  }
-  // Read after Wait().
-  int64_t frames_ = 0, gaps_ = 0;
-  std::vector<double> lateness_;
-  grpc::Status status_;
+  std::vector<double> lateness_;  // read after Wait()
 
  private:
-  grpc::ClientContext ctx_;
   v1::SubscribeRequest req_;
-  v1::FrameStreamMessage msg_;
-  const std::atomic<Clock::rep>* measure_from_;
-  const std::atomic<Clock::rep>* measure_until_;
   Clock::time_point t0_;
   double fps_;
   bool have_seq_ = false;
   uint64_t first_seq_ = 0, last_seq_ = 0;
-  std::mutex mu_;
-  std::condition_variable cv_;
-  bool done_ = false;
 };
 
 // One crowd's stream: per message (one tick's frames of a range of
@@ -179,12 +199,12 @@ class Reader : public grpc::ClientReadReactor<v1::FrameStreamMessage> {
 // due at creation, a little before that), so a subscription that starts late
 // shows as lateness, not as a shifted schedule. Lateness is kept per message
 // with its number of character frames (a weighted sample).
-class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
+class CrowdReader : public MeasuredReader<v1::CrowdStreamMessage> {
  public:
   CrowdReader(v1::MotionService::Stub* stub, const std::string& crowd,
               const std::atomic<Clock::rep>* measure_from,
               const std::atomic<Clock::rep>* measure_until, double fps, Clock::time_point created)
-      : measure_from_(measure_from), measure_until_(measure_until), fps_(fps), t0_(created) {
+      : MeasuredReader(measure_from, measure_until), fps_(fps), t0_(created) {
     req_.set_crowd_id(crowd);
     stub->async()->SubscribeCrowd(&ctx_, &req_, this);
     StartRead(&msg_);
@@ -213,9 +233,7 @@ class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
         next_char_ = 0;
         ++tick_;
       }
-      const Clock::rep ticks = now.time_since_epoch().count();
-      if (ticks >= measure_from_->load(std::memory_order_relaxed) &&
-          ticks < measure_until_->load(std::memory_order_relaxed)) {
+      if (Measuring(now)) {
         const double late = std::chrono::duration<double>(now - t0_).count() -
                             static_cast<double>(f.tick() - first_tick_) / fps_;
         lateness_.emplace_back(std::max(0.0, late), f.characters());
@@ -224,35 +242,15 @@ class CrowdReader : public grpc::ClientReadReactor<v1::CrowdStreamMessage> {
     }
     StartRead(&msg_);
   }
-  void OnDone(const grpc::Status& s) override {
-    std::lock_guard<std::mutex> l(mu_);
-    status_ = s;
-    done_ = true;
-    cv_.notify_all();
-  }
-  void Cancel() { ctx_.TryCancel(); }
-  void Wait() {
-    std::unique_lock<std::mutex> l(mu_);
-    cv_.wait(l, [&] { return done_; });
-  }
-  int64_t frames_ = 0, gaps_ = 0;
   std::vector<std::pair<double, uint32_t>> lateness_;  // (seconds, character frames)
-  grpc::Status status_;
 
  private:
-  grpc::ClientContext ctx_;
   v1::SubscribeCrowdRequest req_;
-  v1::CrowdStreamMessage msg_;
-  const std::atomic<Clock::rep>* measure_from_;
-  const std::atomic<Clock::rep>* measure_until_;
   double fps_;
   uint64_t count_ = 0, tick_ = 0, first_tick_ = 0;
   uint32_t next_char_ = 0;
   Clock::time_point t0_;
   bool started_ = false;
-  std::mutex mu_;
-  std::condition_variable cv_;
-  bool done_ = false;
 };
 
 // The p-quantile of weighted samples.

@@ -415,6 +415,36 @@ TEST(Binaries, CrowdStreamsEveryCharacterEveryTick) {
   EXPECT_NE(r.output.find("bvh_rc=2"), std::string::npos) << r.output;
 }
 
+// The load generator against the shipped face: sessions and crowds are
+// read through, every frame in order (gaps=0), none broken.
+TEST(Binaries, LoadGeneratorReadsSessionsAndCrowdsWithoutGaps) {
+  const std::string script =
+      StartShippedFaceServer() + UNDRIVEN_LOAD_BIN +
+      " --server=127.0.0.1:$port --sessions=10 --seconds=1; echo sessions_rc=$?; " +
+      UNDRIVEN_LOAD_BIN +
+      " --server=127.0.0.1:$port --crowd --crowds=2 --characters=30 --seconds=1; "
+      "echo crowd_rc=$?; kill -TERM $pid; wait $pid";
+  Result r = RunCommand("bash -c '" + script + "' 2>&1");
+  EXPECT_NE(r.output.find("sessions_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("crowd_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("sessions=10 fps=30"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("crowds=2 characters=30 sessions=60"), std::string::npos) << r.output;
+  // Both lines: frames counted, no gap, no broken stream, every create served.
+  size_t lines = 0;
+  for (size_t at = r.output.find(" frames="); at != std::string::npos;
+       at = r.output.find(" frames=", at + 1)) {
+    ++lines;
+    EXPECT_NE(r.output.compare(at, 9, " frames=0"), 0) << r.output;
+  }
+  EXPECT_EQ(lines, 2u) << r.output;
+  size_t clean = 0;
+  for (size_t at = r.output.find("gaps=0 broken=0 create_failures=0"); at != std::string::npos;
+       at = r.output.find("gaps=0 broken=0 create_failures=0", at + 1)) {
+    ++clean;
+  }
+  EXPECT_EQ(clean, 2u) << r.output;
+}
+
 // SIGTERM drains (health NOT_SERVING, new sessions refused, the listener
 // up for --drain_seconds); a second SIGTERM during the drain exits at once.
 TEST(Binaries, ASecondSigtermEndsTheDrainAtOnce) {
