@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Mean and spread over folds of benchmarks/results/kfold_<kind>_fold<k>.md.
 
-usage: kfold_summary.py face|body K [work root]
+usage: kfold_summary.py face|body K [work root] [tag]
+A tag (kfold.sh's TAG, e.g. k256) reads kfold_<kind>_fold<k>_<tag>.md and the
+logs of models <kind>-<tag>-fold<k>.
 Reads each fold's first table (undriven-eval's FD table) and the fold's
 default token source from its mode log (<kind>-fold<k>.mode.log, a later
 `undriven-train mode` run) or else its training log, and prints one Markdown table:
@@ -45,11 +47,14 @@ def number(s):
 def main():
     kind, k = sys.argv[1], int(sys.argv[2])
     root = sys.argv[3] if len(sys.argv) > 3 else f"/tmp/undriven-kfold-{kind}"
+    tag = sys.argv[4] if len(sys.argv) > 4 else ""
+    model = f"{kind}-{tag}" if tag else kind
+    fold_table = lambda f: f"benchmarks/results/kfold_{kind}_fold{f}{'_' + tag if tag else ''}.md"
     cols = ["PCA FD-5", "PCA FD-10", "Vel FD-5"]
     per_fold, defaults, order = [], [], []
-    present = [f for f in range(k) if os.path.exists(f"benchmarks/results/kfold_{kind}_fold{f}.md")]
+    present = [f for f in range(k) if os.path.exists(fold_table(f))]
     for f in present:
-        header, rows = table(f"benchmarks/results/kfold_{kind}_fold{f}.md")
+        header, rows = table(fold_table(f))
         per_fold.append(rows)
         for name in rows:
             if name not in order:
@@ -57,14 +62,14 @@ def main():
         # A later `undriven-train mode` re-run (<kind>-fold<k>.mode.log) wins
         # over the choice the training's own mode stage made.
         m = None
-        for log, pattern in ((f"{kind}-fold{f}.mode.log", r"default token source (\w+)"),
-                             (f"{kind}-fold{f}.train.log", r"default tokens: (\w+)")):
+        for log, pattern in ((f"{model}-fold{f}.mode.log", r"default token source (\w+)"),
+                             (f"{model}-fold{f}.train.log", r"default tokens: (\w+)")):
             log = os.path.join(root, log)
             if m is None and os.path.exists(log):
                 m = re.search(pattern, open(log).read())
         defaults.append(m.group(1) if m else "uniform")
     done = "" if len(present) == k else f", folds {', '.join(map(str, present))} of {k}"
-    print(f"### {kind}: take-level {k}-fold cross-validation{done} (mean ± std, min–max over folds)\n")
+    print(f"### {kind}{' (' + tag + ')' if tag else ''}: take-level {k}-fold cross-validation{done} (mean ± std, min–max over folds)\n")
     print("| Method | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for name in order:

@@ -45,7 +45,7 @@ undriven_library(model
   SRCS model/motion_model.cc model/output_stage.cc model/token_catalogue.cc model/head_motion.cc
   DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::metrics
-       absl::status absl::statusor absl::strings)
+       absl::status absl::statusor absl::strings absl::str_format)
 
 undriven_binary(undriven-train
   SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc

@@ -102,6 +102,33 @@ TEST(MotionModel, TheRecordedTemperatureIsTheDefaultAndABadOneIsRefused) {
   }
 }
 
+// `mode`'s choice: the lowest mean of two seeds, but only a difference
+// larger than the seeds' own moves the default off uniform tokens.
+TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {
+  using K = TokenSourceKind;
+  // Body fold 3 (RESULTS §7.4): AR 1 % lower on one seed, the seeds 3-8 apart.
+  SourceChoice c = ChooseDefaultSource({{K::kUniform, 222.27, 214.42},
+                                        {K::kDataFrequency, 373.4, 359.6},
+                                        {K::kAutoregressive, 219.93, 212.0}});
+  EXPECT_EQ(c.kind, K::kUniform) << c.why;
+  EXPECT_NE(c.why.find("autoregressive is lower by"), std::string::npos) << c.why;
+  EXPECT_NE(c.why.find("uniform tokens kept"), std::string::npos) << c.why;
+  // 12 % lower with seeds 1-2 apart: AR.
+  c = ChooseDefaultSource({{K::kUniform, 168.3, 170.1}, {K::kAutoregressive, 148.3, 149.0}});
+  EXPECT_EQ(c.kind, K::kAutoregressive) << c.why;
+  EXPECT_NE(c.why.find("below uniform tokens"), std::string::npos) << c.why;
+  // A noisy winner: its own spread counts too.
+  c = ChooseDefaultSource({{K::kUniform, 100, 100}, {K::kDataFrequency, 80, 100}});
+  EXPECT_EQ(c.kind, K::kUniform) << c.why;
+  // Uniform lowest, or the only source.
+  EXPECT_EQ(ChooseDefaultSource({{K::kUniform, 90, 91}, {K::kDataFrequency, 95, 96}}).kind,
+            K::kUniform);
+  EXPECT_EQ(ChooseDefaultSource({{K::kUniform, 90, 91}}).kind, K::kUniform);
+  // No uniform score: the lowest mean.
+  EXPECT_EQ(ChooseDefaultSource({{K::kDataFrequency, 95, 96}, {K::kAutoregressive, 90, 99}}).kind,
+            K::kAutoregressive);
+}
+
 TEST(MotionModel, WithoutAPriorOnlyUniformTokens) {
   std::shared_ptr<const MotionModel> m = *LoadMotionModel(testing_util::MakeTestModel(2, false));
   EXPECT_FALSE(m->has_prior());

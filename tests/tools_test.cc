@@ -262,6 +262,8 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
     EXPECT_FALSE(after->checkpoint.config.count("eval.source.autoregressive.top_k.3.fd5"));
     EXPECT_TRUE(after->checkpoint.config.count("eval.source.autoregressive.top_k.8.fd5"));
     EXPECT_TRUE(after->checkpoint.config.count("eval.source.uniform.fd5"));
+    EXPECT_TRUE(after->checkpoint.config.count("eval.source.uniform.seed_spread"));
+    EXPECT_NE(mode.output.find("mean of 2 seeds"), std::string::npos) << mode.output;
   }
 
   Result again = RunCommand(all);

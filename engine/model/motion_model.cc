@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "engine/data/head_pose.h"
 
@@ -18,6 +19,29 @@ const char* TokenSourceKindName(TokenSourceKind kind) {
       return "autoregressive";
   }
   return "?";
+}
+
+SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores) {
+  const SourceScore* uniform = nullptr;
+  const SourceScore* lowest = nullptr;
+  for (const SourceScore& s : scores) {
+    if (s.kind == TokenSourceKind::kUniform) uniform = &s;
+    if (lowest == nullptr || s.mean() < lowest->mean()) lowest = &s;
+  }
+  if (uniform == nullptr || lowest == uniform) {
+    return {lowest->kind, "lowest FD-5 + FD-10"};
+  }
+  const double gain = uniform->mean() - lowest->mean();
+  const double noise = std::max(uniform->spread(), lowest->spread());
+  if (gain <= noise) {
+    return {TokenSourceKind::kUniform,
+            absl::StrFormat("%s is lower by %.2f, within the seeds' difference %.2f: uniform "
+                            "tokens kept",
+                            TokenSourceKindName(lowest->kind), gain, noise)};
+  }
+  return {lowest->kind, absl::StrFormat("lowest FD-5 + FD-10, %.2f below uniform tokens (seeds' "
+                                        "difference %.2f)",
+                                        gain, noise)};
 }
 
 absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name) {

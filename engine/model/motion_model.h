@@ -55,6 +55,25 @@ inline constexpr char kDefaultTemperatureKey[] = "serve.temperature";
 // The most a temperature may be: far above it the prior is uniform sampling.
 inline constexpr double kMaxTemperature = 100;
 
+// One token source's held-out score (FD-5 + FD-10 as streamed, lower is
+// better) from two rollout seeds.
+struct SourceScore {
+  TokenSourceKind kind;
+  double seed1 = 0, seed2 = 0;
+  double mean() const { return (seed1 + seed2) / 2; }
+  double spread() const { return seed1 > seed2 ? seed1 - seed2 : seed2 - seed1; }
+};
+struct SourceChoice {
+  TokenSourceKind kind;
+  std::string why;  // one line for the trainer's log
+};
+// The default token source `undriven-train mode` records: the lowest mean,
+// except that a source beats uniform tokens (the paper's random high-level
+// policy) only by more than the larger seed-to-seed spread of the two — a
+// difference the measurement cannot tell from noise keeps uniform. `scores`
+// must not be empty.
+SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores);
+
 struct TokenSourceOptions {
   TokenSourceKind kind = TokenSourceKind::kUniform;
   int clip_frames = 20;    // random kinds: frames per token

@@ -1,5 +1,6 @@
 #include "engine/tools/train_stages.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -474,19 +475,15 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
                            /*standardize=*/m.spec().kind == MotionKind::kBody);
   std::vector<Eigen::MatrixXd> ref;
   for (const MotionClip& c : raw_test) ref.push_back(pca.Project(c.frames.cast<double>()));
-  const uint64_t seed = 1;
   const int K = m.codebook_size();
   // The records are this run's: an earlier run's (other top-k, other
   // temperatures) would read as current.
   for (auto it = ckpt.config.begin(); it != ckpt.config.end();) {
     it = absl::StartsWith(it->first, "eval.source.") ? ckpt.config.erase(it) : std::next(it);
   }
-  double best_score = 0;
-  TokenSourceKind best = TokenSourceKind::kUniform;
-  bool first = true;
   // One scored run: FD-5 and FD-10 of `kind` (AR: sampled among the top_k
-  // likeliest tokens at `temperature`) as streamed.
-  auto score = [&](TokenSourceKind kind, int top_k, double temperature, double* fd5,
+  // likeliest tokens at `temperature`) as streamed, from rollout seed `seed`.
+  auto score = [&](TokenSourceKind kind, int top_k, double temperature, uint64_t seed, double* fd5,
                    double* fd10) -> absl::Status {
     Rollouts r = GeneratePolicyRollouts(
         *m.policy(), starts, o.seqs, o.length,
@@ -514,6 +511,13 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     *fd10 = FdT(gen, ref, 10, 20000, &rng);
     return absl::OkStatus();
   };
+  // Every source is scored on two rollout seeds: its FD is their mean, and
+  // their difference is what this measurement cannot tell apart. A source
+  // other than uniform tokens (the paper's random high-level policy) becomes
+  // the default only when it beats uniform by more than both sources'
+  // seed-to-seed difference: on body fold 3 `mode` chose AR by 1 % on one
+  // seed and AR then lost to uniform by 14 % on undriven-eval's (RESULTS §7.4).
+  std::vector<SourceScore> scored;
   for (TokenSourceKind kind : m.SupportedTokenSources()) {
     auto t0 = std::chrono::steady_clock::now();
     const std::string name = TokenSourceKindName(kind);
@@ -532,7 +536,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       bool first_t = true;
       for (double temp : {1.0, 2.0, 3.0, 5.0}) {
         double a = 0, b = 0;
-        if (absl::Status s = score(kind, K, temp, &a, &b); !s.ok()) return s;
+        if (absl::Status s = score(kind, K, temp, 1, &a, &b); !s.ok()) return s;
         const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", K)
                                             : absl::StrCat("eval.source.autoregressive.top_k.", K,
                                                            ".temperature.", temp);
@@ -548,27 +552,31 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       }
       ckpt.config[kDefaultTopKKey] = absl::StrCat(top_k);
       ckpt.config[kDefaultTemperatureKey] = absl::StrCat(temperature);
-    } else if (absl::Status s = score(kind, 5, 1, &fd5, &fd10); !s.ok()) {
+    } else if (absl::Status s = score(kind, 5, 1, 1, &fd5, &fd10); !s.ok()) {
       return s;
     }
-    ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat(fd5);
-    ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat(fd10);
-    std::printf("mode: %-15s FD-5 %.4f FD-10 %.4f%s (held-out, %d x %d streamed frames, %.1fs)\n",
-                name.c_str(), fd5, fd10,
-                kind == TokenSourceKind::kAutoregressive
-                    ? absl::StrCat(" at top-", top_k, ", temperature ", temperature).c_str()
-                    : "",
-                o.seqs, o.length, SecondsSince(t0));
+    // The second seed, at the settings the first chose.
+    double fd5b = 0, fd10b = 0;
+    if (absl::Status s = score(kind, top_k, temperature, 2, &fd5b, &fd10b); !s.ok()) return s;
+    const SourceScore sc{kind, fd5 + fd10, fd5b + fd10b};
+    scored.push_back(sc);
+    ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat((fd5 + fd5b) / 2);
+    ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat((fd10 + fd10b) / 2);
+    ckpt.config["eval.source." + name + ".seed_spread"] = absl::StrCat(sc.spread());
+    std::printf(
+        "mode: %-15s FD-5 %.4f FD-10 %.4f%s (mean of 2 seeds, FD-5 + FD-10 %.2f / %.2f; held-out, "
+        "%d x %d streamed frames each, %.1fs)\n",
+        name.c_str(), (fd5 + fd5b) / 2, (fd10 + fd10b) / 2,
+        kind == TokenSourceKind::kAutoregressive
+            ? absl::StrCat(" at top-", top_k, ", temperature ", temperature).c_str()
+            : "",
+        fd5 + fd10, fd5b + fd10b, o.seqs, o.length, SecondsSince(t0));
     std::fflush(stdout);
-    if (first || fd5 + fd10 < best_score) {
-      best_score = fd5 + fd10;
-      best = kind;
-      first = false;
-    }
   }
-  ckpt.config[kDefaultSourceKey] = TokenSourceKindName(best);
-  std::printf("mode: default token source %s (lowest FD-5 + FD-10 on %zu held-out clips)\n",
-              TokenSourceKindName(best), test.size());
+  const SourceChoice best = ChooseDefaultSource(scored);
+  ckpt.config[kDefaultSourceKey] = TokenSourceKindName(best.kind);
+  std::printf("mode: default token source %s (%s; on %zu held-out clips)\n",
+              TokenSourceKindName(best.kind), best.why.c_str(), test.size());
   RecordFlags(o.common, "train.mode.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);
 }

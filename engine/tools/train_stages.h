@@ -100,10 +100,11 @@ absl::Status RunHeadStage(const HeadStageOptions& options);
 // Measures every token source the newest version supports on its held-out
 // takes — frames as a session streams them (policy, output stage, head model),
 // PCA FD-5 + FD-10 against the test clips in raw units as undriven-eval
-// scores them (bodies standardised) — and records the best as the
-// model's default (kDefaultSourceKey in engine/model/motion_model.h) with
-// every source's numbers (eval.source.<name>.fd5 / .fd10). Publishes a new
-// version.
+// scores them (bodies standardised), the mean of two rollout seeds — and
+// records the best as the model's default (kDefaultSourceKey in
+// engine/model/motion_model.h) with every source's numbers
+// (eval.source.<name>.fd5 / .fd10 / .seed_spread). A source beats uniform
+// tokens only by more than the two seeds' difference. Publishes a new version.
 struct ModeStageOptions {
   StageCommon common;
   // 32 x 1,000 frames per candidate: with 8 the autoregressive candidates'
