@@ -12,7 +12,7 @@ cd "$(dirname "$0")/.."
 KIND="$1"
 WORK="${2:-/tmp/undriven-train-$KIND}"
 DATA="${UNDRIVEN_DATA:-../shared/data}"
-T=./build/engine/undriven-train
+T="${TRAIN:-./build/engine/undriven-train}"
 STEPS="${POLICY_STEPS:-1500}"
 ABLATION_STEPS="${ABLATION_STEPS:-$STEPS}"
 rm -rf "$WORK" && mkdir -p "$WORK"
@@ -23,10 +23,14 @@ time_it() { local s=$(date +%s); "$@"; log "took $(( $(date +%s) - s )) s: $*"; 
 # this makes the face model CC BY-NC like the body data). HEAD=0: without.
 HEAD_FLAG=""
 [ "$KIND" = face ] && [ "${HEAD:-1}" = 1 ] && HEAD_FLAG="--head_from_body"
+# Bodies get 256 tokens (K-fold by take, RESULTS §7.4: reconstruction 2.7-3.2x
+# closer and Ours-R FD-5 0.71-0.85x the 64-token body's); faces keep 64.
+CODEBOOK_FLAG=""
+[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=256"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
-# settings (K = 64, latent 16, 40 epochs faces / 30 bodies), all three
+# settings (K = 64 faces / 256 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.
-time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG
+time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $CODEBOOK_FLAG
 if [ "${BASELINES:-0}" = 1 ]; then
   # Baselines and ablations for the report (published under other names),
   # on the staging root's token space.

@@ -102,6 +102,49 @@ TEST(MotionModel, TheRecordedTemperatureIsTheDefaultAndABadOneIsRefused) {
   }
 }
 
+// How long autoregressive tokens last: the data's segment durations unless
+// the model records "clip" (then clip_frames, as random tokens); a session
+// may name either; a bad record is refused naming the key.
+TEST(MotionModel, AutoregressiveTokensLastTheRecordedSegmentLengths) {
+  Checkpoint c = testing_util::MakeTestModel(1, /*with_prior=*/true);
+  std::shared_ptr<const MotionModel> m = *LoadMotionModel(c);
+  EXPECT_EQ(m->default_segments(), SegmentLengths::kData) << "the data's without a record";
+  std::shared_ptr<const TokenPrior> prior = m->prior();
+  // Frames at which a new segment starts.
+  auto starts = [](TokenSource* src, int n) {
+    std::vector<int> at;
+    for (int i = 0; i < n; ++i) {
+      if (src->AtBoundary()) at.push_back(i);
+      src->Next();
+    }
+    return at;
+  };
+  const TokenSourceOptions o{.kind = TokenSourceKind::kAutoregressive, .clip_frames = 7,
+                             .top_k = 8, .first_token = 2, .seed = 5};
+  AutoregressiveTokens by_data(prior, 8, 1, 2, 5), by_clip(prior, 8, 1, 2, 5, 7);
+  EXPECT_EQ(starts(m->MakeTokenSource(o)->get(), 140), starts(&by_data, 140));
+
+  c.config[kDefaultSegmentsKey] = "clip";
+  m = *LoadMotionModel(c);
+  EXPECT_EQ(m->default_segments(), SegmentLengths::kClip);
+  std::vector<int> every7;
+  for (int i = 0; i < 140; i += 7) every7.push_back(i);
+  EXPECT_EQ(starts(&by_clip, 140), every7);
+  EXPECT_EQ(starts(m->MakeTokenSource(o)->get(), 140), every7);
+  TokenSourceOptions data = o;
+  data.segments = SegmentLengths::kData;
+  AutoregressiveTokens by_data_again(prior, 8, 1, 2, 5);
+  EXPECT_EQ(starts(m->MakeTokenSource(data)->get(), 140), starts(&by_data_again, 140))
+      << "a session that names the data's lengths gets them";
+
+  for (const char* bad : {"", "fixed", "20"}) {
+    c.config[kDefaultSegmentsKey] = bad;
+    absl::StatusOr<std::shared_ptr<const MotionModel>> r = LoadMotionModel(c);
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_NE(r.status().message().find("serve.ar_segments"), std::string::npos) << r.status();
+  }
+}
+
 // `mode`'s choice: the lowest mean of two seeds, but only a difference
 // larger than the seeds' own moves the default off uniform tokens.
 TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <string>
 
+#include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/model/motion_model.h"
 #include "gtest/gtest.h"
@@ -336,12 +337,22 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   size_t token3 = 0;
   for (size_t at = 0; (at = r.output.find("token   3 v", at)) != std::string::npos; ++at) ++token3;
   EXPECT_GE(token3, 25u) << r.output;
-  EXPECT_NE(r.output.find("default tokens: autoregressive (the best on held-out takes"),
+  // `info` and `stream` show the default the shipped checkpoint records.
+  absl::StatusOr<Checkpoint> shipped =
+      ReadCheckpointFile(std::string(UNDRIVEN_MODELS_DIR) + "/face/1/model.ckpt");
+  ASSERT_TRUE(shipped.ok()) << shipped.status();
+  const std::string source = shipped->config.at(kDefaultSourceKey);
+  EXPECT_NE(r.output.find("default tokens: " + source + " (the best on held-out takes"),
             std::string::npos)
       << r.output;
-  EXPECT_NE(r.output.find("autoregressive top-k 64, temperature 2;"), std::string::npos)
+  EXPECT_NE(r.output.find("autoregressive top-k " + shipped->config.at(kDefaultTopKKey) +
+                          ", temperature " + shipped->config.at(kDefaultTemperatureKey) + ";"),
+            std::string::npos)
       << r.output;
-  EXPECT_NE(r.output.find("autoregressive tokens; 30 frames"), std::string::npos) << r.output;
+  const std::string shown = source == "uniform"          ? "uniform random tokens"
+                            : source == "data_frequency" ? "data-frequency random tokens"
+                                                         : "autoregressive tokens";
+  EXPECT_NE(r.output.find(shown + "; 30 frames"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
   // The catalogue: a line per token, and a take encoded back to push segments.
   EXPECT_NE(r.output.find("64 tokens"), std::string::npos) << r.output;

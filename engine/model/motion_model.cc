@@ -44,6 +44,18 @@ SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores) {
                                         gain, noise)};
 }
 
+const char* SegmentLengthsName(SegmentLengths s) {
+  switch (s) {
+    case SegmentLengths::kModel:
+      return "model";
+    case SegmentLengths::kData:
+      return "data";
+    case SegmentLengths::kClip:
+      return "clip";
+  }
+  return "?";
+}
+
 absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name) {
   for (TokenSourceKind k : {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency,
                             TokenSourceKind::kAutoregressive}) {
@@ -104,8 +116,11 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
         return absl::InvalidArgumentError(
             absl::StrCat("first token ", o.first_token, " is outside [0, ", K, ")"));
       }
+      const SegmentLengths seg =
+          o.segments == SegmentLengths::kModel ? default_segments_ : o.segments;
       return std::unique_ptr<TokenSource>(
-          new AutoregressiveTokens(prior_, o.top_k, o.temperature, o.first_token, o.seed));
+          new AutoregressiveTokens(prior_, o.top_k, o.temperature, o.first_token, o.seed,
+                                   seg == SegmentLengths::kClip ? o.clip_frames : 0));
   }
   return absl::InternalError("unknown token source kind");
 }
@@ -247,6 +262,16 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
                                                      ckpt.config.at(kDefaultTemperatureKey), "'"));
     }
     m->default_temperature_ = *t;
+  }
+  if (auto it = ckpt.config.find(kDefaultSegmentsKey); it != ckpt.config.end()) {
+    if (it->second == "data") {
+      m->default_segments_ = SegmentLengths::kData;
+    } else if (it->second == "clip") {
+      m->default_segments_ = SegmentLengths::kClip;
+    } else {
+      return absl::InvalidArgumentError(
+          absl::StrCat(kDefaultSegmentsKey, " must be 'data' or 'clip', got '", it->second, "'"));
+    }
   }
   if (auto it = ckpt.config.find(kHeadModelKey); it != ckpt.config.end()) {
     absl::StatusOr<std::shared_ptr<const MotionModel>> head =

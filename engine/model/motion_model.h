@@ -54,6 +54,18 @@ inline constexpr char kDefaultTopKKey[] = "serve.top_k";
 inline constexpr char kDefaultTemperatureKey[] = "serve.temperature";
 // The most a temperature may be: far above it the prior is uniform sampling.
 inline constexpr double kMaxTemperature = 100;
+// And how long its tokens last: "data" (each segment's length drawn from the
+// training data's segment durations) or "clip" (clip_frames, as random
+// tokens and the policy's training do). Absent: "data".
+inline constexpr char kDefaultSegmentsKey[] = "serve.ar_segments";
+
+// How long each autoregressive token lasts.
+enum class SegmentLengths {
+  kModel,  // the model's recorded choice (kDefaultSegmentsKey)
+  kData,   // drawn from the training data's segment durations
+  kClip,   // clip_frames
+};
+const char* SegmentLengthsName(SegmentLengths s);  // "model", "data", "clip"
 
 // One token source's held-out score (FD-5 + FD-10 as streamed, lower is
 // better) from two rollout seeds.
@@ -80,6 +92,7 @@ struct TokenSourceOptions {
   int top_k = 5;           // autoregressive: sample among the k likeliest
   double temperature = 1;  // autoregressive: their logits divided by this (> 0)
   int first_token = 0;     // autoregressive: the history it starts from
+  SegmentLengths segments = SegmentLengths::kModel;  // autoregressive: token lengths
   uint64_t seed = 0;
 };
 
@@ -133,6 +146,8 @@ class MotionModel {
   int default_top_k() const { return default_top_k_; }
   // Its temperature likewise (kDefaultTemperatureKey, else 1).
   double default_temperature() const { return default_temperature_; }
+  // Its token lengths likewise (kDefaultSegmentsKey, else kData); never kModel.
+  SegmentLengths default_segments() const { return default_segments_; }
   // A new high-level policy; FailedPrecondition (naming the model's missing
   // part) when unsupported, InvalidArgument for bad options.
   absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
@@ -172,6 +187,7 @@ class MotionModel {
   bool default_source_recorded_ = false;
   int default_top_k_ = 5;
   double default_temperature_ = 1;
+  SegmentLengths default_segments_ = SegmentLengths::kData;
   std::shared_ptr<const MotionModel> head_;
   std::array<int, 3> head_channels_ = {-1, -1, -1};
   TokenSourceKind head_source_ = TokenSourceKind::kUniform;

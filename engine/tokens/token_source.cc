@@ -73,10 +73,12 @@ std::vector<std::pair<int, int>> Segments(const std::vector<int>& tokens) {
 }
 
 AutoregressiveTokens::AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k,
-                                           double temperature, int first_token, uint64_t seed)
+                                           double temperature, int first_token, uint64_t seed,
+                                           int segment_frames)
     : prior_(std::move(prior)),
       top_k_(top_k),
       temperature_(temperature),
+      segment_frames_(segment_frames),
       rng_(seed),
       token_(first_token) {}
 
@@ -86,7 +88,7 @@ int AutoregressiveTokens::Next() {
     first_ = false;
     history_.push_back(token_);
     while (static_cast<int>(history_.size()) > prior_->context()) history_.pop_front();
-    left_ = prior_->SampleDuration(&rng_);
+    left_ = segment_frames_ > 0 ? segment_frames_ : prior_->SampleDuration(&rng_);
   }
   --left_;
   return token_;

@@ -4,6 +4,7 @@
 //   RandomTokens         a uniformly random token every `clip` frames
 //   AutoregressiveTokens a token prior over the last segment tokens, top-k sampled,
 //                        each segment lasting a duration drawn from the data's
+//                        (or a fixed number of frames)
 //   ScriptedTokens       (token, frames) pairs pushed by a client
 //
 // The token prior itself is in token_prior.h, its trainer in
@@ -65,8 +66,10 @@ class ScriptedTokens : public TokenSource {
 
 class AutoregressiveTokens : public TokenSource {
  public:
+  // `segment_frames` > 0: every token lasts that long; 0: each segment's
+  // length is drawn from the data's (TokenPrior::SampleDuration).
   AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k, double temperature,
-                       int first_token, uint64_t seed);
+                       int first_token, uint64_t seed, int segment_frames = 0);
   int Next() override;
   bool AtBoundary() const override { return left_ == 0; }
 
@@ -74,6 +77,7 @@ class AutoregressiveTokens : public TokenSource {
   std::shared_ptr<const TokenPrior> prior_;
   int top_k_;
   double temperature_;
+  int segment_frames_;
   Rng rng_;
   std::deque<int> history_;
   int token_, left_ = 0;

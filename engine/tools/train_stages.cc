@@ -457,6 +457,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
   ckpt.config.erase(kDefaultTopKKey);
   ckpt.config.erase(kDefaultTemperatureKey);
+  ckpt.config.erase(kDefaultSegmentsKey);
   MotionModelOptions mo;
   mo.require_policy = true;
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
@@ -483,8 +484,8 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   }
   // One scored run: FD-5 and FD-10 of `kind` (AR: sampled among the top_k
   // likeliest tokens at `temperature`) as streamed, from rollout seed `seed`.
-  auto score = [&](TokenSourceKind kind, int top_k, double temperature, uint64_t seed, double* fd5,
-                   double* fd10) -> absl::Status {
+  auto score = [&](TokenSourceKind kind, int top_k, double temperature, SegmentLengths segments,
+                   uint64_t seed, double* fd5, double* fd10) -> absl::Status {
     Rollouts r = GeneratePolicyRollouts(
         *m.policy(), starts, o.seqs, o.length,
         [&](int i) -> std::unique_ptr<TokenSource> {
@@ -492,6 +493,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
           t.kind = kind;
           t.top_k = top_k;
           t.temperature = temperature;
+          t.segments = segments;
           t.first_token = i % K;
           t.seed = seed * 7919 + i;
           return *m.MakeTokenSource(t);  // a supported kind with valid options
@@ -524,6 +526,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     double fd5 = 0, fd10 = 0;
     int top_k = 5;
     double temperature = 1;
+    SegmentLengths segments = SegmentLengths::kData;
     if (kind == TokenSourceKind::kAutoregressive) {
       // The temperature is part of the source: the best of a few, sampling
       // among all K tokens. A body prior sampled among its 10 likeliest at
@@ -532,32 +535,43 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       // two face folds by noise and lost by 1.3x in undriven-eval's own
       // seeds, while all K tokens stayed within a few percent of uniform
       // tokens on every fold (RESULTS §7.1).
+      // How long each token lasts is part of it too: the data's segment
+      // durations, or the policy's training clip (a 256-token body's data
+      // segments are short, and its policy follows 20-frame tokens better:
+      // RESULTS §7.4).
       top_k = K;
       bool first_t = true;
-      for (double temp : {1.0, 2.0, 3.0, 5.0}) {
-        double a = 0, b = 0;
-        if (absl::Status s = score(kind, K, temp, 1, &a, &b); !s.ok()) return s;
-        const std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", K)
-                                            : absl::StrCat("eval.source.autoregressive.top_k.", K,
-                                                           ".temperature.", temp);
-        ckpt.config[key + ".fd5"] = absl::StrCat(a);
-        ckpt.config[key + ".fd10"] = absl::StrCat(b);
-        std::printf("mode: autoregressive top-%-3d T %.0f FD-5 %.4f FD-10 %.4f\n", K, temp, a, b);
-        if (first_t || a + b < fd5 + fd10) {
-          fd5 = a;
-          fd10 = b;
-          temperature = temp;
-          first_t = false;
+      for (SegmentLengths seg : {SegmentLengths::kData, SegmentLengths::kClip}) {
+        for (double temp : {1.0, 2.0, 3.0, 5.0}) {
+          double a = 0, b = 0;
+          if (absl::Status s = score(kind, K, temp, seg, 1, &a, &b); !s.ok()) return s;
+          std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", K)
+                                        : absl::StrCat("eval.source.autoregressive.top_k.", K,
+                                                       ".temperature.", temp);
+          if (seg == SegmentLengths::kClip) absl::StrAppend(&key, ".segments.clip");
+          ckpt.config[key + ".fd5"] = absl::StrCat(a);
+          ckpt.config[key + ".fd10"] = absl::StrCat(b);
+          std::printf("mode: autoregressive top-%-3d T %.0f %s segments FD-5 %.4f FD-10 %.4f\n", K,
+                      temp, SegmentLengthsName(seg), a, b);
+          if (first_t || a + b < fd5 + fd10) {
+            fd5 = a;
+            fd10 = b;
+            temperature = temp;
+            segments = seg;
+            first_t = false;
+          }
         }
       }
       ckpt.config[kDefaultTopKKey] = absl::StrCat(top_k);
       ckpt.config[kDefaultTemperatureKey] = absl::StrCat(temperature);
-    } else if (absl::Status s = score(kind, 5, 1, 1, &fd5, &fd10); !s.ok()) {
+      ckpt.config[kDefaultSegmentsKey] = SegmentLengthsName(segments);
+    } else if (absl::Status s = score(kind, 5, 1, segments, 1, &fd5, &fd10); !s.ok()) {
       return s;
     }
     // The second seed, at the settings the first chose.
     double fd5b = 0, fd10b = 0;
-    if (absl::Status s = score(kind, top_k, temperature, 2, &fd5b, &fd10b); !s.ok()) return s;
+    if (absl::Status s = score(kind, top_k, temperature, segments, 2, &fd5b, &fd10b); !s.ok())
+      return s;
     const SourceScore sc{kind, fd5 + fd10, fd5b + fd10b};
     scored.push_back(sc);
     ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat((fd5 + fd5b) / 2);
@@ -568,7 +582,9 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
         "%d x %d streamed frames each, %.1fs)\n",
         name.c_str(), (fd5 + fd5b) / 2, (fd10 + fd10b) / 2,
         kind == TokenSourceKind::kAutoregressive
-            ? absl::StrCat(" at top-", top_k, ", temperature ", temperature).c_str()
+            ? absl::StrCat(" at top-", top_k, ", temperature ", temperature, ", ",
+                           SegmentLengthsName(segments), " segments")
+                  .c_str()
             : "",
         fd5 + fd10, fd5b + fd10b, o.seqs, o.length, SecondsSince(t0));
     std::fflush(stdout);
