@@ -119,8 +119,11 @@ TEST(MotionModel, AutoregressiveTokensLastTheRecordedSegmentLengths) {
     }
     return at;
   };
-  const TokenSourceOptions o{.kind = TokenSourceKind::kAutoregressive, .clip_frames = 7,
-                             .top_k = 8, .first_token = 2, .seed = 5};
+  const TokenSourceOptions o{.kind = TokenSourceKind::kAutoregressive,
+                             .clip_frames = 7,
+                             .top_k = 8,
+                             .first_token = 2,
+                             .seed = 5};
   AutoregressiveTokens by_data(prior, 8, 1, 2, 5), by_clip(prior, 8, 1, 2, 5, 7);
   EXPECT_EQ(starts(m->MakeTokenSource(o)->get(), 140), starts(&by_data, 140));
 
