@@ -79,6 +79,9 @@ void SetTransportLimits(const ServerOptions& o, grpc::ServerBuilder* b) {
   quota.Resize(static_cast<size_t>(o.memory_quota_bytes));
   b->SetResourceQuota(quota);
   b->AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, o.max_concurrent_streams);
+  // gRPC binds with SO_REUSEPORT by default: a second server on a port in use
+  // would start and silently take half of its connections.
+  b->AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   b->AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
                         static_cast<int>(absl::ToInt64Milliseconds(o.max_connection_idle)));
   if (o.max_connection_age > absl::ZeroDuration()) {
@@ -137,16 +140,19 @@ absl::StatusOr<int> UndrivenServer::Start() {
   SetTransportLimits(options_, &builder);
   server_ = builder.BuildAndStart();
   if (!server_ || port == 0) {
-    return absl::UnavailableError(absl::StrCat("cannot listen on ", options_.address));
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options_.address, " (in use by another process?)"));
   }
   if (!options_.admin_address.empty()) {
     grpc::ServerBuilder admin;
     admin.AddListeningPort(options_.admin_address, *creds, &admin_port_);
+    admin.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
     admin.RegisterService(trusted_admin_.get());
     admin_server_ = admin.BuildAndStart();
     if (!admin_server_ || admin_port_ == 0) {
-      return absl::UnavailableError(
-          absl::StrCat("cannot listen on the admin address ", options_.admin_address));
+      return absl::UnavailableError(absl::StrCat("cannot listen on the admin address ",
+                                                 options_.admin_address,
+                                                 " (in use by another process?)"));
     }
   }
   started_ = true;

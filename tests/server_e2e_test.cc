@@ -29,6 +29,7 @@ class E2eTest : public ::testing::Test {
     server_ = std::make_unique<UndrivenServer>(o);
     absl::StatusOr<int> port = server_->Start();
     ASSERT_TRUE(port.ok()) << port.status();
+    port_ = *port;
     channel_ =
         grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials());
     ClientOptions co;
@@ -87,6 +88,7 @@ class E2eTest : public ::testing::Test {
 
   testing_util::TempDir dir_;
   std::unique_ptr<UndrivenServer> server_;
+  int port_ = 0;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<MotionClient> client_;
 };
@@ -99,6 +101,26 @@ TEST_F(E2eTest, HealthReflectsTheLoadedModel) {
   grpc::health::v1::HealthCheckResponse resp;
   ASSERT_TRUE(stub->Check(&ctx, req, &resp).ok());
   EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+}
+
+// A second server on a port in use fails to start, naming the address (gRPC's
+// default SO_REUSEPORT would let it share the port and take half the
+// connections); the first keeps serving.
+TEST_F(E2eTest, ASecondServerOnAPortInUseFailsAndTheFirstKeepsServing) {
+  for (bool admin : {false, true}) {
+    ServerOptions o = testing_util::LoopbackServerOptions(dir_.path());
+    const std::string taken = absl::StrCat("127.0.0.1:", admin ? server_->admin_port() : port_);
+    (admin ? o.admin_address : o.address) = taken;
+    UndrivenServer second(o);
+    absl::StatusOr<int> started = second.Start();
+    ASSERT_FALSE(started.ok()) << "started on " << taken;
+    EXPECT_NE(started.status().message().find("cannot listen on "), std::string::npos)
+        << started.status();
+    EXPECT_NE(started.status().message().find(taken), std::string::npos) << started.status();
+    second.Shutdown(absl::ZeroDuration());
+  }
+  absl::StatusOr<v1::ModelInfo> info = client_->GetModelInfo("face");
+  EXPECT_TRUE(info.ok()) << info.status();
 }
 
 TEST_F(E2eTest, ModelInfoDescribesTheModel) {
