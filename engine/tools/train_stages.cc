@@ -518,7 +518,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
   // other than uniform tokens (the paper's random high-level policy) becomes
   // the default only when it beats uniform by more than both sources'
   // seed-to-seed difference: on body fold 3 `mode` chose AR by 1 % on one
-  // seed and AR then lost to uniform by 14 % on undriven-eval's (RESULTS §7.4).
+  // seed and AR then lost to uniform by 14 % on undriven-eval's (RESULTS §7.5).
   std::vector<SourceScore> scored;
   for (TokenSourceKind kind : m.SupportedTokenSources()) {
     auto t0 = std::chrono::steady_clock::now();
@@ -536,9 +536,8 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       // seeds, while all K tokens stayed within a few percent of uniform
       // tokens on every fold (RESULTS §7.1).
       // How long each token lasts is part of it too: the data's segment
-      // durations, or the policy's training clip (a 256-token body's data
-      // segments are short, and its policy follows 20-frame tokens better:
-      // RESULTS §7.4).
+      // durations, or the 20-frame clip the policy trains on (the 256-token
+      // body's prior scores 1.12x lower FD with the clip: RESULTS §7.5).
       top_k = K;
       bool first_t = true;
       for (SegmentLengths seg : {SegmentLengths::kData, SegmentLengths::kClip}) {
