@@ -148,8 +148,8 @@ TEST(MotionModel, AutoregressiveTokensLastTheRecordedSegmentLengths) {
   }
 }
 
-// `mode`'s choice: the lowest mean of two seeds, but only a difference
-// larger than the seeds' own moves the default off uniform tokens.
+// `mode`'s choice: simplest source first, and only a difference larger than
+// the seeds' own moves the default to a more complex one.
 TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {
   using K = TokenSourceKind;
   // Body fold 3 (RESULTS §7.4): AR 1 % lower on one seed, the seeds 3-8 apart.
@@ -157,12 +157,25 @@ TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {
                                         {K::kDataFrequency, 373.4, 359.6},
                                         {K::kAutoregressive, 219.93, 212.0}});
   EXPECT_EQ(c.kind, K::kUniform) << c.why;
-  EXPECT_NE(c.why.find("autoregressive is lower by"), std::string::npos) << c.why;
-  EXPECT_NE(c.why.find("uniform tokens kept"), std::string::npos) << c.why;
+  EXPECT_NE(
+      c.why.find("autoregressive is lower by 2.38 than uniform, within the seeds' difference 7.93"),
+      std::string::npos)
+      << c.why;
+  EXPECT_NE(c.why.find(": uniform chosen"), std::string::npos) << c.why;
   // 12 % lower with seeds 1-2 apart: AR.
   c = ChooseDefaultSource({{K::kUniform, 168.3, 170.1}, {K::kAutoregressive, 148.3, 149.0}});
   EXPECT_EQ(c.kind, K::kAutoregressive) << c.why;
-  EXPECT_NE(c.why.find("below uniform tokens"), std::string::npos) << c.why;
+  EXPECT_NE(c.why.find("autoregressive 20.55 below uniform"), std::string::npos) << c.why;
+  // Face fold 2 (RESULTS §7.5): data-frequency clearly below uniform, AR
+  // lower again only by noise: data-frequency.
+  c = ChooseDefaultSource({{K::kUniform, 9.09, 9.07},
+                           {K::kDataFrequency, 8.11, 8.44},
+                           {K::kAutoregressive, 8.32, 8.06}});
+  EXPECT_EQ(c.kind, K::kDataFrequency) << c.why;
+  // Data-frequency within noise of uniform, AR clearly below it: AR.
+  c = ChooseDefaultSource(
+      {{K::kAutoregressive, 80, 81}, {K::kDataFrequency, 99, 100}, {K::kUniform, 100, 101}});
+  EXPECT_EQ(c.kind, K::kAutoregressive) << c.why;
   // A noisy winner: its own spread counts too.
   c = ChooseDefaultSource({{K::kUniform, 100, 100}, {K::kDataFrequency, 80, 100}});
   EXPECT_EQ(c.kind, K::kUniform) << c.why;
@@ -170,8 +183,10 @@ TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {
   EXPECT_EQ(ChooseDefaultSource({{K::kUniform, 90, 91}, {K::kDataFrequency, 95, 96}}).kind,
             K::kUniform);
   EXPECT_EQ(ChooseDefaultSource({{K::kUniform, 90, 91}}).kind, K::kUniform);
-  // No uniform score: the lowest mean.
+  // No uniform score: the simplest is the start (AR 1 lower, its seeds 9 apart).
   EXPECT_EQ(ChooseDefaultSource({{K::kDataFrequency, 95, 96}, {K::kAutoregressive, 90, 99}}).kind,
+            K::kDataFrequency);
+  EXPECT_EQ(ChooseDefaultSource({{K::kDataFrequency, 95, 96}, {K::kAutoregressive, 90, 91}}).kind,
             K::kAutoregressive);
 }
 

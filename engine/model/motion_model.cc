@@ -22,26 +22,32 @@ const char* TokenSourceKindName(TokenSourceKind kind) {
 }
 
 SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores) {
-  const SourceScore* uniform = nullptr;
-  const SourceScore* lowest = nullptr;
-  for (const SourceScore& s : scores) {
-    if (s.kind == TokenSourceKind::kUniform) uniform = &s;
-    if (lowest == nullptr || s.mean() < lowest->mean()) lowest = &s;
+  // Simplest first: uniform, data-frequency, autoregressive (the enum's order).
+  std::vector<const SourceScore*> order;
+  for (const SourceScore& s : scores) order.push_back(&s);
+  std::stable_sort(order.begin(), order.end(), [](const SourceScore* a, const SourceScore* b) {
+    return static_cast<int>(a->kind) < static_cast<int>(b->kind);
+  });
+  const SourceScore* best = order.front();
+  std::vector<std::string> why;
+  for (size_t i = 1; i < order.size(); ++i) {
+    const SourceScore* s = order[i];
+    const double gain = best->mean() - s->mean();
+    const double noise = std::max(best->spread(), s->spread());
+    if (gain > noise) {
+      why.push_back(absl::StrFormat("%s %.2f below %s (seeds' difference %.2f)",
+                                    TokenSourceKindName(s->kind), gain,
+                                    TokenSourceKindName(best->kind), noise));
+      best = s;
+    } else if (gain > 0) {
+      why.push_back(absl::StrFormat(
+          "%s is lower by %.2f than %s, within the seeds' difference %.2f",
+          TokenSourceKindName(s->kind), gain, TokenSourceKindName(best->kind), noise));
+    }
   }
-  if (uniform == nullptr || lowest == uniform) {
-    return {lowest->kind, "lowest FD-5 + FD-10"};
-  }
-  const double gain = uniform->mean() - lowest->mean();
-  const double noise = std::max(uniform->spread(), lowest->spread());
-  if (gain <= noise) {
-    return {TokenSourceKind::kUniform,
-            absl::StrFormat("%s is lower by %.2f, within the seeds' difference %.2f: uniform "
-                            "tokens kept",
-                            TokenSourceKindName(lowest->kind), gain, noise)};
-  }
-  return {lowest->kind, absl::StrFormat("lowest FD-5 + FD-10, %.2f below uniform tokens (seeds' "
-                                        "difference %.2f)",
-                                        gain, noise)};
+  if (why.empty()) return {best->kind, "lowest FD-5 + FD-10"};
+  return {best->kind,
+          absl::StrCat(absl::StrJoin(why, "; "), ": ", TokenSourceKindName(best->kind), " chosen")};
 }
 
 const char* SegmentLengthsName(SegmentLengths s) {

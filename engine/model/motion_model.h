@@ -79,11 +79,13 @@ struct SourceChoice {
   TokenSourceKind kind;
   std::string why;  // one line for the trainer's log
 };
-// The default token source `undriven-train mode` records: the lowest mean,
-// except that a source beats uniform tokens (the paper's random high-level
-// policy) only by more than the larger seed-to-seed spread of the two — a
-// difference the measurement cannot tell from noise keeps uniform. `scores`
-// must not be empty.
+// The default token source `undriven-train mode` records. Sources are taken
+// simplest first — uniform tokens (the paper's random high-level policy),
+// data-frequency, autoregressive (a prior plus a searched temperature and
+// token length) — and a later one replaces the choice so far only when its
+// mean is lower by more than the larger seed-to-seed spread of the two: a
+// difference the measurement cannot tell from noise keeps the simpler source.
+// `scores` must not be empty.
 SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores);
 
 struct TokenSourceOptions {

@@ -514,11 +514,11 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     return absl::OkStatus();
   };
   // Every source is scored on two rollout seeds: its FD is their mean, and
-  // their difference is what this measurement cannot tell apart. A source
-  // other than uniform tokens (the paper's random high-level policy) becomes
-  // the default only when it beats uniform by more than both sources'
-  // seed-to-seed difference: on body fold 3 `mode` chose AR by 1 % on one
-  // seed and AR then lost to uniform by 14 % on undriven-eval's (RESULTS §7.5).
+  // their difference is what this measurement cannot tell apart. Simplest
+  // first (uniform, data-frequency, AR), a source replaces the choice so far
+  // only by beating it by more than both sources' seed-to-seed difference
+  // (ChooseDefaultSource): on body fold 3 `mode` chose AR by 1 % on one seed
+  // and AR then lost to uniform by 14 % on undriven-eval's (RESULTS §7.5).
   std::vector<SourceScore> scored;
   for (TokenSourceKind kind : m.SupportedTokenSources()) {
     auto t0 = std::chrono::steady_clock::now();
