@@ -150,9 +150,9 @@ TEST(MotionModel, AutoregressiveTokensLastTheRecordedSegmentLengths) {
 
 // `mode`'s choice: simplest source first, and only a difference larger than
 // the seeds' own moves the default to a more complex one.
-TEST(MotionModel, TheDefaultSourceLeavesUniformOnlyByMoreThanTheSeedsDiffer) {
+TEST(MotionModel, AMoreComplexSourceWinsOnlyByMoreThanTheSeedsDiffer) {
   using K = TokenSourceKind;
-  // Body fold 3 (RESULTS §7.4): AR 1 % lower on one seed, the seeds 3-8 apart.
+  // Body fold 3 (RESULTS §7.5): AR 1 % lower on one seed, the seeds 3-8 apart.
   SourceChoice c = ChooseDefaultSource({{K::kUniform, 222.27, 214.42},
                                         {K::kDataFrequency, 373.4, 359.6},
                                         {K::kAutoregressive, 219.93, 212.0}});
