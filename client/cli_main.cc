@@ -746,13 +746,16 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->name().c_str(), static_cast<long long>(info->version()), info->kind().c_str(),
       info->dim(), info->fps(), info->codebook_size(), info->window(),
       info->has_token_prior() ? "yes" : "no");
-  std::printf("default tokens: %s (%s); autoregressive top-k %d, temperature %g; sources: %s\n",
-              info->default_token_source().c_str(),
-              info->default_token_source_measured() ? "the best on held-out takes, measured by "
-                                                      "undriven-train mode"
-                                                    : "built in: this version records no choice",
-              info->default_top_k(), info->default_temperature(),
-              absl::StrJoin(info->token_sources(), ", ").c_str());
+  std::printf(
+      "default tokens: %s (%s); autoregressive top-k %d, temperature %g, token lengths: %s; "
+      "sources: %s\n",
+      info->default_token_source().c_str(),
+      info->default_token_source_measured() ? "the best on held-out takes, measured by "
+                                              "undriven-train mode"
+                                            : "built in: this version records no choice",
+      info->default_top_k(), info->default_temperature(),
+      info->default_ar_segments() == "clip" ? "the policy's clip" : "the data's",
+      absl::StrJoin(info->token_sources(), ", ").c_str());
   return absl::OkStatus();
 }
 

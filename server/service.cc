@@ -655,6 +655,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   resp->set_default_token_source_measured(model.default_source_recorded());
   resp->set_default_top_k(model.default_top_k());
   resp->set_default_temperature(model.default_temperature());
+  resp->set_default_ar_segments(SegmentLengthsName(model.default_segments()));
   for (TokenSourceKind k : model.SupportedTokenSources())
     resp->add_token_sources(TokenSourceKindName(k));
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);

@@ -408,6 +408,7 @@ TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
   ar.config[kDefaultSourceKey] = "autoregressive";
   ar.config[kDefaultTopKKey] = "6";
   ar.config[kDefaultTemperatureKey] = "2.5";
+  ar.config[kDefaultSegmentsKey] = "clip";
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, ar).ok());
   Checkpoint df = WithFrequencies(testing_util::MakeTestModel(2, true));
   df.config[kDefaultSourceKey] = "data_frequency";
@@ -483,12 +484,14 @@ TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
   EXPECT_TRUE(info->default_token_source_measured());
   EXPECT_EQ(info->default_top_k(), 6);
   EXPECT_EQ(info->default_temperature(), 2.5);
+  EXPECT_EQ(info->default_ar_segments(), "clip");
   EXPECT_EQ(std::vector<std::string>(info->token_sources().begin(), info->token_sources().end()),
             (std::vector<std::string>{"uniform", "data_frequency", "autoregressive"}));
   info = client.GetModelInfo("bare");
   ASSERT_TRUE(info.ok()) << info.status();
   EXPECT_EQ(info->default_token_source(), "uniform");
   EXPECT_FALSE(info->default_token_source_measured());
+  EXPECT_EQ(info->default_ar_segments(), "data") << "the built-in lengths without a record";
   EXPECT_EQ(info->token_sources_size(), 1);
   server.Shutdown(absl::ZeroDuration());
 }

@@ -345,8 +345,13 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   EXPECT_NE(r.output.find("default tokens: " + source + " (the best on held-out takes"),
             std::string::npos)
       << r.output;
+  const auto segments = shipped->config.find(kDefaultSegmentsKey);
+  const std::string lengths = segments != shipped->config.end() && segments->second == "clip"
+                                  ? "the policy's clip"
+                                  : "the data's";
   EXPECT_NE(r.output.find("autoregressive top-k " + shipped->config.at(kDefaultTopKKey) +
-                          ", temperature " + shipped->config.at(kDefaultTemperatureKey) + ";"),
+                          ", temperature " + shipped->config.at(kDefaultTemperatureKey) +
+                          ", token lengths: " + lengths + ";"),
             std::string::npos)
       << r.output;
   const std::string shown = source == "uniform"          ? "uniform random tokens"

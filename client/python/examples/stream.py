@@ -16,7 +16,8 @@ with undriven.Client(target) as c:
     info = c.info(model)
     names = list(info.feature_names)
     print(f"{info.name} v{info.version}: {info.kind}, {info.dim} features, "
-          f"default tokens {info.default_token_source}")
+          f"default tokens {info.default_token_source}, AR token lengths "
+          f"{info.default_ar_segments}")
     def resumed(e):
         print(f"-- session {e.old_session[:8]}... broke ({e.cause}); resumed as "
               f"{e.new_session[:8]}... at frame {e.next_sequence} after "
