@@ -9,6 +9,7 @@
 //   block — then the tick packed into CrowdFrames messages as the stream
 //   reactor packs them. Counters: character frames/s (wall time: both
 //   threads count once) and us/frame.
+//   face_eigen: the same with the Eigen kernel instead of the serving one.
 // BM_CrowdPack/<characters>[/uint16]: packing alone (float and 16-bit).
 //
 //   build/benchmarks/crowd_benchmark --benchmark_counters_tabular=true
@@ -32,10 +33,12 @@ struct Rig {
 };
 
 std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_threads,
-                             bool quantized, std::string* error) {
+                             bool quantized, std::string* error,
+                             PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto) {
   auto r = std::make_unique<Rig>();
-  r->models =
-      std::make_unique<ModelManager>(ModelManagerOptions{UNDRIVEN_MODELS_DIR, {kind}}, nullptr);
+  ModelManagerOptions mo{UNDRIVEN_MODELS_DIR, {kind}};
+  mo.kernel = kernel;
+  r->models = std::make_unique<ModelManager>(mo, nullptr);
   r->models->LoadNow();
   if (!r->models->Get(kind)) {
     *error = "no shipped model " + kind + " under " UNDRIVEN_MODELS_DIR;
@@ -70,10 +73,12 @@ void Drain(Rig& r) {
   }
 }
 
-void BM_CrowdTick(benchmark::State& state, const std::string& kind) {
+void BM_CrowdTick(benchmark::State& state, const std::string& kind,
+                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto) {
   const int n = static_cast<int>(state.range(0));
   std::string error;
-  std::unique_ptr<Rig> r = MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error);
+  std::unique_ptr<Rig> r =
+      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel);
   if (!r) {
     state.SkipWithError(error.c_str());
     return;
@@ -121,6 +126,11 @@ void BM_CrowdPack(benchmark::State& state) {
 
 BENCHMARK_CAPTURE(BM_CrowdTick, face, std::string("face"))
     ->ArgsProduct({{1000, 10000}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+// The same tick with the portable Eigen kernel (the serving kernel's baseline).
+BENCHMARK_CAPTURE(BM_CrowdTick, face_eigen, std::string("face"), PackedMlp::Kernel::kEigen)
+    ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK_CAPTURE(BM_CrowdTick, body, std::string("body"))

@@ -98,11 +98,13 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
   absl::StatusOr<int> batch = ParseBatch(args[4]);
   if (!batch.ok()) return batch.status();
   const std::string kname = args.size() == 6 ? args[5] : "auto";
-  if (absl::Status s = CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "auto"});
+  if (absl::Status s =
+          CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "avx2", "auto"});
       !s.ok())
     return s;
   const PackedMlp::Kernel kernel = kname == "eigen"  ? PackedMlp::Kernel::kEigen
                                    : kname == "auto" ? PackedMlp::Kernel::kAuto
+                                   : kname == "avx2" ? PackedMlp::Kernel::kAvx2
                                                      : PackedMlp::Kernel::kAvx512;
   const PackedMlp::Precision precision =
       kname == "avx512bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
@@ -134,10 +136,12 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
     if (!m.ok()) return m.status();
     steps.emplace_back(p == PackedMlp::Precision::kBf16 ? "step-bf16" : "step", *m);
   }
+  // The serving kernel (kAuto's choice) second: the two-thread lines use it.
   if (PackedMlp::CpuHasAvx512()) {
     kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
     kernels.emplace_back(net, PackedMlp::Kernel::kAvx512, PackedMlp::Precision::kBf16);
   }
+  if (PackedMlp::CpuHasAvx2()) kernels.emplace_back(net, PackedMlp::Kernel::kAvx2);
   for (const int batch : batches) {
     for (const PackedMlp& packed : kernels) {
       Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);

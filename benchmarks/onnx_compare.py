@@ -150,7 +150,7 @@ def main():
     print(f"network {in_dim} -> ... -> {out_dim} ({int(config['policy.layers'])} hidden layers); "
           f"max |Undriven - ONNX Runtime| over {check_batch} x {out_dim} outputs: {err:.2e}")
     assert err < 1e-4, "ONNX Runtime and Undriven disagree"
-    serving = "avx512" if "avx512" in ours else "eigen"
+    serving = next((k for k in ("avx512", "avx2") if k in ours), "eigen")
     print(f"onnxruntime-node 1.17.3 (bundled CPU library) via Node {subprocess.run(['node', '--version'], capture_output=True, text=True).stdout.strip()}")
     print("| batch | threads | ONNX Runtime us/frame (raw) | JS call us/frame (Shape graph) "
           "| ONNX Runtime less call us/frame | Undriven network us/frame | Undriven step us/frame "

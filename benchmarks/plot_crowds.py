@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 out = sys.argv[1]
-crowd, single, floor = [], [], []
+crowd, eigen, single, floor = [], [], [], []
 for line in open(os.path.join(out, "crowd_sweep.txt")):
     if line.startswith("# BM_CrowdTick/face/10000/2/real_time_mean"):
         floor.append(float(re.search(r"us/frame=([\d.]+)", line).group(1)))
@@ -25,8 +25,10 @@ for line in open(os.path.join(out, "crowd_sweep.txt")):
     if "single_sessions" in line:
         single.append(row)
     elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
-        crowd.append(row)
+        # kernel=auto (or no kernel key: older runs) is the serving kernel.
+        (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
 crowd.sort()
+eigen.sort()
 dat = os.path.join(out, "crowd_sweep.dat")
 with open(dat, "w") as f:
     f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
@@ -34,6 +36,9 @@ with open(dat, "w") as f:
         f.write(" ".join(str(x) for x in r) + "\n")
     f.write("\n\n# single sessions\n")
     for r in single:
+        f.write(" ".join(str(x) for x in r) + "\n")
+    f.write("\n\n# one crowd, --kernel=eigen\n")
+    for r in eigen or [(0, "NaN", "NaN", "NaN")]:
         f.write(" ".join(str(x) for x in r) + "\n")
 floor_line = f"{floor[0]}" if floor else "NaN"
 script = f"""
@@ -48,12 +53,14 @@ set key top left
 set grid
 plot '{dat}' index 0 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:($2 < 0.1 ? 0.1 : $2) with points pt 5 ps 1.5 title 'single sessions', \\
+     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 6 title 'one crowd, Eigen kernel', \\
      20 with lines dt 2 title '20 ms target'
 unset logscale y
 set yrange [0:32]
 set ylabel 'server CPU per character frame, us'
 plot '{dat}' index 0 using 1:3 with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:3 with points pt 5 ps 1.5 title 'single sessions', \\
+     '{dat}' index 2 using 1:3 with linespoints pt 6 title 'one crowd, Eigen kernel', \\
      {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
 unset multiplot
 """

@@ -72,7 +72,8 @@ void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::
     return;
   }
   if (p->kernel() != kernel) {
-    state.SkipWithError("this CPU has no AVX-512F");
+    state.SkipWithError(kernel == PackedMlp::Kernel::kAvx2 ? "this CPU has no AVX2 + FMA"
+                                                           : "this CPU has no AVX-512F");
     return;
   }
   const int batch = static_cast<int>(state.range(0));
@@ -251,6 +252,8 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512, std::string("face"), PackedMlp::Ke
 BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512bf16, std::string("face"), PackedMlp::Kernel::kAvx512,
                   Precision::kBf16)
     ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_avx2, std::string("face"), PackedMlp::Kernel::kAvx2)
+    ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
@@ -258,6 +261,8 @@ BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512, std::string("body"), PackedMlp::Ke
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512bf16, std::string("body"), PackedMlp::Kernel::kAvx512,
                   Precision::kBf16)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_avx2, std::string("body"), PackedMlp::Kernel::kAvx2)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

@@ -82,7 +82,7 @@ def main():
         # bf16 weights (opt-in) are not fp32's: bounded, not equal.
         limit = 5e-2 if kernel.endswith("bf16") else 1e-4
         assert err < limit, f"{kernel} outputs differ beyond tolerance {limit}"
-    serving = "avx512" if "avx512" in ours_us else "eigen"
+    serving = next((k for k in ("avx512", "avx2") if k in ours_us), "eigen")
     blas = sorted({l.split()[-1] for l in open("/proc/self/maps") if "blas" in l.lower() and ".so" in l})
     print(f"torch {torch.__version__}; BLAS libraries mapped: {', '.join(blas) or 'none'}")
     # The network (same computation as torch's), and the whole serving step

@@ -80,6 +80,9 @@ ABSL_FLAG(double, idle_timeout_seconds, 30,
           "a session without a subscriber is closed after this long");
 ABSL_FLAG(double, tick_ms, 4,
           "the engine batches the frames due within one tick into one step per model (0.1 .. 50)");
+ABSL_FLAG(std::string, kernel, "auto",
+          "the policy step's inference kernel: auto (AVX-512 where the CPU has it, else AVX2 + "
+          "FMA, else Eigen), avx512, avx2 or eigen (a kernel this CPU cannot run is an error)");
 ABSL_FLAG(std::string, weights, "fp32",
           "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, "
           "relative "
@@ -191,6 +194,22 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   const std::string weights = absl::GetFlag(FLAGS_weights);
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
   so.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  const std::string kernel = absl::GetFlag(FLAGS_kernel);
+  if (absl::Status s = CheckChoice("kernel", kernel, {"auto", "avx512", "avx2", "eigen"}); !s.ok())
+    return s;
+  so.kernel = kernel == "avx512"  ? PackedMlp::Kernel::kAvx512
+              : kernel == "avx2"  ? PackedMlp::Kernel::kAvx2
+              : kernel == "eigen" ? PackedMlp::Kernel::kEigen
+                                  : PackedMlp::Kernel::kAuto;
+  if ((so.kernel == PackedMlp::Kernel::kAvx512 && !PackedMlp::CpuHasAvx512()) ||
+      (so.kernel == PackedMlp::Kernel::kAvx2 && !PackedMlp::CpuHasAvx2())) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--kernel=", kernel, ": this CPU cannot run it (it has ",
+                     PackedMlp::CpuHasAvx512() ? "AVX-512F"
+                     : PackedMlp::CpuHasAvx2() ? "AVX2 + FMA, no AVX-512F"
+                                               : "neither AVX-512F nor AVX2 + FMA",
+                     ")"));
+  }
   so.quality_margin = absl::GetFlag(FLAGS_quality_margin);
   if (std::isnan(so.quality_margin)) return absl::InvalidArgumentError("--quality_margin is NaN");
   if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;

@@ -118,6 +118,7 @@ ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   const FileStamp stamp = StampOf(path);
   MotionModelOptions mo;
   mo.weights = options_.weights;
+  mo.kernel = options_.kernel;
   mo.require_policy = true;
   absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded =

@@ -84,6 +84,8 @@ struct ModelManagerOptions {
   // A version may score at most this much worse (relative) than the serving
   // one and still go live; < 0: no quality gate.
   double quality_margin = 0.25;
+  // The step's inference kernel (kAuto: the fastest this CPU runs).
+  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
 };
 
 class ModelManager {

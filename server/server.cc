@@ -16,10 +16,10 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
     : options_(std::move(options)), clock_(clock ? clock : &real_clock_) {
   registry_ = std::make_shared<prometheus::Registry>();
   metrics_ = std::make_unique<ServerMetrics>(registry_.get());
-  models_ =
-      std::make_unique<ModelManager>(ModelManagerOptions{options_.model_root, options_.models,
-                                                         options_.weights, options_.quality_margin},
-                                     metrics_.get());
+  models_ = std::make_unique<ModelManager>(
+      ModelManagerOptions{options_.model_root, options_.models, options_.weights,
+                          options_.quality_margin, options_.kernel},
+      metrics_.get());
   // Health follows model availability (a model may appear later).
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);

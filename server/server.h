@@ -34,6 +34,8 @@ struct ServerOptions {
   // Precision of the policies' weights in the step (bf16: opt-in, AVX-512 CPUs).
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   double quality_margin = 0.25;  // ModelManagerOptions::quality_margin
+  // The step's inference kernel (kAuto: AVX-512, else AVX2 + FMA, else Eigen).
+  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
   int max_receive_message_bytes = 4 << 20;
   ServiceOptions service;
 

@@ -197,7 +197,8 @@ TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
 }
 
 TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
-  // The serving step picks the AVX-512 kernel where the CPU has it; from the
+  // The serving step picks the AVX-512 kernel where the CPU has it (else the
+  // AVX2 one); from the
   // same states it must make the same frames as the portable Eigen path.
   Rng rng(7);
   auto vq = UntrainedVqVae(&rng);
@@ -209,8 +210,9 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   LowLevelPolicy ref(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2),
                      Eigen::VectorXf::Constant(3, 2), PackedMlp::Kernel::kEigen);
   EXPECT_EQ(ref.kernel(), PackedMlp::Kernel::kEigen);
-  EXPECT_EQ(fast.kernel(),
-            PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512 : PackedMlp::Kernel::kEigen);
+  EXPECT_EQ(fast.kernel(), PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512
+                           : PackedMlp::CpuHasAvx2() ? PackedMlp::Kernel::kAvx2
+                                                     : PackedMlp::Kernel::kEigen);
   std::vector<PolicyState> a, b;
   for (int i = 0; i < 11; ++i) {  // a full 8-column tile and a tail
     a.push_back(fast.NewState(20 + i, i % 8, {}));

@@ -282,6 +282,50 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
 }
 
+TEST_F(EngineTest, TheKernelOptionPicksTheStepsKernelWithTheSameFrames) {
+  // --kernel: every version loads with the asked kernel; sessions with the
+  // same seed make the same frames (up to float summation order).
+  ModelManagerOptions eo{dir_.path(), {"face"}};
+  eo.kernel = PackedMlp::Kernel::kEigen;
+  ModelManager eigen(eo, nullptr), fast(ModelManagerOptions{dir_.path(), {"face"}}, nullptr);
+  eigen.LoadNow();
+  fast.LoadNow();
+  ASSERT_TRUE(eigen.Get("face") && fast.Get("face"));
+  EXPECT_EQ(eigen.Get("face")->model->policy()->kernel(), PackedMlp::Kernel::kEigen);
+  EXPECT_EQ(fast.Get("face")->model->policy()->kernel(),
+            PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512
+            : PackedMlp::CpuHasAvx2() ? PackedMlp::Kernel::kAvx2
+                                      : PackedMlp::Kernel::kEigen);
+  MotionEngine a(&eigen, &clock_, nullptr, {}), b(&fast, &clock_, nullptr, {});
+  SessionOptions o;
+  o.seed = 9;
+  o.unpaced = true;
+  absl::StatusOr<std::shared_ptr<Session>> sa = a.CreateSession(o), sb = b.CreateSession(o);
+  ASSERT_TRUE(sa.ok() && sb.ok());
+  for (int t = 0; t < 4; ++t) {
+    a.Tick();
+    b.Tick();
+  }
+  v1::FrameChunk ca, cb;
+  int na = 0, nb = 0;
+  {
+    absl::MutexLock la(&(*sa)->mu()), lb(&(*sb)->mu());
+    na = (*sa)->TakeFramesLocked(64, &ca);
+    nb = (*sb)->TakeFramesLocked(64, &cb);
+  }
+  ASSERT_GT(na, 0);
+  ASSERT_EQ(na, nb);
+  ASSERT_EQ(ca.values_size(), cb.values_size());
+  double diff = 0, moved = 0;
+  const int dim = ca.values_size() / na;
+  for (int i = 0; i < ca.values_size(); ++i) {
+    diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
+    if (i >= dim) moved += std::abs(double(ca.values(i)) - ca.values(i - dim));
+  }
+  EXPECT_LT(diff, 1e-4) << "the same frames from either kernel";
+  EXPECT_GT(moved, 0) << "frames that change, so the comparison means something";
+}
+
 // A face with a head model: the stream's head channels come from it, batched
 // with the other sessions' heads; the face channels are the face policy's,
 // frame for frame the same as without one. A reload onto a version with a

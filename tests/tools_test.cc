@@ -147,6 +147,16 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --weights=fp16");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--weights=fp16: must be fp32 or bf16"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --kernel=sse");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--kernel=sse: must be auto, avx512, avx2 or eigen"), std::string::npos)
+      << r.output;
+  if (!PackedMlp::CpuHasAvx512()) {
+    r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --kernel=avx512");
+    EXPECT_EQ(r.code, 2);
+    EXPECT_NE(r.output.find("--kernel=avx512: this CPU cannot run it"), std::string::npos)
+        << r.output;
+  }
   testing_util::TempDir dir;
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --model_root=" + dir.File("nowhere") +
                  " --models=face --port=0 --metrics_port=0");

@@ -189,11 +189,148 @@ UNDRIVEN_AVX512 void LinearAvx512(const WT* w, const float* bias, int ldb, int i
 
 #undef UNDRIVEN_AVX512
 
+// The same layer with AVX2 + FMA (8-float vectors, 16 registers), for CPUs
+// without AVX-512 (e.g. AMD Zen 2/3). Same panel layout: a tile computes one
+// half of a panel (16 output rows = 2 vectors) for up to kCols2 columns, so
+// its accumulators (2 x kCols2 = 12), two weight vectors and one broadcast
+// fit the 16 registers; the half's weights are one 64-byte line per input.
+// Runs only after CpuHasAvx2(); compiled for AVX2 + FMA by attribute, like
+// the AVX-512 functions above.
+#define UNDRIVEN_AVX2 __attribute__((target("avx2,fma")))
+
+constexpr int kCols2 = 6;
+
+// y[0:rows, 0:C] = act(W_half x[:, 0:C] + b), rows <= 16 (m0, m1: which of
+// each vector's 8 rows exist). U partial sums as in Tile.
+template <int C, int U>
+UNDRIVEN_AVX2 void Tile2(const float* __restrict w, const float* __restrict bias, int ldb, int in,
+                         const float* __restrict x, int ldx, float* __restrict y, int ldy,
+                         __m256i m0, __m256i m1, bool relu) {
+  __m256 acc[U][C][2];
+#pragma GCC unroll 8
+  for (int c = 0; c < C; ++c) {
+    // Masked: a per-column bias has no padding past the layer's last row.
+    acc[0][c][0] = _mm256_maskload_ps(bias + c * ldb, m0);
+    acc[0][c][1] = _mm256_maskload_ps(bias + c * ldb + 8, m1);
+#pragma GCC unroll 4
+    for (int u = 1; u < U; ++u) acc[u][c][0] = acc[u][c][1] = _mm256_setzero_ps();
+  }
+  int i = 0;
+  for (; i + U <= in; i += U) {
+#pragma GCC unroll 4
+    for (int u = 0; u < U; ++u) {
+      const float* wp = w + static_cast<size_t>(i + u) * kRows;
+      const __m256 w0 = _mm256_load_ps(wp), w1 = _mm256_load_ps(wp + 8);
+#pragma GCC unroll 8
+      for (int c = 0; c < C; ++c) {
+        const __m256 xb = _mm256_broadcast_ss(x + c * ldx + i + u);
+        acc[u][c][0] = _mm256_fmadd_ps(w0, xb, acc[u][c][0]);
+        acc[u][c][1] = _mm256_fmadd_ps(w1, xb, acc[u][c][1]);
+      }
+    }
+  }
+  for (; i < in; ++i) {
+    const float* wp = w + static_cast<size_t>(i) * kRows;
+    const __m256 w0 = _mm256_load_ps(wp), w1 = _mm256_load_ps(wp + 8);
+#pragma GCC unroll 8
+    for (int c = 0; c < C; ++c) {
+      const __m256 xb = _mm256_broadcast_ss(x + c * ldx + i);
+      acc[0][c][0] = _mm256_fmadd_ps(w0, xb, acc[0][c][0]);
+      acc[0][c][1] = _mm256_fmadd_ps(w1, xb, acc[0][c][1]);
+    }
+  }
+  const __m256 zero = _mm256_setzero_ps();
+#pragma GCC unroll 8
+  for (int c = 0; c < C; ++c) {
+    __m256 a0 = acc[0][c][0], a1 = acc[0][c][1];
+#pragma GCC unroll 4
+    for (int u = 1; u < U; ++u) {
+      a0 = _mm256_add_ps(a0, acc[u][c][0]);
+      a1 = _mm256_add_ps(a1, acc[u][c][1]);
+    }
+    if (relu) {
+      a0 = _mm256_max_ps(a0, zero);
+      a1 = _mm256_max_ps(a1, zero);
+    }
+    _mm256_maskstore_ps(y + c * ldy, m0, a0);
+    _mm256_maskstore_ps(y + c * ldy + 8, m1, a1);
+  }
+}
+
+// The first `n` (0..8) lanes set.
+UNDRIVEN_AVX2 inline __m256i LaneMask(int n) {
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  return _mm256_cmpgt_epi32(_mm256_set1_epi32(n), lanes);
+}
+
+UNDRIVEN_AVX2 void LinearAvx2Block(const float* w, const float* bias, int ldb, int in, int out,
+                                   int panels, const float* x, int ldx, int B, float* y, int ldy,
+                                   bool relu) {
+  for (int p = 0; p < panels; ++p) {
+    for (int h = 0; h < 2; ++h) {
+      const int rows = std::min(16, out - p * kRows - 16 * h);
+      if (rows <= 0) break;
+      const __m256i m0 = LaneMask(std::min(rows, 8)), m1 = LaneMask(std::max(rows - 8, 0));
+      const float* wp = w + static_cast<size_t>(p) * in * kRows + 16 * h;
+      const float* bp = bias + p * kRows + 16 * h;
+      float* yp = y + p * kRows + 16 * h;
+      int b = 0;
+      for (; b + kCols2 <= B; b += kCols2) {
+        Tile2<kCols2, 1>(wp, bp + static_cast<size_t>(b) * ldb, ldb, in,
+                         x + static_cast<size_t>(b) * ldx, ldx, yp + static_cast<size_t>(b) * ldy,
+                         ldy, m0, m1, relu);
+      }
+      const float* xb = x + static_cast<size_t>(b) * ldx;
+      const float* bb = bp + static_cast<size_t>(b) * ldb;
+      float* yb = yp + static_cast<size_t>(b) * ldy;
+      switch (B - b) {
+        case 0:
+          break;
+        case 1:
+          Tile2<1, 4>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+          break;
+        case 2:
+          Tile2<2, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+          break;
+        case 3:
+          Tile2<3, 2>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+          break;
+        case 4:
+          Tile2<4, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+          break;
+        default:
+          Tile2<5, 1>(wp, bb, ldb, in, xb, ldx, yb, ldy, m0, m1, relu);
+          break;
+      }
+    }
+  }
+}
+
+// In blocks of columns, for the reason LinearAvx512 gives (48 = 8 tiles).
+UNDRIVEN_AVX2 void LinearAvx2(const float* w, const float* bias, int ldb, int in, int out,
+                              int panels, const float* x, int ldx, int B, float* y, int ldy,
+                              bool relu) {
+  constexpr int kBlockCols = 48;  // a multiple of kCols2
+  for (int b0 = 0; b0 < B; b0 += kBlockCols) {
+    const int n = std::min(kBlockCols, B - b0);
+    LinearAvx2Block(w, bias + static_cast<size_t>(b0) * ldb, ldb, in, out, panels,
+                    x + static_cast<size_t>(b0) * ldx, ldx, n, y + static_cast<size_t>(b0) * ldy,
+                    ldy, relu);
+  }
+}
+
+#undef UNDRIVEN_AVX2
+
 }  // namespace
 
 bool PackedMlp::CpuHasAvx512() {
   __builtin_cpu_init();
   return __builtin_cpu_supports("avx512f");
+}
+
+bool PackedMlp::CpuHasAvx2() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
 }
 
 const char* PackedMlp::PrecisionName(Precision p) {
@@ -215,14 +352,29 @@ const char* PackedMlp::KernelName(Kernel k) {
       return "eigen";
     case Kernel::kAvx512:
       return "avx512";
+    case Kernel::kAvx2:
+      return "avx2";
   }
   return "?";
 }
 
 PackedMlp::PackedMlp(const Mlp& net, Kernel kernel, Precision precision) : net_(net) {
-  kernel_ = (kernel != Kernel::kEigen && CpuHasAvx512()) ? Kernel::kAvx512 : Kernel::kEigen;
-  if (kernel_ != Kernel::kAvx512) return;
-  precision_ = precision;
+  switch (kernel) {
+    case Kernel::kEigen:
+      kernel_ = Kernel::kEigen;
+      break;
+    case Kernel::kAvx512:
+      kernel_ = CpuHasAvx512() ? Kernel::kAvx512 : Kernel::kEigen;
+      break;
+    case Kernel::kAvx2:
+      kernel_ = CpuHasAvx2() ? Kernel::kAvx2 : Kernel::kEigen;
+      break;
+    case Kernel::kAuto:
+      kernel_ = CpuHasAvx512() ? Kernel::kAvx512 : CpuHasAvx2() ? Kernel::kAvx2 : Kernel::kEigen;
+      break;
+  }
+  if (kernel_ == Kernel::kEigen) return;
+  precision_ = kernel_ == Kernel::kAvx512 ? precision : Precision::kFp32;
   for (int l = 0; l < net.num_layers(); ++l) {
     const Eigen::MatrixXf& W = net.weight(l);
     const Eigen::MatrixXf& b = net.bias(l);
@@ -257,7 +409,7 @@ PackedMlp::PackedMlp(const Mlp& net, Kernel kernel, Precision precision) : net_(
 
 ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Workspace* ws,
                           const Eigen::MatrixXf* first_bias) const {
-  if (kernel_ != Kernel::kAvx512) return net_.Infer(x, ws, first_bias);
+  if (kernel_ == Kernel::kEigen) return net_.Infer(x, ws, first_bias);
   const int B = static_cast<int>(x.cols());
   net_.Reserve(B, ws);  // no-op once the workspace fits
   const int n = static_cast<int>(layers_.size());
@@ -272,7 +424,10 @@ ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Works
     const bool per_column = l == 0 && first_bias != nullptr;
     const float* bias = per_column ? first_bias->data() : L.b.get();
     const int ldb = per_column ? static_cast<int>(first_bias->rows()) : 0;
-    if (L.w16) {
+    if (kernel_ == Kernel::kAvx2) {
+      LinearAvx2(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
+                 static_cast<int>(y.rows()), relu);
+    } else if (L.w16) {
       LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
                    static_cast<int>(y.rows()), relu);
     } else {

@@ -1,12 +1,16 @@
 // An inference-only copy of an Mlp with its weights repacked for a
-// hand-written AVX-512 kernel, chosen at run time by what the CPU supports.
+// hand-written AVX-512 or AVX2 kernel, chosen at run time by what the CPU
+// supports.
 //
 // Why: the engine is built for AVX2 (a binary must run on CI machines without
 // AVX-512, and Eigen cannot be compiled twice for two ISAs in one program
 // without breaking the one-definition rule). On a CPU with AVX-512 the serving
 // step is worth twice the FMA width, so the one hot loop — y = act(W x + b)
 // for a batch of sessions — has its own kernel in functions compiled for
-// AVX-512 by target attribute, used only after a CPUID check.
+// AVX-512 by target attribute, used only after a CPUID check. On a CPU
+// without AVX-512 (AMD Zen 2/3, many cloud machines) the same layout runs an
+// AVX2 + FMA kernel (half a panel, 16 rows, per tile), which skips Eigen's
+// per-product overhead for these small, fixed shapes.
 //
 // Layout: each layer's W (out x in) is cut into panels of kPanelRows output
 // rows; a panel stores, for every input i, its kPanelRows weights of column i
@@ -40,9 +44,10 @@ namespace undriven {
 class PackedMlp {
  public:
   enum class Kernel {
-    kAuto,    // AVX-512 where the CPU has it, else Eigen
+    kAuto,    // AVX-512 where the CPU has it, else AVX2 + FMA, else Eigen
     kEigen,   // Mlp::Infer's Eigen products (the portable path)
     kAvx512,  // the packed kernel; falls back to kEigen where unsupported
+    kAvx2,    // the packed kernel in AVX2 + FMA (fp32); falls back to kEigen likewise
   };
   enum class Precision {
     kFp32,  // the weights as trained
@@ -53,6 +58,8 @@ class PackedMlp {
 
   // True if this CPU (and OS) can run the AVX-512 kernel.
   static bool CpuHasAvx512();
+  // True if it can run the AVX2 + FMA kernel.
+  static bool CpuHasAvx2();
   static const char* KernelName(Kernel k);
   static const char* PrecisionName(Precision p);
   // `f` rounded to the nearest bfloat16 (ties to even), as a float.
@@ -62,7 +69,7 @@ class PackedMlp {
   explicit PackedMlp(const Mlp& net, Kernel kernel = Kernel::kAuto,
                      Precision precision = Precision::kFp32);
 
-  // The kernel actually used: kEigen or kAvx512, never kAuto.
+  // The kernel actually used: kEigen, kAvx512 or kAvx2, never kAuto.
   Kernel kernel() const { return kernel_; }
   // The weights' precision actually used (kFp32 with the Eigen kernel).
   Precision precision() const { return precision_; }
