@@ -236,7 +236,7 @@ void BM_WeightRead(benchmark::State& state, const std::string& kind,
 }
 
 void Batches(benchmark::internal::Benchmark* b) {
-  for (int n : {1, 8, 64, 256, 1024}) b->Arg(n);
+  for (int n : {1, 8, 32, 64, 128, 256, 1024}) b->Arg(n);
 }
 
 BENCHMARK_CAPTURE(BM_FmaPeak, avx2, 256);
