@@ -60,7 +60,8 @@ TEST_F(PackedMlpTest, MatchesEigenOverShapesAndBatches) {
       PackedMlp packed(mlp, kernel);
       ASSERT_EQ(packed.kernel(), kernel);
       Mlp::Workspace ws;
-      for (int b : {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 15, 16, 17, 47, 48, 49, 64, 100, 256}) {
+      for (int b :
+           {1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 15, 16, 17, 47, 48, 49, 64, 100, 256, 300}) {
         SCOPED_TRACE(testing::Message() << PackedMlp::KernelName(kernel) << " shape "
                                         << sizes.front() << "->" << sizes.back());
         ExpectMatchesForward(mlp, packed, b, &ws);

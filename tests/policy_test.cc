@@ -232,6 +232,37 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   }
 }
 
+TEST(LowLevelPolicy, ALargeBatchStepsInChunksLikeSmallOnes) {
+  // Step walks a large batch in chunks; every session's frame must be the one
+  // it makes in a batch of its own (the chunks write their own columns).
+  Rng rng(8);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  Mlp net = MakePolicyNet(pc, &rng);
+  LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(3, 0.3f),
+                   Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
+  constexpr int kN = 300;  // two full chunks of 128 and a partial one
+  std::vector<PolicyState> big, alone;
+  for (int i = 0; i < kN; ++i) {
+    big.push_back(p.NewState(100 + i, i % 8, {}));
+    alone.push_back(p.NewState(100 + i, i % 8, {}));
+  }
+  std::vector<PolicyState*> ptrs;
+  for (PolicyState& s : big) ptrs.push_back(&s);
+  LowLevelPolicy::Workspace ws, ws1;
+  Eigen::MatrixXf out(3, kN), one(3, 1);
+  for (int t = 0; t < 3; ++t) {
+    p.Step(ptrs, &ws, &out);
+    for (int i = 0; i < kN; ++i) {
+      PolicyState* s = &alone[i];
+      p.Step(absl::MakeConstSpan(&s, 1), &ws1, &one);
+      ASSERT_LE((out.col(i) - one.col(0)).cwiseAbs().maxCoeff(), 1e-5f) << "t=" << t << " i=" << i;
+    }
+  }
+  EXPECT_GT((out.col(0) - out.col(kN - 1)).cwiseAbs().maxCoeff(), 0.0f)
+      << "sessions with their own seeds and tokens make different frames";
+}
+
 TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
   // Step feeds [window, noise] through a first layer whose token part is a
   // per-token bias; each frame must be what the trained network makes from the

@@ -413,28 +413,40 @@ ColBlock PackedMlp::Infer(const Eigen::Ref<const Eigen::MatrixXf>& x, Mlp::Works
   const int B = static_cast<int>(x.cols());
   net_.Reserve(B, ws);  // no-op once the workspace fits
   const int n = static_cast<int>(layers_.size());
-  for (int l = 0; l < n; ++l) {
-    const Layer& L = layers_[l];
-    const Activation act = l + 1 == n ? net_.output_activation() : net_.hidden_activation();
-    const bool relu = act == Activation::kRelu;
-    const float* in = l == 0 ? x.data() : ws->buffers[l - 1].data();
-    const int ldx =
-        l == 0 ? static_cast<int>(x.outerStride()) : static_cast<int>(ws->buffers[l - 1].rows());
-    Eigen::MatrixXf& y = ws->buffers[l];
-    const bool per_column = l == 0 && first_bias != nullptr;
-    const float* bias = per_column ? first_bias->data() : L.b.get();
-    const int ldb = per_column ? static_cast<int>(first_bias->rows()) : 0;
-    if (kernel_ == Kernel::kAvx2) {
-      LinearAvx2(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
-                 static_cast<int>(y.rows()), relu);
-    } else if (L.w16) {
-      LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
-                   static_cast<int>(y.rows()), relu);
-    } else {
-      LinearAvx512(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, B, y.data(),
-                   static_cast<int>(y.rows()), relu);
+  // Every layer for a chunk of columns before the next chunk: a chunk's
+  // hidden activations stay in the core's cache (a whole large batch layer by
+  // layer goes out to L3 and back between layers: measured at batch 1024 on a
+  // 512 KiB-L2 core, 1.1x the per-frame time of batch 256). Hidden layers use
+  // their buffers' first columns; the last writes its chunk's place.
+  constexpr int kChunk = 128;
+  for (int c0 = 0; c0 < B; c0 += kChunk) {
+    const int nc = std::min(kChunk, B - c0);
+    for (int l = 0; l < n; ++l) {
+      const Layer& L = layers_[l];
+      const bool last = l + 1 == n;
+      const Activation act = last ? net_.output_activation() : net_.hidden_activation();
+      const bool relu = act == Activation::kRelu;
+      const int ldx =
+          l == 0 ? static_cast<int>(x.outerStride()) : static_cast<int>(ws->buffers[l - 1].rows());
+      const float* in =
+          l == 0 ? x.data() + static_cast<size_t>(c0) * ldx : ws->buffers[l - 1].data();
+      Eigen::MatrixXf& ybuf = ws->buffers[l];
+      const int ldy = static_cast<int>(ybuf.rows());
+      const int ycol = last ? c0 : 0;
+      float* y = ybuf.data() + static_cast<size_t>(ycol) * ldy;
+      const bool per_column = l == 0 && first_bias != nullptr;
+      const int ldb = per_column ? static_cast<int>(first_bias->rows()) : 0;
+      const float* bias =
+          per_column ? first_bias->data() + static_cast<size_t>(c0) * ldb : L.b.get();
+      if (kernel_ == Kernel::kAvx2) {
+        LinearAvx2(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, nc, y, ldy, relu);
+      } else if (L.w16) {
+        LinearAvx512(L.w16.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, nc, y, ldy, relu);
+      } else {
+        LinearAvx512(L.w.get(), bias, ldb, L.in, L.out, L.panels, in, ldx, nc, y, ldy, relu);
+      }
+      if (!relu && act != Activation::kIdentity) Activate(act, ybuf.middleCols(ycol, nc));
     }
-    if (!relu && act != Activation::kIdentity) Activate(act, y.leftCols(B));
   }
   return ws->buffers[n - 1].leftCols(B);
 }

@@ -1,5 +1,7 @@
 #include "engine/policy/policy.h"
 
+#include <algorithm>
+
 #include "absl/strings/str_cat.h"
 
 namespace undriven {
@@ -158,6 +160,17 @@ void LowLevelPolicy::AssembleInput(int token, const Eigen::Ref<const Eigen::Matr
 
 void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
                           Eigen::MatrixXf* out) const {
+  // In chunks: a chunk's input, per-column bias and activations stay in the
+  // core's cache (a 1024-session step at once: 1.6x the per-frame time of
+  // 128-session chunks on a 512 KiB-L2 core).
+  constexpr size_t kChunk = 128;
+  for (size_t c0 = 0; c0 < states.size(); c0 += kChunk)
+    StepChunk(states.subspan(c0, std::min(kChunk, states.size() - c0)), ws, out,
+              static_cast<int>(c0));
+}
+
+void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace* ws,
+                               Eigen::MatrixXf* out, int first_col) const {
   const int B = static_cast<int>(states.size());
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
   const int rows = d * W + n;
@@ -180,7 +193,7 @@ void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
   auto delta = serving_.Infer(ws->input.leftCols(B), &ws->mlp, &ws->first_bias);
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
-    auto x = out->col(b);
+    auto x = out->col(first_col + b);
     x = s.window.col(W - 1) + bound_.cwiseProduct(delta.col(b));
     if (config_.clamp_margin >= 0) {
       const float m = config_.clamp_margin;

@@ -124,6 +124,10 @@ class LowLevelPolicy {
                      Eigen::Ref<Eigen::VectorXf> col) const;
 
  private:
+  // Step for one chunk of states, writing out->col(first_col + i).
+  void StepChunk(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out,
+                 int first_col) const;
+
   PolicyConfig config_;
   std::shared_ptr<const VqVae> vqvae_;
   Mlp net_;
