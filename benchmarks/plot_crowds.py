@@ -4,7 +4,8 @@ gnuplot PNG, crowd_sweep.png: characters in one crowd at 30 fps against p99
 lateness and server CPU per character frame, with the single-session
 baseline point and the engine's own floor of the same run.
 
-usage: plot_crowds.py RESULTS_DIR
+usage: plot_crowds.py RESULTS_DIR [NAME]
+  NAME: the sweep's file stem (default crowd_sweep: NAME.txt -> NAME.png)
 """
 import os
 import re
@@ -12,8 +13,13 @@ import subprocess
 import sys
 
 out = sys.argv[1]
+name = sys.argv[2] if len(sys.argv) > 2 else "crowd_sweep"
 crowd, eigen, single, floor = [], [], [], []
-for line in open(os.path.join(out, "crowd_sweep.txt")):
+machine = "this 2-core machine"
+for line in open(os.path.join(out, name + ".txt")):
+    m = re.match(r"# \S+Z (.*), (\d+) cores", line)
+    if m:
+        machine = m.group(1) + ", " + m.group(2) + " cores"
     if line.startswith("# BM_CrowdTick/face/10000/2/real_time_mean"):
         floor.append(float(re.search(r"us/frame=([\d.]+)", line).group(1)))
         continue
@@ -29,7 +35,7 @@ for line in open(os.path.join(out, "crowd_sweep.txt")):
         (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
 crowd.sort()
 eigen.sort()
-dat = os.path.join(out, "crowd_sweep.dat")
+dat = os.path.join(out, name + ".dat")
 with open(dat, "w") as f:
     f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
     for r in crowd:
@@ -41,10 +47,15 @@ with open(dat, "w") as f:
     for r in eigen or [(0, "NaN", "NaN", "NaN")]:
         f.write(" ".join(str(x) for x in r) + "\n")
 floor_line = f"{floor[0]}" if floor else "NaN"
+# The Eigen-kernel series only where the sweep ran it (KERNELS="auto eigen").
+eigen_p99 = (f"     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 6 "
+             "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
+eigen_cpu = (f"     '{dat}' index 2 using 1:3 with linespoints pt 6 "
+             "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
 script = f"""
 set terminal pngcairo size 1000,420 font ',10'
-set output '{os.path.join(out, 'crowd_sweep.png')}'
-set multiplot layout 1,2 title 'Face characters at 30 fps, this 2-core machine (load generator beside the server)'
+set output '{os.path.join(out, name + '.png')}'
+set multiplot layout 1,2 title 'Face characters at 30 fps, {machine} (load generator beside the server)'
 set xlabel 'characters'
 set ylabel 'p99 lateness, ms (log)'
 set logscale y
@@ -53,16 +64,14 @@ set key top left
 set grid
 plot '{dat}' index 0 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:($2 < 0.1 ? 0.1 : $2) with points pt 5 ps 1.5 title 'single sessions', \\
-     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 6 title 'one crowd, Eigen kernel', \\
-     20 with lines dt 2 title '20 ms target'
+{eigen_p99}     20 with lines dt 2 title '20 ms target'
 unset logscale y
 set yrange [0:32]
 set ylabel 'server CPU per character frame, us'
 plot '{dat}' index 0 using 1:3 with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:3 with points pt 5 ps 1.5 title 'single sessions', \\
-     '{dat}' index 2 using 1:3 with linespoints pt 6 title 'one crowd, Eigen kernel', \\
-     {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
+{eigen_cpu}     {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
 unset multiplot
 """
 subprocess.run(["gnuplot"], input=script, text=True, check=True)
-print(os.path.join(out, "crowd_sweep.png"))
+print(os.path.join(out, name + ".png"))
