@@ -16,8 +16,8 @@ for _ in $(seq 100); do grep -q "listening on port" "$OUT/server.out" 2>/dev/nul
 C="./build/client/undriven --server=127.0.0.1:$PORT"
 $C info --model=face
 $C info --model=body
-echo "--- 5 s of the face model, auto-random mode, on the terminal ---"
+echo "--- 5 s of the face model, its default tokens (undriven info), on the terminal ---"
 $C stream --model=face --seconds=5
-$C stream --model=face --mode=ar --seconds=10 --format=livelink --out="$OUT/face.csv"
+$C stream --model=face --seconds=10 --format=livelink --out="$OUT/face.csv"
 $C stream --model=body --seconds=10 --format=bvh --out="$OUT/body.bvh"
 echo "demo: open $OUT/face.csv in Unreal (Live Link Face) and $OUT/body.bvh in Blender"
