@@ -258,10 +258,13 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
   // drained replica (its own and those that had moved there) once more.
   EXPECT_GE(static_cast<int>(jumps.size()), killed_sessions + most);
   // The typical resume moves no more than normal motion's p99 does; none
-  // jumps as an eyelid snapping open mid-blink did (2.3 x p99, before the
-  // output stage continued blinks in progress). RESULTS has the figures.
+  // jumps as an eyelid snapping open mid-blink did (2.3-2.4 x p99, before the
+  // output stage continued blinks in progress). A resume inside a blink moves
+  // the eyelids as a blink frame does (0.65-0.70 = 1.4-1.5 x p99 seen on an
+  // AMD EPYC, both kernels): normal motion's p99 is itself in blink frames.
+  // RESULTS §8 has the figures.
   EXPECT_LE(jumps[jumps.size() / 2], p99) << "resumed streams jump further than normal motion";
-  EXPECT_LE(jumps.back(), 1.5 * p99) << "a resumed stream jumped far beyond normal motion";
+  EXPECT_LE(jumps.back(), 2.0 * p99) << "a resumed stream jumped far beyond normal motion";
   EXPECT_LT(without_ms.back(), 5000);
 }
 
