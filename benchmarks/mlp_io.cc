@@ -102,10 +102,8 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
           CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "avx2", "auto"});
       !s.ok())
     return s;
-  const PackedMlp::Kernel kernel = kname == "eigen"  ? PackedMlp::Kernel::kEigen
-                                   : kname == "auto" ? PackedMlp::Kernel::kAuto
-                                   : kname == "avx2" ? PackedMlp::Kernel::kAvx2
-                                                     : PackedMlp::Kernel::kAvx512;
+  const PackedMlp::Kernel kernel =
+      kname == "avx512bf16" ? PackedMlp::Kernel::kAvx512 : *PackedMlp::KernelFromName(kname);
   const PackedMlp::Precision precision =
       kname == "avx512bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
   PackedMlp packed(net, kernel, precision);

@@ -10,7 +10,7 @@ undriven_library(data
 
 undriven_library(nn
   SRCS nn/mlp.cc nn/adam.cc nn/packed_mlp.cc
-  DEPS Eigen3::Eigen absl::status absl::statusor)
+  DEPS Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(checkpoint
   SRCS checkpoint/checkpoint.cc checkpoint/model_dir.cc

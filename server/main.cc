@@ -197,12 +197,8 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   const std::string kernel = absl::GetFlag(FLAGS_kernel);
   if (absl::Status s = CheckChoice("kernel", kernel, {"auto", "avx512", "avx2", "eigen"}); !s.ok())
     return s;
-  so.kernel = kernel == "avx512"  ? PackedMlp::Kernel::kAvx512
-              : kernel == "avx2"  ? PackedMlp::Kernel::kAvx2
-              : kernel == "eigen" ? PackedMlp::Kernel::kEigen
-                                  : PackedMlp::Kernel::kAuto;
-  if ((so.kernel == PackedMlp::Kernel::kAvx512 && !PackedMlp::CpuHasAvx512()) ||
-      (so.kernel == PackedMlp::Kernel::kAvx2 && !PackedMlp::CpuHasAvx2())) {
+  so.kernel = *PackedMlp::KernelFromName(kernel);
+  if (!PackedMlp::CpuRuns(so.kernel)) {
     return absl::InvalidArgumentError(
         absl::StrCat("--kernel=", kernel, ": this CPU cannot run it (it has ",
                      PackedMlp::CpuHasAvx512() ? "AVX-512F"

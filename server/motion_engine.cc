@@ -552,11 +552,9 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
 }
 
 int MotionEngine::StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc) {
-  // In chunks of at most kStepChunk sessions: the kernel streams its input
-  // once per panel of output rows, so a chunk's activations must stay in the
-  // core's cache (measured: a 5,000-session step at once runs at a third of
-  // the per-frame speed of 256-session chunks).
-  constexpr size_t kStepChunk = 128;
+  // In the policy's chunks (LowLevelPolicy::kStepChunk), so that a chunk's
+  // frames are still in cache when they are delivered.
+  constexpr size_t kStepChunk = LowLevelPolicy::kStepChunk;
   const MotionModel& model = *due_[start]->stepping_model().model;
   int resets = 0;
   for (size_t c0 = start; c0 < end; c0 += kStepChunk) {

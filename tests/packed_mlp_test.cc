@@ -195,6 +195,12 @@ TEST(PackedMlp, AKernelTheCpuLacksFallsBackToEigen) {
             PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512 : PackedMlp::Kernel::kEigen);
   EXPECT_EQ(PackedMlp(mlp, PackedMlp::Kernel::kAvx2).kernel(),
             PackedMlp::CpuHasAvx2() ? PackedMlp::Kernel::kAvx2 : PackedMlp::Kernel::kEigen);
+  for (PackedMlp::Kernel k : {PackedMlp::Kernel::kAuto, PackedMlp::Kernel::kEigen,
+                              PackedMlp::Kernel::kAvx512, PackedMlp::Kernel::kAvx2})
+    EXPECT_EQ(PackedMlp::KernelFromName(PackedMlp::KernelName(k)), k);
+  EXPECT_FALSE(PackedMlp::KernelFromName("sse").has_value());
+  EXPECT_EQ(PackedMlp::CpuRuns(PackedMlp::Kernel::kAvx512), PackedMlp::CpuHasAvx512());
+  EXPECT_TRUE(PackedMlp::CpuRuns(PackedMlp::Kernel::kEigen));
 }
 
 TEST(PackedMlp, EigenKernelIsTheReferencePath) {

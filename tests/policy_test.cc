@@ -198,8 +198,8 @@ TEST(LowLevelPolicy, BatchedStepEqualsStepsOneByOne) {
 
 TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   // The serving step picks the AVX-512 kernel where the CPU has it (else the
-  // AVX2 one); from the
-  // same states it must make the same frames as the portable Eigen path.
+  // AVX2 one); from the same states it must make the same frames as the
+  // portable Eigen path.
   Rng rng(7);
   auto vq = UntrainedVqVae(&rng);
   PolicyConfig pc = SmallPolicy();

@@ -358,16 +358,24 @@ const char* PackedMlp::KernelName(Kernel k) {
   return "?";
 }
 
+std::optional<PackedMlp::Kernel> PackedMlp::KernelFromName(absl::string_view name) {
+  for (Kernel k : {Kernel::kAuto, Kernel::kEigen, Kernel::kAvx512, Kernel::kAvx2})
+    if (name == KernelName(k)) return k;
+  return std::nullopt;
+}
+
+bool PackedMlp::CpuRuns(Kernel k) {
+  return k == Kernel::kAvx512 ? CpuHasAvx512() : k == Kernel::kAvx2 ? CpuHasAvx2() : true;
+}
+
 PackedMlp::PackedMlp(const Mlp& net, Kernel kernel, Precision precision) : net_(net) {
   switch (kernel) {
     case Kernel::kEigen:
       kernel_ = Kernel::kEigen;
       break;
     case Kernel::kAvx512:
-      kernel_ = CpuHasAvx512() ? Kernel::kAvx512 : Kernel::kEigen;
-      break;
     case Kernel::kAvx2:
-      kernel_ = CpuHasAvx2() ? Kernel::kAvx2 : Kernel::kEigen;
+      kernel_ = CpuRuns(kernel) ? kernel : Kernel::kEigen;
       break;
     case Kernel::kAuto:
       kernel_ = CpuHasAvx512() ? Kernel::kAvx512 : CpuHasAvx2() ? Kernel::kAvx2 : Kernel::kEigen;

@@ -34,9 +34,11 @@
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <vector>
 
 #include "Eigen/Core"
+#include "absl/strings/string_view.h"
 #include "engine/nn/mlp.h"
 
 namespace undriven {
@@ -61,6 +63,11 @@ class PackedMlp {
   // True if it can run the AVX2 + FMA kernel.
   static bool CpuHasAvx2();
   static const char* KernelName(Kernel k);
+  // The kernel KernelName() calls `name` ("auto", "eigen", "avx512", "avx2"), or
+  // nullopt.
+  static std::optional<Kernel> KernelFromName(absl::string_view name);
+  // Whether this CPU runs `k` (kAuto and kEigen: always).
+  static bool CpuRuns(Kernel k);
   static const char* PrecisionName(Precision p);
   // `f` rounded to the nearest bfloat16 (ties to even), as a float.
   static float RoundToBf16(float f);

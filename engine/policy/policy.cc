@@ -160,12 +160,8 @@ void LowLevelPolicy::AssembleInput(int token, const Eigen::Ref<const Eigen::Matr
 
 void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
                           Eigen::MatrixXf* out) const {
-  // In chunks: a chunk's input, per-column bias and activations stay in the
-  // core's cache (a 1024-session step at once: 1.6x the per-frame time of
-  // 128-session chunks on a 512 KiB-L2 core).
-  constexpr size_t kChunk = 128;
-  for (size_t c0 = 0; c0 < states.size(); c0 += kChunk)
-    StepChunk(states.subspan(c0, std::min(kChunk, states.size() - c0)), ws, out,
+  for (size_t c0 = 0; c0 < states.size(); c0 += kStepChunk)
+    StepChunk(states.subspan(c0, std::min(kStepChunk, states.size() - c0)), ws, out,
               static_cast<int>(c0));
 }
 

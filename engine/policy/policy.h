@@ -117,6 +117,11 @@ class LowLevelPolicy {
   // into out->col(i). REQUIRES: each state's token in [0, K).
   // Allocates nothing once `ws` has seen the batch size.
   void Step(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out) const;
+  // Step walks a batch in chunks of at most this many sessions: a chunk's
+  // input, per-column bias and activations stay in the core's cache (a
+  // 1024-session step at once: 1.6x the per-frame time of 128-session
+  // chunks on a 512 KiB-L2 core; 5,000 at once: 3x on a 1 MiB-L2 one).
+  static constexpr size_t kStepChunk = 128;
 
   // Builds the network input for column b from its parts (shared with training).
   void AssembleInput(int token, const Eigen::Ref<const Eigen::MatrixXf>& window,
