@@ -308,6 +308,96 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   EXPECT_FALSE(std::filesystem::exists(dir_.File("models2/x")));
 }
 
+// True when both checkpoints hold the same tensors, value for value.
+bool SameTensors(const Checkpoint& a, const Checkpoint& b) {
+  if (a.tensors.size() != b.tensors.size()) return false;
+  for (const auto& [name, t] : a.tensors) {
+    auto it = b.tensors.find(name);
+    if (it == b.tensors.end() || it->second.rows() != t.rows() || it->second.cols() != t.cols() ||
+        it->second != t)
+      return false;
+  }
+  return true;
+}
+
+// `all --candidates`: each candidate trains with its own seed in its own
+// staging folder, is scored on held-out training takes, and the best one is
+// published with every candidate's score; candidates on two threads train
+// exactly what they train one at a time.
+TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
+  const std::string small =
+      " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 "
+      "--unroll=4 --prior_epochs=2 --min_train_seconds=10 --select_fraction=0.3";
+  const std::string all = tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                          " --model=mine --candidates=2" + small;
+  Result r = RunCommand(all + " --jobs=2 --out=" + dir_.File("two"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* line : {"[all] 2 candidates (seeds 1..2), 2 at a time",
+                           "[c1] [all] stage 1/4 vqvae", "[c2] [all] stage 4/4 output done",
+                           "[c1] [all] uniform tokens on ", "[c2] [all] data_frequency tokens on ",
+                           "[all] candidate 1 (seed 1): FD-5 ", "[all] candidate 2 (seed 2): FD-5 ",
+                           " (kept)", "mode: default token source", "[all] published "}) {
+    EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
+  }
+  absl::StatusOr<LoadedCheckpoint> pub = ReadLatestVersion(dir_.File("two"), "mine");
+  ASSERT_TRUE(pub.ok()) << pub.status();
+  const std::map<std::string, std::string>& cfg = pub->checkpoint.config;
+  ASSERT_EQ(cfg.at("train.all.candidates"), "2");
+  const std::string chosen = cfg.at("train.all.chosen");
+  ASSERT_TRUE(chosen == "1" || chosen == "2") << chosen;
+  EXPECT_EQ(cfg.at("train.all.chosen_seed"), chosen);
+  EXPECT_EQ(cfg.at("train.flag.seed"), chosen);
+  auto total = [&](const std::string& i) {
+    return std::stod(cfg.at("train.all.candidate." + i + ".fd5")) +
+           std::stod(cfg.at("train.all.candidate." + i + ".fd10"));
+  };
+  const std::string other = chosen == "1" ? "2" : "1";
+  EXPECT_LE(total(chosen), total(other));
+  EXPECT_GT(total(other), 0);
+  // The published model is the chosen candidate's, through `mode`.
+  const std::string cand = dir_.File("two/.train-mine/candidate-");
+  absl::StatusOr<LoadedCheckpoint> kept = ReadLatestVersion(cand + chosen, "mine");
+  absl::StatusOr<LoadedCheckpoint> lost = ReadLatestVersion(cand + other, "mine");
+  ASSERT_TRUE(kept.ok() && lost.ok());
+  EXPECT_TRUE(SameTensors(pub->checkpoint, kept->checkpoint));
+  EXPECT_TRUE(kept->checkpoint.config.count(kDefaultSourceKey));
+  EXPECT_FALSE(lost->checkpoint.config.count(kDefaultSourceKey)) << "only the kept one is moded";
+  EXPECT_FALSE(SameTensors(kept->checkpoint, lost->checkpoint));
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(VersionPath(dir_.File("two"), "mine", 1) + "/model.ckpt");
+  ASSERT_TRUE(m.ok()) << m.status();
+
+  // One at a time: the same candidates, tensor for tensor.
+  r = RunCommand(all + " --jobs=1 --out=" + dir_.File("one"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(r.output.find("2 at a time"), std::string::npos);
+  EXPECT_NE(r.output.find("1 at a time"), std::string::npos) << r.output;
+  for (const char* i : {"1", "2"}) {
+    absl::StatusOr<Checkpoint> a = ReadCheckpointFile(
+        VersionPath(dir_.File("two/.train-mine/candidate-") + i, "mine", 4) + "/model.ckpt");
+    absl::StatusOr<Checkpoint> b = ReadCheckpointFile(
+        VersionPath(dir_.File("one/.train-mine/candidate-") + i, "mine", 4) + "/model.ckpt");
+    ASSERT_TRUE(a.ok() && b.ok()) << i;
+    EXPECT_TRUE(SameTensors(*a, *b)) << "candidate " << i;
+  }
+  absl::StatusOr<LoadedCheckpoint> pub1 = ReadLatestVersion(dir_.File("one"), "mine");
+  ASSERT_TRUE(pub1.ok());
+  EXPECT_EQ(pub1->checkpoint.config.at("train.all.chosen"), chosen);
+
+  // Candidates need held-out training takes to choose on: refused before
+  // any training.
+  r = RunCommand(tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                 " --out=" + dir_.File("none") + " --model=x --candidates=2 --select_fraction=0" +
+                 " --min_train_seconds=10");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--select_fraction must be > 0"), std::string::npos) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(dir_.File("none/.train-x")));
+  r = RunCommand(tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
+                 " --out=" + dir_.File("none") + " --model=x --candidates=0");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--candidates must be 1..16"), std::string::npos) << r.output;
+}
+
 // A shell prefix that starts the server on the shipped face model (any free
 // port; its log in $log, its pid in $pid), waits up to 10 s for it to say
 // it listens, and sets $port. Scripts end with "kill -TERM $pid; wait $pid".

@@ -11,10 +11,12 @@
 // <out>/<model>/<N>/model.ckpt; `vqvae` saves its full state after every
 // epoch (--resume continues from it). A flag that the stage does not use is
 // an error. --help lists every flag; --flagfile reads more from a file.
+#include <algorithm>
 #include <cstdio>
 #include <optional>
 #include <set>
 #include <string>
+#include <thread>
 
 #include "absl/flags/flag.h"
 #include "absl/strings/str_cat.h"
@@ -101,6 +103,12 @@ ABSL_FLAG(std::string, head_tokens, "",
 ABSL_FLAG(int, head_top_k, 0, "head: autoregressive head tokens' top-k (0: the head model's)");
 // all
 ABSL_FLAG(int, ppo_steps, 0, "all: PPO fine-tuning iterations after the rollout trainer (0: none)");
+ABSL_FLAG(int, candidates, 1,
+          "all: train this many candidates (seeds --seed, --seed + 1, ...) and keep the one with "
+          "the lowest FD on held-out training takes (--select_fraction, default 0.2 then)");
+ABSL_FLAG(int, jobs, 0,
+          "all: candidates trained at once, a thread each (0: as many as there are cores, at most "
+          "--candidates)");
 ABSL_FLAG(double, min_train_seconds, 100,
           "all: less training data than this (seconds of motion) is an error before training");
 
@@ -145,18 +153,32 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"output", {}},
       {"head", {"head_model", "head_tokens", "head_top_k", "publish"}},
       {"mode", {}},
-      {"all", {"kind",           "fps",
-               "test_fraction",  "split_seed",
-               "head_from_body", "head_only",
-               "folds",          "fold",
-               "epochs",         "codebook",
-               "latent",         "hidden",
-               "layers",         "steps",
-               "unroll",         "window",
-               "noise_dim",      "ppo_steps",
-               "context",        "prior_epochs",
-               "resume",         "min_train_seconds",
-               "select_fraction"}},
+      {"all",
+       {"kind",
+        "fps",
+        "test_fraction",
+        "split_seed",
+        "head_from_body",
+        "head_only",
+        "folds",
+        "fold",
+        "epochs",
+        "codebook",
+        "latent",
+        "hidden",
+        "layers",
+        "steps",
+        "unroll",
+        "window",
+        "noise_dim",
+        "ppo_steps",
+        "context",
+        "prior_epochs",
+        "resume",
+        "min_train_seconds",
+        "select_fraction",
+        "candidates",
+        "jobs"}},
   };
   return *m;
 }
@@ -339,6 +361,16 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
   const double min_s = absl::GetFlag(FLAGS_min_train_seconds);
   if (!(min_s >= 0)) return absl::InvalidArgumentError("--min_train_seconds must be >= 0");
   o.min_train_frames = static_cast<int64_t>(min_s * o.vqvae.data.fps);
+  o.candidates = absl::GetFlag(FLAGS_candidates);
+  if (o.candidates < 1 || o.candidates > 16)
+    return absl::InvalidArgumentError("--candidates must be 1..16");
+  if (o.candidates > 1 && specified.count("select_fraction") == 0) o.policy.select_fraction = 0.2;
+  const int jobs = absl::GetFlag(FLAGS_jobs);
+  if (jobs < 0) return absl::InvalidArgumentError("--jobs must be >= 0 (0: one per core)");
+  o.jobs = jobs > 0
+               ? jobs
+               : std::max(1, std::min<int>(o.candidates,
+                                           static_cast<int>(std::thread::hardware_concurrency())));
   return o;
 }
 

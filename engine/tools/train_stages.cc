@@ -1,13 +1,18 @@
 #include "engine/tools/train_stages.h"
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdarg>
 #include <cstdio>
 #include <filesystem>
 #include <iterator>
 #include <memory>
+#include <mutex>
+#include <thread>
 
+#include "absl/base/attributes.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -27,6 +32,34 @@
 namespace undriven {
 namespace {
 
+// The candidate a thread trains for (`all --candidates`): its progress lines
+// start with "[c<N>] " so that two candidates training at once can be told
+// apart.
+thread_local std::string line_prefix;
+
+// One progress line (or several) to stdout, whole: lines of candidates
+// training on other threads do not interleave with it.
+ABSL_PRINTF_ATTRIBUTE(1, 2) void Say(const char* format, ...) {
+  std::va_list args;
+  va_start(args, format);
+  char buf[1024];
+  const int n = std::vsnprintf(buf, sizeof(buf), format, args);
+  va_end(args);
+  std::string text = line_prefix;
+  text.append(buf, std::min<size_t>(std::max(n, 0), sizeof(buf) - 1));
+  static std::mutex* mu = new std::mutex;
+  std::lock_guard<std::mutex> lock(*mu);
+  std::fputs(text.c_str(), stdout);
+  std::fflush(stdout);
+}
+
+// The training takes that model selection holds out (`--select_fraction`):
+// the policy stage selects its checkpoint on them and `all --candidates` its
+// candidate.
+Split SelectionSplit(const std::vector<MotionClip>& train, double fraction) {
+  return SplitByFile(train, fraction, 7919);
+}
+
 double SecondsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
@@ -38,7 +71,7 @@ void RecordFlags(const StageCommon& c, const std::string& prefix, Checkpoint* ck
 absl::Status Publish(const std::string& out, const std::string& name, const Checkpoint& ckpt) {
   absl::StatusOr<int64_t> v = PublishVersion(out, name, 0, ckpt);
   if (!v.ok()) return v.status();
-  std::printf("published %s\n", VersionPath(out, name, *v).c_str());
+  Say("published %s\n", VersionPath(out, name, *v).c_str());
   return absl::OkStatus();
 }
 
@@ -57,7 +90,7 @@ absl::Status Resume(const std::string& state_path, const Checkpoint& base,
   *model = *std::move(m);
   *trainer = VqVaeTrainer(model, topt);
   if (absl::Status s = trainer->LoadState(*state); !s.ok()) return s;
-  std::printf("resumed from %s after epoch %d\n", state_path.c_str(), trainer->epochs_done());
+  Say("resumed from %s after epoch %d\n", state_path.c_str(), trainer->epochs_done());
   return absl::OkStatus();
 }
 
@@ -70,13 +103,11 @@ absl::Status TrainEpochs(const VqVaeStageOptions& o, const Eigen::MatrixXf& trai
   for (int e = first; e < o.epochs; ++e) {
     *last = trainer->RunEpoch(train);
     const double eta = SecondsSince(t0) / (e + 1 - first) * (o.epochs - e - 1);
-    std::printf(
-        "epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
+    Say("epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
         "reseeded %d | %.0f frames/s, %.1fs, eta %.0fs\n",
         last->epoch, o.epochs, last->train_loss, last->recon_mse, last->commit_mse,
         last->codes_used, o.config.codebook_size, 100 * last->usage, last->perplexity,
         last->reseeded, last->frames_per_second, last->seconds, eta);
-    std::fflush(stdout);
     Checkpoint state = base;
     model->SaveTo(&state);
     trainer->SaveState(&state);
@@ -99,8 +130,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.norm.Normalize(&train);
   if (o.max_frames > 0 && train.cols() > o.max_frames)
     train.conservativeResize(Eigen::NoChange, o.max_frames);
-  std::printf(
-      "data: %s, %zu train clips (%lld frames), %zu test clips, d=%d, %d lost rows, %.1fs\n",
+  Say("data: %s, %zu train clips (%lld frames), %zu test clips, d=%d, %d lost rows, %.1fs\n",
       o.data.data_root.c_str(), data->split.train.size(), static_cast<long long>(train.cols()),
       data->split.test.size(), ckpt.spec.dim(), data->dataset.lost_rows, SecondsSince(t_load));
   if (train.cols() < o.train.batch)
@@ -136,8 +166,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   Eigen::MatrixXf test = ConcatFrames(data->split.test);
   ckpt.norm.Normalize(&test);
   const VqVaeEpochStats t = EvaluateVqVae(model, test);
-  std::printf(
-      "test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n",
+  Say("test: recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f over %lld frames\n",
       t.recon_mse, t.commit_mse, t.codes_used, vc.codebook_size, 100 * t.usage, t.perplexity,
       static_cast<long long>(test.cols()));
   ckpt.config["train.vqvae.test_recon_mse"] = absl::StrCat(t.recon_mse);
@@ -222,29 +251,25 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
     std::string extra;
     const RolloutStepStats st = t->Step(&extra);
     if (s % 10 == 0 || s == 1) {
-      std::printf(
-          "step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc "
+      Say("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc "
           "%.3f | hit %.3f "
           "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
           s, r.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real,
           st.disc_acc_fake, st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s,
           SecondsSince(t0) / s * (r.steps - s));
-      std::fflush(stdout);
     }
     const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
     collapse_streak = (d_wins || st.action_mag < 1e-3) ? collapse_streak + 1 : 0;
     if (collapse_streak == 50) {
-      std::printf("COLLAPSE at step %d: %s for 50 steps; keeping the best evaluated policy\n", s,
-                  d_wins ? "discriminator accuracy > 0.98 on real and generated" : "actions ~ 0");
+      Say("COLLAPSE at step %d: %s for 50 steps; keeping the best evaluated policy\n", s,
+          d_wins ? "discriminator accuracy > 0.98 on real and generated" : "actions ~ 0");
     }
     if (s % r.eval_every == 0 || s == r.steps) {
       const RolloutEvalStats ev = t->base->Evaluate();
-      std::printf(
-          "eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range "
+      Say("eval step %d: %d x %d free-running frames: FD-5 %.4f vel FD-5 %.4f hit %.3f at range "
           "guard %.4f%s\n",
           s, r.eval_seqs, r.eval_length, ev.fd5, ev.vel_fd5, ev.hit, ev.out_of_range,
           ev.best ? " (best)" : "");
-      std::fflush(stdout);
     }
   }
 }
@@ -264,8 +289,8 @@ absl::Status ScoreAgainstBase(const LowLevelPolicy& policy, const Base& base, bo
     ckpt->config.erase(k);  // inherited from the base checkpoint
   }
   RecordHeldOutScore(*mine, ckpt);
-  std::printf("held-out: FD-5 %.4f vel FD-5 %.4f score %.4f (%zu test clips)\n", mine->fd5,
-              mine->vel_fd5, mine->score(), base.data.split.test.size());
+  Say("held-out: FD-5 %.4f vel FD-5 %.4f score %.4f (%zu test clips)\n", mine->fd5, mine->vel_fd5,
+      mine->score(), base.data.split.test.size());
   const Checkpoint& b = base.loaded.checkpoint;
   if (!same_model || !CheckpointHasPolicy(b)) return absl::OkStatus();
   absl::StatusOr<double> theirs = RecordedHeldOutScore(b);
@@ -279,8 +304,7 @@ absl::Status ScoreAgainstBase(const LowLevelPolicy& policy, const Base& base, bo
   ckpt->config["eval.base.version"] = absl::StrCat(base.loaded.version);
   ckpt->config["eval.base.heldout_score"] = absl::StrCat(*theirs);
   const double ratio = mine->score() / std::max(1e-12, *theirs);
-  std::printf(
-      "held-out score %.4f vs %.4f of version %lld: %s (x%.2f); a server with the default "
+  Say("held-out score %.4f vs %.4f of version %lld: %s (x%.2f); a server with the default "
       "--quality_margin=0.25 %s it\n",
       mine->score(), *theirs, static_cast<long long>(base.loaded.version),
       ratio <= 1 ? "better" : "worse", ratio, ratio <= 1.25 ? "will serve" : "will NOT serve");
@@ -302,8 +326,7 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   RolloutTrainOptions ro = o.rollout;
   ro.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
   auto vqp = std::make_shared<const VqVae>(*std::move(vq));
-  std::printf(
-      "policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d "
+  Say("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d "
       "steps\n",
       o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
       base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch,
@@ -312,12 +335,12 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   std::vector<MotionClip>* train = &base->data.split.train;
   Split inner;
   if (o.select_fraction > 0) {
-    inner = SplitByFile(*train, o.select_fraction, 7919);
+    inner = SelectionSplit(*train, o.select_fraction);
     if (inner.test.empty() || inner.train.empty()) {
       return absl::FailedPreconditionError("--select_fraction needs at least two training files");
     }
-    std::printf("model selection on %zu held-out training takes (%zu left for training)\n",
-                inner.test.size(), inner.train.size());
+    Say("model selection on %zu held-out training takes (%zu left for training)\n",
+        inner.test.size(), inner.train.size());
     train = &inner.train;
   }
   PolicyTrainers t;
@@ -334,7 +357,7 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
         LowLevelPolicy::FromCheckpoint(ckpt);
     if (!from.ok()) return from.status();
     if (absl::Status st = t.base->InitPolicy(**from); !st.ok()) return st;
-    std::printf("initialised the policy from %s\n", base->loaded.path.c_str());
+    Say("initialised the policy from %s\n", base->loaded.path.c_str());
   }
   auto t0 = std::chrono::steady_clock::now();
   PolicyStageOptions run = o;
@@ -368,7 +391,7 @@ absl::Status RunArStage(const ArStageOptions& o) {
   ArBaseline ar(ckpt.spec.dim(), o.window, o.hidden, o.layers, &rng);
   auto t0 = std::chrono::steady_clock::now();
   const double mse = ar.Train(base->data.split.train, o.steps, o.batch, o.lr, o.seed);
-  std::printf("ar: final teacher-forced MSE %.5f (normalised), %.1fs\n", mse, SecondsSince(t0));
+  Say("ar: final teacher-forced MSE %.5f (normalised), %.1fs\n", mse, SecondsSince(t0));
   ar.SaveTo(&ckpt);
   RecordFlags(o.common, "train.ar.flag.", &ckpt);
   return Publish(o.common.out, o.publish, ckpt);
@@ -385,8 +408,8 @@ absl::Status RunPriorStage(const PriorStageOptions& o) {
   Rng rng(o.train.seed);
   TokenPrior prior(vq->codebook_size(), o.context, o.hidden, &rng);
   const double ce = TrainTokenPrior(seqs, o.train, &prior);
-  std::printf("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n",
-              prior.durations().size(), ce, std::log(static_cast<double>(vq->codebook_size())));
+  Say("prior: %zu segments, final cross-entropy %.3f nats (uniform: %.3f)\n",
+      prior.durations().size(), ce, std::log(static_cast<double>(vq->codebook_size())));
   prior.SaveTo(&ckpt);
   RecordFlags(o.common, "train.prior.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);
@@ -401,14 +424,14 @@ absl::Status RunOutputStage(const OutputStageOptions& o) {
   absl::StatusOr<OutputStats> stats = FitOutputStats(ckpt.spec, raw);
   if (!stats.ok()) return stats.status();
   if (!stats->feet.empty()) {
-    std::printf("output: feet %s, floor", absl::StrJoin(stats->feet, ",").c_str());
-    for (float f : stats->foot_floor) std::printf(" %.2f", f);
-    std::printf("\n");
+    Say("output: feet %s, floor %s\n", absl::StrJoin(stats->feet, ",").c_str(),
+        absl::StrJoin(stats->foot_floor, " ", [](std::string* out, float f) {
+          absl::StrAppendFormat(out, "%.2f", f);
+        }).c_str());
   }
   if (stats->has_blinks()) {
-    std::printf("output: %zu blinks, %zu intervals, eyelid caps %.3f / %.3f\n",
-                stats->blink_shapes.size(), stats->blink_intervals.size(), stats->eyelid_cap_left,
-                stats->eyelid_cap_right);
+    Say("output: %zu blinks, %zu intervals, eyelid caps %.3f / %.3f\n", stats->blink_shapes.size(),
+        stats->blink_intervals.size(), stats->eyelid_cap_left, stats->eyelid_cap_right);
   }
   SaveOutputStats(*stats, &ckpt);
   RecordFlags(o.common, "train.output.flag.", &ckpt);
@@ -443,51 +466,45 @@ absl::Status RunHeadStage(const HeadStageOptions& o) {
   ckpt.config["data.head_from_body"] = "1";
   ckpt.config["train.head.source"] = o.head_model;
   RecordFlags(o.common, "train.head.flag.", &ckpt);
-  std::printf("head: %s (K = %d, head tokens %s, top-%d) embedded in %s version %lld\n",
-              o.head_model.c_str(), (*hm)->codebook_size(),
-              TokenSourceKindName((*composed)->head_source()), (*composed)->head_top_k(),
-              o.common.model.c_str(), static_cast<long long>(face->version));
+  Say("head: %s (K = %d, head tokens %s, top-%d) embedded in %s version %lld\n",
+      o.head_model.c_str(), (*hm)->codebook_size(), TokenSourceKindName((*composed)->head_source()),
+      (*composed)->head_top_k(), o.common.model.c_str(), static_cast<long long>(face->version));
   return Publish(o.common.out, o.publish.empty() ? o.common.model : o.publish, ckpt);
 }
 
-absl::Status RunModeStage(const ModeStageOptions& o) {
-  absl::StatusOr<Base> base = LoadBase(o.common);
-  if (!base.ok()) return base.status();
-  Checkpoint ckpt = base->loaded.checkpoint;
-  ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
-  ckpt.config.erase(kDefaultTopKKey);
-  ckpt.config.erase(kDefaultTemperatureKey);
-  ckpt.config.erase(kDefaultSegmentsKey);
-  MotionModelOptions mo;
-  mo.require_policy = true;
-  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
-  if (!loaded.ok()) return loaded.status();
-  const MotionModel& m = **loaded;
-  const std::vector<MotionClip>& test = base->data.split.test;
-  std::vector<MotionClip> starts;
-  for (const MotionClip& c : test)
-    if (c.num_frames() > m.window()) starts.push_back(c);
-  if (starts.empty())
-    return absl::FailedPreconditionError("no held-out clip is longer than the policy's window");
-  // Raw units, as undriven-eval scores (bodies standardised before the PCA).
-  std::vector<MotionClip> raw_test = test;
-  for (MotionClip& c : raw_test) m.norm().Denormalize(&c.frames);
-  const Pca pca = Pca::Fit(ConcatFrames(raw_test).cast<double>(), 20,
-                           /*standardize=*/m.spec().kind == MotionKind::kBody);
-  std::vector<Eigen::MatrixXd> ref;
-  for (const MotionClip& c : raw_test) ref.push_back(pca.Project(c.frames.cast<double>()));
-  const int K = m.codebook_size();
-  // The records are this run's: an earlier run's (other top-k, other
-  // temperatures) would read as current.
-  for (auto it = ckpt.config.begin(); it != ckpt.config.end();) {
-    it = absl::StartsWith(it->first, "eval.source.") ? ckpt.config.erase(it) : std::next(it);
+namespace {
+
+// Scores a model's frames as a session streams them (policy, output stage,
+// head model) against held-out clips: PCA FD-5 and FD-10 in raw units, as
+// undriven-eval scores them (bodies standardised before the PCA), from
+// `seqs` rollouts of `length` frames started at the clips.
+class StreamedScorer {
+ public:
+  // `clips`: normalised with the model's statistics, as LoadBase gives them.
+  static absl::StatusOr<StreamedScorer> Make(const MotionModel& m,
+                                             const std::vector<MotionClip>& clips, int seqs,
+                                             int length) {
+    StreamedScorer s(m, seqs, length);
+    for (const MotionClip& c : clips)
+      if (c.num_frames() > m.window()) s.starts_.push_back(c);
+    if (s.starts_.empty())
+      return absl::FailedPreconditionError("no held-out clip is longer than the policy's window");
+    std::vector<MotionClip> raw = clips;
+    for (MotionClip& c : raw) m.norm().Denormalize(&c.frames);
+    s.pca_ = Pca::Fit(ConcatFrames(raw).cast<double>(), 20,
+                      /*standardize=*/m.spec().kind == MotionKind::kBody);
+    for (const MotionClip& c : raw) s.ref_.push_back(s.pca_.Project(c.frames.cast<double>()));
+    return s;
   }
-  // One scored run: FD-5 and FD-10 of `kind` (AR: sampled among the top_k
-  // likeliest tokens at `temperature`) as streamed, from rollout seed `seed`.
-  auto score = [&](TokenSourceKind kind, int top_k, double temperature, SegmentLengths segments,
-                   uint64_t seed, double* fd5, double* fd10) -> absl::Status {
+
+  // One scored run of `kind` (AR: sampled among the top_k likeliest tokens at
+  // `temperature`, tokens lasting `segments`) from rollout seed `seed`.
+  absl::Status Score(TokenSourceKind kind, int top_k, double temperature, SegmentLengths segments,
+                     uint64_t seed, double* fd5, double* fd10) const {
+    const MotionModel& m = *m_;
+    const int K = m.codebook_size();
     Rollouts r = GeneratePolicyRollouts(
-        *m.policy(), starts, o.seqs, o.length,
+        *m.policy(), starts_, seqs_, length_,
         [&](int i) -> std::unique_ptr<TokenSource> {
           TokenSourceOptions t;
           t.kind = kind;
@@ -506,12 +523,52 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       m.norm().Denormalize(&x);
       MakeStreamed(m, seed * 13 + i, &x);
       if (!x.allFinite()) return absl::InternalError("the streamed frames are not finite");
-      gen.push_back(pca.Project(x.cast<double>()));
+      gen.push_back(pca_.Project(x.cast<double>()));
     }
     Rng rng(seed + 5);
-    *fd5 = FdT(gen, ref, 5, 20000, &rng);
-    *fd10 = FdT(gen, ref, 10, 20000, &rng);
+    *fd5 = FdT(gen, ref_, 5, 20000, &rng);
+    *fd10 = FdT(gen, ref_, 10, 20000, &rng);
     return absl::OkStatus();
+  }
+
+ private:
+  StreamedScorer(const MotionModel& m, int seqs, int length)
+      : m_(&m), seqs_(seqs), length_(length) {}
+
+  const MotionModel* m_;
+  int seqs_, length_;
+  std::vector<MotionClip> starts_;
+  Pca pca_;
+  std::vector<Eigen::MatrixXd> ref_;
+};
+
+}  // namespace
+
+absl::Status RunModeStage(const ModeStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  ckpt.config.erase(kDefaultSourceKey);  // measured afresh, never inherited
+  ckpt.config.erase(kDefaultTopKKey);
+  ckpt.config.erase(kDefaultTemperatureKey);
+  ckpt.config.erase(kDefaultSegmentsKey);
+  MotionModelOptions mo;
+  mo.require_policy = true;
+  absl::StatusOr<std::shared_ptr<const MotionModel>> loaded = LoadMotionModel(ckpt, mo);
+  if (!loaded.ok()) return loaded.status();
+  const MotionModel& m = **loaded;
+  const std::vector<MotionClip>& test = base->data.split.test;
+  absl::StatusOr<StreamedScorer> scorer = StreamedScorer::Make(m, test, o.seqs, o.length);
+  if (!scorer.ok()) return scorer.status();
+  const int K = m.codebook_size();
+  // The records are this run's: an earlier run's (other top-k, other
+  // temperatures) would read as current.
+  for (auto it = ckpt.config.begin(); it != ckpt.config.end();) {
+    it = absl::StartsWith(it->first, "eval.source.") ? ckpt.config.erase(it) : std::next(it);
+  }
+  auto score = [&](TokenSourceKind kind, int top_k, double temperature, SegmentLengths segments,
+                   uint64_t seed, double* fd5, double* fd10) {
+    return scorer->Score(kind, top_k, temperature, segments, seed, fd5, fd10);
   };
   // Every source is scored on two rollout seeds: its FD is their mean, and
   // their difference is what this measurement cannot tell apart. Simplest
@@ -550,8 +607,8 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
           if (seg == SegmentLengths::kClip) absl::StrAppend(&key, ".segments.clip");
           ckpt.config[key + ".fd5"] = absl::StrCat(a);
           ckpt.config[key + ".fd10"] = absl::StrCat(b);
-          std::printf("mode: autoregressive top-%-3d T %.0f %s segments FD-5 %.4f FD-10 %.4f\n", K,
-                      temp, SegmentLengthsName(seg), a, b);
+          Say("mode: autoregressive top-%-3d T %.0f %s segments FD-5 %.4f FD-10 %.4f\n", K, temp,
+              SegmentLengthsName(seg), a, b);
           if (first_t || a + b < fd5 + fd10) {
             fd5 = a;
             fd10 = b;
@@ -576,8 +633,7 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
     ckpt.config["eval.source." + name + ".fd5"] = absl::StrCat((fd5 + fd5b) / 2);
     ckpt.config["eval.source." + name + ".fd10"] = absl::StrCat((fd10 + fd10b) / 2);
     ckpt.config["eval.source." + name + ".seed_spread"] = absl::StrCat(sc.spread());
-    std::printf(
-        "mode: %-15s FD-5 %.4f FD-10 %.4f%s (mean of 2 seeds, FD-5 + FD-10 %.2f / %.2f; held-out, "
+    Say("mode: %-15s FD-5 %.4f FD-10 %.4f%s (mean of 2 seeds, FD-5 + FD-10 %.2f / %.2f; held-out, "
         "%d x %d streamed frames each, %.1fs)\n",
         name.c_str(), (fd5 + fd5b) / 2, (fd10 + fd10b) / 2,
         kind == TokenSourceKind::kAutoregressive
@@ -586,12 +642,11 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
                   .c_str()
             : "",
         fd5 + fd10, fd5b + fd10b, o.seqs, o.length, SecondsSince(t0));
-    std::fflush(stdout);
   }
   const SourceChoice best = ChooseDefaultSource(scored);
   ckpt.config[kDefaultSourceKey] = TokenSourceKindName(best.kind);
-  std::printf("mode: default token source %s (%s; on %zu held-out clips)\n",
-              TokenSourceKindName(best.kind), best.why.c_str(), test.size());
+  Say("mode: default token source %s (%s; on %zu held-out clips)\n", TokenSourceKindName(best.kind),
+      best.why.c_str(), test.size());
   RecordFlags(o.common, "train.mode.flag.", &ckpt);
   return Publish(o.common.out, o.common.model, ckpt);
 }
@@ -658,8 +713,7 @@ absl::StatusOr<DataSize> CheckData(const AllStageOptions& o) {
   int64_t train = 0;
   for (const MotionClip& c : d->split.train) train += c.num_frames();
   const int64_t rows = train + d->dataset.lost_rows;
-  std::printf(
-      "[all] data: %zu training clips (%lld frames, %.1f min at %.0f fps), %zu held-out clips, "
+  Say("[all] data: %zu training clips (%lld frames, %.1f min at %.0f fps), %zu held-out clips, "
       "%d features, %d lost rows\n",
       d->split.train.size(), static_cast<long long>(train), train / o.vqvae.data.fps / 60,
       o.vqvae.data.fps, d->split.test.size(), d->dataset.spec.dim(), d->dataset.lost_rows);
@@ -674,6 +728,14 @@ absl::StatusOr<DataSize> CheckData(const AllStageOptions& o) {
         "no held-out clips: the default token source and the version's score are measured on "
         "them; use more files or a larger --test_fraction");
   }
+  if (o.policy.select_fraction > 0) {
+    const Split held = SelectionSplit(d->split.train, o.policy.select_fraction);
+    if (held.test.empty() || held.train.empty()) {
+      return absl::FailedPreconditionError(
+          "--select_fraction holds training takes out for model selection: it needs at least "
+          "two training files");
+    }
+  }
   if (rows > 0 && d->dataset.lost_rows > rows / 10) {
     return absl::FailedPreconditionError(absl::StrFormat(
         "%d of %lld rows of %s were malformed and dropped (more than 10%%); fix the files",
@@ -684,50 +746,39 @@ absl::StatusOr<DataSize> CheckData(const AllStageOptions& o) {
 
 }  // namespace
 
-absl::Status RunAllStages(const AllStageOptions& o) {
+namespace {
+
+// Runs the stages of `stages` that the newest version in `staging` still
+// lacks (all of them in a new staging root), each publishing into it.
+absl::Status RunStagesIn(const AllStageOptions& o, const std::string& staging,
+                         const std::vector<Stage>& stages, const DataSize& size) {
   auto t0 = std::chrono::steady_clock::now();
-  const std::string staging = absl::StrCat(o.common.out, "/.train-", o.common.model);
-  const bool exists = std::filesystem::exists(staging);
-  if (exists && !o.resume) {
-    return absl::AlreadyExistsError(absl::StrCat(
-        staging, " exists (an earlier run): --resume continues it; remove it to start over"));
-  }
-  absl::StatusOr<DataSize> size = CheckData(o);
-  if (!size.ok()) return size.status();
-  // Every stage reads and publishes into the staging root under the model name.
   auto common = [&](const StageCommon& c) {
     StageCommon r = c;
     r.out = staging;
     r.model = o.common.model;
     return r;
   };
-  Stage next = Stage::kVqVae;
-  if (exists && !ListVersions(staging, o.common.model).empty()) {
+  Stage next = stages.front();
+  if (!ListVersions(staging, o.common.model).empty()) {
     absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(staging, o.common.model);
     if (!l.ok()) return l.status();
     next = NextStage(l->checkpoint, o.ppo_steps);
-    std::printf("[all] resuming %s from stage %s\n", staging.c_str(), StageName(next));
+    if (next > stages.front())
+      Say("[all] resuming %s from stage %s\n", staging.c_str(), StageName(next));
   }
-  std::vector<Stage> stages = {Stage::kVqVae, Stage::kPrior, Stage::kPolicy};
-  if (o.ppo_steps > 0) stages.push_back(Stage::kPpo);
-  stages.push_back(Stage::kOutput);
-  stages.push_back(Stage::kMode);
   const int n = static_cast<int>(stages.size());
   double left = 0;  // estimated seconds of the stages still to run
   for (Stage s : stages)
-    if (s >= next) left += EstimateSeconds(s, o, *size);
-  std::printf("[all] %s: estimated %.0f min with a core to itself\n",
-              next == Stage::kVqVae ? "the run" : "what is left", left / 60);
+    if (s >= next) left += EstimateSeconds(s, o, size);
   for (int i = 0; i < n; ++i) {
     const Stage s = stages[i];
     if (s < next) continue;
     auto ts = std::chrono::steady_clock::now();
-    const double est = EstimateSeconds(s, o, *size);
-    std::printf(
-        "[all] stage %d/%d %s (elapsed %.0fs; this stage est. %.0fs, eta of the run %.0fs)\n",
-        i + 1, n, StageName(s), SecondsSince(t0), est, left);
+    const double est = EstimateSeconds(s, o, size);
+    Say("[all] stage %d/%d %s (elapsed %.0fs; this stage est. %.0fs, eta %.0fs)\n", i + 1, n,
+        StageName(s), SecondsSince(t0), est, left);
     left -= est;
-    std::fflush(stdout);
     absl::Status st;
     switch (s) {
       case Stage::kVqVae: {
@@ -782,20 +833,187 @@ absl::Status RunAllStages(const AllStageOptions& o) {
       return absl::Status(st.code(), absl::StrCat("stage ", StageName(s), ": ", st.message(),
                                                   " (rerun with --resume to continue)"));
     }
-    const double took = SecondsSince(ts), total = SecondsSince(t0);
-    std::printf("[all] stage %d/%d %s done in %.0fs (elapsed %.0fs)\n", i + 1, n, StageName(s),
-                took, total);
-    std::fflush(stdout);
+    Say("[all] stage %d/%d %s done in %.0fs (elapsed %.0fs)\n", i + 1, n, StageName(s),
+        SecondsSince(ts), SecondsSince(t0));
   }
-  absl::StatusOr<LoadedCheckpoint> last = ReadLatestVersion(staging, o.common.model);
+  return absl::OkStatus();
+}
+
+// `all --candidates`: candidate i (0-based) trains with seed + i in every
+// stage, which is all that tells two candidates apart.
+AllStageOptions CandidateOptions(const AllStageOptions& o, int i) {
+  AllStageOptions c = o;
+  const uint64_t seed = o.vqvae.train.seed + static_cast<uint64_t>(i);
+  c.vqvae.train.seed = seed;
+  c.prior.train.seed = seed;
+  c.policy.rollout.seed = seed;
+  for (StageCommon* sc :
+       {&c.common, &c.vqvae.common, &c.prior.common, &c.policy.common, &c.mode.common}) {
+    sc->flags["seed"] = absl::StrCat(seed);
+  }
+  return c;
+}
+
+// What a candidate scores on the training takes the selection holds out:
+// the better of uniform and data-frequency tokens (the sources `mode` most
+// often keeps), each the mean of two rollout seeds of FD-5 + FD-10 as
+// streamed.
+struct CandidateScore {
+  double fd5 = 0, fd10 = 0;
+  TokenSourceKind source = TokenSourceKind::kUniform;
+  double total() const { return fd5 + fd10; }
+};
+
+absl::StatusOr<CandidateScore> ScoreCandidate(const AllStageOptions& o,
+                                              const std::string& staging) {
+  StageCommon c = o.common;
+  c.out = staging;
+  absl::StatusOr<Base> base = LoadBase(c);
+  if (!base.ok()) return base.status();
+  MotionModelOptions mo;
+  mo.require_policy = true;
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(base->loaded.checkpoint, mo);
+  if (!m.ok()) return m.status();
+  const Split held = SelectionSplit(base->data.split.train, o.policy.select_fraction);
+  absl::StatusOr<StreamedScorer> scorer =
+      StreamedScorer::Make(**m, held.test, o.mode.seqs, o.mode.length);
+  if (!scorer.ok()) return scorer.status();
+  CandidateScore best;
+  bool first = true;
+  for (TokenSourceKind kind : (*m)->SupportedTokenSources()) {
+    if (kind == TokenSourceKind::kAutoregressive) continue;
+    CandidateScore sc;
+    sc.source = kind;
+    for (uint64_t seed : {1, 2}) {
+      double fd5 = 0, fd10 = 0;
+      if (absl::Status s = scorer->Score(kind, 5, 1, SegmentLengths::kData, seed, &fd5, &fd10);
+          !s.ok())
+        return s;
+      sc.fd5 += fd5 / 2;
+      sc.fd10 += fd10 / 2;
+    }
+    Say("[all] %s tokens on %zu held-out training clips: FD-5 %.4f FD-10 %.4f\n",
+        TokenSourceKindName(kind), held.test.size(), sc.fd5, sc.fd10);
+    if (first || sc.total() < best.total()) best = sc;
+    first = false;
+  }
+  return best;
+}
+
+// Trains the candidates (at most o.jobs at a time, a thread each), scores
+// each on the held-out training takes and returns the index of the best.
+absl::StatusOr<int> TrainCandidates(const AllStageOptions& o, const std::string& staging,
+                                    const std::vector<Stage>& stages, const DataSize& size,
+                                    std::vector<CandidateScore>* scores) {
+  const int n = o.candidates;
+  std::vector<absl::Status> status(n);
+  scores->assign(n, CandidateScore{});
+  std::atomic<int> next{0};
+  auto work = [&] {
+    for (int i = next++; i < n; i = next++) {
+      line_prefix = absl::StrCat("[c", i + 1, "] ");
+      const AllStageOptions c = CandidateOptions(o, i);
+      const std::string dir = absl::StrCat(staging, "/candidate-", i + 1);
+      status[i] = RunStagesIn(c, dir, stages, size);
+      if (status[i].ok()) {
+        absl::StatusOr<CandidateScore> sc = ScoreCandidate(c, dir);
+        if (sc.ok()) (*scores)[i] = *sc;
+        status[i] = sc.status();
+      }
+      line_prefix.clear();
+    }
+  };
+  std::vector<std::thread> threads;
+  for (int j = 0; j < std::min(o.jobs, n); ++j) threads.emplace_back(work);
+  for (std::thread& t : threads) t.join();
+  for (int i = 0; i < n; ++i) {
+    if (!status[i].ok()) {
+      return absl::Status(
+          status[i].code(),
+          absl::StrCat("candidate ", i + 1, " (seed ",
+                       o.vqvae.train.seed + static_cast<uint64_t>(i), "): ", status[i].message()));
+    }
+  }
+  int best = 0;
+  for (int i = 1; i < n; ++i)
+    if ((*scores)[i].total() < (*scores)[best].total()) best = i;
+  return best;
+}
+
+}  // namespace
+
+absl::Status RunAllStages(const AllStageOptions& o) {
+  auto t0 = std::chrono::steady_clock::now();
+  const std::string staging = absl::StrCat(o.common.out, "/.train-", o.common.model);
+  if (std::filesystem::exists(staging) && !o.resume) {
+    return absl::AlreadyExistsError(absl::StrCat(
+        staging, " exists (an earlier run): --resume continues it; remove it to start over"));
+  }
+  if (o.candidates < 1 || o.jobs < 1)
+    return absl::InvalidArgumentError("--candidates and --jobs must be at least 1");
+  if (o.candidates > 1 && !(o.policy.select_fraction > 0)) {
+    return absl::InvalidArgumentError(
+        "--candidates > 1 keeps the candidate with the lowest FD on held-out training takes: "
+        "--select_fraction must be > 0");
+  }
+  absl::StatusOr<DataSize> size = CheckData(o);
+  if (!size.ok()) return size.status();
+  std::vector<Stage> stages = {Stage::kVqVae, Stage::kPrior, Stage::kPolicy};
+  if (o.ppo_steps > 0) stages.push_back(Stage::kPpo);
+  stages.push_back(Stage::kOutput);
+  double per_run = 0;
+  for (Stage s : stages) per_run += EstimateSeconds(s, o, *size);
+  std::string dir = staging;  // the staging root of the run that is published
+  std::vector<CandidateScore> scores;
+  int chosen = 0;
+  if (o.candidates == 1) {
+    Say("[all] estimated %.0f min with a core to itself\n",
+        (per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60);
+    stages.push_back(Stage::kMode);
+    if (absl::Status s = RunStagesIn(o, staging, stages, *size); !s.ok()) return s;
+  } else {
+    const int rounds = (o.candidates + o.jobs - 1) / o.jobs;
+    Say("[all] %d candidates (seeds %llu..%llu), %d at a time, each in %s/candidate-<N>; "
+        "selection on held-out training takes (--select_fraction=%g): estimated %.0f min with "
+        "a core to each\n",
+        o.candidates, static_cast<unsigned long long>(o.vqvae.train.seed),
+        static_cast<unsigned long long>(o.vqvae.train.seed + o.candidates - 1),
+        std::min(o.jobs, o.candidates), staging.c_str(), o.policy.select_fraction,
+        (rounds * per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60);
+    absl::StatusOr<int> best = TrainCandidates(o, staging, stages, *size, &scores);
+    if (!best.ok()) return best.status();
+    chosen = *best;
+    for (int i = 0; i < o.candidates; ++i) {
+      Say("[all] candidate %d (seed %llu): FD-5 %.4f FD-10 %.4f with %s tokens%s\n", i + 1,
+          static_cast<unsigned long long>(o.vqvae.train.seed + i), scores[i].fd5, scores[i].fd10,
+          TokenSourceKindName(scores[i].source), i == chosen ? " (kept)" : "");
+    }
+    dir = absl::StrCat(staging, "/candidate-", chosen + 1);
+    if (absl::Status s = RunStagesIn(CandidateOptions(o, chosen), dir, {Stage::kMode}, *size);
+        !s.ok())
+      return s;
+  }
+  absl::StatusOr<LoadedCheckpoint> last = ReadLatestVersion(dir, o.common.model);
   if (!last.ok()) return last.status();
   Checkpoint ckpt = last->checkpoint;
   ckpt.config["train.all.seconds"] = absl::StrCat(SecondsSince(t0));
+  if (o.candidates > 1) {
+    ckpt.config["train.all.candidates"] = absl::StrCat(o.candidates);
+    ckpt.config["train.all.chosen"] = absl::StrCat(chosen + 1);
+    ckpt.config["train.all.chosen_seed"] = absl::StrCat(o.vqvae.train.seed + chosen);
+    for (int i = 0; i < o.candidates; ++i) {
+      const std::string k = absl::StrCat("train.all.candidate.", i + 1);
+      ckpt.config[k + ".fd5"] = absl::StrCat(scores[i].fd5);
+      ckpt.config[k + ".fd10"] = absl::StrCat(scores[i].fd10);
+      ckpt.config[k + ".source"] = TokenSourceKindName(scores[i].source);
+    }
+  }
   absl::StatusOr<int64_t> v = PublishVersion(o.common.out, o.common.model, 0, ckpt);
   if (!v.ok()) return v.status();
-  std::printf("[all] published %s (default tokens: %s) in %.0fs; staging kept in %s\n",
-              VersionPath(o.common.out, o.common.model, *v).c_str(),
-              ckpt.config[kDefaultSourceKey].c_str(), SecondsSince(t0), staging.c_str());
+  Say("[all] published %s (default tokens: %s) in %.0fs; staging kept in %s\n",
+      VersionPath(o.common.out, o.common.model, *v).c_str(), ckpt.config[kDefaultSourceKey].c_str(),
+      SecondsSince(t0), staging.c_str());
   return absl::OkStatus();
 }
 

@@ -120,6 +120,16 @@ absl::Status RunModeStage(const ModeStageOptions& options);
 // of <out>/<model> (a server watching <out> hot-loads it). `resume`: continue
 // a staging root from its last finished stage (each stage's checkpoint says
 // what it holds); without it an existing staging root is an error.
+//
+// `candidates` > 1: that many runs of vqvae..output, candidate i (1-based)
+// with seed + i - 1 in <staging>/candidate-<i>/, `jobs` at a time on threads
+// of their own; each is scored on the training takes the policy stage holds
+// out (policy.select_fraction, required > 0): FD-5 + FD-10 as streamed, the
+// better of uniform and data-frequency tokens, two rollout seeds. The best
+// goes through `mode` and is published, with every candidate's score
+// (train.all.candidate.<i>.*, train.all.chosen). Training runs of one recipe
+// spread by up to 1.13x in held-out FD (RESULTS §7.6); this keeps one run
+// from being hostage to one seed.
 struct AllStageOptions {
   StageCommon common;
   VqVaeStageOptions vqvae;
@@ -129,6 +139,8 @@ struct AllStageOptions {
   ModeStageOptions mode;
   bool resume = false;
   int64_t min_train_frames = 3000;  // less is an error (100 s at 30 fps)
+  int candidates = 1;
+  int jobs = 1;
 };
 absl::Status RunAllStages(const AllStageOptions& options);
 
