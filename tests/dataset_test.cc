@@ -1,5 +1,6 @@
 #include "engine/data/dataset.h"
 
+#include <algorithm>
 #include <map>
 #include <set>
 
@@ -76,6 +77,46 @@ TEST(SplitByFile, KeepsOneOnEachSide) {
   Split s = SplitByFile(clips, 0.01, 1);
   EXPECT_EQ(s.test.size(), 1u);
   EXPECT_EQ(s.train.size(), 1u);
+}
+
+// Clips of one take (face frames paired with several head tracks, named
+// "<take>+head:<body take>") stay together on one side; with one clip per
+// file the split is the one clips were split by before takes were grouped
+// (the shipped models' recorded splits depend on it).
+TEST(SplitByFile, KeepsTheClipsOfATakeTogether) {
+  std::vector<MotionClip> clips;
+  for (int take = 0; take < 9; ++take) {
+    for (int h = 0; h < 5 + take; ++h) {
+      MotionClip c;
+      c.source = "face/take" + std::to_string(take) + ".csv+head:body/h" + std::to_string(h);
+      c.frames = Eigen::MatrixXf::Zero(3, 4);
+      clips.push_back(std::move(c));
+    }
+  }
+  EXPECT_EQ(TakeOfSource(clips[0].source), "face/take0.csv");
+  EXPECT_EQ(TakeOfSource("body/a.bvh"), "body/a.bvh");
+  for (uint64_t seed : {1, 7919}) {
+    const Split s = SplitByFile(clips, 0.2, seed);
+    std::set<std::string_view> test, train;
+    for (const MotionClip& c : s.test) test.insert(TakeOfSource(c.source));
+    for (const MotionClip& c : s.train) train.insert(TakeOfSource(c.source));
+    EXPECT_EQ(test.size(), 2u) << "ceil(0.2 x 9 takes)";
+    EXPECT_EQ(train.size(), 7u);
+    for (std::string_view t : test) EXPECT_EQ(train.count(t), 0u) << t;
+    EXPECT_EQ(s.test.size() + s.train.size(), clips.size());
+  }
+  // One clip per file: the clip-by-clip shuffle of before, clip for clip.
+  std::vector<MotionClip> files = MakeClips(20, 5);
+  std::vector<int> order(files.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return files[a].source < files[b].source; });
+  Rng rng(7);
+  for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.Below(i)]);
+  const Split s = SplitByFile(files, 0.25, 7);
+  ASSERT_EQ(s.test.size(), 5u);
+  for (size_t i = 0; i < 5; ++i) EXPECT_EQ(s.test[i].source, files[order[i]].source) << i;
+  for (size_t i = 5; i < 20; ++i) EXPECT_EQ(s.train[i - 5].source, files[order[i]].source) << i;
 }
 
 // K folds by file: each file is held out exactly once, the folds differ in

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <map>
+#include <string_view>
 #include <system_error>
 
 #include "absl/strings/match.h"
@@ -134,36 +136,44 @@ void NormStats::Denormalize(Eigen::MatrixXf* frames) const {
 
 namespace {
 
-// Clips ordered by source name, then shuffled with `seed`.
-std::vector<int> ShuffledBySource(const std::vector<MotionClip>& clips, uint64_t seed) {
-  std::vector<int> order(clips.size());
-  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
-  std::sort(order.begin(), order.end(),
-            [&](int a, int b) { return clips[a].source < clips[b].source; });
+// The takes of `clips` (TakeOfSource), ordered by name and shuffled with
+// `seed`, each with the indices of its clips in their order in `clips`.
+std::vector<std::vector<int>> ShuffledTakes(const std::vector<MotionClip>& clips, uint64_t seed) {
+  std::map<std::string_view, std::vector<int>> by_take;
+  for (size_t i = 0; i < clips.size(); ++i)
+    by_take[TakeOfSource(clips[i].source)].push_back(static_cast<int>(i));
+  std::vector<std::vector<int>> takes;
+  takes.reserve(by_take.size());
+  for (auto& [name, members] : by_take) takes.push_back(std::move(members));
   Rng rng(seed);
-  for (size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng.Below(i)]);
-  return order;
+  for (size_t i = takes.size(); i > 1; --i) std::swap(takes[i - 1], takes[rng.Below(i)]);
+  return takes;
 }
 
 }  // namespace
 
+std::string_view TakeOfSource(std::string_view source) {
+  return source.substr(0, source.find(kPairedTakeSeparator));
+}
+
 Split SplitByFold(const std::vector<MotionClip>& clips, int folds, int fold, uint64_t seed) {
-  const std::vector<int> order = ShuffledBySource(clips, seed);
+  const std::vector<std::vector<int>> takes = ShuffledTakes(clips, seed);
   Split split;
-  for (size_t i = 0; i < order.size(); ++i) {
-    (static_cast<int>(i % folds) == fold ? split.test : split.train).push_back(clips[order[i]]);
+  for (size_t i = 0; i < takes.size(); ++i) {
+    for (int c : takes[i])
+      (static_cast<int>(i % folds) == fold ? split.test : split.train).push_back(clips[c]);
   }
   return split;
 }
 
 Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed) {
-  const std::vector<int> order = ShuffledBySource(clips, seed);
-  const int n = static_cast<int>(clips.size());
+  const std::vector<std::vector<int>> takes = ShuffledTakes(clips, seed);
+  const int n = static_cast<int>(takes.size());
   int n_test = static_cast<int>(std::ceil(test_fraction * n));
   if (n >= 2) n_test = std::min(std::max(n_test, 1), n - 1);
   Split split;
   for (int i = 0; i < n; ++i) {
-    (i < n_test ? split.test : split.train).push_back(clips[order[i]]);
+    for (int c : takes[i]) (i < n_test ? split.test : split.train).push_back(clips[c]);
   }
   return split;
 }

@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -64,14 +65,22 @@ struct Split {
   std::vector<MotionClip> test;
 };
 
-// Deterministic split by file: clips are ordered by source name, shuffled with
-// `seed`, and the first ceil(test_fraction * n) go to test (at least one of
-// each when n >= 2). Every clip of a file lands on one side.
+// A clip made of two takes is named "<take>" kPairedTakeSeparator "<other>"
+// (head_pose.h: a face take's frames with a body take's head motion); it
+// belongs to its first take.
+inline constexpr char kPairedTakeSeparator[] = "+head:";
+std::string_view TakeOfSource(std::string_view source);
+
+// Deterministic split by file (take): the takes (TakeOfSource of the clips'
+// sources) are ordered by name, shuffled with `seed`, and the first
+// ceil(test_fraction * n) go to test (at least one of each when n >= 2).
+// Every clip of a take lands on one side, so a split of face clips paired
+// with head motion holds whole face takes out.
 Split SplitByFile(const std::vector<MotionClip>& clips, double test_fraction, uint64_t seed);
 
-// K-fold cross-validation by file: the same order and shuffle, file i in fold
-// i % folds; fold `fold` (0-based) is the test side. Every file is in exactly
-// one test fold across the K splits. Needs 2 <= folds <= files.
+// K-fold cross-validation by file (take): the same order and shuffle, take i
+// in fold i % folds; fold `fold` (0-based) is the test side. Every take is in
+// exactly one test fold across the K splits. Needs 2 <= folds <= takes.
 Split SplitByFold(const std::vector<MotionClip>& clips, int folds, int fold, uint64_t seed);
 
 // All windows of `length` consecutive frames that lie inside one clip.

@@ -5,6 +5,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "engine/data/body_features.h"
+#include "engine/data/dataset.h"
 #include "engine/util/random.h"
 
 namespace undriven {
@@ -70,7 +71,7 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
     if (T < 2) continue;
     const int start = static_cast<int>(rng.Below(static_cast<uint64_t>(f.num_frames() - T + 1)));
     MotionClip c;
-    c.source = absl::StrCat(f.source, "+head:", h.source);
+    c.source = absl::StrCat(f.source, kPairedTakeSeparator, h.source);
     c.frames = f.frames.middleCols(start, T);
     for (int i = 0; i < 3; ++i) c.frames.row(ch[i]) = h.frames.row(i).head(T).array() - mean[i];
     out.push_back(std::move(c));
