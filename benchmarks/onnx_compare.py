@@ -147,15 +147,19 @@ def main():
         a = np.fromfile(yo, dtype=np.float32).reshape(check_batch, out_dim)
         b = np.fromfile(ort_out, dtype=np.float32).reshape(check_batch, out_dim)
         err = float(np.abs(a - b).max())
-    print(f"network {in_dim} -> ... -> {out_dim} ({int(config['policy.layers'])} hidden layers); "
+    layers = int(config["policy.layers"]) + 1
+    flops = sum(2 * tensors[f"policy.net.{l}.w"].size for l in range(layers))
+    print(f"network {in_dim} -> ... -> {out_dim} ({int(config['policy.layers'])} hidden layers, "
+          f"{flops / 1e3:.0f} k FLOP per frame); "
           f"max |Undriven - ONNX Runtime| over {check_batch} x {out_dim} outputs: {err:.2e}")
     assert err < 1e-4, "ONNX Runtime and Undriven disagree"
     serving = next((k for k in ("avx512", "avx2") if k in ours), "eigen")
     print(f"onnxruntime-node 1.17.3 (bundled CPU library) via Node {subprocess.run(['node', '--version'], capture_output=True, text=True).stdout.strip()}")
     print("| batch | threads | ONNX Runtime us/frame (raw) | JS call us/frame (Shape graph) "
           "| ONNX Runtime less call us/frame | Undriven network us/frame | Undriven step us/frame "
-          "| ORT (less call) / Undriven network | ORT (less call) / Undriven step |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| ORT (less call) / Undriven network | ORT (less call) / Undriven step "
+          "| GFLOP/s per thread: ORT (less call) / Undriven network |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in ort["results"]:
         bt, th = r["batch"], r["threads"]
         raw = r["net_s"] / bt * 1e6
@@ -168,7 +172,8 @@ def main():
         else:
             continue  # a batch of one is not split
         print(f"| {bt} | {th} | {raw:.2f} | {call:.2f} | {less:.2f} | {net:.2f} | {step:.2f} "
-              f"| {less / net:.2f}x | {less / step:.2f}x |")
+              f"| {less / net:.2f}x | {less / step:.2f}x "
+              f"| {flops / less / 1e3 / th:.1f} / {flops / net / 1e3 / th:.1f} |")
 
 
 if __name__ == "__main__":

@@ -226,7 +226,7 @@ TEST_F(ToolsTest, PolicySelectsOnHeldOutTrainingTakes) {
                         "--eval_every=2 --select_fraction=0.3");
   ASSERT_EQ(r.code, 0) << r.output;
   // 6 takes: 4 training (test_fraction 0.2 holds 2 out), 2 of those for selection.
-  EXPECT_NE(r.output.find("model selection on 2 held-out training takes (2 left for training)"),
+  EXPECT_NE(r.output.find("model selection on 2 held-out training takes (2 clips; 2 clips left for training)"),
             std::string::npos)
       << r.output;
   absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");

@@ -10,6 +10,8 @@
 #include <iterator>
 #include <memory>
 #include <mutex>
+#include <set>
+#include <string_view>
 #include <thread>
 
 #include "absl/base/attributes.h"
@@ -58,6 +60,12 @@ ABSL_PRINTF_ATTRIBUTE(1, 2) void Say(const char* format, ...) {
 // candidate.
 Split SelectionSplit(const std::vector<MotionClip>& train, double fraction) {
   return SplitByFile(train, fraction, 7919);
+}
+
+size_t CountTakes(const std::vector<MotionClip>& clips) {
+  std::set<std::string_view> takes;
+  for (const MotionClip& c : clips) takes.insert(TakeOfSource(c.source));
+  return takes.size();
 }
 
 double SecondsSince(std::chrono::steady_clock::time_point t0) {
@@ -339,8 +347,9 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
     if (inner.test.empty() || inner.train.empty()) {
       return absl::FailedPreconditionError("--select_fraction needs at least two training files");
     }
-    Say("model selection on %zu held-out training takes (%zu left for training)\n",
-        inner.test.size(), inner.train.size());
+    Say("model selection on %zu held-out training takes (%zu clips; %zu clips left for "
+        "training)\n",
+        CountTakes(inner.test), inner.test.size(), inner.train.size());
     train = &inner.train;
   }
   PolicyTrainers t;
@@ -595,10 +604,12 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
       // How long each token lasts is part of it too: the data's segment
       // durations, or the 20-frame clip the policy trains on (the 256-token
       // body's prior scores 1.12x lower FD with the clip: RESULTS §7.5).
+      // The 256-token body chose the hottest of 1..5 (5) and stayed 1.04x
+      // uniform tokens' FD, so the grid goes on to 8 and 13 (RESULTS §7.7).
       top_k = K;
       bool first_t = true;
       for (SegmentLengths seg : {SegmentLengths::kData, SegmentLengths::kClip}) {
-        for (double temp : {1.0, 2.0, 3.0, 5.0}) {
+        for (double temp : {1.0, 2.0, 3.0, 5.0, 8.0, 13.0}) {
           double a = 0, b = 0;
           if (absl::Status s = score(kind, K, temp, seg, 1, &a, &b); !s.ok()) return s;
           std::string key = temp == 1.0 ? absl::StrCat("eval.source.autoregressive.top_k.", K)
