@@ -226,8 +226,10 @@ TEST_F(ToolsTest, PolicySelectsOnHeldOutTrainingTakes) {
                         "--eval_every=2 --select_fraction=0.3");
   ASSERT_EQ(r.code, 0) << r.output;
   // 6 takes: 4 training (test_fraction 0.2 holds 2 out), 2 of those for selection.
-  EXPECT_NE(r.output.find("model selection on 2 held-out training takes (2 clips; 2 clips left for training)"),
-            std::string::npos)
+  EXPECT_NE(
+      r.output.find(
+          "model selection on 2 held-out training takes (2 clips; 2 clips left for training)"),
+      std::string::npos)
       << r.output;
   absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
   ASSERT_TRUE(ck.ok());
@@ -367,20 +369,26 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
       LoadMotionModel(VersionPath(dir_.File("two"), "mine", 1) + "/model.ckpt");
   ASSERT_TRUE(m.ok()) << m.status();
 
-  // One at a time: the same candidates, tensor for tensor.
-  r = RunCommand(all + " --jobs=1 --out=" + dir_.File("one"));
+  // One at a time: the same candidates, tensor for tensor. (In a folder
+  // whose name makes progress lines longer than 512 characters: printed
+  // whole.)
+  const std::string one = dir_.File("one/" + std::string(250, 'a') + "/" + std::string(250, 'b'));
+  r = RunCommand(all + " --jobs=1 --out=" + one);
   ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("[c2] published " + one + "/.train-mine/candidate-2/mine/4\n"),
+            std::string::npos)
+      << r.output;
   EXPECT_EQ(r.output.find("2 at a time"), std::string::npos);
   EXPECT_NE(r.output.find("1 at a time"), std::string::npos) << r.output;
   for (const char* i : {"1", "2"}) {
     absl::StatusOr<Checkpoint> a = ReadCheckpointFile(
         VersionPath(dir_.File("two/.train-mine/candidate-") + i, "mine", 4) + "/model.ckpt");
     absl::StatusOr<Checkpoint> b = ReadCheckpointFile(
-        VersionPath(dir_.File("one/.train-mine/candidate-") + i, "mine", 4) + "/model.ckpt");
+        VersionPath(one + "/.train-mine/candidate-" + i, "mine", 4) + "/model.ckpt");
     ASSERT_TRUE(a.ok() && b.ok()) << i;
     EXPECT_TRUE(SameTensors(*a, *b)) << "candidate " << i;
   }
-  absl::StatusOr<LoadedCheckpoint> pub1 = ReadLatestVersion(dir_.File("one"), "mine");
+  absl::StatusOr<LoadedCheckpoint> pub1 = ReadLatestVersion(one, "mine");
   ASSERT_TRUE(pub1.ok());
   EXPECT_EQ(pub1->checkpoint.config.at("train.all.chosen"), chosen);
 

@@ -42,13 +42,22 @@ thread_local std::string line_prefix;
 // One progress line (or several) to stdout, whole: lines of candidates
 // training on other threads do not interleave with it.
 ABSL_PRINTF_ATTRIBUTE(1, 2) void Say(const char* format, ...) {
-  std::va_list args;
+  std::va_list args, again;
   va_start(args, format);
-  char buf[1024];
+  va_copy(again, args);
+  char buf[512];
   const int n = std::vsnprintf(buf, sizeof(buf), format, args);
   va_end(args);
   std::string text = line_prefix;
-  text.append(buf, std::min<size_t>(std::max(n, 0), sizeof(buf) - 1));
+  if (n >= static_cast<int>(sizeof(buf))) {  // a long line: formatted again, whole
+    const size_t at = text.size();
+    text.resize(at + n + 1);
+    std::vsnprintf(text.data() + at, n + 1, format, again);
+    text.resize(at + n);
+  } else if (n > 0) {
+    text.append(buf, n);
+  }
+  va_end(again);
   static std::mutex* mu = new std::mutex;
   std::lock_guard<std::mutex> lock(*mu);
   std::fputs(text.c_str(), stdout);
