@@ -368,6 +368,16 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
   absl::StatusOr<std::shared_ptr<const MotionModel>> m =
       LoadMotionModel(VersionPath(dir_.File("two"), "mine", 1) + "/model.ckpt");
   ASSERT_TRUE(m.ok()) << m.status();
+  // --resume: every candidate is done, so nothing trains again; the same
+  // candidate is kept and published as the next version.
+  r = RunCommand(all + " --jobs=2 --out=" + dir_.File("two") + " --resume");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("[c2] [all] resuming "), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("stage 1/4 vqvae"), std::string::npos) << r.output;
+  EXPECT_EQ(ListVersions(dir_.File("two"), "mine"), (std::vector<int64_t>{1, 2}));
+  absl::StatusOr<LoadedCheckpoint> again = ReadLatestVersion(dir_.File("two"), "mine");
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(again->checkpoint.config.at("train.all.chosen"), chosen);
 
   // One at a time: the same candidates, tensor for tensor. (In a folder
   // whose name makes progress lines longer than 512 characters: printed
