@@ -81,6 +81,27 @@ class EngineTest : public ::testing::Test {
     }
     return all;
   }
+  // The frames an unpaced session with `seed` makes in `ticks` ticks of an
+  // engine of its own on `models` (for comparing how managers load a model).
+  Taken UnpacedFrames(ModelManager* models, uint64_t seed, int ticks) {
+    MotionEngine e(models, &clock_, nullptr, {});
+    SessionOptions o;
+    o.seed = seed;
+    o.unpaced = true;
+    absl::StatusOr<std::shared_ptr<Session>> s = e.CreateSession(o);
+    EXPECT_TRUE(s.ok()) << s.status();
+    if (!s.ok()) return {};
+    for (int t = 0; t < ticks; ++t) e.Tick();
+    return Take(**s);
+  }
+  // The largest difference of two runs' values, frame for frame.
+  static double MaxDiff(const Taken& a, const Taken& b) {
+    EXPECT_EQ(a.values.size(), b.values.size());
+    double diff = 0;
+    for (size_t i = 0; i < std::min(a.values.size(), b.values.size()); ++i)
+      diff = std::max(diff, double((a.values[i] - b.values[i]).cwiseAbs().maxCoeff()));
+    return diff;
+  }
 
   testing_util::TempDir dir_;
   FakeClock clock_;
@@ -261,24 +282,9 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   EXPECT_EQ(fp32.Get("face")->model->policy()->precision(), PackedMlp::Precision::kFp32);
   EXPECT_EQ(bf16.Get("face")->model->policy()->precision(),
             PackedMlp::CpuHasAvx512() ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32);
-  MotionEngine a(&fp32, &clock_, nullptr, {}), b(&bf16, &clock_, nullptr, {});
-  SessionOptions o;
-  o.seed = 7;
-  o.unpaced = true;
-  absl::StatusOr<std::shared_ptr<Session>> sa = a.CreateSession(o), sb = b.CreateSession(o);
-  ASSERT_TRUE(sa.ok() && sb.ok());
-  a.Tick();
-  b.Tick();
-  v1::FrameChunk ca, cb;
-  {
-    absl::MutexLock la(&(*sa)->mu()), lb(&(*sb)->mu());
-    ASSERT_EQ((*sa)->TakeFramesLocked(8, &ca), 1);
-    ASSERT_EQ((*sb)->TakeFramesLocked(8, &cb), 1);
-  }
-  ASSERT_EQ(ca.values_size(), cb.values_size());
-  double diff = 0;
-  for (int i = 0; i < ca.values_size(); ++i)
-    diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
+  const Taken a = UnpacedFrames(&fp32, 7, 1), b = UnpacedFrames(&bf16, 7, 1);
+  ASSERT_EQ(a.values.size(), 1u);
+  const double diff = MaxDiff(a, b);
   EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
 }
 
@@ -296,32 +302,12 @@ TEST_F(EngineTest, TheKernelOptionPicksTheStepsKernelWithTheSameFrames) {
             PackedMlp::CpuHasAvx512() ? PackedMlp::Kernel::kAvx512
             : PackedMlp::CpuHasAvx2() ? PackedMlp::Kernel::kAvx2
                                       : PackedMlp::Kernel::kEigen);
-  MotionEngine a(&eigen, &clock_, nullptr, {}), b(&fast, &clock_, nullptr, {});
-  SessionOptions o;
-  o.seed = 9;
-  o.unpaced = true;
-  absl::StatusOr<std::shared_ptr<Session>> sa = a.CreateSession(o), sb = b.CreateSession(o);
-  ASSERT_TRUE(sa.ok() && sb.ok());
-  for (int t = 0; t < 4; ++t) {
-    a.Tick();
-    b.Tick();
-  }
-  v1::FrameChunk ca, cb;
-  int na = 0, nb = 0;
-  {
-    absl::MutexLock la(&(*sa)->mu()), lb(&(*sb)->mu());
-    na = (*sa)->TakeFramesLocked(64, &ca);
-    nb = (*sb)->TakeFramesLocked(64, &cb);
-  }
-  ASSERT_GT(na, 0);
-  ASSERT_EQ(na, nb);
-  ASSERT_EQ(ca.values_size(), cb.values_size());
-  double diff = 0, moved = 0;
-  const int dim = ca.values_size() / na;
-  for (int i = 0; i < ca.values_size(); ++i) {
-    diff = std::max(diff, std::abs(double(ca.values(i)) - cb.values(i)));
-    if (i >= dim) moved += std::abs(double(ca.values(i)) - ca.values(i - dim));
-  }
+  const Taken a = UnpacedFrames(&eigen, 9, 4), b = UnpacedFrames(&fast, 9, 4);
+  ASSERT_GT(a.values.size(), 1u);
+  const double diff = MaxDiff(a, b);
+  double moved = 0;
+  for (size_t i = 1; i < a.values.size(); ++i)
+    moved += (a.values[i] - a.values[i - 1]).cwiseAbs().sum();
   EXPECT_LT(diff, 1e-4) << "the same frames from either kernel";
   EXPECT_GT(moved, 0) << "frames that change, so the comparison means something";
 }
