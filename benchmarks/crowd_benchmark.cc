@@ -34,10 +34,12 @@ struct Rig {
 
 std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_threads,
                              bool quantized, std::string* error,
-                             PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto) {
+                             PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
+                             int window_rank = 0) {
   auto r = std::make_unique<Rig>();
   ModelManagerOptions mo{UNDRIVEN_MODELS_DIR, {kind}};
   mo.kernel = kernel;
+  mo.window_rank = window_rank;
   r->models = std::make_unique<ModelManager>(mo, nullptr);
   r->models->LoadNow();
   if (!r->models->Get(kind)) {
@@ -74,11 +76,11 @@ void Drain(Rig& r) {
 }
 
 void BM_CrowdTick(benchmark::State& state, const std::string& kind,
-                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto) {
+                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto, int window_rank = 0) {
   const int n = static_cast<int>(state.range(0));
   std::string error;
   std::unique_ptr<Rig> r =
-      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel);
+      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel, window_rank);
   if (!r) {
     state.SkipWithError(error.c_str());
     return;
@@ -130,6 +132,11 @@ BENCHMARK_CAPTURE(BM_CrowdTick, face, std::string("face"))
     ->UseRealTime();
 // The same tick with the portable Eigen kernel (the serving kernel's baseline).
 BENCHMARK_CAPTURE(BM_CrowdTick, face_eigen, std::string("face"), PackedMlp::Kernel::kEigen)
+    ->ArgsProduct({{10000}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+// The same tick with a low-rank window (undriven-server --window_rank=64).
+BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64, std::string("face"), PackedMlp::Kernel::kAuto, 64)
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

@@ -13,7 +13,8 @@
 #
 #   benchmarks/crowd_sweep.sh [build]      CROWD_POINTS="crowds,characters ..." SECS=8
 # KERNELS="auto eigen" runs every crowd point once per server --kernel
-# (16-bit values with the first only).
+# (16-bit values with the first only); WINDOW_RANKS="0 64" once per server
+# --window_rank likewise.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=${1:-build}/benchmarks
@@ -64,14 +65,17 @@ for n in ${SESSION_POINTS:-2000}; do
   echo "server=undriven single_sessions $line" | tee -a "$LOG"
 done
 KERNELS=${KERNELS:-auto}
+WINDOW_RANKS=${WINDOW_RANKS:-0}
 for point in $POINTS; do
   IFS=, read -r c n <<< "$point"
   for k in $KERNELS; do
+  for r in $WINDOW_RANKS; do
   for q in 0 1; do
     [ "$q" = 1 ] && [ "$c,$n" != "1,10000" ] && [ "$c,$n" != "1,3000" ] && continue
-    [ "$q" = 1 ] && [ "$k" != "${KERNELS%% *}" ] && continue
+    [ "$q" = 1 ] && { [ "$k" != "${KERNELS%% *}" ] || [ "$r" != "${WINDOW_RANKS%% *}" ]; } && continue
     "$SERVER_BIN" --model_root="$ROOT" --models=face --host=127.0.0.1 --port=50172 --admin_port=0 \
-      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" > /tmp/undriven-crowd-srv.out 2>/dev/null &
+      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" --window_rank="$r" \
+      > /tmp/undriven-crowd-srv.out 2>/dev/null &
     pid=$!
     wait_listening /tmp/undriven-crowd-srv.out
     extra=""
@@ -79,7 +83,8 @@ for point in $POINTS; do
     line=$($B/undriven-load --server=127.0.0.1:50172 --crowd --crowds="$c" --characters="$n" \
       --fps=30 --seconds="$SECS" --ramp=1 --channels=$((c < 4 ? c : 4)) --server_pid=$pid $extra)
     kill -TERM $pid; wait $pid 2>/dev/null || true
-    echo "server=undriven kernel=$k $line" | tee -a "$LOG"
+    echo "server=undriven kernel=$k window_rank=$r $line" | tee -a "$LOG"
+  done
   done
   done
 done

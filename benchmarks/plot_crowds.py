@@ -14,7 +14,8 @@ import sys
 
 out = sys.argv[1]
 name = sys.argv[2] if len(sys.argv) > 2 else "crowd_sweep"
-crowd, eigen, single, floor = [], [], [], []
+crowd, eigen, ranked, single, floor = [], [], [], [], []
+rank = None
 machine = "this 2-core machine"
 for line in open(os.path.join(out, name + ".txt")):
     m = re.match(r"# \S+Z (.*), (\d+) cores", line)
@@ -31,10 +32,16 @@ for line in open(os.path.join(out, name + ".txt")):
     if "single_sessions" in line:
         single.append(row)
     elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
-        # kernel=auto (or no kernel key: older runs) is the serving kernel.
-        (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
+        # kernel=auto (or no kernel key: older runs) is the serving kernel;
+        # window_rank=R > 0 (WINDOW_RANKS) the low-rank window, with it.
+        if kv.get("window_rank", "0") != "0":
+            rank = kv["window_rank"]
+            ranked.append(row)
+        else:
+            (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
 crowd.sort()
 eigen.sort()
+ranked.sort()
 dat = os.path.join(out, name + ".dat")
 with open(dat, "w") as f:
     f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
@@ -46,12 +53,19 @@ with open(dat, "w") as f:
     f.write("\n\n# one crowd, --kernel=eigen\n")
     for r in eigen or [(0, "NaN", "NaN", "NaN")]:
         f.write(" ".join(str(x) for x in r) + "\n")
+    f.write("\n\n# one crowd, --window_rank\n")
+    for r in ranked or [(0, "NaN", "NaN", "NaN")]:
+        f.write(" ".join(str(x) for x in r) + "\n")
 floor_line = f"{floor[0]}" if floor else "NaN"
 # The Eigen-kernel series only where the sweep ran it (KERNELS="auto eigen").
 eigen_p99 = (f"     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
 eigen_cpu = (f"     '{dat}' index 2 using 1:3 with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
+ranked_p99 = (f"     '{dat}' index 3 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 9 "
+              f"title 'one crowd, window rank {rank}', \\\n") if ranked else ""
+ranked_cpu = (f"     '{dat}' index 3 using 1:3 with linespoints pt 9 "
+              f"title 'one crowd, window rank {rank}', \\\n") if ranked else ""
 script = f"""
 set terminal pngcairo size 1000,420 font ',10'
 set output '{os.path.join(out, name + '.png')}'
@@ -64,13 +78,13 @@ set key top left
 set grid
 plot '{dat}' index 0 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:($2 < 0.1 ? 0.1 : $2) with points pt 5 ps 1.5 title 'single sessions', \\
-{eigen_p99}     20 with lines dt 2 title '20 ms target'
+{eigen_p99}{ranked_p99}     20 with lines dt 2 title '20 ms target'
 unset logscale y
 set yrange [0:32]
 set ylabel 'server CPU per character frame, us'
 plot '{dat}' index 0 using 1:3 with linespoints pt 7 title 'one crowd', \\
      '{dat}' index 1 using 1:3 with points pt 5 ps 1.5 title 'single sessions', \\
-{eigen_cpu}     {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
+{eigen_cpu}{ranked_cpu}     {floor_line} with lines dt 2 title 'engine alone (2 threads, wall)'
 unset multiplot
 """
 subprocess.run(["gnuplot"], input=script, text=True, check=True)

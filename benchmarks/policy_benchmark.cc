@@ -39,20 +39,21 @@ using Precision = PackedMlp::Precision;
 
 std::shared_ptr<const LowLevelPolicy> Load(const std::string& kind,
                                            PackedMlp::Kernel kernel = PackedMlp::Kernel::kEigen,
-                                           Precision precision = Precision::kFp32) {
-  using Key = std::tuple<std::string, PackedMlp::Kernel, Precision>;
+                                           Precision precision = Precision::kFp32,
+                                           int window_rank = 0) {
+  using Key = std::tuple<std::string, PackedMlp::Kernel, Precision, int>;
   static std::map<Key, std::shared_ptr<const LowLevelPolicy>>* cache =
       new std::map<Key, std::shared_ptr<const LowLevelPolicy>>();  // process only
-  auto it = cache->find({kind, kernel, precision});
+  auto it = cache->find({kind, kernel, precision, window_rank});
   if (it != cache->end()) return it->second;
   absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(UNDRIVEN_MODELS_DIR, kind);
   std::shared_ptr<const LowLevelPolicy> p;
   if (c.ok()) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> l =
-        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel, precision);
+        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel, precision, window_rank);
     if (l.ok()) p = *l;
   }
-  (*cache)[{kind, kernel, precision}] = p;
+  (*cache)[{kind, kernel, precision, window_rank}] = p;
   return p;
 }
 
@@ -64,14 +65,15 @@ void Counters(benchmark::State& state, double macs, int batch) {
       benchmark::Counter(2.0 * macs * batch * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
 }
 
+// GFLOP/s counts the multiply-adds Step runs (fewer with a low-rank window).
 void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::Kernel kernel,
-                   Precision precision = Precision::kFp32) {
-  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision);
+                   Precision precision = Precision::kFp32, int window_rank = 0) {
+  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision, window_rank);
   if (!p) {
     state.SkipWithError(("no default model at " UNDRIVEN_MODELS_DIR "/" + kind).c_str());
     return;
   }
-  if (p->kernel() != kernel) {
+  if (kernel != PackedMlp::Kernel::kAuto && p->kernel() != kernel) {
     state.SkipWithError(kernel == PackedMlp::Kernel::kAvx2 ? "this CPU has no AVX2 + FMA"
                                                            : "this CPU has no AVX-512F");
     return;
@@ -90,7 +92,7 @@ void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::
     benchmark::DoNotOptimize(out.data());
     benchmark::ClobberMemory();
   }
-  Counters(state, static_cast<double>(p->serving_net().MacsPerSample()), batch);
+  Counters(state, static_cast<double>(p->StepMacsPerFrame()), batch);
 }
 
 void BM_Floor(benchmark::State& state, const std::string& kind) {
@@ -254,6 +256,15 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_avx512bf16, std::string("face"), PackedMlp
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_avx2, std::string("face"), PackedMlp::Kernel::kAvx2)
     ->Apply(Batches);
+// The low-rank window (undriven-server --window_rank), on the fastest kernel.
+BENCHMARK_CAPTURE(BM_PolicyStep, face_auto, std::string("face"), PackedMlp::Kernel::kAuto)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64, std::string("face"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, 64)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank32, std::string("face"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, 32)
+    ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
@@ -263,6 +274,11 @@ BENCHMARK_CAPTURE(BM_PolicyStep, body_avx512bf16, std::string("body"), PackedMlp
                   Precision::kBf16)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_avx2, std::string("body"), PackedMlp::Kernel::kAvx2)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_auto, std::string("body"), PackedMlp::Kernel::kAuto)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_auto_rank64, std::string("body"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, 64)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

@@ -4,6 +4,7 @@
 #include <atomic>
 #include <cstdlib>
 #include <memory>
+#include <utility>
 #include <vector>
 
 #include "engine/nn/mlp.h"
@@ -75,12 +76,16 @@ TEST(PolicyStep, AllocatesNothingAfterWarmUp) {
   pc.latent = 16;
   const Mlp net = MakePolicyNet(pc, &rng);
   for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
-    for (PackedMlp::Precision prec : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
+    for (auto [prec, rank] :
+         {std::pair{PackedMlp::Precision::kFp32, 0}, std::pair{PackedMlp::Precision::kBf16, 0},
+          std::pair{PackedMlp::Precision::kFp32, 48}}) {
       LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(61, 0.1f),
-                       Eigen::VectorXf::Constant(61, -3), Eigen::VectorXf::Constant(61, 3), k,
-                       prec);
-      SCOPED_TRACE(testing::Message() << PackedMlp::KernelName(p.kernel()) << " "
-                                      << PackedMlp::PrecisionName(p.precision()));
+                       Eigen::VectorXf::Constant(61, -3), Eigen::VectorXf::Constant(61, 3), k, prec,
+                       rank);
+      ASSERT_EQ(p.window_rank(), rank);
+      SCOPED_TRACE(testing::Message()
+                   << PackedMlp::KernelName(p.kernel()) << " "
+                   << PackedMlp::PrecisionName(p.precision()) << " window rank " << rank);
       for (int batch : {1, 8, 64}) {
         std::vector<PolicyState> states;
         for (int i = 0; i < batch; ++i) states.push_back(p.NewState(i + 1, i % 64, {}));

@@ -1,9 +1,11 @@
 #include "engine/policy/policy.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <set>
 
+#include "absl/strings/str_cat.h"
 #include "engine/baselines/ar_baseline.h"
 #include "engine/policy/generate.h"
 #include "engine/policy/ppo_trainer.h"
@@ -308,6 +310,179 @@ TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
     }
     EXPECT_GT(moved, 1.0) << "frames must move for the comparison to mean anything";
   }
+}
+
+// Steps `a` and `b` from the same states for `frames` frames, each on its own
+// copies; returns the largest difference of their frames.
+float LargestStepDifference(const LowLevelPolicy& a, const LowLevelPolicy& b, int frames) {
+  std::vector<PolicyState> sa, sb;
+  for (int i = 0; i < 9; ++i) {
+    sa.push_back(a.NewState(60 + i, (5 * i) % 8, {}));
+    sb.push_back(a.NewState(60 + i, (5 * i) % 8, {}));
+  }
+  std::vector<PolicyState*> pa, pb;
+  for (int i = 0; i < 9; ++i) {
+    pa.push_back(&sa[i]);
+    pb.push_back(&sb[i]);
+  }
+  LowLevelPolicy::Workspace wa, wb;
+  Eigen::MatrixXf oa(a.config().dim, 9), ob(a.config().dim, 9);
+  float worst = 0;
+  for (int t = 0; t < frames; ++t) {
+    for (int i = 0; i < 9; ++i) {
+      if (t % 6 == 0) sa[i].token = sb[i].token = (sa[i].token + 3) % 8;
+    }
+    a.Step(pa, &wa, &oa);
+    b.Step(pb, &wb, &ob);
+    worst = std::max(worst, (oa - ob).cwiseAbs().maxCoeff());
+  }
+  return worst;
+}
+
+// A SmallPolicy net with random biases (so the token table and the windows'
+// mean matter) whose window weights are `window` (hidden x d*W) and whose
+// offset weights are zero: the serving window term is then exactly `window`.
+Mlp NetWithWindowWeights(const PolicyConfig& pc, const Eigen::MatrixXf& window, Rng* rng) {
+  Mlp net({pc.input_dim(), pc.hidden, pc.hidden, pc.dim}, Activation::kRelu, Activation::kTanh, rng,
+          1.0f, "policy.net");
+  Eigen::MatrixXf w0 = net.weight(0);
+  w0.middleCols(pc.latent, pc.dim).setZero();
+  w0.middleCols(pc.latent + pc.dim, pc.dim * pc.window) = window;
+  return net.WithFirstLayer(w0, 0.3f * Eigen::VectorXf::Random(pc.hidden));
+}
+
+TEST(LowLevelPolicy, ALowRankWindowIsExactWhenTheWindowTermHasThatRank) {
+  // With window weights of rank 3, the window term W_win x lives in 3
+  // directions: a rank-3 window must step as the exact policy does (the
+  // projection, the noise columns and the mean folded into the token table
+  // all right), with nothing left out, on fewer multiply-adds.
+  Rng rng(12);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  const int dw = pc.dim * pc.window;
+  const Eigen::MatrixXf window =
+      Eigen::MatrixXf::Random(pc.hidden, 3) * Eigen::MatrixXf::Random(3, dw);
+  const Mlp net = NetWithWindowWeights(pc, window, &rng);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  for (PackedMlp::Kernel kernel : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
+    LowLevelPolicy exact(pc, vq, net, bound, lo, hi, kernel);
+    LowLevelPolicy low(pc, vq, net, bound, lo, hi, kernel, PackedMlp::Precision::kFp32, 3);
+    SCOPED_TRACE(PackedMlp::KernelName(low.kernel()));
+    EXPECT_EQ(exact.window_rank(), 0);
+    EXPECT_EQ(low.window_rank(), 3);
+    EXPECT_LT(low.window_residual(), 1e-6);
+    // Exact: (dW + n) h + h h + h d; rank 3: dW 3 + (3 + n) h + h h + h d.
+    const int h = pc.hidden, n = pc.noise_dim;
+    EXPECT_EQ(exact.StepMacsPerFrame(), (dw + n) * h + h * h + h * pc.dim);
+    EXPECT_EQ(low.StepMacsPerFrame(), dw * 3 + (3 + n) * h + h * h + h * pc.dim);
+    EXPECT_LE(LargestStepDifference(exact, low, 30), 2e-4f);
+  }
+}
+
+TEST(LowLevelPolicy, ALowRankWindowKeepsTheWindowsMeanInTheTokenTable) {
+  // Channel 0 is clamped to 1 (no margin), so every streamed window has the
+  // same channel-0 values: a window term a b^T x + c e^T x (e: channel 0 of
+  // every frame) varies only along a, and its c part is a constant the
+  // rank-1 projection drops — exact only because the windows' mean goes
+  // into the token table.
+  Rng rng(15);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  pc.clamp_margin = 0;
+  const int dw = pc.dim * pc.window;
+  Eigen::MatrixXf e = Eigen::MatrixXf::Zero(1, dw);
+  for (int f = 0; f < pc.window; ++f) e(0, f * pc.dim) = 1;
+  const Eigen::MatrixXf window =
+      Eigen::MatrixXf::Random(pc.hidden, 1) * Eigen::MatrixXf::Random(1, dw) +
+      3 * Eigen::MatrixXf::Random(pc.hidden, 1) * e;
+  const Mlp net = NetWithWindowWeights(pc, window, &rng);
+  Eigen::VectorXf lo(3), hi(3);
+  lo << 1, -5, -5;
+  hi << 1, 5, 5;
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
+  LowLevelPolicy low(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                     PackedMlp::Precision::kFp32, 1);
+  EXPECT_LT(low.window_residual(), 1e-6);
+  // The start windows (the tokens' frames) differ in channel 0; once the
+  // window is streamed frames only, the steps must agree.
+  std::vector<PolicyState> sa, sb;
+  for (int i = 0; i < 9; ++i) {
+    sa.push_back(exact.NewState(70 + i, i % 8, {}));
+    sb.push_back(exact.NewState(70 + i, i % 8, {}));
+  }
+  std::vector<PolicyState*> pa, pb;
+  for (int i = 0; i < 9; ++i) {
+    pa.push_back(&sa[i]);
+    pb.push_back(&sb[i]);
+  }
+  LowLevelPolicy::Workspace wa;
+  Eigen::MatrixXf oa(3, 9), ob(3, 9);
+  for (int t = 0; t < pc.window; ++t) {  // both from the exact policy's frames
+    exact.Step(pa, &wa, &oa);
+    exact.Step(pb, &wa, &ob);
+  }
+  for (int t = 0; t < 20; ++t) {
+    exact.Step(pa, &wa, &oa);
+    low.Step(pb, &wa, &ob);
+    ASSERT_LE((oa - ob).cwiseAbs().maxCoeff(), 2e-4f) << "t=" << t;
+  }
+}
+
+TEST(LowLevelPolicy, ALowRankWindowApproachesTheExactStepAsItsRankGrows) {
+  // A full-rank window term: each rank leaves part of it out (reported), less
+  // as the rank grows; the frames differ from the exact step's, less at the
+  // largest useful rank than at rank 1. A rank that saves nothing is exact.
+  Rng rng(13);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  const Mlp net =
+      NetWithWindowWeights(pc, Eigen::MatrixXf::Random(pc.hidden, pc.dim * pc.window), &rng);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  const int max_rank = LowLevelPolicy::MaxUsefulWindowRank(pc);
+  ASSERT_EQ(max_rank, 9);  // 32 x 12 / (12 + 32) = 8.7: rank 9 costs more than the 12 inputs
+  LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
+  LowLevelPolicy r1(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                    PackedMlp::Precision::kFp32, 1);
+  LowLevelPolicy r8(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                    PackedMlp::Precision::kFp32, 8);
+  LowLevelPolicy r9(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                    PackedMlp::Precision::kFp32, 9);
+  EXPECT_EQ(r9.window_rank(), 0) << "a rank that saves nothing keeps the exact step";
+  EXPECT_GT(r1.window_residual(), r8.window_residual());
+  EXPECT_GT(r8.window_residual(), 0.0);
+  EXPECT_LT(r8.StepMacsPerFrame(), exact.StepMacsPerFrame());
+  const float d1 = LargestStepDifference(exact, r1, 30), d8 = LargestStepDifference(exact, r8, 30);
+  EXPECT_GT(d1, 1e-3f) << "rank 1 of a full-rank term must change the frames";
+  EXPECT_LT(d8, d1);
+  EXPECT_EQ(LargestStepDifference(exact, r9, 30), 0.0f);
+}
+
+TEST(LowLevelPolicy, FromCheckpointRefusesAWindowRankOutOfRangeNamingIt) {
+  Rng rng(14);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  LowLevelPolicy p(pc, vq, MakePolicyNet(pc, &rng), Eigen::VectorXf::Constant(3, 0.3f),
+                   Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
+  Checkpoint ck;
+  ck.spec.names = {"a", "b", "c"};
+  p.SaveTo(&ck);
+  for (int bad : {-1, 9, 100}) {
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> r = LowLevelPolicy::FromCheckpoint(
+        ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, bad);
+    ASSERT_FALSE(r.ok()) << bad;
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(r.status().message().find(absl::StrCat("window rank ", bad, " is out of range")),
+              std::string::npos)
+        << r.status();
+    EXPECT_NE(r.status().message().find("1..8"), std::string::npos) << r.status();
+  }
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> ok =
+      LowLevelPolicy::FromCheckpoint(ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, 4);
+  ASSERT_TRUE(ok.ok()) << ok.status();
+  EXPECT_EQ((*ok)->window_rank(), 4);
 }
 
 TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {

@@ -312,6 +312,36 @@ TEST_F(EngineTest, TheKernelOptionPicksTheStepsKernelWithTheSameFrames) {
   EXPECT_GT(moved, 0) << "frames that change, so the comparison means something";
 }
 
+TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
+  // --window_rank: the manager loads the version with a low-rank window and
+  // its sessions stream frames; a rank the model cannot use fails the load
+  // with the error naming the range (the test model: 16 window inputs, 16
+  // hidden units, so ranks 1..7), and nothing is served from it.
+  ModelManagerOptions lo{dir_.path(), {"face"}};
+  lo.window_rank = 6;
+  ModelManager low(lo, nullptr);
+  low.LoadNow();
+  ASSERT_TRUE(low.Get("face"));
+  EXPECT_EQ(low.Get("face")->model->policy()->window_rank(), 6);
+  EXPECT_GT(low.Get("face")->model->policy()->window_residual(), 0.0);
+  const Taken a = UnpacedFrames(models_.get(), 9, 4), b = UnpacedFrames(&low, 9, 4);
+  ASSERT_EQ(a.values.size(), b.values.size());
+  ASSERT_GT(b.values.size(), 1u);
+  for (const Eigen::VectorXf& v : b.values) EXPECT_TRUE(v.allFinite());
+  EXPECT_GT(MaxDiff(a, b), 0) << "an approximation of the window term, not the exact step";
+
+  ModelManagerOptions bad{dir_.path(), {"face"}};
+  bad.window_rank = 8;
+  ModelManager refused(bad, nullptr);
+  const std::vector<ReloadResult> r = refused.LoadNow();
+  ASSERT_EQ(r.size(), 1u);
+  EXPECT_EQ(r[0].outcome, ReloadOutcome::kFailed);
+  EXPECT_NE(r[0].Describe().find("window rank 8 is out of range: 0 (exact) or 1..7"),
+            std::string::npos)
+      << r[0].Describe();
+  EXPECT_EQ(refused.Get("face"), nullptr);
+}
+
 // A face with a head model: the stream's head channels come from it, batched
 // with the other sessions' heads; the face channels are the face policy's,
 // frame for frame the same as without one. A reload onto a version with a

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 
+#include "Eigen/Eigenvalues"
 #include "absl/strings/str_cat.h"
 
 namespace undriven {
@@ -68,7 +69,7 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
 LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                                Mlp net, Eigen::VectorXf bound, Eigen::VectorXf lo,
                                Eigen::VectorXf hi, PackedMlp::Kernel kernel,
-                               PackedMlp::Precision precision)
+                               PackedMlp::Precision precision, int window_rank)
     : config_(config),
       vqvae_(std::move(vqvae)),
       net_(std::move(net)),
@@ -89,18 +90,103 @@ LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const
   w.rightCols(n) = W0.rightCols(n);
   token_bias_ = w_code * vqvae_->codebook_values() + w_offset * vqvae_->code_frames();
   token_bias_.colwise() += net_.bias(0).col(0);
+  const bool low_rank = window_rank > 0 && window_rank < MaxUsefulWindowRank(config_);
+  Eigen::MatrixXf w_window;
+  if (low_rank) w_window = w.leftCols(d * W);
   serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel,
                        precision);
+  if (low_rank) MakeLowRankWindow(window_rank, w_window, kernel, precision);
+}
+
+int LowLevelPolicy::MaxUsefulWindowRank(const PolicyConfig& config) {
+  const int64_t dw = static_cast<int64_t>(config.dim) * config.window;
+  // r (d*W + hidden) < hidden * d*W  <=>  r < hidden * d*W / (d*W + hidden).
+  return static_cast<int>((config.hidden * dw + dw + config.hidden - 1) / (dw + config.hidden));
+}
+
+void LowLevelPolicy::MakeLowRankWindow(int rank, const Eigen::MatrixXf& w_window,
+                                       PackedMlp::Kernel kernel, PackedMlp::Precision precision) {
+  // Calibration: the exact policy streams with uniform tokens held 20 frames
+  // (the random high-level policy), from a fixed seed so a load is
+  // reproducible; the first frames, whose windows still hold a repeated
+  // start frame, are skipped.
+  constexpr int kSessions = 64, kFrames = 320, kTokenFrames = 20;
+  constexpr uint64_t kCalibrationSeed = 0x10a4a4c0ffeeull;
+  const int d = config_.dim, W = config_.window, n = config_.noise_dim;
+  const int hidden = static_cast<int>(w_window.rows()), K = vqvae_->codebook_size();
+  const int skip = std::max(2 * W, kTokenFrames);
+  Rng rng(kCalibrationSeed);
+  std::vector<PolicyState> states;
+  states.reserve(kSessions);
+  for (int i = 0; i < kSessions; ++i)
+    states.push_back(NewState(rng.Next(), static_cast<int>(rng.Below(K)), Eigen::MatrixXf()));
+  std::vector<PolicyState*> ptrs;
+  for (PolicyState& s : states) ptrs.push_back(&s);
+  Workspace ws;
+  Eigen::MatrixXf out(d, kSessions), windows(d * W, kSessions), h(hidden, kSessions);
+  Eigen::VectorXd h_sum = Eigen::VectorXd::Zero(hidden);
+  Eigen::MatrixXd h_outer = Eigen::MatrixXd::Zero(hidden, hidden);
+  int64_t samples = 0;
+  for (int t = 0; t < kFrames; ++t) {
+    if (t % kTokenFrames == 0) {
+      for (PolicyState& s : states) s.token = static_cast<int>(rng.Below(K));
+    }
+    Step(ptrs, &ws, &out);
+    if (t < skip) continue;
+    for (int b = 0; b < kSessions; ++b)
+      windows.col(b) = Eigen::Map<const Eigen::VectorXf>(states[b].window.data(), d * W);
+    h.noalias() = w_window * windows;
+    const Eigen::MatrixXd hd = h.cast<double>();
+    h_sum += hd.rowwise().sum();
+    h_outer.noalias() += hd * hd.transpose();
+    samples += kSessions;
+  }
+  const Eigen::VectorXd mean = h_sum / static_cast<double>(samples);
+  const Eigen::MatrixXd cov = h_outer / static_cast<double>(samples) - mean * mean.transpose();
+  // Eigenvalues ascending: the principal directions are the last `rank` vectors.
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(cov);
+  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0);
+  const Eigen::MatrixXf u = es.eigenvectors().rightCols(rank).cast<float>();  // hidden x r
+  const double total = ev.sum();
+  window_residual_ = total > 0 ? ev.head(hidden - rank).sum() / total : 0.0;
+  // W_win x ~= U U^T W_win (x - mean_x) + W_win mean_x = U (V x) + (I - U U^T) mean_h.
+  const Eigen::VectorXf mean_h = mean.cast<float>();
+  token_bias_.colwise() += mean_h - u * (u.transpose() * mean_h);
+  Mlp projection({d * W, rank}, Activation::kRelu, Activation::kIdentity, nullptr, 1.0f,
+                 "policy.window_projection");
+  projection_ =
+      PackedMlp(projection.WithFirstLayer(u.transpose() * w_window, Eigen::VectorXf::Zero(rank)),
+                kernel, precision);
+  Eigen::MatrixXf first(hidden, rank + n);
+  first.leftCols(rank) = u;
+  first.rightCols(n) = serving_.net().weight(0).rightCols(n);
+  serving_ =
+      PackedMlp(serving_.net().WithFirstLayer(std::move(first), Eigen::VectorXf::Zero(hidden)),
+                kernel, precision);
+  window_rank_ = rank;
+}
+
+int64_t LowLevelPolicy::StepMacsPerFrame() const {
+  return serving_.net().MacsPerSample() +
+         (window_rank_ > 0 ? projection_.net().MacsPerSample() : 0);
 }
 
 absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(
-    const Checkpoint& ckpt, PackedMlp::Kernel kernel, PackedMlp::Precision precision) {
+    const Checkpoint& ckpt, PackedMlp::Kernel kernel, PackedMlp::Precision precision,
+    int window_rank) {
   absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
   if (!vq.ok()) return vq.status();
   absl::StatusOr<PolicyConfig> config = PolicyConfig::FromCheckpoint(ckpt);
   if (!config.ok()) return config.status();
   if (config->latent != vq->config().latent) {
     return absl::InvalidArgumentError("policy latent size differs from the VQ-VAE's");
+  }
+  if (const int max_rank = MaxUsefulWindowRank(*config);
+      window_rank < 0 || window_rank >= max_rank) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "window rank ", window_rank, " is out of range: 0 (exact) or 1..", max_rank - 1,
+        " for this policy (", config->dim * config->window, " window inputs, ", config->hidden,
+        " hidden units; a rank of ", max_rank, " or more saves nothing)"));
   }
   Mlp net = MakePolicyNet(*config, nullptr);  // zeros, loaded next
   if (absl::Status s = net.LoadFrom(ckpt.tensors); !s.ok()) return s;
@@ -117,7 +203,7 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
   }
   return std::make_shared<const LowLevelPolicy>(
       *config, std::make_shared<const VqVae>(*std::move(vq)), std::move(net), parts[0], parts[1],
-      parts[2], kernel, precision);
+      parts[2], kernel, precision, window_rank);
 }
 
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
@@ -169,7 +255,8 @@ void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace*
                                Eigen::MatrixXf* out, int first_col) const {
   const int B = static_cast<int>(states.size());
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
-  const int rows = d * W + n;
+  const bool low_rank = window_rank_ > 0;
+  const int rows = low_rank ? d * W : d * W + n;
   if (ws->input.rows() != rows || ws->input.cols() < B) {
     ws->input.resize(rows, std::max<Eigen::Index>(B, ws->input.cols()));
   }
@@ -183,10 +270,24 @@ void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace*
     }
     float* col = ws->input.col(b).data();
     std::copy(s.window.data(), s.window.data() + d * W, col);  // contiguous, oldest frame first
-    std::copy(s.noise.data(), s.noise.data() + n, col + d * W);
+    if (!low_rank) std::copy(s.noise.data(), s.noise.data() + n, col + d * W);
     ws->first_bias.col(b) = token_bias_.col(s.token);
   }
-  auto delta = serving_.Infer(ws->input.leftCols(B), &ws->mlp, &ws->first_bias);
+  const Eigen::MatrixXf* serving_input = &ws->input;
+  if (low_rank) {
+    const int r = window_rank_;
+    auto projected = projection_.Infer(ws->input.leftCols(B), &ws->projection);
+    if (ws->reduced.rows() != r + n || ws->reduced.cols() < B) {
+      ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
+    }
+    for (int b = 0; b < B; ++b) {
+      float* col = ws->reduced.col(b).data();
+      std::copy(projected.col(b).data(), projected.col(b).data() + r, col);
+      std::copy(states[b]->noise.data(), states[b]->noise.data() + n, col + r);
+    }
+    serving_input = &ws->reduced;
+  }
+  auto delta = serving_.Infer(serving_input->leftCols(B), &ws->mlp, &ws->first_bias);
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
     auto x = out->col(first_col + b);

@@ -20,6 +20,20 @@
 // as many fewer weights to stream at batch 1); the result equals the trained
 // network's up to float summation order (tested).
 //
+// Low-rank window (opt-in, `window_rank` r > 0). The window's part of the
+// first layer, W_win x_window (hidden x d*W: 61 % of a face frame's
+// multiply-adds), is replaced by U (V x_window) with U hidden x r and
+// V r x d*W: the past frames are consecutive and move slowly, so the
+// hidden-sized vector W_win x_window lives close to a subspace of few
+// dimensions. U holds the top r principal directions of W_win x_window over
+// the policy's own streamed windows (a fixed-seed rollout of the exact
+// policy with uniform tokens held 20 frames, made at load), V = U^T W_win,
+// and the part of the windows' mean the projection drops goes into the token
+// table, so the error is the variance outside those directions
+// (window_residual(), the fraction of the window term's variance left out).
+// The noise and token parts stay exact. An approximation: its cost in FD is
+// measured (RESULTS), and it is off unless asked for.
+//
 // A LowLevelPolicy is immutable after construction and shared by every session
 // (`std::shared_ptr<const LowLevelPolicy>`); each session owns a small
 // PolicyState. Step() advances many sessions with one batched network pass.
@@ -75,21 +89,29 @@ class LowLevelPolicy {
     Eigen::MatrixXf input;       // serving input (window, noise) x capacity
     Eigen::MatrixXf first_bias;  // hidden x capacity: each column's token row
     Mlp::Workspace mlp;
+    // Low-rank window only: [V x_window, noise] x capacity, and V's workspace.
+    Eigen::MatrixXf reduced;
+    Mlp::Workspace projection;
   };
 
   // Takes ownership of the networks. `bound` (d) is the per-channel step
   // bound; `lo`/`hi` (d) the training data's range, normalised. `kernel`
   // picks the inference kernel of Step (kAuto: AVX-512 where the CPU has it),
-  // `precision` the precision of its weights (kBf16: opt-in, AVX-512 only).
+  // `precision` the precision of its weights (kBf16: opt-in, AVX-512 only),
+  // `window_rank` the rank of the window's first-layer part (0: exact; a rank
+  // that saves no multiply-adds, see MaxUsefulWindowRank, is exact too).
   LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
                  Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-                 PackedMlp::Precision precision = PackedMlp::Precision::kFp32);
+                 PackedMlp::Precision precision = PackedMlp::Precision::kFp32, int window_rank = 0);
 
-  // Reads "policy.*" (and the VQ-VAE) from a checkpoint.
+  // Reads "policy.*" (and the VQ-VAE) from a checkpoint. A `window_rank` below
+  // 0 or at or above MaxUsefulWindowRank is InvalidArgument, naming the range.
   static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(
       const Checkpoint& ckpt, PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-      PackedMlp::Precision precision = PackedMlp::Precision::kFp32);
+      PackedMlp::Precision precision = PackedMlp::Precision::kFp32, int window_rank = 0);
+  // Ranks below this save multiply-adds: r (d*W + hidden) < hidden * d*W.
+  static int MaxUsefulWindowRank(const PolicyConfig& config);
   void SaveTo(Checkpoint* ckpt) const;
 
   const PolicyConfig& config() const { return config_; }
@@ -104,6 +126,13 @@ class LowLevelPolicy {
   PackedMlp::Kernel kernel() const { return serving_.kernel(); }
   // The precision of Step's weights: kFp32, or kBf16 where asked for and run.
   PackedMlp::Precision precision() const { return serving_.precision(); }
+  // The low-rank window's rank (0: the exact first layer).
+  int window_rank() const { return window_rank_; }
+  // With a low-rank window: the fraction of the window term's variance (over
+  // the calibration rollout) that its r directions leave out; 0 when exact.
+  double window_residual() const { return window_residual_; }
+  // Multiply-adds per streamed frame of Step's networks.
+  int64_t StepMacsPerFrame() const;
   const Eigen::VectorXf& bound() const { return bound_; }
   const Eigen::VectorXf& lo() const { return lo_; }
   const Eigen::VectorXf& hi() const { return hi_; }
@@ -129,6 +158,10 @@ class LowLevelPolicy {
                      Eigen::Ref<Eigen::VectorXf> col) const;
 
  private:
+  // Replaces the serving form's window part by its rank-`rank` form,
+  // calibrated on a rollout of the exact policy (see the top of this file).
+  void MakeLowRankWindow(int rank, const Eigen::MatrixXf& w_window, PackedMlp::Kernel kernel,
+                         PackedMlp::Precision precision);
   // Step for one chunk of states, writing out->col(first_col + i).
   void StepChunk(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out,
                  int first_col) const;
@@ -140,6 +173,11 @@ class LowLevelPolicy {
   // window and noise; its token part and bias are token_bias_'s columns.
   PackedMlp serving_;
   Eigen::MatrixXf token_bias_;  // hidden x K
+  // Low-rank window: V (r x d*W, one identity layer); serving_ then reads
+  // [V x_window, noise].
+  PackedMlp projection_;
+  int window_rank_ = 0;
+  double window_residual_ = 0;
   Eigen::VectorXf bound_, lo_, hi_;
 };
 
