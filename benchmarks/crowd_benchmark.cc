@@ -35,11 +35,11 @@ struct Rig {
 std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_threads,
                              bool quantized, std::string* error,
                              PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-                             int window_rank = 0) {
+                             LowLevelPolicy::LowRank low_rank = {}) {
   auto r = std::make_unique<Rig>();
   ModelManagerOptions mo{UNDRIVEN_MODELS_DIR, {kind}};
   mo.kernel = kernel;
-  mo.window_rank = window_rank;
+  mo.low_rank = low_rank;
   r->models = std::make_unique<ModelManager>(mo, nullptr);
   r->models->LoadNow();
   if (!r->models->Get(kind)) {
@@ -76,11 +76,12 @@ void Drain(Rig& r) {
 }
 
 void BM_CrowdTick(benchmark::State& state, const std::string& kind,
-                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto, int window_rank = 0) {
+                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
+                  LowLevelPolicy::LowRank low_rank = {}) {
   const int n = static_cast<int>(state.range(0));
   std::string error;
   std::unique_ptr<Rig> r =
-      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel, window_rank);
+      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel, low_rank);
   if (!r) {
     state.SkipWithError(error.c_str());
     return;
@@ -136,7 +137,13 @@ BENCHMARK_CAPTURE(BM_CrowdTick, face_eigen, std::string("face"), PackedMlp::Kern
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 // The same tick with a low-rank window (undriven-server --window_rank=64).
-BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64, std::string("face"), PackedMlp::Kernel::kAuto, 64)
+BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64, std::string("face"), PackedMlp::Kernel::kAuto,
+                  {.window = 64})
+    ->ArgsProduct({{10000}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64h64, std::string("face"), PackedMlp::Kernel::kAuto,
+                  {.window = 64, .hidden = 64})
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

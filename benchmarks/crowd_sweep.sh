@@ -9,7 +9,8 @@
 #   3. undriven-server with crowds: C crowds x N characters at 30 fps
 #      (undriven-load --crowd), server CPU per character frame from /proc;
 #      float and 16-bit values.
-# Output: benchmarks/results/crowd_sweep.txt (key=value lines).
+# Output: benchmarks/results/crowd_sweep.txt (key=value lines; SWEEP_NAME=x
+# writes x.txt instead).
 #
 #   benchmarks/crowd_sweep.sh [build]      CROWD_POINTS="crowds,characters ..." SECS=8
 # KERNELS="auto eigen" runs every crowd point once per server --kernel
@@ -23,7 +24,7 @@ OUT=benchmarks/results
 SECS=${SECS:-8}
 POINTS=${CROWD_POINTS:-"1,10000 10,1000 100,100 1,2000 1,3000 1,4000 1,4500 1,5000"}
 mkdir -p "$OUT"
-LOG="$OUT/crowd_sweep.txt"
+LOG="$OUT/${SWEEP_NAME:-crowd_sweep}.txt"
 {
   echo "# $(date -u +%Y-%m-%dT%H:%MZ) $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; load generator beside the server"
   echo "# engine floor (crowd_benchmark, fake clock, no gRPC):"

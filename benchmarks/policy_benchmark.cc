@@ -40,20 +40,20 @@ using Precision = PackedMlp::Precision;
 std::shared_ptr<const LowLevelPolicy> Load(const std::string& kind,
                                            PackedMlp::Kernel kernel = PackedMlp::Kernel::kEigen,
                                            Precision precision = Precision::kFp32,
-                                           int window_rank = 0) {
-  using Key = std::tuple<std::string, PackedMlp::Kernel, Precision, int>;
+                                           LowLevelPolicy::LowRank low_rank = {}) {
+  using Key = std::tuple<std::string, PackedMlp::Kernel, Precision, int, int>;
   static std::map<Key, std::shared_ptr<const LowLevelPolicy>>* cache =
       new std::map<Key, std::shared_ptr<const LowLevelPolicy>>();  // process only
-  auto it = cache->find({kind, kernel, precision, window_rank});
+  auto it = cache->find({kind, kernel, precision, low_rank.window, low_rank.hidden});
   if (it != cache->end()) return it->second;
   absl::StatusOr<LoadedCheckpoint> c = ReadLatestVersion(UNDRIVEN_MODELS_DIR, kind);
   std::shared_ptr<const LowLevelPolicy> p;
   if (c.ok()) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> l =
-        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel, precision, window_rank);
+        LowLevelPolicy::FromCheckpoint(c->checkpoint, kernel, precision, low_rank);
     if (l.ok()) p = *l;
   }
-  (*cache)[{kind, kernel, precision, window_rank}] = p;
+  (*cache)[{kind, kernel, precision, low_rank.window, low_rank.hidden}] = p;
   return p;
 }
 
@@ -67,8 +67,8 @@ void Counters(benchmark::State& state, double macs, int batch) {
 
 // GFLOP/s counts the multiply-adds Step runs (fewer with a low-rank window).
 void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::Kernel kernel,
-                   Precision precision = Precision::kFp32, int window_rank = 0) {
-  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision, window_rank);
+                   Precision precision = Precision::kFp32, LowLevelPolicy::LowRank low_rank = {}) {
+  std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision, low_rank);
   if (!p) {
     state.SkipWithError(("no default model at " UNDRIVEN_MODELS_DIR "/" + kind).c_str());
     return;
@@ -260,10 +260,10 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_avx2, std::string("face"), PackedMlp::Kern
 BENCHMARK_CAPTURE(BM_PolicyStep, face_auto, std::string("face"), PackedMlp::Kernel::kAuto)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64, std::string("face"), PackedMlp::Kernel::kAuto,
-                  Precision::kFp32, 64)
+                  Precision::kFp32, {.window = 64})
     ->Apply(Batches);
-BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank32, std::string("face"), PackedMlp::Kernel::kAuto,
-                  Precision::kFp32, 32)
+BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64h64, std::string("face"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, {.window = 64, .hidden = 64})
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
@@ -278,7 +278,7 @@ BENCHMARK_CAPTURE(BM_PolicyStep, body_avx2, std::string("body"), PackedMlp::Kern
 BENCHMARK_CAPTURE(BM_PolicyStep, body_auto, std::string("body"), PackedMlp::Kernel::kAuto)
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_auto_rank64, std::string("body"), PackedMlp::Kernel::kAuto,
-                  Precision::kFp32, 64)
+                  Precision::kFp32, {.window = 64})
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

@@ -87,6 +87,9 @@ ABSL_FLAG(std::string, weights, "fp32",
           "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, "
           "relative "
           "weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says)");
+ABSL_FLAG(int, hidden_rank, 0,
+          "0: exact; R > 0: the policies' first hidden layer enters the second through R "
+          "directions (with --window_rank: the low-rank step RESULTS measures)");
 ABSL_FLAG(int, window_rank, 0,
           "0: the exact step; R > 0: the policies' past-frame window enters the first layer "
           "through R directions (fewer multiply-adds per frame, an approximation whose FD cost "
@@ -210,8 +213,10 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
                                                : "neither AVX-512F nor AVX2 + FMA",
                      ")"));
   }
-  so.window_rank = absl::GetFlag(FLAGS_window_rank);
-  if (so.window_rank < 0) return absl::InvalidArgumentError("--window_rank must be >= 0");
+  so.low_rank.window = absl::GetFlag(FLAGS_window_rank);
+  if (so.low_rank.window < 0) return absl::InvalidArgumentError("--window_rank must be >= 0");
+  so.low_rank.hidden = absl::GetFlag(FLAGS_hidden_rank);
+  if (so.low_rank.hidden < 0) return absl::InvalidArgumentError("--hidden_rank must be >= 0");
   so.quality_margin = absl::GetFlag(FLAGS_quality_margin);
   if (std::isnan(so.quality_margin)) return absl::InvalidArgumentError("--quality_margin is NaN");
   if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;

@@ -119,7 +119,7 @@ ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   MotionModelOptions mo;
   mo.weights = options_.weights;
   mo.kernel = options_.kernel;
-  mo.window_rank = options_.window_rank;
+  mo.low_rank = options_.low_rank;
   mo.require_policy = true;
   absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded =
@@ -171,11 +171,10 @@ void ModelManager::Swap(std::shared_ptr<const ServableModel> servable, const std
       "model ", servable->name, " version ", servable->version, " loaded from ", path,
       forced ? " (forced)" : "", " (inference kernel ", PackedMlp::KernelName(policy.kernel()),
       ", ", PackedMlp::PrecisionName(policy.precision()), " weights",
-      policy.window_rank() > 0 ? absl::StrCat(", window rank ", policy.window_rank(), ": ",
-                                              absl::SixDigits(100 * policy.window_residual()),
-                                              " % of the window term's variance left out, ",
-                                              policy.StepMacsPerFrame(), " multiply-adds per frame")
-                               : "",
+      policy.window_rank() > 0 || policy.hidden_rank() > 0
+          ? absl::StrCat(", ", DescribeLowRank(policy), ", ", policy.StepMacsPerFrame(),
+                         " multiply-adds per frame")
+          : "",
       ")",
       servable->model->head() ? absl::StrCat("; head channels from its head-pose model (K = ",
                                              servable->model->head()->codebook_size(), ")")

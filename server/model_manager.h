@@ -86,8 +86,8 @@ struct ModelManagerOptions {
   double quality_margin = 0.25;
   // The step's inference kernel (kAuto: the fastest this CPU runs).
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-  // The rank of every version's low-rank window (0: the exact step).
-  int window_rank = 0;
+  // Every version's low-rank serving form (zeros: the exact step).
+  LowLevelPolicy::LowRank low_rank = {};
 };
 
 class ModelManager {

@@ -18,7 +18,7 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
   metrics_ = std::make_unique<ServerMetrics>(registry_.get());
   models_ = std::make_unique<ModelManager>(
       ModelManagerOptions{options_.model_root, options_.models, options_.weights,
-                          options_.quality_margin, options_.kernel, options_.window_rank},
+                          options_.quality_margin, options_.kernel, options_.low_rank},
       metrics_.get());
   // Health follows model availability (a model may appear later).
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });

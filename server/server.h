@@ -36,7 +36,7 @@ struct ServerOptions {
   double quality_margin = 0.25;  // ModelManagerOptions::quality_margin
   // The step's inference kernel (kAuto: AVX-512, else AVX2 + FMA, else Eigen).
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-  int window_rank = 0;  // ModelManagerOptions::window_rank
+  LowLevelPolicy::LowRank low_rank = {};  // ModelManagerOptions::low_rank
   int max_receive_message_bytes = 4 << 20;
   ServiceOptions service;
 

@@ -76,16 +76,19 @@ TEST(PolicyStep, AllocatesNothingAfterWarmUp) {
   pc.latent = 16;
   const Mlp net = MakePolicyNet(pc, &rng);
   for (PackedMlp::Kernel k : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
-    for (auto [prec, rank] :
-         {std::pair{PackedMlp::Precision::kFp32, 0}, std::pair{PackedMlp::Precision::kBf16, 0},
-          std::pair{PackedMlp::Precision::kFp32, 48}}) {
+    for (auto [prec, rank] : {std::pair{PackedMlp::Precision::kFp32, PolicyLowRank{}},
+                              std::pair{PackedMlp::Precision::kBf16, PolicyLowRank{}},
+                              std::pair{PackedMlp::Precision::kFp32, PolicyLowRank{48, 0}},
+                              std::pair{PackedMlp::Precision::kFp32, PolicyLowRank{48, 32}},
+                              std::pair{PackedMlp::Precision::kFp32, PolicyLowRank{0, 32}}}) {
       LowLevelPolicy p(pc, vq, net, Eigen::VectorXf::Constant(61, 0.1f),
                        Eigen::VectorXf::Constant(61, -3), Eigen::VectorXf::Constant(61, 3), k, prec,
                        rank);
-      ASSERT_EQ(p.window_rank(), rank);
+      ASSERT_EQ(p.window_rank(), rank.window);
+      ASSERT_EQ(p.hidden_rank(), rank.hidden);
       SCOPED_TRACE(testing::Message()
                    << PackedMlp::KernelName(p.kernel()) << " "
-                   << PackedMlp::PrecisionName(p.precision()) << " window rank " << rank);
+                   << PackedMlp::PrecisionName(p.precision()) << " " << DescribeLowRank(p));
       for (int batch : {1, 8, 64}) {
         std::vector<PolicyState> states;
         for (int i = 0; i < batch; ++i) states.push_back(p.NewState(i + 1, i % 64, {}));

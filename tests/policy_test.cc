@@ -313,8 +313,10 @@ TEST(LowLevelPolicy, FoldedServingStepEqualsTheTrainedNetwork) {
 }
 
 // Steps `a` and `b` from the same states for `frames` frames, each on its own
-// copies; returns the largest difference of their frames.
-float LargestStepDifference(const LowLevelPolicy& a, const LowLevelPolicy& b, int frames) {
+// copies, after `warmup` frames both made by `a`; returns the largest
+// difference of their frames.
+float LargestStepDifference(const LowLevelPolicy& a, const LowLevelPolicy& b, int frames,
+                            int warmup = 0) {
   std::vector<PolicyState> sa, sb;
   for (int i = 0; i < 9; ++i) {
     sa.push_back(a.NewState(60 + i, (5 * i) % 8, {}));
@@ -328,13 +330,13 @@ float LargestStepDifference(const LowLevelPolicy& a, const LowLevelPolicy& b, in
   LowLevelPolicy::Workspace wa, wb;
   Eigen::MatrixXf oa(a.config().dim, 9), ob(a.config().dim, 9);
   float worst = 0;
-  for (int t = 0; t < frames; ++t) {
+  for (int t = 0; t < warmup + frames; ++t) {
     for (int i = 0; i < 9; ++i) {
       if (t % 6 == 0) sa[i].token = sb[i].token = (sa[i].token + 3) % 8;
     }
     a.Step(pa, &wa, &oa);
-    b.Step(pb, &wb, &ob);
-    worst = std::max(worst, (oa - ob).cwiseAbs().maxCoeff());
+    (t < warmup ? a : b).Step(pb, &wb, &ob);
+    if (t >= warmup) worst = std::max(worst, (oa - ob).cwiseAbs().maxCoeff());
   }
   return worst;
 }
@@ -367,7 +369,8 @@ TEST(LowLevelPolicy, ALowRankWindowIsExactWhenTheWindowTermHasThatRank) {
   const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
   for (PackedMlp::Kernel kernel : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
     LowLevelPolicy exact(pc, vq, net, bound, lo, hi, kernel);
-    LowLevelPolicy low(pc, vq, net, bound, lo, hi, kernel, PackedMlp::Precision::kFp32, 3);
+    LowLevelPolicy low(pc, vq, net, bound, lo, hi, kernel, PackedMlp::Precision::kFp32,
+                       {.window = 3});
     SCOPED_TRACE(PackedMlp::KernelName(low.kernel()));
     EXPECT_EQ(exact.window_rank(), 0);
     EXPECT_EQ(low.window_rank(), 3);
@@ -378,6 +381,45 @@ TEST(LowLevelPolicy, ALowRankWindowIsExactWhenTheWindowTermHasThatRank) {
     EXPECT_EQ(low.StepMacsPerFrame(), dw * 3 + (3 + n) * h + h * h + h * pc.dim);
     EXPECT_LE(LargestStepDifference(exact, low, 30), 2e-4f);
   }
+}
+
+TEST(LowLevelPolicy, ALowRankHiddenLayerIsExactWhenTheSecondLayerHasThatRank) {
+  // Second-layer weights of rank 3: W_1 h_1 lives in 3 directions, so hidden
+  // rank 3 (alone, and with a rank-3 window over rank-3 window weights) steps
+  // as the exact policy does, on fewer multiply-adds.
+  Rng rng(16);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  const int dw = pc.dim * pc.window, h = pc.hidden, n = pc.noise_dim;
+  Mlp net = NetWithWindowWeights(pc, Eigen::MatrixXf::Random(h, 3) * Eigen::MatrixXf::Random(3, dw),
+                                 &rng);
+  TensorMap t;
+  net.SaveTo(&t);
+  t["policy.net.1.w"] = Eigen::MatrixXf::Random(h, 3) * Eigen::MatrixXf::Random(3, h);
+  t["policy.net.1.b"] = 0.3f * Eigen::MatrixXf::Random(h, 1);
+  ASSERT_TRUE(net.LoadFrom(t).ok());
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
+  LowLevelPolicy hidden(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                        PackedMlp::Precision::kFp32, {.hidden = 3});
+  LowLevelPolicy both(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                      PackedMlp::Precision::kFp32, {.window = 3, .hidden = 3});
+  EXPECT_EQ(hidden.window_rank(), 0);
+  EXPECT_EQ(hidden.hidden_rank(), 3);
+  EXPECT_LT(hidden.hidden_residual(), 1e-6);
+  EXPECT_LT(both.window_residual(), 1e-6);
+  EXPECT_LT(both.hidden_residual(), 1e-6);
+  // Exact: (dW + n) h + h h + h d; hidden rank 3: the h h becomes 3 h + h 3.
+  EXPECT_EQ(hidden.StepMacsPerFrame(), (dw + n) * h + 3 * h + h * 3 + h * pc.dim);
+  EXPECT_EQ(both.StepMacsPerFrame(), dw * 3 + (3 + n) * h + 3 * h + h * 3 + h * pc.dim);
+  EXPECT_LE(LargestStepDifference(exact, hidden, 30), 2e-4f);
+  EXPECT_LE(LargestStepDifference(exact, both, 30), 2e-4f);
+  EXPECT_EQ(DescribeLowRank(exact), "exact");
+  EXPECT_NE(DescribeLowRank(both).find("window rank 3 ("), std::string::npos)
+      << DescribeLowRank(both);
+  EXPECT_NE(DescribeLowRank(both).find("hidden rank 3 ("), std::string::npos)
+      << DescribeLowRank(both);
 }
 
 TEST(LowLevelPolicy, ALowRankWindowKeepsTheWindowsMeanInTheTokenTable) {
@@ -403,7 +445,7 @@ TEST(LowLevelPolicy, ALowRankWindowKeepsTheWindowsMeanInTheTokenTable) {
   const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
   LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
   LowLevelPolicy low(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
-                     PackedMlp::Precision::kFp32, 1);
+                     PackedMlp::Precision::kFp32, {.window = 1});
   EXPECT_LT(low.window_residual(), 1e-6);
   // The start windows (the tokens' frames) differ in channel 0; once the
   // window is streamed frames only, the steps must agree.
@@ -430,6 +472,34 @@ TEST(LowLevelPolicy, ALowRankWindowKeepsTheWindowsMeanInTheTokenTable) {
   }
 }
 
+TEST(LowLevelPolicy, ALowRankHiddenLayerKeepsTheMeanInItsBias) {
+  // Hidden unit 0 has no weights and a positive bias: it is the same in every
+  // frame. Second-layer weights a b^T + c e_0^T vary only along a; c's part is
+  // a constant the rank-1 projection drops — exact only because the mean goes
+  // into the next layer's bias.
+  Rng rng(17);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  const int h = pc.hidden;
+  Mlp net = NetWithWindowWeights(pc, Eigen::MatrixXf::Random(h, pc.dim * pc.window), &rng);
+  TensorMap t;
+  net.SaveTo(&t);
+  t["policy.net.0.w"].row(0).setZero();
+  t["policy.net.0.b"](0, 0) = 0.5f;
+  Eigen::MatrixXf e = Eigen::MatrixXf::Zero(1, h);
+  e(0, 0) = 1;
+  t["policy.net.1.w"] = Eigen::MatrixXf::Random(h, 1) * Eigen::MatrixXf::Random(1, h) +
+                        3 * Eigen::MatrixXf::Random(h, 1) * e;
+  ASSERT_TRUE(net.LoadFrom(t).ok());
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
+  LowLevelPolicy low(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                     PackedMlp::Precision::kFp32, {.hidden = 1});
+  EXPECT_LT(low.hidden_residual(), 1e-6);
+  EXPECT_LE(LargestStepDifference(exact, low, 30), 2e-4f);
+}
+
 TEST(LowLevelPolicy, ALowRankWindowApproachesTheExactStepAsItsRankGrows) {
   // A full-rank window term: each rank leaves part of it out (reported), less
   // as the rank grows; the frames differ from the exact step's, less at the
@@ -445,11 +515,11 @@ TEST(LowLevelPolicy, ALowRankWindowApproachesTheExactStepAsItsRankGrows) {
   ASSERT_EQ(max_rank, 9);  // 32 x 12 / (12 + 32) = 8.7: rank 9 costs more than the 12 inputs
   LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
   LowLevelPolicy r1(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
-                    PackedMlp::Precision::kFp32, 1);
+                    PackedMlp::Precision::kFp32, {.window = 1});
   LowLevelPolicy r8(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
-                    PackedMlp::Precision::kFp32, 8);
+                    PackedMlp::Precision::kFp32, {.window = 8});
   LowLevelPolicy r9(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
-                    PackedMlp::Precision::kFp32, 9);
+                    PackedMlp::Precision::kFp32, {.window = 9});
   EXPECT_EQ(r9.window_rank(), 0) << "a rank that saves nothing keeps the exact step";
   EXPECT_GT(r1.window_residual(), r8.window_residual());
   EXPECT_GT(r8.window_residual(), 0.0);
@@ -458,9 +528,27 @@ TEST(LowLevelPolicy, ALowRankWindowApproachesTheExactStepAsItsRankGrows) {
   EXPECT_GT(d1, 1e-3f) << "rank 1 of a full-rank term must change the frames";
   EXPECT_LT(d8, d1);
   EXPECT_EQ(LargestStepDifference(exact, r9, 30), 0.0f);
+  // The same for the hidden layer (32 hidden units: ranks 1..15 save), on a
+  // policy net as training starts it (small steps: its frames stay inside
+  // the range, where the clamp would hide differences).
+  ASSERT_EQ(LowLevelPolicy::MaxUsefulHiddenRank(pc), 16);
+  const Mlp start = MakePolicyNet(pc, &rng);
+  LowLevelPolicy exact_start(pc, vq, start, bound, lo, hi);
+  LowLevelPolicy h1(pc, vq, start, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                    PackedMlp::Precision::kFp32, {.hidden = 1});
+  LowLevelPolicy h15(pc, vq, start, bound, lo, hi, PackedMlp::Kernel::kAuto,
+                     PackedMlp::Precision::kFp32, {.hidden = 15});
+  EXPECT_GT(h1.hidden_residual(), h15.hidden_residual());
+  EXPECT_GT(h15.hidden_residual(), 0.0);
+  // One step from the same streamed states (over more, this random net's
+  // frames diverge to its range whatever the rank).
+  const float e1 = LargestStepDifference(exact_start, h1, 1, 30),
+              e15 = LargestStepDifference(exact_start, h15, 1, 30);
+  EXPECT_GT(e1, 1e-5f) << "rank 1 of a full-rank product must change the frame";
+  EXPECT_LT(e15, e1) << e15 << " vs " << e1;
 }
 
-TEST(LowLevelPolicy, FromCheckpointRefusesAWindowRankOutOfRangeNamingIt) {
+TEST(LowLevelPolicy, FromCheckpointRefusesARankOutOfRangeNamingIt) {
   Rng rng(14);
   auto vq = UntrainedVqVae(&rng);
   PolicyConfig pc = SmallPolicy();
@@ -471,7 +559,7 @@ TEST(LowLevelPolicy, FromCheckpointRefusesAWindowRankOutOfRangeNamingIt) {
   p.SaveTo(&ck);
   for (int bad : {-1, 9, 100}) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> r = LowLevelPolicy::FromCheckpoint(
-        ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, bad);
+        ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, {.window = bad});
     ASSERT_FALSE(r.ok()) << bad;
     EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
     EXPECT_NE(r.status().message().find(absl::StrCat("window rank ", bad, " is out of range")),
@@ -479,8 +567,31 @@ TEST(LowLevelPolicy, FromCheckpointRefusesAWindowRankOutOfRangeNamingIt) {
         << r.status();
     EXPECT_NE(r.status().message().find("1..8"), std::string::npos) << r.status();
   }
-  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> ok =
-      LowLevelPolicy::FromCheckpoint(ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, 4);
+  for (int bad : {-1, 16}) {
+    absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> r = LowLevelPolicy::FromCheckpoint(
+        ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, {.hidden = bad});
+    ASSERT_FALSE(r.ok()) << bad;
+    EXPECT_NE(r.status().message().find(
+                  absl::StrCat("hidden rank ", bad, " is out of range: 0 (exact) or 1..15")),
+              std::string::npos)
+        << r.status();
+  }
+  PolicyConfig one = pc;
+  one.layers = 1;
+  LowLevelPolicy shallow(one, vq, MakePolicyNet(one, &rng), Eigen::VectorXf::Constant(3, 0.3f),
+                         Eigen::VectorXf::Constant(3, -2), Eigen::VectorXf::Constant(3, 2));
+  Checkpoint ck1;
+  ck1.spec.names = {"a", "b", "c"};
+  shallow.SaveTo(&ck1);
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> r1 = LowLevelPolicy::FromCheckpoint(
+      ck1, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, {.hidden = 4});
+  ASSERT_FALSE(r1.ok());
+  EXPECT_NE(r1.status().message().find("hidden rank 4 is out of range: this policy has one hidden "
+                                       "layer (0 only)"),
+            std::string::npos)
+      << r1.status();
+  absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> ok = LowLevelPolicy::FromCheckpoint(
+      ck, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kFp32, {.window = 4});
   ASSERT_TRUE(ok.ok()) << ok.status();
   EXPECT_EQ((*ok)->window_rank(), 4);
 }

@@ -318,7 +318,7 @@ TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
   // with the error naming the range (the test model: 16 window inputs, 16
   // hidden units, so ranks 1..7), and nothing is served from it.
   ModelManagerOptions lo{dir_.path(), {"face"}};
-  lo.window_rank = 6;
+  lo.low_rank.window = 6;
   ModelManager low(lo, nullptr);
   low.LoadNow();
   ASSERT_TRUE(low.Get("face"));
@@ -331,7 +331,7 @@ TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
   EXPECT_GT(MaxDiff(a, b), 0) << "an approximation of the window term, not the exact step";
 
   ModelManagerOptions bad{dir_.path(), {"face"}};
-  bad.window_rank = 8;
+  bad.low_rank.window = 8;
   ModelManager refused(bad, nullptr);
   const std::vector<ReloadResult> r = refused.LoadNow();
   ASSERT_EQ(r.size(), 1u);

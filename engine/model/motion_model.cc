@@ -217,7 +217,7 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
   m->norm_ = ckpt.norm;
   if (has_policy) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> p =
-        LowLevelPolicy::FromCheckpoint(ckpt, options.kernel, options.weights, options.window_rank);
+        LowLevelPolicy::FromCheckpoint(ckpt, options.kernel, options.weights, options.low_rank);
     if (!p.ok()) return p.status();
     m->policy_ = *std::move(p);
     m->vqvae_ = m->policy_->vqvae_ptr();

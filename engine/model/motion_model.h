@@ -102,9 +102,9 @@ struct MotionModelOptions {
   // The policy's step: inference kernel and weight precision.
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
-  // The rank of the policy's low-rank window (policy.h; 0: exact). A rank the
+  // The policy's low-rank serving form (policy.h; zeros: exact). A rank the
   // policy cannot use is InvalidArgument naming its range.
-  int window_rank = 0;
+  LowLevelPolicy::LowRank low_rank = {};
   // FailedPrecondition when the checkpoint has no low-level policy (serving).
   bool require_policy = false;
 };

@@ -1,6 +1,7 @@
 #include "engine/policy/policy.h"
 
 #include <algorithm>
+#include <cassert>
 
 #include "Eigen/Eigenvalues"
 #include "absl/strings/str_cat.h"
@@ -69,7 +70,7 @@ Mlp MakePolicyNet(const PolicyConfig& config, Rng* rng) {
 LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                                Mlp net, Eigen::VectorXf bound, Eigen::VectorXf lo,
                                Eigen::VectorXf hi, PackedMlp::Kernel kernel,
-                               PackedMlp::Precision precision, int window_rank)
+                               PackedMlp::Precision precision, LowRank low_rank)
     : config_(config),
       vqvae_(std::move(vqvae)),
       net_(std::move(net)),
@@ -90,12 +91,11 @@ LowLevelPolicy::LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const
   w.rightCols(n) = W0.rightCols(n);
   token_bias_ = w_code * vqvae_->codebook_values() + w_offset * vqvae_->code_frames();
   token_bias_.colwise() += net_.bias(0).col(0);
-  const bool low_rank = window_rank > 0 && window_rank < MaxUsefulWindowRank(config_);
-  Eigen::MatrixXf w_window;
-  if (low_rank) w_window = w.leftCols(d * W);
   serving_ = PackedMlp(net_.WithFirstLayer(std::move(w), Eigen::VectorXf::Zero(W0.rows())), kernel,
                        precision);
-  if (low_rank) MakeLowRankWindow(window_rank, w_window, kernel, precision);
+  if (low_rank.window < 0 || low_rank.window >= MaxUsefulWindowRank(config_)) low_rank.window = 0;
+  if (low_rank.hidden < 0 || low_rank.hidden >= MaxUsefulHiddenRank(config_)) low_rank.hidden = 0;
+  if (low_rank.window > 0 || low_rank.hidden > 0) MakeLowRank(low_rank, kernel, precision);
 }
 
 int LowLevelPolicy::MaxUsefulWindowRank(const PolicyConfig& config) {
@@ -104,17 +104,79 @@ int LowLevelPolicy::MaxUsefulWindowRank(const PolicyConfig& config) {
   return static_cast<int>((config.hidden * dw + dw + config.hidden - 1) / (dw + config.hidden));
 }
 
-void LowLevelPolicy::MakeLowRankWindow(int rank, const Eigen::MatrixXf& w_window,
-                                       PackedMlp::Kernel kernel, PackedMlp::Precision precision) {
-  // Calibration: the exact policy streams with uniform tokens held 20 frames
-  // (the random high-level policy), from a fixed seed so a load is
+int LowLevelPolicy::MaxUsefulHiddenRank(const PolicyConfig& config) {
+  // r (hidden + hidden) < hidden^2  <=>  r < hidden / 2.
+  return config.layers >= 2 ? (config.hidden + 1) / 2 : 0;
+}
+
+namespace {
+
+// Running mean and covariance of column samples, in double.
+class Moments {
+ public:
+  explicit Moments(int dim)
+      : sum_(Eigen::VectorXd::Zero(dim)), outer_(Eigen::MatrixXd::Zero(dim, dim)) {}
+  void Add(const Eigen::MatrixXf& columns) {
+    const Eigen::MatrixXd x = columns.cast<double>();
+    sum_ += x.rowwise().sum();
+    outer_.noalias() += x * x.transpose();
+    n_ += x.cols();
+  }
+  Eigen::VectorXd Mean() const { return sum_ / static_cast<double>(n_); }
+  Eigen::MatrixXd Covariance() const {
+    const Eigen::VectorXd m = Mean();
+    return outer_ / static_cast<double>(n_) - m * m.transpose();
+  }
+
+ private:
+  Eigen::VectorXd sum_;
+  Eigen::MatrixXd outer_;
+  int64_t n_ = 0;
+};
+
+// The top `rank` principal directions of the samples (dim x rank), and the
+// fraction of their variance the other directions hold.
+Eigen::MatrixXf PrincipalDirections(const Moments& m, int rank, double* residual) {
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(m.Covariance());
+  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0);  // ascending
+  const double total = ev.sum();
+  *residual = total > 0 ? ev.head(ev.size() - rank).sum() / total : 0.0;
+  return es.eigenvectors().rightCols(rank).cast<float>();
+}
+
+// A network of the given layers (weights out x in, biases out), for PackedMlp.
+Mlp LayersNet(const std::vector<Eigen::MatrixXf>& w, const std::vector<Eigen::VectorXf>& b,
+              Activation hidden, Activation output) {
+  std::vector<int> sizes = {static_cast<int>(w[0].cols())};
+  for (const Eigen::MatrixXf& l : w) sizes.push_back(static_cast<int>(l.rows()));
+  Mlp net(sizes, hidden, output, nullptr, 1.0f, "stage");
+  TensorMap t;
+  for (size_t l = 0; l < w.size(); ++l) {
+    t[absl::StrCat("stage.", l, ".w")] = w[l];
+    t[absl::StrCat("stage.", l, ".b")] = b[l];
+  }
+  const absl::Status s = net.LoadFrom(t);
+  assert(s.ok());
+  (void)s;
+  return net;
+}
+
+}  // namespace
+
+void LowLevelPolicy::MakeLowRank(LowRank ranks, PackedMlp::Kernel kernel,
+                                 PackedMlp::Precision precision) {
+  // Calibration: the exact serving form streams with uniform tokens held 20
+  // frames (the random high-level policy), from a fixed seed so a load is
   // reproducible; the first frames, whose windows still hold a repeated
-  // start frame, are skipped.
+  // start frame, are skipped. Samples: the window term W_win x_window and
+  // the second layer's product W_1 h_1 of each session's next input.
   constexpr int kSessions = 64, kFrames = 320, kTokenFrames = 20;
   constexpr uint64_t kCalibrationSeed = 0x10a4a4c0ffeeull;
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
-  const int hidden = static_cast<int>(w_window.rows()), K = vqvae_->codebook_size();
+  const int dw = d * W, hidden = config_.hidden, K = vqvae_->codebook_size();
   const int skip = std::max(2 * W, kTokenFrames);
+  const Mlp& exact = serving_.net();  // [window, noise] -> ... (token part in token_bias_)
+  const Eigen::MatrixXf w_first = exact.weight(0);
   Rng rng(kCalibrationSeed);
   std::vector<PolicyState> states;
   states.reserve(kSessions);
@@ -123,57 +185,91 @@ void LowLevelPolicy::MakeLowRankWindow(int rank, const Eigen::MatrixXf& w_window
   std::vector<PolicyState*> ptrs;
   for (PolicyState& s : states) ptrs.push_back(&s);
   Workspace ws;
-  Eigen::MatrixXf out(d, kSessions), windows(d * W, kSessions), h(hidden, kSessions);
-  Eigen::VectorXd h_sum = Eigen::VectorXd::Zero(hidden);
-  Eigen::MatrixXd h_outer = Eigen::MatrixXd::Zero(hidden, hidden);
-  int64_t samples = 0;
+  Eigen::MatrixXf out(d, kSessions), inputs(dw + n, kSessions), h1(hidden, kSessions);
+  Moments window_term(hidden), second_term(hidden);
   for (int t = 0; t < kFrames; ++t) {
     if (t % kTokenFrames == 0) {
       for (PolicyState& s : states) s.token = static_cast<int>(rng.Below(K));
     }
     Step(ptrs, &ws, &out);
     if (t < skip) continue;
-    for (int b = 0; b < kSessions; ++b)
-      windows.col(b) = Eigen::Map<const Eigen::VectorXf>(states[b].window.data(), d * W);
-    h.noalias() = w_window * windows;
-    const Eigen::MatrixXd hd = h.cast<double>();
-    h_sum += hd.rowwise().sum();
-    h_outer.noalias() += hd * hd.transpose();
-    samples += kSessions;
+    for (int b = 0; b < kSessions; ++b) {
+      inputs.col(b).head(dw) = Eigen::Map<const Eigen::VectorXf>(states[b].window.data(), dw);
+      inputs.col(b).tail(n) = states[b].noise;
+    }
+    if (ranks.window > 0) window_term.Add(w_first.leftCols(dw) * inputs.topRows(dw));
+    if (ranks.hidden > 0) {
+      h1.noalias() = w_first * inputs;
+      for (int b = 0; b < kSessions; ++b) h1.col(b) += token_bias_.col(states[b].token);
+      h1 = h1.cwiseMax(0.0f);
+      second_term.Add(exact.weight(1) * h1);
+    }
   }
-  const Eigen::VectorXd mean = h_sum / static_cast<double>(samples);
-  const Eigen::MatrixXd cov = h_outer / static_cast<double>(samples) - mean * mean.transpose();
-  // Eigenvalues ascending: the principal directions are the last `rank` vectors.
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(cov);
-  const Eigen::VectorXd ev = es.eigenvalues().cwiseMax(0.0);
-  const Eigen::MatrixXf u = es.eigenvectors().rightCols(rank).cast<float>();  // hidden x r
-  const double total = ev.sum();
-  window_residual_ = total > 0 ? ev.head(hidden - rank).sum() / total : 0.0;
-  // W_win x ~= U U^T W_win (x - mean_x) + W_win mean_x = U (V x) + (I - U U^T) mean_h.
-  const Eigen::VectorXf mean_h = mean.cast<float>();
-  token_bias_.colwise() += mean_h - u * (u.transpose() * mean_h);
-  Mlp projection({d * W, rank}, Activation::kRelu, Activation::kIdentity, nullptr, 1.0f,
-                 "policy.window_projection");
-  projection_ =
-      PackedMlp(projection.WithFirstLayer(u.transpose() * w_window, Eigen::VectorXf::Zero(rank)),
-                kernel, precision);
-  Eigen::MatrixXf first(hidden, rank + n);
-  first.leftCols(rank) = u;
-  first.rightCols(n) = serving_.net().weight(0).rightCols(n);
-  serving_ =
-      PackedMlp(serving_.net().WithFirstLayer(std::move(first), Eigen::VectorXf::Zero(hidden)),
-                kernel, precision);
-  window_rank_ = rank;
+  // Stages 1 and 2: [V x_window, noise], then the first layer over it.
+  Eigen::MatrixXf first = w_first;
+  if (ranks.window > 0) {
+    const int r = ranks.window;
+    const Eigen::MatrixXf u = PrincipalDirections(window_term, r, &window_residual_);
+    // W_win x ~= U U^T W_win (x - mean_x) + W_win mean_x = U (V x) + (I - U U^T) mean.
+    const Eigen::VectorXf mean = window_term.Mean().cast<float>();
+    token_bias_.colwise() += mean - u * (u.transpose() * mean);
+    stages_.push_back(
+        {PackedMlp(LayersNet({u.transpose() * w_first.leftCols(dw)}, {Eigen::VectorXf::Zero(r)},
+                             Activation::kIdentity, Activation::kIdentity),
+                   kernel, precision)});
+    first.resize(hidden, r + n);
+    first.leftCols(r) = u;
+    first.rightCols(n) = w_first.rightCols(n);
+  }
+  stages_.push_back({PackedMlp(LayersNet({first}, {Eigen::VectorXf::Zero(hidden)},
+                                         exact.hidden_activation(), exact.hidden_activation()),
+                               kernel, precision),
+                     true});
+  // Stages 3 and 4: V_1 h_1, then the rest of the network from it.
+  std::vector<Eigen::MatrixXf> rest_w;
+  std::vector<Eigen::VectorXf> rest_b;
+  for (int l = 1; l < exact.num_layers(); ++l) {
+    rest_w.push_back(exact.weight(l));
+    rest_b.push_back(exact.bias(l).col(0));
+  }
+  if (ranks.hidden > 0) {
+    const int r = ranks.hidden;
+    const Eigen::MatrixXf u = PrincipalDirections(second_term, r, &hidden_residual_);
+    const Eigen::VectorXf mean = second_term.Mean().cast<float>();
+    stages_.push_back({PackedMlp(LayersNet({u.transpose() * rest_w[0]}, {Eigen::VectorXf::Zero(r)},
+                                           Activation::kIdentity, Activation::kIdentity),
+                                 kernel, precision)});
+    rest_b[0] += mean - u * (u.transpose() * mean);
+    rest_w[0] = u;
+  }
+  stages_.push_back(
+      {PackedMlp(LayersNet(rest_w, rest_b, exact.hidden_activation(), exact.output_activation()),
+                 kernel, precision)});
+  low_rank_ = ranks;
+}
+
+std::string DescribeLowRank(const LowLevelPolicy& p) {
+  std::string out;
+  auto part = [&](const char* name, int rank, double residual) {
+    if (rank == 0) return;
+    absl::StrAppend(&out, out.empty() ? "" : ", ", name, " rank ", rank, " (",
+                    absl::SixDigits(100 * residual), " % of its term's variance left out)");
+  };
+  part("window", p.window_rank(), p.window_residual());
+  part("hidden", p.hidden_rank(), p.hidden_residual());
+  return out.empty() ? "exact" : out;
 }
 
 int64_t LowLevelPolicy::StepMacsPerFrame() const {
-  return serving_.net().MacsPerSample() +
-         (window_rank_ > 0 ? projection_.net().MacsPerSample() : 0);
+  if (stages_.empty()) return serving_.net().MacsPerSample();
+  int64_t macs = 0;
+  for (const Stage& st : stages_) macs += st.net.net().MacsPerSample();
+  return macs;
 }
 
 absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckpoint(
     const Checkpoint& ckpt, PackedMlp::Kernel kernel, PackedMlp::Precision precision,
-    int window_rank) {
+    LowRank low_rank) {
   absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
   if (!vq.ok()) return vq.status();
   absl::StatusOr<PolicyConfig> config = PolicyConfig::FromCheckpoint(ckpt);
@@ -182,11 +278,21 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
     return absl::InvalidArgumentError("policy latent size differs from the VQ-VAE's");
   }
   if (const int max_rank = MaxUsefulWindowRank(*config);
-      window_rank < 0 || window_rank >= max_rank) {
+      low_rank.window < 0 || low_rank.window >= max_rank) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "window rank ", window_rank, " is out of range: 0 (exact) or 1..", max_rank - 1,
+        "window rank ", low_rank.window, " is out of range: 0 (exact) or 1..", max_rank - 1,
         " for this policy (", config->dim * config->window, " window inputs, ", config->hidden,
         " hidden units; a rank of ", max_rank, " or more saves nothing)"));
+  }
+  if (const int max_rank = MaxUsefulHiddenRank(*config);
+      low_rank.hidden < 0 || (low_rank.hidden > 0 && low_rank.hidden >= max_rank)) {
+    return absl::InvalidArgumentError(
+        max_rank == 0
+            ? absl::StrCat("hidden rank ", low_rank.hidden,
+                           " is out of range: this policy has one hidden layer (0 only)")
+            : absl::StrCat("hidden rank ", low_rank.hidden, " is out of range: 0 (exact) or 1..",
+                           max_rank - 1, " for this policy (", config->hidden,
+                           " hidden units; a rank of ", max_rank, " or more saves nothing)"));
   }
   Mlp net = MakePolicyNet(*config, nullptr);  // zeros, loaded next
   if (absl::Status s = net.LoadFrom(ckpt.tensors); !s.ok()) return s;
@@ -203,7 +309,7 @@ absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> LowLevelPolicy::FromCheckp
   }
   return std::make_shared<const LowLevelPolicy>(
       *config, std::make_shared<const VqVae>(*std::move(vq)), std::move(net), parts[0], parts[1],
-      parts[2], kernel, precision, window_rank);
+      parts[2], kernel, precision, low_rank);
 }
 
 void LowLevelPolicy::SaveTo(Checkpoint* ckpt) const {
@@ -251,14 +357,27 @@ void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
               static_cast<int>(c0));
 }
 
+ColBlock LowLevelPolicy::RunStages(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
+                                   size_t first) const {
+  if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
+  const Stage& st = stages_[first];
+  ColBlock y = st.net.Infer(x, &ws->stages[first], st.token_bias ? &ws->first_bias : nullptr);
+  return first + 1 == stages_.size() ? y : RunStages(y, ws, first + 1);
+}
+
 void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace* ws,
                                Eigen::MatrixXf* out, int first_col) const {
   const int B = static_cast<int>(states.size());
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
-  const bool low_rank = window_rank_ > 0;
-  const int rows = low_rank ? d * W : d * W + n;
+  // With a low-rank window the input is the window alone; its projection and
+  // the noise go into ws->reduced, [V x_window, noise].
+  const int r = low_rank_.window;
+  const int rows = r > 0 ? d * W : d * W + n;
   if (ws->input.rows() != rows || ws->input.cols() < B) {
     ws->input.resize(rows, std::max<Eigen::Index>(B, ws->input.cols()));
+  }
+  if (r > 0 && (ws->reduced.rows() != r + n || ws->reduced.cols() < B)) {
+    ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
   }
   if (ws->first_bias.rows() != token_bias_.rows() || ws->first_bias.cols() < B) {
     ws->first_bias.resize(token_bias_.rows(), std::max<Eigen::Index>(B, ws->first_bias.cols()));
@@ -270,24 +389,18 @@ void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace*
     }
     float* col = ws->input.col(b).data();
     std::copy(s.window.data(), s.window.data() + d * W, col);  // contiguous, oldest frame first
-    if (!low_rank) std::copy(s.noise.data(), s.noise.data() + n, col + d * W);
+    std::copy(s.noise.data(), s.noise.data() + n,
+              r > 0 ? ws->reduced.col(b).data() + r : col + d * W);
     ws->first_bias.col(b) = token_bias_.col(s.token);
   }
-  const Eigen::MatrixXf* serving_input = &ws->input;
-  if (low_rank) {
-    const int r = window_rank_;
-    auto projected = projection_.Infer(ws->input.leftCols(B), &ws->projection);
-    if (ws->reduced.rows() != r + n || ws->reduced.cols() < B) {
-      ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
-    }
-    for (int b = 0; b < B; ++b) {
-      float* col = ws->reduced.col(b).data();
-      std::copy(projected.col(b).data(), projected.col(b).data() + r, col);
-      std::copy(states[b]->noise.data(), states[b]->noise.data() + n, col + r);
-    }
-    serving_input = &ws->reduced;
-  }
-  auto delta = serving_.Infer(serving_input->leftCols(B), &ws->mlp, &ws->first_bias);
+  ColBlock delta = [&] {
+    if (stages_.empty()) return serving_.Infer(ws->input.leftCols(B), &ws->mlp, &ws->first_bias);
+    if (r == 0) return RunStages(ws->input.leftCols(B), ws);
+    if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
+    ColBlock projected = stages_[0].net.Infer(ws->input.leftCols(B), &ws->stages[0]);
+    ws->reduced.topLeftCorner(r, B) = projected;
+    return RunStages(ws->reduced.leftCols(B), ws, 1);
+  }();
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
     auto x = out->col(first_col + b);

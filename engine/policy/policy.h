@@ -20,8 +20,8 @@
 // as many fewer weights to stream at batch 1); the result equals the trained
 // network's up to float summation order (tested).
 //
-// Low-rank window (opt-in, `window_rank` r > 0). The window's part of the
-// first layer, W_win x_window (hidden x d*W: 61 % of a face frame's
+// Low rank (opt-in, LowRank). Window: the window's part of the first
+// layer, W_win x_window (hidden x d*W: 61 % of a face frame's
 // multiply-adds), is replaced by U (V x_window) with U hidden x r and
 // V r x d*W: the past frames are consecutive and move slowly, so the
 // hidden-sized vector W_win x_window lives close to a subspace of few
@@ -30,9 +30,11 @@
 // policy with uniform tokens held 20 frames, made at load), V = U^T W_win,
 // and the part of the windows' mean the projection drops goes into the token
 // table, so the error is the variance outside those directions
-// (window_residual(), the fraction of the window term's variance left out).
-// The noise and token parts stay exact. An approximation: its cost in FD is
-// measured (RESULTS), and it is off unless asked for.
+// (window_residual(): the fraction of the window term's variance left out).
+// Hidden: the same for the second layer's product W_1 h_1 (h_1 the first
+// hidden layer's output), over the same rollout; the dropped mean goes into
+// its bias. The noise and token parts stay exact. An approximation: its cost
+// in FD is measured (RESULTS), and it is off unless asked for.
 //
 // A LowLevelPolicy is immutable after construction and shared by every session
 // (`std::shared_ptr<const LowLevelPolicy>`); each session owns a small
@@ -44,6 +46,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include "Eigen/Core"
@@ -83,35 +86,47 @@ struct PolicyState {
   int64_t frames = 0;  // frames generated so far
 };
 
+// Ranks of a policy's low-rank serving form (0: that part exact; see the
+// top of this file).
+struct PolicyLowRank {
+  int window = 0;  // the window's first-layer part (MaxUsefulWindowRank)
+  int hidden = 0;  // the first hidden layer's output into the second (MaxUsefulHiddenRank)
+};
+
 class LowLevelPolicy {
  public:
   struct Workspace {
     Eigen::MatrixXf input;       // serving input (window, noise) x capacity
     Eigen::MatrixXf first_bias;  // hidden x capacity: each column's token row
     Mlp::Workspace mlp;
-    // Low-rank window only: [V x_window, noise] x capacity, and V's workspace.
+    // Low rank: one per stage, and [V x_window, noise] x capacity.
+    std::vector<Mlp::Workspace> stages;
     Eigen::MatrixXf reduced;
-    Mlp::Workspace projection;
   };
+  using LowRank = PolicyLowRank;
 
   // Takes ownership of the networks. `bound` (d) is the per-channel step
   // bound; `lo`/`hi` (d) the training data's range, normalised. `kernel`
   // picks the inference kernel of Step (kAuto: AVX-512 where the CPU has it),
   // `precision` the precision of its weights (kBf16: opt-in, AVX-512 only),
-  // `window_rank` the rank of the window's first-layer part (0: exact; a rank
-  // that saves no multiply-adds, see MaxUsefulWindowRank, is exact too).
+  // `low_rank` the ranks of the low-rank serving form (a rank that saves no
+  // multiply-adds, or a hidden rank without two hidden layers, is exact).
   LowLevelPolicy(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae, Mlp net,
                  Eigen::VectorXf bound, Eigen::VectorXf lo, Eigen::VectorXf hi,
                  PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-                 PackedMlp::Precision precision = PackedMlp::Precision::kFp32, int window_rank = 0);
+                 PackedMlp::Precision precision = PackedMlp::Precision::kFp32,
+                 LowRank low_rank = {});
 
-  // Reads "policy.*" (and the VQ-VAE) from a checkpoint. A `window_rank` below
-  // 0 or at or above MaxUsefulWindowRank is InvalidArgument, naming the range.
+  // Reads "policy.*" (and the VQ-VAE) from a checkpoint. A rank below 0 or
+  // at or above its MaxUseful*Rank is InvalidArgument, naming the range.
   static absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> FromCheckpoint(
       const Checkpoint& ckpt, PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-      PackedMlp::Precision precision = PackedMlp::Precision::kFp32, int window_rank = 0);
-  // Ranks below this save multiply-adds: r (d*W + hidden) < hidden * d*W.
+      PackedMlp::Precision precision = PackedMlp::Precision::kFp32, LowRank low_rank = {});
+  // Window ranks below this save multiply-adds: r (d*W + hidden) < hidden * d*W.
   static int MaxUsefulWindowRank(const PolicyConfig& config);
+  // Hidden ranks below this do: r (hidden + hidden) < hidden^2; 0 with fewer
+  // than two hidden layers (no hidden-to-hidden product).
+  static int MaxUsefulHiddenRank(const PolicyConfig& config);
   void SaveTo(Checkpoint* ckpt) const;
 
   const PolicyConfig& config() const { return config_; }
@@ -126,11 +141,14 @@ class LowLevelPolicy {
   PackedMlp::Kernel kernel() const { return serving_.kernel(); }
   // The precision of Step's weights: kFp32, or kBf16 where asked for and run.
   PackedMlp::Precision precision() const { return serving_.precision(); }
-  // The low-rank window's rank (0: the exact first layer).
-  int window_rank() const { return window_rank_; }
-  // With a low-rank window: the fraction of the window term's variance (over
-  // the calibration rollout) that its r directions leave out; 0 when exact.
+  // The low-rank ranks (0: that part exact).
+  int window_rank() const { return low_rank_.window; }
+  int hidden_rank() const { return low_rank_.hidden; }
+  // The fraction of the window term's (the second layer's product's)
+  // variance over the calibration rollout that its directions leave out; 0
+  // when exact.
   double window_residual() const { return window_residual_; }
+  double hidden_residual() const { return hidden_residual_; }
   // Multiply-adds per streamed frame of Step's networks.
   int64_t StepMacsPerFrame() const;
   const Eigen::VectorXf& bound() const { return bound_; }
@@ -158,10 +176,13 @@ class LowLevelPolicy {
                      Eigen::Ref<Eigen::VectorXf> col) const;
 
  private:
-  // Replaces the serving form's window part by its rank-`rank` form,
-  // calibrated on a rollout of the exact policy (see the top of this file).
-  void MakeLowRankWindow(int rank, const Eigen::MatrixXf& w_window, PackedMlp::Kernel kernel,
-                         PackedMlp::Precision precision);
+  // Builds the low-rank stages, calibrated on a rollout of the exact serving
+  // form (see the top of this file).
+  void MakeLowRank(LowRank ranks, PackedMlp::Kernel kernel, PackedMlp::Precision precision);
+  // Low rank: stages_[first..] on x (the serving input, or the stage
+  // before's output); the last stage's output lives in `ws`.
+  ColBlock RunStages(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
+                     size_t first = 0) const;
   // Step for one chunk of states, writing out->col(first_col + i).
   void StepChunk(absl::Span<PolicyState* const> states, Workspace* ws, Eigen::MatrixXf* out,
                  int first_col) const;
@@ -173,13 +194,23 @@ class LowLevelPolicy {
   // window and noise; its token part and bias are token_bias_'s columns.
   PackedMlp serving_;
   Eigen::MatrixXf token_bias_;  // hidden x K
-  // Low-rank window: V (r x d*W, one identity layer); serving_ then reads
-  // [V x_window, noise].
-  PackedMlp projection_;
-  int window_rank_ = 0;
-  double window_residual_ = 0;
+  // Low rank: Step runs these in turn instead of serving_ — V x_window
+  // (identity; only with a window rank; the next stage reads it with the
+  // noise below), the first layer (ReLU; the stage with the token table),
+  // V_1 h_1 (identity; only with a hidden rank), the rest of the network.
+  struct Stage {
+    PackedMlp net;
+    bool token_bias = false;
+  };
+  std::vector<Stage> stages_;
+  LowRank low_rank_;
+  double window_residual_ = 0, hidden_residual_ = 0;
   Eigen::VectorXf bound_, lo_, hi_;
 };
+
+// "window rank 64 (0.95 % of its term's variance left out), hidden rank ..."
+// for the low-rank parts of `p`'s step; "exact" without any.
+std::string DescribeLowRank(const LowLevelPolicy& p);
 
 // Shapes the net of a policy: input_dim -> hidden x layers -> dim, tanh output.
 // rng null: zero weights, for a network about to be loaded.

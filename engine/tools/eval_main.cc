@@ -60,6 +60,8 @@ ABSL_FLAG(std::string, figure_feature, "", "the feature the figures show (empty:
 ABSL_FLAG(std::string, weights, "fp32", "the policies' step weights: fp32 or bf16");
 ABSL_FLAG(int, window_rank, 0,
           "the policies' low-rank window (undriven-server --window_rank; 0: the exact step)");
+ABSL_FLAG(int, hidden_rank, 0,
+          "the policies' low-rank hidden layer (undriven-server --hidden_rank; 0: exact)");
 
 namespace undriven {
 namespace {
@@ -83,7 +85,7 @@ struct EvalOptions {
   int long_frames = 20000, long_seqs = 4;
   uint64_t seed = 1;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
-  int window_rank = 0;
+  LowLevelPolicy::LowRank low_rank = {};
 };
 
 absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
@@ -124,8 +126,10 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   const std::string weights = absl::GetFlag(FLAGS_weights);
   if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
   o.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
-  o.window_rank = absl::GetFlag(FLAGS_window_rank);
-  if (o.window_rank < 0) return absl::InvalidArgumentError("--window_rank must be >= 0");
+  o.low_rank.window = absl::GetFlag(FLAGS_window_rank);
+  o.low_rank.hidden = absl::GetFlag(FLAGS_hidden_rank);
+  if (o.low_rank.window < 0 || o.low_rank.hidden < 0)
+    return absl::InvalidArgumentError("--window_rank and --hidden_rank must be >= 0");
   if (o.seqs < 1 || o.length < 20 || o.pca < 1 || o.clusters < 2 || o.clip < 1) {
     return absl::InvalidArgumentError(
         "--seqs, --length (>= 20), --pca, --clusters and --clip must be positive");
@@ -416,17 +420,15 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions&
   if (!l.ok()) return l.status();
   MotionModelOptions mo;
   mo.weights = o.weights;
-  mo.window_rank = o.window_rank;
+  mo.low_rank = o.low_rank;
   mo.require_policy = require_policy;
   absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(l->checkpoint, mo);
   if (!m.ok())
     return absl::Status(m.status().code(), absl::StrCat(l->path, ": ", m.status().message()));
-  if (const LowLevelPolicy* p = (*m)->policy().get(); p && p->window_rank() > 0) {
-    std::fprintf(stderr,
-                 "%s: window rank %d leaves out %.3f %% of the window term's variance (%lld "
-                 "multiply-adds per frame)\n",
-                 l->path.c_str(), p->window_rank(), 100 * p->window_residual(),
-                 static_cast<long long>(p->StepMacsPerFrame()));
+  if (const LowLevelPolicy* p = (*m)->policy().get();
+      p && (p->window_rank() > 0 || p->hidden_rank() > 0)) {
+    std::fprintf(stderr, "%s: %s (%lld multiply-adds per frame)\n", l->path.c_str(),
+                 DescribeLowRank(*p).c_str(), static_cast<long long>(p->StepMacsPerFrame()));
   }
   return m;
 }
