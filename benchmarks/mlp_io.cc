@@ -5,6 +5,15 @@
 //       in: input_dim x BATCH floats (column-major); default kernel: the serving one
 //   undriven-mlp-io CKPT time BATCH...
 //       prints "batch kernel us_per_frame" lines, for each kernel this CPU runs
+//   undriven-mlp-io CKPT dump DIR --window_rank=R [--hidden_rank=R]
+//       writes the low-rank step's networks (StepNetworks) and token table
+//       as raw floats plus DIR/manifest.txt, for onnx_compare.py
+//   undriven-mlp-io CKPT apply-step IN.f32 IDS.i32 OUT.f32 BATCH [--window_rank=...]
+//       StepNetwork on [window, noise] x BATCH with those tokens' table rows
+//
+// With --window_rank / --hidden_rank, `time` also times the low-rank step
+// ("step-lowrank") and its networks alone ("lowrank", StepNetwork), on one
+// thread and on two ("-2t").
 //
 // `time` runs the policy network's inference (PackedMlp::Infer, the kernel
 // LowLevelPolicy::Step uses; the same network PyTorch runs) for ~1 s per batch
@@ -21,7 +30,9 @@
 #include <thread>
 #include <vector>
 
+#include "absl/flags/flag.h"
 #include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/model/motion_model.h"
 #include "engine/policy/policy.h"
@@ -77,13 +88,18 @@ double BestUsPerFrameTwoThreads(int batch, F run) {
   return best;
 }
 
+ABSL_FLAG(int, window_rank, 0, "the low-rank step's window rank (dump, apply-step, time)");
+ABSL_FLAG(int, hidden_rank, 0, "the low-rank step's hidden rank (dump, apply-step, time)");
+
 namespace undriven {
 namespace {
 
 constexpr char kUsage[] =
     "undriven-mlp-io: runs a checkpoint's policy network (for benchmarks/torch_compare.py).\n"
     "usage: undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512|avx512bf16|auto]\n"
-    "       undriven-mlp-io CKPT time BATCH...";
+    "       undriven-mlp-io CKPT time BATCH... [--window_rank=R --hidden_rank=R]\n"
+    "       undriven-mlp-io CKPT dump DIR --window_rank=R [--hidden_rank=R]\n"
+    "       undriven-mlp-io CKPT apply-step IN.f32 IDS.i32 OUT.f32 BATCH [--window_rank=R ...]";
 
 absl::StatusOr<int> ParseBatch(const std::string& text) {
   int b = 0;
@@ -119,6 +135,110 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
   std::ofstream(args[3], std::ios::binary)
       .write(reinterpret_cast<const char*>(y.data()), y.size() * sizeof(float));
   return absl::OkStatus();
+}
+
+PolicyLowRank LowRankFromFlags() {
+  return {.window = absl::GetFlag(FLAGS_window_rank), .hidden = absl::GetFlag(FLAGS_hidden_rank)};
+}
+
+absl::Status WriteFloats(const std::string& path, const Eigen::MatrixXf& m) {
+  std::ofstream f(path, std::ios::binary);
+  f.write(reinterpret_cast<const char*>(m.data()), m.size() * sizeof(float));
+  return f ? absl::OkStatus() : absl::InternalError("cannot write " + path);
+}
+
+// `dump`: the step's networks and token table. Weights are written
+// transposed (in x out, column-major: row-major out x in), so a reader gets
+// W as a C-order [out, in] array; the token table likewise as [K, hidden].
+absl::Status Dump(const LowLevelPolicy& p, const std::string& dir) {
+  std::string manifest =
+      absl::StrCat("window_rank ", p.window_rank(), "\nhidden_rank ", p.hidden_rank(), "\ndim ",
+                   p.config().dim, "\nwindow ", p.config().window, "\nnoise ", p.config().noise_dim,
+                   "\nhidden ", p.config().hidden, "\ntokens ", p.token_table().cols(), "\n");
+  const std::vector<const Mlp*> nets = p.StepNetworks();
+  for (size_t i = 0; i < nets.size(); ++i) {
+    const Mlp& net = *nets[i];
+    absl::StrAppend(&manifest, "net ", i, " ", net.num_layers(), " ",
+                    ActivationName(net.hidden_activation()), " ",
+                    ActivationName(net.output_activation()), "\n");
+    for (int l = 0; l < net.num_layers(); ++l) {
+      absl::StrAppend(&manifest, "layer ", i, " ", l, " ", net.weight(l).rows(), " ",
+                      net.weight(l).cols(), "\n");
+      const std::string stem = absl::StrCat(dir, "/net", i, ".", l);
+      if (absl::Status s = WriteFloats(stem + ".w.f32", net.weight(l).transpose()); !s.ok())
+        return s;
+      if (absl::Status s = WriteFloats(stem + ".b.f32", net.bias(l)); !s.ok()) return s;
+    }
+  }
+  if (absl::Status s = WriteFloats(dir + "/token_table.f32", p.token_table()); !s.ok()) return s;
+  std::ofstream(dir + "/manifest.txt") << manifest;
+  return absl::OkStatus();
+}
+
+// `apply-step`: StepNetwork on [window, noise] x BATCH floats with the token
+// ids' table columns (int32 each).
+absl::Status ApplyStep(const LowLevelPolicy& p, const std::vector<std::string>& args) {
+  absl::StatusOr<int> batch = ParseBatch(args[5]);
+  if (!batch.ok()) return batch.status();
+  const int rows = p.config().dim * p.config().window + p.config().noise_dim;
+  Eigen::MatrixXf x(rows, *batch);
+  std::ifstream in(args[2], std::ios::binary);
+  in.read(reinterpret_cast<char*>(x.data()), x.size() * sizeof(float));
+  if (!in) return absl::InvalidArgumentError(args[2] + ": shorter than inputs x batch floats");
+  std::vector<int32_t> ids(*batch);
+  std::ifstream id(args[3], std::ios::binary);
+  id.read(reinterpret_cast<char*>(ids.data()), ids.size() * sizeof(int32_t));
+  if (!id) return absl::InvalidArgumentError(args[3] + ": shorter than batch int32 token ids");
+  LowLevelPolicy::Workspace ws;
+  ws.first_bias.resize(p.token_table().rows(), *batch);
+  for (int b = 0; b < *batch; ++b) {
+    if (ids[b] < 0 || ids[b] >= p.token_table().cols())
+      return absl::InvalidArgumentError(absl::StrCat("token id ", ids[b], " out of range"));
+    ws.first_bias.col(b) = p.token_table().col(ids[b]);
+  }
+  return WriteFloats(args[4], p.StepNetwork(x, &ws));
+}
+
+// `time` (low rank): StepNetwork alone and the whole low-rank step, on one
+// thread and on two.
+void TimeLowRank(const MotionModel& m, const std::vector<int>& batches) {
+  const LowLevelPolicy& p = *m.policy();
+  const int rows = p.config().dim * p.config().window + p.config().noise_dim;
+  for (const int batch : batches) {
+    for (int threads : {1, 2}) {
+      if (threads == 2 && batch < 2) continue;
+      const int halves[2] = {threads == 1 ? batch : batch / 2, batch - batch / 2};
+      Eigen::MatrixXf xs[2];
+      LowLevelPolicy::Workspace nws[2], sws[2];
+      std::vector<PolicyState> states[2];
+      std::vector<PolicyState*> ptrs[2];
+      Eigen::MatrixXf outs[2];
+      for (int t = 0; t < threads; ++t) {
+        xs[t] = Eigen::MatrixXf::Random(rows, halves[t]);
+        nws[t].first_bias.resize(p.token_table().rows(), halves[t]);
+        for (int b = 0; b < halves[t]; ++b) {
+          nws[t].first_bias.col(b) = p.token_table().col(b % m.codebook_size());
+          states[t].push_back(p.NewState(t * batch + b + 1, b % m.codebook_size(), {}));
+        }
+        for (PolicyState& s : states[t]) ptrs[t].push_back(&s);
+        outs[t].resize(p.config().dim, halves[t]);
+        p.StepNetwork(xs[t], &nws[t]);
+        p.Step(ptrs[t], &sws[t], &outs[t]);
+      }
+      std::atomic<float> sink{0};
+      auto net = [&](int t) {
+        sink.store(p.StepNetwork(xs[t], &nws[t])(0, 0), std::memory_order_relaxed);
+      };
+      auto step = [&](int t) { p.Step(ptrs[t], &sws[t], &outs[t]); };
+      const char* suffix = threads == 2 ? "-2t" : "";
+      std::printf("%d lowrank%s %.4f\n", batch, suffix,
+                  threads == 1 ? BestUsPerFrame(batch, [&] { net(0); })
+                               : BestUsPerFrameTwoThreads(batch, net));
+      std::printf("%d step-lowrank%s %.4f\n", batch, suffix,
+                  threads == 1 ? BestUsPerFrame(batch, [&] { step(0); })
+                               : BestUsPerFrameTwoThreads(batch, step));
+    }
+  }
 }
 
 // `time`: each kernel's network inference, then the whole serving step.
@@ -203,22 +323,35 @@ absl::Status Run(const std::vector<std::string>& args) {
   const bool apply =
       args.size() >= 2 && args[1] == "apply" && (args.size() == 5 || args.size() == 6);
   const bool time = args.size() >= 3 && args[1] == "time";
-  if (!apply && !time)
+  const bool dump = args.size() == 3 && args[1] == "dump";
+  const bool apply_step = args.size() == 6 && args[1] == "apply-step";
+  if (!apply && !time && !dump && !apply_step)
     return absl::InvalidArgumentError(
-        "expected CKPT apply IN OUT BATCH [kernel] or CKPT time BATCH...");
+        "expected CKPT apply IN OUT BATCH [kernel], CKPT time BATCH..., CKPT dump DIR or CKPT "
+        "apply-step IN IDS OUT BATCH");
   absl::StatusOr<Checkpoint> c = ReadCheckpointFile(args[0]);
   if (!c.ok()) return c.status();
   absl::StatusOr<std::shared_ptr<const MotionModel>> m =
       LoadMotionModel(*c, {.require_policy = true});
   if (!m.ok()) return m.status();
   if (apply) return Apply((*m)->policy()->net(), args);
+  const PolicyLowRank low_rank = LowRankFromFlags();
+  absl::StatusOr<std::shared_ptr<const MotionModel>> lr =
+      low_rank.window > 0 || low_rank.hidden > 0
+          ? LoadMotionModel(*c, {.low_rank = low_rank, .require_policy = true})
+          : *m;
+  if (!lr.ok()) return lr.status();
+  if (dump) return Dump(*(*lr)->policy(), args[2]);
+  if (apply_step) return ApplyStep(*(*lr)->policy(), args);
   std::vector<int> batches;
   for (size_t i = 2; i < args.size(); ++i) {
     absl::StatusOr<int> b = ParseBatch(args[i]);
     if (!b.ok()) return b.status();
     batches.push_back(*b);
   }
-  return Time(*c, *(*m)->policy(), batches);
+  if (absl::Status s = Time(*c, *(*m)->policy(), batches); !s.ok()) return s;
+  if (*lr != *m) TimeLowRank(**lr, batches);
+  return absl::OkStatus();
 }
 
 }  // namespace

@@ -357,6 +357,34 @@ void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
               static_cast<int>(c0));
 }
 
+ColBlock LowLevelPolicy::StepNetwork(const Eigen::Ref<const Eigen::MatrixXf>& input,
+                                     Workspace* ws) const {
+  if (stages_.empty()) return serving_.Infer(input, &ws->mlp, &ws->first_bias);
+  const int r = low_rank_.window;
+  if (r == 0) return RunStages(input, ws);
+  // The window rows alone (a strided view: the kernels take the stride),
+  // then [V x_window, noise] for the next stage.
+  const int B = static_cast<int>(input.cols()), dw = config_.dim * config_.window;
+  const int n = config_.noise_dim;
+  if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
+  if (ws->reduced.rows() != r + n || ws->reduced.cols() < B) {
+    ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
+  }
+  ws->reduced.topLeftCorner(r, B) = stages_[0].net.Infer(input.topRows(dw), &ws->stages[0]);
+  ws->reduced.bottomLeftCorner(n, B) = input.bottomRows(n);
+  return RunStages(ws->reduced.leftCols(B), ws, 1);
+}
+
+std::vector<const Mlp*> LowLevelPolicy::StepNetworks() const {
+  std::vector<const Mlp*> nets;
+  if (stages_.empty()) {
+    if (serving_.net().num_layers() > 0) nets.push_back(&serving_.net());
+  } else {
+    for (const Stage& st : stages_) nets.push_back(&st.net.net());
+  }
+  return nets;
+}
+
 ColBlock LowLevelPolicy::RunStages(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
                                    size_t first) const {
   if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
@@ -369,15 +397,9 @@ void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace*
                                Eigen::MatrixXf* out, int first_col) const {
   const int B = static_cast<int>(states.size());
   const int d = config_.dim, W = config_.window, n = config_.noise_dim;
-  // With a low-rank window the input is the window alone; its projection and
-  // the noise go into ws->reduced, [V x_window, noise].
-  const int r = low_rank_.window;
-  const int rows = r > 0 ? d * W : d * W + n;
+  const int rows = d * W + n;
   if (ws->input.rows() != rows || ws->input.cols() < B) {
     ws->input.resize(rows, std::max<Eigen::Index>(B, ws->input.cols()));
-  }
-  if (r > 0 && (ws->reduced.rows() != r + n || ws->reduced.cols() < B)) {
-    ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
   }
   if (ws->first_bias.rows() != token_bias_.rows() || ws->first_bias.cols() < B) {
     ws->first_bias.resize(token_bias_.rows(), std::max<Eigen::Index>(B, ws->first_bias.cols()));
@@ -389,18 +411,10 @@ void LowLevelPolicy::StepChunk(absl::Span<PolicyState* const> states, Workspace*
     }
     float* col = ws->input.col(b).data();
     std::copy(s.window.data(), s.window.data() + d * W, col);  // contiguous, oldest frame first
-    std::copy(s.noise.data(), s.noise.data() + n,
-              r > 0 ? ws->reduced.col(b).data() + r : col + d * W);
+    std::copy(s.noise.data(), s.noise.data() + n, col + d * W);
     ws->first_bias.col(b) = token_bias_.col(s.token);
   }
-  ColBlock delta = [&] {
-    if (stages_.empty()) return serving_.Infer(ws->input.leftCols(B), &ws->mlp, &ws->first_bias);
-    if (r == 0) return RunStages(ws->input.leftCols(B), ws);
-    if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
-    ColBlock projected = stages_[0].net.Infer(ws->input.leftCols(B), &ws->stages[0]);
-    ws->reduced.topLeftCorner(r, B) = projected;
-    return RunStages(ws->reduced.leftCols(B), ws, 1);
-  }();
+  ColBlock delta = StepNetwork(ws->input.leftCols(B), ws);
   for (int b = 0; b < B; ++b) {
     PolicyState& s = *states[b];
     auto x = out->col(first_col + b);

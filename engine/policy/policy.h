@@ -151,6 +151,20 @@ class LowLevelPolicy {
   double hidden_residual() const { return hidden_residual_; }
   // Multiply-adds per streamed frame of Step's networks.
   int64_t StepMacsPerFrame() const;
+
+  // The network part of Step, for tools and benchmarks: delta (before the
+  // bound) for `input` ([window, noise] x B, columns as Step assembles
+  // them), with ws->first_bias's first B columns holding each column's
+  // token_table() column. The result lives in `ws`.
+  ColBlock StepNetwork(const Eigen::Ref<const Eigen::MatrixXf>& input, Workspace* ws) const;
+  // The token table (hidden x K: the first layer's code and offset parts and
+  // its bias, plus the low-rank folds) StepNetwork adds in the first layer.
+  const Eigen::MatrixXf& token_table() const { return token_bias_; }
+  // The networks StepNetwork runs, in order: serving_net() alone when exact;
+  // with low rank, V (window rank only; it reads the window rows, the next
+  // network reads [V x_window, noise]), the first layer (the token table's),
+  // V_1 (hidden rank only), the rest.
+  std::vector<const Mlp*> StepNetworks() const;
   const Eigen::VectorXf& bound() const { return bound_; }
   const Eigen::VectorXf& lo() const { return lo_; }
   const Eigen::VectorXf& hi() const { return hi_; }
