@@ -39,7 +39,7 @@ std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_t
   auto r = std::make_unique<Rig>();
   ModelManagerOptions mo{UNDRIVEN_MODELS_DIR, {kind}};
   mo.kernel = kernel;
-  mo.low_rank = low_rank;
+  mo.low_rank[kind] = low_rank;
   r->models = std::make_unique<ModelManager>(mo, nullptr);
   r->models->LoadNow();
   if (!r->models->Get(kind)) {
@@ -142,8 +142,8 @@ BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64, std::string("face"), PackedMlp::Ker
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
-BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64h64, std::string("face"), PackedMlp::Kernel::kAuto,
-                  {.window = 64, .hidden = 64})
+BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64h96, std::string("face"), PackedMlp::Kernel::kAuto,
+                  {.window = 64, .hidden = 96})
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

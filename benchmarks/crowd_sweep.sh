@@ -14,8 +14,8 @@
 #
 #   benchmarks/crowd_sweep.sh [build]      CROWD_POINTS="crowds,characters ..." SECS=8
 # KERNELS="auto eigen" runs every crowd point once per server --kernel
-# (16-bit values with the first only); WINDOW_RANKS="0 64" once per server
-# --window_rank likewise.
+# (16-bit values with the first only); LOW_RANKS="0,0 64,96" once per server
+# --window_rank,--hidden_rank pair likewise.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=${1:-build}/benchmarks
@@ -66,16 +66,17 @@ for n in ${SESSION_POINTS:-2000}; do
   echo "server=undriven single_sessions $line" | tee -a "$LOG"
 done
 KERNELS=${KERNELS:-auto}
-WINDOW_RANKS=${WINDOW_RANKS:-0}
+LOW_RANKS=${LOW_RANKS:-0,0}
 for point in $POINTS; do
   IFS=, read -r c n <<< "$point"
   for k in $KERNELS; do
-  for r in $WINDOW_RANKS; do
+  for lr in $LOW_RANKS; do
+  IFS=, read -r r h <<< "$lr"
   for q in 0 1; do
     [ "$q" = 1 ] && [ "$c,$n" != "1,10000" ] && [ "$c,$n" != "1,3000" ] && continue
-    [ "$q" = 1 ] && { [ "$k" != "${KERNELS%% *}" ] || [ "$r" != "${WINDOW_RANKS%% *}" ]; } && continue
+    [ "$q" = 1 ] && { [ "$k" != "${KERNELS%% *}" ] || [ "$lr" != "${LOW_RANKS%% *}" ]; } && continue
     "$SERVER_BIN" --model_root="$ROOT" --models=face --host=127.0.0.1 --port=50172 --admin_port=0 \
-      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" --window_rank="$r" \
+      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" --window_rank="$r" --hidden_rank="$h" \
       > /tmp/undriven-crowd-srv.out 2>/dev/null &
     pid=$!
     wait_listening /tmp/undriven-crowd-srv.out
@@ -84,7 +85,7 @@ for point in $POINTS; do
     line=$($B/undriven-load --server=127.0.0.1:50172 --crowd --crowds="$c" --characters="$n" \
       --fps=30 --seconds="$SECS" --ramp=1 --channels=$((c < 4 ? c : 4)) --server_pid=$pid $extra)
     kill -TERM $pid; wait $pid 2>/dev/null || true
-    echo "server=undriven kernel=$k window_rank=$r $line" | tee -a "$LOG"
+    echo "server=undriven kernel=$k window_rank=$r hidden_rank=$h $line" | tee -a "$LOG"
   done
   done
   done

@@ -33,9 +33,12 @@ for line in open(os.path.join(out, name + ".txt")):
         single.append(row)
     elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
         # kernel=auto (or no kernel key: older runs) is the serving kernel;
-        # window_rank=R > 0 (WINDOW_RANKS) the low-rank window, with it.
-        if kv.get("window_rank", "0") != "0":
-            rank = kv["window_rank"]
+        # window_rank / hidden_rank > 0 (LOW_RANKS) the low-rank step, with it
+        # (the sweep's last low-rank pair).
+        if (kv.get("window_rank", "0"), kv.get("hidden_rank", "0")) != ("0", "0"):
+            pair = (kv.get("window_rank", "0"), kv.get("hidden_rank", "0"))
+            if pair != rank:
+                rank, ranked = pair, []
             ranked.append(row)
         else:
             (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
@@ -63,9 +66,9 @@ eigen_p99 = (f"     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoin
 eigen_cpu = (f"     '{dat}' index 2 using 1:3 with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
 ranked_p99 = (f"     '{dat}' index 3 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 9 "
-              f"title 'one crowd, window rank {rank}', \\\n") if ranked else ""
+              f"title 'one crowd, low rank {rank[0]}/{rank[1]}', \\\n") if ranked else ""
 ranked_cpu = (f"     '{dat}' index 3 using 1:3 with linespoints pt 9 "
-              f"title 'one crowd, window rank {rank}', \\\n") if ranked else ""
+              f"title 'one crowd, low rank {rank[0]}/{rank[1]}', \\\n") if ranked else ""
 script = f"""
 set terminal pngcairo size 1000,420 font ',10'
 set output '{os.path.join(out, name + '.png')}'

@@ -262,6 +262,9 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_auto, std::string("face"), PackedMlp::Kern
 BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64, std::string("face"), PackedMlp::Kernel::kAuto,
                   Precision::kFp32, {.window = 64})
     ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64h96, std::string("face"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, {.window = 64, .hidden = 96})
+    ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64h64, std::string("face"), PackedMlp::Kernel::kAuto,
                   Precision::kFp32, {.window = 64, .hidden = 64})
     ->Apply(Batches);
@@ -277,8 +280,8 @@ BENCHMARK_CAPTURE(BM_PolicyStep, body_avx2, std::string("body"), PackedMlp::Kern
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_auto, std::string("body"), PackedMlp::Kernel::kAuto)
     ->Apply(Batches);
-BENCHMARK_CAPTURE(BM_PolicyStep, body_auto_rank64, std::string("body"), PackedMlp::Kernel::kAuto,
-                  Precision::kFp32, {.window = 64})
+BENCHMARK_CAPTURE(BM_PolicyStep, body_auto_rank128, std::string("body"), PackedMlp::Kernel::kAuto,
+                  Precision::kFp32, {.window = 128})
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

@@ -13,13 +13,16 @@
 #include <cmath>
 #include <csignal>
 #include <cstdio>
+#include <map>
 #include <memory>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "absl/flags/flag.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "absl/synchronization/mutex.h"
 #include "engine/util/command_line.h"
 #include "prometheus/exposer.h"
@@ -87,13 +90,14 @@ ABSL_FLAG(std::string, weights, "fp32",
           "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, "
           "relative "
           "weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says)");
-ABSL_FLAG(int, hidden_rank, 0,
-          "0: exact; R > 0: the policies' first hidden layer enters the second through R "
-          "directions (with --window_rank: the low-rank step RESULTS measures)");
-ABSL_FLAG(int, window_rank, 0,
+ABSL_FLAG(std::string, window_rank, "0",
           "0: the exact step; R > 0: the policies' past-frame window enters the first layer "
           "through R directions (fewer multiply-adds per frame, an approximation whose FD cost "
-          "RESULTS measures; the load log says how much of the window term it leaves out)");
+          "RESULTS measures; the load log says how much of the window term it leaves out); "
+          "R for every model, or MODEL:R,... (a bare R: the models not named)");
+ABSL_FLAG(std::string, hidden_rank, "0",
+          "0: exact; R > 0: the policies' first hidden layer enters the second through R "
+          "directions; R or MODEL:R,... as --window_rank");
 
 namespace undriven {
 namespace {
@@ -156,6 +160,24 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
   return absl::OkStatus();
 }
 
+// --window_rank / --hidden_rank: "R" or "MODEL:R,..." (a bare R: every model
+// not named) into `ranks`' `field`.
+absl::Status ParseRanks(const char* flag, const std::string& value,
+                        std::map<std::string, PolicyLowRank>* ranks, int PolicyLowRank::*field) {
+  for (absl::string_view part : absl::StrSplit(value, ',')) {
+    const size_t colon = part.find(':');
+    const std::string model(colon == absl::string_view::npos ? "" : part.substr(0, colon));
+    int r = 0;
+    if (!absl::SimpleAtoi(colon == absl::string_view::npos ? part : part.substr(colon + 1), &r) ||
+        r < 0 || (colon != absl::string_view::npos && model.empty())) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", flag, "=", value, ": '", part, "' is not R or MODEL:R with R >= 0"));
+    }
+    (*ranks)[model].*field = r;
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   ServerCommand c;
   ServerOptions& so = c.server;
@@ -213,10 +235,14 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
                                                : "neither AVX-512F nor AVX2 + FMA",
                      ")"));
   }
-  so.low_rank.window = absl::GetFlag(FLAGS_window_rank);
-  if (so.low_rank.window < 0) return absl::InvalidArgumentError("--window_rank must be >= 0");
-  so.low_rank.hidden = absl::GetFlag(FLAGS_hidden_rank);
-  if (so.low_rank.hidden < 0) return absl::InvalidArgumentError("--hidden_rank must be >= 0");
+  if (absl::Status s = ParseRanks("window_rank", absl::GetFlag(FLAGS_window_rank), &so.low_rank,
+                                  &PolicyLowRank::window);
+      !s.ok())
+    return s;
+  if (absl::Status s = ParseRanks("hidden_rank", absl::GetFlag(FLAGS_hidden_rank), &so.low_rank,
+                                  &PolicyLowRank::hidden);
+      !s.ok())
+    return s;
   so.quality_margin = absl::GetFlag(FLAGS_quality_margin);
   if (std::isnan(so.quality_margin)) return absl::InvalidArgumentError("--quality_margin is NaN");
   if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;

@@ -99,6 +99,12 @@ absl::Status ModelManager::QualityGate(const ServableModel& current, const Check
       " by more than ", 100 * options_.quality_margin, " % (a forced reload serves it anyway)"));
 }
 
+PolicyLowRank ModelManagerOptions::LowRankFor(const std::string& model) const {
+  auto it = low_rank.find(model);
+  if (it == low_rank.end()) it = low_rank.find("");
+  return it == low_rank.end() ? PolicyLowRank{} : it->second;
+}
+
 ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   ReloadResult r;
   r.model = model;
@@ -119,7 +125,7 @@ ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   MotionModelOptions mo;
   mo.weights = options_.weights;
   mo.kernel = options_.kernel;
-  mo.low_rank = options_.low_rank;
+  mo.low_rank = options_.LowRankFor(model);
   mo.require_policy = true;
   absl::StatusOr<Checkpoint> ckpt = ReadCheckpointFile(path);
   absl::StatusOr<std::shared_ptr<const MotionModel>> loaded =

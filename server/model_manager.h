@@ -86,8 +86,10 @@ struct ModelManagerOptions {
   double quality_margin = 0.25;
   // The step's inference kernel (kAuto: the fastest this CPU runs).
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-  // Every version's low-rank serving form (zeros: the exact step).
-  LowLevelPolicy::LowRank low_rank = {};
+  // The low-rank serving form of every version of a model (policy.h), by
+  // model name; "" for the models not named; none: the exact step.
+  std::map<std::string, PolicyLowRank> low_rank = {};
+  PolicyLowRank LowRankFor(const std::string& model) const;
 };
 
 class ModelManager {

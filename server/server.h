@@ -5,6 +5,7 @@
 #define UNDRIVEN_SERVER_SERVER_H_
 
 #include <atomic>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -36,7 +37,7 @@ struct ServerOptions {
   double quality_margin = 0.25;  // ModelManagerOptions::quality_margin
   // The step's inference kernel (kAuto: AVX-512, else AVX2 + FMA, else Eigen).
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
-  LowLevelPolicy::LowRank low_rank = {};  // ModelManagerOptions::low_rank
+  std::map<std::string, PolicyLowRank> low_rank = {};  // ModelManagerOptions::low_rank
   int max_receive_message_bytes = 4 << 20;
   ServiceOptions service;
 

@@ -313,16 +313,19 @@ TEST_F(EngineTest, TheKernelOptionPicksTheStepsKernelWithTheSameFrames) {
 }
 
 TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
-  // --window_rank: the manager loads the version with a low-rank window and
-  // its sessions stream frames; a rank the model cannot use fails the load
-  // with the error naming the range (the test model: 16 window inputs, 16
-  // hidden units, so ranks 1..7), and nothing is served from it.
-  ModelManagerOptions lo{dir_.path(), {"face"}};
-  lo.low_rank.window = 6;
+  // --window_rank=face:6: the manager loads that model with a low-rank
+  // window (the others exact) and its sessions stream frames; a rank a model
+  // cannot use fails its load with the error naming the range (the test
+  // model: 16 window inputs, 16 hidden units, so ranks 1..7), and nothing is
+  // served from it.
+  ASSERT_TRUE(PublishVersion(dir_.path(), "other", 1, testing_util::MakeTestModel(2, true)).ok());
+  ModelManagerOptions lo{dir_.path(), {"face", "other"}};
+  lo.low_rank["face"].window = 6;
   ModelManager low(lo, nullptr);
   low.LoadNow();
-  ASSERT_TRUE(low.Get("face"));
+  ASSERT_TRUE(low.Get("face") && low.Get("other"));
   EXPECT_EQ(low.Get("face")->model->policy()->window_rank(), 6);
+  EXPECT_EQ(low.Get("other")->model->policy()->window_rank(), 0) << "a model not named is exact";
   EXPECT_GT(low.Get("face")->model->policy()->window_residual(), 0.0);
   const Taken a = UnpacedFrames(models_.get(), 9, 4), b = UnpacedFrames(&low, 9, 4);
   ASSERT_EQ(a.values.size(), b.values.size());
@@ -331,7 +334,7 @@ TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
   EXPECT_GT(MaxDiff(a, b), 0) << "an approximation of the window term, not the exact step";
 
   ModelManagerOptions bad{dir_.path(), {"face"}};
-  bad.low_rank.window = 8;
+  bad.low_rank[""].window = 8;
   ModelManager refused(bad, nullptr);
   const std::vector<ReloadResult> r = refused.LoadNow();
   ASSERT_EQ(r.size(), 1u);

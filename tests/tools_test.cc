@@ -147,9 +147,16 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --weights=fp16");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--weights=fp16: must be fp32 or bf16"), std::string::npos) << r.output;
-  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --window_rank=-3");
+  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --window_rank=face:64,-3");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--window_rank must be >= 0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--window_rank=face:64,-3: '-3' is not R or MODEL:R with R >= 0"),
+            std::string::npos)
+      << r.output;
+  r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --hidden_rank=:4");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--hidden_rank=:4: ':4' is not R or MODEL:R with R >= 0"),
+            std::string::npos)
+      << r.output;
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --kernel=sse");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--kernel=sse: must be auto, avx512, avx2 or eigen"), std::string::npos)
