@@ -14,8 +14,8 @@ import sys
 
 out = sys.argv[1]
 name = sys.argv[2] if len(sys.argv) > 2 else "crowd_sweep"
-crowd, eigen, ranked, single, floor = [], [], [], [], []
-rank = None
+crowd, eigen, single, floor = [], [], [], []
+ranked = {}  # (window_rank, hidden_rank) -> rows
 machine = "this 2-core machine"
 for line in open(os.path.join(out, name + ".txt")):
     m = re.match(r"# \S+Z (.*), (\d+) cores", line)
@@ -33,18 +33,17 @@ for line in open(os.path.join(out, name + ".txt")):
         single.append(row)
     elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
         # kernel=auto (or no kernel key: older runs) is the serving kernel;
-        # window_rank / hidden_rank > 0 (LOW_RANKS) the low-rank step, with it
-        # (the sweep's last low-rank pair).
-        if (kv.get("window_rank", "0"), kv.get("hidden_rank", "0")) != ("0", "0"):
-            pair = (kv.get("window_rank", "0"), kv.get("hidden_rank", "0"))
-            if pair != rank:
-                rank, ranked = pair, []
-            ranked.append(row)
+        # window_rank / hidden_rank > 0 (LOW_RANKS): the low-rank step, one
+        # series per pair.
+        pair = (kv.get("window_rank", "0"), kv.get("hidden_rank", "0"))
+        if pair != ("0", "0"):
+            ranked.setdefault(pair, []).append(row)
         else:
             (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
 crowd.sort()
 eigen.sort()
-ranked.sort()
+for rows in ranked.values():
+    rows.sort()
 dat = os.path.join(out, name + ".dat")
 with open(dat, "w") as f:
     f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
@@ -56,19 +55,22 @@ with open(dat, "w") as f:
     f.write("\n\n# one crowd, --kernel=eigen\n")
     for r in eigen or [(0, "NaN", "NaN", "NaN")]:
         f.write(" ".join(str(x) for x in r) + "\n")
-    f.write("\n\n# one crowd, --window_rank\n")
-    for r in ranked or [(0, "NaN", "NaN", "NaN")]:
-        f.write(" ".join(str(x) for x in r) + "\n")
+    for pair, rows in sorted(ranked.items()):
+        f.write(f"\n\n# one crowd, --window_rank={pair[0]} --hidden_rank={pair[1]}\n")
+        for r in rows:
+            f.write(" ".join(str(x) for x in r) + "\n")
 floor_line = f"{floor[0]}" if floor else "NaN"
 # The Eigen-kernel series only where the sweep ran it (KERNELS="auto eigen").
 eigen_p99 = (f"     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
 eigen_cpu = (f"     '{dat}' index 2 using 1:3 with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
-ranked_p99 = (f"     '{dat}' index 3 using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt 9 "
-              f"title 'one crowd, low rank {rank[0]}/{rank[1]}', \\\n") if ranked else ""
-ranked_cpu = (f"     '{dat}' index 3 using 1:3 with linespoints pt 9 "
-              f"title 'one crowd, low rank {rank[0]}/{rank[1]}', \\\n") if ranked else ""
+ranked_p99 = "".join(
+    f"     '{dat}' index {3 + i} using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt {9 + 2 * i} "
+    f"title 'one crowd, low rank {p[0]}/{p[1]}', \\\n" for i, p in enumerate(sorted(ranked)))
+ranked_cpu = "".join(
+    f"     '{dat}' index {3 + i} using 1:3 with linespoints pt {9 + 2 * i} "
+    f"title 'one crowd, low rank {p[0]}/{p[1]}', \\\n" for i, p in enumerate(sorted(ranked)))
 script = f"""
 set terminal pngcairo size 1000,420 font ',10'
 set output '{os.path.join(out, name + '.png')}'
