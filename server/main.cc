@@ -20,9 +20,7 @@
 #include <vector>
 
 #include "absl/flags/flag.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_split.h"
 #include "absl/synchronization/mutex.h"
 #include "engine/util/command_line.h"
 #include "prometheus/exposer.h"
@@ -160,24 +158,6 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
   return absl::OkStatus();
 }
 
-// --window_rank / --hidden_rank: "R" or "MODEL:R,..." (a bare R: every model
-// not named) into `ranks`' `field`.
-absl::Status ParseRanks(const char* flag, const std::string& value,
-                        std::map<std::string, PolicyLowRank>* ranks, int PolicyLowRank::*field) {
-  for (absl::string_view part : absl::StrSplit(value, ',')) {
-    const size_t colon = part.find(':');
-    const std::string model(colon == absl::string_view::npos ? "" : part.substr(0, colon));
-    int r = 0;
-    if (!absl::SimpleAtoi(colon == absl::string_view::npos ? part : part.substr(colon + 1), &r) ||
-        r < 0 || (colon != absl::string_view::npos && model.empty())) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("--", flag, "=", value, ": '", part, "' is not R or MODEL:R with R >= 0"));
-    }
-    (*ranks)[model].*field = r;
-  }
-  return absl::OkStatus();
-}
-
 absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   ServerCommand c;
   ServerOptions& so = c.server;
@@ -235,14 +215,10 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
                                                : "neither AVX-512F nor AVX2 + FMA",
                      ")"));
   }
-  if (absl::Status s = ParseRanks("window_rank", absl::GetFlag(FLAGS_window_rank), &so.low_rank,
-                                  &PolicyLowRank::window);
-      !s.ok())
-    return s;
-  if (absl::Status s = ParseRanks("hidden_rank", absl::GetFlag(FLAGS_hidden_rank), &so.low_rank,
-                                  &PolicyLowRank::hidden);
-      !s.ok())
-    return s;
+  absl::StatusOr<std::map<std::string, PolicyLowRank>> ranks =
+      ParseLowRanks(absl::GetFlag(FLAGS_window_rank), absl::GetFlag(FLAGS_hidden_rank));
+  if (!ranks.ok()) return ranks.status();
+  so.low_rank = *std::move(ranks);
   so.quality_margin = absl::GetFlag(FLAGS_quality_margin);
   if (std::isnan(so.quality_margin)) return absl::InvalidArgumentError("--quality_margin is NaN");
   if (absl::Status s = SecurityFromFlags(&c); !s.ok()) return s;

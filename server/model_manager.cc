@@ -4,7 +4,9 @@
 
 #include <utility>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/policy/heldout_score.h"
 #include "server/log.h"
@@ -97,6 +99,45 @@ absl::Status ModelManager::QualityGate(const ServableModel& current, const Check
   return absl::FailedPreconditionError(absl::StrCat(
       "held-out score ", *mine, " is worse than version ", current.version, "'s ", *theirs,
       " by more than ", 100 * options_.quality_margin, " % (a forced reload serves it anyway)"));
+}
+
+namespace {
+
+// One flag's "R" or "MODEL:R,..." by model ("": the bare R).
+absl::Status ParseRanks(const char* flag, absl::string_view value,
+                        std::map<std::string, int>* ranks) {
+  for (absl::string_view part : absl::StrSplit(value, ',')) {
+    const size_t colon = part.find(':');
+    const std::string model(colon == absl::string_view::npos ? "" : part.substr(0, colon));
+    int r = 0;
+    if (!absl::SimpleAtoi(colon == absl::string_view::npos ? part : part.substr(colon + 1), &r) ||
+        r < 0 || (colon != absl::string_view::npos && model.empty())) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", flag, "=", value, ": '", part, "' is not R or MODEL:R with R >= 0"));
+    }
+    (*ranks)[model] = r;
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::StatusOr<std::map<std::string, PolicyLowRank>> ParseLowRanks(absl::string_view window_rank,
+                                                                   absl::string_view hidden_rank) {
+  std::map<std::string, int> window, hidden;
+  if (absl::Status s = ParseRanks("window_rank", window_rank, &window); !s.ok()) return s;
+  if (absl::Status s = ParseRanks("hidden_rank", hidden_rank, &hidden); !s.ok()) return s;
+  auto rank = [](const std::map<std::string, int>& m, const std::string& model) {
+    auto it = m.find(model);
+    if (it == m.end()) it = m.find("");
+    return it == m.end() ? 0 : it->second;
+  };
+  std::map<std::string, PolicyLowRank> out;
+  for (const std::map<std::string, int>* m : {&window, &hidden}) {
+    for (const auto& [model, r] : *m) out[model] = {rank(window, model), rank(hidden, model)};
+  }
+  out[""] = {rank(window, ""), rank(hidden, "")};
+  return out;
 }
 
 PolicyLowRank ModelManagerOptions::LowRankFor(const std::string& model) const {

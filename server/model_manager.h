@@ -35,6 +35,8 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "engine/model/motion_model.h"
@@ -91,6 +93,13 @@ struct ModelManagerOptions {
   std::map<std::string, PolicyLowRank> low_rank = {};
   PolicyLowRank LowRankFor(const std::string& model) const;
 };
+
+// undriven-server's --window_rank / --hidden_rank ("R", or "MODEL:R,..."; a
+// bare R for the models that flag does not name) as ModelManagerOptions::
+// low_rank: a model named by either flag takes the other flag's bare rank
+// for its other part. InvalidArgument names the flag and the bad part.
+absl::StatusOr<std::map<std::string, PolicyLowRank>> ParseLowRanks(absl::string_view window_rank,
+                                                                   absl::string_view hidden_rank);
 
 class ModelManager {
  public:

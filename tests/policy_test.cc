@@ -448,28 +448,9 @@ TEST(LowLevelPolicy, ALowRankWindowKeepsTheWindowsMeanInTheTokenTable) {
                      PackedMlp::Precision::kFp32, {.window = 1});
   EXPECT_LT(low.window_residual(), 1e-6);
   // The start windows (the tokens' frames) differ in channel 0; once the
-  // window is streamed frames only, the steps must agree.
-  std::vector<PolicyState> sa, sb;
-  for (int i = 0; i < 9; ++i) {
-    sa.push_back(exact.NewState(70 + i, i % 8, {}));
-    sb.push_back(exact.NewState(70 + i, i % 8, {}));
-  }
-  std::vector<PolicyState*> pa, pb;
-  for (int i = 0; i < 9; ++i) {
-    pa.push_back(&sa[i]);
-    pb.push_back(&sb[i]);
-  }
-  LowLevelPolicy::Workspace wa;
-  Eigen::MatrixXf oa(3, 9), ob(3, 9);
-  for (int t = 0; t < pc.window; ++t) {  // both from the exact policy's frames
-    exact.Step(pa, &wa, &oa);
-    exact.Step(pb, &wa, &ob);
-  }
-  for (int t = 0; t < 20; ++t) {
-    exact.Step(pa, &wa, &oa);
-    low.Step(pb, &wa, &ob);
-    ASSERT_LE((oa - ob).cwiseAbs().maxCoeff(), 2e-4f) << "t=" << t;
-  }
+  // window is streamed frames only (W frames of the exact step), the steps
+  // must agree.
+  EXPECT_LE(LargestStepDifference(exact, low, 20, pc.window), 2e-4f);
 }
 
 TEST(LowLevelPolicy, ALowRankHiddenLayerKeepsTheMeanInItsBias) {

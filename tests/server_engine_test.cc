@@ -2,7 +2,10 @@
 // tokens, fallback, resume, hot reload, limits. No gRPC, no sleeps.
 #include <cmath>
 #include <filesystem>
+#include <map>
+#include <string>
 
+#include "absl/strings/str_cat.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/policy/heldout_score.h"
 #include "engine/util/file.h"
@@ -343,6 +346,43 @@ TEST_F(EngineTest, AWindowRankLoadsEveryVersionLowRankOrFailsNamingTheRange) {
             std::string::npos)
       << r[0].Describe();
   EXPECT_EQ(refused.Get("face"), nullptr);
+}
+
+TEST(ParseLowRanks, BareRanksApplyToTheModelsAFlagDoesNotName) {
+  absl::StatusOr<std::map<std::string, PolicyLowRank>> r = ParseLowRanks("face:64,body:128", "96");
+  ASSERT_TRUE(r.ok()) << r.status();
+  ModelManagerOptions o;
+  o.low_rank = *r;
+  EXPECT_EQ(o.LowRankFor("face").window, 64);
+  EXPECT_EQ(o.LowRankFor("face").hidden, 96) << "the bare hidden rank reaches a model named only "
+                                                "by --window_rank";
+  EXPECT_EQ(o.LowRankFor("body").window, 128);
+  EXPECT_EQ(o.LowRankFor("body").hidden, 96);
+  EXPECT_EQ(o.LowRankFor("head").window, 0);
+  EXPECT_EQ(o.LowRankFor("head").hidden, 96);
+  r = ParseLowRanks("32,face:64", "face:0");
+  ASSERT_TRUE(r.ok()) << r.status();
+  o.low_rank = *r;
+  EXPECT_EQ(o.LowRankFor("face").window, 64);
+  EXPECT_EQ(o.LowRankFor("face").hidden, 0);
+  EXPECT_EQ(o.LowRankFor("body").window, 32);
+  r = ParseLowRanks("0", "0");
+  ASSERT_TRUE(r.ok());
+  o.low_rank = *r;
+  EXPECT_EQ(o.LowRankFor("face").window, 0);
+  EXPECT_EQ(o.LowRankFor("face").hidden, 0);
+  for (const char* bad : {"face:", "x", "-1", ":3", "face:1.5"}) {
+    r = ParseLowRanks(bad, "0");
+    ASSERT_FALSE(r.ok()) << bad;
+    EXPECT_NE(r.status().message().find(absl::StrCat("--window_rank=", bad, ": '")),
+              std::string::npos)
+        << r.status();
+  }
+  r = ParseLowRanks("0", "body:-2");
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("--hidden_rank=body:-2: 'body:-2' is not R or MODEL:R"),
+            std::string::npos)
+      << r.status();
 }
 
 // A face with a head model: the stream's head channels come from it, batched

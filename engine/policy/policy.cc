@@ -201,11 +201,12 @@ void LowLevelPolicy::MakeLowRank(LowRank ranks, PackedMlp::Kernel kernel,
     if (ranks.hidden > 0) {
       h1.noalias() = w_first * inputs;
       for (int b = 0; b < kSessions; ++b) h1.col(b) += token_bias_.col(states[b].token);
-      h1 = h1.cwiseMax(0.0f);
+      Activate(exact.hidden_activation(), h1);
       second_term.Add(exact.weight(1) * h1);
     }
   }
-  // Stages 1 and 2: [V x_window, noise], then the first layer over it.
+  // The window projection V (with a window rank), then the first layer over
+  // [V x_window, noise] or [window, noise].
   Eigen::MatrixXf first = w_first;
   if (ranks.window > 0) {
     const int r = ranks.window;
@@ -225,7 +226,7 @@ void LowLevelPolicy::MakeLowRank(LowRank ranks, PackedMlp::Kernel kernel,
                                          exact.hidden_activation(), exact.hidden_activation()),
                                kernel, precision),
                      true});
-  // Stages 3 and 4: V_1 h_1, then the rest of the network from it.
+  // V_1 (with a hidden rank), then the rest of the network from V_1 h_1 or h_1.
   std::vector<Eigen::MatrixXf> rest_w;
   std::vector<Eigen::VectorXf> rest_b;
   for (int l = 1; l < exact.num_layers(); ++l) {

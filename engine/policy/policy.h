@@ -134,8 +134,9 @@ class LowLevelPolicy {
   const std::shared_ptr<const VqVae>& vqvae_ptr() const { return vqvae_; }
   // The network as trained (input_dim inputs; training and checkpoints).
   const Mlp& net() const { return net_; }
-  // The network Step runs: net() with the first layer over [window, noise]
-  // (its token part in a per-token table); empty without a net.
+  // The network the exact Step runs: net() with the first layer over
+  // [window, noise] (its token part in a per-token table); empty without a
+  // net. With low rank Step runs StepNetworks() instead.
   const Mlp& serving_net() const { return serving_.net(); }
   // The kernel Step runs: kEigen or kAvx512.
   PackedMlp::Kernel kernel() const { return serving_.kernel(); }
@@ -209,8 +210,8 @@ class LowLevelPolicy {
   PackedMlp serving_;
   Eigen::MatrixXf token_bias_;  // hidden x K
   // Low rank: Step runs these in turn instead of serving_ — V x_window
-  // (identity; only with a window rank; the next stage reads it with the
-  // noise below), the first layer (ReLU; the stage with the token table),
+  // (identity; only with a window rank; the next stage reads its output and
+  // the noise), the first layer (ReLU; the stage with the token table),
   // V_1 h_1 (identity; only with a hidden rank), the rest of the network.
   struct Stage {
     PackedMlp net;
