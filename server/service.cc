@@ -656,6 +656,11 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   resp->set_default_top_k(model.default_top_k());
   resp->set_default_temperature(model.default_temperature());
   resp->set_default_ar_segments(SegmentLengthsName(model.default_segments()));
+  if (const LowLevelPolicy* p = model.policy().get()) {
+    resp->set_window_rank(p->window_rank());
+    resp->set_hidden_rank(p->hidden_rank());
+    resp->set_step_macs_per_frame(p->StepMacsPerFrame());
+  }
   for (TokenSourceKind k : model.SupportedTokenSources())
     resp->add_token_sources(TokenSourceKindName(k));
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);

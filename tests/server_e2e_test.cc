@@ -496,6 +496,32 @@ TEST(DefaultSource, UnspecifiedModeAndDrawFollowTheModelsRecord) {
   server.Shutdown(absl::ZeroDuration());
 }
 
+// GetModelInfo names the ranks the server runs each model's step at.
+TEST(LowRankStep, ModelInfoNamesTheServersRanks) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  ASSERT_TRUE(PublishVersion(dir.path(), "bare", 1, testing_util::MakeTestModel(1, true)).ok());
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
+  o.models = {"face", "bare"};
+  o.low_rank["face"] = {.window = 6};
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  absl::StatusOr<v1::ModelInfo> low = client.GetModelInfo("face"),
+                                exact = client.GetModelInfo("bare");
+  ASSERT_TRUE(low.ok() && exact.ok());
+  EXPECT_EQ(low->window_rank(), 6);
+  EXPECT_EQ(low->hidden_rank(), 0);
+  EXPECT_EQ(exact->window_rank(), 0);
+  // The test model: 16 window inputs + 2 noise, 16 hidden units, 4 outputs
+  // (one hidden layer): exact 18 x 16 + 16 x 4; window rank 6: 16 x 6 + 8 x 16 + 16 x 4.
+  EXPECT_EQ(exact->step_macs_per_frame(), 18 * 16 + 16 * 4);
+  EXPECT_EQ(low->step_macs_per_frame(), 16 * 6 + 8 * 16 + 16 * 4);
+  server.Shutdown(absl::ZeroDuration());
+}
+
 // A recorded default the model cannot serve is a load error naming the key.
 TEST(DefaultSource, ARecordWithoutAPriorIsALoadError) {
   Checkpoint c = testing_util::MakeTestModel(1, /*with_prior=*/false);

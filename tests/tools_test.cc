@@ -482,6 +482,7 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
                           ", token lengths: " + lengths + ";"),
             std::string::npos)
       << r.output;
+  EXPECT_NE(r.output.find("step: exact, "), std::string::npos) << r.output;
   const std::string shown = source == "uniform"          ? "uniform random tokens"
                             : source == "data_frequency" ? "data-frequency random tokens"
                                                          : "autoregressive tokens";
