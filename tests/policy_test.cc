@@ -341,6 +341,9 @@ float LargestStepDifference(const LowLevelPolicy& a, const LowLevelPolicy& b, in
   return worst;
 }
 
+// The low-rank tests' range: wide enough that the clamp rarely acts.
+Eigen::VectorXf Wide(float v) { return Eigen::VectorXf::Constant(3, v); }
+
 // A SmallPolicy net with random biases (so the token table and the windows'
 // mean matter) whose window weights are `window` (hidden x d*W) and whose
 // offset weights are zero: the serving window term is then exactly `window`.
@@ -365,8 +368,7 @@ TEST(LowLevelPolicy, ALowRankWindowIsExactWhenTheWindowTermHasThatRank) {
   const Eigen::MatrixXf window =
       Eigen::MatrixXf::Random(pc.hidden, 3) * Eigen::MatrixXf::Random(3, dw);
   const Mlp net = NetWithWindowWeights(pc, window, &rng);
-  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
-  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f), lo = Wide(-5), hi = Wide(5);
   for (PackedMlp::Kernel kernel : {PackedMlp::Kernel::kEigen, PackedMlp::Kernel::kAuto}) {
     LowLevelPolicy exact(pc, vq, net, bound, lo, hi, kernel);
     LowLevelPolicy low(pc, vq, net, bound, lo, hi, kernel, PackedMlp::Precision::kFp32,
@@ -398,8 +400,7 @@ TEST(LowLevelPolicy, ALowRankHiddenLayerIsExactWhenTheSecondLayerHasThatRank) {
   t["policy.net.1.w"] = Eigen::MatrixXf::Random(h, 3) * Eigen::MatrixXf::Random(3, h);
   t["policy.net.1.b"] = 0.3f * Eigen::MatrixXf::Random(h, 1);
   ASSERT_TRUE(net.LoadFrom(t).ok());
-  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
-  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f), lo = Wide(-5), hi = Wide(5);
   LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
   LowLevelPolicy hidden(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
                         PackedMlp::Precision::kFp32, {.hidden = 3});
@@ -472,8 +473,7 @@ TEST(LowLevelPolicy, ALowRankHiddenLayerKeepsTheMeanInItsBias) {
   t["policy.net.1.w"] = Eigen::MatrixXf::Random(h, 1) * Eigen::MatrixXf::Random(1, h) +
                         3 * Eigen::MatrixXf::Random(h, 1) * e;
   ASSERT_TRUE(net.LoadFrom(t).ok());
-  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
-  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f), lo = Wide(-5), hi = Wide(5);
   LowLevelPolicy exact(pc, vq, net, bound, lo, hi);
   LowLevelPolicy low(pc, vq, net, bound, lo, hi, PackedMlp::Kernel::kAuto,
                      PackedMlp::Precision::kFp32, {.hidden = 1});
@@ -490,8 +490,7 @@ TEST(LowLevelPolicy, ALowRankWindowApproachesTheExactStepAsItsRankGrows) {
   PolicyConfig pc = SmallPolicy();
   const Mlp net =
       NetWithWindowWeights(pc, Eigen::MatrixXf::Random(pc.hidden, pc.dim * pc.window), &rng);
-  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
-  const Eigen::VectorXf lo = Eigen::VectorXf::Constant(3, -5), hi = Eigen::VectorXf::Constant(3, 5);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f), lo = Wide(-5), hi = Wide(5);
   const int max_rank = LowLevelPolicy::MaxUsefulWindowRank(pc);
   ASSERT_EQ(max_rank, 9);  // 32 x 12 / (12 + 32) = 8.7: rank 9 costs more than the 12 inputs
   LowLevelPolicy exact(pc, vq, net, bound, lo, hi);

@@ -361,13 +361,13 @@ void LowLevelPolicy::Step(absl::Span<PolicyState* const> states, Workspace* ws,
 ColBlock LowLevelPolicy::StepNetwork(const Eigen::Ref<const Eigen::MatrixXf>& input,
                                      Workspace* ws) const {
   if (stages_.empty()) return serving_.Infer(input, &ws->mlp, &ws->first_bias);
+  if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
   const int r = low_rank_.window;
   if (r == 0) return RunStages(input, ws);
   // The window rows alone (a strided view: the kernels take the stride),
   // then [V x_window, noise] for the next stage.
   const int B = static_cast<int>(input.cols()), dw = config_.dim * config_.window;
   const int n = config_.noise_dim;
-  if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
   if (ws->reduced.rows() != r + n || ws->reduced.cols() < B) {
     ws->reduced.resize(r + n, std::max<Eigen::Index>(B, ws->reduced.cols()));
   }
@@ -388,7 +388,6 @@ std::vector<const Mlp*> LowLevelPolicy::StepNetworks() const {
 
 ColBlock LowLevelPolicy::RunStages(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
                                    size_t first) const {
-  if (ws->stages.size() != stages_.size()) ws->stages.resize(stages_.size());
   const Stage& st = stages_[first];
   ColBlock y = st.net.Infer(x, &ws->stages[first], st.token_bias ? &ws->first_bias : nullptr);
   return first + 1 == stages_.size() ? y : RunStages(y, ws, first + 1);

@@ -195,7 +195,8 @@ class LowLevelPolicy {
   // form (see the top of this file).
   void MakeLowRank(LowRank ranks, PackedMlp::Kernel kernel, PackedMlp::Precision precision);
   // Low rank: stages_[first..] on x (the serving input, or the stage
-  // before's output); the last stage's output lives in `ws`.
+  // before's output; ws->stages sized by StepNetwork); the last stage's
+  // output lives in `ws`.
   ColBlock RunStages(const Eigen::Ref<const Eigen::MatrixXf>& x, Workspace* ws,
                      size_t first = 0) const;
   // Step for one chunk of states, writing out->col(first_col + i).
