@@ -5,7 +5,7 @@ undriven_library(util
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
        data/face_features.cc data/dataset.cc data/body_kinematics.cc
-       data/head_pose.cc
+       data/head_pose.cc data/mirror.cc
   DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(nn
@@ -47,12 +47,17 @@ undriven_library(model
        undriven::metrics
        absl::status absl::statusor absl::strings absl::str_format)
 
+# Where the data lives and how it is split (the trainer, the evaluator, tests).
+undriven_library(load_data
+  SRCS tools/load_data.cc
+  DEPS undriven::data absl::status absl::statusor absl::strings)
+
 undriven_binary(undriven-train
-  SRCS tools/train_main.cc tools/train_stages.cc tools/load_data.cc
-  DEPS undriven::model undriven::metrics undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
+  SRCS tools/train_main.cc tools/train_stages.cc
+  DEPS undriven::load_data undriven::model undriven::metrics undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::util absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval
-  SRCS tools/eval_main.cc tools/eval_figures.cc tools/load_data.cc
-  DEPS undriven::model undriven::baselines undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
+  SRCS tools/eval_main.cc tools/eval_figures.cc
+  DEPS undriven::load_data undriven::model undriven::baselines undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
        undriven::data undriven::util absl::flags absl::strings absl::str_format)

@@ -1,10 +1,13 @@
 // Head motion for faces from body mocap (engine/data/head_pose.h).
 #include "engine/data/head_pose.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "Eigen/Geometry"
 #include "engine/data/body_features.h"
+#include "engine/data/bvh.h"
+#include "engine/data/mirror.h"
 #include "gtest/gtest.h"
 
 namespace undriven {
@@ -52,6 +55,80 @@ TEST(HeadPose, AnglesAreTheNeckTimesHeadEulerAngles) {
   FeatureSpec no_head = HeadSpec();
   no_head.names[6] = "Spine_r6_0";
   EXPECT_EQ(HeadAnglesFromBody(no_head, c).status().code(), absl::StatusCode::kNotFound);
+}
+
+// A rig in the Bandai convention: joint orients baked into the offsets, so
+// the chest's own X runs up the spine, its Z to the left shoulder and its Y
+// forward.
+FeatureSpec OrientedBodySpec() {
+  const std::string six =
+      "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n";
+  const std::string text =
+      "HIERARCHY\nROOT Hips\n{\nOFFSET 0 90 0\n" + six + "JOINT Chest\n{\nOFFSET 15 0 0\n" + six +
+      "JOINT Neck\n{\nOFFSET 16 0 0\n" + six + "JOINT Head\n{\nOFFSET 6 0 0\n" + six +
+      "End Site\n{\nOFFSET 10 0 0\n}\n}\n}\n" + "JOINT Shoulder_L\n{\nOFFSET 13 -0.2 5\n" + six +
+      "End Site\n{\nOFFSET 5 0 0\n}\n}\n" + "JOINT Shoulder_R\n{\nOFFSET 13 -0.2 -5\n" + six +
+      "End Site\n{\nOFFSET -5 0 0\n}\n}\n}\n}\nMOTION\nFrames: 1\nFrame Time: 0.0333333\n";
+  std::string motion;
+  for (int i = 0; i < 36; ++i) motion += "0 ";
+  absl::StatusOr<BvhClip> clip = ParseBvh(text + motion + "\n", "rig.bvh");
+  EXPECT_TRUE(clip.ok()) << clip.status();
+  absl::StatusOr<BodyRig> rig = MakeBodyRig(*clip, "Hips");
+  EXPECT_TRUE(rig.ok()) << rig.status();
+  return BodySpecFromRig(*rig, 30);
+}
+
+// A frame of OrientedBodySpec with every joint at rest but the neck.
+MotionClip NeckTurn(const FeatureSpec& spec, const Eigen::Matrix3d& neck) {
+  MotionClip c;
+  c.frames.setZero(spec.dim(), 1);
+  for (int k = 4; k < spec.dim(); k += 6) Put(Eigen::Matrix3d::Identity(), c.frames.data() + k);
+  const int at = static_cast<int>(std::find(spec.names.begin(), spec.names.end(), "Neck_r6_0") -
+                                  spec.names.begin());
+  Put(neck, c.frames.data() + at);
+  return c;
+}
+
+// Angles are anatomical whatever the rig's own axes: a turn about the spine
+// is yaw, about the shoulders' line pitch, about the chest's forward axis roll.
+TEST(HeadPose, AnglesFollowTheChestsAnatomicalAxesNotTheRigsRawAxes) {
+  const FeatureSpec spec = OrientedBodySpec();
+  struct Case {
+    Eigen::Vector3d axis;  // in the chest's own frame
+    int channel;           // yaw, pitch, roll
+    double sign;
+  };
+  // Up = +X, left = +Z, forward = left x up = +Y. Pitch about +left tilts
+  // the face (forward) down; roll about +forward.
+  for (const Case& c : {Case{Eigen::Vector3d::UnitX(), 0, 1}, Case{Eigen::Vector3d::UnitZ(), 1, 1},
+                        Case{Eigen::Vector3d::UnitY(), 2, 1}}) {
+    SCOPED_TRACE(c.channel);
+    absl::StatusOr<Eigen::MatrixXf> a =
+        HeadAnglesFromBody(spec, NeckTurn(spec, Eigen::AngleAxisd(0.3, c.axis).toRotationMatrix()));
+    ASSERT_TRUE(a.ok()) << a.status();
+    for (int i = 0; i < 3; ++i) EXPECT_NEAR((*a)(i, 0), i == c.channel ? 0.3 * c.sign : 0.0, 1e-5);
+  }
+}
+
+// The body's mirror image (mirror.h) turns the head the other way and rolls
+// it the other way; the nod stays.
+TEST(HeadPose, AMirroredBodyTurnsAndRollsItsHeadTheOtherWay) {
+  const FeatureSpec spec = OrientedBodySpec();
+  const Eigen::Matrix3d neck = (Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitX()) *
+                                Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitZ()) *
+                                Eigen::AngleAxisd(0.1, Eigen::Vector3d::UnitY()))
+                                   .toRotationMatrix();
+  const MotionClip body = NeckTurn(spec, neck);
+  absl::StatusOr<MotionMirror> m = MotionMirror::ForClips(spec, {body});
+  ASSERT_TRUE(m.ok()) << m.status();
+  const MotionClip image{"image", m->Apply(body.frames)};
+  absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(spec, body);
+  absl::StatusOr<Eigen::MatrixXf> b = HeadAnglesFromBody(spec, image);
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_NEAR((*b)(0, 0), -(*a)(0, 0), 1e-4);
+  EXPECT_NEAR((*b)(1, 0), (*a)(1, 0), 1e-4);
+  EXPECT_NEAR((*b)(2, 0), -(*a)(2, 0), 1e-4);
+  EXPECT_GT(std::abs((*a)(0, 0)), 0.2);
 }
 
 TEST(HeadPose, PairingReplacesOnlyTheHeadAndDrawsFacesByLength) {

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <string>
 
+#include "absl/strings/str_replace.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/model/motion_model.h"
@@ -100,6 +101,34 @@ TEST_F(ToolsTest, BadInputsGiveClearErrors) {
                  " --model_root=" + dir_.File("none") + " --model=face");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("no version of model 'face'"), std::string::npos) << r.output;
+}
+
+// --mirror doubles the training clips, is recorded for the later stages, and
+// refuses data it cannot mirror naming the channel.
+TEST_F(ToolsTest, MirrorAddsTheTrainingClipsImagesAndLaterStagesKeepIt) {
+  Result r = RunCommand(Train("--epochs=1 --mirror"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("channel EyeBlinkLeft has no partner EyeBlinkRight"), std::string::npos)
+      << r.output;
+  for (int i = 0; i < 6; ++i) {
+    testing_util::WriteText(
+        dir_.File("data/face/take" + std::to_string(i) + ".csv"),
+        absl::StrReplaceAll(testing_util::LiveLinkCsv(400 + 37 * i, 60, 60),
+                            {{"JawOpen,MouthSmileLeft", "EyeBlinkRight,JawOpen"}}));
+  }
+  Result plain = RunCommand(Train("--epochs=1"));
+  ASSERT_EQ(plain.code, 0) << plain.output;
+  EXPECT_NE(plain.output.find(", 4 train clips"), std::string::npos) << plain.output;
+  r = RunCommand(Train("--epochs=1 --mirror"));
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find(", 8 train clips"), std::string::npos) << r.output;
+  r = RunCommand(tools_ + "/undriven-train prior --data=" + dir_.File("data") +
+                 " --out=" + dir_.File("models") + " --model=face --prior_epochs=1");
+  ASSERT_EQ(r.code, 0) << r.output;
+  absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "face");
+  ASSERT_TRUE(ck.ok()) << ck.status();
+  EXPECT_EQ(ck->version, 3);
+  EXPECT_EQ(ck->checkpoint.config.at("data.mirror"), "1");
 }
 
 // Every binary answers --help with its flags (exit 0) and refuses a misspelt

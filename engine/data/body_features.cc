@@ -28,47 +28,6 @@ bool HasRotation(const BvhJoint& j) {
   return false;
 }
 
-// Local translation: position channels where present, the offset elsewhere.
-Eigen::Vector3d LocalTranslation(const BvhJoint& j, const double* row) {
-  Eigen::Vector3d t = j.offset;
-  for (size_t i = 0; i < j.channels.size(); ++i) {
-    double v = row[j.first_channel + i];
-    switch (j.channels[i]) {
-      case BvhChannel::kXposition:
-        t.x() = v;
-        break;
-      case BvhChannel::kYposition:
-        t.y() = v;
-        break;
-      case BvhChannel::kZposition:
-        t.z() = v;
-        break;
-      default:
-        break;
-    }
-  }
-  return t;
-}
-
-void SetLocalTranslation(const BvhJoint& j, const Eigen::Vector3d& t, double* row) {
-  for (size_t i = 0; i < j.channels.size(); ++i) {
-    double* v = &row[j.first_channel + i];
-    switch (j.channels[i]) {
-      case BvhChannel::kXposition:
-        *v = t.x();
-        break;
-      case BvhChannel::kYposition:
-        *v = t.y();
-        break;
-      case BvhChannel::kZposition:
-        *v = t.z();
-        break;
-      default:
-        break;
-    }
-  }
-}
-
 // World rotation and position of the parent of `joint` (identity for a root).
 void ParentWorld(const BvhSkeleton& sk, int joint, const double* row, Eigen::Matrix3d* r,
                  Eigen::Vector3d* p) {
@@ -78,7 +37,7 @@ void ParentWorld(const BvhSkeleton& sk, int joint, const double* row, Eigen::Mat
   *p = Eigen::Vector3d::Zero();
   for (auto it = chain.rbegin(); it != chain.rend(); ++it) {
     const BvhJoint& j = sk.joints[*it];
-    *p += *r * LocalTranslation(j, row);
+    *p += *r * JointLocalTranslation(j, row);
     *r = *r * JointLocalRotation(j, row);
   }
 }
@@ -218,7 +177,7 @@ absl::StatusOr<Eigen::MatrixXd> BodyFeatures(const BvhClip& clip, const BodyRig&
     Eigen::Vector3d pp;
     ParentWorld(sk, rig.motion_root, row, &pr, &pp);
     Eigen::Matrix3d rw = pr * JointLocalRotation(root, row);
-    pos[t] = pp + pr * LocalTranslation(root, row);
+    pos[t] = pp + pr * JointLocalTranslation(root, row);
     heading[t] = Heading(rw);
     f(0, t) = pos[t].y();
     int k = 4;
@@ -260,7 +219,7 @@ BvhClip BodyFramesToBvh(const BodyRig& rig, const Eigen::MatrixXd& frames, doubl
       heading += x[3] / fps;
     }
     // Rest translations everywhere, then rotations of every joint but the root.
-    for (const BvhJoint& j : sk.joints) SetLocalTranslation(j, j.offset, row);
+    for (const BvhJoint& j : sk.joints) SetJointLocalTranslation(j, j.offset, row);
     int k = 4;
     Eigen::Matrix3d root_swing = Eigen::Matrix3d::Identity();
     for (int j : rig.rotation_joints) {
@@ -279,7 +238,7 @@ BvhClip BodyFramesToBvh(const BodyRig& rig, const Eigen::MatrixXd& frames, doubl
     Eigen::Matrix3d rw = Yaw(heading) * root_swing;
     Eigen::Vector3d pw(planar.x(), x[0], planar.z());
     SetJointLocalRotation(root, pr.transpose() * rw, row);
-    SetLocalTranslation(root, pr.transpose() * (pw - pp), row);
+    SetJointLocalTranslation(root, pr.transpose() * (pw - pp), row);
   }
   return clip;
 }

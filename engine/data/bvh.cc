@@ -330,6 +330,46 @@ std::string WriteBvh(const BvhClip& clip) {
   return out;
 }
 
+Eigen::Vector3d JointLocalTranslation(const BvhJoint& j, const double* row) {
+  Eigen::Vector3d t = j.offset;
+  for (size_t i = 0; i < j.channels.size(); ++i) {
+    double v = row[j.first_channel + i];
+    switch (j.channels[i]) {
+      case BvhChannel::kXposition:
+        t.x() = v;
+        break;
+      case BvhChannel::kYposition:
+        t.y() = v;
+        break;
+      case BvhChannel::kZposition:
+        t.z() = v;
+        break;
+      default:
+        break;
+    }
+  }
+  return t;
+}
+
+void SetJointLocalTranslation(const BvhJoint& j, const Eigen::Vector3d& t, double* row) {
+  for (size_t i = 0; i < j.channels.size(); ++i) {
+    double* v = &row[j.first_channel + i];
+    switch (j.channels[i]) {
+      case BvhChannel::kXposition:
+        *v = t.x();
+        break;
+      case BvhChannel::kYposition:
+        *v = t.y();
+        break;
+      case BvhChannel::kZposition:
+        *v = t.z();
+        break;
+      default:
+        break;
+    }
+  }
+}
+
 Eigen::Matrix3d JointLocalRotation(const BvhJoint& joint, const double* frame_row) {
   Eigen::Matrix3d r = Eigen::Matrix3d::Identity();
   for (size_t i = 0; i < joint.channels.size(); ++i) {

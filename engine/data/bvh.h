@@ -62,6 +62,13 @@ std::string WriteBvh(const BvhClip& clip);
 // The hierarchy section alone ("HIERARCHY ... "), e.g. to store a rig.
 std::string WriteBvhHierarchy(const BvhSkeleton& skeleton);
 
+// Local translation of `joint` in one frame: its position channels where it
+// has them, its offset elsewhere.
+Eigen::Vector3d JointLocalTranslation(const BvhJoint& joint, const double* frame_row);
+
+// Sets the position channels of `joint` in `frame_row` to `t` (the others stay).
+void SetJointLocalTranslation(const BvhJoint& joint, const Eigen::Vector3d& t, double* frame_row);
+
 // Local rotation of `joint` in one frame, composed from its rotation channels.
 Eigen::Matrix3d JointLocalRotation(const BvhJoint& joint, const double* frame_row);
 

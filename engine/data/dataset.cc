@@ -153,7 +153,8 @@ std::vector<std::vector<int>> ShuffledTakes(const std::vector<MotionClip>& clips
 }  // namespace
 
 std::string_view TakeOfSource(std::string_view source) {
-  return source.substr(0, source.find(kPairedTakeSeparator));
+  source = source.substr(0, source.find(kPairedTakeSeparator));
+  return source.substr(0, source.find(kMirroredMarker));
 }
 
 Split SplitByFold(const std::vector<MotionClip>& clips, int folds, int fold, uint64_t seed) {

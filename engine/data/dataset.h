@@ -67,8 +67,10 @@ struct Split {
 
 // A clip made of two takes is named "<take>" kPairedTakeSeparator "<other>"
 // (head_pose.h: a face take's frames with a body take's head motion); it
-// belongs to its first take.
+// belongs to its first take. A mirror image (mirror.h) is named
+// "<source>" kMirroredMarker and belongs to its source's take.
 inline constexpr char kPairedTakeSeparator[] = "+head:";
+inline constexpr char kMirroredMarker[] = "+mirrored";
 std::string_view TakeOfSource(std::string_view source);
 
 // Deterministic split by file (take): the takes (TakeOfSource of the clips'

@@ -3,9 +3,11 @@
 #include <algorithm>
 #include <cmath>
 
+#include "Eigen/Geometry"
 #include "absl/strings/str_cat.h"
 #include "engine/data/body_features.h"
 #include "engine/data/dataset.h"
+#include "engine/data/mirror.h"
 #include "engine/util/random.h"
 
 namespace undriven {
@@ -22,6 +24,41 @@ Eigen::Matrix3d From6d(const float* x) {
   return RotationFrom6d(r6);
 }
 
+// The chest's anatomical axes in its own frame, as columns (left, up,
+// forward): up along the neck's offset, left from the right shoulder to the
+// left one (the chest's children named as a left/right pair), forward = left x
+// up. Rigs bake joint orients into their frames (the Bandai chest has X up the
+// spine, Z to the left, Y forward), so Euler angles taken in the chest's raw
+// axes would turn a nod into a roll. Without a rig in the spec, or without a
+// neck offset or a pair under the chest, the raw axes are taken as they are
+// (X left, Y up, Z forward).
+Eigen::Matrix3d ChestAxes(const FeatureSpec& spec) {
+  const Eigen::Matrix3d raw = Eigen::Matrix3d::Identity();
+  if (spec.bvh_hierarchy.empty()) return raw;
+  absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
+  if (!rig.ok()) return raw;
+  const BvhSkeleton& sk = rig->skeleton;
+  const int neck = sk.FindJoint("Neck");
+  if (neck < 0 || sk.joints[neck].parent < 0) return raw;
+  const int chest = sk.joints[neck].parent;
+  Eigen::Vector3d up = sk.joints[neck].offset;
+  if (up.norm() < 1e-9) return raw;
+  up.normalize();
+  for (size_t j = 0; j < sk.joints.size(); ++j) {
+    if (sk.joints[j].parent != chest || SideOfName(sk.joints[j].name) != Side::kLeft) continue;
+    const int right = sk.FindJoint(MirroredName(sk.joints[j].name));
+    if (right < 0) continue;
+    Eigen::Vector3d left = sk.joints[j].offset - sk.joints[right].offset;
+    left -= left.dot(up) * up;
+    if (left.norm() < 1e-9) continue;
+    left.normalize();
+    Eigen::Matrix3d axes;
+    axes << left, up, left.cross(up);
+    return axes;
+  }
+  return raw;
+}
+
 }  // namespace
 
 absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& spec,
@@ -29,11 +66,12 @@ absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& spec,
   const int neck = FindName(spec.names, "Neck_r6_0"), head = FindName(spec.names, "Head_r6_0");
   if (neck < 0 || head < 0)
     return absl::NotFoundError("the body rig has no Neck and Head rotations for head motion");
+  const Eigen::Matrix3d axes = ChestAxes(spec);
   const int T = body.num_frames();
   Eigen::MatrixXf out(3, T);
   for (int t = 0; t < T; ++t) {
     const float* x = body.frames.col(t).data();
-    const Eigen::Matrix3d r = From6d(x + neck) * From6d(x + head);
+    const Eigen::Matrix3d r = axes.transpose() * From6d(x + neck) * From6d(x + head) * axes;
     out(0, t) = static_cast<float>(std::atan2(r(0, 2), r(2, 2)));
     out(1, t) = static_cast<float>(std::asin(std::clamp(-r(1, 2), -1.0, 1.0)));
     out(2, t) = static_cast<float>(std::atan2(r(1, 0), r(1, 1)));

@@ -8,10 +8,11 @@
 // viewers apply the three values as radians to the head or neck bone, and
 // public senders clamp them to [-1, 1], about +-57 degrees.) Angles are the
 // Euler decomposition R = Ry(yaw) Rx(pitch) Rz(roll) of Neck * Head in the
-// chest's frame (Y up, Z forward on the Bandai rig): yaw about the up axis,
-// pitch about the side axis (positive tilts the face down), roll about the
-// forward axis. Each is taken relative to the body data's mean head pose, so
-// 0 is the performers' usual posture.
+// chest's anatomical axes (X left, Y up, Z forward; found from the rig's
+// offsets, since rigs bake joint orients into their frames — the Bandai
+// chest's own X runs up the spine): yaw about the up axis, pitch about the
+// side axis (positive tilts the face down), roll about the forward axis. Each is taken relative to
+// the body data's mean head pose, so 0 is the performers' usual posture.
 #ifndef UNDRIVEN_ENGINE_DATA_HEAD_POSE_H_
 #define UNDRIVEN_ENGINE_DATA_HEAD_POSE_H_
 

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "engine/data/head_pose.h"
+#include "engine/data/mirror.h"
 
 namespace undriven {
 
@@ -95,6 +96,17 @@ absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
     if (head.ok()) head = KeepHeadChannels(out.dataset.spec, &out.split.test);
     if (!head.ok()) return head.status();
     out.dataset.spec = *std::move(head);
+  }
+  if (options.mirror) {
+    absl::StatusOr<MotionMirror> m = MotionMirror::ForClips(out.dataset.spec, out.split.train);
+    if (!m.ok()) return m.status();
+    const size_t n = out.split.train.size();
+    out.split.train.reserve(2 * n);
+    for (size_t i = 0; i < n; ++i) {
+      MotionClip image{absl::StrCat(out.split.train[i].source, kMirroredMarker),
+                       m->Apply(out.split.train[i].frames)};
+      out.split.train.push_back(std::move(image));
+    }
   }
   return out;
 }

@@ -29,6 +29,9 @@ struct DataSplitOptions {
   // head_from_body the body clips are split into the same number of folds.
   int folds = 0;
   int fold = 0;
+  // Adds the mirror image (mirror.h) of every training clip to the training
+  // side, after the split (the test side is never mirrored).
+  bool mirror = false;
 };
 
 // InvalidArgument naming the problem when folds/fold are inconsistent.

@@ -53,6 +53,11 @@ ABSL_FLAG(int, folds, 0,
           "vqvae, all: K-fold cross-validation by file (take): K >= 2 holds out fold --fold "
           "instead of --test_fraction (0: no folds); later stages keep the split");
 ABSL_FLAG(int, fold, 0, "vqvae, all: the held-out fold, 0..K-1");
+ABSL_FLAG(bool, mirror, false,
+          "vqvae, all: add the left/right mirror image of every training clip (faces: Left and "
+          "Right channels swapped, yaw and roll negated; bodies: the rig reflected, joints "
+          "swapped with their _L/_R partners); later stages keep the setting, the held-out "
+          "takes are never mirrored");
 ABSL_FLAG(int, epochs, 40, "vqvae: training epochs");
 ABSL_FLAG(int, latent, 16, "vqvae: latent dimension");
 ABSL_FLAG(int, codebook, 64, "vqvae: codebook size K (the number of tokens)");
@@ -142,7 +147,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"vqvae",
        {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
         "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "head_only", "folds",
-        "fold"}},
+        "fold", "mirror"}},
       {"policy",
        {"preset",          "trainer",     "w_real",   "w_corr",         "w_div",       "steps",
         "batch",           "unroll",      "lr",       "disc_lr",        "gp",          "clip",
@@ -163,6 +168,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "head_only",
         "folds",
         "fold",
+        "mirror",
         "epochs",
         "codebook",
         "latent",
@@ -227,6 +233,7 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.data.head_only = absl::GetFlag(FLAGS_head_only);
   o.data.folds = absl::GetFlag(FLAGS_folds);
   o.data.fold = absl::GetFlag(FLAGS_fold);
+  o.data.mirror = absl::GetFlag(FLAGS_mirror);
   if (absl::Status s = CheckFolds(o.data); !s.ok()) return s;
   o.epochs = absl::GetFlag(FLAGS_epochs);
   o.train.batch = absl::GetFlag(FLAGS_batch).value_or(256);

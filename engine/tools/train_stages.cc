@@ -172,6 +172,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   ckpt.config["data.kind"] = MotionKindName(o.data.kind);
   ckpt.config["data.head_from_body"] = o.data.head_from_body ? "1" : "0";
   if (o.data.head_only) ckpt.config["data.head_only"] = "1";
+  if (o.data.mirror) ckpt.config["data.mirror"] = "1";
   if (o.data.folds >= 2) {
     ckpt.config["data.folds"] = absl::StrCat(o.data.folds);
     ckpt.config["data.fold"] = absl::StrCat(o.data.fold);
@@ -223,6 +224,7 @@ absl::StatusOr<Base> LoadBase(const StageCommon& c) {
   dopt.head_from_body =
       ck.config.count("data.head_from_body") && ck.config.at("data.head_from_body") == "1";
   dopt.head_only = ck.config.count("data.head_only") && ck.config.at("data.head_only") == "1";
+  dopt.mirror = ck.config.count("data.mirror") && ck.config.at("data.mirror") == "1";
   if (absl::StatusOr<int64_t> f = ck.GetInt("data.folds"); f.ok()) {
     dopt.folds = static_cast<int>(*f);
     absl::StatusOr<int64_t> k = ck.GetInt("data.fold");
@@ -401,8 +403,9 @@ absl::Status RunArStage(const ArStageOptions& o) {
   ckpt.model_type = "ar";
   ckpt.spec = base->loaded.checkpoint.spec;
   ckpt.norm = base->loaded.checkpoint.norm;
-  for (const char* k : {"data.fps", "data.test_fraction", "data.split_seed", "data.kind",
-                        "data.head_from_body", "data.head_only", "data.folds", "data.fold"}) {
+  for (const char* k :
+       {"data.fps", "data.test_fraction", "data.split_seed", "data.kind", "data.head_from_body",
+        "data.head_only", "data.mirror", "data.folds", "data.fold"}) {
     if (base->loaded.checkpoint.config.count(k)) ckpt.config[k] = base->loaded.checkpoint.config[k];
   }
   Rng rng(o.seed);
@@ -730,13 +733,20 @@ double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
 absl::StatusOr<DataSize> CheckData(const AllStageOptions& o) {
   absl::StatusOr<LoadedSplit> d = LoadAndSplit(o.vqvae.data);
   if (!d.ok()) return d.status();
+  // The data's own frames: mirror images (--mirror) do not make it more.
   int64_t train = 0;
-  for (const MotionClip& c : d->split.train) train += c.num_frames();
+  size_t clips = 0;
+  for (const MotionClip& c : d->split.train) {
+    if (absl::StrContains(c.source, kMirroredMarker)) continue;
+    train += c.num_frames();
+    ++clips;
+  }
   const int64_t rows = train + d->dataset.lost_rows;
-  Say("[all] data: %zu training clips (%lld frames, %.1f min at %.0f fps), %zu held-out clips, "
+  Say("[all] data: %zu training clips (%lld frames, %.1f min at %.0f fps)%s, %zu held-out clips, "
       "%d features, %d lost rows\n",
-      d->split.train.size(), static_cast<long long>(train), train / o.vqvae.data.fps / 60,
-      o.vqvae.data.fps, d->split.test.size(), d->dataset.spec.dim(), d->dataset.lost_rows);
+      clips, static_cast<long long>(train), train / o.vqvae.data.fps / 60, o.vqvae.data.fps,
+      o.vqvae.data.mirror ? " and their mirror images" : "", d->split.test.size(),
+      d->dataset.spec.dim(), d->dataset.lost_rows);
   if (train < o.min_train_frames) {
     return absl::FailedPreconditionError(absl::StrFormat(
         "too little data in %s: %lld training frames (%.1f s); `all` needs at least %lld (%.0f s)",
