@@ -1,5 +1,6 @@
 #include "engine/data/mirror.h"
 
+#include <algorithm>
 #include <limits>
 #include <utility>
 
@@ -59,10 +60,6 @@ absl::Status FaceMirror(const FeatureSpec& spec, std::vector<int>* source,
   }
   return absl::OkStatus();
 }
-
-}  // namespace
-
-namespace {
 
 // The side markers, left spelling first: suffixes, prefixes, then words
 // anywhere in the name.
