@@ -19,15 +19,6 @@ bool HasPosition(const BvhJoint& j) {
   return false;
 }
 
-bool HasRotation(const BvhJoint& j) {
-  for (BvhChannel c : j.channels) {
-    if (c == BvhChannel::kXrotation || c == BvhChannel::kYrotation || c == BvhChannel::kZrotation) {
-      return true;
-    }
-  }
-  return false;
-}
-
 // World rotation and position of the parent of `joint` (identity for a root).
 void ParentWorld(const BvhSkeleton& sk, int joint, const double* row, Eigen::Matrix3d* r,
                  Eigen::Vector3d* p) {
@@ -128,7 +119,8 @@ absl::StatusOr<BodyRig> MakeBodyRig(const BvhClip& sample, const std::string& mo
     }
   }
   for (size_t j = 0; j < rig.skeleton.joints.size(); ++j) {
-    if (HasRotation(rig.skeleton.joints[j])) rig.rotation_joints.push_back(static_cast<int>(j));
+    if (JointHasRotation(rig.skeleton.joints[j]))
+      rig.rotation_joints.push_back(static_cast<int>(j));
   }
   return rig;
 }

@@ -330,6 +330,14 @@ std::string WriteBvh(const BvhClip& clip) {
   return out;
 }
 
+bool JointHasRotation(const BvhJoint& j) {
+  for (BvhChannel c : j.channels) {
+    if (c == BvhChannel::kXrotation || c == BvhChannel::kYrotation || c == BvhChannel::kZrotation)
+      return true;
+  }
+  return false;
+}
+
 Eigen::Vector3d JointLocalTranslation(const BvhJoint& j, const double* row) {
   Eigen::Vector3d t = j.offset;
   for (size_t i = 0; i < j.channels.size(); ++i) {

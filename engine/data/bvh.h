@@ -62,6 +62,9 @@ std::string WriteBvh(const BvhClip& clip);
 // The hierarchy section alone ("HIERARCHY ... "), e.g. to store a rig.
 std::string WriteBvhHierarchy(const BvhSkeleton& skeleton);
 
+// Whether `joint` has any rotation channel.
+bool JointHasRotation(const BvhJoint& joint);
+
 // Local translation of `joint` in one frame: its position channels where it
 // has them, its offset elsewhere.
 Eigen::Vector3d JointLocalTranslation(const BvhJoint& joint, const double* frame_row);

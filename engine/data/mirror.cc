@@ -28,14 +28,6 @@ bool Maps(const Eigen::Matrix3d& c, const Eigen::Vector3d& from, const Eigen::Ve
   return (c * from - to).norm() <= 0.05 * to.norm() + 1e-6;
 }
 
-bool HasRotationChannels(const BvhJoint& j) {
-  for (BvhChannel c : j.channels) {
-    if (c == BvhChannel::kXrotation || c == BvhChannel::kYrotation || c == BvhChannel::kZrotation)
-      return true;
-  }
-  return false;
-}
-
 absl::Status FaceMirror(const FeatureSpec& spec, std::vector<int>* source,
                         std::vector<float>* sign) {
   const int d = spec.dim();
@@ -176,7 +168,7 @@ absl::StatusOr<MotionMirror> MotionMirror::ForClips(const FeatureSpec& spec,
     if (k < j) continue;  // chosen with its partner
     const BvhJoint& joint = sk.joints[j];
     const Eigen::Matrix3d& cp = joint.parent < 0 ? world : m.reflection_[joint.parent];
-    const bool rotates = HasRotationChannels(joint);
+    const bool rotates = JointHasRotation(joint);
     double best_cost = std::numeric_limits<double>::infinity();
     std::string misfit;
     for (const Eigen::Matrix3d& c : candidates) {
@@ -226,7 +218,7 @@ BvhClip MotionMirror::ApplyToBvh(const BvhClip& clip) const {
       const BvhJoint& image = sk.joints[partner_[j]];
       const Eigen::Matrix3d& cp = joint.parent < 0 ? world : reflection_[joint.parent];
       SetJointLocalTranslation(image, cp.transpose() * JointLocalTranslation(joint, in), row);
-      if (HasRotationChannels(joint)) {
+      if (JointHasRotation(joint)) {
         SetJointLocalRotation(image,
                               cp.transpose() * JointLocalRotation(joint, in) * reflection_[j], row);
       }
