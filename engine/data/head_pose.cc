@@ -24,6 +24,8 @@ Eigen::Matrix3d From6d(const float* x) {
   return RotationFrom6d(r6);
 }
 
+}  // namespace
+
 // The chest's anatomical axes in its own frame, as columns (left, up,
 // forward): up along the neck's offset, left from the right shoulder to the
 // left one (the chest's children named as a left/right pair), forward = left x
@@ -59,14 +61,16 @@ Eigen::Matrix3d ChestAxes(const FeatureSpec& spec) {
   return raw;
 }
 
-}  // namespace
-
 absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& spec,
                                                    const MotionClip& body) {
+  return HeadAnglesFromBody(spec, body, ChestAxes(spec));
+}
+
+absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& spec, const MotionClip& body,
+                                                   const Eigen::Matrix3d& axes) {
   const int neck = FindName(spec.names, "Neck_r6_0"), head = FindName(spec.names, "Head_r6_0");
   if (neck < 0 || head < 0)
     return absl::NotFoundError("the body rig has no Neck and Head rotations for head motion");
-  const Eigen::Matrix3d axes = ChestAxes(spec);
   const int T = body.num_frames();
   Eigen::MatrixXf out(3, T);
   for (int t = 0; t < T; ++t) {

@@ -32,6 +32,14 @@ inline constexpr const char* kHeadChannels[3] = {"HeadYaw", "HeadPitch", "HeadRo
 absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& body_spec,
                                                    const MotionClip& body);
 
+// The chest's anatomical axes (columns left, up, forward) in its own frame,
+// as HeadAnglesFromBody takes them: computed once, they serve every clip of
+// the rig through the overload below.
+Eigen::Matrix3d ChestAxes(const FeatureSpec& body_spec);
+absl::StatusOr<Eigen::MatrixXf> HeadAnglesFromBody(const FeatureSpec& body_spec,
+                                                   const MotionClip& body,
+                                                   const Eigen::Matrix3d& chest_axes);
+
 // Gives face clips head motion: for every head track, a window of the same
 // length (or the face clip's length, if shorter) from a face clip drawn at
 // random by length, with the head channels replaced by the track minus

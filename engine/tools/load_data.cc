@@ -28,12 +28,13 @@ absl::Status AddHeadMotion(const DataSplitOptions& options, LoadedSplit* face) {
   Split bsplit = options.folds >= 2
                      ? SplitByFold(body->clips, options.folds, options.fold, options.split_seed)
                      : SplitByFile(body->clips, options.test_fraction, options.split_seed);
+  const Eigen::Matrix3d axes = ChestAxes(body->spec);  // one rig: read it once
   std::vector<MotionClip> heads[2];
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   double n = 0;
   for (int side = 0; side < 2; ++side) {
     for (const MotionClip& c : side == 0 ? bsplit.train : bsplit.test) {
-      absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(body->spec, c);
+      absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(body->spec, c, axes);
       if (!a.ok()) return a.status();
       if (side == 0) {
         sum += a->cast<double>().rowwise().sum();
