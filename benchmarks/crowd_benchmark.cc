@@ -35,10 +35,12 @@ struct Rig {
 std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_threads,
                              bool quantized, std::string* error,
                              PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-                             LowLevelPolicy::LowRank low_rank = {}) {
+                             LowLevelPolicy::LowRank low_rank = {},
+                             PackedMlp::Precision weights = PackedMlp::Precision::kFp32) {
   auto r = std::make_unique<Rig>();
   ModelManagerOptions mo{UNDRIVEN_MODELS_DIR, {kind}};
   mo.kernel = kernel;
+  mo.weights = weights;
   mo.low_rank[kind] = low_rank;
   r->models = std::make_unique<ModelManager>(mo, nullptr);
   r->models->LoadNow();
@@ -77,11 +79,12 @@ void Drain(Rig& r) {
 
 void BM_CrowdTick(benchmark::State& state, const std::string& kind,
                   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto,
-                  LowLevelPolicy::LowRank low_rank = {}) {
+                  LowLevelPolicy::LowRank low_rank = {},
+                  PackedMlp::Precision weights = PackedMlp::Precision::kFp32) {
   const int n = static_cast<int>(state.range(0));
   std::string error;
   std::unique_ptr<Rig> r =
-      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel, low_rank);
+      MakeRig(kind, n, static_cast<int>(state.range(1)), false, &error, kernel, low_rank, weights);
   if (!r) {
     state.SkipWithError(error.c_str());
     return;
@@ -144,6 +147,17 @@ BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64, std::string("face"), PackedMlp::Ker
     ->UseRealTime();
 BENCHMARK_CAPTURE(BM_CrowdTick, face_rank64h96, std::string("face"), PackedMlp::Kernel::kAuto,
                   {.window = 64, .hidden = 96})
+    ->ArgsProduct({{10000}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+// 16-bit fixed point (undriven-server --weights=int16), exact and low rank.
+BENCHMARK_CAPTURE(BM_CrowdTick, face_int16, std::string("face"), PackedMlp::Kernel::kAuto, {},
+                  PackedMlp::Precision::kInt16)
+    ->ArgsProduct({{10000}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK_CAPTURE(BM_CrowdTick, face_int16_rank64h96, std::string("face"), PackedMlp::Kernel::kAuto,
+                  {.window = 64, .hidden = 96}, PackedMlp::Precision::kInt16)
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();

@@ -15,7 +15,8 @@
 #   benchmarks/crowd_sweep.sh [build]      CROWD_POINTS="crowds,characters ..." SECS=8
 # KERNELS="auto eigen" runs every crowd point once per server --kernel
 # (16-bit values with the first only); LOW_RANKS="0,0 64,96" once per server
-# --window_rank,--hidden_rank pair likewise.
+# --window_rank,--hidden_rank pair likewise; WEIGHTS="fp32 int16" once per
+# server --weights likewise.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=${1:-build}/benchmarks
@@ -67,16 +68,19 @@ for n in ${SESSION_POINTS:-2000}; do
 done
 KERNELS=${KERNELS:-auto}
 LOW_RANKS=${LOW_RANKS:-0,0}
+WEIGHTS=${WEIGHTS:-fp32}
 for point in $POINTS; do
   IFS=, read -r c n <<< "$point"
+  for w in $WEIGHTS; do
   for k in $KERNELS; do
   for lr in $LOW_RANKS; do
   IFS=, read -r r h <<< "$lr"
   for q in 0 1; do
     [ "$q" = 1 ] && [ "$c,$n" != "1,10000" ] && [ "$c,$n" != "1,3000" ] && continue
-    [ "$q" = 1 ] && { [ "$k" != "${KERNELS%% *}" ] || [ "$lr" != "${LOW_RANKS%% *}" ]; } && continue
+    [ "$q" = 1 ] && { [ "$k" != "${KERNELS%% *}" ] || [ "$lr" != "${LOW_RANKS%% *}" ] ||
+      [ "$w" != "${WEIGHTS%% *}" ]; } && continue
     "$SERVER_BIN" --model_root="$ROOT" --models=face --host=127.0.0.1 --port=50172 --admin_port=0 \
-      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" --window_rank="$r" --hidden_rank="$h" \
+      --metrics_port=0 --max_crowd_characters=20000 --kernel="$k" --window_rank="$r" --hidden_rank="$h" --weights="$w" \
       > /tmp/undriven-crowd-srv.out 2>/dev/null &
     pid=$!
     wait_listening /tmp/undriven-crowd-srv.out
@@ -85,7 +89,8 @@ for point in $POINTS; do
     line=$($B/undriven-load --server=127.0.0.1:50172 --crowd --crowds="$c" --characters="$n" \
       --fps=30 --seconds="$SECS" --ramp=1 --channels=$((c < 4 ? c : 4)) --server_pid=$pid $extra)
     kill -TERM $pid; wait $pid 2>/dev/null || true
-    echo "server=undriven kernel=$k window_rank=$r hidden_rank=$h $line" | tee -a "$LOG"
+    echo "server=undriven kernel=$k window_rank=$r hidden_rank=$h weights=$w $line" | tee -a "$LOG"
+  done
   done
   done
   done

@@ -15,7 +15,7 @@ import sys
 out = sys.argv[1]
 name = sys.argv[2] if len(sys.argv) > 2 else "crowd_sweep"
 crowd, eigen, single, floor = [], [], [], []
-ranked = {}  # (window_rank, hidden_rank) -> rows
+ranked = {}  # (window_rank, hidden_rank, weights) -> rows
 machine = "this 2-core machine"
 for line in open(os.path.join(out, name + ".txt")):
     m = re.match(r"# \S+Z (.*), (\d+) cores", line)
@@ -33,10 +33,10 @@ for line in open(os.path.join(out, name + ".txt")):
         single.append(row)
     elif kv.get("crowds") == "1" and kv.get("quantize") == "0":
         # kernel=auto (or no kernel key: older runs) is the serving kernel;
-        # window_rank / hidden_rank > 0 (LOW_RANKS): the low-rank step, one
-        # series per pair.
-        pair = (kv.get("window_rank", "0"), kv.get("hidden_rank", "0"))
-        if pair != ("0", "0"):
+        # window_rank / hidden_rank > 0 (LOW_RANKS) or weights other than
+        # fp32 (WEIGHTS): one series per rank pair and precision.
+        pair = (kv.get("window_rank", "0"), kv.get("hidden_rank", "0"), kv.get("weights", "fp32"))
+        if pair != ("0", "0", "fp32"):
             ranked.setdefault(pair, []).append(row)
         else:
             (eigen if kv.get("kernel") == "eigen" else crowd).append(row)
@@ -56,7 +56,8 @@ with open(dat, "w") as f:
     for r in eigen or [(0, "NaN", "NaN", "NaN")]:
         f.write(" ".join(str(x) for x in r) + "\n")
     for pair, rows in sorted(ranked.items()):
-        f.write(f"\n\n# one crowd, --window_rank={pair[0]} --hidden_rank={pair[1]}\n")
+        f.write(f"\n\n# one crowd, --window_rank={pair[0]} --hidden_rank={pair[1]} "
+                f"--weights={pair[2]}\n")
         for r in rows:
             f.write(" ".join(str(x) for x in r) + "\n")
 floor_line = f"{floor[0]}" if floor else "NaN"
@@ -65,12 +66,20 @@ eigen_p99 = (f"     '{dat}' index 2 using 1:($2 < 0.1 ? 0.1 : $2) with linespoin
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
 eigen_cpu = (f"     '{dat}' index 2 using 1:3 with linespoints pt 6 "
              "title 'one crowd, Eigen kernel', \\\n") if eigen else ""
+
+
+def series_title(p):
+    rank = "" if p[:2] == ("0", "0") else f"low rank {p[0]}/{p[1]}"
+    weights = "" if p[2] == "fp32" else p[2]
+    return "one crowd, " + ", ".join(x for x in (weights, rank) if x)
+
+
 ranked_p99 = "".join(
     f"     '{dat}' index {3 + i} using 1:($2 < 0.1 ? 0.1 : $2) with linespoints pt {9 + 2 * i} "
-    f"title 'one crowd, low rank {p[0]}/{p[1]}', \\\n" for i, p in enumerate(sorted(ranked)))
+    f"title '{series_title(p)}', \\\n" for i, p in enumerate(sorted(ranked)))
 ranked_cpu = "".join(
     f"     '{dat}' index {3 + i} using 1:3 with linespoints pt {9 + 2 * i} "
-    f"title 'one crowd, low rank {p[0]}/{p[1]}', \\\n" for i, p in enumerate(sorted(ranked)))
+    f"title '{series_title(p)}', \\\n" for i, p in enumerate(sorted(ranked)))
 script = f"""
 set terminal pngcairo size 1000,420 font ',10'
 set output '{os.path.join(out, name + '.png')}'

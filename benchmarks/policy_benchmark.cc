@@ -16,6 +16,11 @@
 //   batch-1 step (all weights, once per frame).
 // BM_PolicyStep/<kind>_avx512bf16: the step with bfloat16 weights (opt-in
 //   serving precision, --weights=bf16).
+// BM_PolicyStep/<kind>_int16[_rank...]: the 16-bit fixed-point step
+//   (--weights=int16), exact or low rank.
+// BM_Int16Peak: the core's vpmaddwd + vpaddd rate, 12 independent int32
+//   accumulators in registers, as GOP/s (2 per multiply-add, as GFLOP/s):
+//   the compute floor of the int16 step.
 // Counters: us/frame and GFLOP/s (2 x multiply-adds of the network).
 //
 //   build/benchmarks/policy_benchmark --benchmark_counters_tabular=true
@@ -71,6 +76,11 @@ void BM_PolicyStep(benchmark::State& state, const std::string& kind, PackedMlp::
   std::shared_ptr<const LowLevelPolicy> p = Load(kind, kernel, precision, low_rank);
   if (!p) {
     state.SkipWithError(("no default model at " UNDRIVEN_MODELS_DIR "/" + kind).c_str());
+    return;
+  }
+  if (p->precision() != precision) {
+    state.SkipWithError(
+        (std::string("this CPU does not run ") + PackedMlp::PrecisionName(precision)).c_str());
     return;
   }
   if (kernel != PackedMlp::Kernel::kAuto && p->kernel() != kernel) {
@@ -153,6 +163,41 @@ float FmaChains256(int64_t n) {  // the build's own ISA (AVX2 + FMA)
   float o[8];
   _mm256_storeu_ps(o, s);
   return o[0] + o[7];
+}
+
+// 12 chains of acc += vpmaddwd(w, x) (16 multiply-adds each), the int16
+// kernel's inner loop without its loads. In assembly: with intrinsics the
+// compiler computes the 12 identical products once.
+int MaddChains256(int64_t rounds) {
+#define UNDRIVEN_MADD(i) \
+  "vpmaddwd %%ymm12, %%ymm13, %%ymm14\n\tvpaddd %%ymm14, %%ymm" #i ", %%ymm" #i "\n\t"
+  __asm__ volatile("vpxor %%ymm0, %%ymm0, %%ymm0\n\t" ::: "xmm0");
+  for (int64_t r = 0; r < rounds; ++r) {
+    __asm__ volatile(UNDRIVEN_MADD(0) UNDRIVEN_MADD(1) UNDRIVEN_MADD(2) UNDRIVEN_MADD(3)
+                         UNDRIVEN_MADD(4) UNDRIVEN_MADD(5) UNDRIVEN_MADD(6) UNDRIVEN_MADD(7)
+                             UNDRIVEN_MADD(8) UNDRIVEN_MADD(9) UNDRIVEN_MADD(10) UNDRIVEN_MADD(11)::
+                                 : "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7",
+                                   "xmm8", "xmm9", "xmm10", "xmm11", "xmm14");
+  }
+#undef UNDRIVEN_MADD
+  int out;
+  __asm__ volatile("vmovd %%xmm0, %0\n\tvzeroupper" : "=r"(out)::"xmm0");
+  return out;
+}
+
+void BM_Int16Peak(benchmark::State& state) {
+  if (!PackedMlp::CpuHasAvx2()) {
+    state.SkipWithError("this CPU has no AVX2");
+    return;
+  }
+  constexpr int64_t kRounds = 1 << 16;
+  int sink = 0;
+  for (auto _ : state) {
+    sink += MaddChains256(kRounds);
+    benchmark::DoNotOptimize(sink);
+  }
+  state.counters["GOP/s"] = benchmark::Counter(kRounds * 12.0 * 16 * 2 * 1e-9,
+                                               benchmark::Counter::kIsIterationInvariantRate);
 }
 
 void BM_FmaPeak(benchmark::State& state, int bits) {
@@ -243,6 +288,7 @@ void Batches(benchmark::internal::Benchmark* b) {
 
 BENCHMARK_CAPTURE(BM_FmaPeak, avx2, 256);
 BENCHMARK_CAPTURE(BM_FmaPeak, avx512, 512);
+BENCHMARK(BM_Int16Peak);
 BENCHMARK_CAPTURE(BM_WeightRead, face, std::string("face"));
 BENCHMARK_CAPTURE(BM_WeightRead, body, std::string("body"));
 BENCHMARK_CAPTURE(BM_WeightRead, face_bf16, std::string("face"), Precision::kBf16);
@@ -268,6 +314,13 @@ BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64h96, std::string("face"), Packe
 BENCHMARK_CAPTURE(BM_PolicyStep, face_auto_rank64h64, std::string("face"), PackedMlp::Kernel::kAuto,
                   Precision::kFp32, {.window = 64, .hidden = 64})
     ->Apply(Batches);
+// 16-bit fixed point (--weights=int16), exact and at the low ranks above.
+BENCHMARK_CAPTURE(BM_PolicyStep, face_int16, std::string("face"), PackedMlp::Kernel::kAuto,
+                  Precision::kInt16)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, face_int16_rank64h96, std::string("face"),
+                  PackedMlp::Kernel::kAuto, Precision::kInt16, {.window = 64, .hidden = 96})
+    ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, face, std::string("face"))->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_eigen, std::string("body"), PackedMlp::Kernel::kEigen)
     ->Apply(Batches);
@@ -282,6 +335,12 @@ BENCHMARK_CAPTURE(BM_PolicyStep, body_auto, std::string("body"), PackedMlp::Kern
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_PolicyStep, body_auto_rank128, std::string("body"), PackedMlp::Kernel::kAuto,
                   Precision::kFp32, {.window = 128})
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_int16, std::string("body"), PackedMlp::Kernel::kAuto,
+                  Precision::kInt16)
+    ->Apply(Batches);
+BENCHMARK_CAPTURE(BM_PolicyStep, body_int16_rank128, std::string("body"), PackedMlp::Kernel::kAuto,
+                  Precision::kInt16, {.window = 128})
     ->Apply(Batches);
 BENCHMARK_CAPTURE(BM_Floor, body, std::string("body"))->Apply(Batches);
 

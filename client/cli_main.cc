@@ -756,12 +756,13 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->default_top_k(), info->default_temperature(),
       info->default_ar_segments() == "clip" ? "the policy's clip" : "the data's",
       absl::StrJoin(info->token_sources(), ", ").c_str());
-  std::printf("step: %s, %lld multiply-adds per frame\n",
+  std::printf("step: %s, %s, %lld multiply-adds per frame\n",
               info->window_rank() == 0 && info->hidden_rank() == 0
                   ? "exact"
                   : absl::StrCat("low rank (window rank ", info->window_rank(), ", hidden rank ",
                                  info->hidden_rank(), ")")
                         .c_str(),
+              info->step_precision().empty() ? "fp32" : info->step_precision().c_str(),
               static_cast<long long>(info->step_macs_per_frame()));
   return absl::OkStatus();
 }

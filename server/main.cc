@@ -85,9 +85,10 @@ ABSL_FLAG(std::string, kernel, "auto",
           "the policy step's inference kernel: auto (AVX-512 where the CPU has it, else AVX2 + "
           "FMA, else Eigen), avx512, avx2 or eigen (a kernel this CPU cannot run is an error)");
 ABSL_FLAG(std::string, weights, "fp32",
-          "precision of the policies' step weights: fp32, or bf16 (half the bytes per small batch, "
-          "relative "
-          "weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says)");
+          "precision of the policies' step: fp32; bf16 weights (half the bytes per small batch, "
+          "relative weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says); or "
+          "int16 (16-bit fixed-point weights and layer inputs, exact int32 sums: 1.4-1.8x the "
+          "fp32 step's frames per second on AVX2 CPUs, fp32 on CPUs without AVX2)");
 ABSL_FLAG(std::string, window_rank, "0",
           "0: the exact step; R > 0: the policies' past-frame window enters the first layer "
           "through R directions (fewer multiply-adds per frame, an approximation whose FD cost "
@@ -201,8 +202,9 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
       step_threads > 0 ? step_threads : (std::thread::hardware_concurrency() >= 2 ? 2 : 1);
   so.engine.tick_interval = absl::Microseconds(static_cast<int64_t>(tick * 1000));
   const std::string weights = absl::GetFlag(FLAGS_weights);
-  if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
-  so.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16", "int16"}); !s.ok())
+    return s;
+  so.weights = *PackedMlp::PrecisionFromName(weights);
   const std::string kernel = absl::GetFlag(FLAGS_kernel);
   if (absl::Status s = CheckChoice("kernel", kernel, {"auto", "avx512", "avx2", "eigen"}); !s.ok())
     return s;

@@ -660,6 +660,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
     resp->set_window_rank(p->window_rank());
     resp->set_hidden_rank(p->hidden_rank());
     resp->set_step_macs_per_frame(p->StepMacsPerFrame());
+    resp->set_step_precision(PackedMlp::PrecisionName(p->precision()));
   }
   for (TokenSourceKind k : model.SupportedTokenSources())
     resp->add_token_sources(TokenSourceKindName(k));

@@ -140,6 +140,133 @@ TEST_F(PackedMlpTest, Bf16WeightsComputeTheRoundedNetworkInFp32) {
   }
 }
 
+// The fixed-point network computed layer by layer from Int16Reference (the
+// definition), each layer's activation applied in fp32.
+Eigen::MatrixXf Int16Forward(const Mlp& mlp, const Eigen::MatrixXf& x,
+                             const Eigen::MatrixXf* first_bias = nullptr) {
+  Eigen::MatrixXf h = x;
+  for (int l = 0; l < mlp.num_layers(); ++l) {
+    const Eigen::VectorXf b = mlp.bias(l).col(0);
+    Eigen::MatrixXf y = PackedMlp::Int16Reference(mlp.weight(l), b, h);
+    if (l == 0 && first_bias != nullptr) {  // the column's bias instead of the layer's
+      y.colwise() -= b;
+      y += first_bias->leftCols(x.cols());
+    }
+    Activate(l + 1 == mlp.num_layers() ? mlp.output_activation() : mlp.hidden_activation(), y);
+    h = std::move(y);
+  }
+  return h;
+}
+
+TEST(PackedMlp, Int16LevelsNeverOverflowAnInt32Sum) {
+  for (int in : {1, 2, 3, 7, 16, 61, 64, 80, 256, 257, 581, 1256, 4096, 100000}) {
+    int qa = 0, qw = 0;
+    PackedMlp::Int16Levels(in, &qa, &qw);
+    SCOPED_TRACE(in);
+    EXPECT_LE(qa, 32767);
+    EXPECT_LE(qw, 32767);
+    EXPECT_LT(static_cast<int64_t>(in) * qa * qw, int64_t{1} << 31);  // a worst-case sum fits
+    // ... and with one more bit for either it might not: the levels are as fine as that allows.
+    if (qa < 32767) {
+      EXPECT_GE(static_cast<int64_t>(in) * (2 * qa + 1) * qw, int64_t{1} << 30);
+    }
+  }
+  int qa = 0, qw = 0;
+  PackedMlp::Int16Levels(581, &qa, &qw);  // the face's first layer
+  EXPECT_EQ(qa, 1023);
+  EXPECT_EQ(qw, 2047);
+  EXPECT_EQ(PackedMlp::PrecisionFromName("int16"), PackedMlp::Precision::kInt16);
+  EXPECT_FALSE(PackedMlp::PrecisionFromName("int8").has_value());
+}
+
+TEST(PackedMlp, Int16ReferenceIsTheFixedPointDefinition) {
+  // A 1 x 3 layer worked by hand: qa = qw = 8191 for 3 inputs (3 * 8191 *
+  // 16383 < 2^31 is 14 / 15 bits; Int16Levels says which) — check against
+  // the definition with those levels.
+  int qa = 0, qw = 0;
+  PackedMlp::Int16Levels(3, &qa, &qw);
+  Eigen::MatrixXf w(1, 3);
+  w << 0.5f, -0.25f, 0.125f;
+  Eigen::VectorXf b(1);
+  b << 1.0f;
+  Eigen::MatrixXf x(3, 1);
+  x << 2.0f, 1.0f, -0.3f;
+  const float sw = 0.5f / qw, sx = 2.0f / qa;
+  const int64_t sum = static_cast<int64_t>(qw) * qa +
+                      static_cast<int64_t>(std::nearbyint(-0.25f / sw)) *
+                          static_cast<int64_t>(std::nearbyint(1.0f * (qa / 2.0f))) +
+                      static_cast<int64_t>(std::nearbyint(0.125f / sw)) *
+                          static_cast<int64_t>(std::nearbyint(-0.3f * (qa / 2.0f)));
+  const Eigen::MatrixXf y = PackedMlp::Int16Reference(w, b, x);
+  EXPECT_FLOAT_EQ(y(0, 0), static_cast<float>(sum) * (sw * sx) + 1.0f);
+  EXPECT_NEAR(y(0, 0), 0.5f * 2 - 0.25f - 0.125f * 0.3f + 1.0f, 1e-3f);
+  // A zero column gives the bias.
+  EXPECT_EQ(PackedMlp::Int16Reference(w, b, Eigen::MatrixXf::Zero(3, 1))(0, 0), 1.0f);
+}
+
+TEST_F(PackedMlpTest, Int16ComputesTheFixedPointNetwork) {
+  if (!PackedMlp::CpuHasAvx2()) GTEST_SKIP() << "int16 needs the AVX2 kernel";
+  Rng rng(21);
+  const std::vector<std::vector<int>> shapes = {{5, 16, 4}, {581, 256, 256, 61}, {37, 33, 31, 17},
+                                                {3, 1},     {64, 48, 136},       {9, 7, 40, 25}};
+  for (const auto& sizes : shapes) {
+    Mlp mlp(sizes, Activation::kRelu, Activation::kTanh, &rng);
+    RandomizeBiases(&mlp);
+    for (PackedMlp::Kernel kernel : PackedKernels()) {
+      PackedMlp packed(mlp, kernel, PackedMlp::Precision::kInt16);
+      ASSERT_EQ(packed.precision(), PackedMlp::Precision::kInt16);
+      ASSERT_EQ(packed.kernel(), PackedMlp::Kernel::kAvx2) << "int16 is the AVX2 kernel";
+      Mlp::Workspace ws;
+      for (int b : {1, 2, 3, 5, 6, 7, 11, 12, 13, 47, 48, 49, 100, 129, 300}) {
+        SCOPED_TRACE(testing::Message()
+                     << "shape " << sizes.front() << "->" << sizes.back() << " batch " << b);
+        Eigen::MatrixXf x = Eigen::MatrixXf::Random(mlp.in_dim(), b) * 3.0f;
+        x.col(0).setZero();  // a zero column: its scale is 0
+        const Eigen::MatrixXf got = packed.Infer(x, &ws);
+        const Eigen::MatrixXf want = Int16Forward(mlp, x);
+        // Exact integer sums; only the float epilogue may round differently
+        // (one ulp can move a later layer's quantised input by one step).
+        EXPECT_LE((got - want).cwiseAbs().maxCoeff(),
+                  1e-4f * std::max(1.0f, want.cwiseAbs().maxCoeff()));
+        // And close to fp32: half a step per weight and input.
+        Mlp::Cache cache;
+        const Eigen::MatrixXf exact = mlp.Forward(x, &cache);
+        EXPECT_LE((got - exact).cwiseAbs().maxCoeff(),
+                  1e-2f * std::max(1.0f, exact.cwiseAbs().maxCoeff()));
+      }
+    }
+  }
+}
+
+TEST_F(PackedMlpTest, Int16PerColumnBiasAndActivations) {
+  if (!PackedMlp::CpuHasAvx2()) GTEST_SKIP() << "int16 needs the AVX2 kernel";
+  for (Activation act :
+       {Activation::kIdentity, Activation::kRelu, Activation::kTanh, Activation::kElu}) {
+    Rng rng(22);
+    Mlp mlp({21, 40, 33, 5}, act, Activation::kIdentity, &rng);
+    RandomizeBiases(&mlp);
+    PackedMlp packed(mlp, PackedMlp::Kernel::kAuto, PackedMlp::Precision::kInt16);
+    for (int b : {1, 4, 11}) {
+      SCOPED_TRACE(testing::Message() << ActivationName(act) << " batch " << b);
+      const Eigen::MatrixXf x = Eigen::MatrixXf::Random(21, b);
+      const Eigen::MatrixXf bias = Eigen::MatrixXf::Random(40, b + 3);
+      Mlp::Workspace ws;
+      const Eigen::MatrixXf got = packed.Infer(x, &ws, &bias);
+      // (Elu's exp may round one ulp apart in the two paths, which can move a
+      // later layer's quantised input by one step.)
+      EXPECT_LE((got - Int16Forward(mlp, x, &bias)).cwiseAbs().maxCoeff(), 1e-3f);
+    }
+  }
+}
+
+TEST(PackedMlp, Int16NeedsAnAvx2Cpu) {
+  Rng rng(23);
+  Mlp mlp({12, 32, 7}, Activation::kRelu, Activation::kTanh, &rng);
+  PackedMlp eigen(mlp, PackedMlp::Kernel::kEigen, PackedMlp::Precision::kInt16);
+  EXPECT_EQ(eigen.precision(), PackedMlp::Precision::kFp32) << "the Eigen path is fp32 only";
+  EXPECT_EQ(eigen.kernel(), PackedMlp::Kernel::kEigen);
+}
+
 TEST_F(PackedMlpTest, PerColumnFirstLayerBias) {
   Rng rng(13);
   Mlp mlp({21, 40, 33, 5}, Activation::kRelu, Activation::kIdentity, &rng);

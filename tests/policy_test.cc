@@ -234,6 +234,58 @@ TEST(LowLevelPolicy, ServingKernelStepsLikeTheEigenPath) {
   }
 }
 
+TEST(LowLevelPolicy, AnInt16StepStaysNearTheFp32StepOverARollout) {
+  // --weights=int16: the exact and the low-rank step, each in 16-bit fixed
+  // point, against their fp32 form from the same states over 200 frames
+  // (the rollout feeds each step's frames back: errors must not grow).
+  if (!PackedMlp::CpuHasAvx2()) GTEST_SKIP() << "int16 needs the AVX2 kernel";
+  Rng rng(17);
+  auto vq = UntrainedVqVae(&rng);
+  PolicyConfig pc = SmallPolicy();
+  Mlp net = MakePolicyNet(pc, &rng);
+  const Eigen::VectorXf bound = Eigen::VectorXf::Constant(3, 0.3f);
+  for (int rank : {0, 3}) {
+    SCOPED_TRACE(rank);
+    const LowLevelPolicy::LowRank lr{.window = rank};
+    LowLevelPolicy ref(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2),
+                       Eigen::VectorXf::Constant(3, 2), PackedMlp::Kernel::kAuto,
+                       PackedMlp::Precision::kFp32, lr);
+    LowLevelPolicy q(pc, vq, net, bound, Eigen::VectorXf::Constant(3, -2),
+                     Eigen::VectorXf::Constant(3, 2), PackedMlp::Kernel::kAuto,
+                     PackedMlp::Precision::kInt16, lr);
+    ASSERT_EQ(q.precision(), PackedMlp::Precision::kInt16);
+    ASSERT_EQ(q.window_rank(), rank);
+    std::vector<PolicyState> a, b;
+    for (int i = 0; i < 13; ++i) {
+      a.push_back(ref.NewState(40 + i, i % 8, {}));
+      b.push_back(ref.NewState(40 + i, i % 8, {}));
+    }
+    std::vector<PolicyState*> pa, pb;
+    for (int i = 0; i < 13; ++i) {
+      pa.push_back(&a[i]);
+      pb.push_back(&b[i]);
+    }
+    LowLevelPolicy::Workspace wa, wb;
+    Eigen::MatrixXf oa(3, 13), ob(3, 13);
+    double worst = 0, moved = 0;
+    for (int t = 0; t < 200; ++t) {
+      if (t % 20 == 0) {
+        for (int i = 0; i < 13; ++i) a[i].token = b[i].token = (i + t / 20) % 8;
+      }
+      const Eigen::MatrixXf before = oa;
+      ref.Step(pa, &wa, &oa);
+      q.Step(pb, &wb, &ob);
+      worst = std::max(worst, static_cast<double>((oa - ob).cwiseAbs().maxCoeff()));
+      if (t > 0) moved += (oa - before).cwiseAbs().sum();
+    }
+    // Frames live in [-2.1, 2.1]; fixed point is off by ~1e-3 of a layer's
+    // largest value per step.
+    EXPECT_LT(worst, 0.05) << "int16 frames stay near the fp32 ones";
+    EXPECT_GT(worst, 0) << "int16 is a different computation, not the fp32 one";
+    EXPECT_GT(moved, 1.0) << "frames that move, so the comparison means something";
+  }
+}
+
 TEST(LowLevelPolicy, ALargeBatchStepsInChunksLikeSmallOnes) {
   // Step walks a large batch in chunks; every session's frame must be the one
   // it makes in a batch of its own (the chunks write their own columns).

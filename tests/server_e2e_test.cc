@@ -519,6 +519,48 @@ TEST(LowRankStep, ModelInfoNamesTheServersRanks) {
   // (one hidden layer): exact 18 x 16 + 16 x 4; window rank 6: 16 x 6 + 8 x 16 + 16 x 4.
   EXPECT_EQ(exact->step_macs_per_frame(), 18 * 16 + 16 * 4);
   EXPECT_EQ(low->step_macs_per_frame(), 16 * 6 + 8 * 16 + 16 * 4);
+  EXPECT_EQ(exact->step_precision(), "fp32");
+  server.Shutdown(absl::ZeroDuration());
+}
+
+// --weights=int16 shows in GetModelInfo (where the CPU runs it) and streams.
+TEST(Int16Step, ModelInfoNamesThePrecisionAndFramesStream) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
+  o.models = {"face"};
+  o.weights = PackedMlp::Precision::kInt16;
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  MotionClient client(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", *port), grpc::InsecureChannelCredentials()));
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo("face");
+  ASSERT_TRUE(info.ok()) << info.status();
+  EXPECT_EQ(info->step_precision(), PackedMlp::CpuHasAvx2() ? "int16" : "fp32");
+  v1::CreateSessionRequest req;
+  req.set_mode(v1::MODE_AUTO_RANDOM);
+  req.set_unpaced(true);
+  req.set_seed(3);
+  absl::StatusOr<v1::CreateSessionResponse> session = client.CreateSession(req);
+  ASSERT_TRUE(session.ok()) << session.status();
+  std::vector<float> values;
+  size_t frames = 0;
+  const absl::Status read = client.Subscribe(
+      session->session_id(), [](const v1::StreamHeader&) {},
+      [&](const v1::FrameChunk& ch) {
+        values.insert(values.end(), ch.values().begin(), ch.values().end());
+        frames += ch.time_codes_size();
+        return frames < 20;
+      });
+  ASSERT_GE(frames, 20u) << read;
+  ASSERT_EQ(values.size(), frames * static_cast<size_t>(info->dim()));
+  double moved = 0;
+  for (size_t i = info->dim(); i < values.size(); ++i) {
+    EXPECT_TRUE(std::isfinite(values[i]));
+    moved += std::abs(values[i] - values[i - info->dim()]);
+  }
+  EXPECT_GT(moved, 0) << "the int16 step moves the character";
   server.Shutdown(absl::ZeroDuration());
 }
 

@@ -291,6 +291,22 @@ TEST_F(EngineTest, Bf16WeightsServeFramesCloseToFp32) {
   EXPECT_LT(diff, 0.05) << "one step with bf16 weights stays near the fp32 step";
 }
 
+TEST_F(EngineTest, Int16ServesFramesCloseToFp32) {
+  // --weights=int16: every version loads with the fixed-point step (AVX2
+  // CPUs); sessions with the same seed make nearly the same frames.
+  ModelManager fp32(ModelManagerOptions{dir_.path(), {"face"}}, nullptr);
+  ModelManager q(ModelManagerOptions{dir_.path(), {"face"}, PackedMlp::Precision::kInt16}, nullptr);
+  fp32.LoadNow();
+  q.LoadNow();
+  ASSERT_TRUE(fp32.Get("face") && q.Get("face"));
+  EXPECT_EQ(q.Get("face")->model->policy()->precision(),
+            PackedMlp::CpuHasAvx2() ? PackedMlp::Precision::kInt16 : PackedMlp::Precision::kFp32);
+  const Taken a = UnpacedFrames(&fp32, 7, 30), b = UnpacedFrames(&q, 7, 30);
+  ASSERT_EQ(a.values.size(), 30u);
+  ASSERT_EQ(b.values.size(), 30u);
+  EXPECT_LT(MaxDiff(a, b), 0.05) << "30 int16 steps stay near the fp32 ones";
+}
+
 TEST_F(EngineTest, TheKernelOptionPicksTheStepsKernelWithTheSameFrames) {
   // --kernel: every version loads with the asked kernel; sessions with the
   // same seed make the same frames (up to float summation order).

@@ -175,7 +175,8 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   EXPECT_NE(r.output.find("unknown command 'dance'"), std::string::npos) << r.output;
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --weights=fp16");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--weights=fp16: must be fp32 or bf16"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--weights=fp16: must be fp32, bf16 or int16"), std::string::npos)
+      << r.output;
   r = RunCommand(std::string(UNDRIVEN_SERVER_BIN) + " --window_rank=face:64,-3");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--window_rank=face:64,-3: '-3' is not R or MODEL:R with R >= 0"),
@@ -511,7 +512,7 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
                           ", token lengths: " + lengths + ";"),
             std::string::npos)
       << r.output;
-  EXPECT_NE(r.output.find("step: exact, "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step: exact, fp32, "), std::string::npos) << r.output;
   const std::string shown = source == "uniform"          ? "uniform random tokens"
                             : source == "data_frequency" ? "data-frequency random tokens"
                                                          : "autoregressive tokens";

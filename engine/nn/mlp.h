@@ -18,6 +18,7 @@
 #ifndef UNDRIVEN_ENGINE_NN_MLP_H_
 #define UNDRIVEN_ENGINE_NN_MLP_H_
 
+#include <cstdint>
 #include <map>
 #include <string>
 #include <vector>
@@ -58,6 +59,10 @@ class Mlp {
   struct Workspace {
     std::vector<Eigen::MatrixXf> buffers;  // one per layer, out x capacity
     int capacity = 0;
+    // PackedMlp's 16-bit fixed-point kernel: a layer input's integers and
+    // each column's scale.
+    std::vector<int16_t> quantized;
+    std::vector<float> scales;
   };
 
   Mlp() = default;

@@ -57,7 +57,8 @@ ABSL_FLAG(int, long, 20000, "frames of each long run for drift and periodicity (
 ABSL_FLAG(int, long_seqs, 4, "long runs per method");
 ABSL_FLAG(std::string, figures, "", "folder for the figures (empty: none)");
 ABSL_FLAG(std::string, figure_feature, "", "the feature the figures show (empty: the first)");
-ABSL_FLAG(std::string, weights, "fp32", "the policies' step weights: fp32 or bf16");
+ABSL_FLAG(std::string, weights, "fp32",
+          "the policies' step precision (undriven-server --weights): fp32, bf16 or int16");
 ABSL_FLAG(int, window_rank, 0,
           "the policies' low-rank window (undriven-server --window_rank; 0: the exact step)");
 ABSL_FLAG(int, hidden_rank, 0,
@@ -124,8 +125,9 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.figures = absl::GetFlag(FLAGS_figures);
   o.figure_feature = absl::GetFlag(FLAGS_figure_feature);
   const std::string weights = absl::GetFlag(FLAGS_weights);
-  if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16"}); !s.ok()) return s;
-  o.weights = weights == "bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  if (absl::Status s = CheckChoice("weights", weights, {"fp32", "bf16", "int16"}); !s.ok())
+    return s;
+  o.weights = *PackedMlp::PrecisionFromName(weights);
   o.low_rank.window = absl::GetFlag(FLAGS_window_rank);
   o.low_rank.hidden = absl::GetFlag(FLAGS_hidden_rank);
   if (o.low_rank.window < 0 || o.low_rank.hidden < 0)
@@ -426,9 +428,11 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions&
   if (!m.ok())
     return absl::Status(m.status().code(), absl::StrCat(l->path, ": ", m.status().message()));
   if (const LowLevelPolicy* p = (*m)->policy().get();
-      p && (p->window_rank() > 0 || p->hidden_rank() > 0)) {
-    std::fprintf(stderr, "%s: %s (%lld multiply-adds per frame)\n", l->path.c_str(),
-                 DescribeLowRank(*p).c_str(), static_cast<long long>(p->StepMacsPerFrame()));
+      p && (p->window_rank() > 0 || p->hidden_rank() > 0 ||
+            p->precision() != PackedMlp::Precision::kFp32)) {
+    std::fprintf(stderr, "%s: %s, %s (%lld multiply-adds per frame)\n", l->path.c_str(),
+                 DescribeLowRank(*p).c_str(), PackedMlp::PrecisionName(p->precision()),
+                 static_cast<long long>(p->StepMacsPerFrame()));
   }
   return m;
 }
