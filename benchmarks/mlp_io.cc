@@ -21,7 +21,11 @@
 // whole serving step (kernel "step": LowLevelPolicy::Step — input assembly,
 // the first layer's token part from its per-token table, the network, bound,
 // range guard and window update) the same way, with fp32 weights ("step")
-// and, on AVX-512 CPUs, bfloat16 weights ("step-bf16", --weights=bf16).
+// and, on AVX-512 CPUs, bfloat16 weights ("step-bf16", --weights=bf16); on
+// AVX2 CPUs the 16-bit fixed-point network and step too ("avx2int16",
+// "step-int16", --weights=int16; with a low rank "lowrank-int16" and
+// "step-lowrank-int16"). `apply` takes kernel "int16", `apply-step`
+// --weights=int16.
 #include <atomic>
 #include <chrono>
 #include <cstdio>
@@ -90,16 +94,19 @@ double BestUsPerFrameTwoThreads(int batch, F run) {
 
 ABSL_FLAG(int, window_rank, 0, "the low-rank step's window rank (dump, apply-step, time)");
 ABSL_FLAG(int, hidden_rank, 0, "the low-rank step's hidden rank (dump, apply-step, time)");
+ABSL_FLAG(std::string, weights, "fp32", "apply-step's precision: fp32 or int16");
 
 namespace undriven {
 namespace {
 
 constexpr char kUsage[] =
     "undriven-mlp-io: runs a checkpoint's policy network (for benchmarks/torch_compare.py).\n"
-    "usage: undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH [eigen|avx512|avx512bf16|auto]\n"
+    "usage: undriven-mlp-io CKPT apply IN.f32 OUT.f32 BATCH "
+    "[eigen|avx512|avx512bf16|avx2|int16|auto]\n"
     "       undriven-mlp-io CKPT time BATCH... [--window_rank=R --hidden_rank=R]\n"
     "       undriven-mlp-io CKPT dump DIR --window_rank=R [--hidden_rank=R]\n"
-    "       undriven-mlp-io CKPT apply-step IN.f32 IDS.i32 OUT.f32 BATCH [--window_rank=R ...]";
+    "       undriven-mlp-io CKPT apply-step IN.f32 IDS.i32 OUT.f32 BATCH [--window_rank=R ...] "
+    "[--weights=int16]";
 
 absl::StatusOr<int> ParseBatch(const std::string& text) {
   int b = 0;
@@ -115,15 +122,18 @@ absl::Status Apply(const Mlp& net, const std::vector<std::string>& args) {
   if (!batch.ok()) return batch.status();
   const std::string kname = args.size() == 6 ? args[5] : "auto";
   if (absl::Status s =
-          CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "avx2", "auto"});
+          CheckChoice("kernel", kname, {"eigen", "avx512", "avx512bf16", "avx2", "int16", "auto"});
       !s.ok())
     return s;
-  const PackedMlp::Kernel kernel =
-      kname == "avx512bf16" ? PackedMlp::Kernel::kAvx512 : *PackedMlp::KernelFromName(kname);
-  const PackedMlp::Precision precision =
-      kname == "avx512bf16" ? PackedMlp::Precision::kBf16 : PackedMlp::Precision::kFp32;
+  const PackedMlp::Kernel kernel = kname == "avx512bf16" ? PackedMlp::Kernel::kAvx512
+                                   : kname == "int16"    ? PackedMlp::Kernel::kAvx2
+                                                         : *PackedMlp::KernelFromName(kname);
+  const PackedMlp::Precision precision = kname == "avx512bf16" ? PackedMlp::Precision::kBf16
+                                         : kname == "int16"    ? PackedMlp::Precision::kInt16
+                                                               : PackedMlp::Precision::kFp32;
   PackedMlp packed(net, kernel, precision);
-  if (kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) {
+  if ((kernel != PackedMlp::Kernel::kAuto && packed.kernel() != kernel) ||
+      packed.precision() != precision) {
     return absl::FailedPreconditionError("this CPU cannot run the " + kname + " kernel");
   }
   Eigen::MatrixXf x(net.in_dim(), *batch);
@@ -201,7 +211,7 @@ absl::Status ApplyStep(const LowLevelPolicy& p, const std::vector<std::string>& 
 
 // `time` (low rank): StepNetwork alone and the whole low-rank step, on one
 // thread and on two.
-void TimeLowRank(const MotionModel& m, const std::vector<int>& batches) {
+void TimeLowRank(const MotionModel& m, const std::vector<int>& batches, const char* precision) {
   const LowLevelPolicy& p = *m.policy();
   const int rows = p.config().dim * p.config().window + p.config().noise_dim;
   for (const int batch : batches) {
@@ -231,14 +241,35 @@ void TimeLowRank(const MotionModel& m, const std::vector<int>& batches) {
       };
       auto step = [&](int t) { p.Step(ptrs[t], &sws[t], &outs[t]); };
       const char* suffix = threads == 2 ? "-2t" : "";
-      std::printf("%d lowrank%s %.4f\n", batch, suffix,
+      std::printf("%d lowrank%s%s %.4f\n", batch, precision, suffix,
                   threads == 1 ? BestUsPerFrame(batch, [&] { net(0); })
                                : BestUsPerFrameTwoThreads(batch, net));
-      std::printf("%d step-lowrank%s %.4f\n", batch, suffix,
+      std::printf("%d step-lowrank%s%s %.4f\n", batch, precision, suffix,
                   threads == 1 ? BestUsPerFrame(batch, [&] { step(0); })
                                : BestUsPerFrameTwoThreads(batch, step));
     }
   }
+}
+
+// The whole step on two threads, each half of the batch with its own
+// workspace: "NAME-2t".
+void TimeStepTwoThreads(const MotionModel& m, int batch, const std::string& name) {
+  const LowLevelPolicy& p = *m.policy();
+  std::vector<PolicyState> states[2];
+  std::vector<PolicyState*> ptrs[2];
+  LowLevelPolicy::Workspace sws[2];
+  Eigen::MatrixXf outs[2];
+  for (int t = 0; t < 2; ++t) {
+    const int half = t == 0 ? batch / 2 : batch - batch / 2;
+    for (int b = 0; b < half; ++b)
+      states[t].push_back(p.NewState(t * batch + b + 1, b % m.codebook_size(), {}));
+    for (PolicyState& s : states[t]) ptrs[t].push_back(&s);
+    outs[t].resize(p.config().dim, half);
+    p.Step(ptrs[t], &sws[t], &outs[t]);
+  }
+  const double step2 =
+      BestUsPerFrameTwoThreads(batch, [&](int t) { p.Step(ptrs[t], &sws[t], &outs[t]); });
+  std::printf("%d %s-2t %.4f\n", batch, name.c_str(), step2);
 }
 
 // `time`: each kernel's network inference, then the whole serving step.
@@ -247,19 +278,27 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
   const Mlp& net = policy.net();
   std::vector<PackedMlp> kernels = {PackedMlp(net, PackedMlp::Kernel::kEigen)};
   std::vector<std::pair<std::string, std::shared_ptr<const MotionModel>>> steps;
-  for (PackedMlp::Precision p : {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16}) {
+  for (PackedMlp::Precision p :
+       {PackedMlp::Precision::kFp32, PackedMlp::Precision::kBf16, PackedMlp::Precision::kInt16}) {
     if (p == PackedMlp::Precision::kBf16 && !PackedMlp::CpuHasAvx512()) continue;
+    if (p == PackedMlp::Precision::kInt16 && !PackedMlp::CpuHasAvx2()) continue;
     absl::StatusOr<std::shared_ptr<const MotionModel>> m =
         LoadMotionModel(c, {.weights = p, .require_policy = true});
     if (!m.ok()) return m.status();
-    steps.emplace_back(p == PackedMlp::Precision::kBf16 ? "step-bf16" : "step", *m);
+    steps.emplace_back(p == PackedMlp::Precision::kFp32
+                           ? "step"
+                           : absl::StrCat("step-", PackedMlp::PrecisionName(p)),
+                       *m);
   }
   // The serving kernel (kAuto's choice) second: the two-thread lines use it.
   if (PackedMlp::CpuHasAvx512()) {
     kernels.emplace_back(net, PackedMlp::Kernel::kAvx512);
     kernels.emplace_back(net, PackedMlp::Kernel::kAvx512, PackedMlp::Precision::kBf16);
   }
-  if (PackedMlp::CpuHasAvx2()) kernels.emplace_back(net, PackedMlp::Kernel::kAvx2);
+  if (PackedMlp::CpuHasAvx2()) {
+    kernels.emplace_back(net, PackedMlp::Kernel::kAvx2);
+    kernels.emplace_back(net, PackedMlp::Kernel::kAvx2, PackedMlp::Precision::kInt16);
+  }
   for (const int batch : batches) {
     for (const PackedMlp& packed : kernels) {
       Eigen::MatrixXf x = Eigen::MatrixXf::Random(net.in_dim(), batch);
@@ -269,7 +308,10 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
       const double best = BestUsPerFrame(batch, [&] { sink += packed.Infer(x, &ws)(0, 0); });
       if (sink == 12345.678f) std::printf(" ");
       std::printf("%d %s%s %.4f\n", batch, PackedMlp::KernelName(packed.kernel()),
-                  packed.precision() == PackedMlp::Precision::kBf16 ? "bf16" : "", best);
+                  packed.precision() == PackedMlp::Precision::kFp32
+                      ? ""
+                      : PackedMlp::PrecisionName(packed.precision()),
+                  best);
     }
     for (const auto& [name, model] : steps) {
       const LowLevelPolicy& p = *model->policy();
@@ -285,36 +327,31 @@ absl::Status Time(const Checkpoint& c, const LowLevelPolicy& policy,
       std::printf("%d %s %.4f\n", batch, name.c_str(), best);
     }
     if (batch < 2) continue;
-    // Two threads: the serving kernel's network and the fp32 step, each half
-    // of the batch on its own thread with its own workspace.
-    const PackedMlp& serving = kernels.size() > 1 ? kernels[1] : kernels[0];
+    // Two threads: the serving kernel's network and the fp32 step (and the
+    // int16 ones), each half of the batch on its own thread with its own
+    // workspace.
+    std::vector<const PackedMlp*> two = {kernels.size() > 1 ? &kernels[1] : &kernels[0]};
+    for (const PackedMlp& k : kernels)
+      if (k.precision() == PackedMlp::Precision::kInt16) two.push_back(&k);
     Eigen::MatrixXf xs[2] = {Eigen::MatrixXf::Random(net.in_dim(), batch / 2),
                              Eigen::MatrixXf::Random(net.in_dim(), batch - batch / 2)};
     Mlp::Workspace wss[2];
     net.Reserve(batch, &wss[0]);
     net.Reserve(batch, &wss[1]);
     std::atomic<float> sink{0};
-    const double net2 = BestUsPerFrameTwoThreads(batch, [&](int t) {
-      sink.store(serving.Infer(xs[t], &wss[t])(0, 0), std::memory_order_relaxed);
-    });
-    std::printf("%d %s-2t %.4f\n", batch, PackedMlp::KernelName(serving.kernel()), net2);
-    const LowLevelPolicy& p = *steps[0].second->policy();
-    std::vector<PolicyState> states[2];
-    std::vector<PolicyState*> ptrs[2];
-    LowLevelPolicy::Workspace sws[2];
-    Eigen::MatrixXf outs[2];
-    for (int t = 0; t < 2; ++t) {
-      const int half = t == 0 ? batch / 2 : batch - batch / 2;
-      for (int b = 0; b < half; ++b)
-        states[t].push_back(
-            p.NewState(t * batch + b + 1, b % steps[0].second->codebook_size(), {}));
-      for (PolicyState& s : states[t]) ptrs[t].push_back(&s);
-      outs[t].resize(p.config().dim, half);
-      p.Step(ptrs[t], &sws[t], &outs[t]);
+    for (const PackedMlp* serving : two) {
+      const double net2 = BestUsPerFrameTwoThreads(batch, [&](int t) {
+        sink.store(serving->Infer(xs[t], &wss[t])(0, 0), std::memory_order_relaxed);
+      });
+      std::printf("%d %s%s-2t %.4f\n", batch, PackedMlp::KernelName(serving->kernel()),
+                  serving->precision() == PackedMlp::Precision::kFp32
+                      ? ""
+                      : PackedMlp::PrecisionName(serving->precision()),
+                  net2);
     }
-    const double step2 =
-        BestUsPerFrameTwoThreads(batch, [&](int t) { p.Step(ptrs[t], &sws[t], &outs[t]); });
-    std::printf("%d step-2t %.4f\n", batch, step2);
+    for (const auto& [name, model] : steps) {
+      if (name != "step-bf16") TimeStepTwoThreads(*model, batch, name);
+    }
   }
   return absl::OkStatus();
 }
@@ -336,13 +373,21 @@ absl::Status Run(const std::vector<std::string>& args) {
   if (!m.ok()) return m.status();
   if (apply) return Apply((*m)->policy()->net(), args);
   const PolicyLowRank low_rank = LowRankFromFlags();
+  const std::string weights = absl::GetFlag(FLAGS_weights);
+  if (absl::Status s = CheckChoice("weights", weights, {"fp32", "int16"}); !s.ok()) return s;
+  const bool has_rank = low_rank.window > 0 || low_rank.hidden > 0;
+  if (apply_step) {
+    absl::StatusOr<std::shared_ptr<const MotionModel>> step =
+        LoadMotionModel(*c, {.weights = *PackedMlp::PrecisionFromName(weights),
+                             .low_rank = low_rank,
+                             .require_policy = true});
+    if (!step.ok()) return step.status();
+    return ApplyStep(*(*step)->policy(), args);
+  }
   absl::StatusOr<std::shared_ptr<const MotionModel>> lr =
-      low_rank.window > 0 || low_rank.hidden > 0
-          ? LoadMotionModel(*c, {.low_rank = low_rank, .require_policy = true})
-          : *m;
+      has_rank ? LoadMotionModel(*c, {.low_rank = low_rank, .require_policy = true}) : *m;
   if (!lr.ok()) return lr.status();
   if (dump) return Dump(*(*lr)->policy(), args[2]);
-  if (apply_step) return ApplyStep(*(*lr)->policy(), args);
   std::vector<int> batches;
   for (size_t i = 2; i < args.size(); ++i) {
     absl::StatusOr<int> b = ParseBatch(args[i]);
@@ -350,7 +395,15 @@ absl::Status Run(const std::vector<std::string>& args) {
     batches.push_back(*b);
   }
   if (absl::Status s = Time(*c, *(*m)->policy(), batches); !s.ok()) return s;
-  if (*lr != *m) TimeLowRank(**lr, batches);
+  if (!has_rank) return absl::OkStatus();
+  TimeLowRank(**lr, batches, "");
+  if (PackedMlp::CpuHasAvx2()) {
+    absl::StatusOr<std::shared_ptr<const MotionModel>> q = LoadMotionModel(
+        *c,
+        {.weights = PackedMlp::Precision::kInt16, .low_rank = low_rank, .require_policy = true});
+    if (!q.ok()) return q.status();
+    TimeLowRank(**q, batches, "-int16");
+  }
   return absl::OkStatus();
 }
 

@@ -20,7 +20,16 @@ ONNX graph over the serving input (window and noise as two inputs, so ONNX
 Runtime slices nothing; the token table's rows by Gather), against
 Undriven's StepNetwork ("network") and low-rank Step ("step").
 
+With --weights=int16 Undriven's side is its 16-bit fixed-point network and
+step (undriven-server --weights=int16); the outputs are then checked to
+within the fixed point's error rather than float rounding. With --ort_int8
+ONNX Runtime runs its own 8-bit form of the same graph — each Gemm as
+DynamicQuantizeLinear (uint8 inputs, a scale and zero point per call) +
+MatMulInteger with int8 weights (a scale per output) + the scales and bias
+in float, the form onnxruntime.quantization.quantize_dynamic emits.
+
 usage: onnx_compare.py CKPT MLP_IO_BIN ORT_NODE_MODULES [--window_rank=R] [--hidden_rank=R]
+                       [--weights=int16] [--ort_int8]
   ORT_NODE_MODULES: a node_modules holding onnxruntime-node 1.17.3, installed
   with `npm install --ignore-scripts onnxruntime-node@1.17.3` (its install
   script fetches GPU extras from elsewhere; the CPU library ships in the package).
@@ -110,15 +119,36 @@ async function best(session, name, feed) {
 """
 
 
-def build_onnx(config, tensors, path):
+def dense(nodes, inits, x, w, b, name, out, int8):
+    """out = x w^T + b: a Gemm, or with int8 ONNX Runtime's dynamic 8-bit form."""
+    if not int8:
+        inits += [numpy_helper.from_array(w.astype(np.float32), f"w{name}"),
+                  numpy_helper.from_array(b.astype(np.float32), f"b{name}")]
+        nodes.append(helper.make_node("Gemm", [x, f"w{name}", f"b{name}"], [out], transB=1))
+        return
+    scale = np.abs(w).max(axis=1) / 127.0
+    scale[scale == 0] = 1.0
+    wq = np.clip(np.rint(w / scale[:, None]), -127, 127).astype(np.int8).T  # in x out
+    inits += [numpy_helper.from_array(np.ascontiguousarray(wq), f"wq{name}"),
+              numpy_helper.from_array(scale.astype(np.float32), f"ws{name}"),
+              numpy_helper.from_array(b.astype(np.float32), f"b{name}")]
+    nodes += [
+        helper.make_node("DynamicQuantizeLinear", [x], [f"xq{name}", f"xs{name}", f"xz{name}"]),
+        helper.make_node("MatMulInteger", [f"xq{name}", f"wq{name}", f"xz{name}"], [f"yi{name}"]),
+        helper.make_node("Cast", [f"yi{name}"], [f"yf{name}"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", [f"xs{name}", f"ws{name}"], [f"s{name}"]),
+        helper.make_node("Mul", [f"yf{name}", f"s{name}"], [f"ym{name}"]),
+        helper.make_node("Add", [f"ym{name}", f"b{name}"], [out]),
+    ]
+
+
+def build_onnx(config, tensors, path, int8=False):
     layers = int(config["policy.layers"]) + 1
     inits, nodes = [], []
     prev = "x"
     for l in range(layers):
         w, b = tensors[f"policy.net.{l}.w"], tensors[f"policy.net.{l}.b"][:, 0]
-        inits += [numpy_helper.from_array(w.astype(np.float32), f"w{l}"),
-                  numpy_helper.from_array(b.astype(np.float32), f"b{l}")]
-        nodes.append(helper.make_node("Gemm", [prev, f"w{l}", f"b{l}"], [f"g{l}"], transB=1))
+        dense(nodes, inits, prev, w, b, str(l), f"g{l}", int8)
         out = "y" if l == layers - 1 else f"h{l}"
         nodes.append(helper.make_node("Tanh" if l == layers - 1 else "Relu", [f"g{l}"], [out]))
         prev = out
@@ -154,7 +184,7 @@ def build_identity(spec, path):
     onnx.save(model, path)
 
 
-def build_lowrank_onnx(dump, path):
+def build_lowrank_onnx(dump, path, int8=False):
     """The low-rank step's networks (undriven-mlp-io dump) over the serving
     input: xw (window), xn (noise), ids (tokens; the token table's rows)."""
     man = {}
@@ -181,10 +211,9 @@ def build_lowrank_onnx(dump, path):
         for l, (out, inp) in enumerate(net["shapes"]):
             w = np.fromfile(os.path.join(dump, f"net{i}.{l}.w.f32"), np.float32).reshape(out, inp)
             b = np.fromfile(os.path.join(dump, f"net{i}.{l}.b.f32"), np.float32)
-            inits += [numpy_helper.from_array(w, f"w{i}_{l}"), numpy_helper.from_array(b, f"b{i}_{l}")]
             flops += 2 * w.size
             g = f"g{i}_{l}"
-            nodes.append(helper.make_node("Gemm", [cur, f"w{i}_{l}", f"b{i}_{l}"], [g], transB=1))
+            dense(nodes, inits, cur, w, b, f"{i}_{l}", g, int8)
             if first and l == 0:
                 nodes.append(helper.make_node("Add", [g, "tb"], [g + "t"]))
                 g += "t"
@@ -225,8 +254,16 @@ def time_ours(tool, ckpt, flags):
 def main():
     ckpt, tool, modules = sys.argv[1:4]
     flags = [a for a in sys.argv[4:] if a.startswith("--window_rank=") or a.startswith("--hidden_rank=")]
-    if len(flags) != len(sys.argv[4:]):
-        sys.exit("usage: onnx_compare.py CKPT MLP_IO_BIN ORT_NODE_MODULES [--window_rank=R] [--hidden_rank=R]")
+    weights = "fp32"
+    ort_int8 = False
+    for a in sys.argv[4:]:
+        if a in ("--weights=fp32", "--weights=int16"):
+            weights = a.split("=")[1]
+        elif a == "--ort_int8":
+            ort_int8 = True
+        elif a not in flags:
+            sys.exit("usage: onnx_compare.py CKPT MLP_IO_BIN ORT_NODE_MODULES [--window_rank=R] "
+                     "[--hidden_rank=R] [--weights=int16] [--ort_int8]")
     low_rank = any(int(a.split("=")[1]) > 0 for a in flags)
     config, tensors = read_checkpoint(ckpt)
     rng = np.random.default_rng(1)
@@ -236,7 +273,7 @@ def main():
         yo, ort_out = os.path.join(d, "ours.f32"), os.path.join(d, "ort.f32")
         if low_rank:
             subprocess.run([tool, ckpt, "dump", d] + flags, check=True)
-            spec, man, out_dim, flops = build_lowrank_onnx(d, model)
+            spec, man, out_dim, flops = build_lowrank_onnx(d, model, ort_int8)
             dw, n = man["dim"] * man["window"], man["noise"]
             xw = rng.standard_normal((check_batch, dw)).astype(np.float32)
             xn = rng.standard_normal((check_batch, n)).astype(np.float32)
@@ -247,15 +284,17 @@ def main():
             xi, idi = os.path.join(d, "x.f32"), os.path.join(d, "ids.i32")
             np.concatenate([xw, xn], axis=1).tofile(xi)
             ids.astype(np.int32).tofile(idi)
-            apply = [tool, ckpt, "apply-step", xi, idi, yo, str(check_batch)] + flags
+            apply = [tool, ckpt, "apply-step", xi, idi, yo, str(check_batch),
+                     f"--weights={weights}"] + flags
             desc = (f"low-rank step ({', '.join(a[2:] for a in flags)}): window {dw} + noise {n}"
                     f" -> ... -> {out_dim}")
         else:
-            in_dim, out_dim = build_onnx(config, tensors, model)
+            in_dim, out_dim = build_onnx(config, tensors, model, ort_int8)
             xi = os.path.join(d, "in.f32")
             rng.standard_normal((check_batch, in_dim)).astype(np.float32).tofile(xi)
             spec = [{"name": "x", "type": "float32", "cols": in_dim, "path": xi}]
-            apply = [tool, ckpt, "apply", xi, yo, str(check_batch)]
+            apply = [tool, ckpt, "apply", xi, yo, str(check_batch)] + (
+                ["int16"] if weights == "int16" else [])
             layers = int(config["policy.layers"]) + 1
             flops = sum(2 * tensors[f"policy.net.{l}.w"].size for l in range(layers))
             desc = f"network {in_dim} -> ... -> {out_dim} ({int(config['policy.layers'])} hidden layers)"
@@ -271,14 +310,23 @@ def main():
         a = np.fromfile(yo, dtype=np.float32).reshape(check_batch, out_dim)
         b = np.fromfile(ort_out, dtype=np.float32).reshape(check_batch, out_dim)
         err = float(np.abs(a - b).max())
-    print(f"{desc} ({flops / 1e3:.0f} k FLOP per frame); "
+    print(f"{desc} ({flops / 1e3:.0f} k FLOP per frame); Undriven {weights}, ONNX Runtime "
+          f"{'int8 (dynamic quantisation)' if ort_int8 else 'fp32'}; "
           f"max |Undriven - ONNX Runtime| over {check_batch} x {out_dim} outputs: {err:.2e}")
-    assert err < 1e-4, "ONNX Runtime and Undriven disagree"
+    # Both fp32: float rounding only. Either side in fixed point: its error
+    # (the outputs are tanh's, in [-1, 1]).
+    assert err < (1e-4 if weights == "fp32" and not ort_int8 else 0.1), \
+        "ONNX Runtime and Undriven disagree"
+    q = "" if weights == "fp32" else "-" + weights
     serving = next((k for k in ("avx512", "avx2") if k in ours), "eigen")
+    if weights == "int16":
+        serving = "avx2int16"
     if low_rank:  # the low-rank networks and step in the serving columns
-        serving = "lowrank"
+        serving = "lowrank" + q
         for t in ("", "-2t"):
-            ours["step" + t] = ours["step-lowrank" + t]
+            ours["step" + q + t] = ours["step-lowrank" + q + t]
+    for t in ("", "-2t"):
+        ours["step" + t] = ours["step" + q + t]
     print(f"onnxruntime-node 1.17.3 (bundled CPU library) via Node {subprocess.run(['node', '--version'], capture_output=True, text=True).stdout.strip()}")
     print("| batch | threads | ONNX Runtime us/frame (raw) | JS call us/frame (Shape graph) "
           "| ONNX Runtime less call us/frame | Undriven network us/frame | Undriven step us/frame "
