@@ -17,6 +17,7 @@
 #include <memory>
 #include <string>
 
+#include "absl/synchronization/mutex.h"
 #include "benchmark/benchmark.h"
 #include "server/model_manager.h"
 #include "server/motion_engine.h"
@@ -170,4 +171,14 @@ BENCHMARK(BM_CrowdPack)->ArgsProduct({{10000}, {0, 1}})->Unit(benchmark::kMillis
 }  // namespace
 }  // namespace undriven
 
-BENCHMARK_MAIN();
+int main(int argc, char** argv) {
+  // As undriven-server runs (server/main.cc): Debian's Abseil checks every
+  // Mutex lock for deadlock cycles otherwise (1.9 % of a 10,000-character
+  // tick in perf), which the server turns off.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}

@@ -112,6 +112,30 @@ TEST(TokenPrior, TemperatureFlattensTheDraw) {
   for (int tok = 0; tok < 6; ++tok) EXPECT_GT(counts[tok], 200) << "token " << tok;
 }
 
+// Sample's first layer adds one weight column per context slot instead of
+// multiplying the one-hot input: its top-1 draw must be the argmax of the
+// network's own logits on Encode's input, for full and short histories.
+TEST(TokenPrior, SampleDrawsFromTheNetworksLogitsOnTheOneHotInput) {
+  Rng rng(31);
+  TokenPrior prior(7, 3, 16, &rng);
+  for (Param* p : prior.net().Params()) p->value.setRandom();  // biases too
+  Rng pick(5);
+  for (int trial = 0; trial < 300; ++trial) {
+    std::deque<int> history;
+    const int n = static_cast<int>(pick.Below(5));  // 0..4: shorter and longer than the context
+    for (int i = 0; i < n; ++i) history.push_back(static_cast<int>(pick.Below(7)));
+    Eigen::VectorXf x(7 * 3);
+    prior.Encode(history, x);
+    Mlp::Cache cache;
+    const Eigen::VectorXf logits = prior.net().Forward(x, &cache);
+    Eigen::Index best;
+    logits.maxCoeff(&best);
+    Rng r(trial);
+    ASSERT_EQ(prior.Sample(history, 1, 1.0, &r), static_cast<int>(best))
+        << "trial " << trial << ", history of " << n;
+  }
+}
+
 // Small synthetic motion: 3 channels of slow sines with random phases.
 std::vector<MotionClip> SineClips(int n, int frames, uint64_t seed) {
   Rng rng(seed);

@@ -74,17 +74,38 @@ void TokenPrior::Encode(const std::deque<int>& history, Eigen::Ref<Eigen::Vector
 
 int TokenPrior::Sample(const std::deque<int>& history, int top_k, double temperature,
                        Rng* rng) const {
-  Eigen::VectorXf x(k_ * context_);
-  Encode(history, x);
-  Mlp::Cache cache;
-  Eigen::VectorXf logits = net_.Forward(x, &cache);
-  std::vector<int> idx(k_);
+  // The input is one-hot per context slot (Encode), so the first layer is its
+  // bias plus one weight column per slot — `context` column adds instead of
+  // a (K * context)-wide product (the face's prior: 1,024 adds for 65,536
+  // multiply-adds). The buffers are per thread: a serving tick samples for
+  // many sessions and allocates nothing once warm.
+  thread_local Eigen::MatrixXf h, next;
+  thread_local std::vector<int> idx;
+  thread_local std::vector<double> p;
+  const Eigen::MatrixXf& w0 = net_.weight(0);
+  h = net_.bias(0);
+  const int n = static_cast<int>(history.size());
+  for (int i = 0; i < context_ && n > 0; ++i) {
+    const int back = context_ - 1 - i;  // as Encode: slot i is `back` steps back
+    h.col(0) += w0.col(i * k_ + history[std::max(0, n - 1 - back)]);
+  }
+  const int layers = net_.num_layers();
+  Activate(layers == 1 ? net_.output_activation() : net_.hidden_activation(), h);
+  for (int l = 1; l < layers; ++l) {
+    next.resize(net_.weight(l).rows(), 1);
+    next.noalias() = net_.weight(l) * h;
+    next += net_.bias(l);
+    Activate(l + 1 == layers ? net_.output_activation() : net_.hidden_activation(), next);
+    std::swap(h, next);
+  }
+  const auto logits = h.col(0);
+  idx.resize(k_);
   std::iota(idx.begin(), idx.end(), 0);
   top_k = std::max(1, std::min(top_k, k_));
   std::partial_sort(idx.begin(), idx.begin() + top_k, idx.end(),
                     [&](int a, int b) { return logits[a] > logits[b]; });
   double mx = logits[idx[0]], total = 0;
-  std::vector<double> p(top_k);
+  p.resize(top_k);
   const double inv_t = 1.0 / temperature;
   for (int i = 0; i < top_k; ++i) total += p[i] = std::exp((logits[idx[i]] - mx) * inv_t);
   double r = rng->Uniform() * total;
