@@ -2,7 +2,9 @@
 // counted while the engine steps a crowd (token choice, the batched step on
 // two stepping threads, the output stage, the tick block) and the ticks are
 // packed into CrowdFrames as the stream reactor packs them (float and
-// 16-bit; the second crowd's face has a head-pose model), on a fake clock.
+// 16-bit; the second crowd's face has a head-pose model), on a fake clock —
+// with the fp32 step and random tokens, and with the int16 step
+// (--weights=int16) and autoregressive tokens (the token prior's draws).
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -19,16 +21,17 @@
 namespace undriven {
 namespace {
 
-TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
-  UNDRIVEN_NEED_MALLOC_COUNT();
+void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mode) {
   testing_util::TempDir dir;
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
   // The second crowd's face has a head-pose model: its heads step too.
   const Checkpoint head = testing_util::MakeTestHeadModel(5);
   ASSERT_TRUE(
       PublishVersion(dir.path(), "headed", 1, testing_util::MakeTestFaceWithHead(1, &head)).ok());
-  ModelManager models(ModelManagerOptions{dir.path(), {"face", "headed"}}, nullptr);
+  ModelManager models(ModelManagerOptions{dir.path(), {"face", "headed"}, weights}, nullptr);
   models.LoadNow();
+  ASSERT_TRUE(models.Get("face"));
+  ASSERT_EQ(models.Get("face")->model->policy()->precision(), weights);
   FakeClock clock;
   EngineOptions o;
   o.step_threads = 2;
@@ -40,7 +43,7 @@ TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
     co.count = 700;  // several step chunks, split over both threads
     co.quantized = q == 1;
     co.max_characters_per_message = 300;
-    co.defaults.mode = SessionMode::kRandom;
+    co.defaults.mode = mode;
     co.defaults.model = q == 1 ? "headed" : "face";
     absl::StatusOr<std::shared_ptr<Crowd>> c = engine.CreateCrowd(co);
     ASSERT_TRUE(c.ok()) << c.status();
@@ -74,6 +77,17 @@ TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
   g_counting = false;
   EXPECT_EQ(frames, 140000);
   EXPECT_EQ(g_mallocs.load(), 0) << "allocations in 100 ticks of two 700-character crowds";
+}
+
+TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
+  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kFp32, SessionMode::kRandom);
+}
+
+TEST(CrowdTick, AllocatesNothingAfterWarmUpWithTheInt16StepAndArTokens) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
+  if (!PackedMlp::CpuHasAvx2()) GTEST_SKIP() << "int16 needs the AVX2 kernel";
+  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kInt16, SessionMode::kAutoregressive);
 }
 
 }  // namespace

@@ -86,8 +86,12 @@ int AutoregressiveTokens::Next() {
   if (left_ == 0) {
     if (!first_) token_ = prior_->Sample(history_, top_k_, temperature_, &rng_);
     first_ = false;
-    history_.push_back(token_);
-    while (static_cast<int>(history_.size()) > prior_->context()) history_.pop_front();
+    if (static_cast<int>(history_.size()) < prior_->context()) {
+      history_.push_back(token_);
+    } else {  // full: shift in place (a deque's push and pop allocate as they move along)
+      std::move(history_.begin() + 1, history_.end(), history_.begin());
+      history_.back() = token_;
+    }
     left_ = segment_frames_ > 0 ? segment_frames_ : prior_->SampleDuration(&rng_);
   }
   --left_;
