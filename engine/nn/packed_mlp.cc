@@ -453,6 +453,13 @@ UNDRIVEN_AVX2 void TileQ(const int16_t* __restrict w, int pairs, const float* __
   }
 }
 
+// TileQ<C> for C = 1 .. kCols2 columns, by C.
+using TileQFn = void (*)(const int16_t*, int, const float*, const float*, int, const int16_t*,
+                         const float*, float*, int, __m256i, __m256i, bool);
+constexpr TileQFn kTilesQ[kCols2 + 1] = {nullptr,  TileQ<1>, TileQ<2>,     TileQ<3>,
+                                         TileQ<4>, TileQ<5>, TileQ<kCols2>};
+static_assert(kCols2 == 6, "kTilesQ lists TileQ<1 .. kCols2>");
+
 // One fixed-point layer for B columns of packed quantised input, in blocks
 // of columns as LinearAvx2.
 UNDRIVEN_AVX2 void LinearInt16(const int16_t* w, const float* wscale, int pairs, const float* bias,
@@ -472,26 +479,8 @@ UNDRIVEN_AVX2 void LinearInt16(const int16_t* w, const float* wscale, int pairs,
           const float* bb = bias + p * kRows + 16 * h + static_cast<size_t>(b) * ldb;
           const int16_t* xg = xq + QuantSlot(pairs, b, 0);
           float* yb = y + p * kRows + 16 * h + static_cast<size_t>(b) * ldy;
-          switch (std::min(kCols2, b0 + nb - b)) {
-            case 1:
-              TileQ<1>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-            case 2:
-              TileQ<2>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-            case 3:
-              TileQ<3>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-            case 4:
-              TileQ<4>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-            case 5:
-              TileQ<5>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-            default:
-              TileQ<kCols2>(wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0, m1, relu);
-              break;
-          }
+          kTilesQ[std::min(kCols2, b0 + nb - b)](wp, pairs, sp, bb, ldb, xg, sx + b, yb, ldy, m0,
+                                                 m1, relu);
         }
       }
     }
