@@ -40,7 +40,7 @@
 // rounding (tested); against fp32 each weight and input is off by at most
 // half a step of its row's / column's scale. AVX2 does twice as many 16-bit
 // multiply-adds per instruction (vpmaddwd: 16) as fp32 FMAs (8); on Zen 3
-// its peak measured 1.57x the fp32 FMA peak and the step 1.3-2.3x the fp32
+// its peak measured 1.57x the fp32 FMA peak and the step 1.1-2.3x the fp32
 // step (RESULTS 9.6).
 // Thread safety: immutable after construction; Infer is safe concurrently with
 // distinct workspaces.
