@@ -87,8 +87,8 @@ ABSL_FLAG(std::string, kernel, "auto",
 ABSL_FLAG(std::string, weights, "fp32",
           "precision of the policies' step: fp32; bf16 weights (half the bytes per small batch, "
           "relative weight error <= 2^-8; AVX-512 CPUs only, fp32 elsewhere, as the log says); or "
-          "int16 (16-bit fixed-point weights and layer inputs, exact int32 sums: 1.4-1.8x the "
-          "fp32 step's frames per second on AVX2 CPUs, fp32 on CPUs without AVX2)");
+          "int16 (16-bit fixed-point weights and layer inputs, exact int32 sums: 1.1-2.3x the "
+          "fp32 step's frames per second on AVX2 CPUs, RESULTS 9.6; fp32 on CPUs without AVX2)");
 ABSL_FLAG(std::string, window_rank, "0",
           "0: the exact step; R > 0: the policies' past-frame window enters the first layer "
           "through R directions (fewer multiply-adds per frame, an approximation whose FD cost "

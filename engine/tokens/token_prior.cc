@@ -61,14 +61,17 @@ void TokenPrior::SaveTo(Checkpoint* ckpt) const {
   }
 }
 
+int TokenPrior::SlotToken(const std::deque<int>& history, int slot) const {
+  // Slot i holds the token (context - 1 - i) steps back; pad with the oldest.
+  const int n = static_cast<int>(history.size());
+  return n == 0 ? -1 : history[std::max(0, n - 1 - (context_ - 1 - slot))];
+}
+
 void TokenPrior::Encode(const std::deque<int>& history, Eigen::Ref<Eigen::VectorXf> out) const {
   out.setZero();
-  const int n = static_cast<int>(history.size());
   for (int i = 0; i < context_; ++i) {
-    // Slot i holds the token (context - 1 - i) steps back; pad with the oldest.
-    int back = context_ - 1 - i;
-    int idx = n == 0 ? -1 : std::max(0, n - 1 - back);
-    if (idx >= 0) out[i * k_ + history[idx]] = 1.0f;
+    const int token = SlotToken(history, i);
+    if (token >= 0) out[i * k_ + token] = 1.0f;
   }
 }
 
@@ -84,10 +87,9 @@ int TokenPrior::Sample(const std::deque<int>& history, int top_k, double tempera
   thread_local std::vector<double> p;
   const Eigen::MatrixXf& w0 = net_.weight(0);
   h = net_.bias(0);
-  const int n = static_cast<int>(history.size());
-  for (int i = 0; i < context_ && n > 0; ++i) {
-    const int back = context_ - 1 - i;  // as Encode: slot i is `back` steps back
-    h.col(0) += w0.col(i * k_ + history[std::max(0, n - 1 - back)]);
+  for (int i = 0; i < context_; ++i) {
+    const int token = SlotToken(history, i);  // as Encode sets its one-hot slots
+    if (token >= 0) h.col(0) += w0.col(i * k_ + token);
   }
   const int layers = net_.num_layers();
   Activate(layers == 1 ? net_.output_activation() : net_.hidden_activation(), h);

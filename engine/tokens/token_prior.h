@@ -42,6 +42,9 @@ class TokenPrior {
   const std::vector<double>& unigram() const { return unigram_; }
 
  private:
+  // The token in context slot `slot` of Encode's input (-1: no history).
+  int SlotToken(const std::deque<int>& history, int slot) const;
+
   int k_, context_;
   Mlp net_;
   std::vector<int> durations_;   // observed segment lengths (frames)
