@@ -51,6 +51,14 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                            "last good frame instead")
                        .Register(*r)
                        .Add({});
+  helper_frames_ = &prometheus::BuildCounter()
+                        .Name("undriven_frames_stepped_by_helper_total")
+                        .Help(
+                            "Of undriven_frames_generated_total, the frames the second stepping "
+                            "thread stepped (--step_threads=2; the two claim a batch's chunks as "
+                            "they get to them)")
+                        .Register(*r)
+                        .Add({});
   lateness_ = &prometheus::BuildHistogram()
                    .Name("undriven_frame_lateness_seconds")
                    .Help("Generation time minus due time of paced frames")

@@ -37,6 +37,7 @@ class ServerMetrics {
   prometheus::Gauge& streams_open() { return *streams_open_; }
   prometheus::Gauge& crowd_characters() { return *crowd_characters_; }
   prometheus::Counter& frames_reset() { return *frames_reset_; }
+  prometheus::Counter& helper_frames() { return *helper_frames_; }
   prometheus::Histogram& lateness() { return *lateness_; }
   prometheus::Histogram& step_latency() { return *step_latency_; }
   prometheus::Histogram& batch_size() { return *batch_size_; }
@@ -52,6 +53,7 @@ class ServerMetrics {
   prometheus::Gauge* streams_open_;
   prometheus::Gauge* crowd_characters_;
   prometheus::Counter* frames_reset_;
+  prometheus::Counter* helper_frames_;
   prometheus::Histogram* lateness_;
   prometheus::Histogram* step_latency_;
   prometheus::Histogram* batch_size_;

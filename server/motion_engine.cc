@@ -12,8 +12,9 @@
 
 namespace undriven {
 
-// A second stepping thread: Run hands it half of a batch, Wait returns when
-// it is done. One job at a time; nothing is allocated per job.
+// A second stepping thread: Run has it step chunks of a batch beside the
+// engine thread (StepClaimed), Wait returns when it has no more to claim.
+// One job at a time; nothing is allocated per job.
 class MotionEngine::StepHelper {
  public:
   StepHelper() : thread_([this] { Loop(); }) {}
@@ -24,18 +25,20 @@ class MotionEngine::StepHelper {
     }
     thread_.join();
   }
-  void Run(MotionEngine* engine, const LowLevelPolicy* policy, size_t start, size_t end) {
+  void Run(MotionEngine* engine, const LowLevelPolicy* policy, size_t end, size_t chunk) {
     absl::MutexLock l(&mu_);
     engine_ = engine;
     policy_ = policy;
-    start_ = start;
     end_ = end;
+    chunk_ = chunk;
     pending_ = true;
   }
-  int Wait() {
+  // The job's frames reset (not finite); *frames: the frames it stepped.
+  int Wait(size_t* frames) {
     absl::MutexLock l(&mu_);
     auto done = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return !pending_; };
     mu_.Await(absl::Condition(&done));
+    *frames = frames_;
     return resets_;
   }
 
@@ -45,7 +48,7 @@ class MotionEngine::StepHelper {
     for (;;) {
       MotionEngine* engine;
       const LowLevelPolicy* policy;
-      size_t start, end;
+      size_t end, chunk;
       {
         absl::MutexLock l(&mu_);
         auto work = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return pending_ || stop_; };
@@ -53,18 +56,20 @@ class MotionEngine::StepHelper {
         if (stop_) return;
         engine = engine_;
         policy = policy_;
-        start = start_;
         end = end_;
+        chunk = chunk_;
       }
       Scratch& sc = scratch_[policy];
       sc.last_tick = ++jobs_;
-      const int resets = engine->StepRange(policy, start, end, &sc);
+      size_t frames = 0;
+      const int resets = engine->StepClaimed(policy, end, chunk, &sc, &frames);
       if (jobs_ % 1024 == 0) {  // workspaces of versions no longer stepped are freed
         for (auto it = scratch_.begin(); it != scratch_.end();)
           it = jobs_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
       }
       absl::MutexLock l(&mu_);
       resets_ = resets;
+      frames_ = frames;
       pending_ = false;
     }
   }
@@ -72,10 +77,11 @@ class MotionEngine::StepHelper {
   absl::Mutex mu_;
   MotionEngine* engine_ ABSL_GUARDED_BY(mu_) = nullptr;
   const LowLevelPolicy* policy_ ABSL_GUARDED_BY(mu_) = nullptr;
-  size_t start_ ABSL_GUARDED_BY(mu_) = 0, end_ ABSL_GUARDED_BY(mu_) = 0;
+  size_t end_ ABSL_GUARDED_BY(mu_) = 0, chunk_ ABSL_GUARDED_BY(mu_) = 0;
   bool pending_ ABSL_GUARDED_BY(mu_) = false;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   int resets_ ABSL_GUARDED_BY(mu_) = 0;
+  size_t frames_ ABSL_GUARDED_BY(mu_) = 0;
   std::map<const LowLevelPolicy*, Scratch> scratch_;  // the helper thread's own
   uint64_t jobs_ = 0;
   std::thread thread_;  // last: it runs Loop on the members above
@@ -461,7 +467,15 @@ void MotionEngine::CollectDue(absl::Time now) {
   held_.clear();
   due_crowds_.clear();
   held_crowds_.clear();
-  while (!paced_crowds_.empty() && paced_crowds_.top().time <= now) {
+  // Crowds due now and, once one is, every crowd due within that one's frame
+  // period: crowds made one after another each tick on their own phase, and
+  // without this 100 crowds of 100 step as 100 small batches a period (one
+  // thread each, under parallel_min_batch) instead of one batch of 10,000.
+  // The ones pulled in are made up to a period early (their rings hold
+  // crowd_ring_ticks ticks; frames carry their time codes).
+  absl::Time horizon = now;
+  bool coalescing = false;
+  while (!paced_crowds_.empty() && paced_crowds_.top().time <= horizon) {
     std::shared_ptr<Crowd> c = std::move(const_cast<DueCrowdEntry&>(paced_crowds_.top()).crowd);
     paced_crowds_.pop();
     const Readiness r = c->CheckReady(now);
@@ -470,6 +484,10 @@ void MotionEngine::CollectDue(absl::Time now) {
       // Every character of the crowd is due now (one start time, one fps).
       due_crowds_.push_back({c, std::max(0.0, absl::ToDoubleSeconds(now - c->DueTime()))});
       for (const std::shared_ptr<Session>& s : c->members()) due_.push_back(s);
+      if (!coalescing) {
+        coalescing = true;
+        horizon = now + absl::Seconds(1.0 / c->fps());
+      }
     }
     held_crowds_.push_back({std::move(c), r == Readiness::kFull});
   }
@@ -531,12 +549,17 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
   }
   auto t0 = std::chrono::steady_clock::now();
   int resets = 0;
+  size_t helper_frames = 0;
   if (helper_ != nullptr && B >= options_.parallel_min_batch) {
-    // Both halves step at once: the helper thread takes the second.
-    const size_t mid = start + static_cast<size_t>(B / 2);
-    helper_->Run(this, policy, mid, end);
-    resets += StepRange(policy, start, mid, &scratch_[policy]);
-    resets += helper_->Wait();
+    // Both threads claim chunks until the batch is done (not a half each: a
+    // thread whose core is busy with other work would leave the other idle
+    // at the end, waiting). At least 8 chunks, of at most the policy's chunk.
+    const size_t chunk = std::min(LowLevelPolicy::kStepChunk, static_cast<size_t>(B + 7) / 8);
+    next_chunk_.store(start, std::memory_order_relaxed);
+    helper_->Run(this, policy, end, chunk);
+    size_t mine = 0;
+    resets += StepClaimed(policy, end, chunk, &scratch_[policy], &mine);
+    resets += helper_->Wait(&helper_frames);
   } else {
     resets += StepRange(policy, start, end, &scratch_[policy]);
   }
@@ -548,6 +571,19 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
     metrics_->step_latency().Observe(step_s);
     metrics_->batch_size().Observe(B);
     metrics_->frames_generated().Increment(B);
+    if (helper_frames > 0) metrics_->helper_frames().Increment(static_cast<double>(helper_frames));
+  }
+}
+
+int MotionEngine::StepClaimed(const LowLevelPolicy* policy, size_t end, size_t chunk, Scratch* sc,
+                              size_t* frames) {
+  int resets = 0;
+  for (;;) {
+    const size_t c0 = next_chunk_.fetch_add(chunk, std::memory_order_relaxed);
+    if (c0 >= end) return resets;
+    const size_t c1 = std::min(end, c0 + chunk);
+    resets += StepRange(policy, c0, c1, sc);
+    *frames += c1 - c0;
   }
 }
 

@@ -120,6 +120,13 @@ class MotionEngine {
   // Steps due_[start, end) with `sc` and delivers the frames; the number of
   // frames reset (not finite). Any stepping thread.
   int StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc);
+  // StepRange on `chunk` sessions at a time of due_[.., end), claimed from
+  // next_chunk_ until none is left: both stepping threads of a split batch
+  // run it, so the one that gets more of its core (the other shares it with
+  // the writer and gRPC's threads) steps more of the batch. Any stepping
+  // thread. Adds the frames it stepped to *frames.
+  int StepClaimed(const LowLevelPolicy* policy, size_t end, size_t chunk, Scratch* sc,
+                  size_t* frames);
   void UpdateModeGauges();
   // Tick's stages. Queues the sessions created since the last tick.
   void AdmitNewSessions();
@@ -164,6 +171,7 @@ class MotionEngine {
     uint64_t last_tick = 0;  // the last tick that stepped this policy
   };
   std::unique_ptr<StepHelper> helper_;  // step_threads >= 2
+  std::atomic<size_t> next_chunk_{0};   // StepClaimed's next chunk of due_
   std::map<const LowLevelPolicy*, Scratch> scratch_;
   uint64_t ticks_ = 0;  // ticks that stepped something; scratch unused for 1,024 of them is freed
   // Sessions created since the last tick, for the engine thread to queue.

@@ -68,10 +68,10 @@ class CrowdEngineTest : public ::testing::Test {
     models_->LoadNow();
     engine_ = MakeEngine(1);
   }
-  std::unique_ptr<MotionEngine> MakeEngine(int step_threads) {
+  std::unique_ptr<MotionEngine> MakeEngine(int step_threads, int max_crowd_characters = 64) {
     EngineOptions o;
     o.max_sessions = 4;
-    o.max_crowd_characters = 64;
+    o.max_crowd_characters = max_crowd_characters;
     o.crowd_ring_ticks = 4;
     o.step_threads = step_threads;
     o.parallel_min_batch = 2;
@@ -263,6 +263,40 @@ TEST_F(CrowdEngineTest, LimitsAndBadOverridesAreRefusedNamingTheProblem) {
   EXPECT_EQ(engine_->CloseCrowd(first->id()).status().code(), absl::StatusCode::kNotFound);
 }
 
+TEST_F(CrowdEngineTest, CrowdsOnTheirOwnPhasesStepInOneTickAPeriod) {
+  // Crowd b is made 18 ms after a: each ticks on its own phase. From b's
+  // first tick on, a tick that steps one steps both (one batch a period, not
+  // one per crowd), a's frames made at most one period early, both gap-free.
+  const absl::Duration period = absl::Nanoseconds(std::ceil(1e9 / 30));
+  CrowdOptions o;
+  o.count = 3;
+  auto a = MakeCrowd(o);
+  ASSERT_TRUE(a);
+  const absl::Time start = clock_.Now();
+  EXPECT_EQ(engine_->Tick(), 3);  // a's frame 0
+  clock_.Advance(absl::Milliseconds(18));
+  o.defaults.seed = 2;
+  auto b = MakeCrowd(o);
+  ASSERT_TRUE(b);
+  std::vector<Tick> ta, tb;
+  for (int i = 0; i < 40; ++i) {
+    const int made = engine_->Tick();
+    EXPECT_TRUE(made == 0 || made == 6) << "tick " << i << " stepped " << made << " characters";
+    for (Tick& t : Drain(*a)) ta.push_back(std::move(t));
+    for (Tick& t : Drain(*b)) tb.push_back(std::move(t));
+    // a's frame k is due at start + k periods: made no more than one early.
+    const double periods = absl::FDivDuration(clock_.Now() - start, period);
+    EXPECT_LE(static_cast<double>(ta.size()), std::floor(periods) + 2.0) << "tick " << i;
+    clock_.Advance(absl::Milliseconds(5));
+  }
+  // The last tick at 213 ms: every frame due by then is made (a's at 0, 33,
+  // ... 200 ms; b's at 18, 51, ... 185 ms).
+  EXPECT_GE(ta.size(), 7u);
+  EXPECT_GE(tb.size(), 6u);
+  for (size_t t = 0; t < ta.size(); ++t) EXPECT_EQ(ta[t].tick, t);
+  for (size_t t = 0; t < tb.size(); ++t) EXPECT_EQ(tb[t].tick, t);
+}
+
 TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
   CrowdOptions o;
   o.count = 2;
@@ -287,17 +321,34 @@ TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
 }
 
 TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {
-  std::unique_ptr<MotionEngine> two = MakeEngine(2);
+  // The two threads claim the batch's chunks as they get to them: whichever
+  // steps a character, its frames are the one-thread engine's. Ticks go on
+  // until the helper has stepped some (it claims what the engine thread has
+  // not reached when it wakes; 2,048 characters are 16 chunks).
+  constexpr int kCount = 2048;
+  std::unique_ptr<MotionEngine> one = MakeEngine(1, kCount), two = MakeEngine(2, kCount);
   CrowdOptions o;
-  o.count = 9;
+  o.count = kCount;
   o.defaults.seed = 3;
-  auto a = MakeCrowd(o);
+  auto a = MakeCrowd(o, one.get());
   auto b = MakeCrowd(o, two.get());
-  std::vector<Tick> ta = Run(*a, 20);
-  std::vector<Tick> tb = Run(*b, 20, two.get());
-  ASSERT_EQ(ta.size(), tb.size());
-  for (size_t t = 0; t < ta.size(); ++t)
-    for (int i = 0; i < 9; ++i) ASSERT_TRUE(ta[t].values[i].isApprox(tb[t].values[i])) << t;
+  ASSERT_TRUE(a && b);
+  int t = 0;
+  for (; t < 20 || (metrics_->helper_frames().Value() == 0 && t < 400); ++t) {
+    ASSERT_EQ(one->Tick(), kCount);
+    ASSERT_EQ(two->Tick(), kCount);
+    std::vector<Tick> ta = Drain(*a), tb = Drain(*b);
+    ASSERT_EQ(ta.size(), 1u);
+    ASSERT_EQ(tb.size(), 1u);
+    ASSERT_EQ(ta[0].tick, static_cast<uint64_t>(t));
+    ASSERT_EQ(tb[0].tick, static_cast<uint64_t>(t));
+    for (int i = 0; i < kCount; ++i)
+      ASSERT_TRUE(ta[0].values[i].isApprox(tb[0].values[i])) << "tick " << t << " character " << i;
+    clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+  }
+  const double helped = metrics_->helper_frames().Value();
+  EXPECT_GT(helped, 0) << "the helper thread stepped nothing in " << t << " ticks";
+  EXPECT_LT(helped, static_cast<double>(t) * kCount);
 }
 
 TEST(CrowdQuantization, CodesStayWithinHalfAStep) {
