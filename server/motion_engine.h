@@ -46,8 +46,8 @@ struct EngineOptions {
   // Crowd characters the server animates at most, over all crowds.
   int max_crowd_characters = 65536;
   int crowd_ring_ticks = 8;  // ticks a crowd buffers before its reader stalls it
-  // Threads that step a batch: 2 splits batches of at least
-  // parallel_min_batch frames in halves, one on a helper thread.
+  // Threads that step a batch: with 2, a helper thread and the engine
+  // thread claim chunks of batches of at least parallel_min_batch frames.
   int step_threads = 1;
   int parallel_min_batch = 512;
 };
