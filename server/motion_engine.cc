@@ -471,8 +471,9 @@ void MotionEngine::CollectDue(absl::Time now) {
   // period: crowds made one after another each tick on their own phase, and
   // without this 100 crowds of 100 step as 100 small batches a period (one
   // thread each, under parallel_min_batch) instead of one batch of 10,000.
-  // The ones pulled in are made up to a period early (their rings hold
-  // crowd_ring_ticks ticks; frames carry their time codes).
+  // The ones pulled in are made up to a period earlier than they would be
+  // on their own (their rings hold crowd_ring_ticks ticks; frames carry
+  // their time codes).
   absl::Time horizon = now;
   bool coalescing = false;
   while (!paced_crowds_.empty() && paced_crowds_.top().time <= horizon) {
@@ -557,8 +558,8 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
     const size_t chunk = std::min(LowLevelPolicy::kStepChunk, static_cast<size_t>(B + 7) / 8);
     next_chunk_.store(start, std::memory_order_relaxed);
     helper_->Run(this, policy, end, chunk);
-    size_t mine = 0;
-    resets += StepClaimed(policy, end, chunk, &scratch_[policy], &mine);
+    size_t own_frames = 0;  // the rest of the batch; only the helper's are counted
+    resets += StepClaimed(policy, end, chunk, &scratch_[policy], &own_frames);
     resets += helper_->Wait(&helper_frames);
   } else {
     resets += StepRange(policy, start, end, &scratch_[policy]);
