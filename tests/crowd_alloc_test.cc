@@ -14,6 +14,8 @@
 #include "engine/checkpoint/model_dir.h"
 #include "gtest/gtest.h"
 #include "malloc_counter.h"
+#include "prometheus/registry.h"
+#include "server/metrics.h"
 #include "server/motion_engine.h"
 #include "test_model.h"
 #include "test_util.h"
@@ -36,7 +38,9 @@ void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mo
   EngineOptions o;
   o.step_threads = 2;
   o.parallel_min_batch = 64;
-  MotionEngine engine(&models, &clock, nullptr, o);
+  prometheus::Registry registry;
+  ServerMetrics metrics(&registry);
+  MotionEngine engine(&models, &clock, &metrics, o);
   std::shared_ptr<Crowd> crowds[2];
   for (int q = 0; q < 2; ++q) {
     CrowdOptions co;
@@ -62,7 +66,13 @@ void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mo
     clock.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
     return n;
   };
-  for (int i = 0; i < 60; ++i) ASSERT_EQ(tick(), 1400);  // warm up: buffers reach their size
+  // Warm up: buffers reach their size — the helper thread's too, so until it
+  // has stepped many chunks (it steps those the engine thread has not claimed
+  // when it wakes).
+  for (int i = 0; i < 60 || (metrics.helper_frames().Value() < 20 * 1400 && i < 2000); ++i)
+    ASSERT_EQ(tick(), 1400);
+  ASSERT_GE(metrics.helper_frames().Value(), 20 * 1400) << "the helper thread hardly stepped";
+  const double helped_before = metrics.helper_frames().Value();
   // The counter sees what the engine would allocate (new goes through malloc).
   g_mallocs = 0;
   g_counting = true;
@@ -76,6 +86,8 @@ void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mo
   for (int i = 0; i < 100; ++i) frames += tick();
   g_counting = false;
   EXPECT_EQ(frames, 140000);
+  EXPECT_GT(metrics.helper_frames().Value(), helped_before)
+      << "the helper thread stepped nothing while allocations were counted";
   EXPECT_EQ(g_mallocs.load(), 0) << "allocations in 100 ticks of two 700-character crowds";
 }
 
