@@ -5,6 +5,7 @@
 #include "engine/metrics/frechet.h"
 #include "engine/metrics/kmeans.h"
 #include "engine/metrics/pca.h"
+#include "engine/metrics/quality.h"
 #include "gtest/gtest.h"
 
 namespace undriven {
@@ -69,6 +70,88 @@ TEST(Frechet, FdTFromSamplesApproachesTheGaussianValue) {
   EXPECT_NEAR(fd, 3 * (1.0 + 1.0), 0.15);  // 3 x (|dmu|^2 + (sd1 - sd2)^2)
   std::vector<Eigen::MatrixXd> diffs = Differences(b);
   EXPECT_EQ(diffs[0].cols(), 39999);
+}
+
+TEST(Frechet, PartsSplitTheDistanceIntoMeanAndSpread) {
+  Eigen::Vector3d m1(0, 1, 2), m2(1, 1, 0), v1(1, 4, 9), v2(4, 1, 0.25);
+  const FdParts p = FrechetParts(Diag(m1, v1), Diag(m2, v2));
+  EXPECT_NEAR(p.mean, 5.0, 1e-9);  // |(−1, 0, 2)|^2
+  double spread = 0;
+  for (int i = 0; i < 3; ++i) spread += std::pow(std::sqrt(v1[i]) - std::sqrt(v2[i]), 2);
+  EXPECT_NEAR(p.spread, spread, 1e-9);
+  EXPECT_NEAR(p.mean + p.spread, FrechetDistance(Diag(m1, v1), Diag(m2, v2)), 1e-9);
+  // Only the mean moved / only the spread changed.
+  EXPECT_NEAR(FrechetParts(Diag(m1, v1), Diag(m2, v1)).spread, 0.0, 1e-9);
+  EXPECT_NEAR(FrechetParts(Diag(m1, v1), Diag(m1, v2)).mean, 0.0, 1e-12);
+  // FdT hands back the parts of the distance it returns.
+  Rng rng(5);
+  std::vector<Eigen::MatrixXd> a = {Eigen::MatrixXd(1, 20000)}, b = {Eigen::MatrixXd(1, 20000)};
+  for (int i = 0; i < 20000; ++i) {
+    a[0](0, i) = rng.Normal();
+    b[0](0, i) = 2 + rng.Normal();
+  }
+  FdParts q;
+  const double fd = FdT(a, b, 2, 0, &rng, &q);
+  EXPECT_NEAR(q.mean, 2 * 4.0, 0.2);  // two frames a clip, each 2 apart
+  EXPECT_NEAR(q.spread, 0.0, 0.05);
+  EXPECT_NEAR(q.mean + q.spread, fd, 1e-9);
+}
+
+TEST(Quality, GroupsFeaturesByJointAndFaceRegion) {
+  const std::vector<FeatureGroup> body = GroupFeatures(
+      {"root_height", "root_vx", "Hips_r6_0", "Hips_r6_1", "Spine_r6_0", "root_yaw_rate"}, true);
+  ASSERT_EQ(body.size(), 3u);
+  EXPECT_EQ(body[0].name, "root");
+  EXPECT_EQ(body[0].channels, (std::vector<int>{0, 1, 5}));
+  EXPECT_EQ(body[1].name, "Hips");
+  EXPECT_EQ(body[1].channels, (std::vector<int>{2, 3}));
+  EXPECT_EQ(body[2].name, "Spine");
+  const std::vector<FeatureGroup> face =
+      GroupFeatures({"EyeBlinkLeft", "JawOpen", "EyeWideRight", "LeftEyeYaw", "RightEyePitch",
+                     "HeadYaw", "LeftEyeRoll", "X"},
+                    false);
+  std::vector<std::string> names;
+  for (const FeatureGroup& g : face) names.push_back(g.name);
+  EXPECT_EQ(names, (std::vector<std::string>{"Eye", "Jaw", "LeftEye", "RightEye", "Head", "X"}));
+  EXPECT_EQ(face[0].channels, (std::vector<int>{0, 2}));
+  EXPECT_EQ(face[2].channels, (std::vector<int>{3, 6}));
+}
+
+TEST(Quality, BreakdownPutsTheGapInTheGroupThatDiffers) {
+  // Reference: 4 channels of white noise in two groups. Generated: the same,
+  // but group "b" shifted by 2 (its mean) and group "a" untouched; then with
+  // group "a" moving twice as fast frame to frame.
+  Rng rng(9);
+  auto seqs = [&](double shift_b, double scale_a) {
+    std::vector<Eigen::MatrixXd> out;
+    for (int s = 0; s < 4; ++s) {
+      Eigen::MatrixXd x(4, 3000);
+      for (int t = 0; t < x.cols(); ++t)
+        for (int c = 0; c < 4; ++c)
+          x(c, t) = rng.Normal() * (c < 2 ? scale_a : 1.0) + (c >= 2 ? shift_b : 0);
+      out.push_back(x);
+    }
+    return out;
+  };
+  QualityEvaluator ev(seqs(0, 1), /*pca_k=*/4, 4, 0, /*raw=*/false, 1);
+  ev.SetGroups({{"a", {0, 1}}, {"b", {2, 3}}});
+  const QualityRow shifted = ev.Score("shifted", seqs(2, 1));
+  ASSERT_EQ(shifted.group_pose.size(), 2u);
+  EXPECT_LT(shifted.group_pose[0], 0.05);
+  EXPECT_NEAR(shifted.group_pose[1], 2 * 4.0, 0.5);  // two channels, each mean 2 off
+  EXPECT_NEAR(shifted.group_pose_mean[1], 2 * 4.0, 0.5);
+  EXPECT_LT(shifted.group_vel[1], 0.1);  // differences do not see a shift
+  EXPECT_GT(shifted.fd5_mean, 10 * shifted.fd5_spread);
+  EXPECT_NEAR(shifted.fd5_mean + shifted.fd5_spread, shifted.fd5, 1e-9);
+  const QualityRow faster = ev.Score("faster", seqs(0, 2));
+  EXPECT_GT(faster.group_pose[0], 1.0);  // 2 x (2 - 1)^2 = 2
+  EXPECT_LT(faster.group_pose_mean[0], 0.05);
+  EXPECT_NEAR(faster.group_pose_scale[0], 2.0, 0.05);  // sd 2 against 1
+  EXPECT_NEAR(faster.group_pose_scale[1], 1.0, 0.05);
+  EXPECT_GT(faster.group_vel[0], 3.0);  // differences: sd 2 sqrt 2 vs sqrt 2: 2 x 2 = 4
+  EXPECT_LT(faster.group_pose[1], 0.05);
+  EXPECT_LT(faster.group_vel[1], 0.1);
+  EXPECT_GT(faster.fd5_spread, 10 * faster.fd5_mean);
 }
 
 TEST(Pca, FindsTheDominantDirection) {

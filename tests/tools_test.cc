@@ -67,6 +67,17 @@ TEST_F(ToolsTest, TrainPublishesAVersionAndEvalPrintsTheTable) {
                           "| VQ-VAE reconstruction of the training clips", "| VQ-VAE-F"}) {
     EXPECT_NE(e.output.find(row), std::string::npos) << row << "\n" << e.output;
   }
+  EXPECT_EQ(e.output.find("mean part"), std::string::npos) << "the breakdown is opt-in";
+  // --breakdown: FD-5's parts per row, and one row per face region.
+  Result b = RunCommand(tools_ + "/undriven-eval --kind=face --data=" + dir_.File("data") +
+                        " --model_root=" + dir_.File("models") +
+                        " --model=face --seqs=2 --length=200 --pca=2 --clusters=4 "
+                        "--max_clips=2000 --breakdown");
+  ASSERT_EQ(b.code, 0) << b.output;
+  for (const char* row : {"| Method | PCA FD-5 | mean part | spread part |", "| Eye (1) |",
+                          "| Jaw (1) |", "| Mouth (1) |", "| Head (1) |"}) {
+    EXPECT_NE(b.output.find(row), std::string::npos) << row << "\n" << b.output;
+  }
 }
 
 TEST_F(ToolsTest, SameSeedSameModelAndResumeContinues) {
@@ -283,8 +294,10 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   const std::string small =
       " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 "
       "--unroll=4 --prior_epochs=2 --min_train_seconds=10";
+  // The reward weights reach the policy stage through `all` too.
   const std::string all = tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
-                          " --out=" + dir_.File("models") + " --model=mine" + small;
+                          " --out=" + dir_.File("models") + " --model=mine" + small +
+                          " --w_corr=1.5 --w_div=0.25";
   Result r = RunCommand(all);
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* line :
@@ -298,6 +311,12 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   ASSERT_TRUE(m.ok()) << m.status();
   EXPECT_TRUE((*m)->has_policy() && (*m)->has_prior() && (*m)->has_fitted_output());
   EXPECT_TRUE((*m)->default_source_recorded());
+  {
+    absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "mine");
+    ASSERT_TRUE(ck.ok()) << ck.status();
+    EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_corr"], "1.5");
+    EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_div"], "0.25");
+  }
 
   // `mode` again: its records are that run's; one an earlier run left
   // (another top-k) is gone.

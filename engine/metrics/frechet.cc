@@ -16,7 +16,7 @@ Gaussian FitGaussian(const Eigen::MatrixXd& samples) {
   return g;
 }
 
-double FrechetDistance(const Gaussian& a, const Gaussian& b) {
+FdParts FrechetParts(const Gaussian& a, const Gaussian& b) {
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> ea(a.cov);
   Eigen::VectorXd sq = ea.eigenvalues().cwiseMax(0.0).cwiseSqrt();
   Eigen::MatrixXd a_half = ea.eigenvectors() * sq.asDiagonal() * ea.eigenvectors().transpose();
@@ -24,8 +24,12 @@ double FrechetDistance(const Gaussian& a, const Gaussian& b) {
   m = 0.5 * (m + m.transpose());  // symmetric up to rounding; make it exactly so
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> em(m, Eigen::EigenvaluesOnly);
   double tr_sqrt = em.eigenvalues().cwiseMax(0.0).cwiseSqrt().sum();
-  double fd = (a.mean - b.mean).squaredNorm() + a.cov.trace() + b.cov.trace() - 2.0 * tr_sqrt;
-  return std::max(0.0, fd);
+  return {(a.mean - b.mean).squaredNorm(), a.cov.trace() + b.cov.trace() - 2.0 * tr_sqrt};
+}
+
+double FrechetDistance(const Gaussian& a, const Gaussian& b) {
+  const FdParts p = FrechetParts(a, b);
+  return std::max(0.0, p.mean + p.spread);
 }
 
 Eigen::MatrixXd SliceClips(const std::vector<Eigen::MatrixXd>& sequences, int T, int stride,
@@ -60,10 +64,13 @@ std::vector<Eigen::MatrixXd> Differences(const std::vector<Eigen::MatrixXd>& seq
 }
 
 double FdT(const std::vector<Eigen::MatrixXd>& generated,
-           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng) {
+           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng,
+           FdParts* parts) {
   Gaussian g = FitGaussian(SliceClips(generated, T, 1, max_clips, rng));
   Gaussian r = FitGaussian(SliceClips(reference, T, 1, max_clips, rng));
-  return FrechetDistance(g, r);
+  const FdParts p = FrechetParts(g, r);
+  if (parts != nullptr) *parts = p;
+  return std::max(0.0, p.mean + p.spread);
 }
 
 }  // namespace undriven

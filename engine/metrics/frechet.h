@@ -30,6 +30,14 @@ Gaussian FitGaussian(const Eigen::MatrixXd& samples);
 
 double FrechetDistance(const Gaussian& a, const Gaussian& b);
 
+// FD's two parts: where the means are (||mu1 - mu2||^2) and how the clips
+// spread about them (tr S1 + tr S2 - 2 tr sqrt(S1 S2)). mean + spread is the
+// distance (before FrechetDistance's clamp at 0).
+struct FdParts {
+  double mean = 0, spread = 0;
+};
+FdParts FrechetParts(const Gaussian& a, const Gaussian& b);
+
 // T-frame clips of `sequences` (each p x L), flattened: (T*p) x n.
 // Takes every clip with a start that is a multiple of `stride`; if there are
 // more than `max_clips`, a seeded random subset of that size.
@@ -40,8 +48,10 @@ Eigen::MatrixXd SliceClips(const std::vector<Eigen::MatrixXd>& sequences, int T,
 std::vector<Eigen::MatrixXd> Differences(const std::vector<Eigen::MatrixXd>& sequences);
 
 // FD-T between two sets of sequences already in the space to compare in.
+// `parts`, if given, gets the distance's two parts.
 double FdT(const std::vector<Eigen::MatrixXd>& generated,
-           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng);
+           const std::vector<Eigen::MatrixXd>& reference, int T, int max_clips, Rng* rng,
+           FdParts* parts = nullptr);
 
 }  // namespace undriven
 

@@ -41,10 +41,14 @@ Pca Pca::Fit(const Eigen::MatrixXd& frames, int k, bool standardize) {
   return p;
 }
 
-Eigen::MatrixXd Pca::Project(const Eigen::MatrixXd& frames) const {
+Eigen::MatrixXd Pca::Standardize(const Eigen::MatrixXd& frames) const {
   Eigen::MatrixXd c = frames.colwise() - mean_;
   c = c.array().colwise() * inv_std_.array();
-  return basis_.transpose() * c;
+  return c;
+}
+
+Eigen::MatrixXd Pca::Project(const Eigen::MatrixXd& frames) const {
+  return basis_.transpose() * Standardize(frames);
 }
 
 }  // namespace undriven

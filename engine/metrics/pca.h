@@ -21,6 +21,8 @@ class Pca {
 
   // d x n -> k x n.
   Eigen::MatrixXd Project(const Eigen::MatrixXd& frames) const;
+  // d x n -> d x n: centred and (if fitted so) standardised, before the projection.
+  Eigen::MatrixXd Standardize(const Eigen::MatrixXd& frames) const;
   int components() const { return static_cast<int>(basis_.cols()); }
   // Share of the standardised variance the components keep.
   double explained() const { return explained_; }

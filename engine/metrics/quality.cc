@@ -1,6 +1,8 @@
 #include "engine/metrics/quality.h"
 
 #include <algorithm>
+#include <cctype>
+#include <cmath>
 #include <limits>
 
 #include "engine/metrics/frechet.h"
@@ -23,7 +25,45 @@ Eigen::MatrixXd Concat(const std::vector<Eigen::MatrixXd>& seqs) {
 // A run that left every scale behind has no meaningful distance.
 bool Diverged(const Eigen::MatrixXd& s) { return !s.allFinite() || s.cwiseAbs().maxCoeff() > 1e9; }
 
+// The rows `channels` of every column of `frames`.
+Eigen::MatrixXd Rows(const Eigen::MatrixXd& frames, const std::vector<int>& channels) {
+  Eigen::MatrixXd out(static_cast<Eigen::Index>(channels.size()), frames.cols());
+  for (size_t i = 0; i < channels.size(); ++i) out.row(i) = frames.row(channels[i]);
+  return out;
+}
+
+// The group of a face channel's name: its first word, two for Left/Right.
+std::string FaceGroup(const std::string& name) {
+  size_t end = 1;
+  for (int words = 0; end <= name.size(); ++end) {
+    if (end == name.size() || std::isupper(static_cast<unsigned char>(name[end]))) {
+      ++words;
+      const std::string first = name.substr(0, end);
+      if (words == 2 || (first != "Left" && first != "Right")) break;
+    }
+  }
+  return name.substr(0, std::min(end, name.size()));
+}
+
 }  // namespace
+
+std::vector<FeatureGroup> GroupFeatures(const std::vector<std::string>& names, bool body) {
+  std::vector<FeatureGroup> groups;
+  for (size_t i = 0; i < names.size(); ++i) {
+    std::string g;
+    if (body) {
+      const size_t r6 = names[i].find("_r6_");
+      g = r6 == std::string::npos ? "root" : names[i].substr(0, r6);
+    } else {
+      g = FaceGroup(names[i]);
+    }
+    auto it = std::find_if(groups.begin(), groups.end(),
+                           [&](const FeatureGroup& x) { return x.name == g; });
+    if (it == groups.end()) it = groups.insert(groups.end(), FeatureGroup{g, {}});
+    it->channels.push_back(static_cast<int>(i));
+  }
+  return groups;
+}
 
 double AutocorrelationPeak(Eigen::VectorXd x, int max_lag) {
   const int L = static_cast<int>(x.size());
@@ -75,7 +115,10 @@ QualityRow QualityEvaluator::Score(const std::string& name,
   }
   const std::vector<Eigen::MatrixXd>& rp = reference_raw ? ref_pca : ref_pca_;
   const std::vector<Eigen::MatrixXd>& rr = reference_raw ? *reference_raw : ref_raw_;
-  r.fd5 = FdT(gen_pca, rp, 5, max_clips_, &rng_);
+  FdParts parts;
+  r.fd5 = FdT(gen_pca, rp, 5, max_clips_, &rng_, &parts);
+  r.fd5_mean = parts.mean;
+  r.fd5_spread = parts.spread;
   r.fd10 = FdT(gen_pca, rp, 10, max_clips_, &rng_);
   r.vel5 = FdT(Differences(gen_pca), Differences(rp), 5, max_clips_, &rng_);
   if (raw_) {
@@ -83,6 +126,24 @@ QualityRow QualityEvaluator::Score(const std::string& name,
     r.raw10 = FdT(generated, rr, 10, max_clips_, &rng_);
   }
   r.div = ClusterEntropyBits(kmeans_, Concat(gen_pca));
+  if (!groups_.empty()) {
+    std::vector<Eigen::MatrixXd> gs, rs;
+    for (const Eigen::MatrixXd& s : generated) gs.push_back(pca_.Standardize(s));
+    for (const Eigen::MatrixXd& s : rr) rs.push_back(pca_.Standardize(s));
+    const Eigen::MatrixXd g = Concat(gs), ref = Concat(rs);
+    const Eigen::MatrixXd gv = Concat(Differences(gs)), rv = Concat(Differences(rs));
+    for (const FeatureGroup& fg : groups_) {
+      const Gaussian gen_g = FitGaussian(Rows(g, fg.channels));
+      const Gaussian ref_g = FitGaussian(Rows(ref, fg.channels));
+      const FdParts pose = FrechetParts(gen_g, ref_g);
+      r.group_pose.push_back(std::max(0.0, pose.mean + pose.spread));
+      r.group_pose_mean.push_back(pose.mean);
+      const double ref_trace = ref_g.cov.trace();
+      r.group_pose_scale.push_back(ref_trace > 0 ? std::sqrt(gen_g.cov.trace() / ref_trace) : -1);
+      r.group_vel.push_back(
+          FrechetDistance(FitGaussian(Rows(gv, fg.channels)), FitGaussian(Rows(rv, fg.channels))));
+    }
+  }
   return r;
 }
 

@@ -21,10 +21,30 @@
 
 namespace undriven {
 
+// Channels scored together in the breakdown (a body joint's rotation, the
+// root's motion, a face region).
+struct FeatureGroup {
+  std::string name;
+  std::vector<int> channels;
+};
+
+// Groups by feature name: bodies "<Joint>_r6_<k>" by joint, the other body
+// channels (root height, velocity, yaw rate) as "root"; faces by the name's
+// first word ("EyeBlinkLeft" -> "Eye", "LeftEyeYaw" -> "LeftEye", "HeadYaw"
+// -> "Head"). In the order the groups first appear.
+std::vector<FeatureGroup> GroupFeatures(const std::vector<std::string>& names, bool body);
+
 // One method's row. Negative = not measured; +inf = the method diverged.
 struct QualityRow {
   std::string name;
   double fd5 = 0, fd10 = 0, vel5 = 0, raw5 = -1, raw10 = -1, div = 0, hit = -1;
+  // PCA FD-5's two parts (FdParts: where the clips' mean is, how they spread).
+  double fd5_mean = -1, fd5_spread = -1;
+  // With groups set: per group, FD of single frames (and its mean part), how
+  // widely the frames spread against the reference (sqrt of the ratio of
+  // their covariances' traces: < 1 varies less) and the FD of frame-to-frame
+  // differences, in the PCA's standardised units (every frame, no sampling).
+  std::vector<double> group_pose, group_pose_mean, group_pose_scale, group_vel;
 };
 
 // The largest autocorrelation peak of x at lags 21 .. max_lag (1 for a
@@ -50,6 +70,10 @@ class QualityEvaluator {
   // 21 .. min(500, L/2): near 1 = the motion repeats itself.
   double Periodicity(const std::vector<Eigen::MatrixXd>& seqs) const;
 
+  // Score adds the per-group breakdown from here on.
+  void SetGroups(std::vector<FeatureGroup> groups) { groups_ = std::move(groups); }
+  const std::vector<FeatureGroup>& groups() const { return groups_; }
+
   double pca_explained() const { return pca_.explained(); }
   Eigen::MatrixXd Project(const Eigen::MatrixXd& s) const { return pca_.Project(s); }
 
@@ -60,6 +84,7 @@ class QualityEvaluator {
   Pca pca_;
   KMeans kmeans_;
   std::vector<Eigen::MatrixXd> ref_raw_, ref_pca_;
+  std::vector<FeatureGroup> groups_;
 };
 
 }  // namespace undriven

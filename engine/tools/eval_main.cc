@@ -63,6 +63,10 @@ ABSL_FLAG(int, window_rank, 0,
           "the policies' low-rank window (undriven-server --window_rank; 0: the exact step)");
 ABSL_FLAG(int, hidden_rank, 0,
           "the policies' low-rank hidden layer (undriven-server --hidden_rank; 0: exact)");
+ABSL_FLAG(bool, breakdown, false,
+          "also print where each row's distance comes from: PCA FD-5's mean and spread parts, "
+          "and per feature group (body joint, root, face region) the FD of single frames and "
+          "of frame-to-frame differences");
 
 namespace undriven {
 namespace {
@@ -84,6 +88,7 @@ struct EvalOptions {
   std::vector<PolicyRef> policies;
   int seqs = 8, length = 2000, pca = 20, clusters = 100, max_clips = 20000, clip = 20;
   int long_frames = 20000, long_seqs = 4;
+  bool breakdown = false;
   uint64_t seed = 1;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   LowLevelPolicy::LowRank low_rank = {};
@@ -122,6 +127,7 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.seed = absl::GetFlag(FLAGS_seed);
   o.long_frames = absl::GetFlag(FLAGS_long);
   o.long_seqs = absl::GetFlag(FLAGS_long_seqs);
+  o.breakdown = absl::GetFlag(FLAGS_breakdown);
   o.figures = absl::GetFlag(FLAGS_figures);
   o.figure_feature = absl::GetFlag(FLAGS_figure_feature);
   const std::string weights = absl::GetFlag(FLAGS_weights);
@@ -164,7 +170,9 @@ class Report {
         split_(split),
         reference_(ToDouble(split.test)),
         ev_(reference_, o.pca, o.clusters, o.max_clips, o.kind == MotionKind::kBody, o.seed),
-        viewer_(spec, reference_, o.seed) {}
+        viewer_(spec, reference_, o.seed) {
+    if (o.breakdown) ev_.SetGroups(GroupFeatures(spec.names, o.kind == MotionKind::kBody));
+  }
 
   void AddReferenceRows();
   // A generated method: its row (with `hit` if measured), and a long run.
@@ -175,6 +183,8 @@ class Report {
     rows_.push_back(ev_.Score(name, seqs));
   }
   void Print(const LoadedSplit& data) const;
+  // --breakdown: FD-5's parts per row, then a table of groups x rows.
+  void PrintBreakdown() const;
   const std::map<std::string, Eigen::MatrixXd>& figure_seqs() const { return figure_seqs_; }
 
  private:
@@ -266,6 +276,7 @@ void Report::Print(const LoadedSplit& data) const {
                 Cell(r.fd5).c_str(), Cell(r.fd10).c_str(), Cell(r.vel5).c_str(),
                 Cell(r.div).c_str(), Cell(r.hit).c_str());
   }
+  if (o_.breakdown) PrintBreakdown();
   std::printf("\n%s", viewer_.Table(viewer_rows_).c_str());
   if (unlimited_.empty() || o_.long_frames <= 0) return;
   const int span = std::min(2000, o_.long_frames / 10);
@@ -284,6 +295,42 @@ void Report::Print(const LoadedSplit& data) const {
              : "";
     std::printf("| %s | %s | %s |%s\n", u.name.c_str(), Cell(u.drift).c_str(),
                 Cell(u.periodicity).c_str(), h.c_str());
+  }
+}
+
+void Report::PrintBreakdown() const {
+  std::printf(
+      "\nPCA FD-5 in parts: mean = ||mu_gen - mu_ref||^2 (where the clips are), spread = "
+      "tr S_gen + tr S_ref - 2 tr sqrt(S_gen S_ref) (how they vary about it).\n\n"
+      "| Method | PCA FD-5 | mean part | spread part |\n|---|---|---|---|\n");
+  for (const QualityRow& r : rows_) {
+    std::printf("| %s | %s | %s | %s |\n", r.name.c_str(), Cell(r.fd5).c_str(),
+                Cell(r.fd5_mean).c_str(), Cell(r.fd5_spread).c_str());
+  }
+  const std::vector<FeatureGroup>& groups = ev_.groups();
+  std::printf(
+      "\nPer feature group: FD of single frames (its mean part; x how widely they spread "
+      "against the reference, < 1 less) / FD of frame-to-frame differences, in the PCA's units "
+      "(%s; the groups' sum is not PCA FD: it leaves out cross-group correlations).\n\n"
+      "| Group (channels) |",
+      o_.kind == MotionKind::kBody ? "standardised channels" : "centred channels");
+  for (const QualityRow& r : rows_) std::printf(" %s |", r.name.c_str());
+  std::printf("\n|---|");
+  for (size_t i = 0; i < rows_.size(); ++i) std::printf("---|");
+  std::printf("\n");
+  for (size_t g = 0; g < groups.size(); ++g) {
+    std::printf("| %s (%zu) |", groups[g].name.c_str(), groups[g].channels.size());
+    for (const QualityRow& r : rows_) {
+      if (g < r.group_pose.size()) {
+        const double scale = r.group_pose_scale[g];
+        const std::string x = scale < 0 ? "—" : absl::StrFormat("%.2f", scale);
+        std::printf(" %s (%s; x%s) / %s |", Cell(r.group_pose[g]).c_str(),
+                    Cell(r.group_pose_mean[g]).c_str(), x.c_str(), Cell(r.group_vel[g]).c_str());
+      } else {
+        std::printf(" %s |", Cell(r.fd5).c_str());  // diverged: no breakdown
+      }
+    }
+    std::printf("\n");
   }
 }
 
