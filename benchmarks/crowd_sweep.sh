@@ -33,6 +33,21 @@ LOG="$OUT/${SWEEP_NAME:-crowd_sweep}.txt"
     --benchmark_report_aggregates_only=true 2>/dev/null | grep -E 'mean|BM_CrowdPack' | sed 's/^/# /'
 } | tee "$LOG"
 
+# CPU seconds of a process's threads by name ("engine=8.36 stepper=7.44 ..."):
+# where the server's CPU goes (the engine thread, the helper stepping thread,
+# the writer, gRPC's threads). thread_cpu PID > before; thread_cpu PID before.
+thread_cpu() {
+  local t
+  for t in /proc/"$1"/task/*; do
+    echo "$(tr ' ' _ < "$t/comm") $(awk '{print $14 + $15}' "$t/stat")"
+  done 2>/dev/null | awk -v tck="$(getconf CLK_TCK)" -v before="${2:-}" '
+    { cpu[$1] += $2 }
+    END {
+      if (before != "") while ((getline l < before) > 0) { split(l, f, " "); cpu[f[1]] -= f[2] }
+      for (k in cpu) if (before == "") print k, cpu[k]; else if (cpu[k] > 0) printf "%s=%.2f ", k, cpu[k] / tck
+    }'
+}
+
 wait_listening() {
   for _ in $(seq 100); do grep -q listening "$1" 2>/dev/null && return 0; sleep 0.1; done
   return 1
@@ -86,10 +101,12 @@ for point in $POINTS; do
     wait_listening /tmp/undriven-crowd-srv.out
     extra=""
     [ "$q" = 1 ] && extra="--quantize"
+    thread_cpu $pid > /tmp/undriven-crowd-threads.before
     line=$($B/undriven-load --server=127.0.0.1:50172 --crowd --crowds="$c" --characters="$n" \
       --fps=30 --seconds="$SECS" --ramp=1 --channels=$((c < 4 ? c : 4)) --server_pid=$pid $extra)
+    threads=$(thread_cpu $pid /tmp/undriven-crowd-threads.before)
     kill -TERM $pid; wait $pid 2>/dev/null || true
-    echo "server=undriven kernel=$k window_rank=$r hidden_rank=$h weights=$w $line" | tee -a "$LOG"
+    echo "server=undriven kernel=$k window_rank=$r hidden_rank=$h weights=$w $line server_threads_cpu_s: $threads" | tee -a "$LOG"
   done
   done
   done
