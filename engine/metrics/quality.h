@@ -43,7 +43,8 @@ struct QualityRow {
   // With groups set: per group, FD of single frames (and its mean part), how
   // widely the frames spread against the reference (sqrt of the ratio of
   // their covariances' traces: < 1 varies less) and the FD of frame-to-frame
-  // differences, in the PCA's standardised units (every frame, no sampling).
+  // differences, in the PCA's units (standardised with `raw`, else centred;
+  // every frame, no sampling).
   std::vector<double> group_pose, group_pose_mean, group_pose_scale, group_vel;
 };
 

@@ -65,8 +65,9 @@ ABSL_FLAG(int, hidden_rank, 0,
           "the policies' low-rank hidden layer (undriven-server --hidden_rank; 0: exact)");
 ABSL_FLAG(bool, breakdown, false,
           "also print where each row's distance comes from: PCA FD-5's mean and spread parts, "
-          "and per feature group (body joint, root, face region) the FD of single frames and "
-          "of frame-to-frame differences");
+          "and per feature group (body joint, root, face region) the FD of single frames (its "
+          "mean part, how widely they spread against the reference) and of frame-to-frame "
+          "differences");
 
 namespace undriven {
 namespace {
