@@ -46,14 +46,17 @@ for rows in ranked.values():
     rows.sort()
 dat = os.path.join(out, name + ".dat")
 with open(dat, "w") as f:
+    # Every block gets a row (NaN where a series was not run): gnuplot's
+    # `index` does not count an empty block, and would shift the rest.
+    none = [(0, "NaN", "NaN", "NaN")]
     f.write("# characters p99_ms cpu_us delivered_pct (one crowd)\n")
-    for r in crowd:
+    for r in crowd or none:
         f.write(" ".join(str(x) for x in r) + "\n")
     f.write("\n\n# single sessions\n")
-    for r in single:
+    for r in single or none:
         f.write(" ".join(str(x) for x in r) + "\n")
     f.write("\n\n# one crowd, --kernel=eigen\n")
-    for r in eigen or [(0, "NaN", "NaN", "NaN")]:
+    for r in eigen or none:
         f.write(" ".join(str(x) for x in r) + "\n")
     for pair, rows in sorted(ranked.items()):
         f.write(f"\n\n# one crowd, --window_rank={pair[0]} --hidden_rank={pair[1]} "
