@@ -162,7 +162,7 @@ BENCHMARK_CAPTURE(BM_CrowdTick, face_int16_rank64h96, std::string("face"), Packe
     ->ArgsProduct({{10000}, {1, 2}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
-// Lower ranks (RESULTS 9.8: the same FD-5 with the default tokens, hit 4 % lower).
+// Lower ranks (RESULTS 9.8: the face's FD-5 unchanged, 5.5 % fewer token hits).
 BENCHMARK_CAPTURE(BM_CrowdTick, face_int16_rank48h64, std::string("face"), PackedMlp::Kernel::kAuto,
                   {.window = 48, .hidden = 64}, PackedMlp::Precision::kInt16)
     ->ArgsProduct({{10000}, {1, 2}})

@@ -302,6 +302,7 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* line :
        {"[all] data: ", "[all] stage 1/5 vqvae", "[all] stage 5/5 mode done", "mode: uniform",
+        "preset ours (rewards: realism 1, correspondence 1.5, diversity 0.25)",
         "mode: data_frequency", "mode: autoregressive", "[all] published "}) {
     EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
   }

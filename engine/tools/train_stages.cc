@@ -345,11 +345,11 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   RolloutTrainOptions ro = o.rollout;
   ro.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
   auto vqp = std::make_shared<const VqVae>(*std::move(vq));
-  Say("policy %s from %s (version %lld): %zu train clips, input %d, preset %s, U=%d, B=%d, %d "
-      "steps\n",
+  Say("policy %s from %s (version %lld): %zu train clips, input %d, preset %s (rewards: realism "
+      "%g, correspondence %g, diversity %g), U=%d, B=%d, %d steps\n",
       o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
-      base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.unroll, ro.batch,
-      ro.steps);
+      base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.weights.real,
+      ro.weights.corr, ro.weights.div, ro.unroll, ro.batch, ro.steps);
   // Selection on held-out training takes: they leave the training set.
   std::vector<MotionClip>* train = &base->data.split.train;
   Split inner;
