@@ -527,12 +527,30 @@ void MotionEngine::ChooseTokens() {
     }
     s->PrepareStep(latest);
   }
-  auto by_model = [](const std::shared_ptr<Session>& a, const std::shared_ptr<Session>& b) {
-    return &a->stepping_model() < &b->stepping_model();
-  };
-  // Usually one version per model: no sort of a large crowd's batch.
-  if (!std::is_sorted(due_.begin(), due_.end(), by_model))
-    std::stable_sort(due_.begin(), due_.end(), by_model);
+  // Each version's sessions next to each other, in their order (StepBatch
+  // steps a run of one version at a time). Usually there is one version per
+  // model and they already are: nothing moves. Otherwise the sessions move
+  // group by group through a buffer kept across ticks (std::stable_sort
+  // allocated a temporary buffer every tick that sessions of two versions
+  // interleaved — or that the versions' addresses were not in their order).
+  due_models_.clear();
+  bool grouped = true;
+  for (const std::shared_ptr<Session>& s : due_) {
+    const ServableModel* m = &s->stepping_model();
+    if (!due_models_.empty() && due_models_.back() == m) continue;
+    if (std::find(due_models_.begin(), due_models_.end(), m) != due_models_.end()) {
+      grouped = false;
+    } else {
+      due_models_.push_back(m);
+    }
+  }
+  if (grouped) return;
+  regrouped_.clear();
+  for (const ServableModel* m : due_models_) {
+    for (std::shared_ptr<Session>& s : due_)
+      if (s != nullptr && &s->stepping_model() == m) regrouped_.push_back(std::move(s));
+  }
+  due_.swap(regrouped_);
 }
 
 void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {

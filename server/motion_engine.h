@@ -193,6 +193,9 @@ class MotionEngine {
   std::vector<Held> held_;
   std::vector<std::shared_ptr<Session>>
       due_;  // stepped this tick; their sinks are notified after it
+  // ChooseTokens' grouping of due_ by stepping version, kept across ticks.
+  std::vector<const ServableModel*> due_models_;
+  std::vector<std::shared_ptr<Session>> regrouped_;
   // The writer thread: starts the sinks' writes of each tick's frames.
   std::thread writer_;
   absl::Mutex writer_mu_;

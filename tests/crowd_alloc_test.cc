@@ -102,5 +102,52 @@ TEST(CrowdTick, AllocatesNothingAfterWarmUpWithTheInt16StepAndArTokens) {
   ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kInt16, SessionMode::kAutoregressive);
 }
 
+// Sessions of two models, made one of each in turn, are due in that order:
+// the tick groups them by model (for one batch each) in buffers it keeps —
+// std::stable_sort allocated a buffer for that every tick.
+TEST(CrowdTick, InterleavedSessionsOfTwoModelsAllocateNothingAfterWarmUp) {
+  UNDRIVEN_NEED_MALLOC_COUNT();
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "a", 1, testing_util::MakeTestModel(1, true)).ok());
+  ASSERT_TRUE(PublishVersion(dir.path(), "b", 1, testing_util::MakeTestModel(2, true)).ok());
+  ModelManager models(ModelManagerOptions{dir.path(), {"a", "b"}}, nullptr);
+  models.LoadNow();
+  ASSERT_TRUE(models.Get("a") && models.Get("b"));
+  FakeClock clock;
+  EngineOptions o;
+  o.step_threads = 1;
+  MotionEngine engine(&models, &clock, nullptr, o);
+  std::vector<std::shared_ptr<Session>> sessions;
+  for (int i = 0; i < 16; ++i) {
+    SessionOptions so;
+    so.model = i % 2 == 0 ? "a" : "b";
+    so.seed = static_cast<uint64_t>(i + 1);
+    absl::StatusOr<std::shared_ptr<Session>> s = engine.CreateSession(so);
+    ASSERT_TRUE(s.ok()) << s.status();
+    sessions.push_back(*s);
+  }
+  v1::FrameChunk chunk;
+  auto tick = [&] {
+    const int n = engine.Tick();
+    for (const std::shared_ptr<Session>& s : sessions) {
+      absl::MutexLock l(&s->mu());
+      while (s->HasFramesLocked()) {
+        chunk.Clear();
+        s->TakeFramesLocked(100, &chunk);
+      }
+    }
+    clock.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+    return n;
+  };
+  for (int i = 0; i < 60; ++i) ASSERT_EQ(tick(), 16);
+  g_mallocs = 0;
+  g_counting = true;
+  int frames = 0;
+  for (int i = 0; i < 100; ++i) frames += tick();
+  g_counting = false;
+  EXPECT_EQ(frames, 1600);
+  EXPECT_EQ(g_mallocs.load(), 0) << "allocations in 100 ticks of 16 interleaved sessions";
+}
+
 }  // namespace
 }  // namespace undriven

@@ -323,8 +323,9 @@ TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
 TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {
   // The two threads claim the batch's chunks as they get to them: whichever
   // steps a character, its frames are the one-thread engine's. Ticks go on
-  // until the helper has stepped some (it claims what the engine thread has
-  // not reached when it wakes; 2,048 characters are 16 chunks).
+  // until each thread has stepped some (the helper claims what the engine
+  // thread has not reached when it wakes, and on a busy machine either may
+  // get every chunk of a tick; 2,048 characters are 16 chunks).
   constexpr int kCount = 2048;
   std::unique_ptr<MotionEngine> one = MakeEngine(1, kCount), two = MakeEngine(2, kCount);
   CrowdOptions o;
@@ -334,7 +335,11 @@ TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {
   auto b = MakeCrowd(o, two.get());
   ASSERT_TRUE(a && b);
   int t = 0;
-  for (; t < 20 || (metrics_->helper_frames().Value() == 0 && t < 400); ++t) {
+  auto both_stepped = [&] {
+    const double helped = metrics_->helper_frames().Value();
+    return helped > 0 && helped < static_cast<double>(t) * kCount;
+  };
+  for (; t < 20 || (!both_stepped() && t < 400); ++t) {
     ASSERT_EQ(one->Tick(), kCount);
     ASSERT_EQ(two->Tick(), kCount);
     std::vector<Tick> ta = Drain(*a), tb = Drain(*b);
@@ -348,7 +353,8 @@ TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {
   }
   const double helped = metrics_->helper_frames().Value();
   EXPECT_GT(helped, 0) << "the helper thread stepped nothing in " << t << " ticks";
-  EXPECT_LT(helped, static_cast<double>(t) * kCount);
+  EXPECT_LT(helped, static_cast<double>(t) * kCount)
+      << "the engine thread stepped nothing in " << t << " ticks";
 }
 
 TEST(CrowdQuantization, CodesStayWithinHalfAStep) {
