@@ -127,24 +127,35 @@ QualityRow QualityEvaluator::Score(const std::string& name,
   }
   r.div = ClusterEntropyBits(kmeans_, Concat(gen_pca));
   if (!groups_.empty()) {
-    std::vector<Eigen::MatrixXd> gs, rs;
-    for (const Eigen::MatrixXd& s : generated) gs.push_back(pca_.Standardize(s));
-    for (const Eigen::MatrixXd& s : rr) rs.push_back(pca_.Standardize(s));
-    const Eigen::MatrixXd g = Concat(gs), ref = Concat(rs);
-    const Eigen::MatrixXd gv = Concat(Differences(gs)), rv = Concat(Differences(rs));
-    for (const FeatureGroup& fg : groups_) {
-      const Gaussian gen_g = FitGaussian(Rows(g, fg.channels));
-      const Gaussian ref_g = FitGaussian(Rows(ref, fg.channels));
-      const FdParts pose = FrechetParts(gen_g, ref_g);
+    const std::vector<GroupFit> gen = FitGroups(generated);
+    const std::vector<GroupFit> ref = reference_raw ? FitGroups(*reference_raw) : ref_groups_;
+    for (size_t i = 0; i < groups_.size(); ++i) {
+      const FdParts pose = FrechetParts(gen[i].pose, ref[i].pose);
       r.group_pose.push_back(std::max(0.0, pose.mean + pose.spread));
       r.group_pose_mean.push_back(pose.mean);
-      const double ref_trace = ref_g.cov.trace();
-      r.group_pose_scale.push_back(ref_trace > 0 ? std::sqrt(gen_g.cov.trace() / ref_trace) : -1);
-      r.group_vel.push_back(
-          FrechetDistance(FitGaussian(Rows(gv, fg.channels)), FitGaussian(Rows(rv, fg.channels))));
+      const double ref_trace = ref[i].pose.cov.trace();
+      r.group_pose_scale.push_back(ref_trace > 0 ? std::sqrt(gen[i].pose.cov.trace() / ref_trace)
+                                                 : -1);
+      r.group_vel.push_back(FrechetDistance(gen[i].vel, ref[i].vel));
     }
   }
   return r;
+}
+
+void QualityEvaluator::SetGroups(std::vector<FeatureGroup> groups) {
+  groups_ = std::move(groups);
+  ref_groups_ = FitGroups(ref_raw_);
+}
+
+std::vector<QualityEvaluator::GroupFit> QualityEvaluator::FitGroups(
+    const std::vector<Eigen::MatrixXd>& seqs) const {
+  std::vector<Eigen::MatrixXd> st;
+  for (const Eigen::MatrixXd& s : seqs) st.push_back(pca_.Standardize(s));
+  const Eigen::MatrixXd frames = Concat(st), diffs = Concat(Differences(st));
+  std::vector<GroupFit> out;
+  for (const FeatureGroup& g : groups_)
+    out.push_back({FitGaussian(Rows(frames, g.channels)), FitGaussian(Rows(diffs, g.channels))});
+  return out;
 }
 
 double QualityEvaluator::Drift(const std::vector<Eigen::MatrixXd>& long_runs, int span) {

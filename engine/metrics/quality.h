@@ -15,6 +15,7 @@
 
 #include "Eigen/Core"
 #include "engine/data/dataset.h"
+#include "engine/metrics/frechet.h"
 #include "engine/metrics/kmeans.h"
 #include "engine/metrics/pca.h"
 #include "engine/util/random.h"
@@ -71,8 +72,9 @@ class QualityEvaluator {
   // 21 .. min(500, L/2): near 1 = the motion repeats itself.
   double Periodicity(const std::vector<Eigen::MatrixXd>& seqs) const;
 
-  // Score adds the per-group breakdown from here on.
-  void SetGroups(std::vector<FeatureGroup> groups) { groups_ = std::move(groups); }
+  // Score adds the per-group breakdown from here on (the reference's side
+  // is fitted once, here).
+  void SetGroups(std::vector<FeatureGroup> groups);
   const std::vector<FeatureGroup>& groups() const { return groups_; }
 
   double pca_explained() const { return pca_.explained(); }
@@ -85,7 +87,15 @@ class QualityEvaluator {
   Pca pca_;
   KMeans kmeans_;
   std::vector<Eigen::MatrixXd> ref_raw_, ref_pca_;
+  // Per group: the Gaussians of single frames and of frame-to-frame
+  // differences of `seqs`, in the PCA's units.
+  struct GroupFit {
+    Gaussian pose, vel;
+  };
+  std::vector<GroupFit> FitGroups(const std::vector<Eigen::MatrixXd>& seqs) const;
+
   std::vector<FeatureGroup> groups_;
+  std::vector<GroupFit> ref_groups_;  // of ref_raw_
 };
 
 }  // namespace undriven
