@@ -1,6 +1,7 @@
 undriven_library(client
-  SRCS client.cc livelink_udp.cc osc.cc resume.cc vmc.cc
-  DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::strings absl::synchronization
+  SRCS client.cc livelink_udp.cc osc.cc resume.cc terminal_view.cc vmc.cc
+  DEPS undriven::proto gRPC::grpc++ absl::status absl::statusor absl::strings absl::str_format
+       absl::synchronization
        absl::time
        Eigen3::Eigen)
 

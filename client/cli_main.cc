@@ -15,10 +15,12 @@
 // motion and closes it; --format=bvh / livelink write a file Blender or
 // Unreal opens (through the engine's exporters). --help lists every flag.
 #include <signal.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <functional>
@@ -41,6 +43,7 @@
 #include "client/livelink_udp.h"
 #include "client/osc.h"
 #include "client/resume.h"
+#include "client/terminal_view.h"
 #include "client/vmc.h"
 #include "client/vmc_body.h"
 #include "client/web_bridge.h"
@@ -52,8 +55,10 @@
 #include "proto/grpc/health/v1/health.grpc.pb.h"
 
 ABSL_FLAG(std::string, server, "localhost:50051", "the server's host:port");
-ABSL_FLAG(std::string, admin_server, "localhost:50053",
-          "reload: the server's admin port (or its main port, with an admin --api_key)");
+ABSL_FLAG(std::string, admin_server, "",
+          "reload: the server's admin address (default: --server's host at its port + 2, where "
+          "undriven-server puts it unless told otherwise; or its main port, with an admin "
+          "--api_key)");
 ABSL_FLAG(std::string, api_key, "",
           "API key secret, sent as 'authorization: Bearer <key>' (default: $UNDRIVEN_API_KEY)");
 ABSL_FLAG(std::string, tls_ca, "",
@@ -66,7 +71,9 @@ ABSL_FLAG(std::string, mode, "default",
           "shows it), random, ar (the token prior) or tokens (--tokens, then the default)");
 ABSL_FLAG(double, seconds, 5, "stream: seconds of motion to receive");
 ABSL_FLAG(double, fps, 0, "stream: frame rate (0: the model's)");
-ABSL_FLAG(uint64_t, seed, 1, "stream, drive: the session's seed (same seed, same motion)");
+ABSL_FLAG(uint64_t, seed, 0,
+          "stream, drive, crowd, bridges: the session's seed (same seed, same motion; 0: the "
+          "server picks a new one each time and the CLI prints it)");
 ABSL_FLAG(bool, unpaced, false, "stream: as fast as the client reads, not in real time");
 ABSL_FLAG(std::string, draw, "default",
           "stream, random tokens: default (the model's), uniform or data_frequency (by how often "
@@ -107,7 +114,9 @@ ABSL_FLAG(std::string, listen, "",
 ABSL_FLAG(double, hold_seconds, 0.25,
           "vmc --listen: how long each tracker frame's token plays before idling takes over");
 ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
-ABSL_FLAG(std::string, device_id, "undriven", "livelink: the device id in each packet");
+ABSL_FLAG(std::string, device_id, "",
+          "livelink: the device id in each packet (default: a UUID, as the app sends, stable for "
+          "this machine and --subject; receivers such as PyLiveLinkFace need that shape)");
 ABSL_FLAG(int, port, 8080, "web: the HTTP / WebSocket port");
 ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.0.0.0: all)");
 ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
@@ -161,21 +170,70 @@ absl::Status FromServer(const absl::Status& s) {
       absl::StrCat(absl::StatusCodeToString(s.code()), ": ", s.message()));
 }
 
+// Ctrl-C / SIGTERM: the first one asks the command to stop (it closes its
+// session, writes what it received and exits 0); a second one exits at once.
+std::atomic<int> g_stop_signal{0};
+
+void OnStopSignal(int sig) {
+  if (g_stop_signal.exchange(sig) != 0) {
+    std::signal(sig, SIG_DFL);
+    std::raise(sig);
+  }
+}
+
+// Without SA_RESTART, so that a read of stdin (drive) returns at once.
+void CatchStopSignals() {
+  struct sigaction sa = {};
+  sa.sa_handler = OnStopSignal;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+
+bool Interrupted() { return g_stop_signal.load() != 0; }
+
+void SayInterrupted(const char* command, int64_t frames, const char* what) {
+  std::fprintf(stderr, "%s: interrupted after %lld %s\n", command, static_cast<long long>(frames),
+               what);
+}
+
+// What a session was made with, for people: "seed 8412...; --seed=8412...
+// repeats this motion".
+std::string SeedNote(uint64_t seed, bool asked) {
+  return asked ? absl::StrCat("seed ", seed)
+               : absl::StrCat("seed ", seed, " (picked by the server; --seed=", seed,
+                              " repeats this motion)");
+}
+
+void AddSegments(const std::vector<std::pair<int, int>>& segments,
+                 google::protobuf::RepeatedPtrField<v1::TokenSegment>* out) {
+  for (const auto& [token, frames] : segments) {
+    v1::TokenSegment* seg = out->Add();
+    seg->set_token(token);
+    seg->set_frames(frames);
+  }
+}
+
 struct StreamOptions {
   std::string model;
   v1::Mode mode = v1::MODE_UNSPECIFIED;
   std::string mode_name;
   v1::TokenDraw draw = v1::TOKEN_DRAW_UNSPECIFIED;
   double seconds = 5, fps = 0;
-  uint64_t seed = 1;
+  uint64_t seed = 0;  // 0: the server picks one
   bool unpaced = false;
   int frames_per_message = 1;
   std::vector<std::pair<int, int>> tokens;
   std::string format, out;
+  // Which flags the command line gave (for the checks against the model).
+  std::map<std::string, std::string> specified;
+  v1::Mode fallback = v1::MODE_UNSPECIFIED;  // token mode: the model's default
 };
 
-absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
+absl::StatusOr<StreamOptions> StreamOptionsFromFlags(
+    const std::map<std::string, std::string>& specified) {
   StreamOptions o;
+  o.specified = specified;
   o.model = absl::GetFlag(FLAGS_model);
   o.mode_name = absl::GetFlag(FLAGS_mode);
   if (absl::Status s = CheckChoice("mode", o.mode_name, {"default", "random", "ar", "tokens"});
@@ -221,7 +279,82 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags() {
     return absl::InvalidArgumentError(
         absl::StrCat("--format=", o.format, " writes a file: --out is required"));
   }
+  if (o.format == "terminal" && !o.out.empty()) {
+    return absl::InvalidArgumentError(
+        "--out writes a file: give --format=csv, bvh (body) or livelink (face)");
+  }
+  if (o.unpaced && specified.count("frames_per_message")) {
+    return absl::InvalidArgumentError(
+        "--frames_per_message applies to paced streams; --unpaced sends whatever is ready");
+  }
+  if (!o.tokens.empty()) {
+    if (o.mode != v1::MODE_TOKENS && o.mode != v1::MODE_UNSPECIFIED) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "--tokens plays the given tokens: use --mode=tokens (or no --mode), not --mode=",
+          o.mode_name));
+    }
+    o.mode = v1::MODE_TOKENS;  // then the model's default
+    o.mode_name = "tokens";
+  }
   return o;
+}
+
+// Checks the flags against the model before any frame is made: a flag that
+// does not apply to it is an error that says why, and --draw with the
+// model's autoregressive default means random tokens (said on stderr).
+absl::Status CheckAgainstModel(const v1::ModelInfo& info, StreamOptions* o) {
+  const std::map<std::string, std::string>& given = o->specified;
+  const std::string model = absl::StrCat("model ", info.name(), " (", info.kind(), ")");
+  if (o->format == "bvh" && info.kind() != "body")
+    return absl::InvalidArgumentError(absl::StrCat("--format=bvh needs a body model; ", model,
+                                                   " is not one (--format=csv or livelink)"));
+  if (o->format == "livelink" && info.kind() != "face")
+    return absl::InvalidArgumentError(absl::StrCat("--format=livelink needs a face model; ", model,
+                                                   " is not one (--format=csv or bvh)"));
+  for (const auto& [token, frames] : o->tokens) {
+    if (token >= info.codebook_size()) {
+      return absl::InvalidArgumentError(absl::StrCat("--tokens: token ", token, " is outside [0, ",
+                                                     info.codebook_size(), "): ", model, " has ",
+                                                     info.codebook_size(), " tokens"));
+    }
+  }
+  const bool default_ar = info.default_token_source() == "autoregressive";
+  // The source that plays: the mode's, or in token mode the fallback's.
+  v1::Mode source = o->mode == v1::MODE_TOKENS ? o->fallback : o->mode;
+  const bool source_from_model = source == v1::MODE_UNSPECIFIED;
+  if (source_from_model) source = default_ar ? v1::MODE_AUTO_AUTOREGRESSIVE : v1::MODE_AUTO_RANDOM;
+  const bool draw_given = given.count("draw") || given.count("uniform");
+  if (draw_given && source == v1::MODE_AUTO_AUTOREGRESSIVE) {
+    if (!source_from_model) {
+      return absl::InvalidArgumentError(
+          "--draw applies to random tokens; --mode=ar samples the token prior (--top_k, "
+          "--temperature)");
+    }
+    std::fprintf(stderr, "note: --draw asks for random tokens: %s's default is autoregressive\n",
+                 info.name().c_str());
+    source = v1::MODE_AUTO_RANDOM;
+    if (o->mode == v1::MODE_TOKENS) {
+      o->fallback = v1::MODE_AUTO_RANDOM;
+    } else {
+      o->mode = v1::MODE_AUTO_RANDOM;
+    }
+  }
+  if (source == v1::MODE_AUTO_AUTOREGRESSIVE && !info.has_token_prior())
+    return absl::InvalidArgumentError(absl::StrCat("--mode=ar needs a token prior; ", model,
+                                                   " has none (undriven-train prior makes one)"));
+  if (o->draw == v1::TOKEN_DRAW_DATA_FREQUENCY && !info.has_token_prior())
+    return absl::InvalidArgumentError(
+        absl::StrCat("--draw=data_frequency needs a token prior; ", model, " has none"));
+  if (source != v1::MODE_AUTO_AUTOREGRESSIVE) {
+    for (const char* flag : {"top_k", "temperature"}) {
+      if (!given.count(flag)) continue;
+      return absl::InvalidArgumentError(absl::StrCat(
+          "--", flag, " applies to autoregressive tokens; this stream plays random tokens",
+          source_from_model ? absl::StrCat(" (", info.name(), "'s default)") : "",
+          ": add --mode=ar"));
+    }
+  }
+  return absl::OkStatus();
 }
 
 struct PushOptions {
@@ -287,42 +420,49 @@ absl::Status WriteOutput(const std::string& format, const std::string& path,
   return WriteFileAtomic(path, text);
 }
 
-void PrintChunk(const v1::FrameChunk& ch, const std::vector<std::string>& names, int dim) {
-  const int n = ch.time_codes_size();
+// Prints the first `max` frames of `ch` (all of them for max < 0), a line each.
+void PrintChunk(const v1::FrameChunk& ch, const std::vector<std::string>& names, int dim,
+                MovingChannels* channels, int64_t max = -1) {
+  const int n = max < 0 ? ch.time_codes_size()
+                        : static_cast<int>(std::min<int64_t>(max, ch.time_codes_size()));
   for (int i = 0; i < n; ++i) {
     const float* v = ch.values().data() + static_cast<size_t>(i) * dim;
-    // The three largest channels: what the character is doing most.
-    int top[3] = {0, 0, 0};
-    for (int c = 0; c < dim; ++c) {
-      for (int k = 0; k < 3; ++k) {
-        if (v[c] > v[top[k]] || top[k] == c) {
-          for (int j = 2; j > k; --j) top[j] = top[j - 1];
-          top[k] = c;
-          break;
-        }
-      }
-    }
-    std::printf("#%-6llu t=%7.3fs token %3d v%lld |",
-                static_cast<unsigned long long>(ch.first_sequence() + i), ch.time_codes(i),
-                ch.tokens(i), static_cast<long long>(ch.model_version()));
-    for (int k = 0; k < 3 && k < dim; ++k)
-      std::printf(" %s=%.3f", names[top[k]].c_str(), v[top[k]]);
-    std::printf("\n");
+    const std::string line =
+        FrameLine(ch.first_sequence() + i, ch.time_codes(i),
+                  i < ch.tokens_size() ? ch.tokens(i) : -1, ch.model_version(), names, v, channels);
+    std::printf("%s\n", line.c_str());
   }
   std::fflush(stdout);
 }
 
-absl::Status Stream(MotionClient& client, const StreamOptions& o) {
+const char* TokensName(const v1::StreamHeader& h) {
+  return h.mode() == v1::MODE_AUTO_AUTOREGRESSIVE          ? "autoregressive tokens"
+         : h.mode() == v1::MODE_TOKENS                     ? "pushed tokens"
+         : h.token_draw() == v1::TOKEN_DRAW_DATA_FREQUENCY ? "data-frequency random tokens"
+                                                           : "uniform random tokens";
+}
+
+void SetTokenSource(const StreamOptions& o, v1::CreateSessionRequest* req) {
+  req->set_model(o.model);
+  req->set_mode(o.mode);
+  req->set_fallback_mode(o.fallback);
+  req->set_seed(o.seed);
+  req->set_token_draw(o.draw);                 // unspecified: the model's measured default
+  req->set_top_k(absl::GetFlag(FLAGS_top_k));  // 0: the model's
+  req->set_temperature(absl::GetFlag(FLAGS_temperature));  // 0: the model's
+  // Given tokens play from the first frame.
+  AddSegments(o.tokens, req->mutable_initial_tokens());
+}
+
+absl::Status Stream(MotionClient& client, StreamOptions o) {
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(o.model);
+  if (!info.ok()) return FromServer(info.status());
+  if (absl::Status c = CheckAgainstModel(*info, &o); !c.ok()) return c;
   v1::CreateSessionRequest req;
-  req.set_model(o.model);
-  req.set_mode(o.mode);
+  SetTokenSource(o, &req);
   req.set_fps(o.fps);
-  req.set_seed(o.seed);
   req.set_unpaced(o.unpaced);
   req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
-  req.set_token_draw(o.draw);                 // unspecified: the model's measured default
-  req.set_top_k(absl::GetFlag(FLAGS_top_k));  // 0: the model's
-  req.set_temperature(absl::GetFlag(FLAGS_temperature));  // 0: the model's
   // The session resumes on another replica when its own goes away
   // (client/resume.h), unless --no_resume.
   ResumableSession::Options ro;
@@ -340,103 +480,155 @@ absl::Status Stream(MotionClient& client, const StreamOptions& o) {
   if (!rs.ok()) return FromServer(rs.status());
   ResumableSession& s = **rs;
   const v1::StreamHeader& h = s.header();
-  if (!o.tokens.empty()) {
-    absl::StatusOr<int64_t> q = s.PushTokens(o.tokens, false);
-    if (!q.ok()) return FromServer(q.status());
-  }
-  const int64_t want = static_cast<int64_t>(o.seconds * h.fps());
+  const int64_t want = std::max<int64_t>(1, static_cast<int64_t>(o.seconds * h.fps() + 0.5));
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
-  const char* mode_name = h.mode() == v1::MODE_AUTO_AUTOREGRESSIVE ? "autoregressive tokens"
-                          : h.mode() == v1::MODE_TOKENS            ? "pushed tokens"
-                          : h.token_draw() == v1::TOKEN_DRAW_DATA_FREQUENCY
-                              ? "data-frequency random tokens"
-                              : "uniform random tokens";
-  std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s; %lld frames\n",
+  std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s, %s; %lld frames\n",
                s.session_id().c_str(), h.model_name().c_str(),
-               static_cast<long long>(h.model_version()), h.dim(), h.fps(), mode_name,
-               static_cast<long long>(want));
+               static_cast<long long>(h.model_version()), h.dim(), h.fps(), TokensName(h),
+               SeedNote(h.seed(), o.seed != 0).c_str(), static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
+  MovingChannels channels(h.dim());
   int64_t got = 0;
   absl::Status st = s.Run([&](const v1::FrameChunk& ch) {
-    if (o.format == "terminal") PrintChunk(ch, names, h.dim());
-    for (int i = 0; i < ch.time_codes_size() && got < want; ++i, ++got) {
+    if (Interrupted()) return false;
+    const int64_t take = std::min<int64_t>(want - got, ch.time_codes_size());
+    if (o.format == "terminal") PrintChunk(ch, names, h.dim(), &channels, take);
+    for (int i = 0; i < take; ++i, ++got) {
       frames.col(got) = Eigen::Map<const Eigen::VectorXf>(
           ch.values().data() + static_cast<size_t>(i) * h.dim(), h.dim());
     }
     return got < want;
   });
   (void)s.Close();
-  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
-  if (o.format == "terminal") return absl::OkStatus();
-  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(h.model_name());
-  if (!info.ok()) return FromServer(info.status());
-  if (absl::Status w =
-          WriteOutput(o.format, o.out, SpecFromInfo(*info, h.fps()), frames.leftCols(got));
-      !w.ok()) {
-    return w;
+  const bool interrupted = Interrupted() && got < want;
+  if (!interrupted && !st.ok() && st.code() != absl::StatusCode::kCancelled) {
+    if (got == 0 || o.format == "terminal") return FromServer(st);
+    // Keep what came before the error, then report it.
+    std::fprintf(stderr, "stream: %s after %lld frames\n", FromServer(st).ToString().c_str(),
+                 static_cast<long long>(got));
   }
-  std::fprintf(stderr, "wrote %lld frames to %s\n", static_cast<long long>(got), o.out.c_str());
+  if (interrupted) SayInterrupted("stream", got, "frames");
+  if (o.format != "terminal") {
+    if (absl::Status w =
+            WriteOutput(o.format, o.out, SpecFromInfo(*info, h.fps()), frames.leftCols(got));
+        !w.ok()) {
+      return w;
+    }
+    std::fprintf(stderr, "wrote %lld frames to %s\n", static_cast<long long>(got), o.out.c_str());
+  }
+  if (!interrupted && !st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
   return absl::OkStatus();
 }
 
+// Reads "token frames" lines until one parses (true) or input ends (false).
+bool ReadSegmentLine(std::pair<int, int>* seg) {
+  std::string line;
+  while (!Interrupted() && std::getline(std::cin, line)) {
+    int t, f;
+    if (std::sscanf(line.c_str(), "%d %d", &t, &f) == 2) {
+      *seg = {t, f};
+      return true;
+    }
+    if (!absl::StripAsciiWhitespace(line).empty())
+      std::fprintf(stderr, "drive: want 'token frames', got '%s'\n", line.c_str());
+  }
+  return false;
+}
+
+// `undriven drive`: a token session fed "token frames" lines. From a pipe or
+// a file the first line's tokens play from the first frame; at the end of
+// input the pushed frames play out, then the session closes.
 absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed) {
   v1::CreateSessionRequest req;
   req.set_model(model);
   req.set_mode(v1::MODE_TOKENS);
   req.set_seed(seed);
+  // Frames (counted from the first received) by which every pushed token
+  // has played: pushes append to what is queued, or start now when the
+  // queue already ran dry.
+  int64_t pushed_until = 0;
+  bool input_open = true;
+  if (!isatty(STDIN_FILENO)) {
+    std::pair<int, int> first;
+    if (ReadSegmentLine(&first)) {
+      AddSegments({first}, req.mutable_initial_tokens());
+      pushed_until = first.second;
+    } else {
+      input_open = false;
+    }
+  }
   std::unique_ptr<MotionClient::Drive> d = client.StartDrive(req);
-  // The reader counts frames so that the end of input can wait for the
-  // pushed ones to play (`printf '3 30\n' | undriven drive` shows 30 frames).
   absl::Mutex mu;
   int64_t received = 0;
+  int64_t print_limit = -1;  // once input ended: frames up to pushed_until only
   double fps = 0;
   bool ended = false;
+  v1::StreamStatus final_status;
+  bool have_status = false;
   std::thread reader([&] {
     v1::FrameStreamMessage m;
     std::vector<std::string> names;
     int dim = 0;
+    std::optional<MovingChannels> channels;
     while (d->Read(&m)) {
       if (m.has_header()) {
         names.assign(m.header().feature_names().begin(), m.header().feature_names().end());
         dim = m.header().dim();
+        channels.emplace(dim);
         absl::MutexLock l(&mu);
         fps = m.header().fps();
-        std::fprintf(stderr, "driving session %s; type 'token frames' lines, EOF to stop\n",
-                     m.header().session_id().c_str());
+        std::fprintf(stderr,
+                     "driving session %s (model %s v%lld, %s); type 'token frames' "
+                     "lines, EOF to stop\n",
+                     m.header().session_id().c_str(), m.header().model_name().c_str(),
+                     static_cast<long long>(m.header().model_version()),
+                     SeedNote(m.header().seed(), seed != 0).c_str());
       } else if (m.has_chunk() && dim > 0) {
-        PrintChunk(m.chunk(), names, dim);
         absl::MutexLock l(&mu);
-        received += m.chunk().time_codes_size();
+        const int64_t n = m.chunk().time_codes_size();
+        const int64_t show =
+            print_limit < 0 ? n : std::max<int64_t>(0, std::min(n, print_limit - received));
+        PrintChunk(m.chunk(), names, dim, &*channels, show);
+        received += n;
       } else if (m.has_status()) {
-        std::fprintf(stderr, "session ended: %s\n", m.status().message().c_str());
+        absl::MutexLock l(&mu);
+        final_status = m.status();
+        have_status = true;
       }
     }
     absl::MutexLock l(&mu);
     ended = true;
   });
-  std::string line;
-  int64_t pushed = 0;
-  while (std::getline(std::cin, line)) {
-    int t, f;
-    if (std::sscanf(line.c_str(), "%d %d", &t, &f) == 2) {
-      if (!d->Push({{t, f}}, false)) break;  // the stream ended; Finish says why
-      pushed += f;
-    } else if (!line.empty()) {
-      std::fprintf(stderr, "want 'token frames'\n");
-    }
+  std::pair<int, int> seg;
+  while (input_open && ReadSegmentLine(&seg)) {
+    if (!d->Push({seg}, false)) break;  // the stream ended; Finish says why
+    absl::MutexLock l(&mu);
+    pushed_until = std::max(pushed_until, received) + seg.second;
   }
   {
     // End of input: let the pushed frames play (at most their duration plus
     // 2 s), then close our side; the server ends the session and the stream.
     absl::MutexLock l(&mu);
-    auto played = [&] { return ended || (fps > 0 && received >= pushed); };
-    const double wait_s = fps > 0 ? pushed / fps + 2 : 5;
+    print_limit = pushed_until;
+    auto played = [&] { return ended || Interrupted() || (fps > 0 && received >= pushed_until); };
+    const double wait_s = fps > 0 ? std::max<int64_t>(0, pushed_until - received) / fps + 2 : 5;
     mu.AwaitWithTimeout(absl::Condition(&played), absl::Seconds(wait_s));
   }
   d->CloseWrites();
   reader.join();  // Read returned false: no other thread is in Read now
   absl::Status s = d->Finish();
-  return s.ok() || s.code() == absl::StatusCode::kCancelled ? absl::OkStatus() : FromServer(s);
+  if (!s.ok() && s.code() != absl::StatusCode::kCancelled) return FromServer(s);
+  // The stream's last message says how the session ended.
+  if (have_status && final_status.code() != 0) {
+    return FromServer(
+        absl::Status(static_cast<absl::StatusCode>(final_status.code()), final_status.message()));
+  }
+  if (Interrupted()) SayInterrupted("drive", received, "frames");
+  std::fprintf(stderr, "session ended after %lld frames: %s\n",
+               static_cast<long long>(have_status ? final_status.frames_sent() : received),
+               have_status && !final_status.message().empty() ? final_status.message().c_str()
+                                                              : "closed at the end of input");
+  return absl::OkStatus();
 }
 
 // Makes the datagrams of one frame (raw values in header order).
@@ -448,22 +640,24 @@ using SessionFn = std::function<void(const std::string& session, const v1::Strea
 // The bridges' loop: a real-time session whose frames become UDP datagrams
 // for an app, as they arrive. `seconds` <= 0: until interrupted. `check`
 // runs on the header before the first frame (e.g. "is this a face?").
-absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double seconds,
+absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o_in, double seconds,
                          const std::string& bridge, const std::string& to,
                          const std::function<absl::Status(const v1::StreamHeader&)>& check,
                          const DatagramFn& make, const SessionFn& started = nullptr) {
   absl::StatusOr<UdpSender> udp = UdpSender::Open(to);
   if (!udp.ok()) return absl::InvalidArgumentError(absl::StrCat("--to: ", udp.status().message()));
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(o_in.model);
+  if (!info.ok()) return FromServer(info.status());
+  StreamOptions o = o_in;
+  if (absl::Status c = CheckAgainstModel(*info, &o); !c.ok()) return c;
   v1::CreateSessionRequest req;
-  req.set_model(o.model);
+  SetTokenSource(o, &req);
   // Bridges that take tokens while they stream (vmc --listen) need a token
   // session; the chosen mode is what it idles in.
-  req.set_mode(started ? v1::MODE_TOKENS : o.mode);
-  if (started && o.mode != v1::MODE_TOKENS) req.set_fallback_mode(o.mode);
-  req.set_seed(o.seed);
-  req.set_token_draw(o.draw);
-  req.set_top_k(absl::GetFlag(FLAGS_top_k));
-  req.set_temperature(absl::GetFlag(FLAGS_temperature));
+  if (started && o.mode != v1::MODE_TOKENS) {
+    req.set_mode(v1::MODE_TOKENS);
+    req.set_fallback_mode(o.mode);
+  }
   absl::StatusOr<v1::CreateSessionResponse> s = client.CreateSession(req);
   if (!s.ok()) return FromServer(s.status());
   const v1::StreamHeader& h = s->header();
@@ -471,21 +665,19 @@ absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double se
     (void)client.CloseSession(s->session_id());
     return absl::InvalidArgumentError(absl::StrCat("model ", h.model_name(), ": ", c.message()));
   }
-  if (!o.tokens.empty()) {
-    absl::StatusOr<int64_t> q = client.PushTokens(s->session_id(), o.tokens, false);
-    if (!q.ok()) return FromServer(q.status());
-  }
   const double fps = h.fps();
-  const int64_t want = seconds > 0 ? static_cast<int64_t>(seconds * fps) : -1;
-  std::fprintf(stderr, "%s: session %s (model %s v%lld, %.0f fps) -> %s%s\n", bridge.c_str(),
-               s->session_id().c_str(), h.model_name().c_str(),
-               static_cast<long long>(h.model_version()), fps, to.c_str(),
+  const int64_t want = seconds > 0 ? static_cast<int64_t>(seconds * fps + 0.5) : -1;
+  std::fprintf(stderr, "%s: session %s (model %s v%lld, %.0f fps, %s, %s) -> %s%s\n",
+               bridge.c_str(), s->session_id().c_str(), h.model_name().c_str(),
+               static_cast<long long>(h.model_version()), fps, TokensName(h),
+               SeedNote(h.seed(), o.seed != 0).c_str(), to.c_str(),
                want < 0 ? "; Ctrl-C to stop" : "");
   if (started) started(s->session_id(), h);
   int64_t sent = 0;
   absl::Status error;
   std::vector<std::string> datagrams;
   absl::Status st = client.Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+    if (Interrupted()) return false;
     for (int i = 0; i < ch.time_codes_size() && (want < 0 || sent < want); ++i) {
       datagrams.clear();
       error = make(ch.values().data() + static_cast<size_t>(i) * h.dim(), ch.first_sequence() + i,
@@ -503,6 +695,10 @@ absl::Status StreamToUdp(MotionClient& client, const StreamOptions& o, double se
   });
   (void)client.CloseSession(s->session_id());
   if (!error.ok()) return error;
+  if (Interrupted()) {
+    SayInterrupted(bridge.c_str(), sent, "frames sent");
+    return absl::OkStatus();
+  }
   if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
   std::fprintf(stderr, "%s: %lld frames sent\n", bridge.c_str(), static_cast<long long>(sent));
   return absl::OkStatus();
@@ -518,6 +714,14 @@ absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double secon
   LiveLinkFaceFrame f;
   f.subject = absl::GetFlag(FLAGS_subject);
   f.device_id = absl::GetFlag(FLAGS_device_id);
+  if (f.device_id.empty()) {
+    f.device_id = DefaultLiveLinkDeviceId(f.subject);
+  } else if (!IsUuidShaped(f.device_id)) {
+    std::fprintf(stderr,
+                 "livelink: note: --device_id '%s' is not a 36-character UUID as the app sends; "
+                 "Unreal takes it, receivers such as PyLiveLinkFace do not\n",
+                 f.device_id.c_str());
+  }
   if (absl::StatusOr<std::string> probe = EncodeLiveLinkFacePacket(f); !probe.ok())
     return probe.status();
   std::array<int, kLiveLinkFaceValues> map{};
@@ -774,8 +978,36 @@ absl::Status Push(MotionClient& client, const PushOptions& o) {
   return absl::OkStatus();
 }
 
+// Where `reload` asks: --admin_server, else --server's host at its port + 2
+// (undriven-server's default admin port), else --server itself.
+std::string AdminAddress(std::string* why) {
+  if (std::string a = absl::GetFlag(FLAGS_admin_server); !a.empty()) {
+    *why = "--admin_server";
+    return a;
+  }
+  const std::string server = absl::GetFlag(FLAGS_server);
+  const size_t colon = server.rfind(':');
+  int port = 0;
+  if (colon != std::string::npos && absl::SimpleAtoi(server.substr(colon + 1), &port) && port > 0 &&
+      port + 2 <= 65535) {
+    *why = "--server's port + 2, the server's default admin port; --admin_server to change";
+    return absl::StrCat(server.substr(0, colon), ":", port + 2);
+  }
+  *why = "--server";
+  return server;
+}
+
 absl::Status Reload(MotionClient& client, const std::string& model) {
+  std::string why;
+  const std::string admin = AdminAddress(&why);
+  std::fprintf(stderr, "reload: asking %s (%s)\n", admin.c_str(), why.c_str());
   absl::StatusOr<v1::ReloadResponse> r = client.Reload(model, absl::GetFlag(FLAGS_force));
+  if (!r.ok() && r.status().code() == absl::StatusCode::kUnavailable) {
+    return absl::UnavailableError(
+        absl::StrCat("no admin service at ", admin, " (", r.status().message(),
+                     "); the server's log names its admin address ('admin on ...'): pass it as "
+                     "--admin_server=HOST:PORT"));
+  }
   if (!r.ok()) return FromServer(r.status());
   for (const auto& x : r->results()) {
     std::printf("%s: version %lld (%s)\n", x.model().c_str(), static_cast<long long>(x.version()),
@@ -794,7 +1026,8 @@ absl::StatusOr<std::unique_ptr<MotionClient>> Connect() {
   if (const char* env = std::getenv("UNDRIVEN_API_KEY"); o.api_key.empty() && env != nullptr) {
     o.api_key = env;
   }
-  o.admin_channel = grpc::CreateChannel(absl::GetFlag(FLAGS_admin_server), *creds);
+  std::string why;
+  o.admin_channel = grpc::CreateChannel(AdminAddress(&why), *creds);
   return std::make_unique<MotionClient>(grpc::CreateChannel(absl::GetFlag(FLAGS_server), *creds),
                                         std::move(o));
 }
@@ -908,7 +1141,8 @@ absl::Status CrowdCommand(MotionClient& client,
               : mode == "random" ? v1::MODE_AUTO_RANDOM
                                  : v1::MODE_UNSPECIFIED);
   d->set_fps(fps);
-  d->set_seed(absl::GetFlag(FLAGS_seed));
+  const uint64_t seed = absl::GetFlag(FLAGS_seed);
+  d->set_seed(seed);
   d->set_top_k(absl::GetFlag(FLAGS_top_k));
   d->set_temperature(absl::GetFlag(FLAGS_temperature));
   req.set_count(static_cast<uint32_t>(count));
@@ -927,10 +1161,10 @@ absl::Status CrowdCommand(MotionClient& client,
     for (const std::string& n : h.stream().feature_names()) std::fprintf(out, ",%s", n.c_str());
     std::fprintf(out, "\n");
   }
-  std::fprintf(stderr, "crowd %s: %d characters of %s v%lld (%s), %d values each, %.0f fps\n",
+  std::fprintf(stderr, "crowd %s: %d characters of %s v%lld (%s), %d values each, %.0f fps, %s\n",
                h.crowd_id().c_str(), count, h.stream().model_name().c_str(),
                static_cast<long long>(h.stream().model_version()), h.stream().kind().c_str(), dim,
-               h.stream().fps());
+               h.stream().fps(), SeedNote(h.stream().seed(), seed != 0).c_str());
   int64_t ticks = 0, frames = 0, bytes = 0, messages = 0;
   uint64_t next_tick = 0;
   size_t pos = 0;  // of the tick's next character in `expect`
@@ -941,6 +1175,7 @@ absl::Status CrowdCommand(MotionClient& client,
   absl::Status st = client.SubscribeCrowd(
       h.crowd_id(), nullptr,
       [&](const v1::CrowdFrames& f) {
+        if (Interrupted()) return false;
         if (absl::Status s = DecodeCrowdFrames(h, f, &values); !s.ok()) {
           bad = s;
           return false;
@@ -998,7 +1233,9 @@ absl::Status CrowdCommand(MotionClient& client,
   if (out) std::fclose(out);
   absl::StatusOr<uint64_t> closed = client.CloseCrowd(h.crowd_id());
   if (!bad.ok()) return bad;
-  if (!st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
+  const bool interrupted = Interrupted();
+  if (!interrupted && !st.ok() && st.code() != absl::StatusCode::kCancelled) return FromServer(st);
+  if (interrupted) SayInterrupted("crowd", ticks, "ticks");
   const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   std::printf(
       "crowd=%s characters=%d streamed=%s ticks=%lld character_frames=%lld expected=%lld "
@@ -1008,7 +1245,8 @@ absl::Status CrowdCommand(MotionClient& client,
                      : absl::StrCat(expect.size(), " watched"))
           .c_str(),
       static_cast<long long>(ticks), static_cast<long long>(frames),
-      static_cast<long long>(want_ticks * static_cast<int64_t>(expect.size())),
+      static_cast<long long>((interrupted ? ticks : want_ticks) *
+                             static_cast<int64_t>(expect.size())),
       static_cast<long long>(messages), static_cast<long long>(bytes), el, bytes / el / 1e6);
   if (!closed.ok()) return FromServer(closed.status());
   return absl::OkStatus();
@@ -1048,8 +1286,9 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   absl::StatusOr<StreamOptions> stream;
   absl::StatusOr<PushOptions> push;
   const bool bridge = command == "livelink" || command == "vmc";
-  if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags()).ok())
+  if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags(specified)).ok())
     return stream.status();
+  if (command == "stream" || command == "drive" || command == "crowd" || bridge) CatchStopSignals();
   if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
   if (command == "health") return Health();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();

@@ -39,6 +39,16 @@ struct LiveLinkFaceFrame {
   std::array<float, kLiveLinkFaceValues> values{};
 };
 
+// A device id shaped as the app's: its device's 36-character UUID,
+// "8-4-4-4-12" upper-case hex (receivers such as PyLiveLinkFace read exactly
+// 36 bytes there). Stable: the same for the same machine (hostname) and
+// subject, different for another subject, so that two bridges on one
+// machine are two devices. RFC 4122 version 5 / variant bits set; the hash
+// is FNV-1a, not SHA-1 (nothing relies on it being a real name-based UUID).
+std::string DefaultLiveLinkDeviceId(const std::string& subject);
+// Whether `id` has that shape.
+bool IsUuidShaped(const std::string& id);
+
 // The datagram's bytes. InvalidArgument for a device id or subject longer
 // than 256 bytes (Unreal's receiver limit) or empty.
 absl::StatusOr<std::string> EncodeLiveLinkFacePacket(const LiveLinkFaceFrame& frame);

@@ -49,6 +49,9 @@ absl::StatusOr<std::unique_ptr<ResumableSession>> ResumableSession::Create(
   absl::StatusOr<v1::CreateSessionResponse> r = routed.CreateSession(request);
   if (!r.ok()) return r.status();
   s->header_ = r->header();
+  // Seed 0 asked the server for one: resumes derive theirs from it.
+  if (request.seed() == 0) s->request_.set_seed(r->header().seed());
+  s->request_.clear_initial_tokens();
   s->dim_ = r->header().dim();
   s->fps_ = r->header().fps() > 0 ? r->header().fps() : 30;
   s->next_sequence_ = request.first_sequence();
@@ -56,6 +59,9 @@ absl::StatusOr<std::unique_ptr<ResumableSession>> ResumableSession::Create(
   s->window_ = info.ok() ? info->window() : 0;  // 0: resume without initial frames
   absl::MutexLock l(&s->mu_);
   s->session_ = r->session_id();
+  // Tokens asked for at creation are queued like pushed ones.
+  for (const v1::TokenSegment& seg : request.initial_tokens())
+    s->queued_.emplace_back(seg.token(), seg.frames());
   return s;
 }
 
@@ -123,6 +129,13 @@ absl::Status ResumableSession::Recreate(const absl::Status& cause, ResumeEvent* 
       req.set_mode(v1::MODE_TOKENS);
     }
   }
+  // What was still queued plays from the new session's first frame.
+  req.clear_initial_tokens();
+  for (const auto& [token, frames] : queued) {
+    v1::TokenSegment* seg = req.add_initial_tokens();
+    seg->set_token(token);
+    seg->set_frames(frames);
+  }
   event->cause = cause;
   const absl::Time deadline = absl::Now() + options_.give_up;
   absl::Duration backoff = absl::Milliseconds(50);
@@ -135,10 +148,6 @@ absl::Status ResumableSession::Recreate(const absl::Status& cause, ResumeEvent* 
     MotionClient routed = Routed(attempt).WithDeadline(absl::Seconds(1));
     absl::StatusOr<v1::CreateSessionResponse> r = routed.CreateSession(req);
     if (r.ok()) {
-      if (!queued.empty()) {
-        absl::StatusOr<int64_t> q = routed.PushTokens(r->session_id(), queued, true);
-        if (!q.ok()) return q.status();
-      }
       absl::MutexLock l(&mu_);
       session_ = r->session_id();
       attempt_ = attempt;

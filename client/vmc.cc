@@ -16,9 +16,10 @@ int Find(const std::vector<std::string>& names, const std::string& n) {
 
 float Clamp01(float v) { return std::min(1.0f, std::max(0.0f, v)); }
 
-OscMessage Bone(const char* name, const std::array<float, 4>& q) {
+OscMessage Bone(const char* name, const std::array<float, 3>& p, const std::array<float, 4>& q) {
   OscMessage m("/VMC/Ext/Bone/Pos");
-  m.String(name).Float(0).Float(0).Float(0).Float(q[0]).Float(q[1]).Float(q[2]).Float(q[3]);
+  m.String(name).Float(p[0]).Float(p[1]).Float(p[2]).Float(q[0]).Float(q[1]).Float(q[2]).Float(
+      q[3]);
   return m;
 }
 
@@ -132,13 +133,14 @@ std::vector<OscMessage> VmcFaceMapper::Frame(const float* v, double seconds) con
   }
   out.emplace_back("/VMC/Ext/Blend/Apply");
   auto angle = [&](int f) { return f >= 0 ? v[f] : 0.0f; };
-  out.push_back(
-      Bone("Head", UnityEulerToQuaternion(angle(head_[1]), angle(head_[0]), angle(head_[2]))));
+  out.push_back(Bone("Head", kVmcHeadRestPosition,
+                     UnityEulerToQuaternion(angle(head_[1]), angle(head_[0]), angle(head_[2]))));
   const char* eye_bones[2] = {"LeftEye", "RightEye"};
   for (int e = 0; e < 2; ++e) {
     if (eyes_[e][0] < 0 && eyes_[e][1] < 0) continue;
-    out.push_back(Bone(eye_bones[e], UnityEulerToQuaternion(angle(eyes_[e][1]), angle(eyes_[e][0]),
-                                                            angle(eyes_[e][2]))));
+    out.push_back(
+        Bone(eye_bones[e], e == 0 ? kVmcLeftEyeRestPosition : kVmcRightEyeRestPosition,
+             UnityEulerToQuaternion(angle(eyes_[e][1]), angle(eyes_[e][0]), angle(eyes_[e][2]))));
   }
   out.emplace_back("/VMC/Ext/OK");
   out.back().Int(1);

@@ -12,7 +12,10 @@
 // Rotations: HeadPitch / HeadYaw / HeadRoll (radians) are rotations about
 // Unity's X (right), Y (up) and Z (forward) axes, composed as Unity's
 // Quaternion.Euler does (Z first, then X, then Y); eye yaw/pitch/roll
-// likewise. Positions are 0: receivers keep the avatar's own bone offsets.
+// likewise. Positions are a humanoid's rest offsets (kVmcHeadRestPosition,
+// ...): receivers that take bone positions from the Performer (EVMC4U does
+// by default) keep the head above the neck and the eyes in the head;
+// receivers that keep their avatar's own offsets ignore them.
 #ifndef UNDRIVEN_CLIENT_VMC_H_
 #define UNDRIVEN_CLIENT_VMC_H_
 
@@ -26,6 +29,13 @@
 namespace undriven {
 
 enum class VmcBlendNames { kArkit, kVrm0 };
+
+// Local bone positions (metres, Unity axes: X right, Y up, Z forward; the
+// avatar faces +Z, so its left is -X) of a 1.6 m VRM humanoid at rest: the
+// head relative to the neck, each eye relative to the head.
+inline constexpr std::array<float, 3> kVmcHeadRestPosition = {0.0f, 0.095f, 0.0f};
+inline constexpr std::array<float, 3> kVmcLeftEyeRestPosition = {-0.031f, 0.066f, 0.058f};
+inline constexpr std::array<float, 3> kVmcRightEyeRestPosition = {0.031f, 0.066f, 0.058f};
 
 // One VRM 0.x preset: its value is the mean of `sources` (ARKit names),
 // clamped to [0, 1]. Blink / Blink_L / Blink_R are special: Blink =

@@ -245,7 +245,8 @@ void WebBridge::RunPage(Page* page) {
                      ",\"model\":", JsonString(h.model_name()), ",\"version\":", h.model_version(),
                      ",\"kind\":", JsonString(h.kind()), ",\"fps\":", h.fps(),
                      ",\"codebook\":", h.codebook_size(), ",\"mode\":", JsonString(ModeName(mode)),
-                     ",\"names\":[");
+                     // A string: a 64-bit seed is past what a JavaScript number holds exactly.
+                     ",\"seed\":", JsonString(absl::StrCat(h.seed())), ",\"names\":[");
     for (int i = 0; i < h.feature_names_size(); ++i)
       absl::StrAppend(&json, i ? "," : "", JsonString(h.feature_names(i)));
     json += "]";

@@ -11,7 +11,8 @@
 //
 // Bridge -> page, text messages, one JSON object each:
 //   {"type":"header", "session", "model", "version", "kind", "fps",
-//    "codebook", "mode", "names": [feature names],
+//    "codebook", "mode", "seed" (a decimal string: the session's seed, the
+//    server's pick when the page gave none), "names": [feature names],
 //    body only: "joints": [names], "parents": [index or -1]}
 //   {"type":"frames", "seq": first sequence, "tokens": [per frame],
 //    face: "values": [[dim values] per frame],

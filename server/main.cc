@@ -37,10 +37,13 @@ ABSL_FLAG(
 ABSL_FLAG(std::string, host, "127.0.0.1",
           "address the gRPC port binds to (0.0.0.0: every interface; then use TLS and API keys)");
 ABSL_FLAG(int, port, 50051, "gRPC port (0 picks a free one; the chosen port is printed)");
-ABSL_FLAG(int, metrics_port, 9464, "Prometheus metrics port (0: no metrics endpoint)");
+ABSL_FLAG(int, metrics_port, -2,
+          "Prometheus metrics port (0: no metrics endpoint; default: 9464 with the default "
+          "--port, --port + 3 with another, none with --port=0)");
 ABSL_FLAG(std::string, metrics_host, "127.0.0.1", "address the metrics port binds to");
-ABSL_FLAG(int, admin_port, 50053,
-          "port of the admin listener (AdminService.Reload without a key; -1: none, 0: any free)");
+ABSL_FLAG(int, admin_port, -2,
+          "port of the admin listener (AdminService.Reload without a key; -1: none, 0: any free; "
+          "default: --port + 2, so 50053, and any free one with --port=0)");
 ABSL_FLAG(std::string, admin_host, "127.0.0.1", "address the admin port binds to");
 ABSL_FLAG(bool, reflection, false, "serve gRPC server reflection on the main port");
 ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain: the gRPC ports speak TLS only");
@@ -105,9 +108,14 @@ constexpr char kUsage[] =
     "undriven-server: serves motion sessions over gRPC.\n"
     "usage: undriven-server --model_root=DIR --models=face,body [--port=50051] [flags]";
 
+// --admin_port / --metrics_port unset: placed by --port.
+constexpr int kFollowPort = -2;
+constexpr int kDefaultPort = 50051, kDefaultMetricsPort = 9464;
+
 struct ServerCommand {
   ServerOptions server;
   std::string host, metrics_host;
+  int port = 0;
   int metrics_port = 0;
   double drain_seconds = 0;
 };
@@ -120,9 +128,12 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
   so.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);
   so.api_keys_file = absl::GetFlag(FLAGS_api_keys_file);
   so.reflection = absl::GetFlag(FLAGS_reflection);
-  const int admin_port = absl::GetFlag(FLAGS_admin_port);
+  int admin_port = absl::GetFlag(FLAGS_admin_port);
+  // Unset: beside the main port, so that servers on other ports never clash.
+  if (admin_port == kFollowPort) admin_port = c->port == 0 ? 0 : c->port + 2;
   if (admin_port < -1 || admin_port > 65535) {
-    return absl::InvalidArgumentError("--admin_port must be -1 (none) or 0..65535");
+    return absl::InvalidArgumentError(
+        absl::StrCat("--admin_port=", admin_port, ": must be -1 (none) or 0..65535"));
   }
   so.admin_address =
       admin_port < 0 ? "" : absl::StrCat(absl::GetFlag(FLAGS_admin_host), ":", admin_port);
@@ -171,9 +182,13 @@ absl::StatusOr<ServerCommand> ServerCommandFromFlags() {
   so.wait_for_models = absl::GetFlag(FLAGS_wait_for_models);
   c.host = absl::GetFlag(FLAGS_host);
   const int port = absl::GetFlag(FLAGS_port);
+  c.port = port;
   c.metrics_port = absl::GetFlag(FLAGS_metrics_port);
   if (port < 0 || port > 65535)
     return absl::InvalidArgumentError(absl::StrCat("--port=", port, ": must be 0..65535"));
+  if (c.metrics_port == kFollowPort) {
+    c.metrics_port = port == kDefaultPort ? kDefaultMetricsPort : port == 0 ? 0 : port + 3;
+  }
   if (c.metrics_port < 0 || c.metrics_port > 65535) {
     return absl::InvalidArgumentError(
         absl::StrCat("--metrics_port=", c.metrics_port, ": must be 0..65535"));

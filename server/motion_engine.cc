@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "server/log.h"
 
 namespace undriven {
@@ -98,16 +99,21 @@ MotionEngine::~MotionEngine() {
   helper_.reset();
 }
 
-std::string NewSessionId() {
-  // 128 bits from the OS, nothing derived from earlier ids: an id says
-  // nothing about any other. getrandom blocks only before the kernel's pool
-  // is first initialised (early boot).
-  unsigned char bytes[16];
+// Bytes from the OS. getrandom blocks only before the kernel's pool is
+// first initialised (early boot).
+void OsRandom(unsigned char* bytes, size_t size) {
   size_t got = 0;
-  while (got < sizeof(bytes)) {
-    const ssize_t n = getrandom(bytes + got, sizeof(bytes) - got, 0);
+  while (got < size) {
+    const ssize_t n = getrandom(bytes + got, size - got, 0);
     if (n > 0) got += static_cast<size_t>(n);
   }
+}
+
+std::string NewSessionId() {
+  // 128 bits from the OS, nothing derived from earlier ids: an id says
+  // nothing about any other.
+  unsigned char bytes[16];
+  OsRandom(bytes, sizeof(bytes));
   static constexpr char kHex[] = "0123456789abcdef";
   std::string id(32, '0');
   for (size_t i = 0; i < sizeof(bytes); ++i) {
@@ -126,9 +132,11 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
   };
   std::shared_ptr<const ServableModel> model = models_->Get(o.model);
   if (!model) {
-    return reject("no_model", o.model.empty() ? absl::UnavailableError("no model is loaded yet")
-                                              : absl::NotFoundError(absl::StrCat(
-                                                    "model '", o.model, "' is not served")));
+    return reject("no_model", o.model.empty()
+                                  ? absl::UnavailableError("no model is loaded yet")
+                                  : absl::NotFoundError(absl::StrCat(
+                                        "model '", o.model, "' is not served (this server serves ",
+                                        absl::StrJoin(models_->models(), ", "), ")")));
   }
   if (draining_.load()) {
     return reject("draining",
@@ -173,6 +181,22 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
         absl::FailedPreconditionError(absl::StrCat(
             "model ", model->name, " version ", model->version,
             " has no token prior; use auto-random or train one with 'undriven-train prior'")));
+  }
+  int64_t initial_token_frames = 0;
+  for (size_t i = 0; i < o.initial_tokens.size(); ++i) {
+    const auto& [token, frames] = o.initial_tokens[i];
+    if (token < 0 || token >= m.codebook_size()) {
+      return reject("bad_tokens", absl::InvalidArgumentError(
+                                      absl::StrCat("initial_tokens segment ", i, ": token ", token,
+                                                   " is outside [0, ", m.codebook_size(), ")")));
+    }
+    initial_token_frames += frames;
+  }
+  if (initial_token_frames > options_.max_queued_token_frames) {
+    return reject("token_queue_full",
+                  absl::ResourceExhaustedError(
+                      absl::StrCat("initial_tokens hold ", initial_token_frames,
+                                   " frames; the limit is ", options_.max_queued_token_frames)));
   }
   if (o.initial_frames.size() > 0) {
     if (o.initial_frames.rows() != m.dim()) {
@@ -219,6 +243,12 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
   }
   UpdateModeGauges();
   return s;
+}
+
+uint64_t NewRandomSeed() {
+  uint64_t seed = 0;
+  while (seed == 0) OsRandom(reinterpret_cast<unsigned char*>(&seed), sizeof(seed));
+  return seed;
 }
 
 uint64_t CharacterSeed(uint64_t crowd_seed, int index) {

@@ -31,6 +31,10 @@
 
 namespace undriven {
 
+// A non-zero seed from the OS's random bytes: what a request's seed 0 gets
+// (the service picks it; the engine takes every seed as it is).
+uint64_t NewRandomSeed();
+
 struct EngineOptions {
   int max_sessions = 4096;
   double min_fps = 1, max_fps = 120;

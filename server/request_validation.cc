@@ -142,6 +142,19 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
           absl::StrCat("token_draw: unknown value ", static_cast<int>(req.token_draw())));
   }
   o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
+  if (req.initial_tokens_size() > 0) {
+    if (o.mode != SessionMode::kTokens) {
+      return absl::InvalidArgumentError(
+          "initial_tokens: only MODE_TOKENS sessions take tokens (mode is an auto mode)");
+    }
+    absl::StatusOr<std::vector<std::pair<int, int>>> segs =
+        ToSegments(req.initial_tokens(), limits, "initial_tokens");
+    if (!segs.ok()) {
+      return absl::Status(segs.status().code(),
+                          absl::StrCat("initial_tokens: ", segs.status().message()));
+    }
+    o.initial_tokens = *std::move(segs);
+  }
   if (req.initial_frames_size() > 0 && model.dim > 0) {
     o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), model.dim,
                                                          req.initial_frames_size() / model.dim);
@@ -156,6 +169,10 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
   if (d.frames_per_message() > 1) {
     return absl::InvalidArgumentError(
         "defaults.frames_per_message: a crowd sends one tick per message");
+  }
+  if (d.initial_tokens_size() > 0) {
+    return absl::InvalidArgumentError(
+        "defaults.initial_tokens: push a crowd's tokens with PushCrowdTokens");
   }
   if (d.initial_frames_size() > 0 || d.first_sequence() != 0) {
     return absl::InvalidArgumentError(
@@ -220,14 +237,15 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
 }
 
 absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
-    const undriven::v1::PushTokensRequest& req, const RequestLimits& limits) {
-  if (req.segments_size() > limits.max_push_segments) {
+    const google::protobuf::RepeatedPtrField<undriven::v1::TokenSegment>& segments,
+    const RequestLimits& limits, absl::string_view what) {
+  if (segments.size() > limits.max_push_segments) {
     return absl::ResourceExhaustedError(absl::StrCat(
-        "a push holds at most ", limits.max_push_segments, " segments, got ", req.segments_size()));
+        what, " holds at most ", limits.max_push_segments, " segments, got ", segments.size()));
   }
   int64_t frames = 0;
-  for (int i = 0; i < req.segments_size(); ++i) {
-    const auto& seg = req.segments(i);
+  for (int i = 0; i < segments.size(); ++i) {
+    const auto& seg = segments[i];
     if (seg.frames() <= 0) {
       return absl::InvalidArgumentError(
           absl::StrCat("segment ", i, ": frames must be > 0, got ", seg.frames()));
@@ -239,14 +257,19 @@ absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
     frames += seg.frames();
     if (frames > limits.max_token_frames) {
       return absl::ResourceExhaustedError(
-          absl::StrCat("the push adds more than ", limits.max_token_frames,
+          absl::StrCat(what, " adds more than ", limits.max_token_frames,
                        " frames of tokens; the limit is ", limits.max_token_frames));
     }
   }
   std::vector<std::pair<int, int>> out;
-  out.reserve(req.segments_size());
-  for (const auto& seg : req.segments()) out.emplace_back(seg.token(), seg.frames());
+  out.reserve(segments.size());
+  for (const auto& seg : segments) out.emplace_back(seg.token(), seg.frames());
   return out;
+}
+
+absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
+    const undriven::v1::PushTokensRequest& req, const RequestLimits& limits) {
+  return ToSegments(req.segments(), limits, "a push");
 }
 
 }  // namespace undriven

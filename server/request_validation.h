@@ -66,6 +66,11 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
 // for more segments or frames than a queue takes.
 absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
     const undriven::v1::PushTokensRequest& req, const RequestLimits& limits);
+// The same checks on any segments (CreateSessionRequest.initial_tokens);
+// `what` names them in the errors ("initial_tokens holds at most ...").
+absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
+    const google::protobuf::RepeatedPtrField<undriven::v1::TokenSegment>& segments,
+    const RequestLimits& limits, absl::string_view what);
 
 }  // namespace undriven
 

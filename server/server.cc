@@ -168,6 +168,10 @@ void UndrivenServer::UpdateHealth() {
   auto* h = server_->GetHealthCheckService();
   h->SetServingStatus(serving);
   h->SetServingStatus("undriven.v1.MotionService", serving);
+  // Each served model is a service name of its own (`undriven health
+  // --model=face`): SERVING while a version of it is loaded.
+  for (const std::string& name : models_->models())
+    h->SetServingStatus(name, !draining_.load() && models_->Get(name) != nullptr);
 }
 
 void UndrivenServer::Shutdown(absl::Duration drain, absl::Duration grace) {

@@ -1,6 +1,7 @@
 #include "server/service.h"
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "engine/model/token_catalogue.h"
 #include "server/log.h"
 
@@ -552,6 +553,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(
                                                      options_.create_rate_per_key, " a second"));
   }
   o->owner = who.key_id;
+  if (o->seed == 0) o->seed = NewRandomSeed();  // returned in the header
   const int per_key = auth_ != nullptr && auth_->enabled() ? options_.max_sessions_per_key : 0;
   return engine_->CreateSession(*std::move(o), per_key);
 }
@@ -620,10 +622,13 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
 
 namespace {
 
-// The status for a model name that no served model has.
-absl::Status NoModel(const std::string& name) {
+// NotFound for a model name no served model has, naming the served ones;
+// Unavailable for "" (the default) before any model loads.
+absl::Status NoModel(const ModelManager& models, const std::string& name) {
   return name.empty() ? absl::UnavailableError("no model is loaded yet")
-                      : absl::NotFoundError(absl::StrCat("model ", Quoted(name), " is not served"));
+                      : absl::NotFoundError(absl::StrCat(
+                            "model ", Quoted(name), " is not served (this server serves ",
+                            absl::StrJoin(models.models(), ", "), ")"));
 }
 
 }  // namespace
@@ -634,13 +639,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) {
-    return Respond(
-        ctx, req->model().empty()
-                 ? grpc::Status(grpc::StatusCode::UNAVAILABLE, "no model is loaded yet")
-                 : grpc::Status(grpc::StatusCode::NOT_FOUND,
-                                absl::StrCat("model ", Quoted(req->model()), " is not served")));
-  }
+  if (!m) return Respond(ctx, ToGrpc(NoModel(*models_, req->model())));
   const MotionModel& model = *m->model;
   resp->set_name(m->name);
   resp->set_version(m->version);
@@ -675,7 +674,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetTokenCatalogue(
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) return Respond(ctx, ToGrpc(NoModel(req->model())));
+  if (!m) return Respond(ctx, ToGrpc(NoModel(*models_, req->model())));
   if (req->top() < 0 || req->top() > 16) {
     return Respond(ctx, grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "top must be 0..16"));
   }
@@ -703,7 +702,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) return Respond(ctx, ToGrpc(NoModel(req->model())));
+  if (!m) return Respond(ctx, ToGrpc(NoModel(*models_, req->model())));
   absl::StatusOr<std::vector<int>> tokens = EncodeRawFrames(
       *m->model, req->values().data(), req->values_size(), options_.limits.max_encode_frames);
   if (!tokens.ok()) return Respond(ctx, ToGrpc(tokens.status()));
@@ -743,6 +742,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(
                                                   options_.create_rate_per_key, " a second")));
   }
   o->defaults.owner = who->key_id;
+  if (o->defaults.seed == 0) o->defaults.seed = NewRandomSeed();  // the header's stream.seed
   absl::StatusOr<std::shared_ptr<Crowd>> c =
       engine_->CreateCrowd(*std::move(o), keys_on ? options_.max_sessions_per_key : 0);
   if (!c.ok()) return Respond(ctx, ToGrpc(c.status()));
@@ -845,9 +845,7 @@ grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* 
                                                "loopback) or with an admin API key"));
   }
   if (!req->model().empty() && !models_->Serves(req->model())) {
-    return Respond(ctx,
-                   grpc::Status(grpc::StatusCode::NOT_FOUND,
-                                absl::StrCat("model ", Quoted(req->model()), " is not served")));
+    return Respond(ctx, ToGrpc(NoModel(*models_, req->model())));
   }
   // The model manager's loader thread does the pass and answers from there;
   // this callback thread is not held.

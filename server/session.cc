@@ -43,6 +43,7 @@ undriven::v1::StreamHeader MakeStreamHeader(const std::string& id_, const Servab
       h.set_mode(undriven::v1::MODE_TOKENS);
       break;
   }
+  h.set_seed(options_.seed);
   h.set_token_draw(options_.draw == TokenDraw::kDataFrequency
                        ? undriven::v1::TOKEN_DRAW_DATA_FREQUENCY
                        : undriven::v1::TOKEN_DRAW_UNIFORM);
@@ -64,7 +65,12 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
       outbox_(model_->model->dim(), outbox_capacity, fps_) {
   const MotionModel& m = *model_->model;
   Rng seeder(options_.seed);
-  const int first_token = static_cast<int>(seeder.Below(m.codebook_size()));
+  int first_token = static_cast<int>(seeder.Below(m.codebook_size()));
+  // Tokens asked for at creation play from the first frame.
+  if (options_.mode == SessionMode::kTokens && !options_.initial_tokens.empty()) {
+    scripted_.Push(options_.initial_tokens, false);
+    first_token = options_.initial_tokens.front().first;
+  }
   Eigen::MatrixXf window = options_.initial_frames;
   if (window.cols() > 0) m.norm().Normalize(&window);
   state_ = m.policy()->NewState(seeder.Next(), first_token, window);

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "Eigen/Core"
@@ -25,14 +26,17 @@ struct SessionOptions {
   // model's default source (autoregressive if that is what it recorded).
   bool mode_from_model = false;
   bool fallback_from_model = false;
-  double fps = 0;  // 0 = the model's
-  uint64_t seed = 0;
+  double fps = 0;     // 0 = the model's
+  uint64_t seed = 0;  // taken as it is (the service picks a random one for a request's 0)
   int clip_frames = 20;
   int top_k = 5;           // 0: the model's measured default (MotionModel::default_top_k)
   double temperature = 1;  // 0: the model's (MotionModel::default_temperature)
   SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
   Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
   uint64_t first_sequence = 0;
+  // Token mode: (token, frames) queued before the first frame; tokens are
+  // checked against the codebook by MotionEngine::CreateSession.
+  std::vector<std::pair<int, int>> initial_tokens;
   bool unpaced = false;
   bool pin_version = false;
   TokenDraw draw = TokenDraw::kModelDefault;

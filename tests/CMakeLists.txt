@@ -37,6 +37,10 @@ target_compile_definitions(tools_test PRIVATE
   UNDRIVEN_SERVER_BIN="$<TARGET_FILE:undriven-server>" UNDRIVEN_CLI_BIN="$<TARGET_FILE:undriven>"
   UNDRIVEN_LOAD_BIN="$<TARGET_FILE:undriven-load>" UNDRIVEN_BARE_SERVER_BIN="$<TARGET_FILE:undriven-bare-server>"
   UNDRIVEN_MLP_IO_BIN="$<TARGET_FILE:undriven-mlp-io>")
+undriven_test(cli_test SRCS cli_test.cc DEPS absl::strings)
+add_dependencies(cli_test undriven-server undriven)
+target_compile_definitions(cli_test PRIVATE
+  UNDRIVEN_SERVER_BIN="$<TARGET_FILE:undriven-server>" UNDRIVEN_CLI_BIN="$<TARGET_FILE:undriven>")
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
 undriven_test(crowd_test SRCS crowd_test.cc DEPS undriven::server_core undriven::client)

@@ -1,10 +1,12 @@
 // Avatar bridges: the Live Link Face datagram, byte by byte; OSC both ways.
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <map>
 
 #include "client/livelink_udp.h"
 #include "client/osc.h"
+#include "client/terminal_view.h"
 #include "client/vmc.h"
 #include "gtest/gtest.h"
 
@@ -53,6 +55,30 @@ TEST(LiveLinkFace, PacketIsVersionSixBigEndianInTheAppsOrder) {
   f.subject = std::string(257, 'x');
   EXPECT_NE(EncodeLiveLinkFacePacket(f).status().message().find("subject must be 1..256 bytes"),
             std::string::npos);
+}
+
+// The default device id has the app's shape: PyLiveLinkFace reads exactly
+// 36 bytes of it and finds the subject's length at byte 41.
+TEST(LiveLinkFace, DefaultDeviceIdIsAStableUuidPerSubject) {
+  const std::string id = DefaultLiveLinkDeviceId("Undriven");
+  EXPECT_TRUE(IsUuidShaped(id)) << id;
+  EXPECT_EQ(id.size(), 36u);
+  EXPECT_EQ(id[14], '5') << id;                                          // version 5
+  EXPECT_NE(std::string("89AB").find(id[19]), std::string::npos) << id;  // RFC 4122 variant
+  EXPECT_EQ(DefaultLiveLinkDeviceId("Undriven"), id);
+  EXPECT_NE(DefaultLiveLinkDeviceId("Second"), id);
+  EXPECT_FALSE(IsUuidShaped("undriven"));
+  EXPECT_FALSE(IsUuidShaped(std::string(36, 'A')));
+  EXPECT_FALSE(IsUuidShaped("5F3C1E2A-0B4D-5E6F-8A9B-0C1D2E3F4G5H"));  // G, H are not hex
+
+  LiveLinkFaceFrame f;
+  f.device_id = id;
+  f.subject = "Undriven";
+  absl::StatusOr<std::string> p = EncodeLiveLinkFacePacket(f);
+  ASSERT_TRUE(p.ok()) << p.status();
+  EXPECT_EQ(p->substr(5, 36), id);
+  EXPECT_EQ(U32At(*p, 41), 8u);  // where PyLiveLinkFace reads the subject's length
+  EXPECT_EQ(p->substr(45, 8), "Undriven");
 }
 
 TEST(LiveLinkFace, MappingFollowsNamesAndRefusesNonFaces) {
@@ -143,6 +169,62 @@ TEST(Vmc, Vrm0BlinksSplitIntoBothAndTheRestOfEachEye) {
   EXPECT_FLOAT_EQ(got["Joy"], 0.0f);  // no source channel: 0
   EXPECT_EQ(VmcFaceMapper::Create({"HeadYaw"}, VmcBlendNames::kArkit).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+// Face mode's bones carry a humanoid's rest offsets, not (0, 0, 0): a
+// receiver that applies the Performer's bone positions keeps the head above
+// the neck and the eyes in the head, left eye to the avatar's left (-X).
+TEST(Vmc, FaceBonesCarryRestOffsets) {
+  absl::StatusOr<VmcFaceMapper> m =
+      VmcFaceMapper::Create({"JawOpen", "HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw",
+                             "LeftEyePitch", "RightEyeYaw", "RightEyePitch"},
+                            VmcBlendNames::kArkit);
+  ASSERT_TRUE(m.ok()) << m.status();
+  const float v[8] = {0.5f, 0.1f, 0.2f, 0.0f, 0.05f, 0.0f, 0.05f, 0.0f};
+  std::map<std::string, std::array<float, 3>> pos;
+  for (const OscMessage& msg : m->Frame(v, 0)) {
+    absl::StatusOr<std::vector<OscReceived>> d = DecodeOscPacket(msg.Encode());
+    ASSERT_TRUE(d.ok()) << d.status();
+    const OscReceived& r = d->front();
+    if (r.address != "/VMC/Ext/Bone/Pos") continue;
+    ASSERT_EQ(r.args.size(), 8u);
+    pos[r.args[0].s] = {r.args[1].f, r.args[2].f, r.args[3].f};
+  }
+  ASSERT_EQ(pos.size(), 3u);
+  EXPECT_EQ(pos["Head"], kVmcHeadRestPosition);
+  EXPECT_GT(pos["Head"][1], 0.05f);  // above the neck
+  EXPECT_EQ(pos["LeftEye"], kVmcLeftEyeRestPosition);
+  EXPECT_EQ(pos["RightEye"], kVmcRightEyeRestPosition);
+  EXPECT_LT(pos["LeftEye"][0], 0.0f);
+  EXPECT_GT(pos["RightEye"][0], 0.0f);
+  EXPECT_GT(pos["LeftEye"][2], 0.0f);  // in front of the head's centre
+}
+
+// The terminal view names the channels that move most, each once.
+TEST(TerminalView, ShowsTheMostMovingChannelsOnceEach) {
+  MovingChannels ch(5);
+  const float f0[5] = {9, 9, 9, 1, 0};  // first frame: the largest values
+  EXPECT_EQ(ch.Next(f0), (std::vector<int>{0, 1, 2}));
+  // Channel 3 moves fast, 4 slowly, the large ones stand still.
+  for (int t = 1; t <= 10; ++t) {
+    const float f[5] = {9, 9, 9, 1 + 0.5f * (t % 2), 0.01f * t};
+    const std::vector<int>& shown = ch.Next(f);
+    ASSERT_EQ(shown.size(), 3u);
+    EXPECT_EQ(shown[0], 3) << t;
+    EXPECT_EQ(shown[1], 4) << t;
+    EXPECT_EQ(shown[2], 0) << t;  // a tie among the still ones: the lowest index
+  }
+  EXPECT_FLOAT_EQ(ch.change(4), 0.01f);
+  std::vector<std::string> names = {"a", "b", "c", "d", "e"};
+  const float f[5] = {9, 9, 9, 1, 0.11f};
+  const std::string line = FrameLine(12, 0.4, 3, 1, names, f, &ch);
+  EXPECT_EQ(line.substr(0, 32), "#12     t=  0.400s token   3 v1 ");
+  EXPECT_NE(line.find(" d=1.000(+0.000) e=0.110(+0.010) a=9.000(+0.000)"), std::string::npos)
+      << line;
+  // Fewer channels than asked for: every one, once.
+  MovingChannels two(2);
+  const float g[2] = {1, 2};
+  EXPECT_EQ(two.Next(g), (std::vector<int>{1, 0}));
 }
 
 // What we encode, DecodeOscPacket reads back: messages, bundles in bundles.

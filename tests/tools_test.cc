@@ -7,6 +7,7 @@
 #include <string>
 
 #include "absl/strings/str_replace.h"
+#include "command_util.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/model/motion_model.h"
@@ -16,19 +17,8 @@
 namespace undriven {
 namespace {
 
-struct Result {
-  int code;
-  std::string output;
-};
-
-Result RunCommand(const std::string& cmd) {
-  std::string out;
-  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
-  std::array<char, 4096> buf;
-  while (size_t n = std::fread(buf.data(), 1, buf.size(), p)) out.append(buf.data(), n);
-  int status = ::pclose(p);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
-}
+using Result = testing_util::CommandResult;
+using testing_util::RunCommand;
 
 class ToolsTest : public ::testing::Test {
  protected:
@@ -480,12 +470,7 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
 // port; its log in $log, its pid in $pid), waits up to 10 s for it to say
 // it listens, and sets $port. Scripts end with "kill -TERM $pid; wait $pid".
 std::string StartShippedFaceServer() {
-  return std::string("log=$(mktemp); ") + UNDRIVEN_SERVER_BIN +
-         " --model_root=" + UNDRIVEN_MODELS_DIR +
-         " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0 > $log 2>&1 "
-         "& pid=$!; "
-         "for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
-         "port=$(sed -n \"s/^listening on port //p\" $log); ";
+  return testing_util::StartShippedFaceServer(UNDRIVEN_SERVER_BIN, UNDRIVEN_MODELS_DIR);
 }
 
 // The CLI against the server on the shipped face model: `drive` fed from a
@@ -536,7 +521,8 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   const std::string shown = source == "uniform"          ? "uniform random tokens"
                             : source == "data_frequency" ? "data-frequency random tokens"
                                                          : "autoregressive tokens";
-  EXPECT_NE(r.output.find(shown + "; 30 frames"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(shown + ", seed "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("; 30 frames"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
   // The catalogue: a line per token, and a take encoded back to push segments.
   EXPECT_NE(r.output.find("64 tokens"), std::string::npos) << r.output;

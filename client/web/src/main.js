@@ -2,7 +2,7 @@
 // bridge (protocol in client/web_bridge.h). The body is drawn as a skeleton
 // with three.js, the face as blendshape bars and a 2-D face; a token
 // timeline runs underneath. Query: ?model=face|body&mode=default|random|
-// autoregressive&seed=N.
+// autoregressive&seed=N (no seed: a new one each session).
 import * as THREE from 'three';
 
 const params = new URLSearchParams(location.search);
@@ -160,9 +160,11 @@ function drawTimeline() {
 // ---- the connection ----
 const wsUrl = new URL('ws', location.href);
 wsUrl.protocol = location.protocol === 'https:' ? 'wss:' : 'ws:';
-wsUrl.search = new URLSearchParams({
-  model: params.get('model') || 'face', mode: params.get('mode') || 'default', seed: params.get('seed') || '1',
-}).toString();
+// No seed in the page's address: the server picks one per session (two tabs,
+// two different characters); the status line shows it, and ?seed=N repeats it.
+const query = { model: params.get('model') || 'face', mode: params.get('mode') || 'default' };
+if (params.get('seed')) query.seed = params.get('seed');
+wsUrl.search = new URLSearchParams(query).toString();
 $('mode').value = params.get('mode') || 'default';
 const ws = new WebSocket(wsUrl);
 
@@ -173,7 +175,7 @@ ws.onmessage = (ev) => {
     state.header = m;
     if (first) (m.kind === 'body' ? setupBody : setupFace)(m);
     $('token').max = String(m.codebook - 1);
-    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · session ${m.session.slice(0, 12)}…`;
+    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · seed ${m.seed} · session ${m.session.slice(0, 12)}…`;
   } else if (m.type === 'frames') {
     const n = m.tokens.length;
     for (let i = 0; i < n; ++i) {

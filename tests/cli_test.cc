@@ -1,0 +1,230 @@
+// The `undriven` CLI as a new user meets it, against a server on the shipped
+// face model: seeds, the terminal view, exact counts, tokens from the first
+// frame, Ctrl-C, flags checked before any frame, a second server beside the
+// first, health per model.
+#include <set>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+#include "command_util.h"
+#include "gtest/gtest.h"
+
+namespace undriven {
+namespace {
+
+using testing_util::Count;
+using testing_util::RunCommand;
+
+std::string Server(const std::string& flags = "") {
+  return testing_util::StartShippedFaceServer(UNDRIVEN_SERVER_BIN, UNDRIVEN_MODELS_DIR, flags);
+}
+const std::string kCli = std::string(UNDRIVEN_CLI_BIN) + " --server=127.0.0.1:$port ";
+
+// The terminal's frame lines ("#N t=... token T vV | a=.. b=.. c=..").
+struct FrameLine {
+  int token = -1;
+  std::vector<std::string> names;
+};
+std::vector<FrameLine> FrameLines(const std::string& output) {
+  std::vector<FrameLine> lines;
+  std::istringstream in(output);
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] != '#') continue;
+    FrameLine f;
+    const size_t tok = line.find(" token ");
+    const size_t bar = line.find('|');
+    if (tok == std::string::npos || bar == std::string::npos) continue;
+    (void)absl::SimpleAtoi(absl::StripAsciiWhitespace(line.substr(tok + 7, 4)), &f.token);
+    for (absl::string_view part :
+         absl::StrSplit(line.substr(bar + 1), ' ', absl::SkipWhitespace())) {
+      f.names.emplace_back(part.substr(0, part.find('=')));
+    }
+    lines.push_back(f);
+  }
+  return lines;
+}
+
+// Every line of `lines` in [from, to) has `token`.
+bool AllToken(const std::vector<FrameLine>& lines, size_t from, size_t to, int token) {
+  for (size_t i = from; i < to && i < lines.size(); ++i) {
+    if (lines[i].token != token) return false;
+  }
+  return to <= lines.size();
+}
+
+// Seed 0 (no --seed) is a new seed each time, printed so that it repeats.
+TEST(Cli, UnseededSessionsDifferAndThePrintedSeedRepeatsOne) {
+  const std::string stream = kCli + "stream --unpaced --seconds=1 --format=csv --out=";
+  const std::string crowd = kCli + "crowd --count=3 --seconds=0.3 --format=csv --out=";
+  const std::string script =
+      Server() + stream + "$log.a.csv 2> $log.a.err; " + stream + "$log.b.csv; " +
+      "cat $log.a.err; seed=$(sed -n \"s/.*--seed=\\([0-9]*\\) repeats.*/\\1/p\" $log.a.err); " +
+      "echo seed=$seed; " + stream + "$log.c.csv --seed=$seed; " +
+      "cmp -s $log.a.csv $log.b.csv; echo ab=$?; cmp -s $log.a.csv $log.c.csv; echo ac=$?; " +
+      crowd + "$log.x.csv; " + crowd + "$log.y.csv; " +
+      "cut -d, -f7- $log.x.csv > $log.xv; cut -d, -f7- $log.y.csv > $log.yv; "
+      "cmp -s $log.xv $log.yv; echo crowds=$?; kill -TERM $pid; wait $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("(picked by the server; --seed="), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("seed=\n"), std::string::npos) << r.output;  // a seed was printed
+  EXPECT_NE(r.output.find("ab=1"), std::string::npos) << r.output;     // two runs differ
+  EXPECT_NE(r.output.find("ac=0"), std::string::npos) << r.output;     // its seed repeats it
+  EXPECT_NE(r.output.find("crowds=1"), std::string::npos) << r.output;
+}
+
+// Each line names three different channels; --seconds frames exactly.
+TEST(Cli, TerminalShowsExactCountsAndThreeDifferentChannels) {
+  const std::string script = Server() + kCli + "stream --unpaced --seconds=4; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  const std::vector<FrameLine> lines = FrameLines(r.output);
+  EXPECT_EQ(lines.size(), 120u) << r.output;
+  EXPECT_NE(r.output.find("; 120 frames"), std::string::npos) << r.output;
+  for (const FrameLine& l : lines) {
+    ASSERT_EQ(l.names.size(), 3u) << r.output;
+    EXPECT_EQ(std::set<std::string>(l.names.begin(), l.names.end()).size(), 3u)
+        << l.names[0] << " " << l.names[1] << " " << l.names[2];
+  }
+}
+
+// --tokens play from the first frame, paced or not.
+TEST(Cli, GivenTokensPlayFromTheFirstFrame) {
+  const std::string script = Server() + kCli +
+                             "stream --tokens=3:40,17:60 --unpaced --seconds=4; echo ===; " + kCli +
+                             "stream --tokens=5:15 --seconds=0.5; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  const size_t split = r.output.find("===");
+  ASSERT_NE(split, std::string::npos) << r.output;
+  const std::vector<FrameLine> unpaced = FrameLines(r.output.substr(0, split));
+  const std::vector<FrameLine> paced = FrameLines(r.output.substr(split));
+  ASSERT_EQ(unpaced.size(), 120u) << r.output;
+  EXPECT_TRUE(AllToken(unpaced, 0, 40, 3)) << r.output;
+  EXPECT_TRUE(AllToken(unpaced, 40, 100, 17)) << r.output;
+  ASSERT_EQ(paced.size(), 15u) << r.output;
+  EXPECT_TRUE(AllToken(paced, 0, 15, 5)) << r.output;
+}
+
+// `drive` from a pipe: every pushed frame, in order, nothing else; a bad
+// token fails the command with the server's reason.
+TEST(Cli, DrivePlaysExactlyWhatIsPushedAndFailsOnABadToken) {
+  const std::string drive = kCli + "drive --model=face";
+  const std::string script = Server() + "printf \"3 30\\n12 60\\n\" | " + drive +
+                             "; echo drive_rc=$?; echo ===; printf \"999 30\\n\" | " + drive +
+                             "; echo bad_rc=$?; printf \"3 10\\n999 5\\n\" | " + drive +
+                             "; echo later_rc=$?; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  const size_t split = r.output.find("===");
+  ASSERT_NE(split, std::string::npos) << r.output;
+  const std::vector<FrameLine> lines = FrameLines(r.output.substr(0, split));
+  ASSERT_EQ(lines.size(), 90u) << r.output;
+  EXPECT_TRUE(AllToken(lines, 0, 30, 3)) << r.output;
+  EXPECT_TRUE(AllToken(lines, 30, 90, 12)) << r.output;
+  EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("session ended after 90 frames: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("token 999 is outside [0, 64)"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("bad_rc=0"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("later_rc=0"), std::string::npos) << r.output;
+}
+
+// Ctrl-C: what came is written, the session is closed (the server logs no
+// idle or slow-reader close for it), the exit is 0.
+TEST(Cli, InterruptWritesWhatCameAndClosesTheSession) {
+  const std::string udp =
+      "/usr/bin/python3 -c \"import socket,time; s=socket.socket(socket.AF_INET, "
+      "socket.SOCK_DGRAM); s.bind((\\\"127.0.0.1\\\", 0)); print(s.getsockname()[1], flush=True); "
+      "time.sleep(12)\" > $log.udp & for i in $(seq 50); do [ -s $log.udp ] && break; sleep 0.1; "
+      "done; ";
+  const std::string script =
+      Server("--idle_timeout_seconds=1 --stall_timeout_seconds=1") + udp + kCli +
+      "stream --seconds=60 --format=livelink --out=$log.i.csv & c=$!; " + kCli +
+      "livelink --to=127.0.0.1:$(cat $log.udp) & l=$!; sleep 2; kill -INT $c $l; wait $c; "
+      "echo stream_rc=$?; wait $l; echo livelink_rc=$?; echo rows=$(wc -l < $log.i.csv); "
+      "sleep 2.5; echo closes=$(grep -c \"closing session\" $log); kill -TERM $pid; wait $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("livelink_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stream: interrupted after "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("): interrupted after "), std::string::npos) << r.output;  // livelink
+  EXPECT_NE(r.output.find("closes=0"), std::string::npos) << r.output;
+  const size_t rows_at = r.output.find("rows=");
+  ASSERT_NE(rows_at, std::string::npos) << r.output;
+  int rows = 0;
+  ASSERT_TRUE(absl::SimpleAtoi(
+      r.output.substr(rows_at + 5, r.output.find('\n', rows_at) - rows_at - 5), &rows));
+  EXPECT_GT(rows, 20) << r.output;  // about 2 s at 30 fps, and the header
+}
+
+// Flags are checked against the model before a frame is made.
+TEST(Cli, FlagsThatDoNotApplyAreErrorsBeforeStreaming) {
+  const std::string script =
+      Server() + kCli + "stream --format=bvh --out=$log.bvh --seconds=30; echo bvh_rc=$?; " +
+      "ls $log.bvh 2>/dev/null | wc -l; " + kCli +
+      "stream --mode=ar --draw=uniform; echo ardraw_rc=$?; " + kCli +
+      "stream --mode=random --top_k=3; echo topk_rc=$?; " + kCli +
+      "stream --unpaced --seconds=0.2 --draw=uniform; echo draw_rc=$?; " + kCli +
+      "stream --mode=random --tokens=3:20; echo tokens_rc=$?; " + kCli +
+      "stream --tokens=64:20; echo range_rc=$?; " + kCli +
+      "stream --model=fase; echo fase_rc=$?; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("--format=bvh needs a body model; model face (face) is not one"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("bvh_rc=2\n0\n"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--draw applies to random tokens; --mode=ar samples the token prior"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("ardraw_rc=2"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--top_k applies to autoregressive tokens"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("topk_rc=2"), std::string::npos) << r.output;
+  // The shipped face's default is autoregressive: --draw means random tokens.
+  EXPECT_NE(r.output.find("uniform random tokens"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("draw_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--tokens plays the given tokens: use --mode=tokens"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("token 64 is outside [0, 64)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("range_rc=2"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("model 'fase' is not served (this server serves face)"),
+            std::string::npos)
+      << r.output;
+  // Nothing was streamed by a command that failed its checks.
+  EXPECT_EQ(Count(r.output, "session "), 1u) << r.output;  // only --draw=uniform's
+}
+
+// Two servers on two ports: the admin (and metrics) ports follow --port, and
+// `reload` finds the admin port from --server; health answers per model.
+TEST(Cli, SecondServerStartsAndReloadAndHealthFindTheirServer) {
+  const std::string free_port =
+      "/usr/bin/python3 -c \"import socket; s=socket.socket(); s.bind((\\\"127.0.0.1\\\", 0)); "
+      "print(s.getsockname()[1])\"";
+  const std::string server = std::string(UNDRIVEN_SERVER_BIN) + " --model_root=" +
+                             UNDRIVEN_MODELS_DIR + " --models=face --drain_seconds=0 --port=";
+  const std::string script =
+      "a=$(" + free_port + "); b=$(" + free_port + "); log=$(mktemp); " + server +
+      "$a > $log.a 2>&1 & pa=$!; " + server + "$b > $log.b 2>&1 & pb=$!; " +
+      "for i in $(seq 100); do grep -q listening $log.a && grep -q listening $log.b && break; "
+      "sleep 0.1; done; cat $log.a $log.b; " + UNDRIVEN_CLI_BIN +
+      " reload --server=127.0.0.1:$b; echo reload_rc=$?; echo admin=$((b + 2)); " +
+      UNDRIVEN_CLI_BIN + " health --server=127.0.0.1:$a --model=face; echo health_rc=$?; " +
+      UNDRIVEN_CLI_BIN + " health --server=127.0.0.1:$a --model=body; echo body_rc=$?; " +
+      "kill -TERM $pa $pb; wait $pa $pb";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_EQ(Count(r.output, "listening on port"), 2u) << r.output;
+  EXPECT_EQ(r.output.find("cannot listen"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("reload_rc=0"), std::string::npos) << r.output;
+  const size_t admin = r.output.find("admin=");
+  ASSERT_NE(admin, std::string::npos) << r.output;
+  const std::string port = r.output.substr(admin + 6, r.output.find('\n', admin) - admin - 6);
+  EXPECT_NE(r.output.find("reload: asking 127.0.0.1:" + port + " (--server's port + 2"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("face: version 1 ("), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("SERVING\nhealth_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("body_rc=1"), std::string::npos) << r.output;  // not served here
+}
+
+}  // namespace
+}  // namespace undriven
