@@ -72,6 +72,27 @@ class PackageTest(unittest.TestCase):
         self.assertTrue(starts and starts[0] <= 100, tokens)
         self.assertGreater(self.client.close_session(s.session_id), 0)
 
+    def test_unseeded_sessions_differ_and_tokens_play_from_the_first_frame(self):
+        a = self.client.create(model="face", unpaced=True)
+        b = self.client.create(model="face", unpaced=True)
+        self.assertNotEqual(a.header.seed, 0)
+        self.assertNotEqual(a.header.seed, b.header.seed)
+        fa = [f.values for f in self.client.subscribe(a.session_id, frames=30)]
+        fb = [f.values for f in self.client.subscribe(b.session_id, frames=30)]
+        self.assertNotEqual(fa, fb)
+        again = self.client.create(model="face", unpaced=True, seed=a.header.seed)
+        self.assertEqual(again.header.seed, a.header.seed)
+        # The same motion: the same frames up to float rounding (sessions stepped in
+        # batches of other sizes round differently in the last bits).
+        fc = [f.values for f in self.client.subscribe(again.session_id, frames=30)]
+        self.assertLess(max(abs(x - y) for u, v in zip(fa, fc) for x, y in zip(u, v)), 1e-3)
+        self.assertGreater(max(abs(x - y) for u, v in zip(fa, fb) for x, y in zip(u, v)), 0.05)
+        s = self.client.create(model="face", mode="tokens", unpaced=True, tokens=[(3, 40), (17, 40)])
+        tokens = [f.token for f in self.client.subscribe(s.session_id, frames=80)]
+        self.assertEqual(tokens, [3] * 40 + [17] * 40)
+        for x in (a, b, again, s):
+            self.client.close_session(x.session_id)
+
     def test_drive_plays_the_script_then_ends(self):
         start = time.monotonic()
         frames = list(self.client.drive([(5, 20), (9, 20)], model="face", seed=4))

@@ -160,7 +160,8 @@ class Client:
 
     @staticmethod
     def _request(model="", mode="default", draw="default", seed=0, fps=0.0, unpaced=False,
-                 clip_frames=0, top_k=0, temperature=0.0) -> motion_pb2.CreateSessionRequest:
+                 clip_frames=0, top_k=0, temperature=0.0,
+                 tokens=()) -> motion_pb2.CreateSessionRequest:
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {sorted(_MODES)}, got {mode!r}")
         if draw not in _DRAWS:
@@ -168,11 +169,14 @@ class Client:
         return motion_pb2.CreateSessionRequest(model=model, mode=_MODES[mode],
                                                token_draw=_DRAWS[draw], seed=seed, fps=fps,
                                                unpaced=unpaced, clip_frames=clip_frames,
-                                               top_k=top_k, temperature=temperature)
+                                               top_k=top_k, temperature=temperature,
+                                               initial_tokens=[motion_pb2.TokenSegment(
+                                                   token=t, frames=n) for t, n in tokens])
 
     def create(self, **kw) -> motion_pb2.CreateSessionResponse:
         """A new session (model, mode, draw, seed, fps, unpaced, clip_frames, top_k,
-        temperature)."""
+        temperature; tokens: [(token, frames), ...] played from the first frame, mode "tokens").
+        seed 0 (the default): the server picks one, returned as the header's seed."""
         return self._stub.CreateSession(self._request(**kw), timeout=self._timeout,
                                         metadata=self._metadata)
 
@@ -312,6 +316,8 @@ class Client:
         attempt = 0
         s = self._stub.CreateSession(req, timeout=self._timeout, metadata=md(0))
         session, h = s.session_id, s.header
+        if req.seed == 0:
+            req.seed = h.seed  # the server's pick: resumes derive theirs from it
         fps = h.fps or 30.0
         window = self.info(h.model_name).window
         limit = frames if seconds is None else int(round(seconds * fps))
