@@ -288,8 +288,10 @@ absl::Status Run(const ServerCommand& c) {
           std::make_unique<prometheus::Exposer>(absl::StrCat(c.metrics_host, ":", c.metrics_port));
       exposer->RegisterCollectable(server.registry());
     } catch (const std::exception& e) {
-      return absl::UnavailableError(
-          absl::StrCat("cannot serve metrics on port ", c.metrics_port, ": ", e.what()));
+      return absl::UnavailableError(absl::StrCat(
+          "cannot serve metrics on ", c.metrics_host, ":", c.metrics_port,
+          " (in use by another process? --metrics_port=N for another port, 0 for none): ",
+          e.what()));
     }
   }
   absl::StatusOr<int> port = server.Start();

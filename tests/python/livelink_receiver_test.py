@@ -12,6 +12,7 @@ session's rate, one datagram each.
 usage: livelink_receiver_test.py SERVER_BIN CLI_BIN MODELS_DIR
 """
 import os
+import re
 import socket
 import struct
 import subprocess
@@ -100,6 +101,32 @@ def main():
     assert span > 0.6 * SECONDS, f"{want} frames arrived within {span:.2f} s: not paced"
     print(f"ok: {len(packets)} datagrams of {len(packets[0])} bytes over {span:.2f} s, "
           f"frames {nums[0]}..{nums[-1]}")
+
+    # Without --device_id: a 36-character UUID, as the app sends. Decoded the
+    # way PyLiveLinkFace does, at fixed offsets (the device id at bytes 5..40,
+    # the subject's length at 41..44), which only works for that shape.
+    with ShippedServer(server_bin, models) as server:
+        out = subprocess.run(
+            [cli_bin, "livelink", f"--server=127.0.0.1:{server.port}",
+             f"--to=127.0.0.1:{rx_port}", "--subject=Undriven", "--seconds=0.5"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=30).stdout.decode()
+        fixed = []
+        while True:
+            try:
+                fixed.append(rx.recvfrom(65536)[0])
+            except socket.timeout:
+                break
+    assert len(fixed) == 15, f"{len(fixed)} datagrams, want 15\n{out}"
+    uuid_re = re.compile(r"^[0-9A-F]{8}-[0-9A-F]{4}-[0-9A-F]{4}-[0-9A-F]{4}-[0-9A-F]{12}$")
+    for d in fixed:
+        device = d[5:41].decode("utf-8")
+        assert uuid_re.match(device), device
+        name_length = struct.unpack("!i", d[41:45])[0]
+        assert name_length == len("Undriven"), name_length
+        assert d[45:45 + name_length] == b"Undriven"
+        assert decode(d)["device"] == device
+    assert len({d[5:41] for d in fixed}) == 1, "the device id changed between packets"
+    print(f"ok: default device id {fixed[0][5:41].decode()} decodes at PyLiveLinkFace's offsets")
     return 0
 
 

@@ -181,8 +181,13 @@ class WebBridgeTest(unittest.TestCase):
                                capture_output=True, text=True, timeout=30)
             self.assertNotEqual(p.returncode, 0)
             self.assertIn(word, p.stderr)
-        # A good one still works after them.
-        self.assertEqual(self.ws_first_message("model=face")["type"], "header")
+        # A good one still works after them. Two pages without a seed are two
+        # characters (the server picks each seed); a page's seed repeats it.
+        first, second = self.ws_first_message("model=face"), self.ws_first_message("model=face")
+        self.assertEqual(first["type"], "header")
+        self.assertNotIn(first["seed"], ("", "0"))
+        self.assertNotEqual(first["seed"], second["seed"])
+        self.assertEqual(self.ws_first_message("model=face&seed=12345")["seed"], "12345")
         self.web.send_signal(signal.SIGTERM)
         self.assertEqual(self.web.wait(timeout=20), 0, self.read_log())
         self.assertIn("web: stopping", self.read_log())
