@@ -44,8 +44,8 @@ const std::vector<int>& MovingChannels::Next(const float* frame) {
 std::string FrameLine(unsigned long long sequence, double time_code, int token, long long version,
                       const std::vector<std::string>& names, const float* frame,
                       MovingChannels* channels) {
-  std::string line = absl::StrFormat("#%-6u t=%7.3fs token %3d v%d |", sequence, time_code, token,
-                                     version);
+  std::string line =
+      absl::StrFormat("#%-6u t=%7.3fs token %3d v%d |", sequence, time_code, token, version);
   for (int c : channels->Next(frame)) {
     const std::string& name = static_cast<size_t>(c) < names.size() ? names[c] : "?";
     absl::StrAppendFormat(&line, " %s=%.3f(%+.3f)", name, frame[c], channels->change(c));

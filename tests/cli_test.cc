@@ -159,15 +159,15 @@ TEST(Cli, InterruptWritesWhatCameAndClosesTheSession) {
 
 // Flags are checked against the model before a frame is made.
 TEST(Cli, FlagsThatDoNotApplyAreErrorsBeforeStreaming) {
-  const std::string script =
-      Server() + kCli + "stream --format=bvh --out=$log.bvh --seconds=30; echo bvh_rc=$?; " +
-      "ls $log.bvh 2>/dev/null | wc -l; " + kCli +
-      "stream --mode=ar --draw=uniform; echo ardraw_rc=$?; " + kCli +
-      "stream --mode=random --top_k=3; echo topk_rc=$?; " + kCli +
-      "stream --unpaced --seconds=0.2 --draw=uniform; echo draw_rc=$?; " + kCli +
-      "stream --mode=random --tokens=3:20; echo tokens_rc=$?; " + kCli +
-      "stream --tokens=64:20; echo range_rc=$?; " + kCli +
-      "stream --model=fase; echo fase_rc=$?; kill -TERM $pid";
+  const std::string script = Server() + kCli +
+                             "stream --format=bvh --out=$log.bvh --seconds=30; echo bvh_rc=$?; " +
+                             "ls $log.bvh 2>/dev/null | wc -l; " + kCli +
+                             "stream --mode=ar --draw=uniform; echo ardraw_rc=$?; " + kCli +
+                             "stream --mode=random --top_k=3; echo topk_rc=$?; " + kCli +
+                             "stream --unpaced --seconds=0.2 --draw=uniform; echo draw_rc=$?; " +
+                             kCli + "stream --mode=random --tokens=3:20; echo tokens_rc=$?; " +
+                             kCli + "stream --tokens=64:20; echo range_rc=$?; " + kCli +
+                             "stream --model=fase; echo fase_rc=$?; kill -TERM $pid";
   testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
   EXPECT_NE(r.output.find("--format=bvh needs a body model; model face (face) is not one"),
             std::string::npos)
@@ -200,13 +200,15 @@ TEST(Cli, SecondServerStartsAndReloadAndHealthFindTheirServer) {
   const std::string free_port =
       "/usr/bin/python3 -c \"import socket; s=socket.socket(); s.bind((\\\"127.0.0.1\\\", 0)); "
       "print(s.getsockname()[1])\"";
-  const std::string server = std::string(UNDRIVEN_SERVER_BIN) + " --model_root=" +
-                             UNDRIVEN_MODELS_DIR + " --models=face --drain_seconds=0 --port=";
+  const std::string server = std::string(UNDRIVEN_SERVER_BIN) +
+                             " --model_root=" + UNDRIVEN_MODELS_DIR +
+                             " --models=face --drain_seconds=0 --port=";
   const std::string script =
       "a=$(" + free_port + "); b=$(" + free_port + "); log=$(mktemp); " + server +
       "$a > $log.a 2>&1 & pa=$!; " + server + "$b > $log.b 2>&1 & pb=$!; " +
       "for i in $(seq 100); do grep -q listening $log.a && grep -q listening $log.b && break; "
-      "sleep 0.1; done; cat $log.a $log.b; " + UNDRIVEN_CLI_BIN +
+      "sleep 0.1; done; cat $log.a $log.b; " +
+      UNDRIVEN_CLI_BIN +
       " reload --server=127.0.0.1:$b; echo reload_rc=$?; echo admin=$((b + 2)); " +
       UNDRIVEN_CLI_BIN + " health --server=127.0.0.1:$a --model=face; echo health_rc=$?; " +
       UNDRIVEN_CLI_BIN + " health --server=127.0.0.1:$a --model=body; echo body_rc=$?; " +
