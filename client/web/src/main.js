@@ -175,7 +175,8 @@ ws.onmessage = (ev) => {
     state.header = m;
     if (first) (m.kind === 'body' ? setupBody : setupFace)(m);
     $('token').max = String(m.codebook - 1);
-    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · seed ${m.seed} · session ${m.session.slice(0, 12)}…`;
+    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · seed ${m.seed}`;
+    $('status').title = `session ${m.session}; ?seed=${m.seed} repeats this motion`;
   } else if (m.type === 'frames') {
     const n = m.tokens.length;
     for (let i = 0; i < n; ++i) {
