@@ -6,7 +6,12 @@ undriven_library(request_validation
 undriven_library(server_core
   SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc service.cc server.cc
   DEPS undriven::request_validation undriven::util undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
-       gRPC::grpc++_reflection prometheus-cpp::core absl::synchronization absl::time)
+       prometheus-cpp::core absl::synchronization absl::time ${CMAKE_DL_LIBS})
+# Reflection is loaded only when asked for (--reflection): linking
+# libgrpc++_reflection registers it in every server at static
+# initialisation, whatever the flag says.
+target_compile_definitions(undriven_server_core PRIVATE
+  UNDRIVEN_GRPC_REFLECTION_SO="$<TARGET_SONAME_FILE_NAME:gRPC::grpc++_reflection>")
 
 undriven_binary(undriven-server
   SRCS main.cc

@@ -87,6 +87,7 @@ void Crowd::Detach(CrowdSink* sink, absl::Time now) {
   if (sink_ == sink) {
     sink_ = nullptr;
     idle_since_ = now;
+    stalled_since_ = absl::InfiniteFuture();  // idle now, not stalled
   }
 }
 
@@ -113,7 +114,9 @@ Session::Readiness Crowd::CheckReady(absl::Time now) {
   absl::MutexLock l(&mu_);
   if (closed_) return Session::Readiness::kClosed;
   if (ready_ >= static_cast<int>(ring_.size())) {
-    if (stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    // A reader that stopped reading holds its slot only for the stall
+    // timeout; with no subscriber at all the idle timeout applies instead.
+    if (sink_ != nullptr && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
     return Session::Readiness::kFull;
   }
   return Session::Readiness::kReady;

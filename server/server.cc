@@ -1,11 +1,12 @@
 #include "server/server.h"
 
+#include <dlfcn.h>
+
 #include <chrono>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "engine/util/file.h"
-#include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/health_check_service_interface.h"
 #include "grpcpp/resource_quota.h"
 #include "server/log.h"
@@ -130,19 +131,14 @@ absl::StatusOr<int> UndrivenServer::Start() {
                             " without TLS and without API keys: anyone who can reach it can "
                             "create, read and close sessions (see README, Security)"));
   }
-  grpc::EnableDefaultHealthCheckService(true);
-  if (options_.reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  int port = 0;
-  builder.AddListeningPort(options_.address, *creds, &port);
-  builder.RegisterService(motion_.get());
-  builder.RegisterService(admin_.get());
-  SetTransportLimits(options_, &builder);
-  server_ = builder.BuildAndStart();
-  if (!server_ || port == 0) {
-    return absl::UnavailableError(
-        absl::StrCat("cannot listen on ", options_.address, " (in use by another process?)"));
+  if (!options_.admin_address.empty() && !IsLoopback(options_.admin_address) && !auth_->enabled()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("the admin address ", options_.admin_address,
+                     " is not loopback: without API keys anyone who reaches it could reload models "
+                     "(--admin_host=127.0.0.1, or --api_keys_file with an :admin key)"));
   }
+  grpc::EnableDefaultHealthCheckService(true);
+  // The admin port first: reflection, when asked for, is for the main port only.
   if (!options_.admin_address.empty()) {
     grpc::ServerBuilder admin;
     admin.AddListeningPort(options_.admin_address, *creds, &admin_port_);
@@ -154,6 +150,25 @@ absl::StatusOr<int> UndrivenServer::Start() {
                                                  options_.admin_address,
                                                  " (in use by another process?)"));
     }
+  }
+  if (options_.reflection) {
+    // Loading the library registers its ServerBuilder plugin (a static
+    // initialiser): every server built from here on serves reflection.
+    if (dlopen(UNDRIVEN_GRPC_REFLECTION_SO, RTLD_NOW | RTLD_GLOBAL) == nullptr) {
+      return absl::UnavailableError(
+          absl::StrCat("--reflection: cannot load ", UNDRIVEN_GRPC_REFLECTION_SO, ": ", dlerror()));
+    }
+  }
+  grpc::ServerBuilder builder;
+  int port = 0;
+  builder.AddListeningPort(options_.address, *creds, &port);
+  builder.RegisterService(motion_.get());
+  builder.RegisterService(admin_.get());
+  SetTransportLimits(options_, &builder);
+  server_ = builder.BuildAndStart();
+  if (!server_ || port == 0) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options_.address, " (in use by another process?)"));
   }
   started_ = true;
   UpdateHealth();

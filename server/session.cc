@@ -127,6 +127,7 @@ void Session::Detach(FrameSink* sink, absl::Time now) {
   if (sink_ == sink) {
     sink_ = nullptr;
     idle_since_ = now;
+    stalled_since_ = absl::InfiniteFuture();  // idle now, not stalled
   }
 }
 
@@ -204,9 +205,9 @@ Session::Readiness Session::CheckReady(absl::Time now) {
   absl::MutexLock l(&mu_);
   if (closed_) return Readiness::kClosed;
   if (outbox_.full()) {
-    // Paced or not: a reader that stopped reading holds its slot only for
-    // the stall timeout.
-    if (stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    // Paced or not: a reader that stopped reading holds its slot only for the stall
+    // timeout; with no subscriber at all the idle timeout applies instead.
+    if (sink_ != nullptr && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
     return Readiness::kFull;
   }
   return Readiness::kReady;

@@ -301,7 +301,12 @@ TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
   CrowdOptions o;
   o.count = 2;
   auto c = MakeCrowd(o);
-  // Nobody drains: the ring (4 ticks) fills, then the crowd is not stepped.
+  struct NullSink : CrowdSink {
+    void OnCrowdReady(Crowd*) override {}
+    void OnReplaced(Crowd*) override {}
+  } sink;
+  ASSERT_TRUE(c->Attach(&sink, clock_.Now(), 0, 2));
+  // The subscriber does not drain: the ring (4 ticks) fills, then the crowd is not stepped.
   for (int i = 0; i < 10; ++i) {
     engine_->Tick();
     clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
@@ -314,10 +319,34 @@ TEST_F(CrowdEngineTest, AReaderThatStopsStallsTheCrowdUntilItIsClosed) {
   EXPECT_EQ(engine_->FindCrowd(c->id()), nullptr);
   // What was buffered is still delivered, then the status names the stall.
   EXPECT_EQ(Drain(*c).size(), 4u);
+  c->Detach(&sink, clock_.Now());
   absl::Status st;
   absl::MutexLock l(&c->mu());
   ASSERT_TRUE(c->DrainedLocked(&st));
   EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted);
+}
+
+// With no subscriber at all a full ring is idleness: the crowd lasts the idle
+// timeout (30 s), not the stall timeout.
+TEST_F(CrowdEngineTest, AnUnsubscribedCrowdLastsTheIdleTimeout) {
+  CrowdOptions o;
+  o.count = 2;
+  auto c = MakeCrowd(o);
+  for (int i = 0; i < 30 * 20; ++i) {
+    engine_->Tick();
+    engine_->Reap();
+    clock_.Advance(absl::Nanoseconds(std::ceil(1e9 / 30)));
+  }
+  EXPECT_FALSE(c->closed()) << "closed before its idle timeout";
+  clock_.Advance(absl::Seconds(11));
+  engine_->Tick();
+  engine_->Reap();
+  EXPECT_TRUE(c->closed());
+  Drain(*c);
+  absl::Status st;
+  absl::MutexLock l(&c->mu());
+  ASSERT_TRUE(c->DrainedLocked(&st));
+  EXPECT_EQ(st.code(), absl::StatusCode::kDeadlineExceeded) << st;
 }
 
 TEST_F(CrowdEngineTest, TwoSteppingThreadsMakeTheSameFramesAsOne) {

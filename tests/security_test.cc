@@ -13,6 +13,7 @@
 
 #include "client/client.h"
 #include "engine/checkpoint/model_dir.h"
+#include "grpcpp/generic/generic_stub.h"
 #include "gtest/gtest.h"
 #include "server/auth.h"
 #include "server/server.h"
@@ -148,6 +149,91 @@ TEST(OpenServer, ReloadOnlyOnTheAdminPortWithoutKeys) {
   co.admin_channel = admin;
   EXPECT_TRUE(MotionClient(main, co).Reload("").ok());
   server.Shutdown(absl::ZeroDuration());
+}
+
+// One ServerReflectionInfo exchange (a list_services request) over a
+// generic stub: whether the server answered, and the call's status.
+std::pair<bool, grpc::Status> AskReflection(int port) {
+  auto ch =
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port), grpc::InsecureChannelCredentials());
+  grpc::GenericStub stub(ch);
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  grpc::CompletionQueue cq;
+  std::unique_ptr<grpc::GenericClientAsyncReaderWriter> call =
+      stub.PrepareCall(&ctx, "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo", &cq);
+  void* tag;
+  bool ok;
+  auto step = [&](intptr_t want) {
+    EXPECT_TRUE(cq.Next(&tag, &ok));
+    EXPECT_EQ(reinterpret_cast<intptr_t>(tag), want);
+    return ok;
+  };
+  call->StartCall(reinterpret_cast<void*>(1));
+  step(1);
+  const std::string request("\x3a\x00", 2);  // field 7 (list_services) = ""
+  grpc::Slice slice(request);
+  grpc::ByteBuffer out(&slice, 1);
+  call->Write(out, reinterpret_cast<void*>(2));
+  step(2);
+  call->WritesDone(reinterpret_cast<void*>(3));
+  step(3);
+  grpc::ByteBuffer in;
+  call->Read(&in, reinterpret_cast<void*>(4));
+  const bool answered = step(4);
+  if (answered) {  // the stream ends after our half-close
+    call->Read(&in, reinterpret_cast<void*>(5));
+    step(5);
+  }
+  grpc::Status status;
+  call->Finish(&status, reinterpret_cast<void*>(6));
+  step(6);
+  return {answered, status};
+}
+
+// Reflection is served only with --reflection, and then on the main port
+// only (linking gRPC's reflection library turned it on everywhere).
+TEST(OpenServer, ReflectionOnlyWhenAskedForAndNotOnTheAdminPort) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  {
+    UndrivenServer server(testing_util::LoopbackServerOptions(dir.path()));
+    absl::StatusOr<int> port = server.Start();
+    ASSERT_TRUE(port.ok()) << port.status();
+    for (int p : {*port, server.admin_port()}) {
+      auto [answered, status] = AskReflection(p);
+      EXPECT_FALSE(answered) << p;
+      EXPECT_EQ(status.error_code(), grpc::StatusCode::UNIMPLEMENTED) << p;
+    }
+    server.Shutdown(absl::ZeroDuration());
+  }
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
+  o.reflection = true;
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_TRUE(port.ok()) << port.status();
+  auto [answered, status] = AskReflection(*port);
+  EXPECT_TRUE(answered);
+  EXPECT_TRUE(status.ok()) << status.error_message();
+  auto [admin_answered, admin_status] = AskReflection(server.admin_port());
+  EXPECT_FALSE(admin_answered);
+  EXPECT_EQ(admin_status.error_code(), grpc::StatusCode::UNIMPLEMENTED);
+  server.Shutdown(absl::ZeroDuration());
+}
+
+// The admin port serves Reload without a key: it must not leave loopback
+// without keys.
+TEST(OpenServer, ANonLoopbackAdminAddressNeedsKeys) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1)).ok());
+  ServerOptions o = testing_util::LoopbackServerOptions(dir.path());
+  o.admin_address = "0.0.0.0:0";
+  UndrivenServer server(o);
+  absl::StatusOr<int> port = server.Start();
+  ASSERT_FALSE(port.ok());
+  EXPECT_NE(port.status().message().find("the admin address 0.0.0.0:0 is not loopback"),
+            std::string::npos)
+      << port.status();
 }
 
 TEST(SessionIds, Are128RandomBitsWithNothingSharedBetweenThem) {

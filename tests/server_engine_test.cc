@@ -636,6 +636,37 @@ TEST_F(EngineTest, IdleAndSlowSessionsAreClosed) {
   EXPECT_EQ(engine_->num_sessions(), 0);
 }
 
+// A session nobody subscribes to fills its outbox and waits: it is idle, not
+// a slow reader, so it lasts the idle timeout (30 s), not the stall timeout
+// (7 s; it closed after 7-9 s before).
+TEST_F(EngineTest, AnUnsubscribedSessionLastsTheIdleTimeoutNotTheStallTimeout) {
+  auto s = Create({});
+  for (int i = 0; i < 30 * 20; ++i) {  // 20 s of ticks: the 16-frame outbox fills at once
+    engine_->Tick();
+    engine_->Reap();
+    clock_.Advance(absl::Nanoseconds(33333334));
+  }
+  EXPECT_NE(engine_->Find(s->id()), nullptr) << "closed before its idle timeout";
+  EXPECT_FALSE(s->closed());
+  for (int i = 0; i < 30 * 11; ++i) {
+    engine_->Tick();
+    engine_->Reap();
+    clock_.Advance(absl::Nanoseconds(33333334));
+  }
+  EXPECT_EQ(engine_->Find(s->id()), nullptr);
+  absl::Status st;
+  {
+    absl::MutexLock l(&s->mu());
+    while (s->HasFramesLocked()) {
+      undriven::v1::FrameChunk ch;
+      s->TakeFramesLocked(100, &ch);
+    }
+    ASSERT_TRUE(s->DrainedLocked(&st));
+  }
+  EXPECT_EQ(st.code(), absl::StatusCode::kDeadlineExceeded) << st;
+  EXPECT_NE(st.message().find("idle without a subscriber"), std::string::npos) << st;
+}
+
 TEST(FrameOutbox, RingKeepsOrderAcrossWrapsAndSplitsChunksByVersion) {
   FrameOutbox box(/*dim=*/2, /*capacity=*/4, /*fps=*/10);
   EXPECT_TRUE(box.empty());
