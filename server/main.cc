@@ -54,6 +54,9 @@ ABSL_FLAG(std::string, api_keys_file, "",
           "API keys, one 'key-id:secret[:admin]' a line; clients send 'authorization: Bearer "
           "<secret>'; re-read on SIGHUP. Sessions belong to the key that made them");
 ABSL_FLAG(int, max_sessions_per_key, 256, "with API keys: sessions one key may hold at once");
+ABSL_FLAG(int, max_crowd_characters_per_key, 16384,
+          "with API keys: crowd characters one key may animate at once, over all its crowds "
+          "(0: only --max_crowd_characters bounds them)");
 ABSL_FLAG(double, create_rate_per_key, 50,
           "with API keys: CreateSession calls per second one key may make (bursts of twice that)");
 ABSL_FLAG(double, stall_timeout_seconds, 7,
@@ -138,6 +141,9 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
   so.admin_address =
       admin_port < 0 ? "" : absl::StrCat(absl::GetFlag(FLAGS_admin_host), ":", admin_port);
   so.service.max_sessions_per_key = absl::GetFlag(FLAGS_max_sessions_per_key);
+  so.service.max_crowd_characters_per_key = absl::GetFlag(FLAGS_max_crowd_characters_per_key);
+  if (so.service.max_crowd_characters_per_key < 0)
+    return absl::InvalidArgumentError("--max_crowd_characters_per_key must be >= 0");
   so.service.create_rate_per_key = absl::GetFlag(FLAGS_create_rate_per_key);
   const double stall = absl::GetFlag(FLAGS_stall_timeout_seconds);
   const double idle = absl::GetFlag(FLAGS_max_connection_idle_seconds);

@@ -86,19 +86,34 @@ int64_t ModelManager::Candidate(const std::string& model, const std::vector<int6
 
 absl::Status ModelManager::QualityGate(const ServableModel& current, const Checkpoint& next) const {
   if (options_.quality_margin < 0) return absl::OkStatus();
+  // No score, no service: an unscored or forged version could be anything.
   absl::StatusOr<double> mine = RecordedHeldOutScore(next);
-  std::optional<double> theirs = current.heldout_score;
-  if (!theirs) {
-    // The new version's trainer scored the one it started from.
+  if (mine.ok() && !(*mine >= 0)) {
+    mine = absl::InvalidArgumentError(absl::StrCat("eval.heldout.score ", *mine, " is negative"));
+  }
+  if (!mine.ok()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("it has no valid held-out score (", mine.status().message(),
+                     "); the trainer records one (a forced reload serves it anyway)"));
+  }
+  // The bar: the best scored version served, else what the new version's
+  // trainer measured for the one it started from.
+  std::optional<std::pair<double, int64_t>> bar;
+  {
+    absl::MutexLock l(&mu_);
+    if (auto it = best_score_.find(current.name); it != best_score_.end()) bar = it->second;
+  }
+  if (!bar) {
     absl::StatusOr<int64_t> base = next.GetInt("eval.base.version");
     absl::StatusOr<double> s = next.GetDouble("eval.base.heldout_score");
-    if (base.ok() && s.ok() && *base == current.version) theirs = *s;
+    if (base.ok() && s.ok() && *base == current.version && *s >= 0) bar = {{*s, *base}};
   }
-  if (!mine.ok() || !theirs) return absl::OkStatus();  // nothing to compare
-  if (*mine <= *theirs * (1 + options_.quality_margin)) return absl::OkStatus();
+  if (!bar) return absl::OkStatus();  // nothing to compare against
+  if (*mine <= bar->first * (1 + options_.quality_margin)) return absl::OkStatus();
   return absl::FailedPreconditionError(absl::StrCat(
-      "held-out score ", *mine, " is worse than version ", current.version, "'s ", *theirs,
-      " by more than ", 100 * options_.quality_margin, " % (a forced reload serves it anyway)"));
+      "held-out score ", *mine, " is worse than version ", bar->second, "'s ", bar->first,
+      bar->second == current.version ? "" : " (the best served)", " by more than ",
+      100 * options_.quality_margin, " % (a forced reload serves it anyway)"));
 }
 
 namespace {
@@ -190,7 +205,8 @@ ReloadResult ModelManager::LoadOne(const std::string& model, bool force) {
   servable->name = model;
   servable->version = candidate;
   servable->model = *std::move(loaded);
-  if (absl::StatusOr<double> s = RecordedHeldOutScore(*ckpt); s.ok()) servable->heldout_score = *s;
+  if (absl::StatusOr<double> s = RecordedHeldOutScore(*ckpt); s.ok() && *s >= 0)
+    servable->heldout_score = *s;
   if (current && !servable->CompatibleWith(*current)) {
     // Still served to new sessions; running sessions stay on their version.
     LogInfo(absl::StrCat("model ", model, " version ", candidate,
@@ -208,6 +224,11 @@ void ModelManager::Swap(std::shared_ptr<const ServableModel> servable, const std
   {
     absl::MutexLock l(&mu_);
     serving_[servable->name] = servable;
+    if (servable->heldout_score) {
+      auto it = best_score_.find(servable->name);
+      if (it == best_score_.end() || *servable->heldout_score < it->second.first)
+        best_score_[servable->name] = {*servable->heldout_score, servable->version};
+    }
   }
   if (metrics_) {
     metrics_->Reloads(servable->name, "loaded").Increment();

@@ -9,10 +9,13 @@
 // requested, loads the newest in turn and swaps it in only if it loaded and
 // is good enough; a corrupt, truncated or incompatible version is logged,
 // counted, and remembered — retried only once its file changes (size or
-// mtime) — and the old one keeps serving. Only good models go live: a version
-// whose recorded held-out score (engine/policy/heldout_score.h) is worse than
-// the serving version's by more than `quality_margin` is rejected the same
-// way, unless a reload is forced. Publish folders a trainer left behind
+// mtime) — and the old one keeps serving. Only good models go live: once a
+// version serves, a new one needs a recorded held-out score
+// (engine/policy/heldout_score.h; finite, >= 0) no worse than the best scored
+// version served so far by more than `quality_margin` (not just the last one:
+// a forced or unscored version does not lower the bar); a version without a
+// valid score, or worse, is rejected the same way, unless a reload is forced. Publish folders a
+// trainer left behind
 // (.tmp-*, older than an hour) are removed. Requests that arrive while the
 // loader is busy are merged into its next pass, and each requester is told
 // the outcome of that pass. Readers hold a shared_ptr to an immutable
@@ -161,7 +164,8 @@ class ModelManager {
   // one that already failed; 0 if none.
   int64_t Candidate(const std::string& model, const std::vector<int64_t>& versions, int64_t serving,
                     bool force);
-  // Why `next` must not replace `current` (its score is too much worse), or OK.
+  // Why `next` must not replace `current` (no valid score, or too much worse
+  // than the best scored version served), or OK.
   absl::Status QualityGate(const ServableModel& current, const Checkpoint& next_ckpt) const;
   void Swap(std::shared_ptr<const ServableModel> servable, const std::string& path, bool forced);
   std::vector<ReloadResult> Pass(const std::set<std::string>& models, bool force = false);
@@ -174,6 +178,8 @@ class ModelManager {
   absl::Mutex pass_mu_;  // one pass at a time (held around Pass, before mu_)
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<const ServableModel>> serving_ ABSL_GUARDED_BY(mu_);
+  // Per model, the best (lowest) held-out score of any version served, and that version.
+  std::map<std::string, std::pair<double, int64_t>> best_score_ ABSL_GUARDED_BY(mu_);
   // Per model, versions that failed or were rejected, with their file then.
   std::map<std::string, std::map<int64_t, FileStamp>> failed_ ABSL_GUARDED_BY(mu_);
   std::vector<Request> pending_ ABSL_GUARDED_BY(mu_);

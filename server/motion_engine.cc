@@ -259,8 +259,8 @@ uint64_t CharacterSeed(uint64_t crowd_seed, int index) {
   return z ^ (z >> 31);
 }
 
-absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
-                                                                 int max_per_owner) {
+absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o, int max_per_owner,
+                                                                 int max_characters_per_owner) {
   auto reject = [&](const char* reason, absl::Status s) {
     if (metrics_) metrics_->Rejected(reason).Increment();
     return s;
@@ -290,6 +290,10 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
       return reject("max_sessions_per_key", absl::ResourceExhaustedError(absl::StrCat(
                                                 "key '", owner, "' holds its maximum of ",
                                                 max_per_owner, " sessions and crowds")));
+    }
+    if (absl::Status st = CheckOwnerCharactersLocked(owner, o.count, max_characters_per_owner);
+        !st.ok()) {
+      return reject("max_crowd_characters_per_key", st);
     }
   }
   std::vector<const CrowdCharacterOptions*> own(static_cast<size_t>(o.count), nullptr);
@@ -348,17 +352,34 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
                     absl::ResourceExhaustedError("the server reached its maximum of crowd "
                                                  "characters while this crowd was made"));
     }
+    if (absl::Status st =
+            CheckOwnerCharactersLocked(owner, crowd->count(), max_characters_per_owner);
+        !st.ok()) {
+      return reject("max_crowd_characters_per_key", st);
+    }
     if (crowds_.count(crowd->id()) || sessions_.count(crowd->id())) {
       return absl::InternalError("crowd id collision");  // 128 random bits: never
     }
     crowds_[crowd->id()] = crowd;
     crowd_characters_ += crowd->count();
+    owner_characters_[owner] += crowd->count();
     ++owner_counts_[owner];
     new_crowds_.push_back(crowd);
     wake_ = true;
   }
   if (metrics_) metrics_->crowd_characters().Set(num_crowd_characters());
   return crowd;
+}
+
+absl::Status MotionEngine::CheckOwnerCharactersLocked(const std::string& owner, int count,
+                                                      int max_per_owner) const {
+  if (max_per_owner <= 0) return absl::OkStatus();
+  auto it = owner_characters_.find(owner);
+  const int held = it == owner_characters_.end() ? 0 : it->second;
+  if (held + count <= max_per_owner) return absl::OkStatus();
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "key '", owner, "' animates ", held, " crowd characters; ", count,
+      " more would pass its maximum of ", max_per_owner, " (--max_crowd_characters_per_key)"));
 }
 
 std::shared_ptr<Crowd> MotionEngine::FindCrowd(const std::string& id) const {
@@ -379,6 +400,7 @@ absl::StatusOr<uint64_t> MotionEngine::CloseCrowd(const std::string& id,
     crowd_characters_ -= c->count();
     const std::string& owner = c->options().defaults.owner;
     if (--owner_counts_[owner] == 0) owner_counts_.erase(owner);
+    if ((owner_characters_[owner] -= c->count()) <= 0) owner_characters_.erase(owner);
   }
   c->Close(status);
   if (metrics_) metrics_->crowd_characters().Set(num_crowd_characters());

@@ -75,8 +75,11 @@ class MotionEngine {
   // made from `options.defaults` and its own overrides, checked as
   // CreateSession checks a session (the error names the character). A crowd
   // counts as one session towards `max_per_owner`; its characters count
-  // towards EngineOptions::max_crowd_characters.
-  absl::StatusOr<std::shared_ptr<Crowd>> CreateCrowd(CrowdOptions options, int max_per_owner = 0);
+  // towards EngineOptions::max_crowd_characters and, when
+  // `max_characters_per_owner` > 0, towards that many for its owner (one key
+  // cannot take every character from the others).
+  absl::StatusOr<std::shared_ptr<Crowd>> CreateCrowd(CrowdOptions options, int max_per_owner = 0,
+                                                     int max_characters_per_owner = 0);
   std::shared_ptr<Crowd> FindCrowd(const std::string& id) const;
   absl::StatusOr<uint64_t> CloseCrowd(const std::string& id,
                                       const absl::Status& status = absl::OkStatus());
@@ -149,6 +152,11 @@ class MotionEngine {
   // When a paced session is taken off the queue: its next frame's time less
   // one tick interval.
   absl::Time QueueKey(const Session& s) const;
+  // ResourceExhausted when `owner` would hold more than `max_per_owner` (> 0)
+  // crowd characters with `count` more.
+  absl::Status CheckOwnerCharactersLocked(const std::string& owner, int count,
+                                          int max_per_owner) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   ModelManager* models_;
   const Clock* clock_;
@@ -158,6 +166,8 @@ class MotionEngine {
   std::map<std::string, std::shared_ptr<Session>> sessions_ ABSL_GUARDED_BY(mu_);
   int mode_counts_[3] ABSL_GUARDED_BY(mu_) = {0, 0, 0};  // sessions_ by SessionMode (the gauges)
   std::map<std::string, int> owner_counts_ ABSL_GUARDED_BY(mu_);  // sessions_ by owner
+  // Crowd characters per owner (API key id), for max_characters_per_owner.
+  std::map<std::string, int> owner_characters_ ABSL_GUARDED_BY(mu_);
   std::atomic<bool> draining_{false};
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   bool wake_ ABSL_GUARDED_BY(mu_) = false;

@@ -744,7 +744,8 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(
   o->defaults.owner = who->key_id;
   if (o->defaults.seed == 0) o->defaults.seed = NewRandomSeed();  // the header's stream.seed
   absl::StatusOr<std::shared_ptr<Crowd>> c =
-      engine_->CreateCrowd(*std::move(o), keys_on ? options_.max_sessions_per_key : 0);
+      engine_->CreateCrowd(*std::move(o), keys_on ? options_.max_sessions_per_key : 0,
+                           keys_on ? options_.max_crowd_characters_per_key : 0);
   if (!c.ok()) return Respond(ctx, ToGrpc(c.status()));
   resp->set_crowd_id((*c)->id());
   *resp->mutable_header() = (*c)->header();

@@ -75,6 +75,9 @@ struct ServiceOptions {
   // With API keys: sessions one key may hold at once (0 = no limit beyond
   // the server's), and its CreateSession rate.
   int max_sessions_per_key = 0;
+  // With API keys: crowd characters one key may animate at once (0: no limit
+  // but the server's max_crowd_characters).
+  int max_crowd_characters_per_key = 0;
   double create_rate_per_key = 0;  // per second; 0 = unlimited
   double create_burst_per_key = 0;
   // How long a closed session's stream may take to deliver what is left

@@ -328,6 +328,31 @@ TEST_F(SecureServer, OneKeyCannotTakeEverySlot) {
   EXPECT_TRUE(bob->CreateSession(Tokens()).ok()) << "another key is not locked out";
 }
 
+// One key's crowds cannot take every crowd character from the others (one
+// key took all 65,536 before).
+TEST_F(SecureServer, OneKeyCannotTakeEveryCrowdCharacter) {
+  ServerOptions o;
+  o.engine.max_crowd_characters = 100;
+  o.service.limits.max_crowd_characters = 100;
+  o.service.max_crowd_characters_per_key = 40;
+  Start(o);
+  auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
+  v1::CreateCrowdRequest req;
+  req.set_count(30);
+  absl::StatusOr<v1::CreateCrowdResponse> first = alice->CreateCrowd(req);
+  ASSERT_TRUE(first.ok()) << first.status();
+  absl::StatusOr<v1::CreateCrowdResponse> second = alice->CreateCrowd(req);  // 60 > 40
+  EXPECT_EQ(second.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(second.status().message().find("key 'alice' animates 30 crowd characters"),
+            std::string::npos)
+      << second.status();
+  req.set_count(40);
+  EXPECT_TRUE(bob->CreateCrowd(req).ok()) << "another key is not locked out";
+  // Closing a crowd gives its characters back.
+  ASSERT_TRUE(alice->CloseCrowd(first->crowd_id()).ok());
+  EXPECT_TRUE(alice->CreateCrowd(req).ok());
+}
+
 TEST_F(SecureServer, CreateSessionIsRateLimitedPerKey) {
   ServerOptions o;
   o.service.create_rate_per_key = 2;  // bursts of 4

@@ -848,11 +848,39 @@ TEST(ModelManagerQuality, OnlyVersionsThatScoreNoWorseGoLive) {
   EXPECT_EQ(m.Reload("face")[0].outcome, ReloadOutcome::kRejected);
   EXPECT_EQ(m.Reload("face", /*force=*/true)[0].outcome, ReloadOutcome::kLoaded);
   EXPECT_EQ(m.Get("face")->version, 4);
+  // The bar stays the best version served (3.0), not the forced one (99).
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 5, Scored(5, 50)).ok());
+  r = m.LoadNow()[0];
+  EXPECT_EQ(r.outcome, ReloadOutcome::kRejected);
+  EXPECT_NE(r.Describe().find("worse than version 1's 3 (the best served)"), std::string::npos)
+      << r.Describe();
+  // No score, no service: missing, not a number, not finite, negative.
+  int64_t v = 6;
+  for (const char* bad : {"", "abc", "nan", "inf", "-1e308"}) {
+    Checkpoint c = Scored(v, 3.0);
+    if (*bad) {
+      c.config["eval.heldout.score"] = bad;
+    } else {
+      c.config.erase("eval.heldout.score");
+    }
+    ASSERT_TRUE(PublishVersion(dir.path(), "face", v, c).ok());
+    r = m.LoadNow()[0];
+    EXPECT_EQ(r.outcome, ReloadOutcome::kRejected) << "score '" << bad << "'";
+    EXPECT_NE(r.Describe().find("no valid held-out score"), std::string::npos) << r.Describe();
+    EXPECT_EQ(m.Get("face")->version, 4);
+    ++v;
+  }
+  // After all that, a good version still goes live.
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", v, Scored(v, 2.9)).ok());
+  EXPECT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
+  EXPECT_EQ(m.Get("face")->version, v);
 }
 
 TEST(ModelManagerQuality, AServingVersionWithoutAScoreIsComparedByTheNextOnesTrainer) {
   testing_util::TempDir dir;
-  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  Checkpoint unscored = testing_util::MakeTestModel(1, true);
+  unscored.config.erase("eval.heldout.score");
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, unscored).ok());
   ModelManager m(ModelManagerOptions{dir.path(), {"face"}}, nullptr);
   ASSERT_EQ(m.LoadNow()[0].outcome, ReloadOutcome::kLoaded);
   EXPECT_FALSE(m.Get("face")->heldout_score.has_value());

@@ -27,6 +27,8 @@ inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int code
   c.norm.std = Eigen::VectorXf::Constant(dim, 0.1f);
   c.norm.constant.assign(dim, false);
   c.config["data.fps"] = "30";
+  // Scored as a trainer would record it, so that the quality gate serves it.
+  c.config["eval.heldout.score"] = "1";
   Rng rng(seed);
   VqVaeConfig vc;
   vc.dim = dim;
