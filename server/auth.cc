@@ -61,11 +61,28 @@ absl::Status Authenticator::Reload() {
   if (!text.ok()) return text.status();
   absl::StatusOr<std::vector<ApiKey>> keys = ParseApiKeys(*text, path_);
   if (!keys.ok()) return keys.status();
-  auto shared = std::make_shared<const std::vector<ApiKey>>(*std::move(keys));
   absl::MutexLock l(&mu_);
-  keys_ = std::move(shared);
+  auto next = std::make_shared<std::vector<Key>>();
+  for (ApiKey& k : *keys) {
+    auto [it, added] = serials_.try_emplace({k.id, k.secret}, next_serial_);
+    if (added) ++next_serial_;
+    std::string owner = absl::StrCat(k.id, "#", it->second);
+    next->push_back(Key{std::move(k), std::move(owner)});
+  }
+  keys_ = std::move(next);
   return absl::OkStatus();
 }
+
+std::set<std::string> Authenticator::Owners() const {
+  absl::MutexLock l(&mu_);
+  std::set<std::string> owners;
+  if (keys_) {
+    for (const Key& k : *keys_) owners.insert(k.owner);
+  }
+  return owners;
+}
+
+absl::string_view OwnerKeyId(absl::string_view owner) { return owner.substr(0, owner.rfind('#')); }
 
 int Authenticator::num_keys() const {
   absl::MutexLock l(&mu_);
@@ -74,7 +91,7 @@ int Authenticator::num_keys() const {
 
 absl::StatusOr<Principal> Authenticator::Authenticate(absl::string_view authorization) const {
   if (path_.empty()) return Principal{};
-  std::shared_ptr<const std::vector<ApiKey>> keys;
+  std::shared_ptr<const std::vector<Key>> keys;
   {
     absl::MutexLock l(&mu_);
     keys = keys_;
@@ -85,12 +102,12 @@ absl::StatusOr<Principal> Authenticator::Authenticate(absl::string_view authoriz
         "an API key is required: send 'authorization: Bearer <secret>'");
   }
   // Every key is compared, whichever matches: no early exit.
-  const ApiKey* found = nullptr;
-  for (const ApiKey& k : *keys) {
-    if (ConstantTimeEquals(secret, k.secret)) found = &k;
+  const Key* found = nullptr;
+  for (const Key& k : *keys) {
+    if (ConstantTimeEquals(secret, k.key.secret)) found = &k;
   }
   if (found == nullptr) return absl::UnauthenticatedError("unknown API key");
-  return Principal{found->id, found->admin};
+  return Principal{found->key.id, found->key.admin, found->owner};
 }
 
 }  // namespace undriven

@@ -13,7 +13,10 @@
 #ifndef UNDRIVEN_SERVER_AUTH_H_
 #define UNDRIVEN_SERVER_AUTH_H_
 
+#include <cstdint>
+#include <map>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -39,7 +42,14 @@ bool ConstantTimeEquals(absl::string_view a, absl::string_view b);
 struct Principal {
   std::string key_id;  // empty: anonymous (authentication off)
   bool admin = false;
+  // What owns the sessions it creates: the key id and which secret of it
+  // ("alice#3"), so that a new secret under the same id owns nothing of the
+  // old one's. Empty when authentication is off.
+  std::string owner;
 };
+
+// The key id part of an owner ("alice" of "alice#3"), for messages.
+absl::string_view OwnerKeyId(absl::string_view owner);
 
 class Authenticator {
  public:
@@ -55,10 +65,21 @@ class Authenticator {
   // Unauthenticated when keys are on and it names none. Anonymous when off.
   absl::StatusOr<Principal> Authenticate(absl::string_view authorization) const;
 
+  // The owners of the keys in force (Principal::owner): a key that a reload
+  // removed, or whose secret it changed, is not among them.
+  std::set<std::string> Owners() const;
+
  private:
+  struct Key {
+    ApiKey key;
+    std::string owner;  // id#serial
+  };
   const std::string path_;
   mutable absl::Mutex mu_;
-  std::shared_ptr<const std::vector<ApiKey>> keys_ ABSL_GUARDED_BY(mu_);
+  std::shared_ptr<const std::vector<Key>> keys_ ABSL_GUARDED_BY(mu_);
+  // Each (id, secret) pair ever loaded keeps its serial across reloads.
+  std::map<std::pair<std::string, std::string>, uint64_t> serials_ ABSL_GUARDED_BY(mu_);
+  uint64_t next_serial_ ABSL_GUARDED_BY(mu_) = 1;
 };
 
 }  // namespace undriven

@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "server/auth.h"
 #include "server/log.h"
 
 namespace undriven {
@@ -228,8 +229,8 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
     int& owned = owner_counts_[o.owner];
     if (max_per_owner > 0 && owned >= max_per_owner) {
       if (metrics_) metrics_->Rejected("max_sessions_per_key").Increment();
-      return absl::ResourceExhaustedError(
-          absl::StrCat("key '", o.owner, "' holds its maximum of ", max_per_owner, " sessions"));
+      return absl::ResourceExhaustedError(absl::StrCat(
+          "key '", OwnerKeyId(o.owner), "' holds its maximum of ", max_per_owner, " sessions"));
     }
     std::string id = NewSessionId();
     while (sessions_.count(id)) id = NewSessionId();
@@ -287,9 +288,10 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
                         " more would pass its maximum of ", options_.max_crowd_characters)));
     }
     if (max_per_owner > 0 && owner_counts_[owner] >= max_per_owner) {
-      return reject("max_sessions_per_key", absl::ResourceExhaustedError(absl::StrCat(
-                                                "key '", owner, "' holds its maximum of ",
-                                                max_per_owner, " sessions and crowds")));
+      return reject("max_sessions_per_key",
+                    absl::ResourceExhaustedError(
+                        absl::StrCat("key '", OwnerKeyId(owner), "' holds its maximum of ",
+                                     max_per_owner, " sessions and crowds")));
     }
     if (absl::Status st = CheckOwnerCharactersLocked(owner, o.count, max_characters_per_owner);
         !st.ok()) {
@@ -378,7 +380,7 @@ absl::Status MotionEngine::CheckOwnerCharactersLocked(const std::string& owner, 
   const int held = it == owner_characters_.end() ? 0 : it->second;
   if (held + count <= max_per_owner) return absl::OkStatus();
   return absl::ResourceExhaustedError(absl::StrCat(
-      "key '", owner, "' animates ", held, " crowd characters; ", count,
+      "key '", OwnerKeyId(owner), "' animates ", held, " crowd characters; ", count,
       " more would pass its maximum of ", max_per_owner, " (--max_crowd_characters_per_key)"));
 }
 
@@ -843,6 +845,24 @@ void MotionEngine::Stop() {
     writer_stop_ = true;
   }
   if (writer_.joinable()) writer_.join();
+}
+
+int MotionEngine::CloseOwnedExcept(const std::set<std::string>& owners,
+                                   const absl::Status& status) {
+  std::vector<std::string> ids, crowd_ids;
+  {
+    absl::MutexLock l(&mu_);
+    for (const auto& [id, s] : sessions_) {
+      if (!s->options().owner.empty() && !owners.count(s->options().owner)) ids.push_back(id);
+    }
+    for (const auto& [id, c] : crowds_) {
+      const std::string& owner = c->options().defaults.owner;
+      if (!owner.empty() && !owners.count(owner)) crowd_ids.push_back(id);
+    }
+  }
+  for (const std::string& id : ids) (void)CloseSession(id, status);
+  for (const std::string& id : crowd_ids) (void)CloseCrowd(id, status);
+  return static_cast<int>(ids.size() + crowd_ids.size());
 }
 
 void MotionEngine::CloseAll(const absl::Status& status) {

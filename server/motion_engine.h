@@ -17,6 +17,7 @@
 #include <map>
 #include <memory>
 #include <queue>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -117,6 +118,9 @@ class MotionEngine {
   void AwaitWriteBatch() ABSL_LOCKS_EXCLUDED(write_batch_mu_);
   // Closes every session with `status` (shutdown).
   void CloseAll(const absl::Status& status);
+  // Closes every session and crowd with an owner that is not in `owners`
+  // (keys revoked or replaced); unowned ones (no keys) stay. How many closed.
+  int CloseOwnedExcept(const std::set<std::string>& owners, const absl::Status& status);
 
  private:
   class StepHelper;

@@ -37,6 +37,11 @@ absl::Status UndrivenServer::ReloadApiKeys() {
   absl::Status s = auth_->Reload();
   if (s.ok()) {
     LogInfo(absl::StrCat("API keys: ", auth_->num_keys(), " from ", options_.api_keys_file));
+    // A key removed, or given a new secret, takes its sessions and crowds with it.
+    const int closed = engine_->CloseOwnedExcept(
+        auth_->Owners(), absl::UnauthenticatedError("the API key of this session was revoked"));
+    if (closed > 0)
+      LogInfo(absl::StrCat("closed ", closed, " sessions and crowds of revoked keys"));
   } else {
     LogWarning(absl::StrCat("API keys not reloaded (the old ones stay): ", s.message()));
   }

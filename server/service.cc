@@ -529,7 +529,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::FindOwned(const std:
   absl::Status st = CheckSessionId(id, options_.limits);
   std::shared_ptr<Session> s = st.ok() ? engine_->Find(id) : nullptr;
   // Another key's session is reported exactly as an unknown one.
-  if (!s || s->options().owner != who.key_id) {
+  if (!s || s->options().owner != who.owner) {
     Reject("unknown_session");
     return absl::NotFoundError(absl::StrCat("no session ", Quoted(id)));
   }
@@ -552,7 +552,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(
                                                      "' creates sessions faster than ",
                                                      options_.create_rate_per_key, " a second"));
   }
-  o->owner = who.key_id;
+  o->owner = who.owner;
   if (o->seed == 0) o->seed = NewRandomSeed();  // returned in the header
   const int per_key = auth_ != nullptr && auth_->enabled() ? options_.max_sessions_per_key : 0;
   return engine_->CreateSession(*std::move(o), per_key);
@@ -714,7 +714,7 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionServiceImpl::FindOwnedCrowd(const s
                                                                          const Principal& who) {
   absl::Status st = CheckSessionId(id, options_.limits);
   std::shared_ptr<Crowd> c = st.ok() ? engine_->FindCrowd(id) : nullptr;
-  if (!c || c->options().defaults.owner != who.key_id) {
+  if (!c || c->options().defaults.owner != who.owner) {
     Reject("unknown_crowd");
     return absl::NotFoundError(absl::StrCat("no crowd ", Quoted(id)));
   }
@@ -741,7 +741,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(
                                      absl::StrCat("key '", who->key_id, "' creates faster than ",
                                                   options_.create_rate_per_key, " a second")));
   }
-  o->defaults.owner = who->key_id;
+  o->defaults.owner = who->owner;
   if (o->defaults.seed == 0) o->defaults.seed = NewRandomSeed();  // the header's stream.seed
   absl::StatusOr<std::shared_ptr<Crowd>> c =
       engine_->CreateCrowd(*std::move(o), keys_on ? options_.max_sessions_per_key : 0,

@@ -11,6 +11,7 @@
 #include <set>
 #include <thread>
 
+#include "absl/synchronization/notification.h"
 #include "client/client.h"
 #include "engine/checkpoint/model_dir.h"
 #include "grpcpp/generic/generic_stub.h"
@@ -420,6 +421,48 @@ TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {
   testing_util::WriteText(dir_.File("keys"), "broken line\n");
   EXPECT_FALSE(server_->ReloadApiKeys().ok());
   EXPECT_TRUE(Client(carol)->GetModelInfo("").ok()) << "a bad file keeps the keys in force";
+}
+
+// Revoking a key (SIGHUP after removing it) ends its open streams; a new
+// secret under the same key id owns nothing of the old secret's.
+TEST_F(SecureServer, RevokingAKeyEndsItsStreamsAndANewSecretOwnsNothing) {
+  Start({});
+  auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
+  v1::CreateSessionRequest paced = Tokens();
+  paced.set_unpaced(false);
+  absl::StatusOr<v1::CreateSessionResponse> a = alice->CreateSession(paced);
+  absl::StatusOr<v1::CreateSessionResponse> b = bob->CreateSession(paced);
+  ASSERT_TRUE(a.ok() && b.ok());
+  absl::Notification streaming;
+  absl::Status alice_end;
+  int64_t alice_frames = 0;
+  std::thread reader([&] {
+    alice_end = alice->Subscribe(a->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
+      alice_frames += ch.time_codes_size();
+      if (!streaming.HasBeenNotified()) streaming.Notify();
+      return true;
+    });
+  });
+  ASSERT_TRUE(streaming.WaitForNotificationWithTimeout(absl::Seconds(10)));
+  // alice is removed, bob gets a new secret under the same id.
+  const std::string bob2 = "bob-second-secret-0123";
+  testing_util::WriteText(dir_.File("keys"), "bob:" + bob2 + "\nops:" + kAdminSecret + ":admin\n");
+  ASSERT_TRUE(server_->ReloadApiKeys().ok());
+  reader.join();  // the stream ended by itself
+  EXPECT_EQ(alice_end.code(), absl::StatusCode::kUnauthenticated) << alice_end;
+  EXPECT_NE(alice_end.message().find("revoked"), std::string::npos) << alice_end;
+  EXPECT_GT(alice_frames, 0);
+  EXPECT_EQ(alice->PushTokens(a->session_id(), {{1, 5}}, false).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  // bob's old session went with the old secret: the new one finds nothing.
+  auto bob_again = Client(bob2);
+  EXPECT_EQ(bob_again->PushTokens(b->session_id(), {{1, 5}}, false).status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(bob_again->CloseSession(b->session_id()).status().code(), absl::StatusCode::kNotFound);
+  // The new secret works for sessions of its own.
+  absl::StatusOr<v1::CreateSessionResponse> c = bob_again->CreateSession(Tokens());
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_TRUE(bob_again->PushTokens(c->session_id(), {{1, 5}}, false).ok());
 }
 
 TEST(ApiKeys, ParsingAndComparison) {
