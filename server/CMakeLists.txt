@@ -4,9 +4,12 @@ undriven_library(request_validation
   DEPS undriven::proto Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(server_core
-  SRCS metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc service.cc server.cc
+  SRCS accept_guard.cc metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc service.cc server.cc
   DEPS undriven::request_validation undriven::util undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
        prometheus-cpp::core absl::synchronization absl::time ${CMAKE_DL_LIBS})
+# accept4 is interposed (server/accept_guard.h): every binary that links the
+# server exports it, so that libgrpc's calls resolve to it.
+target_link_options(undriven_server_core INTERFACE "LINKER:--export-dynamic-symbol=accept4")
 # Reflection is loaded only when asked for (--reflection): linking
 # libgrpc++_reflection registers it in every server at static
 # initialisation, whatever the flag says.

@@ -39,6 +39,19 @@ ServerMetrics::ServerMetrics(prometheus::Registry* r) {
                        .Help("Subscribe and Drive calls whose frame stream is open")
                        .Register(*r)
                        .Add({});
+  connections_refused_ =
+      &prometheus::BuildCounter()
+           .Name("undriven_connections_refused_total")
+           .Help(
+               "Connections closed on arrival because the process's file "
+               "descriptors were at or near RLIMIT_NOFILE (server/accept_guard.h)")
+           .Register(*r)
+           .Add({{"reason", "fd_limit"}});
+  fd_limit_ = &prometheus::BuildGauge()
+                   .Name("undriven_fd_limit")
+                   .Help("The process's RLIMIT_NOFILE after start (raised to the hard limit)")
+                   .Register(*r)
+                   .Add({});
   crowd_characters_ = &prometheus::BuildGauge()
                            .Name("undriven_crowd_characters")
                            .Help("Characters animated in crowds (CreateCrowd), over all crowds")

@@ -3,6 +3,7 @@
 #ifndef UNDRIVEN_SERVER_METRICS_H_
 #define UNDRIVEN_SERVER_METRICS_H_
 
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -38,6 +39,15 @@ class ServerMetrics {
   prometheus::Gauge& crowd_characters() { return *crowd_characters_; }
   prometheus::Counter& frames_reset() { return *frames_reset_; }
   prometheus::Counter& helper_frames() { return *helper_frames_; }
+  prometheus::Gauge& fd_limit() { return *fd_limit_; }
+  // Brings undriven_connections_refused_total up to `total` (the accept
+  // guard's count). One caller thread.
+  void SyncConnectionsRefused(uint64_t total) {
+    if (total > refused_seen_) {
+      connections_refused_->Increment(static_cast<double>(total - refused_seen_));
+      refused_seen_ = total;
+    }
+  }
   prometheus::Histogram& lateness() { return *lateness_; }
   prometheus::Histogram& step_latency() { return *step_latency_; }
   prometheus::Histogram& batch_size() { return *batch_size_; }
@@ -54,6 +64,9 @@ class ServerMetrics {
   prometheus::Gauge* crowd_characters_;
   prometheus::Counter* frames_reset_;
   prometheus::Counter* helper_frames_;
+  prometheus::Counter* connections_refused_;
+  prometheus::Gauge* fd_limit_;
+  uint64_t refused_seen_ = 0;
   prometheus::Histogram* lateness_;
   prometheus::Histogram* step_latency_;
   prometheus::Histogram* batch_size_;

@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "server/accept_guard.h"
 #include "server/auth.h"
 #include "server/log.h"
 
@@ -740,6 +741,7 @@ void MotionEngine::RequeuePaced(absl::Time now) {
 
 void MotionEngine::Reap() {
   const absl::Time now = clock_->Now();
+  if (metrics_) metrics_->SyncConnectionsRefused(ConnectionsRefusedNearFdLimit());
   std::vector<std::pair<std::string, absl::Status>> to_close;
   {
     absl::MutexLock l(&mu_);

@@ -9,6 +9,7 @@
 #include "engine/util/file.h"
 #include "grpcpp/health_check_service_interface.h"
 #include "grpcpp/resource_quota.h"
+#include "server/accept_guard.h"
 #include "server/log.h"
 
 namespace undriven {
@@ -142,6 +143,15 @@ absl::StatusOr<int> UndrivenServer::Start() {
                      " is not loopback: without API keys anyone who reaches it could reload models "
                      "(--admin_host=127.0.0.1, or --api_keys_file with an :admin key)"));
   }
+  // Connections never take the last descriptors, and the file limit never
+  // kills the listener (gRPC 1.51's; server/accept_guard.h).
+  absl::StatusOr<FileLimit> files = ArmAcceptGuard(options_.fd_reserve);
+  if (!files.ok()) return files.status();
+  metrics_->fd_limit().Set(static_cast<double>(files->now));
+  LogInfo(absl::StrCat(
+      "file descriptors: limit ", files->now,
+      files->before != files->now ? absl::StrCat(" (raised from ", files->before, ")") : "",
+      "; connections are refused within ", options_.fd_reserve, " of it"));
   grpc::EnableDefaultHealthCheckService(true);
   // The admin port first: reflection, when asked for, is for the main port only.
   if (!options_.admin_address.empty()) {

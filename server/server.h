@@ -39,6 +39,8 @@ struct ServerOptions {
   PackedMlp::Kernel kernel = PackedMlp::Kernel::kAuto;
   std::map<std::string, PolicyLowRank> low_rank = {};  // ModelManagerOptions::low_rank
   int max_receive_message_bytes = 4 << 20;
+  // Descriptors kept free of client connections (server/accept_guard.h).
+  int fd_reserve = 64;
   ServiceOptions service;
 
   // Security (README "Security"). PEM files: with cert and key the port

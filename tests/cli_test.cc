@@ -228,5 +228,34 @@ TEST(Cli, SecondServerStartsAndReloadAndHealthFindTheirServer) {
   EXPECT_NE(r.output.find("body_rc=1"), std::string::npos) << r.output;  // not served here
 }
 
+// A burst of idle connections past the file-descriptor limit (gRPC 1.51's
+// listener stopped accepting for good after one EMFILE): afterwards the
+// server takes new clients, and the cap shows in the log and the count.
+TEST(ServerLimits, ABurstToTheFileLimitLeavesTheServerAccepting) {
+  const std::string burst =
+      "/usr/bin/python3 -c \"import socket,sys,time; p=int(sys.argv[1]); s=[]\n"
+      "for i in range(400):\n"
+      "  c=socket.socket(); c.settimeout(2)\n"
+      "  try: c.connect((\\\"127.0.0.1\\\", p)); s.append(c)\n"
+      "  except OSError: pass\n"
+      "time.sleep(1); print(\\\"held\\\", len(s)); [c.close() for c in s]\" $port; ";
+  const std::string script =
+      "log=$(mktemp); (ulimit -n 256; exec " + std::string(UNDRIVEN_SERVER_BIN) +
+      " --model_root=" + UNDRIVEN_MODELS_DIR +
+      " --models=face --port=0 --admin_port=-1 --metrics_port=0 --drain_seconds=0) > $log 2>&1 & "
+      "pid=$!; for i in $(seq 100); do grep -q listening $log && break; sleep 0.1; done; "
+      "port=$(sed -n \"s/^listening on port //p\" $log); " +
+      burst + "sleep 0.5; " + kCli + "health; echo health_rc=$?; " + kCli +
+      "stream --unpaced --seconds=0.2 > /dev/null; echo stream_rc=$?; kill -TERM $pid; wait $pid; "
+      "cat $log";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("file descriptors: limit 256; connections are refused within 64"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("held "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("SERVING\nhealth_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
+}
+
 }  // namespace
 }  // namespace undriven

@@ -52,6 +52,12 @@ spec:
       terminationGracePeriodSeconds: 30
       securityContext: {runAsNonRoot: true, runAsUser: 10001, fsGroup: 10001}
       containers:
+        # File descriptors: a pod has no RLIMIT_NOFILE field; the container
+        # runtime's default applies (containerd and CRI-O: 1048576 hard). The
+        # server raises its soft limit to the hard one at start and keeps 64
+        # descriptors free of connections (server/accept_guard.h), so a burst
+        # of connections cannot stop it accepting; undriven_fd_limit and
+        # undriven_connections_refused_total show both.
         - name: undriven
           image: undriven:1
           args:

@@ -181,6 +181,27 @@ def check_dockerfile(path, root, problems):
             problems.append(f"{path}: no {must}")
 
 
+def check_unit(path, problems):
+    """The systemd unit: descriptors for its connections, and safe defaults: a
+    non-loopback --host only with TLS and API keys, the admin port on loopback."""
+    text = open(path).read()
+    start = [l for l in text.split("[Service]", 1)[-1].splitlines()]
+    exec_line, cont = "", False
+    for l in start:
+        if l.startswith("ExecStart=") or cont:
+            exec_line += " " + l.rstrip("\\")
+            cont = l.rstrip().endswith("\\")
+    args = dict(a.split("=", 1) for a in exec_line.split() if a.startswith("--") and "=" in a)
+    limit = re.search(r"^LimitNOFILE=(\d+)", text, re.M)
+    if not limit or int(limit.group(1)) < 4096:
+        problems.append(f"{path}: LimitNOFILE must be set (>= 4096): systemd's 1024 is a few hundred clients")
+    host = args.get("--host", "127.0.0.1")
+    if not host.startswith("127.") and not ("--tls_cert" in args and "--api_keys_file" in args):
+        problems.append(f"{path}: --host={host} without --tls_cert and --api_keys_file")
+    if not args.get("--admin_host", "127.0.0.1").startswith("127.") and "--api_keys_file" not in args:
+        problems.append(f"{path}: a non-loopback --admin_host without API keys")
+
+
 def self_check():
     """The checks must catch what they claim to."""
     bad = [("t.yaml", {"apiVersion": "apps/v1", "kind": "Deployment", "metadata": {"name": "d"},
@@ -211,6 +232,7 @@ def main():
     check_k8s(docs, problems)
     check_grafana(os.path.join(ROOT, "deploy", "grafana", "undriven.json"), metric_names(ROOT), problems)
     check_dockerfile(os.path.join(ROOT, "deploy", "docker", "Dockerfile"), ROOT, problems)
+    check_unit(os.path.join(ROOT, "deploy", "undriven-server.service"), problems)
     prom = yaml.safe_load(open(os.path.join(ROOT, "deploy", "prometheus.yml")))
     jobs = [j.get("job_name") for j in prom.get("scrape_configs", [])]
     if not jobs or None in jobs:
@@ -220,7 +242,7 @@ def main():
         return 1
     kinds = sorted({o["kind"] for _, o in docs})
     print(f"ok: {len(docs)} Kubernetes objects ({', '.join(kinds)}), the Grafana dashboard, "
-          f"the Dockerfile and {len(jobs)} Prometheus jobs check out")
+          f"the Dockerfile, the systemd unit and {len(jobs)} Prometheus jobs check out")
     return 0
 
 
