@@ -118,6 +118,10 @@ ABSL_FLAG(std::string, device_id, "",
           "livelink: the device id in each packet (default: a UUID, as the app sends, stable for "
           "this machine and --subject; receivers such as PyLiveLinkFace need that shape)");
 ABSL_FLAG(int, port, 8080, "web: the HTTP / WebSocket port");
+ABSL_FLAG(std::vector<std::string>, allow_origin, {},
+          "web: other origins whose pages may open sessions, exactly as the browser sends them "
+          "(https://studio.example:8443; * for any). Default: only pages this bridge served, "
+          "and clients that send no Origin");
 ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.0.0.0: all)");
 ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
           "web: the built page (client/web/build.sh writes it to build/web)");
@@ -1046,6 +1050,7 @@ absl::Status Web(MotionClient& client, double seconds) {
   o.host = absl::GetFlag(FLAGS_web_host);
   o.port = absl::GetFlag(FLAGS_port);
   o.document_root = absl::GetFlag(FLAGS_web_root);
+  o.allowed_origins = absl::GetFlag(FLAGS_allow_origin);
   absl::StatusOr<std::unique_ptr<WebBridge>> bridge = WebBridge::Start(&client, o);
   if (!bridge.ok()) return bridge.status();
   std::fprintf(stderr, "web: http://%s:%d/?model=%s (server %s)%s\n", o.host.c_str(),

@@ -1,6 +1,7 @@
 #include "client/web_bridge.h"
 
 #include <civetweb.h>
+#include <sys/stat.h>
 
 #include <cmath>
 #include <cstdio>
@@ -10,6 +11,7 @@
 #include <thread>
 #include <vector>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -65,6 +67,44 @@ std::string QueryVar(const char* query, const char* name) {
 
 }  // namespace
 
+bool WebOriginAllowed(const char* origin, const char* host,
+                      const std::vector<std::string>& allowed) {
+  if (origin == nullptr) return true;  // not a browser
+  const std::string o(origin);
+  for (const std::string& a : allowed) {
+    if (a == "*" || a == o) return true;
+  }
+  if (host == nullptr || *host == '\0') return false;
+  return o == absl::StrCat("http://", host) || o == absl::StrCat("https://", host);
+}
+
+bool WebPathServable(const std::string& document_root, const std::string& uri) {
+  if (uri.empty() || uri[0] != '/' || uri.find('\0') != std::string::npos) return false;
+  std::string path = uri;
+  if (path.back() == '/') path += "index.html";
+  std::string at = document_root;
+  for (absl::string_view part : absl::StrSplit(path, '/', absl::SkipEmpty())) {
+    if (part.empty() || part[0] == '.' || part.find('\\') != absl::string_view::npos) return false;
+    at += "/";
+    at.append(part.data(), part.size());
+    struct stat st;
+    if (lstat(at.c_str(), &st) != 0 || S_ISLNK(st.st_mode)) return false;
+  }
+  const size_t slash = path.rfind('/');
+  const std::string name = path.substr(slash + 1);
+  if (name == "LICENSE") return true;
+  const size_t dot = name.rfind('.');
+  if (dot == std::string::npos) return false;
+  static const char* kKinds[] = {"html", "js",   "mjs", "css",  "json", "map",  "png",
+                                 "jpg",  "jpeg", "svg", "ico",  "webp", "wasm", "vrm",
+                                 "glb",  "gltf", "bin", "ktx2", "txt",  "woff", "woff2"};
+  const std::string ext = absl::AsciiStrToLower(name.substr(dot + 1));
+  for (const char* k : kKinds) {
+    if (ext == k) return true;
+  }
+  return false;
+}
+
 struct WebBridge::Page {
   mg_connection* conn = nullptr;
   std::string peer;  // address:port of the browser
@@ -87,6 +127,12 @@ struct WebBridge::Page {
   void SendError(absl::string_view message) {
     Send(absl::StrCat("{\"type\":\"error\",\"message\":", JsonString(message), "}"));
   }
+  // Asks the browser to close (a page that cannot be served).
+  void SendClose() {
+    mg_lock_connection(conn);
+    mg_websocket_write(conn, MG_WEBSOCKET_OPCODE_CONNECTION_CLOSE, "\x03\xe8", 2);  // 1000
+    mg_unlock_connection(conn);
+  }
 };
 
 absl::StatusOr<std::unique_ptr<WebBridge>> WebBridge::Start(MotionClient* client,
@@ -104,16 +150,17 @@ absl::StatusOr<std::unique_ptr<WebBridge>> WebBridge::Start(MotionClient* client
   mg_init_library(0);
   std::unique_ptr<WebBridge> b(new WebBridge(client, options));
   const std::string ports = absl::StrCat(options.host, ":", options.port);
-  const std::string threads = absl::StrCat(options.max_pages + 4);
-  const char* opts[] = {"listening_ports",
-                        ports.c_str(),
-                        "document_root",
-                        options.document_root.c_str(),
-                        "num_threads",
-                        threads.c_str(),
-                        "enable_directory_listing",
-                        "no",
-                        nullptr};
+  // A worker per open page, and eight more that serve the page itself.
+  const std::string threads = absl::StrCat(options.max_pages + 8);
+  const std::string request_timeout = absl::StrCat(options.request_timeout_ms);
+  const char* opts[] = {"listening_ports", ports.c_str(), "document_root",
+                        options.document_root.c_str(), "num_threads", threads.c_str(),
+                        "enable_directory_listing", "no",
+                        // No CGI, no server-side scripts (OnRequest refuses them too).
+                        "cgi_pattern", "", "hide_files_patterns", "**/.*", "request_timeout_ms",
+                        request_timeout.c_str(),
+                        // A page only listens: its socket has no read timeout.
+                        "websocket_timeout_ms", "86400000", nullptr};
   mg_callbacks callbacks{};
   b->ctx_ = mg_start(&callbacks, b.get(), opts);
   if (b->ctx_ == nullptr) {
@@ -121,6 +168,8 @@ absl::StatusOr<std::unique_ptr<WebBridge>> WebBridge::Start(MotionClient* client
   }
   mg_set_websocket_handler(b->ctx_, "/ws", &WebBridge::OnConnect, &WebBridge::OnReady,
                            &WebBridge::OnData, &WebBridge::OnClose, b.get());
+  // Every other path: the page's own files, checked before civetweb serves them.
+  mg_set_request_handler(b->ctx_, "/", &WebBridge::OnRequest, b.get());
   mg_server_port sp[4];
   const int n = mg_get_server_ports(b->ctx_, 4, sp);
   b->port_ = n > 0 ? sp[0].port : options.port;
@@ -132,7 +181,33 @@ WebBridge::~WebBridge() {
   if (ctx_ != nullptr) mg_stop(ctx_);
 }
 
-int WebBridge::OnConnect(const mg_connection*, void*) { return 0; }
+int WebBridge::OnConnect(const mg_connection* conn, void* self_ptr) {
+  WebBridge* self = static_cast<WebBridge*>(self_ptr);
+  const char* origin = mg_get_header(conn, "Origin");
+  if (!WebOriginAllowed(origin, mg_get_header(conn, "Host"), self->options_.allowed_origins)) {
+    std::fprintf(stderr,
+                 "web: refused a WebSocket from origin '%.80s': not this page's (--allow_origin "
+                 "lets it in)\n",
+                 origin);
+    return 1;  // no handshake
+  }
+  if (self->pages_.load() >= self->options_.max_pages) {
+    std::fprintf(stderr, "web: refused a WebSocket: %d pages are open (the most)\n",
+                 self->options_.max_pages);
+    return 1;
+  }
+  return 0;
+}
+
+int WebBridge::OnRequest(mg_connection* conn, void* self_ptr) {
+  WebBridge* self = static_cast<WebBridge*>(self_ptr);
+  const mg_request_info* ri = mg_get_request_info(conn);
+  const std::string uri = ri->local_uri != nullptr ? ri->local_uri : "";
+  if (uri == "/ws") return 0;                                        // the WebSocket handler's
+  if (WebPathServable(self->options_.document_root, uri)) return 0;  // civetweb serves the file
+  mg_send_http_error(conn, 404, "Not Found");
+  return 404;
+}
 
 void WebBridge::OnReady(mg_connection* conn, void* self_ptr) {
   WebBridge* self = static_cast<WebBridge*>(self_ptr);
@@ -148,19 +223,22 @@ void WebBridge::OnReady(mg_connection* conn, void* self_ptr) {
   const std::string seed = QueryVar(query, "seed");
   std::optional<v1::Mode> mode = ModeFromName(mode_name);
   if (!mode.has_value()) {
-    page->SendError(
-        absl::StrCat("unknown mode '", mode_name, "': random, autoregressive or default"));
+    page->SendError(absl::StrCat("unknown mode '", mode_name.substr(0, 40),
+                                 "': random, autoregressive or default"));
+    page->SendClose();
     return;
   }
   page->mode = *mode;
   if (!seed.empty() && !absl::SimpleAtoi(seed, &page->seed)) {
-    page->SendError(absl::StrCat("bad seed '", seed, "': a non-negative integer"));
+    page->SendError(absl::StrCat("bad seed '", seed.substr(0, 40), "': a non-negative integer"));
+    page->SendClose();
     return;
   }
   if (self->pages_.fetch_add(1) >= self->options_.max_pages) {
     self->pages_.fetch_sub(1);
     page->SendError(absl::StrCat("this bridge shows at most ", self->options_.max_pages,
                                  " pages at once; close one"));
+    page->SendClose();
     return;
   }
   page->worker = std::thread([self, page] { self->RunPage(page); });
@@ -173,12 +251,17 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
   if (opcode != MG_WEBSOCKET_OPCODE_TEXT) return 1;
   auto* page = static_cast<Page*>(mg_get_user_connection_data(conn));
   if (page == nullptr || !page->worker.joinable()) return 1;
+  if (len > self->options_.max_message_bytes) {
+    page->SendError(absl::StrCat("a message of ", len, " bytes: commands are at most ",
+                                 self->options_.max_message_bytes, " bytes; closing"));
+    return 0;  // close this socket
+  }
   const std::string text(data, len);
   std::vector<std::string> w = absl::StrSplit(text, ' ', absl::SkipEmpty());
   if (w.size() == 3 && w[0] == "push") {
     int token = 0, frames = 0;
     if (!absl::SimpleAtoi(w[1], &token) || !absl::SimpleAtoi(w[2], &frames)) {
-      page->SendError(absl::StrCat("bad push '", text, "': push TOKEN FRAMES"));
+      page->SendError(absl::StrCat("bad push '", text.substr(0, 80), "': push TOKEN FRAMES"));
       return 1;
     }
     std::string id;
@@ -199,7 +282,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
   } else if (w.size() == 2 && w[0] == "mode") {
     std::optional<v1::Mode> mode = ModeFromName(w[1]);
     if (!mode.has_value()) {
-      page->SendError(absl::StrCat("unknown mode '", w[1], "': random, autoregressive or default"));
+      page->SendError(absl::StrCat("unknown mode '", w[1].substr(0, 40),
+                                   "': random, autoregressive or default"));
     } else {
       page->switch_to = *mode;
     }

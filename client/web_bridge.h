@@ -32,6 +32,7 @@
 #include <atomic>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "client/client.h"
@@ -48,7 +49,30 @@ struct WebBridgeOptions {
   std::string document_root;
   // Pages (WebSockets) at once; more are refused with an error message.
   int max_pages = 32;
+  // WebSockets are accepted from pages this bridge served (the browser's
+  // Origin is http(s)://<the Host it asked>) and from clients that send no
+  // Origin (not browsers: an Origin check cannot constrain them anyway);
+  // from other origins only when listed here exactly
+  // ("https://studio.example:8443"; "*" for any). A cross-site page, or a
+  // sandboxed one (Origin "null"), is refused before the handshake.
+  std::vector<std::string> allowed_origins;
+  // A page's command is a few bytes; a longer message closes its socket.
+  size_t max_message_bytes = 4096;
+  // An HTTP request (not a WebSocket) must arrive within this, so that idle
+  // sockets do not hold the workers that serve the page.
+  int request_timeout_ms = 5000;
 };
+
+// Whether a WebSocket with `origin` (nullptr: none sent) asking for `host`
+// (its Host header) is let in (see WebBridgeOptions::allowed_origins).
+bool WebOriginAllowed(const char* origin, const char* host,
+                      const std::vector<std::string>& allowed);
+
+// Whether the bridge serves `uri` from the page's folder: no path part
+// starting with '.', nothing that leaves the folder or passes a symlink, and
+// only the page's kinds of file (html, js, css, images, models, LICENSE) —
+// no CGI or server scripts, whatever their name.
+bool WebPathServable(const std::string& document_root, const std::string& uri);
 
 class WebBridge {
  public:
@@ -70,6 +94,7 @@ class WebBridge {
       : client_(client), options_(std::move(options)) {}
 
   static int OnConnect(const struct mg_connection* conn, void* self);
+  static int OnRequest(struct mg_connection* conn, void* self);
   static void OnReady(struct mg_connection* conn, void* self);
   static int OnData(struct mg_connection* conn, int bits, char* data, size_t len, void* self);
   static void OnClose(const struct mg_connection* conn, void* self);

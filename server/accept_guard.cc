@@ -17,10 +17,10 @@ namespace undriven {
 namespace {
 
 std::atomic<bool> g_armed{false};
-std::atomic<int64_t> g_limit{0};   // soft RLIMIT_NOFILE once armed
-std::atomic<int> g_reserve{0};     // descriptors kept free of connections
+std::atomic<int64_t> g_limit{0};  // soft RLIMIT_NOFILE once armed
+std::atomic<int> g_reserve{0};    // descriptors kept free of connections
 std::atomic<uint64_t> g_refused{0};
-std::mutex g_spare_mu;             // the spare descriptor, closed and reopened at EMFILE
+std::mutex g_spare_mu;  // the spare descriptor, closed and reopened at EMFILE
 int g_spare = -1;
 
 int RawAccept4(int sockfd, sockaddr* addr, socklen_t* len, int flags) {

@@ -139,6 +139,124 @@ class WebBridgeTest(unittest.TestCase):
             time.sleep(0.1)
         self.assertIn("(page gone)", self.read_log().split(seen["first_session"])[-1], self.read_log())
 
+    def handshake(self, query, origin=None, port=None):
+        """A raw WebSocket handshake: the status line and the open socket."""
+        s = socket.create_connection(("127.0.0.1", port or self.port), timeout=10)
+        hdr = (f"GET /ws?{query} HTTP/1.1\r\nHost: 127.0.0.1:{port or self.port}\r\n"
+               "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
+               "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n")
+        if origin is not None:
+            hdr += f"Origin: {origin}\r\n"
+        s.sendall((hdr + "\r\n").encode())
+        buf = b""
+        try:
+            while b"\r\n\r\n" not in buf:
+                chunk = s.recv(4096)
+                if not chunk:
+                    break
+                buf += chunk
+        except OSError:
+            pass
+        return buf.split(b"\r\n")[0].decode(errors="replace"), s
+
+    def http_get(self, path, port=None, timeout=10):
+        with socket.create_connection(("127.0.0.1", port or self.port), timeout=timeout) as s:
+            s.sendall(f"GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".encode())
+            out = b""
+            while True:
+                chunk = s.recv(65536)
+                if not chunk:
+                    break
+                out += chunk
+        return out
+
+    def test_0_hostile_pages_and_clients(self):
+        # Cross-site WebSocket hijacking: another site's page, or a sandboxed
+        # one ("null"), gets no handshake; this page's origin and non-browser
+        # clients (no Origin) do.
+        for origin in ("http://evil.example", "null", f"http://127.0.0.1:{self.port + 1}"):
+            status, s = self.handshake("model=face", origin=origin)
+            s.close()
+            self.assertNotIn(" 101 ", status, origin)
+        for origin in (f"http://127.0.0.1:{self.port}", None):
+            status, s = self.handshake("model=face", origin=origin)
+            s.close()
+            self.assertIn(" 101 ", status, origin)
+        # A huge message closes its socket, is not echoed back, and the
+        # bridge goes on serving.
+        status, s = self.handshake("model=face")
+        self.assertIn(" 101 ", status)
+        payload = b"push 1 " + b"9" * (1 << 20)
+        mask = b"\x01\x02\x03\x04"
+        frame = bytes([0x81, 0xFF]) + struct.pack(">Q", len(payload)) + mask + bytes(
+            b ^ mask[i % 4] for i, b in enumerate(payload))
+        s.sendall(frame)
+        got = b""
+        s.settimeout(10)
+        try:
+            while True:
+                chunk = s.recv(65536)
+                if not chunk:
+                    break
+                got += chunk
+        except OSError:
+            pass
+        s.close()
+        self.assertIn(b"commands are at most 4096 bytes", got)
+        self.assertLess(len(got), 64 * 1024, "the message was echoed back")
+        # Idle sockets and held WebSockets cannot take every worker: the page
+        # still loads.
+        idle = [socket.create_connection(("127.0.0.1", self.port), timeout=5) for _ in range(40)]
+        held = []
+        for _ in range(36):
+            status, s = self.handshake("model=face")
+            held.append(s)
+        t0 = time.monotonic()
+        page = self.http_get("/index.html", timeout=20)
+        self.assertIn(b"200 OK", page.split(b"\r\n")[0])
+        self.assertLess(time.monotonic() - t0, 15)
+        for s in idle + held:
+            s.close()
+        # The page's folder: only its files; no CGI, dot-files or symlinks.
+        root = tempfile.mkdtemp()
+        try:
+            shutil.copytree(WEB_ROOT, os.path.join(root, "web"))
+            web = os.path.join(root, "web")
+            with open(os.path.join(web, "run.cgi"), "w") as f:
+                f.write("#!/bin/sh\necho Content-Type: text/plain; echo; echo ran-$((6*7))\n")
+            os.chmod(os.path.join(web, "run.cgi"), 0o755)
+            with open(os.path.join(web, ".secret"), "w") as f:
+                f.write("dot-file-contents\n")
+            with open(os.path.join(root, "outside.txt"), "w") as f:
+                f.write("outside-contents\n")
+            os.symlink(os.path.join(root, "outside.txt"), os.path.join(web, "link.txt"))
+            log = tempfile.NamedTemporaryFile("w+")
+            other = subprocess.Popen([UNDRIVEN, "web", f"--server=127.0.0.1:{self.server.port}",
+                                      "--port=0", f"--web_root={web}", "--seconds=30"],
+                                     stdout=log, stderr=subprocess.STDOUT)
+            port = None
+            for _ in range(100):
+                log.seek(0)
+                m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", log.read())
+                if m:
+                    port = int(m.group(1))
+                    break
+                time.sleep(0.1)
+            self.assertIsNotNone(port)
+            for path, secret in [("/run.cgi", b"ran-42"), ("/.secret", b"dot-file-contents"),
+                                 ("/link.txt", b"outside-contents"),
+                                 ("/../outside.txt", b"outside-contents"),
+                                 ("/%2e%2e/outside.txt", b"outside-contents")]:
+                out = self.http_get(path, port=port)
+                self.assertNotIn(secret, out, path)
+                self.assertNotIn(b"200 OK", out.split(b"\r\n")[0], path)
+            self.assertIn(b"200 OK", self.http_get("/", port=port).split(b"\r\n")[0])
+            self.assertIn(b"200 OK", self.http_get("/three/three.module.js", port=port)[:64])
+            other.send_signal(signal.SIGTERM)
+            other.wait(timeout=20)
+        finally:
+            shutil.rmtree(root)
+
     def test_1_face(self):
         self.drive("face")
 
