@@ -9,6 +9,7 @@
 #include "engine/util/file.h"
 #include "grpcpp/health_check_service_interface.h"
 #include "grpcpp/resource_quota.h"
+#include "grpcpp/security/auth_metadata_processor.h"
 #include "server/accept_guard.h"
 #include "server/log.h"
 
@@ -75,6 +76,38 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ServerCredentials(const
   return grpc::SslServerCredentials(ssl);
 }
 
+// With TLS and API keys: the key is checked when a call's headers arrive,
+// before gRPC reads its message, so a caller without a valid key cannot make
+// the server parse (and hold) megabytes of request. Health checks and
+// reflection need no key. Without TLS gRPC 1.51 runs no processor
+// (InsecureServerCredentials ignores it); the service checks every call
+// itself then, after the message is read.
+class KeyCheckAtCallStart : public grpc::AuthMetadataProcessor {
+ public:
+  KeyCheckAtCallStart(const Authenticator* auth, ServerMetrics* metrics)
+      : auth_(auth), metrics_(metrics) {}
+  bool IsBlocking() const override { return false; }  // constant-time compares only
+  grpc::Status Process(const InputMetadata& md, grpc::AuthContext*, OutputMetadata*,
+                       OutputMetadata*) override {
+    if (auto path = md.find(":path"); path != md.end()) {
+      const absl::string_view p(path->second.data(), path->second.size());
+      if (absl::StartsWith(p, "/grpc.health.v1.") || absl::StartsWith(p, "/grpc.reflection."))
+        return grpc::Status::OK;
+    }
+    auto it = md.find("authorization");
+    absl::StatusOr<Principal> who = auth_->Authenticate(
+        it == md.end() ? absl::string_view()
+                       : absl::string_view(it->second.data(), it->second.size()));
+    if (who.ok()) return grpc::Status::OK;
+    metrics_->Rejected("unauthenticated_at_call_start").Increment();
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, std::string(who.status().message()));
+  }
+
+ private:
+  const Authenticator* auth_;
+  ServerMetrics* metrics_;
+};
+
 bool IsLoopback(const std::string& address) {
   return absl::StartsWith(address, "127.") || absl::StartsWith(address, "localhost:") ||
          absl::StartsWith(address, "[::1]:");
@@ -132,6 +165,10 @@ absl::StatusOr<int> UndrivenServer::Start() {
   absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> creds = ServerCredentials(options_);
   if (!creds.ok()) return creds.status();
   const bool tls = !options_.tls_cert_file.empty();
+  if (tls && auth_->enabled()) {
+    (*creds)->SetAuthMetadataProcessor(
+        std::make_shared<KeyCheckAtCallStart>(auth_.get(), metrics_.get()));
+  }
   if (!IsLoopback(options_.address) && !tls && !auth_->enabled()) {
     LogWarning(absl::StrCat("INSECURE: listening on ", options_.address,
                             " without TLS and without API keys: anyone who can reach it can "

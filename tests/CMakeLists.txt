@@ -88,7 +88,7 @@ undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::ba
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
 undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)
-undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client)
+undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client undriven::health_proto)
 undriven_test(bridges_test SRCS bridges_test.cc DEPS undriven::client)
 undriven_test(vmc_body_test SRCS vmc_body_test.cc DEPS undriven::vmc_body undriven::model)
 # Three replicas behind nginx: failover of live sessions (deploy/local-cluster.sh).

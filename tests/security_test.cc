@@ -16,6 +16,7 @@
 #include "engine/checkpoint/model_dir.h"
 #include "grpcpp/generic/generic_stub.h"
 #include "gtest/gtest.h"
+#include "proto/grpc/health/v1/health.grpc.pb.h"
 #include "server/auth.h"
 #include "server/server.h"
 #include "test_model.h"
@@ -526,6 +527,38 @@ class TlsServer : public SecureServer {
     return o;
   }
 };
+
+// With TLS and keys, a call without a valid key is refused when its headers
+// arrive: its message (here 4 MB of segments) is never parsed — the service
+// never sees the call — and health checks still need no key.
+TEST_F(TlsServer, CallsWithoutAKeyAreRefusedBeforeTheirMessageIsRead) {
+  Start(Tls(false));
+  ClientOptions o;
+  o.deadline = absl::Seconds(10);
+  MotionClient nobody(Channel({dir_.File("ca.pem"), "", ""}), o);
+  std::vector<std::pair<int, int>> huge(600000, {1, 1});
+  for (const std::string key : {"", "Bearer wrong-secret-0123456789", "garbage"}) {
+    ClientOptions ko = o;
+    ko.api_key = key.rfind("Bearer ", 0) == 0 ? key.substr(7) : key;
+    MotionClient c(Channel({dir_.File("ca.pem"), "", ""}), ko);
+    absl::Status st = c.PushTokens(std::string(32, 'a'), huge, false).status();
+    EXPECT_EQ(st.code(), absl::StatusCode::kUnauthenticated) << key << ": " << st;
+  }
+  EXPECT_EQ(server_->metrics().Rejected("unauthenticated_at_call_start").Value(), 3.0);
+  EXPECT_EQ(server_->metrics().Rejected("unauthenticated").Value(), 0.0)
+      << "the service was handed the call";
+  auto health = grpc::health::v1::Health::NewStub(Channel({dir_.File("ca.pem"), "", ""}));
+  grpc::ClientContext ctx;
+  grpc::health::v1::HealthCheckRequest req;
+  grpc::health::v1::HealthCheckResponse resp;
+  EXPECT_TRUE(health->Check(&ctx, req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+  // A valid key goes through to the service.
+  ClientOptions ao = o;
+  ao.api_key = kAliceSecret;
+  MotionClient alice(Channel({dir_.File("ca.pem"), "", ""}), ao);
+  EXPECT_TRUE(alice.GetModelInfo("").ok());
+}
 
 TEST_F(TlsServer, PlaintextClientsCannotTalkToATlsPort) {
   Start(Tls(false));
