@@ -28,14 +28,19 @@ class MotionEngine::StepHelper {
     }
     thread_.join();
   }
-  void Run(MotionEngine* engine, const LowLevelPolicy* policy, size_t end, size_t chunk) {
+  // `first` < end: the helper steps [first, first + chunk) itself before it
+  // claims any (kNoChunk: it only claims).
+  void Run(MotionEngine* engine, const LowLevelPolicy* policy, size_t end, size_t chunk,
+           size_t first = kNoChunk) {
     absl::MutexLock l(&mu_);
     engine_ = engine;
     policy_ = policy;
     end_ = end;
     chunk_ = chunk;
+    first_ = first;
     pending_ = true;
   }
+  static constexpr size_t kNoChunk = ~size_t{0};
   // The job's frames reset (not finite); *frames: the frames it stepped.
   int Wait(size_t* frames) {
     absl::MutexLock l(&mu_);
@@ -51,7 +56,7 @@ class MotionEngine::StepHelper {
     for (;;) {
       MotionEngine* engine;
       const LowLevelPolicy* policy;
-      size_t end, chunk;
+      size_t end, chunk, first;
       {
         absl::MutexLock l(&mu_);
         auto work = [this]() ABSL_SHARED_LOCKS_REQUIRED(mu_) { return pending_ || stop_; };
@@ -61,11 +66,18 @@ class MotionEngine::StepHelper {
         policy = policy_;
         end = end_;
         chunk = chunk_;
+        first = first_;
       }
       Scratch& sc = scratch_[policy];
       sc.last_tick = ++jobs_;
       size_t frames = 0;
-      const int resets = engine->StepClaimed(policy, end, chunk, &sc, &frames);
+      int resets = 0;
+      if (first < end) {
+        const size_t first_end = std::min(end, first + chunk);
+        resets += engine->StepRange(policy, first, first_end, &sc);
+        frames += first_end - first;
+      }
+      resets += engine->StepClaimed(policy, end, chunk, &sc, &frames);
       if (jobs_ % 1024 == 0) {  // workspaces of versions no longer stepped are freed
         for (auto it = scratch_.begin(); it != scratch_.end();)
           it = jobs_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
@@ -81,6 +93,7 @@ class MotionEngine::StepHelper {
   MotionEngine* engine_ ABSL_GUARDED_BY(mu_) = nullptr;
   const LowLevelPolicy* policy_ ABSL_GUARDED_BY(mu_) = nullptr;
   size_t end_ ABSL_GUARDED_BY(mu_) = 0, chunk_ ABSL_GUARDED_BY(mu_) = 0;
+  size_t first_ ABSL_GUARDED_BY(mu_) = kNoChunk;
   bool pending_ ABSL_GUARDED_BY(mu_) = false;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   int resets_ ABSL_GUARDED_BY(mu_) = 0;
@@ -468,7 +481,12 @@ int MotionEngine::Tick() {
   // Workspaces of versions no session steps any more (hot reloads) are freed.
   if (++ticks_ % 1024 == 0) {
     for (auto it = scratch_.begin(); it != scratch_.end();) {
-      it = ticks_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
+      if (ticks_ - it->second.last_tick > 1024) {
+        helper_warmed_.erase(it->first);
+        it = scratch_.erase(it);
+      } else {
+        it = std::next(it);
+      }
     }
   }
   for (size_t start = 0; start < due_.size();) {
@@ -629,9 +647,19 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
     // thread whose core is busy with other work would leave the other idle
     // at the end, waiting). At least 8 chunks, of at most the policy's chunk.
     const size_t chunk = std::min(LowLevelPolicy::kStepChunk, static_cast<size_t>(B + 7) / 8);
-    next_chunk_.store(start, std::memory_order_relaxed);
-    helper_->Run(this, policy, end, chunk);
+    // A policy's first parallel batch: the helper steps its first chunk and
+    // this thread the second before either claims more, so that both
+    // threads' workspaces for it are sized from then on — however the
+    // threads are scheduled, no later tick allocates for it (the helper
+    // could otherwise go many ticks without claiming a chunk of it).
+    const bool warm_up = helper_warmed_.insert(policy).second;
+    const size_t own_first = start + chunk;
+    next_chunk_.store(warm_up ? std::min(end, start + 2 * chunk) : start,
+                      std::memory_order_relaxed);
+    helper_->Run(this, policy, end, chunk, warm_up ? start : StepHelper::kNoChunk);
     size_t own_frames = 0;  // the rest of the batch; only the helper's are counted
+    if (warm_up && own_first < end)
+      resets += StepRange(policy, own_first, std::min(end, own_first + chunk), &scratch_[policy]);
     resets += StepClaimed(policy, end, chunk, &scratch_[policy], &own_frames);
     resets += helper_->Wait(&helper_frames);
   } else {

@@ -191,6 +191,8 @@ class MotionEngine {
   std::unique_ptr<StepHelper> helper_;  // step_threads >= 2
   std::atomic<size_t> next_chunk_{0};   // StepClaimed's next chunk of due_
   std::map<const LowLevelPolicy*, Scratch> scratch_;
+  // Policies whose first parallel batch gave each thread a chunk (StepBatch).
+  std::set<const LowLevelPolicy*> helper_warmed_;
   uint64_t ticks_ = 0;  // ticks that stepped something; scratch unused for 1,024 of them is freed
   // Sessions created since the last tick, for the engine thread to queue.
   std::vector<std::shared_ptr<Session>> new_sessions_ ABSL_GUARDED_BY(mu_);
