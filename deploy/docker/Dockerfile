@@ -3,9 +3,10 @@
 #   docker build -f deploy/docker/Dockerfile -t undriven:1 .
 #   docker run --rm -p 50051:50051 -p 9464:9464 undriven:1
 # The same image runs the trainer (entrypoint undriven-train, deploy/k8s/trainer-job.yaml).
-# (This machine has no Docker engine: the file is checked by
-# tests/deploy/check_deploy.py — every COPY source exists, every target is
-# built by CMake — not built here.)
+# tests/deploy/check_deploy.py checks the file in the test suite (every COPY
+# source exists, every target is built by CMake, every library the binaries
+# link is installed in the run stage); deploy/docker/test.sh builds the image,
+# runs it, waits for SERVING, streams frames through it and stops it.
 
 FROM debian:bookworm AS build
 RUN apt-get update \
@@ -26,8 +27,13 @@ RUN cmake -S . -B build -DCMAKE_BUILD_TYPE=Release -DBUILD_TESTING=OFF \
  && cmake --build build -j"$(nproc)" --target undriven-server undriven undriven-train
 
 FROM debian:bookworm-slim
+# The run-time halves of the -dev packages above (what `ldd` lists for the
+# three binaries; libgrpc++1.51 also holds the reflection library that
+# --reflection loads).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends ca-certificates libcivetweb1 \
+      libgrpc++1.51 libgrpc29 libprotobuf32 libabsl20220623 libprometheus-cpp-core1.0 \
+      libprometheus-cpp-pull1.0 libc-ares2 libre2-9 libssl3 zlib1g \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --uid 10001 --home-dir /srv/undriven --shell /usr/sbin/nologin undriven
 COPY --from=build /src/build/server/undriven-server /src/build/client/undriven \

@@ -179,6 +179,21 @@ def check_dockerfile(path, root, problems):
     for must in ("USER", "HEALTHCHECK", "ENTRYPOINT"):
         if not re.search(rf"^{must}\b", text, re.M):
             problems.append(f"{path}: no {must}")
+    # The run stage (after the last FROM) needs the shared libraries of what
+    # the build stage linked (the image did not start without
+    # libprometheus-cpp-pull).
+    stages = re.split(r"^FROM ", text, flags=re.M)
+    if len(stages) >= 3:
+        build, run = stages[-2], stages[-1]
+        runtime = {"libgrpc++-dev": ["libgrpc++1.51", "libgrpc29"], "libprotobuf-dev": ["libprotobuf32"],
+                   "libabsl-dev": ["libabsl20220623"],
+                   "prometheus-cpp-dev": ["libprometheus-cpp-core1.0", "libprometheus-cpp-pull1.0"],
+                   "libcivetweb-dev": ["libcivetweb1"], "zlib1g-dev": ["zlib1g"]}
+        for dev, libs in runtime.items():
+            if re.search(rf"(?<![\w+-]){re.escape(dev)}(?![\w+-])", build):
+                for lib in libs:
+                    if not re.search(rf"(?<![\w+-]){re.escape(lib)}(?![\w+-])", run):
+                        problems.append(f"{path}: the run stage lacks {lib} (the build stage links {dev})")
 
 
 def check_unit(path, problems):
