@@ -74,7 +74,10 @@ uint64_t ConnectionsRefusedNearFdLimit() { return g_refused.load(std::memory_ord
 }  // namespace undriven
 
 // The process's accept4 (see accept_guard.h): the system call, and once the
-// guard is armed, the cap and the EMFILE rule.
+// guard is armed, the cap and the EMFILE rule. Not under AddressSanitizer or
+// ThreadSanitizer: their runtimes intercept accept4 themselves (to track
+// descriptors), and those builds check memory and races, not this.
+#if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 extern "C" int accept4(int sockfd, sockaddr* addr, socklen_t* len, int flags) {
   using namespace undriven;  // NOLINT(build/namespaces): one function
   if (!g_armed.load(std::memory_order_acquire)) return RawAccept4(sockfd, addr, len, flags);
@@ -100,3 +103,4 @@ extern "C" int accept4(int sockfd, sockaddr* addr, socklen_t* len, int flags) {
     return fd;
   }
 }
+#endif

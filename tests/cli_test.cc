@@ -232,6 +232,9 @@ TEST(Cli, SecondServerStartsAndReloadAndHealthFindTheirServer) {
 // listener stopped accepting for good after one EMFILE): afterwards the
 // server takes new clients, and the cap shows in the log and the count.
 TEST(ServerLimits, ABurstToTheFileLimitLeavesTheServerAccepting) {
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+  GTEST_SKIP() << "the accept guard is not interposed under a sanitizer (server/accept_guard.cc)";
+#endif
   const std::string burst =
       "/usr/bin/python3 -c \"import socket,sys,time; p=int(sys.argv[1]); s=[]\n"
       "for i in range(400):\n"

@@ -119,7 +119,10 @@ class Cluster : public ::testing::Test {
 TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
   MotionClient client(
       grpc::CreateChannel(absl::StrCat("127.0.0.1:", base_), grpc::InsecureChannelCredentials()));
-  constexpr int kSessions = 30;
+  // CLUSTER_SESSIONS: more for a chaos run by hand (RESULTS §8: 1,000).
+  const int kSessions = std::getenv("CLUSTER_SESSIONS") != nullptr
+                            ? std::max(3, std::atoi(std::getenv("CLUSTER_SESSIONS")))
+                            : 30;
   std::vector<Received> got(kSessions);
   std::vector<std::unique_ptr<ResumableSession>> sessions(kSessions);
   std::atomic<bool> stop{false};
