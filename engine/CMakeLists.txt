@@ -1,6 +1,8 @@
 undriven_library(util
   SRCS util/bytes.cc util/crc32.cc util/file.cc util/numbers.cc util/command_line.cc
-  DEPS absl::status absl::statusor absl::strings absl::flags absl::flags_reflection ZLIB::ZLIB)
+       util/thread_pool.cc
+  DEPS absl::status absl::statusor absl::strings absl::flags absl::flags_reflection
+       absl::synchronization ZLIB::ZLIB Threads::Threads)
 
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <map>
 #include <set>
 
@@ -686,6 +687,57 @@ TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
   absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> back = LowLevelPolicy::FromCheckpoint(ck);
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ((*back)->config().window, 4);
+}
+
+// Data-parallel steps: the batch is cut into a fixed number of shards, each
+// shard's gradient computed on some thread and summed in shard order — so 1,
+// 2 and 3 threads train the same parameters, bit for bit, and the critic
+// (trained on the assembled rollouts) too.
+TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o;
+  o.batch = 30;  // shards of 3 and 4 columns: uneven on purpose
+  o.unroll = 8;
+  o.lr = 1e-3f;
+  o.disc_lr = 1e-3f;
+  o.disc_hidden = 32;
+  o.clip = 10;
+  o.eval_seqs = 2;
+  o.eval_length = 100;
+  TensorMap params[3], critics[3];
+  double losses[3] = {0, 0, 0};
+  for (int threads = 1; threads <= 3; ++threads) {
+    RolloutTrainOptions ot = o;
+    ot.threads = threads;
+    RolloutTrainer t(SmallPolicy(), vq, &clips, ot);
+    for (int s = 0; s < 12; ++s) losses[threads - 1] += t.Step().loss_corr;
+    t.Current()->net().SaveTo(&params[threads - 1]);
+    t.discriminator().SaveTo(&critics[threads - 1]);
+  }
+  for (int i = 1; i < 3; ++i) {
+    EXPECT_EQ(losses[i], losses[0]) << i + 1 << " threads";
+    ASSERT_EQ(params[i].size(), params[0].size());
+    for (const auto& [name, value] : params[0]) {
+      const Eigen::MatrixXf& other = params[i].at(name);
+      ASSERT_EQ(other.size(), value.size());
+      EXPECT_EQ(std::memcmp(other.data(), value.data(), sizeof(float) * value.size()), 0)
+          << name << " differs with " << i + 1 << " threads";
+    }
+    for (const auto& [name, value] : critics[0]) {
+      EXPECT_EQ(std::memcmp(critics[i].at(name).data(), value.data(), sizeof(float) * value.size()),
+                0)
+          << "critic " << name << " differs with " << i + 1 << " threads";
+    }
+  }
+  // And the shards matter, not the threads: one shard is another result.
+  RolloutTrainOptions one = o;
+  one.shards = 1;
+  RolloutTrainer t(SmallPolicy(), vq, &clips, one);
+  double loss = 0;
+  for (int s = 0; s < 12; ++s) loss += t.Step().loss_corr;
+  EXPECT_TRUE(std::isfinite(loss));
+  EXPECT_NE(loss, losses[0]);
 }
 
 TEST(ArBaseline, LearnsTheNextFrame) {

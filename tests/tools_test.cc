@@ -3,9 +3,11 @@
 
 #include <array>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <string>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_replace.h"
 #include "command_util.h"
 #include "engine/checkpoint/checkpoint.h"
@@ -256,6 +258,44 @@ TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
     EXPECT_TRUE(ck->checkpoint.config.count(k)) << k;
   }
   EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
+}
+
+// --threads: the same seed publishes the same policy checkpoint for 1, 2 and
+// 3 threads, byte for byte but for the recorded timings.
+TEST_F(ToolsTest, PolicyThreadsDoNotChangeTheCheckpoint) {
+  ASSERT_EQ(RunCommand(Train("--epochs=2")).code, 0);
+  std::vector<Checkpoint> got;
+  for (int threads = 1; threads <= 3; ++threads) {
+    const std::string name = "t" + std::to_string(threads);
+    Result r = RunCommand(tools_ + "/undriven-train policy --data=" + dir_.File("data") +
+                          " --out=" + dir_.File("models") +
+                          " --model=face --steps=6 --batch=12 --unroll=4 --hidden=16 --layers=1 "
+                          "--eval_every=3 --publish=" +
+                          name + " --threads=" + std::to_string(threads));
+    ASSERT_EQ(r.code, 0) << r.output;
+    EXPECT_NE(r.output.find(std::to_string(threads) + (threads == 1 ? " thread " : " threads ")),
+              std::string::npos)
+        << r.output;
+    absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), name);
+    ASSERT_TRUE(ck.ok()) << ck.status();
+    got.push_back(ck->checkpoint);
+  }
+  for (size_t i = 1; i < got.size(); ++i) {
+    ASSERT_EQ(got[i].tensors.size(), got[0].tensors.size());
+    for (const auto& [name, t] : got[0].tensors) {
+      const Eigen::MatrixXf& other = got[i].tensors.at(name);
+      ASSERT_EQ(other.size(), t.size()) << name;
+      EXPECT_EQ(std::memcmp(other.data(), t.data(), sizeof(float) * t.size()), 0)
+          << name << " differs with " << i + 1 << " threads";
+    }
+    for (const auto& [key, value] : got[0].config) {
+      // Timings, and the command lines' own flags.
+      if (absl::EndsWith(key, ".seconds") || absl::EndsWith(key, ".flag.publish") ||
+          absl::EndsWith(key, ".flag.threads"))
+        continue;
+      EXPECT_EQ(got[i].config.at(key), value) << key << " differs with " << i + 1 << " threads";
+    }
+  }
 }
 
 // --select_fraction holds training takes out for model selection.

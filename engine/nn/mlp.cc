@@ -156,6 +156,51 @@ Eigen::MatrixXf Mlp::Backward(const Cache& cache, const Eigen::Ref<const Eigen::
   return delta;
 }
 
+void Mlp::ZeroGrads(Grads* g) const {
+  const size_t n = weights_.size();
+  if (g->size() != 2 * n) g->resize(2 * n);
+  for (size_t l = 0; l < n; ++l) {
+    (*g)[2 * l].setZero(weights_[l].value.rows(), weights_[l].value.cols());
+    (*g)[2 * l + 1].setZero(biases_[l].value.rows(), biases_[l].value.cols());
+  }
+}
+
+Eigen::MatrixXf Mlp::Backward(const Cache& cache, const Eigen::Ref<const Eigen::MatrixXf>& dy,
+                              Grads* g, bool need_dx) const {
+  const int n = num_layers();
+  Eigen::MatrixXf delta = dy;
+  for (int l = n - 1; l >= 0; --l) {
+    ActivationBackward(LayerActivation(l, n, hidden_, output_), cache.outputs[l + 1], delta);
+    (*g)[2 * l].noalias() += delta * cache.outputs[l].transpose();
+    (*g)[2 * l + 1] += delta.rowwise().sum();
+    if (l > 0 || need_dx) {
+      Eigen::MatrixXf prev = weights_[l].value.transpose() * delta;
+      delta = std::move(prev);
+    }
+  }
+  if (!need_dx) return Eigen::MatrixXf();
+  return delta;
+}
+
+Eigen::MatrixXf Mlp::BackwardInput(const Cache& cache,
+                                   const Eigen::Ref<const Eigen::MatrixXf>& dy) const {
+  const int n = num_layers();
+  Eigen::MatrixXf delta = dy;
+  for (int l = n - 1; l >= 0; --l) {
+    ActivationBackward(LayerActivation(l, n, hidden_, output_), cache.outputs[l + 1], delta);
+    Eigen::MatrixXf prev = weights_[l].value.transpose() * delta;
+    delta = std::move(prev);
+  }
+  return delta;
+}
+
+void Mlp::AddGrads(const Grads& g) {
+  for (size_t l = 0; l < weights_.size(); ++l) {
+    weights_[l].grad += g[2 * l];
+    biases_[l].grad += g[2 * l + 1];
+  }
+}
+
 namespace {
 
 // True if `ws` holds one buffer per layer of `sizes`, each of the layer's

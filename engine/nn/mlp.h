@@ -94,6 +94,21 @@ class Mlp {
   Eigen::MatrixXf Backward(const Cache& cache, const Eigen::Ref<const Eigen::MatrixXf>& dy,
                            bool need_dx = true);
 
+  // Gradients held outside the network, one matrix per parameter in
+  // Params() order: what a shard of a batch computes on its own thread
+  // (const: the network is only read), added into the parameters' `grad` in
+  // shard order by AddGrads (the same result for any number of threads).
+  using Grads = std::vector<Eigen::MatrixXf>;
+  // Zeroes `g`, shaped as the parameters (allocates only the first time).
+  void ZeroGrads(Grads* g) const;
+  // Backward, accumulating into `g` (sized by ZeroGrads) instead of `grad`.
+  Eigen::MatrixXf Backward(const Cache& cache, const Eigen::Ref<const Eigen::MatrixXf>& dy,
+                           Grads* g, bool need_dx = true) const;
+  // d loss / d input only: no parameter gradient at all.
+  Eigen::MatrixXf BackwardInput(const Cache& cache,
+                                const Eigen::Ref<const Eigen::MatrixXf>& dy) const;
+  void AddGrads(const Grads& g);
+
   // Inference without per-call allocation (after the first call at a batch size).
   // The result lives in the workspace until its next use.
   // `first_bias` (optional, out0 x >= batch): a bias per column for the first

@@ -21,6 +21,11 @@
 //      generated windows.
 // U = 1 is the paper's single-step supervised variant.
 //
+// Threads: the batch is cut into `shards` (8) column ranges whatever
+// `threads` is; each shard's rollouts, losses and policy gradient are
+// computed on some thread of the pool and summed in shard order, so the
+// same seed gives the same parameters, bit for bit, for any thread count.
+//
 // Every `eval_every` steps it generates free-running rollouts with random
 // tokens and keeps the parameters with the best FD-5 + velocity FD-5 against
 // the training data (model selection by long rollouts, not by the loss).
@@ -31,6 +36,7 @@
 #include <vector>
 
 #include "engine/policy/trainer_base.h"
+#include "engine/util/thread_pool.h"
 
 namespace undriven {
 
@@ -39,8 +45,17 @@ class RolloutTrainer : public PolicyTrainerBase {
   // `train` are normalised training clips (they must outlive the trainer).
   RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                  const std::vector<MotionClip>* train, const RolloutTrainOptions& options);
+  ~RolloutTrainer();
 
   RolloutStepStats Step();
+
+ private:
+  struct Shard;
+  void RunShard(Shard* shard, const std::vector<Eigen::MatrixXf>& X,
+                const std::vector<std::vector<int>>& tok, const std::vector<Eigen::MatrixXf>& eps);
+
+  ThreadPool pool_;
+  std::vector<std::unique_ptr<Shard>> shards_;
 };
 
 }  // namespace undriven

@@ -39,6 +39,10 @@ struct RolloutTrainOptions {
   int eval_seqs = 8;
   int eval_length = 2000;
   bool standardize_pca = false;  // PCA for model selection (true for bodies)
+  // Threads a step uses, and the fixed number of shards its batch is cut
+  // into (the result depends on `shards`, never on `threads`).
+  int threads = 1;
+  int shards = 8;
 };
 
 struct RolloutStepStats {

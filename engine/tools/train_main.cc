@@ -22,6 +22,7 @@
 #include "absl/strings/str_cat.h"
 #include "engine/tools/train_stages.h"
 #include "engine/util/command_line.h"
+#include "engine/util/thread_pool.h"
 
 // Shared by the stages.
 ABSL_FLAG(std::string, out, "",
@@ -114,6 +115,10 @@ ABSL_FLAG(int, candidates, 1,
 ABSL_FLAG(int, jobs, 0,
           "all: candidates trained at once, a thread each (0: as many as there are cores, at most "
           "--candidates)");
+ABSL_FLAG(int, threads, 0,
+          "policy, all: threads a policy training step uses (0: every core; with `all --jobs=J`, "
+          "the cores / J). The result does not depend on it: the batch is cut into 8 shards "
+          "whatever the thread count, summed in order");
 ABSL_FLAG(double, min_train_seconds, 100,
           "all: less training data than this (seconds of motion) is an error before training");
 
@@ -149,11 +154,11 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "head_only", "folds",
         "fold", "mirror"}},
       {"policy",
-       {"preset",          "trainer",     "w_real",   "w_corr",         "w_div",       "steps",
-        "batch",           "unroll",      "lr",       "disc_lr",        "gp",          "clip",
-        "data_token_prob", "eval_every",  "window",   "noise_dim",      "noise_hold",  "hidden",
-        "layers",          "publish",     "init",     "horizon",        "mini_epochs", "minibatch",
-        "clip_ratio",      "sigma_scale", "value_lr", "select_fraction"}},
+       {"preset",          "trainer",     "w_real",   "w_corr",          "w_div",       "steps",
+        "batch",           "unroll",      "lr",       "disc_lr",         "gp",          "clip",
+        "data_token_prob", "eval_every",  "window",   "noise_dim",       "noise_hold",  "hidden",
+        "layers",          "publish",     "init",     "horizon",         "mini_epochs", "minibatch",
+        "clip_ratio",      "sigma_scale", "value_lr", "select_fraction", "threads"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
@@ -188,7 +193,8 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "min_train_seconds",
         "select_fraction",
         "candidates",
-        "jobs"}},
+        "jobs",
+        "threads"}},
   };
   return *m;
 }
@@ -288,6 +294,9 @@ absl::StatusOr<PolicyStageOptions> PolicyFromFlags(StageCommon common) {
   r.data_token_prob = static_cast<float>(absl::GetFlag(FLAGS_data_token_prob));
   r.seed = absl::GetFlag(FLAGS_seed);
   r.eval_every = absl::GetFlag(FLAGS_eval_every);
+  const int threads = absl::GetFlag(FLAGS_threads);
+  if (threads < 0) return absl::InvalidArgumentError("--threads must be >= 0 (0: every core)");
+  r.threads = threads > 0 ? threads : ThreadPool::Cores();
   o.config.window = absl::GetFlag(FLAGS_window);
   o.config.noise_hold = absl::GetFlag(FLAGS_noise_hold);
   o.config.hidden = absl::GetFlag(FLAGS_hidden);
@@ -382,6 +391,9 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
                ? jobs
                : std::max(1, std::min<int>(o.candidates,
                                            static_cast<int>(std::thread::hardware_concurrency())));
+  // Candidates side by side share the cores: no 2 x 2 threads on 2 cores.
+  if (specified.count("threads") == 0)
+    o.policy.rollout.threads = std::max(1, ThreadPool::Cores() / o.jobs);
   return o;
 }
 

@@ -272,10 +272,10 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
     if (s % 10 == 0 || s == 1) {
       Say("step %d/%d real %.3f corr %.3f div %.3f | D loss %.3f acc real %.2f fake %.2f | enc "
           "%.3f | hit %.3f "
-          "|a| %.3f%s | %.2f steps/s eta %.0fs\n",
+          "|a| %.3f%s | %.2f steps/s on %d thread%s, eta %.0fs\n",
           s, r.steps, st.loss_real, st.loss_corr, st.loss_div, st.disc_loss, st.disc_acc_real,
           st.disc_acc_fake, st.enc_loss, st.hit, st.action_mag, extra.c_str(), st.steps_per_s,
-          SecondsSince(t0) / s * (r.steps - s));
+          r.threads, r.threads == 1 ? "" : "s", SecondsSince(t0) / s * (r.steps - s));
     }
     const bool d_wins = st.disc_acc_real > 0.98 && st.disc_acc_fake > 0.98;
     collapse_streak = (d_wins || st.action_mag < 1e-3) ? collapse_streak + 1 : 0;
@@ -346,10 +346,13 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   ro.standardize_pca = ckpt.spec.kind == MotionKind::kBody;
   auto vqp = std::make_shared<const VqVae>(*std::move(vq));
   Say("policy %s from %s (version %lld): %zu train clips, input %d, preset %s (rewards: realism "
-      "%g, correspondence %g, diversity %g), U=%d, B=%d, %d steps\n",
+      "%g, correspondence %g, diversity %g), U=%d, B=%d, %d steps, %d thread%s (%s)\n",
       o.publish.c_str(), base->loaded.path.c_str(), static_cast<long long>(base->loaded.version),
       base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.weights.real,
-      ro.weights.corr, ro.weights.div, ro.unroll, ro.batch, ro.steps);
+      ro.weights.corr, ro.weights.div, ro.unroll, ro.batch, ro.steps, ro.threads,
+      ro.threads == 1 ? "" : "s",
+      o.trainer == "ppo" ? "PPO runs on one"
+                         : "the batch in 8 shards; the same result for any count");
   // Selection on held-out training takes: they leave the training set.
   std::vector<MotionClip>* train = &base->data.split.train;
   Split inner;
