@@ -492,6 +492,30 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
   ASSERT_TRUE(pub1.ok());
   EXPECT_EQ(pub1->checkpoint.config.at("train.all.chosen"), chosen);
 
+  // Split over processes (an indexed Job's pods): each trains one candidate
+  // into the shared folder, at the same time; the final `all --resume`
+  // started beside them waits for them (the candidates' locks), trains
+  // nothing itself, and publishes what one machine would.
+  const std::string split = dir_.File("split");
+  r = RunCommand("bash -c '(" + all + " --out=" + split + " --candidate=1 > " + split +
+                 ".c1.log 2>&1 &); (" + all + " --out=" + split + " --candidate=2 > " + split +
+                 ".c2.log 2>&1 &); sleep 0.3; " + all + " --out=" + split +
+                 " --resume; echo final_rc=$?; cat " + split + ".c1.log " + split + ".c2.log'");
+  EXPECT_NE(r.output.find("final_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("[all] candidate 1 of 2 (seed 1) trained in "), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("[all] candidate 2 of 2 (seed 2) trained in "), std::string::npos)
+      << r.output;
+  EXPECT_EQ(ListVersions(split, "mine"), (std::vector<int64_t>{1})) << "published once";
+  absl::StatusOr<LoadedCheckpoint> pub_split = ReadLatestVersion(split, "mine");
+  ASSERT_TRUE(pub_split.ok()) << pub_split.status();
+  EXPECT_EQ(pub_split->checkpoint.config.at("train.all.chosen"), chosen);
+  EXPECT_TRUE(SameTensors(pub_split->checkpoint, pub1->checkpoint));
+  r = RunCommand(all + " --out=" + split + " --candidate=3");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--candidate=3 is not one of --candidates=2"), std::string::npos)
+      << r.output;
+
   // Candidates need held-out training takes to choose on: refused before
   // any training.
   r = RunCommand(tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +

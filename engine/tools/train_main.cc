@@ -115,6 +115,10 @@ ABSL_FLAG(int, candidates, 1,
 ABSL_FLAG(int, jobs, 0,
           "all: candidates trained at once, a thread each (0: as many as there are cores, at most "
           "--candidates)");
+ABSL_FLAG(int, candidate, 0,
+          "all: train only candidate I (1..--candidates) in <out>/.train-<model>/candidate-I and "
+          "stop: one per machine or pod (deploy/k8s/train-candidates.yaml); the same command "
+          "without --candidate, with --resume, then scores them and publishes the best");
 ABSL_FLAG(int, threads, 0,
           "policy, all: threads a policy training step uses (0: every core; with `all --jobs=J`, "
           "the cores / J). The result does not depend on it: the batch is cut into 8 shards "
@@ -194,7 +198,8 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "select_fraction",
         "candidates",
         "jobs",
-        "threads"}},
+        "threads",
+        "candidate"}},
   };
   return *m;
 }
@@ -391,6 +396,9 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
                ? jobs
                : std::max(1, std::min<int>(o.candidates,
                                            static_cast<int>(std::thread::hardware_concurrency())));
+  o.only_candidate = absl::GetFlag(FLAGS_candidate);
+  // One candidate per process has the machine's cores to itself.
+  if (o.only_candidate > 0) o.jobs = 1;
   // Candidates side by side share the cores: no 2 x 2 threads on 2 cores.
   if (specified.count("threads") == 0)
     o.policy.rollout.threads = std::max(1, ThreadPool::Cores() / o.jobs);

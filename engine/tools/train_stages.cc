@@ -1,11 +1,17 @@
 #include "engine/tools/train_stages.h"
 
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdarg>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <iterator>
 #include <memory>
@@ -934,6 +940,32 @@ absl::StatusOr<CandidateScore> ScoreCandidate(const AllStageOptions& o,
   return best;
 }
 
+// Holds an exclusive flock on <dir>/.lock while it lives: one process at a
+// time trains (or resumes) a candidate's folder, wherever it runs, as long as
+// the folder is on a file system with working locks (local disks, NFS v4).
+class FolderLock {
+ public:
+  static absl::StatusOr<std::unique_ptr<FolderLock>> Take(const std::string& dir) {
+    std::error_code ec;
+    std::filesystem::create_directories(dir, ec);
+    const std::string path = dir + "/.lock";
+    const int fd = open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd < 0)
+      return absl::UnavailableError(absl::StrCat("cannot open ", path, ": ", std::strerror(errno)));
+    if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
+      Say("[all] %s is being trained by another process: waiting for it\n", dir.c_str());
+      while (flock(fd, LOCK_EX) != 0 && errno == EINTR) {
+      }
+    }
+    return std::unique_ptr<FolderLock>(new FolderLock(fd));
+  }
+  ~FolderLock() { close(fd_); }  // releases the lock
+
+ private:
+  explicit FolderLock(int fd) : fd_(fd) {}
+  int fd_;
+};
+
 // Trains the candidates (at most o.jobs at a time, a thread each), scores
 // each on the held-out training takes and returns the index of the best.
 absl::StatusOr<int> TrainCandidates(const AllStageOptions& o, const std::string& staging,
@@ -948,7 +980,8 @@ absl::StatusOr<int> TrainCandidates(const AllStageOptions& o, const std::string&
       line_prefix = absl::StrCat("[c", i + 1, "] ");
       const AllStageOptions c = CandidateOptions(o, i);
       const std::string dir = absl::StrCat(staging, "/candidate-", i + 1);
-      status[i] = RunStagesIn(c, dir, stages, size);
+      absl::StatusOr<std::unique_ptr<FolderLock>> lock = FolderLock::Take(dir);
+      status[i] = lock.ok() ? RunStagesIn(c, dir, stages, size) : lock.status();
       if (status[i].ok()) {
         absl::StatusOr<CandidateScore> sc = ScoreCandidate(c, dir);
         if (sc.ok()) (*scores)[i] = *sc;
@@ -979,7 +1012,13 @@ absl::StatusOr<int> TrainCandidates(const AllStageOptions& o, const std::string&
 absl::Status RunAllStages(const AllStageOptions& o) {
   auto t0 = std::chrono::steady_clock::now();
   const std::string staging = absl::StrCat(o.common.out, "/.train-", o.common.model);
-  if (std::filesystem::exists(staging) && !o.resume) {
+  if (o.only_candidate != 0 && (o.only_candidate < 1 || o.only_candidate > o.candidates)) {
+    return absl::InvalidArgumentError(absl::StrCat("--candidate=", o.only_candidate,
+                                                   " is not one of --candidates=", o.candidates,
+                                                   " (1..", o.candidates, ")"));
+  }
+  // Candidates trained one per process share the staging root.
+  if (std::filesystem::exists(staging) && !o.resume && o.only_candidate == 0) {
     return absl::AlreadyExistsError(absl::StrCat(
         staging, " exists (an earlier run): --resume continues it; remove it to start over"));
   }
@@ -1014,6 +1053,20 @@ absl::Status RunAllStages(const AllStageOptions& o) {
         static_cast<unsigned long long>(o.vqvae.train.seed + o.candidates - 1),
         std::min(o.jobs, o.candidates), staging.c_str(), o.policy.select_fraction,
         (rounds * per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60);
+    if (o.only_candidate > 0) {
+      const int i = o.only_candidate - 1;
+      const std::string cdir = absl::StrCat(staging, "/candidate-", i + 1);
+      absl::StatusOr<std::unique_ptr<FolderLock>> lock = FolderLock::Take(cdir);
+      if (!lock.ok()) return lock.status();
+      if (absl::Status s = RunStagesIn(CandidateOptions(o, i), cdir, stages, *size); !s.ok())
+        return s;
+      Say("[all] candidate %d of %d (seed %llu) trained in %s in %.0fs; when every candidate is, "
+          "the same command without --candidate and with --resume scores them and publishes the "
+          "best\n",
+          i + 1, o.candidates, static_cast<unsigned long long>(o.vqvae.train.seed + i),
+          cdir.c_str(), SecondsSince(t0));
+      return absl::OkStatus();
+    }
     absl::StatusOr<int> best = TrainCandidates(o, staging, stages, *size, &scores);
     if (!best.ok()) return best.status();
     chosen = *best;

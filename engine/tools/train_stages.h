@@ -141,6 +141,13 @@ struct AllStageOptions {
   int64_t min_train_frames = 3000;  // less is an error (100 s at 30 fps)
   int candidates = 1;
   int jobs = 1;
+  // 1..candidates: train only that candidate in <staging>/candidate-<I> and
+  // stop (one per machine or pod); a later run without it, with --resume,
+  // finds the candidates done, scores them and publishes the best — the same
+  // result as one machine training them all. Each candidate's folder is
+  // locked (flock) while it trains, so that run waits for a candidate still
+  // training elsewhere instead of training it twice. 0: every candidate.
+  int only_candidate = 0;
 };
 absl::Status RunAllStages(const AllStageOptions& options);
 

@@ -132,6 +132,31 @@ def check_k8s(docs, problems):
             problems.append(f"{f}: HPA {name}: scales {ref.get('kind')} {ref.get('name')}, which no file defines")
 
 
+def check_candidate_jobs(docs, problems):
+    """An indexed Job that trains candidates (`all --candidate=...`): as many
+    completions as --candidates, the pod's index in --candidate, and a select
+    Job in the same file with the same flags but --candidate, plus --resume."""
+    def flags(o):
+        c = get(o, "spec.template.spec.containers")[0]
+        words = " ".join(c.get("command", []) + c.get("args", [])).split()
+        return [w for w in words if w.startswith("--")]
+    for f, o in docs:
+        if o.get("kind") != "Job" or get(o, "spec.completionMode") != "Indexed":
+            continue
+        name = get(o, "metadata.name")
+        fl = flags(o)
+        cand = [w for w in fl if w.startswith("--candidates=")]
+        if not cand or int(cand[0].split("=")[1]) != get(o, "spec.completions"):
+            problems.append(f"{f}: Job {name}: --candidates must equal spec.completions")
+        if not any(w.startswith("--candidate=") and "JOB_COMPLETION_INDEX" in w for w in fl):
+            problems.append(f"{f}: Job {name}: --candidate must come from JOB_COMPLETION_INDEX")
+        mine = sorted(w for w in fl if not w.startswith("--candidate=") and w != "--resume")
+        selects = [g for g, x in docs if g == f and x is not o and x.get("kind") == "Job"
+                   and sorted(w for w in flags(x) if w != "--resume") == mine and "--resume" in flags(x)]
+        if not selects:
+            problems.append(f"{f}: Job {name}: no select Job with the same flags and --resume")
+
+
 def metric_names(root):
     text = open(os.path.join(root, "server", "metrics.cc")).read()
     return set(re.findall(r'"(undriven_[a-z_]+)"', text))
@@ -245,6 +270,7 @@ def main():
                 if o is not None:
                     docs.append((f, o))
     check_k8s(docs, problems)
+    check_candidate_jobs(docs, problems)
     check_grafana(os.path.join(ROOT, "deploy", "grafana", "undriven.json"), metric_names(ROOT), problems)
     check_dockerfile(os.path.join(ROOT, "deploy", "docker", "Dockerfile"), ROOT, problems)
     check_unit(os.path.join(ROOT, "deploy", "undriven-server.service"), problems)
