@@ -297,6 +297,9 @@ void TrainPolicy(const PolicyStageOptions& o, PolicyTrainers* t) {
           ev.best ? " (best)" : "");
     }
   }
+  const double took = SecondsSince(t0);
+  Say("trained %d steps in %.1fs (%.2f steps/s with its evaluations) on %d thread%s\n", r.steps,
+      took, r.steps / std::max(1e-9, took), r.threads, r.threads == 1 ? "" : "s");
 }
 
 // Records the new policy's held-out score (the server compares versions by
