@@ -23,13 +23,13 @@ std::atomic<uint64_t> g_refused{0};
 std::mutex g_spare_mu;  // the spare descriptor, closed and reopened at EMFILE
 int g_spare = -1;
 
-int RawAccept4(int sockfd, sockaddr* addr, socklen_t* len, int flags) {
+[[maybe_unused]] int RawAccept4(int sockfd, sockaddr* addr, socklen_t* len, int flags) {
   return static_cast<int>(syscall(SYS_accept4, sockfd, addr, len, flags));
 }
 
 // At EMFILE / ENFILE: frees the spare, takes the pending connection off the
 // queue and closes it, takes the spare back.
-void DropOneAtTheLimit(int sockfd) {
+[[maybe_unused]] void DropOneAtTheLimit(int sockfd) {
   std::lock_guard<std::mutex> l(g_spare_mu);
   if (g_spare >= 0) {
     close(g_spare);
