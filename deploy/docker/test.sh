@@ -41,7 +41,14 @@ $CLI stream --server=127.0.0.1:"$PORT" --model=face --seconds=1 --unpaced --form
 rows=$(wc -l < /tmp/"$NAME".csv)
 rm -f /tmp/"$NAME".csv
 [ "$rows" -eq 31 ] || { echo "docker-test: $rows CSV rows, want 31"; docker logs "$NAME"; exit 1; }
-state=$(docker inspect -f '{{.State.Health.Status}}' "$NAME" 2>/dev/null || echo none)
+# The image's own HEALTHCHECK (undriven health inside the container).
+state=none
+for _ in $(seq 60); do
+  state=$(docker inspect -f '{{.State.Health.Status}}' "$NAME" 2>/dev/null || echo none)
+  [ "$state" = healthy ] && break
+  sleep 1
+done
+[ "$state" = healthy ] || { echo "docker-test: container health '$state', want healthy"; docker logs "$NAME"; exit 1; }
 docker stop -t 15 "$NAME" >/dev/null
 trap - EXIT
 echo "docker-test: ok: $TAG served 30 frames on port $PORT (container health: $state)"
