@@ -139,9 +139,13 @@ TEST(Cli, InterruptWritesWhatCameAndClosesTheSession) {
       "done; ";
   const std::string script =
       Server("--idle_timeout_seconds=1 --stall_timeout_seconds=1") + udp + kCli +
-      "stream --seconds=60 --format=livelink --out=$log.i.csv & c=$!; " + kCli +
-      "livelink --to=127.0.0.1:$(cat $log.udp) & l=$!; sleep 2; kill -INT $c $l; wait $c; "
-      "echo stream_rc=$?; wait $l; echo livelink_rc=$?; echo rows=$(wc -l < $log.i.csv); "
+      "stream --seconds=60 --format=livelink --out=$log.i.csv 2> $log.s & c=$!; " + kCli +
+      "livelink --to=127.0.0.1:$(cat $log.udp) 2> $log.l & l=$!; "
+      // Both streaming (a slow build may take a while to start), then a second more.
+      "for i in $(seq 100); do grep -q \"^session \" $log.s && grep -q \" -> \" $log.l && break; "
+      "sleep 0.1; done; sleep 1; kill -INT $c $l; wait $c; "
+      "echo stream_rc=$?; wait $l; echo livelink_rc=$?; cat $log.s $log.l; "
+      "echo rows=$(wc -l < $log.i.csv); "
       "sleep 2.5; echo closes=$(grep -c \"closing session\" $log); kill -TERM $pid; wait $pid";
   testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
   EXPECT_NE(r.output.find("stream_rc=0"), std::string::npos) << r.output;
@@ -154,7 +158,14 @@ TEST(Cli, InterruptWritesWhatCameAndClosesTheSession) {
   int rows = 0;
   ASSERT_TRUE(absl::SimpleAtoi(
       r.output.substr(rows_at + 5, r.output.find('\n', rows_at) - rows_at - 5), &rows));
-  EXPECT_GT(rows, 20) << r.output;  // about 2 s at 30 fps, and the header
+  // Every frame it said it received is in the file, after the CSV header.
+  const size_t said = r.output.find("stream: interrupted after ");
+  ASSERT_NE(said, std::string::npos);
+  int frames = -1;
+  ASSERT_TRUE(absl::SimpleAtoi(
+      r.output.substr(said + 26, r.output.find(' ', said + 26) - said - 26), &frames));
+  EXPECT_GT(frames, 0) << r.output;
+  EXPECT_EQ(rows, frames + 1) << r.output;
 }
 
 // Flags are checked against the model before a frame is made.

@@ -361,6 +361,7 @@ TEST_F(SecureServer, CreateSessionIsRateLimitedPerKey) {
   Start(o);
   auto alice = Client(kAliceSecret), bob = Client(kBobSecret);
   int ok = 0, limited = 0;
+  const absl::Time t0 = absl::Now();
   for (int i = 0; i < 12; ++i) {
     absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(Tokens());
     if (s.ok()) {
@@ -370,8 +371,12 @@ TEST_F(SecureServer, CreateSessionIsRateLimitedPerKey) {
       ++limited;
     }
   }
-  EXPECT_LE(ok, 6) << "a burst of 4 plus what 2/s refills during the loop";
-  EXPECT_GE(limited, 6);
+  // A burst of 4 plus what 2/s refills while the loop ran (longer under a
+  // sanitizer), rounded up.
+  const int refilled = static_cast<int>(std::ceil(2 * absl::ToDoubleSeconds(absl::Now() - t0)));
+  EXPECT_LE(ok, 4 + refilled) << "a burst of 4 plus what 2/s refills during the loop";
+  EXPECT_GE(limited, 12 - 4 - refilled);
+  EXPECT_GE(limited, 1);
   EXPECT_TRUE(bob->CreateSession(Tokens()).ok());
 }
 
