@@ -117,12 +117,19 @@ class Cluster : public ::testing::Test {
 };
 
 TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
-  MotionClient client(
-      grpc::CreateChannel(absl::StrCat("127.0.0.1:", base_), grpc::InsecureChannelCredentials()));
   // CLUSTER_SESSIONS: more for a chaos run by hand (RESULTS §8: 1,000).
   const int kSessions = std::getenv("CLUSTER_SESSIONS") != nullptr
                             ? std::max(3, std::atoi(std::getenv("CLUSTER_SESSIONS")))
                             : 30;
+  // A connection per 100 sessions: nginx takes 128 concurrent streams on one
+  // (http2_max_concurrent_streams), as avatar clients spread over connections.
+  std::vector<std::unique_ptr<MotionClient>> clients;
+  for (int c = 0; c < (kSessions + 99) / 100; ++c) {
+    grpc::ChannelArguments args;
+    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);  // a connection of its own
+    clients.push_back(std::make_unique<MotionClient>(grpc::CreateCustomChannel(
+        absl::StrCat("127.0.0.1:", base_), grpc::InsecureChannelCredentials(), args)));
+  }
   std::vector<Received> got(kSessions);
   std::vector<std::unique_ptr<ResumableSession>> sessions(kSessions);
   std::atomic<bool> stop{false};
@@ -142,7 +149,7 @@ TEST_F(Cluster, SessionsSurviveAKilledAndADrainedReplica) {
       r->resumed_at.push_back(r->seq.size());
     };
     absl::StatusOr<std::unique_ptr<ResumableSession>> s =
-        ResumableSession::Create(&client, req, std::move(o));
+        ResumableSession::Create(clients[static_cast<size_t>(i / 100)].get(), req, std::move(o));
     ASSERT_TRUE(s.ok()) << s.status();
     sessions[i] = *std::move(s);
     if (i % 3 == 2) {
