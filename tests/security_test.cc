@@ -276,7 +276,11 @@ TEST(SessionIds, Are128RandomBitsWithNothingSharedBetweenThem) {
 
 TEST_F(SecureServer, AReaderThatNeverReadsLosesItsSlot) {
   ServerOptions o;
-  o.engine.slow_client_timeout = absl::Milliseconds(300);
+  // 1 s before a full outbox counts as a stalled reader: time for even a
+  // sanitizer build's writer to fill the client's window first (at 300 ms
+  // TSan's slowdown sometimes closed the session while the window still had
+  // room, and the rest was delivered without the final-write timeout).
+  o.engine.slow_client_timeout = absl::Seconds(1);
   o.engine.outbox_frames = 8;
   o.service.final_write_timeout = absl::Milliseconds(300);
   Start(o);
