@@ -5,6 +5,7 @@
 #include <set>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/strings/numbers.h"
@@ -46,6 +47,15 @@ std::vector<FrameLine> FrameLines(const std::string& output) {
     lines.push_back(f);
   }
   return lines;
+}
+
+// The frame lines before and after the "===" a script echoes between two commands.
+std::pair<std::vector<FrameLine>, std::vector<FrameLine>> FrameLinesAroundMark(
+    const std::string& output) {
+  const size_t split = output.find("===");
+  EXPECT_NE(split, std::string::npos) << output;
+  if (split == std::string::npos) return {};
+  return {FrameLines(output.substr(0, split)), FrameLines(output.substr(split))};
 }
 
 // Every line of `lines` in [from, to) has `token`.
@@ -96,10 +106,7 @@ TEST(Cli, GivenTokensPlayFromTheFirstFrame) {
                              "stream --tokens=3:40,17:60 --unpaced --seconds=4; echo ===; " + kCli +
                              "stream --tokens=5:15 --seconds=0.5; kill -TERM $pid";
   testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
-  const size_t split = r.output.find("===");
-  ASSERT_NE(split, std::string::npos) << r.output;
-  const std::vector<FrameLine> unpaced = FrameLines(r.output.substr(0, split));
-  const std::vector<FrameLine> paced = FrameLines(r.output.substr(split));
+  const auto [unpaced, paced] = FrameLinesAroundMark(r.output);
   ASSERT_EQ(unpaced.size(), 120u) << r.output;
   EXPECT_TRUE(AllToken(unpaced, 0, 40, 3)) << r.output;
   EXPECT_TRUE(AllToken(unpaced, 40, 100, 17)) << r.output;
@@ -116,9 +123,7 @@ TEST(Cli, DrivePlaysExactlyWhatIsPushedAndFailsOnABadToken) {
                              "; echo bad_rc=$?; printf \"3 10\\n999 5\\n\" | " + drive +
                              "; echo later_rc=$?; kill -TERM $pid";
   testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
-  const size_t split = r.output.find("===");
-  ASSERT_NE(split, std::string::npos) << r.output;
-  const std::vector<FrameLine> lines = FrameLines(r.output.substr(0, split));
+  const std::vector<FrameLine> lines = FrameLinesAroundMark(r.output).first;
   ASSERT_EQ(lines.size(), 90u) << r.output;
   EXPECT_TRUE(AllToken(lines, 0, 30, 3)) << r.output;
   EXPECT_TRUE(AllToken(lines, 30, 90, 12)) << r.output;
