@@ -7,7 +7,7 @@ undriven_library(util
 undriven_library(data
   SRCS data/bvh.cc data/livelink.cc data/motion.cc data/body_features.cc
        data/face_features.cc data/dataset.cc data/body_kinematics.cc
-       data/head_pose.cc data/mirror.cc
+       data/head_pose.cc data/mirror.cc data/labels.cc
   DEPS undriven::util Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(nn
@@ -24,11 +24,12 @@ undriven_library(vqvae
 
 undriven_library(metrics
   SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/quality.cc
-       metrics/foot_contact.cc metrics/blinks.cc metrics/viewer_measures.cc
+       metrics/foot_contact.cc metrics/blinks.cc metrics/viewer_measures.cc metrics/recogniser.cc
   DEPS undriven::data Eigen3::Eigen absl::status absl::statusor)
 
 undriven_library(tokens
   SRCS tokens/token_source.cc tokens/token_prior.cc tokens/token_prior_trainer.cc
+       tokens/label_library.cc
   DEPS undriven::nn undriven::checkpoint absl::status absl::statusor)
 
 undriven_library(policy
@@ -60,6 +61,6 @@ undriven_binary(undriven-train
        undriven::util absl::flags absl::strings absl::str_format)
 
 undriven_binary(undriven-eval
-  SRCS tools/eval_main.cc tools/eval_figures.cc
+  SRCS tools/eval_main.cc tools/eval_figures.cc tools/eval_labels.cc
   DEPS undriven::load_data undriven::model undriven::baselines undriven::metrics undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint
        undriven::data undriven::util absl::flags absl::strings absl::str_format)

@@ -17,6 +17,8 @@ undriven::v1::Mode ToProtoMode(SessionMode m) {
       return undriven::v1::MODE_AUTO_AUTOREGRESSIVE;
     case SessionMode::kTokens:
       return undriven::v1::MODE_TOKENS;
+    case SessionMode::kClips:
+      return undriven::v1::MODE_AUTO_CLIPS;
   }
   return undriven::v1::MODE_UNSPECIFIED;
 }

@@ -174,10 +174,12 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
                                          "temperature must be in (0, ", kMaxTemperature, "]")));
   }
   // What the request left to the model: its default source (undriven-train mode).
-  const bool default_ar = m.default_source() == TokenSourceKind::kAutoregressive;
-  if (o.mode_from_model) o.mode = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;
-  if (o.fallback_from_model)
-    o.fallback = default_ar ? SessionMode::kAutoregressive : SessionMode::kRandom;
+  const SessionMode model_mode =
+      m.default_source() == TokenSourceKind::kAutoregressive ? SessionMode::kAutoregressive
+      : m.default_source() == TokenSourceKind::kClips        ? SessionMode::kClips
+                                                             : SessionMode::kRandom;
+  if (o.mode_from_model) o.mode = model_mode;
+  if (o.fallback_from_model) o.fallback = model_mode;
   o.mode_from_model = o.fallback_from_model = false;
   if (o.draw == TokenDraw::kModelDefault) {
     o.draw = m.default_source() == TokenSourceKind::kDataFrequency ? TokenDraw::kDataFrequency
@@ -196,6 +198,19 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
         absl::FailedPreconditionError(absl::StrCat(
             "model ", model->name, " version ", model->version,
             " has no token prior; use auto-random or train one with 'undriven-train prior'")));
+  }
+  const bool clips = o.mode == SessionMode::kClips ||
+                     (o.mode == SessionMode::kTokens && o.fallback == SessionMode::kClips);
+  if (clips || !o.action.empty() || !o.style.empty()) {
+    if (!m.labels()) {
+      return reject("no_labels",
+                    absl::FailedPreconditionError(absl::StrCat(
+                        "model ", model->name, " version ", model->version,
+                        " has no labelled takes for clips tokens, actions or styles; add them "
+                        "with 'undriven-train labels'")));
+    }
+    if (absl::StatusOr<std::vector<int>> pool = m.labels()->Select(o.action, o.style); !pool.ok())
+      return reject("bad_label", pool.status());
   }
   int64_t initial_token_frames = 0;
   for (size_t i = 0; i < o.initial_tokens.size(); ++i) {
@@ -337,6 +352,21 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
         so.mode = c->mode;
         so.mode_from_model = false;
       }
+      if (c->has_labels) {
+        so.action = c->action;
+        so.style = c->style;
+        // A labelled character plays takes of its label (as a session).
+        if (so.mode == SessionMode::kRandom || so.mode == SessionMode::kAutoregressive) {
+          if (c->has_mode) {
+            return reject("bad_crowd", absl::InvalidArgumentError(absl::StrCat(
+                                           "character ", i,
+                                           ": an action / style plays takes of it (clips or "
+                                           "tokens mode), not random or autoregressive tokens")));
+          }
+          so.mode = SessionMode::kClips;
+        }
+        if (so.mode == SessionMode::kTokens) so.fallback = SessionMode::kClips;
+      }
       // The character's own settings are checked as a session's would be.
       SessionOptions check = so;
       check.model = base.model;
@@ -458,12 +488,13 @@ int MotionEngine::num_sessions() const {
 
 void MotionEngine::UpdateModeGauges() {
   if (!metrics_) return;
-  int counts[3];
+  int counts[kSessionModes];
   {
     absl::MutexLock l(&mu_);
-    std::copy(mode_counts_, mode_counts_ + 3, counts);
+    std::copy(mode_counts_, mode_counts_ + kSessionModes, counts);
   }
-  for (SessionMode m : {SessionMode::kRandom, SessionMode::kAutoregressive, SessionMode::kTokens}) {
+  for (SessionMode m : {SessionMode::kRandom, SessionMode::kAutoregressive, SessionMode::kTokens,
+                        SessionMode::kClips}) {
     metrics_->SessionsActive(SessionModeName(m)).Set(counts[static_cast<int>(m)]);
   }
 }

@@ -19,6 +19,8 @@ absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
       return SessionMode::kAutoregressive;
     case undriven::v1::MODE_TOKENS:
       return SessionMode::kTokens;
+    case undriven::v1::MODE_AUTO_CLIPS:
+      return SessionMode::kClips;
     default:
       return absl::InvalidArgumentError(
           absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
@@ -103,6 +105,20 @@ absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits) {
   return absl::OkStatus();
 }
 
+absl::Status CheckLabel(absl::string_view label, const char* field, const RequestLimits& limits) {
+  if (label.size() > limits.max_label_bytes) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, " is longer than ", limits.max_label_bytes, " bytes"));
+  }
+  for (char c : label) {
+    if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) && c != '_' && c != '-') {
+      return absl::InvalidArgumentError(absl::StrCat(
+          field, " ", Quoted(label), " is not a label name (letters, digits, '-' and '_')"));
+    }
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
                                                 const ModelShape& model,
                                                 const RequestLimits& limits) {
@@ -142,6 +158,26 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
           absl::StrCat("token_draw: unknown value ", static_cast<int>(req.token_draw())));
   }
   o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
+  if (absl::Status s = CheckLabel(req.action(), "action", limits); !s.ok()) return s;
+  if (absl::Status s = CheckLabel(req.style(), "style", limits); !s.ok()) return s;
+  o.action = req.action();
+  o.style = req.style();
+  if (!o.action.empty() || !o.style.empty()) {
+    // A label is played from the takes that show it.
+    if (o.mode_from_model) {
+      o.mode = SessionMode::kClips;
+      o.mode_from_model = false;
+    }
+    if (o.mode == SessionMode::kRandom || o.mode == SessionMode::kAutoregressive) {
+      return absl::InvalidArgumentError(
+          "action / style: a label plays takes of it (MODE_AUTO_CLIPS, or MODE_TOKENS falling "
+          "back to them), not random or autoregressive tokens");
+    }
+    if (o.fallback_from_model) {
+      o.fallback = SessionMode::kClips;
+      o.fallback_from_model = false;
+    }
+  }
   if (req.initial_tokens_size() > 0) {
     if (o.mode != SessionMode::kTokens) {
       return absl::InvalidArgumentError(
@@ -225,6 +261,11 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
     co.index = static_cast<int>(c.index());
     co.seed = c.seed();
     co.has_mode = c.mode() != undriven::v1::MODE_UNSPECIFIED;
+    if (absl::Status s = CheckLabel(c.action(), "action", limits); !s.ok()) return bad(s);
+    if (absl::Status s = CheckLabel(c.style(), "style", limits); !s.ok()) return bad(s);
+    co.has_labels = !c.action().empty() || !c.style().empty();
+    co.action = c.action();
+    co.style = c.style();
     co.mode = *mode;
     co.first_sequence = c.first_sequence();
     if (c.initial_frames_size() > 0 && model.dim > 0) {

@@ -33,6 +33,8 @@ struct RequestLimits {
   size_t max_name_bytes = 128;       // model names
   size_t max_session_id_bytes = 64;  // session ids
   int max_crowd_characters = 65536;  // characters in one crowd
+  size_t max_label_bytes = 64;       // an action or style name
+  double max_action_seconds = 600;   // PushAction.seconds
 };
 
 // What the request is checked against: the model it names (0 = not served).
@@ -48,6 +50,11 @@ std::string Quoted(absl::string_view s);
 // A well-formed session id: 1..max_session_id_bytes of [A-Za-z0-9_-].
 // NotFound (the same as for an unknown id: ids reveal nothing) otherwise.
 absl::Status CheckSessionId(absl::string_view id, const RequestLimits& limits);
+
+// A well-formed label (an action or style name): at most max_label_bytes of
+// [A-Za-z0-9_-] (empty is "any"). InvalidArgument naming `field` otherwise;
+// whether the model knows it is the engine's check.
+absl::Status CheckLabel(absl::string_view label, const char* field, const RequestLimits& limits);
 
 absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessionRequest& req,
                                                 const ModelShape& model,

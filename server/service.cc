@@ -603,6 +603,39 @@ grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerCont
   return Respond(ctx, ToGrpc(st));
 }
 
+grpc::ServerUnaryReactor* MotionServiceImpl::PushAction(grpc::CallbackServerContext* ctx,
+                                                        const undriven::v1::PushActionRequest* req,
+                                                        undriven::v1::PushActionResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req->session_id(), *who);
+  if (!s.ok()) return Respond(ctx, ToGrpc(s.status()));
+  absl::Status st = CheckLabel(req->action(), "action", options_.limits);
+  if (st.ok()) st = CheckLabel(req->style(), "style", options_.limits);
+  if (st.ok() && req->action().empty() && req->style().empty())
+    st = absl::InvalidArgumentError("PushAction needs an action or a style");
+  // Written so that NaN fails.
+  if (st.ok() && !(req->seconds() >= 0 && req->seconds() <= options_.limits.max_action_seconds)) {
+    st = absl::InvalidArgumentError(
+        absl::StrCat("seconds must be in [0, ", options_.limits.max_action_seconds, "] (0: once)"));
+  }
+  if (!st.ok()) {
+    Reject("bad_label");
+    return Respond(ctx, ToGrpc(st));
+  }
+  const double fps = (*s)->header().fps() > 0 ? (*s)->header().fps() : 30;
+  const int64_t frames =
+      req->seconds() > 0 ? std::max<int64_t>(1, std::llround(req->seconds() * fps)) : 0;
+  absl::StatusOr<int64_t> played = (*s)->PushAction(req->action(), req->style(), frames);
+  if (!played.ok()) {
+    Reject("bad_label");
+    return Respond(ctx, ToGrpc(played.status()));
+  }
+  resp->set_frames(*played);
+  engine_->Wake();
+  return Respond(ctx, grpc::Status::OK);
+}
+
 grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>* MotionServiceImpl::Drive(
     grpc::CallbackServerContext* ctx) {
   return new DriveReactor(this, ctx);
@@ -663,6 +696,18 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   }
   for (TokenSourceKind k : model.SupportedTokenSources())
     resp->add_token_sources(TokenSourceKindName(k));
+  if (const LabelLibrary* l = model.labels().get()) {
+    for (size_t i = 0; i < l->actions().size(); ++i) {
+      undriven::v1::Label* a = resp->add_actions();
+      a->set_name(l->actions()[i]);
+      a->set_share(l->action_shares()[i]);
+    }
+    for (size_t i = 0; i < l->styles().size(); ++i) {
+      undriven::v1::Label* a = resp->add_styles();
+      a->set_name(l->styles()[i]);
+      a->set_share(l->style_shares()[i]);
+    }
+  }
   resp->set_bvh_hierarchy(model.spec().bvh_hierarchy);
   resp->set_motion_root(model.spec().motion_root);
   return Respond(ctx, grpc::Status::OK);

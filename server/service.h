@@ -100,6 +100,9 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx,
                                        const undriven::v1::PushTokensRequest* req,
                                        undriven::v1::PushTokensResponse* resp) override;
+  grpc::ServerUnaryReactor* PushAction(grpc::CallbackServerContext* ctx,
+                                       const undriven::v1::PushActionRequest* req,
+                                       undriven::v1::PushActionResponse* resp) override;
   grpc::ServerBidiReactor<undriven::v1::DriveRequest, undriven::v1::FrameStreamMessage>* Drive(
       grpc::CallbackServerContext* ctx) override;
   grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx,

@@ -15,6 +15,8 @@ const char* SessionModeName(SessionMode m) {
       return "auto_autoregressive";
     case SessionMode::kTokens:
       return "tokens";
+    case SessionMode::kClips:
+      return "auto_clips";
   }
   return "?";
 }
@@ -41,6 +43,9 @@ undriven::v1::StreamHeader MakeStreamHeader(const std::string& id_, const Servab
       break;
     case SessionMode::kTokens:
       h.set_mode(undriven::v1::MODE_TOKENS);
+      break;
+    case SessionMode::kClips:
+      h.set_mode(undriven::v1::MODE_AUTO_CLIPS);
       break;
   }
   h.set_seed(options_.seed);
@@ -85,6 +90,10 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
   if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
   MakeAutoSource(auto_mode, first_token);
+  {
+    absl::MutexLock l(&mu_);
+    labels_ = m.labels();
+  }
   idle_since_ = now;
   model_version_ = model_->version;
   if (!options_.crowd_member) header_ = MakeStreamHeader(id_, *model_, fps_, options_);
@@ -98,6 +107,19 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   o.top_k = options_.top_k;
   o.temperature = options_.temperature;
   o.first_token = first_token;
+  if (mode == SessionMode::kClips && m.Supports(TokenSourceKind::kClips)) {
+    o.kind = TokenSourceKind::kClips;
+    o.action = options_.action;
+    o.style = options_.style;
+    absl::StatusOr<std::unique_ptr<TokenSource>> src = m.MakeTokenSource(o);
+    // Checked when the session was created; a later version that lacks the
+    // label keeps the source it has (its tokens fit: same codebook).
+    if (src.ok()) {
+      auto_source_ = *std::move(src);
+      return;
+    }
+    if (auto_source_) return;
+  }
   // Autoregressive where the model has a prior (checked at creation; a later
   // version without one falls back to random), data-frequency random where
   // asked for and known, else uniform.
@@ -162,6 +184,25 @@ absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segment
   scripted_.Push(segments, replace);
   *queued = scripted_.queued_frames();
   return absl::OkStatus();
+}
+
+absl::StatusOr<int64_t> Session::PushAction(const std::string& action, const std::string& style,
+                                            int64_t frames) {
+  absl::MutexLock l(&mu_);
+  if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
+  if (!labels_) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("model ", header_.model_name(),
+                     " has no labels to play; add them with 'undriven-train labels'"));
+  }
+  absl::StatusOr<std::vector<int>> pool = labels_->Select(action, style);
+  if (!pool.ok()) return pool.status();
+  ClipTokenOptions c;
+  c.once = frames <= 0;
+  c.seed = options_.seed * 0x2545F4914F6CDD1Dull + ++actions_pushed_;
+  action_ = std::make_unique<ClipTokens>(labels_, *std::move(pool), c);
+  action_left_ = frames > 0 ? frames : -1;
+  return frames > 0 ? frames : labels_->sequences()[action_->current_sequence()].frames;
 }
 
 void Session::Close(const absl::Status& status) {
@@ -248,6 +289,15 @@ int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& lates
     SwitchModel(latest);
     model_version_ = model_->version;
   }
+  if (action_) {
+    const int t = action_left_ != 0 ? action_->Next() : -1;
+    if (t >= 0) {
+      if (action_left_ > 0) --action_left_;
+      last_token_ = t;
+      return t;
+    }
+    action_.reset();  // played: back to what the session did before
+  }
   int token;
   if (options_.mode != SessionMode::kTokens) {
     token = auto_source_->Next();
@@ -283,6 +333,13 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   output_.emplace(to->model->MakeOutputStage(output_seed_ + static_cast<uint64_t>(to->version)));
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
+  }
+  // Labels go on in the new version's takes of them.
+  if (m.labels() != labels_) {
+    labels_ = m.labels();
+    const SessionMode auto_mode =
+        options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
+    if (auto_mode == SessionMode::kClips) MakeAutoSource(SessionMode::kClips, last_token_);
   }
 }
 

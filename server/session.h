@@ -68,6 +68,14 @@ class Session {
   // frames <= 0; ResourceExhausted past `max_queued_frames`. All-or-nothing.
   absl::Status PushTokens(const std::vector<std::pair<int, int>>& segments, bool replace,
                           int64_t max_queued_frames, int64_t* queued) ABSL_LOCKS_EXCLUDED(mu_);
+  // Plays `action` in `style` (either may be empty = any) from the start of
+  // one of its takes, for `frames` frames (0: once through the take), then
+  // returns to what the session did before; a later push replaces it.
+  // InvalidArgument for a label the model does not know (listing its
+  // labels), FailedPrecondition for a model without labels. Returns the
+  // frames it will play.
+  absl::StatusOr<int64_t> PushAction(const std::string& action, const std::string& style,
+                                     int64_t frames) ABSL_LOCKS_EXCLUDED(mu_);
   // Ends the session: frames still queued are sent, then `status`.
   void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
   bool closed() const ABSL_LOCKS_EXCLUDED(mu_);
@@ -150,7 +158,8 @@ class Session {
  private:
   int ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  void SwitchModel(const std::shared_ptr<const ServableModel>& to);
+  void SwitchModel(const std::shared_ptr<const ServableModel>& to)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void MakeAutoSource(SessionMode mode, int first_token);
 
   const std::string id_;
@@ -177,6 +186,13 @@ class Session {
 
   mutable absl::Mutex mu_;
   ScriptedTokens scripted_ ABSL_GUARDED_BY(mu_);
+  // The model version's labels (follows model_), and a pushed action
+  // playing over whatever else makes the tokens, with its frames left (-1:
+  // until its take ends).
+  std::shared_ptr<const LabelLibrary> labels_ ABSL_GUARDED_BY(mu_);
+  std::unique_ptr<ClipTokens> action_ ABSL_GUARDED_BY(mu_);
+  int64_t action_left_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t actions_pushed_ ABSL_GUARDED_BY(mu_) = 0;
   FrameSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
   absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
   absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();

@@ -12,7 +12,8 @@
 
 namespace undriven {
 
-enum class SessionMode { kRandom, kAutoregressive, kTokens };
+enum class SessionMode { kRandom, kAutoregressive, kTokens, kClips };
+inline constexpr int kSessionModes = 4;
 const char* SessionModeName(SessionMode m);
 
 // How random mode and the random fallback draw tokens. kModelDefault is
@@ -42,6 +43,9 @@ struct SessionOptions {
   TokenDraw draw = TokenDraw::kModelDefault;
   int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
   std::string owner;           // the API key id that created it (empty without keys)
+  // Named control (CreateSessionRequest.action / style): the takes clips
+  // tokens play, for kClips and a kTokens session's clips fallback.
+  std::string action, style;
   // A crowd's character (server/crowd.h): frames go to the crowd's packed
   // block, not an outbox; no StreamHeader of its own.
   bool crowd_member = false;
@@ -55,6 +59,8 @@ struct CrowdCharacterOptions {
   SessionMode mode = SessionMode::kRandom;
   Eigen::MatrixXf initial_frames;  // d x k raw, oldest first
   uint64_t first_sequence = 0;
+  bool has_labels = false;  // action / style set for this character
+  std::string action, style;
 };
 
 struct CrowdOptions {

@@ -121,7 +121,7 @@ TEST(HeadPose, AMirroredBodyTurnsAndRollsItsHeadTheOtherWay) {
   const MotionClip body = NeckTurn(spec, neck);
   absl::StatusOr<MotionMirror> m = MotionMirror::ForClips(spec, {body});
   ASSERT_TRUE(m.ok()) << m.status();
-  const MotionClip image{"image", m->Apply(body.frames)};
+  const MotionClip image{"image", m->Apply(body.frames), "", ""};
   absl::StatusOr<Eigen::MatrixXf> a = HeadAnglesFromBody(spec, body);
   absl::StatusOr<Eigen::MatrixXf> b = HeadAnglesFromBody(spec, image);
   ASSERT_TRUE(a.ok() && b.ok());

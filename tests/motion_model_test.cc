@@ -194,8 +194,9 @@ TEST(MotionModel, WithoutAPriorOnlyUniformTokens) {
   std::shared_ptr<const MotionModel> m = *LoadMotionModel(testing_util::MakeTestModel(2, false));
   EXPECT_FALSE(m->has_prior());
   EXPECT_EQ(m->SupportedTokenSources(), std::vector<TokenSourceKind>{TokenSourceKind::kUniform});
-  EXPECT_EQ(m->MakeTokenSource({.kind = TokenSourceKind::kAutoregressive}).status().code(),
-            absl::StatusCode::kFailedPrecondition);
+  TokenSourceOptions ar;
+  ar.kind = TokenSourceKind::kAutoregressive;
+  EXPECT_EQ(m->MakeTokenSource(ar).status().code(), absl::StatusCode::kFailedPrecondition);
 }
 
 TEST(MotionModel, AVqVaeOnlyCheckpointLoadsUnlessAPolicyIsRequired) {

@@ -330,10 +330,10 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
                           " --w_corr=1.5 --w_div=0.25";
   Result r = RunCommand(all);
   ASSERT_EQ(r.code, 0) << r.output;
-  for (const char* line :
-       {"[all] data: ", "[all] stage 1/5 vqvae", "[all] stage 5/5 mode done", "mode: uniform",
-        "preset ours (rewards: realism 1, correspondence 1.5, diversity 0.25)",
-        "mode: data_frequency", "mode: autoregressive", "[all] published "}) {
+  for (const char* line : {"[all] data: ", "[all] stage 1/6 vqvae", "[all] stage 5/6 labels done",
+                           "[all] stage 6/6 mode done", "mode: uniform", "mode: clips",
+                           "preset ours (rewards: realism 1, correspondence 1.5, diversity 0.25)",
+                           "mode: data_frequency", "mode: autoregressive", "[all] published "}) {
     EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
   }
   EXPECT_EQ(ListVersions(dir_.File("models"), "mine"), (std::vector<int64_t>{1}));
@@ -342,6 +342,8 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   ASSERT_TRUE(m.ok()) << m.status();
   EXPECT_TRUE((*m)->has_policy() && (*m)->has_prior() && (*m)->has_fitted_output());
   EXPECT_TRUE((*m)->default_source_recorded());
+  ASSERT_NE((*m)->labels(), nullptr);  // the takes' token sequences, for clips tokens
+  EXPECT_TRUE((*m)->Supports(TokenSourceKind::kClips));
   {
     absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "mine");
     ASSERT_TRUE(ck.ok()) << ck.status();
@@ -389,7 +391,7 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("resuming " + staging + " from stage policy"), std::string::npos)
       << r.output;
-  EXPECT_EQ(r.output.find("stage 1/5 vqvae"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("stage 1/6 vqvae"), std::string::npos) << r.output;
   EXPECT_EQ(ListVersions(dir_.File("models"), "other"), (std::vector<int64_t>{1}));
 
   // Too little data is refused before any training, naming the amounts.
@@ -425,7 +427,7 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
   Result r = RunCommand(all + " --jobs=2 --out=" + dir_.File("two"));
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* line : {"[all] 2 candidates (seeds 1..2), 2 at a time",
-                           "[c1] [all] stage 1/4 vqvae", "[c2] [all] stage 4/4 output done",
+                           "[c1] [all] stage 1/5 vqvae", "[c2] [all] stage 5/5 labels done",
                            "[c1] [all] uniform tokens on ", "[c2] [all] data_frequency tokens on ",
                            "[all] candidate 1 (seed 1): FD-5 ", "[all] candidate 2 (seed 2): FD-5 ",
                            " (kept)", "mode: default token source", "[all] published "}) {
@@ -463,7 +465,7 @@ TEST_F(ToolsTest, AllKeepsTheBestOfSeveralCandidates) {
   r = RunCommand(all + " --jobs=2 --out=" + dir_.File("two") + " --resume");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("[c2] [all] resuming "), std::string::npos) << r.output;
-  EXPECT_EQ(r.output.find("stage 1/4 vqvae"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("stage 1/5 vqvae"), std::string::npos) << r.output;
   EXPECT_EQ(ListVersions(dir_.File("two"), "mine"), (std::vector<int64_t>{1, 2}));
   absl::StatusOr<LoadedCheckpoint> again = ReadLatestVersion(dir_.File("two"), "mine");
   ASSERT_TRUE(again.ok());

@@ -12,6 +12,7 @@
 #include "engine/data/body_features.h"
 #include "engine/data/bvh.h"
 #include "engine/data/face_features.h"
+#include "engine/data/labels.h"
 #include "engine/data/livelink.h"
 #include "engine/util/file.h"
 
@@ -84,6 +85,14 @@ absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options) {
       clip = FaceClipFromTake(*take, path, &ds.spec);
     }
     if (!clip.ok()) return clip.status();
+    if (body) {
+      absl::StatusOr<ClipLabels> labels = ReadBodyLabels(path);
+      if (!labels.ok()) return labels.status();
+      clip->action = std::move(labels->action);
+      clip->style = std::move(labels->style);
+    } else {
+      clip->style = FaceEmotionFromPath(path);
+    }
     if (clip->num_frames() < options.min_frames) {
       ++ds.skipped_clips;
       continue;

@@ -42,6 +42,8 @@ struct Dataset {
 
 // Loads every file. Any malformed file fails the whole load with its error
 // (which names the file and line): a dataset is never silently partial.
+// Clips carry their labels (labels.h): a body take's from the JSON beside it,
+// a face take's emotion from its file name.
 absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options);
 
 // Per-channel mean and standard deviation. Channels whose deviation is below

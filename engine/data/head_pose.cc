@@ -115,6 +115,8 @@ absl::StatusOr<std::vector<MotionClip>> PairHeadWithFace(const FeatureSpec& face
     MotionClip c;
     c.source = absl::StrCat(f.source, kPairedTakeSeparator, h.source);
     c.frames = f.frames.middleCols(start, T);
+    c.action = f.action;  // the face take's labels: its head is only borrowed
+    c.style = f.style;
     for (int i = 0; i < 3; ++i) c.frames.row(ch[i]) = h.frames.row(i).head(T).array() - mean[i];
     out.push_back(std::move(c));
   }

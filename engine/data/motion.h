@@ -37,6 +37,10 @@ struct FeatureSpec {
 struct MotionClip {
   std::string source;      // file it came from
   Eigen::MatrixXf frames;  // d x T
+  // What the take shows (labels.h): its action ("bow", "wave-right-hand")
+  // and style ("tired"; a face take's emotion). Empty: unlabelled.
+  std::string action;
+  std::string style;
 
   int num_frames() const { return static_cast<int>(frames.cols()); }
 };

@@ -17,6 +17,8 @@ const char* TokenSourceKindName(TokenSourceKind kind) {
       return "data_frequency";
     case TokenSourceKind::kAutoregressive:
       return "autoregressive";
+    case TokenSourceKind::kClips:
+      return "clips";
   }
   return "?";
 }
@@ -64,11 +66,12 @@ const char* SegmentLengthsName(SegmentLengths s) {
 
 absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name) {
   for (TokenSourceKind k : {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency,
-                            TokenSourceKind::kAutoregressive}) {
+                            TokenSourceKind::kAutoregressive, TokenSourceKind::kClips}) {
     if (name == TokenSourceKindName(k)) return k;
   }
-  return absl::InvalidArgumentError(absl::StrCat(
-      "unknown token source '", name, "': must be uniform, data_frequency or autoregressive"));
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown token source '", name,
+                   "': must be uniform, data_frequency, autoregressive or clips"));
 }
 
 bool CheckpointHasPolicy(const Checkpoint& ckpt) { return ckpt.config.count("policy.dim") != 0; }
@@ -84,6 +87,8 @@ bool MotionModel::Supports(TokenSourceKind kind) const {
       return prior_ && !prior_->unigram().empty();
     case TokenSourceKind::kAutoregressive:
       return prior_ != nullptr;
+    case TokenSourceKind::kClips:
+      return labels_ != nullptr;
   }
   return false;
 }
@@ -91,7 +96,7 @@ bool MotionModel::Supports(TokenSourceKind kind) const {
 std::vector<TokenSourceKind> MotionModel::SupportedTokenSources() const {
   std::vector<TokenSourceKind> out;
   for (TokenSourceKind k : {TokenSourceKind::kUniform, TokenSourceKind::kDataFrequency,
-                            TokenSourceKind::kAutoregressive}) {
+                            TokenSourceKind::kAutoregressive, TokenSourceKind::kClips}) {
     if (Supports(k)) out.push_back(k);
   }
   return out;
@@ -99,6 +104,23 @@ std::vector<TokenSourceKind> MotionModel::SupportedTokenSources() const {
 
 absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
     const TokenSourceOptions& o) const {
+  if (o.kind == TokenSourceKind::kClips) {
+    if (!labels_) {
+      return absl::FailedPreconditionError(
+          "clips tokens (and actions and styles) need the training takes' token sequences, and "
+          "this model has none; add them with 'undriven-train labels'");
+    }
+    absl::StatusOr<std::vector<int>> pool = labels_->Select(o.action, o.style);
+    if (!pool.ok()) return pool.status();
+    ClipTokenOptions c = o.clips;
+    c.seed = o.seed;
+    return std::unique_ptr<TokenSource>(new ClipTokens(labels_, *std::move(pool), c));
+  }
+  if (!o.action.empty() || !o.style.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "an action or style is played from the takes that show it: it needs clips tokens, not ",
+        TokenSourceKindName(o.kind)));
+  }
   if (!Supports(o.kind)) {
     return absl::FailedPreconditionError(
         absl::StrCat(TokenSourceKindName(o.kind), " tokens need a token prior",
@@ -117,6 +139,8 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
     case TokenSourceKind::kDataFrequency:
       return std::unique_ptr<TokenSource>(
           new RandomTokens(K, o.clip_frames, o.seed, prior_->unigram()));
+    case TokenSourceKind::kClips:
+      break;  // above
     case TokenSourceKind::kAutoregressive:
       if (o.first_token < 0 || o.first_token >= K) {
         return absl::InvalidArgumentError(
@@ -236,6 +260,10 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     }
     m->prior_ = *std::move(prior);
   }
+  absl::StatusOr<std::shared_ptr<const LabelLibrary>> labels =
+      LabelLibrary::FromCheckpoint(ckpt, m->codebook_size());
+  if (!labels.ok()) return labels.status();
+  m->labels_ = *std::move(labels);
   absl::StatusOr<std::optional<OutputStats>> out = LoadOutputStats(ckpt);
   if (!out.ok()) return out.status();
   m->fitted_output_ = out->has_value();
@@ -247,10 +275,12 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
       return absl::InvalidArgumentError(
           absl::StrCat(kDefaultSourceKey, ": ", k.status().message()));
     if (!m->Supports(*k)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(kDefaultSourceKey, " is ", it->second,
-                       " but the checkpoint's token prior cannot make those tokens (",
-                       m->prior_ ? "no token frequencies" : "no prior", ")"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          kDefaultSourceKey, " is ", it->second, " but the checkpoint cannot make those tokens (",
+          *k == TokenSourceKind::kClips ? "no take sequences"
+          : m->prior_                   ? "no token frequencies"
+                                        : "no prior",
+          ")"));
     }
     m->default_source_ = *k;
     m->default_source_recorded_ = true;

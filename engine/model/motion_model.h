@@ -29,6 +29,7 @@
 #include "engine/model/output_stage.h"
 #include "engine/nn/packed_mlp.h"
 #include "engine/policy/policy.h"
+#include "engine/tokens/label_library.h"
 #include "engine/tokens/token_prior.h"
 #include "engine/tokens/token_source.h"
 #include "engine/vqvae/vqvae.h"
@@ -40,9 +41,11 @@ enum class TokenSourceKind {
   kUniform,         // a uniformly random token every clip_frames (the paper's random policy)
   kDataFrequency,   // random, drawn by how often the training data uses each token
   kAutoregressive,  // the token prior, top-k sampled, durations from the data
+  kClips,           // the training takes' token sequences replayed (label_library.h);
+                    // the one source that takes an action and a style
 };
 const char* TokenSourceKindName(TokenSourceKind kind);
-// "uniform", "data_frequency" or "autoregressive"; InvalidArgument otherwise.
+// "uniform", "data_frequency", "autoregressive" or "clips"; InvalidArgument otherwise.
 absl::StatusOr<TokenSourceKind> ParseTokenSourceKind(const std::string& name);
 
 // The checkpoint key where `undriven-train mode` records the token source that
@@ -96,6 +99,11 @@ struct TokenSourceOptions {
   int first_token = 0;     // autoregressive: the history it starts from
   SegmentLengths segments = SegmentLengths::kModel;  // autoregressive: token lengths
   uint64_t seed = 0;
+  // Clips: the takes of this action and style (empty = any; a face's
+  // emotion is its style), and how they play (its seed is `seed`).
+  // An unknown label is InvalidArgument listing the model's.
+  std::string action = {}, style = {};
+  ClipTokenOptions clips = IdleClipOptions();
 };
 
 struct MotionModelOptions {
@@ -122,6 +130,9 @@ class MotionModel {
   // Null when the checkpoint holds no token prior.
   const std::shared_ptr<const TokenPrior>& prior() const { return prior_; }
   bool has_prior() const { return prior_ != nullptr; }
+  // The training takes' token sequences and labels (label_library.h); null
+  // when the checkpoint has none (`undriven-train labels` adds them).
+  const std::shared_ptr<const LabelLibrary>& labels() const { return labels_; }
   // Past frames the policy looks at (0 without a policy).
   int window() const { return policy_ ? policy_->config().window : 0; }
 
@@ -185,6 +196,7 @@ class MotionModel {
   std::shared_ptr<const VqVae> vqvae_;
   std::shared_ptr<const LowLevelPolicy> policy_;
   std::shared_ptr<const TokenPrior> prior_;
+  std::shared_ptr<const LabelLibrary> labels_;
   std::shared_ptr<const OutputStats> output_stats_;
   std::shared_ptr<const BodyKinematics> kinematics_;
   bool fitted_output_ = false;

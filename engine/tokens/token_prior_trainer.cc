@@ -16,14 +16,7 @@ double TrainTokenPrior(const std::vector<std::vector<int>>& sequences,
   std::vector<std::vector<int>> seg_tokens;
   prior->durations().clear();
   for (const auto& seq : sequences) {
-    std::vector<std::pair<int, int>> segs;
-    for (const auto& s : Segments(seq)) {
-      if (!segs.empty() && (s.second < options.min_duration || s.first == segs.back().first)) {
-        segs.back().second += s.second;
-      } else {
-        segs.push_back(s);
-      }
-    }
+    const std::vector<std::pair<int, int>> segs = SegmentsWithoutFlicker(seq, options.min_duration);
     std::vector<int> toks;
     for (const auto& s : segs) {
       toks.push_back(s.first);

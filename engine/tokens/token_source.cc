@@ -72,6 +72,19 @@ std::vector<std::pair<int, int>> Segments(const std::vector<int>& tokens) {
   return out;
 }
 
+std::vector<std::pair<int, int>> SegmentsWithoutFlicker(const std::vector<int>& tokens,
+                                                        int min_duration) {
+  std::vector<std::pair<int, int>> segs;
+  for (const auto& s : Segments(tokens)) {
+    if (!segs.empty() && (s.second < min_duration || s.first == segs.back().first)) {
+      segs.back().second += s.second;
+    } else {
+      segs.push_back(s);
+    }
+  }
+  return segs;
+}
+
 AutoregressiveTokens::AutoregressiveTokens(std::shared_ptr<const TokenPrior> prior, int top_k,
                                            double temperature, int first_token, uint64_t seed,
                                            int segment_frames)

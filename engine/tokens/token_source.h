@@ -86,6 +86,10 @@ class AutoregressiveTokens : public TokenSource {
 
 // Run-length segments of a token sequence: (token, length).
 std::vector<std::pair<int, int>> Segments(const std::vector<int>& tokens);
+// The same with flicker merged: a run shorter than `min_duration` frames (a
+// frame or two between neighbouring codes) joins the segment before it.
+std::vector<std::pair<int, int>> SegmentsWithoutFlicker(const std::vector<int>& tokens,
+                                                        int min_duration);
 
 }  // namespace undriven
 

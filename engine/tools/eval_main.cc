@@ -28,6 +28,7 @@
 #include "engine/model/motion_model.h"
 #include "engine/policy/generate.h"
 #include "engine/tools/eval_figures.h"
+#include "engine/tools/eval_labels.h"
 #include "engine/tools/load_data.h"
 #include "engine/util/command_line.h"
 
@@ -63,6 +64,11 @@ ABSL_FLAG(int, window_rank, 0,
           "the policies' low-rank window (undriven-server --window_rank; 0: the exact step)");
 ABSL_FLAG(int, hidden_rank, 0,
           "the policies' low-rank hidden layer (undriven-server --hidden_rank; 0: exact)");
+ABSL_FLAG(bool, labels, false,
+          "with --model: the named-control report instead (eval_labels.h): each action / style / "
+          "emotion generated and recognised on held-out takes, the unlabelled default's joint "
+          "spread and consistency, the jump at a pushed action");
+ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
 ABSL_FLAG(bool, breakdown, false,
           "also print where each row's distance comes from: PCA FD-5's mean and spread parts, "
           "and per feature group (body joint, root, face region) the FD of single frames (its "
@@ -358,6 +364,8 @@ std::string SourceSuffix(TokenSourceKind kind) {
       return " (data-frequency random tokens)";
     case TokenSourceKind::kAutoregressive:
       return " (AR tokens)";
+    case TokenSourceKind::kClips:
+      return " (clips tokens)";
   }
   return "";
 }
@@ -506,6 +514,17 @@ absl::Status Run(EvalOptions o) {
   }
   absl::StatusOr<LoadedSplit> data = LoadAndSplit(o.data);
   if (!data.ok()) return data.status();
+  if (absl::GetFlag(FLAGS_labels)) {
+    if (!base) return absl::InvalidArgumentError("--labels needs --model");
+    LabelReportOptions lo;
+    lo.seqs = o.seqs;
+    lo.length = std::min(o.length, 600);
+    lo.pca = o.pca;
+    lo.clusters = o.clusters;
+    lo.seed = o.seed;
+    lo.jump = absl::GetFlag(FLAGS_jump);
+    return PrintLabelReport(lo, *base, *data);
+  }
   Report report(o, data->dataset.spec, data->split);
   report.AddReferenceRows();
   if (base) AddVqVaeRows(o, *base, data->split, &report);

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "engine/data/head_pose.h"
+#include "engine/data/labels.h"
 #include "engine/data/mirror.h"
 
 namespace undriven {
@@ -40,7 +41,7 @@ absl::Status AddHeadMotion(const DataSplitOptions& options, LoadedSplit* face) {
         sum += a->cast<double>().rowwise().sum();
         n += static_cast<double>(a->cols());
       }
-      heads[side].push_back(MotionClip{c.source, *std::move(a)});
+      heads[side].push_back(MotionClip{c.source, *std::move(a), c.action, c.style});
     }
   }
   const Eigen::Vector3f mean = (sum / std::max(1.0, n)).cast<float>();
@@ -104,8 +105,10 @@ absl::StatusOr<LoadedSplit> LoadAndSplit(const DataSplitOptions& options) {
     const size_t n = out.split.train.size();
     out.split.train.reserve(2 * n);
     for (size_t i = 0; i < n; ++i) {
-      MotionClip image{absl::StrCat(out.split.train[i].source, kMirroredMarker),
-                       m->Apply(out.split.train[i].frames)};
+      const MotionClip& c = out.split.train[i];
+      // A wave of the right hand, mirrored, is a wave of the left.
+      MotionClip image{absl::StrCat(c.source, kMirroredMarker), m->Apply(c.frames),
+                       MirrorLabel(c.action), MirrorLabel(c.style)};
       out.split.train.push_back(std::move(image));
     }
   }

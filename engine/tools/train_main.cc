@@ -99,7 +99,8 @@ ABSL_FLAG(double, value_lr, 1e-3, "policy --trainer=ppo: value net learning rate
 ABSL_FLAG(int, context, 4, "prior: segment tokens of history (1..64)");
 ABSL_FLAG(int, prior_hidden, 256, "prior: hidden units");
 ABSL_FLAG(int, prior_epochs, 30, "prior: training epochs");
-ABSL_FLAG(int, min_duration, 4, "prior: shorter token runs are merged into the previous segment");
+ABSL_FLAG(int, min_duration, 4,
+          "prior, labels: shorter token runs are merged into the previous segment");
 // head
 ABSL_FLAG(std::string, head_model, "",
           "head: the head-pose model to embed (a model.ckpt trained with --head_only)");
@@ -131,10 +132,12 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven-train: trains a model, one stage at a time; each stage publishes a new version.\n"
-    "usage: undriven-train vqvae|prior|policy|ar|output|mode|head|all --out=DIR --model=NAME "
+    "usage: undriven-train vqvae|prior|policy|ar|output|labels|mode|head|all --out=DIR "
+    "--model=NAME "
     "[flags]\n"
     "  all     every stage for your own takes: data checks, vqvae, prior, policy, [PPO], output,\n"
-    "          mode, in <out>/.train-<model>/; publishes one servable version of <out>/<model>\n"
+    "          labels, mode, in <out>/.train-<model>/; publishes one servable version of "
+    "<out>/<model>\n"
     "          (--resume continues an interrupted run; --candidates=N: N seeds, the one with\n"
     "          the lowest FD on held-out training takes kept)\n"
     "  vqvae   the token space (needs --kind); the first stage\n"
@@ -144,6 +147,8 @@ constexpr char kUsage[] =
     "<model>-ar)\n"
     "  output  what makes streamed frames valid (ranges, planted feet, blinks), fitted from the\n"
     "          newest version's training data\n"
+    "  labels  the training takes' token sequences with their action / style / emotion labels\n"
+    "          (what clips tokens and named actions play), on the newest version\n"
     "  head    embeds a head-pose model (--head_model, trained with --head_only) in the newest\n"
     "          face version: its streams take HeadYaw/Pitch/Roll from it (--publish: as another\n"
     "          model)\n"
@@ -166,6 +171,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
+      {"labels", {"min_duration"}},
       {"head", {"head_model", "head_tokens", "head_top_k", "publish"}},
       {"mode", {}},
       {"all",
@@ -193,6 +199,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "ppo_steps",
         "context",
         "prior_epochs",
+        "min_duration",
         "resume",
         "min_train_seconds",
         "select_fraction",
@@ -208,9 +215,10 @@ absl::Status CheckStageFlags(const std::string& stage,
                              const std::map<std::string, std::string>& specified) {
   auto it = StageFlags().find(stage);
   if (it == StageFlags().end()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "unknown stage '", stage, "': must be ",
-        JoinChoices({"vqvae", "prior", "policy", "ar", "output", "mode", "head", "all"})));
+    return absl::InvalidArgumentError(
+        absl::StrCat("unknown stage '", stage, "': must be ",
+                     JoinChoices({"vqvae", "prior", "policy", "ar", "output", "labels", "mode",
+                                  "head", "all"})));
   }
   for (const auto& [name, value] : specified) {
     if (name == "out" || name == "model" || name == "data" || name == "seed") continue;
@@ -382,6 +390,8 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
   o.ppo_steps = absl::GetFlag(FLAGS_ppo_steps);
   if (o.ppo_steps < 0) return absl::InvalidArgumentError("--ppo_steps must be >= 0");
   o.mode.common = common;
+  o.labels.common = common;
+  o.labels.min_duration = o.prior.train.min_duration;
   o.resume = absl::GetFlag(FLAGS_resume);
   const double min_s = absl::GetFlag(FLAGS_min_train_seconds);
   if (!(min_s >= 0)) return absl::InvalidArgumentError("--min_train_seconds must be >= 0");
@@ -419,6 +429,10 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "policy") return BuildAndRun(PolicyFromFlags(*common), &RunPolicyStage);
   if (stage == "ar") return BuildAndRun(ArFromFlags(*common), &RunArStage);
   if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
+  if (stage == "labels") {
+    return RunLabelsStage(
+        LabelsStageOptions{*std::move(common), absl::GetFlag(FLAGS_min_duration)});
+  }
   if (stage == "mode") return RunModeStage(ModeStageOptions{*std::move(common)});
   if (stage == "head") {
     return RunHeadStage(HeadStageOptions{
@@ -437,9 +451,10 @@ int main(int argc, char** argv) {
       undriven::ParseCommandLineOrExit(argc, argv, undriven::kUsage);
   if (cl.positional.size() != 1) {
     return undriven::ExitCode(
-        "undriven-train", absl::InvalidArgumentError(
-                              "expected one stage: vqvae, prior, policy, ar, output, mode or all "
-                              "(--help)"));
+        "undriven-train",
+        absl::InvalidArgumentError(
+            "expected one stage: vqvae, prior, policy, ar, output, labels, mode or all "
+            "(--help)"));
   }
   return undriven::ExitCode("undriven-train", undriven::Run(cl.positional[0], cl.specified));
 }

@@ -448,6 +448,34 @@ absl::Status RunPriorStage(const PriorStageOptions& o) {
   return Publish(o.common.out, o.common.model, ckpt);
 }
 
+absl::Status RunLabelsStage(const LabelsStageOptions& o) {
+  absl::StatusOr<Base> base = LoadBase(o.common);
+  if (!base.ok()) return base.status();
+  Checkpoint ckpt = base->loaded.checkpoint;
+  absl::StatusOr<VqVae> vq = VqVae::FromCheckpoint(ckpt);
+  if (!vq.ok()) return vq.status();
+  const std::vector<MotionClip>& clips = base->data.split.train;
+  std::vector<std::vector<int>> tokens;
+  size_t labelled = 0;
+  for (const MotionClip& c : clips) {
+    tokens.push_back(vq->Tokenize(c.frames));
+    labelled += !c.action.empty() || !c.style.empty();
+  }
+  absl::StatusOr<LabelLibrary> lib =
+      LabelLibrary::Build(clips, tokens, vq->codebook_size(), o.min_duration);
+  if (!lib.ok()) return lib.status();
+  size_t segments = 0;
+  for (const auto& s : lib->sequences()) segments += s.segments.size();
+  Say("labels: %zu training clips (%zu labelled), %zu segments (runs under %d frames merged)\n"
+      "labels: actions %s\nlabels: styles %s\n",
+      clips.size(), labelled, segments, o.min_duration,
+      LabelLibrary::Describe(lib->actions(), lib->action_shares()).c_str(),
+      LabelLibrary::Describe(lib->styles(), lib->style_shares()).c_str());
+  lib->SaveTo(&ckpt);
+  RecordFlags(o.common, "train.labels.flag.", &ckpt);
+  return Publish(o.common.out, o.common.model, ckpt);
+}
+
 absl::Status RunOutputStage(const OutputStageOptions& o) {
   absl::StatusOr<Base> base = LoadBase(o.common);
   if (!base.ok()) return base.status();
@@ -691,10 +719,11 @@ absl::Status RunModeStage(const ModeStageOptions& o) {
 namespace {
 
 // The stages of `all`, in order; a checkpoint's contents say which are done.
-enum class Stage { kVqVae, kPrior, kPolicy, kPpo, kOutput, kMode, kDone };
+enum class Stage { kVqVae, kPrior, kPolicy, kPpo, kOutput, kLabels, kMode, kDone };
 
 const char* StageName(Stage s) {
-  static const char* kNames[] = {"vqvae", "prior", "policy", "ppo", "output", "mode", "done"};
+  static const char* kNames[] = {"vqvae",  "prior",  "policy", "ppo",
+                                 "output", "labels", "mode",   "done"};
   return kNames[static_cast<int>(s)];
 }
 
@@ -704,6 +733,7 @@ Stage NextStage(const Checkpoint& ckpt, int ppo_steps) {
   if (!CheckpointHasPolicy(ckpt)) return Stage::kPolicy;
   if (ppo_steps > 0 && ckpt.config.count("train.policy.flag.trainer") == 0) return Stage::kPpo;
   if (ckpt.tensors.count("output.range") == 0) return Stage::kOutput;
+  if (!CheckpointHasLabels(ckpt)) return Stage::kLabels;
   if (ckpt.config.count(kDefaultSourceKey) == 0) return Stage::kMode;
   return Stage::kDone;
 }
@@ -734,6 +764,8 @@ double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
       return 0.8 * o.ppo_steps * d.dim / 61.0;
     case Stage::kOutput:
       return 2e-6 * d.train_frames + 1;
+    case Stage::kLabels:
+      return 1e-6 * d.train_frames + 1;
     case Stage::kMode:
       return 3 * 3e-6 * o.mode.seqs * o.mode.length * d.dim + 2;
     case Stage::kDone:
@@ -862,6 +894,12 @@ absl::Status RunStagesIn(const AllStageOptions& o, const std::string& staging,
       case Stage::kOutput:
         st = RunOutputStage(OutputStageOptions{common(o.common)});
         break;
+      case Stage::kLabels: {
+        LabelsStageOptions l = o.labels;
+        l.common = common(l.common);
+        st = RunLabelsStage(l);
+        break;
+      }
       case Stage::kMode: {
         ModeStageOptions m = o.mode;
         m.common = common(m.common);
@@ -1037,6 +1075,7 @@ absl::Status RunAllStages(const AllStageOptions& o) {
   std::vector<Stage> stages = {Stage::kVqVae, Stage::kPrior, Stage::kPolicy};
   if (o.ppo_steps > 0) stages.push_back(Stage::kPpo);
   stages.push_back(Stage::kOutput);
+  stages.push_back(Stage::kLabels);
   double per_run = 0;
   for (Stage s : stages) per_run += EstimateSeconds(s, o, *size);
   std::string dir = staging;  // the staging root of the run that is published

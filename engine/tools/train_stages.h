@@ -80,6 +80,16 @@ struct OutputStageOptions {
 };
 absl::Status RunOutputStage(const OutputStageOptions& options);
 
+// Adds the training takes' token sequences and labels (tokens/label_library.h:
+// what clips tokens, actions and styles play) to the newest version and
+// publishes it. Runs shorter than `min_duration` frames are merged into the
+// segment before, as the prior does.
+struct LabelsStageOptions {
+  StageCommon common;
+  int min_duration = 4;
+};
+absl::Status RunLabelsStage(const LabelsStageOptions& options);
+
 // Embeds the head-pose model at `head_model` (a model.ckpt of a face model
 // trained with --head_only) in the newest version of a face model: its
 // streams' HeadYaw/Pitch/Roll come from it (MotionModel::head()). The result
@@ -136,6 +146,7 @@ struct AllStageOptions {
   PriorStageOptions prior;
   PolicyStageOptions policy;
   int ppo_steps = 0;  // > 0: PPO fine-tuning from the rollout result
+  LabelsStageOptions labels;
   ModeStageOptions mode;
   bool resume = false;
   int64_t min_train_frames = 3000;  // less is an error (100 s at 30 fps)

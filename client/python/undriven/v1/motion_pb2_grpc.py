@@ -36,6 +36,11 @@ class MotionServiceStub(object):
                 request_serializer=undriven_dot_v1_dot_motion__pb2.PushTokensRequest.SerializeToString,
                 response_deserializer=undriven_dot_v1_dot_motion__pb2.PushTokensResponse.FromString,
                 )
+        self.PushAction = channel.unary_unary(
+                '/undriven.v1.MotionService/PushAction',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.PushActionRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.PushActionResponse.FromString,
+                )
         self.Drive = channel.stream_stream(
                 '/undriven.v1.MotionService/Drive',
                 request_serializer=undriven_dot_v1_dot_motion__pb2.DriveRequest.SerializeToString,
@@ -110,6 +115,13 @@ class MotionServiceServicer(object):
 
     def PushTokens(self, request, context):
         """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def PushAction(self, request, context):
+        """Plays an action / style by name now, then returns to the session's idle.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -199,6 +211,11 @@ def add_MotionServiceServicer_to_server(servicer, server):
                     servicer.PushTokens,
                     request_deserializer=undriven_dot_v1_dot_motion__pb2.PushTokensRequest.FromString,
                     response_serializer=undriven_dot_v1_dot_motion__pb2.PushTokensResponse.SerializeToString,
+            ),
+            'PushAction': grpc.unary_unary_rpc_method_handler(
+                    servicer.PushAction,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.PushActionRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.PushActionResponse.SerializeToString,
             ),
             'Drive': grpc.stream_stream_rpc_method_handler(
                     servicer.Drive,
@@ -310,6 +327,23 @@ class MotionService(object):
         return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/PushTokens',
             undriven_dot_v1_dot_motion__pb2.PushTokensRequest.SerializeToString,
             undriven_dot_v1_dot_motion__pb2.PushTokensResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def PushAction(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/PushAction',
+            undriven_dot_v1_dot_motion__pb2.PushActionRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.PushActionResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
 

@@ -1,0 +1,380 @@
+#include "engine/tools/eval_labels.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <memory>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "engine/baselines/clip_baselines.h"
+#include "engine/metrics/quality.h"
+#include "engine/metrics/recogniser.h"
+#include "engine/model/head_motion.h"
+#include "engine/policy/generate.h"
+
+namespace undriven {
+namespace {
+
+// Plays `first` for `at` frames, then `second` (which may end: then `first`
+// again).
+class SwitchAt : public TokenSource {
+ public:
+  SwitchAt(std::unique_ptr<TokenSource> first, std::unique_ptr<TokenSource> second, int at)
+      : first_(std::move(first)), second_(std::move(second)), at_(at) {}
+  int Next() override {
+    if (t_++ < at_ || done_) return first_->Next();
+    const int token = second_->Next();
+    if (token >= 0) return token;
+    done_ = true;
+    return first_->Next();
+  }
+  bool AtBoundary() const override { return t_ == at_ || first_->AtBoundary(); }
+
+ private:
+  std::unique_ptr<TokenSource> first_, second_;
+  int at_, t_ = 0;
+  bool done_ = false;
+};
+
+using Factory = std::function<std::unique_ptr<TokenSource>(int i)>;
+
+// Streamed frames (raw units), as the server sends them.
+std::vector<Eigen::MatrixXd> Generate(const MotionModel& m, const std::vector<MotionClip>& starts,
+                                      int n, int len, const Factory& f, uint64_t seed) {
+  Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, n, len, f, seed);
+  std::vector<Eigen::MatrixXd> out;
+  for (size_t i = 0; i < r.frames.size(); ++i) {
+    Eigen::MatrixXf x = r.frames[i];
+    m.norm().Denormalize(&x);
+    MakeStreamed(m, seed * 13 + i, &x);
+    out.push_back(x.cast<double>());
+  }
+  return out;
+}
+
+// The labels (action or style) of clips, as indices into `names`; -1 none.
+std::vector<int> LabelsOf(const std::vector<MotionClip>& clips, bool action,
+                          const std::vector<std::string>& names) {
+  std::vector<int> out;
+  for (const MotionClip& c : clips) {
+    const std::string& l = action ? c.action : c.style;
+    auto it = std::find(names.begin(), names.end(), l);
+    out.push_back(l.empty() || it == names.end() ? -1 : static_cast<int>(it - names.begin()));
+  }
+  return out;
+}
+
+struct Task {
+  bool action;
+  std::vector<std::string> names;  // labels the held-out takes show
+  std::vector<int> clip_label;     // per held-out clip
+  Recogniser all;                  // trained on every held-out window
+  double real_accuracy = 0;        // cross-validated by take
+  double real_consistency = 0;     // consecutive windows recognised alike
+  std::vector<double> real_per_label;
+};
+
+// Windows of labelled clips: stats rows, their labels and clips.
+void LabelledWindows(const std::vector<Eigen::MatrixXd>& seqs, const std::vector<int>& label,
+                     int window, Eigen::MatrixXd* x, std::vector<int>* y, std::vector<int>* clip) {
+  std::vector<int> owner;
+  const Eigen::MatrixXd all = SlidingWindowStats(seqs, window, window / 2, &owner);
+  std::vector<int> keep;
+  for (size_t r = 0; r < owner.size(); ++r)
+    if (label[owner[r]] >= 0) keep.push_back(static_cast<int>(r));
+  x->resize(keep.size(), all.cols());
+  y->clear();
+  clip->clear();
+  for (size_t i = 0; i < keep.size(); ++i) {
+    x->row(i) = all.row(keep[i]);
+    y->push_back(label[owner[keep[i]]]);
+    clip->push_back(owner[keep[i]]);
+  }
+}
+
+// The share of consecutive, non-overlapping windows of each sequence that
+// are recognised as the same label.
+double Consistency(const Recogniser& r, const std::vector<Eigen::MatrixXd>& seqs, int window) {
+  std::vector<int> owner;
+  const Eigen::MatrixXd x = SlidingWindowStats(seqs, window, window, &owner);
+  if (x.rows() == 0) return -1;
+  const std::vector<int> p = r.Predict(x);
+  double same = 0, pairs = 0;
+  for (size_t i = 1; i < p.size(); ++i) {
+    if (owner[i] != owner[i - 1]) continue;
+    same += p[i] == p[i - 1];
+    pairs += 1;
+  }
+  return pairs > 0 ? same / pairs : -1;
+}
+
+Task MakeTask(bool action, const std::vector<MotionClip>& test,
+              const std::vector<Eigen::MatrixXd>& test_raw, int window, uint64_t seed) {
+  Task t;
+  t.action = action;
+  std::set<std::string> names;
+  for (const MotionClip& c : test) {
+    const std::string& l = action ? c.action : c.style;
+    if (!l.empty()) names.insert(l);
+  }
+  t.names.assign(names.begin(), names.end());
+  t.clip_label = LabelsOf(test, action, t.names);
+  if (t.names.size() < 2) return t;
+  Eigen::MatrixXd x;
+  std::vector<int> y, clip;
+  LabelledWindows(test_raw, t.clip_label, window, &x, &y, &clip);
+  const int C = static_cast<int>(t.names.size());
+  t.all = Recogniser::Train(x, y, C);
+  // 5 folds by take (each held-out clip is one take; its mirror image is
+  // not in the test side).
+  const int folds = 5;
+  std::vector<int> fold_of(test.size());
+  Rng rng(seed + 77);
+  for (size_t i = 0; i < test.size(); ++i) fold_of[i] = static_cast<int>(rng.Below(folds));
+  double hit = 0;
+  std::vector<double> per_hit(C, 0), per_n(C, 0);
+  for (int f = 0; f < folds; ++f) {
+    std::vector<int> tr, te;
+    for (size_t r = 0; r < y.size(); ++r) (fold_of[clip[r]] == f ? te : tr).push_back(r);
+    if (tr.empty() || te.empty()) continue;
+    Eigen::MatrixXd xtr(tr.size(), x.cols()), xte(te.size(), x.cols());
+    std::vector<int> ytr;
+    for (size_t i = 0; i < tr.size(); ++i) {
+      xtr.row(i) = x.row(tr[i]);
+      ytr.push_back(y[tr[i]]);
+    }
+    for (size_t i = 0; i < te.size(); ++i) xte.row(i) = x.row(te[i]);
+    const std::vector<int> p = Recogniser::Train(xtr, ytr, C).Predict(xte);
+    for (size_t i = 0; i < te.size(); ++i) {
+      const int truth = y[te[i]];
+      hit += p[i] == truth;
+      per_hit[truth] += p[i] == truth;
+      per_n[truth] += 1;
+    }
+  }
+  t.real_accuracy = hit / std::max<size_t>(1, y.size());
+  for (int c = 0; c < C; ++c) t.real_per_label.push_back(per_n[c] > 0 ? per_hit[c] / per_n[c] : -1);
+  t.real_consistency = Consistency(t.all, test_raw, window);
+  return t;
+}
+
+std::vector<MotionClip> ClipsOf(const std::vector<MotionClip>& clips, bool action,
+                                const std::string& name) {
+  std::vector<MotionClip> out;
+  for (const MotionClip& c : clips)
+    if ((action ? c.action : c.style) == name) out.push_back(c);
+  return out;
+}
+
+}  // namespace
+
+absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
+                              const LoadedSplit& data) {
+  if (!m.has_policy()) return absl::FailedPreconditionError("the model has no low-level policy");
+  if (!m.labels()) {
+    return absl::FailedPreconditionError(
+        "the model has no labels; add them with 'undriven-train labels'");
+  }
+  const bool body = m.spec().kind == MotionKind::kBody;
+  const std::vector<MotionClip>& test = data.split.test;
+  const std::vector<Eigen::MatrixXd> test_raw = ToDouble(test);
+  std::vector<MotionClip> starts = test;
+  for (MotionClip& c : starts) m.norm().Normalize(&c.frames);
+  auto clips_source = [&](const std::string& action, const std::string& style, bool once,
+                          uint64_t seed) {
+    TokenSourceOptions t;
+    t.kind = TokenSourceKind::kClips;
+    t.action = action;
+    t.style = style;
+    t.seed = seed;
+    t.clips.jump = o.jump;
+    if (once) {
+      t.clips.start_anywhere = false;
+      t.clips.once = true;
+    }
+    return m.MakeTokenSource(t);
+  };
+  std::printf("## Named control: %s model, %zu held-out clips (takes no training saw), %d x %d "
+              "streamed frames per label, recogniser windows of %d frames, clips jump %.2f\n\n",
+              body ? "body" : "face", test.size(), o.seqs, o.length, o.window, o.jump);
+
+  // Per task (action, style): real accuracy, then each label generated.
+  for (bool action : {true, false}) {
+    Task task = MakeTask(action, test, test_raw, o.window, o.seed);
+    const char* what = action ? "action" : (body ? "style" : "emotion");
+    if (task.names.size() < 2) {
+      std::printf("%s: fewer than two labels in the held-out takes, not measured\n\n", what);
+      continue;
+    }
+    std::printf("### %s (%zu labels in the held-out takes)\n\n", what, task.names.size());
+    std::printf("| %s | held-out clips | recogniser on real held-out clips (by take) | on "
+                "generated clips of the label | ratio | FD-5 generated | SRandom-5 (label's "
+                "training clips) | Div |\n|---|---|---|---|---|---|---|---|\n",
+                what);
+    double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0;
+    std::vector<int> known;
+    for (size_t c = 0; c < task.names.size(); ++c) {
+      const std::string& name = task.names[c];
+      const std::vector<MotionClip> ref = ClipsOf(test, action, name);
+      const std::vector<MotionClip> train = ClipsOf(data.split.train, action, name);
+      if ((action ? m.labels()->FindAction(name) : m.labels()->FindStyle(name)) < 0 ||
+          train.empty()) {
+        std::printf("| %s | %zu | %.2f | not in the training takes | | | | |\n", name.c_str(),
+                    ref.size(), task.real_per_label[c]);
+        continue;
+      }
+      std::vector<Eigen::MatrixXd> gen = Generate(
+          m, starts, o.seqs, o.length,
+          [&](int i) {
+            return *clips_source(action ? name : "", action ? "" : name, false,
+                                 o.seed * 1000 + c * 37 + i);
+          },
+          o.seed + 5 + c);
+      std::vector<int> owner;
+      const Eigen::MatrixXd x = SlidingWindowStats(gen, o.window, o.window / 2, &owner);
+      const std::vector<int> p = task.all.Predict(x);
+      double hit = 0;
+      for (int v : p) hit += v == static_cast<int>(c);
+      const double acc = p.empty() ? 0 : hit / p.size();
+      QualityEvaluator ev(ToDouble(ref), o.pca, o.clusters, o.max_clips, body, o.seed);
+      const QualityRow g = ev.Score(name, gen);
+      Rng rng(o.seed + 3);
+      std::vector<Eigen::MatrixXd> srand;
+      for (int s = 0; s < o.seqs; ++s)
+        srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
+      const QualityRow sr = ev.Score("SRandom-5", srand);
+      std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
+                  ref.size(), task.real_per_label[c], acc,
+                  task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0, g.fd5, sr.fd5,
+                  g.div);
+      gen_sum += acc;
+      real_sum += task.real_per_label[c];
+      fd_below += g.fd5 < sr.fd5;
+      n += 1;
+    }
+    std::printf(
+        "\n%s: recognised %.3f on generated clips (mean over %.0f labels) vs %.3f on real "
+        "held-out clips of the same labels (%.3f of all real windows) = %.2fx; FD-5 below the "
+        "label's SRandom-5 for %.0f of %.0f labels; real held-out consecutive windows "
+        "recognised alike %.2f\n\n",
+        what, gen_sum / std::max(1.0, n), n, real_sum / std::max(1.0, n), task.real_accuracy,
+        real_sum > 0 ? gen_sum / real_sum : 0.0, fd_below, n, task.real_consistency);
+    if (action != body) continue;  // the default, recognised by action (faces: emotion)
+    // The default: what each unlabelled source makes, recognised.
+    QualityEvaluator ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
+    std::vector<std::vector<double>> spreads;
+    const std::vector<double> train_spread =
+        body ? JointSpread(m.spec(), ToDouble(data.split.train), o.spread_window)
+             : std::vector<double>();
+    const std::vector<double> test_spread =
+        body ? JointSpread(m.spec(), test_raw, o.spread_window) : std::vector<double>();
+    if (body) {
+      std::printf("joint spread (RMS angle from the %d-frame window's mean, degrees): training "
+                  "clips %.2f / %.2f / %.2f, held-out %.2f / %.2f / %.2f (%s / %s / %s)\n\n",
+                  o.spread_window, train_spread[0] * 57.2958, train_spread[1] * 57.2958,
+                  train_spread[2] * 57.2958, test_spread[0] * 57.2958, test_spread[1] * 57.2958,
+                  test_spread[2] * 57.2958, JointGroupName(0), JointGroupName(1),
+                  JointGroupName(2));
+    }
+    std::printf("| default source (no label) | FD-5 vs held-out | consecutive windows alike | "
+                "top recognised actions |%s\n|---|---|---|---|%s\n",
+                body ? " spread / training: upper body | arms | legs |" : "",
+                body ? "---|---|---|" : "");
+    for (TokenSourceKind kind : m.SupportedTokenSources()) {
+      if (kind == TokenSourceKind::kDataFrequency) continue;
+      std::vector<Eigen::MatrixXd> gen = Generate(
+          m, starts, o.seqs, std::max(o.length, 900),
+          [&](int i) {
+            TokenSourceOptions t;
+            t.kind = kind;
+            t.top_k = m.default_top_k();
+            t.temperature = m.default_temperature();
+            t.first_token = i % m.codebook_size();
+            t.seed = o.seed * 51 + i;
+            t.clips.jump = o.jump;
+            return *m.MakeTokenSource(t);
+          },
+          o.seed + 99);
+      const QualityRow row = ev.Score(TokenSourceKindName(kind), gen);
+      std::vector<int> owner;
+      const std::vector<int> p =
+          task.all.Predict(SlidingWindowStats(gen, o.window, o.window / 2, &owner));
+      std::map<int, double> counts;
+      for (int v : p) counts[v] += 1;
+      std::vector<std::pair<double, int>> top;
+      for (auto [c, k] : counts) top.emplace_back(-k, c);
+      std::sort(top.begin(), top.end());
+      std::string tops;
+      for (size_t i = 0; i < std::min<size_t>(3, top.size()); ++i)
+        absl::StrAppendFormat(&tops, "%s%s %.0f %%", i ? ", " : "", task.names[top[i].second],
+                              -100 * top[i].first / p.size());
+      std::string sp;
+      if (body) {
+        const std::vector<double> s = JointSpread(m.spec(), gen, o.spread_window);
+        for (int g = 0; g < kJointGroups; ++g)
+          absl::StrAppendFormat(&sp, " %.2f |", s[g] / train_spread[g]);
+      }
+      std::printf("| %s%s | %.2f | %.2f | %s |%s\n", TokenSourceKindName(kind),
+                  kind == m.default_source() ? " (the model's default)" : "", row.fd5,
+                  Consistency(task.all, gen, o.window), tops.c_str(), sp.c_str());
+    }
+    std::printf("\n");
+  }
+
+  // The jump at a pushed action: idle clips tokens, then an action played
+  // once from its start, at frame 90.
+  const std::vector<std::string>& pushable =
+      m.labels()->actions().empty() ? m.labels()->styles() : m.labels()->actions();
+  const bool by_action = !m.labels()->actions().empty();
+  if (!pushable.empty()) {
+    const int at = 90, len = 200;
+    std::vector<double> normal, jumps;
+    for (size_t a = 0; a < pushable.size(); ++a) {
+      std::vector<Eigen::MatrixXd> gen = Generate(
+          m, starts, 2, len,
+          [&](int i) {
+            TokenSourceOptions idle;
+            idle.kind = TokenSourceKind::kClips;
+            idle.seed = o.seed * 7 + a * 3 + i;
+            return std::unique_ptr<TokenSource>(new SwitchAt(
+                *m.MakeTokenSource(idle),
+                *clips_source(by_action ? pushable[a] : "", by_action ? "" : pushable[a], true,
+                              o.seed * 11 + a * 5 + i),
+                at));
+          },
+          o.seed + 300 + a);
+      for (const Eigen::MatrixXd& g : gen) {
+        Eigen::MatrixXd z = g;
+        // In the model's normalised units, so that channels weigh alike.
+        for (Eigen::Index r = 0; r < z.rows(); ++r)
+          z.row(r) = (z.row(r).array() - m.norm().mean[r]) / m.norm().std[r];
+        for (int t = 1; t < z.cols(); ++t) {
+          const double d = (z.col(t) - z.col(t - 1)).norm();
+          if (t >= at && t < at + 5) {
+            if (t == at) jumps.push_back(d);
+            else jumps.back() = std::max(jumps.back(), d);
+          } else if (t < at) {
+            normal.push_back(d);
+          }
+        }
+      }
+    }
+    std::sort(normal.begin(), normal.end());
+    std::sort(jumps.begin(), jumps.end());
+    const double p99 = normal[static_cast<size_t>(0.99 * (normal.size() - 1))];
+    const double p50 = normal[normal.size() / 2];
+    std::printf("pushed %s: the largest frame-to-frame change in its first 5 frames, over %zu "
+                "pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
+                "(normalised units): max / p99 = %.2f\n\n",
+                by_action ? "actions" : "styles", jumps.size(), jumps[jumps.size() / 2],
+                jumps.back(), p50, p99, jumps.back() / p99);
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace undriven

@@ -1,0 +1,38 @@
+// `undriven-eval --labels`: how well a model plays what it is asked for by
+// name, measured on held-out takes (engine/metrics/recogniser.h):
+//   - a recogniser trained on the held-out takes' windows names their action
+//     and style (cross-validated by take: its accuracy on real clips), then
+//     the clips generated for each requested label;
+//   - per label, FD-5 against that label's held-out clips beside SRandom-5
+//     drawn from its training clips;
+//   - the unlabelled default: joint spread per group against the data's,
+//     FD-5, and how often consecutive windows are recognised as one action;
+//   - the jump where a pushed action starts, against the normal
+//     frame-to-frame p99.
+#ifndef UNDRIVEN_ENGINE_TOOLS_EVAL_LABELS_H_
+#define UNDRIVEN_ENGINE_TOOLS_EVAL_LABELS_H_
+
+#include <cstdint>
+
+#include "absl/status/status.h"
+#include "engine/model/motion_model.h"
+#include "engine/tools/load_data.h"
+
+namespace undriven {
+
+struct LabelReportOptions {
+  int seqs = 8;       // generated sequences per label
+  int length = 600;   // frames each
+  int window = 60;    // recogniser window (frames)
+  int spread_window = 120;  // joint spread window (4 s at 30 fps)
+  int pca = 20, clusters = 100, max_clips = 20000;
+  double jump = 0;  // clips tokens' jump probability
+  uint64_t seed = 1;
+};
+
+absl::Status PrintLabelReport(const LabelReportOptions& options, const MotionModel& model,
+                              const LoadedSplit& data);
+
+}  // namespace undriven
+
+#endif  // UNDRIVEN_ENGINE_TOOLS_EVAL_LABELS_H_
