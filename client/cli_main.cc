@@ -29,6 +29,7 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -69,7 +70,15 @@ ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model
 ABSL_FLAG(std::string, mode, "default",
           "stream: default (the model's best source, measured by the trainer; `undriven info` "
           "shows it), random, ar (the token prior) or tokens (--tokens, then the default)");
-ABSL_FLAG(double, seconds, 5, "stream: seconds of motion to receive");
+ABSL_FLAG(double, seconds, 5,
+          "stream: seconds of motion to receive; push --action: how long it plays (not given: "
+          "once through one take)");
+ABSL_FLAG(std::string, action, "",
+          "stream, vmc, livelink, web, crowd, push: play this action (the model's labels: "
+          "`undriven labels`), e.g. bow, walk, wave-right-hand");
+ABSL_FLAG(std::string, style, "",
+          "stream, vmc, livelink, web, crowd, push: in this style (a face: emotion), e.g. tired, "
+          "happy, sad");
 ABSL_FLAG(double, fps, 0, "stream: frame rate (0: the model's)");
 ABSL_FLAG(uint64_t, seed, 0,
           "stream, drive, crowd, bridges: the session's seed (same seed, same motion; 0: the "
@@ -143,12 +152,15 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven: command-line client for the motion service.\n"
-    "usage: undriven info|stream|push|drive|livelink|vmc|web|tokens|encode|crowd|reload\n"
+    "usage: undriven info|stream|push|drive|labels|livelink|vmc|web|tokens|encode|crowd|reload\n"
     "       [--server=host:port] [flags]\n"
     "  info    the model's features, tokens and window\n"
     "  stream  a session's frames to the terminal or a file (--format, --out)\n"
-    "  push    token segments into a session (--session, --tokens or --file)\n"
-    "  drive   a token session fed 'token frames' lines from stdin\n"
+    "  push    token segments into a session (--session, --tokens or --file), or an action by\n"
+    "          name (--session --action=bow [--style] [--seconds]: then the session's idle)\n"
+    "  drive   a token session fed 'token frames' lines from stdin (and 'action NAME [seconds]',\n"
+    "          'style NAME [seconds]' lines)\n"
+    "  labels  the actions and styles (faces: emotions) a model plays, with their shares\n"
     "  livelink  a face session to Unreal as the Live Link Face app sends it (UDP, --to,\n"
     "          --subject), in real time, until interrupted (or for --seconds)\n"
     "  vmc     a face or body session as a VMC Performer (OSC over UDP to VSeeFace, VNyan, "
@@ -229,6 +241,7 @@ struct StreamOptions {
   int frames_per_message = 1;
   std::vector<std::pair<int, int>> tokens;
   std::string format, out;
+  std::string action, style;  // named control (empty: any)
   // Which flags the command line gave (for the checks against the model).
   std::map<std::string, std::string> specified;
   v1::Mode fallback = v1::MODE_UNSPECIFIED;  // token mode: the model's default
@@ -240,13 +253,17 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags(
   o.specified = specified;
   o.model = absl::GetFlag(FLAGS_model);
   o.mode_name = absl::GetFlag(FLAGS_mode);
-  if (absl::Status s = CheckChoice("mode", o.mode_name, {"default", "random", "ar", "tokens"});
+  if (absl::Status s =
+          CheckChoice("mode", o.mode_name, {"default", "random", "ar", "clips", "tokens"});
       !s.ok())
     return s;
   o.mode = o.mode_name == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
            : o.mode_name == "tokens" ? v1::MODE_TOKENS
            : o.mode_name == "random" ? v1::MODE_AUTO_RANDOM
+           : o.mode_name == "clips"  ? v1::MODE_AUTO_CLIPS
                                      : v1::MODE_UNSPECIFIED;
+  o.action = absl::GetFlag(FLAGS_action);
+  o.style = absl::GetFlag(FLAGS_style);
   std::string draw = absl::GetFlag(FLAGS_draw);
   if (absl::Status s = CheckChoice("draw", draw, {"default", "uniform", "data_frequency"}); !s.ok())
     return s;
@@ -306,6 +323,38 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags(
 // Checks the flags against the model before any frame is made: a flag that
 // does not apply to it is an error that says why, and --draw with the
 // model's autoregressive default means random tokens (said on stderr).
+// The model's labels of one kind, "bow, bye, ..." (or "none").
+std::string LabelList(const google::protobuf::RepeatedPtrField<v1::Label>& labels) {
+  std::string out;
+  for (const v1::Label& l : labels) absl::StrAppend(&out, out.empty() ? "" : ", ", l.name());
+  return out.empty() ? "none" : out;
+}
+
+// --action / --style against what the model knows, before any session.
+absl::Status CheckLabels(const v1::ModelInfo& info, const std::string& action,
+                         const std::string& style) {
+  if (action.empty() && style.empty()) return absl::OkStatus();
+  if (info.actions_size() == 0 && info.styles_size() == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("model ", info.name(), " has no labels (undriven-train labels adds them)"));
+  }
+  auto known = [](const google::protobuf::RepeatedPtrField<v1::Label>& ls, const std::string& n) {
+    for (const v1::Label& l : ls)
+      if (l.name() == n) return true;
+    return false;
+  };
+  if (!action.empty() && !known(info.actions(), action)) {
+    return absl::InvalidArgumentError(absl::StrCat("--action=", action, ": model ", info.name(),
+                                                   "'s actions are ", LabelList(info.actions())));
+  }
+  if (!style.empty() && !known(info.styles(), style)) {
+    return absl::InvalidArgumentError(absl::StrCat("--style=", style, ": model ", info.name(),
+                                                   "'s ", info.kind() == "face" ? "emotions" : "styles",
+                                                   " are ", LabelList(info.styles())));
+  }
+  return absl::OkStatus();
+}
+
 absl::Status CheckAgainstModel(const v1::ModelInfo& info, StreamOptions* o) {
   const std::map<std::string, std::string>& given = o->specified;
   const std::string model = absl::StrCat("model ", info.name(), " (", info.kind(), ")");
@@ -321,6 +370,15 @@ absl::Status CheckAgainstModel(const v1::ModelInfo& info, StreamOptions* o) {
                                                      info.codebook_size(), "): ", model, " has ",
                                                      info.codebook_size(), " tokens"));
     }
+  }
+  if (absl::Status s = CheckLabels(info, o->action, o->style); !s.ok()) return s;
+  if (!o->action.empty() || !o->style.empty()) {
+    if (o->mode == v1::MODE_AUTO_RANDOM || o->mode == v1::MODE_AUTO_AUTOREGRESSIVE) {
+      return absl::InvalidArgumentError(
+          "--action / --style play takes of that label: leave --mode out (or --mode=clips, "
+          "--mode=tokens)");
+    }
+    return absl::OkStatus();  // the takes' tokens: the token-prior flags do not apply
   }
   const bool default_ar = info.default_token_source() == "autoregressive";
   // The source that plays: the mode's, or in token mode the fallback's.
@@ -365,12 +423,27 @@ struct PushOptions {
   std::string session;
   std::vector<std::pair<int, int>> segments;
   bool replace = false;
+  std::string action, style;  // a named push instead of segments
+  double seconds = 0;         // 0: once
 };
 
-absl::StatusOr<PushOptions> PushOptionsFromFlags() {
+absl::StatusOr<PushOptions> PushOptionsFromFlags(
+    const std::map<std::string, std::string>& specified) {
   PushOptions o;
   o.session = absl::GetFlag(FLAGS_session);
   if (o.session.empty()) return absl::InvalidArgumentError("push needs --session");
+  o.action = absl::GetFlag(FLAGS_action);
+  o.style = absl::GetFlag(FLAGS_style);
+  if (!o.action.empty() || !o.style.empty()) {
+    if (!absl::GetFlag(FLAGS_tokens).empty() || !absl::GetFlag(FLAGS_file).empty())
+      return absl::InvalidArgumentError("push takes --action / --style or tokens, not both");
+    if (specified.count("seconds")) {
+      o.seconds = absl::GetFlag(FLAGS_seconds);
+      if (!(o.seconds > 0 && o.seconds <= 600))
+        return absl::InvalidArgumentError("--seconds must be in (0, 600] (leave it out: once)");
+    }
+    return o;
+  }
   std::string text = absl::GetFlag(FLAGS_tokens);
   if (const std::string f = absl::GetFlag(FLAGS_file); !f.empty()) {
     if (!text.empty()) return absl::InvalidArgumentError("give --tokens or --file, not both");
@@ -439,8 +512,17 @@ void PrintChunk(const v1::FrameChunk& ch, const std::vector<std::string>& names,
   std::fflush(stdout);
 }
 
+// ", action bow, style tired" for the session line ("" without labels).
+std::string LabelNote(const std::string& action, const std::string& style) {
+  std::string out;
+  if (!action.empty()) absl::StrAppend(&out, ", action ", action);
+  if (!style.empty()) absl::StrAppend(&out, ", style ", style);
+  return out;
+}
+
 const char* TokensName(const v1::StreamHeader& h) {
   return h.mode() == v1::MODE_AUTO_AUTOREGRESSIVE          ? "autoregressive tokens"
+         : h.mode() == v1::MODE_AUTO_CLIPS                 ? "the takes' tokens"
          : h.mode() == v1::MODE_TOKENS                     ? "pushed tokens"
          : h.token_draw() == v1::TOKEN_DRAW_DATA_FREQUENCY ? "data-frequency random tokens"
                                                            : "uniform random tokens";
@@ -454,6 +536,8 @@ void SetTokenSource(const StreamOptions& o, v1::CreateSessionRequest* req) {
   req->set_token_draw(o.draw);                 // unspecified: the model's measured default
   req->set_top_k(absl::GetFlag(FLAGS_top_k));  // 0: the model's
   req->set_temperature(absl::GetFlag(FLAGS_temperature));  // 0: the model's
+  req->set_action(o.action);
+  req->set_style(o.style);
   // Given tokens play from the first frame.
   AddSegments(o.tokens, req->mutable_initial_tokens());
 }
@@ -486,9 +570,10 @@ absl::Status Stream(MotionClient& client, StreamOptions o) {
   const v1::StreamHeader& h = s.header();
   const int64_t want = std::max<int64_t>(1, static_cast<int64_t>(o.seconds * h.fps() + 0.5));
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
-  std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s, %s; %lld frames\n",
+  std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s%s, %s; %lld frames\n",
                s.session_id().c_str(), h.model_name().c_str(),
                static_cast<long long>(h.model_version()), h.dim(), h.fps(), TokensName(h),
+               LabelNote(o.action, o.style).c_str(),
                SeedNote(h.seed(), o.seed != 0).c_str(), static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   MovingChannels channels(h.dim());
@@ -524,17 +609,39 @@ absl::Status Stream(MotionClient& client, StreamOptions o) {
   return absl::OkStatus();
 }
 
-// Reads "token frames" lines until one parses (true) or input ends (false).
-bool ReadSegmentLine(std::pair<int, int>* seg) {
+// One line of `drive`'s input: "token frames", or "action NAME [seconds]" /
+// "style NAME [seconds]" (no seconds: once through one take).
+struct DriveLine {
+  std::pair<int, int> seg;
+  std::string action, style;  // set: a named push
+  double seconds = 0;
+  bool named() const { return !action.empty() || !style.empty(); }
+};
+
+// Reads lines until one parses (true) or input ends (false).
+bool ReadDriveLine(DriveLine* out) {
   std::string line;
   while (!Interrupted() && std::getline(std::cin, line)) {
+    std::vector<std::string> w = absl::StrSplit(line, ' ', absl::SkipWhitespace());
+    if ((w.size() == 2 || w.size() == 3) && (w[0] == "action" || w[0] == "style")) {
+      DriveLine d;
+      (w[0] == "action" ? d.action : d.style) = w[1];
+      if (w.size() == 3 && !(absl::SimpleAtod(w[2], &d.seconds) && d.seconds > 0)) {
+        std::fprintf(stderr, "drive: want '%s NAME [seconds > 0]', got '%s'\n", w[0].c_str(),
+                     line.c_str());
+        continue;
+      }
+      *out = d;
+      return true;
+    }
     int t, f;
     if (std::sscanf(line.c_str(), "%d %d", &t, &f) == 2) {
-      *seg = {t, f};
+      *out = DriveLine{{t, f}, "", "", 0};
       return true;
     }
     if (!absl::StripAsciiWhitespace(line).empty())
-      std::fprintf(stderr, "drive: want 'token frames', got '%s'\n", line.c_str());
+      std::fprintf(stderr, "drive: want 'token frames' or 'action NAME [seconds]', got '%s'\n",
+                   line.c_str());
   }
   return false;
 }
@@ -547,20 +654,27 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
   req.set_model(model);
   req.set_mode(v1::MODE_TOKENS);
   req.set_seed(seed);
+  // Between pushes: takes of this label (the model's default without one).
+  req.set_action(absl::GetFlag(FLAGS_action));
+  req.set_style(absl::GetFlag(FLAGS_style));
   // Frames (counted from the first received) by which every pushed token
   // has played: pushes append to what is queued, or start now when the
   // queue already ran dry.
   int64_t pushed_until = 0;
   bool input_open = true;
+  std::optional<DriveLine> pending;  // a first line that is a named push
   if (!isatty(STDIN_FILENO)) {
-    std::pair<int, int> first;
-    if (ReadSegmentLine(&first)) {
-      AddSegments({first}, req.mutable_initial_tokens());
-      pushed_until = first.second;
-    } else {
+    DriveLine first;
+    if (!ReadDriveLine(&first)) {
       input_open = false;
+    } else if (first.named()) {
+      pending = first;
+    } else {
+      AddSegments({first.seg}, req.mutable_initial_tokens());
+      pushed_until = first.seg.second;
     }
   }
+  std::string session_id;  // from the header, for named pushes
   std::unique_ptr<MotionClient::Drive> d = client.StartDrive(req);
   absl::Mutex mu;
   int64_t received = 0;
@@ -581,6 +695,7 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
         channels.emplace(dim);
         absl::MutexLock l(&mu);
         fps = m.header().fps();
+        session_id = m.header().session_id();
         std::fprintf(stderr,
                      "driving session %s (model %s v%lld, %s); type 'token frames' "
                      "lines, EOF to stop\n",
@@ -603,11 +718,31 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
     absl::MutexLock l(&mu);
     ended = true;
   });
-  std::pair<int, int> seg;
-  while (input_open && ReadSegmentLine(&seg)) {
-    if (!d->Push({seg}, false)) break;  // the stream ended; Finish says why
+  DriveLine line;
+  while (input_open && (pending || ReadDriveLine(&line))) {
+    if (pending) line = *std::exchange(pending, std::nullopt);
+    if (line.named()) {
+      std::string id;
+      {
+        absl::MutexLock l(&mu);
+        auto have_id = [&] { return !session_id.empty() || ended; };
+        mu.AwaitWithTimeout(absl::Condition(&have_id), absl::Seconds(10));
+        id = session_id;
+      }
+      if (id.empty()) break;
+      absl::StatusOr<int64_t> n = client.PushAction(id, line.action, line.style, line.seconds);
+      if (!n.ok()) {
+        // A wrong name is the user's to fix; the session goes on.
+        std::fprintf(stderr, "drive: %s\n", FromServer(n.status()).ToString().c_str());
+        continue;
+      }
+      absl::MutexLock l(&mu);
+      pushed_until = std::max(pushed_until, received + *n);
+      continue;
+    }
+    if (!d->Push({line.seg}, false)) break;  // the stream ended; Finish says why
     absl::MutexLock l(&mu);
-    pushed_until = std::max(pushed_until, received) + seg.second;
+    pushed_until = std::max(pushed_until, received) + line.seg.second;
   }
   {
     // End of input: let the pushed frames play (at most their duration plus
@@ -964,6 +1099,10 @@ absl::Status Info(MotionClient& client, const std::string& model) {
       info->default_top_k(), info->default_temperature(),
       info->default_ar_segments() == "clip" ? "the policy's clip" : "the data's",
       absl::StrJoin(info->token_sources(), ", ").c_str());
+  if (info->actions_size() + info->styles_size() > 0) {
+    std::printf("labels: %d actions, %d %s (undriven labels lists them)\n", info->actions_size(),
+                info->styles_size(), info->kind() == "face" ? "emotions" : "styles");
+  }
   std::printf("step: %s, %s, %lld multiply-adds per frame\n",
               info->window_rank() == 0 && info->hidden_rank() == 0
                   ? "exact"
@@ -975,7 +1114,38 @@ absl::Status Info(MotionClient& client, const std::string& model) {
   return absl::OkStatus();
 }
 
+// `undriven labels`: what a client may ask for by name.
+absl::Status Labels(MotionClient& client, const std::string& model) {
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
+  if (!info.ok()) return FromServer(info.status());
+  if (info->actions_size() + info->styles_size() == 0) {
+    std::printf("model %s version %lld has no labels (undriven-train labels adds them)\n",
+                info->name().c_str(), static_cast<long long>(info->version()));
+    return absl::OkStatus();
+  }
+  auto print = [](const char* what, const google::protobuf::RepeatedPtrField<v1::Label>& ls) {
+    std::printf("%s (%d):\n", what, ls.size());
+    for (const v1::Label& l : ls) std::printf("  %-24s %5.1f %% of the training frames\n",
+                                              l.name().c_str(), 100 * l.share());
+  };
+  std::printf("model %s version %lld\n", info->name().c_str(),
+              static_cast<long long>(info->version()));
+  if (info->actions_size() > 0) print("actions (--action)", info->actions());
+  if (info->styles_size() > 0)
+    print(info->kind() == "face" ? "emotions (--style)" : "styles (--style)", info->styles());
+  return absl::OkStatus();
+}
+
 absl::Status Push(MotionClient& client, const PushOptions& o) {
+  if (!o.action.empty() || !o.style.empty()) {
+    absl::StatusOr<int64_t> n = client.PushAction(o.session, o.action, o.style, o.seconds);
+    if (!n.ok()) return FromServer(n.status());
+    std::printf("playing %s%s%s for %lld frames%s, then the session's idle\n",
+                o.action.empty() ? "" : o.action.c_str(),
+                o.action.empty() || o.style.empty() ? "" : ", ", o.style.c_str(),
+                static_cast<long long>(*n), o.seconds > 0 ? "" : " (one take)");
+    return absl::OkStatus();
+  }
   absl::StatusOr<int64_t> q = client.PushTokens(o.session, o.segments, o.replace);
   if (!q.ok()) return FromServer(q.status());
   std::printf("queued frames: %lld\n", static_cast<long long>(*q));
@@ -1132,7 +1302,7 @@ absl::Status CrowdCommand(MotionClient& client,
   if (format == "csv" && out_path.empty())
     return absl::InvalidArgumentError("--format=csv writes a file: --out is required");
   const std::string mode = absl::GetFlag(FLAGS_mode);
-  if (absl::Status s = CheckChoice("mode", mode, {"default", "random", "ar", "tokens"}); !s.ok())
+  if (absl::Status s = CheckChoice("mode", mode, {"default", "random", "ar", "clips", "tokens"}); !s.ok())
     return s;
   const double seconds = absl::GetFlag(FLAGS_seconds);
   if (!(seconds > 0)) return absl::InvalidArgumentError("--seconds must be > 0");
@@ -1144,7 +1314,10 @@ absl::Status CrowdCommand(MotionClient& client,
   d->set_mode(mode == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
               : mode == "tokens" ? v1::MODE_TOKENS
               : mode == "random" ? v1::MODE_AUTO_RANDOM
+              : mode == "clips"  ? v1::MODE_AUTO_CLIPS
                                  : v1::MODE_UNSPECIFIED);
+  d->set_action(absl::GetFlag(FLAGS_action));
+  d->set_style(absl::GetFlag(FLAGS_style));
   d->set_fps(fps);
   const uint64_t seed = absl::GetFlag(FLAGS_seed);
   d->set_seed(seed);
@@ -1281,9 +1454,9 @@ absl::Status Health() {
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",     "stream", "push",   "drive",
-                                             "livelink", "vmc",    "web",    "tokens",
-                                             "encode",   "crowd",  "reload", "health"};
+  const std::vector<std::string> commands = {"info",   "stream", "push",     "drive", "labels",
+                                             "livelink", "vmc", "web",    "tokens", "encode",
+                                             "crowd",  "reload", "health"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -1294,7 +1467,7 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags(specified)).ok())
     return stream.status();
   if (command == "stream" || command == "drive" || command == "crowd" || bridge) CatchStopSignals();
-  if (command == "push" && !(push = PushOptionsFromFlags()).ok()) return push.status();
+  if (command == "push" && !(push = PushOptionsFromFlags(specified)).ok()) return push.status();
   if (command == "health") return Health();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
   if (!client.ok()) return client.status();
@@ -1302,6 +1475,7 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   if (command == "stream") return Stream(c, *stream);
   if (command == "push") return Push(c, *push);
   if (command == "info") return Info(c, model);
+  if (command == "labels") return Labels(c, model);
   if (command == "drive") return Drive(c, model, absl::GetFlag(FLAGS_seed));
   // Bridges run until interrupted unless --seconds is given.
   const double bridge_seconds = specified.count("seconds") ? absl::GetFlag(FLAGS_seconds) : 0;

@@ -94,6 +94,22 @@ absl::StatusOr<int64_t> MotionClient::PushTokens(const std::string& session,
   return resp.queued_frames();
 }
 
+absl::StatusOr<int64_t> MotionClient::PushAction(const std::string& session,
+                                                 const std::string& action,
+                                                 const std::string& style, double seconds) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::PushActionRequest req;
+  req.set_session_id(session);
+  req.set_action(action);
+  req.set_style(style);
+  req.set_seconds(seconds);
+  v1::PushActionResponse resp;
+  grpc::Status s = motion_->PushAction(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp.frames();
+}
+
 absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) {
   grpc::ClientContext ctx;
   Prepare(&ctx);

@@ -59,6 +59,10 @@ class MotionClient {
   absl::StatusOr<int64_t> PushTokens(const std::string& session,
                                      const std::vector<std::pair<int, int>>& segments,
                                      bool replace);
+  // Plays an action / style by name now, for `seconds` (0: once through a
+  // take), then the session's idle again; returns the frames it plays.
+  absl::StatusOr<int64_t> PushAction(const std::string& session, const std::string& action,
+                                     const std::string& style, double seconds);
   absl::StatusOr<uint64_t> CloseSession(const std::string& session);
   absl::StatusOr<v1::ModelInfo> GetModelInfo(const std::string& model);
   // Every token's decoded frame, frequency and summary (`top`: blendshapes per token).

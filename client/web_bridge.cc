@@ -48,6 +48,7 @@ void AppendNumber(double v, std::string* out) {
 std::optional<v1::Mode> ModeFromName(absl::string_view name) {
   if (name == "random") return v1::MODE_AUTO_RANDOM;
   if (name == "autoregressive" || name == "ar") return v1::MODE_AUTO_AUTOREGRESSIVE;
+  if (name == "clips") return v1::MODE_AUTO_CLIPS;
   if (name == "default" || name.empty()) return v1::MODE_UNSPECIFIED;
   return std::nullopt;
 }
@@ -55,6 +56,7 @@ std::optional<v1::Mode> ModeFromName(absl::string_view name) {
 const char* ModeName(v1::Mode m) {
   return m == v1::MODE_AUTO_RANDOM           ? "random"
          : m == v1::MODE_AUTO_AUTOREGRESSIVE ? "autoregressive"
+         : m == v1::MODE_AUTO_CLIPS          ? "clips"
                                              : "default";
 }
 
@@ -110,6 +112,7 @@ struct WebBridge::Page {
   std::string peer;  // address:port of the browser
   std::string model;
   v1::Mode mode = v1::MODE_UNSPECIFIED;
+  std::string action, style;  // the session's labels (?action=, ?style=)
   uint64_t seed = 0;
   std::atomic<bool> closing{false};
   std::atomic<int> switch_to{-1};  // a v1::Mode to start a new session in
@@ -221,10 +224,12 @@ void WebBridge::OnReady(mg_connection* conn, void* self_ptr) {
   if (page->model.empty()) page->model = "face";
   const std::string mode_name = QueryVar(query, "mode");
   const std::string seed = QueryVar(query, "seed");
+  page->action = QueryVar(query, "action");
+  page->style = QueryVar(query, "style");
   std::optional<v1::Mode> mode = ModeFromName(mode_name);
   if (!mode.has_value()) {
     page->SendError(absl::StrCat("unknown mode '", mode_name.substr(0, 40),
-                                 "': random, autoregressive or default"));
+                                 "': random, autoregressive, clips or default"));
     page->SendClose();
     return;
   }
@@ -279,17 +284,42 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
     } else {
       page->SendError(q.status().message());
     }
+  } else if (w.size() == 4 && w[0] == "play") {
+    // play ACTION STYLE SECONDS ("-": any; 0 seconds: once through a take)
+    double seconds = 0;
+    if (!absl::SimpleAtod(w[3], &seconds) || !(seconds >= 0)) {
+      page->SendError(absl::StrCat("bad play '", text.substr(0, 80),
+                                   "': play ACTION|- STYLE|- SECONDS (0: once)"));
+      return 1;
+    }
+    std::string id;
+    {
+      std::lock_guard<std::mutex> l(page->mu);
+      id = page->session_id;
+    }
+    if (id.empty()) {
+      page->SendError("no session yet");
+      return 1;
+    }
+    absl::StatusOr<int64_t> n = self->client_->PushAction(id, w[1] == "-" ? "" : w[1],
+                                                          w[2] == "-" ? "" : w[2], seconds);
+    if (n.ok()) {
+      page->Send(absl::StrCat("{\"type\":\"playing\",\"frames\":", *n, "}"));
+    } else {
+      page->SendError(n.status().message());
+    }
   } else if (w.size() == 2 && w[0] == "mode") {
     std::optional<v1::Mode> mode = ModeFromName(w[1]);
     if (!mode.has_value()) {
       page->SendError(absl::StrCat("unknown mode '", w[1].substr(0, 40),
-                                   "': random, autoregressive or default"));
+                                   "': random, autoregressive, clips or default"));
     } else {
       page->switch_to = *mode;
     }
   } else {
     page->SendError(
-        absl::StrCat("unknown command '", text.substr(0, 80), "': push TOKEN FRAMES or mode NAME"));
+        absl::StrCat("unknown command '", text.substr(0, 80),
+                     "': push TOKEN FRAMES, play ACTION STYLE SECONDS or mode NAME"));
   }
   return 1;
 }
@@ -317,6 +347,8 @@ void WebBridge::RunPage(Page* page) {
     req.set_mode(v1::MODE_TOKENS);
     req.set_fallback_mode(mode);
     req.set_seed(page->seed);
+    req.set_action(page->action);
+    req.set_style(page->style);
     absl::StatusOr<v1::CreateSessionResponse> s = client_->CreateSession(req);
     if (!s.ok()) {
       page->SendError(absl::StrCat("cannot open a session on model '", page->model,
@@ -334,6 +366,18 @@ void WebBridge::RunPage(Page* page) {
     for (int i = 0; i < h.feature_names_size(); ++i)
       absl::StrAppend(&json, i ? "," : "", JsonString(h.feature_names(i)));
     json += "]";
+    // The labels the page's menus offer.
+    if (absl::StatusOr<v1::ModelInfo> li = client_->GetModelInfo(page->model); li.ok()) {
+      for (int which = 0; which < 2; ++which) {
+        const auto& ls = which == 0 ? li->actions() : li->styles();
+        json += which == 0 ? ",\"actions\":[" : "],\"styles\":[";
+        for (int i = 0; i < ls.size(); ++i)
+          absl::StrAppend(&json, i ? "," : "", JsonString(ls[i].name()));
+      }
+      json += "]";
+    }
+    absl::StrAppend(&json, ",\"action\":", JsonString(page->action),
+                    ",\"style\":", JsonString(page->style));
     if (h.kind() == "body" && !kin.has_value()) {
       absl::StatusOr<v1::ModelInfo> info = client_->GetModelInfo(page->model);
       if (!info.ok()) {

@@ -7,6 +7,10 @@
 
 namespace undriven {
 
+// A pushed action's way in (MotionModel::TokenBridge).
+constexpr int kBridgeTokens = 3;
+constexpr int kBridgeTokenFrames = 4;
+
 const char* SessionModeName(SessionMode m) {
   switch (m) {
     case SessionMode::kRandom:
@@ -93,6 +97,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   {
     absl::MutexLock l(&mu_);
     labels_ = m.labels();
+    labels_model_ = model_->model;
   }
   idle_since_ = now;
   model_version_ = model_->version;
@@ -202,6 +207,11 @@ absl::StatusOr<int64_t> Session::PushAction(const std::string& action, const std
   c.seed = options_.seed * 0x2545F4914F6CDD1Dull + ++actions_pushed_;
   action_ = std::make_unique<ClipTokens>(labels_, *std::move(pool), c);
   action_left_ = frames > 0 ? frames : -1;
+  // In through a few tokens between where the character is and where the
+  // take starts: the policy walks in (RESULTS §11: the jump without it).
+  const std::vector<std::pair<int, int>> bridge = labels_model_->TokenBridge(
+      last_token_, action_->current_token(), kBridgeTokens, kBridgeTokenFrames);
+  bridge_.assign(bridge.begin(), bridge.end());
   return frames > 0 ? frames : labels_->sequences()[action_->current_sequence()].frames;
 }
 
@@ -289,6 +299,12 @@ int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& lates
     SwitchModel(latest);
     model_version_ = model_->version;
   }
+  if (action_ && !bridge_.empty()) {
+    const int t = bridge_.front().first;
+    if (--bridge_.front().second <= 0) bridge_.pop_front();
+    last_token_ = t;
+    return t;
+  }
   if (action_) {
     const int t = action_left_ != 0 ? action_->Next() : -1;
     if (t >= 0) {
@@ -335,6 +351,7 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }
   // Labels go on in the new version's takes of them.
+  labels_model_ = to->model;
   if (m.labels() != labels_) {
     labels_ = m.labels();
     const SessionMode auto_mode =

@@ -190,7 +190,9 @@ class Session {
   // playing over whatever else makes the tokens, with its frames left (-1:
   // until its take ends).
   std::shared_ptr<const LabelLibrary> labels_ ABSL_GUARDED_BY(mu_);
+  std::shared_ptr<const MotionModel> labels_model_ ABSL_GUARDED_BY(mu_);
   std::unique_ptr<ClipTokens> action_ ABSL_GUARDED_BY(mu_);
+  std::deque<std::pair<int, int>> bridge_ ABSL_GUARDED_BY(mu_);  // into action_'s first token
   int64_t action_left_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t actions_pushed_ ABSL_GUARDED_BY(mu_) = 0;
   FrameSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;

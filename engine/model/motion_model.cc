@@ -155,6 +155,29 @@ absl::StatusOr<std::unique_ptr<TokenSource>> MotionModel::MakeTokenSource(
   return absl::InternalError("unknown token source kind");
 }
 
+std::vector<std::pair<int, int>> MotionModel::TokenBridge(int from, int to, int steps,
+                                                          int frames) const {
+  std::vector<std::pair<int, int>> out;
+  const int K = static_cast<int>(token_frames_.cols());
+  if (from == to || from < 0 || to < 0 || from >= K || to >= K || steps < 1 || frames < 1)
+    return out;
+  const Eigen::VectorXf a = token_frames_.col(from), b = token_frames_.col(to);
+  for (int s = 1; s <= steps; ++s) {
+    const float t = static_cast<float>(s) / static_cast<float>(steps + 1);
+    const Eigen::VectorXf p = a + t * (b - a);
+    Eigen::Index best = 0;
+    (token_frames_.colwise() - p).colwise().squaredNorm().minCoeff(&best);
+    const int token = static_cast<int>(best);
+    if (token == from || token == to) continue;
+    if (!out.empty() && out.back().first == token) {
+      out.back().second += frames;
+    } else {
+      out.emplace_back(token, frames);
+    }
+  }
+  return out;
+}
+
 OutputStage MotionModel::MakeOutputStage(uint64_t seed) const {
   return OutputStage(output_stats_, kinematics_, spec_.fps, seed);
 }
@@ -259,6 +282,11 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
                        m->codebook_size()));
     }
     m->prior_ = *std::move(prior);
+  }
+  {
+    std::vector<int> all(m->codebook_size());
+    for (int k = 0; k < m->codebook_size(); ++k) all[k] = k;
+    m->token_frames_ = m->vqvae_->DecodeTokens(all);
   }
   absl::StatusOr<std::shared_ptr<const LabelLibrary>> labels =
       LabelLibrary::FromCheckpoint(ckpt, m->codebook_size());

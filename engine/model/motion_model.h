@@ -169,6 +169,14 @@ class MotionModel {
   absl::StatusOr<std::unique_ptr<TokenSource>> MakeTokenSource(
       const TokenSourceOptions& options) const;
 
+  // A way into token `to` from token `from`: `steps` tokens whose decoded
+  // frames are the nearest to evenly spaced points on the straight line
+  // between theirs (repeats merged), `frames` frames each. What a pushed
+  // action plays first, so that the policy walks into the action's first
+  // pose instead of jumping at it. Empty when from == to or a token is out of
+  // range.
+  std::vector<std::pair<int, int>> TokenBridge(int from, int to, int steps, int frames) const;
+
   // Running sessions may move from `other` to this model only if these match:
   // features, frame rate, codebook size and window.
   bool CompatibleWith(const MotionModel& other) const;
@@ -194,6 +202,7 @@ class MotionModel {
   FeatureSpec spec_;
   NormStats norm_;
   std::shared_ptr<const VqVae> vqvae_;
+  Eigen::MatrixXf token_frames_;  // d x K: each token's decoded frame, normalised
   std::shared_ptr<const LowLevelPolicy> policy_;
   std::shared_ptr<const TokenPrior> prior_;
   std::shared_ptr<const LabelLibrary> labels_;

@@ -124,8 +124,10 @@ class ClipTokens : public TokenSource {
   bool AtBoundary() const override { return left_ == 0; }
   // `once`: the clip has played to its end.
   bool finished() const { return finished_; }
-  // The sequence playing now (an index into the library's sequences).
+  // The sequence playing now (an index into the library's sequences), and
+  // the token it plays (before the first Next(): the first token).
   int current_sequence() const { return seq_; }
+  int current_token() const { return token_; }
 
  private:
   void StartClip(bool anywhere);

@@ -21,13 +21,23 @@ namespace undriven {
 namespace {
 
 // Plays `first` for `at` frames, then `second` (which may end: then `first`
-// again).
+// again), entering it through MotionModel::TokenBridge as a session does
+// with `bridge` steps (0: straight in).
 class SwitchAt : public TokenSource {
  public:
-  SwitchAt(std::unique_ptr<TokenSource> first, std::unique_ptr<TokenSource> second, int at)
-      : first_(std::move(first)), second_(std::move(second)), at_(at) {}
+  SwitchAt(const MotionModel& m, std::unique_ptr<TokenSource> first,
+           std::unique_ptr<ClipTokens> second, int at, int bridge)
+      : m_(m), first_(std::move(first)), second_(std::move(second)), at_(at), bridge_(bridge) {}
   int Next() override {
-    if (t_++ < at_ || done_) return first_->Next();
+    if (t_ < at_ || done_) {
+      ++t_;
+      return last_ = first_->Next();
+    }
+    if (t_++ == at_ && bridge_ > 0) {
+      for (const auto& [token, frames] : m_.TokenBridge(last_, second_->current_token(), bridge_, 4))
+        for (int f = 0; f < frames; ++f) way_in_.push_back(token);
+    }
+    if (way_in_pos_ < way_in_.size()) return way_in_[way_in_pos_++];
     const int token = second_->Next();
     if (token >= 0) return token;
     done_ = true;
@@ -36,8 +46,12 @@ class SwitchAt : public TokenSource {
   bool AtBoundary() const override { return t_ == at_ || first_->AtBoundary(); }
 
  private:
-  std::unique_ptr<TokenSource> first_, second_;
-  int at_, t_ = 0;
+  const MotionModel& m_;
+  std::unique_ptr<TokenSource> first_;
+  std::unique_ptr<ClipTokens> second_;
+  int at_, bridge_, t_ = 0, last_ = 0;
+  std::vector<int> way_in_;
+  size_t way_in_pos_ = 0;
   bool done_ = false;
 };
 
@@ -331,7 +345,8 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
   const std::vector<std::string>& pushable =
       m.labels()->actions().empty() ? m.labels()->styles() : m.labels()->actions();
   const bool by_action = !m.labels()->actions().empty();
-  if (!pushable.empty()) {
+  for (int bridge : {0, 3}) {
+    if (pushable.empty()) break;
     const int at = 90, len = 200;
     std::vector<double> normal, jumps;
     for (size_t a = 0; a < pushable.size(); ++a) {
@@ -341,11 +356,15 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             TokenSourceOptions idle;
             idle.kind = TokenSourceKind::kClips;
             idle.seed = o.seed * 7 + a * 3 + i;
-            return std::unique_ptr<TokenSource>(new SwitchAt(
-                *m.MakeTokenSource(idle),
-                *clips_source(by_action ? pushable[a] : "", by_action ? "" : pushable[a], true,
-                              o.seed * 11 + a * 5 + i),
-                at));
+            ClipTokenOptions once;
+            once.once = true;
+            once.seed = o.seed * 11 + a * 5 + i;
+            absl::StatusOr<std::vector<int>> pool = m.labels()->Select(
+                by_action ? pushable[a] : "", by_action ? "" : pushable[a]);
+            return std::unique_ptr<TokenSource>(
+                new SwitchAt(m, *m.MakeTokenSource(idle),
+                             std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at,
+                             bridge));
           },
           o.seed + 300 + a);
       for (const Eigen::MatrixXd& g : gen) {
@@ -368,11 +387,16 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     std::sort(jumps.begin(), jumps.end());
     const double p99 = normal[static_cast<size_t>(0.99 * (normal.size() - 1))];
     const double p50 = normal[normal.size() / 2];
-    std::printf("pushed %s: the largest frame-to-frame change in its first 5 frames, over %zu "
-                "pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
-                "(normalised units): max / p99 = %.2f\n\n",
-                by_action ? "actions" : "styles", jumps.size(), jumps[jumps.size() / 2],
-                jumps.back(), p50, p99, jumps.back() / p99);
+    size_t over = 0;
+    for (double j : jumps) over += j > p99;
+    std::printf("pushed %s, %s: the largest frame-to-frame change in its first 5 frames, over "
+                "%zu pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
+                "(normalised units): max / p99 = %.2f, %zu of %zu pushes above the p99\n\n",
+                by_action ? "actions" : "styles",
+                bridge > 0 ? absl::StrCat("entered through ", bridge, " bridge tokens").c_str()
+                           : "straight in",
+                jumps.size(), jumps[jumps.size() / 2], jumps.back(), p50, p99,
+                jumps.back() / p99, over, jumps.size());
   }
   return absl::OkStatus();
 }

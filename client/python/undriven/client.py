@@ -11,7 +11,7 @@ import secrets
 import sys
 import threading
 import time
-from typing import Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, Iterable, Iterator, List, NamedTuple, Optional, Sequence, Tuple
 
 import grpc
 
@@ -21,6 +21,7 @@ _MODES = {
     "default": motion_pb2.MODE_UNSPECIFIED,
     "random": motion_pb2.MODE_AUTO_RANDOM,
     "ar": motion_pb2.MODE_AUTO_AUTOREGRESSIVE,
+    "clips": motion_pb2.MODE_AUTO_CLIPS,
     "tokens": motion_pb2.MODE_TOKENS,
 }
 _DRAWS = {
@@ -161,7 +162,7 @@ class Client:
     @staticmethod
     def _request(model="", mode="default", draw="default", seed=0, fps=0.0, unpaced=False,
                  clip_frames=0, top_k=0, temperature=0.0,
-                 tokens=()) -> motion_pb2.CreateSessionRequest:
+                 tokens=(), action="", style="") -> motion_pb2.CreateSessionRequest:
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {sorted(_MODES)}, got {mode!r}")
         if draw not in _DRAWS:
@@ -170,12 +171,15 @@ class Client:
                                                token_draw=_DRAWS[draw], seed=seed, fps=fps,
                                                unpaced=unpaced, clip_frames=clip_frames,
                                                top_k=top_k, temperature=temperature,
+                                               action=action, style=style,
                                                initial_tokens=[motion_pb2.TokenSegment(
                                                    token=t, frames=n) for t, n in tokens])
 
     def create(self, **kw) -> motion_pb2.CreateSessionResponse:
         """A new session (model, mode, draw, seed, fps, unpaced, clip_frames, top_k,
-        temperature; tokens: [(token, frames), ...] played from the first frame, mode "tokens").
+        temperature; tokens: [(token, frames), ...] played from the first frame, mode "tokens";
+        action / style: play takes of that label, e.g. action="walk", style="tired" -- a face's
+        emotion is its style -- listed by labels()).
         seed 0 (the default): the server picks one, returned as the header's seed."""
         return self._stub.CreateSession(self._request(**kw), timeout=self._timeout,
                                         metadata=self._metadata)
@@ -197,6 +201,21 @@ class Client:
             segments=[motion_pb2.TokenSegment(token=t, frames=f) for t, f in segments])
         return self._stub.PushTokens(req, timeout=self._timeout,
                                      metadata=self._metadata).queued_frames
+
+    def labels(self, model: str = "") -> Dict[str, Dict[str, float]]:
+        """The actions and styles the model plays: {"actions": {name: share}, "styles": ...}."""
+        info = self.info(model)
+        return {"actions": {l.name: l.share for l in info.actions},
+                "styles": {l.name: l.share for l in info.styles}}
+
+    def push_action(self, session_id: str, action: str = "", style: str = "",
+                    seconds: float = 0.0) -> int:
+        """Plays an action (and/or style) now for `seconds` (0: once through one take), then
+        the session's idle again; returns the frames it plays. An unknown name raises
+        grpc.RpcError INVALID_ARGUMENT listing the model's labels."""
+        req = motion_pb2.PushActionRequest(session_id=session_id, action=action, style=style,
+                                           seconds=seconds)
+        return self._stub.PushAction(req, timeout=self._timeout, metadata=self._metadata).frames
 
     def close_session(self, session_id: str) -> int:
         return self._stub.CloseSession(motion_pb2.CloseSessionRequest(session_id=session_id),

@@ -164,6 +164,8 @@ wsUrl.protocol = location.protocol === 'https:' ? 'wss:' : 'ws:';
 // two different characters); the status line shows it, and ?seed=N repeats it.
 const query = { model: params.get('model') || 'face', mode: params.get('mode') || 'default' };
 if (params.get('seed')) query.seed = params.get('seed');
+// ?action=bow&style=tired: the character's own labels (what it idles in).
+for (const k of ['action', 'style']) if (params.get(k)) query[k] = params.get(k);
 wsUrl.search = new URLSearchParams(query).toString();
 $('mode').value = params.get('mode') || 'default';
 const ws = new WebSocket(wsUrl);
@@ -175,6 +177,15 @@ ws.onmessage = (ev) => {
     state.header = m;
     if (first) (m.kind === 'body' ? setupBody : setupFace)(m);
     $('token').max = String(m.codebook - 1);
+    // The model's labels in the menus (a face's style is its emotion).
+    for (const [id, names] of [['action', m.actions || []], ['style', m.styles || []]]) {
+      const sel = $(id);
+      if (sel.options.length === 1) {
+        for (const n of names) sel.add(new Option(n, n));
+      }
+      sel.disabled = names.length === 0;
+    }
+    $('play').disabled = !(m.actions && m.actions.length) && !(m.styles && m.styles.length);
     $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · seed ${m.seed}`;
     $('status').title = `session ${m.session}; ?seed=${m.seed} repeats this motion`;
   } else if (m.type === 'frames') {
@@ -186,6 +197,8 @@ ws.onmessage = (ev) => {
     if (state.history.length > HISTORY) state.history.splice(0, state.history.length - HISTORY);
     if (n > 0) state.latest = m.positions ? m.positions[n - 1] : m.values[n - 1];
     state.frames += n;
+  } else if (m.type === 'playing') {
+    say(`playing for ${m.frames} frames, then back to the idle`);
   } else if (m.type === 'pushed') {
     say(`pushed; ${m.queued} frames queued`);
   } else if (m.type === 'error') {
@@ -201,6 +214,7 @@ ws.onerror = () => say('cannot reach the bridge');
 
 $('push').onclick = () => ws.send(`push ${$('token').value | 0} ${Math.max(1, $('frames').value | 0)}`);
 $('mode').onchange = () => ws.send(`mode ${$('mode').value}`);
+$('play').onclick = () => ws.send(`play ${$('action').value} ${$('style').value} ${Math.max(0, +$('seconds').value || 0)}`);
 
 function frame(ms) {
   if (state.latest && state.header) {
