@@ -348,9 +348,9 @@ absl::Status CheckLabels(const v1::ModelInfo& info, const std::string& action,
                                                    "'s actions are ", LabelList(info.actions())));
   }
   if (!style.empty() && !known(info.styles(), style)) {
-    return absl::InvalidArgumentError(absl::StrCat("--style=", style, ": model ", info.name(),
-                                                   "'s ", info.kind() == "face" ? "emotions" : "styles",
-                                                   " are ", LabelList(info.styles())));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--style=", style, ": model ", info.name(), "'s ",
+        info.kind() == "face" ? "emotions" : "styles", " are ", LabelList(info.styles())));
   }
   return absl::OkStatus();
 }
@@ -570,11 +570,11 @@ absl::Status Stream(MotionClient& client, StreamOptions o) {
   const v1::StreamHeader& h = s.header();
   const int64_t want = std::max<int64_t>(1, static_cast<int64_t>(o.seconds * h.fps() + 0.5));
   std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
-  std::fprintf(stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s%s, %s; %lld frames\n",
-               s.session_id().c_str(), h.model_name().c_str(),
-               static_cast<long long>(h.model_version()), h.dim(), h.fps(), TokensName(h),
-               LabelNote(o.action, o.style).c_str(),
-               SeedNote(h.seed(), o.seed != 0).c_str(), static_cast<long long>(want));
+  std::fprintf(
+      stderr, "session %s: model %s v%lld, %d features at %.0f fps, %s%s, %s; %lld frames\n",
+      s.session_id().c_str(), h.model_name().c_str(), static_cast<long long>(h.model_version()),
+      h.dim(), h.fps(), TokensName(h), LabelNote(o.action, o.style).c_str(),
+      SeedNote(h.seed(), o.seed != 0).c_str(), static_cast<long long>(want));
   Eigen::MatrixXf frames(h.dim(), want);
   MovingChannels channels(h.dim());
   int64_t got = 0;
@@ -1125,8 +1125,8 @@ absl::Status Labels(MotionClient& client, const std::string& model) {
   }
   auto print = [](const char* what, const google::protobuf::RepeatedPtrField<v1::Label>& ls) {
     std::printf("%s (%d):\n", what, ls.size());
-    for (const v1::Label& l : ls) std::printf("  %-24s %5.1f %% of the training frames\n",
-                                              l.name().c_str(), 100 * l.share());
+    for (const v1::Label& l : ls)
+      std::printf("  %-24s %5.1f %% of the training frames\n", l.name().c_str(), 100 * l.share());
   };
   std::printf("model %s version %lld\n", info->name().c_str(),
               static_cast<long long>(info->version()));
@@ -1302,7 +1302,8 @@ absl::Status CrowdCommand(MotionClient& client,
   if (format == "csv" && out_path.empty())
     return absl::InvalidArgumentError("--format=csv writes a file: --out is required");
   const std::string mode = absl::GetFlag(FLAGS_mode);
-  if (absl::Status s = CheckChoice("mode", mode, {"default", "random", "ar", "clips", "tokens"}); !s.ok())
+  if (absl::Status s = CheckChoice("mode", mode, {"default", "random", "ar", "clips", "tokens"});
+      !s.ok())
     return s;
   const double seconds = absl::GetFlag(FLAGS_seconds);
   if (!(seconds > 0)) return absl::InvalidArgumentError("--seconds must be > 0");
@@ -1454,9 +1455,9 @@ absl::Status Health() {
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",   "stream", "push",     "drive", "labels",
-                                             "livelink", "vmc", "web",    "tokens", "encode",
-                                             "crowd",  "reload", "health"};
+  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",  "labels",
+                                             "livelink", "vmc",    "web",   "tokens", "encode",
+                                             "crowd",    "reload", "health"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));

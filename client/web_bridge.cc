@@ -301,8 +301,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
       page->SendError("no session yet");
       return 1;
     }
-    absl::StatusOr<int64_t> n = self->client_->PushAction(id, w[1] == "-" ? "" : w[1],
-                                                          w[2] == "-" ? "" : w[2], seconds);
+    absl::StatusOr<int64_t> n =
+        self->client_->PushAction(id, w[1] == "-" ? "" : w[1], w[2] == "-" ? "" : w[2], seconds);
     if (n.ok()) {
       page->Send(absl::StrCat("{\"type\":\"playing\",\"frames\":", *n, "}"));
     } else {
@@ -317,9 +317,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
       page->switch_to = *mode;
     }
   } else {
-    page->SendError(
-        absl::StrCat("unknown command '", text.substr(0, 80),
-                     "': push TOKEN FRAMES, play ACTION STYLE SECONDS or mode NAME"));
+    page->SendError(absl::StrCat("unknown command '", text.substr(0, 80),
+                                 "': push TOKEN FRAMES, play ACTION STYLE SECONDS or mode NAME"));
   }
   return 1;
 }

@@ -175,6 +175,46 @@ TEST_F(CrowdEngineTest, TokensAreAddressedByIndex) {
   EXPECT_LT(same, 12);
 }
 
+TEST_F(CrowdEngineTest, EachCharacterPlaysItsOwnLabel) {
+  Checkpoint c = testing_util::MakeTestModel(1, true);
+  testing_util::AddTestLabels(&c);
+  ASSERT_TRUE(PublishVersion(dir_.path(), "face", 2, c).ok());
+  models_->LoadNow();
+  CrowdOptions o;
+  o.count = 3;
+  o.defaults.mode = SessionMode::kClips;
+  o.defaults.style = "tired";  // the crowd's: bow/tired (1, 2) and wave/tired (7)
+  CrowdCharacterOptions bow;
+  bow.index = 0;
+  bow.has_labels = true;
+  bow.action = "bow";
+  bow.style = "tired";
+  CrowdCharacterOptions happy;
+  happy.index = 1;
+  happy.has_labels = true;
+  happy.style = "happy";
+  o.characters = {bow, happy};
+  auto crowd = MakeCrowd(o);
+  ASSERT_NE(crowd, nullptr);
+  std::vector<Tick> ticks = Run(*crowd, 40);
+  ASSERT_EQ(ticks.size(), 40u);
+  for (const Tick& t : ticks) {
+    EXPECT_TRUE(t.tokens[0] == 1 || t.tokens[0] == 2) << t.tokens[0];
+    EXPECT_TRUE(t.tokens[1] == 5 || t.tokens[1] == 6) << t.tokens[1];
+    EXPECT_TRUE(t.tokens[2] == 1 || t.tokens[2] == 2 || t.tokens[2] == 7) << t.tokens[2];
+  }
+  // An unknown label on one character is refused naming it.
+  CrowdCharacterOptions kick;
+  kick.index = 2;
+  kick.has_labels = true;
+  kick.action = "kick";
+  o.characters = {kick};
+  absl::StatusOr<std::shared_ptr<Crowd>> bad = engine_->CreateCrowd(o);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.status().message().find("character 2"), std::string::npos) << bad.status();
+}
+
 TEST_F(CrowdEngineTest, OneCharacterResumesFromItsLastFrames) {
   SessionOptions so;
   so.seed = 5;

@@ -202,6 +202,123 @@ TEST_F(EngineTest, TokenModeHonoursPushedTokensThenFallsBack) {
   EXPECT_EQ(queued, 3);
 }
 
+// Serves `face` version `version` with the test labels (test_model.h:
+// bow/tired 1 then 2, wave/happy 5 then 6, wave/tired 7), or `takes`.
+void ServeLabelled(
+    ModelManager* models, const std::string& dir, int version,
+    const std::vector<testing_util::TestTake>& takes = testing_util::DefaultTestTakes()) {
+  Checkpoint c = testing_util::MakeTestModel(1, true);
+  testing_util::AddTestLabels(&c, takes);
+  ASSERT_TRUE(PublishVersion(dir, "face", version, c).ok());
+  models->LoadNow();
+  ASSERT_EQ(models->Get("face")->version, version);
+}
+
+TEST_F(EngineTest, ANamedSessionPlaysItsLabelsTakesAndUnknownLabelsAreRefused) {
+  // A model without labels cannot play one, and says how to add them.
+  SessionOptions bow;
+  bow.mode = SessionMode::kClips;
+  bow.action = "bow";
+  absl::StatusOr<std::shared_ptr<Session>> none = engine_->CreateSession(bow);
+  ASSERT_FALSE(none.ok());
+  EXPECT_EQ(none.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(none.status().message().find("undriven-train labels"), std::string::npos);
+
+  ServeLabelled(models_.get(), dir_.path(), 2);
+  auto s = Create(bow);
+  ASSERT_NE(s, nullptr);
+  EXPECT_EQ(s->header().mode(), undriven::v1::MODE_AUTO_CLIPS);
+  Taken t = Run(*s, 40);
+  ASSERT_EQ(t.token.size(), 40u);
+  for (int k : t.token) EXPECT_TRUE(k == 1 || k == 2) << k;
+  SessionOptions happy;
+  happy.mode = SessionMode::kClips;
+  happy.style = "happy";
+  auto h = Create(happy);
+  Taken th = Run(*h, 40);
+  for (int k : th.token) EXPECT_TRUE(k == 5 || k == 6) << k;
+
+  SessionOptions kick = bow;
+  kick.action = "kick";
+  absl::StatusOr<std::shared_ptr<Session>> bad = engine_->CreateSession(kick);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.status().message().find("this model's actions: bow, wave"), std::string::npos)
+      << bad.status();
+  EXPECT_EQ(s->PushAction("kick", "", 0).status().code(), absl::StatusCode::kInvalidArgument);
+  // The sessions that were playing go on.
+  EXPECT_GE(Run(*s, 5).token.size(), 5u);
+}
+
+TEST_F(EngineTest, APushedActionPlaysMidTokenThenTheQueueGoesOn) {
+  ServeLabelled(models_.get(), dir_.path(), 2);
+  SessionOptions o;
+  o.mode = SessionMode::kTokens;
+  o.fallback = SessionMode::kTokens;  // hold: what follows is only the queue
+  auto s = Create(o);
+  ASSERT_NE(s, nullptr);
+  int64_t queued = 0;
+  ASSERT_TRUE(s->PushTokens({{3, 60}}, false, 100, &queued).ok());
+  Taken before = Run(*s, 5);  // 5 frames into a 60-frame token
+  for (int k : before.token) EXPECT_EQ(k, 3);
+  absl::StatusOr<int64_t> n = s->PushAction("wave", "tired", 0);  // once: the 7 x 10 take
+  ASSERT_TRUE(n.ok()) << n.status();
+  EXPECT_EQ(*n, 10);
+  Taken after = Run(*s, 60);
+  // A way in (at most 3 bridge tokens of 4 frames), the take's 7s, then the
+  // queue's 3s again, without a gap.
+  int first7 = -1, last7 = -1;
+  for (int i = 0; i < static_cast<int>(after.token.size()); ++i) {
+    if (after.token[i] == 7) {
+      if (first7 < 0) first7 = i;
+      last7 = i;
+    }
+  }
+  ASSERT_GE(first7, 0) << "the action never played";
+  EXPECT_LE(first7, 12);
+  const int played = last7 - first7 + 1;
+  EXPECT_GE(played, 9);  // 10 frames at a speed within +-10 %
+  EXPECT_LE(played, 12);
+  for (int i = first7; i <= last7; ++i) EXPECT_EQ(after.token[i], 7) << i;
+  for (size_t i = last7 + 1; i < after.token.size(); ++i) EXPECT_EQ(after.token[i], 3) << i;
+  std::vector<uint64_t> seq = before.seq;
+  seq.insert(seq.end(), after.seq.begin(), after.seq.end());
+  for (size_t i = 1; i < seq.size(); ++i) ASSERT_EQ(seq[i], seq[i - 1] + 1) << "gap at " << i;
+
+  // For a time instead: exactly that many frames of the label's tokens.
+  ASSERT_TRUE(s->PushAction("bow", "", 20).ok());
+  Taken timed = Run(*s, 50);
+  int bow = 0;
+  for (int k : timed.token) bow += k == 1 || k == 2;
+  EXPECT_GE(bow, 20);
+  EXPECT_LE(bow, 20 + 12);  // bridge tokens may be 1s or 2s too
+  EXPECT_EQ(timed.token.back(), 3);
+}
+
+TEST_F(EngineTest, LabelsSurviveAHotReload) {
+  ServeLabelled(models_.get(), dir_.path(), 2);
+  SessionOptions happy;
+  happy.mode = SessionMode::kClips;
+  happy.style = "happy";
+  auto s = Create(happy);
+  ASSERT_NE(s, nullptr);
+  Taken before = Run(*s, 20);
+  for (int k : before.token) EXPECT_TRUE(k == 5 || k == 6) << k;
+  // Version 3's happy takes play 0 then 4.
+  ServeLabelled(models_.get(), dir_.path(), 3,
+                {{"wave", "happy", {{0, 8}, {4, 8}}}, {"bow", "tired", {{1, 6}}}});
+  Taken after = Run(*s, 60);
+  std::vector<uint64_t> seq = before.seq;
+  seq.insert(seq.end(), after.seq.begin(), after.seq.end());
+  for (size_t i = 1; i < seq.size(); ++i) ASSERT_EQ(seq[i], seq[i - 1] + 1) << "gap at " << i;
+  ASSERT_EQ(after.version.back(), 3);
+  // Once on version 3 (from a token boundary on), its happy takes.
+  size_t moved = 0;
+  while (moved < after.version.size() && after.version[moved] != 3) ++moved;
+  for (size_t i = moved; i < after.token.size(); ++i)
+    EXPECT_TRUE(after.token[i] == 0 || after.token[i] == 4) << i << ": " << after.token[i];
+}
+
 TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
   SessionOptions o;
   o.mode = SessionMode::kTokens;

@@ -8,6 +8,7 @@
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/model/motion_model.h"
 #include "engine/policy/policy.h"
+#include "engine/tokens/label_library.h"
 #include "engine/tokens/token_source.h"
 #include "engine/vqvae/vqvae.h"
 
@@ -54,6 +55,40 @@ inline Checkpoint MakeTestModel(uint64_t seed, bool with_prior = false, int code
     prior.SaveTo(&c);
   }
   return c;
+}
+
+// Labelled takes for named control: each (action, style, token runs) a take
+// whose frames are `runs` of tokens.
+struct TestTake {
+  const char* action;
+  const char* style;
+  std::vector<std::pair<int, int>> runs;
+};
+// The default takes: bow/tired plays 1 then 2, wave/happy 5 then 6,
+// wave/tired 7 (10 frames each run but 7's).
+inline std::vector<TestTake> DefaultTestTakes() {
+  return {{"bow", "tired", {{1, 6}, {2, 6}}},
+          {"wave", "happy", {{5, 8}, {6, 8}}},
+          {"wave", "tired", {{7, 10}}}};
+}
+// Adds a label library of `takes` (LabelLibrary::Build, runs kept whole).
+inline void AddTestLabels(Checkpoint* c, const std::vector<TestTake>& takes = DefaultTestTakes(),
+                          int codebook = 8) {
+  std::vector<MotionClip> clips;
+  std::vector<std::vector<int>> tokens;
+  for (const TestTake& t : takes) {
+    std::vector<int> seq;
+    for (const auto& [token, n] : t.runs) seq.insert(seq.end(), n, token);
+    MotionClip m;
+    m.source = std::string(t.action) + "_" + t.style;
+    m.frames = Eigen::MatrixXf::Zero(c->spec.dim(), static_cast<Eigen::Index>(seq.size()));
+    m.action = t.action;
+    m.style = t.style;
+    clips.push_back(std::move(m));
+    tokens.push_back(std::move(seq));
+  }
+  absl::StatusOr<LabelLibrary> lib = LabelLibrary::Build(clips, tokens, codebook);
+  if (lib.ok()) lib->SaveTo(c);
 }
 
 // A head-pose model (HeadYaw, HeadPitch, HeadRoll), as --head_only trains.

@@ -19,7 +19,8 @@ namespace {
 namespace fs = std::filesystem;
 
 // The integer after "key": in a flat JSON object; InvalidArgument otherwise.
-absl::StatusOr<int> JsonInt(absl::string_view json, absl::string_view key, const std::string& file) {
+absl::StatusOr<int> JsonInt(absl::string_view json, absl::string_view key,
+                            const std::string& file) {
   const std::string quoted = absl::StrCat("\"", key, "\"");
   const size_t at = json.find(quoted);
   if (at == absl::string_view::npos) {
@@ -51,8 +52,8 @@ absl::StatusOr<std::vector<std::string>> LabelNames(const std::string& path) {
     if (line.empty()) continue;
     for (char c : line) {
       if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_') {
-        return absl::InvalidArgumentError(absl::StrCat(
-            path, ": line ", names.size() + 1, " is not a label name ([A-Za-z0-9_-])"));
+        return absl::InvalidArgumentError(absl::StrCat(path, ": line ", names.size() + 1,
+                                                       " is not a label name ([A-Za-z0-9_-])"));
       }
     }
     names.emplace_back(StripDatasetPrefix(line));
@@ -87,12 +88,12 @@ absl::StatusOr<ClipLabels> ReadBodyLabels(const std::string& bvh_path) {
   const fs::path cfg = p.parent_path() / "cfg";
   ClipLabels out;
   for (int which = 0; which < 2; ++which) {
-    const std::string file = (cfg / (which == 0 ? "content_label.txt" : "style_label.txt")).string();
+    const std::string file =
+        (cfg / (which == 0 ? "content_label.txt" : "style_label.txt")).string();
     absl::StatusOr<std::vector<std::string>> names = LabelNames(file);
     if (!names.ok()) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(json.string(), " has labels but their names cannot be read: ",
-                       names.status().message()));
+      return absl::InvalidArgumentError(absl::StrCat(
+          json.string(), " has labels but their names cannot be read: ", names.status().message()));
     }
     const int i = which == 0 ? *content : *style;
     if (i >= static_cast<int>(names->size())) {
@@ -114,12 +115,15 @@ std::string FaceEmotionFromPath(absl::string_view path) {
     const char* emotion;
   };
   static constexpr Word kWords[] = {
-      {"angry", "angry"},         {"anger", "angry"},         {"calm", "calm"},
-      {"contempt", "contempt"},   {"disgusted", "disgusted"}, {"disgust", "disgusted"},
-      {"fearful", "fearful"},     {"fear", "fearful"},        {"afraid", "fearful"},
-      {"happy", "happy"},         {"happiness", "happy"},     {"joy", "happy"},
-      {"neutral", "neutral"},     {"sad", "sad"},             {"sadness", "sad"},
-      {"surprised", "surprised"}, {"surprise", "surprised"},
+      {"angry", "angry"},         {"anger", "angry"},
+      {"calm", "calm"},           {"contempt", "contempt"},
+      {"disgusted", "disgusted"}, {"disgust", "disgusted"},
+      {"fearful", "fearful"},     {"fear", "fearful"},
+      {"afraid", "fearful"},      {"happy", "happy"},
+      {"happiness", "happy"},     {"joy", "happy"},
+      {"neutral", "neutral"},     {"sad", "sad"},
+      {"sadness", "sad"},         {"surprised", "surprised"},
+      {"surprise", "surprised"},
   };
   for (const Word& w : kWords) {
     if (first == w.word) return w.emotion;

@@ -25,8 +25,7 @@ std::vector<std::string> SplitNames(const std::string& s) {
   return absl::StrSplit(s, ',');
 }
 
-absl::StatusOr<std::vector<double>> SplitShares(const std::string& s, size_t n,
-                                                const char* key) {
+absl::StatusOr<std::vector<double>> SplitShares(const std::string& s, size_t n, const char* key) {
   std::vector<double> out;
   if (!s.empty()) {
     for (absl::string_view part : absl::StrSplit(s, ',')) {
@@ -112,7 +111,8 @@ void LabelLibrary::Index() {
 
 void LabelLibrary::SaveTo(Checkpoint* ckpt) const {
   auto join = [](const std::vector<double>& v) {
-    return absl::StrJoin(v, ",", [](std::string* out, double d) { absl::StrAppendFormat(out, "%.6g", d); });
+    return absl::StrJoin(v, ",",
+                         [](std::string* out, double d) { absl::StrAppendFormat(out, "%.6g", d); });
   };
   ckpt->config[kActions] = absl::StrJoin(actions_, ",");
   ckpt->config[kStyles] = absl::StrJoin(styles_, ",");
@@ -154,8 +154,8 @@ absl::StatusOr<std::shared_ptr<const LabelLibrary>> LabelLibrary::FromCheckpoint
       return absl::InvalidArgumentError("labels.actions / labels.styles are not sorted and unique");
     }
   }
-  absl::StatusOr<std::vector<double>> as = SplitShares(get(kActionShares), lib->actions_.size(),
-                                                       kActionShares);
+  absl::StatusOr<std::vector<double>> as =
+      SplitShares(get(kActionShares), lib->actions_.size(), kActionShares);
   if (!as.ok()) return as.status();
   absl::StatusOr<std::vector<double>> ss =
       SplitShares(get(kStyleShares), lib->styles_.size(), kStyleShares);
@@ -187,9 +187,9 @@ absl::StatusOr<std::shared_ptr<const LabelLibrary>> LabelLibrary::FromCheckpoint
     for (int j = 0; j < static_cast<int>(n); ++j, ++at) {
       const float t = (**seg)(0, at), f = (**seg)(1, at);
       if (!whole(t, 0, static_cast<float>(codebook_size - 1)) || !whole(f, 1, 1e7f)) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "labels.segments: segment ", at, " has a token outside [0, ", codebook_size,
-            ") or a length < 1"));
+        return absl::InvalidArgumentError(absl::StrCat("labels.segments: segment ", at,
+                                                       " has a token outside [0, ", codebook_size,
+                                                       ") or a length < 1"));
       }
       s.segments.emplace_back(static_cast<int>(t), static_cast<int>(f));
       s.frames += static_cast<int>(f);
@@ -222,16 +222,14 @@ absl::StatusOr<std::vector<int>> LabelLibrary::Select(absl::string_view action,
   const int a = action.empty() ? -1 : FindAction(action);
   const int s = style.empty() ? -1 : FindStyle(style);
   if (!action.empty() && a < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("unknown action '", action.substr(0, 64), "'; this model's actions: ",
-                     actions_.empty() ? "none (its data has no action labels)"
-                                      : absl::StrJoin(actions_, ", ")));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "unknown action '", action.substr(0, 64), "'; this model's actions: ",
+        actions_.empty() ? "none (its data has no action labels)" : absl::StrJoin(actions_, ", ")));
   }
   if (!style.empty() && s < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("unknown style '", style.substr(0, 64), "'; this model's styles: ",
-                     styles_.empty() ? "none (its data has no style labels)"
-                                     : absl::StrJoin(styles_, ", ")));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "unknown style '", style.substr(0, 64), "'; this model's styles: ",
+        styles_.empty() ? "none (its data has no style labels)" : absl::StrJoin(styles_, ", ")));
   }
   std::vector<int> pool;
   std::vector<std::string> styles_of_action;

@@ -59,8 +59,8 @@ class LabelLibrary {
                                             int codebook_size, int min_duration = 1);
   // Null when the checkpoint has none; InvalidArgument naming the part that
   // is inconsistent (a token past the codebook, a label index past its list).
-  static absl::StatusOr<std::shared_ptr<const LabelLibrary>> FromCheckpoint(
-      const Checkpoint& ckpt, int codebook_size);
+  static absl::StatusOr<std::shared_ptr<const LabelLibrary>> FromCheckpoint(const Checkpoint& ckpt,
+                                                                            int codebook_size);
   void SaveTo(Checkpoint* ckpt) const;
 
   const std::vector<std::string>& actions() const { return actions_; }
@@ -82,7 +82,9 @@ class LabelLibrary {
                               const std::vector<double>& shares);
 
   // Every place token t starts a segment: (sequence, segment).
-  const std::vector<std::pair<int, int>>& Occurrences(int token) const { return occurrences_[token]; }
+  const std::vector<std::pair<int, int>>& Occurrences(int token) const {
+    return occurrences_[token];
+  }
 
  private:
   void Index();

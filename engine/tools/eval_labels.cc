@@ -34,7 +34,8 @@ class SwitchAt : public TokenSource {
       return last_ = first_->Next();
     }
     if (t_++ == at_ && bridge_ > 0) {
-      for (const auto& [token, frames] : m_.TokenBridge(last_, second_->current_token(), bridge_, 4))
+      for (const auto& [token, frames] :
+           m_.TokenBridge(last_, second_->current_token(), bridge_, 4))
         for (int f = 0; f < frames; ++f) way_in_.push_back(token);
     }
     if (way_in_pos_ < way_in_.size()) return way_in_[way_in_pos_++];
@@ -213,9 +214,10 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     }
     return m.MakeTokenSource(t);
   };
-  std::printf("## Named control: %s model, %zu held-out clips (takes no training saw), %d x %d "
-              "streamed frames per label, recogniser windows of %d frames, clips jump %.2f\n\n",
-              body ? "body" : "face", test.size(), o.seqs, o.length, o.window, o.jump);
+  std::printf(
+      "## Named control: %s model, %zu held-out clips (takes no training saw), %d x %d "
+      "streamed frames per label, recogniser windows of %d frames, clips jump %.2f\n\n",
+      body ? "body" : "face", test.size(), o.seqs, o.length, o.window, o.jump);
 
   // Per task (action, style): real accuracy, then each label generated.
   for (bool action : {true, false}) {
@@ -226,10 +228,11 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       continue;
     }
     std::printf("### %s (%zu labels in the held-out takes)\n\n", what, task.names.size());
-    std::printf("| %s | held-out clips | recogniser on real held-out clips (by take) | on "
-                "generated clips of the label | ratio | FD-5 generated | SRandom-5 (label's "
-                "training clips) | Div |\n|---|---|---|---|---|---|---|---|\n",
-                what);
+    std::printf(
+        "| %s | held-out clips | recogniser on real held-out clips (by take) | on "
+        "generated clips of the label | ratio | FD-5 generated | SRandom-5 (label's "
+        "training clips) | Div |\n|---|---|---|---|---|---|---|---|\n",
+        what);
     double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0;
     std::vector<int> known;
     for (size_t c = 0; c < task.names.size(); ++c) {
@@ -288,17 +291,17 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     const std::vector<double> test_spread =
         body ? JointSpread(m.spec(), test_raw, o.spread_window) : std::vector<double>();
     if (body) {
-      std::printf("joint spread (RMS angle from the %d-frame window's mean, degrees): training "
-                  "clips %.2f / %.2f / %.2f, held-out %.2f / %.2f / %.2f (%s / %s / %s)\n\n",
-                  o.spread_window, train_spread[0] * 57.2958, train_spread[1] * 57.2958,
-                  train_spread[2] * 57.2958, test_spread[0] * 57.2958, test_spread[1] * 57.2958,
-                  test_spread[2] * 57.2958, JointGroupName(0), JointGroupName(1),
-                  JointGroupName(2));
+      std::printf(
+          "joint spread (RMS angle from the %d-frame window's mean, degrees): training "
+          "clips %.2f / %.2f / %.2f, held-out %.2f / %.2f / %.2f (%s / %s / %s)\n\n",
+          o.spread_window, train_spread[0] * 57.2958, train_spread[1] * 57.2958,
+          train_spread[2] * 57.2958, test_spread[0] * 57.2958, test_spread[1] * 57.2958,
+          test_spread[2] * 57.2958, JointGroupName(0), JointGroupName(1), JointGroupName(2));
     }
-    std::printf("| default source (no label) | FD-5 vs held-out | consecutive windows alike | "
-                "top recognised actions |%s\n|---|---|---|---|%s\n",
-                body ? " spread / training: upper body | arms | legs |" : "",
-                body ? "---|---|---|" : "");
+    std::printf(
+        "| default source (no label) | FD-5 vs held-out | consecutive windows alike | "
+        "top recognised actions |%s\n|---|---|---|---|%s\n",
+        body ? " spread / training: upper body | arms | legs |" : "", body ? "---|---|---|" : "");
     for (TokenSourceKind kind : m.SupportedTokenSources()) {
       if (kind == TokenSourceKind::kDataFrequency) continue;
       std::vector<Eigen::MatrixXd> gen = Generate(
@@ -359,12 +362,11 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             ClipTokenOptions once;
             once.once = true;
             once.seed = o.seed * 11 + a * 5 + i;
-            absl::StatusOr<std::vector<int>> pool = m.labels()->Select(
-                by_action ? pushable[a] : "", by_action ? "" : pushable[a]);
-            return std::unique_ptr<TokenSource>(
-                new SwitchAt(m, *m.MakeTokenSource(idle),
-                             std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at,
-                             bridge));
+            absl::StatusOr<std::vector<int>> pool =
+                m.labels()->Select(by_action ? pushable[a] : "", by_action ? "" : pushable[a]);
+            return std::unique_ptr<TokenSource>(new SwitchAt(
+                m, *m.MakeTokenSource(idle),
+                std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at, bridge));
           },
           o.seed + 300 + a);
       for (const Eigen::MatrixXd& g : gen) {
@@ -375,8 +377,10 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
         for (int t = 1; t < z.cols(); ++t) {
           const double d = (z.col(t) - z.col(t - 1)).norm();
           if (t >= at && t < at + 5) {
-            if (t == at) jumps.push_back(d);
-            else jumps.back() = std::max(jumps.back(), d);
+            if (t == at)
+              jumps.push_back(d);
+            else
+              jumps.back() = std::max(jumps.back(), d);
           } else if (t < at) {
             normal.push_back(d);
           }
@@ -389,14 +393,15 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     const double p50 = normal[normal.size() / 2];
     size_t over = 0;
     for (double j : jumps) over += j > p99;
-    std::printf("pushed %s, %s: the largest frame-to-frame change in its first 5 frames, over "
-                "%zu pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
-                "(normalised units): max / p99 = %.2f, %zu of %zu pushes above the p99\n\n",
-                by_action ? "actions" : "styles",
-                bridge > 0 ? absl::StrCat("entered through ", bridge, " bridge tokens").c_str()
-                           : "straight in",
-                jumps.size(), jumps[jumps.size() / 2], jumps.back(), p50, p99,
-                jumps.back() / p99, over, jumps.size());
+    std::printf(
+        "pushed %s, %s: the largest frame-to-frame change in its first 5 frames, over "
+        "%zu pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
+        "(normalised units): max / p99 = %.2f, %zu of %zu pushes above the p99\n\n",
+        by_action ? "actions" : "styles",
+        bridge > 0 ? absl::StrCat("entered through ", bridge, " bridge tokens").c_str()
+                   : "straight in",
+        jumps.size(), jumps[jumps.size() / 2], jumps.back(), p50, p99, jumps.back() / p99, over,
+        jumps.size());
   }
   return absl::OkStatus();
 }

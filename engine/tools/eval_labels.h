@@ -21,9 +21,9 @@
 namespace undriven {
 
 struct LabelReportOptions {
-  int seqs = 8;       // generated sequences per label
-  int length = 600;   // frames each
-  int window = 60;    // recogniser window (frames)
+  int seqs = 8;             // generated sequences per label
+  int length = 600;         // frames each
+  int window = 60;          // recogniser window (frames)
   int spread_window = 120;  // joint spread window (4 s at 30 fps)
   int pca = 20, clusters = 100, max_clips = 20000;
   double jump = 0;  // clips tokens' jump probability
