@@ -380,20 +380,33 @@ absl::Status CheckAgainstModel(const v1::ModelInfo& info, StreamOptions* o) {
     }
     return absl::OkStatus();  // the takes' tokens: the token-prior flags do not apply
   }
-  const bool default_ar = info.default_token_source() == "autoregressive";
+  const std::string& def = info.default_token_source();
+  const v1::Mode model_mode = def == "autoregressive" ? v1::MODE_AUTO_AUTOREGRESSIVE
+                              : def == "clips"        ? v1::MODE_AUTO_CLIPS
+                                                      : v1::MODE_AUTO_RANDOM;
   // The source that plays: the mode's, or in token mode the fallback's.
   v1::Mode source = o->mode == v1::MODE_TOKENS ? o->fallback : o->mode;
   const bool source_from_model = source == v1::MODE_UNSPECIFIED;
-  if (source_from_model) source = default_ar ? v1::MODE_AUTO_AUTOREGRESSIVE : v1::MODE_AUTO_RANDOM;
+  if (source_from_model) source = model_mode;
+  if (source == v1::MODE_AUTO_CLIPS && !source_from_model && info.actions_size() == 0 &&
+      info.styles_size() == 0 &&
+      std::find(info.token_sources().begin(), info.token_sources().end(), "clips") ==
+          info.token_sources().end()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--mode=clips plays the training takes' tokens; ", model,
+                     " has none (undriven-train labels adds them)"));
+  }
   const bool draw_given = given.count("draw") || given.count("uniform");
-  if (draw_given && source == v1::MODE_AUTO_AUTOREGRESSIVE) {
+  if (draw_given && source != v1::MODE_AUTO_RANDOM) {
     if (!source_from_model) {
       return absl::InvalidArgumentError(
-          "--draw applies to random tokens; --mode=ar samples the token prior (--top_k, "
-          "--temperature)");
+          source == v1::MODE_AUTO_CLIPS
+              ? "--draw applies to random tokens; --mode=clips plays the training takes' tokens"
+              : "--draw applies to random tokens; --mode=ar samples the token prior (--top_k, "
+                "--temperature)");
     }
-    std::fprintf(stderr, "note: --draw asks for random tokens: %s's default is autoregressive\n",
-                 info.name().c_str());
+    std::fprintf(stderr, "note: --draw asks for random tokens: %s's default is %s\n",
+                 info.name().c_str(), def.c_str());
     source = v1::MODE_AUTO_RANDOM;
     if (o->mode == v1::MODE_TOKENS) {
       o->fallback = v1::MODE_AUTO_RANDOM;
@@ -411,7 +424,8 @@ absl::Status CheckAgainstModel(const v1::ModelInfo& info, StreamOptions* o) {
     for (const char* flag : {"top_k", "temperature"}) {
       if (!given.count(flag)) continue;
       return absl::InvalidArgumentError(absl::StrCat(
-          "--", flag, " applies to autoregressive tokens; this stream plays random tokens",
+          "--", flag, " applies to autoregressive tokens; this stream plays ",
+          source == v1::MODE_AUTO_CLIPS ? "the training takes' tokens" : "random tokens",
           source_from_model ? absl::StrCat(" (", info.name(), "'s default)") : "",
           ": add --mode=ar"));
     }
@@ -722,18 +736,23 @@ absl::Status Drive(MotionClient& client, const std::string& model, uint64_t seed
   while (input_open && (pending || ReadDriveLine(&line))) {
     if (pending) line = *std::exchange(pending, std::nullopt);
     if (line.named()) {
+      // A script plays in order: the action starts once what was pushed
+      // before it has played.
       std::string id;
       {
         absl::MutexLock l(&mu);
         auto have_id = [&] { return !session_id.empty() || ended; };
         mu.AwaitWithTimeout(absl::Condition(&have_id), absl::Seconds(10));
+        auto played = [&] { return ended || Interrupted() || received >= pushed_until; };
+        const double wait_s = fps > 0 ? std::max<int64_t>(0, pushed_until - received) / fps + 2 : 5;
+        mu.AwaitWithTimeout(absl::Condition(&played), absl::Seconds(wait_s));
         id = session_id;
       }
       if (id.empty()) break;
       absl::StatusOr<int64_t> n = client.PushAction(id, line.action, line.style, line.seconds);
       if (!n.ok()) {
         // A wrong name is the user's to fix; the session goes on.
-        std::fprintf(stderr, "drive: %s\n", FromServer(n.status()).ToString().c_str());
+        std::fprintf(stderr, "drive: %s\n", std::string(FromServer(n.status()).message()).c_str());
         continue;
       }
       absl::MutexLock l(&mu);

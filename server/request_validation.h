@@ -34,7 +34,14 @@ struct RequestLimits {
   size_t max_session_id_bytes = 64;  // session ids
   int max_crowd_characters = 65536;  // characters in one crowd
   size_t max_label_bytes = 64;       // an action or style name
-  double max_action_seconds = 600;   // PushAction.seconds
+  // Request bytes per RPC, checked before a request is parsed: a PushTokens
+  // (max_push_segments segments of at most 14 bytes, and its session id), a
+  // CreateSession (its initial frames and tokens), and the large ones
+  // (EncodeFrames, crowds), which the server's receive limit bounds.
+  size_t max_push_bytes = 64 << 10;
+  size_t max_create_bytes = 1 << 20;
+  size_t max_large_request_bytes = 4 << 20;
+  double max_action_seconds = 600;  // PushAction.seconds
 };
 
 // What the request is checked against: the model it names (0 = not served).

@@ -27,8 +27,11 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
   engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
   auth_ = std::make_unique<Authenticator>(options_.api_keys_file);
+  ServiceOptions service = options_.service;
+  // The large requests are bounded by what the transport receives at all.
+  service.limits.max_large_request_bytes = static_cast<size_t>(options_.max_receive_message_bytes);
   motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(),
-                                                clock_, auth_.get(), options_.service);
+                                                clock_, auth_.get(), std::move(service));
   admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/false);
   trusted_admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/true);
 }

@@ -572,9 +572,11 @@ absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req,
   return st;
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(
-    grpc::CallbackServerContext* ctx, const undriven::v1::CreateSessionRequest* req,
-    undriven::v1::CreateSessionResponse* resp) {
+grpc::Status MotionServiceImpl::DoCreateSession(grpc::CallbackServerContext* ctx,
+                                                const undriven::v1::CreateSessionRequest* req,
+                                                undriven::v1::CreateSessionResponse* resp) {
+  // The raw handler finishes the call (RawUnary): here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   absl::StatusOr<std::shared_ptr<Session>> s = Create(*req, *who);
@@ -589,9 +591,11 @@ grpc::ServerWriteReactor<FrameStreamMessage>* MotionServiceImpl::Subscribe(
   return new SubscribeReactor(this, ctx, *req);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerContext* ctx,
-                                                        const undriven::v1::PushTokensRequest* req,
-                                                        undriven::v1::PushTokensResponse* resp) {
+grpc::Status MotionServiceImpl::DoPushTokens(grpc::CallbackServerContext* ctx,
+                                             const undriven::v1::PushTokensRequest* req,
+                                             undriven::v1::PushTokensResponse* resp) {
+  // The raw handler finishes the call (RawUnary): here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   int64_t queued = 0;
@@ -741,9 +745,11 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetTokenCatalogue(
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(
-    grpc::CallbackServerContext* ctx, const undriven::v1::EncodeFramesRequest* req,
-    undriven::v1::EncodeFramesResponse* resp) {
+grpc::Status MotionServiceImpl::DoEncodeFrames(grpc::CallbackServerContext* ctx,
+                                               const undriven::v1::EncodeFramesRequest* req,
+                                               undriven::v1::EncodeFramesResponse* resp) {
+  // The raw handler finishes the call (RawUnary): here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
@@ -766,9 +772,11 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionServiceImpl::FindOwnedCrowd(const s
   return c;
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(
-    grpc::CallbackServerContext* ctx, const undriven::v1::CreateCrowdRequest* req,
-    undriven::v1::CreateCrowdResponse* resp) {
+grpc::Status MotionServiceImpl::DoCreateCrowd(grpc::CallbackServerContext* ctx,
+                                              const undriven::v1::CreateCrowdRequest* req,
+                                              undriven::v1::CreateCrowdResponse* resp) {
+  // The raw handler finishes the call (RawUnary): here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> model = models_->Get(req->defaults().model());
@@ -802,9 +810,11 @@ grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* MotionServiceImpl::S
   return new CrowdStream(this, ctx, *req);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::PushCrowdTokens(
-    grpc::CallbackServerContext* ctx, const undriven::v1::PushCrowdTokensRequest* req,
-    undriven::v1::PushCrowdTokensResponse* resp) {
+grpc::Status MotionServiceImpl::DoPushCrowdTokens(grpc::CallbackServerContext* ctx,
+                                                  const undriven::v1::PushCrowdTokensRequest* req,
+                                                  undriven::v1::PushCrowdTokensResponse* resp) {
+  // The raw handler finishes the call (RawUnary): here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   absl::StatusOr<std::shared_ptr<Crowd>> c = FindOwnedCrowd(req->crowd_id(), *who);
@@ -907,6 +917,70 @@ grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* 
                            reactor->Finish(grpc::Status::OK);
                          });
   return reactor;
+}
+
+// The unary calls whose requests can be large arrive as bytes: the key is
+// checked and the size bounded before anything is parsed (a caller without a
+// key, or with an oversized message, costs no parsing), then the typed
+// handler runs.
+template <typename Req, typename Resp>
+grpc::ServerUnaryReactor* MotionServiceImpl::RawUnary(
+    grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in, grpc::ByteBuffer* out,
+    size_t max_bytes, const char* method,
+    grpc::Status (MotionServiceImpl::*handler)(grpc::CallbackServerContext*, const Req*, Resp*)) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
+  if (in->Length() > max_bytes) {
+    Reject("request_too_large");
+    return Respond(ctx, grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                                     absl::StrCat("a ", method, " request of ", in->Length(),
+                                                  " bytes; the limit is ", max_bytes)));
+  }
+  Req req;
+  grpc::ByteBuffer bytes(*in);  // shares the slices
+  if (!grpc::SerializationTraits<Req>::Deserialize(&bytes, &req).ok()) {
+    Reject("bad_request");
+    return Respond(ctx, grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                                     absl::StrCat("a ", method, " request that does not parse")));
+  }
+  Resp resp;
+  grpc::Status st = (this->*handler)(ctx, &req, &resp);
+  if (st.ok()) {
+    bool own = false;
+    st = grpc::SerializationTraits<Resp>::Serialize(resp, out, &own);
+  }
+  return Respond(ctx, st);
+}
+
+grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(grpc::CallbackServerContext* ctx,
+                                                           const grpc::ByteBuffer* in,
+                                                           grpc::ByteBuffer* out) {
+  return RawUnary(ctx, in, out, options_.limits.max_create_bytes, "CreateSession",
+                  &MotionServiceImpl::DoCreateSession);
+}
+grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerContext* ctx,
+                                                        const grpc::ByteBuffer* in,
+                                                        grpc::ByteBuffer* out) {
+  return RawUnary(ctx, in, out, options_.limits.max_push_bytes, "PushTokens",
+                  &MotionServiceImpl::DoPushTokens);
+}
+grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(grpc::CallbackServerContext* ctx,
+                                                          const grpc::ByteBuffer* in,
+                                                          grpc::ByteBuffer* out) {
+  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "EncodeFrames",
+                  &MotionServiceImpl::DoEncodeFrames);
+}
+grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(grpc::CallbackServerContext* ctx,
+                                                         const grpc::ByteBuffer* in,
+                                                         grpc::ByteBuffer* out) {
+  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "CreateCrowd",
+                  &MotionServiceImpl::DoCreateCrowd);
+}
+grpc::ServerUnaryReactor* MotionServiceImpl::PushCrowdTokens(grpc::CallbackServerContext* ctx,
+                                                             const grpc::ByteBuffer* in,
+                                                             grpc::ByteBuffer* out) {
+  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "PushCrowdTokens",
+                  &MotionServiceImpl::DoPushCrowdTokens);
 }
 
 }  // namespace undriven

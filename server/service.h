@@ -85,7 +85,15 @@ struct ServiceOptions {
   absl::Duration final_write_timeout = absl::Seconds(5);
 };
 
-class MotionServiceImpl final : public undriven::v1::MotionService::CallbackService {
+// The unary methods with large requests take raw bytes (RawUnary).
+using MotionServiceBase = undriven::v1::MotionService::WithRawCallbackMethod_CreateSession<
+    undriven::v1::MotionService::WithRawCallbackMethod_PushTokens<
+        undriven::v1::MotionService::WithRawCallbackMethod_EncodeFrames<
+            undriven::v1::MotionService::WithRawCallbackMethod_CreateCrowd<
+                undriven::v1::MotionService::WithRawCallbackMethod_PushCrowdTokens<
+                    undriven::v1::MotionService::CallbackService>>>>>;
+
+class MotionServiceImpl final : public MotionServiceBase {
  public:
   // Everything must outlive the service; `auth` and `metrics` may be null.
   MotionServiceImpl(MotionEngine* engine, ModelManager* models, ServerMetrics* metrics,
@@ -93,13 +101,12 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   ~MotionServiceImpl() override;
 
   grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
-                                          const undriven::v1::CreateSessionRequest* req,
-                                          undriven::v1::CreateSessionResponse* resp) override;
+                                          const grpc::ByteBuffer* in,
+                                          grpc::ByteBuffer* out) override;
   grpc::ServerWriteReactor<undriven::v1::FrameStreamMessage>* Subscribe(
       grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeRequest* req) override;
-  grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx,
-                                       const undriven::v1::PushTokensRequest* req,
-                                       undriven::v1::PushTokensResponse* resp) override;
+  grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in,
+                                       grpc::ByteBuffer* out) override;
   grpc::ServerUnaryReactor* PushAction(grpc::CallbackServerContext* ctx,
                                        const undriven::v1::PushActionRequest* req,
                                        undriven::v1::PushActionResponse* resp) override;
@@ -115,16 +122,15 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
                                               const undriven::v1::GetTokenCatalogueRequest* req,
                                               undriven::v1::TokenCatalogue* resp) override;
   grpc::ServerUnaryReactor* EncodeFrames(grpc::CallbackServerContext* ctx,
-                                         const undriven::v1::EncodeFramesRequest* req,
-                                         undriven::v1::EncodeFramesResponse* resp) override;
+                                         const grpc::ByteBuffer* in,
+                                         grpc::ByteBuffer* out) override;
   grpc::ServerUnaryReactor* CreateCrowd(grpc::CallbackServerContext* ctx,
-                                        const undriven::v1::CreateCrowdRequest* req,
-                                        undriven::v1::CreateCrowdResponse* resp) override;
+                                        const grpc::ByteBuffer* in, grpc::ByteBuffer* out) override;
   grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* SubscribeCrowd(
       grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeCrowdRequest* req) override;
   grpc::ServerUnaryReactor* PushCrowdTokens(grpc::CallbackServerContext* ctx,
-                                            const undriven::v1::PushCrowdTokensRequest* req,
-                                            undriven::v1::PushCrowdTokensResponse* resp) override;
+                                            const grpc::ByteBuffer* in,
+                                            grpc::ByteBuffer* out) override;
   grpc::ServerUnaryReactor* CloseCrowd(grpc::CallbackServerContext* ctx,
                                        const undriven::v1::CloseCrowdRequest* req,
                                        undriven::v1::CloseCrowdResponse* resp) override;
@@ -135,6 +141,26 @@ class MotionServiceImpl final : public undriven::v1::MotionService::CallbackServ
   // Who is calling (Unauthenticated without a valid key, when keys are on).
   absl::StatusOr<Principal> Authenticate(const grpc::CallbackServerContext* ctx) const;
   // For the reactors: the calls above, after authentication.
+  template <typename Req, typename Resp>
+  grpc::ServerUnaryReactor* RawUnary(
+      grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in, grpc::ByteBuffer* out,
+      size_t max_bytes, const char* method,
+      grpc::Status (MotionServiceImpl::*handler)(grpc::CallbackServerContext*, const Req*, Resp*));
+  grpc::Status DoCreateSession(grpc::CallbackServerContext* ctx,
+                               const undriven::v1::CreateSessionRequest* req,
+                               undriven::v1::CreateSessionResponse* resp);
+  grpc::Status DoPushTokens(grpc::CallbackServerContext* ctx,
+                            const undriven::v1::PushTokensRequest* req,
+                            undriven::v1::PushTokensResponse* resp);
+  grpc::Status DoEncodeFrames(grpc::CallbackServerContext* ctx,
+                              const undriven::v1::EncodeFramesRequest* req,
+                              undriven::v1::EncodeFramesResponse* resp);
+  grpc::Status DoCreateCrowd(grpc::CallbackServerContext* ctx,
+                             const undriven::v1::CreateCrowdRequest* req,
+                             undriven::v1::CreateCrowdResponse* resp);
+  grpc::Status DoPushCrowdTokens(grpc::CallbackServerContext* ctx,
+                                 const undriven::v1::PushCrowdTokensRequest* req,
+                                 undriven::v1::PushCrowdTokensResponse* resp);
   absl::StatusOr<std::shared_ptr<Session>> Create(const undriven::v1::CreateSessionRequest& req,
                                                   const Principal& who);
   // The session `id` if `who` owns it; NotFound otherwise (as if unknown).

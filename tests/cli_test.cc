@@ -196,7 +196,7 @@ TEST(Cli, FlagsThatDoNotApplyAreErrorsBeforeStreaming) {
   EXPECT_NE(r.output.find("--top_k applies to autoregressive tokens"), std::string::npos)
       << r.output;
   EXPECT_NE(r.output.find("topk_rc=2"), std::string::npos) << r.output;
-  // The shipped face's default is autoregressive: --draw means random tokens.
+  // The shipped face's default is the takes' tokens: --draw means random tokens.
   EXPECT_NE(r.output.find("uniform random tokens"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("draw_rc=0"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("--tokens plays the given tokens: use --mode=tokens"), std::string::npos)
@@ -208,6 +208,38 @@ TEST(Cli, FlagsThatDoNotApplyAreErrorsBeforeStreaming) {
       << r.output;
   // Nothing was streamed by a command that failed its checks.
   EXPECT_EQ(Count(r.output, "session "), 1u) << r.output;  // only --draw=uniform's
+}
+
+// Named control from the CLI: the shipped face's emotions listed, one
+// streamed and pushed by name, unknown names refused before any session.
+TEST(Cli, EmotionsAreListedPlayedAndAnUnknownOneIsRefused) {
+  const std::string script =
+      Server() + kCli + "labels; echo labels_rc=$?; " + kCli +
+      "stream --style=sad --seconds=1; echo sad_rc=$?; echo ===; " + kCli +
+      "stream --style=saad; echo bad_rc=$?; " + kCli +
+      "stream --mode=random --style=sad; echo mix_rc=$?; printf \"3 10\\nstyle happy "
+      "1\\nstyle bored\\n\" | " +
+      kCli + "drive; echo drive_rc=$?; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("emotions (--style) (4):"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("labels_rc=0"), std::string::npos) << r.output;
+  const auto [sad, rest] = FrameLinesAroundMark(r.output);
+  EXPECT_EQ(sad.size(), 30u) << r.output;
+  EXPECT_NE(r.output.find("the takes' tokens, style sad, "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("sad_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--style=saad: model face's emotions are angry, fearful, happy, sad"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("bad_rc=2"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--action / --style play takes of that label"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("mix_rc=2"), std::string::npos) << r.output;
+  // drive: the tokens, then the emotion for a second; the unknown one is
+  // reported and the session goes on.
+  EXPECT_NE(r.output.find("unknown style 'bored'"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
+  EXPECT_TRUE(AllToken(rest, 0, 10, 3)) << r.output;
+  EXPECT_GE(rest.size(), 40u) << r.output;
 }
 
 // Two servers on two ports: the admin (and metrics) ports follow --port, and

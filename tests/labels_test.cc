@@ -1,11 +1,12 @@
 // Named control's engine side: labels read from the data, the label library
 // in a checkpoint, clips tokens, and the recogniser the measurements use.
+#include "engine/data/labels.h"
+
 #include <set>
 
 #include "Eigen/Geometry"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/data/dataset.h"
-#include "engine/data/labels.h"
 #include "engine/metrics/recogniser.h"
 #include "engine/model/motion_model.h"
 #include "engine/tokens/label_library.h"
@@ -227,7 +228,8 @@ TEST(MotionModel, ClipsTokensTakeLabelsAndOtherSourcesDoNot) {
 }
 
 TEST(MotionModel, ATokenBridgeWalksBetweenTwoTokensDecodedFrames) {
-  std::shared_ptr<const MotionModel> m = *LoadMotionModel(testing_util::MakeTestModel(2, false, 64));
+  std::shared_ptr<const MotionModel> m =
+      *LoadMotionModel(testing_util::MakeTestModel(2, false, 64));
   const std::vector<std::pair<int, int>> b = m->TokenBridge(0, 63, 3, 4);
   EXPECT_LE(b.size(), 3u);
   for (const auto& [token, frames] : b) {

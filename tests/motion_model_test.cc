@@ -188,6 +188,15 @@ TEST(MotionModel, AMoreComplexSourceWinsOnlyByMoreThanTheSeedsDiffer) {
             K::kDataFrequency);
   EXPECT_EQ(ChooseDefaultSource({{K::kDataFrequency, 95, 96}, {K::kAutoregressive, 90, 91}}).kind,
             K::kAutoregressive);
+  // Clips tokens (the takes' own sequences) come first: the shipped body's
+  // measurement (RESULTS §11), uniform lower by noise, clips kept; clearly
+  // beaten, they give way.
+  c = ChooseDefaultSource({{K::kUniform, 184.65, 186.96},
+                           {K::kAutoregressive, 184.87, 186.00},
+                           {K::kClips, 185.53, 179.75}});
+  EXPECT_EQ(c.kind, K::kClips) << c.why;
+  c = ChooseDefaultSource({{K::kUniform, 150, 151}, {K::kClips, 185.5, 186}});
+  EXPECT_EQ(c.kind, K::kUniform) << c.why;
 }
 
 TEST(MotionModel, WithoutAPriorOnlyUniformTokens) {

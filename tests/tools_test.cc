@@ -586,6 +586,7 @@ TEST(Binaries, DriveFromAPipeInfoAndStreamAgainstTheShippedFace) {
   EXPECT_NE(r.output.find("step: exact, fp32, "), std::string::npos) << r.output;
   const std::string shown = source == "uniform"          ? "uniform random tokens"
                             : source == "data_frequency" ? "data-frequency random tokens"
+                            : source == "clips"          ? "the takes' tokens"
                                                          : "autoregressive tokens";
   EXPECT_NE(r.output.find(shown + ", seed "), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("; 30 frames"), std::string::npos) << r.output;

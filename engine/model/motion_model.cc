@@ -24,11 +24,16 @@ const char* TokenSourceKindName(TokenSourceKind kind) {
 }
 
 SourceChoice ChooseDefaultSource(const std::vector<SourceScore>& scores) {
-  // Simplest first: uniform, data-frequency, autoregressive (the enum's order).
+  // Clips first (the training takes' own token sequences: a tie keeps the
+  // body doing one real action at a time, RESULTS §11), then simplest
+  // first: uniform, data-frequency, autoregressive (the enum's order).
+  auto rank = [](TokenSourceKind k) {
+    return k == TokenSourceKind::kClips ? -1 : static_cast<int>(k);
+  };
   std::vector<const SourceScore*> order;
   for (const SourceScore& s : scores) order.push_back(&s);
-  std::stable_sort(order.begin(), order.end(), [](const SourceScore* a, const SourceScore* b) {
-    return static_cast<int>(a->kind) < static_cast<int>(b->kind);
+  std::stable_sort(order.begin(), order.end(), [&](const SourceScore* a, const SourceScore* b) {
+    return rank(a->kind) < rank(b->kind);
   });
   const SourceScore* best = order.front();
   std::vector<std::string> why;

@@ -83,7 +83,9 @@ struct SourceChoice {
   std::string why;  // one line for the trainer's log
 };
 // The default token source `undriven-train mode` records. Sources are taken
-// simplest first — uniform tokens (the paper's random high-level policy),
+// clips tokens first where the model has them (the takes' own sequences: the
+// body does one real action at a time), then simplest first — uniform tokens
+// (the paper's random high-level policy),
 // data-frequency, autoregressive (a prior plus a searched temperature and
 // token length) — and a later one replaces the choice so far only when its
 // mean is lower by more than the larger seed-to-seed spread of the two: a

@@ -72,6 +72,26 @@ class PackageTest(unittest.TestCase):
         self.assertTrue(starts and starts[0] <= 100, tokens)
         self.assertGreater(self.client.close_session(s.session_id), 0)
 
+    def test_a_face_plays_an_emotion_by_name(self):
+        labels = self.client.labels("face")
+        self.assertEqual(labels["actions"], {})
+        self.assertIn("sad", labels["styles"])
+        self.assertGreater(labels["styles"]["sad"], 0)
+        s = self.client.create(model="face", style="sad", unpaced=True, seed=4)
+        self.assertEqual(s.header.mode, undriven.v1.motion_pb2.MODE_AUTO_CLIPS)
+        self.assertEqual(len(list(self.client.subscribe(s.session_id, frames=30))), 30)
+        # Pushed by name: its frames, then the session's idle.
+        self.assertEqual(self.client.push_action(s.session_id, style="happy", seconds=2), 60)
+        with self.assertRaises(grpc.RpcError) as e:
+            self.client.push_action(s.session_id, style="bored")
+        self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("angry, fearful, happy, sad", e.exception.details())
+        self.client.close_session(s.session_id)
+        with self.assertRaises(grpc.RpcError) as e:
+            self.client.create(model="face", action="bow")
+        self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertIn("no action labels", e.exception.details())
+
     def test_unseeded_sessions_differ_and_tokens_play_from_the_first_frame(self):
         a = self.client.create(model="face", unpaced=True)
         b = self.client.create(model="face", unpaced=True)
