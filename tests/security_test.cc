@@ -419,6 +419,43 @@ TEST_F(SecureServer, BadNumbersAndHugeRequestsAreRefusedBeforeUse) {
             absl::StatusCode::kFailedPrecondition);
 }
 
+// Plaintext with keys: a large request is not parsed before its key is
+// checked, and one over its method's limit is not parsed at all.
+TEST_F(SecureServer, KeyAndSizeAreCheckedBeforeARequestIsParsed) {
+  Start({});
+  std::vector<std::pair<int, int>> huge(600000, {1, 1});  // 3.6 MB: under the transport's 4 MB
+  auto nobody = Client("");
+  EXPECT_EQ(nobody->PushTokens(std::string(32, 'a'), huge, false).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  auto wrong = Client("wrong-secret-0123456789");
+  EXPECT_EQ(wrong->PushTokens(std::string(32, 'a'), huge, false).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(server_->metrics().Rejected("unauthenticated").Value(), 2.0);
+  EXPECT_EQ(server_->metrics().Rejected("bad_tokens").Value(), 0.0)
+      << "an unauthenticated push was looked at";
+  // With a key: refused by its size, before parsing (a parsed one would be
+  // refused for its 600,000 segments, by ToSegments).
+  auto alice = Client(kAliceSecret);
+  absl::StatusOr<v1::CreateSessionResponse> s = alice->CreateSession(Tokens());
+  ASSERT_TRUE(s.ok()) << s.status();
+  absl::Status st = alice->PushTokens(s->session_id(), huge, false).status();
+  EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted) << st;
+  EXPECT_NE(st.message().find("a PushTokens request of "), std::string::npos) << st;
+  EXPECT_NE(st.message().find("bytes; the limit is 65536"), std::string::npos) << st;
+  EXPECT_EQ(server_->metrics().Rejected("request_too_large").Value(), 1.0);
+  // The largest push the limits allow still fits: 4096 segments of the
+  // largest tokens and lengths.
+  std::vector<std::pair<int, int>> most(4096, {7, 4});
+  absl::StatusOr<int64_t> q = alice->PushTokens(s->session_id(), most, true);
+  EXPECT_TRUE(q.ok()) << q.status();
+  // A CreateSession over its 1 MiB: refused by size.
+  v1::CreateSessionRequest big = Tokens();
+  for (int i = 0; i < 300000; ++i) big.add_initial_frames(0.3f);
+  absl::Status cs = alice->CreateSession(big).status();
+  EXPECT_EQ(cs.code(), absl::StatusCode::kResourceExhausted) << cs;
+  EXPECT_NE(cs.message().find("a CreateSession request of "), std::string::npos) << cs;
+}
+
 TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {
   Start({});
   const std::string carol = "carol-secret-0123456789";
