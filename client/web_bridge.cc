@@ -120,6 +120,17 @@ struct WebBridge::Page {
   std::string session_id;  // guarded by mu
   std::thread worker;
 
+  // The session the page drives; "" (and the page told so) before there is one.
+  std::string SessionId() {
+    std::string id;
+    {
+      std::lock_guard<std::mutex> l(mu);
+      id = session_id;
+    }
+    if (id.empty()) SendError("no session yet");
+    return id;
+  }
+
   // One message to the page; false once the page is gone.
   bool Send(const std::string& json) {
     mg_lock_connection(conn);
@@ -269,15 +280,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
       page->SendError(absl::StrCat("bad push '", text.substr(0, 80), "': push TOKEN FRAMES"));
       return 1;
     }
-    std::string id;
-    {
-      std::lock_guard<std::mutex> l(page->mu);
-      id = page->session_id;
-    }
-    if (id.empty()) {
-      page->SendError("no session yet");
-      return 1;
-    }
+    const std::string id = page->SessionId();
+    if (id.empty()) return 1;  // SessionId said so
     absl::StatusOr<int64_t> q = self->client_->PushTokens(id, {{token, frames}}, true);
     if (q.ok()) {
       page->Send(absl::StrCat("{\"type\":\"pushed\",\"queued\":", *q, "}"));
@@ -292,15 +296,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
                                    "': play ACTION|- STYLE|- SECONDS (0: once)"));
       return 1;
     }
-    std::string id;
-    {
-      std::lock_guard<std::mutex> l(page->mu);
-      id = page->session_id;
-    }
-    if (id.empty()) {
-      page->SendError("no session yet");
-      return 1;
-    }
+    const std::string id = page->SessionId();
+    if (id.empty()) return 1;  // SessionId said so
     absl::StatusOr<int64_t> n =
         self->client_->PushAction(id, w[1] == "-" ? "" : w[1], w[2] == "-" ? "" : w[2], seconds);
     if (n.ok()) {
