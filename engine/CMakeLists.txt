@@ -20,7 +20,7 @@ undriven_library(checkpoint
 
 undriven_library(vqvae
   SRCS vqvae/vqvae.cc vqvae/trainer.cc
-  DEPS undriven::nn undriven::data undriven::checkpoint absl::status absl::statusor)
+  DEPS undriven::nn undriven::data undriven::checkpoint undriven::util absl::status absl::statusor)
 
 undriven_library(metrics
   SRCS metrics/frechet.cc metrics/pca.cc metrics/kmeans.cc metrics/quality.cc

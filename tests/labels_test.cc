@@ -258,7 +258,7 @@ TEST(Recogniser, LearnsSeparableClassesFromWindowStatistics) {
   }
   std::vector<int> owner;
   const Eigen::MatrixXd x = SlidingWindowStats(seqs, 20, 10, &owner);
-  ASSERT_EQ(x.cols(), 4);
+  ASSERT_EQ(x.cols(), 6);
   std::vector<int> y;
   for (int o : owner) y.push_back(label[o]);
   const Recogniser r = Recogniser::Train(x, y, 3);

@@ -298,6 +298,36 @@ TEST_F(ToolsTest, PolicyThreadsDoNotChangeTheCheckpoint) {
   }
 }
 
+// The VQ-VAE likewise: its batch is cut into 8 fixed slices.
+TEST_F(ToolsTest, VqVaeThreadsDoNotChangeTheCheckpoint) {
+  std::vector<Checkpoint> got;
+  for (int threads = 1; threads <= 3; ++threads) {
+    Result r = RunCommand(tools_ + "/undriven-train vqvae --kind=face --data=" + dir_.File("data") +
+                          " --out=" + dir_.File("m" + std::to_string(threads)) +
+                          " --model=face --latent=4 --codebook=8 --hidden=16 --layers=1 "
+                          "--batch=64 --epochs=3 --threads=" +
+                          std::to_string(threads));
+    ASSERT_EQ(r.code, 0) << r.output;
+    EXPECT_NE(
+        r.output.find(" on " + std::to_string(threads) + (threads == 1 ? " thread," : " threads,")),
+        std::string::npos)
+        << r.output;
+    absl::StatusOr<LoadedCheckpoint> ck =
+        ReadLatestVersion(dir_.File("m" + std::to_string(threads)), "face");
+    ASSERT_TRUE(ck.ok()) << ck.status();
+    got.push_back(ck->checkpoint);
+  }
+  for (size_t i = 1; i < got.size(); ++i) {
+    ASSERT_EQ(got[i].tensors.size(), got[0].tensors.size());
+    for (const auto& [name, t] : got[0].tensors) {
+      const Eigen::MatrixXf& other = got[i].tensors.at(name);
+      ASSERT_EQ(other.size(), t.size()) << name;
+      EXPECT_EQ(std::memcmp(other.data(), t.data(), sizeof(float) * t.size()), 0)
+          << name << " differs with " << i + 1 << " threads";
+    }
+  }
+}
+
 // --select_fraction holds training takes out for model selection.
 TEST_F(ToolsTest, PolicySelectsOnHeldOutTrainingTakes) {
   ASSERT_EQ(RunCommand(Train("--epochs=2")).code, 0);

@@ -15,8 +15,13 @@ Eigen::VectorXd WindowStats(const Eigen::MatrixXd& frames, int start, int length
   const Eigen::VectorXd mean = w.rowwise().mean();
   const Eigen::VectorXd sd =
       ((w.colwise() - mean).array().square().rowwise().mean()).sqrt().matrix();
-  Eigen::VectorXd out(2 * frames.rows());
-  out << mean, sd;
+  // How fast each channel moves: the mean frame-to-frame change.
+  Eigen::VectorXd speed = Eigen::VectorXd::Zero(frames.rows());
+  if (length > 1) {
+    speed = (w.rightCols(length - 1) - w.leftCols(length - 1)).cwiseAbs().rowwise().mean();
+  }
+  Eigen::VectorXd out(3 * frames.rows());
+  out << mean, sd, speed;
   return out;
 }
 

@@ -1,6 +1,6 @@
 // Telling what a motion shows, to measure named control: a multinomial
-// logistic regression on window statistics (each channel's mean and
-// standard deviation over a window of frames), trained on real labelled
+// logistic regression on window statistics (each channel's mean, standard
+// deviation and speed over a window of frames), trained on real labelled
 // clips and asked what generated clips of a requested label look like. And
 // how restless a body is: the RMS angle of each joint's local rotation from
 // its mean over a window.
@@ -15,7 +15,8 @@
 
 namespace undriven {
 
-// Per channel: mean, then standard deviation, of frames [start, start + length).
+// Per channel: mean, standard deviation, then mean absolute frame-to-frame
+// change, of frames [start, start + length).
 Eigen::VectorXd WindowStats(const Eigen::MatrixXd& frames, int start, int length);
 
 // Windows of `length` frames every `hop` frames inside each sequence (a

@@ -112,13 +112,9 @@ void LabelledWindows(const std::vector<Eigen::MatrixXd>& seqs, const std::vector
   }
 }
 
-// The share of consecutive, non-overlapping windows of each sequence that
-// are recognised as the same label.
-double Consistency(const Recogniser& r, const std::vector<Eigen::MatrixXd>& seqs, int window) {
-  std::vector<int> owner;
-  const Eigen::MatrixXd x = SlidingWindowStats(seqs, window, window, &owner);
-  if (x.rows() == 0) return -1;
-  const std::vector<int> p = r.Predict(x);
+// The share of consecutive windows (hop window / 2) of the same sequence
+// recognised as the same label.
+double SameAsNext(const std::vector<int>& p, const std::vector<int>& owner) {
   double same = 0, pairs = 0;
   for (size_t i = 1; i < p.size(); ++i) {
     if (owner[i] != owner[i - 1]) continue;
@@ -126,6 +122,14 @@ double Consistency(const Recogniser& r, const std::vector<Eigen::MatrixXd>& seqs
     pairs += 1;
   }
   return pairs > 0 ? same / pairs : -1;
+}
+
+double Consistency(const Recogniser& r, const std::vector<Eigen::MatrixXd>& seqs, int window) {
+  std::vector<int> owner;
+  const Eigen::MatrixXd x = SlidingWindowStats(seqs, window, window / 2, &owner);
+  if (x.rows() == 0) return -1;
+  const std::vector<int> p = r.Predict(x);
+  return SameAsNext(p, owner);
 }
 
 Task MakeTask(bool action, const std::vector<MotionClip>& test,
@@ -153,6 +157,7 @@ Task MakeTask(bool action, const std::vector<MotionClip>& test,
   for (size_t i = 0; i < test.size(); ++i) fold_of[i] = static_cast<int>(rng.Below(folds));
   double hit = 0;
   std::vector<double> per_hit(C, 0), per_n(C, 0);
+  std::vector<int> cv(y.size(), -1);  // each window's prediction by the folds without its take
   for (int f = 0; f < folds; ++f) {
     std::vector<int> tr, te;
     for (size_t r = 0; r < y.size(); ++r) (fold_of[clip[r]] == f ? te : tr).push_back(r);
@@ -167,6 +172,7 @@ Task MakeTask(bool action, const std::vector<MotionClip>& test,
     const std::vector<int> p = Recogniser::Train(xtr, ytr, C).Predict(xte);
     for (size_t i = 0; i < te.size(); ++i) {
       const int truth = y[te[i]];
+      cv[te[i]] = p[i];
       hit += p[i] == truth;
       per_hit[truth] += p[i] == truth;
       per_n[truth] += 1;
@@ -174,7 +180,7 @@ Task MakeTask(bool action, const std::vector<MotionClip>& test,
   }
   t.real_accuracy = hit / std::max<size_t>(1, y.size());
   for (int c = 0; c < C; ++c) t.real_per_label.push_back(per_n[c] > 0 ? per_hit[c] / per_n[c] : -1);
-  t.real_consistency = Consistency(t.all, test_raw, window);
+  t.real_consistency = SameAsNext(cv, clip);
   return t;
 }
 
@@ -233,6 +239,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
         "generated clips of the label | ratio | FD-5 generated | SRandom-5 (label's "
         "training clips) | Div |\n|---|---|---|---|---|---|---|---|\n",
         what);
+    QualityEvaluator label_ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
     double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0;
     std::vector<int> known;
     for (size_t c = 0; c < task.names.size(); ++c) {
@@ -258,13 +265,16 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       double hit = 0;
       for (int v : p) hit += v == static_cast<int>(c);
       const double acc = p.empty() ? 0 : hit / p.size();
-      QualityEvaluator ev(ToDouble(ref), o.pca, o.clusters, o.max_clips, body, o.seed);
-      const QualityRow g = ev.Score(name, gen);
+      // In the space of all held-out takes (PCA and scales fitted on them),
+      // against the label's: a label's own near-constant channels (a wave's
+      // root speed) do not blow the distance up.
+      const std::vector<Eigen::MatrixXd> ref_raw = ToDouble(ref);
+      const QualityRow g = label_ev.Score(name, gen, &ref_raw);
       Rng rng(o.seed + 3);
       std::vector<Eigen::MatrixXd> srand;
       for (int s = 0; s < o.seqs; ++s)
         srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
-      const QualityRow sr = ev.Score("SRandom-5", srand);
+      const QualityRow sr = label_ev.Score("SRandom-5", srand, &ref_raw);
       std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
                   ref.size(), task.real_per_label[c], acc,
                   task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0, g.fd5, sr.fd5,

@@ -121,7 +121,7 @@ ABSL_FLAG(int, candidate, 0,
           "stop: one per machine or pod (deploy/k8s/train-candidates.yaml); the same command "
           "without --candidate, with --resume, then scores them and publishes the best");
 ABSL_FLAG(int, threads, 0,
-          "policy, all: threads a policy training step uses (0: every core; with `all --jobs=J`, "
+          "vqvae, policy, all: threads a training step uses (0: every core; with `all --jobs=J`, "
           "the cores / J). The result does not depend on it: the batch is cut into 8 shards "
           "whatever the thread count, summed in order");
 ABSL_FLAG(double, min_train_seconds, 100,
@@ -158,10 +158,10 @@ constexpr char kUsage[] =
 // The flags each stage reads (besides out, model, data, seed).
 const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
-      {"vqvae",
-       {"kind", "fps", "test_fraction", "split_seed", "epochs", "batch", "lr", "latent", "codebook",
-        "hidden", "layers", "beta", "resume", "max_frames", "head_from_body", "head_only", "folds",
-        "fold", "mirror"}},
+      {"vqvae", {"kind",      "fps",   "test_fraction", "split_seed", "epochs",
+                 "batch",     "lr",    "latent",        "codebook",   "hidden",
+                 "layers",    "beta",  "resume",        "max_frames", "head_from_body",
+                 "head_only", "folds", "fold",          "mirror",     "threads"}},
       {"policy",
        {"preset",          "trainer",     "w_real",   "w_corr",          "w_div",       "steps",
         "batch",           "unroll",      "lr",       "disc_lr",         "gp",          "clip",
@@ -261,6 +261,9 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.train.batch = absl::GetFlag(FLAGS_batch).value_or(256);
   o.train.lr = static_cast<float>(absl::GetFlag(FLAGS_lr).value_or(1e-3));
   o.train.seed = absl::GetFlag(FLAGS_seed);
+  const int threads = absl::GetFlag(FLAGS_threads);
+  if (threads < 0) return absl::InvalidArgumentError("--threads must be >= 0 (0: every core)");
+  o.train.threads = threads > 0 ? threads : ThreadPool::Cores();
   o.config.latent = absl::GetFlag(FLAGS_latent);
   o.config.codebook_size = absl::GetFlag(FLAGS_codebook);
   o.config.hidden = absl::GetFlag(FLAGS_hidden);
@@ -410,8 +413,10 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
   // One candidate per process has the machine's cores to itself.
   if (o.only_candidate > 0) o.jobs = 1;
   // Candidates side by side share the cores: no 2 x 2 threads on 2 cores.
-  if (specified.count("threads") == 0)
+  if (specified.count("threads") == 0) {
     o.policy.rollout.threads = std::max(1, ThreadPool::Cores() / o.jobs);
+    o.vqvae.train.threads = o.policy.rollout.threads;
+  }
   return o;
 }
 

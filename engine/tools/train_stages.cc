@@ -127,10 +127,11 @@ absl::Status TrainEpochs(const VqVaeStageOptions& o, const Eigen::MatrixXf& trai
     *last = trainer->RunEpoch(train);
     const double eta = SecondsSince(t0) / (e + 1 - first) * (o.epochs - e - 1);
     Say("epoch %d/%d loss %.4f recon %.4f commit %.4f codes %d/%d (%.0f%%) perplexity %.1f "
-        "reseeded %d | %.0f frames/s, %.1fs, eta %.0fs\n",
+        "reseeded %d | %.0f frames/s on %d thread%s, %.1fs, eta %.0fs\n",
         last->epoch, o.epochs, last->train_loss, last->recon_mse, last->commit_mse,
         last->codes_used, o.config.codebook_size, 100 * last->usage, last->perplexity,
-        last->reseeded, last->frames_per_second, last->seconds, eta);
+        last->reseeded, last->frames_per_second, o.train.threads, o.train.threads == 1 ? "" : "s",
+        last->seconds, eta);
     Checkpoint state = base;
     model->SaveTo(&state);
     trainer->SaveState(&state);

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <numeric>
+#include <utility>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -48,6 +49,7 @@ VqVaeTrainer::VqVaeTrainer(VqVae* model, const VqVaeTrainOptions& options)
   AdamOptions ao;
   ao.lr = options.lr;
   adam_ = std::make_unique<Adam>(model->Params(), ao);
+  pool_ = std::make_unique<ThreadPool>(std::max(1, options.threads));
   window_counts_ = Eigen::VectorXi::Zero(model->codebook_size());
 }
 
@@ -56,41 +58,72 @@ float VqVaeTrainer::Step(const Eigen::MatrixXf& x, Rng* rng) {
   const int B = static_cast<int>(x.cols());
   const int kappa = m.config().latent, d = m.config().dim, K = m.codebook_size();
   const float beta = m.config().beta;
-  for (Param* p : m.Params()) p->grad.setZero();
-  const Eigen::MatrixXf& z = m.encoder().Forward(x, &enc_cache_);
+  const int S = std::max(1, std::min(options_.shards, B));
+  if (static_cast<int>(shards_.size()) != S) {
+    shards_.clear();
+    for (int s = 0; s < S; ++s) shards_.push_back(std::make_unique<Shard>());
+  }
+  auto range = [&](int s) { return std::pair<int, int>(B * s / S, B * (s + 1) / S); };
+  // Encode every slice, then (first step only) seed the codebook from the
+  // whole batch's encodings.
+  pool_->ParallelFor(S, [&](int s) {
+    const auto [b0, b1] = range(s);
+    shards_[s]->z = m.encoder().Forward(x.middleCols(b0, b1 - b0), &shards_[s]->enc);
+  });
+  z_.resize(kappa, B);
+  for (int s = 0; s < S; ++s) z_.middleCols(range(s).first, shards_[s]->z.cols()) = shards_[s]->z;
   if (!codebook_initialised_) {
-    for (int k = 0; k < K; ++k) m.codebook().value.col(k) = z.col(rng->Below(B));
+    for (int k = 0; k < K; ++k) m.codebook().value.col(k) = z_.col(rng->Below(B));
     codebook_initialised_ = true;
   }
-  std::vector<int> tokens;
-  m.Quantize(z, &tokens);
-  Eigen::MatrixXf zq(kappa, B);
-  for (int b = 0; b < B; ++b) {
-    zq.col(b) = m.codebook().value.col(tokens[b]);
-    ++window_counts_[tokens[b]];
-  }
-  const Eigen::MatrixXf& xhat = m.decoder().Forward(zq, &dec_cache_);
   const float inv_rec = 1.0f / (static_cast<float>(d) * B);
   const float inv_lat = 1.0f / (static_cast<float>(kappa) * B);
-  Eigen::MatrixXf diff = xhat - x;
-  const float recon = diff.squaredNorm() * inv_rec;
-  Eigen::MatrixXf zdiff = z - zq;  // kappa x B
-  const float vq = zdiff.squaredNorm() * inv_lat;
-  Eigen::MatrixXf dzq = m.decoder().Backward(dec_cache_, 2.0f * inv_rec * diff);
-  // Straight-through: the decoder's gradient at z_q flows to z; plus the commitment term.
-  Eigen::MatrixXf dz = dzq + (2.0f * beta * inv_lat) * zdiff;
-  m.encoder().Backward(enc_cache_, dz, /*need_dx=*/false);
-  // Codebook term ||sg[z] - z_q||^2 pulls each used code towards its encodings.
-  for (int b = 0; b < B; ++b) m.codebook().grad.col(tokens[b]) -= (2.0f * inv_lat) * zdiff.col(b);
+  pool_->ParallelFor(S, [&](int s) {
+    Shard& sh = *shards_[s];
+    const auto [b0, b1] = range(s);
+    const int n = b1 - b0;
+    m.Quantize(sh.z, &sh.tokens);
+    Eigen::MatrixXf zq(kappa, n);
+    for (int b = 0; b < n; ++b) zq.col(b) = m.codebook().value.col(sh.tokens[b]);
+    const Eigen::MatrixXf& xhat = m.decoder().Forward(zq, &sh.dec);
+    const Eigen::MatrixXf diff = xhat - x.middleCols(b0, n);
+    sh.recon = diff.squaredNorm() * inv_rec;
+    const Eigen::MatrixXf zdiff = sh.z - zq;  // kappa x n
+    sh.vq = zdiff.squaredNorm() * inv_lat;
+    // Read only (const): each slice's gradients go to its own Grads.
+    const Mlp& enc = m.encoder();
+    const Mlp& dec = m.decoder();
+    dec.ZeroGrads(&sh.dec_grads);
+    enc.ZeroGrads(&sh.enc_grads);
+    const Eigen::MatrixXf dzq = dec.Backward(sh.dec, 2.0f * inv_rec * diff, &sh.dec_grads);
+    // Straight-through: the decoder's gradient at z_q flows to z; plus the commitment term.
+    const Eigen::MatrixXf dz = dzq + (2.0f * beta * inv_lat) * zdiff;
+    enc.Backward(sh.enc, dz, &sh.enc_grads, /*need_dx=*/false);
+    // Codebook term ||sg[z] - z_q||^2 pulls each used code towards its encodings.
+    sh.codebook_grad = Eigen::MatrixXf::Zero(kappa, K);
+    for (int b = 0; b < n; ++b)
+      sh.codebook_grad.col(sh.tokens[b]) -= (2.0f * inv_lat) * zdiff.col(b);
+  });
+  // Summed in slice order: the same for any number of threads.
+  for (Param* p : m.Params()) p->grad.setZero();
+  double recon = 0, vq = 0;
+  for (const std::unique_ptr<Shard>& sh : shards_) {
+    m.encoder().AddGrads(sh->enc_grads);
+    m.decoder().AddGrads(sh->dec_grads);
+    m.codebook().grad += sh->codebook_grad;
+    for (int t : sh->tokens) ++window_counts_[t];
+    recon += sh->recon;
+    vq += sh->vq;
+  }
   adam_->Step();
   if (++window_steps_ >= options_.reseed_window) ReseedUnused(rng);
-  return recon + vq * (1.0f + beta);
+  return static_cast<float>(recon + vq * (1.0f + beta));
 }
 
 void VqVaeTrainer::ReseedUnused(Rng* rng) {
   VqVae& m = *model_;
   // Encoder outputs of the last batch: where the data is now.
-  const Eigen::MatrixXf& z = enc_cache_.outputs.back();
+  const Eigen::MatrixXf& z = z_;
   for (int k = 0; k < m.codebook_size(); ++k) {
     if (window_counts_[k] != 0) continue;
     m.codebook().value.col(k) = z.col(rng->Below(z.cols()));

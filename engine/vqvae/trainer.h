@@ -10,7 +10,8 @@
 // Bailando do) so the codebook does not collapse.
 //
 // Determinism: the frame order of epoch e depends only on (seed, e), so a run
-// resumed from a checkpoint taken after epoch e reproduces the uninterrupted run.
+// resumed from a checkpoint taken after epoch e reproduces the uninterrupted
+// run; the thread count changes nothing (VqVaeTrainOptions::shards).
 #ifndef UNDRIVEN_ENGINE_VQVAE_TRAINER_H_
 #define UNDRIVEN_ENGINE_VQVAE_TRAINER_H_
 
@@ -19,6 +20,7 @@
 
 #include "Eigen/Core"
 #include "engine/nn/adam.h"
+#include "engine/util/thread_pool.h"
 #include "engine/vqvae/vqvae.h"
 
 namespace undriven {
@@ -28,6 +30,11 @@ struct VqVaeTrainOptions {
   float lr = 1e-3f;
   uint64_t seed = 1;
   int reseed_window = 50;  // steps
+  // Each step's batch is cut into `shards` fixed slices whose gradients are
+  // computed on `threads` threads and summed in slice order: the same seed
+  // trains the same model for any number of threads.
+  int threads = 1;
+  int shards = 8;
 };
 
 struct VqVaeEpochStats {
@@ -71,7 +78,17 @@ class VqVaeTrainer {
   Eigen::VectorXi window_counts_;
   int window_steps_ = 0;
   int reseeded_ = 0;
-  Mlp::Cache enc_cache_, dec_cache_;
+  // One slice of a step's batch: its forward caches, gradients and losses.
+  struct Shard {
+    Mlp::Cache enc, dec;
+    Mlp::Grads enc_grads, dec_grads;
+    Eigen::MatrixXf z, codebook_grad;
+    std::vector<int> tokens;
+    double recon = 0, vq = 0;
+  };
+  std::vector<std::unique_ptr<Shard>> shards_;
+  std::unique_ptr<ThreadPool> pool_;
+  Eigen::MatrixXf z_;  // the last batch's encoder outputs (latent x B), for re-seeding
 };
 
 }  // namespace undriven
