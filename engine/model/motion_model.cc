@@ -183,6 +183,12 @@ std::vector<std::pair<int, int>> MotionModel::TokenBridge(int from, int to, int 
   return out;
 }
 
+double MotionModel::TokenDistance(int a, int b) const {
+  const int K = static_cast<int>(token_frames_.cols());
+  if (a < 0 || b < 0 || a >= K || b >= K) return 0;
+  return (token_frames_.col(a) - token_frames_.col(b)).squaredNorm();
+}
+
 OutputStage MotionModel::MakeOutputStage(uint64_t seed) const {
   return OutputStage(output_stats_, kinematics_, spec_.fps, seed);
 }

@@ -178,6 +178,9 @@ class MotionModel {
   // pose instead of jumping at it. Empty when from == to or a token is out of
   // range.
   std::vector<std::pair<int, int>> TokenBridge(int from, int to, int steps, int frames) const;
+  // The squared distance between two tokens' decoded frames (normalised
+  // units); 0 for a token out of range.
+  double TokenDistance(int a, int b) const;
 
   // Running sessions may move from `other` to this model only if these match:
   // features, frame rate, codebook size and window.

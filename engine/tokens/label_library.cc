@@ -288,6 +288,26 @@ void ClipTokens::StartSegment() {
   token_ = token;
 }
 
+void ClipTokens::EnterNear(int token, double fraction,
+                           const std::function<double(int, int)>& distance) {
+  const auto& segs = lib_->sequences()[seq_].segments;
+  const int n = std::max(
+      1, std::min(static_cast<int>(segs.size()),
+                  static_cast<int>(std::ceil(fraction * static_cast<double>(segs.size())))));
+  int best = 0;
+  double best_d = distance(token, segs[0].first);
+  for (int i = 1; i < n; ++i) {
+    const double d = distance(token, segs[i].first);
+    if (d < best_d) {
+      best_d = d;
+      best = i;
+    }
+  }
+  seg_ = best;
+  carry_ = 0;
+  StartSegment();
+}
+
 int ClipTokens::Next() {
   if (finished_) return -1;
   if (left_ == 0) {

@@ -23,6 +23,7 @@
 #define UNDRIVEN_ENGINE_TOKENS_LABEL_LIBRARY_H_
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
@@ -130,6 +131,12 @@ class ClipTokens : public TokenSource {
   // the token it plays (before the first Next(): the first token).
   int current_sequence() const { return seq_; }
   int current_token() const { return token_; }
+  // Where to enter the take now playing: of its first `fraction` of
+  // segments, the first one whose token is nearest `token` by `distance`
+  // (a caller's measure between two tokens); playing goes on from there.
+  // What a pushed action does, so that it starts from where the character
+  // is rather than jumping to the take's first pose.
+  void EnterNear(int token, double fraction, const std::function<double(int, int)>& distance);
 
  private:
   void StartClip(bool anywhere);

@@ -26,16 +26,25 @@ namespace {
 class SwitchAt : public TokenSource {
  public:
   SwitchAt(const MotionModel& m, std::unique_ptr<TokenSource> first,
-           std::unique_ptr<ClipTokens> second, int at, int bridge)
-      : m_(m), first_(std::move(first)), second_(std::move(second)), at_(at), bridge_(bridge) {}
+           std::unique_ptr<ClipTokens> second, int at, int bridge, int bridge_frames, double entry)
+      : m_(m),
+        entry_(entry),
+        first_(std::move(first)),
+        second_(std::move(second)),
+        at_(at),
+        bridge_(bridge),
+        bridge_frames_(bridge_frames) {}
   int Next() override {
     if (t_ < at_ || done_) {
       ++t_;
       return last_ = first_->Next();
     }
+    if (t_ == at_ && entry_ > 0) {
+      second_->EnterNear(last_, entry_, [&](int a, int b) { return m_.TokenDistance(a, b); });
+    }
     if (t_++ == at_ && bridge_ > 0) {
       for (const auto& [token, frames] :
-           m_.TokenBridge(last_, second_->current_token(), bridge_, 4))
+           m_.TokenBridge(last_, second_->current_token(), bridge_, bridge_frames_))
         for (int f = 0; f < frames; ++f) way_in_.push_back(token);
     }
     if (way_in_pos_ < way_in_.size()) return way_in_[way_in_pos_++];
@@ -48,9 +57,10 @@ class SwitchAt : public TokenSource {
 
  private:
   const MotionModel& m_;
+  double entry_;
   std::unique_ptr<TokenSource> first_;
   std::unique_ptr<ClipTokens> second_;
-  int at_, bridge_, t_ = 0, last_ = 0;
+  int at_, bridge_, bridge_frames_, t_ = 0, last_ = 0;
   std::vector<int> way_in_;
   size_t way_in_pos_ = 0;
   bool done_ = false;
@@ -227,6 +237,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
 
   // Per task (action, style): real accuracy, then each label generated.
   for (bool action : {true, false}) {
+    if (o.jump_only) break;
     Task task = MakeTask(action, test, test_raw, o.window, o.seed);
     const char* what = action ? "action" : (body ? "style" : "emotion");
     if (task.names.size() < 2) {
@@ -358,61 +369,88 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
   const std::vector<std::string>& pushable =
       m.labels()->actions().empty() ? m.labels()->styles() : m.labels()->actions();
   const bool by_action = !m.labels()->actions().empty();
-  for (int bridge : {0, 3}) {
-    if (pushable.empty()) break;
-    const int at = 90, len = 200;
-    std::vector<double> normal, jumps;
-    for (size_t a = 0; a < pushable.size(); ++a) {
-      std::vector<Eigen::MatrixXd> gen = Generate(
-          m, starts, 2, len,
-          [&](int i) {
-            TokenSourceOptions idle;
-            idle.kind = TokenSourceKind::kClips;
-            idle.seed = o.seed * 7 + a * 3 + i;
-            ClipTokenOptions once;
-            once.once = true;
-            once.seed = o.seed * 11 + a * 5 + i;
-            absl::StatusOr<std::vector<int>> pool =
-                m.labels()->Select(by_action ? pushable[a] : "", by_action ? "" : pushable[a]);
-            return std::unique_ptr<TokenSource>(new SwitchAt(
-                m, *m.MakeTokenSource(idle),
-                std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at, bridge));
-          },
-          o.seed + 300 + a);
-      for (const Eigen::MatrixXd& g : gen) {
-        Eigen::MatrixXd z = g;
-        // In the model's normalised units, so that channels weigh alike.
-        for (Eigen::Index r = 0; r < z.rows(); ++r)
-          z.row(r) = (z.row(r).array() - m.norm().mean[r]) / m.norm().std[r];
-        for (int t = 1; t < z.cols(); ++t) {
-          const double d = (z.col(t) - z.col(t - 1)).norm();
-          if (t >= at && t < at + 5) {
-            if (t == at)
-              jumps.push_back(d);
-            else
-              jumps.back() = std::max(jumps.back(), d);
-          } else if (t < at) {
-            normal.push_back(d);
+  for (double entry : o.entries)
+    for (int bridge : o.bridges) {
+      if (pushable.empty()) break;
+      const int at = 90, len = 200;
+      std::vector<double> normal, jumps, first, idle_windows;
+      for (size_t a = 0; a < pushable.size(); ++a) {
+        std::vector<Eigen::MatrixXd> gen = Generate(
+            m, starts, 2, len,
+            [&](int i) {
+              TokenSourceOptions idle;
+              idle.kind = TokenSourceKind::kClips;
+              idle.seed = o.seed * 7 + a * 3 + i;
+              ClipTokenOptions once;
+              once.once = true;
+              once.seed = o.seed * 11 + a * 5 + i;
+              absl::StatusOr<std::vector<int>> pool =
+                  m.labels()->Select(by_action ? pushable[a] : "", by_action ? "" : pushable[a]);
+              return std::unique_ptr<TokenSource>(
+                  new SwitchAt(m, *m.MakeTokenSource(idle),
+                               std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at,
+                               bridge, o.bridge_frames, entry));
+            },
+            o.seed + 300 + a);
+        for (const Eigen::MatrixXd& g : gen) {
+          Eigen::MatrixXd z = g;
+          // In the model's normalised units, so that channels weigh alike.
+          for (Eigen::Index r = 0; r < z.rows(); ++r)
+            z.row(r) = (z.row(r).array() - m.norm().mean[r]) / m.norm().std[r];
+          // The way in and the take's first 5 frames, and idle windows as
+          // long before the push: a push is compared with the idle's own.
+          const int span = bridge * o.bridge_frames + 5;
+          for (int t = 1; t < z.cols(); ++t) {
+            const double d = (z.col(t) - z.col(t - 1)).norm();
+            if (t == at) first.push_back(d);
+            if (t >= at && t < at + span) {
+              if (t == at)
+                jumps.push_back(d);
+              else
+                jumps.back() = std::max(jumps.back(), d);
+            } else if (t < at) {
+              normal.push_back(d);
+              if ((t - 1) % span == 0 && t + span <= at)
+                idle_windows.push_back(d);
+              else if (t + span - 1 - ((t - 1) % span) < at && !idle_windows.empty())
+                idle_windows.back() = std::max(idle_windows.back(), d);
+            }
           }
         }
       }
+      std::sort(idle_windows.begin(), idle_windows.end());
+      const double window_p95 =
+          idle_windows.empty()
+              ? 0
+              : idle_windows[static_cast<size_t>(0.95 * (idle_windows.size() - 1))];
+      size_t first_over = 0, windows_over = 0;
+      std::sort(normal.begin(), normal.end());
+      std::sort(jumps.begin(), jumps.end());
+      const double p99 = normal[static_cast<size_t>(0.99 * (normal.size() - 1))];
+      const double p50 = normal[normal.size() / 2];
+      size_t over = 0;
+      for (double j : jumps) over += j > p99;
+      for (double j : first) first_over += j > p99;
+      for (double j : jumps) windows_over += j > window_p95;
+      std::printf(
+          "pushed %s, %s%s: the largest frame-to-frame change until 5 frames into the take, over "
+          "%zu pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
+          "(normalised units): max / p99 = %.2f, %zu of %zu pushes above the p99; the push's "
+          "first frame above the p99 in %zu of %zu; %zu of %zu above the 95th percentile of idle "
+          "windows as long (%.3f, %zu windows)\n\n",
+          by_action ? "actions" : "styles",
+          bridge > 0 ? absl::StrCat("entered through ", bridge, " bridge tokens of ",
+                                    o.bridge_frames, " frames")
+                           .c_str()
+                     : "straight in",
+          entry > 0 ? absl::StrFormat(", entered at the nearest of its first %.0f %% of segments",
+                                      100 * entry)
+                          .c_str()
+                    : "",
+          jumps.size(), jumps[jumps.size() / 2], jumps.back(), p50, p99, jumps.back() / p99, over,
+          jumps.size(), first_over, first.size(), windows_over, jumps.size(), window_p95,
+          idle_windows.size());
     }
-    std::sort(normal.begin(), normal.end());
-    std::sort(jumps.begin(), jumps.end());
-    const double p99 = normal[static_cast<size_t>(0.99 * (normal.size() - 1))];
-    const double p50 = normal[normal.size() / 2];
-    size_t over = 0;
-    for (double j : jumps) over += j > p99;
-    std::printf(
-        "pushed %s, %s: the largest frame-to-frame change in its first 5 frames, over "
-        "%zu pushes: median %.3f, max %.3f; idle frames' median %.3f, p99 %.3f "
-        "(normalised units): max / p99 = %.2f, %zu of %zu pushes above the p99\n\n",
-        by_action ? "actions" : "styles",
-        bridge > 0 ? absl::StrCat("entered through ", bridge, " bridge tokens").c_str()
-                   : "straight in",
-        jumps.size(), jumps[jumps.size() / 2], jumps.back(), p50, p99, jumps.back() / p99, over,
-        jumps.size());
-  }
   return absl::OkStatus();
 }
 

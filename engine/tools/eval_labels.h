@@ -13,6 +13,7 @@
 #define UNDRIVEN_ENGINE_TOOLS_EVAL_LABELS_H_
 
 #include <cstdint>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "engine/model/motion_model.h"
@@ -28,6 +29,14 @@ struct LabelReportOptions {
   int pca = 20, clusters = 100, max_clips = 20000;
   double jump = 0;  // clips tokens' jump probability
   uint64_t seed = 1;
+  bool jump_only = false;  // only the pushed-action part
+  // The pushed-action part: bridges of these many tokens (0: straight in),
+  // `bridge_frames` frames each.
+  std::vector<int> bridges = {0, 3};
+  int bridge_frames = 4;
+  // > 0: a pushed take is entered at its segment nearest the character's
+  // token among the first `entry_fraction` of its segments (ClipTokens::EnterNear).
+  std::vector<double> entries = {0};
 };
 
 absl::Status PrintLabelReport(const LabelReportOptions& options, const MotionModel& model,

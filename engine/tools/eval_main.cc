@@ -69,6 +69,13 @@ ABSL_FLAG(bool, labels, false,
           "emotion generated and recognised on held-out takes, the unlabelled default's joint "
           "spread and consistency, the jump at a pushed action");
 ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
+ABSL_FLAG(bool, jump_only, false, "--labels: only the jump at pushed actions");
+ABSL_FLAG(std::vector<std::string>, bridges, std::vector<std::string>({"0", "3"}),
+          "--labels: pushed actions entered through these many bridge tokens (0: straight in)");
+ABSL_FLAG(int, bridge_frames, 4, "--labels: frames per bridge token");
+ABSL_FLAG(std::vector<std::string>, entries, std::vector<std::string>({"0"}),
+          "--labels: pushed takes entered at their segment nearest the character's token among "
+          "this fraction of their first segments (0: at their start)");
 ABSL_FLAG(bool, breakdown, false,
           "also print where each row's distance comes from: PCA FD-5's mean and spread parts, "
           "and per feature group (body joint, root, face region) the FD of single frames (its "
@@ -523,6 +530,22 @@ absl::Status Run(EvalOptions o) {
     lo.clusters = o.clusters;
     lo.seed = o.seed;
     lo.jump = absl::GetFlag(FLAGS_jump);
+    lo.jump_only = absl::GetFlag(FLAGS_jump_only);
+    lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
+    lo.bridges.clear();
+    for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {
+      int n = 0;
+      if (!absl::SimpleAtoi(b, &n) || n < 0 || n > 16)
+        return absl::InvalidArgumentError("--bridges: token counts 0..16");
+      lo.bridges.push_back(n);
+    }
+    lo.entries.clear();
+    for (const std::string& e : absl::GetFlag(FLAGS_entries)) {
+      double f = 0;
+      if (!absl::SimpleAtod(e, &f) || !(f >= 0 && f <= 1))
+        return absl::InvalidArgumentError("--entries: fractions in [0, 1]");
+      lo.entries.push_back(f);
+    }
     return PrintLabelReport(lo, *base, *data);
   }
   Report report(o, data->dataset.spec, data->split);
