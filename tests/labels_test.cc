@@ -189,6 +189,24 @@ TEST(ClipTokens, PlaysATakesSegmentsAtItsSpeedThenAnother) {
   EXPECT_TRUE(once.finished());
 }
 
+TEST(ClipTokens, EnterNearStartsAtTheSegmentClosestToAToken) {
+  std::shared_ptr<const LabelLibrary> lib = TestLibrary();
+  ASSERT_NE(lib, nullptr);
+  ClipTokenOptions o;
+  o.speed_spread = 0;
+  o.once = true;
+  auto distance = [](int a, int b) { return static_cast<double>((a - b) * (a - b)); };
+  ClipTokens near(lib, {1}, o);  // wave/happy: 5 x 8, 6 x 8
+  near.EnterNear(6, 1.0, distance);
+  EXPECT_EQ(near.current_token(), 6);
+  for (int i = 0; i < 8; ++i) EXPECT_EQ(near.Next(), 6);
+  EXPECT_EQ(near.Next(), -1);
+  // Only the first half of the segments may be entered: the first one.
+  ClipTokens half(lib, {1}, o);
+  half.EnterNear(6, 0.5, distance);
+  EXPECT_EQ(half.current_token(), 5);
+}
+
 TEST(ClipTokens, JumpsStayInTheLabelsTakes) {
   std::shared_ptr<const LabelLibrary> lib = TestLibrary();
   ASSERT_NE(lib, nullptr);
