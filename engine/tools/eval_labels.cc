@@ -247,11 +247,12 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     std::printf("### %s (%zu labels in the held-out takes)\n\n", what, task.names.size());
     std::printf(
         "| %s | held-out clips | recogniser on real held-out clips (by take) | on "
-        "generated clips of the label | ratio | FD-5 generated | SRandom-5 (label's "
-        "training clips) | Div |\n|---|---|---|---|---|---|---|---|\n",
+        "generated clips of the label | ratio | the same tokens decoded (no policy) | FD-5 "
+        "generated | SRandom-5 (label's training clips) | Div |\n"
+        "|---|---|---|---|---|---|---|---|---|\n",
         what);
     QualityEvaluator label_ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
-    double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0;
+    double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0, dec_sum = 0;
     std::vector<int> known;
     for (size_t c = 0; c < task.names.size(); ++c) {
       const std::string& name = task.names[c];
@@ -259,7 +260,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       const std::vector<MotionClip> train = ClipsOf(data.split.train, action, name);
       if ((action ? m.labels()->FindAction(name) : m.labels()->FindStyle(name)) < 0 ||
           train.empty()) {
-        std::printf("| %s | %zu | %.2f | not in the training takes | | | | |\n", name.c_str(),
+        std::printf("| %s | %zu | %.2f | not in the training takes | | | | | |\n", name.c_str(),
                     ref.size(), task.real_per_label[c]);
         continue;
       }
@@ -286,10 +287,27 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       for (int s = 0; s < o.seqs; ++s)
         srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
       const QualityRow sr = label_ev.Score("SRandom-5", srand, &ref_raw);
-      std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
+      // The token space's ceiling: the label's clips tokens decoded by the
+      // VQ-VAE (what a policy that hit every token would show), recognised.
+      std::vector<Eigen::MatrixXd> decoded;
+      for (int i = 0; i < o.seqs; ++i) {
+        std::unique_ptr<TokenSource> src =
+            *clips_source(action ? name : "", action ? "" : name, false, o.seed * 1000 + c * 37 + i);
+        std::vector<int> tokens(o.length);
+        for (int& t : tokens) t = src->Next();
+        Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
+        m.norm().Denormalize(&x);
+        decoded.push_back(x.cast<double>());
+      }
+      const std::vector<int> pd =
+          task.all.Predict(SlidingWindowStats(decoded, o.window, o.window / 2, &owner));
+      double dhit = 0;
+      for (int v : pd) dhit += v == static_cast<int>(c);
+      std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
                   ref.size(), task.real_per_label[c], acc,
-                  task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0, g.fd5, sr.fd5,
-                  g.div);
+                  task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0,
+                  pd.empty() ? 0.0 : dhit / pd.size(), g.fd5, sr.fd5, g.div);
+      dec_sum += pd.empty() ? 0.0 : dhit / pd.size();
       gen_sum += acc;
       real_sum += task.real_per_label[c];
       fd_below += g.fd5 < sr.fd5;
@@ -297,11 +315,13 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
     }
     std::printf(
         "\n%s: recognised %.3f on generated clips (mean over %.0f labels) vs %.3f on real "
-        "held-out clips of the same labels (%.3f of all real windows) = %.2fx; FD-5 below the "
+        "held-out clips of the same labels (%.3f of all real windows) = %.2fx; their tokens "
+        "decoded without the policy %.3f; FD-5 below the "
         "label's SRandom-5 for %.0f of %.0f labels; real held-out consecutive windows "
         "recognised alike %.2f\n\n",
         what, gen_sum / std::max(1.0, n), n, real_sum / std::max(1.0, n), task.real_accuracy,
-        real_sum > 0 ? gen_sum / real_sum : 0.0, fd_below, n, task.real_consistency);
+        real_sum > 0 ? gen_sum / real_sum : 0.0, dec_sum / std::max(1.0, n), fd_below, n,
+        task.real_consistency);
     if (action != body) continue;  // the default, recognised by action (faces: emotion)
     // The default: what each unlabelled source makes, recognised.
     QualityEvaluator ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);

@@ -182,11 +182,14 @@ ws.onmessage = (ev) => {
       const sel = $(id);
       if (sel.options.length === 1) {
         for (const n of names) sel.add(new Option(n, n));
+        // The session's own label (?action= / ?style=) is what the menu starts on.
+        if (m[id] && names.includes(m[id])) sel.value = m[id];
       }
       sel.disabled = names.length === 0;
     }
     $('play').disabled = !(m.actions && m.actions.length) && !(m.styles && m.styles.length);
-    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode} · seed ${m.seed}`;
+    const named = [m.action, m.style].filter(Boolean).join(', ');
+    $('status').textContent = `${m.model} v${m.version} · ${m.kind} · ${m.fps} fps · ${m.codebook} tokens · ${m.mode}${named ? ' · ' + named : ''} · seed ${m.seed}`;
     $('status').title = `session ${m.session}; ?seed=${m.seed} repeats this motion`;
   } else if (m.type === 'frames') {
     const n = m.tokens.length;
