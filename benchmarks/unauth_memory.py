@@ -8,7 +8,8 @@ after. Run it on two server binaries in one go to compare them:
 
   /usr/bin/python3 benchmarks/unauth_memory.py build/server/undriven-server [OTHER_SERVER ...]
 
-Env: CALLS (200), SEGMENTS (650000), MODELS (models).
+Env: CALLS (200), SEGMENTS (650000), MODELS (models), FLAGS (more server flags,
+e.g. "--memory_quota_mb=64").
 """
 import concurrent.futures
 import os
@@ -53,7 +54,8 @@ def run(server):
         f.write("alice:" + "s" * 32 + "\n")
     port = free_port()
     proc = subprocess.Popen([server, f"--model_root={MODELS}", "--models=face", "--host=127.0.0.1",
-                             f"--port={port}", f"--api_keys_file={keys}"],
+                             f"--port={port}", f"--api_keys_file={keys}"]
+                            + os.environ.get("FLAGS", "").split(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         ch = grpc.insecure_channel(f"127.0.0.1:{port}",

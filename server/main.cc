@@ -71,7 +71,11 @@ ABSL_FLAG(double, max_connection_age_seconds, 0,
           "connections are closed after this long, their streams getting "
           "--max_connection_age_grace_seconds (0: no limit)");
 ABSL_FLAG(double, max_connection_age_grace_seconds, 30, "see --max_connection_age_seconds");
-ABSL_FLAG(int, memory_quota_mb, 2048, "memory gRPC may use for all calls together");
+ABSL_FLAG(int, memory_quota_mb, 2048,
+          "gRPC's resource quota for its transport buffers: above it gRPC reclaims and shrinks "
+          "its reads, it does not refuse calls or bound the server's memory (measured: RESULTS "
+          "§4.5); what bounds unauthenticated bytes in flight is connections x "
+          "--max_concurrent_streams x the 4 MiB message limit");
 ABSL_FLAG(double, quality_margin, 0.25,
           "a new version whose held-out score is worse than the serving one's by more than this "
           "(relative) is not served (AdminService.Reload with force serves it); < 0: no check");
