@@ -291,8 +291,8 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       // VQ-VAE (what a policy that hit every token would show), recognised.
       std::vector<Eigen::MatrixXd> decoded;
       for (int i = 0; i < o.seqs; ++i) {
-        std::unique_ptr<TokenSource> src =
-            *clips_source(action ? name : "", action ? "" : name, false, o.seed * 1000 + c * 37 + i);
+        std::unique_ptr<TokenSource> src = *clips_source(action ? name : "", action ? "" : name,
+                                                         false, o.seed * 1000 + c * 37 + i);
         std::vector<int> tokens(o.length);
         for (int& t : tokens) t = src->Next();
         Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);

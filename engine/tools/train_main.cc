@@ -99,8 +99,11 @@ ABSL_FLAG(double, value_lr, 1e-3, "policy --trainer=ppo: value net learning rate
 ABSL_FLAG(int, context, 4, "prior: segment tokens of history (1..64)");
 ABSL_FLAG(int, prior_hidden, 256, "prior: hidden units");
 ABSL_FLAG(int, prior_epochs, 30, "prior: training epochs");
-ABSL_FLAG(int, min_duration, 4,
-          "prior, labels: shorter token runs are merged into the previous segment");
+ABSL_FLAG(int, min_duration, 4, "prior: shorter token runs are merged into the previous segment");
+ABSL_FLAG(int, label_min_duration, 1,
+          "labels: shorter token runs of a take are merged into the previous segment (1: the "
+          "takes' tokens exactly; merging 4-frame flicker as the prior does loses fast motion: "
+          "RESULTS §11)");
 // head
 ABSL_FLAG(std::string, head_model, "",
           "head: the head-pose model to embed (a model.ckpt trained with --head_only)");
@@ -171,7 +174,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
-      {"labels", {"min_duration"}},
+      {"labels", {"label_min_duration"}},
       {"head", {"head_model", "head_tokens", "head_top_k", "publish"}},
       {"mode", {}},
       {"all",
@@ -200,6 +203,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "context",
         "prior_epochs",
         "min_duration",
+        "label_min_duration",
         "resume",
         "min_train_seconds",
         "select_fraction",
@@ -394,7 +398,8 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
   if (o.ppo_steps < 0) return absl::InvalidArgumentError("--ppo_steps must be >= 0");
   o.mode.common = common;
   o.labels.common = common;
-  o.labels.min_duration = o.prior.train.min_duration;
+  o.labels.min_duration = absl::GetFlag(FLAGS_label_min_duration);
+  if (o.labels.min_duration < 1) return absl::InvalidArgumentError("--label_min_duration >= 1");
   o.resume = absl::GetFlag(FLAGS_resume);
   const double min_s = absl::GetFlag(FLAGS_min_train_seconds);
   if (!(min_s >= 0)) return absl::InvalidArgumentError("--min_train_seconds must be >= 0");
@@ -436,7 +441,7 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
   if (stage == "labels") {
     return RunLabelsStage(
-        LabelsStageOptions{*std::move(common), absl::GetFlag(FLAGS_min_duration)});
+        LabelsStageOptions{*std::move(common), absl::GetFlag(FLAGS_label_min_duration)});
   }
   if (stage == "mode") return RunModeStage(ModeStageOptions{*std::move(common)});
   if (stage == "head") {

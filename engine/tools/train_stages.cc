@@ -450,6 +450,7 @@ absl::Status RunPriorStage(const PriorStageOptions& o) {
 }
 
 absl::Status RunLabelsStage(const LabelsStageOptions& o) {
+  if (o.min_duration < 1) return absl::InvalidArgumentError("--label_min_duration must be >= 1");
   absl::StatusOr<Base> base = LoadBase(o.common);
   if (!base.ok()) return base.status();
   Checkpoint ckpt = base->loaded.checkpoint;

@@ -83,10 +83,11 @@ absl::Status RunOutputStage(const OutputStageOptions& options);
 // Adds the training takes' token sequences and labels (tokens/label_library.h:
 // what clips tokens, actions and styles play) to the newest version and
 // publishes it. Runs shorter than `min_duration` frames are merged into the
-// segment before, as the prior does.
+// segment before (1: the takes' tokens exactly, the default: merging 4-frame
+// flicker as the prior does loses fast motion, RESULTS §11).
 struct LabelsStageOptions {
   StageCommon common;
-  int min_duration = 4;
+  int min_duration = 1;
 };
 absl::Status RunLabelsStage(const LabelsStageOptions& options);
 
