@@ -389,6 +389,9 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
   const std::vector<std::string>& pushable =
       m.labels()->actions().empty() ? m.labels()->styles() : m.labels()->actions();
   const bool by_action = !m.labels()->actions().empty();
+  std::vector<float> stds(m.norm().std.data(), m.norm().std.data() + m.norm().std.size());
+  std::nth_element(stds.begin(), stds.begin() + stds.size() / 2, stds.end());
+  const float std_floor = 0.1f * stds[stds.size() / 2];
   for (double entry : o.entries)
     for (int bridge : o.bridges) {
       if (pushable.empty()) break;
@@ -414,9 +417,12 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             o.seed + 300 + a);
         for (const Eigen::MatrixXd& g : gen) {
           Eigen::MatrixXd z = g;
-          // In the model's normalised units, so that channels weigh alike.
+          // In the model's normalised units, so that channels weigh alike;
+          // a near-constant channel (a knee's twist) counts at a tenth of
+          // the median channel's spread, so that its 0.003 does not read
+          // as a jump of 100.
           for (Eigen::Index r = 0; r < z.rows(); ++r)
-            z.row(r) = (z.row(r).array() - m.norm().mean[r]) / m.norm().std[r];
+            z.row(r) = (z.row(r).array() - m.norm().mean[r]) / std::max(m.norm().std[r], std_floor);
           // The way in and the take's first 5 frames, and idle windows as
           // long before the push: a push is compared with the idle's own.
           const int span = bridge * o.bridge_frames + 5;
