@@ -10,14 +10,22 @@
 
 namespace undriven {
 
-VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames) {
+VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames, ThreadPool* pool) {
   VqVaeEpochStats s;
   const int K = model.codebook_size();
-  std::vector<int64_t> counts(K, 0);
-  double sq = 0, commit = 0;
   const int64_t n = frames.cols();
   constexpr int kChunk = 4096;
-  for (int64_t start = 0; start < n; start += kChunk) {
+  const int chunks = static_cast<int>((n + kChunk - 1) / kChunk);
+  // Each chunk's counts and sums on its own, added in chunk order.
+  struct Part {
+    std::vector<int64_t> counts;
+    double sq = 0, commit = 0;
+  };
+  std::vector<Part> parts(chunks);
+  auto run = [&](int c) {
+    Part& p = parts[c];
+    p.counts.assign(K, 0);
+    const int64_t start = static_cast<int64_t>(c) * kChunk;
     const int len = static_cast<int>(std::min<int64_t>(kChunk, n - start));
     auto x = frames.middleCols(start, len);
     Eigen::MatrixXf z = model.Encode(x);
@@ -25,10 +33,22 @@ VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames)
     std::vector<float> dist;
     model.Quantize(z, &tokens, &dist);
     for (int b = 0; b < len; ++b) {
-      ++counts[tokens[b]];
-      commit += dist[b];
-      sq += (model.code_frames().col(tokens[b]) - x.col(b)).squaredNorm();
+      ++p.counts[tokens[b]];
+      p.commit += dist[b];
+      p.sq += (model.code_frames().col(tokens[b]) - x.col(b)).squaredNorm();
     }
+  };
+  if (pool != nullptr) {
+    pool->ParallelFor(chunks, run);
+  } else {
+    for (int c = 0; c < chunks; ++c) run(c);
+  }
+  std::vector<int64_t> counts(K, 0);
+  double sq = 0, commit = 0;
+  for (const Part& p : parts) {
+    for (int k = 0; k < K; ++k) counts[k] += p.counts[k];
+    sq += p.sq;
+    commit += p.commit;
   }
   double h = 0;
   for (int64_t c : counts) {
@@ -160,7 +180,7 @@ VqVaeEpochStats VqVaeTrainer::RunEpoch(const Eigen::MatrixXf& frames) {
   if (window_steps_ >= options_.reseed_window / 4 && steps > 0) ReseedUnused(&rng);
   model_->RefreshCodeFrames();
   ++epoch_;
-  VqVaeEpochStats s = EvaluateVqVae(*model_, frames);
+  VqVaeEpochStats s = EvaluateVqVae(*model_, frames, pool_.get());
   s.epoch = epoch_;
   s.train_loss = loss_sum / std::max(1, steps);
   s.reseeded = reseeded_;

@@ -50,8 +50,10 @@ struct VqVaeEpochStats {
   double frames_per_second = 0;
 };
 
-// Token statistics of frames under a model: usage, perplexity, reconstruction.
-VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames);
+// Token statistics of frames under a model: usage, perplexity, reconstruction;
+// with a pool, its chunks of frames on the pool's threads (the same numbers).
+VqVaeEpochStats EvaluateVqVae(const VqVae& model, const Eigen::MatrixXf& frames,
+                              ThreadPool* pool = nullptr);
 
 class VqVaeTrainer {
  public:
