@@ -260,6 +260,17 @@ TEST_F(ToolsTest, PolicyStageRecordsAndComparesItsHeldOutScore) {
   EXPECT_EQ(ck->checkpoint.config.at("eval.base.version"), "2");
 }
 
+// Every tensor of `b` (trained on `threads` threads) byte for byte as `a`'s.
+void ExpectSameTensorBytes(const Checkpoint& a, const Checkpoint& b, int threads) {
+  ASSERT_EQ(b.tensors.size(), a.tensors.size());
+  for (const auto& [name, t] : a.tensors) {
+    const Eigen::MatrixXf& other = b.tensors.at(name);
+    ASSERT_EQ(other.size(), t.size()) << name;
+    EXPECT_EQ(std::memcmp(other.data(), t.data(), sizeof(float) * t.size()), 0)
+        << name << " differs with " << threads << " threads";
+  }
+}
+
 // --threads: the same seed publishes the same policy checkpoint for 1, 2 and
 // 3 threads, byte for byte but for the recorded timings.
 TEST_F(ToolsTest, PolicyThreadsDoNotChangeTheCheckpoint) {
@@ -281,13 +292,7 @@ TEST_F(ToolsTest, PolicyThreadsDoNotChangeTheCheckpoint) {
     got.push_back(ck->checkpoint);
   }
   for (size_t i = 1; i < got.size(); ++i) {
-    ASSERT_EQ(got[i].tensors.size(), got[0].tensors.size());
-    for (const auto& [name, t] : got[0].tensors) {
-      const Eigen::MatrixXf& other = got[i].tensors.at(name);
-      ASSERT_EQ(other.size(), t.size()) << name;
-      EXPECT_EQ(std::memcmp(other.data(), t.data(), sizeof(float) * t.size()), 0)
-          << name << " differs with " << i + 1 << " threads";
-    }
+    ExpectSameTensorBytes(got[0], got[i], static_cast<int>(i) + 1);
     for (const auto& [key, value] : got[0].config) {
       // Timings, and the command lines' own flags.
       if (absl::EndsWith(key, ".seconds") || absl::EndsWith(key, ".flag.publish") ||
@@ -317,15 +322,8 @@ TEST_F(ToolsTest, VqVaeThreadsDoNotChangeTheCheckpoint) {
     ASSERT_TRUE(ck.ok()) << ck.status();
     got.push_back(ck->checkpoint);
   }
-  for (size_t i = 1; i < got.size(); ++i) {
-    ASSERT_EQ(got[i].tensors.size(), got[0].tensors.size());
-    for (const auto& [name, t] : got[0].tensors) {
-      const Eigen::MatrixXf& other = got[i].tensors.at(name);
-      ASSERT_EQ(other.size(), t.size()) << name;
-      EXPECT_EQ(std::memcmp(other.data(), t.data(), sizeof(float) * t.size()), 0)
-          << name << " differs with " << i + 1 << " threads";
-    }
-  }
+  for (size_t i = 1; i < got.size(); ++i)
+    ExpectSameTensorBytes(got[0], got[i], static_cast<int>(i) + 1);
 }
 
 // --select_fraction holds training takes out for model selection.
