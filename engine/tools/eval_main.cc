@@ -64,6 +64,9 @@ ABSL_FLAG(int, window_rank, 0,
           "the policies' low-rank window (undriven-server --window_rank; 0: the exact step)");
 ABSL_FLAG(int, hidden_rank, 0,
           "the policies' low-rank hidden layer (undriven-server --hidden_rank; 0: exact)");
+ABSL_FLAG(std::vector<std::string>, sources, {},
+          "only these token sources' rows (uniform, data_frequency, autoregressive, clips; "
+          "empty: every source the model supports)");
 ABSL_FLAG(bool, labels, false,
           "with --model: the named-control report instead (eval_labels.h): each action / style / "
           "emotion generated and recognised on held-out takes, the unlabelled default's joint "
@@ -103,6 +106,7 @@ struct EvalOptions {
   int seqs = 8, length = 2000, pca = 20, clusters = 100, max_clips = 20000, clip = 20;
   int long_frames = 20000, long_seqs = 4;
   bool breakdown = false;
+  std::vector<TokenSourceKind> sources;  // empty: all the model supports
   uint64_t seed = 1;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   LowLevelPolicy::LowRank low_rank = {};
@@ -142,6 +146,12 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.long_frames = absl::GetFlag(FLAGS_long);
   o.long_seqs = absl::GetFlag(FLAGS_long_seqs);
   o.breakdown = absl::GetFlag(FLAGS_breakdown);
+  for (const std::string& name : absl::GetFlag(FLAGS_sources)) {
+    if (name.empty()) continue;
+    absl::StatusOr<TokenSourceKind> k = ParseTokenSourceKind(name);
+    if (!k.ok()) return absl::InvalidArgumentError(absl::StrCat("--sources: ", k.status().message()));
+    o.sources.push_back(*k);
+  }
   o.figures = absl::GetFlag(FLAGS_figures);
   o.figure_feature = absl::GetFlag(FLAGS_figure_feature);
   const std::string weights = absl::GetFlag(FLAGS_weights);
@@ -348,6 +358,16 @@ void Report::PrintBreakdown() const {
   }
 }
 
+// The sources whose rows the report makes: --sources, else every one `m` supports.
+std::vector<TokenSourceKind> Sources(const EvalOptions& o, const MotionModel& m) {
+  std::vector<TokenSourceKind> out;
+  for (TokenSourceKind k : m.SupportedTokenSources()) {
+    if (o.sources.empty() || std::find(o.sources.begin(), o.sources.end(), k) != o.sources.end())
+      out.push_back(k);
+  }
+  return out;
+}
+
 // The token source of sequence i under `kind` (the seeds of every report so
 // far); autoregressive tokens as a session gets them by default (the model's
 // recorded top-k and temperature).
@@ -405,7 +425,7 @@ void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, const Split& split
     recon.push_back(y.cast<double>());
   }
   report->AddFixedRow("VQ-VAE reconstruction of the training clips", recon);
-  for (TokenSourceKind kind : m.SupportedTokenSources()) {
+  for (TokenSourceKind kind : Sources(o, m)) {
     double hits = 0, total = 0;
     Generator gen = [&](int n, int len) {
       std::vector<Eigen::MatrixXf> xs;
@@ -435,7 +455,7 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
   std::vector<MotionClip> starts = split.test;
   for (auto& c : starts) m.norm().Normalize(&c.frames);
   const int K = m.codebook_size();
-  for (TokenSourceKind kind : m.SupportedTokenSources()) {
+  for (TokenSourceKind kind : Sources(o, m)) {
     double hit = 0;
     // `stage`: through the output stage, as streamed; else the bare policy.
     auto generator = [&](bool stage) -> Generator {
