@@ -149,7 +149,8 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   for (const std::string& name : absl::GetFlag(FLAGS_sources)) {
     if (name.empty()) continue;
     absl::StatusOr<TokenSourceKind> k = ParseTokenSourceKind(name);
-    if (!k.ok()) return absl::InvalidArgumentError(absl::StrCat("--sources: ", k.status().message()));
+    if (!k.ok())
+      return absl::InvalidArgumentError(absl::StrCat("--sources: ", k.status().message()));
     o.sources.push_back(*k);
   }
   o.figures = absl::GetFlag(FLAGS_figures);
