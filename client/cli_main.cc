@@ -69,7 +69,8 @@ ABSL_FLAG(std::string, tls_key, "", "mTLS: PEM key of --tls_cert");
 ABSL_FLAG(std::string, model, "", "model name (empty: the server's default model)");
 ABSL_FLAG(std::string, mode, "default",
           "stream: default (the model's best source, measured by the trainer; `undriven info` "
-          "shows it), random, ar (the token prior) or tokens (--tokens, then the default)");
+          "shows it), random, ar (the token prior), clips (the training takes' own tokens, "
+          "one take at a time) or tokens (--tokens, then the default)");
 ABSL_FLAG(double, seconds, 5,
           "stream: seconds of motion to receive; push --action: how long it plays (not given: "
           "once through one take)");
