@@ -1,15 +1,19 @@
 // undriven: command-line client for the motion service.
 //
-//   undriven info    [--server=localhost:50051] [--model=NAME]
-//   undriven stream  [--mode=default|random|ar|tokens] [--draw=default|uniform|data_frequency]
-//   [--seconds=5] [--fps=0] [--seed=1] [--unpaced]
-//                    [--frames_per_message=1] [--tokens="3:20,7:40"]
-//                    [--format=terminal|csv|bvh|livelink] [--out=FILE]
-//   undriven push    --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
-//   undriven drive   (reads "token frames" lines from stdin)
-//   undriven reload  [--model=NAME]
-//   undriven web     [--port=8080] [--web_host=127.0.0.1] [--web_root=build/web]
-//   undriven crowd   [--count=100] [--seconds=5] [--quantize] [--format=summary|csv --out=F]
+//   undriven info     [--server=localhost:50051] [--model=NAME]
+//   undriven stream   [--mode=default|random|ar|clips|tokens] [--action=A] [--style=S]
+//                     [--draw=default|uniform|data_frequency] [--seconds=5] [--fps=0]
+//                     [--seed=0] [--unpaced] [--frames_per_message=1] [--tokens="3:20,7:40"]
+//                     [--format=terminal|csv|bvh|livelink] [--out=FILE]
+//   undriven push     --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
+//                     or --session=ID --action=A [--style=S] [--seconds=S]
+//   undriven drive    (reads "token frames" / "action NAME [s]" lines from stdin)
+//   undriven labels   [--model=NAME]
+//   undriven livelink --to=HOST:PORT [--subject=NAME]
+//   undriven vmc      --to=HOST:PORT [--listen=PORT]
+//   undriven web      [--port=8080] [--web_host=127.0.0.1] [--web_root=build/web]
+//   undriven tokens | encode --file=F | reload [--model=NAME] | health [--model=NAME]
+//   undriven crowd    [--count=100] [--seconds=5] [--quantize] [--format=summary|csv --out=F]
 //
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or

@@ -6,8 +6,9 @@
 //   auto s = c.CreateSession(req);
 //   c.Subscribe(s->session_id(), on_header, [&](const FrameChunk& ch) { ...; return keep_going; });
 //
-// Unary calls carry a deadline. Thread-compatible: one MotionClient may be
-// used from several threads (gRPC stubs are thread-safe).
+// Unary calls carry a deadline. Thread-safe: one MotionClient may be used
+// from several threads at once (its gRPC stubs are, and it keeps no other
+// mutable state).
 #ifndef UNDRIVEN_CLIENT_CLIENT_H_
 #define UNDRIVEN_CLIENT_CLIENT_H_
 

@@ -144,7 +144,8 @@ class MotionEngine {
   // Fills due_ with the sessions to step now (paced ones taken off the queue
   // into held_, unpaced ones with room).
   void CollectDue(absl::Time now);
-  // The next token of every due session; sorts due_ by the version it steps with.
+  // The next token of every due session; then due_ grouped by the version
+  // each steps with (in first-seen order, moved only when versions interleave).
   void ChooseTokens();
   // One batched step for due_[start, end) (one model version); delivers the frames.
   void StepBatch(size_t start, size_t end, absl::Time now);

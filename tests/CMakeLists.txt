@@ -44,6 +44,7 @@ target_compile_definitions(cli_test PRIVATE
   UNDRIVEN_SERVER_BIN="$<TARGET_FILE:undriven-server>" UNDRIVEN_CLI_BIN="$<TARGET_FILE:undriven>")
 undriven_test(shared_data_test SRCS shared_data_test.cc DEPS undriven::data)
 undriven_test(server_engine_test SRCS server_engine_test.cc DEPS undriven::server_core)
+undriven_test(model_manager_test SRCS model_manager_test.cc DEPS undriven::server_core)
 undriven_test(crowd_test SRCS crowd_test.cc DEPS undriven::server_core undriven::client)
 undriven_test(crowd_alloc_test SRCS crowd_alloc_test.cc DEPS undriven::server_core)
 undriven_test(resume_test SRCS resume_test.cc DEPS undriven::client)
@@ -86,6 +87,7 @@ undriven_python_test(Deploy.ManifestsDockerfileDashboardCheckOut deploy/check_de
 undriven_python_test(PythonPackage.StreamPushDrive python/package_test.py 90
   ${SERVER_BIN} ${MODELS} ${CMAKE_BINARY_DIR}/python)
 undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::baselines undriven::tokens undriven::vqvae)
+undriven_test(tokens_test SRCS tokens_test.cc DEPS undriven::tokens)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
 undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)

@@ -138,7 +138,7 @@ class LowLevelPolicy {
   // [window, noise] (its token part in a per-token table); empty without a
   // net. With low rank Step runs StepNetworks() instead.
   const Mlp& serving_net() const { return serving_.net(); }
-  // The kernel Step runs: kEigen or kAvx512.
+  // The kernel Step runs: kEigen, kAvx512 or kAvx2 (kAuto resolved).
   PackedMlp::Kernel kernel() const { return serving_.kernel(); }
   // The precision of Step's weights: kFp32, or kBf16 where asked for and run.
   PackedMlp::Precision precision() const { return serving_.precision(); }
