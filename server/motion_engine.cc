@@ -352,20 +352,15 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
         so.mode = c->mode;
         so.mode_from_model = false;
       }
-      if (c->has_labels) {
+      if (!c->action.empty() || !c->style.empty()) {
         so.action = c->action;
         so.style = c->style;
-        // A labelled character plays takes of its label (as a session).
-        if (so.mode == SessionMode::kRandom || so.mode == SessionMode::kAutoregressive) {
-          if (c->has_mode) {
-            return reject("bad_crowd", absl::InvalidArgumentError(absl::StrCat(
-                                           "character ", i,
-                                           ": an action / style plays takes of it (clips or "
-                                           "tokens mode), not random or autoregressive tokens")));
-          }
-          so.mode = SessionMode::kClips;
+        // A labelled character plays takes of its label, as a session does.
+        if (absl::Status st = PlayLabelsFromTakes(&so, c->has_mode, /*fallback_given=*/false);
+            !st.ok()) {
+          return reject("bad_crowd",
+                        absl::Status(st.code(), absl::StrCat("character ", i, ": ", st.message())));
         }
-        if (so.mode == SessionMode::kTokens) so.fallback = SessionMode::kClips;
       }
       // The character's own settings are checked as a session's would be.
       SessionOptions check = so;

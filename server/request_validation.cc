@@ -162,22 +162,8 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   if (absl::Status s = CheckLabel(req.style(), "style", limits); !s.ok()) return s;
   o.action = req.action();
   o.style = req.style();
-  if (!o.action.empty() || !o.style.empty()) {
-    // A label is played from the takes that show it.
-    if (o.mode_from_model) {
-      o.mode = SessionMode::kClips;
-      o.mode_from_model = false;
-    }
-    if (o.mode == SessionMode::kRandom || o.mode == SessionMode::kAutoregressive) {
-      return absl::InvalidArgumentError(
-          "action / style: a label plays takes of it (MODE_AUTO_CLIPS, or MODE_TOKENS falling "
-          "back to them), not random or autoregressive tokens");
-    }
-    if (o.fallback_from_model) {
-      o.fallback = SessionMode::kClips;
-      o.fallback_from_model = false;
-    }
-  }
+  if (absl::Status s = PlayLabelsFromTakes(&o, !o.mode_from_model, !o.fallback_from_model); !s.ok())
+    return s;
   if (req.initial_tokens_size() > 0) {
     if (o.mode != SessionMode::kTokens) {
       return absl::InvalidArgumentError(
@@ -263,7 +249,6 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
     co.has_mode = c.mode() != undriven::v1::MODE_UNSPECIFIED;
     if (absl::Status s = CheckLabel(c.action(), "action", limits); !s.ok()) return bad(s);
     if (absl::Status s = CheckLabel(c.style(), "style", limits); !s.ok()) return bad(s);
-    co.has_labels = !c.action().empty() || !c.style().empty();
     co.action = c.action();
     co.style = c.style();
     co.mode = *mode;

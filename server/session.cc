@@ -96,8 +96,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   MakeAutoSource(auto_mode, first_token);
   {
     absl::MutexLock l(&mu_);
-    labels_ = m.labels();
-    labels_model_ = model_->model;
+    push_model_ = model_->model;
   }
   idle_since_ = now;
   model_version_ = model_->version;
@@ -195,24 +194,25 @@ absl::StatusOr<int64_t> Session::PushAction(const std::string& action, const std
                                             int64_t frames) {
   absl::MutexLock l(&mu_);
   if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
-  if (!labels_) {
+  const std::shared_ptr<const LabelLibrary>& labels = push_model_->labels();
+  if (!labels) {
     return absl::FailedPreconditionError(
         absl::StrCat("model ", header_.model_name(),
                      " has no labels to play; add them with 'undriven-train labels'"));
   }
-  absl::StatusOr<std::vector<int>> pool = labels_->Select(action, style);
+  absl::StatusOr<std::vector<int>> pool = labels->Select(action, style);
   if (!pool.ok()) return pool.status();
   ClipTokenOptions c;
   c.once = frames <= 0;
   c.seed = options_.seed * 0x2545F4914F6CDD1Dull + ++actions_pushed_;
-  action_ = std::make_unique<ClipTokens>(labels_, *std::move(pool), c);
+  action_ = std::make_unique<ClipTokens>(labels, *std::move(pool), c);
   action_left_ = frames > 0 ? frames : -1;
   // In through a few tokens between where the character is and where the
-  // take starts: the policy walks in (RESULTS §11: the jump without it).
-  const std::vector<std::pair<int, int>> bridge = labels_model_->TokenBridge(
+  // take starts: no push's first frame leaves the idle's p99 (RESULTS §11.4).
+  const std::vector<std::pair<int, int>> bridge = push_model_->TokenBridge(
       last_token_, action_->current_token(), kBridgeTokens, kBridgeTokenFrames);
   bridge_.assign(bridge.begin(), bridge.end());
-  return frames > 0 ? frames : labels_->sequences()[action_->current_sequence()].frames;
+  return frames > 0 ? frames : labels->sequences()[action_->current_sequence()].frames;
 }
 
 void Session::Close(const absl::Status& status) {
@@ -351,9 +351,9 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }
   // Labels go on in the new version's takes of them.
-  labels_model_ = to->model;
-  if (m.labels() != labels_) {
-    labels_ = m.labels();
+  const bool labels_changed = m.labels() != push_model_->labels();
+  push_model_ = to->model;
+  if (labels_changed) {
     const SessionMode auto_mode =
         options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
     if (auto_mode == SessionMode::kClips) MakeAutoSource(SessionMode::kClips, last_token_);

@@ -186,11 +186,10 @@ class Session {
 
   mutable absl::Mutex mu_;
   ScriptedTokens scripted_ ABSL_GUARDED_BY(mu_);
-  // The model version's labels (follows model_), and a pushed action
-  // playing over whatever else makes the tokens, with its frames left (-1:
-  // until its take ends).
-  std::shared_ptr<const LabelLibrary> labels_ ABSL_GUARDED_BY(mu_);
-  std::shared_ptr<const MotionModel> labels_model_ ABSL_GUARDED_BY(mu_);
+  // model_'s model for pushes from other threads (its labels, its token
+  // bridges), and a pushed action playing over whatever else makes the
+  // tokens, with its frames left (-1: until its take ends).
+  std::shared_ptr<const MotionModel> push_model_ ABSL_GUARDED_BY(mu_);
   std::unique_ptr<ClipTokens> action_ ABSL_GUARDED_BY(mu_);
   std::deque<std::pair<int, int>> bridge_ ABSL_GUARDED_BY(mu_);  // into action_'s first token
   int64_t action_left_ ABSL_GUARDED_BY(mu_) = 0;

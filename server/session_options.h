@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "Eigen/Core"
+#include "absl/status/status.h"
 
 namespace undriven {
 
@@ -51,6 +52,26 @@ struct SessionOptions {
   bool crowd_member = false;
 };
 
+// A session (or character) with an action or style plays takes of it: a
+// mode it did not choose becomes clips, a token session's fallback it did
+// not choose likewise; random or autoregressive tokens chosen with a label
+// are InvalidArgument. Nothing changes without a label.
+inline absl::Status PlayLabelsFromTakes(SessionOptions* o, bool mode_given, bool fallback_given) {
+  if (o->action.empty() && o->style.empty()) return absl::OkStatus();
+  const bool random_or_ar =
+      o->mode == SessionMode::kRandom || o->mode == SessionMode::kAutoregressive;
+  if (random_or_ar && mode_given) {
+    return absl::InvalidArgumentError(
+        "action / style: a label plays takes of it (MODE_AUTO_CLIPS, or MODE_TOKENS falling back "
+        "to them), not random or autoregressive tokens");
+  }
+  if (!mode_given && o->mode != SessionMode::kTokens) o->mode = SessionMode::kClips;
+  if (!fallback_given) o->fallback = SessionMode::kClips;
+  o->mode_from_model = false;
+  o->fallback_from_model = false;
+  return absl::OkStatus();
+}
+
 // One character's own settings (validated); unset ones take the crowd's.
 struct CrowdCharacterOptions {
   int index = 0;
@@ -59,8 +80,7 @@ struct CrowdCharacterOptions {
   SessionMode mode = SessionMode::kRandom;
   Eigen::MatrixXf initial_frames;  // d x k raw, oldest first
   uint64_t first_sequence = 0;
-  bool has_labels = false;  // action / style set for this character
-  std::string action, style;
+  std::string action, style;  // empty: the crowd's
 };
 
 struct CrowdOptions {

@@ -186,12 +186,10 @@ TEST_F(CrowdEngineTest, EachCharacterPlaysItsOwnLabel) {
   o.defaults.style = "tired";  // the crowd's: bow/tired (1, 2) and wave/tired (7)
   CrowdCharacterOptions bow;
   bow.index = 0;
-  bow.has_labels = true;
   bow.action = "bow";
   bow.style = "tired";
   CrowdCharacterOptions happy;
   happy.index = 1;
-  happy.has_labels = true;
   happy.style = "happy";
   o.characters = {bow, happy};
   auto crowd = MakeCrowd(o);
@@ -206,7 +204,6 @@ TEST_F(CrowdEngineTest, EachCharacterPlaysItsOwnLabel) {
   // An unknown label on one character is refused naming it.
   CrowdCharacterOptions kick;
   kick.index = 2;
-  kick.has_labels = true;
   kick.action = "kick";
   o.characters = {kick};
   absl::StatusOr<std::shared_ptr<Crowd>> bad = engine_->CreateCrowd(o);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <set>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -232,24 +233,19 @@ absl::StatusOr<std::vector<int>> LabelLibrary::Select(absl::string_view action,
         styles_.empty() ? "none (its data has no style labels)" : absl::StrJoin(styles_, ", ")));
   }
   std::vector<int> pool;
-  std::vector<std::string> styles_of_action;
   for (size_t i = 0; i < sequences_.size(); ++i) {
     const Sequence& q = sequences_[i];
-    if (a >= 0 && q.action != a) continue;
-    if (q.style >= 0 && (styles_of_action.empty() || styles_of_action.back() != styles_[q.style]))
-      styles_of_action.push_back(styles_[q.style]);
-    if (s >= 0 && q.style != s) continue;
-    pool.push_back(static_cast<int>(i));
+    if ((a < 0 || q.action == a) && (s < 0 || q.style == s)) pool.push_back(static_cast<int>(i));
   }
-  if (pool.empty()) {
-    std::sort(styles_of_action.begin(), styles_of_action.end());
-    styles_of_action.erase(std::unique(styles_of_action.begin(), styles_of_action.end()),
-                           styles_of_action.end());
-    return absl::InvalidArgumentError(absl::StrCat(
-        "no take shows ", action, " in style ", style, "; ", action, " comes in: ",
-        styles_of_action.empty() ? "no style" : absl::StrJoin(styles_of_action, ", ")));
+  if (!pool.empty()) return pool;
+  // Both names are known but no take has the pair: say which styles it has.
+  std::set<std::string> styles_of_action;
+  for (const Sequence& q : sequences_) {
+    if (q.action == a && q.style >= 0) styles_of_action.insert(styles_[q.style]);
   }
-  return pool;
+  return absl::InvalidArgumentError(
+      absl::StrCat("no take shows ", action, " in style ", style, "; ", action, " comes in: ",
+                   styles_of_action.empty() ? "no style" : absl::StrJoin(styles_of_action, ", ")));
 }
 
 ClipTokens::ClipTokens(std::shared_ptr<const LabelLibrary> library, std::vector<int> pool,
