@@ -8,7 +8,10 @@ after. Run it on two server binaries in one go to compare them:
 
   /usr/bin/python3 benchmarks/unauth_memory.py build/server/undriven-server [OTHER_SERVER ...]
 
-Env: CALLS (200), SEGMENTS (650000), MODELS (models), FLAGS (more server flags,
+Then times ENCODES (10) EncodeFrames of 3.6 MB with the key (what the receive
+window costs a caller who has one).
+
+Env: CALLS (200), SEGMENTS (650000), CONNS (connections, 1), METHOD (PushTokens), MODELS (models), FLAGS (more server flags,
 e.g. "--memory_quota_mb=64").
 """
 import concurrent.futures
@@ -22,10 +25,15 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "client", "python"))
 import grpc  # noqa: E402
-from undriven.v1 import motion_pb2, motion_pb2_grpc  # noqa: E402
+from undriven.v1 import motion_pb2  # noqa: E402
 
 CALLS = int(os.environ.get("CALLS", "200"))
 SEGMENTS = int(os.environ.get("SEGMENTS", "650000"))
+CONNS = int(os.environ.get("CONNS", "1"))
+ENCODES = int(os.environ.get("ENCODES", "10"))
+# The method the bytes are sent to (a PushTokensRequest parses as any of
+# them: its other fields are unknown ones).
+METHOD = os.environ.get("METHOD", "PushTokens")
 MODELS = os.environ.get("MODELS", os.path.join(HERE, "..", "models"))
 
 
@@ -37,6 +45,13 @@ def mem_kb(pid):
                 k, v = line.split(":")
                 out[k] = int(v.split()[0])
     return out
+
+
+def received_bytes(port):
+    """TCP payload bytes the server's open connections on `port` have received (ss)."""
+    out = subprocess.run(["ss", "-tinH", "state", "established", f"( sport = :{port} )"],
+                         capture_output=True, text=True).stdout
+    return sum(int(w.split(":")[1]) for w in out.split() if w.startswith("bytes_received:"))
 
 
 def free_port():
@@ -58,21 +73,30 @@ def run(server):
                             + os.environ.get("FLAGS", "").split(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        ch = grpc.insecure_channel(f"127.0.0.1:{port}",
-                                   options=[("grpc.max_send_message_length", 64 << 20)])
-        grpc.channel_ready_future(ch).result(timeout=30)
+        # CONNS connections (a channel each; "grpc.use_local_subchannel_pool"
+        # keeps them from sharing one), the calls spread over them.
+        chans = [grpc.insecure_channel(f"127.0.0.1:{port}",
+                                       options=[("grpc.max_send_message_length", 64 << 20),
+                                                ("grpc.use_local_subchannel_pool", 1)])
+                 for _ in range(CONNS)]
+        for ch in chans:
+            grpc.channel_ready_future(ch).result(timeout=30)
         time.sleep(1)
         before = mem_kb(proc.pid)
-        stub = motion_pb2_grpc.MotionServiceStub(ch)
+        read_before = received_bytes(port)
+        # Serialised once: the calls go out as fast as the transport takes them.
         req = motion_pb2.PushTokensRequest(
             session_id="a" * 32,
-            segments=[motion_pb2.TokenSegment(token=1, frames=1)] * SEGMENTS)
-        size = req.ByteSize()
+            segments=[motion_pb2.TokenSegment(token=1, frames=1)] * SEGMENTS).SerializeToString()
+        size = len(req)
+        pushes = [ch.unary_unary(f"/undriven.v1.MotionService/{METHOD}",
+                                 request_serializer=lambda b: b, response_deserializer=lambda b: b)
+                  for ch in chans]
         codes = {}
 
-        def one(_):
+        def one(i):
             try:
-                stub.PushTokens(req, timeout=60)
+                pushes[i % CONNS](req, timeout=60)
                 return "OK"
             except grpc.RpcError as e:
                 return e.code().name
@@ -84,9 +108,29 @@ def run(server):
         secs = time.time() - t0
         time.sleep(2)
         after = mem_kb(proc.pid)
-        print(f"{server}: {CALLS} x PushTokens of {size / 1e6:.2f} MB without a key in {secs:.1f} s "
+        read = received_bytes(port) - read_before
+        # What the window costs a caller with a key: large requests it sends.
+        info = chans[0].unary_unary("/undriven.v1.MotionService/GetModelInfo",
+                                    request_serializer=motion_pb2.GetModelInfoRequest.SerializeToString,
+                                    response_deserializer=motion_pb2.ModelInfo.FromString)
+        key = [("authorization", "Bearer " + "s" * 32)]
+        dim = info(motion_pb2.GetModelInfoRequest(), metadata=key, timeout=30).dim
+        frames = (3_600_000 // 4) // dim
+        enc_req = motion_pb2.EncodeFramesRequest(values=[0.1] * (frames * dim)).SerializeToString()
+        encode = chans[0].unary_unary("/undriven.v1.MotionService/EncodeFrames",
+                                      request_serializer=lambda b: b,
+                                      response_deserializer=lambda b: b)
+        encode(enc_req, metadata=key, timeout=60)  # warm
+        t1 = time.time()
+        for _ in range(ENCODES):
+            encode(enc_req, metadata=key, timeout=60)
+        enc_ms = (time.time() - t1) / ENCODES * 1e3
+        print(f"{server}: {CALLS} x {METHOD} of {size / 1e6:.2f} MB without a key over {CONNS} "
+              f"connection(s) in {secs:.1f} s "
               f"-> {codes}; server RSS {before['VmRSS'] / 1024:.0f} MB before, peak "
-              f"{after['VmHWM'] / 1024:.0f} MB, {after['VmRSS'] / 1024:.0f} MB after")
+              f"{after['VmHWM'] / 1024:.0f} MB, {after['VmRSS'] / 1024:.0f} MB after; its connections "
+              f"received {read / 1e6:.0f} MB of the {CALLS * size / 1e6:.0f} MB asked to send; with the key "
+              f"an EncodeFrames of {len(enc_req) / 1e6:.2f} MB ({frames} frames) took {enc_ms:.1f} ms")
     finally:
         proc.terminate()
         proc.wait(timeout=30)

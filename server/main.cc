@@ -71,11 +71,15 @@ ABSL_FLAG(double, max_connection_age_seconds, 0,
           "connections are closed after this long, their streams getting "
           "--max_connection_age_grace_seconds (0: no limit)");
 ABSL_FLAG(double, max_connection_age_grace_seconds, 30, "see --max_connection_age_seconds");
+ABSL_FLAG(int, receive_window_kb, 256,
+          "bytes (KiB) a client may send on a call before the server reads them (a fixed HTTP/2 "
+          "window; 0: gRPC's adaptive one): bounds what a call refused at its start, without a "
+          "key, has in flight");
 ABSL_FLAG(int, memory_quota_mb, 2048,
           "gRPC's resource quota for its transport buffers: above it gRPC reclaims and shrinks "
           "its reads, it does not refuse calls or bound the server's memory (measured: RESULTS "
-          "§4.5); what bounds unauthenticated bytes in flight is connections x "
-          "--max_concurrent_streams x the 4 MiB message limit");
+          "§4.5); what bounds a keyless caller's bytes is HTTP/2's initial window per call "
+          "(calls are refused before their message is read; --receive_window_kb, §4.6)");
 ABSL_FLAG(double, quality_margin, 0.25,
           "a new version whose held-out score is worse than the serving one's by more than this "
           "(relative) is not served (AdminService.Reload with force serves it); < 0: no check");
@@ -176,6 +180,11 @@ absl::Status SecurityFromFlags(ServerCommand* c) {
     return absl::InvalidArgumentError("--max_concurrent_streams >= 1 and --memory_quota_mb >= 16");
   }
   so.memory_quota_bytes = int64_t{quota} << 20;
+  const int window = absl::GetFlag(FLAGS_receive_window_kb);
+  if (window < 0 || window > (1 << 20)) {
+    return absl::InvalidArgumentError("--receive_window_kb must be in [0, 1048576]");
+  }
+  so.receive_window_bytes = window << 10;
   c->metrics_host = absl::GetFlag(FLAGS_metrics_host);
   return absl::OkStatus();
 }

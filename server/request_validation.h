@@ -37,7 +37,10 @@ struct RequestLimits {
   // Request bytes per RPC, checked before a request is parsed: a PushTokens
   // (max_push_segments segments of at most 14 bytes, and its session id), a
   // CreateSession (its initial frames and tokens), and the large ones
-  // (EncodeFrames, crowds), which the server's receive limit bounds.
+  // (EncodeFrames, crowds), which the server's receive limit bounds; every
+  // other request (ids, names, a few numbers: Subscribe, PushAction,
+  // CloseSession, GetModelInfo, GetTokenCatalogue, CloseCrowd).
+  size_t max_small_request_bytes = 4 << 10;
   size_t max_push_bytes = 64 << 10;
   size_t max_create_bytes = 1 << 20;
   size_t max_large_request_bytes = 4 << 20;

@@ -31,7 +31,8 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
   // The large requests are bounded by what the transport receives at all.
   service.limits.max_large_request_bytes = static_cast<size_t>(options_.max_receive_message_bytes);
   motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(),
-                                                clock_, auth_.get(), std::move(service));
+                                                clock_, auth_.get(), service);
+  key_first_ = std::make_unique<KeyFirstService>(motion_.get(), service.limits);
   admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/false);
   trusted_admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/true);
 }
@@ -122,6 +123,12 @@ void SetTransportLimits(const ServerOptions& o, grpc::ServerBuilder* b) {
   quota.Resize(static_cast<size_t>(o.memory_quota_bytes));
   b->SetResourceQuota(quota);
   b->AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, o.max_concurrent_streams);
+  if (o.receive_window_bytes > 0) {
+    // A fixed window: a keyless caller's message is refused before it is
+    // read (KeyFirstService), and what it may send meanwhile is this much.
+    b->AddChannelArgument(GRPC_ARG_HTTP2_BDP_PROBE, 0);
+    b->AddChannelArgument(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, o.receive_window_bytes);
+  }
   // gRPC binds with SO_REUSEPORT by default: a second server on a port in use
   // would start and silently take half of its connections.
   b->AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
@@ -218,6 +225,7 @@ absl::StatusOr<int> UndrivenServer::Start() {
   int port = 0;
   builder.AddListeningPort(options_.address, *creds, &port);
   builder.RegisterService(motion_.get());
+  builder.RegisterCallbackGenericService(key_first_.get());
   builder.RegisterService(admin_.get());
   SetTransportLimits(options_, &builder);
   server_ = builder.BuildAndStart();

@@ -64,6 +64,11 @@ struct ServerOptions {
   absl::Duration max_connection_age = absl::ZeroDuration();
   absl::Duration max_connection_age_grace = absl::Seconds(30);
   int64_t memory_quota_bytes = int64_t{2} << 30;
+  // Bytes a client may send on a call before the server has read them (the
+  // HTTP/2 stream window, fixed; 0: gRPC's own, grown with the measured
+  // bandwidth-delay product). A call refused at its start (no key) costs at
+  // most this much of its message in flight.
+  int receive_window_bytes = 256 << 10;
 };
 
 class UndrivenServer {
@@ -103,6 +108,7 @@ class UndrivenServer {
   std::unique_ptr<ModelManager> models_;
   std::unique_ptr<MotionEngine> engine_;
   std::unique_ptr<MotionServiceImpl> motion_;
+  std::unique_ptr<KeyFirstService> key_first_;  // motion_'s calls but Drive
   std::unique_ptr<AdminServiceImpl> admin_, trusted_admin_;
   std::unique_ptr<Authenticator> auth_;
   std::unique_ptr<grpc::Server> server_, admin_server_;

@@ -23,6 +23,32 @@ namespace {
 // (Session or Crowd), which the engine holds when it tells the sink frames
 // are ready. Subclasses say how to attach, what the header is, what the
 // next message is, and when a finished write should wake the engine.
+// The one request message of a key-first call (KeyFirstService), after the
+// key: `ok` false (the client sent none) is INVALID_ARGUMENT, a message over
+// the method's limit RESOURCE_EXHAUSTED before it is parsed, one that does
+// not parse INVALID_ARGUMENT.
+template <typename Req>
+grpc::Status ParseRequest(const MotionServiceImpl& service, const KeyFirstService::Method& m,
+                          bool ok, grpc::ByteBuffer* in, Req* req) {
+  if (!ok) {
+    service.Reject("bad_request");
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("a ", m.name, " call without a request message"));
+  }
+  if (in->Length() > m.max_bytes) {
+    service.Reject("request_too_large");
+    return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                        absl::StrCat("a ", m.name, " request of ", in->Length(),
+                                     " bytes; the limit is ", m.max_bytes));
+  }
+  if (!grpc::SerializationTraits<Req>::Deserialize(in, req).ok()) {
+    service.Reject("bad_request");
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("a ", m.name, " request that does not parse"));
+  }
+  return grpc::Status::OK;
+}
+
 template <typename Reactor, typename Entity, typename Msg>
 class EntityStream : public Reactor {
  protected:
@@ -67,7 +93,7 @@ class EntityStream : public Reactor {
     msg_.Clear();
     SetHeader(&msg_);
     Count();
-    this->StartWrite(&msg_);
+    StartWriteMsg();
   }
 
   // The entity, from callbacks that may run on any thread (OnCancel can
@@ -130,7 +156,25 @@ class EntityStream : public Reactor {
   void StartWriteLocked() {
     in_flight_ = true;
     Count();
-    this->StartWrite(&msg_);
+    StartWriteMsg();
+  }
+
+  // Writes msg_: as it is, or for a generic reactor (KeyFirstService's)
+  // serialised into wire_ (one write in flight: wire_ is free).
+  void StartWriteMsg() {
+    if constexpr (std::is_same_v<Reactor, grpc::ServerGenericBidiReactor>) {
+      bool own = false;
+      wire_.Clear();
+      if (grpc::Status st = grpc::SerializationTraits<Msg>::Serialize(msg_, &wire_, &own);
+          !st.ok()) {
+        finished_ = true;
+        this->Finish(st);
+        return;
+      }
+      this->StartWrite(&wire_);
+    } else {
+      this->StartWrite(&msg_);
+    }
   }
 
   void FinishLocked(const grpc::Status& s) {
@@ -149,6 +193,7 @@ class EntityStream : public Reactor {
   absl::Mutex stream_mu_;  // guards the pointer entity_ (set once, by Begin)
   std::shared_ptr<Entity> entity_;
   Msg msg_;
+  grpc::ByteBuffer wire_;  // msg_ serialised, for a generic reactor
   bool in_flight_ = false, status_sent_ = false, finished_ = false;
   bool watching_ = false;  // the final-write watch is set
 };
@@ -209,17 +254,29 @@ class FrameStream : public EntityStream<Reactor, Session, FrameStreamMessage>, p
   bool room_made_ = false;  // frames were taken from a full outbox
 };
 
-class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStreamMessage>> {
+// Subscribe, served key first (KeyFirstService): the key at call start, then
+// the request is read and the session streamed.
+class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
  public:
-  SubscribeReactor(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
-                   const undriven::v1::SubscribeRequest& req)
-      : FrameStream(service, ctx) {
-    absl::StatusOr<Principal> who = service->Authenticate(ctx);
-    absl::StatusOr<std::shared_ptr<Session>> s =
-        who.ok() ? service->FindOwned(req.session_id(), *who) : who.status();
-    if (!s.ok()) {
-      Finish(ToGrpc(s.status()));
+  SubscribeReactor(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
+                   const KeyFirstService::Method* method)
+      : FrameStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
+    if (!who_.ok()) {
       finished_ = true;
+      Finish(ToGrpc(who_.status()));
+      return;
+    }
+    StartRead(&in_);
+  }
+  void OnReadDone(bool ok) override {
+    undriven::v1::SubscribeRequest req;
+    grpc::Status st = ParseRequest(*service_, *method_, ok, &in_, &req);
+    absl::StatusOr<std::shared_ptr<Session>> s =
+        st.ok() ? service_->FindOwned(req.session_id(), *who_)
+                : absl::Status(static_cast<absl::StatusCode>(st.error_code()), st.error_message());
+    if (!s.ok()) {
+      finished_ = true;
+      Finish(ToGrpc(s.status()));
       return;
     }
     Begin(*std::move(s));
@@ -228,6 +285,11 @@ class SubscribeReactor : public FrameStream<grpc::ServerWriteReactor<FrameStream
     if (std::shared_ptr<Session> s = session()) s->Detach(this, service_->clock()->Now());
     delete this;
   }
+
+ private:
+  const KeyFirstService::Method* const method_;
+  const absl::StatusOr<Principal> who_;
+  grpc::ByteBuffer in_;
 };
 
 class DriveReactor
@@ -329,16 +391,29 @@ absl::Status CheckCharacterSet(const undriven::v1::SubscribeCrowdRequest& req, i
 
 // Sends a crowd's ticks: the header, CrowdFrames as the engine commits
 // ticks, then a StreamStatus.
-class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>,
-                                        Crowd, undriven::v1::CrowdStreamMessage>,
-                    public CrowdSink {
+// SubscribeCrowd, served key first (KeyFirstService) like Subscribe.
+class CrowdStream
+    : public EntityStream<grpc::ServerGenericBidiReactor, Crowd, undriven::v1::CrowdStreamMessage>,
+      public CrowdSink {
  public:
-  CrowdStream(MotionServiceImpl* service, grpc::CallbackServerContext* ctx,
-              const undriven::v1::SubscribeCrowdRequest& req)
-      : EntityStream(service, ctx) {
-    absl::StatusOr<Principal> who = service->Authenticate(ctx);
+  CrowdStream(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
+              const KeyFirstService::Method* method)
+      : EntityStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
+    if (!who_.ok()) {
+      finished_ = true;
+      Finish(ToGrpc(who_.status()));
+      return;
+    }
+    StartRead(&in_);
+  }
+
+  void OnReadDone(bool ok) override {
+    undriven::v1::SubscribeCrowdRequest req;
+    grpc::Status parsed = ParseRequest(*service_, *method_, ok, &in_, &req);
     absl::StatusOr<std::shared_ptr<Crowd>> c =
-        who.ok() ? service->FindOwnedCrowd(req.crowd_id(), *who) : who.status();
+        parsed.ok() ? service_->FindOwnedCrowd(req.crowd_id(), *who_)
+                    : absl::Status(static_cast<absl::StatusCode>(parsed.error_code()),
+                                   parsed.error_message());
     if (c.ok()) {
       // The characters to stream, inside the crowd (checked before
       // attaching: a bad range leaves the current subscriber as it is).
@@ -411,6 +486,9 @@ class CrowdStream : public EntityStream<grpc::ServerWriteReactor<undriven::v1::C
     StartWriteLocked();
   }
 
+  const KeyFirstService::Method* const method_;
+  const absl::StatusOr<Principal> who_;
+  grpc::ByteBuffer in_;
   bool room_made_ = false;
   int first_ = 0, end_ = 0;  // the characters streamed
   std::vector<int> set_;     // or these (SubscribeCrowdRequest.character_indices)
@@ -575,7 +653,7 @@ absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req,
 grpc::Status MotionServiceImpl::DoCreateSession(grpc::CallbackServerContext* ctx,
                                                 const undriven::v1::CreateSessionRequest* req,
                                                 undriven::v1::CreateSessionResponse* resp) {
-  // The raw handler finishes the call (RawUnary): here a status is the result.
+  // KeyFirstService finishes the call: here a status is the result.
   auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
@@ -586,15 +664,10 @@ grpc::Status MotionServiceImpl::DoCreateSession(grpc::CallbackServerContext* ctx
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerWriteReactor<FrameStreamMessage>* MotionServiceImpl::Subscribe(
-    grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeRequest* req) {
-  return new SubscribeReactor(this, ctx, *req);
-}
-
 grpc::Status MotionServiceImpl::DoPushTokens(grpc::CallbackServerContext* ctx,
                                              const undriven::v1::PushTokensRequest* req,
                                              undriven::v1::PushTokensResponse* resp) {
-  // The raw handler finishes the call (RawUnary): here a status is the result.
+  // KeyFirstService finishes the call: here a status is the result.
   auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
@@ -607,9 +680,11 @@ grpc::Status MotionServiceImpl::DoPushTokens(grpc::CallbackServerContext* ctx,
   return Respond(ctx, ToGrpc(st));
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::PushAction(grpc::CallbackServerContext* ctx,
-                                                        const undriven::v1::PushActionRequest* req,
-                                                        undriven::v1::PushActionResponse* resp) {
+grpc::Status MotionServiceImpl::DoPushAction(grpc::CallbackServerContext* ctx,
+                                             const undriven::v1::PushActionRequest* req,
+                                             undriven::v1::PushActionResponse* resp) {
+  // KeyFirstService finishes the call: here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req->session_id(), *who);
@@ -645,9 +720,11 @@ grpc::ServerBidiReactor<undriven::v1::DriveRequest, FrameStreamMessage>* MotionS
   return new DriveReactor(this, ctx);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CloseSession(
-    grpc::CallbackServerContext* ctx, const undriven::v1::CloseSessionRequest* req,
-    undriven::v1::CloseSessionResponse* resp) {
+grpc::Status MotionServiceImpl::DoCloseSession(grpc::CallbackServerContext* ctx,
+                                               const undriven::v1::CloseSessionRequest* req,
+                                               undriven::v1::CloseSessionResponse* resp) {
+  // KeyFirstService finishes the call: here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req->session_id(), *who);
@@ -670,9 +747,11 @@ absl::Status NoModel(const ModelManager& models, const std::string& name) {
 
 }  // namespace
 
-grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
-    grpc::CallbackServerContext* ctx, const undriven::v1::GetModelInfoRequest* req,
-    undriven::v1::ModelInfo* resp) {
+grpc::Status MotionServiceImpl::DoGetModelInfo(grpc::CallbackServerContext* ctx,
+                                               const undriven::v1::GetModelInfoRequest* req,
+                                               undriven::v1::ModelInfo* resp) {
+  // KeyFirstService finishes the call: here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
@@ -717,9 +796,11 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetModelInfo(
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::GetTokenCatalogue(
+grpc::Status MotionServiceImpl::DoGetTokenCatalogue(
     grpc::CallbackServerContext* ctx, const undriven::v1::GetTokenCatalogueRequest* req,
     undriven::v1::TokenCatalogue* resp) {
+  // KeyFirstService finishes the call: here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
@@ -748,7 +829,7 @@ grpc::ServerUnaryReactor* MotionServiceImpl::GetTokenCatalogue(
 grpc::Status MotionServiceImpl::DoEncodeFrames(grpc::CallbackServerContext* ctx,
                                                const undriven::v1::EncodeFramesRequest* req,
                                                undriven::v1::EncodeFramesResponse* resp) {
-  // The raw handler finishes the call (RawUnary): here a status is the result.
+  // KeyFirstService finishes the call: here a status is the result.
   auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
@@ -775,7 +856,7 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionServiceImpl::FindOwnedCrowd(const s
 grpc::Status MotionServiceImpl::DoCreateCrowd(grpc::CallbackServerContext* ctx,
                                               const undriven::v1::CreateCrowdRequest* req,
                                               undriven::v1::CreateCrowdResponse* resp) {
-  // The raw handler finishes the call (RawUnary): here a status is the result.
+  // KeyFirstService finishes the call: here a status is the result.
   auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
@@ -805,15 +886,10 @@ grpc::Status MotionServiceImpl::DoCreateCrowd(grpc::CallbackServerContext* ctx,
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* MotionServiceImpl::SubscribeCrowd(
-    grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeCrowdRequest* req) {
-  return new CrowdStream(this, ctx, *req);
-}
-
 grpc::Status MotionServiceImpl::DoPushCrowdTokens(grpc::CallbackServerContext* ctx,
                                                   const undriven::v1::PushCrowdTokensRequest* req,
                                                   undriven::v1::PushCrowdTokensResponse* resp) {
-  // The raw handler finishes the call (RawUnary): here a status is the result.
+  // KeyFirstService finishes the call: here a status is the result.
   auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
@@ -876,9 +952,11 @@ grpc::Status MotionServiceImpl::DoPushCrowdTokens(grpc::CallbackServerContext* c
   return Respond(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CloseCrowd(grpc::CallbackServerContext* ctx,
-                                                        const undriven::v1::CloseCrowdRequest* req,
-                                                        undriven::v1::CloseCrowdResponse* resp) {
+grpc::Status MotionServiceImpl::DoCloseCrowd(grpc::CallbackServerContext* ctx,
+                                             const undriven::v1::CloseCrowdRequest* req,
+                                             undriven::v1::CloseCrowdResponse* resp) {
+  // KeyFirstService finishes the call: here a status is the result.
+  auto Respond = [](grpc::CallbackServerContext*, const grpc::Status& s) { return s; };
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
   absl::StatusOr<std::shared_ptr<Crowd>> c = FindOwnedCrowd(req->crowd_id(), *who);
@@ -919,68 +997,114 @@ grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* 
   return reactor;
 }
 
-// The unary calls whose requests can be large arrive as bytes: the key is
-// checked and the size bounded before anything is parsed (a caller without a
-// key, or with an oversized message, costs no parsing), then the typed
-// handler runs.
-template <typename Req, typename Resp>
-grpc::ServerUnaryReactor* MotionServiceImpl::RawUnary(
-    grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in, grpc::ByteBuffer* out,
-    size_t max_bytes, const char* method,
-    grpc::Status (MotionServiceImpl::*handler)(grpc::CallbackServerContext*, const Req*, Resp*)) {
-  absl::StatusOr<Principal> who = Authenticate(ctx);
-  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
-  if (in->Length() > max_bytes) {
-    Reject("request_too_large");
-    return Respond(ctx, grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
-                                     absl::StrCat("a ", method, " request of ", in->Length(),
-                                                  " bytes; the limit is ", max_bytes)));
+namespace {
+
+// A unary call served key first: the key at call start, then (only with a
+// valid key) its message is read, bounded, parsed and handled.
+class KeyFirstCall final : public grpc::ServerGenericBidiReactor {
+ public:
+  KeyFirstCall(MotionServiceImpl* motion, grpc::GenericCallbackServerContext* ctx,
+               const KeyFirstService::Method* method)
+      : motion_(motion), ctx_(ctx), method_(method) {
+    absl::StatusOr<Principal> who = motion_->Authenticate(ctx_);
+    if (!who.ok()) {
+      Finish(ToGrpc(who.status()));
+      return;
+    }
+    StartRead(&in_);
   }
+
+  void OnReadDone(bool ok) override {
+    grpc::Status st = method_->handle(motion_, ctx_, *method_, ok, &in_, &out_);
+    if (!st.ok()) {
+      Finish(st);
+      return;
+    }
+    StartWriteAndFinish(&out_, grpc::WriteOptions(), grpc::Status::OK);
+  }
+
+  void OnDone() override { delete this; }
+
+ private:
+  MotionServiceImpl* const motion_;
+  grpc::GenericCallbackServerContext* const ctx_;
+  const KeyFirstService::Method* const method_;
+  grpc::ByteBuffer in_, out_;
+};
+
+// Reads `in` as Req (ParseRequest), runs the typed handler and serialises
+// its response into `out`.
+template <typename Req, typename Resp,
+          grpc::Status (MotionServiceImpl::*kHandler)(grpc::CallbackServerContext*, const Req*,
+                                                      Resp*)>
+grpc::Status ParseAndHandle(MotionServiceImpl* motion, grpc::CallbackServerContext* ctx,
+                            const KeyFirstService::Method& m, bool ok, grpc::ByteBuffer* in,
+                            grpc::ByteBuffer* out) {
   Req req;
-  grpc::ByteBuffer bytes(*in);  // shares the slices
-  if (!grpc::SerializationTraits<Req>::Deserialize(&bytes, &req).ok()) {
-    Reject("bad_request");
-    return Respond(ctx, grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                                     absl::StrCat("a ", method, " request that does not parse")));
-  }
+  if (grpc::Status st = ParseRequest(*motion, m, ok, in, &req); !st.ok()) return st;
   Resp resp;
-  grpc::Status st = (this->*handler)(ctx, &req, &resp);
-  if (st.ok()) {
-    bool own = false;
-    st = grpc::SerializationTraits<Resp>::Serialize(resp, out, &own);
-  }
-  return Respond(ctx, st);
+  grpc::Status st = (motion->*kHandler)(ctx, &req, &resp);
+  if (!st.ok()) return st;
+  bool own = false;
+  return grpc::SerializationTraits<Resp>::Serialize(resp, out, &own);
 }
 
-grpc::ServerUnaryReactor* MotionServiceImpl::CreateSession(grpc::CallbackServerContext* ctx,
-                                                           const grpc::ByteBuffer* in,
-                                                           grpc::ByteBuffer* out) {
-  return RawUnary(ctx, in, out, options_.limits.max_create_bytes, "CreateSession",
-                  &MotionServiceImpl::DoCreateSession);
+template <typename Reactor>
+grpc::ServerGenericBidiReactor* MakeCall(MotionServiceImpl* motion,
+                                         grpc::GenericCallbackServerContext* ctx,
+                                         const KeyFirstService::Method* m) {
+  return new Reactor(motion, ctx, m);
 }
-grpc::ServerUnaryReactor* MotionServiceImpl::PushTokens(grpc::CallbackServerContext* ctx,
-                                                        const grpc::ByteBuffer* in,
-                                                        grpc::ByteBuffer* out) {
-  return RawUnary(ctx, in, out, options_.limits.max_push_bytes, "PushTokens",
-                  &MotionServiceImpl::DoPushTokens);
+
+}  // namespace
+
+KeyFirstService::KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits)
+    : motion_(motion) {
+  using M = MotionServiceImpl;
+  namespace v1 = undriven::v1;
+  const std::string prefix = absl::StrCat("/", v1::MotionService::service_full_name(), "/");
+  auto unary = [&](const char* name, size_t max_bytes, Handler handle) {
+    methods_.emplace(absl::StrCat(prefix, name),
+                     Method{name, max_bytes, handle, &MakeCall<KeyFirstCall>});
+  };
+  auto stream = [&](const char* name, size_t max_bytes, Factory make) {
+    methods_.emplace(absl::StrCat(prefix, name), Method{name, max_bytes, nullptr, make});
+  };
+  const size_t small = limits.max_small_request_bytes, large = limits.max_large_request_bytes;
+  unary("CreateSession", limits.max_create_bytes,
+        &ParseAndHandle<v1::CreateSessionRequest, v1::CreateSessionResponse, &M::DoCreateSession>);
+  stream("Subscribe", small, &MakeCall<SubscribeReactor>);
+  unary("PushTokens", limits.max_push_bytes,
+        &ParseAndHandle<v1::PushTokensRequest, v1::PushTokensResponse, &M::DoPushTokens>);
+  unary("PushAction", small,
+        &ParseAndHandle<v1::PushActionRequest, v1::PushActionResponse, &M::DoPushAction>);
+  unary("CloseSession", small,
+        &ParseAndHandle<v1::CloseSessionRequest, v1::CloseSessionResponse, &M::DoCloseSession>);
+  unary("GetModelInfo", small,
+        &ParseAndHandle<v1::GetModelInfoRequest, v1::ModelInfo, &M::DoGetModelInfo>);
+  unary("GetTokenCatalogue", small,
+        &ParseAndHandle<v1::GetTokenCatalogueRequest, v1::TokenCatalogue, &M::DoGetTokenCatalogue>);
+  unary("EncodeFrames", large,
+        &ParseAndHandle<v1::EncodeFramesRequest, v1::EncodeFramesResponse, &M::DoEncodeFrames>);
+  unary("CreateCrowd", large,
+        &ParseAndHandle<v1::CreateCrowdRequest, v1::CreateCrowdResponse, &M::DoCreateCrowd>);
+  // character_indices can name every character of a crowd.
+  stream("SubscribeCrowd", large, &MakeCall<CrowdStream>);
+  unary("PushCrowdTokens", large,
+        &ParseAndHandle<v1::PushCrowdTokensRequest, v1::PushCrowdTokensResponse,
+                        &M::DoPushCrowdTokens>);
+  unary("CloseCrowd", small,
+        &ParseAndHandle<v1::CloseCrowdRequest, v1::CloseCrowdResponse, &M::DoCloseCrowd>);
 }
-grpc::ServerUnaryReactor* MotionServiceImpl::EncodeFrames(grpc::CallbackServerContext* ctx,
-                                                          const grpc::ByteBuffer* in,
-                                                          grpc::ByteBuffer* out) {
-  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "EncodeFrames",
-                  &MotionServiceImpl::DoEncodeFrames);
-}
-grpc::ServerUnaryReactor* MotionServiceImpl::CreateCrowd(grpc::CallbackServerContext* ctx,
-                                                         const grpc::ByteBuffer* in,
-                                                         grpc::ByteBuffer* out) {
-  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "CreateCrowd",
-                  &MotionServiceImpl::DoCreateCrowd);
-}
-grpc::ServerUnaryReactor* MotionServiceImpl::PushCrowdTokens(grpc::CallbackServerContext* ctx,
-                                                             const grpc::ByteBuffer* in,
-                                                             grpc::ByteBuffer* out) {
-  return RawUnary(ctx, in, out, options_.limits.max_large_request_bytes, "PushCrowdTokens",
-                  &MotionServiceImpl::DoPushCrowdTokens);
+
+grpc::ServerGenericBidiReactor* KeyFirstService::CreateReactor(
+    grpc::GenericCallbackServerContext* ctx) {
+  auto it = methods_.find(ctx->method());
+  if (it == methods_.end()) {
+    // What a server without a generic service answers for a method it lacks.
+    return grpc::CallbackGenericService::CreateReactor(ctx);
+  }
+  return it->second.make(motion_, ctx, &it->second);
 }
 
 }  // namespace undriven

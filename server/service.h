@@ -17,7 +17,9 @@
 #include <thread>
 #include <vector>
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/synchronization/mutex.h"
+#include "grpcpp/generic/async_generic_service.h"
 #include "grpcpp/grpcpp.h"
 #include "proto/undriven/v1/motion.grpc.pb.h"
 #include "server/auth.h"
@@ -85,13 +87,27 @@ struct ServiceOptions {
   absl::Duration final_write_timeout = absl::Seconds(5);
 };
 
-// The unary methods with large requests take raw bytes (RawUnary).
-using MotionServiceBase = undriven::v1::MotionService::WithRawCallbackMethod_CreateSession<
-    undriven::v1::MotionService::WithRawCallbackMethod_PushTokens<
-        undriven::v1::MotionService::WithRawCallbackMethod_EncodeFrames<
-            undriven::v1::MotionService::WithRawCallbackMethod_CreateCrowd<
-                undriven::v1::MotionService::WithRawCallbackMethod_PushCrowdTokens<
-                    undriven::v1::MotionService::CallbackService>>>>>;
+// Every MotionService method whose first message gRPC would read before its
+// handler runs (the unary and server-streaming ones) is served by
+// KeyFirstService (below) instead: its generic handler runs at call start, so
+// a caller without a key is answered before a byte of its message is read.
+// Drive (bidirectional) reads only after its reactor checked the key.
+using MotionServiceBase = undriven::v1::MotionService::WithGenericMethod_CreateSession<
+    undriven::v1::MotionService::WithGenericMethod_Subscribe<
+        undriven::v1::MotionService::WithGenericMethod_PushTokens<
+            undriven::v1::MotionService::WithGenericMethod_PushAction<
+                undriven::v1::MotionService::WithGenericMethod_CloseSession<
+                    undriven::v1::MotionService::WithGenericMethod_GetModelInfo<
+                        undriven::v1::MotionService::WithGenericMethod_GetTokenCatalogue<
+                            undriven::v1::MotionService::WithGenericMethod_EncodeFrames<
+                                undriven::v1::MotionService::WithGenericMethod_CreateCrowd<
+                                    undriven::v1::MotionService::WithGenericMethod_SubscribeCrowd<
+                                        undriven::v1::MotionService::
+                                            WithGenericMethod_PushCrowdTokens<
+                                                undriven::v1::MotionService::
+                                                    WithGenericMethod_CloseCrowd<
+                                                        undriven::v1::MotionService::
+                                                            CallbackService>>>>>>>>>>>>;
 
 class MotionServiceImpl final : public MotionServiceBase {
  public:
@@ -100,58 +116,37 @@ class MotionServiceImpl final : public MotionServiceBase {
                     const Clock* clock, const Authenticator* auth, ServiceOptions options);
   ~MotionServiceImpl() override;
 
-  grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* ctx,
-                                          const grpc::ByteBuffer* in,
-                                          grpc::ByteBuffer* out) override;
-  grpc::ServerWriteReactor<undriven::v1::FrameStreamMessage>* Subscribe(
-      grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeRequest* req) override;
-  grpc::ServerUnaryReactor* PushTokens(grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in,
-                                       grpc::ByteBuffer* out) override;
-  grpc::ServerUnaryReactor* PushAction(grpc::CallbackServerContext* ctx,
-                                       const undriven::v1::PushActionRequest* req,
-                                       undriven::v1::PushActionResponse* resp) override;
   grpc::ServerBidiReactor<undriven::v1::DriveRequest, undriven::v1::FrameStreamMessage>* Drive(
       grpc::CallbackServerContext* ctx) override;
-  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx,
-                                         const undriven::v1::CloseSessionRequest* req,
-                                         undriven::v1::CloseSessionResponse* resp) override;
-  grpc::ServerUnaryReactor* GetModelInfo(grpc::CallbackServerContext* ctx,
-                                         const undriven::v1::GetModelInfoRequest* req,
-                                         undriven::v1::ModelInfo* resp) override;
-  grpc::ServerUnaryReactor* GetTokenCatalogue(grpc::CallbackServerContext* ctx,
-                                              const undriven::v1::GetTokenCatalogueRequest* req,
-                                              undriven::v1::TokenCatalogue* resp) override;
-  grpc::ServerUnaryReactor* EncodeFrames(grpc::CallbackServerContext* ctx,
-                                         const grpc::ByteBuffer* in,
-                                         grpc::ByteBuffer* out) override;
-  grpc::ServerUnaryReactor* CreateCrowd(grpc::CallbackServerContext* ctx,
-                                        const grpc::ByteBuffer* in, grpc::ByteBuffer* out) override;
-  grpc::ServerWriteReactor<undriven::v1::CrowdStreamMessage>* SubscribeCrowd(
-      grpc::CallbackServerContext* ctx, const undriven::v1::SubscribeCrowdRequest* req) override;
-  grpc::ServerUnaryReactor* PushCrowdTokens(grpc::CallbackServerContext* ctx,
-                                            const grpc::ByteBuffer* in,
-                                            grpc::ByteBuffer* out) override;
-  grpc::ServerUnaryReactor* CloseCrowd(grpc::CallbackServerContext* ctx,
-                                       const undriven::v1::CloseCrowdRequest* req,
-                                       undriven::v1::CloseCrowdResponse* resp) override;
   // The crowd `id` if `who` owns it; NotFound otherwise (as if unknown).
   absl::StatusOr<std::shared_ptr<Crowd>> FindOwnedCrowd(const std::string& id,
                                                         const Principal& who);
 
   // Who is calling (Unauthenticated without a valid key, when keys are on).
   absl::StatusOr<Principal> Authenticate(const grpc::CallbackServerContext* ctx) const;
-  // For the reactors: the calls above, after authentication.
-  template <typename Req, typename Resp>
-  grpc::ServerUnaryReactor* RawUnary(
-      grpc::CallbackServerContext* ctx, const grpc::ByteBuffer* in, grpc::ByteBuffer* out,
-      size_t max_bytes, const char* method,
-      grpc::Status (MotionServiceImpl::*handler)(grpc::CallbackServerContext*, const Req*, Resp*));
+  // For the reactors (and KeyFirstService): the calls, after
+  // authentication.
   grpc::Status DoCreateSession(grpc::CallbackServerContext* ctx,
                                const undriven::v1::CreateSessionRequest* req,
                                undriven::v1::CreateSessionResponse* resp);
   grpc::Status DoPushTokens(grpc::CallbackServerContext* ctx,
                             const undriven::v1::PushTokensRequest* req,
                             undriven::v1::PushTokensResponse* resp);
+  grpc::Status DoPushAction(grpc::CallbackServerContext* ctx,
+                            const undriven::v1::PushActionRequest* req,
+                            undriven::v1::PushActionResponse* resp);
+  grpc::Status DoCloseSession(grpc::CallbackServerContext* ctx,
+                              const undriven::v1::CloseSessionRequest* req,
+                              undriven::v1::CloseSessionResponse* resp);
+  grpc::Status DoGetModelInfo(grpc::CallbackServerContext* ctx,
+                              const undriven::v1::GetModelInfoRequest* req,
+                              undriven::v1::ModelInfo* resp);
+  grpc::Status DoGetTokenCatalogue(grpc::CallbackServerContext* ctx,
+                                   const undriven::v1::GetTokenCatalogueRequest* req,
+                                   undriven::v1::TokenCatalogue* resp);
+  grpc::Status DoCloseCrowd(grpc::CallbackServerContext* ctx,
+                            const undriven::v1::CloseCrowdRequest* req,
+                            undriven::v1::CloseCrowdResponse* resp);
   grpc::Status DoEncodeFrames(grpc::CallbackServerContext* ctx,
                               const undriven::v1::EncodeFramesRequest* req,
                               undriven::v1::EncodeFramesResponse* resp);
@@ -175,8 +170,10 @@ class MotionServiceImpl final : public MotionServiceBase {
 
   static constexpr int64_t kMaxChunkFrames = 32;
 
- private:
+  // Counts a refused request in the metrics, by reason.
   void Reject(const char* reason) const;
+
+ private:
   void WatchLoop();
 
   MotionEngine* engine_;
@@ -190,6 +187,42 @@ class MotionServiceImpl final : public MotionServiceBase {
   std::vector<std::shared_ptr<FinalWriteWatch>> watched_ ABSL_GUARDED_BY(watch_mu_);
   bool watch_stop_ ABSL_GUARDED_BY(watch_mu_) = false;
   std::thread watcher_;  // last: it runs WatchLoop on the members above
+};
+
+// Serves MotionService's unary and server-streaming methods as generic
+// calls, the key first: it is checked at call start, before the message is
+// read (a caller without one costs at most the receive window of its bytes,
+// not its message); with a key the message is read, its size bounded by the
+// method's limit (RESOURCE_EXHAUSTED), then parsed (INVALID_ARGUMENT if it
+// does not) and given to the typed handler, or for Subscribe and
+// SubscribeCrowd, to their stream. Any other method is UNIMPLEMENTED, as it
+// would be without a generic service.
+class KeyFirstService final : public grpc::CallbackGenericService {
+ public:
+  struct Method;
+  // A unary method: its request (read, or none: `ok` false) into its
+  // response.
+  using Handler = grpc::Status (*)(MotionServiceImpl*, grpc::CallbackServerContext*, const Method&,
+                                   bool ok, grpc::ByteBuffer* in, grpc::ByteBuffer* out);
+  // The reactor of a call, created at its start.
+  using Factory = grpc::ServerGenericBidiReactor* (*)(MotionServiceImpl*,
+                                                      grpc::GenericCallbackServerContext*,
+                                                      const Method*);
+  struct Method {
+    const char* name;
+    size_t max_bytes;  // its request's
+    Handler handle;    // null for a stream (Subscribe, SubscribeCrowd)
+    Factory make;
+  };
+
+  // `motion` must outlive this.
+  KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits);
+
+  grpc::ServerGenericBidiReactor* CreateReactor(grpc::GenericCallbackServerContext* ctx) override;
+
+ private:
+  MotionServiceImpl* const motion_;
+  absl::flat_hash_map<std::string, Method> methods_;  // by "/package.Service/Method"
 };
 
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {

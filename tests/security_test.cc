@@ -408,9 +408,13 @@ TEST_F(SecureServer, BadNumbersAndHugeRequestsAreRefusedBeforeUse) {
             absl::StatusCode::kResourceExhausted);
   EXPECT_TRUE(alice->PushTokens(s->session_id(), {{1, 5}}, false).ok())
       << "the session still works";
-  // A 10 kB id is not echoed back.
-  absl::Status st = alice->CloseSession(std::string(10000, 'x')).status();
+  // A 1 kB id is not echoed back; a 10 kB one is over the 4 KiB a small
+  // request may have, refused before it is parsed.
+  absl::Status st = alice->CloseSession(std::string(1000, 'x')).status();
   EXPECT_EQ(st.code(), absl::StatusCode::kNotFound);
+  EXPECT_LT(st.message().size(), 100u) << st.message();
+  st = alice->CloseSession(std::string(10000, 'x')).status();
+  EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted) << st;
   EXPECT_LT(st.message().size(), 100u) << st.message();
   // Auto sessions say they take no tokens.
   absl::StatusOr<v1::CreateSessionResponse> a = alice->CreateSession({});
@@ -454,6 +458,66 @@ TEST_F(SecureServer, KeyAndSizeAreCheckedBeforeARequestIsParsed) {
   absl::Status cs = alice->CreateSession(big).status();
   EXPECT_EQ(cs.code(), absl::StatusCode::kResourceExhausted) << cs;
   EXPECT_NE(cs.message().find("a CreateSession request of "), std::string::npos) << cs;
+}
+
+// A caller without a key is answered at call start: before its message is
+// read (the transport's 4 MiB limit never sees an 8 MiB push without a key),
+// and without waiting for a message it never sends.
+TEST_F(SecureServer, AKeylessCallIsAnsweredBeforeItsMessageIsRead) {
+  Start({});
+  std::vector<std::pair<int, int>> too_big(1400000, {1, 1});  // 8.4 MB: over the transport's 4
+  absl::Status st = Client("")->PushTokens(std::string(32, 'a'), too_big, false).status();
+  EXPECT_EQ(st.code(), absl::StatusCode::kUnauthenticated) << st;
+  auto alice = Client(kAliceSecret);
+  st = alice->PushTokens(std::string(32, 'a'), too_big, false).status();
+  EXPECT_EQ(st.code(), absl::StatusCode::kResourceExhausted) << st << " (read: too large)";
+
+  // A call that opens and sends nothing: refused at once without a key; with
+  // one it waits for its message (and runs out of time).
+  grpc::GenericStub stub(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()));
+  auto open_and_wait = [&](const std::string& key,
+                           const std::string& method = "/undriven.v1.MotionService/PushTokens") {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(3));
+    if (!key.empty()) ctx.AddMetadata("authorization", "Bearer " + key);
+    grpc::CompletionQueue cq;
+    std::unique_ptr<grpc::GenericClientAsyncReaderWriter> call =
+        stub.PrepareCall(&ctx, method, &cq);
+    void* tag = nullptr;
+    bool ok = false;
+    call->StartCall(reinterpret_cast<void*>(1));
+    EXPECT_TRUE(cq.Next(&tag, &ok));
+    grpc::Status status;
+    call->Finish(&status, reinterpret_cast<void*>(2));
+    EXPECT_TRUE(cq.Next(&tag, &ok));
+    cq.Shutdown();
+    while (cq.Next(&tag, &ok)) {
+    }
+    return status;
+  };
+  const absl::Time t0 = absl::Now();
+  grpc::Status keyless = open_and_wait("");
+  EXPECT_EQ(keyless.error_code(), grpc::StatusCode::UNAUTHENTICATED) << keyless.error_message();
+  EXPECT_LT(absl::Now() - t0, absl::Seconds(2)) << "a keyless call waited for its message";
+  grpc::Status keyed = open_and_wait(kAliceSecret);
+  EXPECT_EQ(keyed.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED) << keyed.error_message();
+  // So does every method but Drive (whose reactor reads only after the key).
+  for (const char* m : {"CreateSession", "Subscribe", "PushAction", "CloseSession", "GetModelInfo",
+                        "GetTokenCatalogue", "EncodeFrames", "CreateCrowd", "SubscribeCrowd",
+                        "PushCrowdTokens", "CloseCrowd"}) {
+    const absl::Time t = absl::Now();
+    grpc::Status refused = open_and_wait("", absl::StrCat("/undriven.v1.MotionService/", m));
+    EXPECT_EQ(refused.error_code(), grpc::StatusCode::UNAUTHENTICATED) << m;
+    EXPECT_LT(absl::Now() - t, absl::Seconds(2)) << m << " waited for its message";
+  }
+  // A method the server does not have is still UNIMPLEMENTED.
+  grpc::Status unknown = open_and_wait(kAliceSecret, "/undriven.v1.MotionService/NoSuchMethod");
+  EXPECT_EQ(unknown.error_code(), grpc::StatusCode::UNIMPLEMENTED) << unknown.error_message();
+  // And the server's metrics name why the keyless calls were refused.
+  EXPECT_EQ(server_->metrics().Rejected("request_too_large").Value(), 0.0)
+      << "the keyed 8 MB push is refused by the transport, not read";
+  EXPECT_GE(server_->metrics().Rejected("unauthenticated").Value(), 2.0);
 }
 
 TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {

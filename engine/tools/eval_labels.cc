@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "engine/baselines/clip_baselines.h"
+#include "engine/metrics/foot_contact.h"
 #include "engine/metrics/quality.h"
 #include "engine/metrics/recogniser.h"
 #include "engine/model/head_motion.h"
@@ -202,6 +203,78 @@ std::vector<MotionClip> ClipsOf(const std::vector<MotionClip>& clips, bool actio
   return out;
 }
 
+// Mean planar root speed (rig units / s) of body frames, from the frame
+// `skip` on.
+double MeanRootSpeed(const std::vector<Eigen::MatrixXd>& seqs, int skip) {
+  double sum = 0;
+  int64_t n = 0;
+  for (const Eigen::MatrixXd& x : seqs) {
+    for (Eigen::Index t = skip; t < x.cols(); ++t) {
+      sum += std::hypot(x(1, t), x(2, t));
+      ++n;
+    }
+  }
+  return n > 0 ? sum / n : 0.0;
+}
+
+double PlantedSpeed(const MotionModel& m, const std::vector<Eigen::MatrixXd>& seqs, int skip) {
+  std::vector<Eigen::MatrixXf> f;
+  for (const Eigen::MatrixXd& x : seqs) {
+    if (x.cols() > skip) f.push_back(x.rightCols(x.cols() - skip).cast<float>());
+  }
+  return MeasureFootContact(*m.kinematics(), f, m.spec().fps).planted_speed_mean;
+}
+
+// Per action: how fast the root goes in the label's training takes, in its
+// clips tokens decoded without the policy, in the policy's own frames and
+// in what is streamed (after the output stage), and how fast planted feet
+// slide in each. A standing action whose root drifts is a defect FD and
+// the recogniser hardly weigh.
+void PrintRootSpeedReport(const LabelReportOptions& o, const MotionModel& m,
+                          const LoadedSplit& data, const std::vector<MotionClip>& starts) {
+  const int skip = 30;  // the start window's own motion fades out
+  std::printf(
+      "### Root speed per action (cm/s, mean planar speed of the root from frame %d on; %d x %d "
+      "frames per action, clips tokens)\n\n"
+      "| action | training clips | takes | tokens decoded, no policy | policy | streamed | "
+      "planted-foot speed: takes | streamed |\n|---|---|---|---|---|---|---|---|\n",
+      skip, o.seqs, o.length);
+  for (const std::string& name : m.labels()->actions()) {
+    const std::vector<MotionClip> train = ClipsOf(data.split.train, true, name);
+    if (train.empty()) continue;
+    const std::vector<Eigen::MatrixXd> takes = ToDouble(train);
+    auto source = [&](int i) {
+      TokenSourceOptions t;
+      t.kind = TokenSourceKind::kClips;
+      t.action = name;
+      t.seed = o.seed * 1000 + i;
+      return *m.MakeTokenSource(t);
+    };
+    std::vector<Eigen::MatrixXd> decoded, policy, streamed;
+    for (int i = 0; i < o.seqs; ++i) {
+      std::unique_ptr<TokenSource> src = source(i);
+      std::vector<int> tokens(o.length);
+      for (int& t : tokens) t = src->Next();
+      Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
+      m.norm().Denormalize(&x);
+      decoded.push_back(x.cast<double>());
+    }
+    Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, o.seqs, o.length, source, o.seed + 9);
+    for (size_t i = 0; i < r.frames.size(); ++i) {
+      Eigen::MatrixXf x = r.frames[i];
+      m.norm().Denormalize(&x);
+      policy.push_back(x.cast<double>());
+      MakeStreamed(m, o.seed * 13 + i, &x);
+      streamed.push_back(x.cast<double>());
+    }
+    std::printf("| %s | %zu | %.1f | %.1f | %.1f | %.1f | %.1f | %.1f |\n", name.c_str(),
+                train.size(), MeanRootSpeed(takes, 0), MeanRootSpeed(decoded, skip),
+                MeanRootSpeed(policy, skip), MeanRootSpeed(streamed, skip),
+                PlantedSpeed(m, takes, 0), PlantedSpeed(m, streamed, skip));
+  }
+  std::printf("\n");
+}
+
 }  // namespace
 
 absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
@@ -236,6 +309,8 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       body ? "body" : "face", test.size(), o.seqs, o.length, o.window, o.jump);
 
   // Per task (action, style): real accuracy, then each label generated.
+  if (body && !o.jump_only) PrintRootSpeedReport(o, m, data, starts);
+  if (o.root_speed_only) return absl::OkStatus();
   for (bool action : {true, false}) {
     if (o.jump_only) break;
     Task task = MakeTask(action, test, test_raw, o.window, o.seed);

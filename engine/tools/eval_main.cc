@@ -73,6 +73,8 @@ ABSL_FLAG(bool, labels, false,
           "spread and consistency, the jump at a pushed action");
 ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
 ABSL_FLAG(bool, jump_only, false, "--labels: only the jump at pushed actions");
+ABSL_FLAG(bool, root_speed_only, false,
+          "--labels (bodies): only the root speed per action (takes, decoded, policy, streamed)");
 ABSL_FLAG(std::vector<std::string>, bridges, std::vector<std::string>({"0", "3"}),
           "--labels: pushed actions entered through these many bridge tokens (0: straight in)");
 ABSL_FLAG(int, bridge_frames, 4, "--labels: frames per bridge token");
@@ -552,6 +554,7 @@ absl::Status Run(EvalOptions o) {
     lo.seed = o.seed;
     lo.jump = absl::GetFlag(FLAGS_jump);
     lo.jump_only = absl::GetFlag(FLAGS_jump_only);
+    lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);
     lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
     lo.bridges.clear();
     for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {
