@@ -361,7 +361,7 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
 }
 
 bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
-  const bool good = output_->Apply(raw.data());
+  const bool good = output_->Apply(raw.data(), state_.token);
   // A head frame that is not finite is replaced by its last good one.
   const bool head_good = !good || !head_ || !head_out || head_->Write(head_out, raw.data());
   if (good) {

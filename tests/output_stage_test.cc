@@ -249,13 +249,79 @@ TEST(ShippedModels, TheBodyStreamPlantsItsFeet) {
     model.policy()->Step(states, &ws, &out);
     bare.col(t) = out.col(0).cwiseProduct(model.norm().std) + model.norm().mean;
     streamed.col(t) = bare.col(t);
-    ASSERT_TRUE(stage.Apply(streamed.col(t).data()));
+    ASSERT_TRUE(stage.Apply(streamed.col(t).data(), state.token));
   }
   const FootContactMeasures b = MeasureFootContact(*model.kinematics(), {bare}, 30);
   const FootContactMeasures s = MeasureFootContact(*model.kinematics(), {streamed}, 30);
   EXPECT_LT(s.planted_speed_median, 0.25 * b.planted_speed_median)
       << "bare " << b.planted_speed_median << " cm/s, streamed " << s.planted_speed_median;
   EXPECT_GT(s.planted_share, 0.85) << "a foot is down in most real frames";
+}
+
+// The root goes where the token says: a pose whose own root drifts at 30
+// cm/s stands still on a standing token (the default, kTokensWhenStill, and
+// kTokens), and with kTokens moves at a moving token's decoded velocity;
+// without a token, or a moving one by default, the feet anchor it.
+TEST(OutputStage, TheRootFollowsTheTokenNotThePosesDrift) {
+  absl::StatusOr<std::shared_ptr<const MotionModel>> m =
+      LoadMotionModel(std::string(UNDRIVEN_MODELS_DIR) + "/body/1/model.ckpt");
+  ASSERT_TRUE(m.ok()) << m.status();
+  const MotionModel& model = **m;
+  // Each token's decoded planar root velocity, computed here.
+  std::vector<int> all(static_cast<size_t>(model.codebook_size()));
+  for (size_t k = 0; k < all.size(); ++k) all[k] = static_cast<int>(k);
+  Eigen::MatrixXf decoded = model.vqvae().DecodeTokens(all);
+  model.norm().Denormalize(&decoded);
+  int still = -1, moving = -1;
+  for (int k = 0; k < model.codebook_size(); ++k) {
+    const float v = decoded.col(k).segment(1, 2).norm();
+    if (still < 0 && v < 3) still = k;
+    if (moving < 0 && v > 100) moving = k;
+  }
+  ASSERT_GE(still, 0) << "no standing token";
+  ASSERT_GE(moving, 0) << "no token that moves at 1 m/s";
+  // A generated pose, its root drifting sideways at 30 cm/s.
+  std::unique_ptr<TokenSource> tokens = *model.MakeTokenSource({});
+  PolicyState state = model.policy()->NewState(5, 0, Eigen::MatrixXf());
+  LowLevelPolicy::Workspace ws;
+  Eigen::MatrixXf out(model.dim(), 1);
+  PolicyState* states[1] = {&state};
+  for (int t = 0; t < 30; ++t) {
+    state.token = tokens->Next();
+    model.policy()->Step(states, &ws, &out);
+  }
+  Eigen::VectorXf x0 = out.col(0).cwiseProduct(model.norm().std) + model.norm().mean;
+  x0[1] = 30;
+  x0[2] = 0;
+  x0[3] = 0;
+  auto root_after = [&](int token, RootMotion mode) {
+    OutputStage stage = model.MakeOutputStage(4);
+    stage.set_root_motion(mode);
+    Eigen::VectorXf x;
+    for (int t = 0; t < 60; ++t) {
+      x = x0;
+      EXPECT_TRUE(stage.Apply(x.data(), token));
+    }
+    return Eigen::Vector2f(x[1], x[2]);
+  };
+  EXPECT_LT(root_after(still, RootMotion::kTokens).norm(), 3.0f) << "a standing token stands";
+  EXPECT_LT(root_after(still, RootMotion::kTokensWhenStill).norm(), 3.0f);
+  {
+    OutputStage by_default = model.MakeOutputStage(4);
+    EXPECT_EQ(by_default.root_motion(), RootMotion::kTokensWhenStill);
+  }
+  const Eigen::Vector2f v = root_after(moving, RootMotion::kTokens);
+  EXPECT_LT((v - decoded.col(moving).segment(1, 2)).norm(), 1.0f)
+      << v.transpose() << " vs the token's " << decoded.col(moving).segment(1, 2).transpose();
+  // The same frames without a token, or with root motion from contacts: the
+  // planted feet hold the root (the pose's feet do not move in its frame),
+  // neither the token's velocity nor the pose's.
+  const Eigen::Vector2f contacts = root_after(moving, RootMotion::kContacts);
+  const Eigen::Vector2f none = root_after(-1, RootMotion::kTokens);
+  EXPECT_LT((contacts - none).norm(), 1e-4f);
+  EXPECT_LT((contacts - root_after(moving, RootMotion::kTokensWhenStill)).norm(), 1e-4f)
+      << "a moving token leaves the root to the feet by default";
+  EXPECT_GT((contacts - v).norm(), 50.0f) << contacts.transpose();
 }
 
 // A pose that slides one foot along the floor, 60 cm in two seconds, while

@@ -62,7 +62,12 @@ class HeadMotion {
 // output stage seeded `seed`, and, where the model has a head model, its head
 // channels from a HeadMotion seeded `seed`, started from the first frame. A
 // frame that is not finite is left as it is.
-void MakeStreamed(const MotionModel& model, uint64_t seed, Eigen::MatrixXf* raw);
+// `tokens`: the token each frame was made for (the output stage's root
+// motion may follow them); `root`: the root motion (the model's default if
+// unset).
+void MakeStreamed(const MotionModel& model, uint64_t seed, Eigen::MatrixXf* raw,
+                  const std::vector<int>* tokens = nullptr,
+                  std::optional<RootMotion> root = std::nullopt);
 
 }  // namespace undriven
 

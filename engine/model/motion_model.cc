@@ -190,7 +190,7 @@ double MotionModel::TokenDistance(int a, int b) const {
 }
 
 OutputStage MotionModel::MakeOutputStage(uint64_t seed) const {
-  return OutputStage(output_stats_, kinematics_, spec_.fps, seed);
+  return OutputStage(output_stats_, kinematics_, spec_.fps, seed, token_root_velocity_);
 }
 
 namespace {
@@ -382,6 +382,13 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadMotionModel(
     if (!rig.ok()) return rig.status();
     auto kin = std::make_shared<const BodyKinematics>(*std::move(rig));
     if (kin->FootNames() == m->output_stats_->feet) m->kinematics_ = std::move(kin);
+    // Each token's planar root velocity, as the token space decodes it: the
+    // output stage's root motion for the token asked for (output_stage.h).
+    std::vector<int> all(static_cast<size_t>(m->codebook_size()));
+    for (size_t k = 0; k < all.size(); ++k) all[k] = static_cast<int>(k);
+    Eigen::MatrixXf decoded = m->vqvae_->DecodeTokens(all);
+    m->norm_.Denormalize(&decoded);
+    m->token_root_velocity_ = std::make_shared<const Eigen::Matrix2Xf>(decoded.middleRows(1, 2));
   }
   return std::shared_ptr<const MotionModel>(std::move(m));
 }

@@ -213,6 +213,7 @@ class MotionModel {
   std::shared_ptr<const LabelLibrary> labels_;
   std::shared_ptr<const OutputStats> output_stats_;
   std::shared_ptr<const BodyKinematics> kinematics_;
+  std::shared_ptr<const Eigen::Matrix2Xf> token_root_velocity_;  // bodies: 2 x K, raw units
   bool fitted_output_ = false;
   TokenSourceKind default_source_ = TokenSourceKind::kUniform;
   bool default_source_recorded_ = false;

@@ -19,6 +19,10 @@ constexpr int kBlinkLead = 2;  // frames kept before a blink crosses the thresho
 constexpr int kBlinkTail = 3;  // and after it falls back
 constexpr double kOpenEyeQuantile = 0.75;
 constexpr double kRootSmoothing = 0.35;
+// A token whose decoded root moves slower than this (rig units / s) stands:
+// with RootMotion::kTokensWhenStill its velocity, not the feet's, moves the
+// root (the takes' standing actions: 1-2 cm/s net; their walks: 70-100).
+constexpr double kStillSpeed = 15.0;
 // The most a pinned foot is held back from where the pose puts it (rig units,
 // cm), by bending hip and knee. 20 cm, a short step: AR tokens shuffle the
 // legs while both feet are down, and a 10 cm pin let 1.8x the real data's
@@ -229,9 +233,33 @@ absl::StatusOr<std::optional<OutputStats>> LoadOutputStats(const Checkpoint& ckp
   return std::optional<OutputStats>(std::move(s));
 }
 
+const char* RootMotionName(RootMotion m) {
+  switch (m) {
+    case RootMotion::kContacts:
+      return "contacts";
+    case RootMotion::kTokens:
+      return "tokens";
+    case RootMotion::kTokensWhenStill:
+      return "tokens_when_still";
+  }
+  return "?";
+}
+
+absl::StatusOr<RootMotion> ParseRootMotion(const std::string& name) {
+  for (RootMotion m : {RootMotion::kContacts, RootMotion::kTokens, RootMotion::kTokensWhenStill})
+    if (name == RootMotionName(m)) return m;
+  return absl::InvalidArgumentError(
+      absl::StrCat("root motion '", name, "' is not one of contacts, tokens, tokens_when_still"));
+}
+
 OutputStage::OutputStage(std::shared_ptr<const OutputStats> stats,
-                         std::shared_ptr<const BodyKinematics> kin, double fps, uint64_t seed)
-    : stats_(std::move(stats)), kin_(std::move(kin)), fps_(fps), rng_(seed) {
+                         std::shared_ptr<const BodyKinematics> kin, double fps, uint64_t seed,
+                         std::shared_ptr<const Eigen::Matrix2Xf> token_velocity)
+    : stats_(std::move(stats)),
+      kin_(std::move(kin)),
+      token_velocity_(std::move(token_velocity)),
+      fps_(fps),
+      rng_(seed) {
   if (kin_ && kin_->feet().size() != stats_->foot_floor.size()) kin_ = nullptr;
   if (kin_) {
     feet_now_.resize(kin_->feet().size());
@@ -250,11 +278,11 @@ int OutputStage::NextInterval() {
   return std::max(1, static_cast<int>(iv[rng_.Below(iv.size())]));
 }
 
-bool OutputStage::Apply(float* frame) {
+bool OutputStage::Apply(float* frame, int token) {
   const int d = static_cast<int>(stats_->lo.size());
   for (int i = 0; i < d; ++i)
     if (!std::isfinite(frame[i])) return false;
-  if (kin_) PlantFeet(frame);
+  if (kin_) PlantFeet(frame, token);
   if (stats_->has_blinks()) Blink(frame);
   for (int i = 0; i < d; ++i) frame[i] = std::min(std::max(frame[i], stats_->lo[i]), stats_->hi[i]);
   return true;
@@ -266,7 +294,7 @@ void OutputStage::FeetFromPose(const float* x) {
   for (size_t f = 0; f < feet_now_.size(); ++f) feet_now_[f] = pose_p_[kin_->feet()[f]];
 }
 
-void OutputStage::PlantFeet(float* x) {
+void OutputStage::PlantFeet(float* x, int token) {
   FeetFromPose(x);
   // Ground the lowest foot: a body stands on the floor (a foot is down in
   // ~96 % of real frames), so a lowest foot a little above it, or below it,
@@ -289,7 +317,12 @@ void OutputStage::PlantFeet(float* x) {
     // (feet in the root's heading frame; see BodyFramesToBvh).
     const Eigen::Matrix3d turn =
         Eigen::AngleAxisd(x[3] / fps_, Eigen::Vector3d::UnitY()).toRotationMatrix();
-    const Eigen::Vector2d model(x[1], x[2]);
+    Eigen::Vector2d model(x[1], x[2]);
+    const bool have_token = token_velocity_ && token >= 0 && token < token_velocity_->cols() &&
+                            root_motion_ != RootMotion::kContacts;
+    if (have_token) model = token_velocity_->col(token).cast<double>();
+    const bool still =
+        have_token && (root_motion_ == RootMotion::kTokens || model.norm() < kStillSpeed);
     double best_err = std::numeric_limits<double>::infinity(), best_w = 0;
     Eigen::Vector2d best = model;
     for (size_t f = 0; f < feet_now_.size(); ++f) {
@@ -311,7 +344,8 @@ void OutputStage::PlantFeet(float* x) {
     // Smoothed (exponentially, kRootSmoothing per frame): the pose's
     // frame-to-frame jitter would otherwise shake the root; what the
     // smoothing lets slide, PinFeet holds.
-    const Eigen::Vector2d anchored = model + best_w * (best - model);
+    const Eigen::Vector2d anchored =
+        still ? model : Eigen::Vector2d(model + best_w * (best - model));
     if (!have_vel_) vel_ = anchored;
     have_vel_ = true;
     vel_ += kRootSmoothing * (anchored - vel_);

@@ -10,10 +10,19 @@
 //   planted feet   (bodies) the lowest foot is grounded: within 3 cm of
 //                  the training data's floor (or below it) the root height
 //                  moves so that it touches it (fading out up to 6 cm). The
-//                  lowest foot then anchors: the root's planar velocity is
-//                  the one that keeps it where it was (root motion from
-//                  contacts), fading out between 3 and 6 cm and smoothed
-//                  over a few frames so the root does not jerk. Any other foot that touched down is
+//                  root's planar velocity comes from the lowest planted
+//                  foot: the velocity that keeps it where it was (root
+//                  motion from contacts), smoothed over a few frames so the
+//                  root does not jerk - except while the token the frame was
+//                  made for stands (its decoded root slower than 15 cm/s;
+//                  RootMotion::kTokensWhenStill, the default): then the
+//                  token's own velocity, so a standing wave or bow stands
+//                  (from contacts the policy's leg jitter walked it at 6-10
+//                  cm/s net and shook it at ~40, RESULTS §11.6). Without a
+//                  token, or with kContacts, contacts throughout; kTokens
+//                  always takes the token's (walks at the takes' pace, feet
+//                  slide more). The contacts' anchor weight fades out
+//                  between 3 and 6 cm. Any other foot that touched down is
 //                  pinned where it did, by two-bone IK on its hip and knee, until it lifts above 6
 //                  cm; when the pose walks more than 20 cm away from the pin the foot steps after
 //                  it (lifted 8 cm on an arc over 0.25 s, one foot at a time) and is pinned where
@@ -75,21 +84,37 @@ void SaveOutputStats(const OutputStats& stats, Checkpoint* ckpt);
 // fit its features.
 absl::StatusOr<std::optional<OutputStats>> LoadOutputStats(const Checkpoint& ckpt);
 
+// Where a body's planar root velocity comes from.
+enum class RootMotion {
+  kContacts,        // the lowest planted foot anchors it (the pose's feet)
+  kTokens,          // the token asked for, as the token space decodes it
+  kTokensWhenStill  // the token's when it stands (under kStillSpeed), else contacts
+};
+const char* RootMotionName(RootMotion m);
+absl::StatusOr<RootMotion> ParseRootMotion(const std::string& name);
+
 // Per-stream state: blink timer, the feet's previous positions.
 class OutputStage {
  public:
   // `kin`: the body's kinematics (null for faces, or to skip foot planting).
+  // `token_velocity`: each token's planar root velocity (2 x K, raw units;
+  // null: root motion from contacts only).
   OutputStage(std::shared_ptr<const OutputStats> stats, std::shared_ptr<const BodyKinematics> kin,
-              double fps, uint64_t seed);
+              double fps, uint64_t seed,
+              std::shared_ptr<const Eigen::Matrix2Xf> token_velocity = nullptr);
 
   // Makes `frame` (raw, dim values) valid in place. False, frame untouched,
-  // when it holds a NaN or infinity.
-  bool Apply(float* frame);
+  // when it holds a NaN or infinity. `token`: the token the frame was made
+  // for (-1: unknown; root motion then from contacts).
+  bool Apply(float* frame, int token = -1);
+
+  void set_root_motion(RootMotion m) { root_motion_ = m; }
+  RootMotion root_motion() const { return root_motion_; }
 
   const OutputStats& stats() const { return *stats_; }
 
  private:
-  void PlantFeet(float* frame);
+  void PlantFeet(float* frame, int token);
   void PinFeet(float* frame);
   void FeetFromPose(const float* frame);
   void Blink(float* frame);
@@ -97,6 +122,8 @@ class OutputStage {
 
   std::shared_ptr<const OutputStats> stats_;
   std::shared_ptr<const BodyKinematics> kin_;
+  std::shared_ptr<const Eigen::Matrix2Xf> token_velocity_;
+  RootMotion root_motion_ = RootMotion::kTokensWhenStill;
   double fps_;
   Rng rng_;
   std::vector<Eigen::Vector3d> feet_now_, feet_prev_;

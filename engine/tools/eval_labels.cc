@@ -71,13 +71,14 @@ using Factory = std::function<std::unique_ptr<TokenSource>(int i)>;
 
 // Streamed frames (raw units), as the server sends them.
 std::vector<Eigen::MatrixXd> Generate(const MotionModel& m, const std::vector<MotionClip>& starts,
-                                      int n, int len, const Factory& f, uint64_t seed) {
+                                      int n, int len, const Factory& f, uint64_t seed,
+                                      RootMotion root = RootMotion::kTokensWhenStill) {
   Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, n, len, f, seed);
   std::vector<Eigen::MatrixXd> out;
   for (size_t i = 0; i < r.frames.size(); ++i) {
     Eigen::MatrixXf x = r.frames[i];
     m.norm().Denormalize(&x);
-    MakeStreamed(m, seed * 13 + i, &x);
+    MakeStreamed(m, seed * 13 + i, &x, &r.tokens[i], root);
     out.push_back(x.cast<double>());
   }
   return out;
@@ -217,6 +218,29 @@ double MeanRootSpeed(const std::vector<Eigen::MatrixXd>& seqs, int skip) {
   return n > 0 ? sum / n : 0.0;
 }
 
+// Net planar root speed over windows of `window` frames (the distance from
+// each window's start to its end over its duration, rig units / s): a root
+// that shakes in place has a high mean speed and a low net one. Velocities
+// are in the previous frame's heading frame, integrated with the yaw rate.
+double NetRootSpeed(const std::vector<Eigen::MatrixXd>& seqs, int skip, int window, double fps) {
+  double sum = 0;
+  int64_t n = 0;
+  for (const Eigen::MatrixXd& x : seqs) {
+    for (Eigen::Index t0 = skip; t0 + window <= x.cols(); t0 += window) {
+      double px = 0, pz = 0, yaw = 0;
+      for (Eigen::Index t = t0; t < t0 + window; ++t) {
+        const double c = std::cos(yaw), s = std::sin(yaw);
+        px += (c * x(1, t) + s * x(2, t)) / fps;
+        pz += (-s * x(1, t) + c * x(2, t)) / fps;
+        yaw += x(3, t) / fps;
+      }
+      sum += std::hypot(px, pz) / (window / fps);
+      ++n;
+    }
+  }
+  return n > 0 ? sum / n : 0.0;
+}
+
 double PlantedSpeed(const MotionModel& m, const std::vector<Eigen::MatrixXd>& seqs, int skip) {
   std::vector<Eigen::MatrixXf> f;
   for (const Eigen::MatrixXd& x : seqs) {
@@ -234,11 +258,19 @@ void PrintRootSpeedReport(const LabelReportOptions& o, const MotionModel& m,
                           const LoadedSplit& data, const std::vector<MotionClip>& starts) {
   const int skip = 30;  // the start window's own motion fades out
   std::printf(
-      "### Root speed per action (cm/s, mean planar speed of the root from frame %d on; %d x %d "
-      "frames per action, clips tokens)\n\n"
-      "| action | training clips | takes | tokens decoded, no policy | policy | streamed | "
-      "planted-foot speed: takes | streamed |\n|---|---|---|---|---|---|---|---|\n",
+      "### Root speed per action (cm/s, planar, from frame %d on; %d x %d frames per action, clips "
+      "tokens)\n\n"
+      "Each speed: the mean of |velocity| (the net speed over 1-s windows).\n\n"
+      "| action | training clips | takes | tokens decoded, no policy | policy | streamed, root "
+      "from contacts | from tokens | from tokens when still | planted-foot speed: takes | "
+      "contacts | tokens | when still |\n"
+      "|---|---|---|---|---|---|---|---|---|---|---|---|\n",
       skip, o.seqs, o.length);
+  const double fps = m.spec().fps;
+  auto speeds = [&](const std::vector<Eigen::MatrixXd>& x, int from) {
+    return absl::StrFormat("%.1f (%.1f)", MeanRootSpeed(x, from),
+                           NetRootSpeed(x, from, static_cast<int>(fps), fps));
+  };
   for (const std::string& name : m.labels()->actions()) {
     const std::vector<MotionClip> train = ClipsOf(data.split.train, true, name);
     if (train.empty()) continue;
@@ -250,7 +282,7 @@ void PrintRootSpeedReport(const LabelReportOptions& o, const MotionModel& m,
       t.seed = o.seed * 1000 + i;
       return *m.MakeTokenSource(t);
     };
-    std::vector<Eigen::MatrixXd> decoded, policy, streamed;
+    std::vector<Eigen::MatrixXd> decoded, policy;
     for (int i = 0; i < o.seqs; ++i) {
       std::unique_ptr<TokenSource> src = source(i);
       std::vector<int> tokens(o.length);
@@ -260,17 +292,25 @@ void PrintRootSpeedReport(const LabelReportOptions& o, const MotionModel& m,
       decoded.push_back(x.cast<double>());
     }
     Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, o.seqs, o.length, source, o.seed + 9);
+    const RootMotion modes[] = {RootMotion::kContacts, RootMotion::kTokens,
+                                RootMotion::kTokensWhenStill};
+    std::vector<Eigen::MatrixXd> streamed[3];
     for (size_t i = 0; i < r.frames.size(); ++i) {
       Eigen::MatrixXf x = r.frames[i];
       m.norm().Denormalize(&x);
       policy.push_back(x.cast<double>());
-      MakeStreamed(m, o.seed * 13 + i, &x);
-      streamed.push_back(x.cast<double>());
+      for (int k = 0; k < 3; ++k) {
+        Eigen::MatrixXf y = x;
+        MakeStreamed(m, o.seed * 13 + i, &y, &r.tokens[i], modes[k]);
+        streamed[k].push_back(y.cast<double>());
+      }
     }
-    std::printf("| %s | %zu | %.1f | %.1f | %.1f | %.1f | %.1f | %.1f |\n", name.c_str(),
-                train.size(), MeanRootSpeed(takes, 0), MeanRootSpeed(decoded, skip),
-                MeanRootSpeed(policy, skip), MeanRootSpeed(streamed, skip),
-                PlantedSpeed(m, takes, 0), PlantedSpeed(m, streamed, skip));
+    std::printf("| %s | %zu | %s | %s | %s | %s | %s | %s | %.1f | %.1f | %.1f | %.1f |\n",
+                name.c_str(), train.size(), speeds(takes, 0).c_str(), speeds(decoded, skip).c_str(),
+                speeds(policy, skip).c_str(), speeds(streamed[0], skip).c_str(),
+                speeds(streamed[1], skip).c_str(), speeds(streamed[2], skip).c_str(),
+                PlantedSpeed(m, takes, 0), PlantedSpeed(m, streamed[0], skip),
+                PlantedSpeed(m, streamed[1], skip), PlantedSpeed(m, streamed[2], skip));
   }
   std::printf("\n");
 }
@@ -345,7 +385,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             return *clips_source(action ? name : "", action ? "" : name, false,
                                  o.seed * 1000 + c * 37 + i);
           },
-          o.seed + 5 + c);
+          o.seed + 5 + c, o.root_motion);
       std::vector<int> owner;
       const Eigen::MatrixXd x = SlidingWindowStats(gen, o.window, o.window / 2, &owner);
       const std::vector<int> p = task.all.Predict(x);
@@ -432,7 +472,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             t.clips.jump = o.jump;
             return *m.MakeTokenSource(t);
           },
-          o.seed + 99);
+          o.seed + 99, o.root_motion);
       const QualityRow row = ev.Score(TokenSourceKindName(kind), gen);
       std::vector<int> owner;
       const std::vector<int> p =
@@ -489,7 +529,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
                                std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at,
                                bridge, o.bridge_frames, entry));
             },
-            o.seed + 300 + a);
+            o.seed + 300 + a, o.root_motion);
         for (const Eigen::MatrixXd& g : gen) {
           Eigen::MatrixXd z = g;
           // In the model's normalised units, so that channels weigh alike;

@@ -17,6 +17,7 @@
 
 #include "absl/status/status.h"
 #include "engine/model/motion_model.h"
+#include "engine/model/output_stage.h"
 #include "engine/tools/load_data.h"
 
 namespace undriven {
@@ -29,8 +30,9 @@ struct LabelReportOptions {
   int pca = 20, clusters = 100, max_clips = 20000;
   double jump = 0;  // clips tokens' jump probability
   uint64_t seed = 1;
-  bool jump_only = false;        // only the pushed-action part
-  bool root_speed_only = false;  // bodies: only the root speed per action
+  bool jump_only = false;                                 // only the pushed-action part
+  bool root_speed_only = false;                           // bodies: only the root speed per action
+  RootMotion root_motion = RootMotion::kTokensWhenStill;  // the streamed body's
   // The pushed-action part: bridges of these many tokens (0: straight in),
   // `bridge_frames` frames each.
   std::vector<int> bridges = {0, 3};

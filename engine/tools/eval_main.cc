@@ -73,6 +73,9 @@ ABSL_FLAG(bool, labels, false,
           "spread and consistency, the jump at a pushed action");
 ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
 ABSL_FLAG(bool, jump_only, false, "--labels: only the jump at pushed actions");
+ABSL_FLAG(std::string, root_motion, "tokens_when_still",
+          "the streamed body's root motion: tokens_when_still (the default, as the server "
+          "streams), contacts, tokens (model/output_stage.h)");
 ABSL_FLAG(bool, root_speed_only, false,
           "--labels (bodies): only the root speed per action (takes, decoded, policy, streamed)");
 ABSL_FLAG(std::vector<std::string>, bridges, std::vector<std::string>({"0", "3"}),
@@ -112,6 +115,7 @@ struct EvalOptions {
   uint64_t seed = 1;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   LowLevelPolicy::LowRank low_rank = {};
+  RootMotion root_motion = RootMotion::kTokensWhenStill;  // the streamed body's (output_stage.h)
 };
 
 absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
@@ -145,6 +149,9 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.max_clips = absl::GetFlag(FLAGS_max_clips);
   o.clip = absl::GetFlag(FLAGS_clip);
   o.seed = absl::GetFlag(FLAGS_seed);
+  absl::StatusOr<RootMotion> root = ParseRootMotion(absl::GetFlag(FLAGS_root_motion));
+  if (!root.ok()) return root.status();
+  o.root_motion = *root;
   o.long_frames = absl::GetFlag(FLAGS_long);
   o.long_seqs = absl::GetFlag(FLAGS_long_seqs);
   o.breakdown = absl::GetFlag(FLAGS_breakdown);
@@ -402,12 +409,14 @@ std::string SourceSuffix(TokenSourceKind kind) {
 
 // Sequences as the server streams them: each through its own output stage
 // (model/output_stage.h), seeded per sequence.
+// `tokens`: the token each frame was made for (the root follows them).
 std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::MatrixXd> seqs,
-                                      uint64_t seed, bool output_stage) {
+                                      const std::vector<std::vector<int>>& tokens, uint64_t seed,
+                                      bool output_stage, RootMotion root) {
   if (!output_stage) return seqs;
   for (size_t i = 0; i < seqs.size(); ++i) {
     Eigen::MatrixXf x = seqs[i].cast<float>();
-    MakeStreamed(m, seed * 13 + i, &x);
+    MakeStreamed(m, seed * 13 + i, &x, i < tokens.size() ? &tokens[i] : nullptr, root);
     seqs[i] = x.cast<double>();
   }
   return seqs;
@@ -470,7 +479,7 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
             },
             o.seed + 11);
         hit = HitRate(m.vqvae(), r);
-        return Streamed(m, Denormalize(m.norm(), r.frames), o.seed, stage);
+        return Streamed(m, Denormalize(m.norm(), r.frames), r.tokens, o.seed, stage, o.root_motion);
       };
     };
     report->AddMethod(
@@ -552,6 +561,7 @@ absl::Status Run(EvalOptions o) {
     lo.pca = o.pca;
     lo.clusters = o.clusters;
     lo.seed = o.seed;
+    lo.root_motion = o.root_motion;
     lo.jump = absl::GetFlag(FLAGS_jump);
     lo.jump_only = absl::GetFlag(FLAGS_jump_only);
     lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);

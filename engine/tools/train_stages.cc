@@ -584,7 +584,7 @@ class StreamedScorer {
     for (size_t i = 0; i < r.frames.size(); ++i) {
       Eigen::MatrixXf x = r.frames[i];
       m.norm().Denormalize(&x);
-      MakeStreamed(m, seed * 13 + i, &x);
+      MakeStreamed(m, seed * 13 + i, &x, &r.tokens[i]);
       if (!x.allFinite()) return absl::InternalError("the streamed frames are not finite");
       gen.push_back(pca_.Project(x.cast<double>()));
     }
