@@ -11,7 +11,7 @@ after. Run it on two server binaries in one go to compare them:
 Then times ENCODES (10) EncodeFrames of 3.6 MB with the key (what the receive
 window costs a caller who has one).
 
-Env: CALLS (200), SEGMENTS (650000), CONNS (connections, 1), METHOD (PushTokens), MODELS (models), FLAGS (more server flags,
+Env: CALLS (200), SEGMENTS (650000), CONNS (connections, 1), METHOD (PushTokens), KEYED (1: with the key), MODELS (models), FLAGS (more server flags,
 e.g. "--memory_quota_mb=64").
 """
 import concurrent.futures
@@ -34,6 +34,8 @@ ENCODES = int(os.environ.get("ENCODES", "10"))
 # The method the bytes are sent to (a PushTokensRequest parses as any of
 # them: its other fields are unknown ones).
 METHOD = os.environ.get("METHOD", "PushTokens")
+# KEYED=1: the calls carry the key (what --memory_quota_mb bounds).
+KEYED = os.environ.get("KEYED", "") == "1"
 MODELS = os.environ.get("MODELS", os.path.join(HERE, "..", "models"))
 
 
@@ -96,7 +98,8 @@ def run(server):
 
         def one(i):
             try:
-                pushes[i % CONNS](req, timeout=60)
+                pushes[i % CONNS](req, timeout=60,
+                                  metadata=[("authorization", "Bearer " + "s" * 32)] if KEYED else None)
                 return "OK"
             except grpc.RpcError as e:
                 return e.code().name
@@ -125,7 +128,7 @@ def run(server):
         for _ in range(ENCODES):
             encode(enc_req, metadata=key, timeout=60)
         enc_ms = (time.time() - t1) / ENCODES * 1e3
-        print(f"{server}: {CALLS} x {METHOD} of {size / 1e6:.2f} MB without a key over {CONNS} "
+        print(f"{server}: {CALLS} x {METHOD} of {size / 1e6:.2f} MB {'with' if KEYED else 'without'} a key over {CONNS} "
               f"connection(s) in {secs:.1f} s "
               f"-> {codes}; server RSS {before['VmRSS'] / 1024:.0f} MB before, peak "
               f"{after['VmHWM'] / 1024:.0f} MB, {after['VmRSS'] / 1024:.0f} MB after; its connections "

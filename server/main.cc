@@ -76,10 +76,11 @@ ABSL_FLAG(int, receive_window_kb, 256,
           "window; 0: gRPC's adaptive one): bounds what a call refused at its start, without a "
           "key, has in flight");
 ABSL_FLAG(int, memory_quota_mb, 2048,
-          "gRPC's resource quota for its transport buffers: above it gRPC reclaims and shrinks "
-          "its reads, it does not refuse calls or bound the server's memory (measured: RESULTS "
-          "§4.5); what bounds a keyless caller's bytes is HTTP/2's initial window per call "
-          "(calls are refused before their message is read; --receive_window_kb, §4.6)");
+          "request bytes being read at once over all calls: each call reserves its method's "
+          "limit (EncodeFrames and crowds 4 MiB, CreateSession 1 MiB, PushTokens 64 KiB, the "
+          "rest 4 KiB) before its message is read, and a call over it is RESOURCE_EXHAUSTED "
+          "unread; the server's memory for them is about twice it (parsed copies, transport "
+          "buffers: RESULTS §4.6). gRPC's transport gets the same quota (soft: it shrinks reads)");
 ABSL_FLAG(double, quality_margin, 0.25,
           "a new version whose held-out score is worse than the serving one's by more than this "
           "(relative) is not served (AdminService.Reload with force serves it); < 0: no check");

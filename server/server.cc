@@ -32,7 +32,8 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
   service.limits.max_large_request_bytes = static_cast<size_t>(options_.max_receive_message_bytes);
   motion_ = std::make_unique<MotionServiceImpl>(engine_.get(), models_.get(), metrics_.get(),
                                                 clock_, auth_.get(), service);
-  key_first_ = std::make_unique<KeyFirstService>(motion_.get(), service.limits);
+  key_first_ =
+      std::make_unique<KeyFirstService>(motion_.get(), service.limits, options_.memory_quota_bytes);
   admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/false);
   trusted_admin_ = std::make_unique<AdminServiceImpl>(models_.get(), auth_.get(), /*trusted=*/true);
 }

@@ -49,6 +49,40 @@ grpc::Status ParseRequest(const MotionServiceImpl& service, const KeyFirstServic
   return grpc::Status::OK;
 }
 
+// Bytes of a KeyFirstService's budget a call holds while it reads its
+// request: taken before the read, given back by Release or at destruction.
+class BudgetHold {
+ public:
+  BudgetHold() = default;
+  BudgetHold(const BudgetHold&) = delete;
+  BudgetHold& operator=(const BudgetHold&) = delete;
+  ~BudgetHold() { Release(); }
+
+  // OK, or RESOURCE_EXHAUSTED naming what is in use (and counted).
+  grpc::Status Take(KeyFirstService* service, const MotionServiceImpl& motion,
+                    const KeyFirstService::Method& m) {
+    const int64_t need = static_cast<int64_t>(m.max_bytes);
+    if (!service->Take(need)) {
+      motion.Reject("memory_quota");
+      return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          absl::StrCat("the server is reading ", service->budget_in_use(),
+                                       " bytes of requests; its --memory_quota_mb allows no ",
+                                       m.name, " (up to ", need, " bytes) more now: retry"));
+    }
+    service_ = service;
+    bytes_ = need;
+    return grpc::Status::OK;
+  }
+  void Release() {
+    if (service_ != nullptr) service_->Give(bytes_);
+    service_ = nullptr;
+  }
+
+ private:
+  KeyFirstService* service_ = nullptr;
+  int64_t bytes_ = 0;
+};
+
 template <typename Reactor, typename Entity, typename Msg>
 class EntityStream : public Reactor {
  protected:
@@ -259,11 +293,12 @@ class FrameStream : public EntityStream<Reactor, Session, FrameStreamMessage>, p
 class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
  public:
   SubscribeReactor(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
-                   const KeyFirstService::Method* method)
+                   const KeyFirstService::Method* method, KeyFirstService* budget)
       : FrameStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
-    if (!who_.ok()) {
+    grpc::Status st = who_.ok() ? hold_.Take(budget, *service, *method) : ToGrpc(who_.status());
+    if (!st.ok()) {
       finished_ = true;
-      Finish(ToGrpc(who_.status()));
+      Finish(st);
       return;
     }
     StartRead(&in_);
@@ -271,6 +306,7 @@ class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
   void OnReadDone(bool ok) override {
     undriven::v1::SubscribeRequest req;
     grpc::Status st = ParseRequest(*service_, *method_, ok, &in_, &req);
+    hold_.Release();  // read and parsed
     absl::StatusOr<std::shared_ptr<Session>> s =
         st.ok() ? service_->FindOwned(req.session_id(), *who_)
                 : absl::Status(static_cast<absl::StatusCode>(st.error_code()), st.error_message());
@@ -289,6 +325,7 @@ class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
  private:
   const KeyFirstService::Method* const method_;
   const absl::StatusOr<Principal> who_;
+  BudgetHold hold_;  // while the request is read
   grpc::ByteBuffer in_;
 };
 
@@ -397,11 +434,12 @@ class CrowdStream
       public CrowdSink {
  public:
   CrowdStream(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
-              const KeyFirstService::Method* method)
+              const KeyFirstService::Method* method, KeyFirstService* budget)
       : EntityStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
-    if (!who_.ok()) {
+    grpc::Status st = who_.ok() ? hold_.Take(budget, *service, *method) : ToGrpc(who_.status());
+    if (!st.ok()) {
       finished_ = true;
-      Finish(ToGrpc(who_.status()));
+      Finish(st);
       return;
     }
     StartRead(&in_);
@@ -410,6 +448,8 @@ class CrowdStream
   void OnReadDone(bool ok) override {
     undriven::v1::SubscribeCrowdRequest req;
     grpc::Status parsed = ParseRequest(*service_, *method_, ok, &in_, &req);
+    in_.Clear();
+    hold_.Release();  // read and parsed
     absl::StatusOr<std::shared_ptr<Crowd>> c =
         parsed.ok() ? service_->FindOwnedCrowd(req.crowd_id(), *who_)
                     : absl::Status(static_cast<absl::StatusCode>(parsed.error_code()),
@@ -488,6 +528,7 @@ class CrowdStream
 
   const KeyFirstService::Method* const method_;
   const absl::StatusOr<Principal> who_;
+  BudgetHold hold_;  // while the request is read
   grpc::ByteBuffer in_;
   bool room_made_ = false;
   int first_ = 0, end_ = 0;  // the characters streamed
@@ -1004,11 +1045,15 @@ namespace {
 class KeyFirstCall final : public grpc::ServerGenericBidiReactor {
  public:
   KeyFirstCall(MotionServiceImpl* motion, grpc::GenericCallbackServerContext* ctx,
-               const KeyFirstService::Method* method)
-      : motion_(motion), ctx_(ctx), method_(method) {
+               const KeyFirstService::Method* method, KeyFirstService* service)
+      : motion_(motion), ctx_(ctx), method_(method), service_(service) {
     absl::StatusOr<Principal> who = motion_->Authenticate(ctx_);
     if (!who.ok()) {
       Finish(ToGrpc(who.status()));
+      return;
+    }
+    if (grpc::Status st = hold_.Take(service_, *motion_, *method_); !st.ok()) {
+      Finish(st);
       return;
     }
     StartRead(&in_);
@@ -1029,6 +1074,8 @@ class KeyFirstCall final : public grpc::ServerGenericBidiReactor {
   MotionServiceImpl* const motion_;
   grpc::GenericCallbackServerContext* const ctx_;
   const KeyFirstService::Method* const method_;
+  KeyFirstService* const service_;
+  BudgetHold hold_;  // until the call ends: its request and response live as long
   grpc::ByteBuffer in_, out_;
 };
 
@@ -1052,14 +1099,15 @@ grpc::Status ParseAndHandle(MotionServiceImpl* motion, grpc::CallbackServerConte
 template <typename Reactor>
 grpc::ServerGenericBidiReactor* MakeCall(MotionServiceImpl* motion,
                                          grpc::GenericCallbackServerContext* ctx,
-                                         const KeyFirstService::Method* m) {
-  return new Reactor(motion, ctx, m);
+                                         const KeyFirstService::Method* m, KeyFirstService* s) {
+  return new Reactor(motion, ctx, m, s);
 }
 
 }  // namespace
 
-KeyFirstService::KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits)
-    : motion_(motion) {
+KeyFirstService::KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits,
+                                 int64_t budget_bytes)
+    : motion_(motion), budget_bytes_(budget_bytes) {
   using M = MotionServiceImpl;
   namespace v1 = undriven::v1;
   const std::string prefix = absl::StrCat("/", v1::MotionService::service_full_name(), "/");
@@ -1104,7 +1152,24 @@ grpc::ServerGenericBidiReactor* KeyFirstService::CreateReactor(
     // What a server without a generic service answers for a method it lacks.
     return grpc::CallbackGenericService::CreateReactor(ctx);
   }
-  return it->second.make(motion_, ctx, &it->second);
+  return it->second.make(motion_, ctx, &it->second, this);
+}
+
+bool KeyFirstService::Take(int64_t bytes) {
+  absl::MutexLock l(&budget_mu_);
+  if (budget_bytes_ > 0 && in_use_ + bytes > budget_bytes_) return false;
+  in_use_ += bytes;
+  return true;
+}
+
+void KeyFirstService::Give(int64_t bytes) {
+  absl::MutexLock l(&budget_mu_);
+  in_use_ -= bytes;
+}
+
+int64_t KeyFirstService::budget_in_use() const {
+  absl::MutexLock l(&budget_mu_);
+  return in_use_;
 }
 
 }  // namespace undriven

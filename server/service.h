@@ -207,7 +207,7 @@ class KeyFirstService final : public grpc::CallbackGenericService {
   // The reactor of a call, created at its start.
   using Factory = grpc::ServerGenericBidiReactor* (*)(MotionServiceImpl*,
                                                       grpc::GenericCallbackServerContext*,
-                                                      const Method*);
+                                                      const Method*, KeyFirstService*);
   struct Method {
     const char* name;
     size_t max_bytes;  // its request's
@@ -215,14 +215,25 @@ class KeyFirstService final : public grpc::CallbackGenericService {
     Factory make;
   };
 
-  // `motion` must outlive this.
-  KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits);
+  // `motion` must outlive this. `budget_bytes`: the request bytes that may
+  // be being read at once over all calls (0: no limit); each call takes its
+  // method's limit from it before reading and gives it back when it ends, so
+  // a call that would go over is RESOURCE_EXHAUSTED before it is read.
+  KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits, int64_t budget_bytes = 0);
+
+  // Takes `bytes` of the budget (false: it would go over); Give returns them.
+  bool Take(int64_t bytes);
+  void Give(int64_t bytes);
+  int64_t budget_in_use() const;
 
   grpc::ServerGenericBidiReactor* CreateReactor(grpc::GenericCallbackServerContext* ctx) override;
 
  private:
   MotionServiceImpl* const motion_;
   absl::flat_hash_map<std::string, Method> methods_;  // by "/package.Service/Method"
+  const int64_t budget_bytes_;
+  mutable absl::Mutex budget_mu_;
+  int64_t in_use_ ABSL_GUARDED_BY(budget_mu_) = 0;
 };
 
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {

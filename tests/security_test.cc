@@ -520,6 +520,56 @@ TEST_F(SecureServer, AKeylessCallIsAnsweredBeforeItsMessageIsRead) {
   EXPECT_GE(server_->metrics().Rejected("unauthenticated").Value(), 2.0);
 }
 
+// --memory_quota_mb bounds the request bytes being read at once: each call
+// takes its method's limit before its message is read (EncodeFrames 4 MiB),
+// so with a 5 MiB quota one EncodeFrames waiting for its message leaves no
+// room for a second (RESOURCE_EXHAUSTED before it is read), small calls still
+// fit, and the room comes back when the first call ends.
+TEST_F(SecureServer, TheMemoryQuotaBoundsTheRequestsBeingRead) {
+  ServerOptions o;
+  o.memory_quota_bytes = 5 << 20;
+  Start(o);
+  auto alice = Client(kAliceSecret);
+  const int dim = alice->GetModelInfo("")->dim();
+  const std::vector<float> frame(static_cast<size_t>(dim), 0.1f);
+  grpc::GenericStub stub(
+      grpc::CreateChannel(absl::StrCat("127.0.0.1:", port_), grpc::InsecureChannelCredentials()));
+  grpc::ClientContext held;
+  held.AddMetadata("authorization", std::string("Bearer ") + kAliceSecret);
+  grpc::CompletionQueue cq;
+  std::unique_ptr<grpc::GenericClientAsyncReaderWriter> call =
+      stub.PrepareCall(&held, "/undriven.v1.MotionService/EncodeFrames", &cq);
+  void* tag = nullptr;
+  bool ok = false;
+  call->StartCall(reinterpret_cast<void*>(1));
+  ASSERT_TRUE(cq.Next(&tag, &ok));
+  // Once the held call has reached the server, a second EncodeFrames is refused.
+  absl::Status second;
+  for (int i = 0; i < 100; ++i) {
+    second = alice->EncodeFrames("", frame).status();
+    if (second.code() == absl::StatusCode::kResourceExhausted) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_EQ(second.code(), absl::StatusCode::kResourceExhausted) << second;
+  EXPECT_NE(second.message().find("--memory_quota_mb"), std::string::npos) << second;
+  EXPECT_GE(server_->metrics().Rejected("memory_quota").Value(), 1.0);
+  EXPECT_TRUE(alice->GetModelInfo("").ok()) << "a 4 KiB request still fits";
+  held.TryCancel();
+  grpc::Status status;
+  call->Finish(&status, reinterpret_cast<void*>(2));
+  ASSERT_TRUE(cq.Next(&tag, &ok));
+  cq.Shutdown();
+  while (cq.Next(&tag, &ok)) {
+  }
+  absl::Status after;
+  for (int i = 0; i < 100; ++i) {
+    after = alice->EncodeFrames("", frame).status();
+    if (after.ok()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_TRUE(after.ok()) << "the held call's room came back: " << after;
+}
+
 TEST_F(SecureServer, KeysFileReloadsAndABadOneKeepsTheOldKeys) {
   Start({});
   const std::string carol = "carol-secret-0123456789";
