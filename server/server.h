@@ -15,6 +15,7 @@
 #include "grpcpp/grpcpp.h"
 #include "prometheus/registry.h"
 #include "server/clock.h"
+#include "server/key_first_service.h"
 #include "server/metrics.h"
 #include "server/model_manager.h"
 #include "server/motion_engine.h"

@@ -1,10 +1,12 @@
 // The gRPC front end: MotionService and AdminService on the callback API.
 //
 // Handlers authenticate (API keys, server/auth.h), validate (server/
-// request_validation.h), then call the engine; they never block. Frame
-// streams are reactors (one write in flight, the next started from
-// OnWriteDone or when the engine delivers frames). absl::Status becomes
-// grpc::Status in one place (ToGrpc).
+// request_validation.h), then call the engine; they never block. Every
+// method but Drive reaches its handler through KeyFirstService
+// (server/key_first_service.h: the key before the message is read); frame
+// streams are reactors (server/frame_streams.h: one write in flight, the
+// next started from OnWriteDone or when the engine delivers frames).
+// absl::Status becomes grpc::Status in one place (ToGrpc).
 //
 // With API keys every session belongs to the key that created it; any other
 // key is told NOT_FOUND, exactly as for an id that does not exist.
@@ -25,29 +27,12 @@
 #include "server/auth.h"
 #include "server/model_manager.h"
 #include "server/motion_engine.h"
+#include "server/rate_limiter.h"
 #include "server/request_validation.h"
 
 namespace undriven {
 
 grpc::Status ToGrpc(const absl::Status& s);
-
-// Per API key: at most `rate` CreateSession calls a second on average, in
-// bursts of up to `burst` (a token bucket). Thread-safe.
-class CreateRateLimiter {
- public:
-  CreateRateLimiter(double rate, double burst) : rate_(rate), burst_(burst) {}
-  // False when `key` is over its rate at `now`; rate <= 0: never limited.
-  bool Allow(const std::string& key, absl::Time now);
-
- private:
-  struct Bucket {
-    double tokens;
-    absl::Time last;
-  };
-  const double rate_, burst_;
-  absl::Mutex mu_;
-  std::map<std::string, Bucket> buckets_ ABSL_GUARDED_BY(mu_);
-};
 
 // The end of a closed session's stream, watched: if the client does not
 // take the rest (frames, then the StreamStatus) within the deadline, the call
@@ -187,53 +172,6 @@ class MotionServiceImpl final : public MotionServiceBase {
   std::vector<std::shared_ptr<FinalWriteWatch>> watched_ ABSL_GUARDED_BY(watch_mu_);
   bool watch_stop_ ABSL_GUARDED_BY(watch_mu_) = false;
   std::thread watcher_;  // last: it runs WatchLoop on the members above
-};
-
-// Serves MotionService's unary and server-streaming methods as generic
-// calls, the key first: it is checked at call start, before the message is
-// read (a caller without one costs at most the receive window of its bytes,
-// not its message); with a key the message is read, its size bounded by the
-// method's limit (RESOURCE_EXHAUSTED), then parsed (INVALID_ARGUMENT if it
-// does not) and given to the typed handler, or for Subscribe and
-// SubscribeCrowd, to their stream. Any other method is UNIMPLEMENTED, as it
-// would be without a generic service.
-class KeyFirstService final : public grpc::CallbackGenericService {
- public:
-  struct Method;
-  // A unary method: its request (read, or none: `ok` false) into its
-  // response.
-  using Handler = grpc::Status (*)(MotionServiceImpl*, grpc::CallbackServerContext*, const Method&,
-                                   bool ok, grpc::ByteBuffer* in, grpc::ByteBuffer* out);
-  // The reactor of a call, created at its start.
-  using Factory = grpc::ServerGenericBidiReactor* (*)(MotionServiceImpl*,
-                                                      grpc::GenericCallbackServerContext*,
-                                                      const Method*, KeyFirstService*);
-  struct Method {
-    const char* name;
-    size_t max_bytes;  // its request's
-    Handler handle;    // null for a stream (Subscribe, SubscribeCrowd)
-    Factory make;
-  };
-
-  // `motion` must outlive this. `budget_bytes`: the request bytes that may
-  // be being read at once over all calls (0: no limit); each call takes its
-  // method's limit from it before reading and gives it back when it ends, so
-  // a call that would go over is RESOURCE_EXHAUSTED before it is read.
-  KeyFirstService(MotionServiceImpl* motion, const RequestLimits& limits, int64_t budget_bytes = 0);
-
-  // Takes `bytes` of the budget (false: it would go over); Give returns them.
-  bool Take(int64_t bytes);
-  void Give(int64_t bytes);
-  int64_t budget_in_use() const;
-
-  grpc::ServerGenericBidiReactor* CreateReactor(grpc::GenericCallbackServerContext* ctx) override;
-
- private:
-  MotionServiceImpl* const motion_;
-  absl::flat_hash_map<std::string, Method> methods_;  // by "/package.Service/Method"
-  const int64_t budget_bytes_;
-  mutable absl::Mutex budget_mu_;
-  int64_t in_use_ ABSL_GUARDED_BY(budget_mu_) = 0;
 };
 
 class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {
