@@ -10,6 +10,39 @@ using undriven::v1::FrameStreamMessage;
 
 namespace {
 
+// The one request of a key-first stream (Subscribe, SubscribeCrowd): the
+// key and room in the budget at call start (admitted), then the message,
+// read into buffer(), bounded and parsed (Parse).
+class KeyFirstRequest {
+ public:
+  KeyFirstRequest(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
+                  const KeyFirstService::Method* method, KeyFirstService* budget)
+      : service_(service), method_(method), who_(service->Authenticate(ctx)) {
+    admitted_ = who_.ok() ? hold_.Take(budget, *service, *method) : ToGrpc(who_.status());
+  }
+  // OK: read the request into buffer(); otherwise the call's status.
+  const grpc::Status& admitted() const { return admitted_; }
+  grpc::ByteBuffer* buffer() { return &in_; }
+  // The request read (`ok` false: none came); its bytes and budget let go.
+  template <typename Req>
+  absl::Status Parse(bool ok, Req* req) {
+    grpc::Status st = ParseRequest(*service_, *method_, ok, &in_, req);
+    in_.Clear();
+    hold_.Release();
+    return absl::Status(static_cast<absl::StatusCode>(st.error_code()), st.error_message());
+  }
+  // Valid once admitted.
+  const Principal& who() const { return *who_; }
+
+ private:
+  MotionServiceImpl* const service_;
+  const KeyFirstService::Method* const method_;
+  const absl::StatusOr<Principal> who_;
+  grpc::Status admitted_;
+  BudgetHold hold_;  // while the request is read
+  grpc::ByteBuffer in_;
+};
+
 // What a session's and a crowd's streams share: the header first, then the
 // entity's messages as the engine makes them (one write in flight), then a
 // StreamStatus, then Finish; the final-write watch once the entity is
@@ -109,6 +142,17 @@ class EntityStream : public Reactor {
     if (!e) return;
     absl::MutexLock l(&e->mu());
     FinishLocked(grpc::Status::CANCELLED);
+  }
+
+  // A key-first stream's start: its request is read if it was admitted,
+  // the call finished with why if not.
+  void ReadOrFinish(KeyFirstRequest* request) {
+    if (!request->admitted().ok()) {
+      finished_ = true;
+      this->Finish(request->admitted());
+      return;
+    }
+    this->StartRead(request->buffer());
   }
 
   // The StreamStatus of a drained entity as the next message.
@@ -228,22 +272,14 @@ class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
  public:
   SubscribeReactor(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
                    const KeyFirstService::Method* method, KeyFirstService* budget)
-      : FrameStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
-    grpc::Status st = who_.ok() ? hold_.Take(budget, *service, *method) : ToGrpc(who_.status());
-    if (!st.ok()) {
-      finished_ = true;
-      Finish(st);
-      return;
-    }
-    StartRead(&in_);
+      : FrameStream(service, ctx), request_(service, ctx, method, budget) {
+    ReadOrFinish(&request_);
   }
   void OnReadDone(bool ok) override {
     undriven::v1::SubscribeRequest req;
-    grpc::Status st = ParseRequest(*service_, *method_, ok, &in_, &req);
-    hold_.Release();  // read and parsed
+    absl::Status st = request_.Parse(ok, &req);
     absl::StatusOr<std::shared_ptr<Session>> s =
-        st.ok() ? service_->FindOwned(req.session_id(), *who_)
-                : absl::Status(static_cast<absl::StatusCode>(st.error_code()), st.error_message());
+        st.ok() ? service_->FindOwned(req.session_id(), request_.who()) : st;
     if (!s.ok()) {
       finished_ = true;
       Finish(ToGrpc(s.status()));
@@ -257,10 +293,7 @@ class SubscribeReactor : public FrameStream<grpc::ServerGenericBidiReactor> {
   }
 
  private:
-  const KeyFirstService::Method* const method_;
-  const absl::StatusOr<Principal> who_;
-  BudgetHold hold_;  // while the request is read
-  grpc::ByteBuffer in_;
+  KeyFirstRequest request_;
 };
 
 class DriveReactor
@@ -368,25 +401,15 @@ class CrowdStream
  public:
   CrowdStream(MotionServiceImpl* service, grpc::GenericCallbackServerContext* ctx,
               const KeyFirstService::Method* method, KeyFirstService* budget)
-      : EntityStream(service, ctx), method_(method), who_(service->Authenticate(ctx)) {
-    grpc::Status st = who_.ok() ? hold_.Take(budget, *service, *method) : ToGrpc(who_.status());
-    if (!st.ok()) {
-      finished_ = true;
-      Finish(st);
-      return;
-    }
-    StartRead(&in_);
+      : EntityStream(service, ctx), request_(service, ctx, method, budget) {
+    ReadOrFinish(&request_);
   }
 
   void OnReadDone(bool ok) override {
     undriven::v1::SubscribeCrowdRequest req;
-    grpc::Status parsed = ParseRequest(*service_, *method_, ok, &in_, &req);
-    in_.Clear();
-    hold_.Release();  // read and parsed
+    absl::Status parsed = request_.Parse(ok, &req);
     absl::StatusOr<std::shared_ptr<Crowd>> c =
-        parsed.ok() ? service_->FindOwnedCrowd(req.crowd_id(), *who_)
-                    : absl::Status(static_cast<absl::StatusCode>(parsed.error_code()),
-                                   parsed.error_message());
+        parsed.ok() ? service_->FindOwnedCrowd(req.crowd_id(), request_.who()) : parsed;
     if (c.ok()) {
       // The characters to stream, inside the crowd (checked before
       // attaching: a bad range leaves the current subscriber as it is).
@@ -459,10 +482,7 @@ class CrowdStream
     StartWriteLocked();
   }
 
-  const KeyFirstService::Method* const method_;
-  const absl::StatusOr<Principal> who_;
-  BudgetHold hold_;  // while the request is read
-  grpc::ByteBuffer in_;
+  KeyFirstRequest request_;
   bool room_made_ = false;
   int first_ = 0, end_ = 0;  // the characters streamed
   std::vector<int> set_;     // or these (SubscribeCrowdRequest.character_indices)
