@@ -86,6 +86,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   last_token_ = first_token;
   output_seed_ = seeder.Next();
   output_.emplace(m.MakeOutputStage(output_seed_));
+  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
   last_good_ = state_.window.col(state_.window.cols() - 1);
   last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
   (void)output_->Apply(last_good_.data());
@@ -347,6 +348,7 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   }
   model_ = to;
   output_.emplace(to->model->MakeOutputStage(output_seed_ + static_cast<uint64_t>(to->version)));
+  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }

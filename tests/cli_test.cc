@@ -2,6 +2,7 @@
 // face model: seeds, the terminal view, exact counts, tokens from the first
 // frame, Ctrl-C, flags checked before any frame, a second server beside the
 // first, health per model.
+#include <cstdlib>
 #include <set>
 #include <sstream>
 #include <string>
@@ -240,6 +241,43 @@ TEST(Cli, EmotionsAreListedPlayedAndAnUnknownOneIsRefused) {
   EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
   EXPECT_TRUE(AllToken(rest, 0, 10, 3)) << r.output;
   EXPECT_GE(rest.size(), 40u) << r.output;
+}
+
+// As a user streams it: a standing wave stands (its root went ~44 cm/s
+// before, shaking on the policy's leg jitter; the takes: ~3), and a run
+// goes faster than a walk (root motion from the takes' tokens).
+TEST(Cli, AStandingWaveStandsAndARunOutrunsAWalk) {
+  const std::string speed =
+      "/usr/bin/python3 " + std::string(UNDRIVEN_MODELS_DIR) + "/../benchmarks/root_speed.py ";
+  std::string script = Server("--models=face,body");
+  for (const char* a : {"wave-right-hand", "walk", "run"}) {
+    script += kCli + "stream --model=body --action=" + a +
+              " --unpaced --seconds=6 --seed=5 --format=csv --out=$log." + a + ".csv; " + speed +
+              "$log." + a + ".csv; ";
+  }
+  script += "kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  auto speeds = [&](const std::string& action) {
+    const size_t at = r.output.find(action + ".csv: ");
+    double mean = -1, net = -1;
+    if (at != std::string::npos) {
+      const size_t m = r.output.find("mean speed ", at);
+      const size_t n = r.output.find("net per 1-s window ", at);
+      if (m != std::string::npos) mean = std::atof(r.output.c_str() + m + 11);
+      if (n != std::string::npos) net = std::atof(r.output.c_str() + n + 19);
+    }
+    return std::make_pair(mean, net);
+  };
+  const auto [wave_mean, wave_net] = speeds("wave-right-hand");
+  const auto [walk_mean, walk_net] = speeds("walk");
+  const auto [run_mean, run_net] = speeds("run");
+  ASSERT_GE(wave_mean, 0) << r.output;
+  EXPECT_LT(wave_mean, 10) << r.output;
+  EXPECT_LT(wave_net, 10) << r.output;
+  EXPECT_GT(walk_net, 60) << r.output;
+  EXPECT_GT(run_net, 1.2 * walk_net) << r.output;
+  std::printf("wave %.1f (%.1f), walk %.1f (%.1f), run %.1f (%.1f) cm/s\n", wave_mean, wave_net,
+              walk_mean, walk_net, run_mean, run_net);
 }
 
 // Two servers on two ports: the admin (and metrics) ports follow --port, and

@@ -21,7 +21,8 @@
 //                  cm/s net and shook it at ~40, RESULTS §11.6). Without a
 //                  token, or with kContacts, contacts throughout; kTokens
 //                  always takes the token's (walks at the takes' pace, feet
-//                  slide more). The contacts' anchor weight fades out
+//                  slide more), what a stream of the takes' own tokens gets
+//                  (DefaultRootMotion). The contacts' anchor weight fades out
 //                  between 3 and 6 cm. Any other foot that touched down is
 //                  pinned where it did, by two-bone IK on its hip and knee, until it lifts above 6
 //                  cm; when the pose walks more than 20 cm away from the pin the foot steps after
@@ -91,6 +92,14 @@ enum class RootMotion {
   kTokensWhenStill  // the token's when it stands (under kStillSpeed), else contacts
 };
 const char* RootMotionName(RootMotion m);
+// What a stream of the training takes' own tokens gets (`clips_tokens`:
+// frame-level tokens whose decoded velocities follow the take, so the root
+// goes at the take's pace: kTokens) and what any other does (held, random
+// or a client's tokens, whose decoded velocity need not fit the legs the
+// policy makes: kTokensWhenStill). RESULTS §11.6.
+inline RootMotion DefaultRootMotion(bool clips_tokens) {
+  return clips_tokens ? RootMotion::kTokens : RootMotion::kTokensWhenStill;
+}
 absl::StatusOr<RootMotion> ParseRootMotion(const std::string& name);
 
 // Per-stream state: blink timer, the feet's previous positions.

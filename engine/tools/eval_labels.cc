@@ -72,7 +72,7 @@ using Factory = std::function<std::unique_ptr<TokenSource>(int i)>;
 // Streamed frames (raw units), as the server sends them.
 std::vector<Eigen::MatrixXd> Generate(const MotionModel& m, const std::vector<MotionClip>& starts,
                                       int n, int len, const Factory& f, uint64_t seed,
-                                      RootMotion root = RootMotion::kTokensWhenStill) {
+                                      RootMotion root) {
   Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, n, len, f, seed);
   std::vector<Eigen::MatrixXd> out;
   for (size_t i = 0; i < r.frames.size(); ++i) {
@@ -385,7 +385,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             return *clips_source(action ? name : "", action ? "" : name, false,
                                  o.seed * 1000 + c * 37 + i);
           },
-          o.seed + 5 + c, o.root_motion);
+          o.seed + 5 + c, o.root_motion.value_or(DefaultRootMotion(true)));
       std::vector<int> owner;
       const Eigen::MatrixXd x = SlidingWindowStats(gen, o.window, o.window / 2, &owner);
       const std::vector<int> p = task.all.Predict(x);
@@ -472,7 +472,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
             t.clips.jump = o.jump;
             return *m.MakeTokenSource(t);
           },
-          o.seed + 99, o.root_motion);
+          o.seed + 99, o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips)));
       const QualityRow row = ev.Score(TokenSourceKindName(kind), gen);
       std::vector<int> owner;
       const std::vector<int> p =
@@ -529,7 +529,7 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
                                std::make_unique<ClipTokens>(m.labels(), *std::move(pool), once), at,
                                bridge, o.bridge_frames, entry));
             },
-            o.seed + 300 + a, o.root_motion);
+            o.seed + 300 + a, o.root_motion.value_or(DefaultRootMotion(true)));
         for (const Eigen::MatrixXd& g : gen) {
           Eigen::MatrixXd z = g;
           // In the model's normalised units, so that channels weigh alike;

@@ -13,6 +13,7 @@
 #define UNDRIVEN_ENGINE_TOOLS_EVAL_LABELS_H_
 
 #include <cstdint>
+#include <optional>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -30,9 +31,9 @@ struct LabelReportOptions {
   int pca = 20, clusters = 100, max_clips = 20000;
   double jump = 0;  // clips tokens' jump probability
   uint64_t seed = 1;
-  bool jump_only = false;                                 // only the pushed-action part
-  bool root_speed_only = false;                           // bodies: only the root speed per action
-  RootMotion root_motion = RootMotion::kTokensWhenStill;  // the streamed body's
+  bool jump_only = false;                 // only the pushed-action part
+  bool root_speed_only = false;           // bodies: only the root speed per action
+  std::optional<RootMotion> root_motion;  // the streamed body's; unset: as served
   // The pushed-action part: bridges of these many tokens (0: straight in),
   // `bridge_frames` frames each.
   std::vector<int> bridges = {0, 3};

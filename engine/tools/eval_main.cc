@@ -13,6 +13,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -73,9 +74,10 @@ ABSL_FLAG(bool, labels, false,
           "spread and consistency, the jump at a pushed action");
 ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
 ABSL_FLAG(bool, jump_only, false, "--labels: only the jump at pushed actions");
-ABSL_FLAG(std::string, root_motion, "tokens_when_still",
-          "the streamed body's root motion: tokens_when_still (the default, as the server "
-          "streams), contacts, tokens (model/output_stage.h)");
+ABSL_FLAG(std::string, root_motion, "default",
+          "the streamed body's root motion: default (as the server streams each source: tokens "
+          "for clips, tokens_when_still for the rest), contacts, tokens, tokens_when_still "
+          "(model/output_stage.h)");
 ABSL_FLAG(bool, root_speed_only, false,
           "--labels (bodies): only the root speed per action (takes, decoded, policy, streamed)");
 ABSL_FLAG(std::vector<std::string>, bridges, std::vector<std::string>({"0", "3"}),
@@ -115,7 +117,9 @@ struct EvalOptions {
   uint64_t seed = 1;
   PackedMlp::Precision weights = PackedMlp::Precision::kFp32;
   LowLevelPolicy::LowRank low_rank = {};
-  RootMotion root_motion = RootMotion::kTokensWhenStill;  // the streamed body's (output_stage.h)
+  // The streamed body's root motion; unset: as the server streams each
+  // source (DefaultRootMotion).
+  std::optional<RootMotion> root_motion;
 };
 
 absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
@@ -149,9 +153,11 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
   o.max_clips = absl::GetFlag(FLAGS_max_clips);
   o.clip = absl::GetFlag(FLAGS_clip);
   o.seed = absl::GetFlag(FLAGS_seed);
-  absl::StatusOr<RootMotion> root = ParseRootMotion(absl::GetFlag(FLAGS_root_motion));
-  if (!root.ok()) return root.status();
-  o.root_motion = *root;
+  if (const std::string r = absl::GetFlag(FLAGS_root_motion); r != "default") {
+    absl::StatusOr<RootMotion> root = ParseRootMotion(r);
+    if (!root.ok()) return root.status();
+    o.root_motion = *root;
+  }
   o.long_frames = absl::GetFlag(FLAGS_long);
   o.long_seqs = absl::GetFlag(FLAGS_long_seqs);
   o.breakdown = absl::GetFlag(FLAGS_breakdown);
@@ -479,7 +485,8 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
             },
             o.seed + 11);
         hit = HitRate(m.vqvae(), r);
-        return Streamed(m, Denormalize(m.norm(), r.frames), r.tokens, o.seed, stage, o.root_motion);
+        return Streamed(m, Denormalize(m.norm(), r.frames), r.tokens, o.seed, stage,
+                        o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips)));
       };
     };
     report->AddMethod(
