@@ -4,7 +4,7 @@ undriven_library(request_validation
   DEPS undriven::proto Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 undriven_library(server_core
-  SRCS accept_guard.cc metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc rate_limiter.cc service.cc frame_streams.cc key_first_service.cc server.cc
+  SRCS accept_guard.cc metrics.cc model_manager.cc frame_outbox.cc session.cc crowd.cc motion_engine.cc auth.cc rate_limiter.cc service.cc admin_service.cc frame_streams.cc key_first_service.cc server.cc
   DEPS undriven::request_validation undriven::util undriven::proto undriven::model undriven::policy undriven::tokens undriven::checkpoint gRPC::grpc++
        prometheus-cpp::core absl::synchronization absl::time ${CMAKE_DL_LIBS})
 # accept4 is interposed (server/accept_guard.h): every binary that links the

@@ -6,10 +6,12 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "engine/checkpoint/model_dir.h"
 #include "engine/policy/heldout_score.h"
 #include "server/log.h"
+#include "server/request_validation.h"
 #include "server/thread_priority.h"
 
 namespace undriven {
@@ -366,6 +368,13 @@ bool ModelManager::Serves(const std::string& model) const {
 bool ModelManager::AnyLoaded() const {
   absl::MutexLock l(&mu_);
   return !serving_.empty();
+}
+
+absl::Status ModelManager::NotServed(const std::string& name) const {
+  return name.empty() ? absl::UnavailableError("no model is loaded yet")
+                      : absl::NotFoundError(absl::StrCat(
+                            "model ", Quoted(name), " is not served (this server serves ",
+                            absl::StrJoin(options_.models, ", "), ")"));
 }
 
 }  // namespace undriven

@@ -141,6 +141,10 @@ class ModelManager {
   // The serving version of `model` (empty = the first model), or null.
   std::shared_ptr<const ServableModel> Get(const std::string& model) const;
   const std::vector<std::string>& models() const { return options_.models; }
+  // Why `name` has no servable model: NotFound naming the served ones (the
+  // name quoted and cut short, it came from a client), or Unavailable for ""
+  // (the default) before any model loads.
+  absl::Status NotServed(const std::string& name) const;
   const std::string& root() const { return options_.root; }
   bool Serves(const std::string& model) const;
   bool AnyLoaded() const;

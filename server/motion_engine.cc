@@ -147,11 +147,7 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
   };
   std::shared_ptr<const ServableModel> model = models_->Get(o.model);
   if (!model) {
-    return reject("no_model", o.model.empty()
-                                  ? absl::UnavailableError("no model is loaded yet")
-                                  : absl::NotFoundError(absl::StrCat(
-                                        "model '", o.model, "' is not served (this server serves ",
-                                        absl::StrJoin(models_->models(), ", "), ")")));
+    return reject("no_model", models_->NotServed(o.model));
   }
   if (draining_.load()) {
     return reject("draining",

@@ -14,6 +14,7 @@
 #include "absl/synchronization/mutex.h"
 #include "grpcpp/grpcpp.h"
 #include "prometheus/registry.h"
+#include "server/admin_service.h"
 #include "server/clock.h"
 #include "server/key_first_service.h"
 #include "server/metrics.h"

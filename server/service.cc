@@ -15,19 +15,6 @@ grpc::Status ToGrpc(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
 }
 
-namespace {
-
-absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
-                                           const grpc::CallbackServerContext* ctx);
-
-grpc::ServerUnaryReactor* Respond(grpc::CallbackServerContext* ctx, const grpc::Status& s) {
-  grpc::ServerUnaryReactor* r = ctx->DefaultReactor();
-  r->Finish(s);
-  return r;
-}
-
-}  // namespace
-
 void FinalWriteWatch::Done() {
   absl::MutexLock l(&mu_);
   ctx_ = nullptr;
@@ -93,8 +80,6 @@ void MotionServiceImpl::Reject(const char* reason) const {
   if (metrics_) metrics_->Rejected(reason).Increment();
 }
 
-namespace {
-
 absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
                                            const grpc::CallbackServerContext* ctx) {
   if (auth == nullptr || !auth->enabled()) return Principal{};
@@ -103,8 +88,6 @@ absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
   if (it == md.end()) return auth->Authenticate("");
   return auth->Authenticate(absl::string_view(it->second.data(), it->second.size()));
 }
-
-}  // namespace
 
 absl::StatusOr<Principal> MotionServiceImpl::Authenticate(
     const grpc::CallbackServerContext* ctx) const {
@@ -237,26 +220,13 @@ grpc::Status MotionServiceImpl::DoCloseSession(grpc::CallbackServerContext* ctx,
   return grpc::Status::OK;
 }
 
-namespace {
-
-// NotFound for a model name no served model has, naming the served ones;
-// Unavailable for "" (the default) before any model loads.
-absl::Status NoModel(const ModelManager& models, const std::string& name) {
-  return name.empty() ? absl::UnavailableError("no model is loaded yet")
-                      : absl::NotFoundError(absl::StrCat(
-                            "model ", Quoted(name), " is not served (this server serves ",
-                            absl::StrJoin(models.models(), ", "), ")"));
-}
-
-}  // namespace
-
 grpc::Status MotionServiceImpl::DoGetModelInfo(grpc::CallbackServerContext* ctx,
                                                const undriven::v1::GetModelInfoRequest* req,
                                                undriven::v1::ModelInfo* resp) {
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return ToGrpc(who.status());
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) return ToGrpc(NoModel(*models_, req->model()));
+  if (!m) return ToGrpc(models_->NotServed(req->model()));
   const MotionModel& model = *m->model;
   resp->set_name(m->name);
   resp->set_version(m->version);
@@ -303,7 +273,7 @@ grpc::Status MotionServiceImpl::DoGetTokenCatalogue(
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return ToGrpc(who.status());
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) return ToGrpc(NoModel(*models_, req->model()));
+  if (!m) return ToGrpc(models_->NotServed(req->model()));
   if (req->top() < 0 || req->top() > 16) {
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "top must be 0..16");
   }
@@ -331,7 +301,7 @@ grpc::Status MotionServiceImpl::DoEncodeFrames(grpc::CallbackServerContext* ctx,
   absl::StatusOr<Principal> who = Authenticate(ctx);
   if (!who.ok()) return ToGrpc(who.status());
   std::shared_ptr<const ServableModel> m = models_->Get(req->model());
-  if (!m) return ToGrpc(NoModel(*models_, req->model()));
+  if (!m) return ToGrpc(models_->NotServed(req->model()));
   absl::StatusOr<std::vector<int>> tokens = EncodeRawFrames(
       *m->model, req->values().data(), req->values_size(), options_.limits.max_encode_frames);
   if (!tokens.ok()) return ToGrpc(tokens.status());
@@ -452,37 +422,6 @@ grpc::Status MotionServiceImpl::DoCloseCrowd(grpc::CallbackServerContext* ctx,
   if (!n.ok()) return ToGrpc(n.status());
   resp->set_frames_generated(*n);
   return grpc::Status::OK;
-}
-
-grpc::ServerUnaryReactor* AdminServiceImpl::Reload(grpc::CallbackServerContext* ctx,
-                                                   const undriven::v1::ReloadRequest* req,
-                                                   undriven::v1::ReloadResponse* resp) {
-  absl::StatusOr<Principal> who = AuthenticateCall(auth_, ctx);
-  if (!who.ok()) return Respond(ctx, ToGrpc(who.status()));
-  const bool keys_on = auth_ != nullptr && auth_->enabled();
-  if (keys_on ? !who->admin : !trusted_) {
-    return Respond(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
-                                     keys_on ? "Reload needs an admin API key"
-                                             : "Reload is served on the admin port (--admin_port, "
-                                               "loopback) or with an admin API key"));
-  }
-  if (!req->model().empty() && !models_->Serves(req->model())) {
-    return Respond(ctx, ToGrpc(NoModel(*models_, req->model())));
-  }
-  // The model manager's loader thread does the pass and answers from there;
-  // this callback thread is not held.
-  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  models_->RequestReload(req->model(), req->force(),
-                         [reactor, resp](std::vector<ReloadResult> results) {
-                           for (const ReloadResult& r : results) {
-                             auto* out = resp->add_results();
-                             out->set_model(r.model);
-                             out->set_version(r.version);
-                             out->set_outcome(r.Describe());
-                           }
-                           reactor->Finish(grpc::Status::OK);
-                         });
-  return reactor;
 }
 
 }  // namespace undriven

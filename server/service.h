@@ -1,4 +1,5 @@
-// The gRPC front end: MotionService and AdminService on the callback API.
+// The gRPC front end: MotionService on the callback API (AdminService:
+// server/admin_service.h).
 //
 // Handlers authenticate (API keys, server/auth.h), validate (server/
 // request_validation.h), then call the engine; they never block. Every
@@ -33,6 +34,11 @@
 namespace undriven {
 
 grpc::Status ToGrpc(const absl::Status& s);
+
+// Who is calling, from the call's `authorization` header (Principal{} when
+// keys are off; Unauthenticated without a valid key).
+absl::StatusOr<Principal> AuthenticateCall(const Authenticator* auth,
+                                           const grpc::CallbackServerContext* ctx);
 
 // The end of a closed session's stream, watched: if the client does not
 // take the rest (frames, then the StreamStatus) within the deadline, the call
@@ -172,22 +178,6 @@ class MotionServiceImpl final : public MotionServiceBase {
   std::vector<std::shared_ptr<FinalWriteWatch>> watched_ ABSL_GUARDED_BY(watch_mu_);
   bool watch_stop_ ABSL_GUARDED_BY(watch_mu_) = false;
   std::thread watcher_;  // last: it runs WatchLoop on the members above
-};
-
-class AdminServiceImpl final : public undriven::v1::AdminService::CallbackService {
- public:
-  // `trusted`: callers need no admin key while API keys are off (the admin
-  // port, bound to loopback). With keys on, every caller needs an admin key.
-  AdminServiceImpl(ModelManager* models, const Authenticator* auth, bool trusted)
-      : models_(models), auth_(auth), trusted_(trusted) {}
-  grpc::ServerUnaryReactor* Reload(grpc::CallbackServerContext* ctx,
-                                   const undriven::v1::ReloadRequest* req,
-                                   undriven::v1::ReloadResponse* resp) override;
-
- private:
-  ModelManager* models_;
-  const Authenticator* auth_;
-  const bool trusted_;
 };
 
 }  // namespace undriven
