@@ -85,8 +85,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   state_ = m.policy()->NewState(seeder.Next(), first_token, window);
   last_token_ = first_token;
   output_seed_ = seeder.Next();
-  output_.emplace(m.MakeOutputStage(output_seed_));
-  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
+  ResetOutput(m, output_seed_);
   last_good_ = state_.window.col(state_.window.cols() - 1);
   last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
   (void)output_->Apply(last_good_.data());
@@ -347,8 +346,7 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
     head_.emplace(m, output_seed_ ^ static_cast<uint64_t>(to->version), window);
   }
   model_ = to;
-  output_.emplace(to->model->MakeOutputStage(output_seed_ + static_cast<uint64_t>(to->version)));
-  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
+  ResetOutput(*to->model, output_seed_ + static_cast<uint64_t>(to->version));
   if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
     MakeAutoSource(SessionMode::kAutoregressive, last_token_);
   }
@@ -360,6 +358,11 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
         options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
     if (auto_mode == SessionMode::kClips) MakeAutoSource(SessionMode::kClips, last_token_);
   }
+}
+
+void Session::ResetOutput(const MotionModel& m, uint64_t seed) {
+  output_.emplace(m.MakeOutputStage(seed));
+  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
 }
 
 bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {

@@ -161,6 +161,9 @@ class Session {
   void SwitchModel(const std::shared_ptr<const ServableModel>& to)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void MakeAutoSource(SessionMode mode, int first_token);
+  // A new output stage for `m`, its root motion the session's source's
+  // (DefaultRootMotion: the takes' tokens move the root at their velocity).
+  void ResetOutput(const MotionModel& m, uint64_t seed);
 
   const std::string id_;
   const SessionOptions options_;
@@ -172,9 +175,9 @@ class Session {
   std::shared_ptr<const ServableModel> model_;
   PolicyState state_;
   std::unique_ptr<TokenSource> auto_source_;
-  std::optional<OutputStage> output_;
-  std::optional<HeadMotion> head_;  // with the model's head model
-  Eigen::VectorXf last_good_;       // the last frame delivered, raw
+  std::optional<OutputStage> output_;  // ResetOutput
+  std::optional<HeadMotion> head_;     // with the model's head model
+  Eigen::VectorXf last_good_;          // the last frame delivered, raw
   uint64_t output_seed_ = 0;
   int64_t frame_index_ = 0;
   absl::Time start_;

@@ -321,7 +321,8 @@ void OutputStage::PlantFeet(float* x, int token) {
     const bool have_token = token_velocity_ && token >= 0 && token < token_velocity_->cols() &&
                             root_motion_ != RootMotion::kContacts;
     if (have_token) model = token_velocity_->col(token).cast<double>();
-    const bool still =
+    // The token's velocity moves the root (kTokens; kTokensWhenStill while it stands).
+    const bool from_token =
         have_token && (root_motion_ == RootMotion::kTokens || model.norm() < kStillSpeed);
     double best_err = std::numeric_limits<double>::infinity(), best_w = 0;
     Eigen::Vector2d best = model;
@@ -345,7 +346,7 @@ void OutputStage::PlantFeet(float* x, int token) {
     // frame-to-frame jitter would otherwise shake the root; what the
     // smoothing lets slide, PinFeet holds.
     const Eigen::Vector2d anchored =
-        still ? model : Eigen::Vector2d(model + best_w * (best - model));
+        from_token ? model : Eigen::Vector2d(model + best_w * (best - model));
     if (!have_vel_) vel_ = anchored;
     have_vel_ = true;
     vel_ += kRootSmoothing * (anchored - vel_);
