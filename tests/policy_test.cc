@@ -696,6 +696,62 @@ TEST(PpoSurrogate, ClipsTheRatioOnTheProfitableSide) {
 namespace undriven {
 namespace {
 
+// PPO's episodes and minibatches are cut into the same fixed shards as the
+// rollout trainer's batch: 1, 2 and 3 threads train the same bytes.
+TEST(PpoTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o;
+  o.batch = 30;  // episode shards of 3 and 4 columns
+  o.lr = 3e-4f;
+  o.disc_hidden = 32;
+  o.clip = 10;
+  o.eval_seqs = 2;
+  o.eval_length = 100;
+  PpoOptions p;
+  p.horizon = 8;
+  p.minibatch = 100;  // minibatch shards of 12 and 13 columns
+  p.mini_epochs = 2;
+  TensorMap params[3], critics[3];
+  double rewards[3] = {0, 0, 0}, value_losses[3] = {0, 0, 0};
+  for (int threads = 1; threads <= 3; ++threads) {
+    RolloutTrainOptions ot = o;
+    ot.threads = threads;
+    PpoTrainer t(SmallPolicy(), vq, &clips, ot, p);
+    for (int s = 0; s < 6; ++s) {
+      const PpoStepStats st = t.Step();
+      rewards[threads - 1] += st.reward;
+      value_losses[threads - 1] += st.value_loss;
+    }
+    t.Current()->net().SaveTo(&params[threads - 1]);
+    t.discriminator().SaveTo(&critics[threads - 1]);
+  }
+  ASSERT_TRUE(std::isfinite(rewards[0]) && value_losses[0] > 0);
+  for (int i = 1; i < 3; ++i) {
+    EXPECT_EQ(rewards[i], rewards[0]) << i + 1 << " threads";
+    EXPECT_EQ(value_losses[i], value_losses[0]) << i + 1 << " threads";
+    for (const auto& [name, value] : params[0]) {
+      const Eigen::MatrixXf& other = params[i].at(name);
+      ASSERT_EQ(other.size(), value.size());
+      EXPECT_EQ(std::memcmp(other.data(), value.data(), sizeof(float) * value.size()), 0)
+          << name << " differs with " << i + 1 << " threads";
+    }
+    for (const auto& [name, value] : critics[0]) {
+      EXPECT_EQ(std::memcmp(critics[i].at(name).data(), value.data(), sizeof(float) * value.size()),
+                0)
+          << "critic " << name << " differs with " << i + 1 << " threads";
+    }
+  }
+  // The shard count is part of the result: one shard trains other parameters.
+  RolloutTrainOptions one = o;
+  one.shards = 1;
+  PpoTrainer t(SmallPolicy(), vq, &clips, one, p);
+  double reward = 0;
+  for (int s = 0; s < 6; ++s) reward += t.Step().reward;
+  EXPECT_TRUE(std::isfinite(reward));
+  EXPECT_NE(reward, rewards[0]);
+}
+
 TEST(PpoTrainer, TinyRunRaisesTheReward) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);

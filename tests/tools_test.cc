@@ -275,30 +275,34 @@ void ExpectSameTensorBytes(const Checkpoint& a, const Checkpoint& b, int threads
 // 3 threads, byte for byte but for the recorded timings.
 TEST_F(ToolsTest, PolicyThreadsDoNotChangeTheCheckpoint) {
   ASSERT_EQ(RunCommand(Train("--epochs=2")).code, 0);
-  std::vector<Checkpoint> got;
-  for (int threads = 1; threads <= 3; ++threads) {
-    const std::string name = "t" + std::to_string(threads);
-    Result r = RunCommand(tools_ + "/undriven-train policy --data=" + dir_.File("data") +
-                          " --out=" + dir_.File("models") +
-                          " --model=face --steps=6 --batch=12 --unroll=4 --hidden=16 --layers=1 "
-                          "--eval_every=3 --publish=" +
-                          name + " --threads=" + std::to_string(threads));
-    ASSERT_EQ(r.code, 0) << r.output;
-    EXPECT_NE(r.output.find(std::to_string(threads) + (threads == 1 ? " thread " : " threads ")),
-              std::string::npos)
-        << r.output;
-    absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), name);
-    ASSERT_TRUE(ck.ok()) << ck.status();
-    got.push_back(ck->checkpoint);
-  }
-  for (size_t i = 1; i < got.size(); ++i) {
-    ExpectSameTensorBytes(got[0], got[i], static_cast<int>(i) + 1);
-    for (const auto& [key, value] : got[0].config) {
-      // Timings, and the command lines' own flags.
-      if (absl::EndsWith(key, ".seconds") || absl::EndsWith(key, ".flag.publish") ||
-          absl::EndsWith(key, ".flag.threads"))
-        continue;
-      EXPECT_EQ(got[i].config.at(key), value) << key << " differs with " << i + 1 << " threads";
+  for (const std::string trainer : {"rollout", "ppo"}) {
+    SCOPED_TRACE(trainer);
+    std::vector<Checkpoint> got;
+    for (int threads = 1; threads <= 3; ++threads) {
+      const std::string name = trainer + std::to_string(threads);
+      Result r =
+          RunCommand(tools_ + "/undriven-train policy --data=" + dir_.File("data") +
+                     " --out=" + dir_.File("models") +
+                     " --model=face --steps=6 --batch=12 --unroll=4 --hidden=16 --layers=1 "
+                     "--horizon=4 --minibatch=16 --eval_every=3 --trainer=" +
+                     trainer + " --publish=" + name + " --threads=" + std::to_string(threads));
+      ASSERT_EQ(r.code, 0) << r.output;
+      EXPECT_NE(r.output.find(std::to_string(threads) + (threads == 1 ? " thread " : " threads ")),
+                std::string::npos)
+          << r.output;
+      absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), name);
+      ASSERT_TRUE(ck.ok()) << ck.status();
+      got.push_back(ck->checkpoint);
+    }
+    for (size_t i = 1; i < got.size(); ++i) {
+      ExpectSameTensorBytes(got[0], got[i], static_cast<int>(i) + 1);
+      for (const auto& [key, value] : got[0].config) {
+        // Timings, and the command lines' own flags.
+        if (absl::EndsWith(key, ".seconds") || absl::EndsWith(key, ".flag.publish") ||
+            absl::EndsWith(key, ".flag.threads"))
+          continue;
+        EXPECT_EQ(got[i].config.at(key), value) << key << " differs with " << i + 1 << " threads";
+      }
     }
   }
 }

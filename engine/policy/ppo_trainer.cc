@@ -55,6 +55,28 @@ float PpoSurrogate(float logp_new, float logp_old, float advantage, float clip,
   return -clipped;
 }
 
+// One shard's episodes (columns [b0, b0 + bs) of the batch), rolled out on
+// its own thread with its own random stream, drawn from the trainer's in
+// shard order: the same episodes for any number of threads.
+struct PpoTrainer::CollectShard {
+  int b0 = 0, bs = 0;
+  Rng rng;
+  std::vector<Eigen::MatrixXf> X;  // W + T frames, d x bs
+  Eigen::MatrixXf win, din, mu;
+  Mlp::Workspace pw, vw, dw;
+  double mag = 0, hits = 0, steps_alive = 0, terminated = 0;
+  double loss_real = 0, loss_corr = 0, loss_div = 0;
+};
+
+// One shard's columns of a minibatch: the policy's and the value's gradients.
+struct PpoTrainer::UpdateShard {
+  int j0 = 0, js = 0;
+  Eigen::MatrixXf in, dmu, dv;
+  Mlp::Cache pc, vc;
+  Mlp::Grads pg, vg;
+  double clipped = 0, vloss = 0;
+};
+
 PpoTrainer::PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                        const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
                        const PpoOptions& ppo)
@@ -68,74 +90,115 @@ PpoTrainer::PpoTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> 
   sigma_ = ppo.sigma_scale * diff_std();
   // PPO uses plain Adam moments for the policy (the GAN-style betas suit the adversarial losses).
   ReplaceOptimizer(AdamOptions{.lr = options.lr, .max_grad_norm = 1.0f});
+  const int S = std::max(1, options.shards);
+  for (int s = 0; s < std::min(S, options.batch); ++s) {
+    auto sh = std::make_unique<CollectShard>();
+    const Columns c = ShardColumns(options.batch, std::min(S, options.batch), s);
+    sh->b0 = c.first;
+    sh->bs = c.count;
+    collect_.push_back(std::move(sh));
+  }
+  for (int s = 0; s < S; ++s) update_.push_back(std::make_unique<UpdateShard>());
+}
+
+PpoTrainer::~PpoTrainer() = default;
+
+void PpoTrainer::CollectColumns(CollectShard* sh, Batch* bt) {
+  const int T = ppo_.horizon, W = config().window, d = config().dim, n = config().noise_dim;
+  const int b0 = sh->b0, bs = sh->bs;
+  const RewardWeights& w = options().weights;
+  sh->mag = sh->hits = sh->steps_alive = sh->terminated = 0;
+  sh->loss_real = sh->loss_corr = sh->loss_div = 0;
+  sh->X.resize(W + T);
+  for (int i = 0; i < W + T; ++i) {
+    if (i < W) {
+      sh->X[i] = bt->X[i].middleCols(b0, bs);
+    } else {
+      sh->X[i].resize(d, bs);
+    }
+  }
+  sh->win.resize(d, W);
+  std::vector<bool> alive(bs, true);
+  const Mlp& policy = net();
+  const Mlp& critic = disc();
+  const float mean_bound = bound().mean();
+  for (int t = 0; t < T; ++t) {
+    for (int b = 0; b < bs; ++b) {
+      for (int i = 0; i < W; ++i) sh->win.col(i) = sh->X[t + i].col(b);
+      view().AssembleInput(bt->tok[t][b0 + b], sh->win, bt->eps[t].col(b0 + b),
+                           bt->inputs[t].col(b0 + b));
+    }
+    const auto inputs = bt->inputs[t].middleCols(b0, bs);
+    sh->mu = policy.Infer(inputs, &sh->pw);
+    sh->mag += sh->mu.cwiseAbs().sum();
+    sh->mu = (sh->mu.array().colwise() * bound().array()).matrix();
+    const Eigen::MatrixXf v = value_.Infer(inputs, &sh->vw);
+    for (int b = 0; b < bs; ++b) {
+      double lp = 0;
+      for (int k = 0; k < d; ++k) {
+        const float z = static_cast<float>(sh->rng.Normal());
+        bt->actions[t](k, b0 + b) = sh->mu(k, b) + sigma_[k] * z;
+        lp -= 0.5 * z * z;
+      }
+      bt->logp[t][b0 + b] = static_cast<float>(lp);
+      bt->val[t][b0 + b] = v(0, b);
+    }
+    sh->X[W + t] = sh->X[W + t - 1] + bt->actions[t].middleCols(b0, bs);
+    DiscInput(sh->X, t, &sh->din);
+    const Eigen::MatrixXf o = critic.Infer(sh->din, &sh->dw);
+    std::vector<int> got = vqvae().Tokenize(sh->X[W + t]);
+    for (int b = 0; b < bs; ++b) {
+      const int c = b0 + b;
+      if (!alive[b]) {
+        bt->rew[t][c] = 0;
+        continue;
+      }
+      const bool hit = got[b] == bt->tok[t][c];
+      sh->hits += hit;
+      const float r_real = RealismReward(o(0, b));
+      const float r_corr =
+          CorrespondenceReward(hit, sh->X[W + t - 1].col(b), sh->X[W + t].col(b),
+                               vqvae().code_frames().col(bt->tok[t][c]), mean_bound);
+      const float r_div = n > 0 ? DiversityReward(bt->eps[t].col(c), o.col(b).tail(n)) : 0.0f;
+      bt->rew[t][c] = CombinedReward(w, r_real, r_corr, r_div);
+      sh->loss_real += r_real;
+      sh->loss_corr += r_corr;
+      sh->loss_div += r_div;
+      sh->steps_alive += 1;
+      const bool out = ((sh->X[W + t].col(b) - hi()).array() > ppo_.terminate_margin).any() ||
+                       ((sh->X[W + t].col(b) - lo()).array() < -ppo_.terminate_margin).any();
+      if (out) {
+        bt->done[t][c] = 1;
+        alive[b] = false;
+        bt->length[c] = t + 1;
+        sh->terminated += 1;
+      }
+    }
+  }
 }
 
 void PpoTrainer::Collect(Batch* bt, PpoStepStats* st) {
-  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim,
-            n = config().noise_dim;
-  const RewardWeights& w = options().weights;
+  const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim;
   SampleEpisodes(B, T, &bt->X, &bt->tok, &bt->eps);
-  std::vector<Eigen::MatrixXf>& X = bt->X;
   bt->inputs.assign(T, Eigen::MatrixXf(config().input_dim(), B));
   bt->actions.assign(T, Eigen::MatrixXf(d, B));
   bt->logp.assign(T, std::vector<float>(B));
   bt->val.assign(T, std::vector<float>(B));
   bt->rew.assign(T, std::vector<float>(B));
-  bt->done.assign(T, std::vector<bool>(B, false));
+  bt->done.assign(T, std::vector<uint8_t>(B, 0));
   bt->length.assign(B, T);
-  std::vector<bool> alive(B, true);
-  Mlp::Workspace pw, vw, dw;
-  Eigen::MatrixXf win(d, W), din;
-  const float mean_bound = bound().mean();
-  for (int t = 0; t < T; ++t) {
-    for (int b = 0; b < B; ++b) {
-      for (int i = 0; i < W; ++i) win.col(i) = X[t + i].col(b);
-      view().AssembleInput(bt->tok[t][b], win, bt->eps[t].col(b), bt->inputs[t].col(b));
-    }
-    Eigen::MatrixXf mu = net().Infer(bt->inputs[t], &pw);
-    bt->mag += mu.cwiseAbs().mean();
-    mu = (mu.array().colwise() * bound().array()).matrix();
-    Eigen::MatrixXf v = value_.Infer(bt->inputs[t], &vw);
-    for (int b = 0; b < B; ++b) {
-      double lp = 0;
-      for (int k = 0; k < d; ++k) {
-        const float z = static_cast<float>(rng().Normal());
-        bt->actions[t](k, b) = mu(k, b) + sigma_[k] * z;
-        lp -= 0.5 * z * z;
-      }
-      bt->logp[t][b] = static_cast<float>(lp);
-      bt->val[t][b] = v(0, b);
-    }
-    X[W + t] = X[W + t - 1] + bt->actions[t];
-    DiscInput(X, t, &din);
-    Eigen::MatrixXf o = disc().Infer(din, &dw);
-    std::vector<int> got = vqvae().Tokenize(X[W + t]);
-    for (int b = 0; b < B; ++b) {
-      if (!alive[b]) {
-        bt->rew[t][b] = 0;
-        continue;
-      }
-      const bool hit = got[b] == bt->tok[t][b];
-      bt->hits += hit;
-      const float r_real = RealismReward(o(0, b));
-      const float r_corr =
-          CorrespondenceReward(hit, X[W + t - 1].col(b), X[W + t].col(b),
-                               vqvae().code_frames().col(bt->tok[t][b]), mean_bound);
-      const float r_div = n > 0 ? DiversityReward(bt->eps[t].col(b), o.col(b).tail(n)) : 0.0f;
-      bt->rew[t][b] = CombinedReward(w, r_real, r_corr, r_div);
-      st->base.loss_real += r_real;
-      st->base.loss_corr += r_corr;
-      st->base.loss_div += r_div;
-      bt->steps_alive += 1;
-      const bool out = ((X[W + t].col(b) - hi()).array() > ppo_.terminate_margin).any() ||
-                       ((X[W + t].col(b) - lo()).array() < -ppo_.terminate_margin).any();
-      if (out) {
-        bt->done[t][b] = true;
-        alive[b] = false;
-        bt->length[b] = t + 1;
-        st->terminated += 1.0 / B;
-      }
-    }
+  for (const std::unique_ptr<CollectShard>& sh : collect_) sh->rng.Seed(rng().Next());
+  pool().ParallelFor(static_cast<int>(collect_.size()),
+                     [&](int s) { CollectColumns(collect_[static_cast<size_t>(s)].get(), bt); });
+  for (const std::unique_ptr<CollectShard>& sh : collect_) {
+    for (int i = W; i < W + T; ++i) bt->X[i].middleCols(sh->b0, sh->bs) = sh->X[i];
+    bt->mag += sh->mag / (static_cast<double>(d) * B);
+    bt->hits += sh->hits;
+    bt->steps_alive += sh->steps_alive;
+    st->terminated += sh->terminated / B;
+    st->base.loss_real += sh->loss_real;
+    st->base.loss_corr += sh->loss_corr;
+    st->base.loss_div += sh->loss_div;
   }
 }
 
@@ -173,19 +236,21 @@ void PpoTrainer::Advantages(Batch* bt) {
   for (float& a : bt->adv) a = static_cast<float>((a - mean) * inv_std);
 }
 
-void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order, int start, int M,
-                                 double* clipped, double* vloss) {
-  const int d = config().dim;
-  Eigen::MatrixXf mb_in(config().input_dim(), M), dmu(d, M), dv(1, M);
-  for (int j = 0; j < M; ++j) {
-    const auto [t, b] = bt.index[order[start + j]];
-    mb_in.col(j) = bt.inputs[t].col(b);
+void PpoTrainer::UpdateColumns(const Batch& bt, const std::vector<int>& order, int start, int M,
+                               UpdateShard* sh) {
+  const int d = config().dim, js = sh->js;
+  sh->in.resize(config().input_dim(), js);
+  sh->dmu.resize(d, js);
+  sh->dv.resize(1, js);
+  sh->clipped = sh->vloss = 0;
+  for (int j = 0; j < js; ++j) {
+    const auto [t, b] = bt.index[order[start + sh->j0 + j]];
+    sh->in.col(j) = bt.inputs[t].col(b);
   }
-  net().ZeroGrad();
-  Mlp::Cache pc;
-  const Eigen::MatrixXf& th = net().Forward(mb_in, &pc);  // tanh outputs
-  for (int j = 0; j < M; ++j) {
-    const int k = order[start + j];
+  const Mlp& policy = net();
+  const Eigen::MatrixXf& th = policy.Forward(sh->in, &sh->pc);  // tanh outputs
+  for (int j = 0; j < js; ++j) {
+    const int k = order[start + sh->j0 + j];
     const auto [t, b] = bt.index[k];
     // log N(a; mu, sigma) up to a constant, and d logp / d mu = (a - mu) / sigma^2.
     Eigen::VectorXf z =
@@ -193,21 +258,42 @@ void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order,
     const float lp = -0.5f * z.squaredNorm();
     float dl;
     PpoSurrogate(lp, bt.logp[t][b], bt.adv[k], ppo_.clip, &dl);
-    *clipped += dl == 0.0f;
+    sh->clipped += dl == 0.0f;
     // d loss / d tanh = dl * (a - mu) / sigma^2 * bound.
-    dmu.col(j) = (dl / M) * z.cwiseQuotient(sigma_).cwiseProduct(bound());
+    sh->dmu.col(j) = (dl / M) * z.cwiseQuotient(sigma_).cwiseProduct(bound());
   }
-  net().Backward(pc, dmu, false);
-  optimizer().Step();
+  policy.ZeroGrads(&sh->pg);
+  policy.Backward(sh->pc, sh->dmu, &sh->pg, false);
+  // The value network's step does not depend on the policy's: both here.
+  const Eigen::MatrixXf& vp = value_.Forward(sh->in, &sh->vc);
+  for (int j = 0; j < js; ++j) {
+    const float err = vp(0, j) - bt.target[order[start + sh->j0 + j]];
+    sh->vloss += 0.5 * err * err / M;
+    sh->dv(0, j) = err / M;
+  }
+  value_.ZeroGrads(&sh->vg);
+  value_.Backward(sh->vc, sh->dv, &sh->vg, false);
+}
+
+void PpoTrainer::UpdateMinibatch(const Batch& bt, const std::vector<int>& order, int start, int M,
+                                 double* clipped, double* vloss) {
+  const int S = static_cast<int>(update_.size());
+  for (int s = 0; s < S; ++s) {
+    const Columns c = ShardColumns(M, S, s);
+    update_[static_cast<size_t>(s)]->j0 = c.first;
+    update_[static_cast<size_t>(s)]->js = c.count;
+  }
+  pool().ParallelFor(
+      S, [&](int s) { UpdateColumns(bt, order, start, M, update_[static_cast<size_t>(s)].get()); });
+  net().ZeroGrad();
   value_.ZeroGrad();
-  Mlp::Cache vc;
-  const Eigen::MatrixXf& vp = value_.Forward(mb_in, &vc);
-  for (int j = 0; j < M; ++j) {
-    const float err = vp(0, j) - bt.target[order[start + j]];
-    *vloss += 0.5 * err * err / M;
-    dv(0, j) = err / M;
+  for (const std::unique_ptr<UpdateShard>& sh : update_) {
+    net().AddGrads(sh->pg);
+    value_.AddGrads(sh->vg);
+    *clipped += sh->clipped;
+    *vloss += sh->vloss;
   }
-  value_.Backward(vc, dv, false);
+  optimizer().Step();
   value_adam_->Step();
 }
 

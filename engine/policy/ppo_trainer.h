@@ -19,6 +19,8 @@
 #ifndef UNDRIVEN_ENGINE_POLICY_PPO_TRAINER_H_
 #define UNDRIVEN_ENGINE_POLICY_PPO_TRAINER_H_
 
+#include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "engine/policy/rollout_trainer.h"
@@ -76,7 +78,13 @@ class PpoTrainer : public PolicyTrainerBase {
              const std::vector<MotionClip>* train, const RolloutTrainOptions& options,
              const PpoOptions& ppo);
 
-  // One PPO iteration: `options.batch` episodes of `horizon` steps, then updates.
+  ~PpoTrainer();
+
+  // One PPO iteration: `options.batch` episodes of `horizon` steps, then
+  // updates. The episodes and each minibatch are cut into `options.shards`
+  // column shards that run on `options.threads` threads (their gradients
+  // summed in shard order): the same seed trains the same parameters for
+  // any number of threads.
   PpoStepStats Step();
 
  private:
@@ -88,24 +96,33 @@ class PpoTrainer : public PolicyTrainerBase {
     std::vector<Eigen::MatrixXf> X, eps, inputs, actions;
     std::vector<std::vector<int>> tok;
     std::vector<std::vector<float>> logp, val, rew;
-    std::vector<std::vector<bool>> done;
-    std::vector<int> length;  // steps until the episode ended (T if it did not)
+    std::vector<std::vector<uint8_t>> done;  // bytes: shards write neighbouring columns
+    std::vector<int> length;                 // steps until the episode ended (T if it did not)
     double hits = 0, mag = 0, steps_alive = 0;
     std::vector<float> adv, target;
     std::vector<std::pair<int, int>> index;
   };
-  // Rolls the current policy out (rewards, termination outside the range).
+  struct CollectShard;
+  struct UpdateShard;
+  // Rolls the current policy out (rewards, termination outside the range),
+  // a shard of episodes per task.
   void Collect(Batch* batch, PpoStepStats* stats);
+  void CollectColumns(CollectShard* shard, Batch* batch);
   // GAE advantages, normalised, and TD(lambda) targets.
   void Advantages(Batch* batch);
   // One clipped-surrogate step of the policy and one value step on samples order[start, start + M).
   void UpdateMinibatch(const Batch& batch, const std::vector<int>& order, int start, int M,
                        double* clipped, double* value_loss);
+  // One shard's columns of that minibatch: its gradients, nothing shared written.
+  void UpdateColumns(const Batch& batch, const std::vector<int>& order, int start, int M,
+                     UpdateShard* shard);
 
   PpoOptions ppo_;
   Mlp value_;
   std::unique_ptr<Adam> value_adam_;
   Eigen::VectorXf sigma_;
+  std::vector<std::unique_ptr<CollectShard>> collect_;
+  std::vector<std::unique_ptr<UpdateShard>> update_;
 };
 
 }  // namespace undriven

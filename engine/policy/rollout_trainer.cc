@@ -24,14 +24,14 @@ struct RolloutTrainer::Shard {
 RolloutTrainer::RolloutTrainer(const PolicyConfig& config, std::shared_ptr<const VqVae> vqvae,
                                const std::vector<MotionClip>* train,
                                const RolloutTrainOptions& options)
-    : PolicyTrainerBase(config, std::move(vqvae), train, options, options.unroll),
-      pool_(std::max(1, options.threads)) {
+    : PolicyTrainerBase(config, std::move(vqvae), train, options, options.unroll) {
   const int B = options.batch;
   const int S = std::max(1, std::min(options.shards, B));
   for (int s = 0; s < S; ++s) {
     auto sh = std::make_unique<Shard>();
-    sh->b0 = B * s / S;
-    sh->bs = B * (s + 1) / S - sh->b0;
+    const Columns c = ShardColumns(B, S, s);
+    sh->b0 = c.first;
+    sh->bs = c.count;
     shards_.push_back(std::move(sh));
   }
 }
@@ -119,8 +119,8 @@ RolloutStepStats RolloutTrainer::Step() {
   std::vector<std::vector<int>> tok;
   SampleEpisodes(B, U, &X, &tok, &eps);
   // The shards in parallel; then their gradients and losses in shard order.
-  pool_.ParallelFor(static_cast<int>(shards_.size()),
-                    [&](int s) { RunShard(shards_[static_cast<size_t>(s)].get(), X, tok, eps); });
+  pool().ParallelFor(static_cast<int>(shards_.size()),
+                     [&](int s) { RunShard(shards_[static_cast<size_t>(s)].get(), X, tok, eps); });
   RolloutStepStats st;
   double hits = 0, mag = 0;
   net().ZeroGrad();

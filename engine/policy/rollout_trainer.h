@@ -36,7 +36,6 @@
 #include <vector>
 
 #include "engine/policy/trainer_base.h"
-#include "engine/util/thread_pool.h"
 
 namespace undriven {
 
@@ -54,7 +53,6 @@ class RolloutTrainer : public PolicyTrainerBase {
   void RunShard(Shard* shard, const std::vector<Eigen::MatrixXf>& X,
                 const std::vector<std::vector<int>>& tok, const std::vector<Eigen::MatrixXf>& eps);
 
-  ThreadPool pool_;
   std::vector<std::unique_ptr<Shard>> shards_;
 };
 

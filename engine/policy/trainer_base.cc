@@ -19,7 +19,8 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
       rng_(options.seed),
       episode_windows_(train, config.window + horizon),
       real_windows_(train, config.window + 1),
-      view_(config, vqvae_, Mlp(), Eigen::VectorXf(), Eigen::VectorXf(), Eigen::VectorXf()) {
+      view_(config, vqvae_, Mlp(), Eigen::VectorXf(), Eigen::VectorXf(), Eigen::VectorXf()),
+      pool_(std::max(1, options.threads)) {
   const int d = config.dim;
   // Step bound: 4 x the standard deviation of frame-to-frame differences, per channel.
   Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);

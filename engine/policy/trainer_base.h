@@ -13,6 +13,7 @@
 #include "engine/data/dataset.h"
 #include "engine/nn/adam.h"
 #include "engine/policy/policy.h"
+#include "engine/util/thread_pool.h"
 
 namespace undriven {
 
@@ -119,6 +120,17 @@ class PolicyTrainerBase {
   const LowLevelPolicy& view() const { return view_; }
   // Counts a finished training step; returns how many there have been.
   int FinishStep() { return ++step_; }
+  // The threads a step's shards run on (options().threads of them).
+  ThreadPool& pool() { return pool_; }
+  // Columns [first, first + count) of shard s when `n` columns are cut into
+  // `shards` (the same cut for any number of threads).
+  struct Columns {
+    int first = 0, count = 0;
+  };
+  static Columns ShardColumns(int n, int shards, int s) {
+    const int first = static_cast<int>(static_cast<int64_t>(n) * s / shards);
+    return {first, static_cast<int>(static_cast<int64_t>(n) * (s + 1) / shards) - first};
+  }
 
  private:
   PolicyConfig config_;
@@ -136,6 +148,7 @@ class PolicyTrainerBase {
   WindowSampler episode_windows_;
   WindowSampler real_windows_;
   LowLevelPolicy view_;  // config and VQ-VAE, for AssembleInput
+  ThreadPool pool_;
   int step_ = 0;
   double best_score_ = 1e300;
   TensorMap best_net_;

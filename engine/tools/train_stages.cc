@@ -361,7 +361,7 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
       base->data.split.train.size(), pc.input_dim(), o.preset.c_str(), ro.weights.real,
       ro.weights.corr, ro.weights.div, ro.unroll, ro.batch, ro.steps, ro.threads,
       ro.threads == 1 ? "" : "s",
-      o.trainer == "ppo" ? "PPO runs on one"
+      o.trainer == "ppo" ? "episodes and minibatches in 8 shards; the same result for any count"
                          : "the batch in 8 shards; the same result for any count");
   // Selection on held-out training takes: they leave the training set.
   std::vector<MotionClip>* train = &base->data.split.train;
@@ -753,17 +753,24 @@ struct DataSize {
 // rollout trainer ~1.09 core-s per step of 128 x 48 face frames (61
 // features) and ~1.76 for bodies (136), VQ-VAE ~4e-5 core-s per frame and
 // epoch. Runs sharing the cores take longer.
+// A stage's time on `threads` threads when `parallel` of it runs on all of
+// them (Amdahl): the shares measured on 2 cores (RESULTS §10, §10.1).
+double OnThreads(double seconds, double parallel, int threads) {
+  return seconds * ((1 - parallel) + parallel / std::max(1, threads));
+}
+
 double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
   const RolloutTrainOptions& r = o.policy.rollout;
   switch (s) {
     case Stage::kVqVae:
-      return 4e-5 * o.vqvae.epochs * d.train_frames;
+      return OnThreads(4e-5 * o.vqvae.epochs * d.train_frames, 0.75, o.vqvae.train.threads);
     case Stage::kPrior:
       return 2e-6 * o.prior.train.epochs * d.train_frames;
     case Stage::kPolicy:
-      return (0.55 + 0.009 * d.dim) * r.steps * (r.batch * r.unroll / 6144.0);
+      return OnThreads((0.55 + 0.009 * d.dim) * r.steps * (r.batch * r.unroll / 6144.0), 0.9,
+                       r.threads);
     case Stage::kPpo:
-      return 0.8 * o.ppo_steps * d.dim / 61.0;
+      return OnThreads(0.8 * o.ppo_steps * d.dim / 61.0, 0.8, r.threads);
     case Stage::kOutput:
       return 2e-6 * d.train_frames + 1;
     case Stage::kLabels:
@@ -1084,19 +1091,21 @@ absl::Status RunAllStages(const AllStageOptions& o) {
   std::vector<CandidateScore> scores;
   int chosen = 0;
   if (o.candidates == 1) {
-    Say("[all] estimated %.0f min with a core to itself\n",
-        (per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60);
+    Say("[all] estimated %.0f min on %d thread%s\n",
+        (per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60, o.policy.rollout.threads,
+        o.policy.rollout.threads == 1 ? "" : "s");
     stages.push_back(Stage::kMode);
     if (absl::Status s = RunStagesIn(o, staging, stages, *size); !s.ok()) return s;
   } else {
     const int rounds = (o.candidates + o.jobs - 1) / o.jobs;
     Say("[all] %d candidates (seeds %llu..%llu), %d at a time, each in %s/candidate-<N>; "
-        "selection on held-out training takes (--select_fraction=%g): estimated %.0f min with "
-        "a core to each\n",
+        "selection on held-out training takes (--select_fraction=%g): estimated %.0f min on %d "
+        "thread%s each\n",
         o.candidates, static_cast<unsigned long long>(o.vqvae.train.seed),
         static_cast<unsigned long long>(o.vqvae.train.seed + o.candidates - 1),
         std::min(o.jobs, o.candidates), staging.c_str(), o.policy.select_fraction,
-        (rounds * per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60);
+        (rounds * per_run + EstimateSeconds(Stage::kMode, o, *size)) / 60, o.policy.rollout.threads,
+        o.policy.rollout.threads == 1 ? "" : "s");
     if (o.only_candidate > 0) {
       const int i = o.only_candidate - 1;
       const std::string cdir = absl::StrCat(staging, "/candidate-", i + 1);
