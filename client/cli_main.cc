@@ -5,6 +5,8 @@
 //                     [--draw=default|uniform|data_frequency] [--seconds=5] [--fps=0]
 //                     [--seed=0] [--unpaced] [--frames_per_message=1] [--tokens="3:20,7:40"]
 //                     [--format=terminal|csv|bvh|livelink] [--out=FILE]
+//   undriven follow   --file=take.csv|.bvh --channels='JawOpen,Mouth*' [--hold=0.5]
+//                     [stream's flags]: the take's channels driven, the rest generated
 //   undriven push     --session=ID (--tokens="3:20,7:40" | --file=F) [--replace]
 //                     or --session=ID --action=A [--style=S] [--seconds=S]
 //   undriven drive    (reads "token frames" / "action NAME [s]" lines from stdin)
@@ -18,6 +20,7 @@
 // `stream` creates a session, prints or records its frames for --seconds of
 // motion and closes it; --format=bvh / livelink write a file Blender or
 // Unreal opens (through the engine's exporters). --help lists every flag.
+#include <fnmatch.h>
 #include <signal.h>
 #include <unistd.h>
 
@@ -106,8 +109,19 @@ ABSL_FLAG(std::string, format, "terminal", "stream: terminal, csv, bvh (body) or
 ABSL_FLAG(std::string, out, "", "stream: output file (needed for every --format but terminal)");
 ABSL_FLAG(std::string, session, "", "push: the session id");
 ABSL_FLAG(std::string, file, "",
-          "push: read the token segments from this file instead of --tokens; encode: the take");
+          "push: read the token segments from this file instead of --tokens; encode, follow: the "
+          "take (a face's Live Link CSV, a body's BVH)");
 ABSL_FLAG(bool, replace, false, "push: replace the queued tokens instead of appending");
+ABSL_FLAG(std::string, channels, "",
+          "follow: the take's channels that drive the session, comma-separated globs of the "
+          "model's feature names, e.g. 'JawOpen,Mouth*' (a face's mouth) or 'root_*' (a body's "
+          "path)");
+ABSL_FLAG(std::string, write_take, "",
+          "follow: also write the take as it is followed (the model's channels at its frame "
+          "rate, in --format) to this file, to compare with what streams");
+ABSL_FLAG(double, hold, 0,
+          "follow: seconds a driven channel keeps its last value without a newer one before "
+          "generation takes it back (0: the server's 0.5)");
 ABSL_FLAG(std::string, to, "",
           "livelink, vmc: where the app listens, host:port (default: livelink 127.0.0.1:11111, "
           "Unreal's Live Link Face port; vmc 127.0.0.1:39539, the VMC receiver port)");
@@ -126,7 +140,12 @@ ABSL_FLAG(std::string, listen, "",
           "vmc: also act as a VMC Assistant: PORT or HOST:PORT where a tracker sends VMC "
           "blendshapes; the avatar follows it and idles in --mode when it stops");
 ABSL_FLAG(double, hold_seconds, 0.25,
-          "vmc --listen: how long each tracker frame's token plays before idling takes over");
+          "vmc --listen: how long each tracker frame's token (or, with --follow_channels, its "
+          "values) holds before idling takes over");
+ABSL_FLAG(std::string, follow_channels, "",
+          "vmc --listen: drive only these channels from the tracker (comma-separated globs of the "
+          "model's feature names, e.g. 'JawOpen,Mouth*'); the rest stays generated around them "
+          "(default: every frame's token)");
 ABSL_FLAG(std::string, subject, "Undriven", "livelink: the Live Link subject name");
 ABSL_FLAG(std::string, device_id, "",
           "livelink: the device id in each packet (default: a UUID, as the app sends, stable for "
@@ -157,10 +176,13 @@ namespace {
 
 constexpr char kUsage[] =
     "undriven: command-line client for the motion service.\n"
-    "usage: undriven info|stream|push|drive|labels|livelink|vmc|web|tokens|encode|crowd|reload\n"
+    "usage: undriven info|stream|follow|push|drive|labels|livelink|vmc|web|tokens|encode|crowd|\n"
+    "       reload|health\n"
     "       [--server=host:port] [flags]\n"
     "  info    the model's features, tokens and window\n"
     "  stream  a session's frames to the terminal or a file (--format, --out)\n"
+    "  follow  as stream, with some channels of a take driven at its time codes (--file,\n"
+    "          --channels='JawOpen,Mouth*') and the rest generated around them\n"
     "  push    token segments into a session (--session, --tokens or --file), or an action by\n"
     "          name (--session --action=bow [--style] [--seconds]: then the session's idle)\n"
     "  drive   a token session fed 'token frames' lines from stdin (and 'action NAME [seconds]',\n"
@@ -561,12 +583,36 @@ void SetTokenSource(const StreamOptions& o, v1::CreateSessionRequest* req) {
   AddSegments(o.tokens, req->mutable_initial_tokens());
 }
 
-absl::Status Stream(MotionClient& client, StreamOptions o) {
-  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(o.model);
+// `follow`: a take's chosen channels, driven into the session at their time
+// codes (seconds from the stream's frame 0).
+struct FollowPlan {
+  std::vector<std::string> channels;
+  std::vector<float> values;  // samples x channels, sample-major
+  int samples = 0;
+  double fps = 30;  // the take's samples per second
+  double hold = 0;  // PushChannelsRequest.hold_seconds
+  int initial = 0;  // samples sent with CreateSession
+};
+
+// Samples [from, to) of `plan` into `req`.
+void AddSamples(const FollowPlan& plan, int from, int to, v1::PushChannelsRequest* req) {
+  const size_t C = plan.channels.size();
+  for (const std::string& c : plan.channels) req->add_channels(c);
+  req->set_hold_seconds(plan.hold);
+  for (int i = from; i < to; ++i) {
+    req->add_time_codes(i / plan.fps);
+    for (size_t c = 0; c < C; ++c) req->add_values(plan.values[static_cast<size_t>(i) * C + c]);
+  }
+}
+
+absl::Status Stream(MotionClient& client, StreamOptions o, const FollowPlan* follow = nullptr,
+                    const v1::ModelInfo* known = nullptr) {
+  absl::StatusOr<v1::ModelInfo> info = known ? *known : client.GetModelInfo(o.model);
   if (!info.ok()) return FromServer(info.status());
   if (absl::Status c = CheckAgainstModel(*info, &o); !c.ok()) return c;
   v1::CreateSessionRequest req;
   SetTokenSource(o, &req);
+  if (follow) AddSamples(*follow, 0, follow->initial, req.mutable_initial_channels());
   req.set_fps(o.fps);
   req.set_unpaced(o.unpaced);
   req.set_frames_per_message(static_cast<uint32_t>(o.frames_per_message));
@@ -594,6 +640,31 @@ absl::Status Stream(MotionClient& client, StreamOptions o) {
       s.session_id().c_str(), h.model_name().c_str(), static_cast<long long>(h.model_version()),
       h.dim(), h.fps(), TokensName(h), LabelNote(o.action, o.style).c_str(),
       SeedNote(h.seed(), o.seed != 0).c_str(), static_cast<long long>(want));
+  // The rest of a followed take, pushed as room frees (a drive holds 4,096
+  // samples waiting at most).
+  std::atomic<bool> done{false};
+  std::thread pusher;
+  if (follow && follow->initial < follow->samples) {
+    pusher = std::thread([&client, follow, &done, id = s.session_id()] {
+      int next = follow->initial;
+      while (next < follow->samples && !done.load() && !Interrupted()) {
+        const int to = std::min(follow->samples, next + 256);
+        v1::PushChannelsRequest push;
+        push.set_session_id(id);
+        AddSamples(*follow, next, to, &push);
+        absl::StatusOr<int> pending = client.PushChannels(push);
+        if (pending.ok()) {
+          next = to;
+        } else if (pending.status().code() == absl::StatusCode::kResourceExhausted) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        } else {
+          std::fprintf(stderr, "follow: %s; the rest of the take is not driven\n",
+                       FromServer(pending.status()).ToString().c_str());
+          return;
+        }
+      }
+    });
+  }
   Eigen::MatrixXf frames(h.dim(), want);
   MovingChannels channels(h.dim());
   int64_t got = 0;
@@ -607,6 +678,8 @@ absl::Status Stream(MotionClient& client, StreamOptions o) {
     }
     return got < want;
   });
+  done = true;
+  if (pusher.joinable()) pusher.join();
   (void)s.Close();
   const bool interrupted = Interrupted() && got < want;
   if (!interrupted && !st.ok() && st.code() != absl::StatusCode::kCancelled) {
@@ -916,6 +989,33 @@ absl::Status LiveLink(MotionClient& client, const StreamOptions& o, double secon
 // (/VMC/Ext/Blend/Apply) is encoded to its token, which replaces the
 // session's queue for `hold` seconds; a tracker that stops sending leaves
 // the session to its fallback mode once the last token has played.
+// The channels of `names` that comma-separated `globs` match ('JawOpen,Mouth*'),
+// in the model's order, each once; a glob matching none is InvalidArgument.
+absl::StatusOr<std::vector<int>> MatchChannels(const std::string& flag, const std::string& globs,
+                                               const std::vector<std::string>& names,
+                                               const std::string& model) {
+  std::vector<bool> chosen(names.size(), false);
+  for (absl::string_view g : absl::StrSplit(globs, ',', absl::SkipWhitespace())) {
+    const std::string glob(absl::StripAsciiWhitespace(g));
+    bool matched = false;
+    for (size_t c = 0; c < names.size(); ++c) {
+      if (fnmatch(glob.c_str(), names[c].c_str(), 0) != 0) continue;
+      matched = chosen[c] = true;
+    }
+    if (!matched) {
+      std::vector<std::string> some(names.begin(),
+                                    names.begin() + std::min<size_t>(6, names.size()));
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", flag, ": '", glob, "' matches none of model ", model, "'s ",
+                       names.size(), " channels (", absl::StrJoin(some, ", "), ", ...)"));
+    }
+  }
+  std::vector<int> index;
+  for (size_t c = 0; c < names.size(); ++c)
+    if (chosen[c]) index.push_back(static_cast<int>(c));
+  return index;
+}
+
 void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::string& session,
                    UdpReceiver* rx, double hold, const std::atomic<bool>* stop) {
   absl::StatusOr<VmcTrackerInput> in = VmcTrackerInput::Create(
@@ -925,6 +1025,18 @@ void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::s
     return;
   }
   const int hold_frames = std::max(1, static_cast<int>(hold * h.fps() + 0.5));
+  std::vector<int> channels;
+  if (const std::string globs = absl::GetFlag(FLAGS_follow_channels); !globs.empty()) {
+    absl::StatusOr<std::vector<int>> m =
+        MatchChannels("follow_channels", globs,
+                      std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()),
+                      h.model_name());
+    if (!m.ok()) {
+      std::fprintf(stderr, "vmc: %s\n", m.status().ToString().c_str());
+      return;
+    }
+    channels = *std::move(m);
+  }
   std::string datagram;
   int64_t bad = 0, followed = 0;
   absl::Time last = absl::InfinitePast();
@@ -951,6 +1063,29 @@ void FollowTracker(MotionClient& client, const v1::StreamHeader& h, const std::s
     bool complete = false;
     for (const OscReceived& m : *msgs) complete = in->Add(m) || complete;
     if (!complete) continue;
+    if (!channels.empty()) {
+      // --follow_channels: only those are the tracker's, as "now" samples;
+      // the rest of the face stays generated around them.
+      v1::PushChannelsRequest req;
+      req.set_session_id(session);
+      req.set_hold_seconds(hold);
+      for (int c : channels) {
+        req.add_channels(h.feature_names(c));
+        req.add_values(in->frame()[static_cast<size_t>(c)]);
+      }
+      if (absl::StatusOr<int> p = client.PushChannels(req); !p.ok()) {
+        std::fprintf(stderr, "vmc: driving the tracker's channels: %s\n",
+                     FromServer(p.status()).ToString().c_str());
+        continue;
+      }
+      if (!following) {
+        std::fprintf(stderr, "vmc: following the tracker's %zu channels\n", channels.size());
+        following = true;
+      }
+      ++followed;
+      last = absl::Now();
+      continue;
+    }
     absl::StatusOr<std::vector<int>> tokens = client.EncodeFrames(h.model_name(), in->frame());
     if (!tokens.ok() || tokens->empty()) {
       std::fprintf(stderr, "vmc: encoding the tracker's frame: %s\n",
@@ -1066,28 +1201,32 @@ absl::Status Tokens(MotionClient& client, const std::string& model) {
   return absl::OkStatus();
 }
 
+// A take (a face's Live Link CSV, a body's BVH) in the model's features at its fps.
+absl::StatusOr<MotionClip> ReadTake(const v1::ModelInfo& info, const std::string& file) {
+  absl::StatusOr<std::string> text = ReadFile(file);
+  if (!text.ok()) return text.status();
+  FeatureSpec spec = SpecFromInfo(info, info.fps());
+  if (spec.kind == MotionKind::kFace) {
+    absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(*text, file);
+    if (!take.ok()) return take.status();
+    return FaceClipFromTake(*take, file, &spec);  // must have the model's channels in order
+  }
+  absl::StatusOr<BvhClip> bvh = ParseBvh(*text, file);
+  if (!bvh.ok()) return bvh.status();
+  absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
+  if (!rig.ok()) return rig.status();
+  return BodyClipFromBvh(*bvh, *rig, file, spec.fps);
+}
+
 // `undriven encode --file=F`: the tokens of a Live Link Face CSV (faces) or
 // a BVH on the model's rig (bodies), as segments ready for `push`.
 absl::Status Encode(MotionClient& client, const std::string& model, const std::string& file) {
   if (file.empty()) return absl::InvalidArgumentError("encode needs --file (a .csv or .bvh take)");
   absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(model);
   if (!info.ok()) return FromServer(info.status());
-  absl::StatusOr<std::string> text = ReadFile(file);
-  if (!text.ok()) return text.status();
-  FeatureSpec spec = SpecFromInfo(*info, info->fps());
-  absl::StatusOr<MotionClip> clip;
-  if (spec.kind == MotionKind::kFace) {
-    absl::StatusOr<LiveLinkTake> take = ParseLiveLinkCsv(*text, file);
-    if (!take.ok()) return take.status();
-    clip = FaceClipFromTake(*take, file, &spec);  // must have the model's channels in order
-  } else {
-    absl::StatusOr<BvhClip> bvh = ParseBvh(*text, file);
-    if (!bvh.ok()) return bvh.status();
-    absl::StatusOr<BodyRig> rig = BodyRigFromSpec(spec);
-    if (!rig.ok()) return rig.status();
-    clip = BodyClipFromBvh(*bvh, *rig, file, spec.fps);
-  }
+  absl::StatusOr<MotionClip> clip = ReadTake(*info, file);
   if (!clip.ok()) return clip.status();
+  const FeatureSpec spec = SpecFromInfo(*info, info->fps());
   const Eigen::MatrixXf& x = clip->frames;
   std::vector<float> values(x.data(), x.data() + x.size());
   absl::StatusOr<std::vector<int>> tokens = client.EncodeFrames(model, values);
@@ -1476,12 +1615,58 @@ absl::Status Health() {
   return absl::OkStatus();
 }
 
+// `follow`: the channels of --file that --channels names (comma-separated
+// globs: 'JawOpen,Mouth*') drive a session at the take's time codes; the rest
+// of each frame is generated, streamed as `stream` does (--seconds: the
+// take's length unless given).
+absl::Status Follow(MotionClient& client, StreamOptions o) {
+  const std::string file = absl::GetFlag(FLAGS_file);
+  if (file.empty())
+    return absl::InvalidArgumentError("follow needs --file (a .csv face take or .bvh body take)");
+  const std::string globs = absl::GetFlag(FLAGS_channels);
+  if (globs.empty()) {
+    return absl::InvalidArgumentError(
+        "follow needs --channels: the take's channels to drive, e.g. 'JawOpen,Mouth*'");
+  }
+  absl::StatusOr<v1::ModelInfo> info = client.GetModelInfo(o.model);
+  if (!info.ok()) return FromServer(info.status());
+  absl::StatusOr<MotionClip> take = ReadTake(*info, file);
+  if (!take.ok()) return take.status();
+  absl::StatusOr<std::vector<int>> index = MatchChannels(
+      "channels", globs,
+      std::vector<std::string>(info->feature_names().begin(), info->feature_names().end()),
+      info->name());
+  if (!index.ok()) return index.status();
+  FollowPlan plan;
+  for (int c : *index) plan.channels.push_back(info->feature_names(c));
+  const Eigen::MatrixXf& x = take->frames;
+  if (const std::string path = absl::GetFlag(FLAGS_write_take); !path.empty()) {
+    const std::string format = o.format == "terminal" ? "csv" : o.format;
+    if (absl::Status w = WriteOutput(format, path, SpecFromInfo(*info, info->fps()), x); !w.ok())
+      return w;
+  }
+  plan.samples = static_cast<int>(x.cols());
+  plan.fps = info->fps();
+  plan.hold = absl::GetFlag(FLAGS_hold);
+  plan.values.reserve(static_cast<size_t>(plan.samples) * index->size());
+  for (int f = 0; f < plan.samples; ++f)
+    for (int c : *index) plan.values.push_back(x(c, f));
+  // What fits in CreateSession (1 MiB) goes with it: driven from frame 0.
+  const int per_sample = static_cast<int>(index->size()) * 4 + 8;
+  plan.initial = std::min({plan.samples, 2048, (512 << 10) / per_sample});
+  if (o.specified.count("seconds") == 0) o.seconds = plan.samples / plan.fps;
+  std::fprintf(stderr, "follow: %s: %d frames at %.0f fps, driving %zu channels: %s\n",
+               file.c_str(), plan.samples, plan.fps, plan.channels.size(),
+               absl::StrJoin(plan.channels, ",").c_str());
+  return Stream(client, std::move(o), &plan, &*info);
+}
+
 // Parses the command's own flags, then runs it against the server.
 absl::Status Run(const std::string& command, const std::map<std::string, std::string>& specified) {
   const std::string model = absl::GetFlag(FLAGS_model);
-  const std::vector<std::string> commands = {"info",     "stream", "push",  "drive",  "labels",
-                                             "livelink", "vmc",    "web",   "tokens", "encode",
-                                             "crowd",    "reload", "health"};
+  const std::vector<std::string> commands = {"info",   "stream",   "follow", "push",  "drive",
+                                             "labels", "livelink", "vmc",    "web",   "tokens",
+                                             "encode", "crowd",    "reload", "health"};
   if (std::find(commands.begin(), commands.end(), command) == commands.end()) {
     return absl::InvalidArgumentError(
         absl::StrCat("unknown command '", command, "': must be ", JoinChoices(commands)));
@@ -1489,15 +1674,17 @@ absl::Status Run(const std::string& command, const std::map<std::string, std::st
   absl::StatusOr<StreamOptions> stream;
   absl::StatusOr<PushOptions> push;
   const bool bridge = command == "livelink" || command == "vmc";
-  if ((command == "stream" || bridge) && !(stream = StreamOptionsFromFlags(specified)).ok())
+  const bool streams = command == "stream" || command == "follow";
+  if ((streams || bridge) && !(stream = StreamOptionsFromFlags(specified)).ok())
     return stream.status();
-  if (command == "stream" || command == "drive" || command == "crowd" || bridge) CatchStopSignals();
+  if (streams || command == "drive" || command == "crowd" || bridge) CatchStopSignals();
   if (command == "push" && !(push = PushOptionsFromFlags(specified)).ok()) return push.status();
   if (command == "health") return Health();
   absl::StatusOr<std::unique_ptr<MotionClient>> client = Connect();
   if (!client.ok()) return client.status();
   MotionClient& c = **client;
   if (command == "stream") return Stream(c, *stream);
+  if (command == "follow") return Follow(c, *stream);
   if (command == "push") return Push(c, *push);
   if (command == "info") return Info(c, model);
   if (command == "labels") return Labels(c, model);
@@ -1523,8 +1710,8 @@ int main(int argc, char** argv) {
     return undriven::ExitCode(
         "undriven",
         absl::InvalidArgumentError(
-            "expected one command: info, stream, push, drive, livelink, vmc, web, tokens, encode, "
-            "crowd, reload or health (--help)"));
+            "expected one command: info, stream, follow, push, drive, livelink, vmc, web, "
+            "tokens, encode, crowd, reload or health (--help)"));
   }
   return undriven::ExitCode("undriven", undriven::Run(cl.positional[0], cl.specified));
 }

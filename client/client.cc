@@ -110,6 +110,15 @@ absl::StatusOr<int64_t> MotionClient::PushAction(const std::string& session,
   return resp.frames();
 }
 
+absl::StatusOr<int> MotionClient::PushChannels(const v1::PushChannelsRequest& req) {
+  grpc::ClientContext ctx;
+  Prepare(&ctx);
+  v1::PushChannelsResponse resp;
+  grpc::Status s = motion_->PushChannels(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s);
+  return resp.pending_samples();
+}
+
 absl::StatusOr<uint64_t> MotionClient::CloseSession(const std::string& session) {
   grpc::ClientContext ctx;
   Prepare(&ctx);

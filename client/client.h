@@ -62,6 +62,9 @@ class MotionClient {
                                      bool replace);
   // Plays an action / style by name now, for `seconds` (0: once through a
   // take), then the session's idle again; returns the frames it plays.
+  // Drives `req.channels` of the session `req.session_id` names
+  // (PushChannelsRequest); returns the samples waiting.
+  absl::StatusOr<int> PushChannels(const undriven::v1::PushChannelsRequest& req);
   absl::StatusOr<int64_t> PushAction(const std::string& session, const std::string& action,
                                      const std::string& style, double seconds);
   absl::StatusOr<uint64_t> CloseSession(const std::string& session);

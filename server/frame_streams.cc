@@ -345,6 +345,15 @@ class DriveReactor
         return;
       }
     }
+    if (req_.has_channels()) {
+      undriven::v1::PushChannelsRequest channels = req_.channels();
+      channels.set_session_id(s->id());
+      int pending;
+      if (absl::Status st = service_->PushChannels(channels, *who_, &pending); !st.ok()) {
+        (void)service_->engine()->CloseSession(s->id(), st);
+        return;
+      }
+    }
     StartRead(&req_);
   }
 

@@ -92,6 +92,8 @@ KeyFirstService::KeyFirstService(MotionServiceImpl* motion, const RequestLimits&
         &ParseAndHandle<v1::PushTokensRequest, v1::PushTokensResponse, &M::DoPushTokens>);
   unary("PushAction", small,
         &ParseAndHandle<v1::PushActionRequest, v1::PushActionResponse, &M::DoPushAction>);
+  unary("PushChannels", limits.max_channels_bytes,
+        &ParseAndHandle<v1::PushChannelsRequest, v1::PushChannelsResponse, &M::DoPushChannels>);
   unary("CloseSession", small,
         &ParseAndHandle<v1::CloseSessionRequest, v1::CloseSessionResponse, &M::DoCloseSession>);
   unary("GetModelInfo", small,

@@ -153,22 +153,13 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
     return reject("draining",
                   absl::UnavailableError("the server is draining; use another replica"));
   }
-  if (o.fps != 0 && !(o.fps >= options_.min_fps && o.fps <= options_.max_fps)) {  // NaN fails
-    return reject("bad_fps",
-                  absl::InvalidArgumentError(absl::StrFormat("fps %g is outside [%g, %g]", o.fps,
-                                                             options_.min_fps, options_.max_fps)));
-  }
-  if (o.clip_frames < 1 || o.clip_frames > 100000) {
-    return reject("bad_clip", absl::InvalidArgumentError("clip_frames must be in [1, 100000]"));
-  }
+  // The same checks as a request's (request_validation), for in-process callers.
+  if (absl::Status s = CheckSessionNumbers(o, options_.session_limits); !s.ok())
+    return reject("bad_numbers", s);
   const MotionModel& m = *model->model;
+  // The model's defaults were checked when it loaded.
   if (o.top_k == 0) o.top_k = m.default_top_k();
-  if (o.top_k < 1) return reject("bad_top_k", absl::InvalidArgumentError("top_k must be >= 1"));
   if (o.temperature == 0) o.temperature = m.default_temperature();
-  if (!(o.temperature > 0 && o.temperature <= kMaxTemperature)) {
-    return reject("bad_temperature", absl::InvalidArgumentError(absl::StrCat(
-                                         "temperature must be in (0, ", kMaxTemperature, "]")));
-  }
   // What the request left to the model: its default source (undriven-train mode).
   const SessionMode model_mode =
       m.default_source() == TokenSourceKind::kAutoregressive ? SessionMode::kAutoregressive
@@ -291,11 +282,8 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
     if (metrics_) metrics_->Rejected(reason).Increment();
     return s;
   };
-  if (o.count < 1 || o.count > options_.max_crowd_characters) {
-    return reject("bad_crowd", absl::InvalidArgumentError(absl::StrCat(
-                                   "count ", o.count, " is outside [1, ",
-                                   options_.max_crowd_characters, "] (--max_crowd_characters)")));
-  }
+  if (absl::Status s = CheckCrowdCount(o.count, options_.max_crowd_characters); !s.ok())
+    return reject("bad_crowd", s);
   SessionOptions base = o.defaults;
   base.crowd_member = true;
   base.unpaced = false;

@@ -28,6 +28,7 @@
 #include "server/crowd.h"
 #include "server/metrics.h"
 #include "server/model_manager.h"
+#include "server/request_validation.h"
 #include "server/session.h"
 
 namespace undriven {
@@ -38,7 +39,9 @@ uint64_t NewRandomSeed();
 
 struct EngineOptions {
   int max_sessions = 4096;
-  double min_fps = 1, max_fps = 120;
+  // fps, clip length, top-k, temperature: the limits the service's request
+  // checks use too (one set).
+  SessionLimits session_limits;
   int outbox_frames = 64;  // frames buffered per session before flow control
   int64_t max_queued_token_frames = 30 * 60 * 10;   // ten minutes at 30 fps
   absl::Duration idle_timeout = absl::Seconds(30);  // unsubscribed sessions are closed after this

@@ -1,5 +1,6 @@
 #include "server/request_validation.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "absl/strings/ascii.h"
@@ -27,26 +28,9 @@ absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
   }
 }
 
+// The request's numbers that SessionOptions does not check (CheckSessionNumbers does the rest).
 absl::Status CheckNumbers(const undriven::v1::CreateSessionRequest& req,
                           const RequestLimits& limits) {
-  // Written so that NaN fails every comparison.
-  if (req.fps() != 0 && !(req.fps() >= limits.min_fps && req.fps() <= limits.max_fps)) {
-    return absl::InvalidArgumentError(absl::StrCat("fps ", req.fps(), " is outside [",
-                                                   limits.min_fps, ", ", limits.max_fps,
-                                                   "] (0 = the model's)"));
-  }
-  if (req.clip_frames() < 0 || req.clip_frames() > limits.max_clip_frames) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("clip_frames must be in [1, ", limits.max_clip_frames, "]"));
-  }
-  if (req.top_k() < 0 || req.top_k() > limits.max_top_k) {
-    return absl::InvalidArgumentError(absl::StrCat("top_k must be in [1, ", limits.max_top_k, "]"));
-  }
-  if (!(req.temperature() >= 0 && req.temperature() <= limits.max_temperature)) {
-    return absl::InvalidArgumentError(absl::StrCat("temperature must be in (0, ",
-                                                   limits.max_temperature,
-                                                   "] (0: the model's), got ", req.temperature()));
-  }
   if (req.frames_per_message() > limits.max_frames_per_message) {
     return absl::InvalidArgumentError(absl::StrCat("frames_per_message must be 0..",
                                                    limits.max_frames_per_message, ", got ",
@@ -85,6 +69,36 @@ absl::Status CheckInitialFrames(const undriven::v1::CreateSessionRequest& req,
 }
 
 }  // namespace
+
+absl::Status CheckSessionNumbers(const SessionOptions& o, const SessionLimits& limits) {
+  // Written so that NaN fails every comparison.
+  if (o.fps != 0 && !(o.fps >= limits.min_fps && o.fps <= limits.max_fps)) {
+    return absl::InvalidArgumentError(absl::StrCat("fps ", o.fps, " is outside [", limits.min_fps,
+                                                   ", ", limits.max_fps, "] (0 = the model's)"));
+  }
+  if (o.clip_frames < 1 || o.clip_frames > limits.max_clip_frames) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "clip_frames must be in [1, ", limits.max_clip_frames, "], got ", o.clip_frames));
+  }
+  if (o.top_k < 0 || o.top_k > limits.max_top_k) {
+    return absl::InvalidArgumentError(absl::StrCat("top_k must be in [1, ", limits.max_top_k,
+                                                   "] (0: the model's), got ", o.top_k));
+  }
+  if (!(o.temperature >= 0 && o.temperature <= limits.max_temperature)) {
+    return absl::InvalidArgumentError(absl::StrCat("temperature must be in (0, ",
+                                                   limits.max_temperature,
+                                                   "] (0: the model's), got ", o.temperature));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status CheckCrowdCount(int64_t count, int max) {
+  if (count < 1 || count > max) {
+    return absl::InvalidArgumentError(absl::StrCat("count ", count, " is outside [1, ", max,
+                                                   "] (the server's --max_crowd_characters)"));
+  }
+  return absl::OkStatus();
+}
 
 std::string Quoted(absl::string_view s) {
   constexpr size_t kMax = 48;
@@ -158,6 +172,7 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
           absl::StrCat("token_draw: unknown value ", static_cast<int>(req.token_draw())));
   }
   o.frames_per_message = std::max<int>(1, static_cast<int>(req.frames_per_message()));
+  if (absl::Status s = CheckSessionNumbers(o, limits.session); !s.ok()) return s;
   if (absl::Status s = CheckLabel(req.action(), "action", limits); !s.ok()) return s;
   if (absl::Status s = CheckLabel(req.style(), "style", limits); !s.ok()) return s;
   o.action = req.action();
@@ -181,6 +196,23 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
     o.initial_frames = Eigen::Map<const Eigen::MatrixXf>(req.initial_frames().data(), model.dim,
                                                          req.initial_frames_size() / model.dim);
   }
+  if (req.has_initial_channels() && model.feature_names != nullptr) {
+    const undriven::v1::PushChannelsRequest& ic = req.initial_channels();
+    if (ic.channels_size() == 0 || ic.release()) {
+      return absl::InvalidArgumentError("initial_channels: name the channels (and no release)");
+    }
+    if (ic.time_codes_size() > limits.max_initial_channel_samples) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("initial_channels holds ", ic.time_codes_size(), " samples; at most ",
+                       limits.max_initial_channel_samples, " (push the rest with PushChannels)"));
+    }
+    absl::StatusOr<ChannelPush> p = ToChannelPush(ic, *model.feature_names);
+    if (!p.ok()) {
+      return absl::Status(p.status().code(),
+                          absl::StrCat("initial_channels: ", p.status().message()));
+    }
+    o.initial_channels = *std::move(p);
+  }
   return o;
 }
 
@@ -200,10 +232,7 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
     return absl::InvalidArgumentError(
         "defaults.initial_frames / first_sequence: resume characters one by one in 'characters'");
   }
-  if (req.count() < 1 || req.count() > static_cast<uint32_t>(limits.max_crowd_characters)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("count ", req.count(), " is outside [1, ", limits.max_crowd_characters, "]"));
-  }
+  if (absl::Status s = CheckCrowdCount(req.count(), limits.max_crowd_characters); !s.ok()) return s;
   if (req.characters_size() > static_cast<int>(req.count())) {
     return absl::InvalidArgumentError(absl::StrCat("characters holds ", req.characters_size(),
                                                    " entries for a crowd of ", req.count()));
@@ -291,6 +320,85 @@ absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
   out.reserve(segments.size());
   for (const auto& seg : segments) out.emplace_back(seg.token(), seg.frames());
   return out;
+}
+
+absl::StatusOr<ChannelPush> ToChannelPush(const undriven::v1::PushChannelsRequest& req,
+                                          const std::vector<std::string>& feature_names) {
+  ChannelPush p;
+  if (req.release()) {
+    if (req.channels_size() > 0 || req.time_codes_size() > 0 || req.values_size() > 0) {
+      return absl::InvalidArgumentError(
+          "release: a release carries no channels, time_codes or values");
+    }
+    p.release = true;
+    return p;
+  }
+  if (req.channels_size() > static_cast<int>(feature_names.size())) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "channels names ", req.channels_size(), " channels; the model has ", feature_names.size()));
+  }
+  for (int i = 0; i < req.channels_size(); ++i) {
+    const std::string& name = req.channels(i);
+    const auto it = std::find(feature_names.begin(), feature_names.end(), name);
+    if (it == feature_names.end()) {
+      std::string some;
+      for (size_t k = 0; k < feature_names.size() && k < 6; ++k)
+        absl::StrAppend(&some, k ? ", " : "", feature_names[k]);
+      return absl::InvalidArgumentError(
+          absl::StrCat("unknown channel ", Quoted(name), " (the model's ", feature_names.size(),
+                       " channels: ", some, ", ...; GetModelInfo.feature_names lists them)"));
+    }
+    const int c = static_cast<int>(it - feature_names.begin());
+    if (std::find(p.channels.begin(), p.channels.end(), c) != p.channels.end()) {
+      return absl::InvalidArgumentError(absl::StrCat("channel ", Quoted(name), " is named twice"));
+    }
+    p.channels.push_back(c);
+  }
+  if (!(req.hold_seconds() >= 0 && req.hold_seconds() <= kMaxHoldSeconds)) {
+    return absl::InvalidArgumentError(absl::StrCat("hold_seconds must be in [0, ", kMaxHoldSeconds,
+                                                   "], got ", req.hold_seconds()));
+  }
+  p.hold_seconds = req.hold_seconds();
+  for (int i = 0; i < req.time_codes_size(); ++i) {
+    const double t = req.time_codes(i);
+    if (!std::isfinite(t) || t < 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("time_codes[", i, "] is ", t, ": time codes are seconds >= 0"));
+    }
+    if (i > 0 && !(t > req.time_codes(i - 1))) {
+      return absl::InvalidArgumentError(absl::StrCat("time codes go backwards: time_codes[", i,
+                                                     "] = ", t, " after ", req.time_codes(i - 1)));
+    }
+    p.times.push_back(t);
+  }
+  // With no channels named the count is checked against the session's set.
+  if (req.channels_size() > 0) {
+    const int64_t want =
+        static_cast<int64_t>(std::max(1, req.time_codes_size())) * req.channels_size();
+    if (req.values_size() != want) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "values holds ", req.values_size(), " numbers, not ", std::max(1, req.time_codes_size()),
+          " samples x ", req.channels_size(), " channels = ", want));
+    }
+  } else if (req.values_size() == 0 ||
+             req.values_size() % std::max(1, req.time_codes_size()) != 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "values holds ", req.values_size(), " numbers for ", std::max(1, req.time_codes_size()),
+        " samples: not a whole number per sample"));
+  }
+  for (int i = 0; i < req.values_size(); ++i) {
+    if (!std::isfinite(req.values(i))) {
+      const int C = req.channels_size() > 0
+                        ? req.channels_size()
+                        : req.values_size() / std::max(1, req.time_codes_size());
+      const std::string name = req.channels_size() > 0 ? req.channels(i % C) : "";
+      return absl::InvalidArgumentError(
+          absl::StrCat("values: sample ", i / C, ", channel ",
+                       name.empty() ? absl::StrCat(i % C) : Quoted(name), " is not finite"));
+    }
+  }
+  p.values.assign(req.values().begin(), req.values().end());
+  return p;
 }
 
 absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(

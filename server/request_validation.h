@@ -13,16 +13,34 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "engine/model/channel_push.h"
 #include "proto/undriven/v1/motion.pb.h"
 #include "server/session_options.h"
 
 namespace undriven {
 
-struct RequestLimits {
+// What a session's numbers may be: the one set of limits, checked by
+// CheckSessionNumbers both where a request becomes SessionOptions and where
+// MotionEngine takes options from an in-process caller.
+struct SessionLimits {
   double min_fps = 1, max_fps = 120;
   int max_clip_frames = 100000;
   int max_top_k = 65536;
-  double max_temperature = 100;  // as the engine's kMaxTemperature
+  double max_temperature = 100;  // far above it the prior samples uniformly (kMaxTemperature)
+};
+
+// fps 0 (the model's) or in [min_fps, max_fps]; clip_frames in [1,
+// max_clip_frames]; top_k 0 (the model's) or in [1, max_top_k]; temperature
+// 0 (the model's) or in (0, max_temperature]. NaN fails. InvalidArgument
+// naming the field otherwise.
+absl::Status CheckSessionNumbers(const SessionOptions& o, const SessionLimits& limits);
+
+// A crowd of `count` characters where `max` are allowed (RequestLimits and
+// the engine use the server's --max_crowd_characters).
+absl::Status CheckCrowdCount(int64_t count, int max);
+
+struct RequestLimits {
+  SessionLimits session;
   uint32_t max_frames_per_message = 8;
   // Sequence numbers stay below 2^50, so time codes (sequence / fps, doubles)
   // stay exact to far below a frame and strictly increasing.
@@ -44,13 +62,17 @@ struct RequestLimits {
   size_t max_push_bytes = 64 << 10;
   size_t max_create_bytes = 1 << 20;
   size_t max_large_request_bytes = 4 << 20;
-  double max_action_seconds = 600;  // PushAction.seconds
+  double max_action_seconds = 600;         // PushAction.seconds
+  size_t max_channels_bytes = 1 << 20;     // a PushChannels (samples of driven channels)
+  int max_initial_channel_samples = 2048;  // CreateSessionRequest.initial_channels
 };
 
 // What the request is checked against: the model it names (0 = not served).
 struct ModelShape {
   int dim = 0;
   int window = 0;  // past frames the policy uses: at most this many initial frames
+  // Its channels (initial_channels name them); null: not checked here.
+  const std::vector<std::string>* feature_names = nullptr;
 };
 
 // `s` for an error message: at most 48 bytes, non-printable bytes as '?',
@@ -88,6 +110,13 @@ absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
 absl::StatusOr<std::vector<std::pair<int, int>>> ToSegments(
     const google::protobuf::RepeatedPtrField<undriven::v1::TokenSegment>& segments,
     const RequestLimits& limits, absl::string_view what);
+
+// A PushChannels request against the model's feature names: every channel
+// known and named once, max(1, time codes) x channels finite values, time
+// codes finite and strictly increasing, hold_seconds in [0, 60], release
+// alone. InvalidArgument naming the field (and the channel, sample) otherwise.
+absl::StatusOr<ChannelPush> ToChannelPush(const undriven::v1::PushChannelsRequest& req,
+                                          const std::vector<std::string>& feature_names);
 
 }  // namespace undriven
 

@@ -25,7 +25,10 @@ UndrivenServer::UndrivenServer(ServerOptions options, const Clock* clock)
       metrics_.get());
   // Health follows model availability (a model may appear later).
   models_->AddSwapListener([this](const ServableModel&) { UpdateHealth(); });
-  engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), options_.engine);
+  // One set of session limits: the engine checks what the requests were checked against.
+  EngineOptions engine = options_.engine;
+  engine.session_limits = options_.service.limits.session;
+  engine_ = std::make_unique<MotionEngine>(models_.get(), clock_, metrics_.get(), engine);
   auth_ = std::make_unique<Authenticator>(options_.api_keys_file);
   ServiceOptions service = options_.service;
   // The large requests are bounded by what the transport receives at all.

@@ -112,7 +112,8 @@ absl::StatusOr<std::shared_ptr<Session>> MotionServiceImpl::Create(
     const undriven::v1::CreateSessionRequest& req, const Principal& who) {
   std::shared_ptr<const ServableModel> model = models_->Get(req.model());
   ModelShape shape;
-  if (model) shape = ModelShape{model->model->dim(), model->model->window()};
+  if (model)
+    shape = ModelShape{model->model->dim(), model->model->window(), &model->model->spec().names};
   absl::StatusOr<SessionOptions> o = ToSessionOptions(req, shape, options_.limits);
   if (!o.ok()) {
     Reject("bad_request");
@@ -142,6 +143,34 @@ absl::Status MotionServiceImpl::Push(const undriven::v1::PushTokensRequest& req,
     Reject(st.code() == absl::StatusCode::kResourceExhausted ? "token_queue_full" : "bad_tokens");
   }
   return st;
+}
+
+absl::Status MotionServiceImpl::PushChannels(const undriven::v1::PushChannelsRequest& req,
+                                             const Principal& who, int* pending) {
+  absl::StatusOr<std::shared_ptr<Session>> s = FindOwned(req.session_id(), who);
+  if (!s.ok()) return s.status();
+  const undriven::v1::StreamHeader& h = (*s)->header();
+  const std::vector<std::string> names(h.feature_names().begin(), h.feature_names().end());
+  absl::StatusOr<ChannelPush> push = ToChannelPush(req, names);
+  absl::StatusOr<int> waiting = push.ok() ? (*s)->PushChannels(*push) : push.status();
+  if (!waiting.ok()) {
+    Reject("bad_channels");
+    return waiting.status();
+  }
+  *pending = *waiting;
+  engine_->Wake();
+  return absl::OkStatus();
+}
+
+grpc::Status MotionServiceImpl::DoPushChannels(grpc::CallbackServerContext* ctx,
+                                               const undriven::v1::PushChannelsRequest* req,
+                                               undriven::v1::PushChannelsResponse* resp) {
+  absl::StatusOr<Principal> who = Authenticate(ctx);
+  if (!who.ok()) return ToGrpc(who.status());
+  int pending = 0;
+  absl::Status st = PushChannels(*req, *who, &pending);
+  if (st.ok()) resp->set_pending_samples(pending);
+  return ToGrpc(st);
 }
 
 grpc::Status MotionServiceImpl::DoCreateSession(grpc::CallbackServerContext* ctx,
@@ -327,7 +356,8 @@ grpc::Status MotionServiceImpl::DoCreateCrowd(grpc::CallbackServerContext* ctx,
   if (!who.ok()) return ToGrpc(who.status());
   std::shared_ptr<const ServableModel> model = models_->Get(req->defaults().model());
   ModelShape shape;
-  if (model) shape = ModelShape{model->model->dim(), model->model->window()};
+  if (model)
+    shape = ModelShape{model->model->dim(), model->model->window(), &model->model->spec().names};
   absl::StatusOr<CrowdOptions> o = ToCrowdOptions(*req, shape, options_.limits);
   if (!o.ok()) {
     Reject("bad_request");

@@ -87,18 +87,20 @@ using MotionServiceBase = undriven::v1::MotionService::WithGenericMethod_CreateS
     undriven::v1::MotionService::WithGenericMethod_Subscribe<
         undriven::v1::MotionService::WithGenericMethod_PushTokens<
             undriven::v1::MotionService::WithGenericMethod_PushAction<
-                undriven::v1::MotionService::WithGenericMethod_CloseSession<
-                    undriven::v1::MotionService::WithGenericMethod_GetModelInfo<
-                        undriven::v1::MotionService::WithGenericMethod_GetTokenCatalogue<
-                            undriven::v1::MotionService::WithGenericMethod_EncodeFrames<
-                                undriven::v1::MotionService::WithGenericMethod_CreateCrowd<
-                                    undriven::v1::MotionService::WithGenericMethod_SubscribeCrowd<
+                undriven::v1::MotionService::WithGenericMethod_PushChannels<
+                    undriven::v1::MotionService::WithGenericMethod_CloseSession<
+                        undriven::v1::MotionService::WithGenericMethod_GetModelInfo<
+                            undriven::v1::MotionService::WithGenericMethod_GetTokenCatalogue<
+                                undriven::v1::MotionService::WithGenericMethod_EncodeFrames<
+                                    undriven::v1::MotionService::WithGenericMethod_CreateCrowd<
                                         undriven::v1::MotionService::
-                                            WithGenericMethod_PushCrowdTokens<
+                                            WithGenericMethod_SubscribeCrowd<
                                                 undriven::v1::MotionService::
-                                                    WithGenericMethod_CloseCrowd<
+                                                    WithGenericMethod_PushCrowdTokens<
                                                         undriven::v1::MotionService::
-                                                            CallbackService>>>>>>>>>>>>;
+                                                            WithGenericMethod_CloseCrowd<
+                                                                undriven::v1::MotionService::
+                                                                    CallbackService>>>>>>>>>>>>>;
 
 class MotionServiceImpl final : public MotionServiceBase {
  public:
@@ -126,6 +128,9 @@ class MotionServiceImpl final : public MotionServiceBase {
   grpc::Status DoPushAction(grpc::CallbackServerContext* ctx,
                             const undriven::v1::PushActionRequest* req,
                             undriven::v1::PushActionResponse* resp);
+  grpc::Status DoPushChannels(grpc::CallbackServerContext* ctx,
+                              const undriven::v1::PushChannelsRequest* req,
+                              undriven::v1::PushChannelsResponse* resp);
   grpc::Status DoCloseSession(grpc::CallbackServerContext* ctx,
                               const undriven::v1::CloseSessionRequest* req,
                               undriven::v1::CloseSessionResponse* resp);
@@ -153,6 +158,9 @@ class MotionServiceImpl final : public MotionServiceBase {
   absl::StatusOr<std::shared_ptr<Session>> FindOwned(const std::string& id, const Principal& who);
   absl::Status Push(const undriven::v1::PushTokensRequest& req, const Principal& who,
                     int64_t* queued);
+  // A PushChannels into the session it names (Drive's too).
+  absl::Status PushChannels(const undriven::v1::PushChannelsRequest& req, const Principal& who,
+                            int* pending);
   // Cancels the stream if its final write is not done within the timeout.
   void WatchFinalWrite(std::shared_ptr<FinalWriteWatch> watch);
   MotionEngine* engine() { return engine_; }

@@ -84,6 +84,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   if (window.cols() > 0) m.norm().Normalize(&window);
   state_ = m.policy()->NewState(seeder.Next(), first_token, window);
   last_token_ = first_token;
+  follow_ = ChannelFollower(m);
   output_seed_ = seeder.Next();
   ResetOutput(m, output_seed_);
   last_good_ = state_.window.col(state_.window.cols() - 1);
@@ -97,6 +98,11 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   {
     absl::MutexLock l(&mu_);
     push_model_ = model_->model;
+    if (!options_.initial_channels.channels.empty()) {
+      // Checked when the request was: fewer than kMaxPending samples, in order.
+      (void)driven_.Push(options_.initial_channels,
+                         static_cast<double>(options_.first_sequence) / fps_);
+    }
   }
   idle_since_ = now;
   model_version_ = model_->version;
@@ -215,6 +221,18 @@ absl::StatusOr<int64_t> Session::PushAction(const std::string& action, const std
   return frames > 0 ? frames : labels->sequences()[action_->current_sequence()].frames;
 }
 
+absl::StatusOr<int> Session::PushChannels(const ChannelPush& push) {
+  if (crowd_ != nullptr) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("session ", id_, " is a crowd's character: drive single sessions"));
+  }
+  absl::MutexLock l(&mu_);
+  if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
+  const double next = static_cast<double>(options_.first_sequence + frames_generated_) / fps_;
+  if (absl::Status s = driven_.Push(push, next); !s.ok()) return s;
+  return driven_.pending();
+}
+
 void Session::Close(const absl::Status& status) {
   absl::MutexLock l(&mu_);
   if (closed_) return;
@@ -286,7 +304,13 @@ bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Dur
 
 const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableModel>& latest) {
   absl::MutexLock l(&mu_);
-  state_.token = ChooseTokenLocked(latest);
+  const int proposed = ChooseTokenLocked(latest);  // may move to a new version (and follower)
+  if (crowd_ == nullptr && (follow_.driving() || driven_.pending() > 0)) {
+    const double t =
+        static_cast<double>(options_.first_sequence + static_cast<uint64_t>(frame_index_)) / fps_;
+    follow_.SetTargets(driven_.At(t));
+  }
+  state_.token = follow_.ChooseToken(proposed);
   if (head_) head_->ChooseToken();
   return *model_;
 }
@@ -336,6 +360,7 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   state_.window = raw;
   const bool ar_prior_changed = model_->model->prior() != to->model->prior();
   const MotionModel& m = *to->model;
+  follow_ = ChannelFollower(m);  // the same channels: a drive goes on
   if (!m.head()) {
     head_.reset();
   } else if (head_) {
@@ -369,6 +394,9 @@ bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
   const bool good = output_->Apply(raw.data(), state_.token);
   // A head frame that is not finite is replaced by its last good one.
   const bool head_good = !good || !head_ || !head_out || head_->Write(head_out, raw.data());
+  if (good && follow_.driving()) {
+    follow_.Apply(raw.data(), last_good_, state_.window.col(state_.window.cols() - 1));
+  }
   if (good) {
     last_good_ = raw;
   } else {

@@ -18,6 +18,7 @@
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
+#include "engine/model/channel_drive.h"
 #include "engine/model/head_motion.h"
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_source.h"
@@ -76,6 +77,12 @@ class Session {
   // frames it will play.
   absl::StatusOr<int64_t> PushAction(const std::string& action, const std::string& style,
                                      int64_t frames) ABSL_LOCKS_EXCLUDED(mu_);
+  // Drives some channels (engine/model/channel_drive.h): the push's samples
+  // wait for the frames at their time codes, which carry their values; the
+  // rest of each frame is generated around them. FailedPrecondition for a
+  // closed session or a crowd's character; the rest as DrivenSamples::Push.
+  // Returns the samples waiting.
+  absl::StatusOr<int> PushChannels(const ChannelPush& push) ABSL_LOCKS_EXCLUDED(mu_);
   // Ends the session: frames still queued are sent, then `status`.
   void Close(const absl::Status& status) ABSL_LOCKS_EXCLUDED(mu_);
   bool closed() const ABSL_LOCKS_EXCLUDED(mu_);
@@ -184,6 +191,7 @@ class Session {
   const int lead_;        // frames generated ahead of their time (paced)
   const int send_group_;  // frames per message once caught up
   int last_token_ = 0;
+  ChannelFollower follow_;  // driven channels of the frame being made
   Crowd* crowd_ = nullptr;
   int crowd_index_ = 0;
 
@@ -197,6 +205,7 @@ class Session {
   std::deque<std::pair<int, int>> bridge_ ABSL_GUARDED_BY(mu_);  // into action_'s first token
   int64_t action_left_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t actions_pushed_ ABSL_GUARDED_BY(mu_) = 0;
+  DrivenSamples driven_ ABSL_GUARDED_BY(mu_);
   FrameSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
   absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
   absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();

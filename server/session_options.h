@@ -10,6 +10,7 @@
 
 #include "Eigen/Core"
 #include "absl/status/status.h"
+#include "engine/model/channel_push.h"
 
 namespace undriven {
 
@@ -39,6 +40,8 @@ struct SessionOptions {
   // Token mode: (token, frames) queued before the first frame; tokens are
   // checked against the codebook by MotionEngine::CreateSession.
   std::vector<std::pair<int, int>> initial_tokens;
+  // Driven channels from the first frame (CreateSessionRequest.initial_channels).
+  ChannelPush initial_channels;
   bool unpaced = false;
   bool pin_version = false;
   TokenDraw draw = TokenDraw::kModelDefault;

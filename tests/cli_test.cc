@@ -2,7 +2,9 @@
 // face model: seeds, the terminal view, exact counts, tokens from the first
 // frame, Ctrl-C, flags checked before any frame, a second server beside the
 // first, health per model.
+#include <cmath>
 #include <cstdlib>
+#include <map>
 #include <set>
 #include <sstream>
 #include <string>
@@ -241,6 +243,64 @@ TEST(Cli, EmotionsAreListedPlayedAndAnUnknownOneIsRefused) {
   EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
   EXPECT_TRUE(AllToken(rest, 0, 10, 3)) << r.output;
   EXPECT_GE(rest.size(), 40u) << r.output;
+}
+
+// A CSV's columns by header name (the CLI's --format=csv and Live Link CSVs).
+std::map<std::string, std::vector<double>> CsvColumns(const std::string& text) {
+  std::map<std::string, std::vector<double>> cols;
+  std::istringstream in(text);
+  std::string line;
+  if (!std::getline(in, line)) return cols;
+  std::vector<std::string> names = absl::StrSplit(line, ',');
+  while (std::getline(in, line)) {
+    std::vector<std::string> v = absl::StrSplit(line, ',');
+    for (size_t i = 0; i < names.size() && i < v.size(); ++i) {
+      double x = 0;
+      if (absl::SimpleAtod(v[i], &x)) cols[names[i]].push_back(x);
+    }
+  }
+  return cols;
+}
+
+// `follow`: a take's mouth drives the session; the mouth of what streams is
+// the take's (after a catch-up of a few frames), the eyes and brows are the
+// model's own; a glob matching nothing is refused before anything streams.
+TEST(Cli, FollowDrivesTheChosenChannelsAndGeneratesTheRest) {
+  const std::string script =
+      Server() + kCli + "stream --mode=random --seed=1 --unpaced --seconds=3 --format=livelink " +
+      "--out=$log.take.csv; " + kCli + "follow --file=$log.take.csv --channels=JawOpen,Mouth* " +
+      "--seed=9 --unpaced --format=csv --out=$log.follow.csv; echo follow_rc=$?; " + kCli +
+      "follow --file=$log.take.csv --channels=Nope* --unpaced; echo bad_rc=$?; " +
+      "echo; echo TAKE; cat $log.take.csv; echo FOLLOW; cat $log.follow.csv; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("follow_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("driving 24 channels: JawOpen,"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("'Nope*' matches none of model face's"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("bad_rc=2"), std::string::npos) << r.output;
+  const size_t take_at = r.output.find("\nTAKE\n"), follow_at = r.output.find("\nFOLLOW\n");
+  ASSERT_NE(take_at, std::string::npos) << r.output;
+  ASSERT_NE(follow_at, std::string::npos) << r.output;
+  auto take = CsvColumns(r.output.substr(take_at + 6, follow_at - take_at - 6));
+  auto follow = CsvColumns(r.output.substr(follow_at + 8));
+  ASSERT_EQ(take["JawOpen"].size(), 90u) << r.output;
+  ASSERT_EQ(follow["JawOpen"].size(), 90u) << r.output;
+  for (const char* driven : {"JawOpen", "MouthClose", "MouthSmileLeft", "MouthPucker"}) {
+    int exact = 0, first = -1;
+    for (size_t i = 0; i < 90; ++i) {
+      if (std::abs(follow[driven][i] - take[driven][i]) <= 2e-5) {
+        ++exact;
+        if (first < 0) first = static_cast<int>(i);
+      }
+    }
+    EXPECT_GE(exact, 80) << driven;
+    EXPECT_LT(first, 10) << driven;
+  }
+  // Not driven: another seed's face.
+  for (const char* own : {"EyeBlinkLeft", "BrowInnerUp", "EyeLookUpLeft"}) {
+    double diff = 0;
+    for (size_t i = 0; i < 90; ++i) diff = std::max(diff, std::abs(follow[own][i] - take[own][i]));
+    EXPECT_GT(diff, 0.01) << own;
+  }
 }
 
 // As a user streams it: a standing wave stands (its root went ~44 cm/s

@@ -2,6 +2,7 @@
 // resume, hot reload, named sessions, limits. No gRPC, no sleeps.
 #include <cmath>
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <string>
 
@@ -13,6 +14,7 @@
 #include "prometheus/registry.h"
 #include "server/frame_outbox.h"
 #include "server/motion_engine.h"
+#include "server/request_validation.h"
 #include "test_model.h"
 #include "test_util.h"
 
@@ -328,6 +330,172 @@ TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
   ASSERT_TRUE(s->PushTokens({{5, 2}}, false, 100, &q).ok());
   Taken t = Run(*s, 12);
   for (int tok : t.token) EXPECT_EQ(tok, 5);
+}
+
+// One set of session limits: a request the service refuses, the engine
+// refuses from an in-process caller with the same words, and what one
+// takes the other takes.
+TEST(SessionLimits, TheServiceAndTheEngineRefuseTheSameNumbersAlike) {
+  testing_util::TempDir dir;
+  ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
+  prometheus::Registry registry;
+  ServerMetrics metrics(&registry);
+  ModelManager models(ModelManagerOptions{dir.path(), {"face"}}, &metrics);
+  models.LoadNow();
+  FakeClock clock;
+  RequestLimits limits;
+  limits.session.max_fps = 60;
+  limits.session.max_clip_frames = 500;
+  limits.session.max_top_k = 6;
+  limits.session.max_temperature = 4;
+  EngineOptions eo;
+  eo.session_limits = limits.session;
+  MotionEngine engine(&models, &clock, &metrics, eo);
+  const ModelShape shape{.dim = 3, .window = 4};
+  struct Case {
+    const char* what;
+    std::function<void(undriven::v1::CreateSessionRequest*)> set;
+    bool ok;
+  };
+  const std::vector<Case> cases = {
+      {"fps 60", [](auto* r) { r->set_fps(60); }, true},
+      {"fps 90", [](auto* r) { r->set_fps(90); }, false},
+      {"fps 0.5", [](auto* r) { r->set_fps(0.5); }, false},
+      {"fps NaN", [](auto* r) { r->set_fps(std::nan("")); }, false},
+      {"clip 500", [](auto* r) { r->set_clip_frames(500); }, true},
+      {"clip 501", [](auto* r) { r->set_clip_frames(501); }, false},
+      {"clip -3", [](auto* r) { r->set_clip_frames(-3); }, false},
+      {"top_k 6", [](auto* r) { r->set_top_k(6); }, true},
+      {"top_k 7", [](auto* r) { r->set_top_k(7); }, false},
+      {"temperature 4", [](auto* r) { r->set_temperature(4); }, true},
+      {"temperature 4.5", [](auto* r) { r->set_temperature(4.5); }, false},
+      {"temperature -1", [](auto* r) { r->set_temperature(-1); }, false},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.what);
+    undriven::v1::CreateSessionRequest req;
+    req.set_model("face");
+    req.set_mode(undriven::v1::MODE_AUTO_RANDOM);
+    c.set(&req);
+    absl::StatusOr<SessionOptions> o = ToSessionOptions(req, shape, limits);
+    // The same options past the service's checks, as an in-process caller has them.
+    SessionOptions direct;
+    direct.model = "face";
+    direct.fps = req.fps();
+    direct.clip_frames = req.clip_frames() == 0 ? 20 : req.clip_frames();
+    direct.top_k = req.top_k();
+    direct.temperature = req.temperature();
+    absl::StatusOr<std::shared_ptr<Session>> s = engine.CreateSession(direct);
+    EXPECT_EQ(o.ok(), c.ok) << o.status();
+    EXPECT_EQ(s.ok(), c.ok) << s.status();
+    if (!c.ok && !o.ok() && !s.ok()) {
+      EXPECT_EQ(o.status().code(), absl::StatusCode::kInvalidArgument);
+      EXPECT_EQ(s.status(), o.status());
+    }
+    if (s.ok()) {
+      ASSERT_TRUE(engine.CloseSession((*s)->id()).ok());
+    }
+  }
+}
+
+// Channel driving through a session: the driven channel carries the pushed
+// values (after a catch-up no larger than the step limit), the others stay
+// generated, and the channel goes back to generation, from where it was,
+// after its hold.
+TEST_F(EngineTest, DrivenChannelsCarryTheirValuesThenGoBackToGeneration) {
+  SessionOptions o;
+  o.seed = 7;
+  auto s = Create(o);
+  ASSERT_NE(s, nullptr);
+  Taken before = Run(*s, 10);
+  ASSERT_EQ(before.values.size(), 10u);
+  // JawOpen (channel 1) follows a ramp over frames 10..69 (seconds at 30 fps).
+  ChannelPush p;
+  p.channels = {1};
+  p.hold_seconds = 0.2;
+  for (int f = 10; f < 70; ++f) {
+    p.times.push_back(f / 30.0);
+    p.values.push_back(0.1f + 0.005f * static_cast<float>(f - 10));
+  }
+  absl::StatusOr<int> pending = s->PushChannels(p);
+  ASSERT_TRUE(pending.ok()) << pending.status();
+  EXPECT_EQ(*pending, 60);
+  Taken t = Run(*s, 90);
+  ASSERT_EQ(t.values.size(), 90u);
+  const float step = 0.2f * 0.1f * 0.625f + 1e-6f;  // the test model's catch-up step
+  Eigen::VectorXf prev = before.values.back();
+  int exact = 0, first_exact = -1;
+  for (int i = 0; i < 60; ++i) {
+    const float want = 0.1f + 0.005f * static_cast<float>(i);
+    const float got = t.values[static_cast<size_t>(i)][1];
+    EXPECT_LE(std::abs(got - prev[1]), std::max(step, 0.005f + 1e-6f)) << "frame " << 10 + i;
+    if (got == want) {
+      ++exact;
+      if (first_exact < 0) first_exact = i;
+    } else {
+      EXPECT_LT(first_exact, 0) << "frame " << 10 + i << " is not exact after catching up";
+    }
+    prev = t.values[static_cast<size_t>(i)];
+  }
+  EXPECT_GE(exact, 20);
+  // Held for 0.2 s (6 frames) at the last value, then generated again,
+  // continuing from it.
+  for (int i = 60; i < 66; ++i) EXPECT_EQ(t.values[static_cast<size_t>(i)][1], 0.1f + 0.005f * 59);
+  bool moved = false;
+  for (int i = 66; i < 90; ++i) {
+    const float d =
+        std::abs(t.values[static_cast<size_t>(i)][1] - t.values[static_cast<size_t>(i - 1)][1]);
+    EXPECT_LE(d, 4 * 0.2f * 0.1f + 1e-5f) << "frame " << 10 + i;  // within the policy's bound
+    moved |= d > 0;
+  }
+  EXPECT_TRUE(moved) << "the released channel stayed still";
+  // The undriven channels were generated throughout (not frozen).
+  double undriven_motion = 0;
+  for (int i = 1; i < 60; ++i)
+    undriven_motion +=
+        std::abs(t.values[static_cast<size_t>(i)][3] - t.values[static_cast<size_t>(i - 1)][3]);
+  EXPECT_GT(undriven_motion, 0);
+  // Bad pushes: refused with their reason, the session goes on.
+  ChannelPush back;
+  back.channels = {1};
+  back.times = {0.5};
+  back.values = {0.2f};
+  ChannelPush later = back;
+  later.times = {10.0};
+  ASSERT_TRUE(s->PushChannels(later).ok());
+  EXPECT_EQ(s->PushChannels(back).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(Run(*s, 5).values.size(), 5u);
+  EXPECT_FALSE(s->closed());
+}
+
+// A drive given at creation plays from frame 0.
+TEST_F(EngineTest, InitialChannelsDriveTheFirstFrame) {
+  SessionOptions o;
+  o.seed = 3;
+  o.initial_channels.channels = {2};
+  for (int f = 0; f < 20; ++f) {
+    o.initial_channels.times.push_back(f / 30.0);
+    o.initial_channels.values.push_back(0.3f);
+  }
+  auto s = Create(o);
+  ASSERT_NE(s, nullptr);
+  Taken t = Run(*s, 20);
+  ASSERT_EQ(t.values.size(), 20u);
+  // From where the character starts, by at most the catch-up step a frame,
+  // then exact: every frame of the drive is driven.
+  const float step = 0.2f * 0.1f * 0.625f + 1e-6f;
+  int exact = 0;
+  for (size_t i = 0; i < t.values.size(); ++i) {
+    if (i > 0) {
+      EXPECT_LE(std::abs(t.values[i][2] - t.values[i - 1][2]), step) << "frame " << i;
+    }
+    if (t.values[i][2] == 0.3f) {
+      ++exact;
+    } else {
+      EXPECT_EQ(exact, 0) << "frame " << i << " left the driven value";
+    }
+  }
+  EXPECT_GE(exact, 15);
 }
 
 TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {

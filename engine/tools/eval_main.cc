@@ -14,10 +14,12 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
 #include "absl/flags/flag.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "engine/baselines/ar_baseline.h"
@@ -68,6 +70,9 @@ ABSL_FLAG(int, hidden_rank, 0,
 ABSL_FLAG(std::vector<std::string>, sources, {},
           "only these token sources' rows (uniform, data_frequency, autoregressive, clips; "
           "empty: every source the model supports)");
+ABSL_FLAG(bool, test_takes, false,
+          "print the files of the test split's takes (a --model's split), one a line, and exit: "
+          "the held-out takes for benchmarks that stream through the CLI");
 ABSL_FLAG(bool, labels, false,
           "with --model: the named-control report instead (eval_labels.h): each action / style / "
           "emotion generated and recognised on held-out takes, the unlabelled default's joint "
@@ -560,6 +565,15 @@ absl::Status Run(EvalOptions o) {
   }
   absl::StatusOr<LoadedSplit> data = LoadAndSplit(o.data);
   if (!data.ok()) return data.status();
+  if (absl::GetFlag(FLAGS_test_takes)) {
+    std::set<std::string> takes;
+    for (const MotionClip& c : data->split.test) {
+      if (absl::StrContains(c.source, kMirroredMarker)) continue;
+      takes.insert(std::string(TakeOfSource(c.source)));
+    }
+    for (const std::string& t : takes) std::printf("%s\n", t.c_str());
+    return absl::OkStatus();
+  }
   if (absl::GetFlag(FLAGS_labels)) {
     if (!base) return absl::InvalidArgumentError("--labels needs --model");
     LabelReportOptions lo;

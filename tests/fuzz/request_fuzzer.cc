@@ -17,7 +17,8 @@ void Check(const undriven::v1::CreateSessionRequest& req, const undriven::ModelS
   absl::StatusOr<undriven::SessionOptions> o = undriven::ToSessionOptions(req, shape, limits);
   (void)undriven::Quoted(req.model());
   if (!o.ok()) return;
-  const bool fps_ok = o->fps == 0 || (o->fps >= limits.min_fps && o->fps <= limits.max_fps);
+  const bool fps_ok =
+      o->fps == 0 || (o->fps >= limits.session.min_fps && o->fps <= limits.session.max_fps);
   // top_k 0 = the model's default (MotionEngine resolves it); never negative.
   if (!fps_ok || o->clip_frames < 1 || o->top_k < 0 || o->frames_per_message < 1 ||
       o->first_sequence > limits.max_first_sequence || o->initial_frames.cols() > shape.window ||

@@ -92,6 +92,30 @@ class PackageTest(unittest.TestCase):
         self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
         self.assertIn("no action labels", e.exception.details())
 
+    def test_driven_channels_are_streamed_and_bad_ones_refused(self):
+        s = self.client.create(model="face", seed=4)  # paced: the samples arrive in time
+        names = list(s.header.feature_names)
+        jaw = names.index("JawOpen")
+        times = [f / 30 for f in range(9, 40)]
+        pending = self.client.drive_channels(s.session_id, ["JawOpen", "MouthClose"],
+                                             [[0.5, 0.05]] * len(times), time_codes=times)
+        self.assertEqual(pending, len(times))
+        frames = list(self.client.subscribe(s.session_id, frames=45))
+        self.assertEqual(len(frames), 45)
+        # Exact once caught up (at most ~2.5 std of the data's change a frame before).
+        driven = [f.values[jaw] for f in frames if 1.0 <= f.time < 1.5]
+        self.assertTrue(driven and all(abs(v - 0.5) < 1e-6 for v in driven), driven)
+        for bad, words in (((["Jaw0pen"], [[0.5]]), "unknown channel 'Jaw0pen'"),
+                           ((["JawOpen"], [[float("nan")]]), "not finite"),
+                           ((["JawOpen"], [[0.5, 0.2]]), "values holds 2 numbers")):
+            with self.assertRaises(grpc.RpcError) as e:
+                self.client.drive_channels(s.session_id, *bad)
+            self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+            self.assertIn(words, e.exception.details())
+        self.client.release_channels(s.session_id)
+        self.assertEqual(len(list(self.client.subscribe(s.session_id, frames=5))), 5)
+        self.client.close_session(s.session_id)
+
     def test_unseeded_sessions_differ_and_tokens_play_from_the_first_frame(self):
         a = self.client.create(model="face", unpaced=True)
         b = self.client.create(model="face", unpaced=True)

@@ -217,6 +217,31 @@ class Client:
                                            seconds=seconds)
         return self._stub.PushAction(req, timeout=self._timeout, metadata=self._metadata).frames
 
+    def drive_channels(self, session_id: str, names: Sequence[str],
+                       frames: Sequence[Sequence[float]],
+                       time_codes: Optional[Sequence[float]] = None,
+                       hold_seconds: float = 0.0) -> int:
+        """Drives the channels `names` (the header's feature_names) of a session with `frames`
+        (one row of len(names) raw values per sample) at `time_codes` (seconds on the stream's
+        clock, as Frame.time; None: one row for the next frame made). The frames streamed
+        carry these values (after a catch-up of a few frames with no jump) and the rest is
+        generated around them; a channel with no newer sample is held `hold_seconds` (0: 0.5),
+        then generated again. Returns the samples waiting. An unknown channel, a wrong count,
+        a value that is not finite or time codes going backwards raise grpc.RpcError
+        INVALID_ARGUMENT naming it; the session goes on."""
+        values = [float(v) for row in frames for v in row]
+        req = motion_pb2.PushChannelsRequest(
+            session_id=session_id, channels=list(names), values=values,
+            time_codes=list(time_codes or []), hold_seconds=hold_seconds)
+        return self._stub.PushChannels(req, timeout=self._timeout,
+                                       metadata=self._metadata).pending_samples
+
+    def release_channels(self, session_id: str) -> None:
+        """Stops driving: generation takes every driven channel back from where it is."""
+        self._stub.PushChannels(motion_pb2.PushChannelsRequest(session_id=session_id,
+                                                               release=True),
+                                timeout=self._timeout, metadata=self._metadata)
+
     def close_session(self, session_id: str) -> int:
         return self._stub.CloseSession(motion_pb2.CloseSessionRequest(session_id=session_id),
                                        timeout=self._timeout,

@@ -41,6 +41,11 @@ class MotionServiceStub(object):
                 request_serializer=undriven_dot_v1_dot_motion__pb2.PushActionRequest.SerializeToString,
                 response_deserializer=undriven_dot_v1_dot_motion__pb2.PushActionResponse.FromString,
                 )
+        self.PushChannels = channel.unary_unary(
+                '/undriven.v1.MotionService/PushChannels',
+                request_serializer=undriven_dot_v1_dot_motion__pb2.PushChannelsRequest.SerializeToString,
+                response_deserializer=undriven_dot_v1_dot_motion__pb2.PushChannelsResponse.FromString,
+                )
         self.Drive = channel.stream_stream(
                 '/undriven.v1.MotionService/Drive',
                 request_serializer=undriven_dot_v1_dot_motion__pb2.DriveRequest.SerializeToString,
@@ -121,6 +126,13 @@ class MotionServiceServicer(object):
 
     def PushAction(self, request, context):
         """Plays an action / style by name now, then returns to the session's idle.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def PushChannels(self, request, context):
+        """Drives some of a session's channels; the rest stays generated.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -216,6 +228,11 @@ def add_MotionServiceServicer_to_server(servicer, server):
                     servicer.PushAction,
                     request_deserializer=undriven_dot_v1_dot_motion__pb2.PushActionRequest.FromString,
                     response_serializer=undriven_dot_v1_dot_motion__pb2.PushActionResponse.SerializeToString,
+            ),
+            'PushChannels': grpc.unary_unary_rpc_method_handler(
+                    servicer.PushChannels,
+                    request_deserializer=undriven_dot_v1_dot_motion__pb2.PushChannelsRequest.FromString,
+                    response_serializer=undriven_dot_v1_dot_motion__pb2.PushChannelsResponse.SerializeToString,
             ),
             'Drive': grpc.stream_stream_rpc_method_handler(
                     servicer.Drive,
@@ -344,6 +361,23 @@ class MotionService(object):
         return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/PushAction',
             undriven_dot_v1_dot_motion__pb2.PushActionRequest.SerializeToString,
             undriven_dot_v1_dot_motion__pb2.PushActionResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def PushChannels(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/undriven.v1.MotionService/PushChannels',
+            undriven_dot_v1_dot_motion__pb2.PushChannelsRequest.SerializeToString,
+            undriven_dot_v1_dot_motion__pb2.PushChannelsResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
 

@@ -1,0 +1,188 @@
+#include "engine/model/channel_drive.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "engine/policy/policy.h"
+
+namespace undriven {
+namespace {
+
+// A follower's token is kept while it or the source's fits within this
+// factor of the best entry's distance, and held at least kMinHold frames.
+constexpr double kTokenSlack = 1.25;
+constexpr int kMinHold = 4;
+// The catch-up step in units of the policy's step bound (4 std of the
+// data's frame-to-frame change): 2.5 std.
+constexpr float kCatchUpOfBound = 0.625f;
+
+}  // namespace
+
+absl::Status DrivenSamples::Push(const ChannelPush& push, double now) {
+  if (push.release) {
+    channels_.clear();
+    samples_.clear();
+    newest_ = -1e300;
+    return absl::OkStatus();
+  }
+  const bool same = push.channels.empty() || push.channels == channels_;
+  const std::vector<int>& channels = push.channels.empty() ? channels_ : push.channels;
+  if (channels.empty()) {
+    return absl::InvalidArgumentError("channels: the first push of a drive names its channels");
+  }
+  const size_t C = channels.size();
+  if (!push.times.empty()) {
+    if (same && push.times.front() < newest_) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("time codes go backwards: ", push.times.front(), " s after ", newest_,
+                       " s (each push's time codes start at or after the last one's)"));
+    }
+    if (push.times.back() > now + kMaxAheadSeconds) {
+      return absl::InvalidArgumentError(absl::StrCat("time code ", push.times.back(),
+                                                     " s is more than ", kMaxAheadSeconds,
+                                                     " s ahead of the stream (", now, " s)"));
+    }
+  }
+  const size_t kept = same ? samples_.size() : 0;
+  const size_t adding = push.times.empty() ? 1 : push.times.size();
+  if (push.values.size() != adding * C) {
+    return absl::InvalidArgumentError(absl::StrCat("values holds ", push.values.size(),
+                                                   " numbers, not ", adding, " samples x ", C,
+                                                   " driven channels = ", adding * C));
+  }
+  if (kept + adding > static_cast<size_t>(kMaxPending)) {
+    return absl::ResourceExhaustedError(absl::StrCat("a drive holds at most ", kMaxPending,
+                                                     " samples waiting; ", kept,
+                                                     " wait and this push adds ", adding));
+  }
+  if (!same) {
+    channels_ = push.channels;
+    samples_.clear();
+    newest_ = -1e300;
+  }
+  hold_ = push.hold_seconds > 0 ? push.hold_seconds : kDefaultHoldSeconds;
+  for (size_t f = 0; f < adding; ++f) {
+    // No time codes: one sample for the next frame made (a tracker's "now"),
+    // never before the newest one.
+    const double t = push.times.empty() ? std::max(now, newest_) : push.times[f];
+    samples_.push_back(
+        {t, Eigen::Map<const Eigen::VectorXf>(push.values.data() + f * C, static_cast<int>(C))});
+    newest_ = t;
+  }
+  return absl::OkStatus();
+}
+
+DrivenTargets DrivenSamples::At(double t) {
+  DrivenTargets out;
+  // Keep the newest sample at or before t and everything after it.
+  while (samples_.size() >= 2 && samples_[1].time <= t) samples_.pop_front();
+  if (samples_.empty() || samples_.front().time > t) return out;
+  const Sample& a = samples_.front();
+  if (samples_.size() >= 2 && samples_[1].time - a.time <= hold_) {
+    const Sample& b = samples_[1];
+    const float w = static_cast<float>((t - a.time) / (b.time - a.time));
+    out.channels = channels_;
+    out.values = a.values + w * (b.values - a.values);
+    return out;
+  }
+  if (t - a.time <= hold_ + 1e-9) {  // a late or missing sample: hold the last one
+    out.channels = channels_;
+    out.values = a.values;
+    return out;
+  }
+  if (samples_.size() == 1) samples_.clear();  // released: generation takes the channels back
+  return out;
+}
+
+ChannelFollower::ChannelFollower(const MotionModel& model)
+    : codes_(model.vqvae().code_frames()),
+      mean_(model.norm().mean),
+      std_(model.norm().std),
+      caught_up_(static_cast<size_t>(model.dim()), 0),
+      driven_(static_cast<size_t>(model.dim()), 0) {
+  const int d = model.dim();
+  lo_ = Eigen::VectorXf::Constant(d, -1e30f);
+  hi_ = Eigen::VectorXf::Constant(d, 1e30f);
+  if (const std::shared_ptr<const OutputStats>& s = model.output_stats(); s && s->lo.size() == d) {
+    lo_ = s->lo;
+    hi_ = s->hi;
+  }
+  step_ = model.has_policy()
+              ? Eigen::VectorXf(model.policy()->bound().cwiseProduct(std_) * kCatchUpOfBound)
+              : Eigen::VectorXf(std_);
+}
+
+void ChannelFollower::SetTargets(DrivenTargets targets) {
+  targets_ = std::move(targets);
+  if (targets_.empty()) {
+    chosen_ = -1;
+    std::fill(driven_.begin(), driven_.end(), 0);  // a drive that starts again catches up again
+    return;
+  }
+  target_norm_.resize(static_cast<Eigen::Index>(targets_.channels.size()));
+  for (size_t i = 0; i < targets_.channels.size(); ++i) {
+    const int c = targets_.channels[i];
+    target_norm_[static_cast<Eigen::Index>(i)] =
+        (targets_.values[static_cast<Eigen::Index>(i)] - mean_[c]) / std_[c];
+  }
+}
+
+double ChannelFollower::Distance(int token) const {
+  double d = 0;
+  for (size_t i = 0; i < targets_.channels.size(); ++i) {
+    const double e =
+        codes_(targets_.channels[i], token) - target_norm_[static_cast<Eigen::Index>(i)];
+    d += e * e;
+  }
+  return d;
+}
+
+int ChannelFollower::ChooseToken(int proposed) {
+  if (targets_.empty() || codes_.cols() == 0) return proposed;
+  int best = 0;
+  double best_d = Distance(0);
+  for (int k = 1; k < codes_.cols(); ++k) {
+    const double dk = Distance(k);
+    if (dk < best_d) {
+      best_d = dk;
+      best = k;
+    }
+  }
+  const double slack = kTokenSlack * best_d + 1e-9;
+  if (chosen_ >= 0 && (held_ < kMinHold || Distance(chosen_) <= slack)) {
+    ++held_;
+    return chosen_;
+  }
+  if (proposed >= 0 && proposed < codes_.cols() && Distance(proposed) <= slack) {
+    chosen_ = -1;
+    return proposed;
+  }
+  chosen_ = best;
+  held_ = 1;
+  return best;
+}
+
+void ChannelFollower::Apply(float* raw, const Eigen::VectorXf& previous,
+                            Eigen::Ref<Eigen::VectorXf> window_col) {
+  std::vector<uint8_t>& now = scratch_;
+  now.assign(driven_.size(), 0);
+  for (size_t i = 0; i < targets_.channels.size(); ++i) {
+    const int c = targets_.channels[i];
+    const float target = std::clamp(targets_.values[static_cast<Eigen::Index>(i)], lo_[c], hi_[c]);
+    if (!driven_[static_cast<size_t>(c)]) caught_up_[static_cast<size_t>(c)] = 0;
+    float v = target;
+    if (!caught_up_[static_cast<size_t>(c)] && previous.size() == lo_.size()) {
+      const float from = previous[c];
+      v = std::abs(target - from) <= step_[c] ? target
+                                              : from + std::copysign(step_[c], target - from);
+      caught_up_[static_cast<size_t>(c)] = v == target;
+    }
+    raw[c] = v;
+    window_col[c] = (v - mean_[c]) / std_[c];
+    now[static_cast<size_t>(c)] = 1;
+  }
+  driven_.swap(now);
+}
+
+}  // namespace undriven
