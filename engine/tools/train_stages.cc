@@ -763,11 +763,12 @@ double EstimateSeconds(Stage s, const AllStageOptions& o, const DataSize& d) {
   const RolloutTrainOptions& r = o.policy.rollout;
   switch (s) {
     case Stage::kVqVae:
-      return OnThreads(4e-5 * o.vqvae.epochs * d.train_frames, 0.75, o.vqvae.train.threads);
+      return OnThreads(2.9e-5 * o.vqvae.epochs * d.train_frames, 0.75, o.vqvae.train.threads);
     case Stage::kPrior:
       return 2e-6 * o.prior.train.epochs * d.train_frames;
     case Stage::kPolicy:
-      return OnThreads((0.55 + 0.009 * d.dim) * r.steps * (r.batch * r.unroll / 6144.0), 0.9,
+      // Seconds a step on one core: 0.52 for the shipped body (d = 136), RESULTS §10.3.
+      return OnThreads((0.165 + 0.0026 * d.dim) * r.steps * (r.batch * r.unroll / 6144.0), 0.9,
                        r.threads);
     case Stage::kPpo:
       return OnThreads(0.8 * o.ppo_steps * d.dim / 61.0, 0.8, r.threads);
