@@ -41,13 +41,18 @@ def read_livelink(path):
     return head, data
 
 
-def fd5(gen, ref, k=12):
-    """PCA FD over 5-frame windows (PCA fitted on `ref`, standardised)."""
-    mu, sd = ref.mean(0), ref.std(0) + 1e-6
-    r, g = (ref - mu) / sd, (gen - mu) / sd
-    u, s, vt = np.linalg.svd(r - r.mean(0), full_matrices=False)
-    p = vt[:min(k, vt.shape[0])].T
-    r, g = r @ p, g @ p
+def basis(pool, k=12):
+    """Standardisation and PCA of the pooled takes' channels (the data's space)."""
+    mu, sd = pool.mean(0), pool.std(0) + 1e-6
+    z = (pool - mu) / sd
+    _, _, vt = np.linalg.svd(z - z.mean(0), full_matrices=False)
+    return mu, sd, vt[:min(k, vt.shape[0])].T
+
+
+def fd5(gen, ref, space):
+    """FD over 5-frame windows in `space` (basis())."""
+    mu, sd, p = space
+    r, g = ((ref - mu) / sd) @ p, ((gen - mu) / sd) @ p
 
     def windows(x):
         n = x.shape[0] - 4
@@ -80,12 +85,31 @@ def main():
     ap.add_argument("--channels", default="JawOpen,Mouth*")
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--extra", default="", help="more flags for both streams, e.g. --mode=random")
+    ap.add_argument("--p99_takes", nargs="*", default=[],
+                    help="takes whose frame-to-frame change sets the normal p99 (the training "
+                         "data's); default: the measured takes")
     ap.add_argument("takes", nargs="+")
     a = ap.parse_args()
     tmp = tempfile.mkdtemp()
     extra = a.extra.split() if a.extra else []
     rows = []
     globs = [g.strip() for g in a.channels.split(",") if g.strip()]
+
+    def as_followed(take, out):
+        run([a.cli, "follow", f"--server={a.server}", f"--model={a.model}", "--unpaced",
+             f"--file={take}", f"--channels={a.channels}", f"--write_take={out}",
+             "--format=livelink", "--seconds=0.1", f"--out={out}.x"])
+        return read_livelink(out)
+
+    # The normal frame-to-frame p99 of each channel, over the p99 takes pooled.
+    diffs, pool = [], []
+    for i, take in enumerate(a.p99_takes or a.takes):
+        pnames, x = as_followed(take, os.path.join(tmp, f"p99_{i}.csv"))
+        diffs.append(np.abs(np.diff(x, axis=0)))
+        pool.append(x)
+    p99_all = np.percentile(np.concatenate(diffs), 99, axis=0)
+    pool = np.concatenate(pool)
+    spaces = {}
     for take in a.takes:
         for seed in [int(s) for s in a.seeds.split(",")]:
             base = [a.cli, f"--server={a.server}", f"--model={a.model}", "--unpaced",
@@ -111,20 +135,31 @@ def main():
             err = np.abs(gd - rd).max(1)
             caught = int(np.argmax(err < 2e-5)) if (err < 2e-5).any() else T
             exact = float(np.abs(gd[caught:] - rd[caught:]).max()) if caught < T else float("nan")
-            p99 = np.percentile(np.abs(np.diff(rd, axis=0)), 99, axis=0) + 1e-6
-            start = float((np.abs(np.diff(g[:caught + 2, idx], axis=0)) / p99).max())
-            end = float((np.abs(np.diff(g[T - 1:, idx], axis=0)) / p99).max())
+            p99 = np.maximum(p99_all[[pnames.index(gnames[i]) for i in idx]], 1e-3)
+            # The jumps, as a channel's change a frame over its p99 in the data: while a driven
+            # channel catches up (not yet at its driven value), and in the second after the take
+            # (held, then generated again; beside free generation's own over the same frames).
+            dg = np.abs(np.diff(g[:, idx], axis=0)) / p99
+            behind = np.abs(g[1:T, idx] - rd[1:]) > 2e-5
+            start = float(dg[:T - 1][behind].max()) if behind.any() else 0.0
+            end = float(dg[T - 1:].max())
+            end_free = float((np.abs(np.diff(f[:, idx], axis=0)) / p99)[T - 1:].max())
+            cols = [pnames.index(n) for n in gnames]
+            for key, sub in (("rest", rest), ("all", list(range(len(gnames))))):
+                if key not in spaces:
+                    spaces[key] = basis(pool[:, [cols[i] for i in sub]])
             over = f[:T].copy()
             over[:, idx] = rd
             head = [gnames.index(h) for h in ("HeadYaw", "HeadPitch", "HeadRoll") if h in gnames]
             blink = gnames.index("EyeBlinkLeft")
             rows.append(dict(
                 take=os.path.basename(take), seed=seed, frames=T, caught=caught, exact=exact,
-                start=start, end=end,
-                fd_rest_follow=fd5(g[:T, rest], refm[:, rest]),
-                fd_rest_free=fd5(f[:T, rest], refm[:, rest]),
-                fd_all_follow=fd5(g[:T], refm), fd_all_overlay=fd5(over, refm),
-                fd_all_free=fd5(f[:T], refm),
+                start=start, end=end, end_free=end_free,
+                fd_rest_follow=fd5(g[:T, rest], refm[:, rest], spaces["rest"]),
+                fd_rest_free=fd5(f[:T, rest], refm[:, rest], spaces["rest"]),
+                fd_all_follow=fd5(g[:T], refm, spaces["all"]),
+                fd_all_overlay=fd5(over, refm, spaces["all"]),
+                fd_all_free=fd5(f[:T], refm, spaces["all"]),
                 blinks_take=blinks_per_minute(refm[:, blink]),
                 blinks_follow=blinks_per_minute(g[:T, blink]),
                 blinks_free=blinks_per_minute(f[:T, blink]),
@@ -133,7 +168,8 @@ def main():
                 head_free=float(f[:T, head].std(0).mean()) if head else float("nan")))
             r = rows[-1]
             print(f"{r['take']} seed {seed}: {T} frames; exact after {caught} frames, max error "
-                  f"{exact:.2g}; jumps / p99 start {start:.2f} end {end:.2f}; FD-5 not driven "
+                  f"{exact:.2g}; jumps / p99 catching up {start:.2f}, after the take {end:.2f} (free "
+                  f"{end_free:.2f}); FD-5 not driven "
                   f"follow {r['fd_rest_follow']:.2f} free=overlay {r['fd_rest_free']:.2f}; all "
                   f"follow {r['fd_all_follow']:.2f} overlay {r['fd_all_overlay']:.2f} free "
                   f"{r['fd_all_free']:.2f}; blinks/min take {r['blinks_take']:.1f} follow "
@@ -146,8 +182,9 @@ def main():
           f"free=overlay {mean('fd_rest_free'):.2f} ({mean('fd_rest_follow') / mean('fd_rest_free'):.2f}x); "
           f"all channels follow {mean('fd_all_follow'):.2f} overlay {mean('fd_all_overlay'):.2f} "
           f"({mean('fd_all_follow') / mean('fd_all_overlay'):.2f}x) free {mean('fd_all_free'):.2f}; "
-          f"caught up after {mean('caught'):.1f} frames; worst start jump "
-          f"{max(r['start'] for r in rows):.2f}x p99, end {max(r['end'] for r in rows):.2f}x")
+          f"caught up after {mean('caught'):.1f} frames; worst jump catching up "
+          f"{max(r['start'] for r in rows):.2f}x p99, after the take {max(r['end'] for r in rows):.2f}x "
+          f"(free generation there: {max(r['end_free'] for r in rows):.2f}x)")
 
 
 if __name__ == "__main__":

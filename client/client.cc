@@ -357,6 +357,12 @@ bool MotionClient::Drive::Push(const std::vector<std::pair<int, int>>& segments,
   return stream_->Write(r);
 }
 
+bool MotionClient::Drive::PushChannels(const v1::PushChannelsRequest& channels) {
+  v1::DriveRequest r;
+  *r.mutable_channels() = channels;
+  return stream_->Write(r);
+}
+
 bool MotionClient::Drive::Read(v1::FrameStreamMessage* msg) { return stream_->Read(msg); }
 
 void MotionClient::Drive::CloseWrites() {

@@ -98,6 +98,8 @@ class MotionClient {
    public:
     // Sends more tokens (append or replace). False if the stream is broken.
     bool Push(const std::vector<std::pair<int, int>>& segments, bool replace);
+    // Drives channels of the stream's session (its session_id is ignored).
+    bool PushChannels(const v1::PushChannelsRequest& channels);
     // Next message; false at the end of the stream.
     bool Read(v1::FrameStreamMessage* msg);
     // Half-closes our side: the server closes the session, sends what is

@@ -391,12 +391,16 @@ void Session::ResetOutput(const MotionModel& m, uint64_t seed) {
 }
 
 bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
+  // Driven channels go in before the output stage (a body's feet are pinned
+  // against a driven root) and again after it (their values exact).
+  const bool following = follow_.active();
+  if (following) follow_.Apply(raw.data(), last_good_, state_.window.col(state_.window.cols() - 1));
+  output_->set_given_root(following && follow_.drives(0),
+                          following && (follow_.drives(1) || follow_.drives(2)));
   const bool good = output_->Apply(raw.data(), state_.token);
   // A head frame that is not finite is replaced by its last good one.
   const bool head_good = !good || !head_ || !head_out || head_->Write(head_out, raw.data());
-  if (good && follow_.driving()) {
-    follow_.Apply(raw.data(), last_good_, state_.window.col(state_.window.cols() - 1));
-  }
+  if (good && following) follow_.Reapply(raw.data());
   if (good) {
     last_good_ = raw;
   } else {

@@ -105,10 +105,10 @@ class FollowerTest : public ::testing::Test {
 
 TEST_F(FollowerTest, ADriveStartsWithoutAJumpThenIsExact) {
   // The test model: std 0.1, step bound 0.2 (normalised): a catch-up step of
-  // 0.2 x 0.1 x 0.625 = 0.0125 a frame.
+  // 0.2 x 0.1 x 0.375 = 0.0075 a frame.
   Eigen::VectorXf prev = Eigen::VectorXf::Constant(4, 0.3f);
   Eigen::VectorXf window = Eigen::VectorXf::Zero(4);
-  const float step = 0.0125f;
+  const float step = 0.0075f;
   float out = 0;
   int frames = 0;
   for (; frames < 100; ++frames) {
@@ -123,8 +123,8 @@ TEST_F(FollowerTest, ADriveStartsWithoutAJumpThenIsExact) {
     if (out == 0.4f) break;
   }
   EXPECT_EQ(out, 0.4f);
-  EXPECT_GE(frames, 7);  // 0.1 / 0.0125 = 8 frames, give or take the last float
-  EXPECT_LE(frames, 8);
+  EXPECT_GE(frames, 12);  // 0.1 / 0.0075 = 13.3 frames
+  EXPECT_LE(frames, 14);
   // Caught up: every value exact from here on, however far it moves.
   for (float v : {0.45f, 0.1f, 0.5f}) {
     follow_.SetTargets(Target(1, v));
@@ -133,12 +133,25 @@ TEST_F(FollowerTest, ADriveStartsWithoutAJumpThenIsExact) {
     EXPECT_EQ(raw[1], v);
     prev = raw;
   }
-  // Stopped and started again: it catches up again.
+  // Released: back to what the policy makes by at most the step, then its own.
   follow_.SetTargets(DrivenTargets{});
+  EXPECT_TRUE(follow_.active());
+  int back = 0;
+  for (; back < 100 && follow_.active(); ++back) {
+    Eigen::VectorXf raw = prev;
+    raw[1] = 0.3f;  // the policy's own value
+    follow_.Apply(raw.data(), prev, window);
+    EXPECT_LE(std::abs(raw[1] - prev[1]), step + 1e-6f);
+    EXPECT_FLOAT_EQ(window[1], (raw[1] - 0.3f) / 0.1f);
+    prev = raw;
+  }
+  EXPECT_EQ(prev[1], 0.3f);
+  EXPECT_GE(back, 26);  // 0.2 / 0.0075
+  // Started again: it catches up again.
   follow_.SetTargets(Target(1, 0.0f));
   Eigen::VectorXf raw = prev;
   follow_.Apply(raw.data(), prev, window);
-  EXPECT_NEAR(raw[1], 0.5f - step, 1e-6f);
+  EXPECT_NEAR(raw[1], 0.3f - step, 1e-6f);
 }
 
 TEST_F(FollowerTest, ValuesAreClampedToTheModelsRange) {

@@ -281,6 +281,56 @@ TEST_F(E2eTest, AClientThatVanishesFreesItsDriveSession) {
   EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
 }
 
+// Channels driven through a Drive stream arrive in its frames; a bad
+// channels message ends the drive naming the channel; a client that
+// vanishes mid-drive frees its session.
+TEST_F(E2eTest, ADriveCarriesDrivenChannelsAndEndsWithItsClient) {
+  v1::CreateSessionRequest create = Unpaced();
+  // Driven from frame 0 (the test model's channel 1, JawOpen, at 0.42 from 0.3).
+  v1::PushChannelsRequest* ic = create.mutable_initial_channels();
+  ic->add_channels("JawOpen");
+  for (int f = 0; f < 100; ++f) {
+    ic->add_time_codes(f / 30.0);
+    ic->add_values(0.42f);
+  }
+  std::unique_ptr<MotionClient::Drive> d = client_->StartDrive(create);
+  v1::FrameStreamMessage m;
+  ASSERT_TRUE(d->Read(&m));
+  ASSERT_TRUE(m.has_header());
+  int driven = 0, frames = 0;
+  while (frames < 60 && d->Read(&m)) {
+    if (!m.has_chunk()) continue;
+    const int n = m.chunk().time_codes_size(), dim = m.chunk().values_size() / std::max(1, n);
+    for (int i = 0; i < n; ++i, ++frames) driven += m.chunk().values(i * dim + 1) == 0.42f;
+  }
+  EXPECT_GE(driven, 30) << "of " << frames;
+  v1::PushChannelsRequest bad;
+  bad.add_channels("JawOpne");
+  bad.add_values(0.1f);
+  ASSERT_TRUE(d->PushChannels(bad));
+  absl::Status final = absl::UnknownError("no status");
+  while (d->Read(&m)) {
+    if (m.has_status())
+      final = absl::Status(static_cast<absl::StatusCode>(m.status().code()), m.status().message());
+  }
+  EXPECT_EQ(final.code(), absl::StatusCode::kInvalidArgument) << final;
+  EXPECT_NE(final.message().find("unknown channel 'JawOpne'"), std::string::npos) << final;
+  d->Finish().IgnoreError();
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
+  // Mid-drive, the client goes away: its session goes with it.
+  std::unique_ptr<MotionClient::Drive> gone = client_->StartDrive(Unpaced());
+  ASSERT_TRUE(gone->Read(&m));
+  v1::PushChannelsRequest ch;
+  ch.add_channels("BrowInnerUp");
+  ch.add_values(0.2f);
+  ASSERT_TRUE(gone->PushChannels(ch));
+  ASSERT_TRUE(gone->Read(&m));
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 1; }));
+  gone->Cancel();
+  gone.reset();
+  EXPECT_TRUE(Eventually([&] { return server_->engine().num_sessions() == 0; }));
+}
+
 TEST_F(E2eTest, ANewSubscriberTakesTheSessionOver) {
   // A client reconnecting before its old stream is gone: the newest
   // subscriber gets the frames, the old stream ends with ABORTED.

@@ -422,7 +422,7 @@ TEST_F(EngineTest, DrivenChannelsCarryTheirValuesThenGoBackToGeneration) {
   EXPECT_EQ(*pending, 60);
   Taken t = Run(*s, 90);
   ASSERT_EQ(t.values.size(), 90u);
-  const float step = 0.2f * 0.1f * 0.625f + 1e-6f;  // the test model's catch-up step
+  const float step = 0.2f * 0.1f * 0.375f + 1e-6f;  // the test model's catch-up step
   Eigen::VectorXf prev = before.values.back();
   int exact = 0, first_exact = -1;
   for (int i = 0; i < 60; ++i) {
@@ -483,7 +483,7 @@ TEST_F(EngineTest, InitialChannelsDriveTheFirstFrame) {
   ASSERT_EQ(t.values.size(), 20u);
   // From where the character starts, by at most the catch-up step a frame,
   // then exact: every frame of the drive is driven.
-  const float step = 0.2f * 0.1f * 0.625f + 1e-6f;
+  const float step = 0.2f * 0.1f * 0.375f + 1e-6f;
   int exact = 0;
   for (size_t i = 0; i < t.values.size(); ++i) {
     if (i > 0) {

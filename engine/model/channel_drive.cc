@@ -14,8 +14,14 @@ namespace {
 constexpr double kTokenSlack = 1.25;
 constexpr int kMinHold = 4;
 // The catch-up step in units of the policy's step bound (4 std of the
-// data's frame-to-frame change): 2.5 std.
-constexpr float kCatchUpOfBound = 0.625f;
+// data's frame-to-frame change): 1.5 std (the face data's p99 is 1.9-3 std
+// of its change, by channel: RESULTS §12).
+constexpr float kCatchUpOfBound = 0.375f;
+
+// From `from` towards `to` by at most `step`; exactly `to` once within it.
+float StepTowards(float from, float to, float step) {
+  return std::abs(to - from) <= step ? to : from + std::copysign(step, to - from);
+}
 
 }  // namespace
 
@@ -100,7 +106,8 @@ ChannelFollower::ChannelFollower(const MotionModel& model)
       mean_(model.norm().mean),
       std_(model.norm().std),
       caught_up_(static_cast<size_t>(model.dim()), 0),
-      driven_(static_cast<size_t>(model.dim()), 0) {
+      driven_(static_cast<size_t>(model.dim()), 0),
+      releasing_now_(static_cast<size_t>(model.dim()), 0) {
   const int d = model.dim();
   lo_ = Eigen::VectorXf::Constant(d, -1e30f);
   hi_ = Eigen::VectorXf::Constant(d, 1e30f);
@@ -115,9 +122,22 @@ ChannelFollower::ChannelFollower(const MotionModel& model)
 
 void ChannelFollower::SetTargets(DrivenTargets targets) {
   targets_ = std::move(targets);
+  std::vector<uint8_t>& now = scratch_;
+  now.assign(driven_.size(), 0);
+  for (int c : targets_.channels) now[static_cast<size_t>(c)] = 1;
+  for (size_t c = 0; c < driven_.size(); ++c) {
+    if (now[c]) {
+      if (!driven_[c]) caught_up_[c] = 0;  // a drive that starts (again) catches up
+      releasing_ -= releasing_now_[c];
+      releasing_now_[c] = 0;
+    } else if (driven_[c] && !releasing_now_[c]) {
+      releasing_now_[c] = 1;  // generation takes it back from where it is
+      ++releasing_;
+    }
+  }
+  driven_.swap(now);
   if (targets_.empty()) {
     chosen_ = -1;
-    std::fill(driven_.begin(), driven_.end(), 0);  // a drive that starts again catches up again
     return;
   }
   target_norm_.resize(static_cast<Eigen::Index>(targets_.channels.size()));
@@ -165,24 +185,40 @@ int ChannelFollower::ChooseToken(int proposed) {
 
 void ChannelFollower::Apply(float* raw, const Eigen::VectorXf& previous,
                             Eigen::Ref<Eigen::VectorXf> window_col) {
-  std::vector<uint8_t>& now = scratch_;
-  now.assign(driven_.size(), 0);
+  const bool have_previous = previous.size() == lo_.size();
+  applied_.clear();
   for (size_t i = 0; i < targets_.channels.size(); ++i) {
     const int c = targets_.channels[i];
+    const size_t u = static_cast<size_t>(c);
     const float target = std::clamp(targets_.values[static_cast<Eigen::Index>(i)], lo_[c], hi_[c]);
-    if (!driven_[static_cast<size_t>(c)]) caught_up_[static_cast<size_t>(c)] = 0;
     float v = target;
-    if (!caught_up_[static_cast<size_t>(c)] && previous.size() == lo_.size()) {
-      const float from = previous[c];
-      v = std::abs(target - from) <= step_[c] ? target
-                                              : from + std::copysign(step_[c], target - from);
-      caught_up_[static_cast<size_t>(c)] = v == target;
+    if (!caught_up_[u] && have_previous) {
+      v = StepTowards(previous[c], target, step_[c]);
+      caught_up_[u] = v == target;
     }
     raw[c] = v;
     window_col[c] = (v - mean_[c]) / std_[c];
-    now[static_cast<size_t>(c)] = 1;
+    applied_.emplace_back(c, v);
   }
-  driven_.swap(now);
+  if (releasing_ == 0 || !have_previous) return;
+  // Released channels: from their last driven value to what the policy
+  // makes, by at most the step, then the policy's own.
+  for (size_t u = 0; u < releasing_now_.size(); ++u) {
+    if (!releasing_now_[u]) continue;
+    const int c = static_cast<int>(u);
+    const float v = StepTowards(previous[c], raw[c], step_[c]);
+    if (v == raw[c]) {
+      releasing_now_[u] = 0;
+      --releasing_;
+    }
+    raw[c] = v;
+    window_col[c] = (v - mean_[c]) / std_[c];
+    applied_.emplace_back(c, v);
+  }
+}
+
+void ChannelFollower::Reapply(float* raw) const {
+  for (const auto& [c, v] : applied_) raw[c] = v;
 }
 
 }  // namespace undriven

@@ -18,12 +18,14 @@
 //                    continues from them and the rest of the frame is
 //                    generated around them; chooses tokens that agree with
 //                    them (the codebook entry nearest on the driven
-//                    channels, with hysteresis); and starts without a jump:
-//                    until a channel's output has reached its driven value
-//                    it moves towards it by at most 2.5 standard deviations
-//                    of the data's frame-to-frame change (the policy's step
-//                    bound x 0.625), then it is exact. A released channel
-//                    continues from where it was: x_t = x_{t-1} + dx_t.
+//                    channels, with hysteresis); and starts and stops
+//                    without a jump: until a channel's output has reached
+//                    its driven value it moves towards it by at most 1.5
+//                    standard deviations of the data's frame-to-frame
+//                    change (the policy's step bound x 0.375), then it is
+//                    exact; a released channel goes from its last driven
+//                    value to what the policy makes by the same step (the
+//                    policy's window following), then it is the policy's.
 //
 // Neither class is thread-safe; Session keeps DrivenSamples under its lock
 // and the follower on the engine thread.
@@ -32,6 +34,7 @@
 
 #include <cstdint>
 #include <deque>
+#include <utility>
 #include <vector>
 
 #include "Eigen/Core"
@@ -88,6 +91,8 @@ class ChannelFollower {
   // The frame about to be made is driven with `targets` (maybe empty).
   void SetTargets(DrivenTargets targets);
   bool driving() const { return !targets_.empty(); }
+  // Driving, or a released channel still on its way back to generation.
+  bool active() const { return driving() || releasing_ > 0; }
   // The token to make the frame from: `proposed` (what the session's token
   // source chose) while it fits the driven values about as well as the best
   // codebook entry, else that entry, held at least a few frames.
@@ -97,6 +102,14 @@ class ChannelFollower {
   // the step limit until caught up, and their normalised values written into
   // `window_col` (the policy's x_{t-1} for the next step).
   void Apply(float* raw, const Eigen::VectorXf& previous, Eigen::Ref<Eigen::VectorXf> window_col);
+  // Writes what the last Apply set into `raw` again (after an output stage
+  // that ran on the frame Apply made has moved them).
+  void Reapply(float* raw) const;
+  // Whether channel c is driven, or released and on its way back.
+  bool drives(int c) const {
+    const size_t u = static_cast<size_t>(c);
+    return u < driven_.size() && (driven_[u] || releasing_now_[u]);
+  }
 
  private:
   double Distance(int token) const;  // over the driven channels, normalised units
@@ -104,10 +117,13 @@ class ChannelFollower {
   Eigen::MatrixXf codes_;  // d x K decoded tokens, normalised
   Eigen::VectorXf mean_, std_, lo_, hi_, step_;
   DrivenTargets targets_;
-  Eigen::VectorXf target_norm_;     // targets_, normalised
-  std::vector<uint8_t> caught_up_;  // per channel: output reached its driven value
-  std::vector<uint8_t> driven_;     // per channel: driven in the last frame
+  Eigen::VectorXf target_norm_;         // targets_, normalised
+  std::vector<uint8_t> caught_up_;      // per channel: output reached its driven value
+  std::vector<uint8_t> driven_;         // per channel: driven in this frame
+  std::vector<uint8_t> releasing_now_;  // per channel: released, not yet back to generation
+  int releasing_ = 0;                   // how many are
   std::vector<uint8_t> scratch_;
+  std::vector<std::pair<int, float>> applied_;  // the last Apply's (channel, value)
   int chosen_ = -1;  // the token the follower chose last, -1: the source's
   int held_ = 0;     // frames it has been held
 };

@@ -302,7 +302,7 @@ void OutputStage::PlantFeet(float* x, int token) {
   double low = std::numeric_limits<double>::infinity();
   for (size_t f = 0; f < feet_now_.size(); ++f)
     low = std::min(low, feet_now_[f].y() - stats_->foot_floor[f]);
-  if (low < stats_->release_height) {
+  if (low < stats_->release_height && !given_height_) {
     const double w =
         low <= stats_->contact_height
             ? 1.0
@@ -350,6 +350,8 @@ void OutputStage::PlantFeet(float* x, int token) {
     if (!have_vel_) vel_ = anchored;
     have_vel_ = true;
     vel_ += kRootSmoothing * (anchored - vel_);
+    // A given velocity stays (and the smoothing goes on from it when it ends).
+    if (given_planar_) vel_ = Eigen::Vector2d(x[1], x[2]);
     const Eigen::Vector2d out = vel_;
     x[1] = static_cast<float>(out.x());
     x[2] = static_cast<float>(out.y());

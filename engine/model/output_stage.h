@@ -118,6 +118,13 @@ class OutputStage {
   bool Apply(float* frame, int token = -1);
 
   void set_root_motion(RootMotion m) { root_motion_ = m; }
+  // Bodies: the root's height and / or planar velocity are given (driven
+  // channels, engine/model/channel_drive.h) and kept as they are; the feet
+  // are pinned against the root they make.
+  void set_given_root(bool height, bool planar) {
+    given_height_ = height;
+    given_planar_ = planar;
+  }
   RootMotion root_motion() const { return root_motion_; }
 
   const OutputStats& stats() const { return *stats_; }
@@ -133,6 +140,7 @@ class OutputStage {
   std::shared_ptr<const BodyKinematics> kin_;
   std::shared_ptr<const Eigen::Matrix2Xf> token_velocity_;
   RootMotion root_motion_ = RootMotion::kTokensWhenStill;
+  bool given_height_ = false, given_planar_ = false;
   double fps_;
   Rng rng_;
   std::vector<Eigen::Vector3d> feet_now_, feet_prev_;

@@ -20,11 +20,14 @@
 
 #include "absl/flags/flag.h"
 #include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "engine/baselines/ar_baseline.h"
 #include "engine/baselines/clip_baselines.h"
 #include "engine/checkpoint/model_dir.h"
+#include "engine/metrics/foot_contact.h"
 #include "engine/metrics/quality.h"
 #include "engine/metrics/viewer_measures.h"
 #include "engine/model/head_motion.h"
@@ -34,6 +37,7 @@
 #include "engine/tools/eval_labels.h"
 #include "engine/tools/load_data.h"
 #include "engine/util/command_line.h"
+#include "engine/util/file.h"
 
 ABSL_FLAG(std::string, kind, "", "body or face (required)");
 ABSL_FLAG(std::string, data, "", "data root (default: $UNDRIVEN_DATA, else ../shared/data)");
@@ -70,6 +74,9 @@ ABSL_FLAG(int, hidden_rank, 0,
 ABSL_FLAG(std::vector<std::string>, sources, {},
           "only these token sources' rows (uniform, data_frequency, autoregressive, clips; "
           "empty: every source the model supports)");
+ABSL_FLAG(std::vector<std::string>, feet_csv, {},
+          "with a body --model: the planted-foot measures (RESULTS §6.1) of these CSVs "
+          "(`undriven stream|follow --format=csv`: the model's channels), one line each, and exit");
 ABSL_FLAG(bool, test_takes, false,
           "print the files of the test split's takes (a --model's split), one a line, and exit: "
           "the held-out takes for benchmarks that stream through the CLI");
@@ -562,6 +569,39 @@ absl::Status Run(EvalOptions o) {
     absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {});
     if (!m.ok()) return m.status();
     base = *m;
+  }
+  if (const std::vector<std::string> csvs = absl::GetFlag(FLAGS_feet_csv); !csvs.empty()) {
+    if (!base || !base->kinematics())
+      return absl::InvalidArgumentError("--feet_csv needs a body --model");
+    for (const std::string& path : csvs) {
+      absl::StatusOr<std::string> text = ReadFile(path);
+      if (!text.ok()) return text.status();
+      std::vector<std::string> lines = absl::StrSplit(*text, '\n', absl::SkipEmpty());
+      if (lines.size() < 2) return absl::InvalidArgumentError(path + ": no frames");
+      const std::vector<std::string> head = absl::StrSplit(lines[0], ',');
+      if (head != base->spec().names) {
+        return absl::InvalidArgumentError(path + ": its header is not the model's channels");
+      }
+      Eigen::MatrixXf x(base->dim(), static_cast<Eigen::Index>(lines.size() - 1));
+      for (size_t t = 1; t < lines.size(); ++t) {
+        const std::vector<std::string> v = absl::StrSplit(lines[t], ',');
+        for (int c = 0; c < base->dim(); ++c) {
+          float f = 0;
+          if (static_cast<size_t>(c) >= v.size() ||
+              !absl::SimpleAtof(v[static_cast<size_t>(c)], &f))
+            return absl::InvalidArgumentError(
+                absl::StrCat(path, ": line ", t + 1, " is not a frame"));
+          x(c, static_cast<Eigen::Index>(t - 1)) = f;
+        }
+      }
+      const FootContactMeasures m = MeasureFootContact(*base->kinematics(), {x}, base->spec().fps);
+      std::printf(
+          "%s: %lld frames, planted-toe speed mean %.1f median %.1f (rig units/s), a "
+          "planted foot in %.1f%% of frames\n",
+          path.c_str(), static_cast<long long>(m.frames), m.planted_speed_mean,
+          m.planted_speed_median, 100 * m.planted_share);
+    }
+    return absl::OkStatus();
   }
   absl::StatusOr<LoadedSplit> data = LoadAndSplit(o.data);
   if (!data.ok()) return data.status();
