@@ -305,6 +305,43 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
     } else {
       page->SendError(n.status().message());
     }
+  } else if (!w.empty() && w[0] == "channels") {
+    // channels HOLD T0 DT NAME,NAME,... V V ... (samples at T0, T0 + DT, ...,
+    // sample-major), or "channels release".
+    v1::PushChannelsRequest req;
+    const std::string id = page->SessionId();
+    if (id.empty()) return 1;  // SessionId said so
+    req.set_session_id(id);
+    double hold = 0, t0 = 0, dt = 0;
+    if (w.size() == 2 && w[1] == "release") {
+      req.set_release(true);
+    } else if (w.size() >= 6 && absl::SimpleAtod(w[1], &hold) && absl::SimpleAtod(w[2], &t0) &&
+               absl::SimpleAtod(w[3], &dt) && dt > 0) {
+      req.set_hold_seconds(hold);
+      for (absl::string_view n : absl::StrSplit(w[4], ',', absl::SkipEmpty()))
+        req.add_channels(std::string(n));
+      for (size_t i = 5; i < w.size(); ++i) {
+        float v = 0;
+        if (!absl::SimpleAtof(w[i], &v)) {
+          page->SendError(absl::StrCat("bad channels value '", w[i].substr(0, 20), "'"));
+          return 1;
+        }
+        req.add_values(v);
+      }
+      const int C = std::max(1, req.channels_size());
+      for (int k = 0; k < req.values_size() / C; ++k) req.add_time_codes(t0 + k * dt);
+    } else {
+      page->SendError(
+          absl::StrCat("bad channels '", text.substr(0, 80),
+                       "': channels HOLD T0 DT NAME,... VALUES... or channels release"));
+      return 1;
+    }
+    absl::StatusOr<int> n = self->client_->PushChannels(req);
+    if (n.ok()) {
+      page->Send(absl::StrCat("{\"type\":\"driving\",\"pending\":", *n, "}"));
+    } else {
+      page->SendError(n.status().message());
+    }
   } else if (w.size() == 2 && w[0] == "mode") {
     std::optional<v1::Mode> mode = ModeFromName(w[1]);
     if (!mode.has_value()) {
@@ -315,7 +352,8 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
     }
   } else {
     page->SendError(absl::StrCat("unknown command '", text.substr(0, 80),
-                                 "': push TOKEN FRAMES, play ACTION STYLE SECONDS or mode NAME"));
+                                 "': push TOKEN FRAMES, play ACTION STYLE SECONDS, channels ... "
+                                 "or mode NAME"));
   }
   return 1;
 }

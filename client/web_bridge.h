@@ -19,10 +19,16 @@
 //    body: "positions": [[x, y, z per joint] per frame]}   (heading frame,
 //          root at (0, height, 0), Y up, rig units)
 //   {"type":"pushed", "queued": frames}       (answer to "push")
+//   {"type":"playing", "frames": frames}      (answer to "play")
+//   {"type":"driving", "pending": samples}    (answer to "channels")
 //   {"type":"error", "message"}               (a command or the server refused)
 //   {"type":"status", "code", "message"}      (the session ended)
 // Page -> bridge, text commands:
 //   "push TOKEN FRAMES"   play TOKEN for FRAMES frames now (replaces queued ones)
+//   "play ACTION|- STYLE|- SECONDS"   an action / style by name (0 s: once)
+//   "channels HOLD T0 DT NAME,NAME,... V V ..."   drive those channels with
+//        samples at stream times T0, T0 + DT, ... (sample-major values;
+//        PushChannelsRequest), or "channels release"
 //   "mode random|autoregressive|default"   a new session in that mode
 // A page that goes away closes its session; a bad command is answered with
 // an error and changes nothing.

@@ -58,6 +58,26 @@ try {
   await page.waitForFunction((b) => window.undriven.frames > b + 15, before, { timeout: 5000 })
     .catch(() => fail('frames stopped after bad commands'));
 
+  // A face follows a take: its chosen channels drive the character (the
+  // page's file picker, a CSV the test writes); a glob matching none is said.
+  let followed = null;
+  if (header.kind === 'face') {
+    const csv = 'JawOpen,MouthClose\n' + Array.from({ length: 150 }, () => '0.61,0.02').join('\n');
+    await page.setInputFiles('#take', { name: 'line.csv', mimeType: 'text/csv', buffer: Buffer.from(csv) });
+    await page.fill('#channels', 'JawOpen,MouthClose');
+    await page.click('#follow');
+    const jaw = header.names.indexOf('JawOpen');
+    await page.waitForFunction((j) => window.undriven.latest && Math.abs(window.undriven.latest[j] - 0.61) < 1e-3,
+                               jaw, { timeout: 10000 })
+      .catch(async () => fail(`the followed take never drove JawOpen: ${JSON.stringify(await page.evaluate(() => [window.undriven.latest, window.undriven.errors, window.undriven.driving]))}`));
+    followed = await page.evaluate(() => window.undriven.driving);
+    const had = await page.evaluate(() => window.undriven.errors.length);
+    await page.fill('#channels', 'Nope*');
+    await page.click('#follow');
+    await page.waitForFunction((n) => window.undriven.errors.length > n, had, { timeout: 5000 })
+      .catch(() => fail('a channel glob matching nothing was not said'));
+  }
+
   // Mode switch: a new session in that mode.
   await page.selectOption('#mode', 'autoregressive');
   await page.waitForFunction((s) => window.undriven.header.mode === 'autoregressive' &&
@@ -72,7 +92,7 @@ try {
   await page.screenshot({ path: shot });
   console.log(JSON.stringify({ kind: last.kind, renderer: last.renderer, frames: last.frames,
                                distinct_tokens: last.tokens, lit_pixels: last.lit, first_session: header.session,
-                               errors }));
+                               followed_pending: followed, errors }));
 } finally {
   await browser.close();
 }

@@ -193,6 +193,7 @@ ws.onmessage = (ev) => {
     $('status').title = `session ${m.session}; ?seed=${m.seed} repeats this motion`;
   } else if (m.type === 'frames') {
     const n = m.tokens.length;
+    state.seq = m.seq + n - 1;
     for (let i = 0; i < n; ++i) {
       state.tokens.add(m.tokens[i]);
       state.history.push(m.tokens[i]);
@@ -202,6 +203,8 @@ ws.onmessage = (ev) => {
     state.frames += n;
   } else if (m.type === 'playing') {
     say(`playing for ${m.frames} frames, then back to the idle`);
+  } else if (m.type === 'driving') {
+    state.driving = m.pending;
   } else if (m.type === 'pushed') {
     say(`pushed; ${m.queued} frames queued`);
   } else if (m.type === 'error') {
@@ -218,6 +221,55 @@ ws.onerror = () => say('cannot reach the bridge');
 $('push').onclick = () => ws.send(`push ${$('token').value | 0} ${Math.max(1, $('frames').value | 0)}`);
 $('mode').onchange = () => ws.send(`mode ${$('mode').value}`);
 $('play').onclick = () => ws.send(`play ${$('action').value} ${$('style').value} ${Math.max(0, +$('seconds').value || 0)}`);
+
+// ---- follow a take: its chosen channels drive the character ----
+// A CSV with a header: Live Link Face's (Timecode, BlendshapeCount, then
+// the channels) or the CLI's (the channels). Its rows are taken at the
+// model's frame rate unless its Timecode counts frames at 60.
+function parseTake(text) {
+  const rows = text.split(/\r?\n/).filter((l) => l.trim().length).map((l) => l.split(','));
+  if (rows.length < 2) throw new Error('the file has no rows');
+  let names = rows[0].map((x) => x.trim()), skip = 0, fps = state.header.fps;
+  if (names[0] === 'Timecode') {
+    skip = names[1] && /count/i.test(names[1]) ? 2 : 1;
+    const frameOf = (r) => +(r[0].split(':')[3] || '0').split('.')[0];
+    if (rows.slice(1).some((r) => frameOf(r) >= 30)) fps = 60;
+  }
+  names = names.slice(skip);
+  const values = rows.slice(1).map((r) => r.slice(skip).map(Number));
+  return { names, values, fps };
+}
+
+function globRe(g) {
+  return new RegExp(`^${g.trim().replace(/[.+^${}()|[\]\\]/g, '\\$&').replace(/\*/g, '.*').replace(/\?/g, '.')}$`);
+}
+
+async function follow() {
+  const file = $('take').files[0];
+  if (!file || !state.header) { say('choose a take (a CSV) first'); return; }
+  let take;
+  try { take = parseTake(await file.text()); } catch (e) { say(`${file.name}: ${e.message}`); return; }
+  const globs = $('channels').value.split(',').filter((g) => g.trim());
+  const chosen = [];
+  for (const g of globs) {
+    const re = globRe(g);
+    const hit = state.header.names.filter((n) => re.test(n));
+    if (!hit.length) { say(`channels: '${g}' matches none of the model's channels`); state.errors.push(`'${g}' matches none`); return; }
+    for (const n of hit) if (!chosen.includes(n) && take.names.includes(n)) chosen.push(n);
+  }
+  if (!chosen.length) { say(`${file.name} has none of those channels`); return; }
+  const cols = chosen.map((n) => take.names.indexOf(n));
+  // From a little after the newest frame, at the take's own rate.
+  const t0 = ((state.seq || 0) + 6) / state.header.fps, dt = 1 / take.fps;
+  const per = Math.max(1, Math.floor(3000 / (chosen.length * 9)));  // samples a command (4 KiB)
+  for (let i = 0; i < take.values.length; i += per) {
+    const vals = take.values.slice(i, i + per).flatMap((r) => cols.map((c) => (+r[c]).toPrecision(6)));
+    ws.send(`channels 0 ${(t0 + i * dt).toFixed(6)} ${dt} ${chosen.join(',')} ${vals.join(' ')}`);
+  }
+  state.following = { names: chosen, t0, fps: take.fps, frames: take.values.length };
+  say(`following ${file.name}: ${chosen.length} channels for ${(take.values.length / take.fps).toFixed(1)} s`);
+}
+$('follow').onclick = () => { follow(); };
 
 function frame(ms) {
   if (state.latest && state.header) {
