@@ -32,12 +32,13 @@ from scipy import linalg
 
 
 def read_livelink(path):
-    """(names, frames x channels) of a Live Link CSV the CLI wrote (Timecode, BlendshapeCount,
-    then the channels)."""
+    """(names, frames x channels) of a CSV the CLI wrote: Live Link's (Timecode,
+    BlendshapeCount, then the channels) or its own (the channels)."""
     with open(path) as f:
         rows = list(csv.reader(f))
-    head = rows[0][2:]
-    data = np.array([[float(v) for v in r[2:]] for r in rows[1:] if len(r) == len(rows[0])])
+    skip = 2 if rows[0][0] == "Timecode" else 0
+    head = rows[0][skip:]
+    data = np.array([[float(v) for v in r[skip:]] for r in rows[1:] if len(r) == len(rows[0])])
     return head, data
 
 
@@ -85,6 +86,7 @@ def main():
     ap.add_argument("--channels", default="JawOpen,Mouth*")
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--extra", default="", help="more flags for both streams, e.g. --mode=random")
+    ap.add_argument("--format", default="livelink", help="livelink (faces) or csv (bodies)")
     ap.add_argument("--p99_takes", nargs="*", default=[],
                     help="takes whose frame-to-frame change sets the normal p99 (the training "
                          "data's); default: the measured takes")
@@ -98,7 +100,7 @@ def main():
     def as_followed(take, out):
         run([a.cli, "follow", f"--server={a.server}", f"--model={a.model}", "--unpaced",
              f"--file={take}", f"--channels={a.channels}", f"--write_take={out}",
-             "--format=livelink", "--seconds=0.1", f"--out={out}.x"])
+             f"--format={a.format}", "--seconds=0.1", f"--out={out}.x"])
         return read_livelink(out)
 
     # The normal frame-to-frame p99 of each channel, over the p99 takes pooled.
@@ -113,7 +115,7 @@ def main():
     for take in a.takes:
         for seed in [int(s) for s in a.seeds.split(",")]:
             base = [a.cli, f"--server={a.server}", f"--model={a.model}", "--unpaced",
-                    f"--seed={seed}", "--format=livelink"] + extra
+                    f"--seed={seed}", f"--format={a.format}"] + extra
             fol, fre = os.path.join(tmp, "follow.csv"), os.path.join(tmp, "free.csv")
             ref_path = os.path.join(tmp, "take.csv")
             # The take as followed (the model's channels at its rate), then a second past its end.
@@ -151,7 +153,7 @@ def main():
             over = f[:T].copy()
             over[:, idx] = rd
             head = [gnames.index(h) for h in ("HeadYaw", "HeadPitch", "HeadRoll") if h in gnames]
-            blink = gnames.index("EyeBlinkLeft")
+            blink = gnames.index("EyeBlinkLeft") if "EyeBlinkLeft" in gnames else None
             rows.append(dict(
                 take=os.path.basename(take), seed=seed, frames=T, caught=caught, exact=exact,
                 start=start, end=end, end_free=end_free,
@@ -160,9 +162,9 @@ def main():
                 fd_all_follow=fd5(g[:T], refm, spaces["all"]),
                 fd_all_overlay=fd5(over, refm, spaces["all"]),
                 fd_all_free=fd5(f[:T], refm, spaces["all"]),
-                blinks_take=blinks_per_minute(refm[:, blink]),
-                blinks_follow=blinks_per_minute(g[:T, blink]),
-                blinks_free=blinks_per_minute(f[:T, blink]),
+                blinks_take=blinks_per_minute(refm[:, blink]) if blink is not None else float("nan"),
+                blinks_follow=blinks_per_minute(g[:T, blink]) if blink is not None else float("nan"),
+                blinks_free=blinks_per_minute(f[:T, blink]) if blink is not None else float("nan"),
                 head_take=float(refm[:, head].std(0).mean()) if head else float("nan"),
                 head_follow=float(g[:T, head].std(0).mean()) if head else float("nan"),
                 head_free=float(f[:T, head].std(0).mean()) if head else float("nan")))
