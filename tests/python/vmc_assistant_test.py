@@ -8,7 +8,8 @@ It sends the decoded frame of one token (the catalogue's widest-open jaw) for
 2.5 s, between an idle stretch before and after; the avatar's VMC output,
 received by a second liblo server, must be near that frame while the tracker
 sends and move away from it before and after. A garbage datagram on the
-listen port is logged and changes nothing.
+listen port is logged and changes nothing. With --follow_channels only those
+channels are the tracker's (driven exactly), the rest stays generated.
 
 usage: vmc_assistant_test.py SERVER_BIN CLI_BIN MODELS_DIR
 """
@@ -113,6 +114,46 @@ def main():
         assert followed > 20 and pushes < followed / 3, (followed, pushes, log)
         print(f"tracker frames followed {followed}, token pushes {pushes}")
         assert "ignored a datagram" in log and "OSC packet" in log, log
+
+        # --follow_channels: only the jaw is the tracker's; it streams the
+        # tracker's value exactly, the rest (eyes shut by the tracker here)
+        # stays generated.
+        blends.clear()
+        frame_times.clear()
+        listen = free_udp_port()
+        cli = subprocess.Popen(
+            [CLI, "vmc", f"--server=127.0.0.1:{server.port}", "--model=face", "--mode=random",
+             "--seed=5", f"--listen=127.0.0.1:{listen}", f"--to=127.0.0.1:{out.port}",
+             "--follow_channels=JawOpen", "--hold_seconds=0.5", f"--seconds={total}"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        tracker = liblo.Address("127.0.0.1", listen, liblo.UDP)
+        t0 = time.monotonic()
+        next_send = t0 + IDLE1
+        while cli.poll() is None and time.monotonic() - t0 < total + 15:
+            out.recv(5)
+            now = time.monotonic()
+            if t0 + IDLE1 <= now < t0 + IDLE1 + TRACK and now >= next_send:
+                msgs = [liblo.Message("/VMC/Ext/Blend/Val", ("s", "JawOpen"), ("f", 0.55)),
+                        liblo.Message("/VMC/Ext/Blend/Val", ("s", "EyeBlinkLeft"), ("f", 1.0)),
+                        liblo.Message("/VMC/Ext/Blend/Apply")]
+                liblo.send(tracker, liblo.Bundle(*msgs))
+                next_send += 1 / 30
+        while out.recv(50):
+            pass
+        log = cli.communicate(timeout=10)[0].decode()
+        assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{log}"
+        assert "following the tracker's 1 channels" in log, log
+        during = [b.get("JawOpen", -1) for b, t in zip(blends, frame_times)
+                  if t0 + IDLE1 + 1.5 <= t < t0 + IDLE1 + TRACK]
+        assert len(during) > 10 and all(abs(v - 0.55) < 1e-3 for v in during), (during, log)
+        eyes = [b.get("EyeBlinkLeft", 0) for b, t in zip(blends, frame_times)
+                if t0 + IDLE1 + 1.5 <= t < t0 + IDLE1 + TRACK]
+        assert sum(v > 0.95 for v in eyes) < len(eyes) / 2, ("the eyes followed the tracker", eyes)
+        after = [b.get("JawOpen", -1) for b, t in zip(blends, frame_times)
+                 if t0 + IDLE1 + TRACK + 1.5 <= t < t0 + total]
+        assert after and max(abs(v - 0.55) for v in after) > 1e-3, ("the jaw stayed driven", after)
+        print(f"--follow_channels=JawOpen: {len(during)} frames at the tracker's 0.55, the eyes "
+              f"generated ({sum(v > 0.95 for v in eyes)} of {len(eyes)} shut), released after")
         client.close()
     print("ok")
 
