@@ -3,8 +3,8 @@
 within one catch-up step of its current value pushed 8 times; how many frames after the newest
 frame received at the push the value first streams, and the milliseconds until it arrives.
 usage: /usr/bin/python3 benchmarks/drive_latency.py HOST:PORT (a server on the shipped face)"""
-import sys, time, threading
-sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0] + "/client/python")
+import os, sys, time, threading
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "client", "python"))
 import undriven
 c = undriven.Client(sys.argv[1])
 s = c.create(model="face", seed=3)
