@@ -14,7 +14,8 @@ undriven_library(web_bridge
   DEPS undriven::client undriven::data civetweb::civetweb absl::strings absl::str_format)
 
 undriven_binary(undriven
-  SRCS cli_main.cc
+  SRCS cli_main.cc cli/cli_flags.cc cli/cli_common.cc cli/stream_commands.cc cli/bridge_commands.cc
+       cli/model_commands.cc cli/crowd_command.cc
   DEPS undriven::client undriven::vmc_body undriven::web_bridge undriven::health_proto undriven::data undriven::util absl::flags
        absl::strings absl::str_format)
 # The page `undriven web` serves by default: client/web/build.sh writes it here.
