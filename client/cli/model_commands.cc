@@ -1,45 +1,19 @@
 // `undriven info`, `labels`, `tokens`, `encode`, `reload` and `health`.
-#include <fnmatch.h>
-#include <signal.h>
-#include <unistd.h>
 
 #include <algorithm>
-#include <atomic>
 #include <chrono>
-#include <csignal>
 #include <cstdio>
 #include <cstdlib>
-#include <functional>
-#include <iostream>
 #include <map>
-#include <optional>
 #include <string>
-#include <thread>
 #include <utility>
 #include <vector>
 
 #include "absl/flags/flag.h"
-#include "absl/strings/ascii.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
-#include "absl/strings/str_split.h"
-#include "absl/synchronization/mutex.h"
 #include "client/cli/cli.h"
 #include "client/client.h"
-#include "client/livelink_udp.h"
-#include "client/osc.h"
-#include "client/resume.h"
-#include "client/terminal_view.h"
-#include "client/vmc.h"
-#include "client/vmc_body.h"
-#include "client/web_bridge.h"
-#include "engine/data/body_features.h"
-#include "engine/data/bvh.h"
-#include "engine/data/face_features.h"
-#include "engine/util/command_line.h"
-#include "engine/util/file.h"
 #include "proto/grpc/health/v1/health.grpc.pb.h"
 
 namespace undriven {
