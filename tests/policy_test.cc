@@ -575,6 +575,18 @@ TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
 // shard's gradient computed on some thread and summed in shard order — so 1,
 // 2 and 3 threads train the same parameters, bit for bit, and the critic
 // (trained on the assembled rollouts) too.
+// Every tensor of `a` in `b`, the same bytes.
+void ExpectSameBytes(const TensorMap& a, const TensorMap& b, const std::string& what) {
+  ASSERT_EQ(a.size(), b.size()) << what;
+  for (const auto& [name, value] : a) {
+    const auto it = b.find(name);
+    ASSERT_NE(it, b.end()) << name << " missing: " << what;
+    ASSERT_EQ(it->second.size(), value.size()) << name << ": " << what;
+    EXPECT_EQ(std::memcmp(it->second.data(), value.data(), sizeof(float) * value.size()), 0)
+        << name << " differs: " << what;
+  }
+}
+
 TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);
@@ -599,18 +611,8 @@ TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
   }
   for (int i = 1; i < 3; ++i) {
     EXPECT_EQ(losses[i], losses[0]) << i + 1 << " threads";
-    ASSERT_EQ(params[i].size(), params[0].size());
-    for (const auto& [name, value] : params[0]) {
-      const Eigen::MatrixXf& other = params[i].at(name);
-      ASSERT_EQ(other.size(), value.size());
-      EXPECT_EQ(std::memcmp(other.data(), value.data(), sizeof(float) * value.size()), 0)
-          << name << " differs with " << i + 1 << " threads";
-    }
-    for (const auto& [name, value] : critics[0]) {
-      EXPECT_EQ(std::memcmp(critics[i].at(name).data(), value.data(), sizeof(float) * value.size()),
-                0)
-          << "critic " << name << " differs with " << i + 1 << " threads";
-    }
+    ExpectSameBytes(params[0], params[i], absl::StrCat("policy, ", i + 1, " threads"));
+    ExpectSameBytes(critics[0], critics[i], absl::StrCat("critic, ", i + 1, " threads"));
   }
   // And the shards matter, not the threads: one shard is another result.
   RolloutTrainOptions one = o;
@@ -730,17 +732,8 @@ TEST(PpoTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
   for (int i = 1; i < 3; ++i) {
     EXPECT_EQ(rewards[i], rewards[0]) << i + 1 << " threads";
     EXPECT_EQ(value_losses[i], value_losses[0]) << i + 1 << " threads";
-    for (const auto& [name, value] : params[0]) {
-      const Eigen::MatrixXf& other = params[i].at(name);
-      ASSERT_EQ(other.size(), value.size());
-      EXPECT_EQ(std::memcmp(other.data(), value.data(), sizeof(float) * value.size()), 0)
-          << name << " differs with " << i + 1 << " threads";
-    }
-    for (const auto& [name, value] : critics[0]) {
-      EXPECT_EQ(std::memcmp(critics[i].at(name).data(), value.data(), sizeof(float) * value.size()),
-                0)
-          << "critic " << name << " differs with " << i + 1 << " threads";
-    }
+    ExpectSameBytes(params[0], params[i], absl::StrCat("policy, ", i + 1, " threads"));
+    ExpectSameBytes(critics[0], critics[i], absl::StrCat("critic, ", i + 1, " threads"));
   }
   // The shard count is part of the result: one shard trains other parameters.
   RolloutTrainOptions one = o;

@@ -64,31 +64,44 @@ def main():
                 blends.append(dict(cur))
                 frame_times.append(time.monotonic())
         out.add_method(None, None, on_msg)
-        listen = free_udp_port()
         total = IDLE1 + TRACK + IDLE2
-        cli = subprocess.Popen(
-            [CLI, "vmc", f"--server=127.0.0.1:{server.port}", "--model=face", "--mode=random",
-             "--seed=5", f"--listen=127.0.0.1:{listen}", f"--to=127.0.0.1:{out.port}",
-             f"--seconds={total}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        tracker = liblo.Address("127.0.0.1", listen, liblo.UDP)
-        t0 = time.monotonic()
-        next_send = t0 + IDLE1
-        garbage_sent = False
-        while cli.poll() is None and time.monotonic() - t0 < total + 15:
-            out.recv(5)
-            now = time.monotonic()
-            if not garbage_sent and now - t0 > 1.0:
-                socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"\x01garbage", ("127.0.0.1", listen))
-                garbage_sent = True
-            if t0 + IDLE1 <= now < t0 + IDLE1 + TRACK and now >= next_send:
-                msgs = [liblo.Message("/VMC/Ext/Blend/Val", ("s", n), ("f", v)) for n, v in shapes.items()]
-                msgs.append(liblo.Message("/VMC/Ext/Blend/Apply"))
-                liblo.send(tracker, liblo.Bundle(*msgs))
-                next_send += 1 / 30
-        while out.recv(50):
-            pass
-        log = cli.communicate(timeout=10)[0].decode()
-        assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{log}"
+
+        def send_target():
+            msgs = [liblo.Message("/VMC/Ext/Blend/Val", ("s", n), ("f", v)) for n, v in shapes.items()]
+            msgs.append(liblo.Message("/VMC/Ext/Blend/Apply"))
+            return msgs
+
+        def run(extra, messages, garbage_at=None):
+            """The CLI as a VMC Assistant for `total` s, a tracker sending `messages()` 30 times a
+            second in [IDLE1, IDLE1 + TRACK) (and a garbage datagram at `garbage_at` s); returns
+            its log and when it started."""
+            blends.clear()
+            frame_times.clear()
+            listen = free_udp_port()
+            cli = subprocess.Popen(
+                [CLI, "vmc", f"--server=127.0.0.1:{server.port}", "--model=face", "--mode=random",
+                 "--seed=5", f"--listen=127.0.0.1:{listen}", f"--to=127.0.0.1:{out.port}",
+                 f"--seconds={total}"] + extra, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            tracker = liblo.Address("127.0.0.1", listen, liblo.UDP)
+            t0 = time.monotonic()
+            next_send = t0 + IDLE1
+            while cli.poll() is None and time.monotonic() - t0 < total + 15:
+                out.recv(5)
+                now = time.monotonic()
+                if garbage_at is not None and now - t0 > garbage_at:
+                    socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(
+                        b"\x01garbage", ("127.0.0.1", listen))
+                    garbage_at = None
+                if t0 + IDLE1 <= now < t0 + IDLE1 + TRACK and now >= next_send:
+                    liblo.send(tracker, liblo.Bundle(*messages()))
+                    next_send += 1 / 30
+            while out.recv(50):
+                pass
+            log = cli.communicate(timeout=10)[0].decode()
+            assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{log}"
+            return log, t0
+
+        log, t0 = run([], send_target, garbage_at=1.0)
 
         def dist(b):
             return sum(abs(b.get(n, 0) - v) for n, v in shapes.items()) / len(shapes)
@@ -118,30 +131,11 @@ def main():
         # --follow_channels: only the jaw is the tracker's; it streams the
         # tracker's value exactly, the rest (eyes shut by the tracker here)
         # stays generated.
-        blends.clear()
-        frame_times.clear()
-        listen = free_udp_port()
-        cli = subprocess.Popen(
-            [CLI, "vmc", f"--server=127.0.0.1:{server.port}", "--model=face", "--mode=random",
-             "--seed=5", f"--listen=127.0.0.1:{listen}", f"--to=127.0.0.1:{out.port}",
-             "--follow_channels=JawOpen", "--hold_seconds=0.5", f"--seconds={total}"],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        tracker = liblo.Address("127.0.0.1", listen, liblo.UDP)
-        t0 = time.monotonic()
-        next_send = t0 + IDLE1
-        while cli.poll() is None and time.monotonic() - t0 < total + 15:
-            out.recv(5)
-            now = time.monotonic()
-            if t0 + IDLE1 <= now < t0 + IDLE1 + TRACK and now >= next_send:
-                msgs = [liblo.Message("/VMC/Ext/Blend/Val", ("s", "JawOpen"), ("f", 0.55)),
-                        liblo.Message("/VMC/Ext/Blend/Val", ("s", "EyeBlinkLeft"), ("f", 1.0)),
-                        liblo.Message("/VMC/Ext/Blend/Apply")]
-                liblo.send(tracker, liblo.Bundle(*msgs))
-                next_send += 1 / 30
-        while out.recv(50):
-            pass
-        log = cli.communicate(timeout=10)[0].decode()
-        assert cli.returncode == 0, f"vmc exited {cli.returncode}:\n{log}"
+        def send_jaw():
+            return [liblo.Message("/VMC/Ext/Blend/Val", ("s", "JawOpen"), ("f", 0.55)),
+                    liblo.Message("/VMC/Ext/Blend/Val", ("s", "EyeBlinkLeft"), ("f", 1.0)),
+                    liblo.Message("/VMC/Ext/Blend/Apply")]
+        log, t0 = run(["--follow_channels=JawOpen", "--hold_seconds=0.5"], send_jaw)
         assert "following the tracker's 1 channels" in log, log
         during = [b.get("JawOpen", -1) for b, t in zip(blends, frame_times)
                   if t0 + IDLE1 + 1.5 <= t < t0 + IDLE1 + TRACK]
