@@ -698,18 +698,24 @@ TEST(PpoSurrogate, ClipsTheRatioOnTheProfitableSide) {
 namespace undriven {
 namespace {
 
-// PPO's episodes and minibatches are cut into the same fixed shards as the
-// rollout trainer's batch: 1, 2 and 3 threads train the same bytes.
-TEST(PpoTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
-  std::vector<MotionClip> clips = SineClips(6, 300, 5);
-  auto vq = TrainSmallVqVae(clips);
+// A small PPO run's trainer options: `batch` episodes.
+RolloutTrainOptions SmallPpoRun(int batch) {
   RolloutTrainOptions o;
-  o.batch = 30;  // episode shards of 3 and 4 columns
+  o.batch = batch;
   o.lr = 3e-4f;
   o.disc_hidden = 32;
   o.clip = 10;
   o.eval_seqs = 2;
   o.eval_length = 100;
+  return o;
+}
+
+// PPO's episodes and minibatches are cut into the same fixed shards as the
+// rollout trainer's batch: 1, 2 and 3 threads train the same bytes.
+TEST(PpoTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o = SmallPpoRun(30);  // episode shards of 3 and 4 columns
   PpoOptions p;
   p.horizon = 8;
   p.minibatch = 100;  // minibatch shards of 12 and 13 columns
@@ -748,13 +754,7 @@ TEST(PpoTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
 TEST(PpoTrainer, TinyRunRaisesTheReward) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);
-  RolloutTrainOptions o;
-  o.batch = 64;
-  o.lr = 3e-4f;
-  o.disc_hidden = 32;
-  o.clip = 10;
-  o.eval_seqs = 2;
-  o.eval_length = 100;
+  RolloutTrainOptions o = SmallPpoRun(64);
   PpoOptions p;
   p.horizon = 16;
   p.minibatch = 256;
