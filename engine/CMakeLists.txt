@@ -57,7 +57,8 @@ undriven_library(load_data
   DEPS undriven::data absl::status absl::statusor absl::strings)
 
 undriven_binary(undriven-train
-  SRCS tools/train_main.cc tools/train_stages.cc
+  SRCS tools/train_main.cc tools/stage_util.cc tools/vqvae_stage.cc tools/policy_stage.cc
+       tools/fit_stages.cc tools/mode_stage.cc tools/all_stages.cc
   DEPS undriven::load_data undriven::model undriven::metrics undriven::policy undriven::baselines undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::util absl::flags absl::strings absl::str_format)
 

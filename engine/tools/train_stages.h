@@ -1,7 +1,10 @@
 // The stages of undriven-train, each an options struct and a Run function
 // (train_main.cc builds the options from flags). Every stage but `vqvae`
 // starts from the newest version of <out>/<model> and its data split, and
-// publishes a new version; progress lines go to stdout.
+// publishes a new version; progress lines go to stdout. One file a stage
+// (group): vqvae_stage.cc, policy_stage.cc (policy, ar), fit_stages.cc
+// (prior, labels, output, head), mode_stage.cc, all_stages.cc; what they
+// share in stage_util.h, the streamed score in streamed_scorer.h.
 #ifndef UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
 #define UNDRIVEN_ENGINE_TOOLS_TRAIN_STAGES_H_
 
