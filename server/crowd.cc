@@ -33,8 +33,8 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
       options_(std::move(options)),
       members_(std::move(members)),
       dim_(members_[0]->stepping_model().model->dim()),
-      ring_(static_cast<size_t>(std::max(ring_ticks, 2))) {
-  idle_since_ = now;
+      ring_(static_cast<size_t>(std::max(ring_ticks, 2))),
+      live_("crowd", " the crowd", now) {
   const int n = count();
   sub_end_ = n;  // every character until a subscriber asks for fewer
   const size_t per_char = static_cast<size_t>(dim_) * (options_.quantized ? 2 : 4) + 12;
@@ -88,8 +88,7 @@ void Crowd::Detach(CrowdSink* sink, absl::Time now) {
   absl::MutexLock l(&mu_);
   if (sink_ == sink) {
     sink_ = nullptr;
-    idle_since_ = now;
-    stalled_since_ = absl::InfiniteFuture();  // idle now, not stalled
+    live_.Unsubscribed(now);
   }
 }
 
@@ -118,7 +117,7 @@ Session::Readiness Crowd::CheckReady(absl::Time now) {
   if (ready_ >= static_cast<int>(ring_.size())) {
     // A reader that stopped reading holds its slot only for the stall
     // timeout; with no subscriber at all the idle timeout applies instead.
-    if (sink_ != nullptr && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    live_.Full(now, sink_ != nullptr);
     return Session::Readiness::kFull;
   }
   return Session::Readiness::kReady;
@@ -131,18 +130,7 @@ bool Crowd::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Durat
     *status = close_status_;
     return true;
   }
-  if (sink_ == nullptr && now - idle_since_ > idle_timeout) {
-    *status = absl::DeadlineExceededError(
-        absl::StrCat("crowd idle without a subscriber for ", absl::FormatDuration(idle_timeout)));
-    return true;
-  }
-  if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
-    *status = absl::ResourceExhaustedError(absl::StrCat("client read the crowd slower than ", fps(),
-                                                        " fps for ",
-                                                        absl::FormatDuration(stall_timeout)));
-    return true;
-  }
-  return false;
+  return live_.Expired(now, sink_ != nullptr, idle_timeout, stall_timeout, fps(), status);
 }
 
 void Crowd::Put(int index, const float* raw, int token, int64_t version) {
@@ -225,7 +213,7 @@ bool Crowd::TakeLocked(undriven::v1::CrowdFrames* out) {
                                        b.versions.begin() + cursor_ + n);
   }
   frames_sent_ += static_cast<uint64_t>(n);
-  stalled_since_ = absl::InfiniteFuture();
+  live_.Read();
   cursor_ += n;
   if (cursor_ < end) return false;
   cursor_ = named ? 0 : sub_first_;

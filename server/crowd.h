@@ -22,6 +22,7 @@
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "proto/undriven/v1/motion.pb.h"
+#include "server/liveness.h"
 #include "server/session.h"
 
 namespace undriven {
@@ -138,8 +139,7 @@ class Crowd {
   int sub_end_ ABSL_GUARDED_BY(mu_) = 0;
   std::vector<int> sub_set_ ABSL_GUARDED_BY(mu_);
   CrowdSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
-  absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
-  absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();
+  Liveness live_ ABSL_GUARDED_BY(mu_);
   bool closed_ ABSL_GUARDED_BY(mu_) = false;
   absl::Status close_status_ ABSL_GUARDED_BY(mu_);
   uint64_t frames_sent_ ABSL_GUARDED_BY(mu_) = 0;

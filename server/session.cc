@@ -71,6 +71,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
       send_group_(options_.unpaced
                       ? 1
                       : std::min(std::max(options_.frames_per_message, 1), outbox_capacity)),
+      live_("session", "", now),
       outbox_(model_->model->dim(), outbox_capacity, fps_) {
   const MotionModel& m = *model_->model;
   Rng seeder(options_.seed);
@@ -104,7 +105,6 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
                          static_cast<double>(options_.first_sequence) / fps_);
     }
   }
-  idle_since_ = now;
   model_version_ = model_->version;
   if (!options_.crowd_member) header_ = MakeStreamHeader(id_, *model_, fps_, options_);
 }
@@ -158,8 +158,7 @@ void Session::Detach(FrameSink* sink, absl::Time now) {
   absl::MutexLock l(&mu_);
   if (sink_ == sink) {
     sink_ = nullptr;
-    idle_since_ = now;
-    stalled_since_ = absl::InfiniteFuture();  // idle now, not stalled
+    live_.Unsubscribed(now);
   }
 }
 
@@ -260,7 +259,7 @@ int Session::TakeFramesLocked(int max, undriven::v1::FrameChunk* chunk) {
   }
   const int taken = outbox_.TakeInto(max, chunk);
   frames_sent_ += taken;
-  if (taken > 0) stalled_since_ = absl::InfiniteFuture();
+  if (taken > 0) live_.Read();
   return taken;
 }
 
@@ -276,7 +275,7 @@ Session::Readiness Session::CheckReady(absl::Time now) {
   if (outbox_.full()) {
     // Paced or not: a reader that stopped reading holds its slot only for the stall
     // timeout; with no subscriber at all the idle timeout applies instead.
-    if (sink_ != nullptr && stalled_since_ == absl::InfiniteFuture()) stalled_since_ = now;
+    live_.Full(now, sink_ != nullptr);
     return Readiness::kFull;
   }
   return Readiness::kReady;
@@ -289,17 +288,7 @@ bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Dur
     *status = close_status_;
     return true;
   }
-  if (sink_ == nullptr && now - idle_since_ > idle_timeout) {
-    *status = absl::DeadlineExceededError(
-        absl::StrCat("session idle without a subscriber for ", absl::FormatDuration(idle_timeout)));
-    return true;
-  }
-  if (stalled_since_ != absl::InfiniteFuture() && now - stalled_since_ > stall_timeout) {
-    *status = absl::ResourceExhaustedError(absl::StrCat(
-        "client read slower than ", fps_, " fps for ", absl::FormatDuration(stall_timeout)));
-    return true;
-  }
-  return false;
+  return live_.Expired(now, sink_ != nullptr, idle_timeout, stall_timeout, fps_, status);
 }
 
 const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableModel>& latest) {

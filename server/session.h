@@ -24,6 +24,7 @@
 #include "engine/tokens/token_source.h"
 #include "proto/undriven/v1/motion.pb.h"
 #include "server/frame_outbox.h"
+#include "server/liveness.h"
 #include "server/model_manager.h"
 #include "server/session_options.h"
 
@@ -142,7 +143,7 @@ class Session {
   void RestartClock(absl::Time now) ABSL_LOCKS_EXCLUDED(mu_) {
     start_ = now;
     absl::MutexLock l(&mu_);
-    idle_since_ = now;
+    live_.IdleFrom(now);
   }
 
   // --- with mu_ held (FrameSink callbacks) ---
@@ -207,8 +208,7 @@ class Session {
   uint64_t actions_pushed_ ABSL_GUARDED_BY(mu_) = 0;
   DrivenSamples driven_ ABSL_GUARDED_BY(mu_);
   FrameSink* sink_ ABSL_GUARDED_BY(mu_) = nullptr;
-  absl::Time idle_since_ ABSL_GUARDED_BY(mu_);
-  absl::Time stalled_since_ ABSL_GUARDED_BY(mu_) = absl::InfiniteFuture();
+  Liveness live_ ABSL_GUARDED_BY(mu_);
   bool closed_ ABSL_GUARDED_BY(mu_) = false;
   absl::Status close_status_ ABSL_GUARDED_BY(mu_);
   uint64_t frames_sent_ ABSL_GUARDED_BY(mu_) = 0;

@@ -1,10 +1,9 @@
 // undriven-train all: every stage in order, resumable, with candidates on
 // threads, processes or machines.
-#include "engine/tools/train_stages.h"
-
 #include <fcntl.h>
 #include <sys/file.h>
 #include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
 #include <cerrno>
@@ -15,6 +14,7 @@
 #include <filesystem>
 #include <memory>
 #include <thread>
+
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -25,6 +25,7 @@
 #include "engine/tokens/token_prior.h"
 #include "engine/tools/stage_util.h"
 #include "engine/tools/streamed_scorer.h"
+#include "engine/tools/train_stages.h"
 
 namespace undriven {
 namespace {

@@ -1,12 +1,12 @@
 // The stages that fit a model's parts without gradient steps on the policy:
 // prior, labels, output, head.
-#include "engine/tools/train_stages.h"
-
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <memory>
+
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"
@@ -14,8 +14,8 @@
 #include "engine/model/motion_model.h"
 #include "engine/model/output_stage.h"
 #include "engine/tokens/token_prior.h"
-#include "absl/strings/str_format.h"
 #include "engine/tools/stage_util.h"
+#include "engine/tools/train_stages.h"
 
 namespace undriven {
 

@@ -1,17 +1,17 @@
 // undriven-train mode: the default token source, measured on held-out takes.
-#include "engine/tools/train_stages.h"
-
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <iterator>
 #include <memory>
+
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/model/motion_model.h"
 #include "engine/tools/stage_util.h"
 #include "engine/tools/streamed_scorer.h"
+#include "engine/tools/train_stages.h"
 
 namespace undriven {
 

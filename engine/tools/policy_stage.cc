@@ -1,19 +1,19 @@
 // undriven-train policy (the differentiable-rollout trainer and PPO) and ar
 // (the autoregressive baseline).
-#include "engine/tools/train_stages.h"
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <memory>
+
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "engine/baselines/ar_baseline.h"
 #include "engine/checkpoint/checkpoint.h"
-#include "engine/policy/heldout_score.h"
 #include "engine/model/motion_model.h"
+#include "engine/policy/heldout_score.h"
 #include "engine/tools/stage_util.h"
+#include "engine/tools/train_stages.h"
 
 namespace undriven {
 namespace {

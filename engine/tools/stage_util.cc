@@ -7,6 +7,7 @@
 #include <mutex>
 #include <set>
 #include <string_view>
+
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/checkpoint/model_dir.h"

@@ -1,13 +1,13 @@
 // undriven-train vqvae: the token space.
-#include "engine/tools/train_stages.h"
-
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+
 #include "absl/strings/str_cat.h"
 #include "engine/checkpoint/checkpoint.h"
 #include "engine/tools/stage_util.h"
+#include "engine/tools/train_stages.h"
 
 namespace undriven {
 namespace {
