@@ -312,11 +312,11 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
     }
   }
   std::vector<const CrowdCharacterOptions*> own(static_cast<size_t>(o.count), nullptr);
+  std::vector<bool> seen(static_cast<size_t>(o.count), false);
   for (const CrowdCharacterOptions& c : o.characters) {
-    if (c.index < 0 || c.index >= o.count || own[static_cast<size_t>(c.index)] != nullptr) {
+    if (absl::Status s = CheckCharacterIndex(c.index, o.count, &seen); !s.ok()) {
       return reject("bad_crowd",
-                    absl::InvalidArgumentError(absl::StrCat(
-                        "character ", c.index, " is outside the crowd or given twice")));
+                    absl::Status(s.code(), absl::StrCat("character ", c.index, ": ", s.message())));
     }
     own[static_cast<size_t>(c.index)] = &c;
   }

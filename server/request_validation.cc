@@ -100,6 +100,16 @@ absl::Status CheckCrowdCount(int64_t count, int max) {
   return absl::OkStatus();
 }
 
+absl::Status CheckCharacterIndex(int64_t index, int64_t count, std::vector<bool>* seen) {
+  if (index < 0 || index >= count) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("index ", index, " is outside the crowd of ", count));
+  }
+  if ((*seen)[static_cast<size_t>(index)]) return absl::InvalidArgumentError("index given twice");
+  (*seen)[static_cast<size_t>(index)] = true;
+  return absl::OkStatus();
+}
+
 std::string Quoted(absl::string_view s) {
   constexpr size_t kMax = 48;
   std::string out = "'";
@@ -259,12 +269,7 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
       return absl::Status(
           s.code(), absl::StrCat("characters[", i, "] (character ", c.index(), "): ", s.message()));
     };
-    if (c.index() >= req.count()) {
-      return bad(
-          absl::InvalidArgumentError(absl::StrCat("index is outside the crowd of ", req.count())));
-    }
-    if (seen[c.index()]) return bad(absl::InvalidArgumentError("index given twice"));
-    seen[c.index()] = true;
+    if (absl::Status s = CheckCharacterIndex(c.index(), req.count(), &seen); !s.ok()) return bad(s);
     undriven::v1::CreateSessionRequest one;
     one.set_first_sequence(c.first_sequence());
     *one.mutable_initial_frames() = c.initial_frames();

@@ -38,6 +38,10 @@ absl::Status CheckSessionNumbers(const SessionOptions& o, const SessionLimits& l
 // A crowd of `count` characters where `max` are allowed (RequestLimits and
 // the engine use the server's --max_crowd_characters).
 absl::Status CheckCrowdCount(int64_t count, int max);
+// A character override's index: inside a crowd of `count` and not given
+// before (`seen`, count entries, marks it). The request's check and the
+// engine's, for in-process callers.
+absl::Status CheckCharacterIndex(int64_t index, int64_t count, std::vector<bool>* seen);
 
 struct RequestLimits {
   SessionLimits session;
