@@ -102,7 +102,7 @@ class PackageTest(unittest.TestCase):
         self.assertEqual(pending, len(times))
         frames = list(self.client.subscribe(s.session_id, frames=45))
         self.assertEqual(len(frames), 45)
-        # Exact once caught up (at most ~2.5 std of the data's change a frame before).
+        # Exact once caught up (at most 1.5 std of the data's change a frame before).
         driven = [f.values[jaw] for f in frames if 1.0 <= f.time < 1.5]
         self.assertTrue(driven and all(abs(v - 0.5) < 1e-6 for v in driven), driven)
         for bad, words in (((["Jaw0pen"], [[0.5]]), "unknown channel 'Jaw0pen'"),
