@@ -303,6 +303,46 @@ TEST(Cli, FollowDrivesTheChosenChannelsAndGeneratesTheRest) {
   }
 }
 
+// A body follows a walk's path: the take is a BVH the CLI streamed; the
+// followed stream's root velocity and yaw rate are the take's (once caught
+// up), its pose the model's own (another seed: the joints differ).
+TEST(Cli, FollowDrivesABodysPathFromABvh) {
+  const std::string script =
+      Server("--models=face,body") + kCli +
+      "stream --model=body --action=walk --seed=2 --unpaced --seconds=4 --format=bvh " +
+      "--out=$log.walk.bvh; " + kCli + "follow --model=body --file=$log.walk.bvh " +
+      "--channels=root_vel_*,root_yaw_rate --seed=7 --unpaced --format=csv --out=$log.f.csv " +
+      "--write_take=$log.take.csv; echo follow_rc=$?; echo; echo TAKE; cat $log.take.csv; " +
+      "echo FOLLOW; cat $log.f.csv; kill -TERM $pid";
+  testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
+  EXPECT_NE(r.output.find("follow_rc=0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("driving 3 channels: root_vel_x,root_vel_z,root_yaw_rate"),
+            std::string::npos)
+      << r.output;
+  const size_t take_at = r.output.find("\nTAKE\n"), follow_at = r.output.find("\nFOLLOW\n");
+  ASSERT_NE(take_at, std::string::npos) << r.output;
+  ASSERT_NE(follow_at, std::string::npos) << r.output;
+  auto take = CsvColumns(r.output.substr(take_at + 6, follow_at - take_at - 6));
+  auto follow = CsvColumns(r.output.substr(follow_at + 8));
+  const size_t n = take["root_vel_x"].size();
+  ASSERT_GE(n, 100u) << r.output;
+  ASSERT_EQ(follow["root_vel_x"].size(), n) << r.output;
+  for (const char* driven : {"root_vel_x", "root_vel_z", "root_yaw_rate"}) {
+    int exact = 0;
+    for (size_t i = 20; i < n; ++i)
+      exact +=
+          std::abs(follow[driven][i] - take[driven][i]) <= 1e-3 * (1 + std::abs(take[driven][i]));
+    EXPECT_GE(exact, static_cast<int>(n - 20) - 2) << driven;
+  }
+  // Not driven: the pose is generated (a joint's rotation differs somewhere).
+  double diff = 0;
+  for (const auto& [name, values] : take) {
+    if (name.rfind("root_", 0) == 0 || follow[name].size() != values.size()) continue;
+    for (size_t i = 0; i < n; ++i) diff = std::max(diff, std::abs(follow[name][i] - values[i]));
+  }
+  EXPECT_GT(diff, 0.05);
+}
+
 // As a user streams it: a standing wave stands (its root went ~44 cm/s
 // before, shaking on the policy's leg jitter; the takes: ~3), and a run
 // goes faster than a walk (root motion from the takes' tokens).
