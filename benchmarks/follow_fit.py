@@ -17,7 +17,7 @@ HeadPitch, HeadRoll).
 
 usage: follow_fit.py --cli=build/client/undriven --server=HOST:PORT
            --channels='JawOpen,Mouth*' --seeds=1,2 TAKE.csv ...
-Needs python3-numpy and python3-scipy (Debian).
+Needs python3-numpy and python3-scipy (deploy/install-bench-deps.sh installs them).
 """
 import argparse
 import csv
