@@ -297,7 +297,8 @@ const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableMo
   if (crowd_ == nullptr && (follow_.driving() || driven_.pending() > 0)) {
     const double t =
         static_cast<double>(options_.first_sequence + static_cast<uint64_t>(frame_index_)) / fps_;
-    follow_.SetTargets(driven_.At(t));
+    driven_.At(t, &drive_now_);
+    follow_.SetTargets(drive_now_);
   }
   state_.token = follow_.ChooseToken(proposed);
   if (head_) head_->ChooseToken();

@@ -192,7 +192,8 @@ class Session {
   const int lead_;        // frames generated ahead of their time (paced)
   const int send_group_;  // frames per message once caught up
   int last_token_ = 0;
-  ChannelFollower follow_;  // driven channels of the frame being made
+  ChannelFollower follow_;   // driven channels of the frame being made
+  DrivenTargets drive_now_;  // their values, reused frame to frame
   Crowd* crowd_ = nullptr;
   int crowd_index_ = 0;
 

@@ -19,21 +19,27 @@ ChannelPush Samples(std::vector<int> channels, std::vector<double> times,
   return p;
 }
 
+DrivenTargets At(DrivenSamples& d, double t) {
+  DrivenTargets out;
+  d.At(t, &out);
+  return out;
+}
+
 TEST(DrivenSamples, InterpolatesHoldsAndReleases) {
   DrivenSamples d;
   ChannelPush p = Samples({1, 3}, {1.0, 2.0}, {0.0f, 10.0f, 1.0f, 20.0f});
   p.hold_seconds = 1.5;
   ASSERT_TRUE(d.Push(p, 0).ok());
-  EXPECT_TRUE(d.At(0.5).empty());  // before the first sample: generated
-  DrivenTargets t = d.At(1.25);
+  EXPECT_TRUE(At(d, 0.5).empty());  // before the first sample: generated
+  DrivenTargets t = At(d, 1.25);
   ASSERT_EQ(t.channels, (std::vector<int>{1, 3}));
   EXPECT_FLOAT_EQ(t.values[0], 0.25f);
   EXPECT_FLOAT_EQ(t.values[1], 12.5f);
-  t = d.At(3.0);  // past the last sample, within the hold: held
+  t = At(d, 3.0);  // past the last sample, within the hold: held
   ASSERT_FALSE(t.empty());
   EXPECT_FLOAT_EQ(t.values[0], 1.0f);
   EXPECT_FLOAT_EQ(t.values[1], 20.0f);
-  EXPECT_TRUE(d.At(3.6).empty());  // past the hold: released
+  EXPECT_TRUE(At(d, 3.6).empty());  // past the hold: released
   EXPECT_EQ(d.pending(), 0);
 }
 
@@ -42,19 +48,19 @@ TEST(DrivenSamples, SamplesFurtherApartThanTheHoldAreNotInterpolated) {
   ChannelPush p = Samples({0}, {0.0, 2.0}, {0.0f, 1.0f});
   p.hold_seconds = 0.5;
   ASSERT_TRUE(d.Push(p, 0).ok());
-  EXPECT_FLOAT_EQ(d.At(0.25).values[0], 0.0f);  // held, not 0.125
-  EXPECT_TRUE(d.At(1.0).empty());               // a gap: generated
-  EXPECT_FLOAT_EQ(d.At(2.0).values[0], 1.0f);   // the next sample drives again
+  EXPECT_FLOAT_EQ(At(d, 0.25).values[0], 0.0f);  // held, not 0.125
+  EXPECT_TRUE(At(d, 1.0).empty());               // a gap: generated
+  EXPECT_FLOAT_EQ(At(d, 2.0).values[0], 1.0f);   // the next sample drives again
 }
 
 TEST(DrivenSamples, ALateSampleIsHeldAndANowSampleGoesToTheNextFrame) {
   DrivenSamples d;
   ASSERT_TRUE(d.Push(Samples({2}, {}, {0.7f}), 5.0).ok());  // no time code: "now"
-  EXPECT_TRUE(d.At(4.9).empty());
-  EXPECT_FLOAT_EQ(d.At(5.0).values[0], 0.7f);
+  EXPECT_TRUE(At(d, 4.9).empty());
+  EXPECT_FLOAT_EQ(At(d, 5.0).values[0], 0.7f);
   // A sample for a frame already made applies from the next one.
   ASSERT_TRUE(d.Push(Samples({}, {5.01}, {0.9f}), 5.1).ok());
-  EXPECT_FLOAT_EQ(d.At(5.1).values[0], 0.9f);
+  EXPECT_FLOAT_EQ(At(d, 5.1).values[0], 0.9f);
 }
 
 TEST(DrivenSamples, BadPushesAreRefusedAndChangeNothing) {
@@ -73,7 +79,7 @@ TEST(DrivenSamples, BadPushesAreRefusedAndChangeNothing) {
   EXPECT_EQ(d.Push(Samples({}, many, std::vector<float>(many.size(), 0.5f)), 0).code(),
             absl::StatusCode::kResourceExhausted);
   EXPECT_EQ(d.pending(), 2);
-  EXPECT_FLOAT_EQ(d.At(1.5).values[0], 0.15f);
+  EXPECT_FLOAT_EQ(At(d, 1.5).values[0], 0.15f);
   // Another set of channels replaces the old one.
   ASSERT_TRUE(d.Push(Samples({1, 2}, {0.5}, {0.4f, 0.6f}), 0).ok());
   EXPECT_EQ(d.channels(), (std::vector<int>{1, 2}));
@@ -81,7 +87,7 @@ TEST(DrivenSamples, BadPushesAreRefusedAndChangeNothing) {
   ChannelPush release;
   release.release = true;
   ASSERT_TRUE(d.Push(release, 0).ok());
-  EXPECT_TRUE(d.At(2.0).empty());
+  EXPECT_TRUE(At(d, 2.0).empty());
 }
 
 class FollowerTest : public ::testing::Test {

@@ -503,9 +503,9 @@ TEST_F(SecureServer, AKeylessCallIsAnsweredBeforeItsMessageIsRead) {
   grpc::Status keyed = open_and_wait(kAliceSecret);
   EXPECT_EQ(keyed.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED) << keyed.error_message();
   // So does every method but Drive (whose reactor reads only after the key).
-  for (const char* m : {"CreateSession", "Subscribe", "PushAction", "CloseSession", "GetModelInfo",
-                        "GetTokenCatalogue", "EncodeFrames", "CreateCrowd", "SubscribeCrowd",
-                        "PushCrowdTokens", "CloseCrowd"}) {
+  for (const char* m : {"CreateSession", "Subscribe", "PushAction", "PushChannels", "CloseSession",
+                        "GetModelInfo", "GetTokenCatalogue", "EncodeFrames", "CreateCrowd",
+                        "SubscribeCrowd", "PushCrowdTokens", "CloseCrowd"}) {
     const absl::Time t = absl::Now();
     grpc::Status refused = open_and_wait("", absl::StrCat("/undriven.v1.MotionService/", m));
     EXPECT_EQ(refused.error_code(), grpc::StatusCode::UNAUTHENTICATED) << m;

@@ -79,26 +79,25 @@ absl::Status DrivenSamples::Push(const ChannelPush& push, double now) {
   return absl::OkStatus();
 }
 
-DrivenTargets DrivenSamples::At(double t) {
-  DrivenTargets out;
+void DrivenSamples::At(double t, DrivenTargets* out) {
+  out->channels.clear();
   // Keep the newest sample at or before t and everything after it.
   while (samples_.size() >= 2 && samples_[1].time <= t) samples_.pop_front();
-  if (samples_.empty() || samples_.front().time > t) return out;
+  if (samples_.empty() || samples_.front().time > t) return;
   const Sample& a = samples_.front();
   if (samples_.size() >= 2 && samples_[1].time - a.time <= hold_) {
     const Sample& b = samples_[1];
     const float w = static_cast<float>((t - a.time) / (b.time - a.time));
-    out.channels = channels_;
-    out.values = a.values + w * (b.values - a.values);
-    return out;
+    out->channels = channels_;  // into the storage it has: no allocation per frame
+    out->values = a.values + w * (b.values - a.values);
+    return;
   }
   if (t - a.time <= hold_ + 1e-9) {  // a late or missing sample: hold the last one
-    out.channels = channels_;
-    out.values = a.values;
-    return out;
+    out->channels = channels_;
+    out->values = a.values;
+    return;
   }
   if (samples_.size() == 1) samples_.clear();  // released: generation takes the channels back
-  return out;
 }
 
 ChannelFollower::ChannelFollower(const MotionModel& model)
@@ -120,8 +119,9 @@ ChannelFollower::ChannelFollower(const MotionModel& model)
               : Eigen::VectorXf(std_);
 }
 
-void ChannelFollower::SetTargets(DrivenTargets targets) {
-  targets_ = std::move(targets);
+void ChannelFollower::SetTargets(const DrivenTargets& targets) {
+  targets_.channels = targets.channels;  // copies into the storage it has
+  targets_.values = targets.values;
   std::vector<uint8_t>& now = scratch_;
   now.assign(driven_.size(), 0);
   for (int c : targets_.channels) now[static_cast<size_t>(c)] = 1;

@@ -66,9 +66,10 @@ class DrivenSamples {
   // All-or-nothing. The channels, times and values were checked by the
   // caller (server/request_validation.h).
   absl::Status Push(const ChannelPush& push, double now);
-  // The values for the frame at time `t` (empty: nothing driven), dropping
-  // samples no later frame needs. Times only increase.
-  DrivenTargets At(double t);
+  // The values for the frame at time `t` into `out` (no channels: nothing
+  // driven; its storage reused), dropping samples no later frame needs.
+  // Times only increase.
+  void At(double t, DrivenTargets* out);
   int pending() const { return static_cast<int>(samples_.size()); }
   const std::vector<int>& channels() const { return channels_; }
 
@@ -89,7 +90,7 @@ class ChannelFollower {
   explicit ChannelFollower(const MotionModel& model);
 
   // The frame about to be made is driven with `targets` (maybe empty).
-  void SetTargets(DrivenTargets targets);
+  void SetTargets(const DrivenTargets& targets);
   bool driving() const { return !targets_.empty(); }
   // Driving, or a released channel still on its way back to generation.
   bool active() const { return driving() || releasing_ > 0; }
