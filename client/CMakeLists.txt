@@ -11,7 +11,7 @@ undriven_library(vmc_body
 
 undriven_library(web_bridge
   SRCS web_bridge.cc
-  DEPS undriven::client undriven::data civetweb::civetweb absl::strings absl::str_format)
+  DEPS undriven::client undriven::vmc_body undriven::data civetweb::civetweb absl::strings absl::str_format)
 
 undriven_binary(undriven
   SRCS cli_main.cc cli/cli_flags.cc cli/cli_common.cc cli/stream_commands.cc cli/bridge_commands.cc

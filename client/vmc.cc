@@ -101,6 +101,34 @@ int VmcFaceMapper::blendshapes_sent() const {
                                          : static_cast<int>(VmcVrm0Mapping().size());
 }
 
+void VmcFaceMapper::Vrm0Presets(const float* v, std::vector<float>* out) const {
+  const float l = blink_left_ >= 0 ? Clamp01(v[blink_left_]) : 0;
+  const float r = blink_right_ >= 0 ? Clamp01(v[blink_right_]) : 0;
+  const float both = std::min(l, r);
+  const std::vector<VmcPreset>& presets = VmcVrm0Mapping();
+  out->assign(presets.size(), 0.0f);
+  for (size_t p = 0; p < presets.size(); ++p) {
+    const absl::string_view name = presets[p].name;
+    float value = 0;
+    if (name == "Blink") {
+      value = both;
+    } else if (name == "Blink_L") {
+      value = l - both;
+    } else if (name == "Blink_R") {
+      value = r - both;
+    } else if (!preset_sources_[p].empty()) {
+      for (int f : preset_sources_[p]) value += v[f];
+      value = Clamp01(value / static_cast<float>(preset_sources_[p].size()));
+    }
+    (*out)[p] = value;
+  }
+}
+
+std::array<float, 4> VmcFaceMapper::HeadRotation(const float* v) const {
+  auto angle = [&](int f) { return f >= 0 ? v[f] : 0.0f; };
+  return UnityEulerToQuaternion(angle(head_[1]), angle(head_[0]), angle(head_[2]));
+}
+
 std::vector<OscMessage> VmcFaceMapper::Frame(const float* v, double seconds) const {
   std::vector<OscMessage> out;
   out.reserve(arkit_.size() + 6);
@@ -110,31 +138,16 @@ std::vector<OscMessage> VmcFaceMapper::Frame(const float* v, double seconds) con
       out.back().String(name).Float(Clamp01(v[f]));
     }
   } else {
-    const float l = blink_left_ >= 0 ? Clamp01(v[blink_left_]) : 0;
-    const float r = blink_right_ >= 0 ? Clamp01(v[blink_right_]) : 0;
-    const float both = std::min(l, r);
-    const std::vector<VmcPreset>& presets = VmcVrm0Mapping();
+    std::vector<float> presets;
+    Vrm0Presets(v, &presets);
     for (size_t p = 0; p < presets.size(); ++p) {
-      const std::string name = presets[p].name;
-      float value = 0;
-      if (name == "Blink") {
-        value = both;
-      } else if (name == "Blink_L") {
-        value = l - both;
-      } else if (name == "Blink_R") {
-        value = r - both;
-      } else if (!preset_sources_[p].empty()) {
-        for (int f : preset_sources_[p]) value += v[f];
-        value = Clamp01(value / static_cast<float>(preset_sources_[p].size()));
-      }
       out.emplace_back("/VMC/Ext/Blend/Val");
-      out.back().String(name).Float(value);
+      out.back().String(VmcVrm0Mapping()[p].name).Float(presets[p]);
     }
   }
   out.emplace_back("/VMC/Ext/Blend/Apply");
   auto angle = [&](int f) { return f >= 0 ? v[f] : 0.0f; };
-  out.push_back(Bone("Head", kVmcHeadRestPosition,
-                     UnityEulerToQuaternion(angle(head_[1]), angle(head_[0]), angle(head_[2]))));
+  out.push_back(Bone("Head", kVmcHeadRestPosition, HeadRotation(v)));
   const char* eye_bones[2] = {"LeftEye", "RightEye"};
   for (int e = 0; e < 2; ++e) {
     if (eyes_[e][0] < 0 && eyes_[e][1] < 0) continue;

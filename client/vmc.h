@@ -60,6 +60,13 @@ class VmcFaceMapper {
   // The messages of one frame (values in feature order) at `seconds`.
   std::vector<OscMessage> Frame(const float* values, double seconds) const;
   int blendshapes_sent() const;
+  // The VRM 0.x presets' values of one frame, in VmcVrm0Mapping() order:
+  // what --blend_names=vrm0 sends, and what `undriven web` gives a VRM
+  // without ARKit expressions.
+  void Vrm0Presets(const float* values, std::vector<float>* out) const;
+  // The Head bone's local rotation it sends (Unity's frame, x y z w):
+  // Quaternion.Euler(HeadPitch, HeadYaw, HeadRoll).
+  std::array<float, 4> HeadRotation(const float* values) const;
 
  private:
   VmcFaceMapper() = default;

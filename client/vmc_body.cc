@@ -138,6 +138,7 @@ absl::StatusOr<VmcBodyMapper> VmcBodyMapper::Create(const BodyRig& rig,
   absl::StatusOr<Eigen::MatrixXd> f = BodyFeatures(ref, rig, "the mapping's reference");
   if (!f.ok()) return f.status();
   const Eigen::VectorXf x = f->col(0).cast<float>();
+  out.ref_height_ = x[0];
   std::vector<Eigen::Matrix3d> g;
   std::vector<Eigen::Vector3d> p;
   out.kin_->Pose(x.data(), &g, &p);
@@ -262,17 +263,31 @@ std::vector<VmcBodyMapper::Bone> VmcBodyMapper::Bones(const float* x) const {
   return out;
 }
 
-std::vector<OscMessage> VmcBodyMapper::Frame(const float* x, double seconds) {
+std::array<float, 3> VmcBodyMapper::bone_rest(int b) const {
+  const Mapped& mb = bones_[b];
+  return mb.parent < 0 ? UnityPosition(m_, Eigen::Vector3d(0, ref_height_, 0), scale_)
+                       : UnityPosition(m_, mb.t_offset, scale_);
+}
+
+VmcBodyMapper::Pose VmcBodyMapper::Step(const float* x) {
   if (!first_) {
     planar_ += Yaw(heading_) * Eigen::Vector3d(x[1], 0, x[2]) / fps_;
     heading_ += x[3] / fps_;
   }
   first_ = false;
+  Pose pose;
+  pose.root_position = UnityPosition(m_, planar_, scale_);
+  pose.root_rotation = UnityQuaternion(m_, Yaw(heading_));
+  pose.bones = Bones(x);
+  return pose;
+}
+
+std::vector<OscMessage> VmcBodyMapper::Frame(const float* x, double seconds) {
+  const Pose pose = Step(x);
   std::vector<OscMessage> out;
   out.reserve(bones_.size() + 3);
-  out.push_back(PosMessage("/VMC/Ext/Root/Pos", "root", UnityPosition(m_, planar_, scale_),
-                           UnityQuaternion(m_, Yaw(heading_))));
-  for (const Bone& b : Bones(x))
+  out.push_back(PosMessage("/VMC/Ext/Root/Pos", "root", pose.root_position, pose.root_rotation));
+  for (const Bone& b : pose.bones)
     out.push_back(PosMessage("/VMC/Ext/Bone/Pos", b.name, b.position, b.rotation));
   out.emplace_back("/VMC/Ext/OK");
   out.back().Int(1);

@@ -69,19 +69,36 @@ class VmcBodyMapper {
   static absl::StatusOr<VmcBodyMapper> Create(const BodyRig& rig, const VmcBodyMapping& mapping,
                                               double fps);
 
-  // The messages of one frame (rig.dim() raw feature values) at `seconds`.
-  // Frames must come in order: the root's trajectory integrates over them.
-  std::vector<OscMessage> Frame(const float* x, double seconds);
-
-  // One frame's bones: Unity name, local position (metres) and rotation
-  // (x, y, z, w), in the order sent. For tests.
+  // One frame in Unity's frame: the root's integrated trajectory (metres,
+  // a yaw) and every mapped bone. Frames must come in order: the root's
+  // trajectory integrates over them. Frame() sends this; `undriven web`
+  // hands the same to the page's avatar.
   struct Bone {
     std::string name;
     std::array<float, 3> position;
     std::array<float, 4> rotation;
   };
+  struct Pose {
+    std::array<float, 3> root_position;
+    std::array<float, 4> root_rotation;
+    std::vector<Bone> bones;
+  };
+  Pose Step(const float* x);
+
+  // The messages of one frame (rig.dim() raw feature values) at `seconds`:
+  // Step() as VMC.
+  std::vector<OscMessage> Frame(const float* x, double seconds);
+
+  // One frame's bones: Unity name, local position (metres) and rotation
+  // (x, y, z, w), in the order sent; no trajectory (Step() integrates it).
   std::vector<Bone> Bones(const float* x) const;
   int bones() const { return static_cast<int>(bones_.size()); }
+  // Bone b's Unity name, its parent (an index below b's, -1 for Hips) and
+  // its T-pose offset from the parent in metres (Hips: its height in the
+  // mapping's reference).
+  const std::string& bone_name(int b) const { return bones_[b].unity; }
+  int bone_parent(int b) const { return bones_[b].parent; }
+  std::array<float, 3> bone_rest(int b) const;
 
  private:
   struct Mapped {
@@ -97,6 +114,7 @@ class VmcBodyMapper {
   std::vector<Mapped> bones_;
   Eigen::Matrix3d m_ = Eigen::Matrix3d::Identity();  // rig -> Unity
   double scale_ = 0.01, fps_ = 30;
+  double ref_height_ = 0;  // the root's height in the reference (rig units)
   double heading_ = 0;
   Eigen::Vector3d planar_ = Eigen::Vector3d::Zero();
   bool first_ = true;

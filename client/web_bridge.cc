@@ -12,10 +12,12 @@
 #include <vector>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "client/vmc.h"
 #include "engine/data/body_features.h"
 #include "engine/data/body_kinematics.h"
 
@@ -43,6 +45,31 @@ std::string JsonString(absl::string_view s) {
 void AppendNumber(double v, std::string* out) {
   if (!std::isfinite(v)) v = 0;
   absl::StrAppendFormat(out, "%.5g", v);
+}
+
+// Unity's frame (left-handed, the VMC bridge's) to glTF's (right-handed):
+// X mirrored. A rotation about axis a by angle t becomes one about
+// (a.x, -a.y, -a.z) by t.
+void AppendGltfQuaternion(const std::array<float, 4>& q, std::string* out) {
+  AppendNumber(q[0], out);
+  out->push_back(',');
+  AppendNumber(-q[1], out);
+  out->push_back(',');
+  AppendNumber(-q[2], out);
+  out->push_back(',');
+  AppendNumber(q[3], out);
+}
+void AppendGltfPosition(const std::array<float, 3>& p, std::string* out) {
+  AppendNumber(-p[0], out);
+  out->push_back(',');
+  AppendNumber(p[1], out);
+  out->push_back(',');
+  AppendNumber(p[2], out);
+}
+
+std::string FileName(const std::string& path) {
+  const size_t slash = path.rfind('/');
+  return slash == std::string::npos ? path : path.substr(slash + 1);
 }
 
 std::optional<v1::Mode> ModeFromName(absl::string_view name) {
@@ -161,8 +188,31 @@ absl::StatusOr<std::unique_ptr<WebBridge>> WebBridge::Start(MotionClient* client
   }
   if (options.port < 0 || options.port > 65535)
     return absl::InvalidArgumentError(absl::StrCat("bad port ", options.port));
-  mg_init_library(0);
   std::unique_ptr<WebBridge> b(new WebBridge(client, options));
+  if (!options.vmc_map_text.empty()) {
+    absl::StatusOr<VmcBodyMapping> map =
+        VmcBodyMapping::Parse(options.vmc_map_text, options.vmc_map_source);
+    if (!map.ok()) return map.status();
+    b->vmc_map_ = *std::move(map);
+  }
+  for (const std::string& path : options.avatars) {
+    struct stat st;
+    if (stat(path.c_str(), &st) != 0 || !S_ISREG(st.st_mode)) {
+      return absl::NotFoundError(absl::StrCat("avatar '", path, "' is not a readable file"));
+    }
+    const std::string name = FileName(path);
+    if (name.empty() || name[0] == '.' || name.size() > 200) {
+      return absl::InvalidArgumentError(absl::StrCat("avatar '", path, "': a bad file name"));
+    }
+    for (const auto& [other, other_path] : b->avatars_) {
+      if (other == name) {
+        return absl::InvalidArgumentError(absl::StrCat("avatars '", other_path, "' and '", path,
+                                                       "' have the same name: rename one"));
+      }
+    }
+    b->avatars_.emplace_back(name, path);
+  }
+  mg_init_library(0);
   const std::string ports = absl::StrCat(options.host, ":", options.port);
   // A worker per open page, and eight more that serve the page itself.
   const std::string threads = absl::StrCat(options.max_pages + 8);
@@ -217,9 +267,25 @@ int WebBridge::OnRequest(mg_connection* conn, void* self_ptr) {
   WebBridge* self = static_cast<WebBridge*>(self_ptr);
   const mg_request_info* ri = mg_get_request_info(conn);
   const std::string uri = ri->local_uri != nullptr ? ri->local_uri : "";
-  if (uri == "/ws") return 0;                                        // the WebSocket handler's
+  if (uri == "/ws") return 0;  // the WebSocket handler's
+  if (absl::StartsWith(uri, "/avatars/")) return OnAvatar(conn, self_ptr);
   if (WebPathServable(self->options_.document_root, uri)) return 0;  // civetweb serves the file
   mg_send_http_error(conn, 404, "Not Found");
+  return 404;
+}
+
+int WebBridge::OnAvatar(mg_connection* conn, void* self_ptr) {
+  WebBridge* self = static_cast<WebBridge*>(self_ptr);
+  const mg_request_info* ri = mg_get_request_info(conn);
+  const std::string uri = ri->local_uri != nullptr ? ri->local_uri : "";
+  const std::string name = uri.substr(std::strlen("/avatars/"));
+  for (const auto& [n, path] : self->avatars_) {
+    if (n == name) {
+      mg_send_mime_file(conn, path.c_str(), "model/gltf-binary");
+      return 200;
+    }
+  }
+  mg_send_http_error(conn, 404, "No avatar '%s'", name.substr(0, 80).c_str());
   return 404;
 }
 
@@ -375,7 +441,16 @@ void WebBridge::RunPage(Page* page) {
   std::optional<BodyKinematics> kin;
   std::vector<Eigen::Matrix3d> rot;
   std::vector<Eigen::Vector3d> pos;
+  std::optional<VmcBodyMapper> humanoid;  // body: the VMC bridge's retargeting
+  std::optional<VmcFaceMapper> face;      // face: the VMC bridge's VRM 0.x presets
+  double humanoid_fps = 30;
+  std::vector<float> presets;
   while (!page->closing) {
+    // A new session starts its trajectory at the origin again.
+    if (humanoid.has_value() && kin.has_value() && vmc_map_.has_value()) {
+      absl::StatusOr<VmcBodyMapper> m = VmcBodyMapper::Create(kin->rig(), *vmc_map_, humanoid_fps);
+      if (m.ok()) humanoid.emplace(*std::move(m));
+    }
     v1::CreateSessionRequest req;
     req.set_model(page->model);
     req.set_mode(v1::MODE_TOKENS);
@@ -412,6 +487,10 @@ void WebBridge::RunPage(Page* page) {
     }
     absl::StrAppend(&json, ",\"action\":", JsonString(page->action),
                     ",\"style\":", JsonString(page->style));
+    json += ",\"avatars\":[";
+    for (size_t i = 0; i < avatars_.size(); ++i)
+      absl::StrAppend(&json, i ? "," : "", JsonString(avatars_[i].first));
+    absl::StrAppend(&json, "],\"avatar\":", JsonString(avatars_.empty() ? "" : avatars_[0].first));
     if (h.kind() == "body" && !kin.has_value()) {
       absl::StatusOr<v1::ModelInfo> info = client_->GetModelInfo(page->model);
       if (!info.ok()) {
@@ -432,7 +511,42 @@ void WebBridge::RunPage(Page* page) {
         (void)client_->CloseSession(s->session_id());
         return;
       }
+      if (vmc_map_.has_value()) {
+        absl::StatusOr<VmcBodyMapper> m = VmcBodyMapper::Create(*rig, *vmc_map_, h.fps());
+        if (!m.ok()) {
+          // The page still shows the skeleton; the avatar says why it stands still.
+          page->SendError(absl::StrCat(options_.vmc_map_source, ": ", m.status().message()));
+        } else {
+          humanoid.emplace(*std::move(m));
+        }
+      }
       kin.emplace(*std::move(rig));
+    }
+    if (h.kind() != "body" && !face.has_value()) {
+      absl::StatusOr<VmcFaceMapper> m = VmcFaceMapper::Create(
+          std::vector<std::string>(h.feature_names().begin(), h.feature_names().end()),
+          VmcBlendNames::kVrm0);
+      if (m.ok()) face.emplace(*std::move(m));
+    }
+    if (face.has_value()) {
+      json += ",\"presets\":[";
+      for (size_t p = 0; p < VmcVrm0Mapping().size(); ++p)
+        absl::StrAppend(&json, p ? "," : "", JsonString(VmcVrm0Mapping()[p].name));
+      json += "]";
+    }
+    if (humanoid.has_value()) {
+      json += ",\"humanoid\":[";
+      for (int b = 0; b < humanoid->bones(); ++b)
+        absl::StrAppend(&json, b ? "," : "", JsonString(humanoid->bone_name(b)));
+      json += "],\"humanoid_parents\":[";
+      for (int b = 0; b < humanoid->bones(); ++b)
+        absl::StrAppend(&json, b ? "," : "", humanoid->bone_parent(b));
+      json += "],\"rest\":[";
+      for (int b = 0; b < humanoid->bones(); ++b) {
+        if (b) json += ",";
+        AppendGltfPosition(humanoid->bone_rest(b), &json);
+      }
+      json += "]";
     }
     if (kin.has_value()) {
       const BvhSkeleton& sk = kin->rig().skeleton;
@@ -461,6 +575,7 @@ void WebBridge::RunPage(Page* page) {
                  static_cast<long long>(h.model_version()), ModeName(mode));
     if (!page->Send(json)) page->closing = true;
     const int dim = h.dim();
+    humanoid_fps = h.fps();
     absl::Status st = client_->Subscribe(s->session_id(), nullptr, [&](const v1::FrameChunk& ch) {
       if (page->closing || page->switch_to.load() >= 0) return false;
       const int n = ch.time_codes_size();
@@ -487,7 +602,48 @@ void WebBridge::RunPage(Page* page) {
         }
         m += "]";
       }
-      m += "]}";
+      m += "]";
+      if (humanoid.has_value()) {
+        std::string root = ",\"root\":[", hips = ",\"hips\":[";
+        m += ",\"bones\":[";
+        for (int i = 0; i < n; ++i) {
+          const VmcBodyMapper::Pose pose =
+              humanoid->Step(ch.values().data() + static_cast<size_t>(i) * dim);
+          m += i ? ",[" : "[";
+          for (size_t b = 0; b < pose.bones.size(); ++b) {
+            if (b) m.push_back(',');
+            AppendGltfQuaternion(pose.bones[b].rotation, &m);
+          }
+          m += "]";
+          root += i ? ",[" : "[";
+          AppendGltfPosition(pose.root_position, &root);
+          root.push_back(',');
+          AppendGltfQuaternion(pose.root_rotation, &root);
+          root += "]";
+          hips += i ? ",[" : "[";
+          AppendGltfPosition(pose.bones[0].position, &hips);
+          hips += "]";
+        }
+        absl::StrAppend(&m, "]", root, "]", hips, "]");
+      } else if (face.has_value()) {
+        m += ",\"presets\":[";
+        std::string head = ",\"head\":[";
+        for (int i = 0; i < n; ++i) {
+          const float* x = ch.values().data() + static_cast<size_t>(i) * dim;
+          face->Vrm0Presets(x, &presets);
+          m += i ? ",[" : "[";
+          for (size_t p = 0; p < presets.size(); ++p) {
+            if (p) m.push_back(',');
+            AppendNumber(presets[p], &m);
+          }
+          m += "]";
+          head += i ? ",[" : "[";
+          AppendGltfQuaternion(face->HeadRotation(x), &head);
+          head += "]";
+        }
+        absl::StrAppend(&m, "]", head, "]");
+      }
+      m += "}";
       if (!page->Send(m)) {
         page->closing = true;
         return false;

@@ -13,11 +13,26 @@
 //   {"type":"header", "session", "model", "version", "kind", "fps",
 //    "codebook", "mode", "seed" (a decimal string: the session's seed, the
 //    server's pick when the page gave none), "names": [feature names],
-//    body only: "joints": [names], "parents": [index or -1]}
+//    "avatars": [file names under /avatars/], "avatar": the one to load
+//    first ("" : the built-in character),
+//    body only: "joints": [names], "parents": [index or -1],
+//      "humanoid": [VRM humanoid bone names, Unity's spelling: Hips, Spine,
+//      ...], "humanoid_parents": [index or -1], "rest": [x, y, z per bone:
+//      its T-pose offset from its parent, metres; Hips: its height];
+//    face only: "presets": [VRM 0.x preset names, VmcVrm0Mapping() order]}
 //   {"type":"frames", "seq": first sequence, "tokens": [per frame],
 //    face: "values": [[dim values] per frame],
-//    body: "positions": [[x, y, z per joint] per frame]}   (heading frame,
-//          root at (0, height, 0), Y up, rig units)
+//          "presets": [[a value per preset] per frame],
+//          "head": [[qx, qy, qz, qw] per frame]  (HeadYaw/Pitch/Roll),
+//    body: "positions": [[x, y, z per joint] per frame]   (heading frame,
+//          root at (0, height, 0), Y up, rig units),
+//          "bones": [[qx, qy, qz, qw per humanoid bone] per frame]  (local
+//          rotations of a normalized humanoid: identity is the T-pose),
+//          "root": [[px, py, pz, qx, qy, qz, qw] per frame]  (the
+//          trajectory, metres), "hips": [[x, y, z] per frame]}
+//   Rotations and positions are glTF's (right-handed, Y up, the character
+//   facing +Z): the VMC body bridge's retargeting (client/vmc_body.h,
+//   --vmc_map) and face mapping (client/vmc.h), with Unity's X mirrored.
 //   {"type":"pushed", "queued": frames}       (answer to "push")
 //   {"type":"playing", "frames": frames}      (answer to "play")
 //   {"type":"driving", "pending": samples}    (answer to "channels")
@@ -37,11 +52,13 @@
 
 #include <atomic>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
 #include "client/client.h"
+#include "client/vmc_body.h"
 
 struct mg_context;
 struct mg_connection;
@@ -62,6 +79,12 @@ struct WebBridgeOptions {
   // ("https://studio.example:8443"; "*" for any). A cross-site page, or a
   // sandboxed one (Origin "null"), is refused before the handshake.
   std::vector<std::string> allowed_origins;
+  // The body retargeting (client/vmc_body.h's mapping file, its text and
+  // where it came from); empty: bodies stream joint positions only.
+  std::string vmc_map_text, vmc_map_source;
+  // VRM avatars the page may load (GET /avatars/<file name>); the first is
+  // loaded at start. Files, not folders; their names must differ.
+  std::vector<std::string> avatars;
   // A page's command is a few bytes; a longer message closes its socket.
   size_t max_message_bytes = 4096;
   // An HTTP request (not a WebSocket) must arrive within this, so that idle
@@ -101,6 +124,7 @@ class WebBridge {
 
   static int OnConnect(const struct mg_connection* conn, void* self);
   static int OnRequest(struct mg_connection* conn, void* self);
+  static int OnAvatar(struct mg_connection* conn, void* self);
   static void OnReady(struct mg_connection* conn, void* self);
   static int OnData(struct mg_connection* conn, int bits, char* data, size_t len, void* self);
   static void OnClose(const struct mg_connection* conn, void* self);
@@ -109,6 +133,8 @@ class WebBridge {
 
   MotionClient* client_;
   WebBridgeOptions options_;
+  std::optional<VmcBodyMapping> vmc_map_;
+  std::vector<std::pair<std::string, std::string>> avatars_;  // file name, path
   mg_context* ctx_ = nullptr;
   int port_ = 0;
   std::atomic<int> pages_{0};

@@ -5,6 +5,7 @@
 #include <atomic>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <functional>
 #include <map>
 #include <optional>
@@ -14,6 +15,7 @@
 #include <vector>
 
 #include "absl/flags/flag.h"
+#include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
 #include "client/cli/cli.h"
 #include "client/client.h"
@@ -339,6 +341,31 @@ absl::Status Web(MotionClient& client, double seconds) {
   o.port = absl::GetFlag(FLAGS_port);
   o.document_root = absl::GetFlag(FLAGS_web_root);
   o.allowed_origins = absl::GetFlag(FLAGS_allow_origin);
+  // Bodies drive the page's character through the VMC bridge's retargeting.
+  if (const std::string map = absl::GetFlag(FLAGS_vmc_map); !map.empty()) {
+    absl::StatusOr<std::string> text = ReadFile(map);
+    if (!text.ok()) return text.status();
+    o.vmc_map_text = *std::move(text);
+    o.vmc_map_source = map;
+  }
+  if (const std::string a = absl::GetFlag(FLAGS_avatar); !a.empty()) o.avatars.push_back(a);
+  if (const std::string dir = absl::GetFlag(FLAGS_avatar_dir); !dir.empty()) {
+    std::error_code ec;
+    std::vector<std::string> found;
+    for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+      const std::string ext = absl::AsciiStrToLower(e.path().extension().string());
+      if (e.is_regular_file() && (ext == ".vrm" || ext == ".glb")) found.push_back(e.path());
+    }
+    if (ec) {
+      return absl::NotFoundError(
+          absl::StrCat("--avatar_dir '", dir, "' cannot be read: ", ec.message()));
+    }
+    if (found.empty()) {
+      return absl::NotFoundError(absl::StrCat("--avatar_dir '", dir, "' has no .vrm file"));
+    }
+    std::sort(found.begin(), found.end());
+    o.avatars.insert(o.avatars.end(), found.begin(), found.end());
+  }
   absl::StatusOr<std::unique_ptr<WebBridge>> bridge = WebBridge::Start(&client, o);
   if (!bridge.ok()) return bridge.status();
   std::fprintf(stderr, "web: http://%s:%d/?model=%s (server %s)%s\n", o.host.c_str(),

@@ -58,6 +58,8 @@ ABSL_DECLARE_FLAG(std::string, blend_names);
 ABSL_DECLARE_FLAG(bool, no_bundle);
 ABSL_DECLARE_FLAG(bool, no_resume);
 ABSL_DECLARE_FLAG(std::string, vmc_map);
+ABSL_DECLARE_FLAG(std::string, avatar);
+ABSL_DECLARE_FLAG(std::string, avatar_dir);
 ABSL_DECLARE_FLAG(std::string, listen);
 ABSL_DECLARE_FLAG(double, hold_seconds);
 ABSL_DECLARE_FLAG(std::string, follow_channels);

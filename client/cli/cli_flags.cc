@@ -102,6 +102,11 @@ ABSL_FLAG(std::vector<std::string>, allow_origin, {},
 ABSL_FLAG(std::string, web_host, "127.0.0.1", "web: the address to listen on (0.0.0.0: all)");
 ABSL_FLAG(std::string, web_root, UNDRIVEN_WEB_ROOT,
           "web: the built page (client/web/build.sh writes it to build/web)");
+ABSL_FLAG(std::string, avatar, "",
+          "web: a VRM avatar (0.x or 1.0) the page loads at start instead of the built-in "
+          "character");
+ABSL_FLAG(std::string, avatar_dir, "",
+          "web: a folder of VRM avatars (*.vrm) the page offers in its avatar menu");
 ABSL_FLAG(int, count, 100, "crowd: characters in the crowd");
 ABSL_FLAG(int, first_character, 0,
           "crowd: stream characters from this index on (the others go on moving unseen)");

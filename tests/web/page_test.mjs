@@ -35,7 +35,7 @@ try {
     fail(`no frames within 20 s: ${JSON.stringify(await probe().catch(() => null))} ${logs.join(' | ')}`);
   }
   const first = await probe();
-  if (first.lit < 2000) fail(`the view is blank: ${JSON.stringify(first)}`);
+  if (first.lit < 2000) fail(`the character is not drawn: ${JSON.stringify(first)}`);
   const header = await page.evaluate(() => window.undriven.header);
 
   // A pushed token plays: the newest frames carry it.
@@ -88,11 +88,20 @@ try {
     .catch(() => fail('no frames after the mode switch'));
 
   const last = await probe();
-  if (last.lit < 2000) fail(`the view went blank: ${JSON.stringify(last)}`);
+  if (last.lit < 2000) fail(`the character went missing: ${JSON.stringify(last)}`);
+  // The built-in character, bound to what this model drives: a body's 21
+  // humanoid bones, or a face's head and its 52 ARKit shapes.
+  const st = await page.evaluate(() => JSON.parse(document.body.dataset.state));
+  const want = header.kind === 'body' ? [21, 0] : [1, 52];
+  if (st.character !== 'builtin' || st.bones_bound !== want[0] || st.expressions_bound !== want[1] ||
+      st.error || !(st.frames_applied > 30)) {
+    fail(`the built-in character's state: ${JSON.stringify(st)}`);
+  }
   await page.screenshot({ path: shot });
+  const view = await page.locator('#view').boundingBox();
   console.log(JSON.stringify({ kind: last.kind, renderer: last.renderer, frames: last.frames,
                                distinct_tokens: last.tokens, lit_pixels: last.lit, first_session: header.session,
-                               followed_pending: followed, errors }));
+                               followed_pending: followed, errors, state: st, view }));
 } finally {
   await browser.close();
 }

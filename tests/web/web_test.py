@@ -122,13 +122,16 @@ class WebBridgeTest(unittest.TestCase):
         self.assertEqual(seen["kind"], kind)
         self.assertGreater(seen["distinct_tokens"], 1)
         # The screenshot, decoded here: the page is not blank and the view
-        # (top-left 640 x 480 under the header) has more than its background.
+        # (the canvas under the header) shows more than its background.
         w, h, rows = read_png(shot)
         self.assertEqual((w, h), (1200, 680))
         colours = {px for row in rows[::4] for px in row[::4]}
         self.assertGreater(len(colours), 40, "screenshot has almost no colours")
-        view = [px for row in rows[60:540:2] for px in row[14:654:2]]
-        lit = sum(1 for (r, g, b) in view if abs(r - 13) + abs(g - 15) + abs(b - 18) > 30)
+        v = seen["view"]
+        x0, y0 = int(v["x"]) + 2, int(v["y"]) + 2
+        view = [px for row in rows[y0:min(h, y0 + int(v["height"]) - 4):2]
+                for px in row[x0:x0 + int(v["width"]) - 4:2]]
+        lit = sum(1 for (r, g, b) in view if abs(r - 27) + abs(g - 32) + abs(b - 41) > 30)
         self.assertGreater(lit / len(view), 0.005, f"view nearly empty ({lit} of {len(view)})")
         # The browser is gone: the bridge closed its sessions (first + after the mode switch).
         deadline = time.time() + 10
@@ -293,8 +296,13 @@ class WebBridgeTest(unittest.TestCase):
             self.assertEqual(m["type"], "error", m)
             self.assertIn(word, m["message"])
         # A bridge that cannot serve says why: no page built, the port taken.
+        empty = tempfile.mkdtemp()
         for flags, word in [(["--web_root=/nonexistent"], "has no index.html"),
-                            ([f"--port={self.port}"], "cannot listen on")]:
+                            ([f"--port={self.port}"], "cannot listen on"),
+                            (["--avatar=/nonexistent/a.vrm"], "is not a readable file"),
+                            (["--avatar_dir=/nonexistent"], "cannot be read"),
+                            ([f"--avatar_dir={empty}"], "has no .vrm file"),
+                            (["--vmc_map=/nonexistent/map.txt"], "/nonexistent/map.txt")]:
             p = subprocess.run([UNDRIVEN, "web", f"--web_root={WEB_ROOT}", "--seconds=1"] + flags,
                                capture_output=True, text=True, timeout=30)
             self.assertNotEqual(p.returncode, 0)
@@ -309,6 +317,57 @@ class WebBridgeTest(unittest.TestCase):
         self.web.send_signal(signal.SIGTERM)
         self.assertEqual(self.web.wait(timeout=20), 0, self.read_log())
         self.assertIn("web: stopping", self.read_log())
+
+
+    def test_4_character(self):
+        """The character: built-in and VRM avatars, driven by a body and a face."""
+        vrms = tempfile.mkdtemp()
+        subprocess.run(["node", os.path.join(HERE, "make_vrm.mjs"), vrms], check=True, timeout=60)
+        log = tempfile.NamedTemporaryFile("w+")
+        web = subprocess.Popen(
+            [UNDRIVEN, "web", f"--server=127.0.0.1:{self.server.port}", "--port=0",
+             f"--web_root={WEB_ROOT}", f"--avatar={vrms}/toeless.vrm", f"--avatar_dir={vrms}/more"],
+            stdout=log, stderr=subprocess.STDOUT)
+        try:
+            port = None
+            for _ in range(100):
+                log.seek(0)
+                m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", log.read())
+                if m:
+                    port = int(m.group(1))
+                    break
+                time.sleep(0.1)
+            self.assertIsNotNone(port)
+            # Only the listed avatars are served, by their file names.
+            self.assertIn(b"200 OK", self.http_get("/avatars/sync.vrm", port=port).split(b"\r\n")[0])
+            for path in ("/avatars/broken.vrm", "/avatars/../toeless.vrm", "/avatars/more/old.vrm"):
+                self.assertNotIn(b"200 OK", self.http_get(path, port=port).split(b"\r\n")[0], path)
+            mapping = os.path.join(HERE, "..", "..", "client", "vmc", "bandai_humanoid.txt")
+            p = subprocess.run(["node", os.path.join(HERE, "character_test.mjs"), f"http://127.0.0.1:{port}",
+                                vrms, mapping, OUT], capture_output=True, text=True, timeout=180)
+            log.seek(0)
+            self.assertEqual(p.returncode, 0, p.stderr + p.stdout + "\nbridge log:\n" + log.read())
+            seen = json.loads(p.stdout.strip().splitlines()[-1])
+            print(f"character: {seen}")
+        finally:
+            web.send_signal(signal.SIGTERM)
+            web.wait(timeout=20)
+        # A second apart, the character's pixels differ: it moves.
+        v = seen["view"]
+        x0, y0, x1, y1 = int(v["x"]) + 2, int(v["y"]) + 2, int(v["x"] + v["width"]) - 2, int(v["y"] + v["height"]) - 2
+        _, _, a = read_png(os.path.join(OUT, "character_a.png"))
+        _, _, b = read_png(os.path.join(OUT, "character_b.png"))
+        moved = sum(1 for y in range(y0, y1, 2) for x in range(x0, x1, 2)
+                    if sum(abs(p - q) for p, q in zip(a[y][x], b[y][x])) > 40)
+        self.assertGreater(moved, 150, "the character did not move in a second")
+        # JawOpen 0.9 opens the mouth: the dark inside shows between the lips.
+        def inside(name):
+            _, _, rows = read_png(os.path.join(OUT, name))
+            return sum(1 for row in rows for (r, g, b) in row if r < 150 and g < 70 and r > g + 25)
+        shut, opened = inside("mouth_shut.png"), inside("mouth_open.png")
+        print(f"mouth: {shut} dark pixels shut, {opened} open; {moved} moved pixels in a second")
+        self.assertGreater(opened, 150)
+        self.assertGreater(opened, 3 * shut)
 
 
 if __name__ == "__main__":
