@@ -114,11 +114,12 @@ export class BuiltinCharacter extends Character {
   }
   bone(unity) { return this.parts.bones.get(unity) || null; }
   scale() { return 1; }  // the built-in is built on the performer's proportions
-  expressionsBound(h) { return ARKIT.filter((n) => h.names.includes(n)).length; }
+  expressionsBound(h) { return ARKIT.filter((n) => h.names.includes(n) && n in this.parts.morphs.dictionary).length; }
   setExpressions(h, v) {
-    const inf = this.parts.face.morphTargetInfluences;
-    for (const n of ARKIT) inf[this.parts.morphs[n]] = Math.max(0, Math.min(1, v[n]));
+    const m = this.parts.morphs;
+    for (const n of ARKIT) m.weights[m.dictionary[n]] = Math.max(0, Math.min(1, v[n]));
   }
+  update() { this.parts.morphs.apply(); }
   setGaze(g) {
     this.parts.eyes.forEach((e, k) => e.rotation.set(g[k][1], g[k][0], 0, 'YXZ'));
   }

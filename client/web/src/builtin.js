@@ -295,35 +295,80 @@ function headGeometry() {
   geom.setIndex(index);
   geom.computeVertexNormals();
   // One morph target per ARKit shape: the difference its full weight makes,
-  // positions and normals.
+  // to positions and normals, kept sparse (the vertices it moves). They are
+  // blended here on the CPU (FaceMorphs.apply), not in the vertex shader:
+  // 52 targets on every vertex is what a software renderer (SwiftShader, a
+  // headless box) cannot draw at the stream's rate.
   const normal0 = geom.getAttribute('normal').array;
   const scratch = new THREE.BufferGeometry();
   scratch.setIndex(index);
-  geom.morphAttributes.position = [];
-  geom.morphAttributes.normal = [];
+  const targets = [];
   for (const name of ARKIT) {
     const p = evaluate(parts, { [name]: 1 });
     scratch.setAttribute('position', new THREE.BufferAttribute(p, 3));
     scratch.computeVertexNormals();
     const nrm = scratch.getAttribute('normal').array;
-    const dp = new Float32Array(p.length), dn = new Float32Array(p.length);
-    for (let i = 0; i < p.length; ++i) { dp[i] = p[i] - neutral[i]; dn[i] = nrm[i] - normal0[i]; }
-    geom.morphAttributes.position.push(new THREE.BufferAttribute(dp, 3));
-    geom.morphAttributes.normal.push(new THREE.BufferAttribute(dn, 3));
+    const at = [], dp = [], dn = [];
+    for (let v = 0; v < p.length / 3; ++v) {
+      let moved = false;
+      for (let k = 0; k < 3; ++k) {
+        if (Math.abs(p[3 * v + k] - neutral[3 * v + k]) > 1e-7 || Math.abs(nrm[3 * v + k] - normal0[3 * v + k]) > 1e-5) moved = true;
+      }
+      if (!moved) continue;
+      at.push(v);
+      for (let k = 0; k < 3; ++k) { dp.push(p[3 * v + k] - neutral[3 * v + k]); dn.push(nrm[3 * v + k] - normal0[3 * v + k]); }
+    }
+    targets.push({ name, at: Int32Array.from(at), dp: Float32Array.from(dp), dn: Float32Array.from(dn) });
   }
-  geom.morphTargetsRelative = true;
-  return geom;
+  return { geom, targets, neutral: neutral.slice(), normal0: Float32Array.from(normal0) };
+}
+
+// The head's morph targets, by ARKit name, and their blend.
+export class FaceMorphs {
+  constructor({ geom, targets, neutral, normal0 }) {
+    this.geom = geom;
+    this.targets = targets;
+    this.neutral = neutral;
+    this.normal0 = normal0;
+    this.dictionary = Object.fromEntries(targets.map((t, i) => [t.name, i]));
+    this.weights = new Float32Array(targets.length);
+    this.applied = new Float32Array(targets.length).fill(-1);
+  }
+  // Positions and normals = neutral + sum of weight x delta; only when a
+  // weight changed.
+  apply() {
+    let changed = false;
+    for (let i = 0; i < this.weights.length; ++i) if (this.weights[i] !== this.applied[i]) changed = true;
+    if (!changed) return;
+    const pos = this.geom.getAttribute('position'), nrm = this.geom.getAttribute('normal');
+    pos.array.set(this.neutral);
+    nrm.array.set(this.normal0);
+    this.targets.forEach((t, i) => {
+      const w = this.weights[i];
+      this.applied[i] = w;
+      if (w === 0) return;
+      for (let j = 0; j < t.at.length; ++j) {
+        const v = 3 * t.at[j];
+        for (let k = 0; k < 3; ++k) {
+          pos.array[v + k] += w * t.dp[3 * j + k];
+          nrm.array[v + k] += w * t.dn[3 * j + k];
+        }
+      }
+    });
+    pos.needsUpdate = true;
+    nrm.needsUpdate = true;
+  }
 }
 
 function eye(side) {
   const g = new THREE.Group();
   g.position.set(side * EYE_X, EYE_Y, EYE_Z);
   const white = new THREE.Mesh(new THREE.SphereGeometry(EYE_R, 24, 16),
-                               new THREE.MeshStandardMaterial({ color: 0xf4f1ec, roughness: 0.35 }));
+                               new THREE.MeshPhongMaterial({ color: 0xf4f1ec, shininess: 60 }));
   const iris = new THREE.Mesh(new THREE.SphereGeometry(EYE_R * 1.006, 24, 6, 0, 2 * Math.PI, 0, 0.5),
-                              new THREE.MeshStandardMaterial({ color: 0x4a6a8a, roughness: 0.3 }));
+                              new THREE.MeshPhongMaterial({ color: 0x4a6a8a, shininess: 80 }));
   const pupil = new THREE.Mesh(new THREE.SphereGeometry(EYE_R * 1.012, 16, 4, 0, 2 * Math.PI, 0, 0.22),
-                               new THREE.MeshStandardMaterial({ color: 0x0a0a0c, roughness: 0.2 }));
+                               new THREE.MeshPhongMaterial({ color: 0x0a0a0c, shininess: 80 }));
   iris.rotation.x = pupil.rotation.x = Math.PI / 2;  // the caps face +Z
   g.add(white, iris, pupil);
   return g;
@@ -333,7 +378,7 @@ function eye(side) {
 const SHIRT = 0x4a6fa5, PANTS = 0x2f3542, SHOES = 0x1e1e22, SKIN_HEX = 0xeebd9f;
 
 function material(color) {
-  return new THREE.MeshStandardMaterial({ color, roughness: 0.7, metalness: 0.0 });
+  return new THREE.MeshLambertMaterial({ color });
 }
 
 // A capsule from the origin to `to` (a Vector3), radius r.
@@ -370,7 +415,7 @@ const SEGMENT = {
 };
 
 // The character: {root, bones: Map(name -> Object3D), head, face (the head
-// mesh), eyes: [left, right], morphs (name -> index), hipsRest}.
+// mesh), eyes: [left, right], morphs (FaceMorphs: the 52 targets by name), hipsRest}.
 export function buildCharacter(skeleton = DEFAULT_SKELETON) {
   const root = new THREE.Group();
   const bones = new Map();
@@ -410,15 +455,12 @@ export function buildCharacter(skeleton = DEFAULT_SKELETON) {
   }
   // The head: skull, face and eyes on the Head bone.
   const head = get('Head');
-  const face = new THREE.Mesh(headGeometry(), new THREE.MeshStandardMaterial({
-    vertexColors: true, roughness: 0.62, metalness: 0.0,
-  }));
+  const morphs = new FaceMorphs(headGeometry());
+  morphs.geom.getAttribute('position').setUsage(THREE.DynamicDrawUsage);
+  morphs.geom.getAttribute('normal').setUsage(THREE.DynamicDrawUsage);
+  const face = new THREE.Mesh(morphs.geom, new THREE.MeshLambertMaterial({ vertexColors: true }));
   face.castShadow = true;
   face.name = 'builtin-face';
-  const morphs = {};
-  ARKIT.forEach((n, i) => { morphs[n] = i; });
-  face.morphTargetDictionary = morphs;
-  face.morphTargetInfluences = new Array(ARKIT.length).fill(0);
   head.add(face);
   const eyes = [eye(1), eye(-1)];
   head.add(...eyes);

@@ -91,10 +91,17 @@ window.undriven = state;
 // ---- the scene ----
 const scene3 = { ok: false };
 try {
-  const renderer = new THREE.WebGLRenderer({ canvas: view, antialias: true, preserveDrawingBuffer: true });
+  // A software renderer (SwiftShader: a browser without a GPU, a headless
+  // box) gets no multisampling, which it cannot afford at the stream's rate.
+  const probe = document.createElement('canvas').getContext('webgl2');
+  const info = probe && probe.getExtension('WEBGL_debug_renderer_info');
+  const name = info ? String(probe.getParameter(info.UNMASKED_RENDERER_WEBGL)) : '';
+  const software = /swiftshader|llvmpipe|software/i.test(name);
+  const renderer = new THREE.WebGLRenderer({ canvas: view, antialias: !software, preserveDrawingBuffer: true });
   renderer.setPixelRatio(1);
   renderer.setClearColor(BACKGROUND);
-  renderer.shadowMap.enabled = true;
+  // Shadow maps too (a soft round shadow under the character stands in).
+  renderer.shadowMap.enabled = !software;
   renderer.shadowMap.type = THREE.PCFShadowMap;
   renderer.outputColorSpace = THREE.SRGBColorSpace;
   const scene = new THREE.Scene();
@@ -111,17 +118,24 @@ try {
   fill.position.set(-2, 2, 1);
   scene.add(fill);
   const floor = new THREE.Mesh(new THREE.CircleGeometry(12, 64),
-                               new THREE.MeshStandardMaterial({ color: 0x2a303a, roughness: 0.95 }));
+                               new THREE.MeshLambertMaterial({ color: 0x2a303a }));
   floor.rotation.x = -Math.PI / 2;
   floor.receiveShadow = true;
   const grid = new THREE.GridHelper(24, 48, 0x3d4654, 0x323a46);
   grid.position.y = 0.001;
   scene.add(floor, grid);
+  const blob = new THREE.Mesh(new THREE.CircleGeometry(0.35, 32), new THREE.MeshBasicMaterial({
+    color: 0x000000, transparent: true, opacity: 0.28, depthWrite: false }));
+  blob.rotation.x = -Math.PI / 2;
+  blob.position.y = 0.002;
+  blob.visible = software;
+  scene.add(blob);
   const controls = new OrbitControls(camera, view);
   controls.enableDamping = true;
   controls.target.set(0, 1, 0);
   camera.position.set(0.6, 1.3, 3.6);
-  Object.assign(scene3, { ok: true, renderer, scene, camera, sun, controls, floor });
+  controls.addEventListener('change', () => { scene3.dirty = true; });
+  Object.assign(scene3, { ok: true, renderer, scene, camera, sun, controls, floor, blob, software, gpu: name, dirty: true });
 } catch (e) {
   say(`WebGL is unavailable (${e.message}): the character needs it; the debugging view below shows the streams`);
   $('debug').open = true;
@@ -129,15 +143,17 @@ try {
 
 // ---- the character ----
 const page = {
-  character: null, error: '', missing: [], framesApplied: 0,
+  character: null, error: '', missing: [], framesApplied: 0, drawn: 0,
   camera: params.get('camera') || '', skeleton: null,
 };
 window.undrivenPage = page;
+page.scene3 = scene3;  // the renderer, scene and camera (the console's, a benchmark's)
 
 function setCharacter(c) {
   if (!scene3.ok) return;
   if (page.character) scene3.scene.remove(page.character.object);
   page.character = c;
+  scene3.dirty = true;
   c.object.traverse((o) => { if (o.isMesh) o.castShadow = true; });
   scene3.scene.add(c.object);
   if (!sessions.some((s) => s.model === 'body' || (s.header && s.header.kind === 'body'))) stand((n) => c.bone(n));
@@ -340,7 +356,8 @@ function drawTimeline() {
 const tmp = new THREE.Vector3(), focus = new THREE.Vector3(0, 1, 0), last = { t: 0 };
 function apply() {
   const c = page.character;
-  if (!c) return;
+  if (!c) return false;
+  let changed = false;
   for (const s of sessions) {
     const m = s.chunk;
     if (!m || !s.header || s.frames === s.applied) continue;
@@ -351,18 +368,25 @@ function apply() {
     // (the newest of them is what it shows).
     page.framesApplied += s.applied < 0 ? n : s.frames - s.applied;
     s.applied = s.frames;
+    changed = true;
   }
+  return changed;
 }
 
 function frameCamera(dt) {
   const c = page.character;
   if (!scene3.ok || !c) return;
-  const hasBody = !!byKind('body');
-  const mode = page.camera || (hasBody ? 'full' : 'portrait');
+  const hasBody = !!byKind('body'), hasFace = !!byKind('face');
+  // Auto: a body alone whole, a face alone close, both from the hips up.
+  const mode = page.camera || (hasBody ? (hasFace ? 'medium' : 'full') : 'portrait');
   let want, dist, height;
   if (mode === 'portrait') {
     want = c.headPosition(tmp).clone();
     dist = 0.95; height = 0.03;
+  } else if (mode === 'medium') {
+    const hips = c.bone('Hips'), head = c.headPosition(new THREE.Vector3());
+    want = hips ? hips.getWorldPosition(tmp).clone().lerp(head, 0.62) : head;
+    dist = 2.0; height = 0.12;
   } else {
     const hips = c.bone('Hips');
     want = hips ? hips.getWorldPosition(tmp).clone() : c.object.position.clone();
@@ -379,11 +403,16 @@ function frameCamera(dt) {
     const face = new THREE.Vector3(0, 0, 1).applyQuaternion(c.object.quaternion);
     scene3.camera.position.copy(want).addScaledVector(face, dist).add(new THREE.Vector3(dist * 0.18, height, 0));
     scene3.controls.target.copy(focus);
+    scene3.dirty = true;
     return;
   }
   focus.lerp(want, k);
-  scene3.controls.target.add(focus.clone().sub(before));
-  scene3.camera.position.add(focus.clone().sub(before));
+  const moved = focus.clone().sub(before);
+  if (moved.lengthSq() > 1e-10) scene3.dirty = true;
+  scene3.controls.target.add(moved);
+  scene3.camera.position.add(moved);
+  const hips = c.bone('Hips');
+  if (hips) { hips.getWorldPosition(scene3.blob.position); scene3.blob.position.y = 0.002; }
   scene3.sun.position.set(focus.x + 1.5, 4, focus.z + 3);
   scene3.sun.target.position.copy(focus);
 }
@@ -391,12 +420,17 @@ function frameCamera(dt) {
 function frame(ms) {
   const dt = Math.min(0.1, Math.max(0, (ms - last.t) / 1000));
   last.t = ms;
-  apply();
+  if (apply()) scene3.dirty = true;
   if (page.character) page.character.update(dt);
   if (scene3.ok) {
     frameCamera(dt);
     scene3.controls.update();
-    scene3.renderer.render(scene3.scene, scene3.camera);
+    // Drawn when something changed: a frame arrived, the camera moved.
+    if (scene3.dirty || (page.character && page.character.kind === 'vrm')) {
+      scene3.renderer.render(scene3.scene, scene3.camera);
+      scene3.dirty = false;
+      ++page.drawn;
+    }
   }
   if ($('debug').open) { drawBars(); drawTimeline(); }
   const c = page.character;
@@ -405,7 +439,7 @@ function frame(ms) {
   document.body.dataset.state = JSON.stringify({
     character: c ? c.kind : 'none', name: c ? c.name : '', bones_bound: bound.bones,
     expressions_bound: bound.expressions, frames_applied: page.framesApplied, error: page.error,
-    missing: page.missing, webgl: scene3.ok,
+    missing: page.missing, webgl: scene3.ok, software_renderer: !!scene3.software,
   });
   requestAnimationFrame(frame);
 }
