@@ -155,6 +155,71 @@ TEST_F(ShippedBody, FramesCarryRootBonesOkAndTimeAndTheRootWalks) {
   EXPECT_NEAR(a[3].f, 1.0, 1e-3);  // 30 steps of 1/30 s at 1 m/s
 }
 
+// What `undriven web` hands an avatar: the T-pose offsets (bone_rest) and
+// each frame's local rotations rebuild the rig's own pose — every joint
+// where the rig's forward kinematics puts it, in Unity's frame, metres —
+// and Step() is what Frame() sends.
+TEST_F(ShippedBody, RestOffsetsAndRotationsRebuildTheRigsPose) {
+  absl::StatusOr<VmcBodyMapper> mapper =
+      VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
+  ASSERT_TRUE(mapper.ok()) << mapper.status();
+  absl::StatusOr<VmcBodyMapper> twin =
+      VmcBodyMapper::Create(model_->kinematics()->rig(), mapping_, 30);
+  ASSERT_TRUE(twin.ok());
+  const BodyKinematics& kin = *model_->kinematics();
+  const BvhSkeleton& sk = kin.rig().skeleton;
+  std::map<std::string, std::string> joint_of(mapping_.bones.begin(), mapping_.bones.end());
+  EXPECT_NEAR(mapper->bone_rest(0)[1], reference_[0] * 0.01, 1e-5);  // Hips: its height
+  // Frames of the shipped body: the model's own decoded tokens.
+  const std::vector<int> tokens = {0, 17, 101, 200};
+  Eigen::MatrixXf frames = model_->vqvae().DecodeTokens(tokens);
+  model_->norm().Denormalize(&frames);
+  for (int t = 0; t < frames.cols(); ++t) {
+    const int token = tokens[t];
+    const Eigen::VectorXf frame = frames.col(t);
+    ASSERT_EQ(static_cast<int>(frame.size()), kin.rig().dim());
+    std::vector<Eigen::Matrix3d> g;
+    std::vector<Eigen::Vector3d> p;
+    kin.Pose(frame.data(), &g, &p);
+    const VmcBodyMapper::Pose pose = mapper->Step(frame.data());
+    ASSERT_EQ(static_cast<int>(pose.bones.size()), mapper->bones());
+    // Forward kinematics over the humanoid: world rotation and position per bone.
+    std::vector<Eigen::Quaterniond> w(pose.bones.size());
+    std::vector<Eigen::Vector3d> at(pose.bones.size());
+    for (int b = 0; b < mapper->bones(); ++b) {
+      const auto& q = pose.bones[b].rotation;
+      const Eigen::Quaterniond local(q[3], q[0], q[1], q[2]);
+      const auto& r = mapper->bone_rest(b);
+      const Eigen::Vector3d rest(r[0], r[1], r[2]);
+      const int up = mapper->bone_parent(b);
+      ASSERT_LT(up, b) << "parents come first";
+      w[b] = up < 0 ? local : w[up] * local;
+      at[b] = up < 0 ? Eigen::Vector3d(0, pose.bones[b].position[1], 0) : at[up] + w[up] * rest;
+    }
+    // Against the rig: every distance between joints (a rigid motion of
+    // the frame keeps them) and every height above the floor.
+    for (int a = 0; a < mapper->bones(); ++a) {
+      for (int b = a + 1; b < mapper->bones(); ++b) {
+        const int ja = sk.FindJoint(joint_of[mapper->bone_name(a)]);
+        const int jb = sk.FindJoint(joint_of[mapper->bone_name(b)]);
+        EXPECT_NEAR((at[a] - at[b]).norm(), 0.01 * (p[ja] - p[jb]).norm(), 1e-4)
+            << "token " << token << ": " << mapper->bone_name(a) << " - " << mapper->bone_name(b);
+      }
+      EXPECT_NEAR(at[a].y(), 0.01 * p[sk.FindJoint(joint_of[mapper->bone_name(a)])].y(), 1e-4)
+          << "token " << token << ": " << mapper->bone_name(a) << "'s height above the floor";
+    }
+    // Step() is what Frame() sends.
+    const std::vector<OscMessage> msgs = twin->Frame(frame.data(), 0);
+    for (int b = 0; b < mapper->bones(); ++b) {
+      absl::StatusOr<std::vector<OscReceived>> m = DecodeOscPacket(msgs[1 + b].Encode());
+      ASSERT_TRUE(m.ok());
+      const auto& args = (*m)[0].args;
+      EXPECT_EQ(args[0].s, pose.bones[b].name);
+      for (int k = 0; k < 4; ++k) EXPECT_EQ(args[4 + k].f, pose.bones[b].rotation[k]);
+    }
+  }
+}
+
 TEST(VmcBodyMapping, BadFilesNameTheLine) {
   struct Case {
     const char* text;
