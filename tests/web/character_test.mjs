@@ -162,7 +162,8 @@ try {
   }, null, { timeout: 10000 }).catch(async () => fail(`sync.vrm's JawOpen ${await exprValue('JawOpen')}`));
 
   // 5. Broken avatars: said, and nothing else changes.
-  for (const [file, words] of [['broken.vrm', /broken\.vrm: not a readable VRM/], ['headless.vrm', /required.*head/]]) {
+  for (const [file, words] of [['broken.vrm', /broken\.vrm: not a readable VRM/], ['headless.vrm', /required.*head/],
+                               ['shapeless.vrm', /shapeless\.vrm: the VRM has no humanoid/]]) {
     const before = (await pageState()).frames_applied;
     await page.setInputFiles('#vrm', { name: file, mimeType: 'model/gltf-binary', buffer: readFileSync(path.join(vrmDir, file)) });
     await waitState((s, w) => new RegExp(w).test(s.error), words.source, `${file}'s error`);

@@ -2,7 +2,7 @@
 // JSON carries the VRMC_vrm (VRM 1.0) or VRM (0.x) extension, made here so
 // that no one else's avatar ships with the tests.
 //   makeVrm({ version: '1.0' | '0.0', omit: ['LeftToes', ...],
-//             expressions: true, arkit: false }) -> Buffer
+//             expressions: true, arkit: false, humanoid: true }) -> Buffer
 // The avatar: a T-posed humanoid (the bones a VRM names, at a 1.6 m
 // figure's offsets), a box on every bone, and a face mesh on the head with
 // morph targets bound to the presets "aa" and "blink" (VRM 1.0 names; VRM
@@ -34,7 +34,7 @@ function box(half) {
   return { positions: p, indices: idx };
 }
 
-export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit = false } = {}) {
+export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit = false, humanoid = true } = {}) {
   const v0 = version.startsWith('0');
   const chunks = [];  // binary pieces, each 4-byte aligned
   let offset = 0;
@@ -129,6 +129,7 @@ export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit 
       humanoid: { humanBones: Object.fromEntries(bones.map((b) => [lower(b), { node: nodeOf[b] }])) },
       expressions: expr,
     } };
+    if (!humanoid) delete json.extensions.VRMC_vrm.humanoid;
   } else {
     const groups = [];
     if (faceMesh >= 0) {
@@ -168,4 +169,5 @@ if (process.argv[1] && path.resolve(process.argv[1]) === fileURLToPath(import.me
   writeFileSync(path.join(dir, 'more', 'sync.vrm'), makeVrm({ arkit: true }));
   writeFileSync(path.join(dir, 'broken.vrm'), Buffer.from('glTF but not really: a broken avatar'));
   writeFileSync(path.join(dir, 'headless.vrm'), makeVrm({ omit: ['Head'] }));
+  writeFileSync(path.join(dir, 'shapeless.vrm'), makeVrm({ humanoid: false }));
 }

@@ -214,6 +214,10 @@ export async function loadVrm(source, name) {
     throw new Error(`${name}: not a readable VRM (${(e && e.message) || e})`);
   }
   const vrm = gltf.userData.vrm;
+  const ext = (gltf.parser && gltf.parser.json.extensions) || {};
+  if (!vrm && (ext.VRMC_vrm || ext.VRM)) {
+    throw new Error(`${name}: the VRM has no humanoid (no bones to drive)`);
+  }
   if (!vrm) throw new Error(`${name}: a glTF without the VRMC_vrm (or VRM 0.x) extension`);
   if (!vrm.humanoid) throw new Error(`${name}: the VRM has no humanoid`);
   VRMUtils.removeUnnecessaryVertices(gltf.scene);

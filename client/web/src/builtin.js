@@ -468,14 +468,14 @@ export function buildCharacter(skeleton = DEFAULT_SKELETON) {
 }
 
 // A standing pose for a character no body stream drives: arms down.
-export function stand(bones) {
+export function stand(bones, convert = (q) => q) {
   const z = new THREE.Vector3(0, 0, 1), x = new THREE.Vector3(1, 0, 0);
   for (const [name, angle] of [['LeftUpperArm', -1.25], ['RightUpperArm', 1.25]]) {
     const b = bones(name);
-    if (b) b.quaternion.setFromAxisAngle(z, angle).multiply(new THREE.Quaternion().setFromAxisAngle(x, 0.08));
+    if (b) b.quaternion.copy(convert(new THREE.Quaternion().setFromAxisAngle(z, angle).multiply(new THREE.Quaternion().setFromAxisAngle(x, 0.08))));
   }
   for (const [name, angle] of [['LeftLowerArm', -0.12], ['RightLowerArm', 0.12]]) {
     const b = bones(name);
-    if (b) b.quaternion.setFromAxisAngle(new THREE.Vector3(0, 1, 0), angle);
+    if (b) b.quaternion.copy(convert(new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 1, 0), angle)));
   }
 }

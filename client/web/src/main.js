@@ -156,7 +156,8 @@ function setCharacter(c) {
   scene3.dirty = true;
   c.object.traverse((o) => { if (o.isMesh) o.castShadow = true; });
   scene3.scene.add(c.object);
-  if (!sessions.some((s) => s.model === 'body' || (s.header && s.header.kind === 'body'))) stand((n) => c.bone(n));
+  // Until a body streams (or when none is served) it stands, arms down.
+  if (!byKind('body')) stand((n) => c.bone(n), (q) => c.convert(q));
   for (const s of sessions) s.applied = -1;  // apply the newest frames again
   page.missing = c.describeMissing ? c.describeMissing(byKind('body') && byKind('body').header,
                                                        byKind('face') && byKind('face').header) : [];
@@ -225,14 +226,19 @@ $('stage').addEventListener('drop', (e) => {
 });
 
 // ---- controls: which session a push or a label goes to ----
+// The sessions that opened (a model the server does not serve has none).
 function target() {
-  return sessions.find((s) => s.model === $('target').value) || sessions[0];
+  return sessions.find((s) => s.header && s.model === $('target').value) ||
+         sessions.find((s) => s.header) || sessions[0];
 }
 function refreshTarget() {
   const sel = $('target');
-  if (sel.options.length !== sessions.length) {
+  const live = sessions.filter((s) => s.header);
+  if (sel.options.length !== live.length) {
+    const keep = sel.value;
     sel.innerHTML = '';
-    for (const s of sessions) sel.add(new Option(s.model, s.model));
+    for (const s of live) sel.add(new Option(s.model, s.model));
+    if (live.some((s) => s.model === keep)) sel.value = keep;
   }
   const s = target();
   if (!s.header) return;
