@@ -160,6 +160,21 @@ try {
     const e = window.undrivenPage.character.vrm.expressionManager;
     return Math.abs(e.getValue('JawOpen') - 0.7) < 0.02 && Math.abs(e.getValue('EyeBlinkLeft') - 0.35) < 0.02;
   }, null, { timeout: 10000 }).catch(async () => fail(`sync.vrm's JawOpen ${await exprValue('JawOpen')}`));
+  // Its eyes turn through its lookAt: both looking to the subject's left
+  // (+X) turn the eye bones that way.
+  if ((await pageState()).missing.some((m) => /lookAt/.test(m))) fail('sync.vrm has a lookAt the page missed');
+  await drive(['EyeLookOutLeft', 'EyeLookInLeft', 'EyeLookInRight', 'EyeLookOutRight', 'EyeLookUpLeft',
+               'EyeLookDownLeft', 'EyeLookUpRight', 'EyeLookDownRight'], [1, 0, 1, 0, 0, 0, 0, 0], 30);
+  await page.waitForFunction(() => {
+    const v = window.undrivenPage.character.vrm;
+    const eye = v.humanoid.getRawBoneNode('leftEye');
+    const dir = new eye.position.constructor(0, 0, 1).applyQuaternion(eye.quaternion);
+    return v.lookAt.yaw > 25 && dir.x > 0.08;  // 28.6 degrees asked, the eye turned 30/90 of it
+  }, null, { timeout: 10000 }).catch(async () => fail(`the eyes did not turn: yaw ${await page.evaluate(() => window.undrivenPage.character.vrm.lookAt.yaw)}`));
+  seen.look = await page.evaluate(() => {
+    const v = window.undrivenPage.character.vrm, eye = v.humanoid.getRawBoneNode('leftEye');
+    return [v.lookAt.yaw, new eye.position.constructor(0, 0, 1).applyQuaternion(eye.quaternion).x];
+  });
 
   // 5. Broken avatars: said, and nothing else changes.
   for (const [file, words] of [['broken.vrm', /broken\.vrm: not a readable VRM/], ['headless.vrm', /required.*head/],

@@ -2,12 +2,12 @@
 // JSON carries the VRMC_vrm (VRM 1.0) or VRM (0.x) extension, made here so
 // that no one else's avatar ships with the tests.
 //   makeVrm({ version: '1.0' | '0.0', omit: ['LeftToes', ...],
-//             expressions: true, arkit: false, humanoid: true }) -> Buffer
+//             expressions: true, arkit: false, humanoid: true, eyes: false }) -> Buffer
 // The avatar: a T-posed humanoid (the bones a VRM names, at a 1.6 m
 // figure's offsets), a box on every bone, and a face mesh on the head with
 // morph targets bound to the presets "aa" and "blink" (VRM 1.0 names; VRM
 // 0.x "a" and "blink") or, with arkit, to the ARKit names JawOpen and
-// EyeBlinkLeft ("perfect sync").
+// EyeBlinkLeft ("perfect sync"); with eyes, eye bones and a bone lookAt.
 
 // Unity's bone names, their parents and T-pose offsets (metres, VRM 1.0
 // axes: Y up, facing +Z, the avatar's left +X).
@@ -22,6 +22,7 @@ const BONES = [
   ['LeftFoot', 'LeftLowerLeg', [0, -0.4, 0]], ['LeftToes', 'LeftFoot', [0, -0.05, 0.1]],
   ['RightUpperLeg', 'Hips', [-0.08, -0.04, 0]], ['RightLowerLeg', 'RightUpperLeg', [0, -0.4, 0]],
   ['RightFoot', 'RightLowerLeg', [0, -0.4, 0]], ['RightToes', 'RightFoot', [0, -0.05, 0.1]],
+  ['LeftEye', 'Head', [0.03, 0.07, 0.07]], ['RightEye', 'Head', [-0.03, 0.07, 0.07]],
 ];
 const lower = (n) => n[0].toLowerCase() + n.slice(1);
 
@@ -34,7 +35,8 @@ function box(half) {
   return { positions: p, indices: idx };
 }
 
-export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit = false, humanoid = true } = {}) {
+export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit = false, humanoid = true,
+                          eyes = false } = {}) {
   const v0 = version.startsWith('0');
   const chunks = [];  // binary pieces, each 4-byte aligned
   let offset = 0;
@@ -72,6 +74,7 @@ export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit 
   const nodeOf = {};
   // VRM 0.x avatars face -Z: the same figure turned about Y.
   const turn = (p) => (v0 ? [-p[0], p[1], -p[2]] : p);
+  if (!eyes) omit = [...omit, 'LeftEye', 'RightEye'];
   for (const [name, parent, off] of BONES) {
     if (omit.includes(name)) continue;
     let up = parent;
@@ -130,6 +133,12 @@ export function makeVrm({ version = '1.0', omit = [], expressions = true, arkit 
       expressions: expr,
     } };
     if (!humanoid) delete json.extensions.VRMC_vrm.humanoid;
+    if (eyes) {  // the eyes turn through their bones, up to 30 degrees
+      const range = { inputMaxValue: 90, outputScale: 30 };
+      json.extensions.VRMC_vrm.lookAt = {
+        offsetFromHeadBone: [0, 0.07, 0.07], type: 'bone', rangeMapHorizontalInner: range,
+        rangeMapHorizontalOuter: range, rangeMapVerticalDown: range, rangeMapVerticalUp: range };
+    }
   } else {
     const groups = [];
     if (faceMesh >= 0) {
@@ -166,7 +175,7 @@ if (process.argv[1] && path.resolve(process.argv[1]) === fileURLToPath(import.me
   mkdirSync(path.join(dir, 'more'), { recursive: true });
   writeFileSync(path.join(dir, 'toeless.vrm'), makeVrm({ omit: ['LeftToes', 'RightToes'] }));
   writeFileSync(path.join(dir, 'more', 'old.vrm'), makeVrm({ version: '0.0' }));
-  writeFileSync(path.join(dir, 'more', 'sync.vrm'), makeVrm({ arkit: true }));
+  writeFileSync(path.join(dir, 'more', 'sync.vrm'), makeVrm({ arkit: true, eyes: true }));
   writeFileSync(path.join(dir, 'broken.vrm'), Buffer.from('glTF but not really: a broken avatar'));
   writeFileSync(path.join(dir, 'headless.vrm'), makeVrm({ omit: ['Head'] }));
   writeFileSync(path.join(dir, 'shapeless.vrm'), makeVrm({ humanoid: false }));
