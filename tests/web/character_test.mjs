@@ -180,7 +180,16 @@ try {
   for (const [file, words] of [['broken.vrm', /broken\.vrm: not a readable VRM/], ['headless.vrm', /required.*head/],
                                ['shapeless.vrm', /shapeless\.vrm: the VRM has no humanoid/]]) {
     const before = (await pageState()).frames_applied;
-    await page.setInputFiles('#vrm', { name: file, mimeType: 'model/gltf-binary', buffer: readFileSync(path.join(vrmDir, file)) });
+    const bytes = [...readFileSync(path.join(vrmDir, file))];
+    if (file === 'headless.vrm') {  // dropped on the view, as a user drags a file
+      await page.evaluate(([n, b]) => {
+        const dt = new DataTransfer();
+        dt.items.add(new File([new Uint8Array(b)], n, { type: 'model/gltf-binary' }));
+        document.getElementById('stage').dispatchEvent(new DragEvent('drop', { dataTransfer: dt, bubbles: true, cancelable: true }));
+      }, [file, bytes]);
+    } else {
+      await page.setInputFiles('#vrm', { name: file, mimeType: 'model/gltf-binary', buffer: Buffer.from(bytes) });
+    }
     await waitState((s, w) => new RegExp(w).test(s.error), words.source, `${file}'s error`);
     st = await pageState();
     if (st.name !== 'sync.vrm') fail(`after ${file} the character is ${st.name}`);
