@@ -55,7 +55,7 @@ std::unique_ptr<Rig> MakeRig(const std::string& kind, int characters, int step_t
   r->engine = std::make_unique<MotionEngine>(r->models.get(), &r->clock, nullptr, o);
   CrowdOptions co;
   co.defaults.model = kind;
-  co.defaults.mode = SessionMode::kRandom;
+  co.defaults.source = TokenSourceChoice::kRandom;
   co.defaults.seed = 1;
   co.count = characters;
   co.quantized = quantized;

@@ -395,4 +395,28 @@ absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string
   return out;
 }
 
+std::optional<v1::Mode> ModeFromName(absl::string_view name) {
+  if (name == "default" || name.empty()) return v1::MODE_UNSPECIFIED;
+  if (name == "random") return v1::MODE_AUTO_RANDOM;
+  if (name == "ar" || name == "autoregressive") return v1::MODE_AUTO_AUTOREGRESSIVE;
+  if (name == "clips") return v1::MODE_AUTO_CLIPS;
+  if (name == "tokens") return v1::MODE_TOKENS;
+  return std::nullopt;
+}
+
+const char* ModeName(v1::Mode mode) {
+  switch (mode) {
+    case v1::MODE_AUTO_RANDOM:
+      return "random";
+    case v1::MODE_AUTO_AUTOREGRESSIVE:
+      return "autoregressive";
+    case v1::MODE_AUTO_CLIPS:
+      return "clips";
+    case v1::MODE_TOKENS:
+      return "tokens";
+    default:
+      return "default";
+  }
+}
+
 }  // namespace undriven

@@ -14,6 +14,7 @@
 
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
@@ -154,6 +155,13 @@ absl::Status DecodeCrowdFrames(const v1::CrowdHeader& header, const v1::CrowdFra
 
 // Parses "token:frames,token:frames" (whitespace or commas between pairs).
 absl::StatusOr<std::vector<std::pair<int, int>>> ParseSegments(const std::string& text);
+
+// A session mode by the name the CLI and the web page use: "default" (or
+// "": the model's default source), "random", "ar" / "autoregressive",
+// "clips", "tokens"; nullopt for any other name. ModeName is its inverse
+// ("default", "random", "autoregressive", "clips", "tokens").
+std::optional<v1::Mode> ModeFromName(absl::string_view name);
+const char* ModeName(v1::Mode mode);
 
 }  // namespace undriven
 

@@ -72,19 +72,12 @@ std::string FileName(const std::string& path) {
   return slash == std::string::npos ? path : path.substr(slash + 1);
 }
 
-std::optional<v1::Mode> ModeFromName(absl::string_view name) {
-  if (name == "random") return v1::MODE_AUTO_RANDOM;
-  if (name == "autoregressive" || name == "ar") return v1::MODE_AUTO_AUTOREGRESSIVE;
-  if (name == "clips") return v1::MODE_AUTO_CLIPS;
-  if (name == "default" || name.empty()) return v1::MODE_UNSPECIFIED;
-  return std::nullopt;
-}
-
-const char* ModeName(v1::Mode m) {
-  return m == v1::MODE_AUTO_RANDOM           ? "random"
-         : m == v1::MODE_AUTO_AUTOREGRESSIVE ? "autoregressive"
-         : m == v1::MODE_AUTO_CLIPS          ? "clips"
-                                             : "default";
+// The page's modes: the CLI's names but "tokens" (a page's session always
+// takes pushed tokens, with its mode as the fallback).
+std::optional<v1::Mode> PageMode(absl::string_view name) {
+  std::optional<v1::Mode> m = ModeFromName(name);
+  if (m == v1::MODE_TOKENS) return std::nullopt;
+  return m;
 }
 
 std::string QueryVar(const char* query, const char* name) {
@@ -303,7 +296,7 @@ void WebBridge::OnReady(mg_connection* conn, void* self_ptr) {
   const std::string seed = QueryVar(query, "seed");
   page->action = QueryVar(query, "action");
   page->style = QueryVar(query, "style");
-  std::optional<v1::Mode> mode = ModeFromName(mode_name);
+  std::optional<v1::Mode> mode = PageMode(mode_name);
   if (!mode.has_value()) {
     page->SendError(absl::StrCat("unknown mode '", mode_name.substr(0, 40),
                                  "': random, autoregressive, clips or default"));
@@ -409,7 +402,7 @@ int WebBridge::OnData(mg_connection* conn, int bits, char* data, size_t len, voi
       page->SendError(n.status().message());
     }
   } else if (w.size() == 2 && w[0] == "mode") {
-    std::optional<v1::Mode> mode = ModeFromName(w[1]);
+    std::optional<v1::Mode> mode = PageMode(w[1]);
     if (!mode.has_value()) {
       page->SendError(absl::StrCat("unknown mode '", w[1].substr(0, 40),
                                    "': random, autoregressive, clips or default"));

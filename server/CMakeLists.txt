@@ -1,6 +1,6 @@
 # The checks on client requests, alone (the fuzz target links only this).
 undriven_library(request_validation
-  SRCS request_validation.cc
+  SRCS request_validation.cc session_options.cc
   DEPS undriven::proto Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 # The server, one library a concept; a library's dependencies are PUBLIC

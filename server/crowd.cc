@@ -9,20 +9,6 @@ namespace undriven {
 
 namespace {
 
-undriven::v1::Mode ToProtoMode(SessionMode m) {
-  switch (m) {
-    case SessionMode::kRandom:
-      return undriven::v1::MODE_AUTO_RANDOM;
-    case SessionMode::kAutoregressive:
-      return undriven::v1::MODE_AUTO_AUTOREGRESSIVE;
-    case SessionMode::kTokens:
-      return undriven::v1::MODE_TOKENS;
-    case SessionMode::kClips:
-      return undriven::v1::MODE_AUTO_CLIPS;
-  }
-  return undriven::v1::MODE_UNSPECIFIED;
-}
-
 constexpr size_t kMessageBytes = 1 << 20;
 
 }  // namespace
@@ -53,7 +39,7 @@ Crowd::Crowd(std::string id, CrowdOptions options, std::vector<std::shared_ptr<S
   header_.set_count(static_cast<uint32_t>(n));
   for (const std::shared_ptr<Session>& s : members_) {
     header_.add_first_sequences(s->options().first_sequence);
-    header_.add_modes(ToProtoMode(s->options().mode));
+    header_.add_modes(HeaderMode(s->options()));
   }
   header_.set_encoding(options_.quantized ? undriven::v1::CROWD_ENCODING_UINT16
                                           : undriven::v1::CROWD_ENCODING_FLOAT);

@@ -160,34 +160,26 @@ absl::StatusOr<std::shared_ptr<const ServableModel>> MotionEngine::Resolve(
   // The model's defaults were checked when it loaded.
   if (o.top_k == 0) o.top_k = m.default_top_k();
   if (o.temperature == 0) o.temperature = m.default_temperature();
-  // What the request left to the model: its default source (undriven-train mode).
-  const SessionMode model_mode =
-      m.default_source() == TokenSourceKind::kAutoregressive ? SessionMode::kAutoregressive
-      : m.default_source() == TokenSourceKind::kClips        ? SessionMode::kClips
-                                                             : SessionMode::kRandom;
-  if (o.mode_from_model) o.mode = model_mode;
-  if (o.fallback_from_model) o.fallback = model_mode;
-  o.mode_from_model = o.fallback_from_model = false;
-  if (o.draw == TokenDraw::kModelDefault) {
-    o.draw = m.default_source() == TokenSourceKind::kDataFrequency ? TokenDraw::kDataFrequency
-                                                                   : TokenDraw::kUniform;
-  }
-  if (o.draw == TokenDraw::kDataFrequency && !m.Supports(TokenSourceKind::kDataFrequency)) {
+  // What the request left to the model: its default source (undriven-train
+  // mode) and its way of drawing random tokens.
+  o.source = ResolveTokenSource(o.source, o.draw, m.default_source());
+  if (o.source == TokenSourceChoice::kDataFrequency &&
+      !m.Supports(TokenSourceKind::kDataFrequency)) {
     return reject("no_prior",
                   absl::FailedPreconditionError(absl::StrCat(
                       "model ", model->name, " version ", model->version,
                       " has no token frequencies for data-frequency tokens; use uniform tokens or "
                       "train a prior with 'undriven-train prior'")));
   }
-  if (o.mode == SessionMode::kAutoregressive && !m.Supports(TokenSourceKind::kAutoregressive)) {
+  if (o.source == TokenSourceChoice::kAutoregressive &&
+      !m.Supports(TokenSourceKind::kAutoregressive)) {
     return reject(
         "no_prior",
         absl::FailedPreconditionError(absl::StrCat(
             "model ", model->name, " version ", model->version,
             " has no token prior; use auto-random or train one with 'undriven-train prior'")));
   }
-  const bool clips = o.mode == SessionMode::kClips ||
-                     (o.mode == SessionMode::kTokens && o.fallback == SessionMode::kClips);
+  const bool clips = o.source == TokenSourceChoice::kClips;
   if (clips || !o.action.empty() || !o.style.empty()) {
     if (!m.labels()) {
       return reject("no_labels",
@@ -254,7 +246,7 @@ absl::StatusOr<std::shared_ptr<Session>> MotionEngine::CreateSession(SessionOpti
                                   clock_->Now());
     sessions_[s->id()] = s;
     ++owned;
-    ++mode_counts_[static_cast<int>(s->options().mode)];
+    ++mode_counts_[SessionModeIndex(s->options())];
     new_sessions_.push_back(s);
     wake_ = true;
   }
@@ -333,14 +325,21 @@ absl::StatusOr<std::shared_ptr<Crowd>> MotionEngine::CreateCrowd(CrowdOptions o,
       so.initial_frames = c->initial_frames;
       so.first_sequence = c->first_sequence;
       if (c->has_mode) {
-        so.mode = c->mode;
-        so.mode_from_model = false;
+        // A character of its own mode: its source, or the client's tokens
+        // with the crowd's fallback between them.
+        if (c->client_tokens) {
+          if (!so.client_tokens) so.source = o.fallback;
+        } else {
+          so.source = c->source;
+        }
+        so.client_tokens = c->client_tokens;
       }
       if (!c->action.empty() || !c->style.empty()) {
         so.action = c->action;
         so.style = c->style;
         // A labelled character plays takes of its label, as a session does.
-        if (absl::Status st = PlayLabelsFromTakes(&so, c->has_mode, /*fallback_given=*/false);
+        if (absl::Status st =
+                PlayLabelsFromTakes(&so, c->has_mode, c->has_mode && !so.client_tokens);
             !st.ok()) {
           return reject("bad_crowd",
                         absl::Status(st.code(), absl::StrCat("character ", i, ": ", st.message())));
@@ -452,7 +451,7 @@ absl::StatusOr<uint64_t> MotionEngine::CloseSession(const std::string& id,
     if (it == sessions_.end()) return absl::NotFoundError(absl::StrCat("no session '", id, "'"));
     s = it->second;
     sessions_.erase(it);
-    --mode_counts_[static_cast<int>(s->options().mode)];
+    --mode_counts_[SessionModeIndex(s->options())];
     if (--owner_counts_[s->options().owner] == 0) owner_counts_.erase(s->options().owner);
   }
   s->Close(status);
@@ -472,9 +471,8 @@ void MotionEngine::UpdateModeGauges() {
     absl::MutexLock l(&mu_);
     std::copy(mode_counts_, mode_counts_ + kSessionModes, counts);
   }
-  for (SessionMode m : {SessionMode::kRandom, SessionMode::kAutoregressive, SessionMode::kTokens,
-                        SessionMode::kClips}) {
-    metrics_->SessionsActive(SessionModeName(m)).Set(counts[static_cast<int>(m)]);
+  for (int m = 0; m < kSessionModes; ++m) {
+    metrics_->SessionsActive(kSessionModeNames[m]).Set(counts[m]);
   }
 }
 

@@ -9,19 +9,21 @@
 namespace undriven {
 namespace {
 
-absl::StatusOr<SessionMode> ToMode(undriven::v1::Mode m, const char* field,
-                                   SessionMode unspecified) {
+// A request's mode as a token source: MODE_TOKENS is kHold (the client's
+// tokens for `mode`, holding the last one for `fallback_mode`), unspecified
+// the model's default.
+absl::StatusOr<TokenSourceChoice> ToSource(undriven::v1::Mode m, const char* field) {
   switch (m) {
     case undriven::v1::MODE_UNSPECIFIED:
-      return unspecified;
+      return TokenSourceChoice::kModel;
     case undriven::v1::MODE_AUTO_RANDOM:
-      return SessionMode::kRandom;
+      return TokenSourceChoice::kRandom;
     case undriven::v1::MODE_AUTO_AUTOREGRESSIVE:
-      return SessionMode::kAutoregressive;
+      return TokenSourceChoice::kAutoregressive;
     case undriven::v1::MODE_TOKENS:
-      return SessionMode::kTokens;
+      return TokenSourceChoice::kHold;
     case undriven::v1::MODE_AUTO_CLIPS:
-      return SessionMode::kClips;
+      return TokenSourceChoice::kClips;
     default:
       return absl::InvalidArgumentError(
           absl::StrCat(field, ": unknown mode ", static_cast<int>(m)));
@@ -150,15 +152,12 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   if (absl::Status s = CheckInitialFrames(req, model); !s.ok()) return s;
   SessionOptions o;
   o.model = req.model();
-  absl::StatusOr<SessionMode> mode = ToMode(req.mode(), "mode", SessionMode::kRandom);
+  absl::StatusOr<TokenSourceChoice> mode = ToSource(req.mode(), "mode");
   if (!mode.ok()) return mode.status();
-  o.mode = *mode;
-  o.mode_from_model = req.mode() == undriven::v1::MODE_UNSPECIFIED;
-  o.fallback_from_model = req.fallback_mode() == undriven::v1::MODE_UNSPECIFIED;
-  absl::StatusOr<SessionMode> fb =
-      ToMode(req.fallback_mode(), "fallback_mode", SessionMode::kRandom);
-  if (!fb.ok()) return fb.status();
-  o.fallback = *fb;
+  absl::StatusOr<TokenSourceChoice> fallback = ToSource(req.fallback_mode(), "fallback_mode");
+  if (!fallback.ok()) return fallback.status();
+  o.client_tokens = *mode == TokenSourceChoice::kHold;
+  o.source = o.client_tokens ? *fallback : *mode;
   o.fps = req.fps();
   o.seed = req.seed();
   o.clip_frames = req.clip_frames() == 0 ? 20 : req.clip_frames();
@@ -169,13 +168,14 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   o.pin_version = req.pin_version();
   switch (req.token_draw()) {
     case undriven::v1::TOKEN_DRAW_UNSPECIFIED:
-      o.draw = req.data_frequency_tokens() ? TokenDraw::kDataFrequency : TokenDraw::kModelDefault;
+      o.draw = req.data_frequency_tokens() ? TokenSourceChoice::kDataFrequency
+                                           : TokenSourceChoice::kModel;
       break;
     case undriven::v1::TOKEN_DRAW_UNIFORM:
-      o.draw = TokenDraw::kUniform;
+      o.draw = TokenSourceChoice::kUniform;
       break;
     case undriven::v1::TOKEN_DRAW_DATA_FREQUENCY:
-      o.draw = TokenDraw::kDataFrequency;
+      o.draw = TokenSourceChoice::kDataFrequency;
       break;
     default:
       return absl::InvalidArgumentError(
@@ -187,10 +187,14 @@ absl::StatusOr<SessionOptions> ToSessionOptions(const undriven::v1::CreateSessio
   if (absl::Status s = CheckLabel(req.style(), "style", limits); !s.ok()) return s;
   o.action = req.action();
   o.style = req.style();
-  if (absl::Status s = PlayLabelsFromTakes(&o, !o.mode_from_model, !o.fallback_from_model); !s.ok())
+  const bool mode_given = req.mode() != undriven::v1::MODE_UNSPECIFIED;
+  const bool fallback_given = req.fallback_mode() != undriven::v1::MODE_UNSPECIFIED;
+  if (absl::Status s =
+          PlayLabelsFromTakes(&o, mode_given, o.client_tokens ? fallback_given : mode_given);
+      !s.ok())
     return s;
   if (req.initial_tokens_size() > 0) {
-    if (o.mode != SessionMode::kTokens) {
+    if (!o.client_tokens) {
       return absl::InvalidArgumentError(
           "initial_tokens: only MODE_TOKENS sessions take tokens (mode is an auto mode)");
     }
@@ -258,6 +262,7 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
   }
   CrowdOptions o;
   o.defaults = *std::move(base);
+  o.fallback = *ToSource(d.fallback_mode(), "fallback_mode");  // checked by ToSessionOptions
   o.count = static_cast<int>(req.count());
   o.quantized = req.encoding() == undriven::v1::CROWD_ENCODING_UINT16;
   o.max_characters_per_message =
@@ -275,7 +280,7 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
     *one.mutable_initial_frames() = c.initial_frames();
     if (absl::Status s = CheckNumbers(one, limits); !s.ok()) return bad(s);
     if (absl::Status s = CheckInitialFrames(one, model); !s.ok()) return bad(s);
-    absl::StatusOr<SessionMode> mode = ToMode(c.mode(), "mode", o.defaults.mode);
+    absl::StatusOr<TokenSourceChoice> mode = ToSource(c.mode(), "mode");
     if (!mode.ok()) return bad(mode.status());
     CrowdCharacterOptions co;
     co.index = static_cast<int>(c.index());
@@ -285,7 +290,8 @@ absl::StatusOr<CrowdOptions> ToCrowdOptions(const undriven::v1::CreateCrowdReque
     if (absl::Status s = CheckLabel(c.style(), "style", limits); !s.ok()) return bad(s);
     co.action = c.action();
     co.style = c.style();
-    co.mode = *mode;
+    co.client_tokens = *mode == TokenSourceChoice::kHold;
+    co.source = *mode;
     co.first_sequence = c.first_sequence();
     if (c.initial_frames_size() > 0 && model.dim > 0) {
       co.initial_frames = Eigen::Map<const Eigen::MatrixXf>(c.initial_frames().data(), model.dim,

@@ -419,7 +419,7 @@ grpc::Status MotionServiceImpl::DoPushCrowdTokens(grpc::CallbackServerContext* c
                                                            crowd.member(0)->codebook_size(), ")")));
       }
     }
-    if (crowd.member(static_cast<int>(p.character()))->options().mode != SessionMode::kTokens) {
+    if (!crowd.member(static_cast<int>(p.character()))->options().client_tokens) {
       return bad(absl::FailedPreconditionError(
           "the character is in an auto mode; only MODE_TOKENS characters take pushed tokens"));
     }

@@ -11,18 +11,16 @@ namespace undriven {
 constexpr int kBridgeTokens = 3;
 constexpr int kBridgeTokenFrames = 4;
 
-const char* SessionModeName(SessionMode m) {
-  switch (m) {
-    case SessionMode::kRandom:
-      return "auto_random";
-    case SessionMode::kAutoregressive:
-      return "auto_autoregressive";
-    case SessionMode::kTokens:
-      return "tokens";
-    case SessionMode::kClips:
-      return "auto_clips";
+undriven::v1::Mode HeaderMode(const SessionOptions& o) {
+  if (o.client_tokens) return undriven::v1::MODE_TOKENS;
+  switch (o.source) {
+    case TokenSourceChoice::kAutoregressive:
+      return undriven::v1::MODE_AUTO_AUTOREGRESSIVE;
+    case TokenSourceChoice::kClips:
+      return undriven::v1::MODE_AUTO_CLIPS;
+    default:
+      return undriven::v1::MODE_AUTO_RANDOM;
   }
-  return "?";
 }
 
 undriven::v1::StreamHeader MakeStreamHeader(const std::string& id_, const ServableModel& model,
@@ -38,22 +36,9 @@ undriven::v1::StreamHeader MakeStreamHeader(const std::string& id_, const Servab
   h.set_fps(fps_);
   h.set_codebook_size(m.codebook_size());
   h.set_kind(MotionKindName(m.spec().kind));
-  switch (options_.mode) {
-    case SessionMode::kRandom:
-      h.set_mode(undriven::v1::MODE_AUTO_RANDOM);
-      break;
-    case SessionMode::kAutoregressive:
-      h.set_mode(undriven::v1::MODE_AUTO_AUTOREGRESSIVE);
-      break;
-    case SessionMode::kTokens:
-      h.set_mode(undriven::v1::MODE_TOKENS);
-      break;
-    case SessionMode::kClips:
-      h.set_mode(undriven::v1::MODE_AUTO_CLIPS);
-      break;
-  }
+  h.set_mode(HeaderMode(options_));
   h.set_seed(options_.seed);
-  h.set_token_draw(options_.draw == TokenDraw::kDataFrequency
+  h.set_token_draw(options_.source == TokenSourceChoice::kDataFrequency
                        ? undriven::v1::TOKEN_DRAW_DATA_FREQUENCY
                        : undriven::v1::TOKEN_DRAW_UNIFORM);
   return h;
@@ -77,7 +62,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   Rng seeder(options_.seed);
   int first_token = static_cast<int>(seeder.Below(m.codebook_size()));
   // Tokens asked for at creation play from the first frame.
-  if (options_.mode == SessionMode::kTokens && !options_.initial_tokens.empty()) {
+  if (options_.client_tokens && !options_.initial_tokens.empty()) {
     scripted_.Push(options_.initial_tokens, false);
     first_token = options_.initial_tokens.front().first;
   }
@@ -92,10 +77,8 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
   (void)output_->Apply(last_good_.data());
   if (m.head()) head_.emplace(m, output_seed_ ^ 0x4ead, options_.initial_frames);
-  // Token mode falls back to an auto source; auto modes use theirs directly.
-  SessionMode auto_mode = options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
-  if (auto_mode == SessionMode::kTokens) auto_mode = SessionMode::kRandom;  // unused when holding
-  MakeAutoSource(auto_mode, first_token);
+  // The source that plays (an auto session's), or between the client's tokens.
+  MakeAutoSource(options_.source, first_token);
   {
     absl::MutexLock l(&mu_);
     push_model_ = model_->model;
@@ -109,7 +92,7 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
   if (!options_.crowd_member) header_ = MakeStreamHeader(id_, *model_, fps_, options_);
 }
 
-void Session::MakeAutoSource(SessionMode mode, int first_token) {
+void Session::MakeAutoSource(TokenSourceChoice source, int first_token) {
   const MotionModel& m = *model_->model;
   TokenSourceOptions o;
   o.seed = options_.seed * 0x9E3779B97F4A7C15ull + 7;
@@ -117,7 +100,7 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   o.top_k = options_.top_k;
   o.temperature = options_.temperature;
   o.first_token = first_token;
-  if (mode == SessionMode::kClips && m.Supports(TokenSourceKind::kClips)) {
+  if (source == TokenSourceChoice::kClips && m.Supports(TokenSourceKind::kClips)) {
     o.kind = TokenSourceKind::kClips;
     o.action = options_.action;
     o.style = options_.style;
@@ -132,11 +115,11 @@ void Session::MakeAutoSource(SessionMode mode, int first_token) {
   }
   // Autoregressive where the model has a prior (checked at creation; a later
   // version without one falls back to random), data-frequency random where
-  // asked for and known, else uniform.
+  // asked for and known, else uniform (also under kHold, which draws none).
   o.kind =
-      mode == SessionMode::kAutoregressive && m.Supports(TokenSourceKind::kAutoregressive)
+      source == TokenSourceChoice::kAutoregressive && m.Supports(TokenSourceKind::kAutoregressive)
           ? TokenSourceKind::kAutoregressive
-      : options_.draw == TokenDraw::kDataFrequency && m.Supports(TokenSourceKind::kDataFrequency)
+      : source == TokenSourceChoice::kDataFrequency && m.Supports(TokenSourceKind::kDataFrequency)
           ? TokenSourceKind::kDataFrequency
           : TokenSourceKind::kUniform;
   absl::StatusOr<std::unique_ptr<TokenSource>> src = m.MakeTokenSource(o);
@@ -178,10 +161,10 @@ absl::Status Session::PushTokens(const std::vector<std::pair<int, int>>& segment
     }
     added += frames;
   }
-  if (options_.mode != SessionMode::kTokens) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("session ", id_, " is in an auto mode (", SessionModeName(options_.mode),
-                     "); only MODE_TOKENS sessions take pushed tokens"));
+  if (!options_.client_tokens) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "session ", id_, " is in an auto mode (", kSessionModeNames[SessionModeIndex(options_)],
+        "); only MODE_TOKENS sessions take pushed tokens"));
   }
   absl::MutexLock l(&mu_);
   if (closed_) return absl::FailedPreconditionError(absl::StrCat("session ", id_, " is closed"));
@@ -306,7 +289,7 @@ const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableMo
 }
 
 int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& latest) {
-  const bool scripted = options_.mode == SessionMode::kTokens && !scripted_.empty();
+  const bool scripted = options_.client_tokens && !scripted_.empty();
   const bool boundary = scripted ? scripted_.AtBoundary() : auto_source_->AtBoundary();
   if (boundary && latest && latest.get() != model_.get() && !options_.pin_version &&
       latest->version > model_->version && latest->CompatibleWith(*model_)) {
@@ -329,11 +312,11 @@ int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& lates
     action_.reset();  // played: back to what the session did before
   }
   int token;
-  if (options_.mode != SessionMode::kTokens) {
+  if (!options_.client_tokens) {
     token = auto_source_->Next();
   } else if (!scripted_.empty()) {
     token = scripted_.Next();
-  } else if (options_.fallback == SessionMode::kTokens) {
+  } else if (options_.source == TokenSourceChoice::kHold) {
     token = last_token_;  // hold
   } else {
     token = auto_source_->Next();
@@ -362,22 +345,23 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   }
   model_ = to;
   ResetOutput(*to->model, output_seed_ + static_cast<uint64_t>(to->version));
-  if (ar_prior_changed && options_.mode == SessionMode::kAutoregressive) {
-    MakeAutoSource(SessionMode::kAutoregressive, last_token_);
+  if (ar_prior_changed && !options_.client_tokens &&
+      options_.source == TokenSourceChoice::kAutoregressive) {
+    MakeAutoSource(TokenSourceChoice::kAutoregressive, last_token_);
   }
   // Labels go on in the new version's takes of them.
   const bool labels_changed = m.labels() != push_model_->labels();
   push_model_ = to->model;
   if (labels_changed) {
-    const SessionMode auto_mode =
-        options_.mode == SessionMode::kTokens ? options_.fallback : options_.mode;
-    if (auto_mode == SessionMode::kClips) MakeAutoSource(SessionMode::kClips, last_token_);
+    if (options_.source == TokenSourceChoice::kClips)
+      MakeAutoSource(TokenSourceChoice::kClips, last_token_);
   }
 }
 
 void Session::ResetOutput(const MotionModel& m, uint64_t seed) {
   output_.emplace(m.MakeOutputStage(seed));
-  output_->set_root_motion(DefaultRootMotion(options_.mode == SessionMode::kClips));
+  output_->set_root_motion(
+      DefaultRootMotion(!options_.client_tokens && options_.source == TokenSourceChoice::kClips));
 }
 
 bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {

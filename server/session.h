@@ -34,6 +34,9 @@ class Session;
 class Crowd;
 
 // The StreamHeader of a stream of `model`'s frames at `fps` (session_id `id`).
+// What plays, as a StreamHeader (and a CrowdHeader) says it.
+undriven::v1::Mode HeaderMode(const SessionOptions& o);
+
 undriven::v1::StreamHeader MakeStreamHeader(const std::string& id, const ServableModel& model,
                                             double fps, const SessionOptions& options);
 
@@ -168,7 +171,7 @@ class Session {
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void SwitchModel(const std::shared_ptr<const ServableModel>& to)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  void MakeAutoSource(SessionMode mode, int first_token);
+  void MakeAutoSource(TokenSourceChoice source, int first_token);
   // A new output stage for `m`, its root motion the session's source's
   // (DefaultRootMotion: the takes' tokens move the root at their velocity).
   void ResetOutput(const MotionModel& m, uint64_t seed);

@@ -11,31 +11,50 @@
 #include "Eigen/Core"
 #include "absl/status/status.h"
 #include "engine/model/channel_push.h"
+#include "engine/model/motion_model.h"
 
 namespace undriven {
 
-enum class SessionMode { kRandom, kAutoregressive, kTokens, kClips };
-inline constexpr int kSessionModes = 4;
-const char* SessionModeName(SessionMode m);
+// Where a session's tokens come from when the client sends none: what a
+// request's mode, fallback_mode and token_draw ask for, as one choice.
+// MotionEngine::Resolve makes kModel and kRandom concrete for the session's
+// model (ResolveTokenSource); a session runs one of the others, each one of
+// the engine's TokenSourceKinds but kHold.
+enum class TokenSourceChoice {
+  kModel,           // the model's default source (undriven-train mode)
+  kRandom,          // a random token every clip_frames, drawn as the model draws them
+  kUniform,         // random, every token alike
+  kDataFrequency,   // random, by training frequency
+  kAutoregressive,  // the token prior, top-k
+  kClips,           // the training takes' own token sequences (of the labels)
+  kHold,            // the last token, held: only between a client's tokens
+};
 
-// How random mode and the random fallback draw tokens. kModelDefault is
-// resolved by MotionEngine::CreateSession from the model's default source.
-enum class TokenDraw { kModelDefault, kUniform, kDataFrequency };
+// kModel and kRandom made concrete: the model's default source, and how
+// random tokens draw (`draw`: kUniform, kDataFrequency, or kModel for the
+// model's way: by frequency when that is its default source).
+TokenSourceChoice ResolveTokenSource(TokenSourceChoice source, TokenSourceChoice draw,
+                                     TokenSourceKind model_default);
+
+// Sessions by what plays, as metrics label them.
+inline constexpr int kSessionModes = 4;
+inline constexpr const char* kSessionModeNames[kSessionModes] = {
+    "auto_random", "auto_autoregressive", "tokens", "auto_clips"};
 
 struct SessionOptions {
   std::string model;
-  SessionMode mode = SessionMode::kRandom;
-  // The request left mode / fallback_mode unspecified: MotionEngine uses the
-  // model's default source (autoregressive if that is what it recorded).
-  bool mode_from_model = false;
-  bool fallback_from_model = false;
+  // MODE_TOKENS: the client's tokens play and `source` between them; else
+  // `source` plays.
+  bool client_tokens = false;
+  TokenSourceChoice source = TokenSourceChoice::kRandom;
+  // How kRandom draws (kUniform, kDataFrequency; kModel: the model's way).
+  TokenSourceChoice draw = TokenSourceChoice::kModel;
   double fps = 0;     // 0 = the model's
   uint64_t seed = 0;  // taken as it is (the service picks a random one for a request's 0)
   int clip_frames = 20;
-  int top_k = 5;           // 0: the model's measured default (MotionModel::default_top_k)
-  double temperature = 1;  // 0: the model's (MotionModel::default_temperature)
-  SessionMode fallback = SessionMode::kRandom;  // kTokens = hold the last token
-  Eigen::MatrixXf initial_frames;               // d x k raw values, oldest first (resume)
+  int top_k = 5;                   // 0: the model's measured default (MotionModel::default_top_k)
+  double temperature = 1;          // 0: the model's (MotionModel::default_temperature)
+  Eigen::MatrixXf initial_frames;  // d x k raw values, oldest first (resume)
   uint64_t first_sequence = 0;
   // Token mode: (token, frames) queued before the first frame; tokens are
   // checked against the codebook by MotionEngine::CreateSession.
@@ -44,7 +63,6 @@ struct SessionOptions {
   ChannelPush initial_channels;
   bool unpaced = false;
   bool pin_version = false;
-  TokenDraw draw = TokenDraw::kModelDefault;
   int frames_per_message = 1;  // paced: generate n - 1 frames ahead, send n at a time
   std::string owner;           // the API key id that created it (empty without keys)
   // Named control (CreateSessionRequest.action / style): the takes clips
@@ -55,32 +73,26 @@ struct SessionOptions {
   bool crowd_member = false;
 };
 
+// What plays, as metrics count it (an index into kSessionModeNames) and as
+// a StreamHeader says it (undriven::v1::Mode, in session.h).
+int SessionModeIndex(const SessionOptions& o);
+
 // A session (or character) with an action or style plays takes of it: a
-// mode it did not choose becomes clips, a token session's fallback it did
-// not choose likewise; random or autoregressive tokens chosen with a label
-// are InvalidArgument. Nothing changes without a label.
-inline absl::Status PlayLabelsFromTakes(SessionOptions* o, bool mode_given, bool fallback_given) {
-  if (o->action.empty() && o->style.empty()) return absl::OkStatus();
-  const bool random_or_ar =
-      o->mode == SessionMode::kRandom || o->mode == SessionMode::kAutoregressive;
-  if (random_or_ar && mode_given) {
-    return absl::InvalidArgumentError(
-        "action / style: a label plays takes of it (MODE_AUTO_CLIPS, or MODE_TOKENS falling back "
-        "to them), not random or autoregressive tokens");
-  }
-  if (!mode_given && o->mode != SessionMode::kTokens) o->mode = SessionMode::kClips;
-  if (!fallback_given) o->fallback = SessionMode::kClips;
-  o->mode_from_model = false;
-  o->fallback_from_model = false;
-  return absl::OkStatus();
-}
+// source it did not choose (`source_given`: the mode of an auto session,
+// the fallback of a token session) becomes clips; random or autoregressive
+// tokens chosen as the mode (`mode_given`) with a label are
+// InvalidArgument. Nothing changes without a label.
+absl::Status PlayLabelsFromTakes(SessionOptions* o, bool mode_given, bool source_given);
 
 // One character's own settings (validated); unset ones take the crowd's.
 struct CrowdCharacterOptions {
   int index = 0;
   uint64_t seed = 0;  // 0: derived from the crowd's seed and the index
+  // Its own mode: the client's tokens (with the crowd's fallback between
+  // them) or a source.
   bool has_mode = false;
-  SessionMode mode = SessionMode::kRandom;
+  bool client_tokens = false;
+  TokenSourceChoice source = TokenSourceChoice::kRandom;
   Eigen::MatrixXf initial_frames;  // d x k raw, oldest first
   uint64_t first_sequence = 0;
   std::string action, style;  // empty: the crowd's
@@ -88,6 +100,9 @@ struct CrowdCharacterOptions {
 
 struct CrowdOptions {
   SessionOptions defaults;  // paced, one frame per message, no initial frames
+  // The defaults' fallback_mode: between the tokens of a character whose
+  // own mode is MODE_TOKENS when the defaults' is an auto mode.
+  TokenSourceChoice fallback = TokenSourceChoice::kModel;
   int count = 0;
   std::vector<CrowdCharacterOptions> characters;  // overrides, by index
   bool quantized = false;                         // CROWD_ENCODING_UINT16

@@ -23,7 +23,7 @@
 namespace undriven {
 namespace {
 
-void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mode) {
+void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, TokenSourceChoice source) {
   testing_util::TempDir dir;
   ASSERT_TRUE(PublishVersion(dir.path(), "face", 1, testing_util::MakeTestModel(1, true)).ok());
   // The second crowd's face has a head-pose model: its heads step too.
@@ -47,7 +47,7 @@ void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mo
     co.count = 700;  // several step chunks, split over both threads
     co.quantized = q == 1;
     co.max_characters_per_message = 300;
-    co.defaults.mode = mode;
+    co.defaults.source = source;
     co.defaults.model = q == 1 ? "headed" : "face";
     absl::StatusOr<std::shared_ptr<Crowd>> c = engine.CreateCrowd(co);
     ASSERT_TRUE(c.ok()) << c.status();
@@ -93,13 +93,13 @@ void ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision weights, SessionMode mo
 
 TEST(CrowdTick, AllocatesNothingAfterWarmUp) {
   UNDRIVEN_NEED_MALLOC_COUNT();
-  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kFp32, SessionMode::kRandom);
+  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kFp32, TokenSourceChoice::kRandom);
 }
 
 TEST(CrowdTick, AllocatesNothingAfterWarmUpWithTheInt16StepAndArTokens) {
   UNDRIVEN_NEED_MALLOC_COUNT();
   if (!PackedMlp::CpuHasAvx2()) GTEST_SKIP() << "int16 needs the AVX2 kernel";
-  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kInt16, SessionMode::kAutoregressive);
+  ExpectNoAllocationsAfterWarmUp(PackedMlp::Precision::kInt16, TokenSourceChoice::kAutoregressive);
 }
 
 // Sessions of two models, made one of each in turn, are due in that order:

@@ -161,7 +161,7 @@ TEST_F(CrowdEngineTest, ACharacterMakesTheFramesOfASessionWithItsSettings) {
 TEST_F(CrowdEngineTest, TokensAreAddressedByIndex) {
   CrowdOptions o;
   o.count = 3;
-  o.defaults.mode = SessionMode::kTokens;
+  o.defaults.client_tokens = true;
   auto c = MakeCrowd(o);
   int64_t queued = 0;
   ASSERT_TRUE(c->member(1)->PushTokens({{5, 8}, {2, 4}}, false, 100, &queued).ok());
@@ -182,7 +182,7 @@ TEST_F(CrowdEngineTest, EachCharacterPlaysItsOwnLabel) {
   models_->LoadNow();
   CrowdOptions o;
   o.count = 3;
-  o.defaults.mode = SessionMode::kClips;
+  o.defaults.source = TokenSourceChoice::kClips;
   o.defaults.style = "tired";  // the crowd's: bow/tired (1, 2) and wave/tired (7)
   CrowdCharacterOptions bow;
   bow.index = 0;
@@ -245,7 +245,7 @@ TEST_F(CrowdEngineTest, OneCharacterResumesFromItsLastFrames) {
 TEST_F(CrowdEngineTest, AReloadMovesEachCharacterAtItsOwnTokenBoundary) {
   CrowdOptions o;
   o.count = 2;
-  o.defaults.mode = SessionMode::kTokens;
+  o.defaults.client_tokens = true;
   auto c = MakeCrowd(o);
   int64_t q;
   ASSERT_TRUE(c->member(0)->PushTokens({{1, 10}, {2, 10}, {3, 10}}, false, 100, &q).ok());

@@ -185,7 +185,7 @@ TEST_F(EngineTest, UnpacedSessionIsBoundedByItsOutbox) {
 
 TEST_F(EngineTest, TokenModeHonoursPushedTokensThenFallsBack) {
   SessionOptions o;
-  o.mode = SessionMode::kTokens;
+  o.client_tokens = true;
   o.clip_frames = 7;
   auto s = Create(o);
   int64_t queued = 0;
@@ -219,7 +219,7 @@ void ServeLabelled(
 TEST_F(EngineTest, ANamedSessionPlaysItsLabelsTakesAndUnknownLabelsAreRefused) {
   // A model without labels cannot play one, and says how to add them.
   SessionOptions bow;
-  bow.mode = SessionMode::kClips;
+  bow.source = TokenSourceChoice::kClips;
   bow.action = "bow";
   absl::StatusOr<std::shared_ptr<Session>> none = engine_->CreateSession(bow);
   ASSERT_FALSE(none.ok());
@@ -234,7 +234,7 @@ TEST_F(EngineTest, ANamedSessionPlaysItsLabelsTakesAndUnknownLabelsAreRefused) {
   ASSERT_EQ(t.token.size(), 40u);
   for (int k : t.token) EXPECT_TRUE(k == 1 || k == 2) << k;
   SessionOptions happy;
-  happy.mode = SessionMode::kClips;
+  happy.source = TokenSourceChoice::kClips;
   happy.style = "happy";
   auto h = Create(happy);
   Taken th = Run(*h, 40);
@@ -255,8 +255,8 @@ TEST_F(EngineTest, ANamedSessionPlaysItsLabelsTakesAndUnknownLabelsAreRefused) {
 TEST_F(EngineTest, APushedActionPlaysMidTokenThenTheQueueGoesOn) {
   ServeLabelled(models_.get(), dir_.path(), 2);
   SessionOptions o;
-  o.mode = SessionMode::kTokens;
-  o.fallback = SessionMode::kTokens;  // hold: what follows is only the queue
+  o.client_tokens = true;
+  o.source = TokenSourceChoice::kHold;  // hold: what follows is only the queue
   auto s = Create(o);
   ASSERT_NE(s, nullptr);
   int64_t queued = 0;
@@ -300,7 +300,7 @@ TEST_F(EngineTest, APushedActionPlaysMidTokenThenTheQueueGoesOn) {
 TEST_F(EngineTest, LabelsSurviveAHotReload) {
   ServeLabelled(models_.get(), dir_.path(), 2);
   SessionOptions happy;
-  happy.mode = SessionMode::kClips;
+  happy.source = TokenSourceChoice::kClips;
   happy.style = "happy";
   auto s = Create(happy);
   ASSERT_NE(s, nullptr);
@@ -323,13 +323,90 @@ TEST_F(EngineTest, LabelsSurviveAHotReload) {
 
 TEST_F(EngineTest, HoldFallbackKeepsTheLastToken) {
   SessionOptions o;
-  o.mode = SessionMode::kTokens;
-  o.fallback = SessionMode::kTokens;
+  o.client_tokens = true;
+  o.source = TokenSourceChoice::kHold;
   auto s = Create(o);
   int64_t q;
   ASSERT_TRUE(s->PushTokens({{5, 2}}, false, 100, &q).ok());
   Taken t = Run(*s, 12);
   for (int tok : t.token) EXPECT_EQ(tok, 5);
+}
+
+// A request's mode, fallback_mode and token draw are one token-source
+// choice: what plays (the client's tokens or a source), made concrete
+// against the model's default source as MotionEngine does.
+TEST(TokenSource, ModeFallbackAndDrawAreOneChoice) {
+  namespace v1 = undriven::v1;
+  using C = TokenSourceChoice;
+  using K = TokenSourceKind;
+  struct Case {
+    v1::Mode mode, fallback;
+    v1::TokenDraw draw;
+    bool data_frequency;
+    K model_default;
+    bool client_tokens;
+    C resolved;
+    const char* header_mode;
+  };
+  const Case cases[] = {
+      {v1::MODE_UNSPECIFIED, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, false,
+       K::kAutoregressive, false, C::kAutoregressive, "auto_autoregressive"},
+      {v1::MODE_UNSPECIFIED, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, false, K::kClips,
+       false, C::kClips, "auto_clips"},
+      {v1::MODE_UNSPECIFIED, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, false,
+       K::kDataFrequency, false, C::kDataFrequency, "auto_random"},
+      // The model's source is random: the request's draw still decides how.
+      {v1::MODE_UNSPECIFIED, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNIFORM, false, K::kDataFrequency,
+       false, C::kUniform, "auto_random"},
+      {v1::MODE_AUTO_RANDOM, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, true, K::kUniform,
+       false, C::kDataFrequency, "auto_random"},
+      {v1::MODE_AUTO_RANDOM, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, false,
+       K::kAutoregressive, false, C::kUniform, "auto_random"},
+      // The draw does not touch other sources.
+      {v1::MODE_AUTO_AUTOREGRESSIVE, v1::MODE_TOKENS, v1::TOKEN_DRAW_DATA_FREQUENCY, false,
+       K::kUniform, false, C::kAutoregressive, "auto_autoregressive"},
+      // Token sessions: the fallback is the source between the client's tokens.
+      {v1::MODE_TOKENS, v1::MODE_UNSPECIFIED, v1::TOKEN_DRAW_UNSPECIFIED, false, K::kClips, true,
+       C::kClips, "tokens"},
+      {v1::MODE_TOKENS, v1::MODE_TOKENS, v1::TOKEN_DRAW_UNSPECIFIED, false, K::kClips, true,
+       C::kHold, "tokens"},
+      {v1::MODE_TOKENS, v1::MODE_AUTO_RANDOM, v1::TOKEN_DRAW_DATA_FREQUENCY, false, K::kUniform,
+       true, C::kDataFrequency, "tokens"},
+  };
+  const ModelShape shape{.dim = 3, .window = 4};
+  for (const Case& c : cases) {
+    v1::CreateSessionRequest req;
+    req.set_model("face");
+    req.set_mode(c.mode);
+    req.set_fallback_mode(c.fallback);
+    req.set_token_draw(c.draw);
+    req.set_data_frequency_tokens(c.data_frequency);
+    absl::StatusOr<SessionOptions> o = ToSessionOptions(req, shape, RequestLimits{});
+    ASSERT_TRUE(o.ok()) << o.status();
+    const std::string what = absl::StrCat(v1::Mode_Name(c.mode), " / ", v1::Mode_Name(c.fallback),
+                                          " / ", v1::TokenDraw_Name(c.draw));
+    EXPECT_EQ(o->client_tokens, c.client_tokens) << what;
+    o->source = ResolveTokenSource(o->source, o->draw, c.model_default);
+    EXPECT_EQ(o->source, c.resolved) << what;
+    EXPECT_STREQ(kSessionModeNames[SessionModeIndex(*o)], c.header_mode) << what;
+  }
+  // A label plays its takes where the request left the source open, and
+  // cannot be asked of random or autoregressive tokens.
+  v1::CreateSessionRequest labelled;
+  labelled.set_action("bow");
+  labelled.set_mode(v1::MODE_TOKENS);
+  absl::StatusOr<SessionOptions> o = ToSessionOptions(labelled, shape, RequestLimits{});
+  ASSERT_TRUE(o.ok()) << o.status();
+  EXPECT_TRUE(o->client_tokens);
+  EXPECT_EQ(o->source, C::kClips);
+  labelled.set_mode(v1::MODE_AUTO_AUTOREGRESSIVE);
+  EXPECT_EQ(ToSessionOptions(labelled, shape, RequestLimits{}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  labelled.set_mode(v1::MODE_TOKENS);
+  labelled.set_fallback_mode(static_cast<v1::Mode>(42));
+  EXPECT_NE(std::string(ToSessionOptions(labelled, shape, RequestLimits{}).status().message())
+                .find("fallback_mode: unknown mode 42"),
+            std::string::npos);
 }
 
 // One set of session limits: a request the service refuses, the engine
@@ -500,7 +577,7 @@ TEST_F(EngineTest, InitialChannelsDriveTheFirstFrame) {
 
 TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
   SessionOptions tokens;
-  tokens.mode = SessionMode::kTokens;
+  tokens.client_tokens = true;
   auto good = Create(tokens);
   int64_t q;
   EXPECT_EQ(good->PushTokens({{8, 5}}, false, 100, &q).code(),
@@ -529,19 +606,19 @@ TEST_F(EngineTest, BadRequestsGetTheirCodesAndLeaveOthersRunning) {
 }
 
 TEST_F(EngineTest, SessionGaugesCountSessionsByMode) {
-  auto gauge = [&](SessionMode m) { return metrics_->SessionsActive(SessionModeName(m)).Value(); };
+  auto gauge = [&](const char* mode) { return metrics_->SessionsActive(mode).Value(); };
   std::shared_ptr<Session> a = Create({});
   SessionOptions tokens;
-  tokens.mode = SessionMode::kTokens;
+  tokens.client_tokens = true;
   std::shared_ptr<Session> b = Create(tokens);
   ASSERT_TRUE(a && b);
-  EXPECT_EQ(gauge(SessionMode::kRandom), 1);
-  EXPECT_EQ(gauge(SessionMode::kTokens), 1);
+  EXPECT_EQ(gauge("auto_random"), 1);
+  EXPECT_EQ(gauge("tokens"), 1);
   ASSERT_TRUE(engine_->CloseSession(a->id()).ok());
-  EXPECT_EQ(gauge(SessionMode::kRandom), 0);
+  EXPECT_EQ(gauge("auto_random"), 0);
   EXPECT_EQ(engine_->CloseSession(a->id()).status().code(), absl::StatusCode::kNotFound);
-  EXPECT_EQ(gauge(SessionMode::kRandom), 0) << "a second close must not count twice";
-  EXPECT_EQ(gauge(SessionMode::kTokens), 1);
+  EXPECT_EQ(gauge("auto_random"), 0) << "a second close must not count twice";
+  EXPECT_EQ(gauge("tokens"), 1);
 }
 
 TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
@@ -551,7 +628,7 @@ TEST_F(EngineTest, AutoregressiveNeedsAPrior) {
   m.LoadNow();
   MotionEngine e(&m, &clock_, nullptr, {});
   SessionOptions o;
-  o.mode = SessionMode::kAutoregressive;
+  o.source = TokenSourceChoice::kAutoregressive;
   EXPECT_EQ(e.CreateSession(o).status().code(), absl::StatusCode::kFailedPrecondition);
   auto s = Create(o);  // the default model has one
   Taken t = Run(*s, 40);

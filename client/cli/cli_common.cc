@@ -95,11 +95,7 @@ absl::StatusOr<StreamOptions> StreamOptionsFromFlags(
           CheckChoice("mode", o.mode_name, {"default", "random", "ar", "clips", "tokens"});
       !s.ok())
     return s;
-  o.mode = o.mode_name == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
-           : o.mode_name == "tokens" ? v1::MODE_TOKENS
-           : o.mode_name == "random" ? v1::MODE_AUTO_RANDOM
-           : o.mode_name == "clips"  ? v1::MODE_AUTO_CLIPS
-                                     : v1::MODE_UNSPECIFIED;
+  o.mode = *ModeFromName(o.mode_name);  // one of CheckChoice's
   o.action = absl::GetFlag(FLAGS_action);
   o.style = absl::GetFlag(FLAGS_style);
   std::string draw = absl::GetFlag(FLAGS_draw);

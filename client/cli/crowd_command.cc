@@ -92,11 +92,7 @@ absl::Status CrowdCommand(MotionClient& client,
   v1::CreateCrowdRequest req;
   v1::CreateSessionRequest* d = req.mutable_defaults();
   d->set_model(absl::GetFlag(FLAGS_model));
-  d->set_mode(mode == "ar"       ? v1::MODE_AUTO_AUTOREGRESSIVE
-              : mode == "tokens" ? v1::MODE_TOKENS
-              : mode == "random" ? v1::MODE_AUTO_RANDOM
-              : mode == "clips"  ? v1::MODE_AUTO_CLIPS
-                                 : v1::MODE_UNSPECIFIED);
+  d->set_mode(*ModeFromName(mode));  // one of CheckChoice's
   d->set_action(absl::GetFlag(FLAGS_action));
   d->set_style(absl::GetFlag(FLAGS_style));
   d->set_fps(fps);
