@@ -46,7 +46,7 @@ undriven_library(baselines
 
 undriven_library(model
   SRCS model/motion_model.cc model/output_stage.cc model/token_catalogue.cc model/head_motion.cc
-       model/channel_drive.cc
+       model/channel_drive.cc model/motion_stream.cc
   DEPS undriven::policy undriven::tokens undriven::vqvae undriven::checkpoint undriven::data
        undriven::metrics
        absl::status absl::statusor absl::strings absl::str_format)

@@ -74,10 +74,10 @@ class MotionEngine::StepHelper {
       int resets = 0;
       if (first < end) {
         const size_t first_end = std::min(end, first + chunk);
-        resets += engine->StepRange(policy, first, first_end, &sc);
+        resets += engine->StepRange(first, first_end, &sc);
         frames += first_end - first;
       }
-      resets += engine->StepClaimed(policy, end, chunk, &sc, &frames);
+      resets += engine->StepClaimed(end, chunk, &sc, &frames);
       if (jobs_ % 1024 == 0) {  // workspaces of versions no longer stepped are freed
         for (auto it = scratch_.begin(); it != scratch_.end();)
           it = jobs_ - it->second.last_tick > 1024 ? scratch_.erase(it) : std::next(it);
@@ -667,11 +667,11 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
     helper_->Run(this, policy, end, chunk, warm_up ? start : StepHelper::kNoChunk);
     size_t own_frames = 0;  // the rest of the batch; only the helper's are counted
     if (warm_up && own_first < end)
-      resets += StepRange(policy, own_first, std::min(end, own_first + chunk), &scratch_[policy]);
-    resets += StepClaimed(policy, end, chunk, &scratch_[policy], &own_frames);
+      resets += StepRange(own_first, std::min(end, own_first + chunk), &scratch_[policy]);
+    resets += StepClaimed(end, chunk, &scratch_[policy], &own_frames);
     resets += helper_->Wait(&helper_frames);
   } else {
-    resets += StepRange(policy, start, end, &scratch_[policy]);
+    resets += StepRange(start, end, &scratch_[policy]);
   }
   const double step_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -685,54 +685,27 @@ void MotionEngine::StepBatch(size_t start, size_t end, absl::Time now) {
   }
 }
 
-int MotionEngine::StepClaimed(const LowLevelPolicy* policy, size_t end, size_t chunk, Scratch* sc,
-                              size_t* frames) {
+int MotionEngine::StepClaimed(size_t end, size_t chunk, Scratch* sc, size_t* frames) {
   int resets = 0;
   for (;;) {
     const size_t c0 = next_chunk_.fetch_add(chunk, std::memory_order_relaxed);
     if (c0 >= end) return resets;
     const size_t c1 = std::min(end, c0 + chunk);
-    resets += StepRange(policy, c0, c1, sc);
+    resets += StepRange(c0, c1, sc);
     *frames += c1 - c0;
   }
 }
 
-int MotionEngine::StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc) {
-  // In the policy's chunks (LowLevelPolicy::kStepChunk), so that a chunk's
-  // frames are still in cache when they are delivered.
-  constexpr size_t kStepChunk = LowLevelPolicy::kStepChunk;
+int MotionEngine::StepRange(size_t start, size_t end, Scratch* sc) {
+  // The engine's frame pipeline (engine/model/motion_stream.h), in the
+  // policy's chunks so that a chunk's frames are still in cache when they
+  // are delivered.
   const MotionModel& model = *due_[start]->stepping_model().model;
-  int resets = 0;
-  for (size_t c0 = start; c0 < end; c0 += kStepChunk) {
-    const size_t c1 = std::min(end, c0 + kStepChunk);
-    const int B = static_cast<int>(c1 - c0);
-    sc->states.clear();
-    for (size_t i = c0; i < c1; ++i) sc->states.push_back(due_[i]->policy_state());
-    if (sc->out.rows() != model.dim() || sc->out.cols() < B) {
-      sc->out.resize(model.dim(), std::max<Eigen::Index>(B, sc->out.cols()));
-    }
-    policy->Step(sc->states, &sc->ws, &sc->out);
-    // Back to raw units.
-    auto block = sc->out.leftCols(B);
-    block.array().colwise() *= model.norm().std.array();
-    block.colwise() += model.norm().mean;
-    // Heads from the head model, in one batch of their own. Every session
-    // stepping this version has one (Session keeps head() with its model).
-    const bool heads = model.head() != nullptr;
-    if (heads) {
-      sc->head_states.clear();
-      for (size_t i = c0; i < c1; ++i) sc->head_states.push_back(due_[i]->head()->state());
-      if (sc->head_out.rows() != 3 || sc->head_out.cols() < B)
-        sc->head_out.resize(3, std::max<Eigen::Index>(B, sc->head_out.cols()));
-      model.head()->policy()->Step(sc->head_states, &sc->head_ws, &sc->head_out);
-    }
-    for (size_t i = c0; i < c1; ++i) {
-      const Eigen::Index col = static_cast<Eigen::Index>(i - c0);
-      if (!due_[i]->Deliver(sc->out.col(col), heads ? sc->head_out.col(col).data() : nullptr))
-        ++resets;
-    }
-  }
-  return resets;
+  return StepStreams(
+      model, end - start, [&](size_t i) { return due_[start + i]->stream(); }, &sc->step,
+      [&](size_t i, Eigen::Ref<const Eigen::VectorXf> frame, bool good) {
+        due_[start + i]->Deliver(frame, good);
+      });
 }
 
 void MotionEngine::Notify() {

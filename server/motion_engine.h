@@ -133,14 +133,13 @@ class MotionEngine {
   absl::StatusOr<std::shared_ptr<const ServableModel>> Resolve(SessionOptions* o) const;
   // Steps due_[start, end) with `sc` and delivers the frames; the number of
   // frames reset (not finite). Any stepping thread.
-  int StepRange(const LowLevelPolicy* policy, size_t start, size_t end, Scratch* sc);
+  int StepRange(size_t start, size_t end, Scratch* sc);
   // StepRange on `chunk` sessions at a time of due_[.., end), claimed from
   // next_chunk_ until none is left: both stepping threads of a split batch
   // run it, so the one that gets more of its core (the other shares it with
   // the writer and gRPC's threads) steps more of the batch. Any stepping
   // thread. Adds the frames it stepped to *frames.
-  int StepClaimed(const LowLevelPolicy* policy, size_t end, size_t chunk, Scratch* sc,
-                  size_t* frames);
+  int StepClaimed(size_t end, size_t chunk, Scratch* sc, size_t* frames);
   void UpdateModeGauges();
   // Tick's stages. Queues the sessions created since the last tick.
   void AdmitNewSessions();
@@ -184,13 +183,7 @@ class MotionEngine {
   // Engine-thread scratch, reused every tick: one workspace per policy, so
   // stepping several models in a tick reallocates nothing.
   struct Scratch {
-    LowLevelPolicy::Workspace ws;
-    Eigen::MatrixXf out;  // dim x batch
-    std::vector<PolicyState*> states;
-    // The sessions' head motion (a model with a head model).
-    LowLevelPolicy::Workspace head_ws;
-    Eigen::MatrixXf head_out;  // 3 x batch
-    std::vector<PolicyState*> head_states;
+    StreamStepScratch step;  // StepStreams'
     uint64_t last_tick = 0;  // the last tick that stepped this policy
   };
   std::unique_ptr<StepHelper> helper_;  // step_threads >= 2

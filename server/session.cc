@@ -66,17 +66,18 @@ Session::Session(std::string id, SessionOptions options, std::shared_ptr<const S
     scripted_.Push(options_.initial_tokens, false);
     first_token = options_.initial_tokens.front().first;
   }
-  Eigen::MatrixXf window = options_.initial_frames;
-  if (window.cols() > 0) m.norm().Normalize(&window);
-  state_ = m.policy()->NewState(seeder.Next(), first_token, window);
+  MotionStream::Options so;
+  so.window = options_.initial_frames;
+  if (so.window.cols() > 0) m.norm().Normalize(&so.window);
+  so.policy_seed = seeder.Next();
+  so.first_token = first_token;
   last_token_ = first_token;
-  follow_ = ChannelFollower(m);
   output_seed_ = seeder.Next();
-  ResetOutput(m, output_seed_);
-  last_good_ = state_.window.col(state_.window.cols() - 1);
-  last_good_ = last_good_.cwiseProduct(m.norm().std) + m.norm().mean;
-  (void)output_->Apply(last_good_.data());
-  if (m.head()) head_.emplace(m, output_seed_ ^ 0x4ead, options_.initial_frames);
+  so.output_seed = output_seed_;
+  so.root_motion = RootMotionOfSource();
+  so.head_seed = output_seed_ ^ 0x4ead;
+  so.head_initial = options_.initial_frames;
+  stream_.emplace(m, so);
   // The source that plays (an auto session's), or between the client's tokens.
   MakeAutoSource(options_.source, first_token);
   {
@@ -277,14 +278,13 @@ bool Session::ShouldClose(absl::Time now, absl::Duration idle_timeout, absl::Dur
 const ServableModel& Session::PrepareStep(const std::shared_ptr<const ServableModel>& latest) {
   absl::MutexLock l(&mu_);
   const int proposed = ChooseTokenLocked(latest);  // may move to a new version (and follower)
-  if (crowd_ == nullptr && (follow_.driving() || driven_.pending() > 0)) {
+  if (crowd_ == nullptr && (stream_->driving() || driven_.pending() > 0)) {
     const double t =
         static_cast<double>(options_.first_sequence + static_cast<uint64_t>(frame_index_)) / fps_;
     driven_.At(t, &drive_now_);
-    follow_.SetTargets(drive_now_);
+    stream_->SetDriven(drive_now_);
   }
-  state_.token = follow_.ChooseToken(proposed);
-  if (head_) head_->ChooseToken();
+  stream_->SetToken(proposed);
   return *model_;
 }
 
@@ -326,25 +326,11 @@ int Session::ChooseTokenLocked(const std::shared_ptr<const ServableModel>& lates
 }
 
 void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
-  // The window moves through raw units, so new normalisation statistics are fine.
-  Eigen::MatrixXf raw = state_.window;
-  model_->model->norm().Denormalize(&raw);
-  to->model->norm().Normalize(&raw);
-  state_.window = raw;
   const bool ar_prior_changed = model_->model->prior() != to->model->prior();
   const MotionModel& m = *to->model;
-  follow_ = ChannelFollower(m);  // the same channels: a drive goes on
-  if (!m.head()) {
-    head_.reset();
-  } else if (head_) {
-    head_->SwitchTo(m);
-  } else {  // a head from here on, starting where the face's window is
-    Eigen::MatrixXf window = state_.window;
-    m.norm().Denormalize(&window);
-    head_.emplace(m, output_seed_ ^ static_cast<uint64_t>(to->version), window);
-  }
+  stream_->SwitchTo(*model_->model, m, output_seed_ + static_cast<uint64_t>(to->version),
+                    output_seed_ ^ static_cast<uint64_t>(to->version), RootMotionOfSource());
   model_ = to;
-  ResetOutput(*to->model, output_seed_ + static_cast<uint64_t>(to->version));
   if (ar_prior_changed && !options_.client_tokens &&
       options_.source == TokenSourceChoice::kAutoregressive) {
     MakeAutoSource(TokenSourceChoice::kAutoregressive, last_token_);
@@ -358,46 +344,25 @@ void Session::SwitchModel(const std::shared_ptr<const ServableModel>& to) {
   }
 }
 
-void Session::ResetOutput(const MotionModel& m, uint64_t seed) {
-  output_.emplace(m.MakeOutputStage(seed));
-  output_->set_root_motion(
-      DefaultRootMotion(!options_.client_tokens && options_.source == TokenSourceChoice::kClips));
+RootMotion Session::RootMotionOfSource() const {
+  // The takes' tokens move the root at their velocity (DefaultRootMotion).
+  return DefaultRootMotion(!options_.client_tokens && options_.source == TokenSourceChoice::kClips);
 }
 
-bool Session::Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out) {
-  // Driven channels go in before the output stage (a body's feet are pinned
-  // against a driven root) and again after it (their values exact).
-  const bool following = follow_.active();
-  if (following) follow_.Apply(raw.data(), last_good_, state_.window.col(state_.window.cols() - 1));
-  output_->set_given_root(following && follow_.drives(0),
-                          following && (follow_.drives(1) || follow_.drives(2)));
-  const bool good = output_->Apply(raw.data(), state_.token);
-  // A head frame that is not finite is replaced by its last good one.
-  const bool head_good = !good || !head_ || !head_out || head_->Write(head_out, raw.data());
-  if (good && following) follow_.Reapply(raw.data());
-  if (good) {
-    last_good_ = raw;
-  } else {
-    // Reset from the window: the frame that was not finite is replaced,
-    // there and in the stream, by the last good one.
-    raw = last_good_;
-    const Eigen::Index W = state_.window.cols();
-    state_.window.col(W - 1) = W >= 2 ? Eigen::VectorXf(state_.window.col(W - 2))
-                                      : Eigen::VectorXf(Eigen::VectorXf::Zero(raw.size()));
-  }
+bool Session::Deliver(Eigen::Ref<const Eigen::VectorXf> raw, bool good) {
   if (crowd_ != nullptr) {
     // Engine thread only: the crowd counts its frames; no lock per character.
-    crowd_->Put(crowd_index_, raw.data(), state_.token, model_->version);
+    crowd_->Put(crowd_index_, raw.data(), stream_->token(), model_->version);
     ++frame_index_;
-    return good && head_good;
+    return good;
   }
   absl::MutexLock l(&mu_);
-  outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), state_.token,
+  outbox_.Push(raw, options_.first_sequence + static_cast<uint64_t>(frame_index_), stream_->token(),
                model_version_);
   ++frame_index_;
   ++frames_generated_;
   // The sink hears of it from MotionEngine, after the tick.
-  return good && head_good;
+  return good;
 }
 
 void Session::NotifySink() {

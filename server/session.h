@@ -20,6 +20,7 @@
 #include "absl/time/time.h"
 #include "engine/model/channel_drive.h"
 #include "engine/model/head_motion.h"
+#include "engine/model/motion_stream.h"
 #include "engine/policy/policy.h"
 #include "engine/tokens/token_source.h"
 #include "proto/undriven/v1/motion.pb.h"
@@ -111,26 +112,19 @@ class Session {
   const ServableModel& PrepareStep(const std::shared_ptr<const ServableModel>& latest)
       ABSL_LOCKS_EXCLUDED(mu_);
   const ServableModel& stepping_model() const { return *model_; }
-  PolicyState* policy_state() { return &state_; }
-  // The head motion's stepping state when the stepping model has a head
-  // model (MotionModel::head()), else null.
-  HeadMotion* head() { return head_ ? &*head_ : nullptr; }
+  // The frame pipeline's state (engine/model/motion_stream.h): what
+  // StepStreams steps.
+  MotionStream* stream() { return &*stream_; }
   // When the next frame is generated: its own time, or `lead_` frames earlier
   // when frames go out in groups (see SessionOptions::frames_per_message).
   absl::Time DueTime() const {
     return start_ + absl::Seconds(static_cast<double>(frame_index_ - lead_) / fps_);
   }
-  // Makes the frame just stepped (raw units) valid (the model's output
-  // stage: range, feet, blinks) and appends it to the outbox, with the token
-  // PrepareStep chose. A frame that is not finite is replaced by the last
-  // good one, which also goes back into the policy's window; returns false
-  // then. `head_out`: with a head model, this session's column of the head
-  // policy's step (normalised; head()->state() was in its batch), whose
-  // frame becomes the head channels (one that is not finite is replaced by
-  // the head's last good one, and Deliver returns false). REQUIRES:
-  // CheckReady() said kReady this tick.
-  bool Deliver(Eigen::Ref<Eigen::VectorXf> raw, const float* head_out = nullptr)
-      ABSL_LOCKS_EXCLUDED(mu_);
+  // Appends the frame just made (StepStreams: raw units, finished by the
+  // stream; `good`: false when it replaced one that was not finite) to the
+  // outbox, or to the crowd's block, with the token PrepareStep chose.
+  // Returns `good`. REQUIRES: CheckReady() said kReady this tick.
+  bool Deliver(Eigen::Ref<const Eigen::VectorXf> raw, bool good) ABSL_LOCKS_EXCLUDED(mu_);
   // Tells the attached sink that frames are ready (it starts a write).
   void NotifySink() ABSL_LOCKS_EXCLUDED(mu_);
   // Crowd characters: Deliver puts the frame into `crowd`'s tick block at
@@ -172,9 +166,8 @@ class Session {
   void SwitchModel(const std::shared_ptr<const ServableModel>& to)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void MakeAutoSource(TokenSourceChoice source, int first_token);
-  // A new output stage for `m`, its root motion the session's source's
-  // (DefaultRootMotion: the takes' tokens move the root at their velocity).
-  void ResetOutput(const MotionModel& m, uint64_t seed);
+  // The output stage's root motion for the session's source.
+  RootMotion RootMotionOfSource() const;
 
   const std::string id_;
   const SessionOptions options_;
@@ -184,19 +177,15 @@ class Session {
 
   // Engine thread only.
   std::shared_ptr<const ServableModel> model_;
-  PolicyState state_;
+  std::optional<MotionStream> stream_;  // made in the constructor
   std::unique_ptr<TokenSource> auto_source_;
-  std::optional<OutputStage> output_;  // ResetOutput
-  std::optional<HeadMotion> head_;     // with the model's head model
-  Eigen::VectorXf last_good_;          // the last frame delivered, raw
   uint64_t output_seed_ = 0;
   int64_t frame_index_ = 0;
   absl::Time start_;
   const int lead_;        // frames generated ahead of their time (paced)
   const int send_group_;  // frames per message once caught up
   int last_token_ = 0;
-  ChannelFollower follow_;   // driven channels of the frame being made
-  DrivenTargets drive_now_;  // their values, reused frame to frame
+  DrivenTargets drive_now_;  // the driven channels' values this frame, reused frame to frame
   Crowd* crowd_ = nullptr;
   int crowd_index_ = 0;
 
