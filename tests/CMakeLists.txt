@@ -90,6 +90,7 @@ undriven_test(policy_test SRCS policy_test.cc DEPS undriven::policy undriven::ba
 undriven_test(tokens_test SRCS tokens_test.cc DEPS undriven::tokens)
 undriven_test(command_line_test SRCS command_line_test.cc DEPS undriven::util absl::flags absl::flags_reflection)
 undriven_test(motion_model_test SRCS motion_model_test.cc DEPS undriven::model)
+undriven_test(motion_stream_test SRCS motion_stream_test.cc DEPS undriven::model)
 undriven_test(output_stage_test SRCS output_stage_test.cc DEPS undriven::model undriven::metrics)
 undriven_test(channel_drive_test SRCS channel_drive_test.cc DEPS undriven::model)
 undriven_test(security_test SRCS security_test.cc DEPS undriven::server_core undriven::client undriven::health_proto)

@@ -375,10 +375,6 @@ TEST(HeadMotion, WritesTheHeadModelsFramesIntoTheHeadChannels) {
   ASSERT_TRUE(resumed.StepOne(f.data()));
   EXPECT_LT((f.tail(3) - Eigen::Vector3f::Constant(0.1f)).norm(), 3 * 0.1f * 3.0f)
       << "one bounded step (|delta| <= 3 std) from where it was";
-  // MakeStreamed (the tools' view of a stream) does the same per frame.
-  Eigen::MatrixXf x = Eigen::MatrixXf::Constant(7, 50, 0.25f);
-  MakeStreamed(*m, 3, &x);
-  EXPECT_GT((x.bottomRows(3).rowwise().maxCoeff() - x.bottomRows(3).rowwise().minCoeff()).sum(), 0);
 }
 
 }  // namespace

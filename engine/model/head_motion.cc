@@ -86,22 +86,4 @@ bool HeadMotion::StepOne(float* face_frame) {
   return Write(one_.data(), face_frame);
 }
 
-void MakeStreamed(const MotionModel& model, uint64_t seed, Eigen::MatrixXf* raw,
-                  const std::vector<int>* tokens, std::optional<RootMotion> root) {
-  OutputStage stage = model.MakeOutputStage(seed);
-  if (root) stage.set_root_motion(*root);
-  std::optional<HeadMotion> head;
-  if (model.head() && raw->cols() > 0) head.emplace(model, seed, raw->leftCols(1));
-  Eigen::VectorXf f(raw->rows());
-  for (Eigen::Index t = 0; t < raw->cols(); ++t) {
-    f = raw->col(t);
-    const int token = tokens && t < static_cast<Eigen::Index>(tokens->size())
-                          ? (*tokens)[static_cast<size_t>(t)]
-                          : -1;
-    if (!stage.Apply(f.data(), token)) continue;
-    if (head) head->StepOne(f.data());
-    raw->col(t) = f;
-  }
-}
-
 }  // namespace undriven

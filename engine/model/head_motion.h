@@ -57,18 +57,6 @@ class HeadMotion {
   Eigen::MatrixXf one_;
 };
 
-// Frames as a stream carries them (what Session::Deliver does, for tools):
-// `raw` (dim x T, the policy's frames in raw units) through the model's
-// output stage seeded `seed`, and, where the model has a head model, its head
-// channels from a HeadMotion seeded `seed`, started from the first frame. A
-// frame that is not finite is left as it is.
-// `tokens`: the token each frame was made for (the output stage's root
-// motion may follow them); `root`: the root motion (the model's default if
-// unset).
-void MakeStreamed(const MotionModel& model, uint64_t seed, Eigen::MatrixXf* raw,
-                  const std::vector<int>* tokens = nullptr,
-                  std::optional<RootMotion> root = std::nullopt);
-
 }  // namespace undriven
 
 #endif  // UNDRIVEN_ENGINE_MODEL_HEAD_MOTION_H_

@@ -62,4 +62,46 @@ void MotionStream::SwitchTo(const MotionModel& from, const MotionModel& to, uint
   ResetOutput(to, output_seed, root_motion);
 }
 
+StreamRollouts MakeStreamRollouts(
+    const MotionModel& m, const std::vector<MotionClip>& start_clips, const StreamRolloutOptions& o,
+    const std::function<std::unique_ptr<TokenSource>(int i)>& tokens) {
+  const int W = m.window(), d = m.dim();
+  WindowSampler sampler(&start_clips, W);
+  Rng rng(o.seed);
+  StreamRollouts r;
+  std::vector<std::unique_ptr<TokenSource>> sources;
+  std::vector<MotionStream> streams;
+  streams.reserve(static_cast<size_t>(o.seqs));
+  for (int i = 0; i < o.seqs; ++i) {
+    sources.push_back(tokens(i));
+    MotionStream::Options so;
+    so.window.setZero(d, W);
+    if (sampler.num_windows() > 0) sampler.Copy(sampler.Sample(&rng), so.window);
+    so.policy_seed = rng.Next();
+    so.output_seed = o.seed * 13 + static_cast<uint64_t>(i);
+    so.root_motion = o.root_motion.value_or(DefaultRootMotion(false));
+    so.head_seed = so.output_seed ^ 0x4ead;
+    so.head_initial = so.window;
+    m.norm().Denormalize(&so.head_initial);
+    streams.emplace_back(m, so);
+    r.frames.emplace_back(d, o.length);
+    r.tokens.emplace_back(o.length);
+  }
+  StreamStepScratch scratch;
+  for (int t = 0; t < o.length; ++t) {
+    for (int i = 0; i < o.seqs; ++i) {
+      const int tok = sources[static_cast<size_t>(i)]->Next();
+      MotionStream& s = streams[static_cast<size_t>(i)];
+      s.SetToken(tok < 0 ? s.token() : tok);
+      r.tokens[static_cast<size_t>(i)][static_cast<size_t>(t)] = s.token();
+    }
+    r.replaced += StepStreams(
+        m, streams.size(), [&](size_t i) { return &streams[i]; }, &scratch,
+        [&](size_t i, Eigen::Ref<const Eigen::VectorXf> frame, bool) {
+          r.frames[i].col(t) = frame;
+        });
+  }
+  return r;
+}
+
 }  // namespace undriven

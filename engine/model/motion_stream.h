@@ -26,15 +26,19 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <functional>
+#include <memory>
 #include <optional>
 #include <vector>
 
 #include "Eigen/Core"
+#include "engine/data/dataset.h"
 #include "engine/model/channel_drive.h"
 #include "engine/model/head_motion.h"
 #include "engine/model/motion_model.h"
 #include "engine/model/output_stage.h"
 #include "engine/policy/policy.h"
+#include "engine/tokens/token_source.h"
 
 namespace undriven {
 
@@ -143,6 +147,27 @@ int StepStreams(const MotionModel& model, size_t n, StreamAt&& stream, StreamSte
   }
   return replaced;
 }
+
+// The tools' streams (evaluation, the trainer's scoring): `seqs` streams of
+// `length` frames of `model` made exactly as the server makes a session's,
+// each starting from a random real window of `start_clips` (normalised) and
+// taking its tokens from tokens(i). Seeds: the windows and the policies'
+// noise from `seed`; stream i's output stage from seed * 13 + i (its head
+// model's from that ^ 0x4ead, starting from its window).
+struct StreamRolloutOptions {
+  int seqs = 0, length = 0;
+  uint64_t seed = 0;
+  std::optional<RootMotion> root_motion;  // none: DefaultRootMotion(false)
+};
+struct StreamRollouts {
+  std::vector<Eigen::MatrixXf> frames;   // per stream, d x length, raw units, as streamed
+  std::vector<std::vector<int>> tokens;  // the token each frame was made for
+  int replaced = 0;                      // frames that were not finite (replaced)
+};
+StreamRollouts MakeStreamRollouts(const MotionModel& model,
+                                  const std::vector<MotionClip>& start_clips,
+                                  const StreamRolloutOptions& options,
+                                  const std::function<std::unique_ptr<TokenSource>(int i)>& tokens);
 
 }  // namespace undriven
 

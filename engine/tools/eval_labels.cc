@@ -15,7 +15,7 @@
 #include "engine/metrics/foot_contact.h"
 #include "engine/metrics/quality.h"
 #include "engine/metrics/recogniser.h"
-#include "engine/model/head_motion.h"
+#include "engine/model/motion_stream.h"
 #include "engine/policy/generate.h"
 
 namespace undriven {
@@ -73,14 +73,14 @@ using Factory = std::function<std::unique_ptr<TokenSource>(int i)>;
 std::vector<Eigen::MatrixXd> Generate(const MotionModel& m, const std::vector<MotionClip>& starts,
                                       int n, int len, const Factory& f, uint64_t seed,
                                       RootMotion root) {
-  Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, n, len, f, seed);
+  StreamRolloutOptions so;
+  so.seqs = n;
+  so.length = len;
+  so.seed = seed;
+  so.root_motion = root;
   std::vector<Eigen::MatrixXd> out;
-  for (size_t i = 0; i < r.frames.size(); ++i) {
-    Eigen::MatrixXf x = r.frames[i];
-    m.norm().Denormalize(&x);
-    MakeStreamed(m, seed * 13 + i, &x, &r.tokens[i], root);
+  for (const Eigen::MatrixXf& x : MakeStreamRollouts(m, starts, so, f).frames)
     out.push_back(x.cast<double>());
-  }
   return out;
 }
 
@@ -292,18 +292,16 @@ void PrintRootSpeedReport(const LabelReportOptions& o, const MotionModel& m,
       decoded.push_back(x.cast<double>());
     }
     Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, o.seqs, o.length, source, o.seed + 9);
+    for (Eigen::MatrixXf x : r.frames) {
+      m.norm().Denormalize(&x);
+      policy.push_back(x.cast<double>());
+    }
+    // The same streams made as the server makes them, under each root motion.
     const RootMotion modes[] = {RootMotion::kContacts, RootMotion::kTokens,
                                 RootMotion::kTokensWhenStill};
     std::vector<Eigen::MatrixXd> streamed[3];
-    for (size_t i = 0; i < r.frames.size(); ++i) {
-      Eigen::MatrixXf x = r.frames[i];
-      m.norm().Denormalize(&x);
-      policy.push_back(x.cast<double>());
-      for (int k = 0; k < 3; ++k) {
-        Eigen::MatrixXf y = x;
-        MakeStreamed(m, o.seed * 13 + i, &y, &r.tokens[i], modes[k]);
-        streamed[k].push_back(y.cast<double>());
-      }
+    for (int k = 0; k < 3; ++k) {
+      streamed[k] = Generate(m, starts, o.seqs, o.length, source, o.seed + 9, modes[k]);
     }
     std::printf("| %s | %zu | %s | %s | %s | %s | %s | %s | %.1f | %.1f | %.1f | %.1f |\n",
                 name.c_str(), train.size(), speeds(takes, 0).c_str(), speeds(decoded, skip).c_str(),

@@ -30,8 +30,8 @@
 #include "engine/metrics/foot_contact.h"
 #include "engine/metrics/quality.h"
 #include "engine/metrics/viewer_measures.h"
-#include "engine/model/head_motion.h"
 #include "engine/model/motion_model.h"
+#include "engine/model/motion_stream.h"
 #include "engine/policy/generate.h"
 #include "engine/tools/eval_figures.h"
 #include "engine/tools/eval_labels.h"
@@ -425,21 +425,6 @@ std::string SourceSuffix(TokenSourceKind kind) {
   return "";
 }
 
-// Sequences as the server streams them: each through its own output stage
-// (model/output_stage.h), seeded per sequence.
-// `tokens`: the token each frame was made for (the root follows them).
-std::vector<Eigen::MatrixXd> Streamed(const MotionModel& m, std::vector<Eigen::MatrixXd> seqs,
-                                      const std::vector<std::vector<int>>& tokens, uint64_t seed,
-                                      bool output_stage, RootMotion root) {
-  if (!output_stage) return seqs;
-  for (size_t i = 0; i < seqs.size(); ++i) {
-    Eigen::MatrixXf x = seqs[i].cast<float>();
-    MakeStreamed(m, seed * 13 + i, &x, i < tokens.size() ? &tokens[i] : nullptr, root);
-    seqs[i] = x.cast<double>();
-  }
-  return seqs;
-}
-
 // VQ-VAE-F: the decoder applied to each token source's tokens.
 void AddVqVaeRows(const EvalOptions& o, const MotionModel& m, const Split& split, Report* report) {
   const int K = m.codebook_size();
@@ -490,15 +475,27 @@ void AddPolicyRows(const EvalOptions& o, const PolicyRef& ref, const MotionModel
     // `stage`: through the output stage, as streamed; else the bare policy.
     auto generator = [&](bool stage) -> Generator {
       return [&, stage](int n, int len) {
-        Rollouts r = GeneratePolicyRollouts(
-            *m.policy(), starts, n, len,
-            [&](int i) -> std::unique_ptr<TokenSource> {
-              return *m.MakeTokenSource(SourceOptions(o, m, kind, i, K));
-            },
-            o.seed + 11);
-        hit = HitRate(m.vqvae(), r);
-        return Streamed(m, Denormalize(m.norm(), r.frames), r.tokens, o.seed, stage,
-                        o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips)));
+        auto source = [&](int i) -> std::unique_ptr<TokenSource> {
+          return *m.MakeTokenSource(SourceOptions(o, m, kind, i, K));
+        };
+        if (!stage) {
+          Rollouts r = GeneratePolicyRollouts(*m.policy(), starts, n, len, source, o.seed + 11);
+          hit = HitRate(m.vqvae(), r);
+          return Denormalize(m.norm(), r.frames);
+        }
+        // As the server streams them (engine/model/motion_stream.h).
+        StreamRolloutOptions so;
+        so.seqs = n;
+        so.length = len;
+        so.seed = o.seed + 11;
+        so.root_motion = o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips));
+        StreamRollouts s = MakeStreamRollouts(m, starts, so, source);
+        std::vector<Eigen::MatrixXd> raw;
+        for (const Eigen::MatrixXf& x : s.frames) raw.push_back(x.cast<double>());
+        Rollouts normalised{std::move(s.frames), std::move(s.tokens)};
+        for (Eigen::MatrixXf& x : normalised.frames) m.norm().Normalize(&x);
+        hit = HitRate(m.vqvae(), normalised);  // of the frames as streamed
+        return raw;
       };
     };
     report->AddMethod(

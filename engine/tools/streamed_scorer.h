@@ -10,14 +10,13 @@
 #include "absl/status/statusor.h"
 #include "engine/metrics/frechet.h"
 #include "engine/metrics/pca.h"
-#include "engine/model/head_motion.h"
 #include "engine/model/motion_model.h"
-#include "engine/policy/generate.h"
+#include "engine/model/motion_stream.h"
 
 namespace undriven {
 
-// Scores a model's frames as a session streams them (policy, output stage,
-// head model) against held-out clips: PCA FD-5 and FD-10 in raw units, as
+// Scores a model's frames as a session streams them (MakeStreamRollouts:
+// the server's frame pipeline) against held-out clips: PCA FD-5 and FD-10 in raw units, as
 // undriven-eval scores them (bodies standardised before the PCA), from
 // `seqs` rollouts of `length` frames started at the clips.
 class StreamedScorer {
@@ -45,9 +44,13 @@ class StreamedScorer {
                      uint64_t seed, double* fd5, double* fd10) const {
     const MotionModel& m = *m_;
     const int K = m.codebook_size();
-    Rollouts r = GeneratePolicyRollouts(
-        *m.policy(), starts_, seqs_, length_,
-        [&](int i) -> std::unique_ptr<TokenSource> {
+    StreamRolloutOptions so;
+    so.seqs = seqs_;
+    so.length = length_;
+    so.seed = seed + 11;
+    so.root_motion = DefaultRootMotion(kind == TokenSourceKind::kClips);  // as a session's
+    StreamRollouts r =
+        MakeStreamRollouts(m, starts_, so, [&](int i) -> std::unique_ptr<TokenSource> {
           TokenSourceOptions t;
           t.kind = kind;
           t.top_k = top_k;
@@ -56,14 +59,10 @@ class StreamedScorer {
           t.first_token = i % K;
           t.seed = seed * 7919 + i;
           return *m.MakeTokenSource(t);  // a supported kind with valid options
-        },
-        seed + 11);
-    // As streamed: raw values through the output stage.
+        });
+    // As streamed: the engine's frame pipeline (engine/model/motion_stream.h).
     std::vector<Eigen::MatrixXd> gen;
-    for (size_t i = 0; i < r.frames.size(); ++i) {
-      Eigen::MatrixXf x = r.frames[i];
-      m.norm().Denormalize(&x);
-      MakeStreamed(m, seed * 13 + i, &x, &r.tokens[i]);
+    for (const Eigen::MatrixXf& x : r.frames) {
       if (!x.allFinite()) return absl::InternalError("the streamed frames are not finite");
       gen.push_back(pca_.Project(x.cast<double>()));
     }
