@@ -1,5 +1,8 @@
-// Free-running generation: many sessions stepped together, as the server
-// does, for evaluation and model selection.
+// Free-running generation by the low-level policy alone (normalised frames,
+// no output stage or head model): what the trainers measure while a model
+// is being made (rollout statistics, the recorded held-out score). Frames
+// as clients get them come from the engine's pipeline instead
+// (engine/model/motion_stream.h: MakeStreamRollouts).
 #ifndef UNDRIVEN_ENGINE_POLICY_GENERATE_H_
 #define UNDRIVEN_ENGINE_POLICY_GENERATE_H_
 

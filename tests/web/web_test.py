@@ -142,6 +142,21 @@ class WebBridgeTest(unittest.TestCase):
             time.sleep(0.1)
         self.assertIn("(page gone)", self.read_log().split(seen["first_session"])[-1], self.read_log())
 
+    def start_bridge(self, *flags):
+        """Another `undriven web` on a free port with `flags`: (process, log, port)."""
+        log = tempfile.NamedTemporaryFile("w+")
+        web = subprocess.Popen([UNDRIVEN, "web", f"--server=127.0.0.1:{self.server.port}", "--port=0",
+                                *flags], stdout=log, stderr=subprocess.STDOUT)
+        for _ in range(100):
+            log.seek(0)
+            m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", log.read())
+            if m:
+                return web, log, int(m.group(1))
+            time.sleep(0.1)
+        web.kill()
+        log.seek(0)
+        self.fail("undriven web did not start:\n" + log.read())
+
     def handshake(self, query, origin=None, port=None):
         """A raw WebSocket handshake: the status line and the open socket."""
         s = socket.create_connection(("127.0.0.1", port or self.port), timeout=10)
@@ -233,19 +248,7 @@ class WebBridgeTest(unittest.TestCase):
             with open(os.path.join(root, "outside.txt"), "w") as f:
                 f.write("outside-contents\n")
             os.symlink(os.path.join(root, "outside.txt"), os.path.join(web, "link.txt"))
-            log = tempfile.NamedTemporaryFile("w+")
-            other = subprocess.Popen([UNDRIVEN, "web", f"--server=127.0.0.1:{self.server.port}",
-                                      "--port=0", f"--web_root={web}", "--seconds=30"],
-                                     stdout=log, stderr=subprocess.STDOUT)
-            port = None
-            for _ in range(100):
-                log.seek(0)
-                m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", log.read())
-                if m:
-                    port = int(m.group(1))
-                    break
-                time.sleep(0.1)
-            self.assertIsNotNone(port)
+            other, log, port = self.start_bridge(f"--web_root={web}", "--seconds=30")
             for path, secret in [("/run.cgi", b"ran-42"), ("/.secret", b"dot-file-contents"),
                                  ("/link.txt", b"outside-contents"),
                                  ("/../outside.txt", b"outside-contents"),
@@ -323,21 +326,9 @@ class WebBridgeTest(unittest.TestCase):
         """The character: built-in and VRM avatars, driven by a body and a face."""
         vrms = tempfile.mkdtemp()
         subprocess.run(["node", os.path.join(HERE, "make_vrm.mjs"), vrms], check=True, timeout=60)
-        log = tempfile.NamedTemporaryFile("w+")
-        web = subprocess.Popen(
-            [UNDRIVEN, "web", f"--server=127.0.0.1:{self.server.port}", "--port=0",
-             f"--web_root={WEB_ROOT}", f"--avatar={vrms}/toeless.vrm", f"--avatar_dir={vrms}/more"],
-            stdout=log, stderr=subprocess.STDOUT)
+        web, log, port = self.start_bridge(f"--web_root={WEB_ROOT}", f"--avatar={vrms}/toeless.vrm",
+                                           f"--avatar_dir={vrms}/more")
         try:
-            port = None
-            for _ in range(100):
-                log.seek(0)
-                m = re.search(r"web: http://127\.0\.0\.1:(\d+)/", log.read())
-                if m:
-                    port = int(m.group(1))
-                    break
-                time.sleep(0.1)
-            self.assertIsNotNone(port)
             # Only the listed avatars are served, by their file names.
             self.assertIn(b"200 OK", self.http_get("/avatars/sync.vrm", port=port).split(b"\r\n")[0])
             for path in ("/avatars/broken.vrm", "/avatars/../toeless.vrm", "/avatars/more/old.vrm"):
