@@ -103,6 +103,7 @@ class MotionStream {
 
 // What StepStreams keeps between calls so that a step allocates nothing.
 struct StreamStepScratch {
+  std::vector<MotionStream*> streams;  // this chunk's
   std::vector<PolicyState*> states, head_states;
   LowLevelPolicy::Workspace ws, head_ws;
   Eigen::MatrixXf out, head_out;
@@ -122,8 +123,13 @@ int StepStreams(const MotionModel& model, size_t n, StreamAt&& stream, StreamSte
   for (size_t c0 = 0; c0 < n; c0 += kChunk) {
     const size_t c1 = std::min(n, c0 + kChunk);
     const Eigen::Index B = static_cast<Eigen::Index>(c1 - c0);
+    sc->streams.clear();
     sc->states.clear();
-    for (size_t i = c0; i < c1; ++i) sc->states.push_back(stream(i)->policy_state());
+    for (size_t i = c0; i < c1; ++i) {
+      MotionStream* s = stream(i);
+      sc->streams.push_back(s);
+      sc->states.push_back(s->policy_state());
+    }
     if (sc->out.rows() != model.dim() || sc->out.cols() < B)
       sc->out.resize(model.dim(), std::max<Eigen::Index>(B, sc->out.cols()));
     policy.Step(sc->states, &sc->ws, &sc->out);
@@ -132,15 +138,15 @@ int StepStreams(const MotionModel& model, size_t n, StreamAt&& stream, StreamSte
     block.colwise() += model.norm().mean;
     if (heads) {
       sc->head_states.clear();
-      for (size_t i = c0; i < c1; ++i) sc->head_states.push_back(stream(i)->head()->state());
+      for (MotionStream* s : sc->streams) sc->head_states.push_back(s->head()->state());
       if (sc->head_out.rows() != 3 || sc->head_out.cols() < B)
         sc->head_out.resize(3, std::max<Eigen::Index>(B, sc->head_out.cols()));
       model.head()->policy()->Step(sc->head_states, &sc->head_ws, &sc->head_out);
     }
     for (size_t i = c0; i < c1; ++i) {
       const Eigen::Index col = static_cast<Eigen::Index>(i - c0);
-      const bool good =
-          stream(i)->Finish(sc->out.col(col), heads ? sc->head_out.col(col).data() : nullptr);
+      const bool good = sc->streams[static_cast<size_t>(col)]->Finish(
+          sc->out.col(col), heads ? sc->head_out.col(col).data() : nullptr);
       if (!good) ++replaced;
       deliver(i, sc->out.col(col), good);
     }
