@@ -172,7 +172,7 @@ class MotionEngine {
   mutable absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<Session>> sessions_ ABSL_GUARDED_BY(mu_);
   int mode_counts_[kSessionModes] ABSL_GUARDED_BY(
-      mu_) = {};  // sessions_ by SessionMode (the gauges)
+      mu_) = {};  // sessions_ by SessionModeIndex (the gauges)
   std::map<std::string, int> owner_counts_ ABSL_GUARDED_BY(mu_);  // sessions_ by owner
   // Crowd characters per owner (API key id), for max_characters_per_owner.
   std::map<std::string, int> owner_characters_ ABSL_GUARDED_BY(mu_);
