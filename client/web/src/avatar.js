@@ -101,6 +101,17 @@ export class Character {
 
   convert(q) { return q; }
   update() {}
+  // Frees what the character holds on the GPU (it is not shown again).
+  dispose() {
+    this.object.traverse((o) => {
+      if (o.geometry) o.geometry.dispose();
+      const mats = Array.isArray(o.material) ? o.material : o.material ? [o.material] : [];
+      for (const m of mats) {
+        for (const v of Object.values(m)) if (v && v.isTexture) v.dispose();
+        m.dispose();
+      }
+    });
+  }
 }
 
 // ---- built-in ----

@@ -151,7 +151,10 @@ page.scene3 = scene3;  // the renderer, scene and camera (the console's, a bench
 
 function setCharacter(c) {
   if (!scene3.ok) return;
-  if (page.character) scene3.scene.remove(page.character.object);
+  if (page.character && page.character !== c) {
+    scene3.scene.remove(page.character.object);
+    page.character.dispose();
+  }
   page.character = c;
   scene3.dirty = true;
   c.object.traverse((o) => { if (o.isMesh) o.castShadow = true; });
