@@ -99,8 +99,9 @@ const Command kCommands[] = {
      true, false, true, true,
      [](MotionClient* c, const Invocation& in) { return Vmc(*c, in.stream, in.bridge_seconds()); }},
     {"web",
-     "a page for browsers (http://--web_host:--port/?model=face&mode=random) that\n"
-     "          shows live sessions, over a WebSocket bridge, until interrupted",
+     "a page for browsers (http://--web_host:--port/) with a character driven by a\n"
+     "          body and a face session, built-in or a VRM (--avatar, --avatar_dir), over a\n"
+     "          WebSocket bridge, until interrupted",
      false, false, false, true,
      [](MotionClient* c, const Invocation& in) { return Web(*c, in.bridge_seconds()); }},
     {"tokens", "what each token looks like (decoded frame summary, training frequency)", false,

@@ -368,9 +368,11 @@ absl::Status Web(MotionClient& client, double seconds) {
   }
   absl::StatusOr<std::unique_ptr<WebBridge>> bridge = WebBridge::Start(&client, o);
   if (!bridge.ok()) return bridge.status();
-  std::fprintf(stderr, "web: http://%s:%d/?model=%s (server %s)%s\n", o.host.c_str(),
-               (*bridge)->port(),
-               absl::GetFlag(FLAGS_model).empty() ? "face" : absl::GetFlag(FLAGS_model).c_str(),
+  // The page opens a body and a face session on one character unless told
+  // otherwise (?model=face, ?model=body).
+  const std::string model = absl::GetFlag(FLAGS_model);
+  std::fprintf(stderr, "web: http://%s:%d/%s (server %s)%s\n", o.host.c_str(), (*bridge)->port(),
+               model.empty() ? "" : absl::StrCat("?model=", model).c_str(),
                absl::GetFlag(FLAGS_server).c_str(), seconds > 0 ? "" : "; Ctrl-C to stop");
   const absl::Time end = absl::Now() + absl::Seconds(seconds > 0 ? seconds : 1e9);
   for (;;) {
