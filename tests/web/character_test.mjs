@@ -200,11 +200,13 @@ try {
   // 6. Moving: two screenshots of the built-in, a second apart (web_test.py compares them).
   await page.click('#builtin');
   await waitState((s) => s.character === 'builtin', null, 'back to the built-in');
-  await page.waitForTimeout(800);
+  // Frames on the new character before the first screenshot.
+  const switched = (await pageState()).frames_applied;
+  await waitState((s, b) => s.frames_applied > b + 20, switched, 'frames on the built-in');
   const box = await page.locator('#view').boundingBox();
   seen.view = box;
   await page.screenshot({ path: path.join(out, 'character_a.png') });
-  await page.waitForTimeout(1000);
+  await page.waitForTimeout(1000);  // the interval measured: "a second apart"
   await page.screenshot({ path: path.join(out, 'character_b.png') });
 
   // 7. The face alone, in a portrait: the mouth shut, then open (JawOpen 0.9).
@@ -220,7 +222,9 @@ try {
       const f = window.undriven; const k = f.header.names.indexOf('JawOpen');
       return f.latest && Math.abs(f.latest[k] - j) < 1e-3;
     }, jaw, { timeout: 10000 }).catch(() => fail(`JawOpen never reached ${jaw}`));
-    await page.waitForTimeout(300);
+    // A few more frames drawn with it (the view shows what was applied).
+    const at = (await pageState()).frames_applied;
+    await waitState((s, b) => s.frames_applied > b + 3, at, `frames after JawOpen ${jaw}`);
     const p = await page.evaluate(() => window.undrivenScreen('mouth'));
     const clip = { x: box.x + p.x - 60, y: box.y + p.y - 50, width: 120, height: 100 };
     await page.screenshot({ path: path.join(out, name), clip });
