@@ -224,5 +224,30 @@ TEST(Baselines, RandomClipsComeFromTheDataAndSeamsAreSmoothed) {
   EXPECT_EQ(h2[0].source, "b");
 }
 
+// Whole takes: every take after the first plays from its first frame to its
+// last, and takes are drawn by length (a take 9x as long plays ~9x as often).
+TEST(Baselines, WholeTakesPlayFromStartToEndDrawnByLength) {
+  std::vector<MotionClip> clips(2);
+  clips[0].frames.resize(1, 10);
+  clips[1].frames.resize(1, 90);
+  for (int t = 0; t < 10; ++t) clips[0].frames(0, t) = static_cast<float>(t);
+  for (int t = 0; t < 90; ++t) clips[1].frames(0, t) = static_cast<float>(1000 + t);
+  Rng rng(3);
+  const Eigen::MatrixXd x = WholeTakeSequence(clips, 20000, &rng);
+  ASSERT_EQ(x.cols(), 20000);
+  int starts[2] = {0, 0};
+  for (int t = 1; t < x.cols(); ++t) {
+    const double prev = x(0, t - 1), v = x(0, t);
+    if (v == prev + 1) continue;  // within a take
+    // A seam: the take before ended on its last frame, the next starts on its first.
+    EXPECT_TRUE(prev == 9 || prev == 1089) << "frame " << t << " after " << prev;
+    ASSERT_TRUE(v == 0 || v == 1000) << "frame " << t << " is " << v;
+    ++starts[v == 0 ? 0 : 1];
+  }
+  const double ratio = static_cast<double>(starts[1]) / starts[0];
+  EXPECT_GT(ratio, 6.0) << starts[0] << " / " << starts[1];
+  EXPECT_LT(ratio, 13.0) << starts[0] << " / " << starts[1];
+}
+
 }  // namespace
 }  // namespace undriven

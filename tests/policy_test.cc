@@ -624,6 +624,55 @@ TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
   EXPECT_NE(loss, losses[0]);
 }
 
+// CorrTarget::kTake: a rollout that follows a take's tokens is pulled to the
+// take's own frames, so a policy trained that way plays a take's token
+// sequence back closer to the take than one pulled to the tokens' decoded
+// frames; with no rollout following a take the two are the same training.
+TEST(RolloutTrainer, ATakeTargetPlaysATakesTokensBackCloserToTheTake) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o;
+  o.batch = 32;
+  o.unroll = 12;
+  o.lr = 1e-3f;
+  o.disc_lr = 1e-3f;
+  o.disc_hidden = 32;
+  o.clip = 10;
+  o.eval_seqs = 2;
+  o.eval_length = 100;
+  o.weights = {0.0f, 1.0f, 0.0f};  // the correspondence term alone
+  o.data_token_prob = 1.0f;
+  auto train = [&](CorrTarget target, float data_token_prob, int steps) {
+    RolloutTrainOptions ot = o;
+    ot.corr_target = target;
+    ot.data_token_prob = data_token_prob;
+    auto t = std::make_unique<RolloutTrainer>(SmallPolicy(), vq, &clips, ot);
+    for (int s = 0; s < steps; ++s) t->Step();
+    return t;
+  };
+  // Distance to the takes' frames of a policy's rollouts on takes' tokens:
+  // the first step's loss of a kTake trainer started from that policy
+  // (reported before its update; the same seed samples the same episodes).
+  auto take_distance = [&](const LowLevelPolicy& p) {
+    RolloutTrainOptions ot = o;
+    ot.corr_target = CorrTarget::kTake;
+    ot.seed = 77;
+    RolloutTrainer t(SmallPolicy(), vq, &clips, ot);
+    EXPECT_TRUE(t.InitPolicy(p).ok());
+    return t.Step().loss_corr;
+  };
+  auto token = train(CorrTarget::kToken, 1.0f, 300);
+  auto take = train(CorrTarget::kTake, 1.0f, 300);
+  const double d_token = take_distance(*token->Current());
+  const double d_take = take_distance(*take->Current());
+  EXPECT_LT(d_take, 0.8 * d_token) << "take " << d_take << ", token " << d_token;
+  // No rollout follows a take: the same parameters, bit for bit.
+  TensorMap a, b;
+  train(CorrTarget::kToken, 0.0f, 5)->Current()->net().SaveTo(&a);
+  train(CorrTarget::kTake, 0.0f, 5)->Current()->net().SaveTo(&b);
+  ExpectSameBytes(a, b, "no rollout follows a take");
+}
+
 TEST(ArBaseline, LearnsTheNextFrame) {
   std::vector<MotionClip> clips = SineClips(4, 400, 7);
   Rng rng(1);

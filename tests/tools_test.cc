@@ -217,6 +217,11 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
                  "/undriven-train policy --preset=best --out=x --model=y");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("must be ours, norl, amp or ase"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train policy --corr_target=frame --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--corr_target=frame: must be token or take"), std::string::npos)
+      << r.output;
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {

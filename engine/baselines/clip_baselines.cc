@@ -36,6 +36,26 @@ Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, 
   return out;
 }
 
+Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng) {
+  std::vector<double> cumulative;
+  double total = 0;
+  for (const MotionClip& c : clips) cumulative.push_back(total += c.num_frames());
+  const int d = static_cast<int>(clips[0].frames.rows());
+  Eigen::MatrixXd out(d, length);
+  for (int t = 0; t < length;) {
+    const double u = rng->Uniform() * total;
+    const size_t c = std::min<size_t>(
+        std::upper_bound(cumulative.begin(), cumulative.end(), u) - cumulative.begin(),
+        clips.size() - 1);
+    const int frames = clips[c].num_frames();
+    const int first = t == 0 ? static_cast<int>(rng->Below(frames)) : 0;
+    const int n = std::min(frames - first, length - t);
+    out.middleCols(t, n) = clips[c].frames.middleCols(first, n).cast<double>();
+    t += n;
+  }
+  return out;
+}
+
 void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,
                    std::vector<MotionClip>* b) {
   std::vector<const MotionClip*> sorted;

@@ -4,6 +4,11 @@
 // SRandom-T: the same, with each seam smoothed: the first floor(T/2) frames of
 //   every clip after the first are replaced by a linear interpolation from the
 //   previous clip's last frame to the clip's frame floor(T/2).
+// Whole takes: real clips played whole one after another, each drawn with
+//   probability proportional to its length, the first from a random frame —
+//   what the retrieval high-level policy (tokens/label_library.h) plays, in
+//   real frames instead of tokens: the floor of any model that replays the
+//   takes' token sequences, however well it decodes them.
 // GT split: the reference (test) clips split in two halves by file.
 #ifndef UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
 #define UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
@@ -23,6 +28,10 @@ namespace undriven {
 // takes weigh more).
 Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, int length,
                                    bool smooth_seams, Rng* rng, bool by_take = false);
+
+// `length` frames of whole clips (see the top of this file). REQUIRES: a
+// clip with frames.
+Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng);
 
 // Splits clips into two halves by file (alternating in source order).
 void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,

@@ -156,9 +156,8 @@ void PpoTrainer::CollectColumns(CollectShard* sh, Batch* bt) {
       const bool hit = got[b] == bt->tok[t][c];
       sh->hits += hit;
       const float r_real = RealismReward(o(0, b));
-      const float r_corr =
-          CorrespondenceReward(hit, sh->X[W + t - 1].col(b), sh->X[W + t].col(b),
-                               vqvae().code_frames().col(bt->tok[t][c]), mean_bound);
+      const float r_corr = CorrespondenceReward(hit, sh->X[W + t - 1].col(b), sh->X[W + t].col(b),
+                                                bt->target_frames[t].col(c), mean_bound);
       const float r_div = n > 0 ? DiversityReward(bt->eps[t].col(c), o.col(b).tail(n)) : 0.0f;
       bt->rew[t][c] = CombinedReward(w, r_real, r_corr, r_div);
       sh->loss_real += r_real;
@@ -179,7 +178,7 @@ void PpoTrainer::CollectColumns(CollectShard* sh, Batch* bt) {
 
 void PpoTrainer::Collect(Batch* bt, PpoStepStats* st) {
   const int B = options().batch, T = ppo_.horizon, W = config().window, d = config().dim;
-  SampleEpisodes(B, T, &bt->X, &bt->tok, &bt->eps);
+  SampleEpisodes(B, T, &bt->X, &bt->tok, &bt->eps, &bt->target_frames);
   bt->inputs.assign(T, Eigen::MatrixXf(config().input_dim(), B));
   bt->actions.assign(T, Eigen::MatrixXf(d, B));
   bt->logp.assign(T, std::vector<float>(B));

@@ -9,7 +9,8 @@
 // found stable), and x_t = x_{t-1} + a_t. Rewards per step:
 //   r_real = D(x_{t-W..t-1}, x_t)                          (sigmoid, eq. 3)
 //   r_corr = 1 if Q(E(x_t)) = q_t, else clip(l1(x_{t-1}, c) - l1(x_t, c), -1, 0.8)
-//            with l1 the mean absolute distance to the token's frame in units of the step bound
+//            with l1 the mean absolute distance to the token's frame (the take's
+//            with CorrTarget::kTake) in units of the step bound
 //            (eq. 5)
 //   r_div  = -|eps - E(x_{t-W..t-1}, x_t)|^2 / n           (eq. 7)
 // An episode ends (no bootstrap) when a frame leaves the training range by
@@ -94,6 +95,7 @@ class PpoTrainer : public PolicyTrainerBase {
   // per sample (t, b) in `index`.
   struct Batch {
     std::vector<Eigen::MatrixXf> X, eps, inputs, actions;
+    std::vector<Eigen::MatrixXf> target_frames;  // the correspondence term's, per step
     std::vector<std::vector<int>> tok;
     std::vector<std::vector<float>> logp, val, rew;
     std::vector<std::vector<uint8_t>> done;  // bytes: shards write neighbouring columns

@@ -16,7 +16,7 @@ struct RolloutTrainer::Shard {
   std::vector<Eigen::MatrixXf> X, dX;  // W + U frames, d x bs
   std::vector<Mlp::Cache> pcache;      // the policy's, per rollout step
   Mlp::Cache dcache;
-  Eigen::MatrixXf input, dwin, dout, target;
+  Eigen::MatrixXf input, dwin, dout;
   Mlp::Grads grads;  // the policy's, this shard's columns
   double loss_real = 0, loss_div = 0, loss_corr = 0, hits = 0, mag = 0;
 };
@@ -40,7 +40,8 @@ RolloutTrainer::~RolloutTrainer() = default;
 
 void RolloutTrainer::RunShard(Shard* sh, const std::vector<Eigen::MatrixXf>& X,
                               const std::vector<std::vector<int>>& tok,
-                              const std::vector<Eigen::MatrixXf>& eps) {
+                              const std::vector<Eigen::MatrixXf>& eps,
+                              const std::vector<Eigen::MatrixXf>& target) {
   const int B = options().batch, U = options().unroll, W = config().window, d = config().dim;
   const int n = config().noise_dim, k = config().latent;
   const RewardWeights& w = options().weights;
@@ -59,7 +60,6 @@ void RolloutTrainer::RunShard(Shard* sh, const std::vector<Eigen::MatrixXf>& X,
   sh->pcache.resize(U);
   sh->input.resize(config().input_dim(), bs);
   sh->dout.resize(1 + n, bs);
-  sh->target.resize(d, bs);
   sh->loss_real = sh->loss_div = sh->loss_corr = sh->hits = sh->mag = 0;
   const Mlp& policy = net();
   const Mlp& critic = disc();
@@ -77,8 +77,7 @@ void RolloutTrainer::RunShard(Shard* sh, const std::vector<Eigen::MatrixXf>& X,
     DiscInput(sh->X, t, &sh->dwin);
     const Eigen::MatrixXf& o = critic.Forward(sh->dwin, &sh->dcache);
     sh->dout.setZero();
-    for (int b = 0; b < bs; ++b) sh->target.col(b) = vqvae().code_frames().col(tok[t][b0 + b]);
-    Eigen::MatrixXf err = sh->X[W + t] - sh->target;
+    Eigen::MatrixXf err = sh->X[W + t] - target[t].middleCols(b0, bs);
     std::vector<int> got = vqvae().Tokenize(sh->X[W + t]);
     for (int b = 0; b < bs; ++b) {
       sh->hits += got[b] == tok[t][b0 + b];
@@ -115,12 +114,13 @@ void RolloutTrainer::RunShard(Shard* sh, const std::vector<Eigen::MatrixXf>& X,
 RolloutStepStats RolloutTrainer::Step() {
   auto t0 = std::chrono::steady_clock::now();
   const int B = options().batch, U = options().unroll, W = config().window, d = config().dim;
-  std::vector<Eigen::MatrixXf> X, eps;
+  std::vector<Eigen::MatrixXf> X, eps, target;
   std::vector<std::vector<int>> tok;
-  SampleEpisodes(B, U, &X, &tok, &eps);
+  SampleEpisodes(B, U, &X, &tok, &eps, &target);
   // The shards in parallel; then their gradients and losses in shard order.
-  pool().ParallelFor(static_cast<int>(shards_.size()),
-                     [&](int s) { RunShard(shards_[static_cast<size_t>(s)].get(), X, tok, eps); });
+  pool().ParallelFor(static_cast<int>(shards_.size()), [&](int s) {
+    RunShard(shards_[static_cast<size_t>(s)].get(), X, tok, eps, target);
+  });
   RolloutStepStats st;
   double hits = 0, mag = 0;
   net().ZeroGrad();

@@ -10,7 +10,8 @@
 //      following real motion and making transitions.
 //   2. For t < U: x_t = x_{t-1} + bound (.) tanh(P(s_t)); the losses at t are
 //        realism   w_real * softplus(-logit D(x_{t-W..t-1}, x_t))  (non-saturating GAN)
-//        corresp.  w_corr * |x_t - D_vq(c_{q_t})|_1 / d          (pull to the token's frame)
+//        corresp.  w_corr * |x_t - D_vq(c_{q_t})|_1 / d          (pull to the token's frame;
+//                                                      the take's with CorrTarget::kTake)
 //        diversity w_div  * |eps_t - E(x_{t-W..t-1}, x_t)|^2 / n  (eq. 6-7)
 //   3. Gradients flow back through D and E into the frames, and through
 //      every policy step into earlier frames; one Adam step on the policy.
@@ -51,7 +52,8 @@ class RolloutTrainer : public PolicyTrainerBase {
  private:
   struct Shard;
   void RunShard(Shard* shard, const std::vector<Eigen::MatrixXf>& X,
-                const std::vector<std::vector<int>>& tok, const std::vector<Eigen::MatrixXf>& eps);
+                const std::vector<std::vector<int>>& tok, const std::vector<Eigen::MatrixXf>& eps,
+                const std::vector<Eigen::MatrixXf>& target);
 
   std::vector<std::unique_ptr<Shard>> shards_;
 };

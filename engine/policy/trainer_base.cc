@@ -74,11 +74,14 @@ std::shared_ptr<const LowLevelPolicy> PolicyTrainerBase::Best() const {
 
 void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X,
                                        std::vector<std::vector<int>>* tok,
-                                       std::vector<Eigen::MatrixXf>* eps) {
+                                       std::vector<Eigen::MatrixXf>* eps,
+                                       std::vector<Eigen::MatrixXf>* target) {
   const int W = config_.window, d = config_.dim, n = config_.noise_dim;
   X->assign(W + U, Eigen::MatrixXf(d, B));
   tok->assign(U, std::vector<int>(B));
   eps->assign(U, Eigen::MatrixXf(n, B));
+  target->assign(U, Eigen::MatrixXf(d, B));
+  const bool take_target = options_.corr_target == CorrTarget::kTake;
   for (int b = 0; b < B; ++b) {
     auto win = episode_windows_.Sample(&rng_);
     const MotionClip& clip = (*train_)[win.first];
@@ -99,6 +102,8 @@ void PolicyTrainerBase::SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf
         for (int i = 0; i < n; ++i) noise[i] = static_cast<float>(rng_.Normal());
       }
       (*eps)[t].col(b) = noise;
+      (*target)[t].col(b) = data_tokens && take_target ? clip.frames.col(win.second + W + t)
+                                                       : vqvae_->code_frames().col((*tok)[t][b]);
     }
   }
 }

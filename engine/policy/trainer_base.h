@@ -23,6 +23,15 @@ struct RewardWeights {
   float div = 0.5f;
 };
 
+// What the correspondence term pulls a frame towards (eq. 5's target).
+//   kToken: the token's decoded frame D(c_q) for every rollout (the paper).
+//   kTake:  for a rollout that follows a take's own tokens, the take's own
+//           frame (it encodes to that token too, and carries what the token
+//           alone cannot: where in the token's cell the actor was); random
+//           tokens keep D(c_q). The policy then learns to play a take's token
+//           sequence back closer to the take than decoding each token does.
+enum class CorrTarget { kToken, kTake };
+
 struct RolloutTrainOptions {
   int batch = 128;
   int unroll = 48;
@@ -35,6 +44,7 @@ struct RolloutTrainOptions {
   int disc_layers = 2;
   int clip = 20;
   float data_token_prob = 0.5f;
+  CorrTarget corr_target = CorrTarget::kToken;
   uint64_t seed = 1;
   int eval_every = 100;
   int eval_seqs = 8;
@@ -87,9 +97,11 @@ class PolicyTrainerBase {
                     int horizon);
 
   // B episodes of U frames: X[0..W-1] real start windows (d x B each),
-  // tok[t][b] the token of frame t, eps[t] the noise (n x B).
+  // tok[t][b] the token of frame t, eps[t] the noise (n x B), target[t] the
+  // correspondence term's target for frame t (d x B; options().corr_target).
   void SampleEpisodes(int B, int U, std::vector<Eigen::MatrixXf>* X,
-                      std::vector<std::vector<int>>* tok, std::vector<Eigen::MatrixXf>* eps);
+                      std::vector<std::vector<int>>* tok, std::vector<Eigen::MatrixXf>* eps,
+                      std::vector<Eigen::MatrixXf>* target);
   // Discriminator input of frames X[t..t+W] for every column.
   void DiscInput(const std::vector<Eigen::MatrixXf>& X, int t, Eigen::MatrixXf* in) const;
   // Adds d loss / d X[t..t+W] given d loss / d (discriminator input).

@@ -347,94 +347,98 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       body ? "body" : "face", test.size(), o.seqs, o.length, o.window, o.jump);
 
   // Per task (action, style): real accuracy, then each label generated.
-  if (body && !o.jump_only) PrintRootSpeedReport(o, m, data, starts);
+  if (body && !o.jump_only && !o.default_only) PrintRootSpeedReport(o, m, data, starts);
   if (o.root_speed_only) return absl::OkStatus();
   for (bool action : {true, false}) {
     if (o.jump_only) break;
+    // The default is recognised by action (faces: emotion).
+    if (o.default_only && action != body) continue;
     Task task = MakeTask(action, test, test_raw, o.window, o.seed);
     const char* what = action ? "action" : (body ? "style" : "emotion");
     if (task.names.size() < 2) {
       std::printf("%s: fewer than two labels in the held-out takes, not measured\n\n", what);
       continue;
     }
-    std::printf("### %s (%zu labels in the held-out takes)\n\n", what, task.names.size());
-    std::printf(
-        "| %s | held-out clips | recogniser on real held-out clips (by take) | on "
-        "generated clips of the label | ratio | the same tokens decoded (no policy) | FD-5 "
-        "generated | SRandom-5 (label's training clips) | Div |\n"
-        "|---|---|---|---|---|---|---|---|---|\n",
-        what);
-    QualityEvaluator label_ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
-    double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0, dec_sum = 0;
-    std::vector<int> known;
-    for (size_t c = 0; c < task.names.size(); ++c) {
-      const std::string& name = task.names[c];
-      const std::vector<MotionClip> ref = ClipsOf(test, action, name);
-      const std::vector<MotionClip> train = ClipsOf(data.split.train, action, name);
-      if ((action ? m.labels()->FindAction(name) : m.labels()->FindStyle(name)) < 0 ||
-          train.empty()) {
-        std::printf("| %s | %zu | %.2f | not in the training takes | | | | | |\n", name.c_str(),
-                    ref.size(), task.real_per_label[c]);
-        continue;
+    if (!o.default_only) {
+      std::printf("### %s (%zu labels in the held-out takes)\n\n", what, task.names.size());
+      std::printf(
+          "| %s | held-out clips | recogniser on real held-out clips (by take) | on "
+          "generated clips of the label | ratio | the same tokens decoded (no policy) | FD-5 "
+          "generated | SRandom-5 (label's training clips) | Div |\n"
+          "|---|---|---|---|---|---|---|---|---|\n",
+          what);
+      QualityEvaluator label_ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
+      double gen_sum = 0, real_sum = 0, fd_below = 0, n = 0, dec_sum = 0;
+      std::vector<int> known;
+      for (size_t c = 0; c < task.names.size(); ++c) {
+        const std::string& name = task.names[c];
+        const std::vector<MotionClip> ref = ClipsOf(test, action, name);
+        const std::vector<MotionClip> train = ClipsOf(data.split.train, action, name);
+        if ((action ? m.labels()->FindAction(name) : m.labels()->FindStyle(name)) < 0 ||
+            train.empty()) {
+          std::printf("| %s | %zu | %.2f | not in the training takes | | | | | |\n", name.c_str(),
+                      ref.size(), task.real_per_label[c]);
+          continue;
+        }
+        std::vector<Eigen::MatrixXd> gen = Generate(
+            m, starts, o.seqs, o.length,
+            [&](int i) {
+              return *clips_source(action ? name : "", action ? "" : name, false,
+                                   o.seed * 1000 + c * 37 + i);
+            },
+            o.seed + 5 + c, o.root_motion.value_or(DefaultRootMotion(true)));
+        std::vector<int> owner;
+        const Eigen::MatrixXd x = SlidingWindowStats(gen, o.window, o.window / 2, &owner);
+        const std::vector<int> p = task.all.Predict(x);
+        double hit = 0;
+        for (int v : p) hit += v == static_cast<int>(c);
+        const double acc = p.empty() ? 0 : hit / p.size();
+        // In the space of all held-out takes (PCA and scales fitted on them),
+        // against the label's: a label's own near-constant channels (a wave's
+        // root speed) do not blow the distance up.
+        const std::vector<Eigen::MatrixXd> ref_raw = ToDouble(ref);
+        const QualityRow g = label_ev.Score(name, gen, &ref_raw);
+        Rng rng(o.seed + 3);
+        std::vector<Eigen::MatrixXd> srand;
+        for (int s = 0; s < o.seqs; ++s)
+          srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
+        const QualityRow sr = label_ev.Score("SRandom-5", srand, &ref_raw);
+        // The token space's ceiling: the label's clips tokens decoded by the
+        // VQ-VAE (what a policy that hit every token would show), recognised.
+        std::vector<Eigen::MatrixXd> decoded;
+        for (int i = 0; i < o.seqs; ++i) {
+          std::unique_ptr<TokenSource> src = *clips_source(action ? name : "", action ? "" : name,
+                                                           false, o.seed * 1000 + c * 37 + i);
+          std::vector<int> tokens(o.length);
+          for (int& t : tokens) t = src->Next();
+          Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
+          m.norm().Denormalize(&x);
+          decoded.push_back(x.cast<double>());
+        }
+        const std::vector<int> pd =
+            task.all.Predict(SlidingWindowStats(decoded, o.window, o.window / 2, &owner));
+        double dhit = 0;
+        for (int v : pd) dhit += v == static_cast<int>(c);
+        std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
+                    ref.size(), task.real_per_label[c], acc,
+                    task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0,
+                    pd.empty() ? 0.0 : dhit / pd.size(), g.fd5, sr.fd5, g.div);
+        dec_sum += pd.empty() ? 0.0 : dhit / pd.size();
+        gen_sum += acc;
+        real_sum += task.real_per_label[c];
+        fd_below += g.fd5 < sr.fd5;
+        n += 1;
       }
-      std::vector<Eigen::MatrixXd> gen = Generate(
-          m, starts, o.seqs, o.length,
-          [&](int i) {
-            return *clips_source(action ? name : "", action ? "" : name, false,
-                                 o.seed * 1000 + c * 37 + i);
-          },
-          o.seed + 5 + c, o.root_motion.value_or(DefaultRootMotion(true)));
-      std::vector<int> owner;
-      const Eigen::MatrixXd x = SlidingWindowStats(gen, o.window, o.window / 2, &owner);
-      const std::vector<int> p = task.all.Predict(x);
-      double hit = 0;
-      for (int v : p) hit += v == static_cast<int>(c);
-      const double acc = p.empty() ? 0 : hit / p.size();
-      // In the space of all held-out takes (PCA and scales fitted on them),
-      // against the label's: a label's own near-constant channels (a wave's
-      // root speed) do not blow the distance up.
-      const std::vector<Eigen::MatrixXd> ref_raw = ToDouble(ref);
-      const QualityRow g = label_ev.Score(name, gen, &ref_raw);
-      Rng rng(o.seed + 3);
-      std::vector<Eigen::MatrixXd> srand;
-      for (int s = 0; s < o.seqs; ++s)
-        srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
-      const QualityRow sr = label_ev.Score("SRandom-5", srand, &ref_raw);
-      // The token space's ceiling: the label's clips tokens decoded by the
-      // VQ-VAE (what a policy that hit every token would show), recognised.
-      std::vector<Eigen::MatrixXd> decoded;
-      for (int i = 0; i < o.seqs; ++i) {
-        std::unique_ptr<TokenSource> src = *clips_source(action ? name : "", action ? "" : name,
-                                                         false, o.seed * 1000 + c * 37 + i);
-        std::vector<int> tokens(o.length);
-        for (int& t : tokens) t = src->Next();
-        Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
-        m.norm().Denormalize(&x);
-        decoded.push_back(x.cast<double>());
-      }
-      const std::vector<int> pd =
-          task.all.Predict(SlidingWindowStats(decoded, o.window, o.window / 2, &owner));
-      double dhit = 0;
-      for (int v : pd) dhit += v == static_cast<int>(c);
-      std::printf("| %s | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n", name.c_str(),
-                  ref.size(), task.real_per_label[c], acc,
-                  task.real_per_label[c] > 0 ? acc / task.real_per_label[c] : 0.0,
-                  pd.empty() ? 0.0 : dhit / pd.size(), g.fd5, sr.fd5, g.div);
-      dec_sum += pd.empty() ? 0.0 : dhit / pd.size();
-      gen_sum += acc;
-      real_sum += task.real_per_label[c];
-      fd_below += g.fd5 < sr.fd5;
-      n += 1;
+      std::printf(
+          "\n%s: recognised %.3f on generated clips (mean over %.0f labels) vs %.3f on real "
+          "held-out clips of the same labels (%.3f of all real windows) = %.2fx; their tokens "
+          "decoded without the policy %.3f; FD-5 below the "
+          "label's SRandom-5 for %.0f of %.0f labels; real held-out consecutive windows "
+          "recognised alike %.2f\n\n",
+          what, gen_sum / std::max(1.0, n), n, real_sum / std::max(1.0, n), task.real_accuracy,
+          real_sum > 0 ? gen_sum / real_sum : 0.0, dec_sum / std::max(1.0, n), fd_below, n,
+          task.real_consistency);
     }
-    std::printf(
-        "\n%s: recognised %.3f on generated clips (mean over %.0f labels) vs %.3f on real "
-        "held-out clips of the same labels (%.3f of all real windows) = %.2fx; their tokens "
-        "decoded without the policy %.3f; FD-5 below the "
-        "label's SRandom-5 for %.0f of %.0f labels; real held-out consecutive windows "
-        "recognised alike %.2f\n\n",
-        what, gen_sum / std::max(1.0, n), n, real_sum / std::max(1.0, n), task.real_accuracy,
-        real_sum > 0 ? gen_sum / real_sum : 0.0, dec_sum / std::max(1.0, n), fd_below, n,
-        task.real_consistency);
     if (action != body) continue;  // the default, recognised by action (faces: emotion)
     // The default: what each unlabelled source makes, recognised.
     QualityEvaluator ev(test_raw, o.pca, o.clusters, o.max_clips, body, o.seed);
@@ -456,22 +460,9 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
         "| default source (no label) | FD-5 vs held-out | consecutive windows alike | "
         "top recognised actions |%s\n|---|---|---|---|%s\n",
         body ? " spread / training: upper body | arms | legs |" : "", body ? "---|---|---|" : "");
-    for (TokenSourceKind kind : m.SupportedTokenSources()) {
-      if (kind == TokenSourceKind::kDataFrequency) continue;
-      std::vector<Eigen::MatrixXd> gen = Generate(
-          m, starts, o.seqs, std::max(o.length, 900),
-          [&](int i) {
-            TokenSourceOptions t;
-            t.kind = kind;
-            t.top_k = m.default_top_k();
-            t.temperature = m.default_temperature();
-            t.first_token = i % m.codebook_size();
-            t.seed = o.seed * 51 + i;
-            t.clips.jump = o.jump;
-            return *m.MakeTokenSource(t);
-          },
-          o.seed + 99, o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips)));
-      const QualityRow row = ev.Score(TokenSourceKindName(kind), gen);
+    // One row: FD-5, consecutive windows alike, the top actions, the spread.
+    auto print_row = [&](const std::string& name, const std::vector<Eigen::MatrixXd>& gen) {
+      const QualityRow row = ev.Score(name, gen);
       std::vector<int> owner;
       const std::vector<int> p =
           task.all.Predict(SlidingWindowStats(gen, o.window, o.window / 2, &owner));
@@ -490,12 +481,54 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
         for (int g = 0; g < kJointGroups; ++g)
           absl::StrAppendFormat(&sp, " %.2f |", s[g] / train_spread[g]);
       }
-      std::printf("| %s%s | %.2f | %.2f | %s |%s\n", TokenSourceKindName(kind),
-                  kind == m.default_source() ? " (the model's default)" : "", row.fd5,
+      std::printf("| %s | %.2f | %.2f | %s |%s\n", name.c_str(), row.fd5,
                   Consistency(task.all, gen, o.window), tops.c_str(), sp.c_str());
+    };
+    const int default_length = std::max(o.length, 900);
+    auto clips_options = [&](int i) {
+      TokenSourceOptions t;
+      t.kind = TokenSourceKind::kClips;
+      t.seed = o.seed * 51 + i;
+      t.clips.jump = o.jump;
+      return t;
+    };
+    for (TokenSourceKind kind : m.SupportedTokenSources()) {
+      if (kind == TokenSourceKind::kDataFrequency) continue;
+      std::vector<Eigen::MatrixXd> gen = Generate(
+          m, starts, o.seqs, default_length,
+          [&](int i) {
+            TokenSourceOptions t = clips_options(i);
+            t.kind = kind;
+            t.top_k = m.default_top_k();
+            t.temperature = m.default_temperature();
+            t.first_token = i % m.codebook_size();
+            return *m.MakeTokenSource(t);
+          },
+          o.seed + 99, o.root_motion.value_or(DefaultRootMotion(kind == TokenSourceKind::kClips)));
+      print_row(absl::StrCat(TokenSourceKindName(kind),
+                             kind == m.default_source() ? " (the model's default)" : ""),
+                gen);
+    }
+    if (m.labels() != nullptr) {
+      // Where the clips source's numbers come from: its tokens decoded
+      // without the policy, and the training takes it draws, in real frames.
+      std::vector<Eigen::MatrixXd> decoded, takes;
+      Rng rng(o.seed + 98);
+      for (int i = 0; i < o.seqs; ++i) {
+        std::unique_ptr<TokenSource> src = *m.MakeTokenSource(clips_options(i));
+        std::vector<int> tokens(default_length);
+        for (int& t : tokens) t = src->Next();
+        Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
+        m.norm().Denormalize(&x);
+        decoded.push_back(x.cast<double>());
+        takes.push_back(WholeTakeSequence(data.split.train, default_length, &rng));
+      }
+      print_row("clips tokens decoded (no policy)", decoded);
+      print_row("training takes played whole (real frames)", takes);
     }
     std::printf("\n");
   }
+  if (o.default_only) return absl::OkStatus();
 
   // The jump at a pushed action: idle clips tokens, then an action played
   // once from its start, at frame 90.

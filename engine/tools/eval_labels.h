@@ -33,6 +33,7 @@ struct LabelReportOptions {
   uint64_t seed = 1;
   bool jump_only = false;                 // only the pushed-action part
   bool root_speed_only = false;           // bodies: only the root speed per action
+  bool default_only = false;              // only the unlabelled default's table
   std::optional<RootMotion> root_motion;  // the streamed body's; unset: as served
   // The pushed-action part: bridges of these many tokens (0: straight in),
   // `bridge_frames` frames each.

@@ -90,6 +90,8 @@ ABSL_FLAG(std::string, root_motion, "default",
           "the streamed body's root motion: default (as the server streams each source: tokens "
           "for clips, tokens_when_still for the rest), contacts, tokens, tokens_when_still "
           "(model/output_stage.h)");
+ABSL_FLAG(bool, default_only, false,
+          "--labels: only the unlabelled default's table (spread, windows alike, FD-5)");
 ABSL_FLAG(bool, root_speed_only, false,
           "--labels (bodies): only the root speed per action (takes, decoded, policy, streamed)");
 ABSL_FLAG(std::vector<std::string>, bridges, std::vector<std::string>({"0", "3"}),
@@ -266,6 +268,16 @@ void Report::AddReferenceRows() {
   viewer_rows_.push_back(viewer_.Measure("Training data", ToDouble(split_.train)));
   // The distance a perfect model of the training data would have.
   rows_.push_back(ev_.Score("Training data itself (real clips)", ToDouble(split_.train)));
+  {
+    // What replaying the takes' token sequences could at best reach.
+    Rng rng(o_.seed + 20);
+    std::vector<Eigen::MatrixXd> gen;
+    for (int s = 0; s < o_.seqs; ++s)
+      gen.push_back(WholeTakeSequence(split_.train, o_.length, &rng));
+    const std::string name = "Training takes played whole (real frames)";
+    rows_.push_back(ev_.Score(name, gen));
+    viewer_rows_.push_back(viewer_.Measure(name, gen));
+  }
   for (bool by_take : {false, true}) {
     for (bool smooth : {false, true}) {
       Rng rng(o_.seed + (smooth ? 2 : 1) + (by_take ? 10 : 0));
@@ -623,6 +635,7 @@ absl::Status Run(EvalOptions o) {
     lo.jump = absl::GetFlag(FLAGS_jump);
     lo.jump_only = absl::GetFlag(FLAGS_jump_only);
     lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);
+    lo.default_only = absl::GetFlag(FLAGS_default_only);
     lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
     lo.bridges.clear();
     for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {

@@ -81,6 +81,10 @@ ABSL_FLAG(double, gp, 5, "policy: R1 gradient penalty weight");
 ABSL_FLAG(int, clip, 20, "policy: frames per random token in training rollouts");
 ABSL_FLAG(double, data_token_prob, 0.5,
           "policy: share of rollouts that follow the data's own tokens");
+ABSL_FLAG(std::string, corr_target, "token",
+          "policy: what the correspondence term pulls a frame to: token (the token's decoded "
+          "frame, the paper) or take (for rollouts following a take's tokens, the take's own "
+          "frame; random tokens keep the token's)");
 ABSL_FLAG(int, eval_every, 100, "policy: steps between free-running evaluations (model selection)");
 ABSL_FLAG(double, select_fraction, 0,
           "policy, all: hold this share of the training takes out of training and select the "
@@ -166,11 +170,36 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
                  "layers",    "beta",  "resume",        "max_frames", "head_from_body",
                  "head_only", "folds", "fold",          "mirror",     "threads"}},
       {"policy",
-       {"preset",          "trainer",     "w_real",   "w_corr",          "w_div",       "steps",
-        "batch",           "unroll",      "lr",       "disc_lr",         "gp",          "clip",
-        "data_token_prob", "eval_every",  "window",   "noise_dim",       "noise_hold",  "hidden",
-        "layers",          "publish",     "init",     "horizon",         "mini_epochs", "minibatch",
-        "clip_ratio",      "sigma_scale", "value_lr", "select_fraction", "threads"}},
+       {"preset",
+        "trainer",
+        "w_real",
+        "w_corr",
+        "w_div",
+        "steps",
+        "batch",
+        "unroll",
+        "lr",
+        "disc_lr",
+        "gp",
+        "clip",
+        "data_token_prob",
+        "corr_target",
+        "eval_every",
+        "window",
+        "noise_dim",
+        "noise_hold",
+        "hidden",
+        "layers",
+        "publish",
+        "init",
+        "horizon",
+        "mini_epochs",
+        "minibatch",
+        "clip_ratio",
+        "sigma_scale",
+        "value_lr",
+        "select_fraction",
+        "threads"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {}},
@@ -199,6 +228,8 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "w_real",
         "w_corr",
         "w_div",
+        "corr_target",
+        "data_token_prob",
         "ppo_steps",
         "context",
         "prior_epochs",
@@ -312,6 +343,10 @@ absl::StatusOr<PolicyStageOptions> PolicyFromFlags(StageCommon common) {
   r.gradient_penalty = static_cast<float>(absl::GetFlag(FLAGS_gp));
   r.clip = absl::GetFlag(FLAGS_clip);
   r.data_token_prob = static_cast<float>(absl::GetFlag(FLAGS_data_token_prob));
+  const std::string corr_target = absl::GetFlag(FLAGS_corr_target);
+  if (absl::Status s = CheckChoice("corr_target", corr_target, {"token", "take"}); !s.ok())
+    return s;
+  r.corr_target = corr_target == "take" ? CorrTarget::kTake : CorrTarget::kToken;
   r.seed = absl::GetFlag(FLAGS_seed);
   r.eval_every = absl::GetFlag(FLAGS_eval_every);
   const int threads = absl::GetFlag(FLAGS_threads);
