@@ -220,6 +220,39 @@ TEST(ClipTokens, JumpsStayInTheLabelsTakes) {
   EXPECT_EQ(seen, (std::set<int>{1, 2, 7}));
 }
 
+// `stay`: at a take's end the next take keeps the action with that chance;
+// a pool of one action is played exactly as without it.
+TEST(ClipTokens, StayKeepsTheActionAcrossTakes) {
+  std::shared_ptr<const LabelLibrary> lib = TestLibrary();
+  ASSERT_NE(lib, nullptr);
+  for (double stay : {0.0, 1.0}) {
+    ClipTokenOptions o;
+    o.seed = 3;
+    o.stay = stay;
+    ClipTokens src(lib, {0, 1, 2}, o);
+    const int first = lib->sequences()[src.current_sequence()].action;
+    int changes = 0, takes = 0;
+    for (int i = 0; i < 2000; ++i) {
+      const int64_t before = src.clips_started();
+      src.Next();
+      if (src.clips_started() == before) continue;
+      ++takes;
+      changes += lib->sequences()[src.current_sequence()].action != first;
+    }
+    EXPECT_GT(takes, 50) << "stay " << stay;
+    if (stay == 1.0) {
+      EXPECT_EQ(changes, 0);
+    } else {
+      EXPECT_GT(changes, takes / 5);
+    }
+  }
+  ClipTokenOptions a, b;
+  a.seed = b.seed = 9;
+  b.stay = 0.9;
+  ClipTokens waves(lib, {1, 2}, a), waves_stay(lib, {1, 2}, b);
+  for (int i = 0; i < 500; ++i) ASSERT_EQ(waves.Next(), waves_stay.Next()) << "frame " << i;
+}
+
 TEST(MotionModel, ClipsTokensTakeLabelsAndOtherSourcesDoNot) {
   Checkpoint c = testing_util::MakeTestModel(1, true);
   testing_util::AddTestLabels(&c);

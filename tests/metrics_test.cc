@@ -247,6 +247,29 @@ TEST(Baselines, WholeTakesPlayFromStartToEndDrawnByLength) {
   const double ratio = static_cast<double>(starts[1]) / starts[0];
   EXPECT_GT(ratio, 6.0) << starts[0] << " / " << starts[1];
   EXPECT_LT(ratio, 13.0) << starts[0] << " / " << starts[1];
+  // `stay`: a take of one action is followed by one of the same action with
+  // that chance, on top of the draw by length (three equal takes, two waves
+  // and a bow: a wave goes on as a wave 0.9 + 0.1 x 2/3 of the time).
+  std::vector<MotionClip> labelled(3);
+  for (int i = 0; i < 3; ++i) {
+    labelled[i].action = i < 2 ? "wave" : "bow";
+    labelled[i].frames.resize(1, 10);
+    for (int t = 0; t < 10; ++t) labelled[i].frames(0, t) = static_cast<float>(100 * i + t);
+  }
+  for (double stay : {0.0, 0.9}) {
+    Rng r(5);
+    const Eigen::MatrixXd y = WholeTakeSequence(labelled, 30000, &r, stay);
+    int waves = 0, kept = 0;
+    for (int t = 1; t < y.cols(); ++t) {
+      if (static_cast<int>(y(0, t)) % 100 != 0) continue;  // not a take's first frame
+      if (y(0, t - 1) < 200) {                             // after a wave
+        ++waves;
+        kept += y(0, t) < 200;
+      }
+    }
+    EXPECT_NEAR(static_cast<double>(kept) / waves, stay + (1 - stay) * 2.0 / 3.0, 0.03)
+        << "stay " << stay;
+  }
 }
 
 }  // namespace

@@ -1,6 +1,8 @@
 #include "engine/baselines/clip_baselines.h"
 
 #include <algorithm>
+#include <map>
+#include <string>
 
 namespace undriven {
 
@@ -36,17 +38,35 @@ Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, 
   return out;
 }
 
-Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng) {
+Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng,
+                                  double stay) {
+  // Running totals of frames: of all clips, and of each action's.
+  auto draw = [&](const std::vector<double>& cumulative) {
+    const double u = rng->Uniform() * cumulative.back();
+    return std::min<size_t>(
+        std::upper_bound(cumulative.begin(), cumulative.end(), u) - cumulative.begin(),
+        cumulative.size() - 1);
+  };
   std::vector<double> cumulative;
+  std::map<std::string, std::pair<std::vector<size_t>, std::vector<double>>> by_action;
   double total = 0;
-  for (const MotionClip& c : clips) cumulative.push_back(total += c.num_frames());
+  for (size_t c = 0; c < clips.size(); ++c) {
+    cumulative.push_back(total += clips[c].num_frames());
+    if (clips[c].action.empty()) continue;
+    auto& [members, sums] = by_action[clips[c].action];
+    members.push_back(c);
+    sums.push_back((sums.empty() ? 0 : sums.back()) + clips[c].num_frames());
+  }
   const int d = static_cast<int>(clips[0].frames.rows());
   Eigen::MatrixXd out(d, length);
+  size_t c = 0;
   for (int t = 0; t < length;) {
-    const double u = rng->Uniform() * total;
-    const size_t c = std::min<size_t>(
-        std::upper_bound(cumulative.begin(), cumulative.end(), u) - cumulative.begin(),
-        clips.size() - 1);
+    const auto same = t > 0 ? by_action.find(clips[c].action) : by_action.end();
+    if (stay > 0 && by_action.size() > 1 && same != by_action.end() && rng->Uniform() < stay) {
+      c = same->second.first[draw(same->second.second)];
+    } else {
+      c = draw(cumulative);
+    }
     const int frames = clips[c].num_frames();
     const int first = t == 0 ? static_cast<int>(rng->Below(frames)) : 0;
     const int n = std::min(frames - first, length - t);

@@ -8,7 +8,9 @@
 //   probability proportional to its length, the first from a random frame —
 //   what the retrieval high-level policy (tokens/label_library.h) plays, in
 //   real frames instead of tokens: the floor of any model that replays the
-//   takes' token sequences, however well it decodes them.
+//   takes' token sequences, however well it decodes them. With `stay` > 0,
+//   at a take's end the next is drawn from the takes of the same action
+//   with that chance (ClipTokenOptions::stay).
 // GT split: the reference (test) clips split in two halves by file.
 #ifndef UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
 #define UNDRIVEN_ENGINE_BASELINES_CLIP_BASELINES_H_
@@ -31,7 +33,8 @@ Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, 
 
 // `length` frames of whole clips (see the top of this file). REQUIRES: a
 // clip with frames.
-Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng);
+Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng,
+                                  double stay = 0);
 
 // Splits clips into two halves by file (alternating in source order).
 void SplitInHalves(const std::vector<MotionClip>& clips, std::vector<MotionClip>* a,

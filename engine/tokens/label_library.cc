@@ -257,15 +257,41 @@ ClipTokens::ClipTokens(std::shared_ptr<const LabelLibrary> library, std::vector<
     in_pool_[i] = true;
     cumulative_.push_back(acc += lib_->sequences()[i].frames);
   }
+  if (options_.stay > 0) {
+    action_pool_.assign(lib_->actions().size(), {});
+    action_cumulative_.assign(lib_->actions().size(), {});
+    int actions = 0;
+    for (int i : pool_) {
+      const int a = lib_->sequences()[i].action;
+      if (a < 0) continue;
+      actions += action_pool_[a].empty();
+      action_pool_[a].push_back(i);
+      const double before = action_cumulative_[a].empty() ? 0 : action_cumulative_[a].back();
+      action_cumulative_[a].push_back(before + lib_->sequences()[i].frames);
+    }
+    if (actions < 2) action_pool_.clear();
+  }
   StartClip(options_.start_anywhere);
 }
 
+namespace {
+// An index drawn from `cumulative` (running totals) by weight.
+size_t DrawByWeight(const std::vector<double>& cumulative, Rng* rng) {
+  const double r = rng->Uniform() * cumulative.back();
+  return std::min<size_t>(
+      std::upper_bound(cumulative.begin(), cumulative.end(), r) - cumulative.begin(),
+      cumulative.size() - 1);
+}
+}  // namespace
+
 void ClipTokens::StartClip(bool anywhere) {
-  const double r = rng_.Uniform() * cumulative_.back();
-  const size_t i = std::min<size_t>(
-      std::upper_bound(cumulative_.begin(), cumulative_.end(), r) - cumulative_.begin(),
-      pool_.size() - 1);
-  seq_ = pool_[i];
+  ++clips_started_;
+  const int action = seq_ >= 0 ? lib_->sequences()[seq_].action : -1;
+  if (!action_pool_.empty() && action >= 0 && rng_.Uniform() < options_.stay) {
+    seq_ = action_pool_[action][DrawByWeight(action_cumulative_[action], &rng_)];
+  } else {
+    seq_ = pool_[DrawByWeight(cumulative_, &rng_)];
+  }
   const auto& segs = lib_->sequences()[seq_].segments;
   seg_ = anywhere ? static_cast<int>(rng_.Below(segs.size())) : 0;
   const double spread = std::clamp(options_.speed_spread, 0.0, 0.9);

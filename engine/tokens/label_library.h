@@ -108,10 +108,21 @@ struct ClipTokenOptions {
   bool start_anywhere = false;
   // Play one clip, then end (Next() returns -1; finished()).
   bool once = false;
+  // When a clip ends, the chance that the next one is drawn from the pool's
+  // clips of the same action (still by length) rather than from all of it:
+  // the character goes on with what it does for a few takes before it
+  // changes, as one actor's session does, where takes drawn independently
+  // change the action at nearly every 4-s window (a take lasts ~5 s).
+  // Applies only where the pool holds more than one action.
+  double stay = 0;
   uint64_t seed = 0;
 };
 
 // A session's idle: clips one after another, the first already under way.
+// (`stay` stays 0: measured at 0.5-0.9 it raised consecutive windows alike
+// 0.68 -> 0.71-0.77 and lowered the arms' spread 1.24 -> 1.17-1.22, but a
+// stream then covers fewer actions and its FD-5 against the held-out takes
+// rose 1.3-1.8x; RESULTS §11.8.)
 inline ClipTokenOptions IdleClipOptions() {
   ClipTokenOptions o;
   o.start_anywhere = true;
@@ -131,6 +142,9 @@ class ClipTokens : public TokenSource {
   // the token it plays (before the first Next(): the first token).
   int current_sequence() const { return seq_; }
   int current_token() const { return token_; }
+  // How many clips have started so far (the first one included): where it
+  // grows, one take ended and another began.
+  int64_t clips_started() const { return clips_started_; }
   // Where to enter the take now playing: of its first `fraction` of
   // segments, the first one whose token is nearest `token` by `distance`
   // (a caller's measure between two tokens); playing goes on from there.
@@ -145,13 +159,18 @@ class ClipTokens : public TokenSource {
   std::shared_ptr<const LabelLibrary> lib_;
   std::vector<int> pool_;
   std::vector<double> cumulative_;  // pool frames, for drawing by length
-  std::vector<bool> in_pool_;       // by sequence
+  // Per action (library index): the pool's clips of it and their cumulative
+  // frames; empty unless `stay` applies (the pool holds two actions or more).
+  std::vector<std::vector<int>> action_pool_;
+  std::vector<std::vector<double>> action_cumulative_;
+  std::vector<bool> in_pool_;  // by sequence
   ClipTokenOptions options_;
   Rng rng_;
   int seq_ = -1, seg_ = 0;
   double speed_ = 1, carry_ = 0;
   int token_ = 0, left_ = 0;
   bool finished_ = false;
+  int64_t clips_started_ = 0;
 };
 
 }  // namespace undriven

@@ -490,8 +490,10 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       t.kind = TokenSourceKind::kClips;
       t.seed = o.seed * 51 + i;
       t.clips.jump = o.jump;
+      if (o.stay) t.clips.stay = *o.stay;
       return t;
     };
+    std::vector<Eigen::MatrixXd> clips_gen;  // the clips source's streams
     for (TokenSourceKind kind : m.SupportedTokenSources()) {
       if (kind == TokenSourceKind::kDataFrequency) continue;
       std::vector<Eigen::MatrixXd> gen = Generate(
@@ -508,23 +510,63 @@ absl::Status PrintLabelReport(const LabelReportOptions& o, const MotionModel& m,
       print_row(absl::StrCat(TokenSourceKindName(kind),
                              kind == m.default_source() ? " (the model's default)" : ""),
                 gen);
+      if (kind == TokenSourceKind::kClips) clips_gen = std::move(gen);
     }
     if (m.labels() != nullptr) {
       // Where the clips source's numbers come from: its tokens decoded
       // without the policy, and the training takes it draws, in real frames.
       std::vector<Eigen::MatrixXd> decoded, takes;
+      // Per stream, the frames where a new take starts (the same tokens as
+      // the clips streams above: the same seeds).
+      std::vector<std::vector<int>> seams(static_cast<size_t>(o.seqs));
       Rng rng(o.seed + 98);
       for (int i = 0; i < o.seqs; ++i) {
         std::unique_ptr<TokenSource> src = *m.MakeTokenSource(clips_options(i));
+        const auto* clips = dynamic_cast<const ClipTokens*>(src.get());
         std::vector<int> tokens(default_length);
-        for (int& t : tokens) t = src->Next();
+        int64_t started = clips ? clips->clips_started() : 0;
+        for (int f = 0; f < default_length; ++f) {
+          tokens[static_cast<size_t>(f)] = src->Next();
+          if (clips && clips->clips_started() != started) {
+            started = clips->clips_started();
+            seams[static_cast<size_t>(i)].push_back(f);
+          }
+        }
         Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
         m.norm().Denormalize(&x);
         decoded.push_back(x.cast<double>());
-        takes.push_back(WholeTakeSequence(data.split.train, default_length, &rng));
+        takes.push_back(WholeTakeSequence(data.split.train, default_length, &rng,
+                                          o.stay.value_or(IdleClipOptions().stay)));
       }
       print_row("clips tokens decoded (no policy)", decoded);
       print_row("training takes played whole (real frames)", takes);
+      if (body) {
+        // The spread as the training clips' is measured: over windows that
+        // lie within one take (a window across a seam spans two actions).
+        auto within_takes = [&](const std::vector<Eigen::MatrixXd>& seqs) {
+          std::vector<Eigen::MatrixXd> pieces;
+          for (size_t i = 0; i < seqs.size() && i < seams.size(); ++i) {
+            int from = 0;
+            std::vector<int> cuts = seams[i];
+            cuts.push_back(static_cast<int>(seqs[i].cols()));
+            for (int cut : cuts) {
+              if (cut > from) pieces.push_back(seqs[i].middleCols(from, cut - from));
+              from = cut;
+            }
+          }
+          const std::vector<double> sp = JointSpread(m.spec(), pieces, o.spread_window);
+          std::string out;
+          for (int g = 0; g < kJointGroups; ++g)
+            absl::StrAppendFormat(&out, " %.2f |", sp[g] / train_spread[g]);
+          return out;
+        };
+        if (!clips_gen.empty()) {
+          std::printf("| clips, windows within one take | | | |%s\n",
+                      within_takes(clips_gen).c_str());
+        }
+        std::printf("| clips tokens decoded, windows within one take | | | |%s\n",
+                    within_takes(decoded).c_str());
+      }
     }
     std::printf("\n");
   }

@@ -29,7 +29,8 @@ struct LabelReportOptions {
   int window = 60;          // recogniser window (frames)
   int spread_window = 120;  // joint spread window (4 s at 30 fps)
   int pca = 20, clusters = 100, max_clips = 20000;
-  double jump = 0;  // clips tokens' jump probability
+  double jump = 0;             // clips tokens' jump probability
+  std::optional<double> stay;  // the idle's ClipTokenOptions::stay; unset: as served
   uint64_t seed = 1;
   bool jump_only = false;                 // only the pushed-action part
   bool root_speed_only = false;           // bodies: only the root speed per action

@@ -33,6 +33,7 @@
 #include "engine/model/motion_model.h"
 #include "engine/model/motion_stream.h"
 #include "engine/policy/generate.h"
+#include "engine/tokens/label_library.h"
 #include "engine/tools/eval_figures.h"
 #include "engine/tools/eval_labels.h"
 #include "engine/tools/load_data.h"
@@ -90,6 +91,9 @@ ABSL_FLAG(std::string, root_motion, "default",
           "the streamed body's root motion: default (as the server streams each source: tokens "
           "for clips, tokens_when_still for the rest), contacts, tokens, tokens_when_still "
           "(model/output_stage.h)");
+ABSL_FLAG(std::optional<double>, stay, std::nullopt,
+          "--labels: the unlabelled clips idle's chance of keeping its action at a take's end "
+          "(unset: as served)");
 ABSL_FLAG(bool, default_only, false,
           "--labels: only the unlabelled default's table (spread, windows alike, FD-5)");
 ABSL_FLAG(bool, root_speed_only, false,
@@ -269,11 +273,12 @@ void Report::AddReferenceRows() {
   // The distance a perfect model of the training data would have.
   rows_.push_back(ev_.Score("Training data itself (real clips)", ToDouble(split_.train)));
   {
-    // What replaying the takes' token sequences could at best reach.
+    // What replaying the takes' token sequences could at best reach (drawn
+    // as the idle draws them).
     Rng rng(o_.seed + 20);
     std::vector<Eigen::MatrixXd> gen;
     for (int s = 0; s < o_.seqs; ++s)
-      gen.push_back(WholeTakeSequence(split_.train, o_.length, &rng));
+      gen.push_back(WholeTakeSequence(split_.train, o_.length, &rng, IdleClipOptions().stay));
     const std::string name = "Training takes played whole (real frames)";
     rows_.push_back(ev_.Score(name, gen));
     viewer_rows_.push_back(viewer_.Measure(name, gen));
@@ -636,6 +641,7 @@ absl::Status Run(EvalOptions o) {
     lo.jump_only = absl::GetFlag(FLAGS_jump_only);
     lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);
     lo.default_only = absl::GetFlag(FLAGS_default_only);
+    lo.stay = absl::GetFlag(FLAGS_stay);
     lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
     lo.bridges.clear();
     for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {
