@@ -535,19 +535,25 @@ TEST(LowLevelPolicy, FromCheckpointRefusesARankOutOfRangeNamingIt) {
   EXPECT_EQ((*ok)->window_rank(), 4);
 }
 
-TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
-  std::vector<MotionClip> clips = SineClips(6, 300, 5);
-  auto vq = TrainSmallVqVae(clips);
+// Rollout-trainer options small enough for a test (SmallPolicy's shapes).
+RolloutTrainOptions SmallTrainOptions(int batch, int unroll, int eval_length) {
   RolloutTrainOptions o;
-  o.batch = 32;
-  o.unroll = 12;
-  o.steps = 400;
+  o.batch = batch;
+  o.unroll = unroll;
   o.lr = 1e-3f;
   o.disc_lr = 1e-3f;
   o.disc_hidden = 32;
   o.clip = 10;
   o.eval_seqs = 2;
-  o.eval_length = 200;
+  o.eval_length = eval_length;
+  return o;
+}
+
+TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  auto vq = TrainSmallVqVae(clips);
+  RolloutTrainOptions o = SmallTrainOptions(32, 12, 200);
+  o.steps = 400;
   RolloutTrainer a(SmallPolicy(), vq, &clips, o), b(SmallPolicy(), vq, &clips, o);
   // Free-running hit rate of the untrained policy (random tokens every 10 frames).
   RolloutEvalStats before = a.Evaluate();
@@ -590,15 +596,8 @@ void ExpectSameBytes(const TensorMap& a, const TensorMap& b, const std::string& 
 TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);
-  RolloutTrainOptions o;
-  o.batch = 30;  // shards of 3 and 4 columns: uneven on purpose
-  o.unroll = 8;
-  o.lr = 1e-3f;
-  o.disc_lr = 1e-3f;
-  o.disc_hidden = 32;
-  o.clip = 10;
-  o.eval_seqs = 2;
-  o.eval_length = 100;
+  // Batch 30: shards of 3 and 4 columns, uneven on purpose.
+  RolloutTrainOptions o = SmallTrainOptions(30, 8, 100);
   TensorMap params[3], critics[3];
   double losses[3] = {0, 0, 0};
   for (int threads = 1; threads <= 3; ++threads) {
@@ -631,15 +630,7 @@ TEST(RolloutTrainer, TheSameSeedTrainsTheSameParametersOnAnyNumberOfThreads) {
 TEST(RolloutTrainer, ATakeTargetPlaysATakesTokensBackCloserToTheTake) {
   std::vector<MotionClip> clips = SineClips(6, 300, 5);
   auto vq = TrainSmallVqVae(clips);
-  RolloutTrainOptions o;
-  o.batch = 32;
-  o.unroll = 12;
-  o.lr = 1e-3f;
-  o.disc_lr = 1e-3f;
-  o.disc_hidden = 32;
-  o.clip = 10;
-  o.eval_seqs = 2;
-  o.eval_length = 100;
+  RolloutTrainOptions o = SmallTrainOptions(32, 12, 100);
   o.weights = {0.0f, 1.0f, 0.0f};  // the correspondence term alone
   o.data_token_prob = 1.0f;
   auto train = [&](CorrTarget target, float data_token_prob, int steps) {
