@@ -27,16 +27,10 @@ HEAD_FLAG=""
 # closer and Ours-R FD-5 0.71-0.85x the 64-token body's); faces keep 64.
 CODEBOOK_FLAG=""
 [ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=256"
-# Bodies: rollouts that follow a take's tokens are pulled to the take's own
-# frames, not the tokens' decodings (RESULTS §11.8: the takes' tokens, which
-# the idle and every named action play, stream 0.94-0.99x as far from the
-# held-out takes, actions recognised 0.85x the real rate against 0.78x).
-CORR_FLAG=""
-[ "$KIND" = body ] && CORR_FLAG="--corr_target=take"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
 # settings (K = 64 faces / 256 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.
-time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $CODEBOOK_FLAG $CORR_FLAG
+time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $CODEBOOK_FLAG
 if [ "${BASELINES:-0}" = 1 ]; then
   # Baselines and ablations for the report (published under other names),
   # on the staging root's token space.
