@@ -41,12 +41,6 @@ Eigen::MatrixXd RandomClipSequence(const std::vector<MotionClip>& clips, int T, 
 Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int length, Rng* rng,
                                   double stay) {
   // Running totals of frames: of all clips, and of each action's.
-  auto draw = [&](const std::vector<double>& cumulative) {
-    const double u = rng->Uniform() * cumulative.back();
-    return std::min<size_t>(
-        std::upper_bound(cumulative.begin(), cumulative.end(), u) - cumulative.begin(),
-        cumulative.size() - 1);
-  };
   std::vector<double> cumulative;
   std::map<std::string, std::pair<std::vector<size_t>, std::vector<double>>> by_action;
   double total = 0;
@@ -63,9 +57,9 @@ Eigen::MatrixXd WholeTakeSequence(const std::vector<MotionClip>& clips, int leng
   for (int t = 0; t < length;) {
     const auto same = t > 0 ? by_action.find(clips[c].action) : by_action.end();
     if (stay > 0 && by_action.size() > 1 && same != by_action.end() && rng->Uniform() < stay) {
-      c = same->second.first[draw(same->second.second)];
+      c = same->second.first[DrawByWeight(same->second.second, rng)];
     } else {
-      c = draw(cumulative);
+      c = DrawByWeight(cumulative, rng);
     }
     const int frames = clips[c].num_frames();
     const int first = t == 0 ? static_cast<int>(rng->Below(frames)) : 0;

@@ -274,16 +274,6 @@ ClipTokens::ClipTokens(std::shared_ptr<const LabelLibrary> library, std::vector<
   StartClip(options_.start_anywhere);
 }
 
-namespace {
-// An index drawn from `cumulative` (running totals) by weight.
-size_t DrawByWeight(const std::vector<double>& cumulative, Rng* rng) {
-  const double r = rng->Uniform() * cumulative.back();
-  return std::min<size_t>(
-      std::upper_bound(cumulative.begin(), cumulative.end(), r) - cumulative.begin(),
-      cumulative.size() - 1);
-}
-}  // namespace
-
 void ClipTokens::StartClip(bool anywhere) {
   ++clips_started_;
   const int action = seq_ >= 0 ? lib_->sequences()[seq_].action : -1;

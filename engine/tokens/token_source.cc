@@ -22,10 +22,7 @@ int RandomTokens::Next() {
     if (cumulative_.empty()) {
       token_ = static_cast<int>(rng_.Below(k_));
     } else {
-      const double r = rng_.Uniform() * cumulative_.back();
-      token_ = static_cast<int>(std::upper_bound(cumulative_.begin(), cumulative_.end(), r) -
-                                cumulative_.begin());
-      token_ = std::min(token_, k_ - 1);
+      token_ = static_cast<int>(DrawByWeight(cumulative_, &rng_));
     }
     left_ = clip_;
   }

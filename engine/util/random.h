@@ -7,8 +7,10 @@
 #ifndef UNDRIVEN_ENGINE_UTIL_RANDOM_H_
 #define UNDRIVEN_ENGINE_UTIL_RANDOM_H_
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 namespace undriven {
 
@@ -82,6 +84,16 @@ class Rng {
   double spare_ = 0;
   bool has_spare_ = false;
 };
+
+// An index into `cumulative` (running totals of non-negative weights) drawn
+// with probability proportional to its weight; one Uniform() draw.
+// REQUIRES: cumulative non-empty.
+inline size_t DrawByWeight(const std::vector<double>& cumulative, Rng* rng) {
+  const double r = rng->Uniform() * cumulative.back();
+  return std::min<size_t>(
+      std::upper_bound(cumulative.begin(), cumulative.end(), r) - cumulative.begin(),
+      cumulative.size() - 1);
+}
 
 }  // namespace undriven
 
