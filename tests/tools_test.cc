@@ -439,6 +439,60 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   EXPECT_FALSE(std::filesystem::exists(dir_.File("models2/x")));
 }
 
+// `undriven-eval --labels --fold_models`: K-fold models pooled, each on the
+// fold it held out, so every take is held out once; models that are not
+// K-fold, two of one fold and a pool without --labels are clear errors.
+TEST(Binaries, LabelReportPoolsKFoldModelsOverEveryTake) {
+  testing_util::TempDir dir;
+  const char* emotions[] = {"angry", "happy"};
+  for (int i = 0; i < 6; ++i) {
+    testing_util::WriteText(dir.File("data/face/" + std::string(emotions[i % 2]) + "_take_" +
+                                     std::to_string(i) + ".csv"),
+                            testing_util::LiveLinkCsv(500 + 41 * i, 60, 60));
+  }
+  const std::string tools = UNDRIVEN_TOOLS_DIR;
+  const std::string small =
+      " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 --unroll=4 "
+      "--prior_epochs=2 --min_train_seconds=10";
+  auto train = [&](const std::string& model, const std::string& split) {
+    Result r = RunCommand(tools + "/undriven-train all --kind=face --data=" + dir.File("data") +
+                          " --out=" + dir.File("models") + " --model=" + model + split + small);
+    ASSERT_EQ(r.code, 0) << r.output;
+  };
+  for (int k = 0; k < 3; ++k)
+    train("f" + std::to_string(k), " --folds=3 --fold=" + std::to_string(k));
+  train("plain", "");
+  const std::string eval = tools + "/undriven-eval --kind=face --data=" + dir.File("data") +
+                           " --model_root=" + dir.File("models") +
+                           " --seqs=2 --length=200 --pca=2 --clusters=4 --max_clips=2000";
+  Result r = RunCommand(eval + " --labels --fold_models=f0,f1,f2");
+  ASSERT_EQ(r.code, 0) << r.output;
+  // The union of the three folds' held-out takes is all six.
+  EXPECT_NE(
+      r.output.find("Named control pooled over 3 folds: face models, 6 held-out clips in all"),
+      std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("not every take"), std::string::npos) << r.output;
+  // Two of three folds: said.
+  r = RunCommand(eval + " --labels --fold_models=f0,f2");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("(2 of 3 folds: the pooled clips are not every take)"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("pooled over 2 folds"), std::string::npos) << r.output;
+  r = RunCommand(eval + " --labels --fold_models=f0,f1,f0");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("f0 and f0 hold out the same fold (0)"), std::string::npos) << r.output;
+  r = RunCommand(eval + " --labels --fold_models=f0,plain");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("plain: not trained on a K-fold split"), std::string::npos) << r.output;
+  r = RunCommand(eval + " --fold_models=f0,f1");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--fold_models needs --labels"), std::string::npos) << r.output;
+  r = RunCommand(eval + " --labels --fold_models=f0,missing");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("missing"), std::string::npos) << r.output;
+}
+
 // True when both checkpoints hold the same tensors, value for value.
 bool SameTensors(const Checkpoint& a, const Checkpoint& b) {
   if (a.tensors.size() != b.tensors.size()) return false;

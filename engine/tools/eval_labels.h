@@ -29,8 +29,9 @@ struct LabelReportOptions {
   int window = 60;          // recogniser window (frames)
   int spread_window = 120;  // joint spread window (4 s at 30 fps)
   int pca = 20, clusters = 100, max_clips = 20000;
-  double jump = 0;             // clips tokens' jump probability
-  std::optional<double> stay;  // the idle's ClipTokenOptions::stay; unset: as served
+  double jump = 0;                     // clips tokens' jump probability
+  std::optional<double> stay;          // the idle's ClipTokenOptions::stay; unset: as served
+  std::optional<double> speed_spread;  // every clips source's; unset: as served
   uint64_t seed = 1;
   bool jump_only = false;                 // only the pushed-action part
   bool root_speed_only = false;           // bodies: only the root speed per action
@@ -47,6 +48,24 @@ struct LabelReportOptions {
 
 absl::Status PrintLabelReport(const LabelReportOptions& options, const MotionModel& model,
                               const LoadedSplit& data);
+
+// One model of a K-fold run by take and the split it was trained on.
+struct LabelFold {
+  const MotionModel* model = nullptr;
+  const LoadedSplit* data = nullptr;
+};
+
+// The per-label tables pooled over folds (`undriven-eval --labels
+// --fold_models=...`): each fold's model generates each label it can play
+// and its own held-out takes train the recogniser that names them (never a
+// take that model learned from); recognised windows are summed over folds,
+// and FD-5 / SRandom-5 are measured once per label on the union of the
+// folds' generated clips against the union of the folds' held-out clips of
+// the label (every take once when the folds cover the data), in the PCA
+// space of all the folds' held-out takes. A label then has its clips from
+// every fold instead of one split's handful.
+absl::Status PrintPooledLabelReport(const LabelReportOptions& options,
+                                    const std::vector<LabelFold>& folds);
 
 }  // namespace undriven
 

@@ -85,6 +85,12 @@ ABSL_FLAG(bool, labels, false,
           "with --model: the named-control report instead (eval_labels.h): each action / style / "
           "emotion generated and recognised on held-out takes, the unlabelled default's joint "
           "spread and consistency, the jump at a pushed action");
+ABSL_FLAG(std::optional<double>, speed_spread, std::nullopt,
+          "clips tokens: each take plays at a speed drawn in [1 - s, 1 + s] (unset: as served, "
+          "ClipTokenOptions)");
+ABSL_FLAG(std::vector<std::string>, fold_models, {},
+          "--labels: K-fold models (one per held-out fold, --model_root) whose per-label "
+          "tables are pooled over the folds (every take held out once)");
 ABSL_FLAG(double, jump, 0, "--labels: clips tokens' jump probability (label_library.h)");
 ABSL_FLAG(bool, jump_only, false, "--labels: only the jump at pushed actions");
 ABSL_FLAG(std::string, root_motion, "default",
@@ -138,6 +144,7 @@ struct EvalOptions {
   // The streamed body's root motion; unset: as the server streams each
   // source (DefaultRootMotion).
   std::optional<RootMotion> root_motion;
+  std::optional<double> speed_spread;  // clips tokens' (unset: as served)
 };
 
 absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
@@ -176,6 +183,9 @@ absl::StatusOr<EvalOptions> EvalOptionsFromFlags() {
     if (!root.ok()) return root.status();
     o.root_motion = *root;
   }
+  o.speed_spread = absl::GetFlag(FLAGS_speed_spread);
+  if (o.speed_spread && !(*o.speed_spread >= 0 && *o.speed_spread < 1))
+    return absl::InvalidArgumentError("--speed_spread must be in [0, 1)");
   o.long_frames = absl::GetFlag(FLAGS_long);
   o.long_seqs = absl::GetFlag(FLAGS_long_seqs);
   o.breakdown = absl::GetFlag(FLAGS_breakdown);
@@ -425,6 +435,7 @@ TokenSourceOptions SourceOptions(const EvalOptions& o, const MotionModel& m, Tok
   t.temperature = m.default_temperature();
   t.first_token = i % K;
   t.seed = kind == TokenSourceKind::kAutoregressive ? o.seed * 31 + i : o.seed * 17 + i;
+  if (o.speed_spread) t.clips.speed_spread = *o.speed_spread;
   return t;
 }
 
@@ -565,22 +576,108 @@ absl::StatusOr<std::shared_ptr<const MotionModel>> LoadLatest(const EvalOptions&
   return m;
 }
 
+// The latest version of model `name` under `model_root`, and in `data` the
+// split it was trained against (its checkpoint's split settings).
+absl::StatusOr<std::shared_ptr<const MotionModel>> LoadWithItsSplit(const EvalOptions& o,
+                                                                    const std::string& name,
+                                                                    DataSplitOptions* data) {
+  absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(o.model_root, name);
+  if (!l.ok()) return l.status();
+  const Checkpoint& c = l->checkpoint;
+  if (auto v = c.GetDouble("data.fps"); v.ok()) data->fps = *v;
+  if (auto v = c.GetDouble("data.test_fraction"); v.ok()) data->test_fraction = *v;
+  if (auto v = c.GetInt("data.split_seed"); v.ok()) data->split_seed = static_cast<uint64_t>(*v);
+  if (auto v = c.GetInt("data.head_from_body"); v.ok()) data->head_from_body = *v == 1;
+  if (auto v = c.GetInt("data.head_only"); v.ok()) data->head_only = *v == 1;
+  if (auto v = c.GetInt("data.folds"); v.ok()) data->folds = static_cast<int>(*v);
+  if (auto v = c.GetInt("data.fold"); v.ok()) data->fold = static_cast<int>(*v);
+  if (c.spec.kind != o.kind)
+    return absl::InvalidArgumentError(name + ": model kind differs from --kind");
+  return LoadMotionModel(c, {});
+}
+
+absl::StatusOr<LabelReportOptions> LabelOptions(const EvalOptions& o) {
+  LabelReportOptions lo;
+  lo.seqs = o.seqs;
+  lo.length = std::min(o.length, 600);
+  lo.pca = o.pca;
+  lo.clusters = o.clusters;
+  lo.seed = o.seed;
+  lo.root_motion = o.root_motion;
+  lo.jump = absl::GetFlag(FLAGS_jump);
+  lo.jump_only = absl::GetFlag(FLAGS_jump_only);
+  lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);
+  lo.default_only = absl::GetFlag(FLAGS_default_only);
+  lo.stay = absl::GetFlag(FLAGS_stay);
+  lo.speed_spread = o.speed_spread;
+  lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
+  lo.bridges.clear();
+  for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {
+    int n = 0;
+    if (!absl::SimpleAtoi(b, &n) || n < 0 || n > 16)
+      return absl::InvalidArgumentError("--bridges: token counts 0..16");
+    lo.bridges.push_back(n);
+  }
+  lo.entries.clear();
+  for (const std::string& e : absl::GetFlag(FLAGS_entries)) {
+    double f = 0;
+    if (!absl::SimpleAtod(e, &f) || !(f >= 0 && f <= 1))
+      return absl::InvalidArgumentError("--entries: fractions in [0, 1]");
+    lo.entries.push_back(f);
+  }
+  return lo;
+}
+
+// `undriven-eval --labels --fold_models=A,B,...`: each model on the fold it
+// was trained against, pooled (eval_labels.h).
+absl::Status RunPooledLabels(const EvalOptions& o, const std::vector<std::string>& names) {
+  absl::StatusOr<LabelReportOptions> lo = LabelOptions(o);
+  if (!lo.ok()) return lo.status();
+  std::vector<std::shared_ptr<const MotionModel>> models;
+  std::vector<std::unique_ptr<LoadedSplit>> splits;
+  std::map<int, std::string> fold_of;  // test fold -> model
+  int folds = 0;
+  for (const std::string& name : names) {
+    DataSplitOptions data = o.data;
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadWithItsSplit(o, name, &data);
+    if (!m.ok()) return m.status();
+    if (data.folds < 2) {
+      return absl::InvalidArgumentError(
+          name + ": not trained on a K-fold split (--folds); --fold_models pools K-fold models");
+    }
+    if (folds != 0 && data.folds != folds) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, ": trained on ", data.folds, " folds, the first model on ", folds));
+    }
+    folds = data.folds;
+    if (auto [it, fresh] = fold_of.emplace(data.fold, name); !fresh) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, " and ", it->second, " hold out the same fold (", data.fold, ")"));
+    }
+    absl::StatusOr<LoadedSplit> split = LoadAndSplit(data);
+    if (!split.ok()) return split.status();
+    models.push_back(*m);
+    splits.push_back(std::make_unique<LoadedSplit>(*std::move(split)));
+  }
+  if (static_cast<int>(fold_of.size()) < folds) {
+    std::printf("(%zu of %d folds: the pooled clips are not every take)\n\n", fold_of.size(),
+                folds);
+  }
+  std::vector<LabelFold> pooled;
+  for (size_t i = 0; i < models.size(); ++i) pooled.push_back({models[i].get(), splits[i].get()});
+  return PrintPooledLabelReport(*lo, pooled);
+}
+
 absl::Status Run(EvalOptions o) {
+  if (const std::vector<std::string> names = absl::GetFlag(FLAGS_fold_models); !names.empty()) {
+    if (!absl::GetFlag(FLAGS_labels))
+      return absl::InvalidArgumentError("--fold_models needs --labels");
+    return RunPooledLabels(o, names);
+  }
   std::shared_ptr<const MotionModel> base;
   if (!o.model.empty()) {
-    absl::StatusOr<LoadedCheckpoint> l = ReadLatestVersion(o.model_root, o.model);
-    if (!l.ok()) return l.status();
-    const Checkpoint& c = l->checkpoint;
     // Evaluate on the split the model was trained against.
-    if (auto v = c.GetDouble("data.fps"); v.ok()) o.data.fps = *v;
-    if (auto v = c.GetDouble("data.test_fraction"); v.ok()) o.data.test_fraction = *v;
-    if (auto v = c.GetInt("data.split_seed"); v.ok()) o.data.split_seed = static_cast<uint64_t>(*v);
-    if (auto v = c.GetInt("data.head_from_body"); v.ok()) o.data.head_from_body = *v == 1;
-    if (auto v = c.GetInt("data.head_only"); v.ok()) o.data.head_only = *v == 1;
-    if (auto v = c.GetInt("data.folds"); v.ok()) o.data.folds = static_cast<int>(*v);
-    if (auto v = c.GetInt("data.fold"); v.ok()) o.data.fold = static_cast<int>(*v);
-    if (c.spec.kind != o.kind) return absl::InvalidArgumentError("model kind differs from --kind");
-    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadMotionModel(c, {});
+    absl::StatusOr<std::shared_ptr<const MotionModel>> m = LoadWithItsSplit(o, o.model, &o.data);
     if (!m.ok()) return m.status();
     base = *m;
   }
@@ -629,35 +726,10 @@ absl::Status Run(EvalOptions o) {
     return absl::OkStatus();
   }
   if (absl::GetFlag(FLAGS_labels)) {
-    if (!base) return absl::InvalidArgumentError("--labels needs --model");
-    LabelReportOptions lo;
-    lo.seqs = o.seqs;
-    lo.length = std::min(o.length, 600);
-    lo.pca = o.pca;
-    lo.clusters = o.clusters;
-    lo.seed = o.seed;
-    lo.root_motion = o.root_motion;
-    lo.jump = absl::GetFlag(FLAGS_jump);
-    lo.jump_only = absl::GetFlag(FLAGS_jump_only);
-    lo.root_speed_only = absl::GetFlag(FLAGS_root_speed_only);
-    lo.default_only = absl::GetFlag(FLAGS_default_only);
-    lo.stay = absl::GetFlag(FLAGS_stay);
-    lo.bridge_frames = absl::GetFlag(FLAGS_bridge_frames);
-    lo.bridges.clear();
-    for (const std::string& b : absl::GetFlag(FLAGS_bridges)) {
-      int n = 0;
-      if (!absl::SimpleAtoi(b, &n) || n < 0 || n > 16)
-        return absl::InvalidArgumentError("--bridges: token counts 0..16");
-      lo.bridges.push_back(n);
-    }
-    lo.entries.clear();
-    for (const std::string& e : absl::GetFlag(FLAGS_entries)) {
-      double f = 0;
-      if (!absl::SimpleAtod(e, &f) || !(f >= 0 && f <= 1))
-        return absl::InvalidArgumentError("--entries: fractions in [0, 1]");
-      lo.entries.push_back(f);
-    }
-    return PrintLabelReport(lo, *base, *data);
+    if (!base) return absl::InvalidArgumentError("--labels needs --model (or --fold_models)");
+    absl::StatusOr<LabelReportOptions> lo = LabelOptions(o);
+    if (!lo.ok()) return lo.status();
+    return PrintLabelReport(*lo, *base, *data);
   }
   Report report(o, data->dataset.spec, data->split);
   report.AddReferenceRows();
