@@ -238,6 +238,10 @@ struct LabelMeasure {
   double gen_hits = 0, gen_windows = 0;
   double dec_hits = 0, dec_windows = 0;
   std::vector<Eigen::MatrixXd> gen, srand, ref;
+  // The label's clips tokens decoded without the policy, and its training
+  // takes played whole (real frames): the token space's and the takes' own
+  // FD-5 beside the generated clips'.
+  std::vector<Eigen::MatrixXd> decoded, takes;
 
   double real_rate() const { return real_windows > 0 ? real_hits / real_windows : 0; }
   double gen_rate() const { return gen_windows > 0 ? gen_hits / gen_windows : 0; }
@@ -285,16 +289,18 @@ std::vector<LabelMeasure> MeasureLabels(const LabelReportOptions& o, const Motio
       l.srand.push_back(RandomClipSequence(train, 5, o.length, true, &rng));
     // The token space's ceiling: the label's clips tokens decoded by the
     // VQ-VAE (what a policy that hit every token would show), recognised.
-    std::vector<Eigen::MatrixXd> decoded;
     for (int i = 0; i < o.seqs; ++i) {
       std::unique_ptr<TokenSource> src = LabelClips(m, o, a, s, false, source_seed(i));
       std::vector<int> tokens(static_cast<size_t>(o.length));
       for (int& t : tokens) t = src->Next();
       Eigen::MatrixXf x = m.vqvae().DecodeTokens(tokens);
       m.norm().Denormalize(&x);
-      decoded.push_back(x.cast<double>());
+      l.decoded.push_back(x.cast<double>());
     }
-    recognised(decoded, &l.dec_hits, &l.dec_windows);
+    recognised(l.decoded, &l.dec_hits, &l.dec_windows);
+    Rng take_rng(o.seed + 4);
+    for (int i = 0; i < o.seqs; ++i)
+      l.takes.push_back(WholeTakeSequence(train, o.length, &take_rng));
     out.push_back(std::move(l));
   }
   return out;
@@ -774,6 +780,8 @@ absl::Status PrintPooledLabelReport(const LabelReportOptions& o,
         append(&l.gen, &p.gen);
         append(&l.srand, &p.srand);
         append(&l.ref, &p.ref);
+        append(&l.decoded, &p.decoded);
+        append(&l.takes, &p.takes);
         ++folds_played[l.name];
       }
     }
@@ -785,25 +793,33 @@ absl::Status PrintPooledLabelReport(const LabelReportOptions& o,
     std::printf(
         "| %s | folds | held-out clips | recogniser on real held-out clips (by take) | on "
         "generated clips of the label | ratio | the same tokens decoded (no policy) | FD-5 "
-        "generated | SRandom-5 (label's training clips) | Div |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n",
+        "generated | SRandom-5 (label's training clips) | FD-5 of the tokens decoded | FD-5 of "
+        "the training takes played whole | Div |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         what);
     double gen_sum = 0, real_sum = 0, dec_sum = 0, fd_below = 0, n = 0;
-    double gen_hits = 0, gen_windows = 0, real_hits = 0, real_windows = 0;
+    double dec_below = 0, takes_below = 0;
+    double weighted_gen = 0, real_hits = 0, real_windows = 0;
     for (const auto& [name, l] : pooled) {
       const QualityRow g = ev.Score(name, l.gen, &l.ref);
       const QualityRow sr = ev.Score("SRandom-5", l.srand, &l.ref);
-      std::printf("| %s | %d | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n",
-                  name.c_str(), folds_played[name], l.held_out, l.real_rate(), l.gen_rate(),
-                  l.real_rate() > 0 ? l.gen_rate() / l.real_rate() : 0.0, l.decoded_rate(), g.fd5,
-                  sr.fd5, g.div);
+      const QualityRow dec = ev.Score("decoded", l.decoded, &l.ref);
+      const QualityRow takes = ev.Score("takes", l.takes, &l.ref);
+      std::printf(
+          "| %s | %d | %zu | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f | %.2f |\n",
+          name.c_str(), folds_played[name], l.held_out, l.real_rate(), l.gen_rate(),
+          l.real_rate() > 0 ? l.gen_rate() / l.real_rate() : 0.0, l.decoded_rate(), g.fd5, sr.fd5,
+          dec.fd5, takes.fd5, g.div);
       gen_sum += l.gen_rate();
       real_sum += l.real_rate();
       dec_sum += l.decoded_rate();
       fd_below += g.fd5 < sr.fd5;
+      dec_below += dec.fd5 < sr.fd5;
+      takes_below += takes.fd5 < sr.fd5;
       n += 1;
-      gen_hits += l.gen_hits;
-      gen_windows += l.gen_windows;
+      // Weighted by the label's held-out windows: as if the generated clips
+      // came in the held-out takes' proportions of labels.
+      weighted_gen += l.real_windows * l.gen_rate();
       real_hits += l.real_hits;
       real_windows += l.real_windows;
     }
@@ -813,16 +829,17 @@ absl::Status PrintPooledLabelReport(const LabelReportOptions& o,
     }
     std::printf(
         "\n%s, pooled: recognised %.3f on generated clips (mean over %.0f labels) vs %.3f on "
-        "real held-out clips of the same labels = %.2fx (over all windows: %.3f vs %.3f = "
-        "%.2fx); their tokens decoded without the policy %.3f; FD-5 below the label's "
-        "SRandom-5 for %.0f of %.0f labels\n\n",
+        "real held-out clips of the same labels = %.2fx (weighted by the labels' held-out "
+        "windows: %.3f vs %.3f = %.2fx); their tokens decoded without the policy %.3f; FD-5 below "
+        "the label's "
+        "SRandom-5 for %.0f of %.0f labels (the tokens decoded: %.0f, the training takes "
+        "played whole: %.0f)\n\n",
         what, gen_sum / std::max(1.0, n), n, real_sum / std::max(1.0, n),
-        real_sum > 0 ? gen_sum / real_sum : 0.0, gen_windows > 0 ? gen_hits / gen_windows : 0.0,
+        real_sum > 0 ? gen_sum / real_sum : 0.0,
+        real_windows > 0 ? weighted_gen / real_windows : 0.0,
         real_windows > 0 ? real_hits / real_windows : 0.0,
-        real_hits > 0 && gen_windows > 0 && real_windows > 0
-            ? (gen_hits / gen_windows) / (real_hits / real_windows)
-            : 0.0,
-        dec_sum / std::max(1.0, n), fd_below, n);
+        real_hits > 0 ? weighted_gen / real_hits : 0.0, dec_sum / std::max(1.0, n), fd_below, n,
+        dec_below, takes_below);
   }
   return absl::OkStatus();
 }
