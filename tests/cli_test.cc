@@ -345,20 +345,32 @@ TEST(Cli, FollowDrivesABodysPathFromABvh) {
 
 // As a user streams it: a standing wave stands (its root went ~44 cm/s
 // before, shaking on the policy's leg jitter; the takes: ~3), and a run
-// goes faster than a walk (root motion from the takes' tokens).
+// goes faster than a walk (root motion from the takes' tokens). Walks and
+// runs over four seeds each: one 6-s draw of either can be a slow take
+// (the shipped body's walks there range 66-126 cm/s, its runs 121-225).
 TEST(Cli, AStandingWaveStandsAndARunOutrunsAWalk) {
   const std::string speed =
       "/usr/bin/python3 " + std::string(UNDRIVEN_MODELS_DIR) + "/../benchmarks/root_speed.py ";
   std::string script = Server("--models=face,body");
-  for (const char* a : {"wave-right-hand", "walk", "run"}) {
+  const std::vector<std::pair<std::string, int>> streams = {{"wave-right-hand", 5},
+                                                            {"walk", 1},
+                                                            {"walk", 2},
+                                                            {"walk", 3},
+                                                            {"walk", 4},
+                                                            {"run", 1},
+                                                            {"run", 2},
+                                                            {"run", 3},
+                                                            {"run", 4}};
+  for (const auto& [a, seed] : streams) {
+    const std::string file = "$log." + a + "." + std::to_string(seed) + ".csv";
     script += kCli + "stream --model=body --action=" + a +
-              " --unpaced --seconds=6 --seed=5 --format=csv --out=$log." + a + ".csv; " + speed +
-              "$log." + a + ".csv; ";
+              " --unpaced --seconds=6 --seed=" + std::to_string(seed) +
+              " --format=csv --out=" + file + "; " + speed + file + "; ";
   }
   script += "kill -TERM $pid";
   testing_util::CommandResult r = RunCommand("bash -c '" + script + "'");
-  auto speeds = [&](const std::string& action) {
-    const size_t at = r.output.find(action + ".csv: ");
+  auto speeds = [&](const std::string& action, int seed) {
+    const size_t at = r.output.find(action + "." + std::to_string(seed) + ".csv: ");
     double mean = -1, net = -1;
     if (at != std::string::npos) {
       const size_t m = r.output.find("mean speed ", at);
@@ -368,16 +380,22 @@ TEST(Cli, AStandingWaveStandsAndARunOutrunsAWalk) {
     }
     return std::make_pair(mean, net);
   };
-  const auto [wave_mean, wave_net] = speeds("wave-right-hand");
-  const auto [walk_mean, walk_net] = speeds("walk");
-  const auto [run_mean, run_net] = speeds("run");
+  const auto [wave_mean, wave_net] = speeds("wave-right-hand", 5);
   ASSERT_GE(wave_mean, 0) << r.output;
   EXPECT_LT(wave_mean, 10) << r.output;
   EXPECT_LT(wave_net, 10) << r.output;
+  double walk_net = 0, run_net = 0;
+  for (int seed = 1; seed <= 4; ++seed) {
+    const double walk = speeds("walk", seed).second, run = speeds("run", seed).second;
+    ASSERT_GE(walk, 0) << r.output;
+    ASSERT_GE(run, 0) << r.output;
+    walk_net += walk / 4;
+    run_net += run / 4;
+  }
   EXPECT_GT(walk_net, 60) << r.output;
   EXPECT_GT(run_net, 1.2 * walk_net) << r.output;
-  std::printf("wave %.1f (%.1f), walk %.1f (%.1f), run %.1f (%.1f) cm/s\n", wave_mean, wave_net,
-              walk_mean, walk_net, run_mean, run_net);
+  std::printf("wave %.1f (%.1f), walk (net, 4 seeds) %.1f, run %.1f cm/s\n", wave_mean, wave_net,
+              walk_net, run_net);
 }
 
 // Two servers on two ports: the admin (and metrics) ports follow --port, and
