@@ -100,9 +100,16 @@ def main():
         assert all(b > a for a, b in zip(times, times[1:])), "time must increase"
         span = frames[-1][-1][3] - frames[0][-1][3]
         assert span > 1.2, f"60 frames arrived within {span:.2f} s: not paced"
-        blinks = [next(m[2][1] for m in f if m[2] and m[2][0] == "EyeBlinkLeft") for f in frames]
+        # A live face: its blendshapes change over the two seconds (not the
+        # eyelids alone: between two blinks they can rest at 0 that long).
+        values = {}
+        for f in frames:
+            for m in f:
+                if m[0] == "/VMC/Ext/Blend/Val":
+                    values.setdefault(m[2][0], []).append(m[2][1])
+        moving = sum(1 for v in values.values() if max(v) > min(v))
+        assert moving >= 40, f"only {moving} of {len(values)} blendshapes move"
         head = [next(m[2][4:8] for m in f if m[0] == "/VMC/Ext/Bone/Pos") for f in frames]
-        assert max(blinks) > min(blinks), "the eyelids never move"
         assert head[0] != head[-1], "the head never moves"
 
         # VRM 0.x presets as single messages.
