@@ -479,18 +479,17 @@ TEST(Binaries, LabelReportPoolsKFoldModelsOverEveryTake) {
   EXPECT_NE(r.output.find("(2 of 3 folds: the pooled clips are not every take)"), std::string::npos)
       << r.output;
   EXPECT_NE(r.output.find("pooled over 2 folds"), std::string::npos) << r.output;
-  r = RunCommand(eval + " --labels --fold_models=f0,f1,f0");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("f0 and f0 hold out the same fold (0)"), std::string::npos) << r.output;
-  r = RunCommand(eval + " --labels --fold_models=f0,plain");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("plain: not trained on a K-fold split"), std::string::npos) << r.output;
-  r = RunCommand(eval + " --fold_models=f0,f1");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--fold_models needs --labels"), std::string::npos) << r.output;
-  r = RunCommand(eval + " --labels --fold_models=f0,missing");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("missing"), std::string::npos) << r.output;
+  const std::pair<const char*, const char*> refused[] = {
+      {" --labels --fold_models=f0,f1,f0", "f0 and f0 hold out the same fold (0)"},
+      {" --labels --fold_models=f0,plain", "plain: not trained on a K-fold split"},
+      {" --fold_models=f0,f1", "--fold_models needs --labels"},
+      {" --labels --fold_models=f0,missing", "missing"},
+  };
+  for (const auto& [args, message] : refused) {
+    r = RunCommand(eval + args);
+    EXPECT_NE(r.code, 0) << args;
+    EXPECT_NE(r.output.find(message), std::string::npos) << args << "\n" << r.output;
+  }
 }
 
 // True when both checkpoints hold the same tensors, value for value.
