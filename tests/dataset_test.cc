@@ -51,6 +51,30 @@ TEST(NormStats, SurvivesConstantChannels) {
   EXPECT_TRUE(x.isApprox(clips[0].frames, 1e-6f));
 }
 
+TEST(NormStats, AFloorLiftsOnlyTheChannelsThatBarelyMove) {
+  std::vector<MotionClip> clips = MakeClips(1, 4, 3);
+  clips[0].frames.row(0) << 1, 2, 3, 4;              // std 1.118
+  clips[0].frames.row(1) << 0, 1e-3f, 0, 1e-3f;      // std 5e-4: barely moves
+  clips[0].frames.row(2) << 0.5f, 0.5f, 0.5f, 0.5f;  // constant
+  NormStats plain = NormStats::Fit(clips), floored = NormStats::Fit(clips, 0.02);
+  EXPECT_NEAR(plain.std[1], 5e-4f, 1e-6f);
+  EXPECT_EQ(floored.std[1], 0.02f);
+  EXPECT_EQ(floored.std[0], plain.std[0]);
+  EXPECT_EQ(floored.mean, plain.mean);
+  EXPECT_TRUE(floored.constant[2]);
+  EXPECT_EQ(floored.std[2], 1.0f);
+  // A change of 0.01 on an unseen take reads as 20 sigma unfloored, 0.5 floored.
+  Eigen::MatrixXf x(3, 1);
+  x << 2.5f, 0.0105f, 0.5f;
+  Eigen::MatrixXf a = x, b = x;
+  plain.Normalize(&a);
+  floored.Normalize(&b);
+  EXPECT_NEAR(a(1, 0), 20.0f, 1e-2f);
+  EXPECT_NEAR(b(1, 0), 0.5f, 1e-3f);
+  floored.Denormalize(&b);
+  EXPECT_TRUE(b.isApprox(x, 1e-6f));
+}
+
 TEST(SplitByFile, DeterministicDisjointAndComplete) {
   std::vector<MotionClip> clips = MakeClips(20, 5);
   Split a = SplitByFile(clips, 0.25, 7), b = SplitByFile(clips, 0.25, 7),

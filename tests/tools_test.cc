@@ -222,6 +222,10 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--corr_target=frame: must be token or take"), std::string::npos)
       << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train vqvae --kind=face --norm_floor=-0.1 --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--norm_floor must be >= 0"), std::string::npos) << r.output;
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {

@@ -103,7 +103,7 @@ absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options) {
   return ds;
 }
 
-NormStats NormStats::Fit(const std::vector<MotionClip>& clips) {
+NormStats NormStats::Fit(const std::vector<MotionClip>& clips, double min_std) {
   NormStats s;
   const int d = clips.empty() ? 0 : static_cast<int>(clips[0].frames.rows());
   Eigen::VectorXd sum = Eigen::VectorXd::Zero(d), sq = Eigen::VectorXd::Zero(d);
@@ -127,7 +127,7 @@ NormStats NormStats::Fit(const std::vector<MotionClip>& clips) {
       s.std[i] = 1.0f;
       s.constant[i] = true;
     } else {
-      s.std[i] = static_cast<float>(sd);
+      s.std[i] = static_cast<float>(std::max(sd, min_std));
     }
   }
   return s;

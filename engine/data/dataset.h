@@ -48,7 +48,10 @@ absl::StatusOr<Dataset> LoadDataset(const LoadOptions& options);
 
 // Per-channel mean and standard deviation. Channels whose deviation is below
 // kMinStd (constant channels) get std = 1, so they normalise to 0 instead of
-// dividing by zero; `constant` marks them.
+// dividing by zero; `constant` marks them. `min_std` > 0 floors every other
+// channel's deviation: a channel that barely moves in the training data (a
+// toe's rotation, std 3e-5) would otherwise weigh as much as an arm's in
+// every loss, and its smallest change on an unseen take read as 30 sigma.
 struct NormStats {
   static constexpr float kMinStd = 1e-5f;
 
@@ -56,7 +59,7 @@ struct NormStats {
   Eigen::VectorXf std;
   std::vector<bool> constant;
 
-  static NormStats Fit(const std::vector<MotionClip>& clips);
+  static NormStats Fit(const std::vector<MotionClip>& clips, double min_std = 0);
   void Normalize(Eigen::MatrixXf* frames) const;
   void Denormalize(Eigen::MatrixXf* frames) const;
   int dim() const { return static_cast<int>(mean.size()); }

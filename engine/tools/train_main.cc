@@ -65,6 +65,9 @@ ABSL_FLAG(int, codebook, 64, "vqvae: codebook size K (the number of tokens)");
 ABSL_FLAG(double, beta, 0.25, "vqvae: commitment weight");
 ABSL_FLAG(bool, resume, false, "vqvae: continue from <out>/<model>/.train-vqvae.ckpt");
 ABSL_FLAG(int64_t, max_frames, 0, "vqvae: use only the first N training frames (smoke tests)");
+ABSL_FLAG(double, norm_floor, 0,
+          "vqvae, all: the smallest deviation a channel is normalised by (0: its own, however "
+          "small); near-constant channels otherwise weigh as much as moving ones");
 // policy
 ABSL_FLAG(std::string, preset, "ours",
           "policy: reward configuration (paper Table 2): ours, norl (unroll 1), amp or ase");
@@ -165,10 +168,10 @@ constexpr char kUsage[] =
 // The flags each stage reads (besides out, model, data, seed).
 const std::map<std::string, std::set<std::string>>& StageFlags() {
   static const auto* m = new std::map<std::string, std::set<std::string>>{
-      {"vqvae", {"kind",      "fps",   "test_fraction", "split_seed", "epochs",
-                 "batch",     "lr",    "latent",        "codebook",   "hidden",
-                 "layers",    "beta",  "resume",        "max_frames", "head_from_body",
-                 "head_only", "folds", "fold",          "mirror",     "threads"}},
+      {"vqvae", {"kind",   "fps",        "test_fraction",  "split_seed", "epochs", "batch",
+                 "lr",     "latent",     "codebook",       "hidden",     "layers", "beta",
+                 "resume", "max_frames", "head_from_body", "head_only",  "folds",  "fold",
+                 "mirror", "threads",    "norm_floor"}},
       {"policy",
        {"preset",
         "trainer",
@@ -217,6 +220,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "fold",
         "mirror",
         "epochs",
+        "norm_floor",
         "codebook",
         "latent",
         "hidden",
@@ -306,6 +310,8 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   o.config.beta = static_cast<float>(absl::GetFlag(FLAGS_beta));
   o.resume = absl::GetFlag(FLAGS_resume);
   o.max_frames = absl::GetFlag(FLAGS_max_frames);
+  o.norm_floor = absl::GetFlag(FLAGS_norm_floor);
+  if (!(o.norm_floor >= 0)) return absl::InvalidArgumentError("--norm_floor must be >= 0");
   if (o.epochs < 1 || o.train.batch < 1 || !(o.train.lr > 0)) {
     return absl::InvalidArgumentError("--epochs, --batch and --lr must be positive");
   }

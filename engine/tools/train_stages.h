@@ -40,6 +40,8 @@ struct VqVaeStageOptions {
   VqVaeConfig config;
   bool resume = false;
   int64_t max_frames = 0;  // > 0: only the first N training frames (smoke tests)
+  // > 0: no channel is normalised by a deviation below this (NormStats::Fit).
+  double norm_floor = 0;
 };
 
 struct PolicyStageOptions {

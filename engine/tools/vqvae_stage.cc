@@ -61,7 +61,7 @@ absl::Status RunVqVaeStage(const VqVaeStageOptions& o) {
   Checkpoint ckpt;
   ckpt.model_type = "vqvae";
   ckpt.spec = data->dataset.spec;
-  ckpt.norm = NormStats::Fit(data->split.train);
+  ckpt.norm = NormStats::Fit(data->split.train, o.norm_floor);
   Eigen::MatrixXf train = ConcatFrames(data->split.train);
   ckpt.norm.Normalize(&train);
   if (o.max_frames > 0 && train.cols() > o.max_frames)
