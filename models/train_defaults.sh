@@ -23,12 +23,15 @@ time_it() { local s=$(date +%s); "$@"; log "took $(( $(date +%s) - s )) s: $*"; 
 # this makes the face model CC BY-NC like the body data). HEAD=0: without.
 HEAD_FLAG=""
 [ "$KIND" = face ] && [ "${HEAD:-1}" = 1 ] && HEAD_FLAG="--head_from_body"
-# Bodies get 1,024 tokens (RESULTS §11.9: the clips default streams PCA FD-5
-# 0.91x / 1.01x / 0.93x the 256-token body's on the shared split and K-fold
-# folds 0 and 1; 256 had been 0.71-0.85x the 64-token body's, §7.4); faces keep 64.
-[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=1024"
+# Bodies get 2,048 tokens (RESULTS §11.10: the clips default streams PCA FD-5
+# 0.985x the 1,024-token body's on the shared split, named actions
+# recognised 0.99x the real rate, 0.92x before; 1,024 had been 0.91-1.01x
+# the 256-token body's, §11.9, and 256 0.71-0.85x the 64-token body's,
+# §7.4); faces keep 64.
+CODEBOOK_FLAG=""
+[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=2048"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
-# settings (K = 64 faces / 1,024 bodies, latent 16, 40 epochs faces / 30 bodies), all three
+# settings (K = 64 faces / 2,048 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.
 time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $CODEBOOK_FLAG
 if [ "${BASELINES:-0}" = 1 ]; then

@@ -131,7 +131,16 @@ TEST(Cli, DrivePlaysExactlyWhatIsPushedAndFailsOnABadToken) {
   EXPECT_TRUE(AllToken(lines, 0, 30, 3)) << r.output;
   EXPECT_TRUE(AllToken(lines, 30, 90, 12)) << r.output;
   EXPECT_NE(r.output.find("drive_rc=0"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("session ended after 90 frames: "), std::string::npos) << r.output;
+  // The server's count: the 90 pushed frames, and any idle frame it sent
+  // before the close reached it (the CLI prints only the pushed ones).
+  int64_t sent = -1;
+  const size_t at = r.output.find("session ended after ");
+  ASSERT_NE(at, std::string::npos) << r.output;
+  ASSERT_TRUE(
+      absl::SimpleAtoi(r.output.substr(at + 20, r.output.find(' ', at + 20) - (at + 20)), &sent))
+      << r.output;
+  EXPECT_GE(sent, 90) << r.output;
+  EXPECT_LE(sent, 93) << r.output;
   EXPECT_NE(r.output.find("token 999 is outside [0, 64)"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("bad_rc=0"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("later_rc=0"), std::string::npos) << r.output;

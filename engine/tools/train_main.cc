@@ -67,7 +67,8 @@ ABSL_FLAG(bool, resume, false, "vqvae: continue from <out>/<model>/.train-vqvae.
 ABSL_FLAG(int64_t, max_frames, 0, "vqvae: use only the first N training frames (smoke tests)");
 ABSL_FLAG(double, norm_floor, 0,
           "vqvae, all: the smallest deviation a channel is normalised by (0: its own, however "
-          "small); near-constant channels otherwise weigh as much as moving ones");
+          "small); near-constant channels otherwise weigh as much as moving ones, but with a "
+          "floor they vary more than the data's (RESULTS 11.10: not the shipped recipe)");
 // policy
 ABSL_FLAG(std::string, preset, "ours",
           "policy: reward configuration (paper Table 2): ours, norl (unroll 1), amp or ase");
