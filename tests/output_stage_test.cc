@@ -52,6 +52,30 @@ TEST(OutputStats, FitFindsRangesBlinksAndTheirRhythm) {
   EXPECT_FLOAT_EQ(s->eyelid_cap_left, 0.1f) << "open-eye level, blinks excluded";
 }
 
+// A channel that barely moves (a hinge's off-axis component: deviation
+// 5e-5 here) is held at its mean when asked, and streamed there whatever the
+// model makes of it; channels that move, and the constant one, are as before.
+TEST(OutputStats, ChannelsBelowHoldAreStreamedAtTheirMean) {
+  MotionClip c = BlinkingClip(3000, 120);
+  for (int t = 0; t < c.frames.cols(); ++t) c.frames(3, t) = 0.2f + (t % 2 ? 5e-5f : -5e-5f);
+  absl::StatusOr<OutputStats> off = FitOutputStats(FaceSpec(), {c});
+  absl::StatusOr<OutputStats> held = FitOutputStats(FaceSpec(), {c}, 1e-3);
+  ASSERT_TRUE(off.ok() && held.ok()) << off.status() << held.status();
+  EXPECT_LT(off->lo[3], off->hi[3]) << "without a hold the range is the data's";
+  EXPECT_EQ(held->lo[3], held->hi[3]);
+  EXPECT_NEAR(held->lo[3], 0.2f, 1e-6f);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(held->lo[i], off->lo[i]) << i;
+    EXPECT_EQ(held->hi[i], off->hi[i]) << i;
+  }
+  OutputStage stage(std::make_shared<OutputStats>(*held), nullptr, 30, 1);
+  float frame[4] = {0.1f, 0.1f, 0.4f, 0.2003f};
+  ASSERT_TRUE(stage.Apply(frame));
+  EXPECT_NEAR(frame[3], 0.2f, 1e-6f);
+  EXPECT_FLOAT_EQ(frame[2], 0.4f);
+  EXPECT_FALSE(FitOutputStats(FaceSpec(), {c}, -1).ok());
+}
+
 // A stage whose first frame is mid-blink (a session resumed from a client's
 // last frames) goes on down a blink instead of snapping the lids open to the
 // cap in one frame.

@@ -226,6 +226,10 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
                  "/undriven-train vqvae --kind=face --norm_floor=-0.1 --out=x --model=y");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--norm_floor must be >= 0"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train output --hold_below=-1 --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--hold_below must be >= 0"), std::string::npos) << r.output;
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {

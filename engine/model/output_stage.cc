@@ -100,9 +100,11 @@ void FitBlinks(const std::vector<MotionClip>& train, OutputStats* s) {
 }  // namespace
 
 absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
-                                           const std::vector<MotionClip>& train) {
+                                           const std::vector<MotionClip>& train,
+                                           double hold_below) {
   const int d = spec.dim();
   if (train.empty()) return absl::InvalidArgumentError("no training clips to fit output stats");
+  if (!(hold_below >= 0)) return absl::InvalidArgumentError("hold_below must be >= 0");
   OutputStats s;
   s.lo = Eigen::VectorXf::Constant(d, std::numeric_limits<float>::infinity());
   s.hi = Eigen::VectorXf::Constant(d, -std::numeric_limits<float>::infinity());
@@ -138,6 +140,25 @@ absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
       FitBlinks(train, &s);
     } else {
       s.blink_left = s.blink_right = -1;
+    }
+  }
+  if (hold_below > 0) {
+    // Mean and deviation over every frame, in doubles (a deviation of 3e-5
+    // on values near 1 is below float's resolution of a sum of squares).
+    Eigen::VectorXd sum = Eigen::VectorXd::Zero(d), sq = Eigen::VectorXd::Zero(d);
+    double n = 0;
+    for (const MotionClip& c : train) {
+      sum += c.frames.cast<double>().rowwise().sum();
+      n += static_cast<double>(c.frames.cols());
+    }
+    const Eigen::VectorXd mean = sum / std::max(1.0, n);
+    for (const MotionClip& c : train)
+      sq += (c.frames.cast<double>().colwise() - mean).array().square().matrix().rowwise().sum();
+    for (int i = 0; i < d; ++i) {
+      if (std::sqrt(sq[i] / std::max(1.0, n)) >= hold_below) continue;
+      // Inside the range already fitted (a face's clamp to [0, 1] included).
+      const float m = std::clamp(static_cast<float>(mean[i]), s.lo[i], s.hi[i]);
+      s.lo[i] = s.hi[i] = m;
     }
   }
   return s;

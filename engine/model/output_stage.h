@@ -76,9 +76,15 @@ struct OutputStats {
 
 // Fits the stats from the training clips (raw frames). `spec` tells the kind:
 // bodies get feet (if the rig has any), faces get blinks (if they have an
-// EyeBlinkLeft channel with blinks in it).
+// EyeBlinkLeft channel with blinks in it). A channel whose deviation over
+// the clips is below `hold_below` (raw units; 0: none) is held at its mean
+// (lo = hi = mean): what a model normalised with a floor far above that
+// deviation (NormStats::Fit's min_std) does not resolve — a knee's or
+// elbow's off-axis 6-D components, a hinge in the data — and would
+// otherwise vary several times as much as the data does (RESULTS 11.11).
 absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
-                                           const std::vector<MotionClip>& train);
+                                           const std::vector<MotionClip>& train,
+                                           double hold_below = 0);
 
 void SaveOutputStats(const OutputStats& stats, Checkpoint* ckpt);
 // std::nullopt when the checkpoint has none; InvalidArgument when they do not

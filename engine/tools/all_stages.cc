@@ -207,9 +207,12 @@ absl::Status RunStagesIn(const AllStageOptions& o, const std::string& staging,
         st = RunPolicyStage(p);
         break;
       }
-      case Stage::kOutput:
-        st = RunOutputStage(OutputStageOptions{common(o.common)});
+      case Stage::kOutput: {
+        OutputStageOptions out = o.output;
+        out.common = common(o.common);
+        st = RunOutputStage(out);
         break;
+      }
       case Stage::kLabels: {
         LabelsStageOptions l = o.labels;
         l.common = common(l.common);

@@ -72,8 +72,15 @@ absl::Status RunOutputStage(const OutputStageOptions& o) {
   Checkpoint ckpt = base->loaded.checkpoint;
   std::vector<MotionClip> raw = base->data.split.train;
   for (MotionClip& c : raw) ckpt.norm.Denormalize(&c.frames);
-  absl::StatusOr<OutputStats> stats = FitOutputStats(ckpt.spec, raw);
+  absl::StatusOr<OutputStats> stats = FitOutputStats(ckpt.spec, raw, o.hold_below);
   if (!stats.ok()) return stats.status();
+  if (o.hold_below > 0) {
+    std::vector<std::string> held;
+    for (int i = 0; i < ckpt.spec.dim(); ++i)
+      if (stats->lo[i] == stats->hi[i]) held.push_back(ckpt.spec.names[i]);
+    Say("output: %zu channels held at their mean (constant, or deviation below %g): %s\n",
+        held.size(), o.hold_below, absl::StrJoin(held, ",").c_str());
+  }
   if (!stats->feet.empty()) {
     Say("output: feet %s, floor %s\n", absl::StrJoin(stats->feet, ",").c_str(),
         absl::StrJoin(stats->foot_floor, " ", [](std::string* out, float f) {

@@ -68,7 +68,11 @@ ABSL_FLAG(int64_t, max_frames, 0, "vqvae: use only the first N training frames (
 ABSL_FLAG(double, norm_floor, 0,
           "vqvae, all: the smallest deviation a channel is normalised by (0: its own, however "
           "small); near-constant channels otherwise weigh as much as moving ones, but with a "
-          "floor they vary more than the data's (RESULTS 11.10: not the shipped recipe)");
+          "floor they vary more than the data's (RESULTS 11.10; with --hold_below, 11.11)");
+ABSL_FLAG(double, hold_below, 0,
+          "output, all: channels whose training deviation is below this (raw units) are "
+          "streamed at their training mean (0: none); with --norm_floor a model does not "
+          "resolve them and would move them several times as much as the data (RESULTS 11.11)");
 // policy
 ABSL_FLAG(std::string, preset, "ours",
           "policy: reward configuration (paper Table 2): ours, norl (unroll 1), amp or ase");
@@ -206,7 +210,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "threads"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
-      {"output", {}},
+      {"output", {"hold_below"}},
       {"labels", {"label_min_duration"}},
       {"head", {"head_model", "head_tokens", "head_top_k", "publish"}},
       {"mode", {}},
@@ -222,6 +226,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "mirror",
         "epochs",
         "norm_floor",
+        "hold_below",
         "codebook",
         "latent",
         "hidden",
@@ -316,6 +321,14 @@ absl::StatusOr<VqVaeStageOptions> VqVaeFromFlags(StageCommon common) {
   if (o.epochs < 1 || o.train.batch < 1 || !(o.train.lr > 0)) {
     return absl::InvalidArgumentError("--epochs, --batch and --lr must be positive");
   }
+  return o;
+}
+
+absl::StatusOr<OutputStageOptions> OutputFromFlags(StageCommon common) {
+  OutputStageOptions o;
+  o.common = std::move(common);
+  o.hold_below = absl::GetFlag(FLAGS_hold_below);
+  if (!(o.hold_below >= 0)) return absl::InvalidArgumentError("--hold_below must be >= 0");
   return o;
 }
 
@@ -439,6 +452,9 @@ absl::StatusOr<AllStageOptions> AllFromFlags(StageCommon common,
   o.ppo_steps = absl::GetFlag(FLAGS_ppo_steps);
   if (o.ppo_steps < 0) return absl::InvalidArgumentError("--ppo_steps must be >= 0");
   o.mode.common = common;
+  absl::StatusOr<OutputStageOptions> out = OutputFromFlags(common);
+  if (!out.ok()) return out.status();
+  o.output = *std::move(out);
   o.labels.common = common;
   o.labels.min_duration = absl::GetFlag(FLAGS_label_min_duration);
   if (o.labels.min_duration < 1) return absl::InvalidArgumentError("--label_min_duration >= 1");
@@ -480,7 +496,7 @@ absl::Status Run(const std::string& stage, const std::map<std::string, std::stri
   if (stage == "vqvae") return BuildAndRun(VqVaeFromFlags(*common), &RunVqVaeStage);
   if (stage == "policy") return BuildAndRun(PolicyFromFlags(*common), &RunPolicyStage);
   if (stage == "ar") return BuildAndRun(ArFromFlags(*common), &RunArStage);
-  if (stage == "output") return RunOutputStage(OutputStageOptions{*std::move(common)});
+  if (stage == "output") return BuildAndRun(OutputFromFlags(*std::move(common)), &RunOutputStage);
   if (stage == "labels") {
     return RunLabelsStage(
         LabelsStageOptions{*std::move(common), absl::GetFlag(FLAGS_label_min_duration)});

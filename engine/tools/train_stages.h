@@ -82,6 +82,9 @@ absl::Status RunPriorStage(const PriorStageOptions& options);
 // blinks) from the newest version's training split and publishes them.
 struct OutputStageOptions {
   StageCommon common;
+  // Channels whose training deviation is below it are held at their mean
+  // (FitOutputStats; 0: none).
+  double hold_below = 0;
 };
 absl::Status RunOutputStage(const OutputStageOptions& options);
 
@@ -153,6 +156,7 @@ struct AllStageOptions {
   PolicyStageOptions policy;
   int ppo_steps = 0;  // > 0: PPO fine-tuning from the rollout result
   LabelsStageOptions labels;
+  OutputStageOptions output;
   ModeStageOptions mode;
   bool resume = false;
   int64_t min_train_frames = 3000;  // less is an error (100 s at 30 fps)
