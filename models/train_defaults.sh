@@ -27,9 +27,14 @@ HEAD_FLAG=""
 # 0.985x the 1,024-token body's on the shared split, named actions
 # recognised 0.99x the real rate, 0.92x before; 1,024 had been 0.91-1.01x
 # the 256-token body's, §11.9, and 256 0.71-0.85x the 64-token body's,
-# §7.4); faces keep 64.
+# §7.4); faces keep 64. Bodies also normalise every channel by at least
+# 0.02 (--norm_floor: a toe's rotation, deviation 3e-5, otherwise weighs as
+# much as an arm's) and stream the eight channels that move less than 0.002
+# (knee / elbow off-axis 6-D components, toes) at their training mean
+# (--hold_below: the floored model does not resolve them); RESULTS §11.11:
+# the default streams 1.48x the training data's own distance (1.54x).
 CODEBOOK_FLAG=""
-[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=2048"
+[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=2048 --norm_floor=0.02 --hold_below=0.002"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
 # settings (K = 64 faces / 2,048 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.

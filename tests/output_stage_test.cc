@@ -359,7 +359,9 @@ TEST(OutputStage, AFootThePoseSlidesAwayStepsInsteadOfSkating) {
   const BodyKinematics& kin = *model.kinematics();
   const OutputStats& stats = *model.output_stats();
   ASSERT_EQ(kin.feet().size(), 2u);
-  // A generated pose with both feet on the training data's floor.
+  // A generated pose with both feet on the training data's floor, from
+  // which the leg can slide its foot outwards along the floor (a straight
+  // leg cannot: the foot would rise off it, and nothing slides planted).
   std::unique_ptr<TokenSource> tokens = *model.MakeTokenSource({});
   PolicyState state = model.policy()->NewState(5, 0, Eigen::MatrixXf());
   LowLevelPolicy::Workspace ws;
@@ -367,35 +369,43 @@ TEST(OutputStage, AFootThePoseSlidesAwayStepsInsteadOfSkating) {
   PolicyState* states[1] = {&state};
   std::vector<Eigen::Matrix3d> r;
   std::vector<Eigen::Vector3d> p;
+  constexpr int kFrames = 60;
+  const BodyKinematics::Leg& leg = kin.legs()[1];
   Eigen::VectorXf x0;
-  for (int t = 0; t < 5000 && x0.size() == 0; ++t) {
+  Eigen::Vector3d ankle, side;
+  Eigen::MatrixXf bare(model.dim(), kFrames + 30), streamed(model.dim(), kFrames + 30);
+  // The pose's foot slides outwards 1 cm a frame, then holds.
+  auto slide = [&](const Eigen::VectorXf& x, int t) {
+    Eigen::VectorXf y = x;
+    std::vector<Eigen::Matrix3d> r0 = r;
+    std::vector<Eigen::Vector3d> p0 = p;
+    SolveLeg(kin, leg, ankle + std::min(t, kFrames) * side, r0, p0, y.data());
+    return y;
+  };
+  FootContactMeasures b;
+  for (int t = 0; t < 20000 && x0.size() == 0; ++t) {
     state.token = tokens->Next();
     model.policy()->Step(states, &ws, &out);
     Eigen::VectorXf x = out.col(0).cwiseProduct(model.norm().std) + model.norm().mean;
     kin.Pose(x.data(), &r, &p);
     bool down = true;
     for (size_t f = 0; f < 2; ++f) down &= std::abs(p[kin.feet()[f]].y() - stats.foot_floor[f]) < 1;
-    if (down) x0 = x;
+    if (!down) continue;
+    x.segment(1, 3).setZero();  // the root stands still: only the leg moves
+    kin.Pose(x.data(), &r, &p);
+    ankle = p[leg.ankle];
+    side = Eigen::Vector3d(p[leg.ankle].x() - p[kin.legs()[0].ankle].x(), 0,
+                           p[leg.ankle].z() - p[kin.legs()[0].ankle].z())
+               .normalized();
+    for (int k = 0; k < kFrames + 30; ++k) bare.col(k) = slide(x, k);
+    b = MeasureFootContact(kin, {bare}, 30);
+    if (b.planted_speed_mean > 5) x0 = x;
   }
-  ASSERT_GT(x0.size(), 0) << "no generated frame with both feet down";
-  x0.segment(1, 3).setZero();  // the root stands still: only the leg moves
-  kin.Pose(x0.data(), &r, &p);
-  const BodyKinematics::Leg& leg = kin.legs()[1];
-  const Eigen::Vector3d ankle = p[leg.ankle];
-  const Eigen::Vector3d side = Eigen::Vector3d(p[leg.ankle].x() - p[kin.legs()[0].ankle].x(), 0,
-                                               p[leg.ankle].z() - p[kin.legs()[0].ankle].z())
-                                   .normalized();
-  constexpr int kFrames = 60;
+  ASSERT_GT(x0.size(), 0) << "no generated frame with both feet down whose foot can slide";
   OutputStage stage = model.MakeOutputStage(3);
-  Eigen::MatrixXf bare(model.dim(), kFrames + 30), streamed(model.dim(), kFrames + 30);
   double lifted = 0;
   for (int t = 0; t < kFrames + 30; ++t) {
-    // The pose's foot slides outwards 1 cm a frame, then holds.
-    Eigen::VectorXf x = x0;
-    const double d = std::min(t, kFrames);
-    std::vector<Eigen::Matrix3d> r0 = r;
-    std::vector<Eigen::Vector3d> p0 = p;
-    SolveLeg(kin, leg, ankle + d * side, r0, p0, x.data());
+    Eigen::VectorXf x = slide(x0, t);
     bare.col(t) = x;
     ASSERT_TRUE(stage.Apply(x.data()));
     streamed.col(t) = x;
@@ -406,9 +416,7 @@ TEST(OutputStage, AFootThePoseSlidesAwayStepsInsteadOfSkating) {
     lifted = std::max(lifted, (ps[kin.feet()[1]].y() - ps[kin.feet()[0]].y()) -
                                   (pb[kin.feet()[1]].y() - pb[kin.feet()[0]].y()));
   }
-  const FootContactMeasures b = MeasureFootContact(kin, {bare}, 30);
   const FootContactMeasures s = MeasureFootContact(kin, {streamed}, 30);
-  EXPECT_GT(b.planted_speed_mean, 5) << "the fixture does not slide a planted foot";
   EXPECT_LT(s.planted_speed_mean, 0.5 * b.planted_speed_mean)
       << "bare " << b.planted_speed_mean << " cm/s, streamed " << s.planted_speed_mean;
   EXPECT_GT(lifted, 5) << "the foot never left the floor: it slid";
