@@ -416,6 +416,25 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
     EXPECT_NE(mode.output.find("mean of 2 seeds"), std::string::npos) << mode.output;
   }
 
+  // `output --hold_below`: a channel that moves less than that streams at
+  // its training mean (every channel, at this threshold), and the setting
+  // is recorded.
+  {
+    Result out = RunCommand(tools_ + "/undriven-train output --data=" + dir_.File("data") +
+                            " --out=" + dir_.File("models") + " --model=mine --hold_below=1e6");
+    ASSERT_EQ(out.code, 0) << out.output;
+    EXPECT_NE(out.output.find("channels held at their mean"), std::string::npos) << out.output;
+    absl::StatusOr<std::shared_ptr<const MotionModel>> held =
+        LoadMotionModel(VersionPath(dir_.File("models"), "mine", 4) + "/model.ckpt");
+    ASSERT_TRUE(held.ok()) << held.status();
+    const OutputStats& st = *(*held)->output_stats();
+    EXPECT_TRUE((st.lo.array() == st.hi.array()).all());
+    EXPECT_FALSE(((*m)->output_stats()->lo.array() == (*m)->output_stats()->hi.array()).all());
+    absl::StatusOr<LoadedCheckpoint> ck = ReadLatestVersion(dir_.File("models"), "mine");
+    ASSERT_TRUE(ck.ok()) << ck.status();
+    EXPECT_EQ(ck->checkpoint.config["train.output.flag.hold_below"], "1e6");
+  }
+
   Result again = RunCommand(all);
   EXPECT_NE(again.code, 0);
   EXPECT_NE(again.output.find("--resume continues it"), std::string::npos) << again.output;
