@@ -143,22 +143,13 @@ absl::StatusOr<OutputStats> FitOutputStats(const FeatureSpec& spec,
     }
   }
   if (hold_below > 0) {
-    // Mean and deviation over every frame, in doubles (a deviation of 3e-5
-    // on values near 1 is below float's resolution of a sum of squares).
-    Eigen::VectorXd sum = Eigen::VectorXd::Zero(d), sq = Eigen::VectorXd::Zero(d);
-    double n = 0;
-    for (const MotionClip& c : train) {
-      sum += c.frames.cast<double>().rowwise().sum();
-      n += static_cast<double>(c.frames.cols());
-    }
-    const Eigen::VectorXd mean = sum / std::max(1.0, n);
-    for (const MotionClip& c : train)
-      sq += (c.frames.cast<double>().colwise() - mean).array().square().matrix().rowwise().sum();
+    // The normalisation's own mean and deviation (in doubles: a deviation of
+    // 3e-5 on values near 1 is below float's resolution of a sum of squares).
+    const NormStats norm = NormStats::Fit(train);
     for (int i = 0; i < d; ++i) {
-      if (std::sqrt(sq[i] / std::max(1.0, n)) >= hold_below) continue;
+      if (!norm.constant[i] && norm.std[i] >= hold_below) continue;
       // Inside the range already fitted (a face's clamp to [0, 1] included).
-      const float m = std::clamp(static_cast<float>(mean[i]), s.lo[i], s.hi[i]);
-      s.lo[i] = s.hi[i] = m;
+      s.lo[i] = s.hi[i] = std::clamp(norm.mean[i], s.lo[i], s.hi[i]);
     }
   }
   return s;
