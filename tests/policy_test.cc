@@ -577,6 +577,45 @@ TEST(RolloutTrainer, TinyRunImprovesCorrespondenceAndIsDeterministic) {
   EXPECT_EQ((*back)->config().window, 4);
 }
 
+// The step bound: 4 x the RMS frame-to-frame change per channel, or, with a
+// quantile, the margin over that quantile of |change| where it is larger —
+// so that a fast action's steps (here one clip's fast channel 0) are
+// within the policy's reach.
+TEST(RolloutTrainer, AQuantileStepBoundReachesTheDatasFastestChange) {
+  std::vector<MotionClip> clips = SineClips(6, 300, 5);
+  MotionClip fast = clips[0];
+  fast.source = "fast";
+  for (int t = 0; t < 60; ++t) fast.frames(0, t) = static_cast<float>(std::sin(0.6 * t));
+  clips.push_back(fast);
+  auto vq = TrainSmallVqVae(clips);
+  Eigen::ArrayXd sq = Eigen::ArrayXd::Zero(3), largest = Eigen::ArrayXd::Zero(3);
+  double n = 0;
+  for (const MotionClip& c : clips) {
+    const Eigen::ArrayXXd diff =
+        (c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1))
+            .cast<double>()
+            .array();
+    sq += diff.square().rowwise().sum();
+    largest = largest.max(diff.abs().rowwise().maxCoeff());
+    n += static_cast<double>(diff.cols());
+  }
+  const Eigen::ArrayXd rms4 = 4 * (sq / n).sqrt();
+  ASSERT_GT(kStepBoundMargin * largest[0], 1.5 * rms4[0]) << "the fixture's fast channel";
+  auto bound = [&](double quantile) {
+    RolloutTrainOptions o = SmallTrainOptions(8, 4, 50);
+    o.step_bound_quantile = quantile;
+    return RolloutTrainer(SmallPolicy(), vq, &clips, o).Current()->bound();
+  };
+  const Eigen::VectorXf plain = bound(0), median = bound(0.5), top = bound(1);
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(plain[k], rms4[k], 1e-5 * rms4[k]) << k;
+    // The median change of a sine is below 4 x its RMS: nothing changes.
+    EXPECT_EQ(median[k], plain[k]) << k;
+    EXPECT_NEAR(top[k], std::max(rms4[k], kStepBoundMargin * largest[k]), 1e-5 * rms4[k]) << k;
+  }
+  EXPECT_GT(top[0], 1.5f * plain[0]);
+}
+
 // Data-parallel steps: the batch is cut into a fixed number of shards, each
 // shard's gradient computed on some thread and summed in shard order — so 1,
 // 2 and 3 threads train the same parameters, bit for bit, and the critic

@@ -230,6 +230,11 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
                  "/undriven-train output --hold_below=-1 --out=x --model=y");
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.output.find("--hold_below must be >= 0"), std::string::npos) << r.output;
+  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
+                 "/undriven-train policy --step_bound=1.5 --out=x --model=y");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--step_bound must be a quantile in [0, 1]"), std::string::npos)
+      << r.output;
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {

@@ -1,5 +1,6 @@
 #include "engine/policy/trainer_base.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 
@@ -22,9 +23,12 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
       view_(config, vqvae_, Mlp(), Eigen::VectorXf(), Eigen::VectorXf(), Eigen::VectorXf()),
       pool_(std::max(1, options.threads)) {
   const int d = config.dim;
-  // Step bound: 4 x the standard deviation of frame-to-frame differences, per channel.
+  // Step bound: 4 x the standard deviation of frame-to-frame differences, per
+  // channel, or the margin over a quantile of |difference| where that is larger.
   Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);
   double n = 0;
+  const bool quantile = options.step_bound_quantile > 0;
+  std::vector<std::vector<float>> changes(quantile ? d : 0);
   lo_ = Eigen::VectorXf::Constant(d, 1e30f);
   hi_ = Eigen::VectorXf::Constant(d, -1e30f);
   for (const MotionClip& c : *train) {
@@ -33,6 +37,8 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
           c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1);
       sq += diff.cast<double>().array().square().matrix().rowwise().sum();
       n += static_cast<double>(diff.cols());
+      for (int k = 0; k < static_cast<int>(changes.size()); ++k)
+        for (Eigen::Index t = 0; t < diff.cols(); ++t) changes[k].push_back(std::abs(diff(k, t)));
     }
     lo_ = lo_.cwiseMin(c.frames.rowwise().minCoeff());
     hi_ = hi_.cwiseMax(c.frames.rowwise().maxCoeff());
@@ -40,6 +46,14 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
   }
   diff_std_ = (sq / std::max(1.0, n)).cwiseSqrt().cast<float>().cwiseMax(1e-4f);
   bound_ = 4.0f * diff_std_;
+  for (int k = 0; k < static_cast<int>(changes.size()); ++k) {
+    std::vector<float>& v = changes[k];
+    if (v.empty()) continue;
+    const double q = std::min(1.0, options.step_bound_quantile);
+    const size_t at = static_cast<size_t>(q * static_cast<double>(v.size() - 1));
+    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(at), v.end());
+    bound_[k] = std::max(bound_[k], kStepBoundMargin * v[at]);
+  }
   inv_diff_std_ = diff_std_.cwiseInverse();
   Rng init(options.seed + 1);
   net_ = MakePolicyNet(config, &init);

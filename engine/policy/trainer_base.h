@@ -32,6 +32,10 @@ struct RewardWeights {
 //           sequence back closer to the take than decoding each token does.
 enum class CorrTarget { kToken, kTake };
 
+// A quantile bound's headroom over the change it must allow: tanh reaches
+// 1 / 1.1 of its range at a pre-activation of 1.5, not at infinity.
+inline constexpr float kStepBoundMargin = 1.1f;
+
 struct RolloutTrainOptions {
   int batch = 128;
   int unroll = 48;
@@ -45,6 +49,14 @@ struct RolloutTrainOptions {
   int clip = 20;
   float data_token_prob = 0.5f;
   CorrTarget corr_target = CorrTarget::kToken;
+  // The per-channel step bound (delta = bound (.) tanh(P)): 4 x the RMS
+  // frame-to-frame change of the training frames, or, where larger,
+  // kStepBoundMargin x the `step_bound_quantile` quantile of |change| (0:
+  // 4 x RMS alone, the original; 1: the largest change). 4 x RMS is below
+  // the changes of fast actions: a dash's upper legs exceed it in half its
+  // frames, and a policy that cannot make the step plays a dash at a run's
+  // pace (RESULTS 11.12).
+  double step_bound_quantile = 0;
   uint64_t seed = 1;
   int eval_every = 100;
   int eval_seqs = 8;

@@ -4,7 +4,11 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <map>
 #include <memory>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -107,6 +111,43 @@ absl::Status ScoreAgainstBase(const LowLevelPolicy& policy, const Base& base, bo
   return absl::OkStatus();
 }
 
+// Says how often the training frames change by more than the policy's step
+// bound can make (|x_t - x_{t-1}| beyond the bound on some channel): over
+// all frames and for the labelled actions where it is most often.
+void SayStepBoundReach(const std::vector<MotionClip>& train, const Eigen::VectorXf& bound,
+                       double quantile) {
+  std::map<std::string, std::pair<int64_t, int64_t>> by_action;  // beyond, frames
+  int64_t beyond = 0, frames = 0;
+  for (const MotionClip& c : train) {
+    if (c.num_frames() < 2) continue;
+    const Eigen::ArrayXXf diff =
+        (c.frames.rightCols(c.num_frames() - 1) - c.frames.leftCols(c.num_frames() - 1))
+            .array()
+            .abs();
+    const int64_t n = diff.cols();
+    const int64_t b = ((diff.colwise() - bound.array()) > 0).colwise().any().count();
+    beyond += b;
+    frames += n;
+    if (!c.action.empty()) {
+      by_action[c.action].first += b;
+      by_action[c.action].second += n;
+    }
+  }
+  std::vector<std::pair<double, std::string>> worst;
+  for (const auto& [action, bf] : by_action)
+    worst.push_back({static_cast<double>(bf.first) / static_cast<double>(bf.second), action});
+  std::sort(worst.rbegin(), worst.rend());
+  std::string top;
+  for (size_t i = 0; i < worst.size() && i < 4; ++i)
+    absl::StrAppendFormat(&top, "%s%s %.1f %%", i ? ", " : "; most often ", worst[i].second.c_str(),
+                          100 * worst[i].first);
+  Say("step bound %s: %.1f %% of training frames change by more than it on some channel%s\n",
+      quantile > 0 ? absl::StrFormat("4x RMS or 1.1x the %g quantile of |change|", quantile).c_str()
+                   : "4x the RMS frame-to-frame change",
+      100.0 * static_cast<double>(beyond) / static_cast<double>(std::max<int64_t>(1, frames)),
+      top.c_str());
+}
+
 }  // namespace
 
 absl::Status RunPolicyStage(const PolicyStageOptions& o) {
@@ -152,6 +193,7 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
     t.base = t.rollout.get();
   }
   if (o.select_fraction > 0) t.base->SetSelectionClips(&inner.test);
+  SayStepBoundReach(*train, t.base->Current()->bound(), ro.step_bound_quantile);
   if (o.init) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from =
         LowLevelPolicy::FromCheckpoint(ckpt);
