@@ -374,16 +374,20 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   const std::string small =
       " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 "
       "--unroll=4 --prior_epochs=2 --min_train_seconds=10";
-  // The reward weights reach the policy stage through `all` too.
+  // The reward weights and the step bound reach the policy stage through
+  // `all` too.
   const std::string all = tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
                           " --out=" + dir_.File("models") + " --model=mine" + small +
-                          " --w_corr=1.5 --w_div=0.25";
+                          " --w_corr=1.5 --w_div=0.25 --step_bound=1";
   Result r = RunCommand(all);
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* line : {"[all] data: ", "[all] stage 1/6 vqvae", "[all] stage 5/6 labels done",
                            "[all] stage 6/6 mode done", "mode: uniform", "mode: clips",
                            "preset ours (rewards: realism 1, correspondence 1.5, diversity 0.25)",
-                           "mode: data_frequency", "mode: autoregressive", "[all] published "}) {
+                           "mode: data_frequency", "mode: autoregressive", "[all] published ",
+                           // The largest change, with headroom: no training frame is beyond it.
+                           "step bound 4x RMS or 1.1x the 1 quantile of |change|: 0.0 % of "
+                           "training frames change by more than it"}) {
     EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
   }
   EXPECT_EQ(ListVersions(dir_.File("models"), "mine"), (std::vector<int64_t>{1}));
@@ -399,6 +403,7 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
     ASSERT_TRUE(ck.ok()) << ck.status();
     EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_corr"], "1.5");
     EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_div"], "0.25");
+    EXPECT_EQ(ck->checkpoint.config["train.policy.flag.step_bound"], "1");
   }
 
   // `mode` again: its records are that run's; one an earlier run left
