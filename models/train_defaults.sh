@@ -32,13 +32,17 @@ HEAD_FLAG=""
 # much as an arm's) and stream the eight channels that move less than 0.002
 # (knee / elbow off-axis 6-D components, toes) at their training mean
 # (--hold_below: the floored model does not resolve them); RESULTS §11.11:
-# the default streams 1.48x the training data's own distance (1.54x).
-CODEBOOK_FLAG=""
-[ "$KIND" = body ] && CODEBOOK_FLAG="--codebook=2048 --norm_floor=0.02 --hold_below=0.002"
+# the default streams 1.48x the training data's own distance (1.54x). The
+# body's policy may make any frame-to-frame change the data makes
+# (--step_bound=1: the step bound is 1.1x the largest change where that
+# exceeds 4x the RMS change; at 4x RMS alone 99.8 % of a dash's frames and
+# 75 % of a run's change more than the policy could, RESULTS §11.12).
+BODY_FLAGS=""
+[ "$KIND" = body ] && BODY_FLAGS="--codebook=2048 --norm_floor=0.02 --hold_below=0.002 --step_bound=1"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
 # settings (K = 64 faces / 2,048 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.
-time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $CODEBOOK_FLAG
+time_it $T all --kind=$KIND --data="$DATA" --out="$WORK" --model=$KIND --steps=$STEPS $HEAD_FLAG $BODY_FLAGS
 if [ "${BASELINES:-0}" = 1 ]; then
   # Baselines and ablations for the report (published under other names),
   # on the staging root's token space.

@@ -134,16 +134,20 @@ void SayStepBoundReach(const std::vector<MotionClip>& train, const Eigen::Vector
     }
   }
   std::vector<std::pair<double, std::string>> worst;
-  for (const auto& [action, bf] : by_action)
-    worst.push_back({static_cast<double>(bf.first) / static_cast<double>(bf.second), action});
+  for (const auto& [action, bf] : by_action) {
+    if (bf.first > 0)
+      worst.push_back({static_cast<double>(bf.first) / static_cast<double>(bf.second), action});
+  }
   std::sort(worst.rbegin(), worst.rend());
   std::string top;
   for (size_t i = 0; i < worst.size() && i < 4; ++i)
     absl::StrAppendFormat(&top, "%s%s %.1f %%", i ? ", " : "; most often ", worst[i].second.c_str(),
                           100 * worst[i].first);
   Say("step bound %s: %.1f %% of training frames change by more than it on some channel%s\n",
-      quantile > 0 ? absl::StrFormat("4x RMS or 1.1x the %g quantile of |change|", quantile).c_str()
-                   : "4x the RMS frame-to-frame change",
+      quantile > 0
+          ? absl::StrFormat("4x RMS or %gx the %g quantile of |change|", kStepBoundMargin, quantile)
+                .c_str()
+          : "4x the RMS frame-to-frame change",
       100.0 * static_cast<double>(beyond) / static_cast<double>(std::max<int64_t>(1, frames)),
       top.c_str());
 }
