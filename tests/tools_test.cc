@@ -6,6 +6,7 @@
 #include <cstring>
 #include <filesystem>
 #include <string>
+#include <utility>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_replace.h"
@@ -208,33 +209,21 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
             std::string::npos)
       << r.output;
   EXPECT_EQ(r.output.find("listening on port"), std::string::npos) << "it must not start";
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train policy --epochs=3 --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--epochs does not apply to stage 'policy'"), std::string::npos)
-      << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train policy --preset=best --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("must be ours, norl, amp or ase"), std::string::npos) << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train policy --corr_target=frame --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--corr_target=frame: must be token or take"), std::string::npos)
-      << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train vqvae --kind=face --norm_floor=-0.1 --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--norm_floor must be >= 0"), std::string::npos) << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train output --hold_below=-1 --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--hold_below must be >= 0"), std::string::npos) << r.output;
-  r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) +
-                 "/undriven-train policy --step_bound=1.5 --out=x --model=y");
-  EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("--step_bound must be a quantile in [0, 1]"), std::string::npos)
-      << r.output;
+  // Bad trainer flags: exit code 2 and a message naming the flag.
+  const std::pair<const char*, const char*> bad_trainer_flags[] = {
+      {"policy --epochs=3", "--epochs does not apply to stage 'policy'"},
+      {"policy --preset=best", "must be ours, norl, amp or ase"},
+      {"policy --corr_target=frame", "--corr_target=frame: must be token or take"},
+      {"vqvae --kind=face --norm_floor=-0.1", "--norm_floor must be >= 0"},
+      {"output --hold_below=-1", "--hold_below must be >= 0"},
+      {"policy --step_bound=1.5", "--step_bound must be a quantile in [0, 1]"},
+  };
+  for (const auto& [args, message] : bad_trainer_flags) {
+    r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train " + args +
+                   " --out=x --model=y");
+    EXPECT_EQ(r.code, 2) << args;
+    EXPECT_NE(r.output.find(message), std::string::npos) << args << "\n" << r.output;
+  }
 }
 
 TEST_F(ToolsTest, FlagFileConfiguresATrainingRun) {
