@@ -185,6 +185,65 @@ TEST(WindowSampler, NeverCrossesAFileBoundary) {
   }
 }
 
+TEST(WindowSampler, ClipWeightsSetHowOftenEachClipIsDrawn) {
+  std::vector<MotionClip> clips = MakeClips(4, 12);
+  clips[2].frames = Eigen::MatrixXf::Constant(3, 8, 2.0f);  // 4 windows of 5 against 8
+  WindowSampler w(&clips, 5);
+  // Clip 0 weight 1, clip 1 weight 0 (never drawn), clip 2 weight 2 (half
+  // the windows: the same share as clip 0), clip 3 weight 3.
+  w.SetClipWeights({1, 0, 2, 3});
+  std::vector<int> drawn(4, 0);
+  std::vector<std::vector<int>> starts(4, std::vector<int>(8, 0));
+  Rng rng(5);
+  const int n = 40000;
+  for (int i = 0; i < n; ++i) {
+    auto [c, s] = w.Sample(&rng);
+    ASSERT_LE(s + 5, clips[c].num_frames());
+    ++drawn[c];
+    ++starts[c][s];
+  }
+  EXPECT_EQ(drawn[1], 0);
+  // Expected shares 8 : 0 : 8 : 24 of 40 (binomial sd ~ 0.2 %).
+  EXPECT_NEAR(drawn[0] / double(n), 0.2, 0.01);
+  EXPECT_NEAR(drawn[2] / double(n), 0.2, 0.01);
+  EXPECT_NEAR(drawn[3] / double(n), 0.6, 0.01);
+  // Within a clip every window alike.
+  for (int s = 0; s < 4; ++s) EXPECT_NEAR(starts[2][s] / double(drawn[2]), 0.25, 0.03);
+  for (int s = 0; s < 8; ++s) EXPECT_NEAR(starts[3][s] / double(drawn[3]), 0.125, 0.02);
+
+  // No weights: the uniform draw, the same windows for the same seed.
+  WindowSampler plain(&clips, 5);
+  w.SetClipWeights({});
+  Rng a(9), b(9);
+  for (int i = 0; i < 100; ++i) EXPECT_EQ(w.Sample(&a), plain.Sample(&b));
+}
+
+TEST(ActionBalanceWeights, GivesEveryActionTheSameShareAtPowerOne) {
+  std::vector<MotionClip> clips = MakeClips(4, 10);
+  clips[0].action = clips[1].action = "walk";      // 20 frames
+  clips[2].action = "dash";                        // 10 frames
+  clips[3].frames = Eigen::MatrixXf::Zero(3, 30);  // unlabelled: 30 frames, a group of its own
+  auto weighted = [&](const std::vector<double>& w, const std::string& action) {
+    double sum = 0, all = 0;
+    for (size_t i = 0; i < clips.size(); ++i) {
+      all += w[i] * clips[i].num_frames();
+      if (clips[i].action == action) sum += w[i] * clips[i].num_frames();
+    }
+    return sum / all;
+  };
+  const std::vector<double> one = ActionBalanceWeights(clips, 1);
+  ASSERT_EQ(one.size(), clips.size());
+  EXPECT_EQ(one[0], one[1]);  // one action, one weight
+  for (const char* a : {"walk", "dash", ""}) EXPECT_NEAR(weighted(one, a), 1.0 / 3, 1e-9) << a;
+  EXPECT_EQ(ActionBalanceWeights(clips, 0), std::vector<double>(4, 1.0));
+  // Between: the rare action gains, the common loses, the order is kept.
+  const std::vector<double> half = ActionBalanceWeights(clips, 0.5);
+  EXPECT_GT(weighted(half, "dash"), 10.0 / 60);
+  EXPECT_LT(weighted(half, "dash"), 1.0 / 3);
+  EXPECT_LT(weighted(half, ""), 30.0 / 60);
+  EXPECT_GT(weighted(half, ""), weighted(half, "walk"));
+}
+
 TEST(LoadDataset, LoadsFoldersOfBothKinds) {
   testing_util::TempDir dir;
   testing_util::WriteText(dir.File("body/a.bvh"), testing_util::SixChannelBvh(60, 60));

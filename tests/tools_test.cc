@@ -217,6 +217,7 @@ TEST(Binaries, BadValuesAndMissingModelsAreClearErrors) {
       {"vqvae --kind=face --norm_floor=-0.1", "--norm_floor must be >= 0"},
       {"output --hold_below=-1", "--hold_below must be >= 0"},
       {"policy --step_bound=1.5", "--step_bound must be a quantile in [0, 1]"},
+      {"policy --action_balance=-0.5", "--action_balance must be a power in [0, 1]"},
   };
   for (const auto& [args, message] : bad_trainer_flags) {
     r = RunCommand(std::string(UNDRIVEN_TOOLS_DIR) + "/undriven-train " + args +
@@ -363,11 +364,11 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
   const std::string small =
       " --latent=4 --codebook=8 --hidden=16 --layers=1 --epochs=2 --steps=2 "
       "--unroll=4 --prior_epochs=2 --min_train_seconds=10";
-  // The reward weights and the step bound reach the policy stage through
-  // `all` too.
+  // The reward weights, the step bound and the action balance reach the
+  // policy stage through `all` too.
   const std::string all = tools_ + "/undriven-train all --kind=face --data=" + dir_.File("data") +
                           " --out=" + dir_.File("models") + " --model=mine" + small +
-                          " --w_corr=1.5 --w_div=0.25 --step_bound=1";
+                          " --w_corr=1.5 --w_div=0.25 --step_bound=1 --action_balance=0.5";
   Result r = RunCommand(all);
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* line : {"[all] data: ", "[all] stage 1/6 vqvae", "[all] stage 5/6 labels done",
@@ -376,7 +377,10 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
                            "mode: data_frequency", "mode: autoregressive", "[all] published ",
                            // The largest change, with headroom: no training frame is beyond it.
                            "step bound 4x RMS or 1.1x the 1 quantile of |change|: 0.0 % of "
-                           "training frames change by more than it"}) {
+                           "training frames change by more than it",
+                           // Face takes carry emotions (styles), no actions.
+                           "action balance 0.5: the training clips have no actions: every "
+                           "window alike"}) {
     EXPECT_NE(r.output.find(line), std::string::npos) << line << "\n" << r.output;
   }
   EXPECT_EQ(ListVersions(dir_.File("models"), "mine"), (std::vector<int64_t>{1}));
@@ -393,6 +397,7 @@ TEST_F(ToolsTest, AllTrainsEveryStageAndResumes) {
     EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_corr"], "1.5");
     EXPECT_EQ(ck->checkpoint.config["train.policy.flag.w_div"], "0.25");
     EXPECT_EQ(ck->checkpoint.config["train.policy.flag.step_bound"], "1");
+    EXPECT_EQ(ck->checkpoint.config["train.policy.flag.action_balance"], "0.5");
   }
 
   // `mode` again: its records are that run's; one an earlier run left

@@ -196,6 +196,49 @@ WindowSampler::WindowSampler(const std::vector<MotionClip>* clips, int length)
   }
 }
 
+std::pair<int, int> WindowSampler::Sample(Rng* rng) const {
+  if (cumulative_.empty()) return starts_[rng->Below(starts_.size())];
+  size_t c = DrawByWeight(cumulative_, rng);
+  // Only a draw rounded up to the total lands on a clip of no weight (the
+  // last): step back to the last clip that has some.
+  while (c > 0 && cumulative_[c] == cumulative_[c - 1]) --c;
+  return starts_[clip_first_[c] + static_cast<int64_t>(rng->Below(clip_windows_[c]))];
+}
+
+void WindowSampler::SetClipWeights(const std::vector<double>& weight) {
+  cumulative_.clear();
+  clip_first_.clear();
+  clip_windows_.clear();
+  if (weight.empty()) return;
+  double total = 0;
+  int64_t first = 0;
+  for (size_t c = 0; c < clips_->size(); ++c) {
+    const int64_t w = std::max(0, (*clips_)[c].num_frames() - length_ + 1);
+    clip_first_.push_back(first);
+    clip_windows_.push_back(w);
+    first += w;
+    total += std::max(0.0, c < weight.size() ? weight[c] : 0.0) * static_cast<double>(w);
+    cumulative_.push_back(total);
+  }
+  if (!(total > 0)) cumulative_.clear();  // nothing weighted: every window alike
+}
+
+std::vector<double> ActionBalanceWeights(const std::vector<MotionClip>& clips, double power) {
+  std::map<std::string, double> frames;
+  double total = 0;
+  for (const MotionClip& c : clips) {
+    frames[c.action] += c.num_frames();
+    total += c.num_frames();
+  }
+  std::vector<double> w;
+  w.reserve(clips.size());
+  for (const MotionClip& c : clips) {
+    const double share = frames[c.action] / std::max(1.0, total);
+    w.push_back(power == 0 || share <= 0 ? 1.0 : std::pow(share, -power));
+  }
+  return w;
+}
+
 void WindowSampler::Copy(std::pair<int, int> w, Eigen::Ref<Eigen::MatrixXf> out) const {
   out = (*clips_)[w.first].frames.middleCols(w.second, length_);
 }

@@ -100,7 +100,13 @@ class WindowSampler {
   int length() const { return length_; }
   // The i-th window as (clip index, first frame).
   std::pair<int, int> Window(int64_t i) const { return starts_[i]; }
-  std::pair<int, int> Sample(Rng* rng) const { return starts_[rng->Below(starts_.size())]; }
+  // A window, every window equally likely; or, after SetClipWeights, a
+  // window of clip c with probability proportional to weight[c] x its
+  // windows (the clip's windows equally likely among themselves).
+  std::pair<int, int> Sample(Rng* rng) const;
+  // Per-clip weights (one per clip, >= 0, not all of the windowed clips 0).
+  // Empty: back to every window equally likely.
+  void SetClipWeights(const std::vector<double>& weight);
   // Copies a window's frames (d x length) into `out`.
   void Copy(std::pair<int, int> w, Eigen::Ref<Eigen::MatrixXf> out) const;
 
@@ -108,7 +114,18 @@ class WindowSampler {
   const std::vector<MotionClip>* clips_;
   int length_;
   std::vector<std::pair<int, int>> starts_;
+  // With clip weights: per clip, its first window in starts_, its window
+  // count, and the running total of weight x windows up to and with it.
+  std::vector<int64_t> clip_first_, clip_windows_;
+  std::vector<double> cumulative_;
 };
+
+// Per-clip weights that balance actions: a clip's weight is its action's
+// share of the clips' frames to the power -`power` (clips without an action
+// are one group of their own). 0: every frame alike (all weights 1); 1:
+// every action gets the same share of sampled windows. A rare, fast action
+// (a dash: 1 % of the frames) is otherwise seldom what a trainer sees.
+std::vector<double> ActionBalanceWeights(const std::vector<MotionClip>& clips, double power);
 
 // Concatenates clips' frames into one d x N matrix (frame order kept).
 Eigen::MatrixXf ConcatFrames(const std::vector<MotionClip>& clips);

@@ -55,6 +55,11 @@ PolicyTrainerBase::PolicyTrainerBase(const PolicyConfig& config, std::shared_ptr
     bound_[k] = std::max(bound_[k], kStepBoundMargin * v[at]);
   }
   inv_diff_std_ = diff_std_.cwiseInverse();
+  if (options.action_balance > 0) {
+    const std::vector<double> w = ActionBalanceWeights(*train, options.action_balance);
+    episode_windows_.SetClipWeights(w);
+    real_windows_.SetClipWeights(w);
+  }
   Rng init(options.seed + 1);
   net_ = MakePolicyNet(config, &init);
   disc_ = MakeDiscriminator(d, config.window, config.noise_dim, options.disc_hidden,

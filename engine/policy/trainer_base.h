@@ -57,6 +57,13 @@ struct RolloutTrainOptions {
   // frames, and a policy that cannot make the step plays a dash at a run's
   // pace (RESULTS 11.12).
   double step_bound_quantile = 0;
+  // Balances actions in what the trainer sees: the episodes' start windows
+  // and the discriminator's real windows are drawn with a clip's weight its
+  // action's share of the training frames to the power -`action_balance`
+  // (ActionBalanceWeights; 0: every window alike, the original; 1: every
+  // action alike). The discriminator otherwise sees a dash in 1 % of its
+  // real windows and the policy plays it at a run's pace (RESULTS 11.13).
+  double action_balance = 0;
   uint64_t seed = 1;
   int eval_every = 100;
   int eval_seqs = 8;

@@ -152,6 +152,36 @@ void SayStepBoundReach(const std::vector<MotionClip>& train, const Eigen::Vector
       top.c_str());
 }
 
+// Says what --action_balance does to the actions' shares of the windows the
+// trainer draws: the rarest and the commonest action, before and after.
+void SayActionBalance(const std::vector<MotionClip>& train, double power) {
+  if (power <= 0) return;
+  const std::vector<double> w = ActionBalanceWeights(train, power);
+  std::map<std::string, std::pair<double, double>> share;  // frames, weighted frames
+  double frames = 0, weighted = 0;
+  for (size_t i = 0; i < train.size(); ++i) {
+    const double n = train[i].num_frames();
+    share[train[i].action].first += n;
+    share[train[i].action].second += n * w[i];
+    frames += n;
+    weighted += n * w[i];
+  }
+  if (share.size() < 2 || frames <= 0) {
+    Say("action balance %g: the training clips have %s: every window alike\n", power,
+        share.size() == 1 && !share.begin()->first.empty() ? "one action" : "no actions");
+    return;
+  }
+  auto [rare, common] = std::minmax_element(
+      share.begin(), share.end(),
+      [](const auto& a, const auto& b) { return a.second.first < b.second.first; });
+  auto name = [](const std::string& a) { return a.empty() ? std::string("(unlabelled)") : a; };
+  Say("action balance %g: %zu actions; the rarest, %s, %.1f %% of the training frames -> %.1f %% "
+      "of the windows drawn; the commonest, %s, %.1f %% -> %.1f %%\n",
+      power, share.size(), name(rare->first).c_str(), 100 * rare->second.first / frames,
+      100 * rare->second.second / weighted, name(common->first).c_str(),
+      100 * common->second.first / frames, 100 * common->second.second / weighted);
+}
+
 }  // namespace
 
 absl::Status RunPolicyStage(const PolicyStageOptions& o) {
@@ -198,6 +228,7 @@ absl::Status RunPolicyStage(const PolicyStageOptions& o) {
   }
   if (o.select_fraction > 0) t.base->SetSelectionClips(&inner.test);
   SayStepBoundReach(*train, t.base->Current()->bound(), ro.step_bound_quantile);
+  SayActionBalance(*train, ro.action_balance);
   if (o.init) {
     absl::StatusOr<std::shared_ptr<const LowLevelPolicy>> from =
         LowLevelPolicy::FromCheckpoint(ckpt);

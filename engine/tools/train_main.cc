@@ -97,6 +97,10 @@ ABSL_FLAG(double, step_bound, 0,
           "policy, all: the per-channel step bound is the larger of 4x the RMS frame-to-frame "
           "change and 1.1x this quantile of |change| over the training frames (0: 4x RMS alone; "
           "1: the largest change)");
+ABSL_FLAG(double, action_balance, 0,
+          "policy, all: draw training windows (episode starts and the discriminator's real "
+          "windows) with a clip's weight its action's share of the training frames to this "
+          "power, negated (0: every window alike; 1: every action alike)");
 ABSL_FLAG(int, eval_every, 100, "policy: steps between free-running evaluations (model selection)");
 ABSL_FLAG(double, select_fraction, 0,
           "policy, all: hold this share of the training takes out of training and select the "
@@ -181,17 +185,13 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
                  "lr",     "latent",     "codebook",       "hidden",     "layers", "beta",
                  "resume", "max_frames", "head_from_body", "head_only",  "folds",  "fold",
                  "mirror", "threads",    "norm_floor"}},
-      {"policy", {"preset",          "trainer",     "w_real",
-                  "w_corr",          "w_div",       "steps",
-                  "batch",           "unroll",      "lr",
-                  "disc_lr",         "gp",          "clip",
-                  "data_token_prob", "corr_target", "step_bound",
-                  "eval_every",      "window",      "noise_dim",
-                  "noise_hold",      "hidden",      "layers",
-                  "publish",         "init",        "horizon",
-                  "mini_epochs",     "minibatch",   "clip_ratio",
-                  "sigma_scale",     "value_lr",    "select_fraction",
-                  "threads"}},
+      {"policy",
+       {"preset",          "trainer",     "w_real",     "w_corr",         "w_div",       "steps",
+        "batch",           "unroll",      "lr",         "disc_lr",        "gp",          "clip",
+        "data_token_prob", "corr_target", "step_bound", "action_balance", "eval_every",  "window",
+        "noise_dim",       "noise_hold",  "hidden",     "layers",         "publish",     "init",
+        "horizon",         "mini_epochs", "minibatch",  "clip_ratio",     "sigma_scale", "value_lr",
+        "select_fraction", "threads"}},
       {"ar", {"window", "hidden", "layers", "steps", "batch", "lr", "publish"}},
       {"prior", {"context", "prior_hidden", "prior_epochs", "min_duration"}},
       {"output", {"hold_below"}},
@@ -224,6 +224,7 @@ const std::map<std::string, std::set<std::string>>& StageFlags() {
         "w_div",
         "corr_target",
         "step_bound",
+        "action_balance",
         "data_token_prob",
         "ppo_steps",
         "context",
@@ -355,6 +356,9 @@ absl::StatusOr<PolicyStageOptions> PolicyFromFlags(StageCommon common) {
   r.step_bound_quantile = absl::GetFlag(FLAGS_step_bound);
   if (!(r.step_bound_quantile >= 0 && r.step_bound_quantile <= 1))
     return absl::InvalidArgumentError("--step_bound must be a quantile in [0, 1]");
+  r.action_balance = absl::GetFlag(FLAGS_action_balance);
+  if (!(r.action_balance >= 0 && r.action_balance <= 1))
+    return absl::InvalidArgumentError("--action_balance must be a power in [0, 1]");
   r.seed = absl::GetFlag(FLAGS_seed);
   r.eval_every = absl::GetFlag(FLAGS_eval_every);
   const int threads = absl::GetFlag(FLAGS_threads);
