@@ -36,9 +36,14 @@ HEAD_FLAG=""
 # body's policy may make any frame-to-frame change the data makes
 # (--step_bound=1: the step bound is 1.1x the largest change where that
 # exceeds 4x the RMS change; at 4x RMS alone 99.8 % of a dash's frames and
-# 75 % of a run's change more than the policy could, RESULTS §11.12).
+# 75 % of a run's change more than the policy could, RESULTS §11.12). Its
+# training draws every action alike (--action_balance=1: a dash is 1 % of
+# the frames, a call 0.3 %) and pulls a frame that follows a take's tokens
+# to the take's own frame (--corr_target=take); RESULTS §11.13: pooled over
+# five folds 19 of 21 actions closer to their held-out takes than their own
+# clips shuffled (18), actions recognised 0.97x the real rate (0.94x).
 BODY_FLAGS=""
-[ "$KIND" = body ] && BODY_FLAGS="--codebook=2048 --norm_floor=0.02 --hold_below=0.002 --step_bound=1"
+[ "$KIND" = body ] && BODY_FLAGS="--codebook=2048 --norm_floor=0.02 --hold_below=0.002 --step_bound=1 --action_balance=1 --corr_target=take"
 # The shipped model: every stage, the VQ-VAE from configs/<kind>-vqvae.flags'
 # settings (K = 64 faces / 2,048 bodies, latent 16, 40 epochs faces / 30 bodies), all three
 # rewards, 48-frame differentiable rollouts, the default token source measured.

@@ -390,7 +390,10 @@ TEST(OutputStage, AFootThePoseSlidesAwayStepsInsteadOfSkating) {
     kin.Pose(x.data(), &r, &p);
     bool down = true;
     for (size_t f = 0; f < 2; ++f) down &= std::abs(p[kin.feet()[f]].y() - stats.foot_floor[f]) < 1;
-    if (!down) continue;
+    // The foot that stays is the lower: the root's motion from contacts
+    // follows the lowest foot, and a sliding foot that anchors it carries
+    // the body along instead of leaving its pin.
+    if (!down || p[kin.feet()[1]].y() <= p[kin.feet()[0]].y()) continue;
     x.segment(1, 3).setZero();  // the root stands still: only the leg moves
     kin.Pose(x.data(), &r, &p);
     ankle = p[leg.ankle];
@@ -399,7 +402,17 @@ TEST(OutputStage, AFootThePoseSlidesAwayStepsInsteadOfSkating) {
                .normalized();
     for (int k = 0; k < kFrames + 30; ++k) bare.col(k) = slide(x, k);
     b = MeasureFootContact(kin, {bare}, 30);
-    if (b.planted_speed_mean > 5) x0 = x;
+    // The leg reaches: 30 frames in, its foot has slid 25 cm along the
+    // floor (a nearly straight leg lifts it instead).
+    std::vector<Eigen::Matrix3d> r30;
+    std::vector<Eigen::Vector3d> p0, p30;
+    kin.Pose(bare.col(0).data(), &r30, &p0);
+    kin.Pose(bare.col(30).data(), &r30, &p30);
+    const Eigen::Vector3d moved = p30[kin.feet()[1]] - p0[kin.feet()[1]];
+    if (b.planted_speed_mean > 5 && std::hypot(moved.x(), moved.z()) > 25 &&
+        std::abs(moved.y()) < 2) {
+      x0 = x;
+    }
   }
   ASSERT_GT(x0.size(), 0) << "no generated frame with both feet down whose foot can slide";
   OutputStage stage = model.MakeOutputStage(3);
