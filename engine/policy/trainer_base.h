@@ -62,7 +62,9 @@ struct RolloutTrainOptions {
   // action's share of the training frames to the power -`action_balance`
   // (ActionBalanceWeights; 0: every window alike, the original; 1: every
   // action alike). The discriminator otherwise sees a dash in 1 % of its
-  // real windows and the policy plays it at a run's pace (RESULTS 11.13).
+  // real windows, a call in 0.3 % (RESULTS 11.13: at 1, with the take
+  // target, 19 of 21 actions stream closer to their held-out takes than
+  // their own clips shuffled, 18 before).
   double action_balance = 0;
   uint64_t seed = 1;
   int eval_every = 100;
